@@ -1,0 +1,1455 @@
+//! The CPU backend: the reference step of PHYSICS.md §8 in f64, parallel with rayon
+//! and deterministic (fixed chunking and fixed summation order: the same input gives
+//! the same bits whatever the thread count).
+//!
+//! Layout shared with the GPU backend (DESIGN.md "The kernel"):
+//! - particles as structure of arrays;
+//! - `CONTACT_SLOTS` slots per particle; `adj[p*S + k]` holds a contact id or EMPTY.
+//!   A contact between i < j is owned by i and lives at id = i*S + k, where k is its
+//!   slot in i's list; j's list holds the same id. Its state is stored once, there;
+//! - one pass evaluates every owned contact (force on i, torque on i, torque on j),
+//!   a second gathers per particle over its slots in slot order (no float atomics);
+//! - formation candidates from a Verlet list with a skin, built from a cell list by
+//!   counting sort.
+
+use crate::jkr::{jkr_force_ratio, jkr_potential_ratio, jkr_sqrt_radius_ratio};
+use crate::ledger::{energy_error_rel, Dissipation, LedgerRow, Potentials};
+use crate::material::{ContactConstants, Derived, Material, TwistModulus};
+use crate::math::{Quat, V3};
+use crate::scene::{self, ContactRule, Effect, InitialContacts, NormalDampingKind, Scene};
+use crate::{KernelError, CONTACT_SLOTS as S};
+use rayon::prelude::*;
+use serde::Serialize;
+
+const EMPTY: u32 = u32::MAX;
+/// Particles per parallel work item. Fixed, so that sums do not depend on threads.
+const CHUNK: usize = 256;
+/// Verlet skin as a fraction of the monomer radius: the candidate list holds pairs
+/// closer than 2r(1 + SKIN/2) and is rebuilt when a particle moved SKIN·r/2.
+const SKIN: f64 = 0.2;
+
+/// An inelastic-capable tangential law.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Law {
+    Off,
+    Elastic,
+    Inelastic,
+}
+
+impl Law {
+    fn on(self) -> bool {
+        self != Law::Off
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[serde(rename_all = "snake_case", tag = "kind")]
+pub enum Damping {
+    None,
+    Viscoelastic,
+    Constant { c_kg_s: f64 },
+}
+
+/// The effect set of a scene, resolved. Only what is on is computed.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Model {
+    pub normal_damping: Damping,
+    pub sliding: Law,
+    pub rolling: Law,
+    pub twisting: Law,
+    pub walls: bool,
+    pub viscous_damping_kappa: Option<f64>,
+    pub twist_modulus: TwistModulus,
+}
+
+impl Model {
+    fn tangential(&self) -> bool {
+        self.sliding.on() || self.rolling.on() || self.twisting.on()
+    }
+}
+
+#[derive(Clone, Copy, Debug, Default)]
+struct Contact {
+    partner: u32,
+    /// Pointer on the owner i, in i's body frame.
+    n1: V3,
+    /// Pointer on the partner j, in j's body frame.
+    n2: V3,
+    twist: f64,
+    delta_prev: f64,
+    normal_prev: V3,
+}
+
+#[derive(Clone, Copy, Debug, Default)]
+struct ContactOut {
+    force_i: V3,
+    torque_i: V3,
+    torque_j: V3,
+}
+
+#[derive(Clone, Copy, Debug, Default)]
+struct WallContact {
+    active: bool,
+    /// Pointer on the particle, body frame.
+    n1: V3,
+    /// Sliding anchor on the wall, relative to the wall's reference point.
+    anchor: V3,
+    twist: f64,
+    delta_prev: f64,
+}
+
+#[derive(Clone, Copy, Debug)]
+struct WallState {
+    point: V3,
+    normal: V3,
+    velocity: V3,
+}
+
+#[derive(Default)]
+struct ChunkSums {
+    diss: Dissipation,
+    pot: Potentials,
+    contacts: usize,
+    broken: Vec<u32>,
+    work_wall: f64,
+}
+
+impl ChunkSums {
+    fn merge(&mut self, o: ChunkSums) {
+        self.diss.add(&o.diss);
+        self.pot.add(&o.pot);
+        self.contacts += o.contacts;
+        self.broken.extend(o.broken);
+        self.work_wall += o.work_wall;
+    }
+}
+
+/// Which kind of contact evaluation: the one at t = 0 only reads the state.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Pass {
+    Initial,
+    Step,
+}
+
+/// Where a contact comes from: present at t = 0 (previous δ = its δ) or formed in
+/// the run (it touched at δ = 0, §4).
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Origin {
+    Initial,
+    Formed,
+}
+
+/// Why a run stopped.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StopReason {
+    Duration,
+    MaxSteps,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct RunOutcome {
+    pub steps: u64,
+    pub simulated_time_s: f64,
+    pub stop_reason: StopReason,
+    pub contacts: usize,
+    pub energy_error_rel: f64,
+    pub ledger: Vec<LedgerRow>,
+}
+
+pub struct CpuSim {
+    pub derived: Derived,
+    pub material: Material,
+    pub model: Model,
+    pub dt: f64,
+    pub time: f64,
+    pub step_count: u64,
+    n: usize,
+    pos: Vec<V3>,
+    vel: Vec<V3>,
+    omega: Vec<V3>,
+    quat: Vec<Quat>,
+    force: Vec<V3>,
+    torque: Vec<V3>,
+    adj: Vec<u32>,
+    contacts: Vec<Contact>,
+    out: Vec<ContactOut>,
+    walls: Vec<WallState>,
+    wall_contacts: Vec<WallContact>,
+    wall_force: Vec<V3>,
+    wall_torque: Vec<V3>,
+    // Verlet list of formation candidates (j > i), CSR.
+    cand_start: Vec<u32>,
+    cand: Vec<u32>,
+    pos_at_build: Vec<V3>,
+    neighbor_builds: u64,
+    diss: Dissipation,
+    work_wall: f64,
+    pot: Potentials,
+    n_contacts: usize,
+}
+
+fn model_from_scene(scene: &Scene) -> Result<Model, KernelError> {
+    let has = |e: Effect| scene.effects.contains(&e);
+    let law = |on: Effect, inel: Effect| {
+        if !has(on) {
+            Law::Off
+        } else if has(inel) || has(Effect::Inelastic) {
+            Law::Inelastic
+        } else {
+            Law::Elastic
+        }
+    };
+    for (inel, base) in [
+        (Effect::InelasticSliding, Effect::Sliding),
+        (Effect::InelasticRolling, Effect::Rolling),
+        (Effect::InelasticTwisting, Effect::Twisting),
+    ] {
+        if has(inel) && !has(base) {
+            return Err(KernelError::invalid(
+                "effects",
+                format!("{inel:?} needs the elastic law {base:?} declared too"),
+            ));
+        }
+    }
+    let normal_damping = if !has(Effect::NormalDamping) {
+        if scene.normal_damping_c_kg_s.is_some() {
+            return Err(KernelError::invalid(
+                "normal_damping_c_kg_s",
+                "given but the effect \"normal_damping\" is not declared",
+            ));
+        }
+        Damping::None
+    } else {
+        match scene.normal_damping {
+            NormalDampingKind::Viscoelastic => Damping::Viscoelastic,
+            NormalDampingKind::Constant => {
+                let c = scene.normal_damping_c_kg_s.ok_or_else(|| {
+                    KernelError::invalid(
+                        "normal_damping_c_kg_s",
+                        "required by normal_damping \"constant\"",
+                    )
+                })?;
+                if !(c.is_finite() && c >= 0.0) {
+                    return Err(KernelError::invalid(
+                        "normal_damping_c_kg_s",
+                        format!("must be a finite number >= 0, got {c}"),
+                    ));
+                }
+                Damping::Constant { c_kg_s: c }
+            }
+        }
+    };
+    if !scene.walls.is_empty() && !has(Effect::Walls) {
+        return Err(KernelError::invalid(
+            "walls",
+            "walls are given but the effect \"walls\" is not declared",
+        ));
+    }
+    let viscous_damping_kappa = if has(Effect::ViscousDamping) {
+        let k = scene.viscous_damping_kappa.unwrap_or(1e-4);
+        if !(k.is_finite() && (0.0..1.0).contains(&k)) {
+            return Err(KernelError::invalid(
+                "viscous_damping_kappa",
+                format!("must lie in [0, 1), got {k}"),
+            ));
+        }
+        Some(k)
+    } else {
+        if scene.viscous_damping_kappa.is_some() {
+            return Err(KernelError::invalid(
+                "viscous_damping_kappa",
+                "given but the effect \"viscous_damping\" is not declared",
+            ));
+        }
+        None
+    };
+    Ok(Model {
+        normal_damping,
+        sliding: law(Effect::Sliding, Effect::InelasticSliding),
+        rolling: law(Effect::Rolling, Effect::InelasticRolling),
+        twisting: law(Effect::Twisting, Effect::InelasticTwisting),
+        walls: has(Effect::Walls),
+        viscous_damping_kappa,
+        twist_modulus: scene.twist_modulus,
+    })
+}
+
+fn check_vectors(field: &str, v: &[[f64; 3]], n: usize) -> Result<(), KernelError> {
+    if !v.is_empty() && v.len() != n {
+        return Err(KernelError::invalid(
+            field,
+            format!("has {} entries, positions_m has {n}", v.len()),
+        ));
+    }
+    if let Some(k) = v.iter().position(|a| a.iter().any(|x| !x.is_finite())) {
+        return Err(KernelError::invalid(
+            &format!("{field}[{k}]"),
+            "must be finite numbers",
+        ));
+    }
+    Ok(())
+}
+
+/// Outputs of one pair-contact evaluation that go into the ledger.
+#[derive(Default)]
+struct PairBooks {
+    diss: Dissipation,
+    pot: Potentials,
+}
+
+/// Potentials a contact holds at its current geometry (booked when it breaks, §8).
+#[inline(always)]
+fn pair_potentials(
+    k: &ContactConstants,
+    model: &Model,
+    delta: f64,
+    n_c: V3,
+    n1: V3,
+    n2: V3,
+    twist: f64,
+) -> Potentials {
+    let y = jkr_sqrt_radius_ratio(delta / k.delta0);
+    let mut p = Potentials {
+        normal: jkr_potential_ratio(y) * k.f_c * k.delta_c,
+        ..Default::default()
+    };
+    if model.sliding.on() {
+        let dn = n1 - n2;
+        let zeta = (dn - n_c * dn.dot(n_c)) * k.radius;
+        p.slide = 0.5 * k.k_slide * zeta.norm2();
+    }
+    if model.rolling.on() {
+        let xi = (n1 + n2) * k.reduced_radius;
+        p.roll = 0.5 * k.k_roll * xi.norm2();
+    }
+    if model.twisting.on() {
+        p.twist = 0.5 * k.k_twist * twist * twist;
+    }
+    p
+}
+
+/// W07 appendix: move the pointer pair back onto the critical surface of the
+/// displacement `s` (critical value `crit`). Returns the booked k c (|s| − c).
+#[inline(always)]
+fn alpha(n: V3, d: V3) -> f64 {
+    let d2 = d.norm2();
+    let nd = n.dot(d);
+    1.0 / (1.0 - nd * nd / d2)
+}
+
+/// One monomer–monomer contact, PHYSICS.md §3–5 and step 3 of §8. `c` is updated in
+/// place (pointers, twist, previous δ, previous n_c). Returns None if it broke.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn pair_contact(
+    k: &ContactConstants,
+    model: &Model,
+    pass: Pass,
+    dt: f64,
+    inertia: f64,
+    xi: V3,
+    xj: V3,
+    qi: Quat,
+    qj: Quat,
+    delta_omega: V3,
+    delta_torque_old: V3,
+    c: &mut Contact,
+    books: &mut PairBooks,
+) -> Option<ContactOut> {
+    let dvec = xi - xj;
+    let d = dvec.norm();
+    let n_c = dvec / d;
+    let delta = 2.0 * k.radius - d;
+    let tangential = model.tangential();
+    let (mut n1, mut n2) = if tangential {
+        (qi.rotate(c.n1), qj.rotate(c.n2))
+    } else {
+        (V3::ZERO, V3::ZERO)
+    };
+    if delta < -k.delta_c {
+        let held = pair_potentials(k, model, delta, n_c, n1, n2, c.twist);
+        books.diss.contact += held.total();
+        return None;
+    }
+    // Normal: JKR (§3) plus damping (§4).
+    let y = jkr_sqrt_radius_ratio(delta / k.delta0);
+    let mut f_normal = jkr_force_ratio(y) * k.f_c;
+    books.pot.normal += jkr_potential_ratio(y) * k.f_c * k.delta_c;
+    let ddelta = (delta - c.delta_prev) / dt;
+    let coeff = match model.normal_damping {
+        Damping::None => 0.0,
+        Damping::Viscoelastic => k.viscoelastic_c * y * y * k.a0,
+        Damping::Constant { c_kg_s } => c_kg_s,
+    };
+    if coeff != 0.0 {
+        f_normal += coeff * ddelta;
+        if pass == Pass::Step {
+            books.diss.damping += coeff * ddelta * ddelta * dt;
+        }
+    }
+    if pass == Pass::Step {
+        c.delta_prev = delta;
+    }
+    let mut out = ContactOut {
+        force_i: n_c * f_normal,
+        ..Default::default()
+    };
+    if !tangential {
+        return Some(out);
+    }
+    let mut corrected = false;
+    if model.sliding == Law::Inelastic && pass == Pass::Step {
+        let dn = n1 - n2;
+        let zeta = (dn - n_c * dn.dot(n_c)) * k.radius;
+        let z = zeta.norm();
+        if z > k.crit_slide {
+            let shift = zeta * (1.0 - k.crit_slide / z);
+            let (a1, a2) = (alpha(n1, shift), alpha(n2, shift));
+            n1 = (n1 - shift * (a1 / (2.0 * k.radius))).normalized();
+            n2 = (n2 + shift * (a2 / (2.0 * k.radius))).normalized();
+            books.diss.sliding += k.k_slide * k.crit_slide * (z - k.crit_slide);
+            corrected = true;
+        }
+    }
+    if model.rolling == Law::Inelastic && pass == Pass::Step {
+        let xi_r = (n1 + n2) * k.reduced_radius;
+        let r = xi_r.norm();
+        if r > k.crit_roll {
+            let shift = xi_r * (1.0 - k.crit_roll / r);
+            let (a1, a2) = (alpha(n1, shift), alpha(n2, shift));
+            n1 = (n1 - shift * (a1 / k.radius)).normalized();
+            n2 = (n2 - shift * (a2 / k.radius)).normalized();
+            books.diss.rolling += k.k_roll * k.crit_roll * (r - k.crit_roll);
+            corrected = true;
+        }
+    }
+    if corrected {
+        c.n1 = qi.rotate_inverse(n1);
+        c.n2 = qj.rotate_inverse(n2);
+    }
+    if model.sliding.on() {
+        let dn = n1 - n2;
+        let dn_n = dn.dot(n_c);
+        let dn_perp = dn - n_c * dn_n;
+        let r2 = k.radius * k.radius;
+        books.pot.slide += 0.5 * k.k_slide * r2 * dn_perp.norm2();
+        out.force_i += dn_perp * (k.k_slide * r2 / d * dn_n);
+        out.torque_i -= n1.cross(dn_perp) * (k.k_slide * r2);
+        out.torque_j += n2.cross(dn_perp) * (k.k_slide * r2);
+    }
+    if model.rolling.on() {
+        let rr2 = k.reduced_radius * k.reduced_radius;
+        let xi_r = (n1 + n2) * k.reduced_radius;
+        books.pot.roll += 0.5 * k.k_roll * xi_r.norm2();
+        let t = n1.cross(n2) * (k.k_roll * rr2);
+        out.torque_i -= t;
+        out.torque_j += t;
+    }
+    if model.twisting.on() {
+        if pass == Pass::Step {
+            // Trapezoid rule over the step, with ω(t+dt) predicted from the old torques.
+            let w_new = delta_omega + delta_torque_old * (dt / inertia);
+            c.twist += 0.5 * dt * (delta_omega.dot(c.normal_prev) + w_new.dot(n_c));
+            if model.twisting == Law::Inelastic && c.twist.abs() > k.crit_twist {
+                books.diss.twisting += k.k_twist * k.crit_twist * (c.twist.abs() - k.crit_twist);
+                // Symmetric clamp (the published code forgot the negative side).
+                c.twist = if c.twist > 0.0 {
+                    k.crit_twist
+                } else {
+                    -k.crit_twist
+                };
+            }
+        }
+        books.pot.twist += 0.5 * k.k_twist * c.twist * c.twist;
+        let t = n_c * (k.k_twist * c.twist);
+        out.torque_i -= t;
+        out.torque_j += t;
+    }
+    if pass == Pass::Step {
+        c.normal_prev = n_c;
+    }
+    Some(out)
+}
+
+/// One monomer–wall contact (§6): the wall takes the role of j with reduced radius r,
+/// its pointer fixed to the wall normal, sliding measured from the formation point.
+/// Returns (force, torque) on the particle, or None if it broke. Losses go to `wall`.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn wall_contact(
+    k: &ContactConstants,
+    model: &Model,
+    pass: Pass,
+    dt: f64,
+    inertia: f64,
+    x: V3,
+    q: Quat,
+    omega: V3,
+    torque_old: V3,
+    wall_point: V3,
+    normal: V3,
+    c: &mut WallContact,
+    books: &mut PairBooks,
+) -> Option<(V3, V3)> {
+    let r = k.radius;
+    let s = (x - wall_point).dot(normal);
+    let delta = r - s;
+    let mut n1 = q.rotate(c.n1);
+    let contact_point = |n1: V3| x + n1 * r - wall_point;
+    let tangential_of = |v: V3| v - normal * v.dot(normal);
+    if delta < -k.delta_c {
+        let y = jkr_sqrt_radius_ratio(delta / k.delta0);
+        let mut held = jkr_potential_ratio(y) * k.f_c * k.delta_c;
+        if model.sliding.on() {
+            held += 0.5 * k.k_slide * tangential_of(contact_point(n1) - c.anchor).norm2();
+        }
+        if model.rolling.on() {
+            held += 0.5 * k.k_roll * ((n1 + normal) * k.reduced_radius).norm2();
+        }
+        if model.twisting.on() {
+            held += 0.5 * k.k_twist * c.twist * c.twist;
+        }
+        books.diss.wall += held;
+        return None;
+    }
+    let y = jkr_sqrt_radius_ratio(delta / k.delta0);
+    let mut f_normal = jkr_force_ratio(y) * k.f_c;
+    books.pot.normal += jkr_potential_ratio(y) * k.f_c * k.delta_c;
+    let ddelta = (delta - c.delta_prev) / dt;
+    let coeff = match model.normal_damping {
+        Damping::None => 0.0,
+        Damping::Viscoelastic => k.viscoelastic_c * y * y * k.a0,
+        Damping::Constant { c_kg_s } => c_kg_s,
+    };
+    f_normal += coeff * ddelta;
+    if pass == Pass::Step {
+        books.diss.wall += coeff * ddelta * ddelta * dt;
+        c.delta_prev = delta;
+    }
+    let mut force = normal * f_normal;
+    let mut torque = V3::ZERO;
+    if model.rolling.on() {
+        let xi_r = (n1 + normal) * k.reduced_radius;
+        let len = xi_r.norm();
+        if model.rolling == Law::Inelastic && pass == Pass::Step && len > k.crit_roll {
+            let shift = xi_r * (1.0 - k.crit_roll / len);
+            n1 = (n1 - shift * (alpha(n1, shift) / k.reduced_radius)).normalized();
+            c.n1 = q.rotate_inverse(n1);
+            books.diss.wall += k.k_roll * k.crit_roll * (len - k.crit_roll);
+        }
+        let xi_r = (n1 + normal) * k.reduced_radius;
+        books.pot.roll += 0.5 * k.k_roll * xi_r.norm2();
+        torque -= n1.cross(normal) * (k.k_roll * k.reduced_radius * k.reduced_radius);
+    }
+    if model.sliding.on() {
+        let mut zeta = tangential_of(contact_point(n1) - c.anchor);
+        let z = zeta.norm();
+        if model.sliding == Law::Inelastic && pass == Pass::Step && z > k.crit_slide {
+            c.anchor += zeta * (1.0 - k.crit_slide / z);
+            books.diss.wall += k.k_slide * k.crit_slide * (z - k.crit_slide);
+            zeta = tangential_of(contact_point(n1) - c.anchor);
+        }
+        books.pot.slide += 0.5 * k.k_slide * zeta.norm2();
+        force -= zeta * k.k_slide;
+        torque -= n1.cross(zeta) * (k.k_slide * r);
+    }
+    if model.twisting.on() {
+        if pass == Pass::Step {
+            let w_new = omega + torque_old * (dt / inertia);
+            c.twist += 0.5 * dt * (omega.dot(normal) + w_new.dot(normal));
+            if model.twisting == Law::Inelastic && c.twist.abs() > k.crit_twist {
+                books.diss.wall += k.k_twist * k.crit_twist * (c.twist.abs() - k.crit_twist);
+                c.twist = if c.twist > 0.0 {
+                    k.crit_twist
+                } else {
+                    -k.crit_twist
+                };
+            }
+        }
+        books.pot.twist += 0.5 * k.k_twist * c.twist * c.twist;
+        torque -= normal * (k.k_twist * c.twist);
+    }
+    Some((force, torque))
+}
+
+impl CpuSim {
+    /// Validate a scene and set up its state (contacts of t = 0, forces of t = 0).
+    pub fn new(scene: &Scene) -> Result<CpuSim, KernelError> {
+        let material = scene.material.resolve()?;
+        let model = model_from_scene(scene)?;
+        let derived = Derived::new(&material, model.twist_modulus);
+        let dt = scene.dt_s;
+        if !(dt.is_finite() && dt > 0.0) {
+            return Err(KernelError::invalid(
+                "dt_s",
+                format!("must be a finite number > 0, got {dt}"),
+            ));
+        }
+        if dt > derived.max_dt_s() && !scene.allow_large_dt {
+            return Err(KernelError::TimeStepTooLarge {
+                dt_s: dt,
+                limit_s: derived.max_dt_s(),
+            });
+        }
+        if !(scene.duration_s.is_finite() && scene.duration_s >= 0.0) {
+            return Err(KernelError::invalid(
+                "duration_s",
+                format!("must be a finite number >= 0, got {}", scene.duration_s),
+            ));
+        }
+        if scene.record_every_steps == 0 {
+            return Err(KernelError::invalid("record_every_steps", "must be >= 1"));
+        }
+        let p = &scene.particles;
+        let n = p.positions_m.len();
+        if n == 0 {
+            return Err(KernelError::invalid(
+                "particles.positions_m",
+                "needs at least one particle",
+            ));
+        }
+        if n >= (u32::MAX as usize) / S {
+            return Err(KernelError::invalid(
+                "particles.positions_m",
+                format!(
+                    "{n} particles exceed the limit {}",
+                    u32::MAX as usize / S - 1
+                ),
+            ));
+        }
+        check_vectors("particles.positions_m", &p.positions_m, n)?;
+        check_vectors("particles.velocities_m_s", &p.velocities_m_s, n)?;
+        check_vectors(
+            "particles.angular_velocities_rad_s",
+            &p.angular_velocities_rad_s,
+            n,
+        )?;
+        check_vectors("particles.forces_n", &p.forces_n, n)?;
+        check_vectors("particles.torques_n_m", &p.torques_n_m, n)?;
+        if p.forces_n.is_empty() != p.torques_n_m.is_empty() {
+            return Err(KernelError::invalid(
+                "particles.forces_n",
+                "forces_n and torques_n_m come together",
+            ));
+        }
+        let vecs = |v: &[[f64; 3]]| -> Vec<V3> {
+            if v.is_empty() {
+                vec![V3::ZERO; n]
+            } else {
+                v.iter().map(|a| V3::from_array(*a)).collect()
+            }
+        };
+        let quat = if p.orientations.is_empty() {
+            vec![Quat::IDENTITY; n]
+        } else {
+            if p.orientations.len() != n {
+                return Err(KernelError::invalid(
+                    "particles.orientations",
+                    format!("has {} entries, positions_m has {n}", p.orientations.len()),
+                ));
+            }
+            let mut q = Vec::with_capacity(n);
+            for (k, a) in p.orientations.iter().enumerate() {
+                let qq = Quat::from_array(*a);
+                if !(qq.norm().is_finite() && (qq.norm() - 1.0).abs() < 1e-6) {
+                    return Err(KernelError::invalid(
+                        &format!("particles.orientations[{k}]"),
+                        "must be a unit quaternion [w, x, y, z]",
+                    ));
+                }
+                q.push(qq.normalized());
+            }
+            q
+        };
+        let mut walls = Vec::new();
+        for (k, w) in scene.walls.iter().enumerate() {
+            let nrm = V3::from_array(w.normal);
+            let ok = [w.point_m, w.normal, w.velocity_m_s]
+                .iter()
+                .all(|a| a.iter().all(|x| x.is_finite()));
+            if !ok || nrm.norm() == 0.0 {
+                return Err(KernelError::invalid(
+                    &format!("walls[{k}]"),
+                    "needs finite numbers and a non-zero normal",
+                ));
+            }
+            walls.push(WallState {
+                point: V3::from_array(w.point_m),
+                normal: nrm.normalized(),
+                velocity: V3::from_array(w.velocity_m_s),
+            });
+        }
+        let nw = walls.len();
+        let mut sim = CpuSim {
+            derived,
+            material,
+            model,
+            dt,
+            time: scene.start_time_s,
+            step_count: 0,
+            n,
+            pos: vecs(&p.positions_m),
+            vel: vecs(&p.velocities_m_s),
+            omega: vecs(&p.angular_velocities_rad_s),
+            quat,
+            force: vec![V3::ZERO; n],
+            torque: vec![V3::ZERO; n],
+            adj: vec![EMPTY; n * S],
+            contacts: vec![Contact::default(); n * S],
+            out: vec![ContactOut::default(); n * S],
+            walls,
+            wall_contacts: vec![WallContact::default(); n * nw],
+            wall_force: if nw > 0 {
+                vec![V3::ZERO; n]
+            } else {
+                Vec::new()
+            },
+            wall_torque: if nw > 0 {
+                vec![V3::ZERO; n]
+            } else {
+                Vec::new()
+            },
+            cand_start: Vec::new(),
+            cand: Vec::new(),
+            pos_at_build: Vec::new(),
+            neighbor_builds: 0,
+            diss: Dissipation::default(),
+            work_wall: 0.0,
+            pot: Potentials::default(),
+            n_contacts: 0,
+        };
+        sim.build_candidates();
+        match &scene.initial_contacts {
+            InitialContacts::Rule(ContactRule::None) => {}
+            InitialContacts::Rule(ContactRule::Auto) => {
+                let two_r2 = (2.0 * sim.derived.radius).powi(2);
+                let mut pairs = Vec::new();
+                for i in 0..n {
+                    for &j in sim.candidates(i) {
+                        if (sim.pos[i] - sim.pos[j as usize]).norm2() < two_r2 {
+                            pairs.push((i, j as usize));
+                        }
+                    }
+                }
+                for (i, j) in pairs {
+                    sim.insert_contact(i, j, Origin::Initial, None)?;
+                }
+            }
+            InitialContacts::List(list) => {
+                for (k, cs) in list.iter().enumerate() {
+                    let field = format!("initial_contacts[{k}]");
+                    if cs.i >= n || cs.j >= n || cs.i == cs.j {
+                        return Err(KernelError::invalid(
+                            &field,
+                            format!("i and j must be distinct indices below {n}"),
+                        ));
+                    }
+                    let (i, j) = (cs.i.min(cs.j), cs.i.max(cs.j));
+                    if (0..S).any(|s| {
+                        let c = sim.adj[i * S + s];
+                        c != EMPTY
+                            && c as usize == i * S + s
+                            && sim.contacts[c as usize].partner as usize == j
+                    }) {
+                        return Err(KernelError::invalid(
+                            &field,
+                            format!("duplicate contact {i}-{j}"),
+                        ));
+                    }
+                    let d = (sim.pos[i] - sim.pos[j]).norm();
+                    if d > 2.0 * sim.derived.radius + sim.derived.pair.delta_c {
+                        return Err(KernelError::invalid(
+                            &field,
+                            format!("monomers {i} and {j} are {d:e} m apart, beyond the break distance 2r + δ_c"),
+                        ));
+                    }
+                    sim.insert_contact(i, j, Origin::Initial, Some(cs))?;
+                }
+            }
+        }
+        // Forces of t = 0 (velocity Verlet needs F(t)); the booked formation energy of
+        // initial contacts is not a dissipation: they exist before the run.
+        sim.diss = Dissipation::default();
+        let sums = sim.contact_pass(Pass::Initial);
+        sim.pot = sums.pot;
+        sim.n_contacts = sums.contacts;
+        let mut wall_pot = Potentials::default();
+        if sim.model.walls {
+            wall_pot = sim.wall_pass(Pass::Initial).pot;
+        }
+        sim.pot.add(&wall_pot);
+        sim.gather_forces_only();
+        if !p.forces_n.is_empty() {
+            sim.force = vecs(&p.forces_n);
+            sim.torque = vecs(&p.torques_n_m);
+        }
+        Ok(sim)
+    }
+
+    pub fn len(&self) -> usize {
+        self.n
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.n == 0
+    }
+
+    pub fn positions(&self) -> &[V3] {
+        &self.pos
+    }
+    pub fn velocities(&self) -> &[V3] {
+        &self.vel
+    }
+    pub fn angular_velocities(&self) -> &[V3] {
+        &self.omega
+    }
+    pub fn orientations(&self) -> &[Quat] {
+        &self.quat
+    }
+    pub fn neighbor_builds(&self) -> u64 {
+        self.neighbor_builds
+    }
+    pub fn contact_count(&self) -> usize {
+        self.n_contacts
+    }
+
+    /// Current contact pairs (i < j), in owner order.
+    pub fn contact_pairs(&self) -> Vec<(usize, usize)> {
+        let mut v = Vec::with_capacity(self.n_contacts);
+        for (id, &c) in self.adj.iter().enumerate() {
+            if c as usize == id {
+                v.push((id / S, self.contacts[id].partner as usize));
+            }
+        }
+        v
+    }
+
+    fn candidates(&self, i: usize) -> &[u32] {
+        &self.cand[self.cand_start[i] as usize..self.cand_start[i + 1] as usize]
+    }
+
+    fn insert_contact(
+        &mut self,
+        i: usize,
+        j: usize,
+        origin: Origin,
+        spec: Option<&scene::ContactSpec>,
+    ) -> Result<(), KernelError> {
+        debug_assert!(i < j);
+        let step = self.step_count;
+        let free = |adj: &[u32], p: usize| (0..S).find(|&s| adj[p * S + s] == EMPTY);
+        let si = free(&self.adj, i).ok_or(KernelError::ContactOverflow {
+            particle: i,
+            slots: S,
+            step,
+        })?;
+        let sj = free(&self.adj, j).ok_or(KernelError::ContactOverflow {
+            particle: j,
+            slots: S,
+            step,
+        })?;
+        let id = i * S + si;
+        self.adj[id] = id as u32;
+        self.adj[j * S + sj] = id as u32;
+        let dvec = self.pos[i] - self.pos[j];
+        let n_c = dvec.normalized();
+        let delta = 2.0 * self.derived.radius - dvec.norm();
+        let c = match spec {
+            None => {
+                // A contact that forms touched at δ = 0 (§4); one present at t = 0 keeps its δ.
+                let delta_prev = match origin {
+                    Origin::Initial => delta,
+                    Origin::Formed => 0.0,
+                };
+                Contact {
+                    partner: j as u32,
+                    n1: self.quat[i].rotate_inverse(-n_c),
+                    n2: self.quat[j].rotate_inverse(n_c),
+                    twist: 0.0,
+                    delta_prev,
+                    normal_prev: n_c,
+                }
+            }
+            Some(cs) => {
+                // The spec's i/j may be given either way round; n1 belongs to the owner i.
+                let (n1, n2) = if cs.i == i {
+                    (cs.n1, cs.n2)
+                } else {
+                    (cs.n2, cs.n1)
+                };
+                let unit = |v: Option<[f64; 3]>, default: V3| -> Result<V3, KernelError> {
+                    match v {
+                        None => Ok(default),
+                        Some(a) => {
+                            let v = V3::from_array(a);
+                            if !(v.is_finite() && v.norm() > 0.0) {
+                                return Err(KernelError::invalid(
+                                    "initial_contacts",
+                                    "pointers must be non-zero",
+                                ));
+                            }
+                            Ok(v.normalized())
+                        }
+                    }
+                };
+                let twist = if cs.i == i {
+                    cs.twist_rad
+                } else {
+                    -cs.twist_rad
+                };
+                Contact {
+                    partner: j as u32,
+                    n1: unit(n1, self.quat[i].rotate_inverse(-n_c))?,
+                    n2: unit(n2, self.quat[j].rotate_inverse(n_c))?,
+                    twist,
+                    delta_prev: cs.delta_prev_m.unwrap_or(delta),
+                    normal_prev: match cs.normal_prev {
+                        Some(a) if cs.i == i => V3::from_array(a),
+                        Some(a) => -V3::from_array(a),
+                        None => n_c,
+                    },
+                }
+            }
+        };
+        self.contacts[id] = c;
+        Ok(())
+    }
+
+    fn remove_contact(&mut self, id: usize) {
+        let j = self.contacts[id].partner as usize;
+        self.adj[id] = EMPTY;
+        for s in 0..S {
+            if self.adj[j * S + s] == id as u32 {
+                self.adj[j * S + s] = EMPTY;
+                return;
+            }
+        }
+        unreachable!("contact {id} missing from its partner's slots");
+    }
+
+    /// Cell list by counting sort, then the candidate pairs (j > i) within the cutoff.
+    fn build_candidates(&mut self) {
+        let r = self.derived.radius;
+        let cutoff = 2.0 * r * (1.0 + 0.5 * SKIN);
+        let n = self.n;
+        let (mut lo, mut hi) = (self.pos[0], self.pos[0]);
+        for p in &self.pos {
+            lo = V3::new(lo.x.min(p.x), lo.y.min(p.y), lo.z.min(p.z));
+            hi = V3::new(hi.x.max(p.x), hi.y.max(p.y), hi.z.max(p.z));
+        }
+        let ext = hi - lo;
+        // Cells no smaller than the cutoff, and not many more cells than particles.
+        let mut cell = cutoff;
+        let cells_for = |c: f64| {
+            ((ext.x / c) as usize + 1) * ((ext.y / c) as usize + 1) * ((ext.z / c) as usize + 1)
+        };
+        while cells_for(cell) > 8 * n + 64 {
+            cell *= 1.5;
+        }
+        let dims = [
+            (ext.x / cell) as usize + 1,
+            (ext.y / cell) as usize + 1,
+            (ext.z / cell) as usize + 1,
+        ];
+        let coord = |p: V3| {
+            [
+                (((p.x - lo.x) / cell) as usize).min(dims[0] - 1),
+                (((p.y - lo.y) / cell) as usize).min(dims[1] - 1),
+                (((p.z - lo.z) / cell) as usize).min(dims[2] - 1),
+            ]
+        };
+        let index = |c: [usize; 3]| (c[2] * dims[1] + c[1]) * dims[0] + c[0];
+        let ncells = dims[0] * dims[1] * dims[2];
+        let mut start = vec![0u32; ncells + 1];
+        let cell_of: Vec<usize> = self.pos.iter().map(|&p| index(coord(p))).collect();
+        for &c in &cell_of {
+            start[c + 1] += 1;
+        }
+        for c in 0..ncells {
+            start[c + 1] += start[c];
+        }
+        let mut fill = start.clone();
+        let mut sorted = vec![0u32; n];
+        for (p, &c) in cell_of.iter().enumerate() {
+            sorted[fill[c] as usize] = p as u32;
+            fill[c] += 1;
+        }
+        let cut2 = cutoff * cutoff;
+        let pos = &self.pos;
+        let lists: Vec<Vec<u32>> = (0..n)
+            .into_par_iter()
+            .with_min_len(CHUNK)
+            .map(|i| {
+                let c = coord(pos[i]);
+                let mut mine = Vec::new();
+                for dz in -1i64..=1 {
+                    for dy in -1i64..=1 {
+                        for dx in -1i64..=1 {
+                            let (x, y, z) = (c[0] as i64 + dx, c[1] as i64 + dy, c[2] as i64 + dz);
+                            if x < 0 || y < 0 || z < 0 {
+                                continue;
+                            }
+                            let (x, y, z) = (x as usize, y as usize, z as usize);
+                            if x >= dims[0] || y >= dims[1] || z >= dims[2] {
+                                continue;
+                            }
+                            let ci = index([x, y, z]);
+                            for &j in &sorted[start[ci] as usize..start[ci + 1] as usize] {
+                                if (j as usize) > i && (pos[i] - pos[j as usize]).norm2() < cut2 {
+                                    mine.push(j);
+                                }
+                            }
+                        }
+                    }
+                }
+                mine.sort_unstable();
+                mine
+            })
+            .collect();
+        self.cand_start.clear();
+        self.cand_start.reserve(n + 1);
+        self.cand.clear();
+        self.cand_start.push(0);
+        for l in lists {
+            self.cand.extend_from_slice(&l);
+            self.cand_start.push(self.cand.len() as u32);
+        }
+        self.pos_at_build = self.pos.clone();
+        self.neighbor_builds += 1;
+    }
+
+    /// Every owned contact: break check, forces, torques, potentials and bookings.
+    fn contact_pass(&mut self, pass: Pass) -> ChunkSums {
+        let k = self.derived.pair;
+        let model = self.model;
+        let (dt, inertia) = (self.dt, self.derived.inertia);
+        let (pos, quat, omega, torque, adj) =
+            (&self.pos, &self.quat, &self.omega, &self.torque, &self.adj);
+        let n = self.n;
+        let parts: Vec<ChunkSums> = self
+            .contacts
+            .par_chunks_mut(CHUNK * S)
+            .zip(self.out.par_chunks_mut(CHUNK * S))
+            .enumerate()
+            .map(|(ci, (cs, outs))| {
+                let mut sums = ChunkSums::default();
+                let mut books = PairBooks::default();
+                let p0 = ci * CHUNK;
+                for p in p0..(p0 + CHUNK).min(n) {
+                    for s in 0..S {
+                        let id = p * S + s;
+                        if adj[id] as usize != id {
+                            continue;
+                        }
+                        let local = id - p0 * S;
+                        let c = &mut cs[local];
+                        let j = c.partner as usize;
+                        match pair_contact(
+                            &k,
+                            &model,
+                            pass,
+                            dt,
+                            inertia,
+                            pos[p],
+                            pos[j],
+                            quat[p],
+                            quat[j],
+                            omega[p] - omega[j],
+                            torque[p] - torque[j],
+                            c,
+                            &mut books,
+                        ) {
+                            Some(o) => {
+                                outs[local] = o;
+                                sums.contacts += 1;
+                            }
+                            None => {
+                                outs[local] = ContactOut::default();
+                                sums.broken.push(id as u32);
+                            }
+                        }
+                    }
+                }
+                sums.diss = books.diss;
+                sums.pot = books.pot;
+                sums
+            })
+            .collect();
+        let mut total = ChunkSums::default();
+        for part in parts {
+            total.merge(part);
+        }
+        total
+    }
+
+    /// Wall contacts of every particle (§6): forms, breaks, forces into wall_force.
+    fn wall_pass(&mut self, pass: Pass) -> ChunkSums {
+        let k = self.derived.wall;
+        let model = self.model;
+        let (dt, inertia, time) = (self.dt, self.derived.inertia, self.time);
+        let walls = &self.walls;
+        let nw = walls.len();
+        let (pos, quat, omega, torque) = (&self.pos, &self.quat, &self.omega, &self.torque);
+        if nw == 0 {
+            return ChunkSums::default();
+        }
+        let parts: Vec<ChunkSums> = self
+            .wall_contacts
+            .par_chunks_mut(CHUNK * nw)
+            .zip(self.wall_force.par_chunks_mut(CHUNK))
+            .zip(self.wall_torque.par_chunks_mut(CHUNK))
+            .enumerate()
+            .map(|(ci, ((wcs, wf), wt))| {
+                let mut books = PairBooks::default();
+                let mut sums = ChunkSums::default();
+                for (lp, (f_out, t_out)) in wf.iter_mut().zip(wt.iter_mut()).enumerate() {
+                    let p = ci * CHUNK + lp;
+                    let (mut f, mut t) = (V3::ZERO, V3::ZERO);
+                    for (w, wall) in walls.iter().enumerate() {
+                        let c = &mut wcs[lp * nw + w];
+                        let point = wall.point + wall.velocity * time;
+                        let delta = k.radius - (pos[p] - point).dot(wall.normal);
+                        if !c.active {
+                            if delta <= 0.0 {
+                                continue;
+                            }
+                            let n1 = -wall.normal;
+                            *c = WallContact {
+                                active: true,
+                                n1: quat[p].rotate_inverse(n1),
+                                anchor: pos[p] + n1 * k.radius - point,
+                                twist: 0.0,
+                                delta_prev: if pass == Pass::Initial { delta } else { 0.0 },
+                            };
+                            if pass == Pass::Step {
+                                let y = jkr_sqrt_radius_ratio(delta / k.delta0);
+                                books.diss.wall -= jkr_potential_ratio(y) * k.f_c * k.delta_c;
+                            }
+                        }
+                        match wall_contact(
+                            &k,
+                            &model,
+                            pass,
+                            dt,
+                            inertia,
+                            pos[p],
+                            quat[p],
+                            omega[p],
+                            torque[p],
+                            point,
+                            wall.normal,
+                            c,
+                            &mut books,
+                        ) {
+                            Some((fw, tw)) => {
+                                f += fw;
+                                t += tw;
+                                sums.contacts += 1;
+                                sums.work_wall += fw.dot(wall.velocity) * dt;
+                            }
+                            None => c.active = false,
+                        }
+                    }
+                    *f_out = f;
+                    *t_out = t;
+                }
+                sums.diss = books.diss;
+                sums.pot = books.pot;
+                sums
+            })
+            .collect();
+        let mut total = ChunkSums::default();
+        for part in parts {
+            total.merge(part);
+        }
+        total
+    }
+
+    #[inline(always)]
+    fn gather_one(adj: &[u32], out: &[ContactOut], p: usize) -> (V3, V3) {
+        let (mut f, mut t) = (V3::ZERO, V3::ZERO);
+        for s in 0..S {
+            let id = adj[p * S + s];
+            if id == EMPTY {
+                continue;
+            }
+            let o = &out[id as usize];
+            if id as usize == p * S + s {
+                f += o.force_i;
+                t += o.torque_i;
+            } else {
+                f -= o.force_i;
+                t += o.torque_j;
+            }
+        }
+        (f, t)
+    }
+
+    fn gather_forces_only(&mut self) {
+        let (adj, out) = (&self.adj, &self.out);
+        let (wf, wt) = (&self.wall_force, &self.wall_torque);
+        self.force
+            .par_iter_mut()
+            .zip(self.torque.par_iter_mut())
+            .enumerate()
+            .for_each(|(p, (f, t))| {
+                let (mut ff, mut tt) = Self::gather_one(adj, out, p);
+                if !wf.is_empty() {
+                    ff += wf[p];
+                    tt += wt[p];
+                }
+                *f = ff;
+                *t = tt;
+            });
+    }
+
+    /// One velocity-Verlet step (PHYSICS.md §8).
+    pub fn step(&mut self) -> Result<(), KernelError> {
+        let dt = self.dt;
+        let (m, inertia) = (self.derived.mass, self.derived.inertia);
+        let half_dt2_m = 0.5 * dt * dt / m;
+        let half_dt2_i = 0.5 * dt * dt / inertia;
+        // 1. predict
+        let (vel, omega, force, torque, at_build) = (
+            &self.vel,
+            &self.omega,
+            &self.force,
+            &self.torque,
+            &self.pos_at_build,
+        );
+        let max_disp2 = self
+            .pos
+            .par_chunks_mut(CHUNK)
+            .zip(self.quat.par_chunks_mut(CHUNK))
+            .enumerate()
+            .map(|(ci, (ps, qs))| {
+                let mut worst: f64 = 0.0;
+                for (l, (x, q)) in ps.iter_mut().zip(qs.iter_mut()).enumerate() {
+                    let p = ci * CHUNK + l;
+                    *x += vel[p] * dt + force[p] * half_dt2_m;
+                    let theta = omega[p] * dt + torque[p] * half_dt2_i;
+                    *q = Quat::from_rotation_vector(theta).mul(*q).normalized();
+                    worst = worst.max((*x - at_build[p]).norm2());
+                }
+                worst
+            })
+            .reduce(|| 0.0, f64::max);
+        self.time = self.time + dt;
+        self.step_count += 1;
+        let r = self.derived.radius;
+        if !max_disp2.is_finite() {
+            return Err(KernelError::NonFinite {
+                step: self.step_count,
+                what: "positions".into(),
+            });
+        }
+        if max_disp2 > (0.5 * SKIN * r).powi(2) {
+            self.build_candidates();
+        }
+        // 2. form contacts (breaking happens inside the contact pass)
+        let two_r2 = (2.0 * r).powi(2);
+        let (pos, adj, contacts, cand, cand_start) = (
+            &self.pos,
+            &self.adj,
+            &self.contacts,
+            &self.cand,
+            &self.cand_start,
+        );
+        let n = self.n;
+        let new_pairs: Vec<Vec<(u32, u32)>> = (0..n.div_ceil(CHUNK))
+            .into_par_iter()
+            .map(|ci| {
+                let mut found = Vec::new();
+                for i in ci * CHUNK..((ci + 1) * CHUNK).min(n) {
+                    for &j in &cand[cand_start[i] as usize..cand_start[i + 1] as usize] {
+                        if (pos[i] - pos[j as usize]).norm2() >= two_r2 {
+                            continue;
+                        }
+                        let exists = (0..S).any(|s| {
+                            let id = i * S + s;
+                            adj[id] as usize == id && contacts[id].partner == j
+                        });
+                        if !exists {
+                            found.push((i as u32, j));
+                        }
+                    }
+                }
+                found
+            })
+            .collect();
+        let k = self.derived.pair;
+        for (i, j) in new_pairs.into_iter().flatten() {
+            let (i, j) = (i as usize, j as usize);
+            self.insert_contact(i, j, Origin::Formed, None)?;
+            let delta = 2.0 * r - (self.pos[i] - self.pos[j]).norm();
+            let y = jkr_sqrt_radius_ratio(delta / k.delta0);
+            self.diss.contact -= jkr_potential_ratio(y) * k.f_c * k.delta_c;
+        }
+        // 3. forces
+        let mut sums = self.contact_pass(Pass::Step);
+        for &id in &sums.broken {
+            self.remove_contact(id as usize);
+        }
+        if self.model.walls {
+            let w = self.wall_pass(Pass::Step);
+            sums.contacts += w.contacts;
+            sums.diss.add(&w.diss);
+            sums.pot.add(&w.pot);
+            self.work_wall += w.work_wall;
+        }
+        self.diss.add(&sums.diss);
+        self.pot = sums.pot;
+        self.n_contacts = sums.contacts;
+        // 4. gather and correct
+        let half_dt_m = 0.5 * dt / m;
+        let half_dt_i = 0.5 * dt / inertia;
+        let (adj, out, wf, wt) = (&self.adj, &self.out, &self.wall_force, &self.wall_torque);
+        let kappa = self.model.viscous_damping_kappa;
+        let viscous: f64 = (
+            self.vel.par_chunks_mut(CHUNK),
+            self.omega.par_chunks_mut(CHUNK),
+            self.force.par_chunks_mut(CHUNK),
+            self.torque.par_chunks_mut(CHUNK),
+        )
+            .into_par_iter()
+            .enumerate()
+            .map(|(ci, (vs, ws, fs, ts))| {
+                let mut removed = 0.0;
+                for l in 0..vs.len() {
+                    let p = ci * CHUNK + l;
+                    let (mut f, mut t) = Self::gather_one(adj, out, p);
+                    if !wf.is_empty() {
+                        f += wf[p];
+                        t += wt[p];
+                    }
+                    vs[l] += (fs[l] + f) * half_dt_m;
+                    ws[l] += (ts[l] + t) * half_dt_i;
+                    fs[l] = f;
+                    ts[l] = t;
+                    if let Some(kappa) = kappa {
+                        // §7: v ← (1−κ)v, ω ← (1−κ)ω; the removed energy is booked.
+                        let before = 0.5 * (m * vs[l].norm2() + inertia * ws[l].norm2());
+                        vs[l] = vs[l] * (1.0 - kappa);
+                        ws[l] = ws[l] * (1.0 - kappa);
+                        removed += before - 0.5 * (m * vs[l].norm2() + inertia * ws[l].norm2());
+                    }
+                }
+                removed
+            })
+            .collect::<Vec<f64>>()
+            .into_iter()
+            .sum();
+        self.diss.viscous += viscous;
+        Ok(())
+    }
+
+    /// The ledger row of the current state.
+    pub fn ledger_row(&self) -> LedgerRow {
+        let (m, inertia) = (self.derived.mass, self.derived.inertia);
+        let parts: Vec<(f64, f64)> = self
+            .vel
+            .par_chunks(CHUNK)
+            .zip(self.omega.par_chunks(CHUNK))
+            .map(|(vs, ws)| {
+                let ek: f64 = vs.iter().map(|v| v.norm2()).sum();
+                let er: f64 = ws.iter().map(|w| w.norm2()).sum();
+                (0.5 * m * ek, 0.5 * inertia * er)
+            })
+            .collect();
+        let (e_kin, e_rot) = parts.iter().fold((0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1));
+        let d = &self.diss;
+        let p = &self.pot;
+        LedgerRow {
+            step: self.step_count,
+            time_s: self.time,
+            e_kin,
+            e_rot,
+            u_normal: p.normal,
+            u_roll: p.roll,
+            u_slide: p.slide,
+            u_twist: p.twist,
+            diss_contact: d.contact,
+            diss_rolling: d.rolling,
+            diss_sliding: d.sliding,
+            diss_twisting: d.twisting,
+            diss_damping: d.damping,
+            diss_wall: d.wall,
+            diss_viscous: d.viscous,
+            work_wall: self.work_wall,
+            e_total: e_kin + e_rot + p.total() + d.total() - self.work_wall,
+            contacts: self.n_contacts,
+        }
+    }
+
+    /// Run `steps` steps, a ledger row every `record_every` steps and at both ends.
+    /// `progress` is called with each row.
+    pub fn run(
+        &mut self,
+        steps: u64,
+        record_every: u64,
+        mut progress: impl FnMut(&LedgerRow),
+    ) -> Result<RunOutcome, KernelError> {
+        let mut ledger = vec![self.ledger_row()];
+        progress(&ledger[0]);
+        for s in 1..=steps {
+            self.step()?;
+            if s % record_every == 0 || s == steps {
+                let row = self.ledger_row();
+                if !(row.e_total.is_finite() && row.e_kin.is_finite()) {
+                    return Err(KernelError::NonFinite {
+                        step: self.step_count,
+                        what: "energy ledger".into(),
+                    });
+                }
+                progress(&row);
+                ledger.push(row);
+            }
+        }
+        Ok(RunOutcome {
+            steps,
+            simulated_time_s: steps as f64 * self.dt,
+            stop_reason: StopReason::Duration,
+            contacts: self.n_contacts,
+            energy_error_rel: energy_error_rel(&ledger),
+            ledger,
+        })
+    }
+
+    /// Steps a scene's duration needs.
+    pub fn steps_for(&self, duration_s: f64) -> u64 {
+        (duration_s / self.dt).round() as u64
+    }
+
+    /// The current state as a scene that resumes this run (forces included).
+    pub fn final_state(&self, template: &Scene) -> Scene {
+        let mut s = template.clone();
+        s.particles = scene::Particles {
+            positions_m: self.pos.iter().map(|v| v.to_array()).collect(),
+            velocities_m_s: self.vel.iter().map(|v| v.to_array()).collect(),
+            angular_velocities_rad_s: self.omega.iter().map(|v| v.to_array()).collect(),
+            orientations: self.quat.iter().map(|q| q.to_array()).collect(),
+            forces_n: self.force.iter().map(|v| v.to_array()).collect(),
+            torques_n_m: self.torque.iter().map(|v| v.to_array()).collect(),
+        };
+        let mut list = Vec::with_capacity(self.n_contacts);
+        for (id, &c) in self.adj.iter().enumerate() {
+            if c as usize == id {
+                let ct = &self.contacts[id];
+                list.push(scene::ContactSpec {
+                    i: id / S,
+                    j: ct.partner as usize,
+                    n1: Some(ct.n1.to_array()),
+                    n2: Some(ct.n2.to_array()),
+                    twist_rad: ct.twist,
+                    delta_prev_m: Some(ct.delta_prev),
+                    normal_prev: Some(ct.normal_prev.to_array()),
+                });
+            }
+        }
+        s.initial_contacts = InitialContacts::List(list);
+        s.start_time_s = self.time;
+        s
+    }
+}

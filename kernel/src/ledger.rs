@@ -1,0 +1,104 @@
+//! The energy ledger (PHYSICS.md §8), all in J.
+
+use serde::Serialize;
+
+/// Dissipation channels, in ledger order.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Dissipation {
+    pub contact: f64,
+    pub rolling: f64,
+    pub sliding: f64,
+    pub twisting: f64,
+    pub damping: f64,
+    pub wall: f64,
+    pub viscous: f64,
+}
+
+impl Dissipation {
+    pub fn add(&mut self, o: &Dissipation) {
+        self.contact += o.contact;
+        self.rolling += o.rolling;
+        self.sliding += o.sliding;
+        self.twisting += o.twisting;
+        self.damping += o.damping;
+        self.wall += o.wall;
+        self.viscous += o.viscous;
+    }
+    pub fn total(&self) -> f64 {
+        self.contact
+            + self.rolling
+            + self.sliding
+            + self.twisting
+            + self.damping
+            + self.wall
+            + self.viscous
+    }
+}
+
+/// Contact potentials.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Potentials {
+    pub normal: f64,
+    pub roll: f64,
+    pub slide: f64,
+    pub twist: f64,
+}
+
+impl Potentials {
+    pub fn add(&mut self, o: &Potentials) {
+        self.normal += o.normal;
+        self.roll += o.roll;
+        self.slide += o.slide;
+        self.twist += o.twist;
+    }
+    pub fn total(&self) -> f64 {
+        self.normal + self.roll + self.slide + self.twist
+    }
+}
+
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct LedgerRow {
+    pub step: u64,
+    pub time_s: f64,
+    pub e_kin: f64,
+    pub e_rot: f64,
+    pub u_normal: f64,
+    pub u_roll: f64,
+    pub u_slide: f64,
+    pub u_twist: f64,
+    pub diss_contact: f64,
+    pub diss_rolling: f64,
+    pub diss_sliding: f64,
+    pub diss_twisting: f64,
+    pub diss_damping: f64,
+    pub diss_wall: f64,
+    pub diss_viscous: f64,
+    /// Work done on the particles by moving walls (external work: subtracted in e_total).
+    pub work_wall: f64,
+    pub e_total: f64,
+    pub contacts: usize,
+}
+
+impl LedgerRow {
+    pub fn kinetic(&self) -> f64 {
+        self.e_kin + self.e_rot
+    }
+}
+
+/// The measure of integration error: the largest |E_total(t) − E_total(0)| over
+/// the largest E_kin + E_rot seen (the bound potential would hide errors).
+pub fn energy_error_rel(rows: &[LedgerRow]) -> f64 {
+    let Some(first) = rows.first() else {
+        return 0.0;
+    };
+    let max_dev = rows
+        .iter()
+        .map(|r| (r.e_total - first.e_total).abs())
+        .fold(0.0, f64::max);
+    let max_kin = rows.iter().map(|r| r.kinetic()).fold(0.0, f64::max);
+    if max_kin > 0.0 {
+        max_dev / max_kin
+    } else {
+        max_dev
+    }
+}

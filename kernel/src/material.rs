@@ -1,0 +1,202 @@
+//! Material data (PHYSICS.md §1) and the derived contact constants (§2).
+
+use serde::{Deserialize, Serialize};
+
+/// A monomer material. Plain data: other materials (ice) work by changing only this.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Material {
+    pub name: String,
+    /// Monomer radius r (m).
+    pub radius_m: f64,
+    /// Density ρ (kg/m³).
+    pub density_kg_m3: f64,
+    /// Surface energy γ (J/m²).
+    pub surface_energy_j_m2: f64,
+    /// Young's modulus E (Pa).
+    pub youngs_modulus_pa: f64,
+    /// Poisson number ν.
+    pub poisson_ratio: f64,
+    /// Critical rolling displacement ξ_c (m).
+    pub critical_rolling_m: f64,
+    /// Stiffness modifiers of S12 for rolling, sliding, twisting.
+    pub rolling_modifier: f64,
+    pub sliding_modifier: f64,
+    pub twisting_modifier: f64,
+    /// Viscoelastic time T_vis (s) of the normal damping (§4).
+    pub viscoelastic_time_s: f64,
+}
+
+impl Material {
+    /// The paper's silicate (Seizinger & Kley 2013, Table 1).
+    pub fn silicate() -> Material {
+        Material {
+            name: "silicate".into(),
+            radius_m: 0.6e-6,
+            density_kg_m3: 2650.0,
+            surface_energy_j_m2: 0.020,
+            youngs_modulus_pa: 54e9,
+            poisson_ratio: 0.17,
+            critical_rolling_m: 2e-9,
+            rolling_modifier: 8.0,
+            sliding_modifier: 2.5,
+            twisting_modifier: 1.0,
+            viscoelastic_time_s: 1.25e-11,
+        }
+    }
+
+    /// Every field in its physical range, or the name of the first one that is not.
+    pub fn validate(&self) -> Result<(), (String, String)> {
+        let positive = [
+            ("radius_m", self.radius_m),
+            ("density_kg_m3", self.density_kg_m3),
+            ("surface_energy_j_m2", self.surface_energy_j_m2),
+            ("youngs_modulus_pa", self.youngs_modulus_pa),
+            ("critical_rolling_m", self.critical_rolling_m),
+            ("rolling_modifier", self.rolling_modifier),
+            ("sliding_modifier", self.sliding_modifier),
+            ("twisting_modifier", self.twisting_modifier),
+        ];
+        for (name, v) in positive {
+            if !(v.is_finite() && v > 0.0) {
+                return Err((
+                    format!("material.{name}"),
+                    format!("must be a finite number > 0, got {v}"),
+                ));
+            }
+        }
+        if !(self.poisson_ratio.is_finite() && self.poisson_ratio > 0.0 && self.poisson_ratio < 0.5)
+        {
+            return Err((
+                "material.poisson_ratio".into(),
+                format!("must lie in (0, 0.5), got {}", self.poisson_ratio),
+            ));
+        }
+        if !(self.viscoelastic_time_s.is_finite() && self.viscoelastic_time_s >= 0.0) {
+            return Err((
+                "material.viscoelastic_time_s".into(),
+                format!(
+                    "must be a finite number >= 0, got {}",
+                    self.viscoelastic_time_s
+                ),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// PHYSICS.md §2 **CHOICE** `twist_modulus`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TwistModulus {
+    /// G* = G / (2(2−ν)), as in the code that produced the 2013 results (default).
+    #[default]
+    Reduced,
+    /// G / 2, the later correction.
+    HalfShear,
+}
+
+/// Constants of one contact kind: monomer–monomer (reduced radius R = r/2) or
+/// monomer–wall (R = r), PHYSICS.md §2 and §6.
+#[derive(Clone, Copy, Debug)]
+pub struct ContactConstants {
+    /// Reduced radius R (m).
+    pub reduced_radius: f64,
+    /// Monomer radius r (m): the lever arm of the sliding spring.
+    pub radius: f64,
+    pub e_star: f64,
+    pub g_star: f64,
+    /// Equilibrium contact radius a0 (m).
+    pub a0: f64,
+    /// Equilibrium overlap δ0 (m).
+    pub delta0: f64,
+    /// Critical stretch δ_c (m): the contact breaks at δ < −δ_c.
+    pub delta_c: f64,
+    /// Pull-off force F_c (N).
+    pub f_c: f64,
+    pub k_roll: f64,
+    pub k_slide: f64,
+    pub k_twist: f64,
+    /// Critical sliding displacement ζ_c (m).
+    pub crit_slide: f64,
+    /// Critical rolling displacement ξ_c (m).
+    pub crit_roll: f64,
+    /// Critical twisting angle φ_c (rad).
+    pub crit_twist: f64,
+    /// Viscoelastic damping coefficient C (kg/(m s)): F_d = C a δ̇ (§4).
+    pub viscoelastic_c: f64,
+}
+
+impl ContactConstants {
+    pub fn new(m: &Material, reduced_radius: f64, twist: TwistModulus) -> ContactConstants {
+        let nu = m.poisson_ratio;
+        let e_star = m.youngs_modulus_pa / (2.0 * (1.0 - nu * nu));
+        let g = m.youngs_modulus_pa / (2.0 * (1.0 + nu));
+        let g_star = g / (2.0 * (2.0 - nu));
+        let rr = reduced_radius;
+        let a0 = (9.0 * std::f64::consts::PI * m.surface_energy_j_m2 * rr * rr / e_star).cbrt();
+        let delta0 = a0 * a0 / (3.0 * rr);
+        let delta_c = a0 * a0 / (2.0 * 6f64.cbrt() * rr);
+        let f_c = 3.0 * std::f64::consts::PI * m.surface_energy_j_m2 * rr;
+        let twist_g = match twist {
+            TwistModulus::Reduced => g_star,
+            TwistModulus::HalfShear => g / 2.0,
+        };
+        ContactConstants {
+            reduced_radius: rr,
+            radius: m.radius_m,
+            e_star,
+            g_star,
+            a0,
+            delta0,
+            delta_c,
+            f_c,
+            k_roll: m.rolling_modifier * 4.0 * f_c / rr,
+            k_slide: m.sliding_modifier * 8.0 * g_star * a0,
+            k_twist: m.twisting_modifier * (16.0 / 3.0) * twist_g * a0 * a0 * a0,
+            crit_slide: (2.0 - nu) * a0 / (16.0 * std::f64::consts::PI),
+            crit_roll: m.critical_rolling_m,
+            crit_twist: 1.0 / (16.0 * std::f64::consts::PI),
+            viscoelastic_c: 2.0 * m.viscoelastic_time_s * e_star / (nu * nu),
+        }
+    }
+}
+
+/// Everything the kernel derives from a material.
+#[derive(Clone, Copy, Debug)]
+pub struct Derived {
+    pub radius: f64,
+    pub mass: f64,
+    pub inertia: f64,
+    /// Monomer–monomer contacts (R = r/2).
+    pub pair: ContactConstants,
+    /// Monomer–wall contacts (R = r, §6).
+    pub wall: ContactConstants,
+    /// Period of the sliding spring T_s = 2π √(m / k_s) (s).
+    pub sliding_period_s: f64,
+    /// Contact time scale t_c = √(m δ_c / F_c) (s).
+    pub contact_time_s: f64,
+}
+
+impl Derived {
+    pub fn new(m: &Material, twist: TwistModulus) -> Derived {
+        let r = m.radius_m;
+        let mass = 4.0 / 3.0 * std::f64::consts::PI * r * r * r * m.density_kg_m3;
+        let pair = ContactConstants::new(m, r / 2.0, twist);
+        let wall = ContactConstants::new(m, r, twist);
+        Derived {
+            radius: r,
+            mass,
+            inertia: 0.4 * mass * r * r,
+            pair,
+            wall,
+            sliding_period_s: 2.0 * std::f64::consts::PI * (mass / pair.k_slide).sqrt(),
+            contact_time_s: (mass * pair.delta_c / pair.f_c).sqrt(),
+        }
+    }
+
+    /// The largest time step the kernel accepts without being told otherwise: 0.05 T_s (§2).
+    pub fn max_dt_s(&self) -> f64 {
+        0.05 * self.sliding_period_s
+    }
+}

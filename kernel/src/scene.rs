@@ -1,0 +1,215 @@
+//! The scene file: the boundary format of `bouncemap simulate` (JSON, SI units).
+//!
+//! A scene is particles + initial contacts + material + the effects it needs +
+//! integration settings. Only the declared effects are simulated.
+
+use crate::material::{Material, TwistModulus};
+use crate::KernelError;
+use serde::{Deserialize, Serialize};
+
+/// The default time step (PHYSICS.md §2).
+pub const DEFAULT_DT_S: f64 = 3e-10;
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scene {
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub name: Option<String>,
+    /// `"silicate"` or a full material object.
+    #[serde(default)]
+    pub material: MaterialSpec,
+    pub particles: Particles,
+    /// `"auto"` (every pair closer than 2r is a contact at t = 0), `"none"`, or a list.
+    #[serde(default)]
+    pub initial_contacts: InitialContacts,
+    /// What the scene simulates besides JKR normal forces (always on). Absent: the full
+    /// collision model (`normal_damping`, `sliding`, `rolling`, `twisting`, `inelastic`).
+    #[serde(default = "default_effects")]
+    pub effects: Vec<Effect>,
+    /// **CHOICE** `normal_damping` (§4), used when the effect `normal_damping` is declared.
+    #[serde(default)]
+    pub normal_damping: NormalDampingKind,
+    /// Coefficient c (kg/s) of `normal_damping: "constant"`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub normal_damping_c_kg_s: Option<f64>,
+    /// **CHOICE** `twist_modulus` (§2).
+    #[serde(default)]
+    pub twist_modulus: TwistModulus,
+    /// Plane walls (effect `walls`, §6).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub walls: Vec<Wall>,
+    /// κ of global viscous damping (effect `viscous_damping`, §7); default 1e-4.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub viscous_damping_kappa: Option<f64>,
+    #[serde(default = "default_dt")]
+    pub dt_s: f64,
+    pub duration_s: f64,
+    /// A ledger row every this many steps (and at the start and end).
+    #[serde(default = "default_record")]
+    pub record_every_steps: u64,
+    /// Accept dt > 0.05 T_s (§2). Results are then unreliable: the sliding spring is
+    /// resolved by fewer than 20 steps.
+    #[serde(default, skip_serializing_if = "is_false")]
+    pub allow_large_dt: bool,
+    /// Simulated time already elapsed (a resumed final state starts there).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub start_time_s: f64,
+}
+
+fn is_false(b: &bool) -> bool {
+    !*b
+}
+fn is_zero(x: &f64) -> bool {
+    *x == 0.0
+}
+fn default_dt() -> f64 {
+    DEFAULT_DT_S
+}
+fn default_record() -> u64 {
+    100
+}
+pub fn default_effects() -> Vec<Effect> {
+    vec![
+        Effect::NormalDamping,
+        Effect::Sliding,
+        Effect::Rolling,
+        Effect::Twisting,
+        Effect::Inelastic,
+    ]
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum MaterialSpec {
+    Named(String),
+    Custom(Material),
+}
+
+impl Default for MaterialSpec {
+    fn default() -> Self {
+        MaterialSpec::Named("silicate".into())
+    }
+}
+
+impl MaterialSpec {
+    pub fn resolve(&self) -> Result<Material, KernelError> {
+        match self {
+            MaterialSpec::Named(n) if n == "silicate" => Ok(Material::silicate()),
+            MaterialSpec::Named(n) => Err(KernelError::invalid(
+                "material",
+                format!("unknown material {n:?}; built in: \"silicate\", or give the full object"),
+            )),
+            MaterialSpec::Custom(m) => {
+                m.validate()
+                    .map_err(|(f, msg)| KernelError::invalid(&f, msg))?;
+                Ok(m.clone())
+            }
+        }
+    }
+}
+
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Particles {
+    pub positions_m: Vec<[f64; 3]>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub velocities_m_s: Vec<[f64; 3]>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub angular_velocities_rad_s: Vec<[f64; 3]>,
+    /// Unit quaternions (w, x, y, z); identity when absent.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub orientations: Vec<[f64; 4]>,
+    /// Forces and torques of the last step (a final state carries them so that a
+    /// resumed run continues the Verlet scheme exactly); recomputed when absent.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub forces_n: Vec<[f64; 3]>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub torques_n_m: Vec<[f64; 3]>,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum InitialContacts {
+    Rule(ContactRule),
+    List(Vec<ContactSpec>),
+}
+
+impl Default for InitialContacts {
+    fn default() -> Self {
+        InitialContacts::Rule(ContactRule::Auto)
+    }
+}
+
+#[derive(Clone, Copy, Debug, Serialize, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum ContactRule {
+    /// Every pair closer than 2r at t = 0.
+    Auto,
+    None,
+}
+
+/// One contact of the initial state. Missing pointers mean a fresh contact
+/// (n1 = −n_c, n2 = +n_c); missing previous δ means the actual δ (§4).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ContactSpec {
+    pub i: usize,
+    pub j: usize,
+    /// Contact pointer on i, in i's body frame.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub n1: Option<[f64; 3]>,
+    /// Contact pointer on j, in j's body frame.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub n2: Option<[f64; 3]>,
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub twist_rad: f64,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub delta_prev_m: Option<f64>,
+    /// n_c of the previous step (for the twist trapezoid rule).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub normal_prev: Option<[f64; 3]>,
+}
+
+#[derive(Clone, Copy, Debug, Serialize, Deserialize, PartialEq, Eq, Hash, PartialOrd, Ord)]
+#[serde(rename_all = "snake_case")]
+pub enum Effect {
+    NormalDamping,
+    Sliding,
+    Rolling,
+    Twisting,
+    /// All three inelastic limits.
+    Inelastic,
+    InelasticSliding,
+    InelasticRolling,
+    InelasticTwisting,
+    Walls,
+    ViscousDamping,
+}
+
+#[derive(Clone, Copy, Debug, Default, Serialize, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum NormalDampingKind {
+    #[default]
+    Viscoelastic,
+    Constant,
+}
+
+/// A plane wall: particles live on the side its normal points to. It moves at a
+/// prescribed constant velocity (compaction) or stays.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Wall {
+    pub point_m: [f64; 3],
+    pub normal: [f64; 3],
+    #[serde(default)]
+    pub velocity_m_s: [f64; 3],
+}
+
+impl Scene {
+    pub fn from_json(text: &str) -> Result<Scene, KernelError> {
+        serde_json::from_str(text).map_err(|e| {
+            // serde names the field in its message ("unknown field `x`", "missing field `y`").
+            KernelError::invalid("scene", format!("{e}"))
+        })
+    }
+}
