@@ -1,1 +1,161 @@
-fn main() {}
+//! `bouncemap`: bouncing maps of colliding dust aggregates (Seizinger & Kley 2013).
+
+mod bench;
+
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand};
+use kernel::{CpuSim, LedgerRow, Scene};
+use serde::Serialize;
+use std::io::IsTerminal;
+use std::path::PathBuf;
+use std::time::Instant;
+
+#[derive(Parser)]
+#[command(name = "bouncemap", version, about = "Bouncing maps of colliding dust aggregates by molecular dynamics")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run a scene file and print the result (JSON) with its energy ledger.
+    Simulate {
+        /// The scene (JSON): particles, contacts, material, effects, dt_s, duration_s.
+        scene: PathBuf,
+        /// Write the result here instead of stdout.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Write the final state as a scene that resumes the run.
+        #[arg(long)]
+        final_state: Option<PathBuf>,
+        /// Worker threads (default: all cores). Results do not depend on it.
+        #[arg(long)]
+        threads: Option<usize>,
+    },
+    /// Benchmarks whose numbers go into BENCHMARKS.md.
+    Bench {
+        #[command(subcommand)]
+        which: bench::Which,
+    },
+}
+
+#[derive(Serialize)]
+pub struct SimulateResult {
+    pub steps: u64,
+    pub simulated_time_s: f64,
+    pub wall_time_s: f64,
+    pub monomer_steps_per_s: f64,
+    pub stop_reason: kernel::StopReason,
+    pub contacts: usize,
+    pub energy_error_rel: f64,
+    pub monomers: usize,
+    pub provenance: Provenance,
+    pub ledger: Vec<LedgerRow>,
+}
+
+#[derive(Serialize)]
+pub struct Provenance {
+    pub code_version: &'static str,
+    pub backend: &'static str,
+    pub precision: &'static str,
+    pub threads: usize,
+    pub dt_s: f64,
+    pub material: kernel::Material,
+    pub model: kernel::cpu::Model,
+}
+
+pub fn thread_pool(threads: Option<usize>) -> Result<rayon::ThreadPool> {
+    let mut b = rayon::ThreadPoolBuilder::new();
+    if let Some(t) = threads {
+        anyhow::ensure!(t >= 1, "--threads must be >= 1");
+        b = b.num_threads(t);
+    }
+    Ok(b.build()?)
+}
+
+fn progress_printer(total_steps: u64) -> impl FnMut(&LedgerRow) {
+    let tty = std::io::stderr().is_terminal();
+    let start = Instant::now();
+    move |row: &LedgerRow| {
+        if tty {
+            let frac = row.step as f64 / total_steps.max(1) as f64;
+            let eta = if frac > 0.0 { start.elapsed().as_secs_f64() * (1.0 - frac) / frac } else { 0.0 };
+            eprint!(
+                "\r  step {}/{} ({:5.1} %)  t = {:.3e} s  contacts {}  E_kin {:.3e} J  ETA {:.0} s   ",
+                row.step,
+                total_steps,
+                100.0 * frac,
+                row.time_s,
+                row.contacts,
+                row.e_kin,
+                eta
+            );
+            if row.step >= total_steps {
+                eprintln!();
+            }
+        }
+    }
+}
+
+fn simulate(
+    scene_path: PathBuf,
+    out: Option<PathBuf>,
+    final_state: Option<PathBuf>,
+    threads: Option<usize>,
+) -> Result<()> {
+    let text = std::fs::read_to_string(&scene_path).with_context(|| format!("reading {}", scene_path.display()))?;
+    let scene = Scene::from_json(&text).with_context(|| format!("scene {}", scene_path.display()))?;
+    let pool = thread_pool(threads)?;
+    let result = pool.install(|| -> Result<(SimulateResult, CpuSim)> {
+        let mut sim = CpuSim::new(&scene).with_context(|| format!("scene {}", scene_path.display()))?;
+        let steps = sim.steps_for(scene.duration_s);
+        let t0 = Instant::now();
+        let outcome = sim.run(steps, scene.record_every_steps, progress_printer(steps))?;
+        let wall = t0.elapsed().as_secs_f64();
+        let result = SimulateResult {
+            steps: outcome.steps,
+            simulated_time_s: outcome.simulated_time_s,
+            wall_time_s: wall,
+            monomer_steps_per_s: if wall > 0.0 { (sim.len() as f64 * steps as f64) / wall } else { 0.0 },
+            stop_reason: outcome.stop_reason,
+            contacts: outcome.contacts,
+            energy_error_rel: outcome.energy_error_rel,
+            monomers: sim.len(),
+            provenance: Provenance {
+                code_version: env!("CARGO_PKG_VERSION"),
+                backend: "cpu",
+                precision: "f64",
+                threads: rayon::current_num_threads(),
+                dt_s: sim.dt,
+                material: sim.material.clone(),
+                model: sim.model,
+            },
+            ledger: outcome.ledger,
+        };
+        Ok((result, sim))
+    })?;
+    let (result, sim) = result;
+    if let Some(path) = final_state {
+        let state = sim.final_state(&scene);
+        std::fs::write(&path, serde_json::to_string(&state)?).with_context(|| format!("writing {}", path.display()))?;
+    }
+    let json = serde_json::to_string_pretty(&result)?;
+    match out {
+        Some(path) => std::fs::write(&path, json).with_context(|| format!("writing {}", path.display()))?,
+        None => println!("{json}"),
+    }
+    Ok(())
+}
+
+fn main() {
+    let cli = Cli::parse();
+    let r = match cli.command {
+        Command::Simulate { scene, out, final_state, threads } => simulate(scene, out, final_state, threads),
+        Command::Bench { which } => bench::run(which),
+    };
+    if let Err(e) = r {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
+}

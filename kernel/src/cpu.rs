@@ -12,7 +12,7 @@
 //! - formation candidates from a Verlet list with a skin, built from a cell list by
 //!   counting sort.
 
-use crate::jkr::{jkr_force_ratio, jkr_potential_ratio, jkr_sqrt_radius_ratio};
+use crate::jkr::{jkr_force_ratio, jkr_potential_ratio, jkr_sqrt_radius_ratio, jkr_sqrt_radius_ratio_near};
 use crate::ledger::{energy_error_rel, Dissipation, LedgerRow, Potentials};
 use crate::material::{ContactConstants, Derived, Material, TwistModulus};
 use crate::math::{Quat, V3};
@@ -79,6 +79,8 @@ struct Contact {
     twist: f64,
     delta_prev: f64,
     normal_prev: V3,
+    /// √(a/a0) of the previous evaluation: the solver's warm start.
+    y_prev: f64,
 }
 
 #[derive(Clone, Copy, Debug, Default)]
@@ -182,11 +184,14 @@ pub struct CpuSim {
     // Verlet list of formation candidates (j > i), CSR.
     cand_start: Vec<u32>,
     cand: Vec<u32>,
+    /// Whether candidate pair `cand[k]` is a contact now (kept in step with `adj`).
+    cand_touching: Vec<bool>,
     pos_at_build: Vec<V3>,
     neighbor_builds: u64,
     diss: Dissipation,
     work_wall: f64,
-    pot: Potentials,
+    /// Potentials of the wall contacts at the last wall pass.
+    wall_pot: Potentials,
     n_contacts: usize,
 }
 
@@ -226,10 +231,7 @@ fn model_from_scene(scene: &Scene) -> Result<Model, KernelError> {
             NormalDampingKind::Viscoelastic => Damping::Viscoelastic,
             NormalDampingKind::Constant => {
                 let c = scene.normal_damping_c_kg_s.ok_or_else(|| {
-                    KernelError::invalid(
-                        "normal_damping_c_kg_s",
-                        "required by normal_damping \"constant\"",
-                    )
+                    KernelError::invalid("normal_damping_c_kg_s", "required by normal_damping \"constant\"")
                 })?;
                 if !(c.is_finite() && c >= 0.0) {
                     return Err(KernelError::invalid(
@@ -242,18 +244,12 @@ fn model_from_scene(scene: &Scene) -> Result<Model, KernelError> {
         }
     };
     if !scene.walls.is_empty() && !has(Effect::Walls) {
-        return Err(KernelError::invalid(
-            "walls",
-            "walls are given but the effect \"walls\" is not declared",
-        ));
+        return Err(KernelError::invalid("walls", "walls are given but the effect \"walls\" is not declared"));
     }
     let viscous_damping_kappa = if has(Effect::ViscousDamping) {
         let k = scene.viscous_damping_kappa.unwrap_or(1e-4);
         if !(k.is_finite() && (0.0..1.0).contains(&k)) {
-            return Err(KernelError::invalid(
-                "viscous_damping_kappa",
-                format!("must lie in [0, 1), got {k}"),
-            ));
+            return Err(KernelError::invalid("viscous_damping_kappa", format!("must lie in [0, 1), got {k}")));
         }
         Some(k)
     } else {
@@ -278,16 +274,10 @@ fn model_from_scene(scene: &Scene) -> Result<Model, KernelError> {
 
 fn check_vectors(field: &str, v: &[[f64; 3]], n: usize) -> Result<(), KernelError> {
     if !v.is_empty() && v.len() != n {
-        return Err(KernelError::invalid(
-            field,
-            format!("has {} entries, positions_m has {n}", v.len()),
-        ));
+        return Err(KernelError::invalid(field, format!("has {} entries, positions_m has {n}", v.len())));
     }
     if let Some(k) = v.iter().position(|a| a.iter().any(|x| !x.is_finite())) {
-        return Err(KernelError::invalid(
-            &format!("{field}[{k}]"),
-            "must be finite numbers",
-        ));
+        return Err(KernelError::invalid(&format!("{field}[{k}]"), "must be finite numbers"));
     }
     Ok(())
 }
@@ -299,22 +289,11 @@ struct PairBooks {
     pot: Potentials,
 }
 
-/// Potentials a contact holds at its current geometry (booked when it breaks, §8).
+/// Potentials a contact holds at its current geometry, from its √(a/a0) = y (booked
+/// when it breaks, and summed for the ledger).
 #[inline(always)]
-fn pair_potentials(
-    k: &ContactConstants,
-    model: &Model,
-    delta: f64,
-    n_c: V3,
-    n1: V3,
-    n2: V3,
-    twist: f64,
-) -> Potentials {
-    let y = jkr_sqrt_radius_ratio(delta / k.delta0);
-    let mut p = Potentials {
-        normal: jkr_potential_ratio(y) * k.f_c * k.delta_c,
-        ..Default::default()
-    };
+fn pair_potentials(k: &ContactConstants, model: &Model, y: f64, n_c: V3, n1: V3, n2: V3, twist: f64) -> Potentials {
+    let mut p = Potentials { normal: jkr_potential_ratio(y) * k.f_c * k.delta_c, ..Default::default() };
     if model.sliding.on() {
         let dn = n1 - n2;
         let zeta = (dn - n_c * dn.dot(n_c)) * k.radius;
@@ -356,72 +335,70 @@ fn pair_contact(
     delta_omega: V3,
     delta_torque_old: V3,
     c: &mut Contact,
-    books: &mut PairBooks,
+    books: &mut Dissipation,
 ) -> Option<ContactOut> {
     let dvec = xi - xj;
     let d = dvec.norm();
-    let n_c = dvec / d;
+    let inv_d = 1.0 / d;
+    let n_c = dvec * inv_d;
     let delta = 2.0 * k.radius - d;
     let tangential = model.tangential();
-    let (mut n1, mut n2) = if tangential {
-        (qi.rotate(c.n1), qj.rotate(c.n2))
-    } else {
-        (V3::ZERO, V3::ZERO)
-    };
+    let (mut n1, mut n2) = if tangential { (qi.rotate(c.n1), qj.rotate(c.n2)) } else { (V3::ZERO, V3::ZERO) };
     if delta < -k.delta_c {
-        let held = pair_potentials(k, model, delta, n_c, n1, n2, c.twist);
-        books.diss.contact += held.total();
+        let y = jkr_sqrt_radius_ratio(delta / k.delta0);
+        books.contact += pair_potentials(k, model, y, n_c, n1, n2, c.twist).total();
         return None;
     }
+    let step = pass == Pass::Step;
     // Normal: JKR (§3) plus damping (§4).
-    let y = jkr_sqrt_radius_ratio(delta / k.delta0);
+    let y = jkr_sqrt_radius_ratio_near(delta * (1.0 / k.delta0), c.y_prev);
+    c.y_prev = y;
     let mut f_normal = jkr_force_ratio(y) * k.f_c;
-    books.pot.normal += jkr_potential_ratio(y) * k.f_c * k.delta_c;
     let ddelta = (delta - c.delta_prev) / dt;
     let coeff = match model.normal_damping {
         Damping::None => 0.0,
         Damping::Viscoelastic => k.viscoelastic_c * y * y * k.a0,
         Damping::Constant { c_kg_s } => c_kg_s,
     };
-    if coeff != 0.0 {
-        f_normal += coeff * ddelta;
-        if pass == Pass::Step {
-            books.diss.damping += coeff * ddelta * ddelta * dt;
-        }
+    f_normal += coeff * ddelta;
+    let out = ContactOut { force_i: n_c * f_normal, ..Default::default() };
+    if !step {
+        return if tangential {
+            Some(tangential_forces(k, model, n_c, inv_d, n1, n2, c.twist, out))
+        } else {
+            Some(out)
+        };
     }
-    if pass == Pass::Step {
-        c.delta_prev = delta;
-    }
-    let mut out = ContactOut {
-        force_i: n_c * f_normal,
-        ..Default::default()
-    };
+    books.damping += coeff * ddelta * ddelta * dt;
+    c.delta_prev = delta;
     if !tangential {
         return Some(out);
     }
     let mut corrected = false;
-    if model.sliding == Law::Inelastic && pass == Pass::Step {
+    if model.sliding == Law::Inelastic {
         let dn = n1 - n2;
         let zeta = (dn - n_c * dn.dot(n_c)) * k.radius;
-        let z = zeta.norm();
-        if z > k.crit_slide {
+        let z2 = zeta.norm2();
+        if z2 > k.crit_slide * k.crit_slide {
+            let z = z2.sqrt();
             let shift = zeta * (1.0 - k.crit_slide / z);
             let (a1, a2) = (alpha(n1, shift), alpha(n2, shift));
             n1 = (n1 - shift * (a1 / (2.0 * k.radius))).normalized();
             n2 = (n2 + shift * (a2 / (2.0 * k.radius))).normalized();
-            books.diss.sliding += k.k_slide * k.crit_slide * (z - k.crit_slide);
+            books.sliding += k.k_slide * k.crit_slide * (z - k.crit_slide);
             corrected = true;
         }
     }
-    if model.rolling == Law::Inelastic && pass == Pass::Step {
+    if model.rolling == Law::Inelastic {
         let xi_r = (n1 + n2) * k.reduced_radius;
-        let r = xi_r.norm();
-        if r > k.crit_roll {
+        let r2 = xi_r.norm2();
+        if r2 > k.crit_roll * k.crit_roll {
+            let r = r2.sqrt();
             let shift = xi_r * (1.0 - k.crit_roll / r);
             let (a1, a2) = (alpha(n1, shift), alpha(n2, shift));
             n1 = (n1 - shift * (a1 / k.radius)).normalized();
             n2 = (n2 - shift * (a2 / k.radius)).normalized();
-            books.diss.rolling += k.k_roll * k.crit_roll * (r - k.crit_roll);
+            books.rolling += k.k_roll * k.crit_roll * (r - k.crit_roll);
             corrected = true;
         }
     }
@@ -429,48 +406,53 @@ fn pair_contact(
         c.n1 = qi.rotate_inverse(n1);
         c.n2 = qj.rotate_inverse(n2);
     }
+    if model.twisting.on() {
+        // Trapezoid rule over the step, with ω(t+dt) predicted from the old torques.
+        let w_new = delta_omega + delta_torque_old * (dt / inertia);
+        c.twist += 0.5 * dt * (delta_omega.dot(c.normal_prev) + w_new.dot(n_c));
+        if model.twisting == Law::Inelastic && c.twist.abs() > k.crit_twist {
+            books.twisting += k.k_twist * k.crit_twist * (c.twist.abs() - k.crit_twist);
+            // Symmetric clamp (the published code forgot the negative side).
+            c.twist = if c.twist > 0.0 { k.crit_twist } else { -k.crit_twist };
+        }
+    }
+    c.normal_prev = n_c;
+    Some(tangential_forces(k, model, n_c, inv_d, n1, n2, c.twist, out))
+}
+
+/// Sliding force and torques, rolling and twisting torques (§5) of the current pointers.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn tangential_forces(
+    k: &ContactConstants,
+    model: &Model,
+    n_c: V3,
+    inv_d: f64,
+    n1: V3,
+    n2: V3,
+    twist: f64,
+    mut out: ContactOut,
+) -> ContactOut {
     if model.sliding.on() {
         let dn = n1 - n2;
         let dn_n = dn.dot(n_c);
         let dn_perp = dn - n_c * dn_n;
-        let r2 = k.radius * k.radius;
-        books.pot.slide += 0.5 * k.k_slide * r2 * dn_perp.norm2();
-        out.force_i += dn_perp * (k.k_slide * r2 / d * dn_n);
-        out.torque_i -= n1.cross(dn_perp) * (k.k_slide * r2);
-        out.torque_j += n2.cross(dn_perp) * (k.k_slide * r2);
+        let ks_r2 = k.k_slide * k.radius * k.radius;
+        out.force_i += dn_perp * (ks_r2 * inv_d * dn_n);
+        out.torque_i -= n1.cross(dn_perp) * ks_r2;
+        out.torque_j += n2.cross(dn_perp) * ks_r2;
     }
     if model.rolling.on() {
-        let rr2 = k.reduced_radius * k.reduced_radius;
-        let xi_r = (n1 + n2) * k.reduced_radius;
-        books.pot.roll += 0.5 * k.k_roll * xi_r.norm2();
-        let t = n1.cross(n2) * (k.k_roll * rr2);
+        let t = n1.cross(n2) * (k.k_roll * k.reduced_radius * k.reduced_radius);
         out.torque_i -= t;
         out.torque_j += t;
     }
     if model.twisting.on() {
-        if pass == Pass::Step {
-            // Trapezoid rule over the step, with ω(t+dt) predicted from the old torques.
-            let w_new = delta_omega + delta_torque_old * (dt / inertia);
-            c.twist += 0.5 * dt * (delta_omega.dot(c.normal_prev) + w_new.dot(n_c));
-            if model.twisting == Law::Inelastic && c.twist.abs() > k.crit_twist {
-                books.diss.twisting += k.k_twist * k.crit_twist * (c.twist.abs() - k.crit_twist);
-                // Symmetric clamp (the published code forgot the negative side).
-                c.twist = if c.twist > 0.0 {
-                    k.crit_twist
-                } else {
-                    -k.crit_twist
-                };
-            }
-        }
-        books.pot.twist += 0.5 * k.k_twist * c.twist * c.twist;
-        let t = n_c * (k.k_twist * c.twist);
+        let t = n_c * (k.k_twist * twist);
         out.torque_i -= t;
         out.torque_j += t;
     }
-    if pass == Pass::Step {
-        c.normal_prev = n_c;
-    }
-    Some(out)
+    out
 }
 
 /// One monomer–wall contact (§6): the wall takes the role of j with reduced radius r,
@@ -561,11 +543,7 @@ fn wall_contact(
             c.twist += 0.5 * dt * (omega.dot(normal) + w_new.dot(normal));
             if model.twisting == Law::Inelastic && c.twist.abs() > k.crit_twist {
                 books.diss.wall += k.k_twist * k.crit_twist * (c.twist.abs() - k.crit_twist);
-                c.twist = if c.twist > 0.0 {
-                    k.crit_twist
-                } else {
-                    -k.crit_twist
-                };
+                c.twist = if c.twist > 0.0 { k.crit_twist } else { -k.crit_twist };
             }
         }
         books.pot.twist += 0.5 * k.k_twist * c.twist * c.twist;
@@ -582,16 +560,10 @@ impl CpuSim {
         let derived = Derived::new(&material, model.twist_modulus);
         let dt = scene.dt_s;
         if !(dt.is_finite() && dt > 0.0) {
-            return Err(KernelError::invalid(
-                "dt_s",
-                format!("must be a finite number > 0, got {dt}"),
-            ));
+            return Err(KernelError::invalid("dt_s", format!("must be a finite number > 0, got {dt}")));
         }
         if dt > derived.max_dt_s() && !scene.allow_large_dt {
-            return Err(KernelError::TimeStepTooLarge {
-                dt_s: dt,
-                limit_s: derived.max_dt_s(),
-            });
+            return Err(KernelError::TimeStepTooLarge { dt_s: dt, limit_s: derived.max_dt_s() });
         }
         if !(scene.duration_s.is_finite() && scene.duration_s >= 0.0) {
             return Err(KernelError::invalid(
@@ -605,34 +577,21 @@ impl CpuSim {
         let p = &scene.particles;
         let n = p.positions_m.len();
         if n == 0 {
-            return Err(KernelError::invalid(
-                "particles.positions_m",
-                "needs at least one particle",
-            ));
+            return Err(KernelError::invalid("particles.positions_m", "needs at least one particle"));
         }
         if n >= (u32::MAX as usize) / S {
             return Err(KernelError::invalid(
                 "particles.positions_m",
-                format!(
-                    "{n} particles exceed the limit {}",
-                    u32::MAX as usize / S - 1
-                ),
+                format!("{n} particles exceed the limit {}", u32::MAX as usize / S - 1),
             ));
         }
         check_vectors("particles.positions_m", &p.positions_m, n)?;
         check_vectors("particles.velocities_m_s", &p.velocities_m_s, n)?;
-        check_vectors(
-            "particles.angular_velocities_rad_s",
-            &p.angular_velocities_rad_s,
-            n,
-        )?;
+        check_vectors("particles.angular_velocities_rad_s", &p.angular_velocities_rad_s, n)?;
         check_vectors("particles.forces_n", &p.forces_n, n)?;
         check_vectors("particles.torques_n_m", &p.torques_n_m, n)?;
         if p.forces_n.is_empty() != p.torques_n_m.is_empty() {
-            return Err(KernelError::invalid(
-                "particles.forces_n",
-                "forces_n and torques_n_m come together",
-            ));
+            return Err(KernelError::invalid("particles.forces_n", "forces_n and torques_n_m come together"));
         }
         let vecs = |v: &[[f64; 3]]| -> Vec<V3> {
             if v.is_empty() {
@@ -666,14 +625,9 @@ impl CpuSim {
         let mut walls = Vec::new();
         for (k, w) in scene.walls.iter().enumerate() {
             let nrm = V3::from_array(w.normal);
-            let ok = [w.point_m, w.normal, w.velocity_m_s]
-                .iter()
-                .all(|a| a.iter().all(|x| x.is_finite()));
+            let ok = [w.point_m, w.normal, w.velocity_m_s].iter().all(|a| a.iter().all(|x| x.is_finite()));
             if !ok || nrm.norm() == 0.0 {
-                return Err(KernelError::invalid(
-                    &format!("walls[{k}]"),
-                    "needs finite numbers and a non-zero normal",
-                ));
+                return Err(KernelError::invalid(&format!("walls[{k}]"), "needs finite numbers and a non-zero normal"));
             }
             walls.push(WallState {
                 point: V3::from_array(w.point_m),
@@ -701,23 +655,16 @@ impl CpuSim {
             out: vec![ContactOut::default(); n * S],
             walls,
             wall_contacts: vec![WallContact::default(); n * nw],
-            wall_force: if nw > 0 {
-                vec![V3::ZERO; n]
-            } else {
-                Vec::new()
-            },
-            wall_torque: if nw > 0 {
-                vec![V3::ZERO; n]
-            } else {
-                Vec::new()
-            },
+            wall_force: if nw > 0 { vec![V3::ZERO; n] } else { Vec::new() },
+            wall_torque: if nw > 0 { vec![V3::ZERO; n] } else { Vec::new() },
             cand_start: Vec::new(),
             cand: Vec::new(),
+            cand_touching: Vec::new(),
             pos_at_build: Vec::new(),
             neighbor_builds: 0,
             diss: Dissipation::default(),
             work_wall: 0.0,
-            pot: Potentials::default(),
+            wall_pot: Potentials::default(),
             n_contacts: 0,
         };
         sim.build_candidates();
@@ -749,14 +696,9 @@ impl CpuSim {
                     let (i, j) = (cs.i.min(cs.j), cs.i.max(cs.j));
                     if (0..S).any(|s| {
                         let c = sim.adj[i * S + s];
-                        c != EMPTY
-                            && c as usize == i * S + s
-                            && sim.contacts[c as usize].partner as usize == j
+                        c != EMPTY && c as usize == i * S + s && sim.contacts[c as usize].partner as usize == j
                     }) {
-                        return Err(KernelError::invalid(
-                            &field,
-                            format!("duplicate contact {i}-{j}"),
-                        ));
+                        return Err(KernelError::invalid(&field, format!("duplicate contact {i}-{j}")));
                     }
                     let d = (sim.pos[i] - sim.pos[j]).norm();
                     if d > 2.0 * sim.derived.radius + sim.derived.pair.delta_c {
@@ -769,17 +711,17 @@ impl CpuSim {
                 }
             }
         }
+        sim.sync_touching();
         // Forces of t = 0 (velocity Verlet needs F(t)); the booked formation energy of
         // initial contacts is not a dissipation: they exist before the run.
         sim.diss = Dissipation::default();
         let sums = sim.contact_pass(Pass::Initial);
-        sim.pot = sums.pot;
         sim.n_contacts = sums.contacts;
-        let mut wall_pot = Potentials::default();
         if sim.model.walls {
-            wall_pot = sim.wall_pass(Pass::Initial).pot;
+            let w = sim.wall_pass(Pass::Initial);
+            sim.wall_pot = w.pot;
+            sim.n_contacts += w.contacts;
         }
-        sim.pot.add(&wall_pot);
         sim.gather_forces_only();
         if !p.forces_n.is_empty() {
             sim.force = vecs(&p.forces_n);
@@ -840,16 +782,8 @@ impl CpuSim {
         debug_assert!(i < j);
         let step = self.step_count;
         let free = |adj: &[u32], p: usize| (0..S).find(|&s| adj[p * S + s] == EMPTY);
-        let si = free(&self.adj, i).ok_or(KernelError::ContactOverflow {
-            particle: i,
-            slots: S,
-            step,
-        })?;
-        let sj = free(&self.adj, j).ok_or(KernelError::ContactOverflow {
-            particle: j,
-            slots: S,
-            step,
-        })?;
+        let si = free(&self.adj, i).ok_or(KernelError::ContactOverflow { particle: i, slots: S, step })?;
+        let sj = free(&self.adj, j).ok_or(KernelError::ContactOverflow { particle: j, slots: S, step })?;
         let id = i * S + si;
         self.adj[id] = id as u32;
         self.adj[j * S + sj] = id as u32;
@@ -870,35 +804,25 @@ impl CpuSim {
                     twist: 0.0,
                     delta_prev,
                     normal_prev: n_c,
+                    y_prev: 0.0,
                 }
             }
             Some(cs) => {
                 // The spec's i/j may be given either way round; n1 belongs to the owner i.
-                let (n1, n2) = if cs.i == i {
-                    (cs.n1, cs.n2)
-                } else {
-                    (cs.n2, cs.n1)
-                };
+                let (n1, n2) = if cs.i == i { (cs.n1, cs.n2) } else { (cs.n2, cs.n1) };
                 let unit = |v: Option<[f64; 3]>, default: V3| -> Result<V3, KernelError> {
                     match v {
                         None => Ok(default),
                         Some(a) => {
                             let v = V3::from_array(a);
                             if !(v.is_finite() && v.norm() > 0.0) {
-                                return Err(KernelError::invalid(
-                                    "initial_contacts",
-                                    "pointers must be non-zero",
-                                ));
+                                return Err(KernelError::invalid("initial_contacts", "pointers must be non-zero"));
                             }
                             Ok(v.normalized())
                         }
                     }
                 };
-                let twist = if cs.i == i {
-                    cs.twist_rad
-                } else {
-                    -cs.twist_rad
-                };
+                let twist = if cs.i == i { cs.twist_rad } else { -cs.twist_rad };
                 Contact {
                     partner: j as u32,
                     n1: unit(n1, self.quat[i].rotate_inverse(-n_c))?,
@@ -910,6 +834,7 @@ impl CpuSim {
                         Some(a) => -V3::from_array(a),
                         None => n_c,
                     },
+                    y_prev: 0.0,
                 }
             }
         };
@@ -919,6 +844,7 @@ impl CpuSim {
 
     fn remove_contact(&mut self, id: usize) {
         let j = self.contacts[id].partner as usize;
+        self.set_touching(id / S, j, false);
         self.adj[id] = EMPTY;
         for s in 0..S {
             if self.adj[j * S + s] == id as u32 {
@@ -942,17 +868,11 @@ impl CpuSim {
         let ext = hi - lo;
         // Cells no smaller than the cutoff, and not many more cells than particles.
         let mut cell = cutoff;
-        let cells_for = |c: f64| {
-            ((ext.x / c) as usize + 1) * ((ext.y / c) as usize + 1) * ((ext.z / c) as usize + 1)
-        };
+        let cells_for = |c: f64| ((ext.x / c) as usize + 1) * ((ext.y / c) as usize + 1) * ((ext.z / c) as usize + 1);
         while cells_for(cell) > 8 * n + 64 {
             cell *= 1.5;
         }
-        let dims = [
-            (ext.x / cell) as usize + 1,
-            (ext.y / cell) as usize + 1,
-            (ext.z / cell) as usize + 1,
-        ];
+        let dims = [(ext.x / cell) as usize + 1, (ext.y / cell) as usize + 1, (ext.z / cell) as usize + 1];
         let coord = |p: V3| {
             [
                 (((p.x - lo.x) / cell) as usize).min(dims[0] - 1),
@@ -1018,6 +938,35 @@ impl CpuSim {
         }
         self.pos_at_build = self.pos.clone();
         self.neighbor_builds += 1;
+        self.sync_touching();
+    }
+
+    /// Recompute `cand_touching` from the contact slots.
+    fn sync_touching(&mut self) {
+        let (adj, contacts, cand, cand_start) = (&self.adj, &self.contacts, &self.cand, &self.cand_start);
+        let flags: Vec<Vec<bool>> = (0..self.n)
+            .into_par_iter()
+            .with_min_len(CHUNK)
+            .map(|i| {
+                let owned: Vec<u32> = (0..S)
+                    .filter(|&s| adj[i * S + s] as usize == i * S + s)
+                    .map(|s| contacts[i * S + s].partner)
+                    .collect();
+                cand[cand_start[i] as usize..cand_start[i + 1] as usize].iter().map(|j| owned.contains(j)).collect()
+            })
+            .collect();
+        self.cand_touching.clear();
+        for f in flags {
+            self.cand_touching.extend_from_slice(&f);
+        }
+    }
+
+    /// Keep the candidate flag of pair (i, j) in step with a contact change.
+    fn set_touching(&mut self, i: usize, j: usize, touching: bool) {
+        let (a, b) = (self.cand_start[i] as usize, self.cand_start[i + 1] as usize);
+        if let Some(k) = self.cand[a..b].iter().position(|&c| c as usize == j) {
+            self.cand_touching[a + k] = touching;
+        }
     }
 
     /// Every owned contact: break check, forces, torques, potentials and bookings.
@@ -1025,8 +974,7 @@ impl CpuSim {
         let k = self.derived.pair;
         let model = self.model;
         let (dt, inertia) = (self.dt, self.derived.inertia);
-        let (pos, quat, omega, torque, adj) =
-            (&self.pos, &self.quat, &self.omega, &self.torque, &self.adj);
+        let (pos, quat, omega, torque, adj) = (&self.pos, &self.quat, &self.omega, &self.torque, &self.adj);
         let n = self.n;
         let parts: Vec<ChunkSums> = self
             .contacts
@@ -1035,7 +983,7 @@ impl CpuSim {
             .enumerate()
             .map(|(ci, (cs, outs))| {
                 let mut sums = ChunkSums::default();
-                let mut books = PairBooks::default();
+                let mut books = Dissipation::default();
                 let p0 = ci * CHUNK;
                 for p in p0..(p0 + CHUNK).min(n) {
                     for s in 0..S {
@@ -1072,14 +1020,44 @@ impl CpuSim {
                         }
                     }
                 }
-                sums.diss = books.diss;
-                sums.pot = books.pot;
+                sums.diss = books;
                 sums
             })
             .collect();
         let mut total = ChunkSums::default();
         for part in parts {
             total.merge(part);
+        }
+        total
+    }
+
+    /// Potentials of the monomer–monomer contacts, read from the stored state (the last
+    /// step left y, the corrected pointers, the twist and n_c of the current positions).
+    fn pair_potentials_now(&self) -> Potentials {
+        let k = self.derived.pair;
+        let model = self.model;
+        let parts: Vec<Potentials> = (0..self.n.div_ceil(CHUNK))
+            .into_par_iter()
+            .map(|ci| {
+                let mut pot = Potentials::default();
+                for p in ci * CHUNK..((ci + 1) * CHUNK).min(self.n) {
+                    for s in 0..S {
+                        let id = p * S + s;
+                        if self.adj[id] as usize != id {
+                            continue;
+                        }
+                        let c = &self.contacts[id];
+                        let j = c.partner as usize;
+                        let (n1, n2) = (self.quat[p].rotate(c.n1), self.quat[j].rotate(c.n2));
+                        pot.add(&pair_potentials(&k, &model, c.y_prev, c.normal_prev, n1, n2, c.twist));
+                    }
+                }
+                pot
+            })
+            .collect();
+        let mut total = Potentials::default();
+        for part in parts {
+            total.add(&part);
         }
         total
     }
@@ -1190,19 +1168,15 @@ impl CpuSim {
     fn gather_forces_only(&mut self) {
         let (adj, out) = (&self.adj, &self.out);
         let (wf, wt) = (&self.wall_force, &self.wall_torque);
-        self.force
-            .par_iter_mut()
-            .zip(self.torque.par_iter_mut())
-            .enumerate()
-            .for_each(|(p, (f, t))| {
-                let (mut ff, mut tt) = Self::gather_one(adj, out, p);
-                if !wf.is_empty() {
-                    ff += wf[p];
-                    tt += wt[p];
-                }
-                *f = ff;
-                *t = tt;
-            });
+        self.force.par_iter_mut().zip(self.torque.par_iter_mut()).enumerate().for_each(|(p, (f, t))| {
+            let (mut ff, mut tt) = Self::gather_one(adj, out, p);
+            if !wf.is_empty() {
+                ff += wf[p];
+                tt += wt[p];
+            }
+            *f = ff;
+            *t = tt;
+        });
     }
 
     /// One velocity-Verlet step (PHYSICS.md §8).
@@ -1212,13 +1186,8 @@ impl CpuSim {
         let half_dt2_m = 0.5 * dt * dt / m;
         let half_dt2_i = 0.5 * dt * dt / inertia;
         // 1. predict
-        let (vel, omega, force, torque, at_build) = (
-            &self.vel,
-            &self.omega,
-            &self.force,
-            &self.torque,
-            &self.pos_at_build,
-        );
+        let (vel, omega, force, torque, at_build) =
+            (&self.vel, &self.omega, &self.force, &self.torque, &self.pos_at_build);
         let max_disp2 = self
             .pos
             .par_chunks_mut(CHUNK)
@@ -1240,38 +1209,23 @@ impl CpuSim {
         self.step_count += 1;
         let r = self.derived.radius;
         if !max_disp2.is_finite() {
-            return Err(KernelError::NonFinite {
-                step: self.step_count,
-                what: "positions".into(),
-            });
+            return Err(KernelError::NonFinite { step: self.step_count, what: "positions".into() });
         }
         if max_disp2 > (0.5 * SKIN * r).powi(2) {
             self.build_candidates();
         }
         // 2. form contacts (breaking happens inside the contact pass)
         let two_r2 = (2.0 * r).powi(2);
-        let (pos, adj, contacts, cand, cand_start) = (
-            &self.pos,
-            &self.adj,
-            &self.contacts,
-            &self.cand,
-            &self.cand_start,
-        );
+        let (pos, cand, cand_start, touching) = (&self.pos, &self.cand, &self.cand_start, &self.cand_touching);
         let n = self.n;
         let new_pairs: Vec<Vec<(u32, u32)>> = (0..n.div_ceil(CHUNK))
             .into_par_iter()
             .map(|ci| {
                 let mut found = Vec::new();
                 for i in ci * CHUNK..((ci + 1) * CHUNK).min(n) {
-                    for &j in &cand[cand_start[i] as usize..cand_start[i + 1] as usize] {
-                        if (pos[i] - pos[j as usize]).norm2() >= two_r2 {
-                            continue;
-                        }
-                        let exists = (0..S).any(|s| {
-                            let id = i * S + s;
-                            adj[id] as usize == id && contacts[id].partner == j
-                        });
-                        if !exists {
+                    for k in cand_start[i] as usize..cand_start[i + 1] as usize {
+                        let j = cand[k];
+                        if !touching[k] && (pos[i] - pos[j as usize]).norm2() < two_r2 {
                             found.push((i as u32, j));
                         }
                     }
@@ -1283,6 +1237,7 @@ impl CpuSim {
         for (i, j) in new_pairs.into_iter().flatten() {
             let (i, j) = (i as usize, j as usize);
             self.insert_contact(i, j, Origin::Formed, None)?;
+            self.set_touching(i, j, true);
             let delta = 2.0 * r - (self.pos[i] - self.pos[j]).norm();
             let y = jkr_sqrt_radius_ratio(delta / k.delta0);
             self.diss.contact -= jkr_potential_ratio(y) * k.f_c * k.delta_c;
@@ -1296,11 +1251,10 @@ impl CpuSim {
             let w = self.wall_pass(Pass::Step);
             sums.contacts += w.contacts;
             sums.diss.add(&w.diss);
-            sums.pot.add(&w.pot);
+            self.wall_pot = w.pot;
             self.work_wall += w.work_wall;
         }
         self.diss.add(&sums.diss);
-        self.pot = sums.pot;
         self.n_contacts = sums.contacts;
         // 4. gather and correct
         let half_dt_m = 0.5 * dt / m;
@@ -1360,7 +1314,9 @@ impl CpuSim {
             .collect();
         let (e_kin, e_rot) = parts.iter().fold((0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1));
         let d = &self.diss;
-        let p = &self.pot;
+        let mut p = self.pair_potentials_now();
+        p.add(&self.wall_pot);
+        let p = &p;
         LedgerRow {
             step: self.step_count,
             time_s: self.time,
@@ -1398,10 +1354,7 @@ impl CpuSim {
             if s % record_every == 0 || s == steps {
                 let row = self.ledger_row();
                 if !(row.e_total.is_finite() && row.e_kin.is_finite()) {
-                    return Err(KernelError::NonFinite {
-                        step: self.step_count,
-                        what: "energy ledger".into(),
-                    });
+                    return Err(KernelError::NonFinite { step: self.step_count, what: "energy ledger".into() });
                 }
                 progress(&row);
                 ledger.push(row);

@@ -12,36 +12,74 @@ pub const Y_BREAK: f64 = 0.550_321_208_149_104_4;
 pub const CBRT_6: f64 = 1.817_120_592_832_139_7;
 /// δ/δ0 at the break point: −(3/2)·6^{-1/3} = −δ_c/δ0.
 pub const DELTA_RATIO_BREAK: f64 = -1.5 * Y_BREAK;
-/// Newton steps of [`jkr_sqrt_radius_ratio`]; 5 reach round-off over the whole range
-/// (tested), one more is margin. Fixed so that the GPU twin takes the same path.
-pub const NEWTON_STEPS: usize = 6;
+/// Most Newton steps of [`jkr_sqrt_radius_ratio_near`]; 5 reach round-off from the
+/// cold start over the whole range (tested), the rest is margin.
+pub const NEWTON_MAX_STEPS: usize = 8;
 
 /// √(a/a0) on the stable branch (x ≥ 6^{-2/3}) for a given δ/δ0, clamped into
-/// [δ_c break, ∞). Never NaN for finite input.
+/// [δ_c break, ∞). Never NaN for finite input. Cold start: see
+/// [`jkr_sqrt_radius_ratio_near`].
+#[inline(always)]
+pub fn jkr_sqrt_radius_ratio(delta_over_delta0: f64) -> f64 {
+    jkr_sqrt_radius_ratio_near(delta_over_delta0, 0.0)
+}
+
+/// h(t) = t √P(t) and h'(t), P(t) = 18y_c² + 12y_c t + 3t².
+#[inline(always)]
+fn jkr_h(t: f64) -> (f64, f64) {
+    let a = Y_BREAK;
+    let p = 18.0 * a * a + 12.0 * a * t + 3.0 * t * t;
+    let sp = p.sqrt();
+    (t * sp, (2.0 * p + t * (12.0 * a + 6.0 * t)) / (2.0 * sp))
+}
+
+/// As [`jkr_sqrt_radius_ratio`], started from a guess (the contact's value of the
+/// previous step; anything < y_c means none).
 ///
 /// Why this form: in y = √x, δ/δ0 = g(y) = 3y⁴ − 2y has g'(y_c) = 0 at the break point,
 /// so Newton on g diverges there. Writing y = y_c + t gives exactly
-/// g(y) − g(y_c) = t² P(t) with P(t) = 18y_c² + 12y_c t + 3t² > 0, so we solve
-/// h(t) = t √P(t) = √(δ/δ0 − g_c) instead: h'(0) = √18 y_c ≠ 0, h is increasing and
-/// convex on t ≥ 0, and Newton started above the root (both t ≤ √s/(√18 y_c) and
-/// t ≤ (s/3)^{1/4} hold) descends monotonically onto it without overshoot.
+/// g(y) − g(y_c) = t² P(t) with P(t) > 0, so we solve h(t) = t √P(t) = √(δ/δ0 − g_c)
+/// instead: h'(0) = √18 y_c ≠ 0, and h is increasing and convex on t ≥ 0 (tested). So
+/// Newton started above the root descends monotonically onto it, and one Newton step
+/// from below lands above it. Upper bounds: t ≤ √s/(√18 y_c) and t ≤ (s/3)^{1/4}, and
+/// the guess itself (or one step from it). The iteration stops when a step is below
+/// 1e-9: with |h''/2h'| < 1 the error is then below 1e-18; at most `NEWTON_MAX_STEPS`
+/// (5 reach round-off from the cold start over the whole range, tested).
 #[inline(always)]
-pub fn jkr_sqrt_radius_ratio(delta_over_delta0: f64) -> f64 {
+pub fn jkr_sqrt_radius_ratio_near(delta_over_delta0: f64, y_guess: f64) -> f64 {
     let s = delta_over_delta0 - DELTA_RATIO_BREAK;
     let s = if s > 0.0 { s } else { 0.0 };
     let rs = s.sqrt();
     let a = Y_BREAK;
-    let t_small = rs / (18f64.sqrt() * a);
-    let t_large = (rs / 3f64.sqrt()).sqrt();
+    let tw = y_guess - a;
+    let mut above = f64::INFINITY;
+    if tw >= 0.0 {
+        let (h, dh) = jkr_h(tw);
+        let step = (h - rs) / dh;
+        let next = tw - step;
+        let next = if next > 0.0 { next } else { 0.0 };
+        if step.abs() < 1e-9 {
+            // Converged from the guess (either side): the error is below 1e-18.
+            return a + next;
+        }
+        // Above the root: the guess itself, or one step from below (convexity).
+        above = if step > 0.0 { tw } else { next };
+    }
+    let t_small = rs * (1.0 / (18f64.sqrt() * Y_BREAK));
+    let t_large = (rs * (1.0 / 3f64.sqrt())).sqrt();
     let mut t = if t_small < t_large { t_small } else { t_large };
-    for _ in 0..NEWTON_STEPS {
-        let p = 18.0 * a * a + 12.0 * a * t + 3.0 * t * t;
-        let sp = p.sqrt();
-        let h = t * sp - rs;
-        let dh = (2.0 * p + t * (12.0 * a + 6.0 * t)) / (2.0 * sp);
-        let next = t - h / dh;
-        // Monotone descent: never step below the root's lower bound 0.
+    if above < t {
+        t = above;
+    }
+    for _ in 0..NEWTON_MAX_STEPS {
+        let (h, dh) = jkr_h(t);
+        let step = (h - rs) / dh;
+        let next = t - step;
+        // Monotone descent: never below the root's lower bound 0.
         t = if next > 0.0 { next } else { 0.0 };
+        if step < 1e-9 {
+            break;
+        }
     }
     a + t
 }
@@ -117,6 +155,17 @@ mod tests {
             worst = worst.max(res);
         }
         assert!(worst < 1e-13, "worst residual {worst}");
+        // warm starts from anywhere (above, below, far, near) converge as well
+        let mut worst_warm: f64 = 0.0;
+        for k in 0..20_000u64 {
+            let u = ((k * 7919) % 20_000) as f64 / 20_000.0;
+            let rel = DELTA_RATIO_BREAK + (1000.0 - DELTA_RATIO_BREAK) * u.powi(6);
+            let guess = Y_BREAK + 5.0 * ((k * 104_729) % 1000) as f64 / 1000.0;
+            let y = jkr_sqrt_radius_ratio_near(rel, guess);
+            assert!(y.is_finite() && y >= Y_BREAK);
+            worst_warm = worst_warm.max((jkr_delta_ratio(y) - rel).abs() / rel.abs().max(1.0));
+        }
+        assert!(worst_warm < 1e-13, "worst warm-start residual {worst_warm}");
         // out-of-range and non-finite-adjacent inputs stay finite and on the branch
         for rel in [-10.0, DELTA_RATIO_BREAK - 1e-12, -0.0, 1e6] {
             let y = jkr_sqrt_radius_ratio(rel);

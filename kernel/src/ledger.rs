@@ -25,13 +25,7 @@ impl Dissipation {
         self.viscous += o.viscous;
     }
     pub fn total(&self) -> f64 {
-        self.contact
-            + self.rolling
-            + self.sliding
-            + self.twisting
-            + self.damping
-            + self.wall
-            + self.viscous
+        self.contact + self.rolling + self.sliding + self.twisting + self.damping + self.wall + self.viscous
     }
 }
 
@@ -91,10 +85,7 @@ pub fn energy_error_rel(rows: &[LedgerRow]) -> f64 {
     let Some(first) = rows.first() else {
         return 0.0;
     };
-    let max_dev = rows
-        .iter()
-        .map(|r| (r.e_total - first.e_total).abs())
-        .fold(0.0, f64::max);
+    let max_dev = rows.iter().map(|r| (r.e_total - first.e_total).abs()).fold(0.0, f64::max);
     let max_kin = rows.iter().map(|r| r.kinetic()).fold(0.0, f64::max);
     if max_kin > 0.0 {
         max_dev / max_kin

@@ -2,6 +2,7 @@
 //! Tielens 1997; Wada et al. 2007; Seizinger, Speith & Kley 2012), its CPU backend,
 //! and the energy ledger. Sans-IO: no files, no network.
 
+pub mod builders;
 pub mod cpu;
 pub mod jkr;
 pub mod ledger;
@@ -31,20 +32,13 @@ pub enum KernelError {
         "particle {particle} needs more than {slots} contact slots at step {step} \
          (the packing is denser than equal spheres allow: overlapping input?)"
     )]
-    ContactOverflow {
-        particle: usize,
-        slots: usize,
-        step: u64,
-    },
+    ContactOverflow { particle: usize, slots: usize, step: u64 },
     #[error("non-finite state at step {step}: {what}")]
     NonFinite { step: u64, what: String },
 }
 
 impl KernelError {
     pub fn invalid(field: &str, message: impl Into<String>) -> KernelError {
-        KernelError::Invalid {
-            field: field.to_string(),
-            message: message.into(),
-        }
+        KernelError::Invalid { field: field.to_string(), message: message.into() }
     }
 }

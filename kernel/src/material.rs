@@ -59,26 +59,16 @@ impl Material {
         ];
         for (name, v) in positive {
             if !(v.is_finite() && v > 0.0) {
-                return Err((
-                    format!("material.{name}"),
-                    format!("must be a finite number > 0, got {v}"),
-                ));
+                return Err((format!("material.{name}"), format!("must be a finite number > 0, got {v}")));
             }
         }
-        if !(self.poisson_ratio.is_finite() && self.poisson_ratio > 0.0 && self.poisson_ratio < 0.5)
-        {
-            return Err((
-                "material.poisson_ratio".into(),
-                format!("must lie in (0, 0.5), got {}", self.poisson_ratio),
-            ));
+        if !(self.poisson_ratio.is_finite() && self.poisson_ratio > 0.0 && self.poisson_ratio < 0.5) {
+            return Err(("material.poisson_ratio".into(), format!("must lie in (0, 0.5), got {}", self.poisson_ratio)));
         }
         if !(self.viscoelastic_time_s.is_finite() && self.viscoelastic_time_s >= 0.0) {
             return Err((
                 "material.viscoelastic_time_s".into(),
-                format!(
-                    "must be a finite number >= 0, got {}",
-                    self.viscoelastic_time_s
-                ),
+                format!("must be a finite number >= 0, got {}", self.viscoelastic_time_s),
             ));
         }
         Ok(())

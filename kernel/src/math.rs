@@ -10,11 +10,7 @@ pub struct V3 {
 }
 
 impl V3 {
-    pub const ZERO: V3 = V3 {
-        x: 0.0,
-        y: 0.0,
-        z: 0.0,
-    };
+    pub const ZERO: V3 = V3 { x: 0.0, y: 0.0, z: 0.0 };
     #[inline(always)]
     pub const fn new(x: f64, y: f64, z: f64) -> V3 {
         V3 { x, y, z }
@@ -33,11 +29,7 @@ impl V3 {
     }
     #[inline(always)]
     pub fn cross(self, o: V3) -> V3 {
-        V3::new(
-            self.y * o.z - self.z * o.y,
-            self.z * o.x - self.x * o.z,
-            self.x * o.y - self.y * o.x,
-        )
+        V3::new(self.y * o.z - self.z * o.y, self.z * o.x - self.x * o.z, self.x * o.y - self.y * o.x)
     }
     #[inline(always)]
     pub fn norm2(self) -> f64 {
@@ -127,20 +119,10 @@ impl Default for Quat {
 }
 
 impl Quat {
-    pub const IDENTITY: Quat = Quat {
-        w: 1.0,
-        x: 0.0,
-        y: 0.0,
-        z: 0.0,
-    };
+    pub const IDENTITY: Quat = Quat { w: 1.0, x: 0.0, y: 0.0, z: 0.0 };
 
     pub fn from_array(a: [f64; 4]) -> Quat {
-        Quat {
-            w: a[0],
-            x: a[1],
-            y: a[2],
-            z: a[3],
-        }
+        Quat { w: a[0], x: a[1], y: a[2], z: a[3] }
     }
     pub fn to_array(self) -> [f64; 4] {
         [self.w, self.x, self.y, self.z]
@@ -160,12 +142,7 @@ impl Quat {
     #[inline(always)]
     pub fn normalized(self) -> Quat {
         let n = (self.w * self.w + self.x * self.x + self.y * self.y + self.z * self.z).sqrt();
-        Quat {
-            w: self.w / n,
-            x: self.x / n,
-            y: self.y / n,
-            z: self.z / n,
-        }
+        Quat { w: self.w / n, x: self.x / n, y: self.y / n, z: self.z / n }
     }
 
     pub fn norm(self) -> f64 {
@@ -180,19 +157,11 @@ impl Quat {
         // sin(h)/angle = ½ sinc(h); its series avoids 0/0 for tiny rotations.
         let (c, s_over_angle) = if angle < 1e-5 {
             let h2 = half * half;
-            (
-                1.0 - h2 * 0.5 + h2 * h2 / 24.0,
-                0.5 * (1.0 - h2 / 6.0 + h2 * h2 / 120.0),
-            )
+            (1.0 - h2 * 0.5 + h2 * h2 / 24.0, 0.5 * (1.0 - h2 / 6.0 + h2 * h2 / 120.0))
         } else {
             (half.cos(), half.sin() / angle)
         };
-        Quat {
-            w: c,
-            x: theta.x * s_over_angle,
-            y: theta.y * s_over_angle,
-            z: theta.z * s_over_angle,
-        }
+        Quat { w: c, x: theta.x * s_over_angle, y: theta.y * s_over_angle, z: theta.z * s_over_angle }
     }
 
     /// Rotate a body-frame vector into the world frame: q v q*.
@@ -206,13 +175,7 @@ impl Quat {
     /// Rotate a world-frame vector into the body frame: q* v q.
     #[inline(always)]
     pub fn rotate_inverse(self, v: V3) -> V3 {
-        Quat {
-            w: self.w,
-            x: -self.x,
-            y: -self.y,
-            z: -self.z,
-        }
-        .rotate(v)
+        Quat { w: self.w, x: -self.x, y: -self.y, z: -self.z }.rotate(v)
     }
 }
 

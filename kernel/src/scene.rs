@@ -69,13 +69,7 @@ fn default_record() -> u64 {
     100
 }
 pub fn default_effects() -> Vec<Effect> {
-    vec![
-        Effect::NormalDamping,
-        Effect::Sliding,
-        Effect::Rolling,
-        Effect::Twisting,
-        Effect::Inelastic,
-    ]
+    vec![Effect::NormalDamping, Effect::Sliding, Effect::Rolling, Effect::Twisting, Effect::Inelastic]
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -100,8 +94,7 @@ impl MaterialSpec {
                 format!("unknown material {n:?}; built in: \"silicate\", or give the full object"),
             )),
             MaterialSpec::Custom(m) => {
-                m.validate()
-                    .map_err(|(f, msg)| KernelError::invalid(&f, msg))?;
+                m.validate().map_err(|(f, msg)| KernelError::invalid(&f, msg))?;
                 Ok(m.clone())
             }
         }
@@ -207,9 +200,11 @@ pub struct Wall {
 
 impl Scene {
     pub fn from_json(text: &str) -> Result<Scene, KernelError> {
-        serde_json::from_str(text).map_err(|e| {
-            // serde names the field in its message ("unknown field `x`", "missing field `y`").
-            KernelError::invalid("scene", format!("{e}"))
+        let de = &mut serde_json::Deserializer::from_str(text);
+        serde_path_to_error::deserialize(de).map_err(|e| {
+            let path = e.path().to_string();
+            let field = if path == "." { "scene".to_string() } else { path };
+            KernelError::invalid(&field, e.into_inner().to_string())
         })
     }
 }

@@ -19,23 +19,15 @@ fn vecs(v: &Value) -> Vec<[f64; 3]> {
         .iter()
         .map(|p| {
             let a = p.as_array().unwrap();
-            [
-                a[0].as_f64().unwrap(),
-                a[1].as_f64().unwrap(),
-                a[2].as_f64().unwrap(),
-            ]
+            [a[0].as_f64().unwrap(), a[1].as_f64().unwrap(), a[2].as_f64().unwrap()]
         })
         .collect()
 }
 
 fn scene_of(g: &Value) -> Scene {
     let s = &g["scene"];
-    let mut effects: Vec<Effect> = s["effects"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|e| serde_json::from_value(e.clone()).unwrap())
-        .collect();
+    let mut effects: Vec<Effect> =
+        s["effects"].as_array().unwrap().iter().map(|e| serde_json::from_value(e.clone()).unwrap()).collect();
     if s["inelastic"].as_bool().unwrap() {
         effects.push(Effect::Inelastic);
     }
@@ -77,9 +69,7 @@ fn rel_vecs(a: &[[f64; 3]], b: &[[f64; 3]], scale: f64) -> f64 {
 }
 
 fn max_norm(v: &[[f64; 3]]) -> f64 {
-    v.iter()
-        .map(|a| (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt())
-        .fold(0.0, f64::max)
+    v.iter().map(|a| (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt()).fold(0.0, f64::max)
 }
 
 fn check_case(name: &str) {
@@ -97,10 +87,7 @@ fn check_case(name: &str) {
         }
         let row = sim.ledger_row();
         // Energies are compared relative to the largest energy scale of the checkpoint.
-        let e_scale = ["e_kin", "e_rot", "u_normal"]
-            .iter()
-            .map(|k| cp[*k].as_f64().unwrap().abs())
-            .fold(0.0, f64::max);
+        let e_scale = ["e_kin", "e_rot", "u_normal"].iter().map(|k| cp[*k].as_f64().unwrap().abs()).fold(0.0, f64::max);
         let u_total = row.u_normal + row.u_roll + row.u_slide + row.u_twist;
         let d = &cp["diss"];
         let pairs = [
@@ -108,61 +95,29 @@ fn check_case(name: &str) {
             ("e_rot", row.e_rot, cp["e_rot"].as_f64().unwrap()),
             ("u_total", u_total, cp["u_total"].as_f64().unwrap()),
             ("u_normal", row.u_normal, cp["u_normal"].as_f64().unwrap()),
-            (
-                "diss.contact",
-                row.diss_contact,
-                d["contact"].as_f64().unwrap(),
-            ),
-            (
-                "diss.rolling",
-                row.diss_rolling,
-                d["rolling"].as_f64().unwrap(),
-            ),
-            (
-                "diss.sliding",
-                row.diss_sliding,
-                d["sliding"].as_f64().unwrap(),
-            ),
-            (
-                "diss.twisting",
-                row.diss_twisting,
-                d["twisting"].as_f64().unwrap(),
-            ),
-            (
-                "diss.damping",
-                row.diss_damping,
-                d["damping"].as_f64().unwrap(),
-            ),
+            ("diss.contact", row.diss_contact, d["contact"].as_f64().unwrap()),
+            ("diss.rolling", row.diss_rolling, d["rolling"].as_f64().unwrap()),
+            ("diss.sliding", row.diss_sliding, d["sliding"].as_f64().unwrap()),
+            ("diss.twisting", row.diss_twisting, d["twisting"].as_f64().unwrap()),
+            ("diss.damping", row.diss_damping, d["damping"].as_f64().unwrap()),
         ];
         for (what, ours, theirs) in pairs {
             let e = rel(ours, theirs, e_scale * 1e-3);
             if e > tol {
-                report.push(format!(
-                    "{name} step {step}: {what} ours {ours:e} golden {theirs:e} (rel {e:.2e})"
-                ));
+                report.push(format!("{name} step {step}: {what} ours {ours:e} golden {theirs:e} (rel {e:.2e})"));
             }
         }
         if row.contacts as u64 != cp["contacts"].as_u64().unwrap() {
-            report.push(format!(
-                "{name} step {step}: contacts {} vs {}",
-                row.contacts, cp["contacts"]
-            ));
+            report.push(format!("{name} step {step}: contacts {} vs {}", row.contacts, cp["contacts"]));
         }
         let ours_x: Vec<[f64; 3]> = sim.positions().iter().map(|v| v.to_array()).collect();
         let ours_v: Vec<[f64; 3]> = sim.velocities().iter().map(|v| v.to_array()).collect();
-        let ours_w: Vec<[f64; 3]> = sim
-            .angular_velocities()
-            .iter()
-            .map(|v| v.to_array())
-            .collect();
+        let ours_w: Vec<[f64; 3]> = sim.angular_velocities().iter().map(|v| v.to_array()).collect();
         // Positions: relative to the monomer radius (coordinates near 0 carry no scale).
         let r = 0.6e-6;
         let gx = vecs(&cp["positions"]);
-        let ex = ours_x
-            .iter()
-            .zip(&gx)
-            .flat_map(|(a, b)| (0..3).map(move |k| (a[k] - b[k]).abs() / r))
-            .fold(0.0, f64::max);
+        let ex =
+            ours_x.iter().zip(&gx).flat_map(|(a, b)| (0..3).map(move |k| (a[k] - b[k]).abs() / r)).fold(0.0, f64::max);
         let (gv, gw) = (vecs(&cp["velocities"]), vecs(&cp["angular_velocities"]));
         let speed = max_norm(&gv).max(max_norm(&gw) * r);
         for (what, e) in [
@@ -175,11 +130,7 @@ fn check_case(name: &str) {
             }
         }
     }
-    assert!(
-        report.is_empty(),
-        "golden mismatches:\n{}",
-        report.join("\n")
-    );
+    assert!(report.is_empty(), "golden mismatches:\n{}", report.join("\n"));
 }
 
 #[test]

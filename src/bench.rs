@@ -1,0 +1,196 @@
+//! `bouncemap bench …`: the measurements behind BENCHMARKS.md. Every comparison is a
+//! ratio of runs made in the same invocation (the machines are shared and noisy).
+
+use anyhow::{Context, Result};
+use clap::Subcommand;
+use kernel::builders::{equilibrium_distance, fcc_ball};
+use kernel::scene::{Effect, Particles, Scene, Wall};
+use kernel::{CpuSim, Material};
+use serde::Serialize;
+use std::path::PathBuf;
+use std::process::Command;
+use std::time::Instant;
+
+#[derive(Subcommand)]
+pub enum Which {
+    /// Monomer-steps/s of the full model on the 10,005-monomer fcc ball of
+    /// shared/peers/lammps_fcc_ball.in, at each thread count, beside LAMMPS when `lmp` exists.
+    Kernel {
+        /// Thread counts to measure.
+        #[arg(long, value_delimiter = ',', default_values_t = vec![1, 2])]
+        threads: Vec<usize>,
+        /// Timed steps (after `--warmup` untimed ones), as in the LAMMPS input.
+        #[arg(long, default_value_t = 2000)]
+        steps: u64,
+        #[arg(long, default_value_t = 200)]
+        warmup: u64,
+        /// Ball radius in fcc cells (8.4 gives the peer's 10,005 monomers).
+        #[arg(long, default_value_t = 8.4)]
+        radius_cells: f64,
+        /// The LAMMPS input to run beside us; skipped when `lmp` is not installed.
+        #[arg(long, default_value = "../shared/peers/lammps_fcc_ball.in")]
+        lammps_input: PathBuf,
+        /// Do not run LAMMPS even if it is installed.
+        #[arg(long)]
+        no_lammps: bool,
+    },
+    /// The cost of declaring effects a scene does not need: the same ball with the
+    /// collision model, then with viscous damping (κ = 0) and a far wall declared too.
+    Effects {
+        #[arg(long, default_value_t = 1000)]
+        steps: u64,
+        #[arg(long, default_value_t = 6.0)]
+        radius_cells: f64,
+        #[arg(long)]
+        threads: Option<usize>,
+    },
+}
+
+fn ball_scene(radius_cells: f64, effects: Vec<Effect>) -> Scene {
+    let m = Material::silicate();
+    let pos = fcc_ball(equilibrium_distance(&m), radius_cells);
+    let mut scene: Scene =
+        serde_json::from_value(serde_json::json!({"particles": {"positions_m": []}, "duration_s": 0.0})).unwrap();
+    scene.particles = Particles { positions_m: pos.iter().map(|p| p.to_array()).collect(), ..Default::default() };
+    scene.effects = effects;
+    scene
+}
+
+/// Steps per second of `steps` steps after `warmup`, in a pool of `threads`.
+fn time_steps(scene: &Scene, threads: Option<usize>, warmup: u64, steps: u64) -> Result<(f64, usize)> {
+    let pool = crate::thread_pool(threads)?;
+    pool.install(|| {
+        let mut sim = CpuSim::new(scene)?;
+        for _ in 0..warmup {
+            sim.step()?;
+        }
+        let t0 = Instant::now();
+        for _ in 0..steps {
+            sim.step()?;
+        }
+        Ok((steps as f64 / t0.elapsed().as_secs_f64(), sim.len()))
+    })
+}
+
+#[derive(Serialize)]
+struct KernelRow {
+    backend: &'static str,
+    threads: usize,
+    monomers: usize,
+    steps: u64,
+    monomer_steps_per_s: f64,
+}
+
+/// LAMMPS' own "Loop time" of the second (timed) run of the peer input, on one core.
+fn run_lammps(input: &PathBuf) -> Result<Option<(f64, u64, usize)>> {
+    if Command::new("lmp").arg("-h").output().is_err() {
+        return Ok(None);
+    }
+    let out = Command::new("lmp")
+        .args(["-in", input.to_str().context("input path")?, "-log", "none", "-screen", "none", "-echo", "none"])
+        .env("OMP_NUM_THREADS", "1")
+        .output()
+        .context("running lmp")?;
+    // With -screen none LAMMPS prints nothing; run again to stdout to read the timing.
+    let out = if out.stdout.is_empty() {
+        Command::new("lmp")
+            .args(["-in", input.to_str().unwrap(), "-log", "none"])
+            .env("OMP_NUM_THREADS", "1")
+            .output()?
+    } else {
+        out
+    };
+    let text = String::from_utf8_lossy(&out.stdout);
+    let mut last = None;
+    for line in text.lines() {
+        // "Loop time of 14.2 on 1 procs for 2000 steps with 10005 atoms"
+        if let Some(rest) = line.strip_prefix("Loop time of ") {
+            let w: Vec<&str> = rest.split_whitespace().collect();
+            if w.len() >= 9 {
+                let secs: f64 = w[0].parse()?;
+                let steps: u64 = w[5].parse()?;
+                let atoms: usize = w[8].parse()?;
+                last = Some((secs, steps, atoms));
+            }
+        }
+    }
+    anyhow::ensure!(last.is_some(), "no \"Loop time\" in LAMMPS output:\n{}", String::from_utf8_lossy(&out.stderr));
+    Ok(last)
+}
+
+pub fn run(which: Which) -> Result<()> {
+    match which {
+        Which::Kernel { threads, steps, warmup, radius_cells, lammps_input, no_lammps } => {
+            let scene = ball_scene(radius_cells, kernel::scene::default_effects());
+            let mut rows = Vec::new();
+            for &t in &threads {
+                let (sps, n) = time_steps(&scene, Some(t), warmup, steps)?;
+                eprintln!("bouncemap cpu, {t} thread(s): {n} monomers, {:.3e} monomer-steps/s", sps * n as f64);
+                rows.push(KernelRow {
+                    backend: "cpu",
+                    threads: t,
+                    monomers: n,
+                    steps,
+                    monomer_steps_per_s: sps * n as f64,
+                });
+            }
+            if !no_lammps {
+                match run_lammps(&lammps_input)? {
+                    Some((secs, st, atoms)) => {
+                        let v = atoms as f64 * st as f64 / secs;
+                        eprintln!("LAMMPS, 1 core: {atoms} atoms, {v:.3e} atom-steps/s");
+                        rows.push(KernelRow {
+                            backend: "lammps",
+                            threads: 1,
+                            monomers: atoms,
+                            steps: st,
+                            monomer_steps_per_s: v,
+                        });
+                    }
+                    None => eprintln!("LAMMPS (lmp) not installed: peer not measured (apt-get install lammps)"),
+                }
+            }
+            let base = |b: &str| rows.iter().find(|r| r.backend == b && r.threads == 1).map(|r| r.monomer_steps_per_s);
+            println!("| backend | threads | monomers | monomer-steps/s | vs LAMMPS 1 core | vs own 1 thread |");
+            println!("|---|---|---|---|---|---|");
+            for r in &rows {
+                let vs_l = base("lammps").map(|l| format!("{:.2}x", r.monomer_steps_per_s / l)).unwrap_or("-".into());
+                let vs_1 = base(r.backend).map(|b| format!("{:.2}x", r.monomer_steps_per_s / b)).unwrap_or("-".into());
+                println!(
+                    "| {} | {} | {} | {:.3e} | {} | {} |",
+                    r.backend, r.threads, r.monomers, r.monomer_steps_per_s, vs_l, vs_1
+                );
+            }
+            eprintln!("{}", serde_json::to_string(&rows)?);
+        }
+        Which::Effects { steps, radius_cells, threads } => {
+            let base = kernel::scene::default_effects();
+            let mut with_viscous = base.clone();
+            with_viscous.push(Effect::ViscousDamping);
+            let mut with_walls = base.clone();
+            with_walls.push(Effect::Walls);
+            let plain = ball_scene(radius_cells, base.clone());
+            let mut viscous = ball_scene(radius_cells, with_viscous);
+            viscous.viscous_damping_kappa = Some(0.0);
+            let mut walls = ball_scene(radius_cells, with_walls);
+            // A wall 1 m below the ball: it never touches, but its pass runs.
+            walls.walls = vec![Wall { point_m: [0.0, 0.0, -1.0], normal: [0.0, 0.0, 1.0], velocity_m_s: [0.0; 3] }];
+            let mut normal_only = ball_scene(radius_cells, vec![]);
+            normal_only.effects = vec![];
+            println!("| scene | effects declared | steps/s | relative to the collision model |");
+            println!("|---|---|---|---|");
+            let (ref_sps, n) = time_steps(&plain, threads, 50, steps)?;
+            for (label, sc) in [
+                ("collision model (needed effects only)", &plain),
+                ("+ viscous_damping, κ = 0 (unneeded)", &viscous),
+                ("+ walls, one far wall (unneeded)", &walls),
+                ("normal JKR only (no tangential effects)", &normal_only),
+            ] {
+                let sps = if std::ptr::eq(sc, &plain) { ref_sps } else { time_steps(sc, threads, 50, steps)?.0 };
+                println!("| {label} | {:?} | {:.1} | {:.3} |", sc.effects, sps, sps / ref_sps);
+            }
+            eprintln!("{n} monomers, {steps} steps each");
+        }
+    }
+    Ok(())
+}
