@@ -701,7 +701,7 @@ impl CpuSim {
                         return Err(KernelError::invalid(&field, format!("duplicate contact {i}-{j}")));
                     }
                     let d = (sim.pos[i] - sim.pos[j]).norm();
-                    if d > 2.0 * sim.derived.radius + sim.derived.pair.delta_c {
+                    if 2.0 * sim.derived.radius - d < -sim.derived.pair.delta_c {
                         return Err(KernelError::invalid(
                             &field,
                             format!("monomers {i} and {j} are {d:e} m apart, beyond the break distance 2r + δ_c"),
