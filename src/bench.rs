@@ -82,7 +82,7 @@ struct KernelRow {
 }
 
 /// LAMMPS' own "Loop time" of the second (timed) run of the peer input, on one core.
-fn run_lammps(input: &PathBuf) -> Result<Option<(f64, u64, usize)>> {
+fn run_lammps(input: &std::path::Path) -> Result<Option<(f64, u64, usize)>> {
     if Command::new("lmp").arg("-h").output().is_err() {
         return Ok(None);
     }

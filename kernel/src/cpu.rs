@@ -1199,13 +1199,13 @@ impl CpuSim {
                     let p = ci * CHUNK + l;
                     *x += vel[p] * dt + force[p] * half_dt2_m;
                     let theta = omega[p] * dt + torque[p] * half_dt2_i;
-                    *q = Quat::from_rotation_vector(theta).mul(*q).normalized();
+                    *q = Quat::from_rotation_vector(theta).then_after(*q).normalized();
                     worst = worst.max((*x - at_build[p]).norm2());
                 }
                 worst
             })
             .reduce(|| 0.0, f64::max);
-        self.time = self.time + dt;
+        self.time += dt;
         self.step_count += 1;
         let r = self.derived.radius;
         if !max_disp2.is_finite() {

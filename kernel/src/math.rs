@@ -128,9 +128,9 @@ impl Quat {
         [self.w, self.x, self.y, self.z]
     }
 
-    /// Hamilton product self ⊗ o.
+    /// Hamilton product self ⊗ o: the rotation o followed by self.
     #[inline(always)]
-    pub fn mul(self, o: Quat) -> Quat {
+    pub fn then_after(self, o: Quat) -> Quat {
         Quat {
             w: self.w * o.w - self.x * o.x - self.y * o.y - self.z * o.z,
             x: self.w * o.x + self.x * o.w + self.y * o.z - self.z * o.y,
