@@ -99,6 +99,9 @@ struct WallContact {
     anchor: V3,
     twist: f64,
     delta_prev: f64,
+    /// Force of the previous step: the wall's work is booked with the trapezoid rule,
+    /// the impulse velocity Verlet applies.
+    force_prev: V3,
 }
 
 #[derive(Clone, Copy, Debug)]
@@ -512,27 +515,38 @@ fn wall_contact(
     }
     let mut force = normal * f_normal;
     let mut torque = V3::ZERO;
-    if model.rolling.on() {
+    // Sliding, then rolling, as for pairs (§8). The wall's pointer is fixed, so the
+    // rolling correction moves n1 alone: that shifts the contact point by r Δn1, and
+    // the anchor shifts with it, so that a rolling correction books no sliding.
+    if model.sliding == Law::Inelastic && pass == Pass::Step {
+        let zeta = tangential_of(contact_point(n1) - c.anchor);
+        let z2 = zeta.norm2();
+        if z2 > k.crit_slide * k.crit_slide {
+            let z = z2.sqrt();
+            c.anchor += zeta * (1.0 - k.crit_slide / z);
+            books.diss.wall += k.k_slide * k.crit_slide * (z - k.crit_slide);
+        }
+    }
+    if model.rolling == Law::Inelastic && pass == Pass::Step {
         let xi_r = (n1 + normal) * k.reduced_radius;
-        let len = xi_r.norm();
-        if model.rolling == Law::Inelastic && pass == Pass::Step && len > k.crit_roll {
+        let len2 = xi_r.norm2();
+        if len2 > k.crit_roll * k.crit_roll {
+            let len = len2.sqrt();
             let shift = xi_r * (1.0 - k.crit_roll / len);
-            n1 = (n1 - shift * (alpha(n1, shift) / k.reduced_radius)).normalized();
+            let moved = (n1 - shift * (alpha(n1, shift) / k.reduced_radius)).normalized();
+            c.anchor += (moved - n1) * r;
+            n1 = moved;
             c.n1 = q.rotate_inverse(n1);
             books.diss.wall += k.k_roll * k.crit_roll * (len - k.crit_roll);
         }
+    }
+    if model.rolling.on() {
         let xi_r = (n1 + normal) * k.reduced_radius;
         books.pot.roll += 0.5 * k.k_roll * xi_r.norm2();
         torque -= n1.cross(normal) * (k.k_roll * k.reduced_radius * k.reduced_radius);
     }
     if model.sliding.on() {
-        let mut zeta = tangential_of(contact_point(n1) - c.anchor);
-        let z = zeta.norm();
-        if model.sliding == Law::Inelastic && pass == Pass::Step && z > k.crit_slide {
-            c.anchor += zeta * (1.0 - k.crit_slide / z);
-            books.diss.wall += k.k_slide * k.crit_slide * (z - k.crit_slide);
-            zeta = tangential_of(contact_point(n1) - c.anchor);
-        }
+        let zeta = tangential_of(contact_point(n1) - c.anchor);
         books.pot.slide += 0.5 * k.k_slide * zeta.norm2();
         force -= zeta * k.k_slide;
         torque -= n1.cross(zeta) * (k.k_slide * r);
@@ -1100,6 +1114,7 @@ impl CpuSim {
                                 anchor: pos[p] + n1 * k.radius - point,
                                 twist: 0.0,
                                 delta_prev: if pass == Pass::Initial { delta } else { 0.0 },
+                                force_prev: V3::ZERO,
                             };
                             if pass == Pass::Step {
                                 let y = jkr_sqrt_radius_ratio(delta / k.delta0);
@@ -1125,9 +1140,16 @@ impl CpuSim {
                                 f += fw;
                                 t += tw;
                                 sums.contacts += 1;
-                                sums.work_wall += fw.dot(wall.velocity) * dt;
+                                if pass == Pass::Step {
+                                    sums.work_wall += 0.5 * (c.force_prev + fw).dot(wall.velocity) * dt;
+                                }
+                                c.force_prev = fw;
                             }
-                            None => c.active = false,
+                            None => {
+                                sums.work_wall += 0.5 * c.force_prev.dot(wall.velocity) * dt;
+                                c.active = false;
+                                c.force_prev = V3::ZERO;
+                            }
                         }
                     }
                     *f_out = f;
