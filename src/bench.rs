@@ -24,6 +24,10 @@ pub enum Which {
         steps: u64,
         #[arg(long, default_value_t = 200)]
         warmup: u64,
+        /// Rounds of our measurements, interleaved around the LAMMPS run; the table
+        /// gives the best and the median of the rounds (the machine is shared).
+        #[arg(long, default_value_t = 3)]
+        repeat: usize,
         /// Ball radius in fcc cells (8.4 gives the peer's 10,005 monomers).
         #[arg(long, default_value_t = 8.4)]
         radius_cells: f64,
@@ -120,48 +124,62 @@ fn run_lammps(input: &std::path::Path) -> Result<Option<(f64, u64, usize)>> {
 
 pub fn run(which: Which) -> Result<()> {
     match which {
-        Which::Kernel { threads, steps, warmup, radius_cells, lammps_input, no_lammps } => {
+        Which::Kernel { threads, steps, warmup, radius_cells, lammps_input, no_lammps, repeat } => {
             let scene = ball_scene(radius_cells, kernel::scene::default_effects());
-            let mut rows = Vec::new();
-            for &t in &threads {
-                let (sps, n) = time_steps(&scene, Some(t), warmup, steps)?;
-                eprintln!("bouncemap cpu, {t} thread(s): {n} monomers, {:.3e} monomer-steps/s", sps * n as f64);
-                rows.push(KernelRow {
-                    backend: "cpu",
-                    threads: t,
-                    monomers: n,
-                    steps,
-                    monomer_steps_per_s: sps * n as f64,
-                });
-            }
-            if !no_lammps {
-                match run_lammps(&lammps_input)? {
-                    Some((secs, st, atoms)) => {
-                        let v = atoms as f64 * st as f64 / secs;
-                        eprintln!("LAMMPS, 1 core: {atoms} atoms, {v:.3e} atom-steps/s");
-                        rows.push(KernelRow {
-                            backend: "lammps",
-                            threads: 1,
-                            monomers: atoms,
-                            steps: st,
-                            monomer_steps_per_s: v,
-                        });
+            let mut samples: Vec<Vec<f64>> = vec![Vec::new(); threads.len()];
+            let mut monomers = 0;
+            let mut lammps = None;
+            for round in 0..repeat.max(1) {
+                for (k, &t) in threads.iter().enumerate() {
+                    let (sps, n) = time_steps(&scene, Some(t), warmup, steps)?;
+                    monomers = n;
+                    eprintln!("round {round}: bouncemap cpu, {t} thread(s): {:.3e} monomer-steps/s", sps * n as f64);
+                    samples[k].push(sps * n as f64);
+                }
+                if round == 0 && !no_lammps {
+                    match run_lammps(&lammps_input)? {
+                        Some((secs, st, atoms)) => {
+                            let v = atoms as f64 * st as f64 / secs;
+                            eprintln!("LAMMPS, 1 core: {atoms} atoms, {v:.3e} atom-steps/s");
+                            lammps = Some((v, atoms, st));
+                        }
+                        None => eprintln!("LAMMPS (lmp) not installed: peer not measured (apt-get install lammps)"),
                     }
-                    None => eprintln!("LAMMPS (lmp) not installed: peer not measured (apt-get install lammps)"),
                 }
             }
-            let base = |b: &str| rows.iter().find(|r| r.backend == b && r.threads == 1).map(|r| r.monomer_steps_per_s);
-            println!("| backend | threads | monomers | monomer-steps/s | vs LAMMPS 1 core | vs own 1 thread |");
-            println!("|---|---|---|---|---|---|");
-            for r in &rows {
-                let vs_l = base("lammps").map(|l| format!("{:.2}x", r.monomer_steps_per_s / l)).unwrap_or("-".into());
-                let vs_1 = base(r.backend).map(|b| format!("{:.2}x", r.monomer_steps_per_s / b)).unwrap_or("-".into());
-                println!(
-                    "| {} | {} | {} | {:.3e} | {} | {} |",
-                    r.backend, r.threads, r.monomers, r.monomer_steps_per_s, vs_l, vs_1
-                );
+            let mut rows = Vec::new();
+            for (k, &t) in threads.iter().enumerate() {
+                let mut v = samples[k].clone();
+                v.sort_by(|a, b| a.partial_cmp(b).unwrap());
+                rows.push((format!("bouncemap cpu, {t} thread(s)"), t, monomers, v[v.len() - 1], v[v.len() / 2]));
             }
-            eprintln!("{}", serde_json::to_string(&rows)?);
+            if let Some((v, atoms, _)) = lammps {
+                rows.push(("LAMMPS granular (jkr, mindlin, sds, marshall), 1 core".into(), 1, atoms, v, v));
+            }
+            let lammps_rate = lammps.map(|l| l.0);
+            let own_1 = rows.iter().find(|r| r.1 == 1).map(|r| r.4);
+            println!("| code | threads | monomers | best monomer-steps/s | median | median / LAMMPS | median / own 1 thread |");
+            println!("|---|---|---|---|---|---|---|");
+            for (name, t, n, best, median) in &rows {
+                let vs_l = lammps_rate.map(|l| format!("{:.2}x", median / l)).unwrap_or("-".into());
+                let vs_1 = if name.starts_with("bouncemap") {
+                    own_1.map(|b| format!("{:.2}x", median / b)).unwrap_or("-".into())
+                } else {
+                    "-".into()
+                };
+                println!("| {name} | {t} | {n} | {best:.3e} | {median:.3e} | {vs_l} | {vs_1} |");
+            }
+            let json: Vec<KernelRow> = rows
+                .iter()
+                .map(|(name, t, n, _, median)| KernelRow {
+                    backend: if name.starts_with("LAMMPS") { "lammps" } else { "cpu" },
+                    threads: *t,
+                    monomers: *n,
+                    steps,
+                    monomer_steps_per_s: *median,
+                })
+                .collect();
+            eprintln!("{}", serde_json::to_string(&json)?);
         }
         Which::Effects { steps, radius_cells, threads } => {
             let base = kernel::scene::default_effects();

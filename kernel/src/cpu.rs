@@ -4,10 +4,11 @@
 //!
 //! Layout shared with the GPU backend (DESIGN.md "The kernel"):
 //! - particles as structure of arrays;
-//! - `CONTACT_SLOTS` slots per particle; `adj[p*S + k]` holds a contact id or EMPTY.
-//!   A contact between i < j is owned by i and lives at id = i*S + k, where k is its
-//!   slot in i's list; j's list holds the same id. Its state is stored once, there;
-//! - one pass evaluates every owned contact (force on i, torque on i, torque on j),
+//! - contact state stored once, in a dense store (`contacts`, free entries reused
+//!   last-in first-out), each contact naming its monomers i < j;
+//! - `CONTACT_SLOTS` slots per particle; `adj[p*S + k]` holds a contact id (with
+//!   `SIDE_J` set when p is the contact's j) or EMPTY. More is an overflow error;
+//! - one pass evaluates every contact (force on i, torque on i, torque on j),
 //!   a second gathers per particle over its slots in slot order (no float atomics);
 //! - formation candidates from a Verlet list with a skin, built from a cell list by
 //!   counting sort.
@@ -22,6 +23,10 @@ use rayon::prelude::*;
 use serde::Serialize;
 
 const EMPTY: u32 = u32::MAX;
+/// Set in a slot entry when the particle is the j (higher-index) side of the contact.
+const SIDE_J: u32 = 1 << 31;
+/// Contacts per parallel work item of the contact pass.
+const CONTACT_CHUNK: usize = 2048;
 /// Particles per parallel work item. Fixed, so that sums do not depend on threads.
 const CHUNK: usize = 256;
 /// Verlet skin as a fraction of the monomer radius: the candidate list holds pairs
@@ -71,7 +76,9 @@ impl Model {
 
 #[derive(Clone, Copy, Debug, Default)]
 struct Contact {
-    partner: u32,
+    /// The two monomers, i < j; i == EMPTY marks a free entry.
+    i: u32,
+    j: u32,
     /// Pointer on the owner i, in i's body frame.
     n1: V3,
     /// Pointer on the partner j, in j's body frame.
@@ -177,7 +184,10 @@ pub struct CpuSim {
     quat: Vec<Quat>,
     force: Vec<V3>,
     torque: Vec<V3>,
+    /// Per particle `S` slots: a contact id, with `SIDE_J` set on the j side.
     adj: Vec<u32>,
+    /// Free entries of `contacts`, reused last-in first-out (deterministic).
+    free: Vec<u32>,
     contacts: Vec<Contact>,
     out: Vec<ContactOut>,
     walls: Vec<WallState>,
@@ -366,11 +376,12 @@ fn pair_contact(
     f_normal += coeff * ddelta;
     let out = ContactOut { force_i: n_c * f_normal, ..Default::default() };
     if !step {
-        return if tangential {
-            Some(tangential_forces(k, model, n_c, inv_d, n1, n2, c.twist, out))
-        } else {
-            Some(out)
-        };
+        if !tangential {
+            return Some(out);
+        }
+        let dn = n1 - n2;
+        let dn_n = dn.dot(n_c);
+        return Some(tangential_forces(k, model, n_c, inv_d, n1, n2, dn_n, dn - n_c * dn_n, c.twist, out));
     }
     books.damping += coeff * ddelta * ddelta * dt;
     c.delta_prev = delta;
@@ -378,9 +389,12 @@ fn pair_contact(
         return Some(out);
     }
     let mut corrected = false;
+    // dn = n1 − n2 and its part ⊥ n_c serve both the limit test and the forces.
+    let mut dn = n1 - n2;
+    let mut dn_n = dn.dot(n_c);
+    let mut dn_perp = dn - n_c * dn_n;
     if model.sliding == Law::Inelastic {
-        let dn = n1 - n2;
-        let zeta = (dn - n_c * dn.dot(n_c)) * k.radius;
+        let zeta = dn_perp * k.radius;
         let z2 = zeta.norm2();
         if z2 > k.crit_slide * k.crit_slide {
             let z = z2.sqrt();
@@ -408,6 +422,9 @@ fn pair_contact(
     if corrected {
         c.n1 = qi.rotate_inverse(n1);
         c.n2 = qj.rotate_inverse(n2);
+        dn = n1 - n2;
+        dn_n = dn.dot(n_c);
+        dn_perp = dn - n_c * dn_n;
     }
     if model.twisting.on() {
         // Trapezoid rule over the step, with ω(t+dt) predicted from the old torques.
@@ -420,7 +437,7 @@ fn pair_contact(
         }
     }
     c.normal_prev = n_c;
-    Some(tangential_forces(k, model, n_c, inv_d, n1, n2, c.twist, out))
+    Some(tangential_forces(k, model, n_c, inv_d, n1, n2, dn_n, dn_perp, c.twist, out))
 }
 
 /// Sliding force and torques, rolling and twisting torques (§5) of the current pointers.
@@ -433,13 +450,12 @@ fn tangential_forces(
     inv_d: f64,
     n1: V3,
     n2: V3,
+    dn_n: f64,
+    dn_perp: V3,
     twist: f64,
     mut out: ContactOut,
 ) -> ContactOut {
     if model.sliding.on() {
-        let dn = n1 - n2;
-        let dn_n = dn.dot(n_c);
-        let dn_perp = dn - n_c * dn_n;
         let ks_r2 = k.k_slide * k.radius * k.radius;
         out.force_i += dn_perp * (ks_r2 * inv_d * dn_n);
         out.torque_i -= n1.cross(dn_perp) * ks_r2;
@@ -665,8 +681,9 @@ impl CpuSim {
             force: vec![V3::ZERO; n],
             torque: vec![V3::ZERO; n],
             adj: vec![EMPTY; n * S],
-            contacts: vec![Contact::default(); n * S],
-            out: vec![ContactOut::default(); n * S],
+            free: Vec::new(),
+            contacts: Vec::with_capacity(6 * n),
+            out: Vec::with_capacity(6 * n),
             walls,
             wall_contacts: vec![WallContact::default(); n * nw],
             wall_force: if nw > 0 { vec![V3::ZERO; n] } else { Vec::new() },
@@ -708,10 +725,7 @@ impl CpuSim {
                         ));
                     }
                     let (i, j) = (cs.i.min(cs.j), cs.i.max(cs.j));
-                    if (0..S).any(|s| {
-                        let c = sim.adj[i * S + s];
-                        c != EMPTY && c as usize == i * S + s && sim.contacts[c as usize].partner as usize == j
-                    }) {
+                    if sim.owned_partners(i).any(|p| p == j) {
                         return Err(KernelError::invalid(&field, format!("duplicate contact {i}-{j}")));
                     }
                     let d = (sim.pos[i] - sim.pos[j]).norm();
@@ -771,15 +785,20 @@ impl CpuSim {
         self.n_contacts
     }
 
-    /// Current contact pairs (i < j), in owner order.
+    /// Current contact pairs (i < j), sorted.
     pub fn contact_pairs(&self) -> Vec<(usize, usize)> {
-        let mut v = Vec::with_capacity(self.n_contacts);
-        for (id, &c) in self.adj.iter().enumerate() {
-            if c as usize == id {
-                v.push((id / S, self.contacts[id].partner as usize));
-            }
-        }
+        let mut v: Vec<(usize, usize)> =
+            self.contacts.iter().filter(|c| c.i != EMPTY).map(|c| (c.i as usize, c.j as usize)).collect();
+        v.sort_unstable();
         v
+    }
+
+    /// Partners j > i of the contacts of i.
+    fn owned_partners(&self, i: usize) -> impl Iterator<Item = usize> + '_ {
+        self.adj[i * S..(i + 1) * S]
+            .iter()
+            .filter(|&&e| e != EMPTY && e & SIDE_J == 0)
+            .map(|&e| self.contacts[e as usize].j as usize)
     }
 
     fn candidates(&self, i: usize) -> &[u32] {
@@ -798,9 +817,16 @@ impl CpuSim {
         let free = |adj: &[u32], p: usize| (0..S).find(|&s| adj[p * S + s] == EMPTY);
         let si = free(&self.adj, i).ok_or(KernelError::ContactOverflow { particle: i, slots: S, step })?;
         let sj = free(&self.adj, j).ok_or(KernelError::ContactOverflow { particle: j, slots: S, step })?;
-        let id = i * S + si;
-        self.adj[id] = id as u32;
-        self.adj[j * S + sj] = id as u32;
+        let id = match self.free.pop() {
+            Some(id) => id as usize,
+            None => {
+                self.contacts.push(Contact::default());
+                self.out.push(ContactOut::default());
+                self.contacts.len() - 1
+            }
+        };
+        self.adj[i * S + si] = id as u32;
+        self.adj[j * S + sj] = id as u32 | SIDE_J;
         let dvec = self.pos[i] - self.pos[j];
         let n_c = dvec.normalized();
         let delta = 2.0 * self.derived.radius - dvec.norm();
@@ -812,7 +838,8 @@ impl CpuSim {
                     Origin::Formed => 0.0,
                 };
                 Contact {
-                    partner: j as u32,
+                    i: i as u32,
+                    j: j as u32,
                     n1: self.quat[i].rotate_inverse(-n_c),
                     n2: self.quat[j].rotate_inverse(n_c),
                     twist: 0.0,
@@ -836,9 +863,11 @@ impl CpuSim {
                         }
                     }
                 };
-                let twist = if cs.i == i { cs.twist_rad } else { -cs.twist_rad };
+                // φ integrates (ω_i − ω_j)·n_c: the same whichever way round.
+                let twist = cs.twist_rad;
                 Contact {
-                    partner: j as u32,
+                    i: i as u32,
+                    j: j as u32,
                     n1: unit(n1, self.quat[i].rotate_inverse(-n_c))?,
                     n2: unit(n2, self.quat[j].rotate_inverse(n_c))?,
                     twist,
@@ -857,16 +886,14 @@ impl CpuSim {
     }
 
     fn remove_contact(&mut self, id: usize) {
-        let j = self.contacts[id].partner as usize;
-        self.set_touching(id / S, j, false);
-        self.adj[id] = EMPTY;
-        for s in 0..S {
-            if self.adj[j * S + s] == id as u32 {
-                self.adj[j * S + s] = EMPTY;
-                return;
-            }
+        let (i, j) = (self.contacts[id].i as usize, self.contacts[id].j as usize);
+        self.set_touching(i, j, false);
+        for (p, entry) in [(i, id as u32), (j, id as u32 | SIDE_J)] {
+            let slot = (0..S).find(|&s| self.adj[p * S + s] == entry).expect("contact missing from its slots");
+            self.adj[p * S + slot] = EMPTY;
         }
-        unreachable!("contact {id} missing from its partner's slots");
+        self.contacts[id].i = EMPTY;
+        self.free.push(id as u32);
     }
 
     /// Cell list by counting sort, then the candidate pairs (j > i) within the cutoff.
@@ -957,15 +984,13 @@ impl CpuSim {
 
     /// Recompute `cand_touching` from the contact slots.
     fn sync_touching(&mut self) {
-        let (adj, contacts, cand, cand_start) = (&self.adj, &self.contacts, &self.cand, &self.cand_start);
+        let (cand, cand_start) = (&self.cand, &self.cand_start);
+        let this = &*self;
         let flags: Vec<Vec<bool>> = (0..self.n)
             .into_par_iter()
             .with_min_len(CHUNK)
             .map(|i| {
-                let owned: Vec<u32> = (0..S)
-                    .filter(|&s| adj[i * S + s] as usize == i * S + s)
-                    .map(|s| contacts[i * S + s].partner)
-                    .collect();
+                let owned: Vec<u32> = this.owned_partners(i).map(|j| j as u32).collect();
                 cand[cand_start[i] as usize..cand_start[i + 1] as usize].iter().map(|j| owned.contains(j)).collect()
             })
             .collect();
@@ -988,49 +1013,42 @@ impl CpuSim {
         let k = self.derived.pair;
         let model = self.model;
         let (dt, inertia) = (self.dt, self.derived.inertia);
-        let (pos, quat, omega, torque, adj) = (&self.pos, &self.quat, &self.omega, &self.torque, &self.adj);
-        let n = self.n;
+        let (pos, quat, omega, torque) = (&self.pos, &self.quat, &self.omega, &self.torque);
         let parts: Vec<ChunkSums> = self
             .contacts
-            .par_chunks_mut(CHUNK * S)
-            .zip(self.out.par_chunks_mut(CHUNK * S))
+            .par_chunks_mut(CONTACT_CHUNK)
+            .zip(self.out.par_chunks_mut(CONTACT_CHUNK))
             .enumerate()
             .map(|(ci, (cs, outs))| {
                 let mut sums = ChunkSums::default();
                 let mut books = Dissipation::default();
-                let p0 = ci * CHUNK;
-                for p in p0..(p0 + CHUNK).min(n) {
-                    for s in 0..S {
-                        let id = p * S + s;
-                        if adj[id] as usize != id {
-                            continue;
+                for (local, (c, o)) in cs.iter_mut().zip(outs.iter_mut()).enumerate() {
+                    if c.i == EMPTY {
+                        continue;
+                    }
+                    let (i, j) = (c.i as usize, c.j as usize);
+                    match pair_contact(
+                        &k,
+                        &model,
+                        pass,
+                        dt,
+                        inertia,
+                        pos[i],
+                        pos[j],
+                        quat[i],
+                        quat[j],
+                        omega[i] - omega[j],
+                        torque[i] - torque[j],
+                        c,
+                        &mut books,
+                    ) {
+                        Some(out) => {
+                            *o = out;
+                            sums.contacts += 1;
                         }
-                        let local = id - p0 * S;
-                        let c = &mut cs[local];
-                        let j = c.partner as usize;
-                        match pair_contact(
-                            &k,
-                            &model,
-                            pass,
-                            dt,
-                            inertia,
-                            pos[p],
-                            pos[j],
-                            quat[p],
-                            quat[j],
-                            omega[p] - omega[j],
-                            torque[p] - torque[j],
-                            c,
-                            &mut books,
-                        ) {
-                            Some(o) => {
-                                outs[local] = o;
-                                sums.contacts += 1;
-                            }
-                            None => {
-                                outs[local] = ContactOut::default();
-                                sums.broken.push(id as u32);
-                            }
+                        None => {
+                            *o = ContactOut::default();
+                            sums.broken.push((ci * CONTACT_CHUNK + local) as u32);
                         }
                     }
                 }
@@ -1050,21 +1068,15 @@ impl CpuSim {
     fn pair_potentials_now(&self) -> Potentials {
         let k = self.derived.pair;
         let model = self.model;
-        let parts: Vec<Potentials> = (0..self.n.div_ceil(CHUNK))
-            .into_par_iter()
-            .map(|ci| {
+        let quat = &self.quat;
+        let parts: Vec<Potentials> = self
+            .contacts
+            .par_chunks(CONTACT_CHUNK)
+            .map(|cs| {
                 let mut pot = Potentials::default();
-                for p in ci * CHUNK..((ci + 1) * CHUNK).min(self.n) {
-                    for s in 0..S {
-                        let id = p * S + s;
-                        if self.adj[id] as usize != id {
-                            continue;
-                        }
-                        let c = &self.contacts[id];
-                        let j = c.partner as usize;
-                        let (n1, n2) = (self.quat[p].rotate(c.n1), self.quat[j].rotate(c.n2));
-                        pot.add(&pair_potentials(&k, &model, c.y_prev, c.normal_prev, n1, n2, c.twist));
-                    }
+                for c in cs.iter().filter(|c| c.i != EMPTY) {
+                    let (n1, n2) = (quat[c.i as usize].rotate(c.n1), quat[c.j as usize].rotate(c.n2));
+                    pot.add(&pair_potentials(&k, &model, c.y_prev, c.normal_prev, n1, n2, c.twist));
                 }
                 pot
             })
@@ -1170,13 +1182,12 @@ impl CpuSim {
     #[inline(always)]
     fn gather_one(adj: &[u32], out: &[ContactOut], p: usize) -> (V3, V3) {
         let (mut f, mut t) = (V3::ZERO, V3::ZERO);
-        for s in 0..S {
-            let id = adj[p * S + s];
-            if id == EMPTY {
+        for &e in &adj[p * S..(p + 1) * S] {
+            if e == EMPTY {
                 continue;
             }
-            let o = &out[id as usize];
-            if id as usize == p * S + s {
+            let o = &out[(e & !SIDE_J) as usize];
+            if e & SIDE_J == 0 {
                 f += o.force_i;
                 t += o.torque_i;
             } else {
@@ -1409,22 +1420,46 @@ impl CpuSim {
             torques_n_m: self.torque.iter().map(|v| v.to_array()).collect(),
         };
         let mut list = Vec::with_capacity(self.n_contacts);
-        for (id, &c) in self.adj.iter().enumerate() {
-            if c as usize == id {
-                let ct = &self.contacts[id];
-                list.push(scene::ContactSpec {
-                    i: id / S,
-                    j: ct.partner as usize,
-                    n1: Some(ct.n1.to_array()),
-                    n2: Some(ct.n2.to_array()),
-                    twist_rad: ct.twist,
-                    delta_prev_m: Some(ct.delta_prev),
-                    normal_prev: Some(ct.normal_prev.to_array()),
-                });
-            }
+        for ct in self.contacts.iter().filter(|c| c.i != EMPTY) {
+            list.push(scene::ContactSpec {
+                i: ct.i as usize,
+                j: ct.j as usize,
+                n1: Some(ct.n1.to_array()),
+                n2: Some(ct.n2.to_array()),
+                twist_rad: ct.twist,
+                delta_prev_m: Some(ct.delta_prev),
+                normal_prev: Some(ct.normal_prev.to_array()),
+            });
         }
+        // Canonical order, whatever the history of the contact store.
+        list.sort_unstable_by_key(|c| (c.i, c.j));
         s.initial_contacts = InitialContacts::List(list);
         s.start_time_s = self.time;
         s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn scene(effects: &str, walls: &str) -> Scene {
+        Scene::from_json(&format!(
+            r#"{{"particles": {{"positions_m": [[0,0,0], [1.1998e-6,0,0]]}}, "duration_s": 0,
+                "effects": {effects}, "walls": {walls}}}"#
+        ))
+        .unwrap()
+    }
+
+    /// An effect that is not declared has no buffers and no pass.
+    #[test]
+    fn undeclared_effects_cost_no_state() {
+        let plain = CpuSim::new(&scene(r#"["sliding"]"#, "[]")).unwrap();
+        assert!(plain.wall_contacts.is_empty() && plain.wall_force.is_empty() && plain.wall_torque.is_empty());
+        assert_eq!(plain.model.viscous_damping_kappa, None);
+        assert_eq!((plain.model.rolling, plain.model.twisting), (Law::Off, Law::Off));
+        let walled = CpuSim::new(&scene(r#"["walls"]"#, r#"[{"point_m": [0,0,-1], "normal": [0,0,1]}]"#)).unwrap();
+        assert_eq!(walled.wall_contacts.len(), 2);
+        assert_eq!(walled.wall_force.len(), 2);
     }
 }

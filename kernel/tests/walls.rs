@@ -102,3 +102,18 @@ fn rolling_on_a_wall_books_wall_losses() {
     assert_eq!((last.diss_rolling, last.diss_sliding, last.diss_twisting), (0.0, 0.0, 0.0));
     assert!(out.energy_error_rel < 0.1, "ledger error {:.3e}", out.energy_error_rel);
 }
+
+/// Global viscous damping (§7): v ← (1−κ)v each step, the removed energy booked.
+#[test]
+fn viscous_damping_books_what_it_removes() {
+    let mut s = scene(&[[0.0; 3]], &[[0.3, 0.0, 0.0]], &[[0.0, 1e5, 0.0]], &[Effect::ViscousDamping], 3e-10);
+    s.viscous_damping_kappa = Some(1e-3);
+    let mut sim = CpuSim::new(&s).unwrap();
+    let out = sim.run(1000, 100, |_| {}).unwrap();
+    let expected_v = 0.3 * (1.0f64 - 1e-3).powi(1000);
+    assert!((sim.velocities()[0].x - expected_v).abs() < 1e-12, "{} vs {expected_v}", sim.velocities()[0].x);
+    let (first, last) = (&out.ledger[0], out.ledger.last().unwrap());
+    let removed = first.kinetic() - last.kinetic();
+    assert!((last.diss_viscous - removed).abs() < 1e-12 * first.kinetic());
+    assert!(out.energy_error_rel < 1e-12);
+}
