@@ -1,0 +1,96 @@
+//! The `bouncemap` binary end to end: `simulate` on the examples, its result fields,
+//! the final state that resumes a run, and errors that name the field.
+
+use std::path::PathBuf;
+use std::process::Command;
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_bouncemap"))
+}
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("bouncemap-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir.join(name)
+}
+
+#[test]
+fn simulate_prints_the_result_with_its_ledger() {
+    let out = bin().args(["simulate"]).arg(root().join("examples/two_monomers_head_on.json")).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let r: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    for field in [
+        "steps",
+        "simulated_time_s",
+        "wall_time_s",
+        "monomer_steps_per_s",
+        "stop_reason",
+        "contacts",
+        "energy_error_rel",
+        "ledger",
+        "provenance",
+    ] {
+        assert!(r.get(field).is_some(), "missing {field}");
+    }
+    assert_eq!(r["contacts"], 1, "0.3 m/s is below the viscoelastic threshold: they stick");
+    assert_eq!(r["stop_reason"], "duration");
+    let rows = r["ledger"].as_array().unwrap();
+    assert!(rows.len() > 10);
+    for col in [
+        "time_s",
+        "e_kin",
+        "e_rot",
+        "u_normal",
+        "u_roll",
+        "u_slide",
+        "u_twist",
+        "diss_contact",
+        "diss_rolling",
+        "diss_sliding",
+        "diss_twisting",
+        "diss_damping",
+        "diss_wall",
+        "diss_viscous",
+        "e_total",
+    ] {
+        assert!(rows[0].get(col).is_some(), "ledger lacks {col}");
+    }
+    assert!(rows.last().unwrap()["diss_damping"].as_f64().unwrap() > 0.0);
+    assert_eq!(r["provenance"]["backend"], "cpu");
+    assert_eq!(r["provenance"]["model"]["normal_damping"]["kind"], "viscoelastic");
+}
+
+#[test]
+fn final_state_resumes_from_the_command_line() {
+    let (result, state, resumed) = (tmp("r.json"), tmp("state.json"), tmp("r2.json"));
+    let scene = root().join("examples/small_cluster.json");
+    let st = bin().arg("simulate").arg(&scene).arg("--out").arg(&result).arg("--final-state").arg(&state).status();
+    assert!(st.unwrap().success());
+    let st = bin().arg("simulate").arg(&state).arg("--out").arg(&resumed).arg("--threads").arg("1").status();
+    assert!(st.unwrap().success());
+    let a: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&result).unwrap()).unwrap();
+    let b: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&resumed).unwrap()).unwrap();
+    let t_end = a["ledger"].as_array().unwrap().last().unwrap()["time_s"].as_f64().unwrap();
+    let t_resume = b["ledger"][0]["time_s"].as_f64().unwrap();
+    assert_eq!(t_end, t_resume, "the resumed run starts where the first ended");
+    assert_eq!(a["contacts"], b["ledger"][0]["contacts"]);
+}
+
+#[test]
+fn a_malformed_scene_is_an_error_naming_the_field() {
+    let bad = tmp("bad.json");
+    std::fs::write(&bad, r#"{"particles": {"positions_m": [[0,0,0]]}, "duration_s": 1e-9, "dt_s": 1e-9}"#).unwrap();
+    let out = bin().arg("simulate").arg(&bad).output().unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("dt_s") && err.contains("limit"), "{err}");
+    std::fs::write(&bad, r#"{"particles": {"positions_m": [[0,0]]}, "duration_s": 1e-9}"#).unwrap();
+    let out = bin().arg("simulate").arg(&bad).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("particles.positions_m[0]"), "{err}");
+    assert!(!err.contains("panicked"));
+}
