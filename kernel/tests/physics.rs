@@ -279,3 +279,62 @@ fn final_state_resumes_the_run() {
     assert!((state_energy(&a) - state_energy(&b)).abs() < 1e-9 * a.kinetic(), "energies differ");
     assert_eq!(a.time_s.to_bits(), b.time_s.to_bits());
 }
+
+/// Another material works by changing only the data: ice (r = 0.6 µm, γ = 0.19 J/m²,
+/// E = 7 GPa, ν = 0.25, ρ = 1000 kg/m³). Its head-on threshold matches its own JKR
+/// energy balance, as for silicate.
+#[test]
+fn ice_works_by_changing_only_the_material_data() {
+    let mut ice = Material::silicate();
+    ice.name = "ice".into();
+    ice.surface_energy_j_m2 = 0.19;
+    ice.youngs_modulus_pa = 7e9;
+    ice.poisson_ratio = 0.25;
+    ice.density_kg_m3 = 1000.0;
+    ice.critical_rolling_m = 8e-10;
+    let d = Derived::new(&ice, TwistModulus::Reduced);
+    let u = |y: f64| kernel::jkr::jkr_potential_ratio(y) * d.pair.f_c * d.pair.delta_c;
+    let analytic =
+        (2.0 * (u(kernel::jkr::Y_BREAK) - u(kernel::jkr::jkr_sqrt_radius_ratio(0.0))) / (d.mass / 2.0)).sqrt();
+    let sticks = |v: f64| {
+        let mut s = head_on(v, &[], 1e-11);
+        s.material = kernel::scene::MaterialSpec::Custom(ice.clone());
+        let mut sim = CpuSim::new(&s).unwrap();
+        let mut touched = false;
+        for _ in 0..20_000 {
+            sim.step().unwrap();
+            if sim.contact_count() > 0 {
+                touched = true;
+            } else if touched {
+                return false;
+            }
+        }
+        true
+    };
+    let (mut lo, mut hi) = (0.5 * analytic, 1.5 * analytic);
+    assert!(sticks(lo) && !sticks(hi));
+    while hi - lo > 1e-4 * lo {
+        let mid = 0.5 * (lo + hi);
+        if sticks(mid) {
+            lo = mid
+        } else {
+            hi = mid
+        }
+    }
+    let v = 0.5 * (lo + hi);
+    close("ice v*", v, analytic, 0.01);
+    assert!((analytic - 0.1101).abs() > 0.1, "ice differs from silicate: {analytic}");
+}
+
+/// `normal_damping: "constant"`: F = c δ̇, booked c δ̇² dt; the ledger closes.
+#[test]
+fn constant_normal_damping_books_its_work() {
+    let mut s = head_on(0.3, &[Effect::NormalDamping], 1e-10);
+    s.normal_damping = kernel::scene::NormalDampingKind::Constant;
+    s.normal_damping_c_kg_s = Some(1e-7);
+    let mut sim = CpuSim::new(&s).unwrap();
+    let out = sim.run(4000, 1, |_| {}).unwrap();
+    let last = out.ledger.last().unwrap();
+    assert!(last.diss_damping > 0.1 * out.ledger[0].kinetic(), "damping booked {:e}", last.diss_damping);
+    assert!(out.energy_error_rel < 0.05, "ledger error {:.3e}", out.energy_error_rel);
+}
