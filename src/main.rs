@@ -1,5 +1,6 @@
 //! `bouncemap`: bouncing maps of colliding dust aggregates (Seizinger & Kley 2013).
 
+mod aggregates;
 mod bench;
 
 use anyhow::{Context, Result};
@@ -32,6 +33,19 @@ enum Command {
         /// Worker threads (default: all cores). Results do not depend on it.
         #[arg(long)]
         threads: Option<usize>,
+    },
+    /// Generate an aggregate (cpe, bam, sc) and print its structure (JSON).
+    Generate(aggregates::GenerateArgs),
+    /// Print the structure of an aggregate file (JSON).
+    Inspect { file: PathBuf },
+    /// Export an aggregate file as plain JSON or XYZ for other tools.
+    Export {
+        file: PathBuf,
+        #[arg(long, value_enum)]
+        format: aggregates::ExportFormat,
+        /// Write here instead of stdout.
+        #[arg(long)]
+        out: Option<PathBuf>,
     },
     /// Benchmarks whose numbers go into BENCHMARKS.md.
     Bench {
@@ -152,6 +166,9 @@ fn main() {
     let cli = Cli::parse();
     let r = match cli.command {
         Command::Simulate { scene, out, final_state, threads } => simulate(scene, out, final_state, threads),
+        Command::Generate(args) => aggregates::generate(args),
+        Command::Inspect { file } => aggregates::inspect(&file),
+        Command::Export { file, format, out } => aggregates::export(&file, format, out),
         Command::Bench { which } => bench::run(which),
     };
     if let Err(e) = r {

@@ -778,6 +778,10 @@ impl CpuSim {
     pub fn orientations(&self) -> &[Quat] {
         &self.quat
     }
+    /// Forces of the last evaluation (N).
+    pub fn forces(&self) -> &[V3] {
+        &self.force
+    }
     pub fn neighbor_builds(&self) -> u64 {
         self.neighbor_builds
     }

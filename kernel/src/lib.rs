@@ -2,12 +2,14 @@
 //! Tielens 1997; Wada et al. 2007; Seizinger, Speith & Kley 2012), its CPU backend,
 //! and the energy ledger. Sans-IO: no files, no network.
 
+pub mod aggregate;
 pub mod builders;
 pub mod cpu;
 pub mod jkr;
 pub mod ledger;
 pub mod material;
 pub mod math;
+pub mod rng;
 pub mod scene;
 
 pub use cpu::{CpuSim, RunOutcome, StopReason};

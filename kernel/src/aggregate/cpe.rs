@@ -1,0 +1,76 @@
+//! CPE: hexagonal close packing cut to a sphere, random monomers extracted to a target
+//! filling factor, then whatever is no longer connected to the main body (paper §3.1).
+
+use super::{contacts_of, Aggregate, Provenance};
+use crate::math::V3;
+use crate::rng::Rng;
+
+/// HCP sites (ABAB stacking along z, nearest-neighbour distance `dnn`) with centres
+/// within `radius` of the origin. The lattice axes are the frame's axes ("aligned").
+pub fn hcp_sphere(dnn: f64, radius: f64) -> Vec<V3> {
+    let h = dnn * (2.0f64 / 3.0).sqrt();
+    let (a1, a2) = (V3::new(dnn, 0.0, 0.0), V3::new(0.5 * dnn, 0.5 * 3f64.sqrt() * dnn, 0.0));
+    let shift = (a1 + a2) / 3.0;
+    let nz = (radius / h).ceil() as i64 + 1;
+    let nxy = (radius / dnn).ceil() as i64 * 2 + 2;
+    let mut out = Vec::new();
+    for k in -nz..=nz {
+        let offset = if k.rem_euclid(2) == 1 { shift } else { V3::ZERO };
+        for j in -nxy..=nxy {
+            for i in -nxy..=nxy {
+                let p = a1 * i as f64 + a2 * j as f64 + offset + V3::new(0.0, 0.0, k as f64 * h);
+                if p.norm2() <= radius * radius {
+                    out.push(p);
+                }
+            }
+        }
+    }
+    out
+}
+
+/// A CPE aggregate of outer diameter `diameter_m`; `filling_factor` None keeps the full
+/// packing. Reproducible from `seed`.
+pub fn generate(r: f64, dnn: f64, diameter_m: f64, filling_factor: Option<f64>, seed: u64) -> Aggregate {
+    let positions = hcp_sphere(dnn, 0.5 * diameter_m - r);
+    let mut agg = Aggregate {
+        monomer_radius_m: r,
+        contacts: contacts_of(&positions, r),
+        positions,
+        provenance: Provenance {
+            method: "cpe".into(),
+            seed,
+            diameter_um: diameter_m * 1e6,
+            parameters: serde_json::json!({ "filling_factor_target": filling_factor, "orientation": "aligned" }),
+        },
+    };
+    let mut disconnected = 0;
+    let mut extracted = 0;
+    if let Some(phi) = filling_factor {
+        let full = agg.clone();
+        // Monomers to keep for φ at the full packing's outer radius.
+        let target = (phi * (full.structure().outer_radius_m / r).powi(3)).round() as usize;
+        let mut order: Vec<usize> = (0..full.len()).collect();
+        Rng::new(seed).shuffle(&mut order);
+        let extract = |keep_count: usize| {
+            let mut a = full.clone();
+            let mut keep = vec![true; a.len()];
+            let n_out = a.len().saturating_sub(keep_count);
+            for &k in order.iter().take(n_out) {
+                keep[k] = false;
+            }
+            a.keep(&keep);
+            let lost = a.keep_largest_component();
+            (a, n_out, lost)
+        };
+        // Disconnected monomers leave with the extracted ones: extract fewer by as many
+        // (one correction, same order, so still reproducible).
+        let (first, _, lost) = extract(target);
+        let (a, n_out, lost2) = if lost > 0 { extract(target + lost) } else { (first, full.len() - target, 0) };
+        agg = a;
+        extracted = n_out;
+        disconnected = if lost > 0 { lost2 } else { 0 };
+    }
+    agg.provenance.parameters["extracted"] = serde_json::json!(extracted);
+    agg.provenance.parameters["disconnected_removed"] = serde_json::json!(disconnected);
+    agg
+}

@@ -1,0 +1,180 @@
+//! The aggregate generators (PHYSICS.md §9, paper §3) and their structure.
+
+use kernel::aggregate::{bam, cpe, format, Aggregate};
+use kernel::builders::equilibrium_distance;
+use kernel::{CpuSim, Material};
+
+fn consts() -> (f64, f64) {
+    let m = Material::silicate();
+    (m.radius_m, equilibrium_distance(&m))
+}
+
+fn bam_of(p1: f64, p2: f64, migration: bam::Migration, diameter_um: f64, seed: u64) -> Aggregate {
+    let (r, d) = consts();
+    bam::generate(r, d, bam::BamParams { p1, p2, migration, diameter_m: diameter_um * 1e-6, seed }).0
+}
+
+/// Every contact at the equilibrium distance 2r − δ0 (to round-off), and no pair
+/// closer than 2r that is not a contact.
+fn assert_equilibrium_contacts(agg: &Aggregate) {
+    let (r, d_eq) = consts();
+    for &(i, j) in &agg.contacts {
+        let d = (agg.positions[i as usize] - agg.positions[j as usize]).norm();
+        assert!((d - d_eq).abs() < 1e-12 * d_eq, "contact {i}-{j} at {d:e}, d_eq {d_eq:e}");
+    }
+    let all = kernel::aggregate::contacts_of(&agg.positions, r);
+    let mut listed = agg.contacts.clone();
+    listed.sort_unstable();
+    assert_eq!(all, listed, "a pair closer than 2r is missing from the contacts");
+}
+
+/// Interior coordination number: monomers deeper than `depth` below the outer radius.
+fn interior_coordination(agg: &Aggregate, depth: f64) -> f64 {
+    let s = agg.structure();
+    let c = agg.center_of_mass();
+    let mut deg = vec![0usize; agg.len()];
+    for &(i, j) in &agg.contacts {
+        deg[i as usize] += 1;
+        deg[j as usize] += 1;
+    }
+    let inner: Vec<usize> =
+        (0..agg.len()).filter(|&k| (agg.positions[k] - c).norm() < s.outer_radius_m - depth).collect();
+    assert!(inner.len() > 50, "too few interior monomers");
+    inner.iter().map(|&k| deg[k] as f64).sum::<f64>() / inner.len() as f64
+}
+
+/// Full hexagonal packing cut to a sphere: the site density of HCP (one site per
+/// d³/√2), φ = 0.7405 ((D/2 − r)/(D/2))³ up to the lattice's granularity at the rim,
+/// every interior monomer with exactly 12 contacts, the mean n_c rising towards 12.
+#[test]
+fn cpe_without_extraction_is_a_finite_hcp_sphere() {
+    let (r, d) = consts();
+    let mut last_nc = 0.0;
+    for diameter_um in [20.0, 30.0, 60.0] {
+        let dm = diameter_um * 1e-6;
+        let agg = cpe::generate(r, d, dm, None, 1);
+        let s = agg.structure();
+        let cut = 0.5 * dm - r;
+        let sites = 4.0 / 3.0 * std::f64::consts::PI * cut.powi(3) / (d.powi(3) / 2f64.sqrt());
+        assert!((s.monomers as f64 - sites).abs() < 0.03 * sites, "{} sites, HCP density says {sites:.0}", s.monomers);
+        let expected_phi = 0.7405 * (cut / (0.5 * dm)).powi(3);
+        assert!(
+            (s.filling_factor - expected_phi).abs() < 0.03 * expected_phi,
+            "φ {:.4} vs {expected_phi:.4}",
+            s.filling_factor
+        );
+        assert!((interior_coordination(&agg, 3.0 * r) - 12.0).abs() < 1e-12, "interior n_c must be 12");
+        assert!(s.coordination_number > last_nc && s.coordination_number < 12.0);
+        last_nc = s.coordination_number;
+        assert_eq!(s.components, 1);
+        assert_equilibrium_contacts(&agg);
+    }
+    assert!(last_nc > 11.5, "60 µm: n_c {last_nc}");
+}
+
+#[test]
+fn cpe_extraction_hits_the_target_and_stays_connected() {
+    let (r, d) = consts();
+    for (diameter_um, phi) in [(20.0, 0.35), (20.0, 0.5), (30.0, 0.45), (30.0, 0.6)] {
+        let agg = cpe::generate(r, d, diameter_um * 1e-6, Some(phi), 7);
+        let s = agg.structure();
+        assert!((s.filling_factor - phi).abs() < 0.01, "{diameter_um} µm target {phi}: φ {:.4}", s.filling_factor);
+        assert_eq!(s.components, 1, "one connected body");
+        assert_eq!(s.coordination_histogram[0], 0, "a monomer without contact");
+        assert_equilibrium_contacts(&agg);
+    }
+}
+
+/// BAM1 adds every monomer with two contacts, BAM2 with three (or fewer where no spot
+/// exists, counted): the grown aggregate's n_c is exactly what those counts give, → 4
+/// and → 6. In the cut sphere's interior it is slightly higher (4.1, 6.2: buried
+/// monomers kept collecting contacts from later ones, the last shell did not).
+#[test]
+fn bam1_and_bam2_coordination_numbers() {
+    let (r, d) = consts();
+    for (p2, expected) in [(0.0, 4.0), (1.0, 6.0)] {
+        let params = bam::BamParams { p1: 1.0, p2, migration: bam::Migration::Random, diameter_m: 24e-6, seed: 11 };
+        let (grown, st) = bam::grow(r, d, params, 15e-6);
+        let n = grown.len();
+        let per_monomer = if p2 == 0.0 { 2 } else { 3 };
+        // a monomer that found no 2-spot keeps 1 contact, one that found no 3-spot keeps 2
+        let expected_contacts = per_monomer * (n - 1) - st.no_spot_two * (per_monomer - 1) - st.no_spot_three;
+        assert_eq!(grown.contacts.len(), expected_contacts, "{st:?}");
+        let nc = grown.structure().coordination_number;
+        assert!((nc - expected).abs() < 0.02, "grown BAM p2 = {p2}: n_c {nc:.4}");
+        let cut = bam_of(1.0, p2, bam::Migration::Random, 24.0, 11);
+        let inner = interior_coordination(&cut, 3.0 * r);
+        assert!(inner > expected - 0.05 && inner < expected + 0.35, "interior n_c {inner:.3}");
+        assert_eq!(cut.structure().components, 1);
+        assert_equilibrium_contacts(&cut);
+    }
+}
+
+/// For the same probabilities, shortest < random < center in φ (paper §3.2).
+#[test]
+fn migration_kinds_order_the_filling_factor() {
+    let phi = |m| bam_of(1.0, 1.0, m, 20.0, 2).structure().filling_factor;
+    let (s, r, c) = (phi(bam::Migration::Shortest), phi(bam::Migration::Random), phi(bam::Migration::Center));
+    assert!(s < r && r < c, "shortest {s:.3}, random {r:.3}, center {c:.3}");
+}
+
+#[test]
+fn bam_target_filling_factor_is_hit() {
+    let (r, d) = consts();
+    for phi in [0.3, 0.42] {
+        let (p1, p2) = bam::search_probabilities(r, d, phi, bam::Migration::Center, 16e-6, 4, 30e-6).unwrap();
+        let got = bam_of(p1, p2, bam::Migration::Center, 16.0, 4).structure().filling_factor;
+        assert!((got - phi).abs() < 0.01, "target {phi}: φ {got:.4} with p = ({p1}, {p2})");
+    }
+    match bam::search_probabilities(r, d, 0.7, bam::Migration::Center, 16e-6, 4, 30e-6) {
+        Err((lo, hi)) => assert!(lo < 0.2 && hi > 0.4 && hi < 0.7, "range [{lo}, {hi}]"),
+        Ok(p) => panic!("0.7 is out of reach of BAM, got {p:?}"),
+    }
+}
+
+/// Contacts at the equilibrium distance: the kernel sees no force beyond round-off.
+#[test]
+fn generated_aggregates_are_relaxed() {
+    for agg in [bam_of(1.0, 0.5, bam::Migration::Center, 16.0, 3), {
+        let (r, d) = consts();
+        cpe::generate(r, d, 16e-6, Some(0.5), 3)
+    }] {
+        let sim = CpuSim::new(&agg.scene(0.0)).unwrap();
+        assert_eq!(sim.contact_count(), agg.contacts.len());
+        let f_c = sim.derived.pair.f_c;
+        let worst = sim.forces().iter().map(|f| f.norm()).fold(0.0, f64::max);
+        assert!(worst < 1e-6 * f_c, "largest force {:.3e} F_c", worst / f_c);
+    }
+}
+
+#[test]
+fn same_seed_same_bytes() {
+    let (r, d) = consts();
+    let a = format::to_bytes(&bam_of(1.0, 0.3, bam::Migration::Shortest, 12.0, 9));
+    let b = format::to_bytes(&bam_of(1.0, 0.3, bam::Migration::Shortest, 12.0, 9));
+    let c = format::to_bytes(&bam_of(1.0, 0.3, bam::Migration::Shortest, 12.0, 10));
+    assert!(a == b && a != c);
+    let x = format::to_bytes(&cpe::generate(r, d, 12e-6, Some(0.4), 9));
+    let y = format::to_bytes(&cpe::generate(r, d, 12e-6, Some(0.4), 9));
+    assert!(x == y);
+}
+
+#[test]
+fn file_format_round_trips_and_detects_damage() {
+    let agg = bam_of(1.0, 1.0, bam::Migration::Center, 12.0, 1);
+    let bytes = format::to_bytes(&agg);
+    assert_eq!(format::from_bytes(&bytes).unwrap(), agg);
+    let mut flipped = bytes.clone();
+    let k = bytes.len() / 2;
+    flipped[k] ^= 1;
+    assert_eq!(format::from_bytes(&flipped).unwrap_err(), format::FormatError::Checksum);
+    assert_eq!(format::from_bytes(&bytes[..bytes.len() - 3]).unwrap_err(), format::FormatError::Checksum);
+    assert_eq!(format::from_bytes(b"not an aggregate file").unwrap_err(), format::FormatError::Magic);
+    let mut v2 = bytes.clone();
+    v2[8] = 2;
+    assert_eq!(format::from_bytes(&v2).unwrap_err(), format::FormatError::Version(2));
+    let json: serde_json::Value = serde_json::from_str(&format::to_json(&agg)).unwrap();
+    assert_eq!(json["positions_m"].as_array().unwrap().len(), agg.len());
+    let xyz = format::to_xyz(&agg);
+    assert_eq!(xyz.lines().count(), agg.len() + 2);
+}
