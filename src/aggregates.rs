@@ -136,10 +136,12 @@ pub fn build(a: &GenerateArgs) -> Result<Aggregate> {
         }
         Method::Sc => {
             let phi = a.filling_factor.context("sc needs --filling-factor")?;
-            if phi > 0.58 {
+            if phi > kernel::aggregate::rbd::MAX_FILLING_FACTOR {
                 bail!("--filling-factor {phi} is beyond what static compaction can relax (≈ 0.58, near random close packing); allowed (0.15, 0.58]");
             }
-            bail!("static compaction (sc) is not built yet");
+            bail!(
+                "static compaction (sc) is not built yet: the RBD cake exists (kernel::aggregate::rbd), the compaction between walls does not; use cpe or bam"
+            );
         }
     }
 }

@@ -94,3 +94,103 @@ fn a_malformed_scene_is_an_error_naming_the_field() {
     assert!(!out.status.success() && err.contains("particles.positions_m[0]"), "{err}");
     assert!(!err.contains("panicked"));
 }
+
+fn run_ok(args: &[&str]) -> serde_json::Value {
+    let out = bin().args(args).output().unwrap();
+    assert!(out.status.success(), "{args:?}: {}", String::from_utf8_lossy(&out.stderr));
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+fn run_err(args: &[&str]) -> String {
+    let out = bin().args(args).output().unwrap();
+    assert!(!out.status.success(), "{args:?} succeeded");
+    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(!err.contains("panicked"), "{err}");
+    err
+}
+
+#[test]
+fn generate_inspect_export() {
+    let (a, b) = (tmp("a.agg"), tmp("b.agg"));
+    let (a_s, b_s) = (a.to_str().unwrap(), b.to_str().unwrap());
+    let summary =
+        run_ok(&["generate", "cpe", "--diameter-um", "10", "--filling-factor", "0.45", "--seed", "3", "--out", a_s]);
+    for field in [
+        "monomers",
+        "filling_factor",
+        "filling_factor_gyration",
+        "coordination_number",
+        "outer_radius_m",
+        "method",
+        "seed",
+    ] {
+        assert!(summary.get(field).is_some(), "summary lacks {field}");
+    }
+    assert!((summary["filling_factor"].as_f64().unwrap() - 0.45).abs() < 0.01);
+    assert_eq!(summary["method"], "cpe");
+    run_ok(&["generate", "cpe", "--diameter-um", "10", "--filling-factor", "0.45", "--seed", "3", "--out", b_s]);
+    assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap(), "same seed, same file");
+    let inspected = run_ok(&["inspect", a_s]);
+    assert_eq!(inspected["monomers"], summary["monomers"]);
+    assert_eq!(inspected["coordination_number"], summary["coordination_number"]);
+    let json = run_ok(&["export", a_s, "--format", "json"]);
+    assert_eq!(json["positions_m"].as_array().unwrap().len() as u64, summary["monomers"].as_u64().unwrap());
+    let xyz = bin().args(["export", a_s, "--format", "xyz"]).output().unwrap();
+    let text = String::from_utf8(xyz.stdout).unwrap();
+    assert_eq!(text.lines().next().unwrap().trim(), summary["monomers"].to_string());
+    let bam = run_ok(&[
+        "generate",
+        "bam",
+        "--diameter-um",
+        "8",
+        "--migration-probabilities",
+        "1,0.5",
+        "--migration",
+        "center",
+        "--out",
+        b_s,
+    ]);
+    assert_eq!(bam["parameters"]["migration_probabilities"], serde_json::json!([1.0, 0.5]));
+}
+
+#[test]
+fn generate_refuses_bad_arguments_by_name() {
+    let f = tmp("bad.agg");
+    let f = f.to_str().unwrap();
+    assert!(run_err(&["generate", "cpe", "--diameter-um", "-3", "--out", f]).contains("--diameter-um"));
+    assert!(run_err(&["generate", "cpe", "--diameter-um", "10", "--filling-factor", "0.9", "--out", f])
+        .contains("--filling-factor"));
+    let both = run_err(&[
+        "generate",
+        "bam",
+        "--diameter-um",
+        "8",
+        "--filling-factor",
+        "0.3",
+        "--migration-probabilities",
+        "1,0",
+        "--out",
+        f,
+    ]);
+    assert!(both.contains("alternatives"), "{both}");
+    assert!(run_err(&["generate", "bam", "--diameter-um", "8", "--migration-probabilities", "1.5,0", "--out", f])
+        .contains("--migration-probabilities"));
+    assert!(run_err(&[
+        "generate",
+        "bam",
+        "--diameter-um",
+        "8",
+        "--migration",
+        "sideways",
+        "--migration-probabilities",
+        "1,0",
+        "--out",
+        f
+    ])
+    .contains("sideways"));
+    assert!(run_err(&["generate", "sc", "--diameter-um", "8", "--filling-factor", "0.62", "--out", f]).contains("0.58"));
+    assert!(run_err(&["inspect", "/nonexistent.agg"]).contains("/nonexistent.agg"));
+    let junk = tmp("junk.agg");
+    std::fs::write(&junk, b"junk").unwrap();
+    assert!(run_err(&["inspect", junk.to_str().unwrap()]).contains("not a bouncemap aggregate"));
+}

@@ -178,3 +178,24 @@ fn file_format_round_trips_and_detects_damage() {
     let xyz = format::to_xyz(&agg);
     assert_eq!(xyz.lines().count(), agg.len() + 2);
 }
+
+/// Random ballistic deposition (the cake static compaction starts from): φ ≈ 0.15
+/// (PHYSICS.md §11). Measured in the bulk, away from floor, sides and the rough top:
+/// 0.170 (20 µm box), 0.164 (40 µm), 0.161 (60 µm), approaching the literature's 0.15
+/// slowly; every monomer touches the floor or an earlier one at 2r − δ0.
+#[test]
+fn rbd_cake_has_the_known_filling_factor() {
+    let (r, d) = consts();
+    let side = 30e-6;
+    let cake = kernel::aggregate::rbd::rbd_cake(r, d, side, side, 1);
+    let (z0, z1, x0, x1) = (8.0 * r, 0.5 * side, 8.0 * r, side - 8.0 * r);
+    let inside = cake.iter().filter(|p| p.z > z0 && p.z < z1 && p.x > x0 && p.x < x1 && p.y > x0 && p.y < x1).count();
+    let phi = inside as f64 * 4.0 / 3.0 * std::f64::consts::PI * r.powi(3) / ((x1 - x0).powi(2) * (z1 - z0));
+    assert!((phi - 0.15).abs() < 0.02, "RBD bulk φ {phi:.4}");
+    for &(i, j) in &kernel::aggregate::contacts_of(&cake, r) {
+        let dist = (cake[i as usize] - cake[j as usize]).norm();
+        assert!((dist - d).abs() < 1e-9 * r, "RBD contact at {dist:e}");
+    }
+    let again = kernel::aggregate::rbd::rbd_cake(r, d, side, side, 1);
+    assert_eq!(cake, again, "seeded");
+}

@@ -62,13 +62,31 @@ pub fn generate(r: f64, dnn: f64, diameter_m: f64, filling_factor: Option<f64>, 
             let lost = a.keep_largest_component();
             (a, n_out, lost)
         };
-        // Disconnected monomers leave with the extracted ones: extract fewer by as many
-        // (one correction, same order, so still reproducible).
-        let (first, _, lost) = extract(target);
-        let (a, n_out, lost2) = if lost > 0 { extract(target + lost) } else { (first, full.len() - target, 0) };
+        // The measured φ differs from the count's: disconnected monomers leave with the
+        // extracted ones and the outer radius moves with the centre of mass. Correct
+        // the count a few times (same order, so still reproducible); keep the closest.
+        let mut keep_count = target;
+        let mut best: Option<(f64, Aggregate, usize, usize)> = None;
+        for _ in 0..6 {
+            let (a, n_out, lost) = extract(keep_count);
+            let got = a.structure().filling_factor;
+            let err = (got - phi).abs();
+            if best.as_ref().is_none_or(|b| err < b.0) {
+                best = Some((err, a, n_out, lost));
+            }
+            if err < 0.001 || got <= 0.0 {
+                break;
+            }
+            let next = ((keep_count as f64) * phi / got).round() as usize;
+            if next == keep_count || next > full.len() {
+                break;
+            }
+            keep_count = next;
+        }
+        let (_, a, n_out, lost2) = best.expect("at least one extraction");
         agg = a;
         extracted = n_out;
-        disconnected = if lost > 0 { lost2 } else { 0 };
+        disconnected = lost2;
     }
     agg.provenance.parameters["extracted"] = serde_json::json!(extracted);
     agg.provenance.parameters["disconnected_removed"] = serde_json::json!(disconnected);

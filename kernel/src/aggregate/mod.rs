@@ -4,6 +4,7 @@
 pub mod bam;
 pub mod cpe;
 pub mod format;
+pub mod rbd;
 
 use crate::math::V3;
 use serde::{Deserialize, Serialize};
