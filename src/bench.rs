@@ -38,6 +38,22 @@ pub enum Which {
         #[arg(long)]
         no_lammps: bool,
     },
+    /// The filling factor – coordination number relation of every generator at one
+    /// size (the paper's Fig. 2), as CSV and SVG.
+    Structure {
+        #[arg(long, default_value_t = 30.0)]
+        diameter_um: f64,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        #[arg(long, default_value = "docs/structure")]
+        out_prefix: PathBuf,
+    },
+    /// Generation times (CPE and BAM at 60 µm) and the aggregate file's write and load
+    /// times at ~350,000 monomers.
+    Generate {
+        #[arg(long, default_value_t = 60.0)]
+        diameter_um: f64,
+    },
     /// The cost of declaring effects a scene does not need: the same ball with the
     /// collision model, then with viscous damping (κ = 0) and a far wall declared too.
     Effects {
@@ -181,6 +197,8 @@ pub fn run(which: Which) -> Result<()> {
                 .collect();
             eprintln!("{}", serde_json::to_string(&json)?);
         }
+        Which::Structure { diameter_um, seed, out_prefix } => crate::structure_bench::run(diameter_um, seed, &out_prefix)?,
+        Which::Generate { diameter_um } => crate::structure_bench::generation_times(diameter_um)?,
         Which::Effects { steps, radius_cells, threads } => {
             let base = kernel::scene::default_effects();
             let mut with_viscous = base.clone();

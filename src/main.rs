@@ -2,6 +2,7 @@
 
 mod aggregates;
 mod bench;
+mod structure_bench;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};

@@ -1,0 +1,150 @@
+//! `bench structure` (φ against n_c for every generator, the paper's Fig. 2) and
+//! `bench generate` (how long generation and file IO take).
+
+use anyhow::{Context, Result};
+use kernel::aggregate::{bam, cpe, format};
+use kernel::builders::equilibrium_distance;
+use kernel::Material;
+use std::fmt::Write as _;
+use std::path::Path;
+use std::time::Instant;
+
+struct Point {
+    method: &'static str,
+    detail: String,
+    filling_factor: f64,
+    filling_factor_gyration: f64,
+    coordination_number: f64,
+    monomers: usize,
+}
+
+pub fn run(diameter_um: f64, seed: u64, out_prefix: &Path) -> Result<()> {
+    let m = Material::silicate();
+    let (r, d) = (m.radius_m, equilibrium_distance(&m));
+    let dm = diameter_um * 1e-6;
+    let mut pts = Vec::new();
+    let mut push = |method: &'static str, detail: String, agg: &kernel::aggregate::Aggregate| {
+        let s = agg.structure();
+        eprintln!("{method} {detail}: φ {:.3}, n_c {:.2}, {} monomers", s.filling_factor, s.coordination_number, s.monomers);
+        pts.push(Point {
+            method,
+            detail,
+            filling_factor: s.filling_factor,
+            filling_factor_gyration: s.filling_factor_gyration,
+            coordination_number: s.coordination_number,
+            monomers: s.monomers,
+        });
+    };
+    let full = cpe::generate(r, d, dm, None, seed);
+    let max_phi = full.structure().filling_factor;
+    push("cpe", "full".into(), &full);
+    let mut phi = 0.30;
+    while phi < max_phi - 0.01 {
+        push("cpe", format!("target {phi:.2}"), &cpe::generate(r, d, dm, Some(phi), seed));
+        phi += 0.05;
+    }
+    for (name, mig) in [("bam shortest", bam::Migration::Shortest), ("bam random", bam::Migration::Random), ("bam center", bam::Migration::Center)] {
+        for k in 0..=8 {
+            let s = k as f64 * 0.25;
+            let (p1, p2) = (s.min(1.0), (s - 1.0).max(0.0));
+            let (agg, _) = bam::generate(r, d, bam::BamParams { p1, p2, migration: mig, diameter_m: dm, seed });
+            push(name, format!("p1 {p1:.2} p2 {p2:.2}"), &agg);
+        }
+    }
+    let mut csv = String::from("method,detail,filling_factor,filling_factor_gyration,coordination_number,monomers\n");
+    for p in &pts {
+        writeln!(csv, "{},{},{:.5},{:.5},{:.4},{}", p.method, p.detail, p.filling_factor, p.filling_factor_gyration, p.coordination_number, p.monomers)?;
+    }
+    let csv_path = out_prefix.with_extension("csv");
+    std::fs::write(&csv_path, csv).with_context(|| format!("writing {}", csv_path.display()))?;
+    let svg_path = out_prefix.with_extension("svg");
+    std::fs::write(&svg_path, svg(&pts, diameter_um)).with_context(|| format!("writing {}", svg_path.display()))?;
+    println!("wrote {} and {}", csv_path.display(), svg_path.display());
+    Ok(())
+}
+
+/// A scatter plot of φ (y) against n_c (x), one colour per method.
+fn svg(pts: &[Point], diameter_um: f64) -> String {
+    let (w, h, ml, mr, mt, mb) = (640.0, 440.0, 70.0, 170.0, 40.0, 60.0);
+    let (x0, x1, y0, y1) = (0.0, 12.0, 0.0, 0.8);
+    let sx = |x: f64| ml + (x - x0) / (x1 - x0) * (w - ml - mr);
+    let sy = |y: f64| h - mb - (y - y0) / (y1 - y0) * (h - mt - mb);
+    let colours = [("cpe", "#d62728", "CPE"), ("bam shortest", "#1f77b4", "BAM shortest"), ("bam random", "#2ca02c", "BAM random"), ("bam center", "#9467bd", "BAM center")];
+    let mut s = format!(
+        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" viewBox="0 0 {w} {h}" font-family="sans-serif" font-size="13">
+<title>Filling factor against coordination number, {diameter_um} µm aggregates</title>
+<rect width="{w}" height="{h}" fill="white"/>
+<text x="{}" y="22" text-anchor="middle" font-size="15">φ against n_c, {diameter_um} µm aggregates (bouncemap bench structure)</text>
+"#,
+        (ml + w - mr) / 2.0
+    );
+    for k in 0..=6 {
+        let x = k as f64 * 2.0;
+        let _ = write!(s, r#"<line x1="{0}" y1="{1}" x2="{0}" y2="{2}" stroke="gainsboro"/><text x="{0}" y="{3}" text-anchor="middle">{x}</text>"#, sx(x), sy(y0), sy(y1), h - mb + 18.0);
+        s.push('\n');
+    }
+    for k in 0..=8 {
+        let y = k as f64 * 0.1;
+        let _ = write!(s, r#"<line x1="{1}" y1="{0}" x2="{2}" y2="{0}" stroke="gainsboro"/><text x="{3}" y="{4}" text-anchor="end">{y:.1}</text>"#, sy(y), sx(x0), sx(x1), ml - 8.0, sy(y) + 4.0);
+        s.push('\n');
+    }
+    let _ = write!(
+        s,
+        r#"<rect x="{ml}" y="{mt}" width="{}" height="{}" fill="none" stroke="black"/>
+<text x="{}" y="{}" text-anchor="middle">coordination number n_c</text>
+<text x="18" y="{}" text-anchor="middle" transform="rotate(-90 18 {})">filling factor φ</text>
+"#,
+        w - ml - mr,
+        h - mt - mb,
+        (ml + w - mr) / 2.0,
+        h - 15.0,
+        (mt + h - mb) / 2.0,
+        (mt + h - mb) / 2.0
+    );
+    for (k, (method, colour, label)) in colours.iter().enumerate() {
+        for p in pts.iter().filter(|p| p.method == *method) {
+            let _ = writeln!(
+                s,
+                r#"<circle cx="{:.1}" cy="{:.1}" r="4.5" fill="{colour}" fill-opacity="0.8"><title>{label} {}: φ {:.3}, n_c {:.2}</title></circle>"#,
+                sx(p.coordination_number),
+                sy(p.filling_factor),
+                p.detail,
+                p.filling_factor,
+                p.coordination_number
+            );
+        }
+        let ly = mt + 20.0 + 22.0 * k as f64;
+        let _ = writeln!(s, r#"<circle cx="{}" cy="{ly}" r="5" fill="{colour}"/><text x="{}" y="{}">{label}</text>"#, w - mr + 20.0, w - mr + 32.0, ly + 4.0);
+    }
+    s.push_str("</svg>\n");
+    s
+}
+
+pub fn generation_times(diameter_um: f64) -> Result<()> {
+    let m = Material::silicate();
+    let (r, d) = (m.radius_m, equilibrium_distance(&m));
+    let dm = diameter_um * 1e-6;
+    println!("| what | monomers | time (s) |");
+    println!("|---|---|---|");
+    let t = Instant::now();
+    let a = cpe::generate(r, d, dm, Some(0.5), 1);
+    println!("| CPE {diameter_um} µm, φ 0.5 | {} | {:.3} |", a.len(), t.elapsed().as_secs_f64());
+    for (label, p1, p2, mig) in [("BAM1 shortest", 1.0, 0.0, bam::Migration::Shortest), ("BAM2 center", 1.0, 1.0, bam::Migration::Center)] {
+        let t = Instant::now();
+        let (a, st) = bam::generate(r, d, bam::BamParams { p1, p2, migration: mig, diameter_m: dm, seed: 1 });
+        println!("| {label} {diameter_um} µm (grown {}) | {} | {:.3} |", st.grown_monomers, a.len(), t.elapsed().as_secs_f64());
+    }
+    let t = Instant::now();
+    let big = cpe::generate(r, d, 95e-6, None, 1);
+    println!("| CPE 95 µm full (for the file test) | {} | {:.3} |", big.len(), t.elapsed().as_secs_f64());
+    let path = std::env::temp_dir().join(format!("bouncemap-bench-{}.agg", std::process::id()));
+    let t = Instant::now();
+    std::fs::write(&path, format::to_bytes(&big))?;
+    println!("| write file ({} MB) | {} | {:.3} |", std::fs::metadata(&path)?.len() / 1_000_000, big.len(), t.elapsed().as_secs_f64());
+    let t = Instant::now();
+    let back = format::from_bytes(&std::fs::read(&path)?)?;
+    println!("| load file (read + check + parse) | {} | {:.3} |", back.len(), t.elapsed().as_secs_f64());
+    std::fs::remove_file(&path).ok();
+    anyhow::ensure!(back == big, "round trip changed the aggregate");
+    Ok(())
+}
