@@ -54,6 +54,20 @@ pub enum Which {
         #[arg(long, default_value_t = 60.0)]
         diameter_um: f64,
     },
+    /// A small bouncing map (CPE by default: 6 φ × 8 v, head-on, aligned), as CSV and
+    /// SVG, with the time it took. Slow: minutes.
+    Map {
+        #[arg(long, default_value = "cpe")]
+        kind: String,
+        #[arg(long, default_value_t = 10.0)]
+        diameter_um: f64,
+        #[arg(long, value_delimiter = ',', default_values_t = vec![0.25, 0.3, 0.35, 0.4, 0.45, 0.5])]
+        filling_factors: Vec<f64>,
+        #[arg(long, value_delimiter = ',', default_values_t = vec![0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 3.0, 10.0])]
+        velocities_m_s: Vec<f64>,
+        #[arg(long, default_value = "docs/map-cpe10")]
+        out_prefix: PathBuf,
+    },
     /// The cost of declaring effects a scene does not need: the same ball with the
     /// collision model, then with viscous damping (κ = 0) and a far wall declared too.
     Effects {
@@ -197,8 +211,13 @@ pub fn run(which: Which) -> Result<()> {
                 .collect();
             eprintln!("{}", serde_json::to_string(&json)?);
         }
-        Which::Structure { diameter_um, seed, out_prefix } => crate::structure_bench::run(diameter_um, seed, &out_prefix)?,
+        Which::Structure { diameter_um, seed, out_prefix } => {
+            crate::structure_bench::run(diameter_um, seed, &out_prefix)?
+        }
         Which::Generate { diameter_um } => crate::structure_bench::generation_times(diameter_um)?,
+        Which::Map { kind, diameter_um, filling_factors, velocities_m_s, out_prefix } => {
+            crate::map_bench::run(&kind, diameter_um, &filling_factors, &velocities_m_s, &out_prefix)?
+        }
         Which::Effects { steps, radius_cells, threads } => {
             let base = kernel::scene::default_effects();
             let mut with_viscous = base.clone();

@@ -2,6 +2,8 @@
 
 mod aggregates;
 mod bench;
+mod collide;
+mod map_bench;
 mod structure_bench;
 
 use anyhow::{Context, Result};
@@ -47,6 +49,16 @@ enum Command {
         /// Write here instead of stdout.
         #[arg(long)]
         out: Option<PathBuf>,
+    },
+    /// Collide two aggregates (files or generator specs) and print γ, γ₂, the outcome,
+    /// the energy ledger and the provenance (JSON).
+    Collide(Box<collide::CollideArgs>),
+    /// Classify a final state (fragments, γ, γ₂, outcome).
+    Outcome {
+        state: PathBuf,
+        /// Impact speed, for the coefficient of restitution.
+        #[arg(long)]
+        velocity_m_s: Option<f64>,
     },
     /// Benchmarks whose numbers go into BENCHMARKS.md.
     Bench {
@@ -170,6 +182,8 @@ fn main() {
         Command::Generate(args) => aggregates::generate(args),
         Command::Inspect { file } => aggregates::inspect(&file),
         Command::Export { file, format, out } => aggregates::export(&file, format, out),
+        Command::Collide(args) => collide::collide(*args),
+        Command::Outcome { state, velocity_m_s } => collide::outcome(&state, velocity_m_s),
         Command::Bench { which } => bench::run(which),
     };
     if let Err(e) = r {

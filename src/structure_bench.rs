@@ -25,7 +25,10 @@ pub fn run(diameter_um: f64, seed: u64, out_prefix: &Path) -> Result<()> {
     let mut pts = Vec::new();
     let mut push = |method: &'static str, detail: String, agg: &kernel::aggregate::Aggregate| {
         let s = agg.structure();
-        eprintln!("{method} {detail}: φ {:.3}, n_c {:.2}, {} monomers", s.filling_factor, s.coordination_number, s.monomers);
+        eprintln!(
+            "{method} {detail}: φ {:.3}, n_c {:.2}, {} monomers",
+            s.filling_factor, s.coordination_number, s.monomers
+        );
         pts.push(Point {
             method,
             detail,
@@ -43,7 +46,11 @@ pub fn run(diameter_um: f64, seed: u64, out_prefix: &Path) -> Result<()> {
         push("cpe", format!("target {phi:.2}"), &cpe::generate(r, d, dm, Some(phi), seed));
         phi += 0.05;
     }
-    for (name, mig) in [("bam shortest", bam::Migration::Shortest), ("bam random", bam::Migration::Random), ("bam center", bam::Migration::Center)] {
+    for (name, mig) in [
+        ("bam shortest", bam::Migration::Shortest),
+        ("bam random", bam::Migration::Random),
+        ("bam center", bam::Migration::Center),
+    ] {
         for k in 0..=8 {
             let s = k as f64 * 0.25;
             let (p1, p2) = (s.min(1.0), (s - 1.0).max(0.0));
@@ -53,7 +60,11 @@ pub fn run(diameter_um: f64, seed: u64, out_prefix: &Path) -> Result<()> {
     }
     let mut csv = String::from("method,detail,filling_factor,filling_factor_gyration,coordination_number,monomers\n");
     for p in &pts {
-        writeln!(csv, "{},{},{:.5},{:.5},{:.4},{}", p.method, p.detail, p.filling_factor, p.filling_factor_gyration, p.coordination_number, p.monomers)?;
+        writeln!(
+            csv,
+            "{},{},{:.5},{:.5},{:.4},{}",
+            p.method, p.detail, p.filling_factor, p.filling_factor_gyration, p.coordination_number, p.monomers
+        )?;
     }
     let csv_path = out_prefix.with_extension("csv");
     std::fs::write(&csv_path, csv).with_context(|| format!("writing {}", csv_path.display()))?;
@@ -69,7 +80,12 @@ fn svg(pts: &[Point], diameter_um: f64) -> String {
     let (x0, x1, y0, y1) = (0.0, 12.0, 0.0, 0.8);
     let sx = |x: f64| ml + (x - x0) / (x1 - x0) * (w - ml - mr);
     let sy = |y: f64| h - mb - (y - y0) / (y1 - y0) * (h - mt - mb);
-    let colours = [("cpe", "#d62728", "CPE"), ("bam shortest", "#1f77b4", "BAM shortest"), ("bam random", "#2ca02c", "BAM random"), ("bam center", "#9467bd", "BAM center")];
+    let colours = [
+        ("cpe", "#d62728", "CPE"),
+        ("bam shortest", "#1f77b4", "BAM shortest"),
+        ("bam random", "#2ca02c", "BAM random"),
+        ("bam center", "#9467bd", "BAM center"),
+    ];
     let mut s = format!(
         r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" viewBox="0 0 {w} {h}" font-family="sans-serif" font-size="13">
 <title>Filling factor against coordination number, {diameter_um} µm aggregates</title>
@@ -80,12 +96,27 @@ fn svg(pts: &[Point], diameter_um: f64) -> String {
     );
     for k in 0..=6 {
         let x = k as f64 * 2.0;
-        let _ = write!(s, r#"<line x1="{0}" y1="{1}" x2="{0}" y2="{2}" stroke="gainsboro"/><text x="{0}" y="{3}" text-anchor="middle">{x}</text>"#, sx(x), sy(y0), sy(y1), h - mb + 18.0);
+        let _ = write!(
+            s,
+            r#"<line x1="{0}" y1="{1}" x2="{0}" y2="{2}" stroke="gainsboro"/><text x="{0}" y="{3}" text-anchor="middle">{x}</text>"#,
+            sx(x),
+            sy(y0),
+            sy(y1),
+            h - mb + 18.0
+        );
         s.push('\n');
     }
     for k in 0..=8 {
         let y = k as f64 * 0.1;
-        let _ = write!(s, r#"<line x1="{1}" y1="{0}" x2="{2}" y2="{0}" stroke="gainsboro"/><text x="{3}" y="{4}" text-anchor="end">{y:.1}</text>"#, sy(y), sx(x0), sx(x1), ml - 8.0, sy(y) + 4.0);
+        let _ = write!(
+            s,
+            r#"<line x1="{1}" y1="{0}" x2="{2}" y2="{0}" stroke="gainsboro"/><text x="{3}" y="{4}" text-anchor="end">{y:.1}</text>"#,
+            sy(y),
+            sx(x0),
+            sx(x1),
+            ml - 8.0,
+            sy(y) + 4.0
+        );
         s.push('\n');
     }
     let _ = write!(
@@ -114,7 +145,13 @@ fn svg(pts: &[Point], diameter_um: f64) -> String {
             );
         }
         let ly = mt + 20.0 + 22.0 * k as f64;
-        let _ = writeln!(s, r#"<circle cx="{}" cy="{ly}" r="5" fill="{colour}"/><text x="{}" y="{}">{label}</text>"#, w - mr + 20.0, w - mr + 32.0, ly + 4.0);
+        let _ = writeln!(
+            s,
+            r#"<circle cx="{}" cy="{ly}" r="5" fill="{colour}"/><text x="{}" y="{}">{label}</text>"#,
+            w - mr + 20.0,
+            w - mr + 32.0,
+            ly + 4.0
+        );
     }
     s.push_str("</svg>\n");
     s
@@ -129,10 +166,17 @@ pub fn generation_times(diameter_um: f64) -> Result<()> {
     let t = Instant::now();
     let a = cpe::generate(r, d, dm, Some(0.5), 1);
     println!("| CPE {diameter_um} µm, φ 0.5 | {} | {:.3} |", a.len(), t.elapsed().as_secs_f64());
-    for (label, p1, p2, mig) in [("BAM1 shortest", 1.0, 0.0, bam::Migration::Shortest), ("BAM2 center", 1.0, 1.0, bam::Migration::Center)] {
+    for (label, p1, p2, mig) in
+        [("BAM1 shortest", 1.0, 0.0, bam::Migration::Shortest), ("BAM2 center", 1.0, 1.0, bam::Migration::Center)]
+    {
         let t = Instant::now();
         let (a, st) = bam::generate(r, d, bam::BamParams { p1, p2, migration: mig, diameter_m: dm, seed: 1 });
-        println!("| {label} {diameter_um} µm (grown {}) | {} | {:.3} |", st.grown_monomers, a.len(), t.elapsed().as_secs_f64());
+        println!(
+            "| {label} {diameter_um} µm (grown {}) | {} | {:.3} |",
+            st.grown_monomers,
+            a.len(),
+            t.elapsed().as_secs_f64()
+        );
     }
     let t = Instant::now();
     let big = cpe::generate(r, d, 95e-6, None, 1);
@@ -140,7 +184,12 @@ pub fn generation_times(diameter_um: f64) -> Result<()> {
     let path = std::env::temp_dir().join(format!("bouncemap-bench-{}.agg", std::process::id()));
     let t = Instant::now();
     std::fs::write(&path, format::to_bytes(&big))?;
-    println!("| write file ({} MB) | {} | {:.3} |", std::fs::metadata(&path)?.len() / 1_000_000, big.len(), t.elapsed().as_secs_f64());
+    println!(
+        "| write file ({} MB) | {} | {:.3} |",
+        std::fs::metadata(&path)?.len() / 1_000_000,
+        big.len(),
+        t.elapsed().as_secs_f64()
+    );
     let t = Instant::now();
     let back = format::from_bytes(&std::fs::read(&path)?)?;
     println!("| load file (read + check + parse) | {} | {:.3} |", back.len(), t.elapsed().as_secs_f64());

@@ -194,3 +194,75 @@ fn generate_refuses_bad_arguments_by_name() {
     std::fs::write(&junk, b"junk").unwrap();
     assert!(run_err(&["inspect", junk.to_str().unwrap()]).contains("not a bouncemap aggregate"));
 }
+
+#[test]
+fn collide_with_generator_specs_and_replay() {
+    let (scene, state, result) = (tmp("coll-scene.json"), tmp("coll-state.json"), tmp("coll.json"));
+    let r = run_ok(&[
+        "collide",
+        "--projectile",
+        "bam:d=8,p=1,0.3,migration=random,seed=1",
+        "--target",
+        "bam:d=8,p=1,0.3,migration=random,seed=2",
+        "--velocity-m-s",
+        "0.05",
+        "--write-scene",
+        scene.to_str().unwrap(),
+        "--final-state",
+        state.to_str().unwrap(),
+    ]);
+    for field in [
+        "gamma",
+        "gamma2",
+        "outcome",
+        "fragments",
+        "stop_reason",
+        "simulated_time_s",
+        "steps",
+        "wall_time_s",
+        "monomer_steps_per_s",
+        "restitution",
+        "ledger",
+        "provenance",
+    ] {
+        assert!(r.get(field).is_some(), "result lacks {field}");
+    }
+    assert_eq!(r["outcome"], "sticking");
+    assert_eq!(r["provenance"]["backend"], "cpu");
+    assert_eq!(r["provenance"]["projectile"]["method"], "bam");
+    // The written scene is the exact initial state: simulate accepts it.
+    let text = std::fs::read_to_string(&scene).unwrap();
+    let mut s: serde_json::Value = serde_json::from_str(&text).unwrap();
+    s["duration_s"] = serde_json::json!(1e-8);
+    std::fs::write(&scene, s.to_string()).unwrap();
+    let out = bin().arg("simulate").arg(&scene).arg("--out").arg(&result).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    // The final state classifies to the same outcome.
+    let o = run_ok(&["outcome", state.to_str().unwrap()]);
+    assert_eq!(o["outcome"], r["outcome"]);
+    assert_eq!(o["gamma"], r["gamma"]);
+}
+
+#[test]
+fn collide_refuses_bad_input_by_name() {
+    let spec = "cpe:d=8,phi=0.4,seed=1";
+    assert!(run_err(&["collide", "--projectile", spec, "--target", spec, "--velocity-m-s=-1"]).contains("velocity_m_s"));
+    assert!(run_err(&[
+        "collide",
+        "--projectile",
+        spec,
+        "--target",
+        spec,
+        "--velocity-m-s",
+        "1",
+        "--impact-parameter",
+        "1.2"
+    ])
+    .contains("impact_parameter"));
+    assert!(run_err(&["collide", "--projectile", "cpe:phi=0.4", "--target", spec, "--velocity-m-s", "1"])
+        .contains("d (diameter"));
+    assert!(run_err(&["collide", "--projectile", "nonsense", "--target", spec, "--velocity-m-s", "1"])
+        .contains("neither a file"));
+    assert!(run_err(&["collide", "--projectile", "cpe:d=8,colour=red", "--target", spec, "--velocity-m-s", "1"])
+        .contains("colour"));
+}

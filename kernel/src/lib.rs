@@ -4,6 +4,7 @@
 
 pub mod aggregate;
 pub mod builders;
+pub mod collision;
 pub mod cpu;
 pub mod jkr;
 pub mod ledger;

@@ -1,0 +1,442 @@
+//! Collisions of two aggregates (PHYSICS.md §10, paper §4): set-up, the stop rule,
+//! fragments and the outcome.
+
+use crate::aggregate::{components, Aggregate};
+use crate::ledger::LedgerRow;
+use crate::math::{Quat, V3};
+use crate::rng::Rng;
+use crate::scene::{ContactSpec, InitialContacts, Scene};
+use crate::{CpuSim, KernelError};
+use serde::{Deserialize, Serialize};
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Orientation {
+    /// Keep each aggregate's own axes (the CPE lattice stays aligned).
+    Aligned,
+    /// A seeded uniformly random rotation of each aggregate.
+    Random,
+}
+
+impl std::str::FromStr for Orientation {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "aligned" => Ok(Orientation::Aligned),
+            "random" => Ok(Orientation::Random),
+            _ => Err(format!("orientation must be aligned or random, got {s:?}")),
+        }
+    }
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct CollisionSpec {
+    pub velocity_m_s: f64,
+    pub impact_parameter: f64,
+    pub orientation: Orientation,
+    pub seed: u64,
+    /// Gap between the closest monomers at the start, in monomer radii.
+    pub gap_r: f64,
+}
+
+/// The outcome thresholds of §10 (configurable, defaults of the paper).
+#[derive(Clone, Copy, Debug, Serialize, Deserialize)]
+pub struct Thresholds {
+    /// sticking if γ > this
+    pub sticking_gamma: f64,
+    /// bouncing if γ₂ > this and γ + γ₂ > `bouncing_sum`
+    pub bouncing_gamma2: f64,
+    pub bouncing_sum: f64,
+}
+
+impl Default for Thresholds {
+    fn default() -> Self {
+        Thresholds { sticking_gamma: 0.6, bouncing_gamma2: 0.2, bouncing_sum: 0.95 }
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Outcome {
+    Sticking,
+    Bouncing,
+    Fragmentation,
+}
+
+/// The stop rule's settings (§10).
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct StopRule {
+    /// Check every this many steps.
+    pub check_every_steps: u64,
+    /// Settled sticking: dissipated energy changed by less than `settle_fraction` of the
+    /// impact energy over the last `settle_window_steps`.
+    pub settle_window_steps: u64,
+    pub settle_fraction: f64,
+    pub max_time_s: f64,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CollisionStop {
+    /// Fragments moving apart, no contact and no monomer within interaction range.
+    Separated,
+    /// One body, dissipation settled.
+    Settled,
+    MaxTime,
+    /// The aggregates never touched within the maximum time.
+    NoContact,
+}
+
+/// A prepared collision: the scene, which monomers came from the projectile.
+pub struct Prepared {
+    pub scene: Scene,
+    pub velocity_m_s: f64,
+    pub projectile_monomers: usize,
+    pub impact_energy_j: f64,
+    /// Sum of the outer radii (m).
+    pub radii_sum_m: f64,
+}
+
+fn random_rotation(rng: &mut Rng) -> Quat {
+    // Shoemake's uniform random unit quaternion.
+    let (u1, u2, u3) = (rng.uniform(), rng.uniform(), rng.uniform());
+    let (a, b) = ((1.0 - u1).sqrt(), u1.sqrt());
+    let tau = 2.0 * std::f64::consts::PI;
+    Quat { w: a * (tau * u2).sin(), x: a * (tau * u2).cos(), y: b * (tau * u3).sin(), z: b * (tau * u3).cos() }
+        .normalized()
+}
+
+/// Centred (and rotated) positions of an aggregate.
+fn placed(agg: &Aggregate, q: Quat) -> Vec<V3> {
+    let c = agg.center_of_mass();
+    agg.positions.iter().map(|p| q.rotate(*p - c)).collect()
+}
+
+/// Set up a collision: each aggregate centred and oriented, the projectile on the −x
+/// side at the smallest separation at which no monomers touch plus a gap, offset along
+/// y by b (R1 + R2), both moving along x in the centre-of-mass frame with relative
+/// speed v (v1 = v N2/(N1+N2)).
+pub fn prepare(projectile: &Aggregate, target: &Aggregate, spec: &CollisionSpec) -> Result<Prepared, KernelError> {
+    if !(spec.velocity_m_s.is_finite() && spec.velocity_m_s > 0.0) {
+        return Err(KernelError::invalid("velocity_m_s", format!("must be > 0, got {}", spec.velocity_m_s)));
+    }
+    if !(0.0..1.0).contains(&spec.impact_parameter) {
+        return Err(KernelError::invalid(
+            "impact_parameter",
+            format!("must lie in [0, 1), got {}", spec.impact_parameter),
+        ));
+    }
+    if projectile.is_empty() || target.is_empty() {
+        return Err(KernelError::invalid("aggregate", "empty aggregate"));
+    }
+    let r = projectile.monomer_radius_m;
+    if (target.monomer_radius_m - r).abs() > 1e-12 * r {
+        return Err(KernelError::invalid("aggregate", "projectile and target have different monomer radii"));
+    }
+    let mut rng = Rng::new(spec.seed);
+    let (qa, qb) = match spec.orientation {
+        Orientation::Aligned => (Quat::IDENTITY, Quat::IDENTITY),
+        Orientation::Random => (random_rotation(&mut rng), random_rotation(&mut rng)),
+    };
+    let a = placed(projectile, qa);
+    let b = placed(target, qb);
+    let (ra, rb) = (projectile.structure().outer_radius_m, target.structure().outer_radius_m);
+    let offset_y = spec.impact_parameter * (ra + rb);
+    // Smallest shift s of A along −x with no pair closer than 2r: for each pair whose
+    // lateral distance ρ < 2r, s ≥ x_a − x_b + √(4r² − ρ²).
+    let reach = 2.0 * r;
+    let cell = reach;
+    let mut grid: std::collections::HashMap<(i64, i64), Vec<u32>> = std::collections::HashMap::new();
+    for (k, p) in b.iter().enumerate() {
+        grid.entry(((p.y / cell).floor() as i64, (p.z / cell).floor() as i64)).or_default().push(k as u32);
+    }
+    let mut shift;
+    let mut need: f64 = f64::NEG_INFINITY;
+    for pa in &a {
+        let (y, z) = (pa.y + offset_y, pa.z);
+        let (cy, cz) = ((y / cell).floor() as i64, (z / cell).floor() as i64);
+        for dy in -1..=1 {
+            for dz in -1..=1 {
+                if let Some(list) = grid.get(&(cy + dy, cz + dz)) {
+                    for &k in list {
+                        let pb = b[k as usize];
+                        let rho2 = (y - pb.y).powi(2) + (z - pb.z).powi(2);
+                        if rho2 < reach * reach {
+                            need = need.max(pa.x - pb.x + (reach * reach - rho2).sqrt());
+                        }
+                    }
+                }
+            }
+        }
+    }
+    // No pair overlaps laterally: they miss each other; start them apart anyway.
+    shift = if need.is_finite() { need } else { ra + rb };
+    shift += spec.gap_r * r;
+    let (na, nb) = (a.len(), b.len());
+    let v = spec.velocity_m_s;
+    let (va, vb) = (v * nb as f64 / (na + nb) as f64, -v * na as f64 / (na + nb) as f64);
+    let mut scene: Scene =
+        serde_json::from_value(serde_json::json!({"particles": {"positions_m": []}, "duration_s": 0.0}))
+            .expect("minimal scene");
+    let mut pos = Vec::with_capacity(na + nb);
+    let mut vel = Vec::with_capacity(na + nb);
+    for p in &a {
+        pos.push([p.x - shift, p.y + offset_y, p.z]);
+        vel.push([va, 0.0, 0.0]);
+    }
+    for p in &b {
+        pos.push(p.to_array());
+        vel.push([vb, 0.0, 0.0]);
+    }
+    // Orientation quaternions carry the rotation, so the contact pointers (fresh, along
+    // n_c) are consistent whatever the frame.
+    let mut contacts: Vec<ContactSpec> = Vec::new();
+    for (agg, base) in [(projectile, 0usize), (target, na)] {
+        for &(i, j) in &agg.contacts {
+            contacts.push(ContactSpec {
+                i: base + i as usize,
+                j: base + j as usize,
+                n1: None,
+                n2: None,
+                twist_rad: 0.0,
+                delta_prev_m: None,
+                normal_prev: None,
+            });
+        }
+    }
+    scene.particles.positions_m = pos;
+    scene.particles.velocities_m_s = vel;
+    scene.initial_contacts = InitialContacts::List(contacts);
+    scene.name = Some(format!("collision at {v} m/s, b = {}", spec.impact_parameter));
+    let m = crate::material::Derived::new(&crate::Material::silicate(), Default::default()).mass;
+    let impact_energy_j = 0.5 * m * (na as f64 * va * va + nb as f64 * vb * vb);
+    Ok(Prepared { scene, velocity_m_s: v, projectile_monomers: na, impact_energy_j, radii_sum_m: ra + rb })
+}
+
+/// A fragment: a connected component of the contact graph.
+#[derive(Clone, Debug, Serialize)]
+pub struct Fragment {
+    pub monomers: usize,
+    pub velocity_m_s: [f64; 3],
+    pub center_m: [f64; 3],
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct Analysis {
+    pub gamma: f64,
+    pub gamma2: f64,
+    pub outcome: Outcome,
+    pub fragment_count: usize,
+    /// The largest fragments first (at most 10 listed).
+    pub fragments: Vec<Fragment>,
+    /// |v_1 − v_2| of the two largest fragments over the impact speed.
+    pub restitution: Option<f64>,
+    pub coordination_number: f64,
+}
+
+/// Fragments, γ, γ₂ and the outcome of a state (§10).
+pub fn analyse(pos: &[V3], vel: &[V3], contacts: &[(usize, usize)], impact_speed: f64, t: &Thresholds) -> Analysis {
+    let n = pos.len();
+    let (label, count) = components(n, &as_u32(contacts));
+    let mut frags: Vec<(usize, V3, V3)> = vec![(0, V3::ZERO, V3::ZERO); count];
+    for k in 0..n {
+        let f = &mut frags[label[k]];
+        f.0 += 1;
+        f.1 += vel[k];
+        f.2 += pos[k];
+    }
+    let mut frags: Vec<Fragment> = frags
+        .into_iter()
+        .map(|(m, v, x)| Fragment {
+            monomers: m,
+            velocity_m_s: (v / m as f64).to_array(),
+            center_m: (x / m as f64).to_array(),
+        })
+        .collect();
+    frags.sort_by(|a, b| b.monomers.cmp(&a.monomers).then(a.center_m[0].total_cmp(&b.center_m[0])));
+    let gamma = frags[0].monomers as f64 / n as f64;
+    let gamma2 = frags.get(1).map(|f| f.monomers as f64 / n as f64).unwrap_or(0.0);
+    let outcome = if gamma > t.sticking_gamma {
+        Outcome::Sticking
+    } else if gamma2 > t.bouncing_gamma2 && gamma + gamma2 > t.bouncing_sum {
+        Outcome::Bouncing
+    } else {
+        Outcome::Fragmentation
+    };
+    let restitution = (frags.len() >= 2).then(|| {
+        let dv = V3::from_array(frags[0].velocity_m_s) - V3::from_array(frags[1].velocity_m_s);
+        dv.norm() / impact_speed
+    });
+    Analysis {
+        gamma,
+        gamma2,
+        outcome,
+        fragment_count: count,
+        restitution,
+        coordination_number: 2.0 * contacts.len() as f64 / n as f64,
+        fragments: frags.into_iter().take(10).collect(),
+    }
+}
+
+/// Whether the fragments are done interacting: no two monomers of different
+/// fragments within 2r (+ δ_c margin), and every pair of the larger fragments moving
+/// apart.
+fn separated(pos: &[V3], vel: &[V3], contacts: &[(usize, usize)], reach: f64) -> bool {
+    let n = pos.len();
+    let (label, count) = components(n, &as_u32(contacts));
+    if count < 2 {
+        return false;
+    }
+    let cell = reach;
+    let mut grid: std::collections::HashMap<(i64, i64, i64), Vec<u32>> = std::collections::HashMap::new();
+    let key = |p: V3| ((p.x / cell).floor() as i64, (p.y / cell).floor() as i64, (p.z / cell).floor() as i64);
+    for (k, p) in pos.iter().enumerate() {
+        grid.entry(key(*p)).or_default().push(k as u32);
+    }
+    for (i, p) in pos.iter().enumerate() {
+        let (cx, cy, cz) = key(*p);
+        for dx in -1..=1 {
+            for dy in -1..=1 {
+                for dz in -1..=1 {
+                    if let Some(list) = grid.get(&(cx + dx, cy + dy, cz + dz)) {
+                        for &j in list {
+                            let j = j as usize;
+                            if label[j] != label[i] && (pos[j] - *p).norm2() < reach * reach {
+                                return false;
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+    // Moving apart for good: for each pair of fragments, the closest approach of their
+    // centres on straight lines (from now on) exceeds their radii plus the reach.
+    let mut m = vec![0usize; count];
+    let mut x = vec![V3::ZERO; count];
+    let mut v = vec![V3::ZERO; count];
+    for k in 0..n {
+        m[label[k]] += 1;
+        x[label[k]] += pos[k];
+        v[label[k]] += vel[k];
+    }
+    for f in 0..count {
+        x[f] = x[f] / m[f] as f64;
+        v[f] = v[f] / m[f] as f64;
+    }
+    let mut radius = vec![0.0f64; count];
+    for k in 0..n {
+        let f = label[k];
+        radius[f] = radius[f].max((pos[k] - x[f]).norm());
+    }
+    for a in 0..count {
+        for b in a + 1..count {
+            let (dx, dv) = (x[a] - x[b], v[a] - v[b]);
+            let t = if dv.norm2() > 0.0 { (-dx.dot(dv) / dv.norm2()).max(0.0) } else { 0.0 };
+            let closest = (dx + dv * t).norm();
+            if closest <= radius[a] + radius[b] + reach {
+                return false;
+            }
+        }
+    }
+    true
+}
+
+fn as_u32(pairs: &[(usize, usize)]) -> Vec<(u32, u32)> {
+    pairs.iter().map(|&(i, j)| (i as u32, j as u32)).collect()
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct CollisionRun {
+    pub stop_reason: CollisionStop,
+    pub steps: u64,
+    pub simulated_time_s: f64,
+    pub touched_at_s: Option<f64>,
+    pub ledger: Vec<LedgerRow>,
+    pub analysis: Analysis,
+    pub coordination_number_before: f64,
+}
+
+/// Run a prepared collision until the stop rule fires. `progress` sees each ledger row.
+pub fn run(
+    prep: &Prepared,
+    rule: &StopRule,
+    thresholds: &Thresholds,
+    record_every: u64,
+    mut progress: impl FnMut(&LedgerRow, u64),
+) -> Result<(CollisionRun, CpuSim), KernelError> {
+    let mut sim = CpuSim::new(&prep.scene)?;
+    let n = sim.len();
+    let na = prep.projectile_monomers;
+    // "Within interaction range": closer than the break distance 2r + δ_c.
+    let reach = 2.0 * sim.derived.radius + sim.derived.pair.delta_c;
+    let contacts0 = sim.contact_pairs();
+    let nc_before = 2.0 * contacts0.len() as f64 / n as f64;
+    let max_steps = (rule.max_time_s / sim.dt).ceil() as u64;
+    let mut ledger = vec![sim.ledger_row()];
+    progress(&ledger[0], max_steps);
+    let mut touched_at = None;
+    let mut diss_history: Vec<(u64, f64)> = Vec::new();
+    let mut stop = CollisionStop::MaxTime;
+    let mut step = 0;
+    while step < max_steps {
+        sim.step()?;
+        step += 1;
+        let check = step % rule.check_every_steps == 0;
+        if step % record_every == 0 || check {
+            let row = sim.ledger_row();
+            if step % record_every == 0 {
+                progress(&row, max_steps);
+                ledger.push(row.clone());
+            }
+            if check {
+                let pairs = sim.contact_pairs();
+                if touched_at.is_none() && pairs.iter().any(|&(i, j)| i < na && j >= na) {
+                    touched_at = Some(sim.time);
+                }
+                if touched_at.is_some() {
+                    if separated(sim.positions(), sim.velocities(), &pairs, reach) {
+                        stop = CollisionStop::Separated;
+                        break;
+                    }
+                    let diss = row.diss_contact
+                        + row.diss_damping
+                        + row.diss_rolling
+                        + row.diss_sliding
+                        + row.diss_twisting
+                        + row.diss_viscous;
+                    diss_history.push((step, diss));
+                    let one_body = components(n, &as_u32(&pairs)).1 == 1;
+                    // the dissipation of a window ago, if the run is that old
+                    let then = diss_history.iter().rev().find(|(s, _)| s + rule.settle_window_steps <= step);
+                    if let (true, Some(&(_, d0))) = (one_body, then) {
+                        if (diss - d0).abs() < rule.settle_fraction * prep.impact_energy_j {
+                            stop = CollisionStop::Settled;
+                            break;
+                        }
+                    }
+                }
+            }
+        }
+    }
+    if touched_at.is_none() && stop == CollisionStop::MaxTime {
+        stop = CollisionStop::NoContact;
+    }
+    if ledger.last().map(|r| r.step) != Some(sim.step_count) {
+        ledger.push(sim.ledger_row());
+    }
+    let pairs = sim.contact_pairs();
+    let analysis = analyse(sim.positions(), sim.velocities(), &pairs, prep.velocity_m_s, thresholds);
+    Ok((
+        CollisionRun {
+            stop_reason: stop,
+            steps: step,
+            simulated_time_s: step as f64 * sim.dt,
+            touched_at_s: touched_at,
+            ledger,
+            analysis,
+            coordination_number_before: nc_before,
+        },
+        sim,
+    ))
+}

@@ -1,0 +1,166 @@
+//! Collisions of two aggregates (PHYSICS.md §10): conservation, symmetry, the three
+//! outcomes at CI size, and each stop rule firing in a case built for it.
+
+use kernel::aggregate::{bam, cpe, Aggregate};
+use kernel::builders::equilibrium_distance;
+use kernel::collision::{self, CollisionSpec, CollisionStop, Orientation, Outcome, StopRule, Thresholds};
+use kernel::Material;
+
+fn consts() -> (f64, f64) {
+    let m = Material::silicate();
+    (m.radius_m, equilibrium_distance(&m))
+}
+
+/// Porous BAM, 8 µm (about 75 monomers each, φ ≈ 0.3).
+fn porous(seed: u64) -> Aggregate {
+    let (r, d) = consts();
+    bam::generate(r, d, bam::BamParams { p1: 1.0, p2: 0.3, migration: bam::Migration::Random, diameter_m: 8e-6, seed })
+        .0
+}
+
+/// Compact CPE, 10 µm, φ 0.45 (n_c ≈ 8.6).
+fn compact(seed: u64) -> Aggregate {
+    let (r, d) = consts();
+    cpe::generate(r, d, 10e-6, Some(0.45), seed)
+}
+
+fn spec(v: f64) -> CollisionSpec {
+    CollisionSpec { velocity_m_s: v, impact_parameter: 0.0, orientation: Orientation::Aligned, seed: 1, gap_r: 0.1 }
+}
+
+fn rule(max_time_s: f64) -> StopRule {
+    StopRule { check_every_steps: 200, settle_window_steps: 5000, settle_fraction: 1e-3, max_time_s }
+}
+
+fn collide(
+    a: &Aggregate,
+    b: &Aggregate,
+    s: &CollisionSpec,
+    max_time_s: f64,
+) -> (collision::CollisionRun, kernel::CpuSim) {
+    let prep = collision::prepare(a, b, s).unwrap();
+    collision::run(&prep, &rule(max_time_s), &Thresholds::default(), 100, |_, _| {}).unwrap()
+}
+
+fn momentum(sim: &kernel::CpuSim) -> [f64; 3] {
+    let m = sim.derived.mass;
+    let mut p = [0.0; 3];
+    for v in sim.velocities() {
+        p[0] += m * v.x;
+        p[1] += m * v.y;
+        p[2] += m * v.z;
+    }
+    p
+}
+
+/// A very slow head-on collision of porous aggregates sticks (γ = 1), the
+/// dissipation settles and the stop rule says so long before the maximum time; total
+/// momentum stays zero (centre-of-mass frame) and the ledger closes.
+#[test]
+fn slow_porous_collision_sticks_and_settles() {
+    let (a, b) = (porous(1), porous(2));
+    let max_time = 1e-3;
+    let (run, sim) = collide(&a, &b, &spec(0.05), max_time);
+    assert_eq!(run.analysis.outcome, Outcome::Sticking);
+    assert_eq!(run.analysis.gamma, 1.0);
+    assert_eq!(run.stop_reason, CollisionStop::Settled);
+    assert!(run.simulated_time_s < 0.1 * max_time, "settled only at {:e} s", run.simulated_time_s);
+    let p = momentum(&sim);
+    let scale = sim.derived.mass * sim.len() as f64 * 0.05;
+    assert!(p.iter().all(|x| x.abs() < 1e-10 * scale), "momentum {p:?}");
+    assert!(kernel::ledger::energy_error_rel(&run.ledger) < 0.05);
+    assert!(run.analysis.coordination_number > run.coordination_number_before, "contacts formed between them");
+}
+
+/// Tens of m/s fragment the same aggregates into many pieces (γ < 0.6), and the
+/// fragments fly apart for good (the `separated` rule).
+#[test]
+fn fast_collision_fragments() {
+    let (a, b) = (porous(1), porous(2));
+    let (run, _) = collide(&a, &b, &spec(30.0), 1e-5);
+    assert_eq!(run.analysis.outcome, Outcome::Fragmentation);
+    assert!(
+        run.analysis.gamma < 0.6 && run.analysis.fragment_count > 20,
+        "γ {} with {} fragments",
+        run.analysis.gamma,
+        run.analysis.fragment_count
+    );
+    assert_eq!(run.stop_reason, CollisionStop::Separated);
+}
+
+/// The CI-size bouncing case: compact CPE (10 µm, φ 0.45, n_c 8.6) at 0.1 m/s bounce
+/// (γ ≈ γ₂ ≈ 0.5, restitution ≈ 0.9). At 10 µm and 0.1 m/s bouncing begins between
+/// φ 0.35 (sticks, n_c 7.0) and 0.40 (bounces, n_c 7.7); see docs/collisions.md.
+#[test]
+fn compact_aggregates_bounce_at_low_speed() {
+    let (a, b) = (compact(1), compact(2));
+    let (run, _) = collide(&a, &b, &spec(0.1), 1e-4);
+    assert_eq!(run.analysis.outcome, Outcome::Bouncing, "γ {} γ₂ {}", run.analysis.gamma, run.analysis.gamma2);
+    assert_eq!(run.stop_reason, CollisionStop::Separated);
+    let e = run.analysis.restitution.unwrap();
+    assert!(e > 0.5 && e < 1.0, "restitution {e}");
+}
+
+/// Swapping projectile and target gives the same outcome and γ, γ₂ (the set-up is
+/// the mirror image, not the same bits, so γ is compared to a few monomers).
+#[test]
+fn swapping_projectile_and_target_changes_nothing() {
+    for (a, b, v) in [(porous(1), porous(2), 0.3), (compact(1), compact(2), 0.1)] {
+        let (ab, _) = collide(&a, &b, &spec(v), 1e-4);
+        let (ba, _) = collide(&b, &a, &spec(v), 1e-4);
+        assert_eq!(ab.analysis.outcome, ba.analysis.outcome);
+        let n = (a.len() + b.len()) as f64;
+        assert!(
+            (ab.analysis.gamma - ba.analysis.gamma).abs() <= 3.0 / n,
+            "γ {} vs {}",
+            ab.analysis.gamma,
+            ba.analysis.gamma
+        );
+        assert!((ab.analysis.gamma2 - ba.analysis.gamma2).abs() <= 3.0 / n);
+    }
+}
+
+/// The maximum time fires when nothing else has (cut short mid-contact), and a pair
+/// that cannot touch within it says so.
+#[test]
+fn max_time_and_no_contact_fire() {
+    let (a, b) = (porous(1), porous(2));
+    let (run, _) = collide(&a, &b, &spec(0.3), 2e-6);
+    assert_eq!(run.stop_reason, CollisionStop::MaxTime);
+    assert!(run.touched_at_s.is_some());
+    // The gap of 0.1 r takes 6e-5 s to close at 1 mm/s: nothing touches in 1e-6 s.
+    let (run, _) = collide(&a, &b, &spec(1e-3), 1e-6);
+    assert_eq!(run.stop_reason, CollisionStop::NoContact);
+}
+
+/// Set-up: no monomers touch at the start, the gap is the one asked for, velocities are
+/// those of the centre-of-mass frame, a random orientation is seeded.
+#[test]
+fn set_up_places_and_moves_as_specified() {
+    let (a, b) = (porous(3), compact(4));
+    let (r, _) = consts();
+    for orientation in [Orientation::Aligned, Orientation::Random] {
+        let s = CollisionSpec { orientation, impact_parameter: 0.5, ..spec(1.0) };
+        let prep = collision::prepare(&a, &b, &s).unwrap();
+        let pos = &prep.scene.particles.positions_m;
+        let na = prep.projectile_monomers;
+        let mut closest = f64::INFINITY;
+        for i in 0..na {
+            for j in na..pos.len() {
+                let d = ((pos[i][0] - pos[j][0]).powi(2)
+                    + (pos[i][1] - pos[j][1]).powi(2)
+                    + (pos[i][2] - pos[j][2]).powi(2))
+                .sqrt();
+                closest = closest.min(d);
+            }
+        }
+        assert!(closest >= 2.0 * r && closest < 2.0 * r + 0.2 * r, "closest pair {:.4} r", closest / r);
+        let v = &prep.scene.particles.velocities_m_s;
+        let (nb, n) = ((pos.len() - na) as f64, pos.len() as f64);
+        assert!((v[0][0] - nb / n).abs() < 1e-12 && (v[pos.len() - 1][0] + na as f64 / n).abs() < 1e-12);
+        let again = collision::prepare(&a, &b, &s).unwrap();
+        assert_eq!(again.scene.particles.positions_m, *pos, "seeded");
+    }
+    assert!(collision::prepare(&a, &b, &CollisionSpec { impact_parameter: 1.0, ..spec(1.0) }).is_err());
+    assert!(collision::prepare(&a, &b, &spec(-1.0)).is_err());
+}

@@ -1,0 +1,265 @@
+//! `bouncemap collide` and `bouncemap outcome`.
+
+use crate::aggregates::{self, GenerateArgs, Method};
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use kernel::aggregate::{bam, Aggregate};
+use kernel::collision::{self, CollisionSpec, Orientation, StopRule, Thresholds};
+use serde::Serialize;
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+#[derive(Args, Debug)]
+pub struct CollideArgs {
+    /// An aggregate file, or a generator spec such as `cpe:d=10,phi=0.55,seed=1` or
+    /// `bam:d=10,phi=0.4,migration=center,seed=2` (or `p=1,0.5` for the probabilities).
+    #[arg(long)]
+    pub projectile: String,
+    #[arg(long)]
+    pub target: String,
+    /// Relative speed in the centre-of-mass frame (m/s).
+    #[arg(long)]
+    pub velocity_m_s: f64,
+    /// Offset perpendicular to the velocity over the sum of the outer radii, in [0, 1).
+    #[arg(long, default_value_t = 0.0)]
+    pub impact_parameter: f64,
+    #[arg(long, default_value = "aligned")]
+    pub orientation: Orientation,
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Stop at this simulated time at the latest (s); default 4 (R1 + R2)/v + 2 µs.
+    #[arg(long)]
+    pub max_time_s: Option<f64>,
+    /// Settled sticking: dissipation changed by less than this fraction of the impact
+    /// energy over the window.
+    #[arg(long, default_value_t = 1e-3)]
+    pub settle_fraction: f64,
+    #[arg(long, default_value_t = 5000)]
+    pub settle_window_steps: u64,
+    #[arg(long, default_value_t = 100)]
+    pub record_every_steps: u64,
+    #[arg(long, default_value_t = 0.6)]
+    pub sticking_gamma: f64,
+    #[arg(long, default_value_t = 0.2)]
+    pub bouncing_gamma2: f64,
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Write the prepared collision as a `simulate` scene (exact initial state).
+    #[arg(long)]
+    pub write_scene: Option<PathBuf>,
+    /// Write the final state (a scene that `outcome` classifies or `simulate` resumes).
+    #[arg(long)]
+    pub final_state: Option<PathBuf>,
+    #[arg(long)]
+    pub threads: Option<usize>,
+}
+
+/// Parse `kind:key=value,...` into generator arguments.
+pub fn parse_spec(spec: &str) -> Result<GenerateArgs> {
+    let (kind, rest) =
+        spec.split_once(':').with_context(|| format!("generator spec {spec:?}: expected kind:key=value,..."))?;
+    let method = match kind {
+        "cpe" => Method::Cpe,
+        "bam" => Method::Bam,
+        "sc" => Method::Sc,
+        _ => bail!("generator spec {spec:?}: kind must be cpe, bam or sc"),
+    };
+    let mut args = GenerateArgs {
+        method,
+        diameter_um: f64::NAN,
+        filling_factor: None,
+        seed: 1,
+        migration: bam::Migration::Shortest,
+        migration_probabilities: None,
+        out: PathBuf::new(),
+    };
+    // `p=1,0.5` contains a comma: split on commas, glue a bare number to the previous p.
+    let mut items: Vec<String> = Vec::new();
+    for part in rest.split(',') {
+        if !part.contains('=') && items.last().is_some_and(|l: &String| l.starts_with("p=")) {
+            let last = items.last_mut().unwrap();
+            last.push(',');
+            last.push_str(part);
+        } else {
+            items.push(part.to_string());
+        }
+    }
+    for item in items {
+        let (k, v) =
+            item.split_once('=').with_context(|| format!("generator spec {spec:?}: {item:?} is not key=value"))?;
+        let num =
+            |v: &str| v.parse::<f64>().with_context(|| format!("generator spec {spec:?}: {k}={v} is not a number"));
+        match k {
+            "d" | "diameter_um" => args.diameter_um = num(v)?,
+            "phi" | "filling_factor" => args.filling_factor = Some(num(v)?),
+            "seed" => args.seed = v.parse().with_context(|| format!("generator spec {spec:?}: seed={v}"))?,
+            "migration" => {
+                args.migration = v.parse().map_err(|e: String| anyhow::anyhow!("generator spec {spec:?}: {e}"))?
+            }
+            "p" => {
+                let p: Result<Vec<f64>> = v.split(',').map(num).collect();
+                args.migration_probabilities = Some(p?);
+            }
+            _ => bail!("generator spec {spec:?}: unknown key {k:?} (d, phi, seed, migration, p)"),
+        }
+    }
+    if args.diameter_um.is_nan() {
+        bail!("generator spec {spec:?}: d (diameter in µm) is required");
+    }
+    Ok(args)
+}
+
+fn load(what: &str, spec: &str) -> Result<Aggregate> {
+    if Path::new(spec).exists() {
+        return aggregates::read(Path::new(spec)).with_context(|| format!("--{what}"));
+    }
+    if spec.contains(':') {
+        return aggregates::build(&parse_spec(spec)?).with_context(|| format!("--{what} {spec}"));
+    }
+    bail!("--{what} {spec:?}: neither a file nor a generator spec (like cpe:d=10,phi=0.55,seed=1)")
+}
+
+#[derive(Serialize)]
+struct Provenance {
+    code_version: &'static str,
+    backend: &'static str,
+    precision: &'static str,
+    dt_s: f64,
+    material: kernel::Material,
+    model: kernel::cpu::Model,
+    projectile: serde_json::Value,
+    target: serde_json::Value,
+    collision: CollisionSpec,
+    stop_rule: StopRule,
+    thresholds: Thresholds,
+    threads: usize,
+}
+
+#[derive(Serialize)]
+struct CollideResult {
+    gamma: f64,
+    gamma2: f64,
+    outcome: collision::Outcome,
+    fragments: usize,
+    fragment_list: Vec<collision::Fragment>,
+    restitution: Option<f64>,
+    coordination_number_before: f64,
+    coordination_number_after: f64,
+    stop_reason: collision::CollisionStop,
+    simulated_time_s: f64,
+    max_time_s: f64,
+    touched_at_s: Option<f64>,
+    steps: u64,
+    wall_time_s: f64,
+    monomer_steps_per_s: f64,
+    monomers: usize,
+    impact_energy_j: f64,
+    energy_error_rel: f64,
+    provenance: Provenance,
+    ledger: Vec<kernel::LedgerRow>,
+}
+
+pub fn collide(a: CollideArgs) -> Result<()> {
+    let projectile = load("projectile", &a.projectile)?;
+    let target = load("target", &a.target)?;
+    let spec = CollisionSpec {
+        velocity_m_s: a.velocity_m_s,
+        impact_parameter: a.impact_parameter,
+        orientation: a.orientation,
+        seed: a.seed,
+        gap_r: 0.1,
+    };
+    let prep = collision::prepare(&projectile, &target, &spec)?;
+    if let Some(p) = &a.write_scene {
+        std::fs::write(p, serde_json::to_string(&prep.scene)?).with_context(|| format!("writing {}", p.display()))?;
+    }
+    let max_time_s = a.max_time_s.unwrap_or(4.0 * prep.radii_sum_m / a.velocity_m_s + 2e-6);
+    if !(max_time_s.is_finite() && max_time_s > 0.0) {
+        bail!("--max-time-s must be > 0, got {max_time_s}");
+    }
+    let rule = StopRule {
+        check_every_steps: 200,
+        settle_window_steps: a.settle_window_steps.max(200),
+        settle_fraction: a.settle_fraction,
+        max_time_s,
+    };
+    let thresholds =
+        Thresholds { sticking_gamma: a.sticking_gamma, bouncing_gamma2: a.bouncing_gamma2, ..Default::default() };
+    let pool = crate::thread_pool(a.threads)?;
+    let tty = std::io::stderr().is_terminal();
+    let t0 = Instant::now();
+    let (run, sim) = pool.install(|| {
+        collision::run(&prep, &rule, &thresholds, a.record_every_steps.max(1), |row, max_steps| {
+            if tty {
+                eprint!(
+                    "\r  t = {:.3e} s (≤ {:.1}% of max)  contacts {}  E_kin {:.3e} J   ",
+                    row.time_s,
+                    100.0 * row.step as f64 / max_steps.max(1) as f64,
+                    row.contacts,
+                    row.e_kin
+                );
+            }
+        })
+    })?;
+    if tty {
+        eprintln!();
+    }
+    let wall = t0.elapsed().as_secs_f64();
+    if let Some(p) = &a.final_state {
+        std::fs::write(p, serde_json::to_string(&sim.final_state(&prep.scene))?)
+            .with_context(|| format!("writing {}", p.display()))?;
+    }
+    let result = CollideResult {
+        gamma: run.analysis.gamma,
+        gamma2: run.analysis.gamma2,
+        outcome: run.analysis.outcome,
+        fragments: run.analysis.fragment_count,
+        fragment_list: run.analysis.fragments.clone(),
+        restitution: run.analysis.restitution,
+        coordination_number_before: run.coordination_number_before,
+        coordination_number_after: run.analysis.coordination_number,
+        stop_reason: run.stop_reason,
+        simulated_time_s: run.simulated_time_s,
+        max_time_s,
+        touched_at_s: run.touched_at_s,
+        steps: run.steps,
+        wall_time_s: wall,
+        monomer_steps_per_s: sim.len() as f64 * run.steps as f64 / wall.max(1e-9),
+        monomers: sim.len(),
+        impact_energy_j: prep.impact_energy_j,
+        energy_error_rel: kernel::ledger::energy_error_rel(&run.ledger),
+        provenance: Provenance {
+            code_version: env!("CARGO_PKG_VERSION"),
+            backend: "cpu",
+            precision: "f64",
+            dt_s: sim.dt,
+            material: sim.material.clone(),
+            model: sim.model,
+            projectile: serde_json::to_value(&projectile.provenance)?,
+            target: serde_json::to_value(&target.provenance)?,
+            collision: spec,
+            stop_rule: rule,
+            thresholds,
+            threads: pool.current_num_threads(),
+        },
+        ledger: run.ledger,
+    };
+    let json = serde_json::to_string_pretty(&result)?;
+    match &a.out {
+        Some(p) => std::fs::write(p, json).with_context(|| format!("writing {}", p.display()))?,
+        None => println!("{json}"),
+    }
+    Ok(())
+}
+
+/// Classify a final state written by `simulate --final-state` or `collide --final-state`.
+pub fn outcome(state: &Path, velocity_m_s: Option<f64>) -> Result<()> {
+    let text = std::fs::read_to_string(state).with_context(|| format!("reading {}", state.display()))?;
+    let scene = kernel::Scene::from_json(&text).with_context(|| format!("state {}", state.display()))?;
+    let sim = kernel::CpuSim::new(&scene).with_context(|| format!("state {}", state.display()))?;
+    let speed = velocity_m_s.unwrap_or(1.0);
+    let a = collision::analyse(sim.positions(), sim.velocities(), &sim.contact_pairs(), speed, &Thresholds::default());
+    println!("{}", serde_json::to_string_pretty(&a)?);
+    Ok(())
+}
