@@ -41,15 +41,12 @@ pub struct GenerateArgs {
     pub out: PathBuf,
 }
 
+/// The structure of an aggregate and how it was made (the JSON that `generate` and
+/// `inspect` print).
 #[derive(Serialize)]
 pub struct Summary {
-    pub monomers: usize,
-    pub filling_factor: f64,
-    pub filling_factor_gyration: f64,
-    pub coordination_number: f64,
-    pub coordination_histogram: Vec<usize>,
-    pub outer_radius_m: f64,
-    pub components: usize,
+    #[serde(flatten)]
+    pub structure: kernel::aggregate::Structure,
     pub method: String,
     pub seed: u64,
     pub diameter_um: f64,
@@ -57,15 +54,8 @@ pub struct Summary {
 }
 
 pub fn summary(agg: &Aggregate) -> Summary {
-    let s = agg.structure();
     Summary {
-        monomers: s.monomers,
-        filling_factor: s.filling_factor,
-        filling_factor_gyration: s.filling_factor_gyration,
-        coordination_number: s.coordination_number,
-        coordination_histogram: s.coordination_histogram,
-        outer_radius_m: s.outer_radius_m,
-        components: s.components,
+        structure: agg.structure(),
         method: agg.provenance.method.clone(),
         seed: agg.provenance.seed,
         diameter_um: agg.provenance.diameter_um,

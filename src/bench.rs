@@ -67,6 +67,9 @@ pub enum Which {
         velocities_m_s: Vec<f64>,
         #[arg(long, default_value = "docs/map-cpe10")]
         out_prefix: PathBuf,
+        /// Cap on each collision's simulated time (µs); the stop rule usually ends sooner.
+        #[arg(long, default_value_t = 20.0)]
+        max_time_us: f64,
     },
     /// The cost of declaring effects a scene does not need: the same ball with the
     /// collision model, then with viscous damping (κ = 0) and a far wall declared too.
@@ -215,8 +218,15 @@ pub fn run(which: Which) -> Result<()> {
             crate::structure_bench::run(diameter_um, seed, &out_prefix)?
         }
         Which::Generate { diameter_um } => crate::structure_bench::generation_times(diameter_um)?,
-        Which::Map { kind, diameter_um, filling_factors, velocities_m_s, out_prefix } => {
-            crate::map_bench::run(&kind, diameter_um, &filling_factors, &velocities_m_s, &out_prefix)?
+        Which::Map { kind, diameter_um, filling_factors, velocities_m_s, out_prefix, max_time_us } => {
+            crate::map_bench::run(
+                &kind,
+                diameter_um,
+                &filling_factors,
+                &velocities_m_s,
+                &out_prefix,
+                max_time_us * 1e-6,
+            )?
         }
         Which::Effects { steps, radius_cells, threads } => {
             let base = kernel::scene::default_effects();

@@ -170,13 +170,16 @@ pub fn collide(a: CollideArgs) -> Result<()> {
         seed: a.seed,
         gap_r: 0.1,
     };
-    let prep = collision::prepare(&projectile, &target, &spec)?;
-    if let Some(p) = &a.write_scene {
-        std::fs::write(p, serde_json::to_string(&prep.scene)?).with_context(|| format!("writing {}", p.display()))?;
-    }
+    let mut prep = collision::prepare(&projectile, &target, &spec)?;
     let max_time_s = a.max_time_s.unwrap_or(4.0 * prep.radii_sum_m / a.velocity_m_s + 2e-6);
     if !(max_time_s.is_finite() && max_time_s > 0.0) {
         bail!("--max-time-s must be > 0, got {max_time_s}");
+    }
+    // The written scene replays the whole collision with `simulate` (to the maximum time).
+    prep.scene.duration_s = max_time_s;
+    prep.scene.record_every_steps = a.record_every_steps.max(1);
+    if let Some(p) = &a.write_scene {
+        std::fs::write(p, serde_json::to_string(&prep.scene)?).with_context(|| format!("writing {}", p.display()))?;
     }
     let rule = StopRule {
         check_every_steps: 200,

@@ -22,7 +22,7 @@ struct Cell {
     monomers: usize,
 }
 
-pub fn run(kind: &str, diameter_um: f64, phis: &[f64], vs: &[f64], out_prefix: &Path) -> Result<()> {
+pub fn run(kind: &str, diameter_um: f64, phis: &[f64], vs: &[f64], out_prefix: &Path, cap_s: f64) -> Result<()> {
     let method = match kind {
         "cpe" => Method::Cpe,
         "bam" => Method::Bam,
@@ -52,7 +52,8 @@ pub fn run(kind: &str, diameter_um: f64, phis: &[f64], vs: &[f64], out_prefix: &
                 gap_r: 0.1,
             };
             let prep = collision::prepare(&a, &b, &spec)?;
-            let max_s = 4.0 * prep.radii_sum_m / v + 2e-6;
+            // The collide default (4 (R1 + R2)/v + 2 µs), capped to bound the map's run time.
+            let max_s = (4.0 * prep.radii_sum_m / v + 2e-6).min(cap_s);
             let rule = StopRule {
                 check_every_steps: 200,
                 settle_window_steps: 5000,
@@ -90,7 +91,12 @@ pub fn run(kind: &str, diameter_um: f64, phis: &[f64], vs: &[f64], out_prefix: &
         )?;
     }
     let saved: f64 = cells.iter().map(|c| 1.0 - c.simulated_s / c.max_s).sum::<f64>() / cells.len() as f64;
-    writeln!(csv, "# total wall time {total:.1} s; the stop rule ran {:.1} % less simulated time than the fixed duration (mean over cells)", 100.0 * saved)?;
+    writeln!(
+        csv,
+        "# total wall time {total:.1} s on {} threads; the stop rule ran {:.1} % less simulated time than the (capped) fixed duration, mean over cells",
+        rayon::current_num_threads(),
+        100.0 * saved
+    )?;
     std::fs::write(out_prefix.with_extension("csv"), &csv).with_context(|| "writing the map CSV")?;
     std::fs::write(out_prefix.with_extension("svg"), svg(&cells, phis, vs, kind, diameter_um))
         .with_context(|| "writing the map SVG")?;

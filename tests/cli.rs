@@ -230,9 +230,11 @@ fn collide_with_generator_specs_and_replay() {
     assert_eq!(r["outcome"], "sticking");
     assert_eq!(r["provenance"]["backend"], "cpu");
     assert_eq!(r["provenance"]["projectile"]["method"], "bam");
-    // The written scene is the exact initial state: simulate accepts it.
+    // The written scene is the exact initial state and replays the collision (here
+    // only its first 10 ns) with simulate.
     let text = std::fs::read_to_string(&scene).unwrap();
     let mut s: serde_json::Value = serde_json::from_str(&text).unwrap();
+    assert_eq!(s["duration_s"], r["max_time_s"]);
     s["duration_s"] = serde_json::json!(1e-8);
     std::fs::write(&scene, s.to_string()).unwrap();
     let out = bin().arg("simulate").arg(&scene).arg("--out").arg(&result).output().unwrap();

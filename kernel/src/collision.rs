@@ -68,8 +68,9 @@ pub enum Outcome {
 pub struct StopRule {
     /// Check every this many steps.
     pub check_every_steps: u64,
-    /// Settled sticking: dissipated energy changed by less than `settle_fraction` of the
-    /// impact energy over the last `settle_window_steps`.
+    /// Settled sticking: one body holds more than the sticking γ, and the dissipated
+    /// energy changed by less than `settle_fraction` of the impact energy over the last
+    /// `settle_window_steps`.
     pub settle_window_steps: u64,
     pub settle_fraction: f64,
     pub max_time_s: f64,
@@ -78,9 +79,10 @@ pub struct StopRule {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum CollisionStop {
-    /// Fragments moving apart, no contact and no monomer within interaction range.
+    /// No body holds more than the sticking γ, and the fragments are moving apart with
+    /// no contact and no monomer within interaction range.
     Separated,
-    /// One body, dissipation settled.
+    /// One body holds more than the sticking γ (debris may fly off), dissipation settled.
     Settled,
     MaxTime,
     /// The aggregates never touched within the maximum time.
@@ -310,8 +312,8 @@ fn separated(pos: &[V3], vel: &[V3], contacts: &[(usize, usize)], reach: f64) ->
             }
         }
     }
-    // Moving apart for good: for each pair of fragments, the closest approach of their
-    // centres on straight lines (from now on) exceeds their radii plus the reach.
+    // Moving apart for good: every pair of fragments recedes, or the closest approach of
+    // their centres on straight lines exceeds their radii plus the reach.
     let mut m = vec![0usize; count];
     let mut x = vec![V3::ZERO; count];
     let mut v = vec![V3::ZERO; count];
@@ -332,9 +334,12 @@ fn separated(pos: &[V3], vel: &[V3], contacts: &[(usize, usize)], reach: f64) ->
     for a in 0..count {
         for b in a + 1..count {
             let (dx, dv) = (x[a] - x[b], v[a] - v[b]);
-            let t = if dv.norm2() > 0.0 { (-dx.dot(dv) / dv.norm2()).max(0.0) } else { 0.0 };
-            let closest = (dx + dv * t).norm();
-            if closest <= radius[a] + radius[b] + reach {
+            if dx.dot(dv) >= 0.0 {
+                // Receding, and no monomers within reach now: they only get further apart.
+                continue;
+            }
+            let t = -dx.dot(dv) / dv.norm2();
+            if (dx + dv * t).norm() <= radius[a] + radius[b] + reach {
                 return false;
             }
         }
@@ -382,6 +387,10 @@ pub fn run(
     while step < max_steps {
         sim.step()?;
         step += 1;
+        // Every step: a contact between the aggregates may form and break between checks.
+        if touched_at.is_none() && sim.formed_last_step().iter().any(|&(i, j)| (i as usize) < na && j as usize >= na) {
+            touched_at = Some(sim.time);
+        }
         let check = step % rule.check_every_steps == 0;
         if step % record_every == 0 || check {
             let row = sim.ledger_row();
@@ -391,11 +400,18 @@ pub fn run(
             }
             if check {
                 let pairs = sim.contact_pairs();
-                if touched_at.is_none() && pairs.iter().any(|&(i, j)| i < na && j >= na) {
-                    touched_at = Some(sim.time);
-                }
                 if touched_at.is_some() {
-                    if separated(sim.positions(), sim.velocities(), &pairs, reach) {
+                    // γ now: debris flying off a body that holds most of the mass does not
+                    // decide the outcome (the body may still break up); that case ends
+                    // when the dissipation settles.
+                    let (label, count) = components(n, &as_u32(&pairs));
+                    let mut sizes = vec![0usize; count];
+                    for &l in &label {
+                        sizes[l] += 1;
+                    }
+                    let gamma = *sizes.iter().max().unwrap() as f64 / n as f64;
+                    let dominant = gamma > thresholds.sticking_gamma;
+                    if !dominant && separated(sim.positions(), sim.velocities(), &pairs, reach) {
                         stop = CollisionStop::Separated;
                         break;
                     }
@@ -406,10 +422,9 @@ pub fn run(
                         + row.diss_twisting
                         + row.diss_viscous;
                     diss_history.push((step, diss));
-                    let one_body = components(n, &as_u32(&pairs)).1 == 1;
                     // the dissipation of a window ago, if the run is that old
                     let then = diss_history.iter().rev().find(|(s, _)| s + rule.settle_window_steps <= step);
-                    if let (true, Some(&(_, d0))) = (one_body, then) {
+                    if let (true, Some(&(_, d0))) = (dominant, then) {
                         if (diss - d0).abs() < rule.settle_fraction * prep.impact_energy_j {
                             stop = CollisionStop::Settled;
                             break;

@@ -128,6 +128,15 @@ struct ChunkSums {
 }
 
 impl ChunkSums {
+    /// Per-chunk sums added in chunk order (the fixed order keeps runs deterministic).
+    fn total(parts: Vec<ChunkSums>) -> ChunkSums {
+        let mut total = ChunkSums::default();
+        for part in parts {
+            total.merge(part);
+        }
+        total
+    }
+
     fn merge(&mut self, o: ChunkSums) {
         self.diss.add(&o.diss);
         self.pot.add(&o.pot);
@@ -206,6 +215,8 @@ pub struct CpuSim {
     /// Potentials of the wall contacts at the last wall pass.
     wall_pot: Potentials,
     n_contacts: usize,
+    /// Contacts formed in the last step (i < j).
+    formed: Vec<(u32, u32)>,
 }
 
 fn model_from_scene(scene: &Scene) -> Result<Model, KernelError> {
@@ -697,6 +708,7 @@ impl CpuSim {
             work_wall: 0.0,
             wall_pot: Potentials::default(),
             n_contacts: 0,
+            formed: Vec::new(),
         };
         sim.build_candidates();
         match &scene.initial_contacts {
@@ -787,6 +799,10 @@ impl CpuSim {
     }
     pub fn contact_count(&self) -> usize {
         self.n_contacts
+    }
+    /// The contacts that formed in the last step (i < j).
+    pub fn formed_last_step(&self) -> &[(u32, u32)] {
+        &self.formed
     }
 
     /// Current contact pairs (i < j), sorted.
@@ -1060,11 +1076,7 @@ impl CpuSim {
                 sums
             })
             .collect();
-        let mut total = ChunkSums::default();
-        for part in parts {
-            total.merge(part);
-        }
-        total
+        ChunkSums::total(parts)
     }
 
     /// Potentials of the monomer–monomer contacts, read from the stored state (the last
@@ -1176,11 +1188,7 @@ impl CpuSim {
                 sums
             })
             .collect();
-        let mut total = ChunkSums::default();
-        for part in parts {
-            total.merge(part);
-        }
-        total
+        ChunkSums::total(parts)
     }
 
     #[inline(always)]
@@ -1271,7 +1279,9 @@ impl CpuSim {
             })
             .collect();
         let k = self.derived.pair;
+        self.formed.clear();
         for (i, j) in new_pairs.into_iter().flatten() {
+            self.formed.push((i, j));
             let (i, j) = (i as usize, j as usize);
             self.insert_contact(i, j, Origin::Formed, None)?;
             self.set_touching(i, j, true);

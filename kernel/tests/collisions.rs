@@ -6,6 +6,9 @@ use kernel::builders::equilibrium_distance;
 use kernel::collision::{self, CollisionSpec, CollisionStop, Orientation, Outcome, StopRule, Thresholds};
 use kernel::Material;
 
+mod common;
+use common::momentum;
+
 fn consts() -> (f64, f64) {
     let m = Material::silicate();
     (m.radius_m, equilibrium_distance(&m))
@@ -40,17 +43,6 @@ fn collide(
 ) -> (collision::CollisionRun, kernel::CpuSim) {
     let prep = collision::prepare(a, b, s).unwrap();
     collision::run(&prep, &rule(max_time_s), &Thresholds::default(), 100, |_, _| {}).unwrap()
-}
-
-fn momentum(sim: &kernel::CpuSim) -> [f64; 3] {
-    let m = sim.derived.mass;
-    let mut p = [0.0; 3];
-    for v in sim.velocities() {
-        p[0] += m * v.x;
-        p[1] += m * v.y;
-        p[2] += m * v.z;
-    }
-    p
 }
 
 /// A very slow head-on collision of porous aggregates sticks (γ = 1), the
@@ -163,4 +155,15 @@ fn set_up_places_and_moves_as_specified() {
     }
     assert!(collision::prepare(&a, &b, &CollisionSpec { impact_parameter: 1.0, ..spec(1.0) }).is_err());
     assert!(collision::prepare(&a, &b, &spec(-1.0)).is_err());
+}
+
+/// Aligned compact CPE at 0.5 m/s touch for only ~30 ns (less than a check interval of
+/// the stop rule) and bounce off: the touch is seen at formation, not by sampling.
+#[test]
+fn a_contact_shorter_than_a_check_interval_is_seen() {
+    let (a, b) = (compact(1), compact(2));
+    let (run, _) = collide(&a, &b, &spec(0.5), 2e-5);
+    assert!(run.touched_at_s.is_some(), "the touch was missed");
+    assert_eq!(run.stop_reason, CollisionStop::Separated);
+    assert_eq!(run.analysis.outcome, Outcome::Bouncing);
 }
