@@ -333,8 +333,19 @@ fn pair_potentials(k: &ContactConstants, model: &Model, y: f64, n_c: V3, n1: V3,
     p
 }
 
-/// W07 appendix: move the pointer pair back onto the critical surface of the
-/// displacement `s` (critical value `crit`). Returns the booked k c (|s| − c).
+/// The normal damping coefficient (§4): F_d = coeff · δ̇, with a = y² a0 for the
+/// viscoelastic law.
+#[inline(always)]
+fn damping_coefficient(k: &ContactConstants, model: &Model, y: f64) -> f64 {
+    match model.normal_damping {
+        Damping::None => 0.0,
+        Damping::Viscoelastic => k.viscoelastic_c * y * y * k.a0,
+        Damping::Constant { c_kg_s } => c_kg_s,
+    }
+}
+
+/// W07 appendix: α_k = 1 / (1 − (n_k·Δ)²/|Δ|²), the factor on a pointer's shift Δ when
+/// an inelastic limit moves the pointers back onto the critical surface (PHYSICS.md §5).
 #[inline(always)]
 fn alpha(n: V3, d: V3) -> f64 {
     let d2 = d.norm2();
@@ -379,11 +390,7 @@ fn pair_contact(
     c.y_prev = y;
     let mut f_normal = jkr_force_ratio(y) * k.f_c;
     let ddelta = (delta - c.delta_prev) / dt;
-    let coeff = match model.normal_damping {
-        Damping::None => 0.0,
-        Damping::Viscoelastic => k.viscoelastic_c * y * y * k.a0,
-        Damping::Constant { c_kg_s } => c_kg_s,
-    };
+    let coeff = damping_coefficient(k, model, y);
     f_normal += coeff * ddelta;
     let out = ContactOut { force_i: n_c * f_normal, ..Default::default() };
     if !step {
@@ -530,11 +537,7 @@ fn wall_contact(
     let mut f_normal = jkr_force_ratio(y) * k.f_c;
     books.pot.normal += jkr_potential_ratio(y) * k.f_c * k.delta_c;
     let ddelta = (delta - c.delta_prev) / dt;
-    let coeff = match model.normal_damping {
-        Damping::None => 0.0,
-        Damping::Viscoelastic => k.viscoelastic_c * y * y * k.a0,
-        Damping::Constant { c_kg_s } => c_kg_s,
-    };
+    let coeff = damping_coefficient(k, model, y);
     f_normal += coeff * ddelta;
     if pass == Pass::Step {
         books.diss.wall += coeff * ddelta * ddelta * dt;
