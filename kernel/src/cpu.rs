@@ -713,7 +713,7 @@ impl CpuSim {
             n_contacts: 0,
             formed: Vec::new(),
         };
-        sim.build_candidates();
+        sim.build_candidates()?;
         match &scene.initial_contacts {
             InitialContacts::Rule(ContactRule::None) => {}
             InitialContacts::Rule(ContactRule::Auto) => {
@@ -920,7 +920,7 @@ impl CpuSim {
     }
 
     /// Cell list by counting sort, then the candidate pairs (j > i) within the cutoff.
-    fn build_candidates(&mut self) {
+    fn build_candidates(&mut self) -> Result<(), KernelError> {
         let r = self.derived.radius;
         let cutoff = 2.0 * r * (1.0 + 0.5 * SKIN);
         let n = self.n;
@@ -930,10 +930,15 @@ impl CpuSim {
             hi = V3::new(hi.x.max(p.x), hi.y.max(p.y), hi.z.max(p.z));
         }
         let ext = hi - lo;
-        // Cells no smaller than the cutoff, and not many more cells than particles.
+        if !(ext.x.is_finite() && ext.y.is_finite() && ext.z.is_finite()) {
+            return Err(KernelError::NonFinite { step: self.step_count, what: "the extent of the particles".into() });
+        }
+        // Cells no smaller than the cutoff, and not many more cells than particles
+        // (counted in f64: a monomer flung far away must not overflow the count).
         let mut cell = cutoff;
-        let cells_for = |c: f64| ((ext.x / c) as usize + 1) * ((ext.y / c) as usize + 1) * ((ext.z / c) as usize + 1);
-        while cells_for(cell) > 8 * n + 64 {
+        let cells_for =
+            |c: f64| ((ext.x / c).floor() + 1.0) * ((ext.y / c).floor() + 1.0) * ((ext.z / c).floor() + 1.0);
+        while cells_for(cell) > (8 * n + 64) as f64 {
             cell *= 1.5;
         }
         let dims = [(ext.x / cell) as usize + 1, (ext.y / cell) as usize + 1, (ext.z / cell) as usize + 1];
@@ -1003,6 +1008,7 @@ impl CpuSim {
         self.pos_at_build = self.pos.clone();
         self.neighbor_builds += 1;
         self.sync_touching();
+        Ok(())
     }
 
     /// Recompute `cand_touching` from the contact slots.
@@ -1260,7 +1266,7 @@ impl CpuSim {
             return Err(KernelError::NonFinite { step: self.step_count, what: "positions".into() });
         }
         if max_disp2 > (0.5 * SKIN * r).powi(2) {
-            self.build_candidates();
+            self.build_candidates()?;
         }
         // 2. form contacts (breaking happens inside the contact pass)
         let two_r2 = (2.0 * r).powi(2);

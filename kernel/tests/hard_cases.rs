@@ -223,3 +223,16 @@ fn malformed_scenes_name_the_field() {
     assert_eq!(field_of(&json), "material.poisson_ratio");
     let _ = Effect::Walls;
 }
+
+/// A monomer flung very far (a fragment at 1e200 m) does not break the cell list: the
+/// cell count is bounded however large the extent.
+#[test]
+fn a_far_away_monomer_does_not_break_the_cell_list() {
+    let mut pos: Vec<[f64; 3]> = kernel::builders::fcc_ball(d_eq(), 1.5).iter().map(|p| p.to_array()).collect();
+    pos.push([1e200, -1e200, 1e200]);
+    let mut sim = CpuSim::new(&scene(&pos, &[], &[], &full_model(), 3e-10)).unwrap();
+    for _ in 0..10 {
+        sim.step().unwrap();
+    }
+    assert_finite(&sim);
+}
