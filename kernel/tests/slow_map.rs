@@ -1,0 +1,48 @@
+//! Slow validation (set BOUNCEMAP_SLOW=1): a 3 φ × 3 v map of 10 µm CPE collisions,
+//! checked against the paper's qualitative findings: sticking for porous aggregates at
+//! low speed, bouncing for compact ones at low speed, fragmentation at 10 m/s.
+
+use kernel::aggregate::cpe;
+use kernel::builders::equilibrium_distance;
+use kernel::collision::{self, CollisionSpec, Orientation, Outcome, StopRule, Thresholds};
+use kernel::Material;
+
+#[test]
+fn small_cpe_map_matches_the_paper_qualitatively() {
+    if std::env::var("BOUNCEMAP_SLOW").is_err() {
+        eprintln!("slow validation not run: set BOUNCEMAP_SLOW=1");
+        return;
+    }
+    let m = Material::silicate();
+    let (r, d) = (m.radius_m, equilibrium_distance(&m));
+    let mut table = Vec::new();
+    for phi in [0.3, 0.45, 0.5] {
+        let (a, b) = (cpe::generate(r, d, 10e-6, Some(phi), 1), cpe::generate(r, d, 10e-6, Some(phi), 2));
+        for v in [0.1, 1.0, 10.0] {
+            let spec = CollisionSpec {
+                velocity_m_s: v,
+                impact_parameter: 0.0,
+                orientation: Orientation::Aligned,
+                seed: 1,
+                gap_r: 0.1,
+            };
+            let prep = collision::prepare(&a, &b, &spec).unwrap();
+            let rule =
+                StopRule { check_every_steps: 200, settle_window_steps: 5000, settle_fraction: 1e-3, max_time_s: 6e-5 };
+            let (run, _) = collision::run(&prep, &rule, &Thresholds::default(), 1000, |_, _| {}).unwrap();
+            eprintln!(
+                "φ {phi} v {v}: {:?} γ {:.3} γ₂ {:.3} ({:?})",
+                run.analysis.outcome, run.analysis.gamma, run.analysis.gamma2, run.stop_reason
+            );
+            table.push((phi, v, run.analysis.outcome));
+        }
+    }
+    let at = |phi: f64, v: f64| table.iter().find(|t| t.0 == phi && t.1 == v).unwrap().2;
+    assert_eq!(at(0.3, 0.1), Outcome::Sticking, "porous, slow: sticking");
+    assert_eq!(at(0.3, 1.0), Outcome::Sticking);
+    assert_eq!(at(0.5, 0.1), Outcome::Bouncing, "compact, slow: bouncing");
+    assert_eq!(at(0.45, 0.1), Outcome::Bouncing);
+    for phi in [0.3, 0.45, 0.5] {
+        assert_eq!(at(phi, 10.0), Outcome::Fragmentation, "10 m/s fragments φ {phi}");
+    }
+}
