@@ -171,7 +171,7 @@ pub fn collide(a: CollideArgs) -> Result<()> {
         gap_r: 0.1,
     };
     let mut prep = collision::prepare(&projectile, &target, &spec)?;
-    let max_time_s = a.max_time_s.unwrap_or(4.0 * prep.radii_sum_m / a.velocity_m_s + 2e-6);
+    let max_time_s = a.max_time_s.unwrap_or(prep.default_max_time_s());
     if !(max_time_s.is_finite() && max_time_s > 0.0) {
         bail!("--max-time-s must be > 0, got {max_time_s}");
     }
@@ -182,10 +182,9 @@ pub fn collide(a: CollideArgs) -> Result<()> {
         std::fs::write(p, serde_json::to_string(&prep.scene)?).with_context(|| format!("writing {}", p.display()))?;
     }
     let rule = StopRule {
-        check_every_steps: 200,
         settle_window_steps: a.settle_window_steps.max(200),
         settle_fraction: a.settle_fraction,
-        max_time_s,
+        ..StopRule::with_max_time(max_time_s)
     };
     let thresholds =
         Thresholds { sticking_gamma: a.sticking_gamma, bouncing_gamma2: a.bouncing_gamma2, ..Default::default() };

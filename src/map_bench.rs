@@ -4,7 +4,7 @@
 use crate::aggregates::{build, GenerateArgs, Method};
 use anyhow::{bail, Context, Result};
 use kernel::aggregate::bam;
-use kernel::collision::{self, CollisionSpec, Orientation, Outcome, StopRule, Thresholds};
+use kernel::collision::{self, CollisionSpec, Outcome, StopRule, Thresholds};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -44,22 +44,11 @@ pub fn run(kind: &str, diameter_um: f64, phis: &[f64], vs: &[f64], out_prefix: &
         };
         let (a, b) = (make(1)?, make(2)?);
         for &v in vs {
-            let spec = CollisionSpec {
-                velocity_m_s: v,
-                impact_parameter: 0.0,
-                orientation: Orientation::Aligned,
-                seed: 1,
-                gap_r: 0.1,
-            };
+            let spec = CollisionSpec::head_on(v);
             let prep = collision::prepare(&a, &b, &spec)?;
-            // The collide default (4 (R1 + R2)/v + 2 µs), capped to bound the map's run time.
-            let max_s = (4.0 * prep.radii_sum_m / v + 2e-6).min(cap_s);
-            let rule = StopRule {
-                check_every_steps: 200,
-                settle_window_steps: 5000,
-                settle_fraction: 1e-3,
-                max_time_s: max_s,
-            };
+            // The collide default, capped to bound the map's run time.
+            let max_s = prep.default_max_time_s().min(cap_s);
+            let rule = StopRule::with_max_time(max_s);
             let t = Instant::now();
             let (run, sim) = collision::run(&prep, &rule, &Thresholds::default(), 1000, |_, _| {})?;
             let cell = Cell {

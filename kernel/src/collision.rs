@@ -76,6 +76,21 @@ pub struct StopRule {
     pub max_time_s: f64,
 }
 
+impl StopRule {
+    /// The defaults: check every 200 steps; settled when the dissipation changed by less
+    /// than 1e-3 of the impact energy over 5000 steps (1.5 µs at the default dt).
+    pub fn with_max_time(max_time_s: f64) -> StopRule {
+        StopRule { check_every_steps: 200, settle_window_steps: 5000, settle_fraction: 1e-3, max_time_s }
+    }
+}
+
+impl CollisionSpec {
+    /// Head-on, aligned, seed 1, a gap of 0.1 r.
+    pub fn head_on(velocity_m_s: f64) -> CollisionSpec {
+        CollisionSpec { velocity_m_s, impact_parameter: 0.0, orientation: Orientation::Aligned, seed: 1, gap_r: 0.1 }
+    }
+}
+
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum CollisionStop {
@@ -97,6 +112,13 @@ pub struct Prepared {
     pub impact_energy_j: f64,
     /// Sum of the outer radii (m).
     pub radii_sum_m: f64,
+}
+
+impl Prepared {
+    /// The default maximum time, 4 (R1 + R2)/v + 2 µs: time to cross twice over and ring.
+    pub fn default_max_time_s(&self) -> f64 {
+        4.0 * self.radii_sum_m / self.velocity_m_s + 2e-6
+    }
 }
 
 fn random_rotation(rng: &mut Rng) -> Quat {
@@ -239,20 +261,13 @@ pub struct Analysis {
 /// Fragments, γ, γ₂ and the outcome of a state (§10).
 pub fn analyse(pos: &[V3], vel: &[V3], contacts: &[(usize, usize)], impact_speed: f64, t: &Thresholds) -> Analysis {
     let n = pos.len();
-    let (label, count) = components(n, &as_u32(contacts));
-    let mut frags: Vec<(usize, V3, V3)> = vec![(0, V3::ZERO, V3::ZERO); count];
-    for k in 0..n {
-        let f = &mut frags[label[k]];
-        f.0 += 1;
-        f.1 += vel[k];
-        f.2 += pos[k];
-    }
-    let mut frags: Vec<Fragment> = frags
-        .into_iter()
-        .map(|(m, v, x)| Fragment {
-            monomers: m,
-            velocity_m_s: (v / m as f64).to_array(),
-            center_m: (x / m as f64).to_array(),
+    let set = FragmentSet::of(pos, vel, contacts);
+    let count = set.count;
+    let mut frags: Vec<Fragment> = (0..count)
+        .map(|f| Fragment {
+            monomers: set.monomers[f],
+            velocity_m_s: set.velocity[f].to_array(),
+            center_m: set.center[f].to_array(),
         })
         .collect();
     frags.sort_by(|a, b| b.monomers.cmp(&a.monomers).then(a.center_m[0].total_cmp(&b.center_m[0])));
@@ -283,9 +298,9 @@ pub fn analyse(pos: &[V3], vel: &[V3], contacts: &[(usize, usize)], impact_speed
 /// Whether the fragments are done interacting: no two monomers of different
 /// fragments within 2r (+ δ_c margin), and every pair of the larger fragments moving
 /// apart.
-fn separated(pos: &[V3], vel: &[V3], contacts: &[(usize, usize)], reach: f64) -> bool {
+fn separated(pos: &[V3], set: &FragmentSet, reach: f64) -> bool {
     let n = pos.len();
-    let (label, count) = components(n, &as_u32(contacts));
+    let (label, count) = (&set.label, set.count);
     if count < 2 {
         return false;
     }
@@ -314,18 +329,7 @@ fn separated(pos: &[V3], vel: &[V3], contacts: &[(usize, usize)], reach: f64) ->
     }
     // Moving apart for good: every pair of fragments recedes, or the closest approach of
     // their centres on straight lines exceeds their radii plus the reach.
-    let mut m = vec![0usize; count];
-    let mut x = vec![V3::ZERO; count];
-    let mut v = vec![V3::ZERO; count];
-    for k in 0..n {
-        m[label[k]] += 1;
-        x[label[k]] += pos[k];
-        v[label[k]] += vel[k];
-    }
-    for f in 0..count {
-        x[f] = x[f] / m[f] as f64;
-        v[f] = v[f] / m[f] as f64;
-    }
+    let (x, v) = (&set.center, &set.velocity);
     let mut radius = vec![0.0f64; count];
     for k in 0..n {
         let f = label[k];
@@ -347,8 +351,33 @@ fn separated(pos: &[V3], vel: &[V3], contacts: &[(usize, usize)], reach: f64) ->
     true
 }
 
-fn as_u32(pairs: &[(usize, usize)]) -> Vec<(u32, u32)> {
-    pairs.iter().map(|&(i, j)| (i as u32, j as u32)).collect()
+/// The connected components of the contact graph with their sizes and centre-of-mass
+/// positions and velocities.
+struct FragmentSet {
+    label: Vec<usize>,
+    count: usize,
+    monomers: Vec<usize>,
+    center: Vec<V3>,
+    velocity: Vec<V3>,
+}
+
+impl FragmentSet {
+    fn of(pos: &[V3], vel: &[V3], contacts: &[(usize, usize)]) -> FragmentSet {
+        let pairs: Vec<(u32, u32)> = contacts.iter().map(|&(i, j)| (i as u32, j as u32)).collect();
+        let (label, count) = components(pos.len(), &pairs);
+        let (mut monomers, mut center, mut velocity) =
+            (vec![0usize; count], vec![V3::ZERO; count], vec![V3::ZERO; count]);
+        for (k, &f) in label.iter().enumerate() {
+            monomers[f] += 1;
+            center[f] += pos[k];
+            velocity[f] += vel[k];
+        }
+        for f in 0..count {
+            center[f] = center[f] / monomers[f] as f64;
+            velocity[f] = velocity[f] / monomers[f] as f64;
+        }
+        FragmentSet { label, count, monomers, center, velocity }
+    }
 }
 
 #[derive(Clone, Debug, Serialize)]
@@ -404,14 +433,10 @@ pub fn run(
                     // γ now: debris flying off a body that holds most of the mass does not
                     // decide the outcome (the body may still break up); that case ends
                     // when the dissipation settles.
-                    let (label, count) = components(n, &as_u32(&pairs));
-                    let mut sizes = vec![0usize; count];
-                    for &l in &label {
-                        sizes[l] += 1;
-                    }
-                    let gamma = *sizes.iter().max().unwrap() as f64 / n as f64;
+                    let set = FragmentSet::of(sim.positions(), sim.velocities(), &pairs);
+                    let gamma = *set.monomers.iter().max().unwrap() as f64 / n as f64;
                     let dominant = gamma > thresholds.sticking_gamma;
-                    if !dominant && separated(sim.positions(), sim.velocities(), &pairs, reach) {
+                    if !dominant && separated(sim.positions(), &set, reach) {
                         stop = CollisionStop::Separated;
                         break;
                     }

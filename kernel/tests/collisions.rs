@@ -28,11 +28,7 @@ fn compact(seed: u64) -> Aggregate {
 }
 
 fn spec(v: f64) -> CollisionSpec {
-    CollisionSpec { velocity_m_s: v, impact_parameter: 0.0, orientation: Orientation::Aligned, seed: 1, gap_r: 0.1 }
-}
-
-fn rule(max_time_s: f64) -> StopRule {
-    StopRule { check_every_steps: 200, settle_window_steps: 5000, settle_fraction: 1e-3, max_time_s }
+    CollisionSpec::head_on(v)
 }
 
 fn collide(
@@ -42,7 +38,7 @@ fn collide(
     max_time_s: f64,
 ) -> (collision::CollisionRun, kernel::CpuSim) {
     let prep = collision::prepare(a, b, s).unwrap();
-    collision::run(&prep, &rule(max_time_s), &Thresholds::default(), 100, |_, _| {}).unwrap()
+    collision::run(&prep, &StopRule::with_max_time(max_time_s), &Thresholds::default(), 100, |_, _| {}).unwrap()
 }
 
 /// A very slow head-on collision of porous aggregates sticks (γ = 1), the

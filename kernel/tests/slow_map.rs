@@ -4,7 +4,7 @@
 
 use kernel::aggregate::cpe;
 use kernel::builders::equilibrium_distance;
-use kernel::collision::{self, CollisionSpec, Orientation, Outcome, StopRule, Thresholds};
+use kernel::collision::{self, CollisionSpec, Outcome, StopRule, Thresholds};
 use kernel::Material;
 
 #[test]
@@ -19,16 +19,8 @@ fn small_cpe_map_matches_the_paper_qualitatively() {
     for phi in [0.3, 0.45, 0.5] {
         let (a, b) = (cpe::generate(r, d, 10e-6, Some(phi), 1), cpe::generate(r, d, 10e-6, Some(phi), 2));
         for v in [0.1, 1.0, 10.0] {
-            let spec = CollisionSpec {
-                velocity_m_s: v,
-                impact_parameter: 0.0,
-                orientation: Orientation::Aligned,
-                seed: 1,
-                gap_r: 0.1,
-            };
-            let prep = collision::prepare(&a, &b, &spec).unwrap();
-            let rule =
-                StopRule { check_every_steps: 200, settle_window_steps: 5000, settle_fraction: 1e-3, max_time_s: 6e-5 };
+            let prep = collision::prepare(&a, &b, &CollisionSpec::head_on(v)).unwrap();
+            let rule = StopRule::with_max_time(6e-5);
             let (run, _) = collision::run(&prep, &rule, &Thresholds::default(), 1000, |_, _| {}).unwrap();
             eprintln!(
                 "φ {phi} v {v}: {:?} γ {:.3} γ₂ {:.3} ({:?})",
