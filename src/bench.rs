@@ -123,20 +123,12 @@ fn run_lammps(input: &std::path::Path) -> Result<Option<(f64, u64, usize)>> {
     if Command::new("lmp").arg("-h").output().is_err() {
         return Ok(None);
     }
+    // LAMMPS prints its "Loop time" lines on the screen (stdout); one run, serial.
     let out = Command::new("lmp")
-        .args(["-in", input.to_str().context("input path")?, "-log", "none", "-screen", "none", "-echo", "none"])
+        .args(["-in", input.to_str().context("input path")?, "-log", "none", "-echo", "none"])
         .env("OMP_NUM_THREADS", "1")
         .output()
         .context("running lmp")?;
-    // With -screen none LAMMPS prints nothing; run again to stdout to read the timing.
-    let out = if out.stdout.is_empty() {
-        Command::new("lmp")
-            .args(["-in", input.to_str().unwrap(), "-log", "none"])
-            .env("OMP_NUM_THREADS", "1")
-            .output()?
-    } else {
-        out
-    };
     let text = String::from_utf8_lossy(&out.stdout);
     let mut last = None;
     for line in text.lines() {

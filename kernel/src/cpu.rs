@@ -161,12 +161,11 @@ enum Origin {
     Formed,
 }
 
-/// Why a run stopped.
+/// Why a run stopped (a scene runs for its duration; collisions have their own rule).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum StopReason {
     Duration,
-    MaxSteps,
 }
 
 #[derive(Clone, Debug, Serialize)]
