@@ -1,10 +1,9 @@
 //! `bouncemap generate | inspect | export`: aggregate files at the edge of the kernel.
 
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use clap::{Args, ValueEnum};
-use kernel::aggregate::{bam, cpe, format, Aggregate};
-use kernel::builders::equilibrium_distance;
-use kernel::Material;
+use kernel::aggregate::recipe::{self, Recipe};
+use kernel::aggregate::{bam, format, Aggregate};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -63,77 +62,32 @@ pub fn summary(agg: &Aggregate) -> Summary {
     }
 }
 
-/// Build an aggregate from command-line style arguments (also used by generator specs).
+impl GenerateArgs {
+    pub fn recipe(&self) -> Recipe {
+        Recipe {
+            method: match self.method {
+                Method::Cpe => recipe::Method::Cpe,
+                Method::Bam => recipe::Method::Bam,
+                Method::Sc => recipe::Method::Sc,
+            },
+            diameter_um: self.diameter_um,
+            filling_factor: self.filling_factor,
+            seed: self.seed,
+            migration: self.migration,
+            migration_probabilities: self.migration_probabilities.clone(),
+        }
+    }
+}
+
+/// Build an aggregate from command-line style arguments (also used by generator specs);
+/// an error names the flag (`--diameter-um`) of the recipe field it concerns.
 pub fn build(a: &GenerateArgs) -> Result<Aggregate> {
-    if !(a.diameter_um.is_finite() && a.diameter_um > 0.0 && a.diameter_um <= 200.0) {
-        bail!("--diameter-um must lie in (0, 200], got {}", a.diameter_um);
-    }
-    let m = Material::silicate();
-    let (r, d_eq) = (m.radius_m, equilibrium_distance(&m));
-    let diameter_m = a.diameter_um * 1e-6;
-    if diameter_m < 4.0 * r {
-        bail!("--diameter-um {} is smaller than two monomers ({} µm)", a.diameter_um, 4.0 * r * 1e6);
-    }
-    if let Some(phi) = a.filling_factor {
-        if !(phi.is_finite() && phi > 0.0 && phi < 1.0) {
-            bail!("--filling-factor must lie in (0, 1), got {phi}");
+    a.recipe().build().map_err(|e| match e {
+        kernel::KernelError::Invalid { field, message } => {
+            anyhow::anyhow!("--{} {message}", field.replace('_', "-"))
         }
-    }
-    match a.method {
-        Method::Cpe => {
-            if a.migration_probabilities.is_some() {
-                bail!("--migration-probabilities apply to bam only");
-            }
-            let full = cpe::generate(r, d_eq, diameter_m, None, a.seed);
-            let max_phi = full.structure().filling_factor;
-            match a.filling_factor {
-                None => Ok(full),
-                Some(phi) if phi > max_phi => bail!(
-                    "--filling-factor {phi} exceeds the full hexagonal packing of a {} µm sphere ({max_phi:.4}); allowed (0, {max_phi:.4}]",
-                    a.diameter_um
-                ),
-                Some(phi) => Ok(cpe::generate(r, d_eq, diameter_m, Some(phi), a.seed)),
-            }
-        }
-        Method::Bam => {
-            let (p1, p2) = match (&a.migration_probabilities, a.filling_factor) {
-                (Some(_), Some(_)) => {
-                    bail!("--filling-factor and --migration-probabilities are alternatives: give one")
-                }
-                (None, None) => bail!("bam needs --filling-factor or --migration-probabilities P1,P2"),
-                (Some(p), None) => {
-                    if p.len() != 2 || p.iter().any(|x| !(0.0..=1.0).contains(x)) {
-                        bail!("--migration-probabilities must be two numbers in [0, 1], got {p:?}");
-                    }
-                    (p[0], p[1])
-                }
-                (None, Some(phi)) => {
-                    match bam::search_probabilities(r, d_eq, phi, a.migration, diameter_m, a.seed, 30e-6) {
-                        Ok(p) => p,
-                        Err((lo, hi)) => bail!(
-                            "--filling-factor {phi} is out of reach of {:?} migration: allowed [{lo:.3}, {hi:.3}] (use center migration for denser aggregates)",
-                            a.migration
-                        ),
-                    }
-                }
-            };
-            let params = bam::BamParams { p1, p2, migration: a.migration, diameter_m, seed: a.seed };
-            let (mut agg, _) = bam::generate(r, d_eq, params);
-            if let Some(phi) = a.filling_factor {
-                agg.provenance.parameters["filling_factor_target"] = serde_json::json!(phi);
-            }
-            Ok(agg)
-        }
-        Method::Sc => {
-            let phi = a.filling_factor.context("sc needs --filling-factor")?;
-            if phi > kernel::aggregate::rbd::MAX_FILLING_FACTOR {
-                bail!("--filling-factor {phi} is beyond what static compaction can relax (≈ 0.58, near random close packing); allowed (0.15, 0.58]");
-            }
-            bail!(
-                "static compaction (sc) is not built yet: the RBD cake exists (kernel::aggregate::rbd), the compaction between walls does not; use cpe or bam"
-            );
-        }
-    }
+        e => e.into(),
+    })
 }
 
 pub fn generate(a: GenerateArgs) -> Result<()> {

@@ -71,6 +71,14 @@ pub enum Which {
         #[arg(long, default_value_t = 20.0)]
         max_time_us: f64,
     },
+    /// The coordinator under load: simulated workers claim and complete no-op jobs over
+    /// HTTP on loopback; claims+completions per second, claim latency, duplicates.
+    Queue {
+        #[arg(long, default_value_t = 64)]
+        workers: usize,
+        #[arg(long, default_value_t = 10_000)]
+        jobs: usize,
+    },
     /// The cost of declaring effects a scene does not need: the same ball with the
     /// collision model, then with viscous damping (κ = 0) and a far wall declared too.
     Effects {
@@ -220,6 +228,7 @@ pub fn run(which: Which) -> Result<()> {
                 max_time_us * 1e-6,
             )?
         }
+        Which::Queue { workers, jobs } => crate::queue_bench::run(workers, jobs)?,
         Which::Effects { steps, radius_cells, threads } => {
             let base = kernel::scene::default_effects();
             let mut with_viscous = base.clone();

@@ -4,6 +4,8 @@ mod aggregates;
 mod bench;
 mod collide;
 mod map_bench;
+mod queue_bench;
+mod runner;
 mod structure_bench;
 
 use anyhow::{Context, Result};
@@ -60,6 +62,14 @@ enum Command {
         #[arg(long)]
         velocity_m_s: Option<f64>,
     },
+    /// Run the coordinator: sweeps, the job queue, results (HTTP API under /api/v1).
+    Serve(runner::ServeArgs),
+    /// Run a worker daemon that claims jobs from a coordinator and runs them.
+    Work(runner::WorkArgs),
+    /// Submit a sweep spec to a coordinator and follow its progress.
+    Submit(runner::SubmitArgs),
+    /// Show a sweep's status (or all sweeps).
+    Status(runner::StatusArgs),
     /// Benchmarks whose numbers go into BENCHMARKS.md.
     Bench {
         #[command(subcommand)]
@@ -184,6 +194,10 @@ fn main() {
         Command::Export { file, format, out } => aggregates::export(&file, format, out),
         Command::Collide(args) => collide::collide(*args),
         Command::Outcome { state, velocity_m_s } => collide::outcome(&state, velocity_m_s),
+        Command::Serve(a) => runner::serve(a),
+        Command::Work(a) => runner::work(a),
+        Command::Submit(a) => runner::submit(a),
+        Command::Status(a) => runner::status(a),
         Command::Bench { which } => bench::run(which),
     };
     if let Err(e) = r {

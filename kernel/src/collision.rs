@@ -391,6 +391,242 @@ pub struct CollisionRun {
     pub coordination_number_before: f64,
 }
 
+/// A collision's progress at a step boundary: everything a resumed run needs besides
+/// the prepared collision (which is rebuilt from the same aggregates and spec).
+/// Serialises to JSON; resuming continues the same physics (the contact store is
+/// rebuilt in canonical order, so sums may differ from the uninterrupted run by round-off).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Checkpoint {
+    pub version: u32,
+    /// The kernel state (`CpuSim::final_state`).
+    pub state: Scene,
+    pub step: u64,
+    pub touched_at_s: Option<f64>,
+    pub diss_history: Vec<(u64, f64)>,
+    pub ledger: Vec<LedgerRow>,
+    pub coordination_number_before: f64,
+}
+
+pub const CHECKPOINT_VERSION: u32 = 1;
+
+/// A collision being run: step it in pieces (`advance`), checkpoint between pieces,
+/// `finish` when the stop rule has fired.
+pub struct CollisionRunner<'a> {
+    prep: &'a Prepared,
+    rule: StopRule,
+    thresholds: Thresholds,
+    record_every: u64,
+    sim: CpuSim,
+    step: u64,
+    max_steps: u64,
+    touched_at: Option<f64>,
+    diss_history: Vec<(u64, f64)>,
+    ledger: Vec<LedgerRow>,
+    nc_before: f64,
+    reach: f64,
+    stop: Option<CollisionStop>,
+}
+
+impl<'a> CollisionRunner<'a> {
+    pub fn new(
+        prep: &'a Prepared,
+        rule: &StopRule,
+        thresholds: &Thresholds,
+        record_every: u64,
+    ) -> Result<CollisionRunner<'a>, KernelError> {
+        let sim = CpuSim::new(&prep.scene)?;
+        let nc_before = 2.0 * sim.contact_pairs().len() as f64 / sim.len() as f64;
+        let ledger = vec![sim.ledger_row()];
+        Ok(Self::with(prep, rule, thresholds, record_every, sim, 0, None, Vec::new(), ledger, nc_before))
+    }
+
+    /// Continue from a checkpoint of the same prepared collision.
+    pub fn resume(
+        prep: &'a Prepared,
+        rule: &StopRule,
+        thresholds: &Thresholds,
+        record_every: u64,
+        cp: Checkpoint,
+    ) -> Result<CollisionRunner<'a>, KernelError> {
+        if cp.version != CHECKPOINT_VERSION {
+            return Err(KernelError::invalid(
+                "checkpoint.version",
+                format!("{} is not the supported version {CHECKPOINT_VERSION}", cp.version),
+            ));
+        }
+        if cp.state.particles.positions_m.len() != prep.scene.particles.positions_m.len() {
+            return Err(KernelError::invalid("checkpoint.state", "monomer count differs from the prepared collision"));
+        }
+        let last = cp.ledger.last().ok_or_else(|| KernelError::invalid("checkpoint.ledger", "empty"))?;
+        let mut sim = CpuSim::new(&cp.state)?;
+        sim.restore_counters(cp.step, last);
+        Ok(Self::with(
+            prep,
+            rule,
+            thresholds,
+            record_every,
+            sim,
+            cp.step,
+            cp.touched_at_s,
+            cp.diss_history,
+            cp.ledger,
+            cp.coordination_number_before,
+        ))
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn with(
+        prep: &'a Prepared,
+        rule: &StopRule,
+        thresholds: &Thresholds,
+        record_every: u64,
+        sim: CpuSim,
+        step: u64,
+        touched_at: Option<f64>,
+        diss_history: Vec<(u64, f64)>,
+        ledger: Vec<LedgerRow>,
+        nc_before: f64,
+    ) -> CollisionRunner<'a> {
+        // "Within interaction range": closer than the break distance 2r + δ_c.
+        let reach = 2.0 * sim.derived.radius + sim.derived.pair.delta_c;
+        let max_steps = (rule.max_time_s / sim.dt).ceil() as u64;
+        CollisionRunner {
+            prep,
+            rule: *rule,
+            thresholds: *thresholds,
+            record_every: record_every.max(1),
+            sim,
+            step,
+            max_steps,
+            touched_at,
+            diss_history,
+            ledger,
+            nc_before,
+            reach,
+            stop: None,
+        }
+    }
+
+    pub fn step(&self) -> u64 {
+        self.step
+    }
+    pub fn max_steps(&self) -> u64 {
+        self.max_steps
+    }
+    pub fn sim(&self) -> &CpuSim {
+        &self.sim
+    }
+    pub fn last_row(&self) -> &LedgerRow {
+        self.ledger.last().expect("a ledger has its first row")
+    }
+    pub fn is_done(&self) -> bool {
+        self.stop.is_some() || self.step >= self.max_steps
+    }
+
+    pub fn checkpoint(&self) -> Checkpoint {
+        Checkpoint {
+            version: CHECKPOINT_VERSION,
+            state: self.sim.final_state(&self.prep.scene),
+            step: self.step,
+            touched_at_s: self.touched_at,
+            diss_history: self.diss_history.clone(),
+            ledger: self.ledger.clone(),
+            coordination_number_before: self.nc_before,
+        }
+    }
+
+    /// Run up to `steps` more steps; stops early when the stop rule fires. Returns
+    /// whether the collision is finished. `progress` sees each recorded ledger row.
+    pub fn advance(&mut self, steps: u64, mut progress: impl FnMut(&LedgerRow, u64)) -> Result<bool, KernelError> {
+        let na = self.prep.projectile_monomers;
+        let n = self.sim.len();
+        let end = self.step.saturating_add(steps).min(self.max_steps);
+        while self.stop.is_none() && self.step < end {
+            self.sim.step()?;
+            self.step += 1;
+            let step = self.step;
+            // Every step: a contact between the aggregates may form and break between checks.
+            if self.touched_at.is_none()
+                && self.sim.formed_last_step().iter().any(|&(i, j)| (i as usize) < na && j as usize >= na)
+            {
+                self.touched_at = Some(self.sim.time);
+            }
+            let check = step.is_multiple_of(self.rule.check_every_steps);
+            let record = step.is_multiple_of(self.record_every);
+            if !(record || check) {
+                continue;
+            }
+            let row = self.sim.ledger_row();
+            if !(row.e_total.is_finite() && row.e_kin.is_finite()) {
+                return Err(KernelError::NonFinite { step: self.sim.step_count, what: "energy ledger".into() });
+            }
+            if record {
+                progress(&row, self.max_steps);
+                self.ledger.push(row.clone());
+            }
+            if check && self.touched_at.is_some() {
+                // γ now: debris flying off a body that holds most of the mass does not
+                // decide the outcome (the body may still break up); that case ends
+                // when the dissipation settles.
+                let pairs = self.sim.contact_pairs();
+                let set = FragmentSet::of(self.sim.positions(), self.sim.velocities(), &pairs);
+                let gamma = *set.monomers.iter().max().unwrap() as f64 / n as f64;
+                let dominant = gamma > self.thresholds.sticking_gamma;
+                if !dominant && separated(self.sim.positions(), &set, self.reach) {
+                    self.stop = Some(CollisionStop::Separated);
+                    break;
+                }
+                let diss = row.diss_contact
+                    + row.diss_damping
+                    + row.diss_rolling
+                    + row.diss_sliding
+                    + row.diss_twisting
+                    + row.diss_viscous;
+                self.diss_history.push((step, diss));
+                // the dissipation of a window ago, if the run is that old
+                let window = self.rule.settle_window_steps;
+                let then = self.diss_history.iter().rev().find(|(s, _)| s + window <= step).copied();
+                if let (true, Some((_, d0))) = (dominant, then) {
+                    if (diss - d0).abs() < self.rule.settle_fraction * self.prep.impact_energy_j {
+                        self.stop = Some(CollisionStop::Settled);
+                        break;
+                    }
+                }
+                // Older entries than the one a window ago are never looked at again.
+                if let Some(k) = self.diss_history.iter().rposition(|(s, _)| s + window <= step) {
+                    self.diss_history.drain(..k);
+                }
+            }
+        }
+        Ok(self.is_done())
+    }
+
+    /// The result (call when `advance` returned true; earlier, it is the result so far
+    /// with stop reason `max_time`).
+    pub fn finish(mut self) -> (CollisionRun, CpuSim) {
+        let mut stop = self.stop.unwrap_or(CollisionStop::MaxTime);
+        if self.touched_at.is_none() && stop == CollisionStop::MaxTime {
+            stop = CollisionStop::NoContact;
+        }
+        if self.ledger.last().map(|r| r.step) != Some(self.sim.step_count) {
+            self.ledger.push(self.sim.ledger_row());
+        }
+        let pairs = self.sim.contact_pairs();
+        let analysis =
+            analyse(self.sim.positions(), self.sim.velocities(), &pairs, self.prep.velocity_m_s, &self.thresholds);
+        let run = CollisionRun {
+            stop_reason: stop,
+            steps: self.step,
+            simulated_time_s: self.step as f64 * self.sim.dt,
+            touched_at_s: self.touched_at,
+            ledger: self.ledger,
+            analysis,
+            coordination_number_before: self.nc_before,
+        };
+        (run, self.sim)
+    }
+}
+
 /// Run a prepared collision until the stop rule fires. `progress` sees each ledger row.
 pub fn run(
     prep: &Prepared,
@@ -399,84 +635,8 @@ pub fn run(
     record_every: u64,
     mut progress: impl FnMut(&LedgerRow, u64),
 ) -> Result<(CollisionRun, CpuSim), KernelError> {
-    let mut sim = CpuSim::new(&prep.scene)?;
-    let n = sim.len();
-    let na = prep.projectile_monomers;
-    // "Within interaction range": closer than the break distance 2r + δ_c.
-    let reach = 2.0 * sim.derived.radius + sim.derived.pair.delta_c;
-    let contacts0 = sim.contact_pairs();
-    let nc_before = 2.0 * contacts0.len() as f64 / n as f64;
-    let max_steps = (rule.max_time_s / sim.dt).ceil() as u64;
-    let mut ledger = vec![sim.ledger_row()];
-    progress(&ledger[0], max_steps);
-    let mut touched_at = None;
-    let mut diss_history: Vec<(u64, f64)> = Vec::new();
-    let mut stop = CollisionStop::MaxTime;
-    let mut step = 0;
-    while step < max_steps {
-        sim.step()?;
-        step += 1;
-        // Every step: a contact between the aggregates may form and break between checks.
-        if touched_at.is_none() && sim.formed_last_step().iter().any(|&(i, j)| (i as usize) < na && j as usize >= na) {
-            touched_at = Some(sim.time);
-        }
-        let check = step % rule.check_every_steps == 0;
-        if step % record_every == 0 || check {
-            let row = sim.ledger_row();
-            if step % record_every == 0 {
-                progress(&row, max_steps);
-                ledger.push(row.clone());
-            }
-            if check {
-                let pairs = sim.contact_pairs();
-                if touched_at.is_some() {
-                    // γ now: debris flying off a body that holds most of the mass does not
-                    // decide the outcome (the body may still break up); that case ends
-                    // when the dissipation settles.
-                    let set = FragmentSet::of(sim.positions(), sim.velocities(), &pairs);
-                    let gamma = *set.monomers.iter().max().unwrap() as f64 / n as f64;
-                    let dominant = gamma > thresholds.sticking_gamma;
-                    if !dominant && separated(sim.positions(), &set, reach) {
-                        stop = CollisionStop::Separated;
-                        break;
-                    }
-                    let diss = row.diss_contact
-                        + row.diss_damping
-                        + row.diss_rolling
-                        + row.diss_sliding
-                        + row.diss_twisting
-                        + row.diss_viscous;
-                    diss_history.push((step, diss));
-                    // the dissipation of a window ago, if the run is that old
-                    let then = diss_history.iter().rev().find(|(s, _)| s + rule.settle_window_steps <= step);
-                    if let (true, Some(&(_, d0))) = (dominant, then) {
-                        if (diss - d0).abs() < rule.settle_fraction * prep.impact_energy_j {
-                            stop = CollisionStop::Settled;
-                            break;
-                        }
-                    }
-                }
-            }
-        }
-    }
-    if touched_at.is_none() && stop == CollisionStop::MaxTime {
-        stop = CollisionStop::NoContact;
-    }
-    if ledger.last().map(|r| r.step) != Some(sim.step_count) {
-        ledger.push(sim.ledger_row());
-    }
-    let pairs = sim.contact_pairs();
-    let analysis = analyse(sim.positions(), sim.velocities(), &pairs, prep.velocity_m_s, thresholds);
-    Ok((
-        CollisionRun {
-            stop_reason: stop,
-            steps: step,
-            simulated_time_s: step as f64 * sim.dt,
-            touched_at_s: touched_at,
-            ledger,
-            analysis,
-            coordination_number_before: nc_before,
-        },
-        sim,
-    ))
+    let mut runner = CollisionRunner::new(prep, rule, thresholds, record_every)?;
+    progress(runner.last_row(), runner.max_steps());
+    runner.advance(u64::MAX, progress)?;
+    Ok(runner.finish())
 }

@@ -1425,6 +1425,22 @@ impl CpuSim {
         })
     }
 
+    /// Carry a checkpointed run's step count and booked energies (dissipation, wall
+    /// work) into this state, so the ledger continues where it stopped.
+    pub fn restore_counters(&mut self, step_count: u64, row: &LedgerRow) {
+        self.step_count = step_count;
+        self.diss = crate::ledger::Dissipation {
+            contact: row.diss_contact,
+            rolling: row.diss_rolling,
+            sliding: row.diss_sliding,
+            twisting: row.diss_twisting,
+            damping: row.diss_damping,
+            wall: row.diss_wall,
+            viscous: row.diss_viscous,
+        };
+        self.work_wall = row.work_wall;
+    }
+
     /// Steps a scene's duration needs.
     pub fn steps_for(&self, duration_s: f64) -> u64 {
         (duration_s / self.dt).round() as u64

@@ -1,6 +1,6 @@
 //! The energy ledger (PHYSICS.md §8), all in J.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// Dissipation channels, in ledger order.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -50,7 +50,7 @@ impl Potentials {
     }
 }
 
-#[derive(Clone, Debug, Serialize, PartialEq)]
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct LedgerRow {
     pub step: u64,
     pub time_s: f64,

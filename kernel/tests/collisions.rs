@@ -163,3 +163,44 @@ fn a_contact_shorter_than_a_check_interval_is_seen() {
     assert_eq!(run.stop_reason, CollisionStop::Separated);
     assert_eq!(run.analysis.outcome, Outcome::Bouncing);
 }
+
+/// A collision checkpointed mid-run (through JSON, as a worker uploads it) and resumed
+/// ends the same way as the uninterrupted run: same outcome, γ and γ₂ to round-off,
+/// same stop reason within one check interval, and the ledger continues (the booked
+/// dissipation carries over, so the conservation error stays that of the full run).
+#[test]
+fn a_checkpointed_collision_resumes_to_the_same_result() {
+    let (a, b) = (compact(1), compact(2));
+    let prep = collision::prepare(&a, &b, &spec(0.1)).unwrap();
+    let rule = StopRule::with_max_time(prep.default_max_time_s());
+    let th = Thresholds::default();
+    let (whole, _) = collision::run(&prep, &rule, &th, 100, |_, _| {}).unwrap();
+    assert!(whole.steps > 2000, "the run is long enough to interrupt ({} steps)", whole.steps);
+    let mut first = collision::CollisionRunner::new(&prep, &rule, &th, 100).unwrap();
+    assert!(!first.advance(whole.steps / 2, |_, _| {}).unwrap());
+    let text = serde_json::to_string(&first.checkpoint()).unwrap();
+    let booked = first.last_row().diss_contact + first.last_row().diss_damping;
+    drop(first);
+    let cp: collision::Checkpoint = serde_json::from_str(&text).unwrap();
+    let mut second = collision::CollisionRunner::resume(&prep, &rule, &th, 100, cp).unwrap();
+    assert_eq!(second.step(), whole.steps / 2);
+    assert!(second.advance(u64::MAX, |_, _| {}).unwrap());
+    let (resumed, _) = second.finish();
+    assert_eq!(resumed.analysis.outcome, whole.analysis.outcome);
+    assert_eq!(resumed.stop_reason, whole.stop_reason);
+    assert!((resumed.analysis.gamma - whole.analysis.gamma).abs() < 1e-12);
+    assert!((resumed.analysis.gamma2 - whole.analysis.gamma2).abs() < 1e-12);
+    assert!(resumed.steps.abs_diff(whole.steps) <= rule.check_every_steps, "{} vs {}", resumed.steps, whole.steps);
+    let last = resumed.ledger.last().unwrap();
+    assert!(last.diss_contact + last.diss_damping >= booked, "dissipation carried over");
+    let (e_whole, e_res) =
+        (kernel::ledger::energy_error_rel(&whole.ledger), kernel::ledger::energy_error_rel(&resumed.ledger));
+    assert!((e_res - e_whole).abs() < 0.01, "ledger error {e_res} resumed vs {e_whole} whole");
+    let r = |x: &collision::CollisionRun| x.analysis.restitution.unwrap_or(0.0);
+    assert!((r(&resumed) - r(&whole)).abs() < 1e-3 * r(&whole).max(1e-9), "{} vs {}", r(&resumed), r(&whole));
+    // A checkpoint of another collision is refused, naming what differs.
+    let other = collision::prepare(&porous(1), &porous(2), &spec(0.1)).unwrap();
+    let cp: collision::Checkpoint = serde_json::from_str(&text).unwrap();
+    let err = collision::CollisionRunner::resume(&other, &rule, &th, 100, cp).err().unwrap();
+    assert!(err.to_string().contains("checkpoint.state"), "{err}");
+}

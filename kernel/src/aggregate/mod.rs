@@ -5,6 +5,7 @@ pub mod bam;
 pub mod cpe;
 pub mod format;
 pub mod rbd;
+pub mod recipe;
 
 use crate::math::V3;
 use serde::{Deserialize, Serialize};

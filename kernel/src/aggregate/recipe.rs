@@ -1,0 +1,147 @@
+//! A recipe: everything that determines an aggregate (method, size, filling factor or
+//! migration probabilities, seed). The same recipe gives the same aggregate, byte for
+//! byte, on every machine, so a recipe names a sample (the coordinator keys artifacts
+//! by it; the CLI's `generate` and generator specs build through it).
+
+use super::{bam, cpe, Aggregate};
+use crate::builders::equilibrium_distance;
+use crate::{KernelError, Material};
+use serde::{Deserialize, Serialize};
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Method {
+    /// Hexagonal close packing with random extraction.
+    Cpe,
+    /// Ballistic aggregation with migration.
+    Bam,
+    /// Random ballistic deposition cake, static compaction, sphere cut out.
+    Sc,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Recipe {
+    pub method: Method,
+    pub diameter_um: f64,
+    #[serde(default)]
+    pub filling_factor: Option<f64>,
+    pub seed: u64,
+    #[serde(default = "shortest")]
+    pub migration: bam::Migration,
+    #[serde(default)]
+    pub migration_probabilities: Option<Vec<f64>>,
+}
+
+fn shortest() -> bam::Migration {
+    bam::Migration::Shortest
+}
+
+/// The largest diameter a recipe may ask for (µm).
+pub const MAX_DIAMETER_UM: f64 = 200.0;
+
+fn bad(field: &str, message: String) -> KernelError {
+    KernelError::invalid(field, message)
+}
+
+impl Recipe {
+    /// Build the aggregate. Errors name the recipe's field (`diameter_um`,
+    /// `filling_factor`, `migration_probabilities`) and the allowed range.
+    pub fn build(&self) -> Result<Aggregate, KernelError> {
+        if !(self.diameter_um.is_finite() && self.diameter_um > 0.0 && self.diameter_um <= MAX_DIAMETER_UM) {
+            return Err(bad("diameter_um", format!("must lie in (0, {MAX_DIAMETER_UM}], got {}", self.diameter_um)));
+        }
+        let m = Material::silicate();
+        let (r, d_eq) = (m.radius_m, equilibrium_distance(&m));
+        let diameter_m = self.diameter_um * 1e-6;
+        if diameter_m < 4.0 * r {
+            return Err(bad(
+                "diameter_um",
+                format!("{} is smaller than two monomers ({} µm)", self.diameter_um, 4.0 * r * 1e6),
+            ));
+        }
+        if let Some(phi) = self.filling_factor {
+            if !(phi.is_finite() && phi > 0.0 && phi < 1.0) {
+                return Err(bad("filling_factor", format!("must lie in (0, 1), got {phi}")));
+            }
+        }
+        match self.method {
+            Method::Cpe => {
+                if self.migration_probabilities.is_some() {
+                    return Err(bad("migration_probabilities", "apply to bam only".into()));
+                }
+                let full = cpe::generate(r, d_eq, diameter_m, None, self.seed);
+                let max_phi = full.structure().filling_factor;
+                match self.filling_factor {
+                    None => Ok(full),
+                    Some(phi) if phi > max_phi => Err(bad(
+                        "filling_factor",
+                        format!(
+                            "{phi} exceeds the full hexagonal packing of a {} µm sphere ({max_phi:.4}); allowed (0, {max_phi:.4}]",
+                            self.diameter_um
+                        ),
+                    )),
+                    Some(phi) => Ok(cpe::generate(r, d_eq, diameter_m, Some(phi), self.seed)),
+                }
+            }
+            Method::Bam => {
+                let (p1, p2) = match (&self.migration_probabilities, self.filling_factor) {
+                    (Some(_), Some(_)) => {
+                        return Err(bad(
+                            "filling_factor",
+                            "filling_factor and migration_probabilities are alternatives: give one".into(),
+                        ))
+                    }
+                    (None, None) => {
+                        return Err(bad(
+                            "filling_factor",
+                            "bam needs filling_factor or migration_probabilities P1,P2".into(),
+                        ))
+                    }
+                    (Some(p), None) => {
+                        if p.len() != 2 || p.iter().any(|x| !(0.0..=1.0).contains(x)) {
+                            return Err(bad(
+                                "migration_probabilities",
+                                format!("must be two numbers in [0, 1], got {p:?}"),
+                            ));
+                        }
+                        (p[0], p[1])
+                    }
+                    (None, Some(phi)) => {
+                        match bam::search_probabilities(r, d_eq, phi, self.migration, diameter_m, self.seed, 30e-6) {
+                            Ok(p) => p,
+                            Err((lo, hi)) => {
+                                return Err(bad(
+                                    "filling_factor",
+                                    format!(
+                                        "{phi} is out of reach of {:?} migration: allowed [{lo:.3}, {hi:.3}] (use center migration for denser aggregates)",
+                                        self.migration
+                                    ),
+                                ))
+                            }
+                        }
+                    }
+                };
+                let params = bam::BamParams { p1, p2, migration: self.migration, diameter_m, seed: self.seed };
+                let (mut agg, _) = bam::generate(r, d_eq, params);
+                if let Some(phi) = self.filling_factor {
+                    agg.provenance.parameters["filling_factor_target"] = serde_json::json!(phi);
+                }
+                Ok(agg)
+            }
+            Method::Sc => {
+                let phi =
+                    self.filling_factor.ok_or_else(|| bad("filling_factor", "sc needs a filling factor".into()))?;
+                if phi > super::rbd::MAX_FILLING_FACTOR {
+                    return Err(bad(
+                        "filling_factor",
+                        format!("{phi} is beyond what static compaction can relax (≈ 0.58, near random close packing); allowed (0.15, 0.58]"),
+                    ));
+                }
+                Err(bad(
+                    "method",
+                    "static compaction (sc) is not built yet: the RBD cake exists (kernel::aggregate::rbd), the compaction between walls does not; use cpe or bam".into(),
+                ))
+            }
+        }
+    }
+}

@@ -1,0 +1,823 @@
+//! Every database statement of the coordinator. Writes go through the one writer
+//! connection (`AppState::db`), each state change in one transaction.
+
+use crate::{now, AppState, Event};
+use serde_json::{json, Value};
+use sqlx::{Row, SqlitePool};
+use wire::{Claim, ClaimRequest, JobResult, JobSpec, StateCounts, SweepCreated, SweepSpec};
+
+/// Why a worker request was refused.
+#[derive(Debug)]
+pub enum Refused {
+    /// The token is not the job's current lease (stale or unknown): 409.
+    Stale(String),
+    /// The request is malformed for this job: 400.
+    Bad(String),
+    NotFound(String),
+    Db(sqlx::Error),
+}
+
+impl From<sqlx::Error> for Refused {
+    fn from(e: sqlx::Error) -> Self {
+        Refused::Db(e)
+    }
+}
+
+/// The sweeps a job belongs to: a collision's own, or (aggregates are shared) a lookup.
+async fn job_sweeps(
+    conn: &mut sqlx::SqliteConnection,
+    id: i64,
+    kind: &str,
+    sweep_id: Option<i64>,
+) -> Result<Vec<i64>, sqlx::Error> {
+    match kind {
+        "aggregate" => sweeps_of(conn, id).await,
+        _ => Ok(sweep_id.into_iter().collect()),
+    }
+}
+
+fn emit_job(state: &AppState, job_id: i64, sweep_ids: Vec<i64>, job_state: &str, extra: Value) {
+    let mut data = json!({"job_id": job_id, "state": job_state, "sweep_ids": sweep_ids});
+    if let (Some(d), Value::Object(e)) = (data.as_object_mut(), extra) {
+        d.extend(e);
+    }
+    let _ = state.events.send(Event { kind: "job", sweep_ids, data });
+}
+
+async fn sweeps_of(conn: &mut sqlx::SqliteConnection, job_id: i64) -> Result<Vec<i64>, sqlx::Error> {
+    let rows: Vec<(i64,)> =
+        sqlx::query_as("SELECT sweep_id FROM sweep_jobs WHERE job_id = ?").bind(job_id).fetch_all(conn).await?;
+    Ok(rows.into_iter().map(|r| r.0).collect())
+}
+
+/// Store a valid sweep and its jobs (aggregate jobs shared with earlier sweeps).
+pub async fn create_sweep(state: &AppState, spec: &SweepSpec, text: &str) -> Result<SweepCreated, sqlx::Error> {
+    let en = spec.enumerate().expect("validated by the caller");
+    let t = now();
+    let grid = json!({
+        "filling_factors": en.filling_factors,
+        "velocities_m_s": en.velocities_m_s,
+        "impact_parameters": en.impact_parameters,
+        "orientations": spec.orientations,
+    });
+    let max_attempts = state.cfg.max_attempts;
+    let mut tx = state.db.begin().await?;
+    let sweep_id: i64 = sqlx::query_scalar(
+        "INSERT INTO sweeps (name, spec, grid, priority, created_at) VALUES (?, ?, ?, ?, ?) RETURNING id",
+    )
+    .bind(&spec.name)
+    .bind(text)
+    .bind(grid.to_string())
+    .bind(spec.priority)
+    .bind(t)
+    .fetch_one(&mut *tx)
+    .await?;
+    let mut sample_ids = std::collections::HashMap::new();
+    let mut reused = 0u64;
+    for (key, recipe) in &en.samples {
+        let existing: Option<(i64, String)> = sqlx::query_as("SELECT id, state FROM jobs WHERE sample_key = ?")
+            .bind(key)
+            .fetch_optional(&mut *tx)
+            .await?;
+        let id = match existing {
+            Some((id, st)) => {
+                reused += 1;
+                if st == "dead" || st == "cancelled" {
+                    sqlx::query(
+                        "UPDATE jobs SET state = 'queued', attempts = 0, not_before = 0, error = NULL,
+                         cancel_requested = 0, updated_at = ? WHERE id = ?",
+                    )
+                    .bind(t)
+                    .bind(id)
+                    .execute(&mut *tx)
+                    .await?;
+                }
+                id
+            }
+            None => {
+                let job = JobSpec::Aggregate { recipe: recipe.clone() };
+                sqlx::query_scalar(
+                    "INSERT INTO jobs (kind, sample_key, spec, state, priority, backend, precision, max_attempts,
+                     created_at, updated_at) VALUES ('aggregate', ?, ?, 'queued', ?, 'cpu', 'f64', ?, ?, ?) RETURNING id",
+                )
+                .bind(key)
+                .bind(serde_json::to_string(&job).unwrap())
+                .bind(spec.priority)
+                .bind(max_attempts)
+                .bind(t)
+                .bind(t)
+                .fetch_one(&mut *tx)
+                .await?
+            }
+        };
+        sqlx::query("INSERT OR IGNORE INTO sweep_jobs (sweep_id, job_id) VALUES (?, ?)")
+            .bind(sweep_id)
+            .bind(id)
+            .execute(&mut *tx)
+            .await?;
+        sample_ids.insert(key.clone(), id);
+    }
+    for c in &en.cells {
+        let job = JobSpec::Collision(wire::CollisionJob {
+            projectile: wire::ArtifactRef { hash: String::new(), recipe: en.samples[&c.projectile].clone() },
+            target: wire::ArtifactRef { hash: String::new(), recipe: en.samples[&c.target].clone() },
+            velocity_m_s: c.velocity_m_s,
+            impact_parameter: c.impact_parameter,
+            orientation: c.orientation.clone(),
+            orientation_seed: c.orientation_seed,
+            kernel: spec.kernel.clone(),
+            max_time_s: spec.max_time_s,
+        });
+        let deps = [sample_ids[&c.projectile], sample_ids[&c.target]];
+        let id: i64 = sqlx::query_scalar(
+            "INSERT INTO jobs (kind, spec, state, priority, backend, precision, sweep_id, phi_index, v_index,
+             orientation_index, b_index, max_attempts, created_at, updated_at)
+             VALUES ('collision', ?, CASE WHEN (SELECT COUNT(*) FROM jobs WHERE id IN (?, ?) AND state = 'succeeded') = 2
+                     THEN 'queued' ELSE 'waiting' END, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?) RETURNING id",
+        )
+        .bind(serde_json::to_string(&job).unwrap())
+        .bind(deps[0])
+        .bind(deps[1])
+        .bind(spec.priority)
+        .bind(&spec.kernel.backend)
+        .bind(&spec.kernel.precision)
+        .bind(sweep_id)
+        .bind(c.phi_index as i64)
+        .bind(c.v_index as i64)
+        .bind(c.orientation_index as i64)
+        .bind(c.b_index as i64)
+        .bind(max_attempts)
+        .bind(t)
+        .bind(t)
+        .fetch_one(&mut *tx)
+        .await?;
+        for d in deps {
+            sqlx::query("INSERT OR IGNORE INTO job_deps (job_id, dep_id) VALUES (?, ?)")
+                .bind(id)
+                .bind(d)
+                .execute(&mut *tx)
+                .await?;
+        }
+        sqlx::query("INSERT INTO sweep_jobs (sweep_id, job_id) VALUES (?, ?)")
+            .bind(sweep_id)
+            .bind(id)
+            .execute(&mut *tx)
+            .await?;
+    }
+    tx.commit().await?;
+    state.notify.notify_waiters();
+    let _ = state.events.send(Event {
+        kind: "sweep",
+        sweep_ids: vec![sweep_id],
+        data: json!({"sweep_id": sweep_id, "event": "created"}),
+    });
+    Ok(SweepCreated {
+        id: sweep_id,
+        aggregate_jobs: en.samples.len() as u64,
+        aggregate_jobs_reused: reused,
+        collision_jobs: en.cells.len() as u64,
+    })
+}
+
+pub async fn insert_noop_jobs(state: &AppState, n: usize) -> Result<(), sqlx::Error> {
+    let t = now();
+    let spec = serde_json::to_string(&JobSpec::Noop).unwrap();
+    let mut tx = state.db.begin().await?;
+    for _ in 0..n {
+        sqlx::query(
+            "INSERT INTO jobs (kind, spec, state, priority, backend, precision, max_attempts, created_at, updated_at)
+             VALUES ('noop', ?, 'queued', 0, 'any', 'f64', ?, ?, ?)",
+        )
+        .bind(&spec)
+        .bind(state.cfg.max_attempts)
+        .bind(t)
+        .bind(t)
+        .execute(&mut *tx)
+        .await?;
+    }
+    tx.commit().await?;
+    state.notify.notify_waiters();
+    Ok(())
+}
+
+/// Hand the best claimable job to this worker, or None.
+pub async fn try_claim(state: &AppState, req: &ClaimRequest) -> Result<Option<Claim>, sqlx::Error> {
+    let t = now();
+    let backends = format!(",{},", req.capabilities.backends.join(","));
+    let precisions = format!(",{},", req.capabilities.precisions.join(","));
+    let token = uuid::Uuid::new_v4().simple().to_string();
+    let lease_s = state.cfg.lease_s;
+    let mut tx = state.db.begin().await?;
+    let row = sqlx::query(
+        "UPDATE jobs SET state = 'leased', lease_token = ?1, lease_worker = ?2, lease_expires_at = ?3,
+                attempts = attempts + 1, cancel_requested = 0, updated_at = ?4
+         WHERE id = (SELECT id FROM jobs
+                     WHERE state = 'queued'
+                       AND (backend = 'any' OR instr(?5, ',' || backend || ',') > 0)
+                       AND instr(?6, ',' || precision || ',') > 0
+                     ORDER BY priority DESC, id LIMIT 1)
+         RETURNING id, attempts, spec, checkpoint, checkpoint_step, kind, sweep_id",
+    )
+    .bind(&token)
+    .bind(&req.worker)
+    .bind(t + lease_s)
+    .bind(t)
+    .bind(&backends)
+    .bind(&precisions)
+    .fetch_optional(&mut *tx)
+    .await?;
+    let Some(row) = row else {
+        return Ok(None);
+    };
+    let id: i64 = row.get(0);
+    let attempt: i64 = row.get(1);
+    let spec_text: String = row.get(2);
+    let checkpoint: Option<String> = row.get(3);
+    let checkpoint_step: Option<i64> = row.get(4);
+    let kind: String = row.get(5);
+    let sweep_id: Option<i64> = row.get(6);
+    let mut spec: JobSpec = serde_json::from_str(&spec_text).map_err(|e| sqlx::Error::Decode(Box::new(e)))?;
+    if let JobSpec::Collision(c) = &mut spec {
+        for r in [&mut c.projectile, &mut c.target] {
+            let hash: Option<String> = sqlx::query_scalar("SELECT artifact FROM jobs WHERE sample_key = ?")
+                .bind(r.recipe.key())
+                .fetch_optional(&mut *tx)
+                .await?
+                .flatten();
+            r.hash = hash.unwrap_or_default();
+        }
+    }
+    sqlx::query(
+        "INSERT INTO attempts (job_id, number, worker, token, started_at, resumed_from_step) VALUES (?, ?, ?, ?, ?, ?)",
+    )
+    .bind(id)
+    .bind(attempt)
+    .bind(&req.worker)
+    .bind(&token)
+    .bind(t)
+    .bind(checkpoint.as_ref().and(checkpoint_step))
+    .execute(&mut *tx)
+    .await?;
+    let sweeps = job_sweeps(&mut tx, id, &kind, sweep_id).await?;
+    tx.commit().await?;
+    emit_job(state, id, sweeps, "leased", json!({"worker": req.worker, "attempt": attempt}));
+    Ok(Some(Claim {
+        job_id: id,
+        attempt,
+        lease_token: token,
+        lease_s,
+        heartbeat_every_s: (lease_s / 4.0).max(0.05),
+        spec,
+        has_checkpoint: checkpoint.is_some(),
+    }))
+}
+
+/// Extend the lease; Ok(true) when the job was cancelled meanwhile.
+pub async fn heartbeat(state: &AppState, id: i64, hb: &wire::Heartbeat) -> Result<bool, Refused> {
+    let t = now();
+    let progress = serde_json::to_string(&hb.progress).unwrap();
+    let mut tx = state.db.begin().await?;
+    let row: Option<(String, i64)> =
+        sqlx::query_as("SELECT state, cancel_requested FROM jobs WHERE id = ? AND lease_token = ?")
+            .bind(id)
+            .bind(&hb.token)
+            .fetch_optional(&mut *tx)
+            .await?;
+    match row {
+        Some((st, _)) if st == "cancelled" => Ok(true),
+        Some((st, _)) if st == "leased" => {
+            sqlx::query("UPDATE jobs SET lease_expires_at = ?, progress = ?, updated_at = ? WHERE id = ?")
+                .bind(t + state.cfg.lease_s)
+                .bind(&progress)
+                .bind(t)
+                .bind(id)
+                .execute(&mut *tx)
+                .await?;
+            let sweeps = sweeps_of(&mut tx, id).await?;
+            tx.commit().await?;
+            emit_job(state, id, sweeps, "leased", json!({"progress": hb.progress}));
+            Ok(false)
+        }
+        _ => Err(Refused::Stale(format!("job {id}: the lease token is not the job's current lease"))),
+    }
+}
+
+/// The current lease must be this token (for checkpoints).
+pub async fn check_lease(state: &AppState, id: i64, token: &str) -> Result<(), Refused> {
+    let n: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM jobs WHERE id = ? AND state = 'leased' AND lease_token = ?")
+        .bind(id)
+        .bind(token)
+        .fetch_one(&state.db)
+        .await?;
+    if n == 1 {
+        Ok(())
+    } else {
+        Err(Refused::Stale(format!("job {id}: the lease token is not the job's current lease")))
+    }
+}
+
+pub async fn set_checkpoint(state: &AppState, id: i64, token: &str, file: &str, step: i64) -> Result<(), Refused> {
+    let r = sqlx::query(
+        "UPDATE jobs SET checkpoint = ?, checkpoint_step = ?, updated_at = ?
+         WHERE id = ? AND state = 'leased' AND lease_token = ?",
+    )
+    .bind(file)
+    .bind(step)
+    .bind(now())
+    .bind(id)
+    .bind(token)
+    .execute(&state.db)
+    .await?;
+    if r.rows_affected() == 1 {
+        Ok(())
+    } else {
+        Err(Refused::Stale(format!("job {id}: the lease token is not the job's current lease")))
+    }
+}
+
+pub async fn checkpoint_file(state: &AppState, id: i64) -> Result<Option<String>, sqlx::Error> {
+    sqlx::query_scalar("SELECT checkpoint FROM jobs WHERE id = ?")
+        .bind(id)
+        .fetch_optional(&state.db)
+        .await
+        .map(|o| o.flatten())
+}
+
+/// Queue the waiting dependents of `dep` whose dependencies all succeeded.
+async fn release_dependents(conn: &mut sqlx::SqliteConnection, dep: i64, t: f64) -> Result<u64, sqlx::Error> {
+    let r = sqlx::query(
+        "UPDATE jobs SET state = 'queued', updated_at = ?1
+         WHERE state = 'waiting' AND id IN (SELECT job_id FROM job_deps WHERE dep_id = ?2)
+           AND NOT EXISTS (SELECT 1 FROM job_deps d JOIN jobs j ON j.id = d.dep_id
+                           WHERE d.job_id = jobs.id AND j.state != 'succeeded')",
+    )
+    .bind(t)
+    .bind(dep)
+    .execute(conn)
+    .await?;
+    Ok(r.rows_affected())
+}
+
+/// Mark the waiting dependents of a dead job dead.
+async fn kill_dependents(conn: &mut sqlx::SqliteConnection, dep: i64, t: f64) -> Result<(), sqlx::Error> {
+    sqlx::query(
+        "UPDATE jobs SET state = 'dead', error = 'dependency job ' || ?2 || ' is dead', updated_at = ?1
+         WHERE state IN ('waiting', 'queued') AND id IN (SELECT job_id FROM job_deps WHERE dep_id = ?2)",
+    )
+    .bind(t)
+    .bind(dep)
+    .execute(conn)
+    .await?;
+    Ok(())
+}
+
+pub enum Completed {
+    Recorded,
+    AlreadyRecorded,
+}
+
+pub async fn complete(state: &AppState, id: i64, c: &wire::Complete) -> Result<Completed, Refused> {
+    let t = now();
+    let result_text = serde_json::to_string(&c.result).unwrap();
+    let mut tx = state.db.begin().await?;
+    #[allow(clippy::type_complexity)]
+    let row: Option<(String, String, Option<String>, Option<String>, Option<String>, Option<i64>)> =
+        sqlx::query_as("SELECT state, kind, lease_token, result, checkpoint, sweep_id FROM jobs WHERE id = ?")
+            .bind(id)
+            .fetch_optional(&mut *tx)
+            .await?;
+    let Some((st, kind, lease, old, ckpt, sweep_id)) = row else {
+        return Err(Refused::NotFound(format!("job {id} does not exist")));
+    };
+    if lease.as_deref() != Some(c.token.as_str()) {
+        return Err(Refused::Stale(format!("job {id}: the lease token is not the job's current lease")));
+    }
+    if st == "succeeded" {
+        // A repeated report (the worker did not see our answer): the same result is fine.
+        let same = old.and_then(|o| serde_json::from_str::<JobResult>(&o).ok()).is_some_and(|o| o == c.result);
+        return if same {
+            Ok(Completed::AlreadyRecorded)
+        } else {
+            Err(Refused::Stale(format!("job {id} already succeeded with a different result")))
+        };
+    }
+    if st != "leased" {
+        return Err(Refused::Stale(format!("job {id} is {st}, not leased by this token")));
+    }
+    let (mut gamma, mut gamma2, mut outcome, mut artifact) = (None, None, None, None);
+    match (&c.result, kind.as_str()) {
+        (JobResult::Aggregate { artifact: a, .. }, "aggregate") => {
+            let n: i64 =
+                sqlx::query_scalar("SELECT COUNT(*) FROM artifacts WHERE hash = ?").bind(a).fetch_one(&mut *tx).await?;
+            if n == 0 {
+                return Err(Refused::Bad(format!("artifact {a} was not uploaded (PUT /api/v1/artifacts/{a} first)")));
+            }
+            artifact = Some(a.clone());
+        }
+        (JobResult::Collision(r), "collision") => {
+            gamma = Some(r.gamma);
+            gamma2 = Some(r.gamma2);
+            outcome = Some(r.outcome.clone());
+        }
+        (JobResult::Noop, "noop") => {}
+        _ => return Err(Refused::Bad(format!("a {kind} job cannot take this kind of result"))),
+    }
+    sqlx::query(
+        "UPDATE jobs SET state = 'succeeded', result = ?, gamma = ?, gamma2 = ?, outcome = ?,
+         artifact = COALESCE(?, artifact), lease_expires_at = NULL, error = NULL, checkpoint = NULL, updated_at = ?
+         WHERE id = ?",
+    )
+    .bind(&result_text)
+    .bind(gamma)
+    .bind(gamma2)
+    .bind(&outcome)
+    .bind(&artifact)
+    .bind(t)
+    .bind(id)
+    .execute(&mut *tx)
+    .await?;
+    sqlx::query("UPDATE attempts SET ended_at = ?, outcome = 'succeeded' WHERE token = ?")
+        .bind(t)
+        .bind(&c.token)
+        .execute(&mut *tx)
+        .await?;
+    // Only aggregates have dependents.
+    let released = if kind == "aggregate" { release_dependents(&mut tx, id, t).await? } else { 0 };
+    let sweeps = job_sweeps(&mut tx, id, &kind, sweep_id).await?;
+    tx.commit().await?;
+    if let Some(f) = ckpt {
+        let _ = std::fs::remove_file(state.cfg.data_dir.join("checkpoints").join(f));
+    }
+    if released > 0 {
+        state.notify.notify_waiters();
+    }
+    emit_job(state, id, sweeps, "succeeded", json!({"gamma": gamma, "gamma2": gamma2, "outcome": outcome}));
+    Ok(Completed::Recorded)
+}
+
+pub async fn fail(state: &AppState, id: i64, f: &wire::Fail) -> Result<String, Refused> {
+    let t = now();
+    let mut tx = state.db.begin().await?;
+    let row: Option<(i64, i64)> =
+        sqlx::query_as("SELECT attempts, max_attempts FROM jobs WHERE id = ? AND state = 'leased' AND lease_token = ?")
+            .bind(id)
+            .bind(&f.token)
+            .fetch_optional(&mut *tx)
+            .await?;
+    let Some((attempts, max)) = row else {
+        return Err(Refused::Stale(format!("job {id}: the lease token is not the job's current lease")));
+    };
+    let error: String = f.error.chars().take(4000).collect();
+    sqlx::query("UPDATE attempts SET ended_at = ?, outcome = 'failed', error = ? WHERE token = ?")
+        .bind(t)
+        .bind(&error)
+        .bind(&f.token)
+        .execute(&mut *tx)
+        .await?;
+    let new_state = if attempts >= max { "dead" } else { "failed" };
+    let backoff = state.cfg.retry_backoff_s * 2f64.powi((attempts - 1).clamp(0, 20) as i32);
+    sqlx::query(
+        "UPDATE jobs SET state = ?, error = ?, not_before = ?, lease_expires_at = NULL, updated_at = ? WHERE id = ?",
+    )
+    .bind(new_state)
+    .bind(&error)
+    .bind(t + backoff.min(3600.0))
+    .bind(t)
+    .bind(id)
+    .execute(&mut *tx)
+    .await?;
+    if new_state == "dead" {
+        kill_dependents(&mut tx, id, t).await?;
+    }
+    let sweeps = sweeps_of(&mut tx, id).await?;
+    tx.commit().await?;
+    emit_job(state, id, sweeps, new_state, json!({"error": error}));
+    Ok(new_state.to_string())
+}
+
+/// A worker hands a job back (shutting down): queued again, not counted as an attempt.
+pub async fn release(state: &AppState, id: i64, token: &str) -> Result<(), Refused> {
+    let t = now();
+    let mut tx = state.db.begin().await?;
+    let r = sqlx::query(
+        "UPDATE jobs SET state = 'queued', attempts = MAX(attempts - 1, 0), lease_token = NULL,
+         lease_expires_at = NULL, updated_at = ? WHERE id = ? AND state = 'leased' AND lease_token = ?",
+    )
+    .bind(t)
+    .bind(id)
+    .bind(token)
+    .execute(&mut *tx)
+    .await?;
+    if r.rows_affected() != 1 {
+        return Err(Refused::Stale(format!("job {id}: the lease token is not the job's current lease")));
+    }
+    sqlx::query("UPDATE attempts SET ended_at = ?, outcome = 'released' WHERE token = ?")
+        .bind(t)
+        .bind(token)
+        .execute(&mut *tx)
+        .await?;
+    let sweeps = sweeps_of(&mut tx, id).await?;
+    tx.commit().await?;
+    state.notify.notify_waiters();
+    emit_job(state, id, sweeps, "queued", json!({"released": true}));
+    Ok(())
+}
+
+/// Expired leases: queued again (resuming from their checkpoint), or dead after too
+/// many; failed jobs whose backoff has ended: queued again.
+pub async fn reap_expired(state: &AppState) -> Result<usize, sqlx::Error> {
+    let t = now();
+    let mut tx = state.db.begin().await?;
+    let rows: Vec<(i64, i64, i64, Option<String>)> = sqlx::query_as(
+        "SELECT id, attempts, max_attempts, lease_token FROM jobs WHERE state = 'leased' AND lease_expires_at < ?",
+    )
+    .bind(t)
+    .fetch_all(&mut *tx)
+    .await?;
+    let mut changed = Vec::new();
+    for (id, attempts, max, token) in &rows {
+        sqlx::query("UPDATE attempts SET ended_at = ?, outcome = 'expired', error = 'lease expired' WHERE token = ?")
+            .bind(t)
+            .bind(token)
+            .execute(&mut *tx)
+            .await?;
+        let dead = attempts >= max;
+        sqlx::query(
+            "UPDATE jobs SET state = ?, lease_token = NULL, lease_expires_at = NULL, error = ?, updated_at = ? WHERE id = ?",
+        )
+        .bind(if dead { "dead" } else { "queued" })
+        .bind(if dead { Some(format!("lease expired on attempt {attempts} of {max}: the worker died or hung")) } else { None })
+        .bind(t)
+        .bind(id)
+        .execute(&mut *tx)
+        .await?;
+        if dead {
+            kill_dependents(&mut tx, *id, t).await?;
+        }
+        changed.push((*id, sweeps_of(&mut tx, *id).await?, if dead { "dead" } else { "queued" }));
+    }
+    // Failed jobs whose backoff has ended are queued again.
+    let retried: Vec<(i64,)> = sqlx::query_as(
+        "UPDATE jobs SET state = 'queued', updated_at = ?1 WHERE state = 'failed' AND not_before <= ?1 RETURNING id",
+    )
+    .bind(t)
+    .fetch_all(&mut *tx)
+    .await?;
+    for (id,) in &retried {
+        changed.push((*id, sweeps_of(&mut tx, *id).await?, "queued"));
+    }
+    tx.commit().await?;
+    if !rows.is_empty() || !retried.is_empty() {
+        state.notify.notify_waiters();
+    }
+    for (id, sweeps, st) in changed {
+        emit_job(state, id, sweeps, st, json!({"lease_expired": true}));
+    }
+    Ok(rows.len())
+}
+
+pub async fn counts(pool: &SqlitePool, sweep: Option<i64>) -> Result<StateCounts, sqlx::Error> {
+    let rows: Vec<(String, i64)> = match sweep {
+        Some(s) => {
+            sqlx::query_as(
+                "SELECT j.state, COUNT(*) FROM sweep_jobs s JOIN jobs j ON j.id = s.job_id WHERE s.sweep_id = ? GROUP BY j.state",
+            )
+            .bind(s)
+            .fetch_all(pool)
+            .await?
+        }
+        None => sqlx::query_as("SELECT state, COUNT(*) FROM jobs GROUP BY state").fetch_all(pool).await?,
+    };
+    let mut c = StateCounts::default();
+    for (st, n) in rows {
+        let n = n as u64;
+        match st.as_str() {
+            "waiting" => c.waiting = n,
+            "queued" => c.queued = n,
+            "leased" => c.leased = n,
+            "succeeded" => c.succeeded = n,
+            "failed" => c.failed = n,
+            "dead" => c.dead = n,
+            "cancelled" => c.cancelled = n,
+            _ => {}
+        }
+    }
+    Ok(c)
+}
+
+pub async fn sweep_status(pool: &SqlitePool, id: i64) -> Result<Option<wire::SweepStatus>, sqlx::Error> {
+    let row: Option<(String, f64, i64)> = sqlx::query_as("SELECT name, created_at, cancelled FROM sweeps WHERE id = ?")
+        .bind(id)
+        .fetch_optional(pool)
+        .await?;
+    let Some((name, created_at, cancelled)) = row else {
+        return Ok(None);
+    };
+    let counts = counts(pool, Some(id)).await?;
+    let (total, done, mean_wall): (i64, i64, Option<f64>) = sqlx::query_as(
+        "SELECT COUNT(*), SUM(CASE WHEN state IN ('succeeded', 'dead', 'cancelled') THEN 1 ELSE 0 END),
+                AVG(CASE WHEN state = 'succeeded' THEN json_extract(result, '$.wall_time_s') END)
+         FROM jobs WHERE sweep_id = ? AND kind = 'collision'",
+    )
+    .bind(id)
+    .fetch_one(pool)
+    .await?;
+    let unfinished = counts.waiting + counts.queued + counts.leased + counts.failed;
+    let remaining = (total - done).max(0) as f64;
+    let eta_s = mean_wall.map(|w| remaining * w / (counts.leased.max(1) as f64));
+    Ok(Some(wire::SweepStatus {
+        id,
+        name,
+        created_at,
+        cancelled: cancelled != 0,
+        counts,
+        collisions_total: total as u64,
+        collisions_done: done as u64,
+        finished: unfinished == 0,
+        eta_s: if unfinished == 0 { Some(0.0) } else { eta_s },
+    }))
+}
+
+pub async fn sweep_ids(pool: &SqlitePool) -> Result<Vec<i64>, sqlx::Error> {
+    let rows: Vec<(i64,)> = sqlx::query_as("SELECT id FROM sweeps ORDER BY id").fetch_all(pool).await?;
+    Ok(rows.into_iter().map(|r| r.0).collect())
+}
+
+pub async fn cancel_sweep(state: &AppState, id: i64) -> Result<Option<u64>, sqlx::Error> {
+    let t = now();
+    let mut tx = state.db.begin().await?;
+    let r = sqlx::query("UPDATE sweeps SET cancelled = 1 WHERE id = ?").bind(id).execute(&mut *tx).await?;
+    if r.rows_affected() == 0 {
+        return Ok(None);
+    }
+    let c = sqlx::query(
+        "UPDATE jobs SET state = 'cancelled', cancel_requested = 1, updated_at = ?
+         WHERE sweep_id = ? AND kind = 'collision' AND state IN ('waiting', 'queued', 'leased', 'failed')",
+    )
+    .bind(t)
+    .bind(id)
+    .execute(&mut *tx)
+    .await?;
+    // Aggregates of this sweep that no live collision (of any sweep) still needs.
+    let a = sqlx::query(
+        "UPDATE jobs SET state = 'cancelled', cancel_requested = 1, updated_at = ?1
+         WHERE kind = 'aggregate' AND state IN ('queued', 'leased', 'failed')
+           AND id IN (SELECT job_id FROM sweep_jobs WHERE sweep_id = ?2)
+           AND NOT EXISTS (SELECT 1 FROM job_deps d JOIN jobs c ON c.id = d.job_id
+                           WHERE d.dep_id = jobs.id AND c.state IN ('waiting', 'queued', 'leased', 'failed'))",
+    )
+    .bind(t)
+    .bind(id)
+    .execute(&mut *tx)
+    .await?;
+    tx.commit().await?;
+    let _ = state.events.send(Event {
+        kind: "sweep",
+        sweep_ids: vec![id],
+        data: json!({"sweep_id": id, "event": "cancelled"}),
+    });
+    Ok(Some(c.rows_affected() + a.rows_affected()))
+}
+
+/// Dead and failed jobs of a sweep back to the queue with fresh attempts.
+pub async fn retry_sweep(state: &AppState, id: i64) -> Result<Option<u64>, sqlx::Error> {
+    let t = now();
+    let mut tx = state.db.begin().await?;
+    let exists: i64 =
+        sqlx::query_scalar("SELECT COUNT(*) FROM sweeps WHERE id = ?").bind(id).fetch_one(&mut *tx).await?;
+    if exists == 0 {
+        return Ok(None);
+    }
+    let r = sqlx::query(
+        "UPDATE jobs SET state = 'queued', attempts = 0, not_before = 0, error = NULL, updated_at = ?1
+         WHERE state IN ('dead', 'failed') AND id IN (SELECT job_id FROM sweep_jobs WHERE sweep_id = ?2)",
+    )
+    .bind(t)
+    .bind(id)
+    .execute(&mut *tx)
+    .await?;
+    // Collisions whose aggregates are not done yet wait for them again.
+    sqlx::query(
+        "UPDATE jobs SET state = 'waiting' WHERE state = 'queued' AND kind = 'collision' AND sweep_id = ?
+           AND EXISTS (SELECT 1 FROM job_deps d JOIN jobs j ON j.id = d.dep_id WHERE d.job_id = jobs.id AND j.state != 'succeeded')",
+    )
+    .bind(id)
+    .execute(&mut *tx)
+    .await?;
+    tx.commit().await?;
+    state.notify.notify_waiters();
+    let _ = state.events.send(Event {
+        kind: "sweep",
+        sweep_ids: vec![id],
+        data: json!({"sweep_id": id, "event": "retried"}),
+    });
+    Ok(Some(r.rows_affected()))
+}
+
+pub async fn job_detail(pool: &SqlitePool, id: i64) -> Result<Option<Value>, sqlx::Error> {
+    let row = sqlx::query(
+        "SELECT id, kind, state, spec, sweep_id, phi_index, v_index, orientation_index, b_index, attempts, max_attempts,
+                lease_worker, lease_expires_at, progress, checkpoint_step, artifact, result, error, created_at, updated_at,
+                priority, backend, precision
+         FROM jobs WHERE id = ?",
+    )
+    .bind(id)
+    .fetch_optional(pool)
+    .await?;
+    let Some(r) = row else { return Ok(None) };
+    let parse = |s: Option<String>| s.and_then(|s| serde_json::from_str::<Value>(&s).ok());
+    let attempts = sqlx::query(
+        "SELECT number, worker, started_at, ended_at, outcome, error, resumed_from_step FROM attempts WHERE job_id = ? ORDER BY id",
+    )
+    .bind(id)
+    .fetch_all(pool)
+    .await?
+    .into_iter()
+    .map(|a| {
+        json!({
+            "number": a.get::<i64, _>(0), "worker": a.get::<String, _>(1), "started_at": a.get::<f64, _>(2),
+            "ended_at": a.get::<Option<f64>, _>(3), "outcome": a.get::<Option<String>, _>(4),
+            "error": a.get::<Option<String>, _>(5), "resumed_from_step": a.get::<Option<i64>, _>(6),
+        })
+    })
+    .collect::<Vec<_>>();
+    let sweeps: Vec<(i64,)> =
+        sqlx::query_as("SELECT sweep_id FROM sweep_jobs WHERE job_id = ?").bind(id).fetch_all(pool).await?;
+    Ok(Some(json!({
+        "id": r.get::<i64, _>(0), "kind": r.get::<String, _>(1), "state": r.get::<String, _>(2),
+        "spec": parse(r.get(3)), "sweep_id": r.get::<Option<i64>, _>(4),
+        "sweep_ids": sweeps.into_iter().map(|s| s.0).collect::<Vec<_>>(),
+        "phi_index": r.get::<Option<i64>, _>(5), "v_index": r.get::<Option<i64>, _>(6),
+        "orientation_index": r.get::<Option<i64>, _>(7), "b_index": r.get::<Option<i64>, _>(8),
+        "attempts": r.get::<i64, _>(9), "max_attempts": r.get::<i64, _>(10),
+        "lease_worker": r.get::<Option<String>, _>(11), "lease_expires_at": r.get::<Option<f64>, _>(12),
+        "progress": parse(r.get(13)), "checkpoint_step": r.get::<Option<i64>, _>(14),
+        "artifact": r.get::<Option<String>, _>(15), "result": parse(r.get(16)), "error": r.get::<Option<String>, _>(17),
+        "created_at": r.get::<f64, _>(18), "updated_at": r.get::<f64, _>(19),
+        "priority": r.get::<i64, _>(20), "backend": r.get::<String, _>(21), "precision": r.get::<String, _>(22),
+        "attempt_history": attempts,
+    })))
+}
+
+pub async fn put_artifact(state: &AppState, hash: &str, bytes: &[u8]) -> Result<(), sqlx::Error> {
+    let dir = state.cfg.data_dir.join("artifacts");
+    let path = dir.join(hash);
+    if !path.exists() {
+        let tmp = dir.join(format!("{hash}.{}.tmp", uuid::Uuid::new_v4().simple()));
+        std::fs::write(&tmp, bytes).and_then(|_| std::fs::rename(&tmp, &path)).map_err(sqlx::Error::Io)?;
+    }
+    sqlx::query("INSERT OR IGNORE INTO artifacts (hash, bytes, created_at) VALUES (?, ?, ?)")
+        .bind(hash)
+        .bind(bytes.len() as i64)
+        .bind(now())
+        .execute(&state.db)
+        .await?;
+    Ok(())
+}
+
+pub async fn artifact_exists(pool: &SqlitePool, hash: &str) -> Result<bool, sqlx::Error> {
+    let n: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM artifacts WHERE hash = ?").bind(hash).fetch_one(pool).await?;
+    Ok(n > 0)
+}
+
+/// The map's rows: one per collision job of the sweep.
+pub struct CellRow {
+    pub job_id: i64,
+    pub phi_index: i64,
+    pub v_index: i64,
+    pub orientation_index: i64,
+    pub b_index: i64,
+    pub state: String,
+    pub gamma: Option<f64>,
+    pub gamma2: Option<f64>,
+    pub outcome: Option<String>,
+    pub result: Option<String>,
+}
+
+pub async fn sweep_cells(pool: &SqlitePool, id: i64) -> Result<Option<(Value, Vec<CellRow>)>, sqlx::Error> {
+    let grid: Option<String> =
+        sqlx::query_scalar("SELECT grid FROM sweeps WHERE id = ?").bind(id).fetch_optional(pool).await?;
+    let Some(grid) = grid else { return Ok(None) };
+    let rows = sqlx::query(
+        "SELECT id, phi_index, v_index, orientation_index, b_index, state, gamma, gamma2, outcome, result
+         FROM jobs WHERE sweep_id = ? AND kind = 'collision' ORDER BY phi_index, v_index, b_index, orientation_index",
+    )
+    .bind(id)
+    .fetch_all(pool)
+    .await?
+    .into_iter()
+    .map(|r| CellRow {
+        job_id: r.get(0),
+        phi_index: r.get(1),
+        v_index: r.get(2),
+        orientation_index: r.get(3),
+        b_index: r.get(4),
+        state: r.get(5),
+        gamma: r.get(6),
+        gamma2: r.get(7),
+        outcome: r.get(8),
+        result: r.get(9),
+    })
+    .collect();
+    Ok(Some((serde_json::from_str(&grid).unwrap_or(Value::Null), rows)))
+}

@@ -1,0 +1,214 @@
+//! The wire types of bouncemap: the sweep spec a user submits, the jobs it enumerates,
+//! and the worker protocol (claim, heartbeat, checkpoint, complete, fail, release).
+//! The coordinator and the worker both use these and only these; neither writes its
+//! own copy. No IO here and no physics: validation is of ranges and shapes only.
+
+use serde::{Deserialize, Serialize};
+
+pub mod sweep;
+
+pub use sweep::{AggregateRecipe, Axis, Enumerated, FieldError, KernelSettings, SweepSpec};
+
+/// What a worker can run.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct Capabilities {
+    /// `cpu`, `gpu`.
+    pub backends: Vec<String>,
+    /// `f64`, `mixed`, `f32`.
+    pub precisions: Vec<String>,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct ClaimRequest {
+    /// A name for logs and the attempt record (host:runner).
+    pub worker: String,
+    pub capabilities: Capabilities,
+    /// Long-poll: wait up to this long for a job (s, at most 60).
+    #[serde(default)]
+    pub wait_s: f64,
+}
+
+/// One job handed to one worker with a fresh lease token.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Claim {
+    pub job_id: i64,
+    pub attempt: i64,
+    pub lease_token: String,
+    /// The lease lasts this long from now unless a heartbeat extends it.
+    pub lease_s: f64,
+    /// Send a heartbeat this often.
+    pub heartbeat_every_s: f64,
+    pub spec: JobSpec,
+    /// A checkpoint of an earlier attempt exists (`GET /api/v1/jobs/{id}/checkpoint`).
+    pub has_checkpoint: bool,
+}
+
+/// What a job does.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+// A wire type, built once per job and serialised: its size does not matter.
+#[allow(clippy::large_enum_variant)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum JobSpec {
+    /// Generate one aggregate; the result is an artifact.
+    Aggregate { recipe: AggregateRecipe },
+    /// Collide two aggregates (artifacts produced by aggregate jobs).
+    Collision(CollisionJob),
+    /// Does nothing (queue benchmarks and protocol tests).
+    Noop,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct CollisionJob {
+    pub projectile: ArtifactRef,
+    pub target: ArtifactRef,
+    pub velocity_m_s: f64,
+    pub impact_parameter: f64,
+    /// `aligned` or `random`.
+    pub orientation: String,
+    /// Seed of the random orientation.
+    pub orientation_seed: u64,
+    pub kernel: KernelSettings,
+    /// Stop at this simulated time at the latest; absent: the kernel's default.
+    pub max_time_s: Option<f64>,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct ArtifactRef {
+    /// SHA-256 of the aggregate file, hex (`GET /api/v1/artifacts/{hash}`).
+    pub hash: String,
+    pub recipe: AggregateRecipe,
+}
+
+/// Heartbeat: the lease token and the job's progress.
+#[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
+pub struct Progress {
+    pub steps: u64,
+    pub max_steps: u64,
+    pub simulated_time_s: f64,
+    /// Wall-clock estimate to the maximum time (the stop rule usually ends earlier).
+    pub eta_s: Option<f64>,
+    pub e_kin_j: f64,
+    pub e_total_j: f64,
+    pub contacts: u64,
+    pub wall_time_s: f64,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Heartbeat {
+    pub token: String,
+    #[serde(default)]
+    pub progress: Progress,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct HeartbeatReply {
+    /// The job was cancelled: stop it and report nothing.
+    pub cancel: bool,
+    pub lease_s: f64,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct Complete {
+    pub token: String,
+    pub result: JobResult,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[allow(clippy::large_enum_variant)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum JobResult {
+    Aggregate {
+        /// SHA-256 of the uploaded aggregate file.
+        artifact: String,
+        /// The structure summary (monomers, filling factor, coordination number, …).
+        summary: serde_json::Value,
+    },
+    Collision(CollisionResult),
+    Noop,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct CollisionResult {
+    pub gamma: f64,
+    pub gamma2: f64,
+    /// `sticking`, `bouncing`, `fragmentation`.
+    pub outcome: String,
+    pub fragments: u64,
+    pub restitution: Option<f64>,
+    pub coordination_number_before: f64,
+    pub coordination_number_after: f64,
+    /// `separated`, `settled`, `max_time`, `no_contact`.
+    pub stop_reason: String,
+    pub steps: u64,
+    pub simulated_time_s: f64,
+    pub wall_time_s: f64,
+    pub monomers: u64,
+    pub impact_energy_j: f64,
+    pub energy_error_rel: f64,
+    /// Attempts this result took to finish, resumed from checkpoints.
+    pub resumed_from_step: Option<u64>,
+    /// Ledger rows over time (the kernel's `LedgerRow` as JSON).
+    pub ledger: Vec<serde_json::Value>,
+    /// Code version, backend, precision, dt, material, model, recipes, stop rule.
+    pub provenance: serde_json::Value,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Fail {
+    pub token: String,
+    pub error: String,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Release {
+    pub token: String,
+}
+
+/// A sweep accepted by the coordinator.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct SweepCreated {
+    pub id: i64,
+    pub aggregate_jobs: u64,
+    /// Aggregate jobs that already existed (from earlier sweeps) and are reused.
+    pub aggregate_jobs_reused: u64,
+    pub collision_jobs: u64,
+}
+
+/// A sweep's state.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct SweepStatus {
+    pub id: i64,
+    pub name: String,
+    pub created_at: f64,
+    pub cancelled: bool,
+    /// Jobs of this sweep (its collisions and the aggregates they need) per state.
+    pub counts: StateCounts,
+    pub collisions_total: u64,
+    pub collisions_done: u64,
+    /// Every job is in a final state (succeeded, dead or cancelled).
+    pub finished: bool,
+    pub eta_s: Option<f64>,
+}
+
+#[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
+pub struct StateCounts {
+    pub waiting: u64,
+    pub queued: u64,
+    pub leased: u64,
+    pub succeeded: u64,
+    pub failed: u64,
+    pub dead: u64,
+    pub cancelled: u64,
+}
+
+/// An error body: `{"error": "...", "field": "..."}`; `errors` lists every field error
+/// of a rejected sweep spec.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct ErrorBody {
+    pub error: String,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub errors: Vec<FieldError>,
+}
+
+/// Job states.
+pub const STATES: [&str; 7] = ["waiting", "queued", "leased", "succeeded", "failed", "dead", "cancelled"];

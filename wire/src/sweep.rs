@@ -1,0 +1,435 @@
+//! The sweep spec (DESIGN.md, "The coordinator"), its validation and the jobs it
+//! enumerates. Every error names the field (JSON path) and the allowed range.
+
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+
+/// Limits on what one sweep may ask for.
+pub const MAX_CELLS: usize = 20_000;
+pub const MAX_AXIS: usize = 200;
+pub const MAX_ORIENTATIONS: u32 = 64;
+pub const MAX_DIAMETER_UM: f64 = 200.0;
+pub const MAX_VELOCITY_M_S: f64 = 1000.0;
+pub const MAX_DT_S: f64 = 1e-8;
+pub const MAX_NAME: usize = 200;
+
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct SweepSpec {
+    pub name: String,
+    pub aggregate: AggregateSpec,
+    pub filling_factors: Axis,
+    pub velocities_m_s: Axis,
+    /// Orientations per (φ, v) cell: this many seeded random rotations (or 1 aligned).
+    #[serde(default = "one")]
+    pub orientations: u32,
+    /// `random` (default) or `aligned` (keep the lattice axes; then `orientations` is 1).
+    #[serde(default = "random")]
+    pub orientation: String,
+    /// Impact parameter(s) b ∈ [0, 1): a number or an axis.
+    #[serde(default = "zero_axis")]
+    pub impact_parameter: Axis,
+    #[serde(default = "silicate")]
+    pub material: String,
+    #[serde(default)]
+    pub kernel: KernelSettings,
+    /// Higher runs first.
+    #[serde(default)]
+    pub priority: i64,
+    /// Seed of the samples: the projectile of each φ uses `seed`, the target `seed + 1`.
+    #[serde(default = "one_u64")]
+    pub seed: u64,
+    /// Stop each collision at this simulated time at the latest (s); default: the
+    /// kernel's 4 (R1 + R2)/v + 2 µs.
+    #[serde(default)]
+    pub max_time_s: Option<f64>,
+}
+
+fn one() -> u32 {
+    1
+}
+fn one_u64() -> u64 {
+    1
+}
+fn random() -> String {
+    "random".into()
+}
+fn silicate() -> String {
+    "silicate".into()
+}
+fn zero_axis() -> Axis {
+    Axis::Value(0.0)
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct AggregateSpec {
+    /// `cpe` or `bam` (`sc` is not built).
+    pub kind: String,
+    pub diameter_um: f64,
+    /// BAM: `shortest`, `random` or `center`.
+    #[serde(default)]
+    pub migration: Option<String>,
+}
+
+/// One aggregate, fully determined (the sample key of the coordinator and the input of
+/// the kernel's `Recipe`; same field names).
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct AggregateRecipe {
+    pub method: String,
+    pub diameter_um: f64,
+    pub filling_factor: Option<f64>,
+    pub seed: u64,
+    pub migration: String,
+}
+
+impl AggregateRecipe {
+    /// A canonical text naming the sample: equal recipes, equal keys.
+    pub fn key(&self) -> String {
+        serde_json::to_string(self).expect("a recipe serialises")
+    }
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct KernelSettings {
+    #[serde(default = "default_dt")]
+    pub dt_s: f64,
+    /// `f64`, `mixed` or `f32`.
+    #[serde(default = "f64_name")]
+    pub precision: String,
+    /// `any`, `cpu` or `gpu`.
+    #[serde(default = "any")]
+    pub backend: String,
+}
+
+fn default_dt() -> f64 {
+    3e-10
+}
+fn f64_name() -> String {
+    "f64".into()
+}
+fn any() -> String {
+    "any".into()
+}
+
+impl Default for KernelSettings {
+    fn default() -> Self {
+        KernelSettings { dt_s: default_dt(), precision: f64_name(), backend: any() }
+    }
+}
+
+/// A list of values, one value, or a range `{from, to, count, spacing}`.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(untagged)]
+pub enum Axis {
+    Value(f64),
+    List(Vec<f64>),
+    Range {
+        from: f64,
+        to: f64,
+        count: usize,
+        /// `linear` (default) or `log`.
+        #[serde(default)]
+        spacing: Option<String>,
+    },
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct FieldError {
+    pub field: String,
+    pub message: String,
+}
+
+impl std::fmt::Display for FieldError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}: {}", self.field, self.message)
+    }
+}
+
+impl Axis {
+    /// The values, or an error naming `field`.
+    pub fn values(&self, field: &str) -> Result<Vec<f64>, FieldError> {
+        let err = |m: String| FieldError { field: field.to_string(), message: m };
+        let v = match self {
+            Axis::Value(x) => vec![*x],
+            Axis::List(l) => {
+                if l.is_empty() {
+                    return Err(err("an empty list; give at least one value".into()));
+                }
+                l.clone()
+            }
+            Axis::Range { from, to, count, spacing } => {
+                if *count == 0 || *count > MAX_AXIS {
+                    return Err(FieldError {
+                        field: format!("{field}.count"),
+                        message: format!("must lie in [1, {MAX_AXIS}], got {count}"),
+                    });
+                }
+                if !(from.is_finite() && to.is_finite()) {
+                    return Err(err("from and to must be finite numbers".into()));
+                }
+                let n = *count;
+                let t = |k: usize| if n == 1 { 0.0 } else { k as f64 / (n - 1) as f64 };
+                match spacing.as_deref().unwrap_or("linear") {
+                    "linear" => (0..n).map(|k| from + (to - from) * t(k)).collect(),
+                    "log" => {
+                        if !(*from > 0.0 && *to > 0.0) {
+                            return Err(err(format!("log spacing needs from, to > 0, got {from}, {to}")));
+                        }
+                        let (a, b) = (from.ln(), to.ln());
+                        (0..n).map(|k| (a + (b - a) * t(k)).exp()).collect()
+                    }
+                    s => {
+                        return Err(FieldError {
+                            field: format!("{field}.spacing"),
+                            message: format!("must be linear or log, got {s:?}"),
+                        })
+                    }
+                }
+            }
+        };
+        if v.len() > MAX_AXIS {
+            return Err(err(format!("{} values; at most {MAX_AXIS}", v.len())));
+        }
+        if let Some(x) = v.iter().find(|x| !x.is_finite()) {
+            return Err(err(format!("{x} is not a finite number")));
+        }
+        Ok(v)
+    }
+}
+
+/// A collision cell of the map.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct Cell {
+    pub phi_index: usize,
+    pub v_index: usize,
+    pub orientation_index: usize,
+    pub b_index: usize,
+    pub filling_factor: f64,
+    pub velocity_m_s: f64,
+    pub impact_parameter: f64,
+    /// Keys into `Enumerated::samples`.
+    pub projectile: String,
+    pub target: String,
+    pub orientation: String,
+    pub orientation_seed: u64,
+}
+
+/// What a valid sweep asks for: distinct samples (by key) and collision cells.
+#[derive(Clone, Debug)]
+pub struct Enumerated {
+    pub filling_factors: Vec<f64>,
+    pub velocities_m_s: Vec<f64>,
+    pub impact_parameters: Vec<f64>,
+    pub samples: BTreeMap<String, AggregateRecipe>,
+    pub cells: Vec<Cell>,
+}
+
+impl SweepSpec {
+    /// Parse JSON; a shape error names the field path.
+    pub fn from_json(text: &str) -> Result<SweepSpec, FieldError> {
+        let de = &mut serde_json::Deserializer::from_str(text);
+        let r: Result<SweepSpec, _> = serde_path_to_error::deserialize(de);
+        r.map_err(|e| {
+            let path = e.path().to_string();
+            FieldError { field: if path == "." { "(spec)".into() } else { path }, message: e.into_inner().to_string() }
+        })
+    }
+
+    /// Check every range and enumerate the jobs; all field errors at once.
+    pub fn enumerate(&self) -> Result<Enumerated, Vec<FieldError>> {
+        let mut errs = Vec::new();
+        let mut e = |field: &str, message: String| errs.push(FieldError { field: field.into(), message });
+        if self.name.trim().is_empty() || self.name.len() > MAX_NAME {
+            e("name", format!("must be 1 to {MAX_NAME} characters"));
+        }
+        let a = &self.aggregate;
+        match a.kind.as_str() {
+            "cpe" | "bam" => {}
+            "sc" => e("aggregate.kind", "sc (static compaction) is not built yet; allowed: cpe, bam".into()),
+            k => e("aggregate.kind", format!("must be cpe or bam, got {k:?}")),
+        }
+        if !(a.diameter_um.is_finite() && a.diameter_um > 0.0 && a.diameter_um <= MAX_DIAMETER_UM) {
+            e("aggregate.diameter_um", format!("must lie in (0, {MAX_DIAMETER_UM}], got {}", a.diameter_um));
+        }
+        let migration = a.migration.clone().unwrap_or_else(|| "shortest".into());
+        if !["shortest", "random", "center"].contains(&migration.as_str()) {
+            e("aggregate.migration", format!("must be shortest, random or center, got {migration:?}"));
+        } else if a.migration.is_some() && a.kind == "cpe" {
+            e("aggregate.migration", "applies to bam only".into());
+        }
+        let mut axis = |ax: &Axis, field: &str, lo: f64, hi: f64, lo_open: bool, hi_open: bool| -> Vec<f64> {
+            match ax.values(field) {
+                Err(fe) => {
+                    errs.push(fe);
+                    Vec::new()
+                }
+                Ok(v) => {
+                    for (k, x) in v.iter().enumerate() {
+                        let ok_lo = if lo_open { *x > lo } else { *x >= lo };
+                        let ok_hi = if hi_open { *x < hi } else { *x <= hi };
+                        if !(ok_lo && ok_hi) {
+                            let (l, h) = (if lo_open { "(" } else { "[" }, if hi_open { ")" } else { "]" });
+                            errs.push(FieldError {
+                                field: format!("{field}[{k}]"),
+                                message: format!("{x} is outside the allowed range {l}{lo}, {hi}{h}"),
+                            });
+                            break;
+                        }
+                    }
+                    v
+                }
+            }
+        };
+        let phis = axis(&self.filling_factors, "filling_factors", 0.0, 0.74, true, false);
+        let vels = axis(&self.velocities_m_s, "velocities_m_s", 0.0, MAX_VELOCITY_M_S, true, false);
+        let bs = axis(&self.impact_parameter, "impact_parameter", 0.0, 1.0, false, true);
+        let mut e = |field: &str, message: String| errs.push(FieldError { field: field.into(), message });
+        if self.orientations == 0 || self.orientations > MAX_ORIENTATIONS {
+            e("orientations", format!("must lie in [1, {MAX_ORIENTATIONS}], got {}", self.orientations));
+        }
+        match self.orientation.as_str() {
+            "random" => {}
+            "aligned" if self.orientations != 1 => e(
+                "orientations",
+                format!("aligned orientation has one orientation per cell, got {}", self.orientations),
+            ),
+            "aligned" => {}
+            o => e("orientation", format!("must be random or aligned, got {o:?}")),
+        }
+        if self.material != "silicate" {
+            e("material", format!("must be \"silicate\" (the built-in material), got {:?}", self.material));
+        }
+        let k = &self.kernel;
+        if !(k.dt_s.is_finite() && k.dt_s > 0.0 && k.dt_s <= MAX_DT_S) {
+            e("kernel.dt_s", format!("must lie in (0, {MAX_DT_S:e}] s, got {}", k.dt_s));
+        }
+        if !["f64", "mixed", "f32"].contains(&k.precision.as_str()) {
+            e("kernel.precision", format!("must be f64, mixed or f32, got {:?}", k.precision));
+        }
+        if !["any", "cpu", "gpu"].contains(&k.backend.as_str()) {
+            e("kernel.backend", format!("must be any, cpu or gpu, got {:?}", k.backend));
+        } else if k.backend == "cpu" && k.precision != "f64" {
+            e("kernel.precision", format!("the cpu backend runs f64 only, got {:?}", k.precision));
+        }
+        if !(-1000..=1000).contains(&self.priority) {
+            e("priority", format!("must lie in [-1000, 1000], got {}", self.priority));
+        }
+        if let Some(t) = self.max_time_s {
+            if !(t.is_finite() && t > 0.0 && t <= 1e-3) {
+                e("max_time_s", format!("must lie in (0, 1e-3] s, got {t}"));
+            }
+        }
+        if self.seed > u64::MAX / 2 {
+            e("seed", format!("must be at most {}", u64::MAX / 2));
+        }
+        let n_cells = phis.len() * vels.len() * bs.len() * self.orientations as usize;
+        if n_cells > MAX_CELLS {
+            e(
+                "(grid)",
+                format!(
+                    "{} φ × {} v × {} b × {} orientations = {n_cells} collisions; at most {MAX_CELLS}",
+                    phis.len(),
+                    vels.len(),
+                    bs.len(),
+                    self.orientations
+                ),
+            );
+        }
+        if !errs.is_empty() {
+            return Err(errs);
+        }
+        let mut samples = BTreeMap::new();
+        let mut cells = Vec::with_capacity(n_cells);
+        for (i, &phi) in phis.iter().enumerate() {
+            let recipe = |seed: u64| AggregateRecipe {
+                method: a.kind.clone(),
+                diameter_um: a.diameter_um,
+                filling_factor: Some(phi),
+                seed,
+                migration: migration.clone(),
+            };
+            let (p, t) = (recipe(self.seed), recipe(self.seed + 1));
+            let (pk, tk) = (p.key(), t.key());
+            samples.insert(pk.clone(), p);
+            samples.insert(tk.clone(), t);
+            for (j, &v) in vels.iter().enumerate() {
+                for (l, &b) in bs.iter().enumerate() {
+                    for o in 0..self.orientations as usize {
+                        cells.push(Cell {
+                            phi_index: i,
+                            v_index: j,
+                            orientation_index: o,
+                            b_index: l,
+                            filling_factor: phi,
+                            velocity_m_s: v,
+                            impact_parameter: b,
+                            projectile: pk.clone(),
+                            target: tk.clone(),
+                            orientation: self.orientation.clone(),
+                            orientation_seed: o as u64 + 1,
+                        });
+                    }
+                }
+            }
+        }
+        Ok(Enumerated { filling_factors: phis, velocities_m_s: vels, impact_parameters: bs, samples, cells })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const PAPER: &str = r#"{ "name": "CPE 30 um, head-on",
+      "aggregate": { "kind": "cpe", "diameter_um": 30 },
+      "filling_factors": { "from": 0.35, "to": 0.68, "count": 12 },
+      "velocities_m_s": { "from": 0.01, "to": 20, "count": 28, "spacing": "log" },
+      "orientations": 3, "impact_parameter": 0.0,
+      "material": "silicate",
+      "kernel": { "dt_s": 3e-10, "precision": "f64" } }"#;
+
+    #[test]
+    fn the_papers_map_is_1008_collisions_of_24_samples() {
+        let s = SweepSpec::from_json(PAPER).unwrap();
+        let e = s.enumerate().unwrap();
+        assert_eq!(e.cells.len(), 12 * 28 * 3);
+        assert_eq!(e.samples.len(), 24);
+        let v = &e.velocities_m_s;
+        assert!((v[0] - 0.01).abs() < 1e-15 && (v[27] - 20.0).abs() < 1e-12);
+        // log spacing: constant ratio
+        let r = v[1] / v[0];
+        assert!(v.windows(2).all(|w| (w[1] / w[0] - r).abs() < 1e-12));
+        assert!((e.filling_factors[11] - 0.68).abs() < 1e-12);
+    }
+
+    #[test]
+    fn errors_name_the_field_and_the_range() {
+        let bad = PAPER.replace("\"count\": 12", "\"count\": 0").replace("0.01", "-0.01");
+        let errs = SweepSpec::from_json(&bad).unwrap().enumerate().unwrap_err();
+        let text: Vec<String> = errs.iter().map(|e| e.to_string()).collect();
+        assert!(text.iter().any(|t| t.starts_with("filling_factors.count") && t.contains("[1, 200]")), "{text:?}");
+        assert!(text.iter().any(|t| t.starts_with("velocities_m_s") && t.contains("from, to > 0")), "{text:?}");
+        let shape = SweepSpec::from_json(&PAPER.replace("\"orientations\": 3", "\"orientations\": \"three\""));
+        assert_eq!(shape.unwrap_err().field, "orientations");
+        let unknown = SweepSpec::from_json(&PAPER.replace("\"material\"", "\"materiel\""));
+        assert!(unknown.unwrap_err().message.contains("materiel"));
+        let big = PAPER.replace("\"count\": 28", "\"count\": 200").replace("\"count\": 12", "\"count\": 40");
+        let errs = SweepSpec::from_json(&big).unwrap().enumerate().unwrap_err();
+        assert!(errs.iter().any(|e| e.field == "(grid)" && e.message.contains("24000")), "{errs:?}");
+        let sc = PAPER.replace("\"cpe\"", "\"sc\"");
+        let errs = SweepSpec::from_json(&sc).unwrap().enumerate().unwrap_err();
+        assert!(errs.iter().any(|e| e.field == "aggregate.kind" && e.message.contains("not built")));
+    }
+
+    #[test]
+    fn equal_recipes_have_equal_keys() {
+        let e = SweepSpec::from_json(PAPER).unwrap().enumerate().unwrap();
+        let c = &e.cells[5];
+        assert_eq!(e.samples[&c.projectile].seed, 1);
+        assert_eq!(e.samples[&c.target].seed, 2);
+        let again = SweepSpec::from_json(PAPER).unwrap().enumerate().unwrap();
+        assert_eq!(again.cells[5].projectile, c.projectile);
+    }
+}

@@ -1,0 +1,208 @@
+//! Running one job on the kernel (blocking; called on a thread of its own).
+
+use kernel::aggregate::{format, recipe::Recipe};
+use kernel::collision::{self, Checkpoint, CollisionRunner, CollisionSpec, Orientation, StopRule, Thresholds};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+use wire::{CollisionResult, JobResult, JobSpec, Progress};
+
+/// What a job needs besides its spec.
+#[derive(Default)]
+pub struct Inputs {
+    /// Collision: projectile and target aggregate files.
+    pub aggregates: Vec<Vec<u8>>,
+    pub checkpoint: Option<Vec<u8>>,
+}
+
+/// Between the kernel thread and the runner: flags in, progress and checkpoints out.
+pub struct Control {
+    /// Shut down: checkpoint and return `Interrupted`.
+    pub stop: Arc<AtomicBool>,
+    /// Cancelled or lease lost: return `Cancelled` at once.
+    pub cancel: AtomicBool,
+    progress: Mutex<Progress>,
+    checkpoint_every: Duration,
+    checkpoints: tokio::sync::mpsc::UnboundedSender<(u64, Vec<u8>)>,
+}
+
+impl Control {
+    pub fn new(
+        stop: Arc<AtomicBool>,
+        checkpoint_every: Duration,
+        checkpoints: tokio::sync::mpsc::UnboundedSender<(u64, Vec<u8>)>,
+    ) -> Control {
+        Control {
+            stop,
+            cancel: AtomicBool::new(false),
+            progress: Mutex::new(Progress::default()),
+            checkpoint_every,
+            checkpoints,
+        }
+    }
+    pub fn progress(&self) -> Progress {
+        self.progress.lock().unwrap().clone()
+    }
+}
+
+pub enum Outcome {
+    Done {
+        result: Box<JobResult>,
+        artifact: Option<Vec<u8>>,
+    },
+    /// Stopped for shutdown, with a checkpoint (step, bytes) when the job has one.
+    Interrupted {
+        checkpoint: Option<(u64, Vec<u8>)>,
+    },
+    Cancelled,
+    Failed(String),
+}
+
+/// Run a job to its end (or until stopped or cancelled).
+pub fn execute(spec: &JobSpec, inputs: Inputs, ctl: &Control, worker: &str) -> Outcome {
+    match spec {
+        JobSpec::Noop => Outcome::Done { result: Box::new(JobResult::Noop), artifact: None },
+        JobSpec::Aggregate { recipe } => aggregate(recipe),
+        JobSpec::Collision(job) => match collide(job, inputs, ctl, worker) {
+            Ok(o) => o,
+            Err(e) => Outcome::Failed(e),
+        },
+    }
+}
+
+fn aggregate(recipe: &wire::AggregateRecipe) -> Outcome {
+    let r: Recipe = match serde_json::to_value(recipe).and_then(serde_json::from_value) {
+        Ok(r) => r,
+        Err(e) => return Outcome::Failed(format!("recipe: {e}")),
+    };
+    let t0 = Instant::now();
+    match r.build() {
+        Ok(agg) => {
+            let bytes = format::to_bytes(&agg);
+            let mut summary = serde_json::to_value(agg.structure()).unwrap_or_default();
+            summary["provenance"] = serde_json::to_value(&agg.provenance).unwrap_or_default();
+            summary["generation_time_s"] = serde_json::json!(t0.elapsed().as_secs_f64());
+            let artifact = crate::client::sha256_hex(&bytes);
+            Outcome::Done { result: Box::new(JobResult::Aggregate { artifact, summary }), artifact: Some(bytes) }
+        }
+        Err(e) => Outcome::Failed(format!("aggregate.{e}")),
+    }
+}
+
+fn collide(job: &wire::CollisionJob, inputs: Inputs, ctl: &Control, worker: &str) -> Result<Outcome, String> {
+    if job.kernel.precision != "f64" || job.kernel.backend == "gpu" {
+        return Err(format!(
+            "this worker runs the cpu backend in f64; the job asks for {} on {}",
+            job.kernel.precision, job.kernel.backend
+        ));
+    }
+    let [p, t] = inputs.aggregates.as_slice() else {
+        return Err("a collision needs two aggregate files".into());
+    };
+    let projectile = format::from_bytes(p).map_err(|e| format!("projectile: {e}"))?;
+    let target = format::from_bytes(t).map_err(|e| format!("target: {e}"))?;
+    let orientation: Orientation = job.orientation.parse()?;
+    let spec = CollisionSpec {
+        velocity_m_s: job.velocity_m_s,
+        impact_parameter: job.impact_parameter,
+        orientation,
+        seed: job.orientation_seed,
+        gap_r: 0.1,
+    };
+    let mut prep = collision::prepare(&projectile, &target, &spec).map_err(|e| e.to_string())?;
+    prep.scene.dt_s = job.kernel.dt_s;
+    let max_time_s = job.max_time_s.unwrap_or(prep.default_max_time_s());
+    let rule = StopRule::with_max_time(max_time_s);
+    let thresholds = Thresholds::default();
+    let record_every = 100;
+    let mut runner = match &inputs.checkpoint {
+        Some(bytes) => {
+            let cp: Checkpoint = serde_json::from_slice(bytes).map_err(|e| format!("checkpoint: {e}"))?;
+            CollisionRunner::resume(&prep, &rule, &thresholds, record_every, cp).map_err(|e| e.to_string())?
+        }
+        None => CollisionRunner::new(&prep, &rule, &thresholds, record_every).map_err(|e| e.to_string())?,
+    };
+    let resumed_from_step = inputs.checkpoint.as_ref().map(|_| runner.step());
+    let start_step = runner.step();
+    let t0 = Instant::now();
+    let mut last_checkpoint = Instant::now();
+    let n = runner.sim().len() as u64;
+    loop {
+        let done = runner.advance(rule.check_every_steps, |_, _| {}).map_err(|e| e.to_string())?;
+        {
+            let row = runner.last_row();
+            let elapsed = t0.elapsed().as_secs_f64();
+            let rate = (runner.step() - start_step) as f64 / elapsed.max(1e-9);
+            let mut p = ctl.progress.lock().unwrap();
+            *p = Progress {
+                steps: runner.step(),
+                max_steps: runner.max_steps(),
+                simulated_time_s: runner.step() as f64 * runner.sim().dt,
+                eta_s: (rate > 0.0).then(|| (runner.max_steps() - runner.step()) as f64 / rate),
+                e_kin_j: row.e_kin + row.e_rot,
+                e_total_j: row.e_total,
+                contacts: row.contacts as u64,
+                wall_time_s: elapsed,
+            };
+        }
+        if done {
+            break;
+        }
+        if ctl.cancel.load(Ordering::SeqCst) {
+            return Ok(Outcome::Cancelled);
+        }
+        if ctl.stop.load(Ordering::SeqCst) {
+            let bytes = serde_json::to_vec(&runner.checkpoint()).map_err(|e| e.to_string())?;
+            return Ok(Outcome::Interrupted { checkpoint: Some((runner.step(), bytes)) });
+        }
+        if last_checkpoint.elapsed() >= ctl.checkpoint_every {
+            let bytes = serde_json::to_vec(&runner.checkpoint()).map_err(|e| e.to_string())?;
+            let _ = ctl.checkpoints.send((runner.step(), bytes));
+            last_checkpoint = Instant::now();
+        }
+    }
+    let wall = t0.elapsed().as_secs_f64();
+    let (run, sim) = runner.finish();
+    let a = &run.analysis;
+    let ledger: Vec<serde_json::Value> = run.ledger.iter().filter_map(|r| serde_json::to_value(r).ok()).collect();
+    let provenance = serde_json::json!({
+        "code_version": env!("CARGO_PKG_VERSION"),
+        "backend": "cpu",
+        "precision": "f64",
+        "worker": worker,
+        "threads": rayon::current_num_threads(),
+        "dt_s": sim.dt,
+        "material": sim.material,
+        "model": sim.model,
+        "projectile": projectile.provenance,
+        "target": target.provenance,
+        "projectile_artifact": job.projectile.hash,
+        "target_artifact": job.target.hash,
+        "collision": spec,
+        "stop_rule": rule,
+        "thresholds": thresholds,
+    });
+    let result = CollisionResult {
+        gamma: a.gamma,
+        gamma2: a.gamma2,
+        outcome: serde_json::to_value(a.outcome).ok().and_then(|v| v.as_str().map(String::from)).unwrap_or_default(),
+        fragments: a.fragment_count as u64,
+        restitution: a.restitution,
+        coordination_number_before: run.coordination_number_before,
+        coordination_number_after: a.coordination_number,
+        stop_reason: serde_json::to_value(run.stop_reason)
+            .ok()
+            .and_then(|v| v.as_str().map(String::from))
+            .unwrap_or_default(),
+        steps: run.steps,
+        simulated_time_s: run.simulated_time_s,
+        wall_time_s: wall,
+        monomers: n,
+        impact_energy_j: prep.impact_energy_j,
+        energy_error_rel: kernel::ledger::energy_error_rel(&run.ledger),
+        resumed_from_step,
+        ledger,
+        provenance,
+    };
+    Ok(Outcome::Done { result: Box::new(JobResult::Collision(result)), artifact: None })
+}
