@@ -361,7 +361,8 @@ async fn release_dependents(conn: &mut sqlx::SqliteConnection, dep: i64, t: f64)
 /// Mark the waiting dependents of a dead job dead.
 async fn kill_dependents(conn: &mut sqlx::SqliteConnection, dep: i64, t: f64) -> Result<(), sqlx::Error> {
     sqlx::query(
-        "UPDATE jobs SET state = 'dead', error = 'dependency job ' || ?2 || ' is dead', updated_at = ?1
+        "UPDATE jobs SET state = 'dead', updated_at = ?1,
+                error = 'dependency job ' || ?2 || ' is dead: ' || COALESCE((SELECT error FROM jobs WHERE id = ?2), '')
          WHERE state IN ('waiting', 'queued') AND id IN (SELECT job_id FROM job_deps WHERE dep_id = ?2)",
     )
     .bind(t)
@@ -474,7 +475,7 @@ pub async fn fail(state: &AppState, id: i64, f: &wire::Fail) -> Result<String, R
         .bind(&f.token)
         .execute(&mut *tx)
         .await?;
-    let new_state = if attempts >= max { "dead" } else { "failed" };
+    let new_state = if attempts >= max || f.permanent { "dead" } else { "failed" };
     let backoff = state.cfg.retry_backoff_s * 2f64.powi((attempts - 1).clamp(0, 20) as i32);
     sqlx::query(
         "UPDATE jobs SET state = ?, error = ?, not_before = ?, lease_expires_at = NULL, updated_at = ? WHERE id = ?",

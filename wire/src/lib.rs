@@ -157,6 +157,10 @@ pub struct CollisionResult {
 pub struct Fail {
     pub token: String,
     pub error: String,
+    /// The failure is deterministic (bad input the coordinator could not check, such
+    /// as a filling factor beyond a small sphere's packing): dead at once, no retries.
+    #[serde(default)]
+    pub permanent: bool,
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize)]

@@ -172,13 +172,22 @@ impl Axis {
                 let n = *count;
                 let t = |k: usize| if n == 1 { 0.0 } else { k as f64 / (n - 1) as f64 };
                 match spacing.as_deref().unwrap_or("linear") {
-                    "linear" => (0..n).map(|k| from + (to - from) * t(k)).collect(),
+                    "linear" => {
+                        (0..n).map(|k| if k == n - 1 && n > 1 { *to } else { from + (to - from) * t(k) }).collect()
+                    }
                     "log" => {
                         if !(*from > 0.0 && *to > 0.0) {
                             return Err(err(format!("log spacing needs from, to > 0, got {from}, {to}")));
                         }
                         let (a, b) = (from.ln(), to.ln());
-                        (0..n).map(|k| (a + (b - a) * t(k)).exp()).collect()
+                        // The ends exactly as given (exp∘ln is not the identity in floats).
+                        (0..n)
+                            .map(|k| match k {
+                                0 => *from,
+                                k if k == n - 1 => *to,
+                                k => (a + (b - a) * t(k)).exp(),
+                            })
+                            .collect()
                     }
                     s => {
                         return Err(FieldError {

@@ -103,8 +103,8 @@ impl Client {
         Ok(v["status"].as_str().unwrap_or("").to_string())
     }
 
-    pub async fn fail(&self, id: i64, token: &str, error: &str) -> Result<(), Error> {
-        let f = wire::Fail { token: token.to_string(), error: error.to_string() };
+    pub async fn fail(&self, id: i64, token: &str, error: &str, permanent: bool) -> Result<(), Error> {
+        let f = wire::Fail { token: token.to_string(), error: error.to_string(), permanent };
         self.send(self.req(reqwest::Method::POST, &format!("/api/v1/jobs/{id}/fail")).json(&f)).await.map(|_| ())
     }
 

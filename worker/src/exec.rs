@@ -55,7 +55,8 @@ pub enum Outcome {
         checkpoint: Option<(u64, Vec<u8>)>,
     },
     Cancelled,
-    Failed(String),
+    /// The message, and whether retrying cannot help (bad input).
+    Failed(String, bool),
 }
 
 /// Run a job to its end (or until stopped or cancelled).
@@ -65,7 +66,7 @@ pub fn execute(spec: &JobSpec, inputs: Inputs, ctl: &Control, worker: &str) -> O
         JobSpec::Aggregate { recipe } => aggregate(recipe),
         JobSpec::Collision(job) => match collide(job, inputs, ctl, worker) {
             Ok(o) => o,
-            Err(e) => Outcome::Failed(e),
+            Err((e, permanent)) => Outcome::Failed(e, permanent),
         },
     }
 }
@@ -73,7 +74,7 @@ pub fn execute(spec: &JobSpec, inputs: Inputs, ctl: &Control, worker: &str) -> O
 fn aggregate(recipe: &wire::AggregateRecipe) -> Outcome {
     let r: Recipe = match serde_json::to_value(recipe).and_then(serde_json::from_value) {
         Ok(r) => r,
-        Err(e) => return Outcome::Failed(format!("recipe: {e}")),
+        Err(e) => return Outcome::Failed(format!("recipe: {e}"), true),
     };
     let t0 = Instant::now();
     match r.build() {
@@ -85,23 +86,44 @@ fn aggregate(recipe: &wire::AggregateRecipe) -> Outcome {
             let artifact = crate::client::sha256_hex(&bytes);
             Outcome::Done { result: Box::new(JobResult::Aggregate { artifact, summary }), artifact: Some(bytes) }
         }
-        Err(e) => Outcome::Failed(format!("aggregate.{e}")),
+        Err(e) => Outcome::Failed(format!("aggregate recipe {}: {}", recipe.key(), input_error(&e)), is_input(&e)),
     }
 }
 
-fn collide(job: &wire::CollisionJob, inputs: Inputs, ctl: &Control, worker: &str) -> Result<Outcome, String> {
+/// `field: message` for bad input, the error otherwise.
+fn input_error(e: &kernel::KernelError) -> String {
+    match e {
+        kernel::KernelError::Invalid { field, message } => format!("{field}: {message}"),
+        e => e.to_string(),
+    }
+}
+
+fn is_input(e: &kernel::KernelError) -> bool {
+    matches!(e, kernel::KernelError::Invalid { .. } | kernel::KernelError::TimeStepTooLarge { .. })
+}
+
+/// Bad input: retrying cannot help.
+fn bad(e: impl std::fmt::Display) -> (String, bool) {
+    (e.to_string(), true)
+}
+
+fn kernel_err(e: kernel::KernelError) -> (String, bool) {
+    (input_error(&e), is_input(&e))
+}
+
+fn collide(job: &wire::CollisionJob, inputs: Inputs, ctl: &Control, worker: &str) -> Result<Outcome, (String, bool)> {
     if job.kernel.precision != "f64" || job.kernel.backend == "gpu" {
-        return Err(format!(
+        return Err(bad(format!(
             "this worker runs the cpu backend in f64; the job asks for {} on {}",
             job.kernel.precision, job.kernel.backend
-        ));
+        )));
     }
     let [p, t] = inputs.aggregates.as_slice() else {
-        return Err("a collision needs two aggregate files".into());
+        return Err(bad("a collision needs two aggregate files"));
     };
-    let projectile = format::from_bytes(p).map_err(|e| format!("projectile: {e}"))?;
-    let target = format::from_bytes(t).map_err(|e| format!("target: {e}"))?;
-    let orientation: Orientation = job.orientation.parse()?;
+    let projectile = format::from_bytes(p).map_err(|e| bad(format!("projectile: {e}")))?;
+    let target = format::from_bytes(t).map_err(|e| bad(format!("target: {e}")))?;
+    let orientation: Orientation = job.orientation.parse().map_err(bad)?;
     let spec = CollisionSpec {
         velocity_m_s: job.velocity_m_s,
         impact_parameter: job.impact_parameter,
@@ -109,7 +131,7 @@ fn collide(job: &wire::CollisionJob, inputs: Inputs, ctl: &Control, worker: &str
         seed: job.orientation_seed,
         gap_r: 0.1,
     };
-    let mut prep = collision::prepare(&projectile, &target, &spec).map_err(|e| e.to_string())?;
+    let mut prep = collision::prepare(&projectile, &target, &spec).map_err(kernel_err)?;
     prep.scene.dt_s = job.kernel.dt_s;
     let max_time_s = job.max_time_s.unwrap_or(prep.default_max_time_s());
     let rule = StopRule::with_max_time(max_time_s);
@@ -117,10 +139,10 @@ fn collide(job: &wire::CollisionJob, inputs: Inputs, ctl: &Control, worker: &str
     let record_every = 100;
     let mut runner = match &inputs.checkpoint {
         Some(bytes) => {
-            let cp: Checkpoint = serde_json::from_slice(bytes).map_err(|e| format!("checkpoint: {e}"))?;
-            CollisionRunner::resume(&prep, &rule, &thresholds, record_every, cp).map_err(|e| e.to_string())?
+            let cp: Checkpoint = serde_json::from_slice(bytes).map_err(|e| (format!("checkpoint: {e}"), false))?;
+            CollisionRunner::resume(&prep, &rule, &thresholds, record_every, cp).map_err(kernel_err)?
         }
-        None => CollisionRunner::new(&prep, &rule, &thresholds, record_every).map_err(|e| e.to_string())?,
+        None => CollisionRunner::new(&prep, &rule, &thresholds, record_every).map_err(kernel_err)?,
     };
     let resumed_from_step = inputs.checkpoint.as_ref().map(|_| runner.step());
     let start_step = runner.step();
@@ -128,7 +150,7 @@ fn collide(job: &wire::CollisionJob, inputs: Inputs, ctl: &Control, worker: &str
     let mut last_checkpoint = Instant::now();
     let n = runner.sim().len() as u64;
     loop {
-        let done = runner.advance(rule.check_every_steps, |_, _| {}).map_err(|e| e.to_string())?;
+        let done = runner.advance(rule.check_every_steps, |_, _| {}).map_err(kernel_err)?;
         {
             let row = runner.last_row();
             let elapsed = t0.elapsed().as_secs_f64();
@@ -152,11 +174,11 @@ fn collide(job: &wire::CollisionJob, inputs: Inputs, ctl: &Control, worker: &str
             return Ok(Outcome::Cancelled);
         }
         if ctl.stop.load(Ordering::SeqCst) {
-            let bytes = serde_json::to_vec(&runner.checkpoint()).map_err(|e| e.to_string())?;
+            let bytes = serde_json::to_vec(&runner.checkpoint()).map_err(|e| (e.to_string(), false))?;
             return Ok(Outcome::Interrupted { checkpoint: Some((runner.step(), bytes)) });
         }
         if last_checkpoint.elapsed() >= ctl.checkpoint_every {
-            let bytes = serde_json::to_vec(&runner.checkpoint()).map_err(|e| e.to_string())?;
+            let bytes = serde_json::to_vec(&runner.checkpoint()).map_err(|e| (e.to_string(), false))?;
             let _ = ctl.checkpoints.send((runner.step(), bytes));
             last_checkpoint = Instant::now();
         }

@@ -262,7 +262,7 @@ async fn run_job(
     let worker_name = name.to_string();
     let outcome = tokio::task::spawn_blocking(move || pool.install(|| execute(&spec, inputs, &ctl2, &worker_name)))
         .await
-        .unwrap_or_else(|e| Outcome::Failed(format!("the kernel thread panicked: {e}")));
+        .unwrap_or_else(|e| Outcome::Failed(format!("the kernel thread panicked: {e}"), false));
     hb.abort();
     drop(ctl); // closes the checkpoint channel once the kernel's copy is gone
     let _ = up.await;
@@ -297,9 +297,9 @@ async fn run_job(
             }
         }
         Outcome::Cancelled => {}
-        Outcome::Failed(msg) => {
+        Outcome::Failed(msg, permanent) => {
             tracing::warn!("job {} failed: {msg}", c.job_id);
-            report_fail(client, &c, &msg).await;
+            report_fail_as(client, &c, &msg, permanent).await;
         }
     }
 }
@@ -319,7 +319,11 @@ async fn retry_upload(client: &Client, hash: &str, bytes: Vec<u8>, stop: &Atomic
 }
 
 async fn report_fail(client: &Client, c: &Claim, msg: &str) {
-    if let Err(e) = client.fail(c.job_id, &c.lease_token, msg).await {
+    report_fail_as(client, c, msg, false).await
+}
+
+async fn report_fail_as(client: &Client, c: &Claim, msg: &str, permanent: bool) {
+    if let Err(e) = client.fail(c.job_id, &c.lease_token, msg, permanent).await {
         tracing::warn!("job {}: reporting the failure: {e}", c.job_id);
     }
 }

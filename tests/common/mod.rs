@@ -1,0 +1,170 @@
+//! Real processes on loopback: a coordinator and workers of the `bouncemap` binary,
+//! killed when the test ends (pass or fail).
+
+#![allow(dead_code)]
+
+use reqwest::blocking::Client;
+use serde_json::Value;
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::{Duration, Instant};
+
+pub fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_bouncemap"))
+}
+
+/// A fresh directory for one test.
+pub fn dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("bouncemap-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// A process killed on drop; its stderr goes to a file shown by `log()`.
+pub struct Proc {
+    pub child: Child,
+    pub log: PathBuf,
+}
+
+impl Proc {
+    pub fn log(&self) -> String {
+        std::fs::read_to_string(&self.log).unwrap_or_default()
+    }
+    pub fn kill9(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+    pub fn sigterm(&mut self) {
+        let _ = Command::new("kill").args(["-TERM", &self.child.id().to_string()]).status();
+    }
+    /// Wait for the process to exit by itself.
+    pub fn wait(&mut self, timeout: Duration) -> Option<std::process::ExitStatus> {
+        let t0 = Instant::now();
+        while t0.elapsed() < timeout {
+            if let Ok(Some(s)) = self.child.try_wait() {
+                return Some(s);
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        None
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        self.kill9();
+    }
+}
+
+pub struct Server {
+    pub proc: Proc,
+    pub base: String,
+}
+
+/// Start `bouncemap serve` on `bind` (port 0: any free port) and read its address.
+pub fn server(dir: &Path, bind: &str, extra: &[&str]) -> Server {
+    static STARTS: AtomicUsize = AtomicUsize::new(0);
+    let log = dir.join(format!("serve-{}.log", STARTS.fetch_add(1, Ordering::Relaxed)));
+    let mut child = bin()
+        .args(["serve", "--bind", bind, "--data-dir"])
+        .arg(dir.join("data"))
+        .args(extra)
+        .env("RUST_LOG", "info")
+        .stdout(Stdio::piped())
+        .stderr(std::fs::File::create(&log).unwrap())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).unwrap();
+    let proc = Proc { child, log };
+    let base = line
+        .trim()
+        .strip_prefix("bouncemap coordinator listening on ")
+        .unwrap_or_else(|| panic!("no address line: {line:?}\n{}", proc.log()))
+        .to_string();
+    Server { proc, base }
+}
+
+/// Start `bouncemap work --cpu` against `base`.
+pub fn worker(base: &str, dir: &Path, name: &str, extra: &[&str]) -> Proc {
+    let log = dir.join(format!("{name}.log"));
+    let threads: &[&str] = if extra.contains(&"--threads") { &[] } else { &["--threads", "1"] };
+    let child = bin()
+        .args(["work", "--cpu", "--server", base, "--name", name, "--work-dir"])
+        .arg(dir.join(name))
+        .args(threads)
+        .args(extra)
+        .env("RUST_LOG", "info")
+        .stdout(Stdio::null())
+        .stderr(std::fs::OpenOptions::new().create(true).append(true).open(&log).unwrap())
+        .spawn()
+        .unwrap();
+    Proc { child, log }
+}
+
+pub fn http() -> Client {
+    Client::builder().timeout(Duration::from_secs(30)).build().unwrap()
+}
+
+pub fn get(base: &str, path: &str) -> Value {
+    let r = http().get(format!("{base}{path}")).send().unwrap();
+    assert!(r.status().is_success(), "GET {path}: {}", r.status());
+    r.json().unwrap()
+}
+
+pub fn submit(base: &str, spec: &Value) -> i64 {
+    let r = http().post(format!("{base}/api/v1/sweeps")).json(spec).send().unwrap();
+    assert_eq!(r.status().as_u16(), 201, "{}", r.text().unwrap_or_default());
+    r.json::<Value>().unwrap()["id"].as_i64().unwrap()
+}
+
+/// Poll until `f` is true; panic with `what` after `timeout`.
+pub fn wait_until(timeout: Duration, what: &str, mut f: impl FnMut() -> bool) {
+    let t0 = Instant::now();
+    while !f() {
+        assert!(t0.elapsed() < timeout, "timed out after {timeout:?} waiting for {what}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+/// Poll the sweep until it is finished (reads go through `base`, which may change).
+pub fn wait_finished(base: &str, id: i64, timeout: Duration, logs: &[&Proc]) -> Value {
+    let t0 = Instant::now();
+    loop {
+        if let Ok(r) = http().get(format!("{base}/api/v1/sweeps/{id}")).send() {
+            if let Ok(v) = r.json::<Value>() {
+                if v["finished"] == true {
+                    return v;
+                }
+            }
+        }
+        if t0.elapsed() > timeout {
+            let text: Vec<String> = logs.iter().map(|p| p.log()).collect();
+            panic!("sweep {id} not finished after {timeout:?}\n{}", text.join("\n----\n"));
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    }
+}
+
+/// Every collision cell has exactly one successful attempt and a result.
+pub fn assert_one_result_per_cell(base: &str, id: i64, cells: usize) {
+    let map = get(base, &format!("/api/v1/sweeps/{id}/map"));
+    let list = map["cells"].as_array().unwrap();
+    assert_eq!(list.len(), cells, "{map}");
+    for c in list {
+        assert_eq!(c["state"], "succeeded", "{c}");
+        assert!(c["gamma"].as_f64().is_some_and(|g| g > 0.0 && g <= 1.0), "{c}");
+        let job = get(base, &format!("/api/v1/jobs/{}", c["job_id"]));
+        let wins = job["attempt_history"].as_array().unwrap().iter().filter(|a| a["outcome"] == "succeeded").count();
+        assert_eq!(wins, 1, "job {} has {wins} successful attempts: {job}", c["job_id"]);
+        assert!(job["result"]["ledger"].as_array().is_some_and(|l| l.len() >= 2), "a ledger");
+    }
+}
+
+/// A free loopback port (bound and released: a small race, fine for tests).
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}

@@ -1,0 +1,352 @@
+//! The sweep runner end to end (issue: coordinator and workers): real `bouncemap
+//! serve` and `bouncemap work --cpu` processes on loopback, tiny aggregates.
+
+mod common;
+use common::*;
+use serde_json::{json, Value};
+use std::time::Duration;
+
+/// CPE 6 µm (≈ 45 monomers), 2 φ × 2 v: 4 aggregates, 4 collisions, seconds.
+fn tiny() -> Value {
+    serde_json::from_str(
+        &std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/examples/sweeps/tiny.json")).unwrap(),
+    )
+    .unwrap()
+}
+
+/// One collision of CPE 10 µm (≈ 290 monomers each) at 1 cm/s to 8 µs: ≈ 27,000 steps,
+/// long enough to checkpoint, kill and resume.
+fn long_one() -> Value {
+    json!({
+        "name": "one long collision",
+        "aggregate": {"kind": "cpe", "diameter_um": 10},
+        "filling_factors": [0.5], "velocities_m_s": [0.01],
+        "orientation": "aligned", "max_time_s": 8e-6
+    })
+}
+
+#[test]
+fn two_workers_complete_a_sweep_with_one_result_per_cell() {
+    let d = dir("two-workers");
+    let s = server(&d, "127.0.0.1:0", &[]);
+    let w1 = worker(&s.base, &d, "w1", &[]);
+    let w2 = worker(&s.base, &d, "w2", &[]);
+    let id = submit(&s.base, &tiny());
+    let status = wait_finished(&s.base, id, Duration::from_secs(120), &[&s.proc, &w1, &w2]);
+    assert_eq!(status["collisions_done"], 4);
+    assert_eq!(status["counts"]["succeeded"], 8, "4 aggregates + 4 collisions: {status}");
+    assert_one_result_per_cell(&s.base, id, 4);
+    // The map and the CSV say the same.
+    let csv = http().get(format!("{}/api/v1/sweeps/{id}/results.csv", s.base)).send().unwrap().text().unwrap();
+    assert_eq!(csv.lines().count(), 5, "{csv}");
+    assert!(csv.lines().skip(1).all(|l| l.contains(",succeeded,")), "{csv}");
+    let map = get(&s.base, &format!("/api/v1/sweeps/{id}/map"));
+    assert_eq!(map["average"].as_array().unwrap().len(), 4);
+    assert_eq!(map["velocities_m_s"], json!([0.5, 5.0]));
+    // A second sweep over the same samples reuses the aggregates (stored once).
+    let again: Value = http().post(format!("{}/api/v1/sweeps", s.base)).json(&tiny()).send().unwrap().json().unwrap();
+    assert_eq!(again["aggregate_jobs_reused"], 4, "{again}");
+    let id2 = again["id"].as_i64().unwrap();
+    let st2 = wait_finished(&s.base, id2, Duration::from_secs(120), &[&s.proc, &w1, &w2]);
+    assert_eq!(st2["collisions_done"], 4);
+    let health = get(&s.base, "/api/v1/health");
+    assert_eq!(health["jobs"]["succeeded"], 12, "4 aggregates once + 2 × 4 collisions: {health}");
+    // Collisions are reproducible: the same cell, the same numbers.
+    let m1 = get(&s.base, &format!("/api/v1/sweeps/{id}/map"));
+    let m2 = get(&s.base, &format!("/api/v1/sweeps/{id2}/map"));
+    for (a, b) in m1["cells"].as_array().unwrap().iter().zip(m2["cells"].as_array().unwrap()) {
+        assert_eq!(a["gamma"], b["gamma"]);
+        assert_eq!(a["outcome"], b["outcome"]);
+    }
+}
+
+#[test]
+fn a_killed_worker_loses_nothing_and_the_job_resumes_from_its_checkpoint() {
+    let d = dir("kill9");
+    let s = server(&d, "127.0.0.1:0", &["--lease-s", "2"]);
+    let mut w1 = worker(&s.base, &d, "w1", &["--checkpoint-every-s", "0.5", "--threads", "2"]);
+    let id = submit(&s.base, &long_one());
+    let map = get(&s.base, &format!("/api/v1/sweeps/{id}/map"));
+    let job = map["cells"][0]["job_id"].as_i64().unwrap();
+    wait_until(Duration::from_secs(120), "a checkpoint of the collision", || {
+        get(&s.base, &format!("/api/v1/jobs/{job}"))["checkpoint_step"].as_i64().is_some_and(|s| s > 0)
+    });
+    w1.kill9();
+    let at_kill = get(&s.base, &format!("/api/v1/jobs/{job}"));
+    assert_eq!(at_kill["state"], "leased", "the lease outlives the worker until it expires");
+    let w2 = worker(&s.base, &d, "w2", &["--threads", "2"]);
+    let st = wait_finished(&s.base, id, Duration::from_secs(300), &[&s.proc, &w2]);
+    assert_eq!(st["collisions_done"], 1, "{st}");
+    assert_one_result_per_cell(&s.base, id, 1);
+    let detail = get(&s.base, &format!("/api/v1/jobs/{job}"));
+    let attempts = detail["attempt_history"].as_array().unwrap();
+    let outcomes: Vec<&str> = attempts.iter().map(|a| a["outcome"].as_str().unwrap_or("")).collect();
+    assert_eq!(outcomes, ["expired", "succeeded"], "{detail}");
+    assert!(attempts[0]["worker"].as_str().unwrap().starts_with("w1"));
+    assert!(attempts[1]["worker"].as_str().unwrap().starts_with("w2"));
+    let resumed = detail["result"]["resumed_from_step"].as_u64();
+    assert!(resumed.is_some_and(|s| s > 0), "resumed from the checkpoint: {resumed:?}");
+    assert_eq!(attempts[1]["resumed_from_step"].as_u64(), resumed);
+    assert!(detail["result"]["steps"].as_u64().unwrap() > resumed.unwrap());
+}
+
+#[test]
+fn sigterm_hands_the_job_back_with_a_checkpoint() {
+    let d = dir("sigterm");
+    let s = server(&d, "127.0.0.1:0", &["--lease-s", "2"]);
+    let mut w1 = worker(&s.base, &d, "w1", &["--threads", "2"]);
+    let id = submit(&s.base, &long_one());
+    let job = get(&s.base, &format!("/api/v1/sweeps/{id}/map"))["cells"][0]["job_id"].as_i64().unwrap();
+    wait_until(Duration::from_secs(120), "the collision to run", || {
+        get(&s.base, &format!("/api/v1/jobs/{job}"))["progress"]["steps"].as_u64().is_some_and(|s| s > 0)
+    });
+    w1.sigterm();
+    let exit = w1.wait(Duration::from_secs(30)).expect("the worker exits after SIGTERM");
+    assert!(exit.success(), "{}", w1.log());
+    let detail = get(&s.base, &format!("/api/v1/jobs/{job}"));
+    assert_eq!(detail["state"], "queued", "handed back: {detail}");
+    assert_eq!(detail["attempt_history"][0]["outcome"], "released");
+    assert!(detail["checkpoint_step"].as_i64().is_some_and(|s| s > 0), "with its checkpoint: {detail}");
+    assert_eq!(detail["attempts"], 0, "a hand-back is not a failed attempt");
+}
+
+#[test]
+fn a_coordinator_restarted_mid_sweep_loses_nothing() {
+    let d = dir("restart");
+    let port = free_port();
+    let bind = format!("127.0.0.1:{port}");
+    let mut s = server(&d, &bind, &["--lease-s", "20"]);
+    let base = s.base.clone();
+    let w = worker(&base, &d, "w1", &[]);
+    // Two collisions of a few seconds each: the coordinator dies while the second runs.
+    let mut spec = long_one();
+    spec["velocities_m_s"] = json!([0.01, 0.012]);
+    spec["max_time_s"] = json!(3e-6);
+    let id = submit(&base, &spec);
+    let mut done_at_kill = 0;
+    wait_until(Duration::from_secs(120), "a first collision result", || {
+        done_at_kill = get(&base, &format!("/api/v1/sweeps/{id}"))["collisions_done"].as_u64().unwrap();
+        done_at_kill >= 1
+    });
+    s.proc.kill9();
+    assert_eq!(done_at_kill, 1, "killed mid-sweep");
+    std::thread::sleep(Duration::from_millis(1500));
+    let s2 = server(&d, &bind, &["--lease-s", "20"]);
+    assert_eq!(s2.base, base);
+    let st = wait_finished(&base, id, Duration::from_secs(180), &[&s2.proc, &w]);
+    assert_eq!(st["collisions_done"], 2, "{st}");
+    assert_one_result_per_cell(&base, id, 2);
+}
+
+#[test]
+fn tokens_scopes_and_bad_specs_are_refused_without_touching_the_database() {
+    let d = dir("auth");
+    let s = server(&d, "127.0.0.1:0", &["--submit-token", "sub-secret", "--worker-token", "wrk-secret"]);
+    let c = http();
+    let post = |path: &str, token: Option<&str>, body: String| {
+        let mut r = c.post(format!("{}{path}", s.base)).header("content-type", "application/json").body(body);
+        if let Some(t) = token {
+            r = r.bearer_auth(t);
+        }
+        let resp = r.send().unwrap();
+        let code = resp.status().as_u16();
+        (code, resp.text().unwrap_or_default())
+    };
+    let spec = tiny().to_string();
+    assert_eq!(post("/api/v1/sweeps", None, spec.clone()).0, 401);
+    assert_eq!(post("/api/v1/sweeps", Some("wrk-secret"), spec.clone()).0, 401, "the worker token cannot submit");
+    assert_eq!(post("/api/v1/claim", Some("sub-secret"), "{}".into()).0, 401, "the submit token cannot claim");
+    assert_eq!(c.get(format!("{}/api/v1/sweeps", s.base)).send().unwrap().status().as_u16(), 401);
+    let (code, body) = post("/api/v1/sweeps", Some("sub-secret"), "{not json".into());
+    assert_eq!(code, 400, "{body}");
+    let mut bad = tiny();
+    bad["velocities_m_s"] = json!([0.5, -2.0]);
+    bad["orientations"] = json!(0);
+    let (code, body) = post("/api/v1/sweeps", Some("sub-secret"), bad.to_string());
+    assert_eq!(code, 400);
+    assert!(body.contains("velocities_m_s[1]") && body.contains("(0, 1000]"), "{body}");
+    assert!(body.contains("orientations"), "{body}");
+    let mut huge = tiny();
+    huge["velocities_m_s"] = json!({"from": 0.01, "to": 10, "count": 200, "spacing": "log"});
+    huge["filling_factors"] = json!({"from": 0.1, "to": 0.4, "count": 200});
+    let (code, body) = post("/api/v1/sweeps", Some("sub-secret"), huge.to_string());
+    assert!(code == 400 && body.contains("at most 20000"), "{code} {body}");
+    let oversize = format!("{{\"name\": \"{}\"}}", "x".repeat(2 << 20));
+    assert_eq!(post("/api/v1/sweeps", Some("sub-secret"), oversize).0, 413);
+    let read = |path: &str| -> Value {
+        c.get(format!("{}{path}", s.base)).bearer_auth("sub-secret").send().unwrap().json().unwrap()
+    };
+    assert_eq!(read("/api/v1/sweeps"), json!([]), "no refused request left a sweep");
+    assert_eq!(read("/api/v1/health")["jobs"]["queued"], 0);
+
+    // The worker protocol: a claimed job, a stale token, idempotent completion.
+    let (code, _) = post("/api/v1/sweeps", Some("sub-secret"), spec);
+    assert_eq!(code, 201);
+    let claim_body =
+        json!({"worker": "test", "capabilities": {"backends": ["cpu"], "precisions": ["f64"]}, "wait_s": 5})
+            .to_string();
+    let (code, claim) = post("/api/v1/claim", Some("wrk-secret"), claim_body.clone());
+    assert_eq!(code, 200, "{claim}");
+    let claim: Value = serde_json::from_str(&claim).unwrap();
+    assert_eq!(claim["spec"]["kind"], "aggregate");
+    let (job, token) = (claim["job_id"].as_i64().unwrap(), claim["lease_token"].as_str().unwrap().to_string());
+    let hb = |tok: &str| {
+        post(&format!("/api/v1/jobs/{job}/heartbeat"), Some("wrk-secret"), json!({"token": tok}).to_string())
+    };
+    assert_eq!(hb(&token).0, 200);
+    assert_eq!(hb("not-the-lease").0, 409);
+    let bytes = b"an aggregate file".to_vec();
+    let hash = {
+        use sha2::Digest;
+        format!("{:x}", sha2::Sha256::digest(&bytes))
+    };
+    let result = json!({"kind": "aggregate", "artifact": hash, "summary": {"monomers": 1}});
+    let complete = |tok: &str, res: &Value| {
+        post(
+            &format!("/api/v1/jobs/{job}/complete"),
+            Some("wrk-secret"),
+            json!({"token": tok, "result": res}).to_string(),
+        )
+    };
+    let (code, body) = complete(&token, &result);
+    assert!(code == 400 && body.contains("not uploaded"), "{code} {body}");
+    let put = c
+        .put(format!("{}/api/v1/artifacts/{hash}", s.base))
+        .bearer_auth("wrk-secret")
+        .body(bytes.clone())
+        .send()
+        .unwrap();
+    assert_eq!(put.status().as_u16(), 201);
+    let wrong = c
+        .put(format!("{}/api/v1/artifacts/{}", s.base, "0".repeat(64)))
+        .bearer_auth("wrk-secret")
+        .body(bytes)
+        .send()
+        .unwrap();
+    assert_eq!(wrong.status().as_u16(), 400, "a body must hash to its name");
+    assert_eq!(complete("stale", &result).0, 409);
+    let (code, body) = complete(&token, &result);
+    assert_eq!(code, 200);
+    assert!(body.contains("\"recorded\""), "{body}");
+    let (code, body) = complete(&token, &result);
+    assert!(code == 200 && body.contains("already_recorded"), "a repeated report is idempotent: {body}");
+    let mut other = result.clone();
+    other["summary"]["monomers"] = json!(2);
+    assert_eq!(complete(&token, &other).0, 409, "a different result for a finished job");
+    assert_eq!(hb(&token).0, 409, "the lease ended with the result");
+    // The next claim is another job with another token.
+    let (_, claim2) = post("/api/v1/claim", Some("wrk-secret"), claim_body);
+    let claim2: Value = serde_json::from_str(&claim2).unwrap();
+    assert_ne!(claim2["job_id"].as_i64().unwrap(), job);
+    assert_ne!(claim2["lease_token"], claim["lease_token"]);
+}
+
+#[test]
+fn beyond_loopback_without_tokens_the_coordinator_refuses_to_start() {
+    let d = dir("open-bind");
+    let out = bin().args(["serve", "--bind", "0.0.0.0:0", "--data-dir"]).arg(d.join("data")).output().unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("refusing to bind") && err.contains("--worker-token"), "{err}");
+}
+
+/// A recipe the coordinator cannot check (φ above a 6 µm sphere's packing) fails on
+/// the worker for good: dead at once with the kernel's message, its collisions dead
+/// with the reason, and `submit` exits non-zero.
+#[test]
+fn a_bad_recipe_is_dead_at_once_with_the_reason() {
+    let d = dir("dead");
+    let s = server(&d, "127.0.0.1:0", &[]);
+    let w = worker(&s.base, &d, "w1", &[]);
+    let mut spec = tiny();
+    spec["filling_factors"] = json!([0.55]);
+    spec["velocities_m_s"] = json!([1.0]);
+    let path = d.join("sweep.json");
+    std::fs::write(&path, spec.to_string()).unwrap();
+    let out = bin().args(["submit"]).arg(&path).args(["--server", &s.base]).output().unwrap();
+    assert!(!out.status.success(), "{}", w.log());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("dead"), "{err}");
+    let map = get(&s.base, "/api/v1/sweeps/1/map");
+    let job = get(&s.base, &format!("/api/v1/jobs/{}", map["cells"][0]["job_id"]));
+    assert_eq!(job["state"], "dead");
+    let e = job["error"].as_str().unwrap();
+    assert!(e.contains("filling_factor") && e.contains("exceeds the full hexagonal packing"), "{e}");
+    let st = get(&s.base, "/api/v1/sweeps/1");
+    assert_eq!(st["counts"]["dead"], 3, "2 aggregates and the collision: {st}");
+}
+
+/// Server-sent events: a client of `/api/v1/events?sweep=ID` sees the sweep's jobs
+/// leased and succeeded, with γ on the collision's event.
+#[test]
+fn live_events_report_job_changes() {
+    use std::io::BufRead;
+    let d = dir("events");
+    let s = server(&d, "127.0.0.1:0", &[]);
+    let mut spec = tiny();
+    spec["filling_factors"] = json!([0.4]);
+    spec["velocities_m_s"] = json!([1.0]);
+    // The first sweep has id 1: listen before submitting.
+    let resp = reqwest::blocking::Client::new().get(format!("{}/api/v1/events?sweep=1", s.base)).send().unwrap();
+    assert_eq!(resp.headers()["content-type"], "text/event-stream");
+    let (tx, rx) = std::sync::mpsc::channel::<String>();
+    std::thread::spawn(move || {
+        for line in std::io::BufReader::new(resp).lines() {
+            let Ok(line) = line else { break };
+            if tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    let id = submit(&s.base, &spec);
+    assert_eq!(id, 1);
+    let w = worker(&s.base, &d, "w1", &[]);
+    let t0 = std::time::Instant::now();
+    let (mut kind, mut leased, mut collision_done) = (String::new(), 0, false);
+    while !collision_done {
+        let line = rx.recv_timeout(Duration::from_secs(60)).unwrap_or_else(|_| panic!("no event\n{}", w.log()));
+        if let Some(k) = line.strip_prefix("event: ") {
+            kind = k.to_string();
+        } else if let Some(data) = line.strip_prefix("data: ") {
+            let v: Value = serde_json::from_str(data).unwrap();
+            if kind == "job" && v["state"] == "leased" && v["worker"].is_string() {
+                leased += 1;
+            }
+            if kind == "job" && v["state"] == "succeeded" && v["gamma"].is_number() {
+                collision_done = true;
+            }
+        }
+        assert!(t0.elapsed() < Duration::from_secs(90));
+    }
+    assert_eq!(leased, 3, "2 aggregates and the collision were claimed");
+}
+
+/// The load benchmark at test size: every no-op job claimed and completed exactly
+/// once by 16 simulated workers racing for them (the benchmark itself fails on a lost
+/// or duplicated job; here its report is checked too).
+#[test]
+fn racing_workers_never_get_the_same_job() {
+    let out = bin().args(["bench", "queue", "--workers", "16", "--jobs", "1000"]).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let r: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(r["completed"], 1000);
+    assert_eq!(r["succeeded_in_db"], 1000);
+    assert_eq!(r["max_successes_per_job"], 1);
+    assert!(r["claim_latency_ms"]["p99"].as_f64().is_some());
+}
+
+#[test]
+fn status_prints_a_sweep() {
+    let d = dir("status");
+    let s = server(&d, "127.0.0.1:0", &[]);
+    let id = submit(&s.base, &tiny());
+    let out = bin().args(["status", &id.to_string(), "--server", &s.base]).output().unwrap();
+    assert!(out.status.success());
+    let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["collisions_total"], 4);
+    assert_eq!(v["counts"]["queued"], 4, "4 aggregates queued, no worker: {v}");
+    assert_eq!(v["counts"]["waiting"], 4, "4 collisions wait for them: {v}");
+    let missing = bin().args(["status", "99", "--server", &s.base]).output().unwrap();
+    assert!(!missing.status.success());
+    assert!(String::from_utf8_lossy(&missing.stderr).contains("sweep 99 does not exist"));
+}
