@@ -350,3 +350,132 @@ fn status_prints_a_sweep() {
     assert!(!missing.status.success());
     assert!(String::from_utf8_lossy(&missing.stderr).contains("sweep 99 does not exist"));
 }
+
+fn post_json(base: &str, path: &str, body: &Value) -> (u16, Value) {
+    let r = http().post(format!("{base}{path}")).json(body).send().unwrap();
+    let code = r.status().as_u16();
+    (code, r.json().unwrap_or(Value::Null))
+}
+
+fn claim(base: &str, backends: &[&str], precisions: &[&str]) -> Option<Value> {
+    let body = json!({"worker": "test", "capabilities": {"backends": backends, "precisions": precisions}, "wait_s": 0});
+    let r = http().post(format!("{base}/api/v1/claim")).json(&body).send().unwrap();
+    (r.status().as_u16() == 200).then(|| r.json().unwrap())
+}
+
+/// Claims match capabilities; failures back off and retry up to the limit, then the
+/// job is dead; `retry` queues dead jobs again; `cancel` stops a sweep, and the
+/// worker holding one of its jobs hears it on its next heartbeat.
+#[test]
+fn capabilities_backoff_retry_and_cancel() {
+    let d = dir("lifecycle");
+    let s = server(&d, "127.0.0.1:0", &["--max-attempts", "2", "--retry-backoff-s", "0.3"]);
+    let b = &s.base;
+    let id = submit(b, &tiny());
+    assert!(claim(b, &["gpu"], &["f32"]).is_none(), "aggregate jobs need the cpu backend in f64");
+    let c1 = claim(b, &["cpu"], &["f64"]).unwrap();
+    let job = c1["job_id"].as_i64().unwrap();
+    let fail = |c: &Value| {
+        post_json(b, &format!("/api/v1/jobs/{job}/fail"), &json!({"token": c["lease_token"], "error": "out of memory"}))
+    };
+    let (code, r) = fail(&c1);
+    assert_eq!((code, r["state"].as_str()), (200, Some("failed")));
+    // Backing off: the other three aggregates come first, then this one again.
+    let mut seen = Vec::new();
+    let again = loop {
+        let c = claim(b, &["cpu"], &["f64"]);
+        match c {
+            Some(c) if c["job_id"] == job => break c,
+            Some(c) => {
+                seen.push(c["job_id"].as_i64().unwrap());
+                post_json(b, &format!("/api/v1/jobs/{}/release", c["job_id"]), &json!({"token": c["lease_token"]}));
+                std::thread::sleep(Duration::from_millis(50));
+            }
+            None => std::thread::sleep(Duration::from_millis(50)),
+        }
+    };
+    assert_eq!(again["attempt"], 2);
+    assert_eq!(fail(&c1).0, 409, "the first attempt's token is stale");
+    let (_, r) = fail(&again);
+    assert_eq!(r["state"], "dead", "two attempts of two");
+    let detail = get(b, &format!("/api/v1/jobs/{job}"));
+    assert_eq!(detail["error"], "out of memory");
+    assert_eq!(detail["attempt_history"].as_array().unwrap().len(), 2);
+    let st = get(b, &format!("/api/v1/sweeps/{id}"));
+    assert_eq!(st["counts"]["dead"], 3, "the aggregate and the 2 collisions that need it: {st}");
+    // Retry: the dead ones come back (collisions wait for their aggregate again).
+    let (code, r) = post_json(b, &format!("/api/v1/sweeps/{id}/retry"), &json!({}));
+    assert_eq!((code, r["requeued_jobs"].as_u64()), (200, Some(3)));
+    let st = get(b, &format!("/api/v1/sweeps/{id}"));
+    assert_eq!(st["counts"]["dead"], 0, "{st}");
+    assert_eq!(st["counts"]["waiting"], 4, "{st}");
+    // Cancel with a job leased: its heartbeat answers cancel, and nothing is claimable.
+    let held = claim(b, &["cpu"], &["f64"]).unwrap();
+    let (code, _) = post_json(b, &format!("/api/v1/sweeps/{id}/cancel"), &json!({}));
+    assert_eq!(code, 200);
+    let (code, hb) =
+        post_json(b, &format!("/api/v1/jobs/{}/heartbeat", held["job_id"]), &json!({"token": held["lease_token"]}));
+    assert_eq!((code, hb["cancel"].as_bool()), (200, Some(true)));
+    assert!(claim(b, &["cpu"], &["f64"]).is_none());
+    let st = get(b, &format!("/api/v1/sweeps/{id}"));
+    assert_eq!((st["cancelled"].as_bool(), st["finished"].as_bool()), (Some(true), Some(true)), "{st}");
+    assert_eq!(st["counts"]["cancelled"], 8, "{st}");
+    assert_eq!(http().post(format!("{b}/api/v1/sweeps/42/cancel")).send().unwrap().status().as_u16(), 404);
+}
+
+/// The OpenAPI description names every route the coordinator serves.
+#[test]
+fn openapi_lists_the_routes() {
+    let d = dir("openapi");
+    let s = server(&d, "127.0.0.1:0", &[]);
+    let doc = get(&s.base, "/api/v1/openapi.json");
+    assert_eq!(doc["openapi"], "3.1.0");
+    let paths = doc["paths"].as_object().unwrap();
+    let routes = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/server/src/api.rs")).unwrap();
+    let mut n = 0;
+    for line in routes.lines() {
+        if let Some(rest) = line.trim().strip_prefix(".route(\"") {
+            let path = rest.split('"').next().unwrap();
+            assert!(paths.contains_key(path), "{path} is served but not in openapi.json");
+            n += 1;
+        }
+    }
+    assert_eq!(n, paths.len(), "openapi.json describes a route that is not served");
+}
+
+/// A result finished while the coordinator is away stays in the worker's outbox on
+/// disk, across a restart of the worker too, and is delivered when the coordinator is
+/// back: the job is not run again.
+#[test]
+fn a_finished_result_survives_the_coordinator_and_the_worker_going_away() {
+    let d = dir("outbox");
+    let bind = format!("127.0.0.1:{}", free_port());
+    let mut s = server(&d, &bind, &[]);
+    let base = s.base.clone();
+    let mut w = worker(&base, &d, "w1", &[]);
+    let mut spec = long_one();
+    spec["max_time_s"] = json!(3e-6);
+    let id = submit(&base, &spec);
+    let job = get(&base, &format!("/api/v1/sweeps/{id}/map"))["cells"][0]["job_id"].as_i64().unwrap();
+    wait_until(Duration::from_secs(120), "the collision to be claimed", || {
+        get(&base, &format!("/api/v1/jobs/{job}"))["state"] == "leased"
+    });
+    s.proc.kill9();
+    wait_until(Duration::from_secs(120), "the worker to finish and fail to report", || {
+        w.log().contains(&format!("job {job}: reporting the result"))
+    });
+    w.sigterm();
+    assert!(w.wait(Duration::from_secs(60)).is_some(), "the worker exits");
+    let outbox: Vec<_> = std::fs::read_dir(d.join("w1/outbox")).unwrap().collect();
+    assert_eq!(outbox.len(), 1, "the result is kept on disk");
+    let _s2 = server(&d, &bind, &[]);
+    let w2 = worker(&base, &d, "w1", &[]);
+    let st = wait_finished(&base, id, Duration::from_secs(120), &[&w2]);
+    assert_eq!(st["collisions_done"], 1);
+    let detail = get(&base, &format!("/api/v1/jobs/{job}"));
+    assert_eq!(detail["attempt_history"].as_array().unwrap().len(), 1, "not run again: {detail}");
+    assert_eq!(detail["state"], "succeeded");
+    wait_until(Duration::from_secs(10), "the outbox to empty", || {
+        std::fs::read_dir(d.join("w1/outbox")).unwrap().count() == 0
+    });
+}
