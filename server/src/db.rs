@@ -37,6 +37,9 @@ async fn job_sweeps(
 }
 
 fn emit_job(state: &AppState, job_id: i64, sweep_ids: Vec<i64>, job_state: &str, extra: Value) {
+    if state.events.receiver_count() == 0 {
+        return; // nobody listening: no JSON to build
+    }
     let mut data = json!({"job_id": job_id, "state": job_state, "sweep_ids": sweep_ids});
     if let (Some(d), Value::Object(e)) = (data.as_object_mut(), extra) {
         d.extend(e);
