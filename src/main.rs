@@ -70,6 +70,10 @@ enum Command {
     Submit(runner::SubmitArgs),
     /// Show a sweep's status (or all sweeps).
     Status(runner::StatusArgs),
+    /// Render a sweep's map as SVG or PNG (the page's rendering).
+    Plot(runner::PlotArgs),
+    /// A coordinator, a local worker and a small built-in sweep: the page at the printed URL.
+    Demo(runner::DemoArgs),
     /// Benchmarks whose numbers go into BENCHMARKS.md.
     Bench {
         #[command(subcommand)]
@@ -198,6 +202,8 @@ fn main() {
         Command::Work(a) => runner::work(a),
         Command::Submit(a) => runner::submit(a),
         Command::Status(a) => runner::status(a),
+        Command::Plot(a) => runner::plot(a),
+        Command::Demo(a) => runner::demo(a),
         Command::Bench { which } => bench::run(which),
     };
     if let Err(e) = r {

@@ -258,3 +258,131 @@ pub fn status(a: StatusArgs) -> Result<()> {
         Ok(())
     })
 }
+
+#[derive(Args, Debug)]
+pub struct PlotArgs {
+    /// The sweep id.
+    pub id: i64,
+    #[arg(long, default_value = "http://127.0.0.1:8470")]
+    pub server: String,
+    #[arg(long, env = "BOUNCEMAP_SUBMIT_TOKEN", hide_env_values = true)]
+    pub token: Option<String>,
+    /// `.svg` or `.png`.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// PNG: pixels per SVG unit.
+    #[arg(long, default_value_t = 2.0)]
+    pub scale: f32,
+}
+
+/// The map as SVG or PNG, rendered here from the coordinator's map JSON by the same
+/// code as the page's downloads.
+pub fn plot(a: PlotArgs) -> Result<()> {
+    let ext = a.out.extension().and_then(|e| e.to_str()).unwrap_or("").to_ascii_lowercase();
+    if ext != "svg" && ext != "png" {
+        bail!("--out {}: the file name must end in .svg or .png", a.out.display());
+    }
+    if !(0.25..=8.0).contains(&a.scale) {
+        bail!("--scale must lie in [0.25, 8], got {}", a.scale);
+    }
+    let base = a.server.trim_end_matches('/').to_string();
+    let (map, status) = runtime()?.block_on(async {
+        let c = client(&a.token)?;
+        let url = format!("{base}/api/v1/sweeps/{}", a.id);
+        let map =
+            answer(c.get(format!("{url}/map")).send().await.with_context(|| format!("coordinator {base}"))?).await?;
+        let status = answer(c.get(&url).send().await.with_context(|| format!("coordinator {base}"))?).await?;
+        anyhow::Ok((map, status))
+    })?;
+    let title = format!("sweep {}: {}", a.id, status["name"].as_str().unwrap_or(""));
+    let svg = server::plot::map_svg(&map, &title, false);
+    let bytes = if ext == "svg" {
+        svg.into_bytes()
+    } else {
+        server::plot::svg_to_png(&svg, a.scale).map_err(anyhow::Error::msg)?
+    };
+    std::fs::write(&a.out, bytes).with_context(|| format!("writing {}", a.out.display()))?;
+    eprintln!("wrote {}", a.out.display());
+    Ok(())
+}
+
+#[derive(Args, Debug)]
+pub struct DemoArgs {
+    /// Where the coordinator listens (the next free port if this one is taken).
+    #[arg(long, default_value = "127.0.0.1:8470")]
+    pub bind: SocketAddr,
+    /// Database, artifacts and the worker's outbox.
+    #[arg(long, default_value = "bouncemap-demo")]
+    pub data_dir: PathBuf,
+    /// Exit when the sweep is done instead of serving the page until Ctrl-C.
+    #[arg(long)]
+    pub exit_when_done: bool,
+}
+
+/// The built-in demo sweep: CPE 8 µm (≈ 70–135 monomers), 6 φ × 8 v, head-on.
+pub const DEMO_SWEEP: &str = r#"{
+  "name": "demo: CPE 8 um, 6 phi x 8 v, head-on",
+  "aggregate": { "kind": "cpe", "diameter_um": 8 },
+  "filling_factors": [0.25, 0.3, 0.35, 0.4, 0.45, 0.5],
+  "velocities_m_s": { "from": 0.1, "to": 10, "count": 8, "spacing": "log" },
+  "orientation": "aligned",
+  "max_time_s": 2e-5
+}"#;
+
+/// Coordinator + one local worker + the demo sweep, with a progress bar; then the page
+/// stays up until Ctrl-C.
+pub fn demo(a: DemoArgs) -> Result<()> {
+    init_tracing_quiet();
+    runtime()?.block_on(async move {
+        let listener = match tokio::net::TcpListener::bind(a.bind).await {
+            Ok(l) => l,
+            Err(e) => {
+                eprintln!("{}: {e}; taking a free port instead", a.bind);
+                tokio::net::TcpListener::bind(std::net::SocketAddr::new(a.bind.ip(), 0)).await?
+            }
+        };
+        let addr = listener.local_addr()?;
+        let cfg = server::Config { bind: addr, data_dir: a.data_dir.clone(), ..Default::default() };
+        let state = server::AppState::open(cfg).await?;
+        server::spawn_reaper(state.clone());
+        let app = server::router(state);
+        let serving =
+            tokio::spawn(
+                async move { axum::serve(listener, app).with_graceful_shutdown(server::shutdown_signal()).await },
+            );
+        let base = format!("http://{addr}");
+        let mut wcfg = worker::Config::new(&base);
+        wcfg.name = "demo".into();
+        wcfg.work_dir = a.data_dir.join("worker");
+        wcfg.wait_s = 5.0;
+        let working = tokio::spawn(worker::run(wcfg));
+        let c = client(&None)?;
+        let created = answer(
+            c.post(format!("{base}/api/v1/sweeps"))
+                .header("content-type", "application/json")
+                .body(DEMO_SWEEP)
+                .send()
+                .await?,
+        )
+        .await?;
+        let id = created["id"].as_i64().context("the coordinator's answer has no id")?;
+        println!("bouncemap demo: the map fills in at {base}/#sweep={id}");
+        println!("  (one local CPU worker; {} collisions; Ctrl-C stops)", created["collision_jobs"]);
+        follow(&c, &base, id).await?;
+        println!("done: {base}/#sweep={id}  (map: {base}/api/v1/sweeps/{id}/map.png)");
+        if a.exit_when_done {
+            return Ok(());
+        }
+        println!("serving the page until Ctrl-C");
+        let _ = serving.await;
+        working.abort();
+        Ok(())
+    })
+}
+
+/// Warnings only: the demo's terminal shows the progress bar.
+fn init_tracing_quiet() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn"));
+    let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).try_init();
+}

@@ -434,8 +434,9 @@ fn openapi_lists_the_routes() {
     let routes = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/server/src/api.rs")).unwrap();
     let mut n = 0;
     for line in routes.lines() {
-        if let Some(rest) = line.trim().strip_prefix(".route(\"") {
-            let path = rest.split('"').next().unwrap();
+        if let Some(rest) = line.trim().strip_prefix(".route(\"/api/") {
+            let path = format!("/api/{}", rest.split('"').next().unwrap());
+            let path = path.as_str();
             assert!(paths.contains_key(path), "{path} is served but not in openapi.json");
             n += 1;
         }

@@ -116,6 +116,9 @@ pub fn router(state: AppState) -> Router {
         .route("/api/v1/jobs/{id}/checkpoint", put(put_checkpoint).get(get_checkpoint))
         .layer(DefaultBodyLimit::max(MAX_FILE_BYTES));
     Router::new()
+        .route("/", get(|| async { page("text/html; charset=utf-8", include_str!("../../web/index.html")) }))
+        .route("/app.js", get(|| async { page("text/javascript; charset=utf-8", include_str!("../../web/app.js")) }))
+        .route("/style.css", get(|| async { page("text/css; charset=utf-8", include_str!("../../web/style.css")) }))
         .route("/api/v1/health", get(health))
         .route("/api/v1/openapi.json", get(openapi))
         .route("/api/v1/sweeps", post(submit).get(list_sweeps))
@@ -124,6 +127,8 @@ pub fn router(state: AppState) -> Router {
         .route("/api/v1/sweeps/{id}/retry", post(retry))
         .route("/api/v1/sweeps/{id}/map", get(sweep_map))
         .route("/api/v1/sweeps/{id}/results.csv", get(results_csv))
+        .route("/api/v1/sweeps/{id}/map.svg", get(map_svg))
+        .route("/api/v1/sweeps/{id}/map.png", get(map_png))
         .route("/api/v1/jobs/{id}", get(job))
         .route("/api/v1/claim", post(claim))
         .route("/api/v1/jobs/{id}/heartbeat", post(heartbeat))
@@ -238,6 +243,59 @@ async fn results_csv(
     authorize(&st, &headers, q.access_token.as_deref(), Scope::Read)?;
     let (grid, rows) = db::sweep_cells(&st.read, id).await?.ok_or_else(|| no_sweep(id))?;
     Ok(([(header::CONTENT_TYPE, "text/csv; charset=utf-8")], map::results_csv(&grid, &rows)).into_response())
+}
+
+/// The static page (web/), embedded in the binary: no CDN, nothing fetched elsewhere.
+fn page(content_type: &'static str, body: &'static str) -> Response {
+    ([(header::CONTENT_TYPE, content_type), (header::CACHE_CONTROL, "no-cache")], body).into_response()
+}
+
+#[derive(Deserialize)]
+struct PlotQuery {
+    access_token: Option<String>,
+    /// `1`: data attributes and focusable cells for the page.
+    #[serde(default)]
+    interactive: Option<u8>,
+    /// PNG: pixels per SVG unit (default 2).
+    #[serde(default)]
+    scale: Option<f32>,
+}
+
+async fn rendered(st: &AppState, id: i64, interactive: bool) -> ApiResult<String> {
+    let (grid, rows) = db::sweep_cells(&st.read, id).await?.ok_or_else(|| no_sweep(id))?;
+    let status = db::sweep_status(&st.read, id).await?.ok_or_else(|| no_sweep(id))?;
+    let map = map::map_json(id, &grid, &rows);
+    Ok(crate::plot::map_svg(&map, &format!("sweep {id}: {}", status.name), interactive))
+}
+
+async fn map_svg(
+    State(st): State<AppState>,
+    headers: HeaderMap,
+    Query(q): Query<PlotQuery>,
+    Path(id): Path<i64>,
+) -> ApiResult<Response> {
+    authorize(&st, &headers, q.access_token.as_deref(), Scope::Read)?;
+    let svg = rendered(&st, id, q.interactive == Some(1)).await?;
+    Ok(([(header::CONTENT_TYPE, "image/svg+xml")], svg).into_response())
+}
+
+async fn map_png(
+    State(st): State<AppState>,
+    headers: HeaderMap,
+    Query(q): Query<PlotQuery>,
+    Path(id): Path<i64>,
+) -> ApiResult<Response> {
+    authorize(&st, &headers, q.access_token.as_deref(), Scope::Read)?;
+    let scale = q.scale.unwrap_or(2.0);
+    if !(0.25..=8.0).contains(&scale) {
+        return Err(err(StatusCode::BAD_REQUEST, format!("scale: must lie in [0.25, 8], got {scale}")));
+    }
+    let svg = rendered(&st, id, false).await?;
+    let png = tokio::task::spawn_blocking(move || crate::plot::svg_to_png(&svg, scale))
+        .await
+        .map_err(|e| err(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()))?
+        .map_err(|e| err(StatusCode::INTERNAL_SERVER_ERROR, e))?;
+    Ok(([(header::CONTENT_TYPE, "image/png")], png).into_response())
 }
 
 async fn job(

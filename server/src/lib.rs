@@ -5,6 +5,7 @@
 mod api;
 mod db;
 mod map;
+pub mod plot;
 
 use axum::Router;
 use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, SqliteSynchronous};

@@ -11,7 +11,7 @@ fn axis(grid: &Value, name: &str) -> Vec<f64> {
 /// The map: `cells` (one per collision), and `average` over the orientations of each
 /// (φ, v, b): mean γ and γ₂ of the finished ones and the majority outcome (`mixed` on
 /// a tie), with how many of the orientations are done.
-pub fn map_json(sweep_id: i64, grid: &Value, rows: &[CellRow]) -> Value {
+pub(crate) fn map_json(sweep_id: i64, grid: &Value, rows: &[CellRow]) -> Value {
     let phis = axis(grid, "filling_factors");
     let vels = axis(grid, "velocities_m_s");
     let bs = axis(grid, "impact_parameters");
@@ -69,6 +69,9 @@ pub fn map_json(sweep_id: i64, grid: &Value, rows: &[CellRow]) -> Value {
                 "filling_factor": phis.get(pi as usize), "velocity_m_s": vels.get(vi as usize),
                 "gamma": mean(|r| r.gamma), "gamma2": mean(|r| r.gamma2), "outcome": outcome,
                 "done": done.len(), "of": g.len(), "state": state,
+                // the page opens the first orientation's job from an average cell
+                "job_id": g.first().map(|r| r.job_id),
+                "job_ids": g.iter().map(|r| r.job_id).collect::<Vec<_>>(),
             })
         })
         .collect();

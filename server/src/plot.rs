@@ -1,0 +1,348 @@
+//! The bouncing map as SVG (and PNG through resvg): one renderer for the page, the
+//! downloads and `bouncemap plot`. Layout as in Seizinger & Kley 2013 (Figs. 5–8):
+//! filling factor φ on x, collision velocity v on a log axis on y, one panel per
+//! orientation and one for their average. A cell's fill is γ (the largest fragment
+//! over the total mass) from red (fragmentation, γ → 0) through yellow (γ ≈ 0.5) to
+//! green (sticking, γ = 1); bouncing (γ₂ large, γ + γ₂ ≈ 1, PHYSICS.md §10) is told
+//! apart from a γ ≈ 0.5 fragmentation by hatching; cells not finished show their state.
+
+use serde_json::Value;
+use std::fmt::Write;
+
+const PANEL_W: f64 = 300.0;
+const PANEL_H: f64 = 300.0;
+const MARGIN_L: f64 = 62.0;
+const MARGIN_T: f64 = 54.0;
+const GAP: f64 = 40.0;
+const MARGIN_B: f64 = 48.0;
+const LEGEND_W: f64 = 210.0;
+
+/// γ → colour: red (0) – yellow (0.5) – green (1).
+pub fn gamma_colour(g: f64) -> String {
+    let g = g.clamp(0.0, 1.0);
+    let stops = [(0.0, (215.0, 48.0, 39.0)), (0.5, (254.0, 224.0, 139.0)), (1.0, (26.0, 152.0, 80.0))];
+    let (a, b) = if g <= 0.5 { (stops[0], stops[1]) } else { (stops[1], stops[2]) };
+    let t = (g - a.0) / (b.0 - a.0);
+    let mix = |x: f64, y: f64| (x + (y - x) * t).round() as u8;
+    format!("#{:02x}{:02x}{:02x}", mix(a.1 .0, b.1 .0), mix(a.1 .1, b.1 .1), mix(a.1 .2, b.1 .2))
+}
+
+fn esc(s: &str) -> String {
+    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
+}
+
+fn nums(v: &Value) -> Vec<f64> {
+    v.as_array().map(|a| a.iter().filter_map(|x| x.as_f64()).collect()).unwrap_or_default()
+}
+
+/// Cell boundaries around sorted centres: midpoints, the ends mirrored.
+fn edges(c: &[f64]) -> Vec<f64> {
+    match c.len() {
+        0 => vec![],
+        1 => vec![c[0] - 0.5, c[0] + 0.5],
+        n => {
+            let mut e = vec![c[0] - (c[1] - c[0]) / 2.0];
+            e.extend(c.windows(2).map(|w| (w[0] + w[1]) / 2.0));
+            e.push(c[n - 1] + (c[n - 1] - c[n - 2]) / 2.0);
+            e
+        }
+    }
+}
+
+fn fmt_v(v: f64) -> String {
+    if v >= 1.0 {
+        format!("{}", (v * 100.0).round() / 100.0)
+    } else {
+        let s = format!("{:.3}", v);
+        s.trim_end_matches('0').to_string()
+    }
+}
+
+/// The map (the JSON of `/api/v1/sweeps/{id}/map`) as SVG. `interactive` adds what the
+/// page uses: `data-*` attributes, focusable cells and a `<title>` each.
+pub fn map_svg(map: &Value, title: &str, interactive: bool) -> String {
+    let phis = nums(&map["filling_factors"]);
+    let vels = nums(&map["velocities_m_s"]);
+    let n_orient = map["orientations"].as_u64().unwrap_or(1) as usize;
+    // Panels: the average first, then each orientation (only the average for one).
+    let mut panels: Vec<(String, Option<usize>)> = vec![("average over orientations".into(), None)];
+    if n_orient > 1 {
+        panels.extend((0..n_orient).map(|o| (format!("orientation {}", o + 1), Some(o))));
+    } else {
+        panels[0].0 = "head-on".into();
+    }
+    let per_row = panels.len().min(4);
+    let rows = panels.len().div_ceil(per_row);
+    let w = MARGIN_L + per_row as f64 * (PANEL_W + GAP) + LEGEND_W;
+    let h = MARGIN_T + rows as f64 * (PANEL_H + MARGIN_B + 20.0) + 10.0;
+    let mut s = String::new();
+    let _ = write!(
+        s,
+        r##"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" viewBox="0 0 {w} {h}" font-family="DejaVu Sans, Helvetica, Arial, sans-serif" font-size="12" role="img" aria-label="{t}">
+<defs><pattern id="hatch" width="6" height="6" patternUnits="userSpaceOnUse" patternTransform="rotate(45)"><line x1="0" y1="0" x2="0" y2="6" stroke="#333" stroke-width="1.4" stroke-opacity="0.55"/></pattern></defs>
+<rect width="100%" height="100%" fill="white"/>
+<text x="{MARGIN_L}" y="24" font-size="16" font-weight="bold">{t}</text>
+"##,
+        t = esc(title)
+    );
+    if phis.is_empty() || vels.is_empty() {
+        s.push_str("</svg>\n");
+        return s;
+    }
+    // x: φ linear; y: log10 v, increasing upwards.
+    let xe = edges(&phis);
+    let lv: Vec<f64> = vels.iter().map(|v| v.log10()).collect();
+    let ye = edges(&lv);
+    let (x0, x1) = (xe[0], *xe.last().unwrap());
+    let (y0, y1) = (ye[0], *ye.last().unwrap());
+    for (k, (label, orient)) in panels.iter().enumerate() {
+        let (col, row) = (k % per_row, k / per_row);
+        let ox = MARGIN_L + col as f64 * (PANEL_W + GAP);
+        let oy = MARGIN_T + row as f64 * (PANEL_H + MARGIN_B + 20.0);
+        let px = |x: f64| ox + (x - x0) / (x1 - x0) * PANEL_W;
+        let py = |y: f64| oy + PANEL_H - (y - y0) / (y1 - y0) * PANEL_H;
+        let _ = writeln!(s, r#"<text x="{}" y="{}" font-size="13">{}</text>"#, ox, oy - 8.0, esc(label));
+        let cells: Vec<&Value> = match orient {
+            None => map["average"].as_array().map(|a| a.iter().filter(|c| c["b_index"] == 0).collect()),
+            Some(o) => map["cells"]
+                .as_array()
+                .map(|a| a.iter().filter(|c| c["orientation_index"] == *o as u64 && c["b_index"] == 0).collect()),
+        }
+        .unwrap_or_default();
+        let _ = writeln!(
+            s,
+            r#"<g class="panel" data-orientation="{}">"#,
+            orient.map(|o| o.to_string()).unwrap_or("avg".into())
+        );
+        for c in cells {
+            let (Some(i), Some(j)) = (c["phi_index"].as_u64(), c["v_index"].as_u64()) else { continue };
+            let (i, j) = (i as usize, j as usize);
+            if i >= phis.len() || j >= vels.len() {
+                continue;
+            }
+            let (cx0, cx1) = (px(xe[i]), px(xe[i + 1]));
+            let (cy0, cy1) = (py(ye[j + 1]), py(ye[j]));
+            let state = c["state"].as_str().unwrap_or("queued");
+            let gamma = c["gamma"].as_f64();
+            let gamma2 = c["gamma2"].as_f64();
+            let outcome = c["outcome"].as_str().unwrap_or("");
+            let (fill, stroke, dash) = match (state, gamma) {
+                ("succeeded", Some(g)) => (gamma_colour(g), "#ffffff", ""),
+                ("leased", _) => ("#d9d9d9".to_string(), "#2b6cb0", r#" stroke-dasharray="4 2""#),
+                ("failed", _) => ("#f2f2f2".to_string(), "#c53030", r#" stroke-dasharray="2 2""#),
+                ("dead", _) => ("#ffffff".to_string(), "#c53030", ""),
+                ("cancelled", _) => ("#ffffff".to_string(), "#a0a0a0", ""),
+                ("waiting", _) => ("#f4f4f4".to_string(), "#ffffff", ""),
+                _ => ("#e8e8e8".to_string(), "#ffffff", ""),
+            };
+            let (wx, wy) = (cx1 - cx0, cy1 - cy0);
+            let tip = format!(
+                "φ = {:.3}, v = {} m/s: {}{}",
+                phis[i],
+                fmt_v(vels[j]),
+                if state == "succeeded" { outcome.to_string() } else { state.to_string() },
+                match (gamma, gamma2) {
+                    (Some(g), Some(g2)) => format!(", γ = {g:.3}, γ₂ = {g2:.3}"),
+                    _ => String::new(),
+                }
+            );
+            let attrs = if interactive {
+                format!(
+                    r#" class="cell" tabindex="0" role="button" aria-label="{tip}" data-job="{}" data-phi="{}" data-v="{}" data-gamma="{}" data-gamma2="{}" data-outcome="{}" data-state="{}" data-orientation="{}""#,
+                    c["job_id"].as_i64().map(|x| x.to_string()).unwrap_or_default(),
+                    phis[i],
+                    vels[j],
+                    gamma.map(|g| g.to_string()).unwrap_or_default(),
+                    gamma2.map(|g| g.to_string()).unwrap_or_default(),
+                    esc(outcome),
+                    state,
+                    orient.map(|o| o.to_string()).unwrap_or("avg".into()),
+                    tip = esc(&tip)
+                )
+            } else {
+                String::new()
+            };
+            let _ = write!(
+                s,
+                r#"<rect x="{cx0:.2}" y="{cy0:.2}" width="{wx:.2}" height="{wy:.2}" fill="{fill}" stroke="{stroke}" stroke-width="1"{dash}{attrs}><title>{}</title></rect>"#,
+                esc(&tip)
+            );
+            if state == "succeeded" && (outcome == "bouncing" || (orient.is_none() && outcome == "mixed")) {
+                let _ = write!(
+                    s,
+                    r#"<rect x="{cx0:.2}" y="{cy0:.2}" width="{wx:.2}" height="{wy:.2}" fill="url(#hatch)" pointer-events="none"/>"#
+                );
+            }
+            if state == "dead" {
+                let _ = write!(
+                    s,
+                    r##"<path d="M{:.2},{:.2}L{:.2},{:.2}M{:.2},{:.2}L{:.2},{:.2}" stroke="#c53030" stroke-width="1.5" pointer-events="none"/>"##,
+                    cx0 + 3.0,
+                    cy0 + 3.0,
+                    cx1 - 3.0,
+                    cy1 - 3.0,
+                    cx0 + 3.0,
+                    cy1 - 3.0,
+                    cx1 - 3.0,
+                    cy0 + 3.0
+                );
+            }
+            s.push('\n');
+        }
+        s.push_str("</g>\n");
+        // Axes: frame, φ ticks at every column, v ticks at every row (log positions).
+        let _ = writeln!(
+            s,
+            r##"<rect x="{ox}" y="{oy}" width="{PANEL_W}" height="{PANEL_H}" fill="none" stroke="#333"/>"##
+        );
+        let step = (phis.len() as f64 / 8.0).ceil().max(1.0) as usize;
+        for (i, p) in phis.iter().enumerate().step_by(step) {
+            let x = px(*p);
+            let _ = writeln!(
+                s,
+                r##"<line x1="{x:.2}" y1="{y}" x2="{x:.2}" y2="{y2}" stroke="#333"/><text x="{x:.2}" y="{ty}" text-anchor="middle">{p}</text>"##,
+                y = oy + PANEL_H,
+                y2 = oy + PANEL_H + 4.0,
+                ty = oy + PANEL_H + 16.0,
+                p = (p * 1000.0).round() / 1000.0
+            );
+            let _ = i;
+        }
+        let vstep = (vels.len() as f64 / 10.0).ceil().max(1.0) as usize;
+        for (j, v) in vels.iter().enumerate().step_by(vstep) {
+            let y = py(lv[j]);
+            let _ = writeln!(
+                s,
+                r##"<line x1="{x}" y1="{y:.2}" x2="{ox}" y2="{y:.2}" stroke="#333"/><text x="{tx}" y="{ty:.2}" text-anchor="end">{}</text>"##,
+                fmt_v(*v),
+                x = ox - 4.0,
+                tx = ox - 6.0,
+                ty = y + 4.0
+            );
+        }
+        let _ = writeln!(
+            s,
+            r#"<text x="{}" y="{}" text-anchor="middle">filling factor φ</text><text transform="translate({},{}) rotate(-90)" text-anchor="middle">v (m/s, log)</text>"#,
+            ox + PANEL_W / 2.0,
+            oy + PANEL_H + 34.0,
+            ox - 46.0,
+            oy + PANEL_H / 2.0
+        );
+    }
+    // Legend: the γ ramp, bouncing hatch, states.
+    let lx = MARGIN_L + per_row as f64 * (PANEL_W + GAP) - 10.0;
+    let ly = MARGIN_T;
+    let _ = writeln!(
+        s,
+        r#"<g class="legend"><text x="{lx}" y="{}" font-weight="bold">γ (largest fragment)</text>"#,
+        ly + 4.0
+    );
+    let steps = 20;
+    for k in 0..steps {
+        let g = 1.0 - k as f64 / (steps - 1) as f64;
+        let _ = write!(
+            s,
+            r#"<rect x="{lx}" y="{:.2}" width="18" height="{:.2}" fill="{}"/>"#,
+            ly + 14.0 + k as f64 * 8.0,
+            8.3,
+            gamma_colour(g)
+        );
+    }
+    let _ = writeln!(
+        s,
+        r#"<text x="{x}" y="{a}">1: sticking</text><text x="{x}" y="{b}">0.5</text><text x="{x}" y="{c}">0: fragmentation</text>"#,
+        x = lx + 24.0,
+        a = ly + 24.0,
+        b = ly + 14.0 + 80.0 + 4.0,
+        c = ly + 14.0 + 160.0
+    );
+    let items: [(&str, &str, &str); 6] = [
+        ("url(#hatch)", "#333", "hatched: bouncing (γ₂ > 0.2)"),
+        ("#d9d9d9", "#2b6cb0", "running"),
+        ("#e8e8e8", "#bbbbbb", "queued"),
+        ("#f4f4f4", "#bbbbbb", "waiting for aggregates"),
+        ("#f2f2f2", "#c53030", "failed, will retry"),
+        ("#ffffff", "#c53030", "dead (×)"),
+    ];
+    for (k, (fill, stroke, text)) in items.iter().enumerate() {
+        let y = ly + 200.0 + k as f64 * 20.0;
+        let _ = writeln!(
+            s,
+            r#"<rect x="{lx}" y="{y}" width="18" height="14" fill="{fill}" stroke="{stroke}"/><text x="{}" y="{}">{text}</text>"#,
+            lx + 24.0,
+            y + 11.0
+        );
+    }
+    s.push_str("</g>\n</svg>\n");
+    s
+}
+
+/// Rasterise an SVG at `scale` (2 gives print resolution for the default size).
+pub fn svg_to_png(svg: &str, scale: f32) -> Result<Vec<u8>, String> {
+    use resvg::{tiny_skia, usvg};
+    let mut opt = usvg::Options::default();
+    opt.fontdb_mut().load_system_fonts();
+    let tree = usvg::Tree::from_str(svg, &opt).map_err(|e| format!("svg: {e}"))?;
+    let size = tree.size().to_int_size().scale_by(scale).ok_or("empty image")?;
+    let mut pixmap = tiny_skia::Pixmap::new(size.width(), size.height()).ok_or("image too large")?;
+    resvg::render(&tree, tiny_skia::Transform::from_scale(scale, scale), &mut pixmap.as_mut());
+    pixmap.encode_png().map_err(|e| format!("png: {e}"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde_json::json;
+
+    fn map() -> Value {
+        json!({
+            "filling_factors": [0.3, 0.4], "velocities_m_s": [0.1, 1.0, 10.0], "orientations": 1,
+            "cells": [],
+            "average": [
+                {"phi_index": 0, "v_index": 0, "b_index": 0, "state": "succeeded", "gamma": 1.0, "gamma2": 0.0, "outcome": "sticking"},
+                {"phi_index": 1, "v_index": 0, "b_index": 0, "state": "succeeded", "gamma": 0.5, "gamma2": 0.49, "outcome": "bouncing"},
+                {"phi_index": 0, "v_index": 2, "b_index": 0, "state": "succeeded", "gamma": 0.05, "gamma2": 0.03, "outcome": "fragmentation"},
+                {"phi_index": 1, "v_index": 2, "b_index": 0, "state": "leased"},
+                {"phi_index": 1, "v_index": 1, "b_index": 0, "state": "dead"},
+            ]
+        })
+    }
+
+    #[test]
+    fn colours_run_from_red_through_yellow_to_green() {
+        assert_eq!(gamma_colour(0.0), "#d73027");
+        assert_eq!(gamma_colour(0.5), "#fee08b");
+        assert_eq!(gamma_colour(1.0), "#1a9850");
+        assert_eq!(gamma_colour(7.0), gamma_colour(1.0));
+    }
+
+    #[test]
+    fn the_map_has_one_cell_per_entry_hatching_for_bouncing_and_states() {
+        let svg = map_svg(&map(), "test & map", true);
+        assert_eq!(svg.matches(r#"class="cell""#).count(), 5);
+        assert_eq!(svg.matches(r#"fill="url(#hatch)" pointer-events"#).count(), 1, "one bouncing cell");
+        assert!(svg.contains("#1a9850") && svg.contains("#d73027"));
+        assert!(svg.contains("test &amp; map"));
+        assert!(svg.contains(r#"data-state="leased""#) && svg.contains(r#"stroke-dasharray="4 2""#));
+        // Higher velocity is higher up (log axis upwards).
+        let y = |needle: &str| -> f64 {
+            let k = svg.find(needle).unwrap();
+            let r = svg[..k].rfind("<rect").unwrap();
+            let y0 = svg[r..].find("y=\"").unwrap() + r + 3;
+            svg[y0..].split('"').next().unwrap().parse().unwrap()
+        };
+        assert!(y(r#"data-outcome="fragmentation""#) < y(r#"data-outcome="sticking""#));
+        let plain = map_svg(&map(), "t", false);
+        assert!(!plain.contains("data-job"));
+    }
+
+    #[test]
+    fn png_is_a_png_of_twice_the_size() {
+        let svg = map_svg(&map(), "t", false);
+        let png = svg_to_png(&svg, 2.0).unwrap();
+        assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+        let w = u32::from_be_bytes(png[16..20].try_into().unwrap());
+        let width: f64 = svg.split("width=\"").nth(1).unwrap().split('"').next().unwrap().parse().unwrap();
+        assert_eq!(w as f64, (2.0 * width).round());
+    }
+}
