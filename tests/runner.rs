@@ -480,3 +480,25 @@ fn a_finished_result_survives_the_coordinator_and_the_worker_going_away() {
         std::fs::read_dir(d.join("w1/outbox")).unwrap().count() == 0
     });
 }
+
+/// The README's main command: the demo runs coordinator, worker and its sweep to the
+/// end on this machine, printing the page's URL and the progress.
+#[test]
+fn the_demo_runs_its_sweep_to_the_end() {
+    let d = dir("demo");
+    let t0 = std::time::Instant::now();
+    let out = bin()
+        .args(["demo", "--exit-when-done", "--bind", &format!("127.0.0.1:{}", free_port()), "--data-dir"])
+        .arg(d.join("demo"))
+        .output()
+        .unwrap();
+    let (stdout, stderr) = (String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "{stdout}\n{stderr}");
+    assert!(stdout.contains("the map fills in at http://127.0.0.1:") && stdout.contains("48 collisions"), "{stdout}");
+    let last: Value =
+        stdout.lines().find(|l| l.starts_with("{\"id\"")).map(|l| serde_json::from_str(l).unwrap()).unwrap();
+    assert_eq!(last["collisions_done"], 48);
+    assert_eq!(last["counts"]["dead"], 0);
+    assert!(stderr.contains("48/48 collisions"), "a progress line: {stderr}");
+    assert!(t0.elapsed() < Duration::from_secs(600), "within 10 minutes: {:?}", t0.elapsed());
+}

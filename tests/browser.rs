@@ -1,0 +1,174 @@
+//! The page in a real browser: headless Chromium (Debian's `chromium`, driven through
+//! `chromedriver` over WebDriver) against a real coordinator and worker. The map
+//! appears, fills in live as jobs finish, hover shows a cell's numbers, click shows the
+//! job's energy ledger, and the downloads are valid files. Chromium missing is a
+//! failure, not a skip: `scripts/install-test-deps.sh` installs it (`.ci/run` does).
+
+mod common;
+use common::*;
+use serde_json::{json, Value};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+struct Driver {
+    base: String,
+    session: String,
+    _proc: Proc,
+}
+
+impl Driver {
+    fn start(dir: &std::path::Path) -> Driver {
+        for exe in ["/usr/bin/chromium", "/usr/bin/chromedriver"] {
+            assert!(
+                std::path::Path::new(exe).exists(),
+                "{exe} is missing: run scripts/install-test-deps.sh (Debian packages chromium, chromium-driver)"
+            );
+        }
+        let port = free_port();
+        let log = dir.join("chromedriver.log");
+        let child = Command::new("/usr/bin/chromedriver")
+            .arg(format!("--port={port}"))
+            .stdout(Stdio::null())
+            .stderr(std::fs::File::create(&log).unwrap())
+            .spawn()
+            .unwrap();
+        let proc = Proc { child, log };
+        let base = format!("http://127.0.0.1:{port}");
+        wait_until(Duration::from_secs(30), "chromedriver", || {
+            http().get(format!("{base}/status")).send().ok().is_some_and(|r| r.status().is_success())
+        });
+        let profile = dir.join("chromium-profile");
+        let caps = json!({"capabilities": {"alwaysMatch": {"browserName": "chrome", "goog:chromeOptions": {
+            "binary": "/usr/bin/chromium",
+            "args": ["--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
+                     "--disable-quic", "--no-first-run", "--disable-background-networking",
+                     "--disable-component-update", "--disable-sync", "--window-size=1400,1100",
+                     format!("--user-data-dir={}", profile.display())]
+        }}}});
+        let r: Value = http().post(format!("{base}/session")).json(&caps).send().unwrap().json().unwrap();
+        let session = r["value"]["sessionId"].as_str().unwrap_or_else(|| panic!("no session: {r}")).to_string();
+        Driver { base, session, _proc: proc }
+    }
+
+    fn call(&self, method: &str, path: &str, body: Value) -> Value {
+        let url = format!("{}/session/{}{path}", self.base, self.session);
+        let c = http();
+        let r = match method {
+            "GET" => c.get(url),
+            "DELETE" => c.delete(url),
+            _ => c.post(url).json(&body),
+        };
+        let v: Value = r.send().unwrap().json().unwrap();
+        if v["value"].get("error").is_some() {
+            panic!("webdriver {path}: {}", v["value"]);
+        }
+        v["value"].clone()
+    }
+
+    fn js(&self, script: &str) -> Value {
+        self.call("POST", "/execute/sync", json!({"script": script, "args": []}))
+    }
+
+    fn element(&self, css: &str) -> String {
+        let v = self.call("POST", "/element", json!({"using": "css selector", "value": css}));
+        v.as_object().unwrap().values().next().unwrap().as_str().unwrap().to_string()
+    }
+
+    fn wait_js(&self, what: &str, script: &str, timeout: Duration) {
+        let t0 = Instant::now();
+        while self.js(script) != json!(true) {
+            assert!(t0.elapsed() < timeout, "timed out waiting for {what}");
+            std::thread::sleep(Duration::from_millis(200));
+        }
+    }
+}
+
+impl Drop for Driver {
+    fn drop(&mut self) {
+        let _ = http().delete(format!("{}/session/{}", self.base, self.session)).send();
+    }
+}
+
+#[test]
+fn the_page_shows_the_map_filling_in_with_hover_click_and_downloads() {
+    let d = dir("browser");
+    let s = server(&d, "127.0.0.1:0", &["--lease-s", "4"]);
+    let id = submit(&s.base, &serde_json::from_str(include_str!("../examples/sweeps/tiny.json")).unwrap());
+    let drv = Driver::start(&d);
+    drv.call("POST", "/url", json!({"url": format!("{}/#sweep={id}", s.base)}));
+    // The map is there before any job ran: four cells, none finished.
+    drv.wait_js("the map", "return document.querySelectorAll('#map .cell').length === 4", Duration::from_secs(30));
+    assert_eq!(drv.js("return document.querySelectorAll('#map .cell[data-state=succeeded]').length"), json!(0));
+    assert_eq!(drv.js("return document.querySelector('#sweep-table tbody tr') !== null"), json!(true));
+    // A worker starts: the cells fill in without a reload (server-sent events).
+    let w = worker(&s.base, &d, "w1", &[]);
+    drv.js("window.__notReloaded = true; return true");
+    drv.wait_js(
+        "the map to fill in",
+        "return document.querySelectorAll('#map .cell[data-state=succeeded]').length === 4",
+        Duration::from_secs(120),
+    );
+    assert_eq!(drv.js("return window.__notReloaded === true"), json!(true), "filled in live, not reloaded");
+    assert_eq!(drv.js("return document.getElementById('live').textContent"), json!("live"));
+    let outcomes = drv.js("return [...document.querySelectorAll('#map .cell')].map(c => c.dataset.outcome).sort()");
+    assert_eq!(outcomes.as_array().unwrap().len(), 4);
+    // Hover: the tooltip shows the cell's numbers.
+    let cell = drv.element("#map .cell[data-state=succeeded]");
+    let key = "element-6066-11e4-a52e-4f735466cecf";
+    drv.call(
+        "POST",
+        "/actions",
+        json!({"actions": [{"type": "pointer", "id": "mouse", "parameters": {"pointerType": "mouse"},
+            "actions": [{"type": "pointerMove", "duration": 0, "origin": {key: cell}, "x": 0, "y": 0}]}]}),
+    );
+    drv.wait_js("the tooltip", "return !document.getElementById('tooltip').hidden", Duration::from_secs(10));
+    let tip = drv.js("return document.getElementById('tooltip').textContent");
+    let tip = tip.as_str().unwrap();
+    assert!(
+        tip.contains("φ = ") && tip.contains("γ = ") && tip.contains("γ₂ = ") && tip.contains("outcome: "),
+        "{tip}"
+    );
+    // Click: the job's detail with the ledger plotted (8 series) and its provenance.
+    drv.call("POST", &format!("/element/{cell}/click"), json!({}));
+    drv.wait_js("the job detail", "return !document.getElementById('job').hidden", Duration::from_secs(10));
+    drv.wait_js(
+        "the ledger plot",
+        "return document.querySelectorAll('#ledger-plot polyline.series').length === 8",
+        Duration::from_secs(10),
+    );
+    let prov = drv.js("return document.getElementById('provenance').textContent");
+    assert!(prov.as_str().unwrap().contains("\"backend\": \"cpu\""), "{prov}");
+    assert!(drv.js("return document.getElementById('job-title').textContent").as_str().unwrap().contains("succeeded"));
+    // Keyboard: a focused cell opens its job with Enter.
+    drv.js(
+        "document.getElementById('job').hidden = true; document.querySelectorAll('#map .cell')[1].focus(); return true",
+    );
+    drv.call(
+        "POST",
+        "/actions",
+        json!({"actions": [{"type": "key", "id": "kbd", "actions": [
+            {"type": "keyDown", "value": "\u{E007}"}, {"type": "keyUp", "value": "\u{E007}"}]}]}),
+    );
+    drv.wait_js("Enter to open the job", "return !document.getElementById('job').hidden", Duration::from_secs(10));
+    // Everything the page loaded came from the coordinator (no CDN).
+    assert_eq!(
+        drv.js("return performance.getEntriesByType('resource').every(e => e.name.startsWith(location.origin))"),
+        json!(true)
+    );
+    // Downloads: valid SVG, PNG and CSV.
+    let links = drv.js("return ['dl-svg','dl-png','dl-csv'].map(i => document.getElementById(i).href)");
+    let get = |u: &Value| http().get(u.as_str().unwrap()).send().unwrap().bytes().unwrap().to_vec();
+    let svg = String::from_utf8(get(&links[0])).unwrap();
+    assert!(svg.starts_with("<svg") && svg.trim_end().ends_with("</svg>") && svg.matches("<rect").count() > 4);
+    let png = get(&links[1]);
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+    assert!(png.len() > 10_000, "a real picture, {} bytes", png.len());
+    let csv = String::from_utf8(get(&links[2])).unwrap();
+    assert!(csv.starts_with("job_id,") && csv.lines().count() == 5, "{csv}");
+    // `bouncemap plot` gives the same picture as the download.
+    let out = d.join("map.svg");
+    let st = bin().args(["plot", &id.to_string(), "--server", &s.base, "--out"]).arg(&out).status().unwrap();
+    assert!(st.success());
+    assert_eq!(std::fs::read_to_string(&out).unwrap(), svg);
+    drop(w);
+}
