@@ -139,6 +139,10 @@ fn the_page_shows_the_map_filling_in_with_hover_click_and_downloads() {
     let prov = drv.js("return document.getElementById('provenance').textContent");
     assert!(prov.as_str().unwrap().contains("\"backend\": \"cpu\""), "{prov}");
     assert!(drv.js("return document.getElementById('job-title').textContent").as_str().unwrap().contains("succeeded"));
+    // A screenshot for whoever debugs this test (not compared to anything).
+    if let Some(b64) = drv.call("GET", "/screenshot", json!({})).as_str() {
+        let _ = std::fs::write(d.join("page.b64"), b64);
+    }
     // Keyboard: a focused cell opens its job with Enter.
     drv.js(
         "document.getElementById('job').hidden = true; document.querySelectorAll('#map .cell')[1].focus(); return true",

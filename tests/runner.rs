@@ -171,8 +171,34 @@ fn tokens_scopes_and_bad_specs_are_refused_without_touching_the_database() {
     huge["filling_factors"] = json!({"from": 0.1, "to": 0.4, "count": 200});
     let (code, body) = post("/api/v1/sweeps", Some("sub-secret"), huge.to_string());
     assert!(code == 400 && body.contains("at most 20000"), "{code} {body}");
-    let oversize = format!("{{\"name\": \"{}\"}}", "x".repeat(2 << 20));
-    assert_eq!(post("/api/v1/sweeps", Some("sub-secret"), oversize).0, 413);
+    // Oversize: refused with 413 as soon as the body passes 1 MiB.
+    {
+        use std::io::{Read, Write};
+        let addr = s.base.trim_start_matches("http://");
+        let mut tcp = std::net::TcpStream::connect(addr).unwrap();
+        write!(
+            tcp,
+            "POST /api/v1/sweeps HTTP/1.1\r\nHost: {addr}\r\nAuthorization: Bearer sub-secret\r\n\
+             Content-Type: application/json\r\nContent-Length: {}\r\n\r\n",
+            2 << 20
+        )
+        .unwrap();
+        // The body from another thread: the server answers 413 once past the limit and
+        // may close the connection before all of it is written (write errors ignored).
+        let mut writer = tcp.try_clone().unwrap();
+        std::thread::spawn(move || {
+            let chunk = vec![b'x'; 64 << 10];
+            for _ in 0..32 {
+                if writer.write_all(&chunk).is_err() {
+                    break;
+                }
+            }
+        });
+        tcp.set_read_timeout(Some(Duration::from_secs(20))).unwrap();
+        let mut head = [0u8; 12];
+        tcp.read_exact(&mut head).unwrap();
+        assert_eq!(&head, b"HTTP/1.1 413", "{}", String::from_utf8_lossy(&head));
+    }
     let read = |path: &str| -> Value {
         c.get(format!("{}{path}", s.base)).bearer_auth("sub-secret").send().unwrap().json().unwrap()
     };
