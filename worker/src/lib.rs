@@ -346,6 +346,11 @@ async fn deliver(client: &Client, id: i64, complete: &wire::Complete, outbox: &s
                 tokio::time::sleep(backoff(k)).await;
                 k += 1;
             }
+            Err(client::Error::Refused(401, m)) => {
+                // A token problem is ours to fix, not the result's: keep it for later.
+                tracing::error!("job {id}: not authorised ({m}); the result stays in {}", outbox.display());
+                return;
+            }
             Err(e) => {
                 tracing::warn!("job {id}: result refused: {e}");
                 break;
