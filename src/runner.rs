@@ -150,7 +150,7 @@ pub fn work(a: WorkArgs) -> Result<()> {
     cfg.work_dir = a.work_dir;
     cfg.checkpoint_every_s = a.checkpoint_every_s;
     cfg.exit_when_idle_s = a.exit_when_idle_s;
-    runtime()?.block_on(worker::run(cfg))
+    runtime()?.block_on(worker::run(cfg, server::shutdown_signal()))
 }
 
 fn client(token: &Option<String>) -> Result<reqwest::Client> {
@@ -355,7 +355,7 @@ pub fn demo(a: DemoArgs) -> Result<()> {
         wcfg.name = "demo".into();
         wcfg.work_dir = a.data_dir.join("worker");
         wcfg.wait_s = 5.0;
-        let working = tokio::spawn(worker::run(wcfg));
+        let working = tokio::spawn(worker::run(wcfg, server::shutdown_signal()));
         let c = client(&None)?;
         let created = answer(
             c.post(format!("{base}/api/v1/sweeps"))

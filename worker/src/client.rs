@@ -2,7 +2,7 @@
 
 use sha2::{Digest, Sha256};
 use std::time::Duration;
-use wire::{Claim, ClaimRequest, HeartbeatReply, JobResult, Progress};
+use wire::{Claim, ClaimRequest, HeartbeatReply, Progress};
 
 #[derive(Debug)]
 pub enum Error {
@@ -141,10 +141,5 @@ impl Client {
             return Err(Error::Transport(format!("artifact {hash} arrived hashing to {got}")));
         }
         Ok(b)
-    }
-
-    /// A result of kind noop (queue benchmarks).
-    pub fn noop() -> JobResult {
-        JobResult::Noop
     }
 }

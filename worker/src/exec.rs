@@ -90,6 +90,11 @@ fn aggregate(recipe: &wire::AggregateRecipe) -> Outcome {
     }
 }
 
+/// A unit enum's serde name (`bouncing`, `separated`).
+fn wire_name(v: impl serde::Serialize) -> String {
+    serde_json::to_value(v).ok().and_then(|v| v.as_str().map(String::from)).unwrap_or_default()
+}
+
 /// `field: message` for bad input, the error otherwise.
 fn input_error(e: &kernel::KernelError) -> String {
     match e {
@@ -207,15 +212,12 @@ fn collide(job: &wire::CollisionJob, inputs: Inputs, ctl: &Control, worker: &str
     let result = CollisionResult {
         gamma: a.gamma,
         gamma2: a.gamma2,
-        outcome: serde_json::to_value(a.outcome).ok().and_then(|v| v.as_str().map(String::from)).unwrap_or_default(),
+        outcome: wire_name(a.outcome),
         fragments: a.fragment_count as u64,
         restitution: a.restitution,
         coordination_number_before: run.coordination_number_before,
         coordination_number_after: a.coordination_number,
-        stop_reason: serde_json::to_value(run.stop_reason)
-            .ok()
-            .and_then(|v| v.as_str().map(String::from))
-            .unwrap_or_default(),
+        stop_reason: wire_name(run.stop_reason),
         steps: run.steps,
         simulated_time_s: run.simulated_time_s,
         wall_time_s: wall,

@@ -60,8 +60,9 @@ pub fn default_name() -> String {
     format!("{host}:{}", std::process::id())
 }
 
-/// Run the worker until SIGTERM/Ctrl-C (or idle, if configured).
-pub async fn run(cfg: Config) -> Result<()> {
+/// Run the worker until `shutdown` completes (the binary passes SIGTERM/Ctrl-C), or
+/// until idle if configured.
+pub async fn run(cfg: Config, shutdown: impl std::future::Future<Output = ()> + Send + 'static) -> Result<()> {
     for sub in ["outbox", "artifacts"] {
         let p = cfg.work_dir.join(sub);
         std::fs::create_dir_all(&p).with_context(|| format!("work dir {}", p.display()))?;
@@ -71,7 +72,7 @@ pub async fn run(cfg: Config) -> Result<()> {
     {
         let stop = stop.clone();
         tokio::spawn(async move {
-            shutdown_signal().await;
+            shutdown.await;
             tracing::info!("signal: finishing up (checkpoint and hand back running jobs)");
             stop.store(true, Ordering::SeqCst);
         });
@@ -97,20 +98,6 @@ pub async fn run(cfg: Config) -> Result<()> {
         t.await.context("runner task")??;
     }
     Ok(())
-}
-
-async fn shutdown_signal() {
-    let ctrl_c = tokio::signal::ctrl_c();
-    #[cfg(unix)]
-    {
-        let mut term =
-            tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()).expect("SIGTERM handler");
-        tokio::select! { _ = ctrl_c => {}, _ = term.recv() => {} }
-    }
-    #[cfg(not(unix))]
-    {
-        let _ = ctrl_c.await;
-    }
 }
 
 fn capabilities() -> Capabilities {
@@ -212,7 +199,7 @@ async fn run_job(
     let inputs = match inputs(client, cfg, &c).await {
         Ok(i) => i,
         Err(e) => {
-            report_fail(client, &c, &format!("fetching inputs: {e:#}")).await;
+            report_fail(client, &c, &format!("fetching inputs: {e:#}"), false).await;
             return;
         }
     };
@@ -274,7 +261,7 @@ async fn run_job(
             if let Some(bytes) = artifact {
                 let hash = client::sha256_hex(&bytes);
                 if let Err(e) = retry_upload(client, &hash, bytes, stop).await {
-                    report_fail(client, &c, &format!("uploading the aggregate: {e}")).await;
+                    report_fail(client, &c, &format!("uploading the aggregate: {e}"), false).await;
                     return;
                 }
             }
@@ -299,7 +286,7 @@ async fn run_job(
         Outcome::Cancelled => {}
         Outcome::Failed(msg, permanent) => {
             tracing::warn!("job {} failed: {msg}", c.job_id);
-            report_fail_as(client, &c, &msg, permanent).await;
+            report_fail(client, &c, &msg, permanent).await;
         }
     }
 }
@@ -318,11 +305,7 @@ async fn retry_upload(client: &Client, hash: &str, bytes: Vec<u8>, stop: &Atomic
     }
 }
 
-async fn report_fail(client: &Client, c: &Claim, msg: &str) {
-    report_fail_as(client, c, msg, false).await
-}
-
-async fn report_fail_as(client: &Client, c: &Claim, msg: &str, permanent: bool) {
+async fn report_fail(client: &Client, c: &Claim, msg: &str, permanent: bool) {
     if let Err(e) = client.fail(c.job_id, &c.lease_token, msg, permanent).await {
         tracing::warn!("job {}: reporting the failure: {e}", c.job_id);
     }
