@@ -4,7 +4,8 @@ use crate::db::{self, Completed, Refused};
 use crate::map;
 use crate::AppState;
 use axum::body::Bytes;
-use axum::extract::{DefaultBodyLimit, Path, Query, State};
+use axum::extract::{DefaultBodyLimit, FromRequestParts, Path, Query, State};
+use axum::http::request::Parts;
 use axum::http::{header, HeaderMap, StatusCode};
 use axum::response::sse::{Event as SseEvent, KeepAlive, Sse};
 use axum::response::{IntoResponse, Response};
@@ -62,6 +63,51 @@ enum Scope {
     Read,
     Submit,
     Worker,
+}
+
+/// A handler that takes `Authorized<S>` runs only for a request with scope `S`'s token
+/// (checked before the body is read).
+struct Authorized<S>(std::marker::PhantomData<S>);
+
+trait ScopeKind {
+    const SCOPE: Scope;
+    /// `?access_token=` is accepted too (where a browser cannot set a header).
+    const QUERY_TOKEN: bool;
+}
+
+struct ReadScope;
+struct SubmitScope;
+struct WorkerScope;
+
+impl ScopeKind for ReadScope {
+    const SCOPE: Scope = Scope::Read;
+    const QUERY_TOKEN: bool = true;
+}
+impl ScopeKind for SubmitScope {
+    const SCOPE: Scope = Scope::Submit;
+    const QUERY_TOKEN: bool = true;
+}
+impl ScopeKind for WorkerScope {
+    const SCOPE: Scope = Scope::Worker;
+    const QUERY_TOKEN: bool = false;
+}
+
+type Read = Authorized<ReadScope>;
+type Submit = Authorized<SubmitScope>;
+type Worker = Authorized<WorkerScope>;
+
+impl<S: ScopeKind + Send + Sync> FromRequestParts<AppState> for Authorized<S> {
+    type Rejection = ApiError;
+
+    async fn from_request_parts(parts: &mut Parts, state: &AppState) -> Result<Self, Self::Rejection> {
+        let query = if S::QUERY_TOKEN {
+            Query::<TokenQuery>::try_from_uri(&parts.uri).ok().and_then(|q| q.0.access_token)
+        } else {
+            None
+        };
+        authorize(state, &parts.headers, query.as_deref(), S::SCOPE)?;
+        Ok(Authorized(std::marker::PhantomData))
+    }
 }
 
 #[derive(Deserialize, Default)]
@@ -155,11 +201,9 @@ async fn openapi() -> impl IntoResponse {
 
 async fn submit(
     State(st): State<AppState>,
-    headers: HeaderMap,
-    Query(q): Query<TokenQuery>,
+    _: Submit,
     body: Bytes,
 ) -> ApiResult<(StatusCode, Json<wire::SweepCreated>)> {
-    authorize(&st, &headers, q.access_token.as_deref(), Scope::Submit)?;
     let text = std::str::from_utf8(&body).map_err(|_| err(StatusCode::BAD_REQUEST, "the sweep spec is not UTF-8"))?;
     let spec = SweepSpec::from_json(text)
         .map_err(|e| ApiError(StatusCode::BAD_REQUEST, ErrorBody { error: e.to_string(), errors: vec![e] }))?;
@@ -172,12 +216,7 @@ async fn submit(
     Ok((StatusCode::CREATED, Json(created)))
 }
 
-async fn list_sweeps(
-    State(st): State<AppState>,
-    headers: HeaderMap,
-    Query(q): Query<TokenQuery>,
-) -> ApiResult<Json<Vec<wire::SweepStatus>>> {
-    authorize(&st, &headers, q.access_token.as_deref(), Scope::Read)?;
+async fn list_sweeps(State(st): State<AppState>, _: Read) -> ApiResult<Json<Vec<wire::SweepStatus>>> {
     let mut out = Vec::new();
     for id in db::sweep_ids(&st.read).await? {
         if let Some(s) = db::sweep_status(&st.read, id).await? {
@@ -191,57 +230,27 @@ fn no_sweep(id: i64) -> ApiError {
     err(StatusCode::NOT_FOUND, format!("sweep {id} does not exist"))
 }
 
-async fn sweep_status(
-    State(st): State<AppState>,
-    headers: HeaderMap,
-    Query(q): Query<TokenQuery>,
-    Path(id): Path<i64>,
-) -> ApiResult<Json<wire::SweepStatus>> {
-    authorize(&st, &headers, q.access_token.as_deref(), Scope::Read)?;
+async fn sweep_status(State(st): State<AppState>, _: Read, Path(id): Path<i64>) -> ApiResult<Json<wire::SweepStatus>> {
     db::sweep_status(&st.read, id).await?.map(Json).ok_or_else(|| no_sweep(id))
 }
 
-async fn cancel(
-    State(st): State<AppState>,
-    headers: HeaderMap,
-    Query(q): Query<TokenQuery>,
-    Path(id): Path<i64>,
-) -> ApiResult<Json<serde_json::Value>> {
-    authorize(&st, &headers, q.access_token.as_deref(), Scope::Submit)?;
+async fn cancel(State(st): State<AppState>, _: Submit, Path(id): Path<i64>) -> ApiResult<Json<serde_json::Value>> {
     let n = db::cancel_sweep(&st, id).await?.ok_or_else(|| no_sweep(id))?;
     Ok(Json(json!({"sweep_id": id, "cancelled_jobs": n})))
 }
 
-async fn retry(
-    State(st): State<AppState>,
-    headers: HeaderMap,
-    Query(q): Query<TokenQuery>,
-    Path(id): Path<i64>,
-) -> ApiResult<Json<serde_json::Value>> {
-    authorize(&st, &headers, q.access_token.as_deref(), Scope::Submit)?;
+async fn retry(State(st): State<AppState>, _: Submit, Path(id): Path<i64>) -> ApiResult<Json<serde_json::Value>> {
     let n = db::retry_sweep(&st, id).await?.ok_or_else(|| no_sweep(id))?;
     Ok(Json(json!({"sweep_id": id, "requeued_jobs": n})))
 }
 
-async fn sweep_map(
-    State(st): State<AppState>,
-    headers: HeaderMap,
-    Query(q): Query<TokenQuery>,
-    Path(id): Path<i64>,
-) -> ApiResult<Json<serde_json::Value>> {
-    authorize(&st, &headers, q.access_token.as_deref(), Scope::Read)?;
-    let (grid, rows) = db::sweep_cells(&st.read, id).await?.ok_or_else(|| no_sweep(id))?;
+async fn sweep_map(State(st): State<AppState>, _: Read, Path(id): Path<i64>) -> ApiResult<Json<serde_json::Value>> {
+    let (_, grid, rows) = db::sweep_cells(&st.read, id).await?.ok_or_else(|| no_sweep(id))?;
     Ok(Json(map::map_json(id, &grid, &rows)))
 }
 
-async fn results_csv(
-    State(st): State<AppState>,
-    headers: HeaderMap,
-    Query(q): Query<TokenQuery>,
-    Path(id): Path<i64>,
-) -> ApiResult<Response> {
-    authorize(&st, &headers, q.access_token.as_deref(), Scope::Read)?;
-    let (grid, rows) = db::sweep_cells(&st.read, id).await?.ok_or_else(|| no_sweep(id))?;
+async fn results_csv(State(st): State<AppState>, _: Read, Path(id): Path<i64>) -> ApiResult<Response> {
+    let (_, grid, rows) = db::sweep_cells(&st.read, id).await?.ok_or_else(|| no_sweep(id))?;
     Ok(([(header::CONTENT_TYPE, "text/csv; charset=utf-8")], map::results_csv(&grid, &rows)).into_response())
 }
 
@@ -252,7 +261,6 @@ fn page(content_type: &'static str, body: &'static str) -> Response {
 
 #[derive(Deserialize)]
 struct PlotQuery {
-    access_token: Option<String>,
     /// `1`: data attributes and focusable cells for the page.
     #[serde(default)]
     interactive: Option<u8>,
@@ -262,30 +270,27 @@ struct PlotQuery {
 }
 
 async fn rendered(st: &AppState, id: i64, interactive: bool) -> ApiResult<String> {
-    let (grid, rows) = db::sweep_cells(&st.read, id).await?.ok_or_else(|| no_sweep(id))?;
-    let status = db::sweep_status(&st.read, id).await?.ok_or_else(|| no_sweep(id))?;
+    let (name, grid, rows) = db::sweep_cells(&st.read, id).await?.ok_or_else(|| no_sweep(id))?;
     let map = map::map_json(id, &grid, &rows);
-    Ok(crate::plot::map_svg(&map, &format!("sweep {id}: {}", status.name), interactive))
+    Ok(crate::plot::map_svg(&map, &format!("sweep {id}: {name}"), interactive))
 }
 
 async fn map_svg(
     State(st): State<AppState>,
-    headers: HeaderMap,
+    _: Read,
     Query(q): Query<PlotQuery>,
     Path(id): Path<i64>,
 ) -> ApiResult<Response> {
-    authorize(&st, &headers, q.access_token.as_deref(), Scope::Read)?;
     let svg = rendered(&st, id, q.interactive == Some(1)).await?;
     Ok(([(header::CONTENT_TYPE, "image/svg+xml")], svg).into_response())
 }
 
 async fn map_png(
     State(st): State<AppState>,
-    headers: HeaderMap,
+    _: Read,
     Query(q): Query<PlotQuery>,
     Path(id): Path<i64>,
 ) -> ApiResult<Response> {
-    authorize(&st, &headers, q.access_token.as_deref(), Scope::Read)?;
     let scale = q.scale.unwrap_or(2.0);
     if !(0.25..=8.0).contains(&scale) {
         return Err(err(StatusCode::BAD_REQUEST, format!("scale: must lie in [0.25, 8], got {scale}")));
@@ -298,13 +303,7 @@ async fn map_png(
     Ok(([(header::CONTENT_TYPE, "image/png")], png).into_response())
 }
 
-async fn job(
-    State(st): State<AppState>,
-    headers: HeaderMap,
-    Query(q): Query<TokenQuery>,
-    Path(id): Path<i64>,
-) -> ApiResult<Json<serde_json::Value>> {
-    authorize(&st, &headers, q.access_token.as_deref(), Scope::Read)?;
+async fn job(State(st): State<AppState>, _: Read, Path(id): Path<i64>) -> ApiResult<Json<serde_json::Value>> {
     db::job_detail(&st.read, id)
         .await?
         .map(Json)
@@ -312,8 +311,7 @@ async fn job(
 }
 
 /// Long-poll claim: a job at once, or wait up to `wait_s` for one (204 if none).
-async fn claim(State(st): State<AppState>, headers: HeaderMap, body: Bytes) -> ApiResult<Response> {
-    authorize(&st, &headers, None, Scope::Worker)?;
+async fn claim(State(st): State<AppState>, _: Worker, body: Bytes) -> ApiResult<Response> {
     let req: ClaimRequest = parse_json(&body)?;
     if req.worker.is_empty() || req.worker.len() > 200 {
         return Err(err(StatusCode::BAD_REQUEST, "worker: must be 1 to 200 characters"));
@@ -338,11 +336,10 @@ async fn claim(State(st): State<AppState>, headers: HeaderMap, body: Bytes) -> A
 
 async fn heartbeat(
     State(st): State<AppState>,
-    headers: HeaderMap,
+    _: Worker,
     Path(id): Path<i64>,
     body: Bytes,
 ) -> ApiResult<Json<wire::HeartbeatReply>> {
-    authorize(&st, &headers, None, Scope::Worker)?;
     let hb: wire::Heartbeat = parse_json(&body)?;
     let cancel = db::heartbeat(&st, id, &hb).await?;
     Ok(Json(wire::HeartbeatReply { cancel, lease_s: st.cfg.lease_s }))
@@ -350,11 +347,10 @@ async fn heartbeat(
 
 async fn complete(
     State(st): State<AppState>,
-    headers: HeaderMap,
+    _: Worker,
     Path(id): Path<i64>,
     body: Bytes,
 ) -> ApiResult<Json<serde_json::Value>> {
-    authorize(&st, &headers, None, Scope::Worker)?;
     let c: wire::Complete = parse_json(&body)?;
     let status = match db::complete(&st, id, &c).await? {
         Completed::Recorded => "recorded",
@@ -365,11 +361,10 @@ async fn complete(
 
 async fn fail(
     State(st): State<AppState>,
-    headers: HeaderMap,
+    _: Worker,
     Path(id): Path<i64>,
     body: Bytes,
 ) -> ApiResult<Json<serde_json::Value>> {
-    authorize(&st, &headers, None, Scope::Worker)?;
     let f: wire::Fail = parse_json(&body)?;
     let state = db::fail(&st, id, &f).await?;
     Ok(Json(json!({"job_id": id, "state": state})))
@@ -377,11 +372,10 @@ async fn fail(
 
 async fn release(
     State(st): State<AppState>,
-    headers: HeaderMap,
+    _: Worker,
     Path(id): Path<i64>,
     body: Bytes,
 ) -> ApiResult<Json<serde_json::Value>> {
-    authorize(&st, &headers, None, Scope::Worker)?;
     let r: wire::Release = parse_json(&body)?;
     db::release(&st, id, &r.token).await?;
     Ok(Json(json!({"job_id": id, "state": "queued"})))
@@ -393,11 +387,10 @@ fn valid_hash(h: &str) -> bool {
 
 async fn put_artifact(
     State(st): State<AppState>,
-    headers: HeaderMap,
+    _: Worker,
     Path(hash): Path<String>,
     body: Bytes,
 ) -> ApiResult<StatusCode> {
-    authorize(&st, &headers, None, Scope::Worker)?;
     if !valid_hash(&hash) {
         return Err(err(StatusCode::BAD_REQUEST, "artifact hash: 64 lowercase hex digits (SHA-256)"));
     }
@@ -409,13 +402,7 @@ async fn put_artifact(
     Ok(StatusCode::CREATED)
 }
 
-async fn get_artifact(
-    State(st): State<AppState>,
-    headers: HeaderMap,
-    Query(q): Query<TokenQuery>,
-    Path(hash): Path<String>,
-) -> ApiResult<Response> {
-    authorize(&st, &headers, q.access_token.as_deref(), Scope::Read)?;
+async fn get_artifact(State(st): State<AppState>, _: Read, Path(hash): Path<String>) -> ApiResult<Response> {
     if !valid_hash(&hash) || !db::artifact_exists(&st.read, &hash).await? {
         return Err(err(StatusCode::NOT_FOUND, format!("artifact {hash} does not exist")));
     }
@@ -433,12 +420,11 @@ struct CheckpointQuery {
 
 async fn put_checkpoint(
     State(st): State<AppState>,
-    headers: HeaderMap,
+    _: Worker,
     Path(id): Path<i64>,
     Query(q): Query<CheckpointQuery>,
     body: Bytes,
 ) -> ApiResult<StatusCode> {
-    authorize(&st, &headers, None, Scope::Worker)?;
     db::check_lease(&st, id, &q.token).await?;
     // Write beside, then rename: a crash never leaves half a checkpoint.
     let dir = st.cfg.data_dir.join("checkpoints");
@@ -454,8 +440,7 @@ async fn put_checkpoint(
     Ok(StatusCode::NO_CONTENT)
 }
 
-async fn get_checkpoint(State(st): State<AppState>, headers: HeaderMap, Path(id): Path<i64>) -> ApiResult<Response> {
-    authorize(&st, &headers, None, Scope::Worker)?;
+async fn get_checkpoint(State(st): State<AppState>, _: Worker, Path(id): Path<i64>) -> ApiResult<Response> {
     let Some(name) = db::checkpoint_file(&st, id).await? else {
         return Err(err(StatusCode::NOT_FOUND, format!("job {id} has no checkpoint")));
     };
@@ -468,17 +453,15 @@ async fn get_checkpoint(State(st): State<AppState>, headers: HeaderMap, Path(id)
 #[derive(Deserialize)]
 struct EventsQuery {
     sweep: Option<i64>,
-    access_token: Option<String>,
 }
 
 /// Server-sent events: `job` (state changes, progress) and `sweep` (created, cancelled,
 /// retried), optionally for one sweep.
 async fn events(
     State(st): State<AppState>,
-    headers: HeaderMap,
+    _: Read,
     Query(q): Query<EventsQuery>,
 ) -> ApiResult<Sse<impl Stream<Item = Result<SseEvent, Infallible>>>> {
-    authorize(&st, &headers, q.access_token.as_deref(), Scope::Read)?;
     let sweep = q.sweep;
     let stream = BroadcastStream::new(st.events.subscribe()).filter_map(move |ev| match ev {
         Ok(ev) if sweep.is_none_or(|s| ev.sweep_ids.contains(&s)) => {

@@ -47,6 +47,11 @@ fn emit_job(state: &AppState, job_id: i64, sweep_ids: Vec<i64>, job_state: &str,
     let _ = state.events.send(Event { kind: "job", sweep_ids, data });
 }
 
+fn emit_sweep(state: &AppState, sweep_id: i64, event: &str) {
+    let data = json!({"sweep_id": sweep_id, "event": event});
+    let _ = state.events.send(Event { kind: "sweep", sweep_ids: vec![sweep_id], data });
+}
+
 async fn sweeps_of(conn: &mut sqlx::SqliteConnection, job_id: i64) -> Result<Vec<i64>, sqlx::Error> {
     let rows: Vec<(i64,)> =
         sqlx::query_as("SELECT sweep_id FROM sweep_jobs WHERE job_id = ?").bind(job_id).fetch_all(conn).await?;
@@ -169,11 +174,7 @@ pub async fn create_sweep(state: &AppState, spec: &SweepSpec, text: &str) -> Res
     }
     tx.commit().await?;
     state.notify.notify_waiters();
-    let _ = state.events.send(Event {
-        kind: "sweep",
-        sweep_ids: vec![sweep_id],
-        data: json!({"sweep_id": sweep_id, "event": "created"}),
-    });
+    emit_sweep(state, sweep_id, "created");
     Ok(SweepCreated {
         id: sweep_id,
         aggregate_jobs: en.samples.len() as u64,
@@ -675,11 +676,7 @@ pub async fn cancel_sweep(state: &AppState, id: i64) -> Result<Option<u64>, sqlx
     .execute(&mut *tx)
     .await?;
     tx.commit().await?;
-    let _ = state.events.send(Event {
-        kind: "sweep",
-        sweep_ids: vec![id],
-        data: json!({"sweep_id": id, "event": "cancelled"}),
-    });
+    emit_sweep(state, id, "cancelled");
     Ok(Some(c.rows_affected() + a.rows_affected()))
 }
 
@@ -710,11 +707,7 @@ pub async fn retry_sweep(state: &AppState, id: i64) -> Result<Option<u64>, sqlx:
     .await?;
     tx.commit().await?;
     state.notify.notify_waiters();
-    let _ = state.events.send(Event {
-        kind: "sweep",
-        sweep_ids: vec![id],
-        data: json!({"sweep_id": id, "event": "retried"}),
-    });
+    emit_sweep(state, id, "retried");
     Ok(Some(r.rows_affected()))
 }
 
@@ -798,10 +791,12 @@ pub struct CellRow {
     pub result: Option<String>,
 }
 
-pub async fn sweep_cells(pool: &SqlitePool, id: i64) -> Result<Option<(Value, Vec<CellRow>)>, sqlx::Error> {
-    let grid: Option<String> =
-        sqlx::query_scalar("SELECT grid FROM sweeps WHERE id = ?").bind(id).fetch_optional(pool).await?;
-    let Some(grid) = grid else { return Ok(None) };
+/// A sweep's name, grid (JSON) and collision rows.
+#[allow(clippy::type_complexity)]
+pub async fn sweep_cells(pool: &SqlitePool, id: i64) -> Result<Option<(String, Value, Vec<CellRow>)>, sqlx::Error> {
+    let row: Option<(String, String)> =
+        sqlx::query_as("SELECT name, grid FROM sweeps WHERE id = ?").bind(id).fetch_optional(pool).await?;
+    let Some((name, grid)) = row else { return Ok(None) };
     let rows = sqlx::query(
         "SELECT id, phi_index, v_index, orientation_index, b_index, state, gamma, gamma2, outcome, result
          FROM jobs WHERE sweep_id = ? AND kind = 'collision' ORDER BY phi_index, v_index, b_index, orientation_index",
@@ -823,5 +818,5 @@ pub async fn sweep_cells(pool: &SqlitePool, id: i64) -> Result<Option<(Value, Ve
         result: r.get(9),
     })
     .collect();
-    Ok(Some((serde_json::from_str(&grid).unwrap_or(Value::Null), rows)))
+    Ok(Some((name, serde_json::from_str(&grid).unwrap_or(Value::Null), rows)))
 }
