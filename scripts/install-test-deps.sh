@@ -1,12 +1,15 @@
 #!/usr/bin/env bash
 # What the tests need beyond Rust, from Debian's packages: headless Chromium and its
-# WebDriver for the page's browser test, and a font for PNG maps. Idempotent; run as
+# WebDriver for the page's browser test, a font for PNG maps, and Mesa's lavapipe
+# Vulkan driver (a CPU implementation of Vulkan) so the GPU backend runs for real in CI. Idempotent; run as
 # root (or with sudo) on Debian or Ubuntu. .ci/run calls it.
 set -euo pipefail
 need=()
 command -v chromium >/dev/null 2>&1 || need+=(chromium)
 command -v chromedriver >/dev/null 2>&1 || need+=(chromium-driver)
 [ -e /usr/share/fonts/truetype/dejavu/DejaVuSans.ttf ] || need+=(fonts-dejavu-core)
+ls /usr/share/vulkan/icd.d/lvp_icd*.json >/dev/null 2>&1 || need+=(mesa-vulkan-drivers)
+[ -e /usr/lib/x86_64-linux-gnu/libvulkan.so.1 ] || ldconfig -p 2>/dev/null | grep -q libvulkan.so.1 || need+=(libvulkan1)
 if [ ${#need[@]} -eq 0 ]; then
     exit 0
 fi

@@ -22,7 +22,7 @@ use crate::{KernelError, CONTACT_SLOTS as S};
 use rayon::prelude::*;
 use serde::Serialize;
 
-const EMPTY: u32 = u32::MAX;
+pub(crate) const EMPTY: u32 = u32::MAX;
 /// Set in a slot entry when the particle is the j (higher-index) side of the contact.
 const SIDE_J: u32 = 1 << 31;
 /// Contacts per parallel work item of the contact pass.
@@ -75,19 +75,19 @@ impl Model {
 }
 
 #[derive(Clone, Copy, Debug, Default)]
-struct Contact {
+pub(crate) struct Contact {
     /// The two monomers, i < j; i == EMPTY marks a free entry.
-    i: u32,
-    j: u32,
+    pub(crate) i: u32,
+    pub(crate) j: u32,
     /// Pointer on the owner i, in i's body frame.
-    n1: V3,
+    pub(crate) n1: V3,
     /// Pointer on the partner j, in j's body frame.
-    n2: V3,
-    twist: f64,
-    delta_prev: f64,
-    normal_prev: V3,
+    pub(crate) n2: V3,
+    pub(crate) twist: f64,
+    pub(crate) delta_prev: f64,
+    pub(crate) normal_prev: V3,
     /// √(a/a0) of the previous evaluation: the solver's warm start.
-    y_prev: f64,
+    pub(crate) y_prev: f64,
 }
 
 #[derive(Clone, Copy, Debug, Default)]
@@ -186,17 +186,17 @@ pub struct CpuSim {
     pub time: f64,
     pub step_count: u64,
     n: usize,
-    pos: Vec<V3>,
-    vel: Vec<V3>,
-    omega: Vec<V3>,
-    quat: Vec<Quat>,
-    force: Vec<V3>,
-    torque: Vec<V3>,
+    pub(crate) pos: Vec<V3>,
+    pub(crate) vel: Vec<V3>,
+    pub(crate) omega: Vec<V3>,
+    pub(crate) quat: Vec<Quat>,
+    pub(crate) force: Vec<V3>,
+    pub(crate) torque: Vec<V3>,
     /// Per particle `S` slots: a contact id, with `SIDE_J` set on the j side.
     adj: Vec<u32>,
     /// Free entries of `contacts`, reused last-in first-out (deterministic).
     free: Vec<u32>,
-    contacts: Vec<Contact>,
+    pub(crate) contacts: Vec<Contact>,
     out: Vec<ContactOut>,
     walls: Vec<WallState>,
     wall_contacts: Vec<WallContact>,
@@ -209,7 +209,7 @@ pub struct CpuSim {
     cand_touching: Vec<bool>,
     pos_at_build: Vec<V3>,
     neighbor_builds: u64,
-    diss: Dissipation,
+    pub(crate) diss: Dissipation,
     work_wall: f64,
     /// Potentials of the wall contacts at the last wall pass.
     wall_pot: Potentials,

@@ -6,6 +6,8 @@ pub mod aggregate;
 pub mod builders;
 pub mod collision;
 pub mod cpu;
+#[cfg(feature = "gpu")]
+pub mod gpu;
 pub mod jkr;
 pub mod ledger;
 pub mod material;
@@ -38,6 +40,8 @@ pub enum KernelError {
     ContactOverflow { particle: usize, slots: usize, step: u64 },
     #[error("non-finite state at step {step}: {what}")]
     NonFinite { step: u64, what: String },
+    #[error("GPU: {message}")]
+    Gpu { message: String },
 }
 
 impl KernelError {
