@@ -53,6 +53,8 @@ pub struct CollideArgs {
     pub final_state: Option<PathBuf>,
     #[arg(long)]
     pub threads: Option<usize>,
+    #[command(flatten)]
+    pub backend: crate::backend::BackendArgs,
 }
 
 /// Parse `kind:key=value,...` into generator arguments.
@@ -123,8 +125,10 @@ fn load(what: &str, spec: &str) -> Result<Aggregate> {
 #[derive(Serialize)]
 struct Provenance {
     code_version: &'static str,
-    backend: &'static str,
-    precision: &'static str,
+    backend: String,
+    precision: String,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    adapter: Option<String>,
     dt_s: f64,
     material: kernel::Material,
     model: kernel::cpu::Model,
@@ -191,8 +195,9 @@ pub fn collide(a: CollideArgs) -> Result<()> {
     let pool = crate::thread_pool(a.threads)?;
     let tty = std::io::stderr().is_terminal();
     let t0 = Instant::now();
-    let (run, sim) = pool.install(|| {
-        collision::run(&prep, &rule, &thresholds, a.record_every_steps.max(1), |row, max_steps| {
+    let backend = a.backend.resolve()?;
+    let (run, mut sim) = pool.install(|| {
+        collision::run_on(&backend, &prep, &rule, &thresholds, a.record_every_steps.max(1), |row, max_steps| {
             if tty {
                 eprint!(
                     "\r  t = {:.3e} s (≤ {:.1}% of max)  contacts {}  E_kin {:.3e} J   ",
@@ -209,7 +214,7 @@ pub fn collide(a: CollideArgs) -> Result<()> {
     }
     let wall = t0.elapsed().as_secs_f64();
     if let Some(p) = &a.final_state {
-        std::fs::write(p, serde_json::to_string(&sim.final_state(&prep.scene))?)
+        std::fs::write(p, serde_json::to_string(&sim.final_state(&prep.scene)?)?)
             .with_context(|| format!("writing {}", p.display()))?;
     }
     let result = CollideResult {
@@ -233,11 +238,12 @@ pub fn collide(a: CollideArgs) -> Result<()> {
         energy_error_rel: kernel::ledger::energy_error_rel(&run.ledger),
         provenance: Provenance {
             code_version: env!("CARGO_PKG_VERSION"),
-            backend: "cpu",
-            precision: "f64",
-            dt_s: sim.dt,
-            material: sim.material.clone(),
-            model: sim.model,
+            backend: sim.info().backend,
+            precision: sim.info().precision,
+            adapter: sim.info().adapter,
+            dt_s: sim.dt(),
+            material: sim.material().clone(),
+            model: *sim.model(),
             projectile: serde_json::to_value(&projectile.provenance)?,
             target: serde_json::to_value(&target.provenance)?,
             collision: spec,

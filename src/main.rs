@@ -1,6 +1,7 @@
 //! `bouncemap`: bouncing maps of colliding dust aggregates (Seizinger & Kley 2013).
 
 mod aggregates;
+mod backend;
 mod bench;
 mod collide;
 mod map_bench;
@@ -10,7 +11,7 @@ mod structure_bench;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
-use kernel::{CpuSim, LedgerRow, Scene};
+use kernel::{LedgerRow, Scene};
 use serde::Serialize;
 use std::io::IsTerminal;
 use std::path::PathBuf;
@@ -38,7 +39,11 @@ enum Command {
         /// Worker threads (default: all cores). Results do not depend on it.
         #[arg(long)]
         threads: Option<usize>,
+        #[command(flatten)]
+        backend: backend::BackendArgs,
     },
+    /// List the GPU adapters (Vulkan) with the precision modes each supports (JSON).
+    Gpus,
     /// Generate an aggregate (cpe, bam, sc) and print its structure (JSON).
     Generate(aggregates::GenerateArgs),
     /// Print the structure of an aggregate file (JSON).
@@ -98,8 +103,10 @@ pub struct SimulateResult {
 #[derive(Serialize)]
 pub struct Provenance {
     pub code_version: &'static str,
-    pub backend: &'static str,
-    pub precision: &'static str,
+    pub backend: String,
+    pub precision: String,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub adapter: Option<String>,
     pub threads: usize,
     pub dt_s: f64,
     pub material: kernel::Material,
@@ -144,15 +151,18 @@ fn simulate(
     out: Option<PathBuf>,
     final_state: Option<PathBuf>,
     threads: Option<usize>,
+    backend: backend::BackendArgs,
 ) -> Result<()> {
+    let backend = backend.resolve()?;
     let text = std::fs::read_to_string(&scene_path).with_context(|| format!("reading {}", scene_path.display()))?;
     let scene = Scene::from_json(&text).with_context(|| format!("scene {}", scene_path.display()))?;
     let pool = thread_pool(threads)?;
-    let result = pool.install(|| -> Result<(SimulateResult, CpuSim)> {
-        let mut sim = CpuSim::new(&scene).with_context(|| format!("scene {}", scene_path.display()))?;
-        let steps = sim.steps_for(scene.duration_s);
+    let result = pool.install(|| -> Result<(SimulateResult, Box<dyn kernel::Engine>)> {
+        let mut sim = backend.create(&scene).with_context(|| format!("scene {}", scene_path.display()))?;
+        let steps = (scene.duration_s / sim.dt()).round() as u64;
         let t0 = Instant::now();
-        let outcome = sim.run(steps, scene.record_every_steps, progress_printer(steps))?;
+        let outcome =
+            kernel::engine::run_scene(sim.as_mut(), steps, scene.record_every_steps, progress_printer(steps))?;
         let wall = t0.elapsed().as_secs_f64();
         let result = SimulateResult {
             steps: outcome.steps,
@@ -165,20 +175,21 @@ fn simulate(
             monomers: sim.len(),
             provenance: Provenance {
                 code_version: env!("CARGO_PKG_VERSION"),
-                backend: "cpu",
-                precision: "f64",
+                backend: sim.info().backend,
+                precision: sim.info().precision,
+                adapter: sim.info().adapter,
                 threads: rayon::current_num_threads(),
-                dt_s: sim.dt,
-                material: sim.material.clone(),
-                model: sim.model,
+                dt_s: sim.dt(),
+                material: sim.material().clone(),
+                model: *sim.model(),
             },
             ledger: outcome.ledger,
         };
         Ok((result, sim))
     })?;
-    let (result, sim) = result;
+    let (result, mut sim) = result;
     if let Some(path) = final_state {
-        let state = sim.final_state(&scene);
+        let state = sim.final_state(&scene)?;
         std::fs::write(&path, serde_json::to_string(&state)?).with_context(|| format!("writing {}", path.display()))?;
     }
     let json = serde_json::to_string_pretty(&result)?;
@@ -192,7 +203,10 @@ fn simulate(
 fn main() {
     let cli = Cli::parse();
     let r = match cli.command {
-        Command::Simulate { scene, out, final_state, threads } => simulate(scene, out, final_state, threads),
+        Command::Simulate { scene, out, final_state, threads, backend } => {
+            simulate(scene, out, final_state, threads, backend)
+        }
+        Command::Gpus => backend::gpus(),
         Command::Generate(args) => aggregates::generate(args),
         Command::Inspect { file } => aggregates::inspect(&file),
         Command::Export { file, format, out } => aggregates::export(&file, format, out),

@@ -2,11 +2,12 @@
 //! fragments and the outcome.
 
 use crate::aggregate::{components, Aggregate};
+use crate::engine::{Backend, Engine};
 use crate::ledger::LedgerRow;
 use crate::math::{Quat, V3};
 use crate::rng::Rng;
 use crate::scene::{ContactSpec, InitialContacts, Scene};
-use crate::{CpuSim, KernelError};
+use crate::KernelError;
 use serde::{Deserialize, Serialize};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -398,7 +399,7 @@ pub struct CollisionRun {
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Checkpoint {
     pub version: u32,
-    /// The kernel state (`CpuSim::final_state`).
+    /// The kernel state (`Engine::final_state`).
     pub state: Scene,
     pub step: u64,
     pub touched_at_s: Option<f64>,
@@ -416,7 +417,7 @@ pub struct CollisionRunner<'a> {
     rule: StopRule,
     thresholds: Thresholds,
     record_every: u64,
-    sim: CpuSim,
+    sim: Box<dyn Engine>,
     step: u64,
     max_steps: u64,
     touched_at: Option<f64>,
@@ -434,14 +435,38 @@ impl<'a> CollisionRunner<'a> {
         thresholds: &Thresholds,
         record_every: u64,
     ) -> Result<CollisionRunner<'a>, KernelError> {
-        let sim = CpuSim::new(&prep.scene)?;
-        let nc_before = 2.0 * sim.contact_pairs().len() as f64 / sim.len() as f64;
-        let ledger = vec![sim.ledger_row()];
+        Self::new_on(&Backend::Cpu, prep, rule, thresholds, record_every)
+    }
+
+    /// As `new`, on a given backend.
+    pub fn new_on(
+        backend: &Backend,
+        prep: &'a Prepared,
+        rule: &StopRule,
+        thresholds: &Thresholds,
+        record_every: u64,
+    ) -> Result<CollisionRunner<'a>, KernelError> {
+        let mut sim = backend.create(&prep.scene)?;
+        sim.set_split(prep.projectile_monomers);
+        let nc_before = 2.0 * sim.snapshot()?.pairs.len() as f64 / sim.len() as f64;
+        let ledger = vec![sim.ledger_row()?];
         Ok(Self::with(prep, rule, thresholds, record_every, sim, 0, None, Vec::new(), ledger, nc_before))
     }
 
     /// Continue from a checkpoint of the same prepared collision.
     pub fn resume(
+        prep: &'a Prepared,
+        rule: &StopRule,
+        thresholds: &Thresholds,
+        record_every: u64,
+        cp: Checkpoint,
+    ) -> Result<CollisionRunner<'a>, KernelError> {
+        Self::resume_on(&Backend::Cpu, prep, rule, thresholds, record_every, cp)
+    }
+
+    /// As `resume`, on a given backend.
+    pub fn resume_on(
+        backend: &Backend,
         prep: &'a Prepared,
         rule: &StopRule,
         thresholds: &Thresholds,
@@ -458,8 +483,9 @@ impl<'a> CollisionRunner<'a> {
             return Err(KernelError::invalid("checkpoint.state", "monomer count differs from the prepared collision"));
         }
         let last = cp.ledger.last().ok_or_else(|| KernelError::invalid("checkpoint.ledger", "empty"))?;
-        let mut sim = CpuSim::new(&cp.state)?;
-        sim.restore_counters(cp.step, last);
+        let mut sim = backend.create(&cp.state)?;
+        sim.set_split(prep.projectile_monomers);
+        sim.restore_counters(cp.step, last)?;
         Ok(Self::with(
             prep,
             rule,
@@ -480,7 +506,7 @@ impl<'a> CollisionRunner<'a> {
         rule: &StopRule,
         thresholds: &Thresholds,
         record_every: u64,
-        sim: CpuSim,
+        sim: Box<dyn Engine>,
         step: u64,
         touched_at: Option<f64>,
         diss_history: Vec<(u64, f64)>,
@@ -488,8 +514,8 @@ impl<'a> CollisionRunner<'a> {
         nc_before: f64,
     ) -> CollisionRunner<'a> {
         // "Within interaction range": closer than the break distance 2r + δ_c.
-        let reach = 2.0 * sim.derived.radius + sim.derived.pair.delta_c;
-        let max_steps = (rule.max_time_s / sim.dt).ceil() as u64;
+        let reach = 2.0 * sim.derived().radius + sim.derived().pair.delta_c;
+        let max_steps = (rule.max_time_s / sim.dt()).ceil() as u64;
         CollisionRunner {
             prep,
             rule: *rule,
@@ -513,8 +539,8 @@ impl<'a> CollisionRunner<'a> {
     pub fn max_steps(&self) -> u64 {
         self.max_steps
     }
-    pub fn sim(&self) -> &CpuSim {
-        &self.sim
+    pub fn sim(&self) -> &dyn Engine {
+        self.sim.as_ref()
     }
     pub fn last_row(&self) -> &LedgerRow {
         self.ledger.last().expect("a ledger has its first row")
@@ -523,42 +549,47 @@ impl<'a> CollisionRunner<'a> {
         self.stop.is_some() || self.step >= self.max_steps
     }
 
-    pub fn checkpoint(&self) -> Checkpoint {
-        Checkpoint {
+    pub fn checkpoint(&mut self) -> Result<Checkpoint, KernelError> {
+        Ok(Checkpoint {
             version: CHECKPOINT_VERSION,
-            state: self.sim.final_state(&self.prep.scene),
+            state: self.sim.final_state(&self.prep.scene)?,
             step: self.step,
             touched_at_s: self.touched_at,
             diss_history: self.diss_history.clone(),
             ledger: self.ledger.clone(),
             coordination_number_before: self.nc_before,
-        }
+        })
     }
 
     /// Run up to `steps` more steps; stops early when the stop rule fires. Returns
     /// whether the collision is finished. `progress` sees each recorded ledger row.
     pub fn advance(&mut self, steps: u64, mut progress: impl FnMut(&LedgerRow, u64)) -> Result<bool, KernelError> {
-        let na = self.prep.projectile_monomers;
         let n = self.sim.len();
+        let dt = self.sim.dt();
         let end = self.step.saturating_add(steps).min(self.max_steps);
+        let (check_every, record_every) = (self.rule.check_every_steps.max(1), self.record_every);
         while self.stop.is_none() && self.step < end {
-            self.sim.step()?;
-            self.step += 1;
+            // To the next check, record or end, in one piece (the GPU runs it in one go).
+            let next =
+                end.min((self.step / check_every + 1) * check_every).min((self.step / record_every + 1) * record_every);
+            self.sim.advance(next - self.step)?;
+            self.step = next;
             let step = self.step;
-            // Every step: a contact between the aggregates may form and break between checks.
-            if self.touched_at.is_none()
-                && self.sim.formed_last_step().iter().any(|&(i, j)| (i as usize) < na && j as usize >= na)
-            {
-                self.touched_at = Some(self.sim.time);
+            // The engine watches every step: a contact between the aggregates may form
+            // and break between checks.
+            if self.touched_at.is_none() {
+                if let Some(s) = self.sim.touched_step()? {
+                    self.touched_at = Some(s as f64 * dt);
+                }
             }
-            let check = step.is_multiple_of(self.rule.check_every_steps);
-            let record = step.is_multiple_of(self.record_every);
+            let check = step.is_multiple_of(check_every);
+            let record = step.is_multiple_of(record_every);
             if !(record || check) {
                 continue;
             }
-            let row = self.sim.ledger_row();
+            let row = self.sim.ledger_row()?;
             if !(row.e_total.is_finite() && row.e_kin.is_finite()) {
-                return Err(KernelError::NonFinite { step: self.sim.step_count, what: "energy ledger".into() });
+                return Err(KernelError::NonFinite { step: self.sim.step_count(), what: "energy ledger".into() });
             }
             if record {
                 progress(&row, self.max_steps);
@@ -568,11 +599,11 @@ impl<'a> CollisionRunner<'a> {
                 // γ now: debris flying off a body that holds most of the mass does not
                 // decide the outcome (the body may still break up); that case ends
                 // when the dissipation settles.
-                let pairs = self.sim.contact_pairs();
-                let set = FragmentSet::of(self.sim.positions(), self.sim.velocities(), &pairs);
+                let snap = self.sim.snapshot()?;
+                let set = FragmentSet::of(&snap.pos, &snap.vel, &snap.pairs);
                 let gamma = *set.monomers.iter().max().unwrap() as f64 / n as f64;
                 let dominant = gamma > self.thresholds.sticking_gamma;
-                if !dominant && separated(self.sim.positions(), &set, self.reach) {
+                if !dominant && separated(&snap.pos, &set, self.reach) {
                     self.stop = Some(CollisionStop::Separated);
                     break;
                 }
@@ -603,27 +634,26 @@ impl<'a> CollisionRunner<'a> {
 
     /// The result (call when `advance` returned true; earlier, it is the result so far
     /// with stop reason `max_time`).
-    pub fn finish(mut self) -> (CollisionRun, CpuSim) {
+    pub fn finish(mut self) -> Result<(CollisionRun, Box<dyn Engine>), KernelError> {
         let mut stop = self.stop.unwrap_or(CollisionStop::MaxTime);
         if self.touched_at.is_none() && stop == CollisionStop::MaxTime {
             stop = CollisionStop::NoContact;
         }
-        if self.ledger.last().map(|r| r.step) != Some(self.sim.step_count) {
-            self.ledger.push(self.sim.ledger_row());
+        if self.ledger.last().map(|r| r.step) != Some(self.sim.step_count()) {
+            self.ledger.push(self.sim.ledger_row()?);
         }
-        let pairs = self.sim.contact_pairs();
-        let analysis =
-            analyse(self.sim.positions(), self.sim.velocities(), &pairs, self.prep.velocity_m_s, &self.thresholds);
+        let snap = self.sim.snapshot()?;
+        let analysis = analyse(&snap.pos, &snap.vel, &snap.pairs, self.prep.velocity_m_s, &self.thresholds);
         let run = CollisionRun {
             stop_reason: stop,
             steps: self.step,
-            simulated_time_s: self.step as f64 * self.sim.dt,
+            simulated_time_s: self.step as f64 * self.sim.dt(),
             touched_at_s: self.touched_at,
             ledger: self.ledger,
             analysis,
             coordination_number_before: self.nc_before,
         };
-        (run, self.sim)
+        Ok((run, self.sim))
     }
 }
 
@@ -633,10 +663,22 @@ pub fn run(
     rule: &StopRule,
     thresholds: &Thresholds,
     record_every: u64,
+    progress: impl FnMut(&LedgerRow, u64),
+) -> Result<(CollisionRun, Box<dyn Engine>), KernelError> {
+    run_on(&Backend::Cpu, prep, rule, thresholds, record_every, progress)
+}
+
+/// As `run`, on a given backend.
+pub fn run_on(
+    backend: &Backend,
+    prep: &Prepared,
+    rule: &StopRule,
+    thresholds: &Thresholds,
+    record_every: u64,
     mut progress: impl FnMut(&LedgerRow, u64),
-) -> Result<(CollisionRun, CpuSim), KernelError> {
-    let mut runner = CollisionRunner::new(prep, rule, thresholds, record_every)?;
+) -> Result<(CollisionRun, Box<dyn Engine>), KernelError> {
+    let mut runner = CollisionRunner::new_on(backend, prep, rule, thresholds, record_every)?;
     progress(runner.last_row(), runner.max_steps());
     runner.advance(u64::MAX, progress)?;
-    Ok(runner.finish())
+    runner.finish()
 }

@@ -216,6 +216,10 @@ pub struct CpuSim {
     n_contacts: usize,
     /// Contacts formed in the last step (i < j).
     formed: Vec<(u32, u32)>,
+    /// Monomers below `split` are one body (0: no split), and the first step with a
+    /// contact across it.
+    split: usize,
+    touched_step: Option<u64>,
 }
 
 fn model_from_scene(scene: &Scene) -> Result<Model, KernelError> {
@@ -315,7 +319,7 @@ struct PairBooks {
 /// Potentials a contact holds at its current geometry, from its √(a/a0) = y (booked
 /// when it breaks, and summed for the ledger).
 #[inline(always)]
-fn pair_potentials(k: &ContactConstants, model: &Model, y: f64, n_c: V3, n1: V3, n2: V3, twist: f64) -> Potentials {
+pub fn pair_potentials(k: &ContactConstants, model: &Model, y: f64, n_c: V3, n1: V3, n2: V3, twist: f64) -> Potentials {
     let mut p = Potentials { normal: jkr_potential_ratio(y) * k.f_c * k.delta_c, ..Default::default() };
     if model.sliding.on() {
         let dn = n1 - n2;
@@ -335,7 +339,7 @@ fn pair_potentials(k: &ContactConstants, model: &Model, y: f64, n_c: V3, n1: V3,
 /// The normal damping coefficient (§4): F_d = coeff · δ̇, with a = y² a0 for the
 /// viscoelastic law.
 #[inline(always)]
-fn damping_coefficient(k: &ContactConstants, model: &Model, y: f64) -> f64 {
+pub fn damping_coefficient(k: &ContactConstants, model: &Model, y: f64) -> f64 {
     match model.normal_damping {
         Damping::None => 0.0,
         Damping::Viscoelastic => k.viscoelastic_c * y * y * k.a0,
@@ -346,7 +350,7 @@ fn damping_coefficient(k: &ContactConstants, model: &Model, y: f64) -> f64 {
 /// W07 appendix: α_k = 1 / (1 − (n_k·Δ)²/|Δ|²), the factor on a pointer's shift Δ when
 /// an inelastic limit moves the pointers back onto the critical surface (PHYSICS.md §5).
 #[inline(always)]
-fn alpha(n: V3, d: V3) -> f64 {
+pub fn alpha(n: V3, d: V3) -> f64 {
     let d2 = d.norm2();
     let nd = n.dot(d);
     1.0 / (1.0 - nd * nd / d2)
@@ -711,6 +715,8 @@ impl CpuSim {
             wall_pot: Potentials::default(),
             n_contacts: 0,
             formed: Vec::new(),
+            split: 0,
+            touched_step: None,
         };
         sim.build_candidates()?;
         match &scene.initial_contacts {
@@ -805,6 +811,15 @@ impl CpuSim {
     /// The contacts that formed in the last step (i < j).
     pub fn formed_last_step(&self) -> &[(u32, u32)] {
         &self.formed
+    }
+
+    /// Monomers below `split` form one body; `touched_step` reports the first step with
+    /// a contact formed between the two bodies.
+    pub fn set_split(&mut self, split: usize) {
+        self.split = split;
+    }
+    pub fn touched_step(&self) -> Option<u64> {
+        self.touched_step
     }
 
     /// Current contact pairs (i < j), sorted.
@@ -1289,6 +1304,9 @@ impl CpuSim {
         let k = self.derived.pair;
         self.formed.clear();
         for (i, j) in new_pairs.into_iter().flatten() {
+            if self.touched_step.is_none() && (i as usize) < self.split && j as usize >= self.split {
+                self.touched_step = Some(self.step_count);
+            }
             self.formed.push((i, j));
             let (i, j) = (i as usize, j as usize);
             self.insert_contact(i, j, Origin::Formed, None)?;

@@ -6,6 +6,7 @@ pub mod aggregate;
 pub mod builders;
 pub mod collision;
 pub mod cpu;
+pub mod engine;
 #[cfg(feature = "gpu")]
 pub mod gpu;
 pub mod jkr;
@@ -16,6 +17,7 @@ pub mod rng;
 pub mod scene;
 
 pub use cpu::{CpuSim, RunOutcome, StopReason};
+pub use engine::{Backend, Engine, EngineInfo};
 pub use ledger::LedgerRow;
 pub use material::{Derived, Material, TwistModulus};
 pub use scene::Scene;

@@ -7,7 +7,6 @@ use kernel::collision::{self, CollisionSpec, CollisionStop, Orientation, Outcome
 use kernel::Material;
 
 mod common;
-use common::momentum;
 
 fn consts() -> (f64, f64) {
     let m = Material::silicate();
@@ -36,7 +35,7 @@ fn collide(
     b: &Aggregate,
     s: &CollisionSpec,
     max_time_s: f64,
-) -> (collision::CollisionRun, kernel::CpuSim) {
+) -> (collision::CollisionRun, Box<dyn kernel::Engine>) {
     let prep = collision::prepare(a, b, s).unwrap();
     collision::run(&prep, &StopRule::with_max_time(max_time_s), &Thresholds::default(), 100, |_, _| {}).unwrap()
 }
@@ -48,13 +47,14 @@ fn collide(
 fn slow_porous_collision_sticks_and_settles() {
     let (a, b) = (porous(1), porous(2));
     let max_time = 1e-3;
-    let (run, sim) = collide(&a, &b, &spec(0.05), max_time);
+    let (run, mut sim) = collide(&a, &b, &spec(0.05), max_time);
     assert_eq!(run.analysis.outcome, Outcome::Sticking);
     assert_eq!(run.analysis.gamma, 1.0);
     assert_eq!(run.stop_reason, CollisionStop::Settled);
     assert!(run.simulated_time_s < 0.1 * max_time, "settled only at {:e} s", run.simulated_time_s);
-    let p = momentum(&sim);
-    let scale = sim.derived.mass * sim.len() as f64 * 0.05;
+    let m = sim.derived().mass;
+    let p = sim.snapshot().unwrap().vel.iter().fold([0.0; 3], |p, v| [p[0] + m * v.x, p[1] + m * v.y, p[2] + m * v.z]);
+    let scale = sim.derived().mass * sim.len() as f64 * 0.05;
     assert!(p.iter().all(|x| x.abs() < 1e-10 * scale), "momentum {p:?}");
     assert!(kernel::ledger::energy_error_rel(&run.ledger) < 0.05);
     assert!(run.analysis.coordination_number > run.coordination_number_before, "contacts formed between them");
@@ -178,14 +178,14 @@ fn a_checkpointed_collision_resumes_to_the_same_result() {
     assert!(whole.steps > 2000, "the run is long enough to interrupt ({} steps)", whole.steps);
     let mut first = collision::CollisionRunner::new(&prep, &rule, &th, 100).unwrap();
     assert!(!first.advance(whole.steps / 2, |_, _| {}).unwrap());
-    let text = serde_json::to_string(&first.checkpoint()).unwrap();
+    let text = serde_json::to_string(&first.checkpoint().unwrap()).unwrap();
     let booked = first.last_row().diss_contact + first.last_row().diss_damping;
     drop(first);
     let cp: collision::Checkpoint = serde_json::from_str(&text).unwrap();
     let mut second = collision::CollisionRunner::resume(&prep, &rule, &th, 100, cp).unwrap();
     assert_eq!(second.step(), whole.steps / 2);
     assert!(second.advance(u64::MAX, |_, _| {}).unwrap());
-    let (resumed, _) = second.finish();
+    let (resumed, _) = second.finish().unwrap();
     assert_eq!(resumed.analysis.outcome, whole.analysis.outcome);
     assert_eq!(resumed.stop_reason, whole.stop_reason);
     assert!((resumed.analysis.gamma - whole.analysis.gamma).abs() < 1e-12);

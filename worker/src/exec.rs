@@ -164,7 +164,7 @@ fn collide(job: &wire::CollisionJob, inputs: Inputs, ctl: &Control, worker: &str
             *p = Progress {
                 steps: runner.step(),
                 max_steps: runner.max_steps(),
-                simulated_time_s: runner.step() as f64 * runner.sim().dt,
+                simulated_time_s: runner.step() as f64 * runner.sim().dt(),
                 eta_s: (rate > 0.0).then(|| (runner.max_steps() - runner.step()) as f64 / rate),
                 e_kin_j: row.e_kin + row.e_rot,
                 e_total_j: row.e_total,
@@ -179,17 +179,19 @@ fn collide(job: &wire::CollisionJob, inputs: Inputs, ctl: &Control, worker: &str
             return Ok(Outcome::Cancelled);
         }
         if ctl.stop.load(Ordering::SeqCst) {
-            let bytes = serde_json::to_vec(&runner.checkpoint()).map_err(|e| (e.to_string(), false))?;
+            let bytes =
+                serde_json::to_vec(&runner.checkpoint().map_err(kernel_err)?).map_err(|e| (e.to_string(), false))?;
             return Ok(Outcome::Interrupted { checkpoint: Some((runner.step(), bytes)) });
         }
         if last_checkpoint.elapsed() >= ctl.checkpoint_every {
-            let bytes = serde_json::to_vec(&runner.checkpoint()).map_err(|e| (e.to_string(), false))?;
+            let bytes =
+                serde_json::to_vec(&runner.checkpoint().map_err(kernel_err)?).map_err(|e| (e.to_string(), false))?;
             let _ = ctl.checkpoints.send((runner.step(), bytes));
             last_checkpoint = Instant::now();
         }
     }
     let wall = t0.elapsed().as_secs_f64();
-    let (run, sim) = runner.finish();
+    let (run, sim) = runner.finish().map_err(kernel_err)?;
     let a = &run.analysis;
     let ledger: Vec<serde_json::Value> = run.ledger.iter().filter_map(|r| serde_json::to_value(r).ok()).collect();
     let provenance = serde_json::json!({
@@ -198,9 +200,9 @@ fn collide(job: &wire::CollisionJob, inputs: Inputs, ctl: &Control, worker: &str
         "precision": "f64",
         "worker": worker,
         "threads": rayon::current_num_threads(),
-        "dt_s": sim.dt,
-        "material": sim.material,
-        "model": sim.model,
+        "dt_s": sim.dt(),
+        "material": sim.material(),
+        "model": sim.model(),
         "projectile": projectile.provenance,
         "target": target.provenance,
         "projectile_artifact": job.projectile.hash,

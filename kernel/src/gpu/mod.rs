@@ -351,6 +351,16 @@ fn lit(x: f64) -> String {
 
 /// The composed shader source for a scene's effect set, precision and constants.
 pub fn source(derived: &Derived, model: &crate::cpu::Model, dt: f64, precision: Precision) -> String {
+    format!(
+        "{}\n{}\n{}",
+        header(derived, model, dt, precision),
+        include_str!("contact.wgsl"),
+        include_str!("step.wgsl")
+    )
+}
+
+/// The constants every composed source starts with.
+fn header(derived: &Derived, model: &crate::cpu::Model, dt: f64, precision: Precision) -> String {
     use crate::cpu::{Damping, Law};
     let k = &derived.pair;
     let (p, r) = match precision {
@@ -417,7 +427,66 @@ pub fn source(derived: &Derived, model: &crate::cpu::Model, dt: f64, precision: 
         tw = law(model.twisting),
         visc = model.viscous_damping_kappa.is_some(),
     );
-    format!("{header}\n{}\n{}", include_str!("contact.wgsl"), include_str!("step.wgsl"))
+    header
+}
+
+/// Evaluate the WGSL twins of the contact laws (`twins.wgsl`) on `inputs` (12 values
+/// per case, as that file describes); returns 12 outputs per case. For the tests.
+pub fn eval_twins(
+    gpu: &Gpu,
+    derived: &Derived,
+    model: &crate::cpu::Model,
+    precision: Precision,
+    inputs: &[f64],
+) -> Result<Vec<f64>, KernelError> {
+    let src = format!(
+        "{}\n{}\n{}",
+        header(derived, model, 3e-10, precision),
+        include_str!("contact.wgsl"),
+        include_str!("twins.wgsl")
+    );
+    let device = &gpu.inner.device;
+    let (_, rb) = precision.sizes();
+    let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
+    let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+        label: Some("twins"),
+        source: wgpu::ShaderSource::Wgsl(src.into()),
+    });
+    let pipe = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+        label: Some("twins"),
+        layout: None,
+        module: &module,
+        entry_point: Some("twins"),
+        compilation_options: Default::default(),
+        cache: None,
+    });
+    let usage = wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST | wgpu::BufferUsages::COPY_SRC;
+    let size = (inputs.len() * rb) as u64;
+    let tin =
+        device.create_buffer(&wgpu::BufferDescriptor { label: Some("in"), size, usage, mapped_at_creation: false });
+    let tout =
+        device.create_buffer(&wgpu::BufferDescriptor { label: Some("out"), size, usage, mapped_at_creation: false });
+    gpu.inner.queue.write_buffer(&tin, 0, &to_bytes(inputs, rb));
+    let bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
+        label: Some("twins"),
+        layout: &pipe.get_bind_group_layout(0),
+        entries: &[
+            wgpu::BindGroupEntry { binding: 0, resource: tin.as_entire_binding() },
+            wgpu::BindGroupEntry { binding: 1, resource: tout.as_entire_binding() },
+        ],
+    });
+    let mut enc = device.create_command_encoder(&Default::default());
+    {
+        let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: None, timestamp_writes: None });
+        pass.set_pipeline(&pipe);
+        pass.set_bind_group(0, &bind, &[]);
+        pass.dispatch_workgroups((inputs.len() / 12).div_ceil(64) as u32, 1, 1);
+    }
+    gpu.inner.queue.submit([enc.finish()]);
+    if let Some(e) = pollster::block_on(scope.pop()) {
+        return Err(gpu_error(format!("twins shader: {e}")));
+    }
+    Ok(from_bytes(&gpu.read(&tout, 0, size)?, rb))
 }
 
 struct Buffers {
@@ -437,6 +506,8 @@ pub struct GpuSim {
     buf: Buffers,
     pub precision: Precision,
     pub derived: Derived,
+    pub material: crate::Material,
+    pub model: crate::cpu::Model,
     pub dt: f64,
     pub step_count: u64,
     pub time: f64,
@@ -606,6 +677,8 @@ impl GpuSim {
             buf: Buffers { ctl, params, ps, cj, cs, led, bind },
             precision,
             derived: cpu.derived,
+            material: cpu.material.clone(),
+            model: cpu.model,
             dt: cpu.dt,
             step_count: 0,
             time: cpu.time,

@@ -1,0 +1,64 @@
+//! `--backend cpu|gpu [--adapter …] [--precision …]` for the commands that run the
+//! kernel, and `bouncemap gpus`.
+
+use anyhow::{bail, Result};
+use clap::Args;
+use kernel::gpu::{Gpu, Precision};
+use kernel::Backend;
+
+#[derive(Args, Debug, Clone)]
+pub struct BackendArgs {
+    /// cpu (f64 reference, rayon) or gpu (wgpu, Vulkan).
+    #[arg(long, default_value = "cpu", value_parser = ["cpu", "gpu"])]
+    pub backend: String,
+    /// GPU adapter: index, PCI bus id or part of the name, as `bouncemap gpus` lists
+    /// them (default: the first).
+    #[arg(long)]
+    pub adapter: Option<String>,
+    /// GPU precision: f64 (needs SHADER_F64), mixed (f64 positions, f32 contact math)
+    /// or f32. The CPU backend is always f64.
+    #[arg(long)]
+    pub precision: Option<String>,
+}
+
+impl BackendArgs {
+    pub fn resolve(&self) -> Result<Backend> {
+        match self.backend.as_str() {
+            "cpu" => {
+                if self.adapter.is_some() {
+                    bail!("--adapter needs --backend gpu");
+                }
+                if let Some(p) = &self.precision {
+                    if p != "f64" {
+                        bail!("--precision {p}: the cpu backend runs f64 only (use --backend gpu)");
+                    }
+                }
+                Ok(Backend::Cpu)
+            }
+            _ => {
+                let precision: Precision = self.precision.as_deref().unwrap_or("f64").parse()?;
+                let gpu = Gpu::open(self.adapter.as_deref())?;
+                if !gpu.supports(precision) {
+                    bail!(
+                        "--precision {}: adapter {} ({}) supports only {}",
+                        precision.name(),
+                        gpu.info().index,
+                        gpu.info().name,
+                        gpu.info().precisions.iter().map(|p| p.name()).collect::<Vec<_>>().join(", ")
+                    );
+                }
+                Ok(Backend::Gpu { gpu, precision })
+            }
+        }
+    }
+}
+
+/// `bouncemap gpus`: the adapters, as JSON.
+pub fn gpus() -> Result<()> {
+    let list = kernel::gpu::adapters();
+    println!("{}", serde_json::to_string_pretty(&list)?);
+    if list.is_empty() {
+        eprintln!("no Vulkan adapter found (without a GPU, install Mesa's lavapipe: mesa-vulkan-drivers)");
+    }
+    Ok(())
+}
