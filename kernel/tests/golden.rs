@@ -3,7 +3,7 @@
 //! match to 1e-6 relative (the README there: a 1e-14 perturbation moves them < 1e-9).
 
 use kernel::scene::{Effect, Particles, Scene};
-use kernel::CpuSim;
+use kernel::Backend;
 use serde_json::Value;
 use std::path::PathBuf;
 
@@ -73,19 +73,28 @@ fn max_norm(v: &[[f64; 3]]) -> f64 {
 }
 
 fn check_case(name: &str) {
+    check_case_on(&Backend::Cpu, name);
+}
+
+/// On the GPU in f64 (issue 7: the golden cases to 1e-6 relative, as on the CPU).
+fn check_case_gpu(name: &str) {
+    let gpu = kernel::gpu::Gpu::open(std::env::var("BOUNCEMAP_ADAPTER").ok().as_deref())
+        .expect("a Vulkan adapter (CI installs Mesa's lavapipe: mesa-vulkan-drivers)");
+    check_case_on(&Backend::Gpu { gpu, precision: kernel::gpu::Precision::F64 }, name);
+}
+
+fn check_case_on(backend: &Backend, name: &str) {
     let text = std::fs::read_to_string(golden_dir().join(format!("{name}.json")))
         .unwrap_or_else(|e| panic!("golden case {name}: {e} (is shared/ beside the project?)"));
     let g: Value = serde_json::from_str(&text).unwrap();
     let scene = scene_of(&g);
-    let mut sim = CpuSim::new(&scene).unwrap();
+    let mut sim = backend.create(&scene).unwrap();
     let tol = 1e-6;
     let mut report = Vec::new();
     for cp in g["checkpoints"].as_array().unwrap() {
         let step = cp["step"].as_u64().unwrap();
-        while sim.step_count < step {
-            sim.step().unwrap();
-        }
-        let row = sim.ledger_row();
+        sim.advance(step - sim.step_count()).unwrap();
+        let row = sim.ledger_row().unwrap();
         // Energies are compared relative to the largest energy scale of the checkpoint.
         let e_scale = ["e_kin", "e_rot", "u_normal"].iter().map(|k| cp[*k].as_f64().unwrap().abs()).fold(0.0, f64::max);
         let u_total = row.u_normal + row.u_roll + row.u_slide + row.u_twist;
@@ -110,9 +119,10 @@ fn check_case(name: &str) {
         if row.contacts as u64 != cp["contacts"].as_u64().unwrap() {
             report.push(format!("{name} step {step}: contacts {} vs {}", row.contacts, cp["contacts"]));
         }
-        let ours_x: Vec<[f64; 3]> = sim.positions().iter().map(|v| v.to_array()).collect();
-        let ours_v: Vec<[f64; 3]> = sim.velocities().iter().map(|v| v.to_array()).collect();
-        let ours_w: Vec<[f64; 3]> = sim.angular_velocities().iter().map(|v| v.to_array()).collect();
+        let snap = sim.snapshot().unwrap();
+        let ours_x: Vec<[f64; 3]> = snap.pos.iter().map(|v| v.to_array()).collect();
+        let ours_v: Vec<[f64; 3]> = snap.vel.iter().map(|v| v.to_array()).collect();
+        let ours_w: Vec<[f64; 3]> = snap.omega.iter().map(|v| v.to_array()).collect();
         // Positions: relative to the monomer radius (coordinates near 0 carry no scale).
         let r = 0.6e-6;
         let gx = vecs(&cp["positions"]);
@@ -130,7 +140,7 @@ fn check_case(name: &str) {
             }
         }
     }
-    assert!(report.is_empty(), "golden mismatches:\n{}", report.join("\n"));
+    assert!(report.is_empty(), "golden mismatches ({:?}):\n{}", sim.info(), report.join("\n"));
 }
 
 #[test]
@@ -156,4 +166,28 @@ fn golden_pair_slide() {
 #[test]
 fn golden_pair_twist() {
     check_case("pair_twist");
+}
+#[test]
+fn golden_gpu_f64_tetra_elastic() {
+    check_case_gpu("tetra_elastic");
+}
+#[test]
+fn golden_gpu_f64_tetra_inelastic() {
+    check_case_gpu("tetra_inelastic");
+}
+#[test]
+fn golden_gpu_f64_glancing_pair() {
+    check_case_gpu("glancing_pair");
+}
+#[test]
+fn golden_gpu_f64_pair_roll() {
+    check_case_gpu("pair_roll");
+}
+#[test]
+fn golden_gpu_f64_pair_slide() {
+    check_case_gpu("pair_slide");
+}
+#[test]
+fn golden_gpu_f64_pair_twist() {
+    check_case_gpu("pair_twist");
 }

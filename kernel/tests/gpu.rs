@@ -1,35 +1,324 @@
 //! The GPU backend against the CPU reference (issue 7). Runs on whatever Vulkan adapter
-//! the machine has (lavapipe in CI): a missing adapter fails these tests, it does not
-//! skip them.
+//! the machine has (lavapipe in CI; `BOUNCEMAP_ADAPTER` picks one): a missing adapter
+//! fails these tests, it does not skip them.
 
 use kernel::gpu::{Gpu, GpuSim, Precision};
-use kernel::{CpuSim, Scene};
+use kernel::{Backend, CpuSim, Engine, Scene};
+
+mod common;
+use common::*;
 
 fn gpu() -> Gpu {
     Gpu::open(std::env::var("BOUNCEMAP_ADAPTER").ok().as_deref())
         .expect("a Vulkan adapter (CI installs Mesa's lavapipe: mesa-vulkan-drivers)")
 }
 
-fn scene(json: &str) -> Scene {
-    Scene::from_json(json).unwrap()
+fn modes(g: &Gpu) -> Vec<Precision> {
+    let m: Vec<Precision> = Precision::ALL.into_iter().filter(|p| g.supports(*p)).collect();
+    assert!(m.contains(&Precision::F32), "every adapter runs f32");
+    m
 }
 
-#[test]
-fn smoke_pair() {
-    let g = gpu();
-    eprintln!("{:?}", g.info());
-    let s = scene(
-        r#"{"particles": {"positions_m": [[0,0,0], [1.19e-6,0,0]], "velocities_m_s": [[0.01,0.002,0],[-0.01,0,0]]}, "duration_s": 0}"#,
-    );
-    let mut cpu = CpuSim::new(&s).unwrap();
-    let mut sim = GpuSim::new(&g, &s, Precision::F64).unwrap();
-    let r0 = sim.ledger_row().unwrap();
-    eprintln!("gpu0 {r0:?}\ncpu0 {:?}", cpu.ledger_row());
-    let rows = sim.advance(1000, 100).unwrap();
-    for _ in 0..1000 {
-        cpu.step().unwrap();
+/// Deviations of a GPU run from the CPU run of the same scene after `steps` steps.
+#[derive(Debug)]
+struct Dev {
+    /// max |Δx| / r
+    pos: f64,
+    /// max |Δv| / max |v|
+    vel: f64,
+    /// |ΔE_total| / max kinetic energy of the run, over the recorded rows
+    ledger: f64,
+    /// the GPU run's own ledger error (as `energy_error_rel`)
+    gpu_energy_error: f64,
+    cpu_energy_error: f64,
+    contacts: (usize, usize),
+}
+
+fn deviation(g: &Gpu, p: Precision, scene: &Scene, steps: u64, record: u64) -> Dev {
+    let mut cpu = CpuSim::new(scene).unwrap();
+    let mut gs = GpuSim::new(g, scene, p).unwrap();
+    let a = kernel::engine::run_scene(&mut cpu, steps, record, |_| {}).unwrap();
+    let b = kernel::engine::run_scene(&mut gs, steps, record, |_| {}).unwrap();
+    let kin = a.ledger.iter().map(|r| r.kinetic()).fold(0.0, f64::max);
+    let ledger = a.ledger.iter().zip(&b.ledger).map(|(x, y)| (x.e_total - y.e_total).abs()).fold(0.0, f64::max) / kin;
+    let (sa, sb) = (cpu.snapshot().unwrap(), gs.snapshot().unwrap());
+    let vmax = sa.vel.iter().map(|v| v.norm()).fold(0.0, f64::max);
+    let pos = sa.pos.iter().zip(&sb.pos).map(|(x, y)| (*x - *y).norm()).fold(0.0, f64::max) / R;
+    let vel = sa.vel.iter().zip(&sb.vel).map(|(x, y)| (*x - *y).norm()).fold(0.0, f64::max) / vmax;
+    Dev {
+        pos,
+        vel,
+        ledger,
+        gpu_energy_error: b.energy_error_rel,
+        cpu_energy_error: a.energy_error_rel,
+        contacts: (a.contacts, b.contacts),
     }
-    eprintln!("gpu {:?}\ncpu {:?}", rows.last().unwrap(), cpu.ledger_row());
-    let st = sim.state().unwrap();
-    eprintln!("gpu x {:?}\ncpu x {:?}", st.pos, cpu.positions());
+}
+
+/// Tolerances per mode after N steps, for positions (|Δx|/r), velocities (|Δv|/max|v|)
+/// and the ledger (|ΔE_total|/max kinetic energy). f64 differs from the CPU only by
+/// summation order (measured ≤ 3e-10 in velocity); mixed and f32 carry f32 round-off
+/// in the contact forces (measured on lavapipe, pair: 6e-5 / 2.4e-4 in position,
+/// 6e-4 in velocity; cluster: 3e-7 / 1.2e-6 in position, 0.02 / 0.17 in the ledger,
+/// where the agitated cluster's velocities are chaotic, 8 % / 15 % apart after 2000
+/// steps). The bounds are those figures with a margin of about 10.
+fn tolerances(p: Precision, scene: &str) -> (f64, f64, f64) {
+    match (p, scene) {
+        (Precision::F64, _) => (1e-12, 1e-8, 1e-9),
+        (Precision::Mixed, "pair") => (1e-3, 1e-2, 1e-2),
+        (Precision::F32, "pair") => (2e-3, 1e-2, 1e-2),
+        (Precision::Mixed, _) => (1e-5, 0.5, 0.2),
+        (Precision::F32, _) => (2e-5, 1.0, 1.0),
+    }
+}
+
+fn check_parity(name: &str, scene: &Scene, steps: u64) {
+    let g = gpu();
+    let mut report = Vec::new();
+    for p in modes(&g) {
+        let d = deviation(&g, p, scene, steps, 100);
+        let (tx, tv, tl) = tolerances(p, name);
+        eprintln!("{name} {p:?}: {d:?}");
+        if !(d.pos <= tx && d.vel <= tv && d.ledger <= tl && d.contacts.0 == d.contacts.1) {
+            report.push(format!("{name} {p:?}: {d:?} beyond ({tx:e}, {tv:e}, {tl:e})"));
+        }
+    }
+    assert!(report.is_empty(), "{}", report.join("\n"));
+}
+
+/// Two monomers meeting head-on at 0.5 m/s (they bounce) in every mode.
+#[test]
+fn parity_pair_every_mode() {
+    check_parity("pair", &head_on(0.5, &full_model(), 3e-10), 4000);
+}
+
+/// An agitated 43-monomer fcc cluster with the full model in every mode.
+#[test]
+fn parity_cluster_every_mode() {
+    check_parity("cluster", &agitated_ball(1.5, 0.02, 3, &full_model(), 3e-10), 2000);
+}
+
+/// A small collision (CPE 6 µm, φ 0.5, about 60 monomers each): every mode gives the
+/// outcome, γ and γ₂ of the CPU run.
+#[test]
+fn parity_collision_every_mode() {
+    use kernel::aggregate::cpe;
+    use kernel::collision::{self, CollisionSpec, StopRule, Thresholds};
+    let m = kernel::Material::silicate();
+    let d = kernel::builders::equilibrium_distance(&m);
+    let (a, b) = (cpe::generate(m.radius_m, d, 6e-6, Some(0.5), 1), cpe::generate(m.radius_m, d, 6e-6, Some(0.5), 2));
+    let g = gpu();
+    for v in [0.5, 30.0] {
+        let prep = collision::prepare(&a, &b, &CollisionSpec::head_on(v)).unwrap();
+        let rule = StopRule::with_max_time(prep.default_max_time_s().min(3e-6));
+        let th = Thresholds::default();
+        let (cpu, _) = collision::run(&prep, &rule, &th, 200, |_, _| {}).unwrap();
+        for p in modes(&g) {
+            let backend = Backend::Gpu { gpu: g.clone(), precision: p };
+            let (run, sim) = collision::run_on(&backend, &prep, &rule, &th, 200, |_, _| {}).unwrap();
+            let (x, y) = (&cpu.analysis, &run.analysis);
+            eprintln!(
+                "v {v} {p:?}: outcome {:?}/{:?} γ {}/{} γ₂ {}/{} stop {:?}/{:?} steps {}/{}",
+                x.outcome,
+                y.outcome,
+                x.gamma,
+                y.gamma,
+                x.gamma2,
+                y.gamma2,
+                cpu.stop_reason,
+                run.stop_reason,
+                cpu.steps,
+                run.steps
+            );
+            assert_eq!(sim.info().precision, p.name());
+            assert_eq!(x.outcome, y.outcome, "v {v} {p:?}");
+            assert!((x.gamma - y.gamma).abs() < 0.02 && (x.gamma2 - y.gamma2).abs() < 0.02, "v {v} {p:?}: γ, γ₂");
+        }
+    }
+}
+
+/// The same run twice on one adapter gives the same bits, in every mode.
+#[test]
+fn runs_are_deterministic() {
+    let g = gpu();
+    let scene = agitated_ball(1.5, 0.05, 9, &full_model(), 3e-10);
+    for p in modes(&g) {
+        let run = || {
+            let mut s = GpuSim::new(&g, &scene, p).unwrap();
+            s.advance(1500, 100).unwrap();
+            serde_json::to_string(&s.final_state(&scene).unwrap()).unwrap()
+        };
+        assert_eq!(run(), run(), "{p:?} differs between two runs");
+    }
+}
+
+/// The WGSL twins of the contact laws against the Rust functions on random inputs:
+/// f64 to round-off, f32 modes to f32 round-off. The solver is judged by its residual
+/// |δ(y)/δ0 − input| (y itself is ill-conditioned at the break point, where dy/dδ is
+/// infinite); the other laws are evaluated at the GPU's y, to 1e-12 (f64) or 1e-4
+/// (f32) of their scale.
+#[test]
+fn wgsl_twins_match_the_rust_laws() {
+    use kernel::cpu::{alpha, damping_coefficient, pair_potentials};
+    use kernel::jkr::*;
+    use kernel::math::V3;
+    let g = gpu();
+    let scene = head_on(1.0, &full_model(), 3e-10);
+    let cpu = CpuSim::new(&scene).unwrap();
+    let (k, model) = (cpu.derived.pair, cpu.model);
+    let mut rng = kernel::rng::Rng::new(7);
+    let cases = 4096;
+    let mut input = Vec::with_capacity(cases * 12);
+    for c in 0..cases {
+        // δ/δ0 from the break point to deep overlap, guesses cold and warm
+        let rel = DELTA_RATIO_BREAK + (200.0 - DELTA_RATIO_BREAK) * rng.uniform().powi(3);
+        let guess = if c % 2 == 0 { 0.0 } else { Y_BREAK + 3.0 * rng.uniform() };
+        input.push(rel);
+        input.push(guess);
+        for _ in 0..9 {
+            input.push(2.0 * rng.uniform() - 1.0);
+        }
+        input.push((rng.uniform() - 0.5) * 2.0 * k.crit_twist);
+    }
+    for p in modes(&g) {
+        let out = kernel::gpu::eval_twins(&g, &cpu.derived, &model, p, &input).unwrap();
+        let (ty, tf) = if p == Precision::F64 { (1e-13, 1e-12) } else { (1e-5, 1e-4) };
+        let u_scale = k.f_c * k.delta_c;
+        for c in 0..cases {
+            let i = &input[c * 12..c * 12 + 12];
+            let o = &out[c * 12..c * 12 + 12];
+            let y = o[0];
+            let residual = (jkr_delta_ratio(y) - i[0]).abs() / i[0].abs().max(1.0);
+            assert!(residual <= ty, "{p:?} case {c}: solver residual {residual:e} at δ/δ0 = {}", i[0]);
+            let v3 = |a: &[f64]| V3::new(a[0], a[1], a[2]);
+            let (n, d, m) = (v3(&i[2..5]), v3(&i[5..8]), v3(&i[8..11]));
+            let pot = pair_potentials(&k, &model, y, n.normalized(), d.normalized(), m.normalized(), i[11]);
+            let checks = [
+                ("force ratio", o[1], jkr_force_ratio(y), jkr_force_ratio(y).abs().max(1.0)),
+                ("potential ratio", o[2], jkr_potential_ratio(y), jkr_potential_ratio(y).abs().max(1.0)),
+                ("alpha", o[3], alpha(n, d), alpha(n, d).abs()),
+                ("damping", o[4], damping_coefficient(&k, &model, y), damping_coefficient(&k, &model, y)),
+                ("u normal", o[5], pot.normal, pot.normal.abs().max(u_scale)),
+                ("u roll", o[6], pot.roll, pot.roll.abs().max(u_scale)),
+                ("u slide", o[7], pot.slide, pot.slide.abs().max(u_scale)),
+                ("u twist", o[8], pot.twist, pot.twist.abs().max(u_scale)),
+            ];
+            for (what, gpu_v, cpu_v, scale) in checks {
+                let tol = tf;
+                // α blows up where n ∥ d; f32 loses it there first: skip the ill-conditioned.
+                if what == "alpha" && cpu_v.abs() > 1e3 {
+                    continue;
+                }
+                assert!(
+                    (gpu_v - cpu_v).abs() <= tol * scale,
+                    "{p:?} case {c} {what}: wgsl {gpu_v:e} rust {cpu_v:e} (inputs {i:?})"
+                );
+            }
+        }
+    }
+}
+
+/// Each effect set compiles its own pipelines once: a second scene with the same set
+/// reuses them; an effect that is off is absent from the composed source.
+#[test]
+fn pipelines_are_specialised_and_cached_by_effect_set() {
+    use kernel::scene::Effect;
+    let g = gpu();
+    let base = g.cached_pipelines();
+    let elastic = head_on(1.0, &[Effect::Sliding], 3e-10);
+    GpuSim::new(&g, &elastic, Precision::F32).unwrap();
+    GpuSim::new(&g, &head_on(2.0, &[Effect::Sliding], 3e-10), Precision::F32).unwrap();
+    assert_eq!(g.cached_pipelines(), base + 1, "same effect set: one compile");
+    GpuSim::new(&g, &head_on(1.0, &full_model(), 3e-10), Precision::F32).unwrap();
+    assert_eq!(g.cached_pipelines(), base + 2, "another effect set: its own pipelines");
+    let cpu = CpuSim::new(&elastic).unwrap();
+    let src = kernel::gpu::source(&cpu.derived, &cpu.model, 3e-10, Precision::F32);
+    for off in [
+        "const ROLLING: u32 = 0u;",
+        "const TWISTING: u32 = 0u;",
+        "const DAMPING: u32 = 0u;",
+        "const VISCOUS: bool = false;",
+    ] {
+        assert!(src.contains(off), "{off} missing from the composed source");
+    }
+    assert!(src.contains("const SLIDING: u32 = 1u;"), "elastic sliding on");
+}
+
+/// What the GPU backend refuses, it refuses by name: walls (not implemented there) and
+/// a precision the adapter lacks.
+#[test]
+fn refusals_name_the_reason() {
+    let g = gpu();
+    let walled = Scene::from_json(
+        r#"{"particles": {"positions_m": [[0,0,0]]}, "duration_s": 0, "effects": ["walls"],
+            "walls": [{"point_m": [0,0,-1e-6], "normal": [0,0,1]}]}"#,
+    )
+    .unwrap();
+    match GpuSim::new(&g, &walled, Precision::F32) {
+        Err(kernel::KernelError::Invalid { field, message }) => {
+            assert_eq!(field, "effects");
+            assert!(message.contains("walls"), "{message}");
+        }
+        other => panic!("expected a refusal, got {:?}", other.err()),
+    }
+    let bad = Gpu::open(Some("no such adapter")).err().expect("no adapter matches");
+    assert!(bad.to_string().contains("matches no adapter"), "{bad}");
+}
+
+/// The hard cases of the kernel issue in every mode (PHYSICS.md §11, hard_cases.rs).
+#[test]
+fn hard_cases_every_mode() {
+    let g = gpu();
+    for p in modes(&g) {
+        // 1 mm/s: snaps together, sticks, settles at the equilibrium distance.
+        // Every step recorded (on the GPU), as the CPU test: the snap's kinetic energy
+        // is the scale of the ledger error (CPU: 4.7 %).
+        let mut s = GpuSim::new(&g, &head_on(1e-3, &full_model(), 3e-10), p).unwrap();
+        let mut rows = vec![s.ledger_row().unwrap()];
+        rows.extend(s.advance(20_000, 1).unwrap());
+        let err = kernel::ledger::energy_error_rel(&rows);
+        let snap = s.snapshot().unwrap();
+        let dist = (snap.pos[0] - snap.pos[1]).norm();
+        let contacts = rows.last().unwrap().contacts;
+        eprintln!("{p:?} 1 mm/s: contacts {contacts} d − d_eq {:e} ledger error {err:.3e}", dist - d_eq());
+        assert_eq!(contacts, 1, "{p:?}: 1 mm/s must stick");
+        assert!((dist - d_eq()).abs() < 0.05 * s.derived.pair.delta0, "{p:?}: settled at {:e}", dist - d_eq());
+        assert!(err < 0.1, "{p:?}: ledger error {err}");
+        // 50 m/s: deep overlap, bounce, nothing non-finite.
+        let mut s = GpuSim::new(&g, &head_on(50.0, &full_model(), 3e-10), p).unwrap();
+        let mut rows = vec![s.ledger_row().unwrap()];
+        rows.extend(s.advance(2000, 1).unwrap());
+        let err = kernel::ledger::energy_error_rel(&rows);
+        let snap = s.snapshot().unwrap();
+        let contacts = rows.last().unwrap().contacts;
+        eprintln!("{p:?} 50 m/s: contacts {contacts} ledger error {err:.3e} (CPU 26 %)");
+        assert_eq!(contacts, 0, "{p:?}: 50 m/s must bounce");
+        assert!(snap.vel[0].x < 0.0 && snap.vel[1].x > 0.0, "{p:?}: moving apart");
+        assert!(err < 0.3, "{p:?}: ledger error {err}");
+        // More contacts than slots formed in a run: the CPU's error, naming the monomer.
+        let mut pos = vec![[0.0, 0.0, 0.0]];
+        let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
+        for k in 0..20 {
+            let z = 1.0 - 2.0 * (k as f64 + 0.5) / 20.0;
+            let rho = (1.0 - z * z).sqrt();
+            let phi = golden * k as f64;
+            pos.push([1.95 * R * rho * phi.cos(), 1.95 * R * rho * phi.sin(), 1.95 * R * z]);
+        }
+        let mut sc = scene(&pos, &[], &[], &full_model(), 3e-10);
+        sc.initial_contacts = serde_json::from_value(serde_json::json!("none")).unwrap();
+        let mut s = GpuSim::new(&g, &sc, p).unwrap();
+        match s.advance(1, 0) {
+            Err(kernel::KernelError::ContactOverflow { particle: 0, slots: 16, step: 1 }) => {}
+            other => panic!("{p:?}: expected ContactOverflow at step 1, got {other:?}"),
+        }
+        // A monomer far away (1 m) does not break the hash grid.
+        let mut s = GpuSim::new(
+            &g,
+            &scene(&[[0.0, 0.0, 0.0], [d_eq(), 0.0, 0.0], [1.0, 0.0, 0.0]], &[], &[], &full_model(), 3e-10),
+            p,
+        )
+        .unwrap();
+        s.advance(100, 0).unwrap();
+        assert_eq!(s.contact_pairs().unwrap(), vec![(0, 1)], "{p:?}");
+    }
 }
