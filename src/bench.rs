@@ -37,6 +37,36 @@ pub enum Which {
         /// Do not run LAMMPS even if it is installed.
         #[arg(long)]
         no_lammps: bool,
+        /// cpu (the thread counts above, beside LAMMPS) or gpu (every precision mode
+        /// the adapter supports, at each of `--monomers`).
+        #[arg(long, default_value = "cpu", value_parser = ["cpu", "gpu"])]
+        backend: String,
+        #[arg(long)]
+        adapter: Option<String>,
+        /// GPU scene sizes (fcc balls of about this many monomers); a size whose
+        /// buffers exceed the adapter's binding limit is reported as refused.
+        #[arg(long, value_delimiter = ',', default_values_t = vec![10_000, 100_000, 1_000_000])]
+        monomers: Vec<usize>,
+    },
+    /// What accuracy costs in time: a reference collision and the two-monomer
+    /// threshold over time steps × backends × precision modes (table, CSV, SVG).
+    Accuracy {
+        /// Time steps (s).
+        #[arg(long, value_delimiter = ',', default_values_t = vec![0.25e-10, 0.5e-10, 1e-10, 2e-10, 3e-10])]
+        dt_s: Vec<f64>,
+        /// Diameter of the two CPE aggregates (φ 0.5; 8 µm: 268 monomers in all).
+        #[arg(long, default_value_t = 8.0)]
+        diameter_um: f64,
+        /// 3 m/s: partial fragmentation (γ ≈ 0.46), sensitive to the integration.
+        #[arg(long, default_value_t = 3.0)]
+        velocity_m_s: f64,
+        /// Cap on the collision's simulated time (µs).
+        #[arg(long, default_value_t = 3.0)]
+        max_time_us: f64,
+        #[arg(long)]
+        adapter: Option<String>,
+        #[arg(long, default_value = "docs/accuracy")]
+        out_prefix: PathBuf,
     },
     /// The filling factor – coordination number relation of every generator at one
     /// size (the paper's Fig. 2), as CSV and SVG.
@@ -88,7 +118,68 @@ pub enum Which {
         radius_cells: f64,
         #[arg(long)]
         threads: Option<usize>,
+        /// cpu, or gpu (each precision mode the adapter supports).
+        #[arg(long, default_value = "cpu", value_parser = ["cpu", "gpu"])]
+        backend: String,
+        #[arg(long)]
+        adapter: Option<String>,
     },
+}
+
+/// GPU steps per second of `steps` steps after `warmup` (each `advance` ends with a
+/// read-back, so the time is the GPU's, not the submission's).
+fn time_gpu_steps(
+    gpu: &kernel::gpu::Gpu,
+    p: kernel::gpu::Precision,
+    scene: &Scene,
+    warmup: u64,
+    steps: u64,
+) -> Result<(f64, usize)> {
+    let mut sim = kernel::gpu::GpuSim::new(gpu, scene, p)?;
+    sim.advance(warmup, 0)?;
+    let t0 = Instant::now();
+    sim.advance(steps, 0)?;
+    Ok((steps as f64 / t0.elapsed().as_secs_f64(), sim.len()))
+}
+
+/// fcc ball radius (cells) for about `n` monomers: n ≈ 4 · (4/3)π r³.
+fn radius_for(n: usize) -> f64 {
+    (n as f64 / (16.0 * std::f64::consts::PI / 3.0)).cbrt()
+}
+
+fn gpu_kernel(adapter: Option<&str>, sizes: &[usize], steps: u64, warmup: u64) -> Result<()> {
+    let gpu = kernel::gpu::Gpu::open(adapter)?;
+    let info = gpu.info().clone();
+    eprintln!("adapter {}: {} ({}, {})", info.index, info.name, info.device_type, info.driver);
+    println!("adapter: {} ({})\n", info.name, info.driver);
+    println!("| monomers | precision | monomer-steps/s | steps/s | vs f64 |");
+    println!("|---|---|---|---|---|");
+    for &n in sizes {
+        let scene = ball_scene(radius_for(n), kernel::scene::default_effects());
+        let mut f64_rate = None;
+        for p in kernel::gpu::Precision::ALL {
+            if !gpu.supports(p) {
+                println!("| {n} | {} | not supported by the adapter | | |", p.name());
+                continue;
+            }
+            match time_gpu_steps(&gpu, p, &scene, warmup, steps) {
+                Ok((sps, m)) => {
+                    let rate = sps * m as f64;
+                    if p == kernel::gpu::Precision::F64 {
+                        f64_rate = Some(rate);
+                    }
+                    let vs = f64_rate.map(|f| format!("{:.2}x", rate / f)).unwrap_or("-".into());
+                    eprintln!("{m} monomers {}: {rate:.3e} monomer-steps/s", p.name());
+                    println!("| {m} | {} | {rate:.3e} | {sps:.1} | {vs} |", p.name());
+                }
+                Err(e) => {
+                    eprintln!("{n} monomers {}: {e}", p.name());
+                    println!("| {n} | {} | refused: {e} | | |", p.name());
+                }
+            }
+        }
+    }
+    Ok(())
 }
 
 fn ball_scene(radius_cells: f64, effects: Vec<Effect>) -> Scene {
@@ -157,7 +248,13 @@ fn run_lammps(input: &std::path::Path) -> Result<Option<(f64, u64, usize)>> {
 
 pub fn run(which: Which) -> Result<()> {
     match which {
-        Which::Kernel { threads, steps, warmup, radius_cells, lammps_input, no_lammps, repeat } => {
+        Which::Kernel { backend, adapter, monomers, steps, warmup, .. } if backend == "gpu" => {
+            gpu_kernel(adapter.as_deref(), &monomers, steps, warmup)?
+        }
+        Which::Accuracy { dt_s, diameter_um, velocity_m_s, max_time_us, adapter, out_prefix } => {
+            crate::accuracy_bench::run(&dt_s, diameter_um, velocity_m_s, max_time_us, adapter.as_deref(), &out_prefix)?
+        }
+        Which::Kernel { threads, steps, warmup, radius_cells, lammps_input, no_lammps, repeat, .. } => {
             let scene = ball_scene(radius_cells, kernel::scene::default_effects());
             let mut samples: Vec<Vec<f64>> = vec![Vec::new(); threads.len()];
             let mut monomers = 0;
@@ -229,7 +326,10 @@ pub fn run(which: Which) -> Result<()> {
             )?
         }
         Which::Queue { workers, jobs } => crate::queue_bench::run(workers, jobs)?,
-        Which::Effects { steps, radius_cells, threads } => {
+        Which::Effects { steps, radius_cells, backend, adapter, .. } if backend == "gpu" => {
+            gpu_effects(adapter.as_deref(), steps, radius_cells)?
+        }
+        Which::Effects { steps, radius_cells, threads, .. } => {
             let base = kernel::scene::default_effects();
             let mut with_viscous = base.clone();
             with_viscous.push(Effect::ViscousDamping);
@@ -256,6 +356,33 @@ pub fn run(which: Which) -> Result<()> {
                 println!("| {label} | {:?} | {:.1} | {:.3} |", sc.effects, sps, sps / ref_sps);
             }
             eprintln!("{n} monomers, {steps} steps each");
+        }
+    }
+    Ok(())
+}
+
+/// The GPU's effect specialisation: the same ball with fewer effects runs a shader
+/// without their code (and without their buffer traffic).
+fn gpu_effects(adapter: Option<&str>, steps: u64, radius_cells: f64) -> Result<()> {
+    let gpu = kernel::gpu::Gpu::open(adapter)?;
+    println!("adapter: {}\n", gpu.info().name);
+    println!("| effects | precision | steps/s | relative to the collision model |");
+    println!("|---|---|---|---|");
+    let sets: [(&str, Vec<Effect>); 4] = [
+        ("collision model", kernel::scene::default_effects()),
+        ("elastic sliding, rolling, twisting", vec![Effect::Sliding, Effect::Rolling, Effect::Twisting]),
+        ("normal JKR + damping", vec![Effect::NormalDamping]),
+        ("normal JKR only", vec![]),
+    ];
+    for p in kernel::gpu::Precision::ALL.into_iter().filter(|p| gpu.supports(*p)) {
+        let mut base = None;
+        for (label, effects) in &sets {
+            let mut scene = ball_scene(radius_cells, effects.clone());
+            scene.effects = effects.clone();
+            let (sps, n) = time_gpu_steps(&gpu, p, &scene, 50, steps)?;
+            let b = *base.get_or_insert(sps);
+            println!("| {label} | {} | {sps:.1} | {:.3} |", p.name(), sps / b);
+            eprintln!("{n} monomers, {label}, {}: {sps:.1} steps/s", p.name());
         }
     }
     Ok(())

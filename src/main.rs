@@ -1,5 +1,6 @@
 //! `bouncemap`: bouncing maps of colliding dust aggregates (Seizinger & Kley 2013).
 
+mod accuracy_bench;
 mod aggregates;
 mod backend;
 mod bench;

@@ -1,0 +1,38 @@
+#!/usr/bin/env bash
+# On a machine with an NVIDIA GPU: build, list the adapters, run the GPU parity tests
+# on the NVIDIA adapter, then the GPU kernel benchmark at 1e5 and 1e6 monomers in every
+# precision mode and the accuracy benchmark. Budget: under 8 minutes (a clean release
+# build is most of it). Results land in $OUT (or ./gpu-check-out) for BENCHMARKS.md.
+#
+#   scripts/gpu-check.sh [adapter]     # adapter: index, PCI bus or name part; default "nvidia"
+set -euo pipefail
+cd "$(dirname "$0")/.."
+ADAPTER="${1:-nvidia}"
+OUT="${OUT:-gpu-check-out}"
+mkdir -p "$OUT"
+start=$(date +%s)
+stamp() { echo "[$(( $(date +%s) - start )) s] $*" | tee -a "$OUT/log.txt"; }
+
+nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv > "$OUT/nvidia-smi.csv" 2>&1 || true
+stamp "building (release)"
+cargo build --release --quiet 2>&1 | tail -20
+stamp "adapters"
+./target/release/bouncemap gpus | tee "$OUT/gpus.json"
+
+stamp "parity tests on $ADAPTER"
+# The kernel's GPU tests (golden cases in f64, parity, determinism, twins, hard cases).
+BOUNCEMAP_ADAPTER="$ADAPTER" timeout 240 cargo test --release -p kernel --test gpu --test golden 2>&1 \
+    | grep -E "^test |test result|panicked|beyond" | tee "$OUT/tests.txt" || stamp "tests failed or timed out"
+
+stamp "kernel benchmark (1e5, 1e6 monomers, every mode)"
+timeout 150 ./target/release/bouncemap bench kernel --backend gpu --adapter "$ADAPTER" \
+    --monomers 100000,1000000 --steps 500 --warmup 50 2>"$OUT/bench-kernel.err" | tee "$OUT/bench-kernel.md" || stamp "kernel bench timed out"
+
+stamp "effects benchmark"
+timeout 40 ./target/release/bouncemap bench effects --backend gpu --adapter "$ADAPTER" --radius-cells 20 \
+    --steps 500 2>"$OUT/bench-effects.err" | tee "$OUT/bench-effects.md" || stamp "effects bench timed out"
+
+stamp "accuracy benchmark"
+timeout 90 ./target/release/bouncemap bench accuracy --adapter "$ADAPTER" --out-prefix "$OUT/accuracy" \
+    2>"$OUT/bench-accuracy.err" | tee "$OUT/bench-accuracy.md" || stamp "accuracy bench timed out"
+stamp "done"

@@ -1,0 +1,327 @@
+//! `bouncemap bench accuracy`: what accuracy costs in time. One reference collision
+//! and the two-monomer sticking threshold over time steps × backends × precision
+//! modes, measured in one invocation: wall time against the energy-ledger error, the
+//! deviation of γ, γ₂ and the outcome from the finest f64 run, and the threshold
+//! against its analytic value (PHYSICS.md §11: v* = 0.1101 m/s, normal JKR only).
+
+use anyhow::{Context, Result};
+use kernel::aggregate::cpe;
+use kernel::collision::{self, CollisionSpec, Outcome, StopRule, Thresholds};
+use kernel::gpu::{Gpu, Precision};
+use kernel::{Backend, Material, Scene};
+use serde::Serialize;
+use std::fmt::Write as _;
+use std::path::Path;
+use std::time::Instant;
+
+#[derive(Clone, Debug, Serialize)]
+pub struct Row {
+    pub config: String,
+    pub dt_s: f64,
+    pub monomers: usize,
+    pub steps: u64,
+    pub wall_s: f64,
+    pub energy_error_rel: f64,
+    pub gamma: f64,
+    pub gamma2: f64,
+    pub outcome: Outcome,
+    /// |γ − γ_ref| + |γ₂ − γ₂_ref| against the finest f64 run.
+    pub gamma_deviation: f64,
+    pub same_outcome: bool,
+    /// The sticking threshold of two monomers, normal JKR only (m/s), its bisection's
+    /// wall time, and its deviation from the analytic 0.1101 m/s.
+    pub threshold_m_s: f64,
+    pub threshold_wall_s: f64,
+    pub threshold_error_rel: f64,
+}
+
+/// The analytic threshold of PHYSICS.md §11 (normal force only, no damping).
+fn analytic_threshold() -> f64 {
+    let k = kernel::Derived::new(&Material::silicate(), Default::default());
+    let u = |y: f64| kernel::jkr::jkr_potential_ratio(y) * k.pair.f_c * k.pair.delta_c;
+    (2.0 * (u(kernel::jkr::Y_BREAK) - u(kernel::jkr::jkr_sqrt_radius_ratio(0.0))) / (k.mass / 2.0)).sqrt()
+}
+
+fn pair(v: f64, dt: f64) -> Scene {
+    let r = Material::silicate().radius_m;
+    let x = r * (1.0 + 0.5e-3);
+    serde_json::from_value(serde_json::json!({
+        "particles": {"positions_m": [[-x, 0, 0], [x, 0, 0]], "velocities_m_s": [[0.5 * v, 0, 0], [-0.5 * v, 0, 0]]},
+        "effects": [], "dt_s": dt, "duration_s": 0.0,
+    }))
+    .unwrap()
+}
+
+/// Whether the pair sticks: after 100 ns it is still (or again) in contact.
+fn sticks(backend: &Backend, v: f64, dt: f64) -> Result<bool> {
+    let mut sim = backend.create(&pair(v, dt))?;
+    sim.set_split(1);
+    sim.advance((100e-9 / dt).round() as u64)?;
+    anyhow::ensure!(sim.touched_step()?.is_some(), "the pair at {v} m/s never touched");
+    Ok(sim.ledger_row()?.contacts == 1)
+}
+
+/// Bisection on [0.09, 0.13] m/s to a width of 1e-3 relative; NaN where the mode
+/// cannot bracket it (it sticks at 0.13 or bounces at 0.09: reported, not hidden).
+fn threshold(backend: &Backend, dt: f64) -> Result<f64> {
+    let (mut lo, mut hi) = (0.09, 0.13);
+    let (low, high) = (sticks(backend, lo, dt)?, sticks(backend, hi, dt)?);
+    if !low || high {
+        eprintln!("  threshold not bracketed at dt {dt:e}: sticks at 0.09 m/s: {low}, at 0.13 m/s: {high}");
+        return Ok(f64::NAN);
+    }
+    while hi - lo > 1e-3 * lo {
+        let mid = 0.5 * (lo + hi);
+        if sticks(backend, mid, dt)? {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    Ok(0.5 * (lo + hi))
+}
+
+pub fn run(
+    dts: &[f64],
+    diameter_um: f64,
+    velocity_m_s: f64,
+    max_time_us: f64,
+    adapter: Option<&str>,
+    out_prefix: &Path,
+) -> Result<()> {
+    let m = Material::silicate();
+    let d = kernel::builders::equilibrium_distance(&m);
+    let a = cpe::generate(m.radius_m, d, diameter_um * 1e-6, Some(0.5), 1);
+    let b = cpe::generate(m.radius_m, d, diameter_um * 1e-6, Some(0.5), 2);
+    let mut configs: Vec<(String, Backend)> = vec![("cpu f64".into(), Backend::Cpu)];
+    match Gpu::open(adapter) {
+        Ok(gpu) => {
+            eprintln!("adapter: {} ({})", gpu.info().name, gpu.info().driver);
+            for p in Precision::ALL {
+                if gpu.supports(p) {
+                    configs.push((format!("gpu {}", p.name()), Backend::Gpu { gpu: gpu.clone(), precision: p }));
+                } else {
+                    eprintln!("gpu {}: not supported by this adapter", p.name());
+                }
+            }
+        }
+        Err(e) => eprintln!("no GPU backend measured: {e}"),
+    }
+    let mut dts = dts.to_vec();
+    dts.sort_by(|x, y| x.partial_cmp(y).unwrap());
+    let spec = CollisionSpec::head_on(velocity_m_s);
+    let th = Thresholds::default();
+    let mut rows: Vec<Row> = Vec::new();
+    for (label, backend) in &configs {
+        for &dt in &dts {
+            let mut prep = collision::prepare(&a, &b, &spec)?;
+            prep.scene.dt_s = dt;
+            let rule = StopRule::with_max_time(prep.default_max_time_s().min(max_time_us * 1e-6));
+            // A ledger row every 10 ns whatever the step: the errors compare.
+            let record = ((1e-8 / dt).round() as u64).max(1);
+            let t0 = Instant::now();
+            let (run, sim) = collision::run_on(backend, &prep, &rule, &th, record, |_, _| {})
+                .with_context(|| format!("{label} at dt {dt:e}"))?;
+            let wall = t0.elapsed().as_secs_f64();
+            let t1 = Instant::now();
+            let v_star = threshold(backend, dt).with_context(|| format!("{label} threshold at dt {dt:e}"))?;
+            let row = Row {
+                config: label.clone(),
+                dt_s: dt,
+                monomers: sim.len(),
+                steps: run.steps,
+                wall_s: wall,
+                energy_error_rel: kernel::ledger::energy_error_rel(&run.ledger),
+                gamma: run.analysis.gamma,
+                gamma2: run.analysis.gamma2,
+                outcome: run.analysis.outcome,
+                gamma_deviation: 0.0,
+                same_outcome: true,
+                threshold_m_s: v_star,
+                threshold_wall_s: t1.elapsed().as_secs_f64(),
+                threshold_error_rel: (v_star - analytic_threshold()).abs() / analytic_threshold(),
+            };
+            eprintln!(
+                "{label:>9} dt {dt:.2e}: {:.2} s, ledger error {:.2e}, γ {:.3} γ₂ {:.3} {:?}; v* {:.4} m/s ({:.2} s)",
+                row.wall_s, row.energy_error_rel, row.gamma, row.gamma2, row.outcome, v_star, row.threshold_wall_s
+            );
+            rows.push(row);
+        }
+    }
+    // The reference: the finest f64 run (the CPU's).
+    let reference = rows[0].clone();
+    for r in &mut rows {
+        r.gamma_deviation = (r.gamma - reference.gamma).abs() + (r.gamma2 - reference.gamma2).abs();
+        r.same_outcome = r.outcome == reference.outcome;
+    }
+    println!(
+        "reference collision: CPE {diameter_um} µm, φ 0.5, seeds 1 and 2, head-on at {velocity_m_s} m/s, {} monomers; \
+         threshold: two monomers, normal JKR only (analytic {:.4} m/s)\n",
+        rows[0].monomers,
+        analytic_threshold()
+    );
+    println!("| config | dt (s) | steps | wall (s) | ledger error | γ | γ₂ | outcome | \\|Δγ\\|+\\|Δγ₂\\| | v* (m/s) | v* error | v* wall (s) |");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
+    for r in &rows {
+        println!(
+            "| {} | {:.2e} | {} | {:.2} | {:.2e} | {:.3} | {:.3} | {:?}{} | {:.3} | {:.4} | {:.2e} | {:.2} |",
+            r.config,
+            r.dt_s,
+            r.steps,
+            r.wall_s,
+            r.energy_error_rel,
+            r.gamma,
+            r.gamma2,
+            r.outcome,
+            if r.same_outcome { "" } else { " (differs)" },
+            r.gamma_deviation,
+            r.threshold_m_s,
+            r.threshold_error_rel,
+            r.threshold_wall_s
+        );
+    }
+    if let Some(dir) = out_prefix.parent() {
+        std::fs::create_dir_all(dir).ok();
+    }
+    let csv_path = out_prefix.with_extension("csv");
+    let mut csv = String::from(
+        "config,dt_s,monomers,steps,wall_s,energy_error_rel,gamma,gamma2,outcome,gamma_deviation,same_outcome,threshold_m_s,threshold_error_rel,threshold_wall_s\n",
+    );
+    for r in &rows {
+        let _ = writeln!(
+            csv,
+            "{},{:e},{},{},{:.4},{:e},{},{},{:?},{},{},{},{:e},{:.4}",
+            r.config,
+            r.dt_s,
+            r.monomers,
+            r.steps,
+            r.wall_s,
+            r.energy_error_rel,
+            r.gamma,
+            r.gamma2,
+            r.outcome,
+            r.gamma_deviation,
+            r.same_outcome,
+            r.threshold_m_s,
+            r.threshold_error_rel,
+            r.threshold_wall_s
+        );
+    }
+    std::fs::write(&csv_path, csv).with_context(|| format!("writing {}", csv_path.display()))?;
+    let svg_path = out_prefix.with_extension("svg");
+    std::fs::write(&svg_path, svg(&rows)).with_context(|| format!("writing {}", svg_path.display()))?;
+    eprintln!("wrote {} and {}", csv_path.display(), svg_path.display());
+    Ok(())
+}
+
+const COLOURS: [(&str, &str); 4] =
+    [("cpu f64", "#000000"), ("gpu f64", "#1f77b4"), ("gpu mixed", "#2ca02c"), ("gpu f32", "#d62728")];
+
+/// Three panels against wall time (log): ledger error, |Δγ|+|Δγ₂|, threshold error.
+fn svg(rows: &[Row]) -> String {
+    let (pw, ph, ml, mt, mb, gap) = (300.0, 260.0, 70.0, 50.0, 60.0, 80.0);
+    let w = ml + 3.0 * pw + 2.0 * gap + 150.0;
+    let h = mt + ph + mb;
+    let wall: Vec<f64> = rows.iter().map(|r| r.wall_s.max(1e-3)).collect();
+    let (x0, x1) = log_range(&wall);
+    let mut s = format!(
+        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" viewBox="0 0 {w} {h}" font-family="sans-serif" font-size="12">
+<title>What accuracy costs in time (bouncemap bench accuracy)</title>
+<rect width="{w}" height="{h}" fill="white"/>
+<text x="{}" y="22" text-anchor="middle" font-size="15">What accuracy costs in time: time step × backend × precision (labels: dt in 1e-10 s)</text>
+"#,
+        w / 2.0
+    );
+    let panels: [(&str, Vec<f64>, bool); 3] = [
+        ("energy-ledger error", rows.iter().map(|r| r.energy_error_rel).collect(), true),
+        ("|Δγ| + |Δγ₂| vs finest f64", rows.iter().map(|r| r.gamma_deviation).collect(), false),
+        ("threshold error |v* − 0.1101|/0.1101", rows.iter().map(|r| r.threshold_error_rel).collect(), true),
+    ];
+    for (k, (title, ys, log)) in panels.iter().enumerate() {
+        let left = ml + k as f64 * (pw + gap);
+        let (y0, y1) = if *log {
+            log_range(&ys.iter().map(|y| y.max(1e-12)).collect::<Vec<_>>())
+        } else {
+            (0.0, ys.iter().cloned().fold(0.0, f64::max).max(0.05) * 1.1)
+        };
+        let sx = |x: f64| left + (x.log10() - x0) / (x1 - x0) * pw;
+        let sy = |y: f64| {
+            let v = if *log { y.max(1e-12).log10() } else { y };
+            mt + ph - (v - y0) / (y1 - y0) * ph
+        };
+        let _ = writeln!(
+            s,
+            r#"<rect x="{left}" y="{mt}" width="{pw}" height="{ph}" fill="none" stroke="black"/><text x="{}" y="{}" text-anchor="middle">{title}</text><text x="{}" y="{}" text-anchor="middle">wall time (s)</text>"#,
+            left + pw / 2.0,
+            mt - 8.0,
+            left + pw / 2.0,
+            mt + ph + 40.0
+        );
+        for e in (x0.floor() as i32)..=(x1.ceil() as i32) {
+            let x = 10f64.powi(e);
+            if x.log10() < x0 || x.log10() > x1 {
+                continue;
+            }
+            let _ = writeln!(
+                s,
+                r#"<line x1="{0}" y1="{mt}" x2="{0}" y2="{1}" stroke="gainsboro"/><text x="{0}" y="{2}" text-anchor="middle">1e{e}</text>"#,
+                sx(x),
+                mt + ph,
+                mt + ph + 16.0
+            );
+        }
+        let ticks: Vec<f64> = if *log {
+            ((y0.floor() as i32)..=(y1.ceil() as i32))
+                .map(|e| 10f64.powi(e))
+                .filter(|y| y.log10() >= y0 && y.log10() <= y1)
+                .collect()
+        } else {
+            (0..=4).map(|t| y1 * t as f64 / 4.0).collect()
+        };
+        for y in ticks {
+            let label = if *log { format!("{y:.0e}") } else { format!("{y:.2}") };
+            let _ = writeln!(
+                s,
+                r#"<line x1="{left}" y1="{0}" x2="{1}" y2="{0}" stroke="gainsboro"/><text x="{2}" y="{3}" text-anchor="end">{label}</text>"#,
+                sy(y),
+                left + pw,
+                left - 5.0,
+                sy(y) + 4.0
+            );
+        }
+        for (r, y) in rows.iter().zip(ys) {
+            let colour = COLOURS.iter().find(|c| c.0 == r.config).map(|c| c.1).unwrap_or("gray");
+            let (cx, cy) = (sx(r.wall_s.max(1e-3)), sy(*y));
+            let _ = writeln!(
+                s,
+                r#"<circle cx="{cx:.1}" cy="{cy:.1}" r="4" fill="{colour}"><title>{} dt {:e} s: wall {:.2} s, {title} {:.3e}</title></circle><text x="{:.1}" y="{:.1}" font-size="9" fill="{colour}">{}</text>"#,
+                r.config,
+                r.dt_s,
+                r.wall_s,
+                y,
+                cx + 5.0,
+                cy - 4.0,
+                (r.dt_s / 1e-10 * 100.0).round() / 100.0
+            );
+        }
+    }
+    for (k, (name, colour)) in COLOURS.iter().enumerate() {
+        let lx = ml + 3.0 * pw + 2.0 * gap + 20.0;
+        let ly = mt + 20.0 + 20.0 * k as f64;
+        let _ = writeln!(
+            s,
+            r#"<circle cx="{lx}" cy="{ly}" r="5" fill="{colour}"/><text x="{}" y="{}">{name}</text>"#,
+            lx + 12.0,
+            ly + 4.0
+        );
+    }
+    s.push_str("</svg>\n");
+    s
+}
+
+fn log_range(v: &[f64]) -> (f64, f64) {
+    let lo = v.iter().cloned().fold(f64::INFINITY, f64::min).log10();
+    let hi = v.iter().cloned().fold(f64::NEG_INFINITY, f64::max).log10();
+    let pad = ((hi - lo) * 0.08).max(0.1);
+    (lo - pad, hi + pad)
+}
