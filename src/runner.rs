@@ -42,10 +42,12 @@ pub struct WorkArgs {
     pub server: String,
     #[arg(long, env = "BOUNCEMAP_WORKER_TOKEN", hide_env_values = true)]
     pub token: Option<String>,
-    /// Run on the CPU backend.
+    /// Run CPU runners (the default when no --gpus is given; with --gpus, CPU
+    /// runners run beside the GPU ones only if --cpu is given too).
     #[arg(long)]
     pub cpu: bool,
-    /// GPUs to run on (`all` or indices); the GPU backend is not built yet.
+    /// GPU adapters to run on, one runner each: `all`, or a comma-separated list of
+    /// indices, PCI bus ids or name parts as `bouncemap gpus` lists them.
     #[arg(long)]
     pub gpus: Option<String>,
     /// CPU runners (jobs at a time).
@@ -127,8 +129,19 @@ pub fn serve(a: ServeArgs) -> Result<()> {
 }
 
 pub fn work(a: WorkArgs) -> Result<()> {
-    if let Some(g) = &a.gpus {
-        bail!("--gpus {g}: the GPU backend is not built yet; run with --cpu");
+    let gpu_adapters: Vec<String> = match a.gpus.as_deref() {
+        None => Vec::new(),
+        Some("all") => {
+            let list = kernel::gpu::adapters();
+            if list.is_empty() {
+                bail!("--gpus all: no Vulkan adapter found (bouncemap gpus lists them)");
+            }
+            list.iter().map(|i| i.index.to_string()).collect()
+        }
+        Some(g) => g.split(',').map(|s| s.trim().to_string()).filter(|s| !s.is_empty()).collect(),
+    };
+    if a.gpus.is_some() && gpu_adapters.is_empty() {
+        bail!("--gpus: give `all` or adapter indices, PCI bus ids or names");
     }
     if a.runners == 0 || a.runners > 256 {
         bail!("--runners must lie in [1, 256], got {}", a.runners);
@@ -137,12 +150,10 @@ pub fn work(a: WorkArgs) -> Result<()> {
         bail!("--checkpoint-every-s must be > 0, got {}", a.checkpoint_every_s);
     }
     init_tracing();
-    if !a.cpu {
-        tracing::info!("no GPU backend in this build: running on the CPU (--cpu)");
-    }
     let mut cfg = worker::Config::new(&a.server);
     cfg.token = a.token.filter(|t| !t.is_empty());
-    cfg.cpu_runners = a.runners;
+    cfg.cpu_runners = if gpu_adapters.is_empty() || a.cpu { a.runners } else { 0 };
+    cfg.gpu_adapters = gpu_adapters;
     cfg.threads = a.threads;
     if let Some(n) = a.name {
         cfg.name = n;

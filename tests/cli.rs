@@ -268,3 +268,61 @@ fn collide_refuses_bad_input_by_name() {
     assert!(run_err(&["collide", "--projectile", "cpe:d=8,colour=red", "--target", spec, "--velocity-m-s", "1"])
         .contains("colour"));
 }
+
+/// `gpus` lists the adapters (CI: lavapipe) with their precision modes; `simulate
+/// --backend gpu` gives the CPU's result on the example and says where it ran.
+#[test]
+fn gpus_and_simulate_on_the_gpu() {
+    let list = run_ok(&["gpus"]);
+    let first = &list.as_array().expect("a list")[0];
+    assert!(first["precisions"].as_array().unwrap().iter().any(|p| p == "f32"), "{first}");
+    let scene = root().join("examples/two_monomers_head_on.json");
+    let scene = scene.to_str().unwrap();
+    let cpu = run_ok(&["simulate", scene]);
+    for p in ["f64", "mixed", "f32"] {
+        let gpu = run_ok(&["simulate", scene, "--backend", "gpu", "--precision", p]);
+        assert_eq!(gpu["provenance"]["backend"], "gpu");
+        assert_eq!(gpu["provenance"]["precision"], p);
+        assert!(gpu["provenance"]["adapter"].is_string());
+        assert_eq!(gpu["contacts"], cpu["contacts"], "{p}: same outcome as the CPU");
+        assert_eq!(gpu["steps"], cpu["steps"]);
+        let (a, b) = (cpu["ledger"].as_array().unwrap(), gpu["ledger"].as_array().unwrap());
+        assert_eq!(a.len(), b.len());
+        let (ea, eb) = (a.last().unwrap()["e_total"].as_f64().unwrap(), b.last().unwrap()["e_total"].as_f64().unwrap());
+        let tol = if p == "f64" { 1e-9 } else { 1e-3 };
+        assert!((ea - eb).abs() <= tol * ea.abs(), "{p}: E_total {eb:e} vs cpu {ea:e}");
+    }
+    let err = run_err(&["simulate", scene, "--precision", "f32"]);
+    assert!(err.contains("--precision f32") && err.contains("cpu backend"), "{err}");
+    let err = run_err(&["simulate", scene, "--backend", "gpu", "--precision", "f16"]);
+    assert!(err.contains("precision") && err.contains("f64, mixed, f32"), "{err}");
+    let err = run_err(&["simulate", scene, "--backend", "gpu", "--adapter", "no-such-gpu"]);
+    assert!(err.contains("adapter") && err.contains("matches no adapter"), "{err}");
+}
+
+/// `bench accuracy` on a tiny setting: one row per backend/mode × dt, in the table,
+/// the CSV and the SVG, the reference's deviation 0 and every other one finite.
+#[test]
+fn bench_accuracy_writes_its_table_and_plot() {
+    let prefix = tmp("accuracy");
+    let out = bin()
+        .args(["bench", "accuracy", "--dt-s", "2e-10,3e-10", "--diameter-um", "4", "--max-time-us", "0.3"])
+        .arg("--out-prefix")
+        .arg(&prefix)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let csv = std::fs::read_to_string(prefix.with_extension("csv")).unwrap();
+    let rows: Vec<&str> = csv.lines().skip(1).collect();
+    assert_eq!(rows.len(), 2 * 4, "cpu + gpu f64/mixed/f32 (lavapipe has all) × 2 dt:\n{csv}");
+    assert!(rows[0].starts_with("cpu f64,2e-10"), "the finest f64 run first: {}", rows[0]);
+    for r in &rows {
+        let f: Vec<&str> = r.split(',').collect();
+        let dev: f64 = f[9].parse().unwrap();
+        assert!(dev.is_finite() && dev >= 0.0, "{r}");
+    }
+    let svg = std::fs::read_to_string(prefix.with_extension("svg")).unwrap();
+    assert!(svg.starts_with("<svg") && svg.matches("<circle").count() >= 3 * 8, "three panels of 8 points");
+    let table = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(table.lines().filter(|l| l.starts_with("| gpu ") || l.starts_with("| cpu ")).count(), 8, "{table}");
+}

@@ -528,3 +528,27 @@ fn the_demo_runs_its_sweep_to_the_end() {
     assert!(stderr.contains("48/48 collisions"), "a progress line: {stderr}");
     assert!(t0.elapsed() < Duration::from_secs(600), "within 10 minutes: {:?}", t0.elapsed());
 }
+
+/// `work --gpus all` (lavapipe in CI) runs the collisions a sweep asks to run on the
+/// GPU in mixed precision; their provenance names the backend, mode and adapter, and
+/// the CPU runner beside it (`--cpu`) never takes them.
+#[test]
+fn a_gpu_runner_takes_the_jobs_that_ask_for_the_gpu() {
+    let d = dir("gpu-runner");
+    let s = server(&d, "127.0.0.1:0", &[]);
+    let w = worker(&s.base, &d, "g", &["--gpus", "all"]);
+    let mut spec = tiny();
+    spec["kernel"] = json!({"backend": "gpu", "precision": "mixed"});
+    let id = submit(&s.base, &spec);
+    let status = wait_finished(&s.base, id, Duration::from_secs(240), &[&s.proc, &w]);
+    assert_eq!(status["collisions_done"], 4, "{status}");
+    let map = get(&s.base, &format!("/api/v1/sweeps/{id}/map"));
+    for cell in map["cells"].as_array().unwrap() {
+        let job = get(&s.base, &format!("/api/v1/jobs/{}", cell["job_id"]));
+        let p = &job["result"]["provenance"];
+        assert_eq!((p["backend"].as_str(), p["precision"].as_str()), (Some("gpu"), Some("mixed")), "{job}");
+        assert!(p["adapter"].is_string(), "{p}");
+        let worker = job["attempt_history"][0]["worker"].as_str().unwrap();
+        assert!(worker.contains("/gpu"), "run by a GPU runner: {worker}");
+    }
+}

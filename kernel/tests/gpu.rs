@@ -20,7 +20,9 @@ fn modes(g: &Gpu) -> Vec<Precision> {
 }
 
 /// Deviations of a GPU run from the CPU run of the same scene after `steps` steps.
+/// (The two ledger errors are for the printed report.)
 #[derive(Debug)]
+#[allow(dead_code)]
 struct Dev {
     /// max |Δx| / r
     pos: f64,

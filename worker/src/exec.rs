@@ -2,6 +2,7 @@
 
 use kernel::aggregate::{format, recipe::Recipe};
 use kernel::collision::{self, Checkpoint, CollisionRunner, CollisionSpec, Orientation, StopRule, Thresholds};
+use kernel::Backend;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -60,11 +61,12 @@ pub enum Outcome {
 }
 
 /// Run a job to its end (or until stopped or cancelled).
-pub fn execute(spec: &JobSpec, inputs: Inputs, ctl: &Control, worker: &str) -> Outcome {
+/// Run one job; collisions on `gpu` when given (in the job's precision), else on the CPU.
+pub fn execute(spec: &JobSpec, inputs: Inputs, ctl: &Control, worker: &str, gpu: Option<&kernel::gpu::Gpu>) -> Outcome {
     match spec {
         JobSpec::Noop => Outcome::Done { result: Box::new(JobResult::Noop), artifact: None },
         JobSpec::Aggregate { recipe } => aggregate(recipe),
-        JobSpec::Collision(job) => match collide(job, inputs, ctl, worker) {
+        JobSpec::Collision(job) => match collide(job, inputs, ctl, worker, gpu) {
             Ok(o) => o,
             Err((e, permanent)) => Outcome::Failed(e, permanent),
         },
@@ -116,13 +118,43 @@ fn kernel_err(e: kernel::KernelError) -> (String, bool) {
     (input_error(&e), is_input(&e))
 }
 
-fn collide(job: &wire::CollisionJob, inputs: Inputs, ctl: &Control, worker: &str) -> Result<Outcome, (String, bool)> {
-    if job.kernel.precision != "f64" || job.kernel.backend == "gpu" {
-        return Err(bad(format!(
-            "this worker runs the cpu backend in f64; the job asks for {} on {}",
-            job.kernel.precision, job.kernel.backend
-        )));
-    }
+fn collide(
+    job: &wire::CollisionJob,
+    inputs: Inputs,
+    ctl: &Control,
+    worker: &str,
+    gpu: Option<&kernel::gpu::Gpu>,
+) -> Result<Outcome, (String, bool)> {
+    let backend = match gpu {
+        Some(g) => {
+            let precision: kernel::gpu::Precision = job.kernel.precision.parse().map_err(kernel_err)?;
+            if job.kernel.backend == "cpu" || !g.supports(precision) {
+                // The claim matched capabilities: this is a coordinator bug, not bad input.
+                return Err((
+                    format!(
+                        "runner on {} cannot run {} on {}",
+                        g.info().name,
+                        job.kernel.precision,
+                        job.kernel.backend
+                    ),
+                    false,
+                ));
+            }
+            Backend::Gpu { gpu: g.clone(), precision }
+        }
+        None => {
+            if job.kernel.precision != "f64" || job.kernel.backend == "gpu" {
+                return Err((
+                    format!(
+                        "this runner is the cpu backend in f64; the job asks for {} on {}",
+                        job.kernel.precision, job.kernel.backend
+                    ),
+                    false,
+                ));
+            }
+            Backend::Cpu
+        }
+    };
     let [p, t] = inputs.aggregates.as_slice() else {
         return Err(bad("a collision needs two aggregate files"));
     };
@@ -145,9 +177,9 @@ fn collide(job: &wire::CollisionJob, inputs: Inputs, ctl: &Control, worker: &str
     let mut runner = match &inputs.checkpoint {
         Some(bytes) => {
             let cp: Checkpoint = serde_json::from_slice(bytes).map_err(|e| (format!("checkpoint: {e}"), false))?;
-            CollisionRunner::resume(&prep, &rule, &thresholds, record_every, cp).map_err(kernel_err)?
+            CollisionRunner::resume_on(&backend, &prep, &rule, &thresholds, record_every, cp).map_err(kernel_err)?
         }
-        None => CollisionRunner::new(&prep, &rule, &thresholds, record_every).map_err(kernel_err)?,
+        None => CollisionRunner::new_on(&backend, &prep, &rule, &thresholds, record_every).map_err(kernel_err)?,
     };
     let resumed_from_step = inputs.checkpoint.as_ref().map(|_| runner.step());
     let start_step = runner.step();
@@ -196,8 +228,9 @@ fn collide(job: &wire::CollisionJob, inputs: Inputs, ctl: &Control, worker: &str
     let ledger: Vec<serde_json::Value> = run.ledger.iter().filter_map(|r| serde_json::to_value(r).ok()).collect();
     let provenance = serde_json::json!({
         "code_version": env!("CARGO_PKG_VERSION"),
-        "backend": "cpu",
-        "precision": "f64",
+        "backend": sim.info().backend,
+        "precision": sim.info().precision,
+        "adapter": sim.info().adapter,
         "worker": worker,
         "threads": rayon::current_num_threads(),
         "dt_s": sim.dt(),

@@ -28,6 +28,9 @@ pub struct Config {
     pub name: String,
     /// CPU runners (each one job at a time).
     pub cpu_runners: usize,
+    /// GPU adapters to run on, one runner each (index, PCI bus or name part, as
+    /// `bouncemap gpus` lists them).
+    pub gpu_adapters: Vec<String>,
     /// Threads per CPU runner (default: all cores split between the runners).
     pub threads: Option<usize>,
     pub work_dir: PathBuf,
@@ -46,6 +49,7 @@ impl Config {
             token: None,
             name: default_name(),
             cpu_runners: 1,
+            gpu_adapters: Vec::new(),
             threads: None,
             work_dir: PathBuf::from("bouncemap-worker"),
             checkpoint_every_s: 600.0,
@@ -80,8 +84,9 @@ pub async fn run(cfg: Config, shutdown: impl std::future::Future<Output = ()> + 
     // Results from an earlier life of this worker go out first.
     flush_outbox(&client, &cfg, &stop).await;
     let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
-    let runners = cfg.cpu_runners.max(1);
-    let threads = cfg.threads.unwrap_or((cores / runners).max(1));
+    let runners = cfg.cpu_runners;
+    anyhow::ensure!(runners > 0 || !cfg.gpu_adapters.is_empty(), "no runners: give CPU runners or GPU adapters");
+    let threads = cfg.threads.unwrap_or((cores / runners.max(1)).max(1));
     let mut tasks = Vec::new();
     for k in 0..runners {
         let (client, cfg, stop) = (client.clone(), cfg.clone(), stop.clone());
@@ -92,7 +97,15 @@ pub async fn run(cfg: Config, shutdown: impl std::future::Future<Output = ()> + 
                 .build()
                 .context("thread pool")?,
         );
-        tasks.push(tokio::spawn(async move { runner(k, client, cfg, stop, pool).await }));
+        let name = format!("{}/cpu{k}", cfg.name);
+        tasks.push(tokio::spawn(async move { runner(name, client, cfg, stop, Engine::Cpu(pool)).await }));
+    }
+    for sel in &cfg.gpu_adapters {
+        let gpu = kernel::gpu::Gpu::open(Some(sel)).with_context(|| format!("GPU adapter {sel:?}"))?;
+        tracing::info!("GPU runner on adapter {}: {} ({:?})", gpu.info().index, gpu.info().name, gpu.info().precisions);
+        let name = format!("{}/gpu{}", cfg.name, gpu.info().index);
+        let (client, cfg, stop) = (client.clone(), cfg.clone(), stop.clone());
+        tasks.push(tokio::spawn(async move { runner(name, client, cfg, stop, Engine::Gpu(gpu)).await }));
     }
     for t in tasks {
         t.await.context("runner task")??;
@@ -100,8 +113,23 @@ pub async fn run(cfg: Config, shutdown: impl std::future::Future<Output = ()> + 
     Ok(())
 }
 
-fn capabilities() -> Capabilities {
-    Capabilities { backends: vec!["cpu".into()], precisions: vec!["f64".into()] }
+/// What a runner computes on: a CPU thread pool or one GPU adapter.
+#[derive(Clone)]
+enum Engine {
+    Cpu(Arc<rayon::ThreadPool>),
+    Gpu(kernel::gpu::Gpu),
+}
+
+impl Engine {
+    fn capabilities(&self) -> Capabilities {
+        match self {
+            Engine::Cpu(_) => Capabilities { backends: vec!["cpu".into()], precisions: vec!["f64".into()] },
+            Engine::Gpu(g) => Capabilities {
+                backends: vec!["gpu".into()],
+                precisions: g.info().precisions.iter().map(|p| p.name().to_string()).collect(),
+            },
+        }
+    }
 }
 
 /// Retry delays for an unreachable coordinator: 0.5 s doubling to 30 s.
@@ -109,15 +137,8 @@ pub fn backoff(attempt: u32) -> Duration {
     Duration::from_secs_f64((0.5 * 2f64.powi(attempt.min(6) as i32)).min(30.0))
 }
 
-async fn runner(
-    k: usize,
-    client: Client,
-    cfg: Config,
-    stop: Arc<AtomicBool>,
-    pool: Arc<rayon::ThreadPool>,
-) -> Result<()> {
-    let name = format!("{}/cpu{k}", cfg.name);
-    let req = ClaimRequest { worker: name.clone(), capabilities: capabilities(), wait_s: cfg.wait_s };
+async fn runner(name: String, client: Client, cfg: Config, stop: Arc<AtomicBool>, engine: Engine) -> Result<()> {
+    let req = ClaimRequest { worker: name.clone(), capabilities: engine.capabilities(), wait_s: cfg.wait_s };
     let mut failures = 0u32;
     let mut idle_since = std::time::Instant::now();
     while !stop.load(Ordering::SeqCst) {
@@ -129,7 +150,7 @@ async fn runner(
             Ok(Some(c)) => {
                 failures = 0;
                 tracing::info!("{name}: job {} attempt {} ({})", c.job_id, c.attempt, kind(&c.spec));
-                run_job(&client, &cfg, &name, c, &stop, pool.clone()).await;
+                run_job(&client, &cfg, &name, c, &stop, engine.clone()).await;
                 idle_since = std::time::Instant::now();
             }
             Ok(None) => {
@@ -188,14 +209,7 @@ async fn inputs(client: &Client, cfg: &Config, c: &Claim) -> Result<Inputs> {
     Ok(inputs)
 }
 
-async fn run_job(
-    client: &Client,
-    cfg: &Config,
-    name: &str,
-    c: Claim,
-    stop: &Arc<AtomicBool>,
-    pool: Arc<rayon::ThreadPool>,
-) {
+async fn run_job(client: &Client, cfg: &Config, name: &str, c: Claim, stop: &Arc<AtomicBool>, engine: Engine) {
     let inputs = match inputs(client, cfg, &c).await {
         Ok(i) => i,
         Err(e) => {
@@ -247,9 +261,12 @@ async fn run_job(
     let spec = c.spec.clone();
     let ctl2 = ctl.clone();
     let worker_name = name.to_string();
-    let outcome = tokio::task::spawn_blocking(move || pool.install(|| execute(&spec, inputs, &ctl2, &worker_name)))
-        .await
-        .unwrap_or_else(|e| Outcome::Failed(format!("the kernel thread panicked: {e}"), false));
+    let outcome = tokio::task::spawn_blocking(move || match engine {
+        Engine::Cpu(pool) => pool.install(|| execute(&spec, inputs, &ctl2, &worker_name, None)),
+        Engine::Gpu(gpu) => execute(&spec, inputs, &ctl2, &worker_name, Some(&gpu)),
+    })
+    .await
+    .unwrap_or_else(|e| Outcome::Failed(format!("the kernel thread panicked: {e}"), false));
     hb.abort();
     drop(ctl); // closes the checkpoint channel once the kernel's copy is gone
     let _ = up.await;
