@@ -24,7 +24,9 @@ pub struct Row {
     pub energy_error_rel: f64,
     pub gamma: f64,
     pub gamma2: f64,
-    pub outcome: Outcome,
+    /// None when the run failed (`error` says why: a mode that cannot hold the case).
+    pub outcome: Option<Outcome>,
+    pub error: Option<String>,
     /// |γ − γ_ref| + |γ₂ − γ₂_ref| against the finest f64 run.
     pub gamma_deviation: f64,
     pub same_outcome: bool,
@@ -116,47 +118,79 @@ pub fn run(
         for &dt in &dts {
             let mut prep = collision::prepare(&a, &b, &spec)?;
             prep.scene.dt_s = dt;
-            let rule = StopRule::with_max_time(prep.default_max_time_s().min(max_time_us * 1e-6));
+            // The same simulated time for every run (no early stop): wall times compare,
+            // and γ, γ₂ are read at the same moment.
+            let rule = StopRule { check_every_steps: u64::MAX / 4, ..StopRule::with_max_time(max_time_us * 1e-6) };
             // A ledger row every 10 ns whatever the step: the errors compare.
             let record = ((1e-8 / dt).round() as u64).max(1);
             let t0 = Instant::now();
-            let (run, sim) = collision::run_on(backend, &prep, &rule, &th, record, |_, _| {})
-                .with_context(|| format!("{label} at dt {dt:e}"))?;
+            let result = collision::run_on(backend, &prep, &rule, &th, record, |_, _| {});
             let wall = t0.elapsed().as_secs_f64();
             let t1 = Instant::now();
             let v_star = threshold(backend, dt).with_context(|| format!("{label} threshold at dt {dt:e}"))?;
-            let row = Row {
-                config: label.clone(),
-                dt_s: dt,
-                monomers: sim.len(),
-                steps: run.steps,
-                wall_s: wall,
-                energy_error_rel: kernel::ledger::energy_error_rel(&run.ledger),
-                gamma: run.analysis.gamma,
-                gamma2: run.analysis.gamma2,
-                outcome: run.analysis.outcome,
-                gamma_deviation: 0.0,
-                same_outcome: true,
-                threshold_m_s: v_star,
-                threshold_wall_s: t1.elapsed().as_secs_f64(),
-                threshold_error_rel: (v_star - analytic_threshold()).abs() / analytic_threshold(),
+            let threshold_wall_s = t1.elapsed().as_secs_f64();
+            let threshold_error_rel = (v_star - analytic_threshold()).abs() / analytic_threshold();
+            let row = match result {
+                Ok((run, sim)) => Row {
+                    config: label.clone(),
+                    dt_s: dt,
+                    monomers: sim.len(),
+                    steps: run.steps,
+                    wall_s: wall,
+                    energy_error_rel: kernel::ledger::energy_error_rel(&run.ledger),
+                    gamma: run.analysis.gamma,
+                    gamma2: run.analysis.gamma2,
+                    outcome: Some(run.analysis.outcome),
+                    error: None,
+                    gamma_deviation: 0.0,
+                    same_outcome: true,
+                    threshold_m_s: v_star,
+                    threshold_wall_s,
+                    threshold_error_rel,
+                },
+                Err(e) => {
+                    eprintln!("  {label} at dt {dt:e}: {e}");
+                    Row {
+                        config: label.clone(),
+                        dt_s: dt,
+                        monomers: prep.scene.particles.positions_m.len(),
+                        steps: 0,
+                        wall_s: wall,
+                        energy_error_rel: f64::NAN,
+                        gamma: f64::NAN,
+                        gamma2: f64::NAN,
+                        outcome: None,
+                        error: Some(e.to_string()),
+                        gamma_deviation: f64::NAN,
+                        same_outcome: false,
+                        threshold_m_s: v_star,
+                        threshold_wall_s,
+                        threshold_error_rel,
+                    }
+                }
             };
             eprintln!(
-                "{label:>9} dt {dt:.2e}: {:.2} s, ledger error {:.2e}, γ {:.3} γ₂ {:.3} {:?}; v* {:.4} m/s ({:.2} s)",
-                row.wall_s, row.energy_error_rel, row.gamma, row.gamma2, row.outcome, v_star, row.threshold_wall_s
+                "{label:>9} dt {dt:.2e}: {:.2} s, ledger error {:.2e}, γ {:.3} γ₂ {:.3} {}; v* {:.4} m/s ({:.2} s)",
+                row.wall_s,
+                row.energy_error_rel,
+                row.gamma,
+                row.gamma2,
+                row.outcome.map(|o| format!("{o:?}")).unwrap_or_else(|| "failed".into()),
+                v_star,
+                row.threshold_wall_s
             );
             rows.push(row);
         }
     }
     // The reference: the finest f64 run (the CPU's).
     let reference = rows[0].clone();
-    for r in &mut rows {
+    for r in rows.iter_mut().filter(|r| r.error.is_none()) {
         r.gamma_deviation = (r.gamma - reference.gamma).abs() + (r.gamma2 - reference.gamma2).abs();
         r.same_outcome = r.outcome == reference.outcome;
     }
     println!(
-        "reference collision: CPE {diameter_um} µm, φ 0.5, seeds 1 and 2, head-on at {velocity_m_s} m/s, {} monomers; \
-         threshold: two monomers, normal JKR only (analytic {:.4} m/s)\n",
+        "reference collision: CPE {diameter_um} µm, φ 0.5, seeds 1 and 2, head-on at {velocity_m_s} m/s, {} monomers, \
+         {max_time_us} µs simulated (no early stop); threshold: two monomers, normal JKR only (analytic {:.4} m/s)\n",
         rows[0].monomers,
         analytic_threshold()
     );
@@ -164,7 +198,7 @@ pub fn run(
     println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
     for r in &rows {
         println!(
-            "| {} | {:.2e} | {} | {:.2} | {:.2e} | {:.3} | {:.3} | {:?}{} | {:.3} | {:.4} | {:.2e} | {:.2} |",
+            "| {} | {:.2e} | {} | {:.2} | {:.2e} | {:.3} | {:.3} | {}{} | {:.3} | {:.4} | {:.2e} | {:.2} |",
             r.config,
             r.dt_s,
             r.steps,
@@ -172,8 +206,11 @@ pub fn run(
             r.energy_error_rel,
             r.gamma,
             r.gamma2,
-            r.outcome,
-            if r.same_outcome { "" } else { " (differs)" },
+            match (&r.outcome, &r.error) {
+                (Some(o), _) => format!("{o:?}"),
+                (None, e) => format!("failed: {}", e.as_deref().unwrap_or("?")),
+            },
+            if r.same_outcome || r.error.is_some() { "" } else { " (differs)" },
             r.gamma_deviation,
             r.threshold_m_s,
             r.threshold_error_rel,
@@ -190,7 +227,7 @@ pub fn run(
     for r in &rows {
         let _ = writeln!(
             csv,
-            "{},{:e},{},{},{:.4},{:e},{},{},{:?},{},{},{},{:e},{:.4}",
+            "{},{:e},{},{},{:.4},{:e},{},{},{},{},{},{},{:e},{:.4}",
             r.config,
             r.dt_s,
             r.monomers,
@@ -199,7 +236,7 @@ pub fn run(
             r.energy_error_rel,
             r.gamma,
             r.gamma2,
-            r.outcome,
+            r.outcome.map(|o| format!("{o:?}")).unwrap_or_else(|| "failed".into()),
             r.gamma_deviation,
             r.same_outcome,
             r.threshold_m_s,
@@ -214,6 +251,40 @@ pub fn run(
     Ok(())
 }
 
+/// Re-draw the SVG from a CSV this bench wrote (numbers from another machine, say).
+pub fn replot(csv_path: &Path, svg_path: &Path) -> Result<()> {
+    let text = std::fs::read_to_string(csv_path).with_context(|| format!("reading {}", csv_path.display()))?;
+    let mut rows = Vec::new();
+    for (k, line) in text.lines().enumerate().skip(1) {
+        let f: Vec<&str> = line.split(',').collect();
+        anyhow::ensure!(f.len() == 14, "{}:{}: expected 14 fields, got {}", csv_path.display(), k + 1, f.len());
+        let num = |i: usize| -> Result<f64> {
+            f[i].parse::<f64>()
+                .with_context(|| format!("{}:{}: field {} = {:?}", csv_path.display(), k + 1, i + 1, f[i]))
+        };
+        rows.push(Row {
+            config: f[0].to_string(),
+            dt_s: num(1)?,
+            monomers: num(2)? as usize,
+            steps: num(3)? as u64,
+            wall_s: num(4)?,
+            energy_error_rel: num(5)?,
+            gamma: num(6)?,
+            gamma2: num(7)?,
+            outcome: None,
+            error: (f[8] == "failed").then(|| "failed".to_string()),
+            gamma_deviation: num(9)?,
+            same_outcome: f[10] == "true",
+            threshold_m_s: num(11)?,
+            threshold_error_rel: num(12)?,
+            threshold_wall_s: num(13)?,
+        });
+    }
+    std::fs::write(svg_path, svg(&rows)).with_context(|| format!("writing {}", svg_path.display()))?;
+    eprintln!("wrote {}", svg_path.display());
+    Ok(())
+}
+
 const COLOURS: [(&str, &str); 4] =
     [("cpu f64", "#000000"), ("gpu f64", "#1f77b4"), ("gpu mixed", "#2ca02c"), ("gpu f32", "#d62728")];
 
@@ -222,8 +293,6 @@ fn svg(rows: &[Row]) -> String {
     let (pw, ph, ml, mt, mb, gap) = (300.0, 260.0, 70.0, 50.0, 60.0, 80.0);
     let w = ml + 3.0 * pw + 2.0 * gap + 150.0;
     let h = mt + ph + mb;
-    let wall: Vec<f64> = rows.iter().map(|r| r.wall_s.max(1e-3)).collect();
-    let (x0, x1) = log_range(&wall);
     let mut s = format!(
         r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" viewBox="0 0 {w} {h}" font-family="sans-serif" font-size="12">
 <title>What accuracy costs in time (bouncemap bench accuracy)</title>
@@ -232,17 +301,40 @@ fn svg(rows: &[Row]) -> String {
 "#,
         w / 2.0
     );
-    let panels: [(&str, Vec<f64>, bool); 3] = [
-        ("energy-ledger error", rows.iter().map(|r| r.energy_error_rel).collect(), true),
-        ("|Δγ| + |Δγ₂| vs finest f64", rows.iter().map(|r| r.gamma_deviation).collect(), false),
-        ("threshold error |v* − 0.1101|/0.1101", rows.iter().map(|r| r.threshold_error_rel).collect(), true),
+    let wall: Vec<f64> = rows.iter().map(|r| r.wall_s.max(1e-3)).collect();
+    let wall_t: Vec<f64> = rows.iter().map(|r| r.threshold_wall_s.max(1e-3)).collect();
+    // Failed runs and unbracketed thresholds (NaN) are left out of the plot (the table has them).
+    let panels: [(&str, &str, &Vec<f64>, Vec<f64>, bool); 3] = [
+        (
+            "energy-ledger error",
+            "collision wall time (s)",
+            &wall,
+            rows.iter().map(|r| r.energy_error_rel).collect(),
+            true,
+        ),
+        (
+            "|Δγ| + |Δγ₂| vs finest f64",
+            "collision wall time (s)",
+            &wall,
+            rows.iter().map(|r| r.gamma_deviation).collect(),
+            false,
+        ),
+        (
+            "threshold error |v* − 0.1101|/0.1101",
+            "threshold wall time (s)",
+            &wall_t,
+            rows.iter().map(|r| r.threshold_error_rel).collect(),
+            true,
+        ),
     ];
-    for (k, (title, ys, log)) in panels.iter().enumerate() {
+    for (k, (title, xlabel, xs, ys, log)) in panels.iter().enumerate() {
+        let (x0, x1) = log_range(xs);
         let left = ml + k as f64 * (pw + gap);
+        let finite: Vec<f64> = ys.iter().cloned().filter(|y| y.is_finite()).collect();
         let (y0, y1) = if *log {
-            log_range(&ys.iter().map(|y| y.max(1e-12)).collect::<Vec<_>>())
+            log_range(&finite.iter().map(|y| y.max(1e-12)).collect::<Vec<_>>())
         } else {
-            (0.0, ys.iter().cloned().fold(0.0, f64::max).max(0.05) * 1.1)
+            (0.0, finite.iter().cloned().fold(0.0, f64::max).max(0.05) * 1.1)
         };
         let sx = |x: f64| left + (x.log10() - x0) / (x1 - x0) * pw;
         let sy = |y: f64| {
@@ -251,7 +343,7 @@ fn svg(rows: &[Row]) -> String {
         };
         let _ = writeln!(
             s,
-            r#"<rect x="{left}" y="{mt}" width="{pw}" height="{ph}" fill="none" stroke="black"/><text x="{}" y="{}" text-anchor="middle">{title}</text><text x="{}" y="{}" text-anchor="middle">wall time (s)</text>"#,
+            r#"<rect x="{left}" y="{mt}" width="{pw}" height="{ph}" fill="none" stroke="black"/><text x="{}" y="{}" text-anchor="middle">{title}</text><text x="{}" y="{}" text-anchor="middle">{xlabel}</text>"#,
             left + pw / 2.0,
             mt - 8.0,
             left + pw / 2.0,
@@ -289,15 +381,18 @@ fn svg(rows: &[Row]) -> String {
                 sy(y) + 4.0
             );
         }
-        for (r, y) in rows.iter().zip(ys) {
+        for ((r, y), x) in rows.iter().zip(ys).zip(xs.iter()) {
+            if !y.is_finite() {
+                continue;
+            }
             let colour = COLOURS.iter().find(|c| c.0 == r.config).map(|c| c.1).unwrap_or("gray");
-            let (cx, cy) = (sx(r.wall_s.max(1e-3)), sy(*y));
+            let (cx, cy) = (sx(*x), sy(*y));
             let _ = writeln!(
                 s,
                 r#"<circle cx="{cx:.1}" cy="{cy:.1}" r="4" fill="{colour}"><title>{} dt {:e} s: wall {:.2} s, {title} {:.3e}</title></circle><text x="{:.1}" y="{:.1}" font-size="9" fill="{colour}">{}</text>"#,
                 r.config,
                 r.dt_s,
-                r.wall_s,
+                x,
                 y,
                 cx + 5.0,
                 cy - 4.0,

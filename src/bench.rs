@@ -60,13 +60,16 @@ pub enum Which {
         /// 3 m/s: partial fragmentation (γ ≈ 0.46), sensitive to the integration.
         #[arg(long, default_value_t = 3.0)]
         velocity_m_s: f64,
-        /// Cap on the collision's simulated time (µs).
-        #[arg(long, default_value_t = 3.0)]
+        /// The collision's simulated time (µs), the same for every run.
+        #[arg(long, default_value_t = 1.0)]
         max_time_us: f64,
         #[arg(long)]
         adapter: Option<String>,
         #[arg(long, default_value = "docs/accuracy")]
         out_prefix: PathBuf,
+        /// Only re-draw OUT_PREFIX.svg from OUT_PREFIX.csv (measured before, elsewhere).
+        #[arg(long)]
+        replot: bool,
     },
     /// The filling factor – coordination number relation of every generator at one
     /// size (the paper's Fig. 2), as CSV and SVG.
@@ -251,7 +254,10 @@ pub fn run(which: Which) -> Result<()> {
         Which::Kernel { backend, adapter, monomers, steps, warmup, .. } if backend == "gpu" => {
             gpu_kernel(adapter.as_deref(), &monomers, steps, warmup)?
         }
-        Which::Accuracy { dt_s, diameter_um, velocity_m_s, max_time_us, adapter, out_prefix } => {
+        Which::Accuracy { out_prefix, replot: true, .. } => {
+            crate::accuracy_bench::replot(&out_prefix.with_extension("csv"), &out_prefix.with_extension("svg"))?
+        }
+        Which::Accuracy { dt_s, diameter_um, velocity_m_s, max_time_us, adapter, out_prefix, .. } => {
             crate::accuracy_bench::run(&dt_s, diameter_um, velocity_m_s, max_time_us, adapter.as_deref(), &out_prefix)?
         }
         Which::Kernel { threads, steps, warmup, radius_cells, lammps_input, no_lammps, repeat, .. } => {

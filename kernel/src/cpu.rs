@@ -352,6 +352,10 @@ pub fn damping_coefficient(k: &ContactConstants, model: &Model, y: f64) -> f64 {
 #[inline(always)]
 pub fn alpha(n: V3, d: V3) -> f64 {
     let d2 = d.norm2();
+    if d2 == 0.0 {
+        // No shift (|ζ| rounded onto the limit): the factor multiplies zero.
+        return 1.0;
+    }
     let nd = n.dot(d);
     1.0 / (1.0 - nd * nd / d2)
 }
@@ -1505,6 +1509,14 @@ mod tests {
                 "effects": {effects}, "walls": {walls}}}"#
         ))
         .unwrap()
+    }
+
+    /// A shift of zero (|ζ| rounded onto the limit) leaves the pointers alone: α is 1,
+    /// not 0/0 (a NaN that f32 on the GPU met in a collision at dt = 2.5e-11 s).
+    #[test]
+    fn alpha_of_a_zero_shift_is_one() {
+        assert_eq!(alpha(V3::new(0.0, 0.0, 1.0), V3::ZERO), 1.0);
+        assert!((alpha(V3::new(0.0, 0.0, 1.0), V3::new(1.0, 0.0, 0.0)) - 1.0).abs() < 1e-15);
     }
 
     /// An effect that is not declared has no buffers and no pass.

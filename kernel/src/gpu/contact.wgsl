@@ -103,6 +103,10 @@ fn damping_coefficient(y: R) -> R {
 // cpu.rs `alpha` (W07 appendix): 1 / (1 − (n·Δ)²/|Δ|²).
 fn alpha(n: vec3<R>, d: vec3<R>) -> R {
     let d2 = dot(d, d);
+    if d2 == 0.0 {
+        // No shift (|ζ| rounded onto the limit): the factor multiplies zero.
+        return R(1.0);
+    }
     let nd = dot(n, d);
     return 1.0 / (1.0 - nd * nd / d2);
 }
