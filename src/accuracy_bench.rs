@@ -288,6 +288,9 @@ pub fn replot(csv_path: &Path, svg_path: &Path) -> Result<()> {
 const COLOURS: [(&str, &str); 4] =
     [("cpu f64", "#000000"), ("gpu f64", "#1f77b4"), ("gpu mixed", "#2ca02c"), ("gpu f32", "#d62728")];
 
+/// One panel: title, x label, x values (wall times), y values, log y axis.
+type Panel<'a> = (&'a str, &'a str, &'a Vec<f64>, Vec<f64>, bool);
+
 /// Three panels against wall time (log): ledger error, |Δγ|+|Δγ₂|, threshold error.
 fn svg(rows: &[Row]) -> String {
     let (pw, ph, ml, mt, mb, gap) = (300.0, 260.0, 70.0, 50.0, 60.0, 80.0);
@@ -304,7 +307,7 @@ fn svg(rows: &[Row]) -> String {
     let wall: Vec<f64> = rows.iter().map(|r| r.wall_s.max(1e-3)).collect();
     let wall_t: Vec<f64> = rows.iter().map(|r| r.threshold_wall_s.max(1e-3)).collect();
     // Failed runs and unbracketed thresholds (NaN) are left out of the plot (the table has them).
-    let panels: [(&str, &str, &Vec<f64>, Vec<f64>, bool); 3] = [
+    let panels: [Panel; 3] = [
         (
             "energy-ledger error",
             "collision wall time (s)",

@@ -137,7 +137,7 @@ fn info_of(index: usize, a: &wgpu::Adapter) -> AdapterInfo {
         driver: format!("{} {}", i.driver, i.driver_info).trim().to_string(),
         pci_bus_id: i.device_pci_bus_id,
         precisions: Precision::ALL.into_iter().filter(|p| f64ok || !p.needs_f64()).collect(),
-        max_storage_buffer_binding_size: l.max_storage_buffer_binding_size as u64,
+        max_storage_buffer_binding_size: l.max_storage_buffer_binding_size,
         max_buffer_size: l.max_buffer_size,
     }
 }
@@ -587,7 +587,7 @@ impl GpuSim {
         ];
         let lim = &gpu.inner.limits;
         for (what, size) in sizes {
-            if size > lim.max_storage_buffer_binding_size as u64 || size > lim.max_buffer_size {
+            if size > lim.max_storage_buffer_binding_size || size > lim.max_buffer_size {
                 return Err(KernelError::invalid(
                     "particles.positions_m",
                     format!(
