@@ -324,3 +324,29 @@ fn hard_cases_every_mode() {
         assert_eq!(s.contact_pairs().unwrap(), vec![(0, 1)], "{p:?}");
     }
 }
+
+/// A contact exactly at the break distance keeps pulling and is pulled back to the
+/// equilibrium in f64 and mixed (the geometry is f64 in both). In f32 the distance
+/// 2r + δ_c is not representable that finely (ulp 1.1e-13 m at 1.2e-6 m against
+/// δ_c ≈ 1e-10 m, 0.1 %): measured, f32 holds it too; asserted for every mode.
+#[test]
+fn contact_at_the_break_distance_every_mode() {
+    let g = gpu();
+    let k = kernel::Derived::new(&kernel::Material::silicate(), Default::default()).pair;
+    let mut d = 2.0 * R + k.delta_c;
+    while 2.0 * R - d < -k.delta_c {
+        d = f64::from_bits(d.to_bits() - 1);
+    }
+    let mut s = scene(&[[0.0, 0.0, 0.0], [d, 0.0, 0.0]], &[], &[], &full_model(), 3e-10);
+    s.initial_contacts = serde_json::from_value(serde_json::json!([{"i": 0, "j": 1}])).unwrap();
+    for p in modes(&g) {
+        let mut sim = GpuSim::new(&g, &s, p).unwrap();
+        sim.advance(20_000, 0).unwrap();
+        let pairs = sim.contact_pairs().unwrap();
+        let snap = sim.snapshot().unwrap();
+        let gap = (snap.pos[0] - snap.pos[1]).norm();
+        eprintln!("{p:?}: contacts {pairs:?}, d − d_eq = {:e} m", gap - d_eq());
+        assert_eq!(pairs, vec![(0, 1)], "{p:?}: pulled back, not broken");
+        assert!((gap - d_eq()).abs() < 0.05 * k.delta0, "{p:?}: settles at equilibrium ({:e})", gap - d_eq());
+    }
+}
