@@ -3,7 +3,7 @@
 #   BOUNCEMAP_SUBMIT_TOKEN=...   BOUNCEMAP_WORKER_TOKEN=...
 # Start: docker compose up -d --build; scale GPU workers by adding one service per
 # device (device_ids) or run `bouncemap work` on other hosts against port 8470.
-# Until the GPU backend is built the workers run the CPU backend (--cpu).
+# Each worker sees its one device (device_ids) and runs one GPU runner on it.
 name: bouncemap
 
 x-worker: &worker
@@ -42,7 +42,7 @@ services:
 
   worker-gpu0:
     <<: *worker
-    command: ["work", "--cpu", "--server", "http://coordinator:8470", "--name", "gpu0", "--work-dir", "/work", "--checkpoint-every-s", "600"]
+    command: ["work", "--gpus", "all", "--server", "http://coordinator:8470", "--name", "gpu0", "--work-dir", "/work", "--checkpoint-every-s", "600"]
     volumes:
       - worker-gpu0:/work
     deploy:
@@ -55,7 +55,7 @@ services:
 
   worker-gpu1:
     <<: *worker
-    command: ["work", "--cpu", "--server", "http://coordinator:8470", "--name", "gpu1", "--work-dir", "/work", "--checkpoint-every-s", "600"]
+    command: ["work", "--gpus", "all", "--server", "http://coordinator:8470", "--name", "gpu1", "--work-dir", "/work", "--checkpoint-every-s", "600"]
     volumes:
       - worker-gpu1:/work
     deploy:

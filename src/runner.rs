@@ -46,8 +46,9 @@ pub struct WorkArgs {
     /// runners run beside the GPU ones only if --cpu is given too).
     #[arg(long)]
     pub cpu: bool,
-    /// GPU adapters to run on, one runner each: `all`, or a comma-separated list of
-    /// indices, PCI bus ids or name parts as `bouncemap gpus` lists them.
+    /// GPU adapters to run on, one runner each: `all` (every GPU; a CPU emulation such
+    /// as lavapipe only when there is no GPU), or a comma-separated list of indices,
+    /// PCI bus ids or name parts as `bouncemap gpus` lists them.
     #[arg(long)]
     pub gpus: Option<String>,
     /// CPU runners (jobs at a time).
@@ -132,11 +133,19 @@ pub fn work(a: WorkArgs) -> Result<()> {
     let gpu_adapters: Vec<String> = match a.gpus.as_deref() {
         None => Vec::new(),
         Some("all") => {
+            // Every real GPU; a CPU emulation (lavapipe) only when there is nothing else.
             let list = kernel::gpu::adapters();
             if list.is_empty() {
                 bail!("--gpus all: no Vulkan adapter found (bouncemap gpus lists them)");
             }
-            list.iter().map(|i| i.index.to_string()).collect()
+            let real: Vec<String> =
+                list.iter().filter(|i| i.device_type != "Cpu").map(|i| i.index.to_string()).collect();
+            if real.is_empty() {
+                eprintln!("--gpus all: no GPU, only CPU emulations ({}): running on them", list[0].name);
+                list.iter().map(|i| i.index.to_string()).collect()
+            } else {
+                real
+            }
         }
         Some(g) => g.split(',').map(|s| s.trim().to_string()).filter(|s| !s.is_empty()).collect(),
     };

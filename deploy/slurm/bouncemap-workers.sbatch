@@ -24,9 +24,9 @@ BOUNCEMAP="${BOUNCEMAP:-bouncemap}"
 # persistent storage, one per array index, so a requeued task sends them first.
 WORK_DIR="${BOUNCEMAP_WORK_DIR:-$HOME/.bouncemap/worker-${SLURM_ARRAY_TASK_ID:-0}}"
 mkdir -p "$WORK_DIR"
-# exec: the worker itself receives Slurm's SIGTERM. Until the GPU backend is built the
-# worker runs the CPU backend on the task's cores.
-exec "$BOUNCEMAP" work --cpu \
+# exec: the worker itself receives Slurm's SIGTERM. One GPU runner on the task's GPU
+# (Slurm exposes only the allocated device).
+exec "$BOUNCEMAP" work --gpus all \
     --server "$BOUNCEMAP_SERVER" \
     --name "slurm-${SLURM_JOB_ID:-0}-${SLURM_ARRAY_TASK_ID:-0}" \
     --threads "${SLURM_CPUS_PER_TASK:-4}" \
