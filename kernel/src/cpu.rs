@@ -465,6 +465,63 @@ fn pair_contact(
     Some(tangential_forces(k, model, n_c, inv_d, n1, n2, dn_n, dn_perp, c.twist, out))
 }
 
+/// `pair_contact` (step pass) on one contact, laid out for the WGSL twin test
+/// (`gpu/twins.wgsl`, `twin_pair`): input (29 values) x_i − x_j (3), q_i (4, w x y z),
+/// q_j (4), ω_i − ω_j (3), T_i − T_j (3), n1 (3), n2 (3), twist, previous δ, previous
+/// n_c (3), previous y; output (27): alive (1 or 0), force on i (3), torque on i (3),
+/// torque on j (3), the updated state n1, n2, twist, δ, n_c, y (12), losses contact,
+/// rolling, sliding, twisting, damping (5).
+#[doc(hidden)]
+pub fn pair_contact_flat(k: &ContactConstants, model: &Model, dt: f64, inertia: f64, i: &[f64]) -> [f64; 27] {
+    let v3 = |a: usize| V3::new(i[a], i[a + 1], i[a + 2]);
+    let q4 = |a: usize| Quat::from_array([i[a], i[a + 1], i[a + 2], i[a + 3]]);
+    let mut c = Contact {
+        i: 0,
+        j: 1,
+        n1: v3(17),
+        n2: v3(20),
+        twist: i[23],
+        delta_prev: i[24],
+        normal_prev: v3(25),
+        y_prev: i[28],
+    };
+    let mut books = Dissipation::default();
+    let out = pair_contact(
+        k,
+        model,
+        Pass::Step,
+        dt,
+        inertia,
+        v3(0),
+        V3::ZERO,
+        q4(3),
+        q4(7),
+        v3(11),
+        v3(14),
+        &mut c,
+        &mut books,
+    );
+    let mut o = [0.0; 27];
+    if let Some(f) = out {
+        o[0] = 1.0;
+        o[1..4].copy_from_slice(&f.force_i.to_array());
+        o[4..7].copy_from_slice(&f.torque_i.to_array());
+        o[7..10].copy_from_slice(&f.torque_j.to_array());
+        o[10..13].copy_from_slice(&c.n1.to_array());
+        o[13..16].copy_from_slice(&c.n2.to_array());
+        o[16] = c.twist;
+        o[17] = c.delta_prev;
+        o[18..21].copy_from_slice(&c.normal_prev.to_array());
+        o[21] = c.y_prev;
+    }
+    o[22] = books.contact;
+    o[23] = books.rolling;
+    o[24] = books.sliding;
+    o[25] = books.twisting;
+    o[26] = books.damping;
+    o
+}
+
 /// Sliding force and torques, rolling and twisting torques (§5) of the current pointers.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]

@@ -350,3 +350,106 @@ fn contact_at_the_break_distance_every_mode() {
         assert!((gap - d_eq()).abs() < 0.05 * k.delta0, "{p:?}: settles at equilibrium ({:e})", gap - d_eq());
     }
 }
+
+/// The twin of `pair_contact` (the whole contact law of a step: break test, JKR,
+/// damping, inelastic sliding and rolling corrections, twist, forces and torques,
+/// losses) against the Rust function on random contacts: overlaps from beyond the
+/// break distance to 50 δ0, random orientations, pointers off their fresh directions
+/// by up to 3e-3 (enough to pass the sliding and rolling limits), random spins. Errors
+/// relative to each output's scale (F_c, F_c r, ζ… ) or its own size if larger. f64: to
+/// 1e-9 (measured 1.8e-11). mixed and f32 (f32 contact math): to 1e-2, the inelastic
+/// losses to 2e-2 (measured 1.1e-2): the sliding spring acts on n1 − n2 of two unit
+/// pointers, which past the limit differ by ζ_c/r ≈ 1e-4, so f32's 6e-8 on each
+/// pointer is ~1e-3 of the sliding force and torque. Cases where the two sides took a
+/// different branch (a limit hit by one and not the other at f32 round-off) are left
+/// out, at most 5 %.
+#[test]
+fn wgsl_pair_contact_matches_the_rust_law() {
+    use kernel::math::{Quat, V3};
+    let g = gpu();
+    let cpu = CpuSim::new(&head_on(1.0, &full_model(), 3e-10)).unwrap();
+    let (k, model, inertia) = (cpu.derived.pair, cpu.model, cpu.derived.inertia);
+    let mut rng = kernel::rng::Rng::new(11);
+    let mut unit = || {
+        let v = V3::new(rng.uniform() - 0.5, rng.uniform() - 0.5, rng.uniform() - 0.5);
+        v.normalized()
+    };
+    let mut vals = Vec::new();
+    let mut rng2 = kernel::rng::Rng::new(12);
+    let cases = 4096;
+    for _ in 0..cases {
+        let n = unit();
+        let mut u = || rng2.uniform();
+        let delta = -1.2 * k.delta_c + (50.0 * k.delta0 + 1.2 * k.delta_c) * u().powi(2);
+        let dvec = n * (2.0 * R - delta);
+        let qi = Quat::from_rotation_vector(unit() * (3.0 * u())).normalized();
+        let qj = Quat::from_rotation_vector(unit() * (3.0 * u())).normalized();
+        let tilt = 3e-3 * u();
+        let n1 = qi.rotate_inverse((-n + unit() * tilt).normalized());
+        let n2 = qj.rotate_inverse((n + unit() * tilt).normalized());
+        let w = unit() * (1e6 * u());
+        let t = unit() * (1e-16 * u());
+        let mut case = Vec::with_capacity(32);
+        case.extend(dvec.to_array());
+        case.extend(qi.to_array());
+        case.extend(qj.to_array());
+        case.extend(w.to_array());
+        case.extend(t.to_array());
+        case.extend(n1.to_array());
+        case.extend(n2.to_array());
+        case.push((u() - 0.5) * 2.4 * k.crit_twist);
+        case.push(delta + (u() - 0.5) * 0.02 * k.delta0);
+        case.extend((n + unit() * 1e-3).normalized().to_array());
+        case.push(if u() < 0.5 { 0.0 } else { 0.5 + 1.5 * u() });
+        case.push(2.0 * R - dvec.norm());
+        case.extend([0.0; 2]);
+        vals.push(case);
+    }
+    let input: Vec<f64> = vals.iter().flatten().copied().collect();
+    let scales = {
+        let mut s = [1.0; 27];
+        for (i, x) in s.iter_mut().enumerate() {
+            *x = match i {
+                1..=3 => k.f_c,
+                4..=9 => k.f_c * R,
+                16 => k.crit_twist,
+                17 => k.delta0,
+                22..=26 => k.f_c * k.delta_c,
+                _ => 1.0,
+            };
+        }
+        s
+    };
+    for p in modes(&g) {
+        let out = kernel::gpu::eval_pair_twin(&g, &cpu.derived, &model, p, &input).unwrap();
+        let tol = if p == Precision::F64 { 1e-9 } else { 1e-2 };
+        let (mut skipped, mut worst, mut worst_at) = (0, 0.0f64, (0, 0));
+        for (c, case) in vals.iter().enumerate() {
+            let rust = kernel::cpu::pair_contact_flat(&k, &model, 3e-10, inertia, case);
+            let wgsl = &out[c * 32..c * 32 + 27];
+            // A different branch: alive or not, or a limit that only one side hit.
+            let branch = |o: &[f64]| (o[0] > 0.5, o[23] > 0.0, o[24] > 0.0, o[25] > 0.0);
+            if branch(&rust) != branch(wgsl) {
+                assert!(p != Precision::F64, "f64 case {c} took another branch: {rust:?} vs {wgsl:?}");
+                skipped += 1;
+                continue;
+            }
+            for q in 0..27 {
+                // Relative to the output's scale or its own size, whichever is larger.
+                let e = (rust[q] - wgsl[q]).abs() / scales[q].max(rust[q].abs());
+                if e > worst {
+                    worst = e;
+                    worst_at = (c, q);
+                }
+                // The inelastic losses k ζ_c (|ζ| − ζ_c) cancel when |ζ| is just past
+                // the limit: f32 keeps them to 2e-2 of F_c δ_c (measured 1.1e-2).
+                let tol = if p != Precision::F64 && (23..=25).contains(&q) { 2e-2 } else { tol };
+                assert!(e <= tol, "{p:?} case {c} output {q}: rust {:e} wgsl {:e} (inputs {case:?})", rust[q], wgsl[q]);
+            }
+        }
+        eprintln!(
+            "{p:?}: worst {worst:.2e} of scale (case, output {worst_at:?}), {skipped} of {cases} on another branch"
+        );
+        assert!(skipped * 20 <= cases, "{p:?}: {skipped} cases on another branch");
+    }
+}

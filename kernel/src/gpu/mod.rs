@@ -449,6 +449,30 @@ pub fn eval_twins(
     precision: Precision,
     inputs: &[f64],
 ) -> Result<Vec<f64>, KernelError> {
+    eval_twin_entry(gpu, derived, model, precision, "twins", 12, inputs)
+}
+
+/// Evaluate the twin of `cpu::pair_contact_flat` (`twin_pair`) at dt = 3e-10 s: 32
+/// inputs and 32 outputs per case. For the tests.
+pub fn eval_pair_twin(
+    gpu: &Gpu,
+    derived: &Derived,
+    model: &crate::cpu::Model,
+    precision: Precision,
+    inputs: &[f64],
+) -> Result<Vec<f64>, KernelError> {
+    eval_twin_entry(gpu, derived, model, precision, "twin_pair", 32, inputs)
+}
+
+fn eval_twin_entry(
+    gpu: &Gpu,
+    derived: &Derived,
+    model: &crate::cpu::Model,
+    precision: Precision,
+    entry: &str,
+    stride: usize,
+    inputs: &[f64],
+) -> Result<Vec<f64>, KernelError> {
     let src = format!(
         "{}\n{}\n{}",
         header(derived, model, 3e-10, precision),
@@ -463,10 +487,10 @@ pub fn eval_twins(
         source: wgpu::ShaderSource::Wgsl(src.into()),
     });
     let pipe = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-        label: Some("twins"),
+        label: Some(entry),
         layout: None,
         module: &module,
-        entry_point: Some("twins"),
+        entry_point: Some(entry),
         compilation_options: Default::default(),
         cache: None,
     });
@@ -490,7 +514,7 @@ pub fn eval_twins(
         let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: None, timestamp_writes: None });
         pass.set_pipeline(&pipe);
         pass.set_bind_group(0, &bind, &[]);
-        pass.dispatch_workgroups((inputs.len() / 12).div_ceil(64) as u32, 1, 1);
+        pass.dispatch_workgroups((inputs.len() / stride).div_ceil(64) as u32, 1, 1);
     }
     gpu.inner.queue.submit([enc.finish()]);
     if let Some(e) = pollster::block_on(scope.pop()) {

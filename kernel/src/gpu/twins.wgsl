@@ -29,3 +29,60 @@ fn twins(@builtin(global_invocation_id) g: vec3<u32>) {
     tout[o + 7u] = pot.slide;
     tout[o + 8u] = pot.twist;
 }
+
+// The twin of cpu.rs `pair_contact_flat`: one contact evaluation, 32 inputs and 32
+// outputs per case in that function's layout (inputs 0–28, then δ = 2r − |x_i − x_j|
+// at 29; 27 outputs used).
+@compute @workgroup_size(64)
+fn twin_pair(@builtin(global_invocation_id) g: vec3<u32>) {
+    let k = g.x;
+    if k >= arrayLength(&tin) / 32u {
+        return;
+    }
+    let b = k * 32u;
+    let dvec = vec3<R>(tin[b], tin[b + 1u], tin[b + 2u]);
+    let d = sqrt(dot(dvec, dvec));
+    // δ = 2r − d from the host, in f64: the step shader takes it from the position
+    // type too (2r − d in f32 would cancel to 0.1 % of δ0).
+    let delta = tin[b + 29u];
+    let qi = vec4<R>(tin[b + 3u], tin[b + 4u], tin[b + 5u], tin[b + 6u]);
+    let qj = vec4<R>(tin[b + 7u], tin[b + 8u], tin[b + 9u], tin[b + 10u]);
+    let dw = vec3<R>(tin[b + 11u], tin[b + 12u], tin[b + 13u]);
+    let dt = vec3<R>(tin[b + 14u], tin[b + 15u], tin[b + 16u]);
+    let c = Contact(vec3<R>(tin[b + 17u], tin[b + 18u], tin[b + 19u]), vec3<R>(tin[b + 20u], tin[b + 21u], tin[b + 22u]),
+                    tin[b + 23u], tin[b + 24u], vec3<R>(tin[b + 25u], tin[b + 26u], tin[b + 27u]), tin[b + 28u]);
+    let r = pair_contact(dvec, d, delta, qi, qj, dw, dt, c);
+    let o = k * 32u;
+    for (var q = 0u; q < 32u; q++) {
+        tout[o + q] = 0.0;
+    }
+    if r.alive {
+        tout[o] = 1.0;
+        tout[o + 1u] = r.out.force_i.x;
+        tout[o + 2u] = r.out.force_i.y;
+        tout[o + 3u] = r.out.force_i.z;
+        tout[o + 4u] = r.out.torque_i.x;
+        tout[o + 5u] = r.out.torque_i.y;
+        tout[o + 6u] = r.out.torque_i.z;
+        tout[o + 7u] = r.out.torque_j.x;
+        tout[o + 8u] = r.out.torque_j.y;
+        tout[o + 9u] = r.out.torque_j.z;
+        tout[o + 10u] = r.c.n1.x;
+        tout[o + 11u] = r.c.n1.y;
+        tout[o + 12u] = r.c.n1.z;
+        tout[o + 13u] = r.c.n2.x;
+        tout[o + 14u] = r.c.n2.y;
+        tout[o + 15u] = r.c.n2.z;
+        tout[o + 16u] = r.c.twist;
+        tout[o + 17u] = r.c.delta_prev;
+        tout[o + 18u] = r.c.normal_prev.x;
+        tout[o + 19u] = r.c.normal_prev.y;
+        tout[o + 20u] = r.c.normal_prev.z;
+        tout[o + 21u] = r.c.y_prev;
+    }
+    tout[o + 22u] = r.books.contact;
+    tout[o + 23u] = r.books.rolling;
+    tout[o + 24u] = r.books.sliding;
+    tout[o + 25u] = r.books.twisting;
+    tout[o + 26u] = r.books.damping;
+}
