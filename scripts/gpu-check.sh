@@ -5,6 +5,14 @@
 # build is most of it). Results land in $OUT (or ./gpu-check-out) for BENCHMARKS.md.
 #
 #   scripts/gpu-check.sh [adapter]     # adapter: index, PCI bus or name part; default "nvidia"
+#
+# A machine that cannot reach crates.io cannot build: prepare the binaries where it
+# can and carry them (stripped, they are a few tens of MB):
+#   cargo build --release && strip -o gpu-bin/bouncemap target/release/bouncemap
+#   cargo test --release -p kernel --test gpu --test golden --no-run   # prints the two test binaries
+#   cp those to gpu-bin/kernel-gpu-tests and gpu-bin/kernel-golden-tests (strip them too)
+# then run with BOUNCEMAP_BIN=gpu-bin/bouncemap GPU_TESTS=gpu-bin (the golden test reads
+# $BOUNCEMAP_GOLDEN, by default ../shared/golden beside the project, as in CI).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ADAPTER="${1:-nvidia}"
@@ -14,25 +22,38 @@ start=$(date +%s)
 stamp() { echo "[$(( $(date +%s) - start )) s] $*" | tee -a "$OUT/log.txt"; }
 
 nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv > "$OUT/nvidia-smi.csv" 2>&1 || true
-stamp "building (release)"
-cargo build --release --quiet 2>&1 | tail -20
+BIN="${BOUNCEMAP_BIN:-}"
+if [ -z "$BIN" ]; then
+    stamp "building (release)"
+    cargo build --release --quiet 2>&1 | tail -20
+    BIN=./target/release/bouncemap
+fi
 stamp "adapters"
-./target/release/bouncemap gpus | tee "$OUT/gpus.json"
+"$BIN" gpus | tee "$OUT/gpus.json"
 
 stamp "parity tests on $ADAPTER"
 # The kernel's GPU tests (golden cases in f64, parity, determinism, twins, hard cases).
-BOUNCEMAP_ADAPTER="$ADAPTER" timeout 240 cargo test --release -p kernel --test gpu --test golden 2>&1 \
-    | grep -E "^test |test result|panicked|beyond" | tee "$OUT/tests.txt" || stamp "tests failed or timed out"
+export BOUNCEMAP_GOLDEN="${BOUNCEMAP_GOLDEN:-$(cd .. && pwd)/shared/golden}"
+if [ -n "${GPU_TESTS:-}" ]; then
+    for t in "$GPU_TESTS"/kernel-gpu-tests "$GPU_TESTS"/kernel-golden-tests; do
+        t="$(realpath "$t")"
+        (cd kernel && BOUNCEMAP_ADAPTER="$ADAPTER" timeout 240 "$t") 2>&1 \
+            | grep -E "^test |test result|panicked|beyond" | tee -a "$OUT/tests.txt" || stamp "$t failed or timed out"
+    done
+else
+    BOUNCEMAP_ADAPTER="$ADAPTER" timeout 240 cargo test --release -p kernel --test gpu --test golden 2>&1 \
+        | grep -E "^test |test result|panicked|beyond" | tee "$OUT/tests.txt" || stamp "tests failed or timed out"
+fi
 
 stamp "kernel benchmark (1e5, 1e6 monomers, every mode)"
-timeout 150 ./target/release/bouncemap bench kernel --backend gpu --adapter "$ADAPTER" \
+timeout 150 "$BIN" bench kernel --backend gpu --adapter "$ADAPTER" \
     --monomers 100000,1000000 --steps 500 --warmup 50 2>"$OUT/bench-kernel.err" | tee "$OUT/bench-kernel.md" || stamp "kernel bench timed out"
 
 stamp "effects benchmark"
-timeout 40 ./target/release/bouncemap bench effects --backend gpu --adapter "$ADAPTER" --radius-cells 20 \
+timeout 40 "$BIN" bench effects --backend gpu --adapter "$ADAPTER" --radius-cells 20 \
     --steps 500 2>"$OUT/bench-effects.err" | tee "$OUT/bench-effects.md" || stamp "effects bench timed out"
 
 stamp "accuracy benchmark"
-timeout 90 ./target/release/bouncemap bench accuracy --adapter "$ADAPTER" --out-prefix "$OUT/accuracy" \
+timeout 90 "$BIN" bench accuracy --adapter "$ADAPTER" --out-prefix "$OUT/accuracy" \
     2>"$OUT/bench-accuracy.err" | tee "$OUT/bench-accuracy.md" || stamp "accuracy bench timed out"
 stamp "done"

@@ -8,6 +8,10 @@ use serde_json::Value;
 use std::path::PathBuf;
 
 fn golden_dir() -> PathBuf {
+    // A test binary carried to another machine finds them where it is told.
+    if let Some(p) = std::env::var_os("BOUNCEMAP_GOLDEN") {
+        return PathBuf::from(p);
+    }
     let here = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
     // kernel/ → project root → shared/ beside it
     here.join("../../shared/golden")
