@@ -47,13 +47,13 @@ fi
 
 stamp "kernel benchmark (1e5, 1e6 monomers, every mode)"
 timeout 150 "$BIN" bench kernel --backend gpu --adapter "$ADAPTER" \
-    --monomers 100000,1000000 --steps 500 --warmup 50 2>"$OUT/bench-kernel.err" | tee "$OUT/bench-kernel.md" || stamp "kernel bench timed out"
+    --monomers 100000,1000000 --steps 500 --warmup 50 2>"$OUT/bench-kernel.err" | tee "$OUT/bench-kernel.md" || stamp "kernel bench failed or timed out"
 
 stamp "effects benchmark"
 timeout 40 "$BIN" bench effects --backend gpu --adapter "$ADAPTER" --radius-cells 20 \
-    --steps 500 2>"$OUT/bench-effects.err" | tee "$OUT/bench-effects.md" || stamp "effects bench timed out"
+    --steps 500 2>"$OUT/bench-effects.err" | tee "$OUT/bench-effects.md" || stamp "effects bench failed or timed out"
 
 stamp "accuracy benchmark"
 timeout 90 "$BIN" bench accuracy --adapter "$ADAPTER" --out-prefix "$OUT/accuracy" \
-    2>"$OUT/bench-accuracy.err" | tee "$OUT/bench-accuracy.md" || stamp "accuracy bench timed out"
+    2>"$OUT/bench-accuracy.err" | tee "$OUT/bench-accuracy.md" || stamp "accuracy bench failed or timed out"
 stamp "done"

@@ -385,10 +385,17 @@ fn gpu_effects(adapter: Option<&str>, steps: u64, radius_cells: f64) -> Result<(
         for (label, effects) in &sets {
             let mut scene = ball_scene(radius_cells, effects.clone());
             scene.effects = effects.clone();
-            let (sps, n) = time_gpu_steps(&gpu, p, &scene, 50, steps)?;
-            let b = *base.get_or_insert(sps);
-            println!("| {label} | {} | {sps:.1} | {:.3} |", p.name(), sps / b);
-            eprintln!("{n} monomers, {label}, {}: {sps:.1} steps/s", p.name());
+            match time_gpu_steps(&gpu, p, &scene, 50, steps) {
+                Ok((sps, n)) => {
+                    let b = *base.get_or_insert(sps);
+                    println!("| {label} | {} | {sps:.1} | {:.3} |", p.name(), sps / b);
+                    eprintln!("{n} monomers, {label}, {}: {sps:.1} steps/s", p.name());
+                }
+                Err(e) => {
+                    println!("| {label} | {} | refused: {e} | |", p.name());
+                    eprintln!("{label}, {}: {e}", p.name());
+                }
+            }
         }
     }
     Ok(())
