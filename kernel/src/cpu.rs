@@ -1508,15 +1508,7 @@ impl CpuSim {
     /// work) into this state, so the ledger continues where it stopped.
     pub fn restore_counters(&mut self, step_count: u64, row: &LedgerRow) {
         self.step_count = step_count;
-        self.diss = crate::ledger::Dissipation {
-            contact: row.diss_contact,
-            rolling: row.diss_rolling,
-            sliding: row.diss_sliding,
-            twisting: row.diss_twisting,
-            damping: row.diss_damping,
-            wall: row.diss_wall,
-            viscous: row.diss_viscous,
-        };
+        self.diss = row.dissipation();
         self.work_wall = row.work_wall;
     }
 

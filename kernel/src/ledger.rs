@@ -77,6 +77,19 @@ impl LedgerRow {
     pub fn kinetic(&self) -> f64 {
         self.e_kin + self.e_rot
     }
+
+    /// The dissipation booked up to this row (a resumed run continues from it).
+    pub fn dissipation(&self) -> Dissipation {
+        Dissipation {
+            contact: self.diss_contact,
+            rolling: self.diss_rolling,
+            sliding: self.diss_sliding,
+            twisting: self.diss_twisting,
+            damping: self.diss_damping,
+            wall: self.diss_wall,
+            viscous: self.diss_viscous,
+        }
+    }
 }
 
 /// The measure of integration error: the largest |E_total(t) − E_total(0)| over

@@ -761,15 +761,7 @@ impl GpuSim {
     /// Continue a checkpointed run's counters (as `CpuSim::restore_counters`).
     pub fn restore_counters(&mut self, step_count: u64, row: &LedgerRow) -> Result<(), KernelError> {
         self.step_count = step_count;
-        self.set_dissipation(&crate::ledger::Dissipation {
-            contact: row.diss_contact,
-            rolling: row.diss_rolling,
-            sliding: row.diss_sliding,
-            twisting: row.diss_twisting,
-            damping: row.diss_damping,
-            wall: row.diss_wall,
-            viscous: row.diss_viscous,
-        })
+        self.set_dissipation(&row.dissipation())
     }
 
     fn dispatch(pass: &mut wgpu::ComputePass<'_>, pipe: &wgpu::ComputePipeline, count: usize) {

@@ -526,6 +526,20 @@ fn finish() {
 
 var<workgroup> red: array<P, 832>; // WG · NQ
 
+// `red` summed over the workgroup into red[q·WG], in a fixed tree (halves added
+// pairwise), so the order never depends on timing. Called by every invocation.
+fn reduce_tree(l: u32) {
+    workgroupBarrier();
+    for (var hw = WG / 2u; hw > 0u; hw = hw / 2u) {
+        if l < hw {
+            for (var q = 0u; q < NQ; q++) {
+                red[q * WG + l] += red[q * WG + l + hw];
+            }
+        }
+        workgroupBarrier();
+    }
+}
+
 // Ledger, pass 1: per workgroup, sums over 64 contact ids and 64 particles, reduced
 // in a fixed tree; the losses since the last row are taken out of `acc`.
 @compute @workgroup_size(64)
@@ -574,15 +588,7 @@ fn ledger_partial(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_work
     for (var q = 0u; q < NQ; q++) {
         red[q * WG + l] = v[q];
     }
-    workgroupBarrier();
-    for (var hw = WG / 2u; hw > 0u; hw = hw / 2u) {
-        if l < hw {
-            for (var q = 0u; q < NQ; q++) {
-                red[q * WG + l] += red[q * WG + l + hw];
-            }
-        }
-        workgroupBarrier();
-    }
+    reduce_tree(l);
     let wgi = wg.x + wg.y * nwg.x;
     if l == 0u && wgi < prm.nwg_l {
         for (var q = 0u; q < NQ; q++) {
@@ -607,15 +613,7 @@ fn ledger_final(@builtin(local_invocation_index) l: u32) {
     for (var q = 0u; q < NQ; q++) {
         red[q * WG + l] = v[q];
     }
-    workgroupBarrier();
-    for (var hw = WG / 2u; hw > 0u; hw = hw / 2u) {
-        if l < hw {
-            for (var q = 0u; q < NQ; q++) {
-                red[q * WG + l] += red[q * WG + l + hw];
-            }
-        }
-        workgroupBarrier();
-    }
+    reduce_tree(l);
     if l != 0u {
         return;
     }
