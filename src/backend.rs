@@ -38,15 +38,10 @@ impl BackendArgs {
             _ => {
                 let precision: Precision = self.precision.as_deref().unwrap_or("f64").parse()?;
                 let gpu = Gpu::open(self.adapter.as_deref())?;
-                if !gpu.supports(precision) {
-                    bail!(
-                        "--precision {}: adapter {} ({}) supports only {}",
-                        precision.name(),
-                        gpu.info().index,
-                        gpu.info().name,
-                        gpu.info().precisions.iter().map(|p| p.name()).collect::<Vec<_>>().join(", ")
-                    );
-                }
+                gpu.require(precision).map_err(|e| match e {
+                    kernel::KernelError::Invalid { field, message } => anyhow::anyhow!("--{field} {message}"),
+                    e => e.into(),
+                })?;
                 Ok(Backend::Gpu { gpu, precision })
             }
         }

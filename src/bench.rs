@@ -5,7 +5,7 @@ use anyhow::{Context, Result};
 use clap::Subcommand;
 use kernel::builders::{equilibrium_distance, fcc_ball};
 use kernel::scene::{Effect, Particles, Scene, Wall};
-use kernel::{CpuSim, Material};
+use kernel::{Backend, Material};
 use serde::Serialize;
 use std::path::PathBuf;
 use std::process::Command;
@@ -129,22 +129,6 @@ pub enum Which {
     },
 }
 
-/// GPU steps per second of `steps` steps after `warmup` (each `advance` ends with a
-/// read-back, so the time is the GPU's, not the submission's).
-fn time_gpu_steps(
-    gpu: &kernel::gpu::Gpu,
-    p: kernel::gpu::Precision,
-    scene: &Scene,
-    warmup: u64,
-    steps: u64,
-) -> Result<(f64, usize)> {
-    let mut sim = kernel::gpu::GpuSim::new(gpu, scene, p)?;
-    sim.advance(warmup, 0)?;
-    let t0 = Instant::now();
-    sim.advance(steps, 0)?;
-    Ok((steps as f64 / t0.elapsed().as_secs_f64(), sim.len()))
-}
-
 /// fcc ball radius (cells) for about `n` monomers: n ≈ 4 · (4/3)π r³.
 fn radius_for(n: usize) -> f64 {
     (n as f64 / (16.0 * std::f64::consts::PI / 3.0)).cbrt()
@@ -165,7 +149,7 @@ fn gpu_kernel(adapter: Option<&str>, sizes: &[usize], steps: u64, warmup: u64) -
                 println!("| {n} | {} | not supported by the adapter | | |", p.name());
                 continue;
             }
-            match time_gpu_steps(&gpu, p, &scene, warmup, steps) {
+            match time_steps_on(&Backend::Gpu { gpu: gpu.clone(), precision: p }, &scene, None, warmup, steps) {
                 Ok((sps, m)) => {
                     let rate = sps * m as f64;
                     if p == kernel::gpu::Precision::F64 {
@@ -195,20 +179,29 @@ fn ball_scene(radius_cells: f64, effects: Vec<Effect>) -> Scene {
     scene
 }
 
-/// Steps per second of `steps` steps after `warmup`, in a pool of `threads`.
-fn time_steps(scene: &Scene, threads: Option<usize>, warmup: u64, steps: u64) -> Result<(f64, usize)> {
+/// Steps per second of `steps` steps after `warmup` on a backend (the CPU in a pool
+/// of `threads`; a GPU `advance` ends with a read-back, so the time is the GPU's, not
+/// the submission's).
+fn time_steps_on(
+    backend: &Backend,
+    scene: &Scene,
+    threads: Option<usize>,
+    warmup: u64,
+    steps: u64,
+) -> Result<(f64, usize)> {
     let pool = crate::thread_pool(threads)?;
     pool.install(|| {
-        let mut sim = CpuSim::new(scene)?;
-        for _ in 0..warmup {
-            sim.step()?;
-        }
+        let mut sim = backend.create(scene)?;
+        sim.advance(warmup)?;
         let t0 = Instant::now();
-        for _ in 0..steps {
-            sim.step()?;
-        }
+        sim.advance(steps)?;
         Ok((steps as f64 / t0.elapsed().as_secs_f64(), sim.len()))
     })
+}
+
+/// `time_steps_on` the CPU.
+fn time_steps(scene: &Scene, threads: Option<usize>, warmup: u64, steps: u64) -> Result<(f64, usize)> {
+    time_steps_on(&Backend::Cpu, scene, threads, warmup, steps)
 }
 
 #[derive(Serialize)]
@@ -385,7 +378,7 @@ fn gpu_effects(adapter: Option<&str>, steps: u64, radius_cells: f64) -> Result<(
         for (label, effects) in &sets {
             let mut scene = ball_scene(radius_cells, effects.clone());
             scene.effects = effects.clone();
-            match time_gpu_steps(&gpu, p, &scene, 50, steps) {
+            match time_steps_on(&Backend::Gpu { gpu: gpu.clone(), precision: p }, &scene, None, 50, steps) {
                 Ok((sps, n)) => {
                     let b = *base.get_or_insert(sps);
                     println!("| {label} | {} | {sps:.1} | {:.3} |", p.name(), sps / b);

@@ -160,7 +160,7 @@ fn simulate(
     let pool = thread_pool(threads)?;
     let result = pool.install(|| -> Result<(SimulateResult, Box<dyn kernel::Engine>)> {
         let mut sim = backend.create(&scene).with_context(|| format!("scene {}", scene_path.display()))?;
-        let steps = (scene.duration_s / sim.dt()).round() as u64;
+        let steps = sim.steps_for(scene.duration_s);
         let t0 = Instant::now();
         let outcome =
             kernel::engine::run_scene(sim.as_mut(), steps, scene.record_every_steps, progress_printer(steps))?;

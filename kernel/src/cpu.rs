@@ -14,7 +14,7 @@
 //!   counting sort.
 
 use crate::jkr::{jkr_force_ratio, jkr_potential_ratio, jkr_sqrt_radius_ratio, jkr_sqrt_radius_ratio_near};
-use crate::ledger::{energy_error_rel, Dissipation, LedgerRow, Potentials};
+use crate::ledger::{Dissipation, LedgerRow, Potentials};
 use crate::material::{ContactConstants, Derived, Material, TwistModulus};
 use crate::math::{Quat, V3};
 use crate::scene::{self, ContactRule, Effect, InitialContacts, NormalDampingKind, Scene};
@@ -31,7 +31,7 @@ const CONTACT_CHUNK: usize = 2048;
 const CHUNK: usize = 256;
 /// Verlet skin as a fraction of the monomer radius: the candidate list holds pairs
 /// closer than 2r(1 + SKIN/2) and is rebuilt when a particle moved SKIN·r/2.
-const SKIN: f64 = 0.2;
+pub(crate) const SKIN: f64 = 0.2;
 
 /// An inelastic-capable tangential law.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
@@ -214,8 +214,6 @@ pub struct CpuSim {
     /// Potentials of the wall contacts at the last wall pass.
     wall_pot: Potentials,
     n_contacts: usize,
-    /// Contacts formed in the last step (i < j).
-    formed: Vec<(u32, u32)>,
     /// Monomers below `split` are one body (0: no split), and the first step with a
     /// contact across it.
     split: usize,
@@ -775,7 +773,6 @@ impl CpuSim {
             work_wall: 0.0,
             wall_pot: Potentials::default(),
             n_contacts: 0,
-            formed: Vec::new(),
             split: 0,
             touched_step: None,
         };
@@ -868,10 +865,6 @@ impl CpuSim {
     }
     pub fn contact_count(&self) -> usize {
         self.n_contacts
-    }
-    /// The contacts that formed in the last step (i < j).
-    pub fn formed_last_step(&self) -> &[(u32, u32)] {
-        &self.formed
     }
 
     /// Monomers below `split` form one body; `touched_step` reports the first step with
@@ -1363,12 +1356,10 @@ impl CpuSim {
             })
             .collect();
         let k = self.derived.pair;
-        self.formed.clear();
         for (i, j) in new_pairs.into_iter().flatten() {
             if self.touched_step.is_none() && (i as usize) < self.split && j as usize >= self.split {
                 self.touched_step = Some(self.step_count);
             }
-            self.formed.push((i, j));
             let (i, j) = (i as usize, j as usize);
             self.insert_contact(i, j, Origin::Formed, None)?;
             self.set_touching(i, j, true);
@@ -1479,29 +1470,9 @@ impl CpuSim {
         &mut self,
         steps: u64,
         record_every: u64,
-        mut progress: impl FnMut(&LedgerRow),
+        progress: impl FnMut(&LedgerRow),
     ) -> Result<RunOutcome, KernelError> {
-        let mut ledger = vec![self.ledger_row()];
-        progress(&ledger[0]);
-        for s in 1..=steps {
-            self.step()?;
-            if s % record_every == 0 || s == steps {
-                let row = self.ledger_row();
-                if !(row.e_total.is_finite() && row.e_kin.is_finite()) {
-                    return Err(KernelError::NonFinite { step: self.step_count, what: "energy ledger".into() });
-                }
-                progress(&row);
-                ledger.push(row);
-            }
-        }
-        Ok(RunOutcome {
-            steps,
-            simulated_time_s: steps as f64 * self.dt,
-            stop_reason: StopReason::Duration,
-            contacts: self.n_contacts,
-            energy_error_rel: energy_error_rel(&ledger),
-            ledger,
-        })
+        crate::engine::run_scene(self, steps, record_every, progress)
     }
 
     /// Carry a checkpointed run's step count and booked energies (dissipation, wall
@@ -1510,11 +1481,6 @@ impl CpuSim {
         self.step_count = step_count;
         self.diss = row.dissipation();
         self.work_wall = row.work_wall;
-    }
-
-    /// Steps a scene's duration needs.
-    pub fn steps_for(&self, duration_s: f64) -> u64 {
-        (duration_s / self.dt).round() as u64
     }
 
     /// The current state as a scene that resumes this run (forces included).

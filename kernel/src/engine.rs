@@ -32,6 +32,10 @@ pub trait Engine: Send {
         self.len() == 0
     }
     fn dt(&self) -> f64;
+    /// Steps a scene's duration needs.
+    fn steps_for(&self, duration_s: f64) -> u64 {
+        (duration_s / self.dt()).round() as u64
+    }
     fn derived(&self) -> &Derived;
     fn material(&self) -> &crate::Material;
     fn model(&self) -> &crate::cpu::Model;
@@ -168,7 +172,7 @@ impl Engine for crate::gpu::GpuSim {
         crate::gpu::GpuSim::set_split(self, split)
     }
     fn touched_step(&mut self) -> Result<Option<u64>, KernelError> {
-        crate::gpu::GpuSim::touched_step(self)
+        Ok(crate::gpu::GpuSim::touched_step(self))
     }
     fn restore_counters(&mut self, step_count: u64, row: &LedgerRow) -> Result<(), KernelError> {
         crate::gpu::GpuSim::restore_counters(self, step_count, row)

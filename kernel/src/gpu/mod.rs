@@ -14,6 +14,7 @@
 //! - Initial state (validation, initial contacts, forces of t = 0) comes from
 //!   `CpuSim::new` on the same scene, so both backends start from one state.
 
+use crate::cpu::SKIN;
 use crate::ledger::LedgerRow;
 use crate::material::Derived;
 use crate::math::{Quat, V3};
@@ -27,8 +28,6 @@ use std::sync::{Arc, Mutex};
 pub const CANDIDATE_CAP: usize = 48;
 /// Particles per hash-grid bucket.
 pub const BUCKET_CAP: usize = 16;
-/// Verlet skin as a fraction of r (as `cpu::SKIN`).
-const SKIN: f64 = 0.2;
 /// Steps per queue submission.
 const STEPS_PER_SUBMIT: u64 = 32;
 /// Ledger rows held on the GPU between read-backs.
@@ -48,7 +47,6 @@ const C_ERR_BUCKET: usize = 5;
 const C_STEP: usize = 6;
 const C_ROWS: usize = 7;
 const C_TOUCH: usize = 8;
-const C_BUILDS: usize = 9;
 const C_ERR_SLOT_STEP: usize = 10;
 const NCTL: usize = 16;
 
@@ -69,13 +67,19 @@ impl Precision {
             Precision::F32 => "f32",
         }
     }
-    /// Bytes of the particle-state type P and of the contact-math type R.
-    fn sizes(self) -> (usize, usize) {
+    /// WGSL types of the particle state P and of the contact math R.
+    fn types(self) -> (&'static str, &'static str) {
         match self {
-            Precision::F64 => (8, 8),
-            Precision::Mixed => (8, 4),
-            Precision::F32 => (4, 4),
+            Precision::F64 => ("f64", "f64"),
+            Precision::Mixed => ("f64", "f32"),
+            Precision::F32 => ("f32", "f32"),
         }
+    }
+    /// Bytes of P and of R.
+    fn sizes(self) -> (usize, usize) {
+        let bytes = |t: &str| if t == "f64" { 8 } else { 4 };
+        let (p, r) = self.types();
+        (bytes(p), bytes(r))
     }
     fn needs_f64(self) -> bool {
         self != Precision::F32
@@ -144,9 +148,14 @@ fn info_of(index: usize, a: &wgpu::Adapter) -> AdapterInfo {
 
 /// The Vulkan adapters of this machine, in the order `--adapter INDEX` counts them.
 pub fn adapters() -> Vec<AdapterInfo> {
-    let inst = instance();
-    let list = pollster::block_on(inst.enumerate_adapters(wgpu::Backends::VULKAN));
-    list.iter().enumerate().map(|(k, a)| info_of(k, a)).collect()
+    enumerate().1
+}
+
+/// The Vulkan adapters and what `bouncemap gpus` says of each, in the same order.
+fn enumerate() -> (Vec<wgpu::Adapter>, Vec<AdapterInfo>) {
+    let list = pollster::block_on(instance().enumerate_adapters(wgpu::Backends::VULKAN));
+    let infos = list.iter().enumerate().map(|(k, a)| info_of(k, a)).collect();
+    (list, infos)
 }
 
 fn gpu_error(message: impl Into<String>) -> KernelError {
@@ -191,15 +200,13 @@ impl Gpu {
     /// Open an adapter: `None` takes the first; otherwise an index, a PCI bus id
     /// (as `bouncemap gpus` shows it) or a part of the name (case-insensitive).
     pub fn open(selector: Option<&str>) -> Result<Gpu, KernelError> {
-        let inst = instance();
-        let list = pollster::block_on(inst.enumerate_adapters(wgpu::Backends::VULKAN));
+        let (list, infos) = enumerate();
         if list.is_empty() {
             return Err(gpu_error(
                 "no Vulkan adapter found (on a machine without a GPU install Mesa's lavapipe: \
                  Debian package mesa-vulkan-drivers)",
             ));
         }
-        let infos: Vec<AdapterInfo> = list.iter().enumerate().map(|(k, a)| info_of(k, a)).collect();
         let k = match selector {
             None => 0,
             Some(s) => {
@@ -252,6 +259,24 @@ impl Gpu {
 
     pub fn supports(&self, p: Precision) -> bool {
         self.inner.info.precisions.contains(&p)
+    }
+
+    /// `supports` as an error naming the field, the adapter and what it has.
+    pub fn require(&self, p: Precision) -> Result<(), KernelError> {
+        if self.supports(p) {
+            return Ok(());
+        }
+        let info = self.info();
+        Err(KernelError::invalid(
+            "precision",
+            format!(
+                "{} needs SHADER_F64, which adapter {} ({}) lacks; it supports {}",
+                p.name(),
+                info.index,
+                info.name,
+                info.precisions.iter().map(|p| p.name()).collect::<Vec<_>>().join(", ")
+            ),
+        ))
     }
 
     fn take_error(&self) -> Option<String> {
@@ -349,16 +374,6 @@ impl Gpu {
     }
 }
 
-/// A literal for a WGSL abstract float that round-trips the f64.
-fn lit(x: f64) -> String {
-    let s = format!("{x:e}");
-    if s.contains('.') || s.contains('e') {
-        s
-    } else {
-        format!("{s}.0")
-    }
-}
-
 /// The composed shader source for a scene's effect set, precision and constants.
 pub fn source(derived: &Derived, model: &crate::cpu::Model, dt: f64, precision: Precision) -> String {
     format!(
@@ -373,11 +388,7 @@ pub fn source(derived: &Derived, model: &crate::cpu::Model, dt: f64, precision: 
 fn header(derived: &Derived, model: &crate::cpu::Model, dt: f64, precision: Precision) -> String {
     use crate::cpu::{Damping, Law};
     let k = &derived.pair;
-    let (p, r) = match precision {
-        Precision::F64 => ("f64", "f64"),
-        Precision::Mixed => ("f64", "f32"),
-        Precision::F32 => ("f32", "f32"),
-    };
+    let (p, r) = precision.types();
     let law = |l: Law| match l {
         Law::Off => 0,
         Law::Elastic => 1,
@@ -391,7 +402,8 @@ fn header(derived: &Derived, model: &crate::cpu::Model, dt: f64, precision: Prec
     let (m, inertia, radius) = (derived.mass, derived.inertia, derived.radius);
     let cutoff = 2.0 * radius * (1.0 + 0.5 * SKIN);
     let mut h = String::new();
-    let mut c = |name: &str, v: f64| h.push_str(&format!("const {name} = {};\n", lit(v)));
+    // `{:e}` round-trips the f64 and is always a WGSL (abstract) float literal.
+    let mut c = |name: &str, v: f64| h.push_str(&format!("const {name} = {v:e};\n"));
     c("Y_BREAK", crate::jkr::Y_BREAK);
     c("DELTA_RATIO_BREAK", crate::jkr::DELTA_RATIO_BREAK);
     c("CBRT_6", crate::jkr::CBRT_6);
@@ -546,9 +558,14 @@ pub struct GpuSim {
     pub step_count: u64,
     pub time: f64,
     n: usize,
+    /// Hash-grid buckets (a power of two).
+    hsize: usize,
     /// Steps of the ledger rows waiting on the GPU.
     pending_rows: Vec<u64>,
     l_rows: usize,
+    /// The control words as last read back (at the end of `advance`): no GPU work
+    /// changes them until the next `advance`.
+    ctl_seen: [u32; NCTL],
 }
 
 fn to_bytes(v: &[f64], bytes: usize) -> Vec<u8> {
@@ -572,18 +589,7 @@ impl GpuSim {
     /// backend does not implement (walls), and a scene whose buffers exceed a binding
     /// limit (naming the buffer, its size and the limit).
     pub fn new(gpu: &Gpu, scene: &Scene, precision: Precision) -> Result<GpuSim, KernelError> {
-        if !gpu.supports(precision) {
-            return Err(KernelError::invalid(
-                "precision",
-                format!(
-                    "{} needs SHADER_F64, which adapter {} ({}) lacks; it supports {}",
-                    precision.name(),
-                    gpu.info().index,
-                    gpu.info().name,
-                    gpu.info().precisions.iter().map(|p| p.name()).collect::<Vec<_>>().join(", ")
-                ),
-            ));
-        }
+        gpu.require(precision)?;
         let cpu = CpuSim::new(scene)?;
         if cpu.model.walls {
             return Err(KernelError::invalid(
@@ -684,11 +690,11 @@ impl GpuSim {
         q.write_buffer(&cj, 0, &partners.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>());
         q.write_buffer(&cs, 0, &to_bytes(&cstate, rb));
         // Zeroed: forces (recomputed each step), losses, grid, candidates, lists, ledger.
+        let mut enc = device.create_command_encoder(&Default::default());
         for b in [&cout, &acc, &grid, &cand, &rev, &led] {
-            let mut enc = device.create_command_encoder(&Default::default());
             enc.clear_buffer(b, 0, None);
-            q.submit([enc.finish()]);
         }
+        q.submit([enc.finish()]);
         let mut ctl_init = [0u32; NCTL];
         ctl_init[C_REBUILD] = 1;
         ctl_init[C_CHANGED] = 1;
@@ -717,11 +723,13 @@ impl GpuSim {
             step_count: 0,
             time: cpu.time,
             n,
+            hsize,
             pending_rows: Vec::new(),
 
             l_rows,
+            ctl_seen: ctl_init,
         };
-        sim.set_dissipation(&cpu.diss)?;
+        sim.set_dissipation(&cpu.diss);
         if let Some(e) = gpu.take_error() {
             return Err(gpu_error(e));
         }
@@ -744,7 +752,7 @@ impl GpuSim {
         self.gpu.inner.queue.write_buffer(&self.buf.params, 4, &(split as u32).to_le_bytes());
     }
 
-    fn set_dissipation(&mut self, d: &crate::ledger::Dissipation) -> Result<(), KernelError> {
+    fn set_dissipation(&mut self, d: &crate::ledger::Dissipation) {
         let (pb, _) = self.precision.sizes();
         let vals = [d.contact, d.rolling, d.sliding, d.twisting, d.damping, d.wall, d.viscous];
         // step.wgsl: channel q of Q_DCONTACT.. at 2(q − Q_DCONTACT); wall has no GPU
@@ -755,13 +763,13 @@ impl GpuSim {
             acc[2 * k] = *v;
         }
         self.gpu.inner.queue.write_buffer(&self.buf.led, 0, &to_bytes(&acc, pb));
-        Ok(())
     }
 
     /// Continue a checkpointed run's counters (as `CpuSim::restore_counters`).
     pub fn restore_counters(&mut self, step_count: u64, row: &LedgerRow) -> Result<(), KernelError> {
         self.step_count = step_count;
-        self.set_dissipation(&row.dissipation())
+        self.set_dissipation(&row.dissipation());
+        Ok(())
     }
 
     fn dispatch(pass: &mut wgpu::ComputePass<'_>, pipe: &wgpu::ComputePipeline, count: usize) {
@@ -784,8 +792,7 @@ impl GpuSim {
     pub fn advance(&mut self, steps: u64, record_every: u64) -> Result<Vec<LedgerRow>, KernelError> {
         let pipes = self.pipes.clone();
         let p = &pipes.by_name;
-        let n = self.n;
-        let hsize = (2 * n).next_power_of_two().max(64);
+        let (n, hsize) = (self.n, self.hsize);
         let mut done = 0;
         let mut rows = Vec::new();
         while done < steps {
@@ -834,9 +841,11 @@ impl GpuSim {
         Ok(out)
     }
 
-    /// The errors the passes flag, as the CPU backend reports them.
-    fn check(&self) -> Result<(), KernelError> {
+    /// Read the control words back; the errors the passes flag, as the CPU backend
+    /// reports them.
+    fn check(&mut self) -> Result<(), KernelError> {
         let c = self.ctl()?;
+        self.ctl_seen = c;
         if c[C_ERR_NONFINITE] != 0 {
             return Err(KernelError::NonFinite {
                 step: self.step_count - c[C_STEP] as u64 + c[C_ERR_NONFINITE] as u64,
@@ -865,15 +874,11 @@ impl GpuSim {
         Ok(())
     }
 
-    /// Candidate-list builds so far.
-    pub fn neighbor_builds(&self) -> Result<u64, KernelError> {
-        Ok(self.ctl()?[C_BUILDS] as u64)
-    }
-
-    /// The first step (counted from this sim's start) with a contact across the split.
-    pub fn touched_step(&self) -> Result<Option<u64>, KernelError> {
-        let c = self.ctl()?;
-        Ok((c[C_TOUCH] != EMPTY).then(|| self.step_count - c[C_STEP] as u64 + c[C_TOUCH] as u64))
+    /// The first step (counted from this sim's start) with a contact across the split,
+    /// as of the end of the last `advance` (no read-back of its own).
+    pub fn touched_step(&self) -> Option<u64> {
+        let c = &self.ctl_seen;
+        (c[C_TOUCH] != EMPTY).then(|| self.step_count - c[C_STEP] as u64 + c[C_TOUCH] as u64)
     }
 
     fn read_rows(&mut self) -> Result<Vec<LedgerRow>, KernelError> {

@@ -37,7 +37,6 @@ const C_ERR_BUCKET: u32 = 5u;    // bucket + 1 that overflowed
 const C_STEP: u32 = 6u;          // steps done on the GPU
 const C_ROWS: u32 = 7u;          // ledger rows written
 const C_TOUCH: u32 = 8u;         // first step with a contact across `split`
-const C_BUILDS: u32 = 9u;        // candidate-list builds
 const C_ERR_SLOT_STEP: u32 = 10u;
 
 // Ledger quantities (partials and rows).
@@ -234,9 +233,6 @@ fn grid_insert(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgro
     let p = gid_of(g, nwg);
     if p >= prm.n || atomicLoad(&ctl[C_REBUILD]) == 0u {
         return;
-    }
-    if p == 0u {
-        atomicAdd(&ctl[C_BUILDS], 1u);
     }
     let x = ld3(o_pos(), p);
     st3(o_xb(), p, x);
