@@ -3,8 +3,9 @@
 use anyhow::{Context, Result};
 use clap::{Args, ValueEnum};
 use kernel::aggregate::recipe::{self, Recipe};
-use kernel::aggregate::{bam, format, Aggregate};
+use kernel::aggregate::{bam, format, sc, Aggregate};
 use serde::Serialize;
+use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -82,12 +83,40 @@ impl GenerateArgs {
 /// Build an aggregate from command-line style arguments (also used by generator specs);
 /// an error names the flag (`--diameter-um`) of the recipe field it concerns.
 pub fn build(a: &GenerateArgs) -> Result<Aggregate> {
-    a.recipe().build().map_err(|e| match e {
+    a.recipe().build_with_progress(&mut sc_progress_printer()).map_err(|e| match e {
         kernel::KernelError::Invalid { field, message } => {
             anyhow::anyhow!("--{} {message}", field.replace('_', "-"))
         }
         e => e.into(),
     })
+}
+
+/// Static compaction takes minutes: one line per stage change, and at most one a
+/// second in between (a terminal gets them on one line), on stderr.
+fn sc_progress_printer() -> impl FnMut(&sc::Progress) {
+    let tty = std::io::stderr().is_terminal();
+    let start = Instant::now();
+    let mut last: Option<(sc::Stage, f64)> = None;
+    move |p: &sc::Progress| {
+        let now = start.elapsed().as_secs_f64();
+        let new_stage = last.is_none_or(|(s, _)| s != p.stage);
+        if !new_stage && now - last.map_or(0.0, |(_, t)| t) < 1.0 {
+            return;
+        }
+        if new_stage && tty && last.is_some() {
+            eprintln!();
+        }
+        last = Some((p.stage, now));
+        let line = format!(
+            "sc {:?}: step {}  φ_core {:.4} (target {})  E_kin/monomer {:.2e} J  {} monomers  {:.0} s",
+            p.stage, p.steps, p.filling_factor_core, p.target, p.kinetic_energy_per_monomer_j, p.monomers, now
+        );
+        if tty {
+            eprint!("\r{line}   ");
+        } else {
+            eprintln!("{line}");
+        }
+    }
 }
 
 pub fn generate(a: GenerateArgs) -> Result<()> {

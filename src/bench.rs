@@ -74,10 +74,13 @@ pub enum Which {
     /// The filling factor – coordination number relation of every generator at one
     /// size (the paper's Fig. 2), as CSV and SVG.
     Structure {
-        #[arg(long, default_value_t = 30.0)]
+        #[arg(long, default_value_t = 10.0)]
         diameter_um: f64,
         #[arg(long, default_value_t = 1)]
         seed: u64,
+        /// Static-compaction targets (each takes minutes; empty: none).
+        #[arg(long, value_delimiter = ',', default_value = "0.3,0.4,0.5,0.55")]
+        sc_filling_factors: Vec<f64>,
         #[arg(long, default_value = "docs/structure")]
         out_prefix: PathBuf,
     },
@@ -310,8 +313,8 @@ pub fn run(which: Which) -> Result<()> {
                 .collect();
             eprintln!("{}", serde_json::to_string(&json)?);
         }
-        Which::Structure { diameter_um, seed, out_prefix } => {
-            crate::structure_bench::run(diameter_um, seed, &out_prefix)?
+        Which::Structure { diameter_um, seed, sc_filling_factors, out_prefix } => {
+            crate::structure_bench::run(diameter_um, seed, &sc_filling_factors, &out_prefix)?
         }
         Which::Generate { diameter_um } => crate::structure_bench::generation_times(diameter_um)?,
         Which::Map { kind, diameter_um, filling_factors, velocities_m_s, out_prefix, max_time_us } => {

@@ -18,7 +18,7 @@ struct Point {
     monomers: usize,
 }
 
-pub fn run(diameter_um: f64, seed: u64, out_prefix: &Path) -> Result<()> {
+pub fn run(diameter_um: f64, seed: u64, sc_filling_factors: &[f64], out_prefix: &Path) -> Result<()> {
     let m = Material::silicate();
     let (r, d) = (m.radius_m, equilibrium_distance(&m));
     let dm = diameter_um * 1e-6;
@@ -58,6 +58,53 @@ pub fn run(diameter_um: f64, seed: u64, out_prefix: &Path) -> Result<()> {
             push(name, format!("p1 {p1:.2} p2 {p2:.2}"), &agg);
         }
     }
+    // Static compaction takes minutes per aggregate: the targets run side by side, one
+    // thread each (small cakes gain little from a second thread).
+    let t_sc = Instant::now();
+    let sc: Vec<Result<kernel::aggregate::Aggregate, kernel::KernelError>> = std::thread::scope(|scope| {
+        let handles: Vec<_> = sc_filling_factors
+            .iter()
+            .map(|&phi| {
+                scope.spawn(move || {
+                    let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().expect("thread pool");
+                    pool.install(|| {
+                        let recipe = kernel::aggregate::recipe::Recipe {
+                            method: kernel::aggregate::recipe::Method::Sc,
+                            diameter_um,
+                            filling_factor: Some(phi),
+                            seed,
+                            migration: bam::Migration::Shortest,
+                            migration_probabilities: None,
+                        };
+                        let mut last = Instant::now();
+                        recipe.build_with_progress(&mut |p: &kernel::aggregate::sc::Progress| {
+                            if last.elapsed().as_secs_f64() > 30.0 {
+                                last = Instant::now();
+                                eprintln!(
+                                    "sc target {phi}: {:?} step {}, φ_core {:.3}",
+                                    p.stage, p.steps, p.filling_factor_core
+                                );
+                            }
+                        })
+                    })
+                })
+            })
+            .collect();
+        handles.into_iter().map(|h| h.join().expect("sc thread")).collect()
+    });
+    for (phi, agg) in sc_filling_factors.iter().zip(sc) {
+        let agg = agg.with_context(|| format!("sc at φ {phi}"))?;
+        let p = &agg.provenance.parameters;
+        let detail = format!(
+            "target {phi:.2} core {:.3} released {:.3}",
+            p["filling_factor_compacted"].as_f64().unwrap_or(f64::NAN),
+            p["filling_factor_released"].as_f64().unwrap_or(f64::NAN)
+        );
+        push("sc", detail, &agg);
+    }
+    if !sc_filling_factors.is_empty() {
+        eprintln!("sc: {} aggregates in {:.0} s", sc_filling_factors.len(), t_sc.elapsed().as_secs_f64());
+    }
     let mut csv = String::from("method,detail,filling_factor,filling_factor_gyration,coordination_number,monomers\n");
     for p in &pts {
         writeln!(
@@ -85,6 +132,7 @@ fn svg(pts: &[Point], diameter_um: f64) -> String {
         ("bam shortest", "#1f77b4", "BAM shortest"),
         ("bam random", "#2ca02c", "BAM random"),
         ("bam center", "#9467bd", "BAM center"),
+        ("sc", "#ff7f0e", "SC"),
     ];
     let mut s = format!(
         r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" viewBox="0 0 {w} {h}" font-family="sans-serif" font-size="13">

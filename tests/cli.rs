@@ -153,6 +153,48 @@ fn generate_inspect_export() {
     assert_eq!(bam["parameters"]["migration_probabilities"], serde_json::json!([1.0, 0.5]));
 }
 
+/// `generate sc`: the summary, progress on stderr for every stage, and the same seed
+/// giving the same file byte for byte (a 6 µm cake of φ 0.3: about 20 s each).
+#[test]
+fn generate_sc_reports_progress_and_is_reproducible() {
+    let (a, b) = (tmp("sc-a.agg"), tmp("sc-b.agg"));
+    let args = |f: &std::path::Path| {
+        ["generate", "sc", "--diameter-um", "6", "--filling-factor", "0.3", "--seed", "4", "--out"]
+            .iter()
+            .map(|s| s.to_string())
+            .chain([f.to_str().unwrap().to_string()])
+            .collect::<Vec<_>>()
+    };
+    let out = bin().args(args(&a)).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let err = String::from_utf8_lossy(&out.stderr);
+    for stage in ["Compaction", "Relaxation", "Release"] {
+        assert!(err.contains(&format!("sc {stage}: step")), "no progress for {stage}: {err}");
+    }
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["method"], "sc");
+    assert_eq!(v["seed"], 4);
+    assert_eq!(v["components"], 1);
+    for k in ["monomers", "filling_factor", "filling_factor_gyration", "coordination_number", "outer_radius_m"] {
+        assert!(v[k].as_f64().unwrap() > 0.0, "{k}: {v}");
+    }
+    let released = v["parameters"]["filling_factor_released"].as_f64().unwrap();
+    assert!((released - 0.3).abs() <= 0.01, "{v}");
+    let again = bin().args(args(&b)).output().unwrap();
+    assert!(again.status.success());
+    assert!(std::fs::read(&a).unwrap() == std::fs::read(&b).unwrap(), "same seed, different bytes");
+    assert_eq!(run_ok(&["inspect", a.to_str().unwrap()])["monomers"], v["monomers"]);
+}
+
+/// The sweep format's static-compaction range is the generator's.
+#[test]
+fn sweep_and_generator_agree_on_the_sc_range() {
+    assert_eq!(
+        wire::sweep::SC_FILLING_FACTOR,
+        (kernel::aggregate::sc::MIN_FILLING_FACTOR, kernel::aggregate::rbd::MAX_FILLING_FACTOR)
+    );
+}
+
 #[test]
 fn generate_refuses_bad_arguments_by_name() {
     let f = tmp("bad.agg");
@@ -189,6 +231,8 @@ fn generate_refuses_bad_arguments_by_name() {
     ])
     .contains("sideways"));
     assert!(run_err(&["generate", "sc", "--diameter-um", "8", "--filling-factor", "0.62", "--out", f]).contains("0.58"));
+    let low = run_err(&["generate", "sc", "--diameter-um", "8", "--filling-factor", "0.1", "--out", f]);
+    assert!(low.contains("--filling-factor") && low.contains("[0.2, 0.58]"), "{low}");
     assert!(run_err(&["inspect", "/nonexistent.agg"]).contains("/nonexistent.agg"));
     let junk = tmp("junk.agg");
     std::fs::write(&junk, b"junk").unwrap();

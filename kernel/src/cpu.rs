@@ -876,6 +876,76 @@ impl CpuSim {
         self.touched_step
     }
 
+    /// Where wall `k` is now (its reference point) and its unit normal.
+    pub fn wall_plane(&self, k: usize) -> (V3, V3) {
+        let w = &self.walls[k];
+        (w.point + w.velocity * self.time, w.normal)
+    }
+
+    /// The normal load on wall `k` (N): the sum of its contacts' normal forces of the
+    /// last step, positive when the particles press on the wall, negative when
+    /// adhesion pulls them to it.
+    pub fn wall_load(&self, k: usize) -> f64 {
+        let nw = self.walls.len();
+        let normal = self.walls[k].normal;
+        (0..self.n)
+            .map(|p| &self.wall_contacts[p * nw + k])
+            .filter(|c| c.active)
+            .map(|c| c.force_prev.dot(normal))
+            .sum()
+    }
+
+    /// Give wall `k` a new constant velocity from now on (compaction moves walls and
+    /// stops them). The wall stays where it is: its reference point is re-based, and
+    /// the sliding anchors of its contacts, kept relative to the current point, stay put.
+    pub fn set_wall_velocity(&mut self, k: usize, velocity: V3) {
+        let time = self.time;
+        let w = &mut self.walls[k];
+        w.point += (w.velocity - velocity) * time;
+        w.velocity = velocity;
+    }
+
+    /// Take every wall away at once (a compaction box removed, PHYSICS.md §9). Their
+    /// contacts' potentials are booked as `wall` losses, as a contact that breaks books
+    /// what it holds, so the ledger stays closed; the forces of the last step lose the
+    /// walls' part, so the next step is the one a fresh start from this state would take.
+    pub fn remove_walls(&mut self) {
+        if self.walls.is_empty() {
+            return;
+        }
+        self.diss.wall += self.wall_pot.total();
+        self.wall_pot = Potentials::default();
+        for ((f, t), (wf, wt)) in
+            self.force.iter_mut().zip(self.torque.iter_mut()).zip(self.wall_force.iter().zip(&self.wall_torque))
+        {
+            *f -= *wf;
+            *t -= *wt;
+        }
+        self.walls.clear();
+        self.wall_contacts.clear();
+        self.wall_force.clear();
+        self.wall_torque.clear();
+        self.model.walls = false;
+    }
+
+    /// Move monomers by `by[i]` without touching velocities or contact state (the
+    /// disturbance of a relaxation, PHYSICS.md §9). The next step's skin check sees the
+    /// moves, so the candidate lists stay valid.
+    pub fn displace(&mut self, by: &[V3]) {
+        assert_eq!(by.len(), self.n, "one displacement per monomer");
+        for (p, d) in self.pos.iter_mut().zip(by) {
+            *p += *d;
+        }
+    }
+
+    /// Translational plus rotational kinetic energy (J), without the potentials a
+    /// ledger row also evaluates.
+    pub fn kinetic_energy(&self) -> f64 {
+        let (m, inertia) = (self.derived.mass, self.derived.inertia);
+        0.5 * (m * self.vel.iter().map(|v| v.norm2()).sum::<f64>()
+            + inertia * self.omega.iter().map(|w| w.norm2()).sum::<f64>())
+    }
+
     /// Current contact pairs (i < j), sorted.
     pub fn contact_pairs(&self) -> Vec<(usize, usize)> {
         let mut v: Vec<(usize, usize)> =

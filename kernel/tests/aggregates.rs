@@ -199,3 +199,107 @@ fn rbd_cake_has_the_known_filling_factor() {
     let again = kernel::aggregate::rbd::rbd_cake(r, d, side, side, 1);
     assert_eq!(cake, again, "seeded");
 }
+
+fn sc_recipe(diameter_um: f64, phi: f64, seed: u64) -> kernel::aggregate::recipe::Recipe {
+    kernel::aggregate::recipe::Recipe {
+        method: kernel::aggregate::recipe::Method::Sc,
+        diameter_um,
+        filling_factor: Some(phi),
+        seed,
+        migration: bam::Migration::Shortest,
+        migration_probabilities: None,
+    }
+}
+
+/// Static compaction (paper §3.3): the compacted cake's φ in the sphere to be cut out
+/// reaches the target (to the one-chunk overshoot, < 0.01), and after relaxation and
+/// the walls' removal it keeps it within 0.01 — no elastic expansion. The cut sphere
+/// is one body, every monomer touches another, and, simulated alone from rest for
+/// 6 µs, it neither expands nor falls apart. `generate` reports each stage.
+fn check_static_compaction(diameter_um: f64, phi: f64) {
+    use kernel::aggregate::sc::Stage;
+    let mut stages: Vec<Stage> = Vec::new();
+    let agg = sc_recipe(diameter_um, phi, 1)
+        .build_with_progress(&mut |p| {
+            if stages.last() != Some(&p.stage) {
+                stages.push(p.stage);
+            }
+        })
+        .unwrap();
+    assert_eq!(stages, [Stage::Compaction, Stage::Relaxation, Stage::Release], "progress of every stage");
+    let p = &agg.provenance.parameters;
+    let get = |k: &str| p[k].as_f64().unwrap_or_else(|| panic!("{k} missing: {p}"));
+    let (compacted, relaxed, released) =
+        (get("filling_factor_compacted"), get("filling_factor_relaxed"), get("filling_factor_released"));
+    eprintln!(
+        "sc {diameter_um} µm φ {phi}: compacted {compacted:.4}, relaxed {relaxed:.4}, released {released:.4}; {p}"
+    );
+    assert!(compacted >= phi && compacted < phi + 0.01, "compacted to {compacted}");
+    assert!((released - phi).abs() <= 0.01, "released at {released}, target {phi}");
+    assert!((released - compacted).abs() <= 0.01, "expanded from {compacted} to {released}");
+    assert!(get("rbd_filling_factor") < 0.2, "the cake starts as RBD");
+    let s = agg.structure();
+    assert_eq!(s.components, 1);
+    assert_eq!(s.coordination_histogram[0], 0, "a monomer without contact");
+    assert_eq!(agg.provenance.method, "sc");
+    // The cut sphere: centres within D/2, so N r³/(D/2)³ is the material's φ, less the
+    // pieces the cut severs at the rim (measured at 6 µm: 0.520 for a core of 0.547,
+    // 0.256 for 0.302, where more of the loose rim falls off).
+    let nominal = get("filling_factor_nominal");
+    assert!(nominal <= released + 0.02 && nominal > 0.8 * released, "nominal {nominal}, core {released}");
+    // Alone, from rest: the aggregate holds together and keeps its size.
+    let mut scene = agg.scene(0.0);
+    scene.dt_s = 3e-10;
+    let mut sim = CpuSim::new(&scene).unwrap();
+    for _ in 0..20_000 {
+        sim.step().unwrap();
+    }
+    let mut after = agg.clone();
+    after.positions = sim.positions().to_vec();
+    after.contacts = sim.contact_pairs().into_iter().map(|(i, j)| (i as u32, j as u32)).collect();
+    let (s0, s1) = (agg.structure(), after.structure());
+    assert_eq!(s1.components, 1, "fell apart");
+    assert!(
+        (s1.filling_factor_gyration - s0.filling_factor_gyration).abs() < 0.01,
+        "gyration φ {} -> {}",
+        s0.filling_factor_gyration,
+        s1.filling_factor_gyration
+    );
+}
+
+/// The upper limit (φ ≤ 0.55 keeps its filling factor) at the smallest useful
+/// size; about a minute. Lower targets: `BOUNCEMAP_LONG=1`, and `bench structure`.
+#[test]
+fn static_compaction_at_055_keeps_its_filling_factor_without_walls() {
+    check_static_compaction(6.0, 0.55);
+}
+
+#[test]
+fn static_compaction_over_the_range() {
+    if std::env::var("BOUNCEMAP_LONG").is_err() {
+        eprintln!("skipped: set BOUNCEMAP_LONG=1 (about 5 minutes)");
+        return;
+    }
+    for phi in [0.25, 0.35, 0.45, 0.5] {
+        check_static_compaction(6.0, phi);
+    }
+}
+
+/// Targets outside [0.2, 0.58] and BAM-only arguments are refused by field, at once.
+#[test]
+fn static_compaction_refuses_bad_arguments() {
+    let err = |r: kernel::aggregate::recipe::Recipe| match r.build() {
+        Err(kernel::KernelError::Invalid { field, message }) => format!("{field}: {message}"),
+        other => panic!("accepted: {:?}", other.map(|a| a.len())),
+    };
+    let high = err(sc_recipe(6.0, 0.6, 1));
+    assert!(high.starts_with("filling_factor") && high.contains("0.58"), "{high}");
+    let low = err(sc_recipe(6.0, 0.15, 1));
+    assert!(low.starts_with("filling_factor") && low.contains("[0.2, 0.58]"), "{low}");
+    let mut none = sc_recipe(6.0, 0.3, 1);
+    none.filling_factor = None;
+    assert!(err(none).starts_with("filling_factor"));
+    let mut probs = sc_recipe(6.0, 0.3, 1);
+    probs.migration_probabilities = Some(vec![1.0, 0.0]);
+    assert!(err(probs).starts_with("migration_probabilities"));
+}

@@ -117,3 +117,53 @@ fn viscous_damping_books_what_it_removes() {
     assert!((last.diss_viscous - removed).abs() < 1e-12 * first.kinetic());
     assert!(out.energy_error_rel < 1e-12);
 }
+
+/// Compaction's controls (static compaction, PHYSICS.md §9): a wall whose speed changes
+/// mid-run stays where it was, drags a stuck monomer at the new speed, reports the
+/// load the monomer puts on it (pressing: > 0), and when the walls are taken away the
+/// ledger books what their contacts held, so E_total is the same before and after.
+#[test]
+fn walls_change_speed_report_their_load_and_can_be_removed() {
+    let dt = 1e-10;
+    let full = full_model();
+    let mut sim = CpuSim::new(&on_wall(0.01, &full, dt, [0.0; 3])).unwrap();
+    sim.run((1.5e-6 / dt) as u64, 100, |_| {}).unwrap();
+    let (p0, n0) = sim.wall_plane(0);
+    assert_eq!(n0.to_array(), [0.0, 0.0, 1.0]);
+    sim.set_wall_velocity(0, kernel::math::V3::new(0.04, 0.0, 0.0));
+    assert_eq!(sim.wall_plane(0).0, p0, "a new speed does not move the wall");
+    let x0 = sim.positions()[0];
+    let steps = (4e-6 / dt) as u64;
+    let mut e_total = Vec::new();
+    sim.run(steps, 10, |row| e_total.push(row.e_total)).unwrap();
+    let moved = sim.positions()[0] - x0;
+    let t = steps as f64 * dt;
+    assert!((moved.x - 0.04 * t).abs() < 0.02 * 0.04 * t, "dragged {:e} m, wall {:e} m", moved.x, 0.04 * t);
+    assert!((sim.wall_plane(0).0.x - p0.x - 0.04 * t).abs() < 1e-12 * t);
+    // Resting on the wall, adhesion balanced by compression: the load is small.
+    let f_c = Derived::new(&Material::silicate(), TwistModulus::Reduced).wall.f_c;
+    assert!(sim.wall_load(0).abs() < 0.05 * f_c, "resting load {:e}", sim.wall_load(0));
+    // Push the monomer into the wall: the load is positive and grows with it.
+    let load_at = |z: f64| {
+        let mut s = on_wall(0.0, &full, dt, [0.0; 3]);
+        s.particles.positions_m[0][2] = z;
+        let mut sim = CpuSim::new(&s).unwrap();
+        sim.step().unwrap();
+        sim.wall_load(0)
+    };
+    let (light, hard) = (load_at(R * 0.998), load_at(R * 0.995));
+    assert!(light > 0.0 && hard > light, "loads {light:e}, {hard:e}");
+    // Remove the wall: the monomer is free, the ledger still closes.
+    let before = sim.ledger_row();
+    sim.remove_walls();
+    let after = sim.ledger_row();
+    let pot = |r: &kernel::LedgerRow| r.u_normal + r.u_roll + r.u_slide + r.u_twist;
+    let held = pot(&before) - pot(&after);
+    let scale = before.u_normal.abs() + before.e_total.abs();
+    assert!(held.abs() > 1e-3 * scale, "the wall contact held nothing: {held:e}");
+    assert!((after.diss_wall - before.diss_wall - held).abs() < 1e-12 * scale, "booked as wall losses");
+    assert!((after.e_total - before.e_total).abs() < 1e-12 * scale, "{} -> {}", before.e_total, after.e_total);
+    sim.run(1000, 100, |_| {}).unwrap();
+    assert_eq!(sim.contact_count(), 0, "no wall left to touch");
+    assert!(e_total.len() > 2);
+}

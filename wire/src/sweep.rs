@@ -9,6 +9,9 @@ pub const MAX_CELLS: usize = 20_000;
 pub const MAX_AXIS: usize = 200;
 pub const MAX_ORIENTATIONS: u32 = 64;
 pub const MAX_DIAMETER_UM: f64 = 200.0;
+/// The targets static compaction accepts (kernel::aggregate::sc::MIN_FILLING_FACTOR and
+/// rbd::MAX_FILLING_FACTOR; a root test keeps the two in step).
+pub const SC_FILLING_FACTOR: (f64, f64) = (0.2, 0.58);
 pub const MAX_VELOCITY_M_S: f64 = 1000.0;
 pub const MAX_DT_S: f64 = 1e-8;
 pub const MAX_NAME: usize = 200;
@@ -64,7 +67,7 @@ fn zero_axis() -> Axis {
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct AggregateSpec {
-    /// `cpe` or `bam` (`sc` is not built).
+    /// `cpe`, `bam` or `sc` (static compaction: minutes to hours per aggregate).
     pub kind: String,
     pub diameter_um: f64,
     /// BAM: `shortest`, `random` or `center`.
@@ -255,9 +258,8 @@ impl SweepSpec {
         }
         let a = &self.aggregate;
         match a.kind.as_str() {
-            "cpe" | "bam" => {}
-            "sc" => e("aggregate.kind", "sc (static compaction) is not built yet; allowed: cpe, bam".into()),
-            k => e("aggregate.kind", format!("must be cpe or bam, got {k:?}")),
+            "cpe" | "bam" | "sc" => {}
+            k => e("aggregate.kind", format!("must be cpe, bam or sc, got {k:?}")),
         }
         if !(a.diameter_um.is_finite() && a.diameter_um > 0.0 && a.diameter_um <= MAX_DIAMETER_UM) {
             e("aggregate.diameter_um", format!("must lie in (0, {MAX_DIAMETER_UM}], got {}", a.diameter_um));
@@ -294,6 +296,17 @@ impl SweepSpec {
         let phis = axis(&self.filling_factors, "filling_factors", 0.0, 0.74, true, false);
         let vels = axis(&self.velocities_m_s, "velocities_m_s", 0.0, MAX_VELOCITY_M_S, true, false);
         let bs = axis(&self.impact_parameter, "impact_parameter", 0.0, 1.0, false, true);
+        if a.kind == "sc" {
+            if let Some(phi) = phis.iter().find(|p| !(SC_FILLING_FACTOR.0..=SC_FILLING_FACTOR.1).contains(*p)) {
+                errs.push(FieldError {
+                    field: "filling_factors".into(),
+                    message: format!(
+                        "static compaction reaches [{}, {}] (from an RBD cake up to what can be relaxed), got {phi}",
+                        SC_FILLING_FACTOR.0, SC_FILLING_FACTOR.1
+                    ),
+                });
+            }
+        }
         let mut e = |field: &str, message: String| errs.push(FieldError { field: field.into(), message });
         if self.orientations == 0 || self.orientations > MAX_ORIENTATIONS {
             e("orientations", format!("must lie in [1, {MAX_ORIENTATIONS}], got {}", self.orientations));
@@ -427,9 +440,15 @@ mod tests {
         let big = PAPER.replace("\"count\": 28", "\"count\": 200").replace("\"count\": 12", "\"count\": 40");
         let errs = SweepSpec::from_json(&big).unwrap().enumerate().unwrap_err();
         assert!(errs.iter().any(|e| e.field == "(grid)" && e.message.contains("24000")), "{errs:?}");
+        // The paper's grid reaches φ 0.68, beyond what static compaction can relax.
         let sc = PAPER.replace("\"cpe\"", "\"sc\"");
         let errs = SweepSpec::from_json(&sc).unwrap().enumerate().unwrap_err();
-        assert!(errs.iter().any(|e| e.field == "aggregate.kind" && e.message.contains("not built")));
+        assert!(errs.iter().any(|e| e.field == "filling_factors" && e.message.contains("0.58")), "{errs:?}");
+        let sc_ok = sc.replace("\"to\": 0.68", "\"to\": 0.55");
+        assert!(SweepSpec::from_json(&sc_ok).unwrap().enumerate().is_ok());
+        let bad = PAPER.replace("\"cpe\"", "\"rbd\"");
+        let errs = SweepSpec::from_json(&bad).unwrap().enumerate().unwrap_err();
+        assert!(errs.iter().any(|e| e.field == "aggregate.kind" && e.message.contains("cpe, bam or sc")));
     }
 
     #[test]

@@ -6,6 +6,7 @@ pub mod cpe;
 pub mod format;
 pub mod rbd;
 pub mod recipe;
+pub mod sc;
 
 use crate::math::V3;
 use serde::{Deserialize, Serialize};

@@ -3,7 +3,7 @@
 //! byte, on every machine, so a recipe names a sample (the coordinator keys artifacts
 //! by it; the CLI's `generate` and generator specs build through it).
 
-use super::{bam, cpe, Aggregate};
+use super::{bam, cpe, sc, Aggregate};
 use crate::builders::equilibrium_distance;
 use crate::{KernelError, Material};
 use serde::{Deserialize, Serialize};
@@ -47,6 +47,12 @@ impl Recipe {
     /// Build the aggregate. Errors name the recipe's field (`diameter_um`,
     /// `filling_factor`, `migration_probabilities`) and the allowed range.
     pub fn build(&self) -> Result<Aggregate, KernelError> {
+        self.build_with_progress(&mut |_| {})
+    }
+
+    /// `build`, reporting the stages of static compaction as it goes (the other
+    /// methods take seconds and report nothing).
+    pub fn build_with_progress(&self, progress: &mut dyn FnMut(&sc::Progress)) -> Result<Aggregate, KernelError> {
         if !(self.diameter_um.is_finite() && self.diameter_um > 0.0 && self.diameter_um <= MAX_DIAMETER_UM) {
             return Err(bad("diameter_um", format!("must lie in (0, {MAX_DIAMETER_UM}], got {}", self.diameter_um)));
         }
@@ -129,18 +135,25 @@ impl Recipe {
                 Ok(agg)
             }
             Method::Sc => {
+                if self.migration_probabilities.is_some() {
+                    return Err(bad("migration_probabilities", "apply to bam only".into()));
+                }
                 let phi =
                     self.filling_factor.ok_or_else(|| bad("filling_factor", "sc needs a filling factor".into()))?;
-                if phi > super::rbd::MAX_FILLING_FACTOR {
+                let (lo, hi) = (sc::MIN_FILLING_FACTOR, super::rbd::MAX_FILLING_FACTOR);
+                if phi > hi {
                     return Err(bad(
                         "filling_factor",
-                        format!("{phi} is beyond what static compaction can relax (≈ 0.58, near random close packing); allowed (0.15, 0.58]"),
+                        format!("{phi} is beyond what static compaction can relax (≈ 0.58, near random close packing); allowed [{lo}, {hi}]"),
                     ));
                 }
-                Err(bad(
-                    "method",
-                    "static compaction (sc) is not built yet: the RBD cake exists (kernel::aggregate::rbd), the compaction between walls does not; use cpe or bam".into(),
-                ))
+                if phi < lo {
+                    return Err(bad(
+                        "filling_factor",
+                        format!("{phi} is below what compaction starts from (an RBD cake is 0.15–0.17); allowed [{lo}, {hi}]"),
+                    ));
+                }
+                sc::generate(r, d_eq, diameter_m, phi, self.seed, progress)
             }
         }
     }

@@ -1,0 +1,367 @@
+//! Static compaction (paper §3.3, PHYSICS.md §9): an RBD cake in a box of six walls,
+//! compacted slowly to a target filling factor, relaxed, released, and a sphere cut
+//! out of its middle.
+//!
+//! The stages, each run by the CPU kernel with the full collision model:
+//! 1. **Cake**: random ballistic deposition (`rbd::rbd_cake`) into a cube of side
+//!    L0 = L1 (φ/0.16)^(1/3), where L1 = D + 4r is the box the sphere of diameter D
+//!    needs with a margin of 2r to every wall.
+//! 2. **Compaction**: all six walls move inwards at `WALL_SPEED_M_S`, with viscous
+//!    damping `COMPACTION_KAPPA`, until the filling factor of the sphere of diameter D
+//!    at the box centre, φ_core (the exact volume of the monomers inside it over its
+//!    volume), reaches the target. The cake then holds compressed contacts (median
+//!    δ ≈ 2.6 δ0 at φ 0.45): it is elastically charged.
+//! 3. **Relaxation**: every monomer moved by a random vector of length at most
+//!    0.001 r, then rest with viscous damping κ = 1e-4 (the paper's recipe), in a box
+//!    whose walls give way at `UNLOAD_SPEED_M_S` while the cake presses on them and
+//!    stand still otherwise, until no wall is pressed and the kinetic energy per
+//!    monomer is below `REST_J` (at most `RELAX_MAX_STEPS`). The paper keeps the box
+//!    fixed; with a fixed box a cake compacted to 0.55 here flew apart when released
+//!    (φ_core 0.55 → 0.06), because the stored energy came out as kinetic energy at
+//!    once. Giving way slowly returns it to the walls as work; the walls move ≈ 30 nm.
+//! 4. **Release**: the walls are removed (their contacts' potentials booked as `wall`
+//!    losses, as if they broke) and the cake rests again (at most `RELEASE_MAX_STEPS`),
+//!    so that a cake that still expands does it here, where it is measured, not in a
+//!    collision.
+//! 5. **Cut**: every monomer whose centre lies within D/2 of the centre is kept, with
+//!    its contacts; what is not connected to the largest piece is dropped.
+//!
+//! The target is the filling factor of the material in the sphere of diameter D
+//! (φ_core), which is also N r³/(D/2)³ of the cut aggregate and, for a homogeneous
+//! sphere, its φ from the radius of gyration. The φ from the outer radius is lower by
+//! the rough surface, about (R/(R + r))³ (0.58 for D = 6 µm, 0.88 for 30 µm): see
+//! docs/aggregates.md.
+
+use super::{rbd, Aggregate, Provenance};
+use crate::cpu::CpuSim;
+use crate::math::V3;
+use crate::rng::Rng;
+use crate::scene::{Effect, Wall};
+use crate::KernelError;
+use std::f64::consts::PI;
+
+/// The lowest target: an RBD cake is φ ≈ 0.15–0.17 before any compaction.
+pub const MIN_FILLING_FACTOR: f64 = 0.2;
+/// Inward speed of each wall during compaction (m/s).
+pub const WALL_SPEED_M_S: f64 = 0.05;
+/// Viscous damping during compaction (quasi-static: the cake follows the walls
+/// without waves; a monomer pulled by F_c drifts at ≈ 9 m/s against it).
+pub const COMPACTION_KAPPA: f64 = 1e-3;
+/// Viscous damping of relaxation and release (the paper's value).
+pub const KAPPA: f64 = 1e-4;
+/// Outward speed of a wall the relaxing cake presses on (m/s).
+pub const UNLOAD_SPEED_M_S: f64 = 0.02;
+/// Steps between the load checks of the relaxation.
+pub const UNLOAD_CHUNK_STEPS: u64 = 20;
+/// Largest random displacement of the relaxation, in monomer radii (the paper's value).
+pub const DISTURBANCE_R: f64 = 1e-3;
+/// A stage of rest ends when the kinetic energy per monomer is below this (J).
+pub const REST_J: f64 = 1e-20;
+/// Steps between checks of φ and of the kinetic energy.
+pub const CHUNK_STEPS: u64 = 200;
+/// The most steps of a rest stage.
+pub const RELAX_MAX_STEPS: u64 = 100_000;
+/// The most steps of the rest after release.
+pub const RELEASE_MAX_STEPS: u64 = 30_000;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Stage {
+    Compaction,
+    Relaxation,
+    Release,
+}
+
+/// What `generate` reports while it runs (every `CHUNK_STEPS` steps).
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct Progress {
+    pub stage: Stage,
+    /// Steps of this stage so far.
+    pub steps: u64,
+    pub filling_factor_core: f64,
+    pub target: f64,
+    pub kinetic_energy_per_monomer_j: f64,
+    pub monomers: usize,
+}
+
+/// Volume of a sphere of radius r at distance d from the centre of a sphere of radius
+/// big ≥ r that lies inside the big one.
+fn inside_volume(d: f64, r: f64, big: f64) -> f64 {
+    if d >= big + r {
+        0.0
+    } else if d <= big - r {
+        4.0 / 3.0 * PI * r * r * r
+    } else {
+        // The lens of two spheres (radii big and r, centres d apart).
+        PI * (big + r - d).powi(2)
+            * (d * d + 2.0 * d * r - 3.0 * r * r + 2.0 * d * big + 6.0 * r * big - 3.0 * big * big)
+            / (12.0 * d)
+    }
+}
+
+/// The filling factor of the material in the sphere (centre, radius big).
+pub fn core_filling_factor(positions: &[V3], r: f64, centre: V3, big: f64) -> f64 {
+    let v: f64 = positions.iter().map(|p| inside_volume((*p - centre).norm(), r, big)).sum();
+    v / (4.0 / 3.0 * PI * big * big * big)
+}
+
+/// Walls 0/1: x low/high, 2/3: y, 4/5: z (floor, lid); normals point inwards.
+fn box_walls(side: f64, height: f64) -> Vec<Wall> {
+    let mut walls = Vec::new();
+    for axis in 0..3 {
+        let top = if axis == 2 { height } else { side };
+        let mut lo = Wall { point_m: [0.0; 3], normal: [0.0; 3], velocity_m_s: [0.0; 3] };
+        lo.normal[axis] = 1.0;
+        let mut hi = lo.clone();
+        hi.point_m[axis] = top;
+        hi.normal[axis] = -1.0;
+        walls.push(lo);
+        walls.push(hi);
+    }
+    walls
+}
+
+/// The box's centre and its narrowest gap, from the walls' current planes.
+fn box_geometry(sim: &CpuSim) -> (V3, f64) {
+    let mut c = [0.0; 3];
+    let mut gap = f64::INFINITY;
+    for (axis, c) in c.iter_mut().enumerate() {
+        let lo = sim.wall_plane(2 * axis).0.to_array()[axis];
+        let hi = sim.wall_plane(2 * axis + 1).0.to_array()[axis];
+        *c = 0.5 * (lo + hi);
+        gap = gap.min(hi - lo);
+    }
+    (V3::from_array(c), gap)
+}
+
+fn set_walls_moving(sim: &mut CpuSim, speed: f64) {
+    for k in 0..6 {
+        let (_, normal) = sim.wall_plane(k);
+        sim.set_wall_velocity(k, normal * speed);
+    }
+}
+
+fn run_chunk(sim: &mut CpuSim, steps: u64) -> Result<f64, KernelError> {
+    for _ in 0..steps {
+        sim.step()?;
+    }
+    Ok(sim.kinetic_energy() / sim.len() as f64)
+}
+
+/// Rest until the kinetic energy per monomer is below `REST_J` (at most
+/// `RELEASE_MAX_STEPS`); returns the steps
+/// taken and the kinetic energy per monomer reached.
+fn rest(
+    sim: &mut CpuSim,
+    centre: V3,
+    big: f64,
+    target: f64,
+    progress: &mut dyn FnMut(&Progress),
+) -> Result<(u64, f64), KernelError> {
+    let r = sim.material.radius_m;
+    let mut steps = 0;
+    loop {
+        let e = run_chunk(sim, CHUNK_STEPS)?;
+        steps += CHUNK_STEPS;
+        progress(&Progress {
+            stage: Stage::Release,
+            steps,
+            filling_factor_core: core_filling_factor(sim.positions(), r, centre, big),
+            target,
+            kinetic_energy_per_monomer_j: e,
+            monomers: sim.len(),
+        });
+        if e < REST_J || steps >= RELEASE_MAX_STEPS {
+            return Ok((steps, e));
+        }
+    }
+}
+
+/// Build an SC aggregate of diameter `diameter_m` at filling factor `target`
+/// (in [MIN_FILLING_FACTOR, rbd::MAX_FILLING_FACTOR]; the recipe checks the range).
+pub fn generate(
+    r: f64,
+    d_eq: f64,
+    diameter_m: f64,
+    target: f64,
+    seed: u64,
+    progress: &mut dyn FnMut(&Progress),
+) -> Result<Aggregate, KernelError> {
+    let big = 0.5 * diameter_m;
+    let l1 = diameter_m + 4.0 * r;
+    let l0 = l1 * (target / 0.16).cbrt().max(1.0);
+    let cake = rbd::rbd_cake(r, d_eq, l0, l0, seed);
+    let cake_agg = Aggregate {
+        monomer_radius_m: r,
+        contacts: super::contacts_of(&cake, r),
+        positions: cake,
+        provenance: Provenance { method: "rbd".into(), seed, diameter_um: 0.0, parameters: serde_json::json!({}) },
+    };
+    let n = cake_agg.len();
+    let rbd_phi = n as f64 * 4.0 / 3.0 * PI * r.powi(3) / (l0 * l0 * l0);
+    let mut scene = cake_agg.scene(0.0);
+    scene.effects.extend([Effect::Walls, Effect::ViscousDamping]);
+    scene.viscous_damping_kappa = Some(KAPPA);
+    scene.walls = box_walls(l0, l0);
+    let mut sim = CpuSim::new(&scene)?;
+    sim.model.viscous_damping_kappa = Some(COMPACTION_KAPPA);
+
+    // 2. compaction
+    let (mut centre, _) = box_geometry(&sim);
+    let rbd_core = core_filling_factor(sim.positions(), r, centre, big);
+    let mut steps_compaction = 0u64;
+    let mut phi = rbd_core;
+    set_walls_moving(&mut sim, WALL_SPEED_M_S);
+    while phi < target {
+        let e = run_chunk(&mut sim, CHUNK_STEPS)?;
+        steps_compaction += CHUNK_STEPS;
+        let (c, gap) = box_geometry(&sim);
+        centre = c;
+        phi = core_filling_factor(sim.positions(), r, centre, big);
+        progress(&Progress {
+            stage: Stage::Compaction,
+            steps: steps_compaction,
+            filling_factor_core: phi,
+            target,
+            kinetic_energy_per_monomer_j: e,
+            monomers: n,
+        });
+        if gap < diameter_m + 2.0 * r {
+            return Err(KernelError::invalid(
+                "filling_factor",
+                format!(
+                    "static compaction did not reach {target}: the walls came within r of the sphere at φ {phi:.3} (box φ {:.3})",
+                    n as f64 * 4.0 / 3.0 * PI * r.powi(3) / gap.powi(3)
+                ),
+            ));
+        }
+    }
+    let compacted = phi;
+    let (_, gap_compacted) = box_geometry(&sim);
+
+    // 3. relaxation: disturb by at most 0.001 r; rest with viscous damping in a box
+    // whose walls give way while the cake presses on them and stand still otherwise
+    let mut rng = Rng::new(seed ^ 0x5c5c_5c5c);
+    let by: Vec<V3> = (0..n).map(|_| rng.unit_vector() * (DISTURBANCE_R * r * rng.uniform().cbrt())).collect();
+    sim.displace(&by);
+    sim.model.viscous_damping_kappa = Some(KAPPA);
+    let mut steps_relax = 0u64;
+    let e_relax = loop {
+        let mut pressed = false;
+        for k in 0..6 {
+            let load = sim.wall_load(k);
+            pressed |= load > 0.0;
+            let (_, normal) = sim.wall_plane(k);
+            sim.set_wall_velocity(k, if load > 0.0 { normal * -UNLOAD_SPEED_M_S } else { V3::ZERO });
+        }
+        let e = run_chunk(&mut sim, UNLOAD_CHUNK_STEPS)?;
+        steps_relax += UNLOAD_CHUNK_STEPS;
+        if steps_relax.is_multiple_of(CHUNK_STEPS) {
+            progress(&Progress {
+                stage: Stage::Relaxation,
+                steps: steps_relax,
+                filling_factor_core: core_filling_factor(sim.positions(), r, centre, big),
+                target,
+                kinetic_energy_per_monomer_j: e,
+                monomers: n,
+            });
+        }
+        if (!pressed && e < REST_J) || steps_relax >= RELAX_MAX_STEPS {
+            break e;
+        }
+    };
+    for k in 0..6 {
+        sim.set_wall_velocity(k, V3::ZERO);
+    }
+    let (_, gap_relaxed) = box_geometry(&sim);
+    let relaxed = core_filling_factor(sim.positions(), r, centre, big);
+
+    // 4. release
+    sim.remove_walls();
+    let (steps_release, e_release) = rest(&mut sim, centre, big, target, progress)?;
+    let released = core_filling_factor(sim.positions(), r, centre, big);
+
+    // 5. cut
+    let contacts = sim.contact_pairs().into_iter().map(|(i, j)| (i as u32, j as u32)).collect();
+    let mut agg = Aggregate {
+        monomer_radius_m: r,
+        positions: sim.positions().to_vec(),
+        contacts,
+        provenance: Provenance {
+            method: "sc".into(),
+            seed,
+            diameter_um: diameter_m * 1e6,
+            parameters: serde_json::Value::Null,
+        },
+    };
+    let keep: Vec<bool> = agg.positions.iter().map(|p| (*p - centre).norm() <= big).collect();
+    agg.keep(&keep);
+    let disconnected = agg.keep_largest_component();
+    agg.center();
+    agg.provenance.parameters = serde_json::json!({
+        "filling_factor_target": target,
+        "filling_factor_compacted": compacted,
+        "filling_factor_relaxed": relaxed,
+        "filling_factor_released": released,
+        "filling_factor_nominal": agg.len() as f64 * (r / big).powi(3),
+        "rbd_filling_factor": rbd_phi,
+        "rbd_filling_factor_core": rbd_core,
+        "cake_monomers": n,
+        "cake_side_m": l0,
+        "wall_speed_m_s": WALL_SPEED_M_S,
+        "unload_speed_m_s": UNLOAD_SPEED_M_S,
+        "compaction_viscous_damping_kappa": COMPACTION_KAPPA,
+        "viscous_damping_kappa": KAPPA,
+        "box_side_compacted_m": gap_compacted,
+        "box_side_relaxed_m": gap_relaxed,
+        "disturbance_r": DISTURBANCE_R,
+        "rest_j": REST_J,
+        "steps_compaction": steps_compaction,
+        "steps_relaxation": steps_relax,
+        "steps_release": steps_release,
+        "kinetic_energy_relaxed_j": e_relax,
+        "kinetic_energy_released_j": e_release,
+        "dt_s": sim.dt,
+        "removed_disconnected": disconnected,
+    });
+    Ok(agg)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn inside_volume_is_continuous_and_bounded() {
+        let (r, big) = (1.0, 5.0);
+        let full = 4.0 / 3.0 * PI;
+        assert!((inside_volume(big - r, r, big) - full).abs() < 1e-12 * full);
+        assert!(inside_volume(big + r, r, big).abs() < 1e-12);
+        // The centre on the big sphere's surface: a little less than half inside.
+        let half = inside_volume(big, r, big) / full;
+        assert!(half > 0.4 && half < 0.5, "{half}");
+        let mut last = full;
+        for k in 1..100 {
+            let v = inside_volume(big - r + 2.0 * r * k as f64 / 100.0, r, big);
+            assert!(v <= last + 1e-12, "monotone");
+            last = v;
+        }
+    }
+
+    #[test]
+    fn core_filling_factor_of_a_lattice_is_its_density() {
+        // A simple cubic lattice of spacing a has φ = (4/3)π r³/a³.
+        let (r, a) = (0.5, 1.1);
+        let mut pos = Vec::new();
+        for i in -20..=20 {
+            for j in -20..=20 {
+                for k in -20..=20 {
+                    pos.push(V3::new(i as f64, j as f64, k as f64) * a);
+                }
+            }
+        }
+        let want = 4.0 / 3.0 * PI * r * r * r / (a * a * a);
+        let got = core_filling_factor(&pos, r, V3::new(0.3, 0.1, 0.2), 12.0);
+        assert!((got - want).abs() < 0.01 * want, "{got} vs {want}");
+    }
+}
