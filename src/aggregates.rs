@@ -93,7 +93,7 @@ pub fn build(a: &GenerateArgs) -> Result<Aggregate> {
 
 /// Static compaction takes minutes: one line per stage change, and at most one a
 /// second in between (a terminal gets them on one line), on stderr.
-fn sc_progress_printer() -> impl FnMut(&sc::Progress) {
+fn sc_progress_printer() -> impl FnMut(&sc::Progress) -> bool {
     let tty = std::io::stderr().is_terminal();
     let start = Instant::now();
     let mut last: Option<(sc::Stage, f64)> = None;
@@ -101,7 +101,7 @@ fn sc_progress_printer() -> impl FnMut(&sc::Progress) {
         let now = start.elapsed().as_secs_f64();
         let new_stage = last.is_none_or(|(s, _)| s != p.stage);
         if !new_stage && now - last.map_or(0.0, |(_, t)| t) < 1.0 {
-            return;
+            return true;
         }
         if new_stage && tty && last.is_some() {
             eprintln!();
@@ -116,6 +116,7 @@ fn sc_progress_printer() -> impl FnMut(&sc::Progress) {
         } else {
             eprintln!("{line}");
         }
+        true
     }
 }
 

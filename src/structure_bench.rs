@@ -85,6 +85,7 @@ pub fn run(diameter_um: f64, seed: u64, sc_filling_factors: &[f64], out_prefix: 
                                     p.stage, p.steps, p.filling_factor_core
                                 );
                             }
+                            true
                         })
                     })
                 })

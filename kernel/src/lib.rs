@@ -42,6 +42,9 @@ pub enum KernelError {
     ContactOverflow { particle: usize, slots: usize, step: u64 },
     #[error("non-finite state at step {step}: {what}")]
     NonFinite { step: u64, what: String },
+    /// The caller's progress callback asked to stop (a worker shutting down).
+    #[error("stopped by the caller")]
+    Stopped,
     #[error("GPU: {message}")]
     Gpu { message: String },
 }

@@ -224,6 +224,7 @@ fn check_static_compaction(diameter_um: f64, phi: f64) {
             if stages.last() != Some(&p.stage) {
                 stages.push(p.stage);
             }
+            true
         })
         .unwrap();
     assert_eq!(stages, [Stage::Compaction, Stage::Relaxation, Stage::Release], "progress of every stage");
@@ -283,6 +284,18 @@ fn static_compaction_over_the_range() {
     for phi in [0.25, 0.35, 0.45, 0.5] {
         check_static_compaction(6.0, phi);
     }
+}
+
+/// A progress callback that says stop ends the build at once.
+#[test]
+fn static_compaction_stops_when_asked() {
+    let mut calls = 0;
+    let r = sc_recipe(6.0, 0.5, 1).build_with_progress(&mut |_| {
+        calls += 1;
+        calls < 3
+    });
+    assert!(matches!(r, Err(kernel::KernelError::Stopped)), "{:?}", r.map(|a| a.len()));
+    assert_eq!(calls, 3);
 }
 
 /// Targets outside [0.2, 0.58] and BAM-only arguments are refused by field, at once.

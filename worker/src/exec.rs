@@ -65,7 +65,7 @@ pub enum Outcome {
 pub fn execute(spec: &JobSpec, inputs: Inputs, ctl: &Control, worker: &str, gpu: Option<&kernel::gpu::Gpu>) -> Outcome {
     match spec {
         JobSpec::Noop => Outcome::Done { result: Box::new(JobResult::Noop), artifact: None },
-        JobSpec::Aggregate { recipe } => aggregate(recipe),
+        JobSpec::Aggregate { recipe } => aggregate(recipe, ctl),
         JobSpec::Collision(job) => match collide(job, inputs, ctl, worker, gpu) {
             Ok(o) => o,
             Err((e, permanent)) => Outcome::Failed(e, permanent),
@@ -73,13 +73,49 @@ pub fn execute(spec: &JobSpec, inputs: Inputs, ctl: &Control, worker: &str, gpu:
     }
 }
 
-fn aggregate(recipe: &wire::AggregateRecipe) -> Outcome {
+/// Build an aggregate. Static compaction takes minutes: its stages are the job's
+/// progress, and a shutdown or a cancel stops it at the next check (it has no
+/// checkpoint: a stopped build starts again from the cake, which is seeded).
+fn aggregate(recipe: &wire::AggregateRecipe, ctl: &Control) -> Outcome {
     let r: Recipe = match serde_json::to_value(recipe).and_then(serde_json::from_value) {
         Ok(r) => r,
         Err(e) => return Outcome::Failed(format!("recipe: {e}"), true),
     };
     let t0 = Instant::now();
-    match r.build() {
+    // Steps count on across the stages (each reports its own count).
+    let (mut stage, mut done_before, mut last) = (None, 0u64, 0u64);
+    let built = r.build_with_progress(&mut |p| {
+        if stage != Some(p.stage) {
+            stage = Some(p.stage);
+            done_before += last;
+        }
+        last = p.steps;
+        let total_steps = done_before + p.steps;
+        *ctl.progress.lock().unwrap() = Progress {
+            steps: total_steps,
+            max_steps: 0,
+            simulated_time_s: total_steps as f64 * kernel::scene::DEFAULT_DT_S,
+            eta_s: None,
+            e_kin_j: p.kinetic_energy_per_monomer_j * p.monomers as f64,
+            e_total_j: 0.0,
+            contacts: 0,
+            wall_time_s: t0.elapsed().as_secs_f64(),
+        };
+        !(ctl.stop.load(Ordering::SeqCst) || ctl.cancel.load(Ordering::SeqCst))
+    });
+    match built {
+        Err(kernel::KernelError::Stopped) if ctl.cancel.load(Ordering::SeqCst) => Outcome::Cancelled,
+        Err(kernel::KernelError::Stopped) => Outcome::Interrupted { checkpoint: None },
+        built => aggregate_done(recipe, built, t0),
+    }
+}
+
+fn aggregate_done(
+    recipe: &wire::AggregateRecipe,
+    built: Result<kernel::aggregate::Aggregate, kernel::KernelError>,
+    t0: Instant,
+) -> Outcome {
+    match built {
         Ok(agg) => {
             let bytes = format::to_bytes(&agg);
             let mut summary = serde_json::to_value(agg.structure()).unwrap_or_default();
@@ -264,4 +300,39 @@ fn collide(
         provenance,
     };
     Ok(Outcome::Done { result: Box::new(JobResult::Collision(result)), artifact: None })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sc_job() -> JobSpec {
+        JobSpec::Aggregate {
+            recipe: wire::AggregateRecipe {
+                method: "sc".into(),
+                diameter_um: 6.0,
+                filling_factor: Some(0.5),
+                seed: 1,
+                migration: "shortest".into(),
+            },
+        }
+    }
+
+    /// A static-compaction build (minutes) reports progress and stops at its next
+    /// check on shutdown (the job goes back to the queue) or cancel.
+    #[test]
+    fn an_sc_build_stops_on_shutdown_and_on_cancel() {
+        let (tx, _rx) = tokio::sync::mpsc::unbounded_channel();
+        let ctl = Control::new(Arc::new(AtomicBool::new(true)), Duration::from_secs(60), tx.clone());
+        let t0 = Instant::now();
+        assert!(matches!(
+            execute(&sc_job(), Inputs::default(), &ctl, "test", None),
+            Outcome::Interrupted { checkpoint: None }
+        ));
+        assert!(ctl.progress().steps > 0, "no progress reported");
+        assert!(t0.elapsed() < Duration::from_secs(30), "did not stop at the first check");
+        let ctl = Control::new(Arc::new(AtomicBool::new(false)), Duration::from_secs(60), tx);
+        ctl.cancel.store(true, Ordering::SeqCst);
+        assert!(matches!(execute(&sc_job(), Inputs::default(), &ctl, "test", None), Outcome::Cancelled));
+    }
 }

@@ -47,12 +47,15 @@ impl Recipe {
     /// Build the aggregate. Errors name the recipe's field (`diameter_um`,
     /// `filling_factor`, `migration_probabilities`) and the allowed range.
     pub fn build(&self) -> Result<Aggregate, KernelError> {
-        self.build_with_progress(&mut |_| {})
+        self.build_with_progress(&mut |_| true)
     }
 
     /// `build`, reporting the stages of static compaction as it goes (the other
-    /// methods take seconds and report nothing).
-    pub fn build_with_progress(&self, progress: &mut dyn FnMut(&sc::Progress)) -> Result<Aggregate, KernelError> {
+    /// methods take seconds and report nothing); the callback returns false to stop.
+    pub fn build_with_progress(
+        &self,
+        progress: &mut dyn FnMut(&sc::Progress) -> bool,
+    ) -> Result<Aggregate, KernelError> {
         if !(self.diameter_um.is_finite() && self.diameter_um > 0.0 && self.diameter_um <= MAX_DIAMETER_UM) {
             return Err(bad("diameter_um", format!("must lie in (0, {MAX_DIAMETER_UM}], got {}", self.diameter_um)));
         }

@@ -72,7 +72,8 @@ pub enum Stage {
     Release,
 }
 
-/// What `generate` reports while it runs (every `CHUNK_STEPS` steps).
+/// What `generate` reports while it runs (every `CHUNK_STEPS` steps); the callback
+/// returns false to stop it (`KernelError::Stopped`).
 #[derive(Clone, Debug, serde::Serialize)]
 pub struct Progress {
     pub stage: Stage,
@@ -156,21 +157,23 @@ fn rest(
     centre: V3,
     big: f64,
     target: f64,
-    progress: &mut dyn FnMut(&Progress),
+    progress: &mut dyn FnMut(&Progress) -> bool,
 ) -> Result<(u64, f64), KernelError> {
     let r = sim.material.radius_m;
     let mut steps = 0;
     loop {
         let e = run_chunk(sim, CHUNK_STEPS)?;
         steps += CHUNK_STEPS;
-        progress(&Progress {
+        if !progress(&Progress {
             stage: Stage::Release,
             steps,
             filling_factor_core: core_filling_factor(sim.positions(), r, centre, big),
             target,
             kinetic_energy_per_monomer_j: e,
             monomers: sim.len(),
-        });
+        }) {
+            return Err(KernelError::Stopped);
+        }
         if e < REST_J || steps >= RELEASE_MAX_STEPS {
             return Ok((steps, e));
         }
@@ -185,7 +188,7 @@ pub fn generate(
     diameter_m: f64,
     target: f64,
     seed: u64,
-    progress: &mut dyn FnMut(&Progress),
+    progress: &mut dyn FnMut(&Progress) -> bool,
 ) -> Result<Aggregate, KernelError> {
     let big = 0.5 * diameter_m;
     let l1 = diameter_m + 4.0 * r;
@@ -218,14 +221,16 @@ pub fn generate(
         let (c, gap) = box_geometry(&sim);
         centre = c;
         phi = core_filling_factor(sim.positions(), r, centre, big);
-        progress(&Progress {
+        if !progress(&Progress {
             stage: Stage::Compaction,
             steps: steps_compaction,
             filling_factor_core: phi,
             target,
             kinetic_energy_per_monomer_j: e,
             monomers: n,
-        });
+        }) {
+            return Err(KernelError::Stopped);
+        }
         if gap < diameter_m + 2.0 * r {
             return Err(KernelError::invalid(
                 "filling_factor",
@@ -257,14 +262,16 @@ pub fn generate(
         let e = run_chunk(&mut sim, UNLOAD_CHUNK_STEPS)?;
         steps_relax += UNLOAD_CHUNK_STEPS;
         if steps_relax.is_multiple_of(CHUNK_STEPS) {
-            progress(&Progress {
+            if !progress(&Progress {
                 stage: Stage::Relaxation,
                 steps: steps_relax,
                 filling_factor_core: core_filling_factor(sim.positions(), r, centre, big),
                 target,
                 kinetic_energy_per_monomer_j: e,
                 monomers: n,
-            });
+            }) {
+                return Err(KernelError::Stopped);
+            }
         }
         if (!pressed && e < REST_J) || steps_relax >= RELAX_MAX_STEPS {
             break e;
