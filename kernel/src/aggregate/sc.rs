@@ -261,17 +261,18 @@ pub fn generate(
         }
         let e = run_chunk(&mut sim, UNLOAD_CHUNK_STEPS)?;
         steps_relax += UNLOAD_CHUNK_STEPS;
-        if steps_relax.is_multiple_of(CHUNK_STEPS) {
-            if !progress(&Progress {
+        let report = steps_relax.is_multiple_of(CHUNK_STEPS);
+        if report
+            && !progress(&Progress {
                 stage: Stage::Relaxation,
                 steps: steps_relax,
                 filling_factor_core: core_filling_factor(sim.positions(), r, centre, big),
                 target,
                 kinetic_energy_per_monomer_j: e,
                 monomers: n,
-            }) {
-                return Err(KernelError::Stopped);
-            }
+            })
+        {
+            return Err(KernelError::Stopped);
         }
         if (!pressed && e < REST_J) || steps_relax >= RELAX_MAX_STEPS {
             break e;
