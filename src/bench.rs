@@ -78,9 +78,12 @@ pub enum Which {
         diameter_um: f64,
         #[arg(long, default_value_t = 1)]
         seed: u64,
-        /// Static-compaction targets (each takes minutes; empty: none).
+        /// Static-compaction targets (each takes minutes).
         #[arg(long, value_delimiter = ',', default_value = "0.3,0.4,0.5,0.55")]
         sc_filling_factors: Vec<f64>,
+        /// Leave static compaction out (CPE and BAM only: seconds).
+        #[arg(long)]
+        no_sc: bool,
         #[arg(long, default_value = "docs/structure")]
         out_prefix: PathBuf,
     },
@@ -313,8 +316,9 @@ pub fn run(which: Which) -> Result<()> {
                 .collect();
             eprintln!("{}", serde_json::to_string(&json)?);
         }
-        Which::Structure { diameter_um, seed, sc_filling_factors, out_prefix } => {
-            crate::structure_bench::run(diameter_um, seed, &sc_filling_factors, &out_prefix)?
+        Which::Structure { diameter_um, seed, sc_filling_factors, no_sc, out_prefix } => {
+            let sc = if no_sc { Vec::new() } else { sc_filling_factors };
+            crate::structure_bench::run(diameter_um, seed, &sc, &out_prefix)?
         }
         Which::Generate { diameter_um } => crate::structure_bench::generation_times(diameter_um)?,
         Which::Map { kind, diameter_um, filling_factors, velocities_m_s, out_prefix, max_time_us } => {

@@ -245,9 +245,10 @@ fn check_static_compaction(diameter_um: f64, phi: f64) {
     assert_eq!(agg.provenance.method, "sc");
     // The cut sphere: centres within D/2, so N r³/(D/2)³ is the material's φ, less the
     // pieces the cut severs at the rim (measured at 6 µm: 0.520 for a core of 0.547,
-    // 0.256 for 0.302, where more of the loose rim falls off).
+    // 0.256 for 0.302, where more of the loose rim falls off); more than a quarter
+    // lost is refused.
     let nominal = get("filling_factor_nominal");
-    assert!(nominal <= released + 0.02 && nominal > 0.8 * released, "nominal {nominal}, core {released}");
+    assert!(nominal <= released + 0.02 && nominal > 0.7 * released, "nominal {nominal}, core {released}");
     // Alone, from rest: the aggregate holds together and keeps its size.
     let mut scene = agg.scene(0.0);
     scene.dt_s = 3e-10;
@@ -278,11 +279,19 @@ fn static_compaction_at_055_keeps_its_filling_factor_without_walls() {
 #[test]
 fn static_compaction_over_the_range() {
     if std::env::var("BOUNCEMAP_LONG").is_err() {
-        eprintln!("skipped: set BOUNCEMAP_LONG=1 (about 5 minutes)");
+        eprintln!("skipped: set BOUNCEMAP_LONG=1 (about 4 minutes)");
         return;
     }
-    for phi in [0.25, 0.35, 0.45, 0.5] {
+    for phi in [0.35, 0.45, 0.5] {
         check_static_compaction(6.0, phi);
+    }
+    // A 6 µm sphere of a φ 0.25 cake keeps 11 of its 30 monomers in one piece: refused.
+    match sc_recipe(6.0, 0.25, 1).build() {
+        Err(kernel::KernelError::Invalid { field, message }) => {
+            assert_eq!(field, "diameter_um");
+            assert!(message.contains("falls apart"), "{message}");
+        }
+        other => panic!("accepted: {:?}", other.map(|a| a.len())),
     }
 }
 

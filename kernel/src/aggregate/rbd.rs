@@ -1,6 +1,5 @@
 //! The first stage of static compaction (paper §3.3, PHYSICS.md §9): a cuboid cake by
-//! random ballistic deposition. The compaction between moving walls, the relaxation
-//! and the cut are not built yet (see docs/aggregates.md).
+//! random ballistic deposition. The compaction, relaxation and cut are `sc`.
 
 use crate::math::V3;
 use crate::rng::Rng;

@@ -24,7 +24,9 @@
 //!    so that a cake that still expands does it here, where it is measured, not in a
 //!    collision.
 //! 5. **Cut**: every monomer whose centre lies within D/2 of the centre is kept, with
-//!    its contacts; what is not connected to the largest piece is dropped.
+//!    its contacts; what is not connected to the largest piece is dropped. If that is
+//!    more than a quarter of the cut (a small sphere of a loose cake), the build is
+//!    refused, naming `diameter_um`.
 //!
 //! The target is the filling factor of the material in the sphere of diameter D
 //! (φ_core), which is also N r³/(D/2)³ of the cut aggregate and, for a homogeneous
@@ -304,7 +306,20 @@ pub fn generate(
     };
     let keep: Vec<bool> = agg.positions.iter().map(|p| (*p - centre).norm() <= big).collect();
     agg.keep(&keep);
+    let cut = agg.len();
     let disconnected = agg.keep_largest_component();
+    // A loose cake cut small falls apart: its rim pieces hang together only through
+    // the material outside the sphere. Losing a few is the rim's roughness; losing more
+    // than a quarter is no longer the sphere that was asked for.
+    if 4 * disconnected > cut {
+        return Err(KernelError::invalid(
+            "diameter_um",
+            format!(
+                "a {} µm sphere cut from this cake at φ {target} falls apart ({disconnected} of {cut} monomers are not connected to the largest piece); ask for a larger diameter or a higher filling factor",
+                diameter_m * 1e6
+            ),
+        ));
+    }
     agg.center();
     agg.provenance.parameters = serde_json::json!({
         "filling_factor_target": target,
