@@ -186,6 +186,21 @@ fn generate_sc_reports_progress_and_is_reproducible() {
     assert_eq!(run_ok(&["inspect", a.to_str().unwrap()])["monomers"], v["monomers"]);
 }
 
+/// Every example sweep is a valid spec (the coordinator would accept it).
+#[test]
+fn example_sweeps_are_valid() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/sweeps");
+    let mut n = 0;
+    for entry in std::fs::read_dir(&dir).unwrap() {
+        let path = entry.unwrap().path();
+        let text = std::fs::read_to_string(&path).unwrap();
+        let spec = wire::sweep::SweepSpec::from_json(&text).unwrap_or_else(|e| panic!("{}: {e:?}", path.display()));
+        spec.enumerate().unwrap_or_else(|e| panic!("{}: {e:?}", path.display()));
+        n += 1;
+    }
+    assert!(n >= 3, "{n} examples");
+}
+
 /// The sweep format's static-compaction range is the generator's.
 #[test]
 fn sweep_and_generator_agree_on_the_sc_range() {
