@@ -68,14 +68,7 @@ pub fn run(diameter_um: f64, seed: u64, sc_filling_factors: &[f64], out_prefix: 
                 scope.spawn(move || {
                     let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().expect("thread pool");
                     pool.install(|| {
-                        let recipe = kernel::aggregate::recipe::Recipe {
-                            method: kernel::aggregate::recipe::Method::Sc,
-                            diameter_um,
-                            filling_factor: Some(phi),
-                            seed,
-                            migration: bam::Migration::Shortest,
-                            migration_probabilities: None,
-                        };
+                        let recipe = kernel::aggregate::recipe::Recipe::sc(diameter_um, phi, seed);
                         let mut last = Instant::now();
                         recipe.build_with_progress(&mut |p: &kernel::aggregate::sc::Progress| {
                             if last.elapsed().as_secs_f64() > 30.0 {

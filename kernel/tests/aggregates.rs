@@ -201,14 +201,7 @@ fn rbd_cake_has_the_known_filling_factor() {
 }
 
 fn sc_recipe(diameter_um: f64, phi: f64, seed: u64) -> kernel::aggregate::recipe::Recipe {
-    kernel::aggregate::recipe::Recipe {
-        method: kernel::aggregate::recipe::Method::Sc,
-        diameter_um,
-        filling_factor: Some(phi),
-        seed,
-        migration: bam::Migration::Shortest,
-        migration_probabilities: None,
-    }
+    kernel::aggregate::recipe::Recipe::sc(diameter_um, phi, seed)
 }
 
 /// Static compaction (paper §3.3): the compacted cake's φ in the sphere to be cut out

@@ -44,6 +44,18 @@ fn bad(field: &str, message: String) -> KernelError {
 }
 
 impl Recipe {
+    /// A static-compaction recipe (the one method with no further arguments).
+    pub fn sc(diameter_um: f64, filling_factor: f64, seed: u64) -> Recipe {
+        Recipe {
+            method: Method::Sc,
+            diameter_um,
+            filling_factor: Some(filling_factor),
+            seed,
+            migration: bam::Migration::Shortest,
+            migration_probabilities: None,
+        }
+    }
+
     /// Build the aggregate. Errors name the recipe's field (`diameter_um`,
     /// `filling_factor`, `migration_probabilities`) and the allowed range.
     pub fn build(&self) -> Result<Aggregate, KernelError> {

@@ -61,7 +61,7 @@ pub const DISTURBANCE_R: f64 = 1e-3;
 pub const REST_J: f64 = 1e-20;
 /// Steps between checks of φ and of the kinetic energy.
 pub const CHUNK_STEPS: u64 = 200;
-/// The most steps of a rest stage.
+/// The most steps of the relaxation.
 pub const RELAX_MAX_STEPS: u64 = 100_000;
 /// The most steps of the rest after release.
 pub const RELEASE_MAX_STEPS: u64 = 30_000;
