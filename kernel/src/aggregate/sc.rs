@@ -17,7 +17,7 @@
 //!    stand still otherwise, until no wall is pressed and the kinetic energy per
 //!    monomer is below `REST_J` (at most `RELAX_MAX_STEPS`). The paper keeps the box
 //!    fixed; with a fixed box a cake compacted to 0.55 here flew apart when released
-//!    (φ_core 0.55 → 0.06), because the stored energy came out as kinetic energy at
+//!    (φ_core 0.55 → 0.05), because the stored energy came out as kinetic energy at
 //!    once. Giving way slowly returns it to the walls as work; the walls move ≈ 30 nm.
 //! 4. **Release**: the walls are removed (their contacts' potentials booked as `wall`
 //!    losses, as if they broke) and the cake rests again (at most `RELEASE_MAX_STEPS`),
