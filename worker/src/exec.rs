@@ -82,19 +82,11 @@ fn aggregate(recipe: &wire::AggregateRecipe, ctl: &Control) -> Outcome {
         Err(e) => return Outcome::Failed(format!("recipe: {e}"), true),
     };
     let t0 = Instant::now();
-    // Steps count on across the stages (each reports its own count).
-    let (mut stage, mut done_before, mut last) = (None, 0u64, 0u64);
     let built = r.build_with_progress(&mut |p| {
-        if stage != Some(p.stage) {
-            stage = Some(p.stage);
-            done_before += last;
-        }
-        last = p.steps;
-        let total_steps = done_before + p.steps;
         *ctl.progress.lock().unwrap() = Progress {
-            steps: total_steps,
+            steps: p.total_steps,
             max_steps: 0,
-            simulated_time_s: total_steps as f64 * kernel::scene::DEFAULT_DT_S,
+            simulated_time_s: p.simulated_time_s,
             eta_s: None,
             e_kin_j: p.kinetic_energy_per_monomer_j * p.monomers as f64,
             e_total_j: 0.0,
@@ -106,16 +98,6 @@ fn aggregate(recipe: &wire::AggregateRecipe, ctl: &Control) -> Outcome {
     match built {
         Err(kernel::KernelError::Stopped) if ctl.cancel.load(Ordering::SeqCst) => Outcome::Cancelled,
         Err(kernel::KernelError::Stopped) => Outcome::Interrupted { checkpoint: None },
-        built => aggregate_done(recipe, built, t0),
-    }
-}
-
-fn aggregate_done(
-    recipe: &wire::AggregateRecipe,
-    built: Result<kernel::aggregate::Aggregate, kernel::KernelError>,
-    t0: Instant,
-) -> Outcome {
-    match built {
         Ok(agg) => {
             let bytes = format::to_bytes(&agg);
             let mut summary = serde_json::to_value(agg.structure()).unwrap_or_default();

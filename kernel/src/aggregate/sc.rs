@@ -81,6 +81,9 @@ pub struct Progress {
     pub stage: Stage,
     /// Steps of this stage so far.
     pub steps: u64,
+    /// Steps and simulated time of all stages so far.
+    pub total_steps: u64,
+    pub simulated_time_s: f64,
     pub filling_factor_core: f64,
     pub target: f64,
     pub kinetic_energy_per_monomer_j: f64,
@@ -151,9 +154,41 @@ fn run_chunk(sim: &mut CpuSim, steps: u64) -> Result<f64, KernelError> {
     Ok(sim.kinetic_energy() / sim.len() as f64)
 }
 
+/// Tell the caller where a stage stands; `Err(Stopped)` when it asks to stop.
+fn report(
+    progress: &mut dyn FnMut(&Progress) -> bool,
+    sim: &CpuSim,
+    stage: Stage,
+    steps: u64,
+    filling_factor_core: f64,
+    target: f64,
+    kinetic_energy_per_monomer_j: f64,
+) -> Result<(), KernelError> {
+    let go_on = progress(&Progress {
+        stage,
+        steps,
+        total_steps: sim.step_count,
+        simulated_time_s: sim.time,
+        filling_factor_core,
+        target,
+        kinetic_energy_per_monomer_j,
+        monomers: sim.len(),
+    });
+    if go_on {
+        Ok(())
+    } else {
+        Err(KernelError::Stopped)
+    }
+}
+
+/// φ of `n` monomers of radius r in a cube of side `side`.
+fn box_filling_factor(n: usize, r: f64, side: f64) -> f64 {
+    n as f64 * 4.0 / 3.0 * PI * r.powi(3) / side.powi(3)
+}
+
 /// Rest until the kinetic energy per monomer is below `REST_J` (at most
-/// `RELEASE_MAX_STEPS`); returns the steps
-/// taken and the kinetic energy per monomer reached.
+/// `RELEASE_MAX_STEPS`); returns the steps taken and the kinetic energy per monomer
+/// reached.
 fn rest(
     sim: &mut CpuSim,
     centre: V3,
@@ -166,16 +201,8 @@ fn rest(
     loop {
         let e = run_chunk(sim, CHUNK_STEPS)?;
         steps += CHUNK_STEPS;
-        if !progress(&Progress {
-            stage: Stage::Release,
-            steps,
-            filling_factor_core: core_filling_factor(sim.positions(), r, centre, big),
-            target,
-            kinetic_energy_per_monomer_j: e,
-            monomers: sim.len(),
-        }) {
-            return Err(KernelError::Stopped);
-        }
+        let phi = core_filling_factor(sim.positions(), r, centre, big);
+        report(progress, sim, Stage::Release, steps, phi, target, e)?;
         if e < REST_J || steps >= RELEASE_MAX_STEPS {
             return Ok((steps, e));
         }
@@ -203,7 +230,7 @@ pub fn generate(
         provenance: Provenance { method: "rbd".into(), seed, diameter_um: 0.0, parameters: serde_json::json!({}) },
     };
     let n = cake_agg.len();
-    let rbd_phi = n as f64 * 4.0 / 3.0 * PI * r.powi(3) / (l0 * l0 * l0);
+    let rbd_phi = box_filling_factor(n, r, l0);
     let mut scene = cake_agg.scene(0.0);
     scene.effects.extend([Effect::Walls, Effect::ViscousDamping]);
     scene.viscous_damping_kappa = Some(KAPPA);
@@ -223,22 +250,13 @@ pub fn generate(
         let (c, gap) = box_geometry(&sim);
         centre = c;
         phi = core_filling_factor(sim.positions(), r, centre, big);
-        if !progress(&Progress {
-            stage: Stage::Compaction,
-            steps: steps_compaction,
-            filling_factor_core: phi,
-            target,
-            kinetic_energy_per_monomer_j: e,
-            monomers: n,
-        }) {
-            return Err(KernelError::Stopped);
-        }
+        report(progress, &sim, Stage::Compaction, steps_compaction, phi, target, e)?;
         if gap < diameter_m + 2.0 * r {
             return Err(KernelError::invalid(
                 "filling_factor",
                 format!(
                     "static compaction did not reach {target}: the walls came within r of the sphere at φ {phi:.3} (box φ {:.3})",
-                    n as f64 * 4.0 / 3.0 * PI * r.powi(3) / gap.powi(3)
+                    box_filling_factor(n, r, gap)
                 ),
             ));
         }
@@ -263,18 +281,9 @@ pub fn generate(
         }
         let e = run_chunk(&mut sim, UNLOAD_CHUNK_STEPS)?;
         steps_relax += UNLOAD_CHUNK_STEPS;
-        let report = steps_relax.is_multiple_of(CHUNK_STEPS);
-        if report
-            && !progress(&Progress {
-                stage: Stage::Relaxation,
-                steps: steps_relax,
-                filling_factor_core: core_filling_factor(sim.positions(), r, centre, big),
-                target,
-                kinetic_energy_per_monomer_j: e,
-                monomers: n,
-            })
-        {
-            return Err(KernelError::Stopped);
+        if steps_relax.is_multiple_of(CHUNK_STEPS) {
+            let phi = core_filling_factor(sim.positions(), r, centre, big);
+            report(progress, &sim, Stage::Relaxation, steps_relax, phi, target, e)?;
         }
         if (!pressed && e < REST_J) || steps_relax >= RELAX_MAX_STEPS {
             break e;
