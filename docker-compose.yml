@@ -23,7 +23,9 @@ services:
   coordinator:
     build: .
     image: bouncemap:latest
-    command: ["serve", "--bind", "0.0.0.0:8470", "--data-dir", "/data"]
+    # The workers reach it as `coordinator` (a Host name it must accept; add the
+    # machine's DNS name the same way, e.g. BOUNCEMAP_PUBLIC_NAMES=coordinator,maps.example.org).
+    command: ["serve", "--bind", "0.0.0.0:8470", "--data-dir", "/data", "--public-name", "coordinator"]
     environment:
       BOUNCEMAP_SUBMIT_TOKEN: ${BOUNCEMAP_SUBMIT_TOKEN:?set BOUNCEMAP_SUBMIT_TOKEN}
       BOUNCEMAP_WORKER_TOKEN: ${BOUNCEMAP_WORKER_TOKEN:?set BOUNCEMAP_WORKER_TOKEN}

@@ -118,6 +118,23 @@ pub enum Which {
         #[arg(long, default_value_t = 10_000)]
         jobs: usize,
     },
+    /// What reads cost at the paper's scale: a 1008-cell sweep whose collisions all have
+    /// `--rows`-row ledgers; time and bytes of the map, its SVG, the status and the CSV.
+    Reads {
+        #[arg(long, default_value_t = 10_000)]
+        rows: usize,
+        #[arg(long, default_value_t = 20)]
+        repeat: usize,
+    },
+    /// Random inputs at every boundary (`--cases` each): aggregate files, scene files and
+    /// checkpoints in the kernel; sweep specs and every worker-protocol body on the
+    /// coordinator. Fails on any panic, server error, or refusal that changed the database.
+    Fuzz {
+        #[arg(long, default_value_t = 10_000)]
+        cases: u64,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
     /// The cost of declaring effects a scene does not need: the same ball with the
     /// collision model, then with viscous damping (κ = 0) and a far wall declared too.
     Effects {
@@ -332,6 +349,8 @@ pub fn run(which: Which) -> Result<()> {
             )?
         }
         Which::Queue { workers, jobs } => crate::queue_bench::run(workers, jobs)?,
+        Which::Reads { rows, repeat } => crate::runner_bench::reads(rows, repeat)?,
+        Which::Fuzz { cases, seed } => crate::runner_bench::fuzz(cases, seed)?,
         Which::Effects { steps, radius_cells, backend, adapter, .. } if backend == "gpu" => {
             gpu_effects(adapter.as_deref(), steps, radius_cells)?
         }

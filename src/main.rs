@@ -8,6 +8,7 @@ mod collide;
 mod map_bench;
 mod queue_bench;
 mod runner;
+mod runner_bench;
 mod structure_bench;
 
 use anyhow::{Context, Result};

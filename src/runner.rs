@@ -33,6 +33,14 @@ pub struct ServeArgs {
     /// Attempts before a job is dead.
     #[arg(long, default_value_t = 5)]
     pub max_attempts: i64,
+    /// A host name this coordinator is reached by (repeatable; e.g. the compose service
+    /// name or the machine's DNS name). Loopback names and IP addresses always work;
+    /// other Host headers are refused (against DNS rebinding).
+    #[arg(long = "public-name", env = "BOUNCEMAP_PUBLIC_NAMES", value_delimiter = ',')]
+    pub public_names: Vec<String>,
+    /// Artifacts no job refers to are removed once this old (days).
+    #[arg(long, default_value_t = 7.0)]
+    pub artifact_retention_days: f64,
 }
 
 #[derive(Args, Debug)]
@@ -110,6 +118,9 @@ pub fn serve(a: ServeArgs) -> Result<()> {
             bail!("{name} must be > 0, got {v}");
         }
     }
+    if !(a.artifact_retention_days.is_finite() && a.artifact_retention_days >= 0.0) {
+        bail!("--artifact-retention-days must be >= 0, got {}", a.artifact_retention_days);
+    }
     if a.max_attempts < 1 {
         bail!("--max-attempts must be >= 1, got {}", a.max_attempts);
     }
@@ -124,6 +135,9 @@ pub fn serve(a: ServeArgs) -> Result<()> {
         retry_backoff_s: a.retry_backoff_s,
         max_attempts: a.max_attempts,
         reap_every_s: (a.lease_s / 4.0).clamp(0.1, 5.0),
+        public_names: a.public_names,
+        artifact_retention_s: a.artifact_retention_days * 86400.0,
+        ..Default::default()
     };
     runtime()?.block_on(server::serve(cfg))?;
     Ok(())
@@ -365,11 +379,7 @@ pub fn demo(a: DemoArgs) -> Result<()> {
         let cfg = server::Config { bind: addr, data_dir: a.data_dir.clone(), ..Default::default() };
         let state = server::AppState::open(cfg).await?;
         server::spawn_reaper(state.clone());
-        let app = server::router(state);
-        let serving =
-            tokio::spawn(
-                async move { axum::serve(listener, app).with_graceful_shutdown(server::shutdown_signal()).await },
-            );
+        let serving = tokio::spawn(server::serve_on(listener, state, server::shutdown_signal()));
         let base = format!("http://{addr}");
         let mut wcfg = worker::Config::new(&base);
         wcfg.name = "demo".into();

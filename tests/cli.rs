@@ -252,6 +252,41 @@ fn generate_refuses_bad_arguments_by_name() {
     let junk = tmp("junk.agg");
     std::fs::write(&junk, b"junk").unwrap();
     assert!(run_err(&["inspect", junk.to_str().unwrap()]).contains("not a bouncemap aggregate"));
+    // Issue 13: a 200-byte file whose header claims 2^60 monomers aborted `inspect`
+    // (an allocation of 9e18 bytes, exit 134). Now a clear error, exit 1.
+    let mut crafted = b"BMAGGR\r\n".to_vec();
+    let h = r#"{"monomer_radius_m":6e-7,"monomers":1152921504606846976,"contacts":5,"provenance":{}}"#;
+    crafted.extend_from_slice(&1u32.to_le_bytes());
+    crafted.extend_from_slice(&(h.len() as u32).to_le_bytes());
+    crafted.extend_from_slice(h.as_bytes());
+    crafted.resize(200, 0);
+    std::fs::write(&junk, &crafted).unwrap();
+    let out = bin().args(["inspect", junk.to_str().unwrap()]).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(err.contains("monomers") && err.contains("outside the allowed range"), "{err}");
+}
+
+/// Issue 13: scenes that would never end (or whose ledger would not fit in memory) are
+/// refused naming the field, the estimate and the limit; `max_steps` raises the limit.
+#[test]
+fn endless_scenes_are_refused_with_the_estimate() {
+    let f = tmp("endless.json");
+    let pair = r#""particles": {"positions_m": [[0,0,0], [1.2e-6,0,0]]}"#;
+    for (body, field, words) in [
+        (format!("{{{pair}, \"duration_s\": 1e308}}"), "duration_s", "more than the limit of 1.0e9"),
+        (format!("{{{pair}, \"duration_s\": 1e-6, \"dt_s\": 1e-320}}"), "duration_s", "steps"),
+        (format!("{{{pair}, \"duration_s\": 1e-2, \"record_every_steps\": 1}}"), "record_every_steps", "ledger rows"),
+    ] {
+        std::fs::write(&f, &body).unwrap();
+        let err = run_err(&["simulate", f.to_str().unwrap()]);
+        assert!(err.contains(field) && err.contains(words), "{body}: {err}");
+    }
+    // Raised explicitly, a longer scene is accepted (and a short one runs).
+    std::fs::write(&f, format!("{{{pair}, \"duration_s\": 3e-9, \"max_steps\": 20}}")).unwrap();
+    assert_eq!(run_ok(&["simulate", f.to_str().unwrap()])["steps"], 10);
+    std::fs::write(&f, format!("{{{pair}, \"duration_s\": 3e-8, \"max_steps\": 20}}")).unwrap();
+    assert!(run_err(&["simulate", f.to_str().unwrap()]).contains("2.0e1"));
 }
 
 #[test]

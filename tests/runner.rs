@@ -221,7 +221,22 @@ fn tokens_scopes_and_bad_specs_are_refused_without_touching_the_database() {
     };
     assert_eq!(hb(&token).0, 200);
     assert_eq!(hb("not-the-lease").0, 409);
-    let bytes = b"an aggregate file".to_vec();
+    let bytes = {
+        let recipe: kernel::aggregate::recipe::Recipe = serde_json::from_value(
+            json!({"method": "cpe", "diameter_um": 4.0, "filling_factor": 0.3, "seed": 1, "migration": "shortest"}),
+        )
+        .unwrap();
+        kernel::aggregate::format::to_bytes(&recipe.build().unwrap())
+    };
+    // Not an aggregate file: refused before it is stored (issue 13).
+    let junk = b"an aggregate file".to_vec();
+    let junk_hash = {
+        use sha2::Digest;
+        format!("{:x}", sha2::Sha256::digest(&junk))
+    };
+    let put =
+        c.put(format!("{}/api/v1/artifacts/{junk_hash}", s.base)).bearer_auth("wrk-secret").body(junk).send().unwrap();
+    assert_eq!(put.status().as_u16(), 400);
     let hash = {
         use sha2::Digest;
         format!("{:x}", sha2::Sha256::digest(&bytes))
@@ -493,8 +508,15 @@ fn a_finished_result_survives_the_coordinator_and_the_worker_going_away() {
     });
     w.sigterm();
     assert!(w.wait(Duration::from_secs(60)).is_some(), "the worker exits");
-    let outbox: Vec<_> = std::fs::read_dir(d.join("w1/outbox")).unwrap().collect();
-    assert_eq!(outbox.len(), 1, "the result is kept on disk");
+    let entries = || {
+        std::fs::read_dir(d.join("w1/outbox"))
+            .unwrap()
+            .flatten()
+            .filter(|e| e.path().extension().is_some_and(|x| x == "json"))
+            .count()
+    };
+    let files = std::fs::read_dir(d.join("w1/outbox")).unwrap().count();
+    assert_eq!((entries(), files), (1, 2), "the result and its ledger are kept on disk");
     let _s2 = server(&d, &bind, &[]);
     let w2 = worker(&base, &d, "w1", &[]);
     let st = wait_finished(&base, id, Duration::from_secs(120), &[&w2]);

@@ -4,21 +4,53 @@
 // coordinator.
 "use strict";
 
+// A token given once as `/?token=…` moves into this tab's session storage and out of
+// the address bar (and so out of history, bookmarks and Referer headers). Every
+// request sends it in the Authorization header; no URL ever carries it.
 const params = new URLSearchParams(location.search);
-if (params.get("token")) localStorage.setItem("bouncemap-token", params.get("token"));
-const token = localStorage.getItem("bouncemap-token");
+if (params.get("token")) {
+  sessionStorage.setItem("bouncemap-token", params.get("token"));
+  params.delete("token");
+  const q = params.toString();
+  history.replaceState(null, "", location.pathname + (q ? `?${q}` : "") + location.hash);
+}
+const token = sessionStorage.getItem("bouncemap-token");
 
 function url(path, extra) {
-  const q = new URLSearchParams(extra || {});
-  if (token) q.set("access_token", token);
-  const s = q.toString();
-  return s ? `${path}${path.includes("?") ? "&" : "?"}${s}` : path;
+  const q = new URLSearchParams(extra || {}).toString();
+  return q ? `${path}${path.includes("?") ? "&" : "?"}${q}` : path;
+}
+
+function authFetch(path, opts) {
+  const headers = Object.assign({}, (opts && opts.headers) || {});
+  if (token) headers["Authorization"] = `Bearer ${token}`;
+  return fetch(path, Object.assign({}, opts || {}, { headers }));
 }
 
 async function getJSON(path) {
-  const r = await fetch(url(path));
+  const r = await authFetch(path);
   if (!r.ok) throw new Error(`${path}: ${r.status}`);
   return r.json();
+}
+
+// Downloads: plain links; with a token, a click fetches the file with the header and
+// saves it (the link itself carries no token).
+function download(a, path, name) {
+  a.href = path;
+  a.download = name;
+  a.onclick = token
+    ? async (e) => {
+        e.preventDefault();
+        const r = await authFetch(path);
+        if (!r.ok) return;
+        const blobUrl = URL.createObjectURL(await r.blob());
+        const tmp = document.createElement("a");
+        tmp.href = blobUrl;
+        tmp.download = name;
+        tmp.click();
+        setTimeout(() => URL.revokeObjectURL(blobUrl), 10000);
+      }
+    : null;
 }
 
 const $ = (id) => document.getElementById(id);
@@ -80,7 +112,7 @@ async function loadMap() {
   if (current === null) return;
   const id = current;
   const [svg, status] = await Promise.all([
-    fetch(url(`/api/v1/sweeps/${id}/map.svg`, { interactive: 1 })).then((r) => r.text()),
+    authFetch(url(`/api/v1/sweeps/${id}/map.svg`, { interactive: 1 })).then((r) => r.text()),
     getJSON(`/api/v1/sweeps/${id}`),
   ]);
   if (id !== current) return;
@@ -99,12 +131,9 @@ async function selectSweep(id) {
   const sweeps = await loadSweeps();
   const s = sweeps.find((x) => x.id === id);
   $("sweep-title").textContent = s ? `Sweep ${id}: ${s.name}` : `Sweep ${id}`;
-  $("dl-svg").href = url(`/api/v1/sweeps/${id}/map.svg`);
-  $("dl-svg").download = `sweep-${id}-map.svg`;
-  $("dl-png").href = url(`/api/v1/sweeps/${id}/map.png`);
-  $("dl-png").download = `sweep-${id}-map.png`;
-  $("dl-csv").href = url(`/api/v1/sweeps/${id}/results.csv`);
-  $("dl-csv").download = `sweep-${id}-results.csv`;
+  download($("dl-svg"), `/api/v1/sweeps/${id}/map.svg`, `sweep-${id}-map.svg`);
+  download($("dl-png"), `/api/v1/sweeps/${id}/map.png`, `sweep-${id}-map.png`);
+  download($("dl-csv"), `/api/v1/sweeps/${id}/results.csv`, `sweep-${id}-results.csv`);
   await loadMap();
 }
 
@@ -123,16 +152,45 @@ function scheduleRefresh() {
   }, 500);
 }
 
-function connect() {
-  const es = new EventSource(url("/api/v1/events"));
-  es.onopen = () => ($("live").textContent = "live");
-  es.onerror = () => ($("live").textContent = "reconnecting…");
-  const on = (e) => {
-    const d = JSON.parse(e.data || "{}");
-    if (e.type === "lagged" || current === null || !d.sweep_ids || d.sweep_ids.includes(current) || d.sweep_id !== undefined)
+// Server-sent events over fetch (EventSource cannot send the Authorization header):
+// parse `event:` / `data:` blocks; reconnect after a pause when the stream ends.
+async function connect() {
+  const on = (type, data) => {
+    let d = {};
+    try {
+      d = JSON.parse(data || "{}");
+    } catch (e) {}
+    if (type === "lagged" || current === null || !d.sweep_ids || d.sweep_ids.includes(current) || d.sweep_id !== undefined)
       scheduleRefresh();
   };
-  for (const t of ["job", "sweep", "lagged"]) es.addEventListener(t, on);
+  for (;;) {
+    try {
+      const r = await authFetch("/api/v1/events", { headers: { Accept: "text/event-stream" } });
+      if (!r.ok || !r.body) throw new Error(`${r.status}`);
+      $("live").textContent = "live";
+      const reader = r.body.getReader();
+      const dec = new TextDecoder();
+      let buf = "";
+      for (;;) {
+        const { value, done } = await reader.read();
+        if (done) break;
+        buf += dec.decode(value, { stream: true });
+        let k;
+        while ((k = buf.indexOf("\n\n")) >= 0) {
+          const block = buf.slice(0, k);
+          buf = buf.slice(k + 2);
+          let type = "message", data = "";
+          for (const line of block.split("\n")) {
+            if (line.startsWith("event:")) type = line.slice(6).trim();
+            else if (line.startsWith("data:")) data += line.slice(5).trim();
+          }
+          if (["job", "sweep", "lagged"].includes(type)) on(type, data);
+        }
+      }
+    } catch (e) {}
+    $("live").textContent = "reconnecting…";
+    await new Promise((res) => setTimeout(res, 2000));
+  }
 }
 
 // Hover / focus: the cell's numbers.
@@ -252,7 +310,20 @@ async function showJob(id) {
     dd.textContent = v;
     dl.append(dt, dd);
   }
-  $("ledger-plot").innerHTML = ledgerSvg(res.ledger);
+  $("ledger-plot").innerHTML = "<p>Loading the ledger…</p>";
+  $("ledger-csv").hidden = true;
+  if (job.kind === "collision" && job.state === "succeeded") {
+    // At most 2000 points for the plot; the whole ledger is one click away as CSV.
+    getJSON(`/api/v1/jobs/${id}/ledger?points=2000`)
+      .then((l) => {
+        $("ledger-plot").innerHTML = ledgerSvg(l.points);
+        $("ledger-rows").textContent =
+          l.points.length < l.rows ? `${l.points.length} of ${l.rows} rows shown` : `${l.rows} rows`;
+        download($("ledger-csv-link"), `/api/v1/jobs/${id}/ledger.csv`, `job-${id}-ledger.csv`);
+        $("ledger-csv").hidden = false;
+      })
+      .catch((e) => ($("ledger-plot").innerHTML = `<p>No ledger (${e.message}).</p>`));
+  } else $("ledger-plot").innerHTML = "<p>No ledger recorded.</p>";
   const tb = $("attempts").querySelector("tbody");
   tb.replaceChildren();
   for (const a of job.attempt_history || []) {

@@ -4,7 +4,7 @@
 # limit (--signal), and the worker checkpoints its collision and hands the job back;
 # the next array task (or any worker) resumes it from the checkpoint.
 #
-#   export BOUNCEMAP_SERVER=http://coordinator.example.org:8470
+#   export BOUNCEMAP_SERVER=http://coordinator.example.org:8470   # serve with --public-name coordinator.example.org
 #   export BOUNCEMAP_WORKER_TOKEN=...          # the coordinator's --worker-token
 #   sbatch --array=0-15 deploy/slurm/bouncemap-workers.sbatch
 #

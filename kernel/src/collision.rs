@@ -408,7 +408,8 @@ pub struct Checkpoint {
     pub coordination_number_before: f64,
 }
 
-pub const CHECKPOINT_VERSION: u32 = 1;
+/// The checkpoint format's version (in `wire`: the coordinator checks uploads against it).
+pub const CHECKPOINT_VERSION: u32 = wire::CHECKPOINT_VERSION;
 
 /// A collision being run: step it in pieces (`advance`), checkpoint between pieces,
 /// `finish` when the stop rule has fired.

@@ -680,6 +680,30 @@ impl CpuSim {
         if scene.record_every_steps == 0 {
             return Err(KernelError::invalid("record_every_steps", "must be >= 1"));
         }
+        // Cost bounds: a run that would never end, or whose ledger would not fit in memory.
+        let steps = scene.duration_s / dt;
+        let limit = scene.max_steps.unwrap_or(crate::scene::DEFAULT_MAX_STEPS);
+        if steps > limit as f64 {
+            return Err(KernelError::invalid(
+                "duration_s",
+                format!(
+                    "{} s at dt_s {dt:e} is {steps:.3e} steps, more than the limit of {limit:.1e} \
+                     (set \"max_steps\" to run longer)",
+                    scene.duration_s
+                ),
+            ));
+        }
+        let rows = steps / scene.record_every_steps as f64;
+        if rows > crate::scene::MAX_LEDGER_ROWS as f64 {
+            return Err(KernelError::invalid(
+                "record_every_steps",
+                format!(
+                    "{} records {rows:.3e} ledger rows over {steps:.3e} steps, more than {:.0e}; record less often",
+                    scene.record_every_steps,
+                    crate::scene::MAX_LEDGER_ROWS as f64
+                ),
+            ));
+        }
         let p = &scene.particles;
         let n = p.positions_m.len();
         if n == 0 {

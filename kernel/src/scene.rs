@@ -9,6 +9,12 @@ use serde::{Deserialize, Serialize};
 
 /// The default time step (PHYSICS.md §2).
 pub const DEFAULT_DT_S: f64 = 3e-10;
+/// Most steps a scene runs (`duration_s / dt_s`) unless it sets `max_steps`: 1e9
+/// steps is 0.3 s of simulated time at the default dt, days of wall time even for a
+/// small scene. A scene asking for more is almost always a typo in a unit.
+pub const DEFAULT_MAX_STEPS: u64 = 1_000_000_000;
+/// Most ledger rows a run keeps in memory (`steps / record_every_steps`; ~150 bytes each).
+pub const MAX_LEDGER_ROWS: u64 = 10_000_000;
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -51,6 +57,9 @@ pub struct Scene {
     /// resolved by fewer than 20 steps.
     #[serde(default, skip_serializing_if = "is_false")]
     pub allow_large_dt: bool,
+    /// Raise the step limit (`DEFAULT_MAX_STEPS`) for a scene that really runs longer.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_steps: Option<u64>,
     /// Simulated time already elapsed (a resumed final state starts there).
     #[serde(default, skip_serializing_if = "is_zero")]
     pub start_time_s: f64,

@@ -168,7 +168,8 @@ fn file_format_round_trips_and_detects_damage() {
     let k = bytes.len() / 2;
     flipped[k] ^= 1;
     assert_eq!(format::from_bytes(&flipped).unwrap_err(), format::FormatError::Checksum);
-    assert_eq!(format::from_bytes(&bytes[..bytes.len() - 3]).unwrap_err(), format::FormatError::Checksum);
+    // A cut file no longer matches its header's counts (checked before the checksum).
+    assert!(matches!(format::from_bytes(&bytes[..bytes.len() - 3]).unwrap_err(), format::FormatError::Truncated(_)));
     assert_eq!(format::from_bytes(b"not an aggregate file").unwrap_err(), format::FormatError::Magic);
     let mut v2 = bytes.clone();
     v2[8] = 2;

@@ -1,9 +1,10 @@
 //! The HTTP API (`/api/v1/…`): routes, bearer-token scopes, errors as JSON.
 
 use crate::db::{self, Completed, Refused};
+use crate::files::{self, ArtifactKind, UploadError};
 use crate::map;
 use crate::AppState;
-use axum::body::Bytes;
+use axum::body::{Body, Bytes};
 use axum::extract::{DefaultBodyLimit, FromRequestParts, Path, Query, State};
 use axum::http::request::Parts;
 use axum::http::{header, HeaderMap, StatusCode};
@@ -14,15 +15,18 @@ use axum::{Json, Router};
 use futures_util::stream::Stream;
 use serde::Deserialize;
 use serde_json::json;
-use sha2::{Digest, Sha256};
 use std::convert::Infallible;
 use std::time::Duration;
 use tokio_stream::wrappers::BroadcastStream;
 use tokio_stream::StreamExt;
 use wire::{ClaimRequest, ErrorBody, SweepSpec};
 
-/// Largest sweep spec body.
+/// Largest sweep spec body (and any other JSON body but a result).
 pub const MAX_SPEC_BYTES: usize = 1 << 20;
+/// Largest result body. Workers send the ledger as an artifact, so a result is a few
+/// kilobytes whatever its length; an inline ledger (other clients) is accepted up to
+/// this and moved into an artifact by the coordinator.
+pub const MAX_RESULT_BYTES: usize = 64 << 20;
 /// Largest artifact or checkpoint.
 pub const MAX_FILE_BYTES: usize = 2 << 30;
 
@@ -42,6 +46,21 @@ impl From<sqlx::Error> for ApiError {
     fn from(e: sqlx::Error) -> Self {
         tracing::error!("database: {e}");
         err(StatusCode::INTERNAL_SERVER_ERROR, format!("database error: {e}"))
+    }
+}
+
+impl From<UploadError> for ApiError {
+    fn from(e: UploadError) -> Self {
+        match e {
+            UploadError::TooLarge(limit) => {
+                err(StatusCode::PAYLOAD_TOO_LARGE, format!("the body exceeds {limit} bytes"))
+            }
+            UploadError::Body(m) => err(StatusCode::BAD_REQUEST, format!("reading the body: {m}")),
+            UploadError::Io(e) => {
+                tracing::error!("storing an upload: {e}");
+                err(StatusCode::INTERNAL_SERVER_ERROR, format!("storing the upload: {e}"))
+            }
+        }
     }
 }
 
@@ -71,8 +90,6 @@ struct Authorized<S>(std::marker::PhantomData<S>);
 
 trait ScopeKind {
     const SCOPE: Scope;
-    /// `?access_token=` is accepted too (where a browser cannot set a header).
-    const QUERY_TOKEN: bool;
 }
 
 struct ReadScope;
@@ -81,15 +98,12 @@ struct WorkerScope;
 
 impl ScopeKind for ReadScope {
     const SCOPE: Scope = Scope::Read;
-    const QUERY_TOKEN: bool = true;
 }
 impl ScopeKind for SubmitScope {
     const SCOPE: Scope = Scope::Submit;
-    const QUERY_TOKEN: bool = true;
 }
 impl ScopeKind for WorkerScope {
     const SCOPE: Scope = Scope::Worker;
-    const QUERY_TOKEN: bool = false;
 }
 
 type Read = Authorized<ReadScope>;
@@ -100,34 +114,23 @@ impl<S: ScopeKind + Send + Sync> FromRequestParts<AppState> for Authorized<S> {
     type Rejection = ApiError;
 
     async fn from_request_parts(parts: &mut Parts, state: &AppState) -> Result<Self, Self::Rejection> {
-        let query = if S::QUERY_TOKEN {
-            Query::<TokenQuery>::try_from_uri(&parts.uri).ok().and_then(|q| q.0.access_token)
-        } else {
-            None
-        };
-        authorize(state, &parts.headers, query.as_deref(), S::SCOPE)?;
+        authorize(state, &parts.headers, S::SCOPE)?;
         Ok(Authorized(std::marker::PhantomData))
     }
 }
 
-#[derive(Deserialize, Default)]
-struct TokenQuery {
-    access_token: Option<String>,
-}
-
-/// Bearer tokens: `submit` for sweeps, `worker` for the worker protocol; reads take
-/// either. A scope with no token configured is open (only allowed on loopback).
-fn authorize(state: &AppState, headers: &HeaderMap, query_token: Option<&str>, scope: Scope) -> ApiResult<()> {
+/// Bearer tokens (in the `Authorization` header only, never in a URL): `submit` for
+/// sweeps, `worker` for the worker protocol; reads take either. A scope with no token
+/// configured is open (only allowed on loopback). Compared in constant time.
+fn authorize(state: &AppState, headers: &HeaderMap, scope: Scope) -> ApiResult<()> {
     let (s, w) = (state.cfg.submit_token.as_deref(), state.cfg.worker_token.as_deref());
-    let given = headers
-        .get(header::AUTHORIZATION)
-        .and_then(|v| v.to_str().ok())
-        .and_then(|v| v.strip_prefix("Bearer "))
-        .or(query_token);
+    let given =
+        headers.get(header::AUTHORIZATION).and_then(|v| v.to_str().ok()).and_then(|v| v.strip_prefix("Bearer "));
+    let is = |expected: Option<&str>| matches!((given, expected), (Some(g), Some(e)) if crate::guard::token_eq(g, e));
     let ok = match scope {
-        Scope::Submit => s.is_none() || given == s,
-        Scope::Worker => w.is_none() || given == w,
-        Scope::Read => (s.is_none() && w.is_none()) || (given.is_some() && (given == s || given == w)),
+        Scope::Submit => s.is_none() || is(s),
+        Scope::Worker => w.is_none() || is(w),
+        Scope::Read => (s.is_none() && w.is_none()) || is(s) || is(w),
     };
     if ok {
         Ok(())
@@ -157,10 +160,14 @@ fn parse_json<T: serde::de::DeserializeOwned>(body: &Bytes) -> ApiResult<T> {
 }
 
 pub fn router(state: AppState) -> Router {
+    // Uploads stream to disk (their own limit, checked while streaming).
     let files = Router::new()
         .route("/api/v1/artifacts/{hash}", put(put_artifact).get(get_artifact))
         .route("/api/v1/jobs/{id}/checkpoint", put(put_checkpoint).get(get_checkpoint))
-        .layer(DefaultBodyLimit::max(MAX_FILE_BYTES));
+        .layer(DefaultBodyLimit::disable());
+    let results = Router::new()
+        .route("/api/v1/jobs/{id}/complete", post(complete))
+        .layer(DefaultBodyLimit::max(MAX_RESULT_BYTES));
     Router::new()
         .route("/", get(|| async { page("text/html; charset=utf-8", include_str!("../../web/index.html")) }))
         .route("/app.js", get(|| async { page("text/javascript; charset=utf-8", include_str!("../../web/app.js")) }))
@@ -176,17 +183,20 @@ pub fn router(state: AppState) -> Router {
         .route("/api/v1/sweeps/{id}/map.svg", get(map_svg))
         .route("/api/v1/sweeps/{id}/map.png", get(map_png))
         .route("/api/v1/jobs/{id}", get(job))
+        .route("/api/v1/jobs/{id}/ledger", get(job_ledger))
+        .route("/api/v1/jobs/{id}/ledger.csv", get(job_ledger_csv))
         .route("/api/v1/claim", post(claim))
         .route("/api/v1/jobs/{id}/heartbeat", post(heartbeat))
-        .route("/api/v1/jobs/{id}/complete", post(complete))
         .route("/api/v1/jobs/{id}/fail", post(fail))
         .route("/api/v1/jobs/{id}/release", post(release))
         .route("/api/v1/events", get(events))
         .layer(DefaultBodyLimit::max(MAX_SPEC_BYTES))
         .merge(files)
+        .merge(results)
         .fallback(|| async {
             err(StatusCode::NOT_FOUND, "no such route (the API is under /api/v1; see /api/v1/openapi.json)")
         })
+        .layer(axum::middleware::from_fn_with_state(state.clone(), crate::guard::guard))
         .with_state(state)
 }
 
@@ -245,12 +255,12 @@ async fn retry(State(st): State<AppState>, _: Submit, Path(id): Path<i64>) -> Ap
 }
 
 async fn sweep_map(State(st): State<AppState>, _: Read, Path(id): Path<i64>) -> ApiResult<Json<serde_json::Value>> {
-    let (_, grid, rows) = db::sweep_cells(&st.read, id).await?.ok_or_else(|| no_sweep(id))?;
+    let (_, grid, rows) = db::sweep_cells(&st.read, id, false).await?.ok_or_else(|| no_sweep(id))?;
     Ok(Json(map::map_json(id, &grid, &rows)))
 }
 
 async fn results_csv(State(st): State<AppState>, _: Read, Path(id): Path<i64>) -> ApiResult<Response> {
-    let (_, grid, rows) = db::sweep_cells(&st.read, id).await?.ok_or_else(|| no_sweep(id))?;
+    let (_, grid, rows) = db::sweep_cells(&st.read, id, true).await?.ok_or_else(|| no_sweep(id))?;
     Ok(([(header::CONTENT_TYPE, "text/csv; charset=utf-8")], map::results_csv(&grid, &rows)).into_response())
 }
 
@@ -270,7 +280,7 @@ struct PlotQuery {
 }
 
 async fn rendered(st: &AppState, id: i64, interactive: bool) -> ApiResult<String> {
-    let (name, grid, rows) = db::sweep_cells(&st.read, id).await?.ok_or_else(|| no_sweep(id))?;
+    let (name, grid, rows) = db::sweep_cells(&st.read, id, false).await?.ok_or_else(|| no_sweep(id))?;
     let map = map::map_json(id, &grid, &rows);
     Ok(crate::plot::map_svg(&map, &format!("sweep {id}: {name}"), interactive))
 }
@@ -329,6 +339,9 @@ async fn claim(State(st): State<AppState>, _: Worker, body: Bytes) -> ApiResult<
         if now >= deadline {
             return Ok(StatusCode::NO_CONTENT.into_response());
         }
+        if *st.shutdown.borrow() {
+            return Ok(StatusCode::NO_CONTENT.into_response());
+        }
         // Wake at least every second, whatever happens.
         let _ = tokio::time::timeout((deadline - now).min(Duration::from_secs(1)), notified).await;
     }
@@ -351,10 +364,25 @@ async fn complete(
     Path(id): Path<i64>,
     body: Bytes,
 ) -> ApiResult<Json<serde_json::Value>> {
-    let c: wire::Complete = parse_json(&body)?;
-    let status = match db::complete(&st, id, &c).await? {
+    let mut c: wire::Complete = parse_json(&body)?;
+    // An inline ledger moves into an artifact: the stored result keeps the scalars.
+    if let wire::JobResult::Collision(r) = &mut c.result {
+        if !r.ledger.is_empty() {
+            let rows = std::mem::take(&mut r.ledger);
+            r.ledger_rows = rows.len() as u64;
+            let bytes = tokio::task::spawn_blocking(move || wire::ledger::encode(&rows))
+                .await
+                .map_err(|e| err(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()))?;
+            r.ledger_artifact = Some(db::put_artifact_bytes(&st, ArtifactKind::Ledger, bytes).await?);
+        }
+    }
+    let result_text = serde_json::to_string(&c.result).expect("a result serialises");
+    let status = match db::complete(&st, id, &c, &result_text).await? {
         Completed::Recorded => "recorded",
         Completed::AlreadyRecorded => "already_recorded",
+        Completed::Superseded(ref why) => {
+            return Ok(Json(json!({"job_id": id, "status": "superseded", "reason": why})));
+        }
     };
     Ok(Json(json!({"job_id": id, "status": status})))
 }
@@ -385,20 +413,41 @@ fn valid_hash(h: &str) -> bool {
     h.len() == 64 && h.bytes().all(|b| b.is_ascii_hexdigit() && !b.is_ascii_uppercase())
 }
 
+#[derive(Deserialize)]
+struct ArtifactQuery {
+    kind: Option<String>,
+}
+
+/// An artifact: streamed to disk while hashed, checked to hash to its name and to be a
+/// valid file of its kind, then stored; a refused upload leaves nothing behind.
 async fn put_artifact(
     State(st): State<AppState>,
     _: Worker,
     Path(hash): Path<String>,
-    body: Bytes,
+    Query(q): Query<ArtifactQuery>,
+    body: Body,
 ) -> ApiResult<StatusCode> {
     if !valid_hash(&hash) {
         return Err(err(StatusCode::BAD_REQUEST, "artifact hash: 64 lowercase hex digits (SHA-256)"));
     }
-    let got = format!("{:x}", Sha256::digest(&body));
-    if got != hash {
-        return Err(err(StatusCode::BAD_REQUEST, format!("artifact {hash}: the body hashes to {got}")));
+    let kind = ArtifactKind::parse(q.kind.as_deref()).map_err(|m| err(StatusCode::BAD_REQUEST, m))?;
+    let dir = st.cfg.data_dir.join("artifacts");
+    let got = files::receive(body, &dir, MAX_FILE_BYTES as u64).await?;
+    if got.sha256 != hash {
+        got.discard();
+        return Err(err(StatusCode::BAD_REQUEST, format!("artifact {hash}: the body hashes to {}", got.sha256)));
     }
-    db::put_artifact(&st, &hash, &body).await?;
+    let (path, bytes) = (got.path.clone(), got.bytes);
+    let checked = tokio::task::spawn_blocking(move || files::validate_artifact(kind, &path, bytes))
+        .await
+        .map_err(|e| err(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()))?;
+    if let Err(m) = checked {
+        got.discard();
+        return Err(err(StatusCode::BAD_REQUEST, format!("artifact {hash} is not a valid {} file: {m}", kind.name())));
+    }
+    let r = db::put_artifact(&st, &hash, kind, &got).await;
+    got.discard(); // stored by now (renamed), or refused
+    r?;
     Ok(StatusCode::CREATED)
 }
 
@@ -406,37 +455,53 @@ async fn get_artifact(State(st): State<AppState>, _: Read, Path(hash): Path<Stri
     if !valid_hash(&hash) || !db::artifact_exists(&st.read, &hash).await? {
         return Err(err(StatusCode::NOT_FOUND, format!("artifact {hash} does not exist")));
     }
-    let bytes = tokio::fs::read(st.cfg.data_dir.join("artifacts").join(&hash))
+    stream_file(&st.cfg.data_dir.join("artifacts").join(&hash), "application/octet-stream").await
+}
+
+/// A file as a streamed response body.
+async fn stream_file(path: &std::path::Path, content_type: &'static str) -> ApiResult<Response> {
+    let f = tokio::fs::File::open(path)
         .await
-        .map_err(|e| err(StatusCode::INTERNAL_SERVER_ERROR, format!("artifact {hash}: {e}")))?;
-    Ok(([(header::CONTENT_TYPE, "application/octet-stream")], bytes).into_response())
+        .map_err(|e| err(StatusCode::INTERNAL_SERVER_ERROR, format!("{}: {e}", path.display())))?;
+    let len = f.metadata().await.map(|m| m.len()).ok();
+    let body = Body::from_stream(tokio_util::io::ReaderStream::new(f));
+    let mut resp = ([(header::CONTENT_TYPE, content_type)], body).into_response();
+    if let Some(n) = len {
+        resp.headers_mut().insert(header::CONTENT_LENGTH, n.into());
+    }
+    Ok(resp)
 }
 
 #[derive(Deserialize)]
 struct CheckpointQuery {
     token: String,
-    step: i64,
+    step: u64,
 }
 
+/// A checkpoint: streamed to disk, checked for shape, stored under a name of its own
+/// (job, token, step) and only then made the job's checkpoint, if the token still holds
+/// the lease; a stale upload never replaces the current attempt's file.
 async fn put_checkpoint(
     State(st): State<AppState>,
     _: Worker,
     Path(id): Path<i64>,
     Query(q): Query<CheckpointQuery>,
-    body: Bytes,
+    body: Body,
 ) -> ApiResult<StatusCode> {
     db::check_lease(&st, id, &q.token).await?;
-    // Write beside, then rename: a crash never leaves half a checkpoint.
     let dir = st.cfg.data_dir.join("checkpoints");
-    let name = format!("{id}.ckpt");
-    let tmp = dir.join(format!("{id}.{}.tmp", q.token));
-    tokio::fs::write(&tmp, &body)
+    let got = files::receive(body, &dir, MAX_FILE_BYTES as u64).await?;
+    let (path, step) = (got.path.clone(), q.step);
+    let checked = tokio::task::spawn_blocking(move || files::validate_checkpoint(&path, step))
         .await
-        .map_err(|e| err(StatusCode::INTERNAL_SERVER_ERROR, format!("writing the checkpoint: {e}")))?;
-    tokio::fs::rename(&tmp, dir.join(&name))
-        .await
-        .map_err(|e| err(StatusCode::INTERNAL_SERVER_ERROR, format!("writing the checkpoint: {e}")))?;
-    db::set_checkpoint(&st, id, &q.token, &name, q.step).await?;
+        .map_err(|e| err(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()))?;
+    if let Err(m) = checked {
+        got.discard();
+        return Err(err(StatusCode::BAD_REQUEST, m));
+    }
+    let r = db::set_checkpoint(&st, id, &q.token, &got, q.step).await;
+    got.discard();
+    r?;
     Ok(StatusCode::NO_CONTENT)
 }
 
@@ -444,10 +509,71 @@ async fn get_checkpoint(State(st): State<AppState>, _: Worker, Path(id): Path<i6
     let Some(name) = db::checkpoint_file(&st, id).await? else {
         return Err(err(StatusCode::NOT_FOUND, format!("job {id} has no checkpoint")));
     };
-    let bytes = tokio::fs::read(st.cfg.data_dir.join("checkpoints").join(name))
-        .await
-        .map_err(|e| err(StatusCode::INTERNAL_SERVER_ERROR, format!("checkpoint of job {id}: {e}")))?;
-    Ok(([(header::CONTENT_TYPE, "application/octet-stream")], bytes).into_response())
+    stream_file(&st.cfg.data_dir.join("checkpoints").join(name), "application/octet-stream").await
+}
+
+#[derive(Deserialize)]
+struct LedgerQuery {
+    /// Most rows to return, evenly strided with the first and the last (default 2000).
+    points: Option<u64>,
+}
+
+/// A finished collision's ledger for display: at most `points` rows (`rows` says how
+/// many there are; `/ledger.csv` has them all).
+async fn job_ledger(
+    State(st): State<AppState>,
+    _: Read,
+    Path(id): Path<i64>,
+    Query(q): Query<LedgerQuery>,
+) -> ApiResult<Json<serde_json::Value>> {
+    let points = q.points.unwrap_or(2000);
+    if !(2..=1_000_000).contains(&points) {
+        return Err(err(StatusCode::BAD_REQUEST, format!("points: must lie in [2, 1000000], got {points}")));
+    }
+    let src = db::ledger_source(&st.read, id).await?.ok_or_else(|| no_ledger(id))?;
+    let (rows, pts) = match src {
+        db::LedgerSource::Artifact { hash, rows } => {
+            let path = st.cfg.data_dir.join("artifacts").join(&hash);
+            tokio::task::spawn_blocking(move || files::ledger_points(&path, rows, points))
+                .await
+                .map_err(|e| err(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()))?
+                .map_err(|e| err(StatusCode::INTERNAL_SERVER_ERROR, e))?
+        }
+        db::LedgerSource::Inline(rows) => {
+            let stride = (rows.len() as u64).div_ceil(points - 1).max(1) as usize;
+            let mut pts: Vec<_> = rows.iter().step_by(stride).cloned().collect();
+            if (rows.len() - 1) % stride != 0 {
+                pts.extend(rows.last().cloned());
+            }
+            (rows.len() as u64, pts)
+        }
+    };
+    Ok(Json(json!({"job_id": id, "rows": rows, "points": pts})))
+}
+
+fn no_ledger(id: i64) -> ApiError {
+    err(StatusCode::NOT_FOUND, format!("job {id} has no ledger (it is not a finished collision)"))
+}
+
+/// The whole ledger as CSV, streamed from the artifact.
+async fn job_ledger_csv(State(st): State<AppState>, _: Read, Path(id): Path<i64>) -> ApiResult<Response> {
+    let src = db::ledger_source(&st.read, id).await?.ok_or_else(|| no_ledger(id))?;
+    let (tx, rx) = tokio::sync::mpsc::channel::<Result<String, std::io::Error>>(4);
+    let artifacts = st.cfg.data_dir.join("artifacts");
+    tokio::task::spawn_blocking(move || {
+        let send = |s: String| tx.blocking_send(Ok(s)).is_ok();
+        let r = match src {
+            db::LedgerSource::Artifact { hash, .. } => std::fs::File::open(artifacts.join(&hash))
+                .map_err(|e| e.to_string())
+                .and_then(|f| files::ledger_csv(std::io::BufReader::new(f), send)),
+            db::LedgerSource::Inline(rows) => files::ledger_csv(&wire::ledger::encode(&rows)[..], send),
+        };
+        if let Err(e) = r {
+            let _ = tx.blocking_send(Err(std::io::Error::other(e)));
+        }
+    });
+    let body = Body::from_stream(tokio_stream::wrappers::ReceiverStream::new(rx));
+    Ok(([(header::CONTENT_TYPE, "text/csv; charset=utf-8")], body).into_response())
 }
 
 #[derive(Deserialize)]
@@ -471,5 +597,7 @@ async fn events(
         // A slow client missed events: tell it to refetch.
         Err(_) => Some(Ok(SseEvent::default().event("lagged").data("{}"))),
     });
+    // The stream ends when the coordinator shuts down (a graceful shutdown waits for it).
+    let stream = futures_util::StreamExt::take_until(stream, st.shutting_down());
     Ok(Sse::new(stream).keep_alive(KeepAlive::new().interval(Duration::from_secs(15))))
 }

@@ -276,34 +276,59 @@ pub async fn try_claim(state: &AppState, req: &ClaimRequest) -> Result<Option<Cl
     }))
 }
 
-/// Extend the lease; Ok(true) when the job was cancelled meanwhile.
+/// Extend the lease; Ok(true) when the worker should stop: the job was cancelled, or
+/// another attempt's result was accepted. A lease that lapsed (a coordinator outage, a
+/// slow network) while no one else took the job is given back to its attempt.
 pub async fn heartbeat(state: &AppState, id: i64, hb: &wire::Heartbeat) -> Result<bool, Refused> {
     let t = now();
     let progress = serde_json::to_string(&hb.progress).unwrap();
     let mut tx = state.db.begin().await?;
-    let row: Option<(String, i64)> =
-        sqlx::query_as("SELECT state, cancel_requested FROM jobs WHERE id = ? AND lease_token = ?")
+    let job: Option<(String, Option<String>, i64)> =
+        sqlx::query_as("SELECT state, lease_token, attempts FROM jobs WHERE id = ?")
+            .bind(id)
+            .fetch_optional(&mut *tx)
+            .await?;
+    let attempt: Option<(i64, Option<String>)> =
+        sqlx::query_as("SELECT number, outcome FROM attempts WHERE job_id = ? AND token = ?")
             .bind(id)
             .bind(&hb.token)
             .fetch_optional(&mut *tx)
             .await?;
-    match row {
-        Some((st, _)) if st == "cancelled" => Ok(true),
-        Some((st, _)) if st == "leased" => {
-            sqlx::query("UPDATE jobs SET lease_expires_at = ?, progress = ?, updated_at = ? WHERE id = ?")
-                .bind(t + state.cfg.lease_s)
-                .bind(&progress)
-                .bind(t)
+    let stale = || Refused::Stale(format!("job {id}: the lease token is not the job's current lease"));
+    let (Some((st, lease, attempts)), Some((number, outcome))) = (job, attempt) else {
+        return Err(stale());
+    };
+    let ours = lease.as_deref() == Some(hb.token.as_str());
+    let revive = st == "queued" && number == attempts && outcome.as_deref() == Some("expired");
+    match st.as_str() {
+        "cancelled" => return Ok(true),
+        "succeeded" if !ours => return Ok(true),
+        "leased" if ours => {}
+        _ if revive => {
+            sqlx::query("UPDATE attempts SET ended_at = NULL, outcome = NULL, error = NULL WHERE token = ?")
+                .bind(&hb.token)
+                .execute(&mut *tx)
+                .await?;
+            sqlx::query("UPDATE jobs SET state = 'leased', lease_token = ?, error = NULL WHERE id = ?")
+                .bind(&hb.token)
                 .bind(id)
                 .execute(&mut *tx)
                 .await?;
-            let sweeps = sweeps_of(&mut tx, id).await?;
-            tx.commit().await?;
-            emit_job(state, id, sweeps, "leased", json!({"progress": hb.progress}));
-            Ok(false)
+            tracing::info!("job {id}: the lapsed lease of attempt {number} is renewed (no one else took the job)");
         }
-        _ => Err(Refused::Stale(format!("job {id}: the lease token is not the job's current lease"))),
+        _ => return Err(stale()),
     }
+    sqlx::query("UPDATE jobs SET lease_expires_at = ?, progress = ?, updated_at = ? WHERE id = ?")
+        .bind(t + state.cfg.lease_s)
+        .bind(&progress)
+        .bind(t)
+        .bind(id)
+        .execute(&mut *tx)
+        .await?;
+    let sweeps = sweeps_of(&mut tx, id).await?;
+    tx.commit().await?;
+    emit_job(state, id, sweeps, "leased", json!({"progress": hb.progress}));
+    Ok(false)
 }
 
 /// The current lease must be this token (for checkpoints).
@@ -320,23 +345,49 @@ pub async fn check_lease(state: &AppState, id: i64, token: &str) -> Result<(), R
     }
 }
 
-pub async fn set_checkpoint(state: &AppState, id: i64, token: &str, file: &str, step: i64) -> Result<(), Refused> {
-    let r = sqlx::query(
-        "UPDATE jobs SET checkpoint = ?, checkpoint_step = ?, updated_at = ?
-         WHERE id = ? AND state = 'leased' AND lease_token = ?",
-    )
-    .bind(file)
-    .bind(step)
-    .bind(now())
-    .bind(id)
-    .bind(token)
-    .execute(&state.db)
-    .await?;
-    if r.rows_affected() == 1 {
-        Ok(())
-    } else {
-        Err(Refused::Stale(format!("job {id}: the lease token is not the job's current lease")))
+/// Make an uploaded checkpoint the job's, if `token` still holds the lease: the file
+/// gets a name of its own first (job, token, step), so a stale upload can never
+/// overwrite the current attempt's checkpoint; the previous file is removed after.
+pub async fn set_checkpoint(
+    state: &AppState,
+    id: i64,
+    token: &str,
+    file: &crate::files::Received,
+    step: u64,
+) -> Result<(), Refused> {
+    let dir = state.cfg.data_dir.join("checkpoints");
+    let name = format!("{id}.{token}.{step}.ckpt");
+    let path = dir.join(&name);
+    let mut tx = state.db.begin().await?;
+    let old: Option<Option<String>> =
+        sqlx::query_scalar("SELECT checkpoint FROM jobs WHERE id = ? AND state = 'leased' AND lease_token = ?")
+            .bind(id)
+            .bind(token)
+            .fetch_optional(&mut *tx)
+            .await?;
+    let Some(old) = old else {
+        return Err(Refused::Stale(format!("job {id}: the lease token is not the job's current lease")));
+    };
+    std::fs::rename(&file.path, &path).map_err(sqlx::Error::Io)?;
+    let r = sqlx::query("UPDATE jobs SET checkpoint = ?, checkpoint_step = ?, updated_at = ? WHERE id = ?")
+        .bind(&name)
+        .bind(step as i64)
+        .bind(now())
+        .bind(id)
+        .execute(&mut *tx)
+        .await;
+    let committed = match r {
+        Ok(_) => tx.commit().await,
+        Err(e) => Err(e),
+    };
+    if let Err(e) = committed {
+        let _ = std::fs::remove_file(&path);
+        return Err(e.into());
     }
+    if let Some(o) = old.filter(|o| *o != name) {
+        let _ = std::fs::remove_file(dir.join(o));
+    }
+    Ok(())
 }
 
 pub async fn checkpoint_file(state: &AppState, id: i64) -> Result<Option<String>, sqlx::Error> {
@@ -379,11 +430,20 @@ async fn kill_dependents(conn: &mut sqlx::SqliteConnection, dep: i64, t: f64) ->
 pub enum Completed {
     Recorded,
     AlreadyRecorded,
+    /// Kept as a superseded attempt (another attempt succeeded first, or the job was
+    /// cancelled): the worker may forget it.
+    Superseded(String),
 }
 
-pub async fn complete(state: &AppState, id: i64, c: &wire::Complete) -> Result<Completed, Refused> {
+/// A result. Its canonical bytes (`result_text`, the result as the coordinator stores
+/// it: without an inline ledger) decide whether a repeat is the same result.
+///
+/// Late results (docs/runner.md): any attempt of the job may deliver, also after its
+/// lease lapsed. If the job has not succeeded since, the result is accepted (a running
+/// re-attempt is told to stop by its next heartbeat, and recorded as superseded); if
+/// another attempt succeeded first, this one is recorded as superseded.
+pub async fn complete(state: &AppState, id: i64, c: &wire::Complete, result_text: &str) -> Result<Completed, Refused> {
     let t = now();
-    let result_text = serde_json::to_string(&c.result).unwrap();
     let mut tx = state.db.begin().await?;
     #[allow(clippy::type_complexity)]
     let row: Option<(String, String, Option<String>, Option<String>, Option<String>, Option<i64>)> =
@@ -394,60 +454,131 @@ pub async fn complete(state: &AppState, id: i64, c: &wire::Complete) -> Result<C
     let Some((st, kind, lease, old, ckpt, sweep_id)) = row else {
         return Err(Refused::NotFound(format!("job {id} does not exist")));
     };
-    if lease.as_deref() != Some(c.token.as_str()) {
-        return Err(Refused::Stale(format!("job {id}: the lease token is not the job's current lease")));
-    }
-    if st == "succeeded" {
-        // A repeated report (the worker did not see our answer): the same result is fine.
-        let same = old.and_then(|o| serde_json::from_str::<JobResult>(&o).ok()).is_some_and(|o| o == c.result);
-        return if same {
+    let attempt: Option<(i64, Option<String>)> =
+        sqlx::query_as("SELECT number, outcome FROM attempts WHERE job_id = ? AND token = ?")
+            .bind(id)
+            .bind(&c.token)
+            .fetch_optional(&mut *tx)
+            .await?;
+    let Some((number, outcome)) = attempt else {
+        return Err(Refused::Stale(format!("job {id}: the token is not one of this job's attempts")));
+    };
+    let ours = lease.as_deref() == Some(c.token.as_str());
+    if st == "succeeded" && ours {
+        // A repeated report (the worker did not see our answer): the same bytes are fine.
+        return if old.as_deref() == Some(result_text) {
             Ok(Completed::AlreadyRecorded)
         } else {
             Err(Refused::Stale(format!("job {id} already succeeded with a different result")))
         };
     }
-    if st != "leased" {
-        return Err(Refused::Stale(format!("job {id} is {st}, not leased by this token")));
+    if st == "succeeded" || st == "cancelled" {
+        let why = if st == "cancelled" {
+            "the job was cancelled".to_string()
+        } else {
+            let winner: Option<i64> = sqlx::query_scalar("SELECT number FROM attempts WHERE token = ?")
+                .bind(lease.as_deref().unwrap_or(""))
+                .fetch_optional(&mut *tx)
+                .await?;
+            format!("attempt {} succeeded first", winner.map(|n| n.to_string()).unwrap_or("?".into()))
+        };
+        if outcome.as_deref() != Some("superseded") {
+            sqlx::query("UPDATE attempts SET ended_at = ?, outcome = 'superseded', error = ? WHERE token = ?")
+                .bind(t)
+                .bind(format!("a finished result arrived after {why}"))
+                .bind(&c.token)
+                .execute(&mut *tx)
+                .await?;
+            tx.commit().await?;
+        }
+        tracing::info!("job {id}: the result of attempt {number} is superseded ({why})");
+        return Ok(Completed::Superseded(why));
     }
-    let (mut gamma, mut gamma2, mut outcome, mut artifact) = (None, None, None, None);
+    let (mut gamma, mut gamma2, mut outcome, mut artifact, mut wall, mut ledger) = (None, None, None, None, None, None);
+    let need_artifact = |hash: String, want: &'static str| async move {
+        let k: Option<String> = sqlx::query_scalar("SELECT kind FROM artifacts WHERE hash = ?")
+            .bind(&hash)
+            .fetch_optional(&state.read)
+            .await?;
+        match k {
+            Some(k) if k == want => Ok(hash),
+            Some(k) => Err(Refused::Bad(format!("artifact {hash} is a {k} file, not a {want} file"))),
+            None => Err(Refused::Bad(format!(
+                "artifact {hash} was not uploaded (PUT /api/v1/artifacts/{hash}?kind={want} first)"
+            ))),
+        }
+    };
     match (&c.result, kind.as_str()) {
         (JobResult::Aggregate { artifact: a, .. }, "aggregate") => {
-            let n: i64 =
-                sqlx::query_scalar("SELECT COUNT(*) FROM artifacts WHERE hash = ?").bind(a).fetch_one(&mut *tx).await?;
-            if n == 0 {
-                return Err(Refused::Bad(format!("artifact {a} was not uploaded (PUT /api/v1/artifacts/{a} first)")));
-            }
-            artifact = Some(a.clone());
+            artifact = Some(need_artifact(a.clone(), "aggregate").await?);
         }
         (JobResult::Collision(r), "collision") => {
             gamma = Some(r.gamma);
             gamma2 = Some(r.gamma2);
             outcome = Some(r.outcome.clone());
+            wall = Some(r.wall_time_s);
+            if let Some(h) = &r.ledger_artifact {
+                ledger = Some(need_artifact(h.clone(), "ledger").await?);
+            }
         }
         (JobResult::Noop, "noop") => {}
         _ => return Err(Refused::Bad(format!("a {kind} job cannot take this kind of result"))),
     }
+    if !ours {
+        // A late result: the attempt that holds the lease now (if any) is superseded.
+        if let Some(other) = lease.as_deref().filter(|_| st == "leased") {
+            sqlx::query(
+                "UPDATE attempts SET ended_at = ?, outcome = 'superseded', error = ? WHERE token = ? AND ended_at IS NULL",
+            )
+            .bind(t)
+            .bind(format!("the late result of attempt {number} was accepted"))
+            .bind(other)
+            .execute(&mut *tx)
+            .await?;
+        }
+        tracing::info!("job {id}: accepting the late result of attempt {number} (the job was {st})");
+    }
     sqlx::query(
-        "UPDATE jobs SET state = 'succeeded', result = ?, gamma = ?, gamma2 = ?, outcome = ?,
-         artifact = COALESCE(?, artifact), lease_expires_at = NULL, error = NULL, checkpoint = NULL, updated_at = ?
+        "UPDATE jobs SET state = 'succeeded', result = ?, gamma = ?, gamma2 = ?, outcome = ?, wall_time_s = ?,
+         ledger_artifact = ?, artifact = COALESCE(?, artifact), lease_token = ?, lease_expires_at = NULL, error = NULL,
+         checkpoint = NULL, updated_at = ?
          WHERE id = ?",
     )
-    .bind(&result_text)
+    .bind(result_text)
     .bind(gamma)
     .bind(gamma2)
     .bind(&outcome)
+    .bind(wall)
+    .bind(&ledger)
     .bind(&artifact)
+    .bind(&c.token)
     .bind(t)
     .bind(id)
     .execute(&mut *tx)
     .await?;
-    sqlx::query("UPDATE attempts SET ended_at = ?, outcome = 'succeeded' WHERE token = ?")
+    sqlx::query("UPDATE attempts SET ended_at = ?, outcome = 'succeeded', error = NULL WHERE token = ?")
         .bind(t)
         .bind(&c.token)
         .execute(&mut *tx)
         .await?;
-    // Only aggregates have dependents.
-    let released = if kind == "aggregate" { release_dependents(&mut tx, id, t).await? } else { 0 };
+    // Only aggregates have dependents. A late aggregate of a dead job brings back the
+    // collisions its death killed.
+    let released = if kind == "aggregate" {
+        if st == "dead" {
+            sqlx::query(
+                "UPDATE jobs SET state = 'waiting', error = NULL, updated_at = ?1
+                 WHERE state = 'dead' AND id IN (SELECT job_id FROM job_deps WHERE dep_id = ?2)
+                   AND error LIKE 'dependency job ' || ?2 || ' is dead%'",
+            )
+            .bind(t)
+            .bind(id)
+            .execute(&mut *tx)
+            .await?;
+        }
+        release_dependents(&mut tx, id, t).await?
+    } else {
+        0
+    };
     let sweeps = job_sweeps(&mut tx, id, &kind, sweep_id).await?;
     tx.commit().await?;
     if let Some(f) = ckpt {
@@ -621,7 +752,7 @@ pub async fn sweep_status(pool: &SqlitePool, id: i64) -> Result<Option<wire::Swe
     let counts = counts(pool, Some(id)).await?;
     let (total, done, mean_wall): (i64, i64, Option<f64>) = sqlx::query_as(
         "SELECT COUNT(*), SUM(CASE WHEN state IN ('succeeded', 'dead', 'cancelled') THEN 1 ELSE 0 END),
-                AVG(CASE WHEN state = 'succeeded' THEN json_extract(result, '$.wall_time_s') END)
+                AVG(CASE WHEN state = 'succeeded' THEN wall_time_s END)
          FROM jobs WHERE sweep_id = ? AND kind = 'collision'",
     )
     .bind(id)
@@ -663,6 +794,12 @@ pub async fn cancel_sweep(state: &AppState, id: i64) -> Result<Option<u64>, sqlx
     .bind(id)
     .execute(&mut *tx)
     .await?;
+    // Running attempts of what was cancelled end now (the worker hears it on its next
+    // heartbeat and stops).
+    let close_attempts = "UPDATE attempts SET ended_at = ?1, outcome = 'cancelled', error = 'the sweep was cancelled'
+         WHERE ended_at IS NULL AND job_id IN (SELECT id FROM jobs WHERE state = 'cancelled'
+                                               AND id IN (SELECT job_id FROM sweep_jobs WHERE sweep_id = ?2))";
+    sqlx::query(close_attempts).bind(t).bind(id).execute(&mut *tx).await?;
     // Aggregates of this sweep that no live collision (of any sweep) still needs.
     let a = sqlx::query(
         "UPDATE jobs SET state = 'cancelled', cancel_requested = 1, updated_at = ?1
@@ -675,7 +812,19 @@ pub async fn cancel_sweep(state: &AppState, id: i64) -> Result<Option<u64>, sqlx
     .bind(id)
     .execute(&mut *tx)
     .await?;
+    sqlx::query(close_attempts).bind(t).bind(id).execute(&mut *tx).await?;
+    let of_cancelled = "FROM jobs WHERE state = 'cancelled' AND checkpoint IS NOT NULL
+           AND id IN (SELECT job_id FROM sweep_jobs WHERE sweep_id = ?)";
+    let ckpts: Vec<(String,)> =
+        sqlx::query_as(&format!("SELECT checkpoint {of_cancelled}")).bind(id).fetch_all(&mut *tx).await?;
+    sqlx::query(&format!("UPDATE jobs SET checkpoint = NULL WHERE id IN (SELECT id {of_cancelled})"))
+        .bind(id)
+        .execute(&mut *tx)
+        .await?;
     tx.commit().await?;
+    for (f,) in ckpts {
+        let _ = std::fs::remove_file(state.cfg.data_dir.join("checkpoints").join(f));
+    }
     emit_sweep(state, id, "cancelled");
     Ok(Some(c.rows_affected() + a.rows_affected()))
 }
@@ -756,20 +905,109 @@ pub async fn job_detail(pool: &SqlitePool, id: i64) -> Result<Option<Value>, sql
     })))
 }
 
-pub async fn put_artifact(state: &AppState, hash: &str, bytes: &[u8]) -> Result<(), sqlx::Error> {
-    let dir = state.cfg.data_dir.join("artifacts");
-    let path = dir.join(hash);
+/// Store an uploaded artifact (already validated) under its hash.
+pub async fn put_artifact(
+    state: &AppState,
+    hash: &str,
+    kind: crate::files::ArtifactKind,
+    file: &crate::files::Received,
+) -> Result<(), sqlx::Error> {
+    let path = state.cfg.data_dir.join("artifacts").join(hash);
     if !path.exists() {
-        let tmp = dir.join(format!("{hash}.{}.tmp", uuid::Uuid::new_v4().simple()));
-        std::fs::write(&tmp, bytes).and_then(|_| std::fs::rename(&tmp, &path)).map_err(sqlx::Error::Io)?;
+        std::fs::rename(&file.path, &path).map_err(sqlx::Error::Io)?;
     }
-    sqlx::query("INSERT OR IGNORE INTO artifacts (hash, bytes, created_at) VALUES (?, ?, ?)")
+    sqlx::query("INSERT OR IGNORE INTO artifacts (hash, bytes, created_at, kind) VALUES (?, ?, ?, ?)")
         .bind(hash)
-        .bind(bytes.len() as i64)
+        .bind(file.bytes as i64)
         .bind(now())
+        .bind(kind.name())
         .execute(&state.db)
         .await?;
     Ok(())
+}
+
+/// Store an artifact the coordinator made itself (an inline ledger moved out of a result).
+pub async fn put_artifact_bytes(
+    state: &AppState,
+    kind: crate::files::ArtifactKind,
+    bytes: Vec<u8>,
+) -> Result<String, sqlx::Error> {
+    use sha2::Digest;
+    let hash = format!("{:x}", sha2::Sha256::digest(&bytes));
+    let dir = state.cfg.data_dir.join("artifacts");
+    let (tmp, path) = (dir.join(format!("{hash}.{}.tmp", uuid::Uuid::new_v4().simple())), dir.join(&hash));
+    let n = bytes.len() as i64;
+    tokio::task::spawn_blocking(move || {
+        if path.exists() {
+            return Ok(());
+        }
+        std::fs::write(&tmp, &bytes).and_then(|_| std::fs::rename(&tmp, &path))
+    })
+    .await
+    .map_err(|e| sqlx::Error::Io(std::io::Error::other(e)))?
+    .map_err(sqlx::Error::Io)?;
+    sqlx::query("INSERT OR IGNORE INTO artifacts (hash, bytes, created_at, kind) VALUES (?, ?, ?, ?)")
+        .bind(&hash)
+        .bind(n)
+        .bind(now())
+        .bind(kind.name())
+        .execute(&state.db)
+        .await?;
+    Ok(hash)
+}
+
+/// Where a finished collision's ledger is.
+pub enum LedgerSource {
+    Artifact {
+        hash: String,
+        rows: Option<u64>,
+    },
+    /// A result stored by an older coordinator, with its ledger inline.
+    Inline(Vec<Value>),
+}
+
+pub async fn ledger_source(pool: &SqlitePool, id: i64) -> Result<Option<LedgerSource>, sqlx::Error> {
+    let row: Option<(Option<String>, Option<i64>, Option<String>)> = sqlx::query_as(
+        "SELECT ledger_artifact, json_extract(result, '$.ledger_rows'),
+                CASE WHEN ledger_artifact IS NULL THEN json_extract(result, '$.ledger') END
+         FROM jobs WHERE id = ? AND kind = 'collision' AND state = 'succeeded'",
+    )
+    .bind(id)
+    .fetch_optional(pool)
+    .await?;
+    Ok(match row {
+        Some((Some(hash), rows, _)) => Some(LedgerSource::Artifact { hash, rows: rows.map(|r| r as u64) }),
+        Some((None, _, Some(inline))) => {
+            serde_json::from_str::<Vec<Value>>(&inline).ok().filter(|v| !v.is_empty()).map(LedgerSource::Inline)
+        }
+        _ => None,
+    })
+}
+
+/// The retention rule (docs/runner.md): checkpoints of cancelled jobs are dropped;
+/// files no job names (checkpoints, temporary uploads) go after an hour; artifacts no
+/// job refers to go after `artifact_retention_s`.
+pub async fn apply_retention(state: &AppState) -> Result<crate::files::Retention, sqlx::Error> {
+    sqlx::query("UPDATE jobs SET checkpoint = NULL WHERE state = 'cancelled' AND checkpoint IS NOT NULL")
+        .execute(&state.db)
+        .await?;
+    let ckpts: Vec<(String,)> =
+        sqlx::query_as("SELECT checkpoint FROM jobs WHERE checkpoint IS NOT NULL").fetch_all(&state.db).await?;
+    let arts: Vec<(String,)> = sqlx::query_as(
+        "SELECT artifact FROM jobs WHERE artifact IS NOT NULL UNION SELECT ledger_artifact FROM jobs WHERE ledger_artifact IS NOT NULL",
+    )
+    .fetch_all(&state.db)
+    .await?;
+    let live_c = ckpts.into_iter().map(|r| r.0).collect();
+    let live_a = arts.into_iter().map(|r| r.0).collect();
+    let (dir, grace, orphans) = (state.cfg.data_dir.clone(), state.cfg.artifact_retention_s, state.cfg.orphan_grace_s);
+    let r = tokio::task::spawn_blocking(move || crate::files::sweep_files(&dir, &live_c, &live_a, orphans, grace))
+        .await
+        .map_err(|e| sqlx::Error::Io(std::io::Error::other(e)))?;
+    for h in &r.artifacts_removed {
+        sqlx::query("DELETE FROM artifacts WHERE hash = ?").bind(h).execute(&state.db).await?;
+    }
+    Ok(r)
 }
 
 pub async fn artifact_exists(pool: &SqlitePool, hash: &str) -> Result<bool, sqlx::Error> {
@@ -777,7 +1015,8 @@ pub async fn artifact_exists(pool: &SqlitePool, hash: &str) -> Result<bool, sqlx
     Ok(n > 0)
 }
 
-/// The map's rows: one per collision job of the sweep.
+/// The map's rows: one per collision job of the sweep. Never the results themselves:
+/// a map, its SVG and the status read scalars only (`csv` adds the CSV's few fields).
 pub struct CellRow {
     pub job_id: i64,
     pub phi_index: i64,
@@ -788,35 +1027,48 @@ pub struct CellRow {
     pub gamma: Option<f64>,
     pub gamma2: Option<f64>,
     pub outcome: Option<String>,
-    pub result: Option<String>,
+    /// The CSV's fields of the result (with `csv`), in `map::CSV_RESULT_FIELDS` order.
+    pub csv: Vec<Option<String>>,
 }
 
-/// A sweep's name, grid (JSON) and collision rows.
+/// A sweep's name, grid (JSON) and collision rows (with the CSV's result fields when `csv`).
 #[allow(clippy::type_complexity)]
-pub async fn sweep_cells(pool: &SqlitePool, id: i64) -> Result<Option<(String, Value, Vec<CellRow>)>, sqlx::Error> {
+pub async fn sweep_cells(
+    pool: &SqlitePool,
+    id: i64,
+    csv: bool,
+) -> Result<Option<(String, Value, Vec<CellRow>)>, sqlx::Error> {
     let row: Option<(String, String)> =
         sqlx::query_as("SELECT name, grid FROM sweeps WHERE id = ?").bind(id).fetch_optional(pool).await?;
     let Some((name, grid)) = row else { return Ok(None) };
-    let rows = sqlx::query(
-        "SELECT id, phi_index, v_index, orientation_index, b_index, state, gamma, gamma2, outcome, result
-         FROM jobs WHERE sweep_id = ? AND kind = 'collision' ORDER BY phi_index, v_index, b_index, orientation_index",
-    )
-    .bind(id)
-    .fetch_all(pool)
-    .await?
-    .into_iter()
-    .map(|r| CellRow {
-        job_id: r.get(0),
-        phi_index: r.get(1),
-        v_index: r.get(2),
-        orientation_index: r.get(3),
-        b_index: r.get(4),
-        state: r.get(5),
-        gamma: r.get(6),
-        gamma2: r.get(7),
-        outcome: r.get(8),
-        result: r.get(9),
-    })
-    .collect();
+    let fields = crate::map::CSV_RESULT_FIELDS;
+    let extra: String = if csv {
+        // `->` gives the JSON text as stored: numbers exactly as the worker wrote them.
+        fields.iter().map(|f| format!(", result -> '$.{f}'")).collect()
+    } else {
+        String::new()
+    };
+    let sql = format!(
+        "SELECT id, phi_index, v_index, orientation_index, b_index, state, gamma, gamma2, outcome{extra}
+         FROM jobs WHERE sweep_id = ? AND kind = 'collision' ORDER BY phi_index, v_index, b_index, orientation_index"
+    );
+    let rows = sqlx::query(&sql)
+        .bind(id)
+        .fetch_all(pool)
+        .await?
+        .into_iter()
+        .map(|r| CellRow {
+            job_id: r.get(0),
+            phi_index: r.get(1),
+            v_index: r.get(2),
+            orientation_index: r.get(3),
+            b_index: r.get(4),
+            state: r.get(5),
+            gamma: r.get(6),
+            gamma2: r.get(7),
+            outcome: r.get(8),
+            csv: if csv { (0..fields.len()).map(|k| r.get::<Option<String>, _>(9 + k)).collect() } else { Vec::new() },
+        })
+        .collect();
     Ok(Some((name, serde_json::from_str(&grid).unwrap_or(Value::Null), rows)))
 }

@@ -4,12 +4,16 @@
 
 mod api;
 mod db;
+pub mod files;
+pub mod fuzz;
+mod guard;
 mod map;
 pub mod plot;
 
 use axum::Router;
 use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, SqliteSynchronous};
 use sqlx::SqlitePool;
+use std::future::IntoFuture;
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -34,6 +38,13 @@ pub struct Config {
     pub max_attempts: i64,
     /// Expired leases are looked for this often.
     pub reap_every_s: f64,
+    /// Host names this coordinator answers to besides loopback names and IP addresses
+    /// (`--public-name`; e.g. `coordinator` in docker compose).
+    pub public_names: Vec<String>,
+    /// Artifacts no job refers to are removed once this old (s).
+    pub artifact_retention_s: f64,
+    /// Checkpoint files no job names and unfinished uploads are removed once this old (s).
+    pub orphan_grace_s: f64,
 }
 
 impl Default for Config {
@@ -48,6 +59,9 @@ impl Default for Config {
             retry_backoff_s: 10.0,
             max_attempts: 5,
             reap_every_s: 2.0,
+            public_names: Vec::new(),
+            artifact_retention_s: 7.0 * 86400.0,
+            orphan_grace_s: 3600.0,
         }
     }
 }
@@ -84,6 +98,8 @@ pub struct AppState {
     pub(crate) cfg: Arc<Config>,
     pub(crate) notify: Arc<Notify>,
     pub(crate) events: broadcast::Sender<Event>,
+    /// Set once on shutdown: event streams end and long-poll claims return.
+    pub(crate) shutdown: tokio::sync::watch::Sender<bool>,
 }
 
 pub(crate) fn now() -> f64 {
@@ -115,11 +131,37 @@ impl AppState {
         sqlx::migrate!("../migrations").run(&db).await?;
         let read = SqlitePoolOptions::new().max_connections(4).connect_with(opts.read_only(true)).await.map_err(err)?;
         let (events, _) = broadcast::channel(4096);
-        Ok(AppState { db, read, cfg: Arc::new(cfg), notify: Arc::new(Notify::new()), events })
+        let (shutdown, _) = tokio::sync::watch::channel(false);
+        Ok(AppState { db, read, cfg: Arc::new(cfg), notify: Arc::new(Notify::new()), events, shutdown })
+    }
+
+    /// Begin shutting down: server-sent event streams end and long-poll claims return,
+    /// so a graceful shutdown does not wait for an open page.
+    pub fn begin_shutdown(&self) {
+        self.shutdown.send_replace(true);
+        self.notify.notify_waiters();
+    }
+
+    /// Resolves once `begin_shutdown` was called.
+    pub(crate) fn shutting_down(&self) -> impl std::future::Future<Output = ()> + Send + 'static {
+        let mut rx = self.shutdown.subscribe();
+        async move {
+            let _ = rx.wait_for(|v| *v).await;
+        }
+    }
+
+    /// Apply the retention rule now (docs/runner.md, "Storage").
+    pub async fn apply_retention(&self) -> Result<files::Retention, sqlx::Error> {
+        db::apply_retention(self).await
     }
 
     pub fn config(&self) -> &Config {
         &self.cfg
+    }
+
+    /// The read-only pool (tests and benchmarks inspect the database through it).
+    pub fn read_pool(&self) -> &SqlitePool {
+        &self.read
     }
 
     /// Insert `n` no-op jobs (queue benchmarks and protocol tests).
@@ -143,11 +185,27 @@ impl AppState {
     }
 }
 
-/// Look for expired leases forever.
+/// Look for expired leases forever; apply the retention rule at start and every 10 min.
 pub fn spawn_reaper(state: AppState) -> tokio::task::JoinHandle<()> {
     tokio::spawn(async move {
         let every = Duration::from_secs_f64(state.cfg.reap_every_s.max(0.05));
+        let mut last_retention: Option<tokio::time::Instant> = None;
         loop {
+            if last_retention.is_none_or(|t| t.elapsed() > Duration::from_secs(600)) {
+                match db::apply_retention(&state).await {
+                    Ok(r) if r.checkpoints_removed + r.temporaries_removed > 0 || !r.artifacts_removed.is_empty() => {
+                        tracing::info!(
+                            "retention: removed {} checkpoint(s), {} temporary upload(s), {} artifact(s)",
+                            r.checkpoints_removed,
+                            r.temporaries_removed,
+                            r.artifacts_removed.len()
+                        )
+                    }
+                    Ok(_) => {}
+                    Err(e) => tracing::warn!("retention: {e}"),
+                }
+                last_retention = Some(tokio::time::Instant::now());
+            }
             tokio::time::sleep(every).await;
             match db::reap_expired(&state).await {
                 Ok(n) if n > 0 => tracing::info!("reclaimed {n} expired lease(s)"),
@@ -168,11 +226,39 @@ pub async fn serve(cfg: Config) -> Result<(), StartError> {
     println!("bouncemap coordinator listening on http://{addr}");
     tracing::info!("database {}", cfg.db.clone().unwrap_or_else(|| cfg.data_dir.join("bouncemap.sqlite")).display());
     spawn_reaper(state.clone());
+    serve_on(listener, state, shutdown_signal()).await.map_err(|source| StartError::Bind { addr, source })
+}
+
+/// Serve `state` on `listener` until `signal` completes; then end the event streams
+/// and long polls, and stop within 5 s even if a client holds a connection open.
+pub async fn serve_on(
+    listener: tokio::net::TcpListener,
+    state: AppState,
+    signal: impl std::future::Future<Output = ()> + Send + 'static,
+) -> std::io::Result<()> {
+    let st = state.clone();
     let app: Router = router(state);
-    axum::serve(listener, app)
-        .with_graceful_shutdown(shutdown_signal())
-        .await
-        .map_err(|source| StartError::Bind { addr, source })
+    let (fired_tx, fired_rx) = tokio::sync::oneshot::channel::<()>();
+    let serving = axum::serve(listener, app).with_graceful_shutdown(async move {
+        signal.await;
+        tracing::info!("shutting down: closing event streams and long polls");
+        st.begin_shutdown();
+        let _ = fired_tx.send(());
+    });
+    let deadline = async move {
+        if fired_rx.await.is_ok() {
+            tokio::time::sleep(Duration::from_secs(5)).await;
+        } else {
+            std::future::pending::<()>().await;
+        }
+    };
+    tokio::select! {
+        r = serving.into_future() => r,
+        _ = deadline => {
+            tracing::warn!("shutdown: connections still open after 5 s; closing them");
+            Ok(())
+        }
+    }
 }
 
 pub async fn shutdown_signal() {

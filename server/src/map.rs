@@ -90,6 +90,18 @@ const CSV_HEADER: &str = "job_id,phi_index,v_index,b_index,orientation_index,fil
 impact_parameter,state,gamma,gamma2,outcome,stop_reason,restitution,fragments,steps,simulated_time_s,\
 wall_time_s,monomers,energy_error_rel";
 
+/// The result fields of the CSV, after the cell's own columns.
+pub(crate) const CSV_RESULT_FIELDS: [&str; 8] = [
+    "stop_reason",
+    "restitution",
+    "fragments",
+    "steps",
+    "simulated_time_s",
+    "wall_time_s",
+    "monomers",
+    "energy_error_rel",
+];
+
 pub fn results_csv(grid: &Value, rows: &[CellRow]) -> String {
     let phis = axis(grid, "filling_factors");
     let vels = axis(grid, "velocities_m_s");
@@ -97,15 +109,15 @@ pub fn results_csv(grid: &Value, rows: &[CellRow]) -> String {
     let mut out = String::from(CSV_HEADER);
     out.push('\n');
     let num = |v: Option<f64>| v.map(|x| format!("{x}")).unwrap_or_default();
+    // A field as JSON text: strings unquoted, null empty, numbers as written.
+    let field = |v: &Option<String>| match v.as_deref() {
+        None | Some("null") => String::new(),
+        Some(t) if t.starts_with('"') => serde_json::from_str::<String>(t).unwrap_or_default(),
+        Some(t) => t.to_string(),
+    };
     for r in rows {
-        let res: Value = r.result.as_deref().and_then(|s| serde_json::from_str(s).ok()).unwrap_or(Value::Null);
-        let f = |k: &str| match &res[k] {
-            Value::Null => String::new(),
-            Value::String(s) => s.clone(),
-            v => v.to_string(),
-        };
-        out.push_str(&format!(
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+        let mut line = format!(
+            "{},{},{},{},{},{},{},{},{},{},{},{}",
             r.job_id,
             r.phi_index,
             r.v_index,
@@ -118,15 +130,13 @@ pub fn results_csv(grid: &Value, rows: &[CellRow]) -> String {
             num(r.gamma),
             num(r.gamma2),
             r.outcome.clone().unwrap_or_default(),
-            f("stop_reason"),
-            f("restitution"),
-            f("fragments"),
-            f("steps"),
-            f("simulated_time_s"),
-            f("wall_time_s"),
-            f("monomers"),
-            f("energy_error_rel"),
-        ));
+        );
+        for k in 0..CSV_RESULT_FIELDS.len() {
+            line.push(',');
+            line.push_str(&field(r.csv.get(k).unwrap_or(&None)));
+        }
+        out.push_str(&line);
+        out.push('\n');
     }
     out
 }

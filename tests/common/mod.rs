@@ -160,7 +160,10 @@ pub fn assert_one_result_per_cell(base: &str, id: i64, cells: usize) {
         let job = get(base, &format!("/api/v1/jobs/{}", c["job_id"]));
         let wins = job["attempt_history"].as_array().unwrap().iter().filter(|a| a["outcome"] == "succeeded").count();
         assert_eq!(wins, 1, "job {} has {wins} successful attempts: {job}", c["job_id"]);
-        assert!(job["result"]["ledger"].as_array().is_some_and(|l| l.len() >= 2), "a ledger");
+        assert!(job["result"].get("ledger").is_none(), "the stored result keeps scalars only: {job}");
+        let ledger = get(base, &format!("/api/v1/jobs/{}/ledger", c["job_id"]));
+        assert!(ledger["points"].as_array().is_some_and(|l| l.len() >= 2), "a ledger: {ledger}");
+        assert_eq!(ledger["rows"], job["result"]["ledger_rows"], "{ledger}");
     }
 }
 

@@ -5,6 +5,8 @@
 
 use serde::{Deserialize, Serialize};
 
+pub mod aggfile;
+pub mod ledger;
 pub mod sweep;
 
 pub use sweep::{AggregateRecipe, Axis, Enumerated, FieldError, KernelSettings, SweepSpec};
@@ -147,8 +149,17 @@ pub struct CollisionResult {
     pub energy_error_rel: f64,
     /// Attempts this result took to finish, resumed from checkpoints.
     pub resumed_from_step: Option<u64>,
-    /// Ledger rows over time (the kernel's `LedgerRow` as JSON).
+    /// Ledger rows over time (the kernel's `LedgerRow` as JSON), inline. Workers send
+    /// the ledger as an artifact instead (`ledger_artifact`): a long collision's ledger
+    /// is megabytes. The coordinator never stores it inline.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub ledger: Vec<serde_json::Value>,
+    /// SHA-256 of the ledger artifact (`ledger::encode`: gzip of JSON lines, one row each).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ledger_artifact: Option<String>,
+    /// Rows in the ledger (inline or in the artifact).
+    #[serde(default)]
+    pub ledger_rows: u64,
     /// Code version, backend, precision, dt, material, model, recipes, stop rule.
     pub provenance: serde_json::Value,
 }
@@ -212,6 +223,20 @@ pub struct ErrorBody {
     pub error: String,
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub errors: Vec<FieldError>,
+}
+
+/// The version of the collision checkpoint (`kernel::collision::Checkpoint`, JSON).
+/// The coordinator checks an uploaded checkpoint's shape against `CheckpointShape`.
+pub const CHECKPOINT_VERSION: u32 = 1;
+
+/// What the coordinator checks of an uploaded checkpoint (it never links the kernel):
+/// a JSON object with these fields; the rest is the kernel's.
+#[derive(Debug, Deserialize)]
+pub struct CheckpointShape {
+    pub version: u32,
+    pub step: u64,
+    pub state: serde::de::IgnoredAny,
+    pub ledger: Vec<serde::de::IgnoredAny>,
 }
 
 /// Job states.

@@ -15,6 +15,19 @@ pub const SC_FILLING_FACTOR: (f64, f64) = (0.2, 0.58);
 pub const MAX_VELOCITY_M_S: f64 = 1000.0;
 pub const MAX_DT_S: f64 = 1e-8;
 pub const MAX_NAME: usize = 200;
+/// Steps one collision may take unless the spec raises it (`max_steps_per_collision`):
+/// 1e8 steps is ~3 days for a 30 µm pair on one CPU core, hours on a GPU. The estimate
+/// is the maximum time (the spec's or the kernel's default) over dt.
+pub const DEFAULT_MAX_STEPS_PER_COLLISION: u64 = 100_000_000;
+/// What `max_steps_per_collision` may be raised to.
+pub const MAX_STEPS_PER_COLLISION: u64 = 10_000_000_000;
+
+/// The kernel's default maximum time of a collision, 4 (R1 + R2)/v + 2 µs
+/// (`kernel::collision::Prepared::default_max_time_s`), estimated from the outer
+/// diameter of two equal aggregates.
+pub fn default_max_time_s(diameter_um: f64, velocity_m_s: f64) -> f64 {
+    4.0 * diameter_um * 1e-6 / velocity_m_s + 2e-6
+}
 
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
@@ -46,6 +59,10 @@ pub struct SweepSpec {
     /// kernel's 4 (R1 + R2)/v + 2 µs.
     #[serde(default)]
     pub max_time_s: Option<f64>,
+    /// Refuse the sweep when a collision would take more steps than this (default
+    /// `DEFAULT_MAX_STEPS_PER_COLLISION`, at most `MAX_STEPS_PER_COLLISION`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_steps_per_collision: Option<u64>,
 }
 
 fn one() -> u32 {
@@ -341,6 +358,31 @@ impl SweepSpec {
         if let Some(t) = self.max_time_s {
             if !(t.is_finite() && t > 0.0 && t <= 1e-3) {
                 e("max_time_s", format!("must lie in (0, 1e-3] s, got {t}"));
+            }
+        }
+        let step_limit = self.max_steps_per_collision.unwrap_or(DEFAULT_MAX_STEPS_PER_COLLISION);
+        if !(1..=MAX_STEPS_PER_COLLISION).contains(&step_limit) {
+            e("max_steps_per_collision", format!("must lie in [1, {MAX_STEPS_PER_COLLISION:e}], got {step_limit}"));
+        } else if k.dt_s.is_finite() && k.dt_s > 0.0 && a.diameter_um.is_finite() && a.diameter_um > 0.0 {
+            // The costliest cell is the slowest one (or any, with a fixed max time).
+            let slowest = vels.iter().enumerate().filter(|(_, v)| **v > 0.0).min_by(|x, y| x.1.total_cmp(y.1));
+            if let Some((kv, &v)) = slowest {
+                let (max_t, field) = match self.max_time_s {
+                    Some(t) if t.is_finite() && t > 0.0 => (t, "max_time_s".to_string()),
+                    _ => (default_max_time_s(a.diameter_um, v), format!("velocities_m_s[{kv}]")),
+                };
+                let steps = max_t / k.dt_s;
+                if steps > step_limit as f64 {
+                    e(
+                        &field,
+                        format!(
+                            "a collision at v = {v} m/s runs up to {steps:.2e} steps (max time {max_t:.3e} s ÷ dt {:e} s), \
+                             more than the limit of {step_limit:.1e} steps per collision; give a smaller max_time_s, \
+                             a faster velocity, or raise max_steps_per_collision (at most {MAX_STEPS_PER_COLLISION:.0e})",
+                            k.dt_s
+                        ),
+                    );
+                }
             }
         }
         if self.seed > u64::MAX / 2 {

@@ -96,7 +96,8 @@ impl Client {
         .await
     }
 
-    /// Report a result; returns the coordinator's status (`recorded` or `already_recorded`).
+    /// Report a result; returns the coordinator's status (`recorded`, `already_recorded`
+    /// or `superseded`).
     pub async fn complete(&self, id: i64, c: &wire::Complete) -> Result<String, Error> {
         let v: serde_json::Value =
             self.json(self.req(reqwest::Method::POST, &format!("/api/v1/jobs/{id}/complete")).json(c)).await?;
@@ -129,8 +130,10 @@ impl Client {
         }
     }
 
-    pub async fn put_artifact(&self, hash: &str, bytes: Vec<u8>) -> Result<(), Error> {
-        self.send(self.req(reqwest::Method::PUT, &format!("/api/v1/artifacts/{hash}")).body(bytes)).await.map(|_| ())
+    pub async fn put_artifact(&self, hash: &str, kind: &str, bytes: Vec<u8>) -> Result<(), Error> {
+        let r =
+            self.req(reqwest::Method::PUT, &format!("/api/v1/artifacts/{hash}")).query(&[("kind", kind)]).body(bytes);
+        self.send(r).await.map(|_| ())
     }
 
     pub async fn get_artifact(&self, hash: &str) -> Result<Vec<u8>, Error> {

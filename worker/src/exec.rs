@@ -24,7 +24,8 @@ pub struct Control {
     pub cancel: AtomicBool,
     progress: Mutex<Progress>,
     checkpoint_every: Duration,
-    checkpoints: tokio::sync::mpsc::UnboundedSender<(u64, Vec<u8>)>,
+    /// Taken (closed) when the kernel is done, so the upload task ends.
+    checkpoints: Mutex<Option<tokio::sync::mpsc::UnboundedSender<(u64, Vec<u8>)>>>,
 }
 
 impl Control {
@@ -38,18 +39,41 @@ impl Control {
             cancel: AtomicBool::new(false),
             progress: Mutex::new(Progress::default()),
             checkpoint_every,
-            checkpoints,
+            checkpoints: Mutex::new(Some(checkpoints)),
         }
     }
     pub fn progress(&self) -> Progress {
         self.progress.lock().unwrap().clone()
+    }
+    fn send_checkpoint(&self, step: u64, bytes: Vec<u8>) {
+        if let Some(tx) = self.checkpoints.lock().unwrap().as_ref() {
+            let _ = tx.send((step, bytes));
+        }
+    }
+    /// No more checkpoints: the upload task finishes what it has and ends.
+    pub fn close_checkpoints(&self) {
+        self.checkpoints.lock().unwrap().take();
+    }
+}
+
+/// A file a result refers to by hash, uploaded before the result.
+#[derive(Clone, Debug)]
+pub struct Artifact {
+    /// `aggregate` or `ledger` (the coordinator validates each kind).
+    pub kind: String,
+    pub bytes: Vec<u8>,
+}
+
+impl Artifact {
+    pub fn hash(&self) -> String {
+        crate::client::sha256_hex(&self.bytes)
     }
 }
 
 pub enum Outcome {
     Done {
         result: Box<JobResult>,
-        artifact: Option<Vec<u8>>,
+        artifacts: Vec<Artifact>,
     },
     /// Stopped for shutdown, with a checkpoint (step, bytes) when the job has one.
     Interrupted {
@@ -64,7 +88,7 @@ pub enum Outcome {
 /// Run one job; collisions on `gpu` when given (in the job's precision), else on the CPU.
 pub fn execute(spec: &JobSpec, inputs: Inputs, ctl: &Control, worker: &str, gpu: Option<&kernel::gpu::Gpu>) -> Outcome {
     match spec {
-        JobSpec::Noop => Outcome::Done { result: Box::new(JobResult::Noop), artifact: None },
+        JobSpec::Noop => Outcome::Done { result: Box::new(JobResult::Noop), artifacts: Vec::new() },
         JobSpec::Aggregate { recipe } => aggregate(recipe, ctl),
         JobSpec::Collision(job) => match collide(job, inputs, ctl, worker, gpu) {
             Ok(o) => o,
@@ -103,8 +127,11 @@ fn aggregate(recipe: &wire::AggregateRecipe, ctl: &Control) -> Outcome {
             let mut summary = serde_json::to_value(agg.structure()).unwrap_or_default();
             summary["provenance"] = serde_json::to_value(&agg.provenance).unwrap_or_default();
             summary["generation_time_s"] = serde_json::json!(t0.elapsed().as_secs_f64());
-            let artifact = crate::client::sha256_hex(&bytes);
-            Outcome::Done { result: Box::new(JobResult::Aggregate { artifact, summary }), artifact: Some(bytes) }
+            let file = Artifact { kind: "aggregate".into(), bytes };
+            Outcome::Done {
+                result: Box::new(JobResult::Aggregate { artifact: file.hash(), summary }),
+                artifacts: vec![file],
+            }
         }
         Err(e) => Outcome::Failed(format!("aggregate recipe {}: {}", recipe.key(), input_error(&e)), is_input(&e)),
     }
@@ -236,14 +263,16 @@ fn collide(
         if last_checkpoint.elapsed() >= ctl.checkpoint_every {
             let bytes =
                 serde_json::to_vec(&runner.checkpoint().map_err(kernel_err)?).map_err(|e| (e.to_string(), false))?;
-            let _ = ctl.checkpoints.send((runner.step(), bytes));
+            ctl.send_checkpoint(runner.step(), bytes);
             last_checkpoint = Instant::now();
         }
     }
     let wall = t0.elapsed().as_secs_f64();
     let (run, sim) = runner.finish().map_err(kernel_err)?;
     let a = &run.analysis;
-    let ledger: Vec<serde_json::Value> = run.ledger.iter().filter_map(|r| serde_json::to_value(r).ok()).collect();
+    // The ledger travels as an artifact: a long collision's is megabytes.
+    let ledger_rows: Vec<serde_json::Value> = run.ledger.iter().filter_map(|r| serde_json::to_value(r).ok()).collect();
+    let ledger = Artifact { kind: "ledger".into(), bytes: wire::ledger::encode(&ledger_rows) };
     let provenance = serde_json::json!({
         "code_version": env!("CARGO_PKG_VERSION"),
         "backend": sim.info().backend,
@@ -278,10 +307,12 @@ fn collide(
         impact_energy_j: prep.impact_energy_j,
         energy_error_rel: kernel::ledger::energy_error_rel(&run.ledger),
         resumed_from_step,
-        ledger,
+        ledger: Vec::new(),
+        ledger_artifact: Some(ledger.hash()),
+        ledger_rows: ledger_rows.len() as u64,
         provenance,
     };
-    Ok(Outcome::Done { result: Box::new(JobResult::Collision(result)), artifact: None })
+    Ok(Outcome::Done { result: Box::new(JobResult::Collision(result)), artifacts: vec![ledger] })
 }
 
 #[cfg(test)]

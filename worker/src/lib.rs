@@ -10,7 +10,7 @@ mod client;
 mod exec;
 
 pub use client::Client;
-pub use exec::{execute, Control, Inputs, Outcome};
+pub use exec::{execute, Artifact, Control, Inputs, Outcome};
 
 use anyhow::{Context, Result};
 use std::path::PathBuf;
@@ -219,28 +219,29 @@ async fn run_job(client: &Client, cfg: &Config, name: &str, c: Claim, stop: &Arc
     };
     let (ck_tx, mut ck_rx) = tokio::sync::mpsc::unbounded_channel::<(u64, Vec<u8>)>();
     let ctl = Arc::new(Control::new(stop.clone(), Duration::from_secs_f64(cfg.checkpoint_every_s.max(0.01)), ck_tx));
-    let lost = Arc::new(AtomicBool::new(false));
-    // Heartbeats, from their own task.
+    // Heartbeats, from their own task, until the result is delivered. A refused
+    // heartbeat (the lease lapsed: the coordinator was away longer than the lease) does
+    // not stop the job: its result is still accepted unless another attempt succeeds
+    // first, and the coordinator says "cancel" when that happens (docs/runner.md).
     let hb = {
-        let (client, ctl, lost, token, id) =
-            (client.clone(), ctl.clone(), lost.clone(), c.lease_token.clone(), c.job_id);
+        let (client, ctl, token, id) = (client.clone(), ctl.clone(), c.lease_token.clone(), c.job_id);
         let every = Duration::from_secs_f64(c.heartbeat_every_s);
         tokio::spawn(async move {
+            let mut lapsed = false;
             loop {
                 tokio::time::sleep(every).await;
                 let progress = ctl.progress();
                 match client.heartbeat(id, &token, progress).await {
                     Ok(reply) if reply.cancel => {
-                        tracing::info!("job {id}: cancelled by the coordinator");
+                        tracing::info!("job {id}: the coordinator says stop (cancelled, or another attempt succeeded)");
                         ctl.cancel.store(true, Ordering::SeqCst);
                     }
-                    Ok(_) => {}
-                    Err(client::Error::Conflict(m)) => {
-                        tracing::warn!("job {id}: lease lost ({m}); abandoning it");
-                        lost.store(true, Ordering::SeqCst);
-                        ctl.cancel.store(true, Ordering::SeqCst);
-                        return;
+                    Ok(_) => lapsed = false,
+                    Err(client::Error::Conflict(m)) if !lapsed => {
+                        tracing::warn!("job {id}: lease lapsed ({m}); carrying on, the result will be offered late");
+                        lapsed = true;
                     }
+                    Err(client::Error::Conflict(_)) => {}
                     Err(e) => tracing::warn!("job {id}: heartbeat failed ({e}); will retry"),
                 }
             }
@@ -267,29 +268,31 @@ async fn run_job(client: &Client, cfg: &Config, name: &str, c: Claim, stop: &Arc
     })
     .await
     .unwrap_or_else(|e| Outcome::Failed(format!("the kernel thread panicked: {e}"), false));
-    hb.abort();
-    drop(ctl); // closes the checkpoint channel once the kernel's copy is gone
+    // The heartbeat task goes on (it holds `ctl` for the progress): close the
+    // checkpoint channel explicitly, so the upload task ends once it has sent what it has.
+    ctl.close_checkpoints();
     let _ = up.await;
-    if lost.load(Ordering::SeqCst) {
-        return;
-    }
     match outcome {
-        Outcome::Done { result, artifact } => {
-            if let Some(bytes) = artifact {
-                let hash = client::sha256_hex(&bytes);
-                if let Err(e) = retry_upload(client, &hash, bytes, stop).await {
-                    report_fail(client, &c, &format!("uploading the aggregate: {e}"), false).await;
-                    return;
+        Outcome::Done { result, artifacts } => {
+            let entry = Entry {
+                job_id: c.job_id,
+                complete: wire::Complete { token: c.lease_token.clone(), result: *result },
+                artifacts: artifacts.iter().map(|a| (a.hash(), a.kind.clone())).collect(),
+            };
+            let outbox = Outbox::new(&cfg.work_dir);
+            match outbox.put(&entry, &artifacts) {
+                Ok(path) => deliver(client, &outbox, &entry, &path, stop).await,
+                Err(e) => {
+                    // The disk failed us: deliver from memory, as well as we can.
+                    tracing::error!("job {}: writing the outbox: {e}", c.job_id);
+                    let path = outbox.path(&entry);
+                    deliver(client, &outbox, &entry, &path, stop).await
                 }
             }
-            let complete = wire::Complete { token: c.lease_token.clone(), result: *result };
-            let path = cfg.work_dir.join("outbox").join(format!("{}-{}.json", c.job_id, c.lease_token));
-            if let Err(e) = std::fs::write(&path, serde_json::to_vec(&(c.job_id, &complete)).unwrap()) {
-                tracing::warn!("job {}: outbox {}: {e}", c.job_id, path.display());
-            }
-            deliver(client, c.job_id, &complete, &path, stop).await;
+            hb.abort();
         }
         Outcome::Interrupted { checkpoint } => {
+            hb.abort();
             if let Some((step, bytes)) = checkpoint {
                 if let Err(e) = client.put_checkpoint(c.job_id, &c.lease_token, step, bytes).await {
                     tracing::warn!("job {}: final checkpoint upload failed: {e}", c.job_id);
@@ -300,24 +303,11 @@ async fn run_job(client: &Client, cfg: &Config, name: &str, c: Claim, stop: &Arc
                 Err(e) => tracing::warn!("job {}: hand-back failed ({e}); its lease will expire", c.job_id),
             }
         }
-        Outcome::Cancelled => {}
+        Outcome::Cancelled => hb.abort(),
         Outcome::Failed(msg, permanent) => {
+            hb.abort();
             tracing::warn!("job {} failed: {msg}", c.job_id);
             report_fail(client, &c, &msg, permanent).await;
-        }
-    }
-}
-
-async fn retry_upload(client: &Client, hash: &str, bytes: Vec<u8>, stop: &AtomicBool) -> Result<(), client::Error> {
-    let mut k = 0;
-    loop {
-        match client.put_artifact(hash, bytes.clone()).await {
-            Err(client::Error::Transport(e)) if !stop.load(Ordering::SeqCst) || k < 3 => {
-                tracing::warn!("artifact upload: {e}; retrying");
-                tokio::time::sleep(backoff(k)).await;
-                k += 1;
-            }
-            r => return r,
         }
     }
 }
@@ -328,47 +318,161 @@ async fn report_fail(client: &Client, c: &Claim, msg: &str, permanent: bool) {
     }
 }
 
-/// Send a result until the coordinator answers (accepted, or refused for good).
-async fn deliver(client: &Client, id: i64, complete: &wire::Complete, outbox: &std::path::Path, stop: &AtomicBool) {
-    let mut k = 0;
-    loop {
-        match client.complete(id, complete).await {
-            Ok(status) => {
-                tracing::info!("job {id}: result {status}");
-                break;
+/// A finished result waiting on disk: the report and the artifacts it names.
+#[derive(serde::Serialize, serde::Deserialize)]
+struct Entry {
+    job_id: i64,
+    complete: wire::Complete,
+    /// (SHA-256, kind) of each artifact, stored beside as `NAME.HASH.art`.
+    artifacts: Vec<(String, String)>,
+}
+
+/// `WORK_DIR/outbox/`: results written before they are sent (atomically: a temporary
+/// file, synced, renamed), removed only when the coordinator has recorded them or says
+/// they are superseded. A result refused for good moves to `outbox/refused/` with the
+/// reason beside it, for a person to look at: nothing is deleted unseen.
+struct Outbox {
+    dir: PathBuf,
+}
+
+fn write_atomic(path: &std::path::Path, bytes: &[u8]) -> std::io::Result<()> {
+    use std::io::Write;
+    let tmp = path.with_extension("tmp");
+    let mut f = std::fs::File::create(&tmp)?;
+    f.write_all(bytes)?;
+    f.sync_all()?;
+    std::fs::rename(&tmp, path)
+}
+
+impl Outbox {
+    fn new(work_dir: &std::path::Path) -> Outbox {
+        Outbox { dir: work_dir.join("outbox") }
+    }
+    fn path(&self, e: &Entry) -> PathBuf {
+        self.dir.join(format!("{}-{}.json", e.job_id, e.complete.token))
+    }
+    fn artifact_path(&self, entry: &std::path::Path, hash: &str) -> PathBuf {
+        entry.with_extension(format!("{hash}.art"))
+    }
+    /// Artifacts first, the entry last: an entry on disk always has its files.
+    fn put(&self, e: &Entry, artifacts: &[Artifact]) -> std::io::Result<PathBuf> {
+        let path = self.path(e);
+        for a in artifacts {
+            write_atomic(&self.artifact_path(&path, &a.hash()), &a.bytes)?;
+        }
+        write_atomic(&path, &serde_json::to_vec(e).expect("an outbox entry serialises"))?;
+        Ok(path)
+    }
+    fn files(&self, path: &std::path::Path, e: &Entry) -> Vec<PathBuf> {
+        let mut v: Vec<PathBuf> = e.artifacts.iter().map(|(h, _)| self.artifact_path(path, h)).collect();
+        v.push(path.to_path_buf());
+        v
+    }
+    fn remove(&self, path: &std::path::Path, e: &Entry) {
+        for f in self.files(path, e) {
+            let _ = std::fs::remove_file(f);
+        }
+    }
+    fn set_aside(&self, path: &std::path::Path, e: &Entry, reason: &str) {
+        let refused = self.dir.join("refused");
+        if std::fs::create_dir_all(&refused).is_err() {
+            return;
+        }
+        for f in self.files(path, e) {
+            if let Some(name) = f.file_name() {
+                let _ = std::fs::rename(&f, refused.join(name));
             }
-            Err(client::Error::Transport(e)) | Err(client::Error::Server(e)) => {
-                if stop.load(Ordering::SeqCst) && k >= 3 {
-                    tracing::warn!("job {id}: coordinator unreachable; the result stays in {}", outbox.display());
+        }
+        if let Some(name) = path.file_name() {
+            let _ = std::fs::write(refused.join(name).with_extension("reason.txt"), reason);
+        }
+    }
+}
+
+/// Send a result (its artifacts first) until the coordinator has it: recorded, already
+/// recorded, or superseded by another attempt. Unreachable: retry with backoff (on
+/// shutdown, give up after a few tries and leave it in the outbox for the next start).
+async fn deliver(client: &Client, outbox: &Outbox, e: &Entry, path: &std::path::Path, stop: &AtomicBool) {
+    let id = e.job_id;
+    let mut k = 0;
+    let refused = |m: String| {
+        tracing::error!("job {id}: result refused ({m}); kept in {}", outbox.dir.join("refused").display());
+        outbox.set_aside(path, e, &m);
+    };
+    'send: loop {
+        let retry = |m: String, k: &mut u32| {
+            if stop.load(Ordering::SeqCst) && *k >= 3 {
+                tracing::warn!("job {id}: coordinator unreachable ({m}); the result stays in {}", path.display());
+                return false;
+            }
+            tracing::warn!("job {id}: reporting the result: {m}; retrying");
+            *k += 1;
+            true
+        };
+        for (hash, kind) in &e.artifacts {
+            let bytes = match std::fs::read(outbox.artifact_path(path, hash)) {
+                Ok(b) => b,
+                Err(err) => return refused(format!("artifact {hash} missing from the outbox: {err}")),
+            };
+            match client.put_artifact(hash, kind, bytes).await {
+                Ok(()) => {}
+                Err(client::Error::Transport(m)) | Err(client::Error::Server(m)) => {
+                    if !retry(m, &mut k) {
+                        return;
+                    }
+                    tokio::time::sleep(backoff(k)).await;
+                    continue 'send;
+                }
+                Err(client::Error::Refused(401, m)) => {
+                    tracing::error!("job {id}: not authorised ({m}); the result stays in {}", path.display());
                     return;
                 }
-                tracing::warn!("job {id}: reporting the result: {e}; retrying");
+                Err(err) => return refused(format!("uploading artifact {hash}: {err}")),
+            }
+        }
+        match client.complete(id, &e.complete).await {
+            Ok(status) if ["recorded", "already_recorded", "superseded"].contains(&status.as_str()) => {
+                tracing::info!("job {id}: result {status}");
+                outbox.remove(path, e);
+                return;
+            }
+            Ok(status) => return refused(format!("unknown answer {status:?}")),
+            Err(client::Error::Transport(m)) | Err(client::Error::Server(m)) => {
+                if !retry(m, &mut k) {
+                    return;
+                }
                 tokio::time::sleep(backoff(k)).await;
-                k += 1;
             }
             Err(client::Error::Refused(401, m)) => {
                 // A token problem is ours to fix, not the result's: keep it for later.
-                tracing::error!("job {id}: not authorised ({m}); the result stays in {}", outbox.display());
+                tracing::error!("job {id}: not authorised ({m}); the result stays in {}", path.display());
                 return;
             }
-            Err(e) => {
-                tracing::warn!("job {id}: result refused: {e}");
-                break;
-            }
+            Err(err) => return refused(err.to_string()),
         }
     }
-    let _ = std::fs::remove_file(outbox);
 }
 
 async fn flush_outbox(client: &Client, cfg: &Config, stop: &AtomicBool) {
-    let Ok(dir) = std::fs::read_dir(cfg.work_dir.join("outbox")) else { return };
-    for entry in dir.flatten() {
-        let path = entry.path();
+    let outbox = Outbox::new(&cfg.work_dir);
+    let Ok(dir) = std::fs::read_dir(&outbox.dir) else { return };
+    let mut paths: Vec<PathBuf> =
+        dir.flatten().map(|e| e.path()).filter(|p| p.extension().is_some_and(|x| x == "json")).collect();
+    paths.sort();
+    for path in paths {
         let Ok(bytes) = std::fs::read(&path) else { continue };
-        match serde_json::from_slice::<(i64, wire::Complete)>(&bytes) {
-            Ok((id, complete)) => {
-                tracing::info!("job {id}: sending a result kept from before");
-                deliver(client, id, &complete, &path, stop).await;
+        let entry = serde_json::from_slice::<Entry>(&bytes).or_else(|_| {
+            // An entry of an older worker: (job id, report).
+            serde_json::from_slice::<(i64, wire::Complete)>(&bytes).map(|(job_id, complete)| Entry {
+                job_id,
+                complete,
+                artifacts: Vec::new(),
+            })
+        });
+        match entry {
+            Ok(e) => {
+                tracing::info!("job {}: sending a result kept from before", e.job_id);
+                deliver(client, &outbox, &e, &path, stop).await;
             }
             Err(e) => tracing::warn!("outbox {}: unreadable ({e}); left in place", path.display()),
         }

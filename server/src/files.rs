@@ -1,0 +1,224 @@
+//! Files on the coordinator's disk: uploads streamed to disk and validated before they
+//! are stored, ledger artifacts read back as a stream (downsampled for the page, whole
+//! as CSV), and the retention rule for checkpoints and artifacts.
+
+use futures_util::StreamExt;
+use sha2::{Digest, Sha256};
+use std::io::{BufReader, Read};
+use std::path::{Path, PathBuf};
+use tokio::io::AsyncWriteExt;
+
+/// What an artifact is; each kind has its own validator.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum ArtifactKind {
+    /// The aggregate file format (`wire::aggfile`).
+    Aggregate,
+    /// A collision's ledger (`wire::ledger`: gzip of JSON lines).
+    Ledger,
+}
+
+impl ArtifactKind {
+    pub fn parse(s: Option<&str>) -> Result<ArtifactKind, String> {
+        match s.unwrap_or("aggregate") {
+            "aggregate" => Ok(ArtifactKind::Aggregate),
+            "ledger" => Ok(ArtifactKind::Ledger),
+            k => Err(format!("kind: must be aggregate or ledger, got {k:?}")),
+        }
+    }
+    pub fn name(self) -> &'static str {
+        match self {
+            ArtifactKind::Aggregate => "aggregate",
+            ArtifactKind::Ledger => "ledger",
+        }
+    }
+}
+
+/// Why an upload was refused.
+#[derive(Debug)]
+pub enum UploadError {
+    /// Past the size limit: 413.
+    TooLarge(u64),
+    /// The body broke off: 400.
+    Body(String),
+    /// Our disk: 500.
+    Io(std::io::Error),
+}
+
+/// A body streamed to a fresh temporary file, hashed on the way.
+pub struct Received {
+    pub path: PathBuf,
+    pub sha256: String,
+    pub bytes: u64,
+}
+
+impl Received {
+    /// Remove the file (a refused upload leaves nothing).
+    pub fn discard(&self) {
+        let _ = std::fs::remove_file(&self.path);
+    }
+}
+
+/// Stream `body` to `dir/NAME.tmp`, never holding it whole; refuse it past `limit`.
+pub async fn receive(body: axum::body::Body, dir: &Path, limit: u64) -> Result<Received, UploadError> {
+    let path = dir.join(format!("upload-{}.tmp", uuid::Uuid::new_v4().simple()));
+    let mut file = tokio::fs::File::create(&path).await.map_err(UploadError::Io)?;
+    let mut hash = Sha256::new();
+    let mut n = 0u64;
+    let mut stream = body.into_data_stream();
+    let fail = |e: UploadError, path: &Path| {
+        let _ = std::fs::remove_file(path);
+        e
+    };
+    while let Some(chunk) = stream.next().await {
+        let chunk = chunk.map_err(|e| fail(UploadError::Body(e.to_string()), &path))?;
+        n += chunk.len() as u64;
+        if n > limit {
+            return Err(fail(UploadError::TooLarge(limit), &path));
+        }
+        hash.update(&chunk);
+        file.write_all(&chunk).await.map_err(|e| fail(UploadError::Io(e), &path))?;
+    }
+    file.sync_all().await.map_err(|e| fail(UploadError::Io(e), &path))?;
+    Ok(Received { path, sha256: format!("{:x}", hash.finalize()), bytes: n })
+}
+
+/// Check an artifact's contents (blocking: reads the file in pieces).
+pub fn validate_artifact(kind: ArtifactKind, path: &Path, bytes: u64) -> Result<(), String> {
+    let f = std::fs::File::open(path).map_err(|e| e.to_string())?;
+    match kind {
+        ArtifactKind::Aggregate => wire::aggfile::validate_reader(BufReader::with_capacity(1 << 16, f), bytes)
+            .map(|_| ())
+            .map_err(|e| e.to_string()),
+        ArtifactKind::Ledger => wire::ledger::for_each_row(BufReader::with_capacity(1 << 16, f), |_, _| {})
+            .map(|_| ())
+            .map_err(|e| e.to_string()),
+    }
+}
+
+/// Check a checkpoint's shape: a JSON object with the kernel's version, the step it
+/// claims, a state and a ledger (blocking).
+pub fn validate_checkpoint(path: &Path, step: u64) -> Result<(), String> {
+    let f = std::fs::File::open(path).map_err(|e| e.to_string())?;
+    let shape: wire::CheckpointShape =
+        serde_json::from_reader(BufReader::with_capacity(1 << 16, f)).map_err(|e| format!("checkpoint: {e}"))?;
+    if shape.version != wire::CHECKPOINT_VERSION {
+        return Err(format!(
+            "checkpoint: version {} is not the supported version {}",
+            shape.version,
+            wire::CHECKPOINT_VERSION
+        ));
+    }
+    if shape.step != step {
+        return Err(format!("checkpoint: it holds step {}, but the upload says step={step}", shape.step));
+    }
+    Ok(())
+}
+
+/// A ledger stored in the artifact at `path`: `points` rows at most, evenly strided,
+/// always with the first and last (the page's plot). Also the total row count.
+pub fn ledger_points(
+    path: &Path,
+    total_rows: Option<u64>,
+    points: u64,
+) -> Result<(u64, Vec<serde_json::Value>), String> {
+    let open = || std::fs::File::open(path).map(|f| BufReader::with_capacity(1 << 16, f)).map_err(|e| e.to_string());
+    let total = match total_rows {
+        Some(n) if n > 0 => n,
+        _ => wire::ledger::for_each_row(open()?, |_, _| {}).map_err(|e| e.to_string())?,
+    };
+    let stride = total.div_ceil(points.max(2) - 1).max(1);
+    let mut out = Vec::new();
+    let mut last = None;
+    let n = wire::ledger::for_each_row(open()?, |k, row| {
+        if k % stride == 0 {
+            out.push(serde_json::Value::Object(row));
+            last = None;
+        } else {
+            last = Some(row);
+        }
+    })
+    .map_err(|e| e.to_string())?;
+    if let Some(row) = last {
+        out.push(serde_json::Value::Object(row));
+    }
+    Ok((n, out))
+}
+
+/// The whole ledger as CSV, written to `out` row by row (blocking). Columns are the
+/// first row's keys (sorted), so every row has the same columns.
+pub fn ledger_csv(r: impl Read, mut out: impl FnMut(String) -> bool) -> Result<u64, String> {
+    let mut cols: Option<Vec<String>> = None;
+    let mut buf = String::new();
+    let mut open = true;
+    let n = wire::ledger::for_each_row(r, |_, row| {
+        if !open {
+            return;
+        }
+        let cols = cols.get_or_insert_with(|| {
+            let c: Vec<String> = row.keys().cloned().collect();
+            buf.push_str(&c.join(","));
+            buf.push('\n');
+            c
+        });
+        let vals: Vec<String> = cols.iter().map(|k| row.get(k).map(|v| v.to_string()).unwrap_or_default()).collect();
+        buf.push_str(&vals.join(","));
+        buf.push('\n');
+        if buf.len() > 1 << 16 {
+            open = out(std::mem::take(&mut buf));
+        }
+    })
+    .map_err(|e| e.to_string())?;
+    if open && !buf.is_empty() {
+        out(buf);
+    }
+    Ok(n)
+}
+
+/// Files no job refers to any more, removed (the retention rule, docs/runner.md):
+/// checkpoint files not named by a job, and temporary uploads, once older than
+/// `grace_s`; artifacts no job refers to, once older than `artifact_grace_s`.
+pub struct Retention {
+    pub checkpoints_removed: u64,
+    pub temporaries_removed: u64,
+    pub artifacts_removed: Vec<String>,
+}
+
+pub fn sweep_files(
+    data_dir: &Path,
+    live_checkpoints: &std::collections::HashSet<String>,
+    live_artifacts: &std::collections::HashSet<String>,
+    grace_s: f64,
+    artifact_grace_s: f64,
+) -> Retention {
+    let mut r = Retention { checkpoints_removed: 0, temporaries_removed: 0, artifacts_removed: Vec::new() };
+    let age = |e: &std::fs::DirEntry| {
+        e.metadata().and_then(|m| m.modified()).ok().and_then(|t| t.elapsed().ok()).map(|d| d.as_secs_f64())
+    };
+    if let Ok(dir) = std::fs::read_dir(data_dir.join("checkpoints")) {
+        for e in dir.flatten() {
+            let name = e.file_name().to_string_lossy().to_string();
+            if !live_checkpoints.contains(&name)
+                && age(&e).is_some_and(|a| a > grace_s)
+                && std::fs::remove_file(e.path()).is_ok()
+            {
+                r.checkpoints_removed += 1;
+            }
+        }
+    }
+    if let Ok(dir) = std::fs::read_dir(data_dir.join("artifacts")) {
+        for e in dir.flatten() {
+            let name = e.file_name().to_string_lossy().to_string();
+            if name.ends_with(".tmp") {
+                if age(&e).is_some_and(|a| a > grace_s) && std::fs::remove_file(e.path()).is_ok() {
+                    r.temporaries_removed += 1;
+                }
+            } else if !live_artifacts.contains(&name)
+                && age(&e).is_some_and(|a| a > artifact_grace_s)
+                && std::fs::remove_file(e.path()).is_ok()
+            {
+                r.artifacts_removed.push(name);
+            }
+        }
+    }
+    r
+}

@@ -1,0 +1,540 @@
+//! The coordinator in process (the router over a real SQLite file), for what issue 13
+//! found: big results, late results, crafted uploads, cost bounds, exact idempotency,
+//! loopback hardening, fenced checkpoints, cancelled attempts, shutdown with a stream
+//! open, retention, and random bodies. Each test fails on the code before that issue.
+
+use axum::body::Body;
+use axum::http::{Request, StatusCode};
+use http_body_util::BodyExt;
+use serde_json::{json, Value};
+use server::{AppState, Config};
+use sha2::Digest;
+use std::time::Duration;
+use tower::ServiceExt;
+
+struct Coord {
+    state: AppState,
+    app: axum::Router,
+    dir: std::path::PathBuf,
+}
+
+async fn coord(name: &str, lease_s: f64) -> Coord {
+    let dir = std::env::temp_dir().join(format!("bouncemap-proto-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let cfg = Config {
+        data_dir: dir.clone(),
+        lease_s,
+        reap_every_s: 0.05,
+        public_names: vec!["coordinator".into()],
+        ..Default::default()
+    };
+    let state = AppState::open(cfg).await.unwrap();
+    let app = server::router(state.clone());
+    Coord { state, app, dir }
+}
+
+struct Resp {
+    code: u16,
+    body: Vec<u8>,
+}
+
+impl Resp {
+    fn json(&self) -> Value {
+        serde_json::from_slice(&self.body).unwrap_or(Value::Null)
+    }
+    fn text(&self) -> String {
+        String::from_utf8_lossy(&self.body).to_string()
+    }
+}
+
+impl Coord {
+    async fn call(&self, method: &str, path: &str, headers: &[(&str, &str)], body: Vec<u8>) -> Resp {
+        let mut r = Request::builder().method(method).uri(path).header("host", "127.0.0.1:8470");
+        for (k, v) in headers {
+            r = r.header(*k, *v);
+        }
+        let resp = self.app.clone().oneshot(r.body(Body::from(body)).unwrap()).await.unwrap();
+        let code = resp.status().as_u16();
+        let body = resp.into_body().collect().await.unwrap().to_bytes().to_vec();
+        Resp { code, body }
+    }
+    async fn post(&self, path: &str, body: &Value) -> Resp {
+        self.call("POST", path, &[("content-type", "application/json")], body.to_string().into_bytes()).await
+    }
+    async fn get(&self, path: &str) -> Resp {
+        self.call("GET", path, &[], Vec::new()).await
+    }
+    async fn put(&self, path: &str, bytes: Vec<u8>) -> Resp {
+        self.call("PUT", path, &[], bytes).await
+    }
+    async fn claim(&self) -> Option<Value> {
+        let r = self
+            .post(
+                "/api/v1/claim",
+                &json!({"worker": "t", "capabilities": {"backends": ["cpu"], "precisions": ["f64"]}, "wait_s": 0}),
+            )
+            .await;
+        (r.code == 200).then(|| r.json())
+    }
+    async fn scalar(&self, sql: &str) -> i64 {
+        sqlx::query_scalar::<_, i64>(sql).fetch_one(self.state.read_pool()).await.unwrap()
+    }
+    /// Every table's row count: a refused request must leave these as they were.
+    async fn fingerprint(&self) -> Vec<i64> {
+        let mut v = Vec::new();
+        for t in ["sweeps", "jobs", "attempts", "artifacts", "job_deps", "sweep_jobs"] {
+            v.push(self.scalar(&format!("SELECT COUNT(*) FROM {t}")).await);
+        }
+        v.push(self.scalar("SELECT COUNT(*) FROM jobs WHERE state = 'succeeded'").await);
+        v.push(self.scalar("SELECT COALESCE(SUM(LENGTH(COALESCE(result, ''))), 0) FROM jobs").await);
+        v
+    }
+    fn files_in(&self, sub: &str) -> usize {
+        std::fs::read_dir(self.dir.join(sub)).map(|d| d.count()).unwrap_or(0)
+    }
+}
+
+fn sha(b: &[u8]) -> String {
+    format!("{:x}", sha2::Sha256::digest(b))
+}
+
+fn aggregate_file(n: usize) -> Vec<u8> {
+    let header = wire::aggfile::Header {
+        monomer_radius_m: 6e-7,
+        monomers: 0,
+        contacts: 0,
+        provenance: json!({"method": "test", "seed": 1, "diameter_um": 1.0, "parameters": {}}),
+    };
+    let pos: Vec<[f64; 3]> = (0..n).map(|k| [k as f64 * 1.2e-6, 0.0, 0.0]).collect();
+    let contacts: Vec<(u32, u32)> = (1..n as u32).map(|k| (k - 1, k)).collect();
+    wire::aggfile::to_bytes(&header, &pos, &contacts)
+}
+
+fn tiny_spec() -> Value {
+    json!({"name": "t", "aggregate": {"kind": "cpe", "diameter_um": 6},
+           "filling_factors": [0.3], "velocities_m_s": [0.5], "orientation": "aligned"})
+}
+
+fn ledger_rows(n: usize) -> Vec<Value> {
+    (0..n)
+        .map(|k| {
+            json!({"step": k * 100, "time_s": k as f64 * 3e-8, "e_kin": 1e-15 / (1.0 + k as f64), "e_rot": 0.0,
+                   "u_normal": 1e-17, "u_roll": 0.0, "u_slide": 0.0, "u_twist": 0.0, "diss_damping": 1e-18 * k as f64,
+                   "diss_contact": 0.0, "diss_rolling": 0.0, "diss_sliding": 0.0, "diss_twisting": 0.0,
+                   "e_total": 1.1e-15, "contacts": 3})
+        })
+        .collect()
+}
+
+fn collision_result(gamma: f64, ledger: Vec<Value>, ledger_artifact: Option<String>) -> Value {
+    let rows = if ledger_artifact.is_some() { 10_000 } else { ledger.len() };
+    let mut r = json!({"kind": "collision", "gamma": gamma, "gamma2": 0.5, "outcome": "bouncing", "fragments": 2,
+        "restitution": 0.3, "coordination_number_before": 2.0, "coordination_number_after": 2.1,
+        "stop_reason": "max_time", "steps": 1_000_000, "simulated_time_s": 3e-4, "wall_time_s": 12.5,
+        "monomers": 90, "impact_energy_j": 1e-15, "energy_error_rel": 1e-9, "resumed_from_step": null,
+        "ledger": ledger, "ledger_rows": rows, "provenance": {"backend": "cpu"}});
+    if let Some(h) = ledger_artifact {
+        r["ledger_artifact"] = json!(h);
+    }
+    r
+}
+
+/// Submit the tiny sweep and finish its two aggregates: the collision is claimable.
+async fn collision_ready(c: &Coord) -> i64 {
+    collision_ready_seeded(c, 1).await
+}
+
+/// The same with other samples (aggregates are shared between sweeps by recipe).
+async fn collision_ready_seeded(c: &Coord, seed: u64) -> i64 {
+    let mut spec = tiny_spec();
+    spec["seed"] = json!(seed);
+    let r = c.post("/api/v1/sweeps", &spec).await;
+    assert_eq!(r.code, 201, "{}", r.text());
+    let sweep = r.json()["id"].as_i64().unwrap();
+    for k in 0..2 {
+        let cl = c.claim().await.expect("an aggregate job");
+        assert_eq!(cl["spec"]["kind"], "aggregate");
+        let file = aggregate_file(3 + k);
+        let h = sha(&file);
+        assert_eq!(c.put(&format!("/api/v1/artifacts/{h}"), file).await.code, 201);
+        let done = c
+            .post(
+                &format!("/api/v1/jobs/{}/complete", cl["job_id"]),
+                &json!({"token": cl["lease_token"], "result": {"kind": "aggregate", "artifact": h, "summary": {}}}),
+            )
+            .await;
+        assert_eq!(done.code, 200, "{}", done.text());
+    }
+    c.scalar(&format!("SELECT id FROM jobs WHERE kind = 'collision' AND sweep_id = {sweep}")).await
+}
+
+/// 1. A result with a 10⁴-row ledger (a 10⁶-step collision; 4 MB inline, over the old
+/// 1 MiB limit) is recorded; the stored result keeps only scalars; the ledger is served
+/// downsampled and whole as CSV. The worker's way (ledger as an artifact) too.
+#[tokio::test]
+async fn big_results_are_recorded_and_their_ledger_served() {
+    let c = coord("big", 60.0).await;
+    let job = collision_ready(&c).await;
+    let cl = c.claim().await.unwrap();
+    assert_eq!(cl["job_id"].as_i64(), Some(job));
+    let body = json!({"token": cl["lease_token"], "result": collision_result(0.7, ledger_rows(10_000), None)});
+    assert!(body.to_string().len() > 2 << 20, "the body is larger than the old limit");
+    let r = c.post(&format!("/api/v1/jobs/{job}/complete"), &body).await;
+    assert_eq!((r.code, r.json()["status"].as_str()), (200, Some("recorded")), "{}", r.text());
+    let stored = c.scalar(&format!("SELECT LENGTH(result) FROM jobs WHERE id = {job}")).await;
+    assert!(stored < 4000, "the stored result holds scalars only: {stored} bytes");
+    let l = c.get(&format!("/api/v1/jobs/{job}/ledger?points=500")).await.json();
+    assert_eq!(l["rows"], 10_000);
+    let pts = l["points"].as_array().unwrap();
+    assert!(pts.len() <= 501 && pts.len() >= 400, "{}", pts.len());
+    assert_eq!(pts[0]["step"], 0);
+    assert_eq!(pts.last().unwrap()["step"], 999_900, "the last row is kept");
+    let csv = c.get(&format!("/api/v1/jobs/{job}/ledger.csv")).await.text();
+    assert_eq!(csv.lines().count(), 10_001, "a header and every row");
+    assert!(csv.lines().next().unwrap().contains("e_kin"));
+    // A repeat of the same (big) report is idempotent.
+    let r = c.post(&format!("/api/v1/jobs/{job}/complete"), &body).await;
+    assert_eq!(r.json()["status"], "already_recorded", "{}", r.text());
+
+    // The worker's way: the ledger uploaded as a validated artifact.
+    let c = coord("big-art", 60.0).await;
+    let job = collision_ready(&c).await;
+    let cl = c.claim().await.unwrap();
+    let gz = wire::ledger::encode(&ledger_rows(10_000));
+    let h = sha(&gz);
+    let missing = c
+        .post(
+            &format!("/api/v1/jobs/{job}/complete"),
+            &json!({"token": cl["lease_token"], "result": collision_result(0.7, vec![], Some(h.clone()))}),
+        )
+        .await;
+    assert!(missing.code == 400 && missing.text().contains("not uploaded"), "{}", missing.text());
+    let not_gzip = b"not a ledger".to_vec();
+    let r = c.put(&format!("/api/v1/artifacts/{}?kind=ledger", sha(&not_gzip)), not_gzip).await;
+    assert_eq!(r.code, 400, "{}", r.text());
+    assert_eq!(c.put(&format!("/api/v1/artifacts/{h}?kind=ledger"), gz).await.code, 201);
+    let r = c
+        .post(
+            &format!("/api/v1/jobs/{job}/complete"),
+            &json!({"token": cl["lease_token"], "result": collision_result(0.7, vec![], Some(h))}),
+        )
+        .await;
+    assert_eq!(r.json()["status"], "recorded", "{}", r.text());
+    assert_eq!(c.get(&format!("/api/v1/jobs/{job}/ledger?points=2000")).await.json()["rows"], 10_000);
+    // Reads never carry ledgers.
+    let sweep = c.scalar("SELECT id FROM sweeps").await;
+    let map = c.get(&format!("/api/v1/sweeps/{sweep}/map")).await;
+    assert!(map.body.len() < 4000 && !map.text().contains("e_kin"), "{} bytes", map.body.len());
+    let csv = c.get(&format!("/api/v1/sweeps/{sweep}/results.csv")).await.text();
+    let row = csv.lines().nth(1).unwrap();
+    assert!(row.contains(",max_time,0.3,2,1000000,0.0003,12.5,90,1e-9"), "{row}");
+}
+
+/// 2. Late results: a lease that lapsed while no one took the job is renewed by the
+/// next heartbeat; a result from a lapsed attempt is accepted while the job has not
+/// succeeded (the re-attempt hears "stop"); after another success it is superseded.
+#[tokio::test]
+async fn late_results_are_accepted_or_superseded_never_lost() {
+    let c = &coord("late", 0.3).await;
+    let _reaper = server::spawn_reaper(c.state.clone());
+    c.state.insert_noop_jobs(2).await.unwrap();
+    let a = c.claim().await.unwrap();
+    let id = a["job_id"].as_i64().unwrap();
+    let hb = |tok: Value| async move { c.post(&format!("/api/v1/jobs/{id}/heartbeat"), &json!({"token": tok})).await };
+    tokio::time::sleep(Duration::from_millis(700)).await; // the lease lapses and is reaped
+    assert_eq!(c.scalar(&format!("SELECT COUNT(*) FROM jobs WHERE id = {id} AND state = 'queued'")).await, 1);
+    let r = hb(a["lease_token"].clone()).await;
+    assert_eq!((r.code, r.json()["cancel"].as_bool()), (200, Some(false)), "renewed: {}", r.text());
+    assert_eq!(c.scalar(&format!("SELECT COUNT(*) FROM jobs WHERE id = {id} AND state = 'leased'")).await, 1);
+
+    // Lapsed again, and this time another worker takes it.
+    tokio::time::sleep(Duration::from_millis(700)).await;
+    let b = c.claim().await.unwrap();
+    assert_eq!(b["job_id"].as_i64(), Some(id), "the same job, re-attempted");
+    assert_eq!(hb(a["lease_token"].clone()).await.code, 409, "someone else holds it now");
+    let done = |tok: Value| async move {
+        c.post(&format!("/api/v1/jobs/{id}/complete"), &json!({"token": tok, "result": {"kind": "noop"}})).await
+    };
+    // A's late result is accepted: nobody succeeded since.
+    let r = done(a["lease_token"].clone()).await;
+    assert_eq!(r.json()["status"], "recorded", "{}", r.text());
+    // B hears "stop" on its next heartbeat, and its own result is superseded.
+    let r = hb(b["lease_token"].clone()).await;
+    assert_eq!((r.code, r.json()["cancel"].as_bool()), (200, Some(true)), "{}", r.text());
+    let r = done(b["lease_token"].clone()).await;
+    assert_eq!(r.json()["status"], "superseded", "{}", r.text());
+    assert_eq!(done(b["lease_token"].clone()).await.json()["status"], "superseded", "idempotent too");
+    assert_eq!(c.state.max_successes_per_job().await.unwrap(), 1);
+    let outcomes: Vec<(i64, Option<String>)> =
+        sqlx::query_as(&format!("SELECT number, outcome FROM attempts WHERE job_id = {id} ORDER BY id"))
+            .fetch_all(c.state.read_pool())
+            .await
+            .unwrap();
+    assert_eq!(outcomes, vec![(1, Some("succeeded".into())), (2, Some("superseded".into()))]);
+    // An unknown token is still refused.
+    assert_eq!(done(json!("not-an-attempt")).await.code, 409);
+}
+
+/// 3. A crafted aggregate (the 200-byte file claiming 2^60 monomers), a truncated
+/// file and a body that does not hash to its name are refused with 400; nothing is
+/// stored.
+#[tokio::test]
+async fn crafted_uploads_are_refused_and_change_nothing() {
+    let c = coord("crafted", 60.0).await;
+    let before = (c.fingerprint().await, c.files_in("artifacts"));
+    let mut crafted = wire::aggfile::MAGIC.to_vec();
+    let h = json!({"monomer_radius_m": 6e-7, "monomers": 1u64 << 60, "contacts": 5, "provenance": {}}).to_string();
+    crafted.extend_from_slice(&1u32.to_le_bytes());
+    crafted.extend_from_slice(&(h.len() as u32).to_le_bytes());
+    crafted.extend_from_slice(h.as_bytes());
+    crafted.resize(200, 0);
+    let good = aggregate_file(4);
+    for (what, bytes) in
+        [("crafted", crafted), ("truncated", good[..good.len() - 9].to_vec()), ("text", b"{}".to_vec())]
+    {
+        let r = c.put(&format!("/api/v1/artifacts/{}", sha(&bytes)), bytes).await;
+        assert_eq!(r.code, 400, "{what}: {}", r.text());
+        assert!(r.text().contains("not a valid aggregate file"), "{what}: {}", r.text());
+    }
+    let r = c.put(&format!("/api/v1/artifacts/{}", "0".repeat(64)), good.clone()).await;
+    assert_eq!(r.code, 400);
+    assert_eq!((c.fingerprint().await, c.files_in("artifacts")), before, "nothing stored");
+    assert_eq!(c.put(&format!("/api/v1/artifacts/{}", sha(&good)), good).await.code, 201);
+}
+
+/// 6. Work that never ends is refused up front, naming the field, the estimate and the limit.
+#[tokio::test]
+async fn endless_cells_are_refused_with_the_estimate() {
+    let c = coord("cost", 60.0).await;
+    let mut spec = tiny_spec();
+    spec["aggregate"]["diameter_um"] = json!(30);
+    spec["velocities_m_s"] = json!([1.0, 1e-6]);
+    let r = c.post("/api/v1/sweeps", &spec).await;
+    let t = r.text();
+    assert!(
+        r.code == 400 && t.contains("velocities_m_s[1]") && t.contains("4.00e11 steps") && t.contains("1.0e8"),
+        "{t}"
+    );
+    spec["max_steps_per_collision"] = json!(1_000_000_000_000u64);
+    assert!(c.post("/api/v1/sweeps", &spec).await.text().contains("max_steps_per_collision"));
+    spec["velocities_m_s"] = json!([0.01]);
+    spec.as_object_mut().unwrap().remove("max_steps_per_collision");
+    assert_eq!(c.post("/api/v1/sweeps", &spec).await.code, 201, "the paper's slowest cell (4e7 steps) is fine");
+}
+
+/// 7. A repeated report is compared by its bytes: floats that did not survive the old
+/// parse-and-compare now always give `already_recorded`.
+#[tokio::test]
+async fn repeated_reports_are_idempotent_for_any_float() {
+    let c = coord("idem", 60.0).await;
+    let mut s = 0x2545_f491_4f6c_dd1du64;
+    let mut next = || {
+        s ^= s << 13;
+        s ^= s >> 7;
+        s ^= s << 17;
+        f64::from_bits((s >> 12) | 0x3ff0_0000_0000_0000) - 1.0 + (s % 997) as f64 * 1e-7
+    };
+    c.state.insert_noop_jobs(1).await.unwrap();
+    let _ = c.claim().await.unwrap(); // the noop is not a collision; collisions below
+    for k in 0..30 {
+        let job = collision_ready_seeded(&c, 10 + 2 * k).await;
+        let cl = c.claim().await.unwrap();
+        assert_eq!(cl["job_id"].as_i64(), Some(job));
+        let mut res = collision_result(next(), ledger_rows(3), None);
+        res["restitution"] = json!(next());
+        res["impact_energy_j"] = json!(next() * 1e-15);
+        let body = json!({"token": cl["lease_token"], "result": res});
+        assert_eq!(c.post(&format!("/api/v1/jobs/{job}/complete"), &body).await.json()["status"], "recorded");
+        let again = c.post(&format!("/api/v1/jobs/{job}/complete"), &body).await;
+        assert_eq!(again.json()["status"], "already_recorded", "{}", again.text());
+    }
+}
+
+/// 5 and 8. Another site's page cannot reach the coordinator: foreign Host names,
+/// foreign Origins and non-JSON bodies are refused before anything happens; tokens in
+/// URLs are not accepted.
+#[tokio::test]
+async fn other_sites_cannot_submit_claim_or_read_with_a_token_in_the_url() {
+    let c = coord("guard", 60.0).await;
+    let before = c.fingerprint().await;
+    let spec = tiny_spec().to_string().into_bytes();
+    let plain = [("content-type", "text/plain")];
+    let r = c.call("POST", "/api/v1/sweeps", &plain, spec.clone()).await;
+    assert_eq!(r.code, 415, "{}", r.text());
+    let r = c
+        .call(
+            "POST",
+            "/api/v1/sweeps",
+            &[("content-type", "application/json"), ("origin", "http://evil.example")],
+            spec.clone(),
+        )
+        .await;
+    assert_eq!(r.code, 403, "{}", r.text());
+    for path in ["/api/v1/sweeps/1/cancel", "/api/v1/claim"] {
+        let r = c.call("POST", path, &[("content-type", "application/json"), ("origin", "null")], b"{}".to_vec()).await;
+        assert_eq!(r.code, 403, "{path}: {}", r.text());
+    }
+    // DNS rebinding: the browser sends the attacker's name as Host.
+    let req = Request::builder()
+        .method("POST")
+        .uri("/api/v1/sweeps")
+        .header("host", "evil.example:8470")
+        .header("content-type", "application/json")
+        .body(Body::from(spec.clone()))
+        .unwrap();
+    assert_eq!(c.app.clone().oneshot(req).await.unwrap().status(), StatusCode::MISDIRECTED_REQUEST);
+    assert_eq!(c.fingerprint().await, before, "nothing was created");
+    // The page's own origin and a configured public name pass.
+    let r = c
+        .call(
+            "POST",
+            "/api/v1/sweeps",
+            &[("content-type", "application/json"), ("origin", "http://127.0.0.1:8470")],
+            spec,
+        )
+        .await;
+    assert_eq!(r.code, 201, "{}", r.text());
+    let req = Request::builder().uri("/api/v1/health").header("host", "coordinator:8470").body(Body::empty()).unwrap();
+    assert_eq!(c.app.clone().oneshot(req).await.unwrap().status(), StatusCode::OK);
+
+    // With tokens: the header works, `?access_token=` does not.
+    let dir = std::env::temp_dir().join(format!("bouncemap-proto-tok-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let cfg = Config {
+        data_dir: dir,
+        submit_token: Some("sub".into()),
+        worker_token: Some("wrk".into()),
+        ..Default::default()
+    };
+    let st = AppState::open(cfg).await.unwrap();
+    let app = server::router(st);
+    let get = |uri: &str, auth: Option<&str>| {
+        let mut r = Request::builder().uri(uri).header("host", "localhost");
+        if let Some(a) = auth {
+            r = r.header("authorization", format!("Bearer {a}"));
+        }
+        app.clone().oneshot(r.body(Body::empty()).unwrap())
+    };
+    assert_eq!(get("/api/v1/sweeps", Some("sub")).await.unwrap().status(), 200);
+    assert_eq!(get("/api/v1/sweeps", Some("wrk")).await.unwrap().status(), 200);
+    assert_eq!(get("/api/v1/sweeps", Some("su")).await.unwrap().status(), 401);
+    assert_eq!(get("/api/v1/sweeps?access_token=sub", None).await.unwrap().status(), 401);
+}
+
+/// 10. A stale attempt's checkpoint never replaces the current one; a checkpoint of the
+/// wrong shape is refused; cancelled attempts get an end and lose their checkpoint.
+#[tokio::test]
+async fn checkpoints_are_fenced_and_cancelled_attempts_closed() {
+    let c = &coord("ckpt", 0.3).await;
+    let _reaper = server::spawn_reaper(c.state.clone());
+    let job = collision_ready(&c).await;
+    let a = c.claim().await.unwrap();
+    let ck =
+        |step: u64, tag: &str| json!({"version": 1, "step": step, "state": {"tag": tag}, "ledger": []}).to_string();
+    let put = |tok: Value, step: u64, body: String| async move {
+        c.put(&format!("/api/v1/jobs/{job}/checkpoint?token={}&step={step}", tok.as_str().unwrap()), body.into_bytes())
+            .await
+    };
+    assert_eq!(put(a["lease_token"].clone(), 100, ck(100, "a")).await.code, 204);
+    let r = put(a["lease_token"].clone(), 200, ck(100, "a")).await;
+    assert!(r.code == 400 && r.text().contains("step"), "{}", r.text());
+    let r = put(a["lease_token"].clone(), 200, "{\"not\": \"a checkpoint\"}".into()).await;
+    assert_eq!(r.code, 400, "{}", r.text());
+    tokio::time::sleep(Duration::from_millis(700)).await;
+    let b = c.claim().await.unwrap();
+    assert_eq!(b["job_id"].as_i64(), Some(job));
+    assert_eq!(put(b["lease_token"].clone(), 300, ck(300, "b")).await.code, 204);
+    // A's stale upload is refused and B's checkpoint is what a resume gets.
+    assert_eq!(put(a["lease_token"].clone(), 400, ck(400, "a")).await.code, 409);
+    let got = c.get(&format!("/api/v1/jobs/{job}/checkpoint")).await.json();
+    assert_eq!((got["step"].as_u64(), got["state"]["tag"].as_str()), (Some(300), Some("b")));
+    assert_eq!(c.files_in("checkpoints"), 1, "one checkpoint file, the current one");
+    // Cancel: B's attempt ends, the checkpoint goes.
+    let sweep = c.scalar("SELECT id FROM sweeps").await;
+    assert_eq!(c.call("POST", &format!("/api/v1/sweeps/{sweep}/cancel"), &[], vec![]).await.code, 200);
+    let open = c.scalar(&format!("SELECT COUNT(*) FROM attempts WHERE job_id = {job} AND ended_at IS NULL")).await;
+    assert_eq!(open, 0, "every attempt of the cancelled job has an end");
+    assert_eq!(
+        c.scalar(&format!("SELECT COUNT(*) FROM attempts WHERE job_id = {job} AND outcome = 'cancelled'")).await,
+        1
+    );
+    assert_eq!(c.files_in("checkpoints"), 0);
+}
+
+/// 10. Retention: files no job names (orphaned checkpoints, unfinished uploads,
+/// artifacts nobody refers to) are removed; what jobs refer to stays.
+#[tokio::test]
+async fn retention_removes_only_what_no_job_refers_to() {
+    let dir = std::env::temp_dir().join(format!("bouncemap-proto-ret-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let cfg = Config { data_dir: dir.clone(), orphan_grace_s: 0.0, artifact_retention_s: 0.0, ..Default::default() };
+    let st = AppState::open(cfg).await.unwrap();
+    let c = Coord { app: server::router(st.clone()), state: st, dir: dir.clone() };
+    let _job = collision_ready(&c).await; // two aggregate artifacts, referenced
+    let orphan = aggregate_file(9);
+    assert_eq!(c.put(&format!("/api/v1/artifacts/{}", sha(&orphan)), orphan).await.code, 201);
+    std::fs::write(dir.join("checkpoints/77.dead.1.ckpt"), b"x").unwrap();
+    std::fs::write(dir.join("artifacts/upload-x.tmp"), b"x").unwrap();
+    std::thread::sleep(Duration::from_millis(20));
+    let r = c.state.apply_retention().await.unwrap();
+    assert_eq!((r.checkpoints_removed, r.temporaries_removed, r.artifacts_removed.len()), (1, 1, 1));
+    assert_eq!(c.files_in("artifacts"), 2, "the two referenced aggregates stay");
+    assert_eq!(c.scalar("SELECT COUNT(*) FROM artifacts").await, 2);
+}
+
+/// 4. Shutdown with an event stream open ends within 5 s (the stream ends first).
+#[tokio::test]
+async fn shutdown_ends_open_event_streams() {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let c = coord("shutdown", 60.0).await;
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = listener.local_addr().unwrap();
+    let (tx, rx) = tokio::sync::oneshot::channel::<()>();
+    let serving = tokio::spawn(server::serve_on(listener, c.state.clone(), async move {
+        let _ = rx.await;
+    }));
+    let mut sse = tokio::net::TcpStream::connect(addr).await.unwrap();
+    sse.write_all(
+        format!("GET /api/v1/events HTTP/1.1\r\nHost: {addr}\r\nAccept: text/event-stream\r\n\r\n").as_bytes(),
+    )
+    .await
+    .unwrap();
+    let mut head = [0u8; 12];
+    sse.read_exact(&mut head).await.unwrap();
+    assert_eq!(&head, b"HTTP/1.1 200");
+    // A long-poll claim is open too.
+    let mut poll = tokio::net::TcpStream::connect(addr).await.unwrap();
+    let body =
+        json!({"worker": "t", "capabilities": {"backends": ["cpu"], "precisions": ["f64"]}, "wait_s": 60}).to_string();
+    poll.write_all(
+        format!(
+            "POST /api/v1/claim HTTP/1.1\r\nHost: {addr}\r\nContent-Type: application/json\r\nContent-Length: {}\r\n\r\n{body}",
+            body.len()
+        )
+        .as_bytes(),
+    )
+    .await
+    .unwrap();
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    let t0 = std::time::Instant::now();
+    tx.send(()).unwrap();
+    let r = tokio::time::timeout(Duration::from_secs(6), serving).await;
+    assert!(r.is_ok(), "the coordinator did not stop within 5 s");
+    assert!(t0.elapsed() < Duration::from_secs(2), "the stream and the poll ended at once: {:?}", t0.elapsed());
+    let mut rest = Vec::new();
+    let n = tokio::time::timeout(Duration::from_secs(2), sse.read_to_end(&mut rest)).await;
+    assert!(n.is_ok(), "the event stream was closed");
+}
+
+/// Random bodies on every worker-protocol route and the sweep route: never a 5xx, and
+/// a refusal never changes the database (a short run; `bouncemap bench fuzz` runs more).
+#[tokio::test]
+async fn random_protocol_bodies_never_fail_the_server_or_change_the_database() {
+    let c = coord("fuzz", 60.0).await;
+    let job = collision_ready(&c).await;
+    let cl = c.claim().await.unwrap();
+    let tok = cl["lease_token"].clone();
+    let n = server::fuzz::run(&c.state, &c.app, job, tok.as_str().unwrap(), 400, 7).await;
+    assert!(n.refused > 150, "most mutations are refused: {n:?}");
+    assert_eq!((n.server_errors, n.changed_on_refusal), (0, 0), "{n:?}");
+}

@@ -1,0 +1,390 @@
+//! The aggregate file format, version 1 (docs/aggregates.md): bytes in, bytes out.
+//!
+//! ```text
+//! 8 bytes   magic "BMAGGR\r\n"
+//! u32 LE    format version (1)
+//! u32 LE    header length H
+//! H bytes   header: UTF-8 JSON {monomer_radius_m, monomers, contacts, provenance}
+//! padding   zero bytes to a multiple of 8
+//! N×3 f64   positions (m), little-endian
+//! M×2 u32   contacts (i < j), little-endian
+//! u64 LE    FNV-1a 64 of everything before it
+//! ```
+//!
+//! It lives here, not in the kernel, because both sides read it: the kernel builds
+//! aggregates from it, and the coordinator (which never links the kernel) validates
+//! every uploaded aggregate with the same reader before it stores it. The files come
+//! from the network, so every count is checked against limits and every offset is
+//! computed with checked arithmetic: a crafted file is a `FormatError`, never a panic
+//! or an allocation of what a header claims.
+
+use serde::{Deserialize, Serialize};
+use std::io::Read;
+
+pub const MAGIC: &[u8; 8] = b"BMAGGR\r\n";
+pub const VERSION: u32 = 1;
+/// Most monomers a file may hold (a 200 µm aggregate at φ 0.74 has ~7e6).
+pub const MAX_MONOMERS: u64 = 1 << 26;
+/// A monomer has at most 16 contact slots, so a body has at most 8 contacts per monomer.
+pub const MAX_CONTACTS_PER_MONOMER: u64 = 8;
+/// Largest JSON header (the provenance is a few hundred bytes).
+pub const MAX_HEADER_BYTES: u64 = 1 << 20;
+
+/// The header; `P` is the generator's provenance (the kernel's typed
+/// `aggregate::Provenance`, whose field order fixes the bytes; plain JSON elsewhere).
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct Header<P = serde_json::Value> {
+    pub monomer_radius_m: f64,
+    pub monomers: u64,
+    pub contacts: u64,
+    pub provenance: P,
+}
+
+/// A decoded file.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Decoded<P = serde_json::Value> {
+    pub header: Header<P>,
+    pub positions_m: Vec<[f64; 3]>,
+    pub contacts: Vec<(u32, u32)>,
+}
+
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum FormatError {
+    #[error("not a bouncemap aggregate file (bad magic)")]
+    Magic,
+    #[error("aggregate format version {0} is not supported (this build reads version {VERSION})")]
+    Version(u32),
+    #[error("aggregate file truncated: {0}")]
+    Truncated(&'static str),
+    #[error("aggregate file corrupt: checksum mismatch")]
+    Checksum,
+    #[error("aggregate header: {0}")]
+    Header(String),
+    #[error("aggregate header: {field} = {value} is outside the allowed range {range}")]
+    Limit { field: &'static str, value: String, range: String },
+    #[error("aggregate contact {index} names monomer {monomer}, but there are {monomers}")]
+    BadContact { index: u64, monomer: u32, monomers: u64 },
+    #[error("aggregate monomer {index}: position is not a finite number")]
+    BadPosition { index: u64 },
+    #[error("reading the aggregate: {0}")]
+    Io(String),
+}
+
+fn fnv1a_update(mut h: u64, bytes: &[u8]) -> u64 {
+    for &b in bytes {
+        h ^= b as u64;
+        h = h.wrapping_mul(0x0000_0100_0000_01b3);
+    }
+    h
+}
+const FNV_OFFSET: u64 = 0xcbf2_9ce4_8422_2325;
+
+pub fn to_bytes<P: Serialize + Clone>(
+    header: &Header<P>,
+    positions_m: &[[f64; 3]],
+    contacts: &[(u32, u32)],
+) -> Vec<u8> {
+    let header = Header { monomers: positions_m.len() as u64, contacts: contacts.len() as u64, ..header.clone() };
+    let h = serde_json::to_vec(&header).expect("header serialises");
+    let mut out = Vec::with_capacity(24 + h.len() + positions_m.len() * 24 + contacts.len() * 8);
+    out.extend_from_slice(MAGIC);
+    out.extend_from_slice(&VERSION.to_le_bytes());
+    out.extend_from_slice(&(h.len() as u32).to_le_bytes());
+    out.extend_from_slice(&h);
+    while out.len() % 8 != 0 {
+        out.push(0);
+    }
+    for p in positions_m {
+        for x in p {
+            out.extend_from_slice(&x.to_le_bytes());
+        }
+    }
+    for &(i, j) in contacts {
+        out.extend_from_slice(&i.to_le_bytes());
+        out.extend_from_slice(&j.to_le_bytes());
+    }
+    let sum = fnv1a_update(FNV_OFFSET, &out);
+    out.extend_from_slice(&sum.to_le_bytes());
+    out
+}
+
+/// Where the parts of a file of `total` bytes lie, from its first bytes (magic,
+/// version, header length) and its header; every count checked, every sum checked.
+struct Layout<P> {
+    header: Header<P>,
+    /// Offset of the first position.
+    positions_at: u64,
+}
+
+fn limit(field: &'static str, value: impl std::fmt::Display, range: impl Into<String>) -> FormatError {
+    FormatError::Limit { field, value: value.to_string(), range: range.into() }
+}
+
+/// The fixed prefix: version and header length (after the magic).
+fn prefix(first16: &[u8], total: u64) -> Result<u64, FormatError> {
+    if first16.len() < 16 || &first16[..8] != MAGIC {
+        return Err(FormatError::Magic);
+    }
+    let version = u32::from_le_bytes(first16[8..12].try_into().unwrap());
+    if version != VERSION {
+        return Err(FormatError::Version(version));
+    }
+    if total < 24 {
+        return Err(FormatError::Truncated("no checksum"));
+    }
+    let hlen = u32::from_le_bytes(first16[12..16].try_into().unwrap()) as u64;
+    if hlen > MAX_HEADER_BYTES {
+        return Err(limit("header length", hlen, format!("[0, {MAX_HEADER_BYTES}] bytes")));
+    }
+    if 16 + hlen > total - 8 {
+        return Err(FormatError::Truncated("header"));
+    }
+    Ok(hlen)
+}
+
+fn layout<P: serde::de::DeserializeOwned>(header_json: &[u8], hlen: u64, total: u64) -> Result<Layout<P>, FormatError> {
+    let header: Header<P> = serde_json::from_slice(header_json).map_err(|e| FormatError::Header(e.to_string()))?;
+    let r = header.monomer_radius_m;
+    if !(r.is_finite() && r > 0.0 && r < 1.0) {
+        return Err(limit("monomer_radius_m", r, "(0, 1) m"));
+    }
+    if header.monomers == 0 || header.monomers > MAX_MONOMERS {
+        return Err(limit("monomers", header.monomers, format!("[1, {MAX_MONOMERS}]")));
+    }
+    let max_contacts = header.monomers * MAX_CONTACTS_PER_MONOMER;
+    if header.contacts > max_contacts {
+        return Err(limit(
+            "contacts",
+            header.contacts,
+            format!("[0, {max_contacts}] ({MAX_CONTACTS_PER_MONOMER} per monomer)"),
+        ));
+    }
+    let positions_at = (16 + hlen).div_ceil(8) * 8;
+    // With the limits above none of these can overflow a u64, but they are checked anyway.
+    let body = header
+        .monomers
+        .checked_mul(24)
+        .and_then(|p| header.contacts.checked_mul(8).and_then(|c| p.checked_add(c)))
+        .and_then(|b| b.checked_add(positions_at))
+        .and_then(|b| b.checked_add(8));
+    if body != Some(total) {
+        return Err(FormatError::Truncated("positions and contacts do not match the header's counts"));
+    }
+    Ok(Layout { header, positions_at })
+}
+
+/// Decode a whole file held in memory.
+pub fn from_bytes<P: serde::de::DeserializeOwned>(bytes: &[u8]) -> Result<Decoded<P>, FormatError> {
+    let total = bytes.len() as u64;
+    let hlen = prefix(bytes.get(..16).ok_or(FormatError::Magic)?, total)?;
+    let l = layout(&bytes[16..16 + hlen as usize], hlen, total)?;
+    let (n, m) = (l.header.monomers, l.header.contacts);
+    let start = l.positions_at as usize;
+    let f = |k: usize| f64::from_le_bytes(bytes[k..k + 8].try_into().unwrap());
+    let mut positions_m = Vec::with_capacity(n as usize);
+    for i in 0..n as usize {
+        let p = [f(start + 24 * i), f(start + 24 * i + 8), f(start + 24 * i + 16)];
+        if !p.iter().all(|x| x.is_finite()) {
+            return Err(FormatError::BadPosition { index: i as u64 });
+        }
+        positions_m.push(p);
+    }
+    let cstart = start + 24 * n as usize;
+    let u = |k: usize| u32::from_le_bytes(bytes[k..k + 4].try_into().unwrap());
+    let mut contacts = Vec::with_capacity(m as usize);
+    for c in 0..m as usize {
+        let pair = (u(cstart + 8 * c), u(cstart + 8 * c + 4));
+        check_contact(c as u64, pair, n)?;
+        contacts.push(pair);
+    }
+    // The checks in the order of `validate_reader`, which sees the checksum last.
+    let (body, tail) = bytes.split_at(bytes.len() - 8);
+    if fnv1a_update(FNV_OFFSET, body) != u64::from_le_bytes(tail.try_into().unwrap()) {
+        return Err(FormatError::Checksum);
+    }
+    Ok(Decoded { header: l.header, positions_m, contacts })
+}
+
+fn check_contact(index: u64, (i, j): (u32, u32), monomers: u64) -> Result<(), FormatError> {
+    for monomer in [i, j] {
+        if monomer as u64 >= monomers {
+            return Err(FormatError::BadContact { index, monomer, monomers });
+        }
+    }
+    Ok(())
+}
+
+/// Validate a file of `total` bytes read from `r` in small pieces (the coordinator
+/// checks uploads from disk this way, never holding a file whole): the same checks
+/// as `from_bytes`. Returns the header.
+pub fn validate_reader(mut r: impl Read, total: u64) -> Result<Header, FormatError> {
+    let io = |e: std::io::Error| match e.kind() {
+        std::io::ErrorKind::UnexpectedEof => FormatError::Truncated("the file ends early"),
+        _ => FormatError::Io(e.to_string()),
+    };
+    if total < 16 {
+        return Err(FormatError::Magic);
+    }
+    let mut first = [0u8; 16];
+    r.read_exact(&mut first).map_err(io)?;
+    let hlen = prefix(&first, total)?;
+    let mut header = vec![0u8; hlen as usize];
+    r.read_exact(&mut header).map_err(io)?;
+    let l = layout(&header, hlen, total)?;
+    let mut sum = fnv1a_update(fnv1a_update(FNV_OFFSET, &first), &header);
+    let mut pad = vec![0u8; (l.positions_at - 16 - hlen) as usize];
+    r.read_exact(&mut pad).map_err(io)?;
+    sum = fnv1a_update(sum, &pad);
+    let (n, m) = (l.header.monomers, l.header.contacts);
+    let mut buf = vec![0u8; 24 * 4096];
+    let mut i = 0u64;
+    while i < n {
+        let k = (n - i).min(4096) as usize;
+        r.read_exact(&mut buf[..24 * k]).map_err(io)?;
+        sum = fnv1a_update(sum, &buf[..24 * k]);
+        for (q, chunk) in buf[..24 * k].chunks_exact(24).enumerate() {
+            if !chunk.chunks_exact(8).all(|x| f64::from_le_bytes(x.try_into().unwrap()).is_finite()) {
+                return Err(FormatError::BadPosition { index: i + q as u64 });
+            }
+        }
+        i += k as u64;
+    }
+    let mut c = 0u64;
+    while c < m {
+        let k = (m - c).min(4096) as usize;
+        r.read_exact(&mut buf[..8 * k]).map_err(io)?;
+        sum = fnv1a_update(sum, &buf[..8 * k]);
+        for (q, chunk) in buf[..8 * k].chunks_exact(8).enumerate() {
+            let pair = (
+                u32::from_le_bytes(chunk[..4].try_into().unwrap()),
+                u32::from_le_bytes(chunk[4..].try_into().unwrap()),
+            );
+            check_contact(c + q as u64, pair, n)?;
+        }
+        c += k as u64;
+    }
+    let mut tail = [0u8; 8];
+    r.read_exact(&mut tail).map_err(io)?;
+    if sum != u64::from_le_bytes(tail) {
+        return Err(FormatError::Checksum);
+    }
+    Ok(l.header)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample() -> Vec<u8> {
+        let header =
+            Header { monomer_radius_m: 6e-7, monomers: 0, contacts: 0, provenance: serde_json::json!({"method": "x"}) };
+        to_bytes(&header, &[[0.0, 0.0, 0.0], [1.2e-6, 0.0, 0.0], [2.4e-6, 0.0, 0.0]], &[(0, 1), (1, 2)])
+    }
+
+    /// Re-seal a tampered file with a valid checksum, so the checks behind it run.
+    fn reseal(mut b: Vec<u8>) -> Vec<u8> {
+        let n = b.len() - 8;
+        let sum = fnv1a_update(FNV_OFFSET, &b[..n]);
+        b[n..].copy_from_slice(&sum.to_le_bytes());
+        b
+    }
+
+    fn both(b: &[u8]) -> Result<Header, FormatError> {
+        let whole = from_bytes::<serde_json::Value>(b).map(|d| d.header);
+        let streamed = validate_reader(b, b.len() as u64);
+        assert_eq!(whole, streamed, "the two readers disagree");
+        whole
+    }
+
+    #[test]
+    fn a_file_round_trips_and_both_readers_accept_it() {
+        let b = sample();
+        let d: Decoded = from_bytes(&b).unwrap();
+        assert_eq!(d.positions_m.len(), 3);
+        assert_eq!(d.contacts, vec![(0, 1), (1, 2)]);
+        assert_eq!(both(&b).unwrap().monomers, 3);
+    }
+
+    /// The 200-byte file of issue 13: a header claiming 2^60 monomers made the old
+    /// reader try to allocate 9e18 bytes and abort.
+    #[test]
+    fn huge_counts_in_a_small_file_are_refused_without_allocating() {
+        let h = serde_json::to_vec(&serde_json::json!({
+            "monomer_radius_m": 6e-7, "monomers": 1u64 << 60, "contacts": u64::MAX, "provenance": {}
+        }))
+        .unwrap();
+        let mut b = MAGIC.to_vec();
+        b.extend_from_slice(&VERSION.to_le_bytes());
+        b.extend_from_slice(&(h.len() as u32).to_le_bytes());
+        b.extend_from_slice(&h);
+        b.resize(200, 0);
+        let b = reseal(b);
+        assert!(matches!(both(&b), Err(FormatError::Limit { field: "monomers", .. })), "{:?}", both(&b));
+        // Counts within the limits but not matching the size.
+        let b2 = reseal(String::from_utf8_lossy(&b).replace(&(1u64 << 60).to_string(), "1000").into_bytes());
+        let _ = both(&b2).unwrap_err();
+    }
+
+    #[test]
+    fn every_corruption_is_an_error_from_both_readers() {
+        let good = sample();
+        assert_eq!(both(b"short").unwrap_err(), FormatError::Magic);
+        let mut v2 = good.clone();
+        v2[8] = 2;
+        assert_eq!(both(&v2).unwrap_err(), FormatError::Version(2));
+        let mut flipped = good.clone();
+        let k = flipped.len() - 8 - 16 - 72; // the low byte of the first coordinate
+        flipped[k] ^= 1;
+        assert_eq!(both(&flipped).unwrap_err(), FormatError::Checksum);
+        // A contact naming monomer 7 of 3.
+        let mut bad = good.clone();
+        let k = bad.len() - 8 - 4;
+        bad[k..k + 4].copy_from_slice(&7u32.to_le_bytes());
+        assert!(matches!(both(&reseal(bad)).unwrap_err(), FormatError::BadContact { monomer: 7, .. }));
+        // A NaN position.
+        let mut nan = good.clone();
+        let start = nan.len() - 8 - 16 - 72;
+        nan[start..start + 8].copy_from_slice(&f64::NAN.to_le_bytes());
+        assert!(matches!(both(&reseal(nan)).unwrap_err(), FormatError::BadPosition { index: 0 }));
+        // A header length past the end.
+        let mut hl = good.clone();
+        hl[12..16].copy_from_slice(&(u32::MAX).to_le_bytes());
+        assert!(both(&hl).is_err());
+        // Every truncation.
+        for cut in 0..good.len() {
+            assert!(both(&good[..cut]).is_err(), "truncated at {cut} accepted");
+        }
+    }
+
+    /// Random mutations of a valid file (a small in-test fuzzer; `bench fuzz` runs
+    /// many more): never a panic, and the two readers always agree.
+    #[test]
+    fn mutated_files_never_panic() {
+        let good = sample();
+        let mut s = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = || {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            s
+        };
+        for _ in 0..2000 {
+            let mut b = good.clone();
+            for _ in 0..1 + next() % 4 {
+                let k = (next() as usize) % b.len();
+                match next() % 3 {
+                    0 => b[k] = next() as u8,
+                    1 => b.truncate(k),
+                    _ => b.insert(k, next() as u8),
+                }
+                if b.is_empty() {
+                    break;
+                }
+            }
+            if next() % 2 == 0 && b.len() >= 8 {
+                b = reseal(b);
+            }
+            let _ = both(&b);
+        }
+    }
+}

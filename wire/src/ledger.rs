@@ -1,0 +1,96 @@
+//! The ledger artifact: a collision's energy ledger over time, as gzip-compressed JSON
+//! lines (one `LedgerRow` object a line). A 10⁶-step collision records ~10⁴ rows
+//! (~5 MB as JSON, ~1 MB compressed); the worker uploads it as a content-addressed
+//! artifact beside the result, so results stay small and the coordinator streams the
+//! ledger from disk (downsampled for the page, whole as CSV) without holding it.
+
+use flate2::read::GzDecoder;
+use flate2::write::GzEncoder;
+use std::io::{BufRead, BufReader, Read, Write};
+
+/// Most rows a ledger artifact may hold (a row every 100 steps of 10⁹ steps).
+pub const MAX_ROWS: u64 = 10_000_000;
+/// Longest line (one row is ~500 bytes).
+pub const MAX_LINE_BYTES: usize = 64 << 10;
+
+/// The artifact bytes of these rows.
+pub fn encode(rows: &[serde_json::Value]) -> Vec<u8> {
+    let mut gz = GzEncoder::new(Vec::new(), flate2::Compression::default());
+    for r in rows {
+        serde_json::to_writer(&mut gz, r).expect("a JSON value serialises");
+        gz.write_all(b"\n").expect("writing to memory");
+    }
+    gz.finish().expect("writing to memory")
+}
+
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum LedgerError {
+    #[error("ledger artifact: not gzip-compressed JSON lines ({0})")]
+    Encoding(String),
+    #[error("ledger artifact, row {row}: {message}")]
+    Row { row: u64, message: String },
+    #[error("ledger artifact: more than {MAX_ROWS} rows")]
+    TooManyRows,
+}
+
+/// Stream the rows of an artifact, calling `each(index, row)`; checks that every
+/// line is a JSON object whose values are numbers (a ledger row), within the limits.
+/// Returns the number of rows.
+pub fn for_each_row(
+    r: impl Read,
+    mut each: impl FnMut(u64, serde_json::Map<String, serde_json::Value>),
+) -> Result<u64, LedgerError> {
+    let mut lines = BufReader::new(GzDecoder::new(r));
+    let mut line = Vec::new();
+    let mut n = 0u64;
+    loop {
+        line.clear();
+        // Bounded read of one line: a crafted stream without newlines cannot grow it.
+        let got = (&mut lines)
+            .take(MAX_LINE_BYTES as u64 + 1)
+            .read_until(b'\n', &mut line)
+            .map_err(|e| LedgerError::Encoding(e.to_string()))?;
+        if got == 0 {
+            return Ok(n);
+        }
+        if line.len() > MAX_LINE_BYTES {
+            return Err(LedgerError::Row { row: n, message: format!("longer than {MAX_LINE_BYTES} bytes") });
+        }
+        if n >= MAX_ROWS {
+            return Err(LedgerError::TooManyRows);
+        }
+        let row: serde_json::Map<String, serde_json::Value> =
+            serde_json::from_slice(&line).map_err(|e| LedgerError::Row { row: n, message: e.to_string() })?;
+        if let Some((k, _)) = row.iter().find(|(_, v)| !v.is_number()) {
+            return Err(LedgerError::Row { row: n, message: format!("{k}: not a number") });
+        }
+        each(n, row);
+        n += 1;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde_json::json;
+
+    #[test]
+    fn rows_round_trip_and_bad_artifacts_are_errors() {
+        let rows: Vec<_> =
+            (0..500).map(|k| json!({"step": k * 100, "time_s": k as f64 * 3e-8, "e_kin": 1e-15})).collect();
+        let bytes = encode(&rows);
+        let mut back = Vec::new();
+        assert_eq!(for_each_row(&bytes[..], |_, r| back.push(serde_json::Value::Object(r))).unwrap(), 500);
+        assert_eq!(back, rows);
+        assert!(bytes.len() < serde_json::to_vec(&rows).unwrap().len() / 4, "compressed");
+        assert!(for_each_row(&b"plain text"[..], |_, _| {}).is_err());
+        assert!(for_each_row(&bytes[..bytes.len() / 2], |_, _| {}).is_err(), "truncated");
+        let strings = encode(&[json!({"step": "x"})]);
+        assert!(matches!(for_each_row(&strings[..], |_, _| {}), Err(LedgerError::Row { row: 0, .. })));
+        // One endless line (a gzip bomb of a single row) stops at the line limit.
+        let mut gz = GzEncoder::new(Vec::new(), flate2::Compression::default());
+        gz.write_all(&vec![b' '; 10 << 20]).unwrap();
+        let bomb = gz.finish().unwrap();
+        assert!(matches!(for_each_row(&bomb[..], |_, _| {}), Err(LedgerError::Row { .. })));
+    }
+}
