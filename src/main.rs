@@ -4,6 +4,7 @@ mod accuracy_bench;
 mod aggregates;
 mod backend;
 mod bench;
+mod chaos_bench;
 mod collide;
 mod map_bench;
 mod queue_bench;

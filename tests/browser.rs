@@ -136,6 +136,13 @@ fn the_page_shows_the_map_filling_in_with_hover_click_and_downloads() {
         "return document.querySelectorAll('#ledger-plot polyline.series').length === 8",
         Duration::from_secs(10),
     );
+    // The whole ledger is a download away (the plot is at most 2000 points).
+    drv.wait_js("the ledger CSV link", "return !document.getElementById('ledger-csv').hidden", Duration::from_secs(10));
+    let csv_link = drv.js("return document.getElementById('ledger-csv-link').href");
+    assert!(csv_link.as_str().unwrap().ends_with("/ledger.csv"), "{csv_link}");
+    let ledger_csv = http().get(csv_link.as_str().unwrap()).send().unwrap().text().unwrap();
+    let header = ledger_csv.lines().next().unwrap_or("");
+    assert!(header.contains("time_s") && header.contains("e_kin") && ledger_csv.lines().count() > 2, "{ledger_csv}");
     let prov = drv.js("return document.getElementById('provenance').textContent");
     assert!(prov.as_str().unwrap().contains("\"backend\": \"cpu\""), "{prov}");
     assert!(drv.js("return document.getElementById('job-title').textContent").as_str().unwrap().contains("succeeded"));

@@ -574,3 +574,108 @@ fn a_gpu_runner_takes_the_jobs_that_ask_for_the_gpu() {
         assert!(worker.contains("/gpu"), "run by a GPU runner: {worker}");
     }
 }
+
+/// Issue 13, point 2, end to end: the coordinator is killed while a collision runs and
+/// stays away longer than the lease. On restart the lease has lapsed; the worker's next
+/// heartbeat renews it (no one else took the job), and the result is recorded: one
+/// attempt, succeeded, nothing run twice.
+#[test]
+fn a_coordinator_outage_longer_than_the_lease_loses_nothing() {
+    let d = dir("outage");
+    let bind = format!("127.0.0.1:{}", free_port());
+    let mut s = server(&d, &bind, &["--lease-s", "2"]);
+    let base = s.base.clone();
+    let w = worker(&base, &d, "w1", &[]);
+    let id = submit(&base, &long_one());
+    let job = get(&base, &format!("/api/v1/sweeps/{id}/map"))["cells"][0]["job_id"].as_i64().unwrap();
+    wait_until(Duration::from_secs(120), "the collision to be claimed", || {
+        get(&base, &format!("/api/v1/jobs/{job}"))["state"] == "leased"
+    });
+    s.proc.kill9();
+    std::thread::sleep(Duration::from_secs(5)); // 2.5 leases
+    let s2 = server(&d, &bind, &["--lease-s", "2"]);
+    let st = wait_finished(&base, id, Duration::from_secs(300), &[&s2.proc, &w]);
+    assert_eq!(st["collisions_done"], 1);
+    let detail = get(&base, &format!("/api/v1/jobs/{job}"));
+    let hist = detail["attempt_history"].as_array().unwrap();
+    assert_eq!(hist.len(), 1, "renewed, not run again: {detail}");
+    assert_eq!(hist[0]["outcome"], "succeeded", "{detail}");
+    // (Whether the restarted coordinator reaped the lapsed lease before the worker's next
+    // heartbeat renewed it is a race; both end here. server/tests/protocol.rs tests the
+    // renewal itself.)
+}
+
+/// Issue 13, point 1, end to end: a real collision of more than 10⁶ steps (two 5 µm
+/// CPE approaching at 0.15 mm/s: they touch after 1.33e6 steps and stick) goes through
+/// the runner. Its ledger (13,600 rows, 6.7 MB as inline JSON, over the old 1 MiB limit)
+/// travels as an artifact; the page's ledger request gets 2000 points and the full
+/// count, the CSV every row.
+#[test]
+fn a_million_step_collision_completes_through_the_runner() {
+    let d = dir("million");
+    let s = server(&d, "127.0.0.1:0", &[]);
+    let w = worker(&s.base, &d, "w1", &[]);
+    let spec = json!({
+        "name": "a million steps", "aggregate": {"kind": "cpe", "diameter_um": 5},
+        "filling_factors": [0.3], "velocities_m_s": [1.5e-4], "orientation": "aligned", "max_time_s": 4.5e-4
+    });
+    let id = submit(&s.base, &spec);
+    wait_finished(&s.base, id, Duration::from_secs(600), &[&s.proc, &w]);
+    let cell = &get(&s.base, &format!("/api/v1/sweeps/{id}/map"))["cells"][0];
+    assert_eq!(cell["state"], "succeeded", "{cell}");
+    let job = get(&s.base, &format!("/api/v1/jobs/{}", cell["job_id"]));
+    let res = &job["result"];
+    assert!(res["steps"].as_u64().unwrap() >= 1_000_000, "{res}");
+    assert!(res.to_string().len() < 20_000, "the stored result is small: {} bytes", res.to_string().len());
+    let rows = res["ledger_rows"].as_u64().unwrap();
+    assert!(rows >= 10_000, "{rows}");
+    let ledger = get(&s.base, &format!("/api/v1/jobs/{}/ledger", cell["job_id"]));
+    assert_eq!(ledger["rows"].as_u64(), Some(rows));
+    let pts = ledger["points"].as_array().unwrap();
+    assert!(pts.len() <= 2001 && pts.len() > 1000, "{}", pts.len());
+    assert_eq!(pts.last().unwrap()["step"], res["steps"], "the last row is the end");
+    let csv =
+        http().get(format!("{}/api/v1/jobs/{}/ledger.csv", s.base, cell["job_id"])).send().unwrap().text().unwrap();
+    assert_eq!(csv.lines().count() as u64, rows + 1);
+}
+
+/// The chaos benchmark's short version (`bench chaos`, BENCHMARKS.md has the full one):
+/// 24 real collisions, 2 workers, 3 worker kills, 2 coordinator restarts (SIGTERM and
+/// kill -9) and an outage longer than the lease; 0 lost, 0 duplicated, every γ, γ₂ and
+/// outcome equal to a clean run's (the command fails otherwise).
+#[test]
+fn chaos_loses_nothing_and_changes_no_cell() {
+    let out = bin()
+        .args(["bench", "chaos", "--phis", "3", "--velocities", "4", "--orientations", "2", "--workers", "2"])
+        .args(["--worker-kills", "3", "--restarts", "2", "--outages", "1", "--every-s", "1.5", "--lease-s", "2"])
+        .args(["--max-time-us", "8"])
+        .output()
+        .unwrap();
+    let (stdout, stderr) = (String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "{stdout}\n{stderr}");
+    let v: Value = serde_json::from_str(&stdout).unwrap();
+    assert_eq!((v["lost"].as_u64(), v["duplicated_successes"].as_u64()), (Some(0), Some(0)), "{v}");
+    assert_eq!(v["cells_differing_from_clean_run"], 0, "{v}");
+    assert_eq!(v["collisions_done"], 24, "{v}");
+    assert!(v["events_during_the_sweep"].as_u64().unwrap() >= 4, "the chaos hit a running sweep: {v}");
+}
+
+/// Issue 13, point 4: `serve` with a page's event stream open stops within 5 s of
+/// SIGTERM (graceful shutdown used to wait for the endless stream).
+#[test]
+fn serve_stops_with_an_event_stream_open() {
+    use std::io::{Read, Write};
+    let d = dir("sse-stop");
+    let mut s = server(&d, "127.0.0.1:0", &[]);
+    let addr = s.base.trim_start_matches("http://").to_string();
+    let mut sse = std::net::TcpStream::connect(&addr).unwrap();
+    write!(sse, "GET /api/v1/events HTTP/1.1\r\nHost: {addr}\r\nAccept: text/event-stream\r\n\r\n").unwrap();
+    let mut head = [0u8; 12];
+    sse.read_exact(&mut head).unwrap();
+    assert_eq!(&head, b"HTTP/1.1 200");
+    let t0 = std::time::Instant::now();
+    s.proc.sigterm();
+    let st = s.proc.wait(Duration::from_secs(10));
+    assert!(st.is_some_and(|st| st.success()), "not stopped: {}", s.proc.log());
+    assert!(t0.elapsed() < Duration::from_secs(5), "{:?}", t0.elapsed());
+}

@@ -154,7 +154,7 @@ pub async fn run(st: &AppState, app: &axum::Router, job: i64, token: &str, cases
     let mut stats = FuzzStats::default();
     let mut before = fingerprint(st).await;
     for _ in 0..cases {
-        let route = r.below(9);
+        let route = stats.cases % 9; // every route equally often
         let (method, path, base): (&str, String, Vec<u8>) = match route {
             0 => ("POST", "/api/v1/sweeps".into(), spec.to_string().into_bytes()),
             1 => (

@@ -427,7 +427,7 @@ async fn other_sites_cannot_submit_claim_or_read_with_a_token_in_the_url() {
 async fn checkpoints_are_fenced_and_cancelled_attempts_closed() {
     let c = &coord("ckpt", 0.3).await;
     let _reaper = server::spawn_reaper(c.state.clone());
-    let job = collision_ready(&c).await;
+    let job = collision_ready(c).await;
     let a = c.claim().await.unwrap();
     let ck =
         |step: u64, tag: &str| json!({"version": 1, "step": step, "state": {"tag": tag}, "ledger": []}).to_string();

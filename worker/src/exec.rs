@@ -16,6 +16,9 @@ pub struct Inputs {
     pub checkpoint: Option<Vec<u8>>,
 }
 
+/// A checkpoint on its way to the upload task: (step, bytes).
+pub type CheckpointSender = tokio::sync::mpsc::UnboundedSender<(u64, Vec<u8>)>;
+
 /// Between the kernel thread and the runner: flags in, progress and checkpoints out.
 pub struct Control {
     /// Shut down: checkpoint and return `Interrupted`.
@@ -25,14 +28,14 @@ pub struct Control {
     progress: Mutex<Progress>,
     checkpoint_every: Duration,
     /// Taken (closed) when the kernel is done, so the upload task ends.
-    checkpoints: Mutex<Option<tokio::sync::mpsc::UnboundedSender<(u64, Vec<u8>)>>>,
+    checkpoints: Mutex<Option<CheckpointSender>>,
 }
 
 impl Control {
     pub fn new(
         stop: Arc<AtomicBool>,
         checkpoint_every: Duration,
-        checkpoints: tokio::sync::mpsc::UnboundedSender<(u64, Vec<u8>)>,
+        checkpoints: CheckpointSender,
     ) -> Control {
         Control {
             stop,
