@@ -32,11 +32,7 @@ pub struct Control {
 }
 
 impl Control {
-    pub fn new(
-        stop: Arc<AtomicBool>,
-        checkpoint_every: Duration,
-        checkpoints: CheckpointSender,
-    ) -> Control {
+    pub fn new(stop: Arc<AtomicBool>, checkpoint_every: Duration, checkpoints: CheckpointSender) -> Control {
         Control {
             stop,
             cancel: AtomicBool::new(false),
