@@ -183,3 +183,42 @@ fn the_page_shows_the_map_filling_in_with_hover_click_and_downloads() {
     assert_eq!(std::fs::read_to_string(&out).unwrap(), svg);
     drop(w);
 }
+
+/// With tokens (issue 13, point 8): the page takes `?token=` once, moves it into the
+/// tab's session storage and out of the address bar, and keeps working: reads and the
+/// live event stream send it in the Authorization header, and no URL the page requests
+/// or links to carries it.
+#[test]
+fn with_tokens_the_page_keeps_the_token_out_of_every_url() {
+    let d = dir("browser-token");
+    let s =
+        server(&d, "127.0.0.1:0", &["--lease-s", "4", "--submit-token", "sub-t0ken", "--worker-token", "wrk-t0ken"]);
+    let spec: Value = serde_json::from_str(include_str!("../examples/sweeps/tiny.json")).unwrap();
+    let r = http().post(format!("{}/api/v1/sweeps", s.base)).bearer_auth("sub-t0ken").json(&spec).send().unwrap();
+    assert_eq!(r.status().as_u16(), 201);
+    let id = r.json::<Value>().unwrap()["id"].as_i64().unwrap();
+    let drv = Driver::start(&d);
+    drv.call("POST", "/url", json!({"url": format!("{}/?token=sub-t0ken#sweep={id}", s.base)}));
+    drv.wait_js("the map", "return document.querySelectorAll('#map .cell').length === 4", Duration::from_secs(30));
+    assert_eq!(drv.js("return location.search"), json!(""), "the token left the address bar");
+    assert_eq!(drv.js("return location.hash"), json!(format!("#sweep={id}")));
+    assert_eq!(drv.js("return sessionStorage.getItem('bouncemap-token')"), json!("sub-t0ken"));
+    assert_eq!(drv.js("return localStorage.getItem('bouncemap-token')"), json!(null));
+    let w = worker(&s.base, &d, "w1", &["--token", "wrk-t0ken"]);
+    drv.wait_js(
+        "the map to fill in live",
+        "return document.querySelectorAll('#map .cell[data-state=succeeded]').length === 4",
+        Duration::from_secs(120),
+    );
+    // Filled in without a reload: the event stream (fetch with the header) is live.
+    assert_eq!(drv.js("return document.getElementById('live').textContent"), json!("live"));
+    let urls = drv.js("return performance.getEntriesByType('resource').map(e => e.name)");
+    let urls = urls.as_array().unwrap();
+    assert!(urls.iter().any(|u| u.as_str().unwrap().contains("/map.svg")), "{urls:?}");
+    for u in urls {
+        assert!(!u.as_str().unwrap().contains("t0ken"), "a URL carries the token: {u}");
+    }
+    let links = drv.js("return ['dl-svg','dl-png','dl-csv'].map(i => document.getElementById(i).href)");
+    assert!(!links.to_string().contains("t0ken"), "{links}");
+    drop(w);
+}

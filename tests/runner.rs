@@ -679,3 +679,41 @@ fn serve_stops_with_an_event_stream_open() {
     assert!(st.is_some_and(|st| st.success()), "not stopped: {}", s.proc.log());
     assert!(t0.elapsed() < Duration::from_secs(5), "{:?}", t0.elapsed());
 }
+
+/// Issue 13: a result the coordinator refuses for good (here: its database was replaced
+/// while the worker held the result, so the job does not exist) is not deleted: it
+/// moves with its ledger to `outbox/refused/`, the reason beside it.
+#[test]
+fn a_refused_result_is_set_aside_not_deleted() {
+    let d = dir("refused");
+    let bind = format!("127.0.0.1:{}", free_port());
+    let mut s = server(&d, &bind, &[]);
+    let base = s.base.clone();
+    let mut w = worker(&base, &d, "w1", &[]);
+    let mut spec = long_one();
+    spec["max_time_s"] = json!(3e-6);
+    let id = submit(&base, &spec);
+    let job = get(&base, &format!("/api/v1/sweeps/{id}/map"))["cells"][0]["job_id"].as_i64().unwrap();
+    wait_until(Duration::from_secs(120), "the collision to be claimed", || {
+        get(&base, &format!("/api/v1/jobs/{job}"))["state"] == "leased"
+    });
+    s.proc.kill9();
+    wait_until(Duration::from_secs(120), "the worker to finish and fail to report", || {
+        w.log().contains(&format!("job {job}: reporting the result"))
+    });
+    // Another database behind the same address: the job is unknown there.
+    std::fs::remove_dir_all(d.join("data")).unwrap();
+    let _s2 = server(&d, &bind, &[]);
+    wait_until(Duration::from_secs(60), "the refusal", || w.log().contains("result refused"));
+    let refused = d.join("w1/outbox/refused");
+    wait_until(Duration::from_secs(10), "the files set aside", || {
+        std::fs::read_dir(&refused).map(|r| r.count()).unwrap_or(0) == 3
+    });
+    let names: Vec<String> =
+        std::fs::read_dir(&refused).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().to_string()).collect();
+    assert!(names.iter().any(|n| n.ends_with(".json")) && names.iter().any(|n| n.ends_with(".art")), "{names:?}");
+    let reason = names.iter().find(|n| n.ends_with(".reason.txt")).expect("a reason file");
+    let text = std::fs::read_to_string(refused.join(reason)).unwrap();
+    assert!(text.contains("does not exist"), "{text}");
+    w.sigterm();
+}
