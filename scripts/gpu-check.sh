@@ -12,7 +12,7 @@
 #   cargo test --release -p kernel --test gpu --test golden --no-run   # prints the two test binaries
 #   cp those to gpu-bin/kernel-gpu-tests and gpu-bin/kernel-golden-tests (strip them too)
 # then run with BOUNCEMAP_BIN=gpu-bin/bouncemap GPU_TESTS=gpu-bin (the golden test reads
-# $BOUNCEMAP_GOLDEN, by default ../shared/golden beside the project, as in CI).
+# $BOUNCEMAP_GOLDEN, by default the repository's kernel/tests/golden).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ADAPTER="${1:-nvidia}"
@@ -33,7 +33,7 @@ stamp "adapters"
 
 stamp "parity tests on $ADAPTER"
 # The kernel's GPU tests (golden cases in f64, parity, determinism, twins, hard cases).
-export BOUNCEMAP_GOLDEN="${BOUNCEMAP_GOLDEN:-$(cd .. && pwd)/shared/golden}"
+export BOUNCEMAP_GOLDEN="${BOUNCEMAP_GOLDEN:-$(pwd)/kernel/tests/golden}"
 if [ -n "${GPU_TESTS:-}" ]; then
     for t in "$GPU_TESTS"/kernel-gpu-tests "$GPU_TESTS"/kernel-golden-tests; do
         t="$(realpath "$t")"

@@ -2,7 +2,7 @@
 //! and the two-monomer sticking threshold over time steps × backends × precision
 //! modes, measured in one invocation: wall time against the energy-ledger error, the
 //! deviation of γ, γ₂ and the outcome from the finest f64 run, and the threshold
-//! against its analytic value (PHYSICS.md §11: v* = 0.1101 m/s, normal JKR only).
+//! against its analytic value (docs/physics.md §11: v* = 0.1101 m/s, normal JKR only).
 
 use anyhow::{Context, Result};
 use kernel::aggregate::cpe;
@@ -37,7 +37,7 @@ pub struct Row {
     pub threshold_error_rel: f64,
 }
 
-/// The analytic threshold of PHYSICS.md §11 (normal force only, no damping).
+/// The analytic threshold of docs/physics.md §11 (normal force only, no damping).
 fn analytic_threshold() -> f64 {
     let k = kernel::Derived::new(&Material::silicate(), Default::default());
     let u = |y: f64| kernel::jkr::jkr_potential_ratio(y) * k.pair.f_c * k.pair.delta_c;

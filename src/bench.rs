@@ -14,7 +14,7 @@ use std::time::Instant;
 #[derive(Subcommand)]
 pub enum Which {
     /// Monomer-steps/s of the full model on the 10,005-monomer fcc ball of
-    /// shared/peers/lammps_fcc_ball.in, at each thread count, beside LAMMPS when `lmp` exists.
+    /// examples/peers/lammps_fcc_ball.in, at each thread count, beside LAMMPS when `lmp` exists.
     Kernel {
         /// Thread counts to measure.
         #[arg(long, value_delimiter = ',', default_values_t = vec![1, 2])]
@@ -32,7 +32,7 @@ pub enum Which {
         #[arg(long, default_value_t = 8.4)]
         radius_cells: f64,
         /// The LAMMPS input to run beside us; skipped when `lmp` is not installed.
-        #[arg(long, default_value = "../shared/peers/lammps_fcc_ball.in")]
+        #[arg(long, default_value = "examples/peers/lammps_fcc_ball.in")]
         lammps_input: PathBuf,
         /// Do not run LAMMPS even if it is installed.
         #[arg(long)]

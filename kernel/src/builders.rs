@@ -12,7 +12,7 @@ pub fn equilibrium_distance(m: &Material) -> f64 {
 
 /// An fcc ball: lattice with nearest-neighbour distance `dnn`, cubic cell a = dnn √2,
 /// every site within `radius_cells`·a of the origin (the construction of
-/// `shared/peers/lammps_fcc_ball.in`, which gives 10,005 sites for 8.4).
+/// `examples/peers/lammps_fcc_ball.in`, which gives 10,005 sites for 8.4).
 pub fn fcc_ball(dnn: f64, radius_cells: f64) -> Vec<V3> {
     let a = dnn * 2f64.sqrt();
     let basis = [[0.0, 0.0, 0.0], [0.5, 0.5, 0.0], [0.5, 0.0, 0.5], [0.0, 0.5, 0.5]];

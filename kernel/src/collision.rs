@@ -1,4 +1,4 @@
-//! Collisions of two aggregates (PHYSICS.md §10, paper §4): set-up, the stop rule,
+//! Collisions of two aggregates (docs/physics.md §10, paper §4): set-up, the stop rule,
 //! fragments and the outcome.
 
 use crate::aggregate::{components, Aggregate};

@@ -1,8 +1,8 @@
-//! The CPU backend: the reference step of PHYSICS.md §8 in f64, parallel with rayon
+//! The CPU backend: the reference step of docs/physics.md §8 in f64, parallel with rayon
 //! and deterministic (fixed chunking and fixed summation order: the same input gives
 //! the same bits whatever the thread count).
 //!
-//! Layout shared with the GPU backend (DESIGN.md "The kernel"):
+//! Layout shared with the GPU backend (ARCHITECTURE.md, "The step"):
 //! - particles as structure of arrays;
 //! - contact state stored once, in a dense store (`contacts`, free entries reused
 //!   last-in first-out), each contact naming its monomers i < j;
@@ -346,7 +346,7 @@ pub fn damping_coefficient(k: &ContactConstants, model: &Model, y: f64) -> f64 {
 }
 
 /// W07 appendix: α_k = 1 / (1 − (n_k·Δ)²/|Δ|²), the factor on a pointer's shift Δ when
-/// an inelastic limit moves the pointers back onto the critical surface (PHYSICS.md §5).
+/// an inelastic limit moves the pointers back onto the critical surface (docs/physics.md §5).
 #[inline(always)]
 pub fn alpha(n: V3, d: V3) -> f64 {
     let d2 = d.norm2();
@@ -358,7 +358,7 @@ pub fn alpha(n: V3, d: V3) -> f64 {
     1.0 / (1.0 - nd * nd / d2)
 }
 
-/// One monomer–monomer contact, PHYSICS.md §3–5 and step 3 of §8. `c` is updated in
+/// One monomer–monomer contact, docs/physics.md §3–5 and step 3 of §8. `c` is updated in
 /// place (pointers, twist, previous δ, previous n_c). Returns None if it broke.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
@@ -929,7 +929,7 @@ impl CpuSim {
         w.velocity = velocity;
     }
 
-    /// Take every wall away at once (a compaction box removed, PHYSICS.md §9). Their
+    /// Take every wall away at once (a compaction box removed, docs/physics.md §9). Their
     /// contacts' potentials are booked as `wall` losses, as a contact that breaks books
     /// what it holds, so the ledger stays closed; the forces of the last step lose the
     /// walls' part, so the next step is the one a fresh start from this state would take.
@@ -953,7 +953,7 @@ impl CpuSim {
     }
 
     /// Move monomers by `by[i]` without touching velocities or contact state (the
-    /// disturbance of a relaxation, PHYSICS.md §9). The next step's skin check sees the
+    /// disturbance of a relaxation, docs/physics.md §9). The next step's skin check sees the
     /// moves, so the candidate lists stay valid.
     pub fn displace(&mut self, by: &[V3]) {
         assert_eq!(by.len(), self.n, "one displacement per monomer");
@@ -1395,7 +1395,7 @@ impl CpuSim {
         });
     }
 
-    /// One velocity-Verlet step (PHYSICS.md §8).
+    /// One velocity-Verlet step (docs/physics.md §8).
     pub fn step(&mut self) -> Result<(), KernelError> {
         let dt = self.dt;
         let (m, inertia) = (self.derived.mass, self.derived.inertia);

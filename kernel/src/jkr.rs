@@ -1,4 +1,4 @@
-//! JKR normal interaction with hysteresis (PHYSICS.md §3; Johnson, Kendall & Roberts 1971,
+//! JKR normal interaction with hysteresis (docs/physics.md §3; Johnson, Kendall & Roberts 1971,
 //! in the dimensionless form of Wada et al. 2007 eqs. 4–6).
 //!
 //! With x = a/a0:  δ/δ0 = 3x² − 2x^{1/2},  F/F_c = 4(x³ − x^{3/2}),
@@ -117,7 +117,7 @@ mod tests {
         assert!((CBRT_6 - 6f64.cbrt()).abs() < 1e-15);
     }
 
-    /// PHYSICS.md §3 check values.
+    /// docs/physics.md §3 check values.
     #[test]
     fn check_values() {
         // δ = 0: x = (2/3)^{2/3}, F = −8/9 F_c, U = −0.84661 F_c δ_c

@@ -1,4 +1,4 @@
-//! The energy ledger (PHYSICS.md §8), all in J.
+//! The energy ledger (docs/physics.md §8), all in J.
 
 use serde::{Deserialize, Serialize};
 

@@ -1,4 +1,4 @@
-//! bouncemap's physics kernel: the monomer contact model of PHYSICS.md (Dominik &
+//! bouncemap's physics kernel: the monomer contact model of docs/physics.md (Dominik &
 //! Tielens 1997; Wada et al. 2007; Seizinger, Speith & Kley 2012), its CPU backend,
 //! and the energy ledger. Sans-IO: no files, no network.
 
@@ -22,7 +22,7 @@ pub use ledger::LedgerRow;
 pub use material::{Derived, Material, TwistModulus};
 pub use scene::Scene;
 
-/// Contact slots per particle (DESIGN.md): 12 is the kissing number of equal spheres,
+/// Contact slots per particle (ARCHITECTURE.md, "Invariants"): 12 is the kissing number of equal spheres,
 /// so 16 leaves room for overlapping packings; more is an error, never corruption.
 pub const CONTACT_SLOTS: usize = 16;
 

@@ -1,4 +1,4 @@
-//! Material data (PHYSICS.md §1) and the derived contact constants (§2).
+//! Material data (docs/physics.md §1) and the derived contact constants (§2).
 
 use serde::{Deserialize, Serialize};
 
@@ -75,7 +75,7 @@ impl Material {
     }
 }
 
-/// PHYSICS.md §2 **CHOICE** `twist_modulus`.
+/// docs/physics.md §2 **CHOICE** `twist_modulus`.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum TwistModulus {
@@ -87,7 +87,7 @@ pub enum TwistModulus {
 }
 
 /// Constants of one contact kind: monomer–monomer (reduced radius R = r/2) or
-/// monomer–wall (R = r), PHYSICS.md §2 and §6.
+/// monomer–wall (R = r), docs/physics.md §2 and §6.
 #[derive(Clone, Copy, Debug)]
 pub struct ContactConstants {
     /// Reduced radius R (m).

@@ -7,7 +7,7 @@ use crate::material::{Material, TwistModulus};
 use crate::KernelError;
 use serde::{Deserialize, Serialize};
 
-/// The default time step (PHYSICS.md §2).
+/// The default time step (docs/physics.md §2).
 pub const DEFAULT_DT_S: f64 = 3e-10;
 /// Most steps a scene runs (`duration_s / dt_s`) unless it sets `max_steps`: 1e9
 /// steps is 0.3 s of simulated time at the default dt, days of wall time even for a

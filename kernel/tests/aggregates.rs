@@ -1,4 +1,4 @@
-//! The aggregate generators (PHYSICS.md §9, paper §3) and their structure.
+//! The aggregate generators (docs/physics.md §9, paper §3) and their structure.
 
 use kernel::aggregate::{bam, cpe, format, Aggregate};
 use kernel::builders::equilibrium_distance;
@@ -181,7 +181,7 @@ fn file_format_round_trips_and_detects_damage() {
 }
 
 /// Random ballistic deposition (the cake static compaction starts from): φ ≈ 0.15
-/// (PHYSICS.md §11). Measured in the bulk, away from floor, sides and the rough top:
+/// (docs/physics.md §11). Measured in the bulk, away from floor, sides and the rough top:
 /// 0.170 (20 µm box), 0.164 (40 µm), 0.161 (60 µm), approaching the literature's 0.15
 /// slowly; every monomer touches the floor or an earlier one at 2r − δ0.
 #[test]

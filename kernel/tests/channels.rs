@@ -1,4 +1,4 @@
-//! Each inelastic channel alone (PHYSICS.md §5, §11): two monomers in contact, spun
+//! Each inelastic channel alone (docs/physics.md §5, §11): two monomers in contact, spun
 //! so that only one channel can dissipate; it books k·c per unit of displacement
 //! beyond the limit, and nothing else books.
 

@@ -1,4 +1,4 @@
-//! Collisions of two aggregates (PHYSICS.md §10): conservation, symmetry, the three
+//! Collisions of two aggregates (docs/physics.md §10): conservation, symmetry, the three
 //! outcomes at CI size, and each stop rule firing in a case built for it.
 
 use kernel::aggregate::{bam, cpe, Aggregate};

@@ -1,6 +1,7 @@
-//! The golden cases of `shared/golden/`: scenes with checkpoints from an independent
-//! f64 implementation of the reference step (PHYSICS.md §8). Every checkpoint must
-//! match to 1e-6 relative (the README there: a 1e-14 perturbation moves them < 1e-9).
+//! The golden cases of `kernel/tests/golden/` (data; its README says where they come
+//! from): scenes with checkpoints from an independent f64 implementation of the
+//! reference step (docs/physics.md, "The step"). Every checkpoint must match to 1e-6
+//! relative (a 1e-14 perturbation moves them < 1e-9).
 
 use kernel::scene::{Effect, Particles, Scene};
 use kernel::Backend;
@@ -12,9 +13,7 @@ fn golden_dir() -> PathBuf {
     if let Some(p) = std::env::var_os("BOUNCEMAP_GOLDEN") {
         return PathBuf::from(p);
     }
-    let here = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
-    // kernel/ → project root → shared/ beside it
-    here.join("../../shared/golden")
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/golden")
 }
 
 fn vecs(v: &Value) -> Vec<[f64; 3]> {
@@ -89,7 +88,7 @@ fn check_case_gpu(name: &str) {
 
 fn check_case_on(backend: &Backend, name: &str) {
     let text = std::fs::read_to_string(golden_dir().join(format!("{name}.json")))
-        .unwrap_or_else(|e| panic!("golden case {name}: {e} (is shared/ beside the project?)"));
+        .unwrap_or_else(|e| panic!("golden case {name}: {e} (kernel/tests/golden/, or $BOUNCEMAP_GOLDEN)"));
     let g: Value = serde_json::from_str(&text).unwrap();
     let scene = scene_of(&g);
     let mut sim = backend.create(&scene).unwrap();

@@ -267,7 +267,7 @@ fn refusals_name_the_reason() {
     assert!(bad.to_string().contains("matches no adapter"), "{bad}");
 }
 
-/// The hard cases of the kernel issue in every mode (PHYSICS.md §11, hard_cases.rs).
+/// The hard cases of the kernel issue in every mode (docs/physics.md §11, hard_cases.rs).
 #[test]
 fn hard_cases_every_mode() {
     let g = gpu();

@@ -1,4 +1,4 @@
-//! Physics checks against PHYSICS.md: derived constants, analytic thresholds,
+//! Physics checks against docs/physics.md: derived constants, analytic thresholds,
 //! conservation laws, symmetry, determinism, and each inelastic channel alone.
 
 mod common;
@@ -11,7 +11,7 @@ fn close(what: &str, ours: f64, expected: f64, rel: f64) {
     assert!(e < rel, "{what}: {ours:e} vs {expected:e} (rel {e:.2e} > {rel:e})");
 }
 
-/// PHYSICS.md §2 table, to 1e-4 (the table's own rounding is 5 significant digits).
+/// docs/physics.md §2 table, to 1e-4 (the table's own rounding is 5 significant digits).
 #[test]
 fn derived_constants_match_the_table() {
     let d = Derived::new(&Material::silicate(), TwistModulus::Reduced);

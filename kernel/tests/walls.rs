@@ -1,4 +1,4 @@
-//! Walls (PHYSICS.md §6): the same JKR laws with reduced radius r, a fixed pointer on
+//! Walls (docs/physics.md §6): the same JKR laws with reduced radius r, a fixed pointer on
 //! the wall normal; moving walls do work that the ledger books as `work_wall`.
 
 mod common;
@@ -118,7 +118,7 @@ fn viscous_damping_books_what_it_removes() {
     assert!(out.energy_error_rel < 1e-12);
 }
 
-/// Compaction's controls (static compaction, PHYSICS.md §9): a wall whose speed changes
+/// Compaction's controls (static compaction, docs/physics.md §9): a wall whose speed changes
 /// mid-run stays where it was, drags a stuck monomer at the new speed, reports the
 /// load the monomer puts on it (pressing: > 0), and when the walls are taken away the
 /// ledger books what their contacts held, so E_total is the same before and after.

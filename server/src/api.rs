@@ -42,10 +42,16 @@ fn err(code: StatusCode, msg: impl Into<String>) -> ApiError {
     ApiError(code, ErrorBody { error: msg.into(), errors: vec![] })
 }
 
+/// A 500: the details go to the coordinator's log under an id, not to the client.
+fn internal(detail: impl std::fmt::Display) -> ApiError {
+    let id = uuid::Uuid::new_v4().simple().to_string();
+    tracing::error!("internal error {id}: {detail}");
+    err(StatusCode::INTERNAL_SERVER_ERROR, format!("internal error {id} (the coordinator's log has the details)"))
+}
+
 impl From<sqlx::Error> for ApiError {
     fn from(e: sqlx::Error) -> Self {
-        tracing::error!("database: {e}");
-        err(StatusCode::INTERNAL_SERVER_ERROR, format!("database error: {e}"))
+        internal(format!("database: {e}"))
     }
 }
 
@@ -56,10 +62,7 @@ impl From<UploadError> for ApiError {
                 err(StatusCode::PAYLOAD_TOO_LARGE, format!("the body exceeds {limit} bytes"))
             }
             UploadError::Body(m) => err(StatusCode::BAD_REQUEST, format!("reading the body: {m}")),
-            UploadError::Io(e) => {
-                tracing::error!("storing an upload: {e}");
-                err(StatusCode::INTERNAL_SERVER_ERROR, format!("storing the upload: {e}"))
-            }
+            UploadError::Io(e) => internal(format!("storing an upload: {e}")),
         }
     }
 }
@@ -308,8 +311,8 @@ async fn map_png(
     let svg = rendered(&st, id, false).await?;
     let png = tokio::task::spawn_blocking(move || crate::plot::svg_to_png(&svg, scale))
         .await
-        .map_err(|e| err(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()))?
-        .map_err(|e| err(StatusCode::INTERNAL_SERVER_ERROR, e))?;
+        .map_err(internal)?
+        .map_err(internal)?;
     Ok(([(header::CONTENT_TYPE, "image/png")], png).into_response())
 }
 
@@ -370,9 +373,7 @@ async fn complete(
         if !r.ledger.is_empty() {
             let rows = std::mem::take(&mut r.ledger);
             r.ledger_rows = rows.len() as u64;
-            let bytes = tokio::task::spawn_blocking(move || wire::ledger::encode(&rows))
-                .await
-                .map_err(|e| err(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()))?;
+            let bytes = tokio::task::spawn_blocking(move || wire::ledger::encode(&rows)).await.map_err(internal)?;
             r.ledger_artifact = Some(db::put_artifact_bytes(&st, ArtifactKind::Ledger, bytes).await?);
         }
     }
@@ -438,9 +439,8 @@ async fn put_artifact(
         return Err(err(StatusCode::BAD_REQUEST, format!("artifact {hash}: the body hashes to {}", got.sha256)));
     }
     let (path, bytes) = (got.path.clone(), got.bytes);
-    let checked = tokio::task::spawn_blocking(move || files::validate_artifact(kind, &path, bytes))
-        .await
-        .map_err(|e| err(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()))?;
+    let checked =
+        tokio::task::spawn_blocking(move || files::validate_artifact(kind, &path, bytes)).await.map_err(internal)?;
     if let Err(m) = checked {
         got.discard();
         return Err(err(StatusCode::BAD_REQUEST, format!("artifact {hash} is not a valid {} file: {m}", kind.name())));
@@ -460,9 +460,7 @@ async fn get_artifact(State(st): State<AppState>, _: Read, Path(hash): Path<Stri
 
 /// A file as a streamed response body.
 async fn stream_file(path: &std::path::Path, content_type: &'static str) -> ApiResult<Response> {
-    let f = tokio::fs::File::open(path)
-        .await
-        .map_err(|e| err(StatusCode::INTERNAL_SERVER_ERROR, format!("{}: {e}", path.display())))?;
+    let f = tokio::fs::File::open(path).await.map_err(|e| internal(format!("{}: {e}", path.display())))?;
     let len = f.metadata().await.map(|m| m.len()).ok();
     let body = Body::from_stream(tokio_util::io::ReaderStream::new(f));
     let mut resp = ([(header::CONTENT_TYPE, content_type)], body).into_response();
@@ -492,9 +490,8 @@ async fn put_checkpoint(
     let dir = st.cfg.data_dir.join("checkpoints");
     let got = files::receive(body, &dir, MAX_FILE_BYTES as u64).await?;
     let (path, step) = (got.path.clone(), q.step);
-    let checked = tokio::task::spawn_blocking(move || files::validate_checkpoint(&path, step))
-        .await
-        .map_err(|e| err(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()))?;
+    let checked =
+        tokio::task::spawn_blocking(move || files::validate_checkpoint(&path, step)).await.map_err(internal)?;
     if let Err(m) = checked {
         got.discard();
         return Err(err(StatusCode::BAD_REQUEST, m));
@@ -536,8 +533,8 @@ async fn job_ledger(
             let path = st.cfg.data_dir.join("artifacts").join(&hash);
             tokio::task::spawn_blocking(move || files::ledger_points(&path, rows, points))
                 .await
-                .map_err(|e| err(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()))?
-                .map_err(|e| err(StatusCode::INTERNAL_SERVER_ERROR, e))?
+                .map_err(internal)?
+                .map_err(internal)?
         }
         db::LedgerSource::Inline(rows) => {
             let stride = (rows.len() as u64).div_ceil(points - 1).max(1) as usize;

@@ -1,4 +1,4 @@
-//! The bouncemap coordinator (DESIGN.md, "The coordinator"): sweeps become jobs in
+//! The bouncemap coordinator (ARCHITECTURE.md, "The sweep runner"): sweeps become jobs in
 //! SQLite, workers claim them over HTTP under leases, results and artifacts come back.
 //! Only this crate touches the database.
 

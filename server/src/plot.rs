@@ -3,7 +3,7 @@
 //! filling factor φ on x, collision velocity v on a log axis on y, one panel per
 //! orientation and one for their average. A cell's fill is γ (the largest fragment
 //! over the total mass) from red (fragmentation, γ → 0) through yellow (γ ≈ 0.5) to
-//! green (sticking, γ = 1); bouncing (γ₂ large, γ + γ₂ ≈ 1, PHYSICS.md §10) is told
+//! green (sticking, γ = 1); bouncing (γ₂ large, γ + γ₂ ≈ 1, docs/physics.md §10) is told
 //! apart from a γ ≈ 0.5 fragmentation by hatching; cells not finished show their state.
 
 use serde_json::Value;

@@ -1,4 +1,4 @@
-//! The sweep spec (DESIGN.md, "The coordinator"), its validation and the jobs it
+//! The sweep spec (ARCHITECTURE.md, "The sweep runner"), its validation and the jobs it
 //! enumerates. Every error names the field (JSON path) and the allowed range.
 
 use serde::{Deserialize, Serialize};

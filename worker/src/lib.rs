@@ -1,4 +1,4 @@
-//! The bouncemap worker daemon (DESIGN.md, "The worker"): one runner per selected
+//! The bouncemap worker daemon (ARCHITECTURE.md, "The sweep runner"; docs/runner.md): one runner per selected
 //! adapter claims a job it can start, runs the kernel on a blocking thread, sends
 //! heartbeats from its own task, uploads checkpoints, and reports. A finished result is
 //! written to the outbox on disk before it is sent and removed only once the

@@ -1,4 +1,4 @@
-//! Aggregates (PHYSICS.md §9, paper §3): the three preparation methods, their
+//! Aggregates (docs/physics.md §9, paper §3): the three preparation methods, their
 //! structure analysis, and the shared geometry they use.
 
 pub mod bam;

@@ -1,4 +1,4 @@
-//! The first stage of static compaction (paper §3.3, PHYSICS.md §9): a cuboid cake by
+//! The first stage of static compaction (paper §3.3, docs/physics.md §9): a cuboid cake by
 //! random ballistic deposition. The compaction, relaxation and cut are `sc`.
 
 use crate::math::V3;

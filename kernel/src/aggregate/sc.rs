@@ -1,4 +1,4 @@
-//! Static compaction (paper §3.3, PHYSICS.md §9): an RBD cake in a box of six walls,
+//! Static compaction (paper §3.3, docs/physics.md §9): an RBD cake in a box of six walls,
 //! compacted slowly to a target filling factor, relaxed, released, and a sphere cut
 //! out of its middle.
 //!

@@ -1,4 +1,4 @@
-// The contact laws of PHYSICS.md §3–5 in WGSL: the twins of the Rust functions of
+// The contact laws of docs/physics.md §3–5 in WGSL: the twins of the Rust functions of
 // `kernel/src/jkr.rs` and `kernel/src/cpu.rs`, with the same names, arguments and SI
 // units. `R` is the type of the contact math (f64 in mode f64, f32 in mixed and f32);
 // the constants (Y_BREAK, RADIUS, F_C, …) come from the header `gpu::source` writes.

@@ -1,5 +1,5 @@
-//! The GPU backend: the reference step of PHYSICS.md §8 in WGSL compute shaders on
-//! wgpu 30 (Vulkan), the same algorithm as `CpuSim` (DESIGN.md "The kernel").
+//! The GPU backend: the reference step of docs/physics.md §8 in WGSL compute shaders on
+//! wgpu 30 (Vulkan), the same algorithm as `CpuSim` (ARCHITECTURE.md, "The step").
 //!
 //! - Precision modes (`Precision`): `f64` (needs SHADER_F64), `mixed` (positions,
 //!   velocities and sums in f64, contact math in f32), `f32`.

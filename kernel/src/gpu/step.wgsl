@@ -1,4 +1,4 @@
-// The reference step of PHYSICS.md §8 as compute passes (DESIGN.md "The kernel"), the
+// The reference step of docs/physics.md §8 as compute passes (ARCHITECTURE.md, "The step"), the
 // GPU twin of `CpuSim::step`: predict → (cell list and candidates, when a particle
 // moved half the skin) → form contacts → per-contact forces (and breaking) → reverse
 // slot lists (when contacts changed) → per-particle gather and correct → finish. The
