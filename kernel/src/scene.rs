@@ -7,8 +7,8 @@ use crate::material::{Material, TwistModulus};
 use crate::KernelError;
 use serde::{Deserialize, Serialize};
 
-/// The default time step (docs/physics.md §2).
-pub const DEFAULT_DT_S: f64 = 3e-10;
+/// The default time step (docs/physics.md §2), written once, in `wire`.
+pub const DEFAULT_DT_S: f64 = wire::sweep::DEFAULT_DT_S;
 /// Most steps a scene runs (`duration_s / dt_s`) unless it sets `max_steps`: 1e9
 /// steps is 0.3 s of simulated time at the default dt, days of wall time even for a
 /// small scene. A scene asking for more is almost always a typo in a unit.

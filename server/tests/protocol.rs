@@ -538,3 +538,18 @@ async fn random_protocol_bodies_never_fail_the_server_or_change_the_database() {
     assert!(n.refused > 150, "most mutations are refused: {n:?}");
     assert_eq!((n.server_errors, n.changed_on_refusal), (0, 0), "{n:?}");
 }
+
+/// A database failure is a 500 that names an id for the log, not the database's own
+/// text (issue 14: "a 500 sends the database's error text to the client").
+#[tokio::test]
+async fn a_server_error_does_not_send_internal_details() {
+    let c = coord("500", 60.0).await;
+    assert_eq!(c.post("/api/v1/sweeps", &tiny_spec()).await.code, 201);
+    let db = c.dir.join("bouncemap.sqlite");
+    let other = sqlx::SqlitePool::connect(&format!("sqlite://{}", db.display())).await.unwrap();
+    sqlx::query("DROP TABLE sweep_jobs").execute(&other).await.unwrap();
+    let r = c.get("/api/v1/sweeps/1").await;
+    assert_eq!(r.code, 500);
+    let t = r.text();
+    assert!(t.contains("internal error") && !t.contains("sweep_jobs") && !t.contains("no such table"), "{t}");
+}

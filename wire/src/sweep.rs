@@ -14,6 +14,9 @@ pub const MAX_DIAMETER_UM: f64 = 200.0;
 pub const SC_FILLING_FACTOR: (f64, f64) = (0.2, 0.58);
 pub const MAX_VELOCITY_M_S: f64 = 1000.0;
 pub const MAX_DT_S: f64 = 1e-8;
+/// The default time step (docs/physics.md §2), for sweeps and scenes alike
+/// (`kernel::scene::DEFAULT_DT_S` is this one).
+pub const DEFAULT_DT_S: f64 = 3e-10;
 pub const MAX_NAME: usize = 200;
 /// Steps one collision may take unless the spec raises it (`max_steps_per_collision`):
 /// 1e8 steps is ~3 days for a 30 µm pair on one CPU core, hours on a GPU. The estimate
@@ -124,7 +127,7 @@ pub struct KernelSettings {
 }
 
 fn default_dt() -> f64 {
-    3e-10
+    DEFAULT_DT_S
 }
 fn f64_name() -> String {
     "f64".into()

@@ -98,14 +98,14 @@ pub async fn run(cfg: Config, shutdown: impl std::future::Future<Output = ()> + 
                 .context("thread pool")?,
         );
         let name = format!("{}/cpu{k}", cfg.name);
-        tasks.push(tokio::spawn(async move { runner(name, client, cfg, stop, Engine::Cpu(pool)).await }));
+        tasks.push(tokio::spawn(async move { runner(name, client, cfg, stop, Hardware::Cpu(pool)).await }));
     }
     for sel in &cfg.gpu_adapters {
         let gpu = kernel::gpu::Gpu::open(Some(sel)).with_context(|| format!("GPU adapter {sel:?}"))?;
         tracing::info!("GPU runner on adapter {}: {} ({:?})", gpu.info().index, gpu.info().name, gpu.info().precisions);
         let name = format!("{}/gpu{}", cfg.name, gpu.info().index);
         let (client, cfg, stop) = (client.clone(), cfg.clone(), stop.clone());
-        tasks.push(tokio::spawn(async move { runner(name, client, cfg, stop, Engine::Gpu(gpu)).await }));
+        tasks.push(tokio::spawn(async move { runner(name, client, cfg, stop, Hardware::Gpu(gpu)).await }));
     }
     for t in tasks {
         t.await.context("runner task")??;
@@ -115,16 +115,16 @@ pub async fn run(cfg: Config, shutdown: impl std::future::Future<Output = ()> + 
 
 /// What a runner computes on: a CPU thread pool or one GPU adapter.
 #[derive(Clone)]
-enum Engine {
+enum Hardware {
     Cpu(Arc<rayon::ThreadPool>),
     Gpu(kernel::gpu::Gpu),
 }
 
-impl Engine {
+impl Hardware {
     fn capabilities(&self) -> Capabilities {
         match self {
-            Engine::Cpu(_) => Capabilities { backends: vec!["cpu".into()], precisions: vec!["f64".into()] },
-            Engine::Gpu(g) => Capabilities {
+            Hardware::Cpu(_) => Capabilities { backends: vec!["cpu".into()], precisions: vec!["f64".into()] },
+            Hardware::Gpu(g) => Capabilities {
                 backends: vec!["gpu".into()],
                 precisions: g.info().precisions.iter().map(|p| p.name().to_string()).collect(),
             },
@@ -137,7 +137,7 @@ pub fn backoff(attempt: u32) -> Duration {
     Duration::from_secs_f64((0.5 * 2f64.powi(attempt.min(6) as i32)).min(30.0))
 }
 
-async fn runner(name: String, client: Client, cfg: Config, stop: Arc<AtomicBool>, engine: Engine) -> Result<()> {
+async fn runner(name: String, client: Client, cfg: Config, stop: Arc<AtomicBool>, engine: Hardware) -> Result<()> {
     let req = ClaimRequest { worker: name.clone(), capabilities: engine.capabilities(), wait_s: cfg.wait_s };
     let mut failures = 0u32;
     let mut idle_since = std::time::Instant::now();
@@ -209,7 +209,7 @@ async fn inputs(client: &Client, cfg: &Config, c: &Claim) -> Result<Inputs> {
     Ok(inputs)
 }
 
-async fn run_job(client: &Client, cfg: &Config, name: &str, c: Claim, stop: &Arc<AtomicBool>, engine: Engine) {
+async fn run_job(client: &Client, cfg: &Config, name: &str, c: Claim, stop: &Arc<AtomicBool>, engine: Hardware) {
     let inputs = match inputs(client, cfg, &c).await {
         Ok(i) => i,
         Err(e) => {
@@ -263,8 +263,8 @@ async fn run_job(client: &Client, cfg: &Config, name: &str, c: Claim, stop: &Arc
     let ctl2 = ctl.clone();
     let worker_name = name.to_string();
     let outcome = tokio::task::spawn_blocking(move || match engine {
-        Engine::Cpu(pool) => pool.install(|| execute(&spec, inputs, &ctl2, &worker_name, None)),
-        Engine::Gpu(gpu) => execute(&spec, inputs, &ctl2, &worker_name, Some(&gpu)),
+        Hardware::Cpu(pool) => pool.install(|| execute(&spec, inputs, &ctl2, &worker_name, None)),
+        Hardware::Gpu(gpu) => execute(&spec, inputs, &ctl2, &worker_name, Some(&gpu)),
     })
     .await
     .unwrap_or_else(|e| Outcome::Failed(format!("the kernel thread panicked: {e}"), false));
