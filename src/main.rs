@@ -204,6 +204,12 @@ fn simulate(
 }
 
 fn main() {
+    // Before any thread exists: lavapipe (the CPU Vulkan driver) runs inline, 10× faster
+    // for the step's small dispatches, unless the user chose (kernel::gpu::LAVAPIPE_ENV).
+    let (k, v) = kernel::gpu::LAVAPIPE_ENV;
+    if std::env::var_os(k).is_none() {
+        std::env::set_var(k, v);
+    }
     let cli = Cli::parse();
     let r = match cli.command {
         Command::Simulate { scene, out, final_state, threads, backend } => {

@@ -10,9 +10,11 @@ pub mod engine;
 #[cfg(feature = "gpu")]
 pub mod gpu;
 pub mod jkr;
+mod laws;
 pub mod ledger;
 pub mod material;
 pub mod math;
+pub mod model;
 pub mod rng;
 pub mod scene;
 

@@ -9,6 +9,7 @@ mod common;
 use common::*;
 
 fn gpu() -> Gpu {
+    lavapipe_inline();
     Gpu::open(std::env::var("BOUNCEMAP_ADAPTER").ok().as_deref())
         .expect("a Vulkan adapter (CI installs Mesa's lavapipe: mesa-vulkan-drivers)")
 }
@@ -263,6 +264,7 @@ fn refusals_name_the_reason() {
         }
         other => panic!("expected a refusal, got {:?}", other.err()),
     }
+    lavapipe_inline();
     let bad = Gpu::open(Some("no such adapter")).err().expect("no adapter matches");
     assert!(bad.to_string().contains("matches no adapter"), "{bad}");
 }

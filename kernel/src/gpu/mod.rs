@@ -113,17 +113,15 @@ pub struct AdapterInfo {
     pub max_buffer_size: u64,
 }
 
+/// The environment Mesa's lavapipe (the CPU Vulkan driver of CI) runs best in: it hands
+/// each dispatch to worker threads, whose wake-ups cost ~1 ms per step of ~10 small
+/// dispatches, 10× the work itself (measured: 2000 steps of a pair, 2.3 s threaded,
+/// 0.21 s inline); `LP_NUM_THREADS=0` runs it inline. Real GPUs ignore the variable.
+/// The kernel never sets it: the binary does at start (unless the user chose), and
+/// test programs that open a GPU do before their first test.
+pub const LAVAPIPE_ENV: (&str, &str) = ("LP_NUM_THREADS", "0");
+
 fn instance() -> wgpu::Instance {
-    // Mesa's lavapipe (the CPU Vulkan driver of CI) hands each dispatch to worker
-    // threads; the wake-ups cost ~1 ms per step of ~10 small dispatches, 10× the
-    // work itself (measured: 2000 steps of a pair, 2.3 s threaded, 0.21 s inline).
-    // Run it inline unless the user chose; real GPUs ignore the variable.
-    static LAVAPIPE: std::sync::Once = std::sync::Once::new();
-    LAVAPIPE.call_once(|| {
-        if std::env::var_os("LP_NUM_THREADS").is_none() {
-            std::env::set_var("LP_NUM_THREADS", "0");
-        }
-    });
     let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
     desc.backends = wgpu::Backends::VULKAN;
     wgpu::Instance::new(desc)

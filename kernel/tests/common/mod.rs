@@ -109,3 +109,15 @@ pub fn angular_momentum(sim: &CpuSim) -> [f64; 3] {
     }
     l
 }
+
+/// Run Mesa's lavapipe inline (`kernel::gpu::LAVAPIPE_ENV`), as the binary does, before
+/// the first GPU of a test program opens (the kernel itself sets no environment).
+pub fn lavapipe_inline() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        let (k, v) = kernel::gpu::LAVAPIPE_ENV;
+        if std::env::var_os(k).is_none() {
+            std::env::set_var(k, v);
+        }
+    });
+}
