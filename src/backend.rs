@@ -9,8 +9,8 @@ use kernel::Backend;
 #[derive(Args, Debug, Clone)]
 pub struct BackendArgs {
     /// cpu (f64 reference, rayon) or gpu (wgpu, Vulkan).
-    #[arg(long, default_value = "cpu", value_parser = ["cpu", "gpu"])]
-    pub backend: String,
+    #[arg(long, default_value = "cpu")]
+    pub backend: wire::Backend,
     /// GPU adapter: index, PCI bus id or part of the name, as `bouncemap gpus` lists
     /// them (default: the first).
     #[arg(long)]
@@ -18,25 +18,23 @@ pub struct BackendArgs {
     /// GPU precision: f64 (needs SHADER_F64), mixed (f64 positions, f32 contact math)
     /// or f32. The CPU backend is always f64.
     #[arg(long)]
-    pub precision: Option<String>,
+    pub precision: Option<Precision>,
 }
 
 impl BackendArgs {
     pub fn resolve(&self) -> Result<Backend> {
-        match self.backend.as_str() {
-            "cpu" => {
+        match self.backend {
+            wire::Backend::Cpu => {
                 if self.adapter.is_some() {
                     bail!("--adapter needs --backend gpu");
                 }
-                if let Some(p) = &self.precision {
-                    if p != "f64" {
-                        bail!("--precision {p}: the cpu backend runs f64 only (use --backend gpu)");
-                    }
+                if let Some(p) = self.precision.filter(|p| !wire::Backend::Cpu.precisions().contains(p)) {
+                    bail!("--precision {p}: the cpu backend runs f64 only (use --backend gpu)");
                 }
                 Ok(Backend::Cpu)
             }
-            _ => {
-                let precision: Precision = self.precision.as_deref().unwrap_or("f64").parse()?;
+            wire::Backend::Gpu => {
+                let precision = self.precision.unwrap_or(Precision::F64);
                 let gpu = Gpu::open(self.adapter.as_deref())?;
                 gpu.require(precision).map_err(|e| match e {
                     kernel::KernelError::Invalid { field, message } => anyhow::anyhow!("--{field} {message}"),

@@ -32,7 +32,10 @@ pub fn run(workers: usize, jobs: usize) -> Result<()> {
             tasks.push(tokio::spawn(async move {
                 let req = wire::ClaimRequest {
                     worker: format!("sim{k}"),
-                    capabilities: wire::Capabilities { backends: vec!["cpu".into()], precisions: vec!["f64".into()] },
+                    capabilities: wire::Capabilities {
+                        backends: vec![wire::Backend::Cpu],
+                        precisions: vec![wire::Precision::F64],
+                    },
                     wait_s: 0.0,
                 };
                 let mut mine = Vec::new();

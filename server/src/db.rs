@@ -147,8 +147,8 @@ pub async fn create_sweep(state: &AppState, spec: &SweepSpec, text: &str) -> Res
         .bind(deps[0])
         .bind(deps[1])
         .bind(spec.priority)
-        .bind(&spec.kernel.backend)
-        .bind(&spec.kernel.precision)
+        .bind(spec.kernel.backend.name())
+        .bind(spec.kernel.precision.name())
         .bind(sweep_id)
         .bind(c.phi_index as i64)
         .bind(c.v_index as i64)
@@ -207,8 +207,10 @@ pub async fn insert_noop_jobs(state: &AppState, n: usize) -> Result<(), sqlx::Er
 /// Hand the best claimable job to this worker, or None.
 pub async fn try_claim(state: &AppState, req: &ClaimRequest) -> Result<Option<Claim>, sqlx::Error> {
     let t = now();
-    let backends = format!(",{},", req.capabilities.backends.join(","));
-    let precisions = format!(",{},", req.capabilities.precisions.join(","));
+    // Typed lists, written as the names the jobs table holds.
+    let names = |v: Vec<&str>| format!(",{},", v.join(","));
+    let backends = names(req.capabilities.backends.iter().map(|b| b.name()).collect());
+    let precisions = names(req.capabilities.precisions.iter().map(|p| p.name()).collect());
     let token = uuid::Uuid::new_v4().simple().to_string();
     let lease_s = state.cfg.lease_s;
     let mut tx = state.db.begin().await?;

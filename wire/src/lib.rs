@@ -8,16 +8,16 @@ use serde::{Deserialize, Serialize};
 pub mod aggfile;
 pub mod ledger;
 pub mod sweep;
+pub mod vocab;
 
 pub use sweep::{AggregateRecipe, Axis, Enumerated, FieldError, KernelSettings, SweepSpec};
+pub use vocab::{Backend, BackendChoice, Precision};
 
 /// What a worker can run.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct Capabilities {
-    /// `cpu`, `gpu`.
-    pub backends: Vec<String>,
-    /// `f64`, `mixed`, `f32`.
-    pub precisions: Vec<String>,
+    pub backends: Vec<Backend>,
+    pub precisions: Vec<Precision>,
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize)]

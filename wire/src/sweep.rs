@@ -118,27 +118,24 @@ impl AggregateRecipe {
 pub struct KernelSettings {
     #[serde(default = "default_dt")]
     pub dt_s: f64,
-    /// `f64`, `mixed` or `f32`.
-    #[serde(default = "f64_name")]
-    pub precision: String,
-    /// `any`, `cpu` or `gpu`.
-    #[serde(default = "any")]
-    pub backend: String,
+    /// `f64` (default), `mixed` or `f32`.
+    #[serde(default = "f64_precision")]
+    pub precision: crate::Precision,
+    /// `any` (default), `cpu` or `gpu`.
+    #[serde(default)]
+    pub backend: crate::BackendChoice,
 }
 
 fn default_dt() -> f64 {
     DEFAULT_DT_S
 }
-fn f64_name() -> String {
-    "f64".into()
-}
-fn any() -> String {
-    "any".into()
+fn f64_precision() -> crate::Precision {
+    crate::Precision::F64
 }
 
 impl Default for KernelSettings {
     fn default() -> Self {
-        KernelSettings { dt_s: default_dt(), precision: f64_name(), backend: any() }
+        KernelSettings { dt_s: default_dt(), precision: f64_precision(), backend: crate::BackendChoice::Any }
     }
 }
 
@@ -347,13 +344,13 @@ impl SweepSpec {
         if !(k.dt_s.is_finite() && k.dt_s > 0.0 && k.dt_s <= MAX_DT_S) {
             e("kernel.dt_s", format!("must lie in (0, {MAX_DT_S:e}] s, got {}", k.dt_s));
         }
-        if !["f64", "mixed", "f32"].contains(&k.precision.as_str()) {
-            e("kernel.precision", format!("must be f64, mixed or f32, got {:?}", k.precision));
-        }
-        if !["any", "cpu", "gpu"].contains(&k.backend.as_str()) {
-            e("kernel.backend", format!("must be any, cpu or gpu, got {:?}", k.backend));
-        } else if k.backend == "cpu" && k.precision != "f64" {
-            e("kernel.precision", format!("the cpu backend runs f64 only, got {:?}", k.precision));
+        // The names themselves are checked when the spec is parsed (typed).
+        if !k.backend.precisions().contains(&k.precision) {
+            let names: Vec<&str> = k.backend.precisions().iter().map(|p| p.name()).collect();
+            e(
+                "kernel.precision",
+                format!("the {} backend runs {} only, got {}", k.backend, names.join(", "), k.precision),
+            );
         }
         if !(-1000..=1000).contains(&self.priority) {
             e("priority", format!("must lie in [-1000, 1000], got {}", self.priority));

@@ -171,8 +171,8 @@ fn collide(
 ) -> Result<Outcome, (String, bool)> {
     let backend = match gpu {
         Some(g) => {
-            let precision: kernel::gpu::Precision = job.kernel.precision.parse().map_err(kernel_err)?;
-            if job.kernel.backend == "cpu" || !g.supports(precision) {
+            let precision = job.kernel.precision;
+            if !job.kernel.backend.allows(wire::Backend::Gpu) || !g.supports(precision) {
                 // The claim matched capabilities: this is a coordinator bug, not bad input.
                 return Err((
                     format!(
@@ -187,7 +187,8 @@ fn collide(
             Backend::Gpu { gpu: g.clone(), precision }
         }
         None => {
-            if job.kernel.precision != "f64" || job.kernel.backend == "gpu" {
+            let cpu = wire::Backend::Cpu;
+            if !job.kernel.backend.allows(cpu) || !cpu.precisions().contains(&job.kernel.precision) {
                 return Err((
                     format!(
                         "this runner is the cpu backend in f64; the job asks for {} on {}",

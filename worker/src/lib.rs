@@ -123,11 +123,13 @@ enum Hardware {
 impl Hardware {
     fn capabilities(&self) -> Capabilities {
         match self {
-            Hardware::Cpu(_) => Capabilities { backends: vec!["cpu".into()], precisions: vec!["f64".into()] },
-            Hardware::Gpu(g) => Capabilities {
-                backends: vec!["gpu".into()],
-                precisions: g.info().precisions.iter().map(|p| p.name().to_string()).collect(),
+            Hardware::Cpu(_) => Capabilities {
+                backends: vec![wire::Backend::Cpu],
+                precisions: wire::Backend::Cpu.precisions().to_vec(),
             },
+            Hardware::Gpu(g) => {
+                Capabilities { backends: vec![wire::Backend::Gpu], precisions: g.info().precisions.clone() }
+            }
         }
     }
 }

@@ -50,24 +50,20 @@ const C_TOUCH: usize = 8;
 const C_ERR_SLOT_STEP: usize = 10;
 const NCTL: usize = 16;
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, serde::Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Precision {
-    F64,
-    Mixed,
-    F32,
+/// The precision modes are the shared vocabulary's (`wire::Precision`); what each means
+/// for the shaders is here.
+pub use wire::Precision;
+
+/// The WGSL layout of a precision mode.
+trait ModeLayout {
+    /// WGSL types of the particle state P and of the contact math R.
+    fn types(self) -> (&'static str, &'static str);
+    /// Bytes of P and of R.
+    fn sizes(self) -> (usize, usize);
+    fn needs_f64(self) -> bool;
 }
 
-impl Precision {
-    pub const ALL: [Precision; 3] = [Precision::F64, Precision::Mixed, Precision::F32];
-    pub fn name(self) -> &'static str {
-        match self {
-            Precision::F64 => "f64",
-            Precision::Mixed => "mixed",
-            Precision::F32 => "f32",
-        }
-    }
-    /// WGSL types of the particle state P and of the contact math R.
+impl ModeLayout for Precision {
     fn types(self) -> (&'static str, &'static str) {
         match self {
             Precision::F64 => ("f64", "f64"),
@@ -75,7 +71,6 @@ impl Precision {
             Precision::F32 => ("f32", "f32"),
         }
     }
-    /// Bytes of P and of R.
     fn sizes(self) -> (usize, usize) {
         let bytes = |t: &str| if t == "f64" { 8 } else { 4 };
         let (p, r) = self.types();
@@ -83,18 +78,6 @@ impl Precision {
     }
     fn needs_f64(self) -> bool {
         self != Precision::F32
-    }
-}
-
-impl std::str::FromStr for Precision {
-    type Err = KernelError;
-    fn from_str(s: &str) -> Result<Precision, KernelError> {
-        match s {
-            "f64" => Ok(Precision::F64),
-            "mixed" => Ok(Precision::Mixed),
-            "f32" => Ok(Precision::F32),
-            _ => Err(KernelError::invalid("precision", format!("{s:?} is not one of f64, mixed, f32"))),
-        }
     }
 }
 
