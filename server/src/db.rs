@@ -207,10 +207,10 @@ pub async fn insert_noop_jobs(state: &AppState, n: usize) -> Result<(), sqlx::Er
 /// Hand the best claimable job to this worker, or None.
 pub async fn try_claim(state: &AppState, req: &ClaimRequest) -> Result<Option<Claim>, sqlx::Error> {
     let t = now();
-    // Typed lists, written as the names the jobs table holds.
-    let names = |v: Vec<&str>| format!(",{},", v.join(","));
-    let backends = names(req.capabilities.backends.iter().map(|b| b.name()).collect());
-    let precisions = names(req.capabilities.precisions.iter().map(|p| p.name()).collect());
+    // The typed lists as JSON arrays of the names the jobs table holds, read in SQL with
+    // json_each (no string matching).
+    let backends = serde_json::to_string(&req.capabilities.backends).expect("names serialise");
+    let precisions = serde_json::to_string(&req.capabilities.precisions).expect("names serialise");
     let token = uuid::Uuid::new_v4().simple().to_string();
     let lease_s = state.cfg.lease_s;
     let mut tx = state.db.begin().await?;
@@ -219,8 +219,8 @@ pub async fn try_claim(state: &AppState, req: &ClaimRequest) -> Result<Option<Cl
                 attempts = attempts + 1, cancel_requested = 0, updated_at = ?4
          WHERE id = (SELECT id FROM jobs
                      WHERE state = 'queued'
-                       AND (backend = 'any' OR instr(?5, ',' || backend || ',') > 0)
-                       AND instr(?6, ',' || precision || ',') > 0
+                       AND (backend = 'any' OR backend IN (SELECT value FROM json_each(?5)))
+                       AND precision IN (SELECT value FROM json_each(?6))
                      ORDER BY priority DESC, id LIMIT 1)
          RETURNING id, attempts, spec, checkpoint, checkpoint_step, kind, sweep_id",
     )
