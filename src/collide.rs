@@ -234,7 +234,7 @@ pub fn collide(a: CollideArgs) -> Result<()> {
         wall_time_s: wall,
         monomer_steps_per_s: sim.len() as f64 * run.steps as f64 / wall.max(1e-9),
         monomers: sim.len(),
-        impact_energy_j: prep.impact_energy_j,
+        impact_energy_j: prep.impact_energy_j(),
         energy_error_rel: kernel::ledger::energy_error_rel(&run.ledger),
         provenance: Provenance {
             code_version: env!("CARGO_PKG_VERSION"),

@@ -110,7 +110,6 @@ pub struct Prepared {
     pub scene: Scene,
     pub velocity_m_s: f64,
     pub projectile_monomers: usize,
-    pub impact_energy_j: f64,
     /// Sum of the outer radii (m).
     pub radii_sum_m: f64,
 }
@@ -119,6 +118,19 @@ impl Prepared {
     /// The default maximum time, 4 (R1 + R2)/v + 2 µs: time to cross twice over and ring.
     pub fn default_max_time_s(&self) -> f64 {
         4.0 * self.radii_sum_m / self.velocity_m_s + 2e-6
+    }
+
+    /// The kinetic energy of the two bodies at the start, ½ m Σ|v|², with the monomer
+    /// mass of the scene's own material (not the built-in silicate's: another material
+    /// has another mass). NaN if the scene's material is invalid (the run refuses it).
+    pub fn impact_energy_j(&self) -> f64 {
+        let Ok(material) = self.scene.material.resolve() else { return f64::NAN };
+        let m = crate::material::Derived::new(&material, self.scene.twist_modulus).mass;
+        // The centre-of-mass velocities of `prepare`, in the same arithmetic.
+        let (na, nb) = (self.projectile_monomers, self.scene.particles.positions_m.len() - self.projectile_monomers);
+        let v = self.velocity_m_s;
+        let (va, vb) = (v * nb as f64 / (na + nb) as f64, -v * na as f64 / (na + nb) as f64);
+        0.5 * m * (na as f64 * va * va + nb as f64 * vb * vb)
     }
 }
 
@@ -233,9 +245,7 @@ pub fn prepare(projectile: &Aggregate, target: &Aggregate, spec: &CollisionSpec)
     scene.particles.velocities_m_s = vel;
     scene.initial_contacts = InitialContacts::List(contacts);
     scene.name = Some(format!("collision at {v} m/s, b = {}", spec.impact_parameter));
-    let m = crate::material::Derived::new(&crate::Material::silicate(), Default::default()).mass;
-    let impact_energy_j = 0.5 * m * (na as f64 * va * va + nb as f64 * vb * vb);
-    Ok(Prepared { scene, velocity_m_s: v, projectile_monomers: na, impact_energy_j, radii_sum_m: ra + rb })
+    Ok(Prepared { scene, velocity_m_s: v, projectile_monomers: na, radii_sum_m: ra + rb })
 }
 
 /// A fragment: a connected component of the contact graph.
@@ -427,6 +437,8 @@ pub struct CollisionRunner<'a> {
     nc_before: f64,
     reach: f64,
     stop: Option<CollisionStop>,
+    /// `prep.impact_energy_j()`, once.
+    impact_energy_j: f64,
 }
 
 impl<'a> CollisionRunner<'a> {
@@ -531,6 +543,7 @@ impl<'a> CollisionRunner<'a> {
             nc_before,
             reach,
             stop: None,
+            impact_energy_j: prep.impact_energy_j(),
         }
     }
 
@@ -619,7 +632,7 @@ impl<'a> CollisionRunner<'a> {
                 let window = self.rule.settle_window_steps;
                 let then = self.diss_history.iter().rev().find(|(s, _)| s + window <= step).copied();
                 if let (true, Some((_, d0))) = (dominant, then) {
-                    if (diss - d0).abs() < self.rule.settle_fraction * self.prep.impact_energy_j {
+                    if (diss - d0).abs() < self.rule.settle_fraction * self.impact_energy_j {
                         self.stop = Some(CollisionStop::Settled);
                         break;
                     }

@@ -204,3 +204,20 @@ fn a_checkpointed_collision_resumes_to_the_same_result() {
     let err = collision::CollisionRunner::resume(&other, &rule, &th, 100, cp).err().unwrap();
     assert!(err.to_string().contains("checkpoint.state"), "{err}");
 }
+
+/// The impact energy is the bodies' kinetic energy with the scene's own material (issue
+/// 14: it used the built-in silicate's mass whatever the scene said): ½ m Σ|v|², and
+/// twice that for a material twice as dense.
+#[test]
+fn impact_energy_uses_the_scene_material() {
+    let (a, b) = (porous(3), compact(4));
+    let mut prep = collision::prepare(&a, &b, &spec(1.0)).unwrap();
+    let silicate = kernel::Material::silicate();
+    let m = kernel::Derived::new(&silicate, Default::default()).mass;
+    let e: f64 =
+        prep.scene.particles.velocities_m_s.iter().map(|v| 0.5 * m * (v[0] * v[0] + v[1] * v[1] + v[2] * v[2])).sum();
+    assert!((prep.impact_energy_j() - e).abs() < 1e-12 * e, "{} vs {e}", prep.impact_energy_j());
+    let dense = kernel::Material { density_kg_m3: 2.0 * silicate.density_kg_m3, ..silicate };
+    prep.scene.material = kernel::scene::MaterialSpec::Custom(dense);
+    assert!((prep.impact_energy_j() - 2.0 * e).abs() < 1e-12 * e, "{} vs {}", prep.impact_energy_j(), 2.0 * e);
+}

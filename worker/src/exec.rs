@@ -304,7 +304,7 @@ fn collide(
         simulated_time_s: run.simulated_time_s,
         wall_time_s: wall,
         monomers: n,
-        impact_energy_j: prep.impact_energy_j,
+        impact_energy_j: prep.impact_energy_j(),
         energy_error_rel: kernel::ledger::energy_error_rel(&run.ledger),
         resumed_from_step,
         ledger: Vec::new(),
