@@ -69,6 +69,31 @@ impl Artifact {
     }
 }
 
+/// Why a job failed, and whether retrying can help.
+#[derive(Clone, Debug, PartialEq)]
+pub struct JobError {
+    pub message: String,
+    /// Bad input the coordinator could not check: the job is dead at once.
+    pub permanent: bool,
+}
+
+impl JobError {
+    /// Bad input: retrying cannot help.
+    pub fn input(message: impl std::fmt::Display) -> JobError {
+        JobError { message: message.to_string(), permanent: true }
+    }
+    /// Something that may not happen again (a fault, a mismatch): retried with backoff.
+    pub fn transient(message: impl std::fmt::Display) -> JobError {
+        JobError { message: message.to_string(), permanent: false }
+    }
+}
+
+impl From<kernel::KernelError> for JobError {
+    fn from(e: kernel::KernelError) -> JobError {
+        JobError { message: input_error(&e), permanent: is_input(&e) }
+    }
+}
+
 pub enum Outcome {
     Done {
         result: Box<JobResult>,
@@ -79,8 +104,7 @@ pub enum Outcome {
         checkpoint: Option<(u64, Vec<u8>)>,
     },
     Cancelled,
-    /// The message, and whether retrying cannot help (bad input).
-    Failed(String, bool),
+    Failed(JobError),
 }
 
 /// Run a job to its end (or until stopped or cancelled).
@@ -91,7 +115,7 @@ pub fn execute(spec: &JobSpec, inputs: Inputs, ctl: &Control, worker: &str, gpu:
         JobSpec::Aggregate { recipe } => aggregate(recipe, ctl),
         JobSpec::Collision(job) => match collide(job, inputs, ctl, worker, gpu) {
             Ok(o) => o,
-            Err((e, permanent)) => Outcome::Failed(e, permanent),
+            Err(e) => Outcome::Failed(e),
         },
     }
 }
@@ -102,7 +126,7 @@ pub fn execute(spec: &JobSpec, inputs: Inputs, ctl: &Control, worker: &str, gpu:
 fn aggregate(recipe: &wire::AggregateRecipe, ctl: &Control) -> Outcome {
     let r: Recipe = match serde_json::to_value(recipe).and_then(serde_json::from_value) {
         Ok(r) => r,
-        Err(e) => return Outcome::Failed(format!("recipe: {e}"), true),
+        Err(e) => return Outcome::Failed(JobError::input(format!("recipe: {e}"))),
     };
     let t0 = Instant::now();
     let built = r.build_with_progress(&mut |p| {
@@ -132,7 +156,10 @@ fn aggregate(recipe: &wire::AggregateRecipe, ctl: &Control) -> Outcome {
                 artifacts: vec![file],
             }
         }
-        Err(e) => Outcome::Failed(format!("aggregate recipe {}: {}", recipe.key(), input_error(&e)), is_input(&e)),
+        Err(e) => Outcome::Failed(JobError {
+            message: format!("aggregate recipe {}: {}", recipe.key(), input_error(&e)),
+            permanent: is_input(&e),
+        }),
     }
 }
 
@@ -153,59 +180,44 @@ fn is_input(e: &kernel::KernelError) -> bool {
     matches!(e, kernel::KernelError::Invalid { .. } | kernel::KernelError::TimeStepTooLarge { .. })
 }
 
-/// Bad input: retrying cannot help.
-fn bad(e: impl std::fmt::Display) -> (String, bool) {
-    (e.to_string(), true)
-}
-
-fn kernel_err(e: kernel::KernelError) -> (String, bool) {
-    (input_error(&e), is_input(&e))
-}
-
 fn collide(
     job: &wire::CollisionJob,
     inputs: Inputs,
     ctl: &Control,
     worker: &str,
     gpu: Option<&kernel::gpu::Gpu>,
-) -> Result<Outcome, (String, bool)> {
+) -> Result<Outcome, JobError> {
     let backend = match gpu {
         Some(g) => {
             let precision = job.kernel.precision;
             if !job.kernel.backend.allows(wire::Backend::Gpu) || !g.supports(precision) {
                 // The claim matched capabilities: this is a coordinator bug, not bad input.
-                return Err((
-                    format!(
-                        "runner on {} cannot run {} on {}",
-                        g.info().name,
-                        job.kernel.precision,
-                        job.kernel.backend
-                    ),
-                    false,
-                ));
+                return Err(JobError::transient(format!(
+                    "runner on {} cannot run {} on {}",
+                    g.info().name,
+                    job.kernel.precision,
+                    job.kernel.backend
+                )));
             }
             Backend::Gpu { gpu: g.clone(), precision }
         }
         None => {
             let cpu = wire::Backend::Cpu;
             if !job.kernel.backend.allows(cpu) || !cpu.precisions().contains(&job.kernel.precision) {
-                return Err((
-                    format!(
-                        "this runner is the cpu backend in f64; the job asks for {} on {}",
-                        job.kernel.precision, job.kernel.backend
-                    ),
-                    false,
-                ));
+                return Err(JobError::transient(format!(
+                    "this runner is the cpu backend in f64; the job asks for {} on {}",
+                    job.kernel.precision, job.kernel.backend
+                )));
             }
             Backend::Cpu
         }
     };
     let [p, t] = inputs.aggregates.as_slice() else {
-        return Err(bad("a collision needs two aggregate files"));
+        return Err(JobError::input("a collision needs two aggregate files"));
     };
-    let projectile = format::from_bytes(p).map_err(|e| bad(format!("projectile: {e}")))?;
-    let target = format::from_bytes(t).map_err(|e| bad(format!("target: {e}")))?;
-    let orientation: Orientation = job.orientation.parse().map_err(bad)?;
+    let projectile = format::from_bytes(p).map_err(|e| JobError::input(format!("projectile: {e}")))?;
+    let target = format::from_bytes(t).map_err(|e| JobError::input(format!("target: {e}")))?;
+    let orientation: Orientation = job.orientation.parse().map_err(JobError::input)?;
     let spec = CollisionSpec {
         velocity_m_s: job.velocity_m_s,
         impact_parameter: job.impact_parameter,
@@ -213,7 +225,7 @@ fn collide(
         seed: job.orientation_seed,
         gap_r: 0.1,
     };
-    let mut prep = collision::prepare(&projectile, &target, &spec).map_err(kernel_err)?;
+    let mut prep = collision::prepare(&projectile, &target, &spec).map_err(JobError::from)?;
     prep.scene.dt_s = job.kernel.dt_s;
     let max_time_s = job.max_time_s.unwrap_or(prep.default_max_time_s());
     let rule = StopRule::with_max_time(max_time_s);
@@ -221,10 +233,11 @@ fn collide(
     let record_every = 100;
     let mut runner = match &inputs.checkpoint {
         Some(bytes) => {
-            let cp: Checkpoint = serde_json::from_slice(bytes).map_err(|e| (format!("checkpoint: {e}"), false))?;
-            CollisionRunner::resume_on(&backend, &prep, &rule, &thresholds, record_every, cp).map_err(kernel_err)?
+            let cp: Checkpoint =
+                serde_json::from_slice(bytes).map_err(|e| JobError::transient(format!("checkpoint: {e}")))?;
+            CollisionRunner::resume_on(&backend, &prep, &rule, &thresholds, record_every, cp).map_err(JobError::from)?
         }
-        None => CollisionRunner::new_on(&backend, &prep, &rule, &thresholds, record_every).map_err(kernel_err)?,
+        None => CollisionRunner::new_on(&backend, &prep, &rule, &thresholds, record_every).map_err(JobError::from)?,
     };
     let resumed_from_step = inputs.checkpoint.as_ref().map(|_| runner.step());
     let start_step = runner.step();
@@ -232,7 +245,7 @@ fn collide(
     let mut last_checkpoint = Instant::now();
     let n = runner.sim().len() as u64;
     loop {
-        let done = runner.advance(rule.check_every_steps, |_, _| {}).map_err(kernel_err)?;
+        let done = runner.advance(rule.check_every_steps, |_, _| {}).map_err(JobError::from)?;
         {
             let row = runner.last_row();
             let elapsed = t0.elapsed().as_secs_f64();
@@ -257,18 +270,18 @@ fn collide(
         }
         if ctl.stop.load(Ordering::SeqCst) {
             let bytes =
-                serde_json::to_vec(&runner.checkpoint().map_err(kernel_err)?).map_err(|e| (e.to_string(), false))?;
+                serde_json::to_vec(&runner.checkpoint().map_err(JobError::from)?).map_err(JobError::transient)?;
             return Ok(Outcome::Interrupted { checkpoint: Some((runner.step(), bytes)) });
         }
         if last_checkpoint.elapsed() >= ctl.checkpoint_every {
             let bytes =
-                serde_json::to_vec(&runner.checkpoint().map_err(kernel_err)?).map_err(|e| (e.to_string(), false))?;
+                serde_json::to_vec(&runner.checkpoint().map_err(JobError::from)?).map_err(JobError::transient)?;
             ctl.send_checkpoint(runner.step(), bytes);
             last_checkpoint = Instant::now();
         }
     }
     let wall = t0.elapsed().as_secs_f64();
-    let (run, sim) = runner.finish().map_err(kernel_err)?;
+    let (run, sim) = runner.finish().map_err(JobError::from)?;
     let a = &run.analysis;
     // The ledger travels as an artifact: a long collision's is megabytes.
     let ledger_rows: Vec<serde_json::Value> = run.ledger.iter().filter_map(|r| serde_json::to_value(r).ok()).collect();

@@ -10,7 +10,7 @@ mod client;
 mod exec;
 
 pub use client::Client;
-pub use exec::{execute, Artifact, Control, Inputs, Outcome};
+pub use exec::{execute, Artifact, Control, Inputs, JobError, Outcome};
 
 use anyhow::{Context, Result};
 use std::path::PathBuf;
@@ -269,7 +269,7 @@ async fn run_job(client: &Client, cfg: &Config, name: &str, c: Claim, stop: &Arc
         Hardware::Gpu(gpu) => execute(&spec, inputs, &ctl2, &worker_name, Some(&gpu)),
     })
     .await
-    .unwrap_or_else(|e| Outcome::Failed(format!("the kernel thread panicked: {e}"), false));
+    .unwrap_or_else(|e| Outcome::Failed(JobError::transient(format!("the kernel thread panicked: {e}"))));
     // The heartbeat task goes on (it holds `ctl` for the progress): close the
     // checkpoint channel explicitly, so the upload task ends once it has sent what it has.
     ctl.close_checkpoints();
@@ -306,7 +306,7 @@ async fn run_job(client: &Client, cfg: &Config, name: &str, c: Claim, stop: &Arc
             }
         }
         Outcome::Cancelled => hb.abort(),
-        Outcome::Failed(msg, permanent) => {
+        Outcome::Failed(JobError { message: msg, permanent }) => {
             hb.abort();
             tracing::warn!("job {} failed: {msg}", c.job_id);
             report_fail(client, &c, &msg, permanent).await;
