@@ -368,17 +368,25 @@ async fn complete(
     body: Bytes,
 ) -> ApiResult<Json<serde_json::Value>> {
     let mut c: wire::Complete = parse_json(&body)?;
-    // An inline ledger moves into an artifact: the stored result keeps the scalars.
+    // An inline ledger moves into an artifact: the stored result keeps the scalars. It
+    // is staged beside and stored only if the result is recorded.
+    let mut staged = None;
     if let wire::JobResult::Collision(r) = &mut c.result {
         if !r.ledger.is_empty() {
             let rows = std::mem::take(&mut r.ledger);
             r.ledger_rows = rows.len() as u64;
             let bytes = tokio::task::spawn_blocking(move || wire::ledger::encode(&rows)).await.map_err(internal)?;
-            r.ledger_artifact = Some(db::put_artifact_bytes(&st, ArtifactKind::Ledger, bytes).await?);
+            let s = db::stage_artifact(&st, bytes).await?;
+            r.ledger_artifact = Some(s.hash.clone());
+            staged = Some(s);
         }
     }
     let result_text = serde_json::to_string(&c.result).expect("a result serialises");
-    let status = match db::complete(&st, id, &c, &result_text).await? {
+    let done = db::complete(&st, id, &c, &result_text, staged.as_ref()).await;
+    if let Some(s) = &staged {
+        s.discard(); // renamed into place when recorded; a leftover otherwise
+    }
+    let status = match done? {
         Completed::Recorded => "recorded",
         Completed::AlreadyRecorded => "already_recorded",
         Completed::Superseded(ref why) => {

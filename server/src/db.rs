@@ -444,7 +444,13 @@ pub enum Completed {
 /// lease lapsed. If the job has not succeeded since, the result is accepted (a running
 /// re-attempt is told to stop by its next heartbeat, and recorded as superseded); if
 /// another attempt succeeded first, this one is recorded as superseded.
-pub async fn complete(state: &AppState, id: i64, c: &wire::Complete, result_text: &str) -> Result<Completed, Refused> {
+pub async fn complete(
+    state: &AppState,
+    id: i64,
+    c: &wire::Complete,
+    result_text: &str,
+    staged: Option<&Staged>,
+) -> Result<Completed, Refused> {
     let t = now();
     let mut tx = state.db.begin().await?;
     #[allow(clippy::type_complexity)]
@@ -520,7 +526,11 @@ pub async fn complete(state: &AppState, id: i64, c: &wire::Complete, result_text
             outcome = Some(r.outcome.clone());
             wall = Some(r.wall_time_s);
             if let Some(h) = &r.ledger_artifact {
-                ledger = Some(need_artifact(h.clone(), "ledger").await?);
+                ledger = Some(if staged.is_some_and(|s| &s.hash == h) {
+                    h.clone()
+                } else {
+                    need_artifact(h.clone(), "ledger").await?
+                });
             }
         }
         (JobResult::Noop, "noop") => {}
@@ -539,6 +549,19 @@ pub async fn complete(state: &AppState, id: i64, c: &wire::Complete, result_text
             .await?;
         }
         tracing::info!("job {id}: accepting the late result of attempt {number} (the job was {st})");
+    }
+    // The ledger the coordinator moved out of this result is stored now, with it.
+    if let Some(s) = staged.filter(|s| ledger.as_deref() == Some(s.hash.as_str())) {
+        let path = state.cfg.data_dir.join("artifacts").join(&s.hash);
+        if !path.exists() {
+            std::fs::rename(&s.tmp, &path).map_err(sqlx::Error::Io)?;
+        }
+        sqlx::query("INSERT OR IGNORE INTO artifacts (hash, bytes, created_at, kind) VALUES (?, ?, ?, 'ledger')")
+            .bind(&s.hash)
+            .bind(s.bytes as i64)
+            .bind(t)
+            .execute(&mut *tx)
+            .await?;
     }
     sqlx::query(
         "UPDATE jobs SET state = 'succeeded', result = ?, gamma = ?, gamma2 = ?, outcome = ?, wall_time_s = ?,
@@ -928,34 +951,32 @@ pub async fn put_artifact(
     Ok(())
 }
 
-/// Store an artifact the coordinator made itself (an inline ledger moved out of a result).
-pub async fn put_artifact_bytes(
-    state: &AppState,
-    kind: crate::files::ArtifactKind,
-    bytes: Vec<u8>,
-) -> Result<String, sqlx::Error> {
+/// An artifact the coordinator made itself (an inline ledger moved out of a result),
+/// written beside under a temporary name; `complete` stores it only if it records the
+/// result, so a refused report leaves the database as it was.
+pub struct Staged {
+    pub hash: String,
+    pub tmp: std::path::PathBuf,
+    pub bytes: u64,
+}
+
+impl Staged {
+    pub fn discard(&self) {
+        let _ = std::fs::remove_file(&self.tmp);
+    }
+}
+
+pub async fn stage_artifact(state: &AppState, bytes: Vec<u8>) -> Result<Staged, sqlx::Error> {
     use sha2::Digest;
     let hash = format!("{:x}", sha2::Sha256::digest(&bytes));
-    let dir = state.cfg.data_dir.join("artifacts");
-    let (tmp, path) = (dir.join(format!("{hash}.{}.tmp", uuid::Uuid::new_v4().simple())), dir.join(&hash));
-    let n = bytes.len() as i64;
-    tokio::task::spawn_blocking(move || {
-        if path.exists() {
-            return Ok(());
-        }
-        std::fs::write(&tmp, &bytes).and_then(|_| std::fs::rename(&tmp, &path))
-    })
-    .await
-    .map_err(|e| sqlx::Error::Io(std::io::Error::other(e)))?
-    .map_err(sqlx::Error::Io)?;
-    sqlx::query("INSERT OR IGNORE INTO artifacts (hash, bytes, created_at, kind) VALUES (?, ?, ?, ?)")
-        .bind(&hash)
-        .bind(n)
-        .bind(now())
-        .bind(kind.name())
-        .execute(&state.db)
-        .await?;
-    Ok(hash)
+    let tmp = state.cfg.data_dir.join("artifacts").join(format!("{hash}.{}.tmp", uuid::Uuid::new_v4().simple()));
+    let n = bytes.len() as u64;
+    let t = tmp.clone();
+    tokio::task::spawn_blocking(move || std::fs::write(&t, &bytes))
+        .await
+        .map_err(|e| sqlx::Error::Io(std::io::Error::other(e)))?
+        .map_err(sqlx::Error::Io)?;
+    Ok(Staged { hash, tmp, bytes: n })
 }
 
 /// Where a finished collision's ledger is.

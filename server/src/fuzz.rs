@@ -19,6 +19,8 @@ pub struct FuzzStats {
     pub server_errors: u64,
     /// Refusals after which the database differed: must be 0.
     pub changed_on_refusal: u64,
+    /// The first refusals that changed the database: route and status.
+    pub changed: Vec<String>,
     /// Per route: (cases, refused).
     pub routes: std::collections::BTreeMap<String, (u64, u64)>,
 }
@@ -234,6 +236,9 @@ pub async fn run(st: &AppState, app: &axum::Router, job: i64, token: &str, cases
             e.1 += 1;
             if after != before {
                 stats.changed_on_refusal += 1;
+                if stats.changed.len() < 10 {
+                    stats.changed.push(format!("{method} {path} -> {code}"));
+                }
                 tracing::error!("fuzz: {method} {path} was refused ({code}) but changed the database");
             }
         } else {

@@ -553,3 +553,21 @@ async fn a_server_error_does_not_send_internal_details() {
     let t = r.text();
     assert!(t.contains("internal error") && !t.contains("sweep_jobs") && !t.contains("no such table"), "{t}");
 }
+
+/// A refused report with an inline ledger stores nothing: the ledger the coordinator
+/// moves out of a result is staged and kept only if the result is recorded (found by
+/// `bench fuzz`: a 409 used to leave the ledger's artifact row behind).
+#[tokio::test]
+async fn a_refused_inline_ledger_leaves_nothing() {
+    let c = coord("refused-ledger", 60.0).await;
+    let job = collision_ready(&c).await;
+    let cl = c.claim().await.unwrap();
+    let before = (c.fingerprint().await, c.files_in("artifacts"));
+    let body = json!({"token": "not-the-lease", "result": collision_result(0.7, ledger_rows(50), None)});
+    assert_eq!(c.post(&format!("/api/v1/jobs/{job}/complete"), &body).await.code, 409);
+    assert_eq!((c.fingerprint().await, c.files_in("artifacts")), before, "nothing stored");
+    let body = json!({"token": cl["lease_token"], "result": collision_result(0.7, ledger_rows(50), None)});
+    assert_eq!(c.post(&format!("/api/v1/jobs/{job}/complete"), &body).await.json()["status"], "recorded");
+    assert_eq!(c.files_in("artifacts"), before.1 + 1, "the ledger is stored with the result");
+    assert_eq!(c.get(&format!("/api/v1/jobs/{job}/ledger")).await.json()["rows"], 50);
+}
