@@ -123,24 +123,6 @@ fn load(what: &str, spec: &str) -> Result<Aggregate> {
 }
 
 #[derive(Serialize)]
-struct Provenance {
-    code_version: &'static str,
-    backend: String,
-    precision: String,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    adapter: Option<String>,
-    dt_s: f64,
-    material: kernel::Material,
-    model: kernel::cpu::Model,
-    projectile: serde_json::Value,
-    target: serde_json::Value,
-    collision: CollisionSpec,
-    stop_rule: StopRule,
-    thresholds: Thresholds,
-    threads: usize,
-}
-
-#[derive(Serialize)]
 struct CollideResult {
     gamma: f64,
     gamma2: f64,
@@ -160,7 +142,7 @@ struct CollideResult {
     monomers: usize,
     impact_energy_j: f64,
     energy_error_rel: f64,
-    provenance: Provenance,
+    provenance: collision::Provenance,
     ledger: Vec<kernel::LedgerRow>,
 }
 
@@ -236,21 +218,15 @@ pub fn collide(a: CollideArgs) -> Result<()> {
         monomers: sim.len(),
         impact_energy_j: prep.impact_energy_j(),
         energy_error_rel: kernel::ledger::energy_error_rel(&run.ledger),
-        provenance: Provenance {
-            code_version: env!("CARGO_PKG_VERSION"),
-            backend: sim.info().backend,
-            precision: sim.info().precision,
-            adapter: sim.info().adapter,
-            dt_s: sim.dt(),
-            material: sim.material().clone(),
-            model: *sim.model(),
-            projectile: serde_json::to_value(&projectile.provenance)?,
-            target: serde_json::to_value(&target.provenance)?,
-            collision: spec,
-            stop_rule: rule,
-            thresholds,
-            threads: pool.current_num_threads(),
-        },
+        provenance: collision::Provenance::of(
+            &*sim,
+            &projectile,
+            &target,
+            &spec,
+            &rule,
+            &thresholds,
+            pool.current_num_threads(),
+        ),
         ledger: run.ledger,
     };
     let json = serde_json::to_string_pretty(&result)?;

@@ -404,6 +404,57 @@ pub struct CollisionRun {
 
 /// A collision's progress at a step boundary: everything a resumed run needs besides
 /// the prepared collision (which is rebuilt from the same aggregates and spec).
+/// Everything that determined a collision's result, as every result records it (the
+/// CLI's `collide` and the worker's collision jobs; the worker adds who ran it and the
+/// aggregates' artifact hashes).
+#[derive(Clone, Debug, Serialize)]
+pub struct Provenance {
+    pub code_version: &'static str,
+    pub backend: String,
+    pub precision: String,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub adapter: Option<String>,
+    pub dt_s: f64,
+    pub material: crate::Material,
+    pub model: crate::model::Model,
+    pub projectile: crate::aggregate::Provenance,
+    pub target: crate::aggregate::Provenance,
+    pub collision: CollisionSpec,
+    pub stop_rule: StopRule,
+    pub thresholds: Thresholds,
+    pub threads: usize,
+}
+
+impl Provenance {
+    /// The provenance of a run on `sim` of these aggregates under these rules.
+    pub fn of(
+        sim: &dyn Engine,
+        projectile: &crate::aggregate::Aggregate,
+        target: &crate::aggregate::Aggregate,
+        collision: &CollisionSpec,
+        stop_rule: &StopRule,
+        thresholds: &Thresholds,
+        threads: usize,
+    ) -> Provenance {
+        let info = sim.info();
+        Provenance {
+            code_version: env!("CARGO_PKG_VERSION"),
+            backend: info.backend,
+            precision: info.precision,
+            adapter: info.adapter,
+            dt_s: sim.dt(),
+            material: sim.material().clone(),
+            model: *sim.model(),
+            projectile: projectile.provenance.clone(),
+            target: target.provenance.clone(),
+            collision: collision.clone(),
+            stop_rule: *stop_rule,
+            thresholds: *thresholds,
+            threads,
+        }
+    }
+}
+
 /// Serialises to JSON; resuming continues the same physics (the contact store is
 /// rebuilt in canonical order, so sums may differ from the uninterrupted run by round-off).
 #[derive(Clone, Debug, Serialize, Deserialize)]

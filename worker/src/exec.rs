@@ -286,24 +286,14 @@ fn collide(
     // The ledger travels as an artifact: a long collision's is megabytes.
     let ledger_rows: Vec<serde_json::Value> = run.ledger.iter().filter_map(|r| serde_json::to_value(r).ok()).collect();
     let ledger = Artifact { kind: "ledger".into(), bytes: wire::ledger::encode(&ledger_rows) };
-    let provenance = serde_json::json!({
-        "code_version": env!("CARGO_PKG_VERSION"),
-        "backend": sim.info().backend,
-        "precision": sim.info().precision,
-        "adapter": sim.info().adapter,
-        "worker": worker,
-        "threads": rayon::current_num_threads(),
-        "dt_s": sim.dt(),
-        "material": sim.material(),
-        "model": sim.model(),
-        "projectile": projectile.provenance,
-        "target": target.provenance,
-        "projectile_artifact": job.projectile.hash,
-        "target_artifact": job.target.hash,
-        "collision": spec,
-        "stop_rule": rule,
-        "thresholds": thresholds,
-    });
+    // The kernel's provenance (the same as `collide` prints), plus who ran it and the
+    // aggregates' artifact hashes.
+    let threads = rayon::current_num_threads();
+    let prov = collision::Provenance::of(&*sim, &projectile, &target, &spec, &rule, &thresholds, threads);
+    let mut provenance = serde_json::to_value(prov).map_err(JobError::transient)?;
+    provenance["worker"] = serde_json::json!(worker);
+    provenance["projectile_artifact"] = serde_json::json!(job.projectile.hash);
+    provenance["target_artifact"] = serde_json::json!(job.target.hash);
     let result = CollisionResult {
         gamma: a.gamma,
         gamma2: a.gamma2,
