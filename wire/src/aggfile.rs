@@ -173,36 +173,11 @@ fn layout<P: serde::de::DeserializeOwned>(header_json: &[u8], hlen: u64, total: 
     Ok(Layout { header, positions_at })
 }
 
-/// Decode a whole file held in memory.
+/// Decode a whole file held in memory (the reader of `validate_reader`, collecting).
 pub fn from_bytes<P: serde::de::DeserializeOwned>(bytes: &[u8]) -> Result<Decoded<P>, FormatError> {
-    let total = bytes.len() as u64;
-    let hlen = prefix(bytes.get(..16).ok_or(FormatError::Magic)?, total)?;
-    let l = layout(&bytes[16..16 + hlen as usize], hlen, total)?;
-    let (n, m) = (l.header.monomers, l.header.contacts);
-    let start = l.positions_at as usize;
-    let f = |k: usize| f64::from_le_bytes(bytes[k..k + 8].try_into().unwrap());
-    let mut positions_m = Vec::with_capacity(n as usize);
-    for i in 0..n as usize {
-        let p = [f(start + 24 * i), f(start + 24 * i + 8), f(start + 24 * i + 16)];
-        if !p.iter().all(|x| x.is_finite()) {
-            return Err(FormatError::BadPosition { index: i as u64 });
-        }
-        positions_m.push(p);
-    }
-    let cstart = start + 24 * n as usize;
-    let u = |k: usize| u32::from_le_bytes(bytes[k..k + 4].try_into().unwrap());
-    let mut contacts = Vec::with_capacity(m as usize);
-    for c in 0..m as usize {
-        let pair = (u(cstart + 8 * c), u(cstart + 8 * c + 4));
-        check_contact(c as u64, pair, n)?;
-        contacts.push(pair);
-    }
-    // The checks in the order of `validate_reader`, which sees the checksum last.
-    let (body, tail) = bytes.split_at(bytes.len() - 8);
-    if fnv1a_update(FNV_OFFSET, body) != u64::from_le_bytes(tail.try_into().unwrap()) {
-        return Err(FormatError::Checksum);
-    }
-    Ok(Decoded { header: l.header, positions_m, contacts })
+    let (mut positions_m, mut contacts) = (Vec::new(), Vec::new());
+    let header = read(bytes, bytes.len() as u64, |p| positions_m.push(p), |c| contacts.push(c))?;
+    Ok(Decoded { header, positions_m, contacts })
 }
 
 fn check_contact(index: u64, (i, j): (u32, u32), monomers: u64) -> Result<(), FormatError> {
@@ -215,9 +190,21 @@ fn check_contact(index: u64, (i, j): (u32, u32), monomers: u64) -> Result<(), Fo
 }
 
 /// Validate a file of `total` bytes read from `r` in small pieces (the coordinator
-/// checks uploads from disk this way, never holding a file whole): the same checks
-/// as `from_bytes`. Returns the header.
-pub fn validate_reader(mut r: impl Read, total: u64) -> Result<Header, FormatError> {
+/// checks uploads from disk this way, never holding a file whole). Returns the header.
+pub fn validate_reader(r: impl Read, total: u64) -> Result<Header, FormatError> {
+    read(r, total, |_| {}, |_| {})
+}
+
+/// The one reader of the format: every count and offset checked before anything is
+/// read past the header, positions and contacts handed out as they are checked (in
+/// pieces of 4096), the checksum last. Nothing is allocated from a count the header
+/// claims until the file's length has confirmed it.
+fn read<P: serde::de::DeserializeOwned>(
+    mut r: impl Read,
+    total: u64,
+    mut on_position: impl FnMut([f64; 3]),
+    mut on_contact: impl FnMut((u32, u32)),
+) -> Result<Header<P>, FormatError> {
     let io = |e: std::io::Error| match e.kind() {
         std::io::ErrorKind::UnexpectedEof => FormatError::Truncated("the file ends early"),
         _ => FormatError::Io(e.to_string()),
@@ -243,9 +230,12 @@ pub fn validate_reader(mut r: impl Read, total: u64) -> Result<Header, FormatErr
         r.read_exact(&mut buf[..24 * k]).map_err(io)?;
         sum = fnv1a_update(sum, &buf[..24 * k]);
         for (q, chunk) in buf[..24 * k].chunks_exact(24).enumerate() {
-            if !chunk.chunks_exact(8).all(|x| f64::from_le_bytes(x.try_into().unwrap()).is_finite()) {
+            let x = |o: usize| f64::from_le_bytes(chunk[o..o + 8].try_into().unwrap());
+            let p = [x(0), x(8), x(16)];
+            if !p.iter().all(|v| v.is_finite()) {
                 return Err(FormatError::BadPosition { index: i + q as u64 });
             }
+            on_position(p);
         }
         i += k as u64;
     }
@@ -260,6 +250,7 @@ pub fn validate_reader(mut r: impl Read, total: u64) -> Result<Header, FormatErr
                 u32::from_le_bytes(chunk[4..].try_into().unwrap()),
             );
             check_contact(c + q as u64, pair, n)?;
+            on_contact(pair);
         }
         c += k as u64;
     }
