@@ -377,7 +377,7 @@ async fn complete(
             r.ledger_rows = rows.len() as u64;
             let bytes = tokio::task::spawn_blocking(move || wire::ledger::encode(&rows)).await.map_err(internal)?;
             let s = db::stage_artifact(&st, bytes).await?;
-            r.ledger_artifact = Some(s.hash.clone());
+            r.ledger_artifact = Some(s.sha256.clone());
             staged = Some(s);
         }
     }
@@ -453,7 +453,7 @@ async fn put_artifact(
         got.discard();
         return Err(err(StatusCode::BAD_REQUEST, format!("artifact {hash} is not a valid {} file: {m}", kind.name())));
     }
-    let r = db::put_artifact(&st, &hash, kind, &got).await;
+    let r = db::put_artifact(&st, kind, &got).await;
     got.discard(); // stored by now (renamed), or refused
     r?;
     Ok(StatusCode::CREATED)
@@ -545,12 +545,12 @@ async fn job_ledger(
                 .map_err(internal)?
         }
         db::LedgerSource::Inline(rows) => {
-            let stride = (rows.len() as u64).div_ceil(points - 1).max(1) as usize;
-            let mut pts: Vec<_> = rows.iter().step_by(stride).cloned().collect();
-            if (rows.len() - 1) % stride != 0 {
-                pts.extend(rows.last().cloned());
+            let n = rows.len() as u64;
+            let mut d = files::Downsample::new(n, points);
+            for (k, row) in rows.into_iter().enumerate() {
+                d.push(k as u64, row);
             }
-            (rows.len() as u64, pts)
+            (n, d.finish())
         }
     };
     Ok(Json(json!({"job_id": id, "rows": rows, "points": pts})))
@@ -571,7 +571,12 @@ async fn job_ledger_csv(State(st): State<AppState>, _: Read, Path(id): Path<i64>
             db::LedgerSource::Artifact { hash, .. } => std::fs::File::open(artifacts.join(&hash))
                 .map_err(|e| e.to_string())
                 .and_then(|f| files::ledger_csv(std::io::BufReader::new(f), send)),
-            db::LedgerSource::Inline(rows) => files::ledger_csv(&wire::ledger::encode(&rows)[..], send),
+            db::LedgerSource::Inline(rows) => {
+                let mut csv = files::Csv::new(send);
+                rows.iter().for_each(|row| csv.push(row));
+                csv.finish();
+                Ok(rows.len() as u64)
+            }
         };
         if let Err(e) = r {
             let _ = tx.blocking_send(Err(std::io::Error::other(e)));

@@ -449,7 +449,7 @@ pub async fn complete(
     id: i64,
     c: &wire::Complete,
     result_text: &str,
-    staged: Option<&Staged>,
+    staged: Option<&crate::files::Received>,
 ) -> Result<Completed, Refused> {
     let t = now();
     let mut tx = state.db.begin().await?;
@@ -526,7 +526,7 @@ pub async fn complete(
             outcome = Some(r.outcome.clone());
             wall = Some(r.wall_time_s);
             if let Some(h) = &r.ledger_artifact {
-                ledger = Some(if staged.is_some_and(|s| &s.hash == h) {
+                ledger = Some(if staged.is_some_and(|s| &s.sha256 == h) {
                     h.clone()
                 } else {
                     need_artifact(h.clone(), "ledger").await?
@@ -551,17 +551,8 @@ pub async fn complete(
         tracing::info!("job {id}: accepting the late result of attempt {number} (the job was {st})");
     }
     // The ledger the coordinator moved out of this result is stored now, with it.
-    if let Some(s) = staged.filter(|s| ledger.as_deref() == Some(s.hash.as_str())) {
-        let path = state.cfg.data_dir.join("artifacts").join(&s.hash);
-        if !path.exists() {
-            std::fs::rename(&s.tmp, &path).map_err(sqlx::Error::Io)?;
-        }
-        sqlx::query("INSERT OR IGNORE INTO artifacts (hash, bytes, created_at, kind) VALUES (?, ?, ?, 'ledger')")
-            .bind(&s.hash)
-            .bind(s.bytes as i64)
-            .bind(t)
-            .execute(&mut *tx)
-            .await?;
+    if let Some(s) = staged.filter(|s| ledger.as_deref() == Some(s.sha256.as_str())) {
+        store_artifact(state, &mut tx, crate::files::ArtifactKind::Ledger, s).await?;
     }
     sqlx::query(
         "UPDATE jobs SET state = 'succeeded', result = ?, gamma = ?, gamma2 = ?, outcome = ?, wall_time_s = ?,
@@ -930,23 +921,34 @@ pub async fn job_detail(pool: &SqlitePool, id: i64) -> Result<Option<Value>, sql
     })))
 }
 
-/// Store an uploaded artifact (already validated) under its hash.
+/// Store an uploaded artifact (already validated, named by its hash).
 pub async fn put_artifact(
     state: &AppState,
-    hash: &str,
     kind: crate::files::ArtifactKind,
     file: &crate::files::Received,
 ) -> Result<(), sqlx::Error> {
-    let path = state.cfg.data_dir.join("artifacts").join(hash);
+    let mut conn = state.db.acquire().await?;
+    store_artifact(state, &mut conn, kind, file).await
+}
+
+/// Move a received file into `artifacts/` under its hash (unless it is there) and
+/// record it: the one way an artifact is stored.
+async fn store_artifact(
+    state: &AppState,
+    conn: &mut sqlx::SqliteConnection,
+    kind: crate::files::ArtifactKind,
+    file: &crate::files::Received,
+) -> Result<(), sqlx::Error> {
+    let path = state.cfg.data_dir.join("artifacts").join(&file.sha256);
     if !path.exists() {
         std::fs::rename(&file.path, &path).map_err(sqlx::Error::Io)?;
     }
     sqlx::query("INSERT OR IGNORE INTO artifacts (hash, bytes, created_at, kind) VALUES (?, ?, ?, ?)")
-        .bind(hash)
+        .bind(&file.sha256)
         .bind(file.bytes as i64)
         .bind(now())
         .bind(kind.name())
-        .execute(&state.db)
+        .execute(conn)
         .await?;
     Ok(())
 }
@@ -954,19 +956,7 @@ pub async fn put_artifact(
 /// An artifact the coordinator made itself (an inline ledger moved out of a result),
 /// written beside under a temporary name; `complete` stores it only if it records the
 /// result, so a refused report leaves the database as it was.
-pub struct Staged {
-    pub hash: String,
-    pub tmp: std::path::PathBuf,
-    pub bytes: u64,
-}
-
-impl Staged {
-    pub fn discard(&self) {
-        let _ = std::fs::remove_file(&self.tmp);
-    }
-}
-
-pub async fn stage_artifact(state: &AppState, bytes: Vec<u8>) -> Result<Staged, sqlx::Error> {
+pub async fn stage_artifact(state: &AppState, bytes: Vec<u8>) -> Result<crate::files::Received, sqlx::Error> {
     use sha2::Digest;
     let hash = format!("{:x}", sha2::Sha256::digest(&bytes));
     let tmp = state.cfg.data_dir.join("artifacts").join(format!("{hash}.{}.tmp", uuid::Uuid::new_v4().simple()));
@@ -976,7 +966,7 @@ pub async fn stage_artifact(state: &AppState, bytes: Vec<u8>) -> Result<Staged, 
         .await
         .map_err(|e| sqlx::Error::Io(std::io::Error::other(e)))?
         .map_err(sqlx::Error::Io)?;
-    Ok(Staged { hash, tmp, bytes: n })
+    Ok(crate::files::Received { path: tmp, sha256: hash, bytes: n })
 }
 
 /// Where a finished collision's ledger is.
@@ -986,7 +976,7 @@ pub enum LedgerSource {
         rows: Option<u64>,
     },
     /// A result stored by an older coordinator, with its ledger inline.
-    Inline(Vec<Value>),
+    Inline(Vec<serde_json::Map<String, Value>>),
 }
 
 pub async fn ledger_source(pool: &SqlitePool, id: i64) -> Result<Option<LedgerSource>, sqlx::Error> {
@@ -1000,9 +990,10 @@ pub async fn ledger_source(pool: &SqlitePool, id: i64) -> Result<Option<LedgerSo
     .await?;
     Ok(match row {
         Some((Some(hash), rows, _)) => Some(LedgerSource::Artifact { hash, rows: rows.map(|r| r as u64) }),
-        Some((None, _, Some(inline))) => {
-            serde_json::from_str::<Vec<Value>>(&inline).ok().filter(|v| !v.is_empty()).map(LedgerSource::Inline)
-        }
+        Some((None, _, Some(inline))) => serde_json::from_str::<Vec<serde_json::Map<String, Value>>>(&inline)
+            .ok()
+            .filter(|v| !v.is_empty())
+            .map(LedgerSource::Inline),
         _ => None,
     })
 }

@@ -114,8 +114,36 @@ pub fn validate_checkpoint(path: &Path, step: u64) -> Result<(), String> {
     Ok(())
 }
 
-/// A ledger stored in the artifact at `path`: `points` rows at most, evenly strided,
-/// always with the first and last (the page's plot). Also the total row count.
+type Row = serde_json::Map<String, serde_json::Value>;
+
+/// At most `points` of `total` rows, evenly strided from the first, always with the
+/// last (the page's plot), fed row by row.
+pub struct Downsample {
+    stride: u64,
+    out: Vec<serde_json::Value>,
+    last: Option<Row>,
+}
+
+impl Downsample {
+    pub fn new(total: u64, points: u64) -> Downsample {
+        Downsample { stride: total.div_ceil(points.max(2) - 1).max(1), out: Vec::new(), last: None }
+    }
+    pub fn push(&mut self, k: u64, row: Row) {
+        if k.is_multiple_of(self.stride) {
+            self.out.push(serde_json::Value::Object(row));
+            self.last = None;
+        } else {
+            self.last = Some(row);
+        }
+    }
+    pub fn finish(mut self) -> Vec<serde_json::Value> {
+        self.out.extend(self.last.map(serde_json::Value::Object));
+        self.out
+    }
+}
+
+/// A ledger stored in the artifact at `path`, downsampled (`Downsample`), and the total
+/// row count.
 pub fn ledger_points(
     path: &Path,
     total_rows: Option<u64>,
@@ -126,35 +154,31 @@ pub fn ledger_points(
         Some(n) if n > 0 => n,
         _ => wire::ledger::for_each_row(open()?, |_, _| {}).map_err(|e| e.to_string())?,
     };
-    let stride = total.div_ceil(points.max(2) - 1).max(1);
-    let mut out = Vec::new();
-    let mut last = None;
-    let n = wire::ledger::for_each_row(open()?, |k, row| {
-        if k % stride == 0 {
-            out.push(serde_json::Value::Object(row));
-            last = None;
-        } else {
-            last = Some(row);
-        }
-    })
-    .map_err(|e| e.to_string())?;
-    if let Some(row) = last {
-        out.push(serde_json::Value::Object(row));
-    }
-    Ok((n, out))
+    let mut d = Downsample::new(total, points);
+    let n = wire::ledger::for_each_row(open()?, |k, row| d.push(k, row)).map_err(|e| e.to_string())?;
+    Ok((n, d.finish()))
 }
 
-/// The whole ledger as CSV, written to `out` row by row (blocking). Columns are the
-/// first row's keys (sorted), so every row has the same columns.
-pub fn ledger_csv(r: impl Read, mut out: impl FnMut(String) -> bool) -> Result<u64, String> {
-    let mut cols: Option<Vec<String>> = None;
-    let mut buf = String::new();
-    let mut open = true;
-    let n = wire::ledger::for_each_row(r, |_, row| {
-        if !open {
+/// A ledger as CSV, row by row, handed to `out` in pieces of ~64 kB (`out` returns
+/// false when the reader went away). Columns are the first row's keys (sorted), so every
+/// row has the same columns.
+pub struct Csv<F: FnMut(String) -> bool> {
+    cols: Option<Vec<String>>,
+    buf: String,
+    open: bool,
+    out: F,
+}
+
+impl<F: FnMut(String) -> bool> Csv<F> {
+    pub fn new(out: F) -> Csv<F> {
+        Csv { cols: None, buf: String::new(), open: true, out }
+    }
+    pub fn push(&mut self, row: &Row) {
+        if !self.open {
             return;
         }
-        let cols = cols.get_or_insert_with(|| {
+        let buf = &mut self.buf;
+        let cols = self.cols.get_or_insert_with(|| {
             let c: Vec<String> = row.keys().cloned().collect();
             buf.push_str(&c.join(","));
             buf.push('\n');
@@ -164,13 +188,21 @@ pub fn ledger_csv(r: impl Read, mut out: impl FnMut(String) -> bool) -> Result<u
         buf.push_str(&vals.join(","));
         buf.push('\n');
         if buf.len() > 1 << 16 {
-            open = out(std::mem::take(&mut buf));
+            self.open = (self.out)(std::mem::take(buf));
         }
-    })
-    .map_err(|e| e.to_string())?;
-    if open && !buf.is_empty() {
-        out(buf);
     }
+    pub fn finish(mut self) {
+        if self.open && !self.buf.is_empty() {
+            (self.out)(self.buf);
+        }
+    }
+}
+
+/// The whole ledger of an artifact as CSV (blocking).
+pub fn ledger_csv(r: impl Read, out: impl FnMut(String) -> bool) -> Result<u64, String> {
+    let mut csv = Csv::new(out);
+    let n = wire::ledger::for_each_row(r, |_, row| csv.push(&row)).map_err(|e| e.to_string())?;
+    csv.finish();
     Ok(n)
 }
 
