@@ -138,31 +138,24 @@ pub fn reads(rows: usize, repeat: usize) -> Result<()> {
     })
 }
 
-/// Mutations of a byte string (flips, cuts, insertions), seeded.
-struct Rng(u64);
-impl Rng {
-    fn next(&mut self) -> u64 {
-        self.0 ^= self.0 << 13;
-        self.0 ^= self.0 >> 7;
-        self.0 ^= self.0 << 17;
-        self.0
-    }
-    fn mutate(&mut self, b: &mut Vec<u8>) {
-        for _ in 0..1 + self.next() % 4 {
-            if b.is_empty() {
-                b.push(self.next() as u8);
-                continue;
-            }
-            let k = (self.next() % b.len() as u64) as usize;
-            match self.next() % 4 {
-                0 => b[k] = self.next() as u8,
-                1 => b.truncate(k),
-                2 => b.insert(k, self.next() as u8),
-                // a digit or a sign where there was one: numbers change, JSON stays JSON
-                _ => {
-                    if b[k].is_ascii_digit() {
-                        b[k] = b"0123456789-e"[(self.next() % 12) as usize];
-                    }
+use server::fuzz::Rng;
+
+/// Mutations of a byte string (flips, cuts, insertions, digit changes), seeded.
+fn mutate(r: &mut Rng, b: &mut Vec<u8>) {
+    for _ in 0..1 + r.next_u64() % 4 {
+        if b.is_empty() {
+            b.push(r.next_u64() as u8);
+            continue;
+        }
+        let k = (r.next_u64() % b.len() as u64) as usize;
+        match r.next_u64() % 4 {
+            0 => b[k] = r.next_u64() as u8,
+            1 => b.truncate(k),
+            2 => b.insert(k, r.next_u64() as u8),
+            // a digit or a sign where there was one: numbers change, JSON stays JSON
+            _ => {
+                if b[k].is_ascii_digit() {
+                    b[k] = b"0123456789-e"[(r.next_u64() % 12) as usize];
                 }
             }
         }
@@ -198,7 +191,7 @@ pub fn fuzz(cases: u64, seed: u64) -> Result<()> {
     let mut aggregates = Tally::default();
     for _ in 0..cases {
         let mut b = agg.clone();
-        rng.mutate(&mut b);
+        mutate(&mut rng, &mut b);
         tally(&mut aggregates, std::panic::catch_unwind(|| kernel::aggregate::format::from_bytes(&b).is_ok()));
     }
     let scene = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/examples/small_cluster.json"))
@@ -206,7 +199,7 @@ pub fn fuzz(cases: u64, seed: u64) -> Result<()> {
     let mut scenes = Tally::default();
     for _ in 0..cases {
         let mut b = scene.clone().into_bytes();
-        rng.mutate(&mut b);
+        mutate(&mut rng, &mut b);
         tally(
             &mut scenes,
             std::panic::catch_unwind(|| {
@@ -239,7 +232,7 @@ pub fn fuzz(cases: u64, seed: u64) -> Result<()> {
     let mut checkpoints = Tally::default();
     for _ in 0..cases {
         let mut b = ck.clone();
-        rng.mutate(&mut b);
+        mutate(&mut rng, &mut b);
         tally(
             &mut checkpoints,
             std::panic::catch_unwind(|| {

@@ -25,16 +25,17 @@ pub struct FuzzStats {
     pub routes: std::collections::BTreeMap<String, (u64, u64)>,
 }
 
-struct Rng(u64);
+/// Xorshift64, seeded: the fuzzers' source of choices (here and in `bench fuzz`).
+pub struct Rng(pub u64);
 impl Rng {
-    fn next(&mut self) -> u64 {
+    pub fn next_u64(&mut self) -> u64 {
         self.0 ^= self.0 << 13;
         self.0 ^= self.0 >> 7;
         self.0 ^= self.0 << 17;
         self.0
     }
-    fn below(&mut self, n: u64) -> u64 {
-        self.next() % n.max(1)
+    pub fn below(&mut self, n: u64) -> u64 {
+        self.next_u64() % n.max(1)
     }
 }
 
@@ -89,14 +90,14 @@ fn mutate_json(v: &mut Value, r: &mut Rng, depth: u32) {
 fn mutate_bytes(b: &mut Vec<u8>, r: &mut Rng) {
     for _ in 0..1 + r.below(4) {
         if b.is_empty() {
-            b.push(r.next() as u8);
+            b.push(r.next_u64() as u8);
             continue;
         }
         let k = r.below(b.len() as u64) as usize;
         match r.below(3) {
-            0 => b[k] = r.next() as u8,
+            0 => b[k] = r.next_u64() as u8,
             1 => b.truncate(k),
-            _ => b.insert(k, r.next() as u8),
+            _ => b.insert(k, r.next_u64() as u8),
         }
     }
 }
