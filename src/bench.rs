@@ -139,32 +139,7 @@ pub enum Which {
     /// processes killed, the coordinator restarted and kept away longer than the lease;
     /// then the same sweep clean. Fails unless 0 lost, 0 duplicated successes and every
     /// γ, γ₂, outcome equal to the clean run's. The default is ≥ 1,000 collisions.
-    Chaos {
-        #[arg(long, default_value_t = 12)]
-        phis: usize,
-        #[arg(long, default_value_t = 28)]
-        velocities: usize,
-        #[arg(long, default_value_t = 3)]
-        orientations: u32,
-        #[arg(long, default_value_t = 3)]
-        workers: usize,
-        #[arg(long, default_value_t = 10)]
-        worker_kills: usize,
-        /// Coordinator restarts (the first by SIGTERM, the others by kill -9).
-        #[arg(long, default_value_t = 3)]
-        restarts: usize,
-        /// Outages longer than the lease.
-        #[arg(long, default_value_t = 1)]
-        outages: usize,
-        #[arg(long, default_value_t = 3.0)]
-        lease_s: f64,
-        /// Seconds between events.
-        #[arg(long, default_value_t = 3.0)]
-        every_s: f64,
-        /// Simulated time of each collision (µs).
-        #[arg(long, default_value_t = 1.0)]
-        max_time_us: f64,
-    },
+    Chaos(crate::chaos_bench::ChaosArgs),
     /// The cost of declaring effects a scene does not need: the same ball with the
     /// collision model, then with viscous damping (κ = 0) and a far wall declared too.
     Effects {
@@ -379,33 +354,7 @@ pub fn run(which: Which) -> Result<()> {
             )?
         }
         Which::Queue { workers, jobs } => crate::queue_bench::run(workers, jobs)?,
-        Which::Chaos {
-            phis,
-            velocities,
-            orientations,
-            workers,
-            worker_kills,
-            restarts,
-            outages,
-            lease_s,
-            every_s,
-            max_time_us,
-        } => {
-            let out = crate::chaos_bench::run(crate::chaos_bench::ChaosArgs {
-                phis,
-                velocities,
-                orientations,
-                workers,
-                worker_kills,
-                restarts,
-                outages,
-                lease_s,
-                every_s,
-                max_time_us,
-                dir: None,
-            })?;
-            println!("{}", serde_json::to_string_pretty(&out)?);
-        }
+        Which::Chaos(args) => println!("{}", serde_json::to_string_pretty(&crate::chaos_bench::run(args)?)?),
         Which::Reads { rows, repeat } => crate::runner_bench::reads(rows, repeat)?,
         Which::Fuzz { cases, seed } => crate::runner_bench::fuzz(cases, seed)?,
         Which::Effects { steps, radius_cells, backend, adapter, .. } if backend == "gpu" => {

@@ -10,21 +10,33 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
+/// `bench chaos`'s settings (the command line's, as they are).
+#[derive(clap::Args, Debug, Clone)]
 pub struct ChaosArgs {
+    #[arg(long, default_value_t = 12)]
     pub phis: usize,
+    #[arg(long, default_value_t = 28)]
     pub velocities: usize,
+    #[arg(long, default_value_t = 3)]
     pub orientations: u32,
+    #[arg(long, default_value_t = 3)]
     pub workers: usize,
+    #[arg(long, default_value_t = 10)]
     pub worker_kills: usize,
-    /// Coordinator restarts; the first is a SIGTERM, the rest `kill -9`.
+    /// Coordinator restarts (the first by SIGTERM, the others by kill -9).
+    #[arg(long, default_value_t = 3)]
     pub restarts: usize,
     /// Outages longer than the lease (the coordinator killed and kept away 2 leases).
+    #[arg(long, default_value_t = 1)]
     pub outages: usize,
+    #[arg(long, default_value_t = 3.0)]
     pub lease_s: f64,
+    /// Seconds between events.
+    #[arg(long, default_value_t = 3.0)]
     pub every_s: f64,
     /// Simulated time of each collision (µs).
+    #[arg(long, default_value_t = 1.0)]
     pub max_time_us: f64,
-    pub dir: Option<PathBuf>,
 }
 
 struct Proc(Child);
@@ -152,8 +164,7 @@ pub fn run(a: ChaosArgs) -> Result<Value> {
     ensure!(a.phis >= 1 && a.velocities >= 1 && a.orientations >= 1, "--phis, --velocities, --orientations >= 1");
     ensure!(a.workers >= 1 && a.workers <= 64, "--workers must lie in [1, 64]");
     ensure!(a.lease_s >= 1.0, "--lease-s must be >= 1");
-    let dir =
-        a.dir.clone().unwrap_or_else(|| std::env::temp_dir().join(format!("bouncemap-chaos-{}", std::process::id())));
+    let dir = std::env::temp_dir().join(format!("bouncemap-chaos-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let (chaos_dir, clean_dir) = (dir.join("chaos"), dir.join("clean"));
     std::fs::create_dir_all(&chaos_dir)?;
