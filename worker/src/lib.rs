@@ -397,62 +397,64 @@ impl Outbox {
 async fn deliver(client: &Client, outbox: &Outbox, e: &Entry, path: &std::path::Path, stop: &AtomicBool) {
     let id = e.job_id;
     let mut k = 0;
-    let refused = |m: String| {
-        tracing::error!("job {id}: result refused ({m}); kept in {}", outbox.dir.join("refused").display());
-        outbox.set_aside(path, e, &m);
-    };
-    'send: loop {
-        let retry = |m: String, k: &mut u32| {
-            if stop.load(Ordering::SeqCst) && *k >= 3 {
-                tracing::warn!("job {id}: coordinator unreachable ({m}); the result stays in {}", path.display());
-                return false;
-            }
-            tracing::warn!("job {id}: reporting the result: {m}; retrying");
-            *k += 1;
-            true
-        };
-        for (hash, kind) in &e.artifacts {
-            let bytes = match std::fs::read(outbox.artifact_path(path, hash)) {
-                Ok(b) => b,
-                Err(err) => return refused(format!("artifact {hash} missing from the outbox: {err}")),
-            };
-            match client.put_artifact(hash, kind, bytes).await {
-                Ok(()) => {}
-                Err(client::Error::Transport(m)) | Err(client::Error::Server(m)) => {
-                    if !retry(m, &mut k) {
-                        return;
-                    }
-                    tokio::time::sleep(backoff(k)).await;
-                    continue 'send;
-                }
-                Err(client::Error::Refused(401, m)) => {
-                    tracing::error!("job {id}: not authorised ({m}); the result stays in {}", path.display());
-                    return;
-                }
-                Err(err) => return refused(format!("uploading artifact {hash}: {err}")),
-            }
-        }
-        match client.complete(id, &e.complete).await {
+    loop {
+        match send(client, outbox, e, path).await {
             Ok(status) if ["recorded", "already_recorded", "superseded"].contains(&status.as_str()) => {
                 tracing::info!("job {id}: result {status}");
                 outbox.remove(path, e);
                 return;
             }
-            Ok(status) => return refused(format!("unknown answer {status:?}")),
-            Err(client::Error::Transport(m)) | Err(client::Error::Server(m)) => {
-                if !retry(m, &mut k) {
+            Ok(status) => return set_aside(outbox, e, path, format!("unknown answer {status:?}")),
+            Err(Failure::Retry(m)) => {
+                if stop.load(Ordering::SeqCst) && k >= 3 {
+                    tracing::warn!("job {id}: coordinator unreachable ({m}); the result stays in {}", path.display());
                     return;
                 }
+                tracing::warn!("job {id}: reporting the result: {m}; retrying");
+                k += 1;
                 tokio::time::sleep(backoff(k)).await;
             }
-            Err(client::Error::Refused(401, m)) => {
+            Err(Failure::Unauthorised(m)) => {
                 // A token problem is ours to fix, not the result's: keep it for later.
                 tracing::error!("job {id}: not authorised ({m}); the result stays in {}", path.display());
                 return;
             }
-            Err(err) => return refused(err.to_string()),
+            Err(Failure::Refused(m)) => return set_aside(outbox, e, path, m),
         }
     }
+}
+
+/// Why one delivery did not get an answer.
+enum Failure {
+    /// Unreachable or a server error: try again later.
+    Retry(String),
+    /// 401: our token, not the result.
+    Unauthorised(String),
+    /// Refused for good (or the outbox lost a file): set aside.
+    Refused(String),
+}
+
+/// One delivery: the artifacts, then the result; the coordinator's answer.
+async fn send(client: &Client, outbox: &Outbox, e: &Entry, path: &std::path::Path) -> Result<String, Failure> {
+    let sort = |err: client::Error, what: String| match err {
+        client::Error::Transport(m) | client::Error::Server(m) => Failure::Retry(m),
+        client::Error::Refused(401, m) => Failure::Unauthorised(m),
+        err => Failure::Refused(format!("{what}{err}")),
+    };
+    for (hash, kind) in &e.artifacts {
+        let bytes = std::fs::read(outbox.artifact_path(path, hash))
+            .map_err(|err| Failure::Refused(format!("artifact {hash} missing from the outbox: {err}")))?;
+        client
+            .put_artifact(hash, kind, bytes)
+            .await
+            .map_err(|err| sort(err, format!("uploading artifact {hash}: ")))?;
+    }
+    client.complete(e.job_id, &e.complete).await.map_err(|err| sort(err, String::new()))
+}
+
+fn set_aside(outbox: &Outbox, e: &Entry, path: &std::path::Path, reason: String) {
+    tracing::error!("job {}: result refused ({reason}); kept in {}", e.job_id, outbox.dir.join("refused").display());
+    outbox.set_aside(path, e, &reason);
 }
 
 async fn flush_outbox(client: &Client, cfg: &Config, stop: &AtomicBool) {
