@@ -485,16 +485,14 @@ fn openapi_lists_the_routes() {
     assert_eq!(n, paths.len(), "openapi.json describes a route that is not served");
 }
 
-/// A result finished while the coordinator is away stays in the worker's outbox on
-/// disk, across a restart of the worker too, and is delivered when the coordinator is
-/// back: the job is not run again.
-#[test]
-fn a_finished_result_survives_the_coordinator_and_the_worker_going_away() {
-    let d = dir("outbox");
+/// A short collision claimed by worker `w1`, then the coordinator killed: returns once
+/// the worker has finished and failed to report (its result is in the outbox), with the
+/// coordinator's address, the sweep, the job and the worker.
+fn a_result_waits_for_the_coordinator(d: &std::path::Path) -> (String, String, i64, i64, Proc) {
     let bind = format!("127.0.0.1:{}", free_port());
-    let mut s = server(&d, &bind, &[]);
+    let mut s = server(d, &bind, &[]);
     let base = s.base.clone();
-    let mut w = worker(&base, &d, "w1", &[]);
+    let w = worker(&base, d, "w1", &[]);
     let mut spec = long_one();
     spec["max_time_s"] = json!(3e-6);
     let id = submit(&base, &spec);
@@ -506,6 +504,16 @@ fn a_finished_result_survives_the_coordinator_and_the_worker_going_away() {
     wait_until(Duration::from_secs(120), "the worker to finish and fail to report", || {
         w.log().contains(&format!("job {job}: reporting the result"))
     });
+    (bind, base, id, job, w)
+}
+
+/// A result finished while the coordinator is away stays in the worker's outbox on
+/// disk, across a restart of the worker too, and is delivered when the coordinator is
+/// back: the job is not run again.
+#[test]
+fn a_finished_result_survives_the_coordinator_and_the_worker_going_away() {
+    let d = dir("outbox");
+    let (bind, base, id, job, mut w) = a_result_waits_for_the_coordinator(&d);
     w.sigterm();
     assert!(w.wait(Duration::from_secs(60)).is_some(), "the worker exits");
     let entries = || {
@@ -686,21 +694,7 @@ fn serve_stops_with_an_event_stream_open() {
 #[test]
 fn a_refused_result_is_set_aside_not_deleted() {
     let d = dir("refused");
-    let bind = format!("127.0.0.1:{}", free_port());
-    let mut s = server(&d, &bind, &[]);
-    let base = s.base.clone();
-    let mut w = worker(&base, &d, "w1", &[]);
-    let mut spec = long_one();
-    spec["max_time_s"] = json!(3e-6);
-    let id = submit(&base, &spec);
-    let job = get(&base, &format!("/api/v1/sweeps/{id}/map"))["cells"][0]["job_id"].as_i64().unwrap();
-    wait_until(Duration::from_secs(120), "the collision to be claimed", || {
-        get(&base, &format!("/api/v1/jobs/{job}"))["state"] == "leased"
-    });
-    s.proc.kill9();
-    wait_until(Duration::from_secs(120), "the worker to finish and fail to report", || {
-        w.log().contains(&format!("job {job}: reporting the result"))
-    });
+    let (bind, _base, _id, _job, mut w) = a_result_waits_for_the_coordinator(&d);
     // Another database behind the same address: the job is unknown there.
     std::fs::remove_dir_all(d.join("data")).unwrap();
     let _s2 = server(&d, &bind, &[]);

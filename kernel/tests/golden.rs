@@ -3,6 +3,8 @@
 //! reference step (docs/physics.md, "The step"). Every checkpoint must match to 1e-6
 //! relative (a 1e-14 perturbation moves them < 1e-9).
 
+mod common;
+
 use kernel::scene::{Effect, Particles, Scene};
 use kernel::Backend;
 use serde_json::Value;
@@ -81,14 +83,7 @@ fn check_case(name: &str) {
 
 /// On the GPU in f64 (issue 7: the golden cases to 1e-6 relative, as on the CPU).
 fn check_case_gpu(name: &str) {
-    // As the binary does (kernel::gpu::LAVAPIPE_ENV): lavapipe inline, 10× faster.
-    static ONCE: std::sync::Once = std::sync::Once::new();
-    ONCE.call_once(|| {
-        let (k, v) = kernel::gpu::LAVAPIPE_ENV;
-        if std::env::var_os(k).is_none() {
-            std::env::set_var(k, v);
-        }
-    });
+    common::lavapipe_inline();
     let gpu = kernel::gpu::Gpu::open(std::env::var("BOUNCEMAP_ADAPTER").ok().as_deref())
         .expect("a Vulkan adapter (CI installs Mesa's lavapipe: mesa-vulkan-drivers)");
     check_case_on(&Backend::Gpu { gpu, precision: kernel::gpu::Precision::F64 }, name);
