@@ -113,7 +113,7 @@ pub struct Provenance {
     pub threads: usize,
     pub dt_s: f64,
     pub material: kernel::Material,
-    pub model: kernel::cpu::Model,
+    pub model: kernel::model::Model,
 }
 
 pub fn thread_pool(threads: Option<usize>) -> Result<rayon::ThreadPool> {

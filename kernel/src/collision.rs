@@ -2,7 +2,8 @@
 //! fragments and the outcome.
 
 use crate::aggregate::{components, Aggregate};
-use crate::engine::{Backend, Engine};
+use crate::backend::Backend;
+use crate::engine::Engine;
 use crate::ledger::LedgerRow;
 use crate::math::{Quat, V3};
 use crate::rng::Rng;

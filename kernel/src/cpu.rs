@@ -13,19 +13,18 @@
 //! - formation candidates from a Verlet list with a skin, built from a cell list by
 //!   counting sort.
 
+use crate::engine::{Engine, EngineInfo, RunOutcome, Snapshot};
 use crate::jkr::{jkr_potential_ratio, jkr_sqrt_radius_ratio};
-pub(crate) use crate::laws::Contact;
-pub use crate::laws::{alpha, damping_coefficient, pair_contact_flat, pair_potentials};
-use crate::laws::{pair_contact, wall_contact, ContactOut, PairBooks, Pass, WallContact};
+use crate::laws::{pair_contact, pair_potentials, wall_contact, Contact, ContactOut, PairBooks, Pass, WallContact};
 use crate::ledger::{Dissipation, LedgerRow, Potentials};
 use crate::material::{Derived, Material};
 use crate::math::{Quat, V3};
-use crate::model::model_from_scene;
-pub use crate::model::{Damping, Law, Model};
-use crate::scene::{self, ContactRule, InitialContacts, Scene};
+use crate::model::Model;
+use crate::neighbours::{candidate_pairs, cutoff, SKIN};
+use crate::scene::{self, InitialContacts, Scene};
+use crate::start::{Start, Wall};
 use crate::{KernelError, CONTACT_SLOTS as S};
 use rayon::prelude::*;
-use serde::Serialize;
 
 pub(crate) const EMPTY: u32 = u32::MAX;
 /// Set in a slot entry when the particle is the j (higher-index) side of the contact.
@@ -34,16 +33,6 @@ const SIDE_J: u32 = 1 << 31;
 const CONTACT_CHUNK: usize = 2048;
 /// Particles per parallel work item. Fixed, so that sums do not depend on threads.
 const CHUNK: usize = 256;
-/// Verlet skin as a fraction of the monomer radius: the candidate list holds pairs
-/// closer than 2r(1 + SKIN/2) and is rebuilt when a particle moved SKIN·r/2.
-pub(crate) const SKIN: f64 = 0.2;
-
-#[derive(Clone, Copy, Debug)]
-struct WallState {
-    point: V3,
-    normal: V3,
-    velocity: V3,
-}
 
 #[derive(Default)]
 struct ChunkSums {
@@ -73,31 +62,6 @@ impl ChunkSums {
     }
 }
 
-/// Where a contact comes from: present at t = 0 (previous δ = its δ) or formed in
-/// the run (it touched at δ = 0, §4).
-#[derive(Clone, Copy, PartialEq, Eq)]
-enum Origin {
-    Initial,
-    Formed,
-}
-
-/// Why a run stopped (a scene runs for its duration; collisions have their own rule).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum StopReason {
-    Duration,
-}
-
-#[derive(Clone, Debug, Serialize)]
-pub struct RunOutcome {
-    pub steps: u64,
-    pub simulated_time_s: f64,
-    pub stop_reason: StopReason,
-    pub contacts: usize,
-    pub energy_error_rel: f64,
-    pub ledger: Vec<LedgerRow>,
-}
-
 pub struct CpuSim {
     pub derived: Derived,
     pub material: Material,
@@ -118,7 +82,7 @@ pub struct CpuSim {
     free: Vec<u32>,
     pub(crate) contacts: Vec<Contact>,
     out: Vec<ContactOut>,
-    walls: Vec<WallState>,
+    walls: Vec<Wall>,
     wall_contacts: Vec<WallContact>,
     wall_force: Vec<V3>,
     wall_torque: Vec<V3>,
@@ -140,143 +104,36 @@ pub struct CpuSim {
     touched_step: Option<u64>,
 }
 
-fn check_vectors(field: &str, v: &[[f64; 3]], n: usize) -> Result<(), KernelError> {
-    if !v.is_empty() && v.len() != n {
-        return Err(KernelError::invalid(field, format!("has {} entries, positions_m has {n}", v.len())));
-    }
-    if let Some(k) = v.iter().position(|a| a.iter().any(|x| !x.is_finite())) {
-        return Err(KernelError::invalid(&format!("{field}[{k}]"), "must be finite numbers"));
-    }
-    Ok(())
-}
-
 impl CpuSim {
     /// Validate a scene and set up its state (contacts of t = 0, forces of t = 0).
     pub fn new(scene: &Scene) -> Result<CpuSim, KernelError> {
-        let material = scene.material.resolve()?;
-        let model = model_from_scene(scene)?;
-        let derived = Derived::new(&material, model.twist_modulus);
-        let dt = scene.dt_s;
-        if !(dt.is_finite() && dt > 0.0) {
-            return Err(KernelError::invalid("dt_s", format!("must be a finite number > 0, got {dt}")));
-        }
-        if dt > derived.max_dt_s() && !scene.allow_large_dt {
-            return Err(KernelError::TimeStepTooLarge { dt_s: dt, limit_s: derived.max_dt_s() });
-        }
-        if !(scene.duration_s.is_finite() && scene.duration_s >= 0.0) {
-            return Err(KernelError::invalid(
-                "duration_s",
-                format!("must be a finite number >= 0, got {}", scene.duration_s),
-            ));
-        }
-        if scene.record_every_steps == 0 {
-            return Err(KernelError::invalid("record_every_steps", "must be >= 1"));
-        }
-        // Cost bounds: a run that would never end, or whose ledger would not fit in memory.
-        let steps = scene.duration_s / dt;
-        let limit = scene.max_steps.unwrap_or(crate::scene::DEFAULT_MAX_STEPS);
-        if steps > limit as f64 {
-            return Err(KernelError::invalid(
-                "duration_s",
-                format!(
-                    "{} s at dt_s {dt:e} is {steps:.3e} steps, more than the limit of {limit:.1e} \
-                     (set \"max_steps\" to run longer)",
-                    scene.duration_s
-                ),
-            ));
-        }
-        let rows = steps / scene.record_every_steps as f64;
-        if rows > crate::scene::MAX_LEDGER_ROWS as f64 {
-            return Err(KernelError::invalid(
-                "record_every_steps",
-                format!(
-                    "{} records {rows:.3e} ledger rows over {steps:.3e} steps, more than {:.0e}; record less often",
-                    scene.record_every_steps,
-                    crate::scene::MAX_LEDGER_ROWS as f64
-                ),
-            ));
-        }
-        let p = &scene.particles;
-        let n = p.positions_m.len();
-        if n == 0 {
-            return Err(KernelError::invalid("particles.positions_m", "needs at least one particle"));
-        }
-        if n >= (u32::MAX as usize) / S {
-            return Err(KernelError::invalid(
-                "particles.positions_m",
-                format!("{n} particles exceed the limit {}", u32::MAX as usize / S - 1),
-            ));
-        }
-        check_vectors("particles.positions_m", &p.positions_m, n)?;
-        check_vectors("particles.velocities_m_s", &p.velocities_m_s, n)?;
-        check_vectors("particles.angular_velocities_rad_s", &p.angular_velocities_rad_s, n)?;
-        check_vectors("particles.forces_n", &p.forces_n, n)?;
-        check_vectors("particles.torques_n_m", &p.torques_n_m, n)?;
-        if p.forces_n.is_empty() != p.torques_n_m.is_empty() {
-            return Err(KernelError::invalid("particles.forces_n", "forces_n and torques_n_m come together"));
-        }
-        let vecs = |v: &[[f64; 3]]| -> Vec<V3> {
-            if v.is_empty() {
-                vec![V3::ZERO; n]
-            } else {
-                v.iter().map(|a| V3::from_array(*a)).collect()
-            }
-        };
-        let quat = if p.orientations.is_empty() {
-            vec![Quat::IDENTITY; n]
-        } else {
-            if p.orientations.len() != n {
-                return Err(KernelError::invalid(
-                    "particles.orientations",
-                    format!("has {} entries, positions_m has {n}", p.orientations.len()),
-                ));
-            }
-            let mut q = Vec::with_capacity(n);
-            for (k, a) in p.orientations.iter().enumerate() {
-                let qq = Quat::from_array(*a);
-                if !(qq.norm().is_finite() && (qq.norm() - 1.0).abs() < 1e-6) {
-                    return Err(KernelError::invalid(
-                        &format!("particles.orientations[{k}]"),
-                        "must be a unit quaternion [w, x, y, z]",
-                    ));
-                }
-                q.push(qq.normalized());
-            }
-            q
-        };
-        let mut walls = Vec::new();
-        for (k, w) in scene.walls.iter().enumerate() {
-            let nrm = V3::from_array(w.normal);
-            let ok = [w.point_m, w.normal, w.velocity_m_s].iter().all(|a| a.iter().all(|x| x.is_finite()));
-            if !ok || nrm.norm() == 0.0 {
-                return Err(KernelError::invalid(&format!("walls[{k}]"), "needs finite numbers and a non-zero normal"));
-            }
-            walls.push(WallState {
-                point: V3::from_array(w.point_m),
-                normal: nrm.normalized(),
-                velocity: V3::from_array(w.velocity_m_s),
-            });
-        }
-        let nw = walls.len();
+        CpuSim::from_start(Start::new(scene)?)
+    }
+
+    /// Lay a validated starting state out in the CPU's storage: the contacts in their
+    /// slots in the start's order, the candidate lists, the walls' contacts of t = 0.
+    pub fn from_start(start: Start) -> Result<CpuSim, KernelError> {
+        let n = start.len();
+        let nw = start.walls.len();
         let mut sim = CpuSim {
-            derived,
-            material,
-            model,
-            dt,
-            time: scene.start_time_s,
+            derived: start.derived,
+            material: start.material,
+            model: start.model,
+            dt: start.dt,
+            time: start.time,
             step_count: 0,
             n,
-            pos: vecs(&p.positions_m),
-            vel: vecs(&p.velocities_m_s),
-            omega: vecs(&p.angular_velocities_rad_s),
-            quat,
-            force: vec![V3::ZERO; n],
-            torque: vec![V3::ZERO; n],
+            pos: start.pos,
+            vel: start.vel,
+            omega: start.omega,
+            quat: start.quat,
+            force: start.force,
+            torque: start.torque,
             adj: vec![EMPTY; n * S],
             free: Vec::new(),
             contacts: Vec::with_capacity(6 * n),
             out: Vec::with_capacity(6 * n),
-            walls,
+            walls: start.walls,
             wall_contacts: vec![WallContact::default(); n * nw],
             wall_force: if nw > 0 { vec![V3::ZERO; n] } else { Vec::new() },
             wall_torque: if nw > 0 { vec![V3::ZERO; n] } else { Vec::new() },
@@ -288,66 +145,28 @@ impl CpuSim {
             diss: Dissipation::default(),
             work_wall: 0.0,
             wall_pot: Potentials::default(),
-            n_contacts: 0,
+            n_contacts: start.holding,
             split: 0,
             touched_step: None,
         };
         sim.build_candidates()?;
-        match &scene.initial_contacts {
-            InitialContacts::Rule(ContactRule::None) => {}
-            InitialContacts::Rule(ContactRule::Auto) => {
-                let two_r2 = (2.0 * sim.derived.radius).powi(2);
-                let mut pairs = Vec::new();
-                for i in 0..n {
-                    for &j in sim.candidates(i) {
-                        if (sim.pos[i] - sim.pos[j as usize]).norm2() < two_r2 {
-                            pairs.push((i, j as usize));
-                        }
-                    }
-                }
-                for (i, j) in pairs {
-                    sim.insert_contact(i, j, Origin::Initial, None)?;
-                }
-            }
-            InitialContacts::List(list) => {
-                for (k, cs) in list.iter().enumerate() {
-                    let field = format!("initial_contacts[{k}]");
-                    if cs.i >= n || cs.j >= n || cs.i == cs.j {
-                        return Err(KernelError::invalid(
-                            &field,
-                            format!("i and j must be distinct indices below {n}"),
-                        ));
-                    }
-                    let (i, j) = (cs.i.min(cs.j), cs.i.max(cs.j));
-                    if sim.owned_partners(i).any(|p| p == j) {
-                        return Err(KernelError::invalid(&field, format!("duplicate contact {i}-{j}")));
-                    }
-                    let d = (sim.pos[i] - sim.pos[j]).norm();
-                    if 2.0 * sim.derived.radius - d < -sim.derived.pair.delta_c {
-                        return Err(KernelError::invalid(
-                            &field,
-                            format!("monomers {i} and {j} are {d:e} m apart, beyond the break distance 2r + δ_c"),
-                        ));
-                    }
-                    sim.insert_contact(i, j, Origin::Initial, Some(cs))?;
-                }
-            }
+        for c in start.contacts {
+            sim.insert_contact(c)?;
         }
         sim.sync_touching();
-        // Forces of t = 0 (velocity Verlet needs F(t)); the booked formation energy of
-        // initial contacts is not a dissipation: they exist before the run.
-        sim.diss = Dissipation::default();
-        let sums = sim.contact_pass(Pass::Initial);
-        sim.n_contacts = sums.contacts;
         if sim.model.walls {
+            // The wall contacts of t = 0 (the wall pass reads the torques of t = 0: zero).
+            let forces = std::mem::replace(&mut sim.torque, vec![V3::ZERO; n]);
             let w = sim.wall_pass(Pass::Initial);
+            sim.torque = forces;
             sim.wall_pot = w.pot;
             sim.n_contacts += w.contacts;
-        }
-        sim.gather_forces_only();
-        if !p.forces_n.is_empty() {
-            sim.force = vecs(&p.forces_n);
-            sim.torque = vecs(&p.torques_n_m);
+            if !start.forces_given {
+                for p in 0..n {
+                    sim.force[p] += sim.wall_force[p];
+                    sim.torque[p] += sim.wall_torque[p];
+                }
+            }
         }
         Ok(sim)
     }
@@ -478,17 +297,9 @@ impl CpuSim {
             .map(|&e| self.contacts[e as usize].j as usize)
     }
 
-    fn candidates(&self, i: usize) -> &[u32] {
-        &self.cand[self.cand_start[i] as usize..self.cand_start[i + 1] as usize]
-    }
-
-    fn insert_contact(
-        &mut self,
-        i: usize,
-        j: usize,
-        origin: Origin,
-        spec: Option<&scene::ContactSpec>,
-    ) -> Result<(), KernelError> {
+    /// Put a contact (i < j) into the store and into both monomers' first free slots.
+    fn insert_contact(&mut self, c: Contact) -> Result<(), KernelError> {
+        let (i, j) = (c.i as usize, c.j as usize);
         debug_assert!(i < j);
         let step = self.step_count;
         let free = |adj: &[u32], p: usize| (0..S).find(|&s| adj[p * S + s] == EMPTY);
@@ -504,60 +315,6 @@ impl CpuSim {
         };
         self.adj[i * S + si] = id as u32;
         self.adj[j * S + sj] = id as u32 | SIDE_J;
-        let dvec = self.pos[i] - self.pos[j];
-        let n_c = dvec.normalized();
-        let delta = 2.0 * self.derived.radius - dvec.norm();
-        let c = match spec {
-            None => {
-                // A contact that forms touched at δ = 0 (§4); one present at t = 0 keeps its δ.
-                let delta_prev = match origin {
-                    Origin::Initial => delta,
-                    Origin::Formed => 0.0,
-                };
-                Contact {
-                    i: i as u32,
-                    j: j as u32,
-                    n1: self.quat[i].rotate_inverse(-n_c),
-                    n2: self.quat[j].rotate_inverse(n_c),
-                    twist: 0.0,
-                    delta_prev,
-                    normal_prev: n_c,
-                    y_prev: 0.0,
-                }
-            }
-            Some(cs) => {
-                // The spec's i/j may be given either way round; n1 belongs to the owner i.
-                let (n1, n2) = if cs.i == i { (cs.n1, cs.n2) } else { (cs.n2, cs.n1) };
-                let unit = |v: Option<[f64; 3]>, default: V3| -> Result<V3, KernelError> {
-                    match v {
-                        None => Ok(default),
-                        Some(a) => {
-                            let v = V3::from_array(a);
-                            if !(v.is_finite() && v.norm() > 0.0) {
-                                return Err(KernelError::invalid("initial_contacts", "pointers must be non-zero"));
-                            }
-                            Ok(v.normalized())
-                        }
-                    }
-                };
-                // φ integrates (ω_i − ω_j)·n_c: the same whichever way round.
-                let twist = cs.twist_rad;
-                Contact {
-                    i: i as u32,
-                    j: j as u32,
-                    n1: unit(n1, self.quat[i].rotate_inverse(-n_c))?,
-                    n2: unit(n2, self.quat[j].rotate_inverse(n_c))?,
-                    twist,
-                    delta_prev: cs.delta_prev_m.unwrap_or(delta),
-                    normal_prev: match cs.normal_prev {
-                        Some(a) if cs.i == i => V3::from_array(a),
-                        Some(a) => -V3::from_array(a),
-                        None => n_c,
-                    },
-                    y_prev: 0.0,
-                }
-            }
-        };
         self.contacts[id] = c;
         Ok(())
     }
@@ -573,92 +330,11 @@ impl CpuSim {
         self.free.push(id as u32);
     }
 
-    /// Cell list by counting sort, then the candidate pairs (j > i) within the cutoff.
+    /// The candidate pairs (j > i) within the cutoff, from a fresh cell list.
     fn build_candidates(&mut self) -> Result<(), KernelError> {
-        let r = self.derived.radius;
-        let cutoff = 2.0 * r * (1.0 + 0.5 * SKIN);
-        let n = self.n;
-        let (mut lo, mut hi) = (self.pos[0], self.pos[0]);
-        for p in &self.pos {
-            lo = V3::new(lo.x.min(p.x), lo.y.min(p.y), lo.z.min(p.z));
-            hi = V3::new(hi.x.max(p.x), hi.y.max(p.y), hi.z.max(p.z));
-        }
-        let ext = hi - lo;
-        if !(ext.x.is_finite() && ext.y.is_finite() && ext.z.is_finite()) {
-            return Err(KernelError::NonFinite { step: self.step_count, what: "the extent of the particles".into() });
-        }
-        // Cells no smaller than the cutoff, and not many more cells than particles
-        // (counted in f64: a monomer flung far away must not overflow the count).
-        let mut cell = cutoff;
-        let cells_for =
-            |c: f64| ((ext.x / c).floor() + 1.0) * ((ext.y / c).floor() + 1.0) * ((ext.z / c).floor() + 1.0);
-        while cells_for(cell) > (8 * n + 64) as f64 {
-            cell *= 1.5;
-        }
-        let dims = [(ext.x / cell) as usize + 1, (ext.y / cell) as usize + 1, (ext.z / cell) as usize + 1];
-        let coord = |p: V3| {
-            [
-                (((p.x - lo.x) / cell) as usize).min(dims[0] - 1),
-                (((p.y - lo.y) / cell) as usize).min(dims[1] - 1),
-                (((p.z - lo.z) / cell) as usize).min(dims[2] - 1),
-            ]
-        };
-        let index = |c: [usize; 3]| (c[2] * dims[1] + c[1]) * dims[0] + c[0];
-        let ncells = dims[0] * dims[1] * dims[2];
-        let mut start = vec![0u32; ncells + 1];
-        let cell_of: Vec<usize> = self.pos.iter().map(|&p| index(coord(p))).collect();
-        for &c in &cell_of {
-            start[c + 1] += 1;
-        }
-        for c in 0..ncells {
-            start[c + 1] += start[c];
-        }
-        let mut fill = start.clone();
-        let mut sorted = vec![0u32; n];
-        for (p, &c) in cell_of.iter().enumerate() {
-            sorted[fill[c] as usize] = p as u32;
-            fill[c] += 1;
-        }
-        let cut2 = cutoff * cutoff;
-        let pos = &self.pos;
-        let lists: Vec<Vec<u32>> = (0..n)
-            .into_par_iter()
-            .with_min_len(CHUNK)
-            .map(|i| {
-                let c = coord(pos[i]);
-                let mut mine = Vec::new();
-                for dz in -1i64..=1 {
-                    for dy in -1i64..=1 {
-                        for dx in -1i64..=1 {
-                            let (x, y, z) = (c[0] as i64 + dx, c[1] as i64 + dy, c[2] as i64 + dz);
-                            if x < 0 || y < 0 || z < 0 {
-                                continue;
-                            }
-                            let (x, y, z) = (x as usize, y as usize, z as usize);
-                            if x >= dims[0] || y >= dims[1] || z >= dims[2] {
-                                continue;
-                            }
-                            let ci = index([x, y, z]);
-                            for &j in &sorted[start[ci] as usize..start[ci + 1] as usize] {
-                                if (j as usize) > i && (pos[i] - pos[j as usize]).norm2() < cut2 {
-                                    mine.push(j);
-                                }
-                            }
-                        }
-                    }
-                }
-                mine.sort_unstable();
-                mine
-            })
-            .collect();
-        self.cand_start.clear();
-        self.cand_start.reserve(n + 1);
-        self.cand.clear();
-        self.cand_start.push(0);
-        for l in lists {
-            self.cand.extend_from_slice(&l);
-            self.cand_start.push(self.cand.len() as u32);
-        }
+        let (rows, cand) = candidate_pairs(&self.pos, cutoff(self.derived.radius), self.step_count)?;
+        self.cand_start = rows;
+        self.cand = cand;
         self.pos_at_build = self.pos.clone();
         self.neighbor_builds += 1;
         self.sync_touching();
@@ -873,20 +549,6 @@ impl CpuSim {
         (f, t)
     }
 
-    fn gather_forces_only(&mut self) {
-        let (adj, out) = (&self.adj, &self.out);
-        let (wf, wt) = (&self.wall_force, &self.wall_torque);
-        self.force.par_iter_mut().zip(self.torque.par_iter_mut()).enumerate().for_each(|(p, (f, t))| {
-            let (mut ff, mut tt) = Self::gather_one(adj, out, p);
-            if !wf.is_empty() {
-                ff += wf[p];
-                tt += wt[p];
-            }
-            *f = ff;
-            *t = tt;
-        });
-    }
-
     /// One velocity-Verlet step (docs/physics.md §8).
     pub fn step(&mut self) -> Result<(), KernelError> {
         let dt = self.dt;
@@ -947,7 +609,7 @@ impl CpuSim {
                 self.touched_step = Some(self.step_count);
             }
             let (i, j) = (i as usize, j as usize);
-            self.insert_contact(i, j, Origin::Formed, None)?;
+            self.insert_contact(Contact::touching(i, j, &self.pos, &self.quat, r, true))?;
             self.set_touching(i, j, true);
             let delta = 2.0 * r - (self.pos[i] - self.pos[j]).norm();
             let y = jkr_sqrt_radius_ratio(delta / k.delta0);
@@ -1100,9 +762,64 @@ impl CpuSim {
     }
 }
 
+impl Engine for CpuSim {
+    fn info(&self) -> EngineInfo {
+        EngineInfo { backend: "cpu".into(), precision: "f64".into(), adapter: None }
+    }
+    fn len(&self) -> usize {
+        CpuSim::len(self)
+    }
+    fn dt(&self) -> f64 {
+        self.dt
+    }
+    fn derived(&self) -> &Derived {
+        &self.derived
+    }
+    fn material(&self) -> &crate::Material {
+        &self.material
+    }
+    fn model(&self) -> &Model {
+        &self.model
+    }
+    fn step_count(&self) -> u64 {
+        self.step_count
+    }
+    fn advance(&mut self, steps: u64) -> Result<(), KernelError> {
+        for _ in 0..steps {
+            self.step()?;
+        }
+        Ok(())
+    }
+    fn ledger_row(&mut self) -> Result<LedgerRow, KernelError> {
+        Ok(CpuSim::ledger_row(self))
+    }
+    fn snapshot(&mut self) -> Result<Snapshot, KernelError> {
+        Ok(Snapshot {
+            pos: self.positions().to_vec(),
+            vel: self.velocities().to_vec(),
+            omega: self.angular_velocities().to_vec(),
+            pairs: self.contact_pairs(),
+        })
+    }
+    fn final_state(&mut self, template: &Scene) -> Result<Scene, KernelError> {
+        Ok(CpuSim::final_state(self, template))
+    }
+    fn set_split(&mut self, split: usize) {
+        CpuSim::set_split(self, split)
+    }
+    fn touched_step(&mut self) -> Result<Option<u64>, KernelError> {
+        Ok(CpuSim::touched_step(self))
+    }
+    fn restore_counters(&mut self, step_count: u64, row: &LedgerRow) -> Result<(), KernelError> {
+        CpuSim::restore_counters(self, step_count, row);
+        Ok(())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::model::Law;
 
     fn scene(effects: &str, walls: &str) -> Scene {
         Scene::from_json(&format!(
@@ -1110,14 +827,6 @@ mod tests {
                 "effects": {effects}, "walls": {walls}}}"#
         ))
         .unwrap()
-    }
-
-    /// A shift of zero (|ζ| rounded onto the limit) leaves the pointers alone: α is 1,
-    /// not 0/0 (a NaN that f32 on the GPU met in a collision at dt = 2.5e-11 s).
-    #[test]
-    fn alpha_of_a_zero_shift_is_one() {
-        assert_eq!(alpha(V3::new(0.0, 0.0, 1.0), V3::ZERO), 1.0);
-        assert!((alpha(V3::new(0.0, 0.0, 1.0), V3::new(1.0, 0.0, 0.0)) - 1.0).abs() < 1e-15);
     }
 
     /// An effect that is not declared has no buffers and no pass.

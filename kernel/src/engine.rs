@@ -1,10 +1,12 @@
-//! One interface over the backends, so that scenes and collisions run on either:
-//! `Backend::Cpu` (the f64 reference) or `Backend::Gpu` (wgpu, a precision mode).
+//! One interface over the backends (`Engine`, implemented beside each backend), so
+//! that scenes and collisions run on either; `run_scene` runs a scene on any of them.
+//! Which backend to create is `crate::backend::Backend`.
 
 use crate::ledger::LedgerRow;
 use crate::material::Derived;
 use crate::math::V3;
-use crate::{CpuSim, KernelError, Scene};
+use crate::model::Model;
+use crate::{KernelError, Scene};
 use serde::Serialize;
 
 /// What a run needs to see of the state between pieces.
@@ -25,6 +27,23 @@ pub struct EngineInfo {
     pub adapter: Option<String>,
 }
 
+/// Why a run stopped (a scene runs for its duration; collisions have their own rule).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StopReason {
+    Duration,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct RunOutcome {
+    pub steps: u64,
+    pub simulated_time_s: f64,
+    pub stop_reason: StopReason,
+    pub contacts: usize,
+    pub energy_error_rel: f64,
+    pub ledger: Vec<LedgerRow>,
+}
+
 pub trait Engine: Send {
     fn info(&self) -> EngineInfo;
     fn len(&self) -> usize;
@@ -38,7 +57,7 @@ pub trait Engine: Send {
     }
     fn derived(&self) -> &Derived;
     fn material(&self) -> &crate::Material;
-    fn model(&self) -> &crate::cpu::Model;
+    fn model(&self) -> &Model;
     fn step_count(&self) -> u64;
     /// Run `steps` steps.
     fn advance(&mut self, steps: u64) -> Result<(), KernelError>;
@@ -53,132 +72,6 @@ pub trait Engine: Send {
     fn restore_counters(&mut self, step_count: u64, row: &LedgerRow) -> Result<(), KernelError>;
 }
 
-/// The backend a scene or collision runs on.
-#[derive(Clone)]
-pub enum Backend {
-    Cpu,
-    #[cfg(feature = "gpu")]
-    Gpu {
-        gpu: crate::gpu::Gpu,
-        precision: crate::gpu::Precision,
-    },
-}
-
-impl Backend {
-    pub fn create(&self, scene: &Scene) -> Result<Box<dyn Engine>, KernelError> {
-        match self {
-            Backend::Cpu => Ok(Box::new(CpuSim::new(scene)?)),
-            #[cfg(feature = "gpu")]
-            Backend::Gpu { gpu, precision } => Ok(Box::new(crate::gpu::GpuSim::new(gpu, scene, *precision)?)),
-        }
-    }
-}
-
-impl Engine for CpuSim {
-    fn info(&self) -> EngineInfo {
-        EngineInfo { backend: "cpu".into(), precision: "f64".into(), adapter: None }
-    }
-    fn len(&self) -> usize {
-        CpuSim::len(self)
-    }
-    fn dt(&self) -> f64 {
-        self.dt
-    }
-    fn derived(&self) -> &Derived {
-        &self.derived
-    }
-    fn material(&self) -> &crate::Material {
-        &self.material
-    }
-    fn model(&self) -> &crate::cpu::Model {
-        &self.model
-    }
-    fn step_count(&self) -> u64 {
-        self.step_count
-    }
-    fn advance(&mut self, steps: u64) -> Result<(), KernelError> {
-        for _ in 0..steps {
-            self.step()?;
-        }
-        Ok(())
-    }
-    fn ledger_row(&mut self) -> Result<LedgerRow, KernelError> {
-        Ok(CpuSim::ledger_row(self))
-    }
-    fn snapshot(&mut self) -> Result<Snapshot, KernelError> {
-        Ok(Snapshot {
-            pos: self.positions().to_vec(),
-            vel: self.velocities().to_vec(),
-            omega: self.angular_velocities().to_vec(),
-            pairs: self.contact_pairs(),
-        })
-    }
-    fn final_state(&mut self, template: &Scene) -> Result<Scene, KernelError> {
-        Ok(CpuSim::final_state(self, template))
-    }
-    fn set_split(&mut self, split: usize) {
-        CpuSim::set_split(self, split)
-    }
-    fn touched_step(&mut self) -> Result<Option<u64>, KernelError> {
-        Ok(CpuSim::touched_step(self))
-    }
-    fn restore_counters(&mut self, step_count: u64, row: &LedgerRow) -> Result<(), KernelError> {
-        CpuSim::restore_counters(self, step_count, row);
-        Ok(())
-    }
-}
-
-#[cfg(feature = "gpu")]
-impl Engine for crate::gpu::GpuSim {
-    fn info(&self) -> EngineInfo {
-        EngineInfo {
-            backend: "gpu".into(),
-            precision: self.precision.name().into(),
-            adapter: Some(self.adapter().name.clone()),
-        }
-    }
-    fn len(&self) -> usize {
-        crate::gpu::GpuSim::len(self)
-    }
-    fn dt(&self) -> f64 {
-        self.dt
-    }
-    fn derived(&self) -> &Derived {
-        &self.derived
-    }
-    fn material(&self) -> &crate::Material {
-        &self.material
-    }
-    fn model(&self) -> &crate::cpu::Model {
-        &self.model
-    }
-    fn step_count(&self) -> u64 {
-        self.step_count
-    }
-    fn advance(&mut self, steps: u64) -> Result<(), KernelError> {
-        crate::gpu::GpuSim::advance(self, steps, 0).map(|_| ())
-    }
-    fn ledger_row(&mut self) -> Result<LedgerRow, KernelError> {
-        crate::gpu::GpuSim::ledger_row(self)
-    }
-    fn snapshot(&mut self) -> Result<Snapshot, KernelError> {
-        let s = self.state()?;
-        Ok(Snapshot { pos: s.pos, vel: s.vel, omega: s.omega, pairs: self.contact_pairs()? })
-    }
-    fn final_state(&mut self, template: &Scene) -> Result<Scene, KernelError> {
-        crate::gpu::GpuSim::final_state(self, template)
-    }
-    fn set_split(&mut self, split: usize) {
-        crate::gpu::GpuSim::set_split(self, split)
-    }
-    fn touched_step(&mut self) -> Result<Option<u64>, KernelError> {
-        Ok(crate::gpu::GpuSim::touched_step(self))
-    }
-    fn restore_counters(&mut self, step_count: u64, row: &LedgerRow) -> Result<(), KernelError> {
-        crate::gpu::GpuSim::restore_counters(self, step_count, row)
-    }
-}
-
 /// Run `steps` steps of a scene on any engine, a ledger row every `record_every`
 /// steps and at both ends (as `CpuSim::run`). `progress` sees each row.
 pub fn run_scene(
@@ -186,7 +79,7 @@ pub fn run_scene(
     steps: u64,
     record_every: u64,
     mut progress: impl FnMut(&LedgerRow),
-) -> Result<crate::RunOutcome, KernelError> {
+) -> Result<RunOutcome, KernelError> {
     let record_every = record_every.max(1);
     let first = sim.ledger_row()?;
     progress(&first);
@@ -203,10 +96,10 @@ pub fn run_scene(
         progress(&row);
         ledger.push(row);
     }
-    Ok(crate::RunOutcome {
+    Ok(RunOutcome {
         steps,
         simulated_time_s: steps as f64 * sim.dt(),
-        stop_reason: crate::StopReason::Duration,
+        stop_reason: StopReason::Duration,
         contacts: ledger.last().map(|r| r.contacts).unwrap_or(0),
         energy_error_rel: crate::ledger::energy_error_rel(&ledger),
         ledger,

@@ -3,6 +3,7 @@
 //! and the energy ledger. Sans-IO: no files, no network.
 
 pub mod aggregate;
+pub mod backend;
 pub mod builders;
 pub mod collision;
 pub mod cpu;
@@ -10,16 +11,19 @@ pub mod engine;
 #[cfg(feature = "gpu")]
 pub mod gpu;
 pub mod jkr;
-mod laws;
+pub mod laws;
 pub mod ledger;
 pub mod material;
 pub mod math;
 pub mod model;
+pub mod neighbours;
 pub mod rng;
 pub mod scene;
+pub mod start;
 
-pub use cpu::{CpuSim, RunOutcome, StopReason};
-pub use engine::{Backend, Engine, EngineInfo};
+pub use backend::Backend;
+pub use cpu::CpuSim;
+pub use engine::{Engine, EngineInfo, RunOutcome, StopReason};
 pub use ledger::LedgerRow;
 pub use material::{Derived, Material, TwistModulus};
 pub use scene::Scene;

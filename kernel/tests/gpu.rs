@@ -162,8 +162,8 @@ fn runs_are_deterministic() {
 /// (f32) of their scale.
 #[test]
 fn wgsl_twins_match_the_rust_laws() {
-    use kernel::cpu::{alpha, damping_coefficient, pair_potentials};
     use kernel::jkr::*;
+    use kernel::laws::{alpha, damping_coefficient, pair_potentials};
     use kernel::math::V3;
     let g = gpu();
     let scene = head_on(1.0, &full_model(), 3e-10);
@@ -427,7 +427,7 @@ fn wgsl_pair_contact_matches_the_rust_law() {
         let tol = if p == Precision::F64 { 1e-9 } else { 1e-2 };
         let (mut skipped, mut worst, mut worst_at) = (0, 0.0f64, (0, 0));
         for (c, case) in vals.iter().enumerate() {
-            let rust = kernel::cpu::pair_contact_flat(&k, &model, 3e-10, inertia, case);
+            let rust = kernel::laws::pair_contact_flat(&k, &model, 3e-10, inertia, case);
             let wgsl = &out[c * 32..c * 32 + 27];
             // A different branch: alive or not, or a limit that only one side hit.
             let branch = |o: &[f64]| (o[0] > 0.5, o[23] > 0.0, o[24] > 0.0, o[25] > 0.0);

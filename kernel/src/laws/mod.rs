@@ -25,6 +25,26 @@ pub(crate) struct Contact {
     pub(crate) y_prev: f64,
 }
 
+impl Contact {
+    /// The contact of monomers i < j at their current positions: pointers along the
+    /// line of centres, no twist. One that `formed` in a step touched at δ = 0 (§4);
+    /// one present at t = 0 keeps its δ.
+    pub(crate) fn touching(i: usize, j: usize, pos: &[V3], quat: &[Quat], radius: f64, formed: bool) -> Contact {
+        let dvec = pos[i] - pos[j];
+        let n_c = dvec.normalized();
+        Contact {
+            i: i as u32,
+            j: j as u32,
+            n1: quat[i].rotate_inverse(-n_c),
+            n2: quat[j].rotate_inverse(n_c),
+            twist: 0.0,
+            delta_prev: if formed { 0.0 } else { 2.0 * radius - dvec.norm() },
+            normal_prev: n_c,
+            y_prev: 0.0,
+        }
+    }
+}
+
 #[derive(Clone, Copy, Debug, Default)]
 pub(crate) struct ContactOut {
     pub(crate) force_i: V3,
@@ -402,4 +422,17 @@ pub(crate) fn wall_contact(
         torque -= normal * (k.k_twist * c.twist);
     }
     Some((force, torque))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A shift of zero (|ζ| rounded onto the limit) leaves the pointers alone: α is 1,
+    /// not 0/0 (a NaN that f32 on the GPU met in a collision at dt = 2.5e-11 s).
+    #[test]
+    fn alpha_of_a_zero_shift_is_one() {
+        assert_eq!(alpha(V3::new(0.0, 0.0, 1.0), V3::ZERO), 1.0);
+        assert!((alpha(V3::new(0.0, 0.0, 1.0), V3::new(1.0, 0.0, 0.0)) - 1.0).abs() < 1e-15);
+    }
 }

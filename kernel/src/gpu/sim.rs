@@ -1,0 +1,543 @@
+//! `GpuSim`: a scene's buffers on the GPU, the step encoded many times per submit,
+//! the read-backs (control words, ledger rows, state), and its `Engine` impl.
+
+use super::adapter::{gpu_error, Pipelines};
+use super::*;
+use crate::engine::{Engine, EngineInfo, Snapshot};
+use crate::ledger::LedgerRow;
+use crate::material::Derived;
+use crate::math::{Quat, V3};
+use crate::model::Model;
+use crate::scene::{self, InitialContacts, Scene};
+use crate::start::Start;
+use crate::{KernelError, CONTACT_SLOTS as S};
+use std::sync::Arc;
+
+struct Buffers {
+    ctl: wgpu::Buffer,
+    params: wgpu::Buffer,
+    ps: wgpu::Buffer,
+    cj: wgpu::Buffer,
+    cs: wgpu::Buffer,
+    led: wgpu::Buffer,
+    bind: wgpu::BindGroup,
+}
+
+/// A scene on the GPU.
+pub struct GpuSim {
+    gpu: Gpu,
+    pipes: Arc<Pipelines>,
+    buf: Buffers,
+    pub precision: Precision,
+    pub derived: Derived,
+    pub material: crate::Material,
+    pub model: Model,
+    pub dt: f64,
+    pub step_count: u64,
+    pub time: f64,
+    n: usize,
+    /// Hash-grid buckets (a power of two).
+    hsize: usize,
+    /// Steps of the ledger rows waiting on the GPU.
+    pending_rows: Vec<u64>,
+    l_rows: usize,
+    /// The control words as last read back (at the end of `advance`): no GPU work
+    /// changes them until the next `advance`.
+    ctl_seen: [u32; NCTL],
+}
+
+impl GpuSim {
+    /// Put a scene on the GPU. Refuses a precision the adapter lacks, an effect the GPU
+    /// backend does not implement (walls), and a scene whose buffers exceed a binding
+    /// limit (naming the buffer, its size and the limit).
+    pub fn new(gpu: &Gpu, scene: &Scene, precision: Precision) -> Result<GpuSim, KernelError> {
+        gpu.require(precision)?;
+        GpuSim::from_start(gpu, Start::new(scene)?, precision)
+    }
+
+    /// Put a validated starting state on the GPU (as `new`).
+    pub fn from_start(gpu: &Gpu, start: Start, precision: Precision) -> Result<GpuSim, KernelError> {
+        gpu.require(precision)?;
+        if start.model.walls {
+            return Err(KernelError::invalid(
+                "effects",
+                "the GPU backend does not implement walls (compaction scenes run on --backend cpu)",
+            ));
+        }
+        let n = start.len();
+        let (pb, rb) = precision.sizes();
+        let ns = n * S;
+        let hsize = (2 * n).next_power_of_two().max(64);
+        let nwg_l = ns.div_ceil(WG as usize) as u32;
+        let l_rows = L_PARTIALS + nwg_l as usize * NQ;
+        let sizes: [(&str, u64); 10] = [
+            ("particle state", (22 * n * pb) as u64),
+            ("contact partners", (ns * 4) as u64),
+            ("contact state", (ns * 12 * rb) as u64),
+            ("contact forces", (ns * 9 * rb) as u64),
+            ("losses", ((5 * ns + 2 * n) * pb) as u64),
+            ("hash grid", ((hsize + hsize * BUCKET_CAP) * 4) as u64),
+            ("candidates", ((n + n * CANDIDATE_CAP) * 4) as u64),
+            ("reverse lists", ((n + ns) * 4) as u64),
+            ("ledger", ((l_rows + LEDGER_CAP as usize * ROW) * pb) as u64),
+            ("control", (NCTL * 4) as u64),
+        ];
+        let lim = &gpu.inner.limits;
+        for (what, size) in sizes {
+            if size > lim.max_storage_buffer_binding_size || size > lim.max_buffer_size {
+                return Err(KernelError::invalid(
+                    "particles.positions_m",
+                    format!(
+                        "{n} monomers need a {what} buffer of {size} bytes; adapter {} binds at most {} \
+                         (max_storage_buffer_binding_size) and allocates at most {} (max_buffer_size)",
+                        gpu.info().name,
+                        lim.max_storage_buffer_binding_size,
+                        lim.max_buffer_size
+                    ),
+                ));
+            }
+        }
+        let src = source(&start.derived, &start.model, start.dt, precision);
+        let pipes = gpu.pipelines(&src)?;
+        let device = &gpu.inner.device;
+        let usage = wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST | wgpu::BufferUsages::COPY_SRC;
+        let mk = |label: &str, size: u64| {
+            device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some(label),
+                size: size.max(16).next_multiple_of(8),
+                usage,
+                mapped_at_creation: false,
+            })
+        };
+        let ps = mk("particles", sizes[0].1);
+        let cj = mk("contact partners", sizes[1].1);
+        let cs = mk("contact state", sizes[2].1);
+        let cout = mk("contact forces", sizes[3].1);
+        let acc = mk("losses", sizes[4].1);
+        let grid = mk("hash grid", sizes[5].1);
+        let cand = mk("candidates", sizes[6].1);
+        let rev = mk("reverse lists", sizes[7].1);
+        let led = mk("ledger", sizes[8].1);
+        let ctl = mk("control", sizes[9].1);
+        let params = device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("params"),
+            size: 32,
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let q = &gpu.inner.queue;
+        let prm: [u32; 8] = [n as u32, 0, (hsize - 1) as u32, ns as u32, nwg_l, LEDGER_CAP, l_rows as u32, 0];
+        q.write_buffer(&params, 0, &prm.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>());
+        // Particle state, SoA sections (step.wgsl `o_*`).
+        let mut state = Vec::with_capacity(22 * n);
+        for v in [&start.pos, &start.vel, &start.omega, &start.force, &start.torque, &start.pos] {
+            state.extend(v.iter().flat_map(|x| x.to_array()));
+        }
+        state.extend(start.quat.iter().flat_map(|q| q.to_array()));
+        q.write_buffer(&ps, 0, &to_bytes(&state, pb));
+        // Contacts, each in its owner's first free slot, in canonical order.
+        let mut partners = vec![EMPTY; ns];
+        let mut cstate = vec![0.0; ns * 12];
+        let mut list: Vec<_> = start.contacts.iter().collect();
+        list.sort_unstable_by_key(|c| (c.i, c.j));
+        let mut used = vec![0usize; n];
+        for c in list {
+            let i = c.i as usize;
+            let id = i * S + used[i];
+            used[i] += 1;
+            partners[id] = c.j;
+            let b = id * 12;
+            cstate[b..b + 3].copy_from_slice(&c.n1.to_array());
+            cstate[b + 3..b + 6].copy_from_slice(&c.n2.to_array());
+            cstate[b + 6] = c.twist;
+            cstate[b + 7] = c.delta_prev;
+            cstate[b + 8..b + 11].copy_from_slice(&c.normal_prev.to_array());
+            cstate[b + 11] = c.y_prev;
+        }
+        q.write_buffer(&cj, 0, &partners.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>());
+        q.write_buffer(&cs, 0, &to_bytes(&cstate, rb));
+        // Zeroed: forces (recomputed each step), losses, grid, candidates, lists, ledger.
+        let mut enc = device.create_command_encoder(&Default::default());
+        for b in [&cout, &acc, &grid, &cand, &rev, &led] {
+            enc.clear_buffer(b, 0, None);
+        }
+        q.submit([enc.finish()]);
+        let mut ctl_init = [0u32; NCTL];
+        ctl_init[C_REBUILD] = 1;
+        ctl_init[C_CHANGED] = 1;
+        ctl_init[C_TOUCH] = EMPTY;
+        q.write_buffer(&ctl, 0, &ctl_init.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>());
+        let bufs = [&ctl, &params, &ps, &cj, &cs, &cout, &acc, &grid, &cand, &rev, &led];
+        let entries: Vec<wgpu::BindGroupEntry> = bufs
+            .iter()
+            .enumerate()
+            .map(|(k, b)| wgpu::BindGroupEntry { binding: k as u32, resource: b.as_entire_binding() })
+            .collect();
+        let bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("state"),
+            layout: &pipes.layout,
+            entries: &entries,
+        });
+        let sim = GpuSim {
+            gpu: gpu.clone(),
+            pipes,
+            buf: Buffers { ctl, params, ps, cj, cs, led, bind },
+            precision,
+            derived: start.derived,
+            material: start.material,
+            model: start.model,
+            dt: start.dt,
+            step_count: 0,
+            time: start.time,
+            n,
+            hsize,
+            pending_rows: Vec::new(),
+
+            l_rows,
+            ctl_seen: ctl_init,
+        };
+        if let Some(e) = gpu.take_error() {
+            return Err(gpu_error(e));
+        }
+        Ok(sim)
+    }
+
+    pub fn len(&self) -> usize {
+        self.n
+    }
+    pub fn is_empty(&self) -> bool {
+        self.n == 0
+    }
+    pub fn adapter(&self) -> &AdapterInfo {
+        self.gpu.info()
+    }
+
+    /// Monomers below `split` are the projectile: `touched_step` reports the first step
+    /// with a contact between the two.
+    pub fn set_split(&mut self, split: usize) {
+        self.gpu.inner.queue.write_buffer(&self.buf.params, 4, &(split as u32).to_le_bytes());
+    }
+
+    fn set_dissipation(&mut self, d: &crate::ledger::Dissipation) {
+        let (pb, _) = self.precision.sizes();
+        let vals = [d.contact, d.rolling, d.sliding, d.twisting, d.damping, d.wall, d.viscous];
+        // step.wgsl: channel q of Q_DCONTACT.. at 2(q − Q_DCONTACT); wall has no GPU
+        // channel but keeps its slot in the row order contact, roll, slide, twist, damp, visc.
+        let mut acc = [0.0; L_PARTIALS];
+        let order = [vals[0], vals[1], vals[2], vals[3], vals[4], vals[6]];
+        for (k, v) in order.iter().enumerate() {
+            acc[2 * k] = *v;
+        }
+        self.gpu.inner.queue.write_buffer(&self.buf.led, 0, &to_bytes(&acc, pb));
+    }
+
+    /// Continue a checkpointed run's counters (as `CpuSim::restore_counters`).
+    pub fn restore_counters(&mut self, step_count: u64, row: &LedgerRow) -> Result<(), KernelError> {
+        self.step_count = step_count;
+        self.set_dissipation(&row.dissipation());
+        Ok(())
+    }
+
+    fn dispatch(pass: &mut wgpu::ComputePass<'_>, pipe: &wgpu::ComputePipeline, count: usize) {
+        let groups = count.div_ceil(WG as usize).max(1) as u32;
+        let x = groups.min(65535);
+        let y = groups.div_ceil(x);
+        pass.set_pipeline(pipe);
+        pass.dispatch_workgroups(x, y, 1);
+    }
+
+    fn encode_ledger(&self, pass: &mut wgpu::ComputePass<'_>) {
+        let p = &self.pipes.by_name;
+        Self::dispatch(pass, &p["ledger_partial"], self.n * S);
+        pass.set_pipeline(&p["ledger_final"]);
+        pass.dispatch_workgroups(1, 1, 1);
+    }
+
+    /// Run `steps` steps, recording a ledger row (on the GPU) after every step that is a
+    /// multiple of `record_every` (0: none). Returns the rows, read back at the end.
+    pub fn advance(&mut self, steps: u64, record_every: u64) -> Result<Vec<LedgerRow>, KernelError> {
+        let pipes = self.pipes.clone();
+        let p = &pipes.by_name;
+        let (n, hsize) = (self.n, self.hsize);
+        let mut done = 0;
+        let mut rows = Vec::new();
+        while done < steps {
+            let batch = (steps - done).min(STEPS_PER_SUBMIT);
+            let mut enc = self.gpu.inner.device.create_command_encoder(&Default::default());
+            {
+                let mut pass = enc
+                    .begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("steps"), timestamp_writes: None });
+                pass.set_bind_group(0, &self.buf.bind, &[]);
+                for _ in 0..batch {
+                    Self::dispatch(&mut pass, &p["predict"], n);
+                    Self::dispatch(&mut pass, &p["grid_clear"], hsize);
+                    Self::dispatch(&mut pass, &p["grid_insert"], n);
+                    Self::dispatch(&mut pass, &p["cand_build"], n);
+                    Self::dispatch(&mut pass, &p["form"], n);
+                    Self::dispatch(&mut pass, &p["contacts"], n * S);
+                    Self::dispatch(&mut pass, &p["rev_build"], n);
+                    Self::dispatch(&mut pass, &p["correct"], n);
+                    pass.set_pipeline(&p["finish"]);
+                    pass.dispatch_workgroups(1, 1, 1);
+                    self.step_count += 1;
+                    if record_every > 0 && self.step_count.is_multiple_of(record_every) {
+                        self.encode_ledger(&mut pass);
+                        self.pending_rows.push(self.step_count);
+                    }
+                }
+            }
+            self.gpu.inner.queue.submit([enc.finish()]);
+            done += batch;
+            if self.pending_rows.len() + STEPS_PER_SUBMIT as usize > LEDGER_CAP as usize {
+                rows.extend(self.read_rows()?);
+            }
+        }
+        self.time += steps as f64 * self.dt;
+        self.check()?;
+        rows.extend(self.read_rows()?);
+        Ok(rows)
+    }
+
+    fn ctl(&self) -> Result<[u32; NCTL], KernelError> {
+        let b = self.gpu.read(&self.buf.ctl, 0, (NCTL * 4) as u64)?;
+        let mut out = [0u32; NCTL];
+        for (k, c) in b.chunks_exact(4).enumerate() {
+            out[k] = u32::from_le_bytes(c.try_into().unwrap());
+        }
+        Ok(out)
+    }
+
+    /// Read the control words back; the errors the passes flag, as the CPU backend
+    /// reports them.
+    fn check(&mut self) -> Result<(), KernelError> {
+        let c = self.ctl()?;
+        self.ctl_seen = c;
+        if c[C_ERR_NONFINITE] != 0 {
+            return Err(KernelError::NonFinite {
+                step: self.step_count - c[C_STEP] as u64 + c[C_ERR_NONFINITE] as u64,
+                what: "positions".into(),
+            });
+        }
+        if c[C_ERR_SLOTS] != 0 {
+            return Err(KernelError::ContactOverflow {
+                particle: c[C_ERR_SLOTS] as usize - 1,
+                slots: S,
+                step: self.step_count - c[C_STEP] as u64 + c[C_ERR_SLOT_STEP] as u64,
+            });
+        }
+        if c[C_ERR_CAND] != 0 {
+            return Err(gpu_error(format!(
+                "monomer {} has more than {CANDIDATE_CAP} neighbours within 2.2 r (denser than equal spheres allow: \
+                 overlapping input?)",
+                c[C_ERR_CAND] - 1
+            )));
+        }
+        if c[C_ERR_BUCKET] != 0 {
+            return Err(gpu_error(format!(
+                "more than {BUCKET_CAP} monomers fell into one hash-grid cell (overlapping input?)"
+            )));
+        }
+        Ok(())
+    }
+
+    /// The first step (counted from this sim's start) with a contact across the split,
+    /// as of the end of the last `advance` (no read-back of its own).
+    pub fn touched_step(&self) -> Option<u64> {
+        let c = &self.ctl_seen;
+        (c[C_TOUCH] != EMPTY).then(|| self.step_count - c[C_STEP] as u64 + c[C_TOUCH] as u64)
+    }
+
+    fn read_rows(&mut self) -> Result<Vec<LedgerRow>, KernelError> {
+        if self.pending_rows.is_empty() {
+            return Ok(Vec::new());
+        }
+        let (pb, _) = self.precision.sizes();
+        let k = self.pending_rows.len();
+        let raw = self.gpu.read(&self.buf.led, (self.l_rows * pb) as u64, (k * ROW * pb) as u64)?;
+        let vals = from_bytes(&raw, pb);
+        let pending = std::mem::take(&mut self.pending_rows);
+        let rows = pending
+            .into_iter()
+            .enumerate()
+            .map(|(r, step)| {
+                let v = &vals[r * ROW..(r + 1) * ROW];
+                let u = v[2] + v[3] + v[4] + v[5];
+                let d: f64 = v[6..12].iter().sum();
+                LedgerRow {
+                    step,
+                    time_s: self.time_at(step),
+                    e_kin: v[0],
+                    e_rot: v[1],
+                    u_normal: v[2],
+                    u_roll: v[3],
+                    u_slide: v[4],
+                    u_twist: v[5],
+                    diss_contact: v[6],
+                    diss_rolling: v[7],
+                    diss_sliding: v[8],
+                    diss_twisting: v[9],
+                    diss_damping: v[10],
+                    diss_wall: 0.0,
+                    diss_viscous: v[11],
+                    work_wall: 0.0,
+                    e_total: v[0] + v[1] + u + d,
+                    contacts: v[12].round() as usize,
+                }
+            })
+            .collect();
+        self.gpu.inner.queue.write_buffer(&self.buf.ctl, (C_ROWS * 4) as u64, &0u32.to_le_bytes());
+        Ok(rows)
+    }
+
+    fn time_at(&self, step: u64) -> f64 {
+        // `time` is advanced at the end of `advance`; rows inside it are behind.
+        self.time + (step as f64 - self.step_count as f64) * self.dt
+    }
+
+    /// The ledger row of the current state (computed on the GPU).
+    pub fn ledger_row(&mut self) -> Result<LedgerRow, KernelError> {
+        let mut enc = self.gpu.inner.device.create_command_encoder(&Default::default());
+        {
+            let mut pass =
+                enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("ledger"), timestamp_writes: None });
+            pass.set_bind_group(0, &self.buf.bind, &[]);
+            self.encode_ledger(&mut pass);
+        }
+        self.gpu.inner.queue.submit([enc.finish()]);
+        self.pending_rows.push(self.step_count);
+        let mut rows = self.read_rows()?;
+        Ok(rows.pop().expect("one row"))
+    }
+
+    /// Particle state read back: positions, velocities, angular velocities, orientations,
+    /// forces, torques.
+    pub fn state(&self) -> Result<State, KernelError> {
+        let (pb, _) = self.precision.sizes();
+        let n = self.n;
+        let v = from_bytes(&self.gpu.read(&self.buf.ps, 0, (22 * n * pb) as u64)?, pb);
+        let sec = |k: usize| -> Vec<V3> {
+            (0..n).map(|p| V3::new(v[k * 3 * n + 3 * p], v[k * 3 * n + 3 * p + 1], v[k * 3 * n + 3 * p + 2])).collect()
+        };
+        let quat = (0..n)
+            .map(|p| {
+                let b = 18 * n + 4 * p;
+                Quat::from_array([v[b], v[b + 1], v[b + 2], v[b + 3]])
+            })
+            .collect();
+        Ok(State { pos: sec(0), vel: sec(1), omega: sec(2), force: sec(3), torque: sec(4), quat })
+    }
+
+    /// Current contact pairs (i < j), sorted.
+    pub fn contact_pairs(&self) -> Result<Vec<(usize, usize)>, KernelError> {
+        let raw = self.gpu.read(&self.buf.cj, 0, (self.n * S * 4) as u64)?;
+        let mut pairs: Vec<(usize, usize)> = raw
+            .chunks_exact(4)
+            .enumerate()
+            .filter_map(|(id, c)| {
+                let j = u32::from_le_bytes(c.try_into().unwrap());
+                (j != EMPTY).then_some((id / S, j as usize))
+            })
+            .collect();
+        pairs.sort_unstable();
+        Ok(pairs)
+    }
+
+    /// The current state as a scene that resumes this run (as `CpuSim::final_state`).
+    pub fn final_state(&self, template: &Scene) -> Result<Scene, KernelError> {
+        let st = self.state()?;
+        let (_, rb) = self.precision.sizes();
+        let ns = self.n * S;
+        let partners = self.gpu.read(&self.buf.cj, 0, (ns * 4) as u64)?;
+        let cs = from_bytes(&self.gpu.read(&self.buf.cs, 0, (ns * 12 * rb) as u64)?, rb);
+        let mut s = template.clone();
+        s.particles = scene::Particles {
+            positions_m: st.pos.iter().map(|v| v.to_array()).collect(),
+            velocities_m_s: st.vel.iter().map(|v| v.to_array()).collect(),
+            angular_velocities_rad_s: st.omega.iter().map(|v| v.to_array()).collect(),
+            orientations: st.quat.iter().map(|q| q.normalized().to_array()).collect(),
+            forces_n: st.force.iter().map(|v| v.to_array()).collect(),
+            torques_n_m: st.torque.iter().map(|v| v.to_array()).collect(),
+        };
+        let mut list = Vec::new();
+        for (id, c) in partners.chunks_exact(4).enumerate() {
+            let j = u32::from_le_bytes(c.try_into().unwrap());
+            if j == EMPTY {
+                continue;
+            }
+            let b = id * 12;
+            list.push(scene::ContactSpec {
+                i: id / S,
+                j: j as usize,
+                n1: Some([cs[b], cs[b + 1], cs[b + 2]]),
+                n2: Some([cs[b + 3], cs[b + 4], cs[b + 5]]),
+                twist_rad: cs[b + 6],
+                delta_prev_m: Some(cs[b + 7]),
+                normal_prev: Some([cs[b + 8], cs[b + 9], cs[b + 10]]),
+            });
+        }
+        list.sort_unstable_by_key(|c| (c.i, c.j));
+        s.initial_contacts = InitialContacts::List(list);
+        s.start_time_s = self.time;
+        Ok(s)
+    }
+}
+
+/// Particle state read back from the GPU.
+pub struct State {
+    pub pos: Vec<V3>,
+    pub vel: Vec<V3>,
+    pub omega: Vec<V3>,
+    pub quat: Vec<Quat>,
+    pub force: Vec<V3>,
+    pub torque: Vec<V3>,
+}
+
+impl Engine for GpuSim {
+    fn info(&self) -> EngineInfo {
+        EngineInfo {
+            backend: "gpu".into(),
+            precision: self.precision.name().into(),
+            adapter: Some(self.adapter().name.clone()),
+        }
+    }
+    fn len(&self) -> usize {
+        GpuSim::len(self)
+    }
+    fn dt(&self) -> f64 {
+        self.dt
+    }
+    fn derived(&self) -> &Derived {
+        &self.derived
+    }
+    fn material(&self) -> &crate::Material {
+        &self.material
+    }
+    fn model(&self) -> &Model {
+        &self.model
+    }
+    fn step_count(&self) -> u64 {
+        self.step_count
+    }
+    fn advance(&mut self, steps: u64) -> Result<(), KernelError> {
+        GpuSim::advance(self, steps, 0).map(|_| ())
+    }
+    fn ledger_row(&mut self) -> Result<LedgerRow, KernelError> {
+        GpuSim::ledger_row(self)
+    }
+    fn snapshot(&mut self) -> Result<Snapshot, KernelError> {
+        let s = self.state()?;
+        Ok(Snapshot { pos: s.pos, vel: s.vel, omega: s.omega, pairs: self.contact_pairs()? })
+    }
+    fn final_state(&mut self, template: &Scene) -> Result<Scene, KernelError> {
+        GpuSim::final_state(self, template)
+    }
+    fn set_split(&mut self, split: usize) {
+        GpuSim::set_split(self, split)
+    }
+    fn touched_step(&mut self) -> Result<Option<u64>, KernelError> {
+        Ok(GpuSim::touched_step(self))
+    }
+    fn restore_counters(&mut self, step_count: u64, row: &LedgerRow) -> Result<(), KernelError> {
+        GpuSim::restore_counters(self, step_count, row)
+    }
+}
