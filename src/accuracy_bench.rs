@@ -8,7 +8,7 @@ use anyhow::{Context, Result};
 use kernel::aggregate::cpe;
 use kernel::collision::{self, CollisionSpec, Outcome, StopRule, Thresholds};
 use kernel::gpu::{Gpu, Precision};
-use kernel::{Backend, Material, Scene};
+use kernel::{Backend, Material};
 use serde::Serialize;
 use std::fmt::Write as _;
 use std::path::Path;
@@ -44,43 +44,17 @@ fn analytic_threshold() -> f64 {
     (2.0 * (u(kernel::jkr::Y_BREAK) - u(kernel::jkr::jkr_sqrt_radius_ratio(0.0))) / (k.mass / 2.0)).sqrt()
 }
 
-fn pair(v: f64, dt: f64) -> Scene {
-    let r = Material::silicate().radius_m;
-    let x = r * (1.0 + 0.5e-3);
-    serde_json::from_value(serde_json::json!({
-        "particles": {"positions_m": [[-x, 0, 0], [x, 0, 0]], "velocities_m_s": [[0.5 * v, 0, 0], [-0.5 * v, 0, 0]]},
-        "effects": [], "dt_s": dt, "duration_s": 0.0,
-    }))
-    .unwrap()
-}
-
-/// Whether the pair sticks: after 100 ns it is still (or again) in contact.
-fn sticks(backend: &Backend, v: f64, dt: f64) -> Result<bool> {
-    let mut sim = backend.create(&pair(v, dt))?;
-    sim.set_split(1);
-    sim.advance((100e-9 / dt).round() as u64)?;
-    anyhow::ensure!(sim.touched_step()?.is_some(), "the pair at {v} m/s never touched");
-    Ok(sim.ledger_row()?.contacts == 1)
-}
-
-/// Bisection on [0.09, 0.13] m/s to a width of 1e-3 relative; NaN where the mode
-/// cannot bracket it (it sticks at 0.13 or bounces at 0.09: reported, not hidden).
+/// Bisection on [0.09, 0.13] m/s to a width of 1e-3 relative (normal JKR only, 100 ns
+/// per try); NaN where the mode cannot bracket it (it sticks at 0.13 or bounces at
+/// 0.09: reported, not hidden).
 fn threshold(backend: &Backend, dt: f64) -> Result<f64> {
-    let (mut lo, mut hi) = (0.09, 0.13);
-    let (low, high) = (sticks(backend, lo, dt)?, sticks(backend, hi, dt)?);
-    if !low || high {
-        eprintln!("  threshold not bracketed at dt {dt:e}: sticks at 0.09 m/s: {low}, at 0.13 m/s: {high}");
-        return Ok(f64::NAN);
-    }
-    while hi - lo > 1e-3 * lo {
-        let mid = 0.5 * (lo + hi);
-        if sticks(backend, mid, dt)? {
-            lo = mid;
-        } else {
-            hi = mid;
+    match kernel::threshold::sticking_threshold(backend, &[], dt, 100e-9, (0.09, 0.13), 1e-3)? {
+        Some(v) => Ok(v),
+        None => {
+            eprintln!("  threshold not bracketed at dt {dt:e} in [0.09, 0.13] m/s");
+            Ok(f64::NAN)
         }
     }
-    Ok(0.5 * (lo + hi))
 }
 
 pub fn run(

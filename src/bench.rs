@@ -200,9 +200,7 @@ fn gpu_kernel(adapter: Option<&str>, sizes: &[usize], steps: u64, warmup: u64) -
 fn ball_scene(radius_cells: f64, effects: Vec<Effect>) -> Scene {
     let m = Material::silicate();
     let pos = fcc_ball(equilibrium_distance(&m), radius_cells);
-    let mut scene: Scene =
-        serde_json::from_value(serde_json::json!({"particles": {"positions_m": []}, "duration_s": 0.0})).unwrap();
-    scene.particles = Particles { positions_m: pos.iter().map(|p| p.to_array()).collect(), ..Default::default() };
+    let mut scene = Scene::new(Particles::at(pos.iter().map(|p| p.to_array()).collect()), 0.0);
     scene.effects = effects;
     scene
 }

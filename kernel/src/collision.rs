@@ -213,9 +213,7 @@ pub fn prepare(projectile: &Aggregate, target: &Aggregate, spec: &CollisionSpec)
     let (na, nb) = (a.len(), b.len());
     let v = spec.velocity_m_s;
     let (va, vb) = (v * nb as f64 / (na + nb) as f64, -v * na as f64 / (na + nb) as f64);
-    let mut scene: Scene =
-        serde_json::from_value(serde_json::json!({"particles": {"positions_m": []}, "duration_s": 0.0}))
-            .expect("minimal scene");
+    let mut scene = Scene::new(Default::default(), 0.0);
     let mut pos = Vec::with_capacity(na + nb);
     let mut vel = Vec::with_capacity(na + nb);
     for p in &a {

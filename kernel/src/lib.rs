@@ -20,6 +20,7 @@ pub mod neighbours;
 pub mod rng;
 pub mod scene;
 pub mod start;
+pub mod threshold;
 
 pub use backend::Backend;
 pub use cpu::CpuSim;

@@ -207,7 +207,38 @@ pub struct Wall {
     pub velocity_m_s: [f64; 3],
 }
 
+impl Particles {
+    /// Monomers at these positions, at rest, unrotated.
+    pub fn at(positions_m: Vec<[f64; 3]>) -> Particles {
+        Particles { positions_m, ..Default::default() }
+    }
+}
+
 impl Scene {
+    /// A scene of these particles with the defaults a scene file has when it names only
+    /// its particles and duration: silicate, contacts `auto`, the full collision model,
+    /// viscoelastic damping, the default dt, a ledger row every 100 steps.
+    pub fn new(particles: Particles, duration_s: f64) -> Scene {
+        Scene {
+            name: None,
+            material: MaterialSpec::default(),
+            particles,
+            initial_contacts: InitialContacts::default(),
+            effects: default_effects(),
+            normal_damping: NormalDampingKind::default(),
+            normal_damping_c_kg_s: None,
+            twist_modulus: TwistModulus::default(),
+            walls: Vec::new(),
+            viscous_damping_kappa: None,
+            dt_s: default_dt(),
+            duration_s,
+            record_every_steps: default_record(),
+            allow_large_dt: false,
+            max_steps: None,
+            start_time_s: 0.0,
+        }
+    }
+
     pub fn from_json(text: &str) -> Result<Scene, KernelError> {
         let de = &mut serde_json::Deserializer::from_str(text);
         serde_path_to_error::deserialize(de).map_err(|e| {
@@ -215,5 +246,18 @@ impl Scene {
             let field = if path == "." { "scene".to_string() } else { path };
             KernelError::invalid(&field, e.into_inner().to_string())
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The value constructor and the file format agree on every default.
+    #[test]
+    fn a_scene_value_has_the_defaults_of_a_minimal_file() {
+        let file = Scene::from_json(r#"{"particles": {"positions_m": [[0, 0, 1e-6]]}, "duration_s": 2e-9}"#).unwrap();
+        let value = Scene::new(Particles::at(vec![[0.0, 0.0, 1e-6]]), 2e-9);
+        assert_eq!(serde_json::to_value(&file).unwrap(), serde_json::to_value(&value).unwrap());
     }
 }

@@ -133,10 +133,8 @@ impl Aggregate {
     /// A scene of this aggregate at rest: its contacts as the initial contacts (fresh
     /// pointers, previous δ = δ), the full collision model, the default dt.
     pub fn scene(&self, duration_s: f64) -> crate::Scene {
-        let mut s: crate::Scene =
-            serde_json::from_value(serde_json::json!({"particles": {"positions_m": []}, "duration_s": duration_s}))
-                .expect("minimal scene");
-        s.particles.positions_m = self.positions.iter().map(|p| p.to_array()).collect();
+        let positions = self.positions.iter().map(|p| p.to_array()).collect();
+        let mut s = crate::Scene::new(crate::scene::Particles::at(positions), duration_s);
         s.initial_contacts = crate::scene::InitialContacts::List(
             self.contacts
                 .iter()

@@ -13,17 +13,12 @@ pub fn d_eq() -> f64 {
 
 /// A scene from particles (positions m, velocities m/s, angular velocities rad/s).
 pub fn scene(pos: &[[f64; 3]], vel: &[[f64; 3]], omega: &[[f64; 3]], effects: &[Effect], dt: f64) -> Scene {
-    serde_json::from_value(serde_json::json!({
-        "particles": {
-            "positions_m": pos,
-            "velocities_m_s": vel,
-            "angular_velocities_rad_s": omega,
-        },
-        "effects": effects,
-        "dt_s": dt,
-        "duration_s": 0.0,
-    }))
-    .unwrap()
+    let particles = kernel::scene::Particles {
+        velocities_m_s: vel.to_vec(),
+        angular_velocities_rad_s: omega.to_vec(),
+        ..kernel::scene::Particles::at(pos.to_vec())
+    };
+    Scene { effects: effects.to_vec(), dt_s: dt, ..Scene::new(particles, 0.0) }
 }
 
 pub fn full_model() -> Vec<Effect> {
@@ -36,40 +31,14 @@ pub fn elastic_tangential() -> Vec<Effect> {
 
 /// Two monomers on the x axis, just apart (gap 1e-3 r), approaching at relative speed v.
 pub fn head_on(v: f64, effects: &[Effect], dt: f64) -> Scene {
-    let x = R * (1.0 + 1e-3 * 0.5);
-    scene(&[[-x, 0.0, 0.0], [x, 0.0, 0.0]], &[[0.5 * v, 0.0, 0.0], [-0.5 * v, 0.0, 0.0]], &[], effects, dt)
+    kernel::threshold::head_on(v, effects, dt)
 }
 
-/// Whether a head-on pair sticks: run `time_s` and see whether the contact held.
-pub fn sticks(v: f64, effects: &[Effect], dt: f64, time_s: f64) -> bool {
-    let mut sim = CpuSim::new(&head_on(v, effects, dt)).unwrap();
-    let steps = (time_s / dt) as u64;
-    let mut touched = false;
-    for _ in 0..steps {
-        sim.step().unwrap();
-        if sim.contact_count() > 0 {
-            touched = true;
-        } else if touched {
-            return false;
-        }
-    }
-    assert!(touched, "never touched at v = {v}");
-    true
-}
-
-/// The sticking threshold by bisection on [lo, hi] to relative width `rel`.
-pub fn threshold(effects: &[Effect], dt: f64, time_s: f64, mut lo: f64, mut hi: f64, rel: f64) -> f64 {
-    assert!(sticks(lo, effects, dt, time_s), "sticks at the lower end {lo}");
-    assert!(!sticks(hi, effects, dt, time_s), "bounces at the upper end {hi}");
-    while hi - lo > rel * lo {
-        let mid = 0.5 * (lo + hi);
-        if sticks(mid, effects, dt, time_s) {
-            lo = mid;
-        } else {
-            hi = mid;
-        }
-    }
-    0.5 * (lo + hi)
+/// The sticking threshold (CPU) by bisection on [lo, hi] to relative width `rel`.
+pub fn threshold(effects: &[Effect], dt: f64, time_s: f64, lo: f64, hi: f64, rel: f64) -> f64 {
+    kernel::threshold::sticking_threshold(&kernel::Backend::Cpu, effects, dt, time_s, (lo, hi), rel)
+        .unwrap()
+        .unwrap_or_else(|| panic!("[{lo}, {hi}] m/s does not bracket the threshold"))
 }
 
 /// A small fcc cluster at equilibrium distance, agitated with seeded pseudo-random
