@@ -9,19 +9,11 @@ use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-#[derive(Clone, Copy, Debug, ValueEnum)]
-pub enum Method {
-    /// Hexagonal close packing with random extraction.
-    Cpe,
-    /// Ballistic aggregation with migration.
-    Bam,
-    /// Random ballistic deposition cake, static compaction, sphere cut out.
-    Sc,
-}
-
 #[derive(Args, Debug)]
 pub struct GenerateArgs {
-    pub method: Method,
+    /// cpe (hexagonal close packing, random extraction), bam (ballistic aggregation with
+    /// migration) or sc (a ballistic cake compacted statically, a sphere cut out).
+    pub method: recipe::Method,
     /// Outer diameter of the aggregate (µm), in (0, 200].
     #[arg(long)]
     pub diameter_um: f64,
@@ -66,11 +58,7 @@ pub fn summary(agg: &Aggregate) -> Summary {
 impl GenerateArgs {
     pub fn recipe(&self) -> Recipe {
         Recipe {
-            method: match self.method {
-                Method::Cpe => recipe::Method::Cpe,
-                Method::Bam => recipe::Method::Bam,
-                Method::Sc => recipe::Method::Sc,
-            },
+            method: self.method,
             diameter_um: self.diameter_um,
             filling_factor: self.filling_factor,
             seed: self.seed,
@@ -80,10 +68,11 @@ impl GenerateArgs {
     }
 }
 
-/// Build an aggregate from command-line style arguments (also used by generator specs);
-/// an error names the flag (`--diameter-um`) of the recipe field it concerns.
-pub fn build(a: &GenerateArgs) -> Result<Aggregate> {
-    a.recipe().build_with_progress(&mut sc_progress_printer()).map_err(|e| match e {
+/// Build an aggregate from its recipe (`generate`'s flags or a generator spec), showing
+/// static compaction's stages; an error names the flag (`--diameter-um`) of the recipe
+/// field it concerns.
+pub fn build(recipe: &Recipe) -> Result<Aggregate> {
+    recipe.build_with_progress(&mut sc_progress_printer()).map_err(|e| match e {
         kernel::KernelError::Invalid { field, message } => {
             anyhow::anyhow!("--{} {message}", field.replace('_', "-"))
         }
@@ -122,7 +111,7 @@ fn sc_progress_printer() -> impl FnMut(&sc::Progress) -> bool {
 
 pub fn generate(a: GenerateArgs) -> Result<()> {
     let t0 = Instant::now();
-    let agg = build(&a)?;
+    let agg = build(&a.recipe())?;
     write(&agg, &a.out)?;
     let mut v = serde_json::to_value(summary(&agg))?;
     v["generation_time_s"] = serde_json::json!(t0.elapsed().as_secs_f64());

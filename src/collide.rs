@@ -1,9 +1,10 @@
 //! `bouncemap collide` and `bouncemap outcome`.
 
-use crate::aggregates::{self, GenerateArgs, Method};
+use crate::aggregates;
 use anyhow::{bail, Context, Result};
 use clap::Args;
-use kernel::aggregate::{bam, Aggregate};
+use kernel::aggregate::recipe::Recipe;
+use kernel::aggregate::Aggregate;
 use kernel::collision::{self, CollisionSpec, Orientation, StopRule, Thresholds};
 use serde::Serialize;
 use std::io::IsTerminal;
@@ -57,67 +58,13 @@ pub struct CollideArgs {
     pub backend: crate::backend::BackendArgs,
 }
 
-/// Parse `kind:key=value,...` into generator arguments.
-pub fn parse_spec(spec: &str) -> Result<GenerateArgs> {
-    let (kind, rest) =
-        spec.split_once(':').with_context(|| format!("generator spec {spec:?}: expected kind:key=value,..."))?;
-    let method = match kind {
-        "cpe" => Method::Cpe,
-        "bam" => Method::Bam,
-        "sc" => Method::Sc,
-        _ => bail!("generator spec {spec:?}: kind must be cpe, bam or sc"),
-    };
-    let mut args = GenerateArgs {
-        method,
-        diameter_um: f64::NAN,
-        filling_factor: None,
-        seed: 1,
-        migration: bam::Migration::Shortest,
-        migration_probabilities: None,
-        out: PathBuf::new(),
-    };
-    // `p=1,0.5` contains a comma: split on commas, glue a bare number to the previous p.
-    let mut items: Vec<String> = Vec::new();
-    for part in rest.split(',') {
-        if !part.contains('=') && items.last().is_some_and(|l: &String| l.starts_with("p=")) {
-            let last = items.last_mut().unwrap();
-            last.push(',');
-            last.push_str(part);
-        } else {
-            items.push(part.to_string());
-        }
-    }
-    for item in items {
-        let (k, v) =
-            item.split_once('=').with_context(|| format!("generator spec {spec:?}: {item:?} is not key=value"))?;
-        let num =
-            |v: &str| v.parse::<f64>().with_context(|| format!("generator spec {spec:?}: {k}={v} is not a number"));
-        match k {
-            "d" | "diameter_um" => args.diameter_um = num(v)?,
-            "phi" | "filling_factor" => args.filling_factor = Some(num(v)?),
-            "seed" => args.seed = v.parse().with_context(|| format!("generator spec {spec:?}: seed={v}"))?,
-            "migration" => {
-                args.migration = v.parse().map_err(|e: String| anyhow::anyhow!("generator spec {spec:?}: {e}"))?
-            }
-            "p" => {
-                let p: Result<Vec<f64>> = v.split(',').map(num).collect();
-                args.migration_probabilities = Some(p?);
-            }
-            _ => bail!("generator spec {spec:?}: unknown key {k:?} (d, phi, seed, migration, p)"),
-        }
-    }
-    if args.diameter_um.is_nan() {
-        bail!("generator spec {spec:?}: d (diameter in µm) is required");
-    }
-    Ok(args)
-}
-
 fn load(what: &str, spec: &str) -> Result<Aggregate> {
     if Path::new(spec).exists() {
         return aggregates::read(Path::new(spec)).with_context(|| format!("--{what}"));
     }
     if spec.contains(':') {
-        return aggregates::build(&parse_spec(spec)?).with_context(|| format!("--{what} {spec}"));
+        let recipe: Recipe = spec.parse().with_context(|| format!("--{what}"))?;
+        return aggregates::build(&recipe).with_context(|| format!("--{what} {spec}"));
     }
     bail!("--{what} {spec:?}: neither a file nor a generator spec (like cpe:d=10,phi=0.55,seed=1)")
 }

@@ -1,12 +1,13 @@
 //! `bench map`: a small bouncing map on this machine (the validation of the
 //! collisions issue), as CSV and SVG.
 
-use crate::aggregates::{build, GenerateArgs, Method};
+use crate::aggregates::build;
 use anyhow::{bail, Context, Result};
 use kernel::aggregate::bam;
+use kernel::aggregate::recipe::{Method, Recipe};
 use kernel::collision::{self, CollisionSpec, Outcome, StopRule, Thresholds};
 use std::fmt::Write as _;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::Instant;
 
 struct Cell {
@@ -23,23 +24,21 @@ struct Cell {
 }
 
 pub fn run(kind: &str, diameter_um: f64, phis: &[f64], vs: &[f64], out_prefix: &Path, cap_s: f64) -> Result<()> {
-    let method = match kind {
-        "cpe" => Method::Cpe,
-        "bam" => Method::Bam,
+    let method = match kind.parse() {
+        Ok(m @ (Method::Cpe | Method::Bam)) => m,
         _ => bail!("--kind must be cpe or bam, got {kind:?}"),
     };
     let t_all = Instant::now();
     let mut cells = Vec::new();
     for &phi in phis {
         let make = |seed: u64| {
-            build(&GenerateArgs {
+            build(&Recipe {
                 method,
                 diameter_um,
                 filling_factor: Some(phi),
                 seed,
                 migration: bam::Migration::Center,
                 migration_probabilities: None,
-                out: PathBuf::new(),
             })
         };
         let (a, b) = (make(1)?, make(2)?);

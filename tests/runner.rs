@@ -291,11 +291,13 @@ fn beyond_loopback_without_tokens_the_coordinator_refuses_to_start() {
     assert!(err.contains("refusing to bind") && err.contains("--worker-token"), "{err}");
 }
 
-/// A recipe the coordinator cannot check (φ above a 6 µm sphere's packing) fails on
-/// the worker for good: dead at once with the kernel's message, its collisions dead
-/// with the reason, and `submit` exits non-zero.
+/// A CPE denser than its sphere's full packing is refused at submission, naming the
+/// field; a recipe the coordinator cannot check (a BAM φ out of reach of its migration:
+/// only a search finds the reachable range) fails on the worker for good: dead at once
+/// with the kernel's message, its collisions dead with the reason, and `submit` exits
+/// non-zero.
 #[test]
-fn a_bad_recipe_is_dead_at_once_with_the_reason() {
+fn a_bad_recipe_is_refused_or_dead_at_once_with_the_reason() {
     let d = dir("dead");
     let s = server(&d, "127.0.0.1:0", &[]);
     let w = worker(&s.base, &d, "w1", &[]);
@@ -305,6 +307,15 @@ fn a_bad_recipe_is_dead_at_once_with_the_reason() {
     let path = d.join("sweep.json");
     std::fs::write(&path, spec.to_string()).unwrap();
     let out = bin().args(["submit"]).arg(&path).args(["--server", &s.base]).output().unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("filling_factors[0]") && err.contains("exceeds the full hexagonal packing"), "{err}");
+    let r = reqwest::blocking::get(format!("{}/api/v1/sweeps/1", s.base)).unwrap();
+    assert_eq!(r.status(), 404, "nothing was queued");
+    spec["aggregate"] = json!({"kind": "bam", "diameter_um": 6});
+    spec["filling_factors"] = json!([0.6]);
+    std::fs::write(&path, spec.to_string()).unwrap();
+    let out = bin().args(["submit"]).arg(&path).args(["--server", &s.base]).output().unwrap();
     assert!(!out.status.success(), "{}", w.log());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("dead"), "{err}");
@@ -312,7 +323,7 @@ fn a_bad_recipe_is_dead_at_once_with_the_reason() {
     let job = get(&s.base, &format!("/api/v1/jobs/{}", map["cells"][0]["job_id"]));
     assert_eq!(job["state"], "dead");
     let e = job["error"].as_str().unwrap();
-    assert!(e.contains("filling_factor") && e.contains("exceeds the full hexagonal packing"), "{e}");
+    assert!(e.contains("filling_factor") && e.contains("out of reach"), "{e}");
     let st = get(&s.base, "/api/v1/sweeps/1");
     assert_eq!(st["counts"]["dead"], 3, "2 aggregates and the collision: {st}");
 }

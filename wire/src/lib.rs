@@ -7,6 +7,7 @@ use serde::{Deserialize, Serialize};
 
 pub mod aggfile;
 pub mod ledger;
+pub mod limits;
 pub mod sweep;
 pub mod vocab;
 

@@ -13,7 +13,6 @@ pub const MAX_DIAMETER_UM: f64 = 200.0;
 /// rbd::MAX_FILLING_FACTOR; a root test keeps the two in step).
 pub const SC_FILLING_FACTOR: (f64, f64) = (0.2, 0.58);
 pub const MAX_VELOCITY_M_S: f64 = 1000.0;
-pub const MAX_DT_S: f64 = 1e-8;
 /// The default time step (docs/physics.md §2), for sweeps and scenes alike
 /// (`kernel::scene::DEFAULT_DT_S` is this one).
 pub const DEFAULT_DT_S: f64 = 3e-10;
@@ -313,6 +312,20 @@ impl SweepSpec {
         let phis = axis(&self.filling_factors, "filling_factors", 0.0, 0.74, true, false);
         let vels = axis(&self.velocities_m_s, "velocities_m_s", 0.0, MAX_VELOCITY_M_S, true, false);
         let bs = axis(&self.impact_parameter, "impact_parameter", 0.0, 1.0, false, true);
+        if a.kind == "cpe" && a.diameter_um.is_finite() && a.diameter_um > 0.0 && a.diameter_um <= MAX_DIAMETER_UM {
+            // A CPE aggregate is its full packing with monomers taken out: it cannot be denser.
+            let max_phi = crate::limits::cpe_max_filling_factor(a.diameter_um);
+            if let Some((k, phi)) = phis.iter().enumerate().find(|(_, p)| **p > max_phi) {
+                errs.push(FieldError {
+                    field: format!("filling_factors[{k}]"),
+                    message: format!(
+                        "{phi} exceeds the full hexagonal packing of a {} µm CPE sphere ({max_phi:.4}, by outer \
+                         radius); allowed (0, {max_phi:.4}]",
+                        a.diameter_um
+                    ),
+                });
+            }
+        }
         if a.kind == "sc" {
             if let Some(phi) = phis.iter().find(|p| !(SC_FILLING_FACTOR.0..=SC_FILLING_FACTOR.1).contains(*p)) {
                 errs.push(FieldError {
@@ -341,8 +354,15 @@ impl SweepSpec {
             e("material", format!("must be \"silicate\" (the built-in material), got {:?}", self.material));
         }
         let k = &self.kernel;
-        if !(k.dt_s.is_finite() && k.dt_s > 0.0 && k.dt_s <= MAX_DT_S) {
-            e("kernel.dt_s", format!("must lie in (0, {MAX_DT_S:e}] s, got {}", k.dt_s));
+        let max_dt = crate::limits::SILICATE_MAX_DT_S;
+        if !(k.dt_s.is_finite() && k.dt_s > 0.0 && k.dt_s <= max_dt) {
+            e(
+                "kernel.dt_s",
+                format!(
+                    "must lie in (0, {max_dt:.4e}] s (0.05 of silicate's sliding-spring period, docs/physics.md §2), got {}",
+                    k.dt_s
+                ),
+            );
         }
         // The names themselves are checked when the spec is parsed (typed).
         if !k.backend.precisions().contains(&k.precision) {
@@ -448,7 +468,7 @@ mod tests {
 
     const PAPER: &str = r#"{ "name": "CPE 30 um, head-on",
       "aggregate": { "kind": "cpe", "diameter_um": 30 },
-      "filling_factors": { "from": 0.35, "to": 0.68, "count": 12 },
+      "filling_factors": { "from": 0.35, "to": 0.65, "count": 12 },
       "velocities_m_s": { "from": 0.01, "to": 20, "count": 28, "spacing": "log" },
       "orientations": 3, "impact_parameter": 0.0,
       "material": "silicate",
@@ -465,7 +485,25 @@ mod tests {
         // log spacing: constant ratio
         let r = v[1] / v[0];
         assert!(v.windows(2).all(|w| (w[1] / w[0] - r).abs() < 1e-12));
-        assert!((e.filling_factors[11] - 0.68).abs() < 1e-12);
+        assert!((e.filling_factors[11] - 0.65).abs() < 1e-12);
+    }
+
+    /// The paper's φ axis runs to 0.68, above what a 30 µm CPE holds by outer radius
+    /// (0.6575): refused at submission, naming the first column too dense, instead of 84
+    /// collisions failing on the workers. So is a time step the silicate cannot run.
+    #[test]
+    fn a_cpe_denser_than_its_packing_and_a_too_long_dt_are_refused_at_submission() {
+        let dense = PAPER.replace("\"to\": 0.65", "\"to\": 0.68");
+        let errs = SweepSpec::from_json(&dense).unwrap().enumerate().unwrap_err();
+        assert!(errs.iter().any(|e| e.field == "filling_factors[11]" && e.message.contains("0.6575")), "{errs:?}");
+        let small = PAPER.replace("\"diameter_um\": 30", "\"diameter_um\": 8");
+        let errs = SweepSpec::from_json(&small).unwrap().enumerate().unwrap_err();
+        assert!(errs.iter().any(|e| e.field == "filling_factors[6]" && e.message.contains("0.5113")), "{errs:?}");
+        let long = PAPER.replace("\"dt_s\": 3e-10", "\"dt_s\": 5e-10");
+        let errs = SweepSpec::from_json(&long).unwrap().enumerate().unwrap_err();
+        assert!(errs.iter().any(|e| e.field == "kernel.dt_s" && e.message.contains("3.9167e-10")), "{errs:?}");
+        let ok = PAPER.replace("\"dt_s\": 3e-10", "\"dt_s\": 3.9e-10");
+        assert!(SweepSpec::from_json(&ok).unwrap().enumerate().is_ok());
     }
 
     #[test]
@@ -482,11 +520,11 @@ mod tests {
         let big = PAPER.replace("\"count\": 28", "\"count\": 200").replace("\"count\": 12", "\"count\": 40");
         let errs = SweepSpec::from_json(&big).unwrap().enumerate().unwrap_err();
         assert!(errs.iter().any(|e| e.field == "(grid)" && e.message.contains("24000")), "{errs:?}");
-        // The paper's grid reaches φ 0.68, beyond what static compaction can relax.
+        // The paper's grid reaches φ 0.65, beyond what static compaction can relax.
         let sc = PAPER.replace("\"cpe\"", "\"sc\"");
         let errs = SweepSpec::from_json(&sc).unwrap().enumerate().unwrap_err();
         assert!(errs.iter().any(|e| e.field == "filling_factors" && e.message.contains("0.58")), "{errs:?}");
-        let sc_ok = sc.replace("\"to\": 0.68", "\"to\": 0.55");
+        let sc_ok = sc.replace("\"to\": 0.65", "\"to\": 0.55");
         assert!(SweepSpec::from_json(&sc_ok).unwrap().enumerate().is_ok());
         let bad = PAPER.replace("\"cpe\"", "\"rbd\"");
         let errs = SweepSpec::from_json(&bad).unwrap().enumerate().unwrap_err();

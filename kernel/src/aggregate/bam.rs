@@ -32,6 +32,16 @@ impl std::str::FromStr for Migration {
     }
 }
 
+impl Migration {
+    pub fn name(self) -> &'static str {
+        match self {
+            Migration::Shortest => "shortest",
+            Migration::Random => "random",
+            Migration::Center => "center",
+        }
+    }
+}
+
 #[derive(Clone, Copy, Debug)]
 pub struct BamParams {
     pub p1: f64,

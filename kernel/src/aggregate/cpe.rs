@@ -7,24 +7,11 @@ use crate::rng::Rng;
 
 /// HCP sites (ABAB stacking along z, nearest-neighbour distance `dnn`) with centres
 /// within `radius` of the origin. The lattice axes are the frame's axes ("aligned").
+/// The lattice is `wire::limits::hcp_sites`, which the coordinator's packing limit
+/// counts too.
 pub fn hcp_sphere(dnn: f64, radius: f64) -> Vec<V3> {
-    let h = dnn * (2.0f64 / 3.0).sqrt();
-    let (a1, a2) = (V3::new(dnn, 0.0, 0.0), V3::new(0.5 * dnn, 0.5 * 3f64.sqrt() * dnn, 0.0));
-    let shift = (a1 + a2) / 3.0;
-    let nz = (radius / h).ceil() as i64 + 1;
-    let nxy = (radius / dnn).ceil() as i64 * 2 + 2;
     let mut out = Vec::new();
-    for k in -nz..=nz {
-        let offset = if k.rem_euclid(2) == 1 { shift } else { V3::ZERO };
-        for j in -nxy..=nxy {
-            for i in -nxy..=nxy {
-                let p = a1 * i as f64 + a2 * j as f64 + offset + V3::new(0.0, 0.0, k as f64 * h);
-                if p.norm2() <= radius * radius {
-                    out.push(p);
-                }
-            }
-        }
-    }
+    wire::limits::hcp_sites(dnn, radius, |p| out.push(V3::from_array(p)));
     out
 }
 

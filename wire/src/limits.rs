@@ -1,0 +1,65 @@
+//! What the built-in silicate allows, for the checks a sweep gets at submission: the
+//! coordinator never links the kernel, so the numbers and the one lattice rule live
+//! here, and the kernel uses them too (its CPE generator builds this lattice, its
+//! recipes check this limit). A kernel test (`kernel/tests/limits.rs`) recomputes each
+//! constant from the material model and compares.
+
+/// The silicate monomer radius (docs/physics.md §2).
+pub const SILICATE_RADIUS_M: f64 = 0.6e-6;
+/// The silicate pair's equilibrium distance 2r − δ0 (§3): the nearest-neighbour
+/// distance of the CPE lattice.
+pub const SILICATE_EQUILIBRIUM_DISTANCE_M: f64 = 1.1998337349851884e-6;
+/// The largest time step silicate runs at without `allow_large_dt`: 0.05 T_s, with T_s
+/// the period of the sliding spring (§2).
+pub const SILICATE_MAX_DT_S: f64 = 3.916694853598054e-10;
+
+/// The sites of a hexagonal close packing (ABAB stacking along z, nearest-neighbour
+/// distance `dnn`) whose centres lie within `radius` of the origin, in a fixed order;
+/// the lattice axes are the frame's axes. CPE aggregates are this lattice (paper §3.1).
+pub fn hcp_sites(dnn: f64, radius: f64, mut site: impl FnMut([f64; 3])) {
+    let h = dnn * (2.0f64 / 3.0).sqrt();
+    let (a1, a2) = ([dnn, 0.0], [0.5 * dnn, 0.5 * 3f64.sqrt() * dnn]);
+    let shift = [(a1[0] + a2[0]) / 3.0, (a1[1] + a2[1]) / 3.0];
+    let nz = (radius / h).ceil() as i64 + 1;
+    let nxy = (radius / dnn).ceil() as i64 * 2 + 2;
+    for k in -nz..=nz {
+        let offset = if k.rem_euclid(2) == 1 { shift } else { [0.0, 0.0] };
+        for j in -nxy..=nxy {
+            for i in -nxy..=nxy {
+                let p = [
+                    a1[0] * i as f64 + a2[0] * j as f64 + offset[0],
+                    a1[1] * i as f64 + a2[1] * j as f64 + offset[1],
+                    k as f64 * h,
+                ];
+                if p[0] * p[0] + p[1] * p[1] + p[2] * p[2] <= radius * radius {
+                    site(p);
+                }
+            }
+        }
+    }
+}
+
+/// The highest filling factor a CPE aggregate of outer diameter `diameter_um` reaches:
+/// that of the full packing (nothing extracted), by outer radius, as the kernel's
+/// structure analysis measures it (centre of mass, farthest centre plus r).
+pub fn cpe_max_filling_factor(diameter_um: f64) -> f64 {
+    let (r, dnn) = (SILICATE_RADIUS_M, SILICATE_EQUILIBRIUM_DISTANCE_M);
+    let radius = 0.5 * diameter_um * 1e-6 - r;
+    let (mut n, mut sum) = (0usize, [0.0f64; 3]);
+    hcp_sites(dnn, radius, |p| {
+        n += 1;
+        for a in 0..3 {
+            sum[a] += p[a];
+        }
+    });
+    if n == 0 {
+        return 0.0;
+    }
+    let c = [sum[0] / n as f64, sum[1] / n as f64, sum[2] / n as f64];
+    let mut far = 0.0f64;
+    hcp_sites(dnn, radius, |p| {
+        let d = [p[0] - c[0], p[1] - c[1], p[2] - c[2]];
+        far = far.max((d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt());
+    });
+    n as f64 * (r / (far + r)).powi(3)
+}
