@@ -2,7 +2,7 @@
 
 use anyhow::{Context, Result};
 use clap::{Args, ValueEnum};
-use kernel::aggregate::recipe::{self, Recipe};
+use kernel::aggregate::recipe::{self, Build, Recipe};
 use kernel::aggregate::{bam, format, sc, Aggregate};
 use serde::Serialize;
 use std::io::IsTerminal;

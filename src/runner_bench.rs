@@ -35,7 +35,7 @@ fn aggregate_bytes(seed: u64) -> Vec<u8> {
         json!({"method": "cpe", "diameter_um": 5.0, "filling_factor": 0.3, "seed": seed, "migration": "shortest"}),
     )
     .expect("a recipe");
-    kernel::aggregate::format::to_bytes(&recipe.build().expect("a tiny CPE"))
+    kernel::aggregate::format::to_bytes(&kernel::aggregate::recipe::Build::build(&recipe).expect("a tiny CPE"))
 }
 
 fn sha(b: &[u8]) -> String {

@@ -70,16 +70,19 @@ pub fn run(diameter_um: f64, seed: u64, sc_filling_factors: &[f64], out_prefix: 
                     pool.install(|| {
                         let recipe = kernel::aggregate::recipe::Recipe::sc(diameter_um, phi, seed);
                         let mut last = Instant::now();
-                        recipe.build_with_progress(&mut |p: &kernel::aggregate::sc::Progress| {
-                            if last.elapsed().as_secs_f64() > 30.0 {
-                                last = Instant::now();
-                                eprintln!(
-                                    "sc target {phi}: {:?} step {}, φ_core {:.3}",
-                                    p.stage, p.steps, p.filling_factor_core
-                                );
-                            }
-                            true
-                        })
+                        kernel::aggregate::recipe::Build::build_with_progress(
+                            &recipe,
+                            &mut |p: &kernel::aggregate::sc::Progress| {
+                                if last.elapsed().as_secs_f64() > 30.0 {
+                                    last = Instant::now();
+                                    eprintln!(
+                                        "sc target {phi}: {:?} step {}, φ_core {:.3}",
+                                        p.stage, p.steps, p.filling_factor_core
+                                    );
+                                }
+                                true
+                            },
+                        )
                     })
                 })
             })

@@ -226,7 +226,7 @@ fn tokens_scopes_and_bad_specs_are_refused_without_touching_the_database() {
             json!({"method": "cpe", "diameter_um": 4.0, "filling_factor": 0.3, "seed": 1, "migration": "shortest"}),
         )
         .unwrap();
-        kernel::aggregate::format::to_bytes(&recipe.build().unwrap())
+        kernel::aggregate::format::to_bytes(&kernel::aggregate::recipe::Build::build(&recipe).unwrap())
     };
     // Not an aggregate file: refused before it is stored (issue 13).
     let junk = b"an aggregate file".to_vec();

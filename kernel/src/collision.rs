@@ -11,25 +11,7 @@ use crate::scene::{ContactSpec, InitialContacts, Scene};
 use crate::KernelError;
 use serde::{Deserialize, Serialize};
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Orientation {
-    /// Keep each aggregate's own axes (the CPE lattice stays aligned).
-    Aligned,
-    /// A seeded uniformly random rotation of each aggregate.
-    Random,
-}
-
-impl std::str::FromStr for Orientation {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "aligned" => Ok(Orientation::Aligned),
-            "random" => Ok(Orientation::Random),
-            _ => Err(format!("orientation must be aligned or random, got {s:?}")),
-        }
-    }
-}
+pub use wire::{CollisionStop, Orientation, Outcome};
 
 #[derive(Clone, Debug, Serialize)]
 pub struct CollisionSpec {
@@ -55,14 +37,6 @@ impl Default for Thresholds {
     fn default() -> Self {
         Thresholds { sticking_gamma: 0.6, bouncing_gamma2: 0.2, bouncing_sum: 0.95 }
     }
-}
-
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Outcome {
-    Sticking,
-    Bouncing,
-    Fragmentation,
 }
 
 /// The stop rule's settings (§10).
@@ -91,19 +65,6 @@ impl CollisionSpec {
     pub fn head_on(velocity_m_s: f64) -> CollisionSpec {
         CollisionSpec { velocity_m_s, impact_parameter: 0.0, orientation: Orientation::Aligned, seed: 1, gap_r: 0.1 }
     }
-}
-
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum CollisionStop {
-    /// No body holds more than the sticking γ, and the fragments are moving apart with
-    /// no contact and no monomer within interaction range.
-    Separated,
-    /// One body holds more than the sticking γ (debris may fly off), dissipation settled.
-    Settled,
-    MaxTime,
-    /// The aggregates never touched within the maximum time.
-    NoContact,
 }
 
 /// A prepared collision: the scene, which monomers came from the projectile.

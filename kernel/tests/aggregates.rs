@@ -1,5 +1,6 @@
 //! The aggregate generators (docs/physics.md §9, paper §3) and their structure.
 
+use kernel::aggregate::recipe::Build;
 use kernel::aggregate::{bam, cpe, format, Aggregate};
 use kernel::builders::equilibrium_distance;
 use kernel::{CpuSim, Material};

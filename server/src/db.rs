@@ -131,7 +131,7 @@ pub async fn create_sweep(state: &AppState, spec: &SweepSpec, text: &str) -> Res
             target: wire::ArtifactRef { hash: String::new(), recipe: en.samples[&c.target].clone() },
             velocity_m_s: c.velocity_m_s,
             impact_parameter: c.impact_parameter,
-            orientation: c.orientation.clone(),
+            orientation: c.orientation,
             orientation_seed: c.orientation_seed,
             kernel: spec.kernel.clone(),
             max_time_s: spec.max_time_s,
@@ -523,7 +523,7 @@ pub async fn complete(
         (JobResult::Collision(r), "collision") => {
             gamma = Some(r.gamma);
             gamma2 = Some(r.gamma2);
-            outcome = Some(r.outcome.clone());
+            outcome = Some(r.outcome);
             wall = Some(r.wall_time_s);
             if let Some(h) = &r.ledger_artifact {
                 ledger = Some(if staged.is_some_and(|s| &s.sha256 == h) {
@@ -563,7 +563,7 @@ pub async fn complete(
     .bind(result_text)
     .bind(gamma)
     .bind(gamma2)
-    .bind(&outcome)
+    .bind(outcome.map(wire::Outcome::name))
     .bind(wall)
     .bind(&ledger)
     .bind(&artifact)

@@ -8,11 +8,13 @@ use serde::{Deserialize, Serialize};
 pub mod aggfile;
 pub mod ledger;
 pub mod limits;
+pub mod recipe;
 pub mod sweep;
 pub mod vocab;
 
-pub use sweep::{AggregateRecipe, Axis, Enumerated, FieldError, KernelSettings, SweepSpec};
-pub use vocab::{Backend, BackendChoice, Precision};
+pub use recipe::Recipe;
+pub use sweep::{Axis, Enumerated, FieldError, KernelSettings, SweepSpec};
+pub use vocab::{Backend, BackendChoice, CollisionStop, Method, Migration, Orientation, Outcome, Precision};
 
 /// What a worker can run.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
@@ -53,7 +55,7 @@ pub struct Claim {
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum JobSpec {
     /// Generate one aggregate; the result is an artifact.
-    Aggregate { recipe: AggregateRecipe },
+    Aggregate { recipe: Recipe },
     /// Collide two aggregates (artifacts produced by aggregate jobs).
     Collision(CollisionJob),
     /// Does nothing (queue benchmarks and protocol tests).
@@ -66,8 +68,7 @@ pub struct CollisionJob {
     pub target: ArtifactRef,
     pub velocity_m_s: f64,
     pub impact_parameter: f64,
-    /// `aligned` or `random`.
-    pub orientation: String,
+    pub orientation: Orientation,
     /// Seed of the random orientation.
     pub orientation_seed: u64,
     pub kernel: KernelSettings,
@@ -79,7 +80,7 @@ pub struct CollisionJob {
 pub struct ArtifactRef {
     /// SHA-256 of the aggregate file, hex (`GET /api/v1/artifacts/{hash}`).
     pub hash: String,
-    pub recipe: AggregateRecipe,
+    pub recipe: Recipe,
 }
 
 /// Heartbeat: the lease token and the job's progress.
@@ -134,14 +135,12 @@ pub enum JobResult {
 pub struct CollisionResult {
     pub gamma: f64,
     pub gamma2: f64,
-    /// `sticking`, `bouncing`, `fragmentation`.
-    pub outcome: String,
+    pub outcome: Outcome,
     pub fragments: u64,
     pub restitution: Option<f64>,
     pub coordination_number_before: f64,
     pub coordination_number_after: f64,
-    /// `separated`, `settled`, `max_time`, `no_contact`.
-    pub stop_reason: String,
+    pub stop_reason: CollisionStop,
     pub steps: u64,
     pub simulated_time_s: f64,
     pub wall_time_s: f64,

@@ -1,6 +1,8 @@
 //! The sweep spec (ARCHITECTURE.md, "The sweep runner"), its validation and the jobs it
 //! enumerates. Every error names the field (JSON path) and the allowed range.
 
+use crate::vocab::{Method, Migration, Orientation};
+use crate::Recipe;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
@@ -43,7 +45,7 @@ pub struct SweepSpec {
     pub orientations: u32,
     /// `random` (default) or `aligned` (keep the lattice axes; then `orientations` is 1).
     #[serde(default = "random")]
-    pub orientation: String,
+    pub orientation: Orientation,
     /// Impact parameter(s) b ∈ [0, 1): a number or an axis.
     #[serde(default = "zero_axis")]
     pub impact_parameter: Axis,
@@ -73,8 +75,8 @@ fn one() -> u32 {
 fn one_u64() -> u64 {
     1
 }
-fn random() -> String {
-    "random".into()
+fn random() -> Orientation {
+    Orientation::Random
 }
 fn silicate() -> String {
     "silicate".into()
@@ -87,29 +89,11 @@ fn zero_axis() -> Axis {
 #[serde(deny_unknown_fields)]
 pub struct AggregateSpec {
     /// `cpe`, `bam` or `sc` (static compaction: minutes to hours per aggregate).
-    pub kind: String,
+    pub kind: Method,
     pub diameter_um: f64,
     /// BAM: `shortest`, `random` or `center`.
     #[serde(default)]
-    pub migration: Option<String>,
-}
-
-/// One aggregate, fully determined (the sample key of the coordinator and the input of
-/// the kernel's `Recipe`; same field names).
-#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
-pub struct AggregateRecipe {
-    pub method: String,
-    pub diameter_um: f64,
-    pub filling_factor: Option<f64>,
-    pub seed: u64,
-    pub migration: String,
-}
-
-impl AggregateRecipe {
-    /// A canonical text naming the sample: equal recipes, equal keys.
-    pub fn key(&self) -> String {
-        serde_json::to_string(self).expect("a recipe serialises")
-    }
+    pub migration: Option<Migration>,
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
@@ -240,7 +224,7 @@ pub struct Cell {
     /// Keys into `Enumerated::samples`.
     pub projectile: String,
     pub target: String,
-    pub orientation: String,
+    pub orientation: Orientation,
     pub orientation_seed: u64,
 }
 
@@ -250,7 +234,7 @@ pub struct Enumerated {
     pub filling_factors: Vec<f64>,
     pub velocities_m_s: Vec<f64>,
     pub impact_parameters: Vec<f64>,
-    pub samples: BTreeMap<String, AggregateRecipe>,
+    pub samples: BTreeMap<String, Recipe>,
     pub cells: Vec<Cell>,
 }
 
@@ -273,17 +257,11 @@ impl SweepSpec {
             e("name", format!("must be 1 to {MAX_NAME} characters"));
         }
         let a = &self.aggregate;
-        match a.kind.as_str() {
-            "cpe" | "bam" | "sc" => {}
-            k => e("aggregate.kind", format!("must be cpe, bam or sc, got {k:?}")),
-        }
         if !(a.diameter_um.is_finite() && a.diameter_um > 0.0 && a.diameter_um <= MAX_DIAMETER_UM) {
             e("aggregate.diameter_um", format!("must lie in (0, {MAX_DIAMETER_UM}], got {}", a.diameter_um));
         }
-        let migration = a.migration.clone().unwrap_or_else(|| "shortest".into());
-        if !["shortest", "random", "center"].contains(&migration.as_str()) {
-            e("aggregate.migration", format!("must be shortest, random or center, got {migration:?}"));
-        } else if a.migration.is_some() && a.kind == "cpe" {
+        let migration = a.migration.unwrap_or_default();
+        if a.migration.is_some() && a.kind != Method::Bam {
             e("aggregate.migration", "applies to bam only".into());
         }
         let mut axis = |ax: &Axis, field: &str, lo: f64, hi: f64, lo_open: bool, hi_open: bool| -> Vec<f64> {
@@ -312,7 +290,8 @@ impl SweepSpec {
         let phis = axis(&self.filling_factors, "filling_factors", 0.0, 0.74, true, false);
         let vels = axis(&self.velocities_m_s, "velocities_m_s", 0.0, MAX_VELOCITY_M_S, true, false);
         let bs = axis(&self.impact_parameter, "impact_parameter", 0.0, 1.0, false, true);
-        if a.kind == "cpe" && a.diameter_um.is_finite() && a.diameter_um > 0.0 && a.diameter_um <= MAX_DIAMETER_UM {
+        if a.kind == Method::Cpe && a.diameter_um.is_finite() && a.diameter_um > 0.0 && a.diameter_um <= MAX_DIAMETER_UM
+        {
             // A CPE aggregate is its full packing with monomers taken out: it cannot be denser.
             let max_phi = crate::limits::cpe_max_filling_factor(a.diameter_um);
             if let Some((k, phi)) = phis.iter().enumerate().find(|(_, p)| **p > max_phi) {
@@ -326,7 +305,7 @@ impl SweepSpec {
                 });
             }
         }
-        if a.kind == "sc" {
+        if a.kind == Method::Sc {
             if let Some(phi) = phis.iter().find(|p| !(SC_FILLING_FACTOR.0..=SC_FILLING_FACTOR.1).contains(*p)) {
                 errs.push(FieldError {
                     field: "filling_factors".into(),
@@ -341,14 +320,8 @@ impl SweepSpec {
         if self.orientations == 0 || self.orientations > MAX_ORIENTATIONS {
             e("orientations", format!("must lie in [1, {MAX_ORIENTATIONS}], got {}", self.orientations));
         }
-        match self.orientation.as_str() {
-            "random" => {}
-            "aligned" if self.orientations != 1 => e(
-                "orientations",
-                format!("aligned orientation has one orientation per cell, got {}", self.orientations),
-            ),
-            "aligned" => {}
-            o => e("orientation", format!("must be random or aligned, got {o:?}")),
+        if self.orientation == Orientation::Aligned && self.orientations != 1 {
+            e("orientations", format!("aligned orientation has one orientation per cell, got {}", self.orientations));
         }
         if self.material != "silicate" {
             e("material", format!("must be \"silicate\" (the built-in material), got {:?}", self.material));
@@ -427,12 +400,13 @@ impl SweepSpec {
         let mut samples = BTreeMap::new();
         let mut cells = Vec::with_capacity(n_cells);
         for (i, &phi) in phis.iter().enumerate() {
-            let recipe = |seed: u64| AggregateRecipe {
-                method: a.kind.clone(),
+            let recipe = |seed: u64| Recipe {
+                method: a.kind,
                 diameter_um: a.diameter_um,
                 filling_factor: Some(phi),
                 seed,
-                migration: migration.clone(),
+                migration,
+                migration_probabilities: None,
             };
             let (p, t) = (recipe(self.seed), recipe(self.seed + 1));
             let (pk, tk) = (p.key(), t.key());
@@ -451,7 +425,7 @@ impl SweepSpec {
                             impact_parameter: b,
                             projectile: pk.clone(),
                             target: tk.clone(),
-                            orientation: self.orientation.clone(),
+                            orientation: self.orientation,
                             orientation_seed: o as u64 + 1,
                         });
                     }
@@ -527,8 +501,11 @@ mod tests {
         let sc_ok = sc.replace("\"to\": 0.65", "\"to\": 0.55");
         assert!(SweepSpec::from_json(&sc_ok).unwrap().enumerate().is_ok());
         let bad = PAPER.replace("\"cpe\"", "\"rbd\"");
-        let errs = SweepSpec::from_json(&bad).unwrap().enumerate().unwrap_err();
-        assert!(errs.iter().any(|e| e.field == "aggregate.kind" && e.message.contains("cpe, bam or sc")));
+        let e = SweepSpec::from_json(&bad).unwrap_err();
+        assert!(e.field == "aggregate.kind" && e.message.contains("must be cpe, bam or sc"), "{e}");
+        let e =
+            SweepSpec::from_json(&PAPER.replace("\"orientations\": 3", "\"orientation\": \"sideways\"")).unwrap_err();
+        assert!(e.field == "orientation" && e.message.contains("aligned or random"), "{e}");
     }
 
     #[test]

@@ -1,6 +1,8 @@
-//! The words both sides use, typed once: precision modes, backends. They travel as the
-//! same strings as before (`"f64"`, `"cpu"`, …), so the JSON of specs, claims and
-//! results is unchanged; inside the programs nothing matches them as strings.
+//! The words both sides use, typed once: precision modes, backends, generator methods,
+//! BAM migrations, orientations, outcomes and why a collision stopped. They travel as
+//! the same strings as before (`"f64"`, `"cpu"`, `"cpe"`, `"sticking"`, …), so the
+//! JSON of specs, claims, results and the database is unchanged; inside the programs
+//! nothing matches them as strings. The kernel uses these types as its own.
 
 use serde::{Deserialize, Serialize};
 
@@ -10,6 +12,114 @@ use serde::{Deserialize, Serialize};
 pub struct UnknownName {
     pub got: String,
     pub allowed: &'static str,
+}
+
+/// A closed set of names: the enum, its names, `FromStr` (an `UnknownName` listing the
+/// allowed ones), `Display`, and serde as the bare name (a bad name in a spec is an
+/// error naming the field and the allowed names).
+macro_rules! names {
+    ($(#[$m:meta])* $name:ident, $allowed:literal { $($(#[$vm:meta])* $v:ident = $s:literal),+ $(,)? }) => {
+        $(#[$m])*
+        #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+        pub enum $name {
+            $($(#[$vm])* $v),+
+        }
+
+        impl $name {
+            pub const ALL: &'static [$name] = &[$($name::$v),+];
+            pub fn name(self) -> &'static str {
+                match self {
+                    $($name::$v => $s),+
+                }
+            }
+        }
+
+        impl std::fmt::Display for $name {
+            fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.write_str(self.name())
+            }
+        }
+
+        impl std::str::FromStr for $name {
+            type Err = UnknownName;
+            fn from_str(s: &str) -> Result<$name, UnknownName> {
+                $name::ALL
+                    .iter()
+                    .copied()
+                    .find(|x| x.name() == s)
+                    .ok_or_else(|| UnknownName { got: s.to_string(), allowed: $allowed })
+            }
+        }
+
+        impl Serialize for $name {
+            fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+                s.serialize_str(self.name())
+            }
+        }
+
+        impl<'de> Deserialize<'de> for $name {
+            fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<$name, D::Error> {
+                let s = std::borrow::Cow::<str>::deserialize(d)?;
+                s.parse().map_err(serde::de::Error::custom)
+            }
+        }
+    };
+}
+
+names! {
+    /// How an aggregate is made (docs/aggregates.md).
+    Method, "cpe, bam or sc" {
+        /// Hexagonal close packing with random extraction.
+        Cpe = "cpe",
+        /// Ballistic aggregation with migration.
+        Bam = "bam",
+        /// Random ballistic deposition cake, static compaction, sphere cut out.
+        Sc = "sc",
+    }
+}
+
+names! {
+    /// Where a BAM monomer migrates after it hits (docs/aggregates.md).
+    #[derive(Default)]
+    Migration, "shortest, random or center" {
+        #[default]
+        Shortest = "shortest",
+        Random = "random",
+        Center = "center",
+    }
+}
+
+names! {
+    /// How the two aggregates of a collision are turned before they meet.
+    Orientation, "aligned or random" {
+        /// Keep each aggregate's own axes (the CPE lattice stays aligned).
+        Aligned = "aligned",
+        /// A seeded uniformly random rotation of each aggregate.
+        Random = "random",
+    }
+}
+
+names! {
+    /// What a collision did (docs/physics.md §10).
+    Outcome, "sticking, bouncing or fragmentation" {
+        Sticking = "sticking",
+        Bouncing = "bouncing",
+        Fragmentation = "fragmentation",
+    }
+}
+
+names! {
+    /// Why a collision stopped (docs/physics.md §10).
+    CollisionStop, "separated, settled, max_time or no_contact" {
+        /// No body holds more than the sticking γ, and the fragments are moving apart
+        /// with no contact and no monomer within interaction range.
+        Separated = "separated",
+        /// One body holds more than the sticking γ (debris may fly off), dissipation settled.
+        Settled = "settled",
+        MaxTime = "max_time",
+        /// The aggregates never touched within the maximum time.
+        NoContact = "no_contact",
+    }
 }
 
 /// The GPU backend's precision modes (docs/gpu.md): particle state and contact math in
@@ -146,5 +256,20 @@ mod tests {
         assert_eq!(serde_json::from_str::<Backend>("\"gpu\"").unwrap(), Backend::Gpu);
         assert!(BackendChoice::Any.allows(Backend::Cpu) && !BackendChoice::Gpu.allows(Backend::Cpu));
         assert_eq!(Backend::Cpu.precisions(), &[Precision::F64]);
+    }
+
+    #[test]
+    fn the_collision_words_travel_as_their_names() {
+        for (json, o) in [("\"sticking\"", Outcome::Sticking), ("\"fragmentation\"", Outcome::Fragmentation)] {
+            assert_eq!(serde_json::to_string(&o).unwrap(), json);
+            assert_eq!(serde_json::from_str::<Outcome>(json).unwrap(), o);
+        }
+        assert_eq!(serde_json::to_string(&CollisionStop::MaxTime).unwrap(), "\"max_time\"");
+        assert_eq!(CollisionStop::ALL.len(), 4);
+        let e = serde_json::from_str::<Method>("\"rbd\"").unwrap_err().to_string();
+        assert!(e.contains("must be cpe, bam or sc, got \"rbd\""), "{e}");
+        assert_eq!("center".parse::<Migration>().unwrap(), Migration::Center);
+        assert_eq!(Migration::default(), Migration::Shortest);
+        assert!("sideways".parse::<Orientation>().is_err());
     }
 }

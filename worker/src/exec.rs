@@ -1,7 +1,8 @@
 //! Running one job on the kernel (blocking; called on a thread of its own).
 
-use kernel::aggregate::{format, recipe::Recipe};
-use kernel::collision::{self, Checkpoint, CollisionRunner, CollisionSpec, Orientation, StopRule, Thresholds};
+use kernel::aggregate::format;
+use kernel::aggregate::recipe::{Build, Recipe};
+use kernel::collision::{self, Checkpoint, CollisionRunner, CollisionSpec, StopRule, Thresholds};
 use kernel::Backend;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
@@ -123,13 +124,9 @@ pub fn execute(spec: &JobSpec, inputs: Inputs, ctl: &Control, worker: &str, gpu:
 /// Build an aggregate. Static compaction takes minutes: its stages are the job's
 /// progress, and a shutdown or a cancel stops it at the next check (it has no
 /// checkpoint: a stopped build starts again from the cake, which is seeded).
-fn aggregate(recipe: &wire::AggregateRecipe, ctl: &Control) -> Outcome {
-    let r: Recipe = match serde_json::to_value(recipe).and_then(serde_json::from_value) {
-        Ok(r) => r,
-        Err(e) => return Outcome::Failed(JobError::input(format!("recipe: {e}"))),
-    };
+fn aggregate(recipe: &Recipe, ctl: &Control) -> Outcome {
     let t0 = Instant::now();
-    let built = r.build_with_progress(&mut |p| {
+    let built = recipe.build_with_progress(&mut |p| {
         *ctl.progress.lock().unwrap() = Progress {
             steps: p.total_steps,
             max_steps: 0,
@@ -161,11 +158,6 @@ fn aggregate(recipe: &wire::AggregateRecipe, ctl: &Control) -> Outcome {
             permanent: is_input(&e),
         }),
     }
-}
-
-/// A unit enum's serde name (`bouncing`, `separated`).
-fn wire_name(v: impl serde::Serialize) -> String {
-    serde_json::to_value(v).ok().and_then(|v| v.as_str().map(String::from)).unwrap_or_default()
 }
 
 /// `field: message` for bad input, the error otherwise.
@@ -217,11 +209,10 @@ fn collide(
     };
     let projectile = format::from_bytes(p).map_err(|e| JobError::input(format!("projectile: {e}")))?;
     let target = format::from_bytes(t).map_err(|e| JobError::input(format!("target: {e}")))?;
-    let orientation: Orientation = job.orientation.parse().map_err(JobError::input)?;
     let spec = CollisionSpec {
         velocity_m_s: job.velocity_m_s,
         impact_parameter: job.impact_parameter,
-        orientation,
+        orientation: job.orientation,
         seed: job.orientation_seed,
         gap_r: 0.1,
     };
@@ -297,12 +288,12 @@ fn collide(
     let result = CollisionResult {
         gamma: a.gamma,
         gamma2: a.gamma2,
-        outcome: wire_name(a.outcome),
+        outcome: a.outcome,
         fragments: a.fragment_count as u64,
         restitution: a.restitution,
         coordination_number_before: run.coordination_number_before,
         coordination_number_after: a.coordination_number,
-        stop_reason: wire_name(run.stop_reason),
+        stop_reason: run.stop_reason,
         steps: run.steps,
         simulated_time_s: run.simulated_time_s,
         wall_time_s: wall,
@@ -323,15 +314,7 @@ mod tests {
     use super::*;
 
     fn sc_job() -> JobSpec {
-        JobSpec::Aggregate {
-            recipe: wire::AggregateRecipe {
-                method: "sc".into(),
-                diameter_um: 6.0,
-                filling_factor: Some(0.5),
-                seed: 1,
-                migration: "shortest".into(),
-            },
-        }
+        JobSpec::Aggregate { recipe: Recipe::sc(6.0, 0.5, 1) }
     }
 
     /// A static-compaction build (minutes) reports progress and stops at its next

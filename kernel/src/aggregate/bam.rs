@@ -10,37 +10,10 @@
 use super::{Aggregate, Grid, Provenance};
 use crate::math::V3;
 use crate::rng::Rng;
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Migration {
-    Shortest,
-    Random,
-    Center,
-}
-
-impl std::str::FromStr for Migration {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "shortest" => Ok(Migration::Shortest),
-            "random" => Ok(Migration::Random),
-            "center" => Ok(Migration::Center),
-            _ => Err(format!("migration must be shortest, random or center, got {s:?}")),
-        }
-    }
-}
-
-impl Migration {
-    pub fn name(self) -> &'static str {
-        match self {
-            Migration::Shortest => "shortest",
-            Migration::Random => "random",
-            Migration::Center => "center",
-        }
-    }
-}
+/// Where a migrating monomer goes (the shared vocabulary's word).
+pub use wire::Migration;
 
 #[derive(Clone, Copy, Debug)]
 pub struct BamParams {

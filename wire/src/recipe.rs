@@ -1,0 +1,157 @@
+//! A recipe: everything that determines an aggregate (method, size, filling factor or
+//! migration probabilities, seed). The same recipe gives the same aggregate, byte for
+//! byte, on every machine, so a recipe names a sample: the coordinator keys samples by
+//! it (`key`), the worker and the CLI build it (`kernel::aggregate::recipe::Build`),
+//! and a generator spec (`cpe:d=10,phi=0.55,seed=1`) is its text form.
+
+use crate::vocab::{Method, Migration};
+use serde::{Deserialize, Serialize};
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Recipe {
+    pub method: Method,
+    pub diameter_um: f64,
+    #[serde(default)]
+    pub filling_factor: Option<f64>,
+    pub seed: u64,
+    /// BAM's migration (ignored by the other methods; `shortest` by default).
+    #[serde(default)]
+    pub migration: Migration,
+    /// BAM's migration probabilities P1, P2: the alternative to a filling factor.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub migration_probabilities: Option<Vec<f64>>,
+}
+
+/// A generator spec that does not parse: the message names the spec and the key.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("{0}")]
+pub struct SpecError(pub String);
+
+impl Recipe {
+    /// A canonical text naming the sample: equal recipes, equal keys (the JSON of the
+    /// fields in order, as stored by the coordinator since the first sweep).
+    pub fn key(&self) -> String {
+        serde_json::to_string(self).expect("a recipe serialises")
+    }
+
+    /// A static-compaction recipe (the one method with no further arguments).
+    pub fn sc(diameter_um: f64, filling_factor: f64, seed: u64) -> Recipe {
+        Recipe {
+            method: Method::Sc,
+            diameter_um,
+            filling_factor: Some(filling_factor),
+            seed,
+            migration: Migration::Shortest,
+            migration_probabilities: None,
+        }
+    }
+}
+
+/// The generator-spec grammar: `kind:key=value,...` with the keys `d` (or
+/// `diameter_um`, required), `phi` (or `filling_factor`), `seed` (default 1),
+/// `migration` (default shortest) and `p=P1,P2` (bam's migration probabilities), as in
+/// `cpe:d=10,phi=0.55,seed=1` or `bam:d=10,p=1,0.5,migration=center`. Errors name
+/// the spec and the key.
+impl std::str::FromStr for Recipe {
+    type Err = SpecError;
+    fn from_str(spec: &str) -> Result<Recipe, SpecError> {
+        let err = |m: String| SpecError(format!("generator spec {spec:?}: {m}"));
+        let (kind, rest) = spec.split_once(':').ok_or_else(|| err("expected kind:key=value,...".into()))?;
+        let method: Method = kind.parse().map_err(|e| err(format!("kind {e}")))?;
+        let mut r = Recipe {
+            method,
+            diameter_um: f64::NAN,
+            filling_factor: None,
+            seed: 1,
+            migration: Migration::Shortest,
+            migration_probabilities: None,
+        };
+        // `p=1,0.5` contains a comma: split on commas, glue a bare number to the previous p.
+        let mut items: Vec<String> = Vec::new();
+        for part in rest.split(',') {
+            if !part.contains('=') && items.last().is_some_and(|l: &String| l.starts_with("p=")) {
+                let last = items.last_mut().unwrap();
+                last.push(',');
+                last.push_str(part);
+            } else {
+                items.push(part.to_string());
+            }
+        }
+        for item in items {
+            let (k, v) = item.split_once('=').ok_or_else(|| err(format!("{item:?} is not key=value")))?;
+            let num = |v: &str| v.parse::<f64>().map_err(|_| err(format!("{k}={v} is not a number")));
+            match k {
+                "d" | "diameter_um" => r.diameter_um = num(v)?,
+                "phi" | "filling_factor" => r.filling_factor = Some(num(v)?),
+                "seed" => r.seed = v.parse().map_err(|_| err(format!("seed={v} is not a whole number >= 0")))?,
+                "migration" => r.migration = v.parse().map_err(|e| err(format!("migration {e}")))?,
+                "p" => r.migration_probabilities = Some(v.split(',').map(num).collect::<Result<_, _>>()?),
+                _ => return Err(err(format!("unknown key {k:?} (d, phi, seed, migration, p)"))),
+            }
+        }
+        if r.diameter_um.is_nan() {
+            return Err(err("d (diameter in µm) is required".into()));
+        }
+        Ok(r)
+    }
+}
+
+/// The spec that parses back to this recipe.
+impl std::fmt::Display for Recipe {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}:d={}", self.method.name(), self.diameter_um)?;
+        if let Some(phi) = self.filling_factor {
+            write!(f, ",phi={phi}")?;
+        }
+        if let Some(p) = &self.migration_probabilities {
+            let list: Vec<String> = p.iter().map(|x| x.to_string()).collect();
+            write!(f, ",p={}", list.join(","))?;
+        }
+        if self.method == Method::Bam {
+            write!(f, ",migration={}", self.migration.name())?;
+        }
+        write!(f, ",seed={}", self.seed)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The key of a sample is the text the coordinator has always stored.
+    #[test]
+    fn the_key_is_the_stored_text() {
+        let r: Recipe = "cpe:d=30,phi=0.35,seed=1".parse().unwrap();
+        assert_eq!(
+            r.key(),
+            r#"{"method":"cpe","diameter_um":30.0,"filling_factor":0.35,"seed":1,"migration":"shortest"}"#
+        );
+    }
+
+    #[test]
+    fn a_spec_parses_to_its_recipe_and_prints_back() {
+        let r: Recipe = "bam:d=10,p=1,0.5,migration=center,seed=2".parse().unwrap();
+        assert_eq!((r.method, r.diameter_um, r.seed), (Method::Bam, 10.0, 2));
+        assert_eq!((r.migration, r.migration_probabilities.clone()), (Migration::Center, Some(vec![1.0, 0.5])));
+        assert_eq!(r.to_string().parse::<Recipe>().unwrap(), r);
+        let c: Recipe = "cpe:d=30,phi=0.55".parse().unwrap();
+        assert_eq!((c.filling_factor, c.seed), (Some(0.55), 1));
+        assert_eq!(c.to_string(), "cpe:d=30,phi=0.55,seed=1");
+    }
+
+    #[test]
+    fn a_bad_spec_names_what_is_wrong() {
+        for (spec, says) in [
+            ("cpe", "expected kind:key=value"),
+            ("xyz:d=1", "kind must be cpe, bam or sc"),
+            ("cpe:phi=0.3", "d (diameter in µm) is required"),
+            ("cpe:d=ten", "d=ten is not a number"),
+            ("cpe:d=10,colour=red", "unknown key \"colour\""),
+            ("bam:d=10,migration=up", "migration must be shortest, random or center"),
+            ("cpe:d=10,seed=-1", "seed=-1"),
+        ] {
+            let e = spec.parse::<Recipe>().unwrap_err().to_string();
+            assert!(e.contains(says) && e.contains("generator spec"), "{spec}: {e}");
+        }
+    }
+}
