@@ -69,27 +69,14 @@ fn load(what: &str, spec: &str) -> Result<Aggregate> {
     bail!("--{what} {spec:?}: neither a file nor a generator spec (like cpe:d=10,phi=0.55,seed=1)")
 }
 
+/// The kernel's report (the worker sends the same), with this run's speed and the
+/// whole ledger inline.
 #[derive(Serialize)]
 struct CollideResult {
-    gamma: f64,
-    gamma2: f64,
-    outcome: collision::Outcome,
-    fragments: usize,
-    fragment_list: Vec<collision::Fragment>,
-    restitution: Option<f64>,
-    coordination_number_before: f64,
-    coordination_number_after: f64,
-    stop_reason: collision::CollisionStop,
-    simulated_time_s: f64,
-    max_time_s: f64,
-    touched_at_s: Option<f64>,
-    steps: u64,
+    #[serde(flatten)]
+    report: collision::Report,
     wall_time_s: f64,
     monomer_steps_per_s: f64,
-    monomers: usize,
-    impact_energy_j: f64,
-    energy_error_rel: f64,
-    provenance: collision::Provenance,
     ledger: Vec<kernel::LedgerRow>,
 }
 
@@ -146,34 +133,12 @@ pub fn collide(a: CollideArgs) -> Result<()> {
         std::fs::write(p, serde_json::to_string(&sim.final_state(&prep.scene)?)?)
             .with_context(|| format!("writing {}", p.display()))?;
     }
+    let provenance =
+        collision::Provenance::of(&*sim, &projectile, &target, &spec, &rule, &thresholds, pool.current_num_threads());
     let result = CollideResult {
-        gamma: run.analysis.gamma,
-        gamma2: run.analysis.gamma2,
-        outcome: run.analysis.outcome,
-        fragments: run.analysis.fragment_count,
-        fragment_list: run.analysis.fragments.clone(),
-        restitution: run.analysis.restitution,
-        coordination_number_before: run.coordination_number_before,
-        coordination_number_after: run.analysis.coordination_number,
-        stop_reason: run.stop_reason,
-        simulated_time_s: run.simulated_time_s,
-        max_time_s,
-        touched_at_s: run.touched_at_s,
-        steps: run.steps,
+        report: collision::Report::new(&run, &prep, provenance),
         wall_time_s: wall,
         monomer_steps_per_s: sim.len() as f64 * run.steps as f64 / wall.max(1e-9),
-        monomers: sim.len(),
-        impact_energy_j: prep.impact_energy_j(),
-        energy_error_rel: kernel::ledger::energy_error_rel(&run.ledger),
-        provenance: collision::Provenance::of(
-            &*sim,
-            &projectile,
-            &target,
-            &spec,
-            &rule,
-            &thresholds,
-            pool.current_num_threads(),
-        ),
         ledger: run.ledger,
     };
     let json = serde_json::to_string_pretty(&result)?;

@@ -106,10 +106,9 @@ pub struct SimulateResult {
 #[derive(Serialize)]
 pub struct Provenance {
     pub code_version: &'static str,
-    pub backend: String,
-    pub precision: String,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub adapter: Option<String>,
+    /// Backend, precision and adapter.
+    #[serde(flatten)]
+    pub engine: kernel::EngineInfo,
     pub threads: usize,
     pub dt_s: f64,
     pub material: kernel::Material,
@@ -178,9 +177,7 @@ fn simulate(
             monomers: sim.len(),
             provenance: Provenance {
                 code_version: env!("CARGO_PKG_VERSION"),
-                backend: sim.info().backend,
-                precision: sim.info().precision,
-                adapter: sim.info().adapter,
+                engine: sim.info(),
                 threads: rayon::current_num_threads(),
                 dt_s: sim.dt(),
                 material: sim.material().clone(),

@@ -58,6 +58,26 @@ fn two_workers_complete_a_sweep_with_one_result_per_cell() {
         assert_eq!(a["gamma"], b["gamma"]);
         assert_eq!(a["outcome"], b["outcome"]);
     }
+    // A worker's result is the kernel's collision report, as `collide` prints it for the
+    // same cell (the recipes as generator specs, the sweep's orientation and max time).
+    let job = get(&s.base, &format!("/api/v1/jobs/{}", m1["cells"][3]["job_id"]));
+    let spec = &job["spec"];
+    let recipe = |k: &str| serde_json::from_value::<wire::Recipe>(spec[k]["recipe"].clone()).unwrap().to_string();
+    let out = bin()
+        .args(["collide", "--projectile", &recipe("projectile"), "--target", &recipe("target")])
+        .args(["--velocity-m-s", &spec["velocity_m_s"].to_string(), "--orientation", "aligned"])
+        .args(["--max-time-s", &tiny()["max_time_s"].to_string()])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let cli: Value = serde_json::from_slice(&out.stdout).unwrap();
+    for k in ["gamma", "gamma2", "outcome", "fragments", "restitution", "stop_reason", "steps", "simulated_time_s"] {
+        assert_eq!(cli[k], job["result"][k], "{k}: collide {cli:.0} vs worker {}", job["result"]);
+    }
+    for k in ["monomers", "impact_energy_j", "energy_error_rel", "coordination_number_after"] {
+        assert_eq!(cli[k], job["result"][k], "{k}");
+    }
+    assert_eq!(cli["provenance"]["stop_rule"], job["result"]["provenance"]["stop_rule"]);
 }
 
 #[test]

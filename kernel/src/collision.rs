@@ -370,8 +370,8 @@ pub struct CollisionRun {
 #[derive(Clone, Debug, Serialize)]
 pub struct Provenance {
     pub code_version: &'static str,
-    pub backend: String,
-    pub precision: String,
+    pub backend: wire::Backend,
+    pub precision: wire::Precision,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub adapter: Option<String>,
     pub dt_s: f64,
@@ -411,6 +411,57 @@ impl Provenance {
             stop_rule: *stop_rule,
             thresholds: *thresholds,
             threads,
+        }
+    }
+}
+
+/// What a finished collision reports (§10), the same for `bouncemap collide` and the
+/// worker's result (which sends the ledger as an artifact and adds who ran it).
+#[derive(Clone, Debug, Serialize)]
+pub struct Report {
+    pub gamma: f64,
+    pub gamma2: f64,
+    pub outcome: Outcome,
+    pub fragments: usize,
+    /// The largest fragments first (at most 10).
+    pub fragment_list: Vec<Fragment>,
+    pub restitution: Option<f64>,
+    pub coordination_number_before: f64,
+    pub coordination_number_after: f64,
+    pub stop_reason: CollisionStop,
+    pub simulated_time_s: f64,
+    pub max_time_s: f64,
+    pub touched_at_s: Option<f64>,
+    pub steps: u64,
+    pub monomers: usize,
+    pub impact_energy_j: f64,
+    /// The ledger's conservation error (`ledger::energy_error_rel`).
+    pub energy_error_rel: f64,
+    pub provenance: Provenance,
+}
+
+impl Report {
+    /// The report of a finished run of `prep` with this provenance.
+    pub fn new(run: &CollisionRun, prep: &Prepared, provenance: Provenance) -> Report {
+        let a = &run.analysis;
+        Report {
+            gamma: a.gamma,
+            gamma2: a.gamma2,
+            outcome: a.outcome,
+            fragments: a.fragment_count,
+            fragment_list: a.fragments.clone(),
+            restitution: a.restitution,
+            coordination_number_before: run.coordination_number_before,
+            coordination_number_after: a.coordination_number,
+            stop_reason: run.stop_reason,
+            simulated_time_s: run.simulated_time_s,
+            max_time_s: provenance.stop_rule.max_time_s,
+            touched_at_s: run.touched_at_s,
+            steps: run.steps,
+            monomers: prep.scene.particles.positions_m.len(),
+            impact_energy_j: prep.impact_energy_j(),
+            energy_error_rel: crate::ledger::energy_error_rel(&run.ledger),
+            provenance,
         }
     }
 }

@@ -764,7 +764,7 @@ impl CpuSim {
 
 impl Engine for CpuSim {
     fn info(&self) -> EngineInfo {
-        EngineInfo { backend: "cpu".into(), precision: "f64".into(), adapter: None }
+        EngineInfo { backend: wire::Backend::Cpu, precision: wire::Precision::F64, adapter: None }
     }
     fn len(&self) -> usize {
         CpuSim::len(self)

@@ -21,8 +21,8 @@ pub struct Snapshot {
 /// Which backend, precision and adapter produced a result.
 #[derive(Clone, Debug, Serialize, PartialEq)]
 pub struct EngineInfo {
-    pub backend: String,
-    pub precision: String,
+    pub backend: wire::Backend,
+    pub precision: wire::Precision,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub adapter: Option<String>,
 }

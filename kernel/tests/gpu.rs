@@ -133,7 +133,7 @@ fn parity_collision_every_mode() {
                 cpu.steps,
                 run.steps
             );
-            assert_eq!(sim.info().precision, p.name());
+            assert_eq!(sim.info().precision, p);
             assert_eq!(x.outcome, y.outcome, "v {v} {p:?}");
             assert!((x.gamma - y.gamma).abs() < 0.02 && (x.gamma2 - y.gamma2).abs() < 0.02, "v {v} {p:?}: γ, γ₂");
         }

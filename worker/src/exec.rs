@@ -234,7 +234,6 @@ fn collide(
     let start_step = runner.step();
     let t0 = Instant::now();
     let mut last_checkpoint = Instant::now();
-    let n = runner.sim().len() as u64;
     loop {
         let done = runner.advance(rule.check_every_steps, |_, _| {}).map_err(JobError::from)?;
         {
@@ -273,33 +272,33 @@ fn collide(
     }
     let wall = t0.elapsed().as_secs_f64();
     let (run, sim) = runner.finish().map_err(JobError::from)?;
-    let a = &run.analysis;
     // The ledger travels as an artifact: a long collision's is megabytes.
     let ledger_rows: Vec<serde_json::Value> = run.ledger.iter().filter_map(|r| serde_json::to_value(r).ok()).collect();
     let ledger = Artifact { kind: "ledger".into(), bytes: wire::ledger::encode(&ledger_rows) };
-    // The kernel's provenance (the same as `collide` prints), plus who ran it and the
+    // The kernel's report (the same as `collide` prints), plus who ran it and the
     // aggregates' artifact hashes.
     let threads = rayon::current_num_threads();
     let prov = collision::Provenance::of(&*sim, &projectile, &target, &spec, &rule, &thresholds, threads);
-    let mut provenance = serde_json::to_value(prov).map_err(JobError::transient)?;
+    let r = collision::Report::new(&run, &prep, prov);
+    let mut provenance = serde_json::to_value(&r.provenance).map_err(JobError::transient)?;
     provenance["worker"] = serde_json::json!(worker);
     provenance["projectile_artifact"] = serde_json::json!(job.projectile.hash);
     provenance["target_artifact"] = serde_json::json!(job.target.hash);
     let result = CollisionResult {
-        gamma: a.gamma,
-        gamma2: a.gamma2,
-        outcome: a.outcome,
-        fragments: a.fragment_count as u64,
-        restitution: a.restitution,
-        coordination_number_before: run.coordination_number_before,
-        coordination_number_after: a.coordination_number,
-        stop_reason: run.stop_reason,
-        steps: run.steps,
-        simulated_time_s: run.simulated_time_s,
+        gamma: r.gamma,
+        gamma2: r.gamma2,
+        outcome: r.outcome,
+        fragments: r.fragments as u64,
+        restitution: r.restitution,
+        coordination_number_before: r.coordination_number_before,
+        coordination_number_after: r.coordination_number_after,
+        stop_reason: r.stop_reason,
+        steps: r.steps,
+        simulated_time_s: r.simulated_time_s,
         wall_time_s: wall,
-        monomers: n,
-        impact_energy_j: prep.impact_energy_j(),
-        energy_error_rel: kernel::ledger::energy_error_rel(&run.ledger),
+        monomers: r.monomers as u64,
+        impact_energy_j: r.impact_energy_j,
+        energy_error_rel: r.energy_error_rel,
         resumed_from_step,
         ledger: Vec::new(),
         ledger_artifact: Some(ledger.hash()),

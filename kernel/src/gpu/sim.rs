@@ -495,8 +495,8 @@ pub struct State {
 impl Engine for GpuSim {
     fn info(&self) -> EngineInfo {
         EngineInfo {
-            backend: "gpu".into(),
-            precision: self.precision.name().into(),
+            backend: wire::Backend::Gpu,
+            precision: self.precision,
             adapter: Some(self.adapter().name.clone()),
         }
     }
