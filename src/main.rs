@@ -1,16 +1,10 @@
 //! `bouncemap`: bouncing maps of colliding dust aggregates (Seizinger & Kley 2013).
 
-mod accuracy_bench;
 mod aggregates;
 mod backend;
 mod bench;
-mod chaos_bench;
 mod collide;
-mod map_bench;
-mod queue_bench;
 mod runner;
-mod runner_bench;
-mod structure_bench;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};

@@ -1,6 +1,13 @@
 //! `bouncemap bench …`: the measurements behind BENCHMARKS.md. Every comparison is a
 //! ratio of runs made in the same invocation (the machines are shared and noisy).
 
+pub mod accuracy;
+pub mod chaos;
+pub mod map;
+pub mod queue;
+pub mod runner;
+pub mod structure;
+
 use anyhow::{Context, Result};
 use clap::Subcommand;
 use kernel::builders::{equilibrium_distance, fcc_ball};
@@ -139,7 +146,7 @@ pub enum Which {
     /// processes killed, the coordinator restarted and kept away longer than the lease;
     /// then the same sweep clean. Fails unless 0 lost, 0 duplicated successes and every
     /// γ, γ₂, outcome equal to the clean run's. The default is ≥ 1,000 collisions.
-    Chaos(crate::chaos_bench::ChaosArgs),
+    Chaos(chaos::ChaosArgs),
     /// The cost of declaring effects a scene does not need: the same ball with the
     /// collision model, then with viscous damping (κ = 0) and a far wall declared too.
     Effects {
@@ -274,10 +281,10 @@ pub fn run(which: Which) -> Result<()> {
             gpu_kernel(adapter.as_deref(), &monomers, steps, warmup)?
         }
         Which::Accuracy { out_prefix, replot: true, .. } => {
-            crate::accuracy_bench::replot(&out_prefix.with_extension("csv"), &out_prefix.with_extension("svg"))?
+            accuracy::replot(&out_prefix.with_extension("csv"), &out_prefix.with_extension("svg"))?
         }
         Which::Accuracy { dt_s, diameter_um, velocity_m_s, max_time_us, adapter, out_prefix, .. } => {
-            crate::accuracy_bench::run(&dt_s, diameter_um, velocity_m_s, max_time_us, adapter.as_deref(), &out_prefix)?
+            accuracy::run(&dt_s, diameter_um, velocity_m_s, max_time_us, adapter.as_deref(), &out_prefix)?
         }
         Which::Kernel { threads, steps, warmup, radius_cells, lammps_input, no_lammps, repeat, .. } => {
             let scene = ball_scene(radius_cells, kernel::scene::default_effects());
@@ -338,11 +345,11 @@ pub fn run(which: Which) -> Result<()> {
         }
         Which::Structure { diameter_um, seed, sc_filling_factors, no_sc, out_prefix } => {
             let sc = if no_sc { Vec::new() } else { sc_filling_factors };
-            crate::structure_bench::run(diameter_um, seed, &sc, &out_prefix)?
+            structure::run(diameter_um, seed, &sc, &out_prefix)?
         }
-        Which::Generate { diameter_um } => crate::structure_bench::generation_times(diameter_um)?,
+        Which::Generate { diameter_um } => structure::generation_times(diameter_um)?,
         Which::Map { kind, diameter_um, filling_factors, velocities_m_s, out_prefix, max_time_us } => {
-            crate::map_bench::run(
+            map::run(
                 &kind,
                 diameter_um,
                 &filling_factors,
@@ -351,10 +358,10 @@ pub fn run(which: Which) -> Result<()> {
                 max_time_us * 1e-6,
             )?
         }
-        Which::Queue { workers, jobs } => crate::queue_bench::run(workers, jobs)?,
-        Which::Chaos(args) => println!("{}", serde_json::to_string_pretty(&crate::chaos_bench::run(args)?)?),
-        Which::Reads { rows, repeat } => crate::runner_bench::reads(rows, repeat)?,
-        Which::Fuzz { cases, seed } => crate::runner_bench::fuzz(cases, seed)?,
+        Which::Queue { workers, jobs } => queue::run(workers, jobs)?,
+        Which::Chaos(args) => println!("{}", serde_json::to_string_pretty(&chaos::run(args)?)?),
+        Which::Reads { rows, repeat } => runner::reads(rows, repeat)?,
+        Which::Fuzz { cases, seed } => runner::fuzz(cases, seed)?,
         Which::Effects { steps, radius_cells, backend, adapter, .. } if backend == "gpu" => {
             gpu_effects(adapter.as_deref(), steps, radius_cells)?
         }
