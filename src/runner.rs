@@ -329,6 +329,7 @@ pub fn plot(a: PlotArgs) -> Result<()> {
         anyhow::Ok((map, status))
     })?;
     let title = format!("sweep {}: {}", a.id, status["name"].as_str().unwrap_or(""));
+    let map: wire::map::Map = serde_json::from_value(map).context("the coordinator's map")?;
     let svg = server::plot::map_svg(&map, &title, false);
     let bytes = if ext == "svg" {
         svg.into_bytes()

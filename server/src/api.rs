@@ -257,9 +257,9 @@ async fn retry(State(st): State<AppState>, _: Submit, Path(id): Path<i64>) -> Ap
     Ok(Json(json!({"sweep_id": id, "requeued_jobs": n})))
 }
 
-async fn sweep_map(State(st): State<AppState>, _: Read, Path(id): Path<i64>) -> ApiResult<Json<serde_json::Value>> {
+async fn sweep_map(State(st): State<AppState>, _: Read, Path(id): Path<i64>) -> ApiResult<Json<wire::map::Map>> {
     let (_, grid, rows) = db::sweep_cells(&st.read, id, false).await?.ok_or_else(|| no_sweep(id))?;
-    Ok(Json(map::map_json(id, &grid, &rows)))
+    Ok(Json(map::map_of(id, &grid, &rows)))
 }
 
 async fn results_csv(State(st): State<AppState>, _: Read, Path(id): Path<i64>) -> ApiResult<Response> {
@@ -284,7 +284,7 @@ struct PlotQuery {
 
 async fn rendered(st: &AppState, id: i64, interactive: bool) -> ApiResult<String> {
     let (name, grid, rows) = db::sweep_cells(&st.read, id, false).await?.ok_or_else(|| no_sweep(id))?;
-    let map = map::map_json(id, &grid, &rows);
+    let map = map::map_of(id, &grid, &rows);
     Ok(crate::plot::map_svg(&map, &format!("sweep {id}: {name}"), interactive))
 }
 

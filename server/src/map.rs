@@ -1,89 +1,36 @@
-//! A sweep's bouncing map as JSON (per orientation and averaged) and as CSV.
+//! A sweep's bouncing map from its rows (per orientation and averaged) and its results CSV.
 
 use crate::db::CellRow;
-use serde_json::{json, Value};
-use std::collections::BTreeMap;
+use serde_json::Value;
+use wire::map::{Map, MapCell};
+use wire::JobState;
 
 fn axis(grid: &Value, name: &str) -> Vec<f64> {
     grid[name].as_array().map(|a| a.iter().filter_map(|x| x.as_f64()).collect()).unwrap_or_default()
 }
 
-/// The map: `cells` (one per collision), and `average` over the orientations of each
-/// (φ, v, b): mean γ and γ₂ of the finished ones and the majority outcome (`mixed` on
-/// a tie), with how many of the orientations are done.
-pub(crate) fn map_json(sweep_id: i64, grid: &Value, rows: &[CellRow]) -> Value {
-    let phis = axis(grid, "filling_factors");
-    let vels = axis(grid, "velocities_m_s");
-    let bs = axis(grid, "impact_parameters");
-    let cells: Vec<Value> = rows
+/// The map of a sweep's collision rows (`wire::map`: the cells, and their averages over
+/// the orientations of each (φ, v, b)).
+pub(crate) fn map_of(sweep_id: i64, grid: &Value, rows: &[CellRow]) -> Map {
+    let cells = rows
         .iter()
-        .map(|r| {
-            json!({
-                "job_id": r.job_id, "phi_index": r.phi_index, "v_index": r.v_index, "b_index": r.b_index,
-                "orientation_index": r.orientation_index,
-                "filling_factor": phis.get(r.phi_index as usize), "velocity_m_s": vels.get(r.v_index as usize),
-                "state": r.state, "gamma": r.gamma, "gamma2": r.gamma2, "outcome": r.outcome,
-            })
+        .map(|r| MapCell {
+            job_id: r.job_id,
+            phi_index: r.phi_index as usize,
+            v_index: r.v_index as usize,
+            b_index: r.b_index as usize,
+            orientation_index: r.orientation_index as usize,
+            filling_factor: None,
+            velocity_m_s: None,
+            // The database holds only these names (every write uses them).
+            state: r.state.parse().unwrap_or(JobState::Queued),
+            gamma: r.gamma,
+            gamma2: r.gamma2,
+            outcome: r.outcome.as_deref().and_then(|o| o.parse().ok()),
         })
         .collect();
-    let mut groups: BTreeMap<(i64, i64, i64), Vec<&CellRow>> = BTreeMap::new();
-    for r in rows {
-        groups.entry((r.phi_index, r.v_index, r.b_index)).or_default().push(r);
-    }
-    let average: Vec<Value> = groups
-        .into_iter()
-        .map(|((pi, vi, bi), g)| {
-            let done: Vec<&&CellRow> = g.iter().filter(|r| r.state == "succeeded").collect();
-            let mean = |f: fn(&CellRow) -> Option<f64>| {
-                let xs: Vec<f64> = done.iter().filter_map(|r| f(r)).collect();
-                (!xs.is_empty()).then(|| xs.iter().sum::<f64>() / xs.len() as f64)
-            };
-            let mut votes: BTreeMap<&str, usize> = BTreeMap::new();
-            for r in &done {
-                if let Some(o) = &r.outcome {
-                    *votes.entry(o.as_str()).or_default() += 1;
-                }
-            }
-            let best = votes.values().copied().max();
-            let winners: Vec<&str> = votes.iter().filter(|(_, &n)| Some(n) == best).map(|(o, _)| *o).collect();
-            let outcome = match winners.as_slice() {
-                [] => None,
-                [one] => Some(one.to_string()),
-                _ => Some("mixed".to_string()),
-            };
-            let state = if done.len() == g.len() {
-                "succeeded"
-            } else if g.iter().any(|r| r.state == "leased") {
-                "leased"
-            } else if g.iter().any(|r| r.state == "dead") {
-                "dead"
-            } else if g.iter().any(|r| r.state == "failed") {
-                "failed"
-            } else if g.iter().all(|r| r.state == "cancelled") {
-                "cancelled"
-            } else {
-                "queued"
-            };
-            json!({
-                "phi_index": pi, "v_index": vi, "b_index": bi,
-                "filling_factor": phis.get(pi as usize), "velocity_m_s": vels.get(vi as usize),
-                "gamma": mean(|r| r.gamma), "gamma2": mean(|r| r.gamma2), "outcome": outcome,
-                "done": done.len(), "of": g.len(), "state": state,
-                // the page opens the first orientation's job from an average cell
-                "job_id": g.first().map(|r| r.job_id),
-                "job_ids": g.iter().map(|r| r.job_id).collect::<Vec<_>>(),
-            })
-        })
-        .collect();
-    json!({
-        "sweep_id": sweep_id,
-        "filling_factors": phis,
-        "velocities_m_s": vels,
-        "impact_parameters": bs,
-        "orientations": grid["orientations"],
-        "cells": cells,
-        "average": average,
-    })
+    let axes = (axis(grid, "filling_factors"), axis(grid, "velocities_m_s"), axis(grid, "impact_parameters"));
+    Map::new(sweep_id, axes, grid["orientations"].as_u64().unwrap_or(1) as u32, cells)
 }
 
 const CSV_HEADER: &str = "job_id,phi_index,v_index,b_index,orientation_index,filling_factor,velocity_m_s,\

@@ -6,8 +6,9 @@
 //! green (sticking, γ = 1); bouncing (γ₂ large, γ + γ₂ ≈ 1, docs/physics.md §10) is told
 //! apart from a γ ≈ 0.5 fragmentation by hatching; cells not finished show their state.
 
-use serde_json::Value;
 use std::fmt::Write;
+use wire::map::Map;
+use wire::JobState;
 
 const PANEL_W: f64 = 300.0;
 const PANEL_H: f64 = 300.0;
@@ -31,8 +32,15 @@ fn esc(s: &str) -> String {
     s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
 }
 
-fn nums(v: &Value) -> Vec<f64> {
-    v.as_array().map(|a| a.iter().filter_map(|x| x.as_f64()).collect()).unwrap_or_default()
+/// What a panel shows of a cell (a collision, or the average of its orientations).
+struct Shown {
+    phi_index: usize,
+    v_index: usize,
+    job_id: Option<i64>,
+    state: JobState,
+    gamma: Option<f64>,
+    gamma2: Option<f64>,
+    outcome: Option<&'static str>,
 }
 
 /// Cell boundaries around sorted centres: midpoints, the ends mirrored.
@@ -60,10 +68,9 @@ fn fmt_v(v: f64) -> String {
 
 /// The map (the JSON of `/api/v1/sweeps/{id}/map`) as SVG. `interactive` adds what the
 /// page uses: `data-*` attributes, focusable cells and a `<title>` each.
-pub fn map_svg(map: &Value, title: &str, interactive: bool) -> String {
-    let phis = nums(&map["filling_factors"]);
-    let vels = nums(&map["velocities_m_s"]);
-    let n_orient = map["orientations"].as_u64().unwrap_or(1) as usize;
+pub fn map_svg(map: &Map, title: &str, interactive: bool) -> String {
+    let (phis, vels) = (&map.filling_factors, &map.velocities_m_s);
+    let n_orient = map.orientations as usize;
     // Panels: the average first, then each orientation (only the average for one).
     let mut panels: Vec<(String, Option<usize>)> = vec![("average over orientations".into(), None)];
     if n_orient > 1 {
@@ -90,7 +97,7 @@ pub fn map_svg(map: &Value, title: &str, interactive: bool) -> String {
         return s;
     }
     // x: φ linear; y: log10 v, increasing upwards.
-    let xe = edges(&phis);
+    let xe = edges(phis);
     let lv: Vec<f64> = vels.iter().map(|v| v.log10()).collect();
     let ye = edges(&lv);
     let (x0, x1) = (xe[0], *xe.last().unwrap());
@@ -102,30 +109,51 @@ pub fn map_svg(map: &Value, title: &str, interactive: bool) -> String {
         let px = |x: f64| ox + (x - x0) / (x1 - x0) * PANEL_W;
         let py = |y: f64| oy + PANEL_H - (y - y0) / (y1 - y0) * PANEL_H;
         let _ = writeln!(s, r#"<text x="{}" y="{}" font-size="13">{}</text>"#, ox, oy - 8.0, esc(label));
-        let cells: Vec<&Value> = match orient {
-            None => map["average"].as_array().map(|a| a.iter().filter(|c| c["b_index"] == 0).collect()),
-            Some(o) => map["cells"]
-                .as_array()
-                .map(|a| a.iter().filter(|c| c["orientation_index"] == *o as u64 && c["b_index"] == 0).collect()),
-        }
-        .unwrap_or_default();
+        let cells: Vec<Shown> = match orient {
+            None => map
+                .average
+                .iter()
+                .filter(|c| c.b_index == 0)
+                .map(|c| Shown {
+                    phi_index: c.phi_index,
+                    v_index: c.v_index,
+                    job_id: c.job_id,
+                    state: c.state,
+                    gamma: c.gamma,
+                    gamma2: c.gamma2,
+                    outcome: c.outcome.map(|o| o.name()),
+                })
+                .collect(),
+            Some(o) => map
+                .cells
+                .iter()
+                .filter(|c| c.orientation_index == *o && c.b_index == 0)
+                .map(|c| Shown {
+                    phi_index: c.phi_index,
+                    v_index: c.v_index,
+                    job_id: Some(c.job_id),
+                    state: c.state,
+                    gamma: c.gamma,
+                    gamma2: c.gamma2,
+                    outcome: c.outcome.map(|o| o.name()),
+                })
+                .collect(),
+        };
         let _ = writeln!(
             s,
             r#"<g class="panel" data-orientation="{}">"#,
             orient.map(|o| o.to_string()).unwrap_or("avg".into())
         );
         for c in cells {
-            let (Some(i), Some(j)) = (c["phi_index"].as_u64(), c["v_index"].as_u64()) else { continue };
-            let (i, j) = (i as usize, j as usize);
+            let (i, j) = (c.phi_index, c.v_index);
             if i >= phis.len() || j >= vels.len() {
                 continue;
             }
             let (cx0, cx1) = (px(xe[i]), px(xe[i + 1]));
             let (cy0, cy1) = (py(ye[j + 1]), py(ye[j]));
-            let state = c["state"].as_str().unwrap_or("queued");
-            let gamma = c["gamma"].as_f64();
-            let gamma2 = c["gamma2"].as_f64();
-            let outcome = c["outcome"].as_str().unwrap_or("");
+            let state = c.state.name();
+            let (gamma, gamma2) = (c.gamma, c.gamma2);
+            let outcome = c.outcome.unwrap_or("");
             let (fill, stroke, dash) = match (state, gamma) {
                 ("succeeded", Some(g)) => (gamma_colour(g), "#ffffff", ""),
                 ("leased", _) => ("#d9d9d9".to_string(), "#2b6cb0", r#" stroke-dasharray="4 2""#),
@@ -149,7 +177,7 @@ pub fn map_svg(map: &Value, title: &str, interactive: bool) -> String {
             let attrs = if interactive {
                 format!(
                     r#" class="cell" tabindex="0" role="button" aria-label="{tip}" data-job="{}" data-phi="{}" data-v="{}" data-gamma="{}" data-gamma2="{}" data-outcome="{}" data-state="{}" data-orientation="{}""#,
-                    c["job_id"].as_i64().map(|x| x.to_string()).unwrap_or_default(),
+                    c.job_id.map(|x| x.to_string()).unwrap_or_default(),
                     phis[i],
                     vels[j],
                     gamma.map(|g| g.to_string()).unwrap_or_default(),
@@ -292,20 +320,31 @@ pub fn svg_to_png(svg: &str, scale: f32) -> Result<Vec<u8>, String> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use serde_json::json;
+    use wire::map::MapCell;
+    use wire::Outcome;
 
-    fn map() -> Value {
-        json!({
-            "filling_factors": [0.3, 0.4], "velocities_m_s": [0.1, 1.0, 10.0], "orientations": 1,
-            "cells": [],
-            "average": [
-                {"phi_index": 0, "v_index": 0, "b_index": 0, "state": "succeeded", "gamma": 1.0, "gamma2": 0.0, "outcome": "sticking"},
-                {"phi_index": 1, "v_index": 0, "b_index": 0, "state": "succeeded", "gamma": 0.5, "gamma2": 0.49, "outcome": "bouncing"},
-                {"phi_index": 0, "v_index": 2, "b_index": 0, "state": "succeeded", "gamma": 0.05, "gamma2": 0.03, "outcome": "fragmentation"},
-                {"phi_index": 1, "v_index": 2, "b_index": 0, "state": "leased"},
-                {"phi_index": 1, "v_index": 1, "b_index": 0, "state": "dead"},
-            ]
-        })
+    fn map() -> Map {
+        let cell = |job_id, phi_index, v_index, state, g: Option<(f64, f64)>, outcome| MapCell {
+            job_id,
+            phi_index,
+            v_index,
+            b_index: 0,
+            orientation_index: 0,
+            filling_factor: None,
+            velocity_m_s: None,
+            state,
+            gamma: g.map(|g| g.0),
+            gamma2: g.map(|g| g.1),
+            outcome,
+        };
+        let cells = vec![
+            cell(1, 0, 0, JobState::Succeeded, Some((1.0, 0.0)), Some(Outcome::Sticking)),
+            cell(2, 1, 0, JobState::Succeeded, Some((0.5, 0.49)), Some(Outcome::Bouncing)),
+            cell(3, 0, 2, JobState::Succeeded, Some((0.05, 0.03)), Some(Outcome::Fragmentation)),
+            cell(4, 1, 2, JobState::Leased, None, None),
+            cell(5, 1, 1, JobState::Dead, None, None),
+        ];
+        Map::new(1, (vec![0.3, 0.4], vec![0.1, 1.0, 10.0], vec![0.0]), 1, cells)
     }
 
     #[test]

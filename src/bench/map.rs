@@ -96,81 +96,28 @@ pub fn run(kind: &str, diameter_um: f64, phis: &[f64], vs: &[f64], out_prefix: &
     Ok(())
 }
 
-/// Cells coloured by γ, green (sticking) through yellow (bouncing, told apart by γ₂)
-/// to red (fragmentation), φ on x and v (log) on y, as in the paper's maps.
+/// The map drawn by the renderer of the page and `bouncemap plot` (γ colour, bouncing
+/// hatched, φ on x, log v on y).
 fn svg(cells: &[Cell], phis: &[f64], vs: &[f64], kind: &str, diameter_um: f64) -> String {
-    let (cw, ch, ml, mt) = (70.0, 40.0, 80.0, 50.0);
-    let (w, h) = (ml + cw * phis.len() as f64 + 160.0, mt + ch * vs.len() as f64 + 60.0);
-    let mut s = format!(
-        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" font-family="sans-serif" font-size="12">
-<rect width="{w}" height="{h}" fill="white"/>
-<text x="{ml}" y="25" font-size="14">{} {diameter_um} µm, head-on, aligned: outcome by φ and v</text>
-"#,
-        kind.to_uppercase()
-    );
-    for c in cells {
-        let i = phis.iter().position(|p| *p == c.phi).unwrap() as f64;
-        let j = (vs.len() - 1 - vs.iter().position(|v| *v == c.v).unwrap()) as f64;
-        let colour = match c.outcome {
-            Outcome::Sticking => "rgb(60,170,80)",
-            Outcome::Bouncing => "rgb(240,200,40)",
-            Outcome::Fragmentation => "rgb(210,60,50)",
-        };
-        let _ = writeln!(
-            s,
-            r#"<rect x="{}" y="{}" width="{cw}" height="{ch}" fill="{colour}" stroke="white"><title>φ {} v {} m/s: {:?}, γ {:.2}, γ₂ {:.2}</title></rect><text x="{}" y="{}" text-anchor="middle">{:.2}/{:.2}</text>"#,
-            ml + i * cw,
-            mt + j * ch,
-            c.phi,
-            c.v,
-            c.outcome,
-            c.gamma,
-            c.gamma2,
-            ml + i * cw + cw / 2.0,
-            mt + j * ch + ch / 2.0 + 4.0,
-            c.gamma,
-            c.gamma2
-        );
-    }
-    for (i, p) in phis.iter().enumerate() {
-        let _ = writeln!(
-            s,
-            r#"<text x="{}" y="{}" text-anchor="middle">{p}</text>"#,
-            ml + i as f64 * cw + cw / 2.0,
-            mt + ch * vs.len() as f64 + 18.0
-        );
-    }
-    for (j, v) in vs.iter().rev().enumerate() {
-        let _ = writeln!(
-            s,
-            r#"<text x="{}" y="{}" text-anchor="end">{v}</text>"#,
-            ml - 8.0,
-            mt + j as f64 * ch + ch / 2.0 + 4.0
-        );
-    }
-    let _ = writeln!(
-        s,
-        r#"<text x="{}" y="{}" text-anchor="middle">filling factor φ</text><text x="18" y="{}" transform="rotate(-90 18 {})" text-anchor="middle">v (m/s, log)</text>"#,
-        ml + cw * phis.len() as f64 / 2.0,
-        mt + ch * vs.len() as f64 + 40.0,
-        mt + ch * vs.len() as f64 / 2.0,
-        mt + ch * vs.len() as f64 / 2.0
-    );
-    let lx = ml + cw * phis.len() as f64 + 20.0;
-    for (k, (label, colour)) in
-        [("sticking", "rgb(60,170,80)"), ("bouncing", "rgb(240,200,40)"), ("fragmentation", "rgb(210,60,50)")]
-            .iter()
-            .enumerate()
-    {
-        let y = mt + 22.0 * k as f64;
-        let _ = writeln!(
-            s,
-            r#"<rect x="{lx}" y="{y}" width="14" height="14" fill="{colour}"/><text x="{}" y="{}">{label}</text>"#,
-            lx + 20.0,
-            y + 12.0
-        );
-    }
-    let _ = writeln!(s, r#"<text x="{lx}" y="{}">cell text: γ/γ₂</text>"#, mt + 80.0);
-    s.push_str("</svg>\n");
-    s
+    let index = |xs: &[f64], x: f64| xs.iter().position(|p| *p == x).expect("a cell of the grid");
+    let cells = cells
+        .iter()
+        .enumerate()
+        .map(|(k, c)| wire::map::MapCell {
+            job_id: k as i64,
+            phi_index: index(phis, c.phi),
+            v_index: index(vs, c.v),
+            b_index: 0,
+            orientation_index: 0,
+            filling_factor: None,
+            velocity_m_s: None,
+            state: wire::JobState::Succeeded,
+            gamma: Some(c.gamma),
+            gamma2: Some(c.gamma2),
+            outcome: Some(c.outcome),
+        })
+        .collect();
+    let map = wire::map::Map::new(0, (phis.to_vec(), vs.to_vec(), vec![0.0]), 1, cells);
+    let title = format!("{} {diameter_um} µm, head-on, aligned (bouncemap bench map)", kind.to_uppercase());
+    server::plot::map_svg(&map, &title, false)
 }

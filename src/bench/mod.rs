@@ -349,14 +349,7 @@ pub fn run(which: Which) -> Result<()> {
         }
         Which::Generate { diameter_um } => structure::generation_times(diameter_um)?,
         Which::Map { kind, diameter_um, filling_factors, velocities_m_s, out_prefix, max_time_us } => {
-            map::run(
-                &kind,
-                diameter_um,
-                &filling_factors,
-                &velocities_m_s,
-                &out_prefix,
-                max_time_us * 1e-6,
-            )?
+            map::run(&kind, diameter_um, &filling_factors, &velocities_m_s, &out_prefix, max_time_us * 1e-6)?
         }
         Which::Queue { workers, jobs } => queue::run(workers, jobs)?,
         Which::Chaos(args) => println!("{}", serde_json::to_string_pretty(&chaos::run(args)?)?),

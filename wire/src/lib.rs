@@ -8,13 +8,16 @@ use serde::{Deserialize, Serialize};
 pub mod aggfile;
 pub mod ledger;
 pub mod limits;
+pub mod map;
 pub mod recipe;
 pub mod sweep;
 pub mod vocab;
 
 pub use recipe::Recipe;
 pub use sweep::{Axis, Enumerated, FieldError, KernelSettings, SweepSpec};
-pub use vocab::{Backend, BackendChoice, CollisionStop, Method, Migration, Orientation, Outcome, Precision};
+pub use vocab::{
+    Backend, BackendChoice, CollisionStop, JobState, Majority, Method, Migration, Orientation, Outcome, Precision,
+};
 
 /// What a worker can run.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]

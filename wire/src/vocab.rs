@@ -122,6 +122,40 @@ names! {
     }
 }
 
+names! {
+    /// Where a job is (docs/runner.md, "Jobs").
+    JobState, "waiting, queued, leased, succeeded, failed, dead or cancelled" {
+        Waiting = "waiting",
+        Queued = "queued",
+        Leased = "leased",
+        Succeeded = "succeeded",
+        Failed = "failed",
+        Dead = "dead",
+        Cancelled = "cancelled",
+    }
+}
+
+names! {
+    /// The majority outcome of a map cell over its orientations: an outcome, or `mixed`
+    /// on a tie.
+    Majority, "sticking, bouncing, fragmentation or mixed" {
+        Sticking = "sticking",
+        Bouncing = "bouncing",
+        Fragmentation = "fragmentation",
+        Mixed = "mixed",
+    }
+}
+
+impl From<Outcome> for Majority {
+    fn from(o: Outcome) -> Majority {
+        match o {
+            Outcome::Sticking => Majority::Sticking,
+            Outcome::Bouncing => Majority::Bouncing,
+            Outcome::Fragmentation => Majority::Fragmentation,
+        }
+    }
+}
+
 /// The GPU backend's precision modes (docs/gpu.md): particle state and contact math in
 /// f64; state in f64 and contact math in f32; both in f32.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
