@@ -1,0 +1,173 @@
+//! Reads: state counts, a sweep's status and map rows, a job's detail.
+
+use super::*;
+
+pub async fn counts(pool: &SqlitePool, sweep: Option<i64>) -> Result<StateCounts, sqlx::Error> {
+    let rows: Vec<(String, i64)> = match sweep {
+        Some(s) => {
+            sqlx::query_as(
+                "SELECT j.state, COUNT(*) FROM sweep_jobs s JOIN jobs j ON j.id = s.job_id WHERE s.sweep_id = ? GROUP BY j.state",
+            )
+            .bind(s)
+            .fetch_all(pool)
+            .await?
+        }
+        None => sqlx::query_as("SELECT state, COUNT(*) FROM jobs GROUP BY state").fetch_all(pool).await?,
+    };
+    let mut c = StateCounts::default();
+    for (st, n) in rows {
+        let n = n as u64;
+        match st.as_str() {
+            "waiting" => c.waiting = n,
+            "queued" => c.queued = n,
+            "leased" => c.leased = n,
+            "succeeded" => c.succeeded = n,
+            "failed" => c.failed = n,
+            "dead" => c.dead = n,
+            "cancelled" => c.cancelled = n,
+            _ => {}
+        }
+    }
+    Ok(c)
+}
+
+pub async fn sweep_status(pool: &SqlitePool, id: i64) -> Result<Option<wire::SweepStatus>, sqlx::Error> {
+    let row: Option<(String, f64, i64)> = sqlx::query_as("SELECT name, created_at, cancelled FROM sweeps WHERE id = ?")
+        .bind(id)
+        .fetch_optional(pool)
+        .await?;
+    let Some((name, created_at, cancelled)) = row else {
+        return Ok(None);
+    };
+    let counts = counts(pool, Some(id)).await?;
+    let (total, done, mean_wall): (i64, i64, Option<f64>) = sqlx::query_as(
+        "SELECT COUNT(*), SUM(CASE WHEN state IN ('succeeded', 'dead', 'cancelled') THEN 1 ELSE 0 END),
+                AVG(CASE WHEN state = 'succeeded' THEN wall_time_s END)
+         FROM jobs WHERE sweep_id = ? AND kind = 'collision'",
+    )
+    .bind(id)
+    .fetch_one(pool)
+    .await?;
+    let unfinished = counts.waiting + counts.queued + counts.leased + counts.failed;
+    let remaining = (total - done).max(0) as f64;
+    let eta_s = mean_wall.map(|w| remaining * w / (counts.leased.max(1) as f64));
+    Ok(Some(wire::SweepStatus {
+        id,
+        name,
+        created_at,
+        cancelled: cancelled != 0,
+        counts,
+        collisions_total: total as u64,
+        collisions_done: done as u64,
+        finished: unfinished == 0,
+        eta_s: if unfinished == 0 { Some(0.0) } else { eta_s },
+    }))
+}
+
+pub async fn sweep_ids(pool: &SqlitePool) -> Result<Vec<i64>, sqlx::Error> {
+    let rows: Vec<(i64,)> = sqlx::query_as("SELECT id FROM sweeps ORDER BY id").fetch_all(pool).await?;
+    Ok(rows.into_iter().map(|r| r.0).collect())
+}
+
+pub async fn job_detail(pool: &SqlitePool, id: i64) -> Result<Option<Value>, sqlx::Error> {
+    let row = sqlx::query(
+        "SELECT id, kind, state, spec, sweep_id, phi_index, v_index, orientation_index, b_index, attempts, max_attempts,
+                lease_worker, lease_expires_at, progress, checkpoint_step, artifact, result, error, created_at, updated_at,
+                priority, backend, precision
+         FROM jobs WHERE id = ?",
+    )
+    .bind(id)
+    .fetch_optional(pool)
+    .await?;
+    let Some(r) = row else { return Ok(None) };
+    let parse = |s: Option<String>| s.and_then(|s| serde_json::from_str::<Value>(&s).ok());
+    let attempts = sqlx::query(
+        "SELECT number, worker, started_at, ended_at, outcome, error, resumed_from_step FROM attempts WHERE job_id = ? ORDER BY id",
+    )
+    .bind(id)
+    .fetch_all(pool)
+    .await?
+    .into_iter()
+    .map(|a| {
+        json!({
+            "number": a.get::<i64, _>(0), "worker": a.get::<String, _>(1), "started_at": a.get::<f64, _>(2),
+            "ended_at": a.get::<Option<f64>, _>(3), "outcome": a.get::<Option<String>, _>(4),
+            "error": a.get::<Option<String>, _>(5), "resumed_from_step": a.get::<Option<i64>, _>(6),
+        })
+    })
+    .collect::<Vec<_>>();
+    let sweeps: Vec<(i64,)> =
+        sqlx::query_as("SELECT sweep_id FROM sweep_jobs WHERE job_id = ?").bind(id).fetch_all(pool).await?;
+    Ok(Some(json!({
+        "id": r.get::<i64, _>(0), "kind": r.get::<String, _>(1), "state": r.get::<String, _>(2),
+        "spec": parse(r.get(3)), "sweep_id": r.get::<Option<i64>, _>(4),
+        "sweep_ids": sweeps.into_iter().map(|s| s.0).collect::<Vec<_>>(),
+        "phi_index": r.get::<Option<i64>, _>(5), "v_index": r.get::<Option<i64>, _>(6),
+        "orientation_index": r.get::<Option<i64>, _>(7), "b_index": r.get::<Option<i64>, _>(8),
+        "attempts": r.get::<i64, _>(9), "max_attempts": r.get::<i64, _>(10),
+        "lease_worker": r.get::<Option<String>, _>(11), "lease_expires_at": r.get::<Option<f64>, _>(12),
+        "progress": parse(r.get(13)), "checkpoint_step": r.get::<Option<i64>, _>(14),
+        "artifact": r.get::<Option<String>, _>(15), "result": parse(r.get(16)), "error": r.get::<Option<String>, _>(17),
+        "created_at": r.get::<f64, _>(18), "updated_at": r.get::<f64, _>(19),
+        "priority": r.get::<i64, _>(20), "backend": r.get::<String, _>(21), "precision": r.get::<String, _>(22),
+        "attempt_history": attempts,
+    })))
+}
+
+/// The map's rows: one per collision job of the sweep. Never the results themselves:
+/// a map, its SVG and the status read scalars only (`csv` adds the CSV's few fields).
+pub struct CellRow {
+    pub job_id: i64,
+    pub phi_index: i64,
+    pub v_index: i64,
+    pub orientation_index: i64,
+    pub b_index: i64,
+    pub state: String,
+    pub gamma: Option<f64>,
+    pub gamma2: Option<f64>,
+    pub outcome: Option<String>,
+    /// The CSV's fields of the result (with `csv`), in `map::CSV_RESULT_FIELDS` order.
+    pub csv: Vec<Option<String>>,
+}
+
+/// A sweep's name, grid (JSON) and collision rows (with the CSV's result fields when `csv`).
+#[allow(clippy::type_complexity)]
+pub async fn sweep_cells(
+    pool: &SqlitePool,
+    id: i64,
+    csv: bool,
+) -> Result<Option<(String, Value, Vec<CellRow>)>, sqlx::Error> {
+    let row: Option<(String, String)> =
+        sqlx::query_as("SELECT name, grid FROM sweeps WHERE id = ?").bind(id).fetch_optional(pool).await?;
+    let Some((name, grid)) = row else { return Ok(None) };
+    let fields = crate::map::CSV_RESULT_FIELDS;
+    let extra: String = if csv {
+        // `->` gives the JSON text as stored: numbers exactly as the worker wrote them.
+        fields.iter().map(|f| format!(", result -> '$.{f}'")).collect()
+    } else {
+        String::new()
+    };
+    let sql = format!(
+        "SELECT id, phi_index, v_index, orientation_index, b_index, state, gamma, gamma2, outcome{extra}
+         FROM jobs WHERE sweep_id = ? AND kind = 'collision' ORDER BY phi_index, v_index, b_index, orientation_index"
+    );
+    let rows = sqlx::query(&sql)
+        .bind(id)
+        .fetch_all(pool)
+        .await?
+        .into_iter()
+        .map(|r| CellRow {
+            job_id: r.get(0),
+            phi_index: r.get(1),
+            v_index: r.get(2),
+            orientation_index: r.get(3),
+            b_index: r.get(4),
+            state: r.get(5),
+            gamma: r.get(6),
+            gamma2: r.get(7),
+            outcome: r.get(8),
+            csv: if csv { (0..fields.len()).map(|k| r.get::<Option<String>, _>(9 + k)).collect() } else { Vec::new() },
+        })
+        .collect();
+    Ok(Some((name, serde_json::from_str(&grid).unwrap_or(Value::Null), rows)))
+}
