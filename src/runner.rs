@@ -187,23 +187,9 @@ pub fn work(a: WorkArgs) -> Result<()> {
     runtime()?.block_on(worker::run(cfg, server::shutdown_signal()))
 }
 
-fn client(token: &Option<String>) -> Result<reqwest::Client> {
-    let mut headers = reqwest::header::HeaderMap::new();
-    if let Some(t) = token.as_ref().filter(|t| !t.is_empty()) {
-        headers.insert(reqwest::header::AUTHORIZATION, format!("Bearer {t}").parse().context("--token")?);
-    }
-    Ok(reqwest::Client::builder().default_headers(headers).build()?)
-}
-
-async fn answer(resp: reqwest::Response) -> Result<serde_json::Value> {
-    let status = resp.status();
-    let text = resp.text().await?;
-    let v: serde_json::Value = serde_json::from_str(&text).unwrap_or(serde_json::Value::String(text));
-    if !status.is_success() {
-        let msg = v["error"].as_str().map(String::from).unwrap_or_else(|| v.to_string());
-        bail!("{status}: {msg}");
-    }
-    Ok(v)
+/// The coordinator's client (`worker::Client`, the workers' too); an empty token is none.
+fn client(base: &str, token: &Option<String>) -> Result<worker::Client> {
+    worker::Client::new(base, token.clone().filter(|t| !t.is_empty()))
 }
 
 pub fn submit(a: SubmitArgs) -> Result<()> {
@@ -216,32 +202,22 @@ pub fn submit(a: SubmitArgs) -> Result<()> {
     }
     let base = a.server.trim_end_matches('/').to_string();
     runtime()?.block_on(async {
-        let c = client(&a.token)?;
-        let created = answer(
-            c.post(format!("{base}/api/v1/sweeps"))
-                .header("content-type", "application/json")
-                .body(text)
-                .send()
-                .await
-                .with_context(|| format!("coordinator {base}"))?,
-        )
-        .await?;
-        let id = created["id"].as_i64().context("the coordinator's answer has no id")?;
+        let c = client(&base, &a.token)?;
+        let created = c.submit_sweep(text).await.with_context(|| format!("coordinator {base}"))?;
         println!("{}", serde_json::to_string(&created)?);
         if a.detach {
             return Ok(());
         }
-        follow(&c, &base, id).await
+        follow(&c, created.id).await
     })
 }
 
 /// A progress bar until the sweep is finished.
-async fn follow(c: &reqwest::Client, base: &str, id: i64) -> Result<()> {
+async fn follow(c: &worker::Client, id: i64) -> Result<()> {
     let tty = std::io::stderr().is_terminal();
     let mut last = String::new();
     loop {
-        let s: wire::SweepStatus =
-            serde_json::from_value(answer(c.get(format!("{base}/api/v1/sweeps/{id}")).send().await?).await?)?;
+        let s = c.sweep_status(id).await?;
         let k = &s.counts;
         let frac = s.collisions_done as f64 / s.collisions_total.max(1) as f64;
         let width = 30;
@@ -282,12 +258,11 @@ async fn follow(c: &reqwest::Client, base: &str, id: i64) -> Result<()> {
 pub fn status(a: StatusArgs) -> Result<()> {
     let base = a.server.trim_end_matches('/').to_string();
     runtime()?.block_on(async {
-        let c = client(&a.token)?;
-        let url = match a.id {
-            Some(id) => format!("{base}/api/v1/sweeps/{id}"),
-            None => format!("{base}/api/v1/sweeps"),
+        let c = client(&base, &a.token)?;
+        let v = match a.id {
+            Some(id) => serde_json::to_value(c.sweep_status(id).await?)?,
+            None => serde_json::to_value(c.sweeps().await?)?,
         };
-        let v = answer(c.get(&url).send().await.with_context(|| format!("coordinator {base}"))?).await?;
         println!("{}", serde_json::to_string_pretty(&v)?);
         Ok(())
     })
@@ -321,15 +296,12 @@ pub fn plot(a: PlotArgs) -> Result<()> {
     }
     let base = a.server.trim_end_matches('/').to_string();
     let (map, status) = runtime()?.block_on(async {
-        let c = client(&a.token)?;
-        let url = format!("{base}/api/v1/sweeps/{}", a.id);
-        let map =
-            answer(c.get(format!("{url}/map")).send().await.with_context(|| format!("coordinator {base}"))?).await?;
-        let status = answer(c.get(&url).send().await.with_context(|| format!("coordinator {base}"))?).await?;
+        let c = client(&base, &a.token)?;
+        let map = c.map(a.id).await.with_context(|| format!("coordinator {base}"))?;
+        let status = c.sweep_status(a.id).await.with_context(|| format!("coordinator {base}"))?;
         anyhow::Ok((map, status))
     })?;
-    let title = format!("sweep {}: {}", a.id, status["name"].as_str().unwrap_or(""));
-    let map: wire::map::Map = serde_json::from_value(map).context("the coordinator's map")?;
+    let title = format!("sweep {}: {}", a.id, status.name);
     let svg = server::plot::map_svg(&map, &title, false);
     let bytes = if ext == "svg" {
         svg.into_bytes()
@@ -387,19 +359,12 @@ pub fn demo(a: DemoArgs) -> Result<()> {
         wcfg.work_dir = a.data_dir.join("worker");
         wcfg.wait_s = 5.0;
         let working = tokio::spawn(worker::run(wcfg, server::shutdown_signal()));
-        let c = client(&None)?;
-        let created = answer(
-            c.post(format!("{base}/api/v1/sweeps"))
-                .header("content-type", "application/json")
-                .body(DEMO_SWEEP)
-                .send()
-                .await?,
-        )
-        .await?;
-        let id = created["id"].as_i64().context("the coordinator's answer has no id")?;
+        let c = client(&base, &None)?;
+        let created = c.submit_sweep(DEMO_SWEEP.to_string()).await?;
+        let id = created.id;
         println!("bouncemap demo: the map fills in at {base}/#sweep={id}");
-        println!("  (one local CPU worker; {} collisions; Ctrl-C stops)", created["collision_jobs"]);
-        follow(&c, &base, id).await?;
+        println!("  (one local CPU worker; {} collisions; Ctrl-C stops)", created.collision_jobs);
+        follow(&c, id).await?;
         println!("done: {base}/#sweep={id}  (map: {base}/api/v1/sweeps/{id}/map.png)");
         if a.exit_when_done {
             return Ok(());

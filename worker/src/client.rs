@@ -1,4 +1,5 @@
-//! The worker's side of the protocol: one method per endpoint.
+//! The coordinator's HTTP API from the client side, one method per endpoint: the
+//! worker's protocol, and what `submit`, `status`, `plot` and `demo` ask.
 
 use sha2::{Digest, Sha256};
 use std::time::Duration;
@@ -144,5 +145,27 @@ impl Client {
             return Err(Error::Transport(format!("artifact {hash} arrived hashing to {got}")));
         }
         Ok(b)
+    }
+
+    /// Submit a sweep spec (its JSON text, sent as it is: the coordinator keeps its bytes).
+    pub async fn submit_sweep(&self, spec_json: String) -> Result<wire::SweepCreated, Error> {
+        let r = self
+            .req(reqwest::Method::POST, "/api/v1/sweeps")
+            .header(reqwest::header::CONTENT_TYPE, "application/json")
+            .body(spec_json);
+        self.json(r).await
+    }
+
+    pub async fn sweep_status(&self, id: i64) -> Result<wire::SweepStatus, Error> {
+        self.json(self.req(reqwest::Method::GET, &format!("/api/v1/sweeps/{id}"))).await
+    }
+
+    /// Every sweep's status.
+    pub async fn sweeps(&self) -> Result<Vec<wire::SweepStatus>, Error> {
+        self.json(self.req(reqwest::Method::GET, "/api/v1/sweeps")).await
+    }
+
+    pub async fn map(&self, id: i64) -> Result<wire::map::Map, Error> {
+        self.json(self.req(reqwest::Method::GET, &format!("/api/v1/sweeps/{id}/map"))).await
     }
 }
