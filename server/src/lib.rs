@@ -4,6 +4,7 @@
 
 mod api;
 mod db;
+pub mod figure;
 pub mod files;
 pub mod fuzz;
 mod guard;

@@ -6,6 +6,7 @@
 //! green (sticking, γ = 1); bouncing (γ₂ large, γ + γ₂ ≈ 1, docs/physics.md §10) is told
 //! apart from a γ ≈ 0.5 fragmentation by hatching; cells not finished show their state.
 
+use crate::figure::{esc, Axis, Panel, Scale, Svg, Ticks};
 use std::fmt::Write;
 use wire::map::Map;
 use wire::JobState;
@@ -26,10 +27,6 @@ pub fn gamma_colour(g: f64) -> String {
     let t = (g - a.0) / (b.0 - a.0);
     let mix = |x: f64, y: f64| (x + (y - x) * t).round() as u8;
     format!("#{:02x}{:02x}{:02x}", mix(a.1 .0, b.1 .0), mix(a.1 .1, b.1 .1), mix(a.1 .2, b.1 .2))
-}
-
-fn esc(s: &str) -> String {
-    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
 }
 
 /// What a panel shows of a cell (a collision, or the average of its orientations).
@@ -82,20 +79,15 @@ pub fn map_svg(map: &Map, title: &str, interactive: bool) -> String {
     let rows = panels.len().div_ceil(per_row);
     let w = MARGIN_L + per_row as f64 * (PANEL_W + GAP) + LEGEND_W;
     let h = MARGIN_T + rows as f64 * (PANEL_H + MARGIN_B + 20.0) + 10.0;
-    let mut s = String::new();
-    let _ = write!(
-        s,
-        r##"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" viewBox="0 0 {w} {h}" font-family="DejaVu Sans, Helvetica, Arial, sans-serif" font-size="12" role="img" aria-label="{t}">
-<defs><pattern id="hatch" width="6" height="6" patternUnits="userSpaceOnUse" patternTransform="rotate(45)"><line x1="0" y1="0" x2="0" y2="6" stroke="#333" stroke-width="1.4" stroke-opacity="0.55"/></pattern></defs>
-<rect width="100%" height="100%" fill="white"/>
-<text x="{MARGIN_L}" y="24" font-size="16" font-weight="bold">{t}</text>
+    let mut svg = Svg::new(w, h, title, 12.0, Some((MARGIN_L, 24.0)));
+    svg.raw(
+        r##"<defs><pattern id="hatch" width="6" height="6" patternUnits="userSpaceOnUse" patternTransform="rotate(45)"><line x1="0" y1="0" x2="0" y2="6" stroke="#333" stroke-width="1.4" stroke-opacity="0.55"/></pattern></defs>
 "##,
-        t = esc(title)
     );
     if phis.is_empty() || vels.is_empty() {
-        s.push_str("</svg>\n");
-        return s;
+        return svg.finish();
     }
+    let mut s = String::new();
     // x: φ linear; y: log10 v, increasing upwards.
     let xe = edges(phis);
     let lv: Vec<f64> = vels.iter().map(|v| v.log10()).collect();
@@ -108,7 +100,6 @@ pub fn map_svg(map: &Map, title: &str, interactive: bool) -> String {
         let oy = MARGIN_T + row as f64 * (PANEL_H + MARGIN_B + 20.0);
         let px = |x: f64| ox + (x - x0) / (x1 - x0) * PANEL_W;
         let py = |y: f64| oy + PANEL_H - (y - y0) / (y1 - y0) * PANEL_H;
-        let _ = writeln!(s, r#"<text x="{}" y="{}" font-size="13">{}</text>"#, ox, oy - 8.0, esc(label));
         let cells: Vec<Shown> = match orient {
             None => map
                 .average
@@ -218,44 +209,33 @@ pub fn map_svg(map: &Map, title: &str, interactive: bool) -> String {
             s.push('\n');
         }
         s.push_str("</g>\n");
-        // Axes: frame, φ ticks at every column, v ticks at every row (log positions).
-        let _ = writeln!(
-            s,
-            r##"<rect x="{ox}" y="{oy}" width="{PANEL_W}" height="{PANEL_H}" fill="none" stroke="#333"/>"##
-        );
+        // Axes: φ ticks at columns, v ticks at rows (log positions), marks outside.
         let step = (phis.len() as f64 / 8.0).ceil().max(1.0) as usize;
-        for (i, p) in phis.iter().enumerate().step_by(step) {
-            let x = px(*p);
-            let _ = writeln!(
-                s,
-                r##"<line x1="{x:.2}" y1="{y}" x2="{x:.2}" y2="{y2}" stroke="#333"/><text x="{x:.2}" y="{ty}" text-anchor="middle">{p}</text>"##,
-                y = oy + PANEL_H,
-                y2 = oy + PANEL_H + 4.0,
-                ty = oy + PANEL_H + 16.0,
-                p = (p * 1000.0).round() / 1000.0
-            );
-            let _ = i;
-        }
         let vstep = (vels.len() as f64 / 10.0).ceil().max(1.0) as usize;
-        for (j, v) in vels.iter().enumerate().step_by(vstep) {
-            let y = py(lv[j]);
-            let _ = writeln!(
-                s,
-                r##"<line x1="{x}" y1="{y:.2}" x2="{ox}" y2="{y:.2}" stroke="#333"/><text x="{tx}" y="{ty:.2}" text-anchor="end">{}</text>"##,
-                fmt_v(*v),
-                x = ox - 4.0,
-                tx = ox - 6.0,
-                ty = y + 4.0
-            );
-        }
-        let _ = writeln!(
-            s,
-            r#"<text x="{}" y="{}" text-anchor="middle">filling factor φ</text><text transform="translate({},{}) rotate(-90)" text-anchor="middle">v (m/s, log)</text>"#,
-            ox + PANEL_W / 2.0,
-            oy + PANEL_H + 34.0,
-            ox - 46.0,
-            oy + PANEL_H / 2.0
-        );
+        let axes = Panel {
+            left: ox,
+            top: oy,
+            width: PANEL_W,
+            height: PANEL_H,
+            x: Axis {
+                lo: x0,
+                hi: x1,
+                scale: Scale::Linear,
+                ticks: phis.iter().step_by(step).map(|p| (*p, format!("{}", (p * 1000.0).round() / 1000.0))).collect(),
+                label: "filling factor φ".into(),
+            },
+            y: Axis {
+                lo: y0,
+                hi: y1,
+                scale: Scale::Linear,
+                ticks: lv.iter().zip(vels).step_by(vstep).map(|(l, v)| (*l, fmt_v(*v))).collect(),
+                label: "v (m/s, log)".into(),
+            },
+            title: label.clone(),
+            ticks: Ticks::Marks,
+        };
+        svg.raw(&std::mem::take(&mut s));
+        axes.draw_axes(&mut svg);
     }
     // Legend: the γ ramp, bouncing hatch, states.
     let lx = MARGIN_L + per_row as f64 * (PANEL_W + GAP) - 10.0;
@@ -301,8 +281,9 @@ pub fn map_svg(map: &Map, title: &str, interactive: bool) -> String {
             y + 11.0
         );
     }
-    s.push_str("</g>\n</svg>\n");
-    s
+    s.push_str("</g>\n");
+    svg.raw(&s);
+    svg.finish()
 }
 
 /// Rasterise an SVG at `scale` (2 gives print resolution for the default size).

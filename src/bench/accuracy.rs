@@ -267,17 +267,12 @@ type Panel<'a> = (&'a str, &'a str, &'a Vec<f64>, Vec<f64>, bool);
 
 /// Three panels against wall time (log): ledger error, |Δγ|+|Δγ₂|, threshold error.
 fn svg(rows: &[Row]) -> String {
+    use server::figure::{Axis, Svg, Ticks};
     let (pw, ph, ml, mt, mb, gap) = (300.0, 260.0, 70.0, 50.0, 60.0, 80.0);
     let w = ml + 3.0 * pw + 2.0 * gap + 150.0;
     let h = mt + ph + mb;
-    let mut s = format!(
-        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" viewBox="0 0 {w} {h}" font-family="sans-serif" font-size="12">
-<title>What accuracy costs in time (bouncemap bench accuracy)</title>
-<rect width="{w}" height="{h}" fill="white"/>
-<text x="{}" y="22" text-anchor="middle" font-size="15">What accuracy costs in time: time step × backend × precision (labels: dt in 1e-10 s)</text>
-"#,
-        w / 2.0
-    );
+    let title = "What accuracy costs in time: time step × backend × precision (labels: dt in 1e-10 s)";
+    let mut svg = Svg::new(w, h, title, 12.0, Some((ml, 22.0)));
     let wall: Vec<f64> = rows.iter().map(|r| r.wall_s.max(1e-3)).collect();
     let wall_t: Vec<f64> = rows.iter().map(|r| r.threshold_wall_s.max(1e-3)).collect();
     // Failed runs and unbracketed thresholds (NaN) are left out of the plot (the table has them).
@@ -305,95 +300,36 @@ fn svg(rows: &[Row]) -> String {
         ),
     ];
     for (k, (title, xlabel, xs, ys, log)) in panels.iter().enumerate() {
-        let (x0, x1) = log_range(xs);
-        let left = ml + k as f64 * (pw + gap);
         let finite: Vec<f64> = ys.iter().cloned().filter(|y| y.is_finite()).collect();
-        let (y0, y1) = if *log {
-            log_range(&finite.iter().map(|y| y.max(1e-12)).collect::<Vec<_>>())
+        let y = if *log {
+            Axis::log_around(&finite.iter().map(|y| y.max(1e-12)).collect::<Vec<_>>(), "")
         } else {
-            (0.0, finite.iter().cloned().fold(0.0, f64::max).max(0.05) * 1.1)
+            let hi = finite.iter().cloned().fold(0.0, f64::max).max(0.05) * 1.1;
+            Axis::linear(0.0, hi, hi / 4.0, 2, "")
         };
-        let sx = |x: f64| left + (x.log10() - x0) / (x1 - x0) * pw;
-        let sy = |y: f64| {
-            let v = if *log { y.max(1e-12).log10() } else { y };
-            mt + ph - (v - y0) / (y1 - y0) * ph
+        let panel = server::figure::Panel {
+            left: ml + k as f64 * (pw + gap),
+            top: mt,
+            width: pw,
+            height: ph,
+            x: Axis::log_around(xs, xlabel),
+            y,
+            title: title.to_string(),
+            ticks: Ticks::Grid,
         };
-        let _ = writeln!(
-            s,
-            r#"<rect x="{left}" y="{mt}" width="{pw}" height="{ph}" fill="none" stroke="black"/><text x="{}" y="{}" text-anchor="middle">{title}</text><text x="{}" y="{}" text-anchor="middle">{xlabel}</text>"#,
-            left + pw / 2.0,
-            mt - 8.0,
-            left + pw / 2.0,
-            mt + ph + 40.0
-        );
-        for e in (x0.floor() as i32)..=(x1.ceil() as i32) {
-            let x = 10f64.powi(e);
-            if x.log10() < x0 || x.log10() > x1 {
-                continue;
-            }
-            let _ = writeln!(
-                s,
-                r#"<line x1="{0}" y1="{mt}" x2="{0}" y2="{1}" stroke="gainsboro"/><text x="{0}" y="{2}" text-anchor="middle">1e{e}</text>"#,
-                sx(x),
-                mt + ph,
-                mt + ph + 16.0
-            );
-        }
-        let ticks: Vec<f64> = if *log {
-            ((y0.floor() as i32)..=(y1.ceil() as i32))
-                .map(|e| 10f64.powi(e))
-                .filter(|y| y.log10() >= y0 && y.log10() <= y1)
-                .collect()
-        } else {
-            (0..=4).map(|t| y1 * t as f64 / 4.0).collect()
-        };
-        for y in ticks {
-            let label = if *log { format!("{y:.0e}") } else { format!("{y:.2}") };
-            let _ = writeln!(
-                s,
-                r#"<line x1="{left}" y1="{0}" x2="{1}" y2="{0}" stroke="gainsboro"/><text x="{2}" y="{3}" text-anchor="end">{label}</text>"#,
-                sy(y),
-                left + pw,
-                left - 5.0,
-                sy(y) + 4.0
-            );
-        }
+        panel.draw_axes(&mut svg);
         for ((r, y), x) in rows.iter().zip(ys).zip(xs.iter()) {
             if !y.is_finite() {
                 continue;
             }
             let colour = COLOURS.iter().find(|c| c.0 == r.config).map(|c| c.1).unwrap_or("gray");
-            let (cx, cy) = (sx(*x), sy(*y));
-            let _ = writeln!(
-                s,
-                r#"<circle cx="{cx:.1}" cy="{cy:.1}" r="4" fill="{colour}"><title>{} dt {:e} s: wall {:.2} s, {title} {:.3e}</title></circle><text x="{:.1}" y="{:.1}" font-size="9" fill="{colour}">{}</text>"#,
-                r.config,
-                r.dt_s,
-                x,
-                y,
-                cx + 5.0,
-                cy - 4.0,
-                (r.dt_s / 1e-10 * 100.0).round() / 100.0
-            );
+            let y = if *log { y.max(1e-12) } else { *y };
+            let tip = format!("{} dt {:e} s: wall {x:.2} s, {title} {y:.3e}", r.config, r.dt_s);
+            let label = format!("{}", (r.dt_s / 1e-10 * 100.0).round() / 100.0);
+            panel.point(&mut svg, (*x, y), colour, &tip, Some(&label));
         }
     }
-    for (k, (name, colour)) in COLOURS.iter().enumerate() {
-        let lx = ml + 3.0 * pw + 2.0 * gap + 20.0;
-        let ly = mt + 20.0 + 20.0 * k as f64;
-        let _ = writeln!(
-            s,
-            r#"<circle cx="{lx}" cy="{ly}" r="5" fill="{colour}"/><text x="{}" y="{}">{name}</text>"#,
-            lx + 12.0,
-            ly + 4.0
-        );
-    }
-    s.push_str("</svg>\n");
-    s
-}
-
-fn log_range(v: &[f64]) -> (f64, f64) {
-    let lo = v.iter().cloned().fold(f64::INFINITY, f64::min).log10();
-    let hi = v.iter().cloned().fold(f64::NEG_INFINITY, f64::max).log10();
-    let pad = ((hi - lo) * 0.08).max(0.1);
-    (lo - pad, hi + pad)
+    let legend: Vec<(&str, &str)> = COLOURS.iter().map(|(name, colour)| (*colour, *name)).collect();
+    svg.legend(ml + 3.0 * pw + 2.0 * gap + 20.0, mt + 20.0, &legend);
+    svg.finish()
 }

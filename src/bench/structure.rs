@@ -120,10 +120,8 @@ pub fn run(diameter_um: f64, seed: u64, sc_filling_factors: &[f64], out_prefix: 
 
 /// A scatter plot of φ (y) against n_c (x), one colour per method.
 fn svg(pts: &[Point], diameter_um: f64) -> String {
-    let (w, h, ml, mr, mt, mb) = (640.0, 440.0, 70.0, 170.0, 40.0, 60.0);
-    let (x0, x1, y0, y1) = (0.0, 12.0, 0.0, 0.8);
-    let sx = |x: f64| ml + (x - x0) / (x1 - x0) * (w - ml - mr);
-    let sy = |y: f64| h - mb - (y - y0) / (y1 - y0) * (h - mt - mb);
+    use server::figure::{Axis, Panel, Svg, Ticks};
+    let (w, h) = (640.0, 440.0);
     let colours = [
         ("cpe", "#d62728", "CPE"),
         ("bam shortest", "#1f77b4", "BAM shortest"),
@@ -131,75 +129,28 @@ fn svg(pts: &[Point], diameter_um: f64) -> String {
         ("bam center", "#9467bd", "BAM center"),
         ("sc", "#ff7f0e", "SC"),
     ];
-    let mut s = format!(
-        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" viewBox="0 0 {w} {h}" font-family="sans-serif" font-size="13">
-<title>Filling factor against coordination number, {diameter_um} µm aggregates</title>
-<rect width="{w}" height="{h}" fill="white"/>
-<text x="{}" y="22" text-anchor="middle" font-size="15">φ against n_c, {diameter_um} µm aggregates (bouncemap bench structure)</text>
-"#,
-        (ml + w - mr) / 2.0
-    );
-    for k in 0..=6 {
-        let x = k as f64 * 2.0;
-        let _ = write!(
-            s,
-            r#"<line x1="{0}" y1="{1}" x2="{0}" y2="{2}" stroke="gainsboro"/><text x="{0}" y="{3}" text-anchor="middle">{x}</text>"#,
-            sx(x),
-            sy(y0),
-            sy(y1),
-            h - mb + 18.0
-        );
-        s.push('\n');
-    }
-    for k in 0..=8 {
-        let y = k as f64 * 0.1;
-        let _ = write!(
-            s,
-            r#"<line x1="{1}" y1="{0}" x2="{2}" y2="{0}" stroke="gainsboro"/><text x="{3}" y="{4}" text-anchor="end">{y:.1}</text>"#,
-            sy(y),
-            sx(x0),
-            sx(x1),
-            ml - 8.0,
-            sy(y) + 4.0
-        );
-        s.push('\n');
-    }
-    let _ = write!(
-        s,
-        r#"<rect x="{ml}" y="{mt}" width="{}" height="{}" fill="none" stroke="black"/>
-<text x="{}" y="{}" text-anchor="middle">coordination number n_c</text>
-<text x="18" y="{}" text-anchor="middle" transform="rotate(-90 18 {})">filling factor φ</text>
-"#,
-        w - ml - mr,
-        h - mt - mb,
-        (ml + w - mr) / 2.0,
-        h - 15.0,
-        (mt + h - mb) / 2.0,
-        (mt + h - mb) / 2.0
-    );
-    for (k, (method, colour, label)) in colours.iter().enumerate() {
-        for p in pts.iter().filter(|p| p.method == *method) {
-            let _ = writeln!(
-                s,
-                r#"<circle cx="{:.1}" cy="{:.1}" r="4.5" fill="{colour}" fill-opacity="0.8"><title>{label} {}: φ {:.3}, n_c {:.2}</title></circle>"#,
-                sx(p.coordination_number),
-                sy(p.filling_factor),
-                p.detail,
-                p.filling_factor,
-                p.coordination_number
-            );
+    let title = format!("φ against n_c, {diameter_um} µm aggregates (bouncemap bench structure)");
+    let mut svg = Svg::new(w, h, &title, 13.0, Some((70.0, 22.0)));
+    let panel = Panel {
+        left: 70.0,
+        top: 40.0,
+        width: w - 70.0 - 170.0,
+        height: h - 40.0 - 60.0,
+        x: Axis::linear(0.0, 12.0, 2.0, 0, "coordination number n_c"),
+        y: Axis::linear(0.0, 0.8, 0.1, 1, "filling factor φ"),
+        title: String::new(),
+        ticks: Ticks::Grid,
+    };
+    panel.draw_axes(&mut svg);
+    for (method, colour, label) in colours {
+        for p in pts.iter().filter(|p| p.method == method) {
+            let tip = format!("{label} {}: φ {:.3}, n_c {:.2}", p.detail, p.filling_factor, p.coordination_number);
+            panel.point(&mut svg, (p.coordination_number, p.filling_factor), colour, &tip, None);
         }
-        let ly = mt + 20.0 + 22.0 * k as f64;
-        let _ = writeln!(
-            s,
-            r#"<circle cx="{}" cy="{ly}" r="5" fill="{colour}"/><text x="{}" y="{}">{label}</text>"#,
-            w - mr + 20.0,
-            w - mr + 32.0,
-            ly + 4.0
-        );
     }
-    s.push_str("</svg>\n");
-    s
+    let legend: Vec<(&str, &str)> = colours.iter().map(|(_, c, l)| (*c, *l)).collect();
+    svg.legend(w - 170.0 + 20.0, 60.0, &legend);
+    svg.finish()
 }
 
 pub fn generation_times(diameter_um: f64) -> Result<()> {

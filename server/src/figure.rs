@@ -1,0 +1,234 @@
+//! One way to draw figures as SVG: a document, panels with linear or log axes (frame,
+//! grid lines or tick marks, tick and axis labels, a title), points and a legend. The
+//! bouncing map (`plot`), `bench structure` and `bench accuracy` all draw with it.
+
+use std::fmt::Write;
+
+/// Text made safe for SVG content and attributes.
+pub fn esc(s: &str) -> String {
+    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
+}
+
+/// An SVG document being written.
+pub struct Svg {
+    out: String,
+}
+
+impl Svg {
+    /// A `w` × `h` document on white, with `title` as its accessible name and, when
+    /// `heading` gives a position, as a heading there.
+    pub fn new(w: f64, h: f64, title: &str, font_size: f64, heading: Option<(f64, f64)>) -> Svg {
+        let t = esc(title);
+        let mut out = format!(
+            r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" viewBox="0 0 {w} {h}" font-family="DejaVu Sans, Helvetica, Arial, sans-serif" font-size="{font_size}" role="img" aria-label="{t}">
+<title>{t}</title>
+<rect width="100%" height="100%" fill="white"/>
+"#
+        );
+        if let Some((x, y)) = heading {
+            let _ =
+                writeln!(out, r#"<text x="{x}" y="{y}" font-size="{}" font-weight="bold">{t}</text>"#, font_size + 3.0);
+        }
+        Svg { out }
+    }
+
+    /// Markup written as it is (the caller escapes what it interpolates).
+    pub fn raw(&mut self, markup: &str) {
+        self.out.push_str(markup);
+    }
+
+    pub fn text(&mut self, x: f64, y: f64, anchor: &str, text: &str) {
+        let _ = writeln!(self.out, r#"<text x="{x:.2}" y="{y:.2}" text-anchor="{anchor}">{}</text>"#, esc(text));
+    }
+
+    /// A legend: a dot and a label per item, one per line from (x, y).
+    pub fn legend(&mut self, x: f64, y: f64, items: &[(&str, &str)]) {
+        for (k, (colour, label)) in items.iter().enumerate() {
+            let ly = y + 22.0 * k as f64;
+            let _ = writeln!(
+                self.out,
+                r#"<circle cx="{x}" cy="{ly}" r="5" fill="{colour}"/><text x="{}" y="{}">{}</text>"#,
+                x + 12.0,
+                ly + 4.0,
+                esc(label)
+            );
+        }
+    }
+
+    pub fn finish(mut self) -> String {
+        self.out.push_str("</svg>\n");
+        self.out
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Scale {
+    Linear,
+    Log10,
+}
+
+/// An axis over [lo, hi] in data units (a log axis: both > 0), its ticks (value, label).
+#[derive(Clone, Debug)]
+pub struct Axis {
+    pub lo: f64,
+    pub hi: f64,
+    pub scale: Scale,
+    pub ticks: Vec<(f64, String)>,
+    pub label: String,
+}
+
+impl Axis {
+    /// A linear axis with ticks every `step` from `lo`, labelled with `decimals` digits.
+    pub fn linear(lo: f64, hi: f64, step: f64, decimals: usize, label: &str) -> Axis {
+        let n = ((hi - lo) / step + 1e-9).floor() as usize;
+        let ticks = (0..=n).map(|k| lo + k as f64 * step).map(|v| (v, format!("{v:.decimals$}"))).collect();
+        Axis { lo, hi, scale: Scale::Linear, ticks, label: label.to_string() }
+    }
+
+    /// A log axis spanning the values (padded by 8 % of the decades, at least 0.1), with a
+    /// tick at every power of ten inside.
+    pub fn log_around(values: &[f64], label: &str) -> Axis {
+        let lo = values.iter().cloned().filter(|v| *v > 0.0).fold(f64::INFINITY, f64::min).log10();
+        let hi = values.iter().cloned().filter(|v| *v > 0.0).fold(f64::NEG_INFINITY, f64::max).log10();
+        let (lo, hi) = if lo.is_finite() && hi.is_finite() { (lo, hi) } else { (-1.0, 1.0) };
+        let pad = ((hi - lo) * 0.08).max(0.1);
+        let (lo, hi) = (lo - pad, hi + pad);
+        let ticks = ((lo.floor() as i32)..=(hi.ceil() as i32))
+            .filter(|e| (*e as f64) >= lo && (*e as f64) <= hi)
+            .map(|e| (10f64.powi(e), format!("1e{e}")))
+            .collect();
+        Axis { lo: 10f64.powf(lo), hi: 10f64.powf(hi), scale: Scale::Log10, ticks, label: label.to_string() }
+    }
+
+    /// Where `v` falls, 0 at `lo` and 1 at `hi`.
+    pub fn frac(&self, v: f64) -> f64 {
+        match self.scale {
+            Scale::Linear => (v - self.lo) / (self.hi - self.lo),
+            Scale::Log10 => (v.log10() - self.lo.log10()) / (self.hi.log10() - self.lo.log10()),
+        }
+    }
+}
+
+/// How ticks are drawn: light lines across the panel, or short marks outside it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Ticks {
+    Grid,
+    Marks,
+}
+
+/// A plotting area at (left, top) of `width` × `height` with its two axes.
+#[derive(Clone, Debug)]
+pub struct Panel {
+    pub left: f64,
+    pub top: f64,
+    pub width: f64,
+    pub height: f64,
+    pub x: Axis,
+    pub y: Axis,
+    pub title: String,
+    pub ticks: Ticks,
+}
+
+impl Panel {
+    pub fn px(&self, x: f64) -> f64 {
+        self.left + self.x.frac(x) * self.width
+    }
+
+    /// y grows upwards.
+    pub fn py(&self, y: f64) -> f64 {
+        self.top + self.height - self.y.frac(y) * self.height
+    }
+
+    /// Ticks, their labels, the frame, the axis labels and the title.
+    pub fn draw_axes(&self, svg: &mut Svg) {
+        let (l, t, r, b) = (self.left, self.top, self.left + self.width, self.top + self.height);
+        let mut s = String::new();
+        for (v, label) in &self.x.ticks {
+            let x = self.px(*v);
+            let (y1, y2) = if self.ticks == Ticks::Grid { (t, b) } else { (b, b + 4.0) };
+            let stroke = if self.ticks == Ticks::Grid { "gainsboro" } else { "#333" };
+            let _ = writeln!(
+                s,
+                r#"<line x1="{x:.2}" y1="{y1:.2}" x2="{x:.2}" y2="{y2:.2}" stroke="{stroke}"/><text x="{x:.2}" y="{:.2}" text-anchor="middle">{}</text>"#,
+                b + 16.0,
+                esc(label)
+            );
+        }
+        for (v, label) in &self.y.ticks {
+            let y = self.py(*v);
+            let (x1, x2) = if self.ticks == Ticks::Grid { (l, r) } else { (l - 4.0, l) };
+            let stroke = if self.ticks == Ticks::Grid { "gainsboro" } else { "#333" };
+            let _ = writeln!(
+                s,
+                r#"<line x1="{x1:.2}" y1="{y:.2}" x2="{x2:.2}" y2="{y:.2}" stroke="{stroke}"/><text x="{:.2}" y="{:.2}" text-anchor="end">{}</text>"#,
+                l - 6.0,
+                y + 4.0,
+                esc(label)
+            );
+        }
+        let _ = writeln!(
+            s,
+            r##"<rect x="{l}" y="{t}" width="{}" height="{}" fill="none" stroke="#333"/>"##,
+            self.width, self.height
+        );
+        let _ = writeln!(
+            s,
+            r#"<text x="{:.2}" y="{:.2}" text-anchor="middle">{}</text><text transform="translate({:.2},{:.2}) rotate(-90)" text-anchor="middle">{}</text>"#,
+            l + self.width / 2.0,
+            b + 34.0,
+            esc(&self.x.label),
+            l - 48.0,
+            t + self.height / 2.0,
+            esc(&self.y.label)
+        );
+        if !self.title.is_empty() {
+            let _ = writeln!(s, r#"<text x="{l}" y="{:.2}" font-size="13">{}</text>"#, t - 8.0, esc(&self.title));
+        }
+        svg.raw(&s);
+    }
+
+    /// A dot at (x, y) with a hover text and, optionally, a small label beside it.
+    pub fn point(&self, svg: &mut Svg, (x, y): (f64, f64), colour: &str, tip: &str, label: Option<&str>) {
+        let (cx, cy) = (self.px(x), self.py(y));
+        let mut s = format!(
+            r#"<circle cx="{cx:.1}" cy="{cy:.1}" r="4.5" fill="{colour}" fill-opacity="0.85"><title>{}</title></circle>"#,
+            esc(tip)
+        );
+        if let Some(l) = label {
+            let _ = write!(
+                s,
+                r#"<text x="{:.1}" y="{:.1}" font-size="9" fill="{colour}">{}</text>"#,
+                cx + 5.0,
+                cy - 4.0,
+                esc(l)
+            );
+        }
+        s.push('\n');
+        svg.raw(&s);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn axes_map_values_and_ticks_where_they_belong() {
+        let x = Axis::linear(0.0, 12.0, 2.0, 0, "n_c");
+        assert_eq!(x.ticks.len(), 7);
+        assert_eq!(x.ticks[6], (12.0, "12".to_string()));
+        let y = Axis::log_around(&[1e-6, 1e-2], "error");
+        assert!(y.lo < 1e-6 && y.hi > 1e-2);
+        assert_eq!(y.ticks.iter().map(|t| t.1.as_str()).collect::<Vec<_>>(), ["1e-6", "1e-5", "1e-4", "1e-3", "1e-2"]);
+        let p =
+            Panel { left: 10.0, top: 20.0, width: 100.0, height: 50.0, x, y, title: "t".into(), ticks: Ticks::Grid };
+        assert_eq!((p.px(0.0), p.px(12.0)), (10.0, 110.0));
+        assert!(p.py(1e-2) < p.py(1e-6), "up is larger");
+        let mut svg = Svg::new(200.0, 100.0, "a < b", 12.0, Some((10.0, 15.0)));
+        p.draw_axes(&mut svg);
+        p.point(&mut svg, (6.0, 1e-4), "red", "tip & more", Some("3"));
+        let out = svg.finish();
+        assert!(out.contains("a &lt; b") && out.contains("tip &amp; more") && out.ends_with("</svg>\n"));
+        assert_eq!(out.matches("stroke=\"gainsboro\"").count(), 7 + 5);
+    }
+}
