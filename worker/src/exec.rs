@@ -95,7 +95,9 @@ impl From<kernel::KernelError> for JobError {
     }
 }
 
-pub enum Outcome {
+/// How one execution of a job on this worker ended (a collision's physical outcome is
+/// `wire::Outcome`; how an attempt ended is the coordinator's attempt record).
+pub enum JobEnd {
     Done {
         result: Box<JobResult>,
         artifacts: Vec<Artifact>,
@@ -110,13 +112,13 @@ pub enum Outcome {
 
 /// Run a job to its end (or until stopped or cancelled).
 /// Run one job; collisions on `gpu` when given (in the job's precision), else on the CPU.
-pub fn execute(spec: &JobSpec, inputs: Inputs, ctl: &Control, worker: &str, gpu: Option<&kernel::gpu::Gpu>) -> Outcome {
+pub fn execute(spec: &JobSpec, inputs: Inputs, ctl: &Control, worker: &str, gpu: Option<&kernel::gpu::Gpu>) -> JobEnd {
     match spec {
-        JobSpec::Noop => Outcome::Done { result: Box::new(JobResult::Noop), artifacts: Vec::new() },
+        JobSpec::Noop => JobEnd::Done { result: Box::new(JobResult::Noop), artifacts: Vec::new() },
         JobSpec::Aggregate { recipe } => aggregate(recipe, ctl),
         JobSpec::Collision(job) => match collide(job, inputs, ctl, worker, gpu) {
             Ok(o) => o,
-            Err(e) => Outcome::Failed(e),
+            Err(e) => JobEnd::Failed(e),
         },
     }
 }
@@ -124,7 +126,7 @@ pub fn execute(spec: &JobSpec, inputs: Inputs, ctl: &Control, worker: &str, gpu:
 /// Build an aggregate. Static compaction takes minutes: its stages are the job's
 /// progress, and a shutdown or a cancel stops it at the next check (it has no
 /// checkpoint: a stopped build starts again from the cake, which is seeded).
-fn aggregate(recipe: &Recipe, ctl: &Control) -> Outcome {
+fn aggregate(recipe: &Recipe, ctl: &Control) -> JobEnd {
     let t0 = Instant::now();
     let built = recipe.build_with_progress(&mut |p| {
         *ctl.progress.lock().unwrap() = Progress {
@@ -140,20 +142,20 @@ fn aggregate(recipe: &Recipe, ctl: &Control) -> Outcome {
         !(ctl.stop.load(Ordering::SeqCst) || ctl.cancel.load(Ordering::SeqCst))
     });
     match built {
-        Err(kernel::KernelError::Stopped) if ctl.cancel.load(Ordering::SeqCst) => Outcome::Cancelled,
-        Err(kernel::KernelError::Stopped) => Outcome::Interrupted { checkpoint: None },
+        Err(kernel::KernelError::Stopped) if ctl.cancel.load(Ordering::SeqCst) => JobEnd::Cancelled,
+        Err(kernel::KernelError::Stopped) => JobEnd::Interrupted { checkpoint: None },
         Ok(agg) => {
             let bytes = format::to_bytes(&agg);
             let mut summary = serde_json::to_value(agg.structure()).unwrap_or_default();
             summary["provenance"] = serde_json::to_value(&agg.provenance).unwrap_or_default();
             summary["generation_time_s"] = serde_json::json!(t0.elapsed().as_secs_f64());
             let file = Artifact { kind: "aggregate".into(), bytes };
-            Outcome::Done {
+            JobEnd::Done {
                 result: Box::new(JobResult::Aggregate { artifact: file.hash(), summary }),
                 artifacts: vec![file],
             }
         }
-        Err(e) => Outcome::Failed(JobError {
+        Err(e) => JobEnd::Failed(JobError {
             message: format!("aggregate recipe {}: {}", recipe.key(), input_error(&e)),
             permanent: is_input(&e),
         }),
@@ -178,7 +180,7 @@ fn collide(
     ctl: &Control,
     worker: &str,
     gpu: Option<&kernel::gpu::Gpu>,
-) -> Result<Outcome, JobError> {
+) -> Result<JobEnd, JobError> {
     let backend = match gpu {
         Some(g) => {
             let precision = job.kernel.precision;
@@ -256,12 +258,12 @@ fn collide(
             break;
         }
         if ctl.cancel.load(Ordering::SeqCst) {
-            return Ok(Outcome::Cancelled);
+            return Ok(JobEnd::Cancelled);
         }
         if ctl.stop.load(Ordering::SeqCst) {
             let bytes =
                 serde_json::to_vec(&runner.checkpoint().map_err(JobError::from)?).map_err(JobError::transient)?;
-            return Ok(Outcome::Interrupted { checkpoint: Some((runner.step(), bytes)) });
+            return Ok(JobEnd::Interrupted { checkpoint: Some((runner.step(), bytes)) });
         }
         if last_checkpoint.elapsed() >= ctl.checkpoint_every {
             let bytes =
@@ -305,7 +307,7 @@ fn collide(
         ledger_rows: ledger_rows.len() as u64,
         provenance,
     };
-    Ok(Outcome::Done { result: Box::new(JobResult::Collision(result)), artifacts: vec![ledger] })
+    Ok(JobEnd::Done { result: Box::new(JobResult::Collision(result)), artifacts: vec![ledger] })
 }
 
 #[cfg(test)]
@@ -325,12 +327,12 @@ mod tests {
         let t0 = Instant::now();
         assert!(matches!(
             execute(&sc_job(), Inputs::default(), &ctl, "test", None),
-            Outcome::Interrupted { checkpoint: None }
+            JobEnd::Interrupted { checkpoint: None }
         ));
         assert!(ctl.progress().steps > 0, "no progress reported");
         assert!(t0.elapsed() < Duration::from_secs(30), "did not stop at the first check");
         let ctl = Control::new(Arc::new(AtomicBool::new(false)), Duration::from_secs(60), tx);
         ctl.cancel.store(true, Ordering::SeqCst);
-        assert!(matches!(execute(&sc_job(), Inputs::default(), &ctl, "test", None), Outcome::Cancelled));
+        assert!(matches!(execute(&sc_job(), Inputs::default(), &ctl, "test", None), JobEnd::Cancelled));
     }
 }

@@ -10,7 +10,7 @@ mod client;
 mod exec;
 
 pub use client::Client;
-pub use exec::{execute, Artifact, Control, Inputs, JobError, Outcome};
+pub use exec::{execute, Artifact, Control, Inputs, JobEnd, JobError};
 
 use anyhow::{Context, Result};
 use std::path::PathBuf;
@@ -269,13 +269,13 @@ async fn run_job(client: &Client, cfg: &Config, name: &str, c: Claim, stop: &Arc
         Hardware::Gpu(gpu) => execute(&spec, inputs, &ctl2, &worker_name, Some(&gpu)),
     })
     .await
-    .unwrap_or_else(|e| Outcome::Failed(JobError::transient(format!("the kernel thread panicked: {e}"))));
+    .unwrap_or_else(|e| JobEnd::Failed(JobError::transient(format!("the kernel thread panicked: {e}"))));
     // The heartbeat task goes on (it holds `ctl` for the progress): close the
     // checkpoint channel explicitly, so the upload task ends once it has sent what it has.
     ctl.close_checkpoints();
     let _ = up.await;
     match outcome {
-        Outcome::Done { result, artifacts } => {
+        JobEnd::Done { result, artifacts } => {
             let entry = Entry {
                 job_id: c.job_id,
                 complete: wire::Complete { token: c.lease_token.clone(), result: *result },
@@ -293,7 +293,7 @@ async fn run_job(client: &Client, cfg: &Config, name: &str, c: Claim, stop: &Arc
             }
             hb.abort();
         }
-        Outcome::Interrupted { checkpoint } => {
+        JobEnd::Interrupted { checkpoint } => {
             hb.abort();
             if let Some((step, bytes)) = checkpoint {
                 if let Err(e) = client.put_checkpoint(c.job_id, &c.lease_token, step, bytes).await {
@@ -305,8 +305,8 @@ async fn run_job(client: &Client, cfg: &Config, name: &str, c: Claim, stop: &Arc
                 Err(e) => tracing::warn!("job {}: hand-back failed ({e}); its lease will expire", c.job_id),
             }
         }
-        Outcome::Cancelled => hb.abort(),
-        Outcome::Failed(JobError { message: msg, permanent }) => {
+        JobEnd::Cancelled => hb.abort(),
+        JobEnd::Failed(JobError { message: msg, permanent }) => {
             hb.abort();
             tracing::warn!("job {} failed: {msg}", c.job_id);
             report_fail(client, &c, &msg, permanent).await;
