@@ -242,10 +242,7 @@ fn tokens_scopes_and_bad_specs_are_refused_without_touching_the_database() {
     assert_eq!(hb(&token).0, 200);
     assert_eq!(hb("not-the-lease").0, 409);
     let bytes = {
-        let recipe: kernel::aggregate::recipe::Recipe = serde_json::from_value(
-            json!({"method": "cpe", "diameter_um": 4.0, "filling_factor": 0.3, "seed": 1, "migration": "shortest"}),
-        )
-        .unwrap();
+        let recipe: wire::Recipe = "cpe:d=4,phi=0.3,seed=1".parse().unwrap();
         kernel::aggregate::format::to_bytes(&kernel::aggregate::recipe::Build::build(&recipe).unwrap())
     };
     // Not an aggregate file: refused before it is stored (issue 13).

@@ -31,10 +31,7 @@ fn temp_dir(what: &str) -> std::path::PathBuf {
 
 /// A small valid aggregate file (the reads never look inside it).
 fn aggregate_bytes(seed: u64) -> Vec<u8> {
-    let recipe: kernel::aggregate::recipe::Recipe = serde_json::from_value(
-        json!({"method": "cpe", "diameter_um": 5.0, "filling_factor": 0.3, "seed": seed, "migration": "shortest"}),
-    )
-    .expect("a recipe");
+    let recipe: wire::Recipe = format!("cpe:d=5,phi=0.3,seed={seed}").parse().expect("a recipe");
     kernel::aggregate::format::to_bytes(&kernel::aggregate::recipe::Build::build(&recipe).expect("a tiny CPE"))
 }
 

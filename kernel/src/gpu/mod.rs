@@ -76,9 +76,11 @@ impl ModeLayout for Precision {
         }
     }
     fn sizes(self) -> (usize, usize) {
-        let bytes = |t: &str| if t == "f64" { 8 } else { 4 };
-        let (p, r) = self.types();
-        (bytes(p), bytes(r))
+        match self {
+            Precision::F64 => (8, 8),
+            Precision::Mixed => (8, 4),
+            Precision::F32 => (4, 4),
+        }
     }
     fn needs_f64(self) -> bool {
         self != Precision::F32

@@ -69,7 +69,7 @@ fn header(derived: &Derived, model: &Model, dt: f64, precision: Precision) -> St
     c("CUTOFF2", cutoff * cutoff);
     c("SKIN_HALF2", (0.5 * SKIN * radius).powi(2));
     c("KAPPA", model.viscous_damping_kappa.unwrap_or(0.0));
-    c("MAX_FINITE", if p == "f64" { f64::MAX } else { f32::MAX as f64 });
+    c("MAX_FINITE", if precision.sizes().0 == 8 { f64::MAX } else { f32::MAX as f64 });
     let header = format!(
         "// composed by kernel::gpu::source: precision {prec}, effects {model:?}\n\
          alias P = {p};\nalias R = {r};\n\
