@@ -198,6 +198,7 @@ pub fn prepare(projectile: &Aggregate, target: &Aggregate, spec: &CollisionSpec)
                 twist_rad: 0.0,
                 delta_prev_m: None,
                 normal_prev: None,
+                y_prev: None,
             });
         }
     }
@@ -466,8 +467,10 @@ impl Report {
     }
 }
 
-/// Serialises to JSON; resuming continues the same physics (the contact store is
-/// rebuilt in canonical order, so sums may differ from the uninterrupted run by round-off).
+/// A collision's progress at any step: everything the step depends on (the state with
+/// its forces and its contact store's layout, the stop rule's history, the ledger and
+/// its running sums), so a resumed run ends as the uninterrupted one would, bit for bit
+/// on the CPU backend (`kernel/tests/resume.rs`). Serialises to JSON.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Checkpoint {
     pub version: u32,
@@ -478,6 +481,11 @@ pub struct Checkpoint {
     pub diss_history: Vec<(u64, f64)>,
     pub ledger: Vec<LedgerRow>,
     pub coordination_number_before: f64,
+    /// The ledger row at `step` (its booked energies are the running sums a resumed run
+    /// continues from; the last recorded row may be older). Absent in older
+    /// checkpoints, which resume from the last recorded row.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub counters: Option<LedgerRow>,
 }
 
 /// The checkpoint format's version (in `wire`: the coordinator checks uploads against it).
@@ -558,9 +566,13 @@ impl<'a> CollisionRunner<'a> {
             return Err(KernelError::invalid("checkpoint.state", "monomer count differs from the prepared collision"));
         }
         let last = cp.ledger.last().ok_or_else(|| KernelError::invalid("checkpoint.ledger", "empty"))?;
+        let counters = cp.counters.as_ref().unwrap_or(last);
+        if counters.step != cp.step && cp.counters.is_some() {
+            return Err(KernelError::invalid("checkpoint.counters", "is not the row of the checkpoint's step"));
+        }
         let mut sim = backend.create(&cp.state)?;
         sim.set_split(prep.projectile_monomers);
-        sim.restore_counters(cp.step, last)?;
+        sim.restore_counters(cp.step, counters)?;
         Ok(Self::with(
             prep,
             rule,
@@ -634,6 +646,7 @@ impl<'a> CollisionRunner<'a> {
             diss_history: self.diss_history.clone(),
             ledger: self.ledger.clone(),
             coordination_number_before: self.nc_before,
+            counters: Some(self.sim.ledger_row()?),
         })
     }
 

@@ -150,8 +150,33 @@ impl CpuSim {
             touched_step: None,
         };
         sim.build_candidates()?;
-        for c in start.contacts {
-            sim.insert_contact(c)?;
+        match start.layout {
+            // A resumed run: the store, its free list and the slots as they were, so the
+            // contact pass and the gather sum in the same order as the interrupted run.
+            Some(layout) => {
+                sim.contacts = layout
+                    .entries
+                    .iter()
+                    .map(|e| match e {
+                        Some(k) => start.contacts[*k as usize],
+                        None => Contact { i: EMPTY, ..Contact::default() },
+                    })
+                    .collect();
+                sim.out = vec![ContactOut::default(); sim.contacts.len()];
+                sim.free = layout.free;
+                for (id, e) in layout.entries.iter().enumerate() {
+                    if let Some(k) = e {
+                        let (c, [si, sj]) = (&start.contacts[*k as usize], layout.slots[*k as usize]);
+                        sim.adj[c.i as usize * S + si as usize] = id as u32;
+                        sim.adj[c.j as usize * S + sj as usize] = id as u32 | SIDE_J;
+                    }
+                }
+            }
+            None => {
+                for c in start.contacts {
+                    sim.insert_contact(c)?;
+                }
+            }
         }
         sim.sync_touching();
         if sim.model.walls {
@@ -742,8 +767,20 @@ impl CpuSim {
             forces_n: self.force.iter().map(|v| v.to_array()).collect(),
             torques_n_m: self.torque.iter().map(|v| v.to_array()).collect(),
         };
-        let mut list = Vec::with_capacity(self.n_contacts);
-        for ct in self.contacts.iter().filter(|c| c.i != EMPTY) {
+        // The list in canonical order, whatever the history of the contact store; the
+        // layout says where each one sits, so a resumed run continues bit for bit.
+        let mut ids: Vec<usize> = (0..self.contacts.len()).filter(|&id| self.contacts[id].i != EMPTY).collect();
+        ids.sort_unstable_by_key(|&id| (self.contacts[id].i, self.contacts[id].j));
+        let mut entries = vec![None; self.contacts.len()];
+        let mut list = Vec::with_capacity(ids.len());
+        let mut slots = Vec::with_capacity(ids.len());
+        for (k, &id) in ids.iter().enumerate() {
+            let ct = &self.contacts[id];
+            entries[id] = Some(k as u32);
+            let slot = |p: u32, entry: u32| {
+                (0..S).find(|&s| self.adj[p as usize * S + s] == entry).expect("a contact sits in its slots") as u8
+            };
+            slots.push([slot(ct.i, id as u32), slot(ct.j, id as u32 | SIDE_J)]);
             list.push(scene::ContactSpec {
                 i: ct.i as usize,
                 j: ct.j as usize,
@@ -752,11 +789,11 @@ impl CpuSim {
                 twist_rad: ct.twist,
                 delta_prev_m: Some(ct.delta_prev),
                 normal_prev: Some(ct.normal_prev.to_array()),
+                y_prev: Some(ct.y_prev),
             });
         }
-        // Canonical order, whatever the history of the contact store.
-        list.sort_unstable_by_key(|c| (c.i, c.j));
         s.initial_contacts = InitialContacts::List(list);
+        s.contact_layout = Some(scene::ContactLayout { entries, free: self.free.clone(), slots });
         s.start_time_s = self.time;
         s
     }

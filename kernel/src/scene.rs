@@ -63,6 +63,25 @@ pub struct Scene {
     /// Simulated time already elapsed (a resumed final state starts there).
     #[serde(default, skip_serializing_if = "is_zero")]
     pub start_time_s: f64,
+    /// How the backend that wrote this state had its contacts laid out, so that a
+    /// resumed run sums in the same order and continues bit for bit (a final state and
+    /// a checkpoint carry it); absent: contacts in list order.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub contact_layout: Option<ContactLayout>,
+}
+
+/// The contact store of a run at a step (with `initial_contacts` a list): which listed
+/// contact each entry of the dense store holds, the free entries in the order they
+/// will be reused, and each listed contact's slot on its i and on its j.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ContactLayout {
+    /// Per store entry: the index into `initial_contacts`, or null for a free entry.
+    pub entries: Vec<Option<u32>>,
+    /// The free entries, the next one to be reused last.
+    pub free: Vec<u32>,
+    /// Per listed contact: its slot among i's slots and among j's.
+    pub slots: Vec<[u8; 2]>,
 }
 
 fn is_false(b: &bool) -> bool {
@@ -170,6 +189,10 @@ pub struct ContactSpec {
     /// n_c of the previous step (for the twist trapezoid rule).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub normal_prev: Option<[f64; 3]>,
+    /// √(a/a0) of the last evaluation, the contact-radius solver's warm start (a
+    /// resumed run starts the solver where the interrupted one would have).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub y_prev: Option<f64>,
 }
 
 #[derive(Clone, Copy, Debug, Serialize, Deserialize, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -236,6 +259,7 @@ impl Scene {
             allow_large_dt: false,
             max_steps: None,
             start_time_s: 0.0,
+            contact_layout: None,
         }
     }
 

@@ -10,7 +10,7 @@ use crate::material::{Derived, Material};
 use crate::math::{Quat, V3};
 use crate::model::{model_from_scene, Model};
 use crate::neighbours::{candidate_pairs, cutoff};
-use crate::scene::{self, ContactRule, InitialContacts, Scene};
+use crate::scene::{self, ContactLayout, ContactRule, InitialContacts, Scene};
 use crate::{KernelError, CONTACT_SLOTS as S};
 
 /// A plane wall (docs/physics.md §6): a reference point at t = 0, a unit normal into
@@ -45,6 +45,44 @@ pub struct Start {
     /// How many of `contacts` hold at t = 0.
     pub holding: usize,
     pub walls: Vec<Wall>,
+    /// Where the CPU backend puts `contacts` (a resumed run's store), checked.
+    pub layout: Option<ContactLayout>,
+}
+
+/// A layout names each listed contact once, its free entries are the empty ones, and
+/// no two contacts of a monomer share a slot.
+fn check_layout(l: &ContactLayout, contacts: &[Contact], n: usize) -> Result<(), KernelError> {
+    let bad = |m: String| Err(KernelError::invalid("contact_layout", m));
+    if l.slots.len() != contacts.len() {
+        return bad(format!("has {} slot pairs for {} listed contacts", l.slots.len(), contacts.len()));
+    }
+    let mut seen = vec![false; contacts.len()];
+    let mut empty = Vec::new();
+    for (e, k) in l.entries.iter().enumerate() {
+        match k {
+            Some(k) if (*k as usize) < contacts.len() && !seen[*k as usize] => seen[*k as usize] = true,
+            Some(k) => return bad(format!("entries[{e}] = {k}: not a listed contact, or named twice")),
+            None => empty.push(e as u32),
+        }
+    }
+    if seen.iter().any(|s| !s) {
+        return bad("every listed contact needs a store entry".into());
+    }
+    let mut free = l.free.clone();
+    free.sort_unstable();
+    if free != empty {
+        return bad("free must list exactly the empty entries, once each".into());
+    }
+    let mut used = vec![0u32; n];
+    for (c, s) in contacts.iter().zip(&l.slots) {
+        for (p, slot) in [(c.i as usize, s[0]), (c.j as usize, s[1])] {
+            if slot as usize >= S || used[p] & (1 << slot) != 0 {
+                return bad(format!("slot {slot} of monomer {p} is out of range or taken twice"));
+            }
+            used[p] |= 1 << slot;
+        }
+    }
+    Ok(())
 }
 
 fn check_vectors(field: &str, v: &[[f64; 3]], n: usize) -> Result<(), KernelError> {
@@ -122,7 +160,9 @@ fn orientations(p: &scene::Particles, n: usize) -> Result<Vec<Quat>, KernelError
                 "must be a unit quaternion [w, x, y, z]",
             ));
         }
-        q.push(qq.normalized());
+        // A state a run wrote is unit to round-off and is kept bit for bit (a resumed
+        // run must rotate what the interrupted one would have); other input is normalised.
+        q.push(if (qq.norm() - 1.0).abs() <= 1e-12 { qq } else { qq.normalized() });
     }
     Ok(q)
 }
@@ -167,7 +207,8 @@ fn listed_contact(
                 if !(v.is_finite() && v.norm() > 0.0) {
                     return Err(KernelError::invalid("initial_contacts", "pointers must be non-zero"));
                 }
-                Ok(v.normalized())
+                // Unit to round-off (a state a run wrote) is kept bit for bit.
+                Ok(if (v.norm() - 1.0).abs() <= 1e-12 { v } else { v.normalized() })
             }
         }
     };
@@ -184,7 +225,7 @@ fn listed_contact(
             Some(a) => -V3::from_array(a),
             None => n_c,
         },
-        y_prev: 0.0,
+        y_prev: cs.y_prev.unwrap_or(0.0),
     })
 }
 
@@ -278,6 +319,16 @@ impl Start {
                 }
             }
         }
+        let layout = match (&scene.contact_layout, &scene.initial_contacts) {
+            (None, _) => None,
+            (Some(l), InitialContacts::List(_)) => {
+                check_layout(l, &contacts, n)?;
+                Some(l.clone())
+            }
+            (Some(_), _) => {
+                return Err(KernelError::invalid("contact_layout", "goes with a list of initial_contacts"));
+            }
+        };
         let mut start = Start {
             material,
             model,
@@ -294,6 +345,7 @@ impl Start {
             contacts,
             holding: 0,
             walls,
+            layout,
         };
         start.evaluate_contacts();
         if start.forces_given {
@@ -311,16 +363,21 @@ impl Start {
         self.pos.is_empty()
     }
 
-    /// The t = 0 evaluation of every contact (it reads the state; what it books is not a
-    /// dissipation: these contacts exist before the run): the forces and torques on each
-    /// monomer, summed in the order of `contacts`, as a backend gathers over its slots.
+    /// The t = 0 evaluation of every contact (what it books is not a dissipation: these
+    /// contacts exist before the run): the forces and torques on each monomer, summed in
+    /// the order of `contacts`, as a backend gathers over its slots. A state that brings
+    /// its own forces (a resumed run) keeps its contacts' state exactly as written: the
+    /// evaluation only counts the contacts that hold.
     fn evaluate_contacts(&mut self) {
         let k = self.derived.pair;
         let (dt, inertia) = (self.dt, self.derived.inertia);
         let mut books = Dissipation::default();
         let zero = V3::ZERO;
+        let keep = self.forces_given;
         for c in &mut self.contacts {
             let (i, j) = (c.i as usize, c.j as usize);
+            let mut scratch = *c;
+            let c = if keep { &mut scratch } else { c };
             let out = pair_contact(
                 &k,
                 &self.model,

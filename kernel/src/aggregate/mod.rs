@@ -146,6 +146,7 @@ impl Aggregate {
                     twist_rad: 0.0,
                     delta_prev_m: None,
                     normal_prev: None,
+                    y_prev: None,
                 })
                 .collect(),
         );

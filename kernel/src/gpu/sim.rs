@@ -473,6 +473,7 @@ impl GpuSim {
                 twist_rad: cs[b + 6],
                 delta_prev_m: Some(cs[b + 7]),
                 normal_prev: Some([cs[b + 8], cs[b + 9], cs[b + 10]]),
+                y_prev: Some(cs[b + 11]),
             });
         }
         list.sort_unstable_by_key(|c| (c.i, c.j));

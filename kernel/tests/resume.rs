@@ -1,0 +1,119 @@
+//! A collision checkpointed at any step and resumed, any number of times, ends exactly as
+//! the uninterrupted run: the same final state, ledger and result, bit for bit (CPU), and
+//! whatever the thread count.
+
+use kernel::aggregate::bam;
+use kernel::builders::equilibrium_distance;
+use kernel::collision::{self, Checkpoint, CollisionRunner, CollisionSpec, Orientation, StopRule, Thresholds};
+use kernel::Material;
+
+/// The outcome of a run, as bits: the result's scalars, every ledger row and the final
+/// state (contacts, their layout and forces included), as JSON (which round-trips f64).
+fn fingerprint(run: &collision::CollisionRun, sim: &mut dyn kernel::Engine, prep: &collision::Prepared) -> [String; 3] {
+    let a = &run.analysis;
+    [
+        format!(
+            "{:?} {} {:?} {:?} {:?}",
+            run.stop_reason,
+            run.steps,
+            a.gamma.to_bits(),
+            a.gamma2.to_bits(),
+            run.touched_at_s
+        ),
+        serde_json::to_string(&run.ledger).unwrap(),
+        serde_json::to_string(&sim.final_state(&prep.scene).unwrap()).unwrap(),
+    ]
+}
+
+fn prepared() -> collision::Prepared {
+    let m = Material::silicate();
+    let (r, d) = (m.radius_m, equilibrium_distance(&m));
+    // Porous BAM, 8 µm (about 75 monomers each): it sticks and settles over thousands of steps.
+    let bam = |seed| {
+        let p = bam::BamParams { p1: 1.0, p2: 0.3, migration: bam::Migration::Random, diameter_m: 8e-6, seed };
+        bam::generate(r, d, p).0
+    };
+    let (a, b) = (bam(1), bam(2));
+    let spec = CollisionSpec { orientation: Orientation::Random, seed: 3, ..CollisionSpec::head_on(1.0) };
+    collision::prepare(&a, &b, &spec).unwrap()
+}
+
+/// Run to the end, checkpointing and resuming (through JSON, as a worker does) at each
+/// of `stops`.
+fn run_with_stops(prep: &collision::Prepared, rule: &StopRule, stops: &[u64]) -> [String; 3] {
+    let t = Thresholds::default();
+    let mut runner = CollisionRunner::new(prep, rule, &t, 100).unwrap();
+    for &s in stops {
+        runner.advance(s - runner.step(), |_, _| {}).unwrap();
+        assert_eq!(runner.step(), s, "the run ended before step {s}");
+        let text = serde_json::to_string(&runner.checkpoint().unwrap()).unwrap();
+        let cp: Checkpoint = serde_json::from_str(&text).unwrap();
+        runner = CollisionRunner::resume(prep, rule, &t, 100, cp).unwrap();
+    }
+    while !runner.advance(1000, |_, _| {}).unwrap() {}
+    let (run, mut sim) = runner.finish().unwrap();
+    fingerprint(&run, sim.as_mut(), prep)
+}
+
+#[test]
+fn a_collision_resumed_at_any_step_ends_bit_for_bit_as_the_uninterrupted_run() {
+    let prep = prepared();
+    let rule = StopRule::with_max_time(6e-6);
+    let t = Thresholds::default();
+    let (run, mut sim) = collision::run(&prep, &rule, &t, 100, |_, _| {}).unwrap();
+    let clean = fingerprint(&run, sim.as_mut(), &prep);
+    let touch = (run.touched_at_s.expect("the aggregates touch") / prep.scene.dt_s).round() as u64;
+    assert!(run.steps > touch + 3000, "a run long enough to stop in: {} steps, touch at {touch}", run.steps);
+    // The step contacts first form across the bodies, the one after, steps inside a
+    // stop-rule check interval (200) and a ledger interval (100), and a seeded spread.
+    let mut stops = vec![1, touch, touch + 1, touch + 137, touch + 1999];
+    let mut x = 0x9e37_79b9_7f4a_7c15u64;
+    for _ in 0..4 {
+        x ^= x << 13;
+        x ^= x >> 7;
+        x ^= x << 17;
+        stops.push(2 + x % (run.steps - 2));
+    }
+    stops.sort_unstable();
+    stops.dedup();
+    let resumed = run_with_stops(&prep, &rule, &stops);
+    for (what, (a, b)) in ["result", "ledger", "final state"].iter().zip(clean.iter().zip(&resumed)) {
+        if a != b {
+            let k = a.bytes().zip(b.bytes()).position(|(x, y)| x != y).unwrap_or(a.len().min(b.len()));
+            let from = k.saturating_sub(300);
+            panic!(
+                "{what} differs after resuming at {stops:?}:\n{}\n---\n{}",
+                &a[from..(k + 200).min(a.len())],
+                &b[from..(k + 200).min(b.len())]
+            );
+        }
+    }
+    // Each stop on its own, too, and on another thread count.
+    for &s in &stops[..3] {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(3).build().unwrap();
+        let one = pool.install(|| run_with_stops(&prep, &rule, &[s]));
+        assert!(one == clean, "resuming once at step {s} on 3 threads differs");
+    }
+}
+
+/// A checkpoint names the contact store's layout; a layout that does not fit its
+/// contacts is refused by name.
+#[test]
+fn a_bad_contact_layout_is_refused() {
+    let prep = prepared();
+    let rule = StopRule::with_max_time(6e-6);
+    let t = Thresholds::default();
+    let mut runner = CollisionRunner::new(&prep, &rule, &t, 100).unwrap();
+    runner.advance(500, |_, _| {}).unwrap();
+    let cp = runner.checkpoint().unwrap();
+    let layout = cp.state.contact_layout.clone().expect("a CPU state carries its layout");
+    assert!(!layout.slots.is_empty());
+    let mut bad = cp.state.clone();
+    bad.contact_layout.as_mut().unwrap().slots[0] = [16, 0];
+    let e = kernel::CpuSim::new(&bad).err().expect("slot 16 of 16").to_string();
+    assert!(e.contains("contact_layout") && e.contains("slot 16"), "{e}");
+    let mut bad = cp.state.clone();
+    bad.contact_layout.as_mut().unwrap().free.push(0);
+    let e = kernel::CpuSim::new(&bad).err().expect("a free entry that is taken").to_string();
+    assert!(e.contains("contact_layout") && e.contains("free"), "{e}");
+}
