@@ -58,13 +58,15 @@ pub struct CollideArgs {
     pub backend: crate::backend::BackendArgs,
 }
 
-fn load(what: &str, spec: &str) -> Result<Aggregate> {
+/// An aggregate from a file, or built from a generator spec (with its recipe).
+fn load(what: &str, spec: &str) -> Result<(Aggregate, Option<Recipe>)> {
     if Path::new(spec).exists() {
-        return aggregates::read(Path::new(spec)).with_context(|| format!("--{what}"));
+        return Ok((aggregates::read(Path::new(spec)).with_context(|| format!("--{what}"))?, None));
     }
     if spec.contains(':') {
         let recipe: Recipe = spec.parse().with_context(|| format!("--{what}"))?;
-        return aggregates::build(&recipe).with_context(|| format!("--{what} {spec}"));
+        let agg = aggregates::build(&recipe).with_context(|| format!("--{what} {spec}"))?;
+        return Ok((agg, Some(recipe)));
     }
     bail!("--{what} {spec:?}: neither a file nor a generator spec (like cpe:d=10,phi=0.55,seed=1)")
 }
@@ -81,8 +83,8 @@ struct CollideResult {
 }
 
 pub fn collide(a: CollideArgs) -> Result<()> {
-    let projectile = load("projectile", &a.projectile)?;
-    let target = load("target", &a.target)?;
+    let (projectile, projectile_recipe) = load("projectile", &a.projectile)?;
+    let (target, target_recipe) = load("target", &a.target)?;
     let spec = CollisionSpec {
         velocity_m_s: a.velocity_m_s,
         impact_parameter: a.impact_parameter,
@@ -134,9 +136,10 @@ pub fn collide(a: CollideArgs) -> Result<()> {
             .with_context(|| format!("writing {}", p.display()))?;
     }
     let provenance =
-        collision::Provenance::of(&*sim, &projectile, &target, &spec, &rule, &thresholds, pool.current_num_threads());
+        collision::Provenance::of(&*sim, &projectile, &target, &spec, &rule, &thresholds, pool.current_num_threads())
+            .with_recipes(projectile_recipe, target_recipe);
     let result = CollideResult {
-        report: collision::Report::new(&run, &prep, provenance),
+        report: collision::Report::new(&run, &prep, sim.as_mut(), provenance)?,
         wall_time_s: wall,
         monomer_steps_per_s: sim.len() as f64 * run.steps as f64 / wall.max(1e-9),
         ledger: run.ledger,

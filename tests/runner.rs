@@ -683,8 +683,10 @@ fn a_million_step_collision_completes_through_the_runner() {
 fn chaos_loses_nothing_and_changes_no_cell() {
     let out = bin()
         .args(["bench", "chaos", "--phis", "3", "--velocities", "4", "--orientations", "2", "--workers", "2"])
-        .args(["--worker-kills", "3", "--restarts", "2", "--outages", "1", "--every-s", "1.5", "--lease-s", "2"])
-        .args(["--max-time-us", "8"])
+        // Collisions long enough (16 µs) and events often enough (every second) that four
+        // of them land while the sweep runs, even on a loaded machine.
+        .args(["--worker-kills", "3", "--restarts", "2", "--outages", "1", "--every-s", "1", "--lease-s", "2"])
+        .args(["--max-time-us", "16"])
         .output()
         .unwrap();
     let (stdout, stderr) = (String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));

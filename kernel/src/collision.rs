@@ -371,6 +371,10 @@ pub struct CollisionRun {
 #[derive(Clone, Debug, Serialize)]
 pub struct Provenance {
     pub code_version: &'static str,
+    /// The git commit the kernel was built from, and whether the tree differed from it
+    /// then (`true`, `false` or `unknown`).
+    pub commit: &'static str,
+    pub tree_modified: &'static str,
     pub backend: wire::Backend,
     pub precision: wire::Precision,
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -380,6 +384,15 @@ pub struct Provenance {
     pub model: crate::model::Model,
     pub projectile: crate::aggregate::Provenance,
     pub target: crate::aggregate::Provenance,
+    /// The recipes the aggregates were built from, where they were (`with_recipes`):
+    /// what `bouncemap reproduce` rebuilds them from.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub projectile_recipe: Option<wire::Recipe>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub target_recipe: Option<wire::Recipe>,
+    /// SHA-256 of the aggregates' files (`aggregate::format`), hex.
+    pub projectile_sha256: String,
+    pub target_sha256: String,
     pub collision: CollisionSpec,
     pub stop_rule: StopRule,
     pub thresholds: Thresholds,
@@ -400,6 +413,8 @@ impl Provenance {
         let info = sim.info();
         Provenance {
             code_version: env!("CARGO_PKG_VERSION"),
+            commit: env!("BOUNCEMAP_COMMIT"),
+            tree_modified: env!("BOUNCEMAP_TREE_MODIFIED"),
             backend: info.backend,
             precision: info.precision,
             adapter: info.adapter,
@@ -408,11 +423,30 @@ impl Provenance {
             model: *sim.model(),
             projectile: projectile.provenance.clone(),
             target: target.provenance.clone(),
+            projectile_recipe: None,
+            target_recipe: None,
+            projectile_sha256: sha256_hex(&crate::aggregate::format::to_bytes(projectile)),
+            target_sha256: sha256_hex(&crate::aggregate::format::to_bytes(target)),
             collision: collision.clone(),
             stop_rule: *stop_rule,
             thresholds: *thresholds,
             threads,
         }
+    }
+}
+
+/// SHA-256 of bytes, hex.
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    use sha2::{Digest, Sha256};
+    Sha256::digest(bytes).iter().map(|b| format!("{b:02x}")).collect()
+}
+
+impl Provenance {
+    /// The recipes the two aggregates were built from.
+    pub fn with_recipes(mut self, projectile: Option<wire::Recipe>, target: Option<wire::Recipe>) -> Provenance {
+        self.projectile_recipe = projectile;
+        self.target_recipe = target;
+        self
     }
 }
 
@@ -438,14 +472,22 @@ pub struct Report {
     pub impact_energy_j: f64,
     /// The ledger's conservation error (`ledger::energy_error_rel`).
     pub energy_error_rel: f64,
+    /// SHA-256 of the final state (`Engine::final_state` as JSON): equal bits, equal hash.
+    pub final_state_sha256: String,
     pub provenance: Provenance,
 }
 
 impl Report {
-    /// The report of a finished run of `prep` with this provenance.
-    pub fn new(run: &CollisionRun, prep: &Prepared, provenance: Provenance) -> Report {
+    /// The report of a finished run of `prep` on `sim` with this provenance.
+    pub fn new(
+        run: &CollisionRun,
+        prep: &Prepared,
+        sim: &mut dyn Engine,
+        provenance: Provenance,
+    ) -> Result<Report, KernelError> {
+        let state = serde_json::to_string(&sim.final_state(&prep.scene)?).expect("a state serialises");
         let a = &run.analysis;
-        Report {
+        Ok(Report {
             gamma: a.gamma,
             gamma2: a.gamma2,
             outcome: a.outcome,
@@ -462,8 +504,9 @@ impl Report {
             monomers: prep.scene.particles.positions_m.len(),
             impact_energy_j: prep.impact_energy_j(),
             energy_error_rel: crate::ledger::energy_error_rel(&run.ledger),
+            final_state_sha256: sha256_hex(state.as_bytes()),
             provenance,
-        }
+        })
     }
 }
 

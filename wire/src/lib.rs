@@ -163,7 +163,12 @@ pub struct CollisionResult {
     /// Rows in the ledger (inline or in the artifact).
     #[serde(default)]
     pub ledger_rows: u64,
-    /// Code version, backend, precision, dt, material, model, recipes, stop rule.
+    /// SHA-256 of the final state (the kernel's `Report::final_state_sha256`): a re-run
+    /// with the same bits has the same hash (`bouncemap reproduce`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub final_state_sha256: Option<String>,
+    /// Code version and commit, backend, precision, adapter, dt, material, model, the
+    /// aggregates' recipes and file hashes, the collision, stop rule and thresholds.
     pub provenance: serde_json::Value,
 }
 

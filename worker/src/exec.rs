@@ -273,7 +273,7 @@ fn collide(
         }
     }
     let wall = t0.elapsed().as_secs_f64();
-    let (run, sim) = runner.finish().map_err(JobError::from)?;
+    let (run, mut sim) = runner.finish().map_err(JobError::from)?;
     // The ledger travels as an artifact: a long collision's is megabytes.
     let ledger_rows: Vec<serde_json::Value> = run.ledger.iter().filter_map(|r| serde_json::to_value(r).ok()).collect();
     let ledger = Artifact { kind: "ledger".into(), bytes: wire::ledger::encode(&ledger_rows) };
@@ -281,7 +281,8 @@ fn collide(
     // aggregates' artifact hashes.
     let threads = rayon::current_num_threads();
     let prov = collision::Provenance::of(&*sim, &projectile, &target, &spec, &rule, &thresholds, threads);
-    let r = collision::Report::new(&run, &prep, prov);
+    let prov = prov.with_recipes(Some(job.projectile.recipe.clone()), Some(job.target.recipe.clone()));
+    let r = collision::Report::new(&run, &prep, sim.as_mut(), prov).map_err(JobError::from)?;
     let mut provenance = serde_json::to_value(&r.provenance).map_err(JobError::transient)?;
     provenance["worker"] = serde_json::json!(worker);
     provenance["projectile_artifact"] = serde_json::json!(job.projectile.hash);
@@ -305,6 +306,7 @@ fn collide(
         ledger: Vec::new(),
         ledger_artifact: Some(ledger.hash()),
         ledger_rows: ledger_rows.len() as u64,
+        final_state_sha256: Some(r.final_state_sha256.clone()),
         provenance,
     };
     Ok(JobEnd::Done { result: Box::new(JobResult::Collision(result)), artifacts: vec![ledger] })
