@@ -4,6 +4,7 @@ mod aggregates;
 mod backend;
 mod bench;
 mod collide;
+mod reproduce;
 mod runner;
 mod simulate;
 
@@ -54,6 +55,9 @@ enum Command {
     /// Collide two aggregates (files or generator specs) and print γ, γ₂, the outcome,
     /// the energy ledger and the provenance (JSON).
     Collide(Box<collide::CollideArgs>),
+    /// Re-run a recorded collision (a result file or a coordinator's job) from its
+    /// provenance and say whether it is identical, or where it differs and by how much.
+    Reproduce(Box<reproduce::ReproduceArgs>),
     /// Classify a final state (fragments, γ, γ₂, outcome).
     Outcome {
         state: PathBuf,
@@ -106,6 +110,7 @@ fn main() {
         Command::Inspect { file } => aggregates::inspect(&file),
         Command::Export { file, format, out } => aggregates::export(&file, format, out),
         Command::Collide(args) => collide::collide(*args),
+        Command::Reproduce(args) => reproduce::reproduce(*args),
         Command::Outcome { state, velocity_m_s } => collide::outcome(&state, velocity_m_s),
         Command::Serve(a) => runner::serve(a),
         Command::Work(a) => runner::work(a),

@@ -420,3 +420,55 @@ fn bench_accuracy_writes_its_table_and_plot() {
     let table = String::from_utf8_lossy(&out.stdout);
     assert_eq!(table.lines().filter(|l| l.starts_with("| gpu ") || l.starts_with("| cpu ")).count(), 8, "{table}");
 }
+
+/// `reproduce` re-runs a `collide` result from its provenance: identical on the same
+/// backend; a tampered aggregate hash is reported and fails; on the GPU backend (lavapipe
+/// here) it is a comparison that names the first field that differs.
+#[test]
+fn reproduce_says_identical_reports_a_hash_mismatch_and_compares_across_backends() {
+    let d = tmp("reproduce");
+    std::fs::create_dir_all(&d).unwrap();
+    let result = d.join("result.json");
+    let spec = "cpe:d=6,phi=0.4,seed=1";
+    let out = bin()
+        .args(["collide", "--projectile", spec, "--target", "cpe:d=6,phi=0.4,seed=2", "--velocity-m-s", "2"])
+        .args(["--orientation", "random", "--out"])
+        .arg(&result)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let same = run_ok(&["reproduce", result.to_str().unwrap()]);
+    assert_eq!(same["identical"], true, "{same}");
+    assert_eq!(same["verdict"], "identical");
+    // The recorded target file hash, altered: the rebuilt aggregate no longer matches.
+    let mut v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&result).unwrap()).unwrap();
+    let h = v["provenance"]["target_sha256"].as_str().unwrap().to_string();
+    v["provenance"]["target_sha256"] = format!("{}{}", if h.starts_with('0') { "1" } else { "0" }, &h[1..]).into();
+    let tampered = d.join("tampered.json");
+    std::fs::write(&tampered, v.to_string()).unwrap();
+    let err = run_err(&["reproduce", tampered.to_str().unwrap()]);
+    assert!(err.contains("target aggregate: SHA-256") && err.contains("the result recorded"), "{err}");
+    // Another aggregate file for the projectile: its hash is checked too.
+    let other = d.join("other.agg");
+    run_ok(&[
+        "generate",
+        "cpe",
+        "--diameter-um",
+        "6",
+        "--filling-factor",
+        "0.4",
+        "--seed",
+        "9",
+        "--out",
+        other.to_str().unwrap(),
+    ]);
+    let err = run_err(&["reproduce", result.to_str().unwrap(), "--projectile-file", other.to_str().unwrap()]);
+    assert!(err.contains("projectile aggregate: SHA-256"), "{err}");
+    // Across backends: a comparison (exit 0), the differences listed.
+    let out = bin().args(["reproduce", result.to_str().unwrap(), "--backend", "gpu"]).output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    let cmp: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!((cmp["comparison"].as_bool(), cmp["now"]["backend"].as_str()), (Some(true), Some("gpu")), "{cmp}");
+    assert!(stderr.contains("comparison (gpu f64 against the recorded cpu f64)"), "{stderr}");
+}

@@ -108,6 +108,13 @@ fn a_killed_worker_loses_nothing_and_the_job_resumes_from_its_checkpoint() {
     assert!(resumed.is_some_and(|s| s > 0), "resumed from the checkpoint: {resumed:?}");
     assert_eq!(attempts[1]["resumed_from_step"].as_u64(), resumed);
     assert!(detail["result"]["steps"].as_u64().unwrap() > resumed.unwrap());
+    // The resumed cell is the clean run's, bit for bit: `reproduce` runs it again from
+    // its provenance, uninterrupted, and finds every field and the final state's hash equal.
+    let out = bin().args(["reproduce", "--job", &job.to_string(), "--server", &s.base]).output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["identical"], true, "{v}");
 }
 
 #[test]

@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 
 pub use wire::{CollisionStop, Orientation, Outcome};
 
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct CollisionSpec {
     pub velocity_m_s: f64,
     pub impact_parameter: f64,
@@ -40,7 +40,7 @@ impl Default for Thresholds {
 }
 
 /// The stop rule's settings (§10).
-#[derive(Clone, Copy, Debug, Serialize)]
+#[derive(Clone, Copy, Debug, Serialize, Deserialize)]
 pub struct StopRule {
     /// Check every this many steps.
     pub check_every_steps: u64,
@@ -354,6 +354,8 @@ impl FragmentSet {
 
 #[derive(Clone, Debug, Serialize)]
 pub struct CollisionRun {
+    /// A ledger row every this many steps (and at both ends).
+    pub record_every_steps: u64,
     pub stop_reason: CollisionStop,
     pub steps: u64,
     pub simulated_time_s: f64,
@@ -396,6 +398,8 @@ pub struct Provenance {
     pub collision: CollisionSpec,
     pub stop_rule: StopRule,
     pub thresholds: Thresholds,
+    /// The ledger's cadence (its conservation error depends on it); set by `Report::new`.
+    pub record_every_steps: u64,
     pub threads: usize,
 }
 
@@ -430,6 +434,7 @@ impl Provenance {
             collision: collision.clone(),
             stop_rule: *stop_rule,
             thresholds: *thresholds,
+            record_every_steps: 0,
             threads,
         }
     }
@@ -472,7 +477,8 @@ pub struct Report {
     pub impact_energy_j: f64,
     /// The ledger's conservation error (`ledger::energy_error_rel`).
     pub energy_error_rel: f64,
-    /// SHA-256 of the final state (`Engine::final_state` as JSON): equal bits, equal hash.
+    /// SHA-256 of the final state (`Engine::final_state`'s particles, contacts, their
+    /// layout and time, as JSON): equal bits, equal hash.
     pub final_state_sha256: String,
     pub provenance: Provenance,
 }
@@ -483,9 +489,14 @@ impl Report {
         run: &CollisionRun,
         prep: &Prepared,
         sim: &mut dyn Engine,
-        provenance: Provenance,
+        mut provenance: Provenance,
     ) -> Result<Report, KernelError> {
-        let state = serde_json::to_string(&sim.final_state(&prep.scene)?).expect("a state serialises");
+        provenance.record_every_steps = run.record_every_steps;
+        let s = sim.final_state(&prep.scene)?;
+        // The state alone (particles, contacts and their layout, time), not the settings
+        // the template carries.
+        let state = serde_json::to_string(&(&s.particles, &s.initial_contacts, &s.contact_layout, s.start_time_s))
+            .expect("a state serialises");
         let a = &run.analysis;
         Ok(Report {
             gamma: a.gamma,
@@ -777,6 +788,7 @@ impl<'a> CollisionRunner<'a> {
         let snap = self.sim.snapshot()?;
         let analysis = analyse(&snap.pos, &snap.vel, &snap.pairs, self.prep.velocity_m_s, &self.thresholds);
         let run = CollisionRun {
+            record_every_steps: self.record_every,
             stop_reason: stop,
             steps: self.step,
             simulated_time_s: self.step as f64 * self.sim.dt(),

@@ -168,4 +168,9 @@ impl Client {
     pub async fn map(&self, id: i64) -> Result<wire::map::Map, Error> {
         self.json(self.req(reqwest::Method::GET, &format!("/api/v1/sweeps/{id}/map"))).await
     }
+
+    /// A job's detail (its spec, state, result and attempts).
+    pub async fn job(&self, id: i64) -> Result<serde_json::Value, Error> {
+        self.json(self.req(reqwest::Method::GET, &format!("/api/v1/jobs/{id}"))).await
+    }
 }

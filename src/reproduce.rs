@@ -1,0 +1,190 @@
+//! `bouncemap reproduce`: re-run a recorded collision from its provenance alone and say
+//! whether it came out the same, bit for bit.
+//!
+//! The input is a result: a file `collide` wrote, or a job of a coordinator. Its
+//! provenance names the aggregates' recipes and the SHA-256 of their files, the
+//! collision, the stop rule, the thresholds, dt, the ledger's cadence, the backend and
+//! the precision. The aggregates are rebuilt from the recipes (or read from files given
+//! here) and their hashes checked; the collision is run again, on the recorded backend
+//! and precision unless others are asked for, in which case the answer is a comparison.
+
+use crate::aggregates;
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use kernel::aggregate::{format, Aggregate};
+use kernel::collision::{self, sha256_hex, CollisionSpec, StopRule, Thresholds};
+use serde_json::{json, Value};
+use std::path::PathBuf;
+
+#[derive(Args, Debug)]
+pub struct ReproduceArgs {
+    /// A result file written by `collide --out` (or a job's JSON from the coordinator).
+    #[arg(required_unless_present = "job")]
+    pub result: Option<PathBuf>,
+    /// A job of a coordinator, by id (with --server, --token).
+    #[arg(long, conflicts_with = "result")]
+    pub job: Option<i64>,
+    #[arg(long, default_value = "http://127.0.0.1:8470")]
+    pub server: String,
+    #[arg(long, env = "BOUNCEMAP_SUBMIT_TOKEN", hide_env_values = true)]
+    pub token: Option<String>,
+    /// Use this aggregate file for the projectile instead of its recipe (its SHA-256 is
+    /// checked against the recorded one).
+    #[arg(long)]
+    pub projectile_file: Option<PathBuf>,
+    #[arg(long)]
+    pub target_file: Option<PathBuf>,
+    /// Run on another backend than the recorded one (a comparison, not a check).
+    #[arg(long)]
+    pub backend: Option<wire::Backend>,
+    #[arg(long)]
+    pub adapter: Option<String>,
+    #[arg(long)]
+    pub precision: Option<wire::Precision>,
+    #[arg(long)]
+    pub threads: Option<usize>,
+}
+
+/// The fields compared, in the order a difference is reported.
+const FIELDS: [&str; 11] = [
+    "outcome",
+    "stop_reason",
+    "steps",
+    "gamma",
+    "gamma2",
+    "fragments",
+    "restitution",
+    "simulated_time_s",
+    "impact_energy_j",
+    "energy_error_rel",
+    "final_state_sha256",
+];
+
+fn recorded(a: &ReproduceArgs) -> Result<Value> {
+    let v: Value = match (&a.result, a.job) {
+        (Some(path), _) => {
+            let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+            serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))?
+        }
+        (None, Some(id)) => {
+            let base = a.server.trim_end_matches('/').to_string();
+            let c = worker::Client::new(&base, a.token.clone().filter(|t| !t.is_empty()))?;
+            let rt = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+            rt.block_on(c.job(id)).with_context(|| format!("job {id} from {base}"))?
+        }
+        (None, None) => bail!("give a result file or --job ID"),
+    };
+    // A job's detail holds the result under "result".
+    let r = if v.get("provenance").is_some() { v } else { v["result"].clone() };
+    if r.get("provenance").is_none() {
+        bail!("no collision result with a provenance here (a job that has not succeeded, or not a collision?)");
+    }
+    Ok(r)
+}
+
+/// The aggregate a side was made of: from a file given here, or rebuilt from its recipe;
+/// either way its SHA-256 must be the recorded one.
+fn aggregate(side: &str, p: &Value, file: &Option<PathBuf>) -> Result<(Aggregate, Vec<String>)> {
+    let want = p[format!("{side}_sha256")].as_str().unwrap_or("").to_string();
+    let agg = match file {
+        Some(path) => aggregates::read(path)?,
+        None => {
+            let recipe: wire::Recipe =
+                serde_json::from_value(p[format!("{side}_recipe")].clone()).with_context(|| {
+                    format!("the result names no recipe for the {side} (collided from a file?): give --{side}-file")
+                })?;
+            aggregates::build(&recipe)?
+        }
+    };
+    let got = sha256_hex(&format::to_bytes(&agg));
+    let mut problems = Vec::new();
+    if want.is_empty() {
+        problems.push(format!("{side}: the result records no SHA-256 of its aggregate"));
+    } else if got != want {
+        problems.push(format!("{side} aggregate: SHA-256 {got}, the result recorded {want}"));
+    }
+    Ok((agg, problems))
+}
+
+pub fn reproduce(a: ReproduceArgs) -> Result<()> {
+    let rec = recorded(&a)?;
+    let p = &rec["provenance"];
+    let (projectile, mut problems) = aggregate("projectile", p, &a.projectile_file)?;
+    let (target, more) = aggregate("target", p, &a.target_file)?;
+    problems.extend(more);
+    let field = |k: &str| p.get(k).cloned().with_context(|| format!("provenance.{k} is missing"));
+    let spec: CollisionSpec = serde_json::from_value(field("collision")?).context("provenance.collision")?;
+    let rule: StopRule = serde_json::from_value(field("stop_rule")?).context("provenance.stop_rule")?;
+    let thresholds: Thresholds = serde_json::from_value(field("thresholds")?).context("provenance.thresholds")?;
+    let dt = field("dt_s")?.as_f64().context("provenance.dt_s")?;
+    let record_every = p["record_every_steps"].as_u64().filter(|n| *n > 0).unwrap_or(100);
+    let was_backend: wire::Backend = serde_json::from_value(field("backend")?).context("provenance.backend")?;
+    let was_precision: wire::Precision = serde_json::from_value(field("precision")?).context("provenance.precision")?;
+    let backend_args = crate::backend::BackendArgs {
+        backend: a.backend.unwrap_or(was_backend),
+        adapter: a.adapter.clone().or_else(|| p["adapter"].as_str().filter(|_| a.backend.is_none()).map(String::from)),
+        precision: a.precision.or((a.backend.unwrap_or(was_backend) == wire::Backend::Gpu).then_some(was_precision)),
+    };
+    let backend = backend_args.resolve()?;
+    let mut prep = collision::prepare(&projectile, &target, &spec)?;
+    prep.scene.dt_s = dt;
+    let pool = crate::thread_pool(a.threads)?;
+    let (run, mut sim) =
+        pool.install(|| collision::run_on(&backend, &prep, &rule, &thresholds, record_every, |_, _| {}))?;
+    let info = sim.info();
+    let provenance =
+        collision::Provenance::of(&*sim, &projectile, &target, &spec, &rule, &thresholds, pool.current_num_threads());
+    let now = serde_json::to_value(collision::Report::new(&run, &prep, sim.as_mut(), provenance)?)?;
+    let comparison = info.backend != was_backend || info.precision != was_precision;
+    let mut differences = Vec::new();
+    for k in FIELDS {
+        let (was, is) = (&rec[k], &now[k]);
+        if was.is_null() && k == "final_state_sha256" {
+            continue; // results from before the hash was recorded
+        }
+        if was != is {
+            let rel = match (was.as_f64(), is.as_f64()) {
+                (Some(x), Some(y)) if x != 0.0 => Some((y - x).abs() / x.abs()),
+                _ => None,
+            };
+            differences.push(json!({"field": k, "recorded": was, "now": is, "relative_difference": rel}));
+        }
+    }
+    let identical = differences.is_empty() && problems.is_empty();
+    let verdict = if identical {
+        "identical".to_string()
+    } else if let Some(pr) = problems.first() {
+        pr.clone()
+    } else {
+        let d = &differences[0];
+        format!(
+            "{} differs: recorded {}, now {}{}",
+            d["field"].as_str().unwrap_or(""),
+            d["recorded"],
+            d["now"],
+            d["relative_difference"].as_f64().map(|r| format!(" (relative difference {r:.3e})")).unwrap_or_default()
+        )
+    };
+    let report = json!({
+        "verdict": verdict,
+        "identical": identical,
+        "comparison": comparison,
+        "recorded": {"backend": was_backend, "precision": was_precision},
+        "now": {"backend": info.backend, "precision": info.precision, "adapter": info.adapter},
+        "problems": problems,
+        "differences": differences,
+    });
+    println!("{}", serde_json::to_string_pretty(&report)?);
+    if comparison {
+        eprintln!(
+            "comparison ({} {} against the recorded {was_backend} {was_precision}): {verdict}",
+            info.backend, info.precision
+        );
+        return Ok(());
+    }
+    eprintln!("{verdict}");
+    if !identical {
+        std::process::exit(1);
+    }
+    Ok(())
+}
