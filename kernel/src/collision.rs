@@ -101,8 +101,13 @@ fn random_rotation(rng: &mut Rng) -> Quat {
     let (u1, u2, u3) = (rng.uniform(), rng.uniform(), rng.uniform());
     let (a, b) = ((1.0 - u1).sqrt(), u1.sqrt());
     let tau = 2.0 * std::f64::consts::PI;
-    Quat { w: a * (tau * u2).sin(), x: a * (tau * u2).cos(), y: b * (tau * u3).sin(), z: b * (tau * u3).cos() }
-        .normalized()
+    Quat {
+        w: a * libm::sin(tau * u2),
+        x: a * libm::cos(tau * u2),
+        y: b * libm::sin(tau * u3),
+        z: b * libm::cos(tau * u3),
+    }
+    .normalized()
 }
 
 /// Centred (and rotated) positions of an aggregate.
@@ -381,6 +386,8 @@ pub struct Provenance {
     pub precision: wire::Precision,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub adapter: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub driver: Option<String>,
     pub dt_s: f64,
     pub material: crate::Material,
     pub model: crate::model::Model,
@@ -422,6 +429,7 @@ impl Provenance {
             backend: info.backend,
             precision: info.precision,
             adapter: info.adapter,
+            driver: info.driver,
             dt_s: sim.dt(),
             material: sim.material().clone(),
             model: *sim.model(),

@@ -801,7 +801,7 @@ impl CpuSim {
 
 impl Engine for CpuSim {
     fn info(&self) -> EngineInfo {
-        EngineInfo { backend: wire::Backend::Cpu, precision: wire::Precision::F64, adapter: None }
+        EngineInfo { backend: wire::Backend::Cpu, precision: wire::Precision::F64, adapter: None, driver: None }
     }
     fn len(&self) -> usize {
         CpuSim::len(self)

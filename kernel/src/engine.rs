@@ -25,6 +25,9 @@ pub struct EngineInfo {
     pub precision: wire::Precision,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub adapter: Option<String>,
+    /// The adapter's driver and its version.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub driver: Option<String>,
 }
 
 /// Why a run stopped (a scene runs for its duration; collisions have their own rule).

@@ -124,9 +124,9 @@ impl ContactConstants {
         let g = m.youngs_modulus_pa / (2.0 * (1.0 + nu));
         let g_star = g / (2.0 * (2.0 - nu));
         let rr = reduced_radius;
-        let a0 = (9.0 * std::f64::consts::PI * m.surface_energy_j_m2 * rr * rr / e_star).cbrt();
+        let a0 = libm::cbrt(9.0 * std::f64::consts::PI * m.surface_energy_j_m2 * rr * rr / e_star);
         let delta0 = a0 * a0 / (3.0 * rr);
-        let delta_c = a0 * a0 / (2.0 * 6f64.cbrt() * rr);
+        let delta_c = a0 * a0 / (2.0 * libm::cbrt(6.0) * rr);
         let f_c = 3.0 * std::f64::consts::PI * m.surface_energy_j_m2 * rr;
         let twist_g = match twist {
             TwistModulus::Reduced => g_star,

@@ -159,7 +159,7 @@ impl Quat {
             let h2 = half * half;
             (1.0 - h2 * 0.5 + h2 * h2 / 24.0, 0.5 * (1.0 - h2 / 6.0 + h2 * h2 / 120.0))
         } else {
-            (half.cos(), half.sin() / angle)
+            (libm::cos(half), libm::sin(half) / angle)
         };
         Quat { w: c, x: theta.x * s_over_angle, y: theta.y * s_over_angle, z: theta.z * s_over_angle }
     }

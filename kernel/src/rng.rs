@@ -47,7 +47,7 @@ impl Rng {
         let z = 2.0 * self.uniform() - 1.0;
         let phi = 2.0 * std::f64::consts::PI * self.uniform();
         let rho = (1.0 - z * z).sqrt();
-        crate::math::V3::new(rho * phi.cos(), rho * phi.sin(), z)
+        crate::math::V3::new(rho * libm::cos(phi), rho * libm::sin(phi), z)
     }
 
     /// Fisher–Yates shuffle.

@@ -118,3 +118,41 @@ fn the_kernel_does_no_io_and_sets_no_environment() {
         }
     }
 }
+
+/// The floating-point policy (docs/reproducibility.md): the kernel uses the platform
+/// only for + − × ÷ and √ (correctly rounded everywhere); sin, cos, cbrt come from the
+/// pure-Rust `libm` (the same bits on every machine), and nothing asks for a fused
+/// multiply-add (Rust never contracts a·b + c on its own).
+#[test]
+fn the_kernel_takes_no_transcendental_function_from_the_platform() {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
+    let mut list = Vec::new();
+    files(&src, &mut list);
+    let banned = [
+        ".sin()",
+        ".cos()",
+        ".tan()",
+        ".sin_cos()",
+        ".exp()",
+        ".exp2()",
+        ".ln()",
+        ".log10()",
+        ".log2()",
+        ".powf(",
+        ".cbrt()",
+        ".hypot(",
+        ".atan",
+        ".asin",
+        ".acos",
+        ".sinh",
+        ".cosh",
+        ".tanh",
+        ".mul_add(",
+    ];
+    for f in list {
+        let text = code(&std::fs::read_to_string(&f).unwrap());
+        for b in banned {
+            assert!(!text.contains(b), "{} calls {b} (use libm, docs/reproducibility.md)", f.display());
+        }
+    }
+}

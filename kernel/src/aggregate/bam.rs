@@ -172,7 +172,7 @@ pub fn grow(r: f64, d_eq: f64, params: BamParams, grow_radius: f64) -> (Aggregat
         let reach = b.extent + 2.0 * r;
         let rho = reach * rng.uniform().sqrt();
         let ang = 2.0 * std::f64::consts::PI * rng.uniform();
-        let start = e1 * (rho * ang.cos()) + e2 * (rho * ang.sin()) - u * (reach + 2.0 * r);
+        let start = e1 * (rho * libm::cos(ang)) + e2 * (rho * libm::sin(ang)) - u * (reach + 2.0 * r);
         let Some((s, a)) = b.first_touch(start, u, 2.0 * (reach + 2.0 * r)) else {
             stats.missed_shots += 1;
             continue;

@@ -221,7 +221,7 @@ pub fn generate(
 ) -> Result<Aggregate, KernelError> {
     let big = 0.5 * diameter_m;
     let l1 = diameter_m + 4.0 * r;
-    let l0 = l1 * (target / 0.16).cbrt().max(1.0);
+    let l0 = l1 * libm::cbrt(target / 0.16).max(1.0);
     let cake = rbd::rbd_cake(r, d_eq, l0, l0, seed);
     let cake_agg = Aggregate {
         monomer_radius_m: r,
@@ -267,7 +267,7 @@ pub fn generate(
     // 3. relaxation: disturb by at most 0.001 r; rest with viscous damping in a box
     // whose walls give way while the cake presses on them and stand still otherwise
     let mut rng = Rng::new(seed ^ 0x5c5c_5c5c);
-    let by: Vec<V3> = (0..n).map(|_| rng.unit_vector() * (DISTURBANCE_R * r * rng.uniform().cbrt())).collect();
+    let by: Vec<V3> = (0..n).map(|_| rng.unit_vector() * (DISTURBANCE_R * r * libm::cbrt(rng.uniform()))).collect();
     sim.displace(&by);
     sim.model.viscous_damping_kappa = Some(KAPPA);
     let mut steps_relax = 0u64;

@@ -499,6 +499,7 @@ impl Engine for GpuSim {
             backend: wire::Backend::Gpu,
             precision: self.precision,
             adapter: Some(self.adapter().name.clone()),
+            driver: Some(self.adapter().driver.clone()),
         }
     }
     fn len(&self) -> usize {
