@@ -548,6 +548,9 @@ pub struct Checkpoint {
     /// checkpoints, which resume from the last recorded row.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub counters: Option<LedgerRow>,
+    /// The backend's running sums where the row rounds them (`Engine::exact_sums`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub exact_sums: Option<Vec<f64>>,
 }
 
 /// The checkpoint format's version (in `wire`: the coordinator checks uploads against it).
@@ -635,6 +638,9 @@ impl<'a> CollisionRunner<'a> {
         let mut sim = backend.create(&cp.state)?;
         sim.set_split(prep.projectile_monomers);
         sim.restore_counters(cp.step, counters)?;
+        if let Some(sums) = &cp.exact_sums {
+            sim.restore_exact_sums(sums)?;
+        }
         Ok(Self::with(
             prep,
             rule,
@@ -709,6 +715,7 @@ impl<'a> CollisionRunner<'a> {
             ledger: self.ledger.clone(),
             coordination_number_before: self.nc_before,
             counters: Some(self.sim.ledger_row()?),
+            exact_sums: self.sim.exact_sums()?,
         })
     }
 

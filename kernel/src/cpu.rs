@@ -150,7 +150,7 @@ impl CpuSim {
             touched_step: None,
         };
         sim.build_candidates()?;
-        match start.layout {
+        match start.layout.filter(|l| l.backend == scene::LayoutOf::Cpu) {
             // A resumed run: the store, its free list and the slots as they were, so the
             // contact pass and the gather sum in the same order as the interrupted run.
             Some(layout) => {
@@ -793,7 +793,8 @@ impl CpuSim {
             });
         }
         s.initial_contacts = InitialContacts::List(list);
-        s.contact_layout = Some(scene::ContactLayout { entries, free: self.free.clone(), slots });
+        s.contact_layout =
+            Some(scene::ContactLayout { backend: scene::LayoutOf::Cpu, entries, free: self.free.clone(), slots });
         s.start_time_s = self.time;
         s
     }

@@ -73,6 +73,15 @@ pub trait Engine: Send {
     fn set_split(&mut self, split: usize);
     fn touched_step(&mut self) -> Result<Option<u64>, KernelError>;
     fn restore_counters(&mut self, step_count: u64, row: &LedgerRow) -> Result<(), KernelError>;
+    /// Running sums a ledger row does not show exactly (the GPU's compensated totals:
+    /// value and compensation per channel), for a checkpoint; None where the row does.
+    fn exact_sums(&mut self) -> Result<Option<Vec<f64>>, KernelError> {
+        Ok(None)
+    }
+    /// Put back what `exact_sums` gave (after `restore_counters`).
+    fn restore_exact_sums(&mut self, _sums: &[f64]) -> Result<(), KernelError> {
+        Ok(())
+    }
 }
 
 /// Run `steps` steps of a scene on any engine, a ledger row every `record_every`

@@ -70,12 +70,17 @@ pub struct Scene {
     pub contact_layout: Option<ContactLayout>,
 }
 
-/// The contact store of a run at a step (with `initial_contacts` a list): which listed
-/// contact each entry of the dense store holds, the free entries in the order they
-/// will be reused, and each listed contact's slot on its i and on its j.
+/// The contact store of a run at a step (with `initial_contacts` a list). The CPU
+/// backend's: which listed contact each entry of the dense store holds, the free entries
+/// in the order they will be reused, and each listed contact's slot on its i and on its
+/// j. The GPU backend's: each contact's slot on its owner i (`slots[k][0]`). A backend
+/// uses only its own layout.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ContactLayout {
+    /// Whose layout this is (`cpu` when absent).
+    #[serde(default)]
+    pub backend: LayoutOf,
     /// Per store entry: the index into `initial_contacts`, or null for a free entry.
     pub entries: Vec<Option<u32>>,
     /// The free entries, the next one to be reused last.
@@ -193,6 +198,15 @@ pub struct ContactSpec {
     /// resumed run starts the solver where the interrupted one would have).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub y_prev: Option<f64>,
+}
+
+/// The backend a `ContactLayout` belongs to.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LayoutOf {
+    #[default]
+    Cpu,
+    Gpu,
 }
 
 #[derive(Clone, Copy, Debug, Serialize, Deserialize, PartialEq, Eq, Hash, PartialOrd, Ord)]

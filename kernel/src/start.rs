@@ -10,7 +10,7 @@ use crate::material::{Derived, Material};
 use crate::math::{Quat, V3};
 use crate::model::{model_from_scene, Model};
 use crate::neighbours::{candidate_pairs, cutoff};
-use crate::scene::{self, ContactLayout, ContactRule, InitialContacts, Scene};
+use crate::scene::{self, ContactLayout, ContactRule, InitialContacts, LayoutOf, Scene};
 use crate::{KernelError, CONTACT_SLOTS as S};
 
 /// A plane wall (docs/physics.md §6): a reference point at t = 0, a unit normal into
@@ -55,6 +55,18 @@ fn check_layout(l: &ContactLayout, contacts: &[Contact], n: usize) -> Result<(),
     let bad = |m: String| Err(KernelError::invalid("contact_layout", m));
     if l.slots.len() != contacts.len() {
         return bad(format!("has {} slot pairs for {} listed contacts", l.slots.len(), contacts.len()));
+    }
+    if l.backend == LayoutOf::Gpu {
+        // Each contact in a slot of its owner i, no two in one.
+        let mut used = vec![0u32; n];
+        for (c, s) in contacts.iter().zip(&l.slots) {
+            let (p, slot) = (c.i as usize, s[0]);
+            if slot as usize >= S || used[p] & (1 << slot) != 0 {
+                return bad(format!("slot {slot} of monomer {p} is out of range or taken twice"));
+            }
+            used[p] |= 1 << slot;
+        }
+        return Ok(());
     }
     let mut seen = vec![false; contacts.len()];
     let mut empty = Vec::new();
@@ -160,9 +172,9 @@ fn orientations(p: &scene::Particles, n: usize) -> Result<Vec<Quat>, KernelError
                 "must be a unit quaternion [w, x, y, z]",
             ));
         }
-        // A state a run wrote is unit to round-off and is kept bit for bit (a resumed
-        // run must rotate what the interrupted one would have); other input is normalised.
-        q.push(if (qq.norm() - 1.0).abs() <= 1e-12 { qq } else { qq.normalized() });
+        // Taken as written (a resumed run must rotate what the interrupted one would have,
+        // also from an f32 state); the step renormalises every quaternion it turns.
+        q.push(qq);
     }
     Ok(q)
 }
@@ -207,8 +219,8 @@ fn listed_contact(
                 if !(v.is_finite() && v.norm() > 0.0) {
                     return Err(KernelError::invalid("initial_contacts", "pointers must be non-zero"));
                 }
-                // Unit to round-off (a state a run wrote) is kept bit for bit.
-                Ok(if (v.norm() - 1.0).abs() <= 1e-12 { v } else { v.normalized() })
+                // Unit to 1e-6 (a state a run wrote, f32 ones too) is kept bit for bit.
+                Ok(if (v.norm() - 1.0).abs() <= 1e-6 { v } else { v.normalized() })
             }
         }
     };

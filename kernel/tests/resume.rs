@@ -7,6 +7,8 @@ use kernel::builders::equilibrium_distance;
 use kernel::collision::{self, Checkpoint, CollisionRunner, CollisionSpec, Orientation, StopRule, Thresholds};
 use kernel::Material;
 
+mod common;
+
 /// The outcome of a run, as bits: the result's scalars, every ledger row and the final
 /// state (contacts, their layout and forces included), as JSON (which round-trips f64).
 fn fingerprint(run: &collision::CollisionRun, sim: &mut dyn kernel::Engine, prep: &collision::Prepared) -> [String; 3] {
@@ -41,14 +43,23 @@ fn prepared() -> collision::Prepared {
 /// Run to the end, checkpointing and resuming (through JSON, as a worker does) at each
 /// of `stops`.
 fn run_with_stops(prep: &collision::Prepared, rule: &StopRule, stops: &[u64]) -> [String; 3] {
+    run_with_stops_on(&kernel::Backend::Cpu, prep, rule, stops)
+}
+
+fn run_with_stops_on(
+    backend: &kernel::Backend,
+    prep: &collision::Prepared,
+    rule: &StopRule,
+    stops: &[u64],
+) -> [String; 3] {
     let t = Thresholds::default();
-    let mut runner = CollisionRunner::new(prep, rule, &t, 100).unwrap();
+    let mut runner = CollisionRunner::new_on(backend, prep, rule, &t, 100).unwrap();
     for &s in stops {
         runner.advance(s - runner.step(), |_, _| {}).unwrap();
         assert_eq!(runner.step(), s, "the run ended before step {s}");
         let text = serde_json::to_string(&runner.checkpoint().unwrap()).unwrap();
         let cp: Checkpoint = serde_json::from_str(&text).unwrap();
-        runner = CollisionRunner::resume(prep, rule, &t, 100, cp).unwrap();
+        runner = CollisionRunner::resume_on(backend, prep, rule, &t, 100, cp).unwrap();
     }
     while !runner.advance(1000, |_, _| {}).unwrap() {}
     let (run, mut sim) = runner.finish().unwrap();
@@ -116,4 +127,36 @@ fn a_bad_contact_layout_is_refused() {
     bad.contact_layout.as_mut().unwrap().free.push(0);
     let e = kernel::CpuSim::new(&bad).err().expect("a free entry that is taken").to_string();
     assert!(e.contains("contact_layout") && e.contains("free"), "{e}");
+}
+
+/// On the GPU backend (lavapipe in CI), each precision mode: a collision checkpointed at
+/// ledger steps (where a worker checkpoints: the GPU folds its losses into the totals
+/// when it writes a row) and resumed ends bit for bit as its uninterrupted run, the
+/// compensated sums and each contact's owner slot carried in the checkpoint.
+#[test]
+fn on_the_gpu_a_collision_resumed_at_ledger_steps_ends_bit_for_bit() {
+    common::lavapipe_inline();
+    let gpu = kernel::gpu::Gpu::open(std::env::var("BOUNCEMAP_ADAPTER").ok().as_deref()).expect("a Vulkan adapter");
+    let prep = prepared();
+    let rule = StopRule::with_max_time(2.4e-6);
+    let t = Thresholds::default();
+    for p in kernel::gpu::Precision::ALL.into_iter().filter(|p| gpu.supports(*p)) {
+        let backend = kernel::Backend::Gpu { gpu: gpu.clone(), precision: p };
+        let (run, mut sim) = collision::run_on(&backend, &prep, &rule, &t, 100, |_, _| {}).unwrap();
+        let clean = fingerprint(&run, sim.as_mut(), &prep);
+        let touch = (run.touched_at_s.expect("the aggregates touch") / prep.scene.dt_s) as u64;
+        let stops = [100, touch.div_ceil(100) * 100, touch.div_ceil(100) * 100 + 300, 4000, 6100];
+        let resumed = run_with_stops_on(&backend, &prep, &rule, &stops);
+        for (what, (a, b)) in ["result", "ledger", "final state"].iter().zip(clean.iter().zip(&resumed)) {
+            if a != b {
+                let k = a.bytes().zip(b.bytes()).position(|(x, y)| x != y).unwrap_or(a.len().min(b.len()));
+                let from = k.saturating_sub(200);
+                panic!(
+                    "{p}: {what} differs after resuming at {stops:?}:\n{}\n---\n{}",
+                    &a[from..(k + 100).min(a.len())],
+                    &b[from..(k + 100).min(b.len())]
+                );
+            }
+        }
+    }
 }

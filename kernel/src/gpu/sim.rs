@@ -138,13 +138,25 @@ impl GpuSim {
         // Contacts, each in its owner's first free slot, in canonical order.
         let mut partners = vec![EMPTY; ns];
         let mut cstate = vec![0.0; ns * 12];
-        let mut list: Vec<_> = start.contacts.iter().collect();
-        list.sort_unstable_by_key(|c| (c.i, c.j));
+        // A resumed run's own layout puts each contact back in its slot; otherwise the
+        // owner's first free slot, in canonical order.
+        let owner_slots: Option<Vec<usize>> = start
+            .layout
+            .as_ref()
+            .filter(|l| l.backend == scene::LayoutOf::Gpu)
+            .map(|l| l.slots.iter().map(|s| s[0] as usize).collect());
+        let mut list: Vec<(usize, &crate::laws::Contact)> = start.contacts.iter().enumerate().collect();
+        list.sort_unstable_by_key(|(_, c)| (c.i, c.j));
         let mut used = vec![0usize; n];
-        for c in list {
+        for (k, c) in list {
             let i = c.i as usize;
-            let id = i * S + used[i];
-            used[i] += 1;
+            let id = match &owner_slots {
+                Some(slots) => i * S + slots[k],
+                None => {
+                    used[i] += 1;
+                    i * S + used[i] - 1
+                }
+            };
             partners[id] = c.j;
             let b = id * 12;
             cstate[b..b + 3].copy_from_slice(&c.n1.to_array());
@@ -454,11 +466,12 @@ impl GpuSim {
             positions_m: st.pos.iter().map(|v| v.to_array()).collect(),
             velocities_m_s: st.vel.iter().map(|v| v.to_array()).collect(),
             angular_velocities_rad_s: st.omega.iter().map(|v| v.to_array()).collect(),
-            orientations: st.quat.iter().map(|q| q.normalized().to_array()).collect(),
+            orientations: st.quat.iter().map(|q| q.to_array()).collect(),
             forces_n: st.force.iter().map(|v| v.to_array()).collect(),
             torques_n_m: st.torque.iter().map(|v| v.to_array()).collect(),
         };
         let mut list = Vec::new();
+        let mut slots = Vec::new();
         for (id, c) in partners.chunks_exact(4).enumerate() {
             let j = u32::from_le_bytes(c.try_into().unwrap());
             if j == EMPTY {
@@ -475,9 +488,16 @@ impl GpuSim {
                 normal_prev: Some([cs[b + 8], cs[b + 9], cs[b + 10]]),
                 y_prev: Some(cs[b + 11]),
             });
+            slots.push([(id % S) as u8, 0]);
         }
-        list.sort_unstable_by_key(|c| (c.i, c.j));
+        // Canonical order, each contact with its owner slot.
+        let mut order: Vec<usize> = (0..list.len()).collect();
+        order.sort_unstable_by_key(|&k| (list[k].i, list[k].j));
+        let slots = order.iter().map(|&k| slots[k]).collect();
+        let list = order.into_iter().map(|k| list[k].clone()).collect();
         s.initial_contacts = InitialContacts::List(list);
+        s.contact_layout =
+            Some(scene::ContactLayout { backend: scene::LayoutOf::Gpu, entries: Vec::new(), free: Vec::new(), slots });
         s.start_time_s = self.time;
         Ok(s)
     }
@@ -541,5 +561,17 @@ impl Engine for GpuSim {
     }
     fn restore_counters(&mut self, step_count: u64, row: &LedgerRow) -> Result<(), KernelError> {
         GpuSim::restore_counters(self, step_count, row)
+    }
+    fn exact_sums(&mut self) -> Result<Option<Vec<f64>>, KernelError> {
+        let (pb, _) = self.precision.sizes();
+        Ok(Some(from_bytes(&self.gpu.read(&self.buf.led, 0, (L_PARTIALS * pb) as u64)?, pb)))
+    }
+    fn restore_exact_sums(&mut self, sums: &[f64]) -> Result<(), KernelError> {
+        if sums.len() != L_PARTIALS {
+            return Err(KernelError::invalid("checkpoint.exact_sums", format!("needs {L_PARTIALS} values")));
+        }
+        let (pb, _) = self.precision.sizes();
+        self.gpu.inner.queue.write_buffer(&self.buf.led, 0, &to_bytes(sums, pb));
+        Ok(())
     }
 }
