@@ -548,7 +548,8 @@ pub struct Checkpoint {
     /// checkpoints, which resume from the last recorded row.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub counters: Option<LedgerRow>,
-    /// The backend's running sums where the row rounds them (`Engine::exact_sums`).
+    /// The backend's running sums where a row would round or fold them
+    /// (`Engine::exact_sums`; then `counters` is absent).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub exact_sums: Option<Vec<f64>>,
 }
@@ -706,6 +707,7 @@ impl<'a> CollisionRunner<'a> {
     }
 
     pub fn checkpoint(&mut self) -> Result<Checkpoint, KernelError> {
+        let exact = self.sim.exact_sums()?;
         Ok(Checkpoint {
             version: CHECKPOINT_VERSION,
             state: self.sim.final_state(&self.prep.scene)?,
@@ -714,8 +716,10 @@ impl<'a> CollisionRunner<'a> {
             diss_history: self.diss_history.clone(),
             ledger: self.ledger.clone(),
             coordination_number_before: self.nc_before,
-            counters: Some(self.sim.ledger_row()?),
-            exact_sums: self.sim.exact_sums()?,
+            // A backend with exact sums is read without a ledger row (which would fold
+            // its pending losses early); the others give the row of this step.
+            counters: if exact.is_some() { None } else { Some(self.sim.ledger_row()?) },
+            exact_sums: exact,
         })
     }
 

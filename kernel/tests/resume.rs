@@ -130,11 +130,11 @@ fn a_bad_contact_layout_is_refused() {
 }
 
 /// On the GPU backend (lavapipe in CI), each precision mode: a collision checkpointed at
-/// ledger steps (where a worker checkpoints: the GPU folds its losses into the totals
-/// when it writes a row) and resumed ends bit for bit as its uninterrupted run, the
-/// compensated sums and each contact's owner slot carried in the checkpoint.
+/// any step (the first contact's, inside ledger and check intervals) and resumed ends
+/// bit for bit as its uninterrupted run: the checkpoint carries the compensated totals,
+/// the losses not yet folded into them, and each contact's owner slot.
 #[test]
-fn on_the_gpu_a_collision_resumed_at_ledger_steps_ends_bit_for_bit() {
+fn on_the_gpu_a_collision_resumed_at_any_step_ends_bit_for_bit() {
     common::lavapipe_inline();
     let gpu = kernel::gpu::Gpu::open(std::env::var("BOUNCEMAP_ADAPTER").ok().as_deref()).expect("a Vulkan adapter");
     let prep = prepared();
@@ -145,7 +145,7 @@ fn on_the_gpu_a_collision_resumed_at_ledger_steps_ends_bit_for_bit() {
         let (run, mut sim) = collision::run_on(&backend, &prep, &rule, &t, 100, |_, _| {}).unwrap();
         let clean = fingerprint(&run, sim.as_mut(), &prep);
         let touch = (run.touched_at_s.expect("the aggregates touch") / prep.scene.dt_s) as u64;
-        let stops = [100, touch.div_ceil(100) * 100, touch.div_ceil(100) * 100 + 300, 4000, 6100];
+        let stops = [1, touch, touch + 1, touch + 137, 3999, 6101];
         let resumed = run_with_stops_on(&backend, &prep, &rule, &stops);
         for (what, (a, b)) in ["result", "ledger", "final state"].iter().zip(clean.iter().zip(&resumed)) {
             if a != b {

@@ -20,6 +20,8 @@ struct Buffers {
     cj: wgpu::Buffer,
     cs: wgpu::Buffer,
     led: wgpu::Buffer,
+    /// Losses booked per slot and per particle since the last ledger row.
+    acc: wgpu::Buffer,
     bind: wgpu::BindGroup,
 }
 
@@ -39,7 +41,8 @@ pub struct GpuSim {
     /// Hash-grid buckets (a power of two).
     hsize: usize,
     /// Steps of the ledger rows waiting on the GPU.
-    pending_rows: Vec<u64>,
+    /// Step and time of the ledger rows waiting on the GPU.
+    pending_rows: Vec<(u64, f64)>,
     l_rows: usize,
     /// The control words as last read back (at the end of `advance`): no GPU work
     /// changes them until the next `advance`.
@@ -193,7 +196,7 @@ impl GpuSim {
         let sim = GpuSim {
             gpu: gpu.clone(),
             pipes,
-            buf: Buffers { ctl, params, ps, cj, cs, led, bind },
+            buf: Buffers { ctl, params, ps, cj, cs, led, acc, bind },
             precision,
             derived: start.derived,
             material: start.material,
@@ -292,9 +295,12 @@ impl GpuSim {
                     pass.set_pipeline(&p["finish"]);
                     pass.dispatch_workgroups(1, 1, 1);
                     self.step_count += 1;
+                    // Time advances by dt each step, as on the CPU: the same bits however
+                    // the run is cut into pieces.
+                    self.time += self.dt;
                     if record_every > 0 && self.step_count.is_multiple_of(record_every) {
                         self.encode_ledger(&mut pass);
-                        self.pending_rows.push(self.step_count);
+                        self.pending_rows.push((self.step_count, self.time));
                     }
                 }
             }
@@ -304,7 +310,6 @@ impl GpuSim {
                 rows.extend(self.read_rows()?);
             }
         }
-        self.time += steps as f64 * self.dt;
         self.check()?;
         rows.extend(self.read_rows()?);
         Ok(rows)
@@ -371,13 +376,13 @@ impl GpuSim {
         let rows = pending
             .into_iter()
             .enumerate()
-            .map(|(r, step)| {
+            .map(|(r, (step, time_s))| {
                 let v = &vals[r * ROW..(r + 1) * ROW];
                 let u = v[2] + v[3] + v[4] + v[5];
                 let d: f64 = v[6..12].iter().sum();
                 LedgerRow {
                     step,
-                    time_s: self.time_at(step),
+                    time_s,
                     e_kin: v[0],
                     e_rot: v[1],
                     u_normal: v[2],
@@ -401,11 +406,6 @@ impl GpuSim {
         Ok(rows)
     }
 
-    fn time_at(&self, step: u64) -> f64 {
-        // `time` is advanced at the end of `advance`; rows inside it are behind.
-        self.time + (step as f64 - self.step_count as f64) * self.dt
-    }
-
     /// The ledger row of the current state (computed on the GPU).
     pub fn ledger_row(&mut self) -> Result<LedgerRow, KernelError> {
         let mut enc = self.gpu.inner.device.create_command_encoder(&Default::default());
@@ -416,7 +416,7 @@ impl GpuSim {
             self.encode_ledger(&mut pass);
         }
         self.gpu.inner.queue.submit([enc.finish()]);
-        self.pending_rows.push(self.step_count);
+        self.pending_rows.push((self.step_count, self.time));
         let mut rows = self.read_rows()?;
         Ok(rows.pop().expect("one row"))
     }
@@ -562,16 +562,28 @@ impl Engine for GpuSim {
     fn restore_counters(&mut self, step_count: u64, row: &LedgerRow) -> Result<(), KernelError> {
         GpuSim::restore_counters(self, step_count, row)
     }
+    /// The compensated totals (value and compensation per channel), then the losses
+    /// booked since the last ledger row, per slot and per particle: read without folding
+    /// them into the totals, so a checkpoint at any step leaves the sums' order alone.
     fn exact_sums(&mut self) -> Result<Option<Vec<f64>>, KernelError> {
         let (pb, _) = self.precision.sizes();
-        Ok(Some(from_bytes(&self.gpu.read(&self.buf.led, 0, (L_PARTIALS * pb) as u64)?, pb)))
+        let pending = 5 * self.n * S + 2 * self.n;
+        let mut v = from_bytes(&self.gpu.read(&self.buf.led, 0, (L_PARTIALS * pb) as u64)?, pb);
+        v.extend(from_bytes(&self.gpu.read(&self.buf.acc, 0, (pending * pb) as u64)?, pb));
+        Ok(Some(v))
     }
     fn restore_exact_sums(&mut self, sums: &[f64]) -> Result<(), KernelError> {
-        if sums.len() != L_PARTIALS {
-            return Err(KernelError::invalid("checkpoint.exact_sums", format!("needs {L_PARTIALS} values")));
+        let pending = 5 * self.n * S + 2 * self.n;
+        if sums.len() != L_PARTIALS + pending {
+            return Err(KernelError::invalid(
+                "checkpoint.exact_sums",
+                format!("needs {} values for {} monomers, has {}", L_PARTIALS + pending, self.n, sums.len()),
+            ));
         }
         let (pb, _) = self.precision.sizes();
-        self.gpu.inner.queue.write_buffer(&self.buf.led, 0, &to_bytes(sums, pb));
+        let q = &self.gpu.inner.queue;
+        q.write_buffer(&self.buf.led, 0, &to_bytes(&sums[..L_PARTIALS], pb));
+        q.write_buffer(&self.buf.acc, 0, &to_bytes(&sums[L_PARTIALS..], pb));
         Ok(())
     }
 }
