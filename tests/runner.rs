@@ -80,6 +80,26 @@ fn two_workers_complete_a_sweep_with_one_result_per_cell() {
     assert_eq!(cli["provenance"]["stop_rule"], job["result"]["provenance"]["stop_rule"]);
 }
 
+/// Results do not depend on how many runners a worker has (each its own thread pool of
+/// a share of the cores): a sweep run by a worker with three runners gives, cell for
+/// cell, the bits of an uninterrupted re-run on all cores (`reproduce`).
+#[test]
+fn the_runner_count_does_not_change_a_bit() {
+    let d = dir("three-runners");
+    let s = server(&d, "127.0.0.1:0", &[]);
+    let w = worker(&s.base, &d, "w3", &["--runners", "3"]);
+    let id = submit(&s.base, &tiny());
+    let status = wait_finished(&s.base, id, Duration::from_secs(120), &[&s.proc, &w]);
+    assert_eq!(status["collisions_done"], 4);
+    let map = get(&s.base, &format!("/api/v1/sweeps/{id}/map"));
+    for cell in map["cells"].as_array().unwrap() {
+        let job = cell["job_id"].to_string();
+        let out = bin().args(["reproduce", "--job", &job, "--server", &s.base]).output().unwrap();
+        let v: Value = serde_json::from_slice(&out.stdout).unwrap_or_default();
+        assert_eq!(v["identical"], true, "job {job}: {v} {}", String::from_utf8_lossy(&out.stderr));
+    }
+}
+
 #[test]
 fn a_killed_worker_loses_nothing_and_the_job_resumes_from_its_checkpoint() {
     let d = dir("kill9");
