@@ -98,6 +98,23 @@ fn the_runner_count_does_not_change_a_bit() {
         let v: Value = serde_json::from_slice(&out.stdout).unwrap_or_default();
         assert_eq!(v["identical"], true, "job {job}: {v} {}", String::from_utf8_lossy(&out.stderr));
     }
+    // The same sweep as Prometheus sees it.
+    let text = http().get(format!("{}/metrics", s.base)).send().unwrap().text().unwrap();
+    for line in [
+        "bouncemap_jobs{state=\"succeeded\"} 8",
+        "bouncemap_claims_total{kind=\"collision\"} 4",
+        "bouncemap_completions_total{kind=\"aggregate\"} 4",
+        "bouncemap_completions_total{kind=\"collision\"} 4",
+        "bouncemap_job_duration_seconds_count{kind=\"collision\"} 4",
+        "bouncemap_failures_total{kind=\"collision\"} 0",
+    ] {
+        assert!(text.lines().any(|l| l == line), "no `{line}` in\n{text}");
+    }
+    assert!(text.contains("bouncemap_worker_last_seen_seconds{worker=\"w3"), "{text}");
+    assert!(
+        text.contains("bouncemap_request_duration_seconds_count{route=\"/api/v1/claim\",method=\"POST\"}"),
+        "{text}"
+    );
 }
 
 #[test]

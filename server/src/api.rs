@@ -193,14 +193,55 @@ pub fn router(state: AppState) -> Router {
         .route("/api/v1/jobs/{id}/fail", post(fail))
         .route("/api/v1/jobs/{id}/release", post(release))
         .route("/api/v1/events", get(events))
+        .route("/metrics", get(metrics))
         .layer(DefaultBodyLimit::max(MAX_SPEC_BYTES))
         .merge(files)
         .merge(results)
         .fallback(|| async {
             err(StatusCode::NOT_FOUND, "no such route (the API is under /api/v1; see /api/v1/openapi.json)")
         })
+        .layer(axum::middleware::from_fn_with_state(state.clone(), timed))
         .layer(axum::middleware::from_fn_with_state(state.clone(), crate::guard::guard))
         .with_state(state)
+}
+
+/// Each request's latency, by the route it matched (its pattern, not its path) and method.
+async fn timed(
+    State(st): State<AppState>,
+    route: Option<axum::extract::MatchedPath>,
+    req: axum::extract::Request,
+    next: axum::middleware::Next,
+) -> Response {
+    let method = req.method().to_string();
+    let route = route.map(|r| r.as_str().to_string()).unwrap_or_else(|| "(none)".into());
+    let t0 = std::time::Instant::now();
+    let resp = next.run(req).await;
+    st.metrics.request(&route, &method, t0.elapsed().as_secs_f64());
+    resp
+}
+
+/// `GET /metrics`: Prometheus text (docs/runner.md, "Metrics").
+async fn metrics(State(st): State<AppState>, _: Read) -> ApiResult<Response> {
+    let c = st.state_counts().await?;
+    let states = [
+        ("waiting", c.waiting),
+        ("queued", c.queued),
+        ("leased", c.leased),
+        ("succeeded", c.succeeded),
+        ("failed", c.failed),
+        ("dead", c.dead),
+        ("cancelled", c.cancelled),
+    ];
+    let text = st.metrics.render(&states);
+    Ok(([(header::CONTENT_TYPE, "text/plain; version=0.0.4; charset=utf-8")], text).into_response())
+}
+
+fn spec_kind(s: &wire::JobSpec) -> &'static str {
+    match s {
+        wire::JobSpec::Aggregate { .. } => "aggregate",
+        wire::JobSpec::Collision(_) => "collision",
+        wire::JobSpec::Noop => "noop",
+    }
 }
 
 async fn health(State(st): State<AppState>) -> ApiResult<Json<serde_json::Value>> {
@@ -336,6 +377,7 @@ async fn claim(State(st): State<AppState>, _: Worker, body: Bytes) -> ApiResult<
         tokio::pin!(notified);
         notified.as_mut().enable();
         if let Some(c) = db::try_claim(&st, &req).await? {
+            st.metrics.claimed(spec_kind(&c.spec), &req.worker);
             return Ok(Json(c).into_response());
         }
         let now = tokio::time::Instant::now();
@@ -358,6 +400,13 @@ async fn heartbeat(
 ) -> ApiResult<Json<wire::HeartbeatReply>> {
     let hb: wire::Heartbeat = parse_json(&body)?;
     let cancel = db::heartbeat(&st, id, &hb).await?;
+    if let Ok(Some((Some(w),))) = sqlx::query_as::<_, (Option<String>,)>("SELECT lease_worker FROM jobs WHERE id = ?")
+        .bind(id)
+        .fetch_optional(&st.read)
+        .await
+    {
+        st.metrics.seen(&w);
+    }
     Ok(Json(wire::HeartbeatReply { cancel, lease_s: st.cfg.lease_s }))
 }
 
@@ -387,7 +436,15 @@ async fn complete(
         s.discard(); // renamed into place when recorded; a leftover otherwise
     }
     let status = match done? {
-        Completed::Recorded => "recorded",
+        Completed::Recorded => {
+            let (kind, wall) = match &c.result {
+                wire::JobResult::Aggregate { summary, .. } => ("aggregate", summary["generation_time_s"].as_f64()),
+                wire::JobResult::Collision(r) => ("collision", Some(r.wall_time_s)),
+                wire::JobResult::Noop => ("noop", None),
+            };
+            st.metrics.completed(kind, wall);
+            "recorded"
+        }
         Completed::AlreadyRecorded => "already_recorded",
         Completed::Superseded(ref why) => {
             return Ok(Json(json!({"job_id": id, "status": "superseded", "reason": why})));
@@ -404,6 +461,11 @@ async fn fail(
 ) -> ApiResult<Json<serde_json::Value>> {
     let f: wire::Fail = parse_json(&body)?;
     let state = db::fail(&st, id, &f).await?;
+    if let Ok(Some((kind,))) =
+        sqlx::query_as::<_, (String,)>("SELECT kind FROM jobs WHERE id = ?").bind(id).fetch_optional(&st.read).await
+    {
+        st.metrics.failed(&kind);
+    }
     Ok(Json(json!({"job_id": id, "state": state})))
 }
 

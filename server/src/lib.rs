@@ -9,6 +9,7 @@ pub mod files;
 pub mod fuzz;
 mod guard;
 mod map;
+pub mod metrics;
 pub mod plot;
 
 use axum::Router;
@@ -101,6 +102,8 @@ pub struct AppState {
     pub(crate) events: broadcast::Sender<Event>,
     /// Set once on shutdown: event streams end and long-poll claims return.
     pub(crate) shutdown: tokio::sync::watch::Sender<bool>,
+    /// What `/metrics` reports.
+    pub(crate) metrics: Arc<metrics::Metrics>,
 }
 
 pub(crate) fn now() -> f64 {
@@ -133,7 +136,15 @@ impl AppState {
         let read = SqlitePoolOptions::new().max_connections(4).connect_with(opts.read_only(true)).await.map_err(err)?;
         let (events, _) = broadcast::channel(4096);
         let (shutdown, _) = tokio::sync::watch::channel(false);
-        Ok(AppState { db, read, cfg: Arc::new(cfg), notify: Arc::new(Notify::new()), events, shutdown })
+        Ok(AppState {
+            db,
+            read,
+            cfg: Arc::new(cfg),
+            notify: Arc::new(Notify::new()),
+            events,
+            shutdown,
+            metrics: Default::default(),
+        })
     }
 
     /// Begin shutting down: server-sent event streams end and long-poll claims return,
@@ -209,7 +220,10 @@ pub fn spawn_reaper(state: AppState) -> tokio::task::JoinHandle<()> {
             }
             tokio::time::sleep(every).await;
             match db::reap_expired(&state).await {
-                Ok(n) if n > 0 => tracing::info!("reclaimed {n} expired lease(s)"),
+                Ok(n) if n > 0 => {
+                    state.metrics.leases_expired(n);
+                    tracing::info!("reclaimed {n} expired lease(s)")
+                }
                 Ok(_) => {}
                 Err(e) => tracing::warn!("reaping expired leases: {e}"),
             }
