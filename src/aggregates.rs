@@ -135,17 +135,68 @@ pub fn inspect(path: &Path) -> Result<()> {
     Ok(())
 }
 
-#[derive(Clone, Copy, Debug, ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, ValueEnum)]
 pub enum ExportFormat {
+    /// The aggregate as JSON (aggregate files only).
     Json,
+    /// Plain XYZ (aggregate files only).
     Xyz,
+    /// Extended XYZ for OVITO and ASE: positions (µm), velocities, radius, fragment,
+    /// contact count, origin.
+    Extxyz,
+    /// Legacy VTK polydata for ParaView: points, contacts as lines, the same point data.
+    Vtk,
 }
 
-pub fn export(path: &Path, fmt: ExportFormat, out: Option<PathBuf>) -> Result<()> {
-    let agg = read(path)?;
-    let text = match fmt {
-        ExportFormat::Json => format::to_json(&agg),
-        ExportFormat::Xyz => format::to_xyz(&agg),
+/// `export`: an aggregate file, or a state (a `--final-state` or `simulate` scene, JSON),
+/// as a file a viewer reads. `projectile_monomers` marks the first N monomers of a
+/// collision's state as the projectile (origin 0) and the rest as the target (1).
+pub fn export(path: &Path, fmt: ExportFormat, out: Option<PathBuf>, projectile_monomers: Option<usize>) -> Result<()> {
+    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    let is_scene = bytes.iter().find(|b| !b.is_ascii_whitespace()) == Some(&b'{');
+    let text = if is_scene {
+        if matches!(fmt, ExportFormat::Json | ExportFormat::Xyz) {
+            anyhow::bail!("--format {fmt:?}: a state exports as extxyz or vtk (json and xyz are for aggregate files)");
+        }
+        let scene = kernel::Scene::from_json(std::str::from_utf8(&bytes).context("not UTF-8")?)
+            .with_context(|| format!("state {}", path.display()))?;
+        let sim = kernel::CpuSim::new(&scene).with_context(|| format!("state {}", path.display()))?;
+        let n = sim.len();
+        if let Some(p) = projectile_monomers.filter(|p| *p > n) {
+            anyhow::bail!("--projectile-monomers {p}: the state has {n} monomers");
+        }
+        let contacts: Vec<(u32, u32)> = sim.contact_pairs().iter().map(|&(i, j)| (i as u32, j as u32)).collect();
+        let frame = kernel::aggregate::frames::Frame {
+            positions: sim.positions(),
+            velocities: Some(sim.velocities()),
+            contacts: &contacts,
+            radius_m: sim.derived.radius,
+            origin: projectile_monomers.map(|p| (0..n).map(|k| u8::from(k >= p)).collect()),
+            time_s: scene.start_time_s,
+        };
+        let title = format!("bouncemap state {}", path.display());
+        if fmt == ExportFormat::Vtk {
+            frame.to_vtk(&title)
+        } else {
+            frame.to_extxyz(&title)
+        }
+    } else {
+        let agg = format::from_bytes(&bytes).with_context(|| format!("aggregate {}", path.display()))?;
+        let frame = kernel::aggregate::frames::Frame {
+            positions: &agg.positions,
+            velocities: None,
+            contacts: &agg.contacts,
+            radius_m: agg.monomer_radius_m,
+            origin: None,
+            time_s: 0.0,
+        };
+        let title = format!("bouncemap aggregate, {} method, seed {}", agg.provenance.method, agg.provenance.seed);
+        match fmt {
+            ExportFormat::Json => format::to_json(&agg),
+            ExportFormat::Xyz => format::to_xyz(&agg),
+            ExportFormat::Extxyz => frame.to_extxyz(&title),
+            ExportFormat::Vtk => frame.to_vtk(&title),
+        }
     };
     match out {
         Some(p) => std::fs::write(&p, text).with_context(|| format!("writing {}", p.display())),

@@ -45,12 +45,16 @@ enum Command {
     Inspect { file: PathBuf },
     /// Export an aggregate file as plain JSON or XYZ for other tools.
     Export {
+        /// An aggregate file, or a state (`collide --final-state`, `simulate --final-state`).
         file: PathBuf,
         #[arg(long, value_enum)]
         format: aggregates::ExportFormat,
         /// Write here instead of stdout.
         #[arg(long)]
         out: Option<PathBuf>,
+        /// A collision's state: its first N monomers are the projectile (origin 0).
+        #[arg(long)]
+        projectile_monomers: Option<usize>,
     },
     /// Collide two aggregates (files or generator specs) and print γ, γ₂, the outcome,
     /// the energy ledger and the provenance (JSON).
@@ -108,7 +112,9 @@ fn main() {
         Command::Gpus => backend::gpus(),
         Command::Generate(args) => aggregates::generate(args),
         Command::Inspect { file } => aggregates::inspect(&file),
-        Command::Export { file, format, out } => aggregates::export(&file, format, out),
+        Command::Export { file, format, out, projectile_monomers } => {
+            aggregates::export(&file, format, out, projectile_monomers)
+        }
         Command::Collide(args) => collide::collide(*args),
         Command::Reproduce(args) => reproduce::reproduce(*args),
         Command::Outcome { state, velocity_m_s } => collide::outcome(&state, velocity_m_s),

@@ -472,3 +472,57 @@ fn reproduce_says_identical_reports_a_hash_mismatch_and_compares_across_backends
     assert_eq!((cmp["comparison"].as_bool(), cmp["now"]["backend"].as_str()), (Some(true), Some("gpu")), "{cmp}");
     assert!(stderr.contains("comparison (gpu f64 against the recorded cpu f64)"), "{stderr}");
 }
+
+/// A collision's final state and an aggregate export as extended XYZ (OVITO, ASE) and
+/// legacy VTK (ParaView), read back here by the formats' rules.
+#[test]
+fn states_and_aggregates_export_for_viewers() {
+    let d = tmp("frames");
+    std::fs::create_dir_all(&d).unwrap();
+    let (state, agg) = (d.join("state.json"), d.join("a.agg"));
+    run_ok(&["generate", "cpe", "--diameter-um", "6", "--filling-factor", "0.4", "--out", agg.to_str().unwrap()]);
+    let out = bin()
+        .args(["collide", "--projectile", agg.to_str().unwrap(), "--target", "cpe:d=6,phi=0.4,seed=2"])
+        .args(["--velocity-m-s", "5", "--final-state", state.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let result: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let n = result["monomers"].as_u64().unwrap() as usize;
+    let np = run_ok(&["inspect", agg.to_str().unwrap()])["monomers"].as_u64().unwrap().to_string();
+    let export = |file: &PathBuf, fmt: &str, extra: &[&str]| -> String {
+        let out = bin().args(["export", file.to_str().unwrap(), "--format", fmt]).args(extra).output().unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        String::from_utf8(out.stdout).unwrap()
+    };
+    // Extended XYZ: the count, a Properties header whose columns every line has.
+    let x = export(&state, "extxyz", &["--projectile-monomers", &np]);
+    let lines: Vec<&str> = x.lines().collect();
+    assert_eq!(lines[0].parse::<usize>().unwrap(), n);
+    assert_eq!(lines.len(), n + 2);
+    let props = lines[1].split_whitespace().find_map(|t| t.strip_prefix("Properties=")).expect("a Properties= header");
+    let fields: Vec<&str> = props.split(':').collect();
+    assert_eq!(fields.len() % 3, 0, "{props}");
+    let names: Vec<&str> = fields.chunks(3).map(|c| c[0]).collect();
+    assert_eq!(names, ["species", "pos", "velo", "radius", "fragment", "contacts", "origin"]);
+    let columns: usize = fields.chunks(3).map(|c| c[2].parse::<usize>().unwrap()).sum();
+    assert!(lines[2..].iter().all(|l| l.split_whitespace().count() == columns));
+    let origin: Vec<&str> = lines[2..].iter().map(|l| l.split_whitespace().last().unwrap()).collect();
+    let projectile = np.parse::<usize>().unwrap();
+    assert!(origin[..projectile].iter().all(|o| *o == "0") && origin[projectile..].iter().all(|o| *o == "1"));
+    let fragments: std::collections::BTreeSet<&str> =
+        lines[2..].iter().map(|l| l.split_whitespace().nth(columns - 3).unwrap()).collect();
+    assert_eq!(fragments.len() as u64, result["fragments"].as_u64().unwrap(), "fragment ids = the result's fragments");
+    // VTK: the section counts agree with the data that follows.
+    let v = export(&state, "vtk", &[]);
+    assert!(v.starts_with("# vtk DataFile Version 3.0\n"));
+    assert!(v.contains(&format!("POINTS {n} double\n")) && v.contains(&format!("VERTICES {n} {}\n", 2 * n)));
+    let lines_header = v.lines().find(|l| l.starts_with("LINES ")).unwrap();
+    let m: usize = lines_header.split_whitespace().nth(1).unwrap().parse().unwrap();
+    assert_eq!(v.lines().filter(|l| l.starts_with("2 ") && l.split_whitespace().count() == 3).count(), m);
+    assert!(v.contains(&format!("POINT_DATA {n}\nSCALARS fragment int 1\n")));
+    // An aggregate file: extended XYZ too; a state refuses the aggregate-only formats.
+    let a = export(&agg, "extxyz", &[]);
+    assert_eq!(a.lines().next().unwrap(), np);
+    assert!(run_err(&["export", state.to_str().unwrap(), "--format", "json"]).contains("extxyz or vtk"));
+}
