@@ -678,7 +678,7 @@ fn a_coordinator_outage_longer_than_the_lease_loses_nothing() {
     assert_eq!(st["collisions_done"], 1);
     let detail = get(&base, &format!("/api/v1/jobs/{job}"));
     let hist = detail["attempt_history"].as_array().unwrap();
-    assert_eq!(hist.len(), 1, "renewed, not run again: {detail}");
+    assert_eq!(hist.len(), 1, "renewed, not run again: {detail}\nworker log:\n{}", w.log());
     assert_eq!(hist[0]["outcome"], "succeeded", "{detail}");
     // (Whether the restarted coordinator reaped the lapsed lease before the worker's next
     // heartbeat renewed it is a race; both end here. server/tests/protocol.rs tests the
