@@ -230,7 +230,8 @@ pub struct Analysis {
     pub fragment_count: usize,
     /// The largest fragments first (at most 10 listed).
     pub fragments: Vec<Fragment>,
-    /// |v_1 − v_2| of the two largest fragments over the impact speed.
+    /// |v_1 − v_2| of the two largest fragments over the impact speed, where two bodies
+    /// separate (the second holds more than the bouncing γ₂); absent otherwise.
     pub restitution: Option<f64>,
     pub coordination_number: f64,
 }
@@ -257,7 +258,9 @@ pub fn analyse(pos: &[V3], vel: &[V3], contacts: &[(usize, usize)], impact_speed
     } else {
         Outcome::Fragmentation
     };
-    let restitution = (frags.len() >= 2).then(|| {
+    // Defined where two bodies separate: the second-largest piece holds more than the
+    // bouncing γ₂ (a debris cluster flying off a stuck body is not a rebound).
+    let restitution = (frags.len() >= 2 && gamma2 > t.bouncing_gamma2).then(|| {
         let dv = V3::from_array(frags[0].velocity_m_s) - V3::from_array(frags[1].velocity_m_s);
         dv.norm() / impact_speed
     });

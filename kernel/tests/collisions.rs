@@ -221,3 +221,34 @@ fn impact_energy_uses_the_scene_material() {
     prep.scene.material = kernel::scene::MaterialSpec::Custom(dense);
     assert!((prep.impact_energy_j() - 2.0 * e).abs() < 1e-12 * e, "{} vs {}", prep.impact_energy_j(), 2.0 * e);
 }
+
+/// The restitution is defined where two bodies separate (issue 16): a stuck body with a
+/// debris pair flying off has none; two bodies of half the mass each have |Δv| / v.
+#[test]
+fn restitution_only_where_two_bodies_separate() {
+    use kernel::math::V3;
+    let line = |n: usize, x0: f64, v: f64| -> (Vec<V3>, Vec<V3>) {
+        ((0..n).map(|k| V3::new(x0 + k as f64 * 1.2e-6, 0.0, 0.0)).collect(), vec![V3::new(v, 0.0, 0.0); n])
+    };
+    let chain = |base: usize, n: usize| (base..base + n - 1).map(|k| (k, k + 1)).collect::<Vec<_>>();
+    let t = Thresholds::default();
+    // 18 stuck monomers, 2 flying off at 3 m/s: γ 0.9, γ₂ 0.1.
+    let (mut pos, mut vel) = line(18, 0.0, 0.0);
+    let (p2, v2) = line(2, 1e-4, 3.0);
+    pos.extend(p2);
+    vel.extend(v2);
+    let mut contacts = chain(0, 18);
+    contacts.extend(chain(18, 2));
+    let a = collision::analyse(&pos, &vel, &contacts, 1.0, &t);
+    assert_eq!((a.outcome, a.restitution), (Outcome::Sticking, None), "{a:?}");
+    // Two bodies of 10, apart at 0.8 m/s after a 1 m/s impact.
+    let (mut pos, mut vel) = line(10, 0.0, -0.4);
+    let (p2, v2) = line(10, 1e-4, 0.4);
+    pos.extend(p2);
+    vel.extend(v2);
+    let mut contacts = chain(0, 10);
+    contacts.extend(chain(10, 10));
+    let a = collision::analyse(&pos, &vel, &contacts, 1.0, &t);
+    assert_eq!(a.outcome, Outcome::Bouncing);
+    assert!((a.restitution.unwrap() - 0.8).abs() < 1e-12, "{a:?}");
+}
