@@ -38,6 +38,8 @@ struct Shown {
     gamma: Option<f64>,
     gamma2: Option<f64>,
     outcome: Option<&'static str>,
+    /// Average cells: how many orientations gave each outcome ("2 sticking, 1 bouncing").
+    counts: Option<String>,
 }
 
 /// Cell boundaries around sorted centres: midpoints, the ends mirrored.
@@ -113,6 +115,14 @@ pub fn map_svg(map: &Map, title: &str, interactive: bool) -> String {
                     gamma: c.gamma,
                     gamma2: c.gamma2,
                     outcome: c.outcome.map(|o| o.name()),
+                    counts: (!c.outcomes.is_empty()).then(|| {
+                        let parts: Vec<String> = c
+                            .outcomes
+                            .iter()
+                            .map(|(o, s)| format!("{} {o} (p {:.2}, 95 % {:.2}–{:.2})", s.count, s.p, s.low, s.high))
+                            .collect();
+                        format!("{} of {}: {}", c.done, c.of, parts.join(", "))
+                    }),
                 })
                 .collect(),
             Some(o) => map
@@ -127,6 +137,7 @@ pub fn map_svg(map: &Map, title: &str, interactive: bool) -> String {
                     gamma: c.gamma,
                     gamma2: c.gamma2,
                     outcome: c.outcome.map(|o| o.name()),
+                    counts: None,
                 })
                 .collect(),
         };
@@ -156,18 +167,19 @@ pub fn map_svg(map: &Map, title: &str, interactive: bool) -> String {
             };
             let (wx, wy) = (cx1 - cx0, cy1 - cy0);
             let tip = format!(
-                "φ = {:.3}, v = {} m/s: {}{}",
+                "φ = {:.3}, v = {} m/s: {}{}{}",
                 phis[i],
                 fmt_v(vels[j]),
                 if state == "succeeded" { outcome.to_string() } else { state.to_string() },
                 match (gamma, gamma2) {
                     (Some(g), Some(g2)) => format!(", γ = {g:.3}, γ₂ = {g2:.3}"),
                     _ => String::new(),
-                }
+                },
+                c.counts.as_ref().map(|k| format!("; {k}")).unwrap_or_default()
             );
             let attrs = if interactive {
                 format!(
-                    r#" class="cell" tabindex="0" role="button" aria-label="{tip}" data-job="{}" data-phi="{}" data-v="{}" data-gamma="{}" data-gamma2="{}" data-outcome="{}" data-state="{}" data-orientation="{}""#,
+                    r#" class="cell" tabindex="0" role="button" aria-label="{tip}" data-job="{}" data-phi="{}" data-v="{}" data-gamma="{}" data-gamma2="{}" data-outcome="{}" data-state="{}" data-orientation="{}" data-counts="{}""#,
                     c.job_id.map(|x| x.to_string()).unwrap_or_default(),
                     phis[i],
                     vels[j],
@@ -176,6 +188,7 @@ pub fn map_svg(map: &Map, title: &str, interactive: bool) -> String {
                     esc(outcome),
                     state,
                     orient.map(|o| o.to_string()).unwrap_or("avg".into()),
+                    esc(c.counts.as_deref().unwrap_or("")),
                     tip = esc(&tip)
                 )
             } else {
@@ -352,6 +365,8 @@ mod tests {
             svg[y0..].split('"').next().unwrap().parse().unwrap()
         };
         assert!(y(r#"data-outcome="fragmentation""#) < y(r#"data-outcome="sticking""#));
+        // The average cells say how many orientations gave which outcome, with the interval.
+        assert!(svg.contains(r#"data-counts="1 of 1: 1 sticking (p 1.00, 95 % 0.21–1.00)""#), "{svg}");
         let plain = map_svg(&map(), "t", false);
         assert!(!plain.contains("data-job"));
     }

@@ -53,6 +53,38 @@ pub struct AverageCell {
     /// The first orientation's job (the page opens it from an average cell).
     pub job_id: Option<i64>,
     pub job_ids: Vec<i64>,
+    /// Per outcome seen among the finished orientations: its count and probability with
+    /// the 95 % Wilson interval.
+    #[serde(default)]
+    pub outcomes: BTreeMap<Outcome, Share>,
+}
+
+/// How often an outcome came out of `n` tries: `count`, `p = count / n`, and the 95 %
+/// Wilson score interval [low, high] (E. B. Wilson 1927), which stays inside [0, 1] and
+/// is honest for the few orientations a cell has.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Share {
+    pub count: usize,
+    pub p: f64,
+    pub low: f64,
+    pub high: f64,
+}
+
+impl Share {
+    pub fn wilson(count: usize, n: usize) -> Share {
+        if n == 0 {
+            return Share { count, p: 0.0, low: 0.0, high: 1.0 };
+        }
+        let z = 1.959_963_984_540_054; // the 97.5 % normal quantile
+        let (k, n) = (count as f64, n as f64);
+        let p = k / n;
+        let d = 1.0 + z * z / n;
+        let centre = (p + z * z / (2.0 * n)) / d;
+        let half = z * (p * (1.0 - p) / n + z * z / (4.0 * n * n)).sqrt() / d;
+        let low = if count == 0 { 0.0 } else { (centre - half).max(0.0) };
+        let high = if k == n { 1.0 } else { (centre + half).min(1.0) };
+        Share { count, p, low, high }
+    }
 }
 
 impl Map {
@@ -115,7 +147,9 @@ fn average(phi_index: usize, v_index: usize, b_index: usize, g: &[&MapCell]) -> 
     } else {
         JobState::Queued
     };
+    let outcomes = votes.iter().map(|(o, k)| (*o, Share::wilson(*k, done.len()))).collect();
     AverageCell {
+        outcomes,
         phi_index,
         v_index,
         b_index,
@@ -165,9 +199,24 @@ mod tests {
         assert!((a.gamma.unwrap() - 0.7).abs() < 1e-12);
         assert_eq!((a.filling_factor, a.velocity_m_s, a.job_id), (Some(0.3), Some(1.0), Some(10)));
         assert_eq!(m.cells[2].velocity_m_s, Some(1.0));
+        assert_eq!(a.outcomes.len(), 2);
+        let s = a.outcomes[&Outcome::Sticking];
+        assert_eq!((s.count, s.p), (1, 0.5));
         let json = serde_json::to_value(&m).unwrap();
         assert_eq!(json["average"][0]["outcome"], "mixed");
+        assert_eq!(json["average"][0]["outcomes"]["bouncing"]["count"], 1);
         assert_eq!(json["cells"][0]["state"], "succeeded");
         assert_eq!(serde_json::from_value::<Map>(json).unwrap(), m);
+    }
+
+    /// Textbook values of the 95 % Wilson interval.
+    #[test]
+    fn wilson_intervals_match_known_values() {
+        let close = |s: Share, lo: f64, hi: f64| (s.low - lo).abs() < 1e-4 && (s.high - hi).abs() < 1e-4;
+        assert!(close(Share::wilson(0, 3), 0.0, 0.5615), "{:?}", Share::wilson(0, 3));
+        assert!(close(Share::wilson(1, 3), 0.0615, 0.7923));
+        assert!(close(Share::wilson(3, 3), 0.4385, 1.0));
+        assert!(close(Share::wilson(5, 10), 0.2366, 0.7634));
+        assert_eq!((Share::wilson(0, 3).low, Share::wilson(3, 3).high), (0.0, 1.0));
     }
 }
