@@ -385,12 +385,9 @@ pub struct Provenance {
     /// then (`true`, `false` or `unknown`).
     pub commit: &'static str,
     pub tree_modified: &'static str,
-    pub backend: wire::Backend,
-    pub precision: wire::Precision,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub adapter: Option<String>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub driver: Option<String>,
+    /// Backend, precision, adapter and driver.
+    #[serde(flatten)]
+    pub engine: crate::engine::EngineInfo,
     pub dt_s: f64,
     pub material: crate::Material,
     pub model: crate::model::Model,
@@ -424,15 +421,11 @@ impl Provenance {
         thresholds: &Thresholds,
         threads: usize,
     ) -> Provenance {
-        let info = sim.info();
         Provenance {
             code_version: env!("CARGO_PKG_VERSION"),
             commit: env!("BOUNCEMAP_COMMIT"),
             tree_modified: env!("BOUNCEMAP_TREE_MODIFIED"),
-            backend: info.backend,
-            precision: info.precision,
-            adapter: info.adapter,
-            driver: info.driver,
+            engine: sim.info(),
             dt_s: sim.dt(),
             material: sim.material().clone(),
             model: *sim.model(),
@@ -451,11 +444,7 @@ impl Provenance {
     }
 }
 
-/// SHA-256 of bytes, hex.
-pub fn sha256_hex(bytes: &[u8]) -> String {
-    use sha2::{Digest, Sha256};
-    Sha256::digest(bytes).iter().map(|b| format!("{b:02x}")).collect()
-}
+pub use wire::sha256_hex;
 
 impl Provenance {
     /// The recipes the two aggregates were built from.

@@ -14,6 +14,13 @@ pub mod sweep;
 pub mod vocab;
 
 pub use recipe::Recipe;
+
+/// SHA-256 of bytes, lowercase hex: how artifacts, aggregate files and final states are
+/// named and checked everywhere.
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    use sha2::{Digest, Sha256};
+    format!("{:x}", Sha256::digest(bytes))
+}
 pub use sweep::{Axis, Enumerated, FieldError, KernelSettings, SweepSpec};
 pub use vocab::{
     Backend, BackendChoice, CollisionStop, JobState, Majority, Method, Migration, Orientation, Outcome, Precision,

@@ -1,8 +1,8 @@
 //! The coordinator's HTTP API from the client side, one method per endpoint: the
 //! worker's protocol, and what `submit`, `status`, `plot` and `demo` ask.
 
-use sha2::{Digest, Sha256};
 use std::time::Duration;
+pub use wire::sha256_hex;
 use wire::{Claim, ClaimRequest, HeartbeatReply, Progress};
 
 #[derive(Debug)]
@@ -29,10 +29,6 @@ impl std::fmt::Display for Error {
 }
 
 impl std::error::Error for Error {}
-
-pub fn sha256_hex(b: &[u8]) -> String {
-    format!("{:x}", Sha256::digest(b))
-}
 
 #[derive(Clone)]
 pub struct Client {
