@@ -56,38 +56,30 @@ fn check_layout(l: &ContactLayout, contacts: &[Contact], n: usize) -> Result<(),
     if l.slots.len() != contacts.len() {
         return bad(format!("has {} slot pairs for {} listed contacts", l.slots.len(), contacts.len()));
     }
-    if l.backend == LayoutOf::Gpu {
-        // Each contact in a slot of its owner i, no two in one.
-        let mut used = vec![0u32; n];
-        for (c, s) in contacts.iter().zip(&l.slots) {
-            let (p, slot) = (c.i as usize, s[0]);
-            if slot as usize >= S || used[p] & (1 << slot) != 0 {
-                return bad(format!("slot {slot} of monomer {p} is out of range or taken twice"));
+    if l.backend == LayoutOf::Cpu {
+        let mut seen = vec![false; contacts.len()];
+        let mut empty = Vec::new();
+        for (e, k) in l.entries.iter().enumerate() {
+            match k {
+                Some(k) if (*k as usize) < contacts.len() && !seen[*k as usize] => seen[*k as usize] = true,
+                Some(k) => return bad(format!("entries[{e}] = {k}: not a listed contact, or named twice")),
+                None => empty.push(e as u32),
             }
-            used[p] |= 1 << slot;
         }
-        return Ok(());
-    }
-    let mut seen = vec![false; contacts.len()];
-    let mut empty = Vec::new();
-    for (e, k) in l.entries.iter().enumerate() {
-        match k {
-            Some(k) if (*k as usize) < contacts.len() && !seen[*k as usize] => seen[*k as usize] = true,
-            Some(k) => return bad(format!("entries[{e}] = {k}: not a listed contact, or named twice")),
-            None => empty.push(e as u32),
+        if seen.iter().any(|s| !s) {
+            return bad("every listed contact needs a store entry".into());
+        }
+        let mut free = l.free.clone();
+        free.sort_unstable();
+        if free != empty {
+            return bad("free must list exactly the empty entries, once each".into());
         }
     }
-    if seen.iter().any(|s| !s) {
-        return bad("every listed contact needs a store entry".into());
-    }
-    let mut free = l.free.clone();
-    free.sort_unstable();
-    if free != empty {
-        return bad("free must list exactly the empty entries, once each".into());
-    }
+    // The CPU keeps a contact in a slot of both monomers, the GPU in one of its owner i.
+    let sides = if l.backend == LayoutOf::Cpu { 2 } else { 1 };
     let mut used = vec![0u32; n];
     for (c, s) in contacts.iter().zip(&l.slots) {
-        for (p, slot) in [(c.i as usize, s[0]), (c.j as usize, s[1])] {
+        for (p, slot) in [(c.i as usize, s[0]), (c.j as usize, s[1])].into_iter().take(sides) {
             if slot as usize >= S || used[p] & (1 << slot) != 0 {
                 return bad(format!("slot {slot} of monomer {p} is out of range or taken twice"));
             }
@@ -206,9 +198,8 @@ fn listed_contact(
     quat: &[Quat],
     radius: f64,
 ) -> Result<Contact, KernelError> {
-    let dvec = pos[i] - pos[j];
-    let n_c = dvec.normalized();
-    let delta = 2.0 * radius - dvec.norm();
+    // What the spec leaves out is a contact of t = 0 at the current positions.
+    let fresh = Contact::touching(i, j, pos, quat, radius, false);
     // The spec's i/j may be given either way round; n1 belongs to the owner i.
     let (n1, n2) = if cs.i == i { (cs.n1, cs.n2) } else { (cs.n2, cs.n1) };
     let unit = |v: Option<[f64; 3]>, default: V3| -> Result<V3, KernelError> {
@@ -225,19 +216,18 @@ fn listed_contact(
         }
     };
     Ok(Contact {
-        i: i as u32,
-        j: j as u32,
-        n1: unit(n1, quat[i].rotate_inverse(-n_c))?,
-        n2: unit(n2, quat[j].rotate_inverse(n_c))?,
+        n1: unit(n1, fresh.n1)?,
+        n2: unit(n2, fresh.n2)?,
         // φ integrates (ω_i − ω_j)·n_c: the same whichever way round.
         twist: cs.twist_rad,
-        delta_prev: cs.delta_prev_m.unwrap_or(delta),
+        delta_prev: cs.delta_prev_m.unwrap_or(fresh.delta_prev),
         normal_prev: match cs.normal_prev {
             Some(a) if cs.i == i => V3::from_array(a),
             Some(a) => -V3::from_array(a),
-            None => n_c,
+            None => fresh.normal_prev,
         },
         y_prev: cs.y_prev.unwrap_or(0.0),
+        ..fresh
     })
 }
 
