@@ -400,13 +400,6 @@ async fn heartbeat(
 ) -> ApiResult<Json<wire::HeartbeatReply>> {
     let hb: wire::Heartbeat = parse_json(&body)?;
     let cancel = db::heartbeat(&st, id, &hb).await?;
-    if let Ok(Some((Some(w),))) = sqlx::query_as::<_, (Option<String>,)>("SELECT lease_worker FROM jobs WHERE id = ?")
-        .bind(id)
-        .fetch_optional(&st.read)
-        .await
-    {
-        st.metrics.seen(&w);
-    }
     Ok(Json(wire::HeartbeatReply { cancel, lease_s: st.cfg.lease_s }))
 }
 
@@ -461,11 +454,6 @@ async fn fail(
 ) -> ApiResult<Json<serde_json::Value>> {
     let f: wire::Fail = parse_json(&body)?;
     let state = db::fail(&st, id, &f).await?;
-    if let Ok(Some((kind,))) =
-        sqlx::query_as::<_, (String,)>("SELECT kind FROM jobs WHERE id = ?").bind(id).fetch_optional(&st.read).await
-    {
-        st.metrics.failed(&kind);
-    }
     Ok(Json(json!({"job_id": id, "state": state})))
 }
 

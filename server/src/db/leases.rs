@@ -90,16 +90,17 @@ pub async fn heartbeat(state: &AppState, id: i64, hb: &wire::Heartbeat) -> Resul
             .bind(id)
             .fetch_optional(&mut *tx)
             .await?;
-    let attempt: Option<(i64, Option<String>)> =
-        sqlx::query_as("SELECT number, outcome FROM attempts WHERE job_id = ? AND token = ?")
+    let attempt: Option<(i64, Option<String>, String)> =
+        sqlx::query_as("SELECT number, outcome, worker FROM attempts WHERE job_id = ? AND token = ?")
             .bind(id)
             .bind(&hb.token)
             .fetch_optional(&mut *tx)
             .await?;
     let stale = || Refused::Stale(format!("job {id}: the lease token is not the job's current lease"));
-    let (Some((st, lease, attempts)), Some((number, outcome))) = (job, attempt) else {
+    let (Some((st, lease, attempts)), Some((number, outcome, worker))) = (job, attempt) else {
         return Err(stale());
     };
+    state.metrics.seen(&worker);
     let ours = lease.as_deref() == Some(hb.token.as_str());
     let revive = st == "queued" && number == attempts && outcome.as_deref() == Some("expired");
     match st.as_str() {
@@ -381,13 +382,14 @@ pub async fn complete(
 pub async fn fail(state: &AppState, id: i64, f: &wire::Fail) -> Result<String, Refused> {
     let t = now();
     let mut tx = state.db.begin().await?;
-    let row: Option<(i64, i64)> =
-        sqlx::query_as("SELECT attempts, max_attempts FROM jobs WHERE id = ? AND state = 'leased' AND lease_token = ?")
-            .bind(id)
-            .bind(&f.token)
-            .fetch_optional(&mut *tx)
-            .await?;
-    let Some((attempts, max)) = row else {
+    let row: Option<(i64, i64, String)> = sqlx::query_as(
+        "SELECT attempts, max_attempts, kind FROM jobs WHERE id = ? AND state = 'leased' AND lease_token = ?",
+    )
+    .bind(id)
+    .bind(&f.token)
+    .fetch_optional(&mut *tx)
+    .await?;
+    let Some((attempts, max, kind)) = row else {
         return Err(Refused::Stale(format!("job {id}: the lease token is not the job's current lease")));
     };
     let error: String = f.error.chars().take(4000).collect();
@@ -415,6 +417,7 @@ pub async fn fail(state: &AppState, id: i64, f: &wire::Fail) -> Result<String, R
     let sweeps = sweeps_of(&mut tx, id).await?;
     tx.commit().await?;
     emit_job(state, id, sweeps, new_state, json!({"error": error}));
+    state.metrics.failed(&kind);
     Ok(new_state.to_string())
 }
 
