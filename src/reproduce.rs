@@ -68,9 +68,8 @@ fn recorded(a: &ReproduceArgs) -> Result<Value> {
         }
         (None, Some(id)) => {
             let base = a.server.trim_end_matches('/').to_string();
-            let c = worker::Client::new(&base, a.token.clone().filter(|t| !t.is_empty()))?;
-            let rt = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
-            rt.block_on(c.job(id)).with_context(|| format!("job {id} from {base}"))?
+            let c = crate::runner::client(&base, &a.token)?;
+            crate::runner::runtime()?.block_on(c.job(id)).with_context(|| format!("job {id} from {base}"))?
         }
         (None, None) => bail!("give a result file or --job ID"),
     };

@@ -108,7 +108,7 @@ pub fn init_tracing() {
     let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).try_init();
 }
 
-fn runtime() -> Result<tokio::runtime::Runtime> {
+pub(crate) fn runtime() -> Result<tokio::runtime::Runtime> {
     tokio::runtime::Builder::new_multi_thread().enable_all().build().context("tokio runtime")
 }
 
@@ -188,7 +188,7 @@ pub fn work(a: WorkArgs) -> Result<()> {
 }
 
 /// The coordinator's client (`worker::Client`, the workers' too); an empty token is none.
-fn client(base: &str, token: &Option<String>) -> Result<worker::Client> {
+pub(crate) fn client(base: &str, token: &Option<String>) -> Result<worker::Client> {
     worker::Client::new(base, token.clone().filter(|t| !t.is_empty()))
 }
 

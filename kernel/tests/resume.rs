@@ -27,6 +27,22 @@ fn fingerprint(run: &collision::CollisionRun, sim: &mut dyn kernel::Engine, prep
     ]
 }
 
+/// Fails naming the first of result, ledger, final state that differs, with the text
+/// around the first differing byte of each.
+fn assert_same(clean: &[String; 3], resumed: &[String; 3], context: &str) {
+    for (what, (a, b)) in ["result", "ledger", "final state"].iter().zip(clean.iter().zip(resumed)) {
+        if a != b {
+            let k = a.bytes().zip(b.bytes()).position(|(x, y)| x != y).unwrap_or(a.len().min(b.len()));
+            let from = k.saturating_sub(200);
+            panic!(
+                "{what} differs {context}:\n{}\n---\n{}",
+                &a[from..(k + 200).min(a.len())],
+                &b[from..(k + 200).min(b.len())]
+            );
+        }
+    }
+}
+
 fn prepared() -> collision::Prepared {
     let m = Material::silicate();
     let (r, d) = (m.radius_m, equilibrium_distance(&m));
@@ -88,22 +104,12 @@ fn a_collision_resumed_at_any_step_ends_bit_for_bit_as_the_uninterrupted_run() {
     stops.sort_unstable();
     stops.dedup();
     let resumed = run_with_stops(&prep, &rule, &stops);
-    for (what, (a, b)) in ["result", "ledger", "final state"].iter().zip(clean.iter().zip(&resumed)) {
-        if a != b {
-            let k = a.bytes().zip(b.bytes()).position(|(x, y)| x != y).unwrap_or(a.len().min(b.len()));
-            let from = k.saturating_sub(300);
-            panic!(
-                "{what} differs after resuming at {stops:?}:\n{}\n---\n{}",
-                &a[from..(k + 200).min(a.len())],
-                &b[from..(k + 200).min(b.len())]
-            );
-        }
-    }
+    assert_same(&clean, &resumed, &format!("after resuming at {stops:?}"));
     // Each stop on its own, too, and on another thread count.
     for &s in &stops[..3] {
         let pool = rayon::ThreadPoolBuilder::new().num_threads(3).build().unwrap();
         let one = pool.install(|| run_with_stops(&prep, &rule, &[s]));
-        assert!(one == clean, "resuming once at step {s} on 3 threads differs");
+        assert_same(&clean, &one, &format!("after resuming once at step {s} on 3 threads"));
     }
 }
 
@@ -147,16 +153,6 @@ fn on_the_gpu_a_collision_resumed_at_any_step_ends_bit_for_bit() {
         let touch = (run.touched_at_s.expect("the aggregates touch") / prep.scene.dt_s) as u64;
         let stops = [1, touch, touch + 1, touch + 137, 3999, 6101];
         let resumed = run_with_stops_on(&backend, &prep, &rule, &stops);
-        for (what, (a, b)) in ["result", "ledger", "final state"].iter().zip(clean.iter().zip(&resumed)) {
-            if a != b {
-                let k = a.bytes().zip(b.bytes()).position(|(x, y)| x != y).unwrap_or(a.len().min(b.len()));
-                let from = k.saturating_sub(200);
-                panic!(
-                    "{p}: {what} differs after resuming at {stops:?}:\n{}\n---\n{}",
-                    &a[from..(k + 100).min(a.len())],
-                    &b[from..(k + 100).min(b.len())]
-                );
-            }
-        }
+        assert_same(&clean, &resumed, &format!("{p}: after resuming at {stops:?}"));
     }
 }
