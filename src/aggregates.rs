@@ -1,11 +1,10 @@
 //! `bouncemap generate | inspect | export`: aggregate files at the edge of the kernel.
 
-use anyhow::{Context, Result};
+use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
 use kernel::aggregate::recipe::{self, Build, Recipe};
 use kernel::aggregate::{bam, format, sc, Aggregate};
 use serde::Serialize;
-use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -80,30 +79,29 @@ pub fn build(recipe: &Recipe) -> Result<Aggregate> {
     })
 }
 
-/// Static compaction takes minutes: one line per stage change, and at most one a
-/// second in between (a terminal gets them on one line), on stderr.
+/// Static compaction takes minutes: a bar on a terminal, a line per stage change and
+/// at most one every few seconds in between elsewhere, on stderr.
 fn sc_progress_printer() -> impl FnMut(&sc::Progress) -> bool {
-    let tty = std::io::stderr().is_terminal();
     let start = Instant::now();
-    let mut last: Option<(sc::Stage, f64)> = None;
+    let mut bar: Option<crate::progress::Progress> = None;
+    let mut stage: Option<sc::Stage> = None;
     move |p: &sc::Progress| {
-        let now = start.elapsed().as_secs_f64();
-        let new_stage = last.is_none_or(|(s, _)| s != p.stage);
-        if !new_stage && now - last.map_or(0.0, |(_, t)| t) < 1.0 {
-            return true;
-        }
-        if new_stage && tty && last.is_some() {
-            eprintln!();
-        }
-        last = Some((p.stage, now));
+        let bar = bar.get_or_insert_with(|| crate::progress::Progress::spinner("sc"));
         let line = format!(
             "sc {:?}: step {}  φ_core {:.4} (target {})  E_kin/monomer {:.2e} J  {} monomers  {:.0} s",
-            p.stage, p.steps, p.filling_factor_core, p.target, p.kinetic_energy_per_monomer_j, p.monomers, now
+            p.stage,
+            p.steps,
+            p.filling_factor_core,
+            p.target,
+            p.kinetic_energy_per_monomer_j,
+            p.monomers,
+            start.elapsed().as_secs_f64()
         );
-        if tty {
-            eprint!("\r{line}   ");
+        if stage != Some(p.stage) {
+            stage = Some(p.stage);
+            bar.note(p.steps, line);
         } else {
-            eprintln!("{line}");
+            bar.set(p.steps, line);
         }
         true
     }
@@ -148,56 +146,123 @@ pub enum ExportFormat {
     Vtk,
 }
 
-/// `export`: an aggregate file, or a state (a `--final-state` or `simulate` scene, JSON),
-/// as a file a viewer reads. `projectile_monomers` marks the first N monomers of a
-/// collision's state as the projectile (origin 0) and the rest as the target (1).
-pub fn export(path: &Path, fmt: ExportFormat, out: Option<PathBuf>, projectile_monomers: Option<usize>) -> Result<()> {
+/// `export`: an aggregate file, a state (a `--final-state` or `simulate` scene, JSON) or
+/// a collision's frames (`collide --frames`, a job's frames artifact) as a file a viewer
+/// reads. `projectile_monomers` marks the first N monomers of a collision's state as the
+/// projectile (origin 0) and the rest as the target (1).
+#[derive(clap::Args, Debug)]
+pub struct ExportArgs {
+    /// An aggregate file, a state (`collide --final-state`, `simulate --final-state`)
+    /// or frames (`collide --frames`, a job's frames artifact).
+    #[arg(required_unless_present = "job")]
+    pub file: Option<PathBuf>,
+    /// Or a finished collision job's frames, by id (with --server, --token).
+    #[arg(long, conflicts_with = "file")]
+    pub job: Option<i64>,
+    #[arg(long, default_value = "http://127.0.0.1:8470")]
+    pub server: String,
+    #[arg(long, env = "BOUNCEMAP_SUBMIT_TOKEN", hide_env_values = true)]
+    pub token: Option<String>,
+    #[arg(long, value_enum)]
+    pub format: ExportFormat,
+    /// Write here instead of stdout (VTK of several frames: one file each beside it).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// A collision's state: its first N monomers are the projectile (origin 0).
+    #[arg(long)]
+    pub projectile_monomers: Option<usize>,
+}
+
+pub fn export(a: ExportArgs) -> Result<()> {
+    match (&a.file, a.job) {
+        (Some(f), _) => export_file(f, a.format, a.out, a.projectile_monomers),
+        (None, Some(id)) => {
+            let base = a.server.trim_end_matches('/').to_string();
+            let c = crate::runner::client(&base, &a.token)?;
+            let rt = crate::runner::runtime()?;
+            let job = rt.block_on(c.job(id)).with_context(|| format!("job {id} from {base}"))?;
+            let Some(hash) = job["result"]["frames_artifact"].as_str() else {
+                bail!("job {id} has no frames (not a finished collision, or its sweep asked for \"frames\": 0)");
+            };
+            let bytes = rt.block_on(c.get_artifact(hash)).with_context(|| format!("job {id}'s frames from {base}"))?;
+            let frames = wire::frames::Frames::decode(&bytes[..]).with_context(|| format!("job {id}'s frames"))?;
+            write_frames(&frames, a.format, a.out, &format!("bouncemap job {id} ({base})"))
+        }
+        (None, None) => bail!("give a file or --job ID"),
+    }
+}
+
+fn export_file(path: &Path, fmt: ExportFormat, out: Option<PathBuf>, projectile_monomers: Option<usize>) -> Result<()> {
     let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
     let is_scene = bytes.iter().find(|b| !b.is_ascii_whitespace()) == Some(&b'{');
-    let text = if is_scene {
+    let title = format!("bouncemap {}", path.display());
+    if bytes.starts_with(&[0x1f, 0x8b]) {
+        // gzip: a frames artifact.
+        let frames = wire::frames::Frames::decode(&bytes[..]).with_context(|| format!("frames {}", path.display()))?;
+        return write_frames(&frames, fmt, out, &title);
+    }
+    let frames = if is_scene {
         if matches!(fmt, ExportFormat::Json | ExportFormat::Xyz) {
-            anyhow::bail!("--format {fmt:?}: a state exports as extxyz or vtk (json and xyz are for aggregate files)");
+            bail!("--format {fmt:?}: a state exports as extxyz or vtk (json and xyz are for aggregate files)");
         }
         let scene = kernel::Scene::from_json(std::str::from_utf8(&bytes).context("not UTF-8")?)
             .with_context(|| format!("state {}", path.display()))?;
         let sim = kernel::CpuSim::new(&scene).with_context(|| format!("state {}", path.display()))?;
         let n = sim.len();
         if let Some(p) = projectile_monomers.filter(|p| *p > n) {
-            anyhow::bail!("--projectile-monomers {p}: the state has {n} monomers");
+            bail!("--projectile-monomers {p}: the state has {n} monomers");
         }
-        let contacts: Vec<(u32, u32)> = sim.contact_pairs().iter().map(|&(i, j)| (i as u32, j as u32)).collect();
-        let frame = kernel::aggregate::frames::Frame {
-            positions: sim.positions(),
-            velocities: Some(sim.velocities()),
-            contacts: &contacts,
-            radius_m: sim.derived.radius,
-            origin: projectile_monomers.map(|p| (0..n).map(|k| u8::from(k >= p)).collect()),
-            time_s: scene.start_time_s,
-        };
-        let title = format!("bouncemap state {}", path.display());
-        if fmt == ExportFormat::Vtk {
-            frame.to_vtk(&title)
-        } else {
-            frame.to_extxyz(&title)
-        }
+        let f = kernel::frames::frame(
+            "state",
+            0,
+            scene.start_time_s,
+            sim.positions(),
+            Some(sim.velocities()),
+            sim.contact_pairs().iter().copied(),
+        );
+        wire::frames::Frames::new(sim.derived.radius, n, projectile_monomers, vec![f])
     } else {
         let agg = format::from_bytes(&bytes).with_context(|| format!("aggregate {}", path.display()))?;
-        let frame = kernel::aggregate::frames::Frame {
-            positions: &agg.positions,
-            velocities: None,
-            contacts: &agg.contacts,
-            radius_m: agg.monomer_radius_m,
-            origin: None,
-            time_s: 0.0,
-        };
-        let title = format!("bouncemap aggregate, {} method, seed {}", agg.provenance.method, agg.provenance.seed);
         match fmt {
-            ExportFormat::Json => format::to_json(&agg),
-            ExportFormat::Xyz => format::to_xyz(&agg),
-            ExportFormat::Extxyz => frame.to_extxyz(&title),
-            ExportFormat::Vtk => frame.to_vtk(&title),
+            ExportFormat::Json => return write_text(&format::to_json(&agg), out),
+            ExportFormat::Xyz => return write_text(&format::to_xyz(&agg), out),
+            _ => {}
         }
+        let contacts = agg.contacts.iter().map(|&(i, j)| (i as usize, j as usize));
+        let f = kernel::frames::frame("aggregate", 0, 0.0, &agg.positions, None, contacts);
+        wire::frames::Frames::new(agg.monomer_radius_m, agg.positions.len(), None, vec![f])
     };
+    write_frames(&frames, fmt, out, &title)
+}
+
+/// Frames as extended XYZ (all of them, one block each) or VTK (one file per frame:
+/// `OUT` itself for one frame, `OUT` with `-K-LABEL` before its extension for several).
+pub fn write_frames(frames: &wire::frames::Frames, fmt: ExportFormat, out: Option<PathBuf>, title: &str) -> Result<()> {
+    match fmt {
+        ExportFormat::Extxyz => write_text(&frames.to_extxyz(title), out),
+        ExportFormat::Vtk if frames.frames.len() == 1 => write_text(&frames.to_vtk(0, title), out),
+        ExportFormat::Vtk => {
+            let Some(out) = out else {
+                bail!(
+                    "--format vtk: {} frames are a file each; give --out (frame K is written as OUT-K-LABEL.vtk)",
+                    frames.frames.len()
+                );
+            };
+            let stem = out.with_extension("");
+            for (k, f) in frames.frames.iter().enumerate() {
+                let p = PathBuf::from(format!("{}-{k}-{}.vtk", stem.display(), f.label));
+                std::fs::write(&p, frames.to_vtk(k, title)).with_context(|| format!("writing {}", p.display()))?;
+                eprintln!("wrote {}", p.display());
+            }
+            Ok(())
+        }
+        ExportFormat::Json | ExportFormat::Xyz => {
+            bail!("--format {fmt:?}: frames export as extxyz or vtk (json and xyz are for aggregate files)")
+        }
+    }
+}
+
+fn write_text(text: &str, out: Option<PathBuf>) -> Result<()> {
     match out {
         Some(p) => std::fs::write(&p, text).with_context(|| format!("writing {}", p.display())),
         None => {

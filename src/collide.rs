@@ -7,7 +7,6 @@ use kernel::aggregate::recipe::Recipe;
 use kernel::aggregate::Aggregate;
 use kernel::collision::{self, CollisionSpec, Orientation, StopRule, Thresholds};
 use serde::Serialize;
-use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -52,6 +51,14 @@ pub struct CollideArgs {
     /// Write the final state (a scene that `outcome` classifies or `simulate` resumes).
     #[arg(long)]
     pub final_state: Option<PathBuf>,
+    /// Write the collision's frames (start, touch, turning point, end: `--keep-frames`)
+    /// here; `bouncemap export FILE --format extxyz|vtk` turns them into viewer files.
+    #[arg(long)]
+    pub frames: Option<PathBuf>,
+    /// How many frames `--frames` keeps (docs/collisions.md: the first four are start,
+    /// touch, turning point and end; more are evenly spaced after touch), 1 to 64.
+    #[arg(long, default_value_t = wire::frames::DEFAULT_FRAMES)]
+    pub keep_frames: u32,
     #[arg(long)]
     pub threads: Option<usize>,
     #[command(flatten)]
@@ -110,27 +117,40 @@ pub fn collide(a: CollideArgs) -> Result<()> {
     };
     let thresholds =
         Thresholds { sticking_gamma: a.sticking_gamma, bouncing_gamma2: a.bouncing_gamma2, ..Default::default() };
+    if a.frames.is_some() && !(1..=wire::frames::MAX_FRAMES).contains(&a.keep_frames) {
+        bail!("--keep-frames must lie in [1, {}], got {}", wire::frames::MAX_FRAMES, a.keep_frames);
+    }
     let pool = crate::thread_pool(a.threads)?;
-    let tty = std::io::stderr().is_terminal();
     let t0 = Instant::now();
     let backend = a.backend.resolve()?;
-    let (run, mut sim) = pool.install(|| {
-        collision::run_on(&backend, &prep, &rule, &thresholds, a.record_every_steps.max(1), |row, max_steps| {
-            if tty {
-                eprint!(
-                    "\r  t = {:.3e} s (≤ {:.1}% of max)  contacts {}  E_kin {:.3e} J   ",
+    let record_every = a.record_every_steps.max(1);
+    let (run, mut sim) = pool.install(|| -> Result<_> {
+        let mut runner = collision::CollisionRunner::new_on(&backend, &prep, &rule, &thresholds, record_every)?;
+        if a.frames.is_some() {
+            runner.keep_frames(a.keep_frames)?;
+        }
+        let mut bar = crate::progress::Progress::new(runner.max_steps(), "steps", "collide");
+        while !runner.advance(rule.check_every_steps, |_, _| {})? {
+            let row = runner.last_row();
+            bar.set(
+                runner.step(),
+                format!(
+                    "t = {:.3e} s  contacts {}  E_kin {:.3e} J  (step {} of at most {})",
                     row.time_s,
-                    100.0 * row.step as f64 / max_steps.max(1) as f64,
                     row.contacts,
-                    row.e_kin
-                );
-            }
-        })
+                    row.e_kin,
+                    runner.step(),
+                    runner.max_steps()
+                ),
+            );
+        }
+        bar.finish(format!("collide: {} steps", runner.step()));
+        Ok(runner.finish()?)
     })?;
-    if tty {
-        eprintln!();
-    }
     let wall = t0.elapsed().as_secs_f64();
+    if let (Some(p), Some(f)) = (&a.frames, &run.frames) {
+        std::fs::write(p, f.encode()).with_context(|| format!("writing {}", p.display()))?;
+    }
     if let Some(p) = &a.final_state {
         std::fs::write(p, serde_json::to_string(&sim.final_state(&prep.scene)?)?)
             .with_context(|| format!("writing {}", p.display()))?;

@@ -4,6 +4,7 @@ mod aggregates;
 mod backend;
 mod bench;
 mod collide;
+mod progress;
 mod reproduce;
 mod runner;
 mod simulate;
@@ -43,19 +44,9 @@ enum Command {
     Generate(aggregates::GenerateArgs),
     /// Print the structure of an aggregate file (JSON).
     Inspect { file: PathBuf },
-    /// Export an aggregate file as plain JSON or XYZ for other tools.
-    Export {
-        /// An aggregate file, or a state (`collide --final-state`, `simulate --final-state`).
-        file: PathBuf,
-        #[arg(long, value_enum)]
-        format: aggregates::ExportFormat,
-        /// Write here instead of stdout.
-        #[arg(long)]
-        out: Option<PathBuf>,
-        /// A collision's state: its first N monomers are the projectile (origin 0).
-        #[arg(long)]
-        projectile_monomers: Option<usize>,
-    },
+    /// Export an aggregate, a state or a collision's frames for other tools: extended
+    /// XYZ (OVITO, ASE), legacy VTK (ParaView), or an aggregate as plain JSON or XYZ.
+    Export(aggregates::ExportArgs),
     /// Collide two aggregates (files or generator specs) and print γ, γ₂, the outcome,
     /// the energy ledger and the provenance (JSON).
     Collide(Box<collide::CollideArgs>),
@@ -112,9 +103,7 @@ fn main() {
         Command::Gpus => backend::gpus(),
         Command::Generate(args) => aggregates::generate(args),
         Command::Inspect { file } => aggregates::inspect(&file),
-        Command::Export { file, format, out, projectile_monomers } => {
-            aggregates::export(&file, format, out, projectile_monomers)
-        }
+        Command::Export(a) => aggregates::export(a),
         Command::Collide(args) => collide::collide(*args),
         Command::Reproduce(args) => reproduce::reproduce(*args),
         Command::Outcome { state, velocity_m_s } => collide::outcome(&state, velocity_m_s),

@@ -2,7 +2,6 @@
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
-use std::io::IsTerminal;
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::time::Duration;
@@ -214,43 +213,27 @@ pub fn submit(a: SubmitArgs) -> Result<()> {
 
 /// A progress bar until the sweep is finished.
 async fn follow(c: &worker::Client, id: i64) -> Result<()> {
-    let tty = std::io::stderr().is_terminal();
-    let mut last = String::new();
+    let mut bar: Option<crate::progress::Progress> = None;
     loop {
         let s = c.sweep_status(id).await?;
         let k = &s.counts;
-        let frac = s.collisions_done as f64 / s.collisions_total.max(1) as f64;
-        let width = 30;
-        let filled = (frac * width as f64).round() as usize;
+        let bar = bar.get_or_insert_with(|| {
+            crate::progress::Progress::new(s.collisions_total, "collisions", &format!("sweep {id}"))
+        });
         let eta = s.eta_s.map(|e| format!("ETA {:.0} s", e)).unwrap_or_else(|| "ETA –".into());
         let line = format!(
-            "sweep {id} [{}{}] {}/{} collisions  running {}  queued {}  waiting {}  failed {}  dead {}  {eta}",
-            "#".repeat(filled),
-            "-".repeat(width - filled),
-            s.collisions_done,
-            s.collisions_total,
-            k.leased,
-            k.queued,
-            k.waiting,
-            k.failed,
-            k.dead
+            "sweep {id}: {}/{} collisions  running {}  queued {}  waiting {}  failed {}  dead {}  {eta}",
+            s.collisions_done, s.collisions_total, k.leased, k.queued, k.waiting, k.failed, k.dead
         );
-        if tty {
-            eprint!("\r{line}   ");
-        } else if line != last {
-            eprintln!("{line}");
-        }
-        last = line;
         if s.finished {
-            if tty {
-                eprintln!();
-            }
+            bar.finish(line);
             println!("{}", serde_json::to_string(&s)?);
             if k.dead > 0 {
                 bail!("sweep {id} finished with {} dead job(s); see `bouncemap status {id}`", k.dead);
             }
             return Ok(());
         }
+        bar.set(s.collisions_done, line);
         tokio::time::sleep(Duration::from_secs(1)).await;
     }
 }

@@ -5,7 +5,6 @@ use crate::{backend, thread_pool};
 use anyhow::{Context, Result};
 use kernel::{LedgerRow, Scene};
 use serde::Serialize;
-use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -36,25 +35,13 @@ pub struct Provenance {
 }
 
 fn progress_printer(total_steps: u64) -> impl FnMut(&LedgerRow) {
-    let tty = std::io::stderr().is_terminal();
-    let start = Instant::now();
+    let mut bar = crate::progress::Progress::new(total_steps, "steps", "simulate");
     move |row: &LedgerRow| {
-        if tty {
-            let frac = row.step as f64 / total_steps.max(1) as f64;
-            let eta = if frac > 0.0 { start.elapsed().as_secs_f64() * (1.0 - frac) / frac } else { 0.0 };
-            eprint!(
-                "\r  step {}/{} ({:5.1} %)  t = {:.3e} s  contacts {}  E_kin {:.3e} J  ETA {:.0} s   ",
-                row.step,
-                total_steps,
-                100.0 * frac,
-                row.time_s,
-                row.contacts,
-                row.e_kin,
-                eta
-            );
-            if row.step >= total_steps {
-                eprintln!();
-            }
+        let line = format!("t = {:.3e} s  contacts {}  E_kin {:.3e} J", row.time_s, row.contacts, row.e_kin);
+        if row.step >= total_steps {
+            bar.finish(format!("simulate: {} steps, {line}", row.step));
+        } else {
+            bar.set(row.step, format!("{line}  (step {} of {total_steps})", row.step));
         }
     }
 }

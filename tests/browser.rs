@@ -83,6 +83,27 @@ impl Driver {
     }
 }
 
+/// Standard base64 (a WebDriver screenshot).
+fn decode_base64(s: &str) -> Vec<u8> {
+    let val = |c: u8| match c {
+        b'A'..=b'Z' => c - b'A',
+        b'a'..=b'z' => c - b'a' + 26,
+        b'0'..=b'9' => c - b'0' + 52,
+        b'+' => 62,
+        b'/' => 63,
+        _ => panic!("not base64: {c}"),
+    } as u32;
+    let bytes: Vec<u8> = s.bytes().filter(|c| !c.is_ascii_whitespace() && *c != b'=').collect();
+    let mut out = Vec::with_capacity(bytes.len() * 3 / 4);
+    for chunk in bytes.chunks(4) {
+        let n = chunk.iter().enumerate().fold(0u32, |n, (k, &c)| n | val(c) << (18 - 6 * k));
+        for k in 0..chunk.len() - 1 {
+            out.push((n >> (16 - 8 * k)) as u8);
+        }
+    }
+    out
+}
+
 impl Drop for Driver {
     fn drop(&mut self) {
         let _ = http().delete(format!("{}/session/{}", self.base, self.session)).send();
@@ -146,6 +167,52 @@ fn the_page_shows_the_map_filling_in_with_hover_click_and_downloads() {
     let prov = drv.js("return document.getElementById('provenance').textContent");
     assert!(prov.as_str().unwrap().contains("\"backend\": \"cpu\""), "{prov}");
     assert!(drv.js("return document.getElementById('job-title').textContent").as_str().unwrap().contains("succeeded"));
+    // The collision in 3D: its frames drawn on the canvas (pixels, not blank), both
+    // bodies' colours, a drag rotates the view, a frame button shows another moment.
+    drv.wait_js(
+        "the 3D view",
+        "return !document.getElementById('view3d-fig').hidden && Number(document.getElementById('view3d').dataset.drawn) > 0",
+        Duration::from_secs(20),
+    );
+    let pixels = "const c = document.getElementById('view3d');         const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;         let ink = 0, blue = 0, orange = 0, sum = 0;         for (let i = 0; i < d.length; i += 4) { const [r, g, b] = [d[i], d[i + 1], d[i + 2]];           if (r < 245 || g < 245 || b < 245) ink++; if (b > r + 40) blue++; if (r > b + 40) orange++;           sum = (sum * 31 + r + 7 * g + 13 * b) % 1000000007; }         return [ink, blue, orange, sum];";
+    let before = drv.js(pixels);
+    let px = |v: &Value, k: usize| v[k].as_u64().unwrap();
+    assert!(px(&before, 0) > 2000, "the canvas is drawn: {before}");
+    assert!(px(&before, 1) > 200 && px(&before, 2) > 200, "projectile blue and target orange: {before}");
+    let frames = drv.js("return [...document.querySelectorAll('#view3d-frames button')].map(b => b.textContent)");
+    let frames: Vec<&str> = frames.as_array().unwrap().iter().map(|v| v.as_str().unwrap()).collect();
+    assert!(frames.contains(&"touch") && frames.contains(&"end"), "{frames:?}");
+    assert_eq!(drv.js("return document.getElementById('view3d').dataset.frame"), json!("end"));
+    let canvas = drv.element("#view3d");
+    drv.call(
+        "POST",
+        "/actions",
+        json!({"actions": [{"type": "pointer", "id": "drag", "parameters": {"pointerType": "mouse"}, "actions": [
+            {"type": "pointerMove", "duration": 0, "origin": {key: &canvas}, "x": 0, "y": 0},
+            {"type": "pointerDown", "button": 0},
+            {"type": "pointerMove", "duration": 200, "origin": {key: &canvas}, "x": 90, "y": 40},
+            {"type": "pointerUp", "button": 0}]}]}),
+    );
+    let after = drv.js(pixels);
+    assert_ne!(px(&before, 3), px(&after, 3), "dragging rotates the view");
+    assert!(px(&after, 0) > 2000, "still drawn after rotating: {after}");
+    // A screenshot of the view for docs/ (BOUNCEMAP_DOCS_SCREENSHOTS=1 writes it there).
+    if let Some(b64) = drv.call("GET", &format!("/element/{canvas}/screenshot"), json!({})).as_str() {
+        let png = decode_base64(b64);
+        assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+        let _ = std::fs::write(d.join("view3d.png"), &png);
+        if std::env::var_os("BOUNCEMAP_DOCS_SCREENSHOTS").is_some() {
+            std::fs::write(concat!(env!("CARGO_MANIFEST_DIR"), "/docs/view3d.png"), &png).unwrap();
+        }
+    }
+    drv.js("document.querySelector('#view3d-frames button').click(); return true");
+    assert_ne!(drv.js("return document.getElementById('view3d').dataset.frame"), json!("end"), "another frame shown");
+    // One click to an OVITO-ready file: the extended XYZ download of all frames.
+    let xyz_link = drv.js("return document.getElementById('frames-extxyz').href");
+    let xyz = http().get(xyz_link.as_str().unwrap()).send().unwrap().text().unwrap();
+    let first = xyz.lines().next().unwrap_or("").parse::<usize>().expect("an atom count");
+    assert!(xyz.lines().nth(1).unwrap().contains("Properties=species:S:1:pos:R:3"), "{}", &xyz[..200.min(xyz.len())]);
+    assert_eq!(xyz.lines().count(), frames.len() * (first + 2), "one block per frame");
     // A screenshot for whoever debugs this test (not compared to anything).
     if let Some(b64) = drv.call("GET", "/screenshot", json!({})).as_str() {
         let _ = std::fs::write(d.join("page.b64"), b64);

@@ -484,11 +484,33 @@ fn states_and_aggregates_export_for_viewers() {
     let out = bin()
         .args(["collide", "--projectile", agg.to_str().unwrap(), "--target", "cpe:d=6,phi=0.4,seed=2"])
         .args(["--velocity-m-s", "5", "--final-state", state.to_str().unwrap()])
+        .args(["--frames", d.join("frames.gz").to_str().unwrap(), "--keep-frames", "7"])
         .output()
         .unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let result: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let n = result["monomers"].as_u64().unwrap() as usize;
+    // The collision's frames: a trajectory in extended XYZ, one VTK file per frame.
+    let frames = d.join("frames.gz");
+    let out = bin().args(["export", frames.to_str().unwrap(), "--format", "extxyz"]).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let traj = String::from_utf8(out.stdout).unwrap();
+    let headers: Vec<&str> = traj.lines().filter(|l| l.starts_with("Properties=")).collect();
+    assert!((5..=7).contains(&headers.len()), "start, touch, turning, end and some between: {}", headers.len());
+    assert!(headers.first().unwrap().contains("frame=start") && headers.last().unwrap().contains("frame=end"));
+    assert_eq!(traj.lines().count(), headers.len() * (n + 2));
+    let vtk = d.join("frames.vtk");
+    let st =
+        bin().args(["export", frames.to_str().unwrap(), "--format", "vtk", "--out", vtk.to_str().unwrap()]).status();
+    assert!(st.unwrap().success());
+    let written: Vec<_> = std::fs::read_dir(&d)
+        .unwrap()
+        .filter_map(|e| e.ok()?.file_name().into_string().ok())
+        .filter(|f| f.starts_with("frames-") && f.ends_with(".vtk"))
+        .collect();
+    assert_eq!(written.len(), headers.len(), "{written:?}");
+    assert!(written.contains(&"frames-0-start.vtk".to_string()), "{written:?}");
+    assert!(run_err(&["export", frames.to_str().unwrap(), "--format", "vtk"]).contains("give --out"));
     let np = run_ok(&["inspect", agg.to_str().unwrap()])["monomers"].as_u64().unwrap().to_string();
     let export = |file: &PathBuf, fmt: &str, extra: &[&str]| -> String {
         let out = bin().args(["export", file.to_str().unwrap(), "--format", fmt]).args(extra).output().unwrap();

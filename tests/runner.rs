@@ -63,10 +63,12 @@ fn two_workers_complete_a_sweep_with_one_result_per_cell() {
     let job = get(&s.base, &format!("/api/v1/jobs/{}", m1["cells"][3]["job_id"]));
     let spec = &job["spec"];
     let recipe = |k: &str| serde_json::from_value::<wire::Recipe>(spec[k]["recipe"].clone()).unwrap().to_string();
+    let frames_file = d.join("cli-frames.json.gz");
     let out = bin()
         .args(["collide", "--projectile", &recipe("projectile"), "--target", &recipe("target")])
         .args(["--velocity-m-s", &spec["velocity_m_s"].to_string(), "--orientation", "aligned"])
-        .args(["--max-time-s", &tiny()["max_time_s"].to_string()])
+        .args(["--max-time-s", &tiny()["max_time_s"].to_string(), "--frames"])
+        .arg(&frames_file)
         .output()
         .unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
@@ -78,6 +80,22 @@ fn two_workers_complete_a_sweep_with_one_result_per_cell() {
         assert_eq!(cli[k], job["result"][k], "{k}");
     }
     assert_eq!(cli["provenance"]["stop_rule"], job["result"]["provenance"]["stop_rule"]);
+    // Its frames too (start, touch, turning point, end), as the page and export get them.
+    let job_id = m1["cells"][3]["job_id"].as_i64().unwrap();
+    let served = get(&s.base, &format!("/api/v1/jobs/{job_id}/frames"));
+    let cli_frames = wire::frames::Frames::decode(&std::fs::read(&frames_file).unwrap()[..]).unwrap();
+    assert_eq!(served, serde_json::to_value(&cli_frames).unwrap(), "the worker's frames are collide's");
+    let labels: Vec<&str> = cli_frames.frames.iter().map(|f| f.label.as_str()).collect();
+    assert_eq!(labels, ["start", "touch", "turning", "end"]);
+    let one = bin().args(["export", "--job", &job_id.to_string(), "--server", &s.base, "--format", "extxyz"]).output();
+    let one = one.unwrap();
+    assert!(one.status.success(), "{}", String::from_utf8_lossy(&one.stderr));
+    let served_xyz = http().get(format!("{}/api/v1/jobs/{job_id}/frames.extxyz", s.base)).send().unwrap();
+    assert!(served_xyz.headers()["content-disposition"].to_str().unwrap().contains("frames.extxyz"));
+    let strip = |t: &str| t.lines().filter(|l| !l.contains("comment=")).collect::<Vec<_>>().join("\n");
+    assert_eq!(strip(&String::from_utf8(one.stdout).unwrap()), strip(&served_xyz.text().unwrap()));
+    let no = http().get(format!("{}/api/v1/jobs/1/frames", s.base)).send().unwrap();
+    assert_eq!(no.status().as_u16(), 404, "an aggregate job has no frames");
 }
 
 /// Results do not depend on how many runners a worker has (each its own thread pool of

@@ -281,6 +281,153 @@ function ledgerSvg(rows) {
   return s + "</svg>";
 }
 
+// The 3D view of a collision's frames (wire::frames): the monomers as shaded spheres,
+// drawn far to near on a 2D canvas (orthographic), rotated by dragging, zoomed by the
+// wheel, coloured by body of origin or by fragment (largest first). No library.
+const ORIGIN_COLOURS = ["#2b6cb0", "#dd6b20"];
+const FRAGMENT_COLOURS = ["#4a5568", "#e53e3e", "#38a169", "#d69e2e", "#805ad5", "#319795", "#d53f8c", "#3182ce", "#c05621", "#718096"];
+const view = { frames: null, k: 0, rot: [1, 0, 0, 0, 1, 0, 0, 0, 1], zoom: 1, drag: null };
+
+function matMul(a, b) {
+  const c = new Array(9).fill(0);
+  for (let i = 0; i < 3; i++) for (let j = 0; j < 3; j++) for (let k = 0; k < 3; k++) c[3 * i + j] += a[3 * i + k] * b[3 * k + j];
+  return c;
+}
+function rotX(t) { const c = Math.cos(t), s = Math.sin(t); return [1, 0, 0, 0, c, -s, 0, s, c]; }
+function rotY(t) { const c = Math.cos(t), s = Math.sin(t); return [c, 0, s, 0, 1, 0, -s, 0, c]; }
+
+function hexRgb(h) { return [1, 3, 5].map((k) => parseInt(h.slice(k, k + 2), 16)); }
+
+// Each monomer's colour index: origin (0 projectile, 1 target) or fragment rank by size.
+function colourIndex(f) {
+  if ($("view3d-colour").value === "origin" && view.frames.projectile_monomers !== undefined) {
+    const p = view.frames.projectile_monomers;
+    return f.fragment.map((_, k) => (k < p ? 0 : 1));
+  }
+  const size = new Map();
+  for (const id of f.fragment) size.set(id, (size.get(id) || 0) + 1);
+  const rank = new Map([...size.entries()].sort((a, b) => b[1] - a[1] || a[0] - b[0]).map(([id], r) => [id, r]));
+  return f.fragment.map((id) => Math.min(rank.get(id), FRAGMENT_COLOURS.length - 1));
+}
+
+function drawView() {
+  const canvas = $("view3d");
+  const ctx = canvas.getContext("2d");
+  const W = canvas.width, H = canvas.height;
+  ctx.fillStyle = "#ffffff";
+  ctx.fillRect(0, 0, W, H);
+  if (!view.frames) return;
+  const f = view.frames.frames[view.k];
+  const n = f.positions_um.length;
+  // Centre on the frame's centroid; fit the start of the run (frame 0) so frames compare.
+  const c = [0, 1, 2].map((a) => f.positions_um.reduce((s, p) => s + p[a], 0) / Math.max(1, n));
+  const f0 = view.frames.frames[0];
+  const c0 = [0, 1, 2].map((a) => f0.positions_um.reduce((s, p) => s + p[a], 0) / Math.max(1, n));
+  let extent = 0;
+  for (const p of f0.positions_um) extent = Math.max(extent, Math.hypot(p[0] - c0[0], p[1] - c0[1], p[2] - c0[2]));
+  const r = view.frames.radius_m * 1e6;
+  const scale = (view.zoom * 0.45 * Math.min(W, H)) / (extent + r);
+  const R = view.rot;
+  const pts = new Array(n);
+  let zmin = Infinity, zmax = -Infinity;
+  for (let k = 0; k < n; k++) {
+    const p = f.positions_um[k];
+    const x = p[0] - c[0], y = p[1] - c[1], z = p[2] - c[2];
+    const X = R[0] * x + R[1] * y + R[2] * z, Y = R[3] * x + R[4] * y + R[5] * z, Z = R[6] * x + R[7] * y + R[8] * z;
+    pts[k] = [X, Y, Z, k];
+    zmin = Math.min(zmin, Z);
+    zmax = Math.max(zmax, Z);
+  }
+  pts.sort((a, b) => a[2] - b[2]); // far (small z) first
+  const idx = colourIndex(f);
+  const palette = ($("view3d-colour").value === "origin" && view.frames.projectile_monomers !== undefined ? ORIGIN_COLOURS : FRAGMENT_COLOURS).map(hexRgb);
+  const rp = Math.max(1, r * scale);
+  for (const [X, Y, Z, k] of pts) {
+    const depth = zmax > zmin ? (Z - zmin) / (zmax - zmin) : 1;
+    const light = 0.55 + 0.45 * depth;
+    const [cr, cg, cb] = palette[idx[k]];
+    const sx = W / 2 + X * scale, sy = H / 2 - Y * scale;
+    ctx.beginPath();
+    ctx.arc(sx, sy, rp, 0, 2 * Math.PI);
+    ctx.fillStyle = `rgb(${Math.round(cr * light)},${Math.round(cg * light)},${Math.round(cb * light)})`;
+    ctx.fill();
+    if (rp > 3) {
+      ctx.lineWidth = 0.6;
+      ctx.strokeStyle = "rgba(0,0,0,0.35)";
+      ctx.stroke();
+      ctx.beginPath();
+      ctx.arc(sx - rp * 0.35, sy - rp * 0.35, rp * 0.3, 0, 2 * Math.PI);
+      ctx.fillStyle = `rgba(255,255,255,${0.35 * light})`;
+      ctx.fill();
+    }
+  }
+  canvas.dataset.drawn = String(n);
+  canvas.dataset.frame = f.label;
+  const frags = new Set(f.fragment).size;
+  $("view3d-label").textContent = `${f.label} at t = ${(f.time_s * 1e6).toFixed(3)} µs (step ${f.step}), ${n} monomers, ${frags} fragment${frags === 1 ? "" : "s"}`;
+  $("view3d-legend").textContent =
+    $("view3d-colour").value === "origin" && view.frames.projectile_monomers !== undefined
+      ? "blue: projectile · orange: target"
+      : "grey: the largest fragment · then red, green, yellow, … by size";
+}
+
+function showFrame(k) {
+  view.k = k;
+  for (const b of $("view3d-frames").querySelectorAll("button")) b.setAttribute("aria-pressed", String(Number(b.dataset.k) === k));
+  drawView();
+}
+
+async function loadFrames(id) {
+  $("view3d-fig").hidden = true;
+  view.frames = null;
+  let frames;
+  try {
+    frames = await getJSON(`/api/v1/jobs/${id}/frames`);
+  } catch (e) {
+    return; // no frames kept (`frames: 0`) or not a finished collision
+  }
+  view.frames = frames;
+  view.zoom = 1;
+  view.rot = matMul(rotX(-0.35), rotY(0.5));
+  const box = $("view3d-frames");
+  box.replaceChildren();
+  frames.frames.forEach((f, k) => {
+    const b = document.createElement("button");
+    b.type = "button";
+    b.dataset.k = k;
+    b.textContent = f.label === "t" ? `t = ${(f.time_s * 1e6).toFixed(2)} µs` : f.label;
+    b.addEventListener("click", () => showFrame(k));
+    box.appendChild(b);
+  });
+  download($("frames-extxyz"), `/api/v1/jobs/${id}/frames.extxyz`, `job-${id}-frames.extxyz`);
+  $("view3d-fig").hidden = false;
+  showFrame(frames.frames.length - 1);
+}
+
+(function viewControls() {
+  const canvas = $("view3d");
+  canvas.addEventListener("pointerdown", (e) => {
+    view.drag = [e.clientX, e.clientY];
+    canvas.setPointerCapture(e.pointerId);
+  });
+  canvas.addEventListener("pointermove", (e) => {
+    if (!view.drag) return;
+    const [x0, y0] = view.drag;
+    view.drag = [e.clientX, e.clientY];
+    view.rot = matMul(matMul(rotY((e.clientX - x0) * 0.01), rotX((e.clientY - y0) * 0.01)), view.rot);
+    drawView();
+  });
+  const end = () => (view.drag = null);
+  canvas.addEventListener("pointerup", end);
+  canvas.addEventListener("pointercancel", end);
+  canvas.addEventListener("wheel", (e) => {
+    e.preventDefault();
+    view.zoom = Math.min(20, Math.max(0.2, view.zoom * Math.exp(-e.deltaY * 0.001)));
+    drawView();
+  }, { passive: false });
+  $("view3d-colour").addEventListener("change", drawView);
+})();
+
 async function showJob(id) {
   const job = await getJSON(`/api/v1/jobs/${id}`);
   $("job").hidden = false;
@@ -325,6 +472,8 @@ async function showJob(id) {
       })
       .catch((e) => ($("ledger-plot").innerHTML = `<p>No ledger (${e.message}).</p>`));
   } else $("ledger-plot").innerHTML = "<p>No ledger recorded.</p>";
+  if (job.kind === "collision" && job.state === "succeeded" && res.frames_artifact) loadFrames(id);
+  else $("view3d-fig").hidden = true;
   const tb = $("attempts").querySelector("tbody");
   tb.replaceChildren();
   for (const a of job.attempt_history || []) {

@@ -4,6 +4,7 @@
 use crate::aggregate::{components, Aggregate};
 use crate::backend::Backend;
 use crate::engine::Engine;
+use crate::frames::FrameLog;
 use crate::ledger::LedgerRow;
 use crate::math::{Quat, V3};
 use crate::rng::Rng;
@@ -371,6 +372,9 @@ pub struct CollisionRun {
     pub ledger: Vec<LedgerRow>,
     pub analysis: Analysis,
     pub coordination_number_before: f64,
+    /// The frames kept (`CollisionRunner::keep_frames`); absent when none were asked for.
+    #[serde(skip)]
+    pub frames: Option<wire::frames::Frames>,
 }
 
 /// A collision's progress at a step boundary: everything a resumed run needs besides
@@ -544,6 +548,9 @@ pub struct Checkpoint {
     /// (`Engine::exact_sums`; then `counters` is absent).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub exact_sums: Option<Vec<f64>>,
+    /// The frames kept so far (`crate::frames::FrameLog`); absent when none are kept.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub frames: Option<crate::frames::FrameLog>,
 }
 
 /// The checkpoint format's version (in `wire`: the coordinator checks uploads against it).
@@ -567,6 +574,7 @@ pub struct CollisionRunner<'a> {
     stop: Option<CollisionStop>,
     /// `prep.impact_energy_j()`, once.
     impact_energy_j: f64,
+    frames: FrameLog,
 }
 
 impl<'a> CollisionRunner<'a> {
@@ -634,7 +642,7 @@ impl<'a> CollisionRunner<'a> {
         if let Some(sums) = &cp.exact_sums {
             sim.restore_exact_sums(sums)?;
         }
-        Ok(Self::with(
+        let mut r = Self::with(
             prep,
             rule,
             thresholds,
@@ -645,7 +653,11 @@ impl<'a> CollisionRunner<'a> {
             cp.diss_history,
             cp.ledger,
             cp.coordination_number_before,
-        ))
+        );
+        if let Some(f) = cp.frames {
+            r.frames = f;
+        }
+        Ok(r)
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -679,7 +691,23 @@ impl<'a> CollisionRunner<'a> {
             reach,
             stop: None,
             impact_energy_j: prep.impact_energy_j(),
+            frames: FrameLog::new(0, rule.check_every_steps),
         }
+    }
+
+    /// Keep `n` frames of the collision (`crate::frames`: end, touch, turning point,
+    /// start, then evenly spaced ones). Call before the first `advance`; a resumed
+    /// runner keeps its checkpoint's frames when it asked for the same `n`.
+    pub fn keep_frames(&mut self, n: u32) -> Result<(), KernelError> {
+        if self.frames.keep == n.min(wire::frames::MAX_FRAMES) {
+            return Ok(());
+        }
+        self.frames = FrameLog::new(n, self.rule.check_every_steps);
+        if self.step == 0 && self.frames.wants_start() {
+            let s = self.sim.snapshot()?;
+            self.frames.set_start(&s);
+        }
+        Ok(())
     }
 
     pub fn step(&self) -> u64 {
@@ -712,6 +740,7 @@ impl<'a> CollisionRunner<'a> {
             // its pending losses early); the others give the row of this step.
             counters: if exact.is_some() { None } else { Some(self.sim.ledger_row()?) },
             exact_sums: exact,
+            frames: (self.frames.keep > 0).then(|| self.frames.clone()),
         })
     }
 
@@ -754,6 +783,10 @@ impl<'a> CollisionRunner<'a> {
                 // decide the outcome (the body may still break up); that case ends
                 // when the dissipation settles.
                 let snap = self.sim.snapshot()?;
+                if self.frames.keep > 0 {
+                    let elastic = row.u_normal + row.u_roll + row.u_slide + row.u_twist;
+                    self.frames.observe(step, step as f64 * dt, elastic, &snap);
+                }
                 let set = FragmentSet::of(&snap.pos, &snap.vel, &snap.pairs);
                 let gamma = *set.monomers.iter().max().unwrap() as f64 / n as f64;
                 let dominant = gamma > self.thresholds.sticking_gamma;
@@ -798,6 +831,13 @@ impl<'a> CollisionRunner<'a> {
         }
         let snap = self.sim.snapshot()?;
         let analysis = analyse(&snap.pos, &snap.vel, &snap.pairs, self.prep.velocity_m_s, &self.thresholds);
+        let frames = std::mem::take(&mut self.frames).finish(
+            self.step,
+            self.step as f64 * self.sim.dt(),
+            &snap,
+            self.sim.derived().radius,
+            self.prep.projectile_monomers,
+        );
         let run = CollisionRun {
             record_every_steps: self.record_every,
             stop_reason: stop,
@@ -807,6 +847,7 @@ impl<'a> CollisionRunner<'a> {
             ledger: self.ledger,
             analysis,
             coordination_number_before: self.nc_before,
+            frames,
         };
         Ok((run, self.sim))
     }

@@ -8,6 +8,7 @@ pub mod builders;
 pub mod collision;
 pub mod cpu;
 pub mod engine;
+pub mod frames;
 #[cfg(feature = "gpu")]
 pub mod gpu;
 pub mod jkr;

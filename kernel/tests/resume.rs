@@ -9,18 +9,20 @@ use kernel::Material;
 
 mod common;
 
-/// The outcome of a run, as bits: the result's scalars, every ledger row and the final
-/// state (contacts, their layout and forces included), as JSON (which round-trips f64).
+/// The outcome of a run, as bits: the result's scalars and its frames, every ledger row
+/// and the final state (contacts, their layout and forces included), as JSON (which
+/// round-trips f64).
 fn fingerprint(run: &collision::CollisionRun, sim: &mut dyn kernel::Engine, prep: &collision::Prepared) -> [String; 3] {
     let a = &run.analysis;
     [
         format!(
-            "{:?} {} {:?} {:?} {:?}",
+            "{:?} {} {:?} {:?} {:?} {}",
             run.stop_reason,
             run.steps,
             a.gamma.to_bits(),
             a.gamma2.to_bits(),
-            run.touched_at_s
+            run.touched_at_s,
+            serde_json::to_string(&run.frames).unwrap()
         ),
         serde_json::to_string(&run.ledger).unwrap(),
         serde_json::to_string(&sim.final_state(&prep.scene).unwrap()).unwrap(),
@@ -56,8 +58,11 @@ fn prepared() -> collision::Prepared {
     collision::prepare(&a, &b, &spec).unwrap()
 }
 
-/// Run to the end, checkpointing and resuming (through JSON, as a worker does) at each
-/// of `stops`.
+/// Frames kept in these runs: every kind (start, touch, turning, end, evenly spaced).
+const FRAMES: u32 = 7;
+
+/// Run to the end, keeping `FRAMES` frames, checkpointing and resuming (through JSON,
+/// as a worker does) at each of `stops`.
 fn run_with_stops(prep: &collision::Prepared, rule: &StopRule, stops: &[u64]) -> [String; 3] {
     run_with_stops_on(&kernel::Backend::Cpu, prep, rule, stops)
 }
@@ -70,12 +75,14 @@ fn run_with_stops_on(
 ) -> [String; 3] {
     let t = Thresholds::default();
     let mut runner = CollisionRunner::new_on(backend, prep, rule, &t, 100).unwrap();
+    runner.keep_frames(FRAMES).unwrap();
     for &s in stops {
         runner.advance(s - runner.step(), |_, _| {}).unwrap();
         assert_eq!(runner.step(), s, "the run ended before step {s}");
         let text = serde_json::to_string(&runner.checkpoint().unwrap()).unwrap();
         let cp: Checkpoint = serde_json::from_str(&text).unwrap();
         runner = CollisionRunner::resume_on(backend, prep, rule, &t, 100, cp).unwrap();
+        runner.keep_frames(FRAMES).unwrap();
     }
     while !runner.advance(1000, |_, _| {}).unwrap() {}
     let (run, mut sim) = runner.finish().unwrap();
@@ -88,7 +95,12 @@ fn a_collision_resumed_at_any_step_ends_bit_for_bit_as_the_uninterrupted_run() {
     let rule = StopRule::with_max_time(6e-6);
     let t = Thresholds::default();
     let (run, mut sim) = collision::run(&prep, &rule, &t, 100, |_, _| {}).unwrap();
-    let clean = fingerprint(&run, sim.as_mut(), &prep);
+    let without_frames = fingerprint(&run, sim.as_mut(), &prep);
+    let clean = run_with_stops(&prep, &rule, &[]);
+    // Keeping frames changes nothing else.
+    assert_eq!(without_frames[1..], clean[1..], "frames changed the ledger or the final state");
+    let frames = run.frames.as_ref().map(|f| f.frames.len());
+    assert_eq!(frames, None, "collision::run keeps no frames");
     let touch = (run.touched_at_s.expect("the aggregates touch") / prep.scene.dt_s).round() as u64;
     assert!(run.steps > touch + 3000, "a run long enough to stop in: {} steps, touch at {touch}", run.steps);
     // The step contacts first form across the bodies, the one after, steps inside a
@@ -149,7 +161,9 @@ fn on_the_gpu_a_collision_resumed_at_any_step_ends_bit_for_bit() {
     for p in kernel::gpu::Precision::ALL.into_iter().filter(|p| gpu.supports(*p)) {
         let backend = kernel::Backend::Gpu { gpu: gpu.clone(), precision: p };
         let (run, mut sim) = collision::run_on(&backend, &prep, &rule, &t, 100, |_, _| {}).unwrap();
-        let clean = fingerprint(&run, sim.as_mut(), &prep);
+        let without_frames = fingerprint(&run, sim.as_mut(), &prep);
+        let clean = run_with_stops_on(&backend, &prep, &rule, &[]);
+        assert_eq!(without_frames[1..], clean[1..], "{p}: frames changed the ledger or the final state");
         let touch = (run.touched_at_s.expect("the aggregates touch") / prep.scene.dt_s) as u64;
         let stops = [1, touch, touch + 1, touch + 137, 3999, 6101];
         let resumed = run_with_stops_on(&backend, &prep, &rule, &stops);

@@ -188,6 +188,8 @@ pub fn router(state: AppState) -> Router {
         .route("/api/v1/jobs/{id}", get(job))
         .route("/api/v1/jobs/{id}/ledger", get(job_ledger))
         .route("/api/v1/jobs/{id}/ledger.csv", get(job_ledger_csv))
+        .route("/api/v1/jobs/{id}/frames", get(job_frames))
+        .route("/api/v1/jobs/{id}/frames.extxyz", get(job_frames_extxyz))
         .route("/api/v1/claim", post(claim))
         .route("/api/v1/jobs/{id}/heartbeat", post(heartbeat))
         .route("/api/v1/jobs/{id}/fail", post(fail))
@@ -634,6 +636,68 @@ async fn job_ledger_csv(State(st): State<AppState>, _: Read, Path(id): Path<i64>
     });
     let body = Body::from_stream(tokio_stream::wrappers::ReceiverStream::new(rx));
     Ok(([(header::CONTENT_TYPE, "text/csv; charset=utf-8")], body).into_response())
+}
+
+fn no_frames(id: i64) -> ApiError {
+    err(
+        StatusCode::NOT_FOUND,
+        format!("job {id} has no frames (it is not a finished collision, or its sweep asked for \"frames\": 0)"),
+    )
+}
+
+async fn frames_path(st: &AppState, id: i64) -> ApiResult<std::path::PathBuf> {
+    let hash = db::frames_artifact(&st.read, id).await?.ok_or_else(|| no_frames(id))?;
+    Ok(st.cfg.data_dir.join("artifacts").join(hash))
+}
+
+/// A finished collision's frames (`wire::frames::Frames` as JSON): sent compressed as
+/// stored to a client that accepts gzip (a browser), decompressed to any other.
+async fn job_frames(
+    State(st): State<AppState>,
+    _: Read,
+    Path(id): Path<i64>,
+    headers: axum::http::HeaderMap,
+) -> ApiResult<Response> {
+    let path = frames_path(&st, id).await?;
+    let gzip_ok = headers
+        .get_all(header::ACCEPT_ENCODING)
+        .iter()
+        .filter_map(|v| v.to_str().ok())
+        .any(|v| v.split(',').any(|e| e.trim().split(';').next() == Some("gzip")));
+    if gzip_ok {
+        let mut r = stream_file(&path, "application/json").await?;
+        r.headers_mut().insert(header::CONTENT_ENCODING, header::HeaderValue::from_static("gzip"));
+        r.headers_mut().insert(header::VARY, header::HeaderValue::from_static("accept-encoding"));
+        return Ok(r);
+    }
+    let text = tokio::task::spawn_blocking(move || -> Result<Vec<u8>, String> {
+        let mut out = Vec::new();
+        let f = std::fs::File::open(&path).map_err(|e| e.to_string())?;
+        std::io::copy(&mut flate2::read::GzDecoder::new(std::io::BufReader::new(f)), &mut out)
+            .map_err(|e| e.to_string())?;
+        Ok(out)
+    })
+    .await
+    .map_err(internal)?
+    .map_err(internal)?;
+    Ok(([(header::CONTENT_TYPE, "application/json"), (header::VARY, "accept-encoding")], text).into_response())
+}
+
+/// The frames as one extended-XYZ file (OVITO, ASE): the page's one-click download.
+async fn job_frames_extxyz(State(st): State<AppState>, _: Read, Path(id): Path<i64>) -> ApiResult<Response> {
+    let path = frames_path(&st, id).await?;
+    let text = tokio::task::spawn_blocking(move || -> Result<String, String> {
+        let f = std::fs::File::open(&path).map_err(|e| e.to_string())?;
+        let frames = wire::frames::Frames::decode(std::io::BufReader::new(f)).map_err(|e| e.to_string())?;
+        Ok(frames.to_extxyz(&format!("bouncemap job {id}")))
+    })
+    .await
+    .map_err(internal)?
+    .map_err(internal)?;
+    let disposition = format!("attachment; filename=\"job-{id}-frames.extxyz\"");
+    let mut r = ([(header::CONTENT_TYPE, "text/plain; charset=utf-8")], text).into_response();
+    r.headers_mut().insert(header::CONTENT_DISPOSITION, header::HeaderValue::from_str(&disposition).map_err(internal)?);
+    Ok(r)
 }
 
 #[derive(Deserialize)]

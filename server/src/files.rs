@@ -15,6 +15,8 @@ pub enum ArtifactKind {
     Aggregate,
     /// A collision's ledger (`wire::ledger`: gzip of JSON lines).
     Ledger,
+    /// A collision's frames (`wire::frames`: gzip of JSON).
+    Frames,
 }
 
 impl ArtifactKind {
@@ -22,13 +24,15 @@ impl ArtifactKind {
         match s.unwrap_or("aggregate") {
             "aggregate" => Ok(ArtifactKind::Aggregate),
             "ledger" => Ok(ArtifactKind::Ledger),
-            k => Err(format!("kind: must be aggregate or ledger, got {k:?}")),
+            "frames" => Ok(ArtifactKind::Frames),
+            k => Err(format!("kind: must be aggregate, ledger or frames, got {k:?}")),
         }
     }
     pub fn name(self) -> &'static str {
         match self {
             ArtifactKind::Aggregate => "aggregate",
             ArtifactKind::Ledger => "ledger",
+            ArtifactKind::Frames => "frames",
         }
     }
 }
@@ -92,6 +96,9 @@ pub fn validate_artifact(kind: ArtifactKind, path: &Path, bytes: u64) -> Result<
         ArtifactKind::Ledger => wire::ledger::for_each_row(BufReader::with_capacity(1 << 16, f), |_, _| {})
             .map(|_| ())
             .map_err(|e| e.to_string()),
+        ArtifactKind::Frames => {
+            wire::frames::Frames::decode(BufReader::with_capacity(1 << 16, f)).map(|_| ()).map_err(|e| e.to_string())
+        }
     }
 }
 

@@ -213,13 +213,29 @@ async fn big_results_are_recorded_and_their_ledger_served() {
     let r = c.put(&format!("/api/v1/artifacts/{}?kind=ledger", sha(&not_gzip)), not_gzip).await;
     assert_eq!(r.code, 400, "{}", r.text());
     assert_eq!(c.put(&format!("/api/v1/artifacts/{h}?kind=ledger"), gz).await.code, 201);
-    let r = c
-        .post(
-            &format!("/api/v1/jobs/{job}/complete"),
-            &json!({"token": cl["lease_token"], "result": collision_result(0.7, vec![], Some(h))}),
-        )
-        .await;
+    // Its frames: refused when not uploaded or not consistent, served once recorded.
+    let frame = |contacts: Vec<(usize, usize)>| {
+        let pos = [[0.0, 0.0, 0.0], [1.2e-6, 0.0, 0.0], [4e-6, 0.0, 0.0]];
+        wire::frames::Frame::new("end", 900, 3e-7, pos.into_iter(), None, contacts.into_iter())
+    };
+    let frames = wire::frames::Frames::new(0.6e-6, 3, Some(2), vec![frame(vec![(0, 1)])]);
+    let fz = frames.encode();
+    let mut result = collision_result(0.7, vec![], Some(h));
+    result["frames_artifact"] = json!(sha(&fz));
+    let complete = json!({"token": cl["lease_token"], "result": result});
+    let missing = c.post(&format!("/api/v1/jobs/{job}/complete"), &complete).await;
+    assert!(missing.code == 400 && missing.text().contains("frames"), "{}", missing.text());
+    let mut bad = frames.clone();
+    bad.frames[0].fragment = vec![0, 0, 0]; // not the contact graph's components
+    let bz = bad.encode();
+    let r = c.put(&format!("/api/v1/artifacts/{}?kind=frames", sha(&bz)), bz).await;
+    assert!(r.code == 400 && r.text().contains("components"), "{}", r.text());
+    assert_eq!(c.put(&format!("/api/v1/artifacts/{}?kind=frames", sha(&fz)), fz).await.code, 201);
+    let r = c.post(&format!("/api/v1/jobs/{job}/complete"), &complete).await;
     assert_eq!(r.json()["status"], "recorded", "{}", r.text());
+    assert_eq!(c.get(&format!("/api/v1/jobs/{job}/frames")).await.json(), serde_json::to_value(&frames).unwrap());
+    let xyz = c.get(&format!("/api/v1/jobs/{job}/frames.extxyz")).await.text();
+    assert!(xyz.starts_with("3\nProperties=") && xyz.lines().count() == 5, "{xyz}");
     assert_eq!(c.get(&format!("/api/v1/jobs/{job}/ledger?points=2000")).await.json()["rows"], 10_000);
     // Reads never carry ledgers.
     let sweep = c.scalar("SELECT id FROM sweeps").await;

@@ -30,6 +30,7 @@ pub fn run(kind: &str, diameter_um: f64, phis: &[f64], vs: &[f64], out_prefix: &
     };
     let t_all = Instant::now();
     let mut cells = Vec::new();
+    let mut bar = crate::progress::Progress::new((phis.len() * vs.len()) as u64, "collisions", "bench map");
     for &phi in phis {
         let make = |seed: u64| {
             build(&Recipe {
@@ -62,14 +63,18 @@ pub fn run(kind: &str, diameter_um: f64, phis: &[f64], vs: &[f64], out_prefix: &
                 wall_s: t.elapsed().as_secs_f64(),
                 monomers: sim.len(),
             };
-            eprintln!(
-                "φ {phi:.2} v {v:>5} m/s: {:?} γ {:.3} γ₂ {:.3} ({:?} at {:.2e} of max {:.2e} s, {:.1} s wall)",
-                cell.outcome, cell.gamma, cell.gamma2, cell.stop, cell.simulated_s, cell.max_s, cell.wall_s
+            bar.note(
+                cells.len() as u64 + 1,
+                format!(
+                    "φ {phi:.2} v {v:>5} m/s: {:?} γ {:.3} γ₂ {:.3} ({:?} at {:.2e} of max {:.2e} s, {:.1} s wall)",
+                    cell.outcome, cell.gamma, cell.gamma2, cell.stop, cell.simulated_s, cell.max_s, cell.wall_s
+                ),
             );
             cells.push(cell);
         }
     }
     let total = t_all.elapsed().as_secs_f64();
+    bar.finish(format!("bench map: {} collisions in {total:.0} s", cells.len()));
     let mut csv = String::from("filling_factor,velocity_m_s,gamma,gamma2,outcome,stop_reason,simulated_time_s,max_time_s,wall_time_s,monomers\n");
     for c in &cells {
         writeln!(

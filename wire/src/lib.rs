@@ -6,6 +6,7 @@
 use serde::{Deserialize, Serialize};
 
 pub mod aggfile;
+pub mod frames;
 pub mod ledger;
 pub mod limits;
 pub mod map;
@@ -84,6 +85,9 @@ pub struct CollisionJob {
     pub kernel: KernelSettings,
     /// Stop at this simulated time at the latest; absent: the kernel's default.
     pub max_time_s: Option<f64>,
+    /// Frames to keep (`frames`); the sweep's `frames`.
+    #[serde(default = "sweep::default_frames")]
+    pub frames: u32,
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
@@ -174,6 +178,9 @@ pub struct CollisionResult {
     /// with the same bits has the same hash (`bouncemap reproduce`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub final_state_sha256: Option<String>,
+    /// SHA-256 of the frames artifact (`frames::Frames::encode`), when frames were kept.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub frames_artifact: Option<String>,
     /// Code version and commit, backend, precision, adapter, dt, material, model, the
     /// aggregates' recipes and file hashes, the collision, stop rule and thresholds.
     pub provenance: serde_json::Value,

@@ -67,6 +67,14 @@ pub struct SweepSpec {
     /// `DEFAULT_MAX_STEPS_PER_COLLISION`, at most `MAX_STEPS_PER_COLLISION`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub max_steps_per_collision: Option<u64>,
+    /// Frames each collision keeps for viewing (`frames`: start, touch, turning point,
+    /// end, then evenly spaced ones), 0 to `frames::MAX_FRAMES`; default 4.
+    #[serde(default = "default_frames")]
+    pub frames: u32,
+}
+
+pub(crate) fn default_frames() -> u32 {
+    crate::frames::DEFAULT_FRAMES
 }
 
 fn one() -> u32 {
@@ -345,6 +353,9 @@ impl SweepSpec {
                 format!("the {} backend runs {} only, got {}", k.backend, names.join(", "), k.precision),
             );
         }
+        if self.frames > crate::frames::MAX_FRAMES {
+            e("frames", format!("must lie in [0, {}], got {}", crate::frames::MAX_FRAMES, self.frames));
+        }
         if !(-1000..=1000).contains(&self.priority) {
             e("priority", format!("must lie in [-1000, 1000], got {}", self.priority));
         }
@@ -478,6 +489,11 @@ mod tests {
         assert!(errs.iter().any(|e| e.field == "kernel.dt_s" && e.message.contains("3.9167e-10")), "{errs:?}");
         let ok = PAPER.replace("\"dt_s\": 3e-10", "\"dt_s\": 3.9e-10");
         assert!(SweepSpec::from_json(&ok).unwrap().enumerate().is_ok());
+        // Frames: 4 unless asked, at most 64.
+        assert_eq!(SweepSpec::from_json(PAPER).unwrap().frames, 4);
+        let many = PAPER.replace("\"orientations\": 3,", "\"orientations\": 3, \"frames\": 65,");
+        let errs = SweepSpec::from_json(&many).unwrap().enumerate().unwrap_err();
+        assert!(errs.iter().any(|e| e.field == "frames" && e.message.contains("[0, 64]")), "{errs:?}");
     }
 
     #[test]

@@ -232,6 +232,7 @@ fn collide(
         }
         None => CollisionRunner::new_on(&backend, &prep, &rule, &thresholds, record_every).map_err(JobError::from)?,
     };
+    runner.keep_frames(job.frames).map_err(JobError::from)?;
     let resumed_from_step = inputs.checkpoint.as_ref().map(|_| runner.step());
     let start_step = runner.step();
     let t0 = Instant::now();
@@ -277,6 +278,8 @@ fn collide(
     // The ledger travels as an artifact: a long collision's is megabytes.
     let ledger_rows: Vec<serde_json::Value> = run.ledger.iter().filter_map(|r| serde_json::to_value(r).ok()).collect();
     let ledger = Artifact { kind: "ledger".into(), bytes: wire::ledger::encode(&ledger_rows) };
+    // The frames too (a few moments of the collision, for the page's 3D view and export).
+    let frames = run.frames.as_ref().map(|f| Artifact { kind: "frames".into(), bytes: f.encode() });
     // The kernel's report (the same as `collide` prints), plus who ran it and the
     // aggregates' artifact hashes.
     let threads = rayon::current_num_threads();
@@ -307,9 +310,11 @@ fn collide(
         ledger_artifact: Some(ledger.hash()),
         ledger_rows: ledger_rows.len() as u64,
         final_state_sha256: Some(r.final_state_sha256.clone()),
+        frames_artifact: frames.as_ref().map(Artifact::hash),
         provenance,
     };
-    Ok(JobEnd::Done { result: Box::new(JobResult::Collision(result)), artifacts: vec![ledger] })
+    let artifacts = std::iter::once(ledger).chain(frames).collect();
+    Ok(JobEnd::Done { result: Box::new(JobResult::Collision(result)), artifacts })
 }
 
 #[cfg(test)]

@@ -4,7 +4,6 @@
 pub mod bam;
 pub mod cpe;
 pub mod format;
-pub mod frames;
 pub mod rbd;
 pub mod recipe;
 pub mod sc;

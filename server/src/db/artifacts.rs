@@ -89,7 +89,10 @@ pub async fn apply_retention(state: &AppState) -> Result<crate::files::Retention
     let ckpts: Vec<(String,)> =
         sqlx::query_as("SELECT checkpoint FROM jobs WHERE checkpoint IS NOT NULL").fetch_all(&state.db).await?;
     let arts: Vec<(String,)> = sqlx::query_as(
-        "SELECT artifact FROM jobs WHERE artifact IS NOT NULL UNION SELECT ledger_artifact FROM jobs WHERE ledger_artifact IS NOT NULL",
+        "SELECT artifact FROM jobs WHERE artifact IS NOT NULL
+         UNION SELECT ledger_artifact FROM jobs WHERE ledger_artifact IS NOT NULL
+         UNION SELECT json_extract(result, '$.frames_artifact') FROM jobs
+               WHERE kind = 'collision' AND json_extract(result, '$.frames_artifact') IS NOT NULL",
     )
     .fetch_all(&state.db)
     .await?;
@@ -103,6 +106,17 @@ pub async fn apply_retention(state: &AppState) -> Result<crate::files::Retention
         sqlx::query("DELETE FROM artifacts WHERE hash = ?").bind(h).execute(&state.db).await?;
     }
     Ok(r)
+}
+
+/// A finished collision's frames artifact, if it kept frames.
+pub async fn frames_artifact(pool: &SqlitePool, id: i64) -> Result<Option<String>, sqlx::Error> {
+    let h: Option<Option<String>> = sqlx::query_scalar(
+        "SELECT json_extract(result, '$.frames_artifact') FROM jobs WHERE id = ? AND kind = 'collision' AND state = 'succeeded'",
+    )
+    .bind(id)
+    .fetch_optional(pool)
+    .await?;
+    Ok(h.flatten())
 }
 
 pub async fn artifact_exists(pool: &SqlitePool, hash: &str) -> Result<bool, sqlx::Error> {

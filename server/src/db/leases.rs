@@ -304,6 +304,9 @@ pub async fn complete(
                     need_artifact(h.clone(), "ledger").await?
                 });
             }
+            if let Some(h) = &r.frames_artifact {
+                need_artifact(h.clone(), "frames").await?;
+            }
         }
         (JobResult::Noop, "noop") => {}
         _ => return Err(Refused::Bad(format!("a {kind} job cannot take this kind of result"))),

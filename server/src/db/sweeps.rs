@@ -79,6 +79,7 @@ pub async fn create_sweep(state: &AppState, spec: &SweepSpec, text: &str) -> Res
             orientation_seed: c.orientation_seed,
             kernel: spec.kernel.clone(),
             max_time_s: spec.max_time_s,
+            frames: spec.frames,
         });
         let deps = [sample_ids[&c.projectile], sample_ids[&c.target]];
         let id: i64 = sqlx::query_scalar(

@@ -1,0 +1,424 @@
+//! Frames of a collision: a few moments of it (at the start, at touch, at the ledger's
+//! turning point, at the end, and optionally evenly spaced ones between) as positions,
+//! velocities, the contacts and each monomer's fragment. The worker keeps them as an
+//! artifact beside the ledger; the page draws them in 3D, and `bouncemap export` and
+//! `GET /api/v1/jobs/{id}/frames.extxyz` write them for viewers:
+//!
+//! - extended XYZ (OVITO, ASE): one block per frame, a `Properties=` header naming every
+//!   column (`species pos velo radius fragment contacts origin`);
+//! - legacy VTK polydata (ParaView): points, a vertex each, the contacts as lines, and
+//!   the same per-point data.
+//!
+//! The artifact is gzip-compressed JSON (`Frames`). Frames are for looking at: positions
+//! are kept to 1e-6 µm and velocities to 1e-7 m/s; the exact state of a cell is its
+//! checkpoint or a `bouncemap reproduce` run.
+
+use serde::{Deserialize, Serialize};
+use std::fmt::Write as _;
+use std::io::{Read, Write};
+
+/// The artifact format's version.
+pub const FRAMES_VERSION: u32 = 1;
+/// Most frames a collision may keep (the sweep's `frames`).
+pub const MAX_FRAMES: u32 = 64;
+/// The frames a collision keeps unless the sweep says otherwise: start, touch, the
+/// turning point and the end.
+pub const DEFAULT_FRAMES: u32 = 4;
+/// Largest decompressed artifact (a 10⁶-monomer collision's 64 frames fit).
+pub const MAX_DECODED_BYTES: u64 = 4 << 30;
+
+/// A collision's frames: the monomer radius, how many monomers came from the projectile
+/// (the first ones; the rest are the target's) and the frames in time order.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct Frames {
+    pub version: u32,
+    pub radius_m: f64,
+    pub monomers: usize,
+    /// The first this many monomers are the projectile's (origin 0), the rest the
+    /// target's (origin 1). Absent for a single body.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub projectile_monomers: Option<usize>,
+    pub frames: Vec<Frame>,
+}
+
+/// One moment: `label` says which (`start`, `touch`, `turning`, `end`, `t`).
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct Frame {
+    pub label: String,
+    pub step: u64,
+    pub time_s: f64,
+    /// Positions (µm).
+    pub positions_um: Vec<[f64; 3]>,
+    /// Velocities (m/s); absent for an aggregate at rest.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub velocities_m_s: Option<Vec<[f64; 3]>>,
+    /// Each monomer's fragment: the connected component of the contact graph, numbered
+    /// from 0 by the lowest monomer index in it.
+    pub fragment: Vec<u32>,
+    /// Contacts (i < j).
+    pub contacts: Vec<[u32; 2]>,
+}
+
+/// `x` to the nearest 1/`per`: an integer over a power of ten is the double nearest the
+/// decimal, so it prints short.
+fn round_to(x: f64, per: f64) -> f64 {
+    (x * per).round() / per
+}
+
+impl Frame {
+    /// A frame of positions (m), velocities (m/s) and contacts; computes the fragments.
+    pub fn new(
+        label: &str,
+        step: u64,
+        time_s: f64,
+        positions_m: impl ExactSizeIterator<Item = [f64; 3]>,
+        velocities_m_s: Option<Vec<[f64; 3]>>,
+        contacts: impl Iterator<Item = (usize, usize)>,
+    ) -> Frame {
+        let positions_um: Vec<[f64; 3]> = positions_m.map(|p| p.map(|x| round_to(x * 1e6, 1e6))).collect();
+        let contacts: Vec<[u32; 2]> =
+            contacts.map(|(i, j)| if i < j { [i as u32, j as u32] } else { [j as u32, i as u32] }).collect();
+        let fragment = fragments(positions_um.len(), &contacts);
+        let velocities_m_s = velocities_m_s.map(|v| v.into_iter().map(|p| p.map(|x| round_to(x, 1e7))).collect());
+        Frame { label: label.to_string(), step, time_s, positions_um, velocities_m_s, fragment, contacts }
+    }
+
+    /// How many fragments the frame has.
+    pub fn fragment_count(&self) -> usize {
+        self.fragment.iter().map(|&f| f as usize + 1).max().unwrap_or(0)
+    }
+
+    fn contact_counts(&self) -> Vec<u32> {
+        let mut c = vec![0u32; self.positions_um.len()];
+        for [i, j] in &self.contacts {
+            c[*i as usize] += 1;
+            c[*j as usize] += 1;
+        }
+        c
+    }
+}
+
+/// Connected components of the contact graph, numbered by their lowest member.
+fn fragments(n: usize, contacts: &[[u32; 2]]) -> Vec<u32> {
+    let mut parent: Vec<usize> = (0..n).collect();
+    fn find(p: &mut [usize], mut x: usize) -> usize {
+        while p[x] != x {
+            p[x] = p[p[x]];
+            x = p[x];
+        }
+        x
+    }
+    for [i, j] in contacts {
+        let (a, b) = (find(&mut parent, *i as usize), find(&mut parent, *j as usize));
+        if a != b {
+            parent[a.max(b)] = a.min(b);
+        }
+    }
+    let mut id = vec![u32::MAX; n];
+    let mut next = 0u32;
+    let mut out = Vec::with_capacity(n);
+    for k in 0..n {
+        let r = find(&mut parent, k);
+        if id[r] == u32::MAX {
+            id[r] = next;
+            next += 1;
+        }
+        out.push(id[r]);
+    }
+    out
+}
+
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum FramesError {
+    #[error("frames artifact: not gzip-compressed JSON ({0})")]
+    Encoding(String),
+    #[error("frames artifact: {0}")]
+    Invalid(String),
+}
+
+impl Frames {
+    /// Frames of one body (`projectile_monomers` absent) or of a collision.
+    pub fn new(radius_m: f64, monomers: usize, projectile_monomers: Option<usize>, frames: Vec<Frame>) -> Frames {
+        Frames { version: FRAMES_VERSION, radius_m, monomers, projectile_monomers, frames }
+    }
+
+    /// Each monomer's body of origin (0 projectile, 1 target), for a collision.
+    pub fn origin(&self) -> Option<Vec<u8>> {
+        self.projectile_monomers.map(|p| (0..self.monomers).map(|k| u8::from(k >= p)).collect())
+    }
+
+    /// The shapes and ranges a reader relies on.
+    pub fn validate(&self) -> Result<(), FramesError> {
+        let bad = |m: String| Err(FramesError::Invalid(m));
+        if self.version != FRAMES_VERSION {
+            return bad(format!("version {} (this build reads {FRAMES_VERSION})", self.version));
+        }
+        if !(self.radius_m.is_finite() && self.radius_m > 0.0) {
+            return bad(format!("radius_m must be positive, got {}", self.radius_m));
+        }
+        if self.frames.len() > MAX_FRAMES as usize {
+            return bad(format!("{} frames, at most {MAX_FRAMES}", self.frames.len()));
+        }
+        if let Some(p) = self.projectile_monomers.filter(|p| *p > self.monomers) {
+            return bad(format!("projectile_monomers {p} exceeds monomers {}", self.monomers));
+        }
+        let n = self.monomers;
+        for (k, f) in self.frames.iter().enumerate() {
+            let at = |m: String| FramesError::Invalid(format!("frames[{k}] ({}): {m}", f.label));
+            if f.label.is_empty()
+                || f.label.len() > 32
+                || !f.label.chars().all(|c| c.is_ascii_alphanumeric() || c == '_')
+            {
+                return Err(at("label: 1–32 ASCII letters, digits or _".into()));
+            }
+            if !(f.time_s.is_finite() && f.time_s >= 0.0) {
+                return Err(at(format!("time_s must be ≥ 0, got {}", f.time_s)));
+            }
+            if f.positions_um.len() != n || f.fragment.len() != n {
+                return Err(at(format!(
+                    "{} positions and {} fragment ids for {n} monomers",
+                    f.positions_um.len(),
+                    f.fragment.len()
+                )));
+            }
+            if f.velocities_m_s.as_ref().is_some_and(|v| v.len() != n) {
+                return Err(at(format!("velocities for {n} monomers expected")));
+            }
+            let finite = |v: &[[f64; 3]]| v.iter().flatten().all(|x| x.is_finite());
+            if !finite(&f.positions_um) || f.velocities_m_s.as_deref().is_some_and(|v| !finite(v)) {
+                return Err(at("a position or velocity is not finite".into()));
+            }
+            if let Some([i, j]) = f.contacts.iter().find(|[i, j]| i >= j || *j as usize >= n) {
+                return Err(at(format!("contact ({i}, {j}): need i < j < {n}")));
+            }
+            if f.fragment != fragments(n, &f.contacts) {
+                return Err(at("fragment ids are not the contact graph's components".into()));
+            }
+        }
+        if let Some(k) = self.frames.windows(2).position(|w| w[1].step < w[0].step) {
+            return bad(format!("frames[{}] is earlier than frames[{k}]", k + 1));
+        }
+        Ok(())
+    }
+
+    /// The artifact bytes.
+    pub fn encode(&self) -> Vec<u8> {
+        let mut gz = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::default());
+        serde_json::to_writer(&mut gz, self).expect("frames serialise");
+        gz.flush().expect("writing to memory");
+        gz.finish().expect("writing to memory")
+    }
+
+    /// Read and validate an artifact (at most `MAX_DECODED_BYTES` decompressed).
+    pub fn decode(r: impl Read) -> Result<Frames, FramesError> {
+        let mut text = Vec::new();
+        flate2::read::GzDecoder::new(r)
+            .take(MAX_DECODED_BYTES + 1)
+            .read_to_end(&mut text)
+            .map_err(|e| FramesError::Encoding(e.to_string()))?;
+        if text.len() as u64 > MAX_DECODED_BYTES {
+            return Err(FramesError::Invalid(format!("more than {MAX_DECODED_BYTES} bytes decompressed")));
+        }
+        let f: Frames = serde_json::from_slice(&text).map_err(|e| FramesError::Encoding(e.to_string()))?;
+        f.validate()?;
+        Ok(f)
+    }
+
+    /// All frames as one extended-XYZ file (one block per frame: OVITO and ASE read it
+    /// as a trajectory). Positions in µm, velocities in m/s.
+    pub fn to_extxyz(&self, comment: &str) -> String {
+        let mut s = String::new();
+        for f in &self.frames {
+            self.extxyz_frame(&mut s, f, comment);
+        }
+        s
+    }
+
+    fn extxyz_frame(&self, s: &mut String, f: &Frame, comment: &str) {
+        let origin = self.origin();
+        let count = f.contact_counts();
+        let mut props = String::from("species:S:1:pos:R:3:velo:R:3:radius:R:1:fragment:I:1:contacts:I:1");
+        if origin.is_some() {
+            props.push_str(":origin:I:1");
+        }
+        let _ = writeln!(
+            s,
+            "{}\nProperties={props} Time={:e} Step={} frame={} units=\"um m/s\" pbc=\"F F F\" comment=\"{}\"",
+            f.positions_um.len(),
+            f.time_s,
+            f.step,
+            f.label,
+            comment.replace('"', "'").replace('\n', " ")
+        );
+        for (k, p) in f.positions_um.iter().enumerate() {
+            let v = f.velocities_m_s.as_ref().map(|v| v[k]).unwrap_or([0.0; 3]);
+            let _ = write!(
+                s,
+                "Si {} {} {} {} {} {} {} {} {}",
+                p[0],
+                p[1],
+                p[2],
+                v[0],
+                v[1],
+                v[2],
+                self.radius_m * 1e6,
+                f.fragment[k],
+                count[k]
+            );
+            if let Some(o) = &origin {
+                let _ = write!(s, " {}", o[k]);
+            }
+            s.push('\n');
+        }
+    }
+
+    /// One frame as legacy VTK polydata (ASCII): points in µm, a vertex per monomer, a
+    /// line per contact, and per point the fragment, contact count, origin and velocity.
+    pub fn to_vtk(&self, frame: usize, title: &str) -> String {
+        let f = &self.frames[frame];
+        let n = f.positions_um.len();
+        let count = f.contact_counts();
+        let mut s = format!(
+            "# vtk DataFile Version 3.0\n{} ({} at t = {:e} s)\nASCII\nDATASET POLYDATA\nPOINTS {n} double\n",
+            title.replace('\n', " "),
+            f.label,
+            f.time_s
+        );
+        for p in &f.positions_um {
+            let _ = writeln!(s, "{} {} {}", p[0], p[1], p[2]);
+        }
+        let _ = writeln!(s, "VERTICES {n} {}", 2 * n);
+        for k in 0..n {
+            let _ = writeln!(s, "1 {k}");
+        }
+        let m = f.contacts.len();
+        let _ = writeln!(s, "LINES {m} {}", 3 * m);
+        for [i, j] in &f.contacts {
+            let _ = writeln!(s, "2 {i} {j}");
+        }
+        let _ = writeln!(s, "POINT_DATA {n}");
+        let mut scalars = |name: &str, values: &mut dyn Iterator<Item = u32>| {
+            let _ = writeln!(s, "SCALARS {name} int 1\nLOOKUP_TABLE default");
+            for v in values {
+                let _ = writeln!(s, "{v}");
+            }
+        };
+        scalars("fragment", &mut f.fragment.iter().copied());
+        scalars("contacts", &mut count.iter().copied());
+        if let Some(o) = self.origin() {
+            scalars("origin", &mut o.iter().map(|&x| x as u32));
+        }
+        let _ = writeln!(s, "VECTORS velocity_m_s double");
+        for k in 0..n {
+            let v = f.velocities_m_s.as_ref().map(|v| v[k]).unwrap_or([0.0; 3]);
+            let _ = writeln!(s, "{} {} {}", v[0], v[1], v[2]);
+        }
+        s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn two_pairs() -> Frames {
+        let pos = [[0.0, 0.0, 0.0], [1.2e-6, 0.0, 0.0], [5e-6, 0.0, 0.0], [6.2e-6, 0.0, 0.0]];
+        let a = Frame::new(
+            "touch",
+            10,
+            1e-6,
+            pos.into_iter(),
+            Some(vec![[1.0, 0.0, 0.0]; 4]),
+            [(1, 0), (2, 3)].into_iter(),
+        );
+        let b = Frame::new(
+            "end",
+            20,
+            2e-6,
+            pos.into_iter(),
+            Some(vec![[0.5, 0.0, 0.0]; 4]),
+            [(0, 1), (1, 2), (2, 3)].into_iter(),
+        );
+        Frames::new(0.6e-6, 4, Some(2), vec![a, b])
+    }
+
+    /// Both formats read back by their rules: every extxyz line has the columns its
+    /// `Properties=` header names, the fragment column is the contact graph's
+    /// components; the VTK sections have the counts their headers state.
+    #[test]
+    fn both_formats_read_back_by_their_rules() {
+        let f = two_pairs();
+        let x = f.to_extxyz("two \"pairs\"");
+        let lines: Vec<&str> = x.lines().collect();
+        assert_eq!(lines.len(), 2 * (2 + 4), "two blocks of a count, a header and four atoms");
+        for block in lines.chunks(6) {
+            assert_eq!(block[0], "4");
+            let props = block[1].split_whitespace().find_map(|t| t.strip_prefix("Properties=")).unwrap();
+            let fields: Vec<&str> = props.split(':').collect();
+            let columns: usize = fields.chunks(3).map(|c| c[2].parse::<usize>().unwrap()).sum();
+            assert_eq!(columns, 11);
+            for l in &block[2..] {
+                assert_eq!(l.split_whitespace().count(), columns, "{l}");
+            }
+        }
+        let frag = 8; // species 1 + pos 3 + velo 3 + radius 1
+        let ids =
+            |b: &[&str]| b[2..].iter().map(|l| l.split_whitespace().nth(frag).unwrap().to_string()).collect::<Vec<_>>();
+        assert_eq!(ids(&lines[..6]), ["0", "0", "1", "1"]);
+        assert_eq!(ids(&lines[6..]), ["0", "0", "0", "0"]);
+        assert!(lines[1].contains("frame=touch") && lines[7].contains("frame=end"));
+        assert!(lines[1].contains("comment=\"two 'pairs'\""));
+        let v = f.to_vtk(0, "t");
+        assert!(v.starts_with(
+            "# vtk DataFile Version 3.0\nt (touch at t = 1e-6 s)\nASCII\nDATASET POLYDATA\nPOINTS 4 double\n"
+        ));
+        assert!(
+            v.contains("VERTICES 4 8\n") && v.contains("LINES 2 6\n2 0 1\n2 2 3\n") && v.contains("POINT_DATA 4\n")
+        );
+        assert!(v.contains("SCALARS origin int 1\nLOOKUP_TABLE default\n0\n0\n1\n1\n"));
+        assert!(v.contains("1.2 0 0\n"), "positions in µm");
+    }
+
+    #[test]
+    fn the_artifact_round_trips_and_refuses_what_a_reader_cannot_use() {
+        let f = two_pairs();
+        assert_eq!(Frames::decode(&f.encode()[..]).unwrap(), f);
+        assert!(matches!(Frames::decode(&b"not gzip"[..]), Err(FramesError::Encoding(_))));
+        let refuse = |g: Frames, want: &str| {
+            let e = Frames::decode(&g.encode()[..]).unwrap_err().to_string();
+            assert!(e.contains(want), "{e}");
+        };
+        let mut g = f.clone();
+        g.frames[1].contacts.push([3, 9]);
+        refuse(g, "contact (3, 9)");
+        let mut g = f.clone();
+        g.frames[0].fragment[3] = 0;
+        refuse(g, "components");
+        let mut g = f.clone();
+        g.frames[0].positions_um[0][1] = f64::NAN; // JSON has no NaN: a writer in memory
+        assert!(g.validate().unwrap_err().to_string().contains("not finite"));
+        let mut g = f.clone();
+        g.frames.swap(0, 1);
+        refuse(g, "earlier");
+        let mut g = f.clone();
+        g.frames[0].label = "a b".into();
+        refuse(g, "label");
+        let mut g = f;
+        g.version = 7;
+        refuse(g, "version 7");
+    }
+
+    #[test]
+    fn kept_to_a_picometre_and_a_tenth_of_a_micrometre_per_second() {
+        let f = Frame::new(
+            "t",
+            0,
+            0.0,
+            [[1.234_567_891e-6, 0.0, 0.0]].into_iter(),
+            Some(vec![[0.123_456_789, 0.0, 0.0]]),
+            std::iter::empty(),
+        );
+        assert_eq!(f.positions_um[0][0], 1.234568);
+        assert_eq!(f.velocities_m_s.unwrap()[0][0], 0.1234568);
+    }
+}
