@@ -499,6 +499,30 @@ fn states_and_aggregates_export_for_viewers() {
     assert!((5..=7).contains(&headers.len()), "start, touch, turning, end and some between: {}", headers.len());
     assert!(headers.first().unwrap().contains("frame=start") && headers.last().unwrap().contains("frame=end"));
     assert_eq!(traj.lines().count(), headers.len() * (n + 2));
+    // ASE reads the trajectory as OVITO and ASE users would: every frame, every column.
+    let traj_file = d.join("frames.extxyz");
+    std::fs::write(&traj_file, &traj).unwrap();
+    let ase = Command::new("/usr/bin/python3")
+        .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/scripts/read-frames-ase.py"))
+        .arg(&traj_file)
+        .output()
+        .expect("/usr/bin/python3: run scripts/install-test-deps.sh (python3-ase)");
+    assert!(ase.status.success(), "ASE: {}", String::from_utf8_lossy(&ase.stderr));
+    let read: serde_json::Value = serde_json::from_slice(&ase.stdout).unwrap();
+    let read = read.as_array().unwrap();
+    assert_eq!(read.len(), headers.len(), "ASE sees every frame");
+    for f in read {
+        assert_eq!(f["atoms"].as_u64(), Some(n as u64));
+        for col in ["positions", "velo", "radius", "fragment", "contacts", "origin"] {
+            assert!(f["arrays"].as_array().unwrap().iter().any(|a| a == col), "{col} in {}", f["arrays"]);
+        }
+    }
+    assert_eq!(read[0]["info"]["frame"], "start");
+    let end = read.last().unwrap();
+    assert_eq!(end["info"]["frame"], "end");
+    assert_eq!(end["fragments"].as_array().unwrap().len() as u64, result["fragments"].as_u64().unwrap());
+    let np_read = end["origin"].as_array().unwrap().iter().filter(|o| o.as_u64() == Some(0)).count();
+    assert!(np_read > 0 && np_read < n, "both bodies marked: {np_read} of {n} from the projectile");
     let vtk = d.join("frames.vtk");
     let st =
         bin().args(["export", frames.to_str().unwrap(), "--format", "vtk", "--out", vtk.to_str().unwrap()]).status();
