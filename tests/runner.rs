@@ -562,17 +562,50 @@ fn openapi_lists_the_routes() {
     let doc = get(&s.base, "/api/v1/openapi.json");
     assert_eq!(doc["openapi"], "3.1.0");
     let paths = doc["paths"].as_object().unwrap();
+    // Every route the router serves (but the page's own files), with its methods.
     let routes = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/server/src/api.rs")).unwrap();
     let mut n = 0;
     for line in routes.lines() {
-        if let Some(rest) = line.trim().strip_prefix(".route(\"/api/") {
-            let path = format!("/api/{}", rest.split('"').next().unwrap());
-            let path = path.as_str();
-            assert!(paths.contains_key(path), "{path} is served but not in openapi.json");
-            n += 1;
+        let Some(rest) = line.trim().strip_prefix(".route(\"") else { continue };
+        let path = rest.split('"').next().unwrap();
+        if !(path.starts_with("/api/") || path == "/metrics") {
+            continue;
         }
+        let item = paths.get(path).unwrap_or_else(|| panic!("{path} is served but not in the API document"));
+        for method in ["get", "post", "put", "delete"] {
+            let served = rest.contains(&format!("{method}("));
+            assert_eq!(item.get(method).is_some(), served, "{method} {path}: served {served}, documented {}", !served);
+        }
+        n += 1;
     }
-    assert_eq!(n, paths.len(), "openapi.json describes a route that is not served");
+    assert_eq!(n, paths.len(), "the API document describes a route that is not served");
+    // Generated from the types: the sweep spec's fields, the request and response
+    // schemas, every reference resolving, a scope and the error bodies on each operation.
+    let schemas = doc["components"]["schemas"].as_object().unwrap();
+    let spec = &schemas["SweepSpec"]["properties"];
+    for field in
+        ["name", "aggregate", "filling_factors", "velocities_m_s", "kernel", "frames", "max_steps_per_collision"]
+    {
+        assert!(spec.get(field).is_some(), "SweepSpec.{field}: {spec}");
+    }
+    let text = doc.to_string();
+    for r in text.split("\"$ref\":\"#/components/schemas/").skip(1) {
+        let name = r.split('"').next().unwrap();
+        assert!(schemas.contains_key(name), "$ref {name} has no schema");
+    }
+    let submit = &paths["/api/v1/sweeps"]["post"];
+    assert_eq!(
+        submit["requestBody"]["content"]["application/json"]["schema"]["$ref"],
+        "#/components/schemas/SweepSpec"
+    );
+    assert_eq!(submit["x-scope"], "submit");
+    assert!(submit["responses"]["401"].is_object() && submit["responses"]["400"].is_object());
+    let outcome = &schemas["Outcome"];
+    assert_eq!(outcome["enum"], json!(["sticking", "bouncing", "fragmentation"]), "{outcome}");
+    assert_eq!(
+        paths["/api/v1/jobs/{id}/frames"]["get"]["responses"]["200"]["content"]["application/json"]["schema"]["$ref"],
+        "#/components/schemas/Frames"
+    );
 }
 
 /// A short collision claimed by worker `w1`, then the coordinator killed: returns once

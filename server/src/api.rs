@@ -223,6 +223,14 @@ async fn timed(
 }
 
 /// `GET /metrics`: Prometheus text (docs/runner.md, "Metrics").
+#[utoipa::path(
+    get,
+    path = "/metrics",
+    summary = "The coordinator in the Prometheus text format",
+    responses((status = 200, description = "OK", content_type = "text/plain", body = String)),
+    security(("bearer" = [])),
+    extensions(("x-scope" = json!("read")))
+)]
 async fn metrics(State(st): State<AppState>, _: Read) -> ApiResult<Response> {
     let c = st.state_counts().await?;
     let states = [
@@ -246,15 +254,106 @@ fn spec_kind(s: &wire::JobSpec) -> &'static str {
     }
 }
 
+#[utoipa::path(
+    get,
+    path = "/api/v1/health",
+    summary = "Liveness and job counts",
+    responses((status = 200, description = "OK", body = Object)),
+    extensions(("x-scope" = json!("none")))
+)]
 async fn health(State(st): State<AppState>) -> ApiResult<Json<serde_json::Value>> {
     let counts = st.state_counts().await?;
     Ok(Json(json!({"ok": true, "version": env!("CARGO_PKG_VERSION"), "jobs": counts})))
 }
 
+#[utoipa::path(
+    get,
+    path = "/api/v1/openapi.json",
+    summary = "This document, generated from the code (utoipa)",
+    responses((status = 200, description = "OK", body = Object)),
+    extensions(("x-scope" = json!("none")))
+)]
 async fn openapi() -> impl IntoResponse {
-    ([(header::CONTENT_TYPE, "application/json")], include_str!("../openapi.json"))
+    Json(document().clone())
 }
 
+/// The API description, generated from the handlers' `#[utoipa::path]` and the wire
+/// types' `ToSchema` (every route above is in it: `tests/runner.rs` checks).
+#[derive(utoipa::OpenApi)]
+#[openapi(
+    info(
+        title = "bouncemap coordinator",
+        description = "Sweeps of dust-aggregate collisions as a job queue with leases. Scopes: submit (sweeps), worker (the worker protocol), read (either token; open when no tokens are configured). Tokens go in the Authorization header only, never in a URL. JSON routes need Content-Type: application/json; state-changing requests from another origin and unknown Host names are refused."
+    ),
+    paths(
+        health,
+        openapi,
+        submit,
+        list_sweeps,
+        sweep_status,
+        cancel,
+        retry,
+        sweep_map,
+        results_csv,
+        map_svg,
+        map_png,
+        job,
+        job_ledger,
+        job_ledger_csv,
+        job_frames,
+        job_frames_extxyz,
+        claim,
+        heartbeat,
+        complete,
+        fail,
+        release,
+        put_checkpoint,
+        get_checkpoint,
+        put_artifact,
+        get_artifact,
+        events,
+        metrics
+    ),
+    components(schemas(wire::ErrorBody, wire::FieldError))
+)]
+struct ApiDoc;
+
+/// `ApiDoc` with what every operation shares: the bearer scheme, and the error bodies
+/// (400 for every operation, 401 where a scope is needed, 404 where the path names one).
+pub fn document() -> &'static serde_json::Value {
+    static DOC: std::sync::OnceLock<serde_json::Value> = std::sync::OnceLock::new();
+    DOC.get_or_init(|| {
+        let mut doc = serde_json::to_value(<ApiDoc as utoipa::OpenApi>::openapi()).expect("the API document serialises");
+        doc["components"]["securitySchemes"] = json!({"bearer": {"type": "http", "scheme": "bearer"}});
+        let error = |what: &str| {
+            json!({"description": what, "content": {"application/json": {"schema": {"$ref": "#/components/schemas/ErrorBody"}}}})
+        };
+        for (path, item) in doc["paths"].as_object_mut().expect("paths").iter_mut() {
+            for op in item.as_object_mut().expect("a path item").values_mut() {
+                let secured = op.get("security").is_some();
+                let responses = op["responses"].as_object_mut().expect("responses");
+                responses.entry("400").or_insert_with(|| error("bad request (the error names the field)"));
+                if secured {
+                    responses.entry("401").or_insert_with(|| error("no or a wrong token for this scope"));
+                }
+                if path.contains('{') {
+                    responses.entry("404").or_insert_with(|| error("no such sweep, job or file"));
+                }
+            }
+        }
+        doc
+    })
+}
+
+#[utoipa::path(
+    post,
+    path = "/api/v1/sweeps",
+    summary = "Submit a sweep spec; enumerates its jobs",
+    request_body = wire::SweepSpec,
+    responses((status = 201, description = "created", body = wire::SweepCreated), (status = 413, description = "larger than the body limit", body = wire::ErrorBody)),
+    security(("bearer" = [])),
+    extensions(("x-scope" = json!("submit")))
+)]
 async fn submit(
     State(st): State<AppState>,
     _: Submit,
@@ -272,6 +371,14 @@ async fn submit(
     Ok((StatusCode::CREATED, Json(created)))
 }
 
+#[utoipa::path(
+    get,
+    path = "/api/v1/sweeps",
+    summary = "All sweeps with their status",
+    responses((status = 200, description = "OK", body = Vec<wire::SweepStatus>)),
+    security(("bearer" = [])),
+    extensions(("x-scope" = json!("read")))
+)]
 async fn list_sweeps(State(st): State<AppState>, _: Read) -> ApiResult<Json<Vec<wire::SweepStatus>>> {
     let mut out = Vec::new();
     for id in db::sweep_ids(&st.read).await? {
@@ -286,25 +393,70 @@ fn no_sweep(id: i64) -> ApiError {
     err(StatusCode::NOT_FOUND, format!("sweep {id} does not exist"))
 }
 
+#[utoipa::path(
+    get,
+    path = "/api/v1/sweeps/{id}",
+    summary = "One sweep's status: counts per state, ETA",
+    params(("id" = i64, Path, description = "the id")),
+    responses((status = 200, description = "OK", body = wire::SweepStatus)),
+    security(("bearer" = [])),
+    extensions(("x-scope" = json!("read")))
+)]
 async fn sweep_status(State(st): State<AppState>, _: Read, Path(id): Path<i64>) -> ApiResult<Json<wire::SweepStatus>> {
     db::sweep_status(&st.read, id).await?.map(Json).ok_or_else(|| no_sweep(id))
 }
 
+#[utoipa::path(
+    post,
+    path = "/api/v1/sweeps/{id}/cancel",
+    summary = "Cancel the sweep's unfinished jobs",
+    params(("id" = i64, Path, description = "the id")),
+    responses((status = 200, description = "OK", body = Object)),
+    security(("bearer" = [])),
+    extensions(("x-scope" = json!("submit")))
+)]
 async fn cancel(State(st): State<AppState>, _: Submit, Path(id): Path<i64>) -> ApiResult<Json<serde_json::Value>> {
     let n = db::cancel_sweep(&st, id).await?.ok_or_else(|| no_sweep(id))?;
     Ok(Json(json!({"sweep_id": id, "cancelled_jobs": n})))
 }
 
+#[utoipa::path(
+    post,
+    path = "/api/v1/sweeps/{id}/retry",
+    summary = "Queue the sweep's dead and failed jobs again",
+    params(("id" = i64, Path, description = "the id")),
+    responses((status = 200, description = "OK", body = Object)),
+    security(("bearer" = [])),
+    extensions(("x-scope" = json!("submit")))
+)]
 async fn retry(State(st): State<AppState>, _: Submit, Path(id): Path<i64>) -> ApiResult<Json<serde_json::Value>> {
     let n = db::retry_sweep(&st, id).await?.ok_or_else(|| no_sweep(id))?;
     Ok(Json(json!({"sweep_id": id, "requeued_jobs": n})))
 }
 
+#[utoipa::path(
+    get,
+    path = "/api/v1/sweeps/{id}/map",
+    summary = "The map: per cell and averaged over orientations (γ, γ₂, outcome with counts and Wilson intervals, state)",
+    params(("id" = i64, Path, description = "the id")),
+    responses((status = 200, description = "OK", body = wire::map::Map)),
+    security(("bearer" = [])),
+    extensions(("x-scope" = json!("read")))
+)]
 async fn sweep_map(State(st): State<AppState>, _: Read, Path(id): Path<i64>) -> ApiResult<Json<wire::map::Map>> {
     let (_, grid, rows) = db::sweep_cells(&st.read, id, false).await?.ok_or_else(|| no_sweep(id))?;
     Ok(Json(map::map_of(id, &grid, &rows)))
 }
 
+#[utoipa::path(
+    get,
+    path = "/api/v1/sweeps/{id}/results.csv",
+    summary = "Every collision as a CSV row",
+    params(("id" = i64, Path, description = "the id")),
+    responses((status = 200, description = "OK", content_type = "text/csv", body = String)),
+    security(("bearer" = [])),
+    extensions(("x-scope" = json!("read")))
+)]
 async fn results_csv(State(st): State<AppState>, _: Read, Path(id): Path<i64>) -> ApiResult<Response> {
     let (_, grid, rows) = db::sweep_cells(&st.read, id, true).await?.ok_or_else(|| no_sweep(id))?;
     Ok(([(header::CONTENT_TYPE, "text/csv; charset=utf-8")], map::results_csv(&grid, &rows)).into_response())
@@ -315,7 +467,8 @@ fn page(content_type: &'static str, body: &'static str) -> Response {
     ([(header::CONTENT_TYPE, content_type), (header::CACHE_CONTROL, "no-cache")], body).into_response()
 }
 
-#[derive(Deserialize)]
+#[derive(Deserialize, utoipa::IntoParams)]
+#[into_params(parameter_in = Query)]
 struct PlotQuery {
     /// `1`: data attributes and focusable cells for the page.
     #[serde(default)]
@@ -331,6 +484,15 @@ async fn rendered(st: &AppState, id: i64, interactive: bool) -> ApiResult<String
     Ok(crate::plot::map_svg(&map, &format!("sweep {id}: {name}"), interactive))
 }
 
+#[utoipa::path(
+    get,
+    path = "/api/v1/sweeps/{id}/map.svg",
+    summary = "The map as SVG (the page's and `bouncemap plot`'s rendering); interactive=1 adds data attributes",
+    params(("id" = i64, Path, description = "the id"), PlotQuery),
+    responses((status = 200, description = "OK", content_type = "image/svg+xml", body = String)),
+    security(("bearer" = [])),
+    extensions(("x-scope" = json!("read")))
+)]
 async fn map_svg(
     State(st): State<AppState>,
     _: Read,
@@ -341,6 +503,15 @@ async fn map_svg(
     Ok(([(header::CONTENT_TYPE, "image/svg+xml")], svg).into_response())
 }
 
+#[utoipa::path(
+    get,
+    path = "/api/v1/sweeps/{id}/map.png",
+    summary = "The map as PNG (scale: pixels per SVG unit, default 2)",
+    params(("id" = i64, Path, description = "the id"), PlotQuery),
+    responses((status = 200, description = "OK", content_type = "image/png", body = Vec<u8>)),
+    security(("bearer" = [])),
+    extensions(("x-scope" = json!("read")))
+)]
 async fn map_png(
     State(st): State<AppState>,
     _: Read,
@@ -359,6 +530,15 @@ async fn map_png(
     Ok(([(header::CONTENT_TYPE, "image/png")], png).into_response())
 }
 
+#[utoipa::path(
+    get,
+    path = "/api/v1/jobs/{id}",
+    summary = "A job: spec, state, attempts, progress, result (its scalars and provenance; the ledger is at /ledger, the frames at /frames)",
+    params(("id" = i64, Path, description = "the id")),
+    responses((status = 200, description = "OK", body = Object)),
+    security(("bearer" = [])),
+    extensions(("x-scope" = json!("read")))
+)]
 async fn job(State(st): State<AppState>, _: Read, Path(id): Path<i64>) -> ApiResult<Json<serde_json::Value>> {
     db::job_detail(&st.read, id)
         .await?
@@ -367,6 +547,15 @@ async fn job(State(st): State<AppState>, _: Read, Path(id): Path<i64>) -> ApiRes
 }
 
 /// Long-poll claim: a job at once, or wait up to `wait_s` for one (204 if none).
+#[utoipa::path(
+    post,
+    path = "/api/v1/claim",
+    summary = "Claim one job (long-poll up to wait_s; 204 when none)",
+    request_body = wire::ClaimRequest,
+    responses((status = 200, description = "OK", body = wire::Claim), (status = 204, description = "no job for these capabilities")),
+    security(("bearer" = [])),
+    extensions(("x-scope" = json!("worker")))
+)]
 async fn claim(State(st): State<AppState>, _: Worker, body: Bytes) -> ApiResult<Response> {
     let req: ClaimRequest = parse_json(&body)?;
     if req.worker.is_empty() || req.worker.len() > 200 {
@@ -394,6 +583,16 @@ async fn claim(State(st): State<AppState>, _: Worker, body: Bytes) -> ApiResult<
     }
 }
 
+#[utoipa::path(
+    post,
+    path = "/api/v1/jobs/{id}/heartbeat",
+    summary = "Extend the lease, report progress; answers cancel",
+    params(("id" = i64, Path, description = "the id")),
+    request_body = wire::Heartbeat,
+    responses((status = 200, description = "OK", body = wire::HeartbeatReply), (status = 409, description = "the token no longer holds the lease", body = wire::ErrorBody)),
+    security(("bearer" = [])),
+    extensions(("x-scope" = json!("worker")))
+)]
 async fn heartbeat(
     State(st): State<AppState>,
     _: Worker,
@@ -405,6 +604,16 @@ async fn heartbeat(
     Ok(Json(wire::HeartbeatReply { cancel, lease_s: st.cfg.lease_s }))
 }
 
+#[utoipa::path(
+    post,
+    path = "/api/v1/jobs/{id}/complete",
+    summary = "Report the result (idempotent for the same token and result); any attempt of the job may report, also after its lease lapsed: `recorded` if the job had not succeeded since, `superseded` (with a reason) if another attempt succeeded first or the job was cancelled, `already_recorded` for a repeat with the same bytes",
+    params(("id" = i64, Path, description = "the id")),
+    request_body = wire::Complete,
+    responses((status = 200, description = "OK", body = Object), (status = 409, description = "not an attempt of this job", body = wire::ErrorBody)),
+    security(("bearer" = [])),
+    extensions(("x-scope" = json!("worker")))
+)]
 async fn complete(
     State(st): State<AppState>,
     _: Worker,
@@ -448,6 +657,16 @@ async fn complete(
     Ok(Json(json!({"job_id": id, "status": status})))
 }
 
+#[utoipa::path(
+    post,
+    path = "/api/v1/jobs/{id}/fail",
+    summary = "Report a failure: retried with backoff, dead after max attempts",
+    params(("id" = i64, Path, description = "the id")),
+    request_body = wire::Fail,
+    responses((status = 200, description = "OK", body = Object), (status = 409, description = "the token no longer holds the lease", body = wire::ErrorBody)),
+    security(("bearer" = [])),
+    extensions(("x-scope" = json!("worker")))
+)]
 async fn fail(
     State(st): State<AppState>,
     _: Worker,
@@ -459,6 +678,16 @@ async fn fail(
     Ok(Json(json!({"job_id": id, "state": state})))
 }
 
+#[utoipa::path(
+    post,
+    path = "/api/v1/jobs/{id}/release",
+    summary = "Hand a job back (worker shutting down)",
+    params(("id" = i64, Path, description = "the id")),
+    request_body = wire::Release,
+    responses((status = 200, description = "OK", body = Object), (status = 409, description = "the token no longer holds the lease", body = wire::ErrorBody)),
+    security(("bearer" = [])),
+    extensions(("x-scope" = json!("worker")))
+)]
 async fn release(
     State(st): State<AppState>,
     _: Worker,
@@ -474,13 +703,24 @@ fn valid_hash(h: &str) -> bool {
     h.len() == 64 && h.bytes().all(|b| b.is_ascii_hexdigit() && !b.is_ascii_uppercase())
 }
 
-#[derive(Deserialize)]
+#[derive(Deserialize, utoipa::IntoParams)]
+#[into_params(parameter_in = Query)]
 struct ArtifactQuery {
     kind: Option<String>,
 }
 
 /// An artifact: streamed to disk while hashed, checked to hash to its name and to be a
 /// valid file of its kind, then stored; a refused upload leaves nothing behind.
+#[utoipa::path(
+    put,
+    path = "/api/v1/artifacts/{hash}",
+    summary = "Upload an artifact under its SHA-256: an aggregate file (kind=aggregate, the default), a ledger (kind=ledger, gzip of JSON lines) or frames (kind=frames, gzip of JSON); validated before it is stored",
+    params(("hash" = String, Path, description = "SHA-256 of the file, 64 lowercase hex digits"), ArtifactQuery),
+    request_body(content = Vec<u8>, content_type = "application/octet-stream"),
+    responses((status = 201, description = "stored"), (status = 413, description = "larger than the file limit", body = wire::ErrorBody)),
+    security(("bearer" = [])),
+    extensions(("x-scope" = json!("worker")))
+)]
 async fn put_artifact(
     State(st): State<AppState>,
     _: Worker,
@@ -511,6 +751,15 @@ async fn put_artifact(
     Ok(StatusCode::CREATED)
 }
 
+#[utoipa::path(
+    get,
+    path = "/api/v1/artifacts/{hash}",
+    summary = "Download an artifact",
+    params(("hash" = String, Path, description = "SHA-256 of the file, 64 lowercase hex digits")),
+    responses((status = 200, description = "OK", content_type = "application/octet-stream", body = Vec<u8>)),
+    security(("bearer" = [])),
+    extensions(("x-scope" = json!("read")))
+)]
 async fn get_artifact(State(st): State<AppState>, _: Read, Path(hash): Path<String>) -> ApiResult<Response> {
     if !valid_hash(&hash) || !db::artifact_exists(&st.read, &hash).await? {
         return Err(err(StatusCode::NOT_FOUND, format!("artifact {hash} does not exist")));
@@ -530,7 +779,8 @@ async fn stream_file(path: &std::path::Path, content_type: &'static str) -> ApiR
     Ok(resp)
 }
 
-#[derive(Deserialize)]
+#[derive(Deserialize, utoipa::IntoParams)]
+#[into_params(parameter_in = Query)]
 struct CheckpointQuery {
     token: String,
     step: u64,
@@ -539,6 +789,16 @@ struct CheckpointQuery {
 /// A checkpoint: streamed to disk, checked for shape, stored under a name of its own
 /// (job, token, step) and only then made the job's checkpoint, if the token still holds
 /// the lease; a stale upload never replaces the current attempt's file.
+#[utoipa::path(
+    put,
+    path = "/api/v1/jobs/{id}/checkpoint",
+    summary = "Upload a checkpoint of the running attempt",
+    params(("id" = i64, Path, description = "the id"), CheckpointQuery),
+    request_body(content = Vec<u8>, content_type = "application/octet-stream"),
+    responses((status = 204, description = "stored"), (status = 409, description = "the token no longer holds the lease", body = wire::ErrorBody)),
+    security(("bearer" = [])),
+    extensions(("x-scope" = json!("worker")))
+)]
 async fn put_checkpoint(
     State(st): State<AppState>,
     _: Worker,
@@ -562,6 +822,15 @@ async fn put_checkpoint(
     Ok(StatusCode::NO_CONTENT)
 }
 
+#[utoipa::path(
+    get,
+    path = "/api/v1/jobs/{id}/checkpoint",
+    summary = "The job's last checkpoint",
+    params(("id" = i64, Path, description = "the id")),
+    responses((status = 200, description = "OK", content_type = "application/octet-stream", body = Vec<u8>)),
+    security(("bearer" = [])),
+    extensions(("x-scope" = json!("worker")))
+)]
 async fn get_checkpoint(State(st): State<AppState>, _: Worker, Path(id): Path<i64>) -> ApiResult<Response> {
     let Some(name) = db::checkpoint_file(&st, id).await? else {
         return Err(err(StatusCode::NOT_FOUND, format!("job {id} has no checkpoint")));
@@ -569,7 +838,8 @@ async fn get_checkpoint(State(st): State<AppState>, _: Worker, Path(id): Path<i6
     stream_file(&st.cfg.data_dir.join("checkpoints").join(name), "application/octet-stream").await
 }
 
-#[derive(Deserialize)]
+#[derive(Deserialize, utoipa::IntoParams)]
+#[into_params(parameter_in = Query)]
 struct LedgerQuery {
     /// Most rows to return, evenly strided with the first and the last (default 2000).
     points: Option<u64>,
@@ -577,6 +847,15 @@ struct LedgerQuery {
 
 /// A finished collision's ledger for display: at most `points` rows (`rows` says how
 /// many there are; `/ledger.csv` has them all).
+#[utoipa::path(
+    get,
+    path = "/api/v1/jobs/{id}/ledger",
+    summary = "A finished collision's energy ledger for display: at most `points` rows (default 2000), evenly strided with the first and the last; `rows` is the full count",
+    params(("id" = i64, Path, description = "the id"), LedgerQuery),
+    responses((status = 200, description = "OK", body = Object)),
+    security(("bearer" = [])),
+    extensions(("x-scope" = json!("read")))
+)]
 async fn job_ledger(
     State(st): State<AppState>,
     _: Read,
@@ -613,6 +892,15 @@ fn no_ledger(id: i64) -> ApiError {
 }
 
 /// The whole ledger as CSV, streamed from the artifact.
+#[utoipa::path(
+    get,
+    path = "/api/v1/jobs/{id}/ledger.csv",
+    summary = "A finished collision's whole energy ledger as CSV (streamed)",
+    params(("id" = i64, Path, description = "the id")),
+    responses((status = 200, description = "OK", content_type = "text/csv", body = String)),
+    security(("bearer" = [])),
+    extensions(("x-scope" = json!("read")))
+)]
 async fn job_ledger_csv(State(st): State<AppState>, _: Read, Path(id): Path<i64>) -> ApiResult<Response> {
     let src = db::ledger_source(&st.read, id).await?.ok_or_else(|| no_ledger(id))?;
     let (tx, rx) = tokio::sync::mpsc::channel::<Result<String, std::io::Error>>(4);
@@ -652,6 +940,15 @@ async fn frames_path(st: &AppState, id: i64) -> ApiResult<std::path::PathBuf> {
 
 /// A finished collision's frames (`wire::frames::Frames` as JSON): sent compressed as
 /// stored to a client that accepts gzip (a browser), decompressed to any other.
+#[utoipa::path(
+    get,
+    path = "/api/v1/jobs/{id}/frames",
+    summary = "A finished collision's frames (start, touch, turning point, end; wire::frames) as JSON, gzip-encoded to clients that accept it",
+    params(("id" = i64, Path, description = "the id")),
+    responses((status = 200, description = "OK", body = wire::frames::Frames)),
+    security(("bearer" = [])),
+    extensions(("x-scope" = json!("read")))
+)]
 async fn job_frames(
     State(st): State<AppState>,
     _: Read,
@@ -684,6 +981,15 @@ async fn job_frames(
 }
 
 /// The frames as one extended-XYZ file (OVITO, ASE): the page's one-click download.
+#[utoipa::path(
+    get,
+    path = "/api/v1/jobs/{id}/frames.extxyz",
+    summary = "A finished collision's frames as one extended-XYZ file (OVITO, ASE)",
+    params(("id" = i64, Path, description = "the id")),
+    responses((status = 200, description = "OK", content_type = "text/plain", body = String)),
+    security(("bearer" = [])),
+    extensions(("x-scope" = json!("read")))
+)]
 async fn job_frames_extxyz(State(st): State<AppState>, _: Read, Path(id): Path<i64>) -> ApiResult<Response> {
     let path = frames_path(&st, id).await?;
     let text = tokio::task::spawn_blocking(move || -> Result<String, String> {
@@ -700,13 +1006,23 @@ async fn job_frames_extxyz(State(st): State<AppState>, _: Read, Path(id): Path<i
     Ok(r)
 }
 
-#[derive(Deserialize)]
+#[derive(Deserialize, utoipa::IntoParams)]
+#[into_params(parameter_in = Query)]
 struct EventsQuery {
     sweep: Option<i64>,
 }
 
 /// Server-sent events: `job` (state changes, progress) and `sweep` (created, cancelled,
 /// retried), optionally for one sweep.
+#[utoipa::path(
+    get,
+    path = "/api/v1/events",
+    summary = "Server-sent events: job and sweep changes",
+    params(EventsQuery),
+    responses((status = 200, description = "OK", content_type = "text/event-stream", body = String)),
+    security(("bearer" = [])),
+    extensions(("x-scope" = json!("read")))
+)]
 async fn events(
     State(st): State<AppState>,
     _: Read,

@@ -29,7 +29,7 @@ pub const MAX_DECODED_BYTES: u64 = 4 << 30;
 
 /// A collision's frames: the monomer radius, how many monomers came from the projectile
 /// (the first ones; the rest are the target's) and the frames in time order.
-#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq, utoipa::ToSchema)]
 pub struct Frames {
     pub version: u32,
     pub radius_m: f64,
@@ -42,7 +42,7 @@ pub struct Frames {
 }
 
 /// One moment: `label` says which (`start`, `touch`, `turning`, `end`, `t`).
-#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq, utoipa::ToSchema)]
 pub struct Frame {
     pub label: String,
     pub step: u64,

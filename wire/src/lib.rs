@@ -28,13 +28,13 @@ pub use vocab::{
 };
 
 /// What a worker can run.
-#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq, utoipa::ToSchema)]
 pub struct Capabilities {
     pub backends: Vec<Backend>,
     pub precisions: Vec<Precision>,
 }
 
-#[derive(Clone, Debug, Serialize, Deserialize)]
+#[derive(Clone, Debug, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct ClaimRequest {
     /// A name for logs and the attempt record (host:runner).
     pub worker: String,
@@ -45,7 +45,7 @@ pub struct ClaimRequest {
 }
 
 /// One job handed to one worker with a fresh lease token.
-#[derive(Clone, Debug, Serialize, Deserialize)]
+#[derive(Clone, Debug, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct Claim {
     pub job_id: i64,
     pub attempt: i64,
@@ -60,7 +60,7 @@ pub struct Claim {
 }
 
 /// What a job does.
-#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq, utoipa::ToSchema)]
 // A wire type, built once per job and serialised: its size does not matter.
 #[allow(clippy::large_enum_variant)]
 #[serde(tag = "kind", rename_all = "snake_case")]
@@ -73,7 +73,7 @@ pub enum JobSpec {
     Noop,
 }
 
-#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq, utoipa::ToSchema)]
 pub struct CollisionJob {
     pub projectile: ArtifactRef,
     pub target: ArtifactRef,
@@ -90,7 +90,7 @@ pub struct CollisionJob {
     pub frames: u32,
 }
 
-#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq, utoipa::ToSchema)]
 pub struct ArtifactRef {
     /// SHA-256 of the aggregate file, hex (`GET /api/v1/artifacts/{hash}`).
     pub hash: String,
@@ -98,7 +98,7 @@ pub struct ArtifactRef {
 }
 
 /// Heartbeat: the lease token and the job's progress.
-#[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
+#[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq, utoipa::ToSchema)]
 pub struct Progress {
     pub steps: u64,
     pub max_steps: u64,
@@ -111,27 +111,27 @@ pub struct Progress {
     pub wall_time_s: f64,
 }
 
-#[derive(Clone, Debug, Serialize, Deserialize)]
+#[derive(Clone, Debug, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct Heartbeat {
     pub token: String,
     #[serde(default)]
     pub progress: Progress,
 }
 
-#[derive(Clone, Debug, Serialize, Deserialize)]
+#[derive(Clone, Debug, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct HeartbeatReply {
     /// The job was cancelled: stop it and report nothing.
     pub cancel: bool,
     pub lease_s: f64,
 }
 
-#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq, utoipa::ToSchema)]
 pub struct Complete {
     pub token: String,
     pub result: JobResult,
 }
 
-#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq, utoipa::ToSchema)]
 #[allow(clippy::large_enum_variant)]
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum JobResult {
@@ -139,13 +139,14 @@ pub enum JobResult {
         /// SHA-256 of the uploaded aggregate file.
         artifact: String,
         /// The structure summary (monomers, filling factor, coordination number, …).
+        #[schema(value_type = Object)]
         summary: serde_json::Value,
     },
     Collision(CollisionResult),
     Noop,
 }
 
-#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq, utoipa::ToSchema)]
 pub struct CollisionResult {
     pub gamma: f64,
     pub gamma2: f64,
@@ -167,6 +168,7 @@ pub struct CollisionResult {
     /// the ledger as an artifact instead (`ledger_artifact`): a long collision's ledger
     /// is megabytes. The coordinator never stores it inline.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    #[schema(value_type = Vec<Object>)]
     pub ledger: Vec<serde_json::Value>,
     /// SHA-256 of the ledger artifact (`ledger::encode`: gzip of JSON lines, one row each).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -183,10 +185,11 @@ pub struct CollisionResult {
     pub frames_artifact: Option<String>,
     /// Code version and commit, backend, precision, adapter, dt, material, model, the
     /// aggregates' recipes and file hashes, the collision, stop rule and thresholds.
+    #[schema(value_type = Object)]
     pub provenance: serde_json::Value,
 }
 
-#[derive(Clone, Debug, Serialize, Deserialize)]
+#[derive(Clone, Debug, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct Fail {
     pub token: String,
     pub error: String,
@@ -196,13 +199,13 @@ pub struct Fail {
     pub permanent: bool,
 }
 
-#[derive(Clone, Debug, Serialize, Deserialize)]
+#[derive(Clone, Debug, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct Release {
     pub token: String,
 }
 
 /// A sweep accepted by the coordinator.
-#[derive(Clone, Debug, Serialize, Deserialize)]
+#[derive(Clone, Debug, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct SweepCreated {
     pub id: i64,
     pub aggregate_jobs: u64,
@@ -212,7 +215,7 @@ pub struct SweepCreated {
 }
 
 /// A sweep's state.
-#[derive(Clone, Debug, Serialize, Deserialize)]
+#[derive(Clone, Debug, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct SweepStatus {
     pub id: i64,
     pub name: String,
@@ -227,7 +230,7 @@ pub struct SweepStatus {
     pub eta_s: Option<f64>,
 }
 
-#[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
+#[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq, utoipa::ToSchema)]
 pub struct StateCounts {
     pub waiting: u64,
     pub queued: u64,
@@ -240,7 +243,7 @@ pub struct StateCounts {
 
 /// An error body: `{"error": "...", "field": "..."}`; `errors` lists every field error
 /// of a rejected sweep spec.
-#[derive(Clone, Debug, Serialize, Deserialize)]
+#[derive(Clone, Debug, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct ErrorBody {
     pub error: String,
     #[serde(default, skip_serializing_if = "Vec::is_empty")]

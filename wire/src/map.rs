@@ -7,7 +7,7 @@ use crate::vocab::{JobState, Majority, Outcome};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct Map {
     pub sweep_id: i64,
     pub filling_factors: Vec<f64>,
@@ -20,7 +20,7 @@ pub struct Map {
     pub average: Vec<AverageCell>,
 }
 
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct MapCell {
     pub job_id: i64,
     pub phi_index: usize,
@@ -37,7 +37,7 @@ pub struct MapCell {
 
 /// The orientations of one (φ, v, b): mean γ and γ₂ of the finished ones, the majority
 /// outcome, how many are done, and the state that best describes the group.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct AverageCell {
     pub phi_index: usize,
     pub v_index: usize,
@@ -62,7 +62,7 @@ pub struct AverageCell {
 /// How often an outcome came out of `n` tries: `count`, `p = count / n`, and the 95 %
 /// Wilson score interval [low, high] (E. B. Wilson 1927), which stays inside [0, 1] and
 /// is honest for the few orientations a cell has.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct Share {
     pub count: usize,
     pub p: f64,

@@ -7,7 +7,7 @@
 use crate::vocab::{Method, Migration};
 use serde::{Deserialize, Serialize};
 
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct Recipe {
     pub method: Method,
     pub diameter_um: f64,

@@ -33,7 +33,7 @@ pub fn default_max_time_s(diameter_um: f64, velocity_m_s: f64) -> f64 {
     4.0 * diameter_um * 1e-6 / velocity_m_s + 2e-6
 }
 
-#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct SweepSpec {
     pub name: String,
@@ -93,7 +93,7 @@ fn zero_axis() -> Axis {
     Axis::Value(0.0)
 }
 
-#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct AggregateSpec {
     /// `cpe`, `bam` or `sc` (static compaction: minutes to hours per aggregate).
@@ -104,7 +104,7 @@ pub struct AggregateSpec {
     pub migration: Option<Migration>,
 }
 
-#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct KernelSettings {
     #[serde(default = "default_dt")]
@@ -131,7 +131,7 @@ impl Default for KernelSettings {
 }
 
 /// A list of values, one value, or a range `{from, to, count, spacing}`.
-#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq, utoipa::ToSchema)]
 #[serde(untagged)]
 pub enum Axis {
     Value(f64),
@@ -146,7 +146,7 @@ pub enum Axis {
     },
 }
 
-#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq, utoipa::ToSchema)]
 pub struct FieldError {
     pub field: String,
     pub message: String,
