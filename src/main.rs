@@ -70,6 +70,8 @@ enum Command {
     Status(runner::StatusArgs),
     /// Render a sweep's map as SVG or PNG (the page's rendering).
     Plot(runner::PlotArgs),
+    /// A sweep as a collision model for coagulation codes (JSON, docs/model.md).
+    ExportModel(runner::ExportModelArgs),
     /// A coordinator, a local worker and a small built-in sweep: the page at the printed URL.
     Demo(runner::DemoArgs),
     /// Benchmarks whose numbers go into BENCHMARKS.md.
@@ -112,6 +114,7 @@ fn main() {
         Command::Submit(a) => runner::submit(a),
         Command::Status(a) => runner::status(a),
         Command::Plot(a) => runner::plot(a),
+        Command::ExportModel(a) => runner::export_model(a),
         Command::Demo(a) => runner::demo(a),
         Command::Bench { which } => bench::run(which),
     };

@@ -267,6 +267,44 @@ pub struct PlotArgs {
     pub scale: f32,
 }
 
+#[derive(Args, Debug)]
+pub struct ExportModelArgs {
+    /// The sweep id.
+    pub id: i64,
+    #[arg(long, default_value = "http://127.0.0.1:8470")]
+    pub server: String,
+    #[arg(long, env = "BOUNCEMAP_SUBMIT_TOKEN", hide_env_values = true)]
+    pub token: Option<String>,
+    /// Write here (JSON, docs/model.md) instead of stdout.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+/// `export-model`: the sweep as a collision model for coagulation codes, read back and
+/// checked (format, version) before it is written.
+pub fn export_model(a: ExportModelArgs) -> Result<()> {
+    let base = a.server.trim_end_matches('/').to_string();
+    let model = runtime()?.block_on(async {
+        let c = client(&base, &a.token)?;
+        c.model(a.id).await.with_context(|| format!("sweep {}'s model from {base}", a.id))
+    })?;
+    let text = serde_json::to_string_pretty(&model)?;
+    wire::model::CollisionModel::from_json(&text)?;
+    let open = model.cells.iter().filter(|c| c.n < c.of).count();
+    if open > 0 {
+        eprintln!(
+            "sweep {}: {open} of {} cells are not finished (their probabilities are partial)",
+            a.id,
+            model.cells.len()
+        );
+    }
+    match &a.out {
+        Some(p) => std::fs::write(p, text).with_context(|| format!("writing {}", p.display()))?,
+        None => println!("{text}"),
+    }
+    Ok(())
+}
+
 /// The map as SVG or PNG, rendered here from the coordinator's map JSON by the same
 /// code as the page's downloads.
 pub fn plot(a: PlotArgs) -> Result<()> {

@@ -114,7 +114,11 @@ impl Drop for Driver {
 fn the_page_shows_the_map_filling_in_with_hover_click_and_downloads() {
     let d = dir("browser");
     let s = server(&d, "127.0.0.1:0", &["--lease-s", "4"]);
-    let id = submit(&s.base, &serde_json::from_str(include_str!("../examples/sweeps/tiny.json")).unwrap());
+    // The tiny sweep up to 60 m/s: sticking below, fragmentation above, so each φ has a
+    // regime boundary to draw.
+    let mut spec: Value = serde_json::from_str(include_str!("../examples/sweeps/tiny.json")).unwrap();
+    spec["velocities_m_s"] = json!([0.5, 60.0]);
+    let id = submit(&s.base, &spec);
     let drv = Driver::start(&d);
     drv.call("POST", "/url", json!({"url": format!("{}/#sweep={id}", s.base)}));
     // The map is there before any job ran: four cells, none finished.
@@ -131,6 +135,11 @@ fn the_page_shows_the_map_filling_in_with_hover_click_and_downloads() {
     );
     assert_eq!(drv.js("return window.__notReloaded === true"), json!(true), "filled in live, not reloaded");
     assert_eq!(drv.js("return document.getElementById('live').textContent"), json!("live"));
+    // The regime boundaries are drawn, one bar per boundary of the map.
+    let map = http().get(format!("{}/api/v1/sweeps/{id}/map", s.base)).send().unwrap().json::<Value>().unwrap();
+    let boundaries = map["boundaries"].as_array().unwrap().len();
+    assert!(boundaries >= 1, "{map}");
+    assert_eq!(drv.js("return document.querySelectorAll('#map .boundary').length"), json!(boundaries));
     let outcomes = drv.js("return [...document.querySelectorAll('#map .cell')].map(c => c.dataset.outcome).sort()");
     assert_eq!(outcomes.as_array().unwrap().len(), 4);
     // Hover: the tooltip shows the cell's numbers.

@@ -98,6 +98,70 @@ fn two_workers_complete_a_sweep_with_one_result_per_cell() {
     assert_eq!(no.status().as_u16(), 404, "an aggregate job has no frames");
 }
 
+/// A finished sweep as a collision model (docs/model.md): served, exported by the CLI,
+/// read back; its probabilities are the map's outcome shares, its thresholds the map's
+/// boundaries (also as CSV); the documented Python example (pandas, numpy) evaluates
+/// P(stick | φ, v) to the numbers `CollisionModel::probability` gives.
+#[test]
+fn a_finished_sweep_exports_a_collision_model() {
+    let d = dir("model");
+    let s = server(&d, "127.0.0.1:0", &[]);
+    let w = worker(&s.base, &d, "w1", &[]);
+    let mut spec = tiny();
+    spec["name"] = json!("model export");
+    spec["velocities_m_s"] = json!([0.5, 5.0, 60.0]);
+    spec["orientations"] = json!(2);
+    spec["orientation"] = json!("random");
+    let id = submit(&s.base, &spec);
+    wait_finished(&s.base, id, Duration::from_secs(180), &[&s.proc, &w]);
+    let served = get(&s.base, &format!("/api/v1/sweeps/{id}/model.json"));
+    let model = wire::model::CollisionModel::from_json(&served.to_string()).expect("the served model reads back");
+    assert_eq!((model.format.as_str(), model.version, model.cells.len()), ("bouncemap-collision-model", 1, 6));
+    assert_eq!(model.filling_factor_definition, "outer");
+    assert_eq!(model.samples.len(), 2, "a projectile and a target per φ");
+    assert_eq!(model.material["name"], "silicate", "{}", model.material);
+    assert_eq!(model.provenance.len(), 1, "one code, backend and dt: {:?}", model.provenance);
+    assert_eq!(model.provenance[0]["backend"], "cpu");
+    let map: wire::map::Map = serde_json::from_value(get(&s.base, &format!("/api/v1/sweeps/{id}/map"))).unwrap();
+    for (c, a) in model.cells.iter().zip(&map.average) {
+        assert_eq!((c.n, c.of), (2, 2));
+        let total: usize = c.probabilities.values().map(|s| s.count).sum();
+        assert_eq!(total, 2);
+        for (o, share) in &a.outcomes {
+            assert_eq!(c.probabilities[o], *share, "cell ({}, {})", c.phi_index, c.v_index);
+        }
+    }
+    assert_eq!(model.thresholds, map.boundaries);
+    assert!(!map.boundaries.is_empty(), "sticking at 0.5 m/s, fragmentation at 60 m/s: {:?}", map.average);
+    let csv = http().get(format!("{}/api/v1/sweeps/{id}/boundaries.csv", s.base)).send().unwrap().text().unwrap();
+    assert_eq!(csv.lines().count(), map.boundaries.len() + 1, "{csv}");
+    assert!(
+        csv.starts_with("phi_index,b_index,filling_factor,impact_parameter,from,to,v_low_m_s,v_star_m_s,v_high_m_s")
+    );
+    // The CLI writes the same model.
+    let file = d.join("model.json");
+    let out = bin().args(["export-model", &id.to_string(), "--server", &s.base, "--out"]).arg(&file).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let written = wire::model::CollisionModel::from_json(&std::fs::read_to_string(&file).unwrap()).unwrap();
+    assert_eq!(written, model);
+    // The Python example gives the Rust numbers: corners, edges, inside, outside the grid.
+    let points = [(0.35, 0.5), (0.4, 60.0), (0.375, 1.7), (0.36, 20.0), (0.3, 0.1), (0.45, 100.0)];
+    let args: Vec<String> = points.iter().flat_map(|(p, v)| [p.to_string(), v.to_string()]).collect();
+    let py = std::process::Command::new("/usr/bin/python3")
+        .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/examples/model/p_stick.py"))
+        .arg(&file)
+        .args(&args)
+        .output()
+        .expect("/usr/bin/python3: run scripts/install-test-deps.sh (python3-pandas)");
+    assert!(py.status.success(), "{}", String::from_utf8_lossy(&py.stderr));
+    let got: Vec<f64> = serde_json::from_slice(&py.stdout).unwrap();
+    for ((phi, v), p) in points.iter().zip(&got) {
+        let want = model.probability(wire::Outcome::Sticking, 0, *phi, *v).unwrap();
+        assert!((p - want).abs() < 1e-12, "P(stick | {phi}, {v}): python {p}, rust {want}");
+        assert!((0.0..=1.0).contains(p));
+    }
+}
+
 /// Results do not depend on how many runners a worker has (each its own thread pool of
 /// a share of the cores): a sweep run by a worker with three runners gives, cell for
 /// cell, the bits of an uninterrupted re-run on all cores (`reproduce`).

@@ -202,6 +202,7 @@ function cellText(el) {
     `φ = ${Number(d.phi).toFixed(3)}\nv = ${v >= 1 ? v.toFixed(2) : v.toPrecision(3)} m/s\n` +
     `γ = ${f(d.gamma)}   γ₂ = ${f(d.gamma2)}\noutcome: ${d.outcome || "–"}\nstate: ${d.state}` +
     (d.counts ? `\n${d.counts}` : "") +
+    (d.moments ? `\n${d.moments}` : "") +
     (d.orientation === "avg" ? "\n(average over orientations)" : `\norientation ${Number(d.orientation) + 1}`)
   );
 }

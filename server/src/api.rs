@@ -183,6 +183,8 @@ pub fn router(state: AppState) -> Router {
         .route("/api/v1/sweeps/{id}/retry", post(retry))
         .route("/api/v1/sweeps/{id}/map", get(sweep_map))
         .route("/api/v1/sweeps/{id}/results.csv", get(results_csv))
+        .route("/api/v1/sweeps/{id}/boundaries.csv", get(boundaries_csv))
+        .route("/api/v1/sweeps/{id}/model.json", get(model_json))
         .route("/api/v1/sweeps/{id}/map.svg", get(map_svg))
         .route("/api/v1/sweeps/{id}/map.png", get(map_png))
         .route("/api/v1/jobs/{id}", get(job))
@@ -295,6 +297,8 @@ async fn openapi() -> impl IntoResponse {
         retry,
         sweep_map,
         results_csv,
+        boundaries_csv,
+        model_json,
         map_svg,
         map_png,
         job,
@@ -460,6 +464,40 @@ async fn sweep_map(State(st): State<AppState>, _: Read, Path(id): Path<i64>) -> 
 async fn results_csv(State(st): State<AppState>, _: Read, Path(id): Path<i64>) -> ApiResult<Response> {
     let (_, grid, rows) = db::sweep_cells(&st.read, id, true).await?.ok_or_else(|| no_sweep(id))?;
     Ok(([(header::CONTENT_TYPE, "text/csv; charset=utf-8")], map::results_csv(&grid, &rows)).into_response())
+}
+
+#[utoipa::path(
+    get,
+    path = "/api/v1/sweeps/{id}/boundaries.csv",
+    summary = "The regime boundaries per (φ, b): from, to, the bracket v_low–v_high and v* interpolated in log v",
+    params(("id" = i64, Path, description = "the id")),
+    responses((status = 200, description = "OK", content_type = "text/csv", body = String)),
+    security(("bearer" = [])),
+    extensions(("x-scope" = json!("read")))
+)]
+async fn boundaries_csv(State(st): State<AppState>, _: Read, Path(id): Path<i64>) -> ApiResult<Response> {
+    let (_, grid, rows) = db::sweep_cells(&st.read, id, false).await?.ok_or_else(|| no_sweep(id))?;
+    let text = map::boundaries_csv(&map::map_of(id, &grid, &rows));
+    Ok(([(header::CONTENT_TYPE, "text/csv; charset=utf-8")], text).into_response())
+}
+
+#[utoipa::path(
+    get,
+    path = "/api/v1/sweeps/{id}/model.json",
+    summary = "The sweep as a collision model for coagulation codes (docs/model.md): outcome probabilities with Wilson intervals per cell, thresholds per φ with brackets, γ/γ₂/restitution moments, material, recipes, provenance",
+    params(("id" = i64, Path, description = "the id")),
+    responses((status = 200, description = "OK", body = wire::model::CollisionModel)),
+    security(("bearer" = [])),
+    extensions(("x-scope" = json!("read")))
+)]
+async fn model_json(
+    State(st): State<AppState>,
+    _: Read,
+    Path(id): Path<i64>,
+) -> ApiResult<Json<wire::model::CollisionModel>> {
+    let (name, grid, rows) = db::sweep_cells(&st.read, id, false).await?.ok_or_else(|| no_sweep(id))?;
+    let (spec, material, provenance) = db::sweep_model_inputs(&st.read, id).await?.ok_or_else(|| no_sweep(id))?;
+    Ok(Json(map::model_of(&map::map_of(id, &grid, &rows), &name, &spec, material, provenance)))
 }
 
 /// The static page (web/), embedded in the binary: no CDN, nothing fetched elsewhere.

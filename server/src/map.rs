@@ -3,6 +3,7 @@
 use crate::db::CellRow;
 use serde_json::Value;
 use wire::map::{Map, MapCell};
+use wire::model::{CollisionModel, ModelSample};
 use wire::JobState;
 
 fn axis(grid: &Value, name: &str) -> Vec<f64> {
@@ -27,6 +28,7 @@ pub(crate) fn map_of(sweep_id: i64, grid: &Value, rows: &[CellRow]) -> Map {
             gamma: r.gamma,
             gamma2: r.gamma2,
             outcome: r.outcome.as_deref().and_then(|o| o.parse().ok()),
+            restitution: r.restitution,
         })
         .collect();
     let axes = (axis(grid, "filling_factors"), axis(grid, "velocities_m_s"), axis(grid, "impact_parameters"));
@@ -86,4 +88,37 @@ pub fn results_csv(grid: &Value, rows: &[CellRow]) -> String {
         out.push('\n');
     }
     out
+}
+
+/// The regime boundaries of a map as CSV, one row each.
+pub fn boundaries_csv(map: &Map) -> String {
+    let mut out =
+        String::from("phi_index,b_index,filling_factor,impact_parameter,from,to,v_low_m_s,v_star_m_s,v_high_m_s\n");
+    for b in &map.boundaries {
+        let bv = map.impact_parameters.get(b.b_index).copied().unwrap_or(f64::NAN);
+        out.push_str(&format!(
+            "{},{},{},{bv},{},{},{},{},{}\n",
+            b.phi_index, b.b_index, b.filling_factor, b.from, b.to, b.v_low, b.v_star, b.v_high
+        ));
+    }
+    out
+}
+
+/// A sweep's collision model (`wire::model`): its map, the aggregates of each φ from
+/// its spec, the material and provenance of its results.
+pub fn model_of(map: &Map, name: &str, spec: &str, material: Value, provenance: Vec<Value>) -> CollisionModel {
+    let mut samples = Vec::new();
+    if let Ok(en) = wire::SweepSpec::from_json(spec).map_err(|_| ()).and_then(|s| s.enumerate().map_err(|_| ())) {
+        let mut seen = std::collections::BTreeSet::new();
+        for c in &en.cells {
+            if seen.insert(c.phi_index) {
+                samples.push(ModelSample {
+                    phi_index: c.phi_index,
+                    projectile: en.samples[&c.projectile].clone(),
+                    target: en.samples[&c.target].clone(),
+                });
+            }
+        }
+    }
+    CollisionModel::new(map, name, samples, material, provenance)
 }

@@ -40,6 +40,10 @@ struct Shown {
     outcome: Option<&'static str>,
     /// Average cells: how many orientations gave each outcome ("2 sticking, 1 bouncing").
     counts: Option<String>,
+    /// Average cells whose orientations gave more than one outcome.
+    disagree: bool,
+    /// Average cells: mean ± standard deviation of γ, γ₂ and the restitution.
+    moments: Option<String>,
 }
 
 /// Cell boundaries around sorted centres: midpoints, the ends mirrored.
@@ -123,6 +127,18 @@ pub fn map_svg(map: &Map, title: &str, interactive: bool) -> String {
                             .collect();
                         format!("{} of {}: {}", c.done, c.of, parts.join(", "))
                     }),
+                    disagree: c.disagree,
+                    moments: {
+                        let m = &c.moments;
+                        let f = |name: &str, x: Option<wire::map::Moments>| {
+                            x.map(|x| format!("{name} {:.3} ± {:.3} (n {})", x.mean, x.sd, x.n))
+                        };
+                        let parts: Vec<String> = [f("γ", m.gamma), f("γ₂", m.gamma2), f("restitution", m.restitution)]
+                            .into_iter()
+                            .flatten()
+                            .collect();
+                        (!parts.is_empty()).then(|| parts.join("; "))
+                    },
                 })
                 .collect(),
             Some(o) => map
@@ -138,6 +154,8 @@ pub fn map_svg(map: &Map, title: &str, interactive: bool) -> String {
                     gamma2: c.gamma2,
                     outcome: c.outcome.map(|o| o.name()),
                     counts: None,
+                    disagree: false,
+                    moments: None,
                 })
                 .collect(),
         };
@@ -179,7 +197,7 @@ pub fn map_svg(map: &Map, title: &str, interactive: bool) -> String {
             );
             let attrs = if interactive {
                 format!(
-                    r#" class="cell" tabindex="0" role="button" aria-label="{tip}" data-job="{}" data-phi="{}" data-v="{}" data-gamma="{}" data-gamma2="{}" data-outcome="{}" data-state="{}" data-orientation="{}" data-counts="{}""#,
+                    r#" class="cell" tabindex="0" role="button" aria-label="{tip}" data-job="{}" data-phi="{}" data-v="{}" data-gamma="{}" data-gamma2="{}" data-outcome="{}" data-state="{}" data-orientation="{}" data-counts="{}" data-moments="{}""#,
                     c.job_id.map(|x| x.to_string()).unwrap_or_default(),
                     phis[i],
                     vels[j],
@@ -189,6 +207,7 @@ pub fn map_svg(map: &Map, title: &str, interactive: bool) -> String {
                     state,
                     orient.map(|o| o.to_string()).unwrap_or("avg".into()),
                     esc(c.counts.as_deref().unwrap_or("")),
+                    esc(c.moments.as_deref().unwrap_or("")),
                     tip = esc(&tip)
                 )
             } else {
@@ -203,6 +222,16 @@ pub fn map_svg(map: &Map, title: &str, interactive: bool) -> String {
                 let _ = write!(
                     s,
                     r#"<rect x="{cx0:.2}" y="{cy0:.2}" width="{wx:.2}" height="{wy:.2}" fill="url(#hatch)" pointer-events="none"/>"#
+                );
+            }
+            if c.disagree {
+                // The orientations disagree: a ring in the corner.
+                let _ = write!(
+                    s,
+                    r##"<circle class="disagree" cx="{:.2}" cy="{:.2}" r="{:.2}" fill="#ffffff" stroke="#1a202c" stroke-width="1" pointer-events="none"/>"##,
+                    cx1 - wx.min(wy) * 0.18,
+                    cy0 + wx.min(wy) * 0.18,
+                    (wx.min(wy) * 0.1).clamp(1.5, 4.0)
                 );
             }
             if state == "dead" {
@@ -222,6 +251,31 @@ pub fn map_svg(map: &Map, title: &str, interactive: bool) -> String {
             s.push('\n');
         }
         s.push_str("</g>\n");
+        // The regime boundaries on the average panel: a bar across the φ column at v*,
+        // and a thin line over its bracket [v_low, v_high].
+        if orient.is_none() {
+            s.push_str("<g class=\"boundaries\">");
+            for b in map.boundaries.iter().filter(|b| b.b_index == 0 && b.phi_index < phis.len()) {
+                let (cx0, cx1) = (px(xe[b.phi_index]), px(xe[b.phi_index + 1]));
+                let xm = (cx0 + cx1) / 2.0;
+                let y = py(b.v_star.log10());
+                let _ = write!(
+                    s,
+                    r##"<line class="boundary" data-phi="{}" data-from="{}" data-to="{}" data-v-star="{}" data-v-low="{}" data-v-high="{}" x1="{:.2}" x2="{:.2}" y1="{y:.2}" y2="{y:.2}" stroke="#1a202c" stroke-width="2.5" pointer-events="none"/><line x1="{xm:.2}" x2="{xm:.2}" y1="{:.2}" y2="{:.2}" stroke="#1a202c" stroke-width="1" stroke-dasharray="2 2" pointer-events="none"/>"##,
+                    phis[b.phi_index],
+                    b.from,
+                    b.to,
+                    b.v_star,
+                    b.v_low,
+                    b.v_high,
+                    cx0 + 1.0,
+                    cx1 - 1.0,
+                    py(b.v_low.log10()),
+                    py(b.v_high.log10()),
+                );
+            }
+            s.push_str("</g>\n");
+        }
         // Axes: φ ticks at columns, v ticks at rows (log positions), marks outside.
         let step = (phis.len() as f64 / 8.0).ceil().max(1.0) as usize;
         let vstep = (vels.len() as f64 / 10.0).ceil().max(1.0) as usize;
@@ -277,6 +331,18 @@ pub fn map_svg(map: &Map, title: &str, interactive: bool) -> String {
         b = ly + 14.0 + 80.0 + 4.0,
         c = ly + 14.0 + 160.0
     );
+    let _ = writeln!(
+        s,
+        r##"<line x1="{lx}" x2="{}" y1="{y:.1}" y2="{y:.1}" stroke="#1a202c" stroke-width="2.5"/><text x="{}" y="{}">boundary: v* (dashed: bracket)</text><circle cx="{}" cy="{}" r="3.5" fill="#ffffff" stroke="#1a202c"/><text x="{}" y="{}">orientations disagree</text>"##,
+        lx + 18.0,
+        lx + 24.0,
+        ly + 344.0,
+        lx + 9.0,
+        ly + 360.0,
+        lx + 24.0,
+        ly + 364.0,
+        y = ly + 340.0
+    );
     let items: [(&str, &str, &str); 6] = [
         ("url(#hatch)", "#333", "hatched: bouncing (γ₂ > 0.2)"),
         ("#d9d9d9", "#2b6cb0", "running"),
@@ -330,6 +396,7 @@ mod tests {
             gamma: g.map(|g| g.0),
             gamma2: g.map(|g| g.1),
             outcome,
+            restitution: None,
         };
         let cells = vec![
             cell(1, 0, 0, JobState::Succeeded, Some((1.0, 0.0)), Some(Outcome::Sticking)),
@@ -379,5 +446,42 @@ mod tests {
         let w = u32::from_be_bytes(png[16..20].try_into().unwrap());
         let width: f64 = svg.split("width=\"").nth(1).unwrap().split('"').next().unwrap().parse().unwrap();
         assert_eq!(w as f64, (2.0 * width).round());
+    }
+
+    /// A boundary bar on the average panel where the outcome changes along v, with its
+    /// bracket; a ring where the orientations disagree; the legend names both.
+    #[test]
+    fn boundaries_and_disagreeing_cells_are_drawn() {
+        let cell = |job_id, v_index, orientation_index, outcome| MapCell {
+            job_id,
+            phi_index: 0,
+            v_index,
+            b_index: 0,
+            orientation_index,
+            filling_factor: None,
+            velocity_m_s: None,
+            state: JobState::Succeeded,
+            gamma: Some(1.0),
+            gamma2: Some(0.0),
+            outcome: Some(outcome),
+            restitution: None,
+        };
+        let cells = vec![
+            cell(1, 0, 0, Outcome::Sticking),
+            cell(2, 0, 1, Outcome::Sticking),
+            cell(3, 1, 0, Outcome::Fragmentation),
+            cell(4, 1, 1, Outcome::Sticking),
+            cell(5, 2, 0, Outcome::Fragmentation),
+            cell(6, 2, 1, Outcome::Fragmentation),
+        ];
+        let map = Map::new(1, (vec![0.4], vec![0.1, 1.0, 10.0], vec![0.0]), 2, cells);
+        let svg = map_svg(&map, "t", true);
+        // The tie at 1 m/s is stepped over: one boundary, sticking to fragmentation.
+        assert_eq!(svg.matches(r#"class="boundary""#).count(), 1, "{svg}");
+        assert!(svg.contains(r#"data-from="sticking" data-to="fragmentation""#), "{svg}");
+        let v_star: f64 = svg.split(r#"data-v-star=""#).nth(1).unwrap().split('"').next().unwrap().parse().unwrap();
+        assert!((v_star - 1.0).abs() < 1e-12, "the geometric mean of 0.1 and 10: {v_star}");
+        assert_eq!(svg.matches(r#"class="disagree""#).count(), 1);
+        assert!(svg.contains("boundary: v*") && svg.contains("orientations disagree"));
     }
 }

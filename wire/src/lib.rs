@@ -10,6 +10,7 @@ pub mod frames;
 pub mod ledger;
 pub mod limits;
 pub mod map;
+pub mod model;
 pub mod recipe;
 pub mod sweep;
 pub mod vocab;

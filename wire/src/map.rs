@@ -18,6 +18,9 @@ pub struct Map {
     pub cells: Vec<MapCell>,
     /// One per (φ, v, b).
     pub average: Vec<AverageCell>,
+    /// Where the outcome changes along v, per (φ, b) (`boundaries`).
+    #[serde(default)]
+    pub boundaries: Vec<Boundary>,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
@@ -33,6 +36,9 @@ pub struct MapCell {
     pub gamma: Option<f64>,
     pub gamma2: Option<f64>,
     pub outcome: Option<Outcome>,
+    /// Where two bodies separate (`kernel::collision::Report::restitution`).
+    #[serde(default)]
+    pub restitution: Option<f64>,
 }
 
 /// The orientations of one (φ, v, b): mean γ and γ₂ of the finished ones, the majority
@@ -57,6 +63,97 @@ pub struct AverageCell {
     /// the 95 % Wilson interval.
     #[serde(default)]
     pub outcomes: BTreeMap<Outcome, Share>,
+    /// The finished orientations gave more than one outcome (the map marks the cell).
+    #[serde(default)]
+    pub disagree: bool,
+    /// Mean and spread of γ, γ₂ and the restitution over the finished orientations
+    /// (the restitution over those where two bodies separated).
+    #[serde(default)]
+    pub moments: CellMoments,
+}
+
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct CellMoments {
+    pub gamma: Option<Moments>,
+    pub gamma2: Option<Moments>,
+    pub restitution: Option<Moments>,
+}
+
+/// `n` values: their mean and sample standard deviation (n − 1 in the denominator; 0
+/// for one value).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct Moments {
+    pub n: usize,
+    pub mean: f64,
+    pub sd: f64,
+}
+
+impl Moments {
+    pub fn of(xs: &[f64]) -> Option<Moments> {
+        let n = xs.len();
+        if n == 0 {
+            return None;
+        }
+        let mean = xs.iter().sum::<f64>() / n as f64;
+        let sd = if n > 1 { (xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt() } else { 0.0 };
+        Some(Moments { n, mean, sd })
+    }
+}
+
+/// A regime boundary along v at one (φ, b): between two v-neighbouring finished cells
+/// (`v_low` < `v_high`, skipping cells whose orientations tie) whose leading outcomes
+/// differ, `from` below and `to` above. `v_star` is where P(to) − P(from) crosses zero,
+/// interpolated linearly in log v between the two; [`v_low`, `v_high`] brackets it (its
+/// uncertainty at this grid's resolution).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct Boundary {
+    pub phi_index: usize,
+    pub b_index: usize,
+    pub filling_factor: f64,
+    pub from: Outcome,
+    pub to: Outcome,
+    pub v_low: f64,
+    pub v_high: f64,
+    pub v_star: f64,
+}
+
+/// The boundaries of a map's average cells (see `Boundary`).
+pub fn boundaries(average: &[AverageCell], filling_factors: &[f64], velocities: &[f64]) -> Vec<Boundary> {
+    let mut lines: BTreeMap<(usize, usize), Vec<(&AverageCell, Outcome)>> = BTreeMap::new();
+    for c in average {
+        if c.of == 0 || c.done < c.of || c.v_index >= velocities.len() {
+            continue;
+        }
+        let Some(Majority::Sticking | Majority::Bouncing | Majority::Fragmentation) = c.outcome else { continue };
+        let lead = *c.outcomes.iter().max_by_key(|(_, s)| s.count).expect("a finished cell has outcomes").0;
+        lines.entry((c.phi_index, c.b_index)).or_default().push((c, lead));
+    }
+    let mut out = Vec::new();
+    for ((phi_index, b_index), mut line) in lines {
+        line.sort_by_key(|(c, _)| c.v_index);
+        for w in line.windows(2) {
+            let ((a, from), (b, to)) = (w[0], w[1]);
+            if from == to {
+                continue;
+            }
+            let p = |c: &AverageCell, o: Outcome| c.outcomes.get(&o).map_or(0.0, |s| s.p);
+            let (da, db) = (p(a, to) - p(a, from), p(b, to) - p(b, from));
+            let (va, vb) = (velocities[a.v_index], velocities[b.v_index]);
+            let t = if db > da { (-da / (db - da)).clamp(0.0, 1.0) } else { 0.5 };
+            let v_star = (va.ln() + t * (vb.ln() - va.ln())).exp();
+            out.push(Boundary {
+                phi_index,
+                b_index,
+                filling_factor: filling_factors.get(phi_index).copied().unwrap_or(f64::NAN),
+                from,
+                to,
+                v_low: va,
+                v_high: vb,
+                v_star,
+            });
+        }
+    }
+    out
 }
 
 /// How often an outcome came out of `n` tries: `count`, `p = count / n`, and the 95 %
@@ -104,12 +201,21 @@ impl Map {
             groups.entry((c.phi_index, c.v_index, c.b_index)).or_default().push(c);
         }
         let average = groups.into_iter().map(|((pi, vi, bi), g)| average(pi, vi, bi, &g)).collect();
-        let mut map =
-            Map { sweep_id, filling_factors, velocities_m_s, impact_parameters, orientations, cells, average };
+        let mut map = Map {
+            sweep_id,
+            filling_factors,
+            velocities_m_s,
+            impact_parameters,
+            orientations,
+            cells,
+            average,
+            boundaries: Vec::new(),
+        };
         for a in &mut map.average {
             a.filling_factor = map.filling_factors.get(a.phi_index).copied();
             a.velocity_m_s = map.velocities_m_s.get(a.v_index).copied();
         }
+        map.boundaries = boundaries(&map.average, &map.filling_factors, &map.velocities_m_s);
         map
     }
 }
@@ -148,7 +254,15 @@ fn average(phi_index: usize, v_index: usize, b_index: usize, g: &[&MapCell]) -> 
         JobState::Queued
     };
     let outcomes = votes.iter().map(|(o, k)| (*o, Share::wilson(*k, done.len()))).collect();
+    let values = |f: fn(&MapCell) -> Option<f64>| done.iter().filter_map(|c| f(c)).collect::<Vec<f64>>();
+    let moments = CellMoments {
+        gamma: Moments::of(&values(|c| c.gamma)),
+        gamma2: Moments::of(&values(|c| c.gamma2)),
+        restitution: Moments::of(&values(|c| c.restitution)),
+    };
     AverageCell {
+        disagree: votes.len() > 1,
+        moments,
         outcomes,
         phi_index,
         v_index,
@@ -183,6 +297,7 @@ mod tests {
             gamma: Some(gamma),
             gamma2: Some(0.0),
             outcome: Some(outcome),
+            restitution: None,
         }
     }
 
@@ -218,5 +333,44 @@ mod tests {
         assert!(close(Share::wilson(3, 3), 0.4385, 1.0));
         assert!(close(Share::wilson(5, 10), 0.2366, 0.7634));
         assert_eq!((Share::wilson(0, 3).low, Share::wilson(3, 3).high), (0.0, 1.0));
+    }
+
+    fn at(phi: usize, v: usize, o: usize, outcome: Outcome, gamma: f64, restitution: Option<f64>) -> MapCell {
+        let mut c = cell(o, JobState::Succeeded, gamma, outcome);
+        (c.phi_index, c.v_index, c.job_id, c.restitution) = (phi, v, (100 * phi + 10 * v + o) as i64, restitution);
+        c
+    }
+
+    /// Boundaries between v-neighbours of different leading outcome, at the crossing of
+    /// P(to) − P(from) in log v, bracketed by the two; a tied cell is stepped over.
+    #[test]
+    fn boundaries_are_bracketed_and_interpolated_in_log_v() {
+        use Outcome::*;
+        let mut cells = Vec::new();
+        // φ 0: sticks, then 2 of 3 stick, then fragments.
+        for (v, outs) in [(0, [Sticking; 3]), (1, [Sticking, Sticking, Fragmentation]), (2, [Fragmentation; 3])] {
+            cells.extend(outs.iter().enumerate().map(|(o, &x)| at(0, v, o, x, 0.9, None)));
+        }
+        // φ 1: bounces, a three-way tie, then sticks.
+        for (v, outs) in [(0, [Bouncing; 3]), (1, [Bouncing, Sticking, Fragmentation]), (2, [Sticking; 3])] {
+            cells.extend(outs.iter().enumerate().map(|(o, &x)| at(1, v, o, x, 0.5, Some(0.4 + 0.1 * o as f64))));
+        }
+        let m = Map::new(7, (vec![0.3, 0.4], vec![0.1, 1.0, 10.0], vec![0.0]), 3, cells);
+        assert_eq!(m.boundaries.len(), 2, "{:?}", m.boundaries);
+        let b = &m.boundaries[0];
+        assert_eq!((b.phi_index, b.from, b.to, b.v_low, b.v_high), (0, Sticking, Fragmentation, 1.0, 10.0));
+        // P(frag) − P(stick): −1/3 at 1 m/s, +1 at 10 m/s: a quarter of the way in log v.
+        assert!((b.v_star - 10f64.powf(0.25)).abs() < 1e-12, "{}", b.v_star);
+        let b = &m.boundaries[1];
+        assert_eq!((b.phi_index, b.from, b.to, b.v_low, b.v_high), (1, Bouncing, Sticking, 0.1, 10.0));
+        assert!((b.v_star - 1.0).abs() < 1e-12, "the tie at 1 m/s is stepped over: {}", b.v_star);
+        // Moments: mean and sample standard deviation; the tie cell disagrees.
+        let tie = m.average.iter().find(|a| a.phi_index == 1 && a.v_index == 1).unwrap();
+        assert!(tie.disagree);
+        let r = tie.moments.restitution.unwrap();
+        assert_eq!(r.n, 3);
+        assert!((r.mean - 0.5).abs() < 1e-12 && (r.sd - 0.1).abs() < 1e-12, "{r:?}");
+        assert_eq!(tie.moments.gamma.unwrap().sd, 0.0);
+        assert!(!m.average[0].disagree);
     }
 }

@@ -165,6 +165,11 @@ impl Client {
         self.json(self.req(reqwest::Method::GET, &format!("/api/v1/sweeps/{id}/map"))).await
     }
 
+    /// The sweep as a collision model (`wire::model`), as served.
+    pub async fn model(&self, id: i64) -> Result<wire::model::CollisionModel, Error> {
+        self.json(self.req(reqwest::Method::GET, &format!("/api/v1/sweeps/{id}/model.json"))).await
+    }
+
     /// A job's detail (its spec, state, result and attempts).
     pub async fn job(&self, id: i64) -> Result<serde_json::Value, Error> {
         self.json(self.req(reqwest::Method::GET, &format!("/api/v1/jobs/{id}"))).await

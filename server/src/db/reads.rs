@@ -126,6 +126,7 @@ pub struct CellRow {
     pub gamma: Option<f64>,
     pub gamma2: Option<f64>,
     pub outcome: Option<String>,
+    pub restitution: Option<f64>,
     /// The CSV's fields of the result (with `csv`), in `map::CSV_RESULT_FIELDS` order.
     pub csv: Vec<Option<String>>,
 }
@@ -148,7 +149,8 @@ pub async fn sweep_cells(
         String::new()
     };
     let sql = format!(
-        "SELECT id, phi_index, v_index, orientation_index, b_index, state, gamma, gamma2, outcome{extra}
+        "SELECT id, phi_index, v_index, orientation_index, b_index, state, gamma, gamma2, outcome,
+                CASE WHEN state = 'succeeded' THEN json_extract(result, '$.restitution') END{extra}
          FROM jobs WHERE sweep_id = ? AND kind = 'collision' ORDER BY phi_index, v_index, b_index, orientation_index"
     );
     let rows = sqlx::query(&sql)
@@ -166,8 +168,45 @@ pub async fn sweep_cells(
             gamma: r.get(6),
             gamma2: r.get(7),
             outcome: r.get(8),
-            csv: if csv { (0..fields.len()).map(|k| r.get::<Option<String>, _>(9 + k)).collect() } else { Vec::new() },
+            restitution: r.get(9),
+            csv: if csv { (0..fields.len()).map(|k| r.get::<Option<String>, _>(10 + k)).collect() } else { Vec::new() },
         })
         .collect();
     Ok(Some((name, serde_json::from_str(&grid).unwrap_or(Value::Null), rows)))
+}
+
+/// What a sweep's collision model needs besides its map: the submitted spec (JSON), the
+/// material of its first finished collision, and each distinct code version, commit,
+/// backend, precision, adapter and dt among its results.
+pub async fn sweep_model_inputs(
+    pool: &SqlitePool,
+    id: i64,
+) -> Result<Option<(String, Value, Vec<Value>)>, sqlx::Error> {
+    let spec: Option<String> =
+        sqlx::query_scalar("SELECT spec FROM sweeps WHERE id = ?").bind(id).fetch_optional(pool).await?;
+    let Some(spec) = spec else { return Ok(None) };
+    let material: Option<String> = sqlx::query_scalar(
+        "SELECT json_extract(result, '$.provenance.material') FROM jobs
+         WHERE sweep_id = ? AND kind = 'collision' AND state = 'succeeded' ORDER BY id LIMIT 1",
+    )
+    .bind(id)
+    .fetch_optional(pool)
+    .await?
+    .flatten();
+    let rows: Vec<(Option<String>,)> = sqlx::query_as(
+        "SELECT DISTINCT json_object(
+             'code_version', json_extract(result, '$.provenance.code_version'),
+             'commit', json_extract(result, '$.provenance.commit'),
+             'backend', json_extract(result, '$.provenance.backend'),
+             'precision', json_extract(result, '$.provenance.precision'),
+             'adapter', json_extract(result, '$.provenance.adapter'),
+             'dt_s', json_extract(result, '$.provenance.dt_s'))
+         FROM jobs WHERE sweep_id = ? AND kind = 'collision' AND state = 'succeeded'",
+    )
+    .bind(id)
+    .fetch_all(pool)
+    .await?;
+    let parse = |t: Option<String>| t.and_then(|t| serde_json::from_str::<Value>(&t).ok()).unwrap_or(Value::Null);
+    let provenance = rows.into_iter().map(|(t,)| parse(t)).collect();
+    Ok(Some((spec, parse(material), provenance)))
 }

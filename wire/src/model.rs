@@ -1,0 +1,239 @@
+//! A sweep as a collision model for coagulation codes (DustPy, mcdust and the like):
+//! outcome probabilities per (φ, v, b) cell with their 95 % Wilson intervals, γ, γ₂ and
+//! restitution moments, the regime boundaries per φ with their brackets, and what made
+//! them (material, the aggregates' recipes, the code and kernel settings). Served at
+//! `GET /api/v1/sweeps/{id}/model.json`, written by `bouncemap export-model`; the format
+//! is documented in docs/model.md and versioned (`MODEL_VERSION`).
+
+use crate::map::{Boundary, CellMoments, Map, Share};
+use crate::vocab::Outcome;
+use crate::Recipe;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+
+/// The `format` field of every model file.
+pub const MODEL_FORMAT: &str = "bouncemap-collision-model";
+/// This build writes and reads version 1.
+pub const MODEL_VERSION: u32 = 1;
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct CollisionModel {
+    /// `bouncemap-collision-model`.
+    pub format: String,
+    pub version: u32,
+    pub sweep_id: i64,
+    pub name: String,
+    /// What φ means: `outer`, N r³ / R³ with R the aggregate's outer radius (its
+    /// farthest monomer's centre plus r, docs/aggregates.md).
+    pub filling_factor_definition: String,
+    pub filling_factors: Vec<f64>,
+    pub velocities_m_s: Vec<f64>,
+    pub impact_parameters: Vec<f64>,
+    /// Orientations (seeded random rotations, or one aligned) per cell.
+    pub orientations: u32,
+    /// One per (φ, v, b), in (φ, v, b) order.
+    pub cells: Vec<ModelCell>,
+    /// Where the leading outcome changes along v, per (φ, b) (`map::Boundary`).
+    pub thresholds: Vec<Boundary>,
+    /// The aggregates of each φ (projectile and target).
+    pub samples: Vec<ModelSample>,
+    /// The material as the collisions ran it (from their provenance).
+    #[schema(value_type = Object)]
+    pub material: serde_json::Value,
+    /// Each distinct (code version, commit, backend, precision, dt) among the results.
+    #[schema(value_type = Vec<Object>)]
+    pub provenance: Vec<serde_json::Value>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct ModelCell {
+    pub phi_index: usize,
+    pub v_index: usize,
+    pub b_index: usize,
+    pub filling_factor: f64,
+    pub velocity_m_s: f64,
+    pub impact_parameter: f64,
+    /// Finished orientations, of `of`.
+    pub n: usize,
+    pub of: usize,
+    /// Every outcome with its count, probability and 95 % Wilson interval (an outcome
+    /// not seen has count 0); empty while no orientation has finished.
+    pub probabilities: BTreeMap<Outcome, Share>,
+    pub moments: CellMoments,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct ModelSample {
+    pub phi_index: usize,
+    pub projectile: Recipe,
+    pub target: Recipe,
+}
+
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum ModelError {
+    #[error("not a collision model: format {0:?}, expected {MODEL_FORMAT:?}")]
+    Format(String),
+    #[error("collision model version {0}; this build reads version {MODEL_VERSION}")]
+    Version(u32),
+    #[error("collision model: {0}")]
+    Json(String),
+}
+
+impl CollisionModel {
+    /// The model of a sweep's map.
+    pub fn new(
+        map: &Map,
+        name: &str,
+        samples: Vec<ModelSample>,
+        material: serde_json::Value,
+        provenance: Vec<serde_json::Value>,
+    ) -> CollisionModel {
+        let all = [Outcome::Sticking, Outcome::Bouncing, Outcome::Fragmentation];
+        let cells = map
+            .average
+            .iter()
+            .map(|a| ModelCell {
+                phi_index: a.phi_index,
+                v_index: a.v_index,
+                b_index: a.b_index,
+                filling_factor: map.filling_factors.get(a.phi_index).copied().unwrap_or(f64::NAN),
+                velocity_m_s: map.velocities_m_s.get(a.v_index).copied().unwrap_or(f64::NAN),
+                impact_parameter: map.impact_parameters.get(a.b_index).copied().unwrap_or(f64::NAN),
+                n: a.done,
+                of: a.of,
+                probabilities: if a.done == 0 {
+                    BTreeMap::new()
+                } else {
+                    all.iter().map(|o| (*o, a.outcomes.get(o).copied().unwrap_or(Share::wilson(0, a.done)))).collect()
+                },
+                moments: a.moments.clone(),
+            })
+            .collect();
+        CollisionModel {
+            format: MODEL_FORMAT.into(),
+            version: MODEL_VERSION,
+            sweep_id: map.sweep_id,
+            name: name.into(),
+            filling_factor_definition: "outer".into(),
+            filling_factors: map.filling_factors.clone(),
+            velocities_m_s: map.velocities_m_s.clone(),
+            impact_parameters: map.impact_parameters.clone(),
+            orientations: map.orientations,
+            cells,
+            thresholds: map.boundaries.clone(),
+            samples,
+            material,
+            provenance,
+        }
+    }
+
+    /// Read a model file, checking its format and version.
+    pub fn from_json(text: &str) -> Result<CollisionModel, ModelError> {
+        let head: serde_json::Value = serde_json::from_str(text).map_err(|e| ModelError::Json(e.to_string()))?;
+        let format = head["format"].as_str().unwrap_or("").to_string();
+        if format != MODEL_FORMAT {
+            return Err(ModelError::Format(format));
+        }
+        match head["version"].as_u64() {
+            Some(v) if v == MODEL_VERSION as u64 => {}
+            v => return Err(ModelError::Version(v.unwrap_or(0) as u32)),
+        }
+        serde_json::from_value(head).map_err(|e| ModelError::Json(e.to_string()))
+    }
+
+    /// P(outcome | φ, v) at impact parameter index `b`: bilinear in φ and log v between
+    /// the four surrounding cells (clamped to the grid's edges). `None` where a corner
+    /// has no finished orientation. docs/model.md's Python example computes the same.
+    pub fn probability(&self, outcome: Outcome, b: usize, phi: f64, v: f64) -> Option<f64> {
+        let (i0, i1, s) = bracket(&self.filling_factors, phi)?;
+        let logs: Vec<f64> = self.velocities_m_s.iter().map(|v| v.ln()).collect();
+        let (j0, j1, t) = bracket(&logs, v.ln())?;
+        let p = |i: usize, j: usize| -> Option<f64> {
+            let c = self.cells.iter().find(|c| c.phi_index == i && c.v_index == j && c.b_index == b)?;
+            c.probabilities.get(&outcome).map(|s| s.p)
+        };
+        let (p00, p01, p10, p11) = (p(i0, j0)?, p(i0, j1)?, p(i1, j0)?, p(i1, j1)?);
+        Some((1.0 - s) * ((1.0 - t) * p00 + t * p01) + s * ((1.0 - t) * p10 + t * p11))
+    }
+}
+
+/// The two grid points around x (sorted ascending) and the weight of the upper one,
+/// x clamped to the ends.
+fn bracket(grid: &[f64], x: f64) -> Option<(usize, usize, f64)> {
+    let n = grid.len();
+    if n == 0 || !x.is_finite() {
+        return None;
+    }
+    if n == 1 || x <= grid[0] {
+        return Some((0, 0, 0.0));
+    }
+    if x >= grid[n - 1] {
+        return Some((n - 1, n - 1, 0.0));
+    }
+    let k = grid.windows(2).position(|w| x >= w[0] && x <= w[1])?;
+    Some((k, k + 1, (x - grid[k]) / (grid[k + 1] - grid[k])))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::map::MapCell;
+    use crate::JobState;
+
+    fn model() -> CollisionModel {
+        let cell = |phi_index, v_index, orientation_index, outcome| MapCell {
+            job_id: (100 * phi_index + 10 * v_index + orientation_index) as i64,
+            phi_index,
+            v_index,
+            b_index: 0,
+            orientation_index,
+            filling_factor: None,
+            velocity_m_s: None,
+            state: JobState::Succeeded,
+            gamma: Some(1.0),
+            gamma2: Some(0.0),
+            outcome: Some(outcome),
+            restitution: None,
+        };
+        use Outcome::*;
+        let cells = vec![
+            cell(0, 0, 0, Sticking),
+            cell(0, 0, 1, Sticking),
+            cell(0, 1, 0, Sticking),
+            cell(0, 1, 1, Fragmentation),
+            cell(1, 0, 0, Bouncing),
+            cell(1, 0, 1, Sticking),
+            cell(1, 1, 0, Fragmentation),
+            cell(1, 1, 1, Fragmentation),
+        ];
+        let map = Map::new(3, (vec![0.3, 0.5], vec![0.1, 10.0], vec![0.0]), 2, cells);
+        CollisionModel::new(&map, "t", vec![], serde_json::json!({"name": "silicate"}), vec![])
+    }
+
+    /// Corners give their cell's p; the middle (φ halfway, v the geometric mean) the
+    /// mean of the four; outside the grid the edge value; every outcome is listed.
+    #[test]
+    fn probabilities_interpolate_bilinearly_in_phi_and_log_v() {
+        let m = model();
+        let p = |phi, v| m.probability(Outcome::Sticking, 0, phi, v).unwrap();
+        assert_eq!((p(0.3, 0.1), p(0.3, 10.0), p(0.5, 0.1), p(0.5, 10.0)), (1.0, 0.5, 0.5, 0.0));
+        assert!((p(0.4, 1.0) - 0.5).abs() < 1e-12, "{}", p(0.4, 1.0));
+        assert!((p(0.3, 1.0) - 0.75).abs() < 1e-12);
+        assert_eq!(p(0.1, 0.01), 1.0, "clamped to the corner");
+        let c = &m.cells[0];
+        assert_eq!(c.probabilities.len(), 3);
+        assert_eq!(c.probabilities[&Outcome::Bouncing].count, 0);
+        assert!(m.probability(Outcome::Sticking, 1, 0.4, 1.0).is_none(), "no such impact parameter");
+    }
+
+    #[test]
+    fn a_model_file_reads_back_and_refuses_other_formats_and_versions() {
+        let m = model();
+        let text = serde_json::to_string(&m).unwrap();
+        assert_eq!(CollisionModel::from_json(&text).unwrap(), m);
+        let other = text.replace(MODEL_FORMAT, "something-else");
+        assert!(matches!(CollisionModel::from_json(&other), Err(ModelError::Format(_))));
+        let newer = text.replace("\"version\":1", "\"version\":2");
+        assert_eq!(CollisionModel::from_json(&newer), Err(ModelError::Version(2)));
+    }
+}
