@@ -711,7 +711,7 @@ fn a_finished_result_survives_the_coordinator_and_the_worker_going_away() {
             .count()
     };
     let files = std::fs::read_dir(d.join("w1/outbox")).unwrap().count();
-    assert_eq!((entries(), files), (1, 2), "the result and its ledger are kept on disk");
+    assert_eq!((entries(), files), (1, 3), "the result, its ledger and its frames are kept on disk");
     let _s2 = server(&d, &bind, &[]);
     let w2 = worker(&base, &d, "w1", &[]);
     let st = wait_finished(&base, id, Duration::from_secs(120), &[&w2]);
@@ -879,7 +879,7 @@ fn serve_stops_with_an_event_stream_open() {
 
 /// Issue 13: a result the coordinator refuses for good (here: its database was replaced
 /// while the worker held the result, so the job does not exist) is not deleted: it
-/// moves with its ledger to `outbox/refused/`, the reason beside it.
+/// moves with its ledger and frames to `outbox/refused/`, the reason beside it.
 #[test]
 fn a_refused_result_is_set_aside_not_deleted() {
     let d = dir("refused");
@@ -890,7 +890,8 @@ fn a_refused_result_is_set_aside_not_deleted() {
     wait_until(Duration::from_secs(60), "the refusal", || w.log().contains("result refused"));
     let refused = d.join("w1/outbox/refused");
     wait_until(Duration::from_secs(10), "the files set aside", || {
-        std::fs::read_dir(&refused).map(|r| r.count()).unwrap_or(0) == 3
+        // The entry, its ledger and frames, and the reason.
+        std::fs::read_dir(&refused).map(|r| r.count()).unwrap_or(0) == 4
     });
     let names: Vec<String> =
         std::fs::read_dir(&refused).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().to_string()).collect();
