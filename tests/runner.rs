@@ -162,6 +162,78 @@ fn a_finished_sweep_exports_a_collision_model() {
     }
 }
 
+/// An adaptive sweep (issue 16) on a tiny map, checked cell by cell against the full
+/// grid it stands for: the coarse cells run first; the cells split are exactly those
+/// whose outcome differs from a neighbour's (`wire::refine::to_split` on the coarse
+/// results); every finest cell it ran is the full grid's collision, bit for bit; the
+/// status counts the levels; the map draws cells of mixed sizes.
+#[test]
+fn an_adaptive_sweep_refines_where_the_outcome_changes_and_matches_the_full_grid() {
+    let d = dir("adaptive");
+    let s = server(&d, "127.0.0.1:0", &[]);
+    let w = worker(&s.base, &d, "w1", &[]);
+    let mut spec = tiny();
+    spec["name"] = json!("adaptive");
+    spec["filling_factors"] = json!({"from": 0.3, "to": 0.42, "count": 1});
+    spec["velocities_m_s"] = json!({"from": 0.5, "to": 60.0, "count": 3, "spacing": "log"});
+    spec["refine"] = json!({"levels": 1});
+    let id = submit(&s.base, &spec);
+    let st = wait_finished(&s.base, id, Duration::from_secs(240), &[&s.proc, &w]);
+    let g = wire::refine::Grid { phi: (0.3, 0.42), v: (0.5, 60.0), n_phi: 1, n_v: 3, levels: 1 };
+    // The full grid of the finest cells, as a fixed sweep.
+    let (phis, vs) = g.fine_axes();
+    let mut full = tiny();
+    full["name"] = json!("the full grid");
+    full["filling_factors"] = json!(phis);
+    full["velocities_m_s"] = json!(vs);
+    let fid = submit(&s.base, &full);
+    wait_finished(&s.base, fid, Duration::from_secs(240), &[&s.proc, &w]);
+    let map: wire::map::Map = serde_json::from_value(get(&s.base, &format!("/api/v1/sweeps/{id}/map"))).unwrap();
+    let fmap: wire::map::Map = serde_json::from_value(get(&s.base, &format!("/api/v1/sweeps/{fid}/map"))).unwrap();
+    assert_eq!((map.filling_factors.len(), map.velocities_m_s.len()), (2, 6), "the map's axes are the finest cells'");
+    // The coarse results decide the splits.
+    let coarse: Vec<&wire::map::AverageCell> = map.average.iter().filter(|a| a.level == 0).collect();
+    assert_eq!(coarse.len(), 3);
+    let leaves: Vec<wire::refine::Leaf> = coarse
+        .iter()
+        .map(|a| {
+            let mut c = [0; 3];
+            for (o, sh) in &a.outcomes {
+                c[wire::refine::slot(*o)] += sh.count;
+            }
+            wire::refine::Leaf { id: g.cell_at(0, a.phi_index, a.v_index), counts: Some(c) }
+        })
+        .collect();
+    let want = wire::refine::to_split(&g, &leaves);
+    let split: Vec<_> = coarse.iter().filter(|a| a.split).map(|a| g.cell_at(0, a.phi_index, a.v_index)).collect();
+    assert_eq!(split, want, "coarse outcomes {:?}", coarse.iter().map(|a| a.outcome).collect::<Vec<_>>());
+    assert!(!want.is_empty(), "sticking at 0.9 m/s, fragmentation at 33 m/s: something to refine");
+    let fine: Vec<&wire::map::AverageCell> = map.average.iter().filter(|a| a.level == 1).collect();
+    assert_eq!(fine.len(), 4 * want.len());
+    assert_eq!(st["collisions_total"], json!(3 + 4 * want.len()), "{st}");
+    // Each finest cell run is the full grid's collision, bit for bit.
+    for a in &fine {
+        let f = fmap.average.iter().find(|f| f.phi_index == a.phi_index && f.v_index == a.v_index).unwrap();
+        assert_eq!((a.filling_factor, a.velocity_m_s), (f.filling_factor, f.velocity_m_s));
+        assert_eq!(
+            (a.gamma, a.gamma2, a.outcome),
+            (f.gamma, f.gamma2, f.outcome),
+            "cell ({}, {})",
+            a.phi_index,
+            a.v_index
+        );
+    }
+    // The status says what each level holds.
+    let r = &st["refinement"];
+    assert_eq!(r["per_level"][0], json!({"level": 0, "cells": 3, "finished": 3, "split": want.len()}), "{st}");
+    assert_eq!(r["per_level"][1]["cells"], json!(4 * want.len()));
+    assert_eq!(r["over_budget"], 0);
+    // The map: coarse cells span two finest cells each way, finer ones one.
+    let svg =
+        http().get(format!("{}/api/v1/sweeps/{id}/map.svg?interactive=1", s.base)).send().unwrap().text().unwrap();
+    assert!(svg.contains(r#"data-level="0" data-span="2""#) && svg.contains(r#"data-level="1" data-span="1""#));
+}
+
 /// Results do not depend on how many runners a worker has (each its own thread pool of
 /// a share of the cores): a sweep run by a worker with three runners gives, cell for
 /// cell, the bits of an uninterrupted re-run on all cores (`reproduce`).

@@ -202,6 +202,11 @@ pub fn spawn_reaper(state: AppState) -> tokio::task::JoinHandle<()> {
     tokio::spawn(async move {
         let every = Duration::from_secs_f64(state.cfg.reap_every_s.max(0.05));
         let mut last_retention: Option<tokio::time::Instant> = None;
+        match db::refine_all(&state).await {
+            Ok(n) if n > 0 => tracing::info!("refinement at start: {n} cell(s) split"),
+            Ok(_) => {}
+            Err(e) => tracing::warn!("refinement at start: {e}"),
+        }
         loop {
             if last_retention.is_none_or(|t| t.elapsed() > Duration::from_secs(600)) {
                 match db::apply_retention(&state).await {

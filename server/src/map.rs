@@ -13,6 +13,7 @@ fn axis(grid: &Value, name: &str) -> Vec<f64> {
 /// The map of a sweep's collision rows (`wire::map`: the cells, and their averages over
 /// the orientations of each (φ, v, b)).
 pub(crate) fn map_of(sweep_id: i64, grid: &Value, rows: &[CellRow]) -> Map {
+    let levels = grid["refine"]["grid"]["levels"].as_u64().unwrap_or(0) as u32;
     let cells = rows
         .iter()
         .map(|r| MapCell {
@@ -21,14 +22,16 @@ pub(crate) fn map_of(sweep_id: i64, grid: &Value, rows: &[CellRow]) -> Map {
             v_index: r.v_index as usize,
             b_index: r.b_index as usize,
             orientation_index: r.orientation_index as usize,
-            filling_factor: None,
-            velocity_m_s: None,
             // The database holds only these names (every write uses them).
             state: r.state.parse().unwrap_or(JobState::Queued),
             gamma: r.gamma,
             gamma2: r.gamma2,
             outcome: r.outcome.as_deref().and_then(|o| o.parse().ok()),
             restitution: r.restitution,
+            level: r.level as u32,
+            span: 1 << levels.saturating_sub(r.level as u32),
+            filling_factor: if levels > 0 { r.filling_factor } else { None },
+            velocity_m_s: if levels > 0 { r.velocity_m_s } else { None },
         })
         .collect();
     let axes = (axis(grid, "filling_factors"), axis(grid, "velocities_m_s"), axis(grid, "impact_parameters"));

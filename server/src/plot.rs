@@ -33,6 +33,12 @@ pub fn gamma_colour(g: f64) -> String {
 struct Shown {
     phi_index: usize,
     v_index: usize,
+    /// Cells of the axes it covers per direction (an adaptive sweep's coarser cells);
+    /// drawn in order of `level`, finer on top.
+    span: usize,
+    level: u32,
+    /// Where the cell is sampled (its own φ and v).
+    at: (Option<f64>, Option<f64>),
     job_id: Option<i64>,
     state: JobState,
     gamma: Option<f64>,
@@ -114,6 +120,9 @@ pub fn map_svg(map: &Map, title: &str, interactive: bool) -> String {
                 .map(|c| Shown {
                     phi_index: c.phi_index,
                     v_index: c.v_index,
+                    span: c.span.max(1),
+                    level: c.level,
+                    at: (c.filling_factor, c.velocity_m_s),
                     job_id: c.job_id,
                     state: c.state,
                     gamma: c.gamma,
@@ -148,6 +157,9 @@ pub fn map_svg(map: &Map, title: &str, interactive: bool) -> String {
                 .map(|c| Shown {
                     phi_index: c.phi_index,
                     v_index: c.v_index,
+                    span: c.span.max(1),
+                    level: c.level,
+                    at: (c.filling_factor, c.velocity_m_s),
                     job_id: Some(c.job_id),
                     state: c.state,
                     gamma: c.gamma,
@@ -164,13 +176,17 @@ pub fn map_svg(map: &Map, title: &str, interactive: bool) -> String {
             r#"<g class="panel" data-orientation="{}">"#,
             orient.map(|o| o.to_string()).unwrap_or("avg".into())
         );
+        let mut cells = cells;
+        cells.sort_by_key(|c| c.level);
         for c in cells {
             let (i, j) = (c.phi_index, c.v_index);
             if i >= phis.len() || j >= vels.len() {
                 continue;
             }
-            let (cx0, cx1) = (px(xe[i]), px(xe[i + 1]));
-            let (cy0, cy1) = (py(ye[j + 1]), py(ye[j]));
+            let (i1, j1) = ((i + c.span).min(phis.len()), (j + c.span).min(vels.len()));
+            let (phi, v) = (c.at.0.unwrap_or(phis[i]), c.at.1.unwrap_or(vels[j]));
+            let (cx0, cx1) = (px(xe[i]), px(xe[i1]));
+            let (cy0, cy1) = (py(ye[j1]), py(ye[j]));
             let state = c.state.name();
             let (gamma, gamma2) = (c.gamma, c.gamma2);
             let outcome = c.outcome.unwrap_or("");
@@ -186,8 +202,8 @@ pub fn map_svg(map: &Map, title: &str, interactive: bool) -> String {
             let (wx, wy) = (cx1 - cx0, cy1 - cy0);
             let tip = format!(
                 "φ = {:.3}, v = {} m/s: {}{}{}",
-                phis[i],
-                fmt_v(vels[j]),
+                phi,
+                fmt_v(v),
                 if state == "succeeded" { outcome.to_string() } else { state.to_string() },
                 match (gamma, gamma2) {
                     (Some(g), Some(g2)) => format!(", γ = {g:.3}, γ₂ = {g2:.3}"),
@@ -197,10 +213,10 @@ pub fn map_svg(map: &Map, title: &str, interactive: bool) -> String {
             );
             let attrs = if interactive {
                 format!(
-                    r#" class="cell" tabindex="0" role="button" aria-label="{tip}" data-job="{}" data-phi="{}" data-v="{}" data-gamma="{}" data-gamma2="{}" data-outcome="{}" data-state="{}" data-orientation="{}" data-counts="{}" data-moments="{}""#,
+                    r#" class="cell" tabindex="0" role="button" aria-label="{tip}" data-job="{}" data-phi="{}" data-v="{}" data-gamma="{}" data-gamma2="{}" data-outcome="{}" data-state="{}" data-orientation="{}" data-counts="{}" data-moments="{}" data-level="{}" data-span="{}""#,
                     c.job_id.map(|x| x.to_string()).unwrap_or_default(),
-                    phis[i],
-                    vels[j],
+                    phi,
+                    v,
                     gamma.map(|g| g.to_string()).unwrap_or_default(),
                     gamma2.map(|g| g.to_string()).unwrap_or_default(),
                     esc(outcome),
@@ -208,6 +224,8 @@ pub fn map_svg(map: &Map, title: &str, interactive: bool) -> String {
                     orient.map(|o| o.to_string()).unwrap_or("avg".into()),
                     esc(c.counts.as_deref().unwrap_or("")),
                     esc(c.moments.as_deref().unwrap_or("")),
+                    c.level,
+                    c.span,
                     tip = esc(&tip)
                 )
             } else {
@@ -397,6 +415,8 @@ mod tests {
             gamma2: g.map(|g| g.1),
             outcome,
             restitution: None,
+            level: 0,
+            span: 1,
         };
         let cells = vec![
             cell(1, 0, 0, JobState::Succeeded, Some((1.0, 0.0)), Some(Outcome::Sticking)),
@@ -465,6 +485,8 @@ mod tests {
             gamma2: Some(0.0),
             outcome: Some(outcome),
             restitution: None,
+            level: 0,
+            span: 1,
         };
         let cells = vec![
             cell(1, 0, 0, Outcome::Sticking),

@@ -121,6 +121,8 @@ fn svg(cells: &[Cell], phis: &[f64], vs: &[f64], kind: &str, diameter_um: f64) -
             gamma2: Some(c.gamma2),
             outcome: Some(c.outcome),
             restitution: None,
+            level: 0,
+            span: 1,
         })
         .collect();
     let map = wire::map::Map::new(0, (phis.to_vec(), vs.to_vec(), vec![0.0]), 1, cells);

@@ -5,6 +5,7 @@ pub mod accuracy;
 pub mod chaos;
 pub mod map;
 pub mod queue;
+mod refine;
 pub mod runner;
 pub mod structure;
 
@@ -102,6 +103,26 @@ pub enum Which {
     },
     /// A small bouncing map (CPE by default: 6 φ × 8 v, head-on, aligned), as CSV and
     /// SVG, with the time it took. Slow: minutes.
+    /// An adaptive map against the full grid it stands for (issue 16): the fraction of
+    /// the collisions it runs and of the cells whose outcome it gives the same.
+    Refine {
+        #[arg(long, default_value_t = 8.0)]
+        diameter_um: f64,
+        #[arg(long, value_delimiter = ',', default_values_t = vec![0.2, 0.5])]
+        filling_factor_domain: Vec<f64>,
+        #[arg(long, value_delimiter = ',', default_values_t = vec![0.05, 20.0])]
+        velocity_domain_m_s: Vec<f64>,
+        /// Coarse cells along φ and v.
+        #[arg(long, value_delimiter = ',', default_values_t = vec![4, 8])]
+        coarse: Vec<usize>,
+        #[arg(long, default_value_t = 2)]
+        levels: u32,
+        /// Cap on each collision's simulated time (µs); the stop rule usually ends sooner.
+        #[arg(long, default_value_t = 20.0)]
+        max_time_us: f64,
+        #[arg(long, default_value = "docs/refine-cpe8")]
+        out_prefix: PathBuf,
+    },
     Map {
         #[arg(long, default_value = "cpe")]
         kind: String,
@@ -350,6 +371,22 @@ pub fn run(which: Which) -> Result<()> {
         Which::Generate { diameter_um } => structure::generation_times(diameter_um)?,
         Which::Map { kind, diameter_um, filling_factors, velocities_m_s, out_prefix, max_time_us } => {
             map::run(&kind, diameter_um, &filling_factors, &velocities_m_s, &out_prefix, max_time_us * 1e-6)?
+        }
+        Which::Refine {
+            diameter_um,
+            filling_factor_domain: p,
+            velocity_domain_m_s: v,
+            coarse,
+            levels,
+            max_time_us,
+            out_prefix,
+        } => {
+            if p.len() != 2 || v.len() != 2 || coarse.len() != 2 {
+                anyhow::bail!("--filling-factor-domain, --velocity-domain-m-s and --coarse take two values each");
+            }
+            let grid =
+                wire::refine::Grid { phi: (p[0], p[1]), v: (v[0], v[1]), n_phi: coarse[0], n_v: coarse[1], levels };
+            refine::run(diameter_um, grid, max_time_us * 1e-6, &out_prefix)?
         }
         Which::Queue { workers, jobs } => queue::run(workers, jobs)?,
         Which::Chaos(args) => println!("{}", serde_json::to_string_pretty(&chaos::run(args)?)?),

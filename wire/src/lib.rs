@@ -12,6 +12,7 @@ pub mod limits;
 pub mod map;
 pub mod model;
 pub mod recipe;
+pub mod refine;
 pub mod sweep;
 pub mod vocab;
 
@@ -229,6 +230,32 @@ pub struct SweepStatus {
     /// Every job is in a final state (succeeded, dead or cancelled).
     pub finished: bool,
     pub eta_s: Option<f64>,
+    /// An adaptive sweep's cells per level and what is left undecided.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub refinement: Option<RefinementStatus>,
+}
+
+/// Where an adaptive sweep's refinement stands (`refine`).
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq, utoipa::ToSchema)]
+pub struct RefinementStatus {
+    pub levels: u32,
+    pub budget: Option<u64>,
+    /// Per level: its cells, and how many of them are finished (all collisions in a
+    /// final state) and split.
+    pub per_level: Vec<LevelCount>,
+    /// Leaves at the last level next to a leaf of other outcome shares: where the map
+    /// cannot resolve the boundary any finer.
+    pub boundary_cells: usize,
+    /// Leaves that would be split but the budget is spent.
+    pub over_budget: usize,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq, utoipa::ToSchema)]
+pub struct LevelCount {
+    pub level: u32,
+    pub cells: usize,
+    pub finished: usize,
+    pub split: usize,
 }
 
 #[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq, utoipa::ToSchema)]

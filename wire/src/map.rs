@@ -39,6 +39,17 @@ pub struct MapCell {
     /// Where two bodies separate (`kernel::collision::Report::restitution`).
     #[serde(default)]
     pub restitution: Option<f64>,
+    /// An adaptive sweep's refinement level of the cell (0: coarse, and fixed grids).
+    #[serde(default)]
+    pub level: u32,
+    /// How many of the map's φ and v cells this cell spans (1 on a fixed grid; an
+    /// adaptive sweep's coarser cells span several of its finest).
+    #[serde(default = "one")]
+    pub span: usize,
+}
+
+fn one() -> usize {
+    1
 }
 
 /// The orientations of one (φ, v, b): mean γ and γ₂ of the finished ones, the majority
@@ -70,6 +81,13 @@ pub struct AverageCell {
     /// (the restitution over those where two bodies separated).
     #[serde(default)]
     pub moments: CellMoments,
+    #[serde(default)]
+    pub level: u32,
+    #[serde(default = "one")]
+    pub span: usize,
+    /// The cell was split into finer ones (an adaptive sweep): they stand for it.
+    #[serde(default)]
+    pub split: bool,
 }
 
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
@@ -118,15 +136,20 @@ pub struct Boundary {
 }
 
 /// The boundaries of a map's average cells (see `Boundary`).
+///
+/// On an adaptive sweep's map the lines run along each finest φ column through the
+/// leaves (cells not split) that cover it, whatever their size.
 pub fn boundaries(average: &[AverageCell], filling_factors: &[f64], velocities: &[f64]) -> Vec<Boundary> {
     let mut lines: BTreeMap<(usize, usize), Vec<(&AverageCell, Outcome)>> = BTreeMap::new();
     for c in average {
-        if c.of == 0 || c.done < c.of || c.v_index >= velocities.len() {
+        if c.split || c.of == 0 || c.done < c.of || c.v_index >= velocities.len() {
             continue;
         }
         let Some(Majority::Sticking | Majority::Bouncing | Majority::Fragmentation) = c.outcome else { continue };
         let lead = *c.outcomes.iter().max_by_key(|(_, s)| s.count).expect("a finished cell has outcomes").0;
-        lines.entry((c.phi_index, c.b_index)).or_default().push((c, lead));
+        for k in c.phi_index..(c.phi_index + c.span.max(1)).min(filling_factors.len().max(c.phi_index + 1)) {
+            lines.entry((k, c.b_index)).or_default().push((c, lead));
+        }
     }
     let mut out = Vec::new();
     for ((phi_index, b_index), mut line) in lines {
@@ -138,7 +161,8 @@ pub fn boundaries(average: &[AverageCell], filling_factors: &[f64], velocities: 
             }
             let p = |c: &AverageCell, o: Outcome| c.outcomes.get(&o).map_or(0.0, |s| s.p);
             let (da, db) = (p(a, to) - p(a, from), p(b, to) - p(b, from));
-            let (va, vb) = (velocities[a.v_index], velocities[b.v_index]);
+            let v = |c: &AverageCell| c.velocity_m_s.unwrap_or(velocities[c.v_index]);
+            let (va, vb) = (v(a), v(b));
             let t = if db > da { (-da / (db - da)).clamp(0.0, 1.0) } else { 0.5 };
             let v_star = (va.ln() + t * (vb.ln() - va.ln())).exp();
             out.push(Boundary {
@@ -193,14 +217,23 @@ impl Map {
         mut cells: Vec<MapCell>,
     ) -> Map {
         for c in &mut cells {
-            c.filling_factor = filling_factors.get(c.phi_index).copied();
-            c.velocity_m_s = velocities_m_s.get(c.v_index).copied();
+            // A fixed grid's cell is at its axis values; an adaptive sweep's cells say
+            // where they are (a coarse cell's centre is no finest cell's).
+            c.filling_factor = c.filling_factor.or(filling_factors.get(c.phi_index).copied());
+            c.velocity_m_s = c.velocity_m_s.or(velocities_m_s.get(c.v_index).copied());
         }
-        let mut groups: BTreeMap<(usize, usize, usize), Vec<&MapCell>> = BTreeMap::new();
+        let mut groups: BTreeMap<(u32, usize, usize, usize), Vec<&MapCell>> = BTreeMap::new();
         for c in &cells {
-            groups.entry((c.phi_index, c.v_index, c.b_index)).or_default().push(c);
+            groups.entry((c.level, c.phi_index, c.v_index, c.b_index)).or_default().push(c);
         }
-        let average = groups.into_iter().map(|((pi, vi, bi), g)| average(pi, vi, bi, &g)).collect();
+        let mut average: Vec<AverageCell> =
+            groups.into_iter().map(|((_, pi, vi, bi), g)| average(pi, vi, bi, &g)).collect();
+        // A split cell's first child starts where it does, one level finer.
+        let starts: std::collections::BTreeSet<(u32, usize, usize, usize)> =
+            average.iter().map(|a| (a.level, a.phi_index, a.v_index, a.b_index)).collect();
+        for a in &mut average {
+            a.split = starts.contains(&(a.level + 1, a.phi_index, a.v_index, a.b_index));
+        }
         let mut map = Map {
             sweep_id,
             filling_factors,
@@ -212,8 +245,8 @@ impl Map {
             boundaries: Vec::new(),
         };
         for a in &mut map.average {
-            a.filling_factor = map.filling_factors.get(a.phi_index).copied();
-            a.velocity_m_s = map.velocities_m_s.get(a.v_index).copied();
+            a.filling_factor = a.filling_factor.or(map.filling_factors.get(a.phi_index).copied());
+            a.velocity_m_s = a.velocity_m_s.or(map.velocities_m_s.get(a.v_index).copied());
         }
         map.boundaries = boundaries(&map.average, &map.filling_factors, &map.velocities_m_s);
         map
@@ -260,6 +293,7 @@ fn average(phi_index: usize, v_index: usize, b_index: usize, g: &[&MapCell]) -> 
         gamma2: Moments::of(&values(|c| c.gamma2)),
         restitution: Moments::of(&values(|c| c.restitution)),
     };
+    let first = g.first();
     AverageCell {
         disagree: votes.len() > 1,
         moments,
@@ -267,8 +301,11 @@ fn average(phi_index: usize, v_index: usize, b_index: usize, g: &[&MapCell]) -> 
         phi_index,
         v_index,
         b_index,
-        filling_factor: None,
-        velocity_m_s: None,
+        level: first.map_or(0, |c| c.level),
+        span: first.map_or(1, |c| c.span),
+        split: false,
+        filling_factor: first.and_then(|c| c.filling_factor),
+        velocity_m_s: first.and_then(|c| c.velocity_m_s),
         gamma: mean(|c| c.gamma),
         gamma2: mean(|c| c.gamma2),
         outcome,
@@ -298,6 +335,8 @@ mod tests {
             gamma2: Some(0.0),
             outcome: Some(outcome),
             restitution: None,
+            level: 0,
+            span: 1,
         }
     }
 

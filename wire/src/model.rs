@@ -194,6 +194,8 @@ mod tests {
             gamma2: Some(0.0),
             outcome: Some(outcome),
             restitution: None,
+            level: 0,
+            span: 1,
         };
         use Outcome::*;
         let cells = vec![

@@ -71,6 +71,12 @@ pub struct SweepSpec {
     /// end, then evenly spaced ones), 0 to `frames::MAX_FRAMES`; default 4.
     #[serde(default = "default_frames")]
     pub frames: u32,
+    /// Adaptive refinement (`refine`): the coarse grid first, then cells split where
+    /// the outcome changes. The φ and v axes must then be ranges (`{from, to, count}`,
+    /// v with `"spacing": "log"`), read as the domain's edges divided into `count` cells
+    /// sampled at their centres.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub refine: Option<crate::refine::Refine>,
 }
 
 pub(crate) fn default_frames() -> u32 {
@@ -222,6 +228,11 @@ impl Axis {
 /// A collision cell of the map.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct Cell {
+    /// Refinement level (0: the coarse grid, and every cell of a fixed grid).
+    #[serde(default)]
+    pub level: u32,
+    /// Indices into the map's axes (an adaptive sweep's finest grid: the cell's first
+    /// finest cell).
     pub phi_index: usize,
     pub v_index: usize,
     pub orientation_index: usize,
@@ -244,6 +255,8 @@ pub struct Enumerated {
     pub impact_parameters: Vec<f64>,
     pub samples: BTreeMap<String, Recipe>,
     pub cells: Vec<Cell>,
+    /// An adaptive sweep's grid (its axes above are the finest cells').
+    pub refine: Option<crate::refine::Grid>,
 }
 
 impl SweepSpec {
@@ -268,10 +281,48 @@ impl SweepSpec {
         if !(a.diameter_um.is_finite() && a.diameter_um > 0.0 && a.diameter_um <= MAX_DIAMETER_UM) {
             e("aggregate.diameter_um", format!("must lie in (0, {MAX_DIAMETER_UM}], got {}", a.diameter_um));
         }
-        let migration = a.migration.unwrap_or_default();
         if a.migration.is_some() && a.kind != Method::Bam {
             e("aggregate.migration", "applies to bam only".into());
         }
+        // An adaptive sweep: its domain's edges are checked as values; its cells lie inside.
+        let grid = self.refine.as_ref().and_then(|r| {
+            let range = |ax: &Axis, log: bool| match ax {
+                Axis::Range { from, to, count, spacing }
+                    if (spacing.as_deref() == Some("log")) == log && from < to && *count >= 1 && *count <= MAX_AXIS =>
+                {
+                    Some((*from, *to, *count))
+                }
+                _ => None,
+            };
+            let (p, v) = (range(&self.filling_factors, false), range(&self.velocities_m_s, true));
+            if p.is_none() {
+                errs.push(FieldError {
+                    field: "filling_factors".into(),
+                    message: "refine needs a range {from, to, count} (linear, from < to): the domain, count cells".into(),
+                });
+            }
+            if v.is_none() {
+                errs.push(FieldError {
+                    field: "velocities_m_s".into(),
+                    message: "refine needs a range {from, to, count, \"spacing\": \"log\"} (from < to): the domain, count cells"
+                        .into(),
+                });
+            }
+            if !(1..=crate::refine::MAX_LEVELS).contains(&r.levels) {
+                errs.push(FieldError {
+                    field: "refine.levels".into(),
+                    message: format!("must lie in [1, {}], got {}", crate::refine::MAX_LEVELS, r.levels),
+                });
+            }
+            if !matches!(self.impact_parameter, Axis::Value(_)) {
+                errs.push(FieldError {
+                    field: "impact_parameter".into(),
+                    message: "refine splits in φ and v only: give one impact parameter".into(),
+                });
+            }
+            let ((p0, p1, np), (v0, v1, nv)) = (p?, v?);
+            Some(crate::refine::Grid { phi: (p0, p1), v: (v0, v1), n_phi: np, n_v: nv, levels: r.levels })
+        });
         let mut axis = |ax: &Axis, field: &str, lo: f64, hi: f64, lo_open: bool, hi_open: bool| -> Vec<f64> {
             match ax.values(field) {
                 Err(fe) => {
@@ -295,9 +346,16 @@ impl SweepSpec {
                 }
             }
         };
-        let phis = axis(&self.filling_factors, "filling_factors", 0.0, 0.74, true, false);
-        let vels = axis(&self.velocities_m_s, "velocities_m_s", 0.0, MAX_VELOCITY_M_S, true, false);
+        let (phi_axis, v_axis) = match &grid {
+            Some(g) => (Axis::List(vec![g.phi.0, g.phi.1]), Axis::List(vec![g.v.0, g.v.1])),
+            None => (self.filling_factors.clone(), self.velocities_m_s.clone()),
+        };
+        let mut phis = axis(&phi_axis, "filling_factors", 0.0, 0.74, true, false);
+        let mut vels = axis(&v_axis, "velocities_m_s", 0.0, MAX_VELOCITY_M_S, true, false);
         let bs = axis(&self.impact_parameter, "impact_parameter", 0.0, 1.0, false, true);
+        if let Some(g) = grid.filter(|g| g.levels <= crate::refine::MAX_LEVELS) {
+            (phis, vels) = g.fine_axes();
+        }
         if a.kind == Method::Cpe && a.diameter_um.is_finite() && a.diameter_um > 0.0 && a.diameter_um <= MAX_DIAMETER_UM
         {
             // A CPE aggregate is its full packing with monomers taken out: it cannot be denser.
@@ -392,7 +450,20 @@ impl SweepSpec {
         if self.seed > u64::MAX / 2 {
             e("seed", format!("must be at most {}", u64::MAX / 2));
         }
-        let n_cells = phis.len() * vels.len() * bs.len() * self.orientations as usize;
+        let per_cell = bs.len() * self.orientations as usize;
+        let n_cells = match (&grid, &self.refine) {
+            // The coarse grid, and at most what the budget or every level allows.
+            (Some(g), Some(r)) => {
+                let coarse = g.n_phi * g.n_v * per_cell;
+                let every: usize =
+                    (0..=g.levels.min(crate::refine::MAX_LEVELS)).map(|l| (g.n_phi * g.n_v) << (2 * l)).sum();
+                if let Some(b) = r.budget.filter(|b| (*b as usize) < coarse) {
+                    e("refine.budget", format!("{b} collisions cannot cover the coarse grid's {coarse}"));
+                }
+                r.budget.map_or(every * per_cell, |b| (b as usize).min(every * per_cell))
+            }
+            _ => phis.len() * vels.len() * per_cell,
+        };
         if n_cells > MAX_CELLS {
             e(
                 "(grid)",
@@ -410,40 +481,86 @@ impl SweepSpec {
         }
         let mut samples = BTreeMap::new();
         let mut cells = Vec::with_capacity(n_cells);
-        for (i, &phi) in phis.iter().enumerate() {
-            let recipe = |seed: u64| Recipe {
-                method: a.kind,
-                diameter_um: a.diameter_um,
-                filling_factor: Some(phi),
-                seed,
-                migration,
-                migration_probabilities: None,
-            };
-            let (p, t) = (recipe(self.seed), recipe(self.seed + 1));
-            let (pk, tk) = (p.key(), t.key());
-            samples.insert(pk.clone(), p);
-            samples.insert(tk.clone(), t);
-            for (j, &v) in vels.iter().enumerate() {
-                for (l, &b) in bs.iter().enumerate() {
-                    for o in 0..self.orientations as usize {
-                        cells.push(Cell {
-                            phi_index: i,
-                            v_index: j,
-                            orientation_index: o,
-                            b_index: l,
-                            filling_factor: phi,
-                            velocity_m_s: v,
-                            impact_parameter: b,
-                            projectile: pk.clone(),
-                            target: tk.clone(),
-                            orientation: self.orientation,
-                            orientation_seed: o as u64 + 1,
-                        });
+        match &grid {
+            Some(g) => {
+                for id in g.coarse() {
+                    cells.extend(self.refined_cell(g, id, &bs, &mut samples));
+                }
+            }
+            None => {
+                for (i, &phi) in phis.iter().enumerate() {
+                    for (j, &v) in vels.iter().enumerate() {
+                        cells.extend(self.cell_collisions((0, i, j), phi, v, &bs, &mut samples));
                     }
                 }
             }
         }
-        Ok(Enumerated { filling_factors: phis, velocities_m_s: vels, impact_parameters: bs, samples, cells })
+        Ok(Enumerated {
+            filling_factors: phis,
+            velocities_m_s: vels,
+            impact_parameters: bs,
+            samples,
+            cells,
+            refine: grid,
+        })
+    }
+
+    /// The collisions of one cell of the map at (φ, v) — every impact parameter and
+    /// orientation — adding the two aggregates they need to `samples`.
+    fn cell_collisions(
+        &self,
+        (level, phi_index, v_index): (u32, usize, usize),
+        phi: f64,
+        v: f64,
+        bs: &[f64],
+        samples: &mut BTreeMap<String, Recipe>,
+    ) -> Vec<Cell> {
+        let a = &self.aggregate;
+        let recipe = |seed: u64| Recipe {
+            method: a.kind,
+            diameter_um: a.diameter_um,
+            filling_factor: Some(phi),
+            seed,
+            migration: a.migration.unwrap_or_default(),
+            migration_probabilities: None,
+        };
+        let (p, t) = (recipe(self.seed), recipe(self.seed + 1));
+        let (pk, tk) = (p.key(), t.key());
+        samples.insert(pk.clone(), p);
+        samples.insert(tk.clone(), t);
+        let mut out = Vec::with_capacity(bs.len() * self.orientations as usize);
+        for (l, &b) in bs.iter().enumerate() {
+            for o in 0..self.orientations as usize {
+                out.push(Cell {
+                    level,
+                    phi_index,
+                    v_index,
+                    orientation_index: o,
+                    b_index: l,
+                    filling_factor: phi,
+                    velocity_m_s: v,
+                    impact_parameter: b,
+                    projectile: pk.clone(),
+                    target: tk.clone(),
+                    orientation: self.orientation,
+                    orientation_seed: o as u64 + 1,
+                });
+            }
+        }
+        out
+    }
+
+    /// The collisions of an adaptive sweep's cell `id` (at its centre), adding their
+    /// samples; its indices are those of its first finest cell.
+    pub fn refined_cell(
+        &self,
+        g: &crate::refine::Grid,
+        id: crate::refine::CellId,
+        bs: &[f64],
+        samples: &mut BTreeMap<String, Recipe>,
+    ) -> Vec<Cell> {
+        let (fi, fj) = g.fine_index(id);
+        self.cell_collisions((id.level, fi, fj), g.phi(id.level, id.i), g.v(id.level, id.j), bs, samples)
     }
 }
 
@@ -494,6 +611,40 @@ mod tests {
         let many = PAPER.replace("\"orientations\": 3,", "\"orientations\": 3, \"frames\": 65,");
         let errs = SweepSpec::from_json(&many).unwrap().enumerate().unwrap_err();
         assert!(errs.iter().any(|e| e.field == "frames" && e.message.contains("[0, 64]")), "{errs:?}");
+    }
+
+    /// An adaptive sweep: the coarse cells at their centres, indexed on the finest grid
+    /// (the map's axes); a refined cell's collisions; what it needs refused by name.
+    #[test]
+    fn an_adaptive_sweep_enumerates_its_coarse_grid_on_the_finest_axes() {
+        let spec = r#"{ "name": "adaptive", "aggregate": { "kind": "cpe", "diameter_um": 8 },
+          "filling_factors": { "from": 0.2, "to": 0.5, "count": 4 },
+          "velocities_m_s": { "from": 0.05, "to": 20, "count": 8, "spacing": "log" },
+          "refine": { "levels": 2, "budget": 200 } }"#;
+        let s = SweepSpec::from_json(spec).unwrap();
+        let e = s.enumerate().unwrap();
+        let g = e.refine.unwrap();
+        assert_eq!((e.filling_factors.len(), e.velocities_m_s.len(), e.cells.len()), (16, 32, 32));
+        assert_eq!(e.samples.len(), 8, "a projectile and a target per coarse φ");
+        let c = &e.cells[8 + 3]; // φ cell 1, v cell 3
+        assert_eq!((c.level, c.phi_index, c.v_index), (0, 4, 12));
+        assert_eq!((c.filling_factor, c.velocity_m_s), (g.phi(0, 1), g.v(0, 3)));
+        assert!((c.filling_factor - 0.3125).abs() < 1e-15);
+        let mut samples = BTreeMap::new();
+        let child = crate::refine::CellId { level: 2, i: 5, j: 13 };
+        let cells = s.refined_cell(&g, child, &e.impact_parameters, &mut samples);
+        assert_eq!(cells.len(), 1);
+        assert_eq!((cells[0].level, cells[0].phi_index, cells[0].v_index), (2, 5, 13));
+        assert_eq!(cells[0].filling_factor.to_bits(), e.filling_factors[5].to_bits(), "the finest grid's φ");
+        let refuse = |from: &str, to: &str, field: &str| {
+            let errs = SweepSpec::from_json(&spec.replace(from, to)).unwrap().enumerate().unwrap_err();
+            assert!(errs.iter().any(|e| e.field.starts_with(field)), "{field}: {errs:?}");
+        };
+        refuse(r#", "spacing": "log""#, "", "velocities_m_s");
+        refuse(r#""budget": 200"#, r#""budget": 20"#, "refine.budget");
+        refuse(r#""levels": 2"#, r#""levels": 9"#, "refine.levels");
+        refuse(r#""refine""#, r#""impact_parameter": [0, 0.5], "refine""#, "impact_parameter");
+        refuse(r#""to": 0.5"#, r#""to": 0.6"#, "filling_factors[");
     }
 
     #[test]

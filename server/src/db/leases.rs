@@ -371,7 +371,11 @@ pub async fn complete(
         0
     };
     let sweeps = job_sweeps(&mut tx, id, &kind, sweep_id).await?;
+    let split = refine_in_all(&mut tx, state, &sweeps).await?;
     tx.commit().await?;
+    for (s, n) in split {
+        super::sweeps::refined(state, s, n);
+    }
     if let Some(f) = ckpt {
         let _ = std::fs::remove_file(state.cfg.data_dir.join("checkpoints").join(f));
     }
@@ -418,7 +422,11 @@ pub async fn fail(state: &AppState, id: i64, f: &wire::Fail) -> Result<String, R
         kill_dependents(&mut tx, id, t).await?;
     }
     let sweeps = sweeps_of(&mut tx, id).await?;
+    let split = if new_state == "dead" { refine_in_all(&mut tx, state, &sweeps).await? } else { Vec::new() };
     tx.commit().await?;
+    for (s, n) in split {
+        super::sweeps::refined(state, s, n);
+    }
     emit_job(state, id, sweeps, new_state, json!({"error": error}));
     state.metrics.failed(&kind);
     Ok(new_state.to_string())
@@ -500,7 +508,47 @@ pub async fn reap_expired(state: &AppState) -> Result<usize, sqlx::Error> {
         state.notify.notify_waiters();
     }
     for (id, sweeps, st) in changed {
+        if st == "dead" {
+            refine_after(state, &sweeps).await;
+        }
         emit_job(state, id, sweeps, st, json!({"lease_expired": true}));
     }
     Ok(rows.len())
+}
+
+/// A refinement round for each of these sweeps after a lease expiry killed a job of
+/// theirs (its own transaction: the reaper's is already committed).
+async fn refine_after(state: &AppState, sweeps: &[i64]) {
+    for s in sweeps {
+        if let Err(e) = super::refine(state, *s).await {
+            tracing::warn!("sweep {s}: refinement round: {e}");
+        }
+    }
+}
+
+/// A refinement round for each of these sweeps inside `tx`: the sweeps and how many
+/// cells each split.
+async fn refine_in_all(
+    tx: &mut sqlx::SqliteConnection,
+    state: &AppState,
+    sweeps: &[i64],
+) -> Result<Vec<(i64, usize)>, sqlx::Error> {
+    let mut out = Vec::new();
+    for s in sweeps {
+        out.push((*s, super::sweeps::refine_in(&mut *tx, state.cfg.max_attempts, *s).await?));
+    }
+    Ok(out)
+}
+
+/// A refinement round for every adaptive sweep (at start: a round a crash interrupted).
+pub async fn refine_all(state: &AppState) -> Result<usize, sqlx::Error> {
+    let ids: Vec<(i64,)> =
+        sqlx::query_as("SELECT id FROM sweeps WHERE cancelled = 0 AND json_extract(grid, '$.refine') IS NOT NULL")
+            .fetch_all(&state.read)
+            .await?;
+    let mut n = 0;
+    for (id,) in ids {
+        n += super::refine(state, id).await?;
+    }
+    Ok(n)
 }

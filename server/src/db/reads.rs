@@ -61,6 +61,50 @@ pub async fn sweep_status(pool: &SqlitePool, id: i64) -> Result<Option<wire::Swe
         collisions_done: done as u64,
         finished: unfinished == 0,
         eta_s: if unfinished == 0 { Some(0.0) } else { eta_s },
+        refinement: refinement(pool, id).await?,
+    }))
+}
+
+/// An adaptive sweep's refinement: cells per level, finished and split, and the
+/// boundary cells it cannot resolve further or may not split for the budget.
+async fn refinement(pool: &SqlitePool, id: i64) -> Result<Option<wire::RefinementStatus>, sqlx::Error> {
+    let grid: Option<String> = sqlx::query_scalar("SELECT json_extract(grid, '$.refine') FROM sweeps WHERE id = ?")
+        .bind(id)
+        .fetch_optional(pool)
+        .await?
+        .flatten();
+    let Some(r) = grid.and_then(|t| serde_json::from_str::<Value>(&t).ok()) else { return Ok(None) };
+    let Ok(g) = serde_json::from_value::<wire::refine::Grid>(r["grid"].clone()) else { return Ok(None) };
+    let mut conn = pool.acquire().await?;
+    let rows = super::cell_rows(&mut conn, id).await?;
+    let leaves = super::leaves_of(&g, &rows);
+    let leaf_ids: std::collections::BTreeSet<_> = leaves.iter().map(|l| l.id).collect();
+    let mut per: std::collections::BTreeMap<wire::refine::CellId, bool> = Default::default();
+    for (level, fi, fj, st, _) in &rows {
+        let c = g.cell_at(*level as u32, *fi as usize, *fj as usize);
+        let fin = matches!(st.as_str(), "succeeded" | "dead" | "cancelled");
+        let e = per.entry(c).or_insert(true);
+        *e &= fin;
+    }
+    let per_level = (0..=g.levels)
+        .map(|l| {
+            let at: Vec<_> = per.iter().filter(|(c, _)| c.level == l).collect();
+            wire::LevelCount {
+                level: l,
+                cells: at.len(),
+                finished: at.iter().filter(|(_, f)| **f).count(),
+                split: at.iter().filter(|(c, _)| !leaf_ids.contains(c)).count(),
+            }
+        })
+        .collect();
+    let differing = wire::refine::differing(&g, &leaves);
+    let pending = per.values().any(|f| !f);
+    Ok(Some(wire::RefinementStatus {
+        levels: g.levels,
+        budget: r["budget"].as_u64(),
+        per_level,
+        boundary_cells: differing.iter().filter(|c| c.level == g.levels).count(),
+        over_budget: if pending { 0 } else { differing.iter().filter(|c| c.level < g.levels).count() },
     }))
 }
 
@@ -127,6 +171,10 @@ pub struct CellRow {
     pub gamma2: Option<f64>,
     pub outcome: Option<String>,
     pub restitution: Option<f64>,
+    /// Refinement level; the cell's own φ and v (its job's).
+    pub level: i64,
+    pub filling_factor: Option<f64>,
+    pub velocity_m_s: Option<f64>,
     /// The CSV's fields of the result (with `csv`), in `map::CSV_RESULT_FIELDS` order.
     pub csv: Vec<Option<String>>,
 }
@@ -150,8 +198,9 @@ pub async fn sweep_cells(
     };
     let sql = format!(
         "SELECT id, phi_index, v_index, orientation_index, b_index, state, gamma, gamma2, outcome,
-                CASE WHEN state = 'succeeded' THEN json_extract(result, '$.restitution') END{extra}
-         FROM jobs WHERE sweep_id = ? AND kind = 'collision' ORDER BY phi_index, v_index, b_index, orientation_index"
+                CASE WHEN state = 'succeeded' THEN json_extract(result, '$.restitution') END, level,
+                json_extract(spec, '$.projectile.recipe.filling_factor'), json_extract(spec, '$.velocity_m_s'){extra}
+         FROM jobs WHERE sweep_id = ? AND kind = 'collision' ORDER BY level, phi_index, v_index, b_index, orientation_index"
     );
     let rows = sqlx::query(&sql)
         .bind(id)
@@ -169,7 +218,10 @@ pub async fn sweep_cells(
             gamma2: r.get(7),
             outcome: r.get(8),
             restitution: r.get(9),
-            csv: if csv { (0..fields.len()).map(|k| r.get::<Option<String>, _>(10 + k)).collect() } else { Vec::new() },
+            level: r.get(10),
+            filling_factor: r.get(11),
+            velocity_m_s: r.get(12),
+            csv: if csv { (0..fields.len()).map(|k| r.get::<Option<String>, _>(13 + k)).collect() } else { Vec::new() },
         })
         .collect();
     Ok(Some((name, serde_json::from_str(&grid).unwrap_or(Value::Null), rows)))

@@ -6,12 +6,15 @@ use super::*;
 pub async fn create_sweep(state: &AppState, spec: &SweepSpec, text: &str) -> Result<SweepCreated, sqlx::Error> {
     let en = spec.enumerate().expect("validated by the caller");
     let t = now();
-    let grid = json!({
+    let mut grid = json!({
         "filling_factors": en.filling_factors,
         "velocities_m_s": en.velocities_m_s,
         "impact_parameters": en.impact_parameters,
         "orientations": spec.orientations,
     });
+    if let (Some(g), Some(r)) = (&en.refine, &spec.refine) {
+        grid["refine"] = json!({"grid": g, "budget": r.budget});
+    }
     let max_attempts = state.cfg.max_attempts;
     let mut tx = state.db.begin().await?;
     let sweep_id: i64 = sqlx::query_scalar(
@@ -24,99 +27,7 @@ pub async fn create_sweep(state: &AppState, spec: &SweepSpec, text: &str) -> Res
     .bind(t)
     .fetch_one(&mut *tx)
     .await?;
-    let mut sample_ids = std::collections::HashMap::new();
-    let mut reused = 0u64;
-    for (key, recipe) in &en.samples {
-        let existing: Option<(i64, String)> = sqlx::query_as("SELECT id, state FROM jobs WHERE sample_key = ?")
-            .bind(key)
-            .fetch_optional(&mut *tx)
-            .await?;
-        let id = match existing {
-            Some((id, st)) => {
-                reused += 1;
-                if st == "dead" || st == "cancelled" {
-                    sqlx::query(
-                        "UPDATE jobs SET state = 'queued', attempts = 0, not_before = 0, error = NULL,
-                         cancel_requested = 0, updated_at = ? WHERE id = ?",
-                    )
-                    .bind(t)
-                    .bind(id)
-                    .execute(&mut *tx)
-                    .await?;
-                }
-                id
-            }
-            None => {
-                let job = JobSpec::Aggregate { recipe: recipe.clone() };
-                sqlx::query_scalar(
-                    "INSERT INTO jobs (kind, sample_key, spec, state, priority, backend, precision, max_attempts,
-                     created_at, updated_at) VALUES ('aggregate', ?, ?, 'queued', ?, 'cpu', 'f64', ?, ?, ?) RETURNING id",
-                )
-                .bind(key)
-                .bind(serde_json::to_string(&job).unwrap())
-                .bind(spec.priority)
-                .bind(max_attempts)
-                .bind(t)
-                .bind(t)
-                .fetch_one(&mut *tx)
-                .await?
-            }
-        };
-        sqlx::query("INSERT OR IGNORE INTO sweep_jobs (sweep_id, job_id) VALUES (?, ?)")
-            .bind(sweep_id)
-            .bind(id)
-            .execute(&mut *tx)
-            .await?;
-        sample_ids.insert(key.clone(), id);
-    }
-    for c in &en.cells {
-        let job = JobSpec::Collision(wire::CollisionJob {
-            projectile: wire::ArtifactRef { hash: String::new(), recipe: en.samples[&c.projectile].clone() },
-            target: wire::ArtifactRef { hash: String::new(), recipe: en.samples[&c.target].clone() },
-            velocity_m_s: c.velocity_m_s,
-            impact_parameter: c.impact_parameter,
-            orientation: c.orientation,
-            orientation_seed: c.orientation_seed,
-            kernel: spec.kernel.clone(),
-            max_time_s: spec.max_time_s,
-            frames: spec.frames,
-        });
-        let deps = [sample_ids[&c.projectile], sample_ids[&c.target]];
-        let id: i64 = sqlx::query_scalar(
-            "INSERT INTO jobs (kind, spec, state, priority, backend, precision, sweep_id, phi_index, v_index,
-             orientation_index, b_index, max_attempts, created_at, updated_at)
-             VALUES ('collision', ?, CASE WHEN (SELECT COUNT(*) FROM jobs WHERE id IN (?, ?) AND state = 'succeeded') = 2
-                     THEN 'queued' ELSE 'waiting' END, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?) RETURNING id",
-        )
-        .bind(serde_json::to_string(&job).unwrap())
-        .bind(deps[0])
-        .bind(deps[1])
-        .bind(spec.priority)
-        .bind(spec.kernel.backend.name())
-        .bind(spec.kernel.precision.name())
-        .bind(sweep_id)
-        .bind(c.phi_index as i64)
-        .bind(c.v_index as i64)
-        .bind(c.orientation_index as i64)
-        .bind(c.b_index as i64)
-        .bind(max_attempts)
-        .bind(t)
-        .bind(t)
-        .fetch_one(&mut *tx)
-        .await?;
-        for d in deps {
-            sqlx::query("INSERT OR IGNORE INTO job_deps (job_id, dep_id) VALUES (?, ?)")
-                .bind(id)
-                .bind(d)
-                .execute(&mut *tx)
-                .await?;
-        }
-        sqlx::query("INSERT INTO sweep_jobs (sweep_id, job_id) VALUES (?, ?)")
-            .bind(sweep_id)
-            .bind(id)
-            .execute(&mut *tx)
-            .await?;
-    }
+    let reused = insert_jobs(&mut tx, max_attempts, sweep_id, spec, &en.samples, &en.cells).await?;
     tx.commit().await?;
     state.notify.notify_waiters();
     emit_sweep(state, sweep_id, "created");
@@ -228,4 +139,224 @@ pub async fn retry_sweep(state: &AppState, id: i64) -> Result<Option<u64>, sqlx:
     state.notify.notify_waiters();
     emit_sweep(state, id, "retried");
     Ok(Some(r.rows_affected()))
+}
+
+/// Store these samples (aggregate jobs shared with earlier sweeps, one per key) and
+/// collisions for a sweep, in `tx`; returns how many samples already existed.
+async fn insert_jobs(
+    tx: &mut sqlx::SqliteConnection,
+    max_attempts: i64,
+    sweep_id: i64,
+    spec: &SweepSpec,
+    samples: &std::collections::BTreeMap<String, wire::Recipe>,
+    cells: &[wire::sweep::Cell],
+) -> Result<u64, sqlx::Error> {
+    let t = now();
+    let mut reused = 0u64;
+    let mut sample_ids = std::collections::HashMap::new();
+    for (key, recipe) in samples {
+        let existing: Option<(i64, String)> = sqlx::query_as("SELECT id, state FROM jobs WHERE sample_key = ?")
+            .bind(key)
+            .fetch_optional(&mut *tx)
+            .await?;
+        let id = match existing {
+            Some((id, st)) => {
+                reused += 1;
+                if st == "dead" || st == "cancelled" {
+                    sqlx::query(
+                        "UPDATE jobs SET state = 'queued', attempts = 0, not_before = 0, error = NULL,
+                         cancel_requested = 0, updated_at = ? WHERE id = ?",
+                    )
+                    .bind(t)
+                    .bind(id)
+                    .execute(&mut *tx)
+                    .await?;
+                }
+                id
+            }
+            None => {
+                let job = JobSpec::Aggregate { recipe: recipe.clone() };
+                sqlx::query_scalar(
+                    "INSERT INTO jobs (kind, sample_key, spec, state, priority, backend, precision, max_attempts,
+                     created_at, updated_at) VALUES ('aggregate', ?, ?, 'queued', ?, 'cpu', 'f64', ?, ?, ?) RETURNING id",
+                )
+                .bind(key)
+                .bind(serde_json::to_string(&job).unwrap())
+                .bind(spec.priority)
+                .bind(max_attempts)
+                .bind(t)
+                .bind(t)
+                .fetch_one(&mut *tx)
+                .await?
+            }
+        };
+        sqlx::query("INSERT OR IGNORE INTO sweep_jobs (sweep_id, job_id) VALUES (?, ?)")
+            .bind(sweep_id)
+            .bind(id)
+            .execute(&mut *tx)
+            .await?;
+        sample_ids.insert(key.clone(), id);
+    }
+    for c in cells {
+        let job = JobSpec::Collision(wire::CollisionJob {
+            projectile: wire::ArtifactRef { hash: String::new(), recipe: samples[&c.projectile].clone() },
+            target: wire::ArtifactRef { hash: String::new(), recipe: samples[&c.target].clone() },
+            velocity_m_s: c.velocity_m_s,
+            impact_parameter: c.impact_parameter,
+            orientation: c.orientation,
+            orientation_seed: c.orientation_seed,
+            kernel: spec.kernel.clone(),
+            max_time_s: spec.max_time_s,
+            frames: spec.frames,
+        });
+        let deps = [sample_ids[&c.projectile], sample_ids[&c.target]];
+        let id: i64 = sqlx::query_scalar(
+            "INSERT INTO jobs (kind, spec, state, priority, backend, precision, sweep_id, phi_index, v_index,
+             orientation_index, b_index, max_attempts, created_at, updated_at, level)
+             VALUES ('collision', ?, CASE WHEN (SELECT COUNT(*) FROM jobs WHERE id IN (?, ?) AND state = 'succeeded') = 2
+                     THEN 'queued' ELSE 'waiting' END, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?) RETURNING id",
+        )
+        .bind(serde_json::to_string(&job).unwrap())
+        .bind(deps[0])
+        .bind(deps[1])
+        .bind(spec.priority)
+        .bind(spec.kernel.backend.name())
+        .bind(spec.kernel.precision.name())
+        .bind(sweep_id)
+        .bind(c.phi_index as i64)
+        .bind(c.v_index as i64)
+        .bind(c.orientation_index as i64)
+        .bind(c.b_index as i64)
+        .bind(max_attempts)
+        .bind(t)
+        .bind(t)
+        .bind(c.level as i64)
+        .fetch_one(&mut *tx)
+        .await?;
+        for d in deps {
+            sqlx::query("INSERT OR IGNORE INTO job_deps (job_id, dep_id) VALUES (?, ?)")
+                .bind(id)
+                .bind(d)
+                .execute(&mut *tx)
+                .await?;
+        }
+        sqlx::query("INSERT INTO sweep_jobs (sweep_id, job_id) VALUES (?, ?)")
+            .bind(sweep_id)
+            .bind(id)
+            .execute(&mut *tx)
+            .await?;
+    }
+    Ok(reused)
+}
+
+/// One refinement round of an adaptive sweep (`wire::refine`): when none of its
+/// collisions is pending, split every decided leaf whose outcome shares differ from an
+/// edge neighbour's (below the last level, while the budget allows) and queue the
+/// children's collisions and the aggregates they need. Returns the cells split. Called
+/// after every result and death of the sweep's jobs and at start (a crash between a
+/// result and its round loses nothing); idempotent.
+pub async fn refine(state: &AppState, sweep_id: i64) -> Result<usize, sqlx::Error> {
+    let mut tx = state.db.begin().await?;
+    let n = refine_in(&mut tx, state.cfg.max_attempts, sweep_id).await?;
+    tx.commit().await?;
+    refined(state, sweep_id, n);
+    Ok(n)
+}
+
+/// After a round that split `n` cells: wake the claimers, tell the page.
+pub(super) fn refined(state: &AppState, sweep_id: i64, n: usize) {
+    if n > 0 {
+        state.notify.notify_waiters();
+        emit_sweep(state, sweep_id, "refined");
+        tracing::info!("sweep {sweep_id}: {n} cell(s) split");
+    }
+}
+
+/// A refinement round inside the caller's transaction (a result's: so no reader sees the
+/// sweep finished between the last result of a round and the next round's jobs).
+pub(super) async fn refine_in(
+    tx: &mut sqlx::SqliteConnection,
+    max_attempts: i64,
+    sweep_id: i64,
+) -> Result<usize, sqlx::Error> {
+    let row: Option<(String, String, i64)> = sqlx::query_as("SELECT spec, grid, cancelled FROM sweeps WHERE id = ?")
+        .bind(sweep_id)
+        .fetch_optional(&mut *tx)
+        .await?;
+    let Some((spec_text, grid_text, cancelled)) = row else { return Ok(0) };
+    let grid: Value = serde_json::from_str(&grid_text).unwrap_or(Value::Null);
+    let Ok(g) = serde_json::from_value::<wire::refine::Grid>(grid["refine"]["grid"].clone()) else { return Ok(0) };
+    let budget = grid["refine"]["budget"].as_u64();
+    let Ok(spec) = SweepSpec::from_json(&spec_text) else { return Ok(0) };
+    if cancelled != 0 {
+        return Ok(0);
+    }
+    let pending: i64 = sqlx::query_scalar(
+        "SELECT COUNT(*) FROM jobs WHERE sweep_id = ? AND kind = 'collision'
+         AND state IN ('waiting', 'queued', 'leased', 'failed')",
+    )
+    .bind(sweep_id)
+    .fetch_one(&mut *tx)
+    .await?;
+    if pending > 0 {
+        return Ok(0);
+    }
+    let rows = cell_rows(&mut *tx, sweep_id).await?;
+    let leaves = leaves_of(&g, &rows);
+    let split = wire::refine::to_split(&g, &leaves);
+    let room =
+        budget.map_or(usize::MAX, |b| (b.saturating_sub(rows.len() as u64) / (4 * spec.orientations as u64)) as usize);
+    let n = split.len().min(room);
+    if n == 0 {
+        return Ok(0);
+    }
+    let bs = spec.impact_parameter.values("impact_parameter").unwrap_or_default();
+    let mut samples = std::collections::BTreeMap::new();
+    let mut cells = Vec::new();
+    for id in &split[..n] {
+        for child in id.children() {
+            cells.extend(spec.refined_cell(&g, child, &bs, &mut samples));
+        }
+    }
+    insert_jobs(&mut *tx, max_attempts, sweep_id, &spec, &samples, &cells).await?;
+    Ok(n)
+}
+
+/// An adaptive sweep's collisions as (level, φ index, v index, state, outcome).
+pub async fn cell_rows(
+    conn: &mut sqlx::SqliteConnection,
+    sweep_id: i64,
+) -> Result<Vec<(i64, i64, i64, String, Option<String>)>, sqlx::Error> {
+    sqlx::query_as(
+        "SELECT level, phi_index, v_index, state, outcome FROM jobs WHERE sweep_id = ? AND kind = 'collision'",
+    )
+    .bind(sweep_id)
+    .fetch_all(conn)
+    .await
+}
+
+/// The leaves (cells without children) of an adaptive sweep's collision rows (level,
+/// φ index, v index on the finest grid, state, outcome): decided where every collision
+/// of the cell succeeded.
+pub fn leaves_of(g: &wire::refine::Grid, rows: &[(i64, i64, i64, String, Option<String>)]) -> Vec<wire::refine::Leaf> {
+    use wire::refine::{slot, CellId, Leaf};
+    let mut cells: std::collections::BTreeMap<CellId, (Option<[usize; 3]>, bool)> = Default::default();
+    for (level, fi, fj, st, outcome) in rows {
+        let id = g.cell_at(*level as u32, *fi as usize, *fj as usize);
+        let e = cells.entry(id).or_insert((Some([0; 3]), true));
+        match (st.as_str(), outcome.as_deref().and_then(|o| o.parse::<wire::Outcome>().ok())) {
+            ("succeeded", Some(o)) => {
+                if let Some(c) = e.0.as_mut() {
+                    c[slot(o)] += 1;
+                }
+            }
+            _ => e.0 = None,
+        }
+    }
+    let ids: std::collections::BTreeSet<CellId> = cells.keys().copied().collect();
+    cells
+        .into_iter()
+        .filter(|(id, _)| !ids.contains(&id.children()[0]))
+        .map(|(id, (counts, _))| Leaf { id, counts })
+        .collect()
 }
