@@ -257,6 +257,26 @@ fn the_page_shows_the_map_filling_in_with_hover_click_and_downloads() {
     let st = bin().args(["plot", &id.to_string(), "--server", &s.base, "--out"]).arg(&out).status().unwrap();
     assert!(st.success());
     assert_eq!(std::fs::read_to_string(&out).unwrap(), svg);
+    // An adaptive sweep: the page draws its cells of mixed sizes, coarse ones spanning
+    // two of the finest each way, and its boundaries.
+    let mut adaptive = spec.clone();
+    adaptive["name"] = json!("adaptive");
+    adaptive["filling_factors"] = json!({"from": 0.3, "to": 0.42, "count": 1});
+    adaptive["velocities_m_s"] = json!({"from": 0.5, "to": 60.0, "count": 3, "spacing": "log"});
+    adaptive["refine"] = json!({"levels": 1});
+    let aid = submit(&s.base, &adaptive);
+    drv.call("POST", "/url", json!({"url": format!("{}/#sweep={aid}", s.base)}));
+    drv.wait_js(
+        "the adaptive map's finer cells",
+        "return document.querySelectorAll('#map .panel[data-orientation=avg] .cell[data-span=\"1\"][data-state=succeeded]').length >= 4",
+        Duration::from_secs(120),
+    );
+    let sizes = drv.js(
+        "return [...new Set([...document.querySelectorAll('#map .panel[data-orientation=avg] .cell')].map(c => Math.round(c.getBoundingClientRect().width)))].length",
+    );
+    assert!(sizes.as_u64().unwrap() >= 2, "cells of two sizes: {sizes}");
+    assert!(drv.js("return document.querySelectorAll('#map .cell[data-span=\"2\"]').length").as_u64().unwrap() >= 1);
+    assert!(drv.js("return document.querySelectorAll('#map .boundary').length").as_u64().unwrap() >= 1);
     drop(w);
 }
 

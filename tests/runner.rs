@@ -163,8 +163,8 @@ fn a_finished_sweep_exports_a_collision_model() {
 }
 
 /// An adaptive sweep (issue 16) on a tiny map, checked cell by cell against the full
-/// grid it stands for: the coarse cells run first; the cells split are exactly those
-/// whose outcome differs from a neighbour's (`wire::refine::to_split` on the coarse
+/// grid it stands for: the coarse cells run first; the next round runs exactly the
+/// children next to where the outcome changes (`wire::refine::next_round` on the coarse
 /// results); every finest cell it ran is the full grid's collision, bit for bit; the
 /// status counts the levels; the map draws cells of mixed sizes.
 #[test]
@@ -191,10 +191,10 @@ fn an_adaptive_sweep_refines_where_the_outcome_changes_and_matches_the_full_grid
     let map: wire::map::Map = serde_json::from_value(get(&s.base, &format!("/api/v1/sweeps/{id}/map"))).unwrap();
     let fmap: wire::map::Map = serde_json::from_value(get(&s.base, &format!("/api/v1/sweeps/{fid}/map"))).unwrap();
     assert_eq!((map.filling_factors.len(), map.velocities_m_s.len()), (2, 6), "the map's axes are the finest cells'");
-    // The coarse results decide the splits.
+    // The coarse results decide the next round: exactly `wire::refine::next_round`'s cells.
     let coarse: Vec<&wire::map::AverageCell> = map.average.iter().filter(|a| a.level == 0).collect();
     assert_eq!(coarse.len(), 3);
-    let leaves: Vec<wire::refine::Leaf> = coarse
+    let run: Vec<wire::refine::Leaf> = coarse
         .iter()
         .map(|a| {
             let mut c = [0; 3];
@@ -204,13 +204,37 @@ fn an_adaptive_sweep_refines_where_the_outcome_changes_and_matches_the_full_grid
             wire::refine::Leaf { id: g.cell_at(0, a.phi_index, a.v_index), counts: Some(c) }
         })
         .collect();
-    let want = wire::refine::to_split(&g, &leaves);
-    let split: Vec<_> = coarse.iter().filter(|a| a.split).map(|a| g.cell_at(0, a.phi_index, a.v_index)).collect();
-    assert_eq!(split, want, "coarse outcomes {:?}", coarse.iter().map(|a| a.outcome).collect::<Vec<_>>());
-    assert!(!want.is_empty(), "sticking at 0.9 m/s, fragmentation at 33 m/s: something to refine");
+    assert!(!wire::refine::next_round(&g, &run).is_empty(), "the coarse cells differ");
+    // The rounds replayed with the full grid's results for the finer cells (the same
+    // collisions): the cells the coordinator ran are exactly these.
+    let counts_of = |a: &wire::map::AverageCell| {
+        let mut c = [0; 3];
+        for (o, sh) in &a.outcomes {
+            c[wire::refine::slot(*o)] += sh.count;
+        }
+        Some(c)
+    };
+    let mut replay = run.clone();
+    loop {
+        let next = wire::refine::next_round(&g, &replay);
+        if next.is_empty() {
+            break;
+        }
+        for id in next {
+            let (fi, fj) = g.fine_index(id);
+            let f = fmap.average.iter().find(|f| f.phi_index == fi && f.v_index == fj).unwrap();
+            replay.push(wire::refine::Leaf { id, counts: counts_of(f) });
+        }
+    }
+    let mut want: Vec<_> = replay.iter().filter(|l| l.id.level == 1).map(|l| l.id).collect();
+    want.sort();
     let fine: Vec<&wire::map::AverageCell> = map.average.iter().filter(|a| a.level == 1).collect();
-    assert_eq!(fine.len(), 4 * want.len());
-    assert_eq!(st["collisions_total"], json!(3 + 4 * want.len()), "{st}");
+    let mut got: Vec<_> = fine.iter().map(|a| g.cell_at(1, a.phi_index, a.v_index)).collect();
+    got.sort();
+    assert_eq!(got, want, "coarse outcomes {:?}", coarse.iter().map(|a| a.outcome).collect::<Vec<_>>());
+    assert!(!want.is_empty(), "a boundary inside the domain: something to refine");
+    assert_eq!(st["collisions_total"], json!(3 + want.len()), "{st}");
+    let split = coarse.iter().filter(|a| a.split).count();
     // Each finest cell run is the full grid's collision, bit for bit.
     for a in &fine {
         let f = fmap.average.iter().find(|f| f.phi_index == a.phi_index && f.v_index == a.v_index).unwrap();
@@ -225,8 +249,8 @@ fn an_adaptive_sweep_refines_where_the_outcome_changes_and_matches_the_full_grid
     }
     // The status says what each level holds.
     let r = &st["refinement"];
-    assert_eq!(r["per_level"][0], json!({"level": 0, "cells": 3, "finished": 3, "split": want.len()}), "{st}");
-    assert_eq!(r["per_level"][1]["cells"], json!(4 * want.len()));
+    assert_eq!(r["per_level"][0], json!({"level": 0, "cells": 3, "finished": 3, "split": split}), "{st}");
+    assert_eq!(r["per_level"][1]["cells"], json!(want.len()));
     assert_eq!(r["over_budget"], 0);
     // The map: coarse cells span two finest cells each way, finer ones one.
     let svg =

@@ -112,10 +112,10 @@ pub enum Which {
         filling_factor_domain: Vec<f64>,
         #[arg(long, value_delimiter = ',', default_values_t = vec![0.05, 20.0])]
         velocity_domain_m_s: Vec<f64>,
-        /// Coarse cells along φ and v.
-        #[arg(long, value_delimiter = ',', default_values_t = vec![4, 8])]
+        /// Coarse cells along φ and v (with `levels`: the full grid has coarse·2^levels).
+        #[arg(long, value_delimiter = ',', default_values_t = vec![2, 4])]
         coarse: Vec<usize>,
-        #[arg(long, default_value_t = 2)]
+        #[arg(long, default_value_t = 3)]
         levels: u32,
         /// Cap on each collision's simulated time (µs); the stop rule usually ends sooner.
         #[arg(long, default_value_t = 20.0)]

@@ -121,16 +121,15 @@ pub fn run(diameter_um: f64, grid: Grid, cap_s: f64, out_prefix: &Path) -> Resul
         for (c, (p, v)) in round.iter().zip(&points) {
             tree.insert(*c, cells.get(*p, *v));
         }
-        let leaves: Vec<Leaf> = tree
+        let run: Vec<Leaf> = tree
             .iter()
-            .filter(|(c, _)| !tree.contains_key(&c.children()[0]))
             .map(|(c, r)| {
                 let mut counts = [0; 3];
                 counts[wire::refine::slot(r.outcome)] = 1;
                 Leaf { id: *c, counts: Some(counts) }
             })
             .collect();
-        round = wire::refine::to_split(&grid, &leaves).iter().flat_map(|c| c.children()).collect();
+        round = wire::refine::next_round(&grid, &run);
     }
     let t_adaptive = t1.elapsed().as_secs_f64();
     // Compare: each full-grid cell against the deepest adaptive cell covering it.

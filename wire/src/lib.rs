@@ -246,7 +246,7 @@ pub struct RefinementStatus {
     /// Leaves at the last level next to a leaf of other outcome shares: where the map
     /// cannot resolve the boundary any finer.
     pub boundary_cells: usize,
-    /// Leaves that would be split but the budget is spent.
+    /// Cells the next round would run, but the budget is spent.
     pub over_budget: usize,
 }
 

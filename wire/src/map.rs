@@ -138,43 +138,75 @@ pub struct Boundary {
 /// The boundaries of a map's average cells (see `Boundary`).
 ///
 /// On an adaptive sweep's map the lines run along each finest φ column through the
-/// leaves (cells not split) that cover it, whatever their size.
+/// deepest cell over each finest cell, whatever its size (a split cell stands for the
+/// quadrants it did not run).
 pub fn boundaries(average: &[AverageCell], filling_factors: &[f64], velocities: &[f64]) -> Vec<Boundary> {
-    let mut lines: BTreeMap<(usize, usize), Vec<(&AverageCell, Outcome)>> = BTreeMap::new();
+    let (nf, nv) = (filling_factors.len(), velocities.len());
+    let mut by_b: BTreeMap<usize, Vec<&AverageCell>> = BTreeMap::new();
     for c in average {
-        if c.split || c.of == 0 || c.done < c.of || c.v_index >= velocities.len() {
-            continue;
-        }
-        let Some(Majority::Sticking | Majority::Bouncing | Majority::Fragmentation) = c.outcome else { continue };
-        let lead = *c.outcomes.iter().max_by_key(|(_, s)| s.count).expect("a finished cell has outcomes").0;
-        for k in c.phi_index..(c.phi_index + c.span.max(1)).min(filling_factors.len().max(c.phi_index + 1)) {
-            lines.entry((k, c.b_index)).or_default().push((c, lead));
-        }
+        by_b.entry(c.b_index).or_default().push(c);
     }
     let mut out = Vec::new();
-    for ((phi_index, b_index), mut line) in lines {
-        line.sort_by_key(|(c, _)| c.v_index);
-        for w in line.windows(2) {
-            let ((a, from), (b, to)) = (w[0], w[1]);
-            if from == to {
-                continue;
+    for (b_index, mut cells) in by_b {
+        // The deepest cell over each finest (φ, v) cell: coarser first, finer on top.
+        cells.sort_by_key(|c| c.level);
+        let mut cover: Vec<Option<usize>> = vec![None; nf * nv];
+        for (k, c) in cells.iter().enumerate() {
+            let span = c.span.max(1);
+            for i in c.phi_index..(c.phi_index + span).min(nf) {
+                for j in c.v_index..(c.v_index + span).min(nv) {
+                    cover[i * nv + j] = Some(k);
+                }
             }
-            let p = |c: &AverageCell, o: Outcome| c.outcomes.get(&o).map_or(0.0, |s| s.p);
-            let (da, db) = (p(a, to) - p(a, from), p(b, to) - p(b, from));
-            let v = |c: &AverageCell| c.velocity_m_s.unwrap_or(velocities[c.v_index]);
-            let (va, vb) = (v(a), v(b));
-            let t = if db > da { (-da / (db - da)).clamp(0.0, 1.0) } else { 0.5 };
-            let v_star = (va.ln() + t * (vb.ln() - va.ln())).exp();
-            out.push(Boundary {
-                phi_index,
-                b_index,
-                filling_factor: filling_factors.get(phi_index).copied().unwrap_or(f64::NAN),
-                from,
-                to,
-                v_low: va,
-                v_high: vb,
-                v_star,
-            });
+        }
+        let lead = |c: &AverageCell| -> Option<Outcome> {
+            if c.of == 0 || c.done < c.of {
+                return None;
+            }
+            match c.outcome {
+                Some(Majority::Sticking | Majority::Bouncing | Majority::Fragmentation) => {
+                    c.outcomes.iter().max_by_key(|(_, s)| s.count).map(|(o, _)| *o)
+                }
+                _ => None,
+            }
+        };
+        for phi_index in 0..nf {
+            // Up the column: the covering cells in order, each once per stretch, the
+            // undecided and tied ones stepped over.
+            let mut line: Vec<(&AverageCell, Outcome)> = Vec::new();
+            let mut last = None;
+            for j in 0..nv {
+                let Some(k) = cover[phi_index * nv + j] else { continue };
+                if last == Some(k) {
+                    continue;
+                }
+                last = Some(k);
+                if let Some(o) = lead(cells[k]) {
+                    line.push((cells[k], o));
+                }
+            }
+            for w in line.windows(2) {
+                let ((a, from), (b, to)) = (w[0], w[1]);
+                if from == to {
+                    continue;
+                }
+                let p = |c: &AverageCell, o: Outcome| c.outcomes.get(&o).map_or(0.0, |s| s.p);
+                let (da, db) = (p(a, to) - p(a, from), p(b, to) - p(b, from));
+                let v = |c: &AverageCell| c.velocity_m_s.unwrap_or(velocities[c.v_index]);
+                let (va, vb) = (v(a), v(b));
+                let t = if db > da { (-da / (db - da)).clamp(0.0, 1.0) } else { 0.5 };
+                let v_star = (va.ln() + t * (vb.ln() - va.ln())).exp();
+                out.push(Boundary {
+                    phi_index,
+                    b_index,
+                    filling_factor: filling_factors[phi_index],
+                    from,
+                    to,
+                    v_low: va,
+                    v_high: vb,
+                    v_star,
+                });
+            }
         }
     }
     out
@@ -228,11 +260,15 @@ impl Map {
         }
         let mut average: Vec<AverageCell> =
             groups.into_iter().map(|((_, pi, vi, bi), g)| average(pi, vi, bi, &g)).collect();
-        // A split cell's first child starts where it does, one level finer.
+        // A split cell has a child one level finer starting in one of its quadrants.
         let starts: std::collections::BTreeSet<(u32, usize, usize, usize)> =
             average.iter().map(|a| (a.level, a.phi_index, a.v_index, a.b_index)).collect();
         for a in &mut average {
-            a.split = starts.contains(&(a.level + 1, a.phi_index, a.v_index, a.b_index));
+            let h = a.span / 2;
+            a.split = h > 0
+                && [(0, 0), (h, 0), (0, h), (h, h)]
+                    .iter()
+                    .any(|(di, dj)| starts.contains(&(a.level + 1, a.phi_index + di, a.v_index + dj, a.b_index)));
         }
         let mut map = Map {
             sweep_id,

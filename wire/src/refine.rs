@@ -9,12 +9,16 @@
 //! the full grid it stands for share their finest cells exactly (`Grid::phi`, `Grid::v`
 //! give the same bits for both).
 //!
-//! Refinement goes in rounds: when no collision of the sweep is pending, every decided
-//! leaf (a cell without children whose collisions all succeeded) below the last level
-//! whose outcome shares over its orientations differ from those of a decided leaf that
-//! shares an edge with it is split (`to_split`), in (level, φ, v) order while the budget
-//! allows. Rounds make the map independent of which worker finished first: the same
-//! spec gives the same cells.
+//! Refinement goes in rounds (`next_round`): when no collision of the sweep is pending,
+//! the leaves are compared with the leaves that share an edge with them. A leaf is a
+//! run cell without children, or a child a split cell has not run: that one stands for
+//! its parent's region and takes the parent's outcome. Where a run leaf below the last
+//! level has outcome shares (over its orientations) that differ from a neighbouring
+//! leaf's, it is split, and the children next to that neighbour are run — the far ones
+//! keep the parent's outcome until a difference reaches them; where a not-run child
+//! differs from a neighbour, it is run. Cells are added in (level, φ, v) order while
+//! the budget allows. Rounds make the map independent of which worker finished first:
+//! the same spec gives the same cells.
 
 use crate::vocab::Outcome;
 use serde::{Deserialize, Serialize};
@@ -113,9 +117,9 @@ impl CellId {
     }
 }
 
-/// A leaf as a refinement round sees it: its outcome counts over its orientations
-/// (sticking, bouncing, fragmentation), or `None` if it is not decided (a collision
-/// dead or cancelled).
+/// A cell that was run, as a refinement round sees it: its outcome counts over its
+/// orientations (sticking, bouncing, fragmentation), or `None` if it is not decided (a
+/// collision dead or cancelled).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Leaf {
     pub id: CellId,
@@ -136,34 +140,87 @@ fn differ(a: &[usize; 3], b: &[usize; 3]) -> bool {
     (0..3).any(|k| a[k] * nb != b[k] * na)
 }
 
-/// The decided leaves below the last level that differ from a decided leaf sharing an
-/// edge with them, sorted by (level, i, j).
-pub fn to_split(grid: &Grid, leaves: &[Leaf]) -> Vec<CellId> {
-    differing(grid, leaves).into_iter().filter(|id| id.level < grid.levels).collect()
+/// A leaf of the tree: a run cell without children, or a child its split parent has not
+/// run (`inherited`: it takes the parent's counts).
+#[derive(Clone, Debug, PartialEq)]
+pub struct TreeLeaf {
+    pub id: CellId,
+    pub counts: Option<[usize; 3]>,
+    pub inherited: bool,
 }
 
-/// Every decided leaf that differs from a decided leaf sharing an edge with it, sorted.
-pub fn differing(grid: &Grid, leaves: &[Leaf]) -> Vec<CellId> {
-    // Each leaf's rectangle in finest-grid indices.
+/// The leaves of a tree of run cells.
+pub fn leaves(cells: &[Leaf]) -> Vec<TreeLeaf> {
+    let run: std::collections::BTreeMap<CellId, Option<[usize; 3]>> = cells.iter().map(|c| (c.id, c.counts)).collect();
+    let mut out = Vec::new();
+    for (id, counts) in &run {
+        let kids = id.children();
+        if !kids.iter().any(|k| run.contains_key(k)) {
+            out.push(TreeLeaf { id: *id, counts: *counts, inherited: false });
+        } else {
+            for k in kids.iter().filter(|k| !run.contains_key(k)) {
+                out.push(TreeLeaf { id: *k, counts: *counts, inherited: true });
+            }
+        }
+    }
+    out
+}
+
+/// Whether two cells share an edge (of positive length).
+fn touch(grid: &Grid, a: CellId, b: CellId) -> bool {
     let rect = |c: CellId| {
         let (x, y) = grid.fine_index(c);
         let s = grid.span(c.level);
         (x, x + s, y, y + s)
     };
-    let touch = |a: CellId, b: CellId| {
-        let ((ax0, ax1, ay0, ay1), (bx0, bx1, by0, by1)) = (rect(a), rect(b));
-        let (x_overlap, y_overlap) = (ax0.max(bx0) < ax1.min(bx1), ay0.max(by0) < ay1.min(by1));
-        ((ax1 == bx0 || bx1 == ax0) && y_overlap) || ((ay1 == by0 || by1 == ay0) && x_overlap)
-    };
-    let decided: Vec<(CellId, [usize; 3])> =
-        leaves.iter().filter_map(|l| l.counts.filter(|c| c.iter().sum::<usize>() > 0).map(|c| (l.id, c))).collect();
-    let mut out: Vec<CellId> = decided
+    let ((ax0, ax1, ay0, ay1), (bx0, bx1, by0, by1)) = (rect(a), rect(b));
+    let (x_overlap, y_overlap) = (ax0.max(bx0) < ax1.min(bx1), ay0.max(by0) < ay1.min(by1));
+    ((ax1 == bx0 || bx1 == ax0) && y_overlap) || ((ay1 == by0 || by1 == ay0) && x_overlap)
+}
+
+/// For each decided leaf, the decided leaves next to it whose shares differ.
+fn differences<'a>(grid: &Grid, leaves: &'a [TreeLeaf]) -> Vec<(&'a TreeLeaf, Vec<&'a TreeLeaf>)> {
+    let decided: Vec<(&TreeLeaf, [usize; 3])> =
+        leaves.iter().filter_map(|l| l.counts.filter(|c| c.iter().sum::<usize>() > 0).map(|c| (l, c))).collect();
+    decided
         .iter()
-        .filter(|(id, counts)| decided.iter().any(|(o, oc)| o != id && touch(*id, *o) && differ(counts, oc)))
-        .map(|(id, _)| *id)
-        .collect();
+        .map(|(l, c)| {
+            let d: Vec<&TreeLeaf> = decided
+                .iter()
+                .filter(|(o, oc)| o.id != l.id && touch(grid, l.id, o.id) && differ(c, oc))
+                .map(|(o, _)| *o)
+                .collect();
+            (*l, d)
+        })
+        .filter(|(_, d)| !d.is_empty())
+        .collect()
+}
+
+/// The leaves next to a leaf of other outcome shares, sorted (the map's boundary cells).
+pub fn differing(grid: &Grid, leaves: &[TreeLeaf]) -> Vec<CellId> {
+    let mut out: Vec<CellId> = differences(grid, leaves).into_iter().map(|(l, _)| l.id).collect();
     out.sort();
     out
+}
+
+/// The cells the next round runs, given every cell run so far, sorted by (level, i, j):
+/// not-run children that differ from a neighbour, and the children next to a differing
+/// neighbour of a run leaf below the last level.
+pub fn next_round(grid: &Grid, cells: &[Leaf]) -> Vec<CellId> {
+    let leaves = leaves(cells);
+    let mut out = std::collections::BTreeSet::new();
+    for (l, diff) in differences(grid, &leaves) {
+        if l.inherited {
+            out.insert(l.id);
+        } else if l.id.level < grid.levels {
+            for k in l.id.children() {
+                if diff.iter().any(|d| touch(grid, k, d.id)) {
+                    out.insert(k);
+                }
+            }
+        }
+    }
+    out.into_iter().collect()
 }
 
 #[cfg(test)]
@@ -193,41 +250,56 @@ mod tests {
         assert!(phis.iter().all(|p| *p > 0.2 && *p < 0.5) && vs.iter().all(|v| *v > 0.05 && *v < 20.0));
     }
 
-    /// Leaves split where their outcome shares differ from an edge neighbour's, at any
-    /// mix of levels; corners do not count; undecided leaves and the last level do not
-    /// split.
+    fn run(level: u32, i: usize, j: usize, c: Option<[usize; 3]>) -> Leaf {
+        Leaf { id: CellId { level, i, j }, counts: c }
+    }
+    const STICK: Option<[usize; 3]> = Some([3, 0, 0]);
+    const FRAG: Option<[usize; 3]> = Some([0, 0, 3]);
+
+    /// A run leaf next to a differing one is split, and only its children next to that
+    /// neighbour run; corners do not count; undecided cells are compared with nobody;
+    /// the last level is not split.
     #[test]
-    fn leaves_split_where_a_neighbour_differs() {
-        let g = Grid { levels: 1, ..grid() };
-        let leaf = |level, i, j, c: Option<[usize; 3]>| Leaf { id: CellId { level, i, j }, counts: c };
-        let stick = Some([3, 0, 0]);
-        let frag = Some([0, 0, 3]);
-        let leaves = vec![
-            leaf(0, 0, 0, stick),
-            leaf(0, 1, 0, stick),
-            leaf(0, 0, 1, frag), // above (0,0): differs
-            leaf(0, 1, 1, None), // undecided: compared with nobody
-            leaf(0, 2, 2, Some([1, 0, 2])),
-            leaf(0, 3, 3, stick), // diagonal to (2,2) only
-            // A finer leaf next to a coarse one: level-1 cells of the coarse (2,0).
-            leaf(1, 4, 0, stick),
-            leaf(1, 5, 0, stick),
-            leaf(1, 4, 1, frag), // a corner with (1,5,0); edges with (1,4,0), (1,5,1), coarse (1,0)
-            leaf(1, 5, 1, stick),
+    fn a_round_runs_the_children_next_to_a_difference() {
+        let g = Grid { levels: 2, ..grid() };
+        let c = |level, i, j| CellId { level, i, j };
+        let cells = vec![
+            run(0, 0, 0, STICK),
+            run(0, 1, 0, STICK),
+            run(0, 0, 1, FRAG), // above (0,0)
+            run(0, 1, 1, None), // undecided
+            run(0, 2, 2, Some([1, 0, 2])),
+            run(0, 3, 3, STICK), // a corner with (2,2) only
         ];
-        let s = to_split(&g, &leaves);
-        // (0,1,0) splits for its finer neighbour (1,4,1); the level-1 leaves are the last level.
-        let coarse = |i, j| CellId { level: 0, i, j };
-        assert_eq!(s, vec![coarse(0, 0), coarse(0, 1), coarse(1, 0)]);
-        // Two levels: the finer leaves may split too.
-        let g2 = Grid { levels: 2, ..grid() };
-        let s2 = to_split(&g2, &leaves);
-        assert!(s2.contains(&CellId { level: 1, i: 4, j: 1 }) && s2.contains(&CellId { level: 1, i: 4, j: 0 }));
-        assert!(!s2.contains(&CellId { level: 1, i: 5, j: 0 }), "only a corner with (1,4,1)");
-        assert!(s2.contains(&CellId { level: 1, i: 5, j: 1 }), "next to (1,4,1) along φ");
-        assert!(!s2.contains(&CellId { level: 0, i: 3, j: 3 }), "a corner is not an edge");
-        assert!(!s2.contains(&CellId { level: 0, i: 1, j: 1 }), "undecided");
+        let next = next_round(&g, &cells);
+        // (0,0) and (0,1) differ across the edge v = 1 (coarse): the children on each side.
+        assert_eq!(next, vec![c(1, 0, 1), c(1, 0, 2), c(1, 1, 1), c(1, 1, 2)]);
+        assert!(differing(&g, &leaves(&cells)).len() == 2);
+        // The next round: the run children differ from nothing new but their siblings,
+        // which keep the parent's outcome; a child found to differ from its not-run
+        // sibling makes that sibling run.
+        let mut more = cells.clone();
+        more.extend([run(1, 0, 1, STICK), run(1, 1, 1, FRAG), run(1, 0, 2, FRAG), run(1, 1, 2, FRAG)]);
+        let next = next_round(&g, &more);
+        // (1,1,1) is fragmentation inside a sticking parent: its not-run siblings (1,1,0)
+        // (below) and (1,0,1)... run; itself splits towards its differing neighbours.
+        assert!(next.contains(&c(1, 1, 0)), "{next:?}");
+        assert!(next.iter().any(|k| k.level == 2), "{next:?}");
+        assert!(!next.contains(&c(1, 6, 6)) && next.iter().all(|k| k.level >= 1));
+        // The last level does not split.
+        let g1 = Grid { levels: 1, ..grid() };
+        assert!(next_round(&g1, &more).iter().all(|k| k.level == 1));
         // The same shares are not a difference: 1 of 3 is 2 of 6.
         assert!(!differ(&[1, 2, 0], &[2, 4, 0]) && differ(&[1, 2, 0], &[2, 1, 0]));
+    }
+
+    /// A split cell's children it has not run are leaves with its counts.
+    #[test]
+    fn children_not_run_inherit_their_parents_outcome() {
+        let cells = vec![run(0, 0, 0, STICK), run(1, 1, 1, FRAG)];
+        let l = leaves(&cells);
+        assert_eq!(l.len(), 4);
+        assert_eq!(l.iter().filter(|x| x.inherited).count(), 3);
+        assert!(l.iter().filter(|x| x.inherited).all(|x| x.counts == STICK && x.id.level == 1));
     }
 }

@@ -77,8 +77,9 @@ async fn refinement(pool: &SqlitePool, id: i64) -> Result<Option<wire::Refinemen
     let Ok(g) = serde_json::from_value::<wire::refine::Grid>(r["grid"].clone()) else { return Ok(None) };
     let mut conn = pool.acquire().await?;
     let rows = super::cell_rows(&mut conn, id).await?;
-    let leaves = super::leaves_of(&g, &rows);
-    let leaf_ids: std::collections::BTreeSet<_> = leaves.iter().map(|l| l.id).collect();
+    let run = super::run_cells(&g, &rows);
+    let leaves = wire::refine::leaves(&run);
+    let run_ids: std::collections::BTreeSet<_> = run.iter().map(|l| l.id).collect();
     let mut per: std::collections::BTreeMap<wire::refine::CellId, bool> = Default::default();
     for (level, fi, fj, st, _) in &rows {
         let c = g.cell_at(*level as u32, *fi as usize, *fj as usize);
@@ -93,7 +94,7 @@ async fn refinement(pool: &SqlitePool, id: i64) -> Result<Option<wire::Refinemen
                 level: l,
                 cells: at.len(),
                 finished: at.iter().filter(|(_, f)| **f).count(),
-                split: at.iter().filter(|(c, _)| !leaf_ids.contains(c)).count(),
+                split: at.iter().filter(|(c, _)| c.children().iter().any(|k| run_ids.contains(k))).count(),
             }
         })
         .collect();
@@ -104,7 +105,7 @@ async fn refinement(pool: &SqlitePool, id: i64) -> Result<Option<wire::Refinemen
         budget: r["budget"].as_u64(),
         per_level,
         boundary_cells: differing.iter().filter(|c| c.level == g.levels).count(),
-        over_budget: if pending { 0 } else { differing.iter().filter(|c| c.level < g.levels).count() },
+        over_budget: if pending { 0 } else { wire::refine::next_round(&g, &run).len() },
     }))
 }
 

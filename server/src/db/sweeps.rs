@@ -302,21 +302,17 @@ pub(super) async fn refine_in(
         return Ok(0);
     }
     let rows = cell_rows(&mut *tx, sweep_id).await?;
-    let leaves = leaves_of(&g, &rows);
-    let split = wire::refine::to_split(&g, &leaves);
-    let room =
-        budget.map_or(usize::MAX, |b| (b.saturating_sub(rows.len() as u64) / (4 * spec.orientations as u64)) as usize);
-    let n = split.len().min(room);
+    let next = wire::refine::next_round(&g, &run_cells(&g, &rows));
+    let room = budget.map_or(usize::MAX, |b| (b.saturating_sub(rows.len() as u64) / spec.orientations as u64) as usize);
+    let n = next.len().min(room);
     if n == 0 {
         return Ok(0);
     }
     let bs = spec.impact_parameter.values("impact_parameter").unwrap_or_default();
     let mut samples = std::collections::BTreeMap::new();
     let mut cells = Vec::new();
-    for id in &split[..n] {
-        for child in id.children() {
-            cells.extend(spec.refined_cell(&g, child, &bs, &mut samples));
-        }
+    for id in &next[..n] {
+        cells.extend(spec.refined_cell(&g, *id, &bs, &mut samples));
     }
     insert_jobs(&mut *tx, max_attempts, sweep_id, &spec, &samples, &cells).await?;
     Ok(n)
@@ -335,28 +331,23 @@ pub async fn cell_rows(
     .await
 }
 
-/// The leaves (cells without children) of an adaptive sweep's collision rows (level,
-/// φ index, v index on the finest grid, state, outcome): decided where every collision
-/// of the cell succeeded.
-pub fn leaves_of(g: &wire::refine::Grid, rows: &[(i64, i64, i64, String, Option<String>)]) -> Vec<wire::refine::Leaf> {
+/// The cells an adaptive sweep has run, from its collision rows (level, φ index, v
+/// index on the finest grid, state, outcome): decided where every collision of the cell
+/// succeeded.
+pub fn run_cells(g: &wire::refine::Grid, rows: &[(i64, i64, i64, String, Option<String>)]) -> Vec<wire::refine::Leaf> {
     use wire::refine::{slot, CellId, Leaf};
-    let mut cells: std::collections::BTreeMap<CellId, (Option<[usize; 3]>, bool)> = Default::default();
+    let mut cells: std::collections::BTreeMap<CellId, Option<[usize; 3]>> = Default::default();
     for (level, fi, fj, st, outcome) in rows {
         let id = g.cell_at(*level as u32, *fi as usize, *fj as usize);
-        let e = cells.entry(id).or_insert((Some([0; 3]), true));
+        let e = cells.entry(id).or_insert(Some([0; 3]));
         match (st.as_str(), outcome.as_deref().and_then(|o| o.parse::<wire::Outcome>().ok())) {
             ("succeeded", Some(o)) => {
-                if let Some(c) = e.0.as_mut() {
+                if let Some(c) = e.as_mut() {
                     c[slot(o)] += 1;
                 }
             }
-            _ => e.0 = None,
+            _ => *e = None,
         }
     }
-    let ids: std::collections::BTreeSet<CellId> = cells.keys().copied().collect();
-    cells
-        .into_iter()
-        .filter(|(id, _)| !ids.contains(&id.children()[0]))
-        .map(|(id, (counts, _))| Leaf { id, counts })
-        .collect()
+    cells.into_iter().map(|(id, counts)| Leaf { id, counts }).collect()
 }
