@@ -267,6 +267,11 @@ fn the_page_shows_the_map_filling_in_with_hover_click_and_downloads() {
     let aid = submit(&s.base, &adaptive);
     drv.call("POST", "/url", json!({"url": format!("{}/#sweep={aid}", s.base)}));
     drv.wait_js(
+        "the adaptive sweep selected",
+        "return document.getElementById('sweep-title').textContent.includes('adaptive')",
+        Duration::from_secs(20),
+    );
+    drv.wait_js(
         "the adaptive map's finer cells",
         "return document.querySelectorAll('#map .panel[data-orientation=avg] .cell[data-span=\"1\"][data-state=succeeded]').length >= 4",
         Duration::from_secs(120),

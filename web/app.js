@@ -490,6 +490,12 @@ async function showJob(id) {
   $("job-title").focus();
 }
 
+// A link or a typed address to another sweep (`#sweep=ID`) selects it.
+window.addEventListener("hashchange", () => {
+  const m = location.hash.match(/sweep=(\d+)/);
+  if (m && Number(m[1]) !== current) selectSweep(Number(m[1]));
+});
+
 (async function main() {
   try {
     await loadSweeps();

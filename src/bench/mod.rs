@@ -2,6 +2,7 @@
 //! ratio of runs made in the same invocation (the machines are shared and noisy).
 
 pub mod accuracy;
+mod accuracy_map;
 pub mod chaos;
 pub mod map;
 pub mod queue;
@@ -103,6 +104,27 @@ pub enum Which {
     },
     /// A small bouncing map (CPE by default: 6 φ × 8 v, head-on, aligned), as CSV and
     /// SVG, with the time it took. Slow: minutes.
+    /// What the time step costs and changes on a whole map (issue 16): the same map at
+    /// each dt (CPU f64), the cells whose outcome changes, how far each boundary moves,
+    /// the wall-time ratio.
+    AccuracyMap {
+        #[arg(long, default_value_t = 8.0)]
+        diameter_um: f64,
+        #[arg(long, value_delimiter = ',', default_values_t = vec![0.2, 0.5])]
+        filling_factor_domain: Vec<f64>,
+        #[arg(long, value_delimiter = ',', default_values_t = vec![0.05, 20.0])]
+        velocity_domain_m_s: Vec<f64>,
+        /// Cells along φ and v (sampled at their centres).
+        #[arg(long, value_delimiter = ',', default_values_t = vec![8, 16])]
+        cells: Vec<usize>,
+        /// Time steps (s); the finest is the reference.
+        #[arg(long, value_delimiter = ',', default_values_t = vec![1e-10, 3e-10])]
+        dt_s: Vec<f64>,
+        #[arg(long, default_value_t = 20.0)]
+        max_time_us: f64,
+        #[arg(long, default_value = "docs/accuracy-map")]
+        out_prefix: PathBuf,
+    },
     /// An adaptive map against the full grid it stands for (issue 16): the fraction of
     /// the collisions it runs and of the cells whose outcome it gives the same.
     Refine {
@@ -387,6 +409,22 @@ pub fn run(which: Which) -> Result<()> {
             let grid =
                 wire::refine::Grid { phi: (p[0], p[1]), v: (v[0], v[1]), n_phi: coarse[0], n_v: coarse[1], levels };
             refine::run(diameter_um, grid, max_time_us * 1e-6, &out_prefix)?
+        }
+        Which::AccuracyMap {
+            diameter_um,
+            filling_factor_domain: p,
+            velocity_domain_m_s: v,
+            cells,
+            dt_s,
+            max_time_us,
+            out_prefix,
+        } => {
+            if p.len() != 2 || v.len() != 2 || cells.len() != 2 || dt_s.is_empty() {
+                anyhow::bail!("--filling-factor-domain, --velocity-domain-m-s and --cells take two values each, --dt-s one or more");
+            }
+            let grid =
+                wire::refine::Grid { phi: (p[0], p[1]), v: (v[0], v[1]), n_phi: cells[0], n_v: cells[1], levels: 0 };
+            accuracy_map::run(diameter_um, grid, &dt_s, max_time_us * 1e-6, &out_prefix)?
         }
         Which::Queue { workers, jobs } => queue::run(workers, jobs)?,
         Which::Chaos(args) => println!("{}", serde_json::to_string_pretty(&chaos::run(args)?)?),

@@ -18,16 +18,18 @@ use wire::refine::{CellId, Grid, Leaf};
 use wire::{Outcome, Recipe};
 
 #[derive(Clone, Copy)]
-struct Run {
-    gamma: f64,
-    gamma2: f64,
-    outcome: Outcome,
+pub(crate) struct Run {
+    pub gamma: f64,
+    pub gamma2: f64,
+    pub outcome: Outcome,
 }
 
-/// One collision per (φ, v): two CPE of `diameter_um` (seeds 1 and 2), head-on, aligned.
-struct Cells {
-    diameter_um: f64,
-    cap_s: f64,
+/// One collision per (φ, v): two CPE of `diameter_um` (seeds 1 and 2), head-on, aligned,
+/// at time step `dt_s`.
+pub(crate) struct Cells {
+    pub diameter_um: f64,
+    pub cap_s: f64,
+    pub dt_s: f64,
     aggregates:
         std::sync::Mutex<HashMap<u64, std::sync::Arc<(kernel::aggregate::Aggregate, kernel::aggregate::Aggregate)>>>,
     done: std::sync::Mutex<HashMap<(u64, u64), Run>>,
@@ -51,8 +53,12 @@ impl Cells {
         Ok(p)
     }
 
+    pub fn new(diameter_um: f64, cap_s: f64, dt_s: f64) -> Cells {
+        Cells { diameter_um, cap_s, dt_s, aggregates: Default::default(), done: Default::default() }
+    }
+
     /// The collisions at these points not run yet, in parallel.
-    fn run_all(&self, points: &[(f64, f64)]) -> Result<usize> {
+    pub fn run_all(&self, points: &[(f64, f64)]) -> Result<usize> {
         let todo: Vec<(f64, f64)> = {
             let done = self.done.lock().unwrap();
             let mut seen = std::collections::HashSet::new();
@@ -71,7 +77,8 @@ impl Cells {
             .par_iter()
             .map(|&(phi, v)| {
                 let pair = self.pair(phi)?;
-                let prep = collision::prepare(&pair.0, &pair.1, &CollisionSpec::head_on(v))?;
+                let mut prep = collision::prepare(&pair.0, &pair.1, &CollisionSpec::head_on(v))?;
+                prep.scene.dt_s = self.dt_s;
                 let rule = StopRule::with_max_time(prep.default_max_time_s().min(self.cap_s));
                 let (run, _) = collision::run(&prep, &rule, &Thresholds::default(), 1000, |_, _| {})?;
                 let a = run.analysis;
@@ -86,14 +93,14 @@ impl Cells {
         Ok(todo.len())
     }
 
-    fn get(&self, phi: f64, v: f64) -> Run {
+    pub fn get(&self, phi: f64, v: f64) -> Run {
         self.done.lock().unwrap()[&(phi.to_bits(), v.to_bits())]
     }
 }
 
 pub fn run(diameter_um: f64, grid: Grid, cap_s: f64, out_prefix: &Path) -> Result<()> {
     let t0 = Instant::now();
-    let cells = Cells { diameter_um, cap_s, aggregates: Default::default(), done: Default::default() };
+    let cells = Cells::new(diameter_um, cap_s, wire::sweep::DEFAULT_DT_S);
     let (nf, nv) = grid.fine();
     let (phis, vs) = grid.fine_axes();
     let full: Vec<(f64, f64)> = phis.iter().flat_map(|&p| vs.iter().map(move |&v| (p, v))).collect();

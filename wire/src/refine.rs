@@ -36,6 +36,11 @@ pub struct Refine {
     /// many as the levels need.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub budget: Option<u64>,
+    /// The time step of the cells the rounds add (near the boundaries), where the coarse
+    /// grid runs at `kernel.dt_s`: a smaller one where an outcome is a close call
+    /// (docs/accuracy.md); absent: `kernel.dt_s` everywhere.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dt_s: Option<f64>,
 }
 
 /// The refinement grid of a sweep: the domain, the coarse cell counts, the levels.

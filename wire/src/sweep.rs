@@ -231,6 +231,9 @@ pub struct Cell {
     /// Refinement level (0: the coarse grid, and every cell of a fixed grid).
     #[serde(default)]
     pub level: u32,
+    /// This cell's time step where it is not the sweep's (`refine.dt_s`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dt_s: Option<f64>,
     /// Indices into the map's axes (an adaptive sweep's finest grid: the cell's first
     /// finest cell).
     pub phi_index: usize,
@@ -422,6 +425,16 @@ impl SweepSpec {
                 e("max_time_s", format!("must lie in (0, 1e-3] s, got {t}"));
             }
         }
+        if let Some(dt) = self.refine.as_ref().and_then(|r| r.dt_s) {
+            if !(dt.is_finite() && dt > 0.0 && dt <= max_dt) {
+                e("refine.dt_s", format!("must lie in (0, {max_dt:.4e}] s, got {dt}"));
+            }
+        }
+        // The cost bound at the smallest time step any cell runs.
+        let k = &KernelSettings {
+            dt_s: self.refine.as_ref().and_then(|r| r.dt_s).filter(|d| *d > 0.0).map_or(k.dt_s, |d| d.min(k.dt_s)),
+            ..k.clone()
+        };
         let step_limit = self.max_steps_per_collision.unwrap_or(DEFAULT_MAX_STEPS_PER_COLLISION);
         if !(1..=MAX_STEPS_PER_COLLISION).contains(&step_limit) {
             e("max_steps_per_collision", format!("must lie in [1, {MAX_STEPS_PER_COLLISION:e}], got {step_limit}"));
@@ -533,6 +546,7 @@ impl SweepSpec {
             for o in 0..self.orientations as usize {
                 out.push(Cell {
                     level,
+                    dt_s: None,
                     phi_index,
                     v_index,
                     orientation_index: o,
@@ -560,7 +574,13 @@ impl SweepSpec {
         samples: &mut BTreeMap<String, Recipe>,
     ) -> Vec<Cell> {
         let (fi, fj) = g.fine_index(id);
-        self.cell_collisions((id.level, fi, fj), g.phi(id.level, id.i), g.v(id.level, id.j), bs, samples)
+        let mut cells =
+            self.cell_collisions((id.level, fi, fj), g.phi(id.level, id.i), g.v(id.level, id.j), bs, samples);
+        if id.level > 0 {
+            let dt = self.refine.as_ref().and_then(|r| r.dt_s);
+            cells.iter_mut().for_each(|c| c.dt_s = dt);
+        }
+        cells
     }
 }
 
@@ -643,6 +663,14 @@ mod tests {
         refuse(r#", "spacing": "log""#, "", "velocities_m_s");
         refuse(r#""budget": 200"#, r#""budget": 20"#, "refine.budget");
         refuse(r#""levels": 2"#, r#""levels": 9"#, "refine.levels");
+        refuse(r#""budget": 200"#, r#""budget": 200, "dt_s": 1e-9"#, "refine.dt_s");
+        // A finer dt for the cells the rounds add, not for the coarse grid.
+        let fine_dt =
+            SweepSpec::from_json(&spec.replace(r#""budget": 200"#, r#""budget": 200, "dt_s": 1e-10"#)).unwrap();
+        let en = fine_dt.enumerate().unwrap();
+        assert!(en.cells.iter().all(|c| c.dt_s.is_none()));
+        let kids = fine_dt.refined_cell(&g, child, &e.impact_parameters, &mut BTreeMap::new());
+        assert_eq!(kids[0].dt_s, Some(1e-10));
         refuse(r#""refine""#, r#""impact_parameter": [0, 0.5], "refine""#, "impact_parameter");
         refuse(r#""to": 0.5"#, r#""to": 0.6"#, "filling_factors[");
     }

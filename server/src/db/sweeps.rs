@@ -205,7 +205,7 @@ async fn insert_jobs(
             impact_parameter: c.impact_parameter,
             orientation: c.orientation,
             orientation_seed: c.orientation_seed,
-            kernel: spec.kernel.clone(),
+            kernel: wire::KernelSettings { dt_s: c.dt_s.unwrap_or(spec.kernel.dt_s), ..spec.kernel.clone() },
             max_time_s: spec.max_time_s,
             frames: spec.frames,
         });

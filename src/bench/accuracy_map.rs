@@ -1,0 +1,154 @@
+//! `bench accuracy-map`: what the time step costs and changes on a whole map (issue 16,
+//! "the accuracy cost of a map"). The same small map (two CPE, head-on, aligned, cells
+//! sampled at their centres as an adaptive sweep's finest grid) at each time step, on the
+//! CPU in f64; the finest dt is the reference. Reported per dt: the wall time and its
+//! ratio to the reference's, the cells whose outcome changes, and for every regime
+//! boundary of the reference (per φ, `wire::map::boundaries`) how far its v* moves
+//! (in log10 v) and whether its bracket does.
+
+use super::refine::Cells;
+use anyhow::{Context, Result};
+use std::fmt::Write as _;
+use std::path::Path;
+use std::time::Instant;
+use wire::map::{Boundary, Map, MapCell};
+use wire::refine::Grid;
+
+fn map_of(grid: &Grid, cells: &Cells, orientations: &[&Cells]) -> Map {
+    let (phis, vs) = grid.fine_axes();
+    let mut out = Vec::new();
+    for (o, c) in std::iter::once(cells).chain(orientations.iter().copied()).enumerate() {
+        for (i, &phi) in phis.iter().enumerate() {
+            for (j, &v) in vs.iter().enumerate() {
+                let r = c.get(phi, v);
+                out.push(MapCell {
+                    job_id: (o * phis.len() * vs.len() + i * vs.len() + j) as i64,
+                    phi_index: i,
+                    v_index: j,
+                    b_index: 0,
+                    orientation_index: o,
+                    filling_factor: None,
+                    velocity_m_s: None,
+                    state: wire::JobState::Succeeded,
+                    gamma: Some(r.gamma),
+                    gamma2: Some(r.gamma2),
+                    outcome: Some(r.outcome),
+                    restitution: None,
+                    level: 0,
+                    span: 1,
+                });
+            }
+        }
+    }
+    Map::new(0, (phis, vs, vec![0.0]), 1 + orientations.len() as u32, out)
+}
+
+pub fn run(diameter_um: f64, grid: Grid, dts: &[f64], cap_s: f64, out_prefix: &Path) -> Result<()> {
+    let (phis, vs) = grid.fine_axes();
+    let points: Vec<(f64, f64)> = phis.iter().flat_map(|&p| vs.iter().map(move |&v| (p, v))).collect();
+    let mut dts = dts.to_vec();
+    dts.sort_by(|a, b| a.total_cmp(b));
+    let mut runs = Vec::new();
+    for &dt in &dts {
+        let cells = Cells::new(diameter_um, cap_s, dt);
+        let t0 = Instant::now();
+        cells.run_all(&points)?;
+        let wall = t0.elapsed().as_secs_f64();
+        eprintln!("dt {dt:e} s: {} collisions in {wall:.1} s", points.len());
+        runs.push((dt, cells, wall));
+    }
+    let (ref_dt, reference, ref_wall) = (&runs[0].0, &runs[0].1, runs[0].2);
+    let ref_map = map_of(&grid, reference, &[]);
+    let ref_b: Vec<&Boundary> = ref_map.boundaries.iter().collect();
+    let mut rows = Vec::new();
+    let mut csv = String::from("phi,v_m_s");
+    for (dt, _, _) in &runs {
+        write!(csv, ",outcome_dt_{dt:e},gamma_dt_{dt:e}")?;
+    }
+    csv.push('\n');
+    for &(p, v) in &points {
+        write!(csv, "{p},{v}")?;
+        for (_, c, _) in &runs {
+            let r = c.get(p, v);
+            write!(csv, ",{},{:.4}", r.outcome, r.gamma)?;
+        }
+        csv.push('\n');
+    }
+    for (dt, cells, wall) in &runs {
+        let changed: Vec<serde_json::Value> = points
+            .iter()
+            .filter(|(p, v)| cells.get(*p, *v).outcome != reference.get(*p, *v).outcome)
+            .map(|(p, v)| {
+                serde_json::json!({"phi": p, "v_m_s": v, "reference": reference.get(*p, *v).outcome,
+                                   "here": cells.get(*p, *v).outcome})
+            })
+            .collect();
+        let m = map_of(&grid, cells, &[]);
+        // Each reference boundary and the same one (φ, from, to) here, nearest in v*.
+        let mut shifts = Vec::new();
+        let mut missing = 0;
+        for b in &ref_b {
+            let same = m
+                .boundaries
+                .iter()
+                .filter(|x| x.phi_index == b.phi_index && x.from == b.from && x.to == b.to)
+                .min_by(|x, y| (x.v_star / b.v_star).ln().abs().total_cmp(&(y.v_star / b.v_star).ln().abs()));
+            match same {
+                Some(x) => shifts.push(((x.v_star / b.v_star).log10(), x.v_low != b.v_low || x.v_high != b.v_high)),
+                None => missing += 1,
+            }
+        }
+        let max_shift = shifts.iter().map(|(s, _)| s.abs()).fold(0.0, f64::max);
+        let mean_shift = if shifts.is_empty() {
+            0.0
+        } else {
+            shifts.iter().map(|(s, _)| s.abs()).sum::<f64>() / shifts.len() as f64
+        };
+        rows.push(serde_json::json!({
+            "dt_s": dt,
+            "wall_s": wall,
+            "wall_ratio_to_reference": wall / ref_wall,
+            "cells": points.len(),
+            "cells_changed": changed.len(),
+            "fraction_changed": changed.len() as f64 / points.len() as f64,
+            "changed": changed,
+            "boundaries": m.boundaries.len(),
+            "reference_boundaries": ref_b.len(),
+            "reference_boundaries_missing_here": missing,
+            "boundaries_moved_bracket": shifts.iter().filter(|(_, moved)| *moved).count(),
+            "mean_abs_shift_log10_v": mean_shift,
+            "max_abs_shift_log10_v": max_shift,
+            "grid_step_log10_v": (grid.v.1 / grid.v.0).log10() / vs.len() as f64,
+        }));
+    }
+    let report = serde_json::json!({
+        "aggregates": format!("CPE {diameter_um} µm, seeds 1 and 2, head-on, aligned; cpu f64"),
+        "grid": [phis.len(), vs.len()],
+        "domain": {"filling_factor": grid.phi, "velocity_m_s": grid.v},
+        "max_time_us": cap_s * 1e6,
+        "reference_dt_s": ref_dt,
+        "threads": rayon::current_num_threads(),
+        "runs": rows,
+    });
+    println!("{}", serde_json::to_string_pretty(&report)?);
+    // The figure: the coarsest dt and the reference as two panels; the average panel
+    // rings the cells where they disagree.
+    let others: Vec<&Cells> = runs[1..].iter().map(|(_, c, _)| c).collect();
+    let last = others.last().copied().unwrap_or(reference);
+    let m = map_of(&grid, last, &[reference]);
+    let title = format!(
+        "CPE {diameter_um} µm head-on: orientation 1 = dt {:e} s, orientation 2 = dt {:e} s (ringed: the outcome changes)",
+        runs.last().unwrap().0,
+        ref_dt
+    );
+    let with = |ext: &str| {
+        let mut p = out_prefix.as_os_str().to_owned();
+        p.push(format!(".{ext}"));
+        std::path::PathBuf::from(p)
+    };
+    std::fs::write(with("svg"), server::plot::map_svg(&m, &title, false)).context("writing the figure")?;
+    std::fs::write(with("csv"), csv).context("writing the CSV")?;
+    std::fs::write(with("json"), serde_json::to_string_pretty(&report)?).context("writing the report")?;
+    eprintln!("wrote {}, {} and {}", with("svg").display(), with("csv").display(), with("json").display());
+    Ok(())
+}
