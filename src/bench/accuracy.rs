@@ -88,6 +88,7 @@ pub fn run(
     let spec = CollisionSpec::head_on(velocity_m_s);
     let th = Thresholds::default();
     let mut rows: Vec<Row> = Vec::new();
+    let mut bar = crate::progress::Progress::new((configs.len() * dts.len()) as u64, "runs", "bench accuracy");
     for (label, backend) in &configs {
         for &dt in &dts {
             let mut prep = collision::prepare(&a, &b, &spec)?;
@@ -143,19 +144,23 @@ pub fn run(
                     }
                 }
             };
-            eprintln!(
-                "{label:>9} dt {dt:.2e}: {:.2} s, ledger error {:.2e}, γ {:.3} γ₂ {:.3} {}; v* {:.4} m/s ({:.2} s)",
-                row.wall_s,
-                row.energy_error_rel,
-                row.gamma,
-                row.gamma2,
-                row.outcome.map(|o| format!("{o:?}")).unwrap_or_else(|| "failed".into()),
-                v_star,
-                row.threshold_wall_s
+            bar.note(
+                rows.len() as u64 + 1,
+                format!(
+                    "{label:>9} dt {dt:.2e}: {:.2} s, ledger error {:.2e}, γ {:.3} γ₂ {:.3} {}; v* {:.4} m/s ({:.2} s)",
+                    row.wall_s,
+                    row.energy_error_rel,
+                    row.gamma,
+                    row.gamma2,
+                    row.outcome.map(|o| format!("{o:?}")).unwrap_or_else(|| "failed".into()),
+                    v_star,
+                    row.threshold_wall_s
+                ),
             );
             rows.push(row);
         }
     }
+    bar.finish(format!("bench accuracy: {} runs", rows.len()));
     // The reference: the finest f64 run (the CPU's).
     let reference = rows[0].clone();
     for r in rows.iter_mut().filter(|r| r.error.is_none()) {

@@ -49,14 +49,16 @@ pub fn run(diameter_um: f64, grid: Grid, dts: &[f64], cap_s: f64, out_prefix: &P
     let mut dts = dts.to_vec();
     dts.sort_by(|a, b| a.total_cmp(b));
     let mut runs = Vec::new();
+    let mut bar = crate::progress::Progress::new(dts.len() as u64, "maps", "bench accuracy-map");
     for &dt in &dts {
         let cells = Cells::new(diameter_um, cap_s, dt);
         let t0 = Instant::now();
         cells.run_all(&points)?;
         let wall = t0.elapsed().as_secs_f64();
-        eprintln!("dt {dt:e} s: {} collisions in {wall:.1} s", points.len());
+        bar.note(runs.len() as u64 + 1, format!("dt {dt:e} s: {} collisions in {wall:.1} s", points.len()));
         runs.push((dt, cells, wall));
     }
+    bar.finish(format!("bench accuracy-map: {} maps", runs.len()));
     let (ref_dt, reference, ref_wall) = (&runs[0].0, &runs[0].1, runs[0].2);
     let ref_map = map_of(&grid, reference, &[]);
     let ref_b: Vec<&Boundary> = ref_map.boundaries.iter().collect();
