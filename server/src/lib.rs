@@ -181,6 +181,11 @@ impl AppState {
         db::insert_noop_jobs(self, n).await
     }
 
+    /// One refinement round of an adaptive sweep (as at start): the cells it added.
+    pub async fn refine_round(&self, sweep_id: i64) -> Result<usize, sqlx::Error> {
+        db::refine(self, sweep_id).await
+    }
+
     /// Jobs per state over the whole database.
     pub async fn state_counts(&self) -> Result<wire::StateCounts, sqlx::Error> {
         db::counts(&self.read, None).await
