@@ -183,22 +183,49 @@ fn touch(grid: &Grid, a: CellId, b: CellId) -> bool {
     ((ax1 == bx0 || bx1 == ax0) && y_overlap) || ((ay1 == by0 || by1 == ay0) && x_overlap)
 }
 
-/// For each decided leaf, the decided leaves next to it whose shares differ.
+/// For each decided leaf, the decided leaves next to it whose shares differ. Neighbours
+/// are found along each leaf's four edges through the finest cells beyond them (the
+/// leaves tile the domain): linear in the leaves' perimeters, not quadratic in their
+/// number.
 fn differences<'a>(grid: &Grid, leaves: &'a [TreeLeaf]) -> Vec<(&'a TreeLeaf, Vec<&'a TreeLeaf>)> {
-    let decided: Vec<(&TreeLeaf, [usize; 3])> =
-        leaves.iter().filter_map(|l| l.counts.filter(|c| c.iter().sum::<usize>() > 0).map(|c| (l, c))).collect();
-    decided
-        .iter()
-        .map(|(l, c)| {
-            let d: Vec<&TreeLeaf> = decided
-                .iter()
-                .filter(|(o, oc)| o.id != l.id && touch(grid, l.id, o.id) && differ(c, oc))
-                .map(|(o, _)| *o)
-                .collect();
-            (*l, d)
-        })
-        .filter(|(_, d)| !d.is_empty())
-        .collect()
+    let index: std::collections::HashMap<CellId, usize> = leaves.iter().enumerate().map(|(k, l)| (l.id, k)).collect();
+    let (nf, nv) = grid.fine();
+    // The leaf covering a finest cell: the one of its ancestors (or itself) that is a leaf.
+    let covering = |fi: usize, fj: usize| (0..=grid.levels).find_map(|l| index.get(&grid.cell_at(l, fi, fj)).copied());
+    let decided = |l: &TreeLeaf| l.counts.filter(|c| c.iter().sum::<usize>() > 0);
+    let mut out = Vec::new();
+    for l in leaves {
+        let Some(c) = decided(l) else { continue };
+        let (x0, y0) = grid.fine_index(l.id);
+        let s = grid.span(l.id.level);
+        let mut beyond: Vec<(usize, usize)> = Vec::new();
+        for t in 0..s {
+            if x0 > 0 {
+                beyond.push((x0 - 1, y0 + t));
+            }
+            if x0 + s < nf {
+                beyond.push((x0 + s, y0 + t));
+            }
+            if y0 > 0 {
+                beyond.push((x0 + t, y0 - 1));
+            }
+            if y0 + s < nv {
+                beyond.push((x0 + t, y0 + s));
+            }
+        }
+        let mut ns: Vec<usize> = beyond.into_iter().filter_map(|(i, j)| covering(i, j)).collect();
+        ns.sort_unstable();
+        ns.dedup();
+        let d: Vec<&TreeLeaf> = ns
+            .into_iter()
+            .map(|k| &leaves[k])
+            .filter(|o| o.id != l.id && decided(o).is_some_and(|oc| differ(&c, &oc)))
+            .collect();
+        if !d.is_empty() {
+            out.push((l, d));
+        }
+    }
+    out
 }
 
 /// The leaves next to a leaf of other outcome shares, sorted (the map's boundary cells).
@@ -306,5 +333,65 @@ mod tests {
         assert_eq!(l.len(), 4);
         assert_eq!(l.iter().filter(|x| x.inherited).count(), 3);
         assert!(l.iter().filter(|x| x.inherited).all(|x| x.counts == STICK && x.id.level == 1));
+    }
+
+    /// The edge walk finds the same differing neighbours as comparing every pair, on
+    /// random trees of mixed levels.
+    #[test]
+    fn neighbours_by_edge_walk_are_those_of_every_pair() {
+        let g = Grid { levels: 3, ..grid() };
+        let mut x = 0x2545_f491_4f6c_dd1du64;
+        let mut rnd = |n: u64| {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            x % n
+        };
+        for _ in 0..20 {
+            // A random tree: split random run cells, run random children.
+            let mut cells: Vec<Leaf> = g.coarse().map(|id| run(id.level, id.i, id.j, STICK)).collect();
+            for _ in 0..30 {
+                let k = rnd(cells.len() as u64) as usize;
+                let id = cells[k].id;
+                if id.level < g.levels {
+                    for c in id.children() {
+                        if rnd(2) == 0 && !cells.iter().any(|l| l.id == c) {
+                            let counts = match rnd(4) {
+                                0 => FRAG,
+                                1 => None,
+                                _ => STICK,
+                            };
+                            cells.push(Leaf { id: c, counts });
+                        }
+                    }
+                }
+            }
+            let leaves = leaves(&cells);
+            let fast: Vec<(CellId, Vec<CellId>)> =
+                differences(&g, &leaves).into_iter().map(|(l, d)| (l.id, d.iter().map(|o| o.id).collect())).collect();
+            let decided: Vec<&TreeLeaf> =
+                leaves.iter().filter(|l| l.counts.is_some_and(|c| c.iter().sum::<usize>() > 0)).collect();
+            let slow: Vec<(CellId, Vec<CellId>)> = decided
+                .iter()
+                .map(|l| {
+                    let mut d: Vec<&TreeLeaf> = decided
+                        .iter()
+                        .copied()
+                        .filter(|o| {
+                            o.id != l.id && touch(&g, l.id, o.id) && differ(&l.counts.unwrap(), &o.counts.unwrap())
+                        })
+                        .collect();
+                    d.sort_by_key(|o| o.id);
+                    (l.id, d.iter().map(|o| o.id).collect::<Vec<_>>())
+                })
+                .filter(|(_, d)| !d.is_empty())
+                .collect();
+            let norm = |mut v: Vec<(CellId, Vec<CellId>)>| {
+                v.iter_mut().for_each(|(_, d)| d.sort());
+                v.sort();
+                v
+            };
+            assert_eq!(norm(fast), norm(slow));
+        }
     }
 }
