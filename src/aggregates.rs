@@ -20,6 +20,10 @@ pub struct GenerateArgs {
     /// reachable range of the migration; SC: at most 0.58.
     #[arg(long)]
     pub filling_factor: Option<f64>,
+    /// Which φ the target is: outer (default: outer radius incl. r), centres (radius to
+    /// the farthest centre) or gyration (√(5/3) R_g); docs/aggregates.md.
+    #[arg(long, default_value = "outer")]
+    pub filling_factor_definition: wire::PhiDefinition,
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// BAM: where a migrating monomer goes.
@@ -63,6 +67,7 @@ impl GenerateArgs {
             seed: self.seed,
             migration: self.migration,
             migration_probabilities: self.migration_probabilities.clone(),
+            filling_factor_definition: self.filling_factor_definition,
         }
     }
 }

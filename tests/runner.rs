@@ -40,8 +40,16 @@ fn two_workers_complete_a_sweep_with_one_result_per_cell() {
     let csv = http().get(format!("{}/api/v1/sweeps/{id}/results.csv", s.base)).send().unwrap().text().unwrap();
     assert_eq!(csv.lines().count(), 5, "{csv}");
     assert!(csv.lines().skip(1).all(|l| l.contains(",succeeded,")), "{csv}");
+    // Which φ the column is: the sweep's definition (outer here), in the CSV and the map.
+    assert!(
+        csv.starts_with("job_id,phi_index,v_index,b_index,orientation_index,filling_factor,filling_factor_definition,")
+    );
+    assert!(csv.lines().skip(1).all(|l| l.split(',').nth(6) == Some("outer")), "{csv}");
     let map = get(&s.base, &format!("/api/v1/sweeps/{id}/map"));
     assert_eq!(map["average"].as_array().unwrap().len(), 4);
+    assert_eq!(map["filling_factor_definition"], "outer");
+    let svg = http().get(format!("{}/api/v1/sweeps/{id}/map.svg", s.base)).send().unwrap().text().unwrap();
+    assert!(svg.contains("filling factor φ (outer)"), "the axis says which φ");
     assert_eq!(map["velocities_m_s"], json!([0.5, 5.0]));
     // A second sweep over the same samples reuses the aggregates (stored once).
     let again: Value = http().post(format!("{}/api/v1/sweeps", s.base)).json(&tiny()).send().unwrap().json().unwrap();

@@ -86,6 +86,30 @@ fn cpe_extraction_hits_the_target_and_stays_connected() {
     }
 }
 
+/// A target by another φ definition is hit as that definition measures it (the
+/// recipe's `filling_factor_definition`), and a centres or gyration φ sits above the
+/// outer one for the same aggregate (the surface shell counts less).
+#[test]
+fn cpe_targets_the_filling_factor_definition_it_is_given() {
+    let (r, d) = consts();
+    for def in [wire::PhiDefinition::Centres, wire::PhiDefinition::Gyration] {
+        let phi = 0.45;
+        let agg = cpe::generate_by(r, d, 20e-6, Some(phi), def, 7);
+        let s = agg.structure();
+        let got = s.filling_factor_by(def);
+        assert!((got - phi).abs() < 0.005, "20 µm target {phi} by {def}: {got:.4}");
+        assert!(s.filling_factor < got, "outer {:.4} below {def} {got:.4}", s.filling_factor);
+        assert_eq!(s.components, 1);
+    }
+    // Through a recipe, as a sweep's jobs build it.
+    let recipe: wire::Recipe = "cpe:d=12,phi=0.4,def=gyration,seed=3".parse().unwrap();
+    let agg = kernel::aggregate::recipe::Build::build(&recipe).unwrap();
+    assert!((agg.structure().filling_factor_gyration - 0.4).abs() < 0.005);
+    let bad: wire::Recipe = "sc:d=6,phi=0.4,def=centres".parse().unwrap();
+    let e = kernel::aggregate::recipe::Build::build(&bad).unwrap_err().to_string();
+    assert!(e.contains("filling_factor_definition"), "{e}");
+}
+
 /// BAM1 adds every monomer with two contacts, BAM2 with three (or fewer where no spot
 /// exists, counted): the grown aggregate's n_c is exactly what those counts give, → 4
 /// and → 6. In the cut sphere's interior it is slightly higher (4.1, 6.2: buried
@@ -123,11 +147,13 @@ fn migration_kinds_order_the_filling_factor() {
 fn bam_target_filling_factor_is_hit() {
     let (r, d) = consts();
     for phi in [0.3, 0.42] {
-        let (p1, p2) = bam::search_probabilities(r, d, phi, bam::Migration::Center, 16e-6, 4, 30e-6).unwrap();
+        let (p1, p2) =
+            bam::search_probabilities(r, d, phi, wire::PhiDefinition::Outer, bam::Migration::Center, 16e-6, 4, 30e-6)
+                .unwrap();
         let got = bam_of(p1, p2, bam::Migration::Center, 16.0, 4).structure().filling_factor;
         assert!((got - phi).abs() < 0.01, "target {phi}: φ {got:.4} with p = ({p1}, {p2})");
     }
-    match bam::search_probabilities(r, d, 0.7, bam::Migration::Center, 16e-6, 4, 30e-6) {
+    match bam::search_probabilities(r, d, 0.7, wire::PhiDefinition::Outer, bam::Migration::Center, 16e-6, 4, 30e-6) {
         Err((lo, hi)) => assert!(lo < 0.2 && hi > 0.4 && hi < 0.7, "range [{lo}, {hi}]"),
         Ok(p) => panic!("0.7 is out of reach of BAM, got {p:?}"),
     }

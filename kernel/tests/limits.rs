@@ -27,3 +27,27 @@ fn the_cpe_packing_limit_is_the_full_aggregates_filling_factor() {
     }
     assert!((limits::cpe_max_filling_factor(30.0) - 0.6575).abs() < 1e-4);
 }
+
+/// The packing limit by each φ definition is the full CPE aggregate's φ by that
+/// definition; by centres a 30 µm CPE reaches the paper's 0.68 (0.743: about the bulk
+/// packing's 0.7405, as the paper's "φ ≈ 0.74" for its uncut aggregates), by outer radius
+/// it cannot.
+#[test]
+fn the_cpe_packing_limit_by_each_definition_is_the_full_aggregates() {
+    let m = Material::silicate();
+    for d in [5.0, 8.0, 30.0] {
+        let s = cpe::generate(m.radius_m, equilibrium_distance(&m), d * 1e-6, None, 1).structure();
+        for def in wire::PhiDefinition::ALL.iter().copied() {
+            let (want, got) = (s.filling_factor_by(def), limits::cpe_max_filling_factor_by(d, def));
+            assert!((want - got).abs() < 1e-12 * want, "{d} µm by {def}: {got} vs the aggregate's {want}");
+        }
+    }
+    let at30 = |def| limits::cpe_max_filling_factor_by(30.0, def);
+    let c = at30(wire::PhiDefinition::Centres);
+    assert!(
+        c > 0.68 && (c - 0.7405).abs() < 0.01,
+        "centres at 30 µm: {c}; gyration {}",
+        at30(wire::PhiDefinition::Gyration)
+    );
+    assert!(at30(wire::PhiDefinition::Outer) < 0.68);
+}

@@ -35,10 +35,14 @@ pub(crate) fn map_of(sweep_id: i64, grid: &Value, rows: &[CellRow]) -> Map {
         })
         .collect();
     let axes = (axis(grid, "filling_factors"), axis(grid, "velocities_m_s"), axis(grid, "impact_parameters"));
-    Map::new(sweep_id, axes, grid["orientations"].as_u64().unwrap_or(1) as u32, cells)
+    let mut map = Map::new(sweep_id, axes, grid["orientations"].as_u64().unwrap_or(1) as u32, cells);
+    map.filling_factor_definition =
+        serde_json::from_value(grid["filling_factor_definition"].clone()).unwrap_or_default();
+    map
 }
 
-const CSV_HEADER: &str = "job_id,phi_index,v_index,b_index,orientation_index,filling_factor,velocity_m_s,\
+const CSV_HEADER: &str =
+    "job_id,phi_index,v_index,b_index,orientation_index,filling_factor,filling_factor_definition,velocity_m_s,\
 impact_parameter,state,gamma,gamma2,outcome,stop_reason,restitution,fragments,steps,simulated_time_s,\
 wall_time_s,monomers,energy_error_rel";
 
@@ -58,6 +62,9 @@ pub fn results_csv(grid: &Value, rows: &[CellRow]) -> String {
     let phis = axis(grid, "filling_factors");
     let vels = axis(grid, "velocities_m_s");
     let bs = axis(grid, "impact_parameters");
+    let def = grid["filling_factor_definition"].as_str().unwrap_or("outer");
+    // An adaptive sweep's cells are at their own φ and v; a fixed grid's at its axes'.
+    let own = |x: Option<f64>| x.filter(|_| grid.get("refine").is_some_and(|r| !r.is_null()));
     let mut out = String::from(CSV_HEADER);
     out.push('\n');
     let num = |v: Option<f64>| v.map(|x| format!("{x}")).unwrap_or_default();
@@ -69,14 +76,14 @@ pub fn results_csv(grid: &Value, rows: &[CellRow]) -> String {
     };
     for r in rows {
         let mut line = format!(
-            "{},{},{},{},{},{},{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{def},{},{},{},{},{},{}",
             r.job_id,
             r.phi_index,
             r.v_index,
             r.b_index,
             r.orientation_index,
-            num(phis.get(r.phi_index as usize).copied()),
-            num(vels.get(r.v_index as usize).copied()),
+            num(own(r.filling_factor).or(phis.get(r.phi_index as usize).copied())),
+            num(own(r.velocity_m_s).or(vels.get(r.v_index as usize).copied())),
             num(bs.get(r.b_index as usize).copied()),
             r.state,
             num(r.gamma),

@@ -307,7 +307,7 @@ pub fn map_svg(map: &Map, title: &str, interactive: bool) -> String {
                 hi: x1,
                 scale: Scale::Linear,
                 ticks: phis.iter().step_by(step).map(|p| (*p, format!("{}", (p * 1000.0).round() / 1000.0))).collect(),
-                label: "filling factor φ".into(),
+                label: format!("filling factor φ ({})", map.filling_factor_definition),
             },
             y: Axis {
                 lo: y0,

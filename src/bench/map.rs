@@ -40,6 +40,7 @@ pub fn run(kind: &str, diameter_um: f64, phis: &[f64], vs: &[f64], out_prefix: &
                 seed,
                 migration: bam::Migration::Center,
                 migration_probabilities: None,
+                filling_factor_definition: Default::default(),
             })
         };
         let (a, b) = (make(1)?, make(2)?);

@@ -47,6 +47,7 @@ impl Cells {
             seed,
             migration: Default::default(),
             migration_probabilities: None,
+            filling_factor_definition: Default::default(),
         };
         let p = std::sync::Arc::new((build(&recipe(1))?, build(&recipe(2))?));
         self.aggregates.lock().unwrap().insert(phi.to_bits(), p.clone());

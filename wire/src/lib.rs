@@ -26,7 +26,8 @@ pub fn sha256_hex(bytes: &[u8]) -> String {
 }
 pub use sweep::{Axis, Enumerated, FieldError, KernelSettings, SweepSpec};
 pub use vocab::{
-    Backend, BackendChoice, CollisionStop, JobState, Majority, Method, Migration, Orientation, Outcome, Precision,
+    Backend, BackendChoice, CollisionStop, JobState, Majority, Method, Migration, Orientation, Outcome, PhiDefinition,
+    Precision,
 };
 
 /// What a worker can run.

@@ -63,3 +63,33 @@ pub fn cpe_max_filling_factor(diameter_um: f64) -> f64 {
     });
     n as f64 * (r / (far + r)).powi(3)
 }
+
+/// The highest φ a CPE aggregate of outer diameter `diameter_um` reaches by each
+/// definition (`crate::PhiDefinition`): the full packing's, as the kernel's structure
+/// analysis measures it.
+pub fn cpe_max_filling_factor_by(diameter_um: f64, def: crate::PhiDefinition) -> f64 {
+    if def.is_outer() {
+        return cpe_max_filling_factor(diameter_um);
+    }
+    let (r, dnn) = (SILICATE_RADIUS_M, SILICATE_EQUILIBRIUM_DISTANCE_M);
+    let radius = 0.5 * diameter_um * 1e-6 - r;
+    let mut pts: Vec<[f64; 3]> = Vec::new();
+    hcp_sites(dnn, radius, |p| pts.push(p));
+    let n = pts.len();
+    if n == 0 {
+        return 0.0;
+    }
+    let mut c = [0.0f64; 3];
+    for p in &pts {
+        for a in 0..3 {
+            c[a] += p[a];
+        }
+    }
+    let c = [c[0] / n as f64, c[1] / n as f64, c[2] / n as f64];
+    let d2 = |p: &[f64; 3]| (p[0] - c[0]).powi(2) + (p[1] - c[1]).powi(2) + (p[2] - c[2]).powi(2);
+    let big = match def {
+        crate::PhiDefinition::Centres => pts.iter().map(|p| d2(p).sqrt()).fold(0.0, f64::max),
+        _ => (5.0f64 / 3.0).sqrt() * (pts.iter().map(d2).sum::<f64>() / n as f64).sqrt(),
+    };
+    n as f64 * (r / big).powi(3)
+}

@@ -21,6 +21,9 @@ pub struct Map {
     /// Where the outcome changes along v, per (φ, b) (`boundaries`).
     #[serde(default)]
     pub boundaries: Vec<Boundary>,
+    /// Which φ the filling factors are (`outer` unless the sweep said otherwise).
+    #[serde(default)]
+    pub filling_factor_definition: crate::PhiDefinition,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
@@ -279,6 +282,7 @@ impl Map {
             cells,
             average,
             boundaries: Vec::new(),
+            filling_factor_definition: Default::default(),
         };
         for a in &mut map.average {
             a.filling_factor = a.filling_factor.or(map.filling_factors.get(a.phi_index).copied());

@@ -23,8 +23,9 @@ pub struct CollisionModel {
     pub version: u32,
     pub sweep_id: i64,
     pub name: String,
-    /// What φ means: `outer`, N r³ / R³ with R the aggregate's outer radius (its
-    /// farthest monomer's centre plus r, docs/aggregates.md).
+    /// What φ means (`wire::PhiDefinition`): `outer`, N r³ / R³ with R the outer radius
+    /// (the farthest monomer's centre plus r); `centres` (without the r); `gyration`
+    /// (R = √(5/3) R_g). docs/aggregates.md.
     pub filling_factor_definition: String,
     pub filling_factors: Vec<f64>,
     pub velocities_m_s: Vec<f64>,
@@ -114,7 +115,7 @@ impl CollisionModel {
             version: MODEL_VERSION,
             sweep_id: map.sweep_id,
             name: name.into(),
-            filling_factor_definition: "outer".into(),
+            filling_factor_definition: map.filling_factor_definition.name().into(),
             filling_factors: map.filling_factors.clone(),
             velocities_m_s: map.velocities_m_s.clone(),
             impact_parameters: map.impact_parameters.clone(),

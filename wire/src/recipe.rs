@@ -4,7 +4,7 @@
 //! it (`key`), the worker and the CLI build it (`kernel::aggregate::recipe::Build`),
 //! and a generator spec (`cpe:d=10,phi=0.55,seed=1`) is its text form.
 
-use crate::vocab::{Method, Migration};
+use crate::vocab::{Method, Migration, PhiDefinition};
 use serde::{Deserialize, Serialize};
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
@@ -20,6 +20,10 @@ pub struct Recipe {
     /// BAM's migration probabilities P1, P2: the alternative to a filling factor.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub migration_probabilities: Option<Vec<f64>>,
+    /// Which φ `filling_factor` is (`outer` unless given: the key of an outer-φ recipe
+    /// is the text it always was).
+    #[serde(default, skip_serializing_if = "PhiDefinition::is_outer")]
+    pub filling_factor_definition: PhiDefinition,
 }
 
 /// A generator spec that does not parse: the message names the spec and the key.
@@ -43,12 +47,14 @@ impl Recipe {
             seed,
             migration: Migration::Shortest,
             migration_probabilities: None,
+            filling_factor_definition: PhiDefinition::Outer,
         }
     }
 }
 
 /// The generator-spec grammar: `kind:key=value,...` with the keys `d` (or
-/// `diameter_um`, required), `phi` (or `filling_factor`), `seed` (default 1),
+/// `diameter_um`, required), `phi` (or `filling_factor`), `def` (which φ: `outer`, the
+/// default, `centres` or `gyration`), `seed` (default 1),
 /// `migration` (default shortest) and `p=P1,P2` (bam's migration probabilities), as in
 /// `cpe:d=10,phi=0.55,seed=1` or `bam:d=10,p=1,0.5,migration=center`. Errors name
 /// the spec and the key.
@@ -65,6 +71,7 @@ impl std::str::FromStr for Recipe {
             seed: 1,
             migration: Migration::Shortest,
             migration_probabilities: None,
+            filling_factor_definition: PhiDefinition::Outer,
         };
         // `p=1,0.5` contains a comma: split on commas, glue a bare number to the previous p.
         let mut items: Vec<String> = Vec::new();
@@ -86,7 +93,10 @@ impl std::str::FromStr for Recipe {
                 "seed" => r.seed = v.parse().map_err(|_| err(format!("seed={v} is not a whole number >= 0")))?,
                 "migration" => r.migration = v.parse().map_err(|e| err(format!("migration {e}")))?,
                 "p" => r.migration_probabilities = Some(v.split(',').map(num).collect::<Result<_, _>>()?),
-                _ => return Err(err(format!("unknown key {k:?} (d, phi, seed, migration, p)"))),
+                "def" | "filling_factor_definition" => {
+                    r.filling_factor_definition = v.parse().map_err(|e| err(format!("def {e}")))?
+                }
+                _ => return Err(err(format!("unknown key {k:?} (d, phi, def, seed, migration, p)"))),
             }
         }
         if r.diameter_um.is_nan() {
@@ -102,6 +112,9 @@ impl std::fmt::Display for Recipe {
         write!(f, "{}:d={}", self.method.name(), self.diameter_um)?;
         if let Some(phi) = self.filling_factor {
             write!(f, ",phi={phi}")?;
+        }
+        if !self.filling_factor_definition.is_outer() {
+            write!(f, ",def={}", self.filling_factor_definition)?;
         }
         if let Some(p) = &self.migration_probabilities {
             let list: Vec<String> = p.iter().map(|x| x.to_string()).collect();
@@ -137,6 +150,18 @@ mod tests {
         let c: Recipe = "cpe:d=30,phi=0.55".parse().unwrap();
         assert_eq!((c.filling_factor, c.seed), (Some(0.55), 1));
         assert_eq!(c.to_string(), "cpe:d=30,phi=0.55,seed=1");
+        // Another φ definition is part of the recipe and its key; outer is not written.
+        let g: Recipe = "cpe:d=30,phi=0.55,def=gyration".parse().unwrap();
+        assert_eq!(g.filling_factor_definition, PhiDefinition::Gyration);
+        assert_eq!(g.to_string(), "cpe:d=30,phi=0.55,def=gyration,seed=1");
+        assert_eq!(g.to_string().parse::<Recipe>().unwrap(), g);
+        assert!(g.key().ends_with(r#","filling_factor_definition":"gyration"}"#), "{}", g.key());
+        assert_ne!(g.key(), c.key());
+        assert!("cpe:d=30,phi=0.5,def=core"
+            .parse::<Recipe>()
+            .unwrap_err()
+            .to_string()
+            .contains("outer, centres or gyration"));
     }
 
     #[test]

@@ -77,6 +77,11 @@ pub struct SweepSpec {
     /// sampled at their centres.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub refine: Option<crate::refine::Refine>,
+    /// Which φ the `filling_factors` are: `outer` (default), `centres` or `gyration`
+    /// (docs/aggregates.md, "Which φ"); every aggregate is built to hit it, and the map,
+    /// its CSV and the model export say which it is.
+    #[serde(default, skip_serializing_if = "crate::PhiDefinition::is_outer")]
+    pub filling_factor_definition: crate::PhiDefinition,
 }
 
 pub(crate) fn default_frames() -> u32 {
@@ -362,17 +367,24 @@ impl SweepSpec {
         if a.kind == Method::Cpe && a.diameter_um.is_finite() && a.diameter_um > 0.0 && a.diameter_um <= MAX_DIAMETER_UM
         {
             // A CPE aggregate is its full packing with monomers taken out: it cannot be denser.
-            let max_phi = crate::limits::cpe_max_filling_factor(a.diameter_um);
+            let def = self.filling_factor_definition;
+            let max_phi = crate::limits::cpe_max_filling_factor_by(a.diameter_um, def);
             if let Some((k, phi)) = phis.iter().enumerate().find(|(_, p)| **p > max_phi) {
                 errs.push(FieldError {
                     field: format!("filling_factors[{k}]"),
                     message: format!(
-                        "{phi} exceeds the full hexagonal packing of a {} µm CPE sphere ({max_phi:.4}, by outer \
-                         radius); allowed (0, {max_phi:.4}]",
+                        "{phi} exceeds the full hexagonal packing of a {} µm CPE sphere ({max_phi:.4}, by {def} \
+                         φ); allowed (0, {max_phi:.4}]",
                         a.diameter_um
                     ),
                 });
             }
+        }
+        if a.kind == Method::Sc && !self.filling_factor_definition.is_outer() {
+            errs.push(FieldError {
+                field: "filling_factor_definition".into(),
+                message: "static compaction targets its compacted φ (docs/aggregates.md): give outer".into(),
+            });
         }
         if a.kind == Method::Sc {
             if let Some(phi) = phis.iter().find(|p| !(SC_FILLING_FACTOR.0..=SC_FILLING_FACTOR.1).contains(*p)) {
@@ -536,6 +548,7 @@ impl SweepSpec {
             seed,
             migration: a.migration.unwrap_or_default(),
             migration_probabilities: None,
+            filling_factor_definition: self.filling_factor_definition,
         };
         let (p, t) = (recipe(self.seed), recipe(self.seed + 1));
         let (pk, tk) = (p.key(), t.key());
@@ -626,6 +639,14 @@ mod tests {
         assert!(errs.iter().any(|e| e.field == "kernel.dt_s" && e.message.contains("3.9167e-10")), "{errs:?}");
         let ok = PAPER.replace("\"dt_s\": 3e-10", "\"dt_s\": 3.9e-10");
         assert!(SweepSpec::from_json(&ok).unwrap().enumerate().is_ok());
+        // The paper's axis to 0.68 is in reach by centres φ, not by outer φ.
+        let centres =
+            dense.replace(r#""orientations": 3,"#, r#""orientations": 3, "filling_factor_definition": "centres","#);
+        let e = SweepSpec::from_json(&centres).unwrap().enumerate().unwrap();
+        assert!(e.samples.values().all(|r| r.filling_factor_definition == crate::PhiDefinition::Centres));
+        let sc = centres.replace(r#""kind": "cpe""#, r#""kind": "sc""#);
+        let errs = SweepSpec::from_json(&sc).unwrap().enumerate().unwrap_err();
+        assert!(errs.iter().any(|e| e.field == "filling_factor_definition"), "{errs:?}");
         // Frames: 4 unless asked, at most 64.
         assert_eq!(SweepSpec::from_json(PAPER).unwrap().frames, 4);
         let many = PAPER.replace("\"orientations\": 3,", "\"orientations\": 3, \"frames\": 65,");

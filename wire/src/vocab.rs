@@ -101,6 +101,29 @@ names! {
 }
 
 names! {
+    /// Which radius a filling factor φ = N r³ / R³ uses (docs/aggregates.md, "Which φ").
+    #[derive(Default)]
+    PhiDefinition, "outer, centres or gyration" {
+        /// R the outer radius: the farthest monomer's centre from the centre of mass,
+        /// plus r.
+        #[default]
+        Outer = "outer",
+        /// R the farthest monomer's centre from the centre of mass (no r): what the
+        /// paper's numbers fit (its uncut packing at 0.74, its CPE axis to 0.68).
+        Centres = "centres",
+        /// R = √(5/3) R_g: the radius of a homogeneous sphere of the same radius of
+        /// gyration (Kempf et al. 1999's kind of measure for porous aggregates).
+        Gyration = "gyration",
+    }
+}
+
+impl PhiDefinition {
+    pub fn is_outer(&self) -> bool {
+        *self == PhiDefinition::Outer
+    }
+}
+
+names! {
     /// How the two aggregates of a collision are turned before they meet.
     Orientation, "aligned or random" {
         /// Keep each aggregate's own axes (the CPE lattice stays aligned).

@@ -288,15 +288,18 @@ fn trilaterate(a: V3, b: V3, c: V3, d: f64) -> Vec<V3> {
 }
 
 /// Find the migration probabilities that give a target filling factor: the path
-/// s ∈ [0, 2], p1 = min(s, 1), p2 = max(s − 1, 0), runs from ballistic aggregation
+/// φ is by `def` (outer, centres or gyration). s ∈ [0, 2], p1 = min(s, 1),
+/// p2 = max(s − 1, 0), runs from ballistic aggregation
 /// (s = 0) through BAM1 (s = 1) to BAM2 (s = 2); φ grows along it. Bisection on a
 /// probe of at most `probe_diameter_m` with the same seed, 10 steps, keeping the
 /// evaluated s whose φ came closest, then up to 12 more around it (one realisation's
 /// φ scatters by ~0.01). Err gives the reachable range.
+#[allow(clippy::too_many_arguments)]
 pub fn search_probabilities(
     r: f64,
     d_eq: f64,
     phi: f64,
+    def: wire::PhiDefinition,
     migration: Migration,
     diameter_m: f64,
     seed: u64,
@@ -305,7 +308,7 @@ pub fn search_probabilities(
     let probe = diameter_m.min(probe_diameter_m);
     let phi_of = |s: f64| {
         let params = BamParams { p1: s.min(1.0), p2: (s - 1.0).max(0.0), migration, diameter_m: probe, seed };
-        generate(r, d_eq, params).0.structure().filling_factor
+        generate(r, d_eq, params).0.structure().filling_factor_by(def)
     };
     let (lo_phi, hi_phi) = (phi_of(0.0), phi_of(2.0));
     if !(lo_phi..=hi_phi).contains(&phi) {

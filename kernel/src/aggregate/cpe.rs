@@ -16,8 +16,21 @@ pub fn hcp_sphere(dnn: f64, radius: f64) -> Vec<V3> {
 }
 
 /// A CPE aggregate of outer diameter `diameter_m`; `filling_factor` None keeps the full
-/// packing. Reproducible from `seed`.
+/// packing. Reproducible from `seed`. φ by outer radius.
 pub fn generate(r: f64, dnn: f64, diameter_m: f64, filling_factor: Option<f64>, seed: u64) -> Aggregate {
+    generate_by(r, dnn, diameter_m, filling_factor, wire::PhiDefinition::Outer, seed)
+}
+
+/// `generate` with φ by `def` (outer, centres or gyration): the extraction keeps the
+/// count that gives that φ as measured.
+pub fn generate_by(
+    r: f64,
+    dnn: f64,
+    diameter_m: f64,
+    filling_factor: Option<f64>,
+    def: wire::PhiDefinition,
+    seed: u64,
+) -> Aggregate {
     let positions = hcp_sphere(dnn, 0.5 * diameter_m - r);
     let mut agg = Aggregate {
         monomer_radius_m: r,
@@ -27,15 +40,21 @@ pub fn generate(r: f64, dnn: f64, diameter_m: f64, filling_factor: Option<f64>, 
             method: "cpe".into(),
             seed,
             diameter_um: diameter_m * 1e6,
-            parameters: serde_json::json!({ "filling_factor_target": filling_factor, "orientation": "aligned" }),
+            parameters: serde_json::json!({ "filling_factor_target": filling_factor, "filling_factor_definition": def, "orientation": "aligned" }),
         },
     };
     let mut disconnected = 0;
     let mut extracted = 0;
     if let Some(phi) = filling_factor {
         let full = agg.clone();
-        // Monomers to keep for φ at the full packing's outer radius.
-        let target = (phi * (full.structure().outer_radius_m / r).powi(3)).round() as usize;
+        // Monomers to keep for φ at the full packing's outer radius (by outer φ, as it
+        // always was), or the full packing's count scaled to φ by another definition.
+        let st = full.structure();
+        let target = if def.is_outer() {
+            (phi * (st.outer_radius_m / r).powi(3)).round() as usize
+        } else {
+            (full.len() as f64 * phi / st.filling_factor_by(def)).round() as usize
+        };
         let mut order: Vec<usize> = (0..full.len()).collect();
         Rng::new(seed).shuffle(&mut order);
         let extract = |keep_count: usize| {
@@ -56,7 +75,7 @@ pub fn generate(r: f64, dnn: f64, diameter_m: f64, filling_factor: Option<f64>, 
         let mut best: Option<(f64, Aggregate, usize, usize)> = None;
         for _ in 0..6 {
             let (a, n_out, lost) = extract(keep_count);
-            let got = a.structure().filling_factor;
+            let got = a.structure().filling_factor_by(def);
             let err = (got - phi).abs();
             if best.as_ref().is_none_or(|b| err < b.0) {
                 best = Some((err, a, n_out, lost));

@@ -39,6 +39,8 @@ pub struct Structure {
     pub filling_factor: f64,
     /// φ with R = √(5/3) R_g (the outer radius of a homogeneous sphere of that R_g).
     pub filling_factor_gyration: f64,
+    /// φ with R the farthest centre from the centre of mass (no r).
+    pub filling_factor_centres: f64,
     pub coordination_number: f64,
     /// Monomers with k contacts, k = 0, 1, …
     pub coordination_histogram: Vec<usize>,
@@ -46,6 +48,17 @@ pub struct Structure {
     pub radius_of_gyration_m: f64,
     /// Connected components of the contact graph (1: one body).
     pub components: usize,
+}
+
+impl Structure {
+    /// φ by the given definition.
+    pub fn filling_factor_by(&self, def: wire::PhiDefinition) -> f64 {
+        match def {
+            wire::PhiDefinition::Outer => self.filling_factor,
+            wire::PhiDefinition::Centres => self.filling_factor_centres,
+            wire::PhiDefinition::Gyration => self.filling_factor_gyration,
+        }
+    }
 }
 
 impl Aggregate {
@@ -86,6 +99,7 @@ impl Aggregate {
             monomers: n,
             filling_factor: if n > 0 { vol_ratio(outer) } else { 0.0 },
             filling_factor_gyration: if rg > 0.0 { vol_ratio((5.0f64 / 3.0).sqrt() * rg) } else { 0.0 },
+            filling_factor_centres: if outer > r { vol_ratio(outer - r) } else { 0.0 },
             coordination_number: if n > 0 { 2.0 * self.contacts.len() as f64 / n as f64 } else { 0.0 },
             coordination_histogram: hist,
             outer_radius_m: outer,

@@ -52,17 +52,18 @@ impl Build for Recipe {
                 if self.migration_probabilities.is_some() {
                     return Err(bad("migration_probabilities", "apply to bam only".into()));
                 }
-                let max_phi = wire::limits::cpe_max_filling_factor(self.diameter_um);
+                let def = self.filling_factor_definition;
+                let max_phi = wire::limits::cpe_max_filling_factor_by(self.diameter_um, def);
                 match self.filling_factor {
                     None => Ok(cpe::generate(r, d_eq, diameter_m, None, self.seed)),
                     Some(phi) if phi > max_phi => Err(bad(
                         "filling_factor",
                         format!(
-                            "{phi} exceeds the full hexagonal packing of a {} µm sphere ({max_phi:.4}); allowed (0, {max_phi:.4}]",
+                            "{phi} exceeds the full hexagonal packing of a {} µm sphere ({max_phi:.4} by {def} φ); allowed (0, {max_phi:.4}]",
                             self.diameter_um
                         ),
                     )),
-                    Some(phi) => Ok(cpe::generate(r, d_eq, diameter_m, Some(phi), self.seed)),
+                    Some(phi) => Ok(cpe::generate_by(r, d_eq, diameter_m, Some(phi), def, self.seed)),
                 }
             }
             Method::Bam => {
@@ -89,7 +90,8 @@ impl Build for Recipe {
                         (p[0], p[1])
                     }
                     (None, Some(phi)) => {
-                        match bam::search_probabilities(r, d_eq, phi, self.migration, diameter_m, self.seed, 30e-6) {
+                        let def = self.filling_factor_definition;
+                        match bam::search_probabilities(r, d_eq, phi, def, self.migration, diameter_m, self.seed, 30e-6) {
                             Ok(p) => p,
                             Err((lo, hi)) => {
                                 return Err(bad(
@@ -113,6 +115,12 @@ impl Build for Recipe {
             Method::Sc => {
                 if self.migration_probabilities.is_some() {
                     return Err(bad("migration_probabilities", "apply to bam only".into()));
+                }
+                if !self.filling_factor_definition.is_outer() {
+                    return Err(bad(
+                        "filling_factor_definition",
+                        "static compaction targets its compacted φ (docs/aggregates.md): give outer".into(),
+                    ));
                 }
                 let phi =
                     self.filling_factor.ok_or_else(|| bad("filling_factor", "sc needs a filling factor".into()))?;

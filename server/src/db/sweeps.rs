@@ -11,6 +11,7 @@ pub async fn create_sweep(state: &AppState, spec: &SweepSpec, text: &str) -> Res
         "velocities_m_s": en.velocities_m_s,
         "impact_parameters": en.impact_parameters,
         "orientations": spec.orientations,
+        "filling_factor_definition": spec.filling_factor_definition,
     });
     if let (Some(g), Some(r)) = (&en.refine, &spec.refine) {
         grid["refine"] = json!({"grid": g, "budget": r.budget});
