@@ -140,6 +140,24 @@ fn the_page_shows_the_map_filling_in_with_hover_click_and_downloads() {
     let boundaries = map["boundaries"].as_array().unwrap().len();
     assert!(boundaries >= 1, "{map}");
     assert_eq!(drv.js("return document.querySelectorAll('#map .boundary').length"), json!(boundaries));
+    // The same map on the centres-φ axis: each column at its aggregates' measured φ.
+    drv.js("const s = document.getElementById('phi-axis'); s.value = 'centres'; s.dispatchEvent(new Event('change')); return true");
+    drv.wait_js(
+        "the centres axis",
+        "return document.getElementById('map').textContent.includes('filling factor φ (centres)')",
+        Duration::from_secs(20),
+    );
+    assert_eq!(drv.js("return document.querySelectorAll('#map .cell').length"), json!(4));
+    let phis = drv
+        .js("return [...new Set([...document.querySelectorAll('#map .cell')].map(c => Number(c.dataset.phi)))].sort()");
+    let phis: Vec<f64> = phis.as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+    assert!(phis.len() == 2 && phis[0] > 0.35 && phis[1] > 0.4, "measured centres φ above the outer targets: {phis:?}");
+    drv.js("const s = document.getElementById('phi-axis'); s.value = ''; s.dispatchEvent(new Event('change')); return true");
+    drv.wait_js(
+        "the sweep's own axis",
+        "return document.getElementById('map').textContent.includes('filling factor φ (outer)')",
+        Duration::from_secs(20),
+    );
     let outcomes = drv.js("return [...document.querySelectorAll('#map .cell')].map(c => c.dataset.outcome).sort()");
     assert_eq!(outcomes.as_array().unwrap().len(), 4);
     // Hover: the tooltip shows the cell's numbers.

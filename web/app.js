@@ -111,10 +111,20 @@ async function loadSweeps() {
 async function loadMap() {
   if (current === null) return;
   const id = current;
-  const [svg, status] = await Promise.all([
-    authFetch(url(`/api/v1/sweeps/${id}/map.svg`, { interactive: 1 })).then((r) => r.text()),
-    getJSON(`/api/v1/sweeps/${id}`),
-  ]);
+  // The φ axis in another definition: the same collisions at their aggregates' measured
+  // φ (refused until every column's aggregates are built; then the sweep's own axis).
+  const phi = $("phi-axis").value;
+  const fetchSvg = (extra) =>
+    authFetch(url(`/api/v1/sweeps/${id}/map.svg`, Object.assign({ interactive: 1 }, extra))).then(async (r) => [r.ok, await r.text()]);
+  const [[ok, text], status] = await Promise.all([fetchSvg(phi ? { phi } : {}), getJSON(`/api/v1/sweeps/${id}`)]);
+  let svg = text;
+  $("phi-axis-note").textContent = "";
+  if (!ok) {
+    try {
+      $("phi-axis-note").textContent = JSON.parse(text).error;
+    } catch (e) {}
+    svg = (await fetchSvg({}))[1];
+  }
   if (id !== current) return;
   $("map").innerHTML = svg;
   const c = status.counts;
@@ -489,6 +499,8 @@ async function showJob(id) {
   $("provenance").textContent = JSON.stringify(res.provenance || spec, null, 2);
   $("job-title").focus();
 }
+
+$("phi-axis").addEventListener("change", () => loadMap());
 
 // A link or a typed address to another sweep (`#sweep=ID`) selects it.
 window.addEventListener("hashchange", () => {

@@ -514,12 +514,43 @@ struct PlotQuery {
     /// PNG: pixels per SVG unit (default 2).
     #[serde(default)]
     scale: Option<f32>,
+    /// Draw the φ axis in this definition (`outer`, `centres`, `gyration`): each column
+    /// at its aggregates' measured φ by it (a fixed grid whose aggregates are built).
+    #[serde(default)]
+    #[param(value_type = Option<String>)]
+    phi: Option<wire::PhiDefinition>,
 }
 
-async fn rendered(st: &AppState, id: i64, interactive: bool) -> ApiResult<String> {
+async fn rendered(st: &AppState, id: i64, q: &PlotQuery) -> ApiResult<String> {
     let (name, grid, rows) = db::sweep_cells(&st.read, id, false).await?.ok_or_else(|| no_sweep(id))?;
-    let map = map::map_of(id, &grid, &rows);
-    Ok(crate::plot::map_svg(&map, &format!("sweep {id}: {name}"), interactive))
+    let mut map = map::map_of(id, &grid, &rows);
+    let mut title = format!("sweep {id}: {name}");
+    if let Some(def) = q.phi.filter(|d| *d != map.filling_factor_definition) {
+        // The same collisions on another φ axis: each column at the mean measured φ of
+        // its projectile and target by that definition.
+        if grid.get("refine").is_some_and(|r| !r.is_null()) {
+            return Err(err(StatusCode::BAD_REQUEST, "phi: an adaptive sweep's map is drawn in its own φ only"));
+        }
+        let measured = db::measured_phis(&st.read, id, def).await?;
+        let phis: Option<Vec<f64>> =
+            (0..map.filling_factors.len()).map(|k| measured.get(&(k as i64)).copied()).collect();
+        let Some(phis) = phis.filter(|p| p.windows(2).all(|w| w[0] < w[1])) else {
+            return Err(err(
+                StatusCode::CONFLICT,
+                format!("phi: not every column's aggregates are built yet (or their {def} φ does not increase with the column)"),
+            ));
+        };
+        for c in &mut map.cells {
+            c.filling_factor = phis.get(c.phi_index).copied();
+        }
+        for a in &mut map.average {
+            a.filling_factor = phis.get(a.phi_index).copied();
+        }
+        map.filling_factors = phis;
+        map.filling_factor_definition = def;
+        title.push_str(&format!(" — φ measured by {def}"));
+    }
+    Ok(crate::plot::map_svg(&map, &title, q.interactive == Some(1)))
 }
 
 #[utoipa::path(
@@ -537,7 +568,7 @@ async fn map_svg(
     Query(q): Query<PlotQuery>,
     Path(id): Path<i64>,
 ) -> ApiResult<Response> {
-    let svg = rendered(&st, id, q.interactive == Some(1)).await?;
+    let svg = rendered(&st, id, &q).await?;
     Ok(([(header::CONTENT_TYPE, "image/svg+xml")], svg).into_response())
 }
 
@@ -560,7 +591,7 @@ async fn map_png(
     if !(0.25..=8.0).contains(&scale) {
         return Err(err(StatusCode::BAD_REQUEST, format!("scale: must lie in [0.25, 8], got {scale}")));
     }
-    let svg = rendered(&st, id, false).await?;
+    let svg = rendered(&st, id, &PlotQuery { interactive: None, ..q }).await?;
     let png = tokio::task::spawn_blocking(move || crate::plot::svg_to_png(&svg, scale))
         .await
         .map_err(internal)?

@@ -30,6 +30,7 @@ pub fn run(kind: &str, diameter_um: f64, phis: &[f64], vs: &[f64], out_prefix: &
     };
     let t_all = Instant::now();
     let mut cells = Vec::new();
+    let mut measured = Vec::new();
     let mut bar = crate::progress::Progress::new((phis.len() * vs.len()) as u64, "collisions", "bench map");
     for &phi in phis {
         let make = |seed: u64| {
@@ -44,6 +45,9 @@ pub fn run(kind: &str, diameter_um: f64, phis: &[f64], vs: &[f64], out_prefix: &
             })
         };
         let (a, b) = (make(1)?, make(2)?);
+        // The column's φ by centres too (the paper's), for the second figure.
+        let by = |d| 0.5 * (a.structure().filling_factor_by(d) + b.structure().filling_factor_by(d));
+        measured.push(by(wire::PhiDefinition::Centres));
         for &v in vs {
             let spec = CollisionSpec::head_on(v);
             let prep = collision::prepare(&a, &b, &spec)?;
@@ -92,8 +96,15 @@ pub fn run(kind: &str, diameter_um: f64, phis: &[f64], vs: &[f64], out_prefix: &
         100.0 * saved
     )?;
     std::fs::write(out_prefix.with_extension("csv"), &csv).with_context(|| "writing the map CSV")?;
-    std::fs::write(out_prefix.with_extension("svg"), svg(&cells, phis, vs, kind, diameter_um))
+    std::fs::write(out_prefix.with_extension("svg"), svg(&cells, phis, vs, kind, diameter_um, None))
         .with_context(|| "writing the map SVG")?;
+    // The same collisions with each column at its aggregates' measured centres φ.
+    if measured.windows(2).all(|w| w[0] < w[1]) {
+        let mut p = out_prefix.as_os_str().to_owned();
+        p.push("-centres.svg");
+        std::fs::write(&p, svg(&cells, phis, vs, kind, diameter_um, Some(&measured)))
+            .with_context(|| "writing the centres-φ map SVG")?;
+    }
     println!(
         "map of {} cells in {total:.1} s; stop rule saved {:.1} % of the simulated time on average",
         cells.len(),
@@ -104,7 +115,8 @@ pub fn run(kind: &str, diameter_um: f64, phis: &[f64], vs: &[f64], out_prefix: &
 
 /// The map drawn by the renderer of the page and `bouncemap plot` (γ colour, bouncing
 /// hatched, φ on x, log v on y).
-fn svg(cells: &[Cell], phis: &[f64], vs: &[f64], kind: &str, diameter_um: f64) -> String {
+/// With `centres`, each column is drawn at its aggregates' measured φ by centres.
+fn svg(cells: &[Cell], phis: &[f64], vs: &[f64], kind: &str, diameter_um: f64, centres: Option<&[f64]>) -> String {
     let index = |xs: &[f64], x: f64| xs.iter().position(|p| *p == x).expect("a cell of the grid");
     let cells = cells
         .iter()
@@ -126,7 +138,12 @@ fn svg(cells: &[Cell], phis: &[f64], vs: &[f64], kind: &str, diameter_um: f64) -
             span: 1,
         })
         .collect();
-    let map = wire::map::Map::new(0, (phis.to_vec(), vs.to_vec(), vec![0.0]), 1, cells);
-    let title = format!("{} {diameter_um} µm, head-on, aligned (bouncemap bench map)", kind.to_uppercase());
+    let axis = centres.map_or(phis.to_vec(), |c| c.to_vec());
+    let mut map = wire::map::Map::new(0, (axis, vs.to_vec(), vec![0.0]), 1, cells);
+    let mut title = format!("{} {diameter_um} µm, head-on, aligned (bouncemap bench map)", kind.to_uppercase());
+    if centres.is_some() {
+        map.filling_factor_definition = wire::PhiDefinition::Centres;
+        title.push_str(": φ measured by centres");
+    }
     server::plot::map_svg(&map, &title, false)
 }

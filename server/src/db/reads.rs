@@ -263,3 +263,31 @@ pub async fn sweep_model_inputs(
     let provenance = rows.into_iter().map(|(t,)| parse(t)).collect();
     Ok(Some((spec, parse(material), provenance)))
 }
+
+/// Per φ column of a sweep, the mean φ of its collisions' aggregates (projectile and
+/// target) by `def`, as their builds measured it (the aggregate results' summaries).
+pub async fn measured_phis(
+    pool: &SqlitePool,
+    id: i64,
+    def: wire::PhiDefinition,
+) -> Result<std::collections::BTreeMap<i64, f64>, sqlx::Error> {
+    let field = match def {
+        wire::PhiDefinition::Outer => "$.summary.filling_factor",
+        wire::PhiDefinition::Centres => "$.summary.filling_factor_centres",
+        wire::PhiDefinition::Gyration => "$.summary.filling_factor_gyration",
+    };
+    let rows: Vec<(i64, Option<f64>, i64)> = sqlx::query_as(
+        "SELECT c.phi_index, AVG(json_extract(a.result, ?)),
+                COUNT(DISTINCT CASE WHEN json_extract(a.result, ?) IS NOT NULL THEN a.id END)
+         FROM jobs c JOIN job_deps d ON d.job_id = c.id JOIN jobs a ON a.id = d.dep_id
+         WHERE c.sweep_id = ? AND c.kind = 'collision' AND a.state = 'succeeded'
+         GROUP BY c.phi_index",
+    )
+    .bind(field)
+    .bind(field)
+    .bind(id)
+    .fetch_all(pool)
+    .await?;
+    // Both aggregates of the column measured (the projectile's and the target's).
+    Ok(rows.into_iter().filter_map(|(k, v, n)| v.filter(|_| n == 2).map(|v| (k, v))).collect())
+}
