@@ -144,8 +144,9 @@ fn a_finished_sweep_exports_a_collision_model() {
     let csv = http().get(format!("{}/api/v1/sweeps/{id}/boundaries.csv", s.base)).send().unwrap().text().unwrap();
     assert_eq!(csv.lines().count(), map.boundaries.len() + 1, "{csv}");
     assert!(
-        csv.starts_with("phi_index,b_index,filling_factor,impact_parameter,from,to,v_low_m_s,v_star_m_s,v_high_m_s")
+        csv.starts_with("phi_index,b_index,filling_factor,filling_factor_definition,impact_parameter,from,to,v_low_m_s,v_star_m_s,v_high_m_s")
     );
+    assert!(csv.lines().skip(1).all(|l| l.split(',').nth(3) == Some("outer")), "{csv}");
     // The CLI writes the same model.
     let file = d.join("model.json");
     let out = bin().args(["export-model", &id.to_string(), "--server", &s.base, "--out"]).arg(&file).output().unwrap();

@@ -102,12 +102,14 @@ pub fn results_csv(grid: &Value, rows: &[CellRow]) -> String {
 
 /// The regime boundaries of a map as CSV, one row each.
 pub fn boundaries_csv(map: &Map) -> String {
-    let mut out =
-        String::from("phi_index,b_index,filling_factor,impact_parameter,from,to,v_low_m_s,v_star_m_s,v_high_m_s\n");
+    let mut out = String::from(
+        "phi_index,b_index,filling_factor,filling_factor_definition,impact_parameter,from,to,v_low_m_s,v_star_m_s,v_high_m_s\n",
+    );
+    let def = map.filling_factor_definition;
     for b in &map.boundaries {
         let bv = map.impact_parameters.get(b.b_index).copied().unwrap_or(f64::NAN);
         out.push_str(&format!(
-            "{},{},{},{bv},{},{},{},{},{}\n",
+            "{},{},{},{def},{bv},{},{},{},{},{}\n",
             b.phi_index, b.b_index, b.filling_factor, b.from, b.to, b.v_low, b.v_star, b.v_high
         ));
     }
