@@ -46,6 +46,10 @@ pub enum Which {
         /// Do not run LAMMPS even if it is installed.
         #[arg(long)]
         no_lammps: bool,
+        /// Leave out the real collision (two 30 µm CPE, φ 0.5, head-on at 1 m/s, the
+        /// first `--steps` after touch) timed beside the ball.
+        #[arg(long)]
+        no_collision: bool,
         /// cpu (the thread counts above, beside LAMMPS) or gpu (every precision mode
         /// the adapter supports, at each of `--monomers`).
         #[arg(long, default_value = "cpu", value_parser = ["cpu", "gpu"])]
@@ -275,6 +279,38 @@ fn time_steps_on(
     })
 }
 
+/// Two 30 µm CPE at φ 0.5 (seeds 1 and 2), head-on at 1 m/s, run to the first step with
+/// a contact between them: that state, as a scene (its `time_steps` are the collision's
+/// first steps after touch).
+fn collision_at_touch() -> Result<Scene> {
+    use kernel::aggregate::recipe::{Build, Recipe};
+    let recipe = |seed| -> Recipe { format!("cpe:d=30,phi=0.5,seed={seed}").parse().expect("a recipe") };
+    let (a, b) = (recipe(1).build()?, recipe(2).build()?);
+    let prep = kernel::collision::prepare(&a, &b, &kernel::collision::CollisionSpec::head_on(1.0))?;
+    let mut sim = Backend::Cpu.create(&prep.scene)?;
+    sim.set_split(prep.projectile_monomers);
+    let mut guard = 0;
+    while sim.touched_step()?.is_none() {
+        sim.advance(50)?;
+        guard += 1;
+        anyhow::ensure!(guard < 10_000, "the aggregates did not touch");
+    }
+    Ok(sim.final_state(&prep.scene)?)
+}
+
+/// The heap an engine of this scene holds once built and stepped a little, per monomer
+/// (counted by the binary's allocator, `crate::LIVE_BYTES`).
+fn bytes_per_monomer(scene: &Scene) -> Result<f64> {
+    use std::sync::atomic::Ordering::Relaxed;
+    let before = crate::LIVE_BYTES.load(Relaxed);
+    let mut sim = Backend::Cpu.create(scene)?;
+    sim.advance(10)?;
+    let after = crate::LIVE_BYTES.load(Relaxed);
+    let n = sim.len();
+    drop(sim);
+    Ok(after.saturating_sub(before) as f64 / n as f64)
+}
+
 /// `time_steps_on` the CPU.
 fn time_steps(scene: &Scene, threads: Option<usize>, warmup: u64, steps: u64) -> Result<(f64, usize)> {
     time_steps_on(&Backend::Cpu, scene, threads, warmup, steps)
@@ -329,17 +365,37 @@ pub fn run(which: Which) -> Result<()> {
         Which::Accuracy { dt_s, diameter_um, velocity_m_s, max_time_us, adapter, out_prefix, .. } => {
             accuracy::run(&dt_s, diameter_um, velocity_m_s, max_time_us, adapter.as_deref(), &out_prefix)?
         }
-        Which::Kernel { threads, steps, warmup, radius_cells, lammps_input, no_lammps, repeat, .. } => {
+        Which::Kernel {
+            threads, steps, warmup, radius_cells, lammps_input, no_lammps, repeat, no_collision, ..
+        } => {
             let scene = ball_scene(radius_cells, kernel::scene::default_effects());
             let mut samples: Vec<Vec<f64>> = vec![Vec::new(); threads.len()];
             let mut monomers = 0;
             let mut lammps = None;
+            // The collision: built once, run from its touch (`collision_at_touch`).
+            let collision = if no_collision { None } else { Some(collision_at_touch()?) };
+            let mut coll_samples: Vec<Vec<f64>> = vec![Vec::new(); threads.len()];
+            let mut memory: Vec<(&str, usize, f64)> = Vec::new();
             for round in 0..repeat.max(1) {
                 for (k, &t) in threads.iter().enumerate() {
                     let (sps, n) = time_steps(&scene, Some(t), warmup, steps)?;
                     monomers = n;
                     eprintln!("round {round}: bouncemap cpu, {t} thread(s): {:.3e} monomer-steps/s", sps * n as f64);
                     samples[k].push(sps * n as f64);
+                    if let Some(state) = &collision {
+                        let (sps_c, nc) = time_steps(state, Some(t), 0, steps)?;
+                        eprintln!(
+                            "round {round}: collision (two 30 µm CPE φ 0.5 at 1 m/s, from touch), {t} thread(s): {:.3e} monomer-steps/s",
+                            sps_c * nc as f64
+                        );
+                        coll_samples[k].push(sps_c * nc as f64);
+                    }
+                }
+                if round == 0 {
+                    memory.push(("fcc ball", monomers, bytes_per_monomer(&scene)?));
+                    if let Some(state) = &collision {
+                        memory.push(("collision", state.particles.positions_m.len(), bytes_per_monomer(state)?));
+                    }
                 }
                 if round == 0 && !no_lammps {
                     match run_lammps(&lammps_input)? {
@@ -358,17 +414,35 @@ pub fn run(which: Which) -> Result<()> {
                 v.sort_by(|a, b| a.partial_cmp(b).unwrap());
                 rows.push((format!("bouncemap cpu, {t} thread(s)"), t, monomers, v[v.len() - 1], v[v.len() / 2]));
             }
+            if let Some(state) = &collision {
+                for (k, &t) in threads.iter().enumerate() {
+                    let mut v = coll_samples[k].clone();
+                    v.sort_by(|a, b| a.partial_cmp(b).unwrap());
+                    let n = state.particles.positions_m.len();
+                    rows.push((
+                        format!("bouncemap cpu, collision from touch, {t} thread(s)"),
+                        t,
+                        n,
+                        v[v.len() - 1],
+                        v[v.len() / 2],
+                    ));
+                }
+            }
             if let Some((v, atoms, _)) = lammps {
                 rows.push(("LAMMPS granular (jkr, mindlin, sds, marshall), 1 core".into(), 1, atoms, v, v));
             }
             let lammps_rate = lammps.map(|l| l.0);
-            let own_1 = rows.iter().find(|r| r.1 == 1).map(|r| r.4);
+            // Each scene against its own one-thread run.
+            let own_1 = |name: &str| {
+                let coll = name.contains("collision");
+                rows.iter().find(|r| r.1 == 1 && r.0.contains("collision") == coll).map(|r| r.4)
+            };
             println!("| code | threads | monomers | best monomer-steps/s | median | median / LAMMPS | median / own 1 thread |");
             println!("|---|---|---|---|---|---|---|");
             for (name, t, n, best, median) in &rows {
                 let vs_l = lammps_rate.map(|l| format!("{:.2}x", median / l)).unwrap_or("-".into());
                 let vs_1 = if name.starts_with("bouncemap") {
-                    own_1.map(|b| format!("{:.2}x", median / b)).unwrap_or("-".into())
+                    own_1(name).map(|b| format!("{:.2}x", median / b)).unwrap_or("-".into())
                 } else {
                     "-".into()
                 };
@@ -385,6 +459,12 @@ pub fn run(which: Which) -> Result<()> {
                 })
                 .collect();
             eprintln!("{}", serde_json::to_string(&json)?);
+            println!();
+            println!("| scene | monomers | engine heap per monomer (bytes) |");
+            println!("|---|---|---|");
+            for (what, n, b) in &memory {
+                println!("| {what} | {n} | {b:.0} |");
+            }
         }
         Which::Structure { diameter_um, seed, sc_filling_factors, no_sc, out_prefix } => {
             let sc = if no_sc { Vec::new() } else { sc_filling_factors };
