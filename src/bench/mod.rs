@@ -106,49 +106,36 @@ pub enum Which {
         #[arg(long, default_value_t = 60.0)]
         diameter_um: f64,
     },
-    /// A small bouncing map (CPE by default: 6 φ × 8 v, head-on, aligned), as CSV and
-    /// SVG, with the time it took. Slow: minutes.
     /// What the time step costs and changes on a whole map (issue 16): the same map at
     /// each dt (CPU f64), the cells whose outcome changes, how far each boundary moves,
     /// the wall-time ratio.
     AccuracyMap {
-        #[arg(long, default_value_t = 8.0)]
-        diameter_um: f64,
-        #[arg(long, value_delimiter = ',', default_values_t = vec![0.2, 0.5])]
-        filling_factor_domain: Vec<f64>,
-        #[arg(long, value_delimiter = ',', default_values_t = vec![0.05, 20.0])]
-        velocity_domain_m_s: Vec<f64>,
+        #[command(flatten)]
+        domain: MapDomain,
         /// Cells along φ and v (sampled at their centres).
         #[arg(long, value_delimiter = ',', default_values_t = vec![8, 16])]
         cells: Vec<usize>,
         /// Time steps (s); the finest is the reference.
         #[arg(long, value_delimiter = ',', default_values_t = vec![1e-10, 3e-10])]
         dt_s: Vec<f64>,
-        #[arg(long, default_value_t = 20.0)]
-        max_time_us: f64,
         #[arg(long, default_value = "docs/accuracy-map")]
         out_prefix: PathBuf,
     },
     /// An adaptive map against the full grid it stands for (issue 16): the fraction of
     /// the collisions it runs and of the cells whose outcome it gives the same.
     Refine {
-        #[arg(long, default_value_t = 8.0)]
-        diameter_um: f64,
-        #[arg(long, value_delimiter = ',', default_values_t = vec![0.2, 0.5])]
-        filling_factor_domain: Vec<f64>,
-        #[arg(long, value_delimiter = ',', default_values_t = vec![0.05, 20.0])]
-        velocity_domain_m_s: Vec<f64>,
+        #[command(flatten)]
+        domain: MapDomain,
         /// Coarse cells along φ and v (with `levels`: the full grid has coarse·2^levels).
         #[arg(long, value_delimiter = ',', default_values_t = vec![2, 4])]
         coarse: Vec<usize>,
         #[arg(long, default_value_t = 3)]
         levels: u32,
-        /// Cap on each collision's simulated time (µs); the stop rule usually ends sooner.
-        #[arg(long, default_value_t = 20.0)]
-        max_time_us: f64,
         #[arg(long, default_value = "docs/refine-cpe8")]
         out_prefix: PathBuf,
     },
+    /// A small bouncing map (CPE by default: 6 φ × 8 v, head-on, aligned), as CSV and
+    /// SVG, with the time it took. Slow: minutes.
     Map {
         #[arg(long, default_value = "cpe")]
         kind: String,
@@ -277,6 +264,32 @@ fn time_steps_on(
         sim.advance(steps)?;
         Ok((steps as f64 / t0.elapsed().as_secs_f64(), sim.len()))
     })
+}
+
+/// The map `bench refine` and `bench accuracy-map` run: two CPE of a diameter over a
+/// domain of φ × v (log), each collision capped.
+#[derive(clap::Args, Debug)]
+pub struct MapDomain {
+    #[arg(long, default_value_t = 8.0)]
+    diameter_um: f64,
+    #[arg(long, value_delimiter = ',', default_values_t = vec![0.2, 0.5])]
+    filling_factor_domain: Vec<f64>,
+    #[arg(long, value_delimiter = ',', default_values_t = vec![0.05, 20.0])]
+    velocity_domain_m_s: Vec<f64>,
+    /// Cap on each collision's simulated time (µs); the stop rule usually ends sooner.
+    #[arg(long, default_value_t = 20.0)]
+    max_time_us: f64,
+}
+
+impl MapDomain {
+    /// The domain divided into `cells` (φ, v) cells (`flag` names them), `levels` deep.
+    fn grid(&self, cells: &[usize], flag: &str, levels: u32) -> Result<wire::refine::Grid> {
+        let (p, v) = (&self.filling_factor_domain, &self.velocity_domain_m_s);
+        if p.len() != 2 || v.len() != 2 || cells.len() != 2 {
+            anyhow::bail!("--filling-factor-domain, --velocity-domain-m-s and {flag} take two values each");
+        }
+        Ok(wire::refine::Grid { phi: (p[0], p[1]), v: (v[0], v[1]), n_phi: cells[0], n_v: cells[1], levels })
+    }
 }
 
 /// Two 30 µm CPE at φ 0.5 (seeds 1 and 2), head-on at 1 m/s, run to the first step with
@@ -474,37 +487,16 @@ pub fn run(which: Which) -> Result<()> {
         Which::Map { kind, diameter_um, filling_factors, velocities_m_s, out_prefix, max_time_us } => {
             map::run(&kind, diameter_um, &filling_factors, &velocities_m_s, &out_prefix, max_time_us * 1e-6)?
         }
-        Which::Refine {
-            diameter_um,
-            filling_factor_domain: p,
-            velocity_domain_m_s: v,
-            coarse,
-            levels,
-            max_time_us,
-            out_prefix,
-        } => {
-            if p.len() != 2 || v.len() != 2 || coarse.len() != 2 {
-                anyhow::bail!("--filling-factor-domain, --velocity-domain-m-s and --coarse take two values each");
-            }
-            let grid =
-                wire::refine::Grid { phi: (p[0], p[1]), v: (v[0], v[1]), n_phi: coarse[0], n_v: coarse[1], levels };
-            refine::run(diameter_um, grid, max_time_us * 1e-6, &out_prefix)?
+        Which::Refine { domain, coarse, levels, out_prefix } => {
+            let grid = domain.grid(&coarse, "--coarse", levels)?;
+            refine::run(domain.diameter_um, grid, domain.max_time_us * 1e-6, &out_prefix)?
         }
-        Which::AccuracyMap {
-            diameter_um,
-            filling_factor_domain: p,
-            velocity_domain_m_s: v,
-            cells,
-            dt_s,
-            max_time_us,
-            out_prefix,
-        } => {
-            if p.len() != 2 || v.len() != 2 || cells.len() != 2 || dt_s.is_empty() {
-                anyhow::bail!("--filling-factor-domain, --velocity-domain-m-s and --cells take two values each, --dt-s one or more");
+        Which::AccuracyMap { domain, cells, dt_s, out_prefix } => {
+            if dt_s.is_empty() {
+                anyhow::bail!("--dt-s takes one or more values");
             }
-            let grid =
-                wire::refine::Grid { phi: (p[0], p[1]), v: (v[0], v[1]), n_phi: cells[0], n_v: cells[1], levels: 0 };
-            accuracy_map::run(diameter_um, grid, &dt_s, max_time_us * 1e-6, &out_prefix)?
+            let grid = domain.grid(&cells, "--cells", 0)?;
+            accuracy_map::run(domain.diameter_um, grid, &dt_s, domain.max_time_us * 1e-6, &out_prefix)?
         }
         Which::Queue { workers, jobs } => queue::run(workers, jobs)?,
         Which::Chaos(args) => println!("{}", serde_json::to_string_pretty(&chaos::run(args)?)?),
