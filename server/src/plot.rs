@@ -472,21 +472,8 @@ mod tests {
     /// bracket; a ring where the orientations disagree; the legend names both.
     #[test]
     fn boundaries_and_disagreeing_cells_are_drawn() {
-        let cell = |job_id, v_index, orientation_index, outcome| MapCell {
-            job_id,
-            phi_index: 0,
-            v_index,
-            b_index: 0,
-            orientation_index,
-            filling_factor: None,
-            velocity_m_s: None,
-            state: JobState::Succeeded,
-            gamma: Some(1.0),
-            gamma2: Some(0.0),
-            outcome: Some(outcome),
-            restitution: None,
-            level: 0,
-            span: 1,
+        let cell = |job_id, v_index, orientation_index, outcome| {
+            MapCell::finished(job_id, (0, v_index, orientation_index), 1.0, 0.0, outcome)
         };
         let cells = vec![
             cell(1, 0, 0, Outcome::Sticking),

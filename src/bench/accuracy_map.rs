@@ -21,22 +21,8 @@ fn map_of(grid: &Grid, cells: &Cells, orientations: &[&Cells]) -> Map {
         for (i, &phi) in phis.iter().enumerate() {
             for (j, &v) in vs.iter().enumerate() {
                 let r = c.get(phi, v);
-                out.push(MapCell {
-                    job_id: (o * phis.len() * vs.len() + i * vs.len() + j) as i64,
-                    phi_index: i,
-                    v_index: j,
-                    b_index: 0,
-                    orientation_index: o,
-                    filling_factor: None,
-                    velocity_m_s: None,
-                    state: wire::JobState::Succeeded,
-                    gamma: Some(r.gamma),
-                    gamma2: Some(r.gamma2),
-                    outcome: Some(r.outcome),
-                    restitution: None,
-                    level: 0,
-                    span: 1,
-                });
+                let job_id = (o * phis.len() * vs.len() + i * vs.len() + j) as i64;
+                out.push(MapCell::finished(job_id, (i, j, o), r.gamma, r.gamma2, r.outcome));
             }
         }
     }

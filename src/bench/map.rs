@@ -121,21 +121,9 @@ fn svg(cells: &[Cell], phis: &[f64], vs: &[f64], kind: &str, diameter_um: f64, c
     let cells = cells
         .iter()
         .enumerate()
-        .map(|(k, c)| wire::map::MapCell {
-            job_id: k as i64,
-            phi_index: index(phis, c.phi),
-            v_index: index(vs, c.v),
-            b_index: 0,
-            orientation_index: 0,
-            filling_factor: None,
-            velocity_m_s: None,
-            state: wire::JobState::Succeeded,
-            gamma: Some(c.gamma),
-            gamma2: Some(c.gamma2),
-            outcome: Some(c.outcome),
-            restitution: None,
-            level: 0,
-            span: 1,
+        .map(|(k, c)| {
+            let at = (index(phis, c.phi), index(vs, c.v), 0);
+            wire::map::MapCell::finished(k as i64, at, c.gamma, c.gamma2, c.outcome)
         })
         .collect();
     let axis = centres.map_or(phis.to_vec(), |c| c.to_vec());

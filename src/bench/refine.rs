@@ -185,20 +185,11 @@ pub fn run(diameter_um: f64, grid: Grid, cap_s: f64, out_prefix: &Path) -> Resul
     let as_map =
         |cells: Vec<wire::map::MapCell>| wire::map::Map::new(0, (phis.clone(), vs.clone(), vec![0.0]), 1, cells);
     let mc = |k: usize, fi, fj, level, span, phi, v, r: Run| wire::map::MapCell {
-        job_id: k as i64,
-        phi_index: fi,
-        v_index: fj,
-        b_index: 0,
-        orientation_index: 0,
         filling_factor: Some(phi),
         velocity_m_s: Some(v),
-        state: wire::JobState::Succeeded,
-        gamma: Some(r.gamma),
-        gamma2: Some(r.gamma2),
-        outcome: Some(r.outcome),
-        restitution: None,
         level,
         span,
+        ..wire::map::MapCell::finished(k as i64, (fi, fj, 0), r.gamma, r.gamma2, r.outcome)
     };
     let full_map = as_map(
         (0..nf)

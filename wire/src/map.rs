@@ -55,6 +55,35 @@ fn one() -> usize {
     1
 }
 
+impl MapCell {
+    /// A finished collision of a fixed grid at these indices (impact parameter 0): its
+    /// γ, γ₂ and outcome; the rest (restitution, level, own φ and v) unset.
+    pub fn finished(
+        job_id: i64,
+        (phi_index, v_index, orientation_index): (usize, usize, usize),
+        gamma: f64,
+        gamma2: f64,
+        outcome: Outcome,
+    ) -> MapCell {
+        MapCell {
+            job_id,
+            phi_index,
+            v_index,
+            b_index: 0,
+            orientation_index,
+            filling_factor: None,
+            velocity_m_s: None,
+            state: JobState::Succeeded,
+            gamma: Some(gamma),
+            gamma2: Some(gamma2),
+            outcome: Some(outcome),
+            restitution: None,
+            level: 0,
+            span: 1,
+        }
+    }
+}
+
 /// The orientations of one (φ, v, b): mean γ and γ₂ of the finished ones, the majority
 /// outcome, how many are done, and the state that best describes the group.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
@@ -362,22 +391,7 @@ mod tests {
     use super::*;
 
     fn cell(o: usize, state: JobState, gamma: f64, outcome: Outcome) -> MapCell {
-        MapCell {
-            job_id: 10 + o as i64,
-            phi_index: 0,
-            v_index: 1,
-            b_index: 0,
-            orientation_index: o,
-            filling_factor: None,
-            velocity_m_s: None,
-            state,
-            gamma: Some(gamma),
-            gamma2: Some(0.0),
-            outcome: Some(outcome),
-            restitution: None,
-            level: 0,
-            span: 1,
-        }
+        MapCell { state, ..MapCell::finished(10 + o as i64, (0, 1, o), gamma, 0.0, outcome) }
     }
 
     #[test]

@@ -179,24 +179,11 @@ fn bracket(grid: &[f64], x: f64) -> Option<(usize, usize, f64)> {
 mod tests {
     use super::*;
     use crate::map::MapCell;
-    use crate::JobState;
 
     fn model() -> CollisionModel {
-        let cell = |phi_index, v_index, orientation_index, outcome| MapCell {
-            job_id: (100 * phi_index + 10 * v_index + orientation_index) as i64,
-            phi_index,
-            v_index,
-            b_index: 0,
-            orientation_index,
-            filling_factor: None,
-            velocity_m_s: None,
-            state: JobState::Succeeded,
-            gamma: Some(1.0),
-            gamma2: Some(0.0),
-            outcome: Some(outcome),
-            restitution: None,
-            level: 0,
-            span: 1,
+        let cell = |phi_index: usize, v_index: usize, orientation_index: usize, outcome| {
+            let job_id = (100 * phi_index + 10 * v_index + orientation_index) as i64;
+            MapCell::finished(job_id, (phi_index, v_index, orientation_index), 1.0, 0.0, outcome)
         };
         use Outcome::*;
         let cells = vec![
