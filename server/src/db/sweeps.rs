@@ -280,18 +280,17 @@ pub(super) async fn refine_in(
     max_attempts: i64,
     sweep_id: i64,
 ) -> Result<usize, sqlx::Error> {
-    let row: Option<(String, String, i64)> = sqlx::query_as("SELECT spec, grid, cancelled FROM sweeps WHERE id = ?")
-        .bind(sweep_id)
-        .fetch_optional(&mut *tx)
-        .await?;
-    let Some((spec_text, grid_text, cancelled)) = row else { return Ok(0) };
-    let grid: Value = serde_json::from_str(&grid_text).unwrap_or(Value::Null);
-    let Ok(g) = serde_json::from_value::<wire::refine::Grid>(grid["refine"]["grid"].clone()) else { return Ok(0) };
-    let budget = grid["refine"]["budget"].as_u64();
-    let Ok(spec) = SweepSpec::from_json(&spec_text) else { return Ok(0) };
-    if cancelled != 0 {
-        return Ok(0);
-    }
+    // Called after every result: a fixed or cancelled sweep ends at this one lookup.
+    let refine: Option<String> = sqlx::query_scalar(
+        "SELECT json_extract(grid, '$.refine') FROM sweeps
+         WHERE id = ? AND cancelled = 0 AND json_extract(grid, '$.refine') IS NOT NULL",
+    )
+    .bind(sweep_id)
+    .fetch_optional(&mut *tx)
+    .await?;
+    let Some(refine) = refine.and_then(|t| serde_json::from_str::<Value>(&t).ok()) else { return Ok(0) };
+    let Ok(g) = serde_json::from_value::<wire::refine::Grid>(refine["grid"].clone()) else { return Ok(0) };
+    let budget = refine["budget"].as_u64();
     let pending: i64 = sqlx::query_scalar(
         "SELECT COUNT(*) FROM jobs WHERE sweep_id = ? AND kind = 'collision'
          AND state IN ('waiting', 'queued', 'leased', 'failed')",
@@ -302,6 +301,9 @@ pub(super) async fn refine_in(
     if pending > 0 {
         return Ok(0);
     }
+    let spec_text: String =
+        sqlx::query_scalar("SELECT spec FROM sweeps WHERE id = ?").bind(sweep_id).fetch_one(&mut *tx).await?;
+    let Ok(spec) = SweepSpec::from_json(&spec_text) else { return Ok(0) };
     let rows = cell_rows(&mut *tx, sweep_id).await?;
     let next = wire::refine::next_round(&g, &run_cells(&g, &rows));
     let room = budget.map_or(usize::MAX, |b| (b.saturating_sub(rows.len() as u64) / spec.orientations as u64) as usize);
