@@ -164,10 +164,8 @@ pub struct ExportArgs {
     /// Or a finished collision job's frames, by id (with --server, --token).
     #[arg(long, conflicts_with = "file")]
     pub job: Option<i64>,
-    #[arg(long, default_value = "http://127.0.0.1:8470")]
-    pub server: String,
-    #[arg(long, env = "BOUNCEMAP_SUBMIT_TOKEN", hide_env_values = true)]
-    pub token: Option<String>,
+    #[command(flatten)]
+    pub coordinator: crate::runner::Coordinator,
     #[arg(long, value_enum)]
     pub format: ExportFormat,
     /// Write here instead of stdout (VTK of several frames: one file each beside it).
@@ -182,8 +180,7 @@ pub fn export(a: ExportArgs) -> Result<()> {
     match (&a.file, a.job) {
         (Some(f), _) => export_file(f, a.format, a.out, a.projectile_monomers),
         (None, Some(id)) => {
-            let base = a.server.trim_end_matches('/').to_string();
-            let c = crate::runner::client(&base, &a.token)?;
+            let (base, c) = a.coordinator.connect()?;
             let rt = crate::runner::runtime()?;
             let job = rt.block_on(c.job(id)).with_context(|| format!("job {id} from {base}"))?;
             let Some(hash) = job["result"]["frames_artifact"].as_str() else {

@@ -24,10 +24,8 @@ pub struct ReproduceArgs {
     /// A job of a coordinator, by id (with --server, --token).
     #[arg(long, conflicts_with = "result")]
     pub job: Option<i64>,
-    #[arg(long, default_value = "http://127.0.0.1:8470")]
-    pub server: String,
-    #[arg(long, env = "BOUNCEMAP_SUBMIT_TOKEN", hide_env_values = true)]
-    pub token: Option<String>,
+    #[command(flatten)]
+    pub coordinator: crate::runner::Coordinator,
     /// Use this aggregate file for the projectile instead of its recipe (its SHA-256 is
     /// checked against the recorded one).
     #[arg(long)]
@@ -67,8 +65,7 @@ fn recorded(a: &ReproduceArgs) -> Result<Value> {
             serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))?
         }
         (None, Some(id)) => {
-            let base = a.server.trim_end_matches('/').to_string();
-            let c = crate::runner::client(&base, &a.token)?;
+            let (base, c) = a.coordinator.connect()?;
             crate::runner::runtime()?.block_on(c.job(id)).with_context(|| format!("job {id} from {base}"))?
         }
         (None, None) => bail!("give a result file or --job ID"),

@@ -82,10 +82,8 @@ pub struct WorkArgs {
 pub struct SubmitArgs {
     /// The sweep spec (JSON); see examples/sweeps/.
     pub sweep: PathBuf,
-    #[arg(long, default_value = "http://127.0.0.1:8470")]
-    pub server: String,
-    #[arg(long, env = "BOUNCEMAP_SUBMIT_TOKEN", hide_env_values = true)]
-    pub token: Option<String>,
+    #[command(flatten)]
+    pub coordinator: crate::runner::Coordinator,
     /// Print the sweep id and return instead of following its progress.
     #[arg(long)]
     pub detach: bool,
@@ -95,10 +93,8 @@ pub struct SubmitArgs {
 pub struct StatusArgs {
     /// A sweep id (default: all sweeps).
     pub id: Option<i64>,
-    #[arg(long, default_value = "http://127.0.0.1:8470")]
-    pub server: String,
-    #[arg(long, env = "BOUNCEMAP_SUBMIT_TOKEN", hide_env_values = true)]
-    pub token: Option<String>,
+    #[command(flatten)]
+    pub coordinator: crate::runner::Coordinator,
 }
 
 pub fn init_tracing() {
@@ -186,6 +182,25 @@ pub fn work(a: WorkArgs) -> Result<()> {
     runtime()?.block_on(worker::run(cfg, server::shutdown_signal()))
 }
 
+/// A coordinator to submit to or read from: `--server` and the submit token (the
+/// commands `submit`, `status`, `plot`, `export-model`, `export --job`, `reproduce --job`).
+#[derive(Args, Debug)]
+pub struct Coordinator {
+    #[arg(long, default_value = "http://127.0.0.1:8470")]
+    pub server: String,
+    #[arg(long, env = "BOUNCEMAP_SUBMIT_TOKEN", hide_env_values = true)]
+    pub token: Option<String>,
+}
+
+impl Coordinator {
+    /// Its address without a trailing slash, and a client of it.
+    pub fn connect(&self) -> Result<(String, worker::Client)> {
+        let base = self.server.trim_end_matches('/').to_string();
+        let c = client(&base, &self.token)?;
+        Ok((base, c))
+    }
+}
+
 /// The coordinator's client (`worker::Client`, the workers' too); an empty token is none.
 pub(crate) fn client(base: &str, token: &Option<String>) -> Result<worker::Client> {
     worker::Client::new(base, token.clone().filter(|t| !t.is_empty()))
@@ -199,9 +214,8 @@ pub fn submit(a: SubmitArgs) -> Result<()> {
         let list: Vec<String> = errs.iter().map(|e| format!("  {e}")).collect();
         bail!("{}:\n{}", a.sweep.display(), list.join("\n"));
     }
-    let base = a.server.trim_end_matches('/').to_string();
+    let (base, c) = a.coordinator.connect()?;
     runtime()?.block_on(async {
-        let c = client(&base, &a.token)?;
         let created = c.submit_sweep(text).await.with_context(|| format!("coordinator {base}"))?;
         println!("{}", serde_json::to_string(&created)?);
         if a.detach {
@@ -239,9 +253,8 @@ async fn follow(c: &worker::Client, id: i64) -> Result<()> {
 }
 
 pub fn status(a: StatusArgs) -> Result<()> {
-    let base = a.server.trim_end_matches('/').to_string();
+    let (_, c) = a.coordinator.connect()?;
     runtime()?.block_on(async {
-        let c = client(&base, &a.token)?;
         let v = match a.id {
             Some(id) => serde_json::to_value(c.sweep_status(id).await?)?,
             None => serde_json::to_value(c.sweeps().await?)?,
@@ -255,10 +268,8 @@ pub fn status(a: StatusArgs) -> Result<()> {
 pub struct PlotArgs {
     /// The sweep id.
     pub id: i64,
-    #[arg(long, default_value = "http://127.0.0.1:8470")]
-    pub server: String,
-    #[arg(long, env = "BOUNCEMAP_SUBMIT_TOKEN", hide_env_values = true)]
-    pub token: Option<String>,
+    #[command(flatten)]
+    pub coordinator: crate::runner::Coordinator,
     /// `.svg` or `.png`.
     #[arg(long)]
     pub out: PathBuf,
@@ -271,10 +282,8 @@ pub struct PlotArgs {
 pub struct ExportModelArgs {
     /// The sweep id.
     pub id: i64,
-    #[arg(long, default_value = "http://127.0.0.1:8470")]
-    pub server: String,
-    #[arg(long, env = "BOUNCEMAP_SUBMIT_TOKEN", hide_env_values = true)]
-    pub token: Option<String>,
+    #[command(flatten)]
+    pub coordinator: crate::runner::Coordinator,
     /// Write here (JSON, docs/model.md) instead of stdout.
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -283,11 +292,9 @@ pub struct ExportModelArgs {
 /// `export-model`: the sweep as a collision model for coagulation codes, read back and
 /// checked (format, version) before it is written.
 pub fn export_model(a: ExportModelArgs) -> Result<()> {
-    let base = a.server.trim_end_matches('/').to_string();
-    let model = runtime()?.block_on(async {
-        let c = client(&base, &a.token)?;
-        c.model(a.id).await.with_context(|| format!("sweep {}'s model from {base}", a.id))
-    })?;
+    let (base, c) = a.coordinator.connect()?;
+    let model = runtime()?
+        .block_on(async { c.model(a.id).await.with_context(|| format!("sweep {}'s model from {base}", a.id)) })?;
     let text = serde_json::to_string_pretty(&model)?;
     wire::model::CollisionModel::from_json(&text)?;
     let open = model.cells.iter().filter(|c| c.n < c.of).count();
@@ -315,9 +322,8 @@ pub fn plot(a: PlotArgs) -> Result<()> {
     if !(0.25..=8.0).contains(&a.scale) {
         bail!("--scale must lie in [0.25, 8], got {}", a.scale);
     }
-    let base = a.server.trim_end_matches('/').to_string();
+    let (base, c) = a.coordinator.connect()?;
     let (map, status) = runtime()?.block_on(async {
-        let c = client(&base, &a.token)?;
         let map = c.map(a.id).await.with_context(|| format!("coordinator {base}"))?;
         let status = c.sweep_status(a.id).await.with_context(|| format!("coordinator {base}"))?;
         anyhow::Ok((map, status))
