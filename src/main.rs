@@ -128,6 +128,14 @@ fn main() {
         std::env::set_var(k, v);
     }
     let cli = Cli::parse();
+    // The CPU contact pass's instruction set (kernel::simd): the best this machine has,
+    // unless BOUNCEMAP_SIMD names one. Every path gives the same bits.
+    if let Ok(name) = std::env::var("BOUNCEMAP_SIMD") {
+        if let Err(e) = kernel::simd::SimdPath::parse(&name).and_then(kernel::simd::set_default) {
+            eprintln!("error: {e}");
+            std::process::exit(2);
+        }
+    }
     let r = match cli.command {
         Command::Simulate { scene, out, final_state, threads, backend } => {
             simulate::simulate(scene, out, final_state, threads, backend)

@@ -15,13 +15,15 @@
 
 use crate::engine::{Engine, EngineInfo, RunOutcome, Snapshot};
 use crate::jkr::{jkr_potential_ratio, jkr_sqrt_radius_ratio};
+use crate::laws::lanes::{self, ContactLanes, LANES, Q, V};
 use crate::laws::{pair_contact, pair_potentials, wall_contact, Contact, ContactOut, PairBooks, Pass, WallContact};
 use crate::ledger::{Dissipation, LedgerRow, Potentials};
-use crate::material::{Derived, Material};
+use crate::material::{ContactConstants, Derived, Material};
 use crate::math::{Quat, V3};
 use crate::model::Model;
 use crate::neighbours::{candidate_pairs, cutoff, SKIN};
 use crate::scene::{self, InitialContacts, Scene};
+use crate::simd::SimdPath;
 use crate::start::{Start, Wall};
 use crate::{KernelError, CONTACT_SLOTS as S};
 use rayon::prelude::*;
@@ -59,6 +61,170 @@ impl ChunkSums {
         self.contacts += o.contacts;
         self.broken.extend(o.broken);
         self.work_wall += o.work_wall;
+    }
+}
+
+/// What the contact pass reads besides the contacts: the law's constants and the
+/// monomers' state of the step.
+struct PairLaw<'a> {
+    k: ContactConstants,
+    model: Model,
+    dt: f64,
+    inertia: f64,
+    pos: &'a [V3],
+    quat: &'a [Quat],
+    omega: &'a [V3],
+    torque: &'a [V3],
+}
+
+impl PairLaw<'_> {
+    /// One contact on the scalar law: its output, or `None` (booked) if it broke.
+    #[inline(always)]
+    fn one(&self, pass: Pass, c: &mut Contact, books: &mut Dissipation) -> Option<ContactOut> {
+        let (i, j) = (c.i as usize, c.j as usize);
+        pair_contact(
+            &self.k,
+            &self.model,
+            pass,
+            self.dt,
+            self.inertia,
+            self.pos[i],
+            self.pos[j],
+            self.quat[i],
+            self.quat[j],
+            self.omega[i] - self.omega[j],
+            self.torque[i] - self.torque[j],
+            c,
+            books,
+        )
+    }
+
+    /// A chunk of the contact store (its first id `base`) on the path `simd`.
+    fn chunk(&self, simd: SimdPath, pass: Pass, base: usize, cs: &mut [Contact], outs: &mut [ContactOut]) -> ChunkSums {
+        match simd {
+            SimdPath::Scalar => self.chunk_scalar(pass, base, cs, outs),
+            SimdPath::Generic => self.chunk_lanes(base, cs, outs),
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: the path is chosen only where `SimdPath::supported` found the features.
+            SimdPath::Avx2 => unsafe { self.chunk_avx2(base, cs, outs) },
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: as above.
+            SimdPath::Avx512 => unsafe { self.chunk_avx512(base, cs, outs) },
+            #[cfg(not(target_arch = "x86_64"))]
+            SimdPath::Avx2 | SimdPath::Avx512 => self.chunk_lanes(base, cs, outs),
+        }
+    }
+
+    fn chunk_scalar(&self, pass: Pass, base: usize, cs: &mut [Contact], outs: &mut [ContactOut]) -> ChunkSums {
+        let mut sums = ChunkSums::default();
+        let mut books = Dissipation::default();
+        for (local, (c, o)) in cs.iter_mut().zip(outs.iter_mut()).enumerate() {
+            if c.i == EMPTY {
+                continue;
+            }
+            match self.one(pass, c, &mut books) {
+                Some(out) => {
+                    *o = out;
+                    sums.contacts += 1;
+                }
+                None => {
+                    *o = ContactOut::default();
+                    sums.broken.push((base + local) as u32);
+                }
+            }
+        }
+        sums.diss = books;
+        sums
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn chunk_avx2(&self, base: usize, cs: &mut [Contact], outs: &mut [ContactOut]) -> ChunkSums {
+        self.chunk_lanes(base, cs, outs)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,avx512dq,avx512vl")]
+    unsafe fn chunk_avx512(&self, base: usize, cs: &mut [Contact], outs: &mut [ContactOut]) -> ChunkSums {
+        self.chunk_lanes(base, cs, outs)
+    }
+
+    /// The step pass on `LANES` live contacts at a time (`laws::lanes`), the rest of
+    /// the chunk and the contacts that break on the scalar law; losses booked in
+    /// contact order, as `chunk_scalar` books them.
+    #[inline(always)]
+    fn chunk_lanes(&self, base: usize, cs: &mut [Contact], outs: &mut [ContactOut]) -> ChunkSums {
+        let mut sums = ChunkSums::default();
+        let mut books = Dissipation::default();
+        let mut batch = [0usize; LANES];
+        let mut filled = 0;
+        for local in 0..cs.len() {
+            if cs[local].i == EMPTY {
+                continue;
+            }
+            batch[filled] = local;
+            filled += 1;
+            if filled < LANES {
+                continue;
+            }
+            filled = 0;
+            let (i, j): ([usize; LANES], [usize; LANES]) =
+                (std::array::from_fn(|l| cs[batch[l]].i as usize), std::array::from_fn(|l| cs[batch[l]].j as usize));
+            let mut state = ContactLanes::gather(&std::array::from_fn(|l| &cs[batch[l]]));
+            let r = lanes::pair_contact_step(
+                &self.k,
+                &self.model,
+                self.dt,
+                self.inertia,
+                V::gather(|l| self.pos[i[l]]),
+                V::gather(|l| self.pos[j[l]]),
+                Q::gather(|l| self.quat[i[l]]),
+                Q::gather(|l| self.quat[j[l]]),
+                V::gather(|l| self.omega[i[l]] - self.omega[j[l]]),
+                V::gather(|l| self.torque[i[l]] - self.torque[j[l]]),
+                &mut state,
+            );
+            for (l, &local) in batch.iter().enumerate() {
+                if r.broke & (1 << l) != 0 {
+                    let gone = self.one(Pass::Step, &mut cs[local], &mut books);
+                    debug_assert!(gone.is_none(), "the lanes and the scalar law disagree on a break");
+                    outs[local] = ContactOut::default();
+                    sums.broken.push((base + local) as u32);
+                    continue;
+                }
+                state.scatter(l, &mut cs[local]);
+                outs[local] = ContactOut {
+                    force_i: r.force_i.lane(l),
+                    torque_i: r.torque_i.lane(l),
+                    torque_j: r.torque_j.lane(l),
+                };
+                books.damping += r.damping.0[l];
+                if r.slid & (1 << l) != 0 {
+                    books.sliding += r.sliding.0[l];
+                }
+                if r.rolled & (1 << l) != 0 {
+                    books.rolling += r.rolling.0[l];
+                }
+                if r.twisted & (1 << l) != 0 {
+                    books.twisting += r.twisting.0[l];
+                }
+                sums.contacts += 1;
+            }
+        }
+        for &local in &batch[..filled] {
+            match self.one(Pass::Step, &mut cs[local], &mut books) {
+                Some(out) => {
+                    outs[local] = out;
+                    sums.contacts += 1;
+                }
+                None => {
+                    outs[local] = ContactOut::default();
+                    sums.broken.push((base + local) as u32);
+                }
+            }
+        }
+        sums.diss = books;
+        sums
     }
 }
 
@@ -102,6 +268,8 @@ pub struct CpuSim {
     /// contact across it.
     split: usize,
     touched_step: Option<u64>,
+    /// The instruction set of the contact pass (`simd::default_path` when built).
+    simd: SimdPath,
 }
 
 impl CpuSim {
@@ -148,6 +316,7 @@ impl CpuSim {
             n_contacts: start.holding,
             split: 0,
             touched_step: None,
+            simd: crate::simd::default_path(),
         };
         sim.build_candidates()?;
         match start.layout.filter(|l| l.backend == scene::LayoutOf::Cpu) {
@@ -219,6 +388,19 @@ impl CpuSim {
     /// Forces of the last evaluation (N).
     pub fn forces(&self) -> &[V3] {
         &self.force
+    }
+    /// The instruction set the contact pass runs on.
+    pub fn simd(&self) -> SimdPath {
+        self.simd
+    }
+    /// Run the contact pass on `path` from now on (the same bits on every path); a path
+    /// this CPU lacks is refused.
+    pub fn set_simd(&mut self, path: SimdPath) -> Result<(), KernelError> {
+        if !path.supported() {
+            return Err(KernelError::invalid("simd", format!("{} is not supported by this CPU", path.name())));
+        }
+        self.simd = path;
+        Ok(())
     }
     pub fn neighbor_builds(&self) -> u64 {
         self.neighbor_builds
@@ -392,53 +574,26 @@ impl CpuSim {
         }
     }
 
-    /// Every owned contact: break check, forces, torques, potentials and bookings.
+    /// Every owned contact: break check, forces, torques, potentials and bookings. The
+    /// step pass runs on the lane code of `self.simd` (the same bits on every path).
     fn contact_pass(&mut self, pass: Pass) -> ChunkSums {
-        let k = self.derived.pair;
-        let model = self.model;
-        let (dt, inertia) = (self.dt, self.derived.inertia);
-        let (pos, quat, omega, torque) = (&self.pos, &self.quat, &self.omega, &self.torque);
+        let law = PairLaw {
+            k: self.derived.pair,
+            model: self.model,
+            dt: self.dt,
+            inertia: self.derived.inertia,
+            pos: &self.pos,
+            quat: &self.quat,
+            omega: &self.omega,
+            torque: &self.torque,
+        };
+        let simd = if pass == Pass::Initial { SimdPath::Scalar } else { self.simd };
         let parts: Vec<ChunkSums> = self
             .contacts
             .par_chunks_mut(CONTACT_CHUNK)
             .zip(self.out.par_chunks_mut(CONTACT_CHUNK))
             .enumerate()
-            .map(|(ci, (cs, outs))| {
-                let mut sums = ChunkSums::default();
-                let mut books = Dissipation::default();
-                for (local, (c, o)) in cs.iter_mut().zip(outs.iter_mut()).enumerate() {
-                    if c.i == EMPTY {
-                        continue;
-                    }
-                    let (i, j) = (c.i as usize, c.j as usize);
-                    match pair_contact(
-                        &k,
-                        &model,
-                        pass,
-                        dt,
-                        inertia,
-                        pos[i],
-                        pos[j],
-                        quat[i],
-                        quat[j],
-                        omega[i] - omega[j],
-                        torque[i] - torque[j],
-                        c,
-                        &mut books,
-                    ) {
-                        Some(out) => {
-                            *o = out;
-                            sums.contacts += 1;
-                        }
-                        None => {
-                            *o = ContactOut::default();
-                            sums.broken.push((ci * CONTACT_CHUNK + local) as u32);
-                        }
-                    }
-                }
-                sums.diss = books;
-                sums
-            })
+            .map(|(ci, (cs, outs))| law.chunk(simd, pass, ci * CONTACT_CHUNK, cs, outs))
             .collect();
         ChunkSums::total(parts)
     }
@@ -877,5 +1032,86 @@ mod tests {
         let walled = CpuSim::new(&scene(r#"["walls"]"#, r#"[{"point_m": [0,0,-1], "normal": [0,0,1]}]"#)).unwrap();
         assert_eq!(walled.wall_contacts.len(), 2);
         assert_eq!(walled.wall_force.len(), 2);
+    }
+
+    /// Every SIMD path this machine has gives the scalar law's bits on random contacts
+    /// (each with its own two monomers): overlaps from past the break distance to 50 δ0,
+    /// random orientations, pointers tilted past the sliding and rolling limits, twists
+    /// past theirs, warm starts near and far, free entries in the store, a count that
+    /// leaves a remainder. Contacts, outputs, losses, the broken list: compared bit for
+    /// bit (Debug prints each f64 exactly), for several effect sets.
+    #[test]
+    fn every_simd_path_gives_the_scalar_bits_on_random_contacts() {
+        use crate::rng::Rng;
+        let effect_sets = [
+            r#"["normal_damping", "sliding", "rolling", "twisting", "inelastic"]"#,
+            r#"["sliding", "rolling", "twisting"]"#,
+            r#"["normal_damping"]"#,
+            r#"["sliding", "inelastic_sliding", "twisting"]"#,
+            r#"["rolling", "inelastic_rolling", "twisting", "inelastic_twisting"]"#,
+        ];
+        for effects in effect_sets {
+            let sim = CpuSim::new(&scene(effects, "[]")).unwrap();
+            let (k, model, inertia, r) = (sim.derived.pair, sim.model, sim.derived.inertia, sim.derived.radius);
+            let mut rng = Rng::new(7);
+            let mut u = move || rng.uniform();
+            let unit = |u: &mut dyn FnMut() -> f64| V3::new(u() - 0.5, u() - 0.5, u() - 0.5).normalized();
+            let n_contacts = 2045;
+            let (mut pos, mut quat, mut omega, mut torque) = (vec![], vec![], vec![], vec![]);
+            let mut contacts = Vec::new();
+            for c in 0..n_contacts {
+                let n = unit(&mut u);
+                let delta = -1.2 * k.delta_c + (50.0 * k.delta0 + 1.2 * k.delta_c) * u().powi(2);
+                let xi = V3::new(u(), u(), u()) * 1e-5;
+                pos.extend([xi, xi - n * (2.0 * r - delta)]);
+                let qi = Quat::from_rotation_vector(unit(&mut u) * (3.0 * u())).normalized();
+                let qj = Quat::from_rotation_vector(unit(&mut u) * (3.0 * u())).normalized();
+                quat.extend([qi, qj]);
+                omega.extend([unit(&mut u) * (1e6 * u()), unit(&mut u) * (1e6 * u())]);
+                torque.extend([unit(&mut u) * (1e-16 * u()), unit(&mut u) * (1e-16 * u())]);
+                let tilt = 3e-3 * u();
+                let free = u() < 1.0 / 16.0;
+                contacts.push(Contact {
+                    i: if free { EMPTY } else { 2 * c as u32 },
+                    j: 2 * c as u32 + 1,
+                    n1: qi.rotate_inverse((-n + unit(&mut u) * tilt).normalized()),
+                    n2: qj.rotate_inverse((n + unit(&mut u) * tilt).normalized()),
+                    twist: (u() - 0.5) * 2.4 * k.crit_twist,
+                    delta_prev: delta + (u() - 0.5) * 0.02 * k.delta0,
+                    normal_prev: (n + unit(&mut u) * 1e-3).normalized(),
+                    y_prev: match (u() * 3.0) as u32 {
+                        0 => 0.0,
+                        1 => 0.5 + 1.5 * u(),
+                        // Near the root: the warm start converges or needs a step.
+                        _ => crate::jkr::jkr_sqrt_radius_ratio(delta / k.delta0) * (1.0 + (u() - 0.5) * 1e-8),
+                    },
+                });
+            }
+            let law = PairLaw { k, model, dt: 3e-10, inertia, pos: &pos, quat: &quat, omega: &omega, torque: &torque };
+            let run = |path: SimdPath| {
+                let mut cs = contacts.clone();
+                let mut outs = vec![ContactOut::default(); cs.len()];
+                let sums = law.chunk(path, Pass::Step, 0, &mut cs, &mut outs);
+                (format!("{cs:?}"), format!("{outs:?}"), format!("{:?}", sums.diss), sums.broken, sums.contacts)
+            };
+            let reference = run(SimdPath::Scalar);
+            if effects.contains("\"inelastic\"") {
+                let d = crate::ledger::Dissipation::default();
+                let booked = format!("{:?}", d);
+                assert_ne!(reference.2, booked, "the full model books losses");
+                assert!(!reference.3.is_empty() && reference.4 > 1000, "some break, most hold");
+                let before = contacts.iter().filter(|c| c.i != EMPTY).count();
+                assert_eq!(reference.3.len() + reference.4, before);
+            }
+            for path in SimdPath::available() {
+                let got = run(path);
+                assert!(got.0 == reference.0, "{}: contact state differs ({effects})", path.name());
+                assert!(got.1 == reference.1, "{}: forces differ ({effects})", path.name());
+                assert_eq!(got.2, reference.2, "{}: losses differ ({effects})", path.name());
+                assert_eq!(got.3, reference.3, "{}: broken contacts differ ({effects})", path.name());
+                assert_eq!(got.4, reference.4, "{}: contact count differs ({effects})", path.name());
+                eprintln!("{}: the scalar bits ({effects})", path.name());
+            }
+        }
     }
 }

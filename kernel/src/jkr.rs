@@ -53,6 +53,8 @@ pub fn jkr_sqrt_radius_ratio_near(delta_over_delta0: f64, y_guess: f64) -> f64 {
     let a = Y_BREAK;
     let tw = y_guess - a;
     let mut above = f64::INFINITY;
+    // The guess's Newton step when the guess lies above the root.
+    let mut from_above = None;
     if tw >= 0.0 {
         let (h, dh) = jkr_h(tw);
         let step = (h - rs) / dh;
@@ -64,14 +66,25 @@ pub fn jkr_sqrt_radius_ratio_near(delta_over_delta0: f64, y_guess: f64) -> f64 {
         }
         // Above the root: the guess itself, or one step from below (convexity).
         above = if step > 0.0 { tw } else { next };
+        if step > 0.0 {
+            from_above = Some(next);
+        }
     }
     let t_small = rs * (1.0 / (18f64.sqrt() * Y_BREAK));
     let t_large = (rs * (1.0 / 3f64.sqrt())).sqrt();
     let mut t = if t_small < t_large { t_small } else { t_large };
+    let mut steps = NEWTON_MAX_STEPS;
     if above < t {
         t = above;
+        if let Some(next) = from_above {
+            // The descent starts at the guess, whose step is known (it was ≥ 1e-9, so
+            // the loop would not have stopped there): take it instead of evaluating
+            // h at the guess twice. The iterates are the same bits as before.
+            t = next;
+            steps -= 1;
+        }
     }
-    for _ in 0..NEWTON_MAX_STEPS {
+    for _ in 0..steps {
         let (h, dh) = jkr_h(t);
         let step = (h - rs) / dh;
         let next = t - step;

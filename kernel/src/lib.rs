@@ -20,6 +20,7 @@ pub mod model;
 pub mod neighbours;
 pub mod rng;
 pub mod scene;
+pub mod simd;
 pub mod start;
 pub mod threshold;
 

@@ -3,6 +3,8 @@
 //! The CPU backend calls these in its contact pass; each has a WGSL twin of the same
 //! name in `gpu/contact.wgsl`, tested against it on random inputs (`kernel/tests/gpu.rs`).
 
+pub(crate) mod lanes;
+
 use crate::jkr::{jkr_force_ratio, jkr_potential_ratio, jkr_sqrt_radius_ratio, jkr_sqrt_radius_ratio_near};
 use crate::ledger::{Dissipation, Potentials};
 use crate::material::ContactConstants;
