@@ -15,7 +15,7 @@
 
 use crate::engine::{Engine, EngineInfo, RunOutcome, Snapshot};
 use crate::jkr::{jkr_potential_ratio, jkr_sqrt_radius_ratio};
-use crate::laws::lanes::{self, ContactLanes, LANES, Q, V};
+use crate::laws::lanes::{self, Arch, ContactLanes, Plain, LANES, Q, V};
 use crate::laws::{pair_contact, pair_potentials, wall_contact, Contact, ContactOut, PairBooks, Pass, WallContact};
 use crate::ledger::{Dissipation, LedgerRow, Potentials};
 use crate::material::{ContactConstants, Derived, Material};
@@ -103,7 +103,7 @@ impl PairLaw<'_> {
     fn chunk(&self, simd: SimdPath, pass: Pass, base: usize, cs: &mut [Contact], outs: &mut [ContactOut]) -> ChunkSums {
         match simd {
             SimdPath::Scalar => self.chunk_scalar(pass, base, cs, outs),
-            SimdPath::Generic => self.chunk_lanes(base, cs, outs),
+            SimdPath::Generic => self.chunk_lanes::<Plain>(base, cs, outs),
             #[cfg(target_arch = "x86_64")]
             // SAFETY: the path is chosen only where `SimdPath::supported` found the features.
             SimdPath::Avx2 => unsafe { self.chunk_avx2(base, cs, outs) },
@@ -111,7 +111,7 @@ impl PairLaw<'_> {
             // SAFETY: as above.
             SimdPath::Avx512 => unsafe { self.chunk_avx512(base, cs, outs) },
             #[cfg(not(target_arch = "x86_64"))]
-            SimdPath::Avx2 | SimdPath::Avx512 => self.chunk_lanes(base, cs, outs),
+            SimdPath::Avx2 | SimdPath::Avx512 => self.chunk_lanes::<Plain>(base, cs, outs),
         }
     }
 
@@ -140,20 +140,20 @@ impl PairLaw<'_> {
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
     unsafe fn chunk_avx2(&self, base: usize, cs: &mut [Contact], outs: &mut [ContactOut]) -> ChunkSums {
-        self.chunk_lanes(base, cs, outs)
+        self.chunk_lanes::<lanes::Avx2>(base, cs, outs)
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f,avx512dq,avx512vl")]
     unsafe fn chunk_avx512(&self, base: usize, cs: &mut [Contact], outs: &mut [ContactOut]) -> ChunkSums {
-        self.chunk_lanes(base, cs, outs)
+        self.chunk_lanes::<lanes::Avx512>(base, cs, outs)
     }
 
     /// The step pass on `LANES` live contacts at a time (`laws::lanes`), the rest of
     /// the chunk and the contacts that break on the scalar law; losses booked in
     /// contact order, as `chunk_scalar` books them.
     #[inline(always)]
-    fn chunk_lanes(&self, base: usize, cs: &mut [Contact], outs: &mut [ContactOut]) -> ChunkSums {
+    fn chunk_lanes<A: Arch>(&self, base: usize, cs: &mut [Contact], outs: &mut [ContactOut]) -> ChunkSums {
         let mut sums = ChunkSums::default();
         let mut books = Dissipation::default();
         let mut batch = [0usize; LANES];
@@ -170,7 +170,7 @@ impl PairLaw<'_> {
             filled = 0;
             let (i, j): ([usize; LANES], [usize; LANES]) =
                 (std::array::from_fn(|l| cs[batch[l]].i as usize), std::array::from_fn(|l| cs[batch[l]].j as usize));
-            let mut state = ContactLanes::gather(&std::array::from_fn(|l| &cs[batch[l]]));
+            let mut state = ContactLanes::<A>::gather(&std::array::from_fn(|l| &cs[batch[l]]));
             let r = lanes::pair_contact_step(
                 &self.k,
                 &self.model,

@@ -20,52 +20,249 @@ use crate::jkr::{DELTA_RATIO_BREAK, NEWTON_MAX_STEPS, Y_BREAK};
 use crate::material::ContactConstants;
 use crate::math::{Quat, V3};
 use crate::model::{Damping, Law, Model};
+use std::marker::PhantomData;
 use std::ops::{Add, Div, Mul, Neg, Sub};
+
+/// How a lane operation is done: the plain loop (which the compiler vectorises as it
+/// can), or AVX2 / AVX-512 instructions that do exactly the IEEE operation of each lane
+/// (`vaddpd`, `vmulpd`, `vdivpd`, `vsqrtpd`, ordered quiet compares, blends). Only
+/// these go through the trait; the rest of the law is the same code for every `Arch`.
+pub(crate) trait Arch: Copy {
+    #[inline(always)]
+    fn add(a: [f64; LANES], b: [f64; LANES]) -> [f64; LANES] {
+        std::array::from_fn(|l| a[l] + b[l])
+    }
+    #[inline(always)]
+    fn sub(a: [f64; LANES], b: [f64; LANES]) -> [f64; LANES] {
+        std::array::from_fn(|l| a[l] - b[l])
+    }
+    #[inline(always)]
+    fn mul(a: [f64; LANES], b: [f64; LANES]) -> [f64; LANES] {
+        std::array::from_fn(|l| a[l] * b[l])
+    }
+    #[inline(always)]
+    fn div(a: [f64; LANES], b: [f64; LANES]) -> [f64; LANES] {
+        std::array::from_fn(|l| a[l] / b[l])
+    }
+    #[inline(always)]
+    fn sqrt(a: [f64; LANES]) -> [f64; LANES] {
+        std::array::from_fn(|l| a[l].sqrt())
+    }
+    /// All ones where a < b (false for NaN, as Rust's `<`).
+    #[inline(always)]
+    fn lt(a: [f64; LANES], b: [f64; LANES]) -> [u64; LANES] {
+        std::array::from_fn(|l| if a[l] < b[l] { u64::MAX } else { 0 })
+    }
+    #[inline(always)]
+    fn ge(a: [f64; LANES], b: [f64; LANES]) -> [u64; LANES] {
+        std::array::from_fn(|l| if a[l] >= b[l] { u64::MAX } else { 0 })
+    }
+    #[inline(always)]
+    fn eq(a: [f64; LANES], b: [f64; LANES]) -> [u64; LANES] {
+        std::array::from_fn(|l| if a[l] == b[l] { u64::MAX } else { 0 })
+    }
+    /// `a` where the mask is all ones, `b` where it is zero.
+    #[inline(always)]
+    fn select(m: [u64; LANES], a: [f64; LANES], b: [f64; LANES]) -> [f64; LANES] {
+        std::array::from_fn(|l| f64::from_bits((a[l].to_bits() & m[l]) | (b[l].to_bits() & !m[l])))
+    }
+}
+
+/// The plain loops: the generic build, and any target.
+#[derive(Clone, Copy)]
+pub(crate) struct Plain;
+impl Arch for Plain {}
+
+#[cfg(target_arch = "x86_64")]
+pub(crate) use x86::{Avx2, Avx512};
+
+#[cfg(target_arch = "x86_64")]
+mod x86 {
+    use super::{Arch, LANES};
+    use std::arch::x86_64::*;
+
+    /// AVX2: two 256-bit registers per lane set. Only inside functions built with
+    /// `target_feature(enable = "avx2")`, on a machine that has it.
+    #[derive(Clone, Copy)]
+    pub(crate) struct Avx2;
+
+    macro_rules! avx2_binop {
+        ($name:ident, $intr:ident) => {
+            #[inline(always)]
+            fn $name(a: [f64; LANES], b: [f64; LANES]) -> [f64; LANES] {
+                let mut o = [0.0; LANES];
+                // SAFETY: LANES = 8 f64 are two unaligned 256-bit loads and stores;
+                // this type is used only where AVX2 is enabled and present.
+                unsafe {
+                    for h in 0..2 {
+                        let (x, y) = (_mm256_loadu_pd(a.as_ptr().add(4 * h)), _mm256_loadu_pd(b.as_ptr().add(4 * h)));
+                        _mm256_storeu_pd(o.as_mut_ptr().add(4 * h), $intr(x, y));
+                    }
+                }
+                o
+            }
+        };
+    }
+    macro_rules! avx2_cmp {
+        ($name:ident, $pred:ident) => {
+            #[inline(always)]
+            fn $name(a: [f64; LANES], b: [f64; LANES]) -> [u64; LANES] {
+                let mut o = [0u64; LANES];
+                // SAFETY: as above.
+                unsafe {
+                    for h in 0..2 {
+                        let (x, y) = (_mm256_loadu_pd(a.as_ptr().add(4 * h)), _mm256_loadu_pd(b.as_ptr().add(4 * h)));
+                        let m = _mm256_castpd_si256(_mm256_cmp_pd::<$pred>(x, y));
+                        _mm256_storeu_si256(o.as_mut_ptr().add(4 * h) as *mut __m256i, m);
+                    }
+                }
+                o
+            }
+        };
+    }
+    impl Arch for Avx2 {
+        avx2_binop!(add, _mm256_add_pd);
+        avx2_binop!(sub, _mm256_sub_pd);
+        avx2_binop!(mul, _mm256_mul_pd);
+        avx2_binop!(div, _mm256_div_pd);
+        avx2_cmp!(lt, _CMP_LT_OQ);
+        avx2_cmp!(ge, _CMP_GE_OQ);
+        avx2_cmp!(eq, _CMP_EQ_OQ);
+        #[inline(always)]
+        fn sqrt(a: [f64; LANES]) -> [f64; LANES] {
+            let mut o = [0.0; LANES];
+            // SAFETY: as above.
+            unsafe {
+                for h in 0..2 {
+                    _mm256_storeu_pd(o.as_mut_ptr().add(4 * h), _mm256_sqrt_pd(_mm256_loadu_pd(a.as_ptr().add(4 * h))));
+                }
+            }
+            o
+        }
+        #[inline(always)]
+        fn select(m: [u64; LANES], a: [f64; LANES], b: [f64; LANES]) -> [f64; LANES] {
+            let mut o = [0.0; LANES];
+            // SAFETY: as above; the mask lanes are all ones or zero, so blendv's sign
+            // test picks whole lanes.
+            unsafe {
+                for h in 0..2 {
+                    let k = _mm256_castsi256_pd(_mm256_loadu_si256(m.as_ptr().add(4 * h) as *const __m256i));
+                    let (x, y) = (_mm256_loadu_pd(a.as_ptr().add(4 * h)), _mm256_loadu_pd(b.as_ptr().add(4 * h)));
+                    _mm256_storeu_pd(o.as_mut_ptr().add(4 * h), _mm256_blendv_pd(y, x, k));
+                }
+            }
+            o
+        }
+    }
+
+    /// AVX-512 (F, DQ): one 512-bit register per lane set. Only inside functions built
+    /// with `target_feature(enable = "avx512f,avx512dq,avx512vl")`, on a machine that has it.
+    #[derive(Clone, Copy)]
+    pub(crate) struct Avx512;
+
+    macro_rules! avx512_binop {
+        ($name:ident, $intr:ident) => {
+            #[inline(always)]
+            fn $name(a: [f64; LANES], b: [f64; LANES]) -> [f64; LANES] {
+                let mut o = [0.0; LANES];
+                // SAFETY: LANES = 8 f64 are one unaligned 512-bit load or store; this
+                // type is used only where AVX-512 is enabled and present.
+                unsafe {
+                    _mm512_storeu_pd(o.as_mut_ptr(), $intr(_mm512_loadu_pd(a.as_ptr()), _mm512_loadu_pd(b.as_ptr())))
+                };
+                o
+            }
+        };
+    }
+    macro_rules! avx512_cmp {
+        ($name:ident, $pred:ident) => {
+            #[inline(always)]
+            fn $name(a: [f64; LANES], b: [f64; LANES]) -> [u64; LANES] {
+                let mut o = [0u64; LANES];
+                // SAFETY: as above.
+                unsafe {
+                    let k = _mm512_cmp_pd_mask::<$pred>(_mm512_loadu_pd(a.as_ptr()), _mm512_loadu_pd(b.as_ptr()));
+                    _mm512_storeu_si512(o.as_mut_ptr() as *mut __m512i, _mm512_movm_epi64(k));
+                }
+                o
+            }
+        };
+    }
+    impl Arch for Avx512 {
+        avx512_binop!(add, _mm512_add_pd);
+        avx512_binop!(sub, _mm512_sub_pd);
+        avx512_binop!(mul, _mm512_mul_pd);
+        avx512_binop!(div, _mm512_div_pd);
+        avx512_cmp!(lt, _CMP_LT_OQ);
+        avx512_cmp!(ge, _CMP_GE_OQ);
+        avx512_cmp!(eq, _CMP_EQ_OQ);
+        #[inline(always)]
+        fn sqrt(a: [f64; LANES]) -> [f64; LANES] {
+            let mut o = [0.0; LANES];
+            // SAFETY: as above.
+            unsafe { _mm512_storeu_pd(o.as_mut_ptr(), _mm512_sqrt_pd(_mm512_loadu_pd(a.as_ptr()))) };
+            o
+        }
+        #[inline(always)]
+        fn select(m: [u64; LANES], a: [f64; LANES], b: [f64; LANES]) -> [f64; LANES] {
+            let mut o = [0.0; LANES];
+            // SAFETY: as above.
+            unsafe {
+                let k = _mm512_movepi64_mask(_mm512_loadu_si512(m.as_ptr() as *const __m512i));
+                _mm512_storeu_pd(
+                    o.as_mut_ptr(),
+                    _mm512_mask_blend_pd(k, _mm512_loadu_pd(b.as_ptr()), _mm512_loadu_pd(a.as_ptr())),
+                );
+            }
+            o
+        }
+    }
+}
 
 /// Contacts per batch: one AVX-512 register of f64, two of AVX2, four of SSE2.
 pub(crate) const LANES: usize = 8;
 
 /// `LANES` f64 values.
 #[derive(Clone, Copy)]
-pub(crate) struct F(pub(crate) [f64; LANES]);
+pub(crate) struct F<A>(pub(crate) [f64; LANES], PhantomData<A>);
 /// A lane mask: all ones where true.
 #[derive(Clone, Copy)]
 pub(crate) struct M([u64; LANES]);
 
 macro_rules! lanewise {
     (|$l:ident| $body:expr) => {
-        F(std::array::from_fn(|$l: usize| $body))
+        F(std::array::from_fn(|$l: usize| $body), PhantomData)
     };
 }
 
-impl F {
+impl<A: Arch> F<A> {
     #[inline(always)]
-    pub(crate) fn splat(v: f64) -> F {
-        F([v; LANES])
+    pub(crate) fn splat(v: f64) -> F<A> {
+        F([v; LANES], PhantomData)
     }
     #[inline(always)]
-    fn sqrt(self) -> F {
-        lanewise!(|l| self.0[l].sqrt())
+    fn sqrt(self) -> F<A> {
+        F(A::sqrt(self.0), PhantomData)
     }
     #[inline(always)]
-    fn abs(self) -> F {
+    fn abs(self) -> F<A> {
         lanewise!(|l| self.0[l].abs())
     }
     #[inline(always)]
-    fn lt(self, o: F) -> M {
-        M(std::array::from_fn(|l| if self.0[l] < o.0[l] { u64::MAX } else { 0 }))
+    fn lt(self, o: F<A>) -> M {
+        M(A::lt(self.0, o.0))
     }
     #[inline(always)]
-    fn gt(self, o: F) -> M {
+    fn gt(self, o: F<A>) -> M {
         o.lt(self)
     }
     #[inline(always)]
-    fn ge(self, o: F) -> M {
-        M(std::array::from_fn(|l| if self.0[l] >= o.0[l] { u64::MAX } else { 0 }))
+    fn ge(self, o: F<A>) -> M {
+        M(A::ge(self.0, o.0))
     }
     #[inline(always)]
-    fn eq(self, o: F) -> M {
-        M(std::array::from_fn(|l| if self.0[l] == o.0[l] { u64::MAX } else { 0 }))
+    fn eq(self, o: F<A>) -> M {
+        M(A::eq(self.0, o.0))
     }
 }
 
@@ -89,54 +286,54 @@ impl M {
     }
     /// `a` where the mask is set, `b` elsewhere (bit for bit).
     #[inline(always)]
-    fn select(self, a: F, b: F) -> F {
-        lanewise!(|l| f64::from_bits((a.0[l].to_bits() & self.0[l]) | (b.0[l].to_bits() & !self.0[l])))
+    fn select<A: Arch>(self, a: F<A>, b: F<A>) -> F<A> {
+        F(A::select(self.0, a.0, b.0), PhantomData)
     }
     #[inline(always)]
-    fn select_v(self, a: V, b: V) -> V {
+    fn select_v<A: Arch>(self, a: V<A>, b: V<A>) -> V<A> {
         V { x: self.select(a.x, b.x), y: self.select(a.y, b.y), z: self.select(a.z, b.z) }
     }
 }
 
 macro_rules! binop {
-    ($tr:ident, $f:ident, $op:tt) => {
-        impl $tr for F {
-            type Output = F;
+    ($tr:ident, $f:ident) => {
+        impl<A: Arch> $tr for F<A> {
+            type Output = F<A>;
             #[inline(always)]
-            fn $f(self, o: F) -> F {
-                lanewise!(|l| self.0[l] $op o.0[l])
+            fn $f(self, o: F<A>) -> F<A> {
+                F(A::$f(self.0, o.0), PhantomData)
             }
         }
     };
 }
-binop!(Add, add, +);
-binop!(Sub, sub, -);
-binop!(Mul, mul, *);
-binop!(Div, div, /);
+binop!(Add, add);
+binop!(Sub, sub);
+binop!(Mul, mul);
+binop!(Div, div);
 
-impl Neg for F {
-    type Output = F;
+impl<A: Arch> Neg for F<A> {
+    type Output = F<A>;
     #[inline(always)]
-    fn neg(self) -> F {
+    fn neg(self) -> F<A> {
         lanewise!(|l| -self.0[l])
     }
 }
 
 /// `LANES` vectors, as [`V3`] does them.
 #[derive(Clone, Copy)]
-pub(crate) struct V {
-    pub(crate) x: F,
-    pub(crate) y: F,
-    pub(crate) z: F,
+pub(crate) struct V<A> {
+    pub(crate) x: F<A>,
+    pub(crate) y: F<A>,
+    pub(crate) z: F<A>,
 }
 
-impl V {
+impl<A: Arch> V<A> {
     #[inline(always)]
-    fn zero() -> V {
+    fn zero() -> V<A> {
         V { x: F::splat(0.0), y: F::splat(0.0), z: F::splat(0.0) }
     }
     #[inline(always)]
-    pub(crate) fn gather(f: impl Fn(usize) -> V3) -> V {
+    pub(crate) fn gather(f: impl Fn(usize) -> V3) -> V<A> {
         let v: [V3; LANES] = std::array::from_fn(f);
         V { x: lanewise!(|l| v[l].x), y: lanewise!(|l| v[l].y), z: lanewise!(|l| v[l].z) }
     }
@@ -145,66 +342,66 @@ impl V {
         V3::new(self.x.0[l], self.y.0[l], self.z.0[l])
     }
     #[inline(always)]
-    fn dot(self, o: V) -> F {
+    fn dot(self, o: V<A>) -> F<A> {
         self.x * o.x + self.y * o.y + self.z * o.z
     }
     #[inline(always)]
-    fn cross(self, o: V) -> V {
+    fn cross(self, o: V<A>) -> V<A> {
         V { x: self.y * o.z - self.z * o.y, y: self.z * o.x - self.x * o.z, z: self.x * o.y - self.y * o.x }
     }
     #[inline(always)]
-    fn norm2(self) -> F {
+    fn norm2(self) -> F<A> {
         self.dot(self)
     }
     #[inline(always)]
-    fn norm(self) -> F {
+    fn norm(self) -> F<A> {
         self.norm2().sqrt()
     }
     #[inline(always)]
-    fn normalized(self) -> V {
+    fn normalized(self) -> V<A> {
         self / self.norm()
     }
 }
 
-impl Add for V {
-    type Output = V;
+impl<A: Arch> Add for V<A> {
+    type Output = V<A>;
     #[inline(always)]
-    fn add(self, o: V) -> V {
+    fn add(self, o: V<A>) -> V<A> {
         V { x: self.x + o.x, y: self.y + o.y, z: self.z + o.z }
     }
 }
-impl Sub for V {
-    type Output = V;
+impl<A: Arch> Sub for V<A> {
+    type Output = V<A>;
     #[inline(always)]
-    fn sub(self, o: V) -> V {
+    fn sub(self, o: V<A>) -> V<A> {
         V { x: self.x - o.x, y: self.y - o.y, z: self.z - o.z }
     }
 }
-impl Mul<F> for V {
-    type Output = V;
+impl<A: Arch> Mul<F<A>> for V<A> {
+    type Output = V<A>;
     #[inline(always)]
-    fn mul(self, s: F) -> V {
+    fn mul(self, s: F<A>) -> V<A> {
         V { x: self.x * s, y: self.y * s, z: self.z * s }
     }
 }
-impl Div<F> for V {
-    type Output = V;
+impl<A: Arch> Div<F<A>> for V<A> {
+    type Output = V<A>;
     #[inline(always)]
-    fn div(self, s: F) -> V {
+    fn div(self, s: F<A>) -> V<A> {
         V { x: self.x / s, y: self.y / s, z: self.z / s }
     }
 }
 
 /// `LANES` quaternions, rotating as [`Quat`] does.
 #[derive(Clone, Copy)]
-pub(crate) struct Q {
-    w: F,
-    u: V,
+pub(crate) struct Q<A> {
+    w: F<A>,
+    u: V<A>,
 }
 
-impl Q {
+impl<A: Arch> Q<A> {
     #[inline(always)]
-    pub(crate) fn gather(f: impl Fn(usize) -> Quat) -> Q {
+    pub(crate) fn gather(f: impl Fn(usize) -> Quat) -> Q<A> {
         let q: [Quat; LANES] = std::array::from_fn(f);
         Q {
             w: lanewise!(|l| q[l].w),
@@ -212,30 +409,30 @@ impl Q {
         }
     }
     #[inline(always)]
-    fn rotate(self, v: V) -> V {
+    fn rotate(self, v: V<A>) -> V<A> {
         let t = self.u.cross(v) * F::splat(2.0);
         v + t * self.w + self.u.cross(t)
     }
     #[inline(always)]
-    fn rotate_inverse(self, v: V) -> V {
+    fn rotate_inverse(self, v: V<A>) -> V<A> {
         Q { w: self.w, u: V { x: -self.u.x, y: -self.u.y, z: -self.u.z } }.rotate(v)
     }
 }
 
 /// The state of `LANES` contacts ([`Contact`] without the monomer ids).
 #[derive(Clone, Copy)]
-pub(crate) struct ContactLanes {
-    pub(crate) n1: V,
-    pub(crate) n2: V,
-    pub(crate) twist: F,
-    pub(crate) delta_prev: F,
-    pub(crate) normal_prev: V,
-    pub(crate) y_prev: F,
+pub(crate) struct ContactLanes<A> {
+    pub(crate) n1: V<A>,
+    pub(crate) n2: V<A>,
+    pub(crate) twist: F<A>,
+    pub(crate) delta_prev: F<A>,
+    pub(crate) normal_prev: V<A>,
+    pub(crate) y_prev: F<A>,
 }
 
-impl ContactLanes {
+impl<A: Arch> ContactLanes<A> {
     #[inline(always)]
-    pub(crate) fn gather(c: &[&Contact; LANES]) -> ContactLanes {
+    pub(crate) fn gather(c: &[&Contact; LANES]) -> ContactLanes<A> {
         ContactLanes {
             n1: V::gather(|l| c[l].n1),
             n2: V::gather(|l| c[l].n2),
@@ -259,25 +456,25 @@ impl ContactLanes {
 
 /// What `LANES` contacts put out: forces, torques, whether each broke, and each lane's
 /// losses (added to the books by the caller, lane by lane, where `*_on` is set).
-pub(crate) struct PairLanes {
+pub(crate) struct PairLanes<A> {
     /// Bit l set: lane l broke.
     pub(crate) broke: u32,
-    pub(crate) force_i: V,
-    pub(crate) torque_i: V,
-    pub(crate) torque_j: V,
-    pub(crate) damping: F,
-    pub(crate) sliding: F,
+    pub(crate) force_i: V<A>,
+    pub(crate) torque_i: V<A>,
+    pub(crate) torque_j: V<A>,
+    pub(crate) damping: F<A>,
+    pub(crate) sliding: F<A>,
     /// Bit l set: lane l slid (its `sliding` loss is booked); likewise below.
     pub(crate) slid: u32,
-    pub(crate) rolling: F,
+    pub(crate) rolling: F<A>,
     pub(crate) rolled: u32,
-    pub(crate) twisting: F,
+    pub(crate) twisting: F<A>,
     pub(crate) twisted: u32,
 }
 
 /// h(t) and h'(t) of [`crate::jkr`], lane by lane.
 #[inline(always)]
-fn jkr_h(t: F) -> (F, F) {
+fn jkr_h<A: Arch>(t: F<A>) -> (F<A>, F<A>) {
     let a = F::splat(Y_BREAK);
     let p = F::splat(18.0) * a * a + F::splat(12.0) * a * t + F::splat(3.0) * t * t;
     let sp = p.sqrt();
@@ -287,7 +484,7 @@ fn jkr_h(t: F) -> (F, F) {
 /// [`crate::jkr::jkr_sqrt_radius_ratio_near`], lane by lane: the same iterates, a lane
 /// leaving the Newton loop where the scalar solve leaves it.
 #[inline(always)]
-fn jkr_sqrt_radius_ratio_near(delta_over_delta0: F, y_guess: F) -> F {
+fn jkr_sqrt_radius_ratio_near<A: Arch>(delta_over_delta0: F<A>, y_guess: F<A>) -> F<A> {
     let zero = F::splat(0.0);
     let s = delta_over_delta0 - F::splat(DELTA_RATIO_BREAK);
     let s = s.gt(zero).select(s, zero);
@@ -329,7 +526,7 @@ fn jkr_sqrt_radius_ratio_near(delta_over_delta0: F, y_guess: F) -> F {
 
 /// [`crate::laws::alpha`], lane by lane.
 #[inline(always)]
-fn alpha(n: V, d: V) -> F {
+fn alpha<A: Arch>(n: V<A>, d: V<A>) -> F<A> {
     let d2 = d.norm2();
     let nd = n.dot(d);
     d2.eq(F::splat(0.0)).select(F::splat(1.0), F::splat(1.0) / (F::splat(1.0) - nd * nd / d2))
@@ -339,19 +536,19 @@ fn alpha(n: V, d: V) -> F {
 /// every lane; lanes that broke (`broke`) must be discarded and given to the scalar law.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-pub(crate) fn pair_contact_step(
+pub(crate) fn pair_contact_step<A: Arch>(
     k: &ContactConstants,
     model: &Model,
     dt: f64,
     inertia: f64,
-    xi: V,
-    xj: V,
-    qi: Q,
-    qj: Q,
-    delta_omega: V,
-    delta_torque_old: V,
-    c: &mut ContactLanes,
-) -> PairLanes {
+    xi: V<A>,
+    xj: V<A>,
+    qi: Q<A>,
+    qj: Q<A>,
+    delta_omega: V<A>,
+    delta_torque_old: V<A>,
+    c: &mut ContactLanes<A>,
+) -> PairLanes<A> {
     let zero = F::splat(0.0);
     let dvec = xi - xj;
     let d = dvec.norm();
