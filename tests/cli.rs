@@ -572,3 +572,54 @@ fn states_and_aggregates_export_for_viewers() {
     assert_eq!(a.lines().next().unwrap(), np);
     assert!(run_err(&["export", state.to_str().unwrap(), "--format", "json"]).contains("extxyz or vtk"));
 }
+
+/// `BOUNCEMAP_SIMD` forces the CPU contact pass's instruction set: a collision's first
+/// steps give the same final state, byte for byte, on every path this machine has (the
+/// test prints which ran), on one thread and two; a name that is not a path, or a path
+/// the machine lacks, is refused by name.
+#[test]
+fn every_simd_path_the_machine_has_gives_the_same_collision() {
+    let scene = tmp("simd-scene.json");
+    run_ok(&[
+        "collide",
+        "--projectile",
+        "cpe:d=8,phi=0.4,seed=1",
+        "--target",
+        "cpe:d=8,phi=0.4,seed=2",
+        "--velocity-m-s",
+        "3",
+        "--write-scene",
+        scene.to_str().unwrap(),
+    ]);
+    let mut s: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&scene).unwrap()).unwrap();
+    s["duration_s"] = serde_json::json!(3e-7);
+    std::fs::write(&scene, s.to_string()).unwrap();
+    let run = |path: &str, threads: &str| {
+        let state = tmp(&format!("simd-{path}-{threads}.json"));
+        let out = bin()
+            .env("BOUNCEMAP_SIMD", path)
+            .args(["simulate", scene.to_str().unwrap(), "--threads", threads, "--final-state"])
+            .arg(&state)
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{path}: {}", String::from_utf8_lossy(&out.stderr));
+        std::fs::read(&state).unwrap()
+    };
+    let reference = run("scalar", "1");
+    for p in kernel::simd::SimdPath::ALL {
+        if !p.supported() {
+            eprintln!("{}: not run (this CPU lacks it)", p.name());
+            let out = bin().env("BOUNCEMAP_SIMD", p.name()).args(["gpus"]).output().unwrap();
+            assert!(String::from_utf8_lossy(&out.stderr).contains("not supported by this CPU"));
+            continue;
+        }
+        for threads in ["1", "2"] {
+            assert!(run(p.name(), threads) == reference, "{} on {threads} thread(s) differs from scalar", p.name());
+        }
+        eprintln!("{}: ran, the scalar path's final state on 1 and 2 threads", p.name());
+    }
+    let out = bin().env("BOUNCEMAP_SIMD", "sse9").args(["simulate", scene.to_str().unwrap()]).output().unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("BOUNCEMAP_SIMD") && err.contains("auto, avx512, avx2, generic, scalar"), "{err}");
+}
