@@ -192,7 +192,7 @@ impl PairLaw<'_> {
                     sums.broken.push((base + local) as u32);
                     continue;
                 }
-                state.scatter(l, &mut cs[local]);
+                state.scatter(l, r.corrected & (1 << l) != 0, &mut cs[local]);
                 outs[local] = ContactOut {
                     force_i: r.force_i.lane(l),
                     torque_i: r.torque_i.lane(l),

@@ -444,9 +444,13 @@ impl<A: Arch> ContactLanes<A> {
     }
     /// Write lane `l` back into its contact.
     #[inline(always)]
-    pub(crate) fn scatter(&self, l: usize, c: &mut Contact) {
-        c.n1 = self.n1.lane(l);
-        c.n2 = self.n2.lane(l);
+    /// Write lane `l` back into its contact; the pointers only where an inelastic
+    /// limit moved them (`out.corrected`), the rest of the time they are as loaded.
+    pub(crate) fn scatter(&self, l: usize, pointers_moved: bool, c: &mut Contact) {
+        if pointers_moved {
+            c.n1 = self.n1.lane(l);
+            c.n2 = self.n2.lane(l);
+        }
         c.twist = self.twist.0[l];
         c.delta_prev = self.delta_prev.0[l];
         c.normal_prev = self.normal_prev.lane(l);
@@ -470,6 +474,8 @@ pub(crate) struct PairLanes<A> {
     pub(crate) rolled: u32,
     pub(crate) twisting: F<A>,
     pub(crate) twisted: u32,
+    /// Bit l set: lane l's pointers were moved onto a limit (stored n1, n2 change).
+    pub(crate) corrected: u32,
 }
 
 /// h(t) and h'(t) of [`crate::jkr`], lane by lane.
@@ -582,6 +588,7 @@ pub(crate) fn pair_contact_step<A: Arch>(
         rolled: 0,
         twisting: zero,
         twisted: 0,
+        corrected: 0,
     };
     c.delta_prev = delta;
     if !tangential {
@@ -625,6 +632,7 @@ pub(crate) fn pair_contact_step<A: Arch>(
             corrected = M(std::array::from_fn(|l| corrected.0[l] | over.0[l]));
         }
     }
+    out.corrected = corrected.bits();
     if corrected.any() {
         c.n1 = corrected.select_v(qi.rotate_inverse(n1), c.n1);
         c.n2 = corrected.select_v(qj.rotate_inverse(n2), c.n2);
