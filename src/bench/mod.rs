@@ -50,6 +50,11 @@ pub enum Which {
         /// first `--steps` after touch) timed beside the ball.
         #[arg(long)]
         no_collision: bool,
+        /// Also time the ball on one thread on each of these instruction sets of the
+        /// contact pass (avx512, avx2, generic, scalar; `all`: every one this machine
+        /// has), interleaved in the same rounds: what the SIMD paths buy, side by side.
+        #[arg(long, value_delimiter = ',')]
+        simd: Vec<String>,
         /// cpu (the thread counts above, beside LAMMPS) or gpu (every precision mode
         /// the adapter supports, at each of `--monomers`).
         #[arg(long, default_value = "cpu", value_parser = ["cpu", "gpu"])]
@@ -379,8 +384,26 @@ pub fn run(which: Which) -> Result<()> {
             accuracy::run(&dt_s, diameter_um, velocity_m_s, max_time_us, adapter.as_deref(), &out_prefix)?
         }
         Which::Kernel {
-            threads, steps, warmup, radius_cells, lammps_input, no_lammps, repeat, no_collision, ..
+            threads,
+            steps,
+            warmup,
+            radius_cells,
+            lammps_input,
+            no_lammps,
+            repeat,
+            no_collision,
+            simd,
+            ..
         } => {
+            use kernel::simd::{self as ks, SimdPath};
+            let default_path = ks::default_path();
+            eprintln!("CPU contact pass: {} (BOUNCEMAP_SIMD forces another)", default_path.name());
+            let paths: Vec<SimdPath> = if simd.iter().any(|s| s == "all") {
+                SimdPath::available()
+            } else {
+                simd.iter().map(|s| SimdPath::parse(s)).collect::<Result<_, _>>()?
+            };
+            let mut path_samples: Vec<Vec<f64>> = vec![Vec::new(); paths.len()];
             let scene = ball_scene(radius_cells, kernel::scene::default_effects());
             let mut samples: Vec<Vec<f64>> = vec![Vec::new(); threads.len()];
             let mut monomers = 0;
@@ -404,6 +427,18 @@ pub fn run(which: Which) -> Result<()> {
                         coll_samples[k].push(sps_c * nc as f64);
                     }
                 }
+                for (k, &p) in paths.iter().enumerate() {
+                    ks::set_default(p)?;
+                    let timed = time_steps(&scene, Some(1), warmup, steps);
+                    ks::set_default(default_path)?;
+                    let (sps, n) = timed?;
+                    eprintln!(
+                        "round {round}: fcc ball, 1 thread, {}: {:.3e} monomer-steps/s",
+                        p.name(),
+                        sps * n as f64
+                    );
+                    path_samples[k].push(sps * n as f64);
+                }
                 if round == 0 {
                     memory.push(("fcc ball", monomers, bytes_per_monomer(&scene)?));
                     if let Some(state) = &collision {
@@ -417,7 +452,7 @@ pub fn run(which: Which) -> Result<()> {
                             eprintln!("LAMMPS, 1 core: {atoms} atoms, {v:.3e} atom-steps/s");
                             lammps = Some((v, atoms, st));
                         }
-                        None => eprintln!("LAMMPS (lmp) not installed: peer not measured (apt-get install lammps)"),
+                        None => eprintln!("LAMMPS (lmp) not installed: peer not measured (scripts/install-peers.sh)"),
                     }
                 }
             }
@@ -445,6 +480,22 @@ pub fn run(which: Which) -> Result<()> {
                 rows.push(("LAMMPS granular (jkr, mindlin, sds, marshall), 1 core".into(), 1, atoms, v, v));
             }
             let lammps_rate = lammps.map(|l| l.0);
+            if !paths.is_empty() {
+                let median = |v: &[f64]| {
+                    let mut v = v.to_vec();
+                    v.sort_by(|a, b| a.partial_cmp(b).unwrap());
+                    (v[v.len() - 1], v[v.len() / 2])
+                };
+                let scalar = paths.iter().position(|p| *p == SimdPath::Scalar).map(|k| median(&path_samples[k]).1);
+                println!("| contact pass (fcc ball, 1 thread) | best monomer-steps/s | median | median / scalar |");
+                println!("|---|---|---|---|");
+                for (k, p) in paths.iter().enumerate() {
+                    let (best, med) = median(&path_samples[k]);
+                    let vs = scalar.map(|s| format!("{:.2}x", med / s)).unwrap_or("-".into());
+                    println!("| {} | {best:.3e} | {med:.3e} | {vs} |", p.name());
+                }
+                println!();
+            }
             // Each scene against its own one-thread run.
             let own_1 = |name: &str| {
                 let coll = name.contains("collision");
