@@ -15,7 +15,7 @@
 
 use crate::engine::{Engine, EngineInfo, RunOutcome, Snapshot};
 use crate::jkr::{jkr_potential_ratio, jkr_sqrt_radius_ratio};
-use crate::laws::lanes::{self, Arch, ContactLanes, Plain, LANES, Q, V};
+use crate::laws::lanes::{self, Arch, ContactLanes, Plain, F, LANES, Q, V};
 use crate::laws::{pair_contact, pair_potentials, wall_contact, Contact, ContactOut, PairBooks, Pass, WallContact};
 use crate::ledger::{Dissipation, LedgerRow, Potentials};
 use crate::material::{ContactConstants, Derived, Material};
@@ -225,6 +225,87 @@ impl PairLaw<'_> {
         }
         sums.diss = books;
         sums
+    }
+}
+
+/// The predictor (step 1 of docs/physics.md §8) on a chunk of particles: x ← x + v dt +
+/// F dt²/2m, q ← exp(θ/2) q normalised; returns the chunk's largest squared move since
+/// the candidate lists were built. Eight particles at a time on the lane code of the
+/// engine's path (the same operations in the same order as the scalar loop, so the same
+/// bits), the chunk's last few one at a time.
+struct Predict<'a> {
+    vel: &'a [V3],
+    omega: &'a [V3],
+    force: &'a [V3],
+    torque: &'a [V3],
+    at_build: &'a [V3],
+    dt: f64,
+    half_dt2_m: f64,
+    half_dt2_i: f64,
+}
+
+impl Predict<'_> {
+    fn chunk(&self, simd: SimdPath, base: usize, ps: &mut [V3], qs: &mut [Quat]) -> f64 {
+        match simd {
+            SimdPath::Scalar => self.scalar(base, 0, ps, qs, 0.0),
+            SimdPath::Generic => self.lanes::<Plain>(base, ps, qs),
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: the path is chosen only where `SimdPath::supported` found the features.
+            SimdPath::Avx2 => unsafe { self.lanes_avx2(base, ps, qs) },
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: as above.
+            SimdPath::Avx512 => unsafe { self.lanes_avx512(base, ps, qs) },
+            #[cfg(not(target_arch = "x86_64"))]
+            SimdPath::Avx2 | SimdPath::Avx512 => self.lanes::<Plain>(base, ps, qs),
+        }
+    }
+
+    /// Particles `from..` of the chunk one at a time.
+    #[inline(always)]
+    fn scalar(&self, base: usize, from: usize, ps: &mut [V3], qs: &mut [Quat], mut worst: f64) -> f64 {
+        let (dt, half_dt2_m, half_dt2_i) = (self.dt, self.half_dt2_m, self.half_dt2_i);
+        for l in from..ps.len() {
+            let p = base + l;
+            ps[l] += self.vel[p] * dt + self.force[p] * half_dt2_m;
+            let theta = self.omega[p] * dt + self.torque[p] * half_dt2_i;
+            qs[l] = Quat::from_rotation_vector(theta).then_after(qs[l]).normalized();
+            worst = worst.max((ps[l] - self.at_build[p]).norm2());
+        }
+        worst
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn lanes_avx2(&self, base: usize, ps: &mut [V3], qs: &mut [Quat]) -> f64 {
+        self.lanes::<lanes::Avx2>(base, ps, qs)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,avx512dq,avx512vl")]
+    unsafe fn lanes_avx512(&self, base: usize, ps: &mut [V3], qs: &mut [Quat]) -> f64 {
+        self.lanes::<lanes::Avx512>(base, ps, qs)
+    }
+
+    #[inline(always)]
+    fn lanes<A: Arch>(&self, base: usize, ps: &mut [V3], qs: &mut [Quat]) -> f64 {
+        let (dt, m, i) = (F::<A>::splat(self.dt), F::splat(self.half_dt2_m), F::splat(self.half_dt2_i));
+        let mut worst: f64 = 0.0;
+        let mut l0 = 0;
+        while l0 + LANES <= ps.len() {
+            let p0 = base + l0;
+            let x = V::<A>::gather(|l| ps[l0 + l]);
+            let x = x + (V::gather(|l| self.vel[p0 + l]) * dt + V::gather(|l| self.force[p0 + l]) * m);
+            let theta = V::<A>::gather(|l| self.omega[p0 + l]) * dt + V::gather(|l| self.torque[p0 + l]) * i;
+            let q = Q::from_rotation_vector(theta).then_after(Q::gather(|l| qs[l0 + l])).normalized();
+            let moved = (x - V::gather(|l| self.at_build[p0 + l])).norm2();
+            for l in 0..LANES {
+                ps[l0 + l] = x.lane(l);
+                qs[l0 + l] = q.lane(l);
+                worst = worst.max(moved.0[l]);
+            }
+            l0 += LANES;
+        }
+        self.scalar(base, l0, ps, qs, worst)
     }
 }
 
@@ -736,24 +817,23 @@ impl CpuSim {
         let half_dt2_m = 0.5 * dt * dt / m;
         let half_dt2_i = 0.5 * dt * dt / inertia;
         // 1. predict
-        let (vel, omega, force, torque, at_build) =
-            (&self.vel, &self.omega, &self.force, &self.torque, &self.pos_at_build);
+        let predict = Predict {
+            vel: &self.vel,
+            omega: &self.omega,
+            force: &self.force,
+            torque: &self.torque,
+            at_build: &self.pos_at_build,
+            dt,
+            half_dt2_m,
+            half_dt2_i,
+        };
+        let simd = self.simd;
         let max_disp2 = self
             .pos
             .par_chunks_mut(CHUNK)
             .zip(self.quat.par_chunks_mut(CHUNK))
             .enumerate()
-            .map(|(ci, (ps, qs))| {
-                let mut worst: f64 = 0.0;
-                for (l, (x, q)) in ps.iter_mut().zip(qs.iter_mut()).enumerate() {
-                    let p = ci * CHUNK + l;
-                    *x += vel[p] * dt + force[p] * half_dt2_m;
-                    let theta = omega[p] * dt + torque[p] * half_dt2_i;
-                    *q = Quat::from_rotation_vector(theta).then_after(*q).normalized();
-                    worst = worst.max((*x - at_build[p]).norm2());
-                }
-                worst
-            })
+            .map(|(ci, (ps, qs))| predict.chunk(simd, ci * CHUNK, ps, qs))
             .reduce(|| 0.0, f64::max);
         self.time += dt;
         self.step_count += 1;
@@ -1032,6 +1112,47 @@ mod tests {
         let walled = CpuSim::new(&scene(r#"["walls"]"#, r#"[{"point_m": [0,0,-1], "normal": [0,0,1]}]"#)).unwrap();
         assert_eq!(walled.wall_contacts.len(), 2);
         assert_eq!(walled.wall_force.len(), 2);
+    }
+
+    /// The predictor on every path gives the scalar loop's bits: random states whose
+    /// rotation per step spans 1e-9 to 1e-1 rad (both sides of the series' 1e-5 switch),
+    /// a count that leaves a remainder.
+    #[test]
+    fn every_simd_path_predicts_the_scalar_bits() {
+        use crate::rng::Rng;
+        let mut rng = Rng::new(3);
+        let mut u = move || rng.uniform();
+        let n = 2051;
+        let mut v3 = |scale: f64| -> Vec<V3> {
+            (0..n).map(|_| V3::new(u() - 0.5, u() - 0.5, u() - 0.5) * scale * 10f64.powf(-8.0 * u())).collect()
+        };
+        let (pos, vel, force, torque) = (v3(1e-5), v3(10.0), v3(1e-6), v3(1e-15));
+        let omega = v3(3e8);
+        let at_build: Vec<V3> = pos.iter().map(|p| *p * 0.999).collect();
+        let quat: Vec<Quat> =
+            (0..n).map(|k| Quat::from_rotation_vector(V3::new(k as f64, 1.0, -2.0) * 1e-3).normalized()).collect();
+        let predict = Predict {
+            vel: &vel,
+            omega: &omega,
+            force: &force,
+            torque: &torque,
+            at_build: &at_build,
+            dt: 3e-10,
+            half_dt2_m: 0.5 * 9e-20 / 2.0e-15,
+            half_dt2_i: 0.5 * 9e-20 / 3.0e-28,
+        };
+        let run = |path: SimdPath| {
+            let (mut ps, mut qs) = (pos.clone(), quat.clone());
+            let worst = predict.chunk(path, 0, &mut ps, &mut qs);
+            (format!("{ps:?}"), format!("{qs:?}"), worst.to_bits())
+        };
+        let reference = run(SimdPath::Scalar);
+        for path in SimdPath::available() {
+            assert!(run(path) == reference, "{}: the predictor differs from the scalar loop", path.name());
+            eprintln!("{}: the scalar predictor's bits", path.name());
+        }
+        let angles: Vec<f64> = (0..n).map(|k| (omega[k] * 3e-10).norm()).collect();
+        assert!(angles.iter().any(|&a| a < 1e-5) && angles.iter().any(|&a| a > 1e-5), "both branches taken");
     }
 
     /// Every SIMD path this machine has gives the scalar law's bits on random contacts

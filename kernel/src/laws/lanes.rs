@@ -350,7 +350,7 @@ impl<A: Arch> V<A> {
         V { x: self.y * o.z - self.z * o.y, y: self.z * o.x - self.x * o.z, z: self.x * o.y - self.y * o.x }
     }
     #[inline(always)]
-    fn norm2(self) -> F<A> {
+    pub(crate) fn norm2(self) -> F<A> {
         self.dot(self)
     }
     #[inline(always)]
@@ -416,6 +416,50 @@ impl<A: Arch> Q<A> {
     #[inline(always)]
     fn rotate_inverse(self, v: V<A>) -> V<A> {
         Q { w: self.w, u: V { x: -self.u.x, y: -self.u.y, z: -self.u.z } }.rotate(v)
+    }
+    #[inline(always)]
+    pub(crate) fn lane(&self, l: usize) -> Quat {
+        Quat { w: self.w.0[l], x: self.u.x.0[l], y: self.u.y.0[l], z: self.u.z.0[l] }
+    }
+    /// [`Quat::from_rotation_vector`], lane by lane: the series where the angle is
+    /// below 1e-5, libm's cos and sin (one lane at a time) where it is not.
+    #[inline(always)]
+    pub(crate) fn from_rotation_vector(theta: V<A>) -> Q<A> {
+        let angle = theta.norm();
+        let half = F::splat(0.5) * angle;
+        let h2 = half * half;
+        let one = F::splat(1.0);
+        let mut c = one - h2 * F::splat(0.5) + h2 * h2 / F::splat(24.0);
+        let mut s_over_angle = F::splat(0.5) * (one - h2 / F::splat(6.0) + h2 * h2 / F::splat(120.0));
+        let large = angle.lt(F::splat(1e-5)).not();
+        if large.any() {
+            for l in 0..LANES {
+                if large.0[l] != 0 {
+                    c.0[l] = libm::cos(half.0[l]);
+                    s_over_angle.0[l] = libm::sin(half.0[l]) / angle.0[l];
+                }
+            }
+        }
+        Q { w: c, u: theta * s_over_angle }
+    }
+    /// [`Quat::then_after`]: the rotation `o` followed by `self`.
+    #[inline(always)]
+    pub(crate) fn then_after(self, o: Q<A>) -> Q<A> {
+        let (s, u) = (self, self.u);
+        Q {
+            w: s.w * o.w - u.x * o.u.x - u.y * o.u.y - u.z * o.u.z,
+            u: V {
+                x: s.w * o.u.x + u.x * o.w + u.y * o.u.z - u.z * o.u.y,
+                y: s.w * o.u.y - u.x * o.u.z + u.y * o.w + u.z * o.u.x,
+                z: s.w * o.u.z + u.x * o.u.y - u.y * o.u.x + u.z * o.w,
+            },
+        }
+    }
+    /// [`Quat::normalized`].
+    #[inline(always)]
+    pub(crate) fn normalized(self) -> Q<A> {
+        let n = (self.w * self.w + self.u.x * self.u.x + self.u.y * self.u.y + self.u.z * self.u.z).sqrt();
+        Q { w: self.w / n, u: V { x: self.u.x / n, y: self.u.y / n, z: self.u.z / n } }
     }
 }
 
