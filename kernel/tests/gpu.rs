@@ -455,3 +455,108 @@ fn wgsl_pair_contact_matches_the_rust_law() {
         assert!(skipped * 20 <= cases, "{p:?}: {skipped} cases on another branch");
     }
 }
+
+/// The twin of `wall_contact` (issue 18's first piece: the wall law in WGSL, beside the
+/// Rust one) against the Rust function on random wall contacts: overlaps from beyond the
+/// break distance to 50 δ0 (the wall's constants, reduced radius r), random walls and
+/// orientations, the pointer tilted off −normal by up to 3e-3 (past the rolling limit),
+/// anchors off the contact point by up to 3 ζ_c (past the sliding limit), twists past
+/// theirs, random spins. Each output relative to its scale (F_c, F_c r, r, F_c δ_c) or
+/// its own size: f64 to 1e-9, mixed and f32 to 1e-2 (the inelastic loss to 2e-2, as for
+/// pairs); cases where the two took another branch (a limit hit by one side at f32
+/// round-off) are left out, at most 5 %. Some cases of every branch are asserted.
+#[test]
+fn wgsl_wall_contact_matches_the_rust_law() {
+    use kernel::math::{Quat, V3};
+    use kernel::rng::Rng;
+    fn unit(rng: &mut Rng) -> V3 {
+        V3::new(rng.uniform() - 0.5, rng.uniform() - 0.5, rng.uniform() - 0.5).normalized()
+    }
+    let g = gpu();
+    let cpu = CpuSim::new(&head_on(1.0, &full_model(), 3e-10)).unwrap();
+    let (w, model, inertia) = (cpu.derived.wall, cpu.model, cpu.derived.inertia);
+    let mut rng = Rng::new(21);
+    let mut vals = Vec::new();
+    let cases = 4096;
+    for _ in 0..cases {
+        let normal = unit(&mut rng);
+        let a = unit(&mut rng);
+        let in_plane = (a - normal * a.dot(normal)).normalized();
+        let other = normal.cross(in_plane);
+        let q = Quat::from_rotation_vector(unit(&mut rng) * (3.0 * rng.uniform())).normalized();
+        let delta = -1.2 * w.delta_c + (50.0 * w.delta0 + 1.2 * w.delta_c) * rng.uniform().powi(2);
+        let rel = normal * (R - delta) + in_plane * (1e-6 * rng.uniform());
+        let n1w = (-normal + unit(&mut rng) * (3e-3 * rng.uniform())).normalized();
+        let slide = (in_plane * (rng.uniform() - 0.5) + other * (rng.uniform() - 0.5)) * (6.0 * w.crit_slide);
+        let mut case = Vec::with_capacity(25);
+        case.extend(rel.to_array());
+        case.extend(q.to_array());
+        case.extend((unit(&mut rng) * (1e6 * rng.uniform())).to_array());
+        case.extend((unit(&mut rng) * (1e-16 * rng.uniform())).to_array());
+        case.extend(normal.to_array());
+        case.extend(q.rotate_inverse(n1w).to_array());
+        case.extend((rel + n1w * R + slide).to_array());
+        case.push((rng.uniform() - 0.5) * 2.4 * w.crit_twist);
+        case.push(delta + (rng.uniform() - 0.5) * 0.02 * w.delta0);
+        case.push(R - rel.dot(normal));
+        vals.push(case);
+    }
+    let input: Vec<f64> = vals.iter().flatten().copied().collect();
+    let scale = |q: usize| match q {
+        1..=3 => w.f_c,
+        4..=6 => w.f_c * R,
+        7..=9 => 1.0,
+        10..=12 => R,
+        13 => w.crit_twist,
+        14 => w.delta0,
+        _ => w.f_c * w.delta_c,
+    };
+    // Every branch is met on the Rust side: broken, held, past each limit.
+    let rust: Vec<[f64; 20]> =
+        vals.iter().map(|c| kernel::laws::wall_contact_flat(&w, &model, 3e-10, inertia, c)).collect();
+    let broken = rust.iter().filter(|o| o[0] < 0.5).count();
+    let slid = vals
+        .iter()
+        .zip(&rust)
+        .filter(|(c, o)| o[0] > 0.5 && (o[10] - c[19]).abs() + (o[11] - c[20]).abs() + (o[12] - c[21]).abs() > 0.0)
+        .count();
+    eprintln!("{broken} of {cases} broke, {slid} moved their anchor (sliding or rolling limit)");
+    assert!(broken > 50 && slid > 50 && cases - broken > 2000, "the cases cover every branch");
+    for p in modes(&g) {
+        let out = kernel::gpu::eval_wall_twin(&g, &cpu.derived, &model, p, &input).unwrap();
+        let tol = if p == Precision::F64 { 1e-9 } else { 1e-2 };
+        let (mut skipped, mut worst, mut worst_at) = (0, 0.0f64, (0, 0));
+        for (c, rust) in rust.iter().enumerate() {
+            let wgsl = &out[c * 25..c * 25 + 20];
+            // A different branch: alive or not, or a limit only one side hit (the anchor
+            // moved, or the twist was clamped).
+            let branch = |o: &[f64], c: &[f64]| {
+                (o[0] > 0.5, (o[10] - c[19]).abs() > 1e-3 * w.crit_slide, o[13].abs() >= w.crit_twist * (1.0 - 1e-6))
+            };
+            if branch(rust, &vals[c]) != branch(wgsl, &vals[c]) {
+                assert!(p != Precision::F64, "f64 case {c} took another branch: {rust:?} vs {wgsl:?}");
+                skipped += 1;
+                continue;
+            }
+            for q in 0..20 {
+                let e = (rust[q] - wgsl[q]).abs() / scale(q).max(rust[q].abs());
+                if e > worst {
+                    worst = e;
+                    worst_at = (c, q);
+                }
+                let tol = if p != Precision::F64 && q == 15 { 2e-2 } else { tol };
+                assert!(
+                    e <= tol,
+                    "{p:?} case {c} output {q}: rust {:e} wgsl {:e} (inputs {:?})",
+                    rust[q],
+                    wgsl[q],
+                    vals[c]
+                );
+            }
+        }
+        eprintln!(
+            "{p:?}: worst {worst:.2e} of scale (case, output {worst_at:?}), {skipped} of {cases} on another branch"
+        );
+        assert!(skipped * 20 <= cases, "{p:?}: {skipped} cases on another branch");
+    }
+}

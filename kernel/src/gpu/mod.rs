@@ -25,7 +25,7 @@ mod shader;
 mod sim;
 
 pub use adapter::{adapters, AdapterInfo, Gpu, LAVAPIPE_ENV};
-pub use shader::{eval_pair_twin, eval_twins, source};
+pub use shader::{eval_pair_twin, eval_twins, eval_wall_twin, source};
 pub use sim::{GpuSim, State};
 
 /// Candidates per particle (pairs within 2r(1 + skin/2)); 12 touch in a close packing.

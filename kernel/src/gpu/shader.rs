@@ -57,6 +57,20 @@ fn header(derived: &Derived, model: &Model, dt: f64, precision: Precision) -> St
     c("CRIT_ROLL", k.crit_roll);
     c("CRIT_TWIST", k.crit_twist);
     c("VISCOELASTIC_C", k.viscoelastic_c);
+    // The monomer–wall contact's constants (reduced radius r, docs/physics.md §6).
+    let w = &derived.wall;
+    c("W_REDUCED_RADIUS", w.reduced_radius);
+    c("W_DELTA0", w.delta0);
+    c("W_DELTA_C", w.delta_c);
+    c("W_F_C", w.f_c);
+    c("W_A0", w.a0);
+    c("W_K_SLIDE", w.k_slide);
+    c("W_K_ROLL", w.k_roll);
+    c("W_K_TWIST", w.k_twist);
+    c("W_CRIT_SLIDE", w.crit_slide);
+    c("W_CRIT_ROLL", w.crit_roll);
+    c("W_CRIT_TWIST", w.crit_twist);
+    c("W_VISCOELASTIC_C", w.viscoelastic_c);
     c("DAMPING_C", damping_c);
     c("DT", dt);
     c("MASS", m);
@@ -109,6 +123,18 @@ pub fn eval_pair_twin(
     inputs: &[f64],
 ) -> Result<Vec<f64>, KernelError> {
     eval_twin_entry(gpu, derived, model, precision, "twin_pair", 32, inputs)
+}
+
+/// Evaluate the twin of `laws::wall_contact_flat` (`twin_wall`) at dt = 3e-10 s: 25
+/// inputs and 25 outputs per case. For the tests.
+pub fn eval_wall_twin(
+    gpu: &Gpu,
+    derived: &Derived,
+    model: &Model,
+    precision: Precision,
+    inputs: &[f64],
+) -> Result<Vec<f64>, KernelError> {
+    eval_twin_entry(gpu, derived, model, precision, "twin_wall", 25, inputs)
 }
 
 fn eval_twin_entry(

@@ -257,6 +257,135 @@ fn pair_contact(dvec: vec3<R>, d: R, delta: R, qi: vec4<R>, qj: vec4<R>, delta_o
     return PairResult(true, out, c, books);
 }
 
+// The state of one monomer–wall contact (cpu.rs `WallContact`, less its flag and the
+// force of the previous step): the pointer in the body frame, the sliding anchor
+// relative to the wall's reference point, the twist angle, the previous δ.
+struct WallContact {
+    n1: vec3<R>,
+    anchor: vec3<R>,
+    twist: R,
+    delta_prev: R,
+}
+
+// What one wall contact books (cpu.rs `PairBooks` of the wall pass): its losses, all in
+// the `wall` channel, and the potentials it holds.
+struct WallBooks {
+    wall: R,
+    normal: R,
+    roll: R,
+    slide: R,
+    twist: R,
+}
+
+struct WallResult {
+    alive: bool,
+    force: vec3<R>,
+    torque: vec3<R>,
+    c: WallContact,
+    books: WallBooks,
+}
+
+// `damping_coefficient` with the wall's contact constants (reduced radius r).
+fn wall_damping_coefficient(y: R) -> R {
+    if DAMPING == 1u {
+        return R(W_VISCOELASTIC_C) * y * y * R(W_A0);
+    }
+    if DAMPING == 2u {
+        return R(DAMPING_C);
+    }
+    return R(0.0);
+}
+
+// The part of v in the wall's plane.
+fn wall_tangential(v: vec3<R>, normal: vec3<R>) -> vec3<R> {
+    return v - normal * dot(v, normal);
+}
+
+// laws/mod.rs `wall_contact` (step pass, docs/physics.md §6): one monomer–wall contact,
+// the wall in the role of j with reduced radius r and its pointer fixed to the wall's
+// normal, sliding measured from the anchor. `rel` = x − the wall's point now and
+// `delta` = r − rel·normal come from the position type; the rest is in R.
+fn wall_contact(rel: vec3<R>, delta: R, q: vec4<R>, omega: vec3<R>, torque_old: vec3<R>, normal: vec3<R>,
+                c_in: WallContact) -> WallResult {
+    var c = c_in;
+    var b = WallBooks(0.0, 0.0, 0.0, 0.0, 0.0);
+    let r = R(RADIUS);
+    var n1 = quat_rotate(q, c.n1);
+    if delta < -R(W_DELTA_C) {
+        let y = jkr_sqrt_radius_ratio(delta / R(W_DELTA0));
+        var held = jkr_potential_ratio(y) * R(W_F_C) * R(W_DELTA_C);
+        if SLIDING != 0u {
+            let z = wall_tangential(rel + n1 * r - c.anchor, normal);
+            held += 0.5 * R(W_K_SLIDE) * dot(z, z);
+        }
+        if ROLLING != 0u {
+            let xi = (n1 + normal) * R(W_REDUCED_RADIUS);
+            held += 0.5 * R(W_K_ROLL) * dot(xi, xi);
+        }
+        if TWISTING != 0u {
+            held += 0.5 * R(W_K_TWIST) * c.twist * c.twist;
+        }
+        b.wall += held;
+        return WallResult(false, vec3<R>(0.0), vec3<R>(0.0), c, b);
+    }
+    let y = jkr_sqrt_radius_ratio(delta / R(W_DELTA0));
+    var f_normal = jkr_force_ratio(y) * R(W_F_C);
+    b.normal += jkr_potential_ratio(y) * R(W_F_C) * R(W_DELTA_C);
+    let ddelta = (delta - c.delta_prev) / R(DT);
+    let coeff = wall_damping_coefficient(y);
+    f_normal += coeff * ddelta;
+    b.wall += coeff * ddelta * ddelta * R(DT);
+    c.delta_prev = delta;
+    var force = normal * f_normal;
+    var torque = vec3<R>(0.0);
+    // Sliding, then rolling, as for pairs; a rolling correction moves the contact point
+    // by r Δn1 and the anchor with it, so it books no sliding.
+    if SLIDING == 2u {
+        let zeta = wall_tangential(rel + n1 * r - c.anchor, normal);
+        let z2 = dot(zeta, zeta);
+        if z2 > R(W_CRIT_SLIDE) * R(W_CRIT_SLIDE) {
+            let z = sqrt(z2);
+            c.anchor += zeta * (1.0 - R(W_CRIT_SLIDE) / z);
+            b.wall += R(W_K_SLIDE) * R(W_CRIT_SLIDE) * (z - R(W_CRIT_SLIDE));
+        }
+    }
+    if ROLLING == 2u {
+        let xi_r = (n1 + normal) * R(W_REDUCED_RADIUS);
+        let len2 = dot(xi_r, xi_r);
+        if len2 > R(W_CRIT_ROLL) * R(W_CRIT_ROLL) {
+            let len = sqrt(len2);
+            let shift = xi_r * (1.0 - R(W_CRIT_ROLL) / len);
+            let moved = normalize_r(n1 - shift * (alpha(n1, shift) / R(W_REDUCED_RADIUS)));
+            c.anchor += (moved - n1) * r;
+            n1 = moved;
+            c.n1 = quat_rotate_inverse(q, n1);
+            b.wall += R(W_K_ROLL) * R(W_CRIT_ROLL) * (len - R(W_CRIT_ROLL));
+        }
+    }
+    if ROLLING != 0u {
+        let xi_r = (n1 + normal) * R(W_REDUCED_RADIUS);
+        b.roll += 0.5 * R(W_K_ROLL) * dot(xi_r, xi_r);
+        torque -= cross(n1, normal) * (R(W_K_ROLL) * R(W_REDUCED_RADIUS) * R(W_REDUCED_RADIUS));
+    }
+    if SLIDING != 0u {
+        let zeta = wall_tangential(rel + n1 * r - c.anchor, normal);
+        b.slide += 0.5 * R(W_K_SLIDE) * dot(zeta, zeta);
+        force -= zeta * R(W_K_SLIDE);
+        torque -= cross(n1, zeta) * (R(W_K_SLIDE) * r);
+    }
+    if TWISTING != 0u {
+        let w_new = omega + torque_old * (R(DT) / R(INERTIA));
+        c.twist += 0.5 * R(DT) * (dot(omega, normal) + dot(w_new, normal));
+        if TWISTING == 2u && abs(c.twist) > R(W_CRIT_TWIST) {
+            b.wall += R(W_K_TWIST) * R(W_CRIT_TWIST) * (abs(c.twist) - R(W_CRIT_TWIST));
+            c.twist = select(-R(W_CRIT_TWIST), R(W_CRIT_TWIST), c.twist > 0.0);
+        }
+        b.twist += 0.5 * R(W_K_TWIST) * c.twist * c.twist;
+        torque -= normal * (R(W_K_TWIST) * c.twist);
+    }
+    return WallResult(true, force, torque, c, b);
+}
+
 fn normalize_r(v: vec3<R>) -> vec3<R> {
     return v / sqrt(dot(v, v));
 }

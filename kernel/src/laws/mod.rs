@@ -288,6 +288,40 @@ pub fn pair_contact_flat(k: &ContactConstants, model: &Model, dt: f64, inertia: 
     o
 }
 
+/// `wall_contact` (step pass) on one contact, laid out for the WGSL twin test
+/// (`twins.wgsl`, `twin_wall`): input (25 values) x − the wall's point now (3), q (4,
+/// w x y z), ω (3), the old torque (3), the wall's unit normal (3), n1 (3), the sliding
+/// anchor (3), twist, previous δ, then δ = r − (x − point)·normal (the GPU takes it
+/// from the position type); output (20): alive (1 or 0), force (3), torque (3), the
+/// updated n1, anchor, twist, δ (8), the wall loss, the potentials normal, rolling,
+/// sliding, twisting (5).
+#[doc(hidden)]
+pub fn wall_contact_flat(k: &ContactConstants, model: &Model, dt: f64, inertia: f64, i: &[f64]) -> [f64; 20] {
+    let v3 = |a: usize| V3::new(i[a], i[a + 1], i[a + 2]);
+    let mut c =
+        WallContact { active: true, n1: v3(16), anchor: v3(19), twist: i[22], delta_prev: i[23], force_prev: V3::ZERO };
+    let mut books = PairBooks::default();
+    let q = Quat::from_array([i[3], i[4], i[5], i[6]]);
+    let out =
+        wall_contact(k, model, Pass::Step, dt, inertia, v3(0), q, v3(7), v3(10), V3::ZERO, v3(13), &mut c, &mut books);
+    let mut o = [0.0; 20];
+    if let Some((f, t)) = out {
+        o[0] = 1.0;
+        o[1..4].copy_from_slice(&f.to_array());
+        o[4..7].copy_from_slice(&t.to_array());
+        o[7..10].copy_from_slice(&c.n1.to_array());
+        o[10..13].copy_from_slice(&c.anchor.to_array());
+        o[13] = c.twist;
+        o[14] = c.delta_prev;
+    }
+    o[15] = books.diss.wall;
+    o[16] = books.pot.normal;
+    o[17] = books.pot.roll;
+    o[18] = books.pot.slide;
+    o[19] = books.pot.twist;
+    o
+}
+
 /// Sliding force and torques, rolling and twisting torques (§5) of the current pointers.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]

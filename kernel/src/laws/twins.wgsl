@@ -86,3 +86,49 @@ fn twin_pair(@builtin(global_invocation_id) g: vec3<u32>) {
     tout[o + 25u] = r.books.twisting;
     tout[o + 26u] = r.books.damping;
 }
+
+// The twin of laws/mod.rs `wall_contact_flat`: one wall-contact evaluation, 25 inputs
+// and 25 outputs per case in that function's layout (inputs 0–23, then
+// δ = r − (x − point)·normal at 24; 20 outputs used).
+@compute @workgroup_size(64)
+fn twin_wall(@builtin(global_invocation_id) g: vec3<u32>) {
+    let k = g.x;
+    if k >= arrayLength(&tin) / 25u {
+        return;
+    }
+    let b = k * 25u;
+    let rel = vec3<R>(tin[b], tin[b + 1u], tin[b + 2u]);
+    let q = vec4<R>(tin[b + 3u], tin[b + 4u], tin[b + 5u], tin[b + 6u]);
+    let omega = vec3<R>(tin[b + 7u], tin[b + 8u], tin[b + 9u]);
+    let torque_old = vec3<R>(tin[b + 10u], tin[b + 11u], tin[b + 12u]);
+    let normal = vec3<R>(tin[b + 13u], tin[b + 14u], tin[b + 15u]);
+    let c = WallContact(vec3<R>(tin[b + 16u], tin[b + 17u], tin[b + 18u]),
+                        vec3<R>(tin[b + 19u], tin[b + 20u], tin[b + 21u]), tin[b + 22u], tin[b + 23u]);
+    let r = wall_contact(rel, tin[b + 24u], q, omega, torque_old, normal, c);
+    let o = k * 25u;
+    for (var m = 0u; m < 25u; m++) {
+        tout[o + m] = 0.0;
+    }
+    if r.alive {
+        tout[o] = 1.0;
+        tout[o + 1u] = r.force.x;
+        tout[o + 2u] = r.force.y;
+        tout[o + 3u] = r.force.z;
+        tout[o + 4u] = r.torque.x;
+        tout[o + 5u] = r.torque.y;
+        tout[o + 6u] = r.torque.z;
+        tout[o + 7u] = r.c.n1.x;
+        tout[o + 8u] = r.c.n1.y;
+        tout[o + 9u] = r.c.n1.z;
+        tout[o + 10u] = r.c.anchor.x;
+        tout[o + 11u] = r.c.anchor.y;
+        tout[o + 12u] = r.c.anchor.z;
+        tout[o + 13u] = r.c.twist;
+        tout[o + 14u] = r.c.delta_prev;
+    }
+    tout[o + 15u] = r.books.wall;
+    tout[o + 16u] = r.books.normal;
+    tout[o + 17u] = r.books.roll;
+    tout[o + 18u] = r.books.slide;
+    tout[o + 19u] = r.books.twist;
+}
