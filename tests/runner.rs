@@ -107,7 +107,8 @@ fn two_workers_complete_a_sweep_with_one_result_per_cell() {
 }
 
 /// A finished sweep as a collision model (docs/model.md): served, exported by the CLI,
-/// read back; its probabilities are the map's outcome shares, its thresholds the map's
+/// read back; with two sample pairs of two orientations each, every cell's counts are
+/// over the four collisions of both pairs; its probabilities are the map's outcome shares, its thresholds the map's
 /// boundaries (also as CSV); the documented Python example (pandas, numpy) evaluates
 /// P(stick | φ, v) to the numbers `CollisionModel::probability` gives.
 #[test]
@@ -120,21 +121,28 @@ fn a_finished_sweep_exports_a_collision_model() {
     spec["velocities_m_s"] = json!([0.5, 5.0, 60.0]);
     spec["orientations"] = json!(2);
     spec["orientation"] = json!("random");
+    spec["sample_pairs"] = json!(2);
     let id = submit(&s.base, &spec);
-    wait_finished(&s.base, id, Duration::from_secs(180), &[&s.proc, &w]);
+    wait_finished(&s.base, id, Duration::from_secs(240), &[&s.proc, &w]);
     let served = get(&s.base, &format!("/api/v1/sweeps/{id}/model.json"));
     let model = wire::model::CollisionModel::from_json(&served.to_string()).expect("the served model reads back");
     assert_eq!((model.format.as_str(), model.version, model.cells.len()), ("bouncemap-collision-model", 1, 6));
     assert_eq!(model.filling_factor_definition, "outer");
-    assert_eq!(model.samples.len(), 2, "a projectile and a target per φ");
+    assert_eq!(model.samples.len(), 4, "two pairs of a projectile and a target per φ");
     assert_eq!(model.material["name"], "silicate", "{}", model.material);
     assert_eq!(model.provenance.len(), 1, "one code, backend and dt: {:?}", model.provenance);
     assert_eq!(model.provenance[0]["backend"], "cpu");
     let map: wire::map::Map = serde_json::from_value(get(&s.base, &format!("/api/v1/sweeps/{id}/map"))).unwrap();
+    assert_eq!(map.cells.len(), 6 * 4, "two orientations of each of two pairs per cell");
+    let mut per_cell = std::collections::BTreeMap::new();
+    for c in &map.cells {
+        per_cell.entry((c.phi_index, c.v_index)).or_insert_with(Vec::new).push(c.orientation_index);
+    }
+    assert!(per_cell.values().all(|o| *o == vec![0, 1, 2, 3]), "{per_cell:?}");
     for (c, a) in model.cells.iter().zip(&map.average) {
-        assert_eq!((c.n, c.of), (2, 2));
+        assert_eq!((c.n, c.of), (4, 4));
         let total: usize = c.probabilities.values().map(|s| s.count).sum();
-        assert_eq!(total, 2);
+        assert_eq!(total, 4);
         for (o, share) in &a.outcomes {
             assert_eq!(c.probabilities[o], *share, "cell ({}, {})", c.phi_index, c.v_index);
         }
@@ -752,9 +760,16 @@ fn openapi_lists_the_routes() {
     // schemas, every reference resolving, a scope and the error bodies on each operation.
     let schemas = doc["components"]["schemas"].as_object().unwrap();
     let spec = &schemas["SweepSpec"]["properties"];
-    for field in
-        ["name", "aggregate", "filling_factors", "velocities_m_s", "kernel", "frames", "max_steps_per_collision"]
-    {
+    for field in [
+        "name",
+        "aggregate",
+        "filling_factors",
+        "velocities_m_s",
+        "kernel",
+        "frames",
+        "max_steps_per_collision",
+        "sample_pairs",
+    ] {
         assert!(spec.get(field).is_some(), "SweepSpec.{field}: {spec}");
     }
     let text = doc.to_string();

@@ -120,15 +120,21 @@ pub fn boundaries_csv(map: &Map) -> String {
 /// its spec, the material and provenance of its results.
 pub fn model_of(map: &Map, name: &str, spec: &str, material: Value, provenance: Vec<Value>) -> CollisionModel {
     let mut samples = Vec::new();
-    if let Ok(en) = wire::SweepSpec::from_json(spec).map_err(|_| ()).and_then(|s| s.enumerate().map_err(|_| ())) {
-        let mut seen = std::collections::BTreeSet::new();
-        for c in &en.cells {
-            if seen.insert(c.phi_index) {
-                samples.push(ModelSample {
-                    phi_index: c.phi_index,
-                    projectile: en.samples[&c.projectile].clone(),
-                    target: en.samples[&c.target].clone(),
-                });
+    if let Ok(spec) = wire::SweepSpec::from_json(spec) {
+        if let Ok(en) = spec.enumerate() {
+            // Collision `orientation_index` = pair · orientations + orientation.
+            let per_pair = spec.orientations.max(1) as usize;
+            let mut seen = std::collections::BTreeSet::new();
+            for c in &en.cells {
+                let pair = c.orientation_index / per_pair;
+                if seen.insert((c.phi_index, pair)) {
+                    samples.push(ModelSample {
+                        phi_index: c.phi_index,
+                        pair,
+                        projectile: en.samples[&c.projectile].clone(),
+                        target: en.samples[&c.target].clone(),
+                    });
+                }
             }
         }
     }

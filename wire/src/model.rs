@@ -36,7 +36,7 @@ pub struct CollisionModel {
     pub cells: Vec<ModelCell>,
     /// Where the leading outcome changes along v, per (φ, b) (`map::Boundary`).
     pub thresholds: Vec<Boundary>,
-    /// The aggregates of each φ (projectile and target).
+    /// The aggregates of each φ (projectile and target), one entry per sample pair.
     pub samples: Vec<ModelSample>,
     /// The material as the collisions ran it (from their provenance).
     #[schema(value_type = Object)]
@@ -66,6 +66,9 @@ pub struct ModelCell {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct ModelSample {
     pub phi_index: usize,
+    /// The sample pair (`sample_pairs` of the sweep; 0 when it has one).
+    #[serde(default)]
+    pub pair: usize,
     pub projectile: Recipe,
     pub target: Recipe,
 }

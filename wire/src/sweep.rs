@@ -10,6 +10,8 @@ use std::collections::BTreeMap;
 pub const MAX_CELLS: usize = 20_000;
 pub const MAX_AXIS: usize = 200;
 pub const MAX_ORIENTATIONS: u32 = 64;
+/// Most sample pairs (`sample_pairs`) per cell.
+pub const MAX_SAMPLE_PAIRS: u32 = 16;
 pub const MAX_DIAMETER_UM: f64 = 200.0;
 /// The targets static compaction accepts (kernel::aggregate::sc::MIN_FILLING_FACTOR and
 /// rbd::MAX_FILLING_FACTOR; a root test keeps the two in step).
@@ -56,9 +58,18 @@ pub struct SweepSpec {
     /// Higher runs first.
     #[serde(default)]
     pub priority: i64,
-    /// Seed of the samples: the projectile of each φ uses `seed`, the target `seed + 1`.
+    /// Seed of the samples: the projectile of each φ uses `seed`, the target `seed + 1`
+    /// (with `sample_pairs`, pair s uses `seed + 2s` and `seed + 2s + 1`).
     #[serde(default = "one_u64")]
     pub seed: u64,
+    /// Sample pairs per cell (1 to `MAX_SAMPLE_PAIRS`, default 1): each pair is a new
+    /// projectile and target built from their own seeds, and meets `orientations` random
+    /// orientations of its own. A cell's counts, probabilities and moments are then over
+    /// orientations × pairs: the spread of the aggregates' structure beside that of the
+    /// orientation. Collision `orientation_index` s · orientations + o is pair s's
+    /// orientation o.
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub sample_pairs: u32,
     /// Stop each collision at this simulated time at the latest (s); default: the
     /// kernel's 4 (R1 + R2)/v + 2 µs.
     #[serde(default)]
@@ -90,6 +101,9 @@ pub(crate) fn default_frames() -> u32 {
 
 fn one() -> u32 {
     1
+}
+fn is_one(v: &u32) -> bool {
+    *v == 1
 }
 fn one_u64() -> u64 {
     1
@@ -475,7 +489,10 @@ impl SweepSpec {
         if self.seed > u64::MAX / 2 {
             e("seed", format!("must be at most {}", u64::MAX / 2));
         }
-        let per_cell = bs.len() * self.orientations as usize;
+        if self.sample_pairs == 0 || self.sample_pairs > MAX_SAMPLE_PAIRS {
+            e("sample_pairs", format!("must lie in [1, {MAX_SAMPLE_PAIRS}], got {}", self.sample_pairs));
+        }
+        let per_cell = bs.len() * self.orientations as usize * self.sample_pairs.clamp(1, MAX_SAMPLE_PAIRS) as usize;
         let n_cells = match (&grid, &self.refine) {
             // The coarse grid, and at most what the budget or every level allows.
             (Some(g), Some(r)) => {
@@ -493,11 +510,12 @@ impl SweepSpec {
             e(
                 "(grid)",
                 format!(
-                    "{} φ × {} v × {} b × {} orientations = {n_cells} collisions; at most {MAX_CELLS}",
+                    "{} φ × {} v × {} b × {} orientations × {} sample pairs = {n_cells} collisions; at most {MAX_CELLS}",
                     phis.len(),
                     vels.len(),
                     bs.len(),
-                    self.orientations
+                    self.orientations,
+                    self.sample_pairs
                 ),
             );
         }
@@ -550,28 +568,33 @@ impl SweepSpec {
             migration_probabilities: None,
             filling_factor_definition: self.filling_factor_definition,
         };
-        let (p, t) = (recipe(self.seed), recipe(self.seed + 1));
-        let (pk, tk) = (p.key(), t.key());
-        samples.insert(pk.clone(), p);
-        samples.insert(tk.clone(), t);
-        let mut out = Vec::with_capacity(bs.len() * self.orientations as usize);
-        for (l, &b) in bs.iter().enumerate() {
-            for o in 0..self.orientations as usize {
-                out.push(Cell {
-                    level,
-                    dt_s: None,
-                    phi_index,
-                    v_index,
-                    orientation_index: o,
-                    b_index: l,
-                    filling_factor: phi,
-                    velocity_m_s: v,
-                    impact_parameter: b,
-                    projectile: pk.clone(),
-                    target: tk.clone(),
-                    orientation: self.orientation,
-                    orientation_seed: o as u64 + 1,
-                });
+        let (orientations, pairs) = (self.orientations as usize, self.sample_pairs.max(1) as u64);
+        let mut out = Vec::with_capacity(bs.len() * orientations * pairs as usize);
+        for s in 0..pairs {
+            let (p, t) = (recipe(self.seed + 2 * s), recipe(self.seed + 2 * s + 1));
+            let (pk, tk) = (p.key(), t.key());
+            samples.insert(pk.clone(), p);
+            samples.insert(tk.clone(), t);
+            for (l, &b) in bs.iter().enumerate() {
+                for o in 0..orientations {
+                    // Pair 0 is the sweep without pairs; pair s's orientations follow.
+                    let index = s as usize * orientations + o;
+                    out.push(Cell {
+                        level,
+                        dt_s: None,
+                        phi_index,
+                        v_index,
+                        orientation_index: index,
+                        b_index: l,
+                        filling_factor: phi,
+                        velocity_m_s: v,
+                        impact_parameter: b,
+                        projectile: pk.clone(),
+                        target: tk.clone(),
+                        orientation: self.orientation,
+                        orientation_seed: index as u64 + 1,
+                    });
+                }
             }
         }
         out
@@ -621,6 +644,47 @@ mod tests {
         let r = v[1] / v[0];
         assert!(v.windows(2).all(|w| (w[1] / w[0] - r).abs() < 1e-12));
         assert!((e.filling_factors[11] - 0.65).abs() < 1e-12);
+    }
+
+    /// Several sample pairs per cell: pair s is built from seeds seed + 2s and
+    /// seed + 2s + 1 and meets orientations of its own (index s · orientations + o); pair 0
+    /// is the sweep without pairs, collision for collision; the count is refused by name
+    /// outside [1, 16], and the grid limit counts the pairs.
+    #[test]
+    fn sample_pairs_multiply_the_collisions_with_their_own_aggregates() {
+        let one = SweepSpec::from_json(PAPER).unwrap().enumerate().unwrap();
+        let spec =
+            SweepSpec::from_json(&PAPER.replace("\"orientations\": 3,", "\"orientations\": 3, \"sample_pairs\": 2,"))
+                .unwrap();
+        assert_eq!(spec.sample_pairs, 2);
+        let two = spec.enumerate().unwrap();
+        assert_eq!(two.cells.len(), 2 * one.cells.len());
+        assert_eq!(two.samples.len(), 2 * one.samples.len());
+        let cell: Vec<&Cell> = two.cells.iter().filter(|c| c.phi_index == 3 && c.v_index == 7).collect();
+        assert_eq!(cell.len(), 6);
+        let indices: Vec<usize> = cell.iter().map(|c| c.orientation_index).collect();
+        assert_eq!(indices, vec![0, 1, 2, 3, 4, 5]);
+        let seeds: std::collections::BTreeSet<u64> = cell.iter().map(|c| c.orientation_seed).collect();
+        assert_eq!(seeds.len(), 6, "every collision of the cell has its own orientation");
+        let (p0, p1) = (&two.samples[&cell[0].projectile], &two.samples[&cell[3].projectile]);
+        assert_eq!((p0.seed, p1.seed), (1, 3));
+        assert_eq!(two.samples[&cell[3].target].seed, 4);
+        // Pair 0 is the one-pair sweep's cell, field for field.
+        let first: Vec<&Cell> = one.cells.iter().filter(|c| c.phi_index == 3 && c.v_index == 7).collect();
+        for (a, b) in first.iter().zip(&cell[..3]) {
+            assert_eq!(serde_json::to_string(a).unwrap(), serde_json::to_string(b).unwrap());
+        }
+        // A one-pair spec writes no `sample_pairs` (stored specs stay as they were).
+        assert!(!serde_json::to_string(&SweepSpec::from_json(PAPER).unwrap()).unwrap().contains("sample_pairs"));
+        for bad in ["0", "17"] {
+            let text = PAPER.replace("\"orientations\": 3,", &format!("\"orientations\": 3, \"sample_pairs\": {bad},"));
+            let errs = SweepSpec::from_json(&text).unwrap().enumerate().expect_err("refused");
+            assert!(errs.iter().any(|e| e.field == "sample_pairs" && e.message.contains("[1, 16]")), "{errs:?}");
+        }
+        // 12 × 28 × 4 × 16 = 21,504 collisions: over the limit because of the pairs.
+        let big = PAPER.replace("\"orientations\": 3,", "\"orientations\": 4, \"sample_pairs\": 16,");
+        let errs = SweepSpec::from_json(&big).unwrap().enumerate().expect_err("refused");
+        assert!(errs.iter().any(|e| e.field == "(grid)" && e.message.contains("16 sample pairs")), "{errs:?}");
     }
 
     /// The paper's φ axis runs to 0.68, above what a 30 µm CPE holds by outer radius
