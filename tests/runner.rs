@@ -134,6 +134,7 @@ fn a_finished_sweep_exports_a_collision_model() {
     assert_eq!(model.provenance[0]["backend"], "cpu");
     let map: wire::map::Map = serde_json::from_value(get(&s.base, &format!("/api/v1/sweeps/{id}/map"))).unwrap();
     assert_eq!(map.cells.len(), 6 * 4, "two orientations of each of two pairs per cell");
+    assert_eq!((map.orientations, model.orientations), (4, 4), "collisions per cell");
     let mut per_cell = std::collections::BTreeMap::new();
     for c in &map.cells {
         per_cell.entry((c.phi_index, c.v_index)).or_insert_with(Vec::new).push(c.orientation_index);

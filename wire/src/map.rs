@@ -13,6 +13,8 @@ pub struct Map {
     pub filling_factors: Vec<f64>,
     pub velocities_m_s: Vec<f64>,
     pub impact_parameters: Vec<f64>,
+    /// Collisions per (φ, v, b): orientations × sample pairs (pair s's orientation o is
+    /// `orientation_index` s · orientations + o).
     pub orientations: u32,
     /// One per collision, in (φ, v, b, orientation) order.
     pub cells: Vec<MapCell>,

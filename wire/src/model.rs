@@ -30,7 +30,8 @@ pub struct CollisionModel {
     pub filling_factors: Vec<f64>,
     pub velocities_m_s: Vec<f64>,
     pub impact_parameters: Vec<f64>,
-    /// Orientations (seeded random rotations, or one aligned) per cell.
+    /// Collisions per (φ, v, b): orientations (seeded random rotations, or one aligned)
+    /// times the sweep's sample pairs.
     pub orientations: u32,
     /// One per (φ, v, b), in (φ, v, b) order.
     pub cells: Vec<ModelCell>,

@@ -10,7 +10,8 @@ pub async fn create_sweep(state: &AppState, spec: &SweepSpec, text: &str) -> Res
         "filling_factors": en.filling_factors,
         "velocities_m_s": en.velocities_m_s,
         "impact_parameters": en.impact_parameters,
-        "orientations": spec.orientations,
+        // Collisions per (φ, v, b): each sample pair's orientations, pair after pair.
+        "orientations": spec.orientations * spec.sample_pairs.max(1),
         "filling_factor_definition": spec.filling_factor_definition,
     });
     if let (Some(g), Some(r)) = (&en.refine, &spec.refine) {
@@ -306,12 +307,14 @@ pub(super) async fn refine_in(
     let Ok(spec) = SweepSpec::from_json(&spec_text) else { return Ok(0) };
     let rows = cell_rows(&mut *tx, sweep_id).await?;
     let next = wire::refine::next_round(&g, &run_cells(&g, &rows));
-    let room = budget.map_or(usize::MAX, |b| (b.saturating_sub(rows.len() as u64) / spec.orientations as u64) as usize);
+    let bs = spec.impact_parameter.values("impact_parameter").unwrap_or_default();
+    // A cell's collisions: every impact parameter, orientation and sample pair.
+    let per_cell = (bs.len().max(1) * spec.orientations as usize * spec.sample_pairs.max(1) as usize) as u64;
+    let room = budget.map_or(usize::MAX, |b| (b.saturating_sub(rows.len() as u64) / per_cell) as usize);
     let n = next.len().min(room);
     if n == 0 {
         return Ok(0);
     }
-    let bs = spec.impact_parameter.values("impact_parameter").unwrap_or_default();
     let mut samples = std::collections::BTreeMap::new();
     let mut cells = Vec::new();
     for id in &next[..n] {
