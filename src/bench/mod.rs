@@ -51,8 +51,9 @@ pub enum Which {
         #[arg(long)]
         no_collision: bool,
         /// Also time the ball on one thread on each of these instruction sets of the
-        /// contact pass (avx512, avx2, generic, scalar; `all`: every one this machine
-        /// has), interleaved in the same rounds: what the SIMD paths buy, side by side.
+        /// contact pass and the predictor (avx512, avx2, generic, scalar; `all`: every
+        /// one this machine has), interleaved in the same rounds: what the SIMD paths
+        /// buy, side by side.
         #[arg(long, value_delimiter = ',')]
         simd: Vec<String>,
         /// cpu (the thread counts above, beside LAMMPS) or gpu (every precision mode
@@ -487,7 +488,7 @@ pub fn run(which: Which) -> Result<()> {
                     (v[v.len() - 1], v[v.len() / 2])
                 };
                 let scalar = paths.iter().position(|p| *p == SimdPath::Scalar).map(|k| median(&path_samples[k]).1);
-                println!("| contact pass (fcc ball, 1 thread) | best monomer-steps/s | median | median / scalar |");
+                println!("| SIMD path (fcc ball, 1 thread) | best monomer-steps/s | median | median / scalar |");
                 println!("|---|---|---|---|");
                 for (k, p) in paths.iter().enumerate() {
                     let (best, med) = median(&path_samples[k]);
