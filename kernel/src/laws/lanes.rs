@@ -1,5 +1,7 @@
 //! The monomer–monomer contact law of the step pass on `LANES` contacts at once: the
-//! SIMD twin of [`super::pair_contact`] (docs/physics.md §3–5, step 3 of §8).
+//! SIMD twin of [`super::pair_contact`] (docs/physics.md §3–5, step 3 of §8); and the
+//! quaternion steps of the predictor (`Q::from_rotation_vector`, `then_after`,
+//! `normalized`) that `cpu::Predict` runs on `LANES` particles.
 //!
 //! Floating-point policy (ARCHITECTURE.md, "Vectorised contact pass"): every lane does
 //! the scalar law's operations on the same operands in the same order — IEEE `+ − × ÷`
@@ -10,7 +12,8 @@
 //! that stopped keeping its value. The losses are added to the books lane by lane in
 //! contact order, as the scalar pass adds them. So a contact gets the same bits on the
 //! scalar path, the generic (SSE2) build of this code, AVX2 and AVX-512
-//! (`kernel/tests/simd.rs` checks it on random contacts and on whole runs).
+//! (the tests in `cpu.rs` check it on random contacts and predictor states,
+//! `kernel/tests/simd.rs` on whole runs, `tests/cli.rs` through `BOUNCEMAP_SIMD`).
 //!
 //! A contact that breaks is handed back to the scalar law (its potentials need the
 //! cold-start solve; breaks are rare), so its lane here is computed and discarded.
