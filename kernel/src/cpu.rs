@@ -115,22 +115,38 @@ impl PairLaw<'_> {
         }
     }
 
+    /// Contact `id` on the scalar law, its output stored and counted, or its break
+    /// listed; whether it holds.
+    #[inline(always)]
+    fn book_one(
+        &self,
+        pass: Pass,
+        id: usize,
+        c: &mut Contact,
+        o: &mut ContactOut,
+        books: &mut Dissipation,
+        sums: &mut ChunkSums,
+    ) -> bool {
+        match self.one(pass, c, books) {
+            Some(out) => {
+                *o = out;
+                sums.contacts += 1;
+                true
+            }
+            None => {
+                *o = ContactOut::default();
+                sums.broken.push(id as u32);
+                false
+            }
+        }
+    }
+
     fn chunk_scalar(&self, pass: Pass, base: usize, cs: &mut [Contact], outs: &mut [ContactOut]) -> ChunkSums {
         let mut sums = ChunkSums::default();
         let mut books = Dissipation::default();
         for (local, (c, o)) in cs.iter_mut().zip(outs.iter_mut()).enumerate() {
-            if c.i == EMPTY {
-                continue;
-            }
-            match self.one(pass, c, &mut books) {
-                Some(out) => {
-                    *o = out;
-                    sums.contacts += 1;
-                }
-                None => {
-                    *o = ContactOut::default();
-                    sums.broken.push((base + local) as u32);
-                }
+            if c.i != EMPTY {
+                self.book_one(pass, base + local, c, o, &mut books, &mut sums);
             }
         }
         sums.diss = books;
@@ -186,10 +202,15 @@ impl PairLaw<'_> {
             );
             for (l, &local) in batch.iter().enumerate() {
                 if r.broke & (1 << l) != 0 {
-                    let gone = self.one(Pass::Step, &mut cs[local], &mut books);
-                    debug_assert!(gone.is_none(), "the lanes and the scalar law disagree on a break");
-                    outs[local] = ContactOut::default();
-                    sums.broken.push((base + local) as u32);
+                    let held = self.book_one(
+                        Pass::Step,
+                        base + local,
+                        &mut cs[local],
+                        &mut outs[local],
+                        &mut books,
+                        &mut sums,
+                    );
+                    debug_assert!(!held, "the lanes and the scalar law disagree on a break");
                     continue;
                 }
                 state.scatter(l, r.corrected & (1 << l) != 0, &mut cs[local]);
@@ -212,16 +233,7 @@ impl PairLaw<'_> {
             }
         }
         for &local in &batch[..filled] {
-            match self.one(Pass::Step, &mut cs[local], &mut books) {
-                Some(out) => {
-                    outs[local] = out;
-                    sums.contacts += 1;
-                }
-                None => {
-                    outs[local] = ContactOut::default();
-                    sums.broken.push((base + local) as u32);
-                }
-            }
+            self.book_one(Pass::Step, base + local, &mut cs[local], &mut outs[local], &mut books, &mut sums);
         }
         sums.diss = books;
         sums
@@ -349,7 +361,8 @@ pub struct CpuSim {
     /// contact across it.
     split: usize,
     touched_step: Option<u64>,
-    /// The instruction set of the contact pass (`simd::default_path` when built).
+    /// The instruction set of the contact pass and the predictor (`simd::default_path`
+    /// when built).
     simd: SimdPath,
 }
 
@@ -470,17 +483,14 @@ impl CpuSim {
     pub fn forces(&self) -> &[V3] {
         &self.force
     }
-    /// The instruction set the contact pass runs on.
+    /// The instruction set the contact pass and the predictor run on.
     pub fn simd(&self) -> SimdPath {
         self.simd
     }
-    /// Run the contact pass on `path` from now on (the same bits on every path); a path
-    /// this CPU lacks is refused.
+    /// Run the contact pass and the predictor on `path` from now on (the same bits on
+    /// every path); a path this CPU lacks is refused.
     pub fn set_simd(&mut self, path: SimdPath) -> Result<(), KernelError> {
-        if !path.supported() {
-            return Err(KernelError::invalid("simd", format!("{} is not supported by this CPU", path.name())));
-        }
-        self.simd = path;
+        self.simd = path.require("simd")?;
         Ok(())
     }
     pub fn neighbor_builds(&self) -> u64 {

@@ -65,9 +65,11 @@ pub fn jkr_sqrt_radius_ratio_near(delta_over_delta0: f64, y_guess: f64) -> f64 {
             return a + next;
         }
         // Above the root: the guess itself, or one step from below (convexity).
-        above = if step > 0.0 { tw } else { next };
         if step > 0.0 {
+            above = tw;
             from_above = Some(next);
+        } else {
+            above = next;
         }
     }
     let t_small = rs * (1.0 / (18f64.sqrt() * Y_BREAK));

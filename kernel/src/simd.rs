@@ -25,17 +25,10 @@ pub fn default_path() -> SimdPath {
 
 /// Make `path` the one new CPU engines take (a path the machine lacks is refused).
 pub fn set_default(path: SimdPath) -> Result<(), KernelError> {
-    if !path.supported() {
-        return Err(unsupported(path.name()));
-    }
+    path.require("BOUNCEMAP_SIMD")?;
     let k = SimdPath::ALL.iter().position(|p| *p == path).expect("in ALL");
     DEFAULT.store(k as u8 + 1, Ordering::Relaxed);
     Ok(())
-}
-
-fn unsupported(name: &str) -> KernelError {
-    let has: Vec<&str> = SimdPath::available().iter().map(|p| p.name()).collect();
-    KernelError::invalid("BOUNCEMAP_SIMD", format!("{name} is not supported by this CPU (it has: {})", has.join(", ")))
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -102,10 +95,20 @@ impl SimdPath {
                 format!("{name:?} is not one of auto, avx512, avx2, generic, scalar"),
             ));
         };
-        if !path.supported() {
-            return Err(unsupported(name));
+        path.require("BOUNCEMAP_SIMD")
+    }
+
+    /// This path if the machine has it; otherwise an error on `field` naming the paths
+    /// it has.
+    pub fn require(self, field: &str) -> Result<SimdPath, KernelError> {
+        if self.supported() {
+            return Ok(self);
         }
-        Ok(path)
+        let has: Vec<&str> = SimdPath::available().iter().map(|p| p.name()).collect();
+        Err(KernelError::invalid(
+            field,
+            format!("{} is not supported by this CPU (it has: {})", self.name(), has.join(", ")),
+        ))
     }
 }
 

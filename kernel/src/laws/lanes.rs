@@ -275,6 +275,10 @@ impl M {
         M(std::array::from_fn(|l| self.0[l] & o.0[l]))
     }
     #[inline(always)]
+    fn or(self, o: M) -> M {
+        M(std::array::from_fn(|l| self.0[l] | o.0[l]))
+    }
+    #[inline(always)]
     fn not(self) -> M {
         M(std::array::from_fn(|l| !self.0[l]))
     }
@@ -380,6 +384,13 @@ impl<A: Arch> Sub for V<A> {
         V { x: self.x - o.x, y: self.y - o.y, z: self.z - o.z }
     }
 }
+impl<A: Arch> Neg for V<A> {
+    type Output = V<A>;
+    #[inline(always)]
+    fn neg(self) -> V<A> {
+        V { x: -self.x, y: -self.y, z: -self.z }
+    }
+}
 impl<A: Arch> Mul<F<A>> for V<A> {
     type Output = V<A>;
     #[inline(always)]
@@ -418,7 +429,7 @@ impl<A: Arch> Q<A> {
     }
     #[inline(always)]
     fn rotate_inverse(self, v: V<A>) -> V<A> {
-        Q { w: self.w, u: V { x: -self.u.x, y: -self.u.y, z: -self.u.z } }.rotate(v)
+        Q { w: self.w, u: -self.u }.rotate(v)
     }
     #[inline(always)]
     pub(crate) fn lane(&self, l: usize) -> Quat {
@@ -489,10 +500,9 @@ impl<A: Arch> ContactLanes<A> {
             y_prev: lanewise!(|l| c[l].y_prev),
         }
     }
-    /// Write lane `l` back into its contact.
-    #[inline(always)]
     /// Write lane `l` back into its contact; the pointers only where an inelastic
-    /// limit moved them (`out.corrected`), the rest of the time they are as loaded.
+    /// limit moved them (`PairLanes::corrected`), the rest of the time they are as loaded.
+    #[inline(always)]
     pub(crate) fn scatter(&self, l: usize, pointers_moved: bool, c: &mut Contact) {
         if pointers_moved {
             c.n1 = self.n1.lane(l);
@@ -506,7 +516,8 @@ impl<A: Arch> ContactLanes<A> {
 }
 
 /// What `LANES` contacts put out: forces, torques, whether each broke, and each lane's
-/// losses (added to the books by the caller, lane by lane, where `*_on` is set).
+/// losses (added to the books by the caller, lane by lane, where `slid`, `rolled`,
+/// `twisted` have the lane's bit).
 pub(crate) struct PairLanes<A> {
     /// Bit l set: lane l broke.
     pub(crate) broke: u32,
@@ -676,7 +687,7 @@ pub(crate) fn pair_contact_step<A: Arch>(
             n2 = over.select_v((n2 - shift * (a2 / radius)).normalized(), n2);
             out.rolling = F::splat(k.k_roll) * crit * (r - crit);
             out.rolled = over.bits();
-            corrected = M(std::array::from_fn(|l| corrected.0[l] | over.0[l]));
+            corrected = corrected.or(over);
         }
     }
     out.corrected = corrected.bits();
