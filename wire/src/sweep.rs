@@ -492,7 +492,7 @@ impl SweepSpec {
         if self.sample_pairs == 0 || self.sample_pairs > MAX_SAMPLE_PAIRS {
             e("sample_pairs", format!("must lie in [1, {MAX_SAMPLE_PAIRS}], got {}", self.sample_pairs));
         }
-        let per_cell = bs.len() * self.orientations as usize * self.sample_pairs.clamp(1, MAX_SAMPLE_PAIRS) as usize;
+        let per_cell = bs.len() * self.collisions_per_point();
         let n_cells = match (&grid, &self.refine) {
             // The coarse grid, and at most what the budget or every level allows.
             (Some(g), Some(r)) => {
@@ -546,6 +546,13 @@ impl SweepSpec {
             cells,
             refine: grid,
         })
+    }
+
+    /// Collisions per (φ, v, b): every sample pair's orientations (a count outside its
+    /// range is taken at its nearest bound, so that a spec being refused can still be
+    /// sized).
+    pub fn collisions_per_point(&self) -> usize {
+        self.orientations as usize * self.sample_pairs.clamp(1, MAX_SAMPLE_PAIRS) as usize
     }
 
     /// The collisions of one cell of the map at (φ, v) — every impact parameter and

@@ -11,7 +11,7 @@ pub async fn create_sweep(state: &AppState, spec: &SweepSpec, text: &str) -> Res
         "velocities_m_s": en.velocities_m_s,
         "impact_parameters": en.impact_parameters,
         // Collisions per (φ, v, b): each sample pair's orientations, pair after pair.
-        "orientations": spec.orientations * spec.sample_pairs.max(1),
+        "orientations": spec.collisions_per_point(),
         "filling_factor_definition": spec.filling_factor_definition,
     });
     if let (Some(g), Some(r)) = (&en.refine, &spec.refine) {
@@ -309,7 +309,7 @@ pub(super) async fn refine_in(
     let next = wire::refine::next_round(&g, &run_cells(&g, &rows));
     let bs = spec.impact_parameter.values("impact_parameter").unwrap_or_default();
     // A cell's collisions: every impact parameter, orientation and sample pair.
-    let per_cell = (bs.len().max(1) * spec.orientations as usize * spec.sample_pairs.max(1) as usize) as u64;
+    let per_cell = (bs.len().max(1) * spec.collisions_per_point()) as u64;
     let room = budget.map_or(usize::MAX, |b| (b.saturating_sub(rows.len() as u64) / per_cell) as usize);
     let n = next.len().min(room);
     if n == 0 {
