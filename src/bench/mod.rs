@@ -330,6 +330,13 @@ fn bytes_per_monomer(scene: &Scene) -> Result<f64> {
     Ok(after.saturating_sub(before) as f64 / n as f64)
 }
 
+/// The best and the median of a benchmark's rounds (the upper median of an even count).
+fn best_and_median(rounds: &[f64]) -> (f64, f64) {
+    let mut v = rounds.to_vec();
+    v.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    (v[v.len() - 1], v[v.len() / 2])
+}
+
 /// `time_steps_on` the CPU.
 fn time_steps(scene: &Scene, threads: Option<usize>, warmup: u64, steps: u64) -> Result<(f64, usize)> {
     time_steps_on(&Backend::Cpu, scene, threads, warmup, steps)
@@ -459,22 +466,14 @@ pub fn run(which: Which) -> Result<()> {
             }
             let mut rows = Vec::new();
             for (k, &t) in threads.iter().enumerate() {
-                let mut v = samples[k].clone();
-                v.sort_by(|a, b| a.partial_cmp(b).unwrap());
-                rows.push((format!("bouncemap cpu, {t} thread(s)"), t, monomers, v[v.len() - 1], v[v.len() / 2]));
+                let (best, median) = best_and_median(&samples[k]);
+                rows.push((format!("bouncemap cpu, {t} thread(s)"), t, monomers, best, median));
             }
             if let Some(state) = &collision {
                 for (k, &t) in threads.iter().enumerate() {
-                    let mut v = coll_samples[k].clone();
-                    v.sort_by(|a, b| a.partial_cmp(b).unwrap());
+                    let (best, median) = best_and_median(&coll_samples[k]);
                     let n = state.particles.positions_m.len();
-                    rows.push((
-                        format!("bouncemap cpu, collision from touch, {t} thread(s)"),
-                        t,
-                        n,
-                        v[v.len() - 1],
-                        v[v.len() / 2],
-                    ));
+                    rows.push((format!("bouncemap cpu, collision from touch, {t} thread(s)"), t, n, best, median));
                 }
             }
             if let Some((v, atoms, _)) = lammps {
@@ -482,16 +481,12 @@ pub fn run(which: Which) -> Result<()> {
             }
             let lammps_rate = lammps.map(|l| l.0);
             if !paths.is_empty() {
-                let median = |v: &[f64]| {
-                    let mut v = v.to_vec();
-                    v.sort_by(|a, b| a.partial_cmp(b).unwrap());
-                    (v[v.len() - 1], v[v.len() / 2])
-                };
-                let scalar = paths.iter().position(|p| *p == SimdPath::Scalar).map(|k| median(&path_samples[k]).1);
+                let scalar =
+                    paths.iter().position(|p| *p == SimdPath::Scalar).map(|k| best_and_median(&path_samples[k]).1);
                 println!("| SIMD path (fcc ball, 1 thread) | best monomer-steps/s | median | median / scalar |");
                 println!("|---|---|---|---|");
                 for (k, p) in paths.iter().enumerate() {
-                    let (best, med) = median(&path_samples[k]);
+                    let (best, med) = best_and_median(&path_samples[k]);
                     let vs = scalar.map(|s| format!("{:.2}x", med / s)).unwrap_or("-".into());
                     println!("| {} | {best:.3e} | {med:.3e} | {vs} |", p.name());
                 }
