@@ -1,6 +1,17 @@
 //! `bouncemap`: bouncing maps of colliding dust aggregates (Seizinger & Kley 2013).
 
 mod aggregates;
+mod backend;
+mod bench;
+mod collide;
+mod progress;
+mod reproduce;
+mod runner;
+mod simulate;
+
+use anyhow::Result;
+use clap::{Parser, Subcommand};
+use std::path::PathBuf;
 
 /// Heap bytes live now (the allocator below counts them): `bench kernel` reports an
 /// engine's memory per monomer from it.
@@ -31,17 +42,6 @@ unsafe impl std::alloc::GlobalAlloc for Counting {
 
 #[global_allocator]
 static ALLOC: Counting = Counting;
-mod backend;
-mod bench;
-mod collide;
-mod progress;
-mod reproduce;
-mod runner;
-mod simulate;
-
-use anyhow::Result;
-use clap::{Parser, Subcommand};
-use std::path::PathBuf;
 
 #[derive(Parser)]
 #[command(name = "bouncemap", version, about = "Bouncing maps of colliding dust aggregates by molecular dynamics")]
