@@ -16,7 +16,9 @@
 use crate::engine::{Engine, EngineInfo, RunOutcome, Snapshot};
 use crate::jkr::{jkr_potential_ratio, jkr_sqrt_radius_ratio};
 use crate::laws::lanes::{self, Arch, ContactLanes, Plain, F, LANES, Q, V};
-use crate::laws::{pair_contact, pair_potentials, wall_contact, Contact, ContactOut, PairBooks, Pass, WallContact};
+use crate::laws::{
+    pair_contact, pair_potentials, wall_contact, wall_potentials, Contact, ContactOut, PairBooks, Pass, WallContact,
+};
 use crate::ledger::{Dissipation, LedgerRow, Potentials};
 use crate::material::{ContactConstants, Derived, Material};
 use crate::math::{Quat, V3};
@@ -354,8 +356,6 @@ pub struct CpuSim {
     neighbor_builds: u64,
     pub(crate) diss: Dissipation,
     work_wall: f64,
-    /// Potentials of the wall contacts at the last wall pass.
-    wall_pot: Potentials,
     n_contacts: usize,
     /// Monomers below `split` are one body (0: no split), and the first step with a
     /// contact across it.
@@ -377,6 +377,7 @@ impl CpuSim {
     pub fn from_start(start: Start) -> Result<CpuSim, KernelError> {
         let n = start.len();
         let nw = start.walls.len();
+        let walls_at_start = start.wall_contacts();
         let mut sim = CpuSim {
             derived: start.derived,
             material: start.material,
@@ -406,7 +407,6 @@ impl CpuSim {
             neighbor_builds: 0,
             diss: Dissipation::default(),
             work_wall: 0.0,
-            wall_pot: Potentials::default(),
             n_contacts: start.holding,
             split: 0,
             touched_step: None,
@@ -443,12 +443,12 @@ impl CpuSim {
         }
         sim.sync_touching();
         if sim.model.walls {
-            // The wall contacts of t = 0 (the wall pass reads the torques of t = 0: zero).
-            let forces = std::mem::replace(&mut sim.torque, vec![V3::ZERO; n]);
-            let w = sim.wall_pass(Pass::Initial);
-            sim.torque = forces;
-            sim.wall_pot = w.pot;
-            sim.n_contacts += w.contacts;
+            // The wall contacts of t = 0 (shared with the GPU backend: `Start`).
+            let w = walls_at_start;
+            sim.wall_contacts = w.contacts;
+            sim.wall_force = w.force;
+            sim.wall_torque = w.torque;
+            sim.n_contacts += w.count;
             if !start.forces_given {
                 for p in 0..n {
                     sim.force[p] += sim.wall_force[p];
@@ -546,8 +546,7 @@ impl CpuSim {
         if self.walls.is_empty() {
             return;
         }
-        self.diss.wall += self.wall_pot.total();
-        self.wall_pot = Potentials::default();
+        self.diss.wall += self.wall_potentials_now().total();
         for ((f, t), (wf, wt)) in
             self.force.iter_mut().zip(self.torque.iter_mut()).zip(self.wall_force.iter().zip(&self.wall_torque))
         {
@@ -714,8 +713,26 @@ impl CpuSim {
         total
     }
 
-    /// Wall contacts of every particle (§6): forms, breaks, forces into wall_force.
-    fn wall_pass(&mut self, pass: Pass) -> ChunkSums {
+    /// Potentials the wall contacts hold now (the ledger's wall part).
+    fn wall_potentials_now(&self) -> Potentials {
+        let (k, model, nw) = (self.derived.wall, self.model, self.walls.len());
+        let mut total = Potentials::default();
+        if nw == 0 {
+            return total;
+        }
+        for (p, cs) in self.wall_contacts.chunks_exact(nw).enumerate() {
+            for (c, w) in cs.iter().zip(&self.walls).filter(|(c, _)| c.active) {
+                let point = w.point + w.velocity * self.time;
+                total.add(&wall_potentials(&k, &model, c, self.pos[p], self.quat[p], point, w.normal));
+            }
+        }
+        total
+    }
+
+    /// Wall contacts of every particle in a step (§6): forms, breaks, forces into
+    /// wall_force (those of t = 0 are `Start::wall_contacts`).
+    fn wall_pass(&mut self) -> ChunkSums {
+        let pass = Pass::Step;
         let k = self.derived.wall;
         let model = self.model;
         let (dt, inertia, time) = (self.dt, self.derived.inertia, self.time);
@@ -745,19 +762,11 @@ impl CpuSim {
                             if delta <= 0.0 {
                                 continue;
                             }
-                            let n1 = -wall.normal;
-                            *c = WallContact {
-                                active: true,
-                                n1: quat[p].rotate_inverse(n1),
-                                anchor: pos[p] + n1 * k.radius - point,
-                                twist: 0.0,
-                                delta_prev: if pass == Pass::Initial { delta } else { 0.0 },
-                                force_prev: V3::ZERO,
-                            };
-                            if pass == Pass::Step {
-                                let y = jkr_sqrt_radius_ratio(delta / k.delta0);
-                                books.diss.wall -= jkr_potential_ratio(y) * k.f_c * k.delta_c;
-                            }
+                            // Touched at δ = 0 (§4): the energy it gains is booked as a
+                            // negative wall loss.
+                            *c = WallContact::touching(pos[p], quat[p], point, wall.normal, k.radius, 0.0);
+                            let y = jkr_sqrt_radius_ratio(delta / k.delta0);
+                            books.diss.wall -= jkr_potential_ratio(y) * k.f_c * k.delta_c;
                         }
                         match wall_contact(
                             &k,
@@ -778,9 +787,7 @@ impl CpuSim {
                                 f += fw;
                                 t += tw;
                                 sums.contacts += 1;
-                                if pass == Pass::Step {
-                                    sums.work_wall += 0.5 * (c.force_prev + fw).dot(wall.velocity) * dt;
-                                }
+                                sums.work_wall += 0.5 * (c.force_prev + fw).dot(wall.velocity) * dt;
                                 c.force_prev = fw;
                             }
                             None => {
@@ -891,10 +898,9 @@ impl CpuSim {
             self.remove_contact(id as usize);
         }
         if self.model.walls {
-            let w = self.wall_pass(Pass::Step);
+            let w = self.wall_pass();
             sums.contacts += w.contacts;
             sums.diss.add(&w.diss);
-            self.wall_pot = w.pot;
             self.work_wall += w.work_wall;
         }
         self.diss.add(&sums.diss);
@@ -958,7 +964,7 @@ impl CpuSim {
         let (e_kin, e_rot) = parts.iter().fold((0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1));
         let d = &self.diss;
         let mut p = self.pair_potentials_now();
-        p.add(&self.wall_pot);
+        p.add(&self.wall_potentials_now());
         let p = &p;
         LedgerRow {
             step: self.step_count,
@@ -1095,6 +1101,31 @@ impl Engine for CpuSim {
     }
     fn restore_counters(&mut self, step_count: u64, row: &LedgerRow) -> Result<(), KernelError> {
         CpuSim::restore_counters(self, step_count, row);
+        Ok(())
+    }
+    fn time(&self) -> f64 {
+        self.time
+    }
+    fn wall_plane(&self, k: usize) -> (V3, V3) {
+        CpuSim::wall_plane(self, k)
+    }
+    fn wall_load(&mut self, k: usize) -> Result<f64, KernelError> {
+        Ok(CpuSim::wall_load(self, k))
+    }
+    fn set_wall_velocity(&mut self, k: usize, velocity: V3) -> Result<(), KernelError> {
+        CpuSim::set_wall_velocity(self, k, velocity);
+        Ok(())
+    }
+    fn remove_walls(&mut self) -> Result<(), KernelError> {
+        CpuSim::remove_walls(self);
+        Ok(())
+    }
+    fn displace(&mut self, by: &[V3]) -> Result<(), KernelError> {
+        CpuSim::displace(self, by);
+        Ok(())
+    }
+    fn set_viscous_damping(&mut self, kappa: Option<f64>) -> Result<(), KernelError> {
+        self.model.viscous_damping_kappa = kappa;
         Ok(())
     }
 }

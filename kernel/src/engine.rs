@@ -78,6 +78,21 @@ pub trait Engine: Send {
     fn exact_sums(&mut self) -> Result<Option<Vec<f64>>, KernelError> {
         Ok(None)
     }
+    /// Simulated time now (s).
+    fn time(&self) -> f64;
+    /// Where wall `k` is now (its reference point) and its unit normal.
+    fn wall_plane(&self, k: usize) -> (V3, V3);
+    /// The normal load on wall `k` (N): its contacts' normal forces of the last step,
+    /// positive when the particles press on it.
+    fn wall_load(&mut self, k: usize) -> Result<f64, KernelError>;
+    /// Give wall `k` a new constant velocity from now on; the wall stays where it is.
+    fn set_wall_velocity(&mut self, k: usize, velocity: V3) -> Result<(), KernelError>;
+    /// Take every wall away at once, booking what their contacts hold as wall losses.
+    fn remove_walls(&mut self) -> Result<(), KernelError>;
+    /// Move monomers by `by[i]` without touching velocities or contact state.
+    fn displace(&mut self, by: &[V3]) -> Result<(), KernelError>;
+    /// Global viscous damping κ from now on (§7; None: off).
+    fn set_viscous_damping(&mut self, kappa: Option<f64>) -> Result<(), KernelError>;
     /// Put back what `exact_sums` gave (after `restore_counters`).
     fn restore_exact_sums(&mut self, _sums: &[f64]) -> Result<(), KernelError> {
         Ok(())

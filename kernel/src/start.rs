@@ -4,7 +4,7 @@
 //! The CPU backend (`CpuSim::from_start`) and the GPU backend (`GpuSim::from_start`)
 //! each lay this out in their own storage; neither reads the other's.
 
-use crate::laws::{pair_contact, Contact, Pass};
+use crate::laws::{pair_contact, wall_contact, Contact, PairBooks, Pass, WallContact};
 use crate::ledger::Dissipation;
 use crate::material::{Derived, Material};
 use crate::math::{Quat, V3};
@@ -20,6 +20,16 @@ pub struct Wall {
     pub point: V3,
     pub normal: V3,
     pub velocity: V3,
+}
+
+/// The monomer–wall contacts of t = 0 (`Start::wall_contacts`).
+pub(crate) struct WallStart {
+    /// `walls.len()` per monomer, wall by wall.
+    pub(crate) contacts: Vec<WallContact>,
+    /// Each monomer's force and torque from the walls.
+    pub(crate) force: Vec<V3>,
+    pub(crate) torque: Vec<V3>,
+    pub(crate) count: usize,
 }
 
 /// A scene, validated, with what t = 0 holds.
@@ -403,6 +413,55 @@ impl Start {
                 self.torque[j] += o.torque_j;
             }
         }
+    }
+
+    /// The monomer–wall contacts of t = 0 (docs/physics.md §6), shared by the backends:
+    /// a monomer that overlaps a wall touches it with the δ it has, as the pairs of t = 0
+    /// keep theirs; the law's t = 0 evaluation gives its force (the torques of t = 0,
+    /// which only the twist's update reads, are not needed).
+    pub(crate) fn wall_contacts(&self) -> WallStart {
+        let (n, nw) = (self.len(), self.walls.len());
+        let k = self.derived.wall;
+        let mut out = WallStart {
+            contacts: vec![WallContact::default(); n * nw],
+            force: vec![V3::ZERO; n],
+            torque: vec![V3::ZERO; n],
+            count: 0,
+        };
+        let mut books = PairBooks::default();
+        for p in 0..n {
+            for (w, wall) in self.walls.iter().enumerate() {
+                let point = wall.point + wall.velocity * self.time;
+                let delta = k.radius - (self.pos[p] - point).dot(wall.normal);
+                if delta <= 0.0 {
+                    continue;
+                }
+                let c = &mut out.contacts[p * nw + w];
+                *c = WallContact::touching(self.pos[p], self.quat[p], point, wall.normal, k.radius, delta);
+                let law = wall_contact(
+                    &k,
+                    &self.model,
+                    Pass::Initial,
+                    self.dt,
+                    self.derived.inertia,
+                    self.pos[p],
+                    self.quat[p],
+                    self.omega[p],
+                    V3::ZERO,
+                    point,
+                    wall.normal,
+                    c,
+                    &mut books,
+                );
+                // δ > 0: a contact of t = 0 holds.
+                let (f, t) = law.expect("an overlapping wall contact holds");
+                c.force_prev = f;
+                out.force[p] += f;
+                out.torque[p] += t;
+                out.count += 1;
+            }
+        }
+        out
     }
 }
 

@@ -235,7 +235,7 @@ fn pipelines_are_specialised_and_cached_by_effect_set() {
     GpuSim::new(&g, &head_on(1.0, &full_model(), 3e-10), Precision::F32).unwrap();
     assert_eq!(g.cached_pipelines(), base + 2, "another effect set: its own pipelines");
     let cpu = CpuSim::new(&elastic).unwrap();
-    let src = kernel::gpu::source(&cpu.derived, &cpu.model, 3e-10, Precision::F32);
+    let src = kernel::gpu::source(&cpu.derived, &cpu.model, 3e-10, Precision::F32, 0);
     for off in [
         "const ROLLING: u32 = 0u;",
         "const TWISTING: u32 = 0u;",
@@ -559,4 +559,171 @@ fn wgsl_wall_contact_matches_the_rust_law() {
         );
         assert!(skipped * 20 <= cases, "{p:?}: {skipped} cases on another branch");
     }
+}
+
+/// Deviations of a GPU run with walls from the CPU run: positions (|Δx|/r), velocities
+/// (|Δv|/max|v|), the ledger (|ΔE_total|/max kinetic energy), the loads (|ΔF|/F_c)
+/// and the wall channels (|Δ(diss_wall − work_wall)|/max kinetic energy).
+#[derive(Debug, Default)]
+struct WallDev {
+    pos: f64,
+    vel: f64,
+    ledger: f64,
+    load: f64,
+    /// |Δ Σ loads| / Σ |loads| (the cake's total push on its box)
+    total_load: f64,
+    wall_books: f64,
+    cpu_energy_error: f64,
+    gpu_energy_error: f64,
+}
+
+impl WallDev {
+    fn worst(&mut self, o: &WallDev) {
+        self.pos = self.pos.max(o.pos);
+        self.vel = self.vel.max(o.vel);
+        self.ledger = self.ledger.max(o.ledger);
+        self.load = self.load.max(o.load);
+        self.total_load = self.total_load.max(o.total_load);
+        self.wall_books = self.wall_books.max(o.wall_books);
+        self.cpu_energy_error = self.cpu_energy_error.max(o.cpu_energy_error);
+        self.gpu_energy_error = self.gpu_energy_error.max(o.gpu_energy_error);
+    }
+}
+
+/// Run `steps` on both engines (a row every 100) and compare them.
+fn wall_stage(cpu: &mut dyn Engine, gpu: &mut dyn Engine, steps: u64, walls: usize) -> WallDev {
+    let a = kernel::engine::run_scene(cpu, steps, 100, |_| {}).unwrap();
+    let b = kernel::engine::run_scene(gpu, steps, 100, |_| {}).unwrap();
+    let kin = a.ledger.iter().map(|r| r.kinetic()).fold(1e-300, f64::max);
+    let over_rows = |f: &dyn Fn(&kernel::LedgerRow) -> f64| {
+        a.ledger.iter().zip(&b.ledger).map(|(x, y)| (f(x) - f(y)).abs()).fold(0.0, f64::max) / kin
+    };
+    let (sa, sb) = (cpu.snapshot().unwrap(), gpu.snapshot().unwrap());
+    let vmax = sa.vel.iter().map(|v| v.norm()).fold(1e-300, f64::max);
+    // Loads relative to the wall's pull-off force F_c (a monomer at rest on a wall
+    // puts almost none on it: adhesion and compression cancel).
+    let f_c = cpu.derived().wall.f_c;
+    let (mut load, mut sums) = (0.0f64, [0.0f64; 3]);
+    for k in 0..walls {
+        let (x, y) = (cpu.wall_load(k).unwrap(), gpu.wall_load(k).unwrap());
+        load = load.max((x - y).abs() / f_c);
+        sums = [sums[0] + x, sums[1] + y, sums[2] + x.abs()];
+    }
+    eprintln!("  contacts {} (CPU), {} (GPU)", a.contacts, b.contacts);
+    let d = WallDev {
+        pos: sa.pos.iter().zip(&sb.pos).map(|(x, y)| (*x - *y).norm()).fold(0.0, f64::max) / R,
+        vel: sa.vel.iter().zip(&sb.vel).map(|(x, y)| (*x - *y).norm()).fold(0.0, f64::max) / vmax,
+        ledger: over_rows(&|r| r.e_total),
+        load,
+        total_load: if walls > 0 { (sums[0] - sums[1]).abs() / sums[2].max(1e-300) } else { 0.0 },
+        wall_books: over_rows(&|r| r.diss_wall - r.work_wall),
+        cpu_energy_error: a.energy_error_rel,
+        gpu_energy_error: b.energy_error_rel,
+    };
+    eprintln!("  {steps} steps: {d:?}");
+    d
+}
+
+/// Tolerances per mode (positions, velocities, ledger, loads, total load, wall channels,
+/// in the units of `WallDev`). `tight` is for a scene whose f32 trajectory stays close
+/// (one monomer); a cake's is chaotic in mixed and f32 (its restructuring branches on
+/// the sliding and rolling limits), so there only the ledger and the total load on the
+/// box are held to the CPU's.
+fn wall_tolerances(p: Precision, tight: bool) -> [f64; 6] {
+    match (p, tight) {
+        (Precision::F64, true) => [1e-12, 1e-9, 1e-11, 1e-10, f64::INFINITY, 1e-11],
+        (Precision::F64, false) => [1e-9, 1e-7, 1e-8, 1e-7, 1e-8, 1e-10],
+        (_, true) => [1e-5, 3e-2, 1e-2, 1e-2, f64::INFINITY, 1e-2],
+        (_, false) => [f64::INFINITY, f64::INFINITY, 0.5, f64::INFINITY, 0.3, 2.0],
+    }
+}
+
+fn assert_within(what: &str, p: Precision, tight: bool, d: &WallDev, report: &mut Vec<String>) {
+    let t = wall_tolerances(p, tight);
+    eprintln!("{what} {p:?}: {d:?}");
+    let got = [d.pos, d.vel, d.ledger, d.load, d.total_load, d.wall_books];
+    if got.iter().zip(t).any(|(g, t)| !(*g <= t)) {
+        report.push(format!("{what} {p:?}: {d:?} beyond {t:?}"));
+    }
+}
+
+/// One monomer pressed into a moving wall (issue 18): it lands at 0.05 m/s spinning (it
+/// sticks, rolls and twists on the wall), the wall moves along and into it; then the
+/// wall stops and is taken away. Every mode follows the CPU run: positions, velocities,
+/// the ledger with the walls' losses and work, the load.
+#[test]
+fn parity_monomer_on_a_moving_wall_every_mode() {
+    use kernel::math::V3;
+    use kernel::scene::{Effect, Wall};
+    let mut effects = full_model();
+    effects.push(Effect::Walls);
+    let mut s = scene(&[[0.0, 0.0, R * (1.0 + 1e-3)]], &[[0.0, 0.0, -0.05]], &[[2e5, 0.0, 1e5]], &effects, 3e-10);
+    s.walls = vec![Wall { point_m: [0.0; 3], normal: [0.0, 0.0, 1.0], velocity_m_s: [0.03, 0.0, 0.002] }];
+    let g = gpu();
+    let mut report = Vec::new();
+    for p in modes(&g) {
+        let mut cpu = CpuSim::new(&s).unwrap();
+        let mut gs = GpuSim::new(&g, &s, p).unwrap();
+        let mut d = wall_stage(&mut cpu, &mut gs, 4000, 1);
+        for e in [&mut cpu as &mut dyn Engine, &mut gs] {
+            e.set_wall_velocity(0, V3::ZERO).unwrap();
+        }
+        d.worst(&wall_stage(&mut cpu, &mut gs, 2000, 1));
+        assert!(cpu.wall_load(0).abs() > 0.0, "the monomer presses on the wall");
+        for e in [&mut cpu as &mut dyn Engine, &mut gs] {
+            e.remove_walls().unwrap();
+        }
+        d.worst(&wall_stage(&mut cpu, &mut gs, 500, 0));
+        assert_within("monomer on a wall", p, true, &d, &mut report);
+    }
+    assert!(report.is_empty(), "{}", report.join("\n"));
+}
+
+/// A small cake compacted by six walls (issue 18): a random-ballistic-deposition cake
+/// (7 µm box, φ 0.16) in a box whose walls move in at 1 m/s with viscous damping
+/// κ = 1e-3, then stop, the damping changes to 1e-4, the monomers are disturbed by
+/// 1e-3 r, and the walls are taken away: the stages of static compaction. Every mode
+/// follows the CPU run, loads included.
+#[test]
+fn parity_cake_in_six_walls_every_mode() {
+    use kernel::math::V3;
+    use kernel::scene::Effect;
+    let mut effects = full_model();
+    effects.extend([Effect::Walls, Effect::ViscousDamping]);
+    effects.sort();
+    let side = 7e-6;
+    let cake = kernel::aggregate::rbd::rbd_cake(R, d_eq(), side, side, 4);
+    let pos: Vec<[f64; 3]> = cake.iter().map(|p| p.to_array()).collect();
+    let mut s = scene(&pos, &[], &[], &effects, 3e-10);
+    s.viscous_damping_kappa = Some(1e-3);
+    s.walls = kernel::aggregate::sc::box_walls(side, side);
+    for w in &mut s.walls {
+        w.velocity_m_s = w.normal.map(|x| x * 0.2);
+    }
+    eprintln!("cake: {} monomers", pos.len());
+    let g = gpu();
+    let mut report = Vec::new();
+    let mut rng = kernel::rng::Rng::new(3);
+    let by: Vec<V3> = (0..s.particles.positions_m.len()).map(|_| rng.unit_vector() * (1e-3 * R)).collect();
+    for p in modes(&g) {
+        let mut cpu = CpuSim::new(&s).unwrap();
+        let mut gs = GpuSim::new(&g, &s, p).unwrap();
+        let mut d = wall_stage(&mut cpu, &mut gs, 4000, 6);
+        let pressed = (0..6).filter(|&k| cpu.wall_load(k) > 0.0).count();
+        assert!(pressed >= 4, "the cake presses on {pressed} walls");
+        for e in [&mut cpu as &mut dyn Engine, &mut gs] {
+            for k in 0..6 {
+                e.set_wall_velocity(k, V3::ZERO).unwrap();
+            }
+            e.set_viscous_damping(Some(1e-4)).unwrap();
+            e.displace(&by).unwrap();
+        }
+        d.worst(&wall_stage(&mut cpu, &mut gs, 1000, 6));
+        for e in [&mut cpu as &mut dyn Engine, &mut gs] {
+            e.remove_walls().unwrap();
+        }
+        d.worst(&wall_stage(&mut cpu, &mut gs, 1000, 0));
+        assert_within("cake in six walls", p, false, &d, &mut report);
+    }
+    assert!(report.is_empty(), "{}", report.join("\n"));
 }

@@ -112,7 +112,7 @@ pub fn core_filling_factor(positions: &[V3], r: f64, centre: V3, big: f64) -> f6
 }
 
 /// Walls 0/1: x low/high, 2/3: y, 4/5: z (floor, lid); normals point inwards.
-fn box_walls(side: f64, height: f64) -> Vec<Wall> {
+pub fn box_walls(side: f64, height: f64) -> Vec<Wall> {
     let mut walls = Vec::new();
     for axis in 0..3 {
         let top = if axis == 2 { height } else { side };

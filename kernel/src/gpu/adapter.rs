@@ -74,7 +74,7 @@ pub(super) struct Pipelines {
     pub(super) by_name: HashMap<&'static str, wgpu::ComputePipeline>,
 }
 
-const ENTRY_POINTS: [&str; 11] = [
+const ENTRY_POINTS: [&str; 13] = [
     "predict",
     "grid_clear",
     "grid_insert",
@@ -86,6 +86,8 @@ const ENTRY_POINTS: [&str; 11] = [
     "finish",
     "ledger_partial",
     "ledger_final",
+    "wall_loads",
+    "walls_remove",
 ];
 
 pub(super) struct Inner {
@@ -215,7 +217,7 @@ impl Gpu {
             },
             count: None,
         };
-        let mut entries: Vec<wgpu::BindGroupLayoutEntry> = (0..11).map(storage).collect();
+        let mut entries: Vec<wgpu::BindGroupLayoutEntry> = (0..13).map(storage).collect();
         entries[1].ty = wgpu::BindingType::Buffer {
             ty: wgpu::BufferBindingType::Uniform,
             has_dynamic_offset: false,

@@ -37,7 +37,7 @@ const STEPS_PER_SUBMIT: u64 = 32;
 /// Ledger rows held on the GPU between read-backs.
 const LEDGER_CAP: u32 = 256;
 const WG: u32 = 64;
-const NQ: usize = 13;
+const NQ: usize = 15;
 const ROW: usize = 16;
 const L_PARTIALS: usize = 16;
 

@@ -10,10 +10,16 @@ use crate::model::{Damping, Law, Model};
 use crate::neighbours::{cutoff, SKIN};
 use crate::{KernelError, CONTACT_SLOTS as S};
 
-/// The composed shader source for a scene's effect set, precision and constants.
-pub fn source(derived: &Derived, model: &Model, dt: f64, precision: Precision) -> String {
+/// The composed shader source for a scene's effect set, precision, constants and its
+/// number of walls (0: the wall code is a constant-false branch, as a law that is off).
+pub fn source(derived: &Derived, model: &Model, dt: f64, precision: Precision, walls: usize) -> String {
+    let wall_consts = format!(
+        "const WALLS: bool = {};\nconst NW: u32 = {walls}u;\n// Accumulators per particle in `acc`.\nconst PA: u32 = {}u;\n",
+        walls > 0,
+        if walls > 0 { 4 } else { 2 }
+    );
     format!(
-        "{}\n{}\n{}",
+        "{}{wall_consts}\n{}\n{}",
         header(derived, model, dt, precision),
         include_str!("../laws/contact.wgsl"),
         include_str!("step.wgsl")

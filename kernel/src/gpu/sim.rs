@@ -22,8 +22,32 @@ struct Buffers {
     led: wgpu::Buffer,
     /// Losses booked per slot and per particle since the last ledger row.
     acc: wgpu::Buffer,
+    /// Walls: the steps' times, the loads, the planes (step.wgsl `wb`).
+    wb: wgpu::Buffer,
+    /// Every buffer in binding order (to bind them again to new pipelines).
+    bound: Vec<wgpu::Buffer>,
     bind: wgpu::BindGroup,
 }
+
+fn bind_all(device: &wgpu::Device, pipes: &Pipelines, bufs: &[wgpu::Buffer]) -> wgpu::BindGroup {
+    let entries: Vec<wgpu::BindGroupEntry> = bufs
+        .iter()
+        .enumerate()
+        .map(|(k, b)| wgpu::BindGroupEntry { binding: k as u32, resource: b.as_entire_binding() })
+        .collect();
+    device.create_bind_group(&wgpu::BindGroupDescriptor {
+        label: Some("state"),
+        layout: &pipes.layout,
+        entries: &entries,
+    })
+}
+
+/// step.wgsl: where the walls' loads and planes start in `wb` (after the time slots).
+const WB_LOAD: usize = TIME_SLOTS;
+/// Time slots in `wb`: the time after GPU step s is in slot s % TIME_SLOTS.
+const TIME_SLOTS: usize = 32;
+/// Values per wall contact in `wc`.
+const WC: usize = 12;
 
 /// A scene on the GPU.
 pub struct GpuSim {
@@ -47,6 +71,16 @@ pub struct GpuSim {
     /// The control words as last read back (at the end of `advance`): no GPU work
     /// changes them until the next `advance`.
     ctl_seen: [u32; NCTL],
+    /// Steps run on the GPU since this sim was made (its C_STEP word).
+    gpu_steps: u64,
+    /// The walls as they are now (reference points re-based when a speed changes); the
+    /// shader's layout has room for `wall_slots` of them.
+    walls: Vec<crate::start::Wall>,
+    wall_slots: usize,
+    /// The walls' loads of the current state, once read back.
+    loads: Option<Vec<f64>>,
+    /// The host's copy of the time slots of `wb`.
+    times: Vec<f64>,
 }
 
 impl GpuSim {
@@ -61,29 +95,36 @@ impl GpuSim {
     /// Put a validated starting state on the GPU (as `new`).
     pub fn from_start(gpu: &Gpu, start: Start, precision: Precision) -> Result<GpuSim, KernelError> {
         gpu.require(precision)?;
-        if start.model.walls {
-            return Err(KernelError::invalid(
-                "effects",
-                "the GPU backend does not implement walls (compaction scenes run on --backend cpu)",
-            ));
+        let mut start = start;
+        let nw = start.walls.len();
+        let wall_start = start.wall_contacts();
+        if !start.forces_given {
+            for p in 0..start.len() {
+                start.force[p] += wall_start.force[p];
+                start.torque[p] += wall_start.torque[p];
+            }
         }
         let n = start.len();
+        let wstride = WC * nw + 6;
+        let pa = if nw > 0 { 4 } else { 2 };
         let (pb, rb) = precision.sizes();
         let ns = n * S;
         let hsize = (2 * n).next_power_of_two().max(64);
         let nwg_l = ns.div_ceil(WG as usize) as u32;
         let l_rows = L_PARTIALS + nwg_l as usize * NQ;
-        let sizes: [(&str, u64); 10] = [
+        let sizes: [(&str, u64); 12] = [
             ("particle state", (22 * n * pb) as u64),
             ("contact partners", (ns * 4) as u64),
             ("contact state", (ns * 12 * rb) as u64),
             ("contact forces", (ns * 9 * rb) as u64),
-            ("losses", ((5 * ns + 2 * n) * pb) as u64),
+            ("losses", ((5 * ns + pa * n) * pb) as u64),
             ("hash grid", ((hsize + hsize * BUCKET_CAP) * 4) as u64),
             ("candidates", ((n + n * CANDIDATE_CAP) * 4) as u64),
             ("reverse lists", ((n + ns) * 4) as u64),
             ("ledger", ((l_rows + LEDGER_CAP as usize * ROW) * pb) as u64),
             ("control", (NCTL * 4) as u64),
+            ("walls", ((TIME_SLOTS + 10 * nw) * pb) as u64),
+            ("wall contacts", (n * wstride * rb) as u64),
         ];
         let lim = &gpu.inner.limits;
         for (what, size) in sizes {
@@ -100,7 +141,7 @@ impl GpuSim {
                 ));
             }
         }
-        let src = source(&start.derived, &start.model, start.dt, precision);
+        let src = source(&start.derived, &start.model, start.dt, precision, nw);
         let pipes = gpu.pipelines(&src)?;
         let device = &gpu.inner.device;
         let usage = wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST | wgpu::BufferUsages::COPY_SRC;
@@ -122,6 +163,8 @@ impl GpuSim {
         let rev = mk("reverse lists", sizes[7].1);
         let led = mk("ledger", sizes[8].1);
         let ctl = mk("control", sizes[9].1);
+        let wb = mk("walls", sizes[10].1);
+        let wc = mk("wall contacts", sizes[11].1);
         let params = device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("params"),
             size: 32,
@@ -129,7 +172,7 @@ impl GpuSim {
             mapped_at_creation: false,
         });
         let q = &gpu.inner.queue;
-        let prm: [u32; 8] = [n as u32, 0, (hsize - 1) as u32, ns as u32, nwg_l, LEDGER_CAP, l_rows as u32, 0];
+        let prm: [u32; 8] = [n as u32, 0, (hsize - 1) as u32, ns as u32, nwg_l, LEDGER_CAP, l_rows as u32, nw as u32];
         q.write_buffer(&params, 0, &prm.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>());
         // Particle state, SoA sections (step.wgsl `o_*`).
         let mut state = Vec::with_capacity(22 * n);
@@ -171,6 +214,38 @@ impl GpuSim {
         }
         q.write_buffer(&cj, 0, &partners.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>());
         q.write_buffer(&cs, 0, &to_bytes(&cstate, rb));
+        // Walls: the time of t = 0 in slot 0, the planes; the wall contacts of t = 0.
+        if nw > 0 {
+            let mut w = vec![0.0; TIME_SLOTS + 10 * nw];
+            w[0] = start.time;
+            for (k, wall) in start.walls.iter().enumerate() {
+                let b = WB_LOAD + nw + 9 * k;
+                w[b..b + 3].copy_from_slice(&wall.point.to_array());
+                w[b + 3..b + 6].copy_from_slice(&wall.normal.to_array());
+                w[b + 6..b + 9].copy_from_slice(&wall.velocity.to_array());
+            }
+            q.write_buffer(&wb, 0, &to_bytes(&w, pb));
+            let mut c = vec![0.0; n * wstride];
+            for p in 0..n {
+                for k in 0..nw {
+                    let wcon = &wall_start.contacts[p * nw + k];
+                    if !wcon.active {
+                        continue;
+                    }
+                    let b = p * wstride + WC * k;
+                    c[b] = 1.0;
+                    c[b + 1..b + 4].copy_from_slice(&wcon.n1.to_array());
+                    c[b + 4..b + 7].copy_from_slice(&wcon.anchor.to_array());
+                    c[b + 7] = wcon.twist;
+                    c[b + 8] = wcon.delta_prev;
+                    c[b + 9..b + 12].copy_from_slice(&wcon.force_prev.to_array());
+                }
+                let b = p * wstride + WC * nw;
+                c[b..b + 3].copy_from_slice(&wall_start.force[p].to_array());
+                c[b + 3..b + 6].copy_from_slice(&wall_start.torque[p].to_array());
+            }
+            q.write_buffer(&wc, 0, &to_bytes(&c, rb));
+        }
         // Zeroed: forces (recomputed each step), losses, grid, candidates, lists, ledger.
         let mut enc = device.create_command_encoder(&Default::default());
         for b in [&cout, &acc, &grid, &cand, &rev, &led] {
@@ -182,21 +257,15 @@ impl GpuSim {
         ctl_init[C_CHANGED] = 1;
         ctl_init[C_TOUCH] = EMPTY;
         q.write_buffer(&ctl, 0, &ctl_init.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>());
-        let bufs = [&ctl, &params, &ps, &cj, &cs, &cout, &acc, &grid, &cand, &rev, &led];
-        let entries: Vec<wgpu::BindGroupEntry> = bufs
-            .iter()
-            .enumerate()
-            .map(|(k, b)| wgpu::BindGroupEntry { binding: k as u32, resource: b.as_entire_binding() })
+        let bound: Vec<wgpu::Buffer> = [&ctl, &params, &ps, &cj, &cs, &cout, &acc, &grid, &cand, &rev, &led, &wb, &wc]
+            .into_iter()
+            .cloned()
             .collect();
-        let bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
-            label: Some("state"),
-            layout: &pipes.layout,
-            entries: &entries,
-        });
+        let bind = bind_all(device, &pipes, &bound);
         let sim = GpuSim {
             gpu: gpu.clone(),
             pipes,
-            buf: Buffers { ctl, params, ps, cj, cs, led, acc, bind },
+            buf: Buffers { ctl, params, ps, cj, cs, led, acc, wb, bound, bind },
             precision,
             derived: start.derived,
             material: start.material,
@@ -210,6 +279,15 @@ impl GpuSim {
 
             l_rows,
             ctl_seen: ctl_init,
+            gpu_steps: 0,
+            walls: start.walls,
+            wall_slots: nw,
+            loads: None,
+            times: {
+                let mut t = vec![0.0; TIME_SLOTS];
+                t[0] = start.time;
+                t
+            },
         };
         if let Some(e) = gpu.take_error() {
             return Err(gpu_error(e));
@@ -233,13 +311,12 @@ impl GpuSim {
         self.gpu.inner.queue.write_buffer(&self.buf.params, 4, &(split as u32).to_le_bytes());
     }
 
-    fn set_dissipation(&mut self, d: &crate::ledger::Dissipation) {
+    fn set_dissipation(&mut self, d: &crate::ledger::Dissipation, work_wall: f64) {
         let (pb, _) = self.precision.sizes();
-        let vals = [d.contact, d.rolling, d.sliding, d.twisting, d.damping, d.wall, d.viscous];
-        // step.wgsl: channel q of Q_DCONTACT.. at 2(q − Q_DCONTACT); wall has no GPU
-        // channel but keeps its slot in the row order contact, roll, slide, twist, damp, visc.
+        // step.wgsl: channel q of Q_DCONTACT.. at 2(q − Q_DCONTACT), in the row order
+        // contact, roll, slide, twist, damp, visc, wall, the walls' work.
         let mut acc = [0.0; L_PARTIALS];
-        let order = [vals[0], vals[1], vals[2], vals[3], vals[4], vals[6]];
+        let order = [d.contact, d.rolling, d.sliding, d.twisting, d.damping, d.viscous, d.wall, work_wall];
         for (k, v) in order.iter().enumerate() {
             acc[2 * k] = *v;
         }
@@ -249,7 +326,7 @@ impl GpuSim {
     /// Continue a checkpointed run's counters (as `CpuSim::restore_counters`).
     pub fn restore_counters(&mut self, step_count: u64, row: &LedgerRow) -> Result<(), KernelError> {
         self.step_count = step_count;
-        self.set_dissipation(&row.dissipation());
+        self.set_dissipation(&row.dissipation(), row.work_wall);
         Ok(())
     }
 
@@ -276,8 +353,20 @@ impl GpuSim {
         let (n, hsize) = (self.n, self.hsize);
         let mut done = 0;
         let mut rows = Vec::new();
+        self.loads = None;
         while done < steps {
             let batch = (steps - done).min(STEPS_PER_SUBMIT);
+            if !self.walls.is_empty() {
+                // The time after each step of the batch, accumulated as the host's (and
+                // the CPU's) clock: the walls' positions of each step.
+                let (pb, _) = self.precision.sizes();
+                let mut t = self.time;
+                for s in 1..=batch {
+                    t += self.dt;
+                    self.times[((self.gpu_steps + s) % TIME_SLOTS as u64) as usize] = t;
+                }
+                self.gpu.inner.queue.write_buffer(&self.buf.wb, 0, &to_bytes(&self.times, pb));
+            }
             let mut enc = self.gpu.inner.device.create_command_encoder(&Default::default());
             {
                 let mut pass = enc
@@ -295,6 +384,7 @@ impl GpuSim {
                     pass.set_pipeline(&p["finish"]);
                     pass.dispatch_workgroups(1, 1, 1);
                     self.step_count += 1;
+                    self.gpu_steps += 1;
                     // Time advances by dt each step, as on the CPU: the same bits however
                     // the run is cut into pieces.
                     self.time += self.dt;
@@ -379,7 +469,7 @@ impl GpuSim {
             .map(|(r, (step, time_s))| {
                 let v = &vals[r * ROW..(r + 1) * ROW];
                 let u = v[2] + v[3] + v[4] + v[5];
-                let d: f64 = v[6..12].iter().sum();
+                let d: f64 = v[6..13].iter().sum();
                 LedgerRow {
                     step,
                     time_s,
@@ -394,11 +484,11 @@ impl GpuSim {
                     diss_sliding: v[8],
                     diss_twisting: v[9],
                     diss_damping: v[10],
-                    diss_wall: 0.0,
+                    diss_wall: v[12],
                     diss_viscous: v[11],
-                    work_wall: 0.0,
-                    e_total: v[0] + v[1] + u + d,
-                    contacts: v[12].round() as usize,
+                    work_wall: v[13],
+                    e_total: v[0] + v[1] + u + d - v[13],
+                    contacts: v[14].round() as usize,
                 }
             })
             .collect();
@@ -419,6 +509,108 @@ impl GpuSim {
         self.pending_rows.push((self.step_count, self.time));
         let mut rows = self.read_rows()?;
         Ok(rows.pop().expect("one row"))
+    }
+
+    /// Values of `acc` per slot and per particle (losses not yet in a ledger row).
+    fn pending_losses(&self) -> usize {
+        5 * self.n * S + if self.wall_slots > 0 { 4 } else { 2 } * self.n
+    }
+
+    /// Where wall `k` is now (its reference point) and its unit normal.
+    pub fn wall_plane(&self, k: usize) -> (V3, V3) {
+        let w = &self.walls[k];
+        (w.point + w.velocity * self.time, w.normal)
+    }
+
+    /// The normal load on wall `k` (N), as `CpuSim::wall_load`: summed on the GPU for
+    /// every wall at once, read back once per state.
+    pub fn wall_load(&mut self, k: usize) -> Result<f64, KernelError> {
+        if self.loads.is_none() {
+            let nw = self.walls.len();
+            let mut enc = self.gpu.inner.device.create_command_encoder(&Default::default());
+            {
+                let mut pass = enc
+                    .begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("loads"), timestamp_writes: None });
+                pass.set_bind_group(0, &self.buf.bind, &[]);
+                pass.set_pipeline(&self.pipes.by_name["wall_loads"]);
+                pass.dispatch_workgroups(nw.max(1) as u32, 1, 1);
+            }
+            self.gpu.inner.queue.submit([enc.finish()]);
+            let (pb, _) = self.precision.sizes();
+            let raw = self.gpu.read(&self.buf.wb, (WB_LOAD * pb) as u64, (nw.max(1) * pb) as u64)?;
+            self.loads = Some(from_bytes(&raw, pb));
+        }
+        Ok(self.loads.as_ref().expect("read")[k])
+    }
+
+    /// Write wall `k`'s plane (reference point, normal, velocity) to the GPU.
+    fn write_wall(&self, k: usize) {
+        let (pb, _) = self.precision.sizes();
+        let w = &self.walls[k];
+        let mut v = w.point.to_array().to_vec();
+        v.extend(w.normal.to_array());
+        v.extend(w.velocity.to_array());
+        let at = (WB_LOAD + self.wall_slots + 9 * k) * pb;
+        self.gpu.inner.queue.write_buffer(&self.buf.wb, at as u64, &to_bytes(&v, pb));
+    }
+
+    /// Give wall `k` a new constant velocity from now on, as `CpuSim::set_wall_velocity`
+    /// (the wall stays where it is: its reference point is re-based).
+    pub fn set_wall_velocity(&mut self, k: usize, velocity: V3) {
+        let time = self.time;
+        let w = &mut self.walls[k];
+        w.point += (w.velocity - velocity) * time;
+        w.velocity = velocity;
+        self.write_wall(k);
+    }
+
+    /// Take every wall away at once, as `CpuSim::remove_walls`: what their contacts hold
+    /// is booked as wall losses, and their part leaves the forces of the last step.
+    pub fn remove_walls(&mut self) -> Result<(), KernelError> {
+        if self.walls.is_empty() {
+            return Ok(());
+        }
+        let mut enc = self.gpu.inner.device.create_command_encoder(&Default::default());
+        {
+            let mut pass =
+                enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("walls"), timestamp_writes: None });
+            pass.set_bind_group(0, &self.buf.bind, &[]);
+            Self::dispatch(&mut pass, &self.pipes.by_name["walls_remove"], self.n);
+        }
+        self.gpu.inner.queue.submit([enc.finish()]);
+        // After the pass (a write lands before the next submission's work).
+        self.gpu.inner.queue.write_buffer(&self.buf.params, 28, &0u32.to_le_bytes());
+        self.walls.clear();
+        self.loads = None;
+        self.model.walls = false;
+        if let Some(e) = self.gpu.take_error() {
+            return Err(gpu_error(e));
+        }
+        Ok(())
+    }
+
+    /// Move monomers by `by[i]` without touching velocities or contact state, as
+    /// `CpuSim::displace` (the next step's skin check sees the moves).
+    pub fn displace(&mut self, by: &[V3]) -> Result<(), KernelError> {
+        assert_eq!(by.len(), self.n, "one displacement per monomer");
+        let (pb, _) = self.precision.sizes();
+        let st = self.state()?;
+        let pos: Vec<f64> = st.pos.iter().zip(by).flat_map(|(p, d)| (*p + *d).to_array()).collect();
+        self.gpu.inner.queue.write_buffer(&self.buf.ps, 0, &to_bytes(&pos, pb));
+        Ok(())
+    }
+
+    /// Global viscous damping κ from now on (§7): a constant of the composed shader, so
+    /// the pipelines of the new source replace the old ones (cached by source).
+    pub fn set_viscous_damping(&mut self, kappa: Option<f64>) -> Result<(), KernelError> {
+        if self.model.viscous_damping_kappa == kappa {
+            return Ok(());
+        }
+        self.model.viscous_damping_kappa = kappa;
+        let src = source(&self.derived, &self.model, self.dt, self.precision, self.wall_slots);
+        self.pipes = self.gpu.pipelines(&src)?;
+        self.buf.bind = bind_all(&self.gpu.inner.device, &self.pipes, &self.buf.bound);
+        Ok(())
     }
 
     /// Particle state read back: positions, velocities, angular velocities, orientations,
@@ -562,18 +754,40 @@ impl Engine for GpuSim {
     fn restore_counters(&mut self, step_count: u64, row: &LedgerRow) -> Result<(), KernelError> {
         GpuSim::restore_counters(self, step_count, row)
     }
+    fn time(&self) -> f64 {
+        self.time
+    }
+    fn wall_plane(&self, k: usize) -> (V3, V3) {
+        GpuSim::wall_plane(self, k)
+    }
+    fn wall_load(&mut self, k: usize) -> Result<f64, KernelError> {
+        GpuSim::wall_load(self, k)
+    }
+    fn set_wall_velocity(&mut self, k: usize, velocity: V3) -> Result<(), KernelError> {
+        GpuSim::set_wall_velocity(self, k, velocity);
+        Ok(())
+    }
+    fn remove_walls(&mut self) -> Result<(), KernelError> {
+        GpuSim::remove_walls(self)
+    }
+    fn displace(&mut self, by: &[V3]) -> Result<(), KernelError> {
+        GpuSim::displace(self, by)
+    }
+    fn set_viscous_damping(&mut self, kappa: Option<f64>) -> Result<(), KernelError> {
+        GpuSim::set_viscous_damping(self, kappa)
+    }
     /// The compensated totals (value and compensation per channel), then the losses
     /// booked since the last ledger row, per slot and per particle: read without folding
     /// them into the totals, so a checkpoint at any step leaves the sums' order alone.
     fn exact_sums(&mut self) -> Result<Option<Vec<f64>>, KernelError> {
         let (pb, _) = self.precision.sizes();
-        let pending = 5 * self.n * S + 2 * self.n;
+        let pending = self.pending_losses();
         let mut v = from_bytes(&self.gpu.read(&self.buf.led, 0, (L_PARTIALS * pb) as u64)?, pb);
         v.extend(from_bytes(&self.gpu.read(&self.buf.acc, 0, (pending * pb) as u64)?, pb));
         Ok(Some(v))
     }
     fn restore_exact_sums(&mut self, sums: &[f64]) -> Result<(), KernelError> {
-        let pending = 5 * self.n * S + 2 * self.n;
+        let pending = self.pending_losses();
         if sums.len() != L_PARTIALS + pending {
             return Err(KernelError::invalid(
                 "checkpoint.exact_sums",

@@ -23,7 +23,8 @@ struct Params {
     ledger_cap: u32,
     // where the ledger rows start in `led`
     l_rows: u32,
-    pad1: u32,
+    // Walls present (≤ NW; 0 once they are removed).
+    nw: u32,
 }
 
 const EMPTY: u32 = 0xffffffffu;
@@ -52,13 +53,16 @@ const Q_DSLIDE: u32 = 8u;
 const Q_DTWIST: u32 = 9u;
 const Q_DDAMP: u32 = 10u;
 const Q_DVISC: u32 = 11u;
-const Q_CONTACTS: u32 = 12u;
-const NQ: u32 = 13u;
+const Q_DWALL: u32 = 12u;
+// Work done by moving walls (external: subtracted in E_total).
+const Q_WWALL: u32 = 13u;
+const Q_CONTACTS: u32 = 14u;
+const NQ: u32 = 15u;
 // A row: the NQ quantities (dissipation as totals since t = 0), padded.
 const ROW: u32 = 16u;
 // Global dissipation accumulators in `led`: value and compensation per channel.
 const G_DISS: u32 = 0u;
-// Partial sums start after the 7 channels' (value, compensation).
+// Partial sums start after the 8 channels' (value, compensation).
 const L_PARTIALS: u32 = 16u;
 
 @group(0) @binding(0) var<storage, read_write> ctl: array<atomic<u32>>;
@@ -70,7 +74,8 @@ const L_PARTIALS: u32 = 16u;
 @group(0) @binding(4) var<storage, read_write> cs: array<R>;
 // Contact forces, 9 per id: force on i, torque on i, torque on j.
 @group(0) @binding(5) var<storage, read_write> cout: array<R>;
-// Losses since the last ledger row: 5 per contact id, then 2 per particle.
+// Losses since the last ledger row: 5 per contact id, then PA per particle (the
+// contacts formed, viscous damping; with walls, wall losses and the walls' work).
 @group(0) @binding(6) var<storage, read_write> acc: array<P>;
 @group(0) @binding(7) var<storage, read_write> grid: array<atomic<u32>>;
 // Candidates: count per particle, then CC per particle (sorted, both directions).
@@ -79,6 +84,19 @@ const L_PARTIALS: u32 = 16u;
 @group(0) @binding(9) var<storage, read_write> rev: array<u32>;
 // Ledger: global accumulators, then partials, then rows.
 @group(0) @binding(10) var<storage, read_write> led: array<P>;
+// Walls (docs/physics.md §6; WALLS and NW come from the header). `wb`: the time after
+// each step of the current submission (slot step % 32, written by the host), the
+// walls' normal loads (`wall_loads`), then per wall its reference point, unit normal
+// and velocity. `wc`: per monomer, per wall its contact (WC values: active, n1,
+// anchor, twist, δ_prev, the force of the last step), then the monomer's wall force
+// and torque of the last step (for `walls_remove`).
+@group(0) @binding(11) var<storage, read_write> wb: array<P>;
+@group(0) @binding(12) var<storage, read_write> wc: array<R>;
+
+const WB_LOAD: u32 = 32u;
+const WB_WALL: u32 = 32u + NW;
+const WC: u32 = 12u;
+const WSTRIDE: u32 = WC * NW + 6u;
 
 const CS: u32 = 12u;
 const WG: u32 = 64u;
@@ -370,7 +388,7 @@ fn form(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgroups) nw
         }
     }
     if gained != P(0.0) {
-        acc[5u * prm.ns + 2u * i] -= gained;
+        acc[5u * prm.ns + PA * i] -= gained;
     }
 }
 
@@ -497,6 +515,11 @@ fn correct(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgroups)
             t += cout3(id, 6u);
         }
     }
+    if WALLS {
+        let w = wall_pass(p);
+        f += w.f;
+        t += w.t;
+    }
     var v = ld3(o_vel(), p) + (ld3(o_frc(), p) + f) * P(HALF_DT_M);
     var w = ld3(o_omg(), p) + (ld3(o_trq(), p) + t) * P(HALF_DT_I);
     st3(o_frc(), p, f);
@@ -506,10 +529,191 @@ fn correct(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgroups)
         v = v * P(1.0 - KAPPA);
         w = w * P(1.0 - KAPPA);
         let after = P(0.5) * (P(MASS) * dot(v, v) + P(INERTIA) * dot(w, w));
-        acc[5u * prm.ns + 2u * p + 1u] += before - after;
+        acc[5u * prm.ns + PA * p + 1u] += before - after;
     }
     st3(o_vel(), p, v);
     st3(o_omg(), p, w);
+}
+
+fn wall_point(k: u32, time: P) -> vec3<P> {
+    let b = WB_WALL + 9u * k;
+    return vec3<P>(wb[b], wb[b + 1u], wb[b + 2u]) + vec3<P>(wb[b + 6u], wb[b + 7u], wb[b + 8u]) * time;
+}
+fn wall_normal(k: u32) -> vec3<P> {
+    let b = WB_WALL + 9u * k + 3u;
+    return vec3<P>(wb[b], wb[b + 1u], wb[b + 2u]);
+}
+fn wall_velocity(k: u32) -> vec3<P> {
+    let b = WB_WALL + 9u * k + 6u;
+    return vec3<P>(wb[b], wb[b + 1u], wb[b + 2u]);
+}
+fn wc3(b: u32) -> vec3<R> {
+    return vec3<R>(wc[b], wc[b + 1u], wc[b + 2u]);
+}
+fn wc3_store(b: u32, v: vec3<R>) {
+    wc[b] = v.x;
+    wc[b + 1u] = v.y;
+    wc[b + 2u] = v.z;
+}
+fn load_wall(b: u32) -> WallContact {
+    return WallContact(wc3(b + 1u), wc3(b + 4u), wc[b + 7u], wc[b + 8u]);
+}
+// The time after the last step done (the walls' positions of the last wall pass).
+fn time_now() -> P {
+    return wb[atomicLoad(&ctl[C_STEP]) % 32u];
+}
+
+// The potentials an active wall contact holds (laws/mod.rs `wall_contact`'s books of
+// the pass that left it): the JKR normal part of δ_prev, the rolling, sliding and
+// twisting springs.
+fn wall_held(b: u32, x: vec3<P>, q: vec4<R>, k: u32, time: P) -> WallBooks {
+    let c = load_wall(b);
+    let normal = vec3<R>(wall_normal(k));
+    let n1 = quat_rotate(q, c.n1);
+    let y = jkr_sqrt_radius_ratio(c.delta_prev / R(W_DELTA0));
+    var h = WallBooks(0.0, jkr_potential_ratio(y) * R(W_F_C) * R(W_DELTA_C), 0.0, 0.0, 0.0);
+    if ROLLING != 0u {
+        let xi = (n1 + normal) * R(W_REDUCED_RADIUS);
+        h.roll = 0.5 * R(W_K_ROLL) * dot(xi, xi);
+    }
+    if SLIDING != 0u {
+        let z = wall_tangential(vec3<R>(x - wall_point(k, time)) + n1 * R(RADIUS) - c.anchor, normal);
+        h.slide = 0.5 * R(W_K_SLIDE) * dot(z, z);
+    }
+    if TWISTING != 0u {
+        h.twist = 0.5 * R(W_K_TWIST) * c.twist * c.twist;
+    }
+    return h;
+}
+
+struct WallForce {
+    f: vec3<P>,
+    t: vec3<P>,
+}
+
+// The wall pass of p in a step (cpu.rs `wall_pass`): each wall's contact forms (touched
+// at δ = 0, its gain booked as a negative wall loss), is evaluated, or breaks; the
+// losses and the walls' work (trapezoid rule on the force, as velocity Verlet's impulse)
+// go to p's accumulators. Reads the torque of the last step (the twist's update), so it
+// runs before `correct` overwrites it.
+fn wall_pass(p: u32) -> WallForce {
+    let x = ld3(o_pos(), p);
+    let q = vec4<R>(ldq(p));
+    let omega = vec3<R>(ld3(o_omg(), p));
+    let torque_old = vec3<R>(ld3(o_trq(), p));
+    let time = wb[cur_step() % 32u];
+    var fw = vec3<R>(0.0);
+    var tw = vec3<R>(0.0);
+    var lost = P(0.0);
+    var work = P(0.0);
+    for (var k = 0u; k < prm.nw; k++) {
+        let point = wall_point(k, time);
+        let normal = wall_normal(k);
+        let velocity = wall_velocity(k);
+        let rel = x - point;
+        let delta = P(RADIUS) - dot(rel, normal);
+        let b = p * WSTRIDE + WC * k;
+        var c: WallContact;
+        var f_prev = vec3<R>(0.0);
+        if wc[b] == R(0.0) {
+            if delta <= P(0.0) {
+                continue;
+            }
+            let n1 = -vec3<R>(normal);
+            c = WallContact(quat_rotate_inverse(q, n1), vec3<R>(x + vec3<P>(n1) * P(RADIUS) - point), 0.0, 0.0);
+            let y = jkr_sqrt_radius_ratio(R(delta) / R(W_DELTA0));
+            lost -= P(jkr_potential_ratio(y) * R(W_F_C) * R(W_DELTA_C));
+        } else {
+            c = load_wall(b);
+            f_prev = wc3(b + 9u);
+        }
+        let r = wall_contact(vec3<R>(rel), R(delta), q, omega, torque_old, vec3<R>(normal), c);
+        lost += P(r.books.wall);
+        if r.alive {
+            fw += r.force;
+            tw += r.torque;
+            work += P(0.5) * dot(vec3<P>(f_prev + r.force), velocity) * P(DT);
+            wc[b] = R(1.0);
+            wc3_store(b + 1u, r.c.n1);
+            wc3_store(b + 4u, r.c.anchor);
+            wc[b + 7u] = r.c.twist;
+            wc[b + 8u] = r.c.delta_prev;
+            wc3_store(b + 9u, r.force);
+        } else {
+            work += P(0.5) * dot(vec3<P>(f_prev), velocity) * P(DT);
+            for (var m = 0u; m < WC; m++) {
+                wc[b + m] = R(0.0);
+            }
+        }
+    }
+    let sb = p * WSTRIDE + WC * NW;
+    wc3_store(sb, fw);
+    wc3_store(sb + 3u, tw);
+    let pa = 5u * prm.ns + PA * p;
+    acc[pa + 2u] += lost;
+    acc[pa + 3u] += work;
+    return WallForce(vec3<P>(fw), vec3<P>(tw));
+}
+
+// The normal load on each wall (workgroup k: wall k): the sum of its contacts' normal
+// forces of the last step, positive when the particles press on it; summed in a fixed
+// order (strided, then a tree) into wb[WB_LOAD + k].
+@compute @workgroup_size(64)
+fn wall_loads(@builtin(local_invocation_index) l: u32, @builtin(workgroup_id) wg: vec3<u32>) {
+    let k = wg.x;
+    var s = P(0.0);
+    if WALLS && k < prm.nw {
+        let normal = wall_normal(k);
+        for (var p = l; p < prm.n; p += WG) {
+            let b = p * WSTRIDE + WC * k;
+            if wc[b] != R(0.0) {
+                s += dot(vec3<P>(wc3(b + 9u)), normal);
+            }
+        }
+    }
+    red[l] = s;
+    workgroupBarrier();
+    for (var hw = WG / 2u; hw > 0u; hw = hw / 2u) {
+        if l < hw {
+            red[l] += red[l + hw];
+        }
+        workgroupBarrier();
+    }
+    if WALLS && l == 0u && k < prm.nw {
+        wb[WB_LOAD + k] = red[0];
+    }
+}
+
+// Every wall taken away at once (cpu.rs `remove_walls`): what p's wall contacts hold
+// is booked as wall losses, as a contact that breaks books it, and the walls' part
+// leaves p's force and torque of the last step.
+@compute @workgroup_size(64)
+fn walls_remove(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let p = gid_of(g, nwg);
+    if !WALLS || p >= prm.n {
+        return;
+    }
+    let x = ld3(o_pos(), p);
+    let q = vec4<R>(ldq(p));
+    let time = time_now();
+    var held = P(0.0);
+    for (var k = 0u; k < prm.nw; k++) {
+        let b = p * WSTRIDE + WC * k;
+        if wc[b] != R(0.0) {
+            let h = wall_held(b, x, q, k, time);
+            held += P(h.normal + h.roll + h.slide + h.twist);
+        }
+        for (var m = 0u; m < WC; m++) {
+            wc[b + m] = R(0.0);
+        }
+    }
+    acc[5u * prm.ns + PA * p + 2u] += held;
+    let sb = p * WSTRIDE + WC * NW;
+    st3(o_frc(), p, ld3(o_frc(), p) - vec3<P>(wc3(sb)));
+    st3(o_trq(), p, ld3(o_trq(), p) - vec3<P>(wc3(sb + 3u)));
+    for (var m = 0u; m < 6u; m++) {
+        wc[sb + m] = R(0.0);
+    }
 }
 
 // 7. end of step.
@@ -520,7 +724,7 @@ fn finish() {
     atomicAdd(&ctl[C_STEP], 1u);
 }
 
-var<workgroup> red: array<P, 832>; // WG · NQ
+var<workgroup> red: array<P, 960>; // WG · NQ
 
 // `red` summed over the workgroup into red[q·WG], in a fixed tree (halves added
 // pairwise), so the order never depends on timing. Called by every invocation.
@@ -551,7 +755,7 @@ fn ledger_partial(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_work
         let w = ld3(o_omg(), id);
         v[Q_EKIN] = P(0.5 * MASS) * dot(vel, vel);
         v[Q_EROT] = P(0.5 * INERTIA) * dot(w, w);
-        let pa = 5u * prm.ns + 2u * id;
+        let pa = 5u * prm.ns + PA * id;
         v[Q_DCONTACT] += acc[pa];
         v[Q_DVISC] = acc[pa + 1u];
         acc[pa] = P(0.0);
@@ -579,6 +783,27 @@ fn ledger_partial(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_work
             v[Q_US] = P(pot.slide);
             v[Q_UT] = P(pot.twist);
             v[Q_CONTACTS] = P(1.0);
+        }
+    }
+    if WALLS && id < prm.n {
+        let pa = 5u * prm.ns + PA * id;
+        v[Q_DWALL] = acc[pa + 2u];
+        v[Q_WWALL] = acc[pa + 3u];
+        acc[pa + 2u] = P(0.0);
+        acc[pa + 3u] = P(0.0);
+        let x = ld3(o_pos(), id);
+        let q = vec4<R>(ldq(id));
+        let time = time_now();
+        for (var k = 0u; k < prm.nw; k++) {
+            let b = id * WSTRIDE + WC * k;
+            if wc[b] != R(0.0) {
+                let h = wall_held(b, x, q, k, time);
+                v[Q_UN] += P(h.normal);
+                v[Q_UR] += P(h.roll);
+                v[Q_US] += P(h.slide);
+                v[Q_UT] += P(h.twist);
+                v[Q_CONTACTS] += P(1.0);
+            }
         }
     }
     for (var q = 0u; q < NQ; q++) {
@@ -621,7 +846,7 @@ fn ledger_final(@builtin(local_invocation_index) l: u32) {
     let base = prm.l_rows + row * ROW;
     for (var q = 0u; q < NQ; q++) {
         var x = red[q * WG];
-        if q >= Q_DCONTACT && q <= Q_DVISC {
+        if q >= Q_DCONTACT && q <= Q_WWALL {
             // Neumaier: total in led[2q], compensation in led[2q + 1].
             let k = G_DISS + 2u * (q - Q_DCONTACT);
             let s = led[k];

@@ -68,6 +68,24 @@ pub(crate) struct WallContact {
     pub(crate) force_prev: V3,
 }
 
+impl WallContact {
+    /// The contact a monomer at `x` (orientation `q`) makes with the wall through
+    /// `point` (its position now) with unit `normal`: the pointer against the normal,
+    /// the anchor where it meets the wall (relative to `point`), no twist. One formed in
+    /// a step touched at δ = 0 (§4: `delta_prev` 0); one present at t = 0 keeps its δ.
+    pub(crate) fn touching(x: V3, q: Quat, point: V3, normal: V3, radius: f64, delta_prev: f64) -> WallContact {
+        let n1 = -normal;
+        WallContact {
+            active: true,
+            n1: q.rotate_inverse(n1),
+            anchor: x + n1 * radius - point,
+            twist: 0.0,
+            delta_prev,
+            force_prev: V3::ZERO,
+        }
+    }
+}
+
 /// Which kind of contact evaluation: the one at t = 0 only reads the state.
 #[derive(Clone, Copy, PartialEq, Eq)]
 pub(crate) enum Pass {
@@ -320,6 +338,35 @@ pub fn wall_contact_flat(k: &ContactConstants, model: &Model, dt: f64, inertia: 
     o[18] = books.pot.slide;
     o[19] = books.pot.twist;
     o
+}
+
+/// Potentials a monomer–wall contact holds (§6) for a monomer at `x` (orientation `q`)
+/// and the wall through `point` (its position now): the JKR part of its last δ, the
+/// rolling, sliding and twisting springs. What `wall_contact` books at the end of a
+/// step, and what a ledger row or the walls' removal takes from the state.
+pub(crate) fn wall_potentials(
+    k: &ContactConstants,
+    model: &Model,
+    c: &WallContact,
+    x: V3,
+    q: Quat,
+    point: V3,
+    normal: V3,
+) -> Potentials {
+    let n1 = q.rotate(c.n1);
+    let y = jkr_sqrt_radius_ratio(c.delta_prev / k.delta0);
+    let mut p = Potentials { normal: jkr_potential_ratio(y) * k.f_c * k.delta_c, ..Default::default() };
+    if model.rolling.on() {
+        p.roll = 0.5 * k.k_roll * ((n1 + normal) * k.reduced_radius).norm2();
+    }
+    if model.sliding.on() {
+        let z = x + n1 * k.radius - point - c.anchor;
+        p.slide = 0.5 * k.k_slide * (z - normal * z.dot(normal)).norm2();
+    }
+    if model.twisting.on() {
+        p.twist = 0.5 * k.k_twist * c.twist * c.twist;
+    }
+    p
 }
 
 /// Sliding force and torques, rolling and twisting torques (§5) of the current pointers.
