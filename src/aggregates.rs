@@ -34,6 +34,9 @@ pub struct GenerateArgs {
     pub migration_probabilities: Option<Vec<f64>>,
     #[arg(long)]
     pub out: PathBuf,
+    /// Where static compaction simulates (the other methods are geometry, on the CPU).
+    #[command(flatten)]
+    pub backend: crate::backend::BackendArgs,
 }
 
 /// The structure of an aggregate and how it was made (the JSON that `generate` and
@@ -76,7 +79,12 @@ impl GenerateArgs {
 /// static compaction's stages; an error names the flag (`--diameter-um`) of the recipe
 /// field it concerns.
 pub fn build(recipe: &Recipe) -> Result<Aggregate> {
-    recipe.build_with_progress(&mut sc_progress_printer()).map_err(|e| match e {
+    build_on(recipe, &kernel::Backend::Cpu)
+}
+
+/// `build` with static compaction on `backend`.
+pub fn build_on(recipe: &Recipe, backend: &kernel::Backend) -> Result<Aggregate> {
+    recipe.build_on(backend, &mut sc_progress_printer()).map_err(|e| match e {
         kernel::KernelError::Invalid { field, message } => {
             anyhow::anyhow!("--{} {message}", field.replace('_', "-"))
         }
@@ -114,7 +122,15 @@ fn sc_progress_printer() -> impl FnMut(&sc::Progress) -> bool {
 
 pub fn generate(a: GenerateArgs) -> Result<()> {
     let t0 = Instant::now();
-    let agg = build(&a.recipe())?;
+    let recipe = a.recipe();
+    if recipe.method != recipe::Method::Sc && a.backend.backend != wire::Backend::Cpu {
+        bail!(
+            "--backend {}: only static compaction (sc) simulates; {} is geometry, built on the CPU",
+            a.backend.backend,
+            recipe.method
+        );
+    }
+    let agg = build_on(&recipe, &a.backend.resolve()?)?;
     write(&agg, &a.out)?;
     let mut v = serde_json::to_value(summary(&agg))?;
     v["generation_time_s"] = serde_json::json!(t0.elapsed().as_secs_f64());

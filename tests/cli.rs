@@ -248,6 +248,13 @@ fn generate_refuses_bad_arguments_by_name() {
     assert!(run_err(&["generate", "sc", "--diameter-um", "8", "--filling-factor", "0.62", "--out", f]).contains("0.58"));
     let low = run_err(&["generate", "sc", "--diameter-um", "8", "--filling-factor", "0.1", "--out", f]);
     assert!(low.contains("--filling-factor") && low.contains("[0.2, 0.58]"), "{low}");
+    // Only static compaction simulates: a GPU for geometry is refused, naming the flag;
+    // a CPU precision other than f64 too.
+    let geometry = run_err(&["generate", "cpe", "--diameter-um", "8", "--backend", "gpu", "--out", f]);
+    assert!(geometry.contains("--backend") && geometry.contains("only static compaction"), "{geometry}");
+    let cpu32 =
+        run_err(&["generate", "sc", "--diameter-um", "8", "--filling-factor", "0.4", "--precision", "f32", "--out", f]);
+    assert!(cpu32.contains("--precision"), "{cpu32}");
     assert!(run_err(&["inspect", "/nonexistent.agg"]).contains("/nonexistent.agg"));
     let junk = tmp("junk.agg");
     std::fs::write(&junk, b"junk").unwrap();

@@ -732,6 +732,45 @@ fn capabilities_backoff_retry_and_cancel() {
     assert_eq!(http().post(format!("{b}/api/v1/sweeps/42/cancel")).send().unwrap().status().as_u16(), 404);
 }
 
+/// Static compaction is a simulation (issue 18): its aggregate jobs are queued for the
+/// sweep's backend and precision, so a GPU runner claims them (and runs them in that
+/// precision); CPE and BAM aggregates stay CPU jobs.
+#[test]
+fn sc_aggregates_are_claimed_by_the_sweeps_backend() {
+    let d = dir("sc-gpu");
+    let s = server(&d, "127.0.0.1:0", &[]);
+    let b = &s.base;
+    submit(
+        b,
+        &json!({
+            "name": "sc on gpus",
+            "aggregate": {"kind": "sc", "diameter_um": 6},
+            "filling_factors": [0.4], "velocities_m_s": [0.5],
+            "orientations": 1,
+            "kernel": {"backend": "gpu", "precision": "mixed"}
+        }),
+    );
+    assert!(claim(b, &["cpu"], &["f64"]).is_none(), "a CPU runner takes no GPU-mixed SC build");
+    let c = claim(b, &["gpu"], &["f64", "mixed", "f32"]).expect("a GPU runner claims the SC build");
+    assert_eq!(c["spec"]["kind"], "aggregate", "{c}");
+    assert_eq!(c["spec"]["recipe"]["method"], "sc", "{c}");
+    assert_eq!(c["spec"]["precision"], "mixed", "{c}");
+    // A CPE sweep for GPUs still builds its aggregates on the CPU.
+    submit(
+        b,
+        &json!({
+            "name": "cpe on gpus",
+            "aggregate": {"kind": "cpe", "diameter_um": 6},
+            "filling_factors": [0.4], "velocities_m_s": [0.5],
+            "orientations": 1,
+            "kernel": {"backend": "gpu", "precision": "mixed"}
+        }),
+    );
+    let cpe = claim(b, &["cpu"], &["f64"]).expect("CPE builds are CPU jobs");
+    assert_eq!(cpe["spec"]["recipe"]["method"], "cpe", "{cpe}");
+    assert!(cpe["spec"].get("precision").is_none(), "{cpe}");
+}
+
 /// The OpenAPI description names every route the coordinator serves.
 #[test]
 fn openapi_lists_the_routes() {

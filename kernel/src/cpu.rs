@@ -1106,6 +1106,9 @@ impl Engine for CpuSim {
     fn time(&self) -> f64 {
         self.time
     }
+    fn kinetic_energy(&mut self) -> Result<f64, KernelError> {
+        Ok(CpuSim::kinetic_energy(self))
+    }
     fn wall_plane(&self, k: usize) -> (V3, V3) {
         CpuSim::wall_plane(self, k)
     }

@@ -80,6 +80,10 @@ pub trait Engine: Send {
     }
     /// Simulated time now (s).
     fn time(&self) -> f64;
+    /// Kinetic energy, translational and rotational (J).
+    fn kinetic_energy(&mut self) -> Result<f64, KernelError> {
+        Ok(self.ledger_row()?.kinetic())
+    }
     /// Where wall `k` is now (its reference point) and its unit normal.
     fn wall_plane(&self, k: usize) -> (V3, V3);
     /// The normal load on wall `k` (N): its contacts' normal forces of the last step,

@@ -5,6 +5,8 @@ use kernel::aggregate::{bam, cpe, format, Aggregate};
 use kernel::builders::equilibrium_distance;
 use kernel::{CpuSim, Material};
 
+mod common;
+
 fn consts() -> (f64, f64) {
     let m = Material::silicate();
     (m.radius_m, equilibrium_distance(&m))
@@ -238,10 +240,16 @@ fn sc_recipe(diameter_um: f64, phi: f64, seed: u64) -> kernel::aggregate::recipe
 /// is one body, every monomer touches another, and, simulated alone from rest for
 /// 6 µs, it neither expands nor falls apart. `generate` reports each stage.
 fn check_static_compaction(diameter_um: f64, phi: f64) {
+    check_static_compaction_on(&kernel::Backend::Cpu, diameter_um, phi);
+}
+
+/// Static compaction on `backend` meets the structure tests (the stability check after
+/// release runs on the CPU).
+fn check_static_compaction_on(backend: &kernel::Backend, diameter_um: f64, phi: f64) -> Aggregate {
     use kernel::aggregate::sc::Stage;
     let mut stages: Vec<Stage> = Vec::new();
     let agg = sc_recipe(diameter_um, phi, 1)
-        .build_with_progress(&mut |p| {
+        .build_on(backend, &mut |p| {
             if stages.last() != Some(&p.stage) {
                 stages.push(p.stage);
             }
@@ -288,6 +296,68 @@ fn check_static_compaction(diameter_um: f64, phi: f64) {
         s0.filling_factor_gyration,
         s1.filling_factor_gyration
     );
+    agg
+}
+
+/// Static compaction on the GPU backend (issue 18), full size, in f64 and f32: the same
+/// structure tests as on the CPU, and the provenance names the engine. About 6.5 min
+/// per mode on lavapipe (195,000 steps of a 429-monomer cake): `BOUNCEMAP_LONG=1`; CI
+/// runs the first stage against the CPU's (next test).
+#[test]
+fn static_compaction_on_the_gpu_meets_the_cpu_structure_tests() {
+    use kernel::gpu::Precision;
+    if std::env::var("BOUNCEMAP_LONG").is_err() {
+        eprintln!("skipped: set BOUNCEMAP_LONG=1 (about 13 minutes on lavapipe)");
+        return;
+    }
+    let gpu = open_gpu();
+    for precision in [Precision::F64, Precision::F32].into_iter().filter(|p| gpu.supports(*p)) {
+        let t0 = std::time::Instant::now();
+        let backend = kernel::Backend::Gpu { gpu: gpu.clone(), precision };
+        let agg = check_static_compaction_on(&backend, 6.0, 0.55);
+        let engine = &agg.provenance.parameters["engine"];
+        assert_eq!(engine["backend"], "gpu", "{engine}");
+        assert_eq!(engine["precision"], precision.name(), "{engine}");
+        eprintln!("sc on the gpu ({precision}): {} monomers in {:.1} s", agg.len(), t0.elapsed().as_secs_f64());
+    }
+}
+
+fn open_gpu() -> kernel::gpu::Gpu {
+    common::lavapipe_inline();
+    kernel::gpu::Gpu::open(std::env::var("BOUNCEMAP_ADAPTER").ok().as_deref())
+        .expect("a Vulkan adapter (CI installs Mesa's lavapipe)")
+}
+
+/// Static compaction on the GPU (issue 18) reports its progress as on the CPU and stops
+/// when asked: the first 4,000 steps of compaction of the same cake on the CPU and on
+/// the GPU in every mode, φ_core at each report (every 200 steps; it moves by 5e-4 as
+/// the cake settles) compared: f64 to 1e-12 (measured 1.2e-15: summation order only),
+/// mixed and f32 to 1e-5 (measured 7e-8 and 8e-7 on lavapipe).
+#[test]
+fn static_compaction_on_the_gpu_reports_and_stops_as_on_the_cpu() {
+    let gpu = open_gpu();
+    let trace = |backend: &kernel::Backend| {
+        let mut phis = Vec::new();
+        let r = sc_recipe(6.0, 0.55, 1).build_on(backend, &mut |p| {
+            assert_eq!(p.stage, kernel::aggregate::sc::Stage::Compaction);
+            phis.push((p.total_steps, p.filling_factor_core));
+            phis.len() < 20
+        });
+        assert!(matches!(r, Err(kernel::KernelError::Stopped)), "{:?}", r.map(|a| a.len()));
+        phis
+    };
+    let cpu = trace(&kernel::Backend::Cpu);
+    assert_eq!(cpu.len(), 20);
+    // The cake settles as the walls close in (they reach it later): φ_core moves.
+    assert!((cpu[19].1 - cpu[0].1).abs() > 1e-5, "the cake stands still: {cpu:?}");
+    for precision in kernel::gpu::Precision::ALL.into_iter().filter(|p| gpu.supports(*p)) {
+        let got = trace(&kernel::Backend::Gpu { gpu: gpu.clone(), precision });
+        let tol = if precision == kernel::gpu::Precision::F64 { 1e-12 } else { 1e-5 };
+        let worst = cpu.iter().zip(&got).map(|(a, b)| (a.1 - b.1).abs()).fold(0.0, f64::max);
+        eprintln!("sc on the gpu ({precision}): φ_core {:.6} at step {}, worst |Δφ| {worst:.2e}", got[19].1, got[19].0);
+        assert_eq!(cpu.iter().map(|p| p.0).collect::<Vec<_>>(), got.iter().map(|p| p.0).collect::<Vec<_>>());
+        assert!(worst <= tol, "{precision}: φ_core differs by {worst:e}");
+    }
 }
 
 /// The issue's upper limit (φ ≤ 0.55 keeps its filling factor) at the smallest useful

@@ -642,7 +642,8 @@ fn assert_within(what: &str, p: Precision, tight: bool, d: &WallDev, report: &mu
     let t = wall_tolerances(p, tight);
     eprintln!("{what} {p:?}: {d:?}");
     let got = [d.pos, d.vel, d.ledger, d.load, d.total_load, d.wall_books];
-    if got.iter().zip(t).any(|(g, t)| !(*g <= t)) {
+    // A NaN fails too.
+    if !got.iter().zip(t).all(|(g, t)| *g <= t) {
         report.push(format!("{what} {p:?}: {d:?} beyond {t:?}"));
     }
 }

@@ -68,8 +68,16 @@ pub struct Claim {
 #[allow(clippy::large_enum_variant)]
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum JobSpec {
-    /// Generate one aggregate; the result is an artifact.
-    Aggregate { recipe: Recipe },
+    /// Generate one aggregate; the result is an artifact. Static compaction (a
+    /// simulation) runs on the backend the job was queued for (the sweep's: a GPU
+    /// worker runs it in `precision`); the other methods are geometry, on the CPU.
+    Aggregate {
+        recipe: Recipe,
+        /// The precision of a static compaction on a GPU (absent: f64, and for the
+        /// other methods).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        precision: Option<Precision>,
+    },
     /// Collide two aggregates (artifacts produced by aggregate jobs).
     Collision(CollisionJob),
     /// Does nothing (queue benchmarks and protocol tests).

@@ -115,7 +115,7 @@ pub enum JobEnd {
 pub fn execute(spec: &JobSpec, inputs: Inputs, ctl: &Control, worker: &str, gpu: Option<&kernel::gpu::Gpu>) -> JobEnd {
     match spec {
         JobSpec::Noop => JobEnd::Done { result: Box::new(JobResult::Noop), artifacts: Vec::new() },
-        JobSpec::Aggregate { recipe } => aggregate(recipe, ctl),
+        JobSpec::Aggregate { recipe, precision } => aggregate(recipe, *precision, ctl, gpu),
         JobSpec::Collision(job) => match collide(job, inputs, ctl, worker, gpu) {
             Ok(o) => o,
             Err(e) => JobEnd::Failed(e),
@@ -125,10 +125,29 @@ pub fn execute(spec: &JobSpec, inputs: Inputs, ctl: &Control, worker: &str, gpu:
 
 /// Build an aggregate. Static compaction takes minutes: its stages are the job's
 /// progress, and a shutdown or a cancel stops it at the next check (it has no
-/// checkpoint: a stopped build starts again from the cake, which is seeded).
-fn aggregate(recipe: &Recipe, ctl: &Control) -> JobEnd {
+/// checkpoint: a stopped build starts again from the cake, which is seeded). On a GPU
+/// runner it simulates on the GPU, in the job's precision.
+fn aggregate(
+    recipe: &Recipe,
+    precision: Option<wire::Precision>,
+    ctl: &Control,
+    gpu: Option<&kernel::gpu::Gpu>,
+) -> JobEnd {
     let t0 = Instant::now();
-    let built = recipe.build_with_progress(&mut |p| {
+    let backend = match gpu {
+        Some(g) => {
+            let precision = precision.unwrap_or(wire::Precision::F64);
+            if !g.supports(precision) {
+                return JobEnd::Failed(JobError::transient(format!(
+                    "runner on {} cannot run {precision} (the claim matched capabilities: a coordinator bug)",
+                    g.info().name
+                )));
+            }
+            Backend::Gpu { gpu: g.clone(), precision }
+        }
+        None => Backend::Cpu,
+    };
+    let built = recipe.build_on(&backend, &mut |p| {
         *ctl.progress.lock().unwrap() = Progress {
             steps: p.total_steps,
             max_steps: 0,
@@ -322,7 +341,7 @@ mod tests {
     use super::*;
 
     fn sc_job() -> JobSpec {
-        JobSpec::Aggregate { recipe: Recipe::sc(6.0, 0.5, 1) }
+        JobSpec::Aggregate { recipe: Recipe::sc(6.0, 0.5, 1), precision: None }
     }
 
     /// A static-compaction build (minutes) reports progress and stops at its next

@@ -5,7 +5,7 @@
 
 use super::{bam, cpe, sc, Aggregate};
 use crate::builders::equilibrium_distance;
-use crate::{KernelError, Material};
+use crate::{Backend, KernelError, Material};
 pub use wire::sweep::MAX_DIAMETER_UM;
 pub use wire::{Method, Recipe};
 
@@ -21,7 +21,16 @@ pub trait Build {
     fn build(&self) -> Result<Aggregate, KernelError>;
     /// `build`, reporting the stages of static compaction as it goes (the other
     /// methods take seconds and report nothing); the callback returns false to stop.
-    fn build_with_progress(&self, progress: &mut dyn FnMut(&sc::Progress) -> bool) -> Result<Aggregate, KernelError>;
+    fn build_with_progress(&self, progress: &mut dyn FnMut(&sc::Progress) -> bool) -> Result<Aggregate, KernelError> {
+        self.build_on(&Backend::Cpu, progress)
+    }
+    /// `build_with_progress` with static compaction's simulation on `backend` (the other
+    /// methods are geometry, on the CPU whatever the backend).
+    fn build_on(
+        &self,
+        backend: &Backend,
+        progress: &mut dyn FnMut(&sc::Progress) -> bool,
+    ) -> Result<Aggregate, KernelError>;
 }
 
 impl Build for Recipe {
@@ -29,7 +38,11 @@ impl Build for Recipe {
         self.build_with_progress(&mut |_| true)
     }
 
-    fn build_with_progress(&self, progress: &mut dyn FnMut(&sc::Progress) -> bool) -> Result<Aggregate, KernelError> {
+    fn build_on(
+        &self,
+        backend: &Backend,
+        progress: &mut dyn FnMut(&sc::Progress) -> bool,
+    ) -> Result<Aggregate, KernelError> {
         if !(self.diameter_um.is_finite() && self.diameter_um > 0.0 && self.diameter_um <= MAX_DIAMETER_UM) {
             return Err(bad("diameter_um", format!("must lie in (0, {MAX_DIAMETER_UM}], got {}", self.diameter_um)));
         }
@@ -137,7 +150,7 @@ impl Build for Recipe {
                         format!("{phi} is below what compaction starts from (an RBD cake is 0.15–0.17); allowed [{lo}, {hi}]"),
                     ));
                 }
-                sc::generate(r, d_eq, diameter_m, phi, self.seed, progress)
+                sc::generate(backend, r, d_eq, diameter_m, phi, self.seed, progress)
             }
         }
     }

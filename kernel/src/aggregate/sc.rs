@@ -2,7 +2,9 @@
 //! compacted slowly to a target filling factor, relaxed, released, and a sphere cut
 //! out of its middle.
 //!
-//! The stages, each run by the CPU kernel with the full collision model:
+//! The stages, each run with the full collision model on the backend the caller names
+//! (`Backend`: the CPU, or a GPU in a precision mode; the stages only use the `Engine`
+//! interface, so they are the same on both):
 //! 1. **Cake**: random ballistic deposition (`rbd::rbd_cake`) into a cube of side
 //!    L0 = L1 (φ/0.16)^(1/3), where L1 = D + 4r is the box the sphere of diameter D
 //!    needs with a margin of 2r to every wall.
@@ -35,10 +37,11 @@
 //! docs/aggregates.md.
 
 use super::{rbd, Aggregate, Provenance};
-use crate::cpu::CpuSim;
+use crate::engine::Engine;
 use crate::math::V3;
 use crate::rng::Rng;
 use crate::scene::{Effect, Wall};
+use crate::Backend;
 use crate::KernelError;
 use std::f64::consts::PI;
 
@@ -128,7 +131,7 @@ pub fn box_walls(side: f64, height: f64) -> Vec<Wall> {
 }
 
 /// The box's centre and its narrowest gap, from the walls' current planes.
-fn box_geometry(sim: &CpuSim) -> (V3, f64) {
+fn box_geometry(sim: &dyn Engine) -> (V3, f64) {
     let mut c = [0.0; 3];
     let mut gap = f64::INFINITY;
     for (axis, c) in c.iter_mut().enumerate() {
@@ -140,24 +143,27 @@ fn box_geometry(sim: &CpuSim) -> (V3, f64) {
     (V3::from_array(c), gap)
 }
 
-fn set_walls_moving(sim: &mut CpuSim, speed: f64) {
+fn set_walls_moving(sim: &mut dyn Engine, speed: f64) -> Result<(), KernelError> {
     for k in 0..6 {
         let (_, normal) = sim.wall_plane(k);
-        sim.set_wall_velocity(k, normal * speed);
+        sim.set_wall_velocity(k, normal * speed)?;
     }
+    Ok(())
 }
 
-fn run_chunk(sim: &mut CpuSim, steps: u64) -> Result<f64, KernelError> {
-    for _ in 0..steps {
-        sim.step()?;
-    }
-    Ok(sim.kinetic_energy() / sim.len() as f64)
+fn run_chunk(sim: &mut dyn Engine, steps: u64) -> Result<f64, KernelError> {
+    sim.advance(steps)?;
+    Ok(sim.kinetic_energy()? / sim.len() as f64)
+}
+
+fn positions(sim: &mut dyn Engine) -> Result<Vec<V3>, KernelError> {
+    Ok(sim.snapshot()?.pos)
 }
 
 /// Tell the caller where a stage stands; `Err(Stopped)` when it asks to stop.
 fn report(
     progress: &mut dyn FnMut(&Progress) -> bool,
-    sim: &CpuSim,
+    sim: &dyn Engine,
     stage: Stage,
     steps: u64,
     filling_factor_core: f64,
@@ -167,8 +173,8 @@ fn report(
     let go_on = progress(&Progress {
         stage,
         steps,
-        total_steps: sim.step_count,
-        simulated_time_s: sim.time,
+        total_steps: sim.step_count(),
+        simulated_time_s: sim.time(),
         filling_factor_core,
         target,
         kinetic_energy_per_monomer_j,
@@ -190,18 +196,18 @@ fn box_filling_factor(n: usize, r: f64, side: f64) -> f64 {
 /// `RELEASE_MAX_STEPS`); returns the steps taken and the kinetic energy per monomer
 /// reached.
 fn rest(
-    sim: &mut CpuSim,
+    sim: &mut dyn Engine,
     centre: V3,
     big: f64,
     target: f64,
     progress: &mut dyn FnMut(&Progress) -> bool,
 ) -> Result<(u64, f64), KernelError> {
-    let r = sim.material.radius_m;
+    let r = sim.material().radius_m;
     let mut steps = 0;
     loop {
         let e = run_chunk(sim, CHUNK_STEPS)?;
         steps += CHUNK_STEPS;
-        let phi = core_filling_factor(sim.positions(), r, centre, big);
+        let phi = core_filling_factor(&positions(sim)?, r, centre, big);
         report(progress, sim, Stage::Release, steps, phi, target, e)?;
         if e < REST_J || steps >= RELEASE_MAX_STEPS {
             return Ok((steps, e));
@@ -210,8 +216,11 @@ fn rest(
 }
 
 /// Build an SC aggregate of diameter `diameter_m` at filling factor `target`
-/// (in [MIN_FILLING_FACTOR, rbd::MAX_FILLING_FACTOR]; the recipe checks the range).
+/// (in [MIN_FILLING_FACTOR, rbd::MAX_FILLING_FACTOR]; the recipe checks the range) on
+/// `backend`. Its provenance names the engine (backend, precision, adapter): on the CPU
+/// the same recipe gives the same bytes everywhere, on a GPU for one adapter and mode.
 pub fn generate(
+    backend: &Backend,
     r: f64,
     d_eq: f64,
     diameter_m: f64,
@@ -233,24 +242,25 @@ pub fn generate(
     let rbd_phi = box_filling_factor(n, r, l0);
     let mut scene = cake_agg.scene(0.0);
     scene.effects.extend([Effect::Walls, Effect::ViscousDamping]);
-    scene.viscous_damping_kappa = Some(KAPPA);
+    scene.viscous_damping_kappa = Some(COMPACTION_KAPPA);
     scene.walls = box_walls(l0, l0);
-    let mut sim = CpuSim::new(&scene)?;
-    sim.model.viscous_damping_kappa = Some(COMPACTION_KAPPA);
+    let mut engine = backend.create(&scene)?;
+    let sim = engine.as_mut();
+    let info = sim.info();
 
     // 2. compaction
-    let (mut centre, _) = box_geometry(&sim);
-    let rbd_core = core_filling_factor(sim.positions(), r, centre, big);
+    let (mut centre, _) = box_geometry(sim);
+    let rbd_core = core_filling_factor(&positions(sim)?, r, centre, big);
     let mut steps_compaction = 0u64;
     let mut phi = rbd_core;
-    set_walls_moving(&mut sim, WALL_SPEED_M_S);
+    set_walls_moving(sim, WALL_SPEED_M_S)?;
     while phi < target {
-        let e = run_chunk(&mut sim, CHUNK_STEPS)?;
+        let e = run_chunk(sim, CHUNK_STEPS)?;
         steps_compaction += CHUNK_STEPS;
-        let (c, gap) = box_geometry(&sim);
+        let (c, gap) = box_geometry(sim);
         centre = c;
-        phi = core_filling_factor(sim.positions(), r, centre, big);
-        report(progress, &sim, Stage::Compaction, steps_compaction, phi, target, e)?;
+        phi = core_filling_factor(&positions(sim)?, r, centre, big);
+        report(progress, sim, Stage::Compaction, steps_compaction, phi, target, e)?;
         if gap < diameter_m + 2.0 * r {
             return Err(KernelError::invalid(
                 "filling_factor",
@@ -262,49 +272,50 @@ pub fn generate(
         }
     }
     let compacted = phi;
-    let (_, gap_compacted) = box_geometry(&sim);
+    let (_, gap_compacted) = box_geometry(sim);
 
     // 3. relaxation: disturb by at most 0.001 r; rest with viscous damping in a box
     // whose walls give way while the cake presses on them and stand still otherwise
     let mut rng = Rng::new(seed ^ 0x5c5c_5c5c);
     let by: Vec<V3> = (0..n).map(|_| rng.unit_vector() * (DISTURBANCE_R * r * libm::cbrt(rng.uniform()))).collect();
-    sim.displace(&by);
-    sim.model.viscous_damping_kappa = Some(KAPPA);
+    sim.displace(&by)?;
+    sim.set_viscous_damping(Some(KAPPA))?;
     let mut steps_relax = 0u64;
     let e_relax = loop {
         let mut pressed = false;
         for k in 0..6 {
-            let load = sim.wall_load(k);
+            let load = sim.wall_load(k)?;
             pressed |= load > 0.0;
             let (_, normal) = sim.wall_plane(k);
-            sim.set_wall_velocity(k, if load > 0.0 { normal * -UNLOAD_SPEED_M_S } else { V3::ZERO });
+            sim.set_wall_velocity(k, if load > 0.0 { normal * -UNLOAD_SPEED_M_S } else { V3::ZERO })?;
         }
-        let e = run_chunk(&mut sim, UNLOAD_CHUNK_STEPS)?;
+        let e = run_chunk(sim, UNLOAD_CHUNK_STEPS)?;
         steps_relax += UNLOAD_CHUNK_STEPS;
         if steps_relax.is_multiple_of(CHUNK_STEPS) {
-            let phi = core_filling_factor(sim.positions(), r, centre, big);
-            report(progress, &sim, Stage::Relaxation, steps_relax, phi, target, e)?;
+            let phi = core_filling_factor(&positions(sim)?, r, centre, big);
+            report(progress, sim, Stage::Relaxation, steps_relax, phi, target, e)?;
         }
         if (!pressed && e < REST_J) || steps_relax >= RELAX_MAX_STEPS {
             break e;
         }
     };
     for k in 0..6 {
-        sim.set_wall_velocity(k, V3::ZERO);
+        sim.set_wall_velocity(k, V3::ZERO)?;
     }
-    let (_, gap_relaxed) = box_geometry(&sim);
-    let relaxed = core_filling_factor(sim.positions(), r, centre, big);
+    let (_, gap_relaxed) = box_geometry(sim);
+    let relaxed = core_filling_factor(&positions(sim)?, r, centre, big);
 
     // 4. release
-    sim.remove_walls();
-    let (steps_release, e_release) = rest(&mut sim, centre, big, target, progress)?;
-    let released = core_filling_factor(sim.positions(), r, centre, big);
+    sim.remove_walls()?;
+    let (steps_release, e_release) = rest(sim, centre, big, target, progress)?;
+    let last = sim.snapshot()?;
+    let released = core_filling_factor(&last.pos, r, centre, big);
 
     // 5. cut
-    let contacts = sim.contact_pairs().into_iter().map(|(i, j)| (i as u32, j as u32)).collect();
+    let contacts = last.pairs.into_iter().map(|(i, j)| (i as u32, j as u32)).collect();
     let mut agg = Aggregate {
         monomer_radius_m: r,
-        positions: sim.positions().to_vec(),
+        positions: last.pos,
         contacts,
         provenance: Provenance {
             method: "sc".into(),
@@ -353,8 +364,9 @@ pub fn generate(
         "steps_release": steps_release,
         "kinetic_energy_relaxed_j": e_relax,
         "kinetic_energy_released_j": e_release,
-        "dt_s": sim.dt,
+        "dt_s": sim.dt(),
         "removed_disconnected": disconnected,
+        "engine": info,
     });
     Ok(agg)
 }

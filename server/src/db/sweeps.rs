@@ -177,14 +177,23 @@ async fn insert_jobs(
                 id
             }
             None => {
-                let job = JobSpec::Aggregate { recipe: recipe.clone() };
+                // Static compaction is a simulation: it runs where the sweep's collisions
+                // may (a GPU worker claims it); the other methods are geometry (CPU).
+                let (backend, precision) = if recipe.method == wire::Method::Sc {
+                    (spec.kernel.backend.name(), Some(spec.kernel.precision))
+                } else {
+                    ("cpu", None)
+                };
+                let job = JobSpec::Aggregate { recipe: recipe.clone(), precision };
                 sqlx::query_scalar(
                     "INSERT INTO jobs (kind, sample_key, spec, state, priority, backend, precision, max_attempts,
-                     created_at, updated_at) VALUES ('aggregate', ?, ?, 'queued', ?, 'cpu', 'f64', ?, ?, ?) RETURNING id",
+                     created_at, updated_at) VALUES ('aggregate', ?, ?, 'queued', ?, ?, ?, ?, ?, ?) RETURNING id",
                 )
                 .bind(key)
                 .bind(serde_json::to_string(&job).unwrap())
                 .bind(spec.priority)
+                .bind(backend)
+                .bind(precision.unwrap_or(wire::Precision::F64).name())
                 .bind(max_attempts)
                 .bind(t)
                 .bind(t)
