@@ -1047,6 +1047,9 @@ impl CpuSim {
         s.contact_layout =
             Some(scene::ContactLayout { backend: scene::LayoutOf::Cpu, entries, free: self.free.clone(), slots });
         s.start_time_s = self.time;
+        let walls =
+            crate::start::wall_state(&self.wall_contacts, self.walls.len(), &self.wall_force, &self.wall_torque);
+        crate::start::write_walls(&mut s, &self.walls, walls, &self.model);
         s
     }
 }

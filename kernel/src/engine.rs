@@ -103,6 +103,44 @@ pub trait Engine: Send {
     }
 }
 
+/// An engine's state to resume from: its final state, its step count, the ledger row
+/// of that step (the booked energies a resumed run continues from) and, where the
+/// backend keeps them, its exact running sums (a resume on the same backend then
+/// continues bit for bit; on another it continues from the row).
+#[derive(Clone, Debug, Serialize, serde::Deserialize)]
+pub struct EngineState {
+    pub state: Scene,
+    pub step: u64,
+    pub counters: LedgerRow,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub exact_sums: Option<Vec<f64>>,
+}
+
+impl EngineState {
+    /// Capture `sim`. It reads a ledger row, which on the GPU folds the losses booked
+    /// since the last row into the totals: take it where the run reads a row anyway (a
+    /// check), or the resumed run's sums differ in the last bits from one not stopped.
+    pub fn take(sim: &mut dyn Engine, template: &Scene) -> Result<EngineState, KernelError> {
+        let counters = sim.ledger_row()?;
+        Ok(EngineState {
+            exact_sums: sim.exact_sums()?,
+            state: sim.final_state(template)?,
+            step: sim.step_count(),
+            counters,
+        })
+    }
+
+    /// The engine on `backend`, where the captured one stood.
+    pub fn resume(&self, backend: &crate::Backend) -> Result<Box<dyn Engine>, KernelError> {
+        let mut sim = backend.create(&self.state)?;
+        sim.restore_counters(self.step, &self.counters)?;
+        if let Some(sums) = &self.exact_sums {
+            sim.restore_exact_sums(sums)?;
+        }
+        Ok(sim)
+    }
+}
+
 /// Run `steps` steps of a scene on any engine, a ledger row every `record_every`
 /// steps and at both ends (as `CpuSim::run`). `progress` sees each row.
 pub fn run_scene(

@@ -68,6 +68,39 @@ pub struct Scene {
     /// a checkpoint carry it); absent: contacts in list order.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub contact_layout: Option<ContactLayout>,
+    /// The walls' contacts as a run left them (a final state and a checkpoint carry it,
+    /// so that a resumed compaction continues where it stopped); absent: every monomer
+    /// that overlaps a wall at the start touches it anew.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub wall_state: Option<WallState>,
+}
+
+/// The monomer–wall contacts of a running state (docs/physics.md §6).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WallState {
+    pub contacts: Vec<WallContactSpec>,
+    /// Per monomer, the walls' force and torque of the last step (what removing the
+    /// walls takes out of the forces); empty when no monomer touches a wall.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub forces_n: Vec<[f64; 3]>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub torques_n_m: Vec<[f64; 3]>,
+}
+
+/// One monomer–wall contact: the pointer in the monomer's body frame, the sliding
+/// anchor relative to the wall's reference point now, the twist, the δ and the force of
+/// the last step.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WallContactSpec {
+    pub monomer: usize,
+    pub wall: usize,
+    pub n1: [f64; 3],
+    pub anchor_m: [f64; 3],
+    pub twist_rad: f64,
+    pub delta_prev_m: f64,
+    pub force_prev_n: [f64; 3],
 }
 
 /// The contact store of a run at a step (with `initial_contacts` a list). The CPU
@@ -274,6 +307,7 @@ impl Scene {
             max_steps: None,
             start_time_s: 0.0,
             contact_layout: None,
+            wall_state: None,
         }
     }
 

@@ -57,6 +57,83 @@ pub struct Start {
     pub walls: Vec<Wall>,
     /// Where the CPU backend puts `contacts` (a resumed run's store), checked.
     pub layout: Option<ContactLayout>,
+    /// The walls' contacts of a resumed run, checked (`wall_contacts` uses them).
+    wall_state: Option<scene::WallState>,
+}
+
+/// A running state's wall contacts (`walls` per monomer) and the walls' force and torque
+/// per monomer, as a scene carries them (`Scene::wall_state`).
+pub(crate) fn wall_state(contacts: &[WallContact], walls: usize, force: &[V3], torque: &[V3]) -> scene::WallState {
+    let mut out = scene::WallState::default();
+    if walls == 0 {
+        return out;
+    }
+    for (id, c) in contacts.iter().enumerate().filter(|(_, c)| c.active) {
+        out.contacts.push(scene::WallContactSpec {
+            monomer: id / walls,
+            wall: id % walls,
+            n1: c.n1.to_array(),
+            anchor_m: c.anchor.to_array(),
+            twist_rad: c.twist,
+            delta_prev_m: c.delta_prev,
+            force_prev_n: c.force_prev.to_array(),
+        });
+    }
+    if !out.contacts.is_empty() {
+        out.forces_n = force.iter().map(|v| v.to_array()).collect();
+        out.torques_n_m = torque.iter().map(|v| v.to_array()).collect();
+    }
+    out
+}
+
+/// What a final state needs besides particles and contacts to resume a run with walls:
+/// the walls as they are now (re-based reference points, current velocities; none left
+/// after a removal, and then no `walls` effect), their contacts, and the viscous damping
+/// in force now (compaction changes it).
+pub(crate) fn write_walls(s: &mut Scene, walls: &[Wall], state: scene::WallState, model: &Model) {
+    s.walls = walls
+        .iter()
+        .map(|w| scene::Wall {
+            point_m: w.point.to_array(),
+            normal: w.normal.to_array(),
+            velocity_m_s: w.velocity.to_array(),
+        })
+        .collect();
+    if walls.is_empty() {
+        s.effects.retain(|e| *e != scene::Effect::Walls);
+        s.wall_state = None;
+    } else {
+        s.wall_state = Some(state);
+    }
+    if let Some(k) = model.viscous_damping_kappa {
+        s.viscous_damping_kappa = Some(k);
+        if !s.effects.contains(&scene::Effect::ViscousDamping) {
+            s.effects.push(scene::Effect::ViscousDamping);
+        }
+    }
+}
+
+/// A scene's wall state names existing monomers and walls once each, with finite values.
+fn check_wall_state(w: &scene::WallState, n: usize, walls: usize) -> Result<(), KernelError> {
+    let bad = |m: String| Err(KernelError::invalid("wall_state", m));
+    let mut seen = std::collections::HashSet::new();
+    for (k, c) in w.contacts.iter().enumerate() {
+        if c.monomer >= n || c.wall >= walls {
+            return bad(format!("contacts[{k}] names monomer {} of {n} and wall {} of {walls}", c.monomer, c.wall));
+        }
+        if !seen.insert((c.monomer, c.wall)) {
+            return bad(format!("contacts[{k}]: monomer {} touches wall {} twice", c.monomer, c.wall));
+        }
+        let vectors = [c.n1, c.anchor_m, c.force_prev_n];
+        if !vectors.iter().flatten().chain([&c.twist_rad, &c.delta_prev_m]).all(|x| x.is_finite()) {
+            return bad(format!("contacts[{k}] needs finite numbers"));
+        }
+    }
+    let sums = if w.contacts.is_empty() { 0 } else { n };
+    if w.forces_n.len() != sums || w.torques_n_m.len() != sums {
+        return bad(format!("needs forces_n and torques_n_m for the {sums} monomers"));
+    }
+    Ok(())
 }
 
 /// A layout names each listed contact once, its free entries are the empty ones, and
@@ -341,6 +418,9 @@ impl Start {
                 return Err(KernelError::invalid("contact_layout", "goes with a list of initial_contacts"));
             }
         };
+        if let Some(w) = &scene.wall_state {
+            check_wall_state(w, n, walls.len())?;
+        }
         let mut start = Start {
             material,
             model,
@@ -358,6 +438,7 @@ impl Start {
             holding: 0,
             walls,
             layout,
+            wall_state: scene.wall_state.clone(),
         };
         start.evaluate_contacts();
         if start.forces_given {
@@ -428,6 +509,25 @@ impl Start {
             torque: vec![V3::ZERO; n],
             count: 0,
         };
+        // A resumed run's contacts as they were, with the walls' forces of its last step.
+        if let Some(w) = &self.wall_state {
+            for c in &w.contacts {
+                out.contacts[c.monomer * nw + c.wall] = WallContact {
+                    active: true,
+                    n1: V3::from_array(c.n1),
+                    anchor: V3::from_array(c.anchor_m),
+                    twist: c.twist_rad,
+                    delta_prev: c.delta_prev_m,
+                    force_prev: V3::from_array(c.force_prev_n),
+                };
+            }
+            if !w.contacts.is_empty() {
+                out.force = w.forces_n.iter().map(|a| V3::from_array(*a)).collect();
+                out.torque = w.torques_n_m.iter().map(|a| V3::from_array(*a)).collect();
+            }
+            out.count = w.contacts.len();
+            return out;
+        }
         let mut books = PairBooks::default();
         for p in 0..n {
             for (w, wall) in self.walls.iter().enumerate() {

@@ -362,9 +362,42 @@ fn static_compaction_on_the_gpu_reports_and_stops_as_on_the_cpu() {
 
 /// The issue's upper limit (φ ≤ 0.55 keeps its filling factor) at the smallest useful
 /// size; about a minute. Lower targets: `BOUNCEMAP_LONG=1`, and `bench structure`.
+/// Then the same build stopped in each stage, checkpointed through JSON and resumed
+/// (issue 18: a pre-empted build resumes instead of starting over): it gives the bytes
+/// of the one never stopped, and resumes where it stopped (its step count goes on).
 #[test]
-fn static_compaction_at_055_keeps_its_filling_factor_without_walls() {
-    check_static_compaction(6.0, 0.55);
+fn static_compaction_at_055_keeps_its_filling_factor_and_resumes_bit_for_bit() {
+    use kernel::aggregate::sc::{Checkpoint, Compaction, Stage};
+    let whole = check_static_compaction_on(&kernel::Backend::Cpu, 6.0, 0.55);
+    let recipe = sc_recipe(6.0, 0.55, 1);
+    let backend = kernel::Backend::Cpu;
+    let mut build = recipe.compaction(&backend).unwrap();
+    // Stop at the 3rd check of each stage.
+    let mut seen: Vec<(Stage, u64)> = Vec::new();
+    let mut resumed_at = Vec::new();
+    let agg = loop {
+        let r = build.run(&mut |p| {
+            let n = seen.iter().filter(|s| s.0 == p.stage).count();
+            seen.push((p.stage, p.total_steps));
+            n != 2
+        });
+        match r {
+            Ok(agg) => break agg,
+            Err(kernel::KernelError::Stopped) => {
+                let step = build.step();
+                let json = serde_json::to_vec(&build.checkpoint().unwrap()).unwrap();
+                let cp: Checkpoint = serde_json::from_slice(&json).unwrap();
+                build = Compaction::resume_on(&backend, cp).unwrap();
+                assert_eq!(build.step(), step, "resumed where it stopped");
+                resumed_at.push((build.books().stage, step, json.len()));
+            }
+            Err(e) => panic!("{e}"),
+        }
+    };
+    eprintln!("resumed at (stage, step, checkpoint bytes) {resumed_at:?}");
+    let stages: Vec<Stage> = resumed_at.iter().map(|r| r.0).collect();
+    assert_eq!(stages, [Stage::Compaction, Stage::Relaxation, Stage::Release]);
+    assert!(format::to_bytes(&agg) == format::to_bytes(&whole), "the resumed build differs");
 }
 
 #[test]

@@ -688,20 +688,7 @@ fn parity_monomer_on_a_moving_wall_every_mode() {
 #[test]
 fn parity_cake_in_six_walls_every_mode() {
     use kernel::math::V3;
-    use kernel::scene::Effect;
-    let mut effects = full_model();
-    effects.extend([Effect::Walls, Effect::ViscousDamping]);
-    effects.sort();
-    let side = 7e-6;
-    let cake = kernel::aggregate::rbd::rbd_cake(R, d_eq(), side, side, 4);
-    let pos: Vec<[f64; 3]> = cake.iter().map(|p| p.to_array()).collect();
-    let mut s = scene(&pos, &[], &[], &effects, 3e-10);
-    s.viscous_damping_kappa = Some(1e-3);
-    s.walls = kernel::aggregate::sc::box_walls(side, side);
-    for w in &mut s.walls {
-        w.velocity_m_s = w.normal.map(|x| x * 0.2);
-    }
-    eprintln!("cake: {} monomers", pos.len());
+    let s = cake_in_six_walls();
     let g = gpu();
     let mut report = Vec::new();
     let mut rng = kernel::rng::Rng::new(3);
@@ -727,4 +714,74 @@ fn parity_cake_in_six_walls_every_mode() {
         assert_within("cake in six walls", p, false, &d, &mut report);
     }
     assert!(report.is_empty(), "{}", report.join("\n"));
+}
+
+/// A random-ballistic-deposition cake (7 µm box, φ 0.16, 76 monomers) in a box whose
+/// six walls move in at 0.2 m/s, viscous damping κ = 1e-3, the full model.
+fn cake_in_six_walls() -> Scene {
+    use kernel::scene::Effect;
+    let mut effects = full_model();
+    effects.extend([Effect::Walls, Effect::ViscousDamping]);
+    effects.sort();
+    let side = 7e-6;
+    let cake = kernel::aggregate::rbd::rbd_cake(R, d_eq(), side, side, 4);
+    let pos: Vec<[f64; 3]> = cake.iter().map(|p| p.to_array()).collect();
+    let mut s = scene(&pos, &[], &[], &effects, 3e-10);
+    s.viscous_damping_kappa = Some(1e-3);
+    s.walls = kernel::aggregate::sc::box_walls(side, side);
+    for w in &mut s.walls {
+        w.velocity_m_s = w.normal.map(|x| x * 0.2);
+    }
+    s
+}
+
+/// A GPU run with walls checkpointed (issue 18: `EngineState` through JSON) and resumed
+/// continues bit for bit in every mode: the wall contacts and the moving walls go on,
+/// the walls stop and are removed after the resume, the ledger's wall channels agree.
+#[test]
+fn wall_runs_resume_bit_for_bit_every_mode() {
+    use kernel::engine::EngineState;
+    use kernel::math::V3;
+    let s = cake_in_six_walls();
+    let g = gpu();
+    for p in modes(&g) {
+        let backend = Backend::Gpu { gpu: g.clone(), precision: p };
+        let finish = |e: &mut dyn Engine| {
+            for k in 0..6 {
+                e.set_wall_velocity(k, V3::ZERO).unwrap();
+            }
+            e.advance(700).unwrap();
+            e.remove_walls().unwrap();
+            e.advance(300).unwrap();
+            let row = e.ledger_row().unwrap();
+            (serde_json::to_string(&e.final_state(&s).unwrap()).unwrap(), row)
+        };
+        let mut a = backend.create(&s).unwrap();
+        a.advance(1500).unwrap();
+        // What `EngineState::take` reads (a ledger row folds the pending losses).
+        a.ledger_row().unwrap();
+        let (whole, whole_row) = finish(a.as_mut());
+        let mut b = backend.create(&s).unwrap();
+        b.advance(1500).unwrap();
+        let json = serde_json::to_string(&EngineState::take(b.as_mut(), &s).unwrap()).unwrap();
+        assert!(json.contains("wall_state"), "the checkpoint carries the wall contacts");
+        let cp: EngineState = serde_json::from_str(&json).unwrap();
+        let mut c = cp.resume(&backend).unwrap();
+        assert_eq!(c.step_count(), 1500);
+        let (resumed, resumed_row) = finish(c.as_mut());
+        assert!(whole_row.diss_wall > 0.0 && whole_row.work_wall > 0.0, "{whole_row:?}");
+        assert_eq!(whole_row, resumed_row, "{p:?}: the ledger");
+        assert!(whole == resumed, "{p:?}: the resumed run's final state differs");
+        // Once more after the walls are gone (the checkpoint's accumulators are laid
+        // out for walls, the resumed run has none).
+        let cp: EngineState =
+            serde_json::from_str(&serde_json::to_string(&EngineState::take(c.as_mut(), &s).unwrap()).unwrap()).unwrap();
+        let mut d = cp.resume(&backend).unwrap();
+        for e in [a.as_mut(), d.as_mut()] {
+            e.advance(300).unwrap();
+        }
+        assert_eq!(a.ledger_row().unwrap(), d.ledger_row().unwrap(), "{p:?}: the ledger without walls");
+        let state = |e: &mut dyn Engine| serde_json::to_string(&e.final_state(&s).unwrap()).unwrap();
+        assert!(state(a.as_mut()) == state(d.as_mut()), "{p:?}: resumed without walls");
+    }
 }

@@ -115,7 +115,7 @@ pub enum JobEnd {
 pub fn execute(spec: &JobSpec, inputs: Inputs, ctl: &Control, worker: &str, gpu: Option<&kernel::gpu::Gpu>) -> JobEnd {
     match spec {
         JobSpec::Noop => JobEnd::Done { result: Box::new(JobResult::Noop), artifacts: Vec::new() },
-        JobSpec::Aggregate { recipe, precision } => aggregate(recipe, *precision, ctl, gpu),
+        JobSpec::Aggregate { recipe, precision } => aggregate(recipe, *precision, inputs.checkpoint, ctl, gpu),
         JobSpec::Collision(job) => match collide(job, inputs, ctl, worker, gpu) {
             Ok(o) => o,
             Err(e) => JobEnd::Failed(e),
@@ -123,13 +123,15 @@ pub fn execute(spec: &JobSpec, inputs: Inputs, ctl: &Control, worker: &str, gpu:
     }
 }
 
-/// Build an aggregate. Static compaction takes minutes: its stages are the job's
-/// progress, and a shutdown or a cancel stops it at the next check (it has no
-/// checkpoint: a stopped build starts again from the cake, which is seeded). On a GPU
-/// runner it simulates on the GPU, in the job's precision.
+/// Build an aggregate. Static compaction takes minutes to hours: its stages are the
+/// job's progress; it checkpoints every `checkpoint_every` and on shutdown (at its next
+/// check), and a claim with a checkpoint resumes the build where it stopped; a cancel
+/// stops it at the next check. On a GPU runner it simulates on the GPU, in the job's
+/// precision.
 fn aggregate(
     recipe: &Recipe,
     precision: Option<wire::Precision>,
+    checkpoint: Option<Vec<u8>>,
     ctl: &Control,
     gpu: Option<&kernel::gpu::Gpu>,
 ) -> JobEnd {
@@ -147,7 +149,7 @@ fn aggregate(
         }
         None => Backend::Cpu,
     };
-    let built = recipe.build_on(&backend, &mut |p| {
+    let mut report = |p: &kernel::aggregate::sc::Progress| {
         *ctl.progress.lock().unwrap() = Progress {
             steps: p.total_steps,
             max_steps: 0,
@@ -158,8 +160,19 @@ fn aggregate(
             contacts: 0,
             wall_time_s: t0.elapsed().as_secs_f64(),
         };
-        !(ctl.stop.load(Ordering::SeqCst) || ctl.cancel.load(Ordering::SeqCst))
-    });
+    };
+    let built = if recipe.method == wire::Method::Sc {
+        match compaction(recipe, &backend, checkpoint, ctl, &mut report) {
+            Ok(Ok(agg)) => Ok(agg),
+            Ok(Err(end)) => return end,
+            Err(e) => Err(e),
+        }
+    } else {
+        recipe.build_on(&backend, &mut |p| {
+            report(p);
+            !(ctl.stop.load(Ordering::SeqCst) || ctl.cancel.load(Ordering::SeqCst))
+        })
+    };
     match built {
         Err(kernel::KernelError::Stopped) if ctl.cancel.load(Ordering::SeqCst) => JobEnd::Cancelled,
         Err(kernel::KernelError::Stopped) => JobEnd::Interrupted { checkpoint: None },
@@ -178,6 +191,54 @@ fn aggregate(
             message: format!("aggregate recipe {}: {}", recipe.key(), input_error(&e)),
             permanent: is_input(&e),
         }),
+    }
+}
+
+/// A static compaction that checkpoints: every `checkpoint_every` it stops at its next
+/// check, sends a checkpoint and goes on; on shutdown it stops with one; on cancel it
+/// stops. `Ok(Err(end))` is how a stopped build ended.
+fn compaction(
+    recipe: &Recipe,
+    backend: &Backend,
+    checkpoint: Option<Vec<u8>>,
+    ctl: &Control,
+    report: &mut dyn FnMut(&kernel::aggregate::sc::Progress),
+) -> Result<Result<kernel::aggregate::Aggregate, JobEnd>, kernel::KernelError> {
+    use kernel::aggregate::sc::{Checkpoint, Compaction};
+    let mut build = match checkpoint {
+        Some(bytes) => {
+            let cp: Checkpoint = match serde_json::from_slice(&bytes) {
+                Ok(cp) => cp,
+                Err(e) => return Ok(Err(JobEnd::Failed(JobError::transient(format!("checkpoint: {e}"))))),
+            };
+            Compaction::resume_on(backend, cp)?
+        }
+        None => recipe.compaction(backend)?,
+    };
+    loop {
+        let since = Instant::now();
+        let r = build.run(&mut |p| {
+            report(p);
+            let due = since.elapsed() >= ctl.checkpoint_every;
+            !(ctl.stop.load(Ordering::SeqCst) || ctl.cancel.load(Ordering::SeqCst) || due)
+        });
+        match r {
+            Err(kernel::KernelError::Stopped) if ctl.cancel.load(Ordering::SeqCst) => {
+                return Ok(Err(JobEnd::Cancelled))
+            }
+            Err(kernel::KernelError::Stopped) => {
+                let bytes = match serde_json::to_vec(&build.checkpoint()?) {
+                    Ok(b) => b,
+                    Err(e) => return Ok(Err(JobEnd::Failed(JobError::transient(e)))),
+                };
+                if ctl.stop.load(Ordering::SeqCst) {
+                    return Ok(Err(JobEnd::Interrupted { checkpoint: Some((build.step(), bytes)) }));
+                }
+                ctl.send_checkpoint(build.step(), bytes);
+            }
+            Ok(agg) => return Ok(Ok(agg)),
+            Err(e) => return Err(e),
+        }
     }
 }
 
@@ -344,19 +405,37 @@ mod tests {
         JobSpec::Aggregate { recipe: Recipe::sc(6.0, 0.5, 1), precision: None }
     }
 
-    /// A static-compaction build (minutes) reports progress and stops at its next
-    /// check on shutdown (the job goes back to the queue) or cancel.
+    /// A static-compaction build (minutes to hours) reports progress, stops at its next
+    /// check on shutdown with a checkpoint (the job goes back to the queue), resumes from
+    /// that checkpoint where it stopped, sends checkpoints as it goes, and stops on cancel.
     #[test]
-    fn an_sc_build_stops_on_shutdown_and_on_cancel() {
-        let (tx, _rx) = tokio::sync::mpsc::unbounded_channel();
+    fn an_sc_build_checkpoints_resumes_and_stops_on_shutdown_and_on_cancel() {
+        let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel();
         let ctl = Control::new(Arc::new(AtomicBool::new(true)), Duration::from_secs(60), tx.clone());
         let t0 = Instant::now();
-        assert!(matches!(
-            execute(&sc_job(), Inputs::default(), &ctl, "test", None),
-            JobEnd::Interrupted { checkpoint: None }
-        ));
-        assert!(ctl.progress().steps > 0, "no progress reported");
-        assert!(t0.elapsed() < Duration::from_secs(30), "did not stop at the first check");
+        let JobEnd::Interrupted { checkpoint: Some((step, bytes)) } =
+            execute(&sc_job(), Inputs::default(), &ctl, "test", None)
+        else {
+            panic!("no checkpoint on shutdown");
+        };
+        assert_eq!(step, ctl.progress().steps, "checkpointed where it stopped");
+        assert!(step > 0 && t0.elapsed() < Duration::from_secs(30), "did not stop at the first check");
+        // Resumed: it goes on from there, and with checkpoints due at every check it
+        // sends one at each (the build runs until the channel has three).
+        let stop = Arc::new(AtomicBool::new(false));
+        let ctl = Arc::new(Control::new(stop.clone(), Duration::ZERO, tx.clone()));
+        let (c2, s2) = (ctl.clone(), stop.clone());
+        let run = std::thread::spawn(move || {
+            execute(&sc_job(), Inputs { aggregates: Vec::new(), checkpoint: Some(bytes) }, &c2, "test", None)
+        });
+        let mut sent = Vec::new();
+        while sent.len() < 3 {
+            sent.push(rx.blocking_recv().expect("a checkpoint").0);
+        }
+        s2.store(true, Ordering::SeqCst);
+        let end = run.join().unwrap();
+        assert!(matches!(end, JobEnd::Interrupted { checkpoint: Some(_) }));
+        assert!(sent[0] > step && sent.windows(2).all(|w| w[1] > w[0]), "resumed at {step}, sent {sent:?}");
         let ctl = Control::new(Arc::new(AtomicBool::new(false)), Duration::from_secs(60), tx);
         ctl.cancel.store(true, Ordering::SeqCst);
         assert!(matches!(execute(&sc_job(), Inputs::default(), &ctl, "test", None), JobEnd::Cancelled));

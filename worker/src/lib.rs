@@ -34,7 +34,7 @@ pub struct Config {
     /// Threads per CPU runner (default: all cores split between the runners).
     pub threads: Option<usize>,
     pub work_dir: PathBuf,
-    /// Upload a checkpoint this often while a collision runs.
+    /// Upload a checkpoint this often while a collision or a static compaction runs.
     pub checkpoint_every_s: f64,
     /// Long-poll wait per claim.
     pub wait_s: f64,
@@ -204,9 +204,10 @@ async fn inputs(client: &Client, cfg: &Config, c: &Claim) -> Result<Inputs> {
             };
             inputs.aggregates.push(bytes);
         }
-        if c.has_checkpoint {
-            inputs.checkpoint = client.get_checkpoint(c.job_id).await?;
-        }
+    }
+    // A collision's or a static compaction's checkpoint of an earlier attempt.
+    if c.has_checkpoint {
+        inputs.checkpoint = client.get_checkpoint(c.job_id).await?;
     }
     Ok(inputs)
 }

@@ -31,6 +31,32 @@ pub trait Build {
         backend: &Backend,
         progress: &mut dyn FnMut(&sc::Progress) -> bool,
     ) -> Result<Aggregate, KernelError>;
+    /// A static compaction's build that can stop and resume (`sc::Compaction`), after the
+    /// same checks as `build`; other methods are refused (they take seconds and have no
+    /// state to keep).
+    fn compaction(&self, backend: &Backend) -> Result<sc::Compaction, KernelError>;
+}
+
+/// The checks every method shares: the monomer radius, d_eq and the diameter (m).
+fn checked_size(recipe: &Recipe) -> Result<(f64, f64, f64), KernelError> {
+    if !(recipe.diameter_um.is_finite() && recipe.diameter_um > 0.0 && recipe.diameter_um <= MAX_DIAMETER_UM) {
+        return Err(bad("diameter_um", format!("must lie in (0, {MAX_DIAMETER_UM}], got {}", recipe.diameter_um)));
+    }
+    let m = Material::silicate();
+    let (r, d_eq) = (m.radius_m, equilibrium_distance(&m));
+    let diameter_m = recipe.diameter_um * 1e-6;
+    if diameter_m < 4.0 * r {
+        return Err(bad(
+            "diameter_um",
+            format!("{} is smaller than two monomers ({} µm)", recipe.diameter_um, 4.0 * r * 1e6),
+        ));
+    }
+    if let Some(phi) = recipe.filling_factor {
+        if !(phi.is_finite() && phi > 0.0 && phi < 1.0) {
+            return Err(bad("filling_factor", format!("must lie in (0, 1), got {phi}")));
+        }
+    }
+    Ok((r, d_eq, diameter_m))
 }
 
 impl Build for Recipe {
@@ -43,23 +69,7 @@ impl Build for Recipe {
         backend: &Backend,
         progress: &mut dyn FnMut(&sc::Progress) -> bool,
     ) -> Result<Aggregate, KernelError> {
-        if !(self.diameter_um.is_finite() && self.diameter_um > 0.0 && self.diameter_um <= MAX_DIAMETER_UM) {
-            return Err(bad("diameter_um", format!("must lie in (0, {MAX_DIAMETER_UM}], got {}", self.diameter_um)));
-        }
-        let m = Material::silicate();
-        let (r, d_eq) = (m.radius_m, equilibrium_distance(&m));
-        let diameter_m = self.diameter_um * 1e-6;
-        if diameter_m < 4.0 * r {
-            return Err(bad(
-                "diameter_um",
-                format!("{} is smaller than two monomers ({} µm)", self.diameter_um, 4.0 * r * 1e6),
-            ));
-        }
-        if let Some(phi) = self.filling_factor {
-            if !(phi.is_finite() && phi > 0.0 && phi < 1.0) {
-                return Err(bad("filling_factor", format!("must lie in (0, 1), got {phi}")));
-            }
-        }
+        let (r, d_eq, diameter_m) = checked_size(self)?;
         match self.method {
             Method::Cpe => {
                 if self.migration_probabilities.is_some() {
@@ -125,33 +135,38 @@ impl Build for Recipe {
                 }
                 Ok(agg)
             }
-            Method::Sc => {
-                if self.migration_probabilities.is_some() {
-                    return Err(bad("migration_probabilities", "apply to bam only".into()));
-                }
-                if !self.filling_factor_definition.is_outer() {
-                    return Err(bad(
-                        "filling_factor_definition",
-                        "static compaction targets its compacted φ (docs/aggregates.md): give outer".into(),
-                    ));
-                }
-                let phi =
-                    self.filling_factor.ok_or_else(|| bad("filling_factor", "sc needs a filling factor".into()))?;
-                let (lo, hi) = (sc::MIN_FILLING_FACTOR, super::rbd::MAX_FILLING_FACTOR);
-                if phi > hi {
-                    return Err(bad(
-                        "filling_factor",
-                        format!("{phi} is beyond what static compaction can relax (≈ 0.58, near random close packing); allowed [{lo}, {hi}]"),
-                    ));
-                }
-                if phi < lo {
-                    return Err(bad(
-                        "filling_factor",
-                        format!("{phi} is below what compaction starts from (an RBD cake is 0.15–0.17); allowed [{lo}, {hi}]"),
-                    ));
-                }
-                sc::generate(backend, r, d_eq, diameter_m, phi, self.seed, progress)
-            }
+            Method::Sc => self.compaction(backend)?.run(progress),
         }
+    }
+
+    fn compaction(&self, backend: &Backend) -> Result<sc::Compaction, KernelError> {
+        let (r, d_eq, diameter_m) = checked_size(self)?;
+        if self.method != Method::Sc {
+            return Err(bad("method", format!("{} builds in one go (only sc can stop and resume)", self.method)));
+        }
+        if self.migration_probabilities.is_some() {
+            return Err(bad("migration_probabilities", "apply to bam only".into()));
+        }
+        if !self.filling_factor_definition.is_outer() {
+            return Err(bad(
+                "filling_factor_definition",
+                "static compaction targets its compacted φ (docs/aggregates.md): give outer".into(),
+            ));
+        }
+        let phi = self.filling_factor.ok_or_else(|| bad("filling_factor", "sc needs a filling factor".into()))?;
+        let (lo, hi) = (sc::MIN_FILLING_FACTOR, super::rbd::MAX_FILLING_FACTOR);
+        if phi > hi {
+            return Err(bad(
+                "filling_factor",
+                format!("{phi} is beyond what static compaction can relax (≈ 0.58, near random close packing); allowed [{lo}, {hi}]"),
+            ));
+        }
+        if phi < lo {
+            return Err(bad(
+                "filling_factor",
+                format!("{phi} is below what compaction starts from (an RBD cake is 0.15–0.17); allowed [{lo}, {hi}]"),
+            ));
+        }
+        sc::Compaction::new_on(backend, r, d_eq, diameter_m, phi, self.seed)
     }
 }

@@ -69,7 +69,7 @@ pub const RELAX_MAX_STEPS: u64 = 100_000;
 /// The most steps of the rest after release.
 pub const RELEASE_MAX_STEPS: u64 = 30_000;
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Stage {
     Compaction,
@@ -192,33 +192,322 @@ fn box_filling_factor(n: usize, r: f64, side: f64) -> f64 {
     n as f64 * 4.0 / 3.0 * PI * r.powi(3) / side.powi(3)
 }
 
-/// Rest until the kinetic energy per monomer is below `REST_J` (at most
-/// `RELEASE_MAX_STEPS`); returns the steps taken and the kinetic energy per monomer
-/// reached.
-fn rest(
-    sim: &mut dyn Engine,
-    centre: V3,
-    big: f64,
-    target: f64,
-    progress: &mut dyn FnMut(&Progress) -> bool,
-) -> Result<(u64, f64), KernelError> {
-    let r = sim.material().radius_m;
-    let mut steps = 0;
-    loop {
-        let e = run_chunk(sim, CHUNK_STEPS)?;
-        steps += CHUNK_STEPS;
-        let phi = core_filling_factor(&positions(sim)?, r, centre, big);
-        report(progress, sim, Stage::Release, steps, phi, target, e)?;
-        if e < REST_J || steps >= RELEASE_MAX_STEPS {
-            return Ok((steps, e));
+/// Where a build stands: its stage, the steps of each stage, and what the stages
+/// measured so far (a checkpoint holds it beside the engine's state).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Books {
+    pub stage: Stage,
+    /// The release is over: only the cut is left.
+    pub released: bool,
+    pub steps_compaction: u64,
+    pub steps_relaxation: u64,
+    pub steps_release: u64,
+    /// φ_core at the last check and the box centre it is measured about (the centre at
+    /// the end of compaction from then on).
+    pub phi: f64,
+    pub centre: [f64; 3],
+    /// Kinetic energy per monomer after the last chunk, and whether a wall was pressed
+    /// before it (relaxation).
+    pub kinetic_energy_per_monomer_j: f64,
+    pub pressed: bool,
+    pub compacted: f64,
+    pub gap_compacted: f64,
+    pub relaxed: f64,
+    pub gap_relaxed: f64,
+    pub kinetic_energy_relaxed_j: f64,
+    pub rbd_filling_factor: f64,
+    pub rbd_filling_factor_core: f64,
+    pub cake_monomers: usize,
+    pub cake_side_m: f64,
+}
+
+/// What a build was asked for.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Target {
+    pub monomer_radius_m: f64,
+    pub equilibrium_distance_m: f64,
+    pub diameter_m: f64,
+    pub filling_factor: f64,
+    pub seed: u64,
+}
+
+/// A static compaction stopped between two checks, to resume (`Compaction::resume_on`)
+/// where it stopped instead of from the cake: on the same backend and adapter the
+/// resumed build gives the same bytes as one never stopped.
+/// Its JSON has the fields the coordinator checks of any job's checkpoint (`version`,
+/// `step`, `state`, `ledger`: `wire::CheckpointShape`).
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+pub struct Checkpoint {
+    pub version: u32,
+    #[serde(flatten)]
+    pub engine: crate::engine::EngineState,
+    /// Ledger rows kept (none: a build reports its checks as progress, not as a ledger).
+    #[serde(default)]
+    pub ledger: Vec<crate::LedgerRow>,
+    pub target: Target,
+    pub books: Books,
+}
+
+/// The format version of `Checkpoint` (the job checkpoints' version).
+pub const CHECKPOINT_VERSION: u32 = wire::CHECKPOINT_VERSION;
+
+/// A static compaction in progress (`new_on`, or `resume_on` a checkpoint): `run` goes on
+/// to the aggregate, or stops when the progress callback says so, after which
+/// `checkpoint` captures it and `run` may go on.
+pub struct Compaction {
+    target: Target,
+    books: Books,
+    sim: Box<dyn Engine>,
+    /// The scene `final_state` fills in.
+    template: crate::Scene,
+}
+
+impl Compaction {
+    /// The cake (stage 1) on `backend`, its walls set moving.
+    pub fn new_on(
+        backend: &Backend,
+        r: f64,
+        d_eq: f64,
+        diameter_m: f64,
+        target: f64,
+        seed: u64,
+    ) -> Result<Compaction, KernelError> {
+        let big = 0.5 * diameter_m;
+        let l1 = diameter_m + 4.0 * r;
+        let l0 = l1 * libm::cbrt(target / 0.16).max(1.0);
+        let cake = rbd::rbd_cake(r, d_eq, l0, l0, seed);
+        let cake_agg = Aggregate {
+            monomer_radius_m: r,
+            contacts: super::contacts_of(&cake, r),
+            positions: cake,
+            provenance: Provenance { method: "rbd".into(), seed, diameter_um: 0.0, parameters: serde_json::json!({}) },
+        };
+        let n = cake_agg.len();
+        let mut scene = cake_agg.scene(0.0);
+        scene.effects.extend([Effect::Walls, Effect::ViscousDamping]);
+        scene.viscous_damping_kappa = Some(COMPACTION_KAPPA);
+        scene.walls = box_walls(l0, l0);
+        let mut sim = backend.create(&scene)?;
+        let (centre, _) = box_geometry(sim.as_ref());
+        let rbd_core = core_filling_factor(&positions(sim.as_mut())?, r, centre, big);
+        set_walls_moving(sim.as_mut(), WALL_SPEED_M_S)?;
+        let books = Books {
+            stage: Stage::Compaction,
+            released: false,
+            steps_compaction: 0,
+            steps_relaxation: 0,
+            steps_release: 0,
+            phi: rbd_core,
+            centre: centre.to_array(),
+            kinetic_energy_per_monomer_j: 0.0,
+            pressed: false,
+            compacted: 0.0,
+            gap_compacted: 0.0,
+            relaxed: 0.0,
+            gap_relaxed: 0.0,
+            kinetic_energy_relaxed_j: 0.0,
+            rbd_filling_factor: box_filling_factor(n, r, l0),
+            rbd_filling_factor_core: rbd_core,
+            cake_monomers: n,
+            cake_side_m: l0,
+        };
+        let target =
+            Target { monomer_radius_m: r, equilibrium_distance_m: d_eq, diameter_m, filling_factor: target, seed };
+        Ok(Compaction { target, books, sim, template: scene })
+    }
+
+    /// A stopped build, on `backend` (the same as the checkpoint's continues bit for bit;
+    /// another continues from the same state).
+    pub fn resume_on(backend: &Backend, cp: Checkpoint) -> Result<Compaction, KernelError> {
+        if cp.version != CHECKPOINT_VERSION {
+            return Err(KernelError::invalid(
+                "checkpoint.version",
+                format!("{} is not the supported version {CHECKPOINT_VERSION}", cp.version),
+            ));
         }
+        let sim = cp.engine.resume(backend)?;
+        Ok(Compaction { target: cp.target, books: cp.books, sim, template: cp.engine.state })
+    }
+
+    /// Where the build stands.
+    pub fn books(&self) -> &Books {
+        &self.books
+    }
+
+    /// Steps of all stages so far.
+    pub fn step(&self) -> u64 {
+        self.sim.step_count()
+    }
+
+    /// The build as it stands (between two checks: after `run` stopped, or before it).
+    pub fn checkpoint(&mut self) -> Result<Checkpoint, KernelError> {
+        Ok(Checkpoint {
+            version: CHECKPOINT_VERSION,
+            engine: crate::engine::EngineState::take(self.sim.as_mut(), &self.template)?,
+            ledger: Vec::new(),
+            target: self.target.clone(),
+            books: self.books.clone(),
+        })
+    }
+
+    /// Run the stages that are left (docs/physics.md §9) and cut the sphere; the
+    /// callback sees every check (every `CHUNK_STEPS` steps) and stops the build by
+    /// returning false (`KernelError::Stopped`; the build can then be checkpointed and
+    /// run on). Each loop tests its end before a chunk, from what the last chunk left,
+    /// so a build resumed at any check takes the steps one never stopped takes.
+    pub fn run(&mut self, progress: &mut dyn FnMut(&Progress) -> bool) -> Result<Aggregate, KernelError> {
+        let t = self.target.clone();
+        let (r, big, target) = (t.monomer_radius_m, 0.5 * t.diameter_m, t.filling_factor);
+        let b = &mut self.books;
+        let sim = self.sim.as_mut();
+        // 2. compaction
+        if b.stage == Stage::Compaction {
+            while b.phi < target {
+                let e = run_chunk(sim, CHUNK_STEPS)?;
+                b.steps_compaction += CHUNK_STEPS;
+                let (c, gap) = box_geometry(sim);
+                b.centre = c.to_array();
+                b.phi = core_filling_factor(&positions(sim)?, r, c, big);
+                b.kinetic_energy_per_monomer_j = e;
+                if gap < t.diameter_m + 2.0 * r {
+                    return Err(KernelError::invalid(
+                        "filling_factor",
+                        format!(
+                            "static compaction did not reach {target}: the walls came within r of the sphere at φ {:.3} (box φ {:.3})",
+                            b.phi,
+                            box_filling_factor(b.cake_monomers, r, gap)
+                        ),
+                    ));
+                }
+                report(progress, sim, Stage::Compaction, b.steps_compaction, b.phi, target, e)?;
+            }
+            b.compacted = b.phi;
+            b.gap_compacted = box_geometry(sim).1;
+            // 3. relaxation: disturb by at most 0.001 r; rest with viscous damping in a
+            // box whose walls give way while the cake presses on them
+            let mut rng = Rng::new(t.seed ^ 0x5c5c_5c5c);
+            let by: Vec<V3> =
+                (0..sim.len()).map(|_| rng.unit_vector() * (DISTURBANCE_R * r * libm::cbrt(rng.uniform()))).collect();
+            sim.displace(&by)?;
+            sim.set_viscous_damping(Some(KAPPA))?;
+            b.stage = Stage::Relaxation;
+        }
+        let centre = V3::from_array(b.centre);
+        if b.stage == Stage::Relaxation {
+            loop {
+                let e = b.kinetic_energy_per_monomer_j;
+                if b.steps_relaxation > 0 && ((!b.pressed && e < REST_J) || b.steps_relaxation >= RELAX_MAX_STEPS) {
+                    break;
+                }
+                let mut pressed = false;
+                for k in 0..6 {
+                    let load = sim.wall_load(k)?;
+                    pressed |= load > 0.0;
+                    let (_, normal) = sim.wall_plane(k);
+                    sim.set_wall_velocity(k, if load > 0.0 { normal * -UNLOAD_SPEED_M_S } else { V3::ZERO })?;
+                }
+                let e = run_chunk(sim, UNLOAD_CHUNK_STEPS)?;
+                b.steps_relaxation += UNLOAD_CHUNK_STEPS;
+                b.pressed = pressed;
+                b.kinetic_energy_per_monomer_j = e;
+                if b.steps_relaxation.is_multiple_of(CHUNK_STEPS) {
+                    let phi = core_filling_factor(&positions(sim)?, r, centre, big);
+                    report(progress, sim, Stage::Relaxation, b.steps_relaxation, phi, target, e)?;
+                }
+            }
+            b.kinetic_energy_relaxed_j = b.kinetic_energy_per_monomer_j;
+            for k in 0..6 {
+                sim.set_wall_velocity(k, V3::ZERO)?;
+            }
+            b.gap_relaxed = box_geometry(sim).1;
+            b.relaxed = core_filling_factor(&positions(sim)?, r, centre, big);
+            // 4. release: rest until the kinetic energy per monomer is below REST_J (at
+            // most RELEASE_MAX_STEPS)
+            sim.remove_walls()?;
+            b.stage = Stage::Release;
+        }
+        while !b.released {
+            let e = b.kinetic_energy_per_monomer_j;
+            if b.steps_release > 0 && (e < REST_J || b.steps_release >= RELEASE_MAX_STEPS) {
+                b.released = true;
+                break;
+            }
+            let e = run_chunk(sim, CHUNK_STEPS)?;
+            b.steps_release += CHUNK_STEPS;
+            b.kinetic_energy_per_monomer_j = e;
+            b.phi = core_filling_factor(&positions(sim)?, r, centre, big);
+            report(progress, sim, Stage::Release, b.steps_release, b.phi, target, e)?;
+        }
+        let info = sim.info();
+        let last = sim.snapshot()?;
+        let released = core_filling_factor(&last.pos, r, centre, big);
+
+        // 5. cut
+        let contacts = last.pairs.into_iter().map(|(i, j)| (i as u32, j as u32)).collect();
+        let mut agg = Aggregate {
+            monomer_radius_m: r,
+            positions: last.pos,
+            contacts,
+            provenance: Provenance {
+                method: "sc".into(),
+                seed: t.seed,
+                diameter_um: t.diameter_m * 1e6,
+                parameters: serde_json::Value::Null,
+            },
+        };
+        let keep: Vec<bool> = agg.positions.iter().map(|p| (*p - centre).norm() <= big).collect();
+        agg.keep(&keep);
+        let cut = agg.len();
+        let disconnected = agg.keep_largest_component();
+        // A loose cake cut small falls apart: its rim pieces hang together only through
+        // the material outside the sphere. Losing a few is the rim's roughness; losing more
+        // than a quarter is no longer the sphere that was asked for.
+        if 4 * disconnected > cut {
+            return Err(KernelError::invalid(
+                "diameter_um",
+                format!(
+                    "a {} µm sphere cut from this cake at φ {target} falls apart ({disconnected} of {cut} monomers are not connected to the largest piece); ask for a larger diameter or a higher filling factor",
+                    t.diameter_m * 1e6
+                ),
+            ));
+        }
+        agg.center();
+        agg.provenance.parameters = serde_json::json!({
+            "filling_factor_target": target,
+            "filling_factor_compacted": b.compacted,
+            "filling_factor_relaxed": b.relaxed,
+            "filling_factor_released": released,
+            "filling_factor_nominal": agg.len() as f64 * (r / big).powi(3),
+            "rbd_filling_factor": b.rbd_filling_factor,
+            "rbd_filling_factor_core": b.rbd_filling_factor_core,
+            "cake_monomers": b.cake_monomers,
+            "cake_side_m": b.cake_side_m,
+            "wall_speed_m_s": WALL_SPEED_M_S,
+            "unload_speed_m_s": UNLOAD_SPEED_M_S,
+            "compaction_viscous_damping_kappa": COMPACTION_KAPPA,
+            "viscous_damping_kappa": KAPPA,
+            "box_side_compacted_m": b.gap_compacted,
+            "box_side_relaxed_m": b.gap_relaxed,
+            "disturbance_r": DISTURBANCE_R,
+            "rest_j": REST_J,
+            "steps_compaction": b.steps_compaction,
+            "steps_relaxation": b.steps_relaxation,
+            "steps_release": b.steps_release,
+            "kinetic_energy_relaxed_j": b.kinetic_energy_relaxed_j,
+            "kinetic_energy_released_j": b.kinetic_energy_per_monomer_j,
+            "dt_s": sim.dt(),
+            "removed_disconnected": disconnected,
+            "engine": info,
+        });
+        Ok(agg)
     }
 }
 
 /// Build an SC aggregate of diameter `diameter_m` at filling factor `target`
 /// (in [MIN_FILLING_FACTOR, rbd::MAX_FILLING_FACTOR]; the recipe checks the range) on
-/// `backend`. Its provenance names the engine (backend, precision, adapter): on the CPU
-/// the same recipe gives the same bytes everywhere, on a GPU for one adapter and mode.
+/// `backend`, in one go (`Compaction` for one that can stop and resume). Its provenance
+/// names the engine (backend, precision, adapter): on the CPU the same recipe gives the
+/// same bytes everywhere, on a GPU for one adapter and mode.
 pub fn generate(
     backend: &Backend,
     r: f64,
@@ -228,147 +517,7 @@ pub fn generate(
     seed: u64,
     progress: &mut dyn FnMut(&Progress) -> bool,
 ) -> Result<Aggregate, KernelError> {
-    let big = 0.5 * diameter_m;
-    let l1 = diameter_m + 4.0 * r;
-    let l0 = l1 * libm::cbrt(target / 0.16).max(1.0);
-    let cake = rbd::rbd_cake(r, d_eq, l0, l0, seed);
-    let cake_agg = Aggregate {
-        monomer_radius_m: r,
-        contacts: super::contacts_of(&cake, r),
-        positions: cake,
-        provenance: Provenance { method: "rbd".into(), seed, diameter_um: 0.0, parameters: serde_json::json!({}) },
-    };
-    let n = cake_agg.len();
-    let rbd_phi = box_filling_factor(n, r, l0);
-    let mut scene = cake_agg.scene(0.0);
-    scene.effects.extend([Effect::Walls, Effect::ViscousDamping]);
-    scene.viscous_damping_kappa = Some(COMPACTION_KAPPA);
-    scene.walls = box_walls(l0, l0);
-    let mut engine = backend.create(&scene)?;
-    let sim = engine.as_mut();
-    let info = sim.info();
-
-    // 2. compaction
-    let (mut centre, _) = box_geometry(sim);
-    let rbd_core = core_filling_factor(&positions(sim)?, r, centre, big);
-    let mut steps_compaction = 0u64;
-    let mut phi = rbd_core;
-    set_walls_moving(sim, WALL_SPEED_M_S)?;
-    while phi < target {
-        let e = run_chunk(sim, CHUNK_STEPS)?;
-        steps_compaction += CHUNK_STEPS;
-        let (c, gap) = box_geometry(sim);
-        centre = c;
-        phi = core_filling_factor(&positions(sim)?, r, centre, big);
-        report(progress, sim, Stage::Compaction, steps_compaction, phi, target, e)?;
-        if gap < diameter_m + 2.0 * r {
-            return Err(KernelError::invalid(
-                "filling_factor",
-                format!(
-                    "static compaction did not reach {target}: the walls came within r of the sphere at φ {phi:.3} (box φ {:.3})",
-                    box_filling_factor(n, r, gap)
-                ),
-            ));
-        }
-    }
-    let compacted = phi;
-    let (_, gap_compacted) = box_geometry(sim);
-
-    // 3. relaxation: disturb by at most 0.001 r; rest with viscous damping in a box
-    // whose walls give way while the cake presses on them and stand still otherwise
-    let mut rng = Rng::new(seed ^ 0x5c5c_5c5c);
-    let by: Vec<V3> = (0..n).map(|_| rng.unit_vector() * (DISTURBANCE_R * r * libm::cbrt(rng.uniform()))).collect();
-    sim.displace(&by)?;
-    sim.set_viscous_damping(Some(KAPPA))?;
-    let mut steps_relax = 0u64;
-    let e_relax = loop {
-        let mut pressed = false;
-        for k in 0..6 {
-            let load = sim.wall_load(k)?;
-            pressed |= load > 0.0;
-            let (_, normal) = sim.wall_plane(k);
-            sim.set_wall_velocity(k, if load > 0.0 { normal * -UNLOAD_SPEED_M_S } else { V3::ZERO })?;
-        }
-        let e = run_chunk(sim, UNLOAD_CHUNK_STEPS)?;
-        steps_relax += UNLOAD_CHUNK_STEPS;
-        if steps_relax.is_multiple_of(CHUNK_STEPS) {
-            let phi = core_filling_factor(&positions(sim)?, r, centre, big);
-            report(progress, sim, Stage::Relaxation, steps_relax, phi, target, e)?;
-        }
-        if (!pressed && e < REST_J) || steps_relax >= RELAX_MAX_STEPS {
-            break e;
-        }
-    };
-    for k in 0..6 {
-        sim.set_wall_velocity(k, V3::ZERO)?;
-    }
-    let (_, gap_relaxed) = box_geometry(sim);
-    let relaxed = core_filling_factor(&positions(sim)?, r, centre, big);
-
-    // 4. release
-    sim.remove_walls()?;
-    let (steps_release, e_release) = rest(sim, centre, big, target, progress)?;
-    let last = sim.snapshot()?;
-    let released = core_filling_factor(&last.pos, r, centre, big);
-
-    // 5. cut
-    let contacts = last.pairs.into_iter().map(|(i, j)| (i as u32, j as u32)).collect();
-    let mut agg = Aggregate {
-        monomer_radius_m: r,
-        positions: last.pos,
-        contacts,
-        provenance: Provenance {
-            method: "sc".into(),
-            seed,
-            diameter_um: diameter_m * 1e6,
-            parameters: serde_json::Value::Null,
-        },
-    };
-    let keep: Vec<bool> = agg.positions.iter().map(|p| (*p - centre).norm() <= big).collect();
-    agg.keep(&keep);
-    let cut = agg.len();
-    let disconnected = agg.keep_largest_component();
-    // A loose cake cut small falls apart: its rim pieces hang together only through
-    // the material outside the sphere. Losing a few is the rim's roughness; losing more
-    // than a quarter is no longer the sphere that was asked for.
-    if 4 * disconnected > cut {
-        return Err(KernelError::invalid(
-            "diameter_um",
-            format!(
-                "a {} µm sphere cut from this cake at φ {target} falls apart ({disconnected} of {cut} monomers are not connected to the largest piece); ask for a larger diameter or a higher filling factor",
-                diameter_m * 1e6
-            ),
-        ));
-    }
-    agg.center();
-    agg.provenance.parameters = serde_json::json!({
-        "filling_factor_target": target,
-        "filling_factor_compacted": compacted,
-        "filling_factor_relaxed": relaxed,
-        "filling_factor_released": released,
-        "filling_factor_nominal": agg.len() as f64 * (r / big).powi(3),
-        "rbd_filling_factor": rbd_phi,
-        "rbd_filling_factor_core": rbd_core,
-        "cake_monomers": n,
-        "cake_side_m": l0,
-        "wall_speed_m_s": WALL_SPEED_M_S,
-        "unload_speed_m_s": UNLOAD_SPEED_M_S,
-        "compaction_viscous_damping_kappa": COMPACTION_KAPPA,
-        "viscous_damping_kappa": KAPPA,
-        "box_side_compacted_m": gap_compacted,
-        "box_side_relaxed_m": gap_relaxed,
-        "disturbance_r": DISTURBANCE_R,
-        "rest_j": REST_J,
-        "steps_compaction": steps_compaction,
-        "steps_relaxation": steps_relax,
-        "steps_release": steps_release,
-        "kinetic_energy_relaxed_j": e_relax,
-        "kinetic_energy_released_j": e_release,
-        "dt_s": sim.dt(),
-        "removed_disconnected": disconnected,
-        "engine": info,
-    });
-    Ok(agg)
+    Compaction::new_on(backend, r, d_eq, diameter_m, target, seed)?.run(progress)
 }
 
 #[cfg(test)]

@@ -691,7 +691,42 @@ impl GpuSim {
         s.contact_layout =
             Some(scene::ContactLayout { backend: scene::LayoutOf::Gpu, entries: Vec::new(), free: Vec::new(), slots });
         s.start_time_s = self.time;
+        let walls = self.wall_state()?;
+        crate::start::write_walls(&mut s, &self.walls, walls, &self.model);
         Ok(s)
+    }
+
+    /// The wall contacts and each monomer's wall force and torque, read back.
+    fn wall_state(&self) -> Result<scene::WallState, KernelError> {
+        let nw = self.walls.len();
+        if nw == 0 {
+            return Ok(scene::WallState::default());
+        }
+        let (_, rb) = self.precision.sizes();
+        let stride = WC * self.wall_slots + 6;
+        let v = from_bytes(&self.gpu.read(&self.buf.bound[12], 0, (self.n * stride * rb) as u64)?, rb);
+        let v3 = |b: usize| V3::new(v[b], v[b + 1], v[b + 2]);
+        let mut contacts = vec![crate::laws::WallContact::default(); self.n * nw];
+        let (mut force, mut torque) = (Vec::with_capacity(self.n), Vec::with_capacity(self.n));
+        for p in 0..self.n {
+            for k in 0..nw {
+                let b = p * stride + WC * k;
+                if v[b] != 0.0 {
+                    contacts[p * nw + k] = crate::laws::WallContact {
+                        active: true,
+                        n1: v3(b + 1),
+                        anchor: v3(b + 4),
+                        twist: v[b + 7],
+                        delta_prev: v[b + 8],
+                        force_prev: v3(b + 9),
+                    };
+                }
+            }
+            let b = p * stride + WC * self.wall_slots;
+            force.push(v3(b));
+            torque.push(v3(b + 3));
+        }
+        Ok(crate::start::wall_state(&contacts, nw, &force, &torque))
     }
 }
 
@@ -787,17 +822,43 @@ impl Engine for GpuSim {
         Ok(Some(v))
     }
     fn restore_exact_sums(&mut self, sums: &[f64]) -> Result<(), KernelError> {
-        let pending = self.pending_losses();
-        if sums.len() != L_PARTIALS + pending {
-            return Err(KernelError::invalid(
-                "checkpoint.exact_sums",
-                format!("needs {} values for {} monomers, has {}", L_PARTIALS + pending, self.n, sums.len()),
-            ));
+        // Per particle 2 accumulators, or 4 where the writer had walls (wall losses and
+        // work): a state whose walls were removed resumes without them, and their
+        // unbooked rest joins the wall channels' totals.
+        let (n, ns) = (self.n, self.n * S);
+        let per = match sums.len().checked_sub(L_PARTIALS + 5 * ns) {
+            Some(rest) if rest == 2 * n || rest == 4 * n => rest / n.max(1),
+            _ => {
+                return Err(KernelError::invalid(
+                    "checkpoint.exact_sums",
+                    format!(
+                        "needs {} or {} values for {n} monomers, has {}",
+                        L_PARTIALS + 5 * ns + 2 * n,
+                        L_PARTIALS + 5 * ns + 4 * n,
+                        sums.len()
+                    ),
+                ))
+            }
+        };
+        let mine = self.pending_losses() - 5 * ns;
+        let mut totals = sums[..L_PARTIALS].to_vec();
+        let mut acc = sums[L_PARTIALS..L_PARTIALS + 5 * ns].to_vec();
+        let own = &sums[L_PARTIALS + 5 * ns..];
+        for p in 0..n {
+            let from = &own[p * per..(p + 1) * per];
+            for q in 0..mine / n.max(1) {
+                acc.push(from.get(q).copied().unwrap_or(0.0));
+            }
+            if per > mine / n.max(1) {
+                // step.wgsl: the wall channels' totals at 2·6 and 2·7 of `led`.
+                totals[12] += from[2];
+                totals[14] += from[3];
+            }
         }
         let (pb, _) = self.precision.sizes();
         let q = &self.gpu.inner.queue;
-        q.write_buffer(&self.buf.led, 0, &to_bytes(&sums[..L_PARTIALS], pb));
-        q.write_buffer(&self.buf.acc, 0, &to_bytes(&sums[L_PARTIALS..], pb));
+        q.write_buffer(&self.buf.led, 0, &to_bytes(&totals, pb));
+        q.write_buffer(&self.buf.acc, 0, &to_bytes(&acc, pb));
         Ok(())
     }
 }
