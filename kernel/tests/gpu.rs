@@ -247,8 +247,9 @@ fn pipelines_are_specialised_and_cached_by_effect_set() {
     assert!(src.contains("const SLIDING: u32 = 1u;"), "elastic sliding on");
 }
 
-/// What the GPU backend refuses, it refuses by name: walls (not implemented there) and
-/// a precision the adapter lacks.
+/// What the GPU backend refuses, it refuses by name: an array no number of bindings of
+/// the adapter's size holds (a binding limit forced down to 256 bytes: the ledger rows
+/// are not split), and an adapter that does not exist. Walls it runs (issue 18).
 #[test]
 fn refusals_name_the_reason() {
     let g = gpu();
@@ -257,16 +258,50 @@ fn refusals_name_the_reason() {
             "walls": [{"point_m": [0,0,-1e-6], "normal": [0,0,1]}]}"#,
     )
     .unwrap();
-    match GpuSim::new(&g, &walled, Precision::F32) {
+    assert!(GpuSim::new(&g, &walled, Precision::F32).is_ok(), "walls run on the GPU");
+    match GpuSim::new(&g.with_binding_limit(256), &walled, Precision::F32) {
         Err(kernel::KernelError::Invalid { field, message }) => {
-            assert_eq!(field, "effects");
-            assert!(message.contains("walls"), "{message}");
+            assert_eq!(field, "particles.positions_m");
+            assert!(message.contains("ledger") && message.contains("256 bytes"), "{message}");
         }
         other => panic!("expected a refusal, got {:?}", other.err()),
     }
     lavapipe_inline();
     let bad = Gpu::open(Some("no such adapter")).err().expect("no adapter matches");
     assert!(bad.to_string().contains("matches no adapter"), "{bad}");
+}
+
+/// Arrays split across bindings (issue 18): with bindings forced down to 128 KiB, an
+/// agitated 459-monomer fcc cluster's contact state, forces and losses each take
+/// several bindings (lavapipe allows 32 storage bindings per stage, which bounds how
+/// many), and the run gives the bits of the unsplit one in every mode; so does a cake
+/// in six walls under 40 KiB (its wall contacts split too, in f64). The ledger rows
+/// (32 KiB) are never split.
+#[test]
+fn split_bindings_give_the_unsplit_bits_every_mode() {
+    let g = gpu();
+    let ball = agitated_ball(3.0, 0.05, 4, &full_model(), 3e-10);
+    let cake = cake_in_six_walls();
+    for (name, scene, limit) in [("cluster", &ball, 128 << 10), ("cake", &cake, 40 << 10)] {
+        let small = g.with_binding_limit(limit);
+        for p in modes(&g) {
+            let run = |gpu: &Gpu| {
+                let mut s = GpuSim::new(gpu, scene, p).unwrap();
+                let rows = s.advance(500, 100).unwrap();
+                (serde_json::to_string(&s.final_state(scene).unwrap()).unwrap(), rows, s.bindings())
+            };
+            let (whole, whole_rows, b1) = run(&g);
+            let (split, split_rows, b2) = run(&small);
+            let n = scene.particles.positions_m.len();
+            eprintln!(
+                "{name} {p:?}: {n} monomers, {} contacts, {b1} bindings unsplit, {b2} split",
+                whole_rows.last().unwrap().contacts
+            );
+            assert!(b2 > b1, "{name} {p:?}: arrays split ({b1} → {b2} bindings)");
+            assert_eq!(whole_rows, split_rows, "{name} {p:?}: the ledger");
+            assert!(whole == split, "{name} {p:?}: the split run's state differs");
+        }
+    }
 }
 
 /// The hard cases of the kernel issue in every mode (docs/physics.md §11, hard_cases.rs).

@@ -103,6 +103,8 @@ pub(super) struct Inner {
 #[derive(Clone)]
 pub struct Gpu {
     pub(super) inner: Arc<Inner>,
+    /// A smaller binding size than the adapter's, for tests of split arrays.
+    binding_limit: Option<u64>,
 }
 
 impl Gpu {
@@ -159,7 +161,25 @@ impl Gpu {
         device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
             sink.lock().unwrap().push(e.to_string());
         }));
-        Ok(Gpu { inner: Arc::new(Inner { device, queue, info, limits, cache: Mutex::new(HashMap::new()), errors }) })
+        Ok(Gpu {
+            inner: Arc::new(Inner { device, queue, info, limits, cache: Mutex::new(HashMap::new()), errors }),
+            binding_limit: None,
+        })
+    }
+
+    /// The same adapter with storage bindings of at most `bytes` (a multiple of 8): the
+    /// arrays that exceed it are split across bindings as on an adapter that small
+    /// (for tests).
+    pub fn with_binding_limit(&self, bytes: u64) -> Gpu {
+        Gpu { inner: self.inner.clone(), binding_limit: Some(bytes.max(256) / 8 * 8) }
+    }
+
+    /// The most bytes one storage binding holds: the adapter's binding and buffer limits
+    /// (and a test's smaller one).
+    pub fn binding_limit(&self) -> u64 {
+        let l = &self.inner.limits;
+        let own = l.max_storage_buffer_binding_size.min(l.max_buffer_size);
+        self.binding_limit.map_or(own, |b| b.min(own))
     }
 
     pub fn info(&self) -> &AdapterInfo {
@@ -217,7 +237,9 @@ impl Gpu {
             },
             count: None,
         };
-        let mut entries: Vec<wgpu::BindGroupLayoutEntry> = (0..13).map(storage).collect();
+        // The source's bindings, in order (binding 1 is the uniform parameters).
+        let count = source.matches("@binding(").count() as u32;
+        let mut entries: Vec<wgpu::BindGroupLayoutEntry> = (0..count).map(storage).collect();
         entries[1].ty = wgpu::BindingType::Buffer {
             ty: wgpu::BufferBindingType::Uniform,
             has_dynamic_offset: false,

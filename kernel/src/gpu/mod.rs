@@ -21,6 +21,7 @@
 //! (`crate::laws`).
 
 mod adapter;
+mod parts;
 mod shader;
 mod sim;
 

@@ -2,6 +2,7 @@
 //! the read-backs (control words, ledger rows, state), and its `Engine` impl.
 
 use super::adapter::{gpu_error, Pipelines};
+use super::parts::{plan, rewrite, Parted, Split};
 use super::*;
 use crate::engine::{Engine, EngineInfo, Snapshot};
 use crate::ledger::LedgerRow;
@@ -16,12 +17,14 @@ use std::sync::Arc;
 struct Buffers {
     ctl: wgpu::Buffer,
     params: wgpu::Buffer,
-    ps: wgpu::Buffer,
-    cj: wgpu::Buffer,
-    cs: wgpu::Buffer,
+    ps: Parted,
+    cj: Parted,
+    cs: Parted,
     led: wgpu::Buffer,
     /// Losses booked per slot and per particle since the last ledger row.
-    acc: wgpu::Buffer,
+    acc: Parted,
+    /// Wall contacts and each monomer's wall force and torque (step.wgsl `wc`).
+    wc: Parted,
     /// Walls: the steps' times, the loads, the planes (step.wgsl `wb`).
     wb: wgpu::Buffer,
     /// Every buffer in binding order (to bind them again to new pipelines).
@@ -81,7 +84,12 @@ pub struct GpuSim {
     loads: Option<Vec<f64>>,
     /// The host's copy of the time slots of `wb`.
     times: Vec<f64>,
+    /// The arrays held in several bindings (the composed source's rewrite).
+    splits: Vec<Split>,
 }
+
+/// The most bindings one storage array is split across.
+const MAX_PARTS: u32 = 16;
 
 impl GpuSim {
     /// Put a scene on the GPU. Refuses a precision the adapter lacks, an effect the GPU
@@ -112,59 +120,71 @@ impl GpuSim {
         let hsize = (2 * n).next_power_of_two().max(64);
         let nwg_l = ns.div_ceil(WG as usize) as u32;
         let l_rows = L_PARTIALS + nwg_l as usize * NQ;
-        let sizes: [(&str, u64); 12] = [
-            ("particle state", (22 * n * pb) as u64),
-            ("contact partners", (ns * 4) as u64),
-            ("contact state", (ns * 12 * rb) as u64),
-            ("contact forces", (ns * 9 * rb) as u64),
-            ("losses", ((5 * ns + pa * n) * pb) as u64),
-            ("hash grid", ((hsize + hsize * BUCKET_CAP) * 4) as u64),
-            ("candidates", ((n + n * CANDIDATE_CAP) * 4) as u64),
-            ("reverse lists", ((n + ns) * 4) as u64),
-            ("ledger", ((l_rows + LEDGER_CAP as usize * ROW) * pb) as u64),
-            ("control", (NCTL * 4) as u64),
-            ("walls", ((TIME_SLOTS + 10 * nw) * pb) as u64),
-            ("wall contacts", (n * wstride * rb) as u64),
+        // The storage arrays in binding order (step.wgsl): name, what, element type and
+        // bytes, elements; the big ones are split across bindings where one cannot
+        // hold them (gpu/parts.rs).
+        let (p, r) = (pb as u64, rb as u64);
+        let arrays: [(&'static str, &str, &'static str, u64, usize, bool); 13] = [
+            ("ctl", "control", "", 4, NCTL, false),
+            ("ps", "particle state", "P", p, 22 * n, true),
+            ("cj", "contact partners", "u32", 4, ns, true),
+            ("cs", "contact state", "R", r, ns * 12, true),
+            ("cout", "contact forces", "R", r, ns * 9, true),
+            ("acc", "losses", "P", p, 5 * ns + pa * n, true),
+            ("grid", "hash grid", "", 4, hsize, false),
+            ("cand", "candidates", "u32", 4, n + n * CANDIDATE_CAP, true),
+            ("rev", "reverse lists", "u32", 4, n + ns, true),
+            ("led", "ledger", "", p, l_rows + LEDGER_CAP as usize * ROW, false),
+            ("wb", "walls", "", p, TIME_SLOTS + 10 * nw, false),
+            ("wc", "wall contacts", "R", r, n * wstride, true),
+            ("gent", "hash grid entries", "u32", 4, hsize * BUCKET_CAP, true),
         ];
-        let lim = &gpu.inner.limits;
-        for (what, size) in sizes {
-            if size > lim.max_storage_buffer_binding_size || size > lim.max_buffer_size {
+        let limit = gpu.binding_limit();
+        let mut splits = Vec::new();
+        let mut parts_of = Vec::new();
+        for (name, what, ty, elem, count, splittable) in arrays {
+            let bytes = elem * count as u64;
+            let (parts, shift) = plan(bytes, elem, limit);
+            if parts > 1 && (!splittable || parts > MAX_PARTS) {
                 return Err(KernelError::invalid(
                     "particles.positions_m",
                     format!(
-                        "{n} monomers need a {what} buffer of {size} bytes; adapter {} binds at most {} \
-                         (max_storage_buffer_binding_size) and allocates at most {} (max_buffer_size)",
+                        "{n} monomers need a {what} array of {bytes} bytes; adapter {} binds at most {limit} bytes \
+                         per buffer (max_storage_buffer_binding_size, max_buffer_size), and this array is held in \
+                         at most {} of them",
                         gpu.info().name,
-                        lim.max_storage_buffer_binding_size,
-                        lim.max_buffer_size
+                        if splittable { MAX_PARTS } else { 1 }
                     ),
                 ));
             }
+            if parts > 1 {
+                splits.push(Split { name, ty, parts, shift });
+            }
+            parts_of.push((what, bytes, parts, shift, elem));
         }
-        let src = source(&start.derived, &start.model, start.dt, precision, nw);
+        let bindings = 1 + parts_of.iter().map(|a| a.2 as usize).sum::<usize>();
+        let most = gpu.inner.limits.max_storage_buffers_per_shader_stage as usize;
+        if bindings - 1 > most {
+            return Err(KernelError::invalid(
+                "particles.positions_m",
+                format!(
+                    "{n} monomers need {} storage bindings; adapter {} has {most} per shader stage",
+                    bindings - 1,
+                    gpu.info().name
+                ),
+            ));
+        }
+        let src = rewrite(&source(&start.derived, &start.model, start.dt, precision, nw), &splits)?;
         let pipes = gpu.pipelines(&src)?;
         let device = &gpu.inner.device;
-        let usage = wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST | wgpu::BufferUsages::COPY_SRC;
-        let mk = |label: &str, size: u64| {
-            device.create_buffer(&wgpu::BufferDescriptor {
-                label: Some(label),
-                size: size.max(16).next_multiple_of(8),
-                usage,
-                mapped_at_creation: false,
-            })
-        };
-        let ps = mk("particles", sizes[0].1);
-        let cj = mk("contact partners", sizes[1].1);
-        let cs = mk("contact state", sizes[2].1);
-        let cout = mk("contact forces", sizes[3].1);
-        let acc = mk("losses", sizes[4].1);
-        let grid = mk("hash grid", sizes[5].1);
-        let cand = mk("candidates", sizes[6].1);
-        let rev = mk("reverse lists", sizes[7].1);
-        let led = mk("ledger", sizes[8].1);
-        let ctl = mk("control", sizes[9].1);
-        let wb = mk("walls", sizes[10].1);
-        let wc = mk("wall contacts", sizes[11].1);
+        let mut made: Vec<Parted> = parts_of
+            .iter()
+            .map(|&(what, bytes, parts, shift, elem)| Parted::new(device, what, bytes, parts, shift, elem))
+            .collect();
+        let mut take = || made.remove(0);
+        let (ctl, ps, cj, cs, cout, acc, grid, cand, rev, led, wb, wc, gent) =
+            (take(), take(), take(), take(), take(), take(), take(), take(), take(), take(), take(), take(), take());
+        let (ctl, led, wb) = (ctl.bufs[0].clone(), led.bufs[0].clone(), wb.bufs[0].clone());
         let params = device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("params"),
             size: 32,
@@ -180,7 +200,7 @@ impl GpuSim {
             state.extend(v.iter().flat_map(|x| x.to_array()));
         }
         state.extend(start.quat.iter().flat_map(|q| q.to_array()));
-        q.write_buffer(&ps, 0, &to_bytes(&state, pb));
+        ps.write(q, 0, &to_bytes(&state, pb));
         // Contacts, each in its owner's first free slot, in canonical order.
         let mut partners = vec![EMPTY; ns];
         let mut cstate = vec![0.0; ns * 12];
@@ -212,8 +232,8 @@ impl GpuSim {
             cstate[b + 8..b + 11].copy_from_slice(&c.normal_prev.to_array());
             cstate[b + 11] = c.y_prev;
         }
-        q.write_buffer(&cj, 0, &partners.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>());
-        q.write_buffer(&cs, 0, &to_bytes(&cstate, rb));
+        cj.write(q, 0, &partners.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>());
+        cs.write(q, 0, &to_bytes(&cstate, rb));
         // Walls: the time of t = 0 in slot 0, the planes; the wall contacts of t = 0.
         if nw > 0 {
             let mut w = vec![0.0; TIME_SLOTS + 10 * nw];
@@ -244,28 +264,35 @@ impl GpuSim {
                 c[b..b + 3].copy_from_slice(&wall_start.force[p].to_array());
                 c[b + 3..b + 6].copy_from_slice(&wall_start.torque[p].to_array());
             }
-            q.write_buffer(&wc, 0, &to_bytes(&c, rb));
+            wc.write(q, 0, &to_bytes(&c, rb));
         }
         // Zeroed: forces (recomputed each step), losses, grid, candidates, lists, ledger.
         let mut enc = device.create_command_encoder(&Default::default());
-        for b in [&cout, &acc, &grid, &cand, &rev, &led] {
-            enc.clear_buffer(b, 0, None);
+        for b in [&cout, &acc, &grid, &cand, &rev, &gent] {
+            b.clear(&mut enc);
         }
+        enc.clear_buffer(&led, 0, None);
         q.submit([enc.finish()]);
         let mut ctl_init = [0u32; NCTL];
         ctl_init[C_REBUILD] = 1;
         ctl_init[C_CHANGED] = 1;
         ctl_init[C_TOUCH] = EMPTY;
         q.write_buffer(&ctl, 0, &ctl_init.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>());
-        let bound: Vec<wgpu::Buffer> = [&ctl, &params, &ps, &cj, &cs, &cout, &acc, &grid, &cand, &rev, &led, &wb, &wc]
-            .into_iter()
-            .cloned()
-            .collect();
+        let mut bound: Vec<wgpu::Buffer> = vec![ctl.clone(), params.clone()];
+        for a in [&ps, &cj, &cs, &cout, &acc, &grid, &cand, &rev] {
+            bound.extend(a.bufs.iter().cloned());
+        }
+        bound.extend([led.clone(), wb.clone()]);
+        for a in [&wc, &gent] {
+            bound.extend(a.bufs.iter().cloned());
+        }
+        debug_assert_eq!(bound.len(), bindings);
         let bind = bind_all(device, &pipes, &bound);
         let sim = GpuSim {
             gpu: gpu.clone(),
             pipes,
-            buf: Buffers { ctl, params, ps, cj, cs, led, acc, wb, bound, bind },
+            buf: Buffers { ctl, params, ps, cj, cs, led, acc, wc, wb, bound, bind },
+            splits,
             precision,
             derived: start.derived,
             material: start.material,
@@ -511,6 +538,11 @@ impl GpuSim {
         Ok(rows.pop().expect("one row"))
     }
 
+    /// Storage and uniform bindings of this scene's shader (more where arrays are split).
+    pub fn bindings(&self) -> usize {
+        self.buf.bound.len()
+    }
+
     /// Values of `acc` per slot and per particle (losses not yet in a ledger row).
     fn pending_losses(&self) -> usize {
         5 * self.n * S + if self.wall_slots > 0 { 4 } else { 2 } * self.n
@@ -596,7 +628,7 @@ impl GpuSim {
         let (pb, _) = self.precision.sizes();
         let st = self.state()?;
         let pos: Vec<f64> = st.pos.iter().zip(by).flat_map(|(p, d)| (*p + *d).to_array()).collect();
-        self.gpu.inner.queue.write_buffer(&self.buf.ps, 0, &to_bytes(&pos, pb));
+        self.buf.ps.write(&self.gpu.inner.queue, 0, &to_bytes(&pos, pb));
         Ok(())
     }
 
@@ -607,7 +639,7 @@ impl GpuSim {
             return Ok(());
         }
         self.model.viscous_damping_kappa = kappa;
-        let src = source(&self.derived, &self.model, self.dt, self.precision, self.wall_slots);
+        let src = rewrite(&source(&self.derived, &self.model, self.dt, self.precision, self.wall_slots), &self.splits)?;
         self.pipes = self.gpu.pipelines(&src)?;
         self.buf.bind = bind_all(&self.gpu.inner.device, &self.pipes, &self.buf.bound);
         Ok(())
@@ -618,7 +650,7 @@ impl GpuSim {
     pub fn state(&self) -> Result<State, KernelError> {
         let (pb, _) = self.precision.sizes();
         let n = self.n;
-        let v = from_bytes(&self.gpu.read(&self.buf.ps, 0, (22 * n * pb) as u64)?, pb);
+        let v = from_bytes(&self.buf.ps.read(&self.gpu, 0, (22 * n * pb) as u64)?, pb);
         let sec = |k: usize| -> Vec<V3> {
             (0..n).map(|p| V3::new(v[k * 3 * n + 3 * p], v[k * 3 * n + 3 * p + 1], v[k * 3 * n + 3 * p + 2])).collect()
         };
@@ -633,7 +665,7 @@ impl GpuSim {
 
     /// Current contact pairs (i < j), sorted.
     pub fn contact_pairs(&self) -> Result<Vec<(usize, usize)>, KernelError> {
-        let raw = self.gpu.read(&self.buf.cj, 0, (self.n * S * 4) as u64)?;
+        let raw = self.buf.cj.read(&self.gpu, 0, (self.n * S * 4) as u64)?;
         let mut pairs: Vec<(usize, usize)> = raw
             .chunks_exact(4)
             .enumerate()
@@ -651,8 +683,8 @@ impl GpuSim {
         let st = self.state()?;
         let (_, rb) = self.precision.sizes();
         let ns = self.n * S;
-        let partners = self.gpu.read(&self.buf.cj, 0, (ns * 4) as u64)?;
-        let cs = from_bytes(&self.gpu.read(&self.buf.cs, 0, (ns * 12 * rb) as u64)?, rb);
+        let partners = self.buf.cj.read(&self.gpu, 0, (ns * 4) as u64)?;
+        let cs = from_bytes(&self.buf.cs.read(&self.gpu, 0, (ns * 12 * rb) as u64)?, rb);
         let mut s = template.clone();
         s.particles = scene::Particles {
             positions_m: st.pos.iter().map(|v| v.to_array()).collect(),
@@ -704,7 +736,7 @@ impl GpuSim {
         }
         let (_, rb) = self.precision.sizes();
         let stride = WC * self.wall_slots + 6;
-        let v = from_bytes(&self.gpu.read(&self.buf.bound[12], 0, (self.n * stride * rb) as u64)?, rb);
+        let v = from_bytes(&self.buf.wc.read(&self.gpu, 0, (self.n * stride * rb) as u64)?, rb);
         let v3 = |b: usize| V3::new(v[b], v[b + 1], v[b + 2]);
         let mut contacts = vec![crate::laws::WallContact::default(); self.n * nw];
         let (mut force, mut torque) = (Vec::with_capacity(self.n), Vec::with_capacity(self.n));
@@ -818,7 +850,7 @@ impl Engine for GpuSim {
         let (pb, _) = self.precision.sizes();
         let pending = self.pending_losses();
         let mut v = from_bytes(&self.gpu.read(&self.buf.led, 0, (L_PARTIALS * pb) as u64)?, pb);
-        v.extend(from_bytes(&self.gpu.read(&self.buf.acc, 0, (pending * pb) as u64)?, pb));
+        v.extend(from_bytes(&self.buf.acc.read(&self.gpu, 0, (pending * pb) as u64)?, pb));
         Ok(Some(v))
     }
     fn restore_exact_sums(&mut self, sums: &[f64]) -> Result<(), KernelError> {
@@ -858,7 +890,7 @@ impl Engine for GpuSim {
         let (pb, _) = self.precision.sizes();
         let q = &self.gpu.inner.queue;
         q.write_buffer(&self.buf.led, 0, &to_bytes(&totals, pb));
-        q.write_buffer(&self.buf.acc, 0, &to_bytes(&acc, pb));
+        self.buf.acc.write(q, 0, &to_bytes(&acc, pb));
         Ok(())
     }
 }

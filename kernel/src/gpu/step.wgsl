@@ -77,6 +77,7 @@ const L_PARTIALS: u32 = 16u;
 // Losses since the last ledger row: 5 per contact id, then PA per particle (the
 // contacts formed, viscous damping; with walls, wall losses and the walls' work).
 @group(0) @binding(6) var<storage, read_write> acc: array<P>;
+// Hash grid: the count per bucket (entries of a bucket in `gent`, CAP per bucket).
 @group(0) @binding(7) var<storage, read_write> grid: array<atomic<u32>>;
 // Candidates: count per particle, then CC per particle (sorted, both directions).
 @group(0) @binding(8) var<storage, read_write> cand: array<u32>;
@@ -92,6 +93,9 @@ const L_PARTIALS: u32 = 16u;
 // and torque of the last step (for `walls_remove`).
 @group(0) @binding(11) var<storage, read_write> wb: array<P>;
 @group(0) @binding(12) var<storage, read_write> wc: array<R>;
+
+// Hash-grid entries: CAP per bucket (the slot a particle takes is its own: no atomics).
+@group(0) @binding(13) var<storage, read_write> gent: array<u32>;
 
 const WB_LOAD: u32 = 32u;
 const WB_WALL: u32 = 32u + NW;
@@ -257,7 +261,7 @@ fn grid_insert(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgro
     let h = hash_cell(cell_of(x));
     let k = atomicAdd(&grid[h], 1u);
     if k < CAP {
-        atomicStore(&grid[prm.hmask + 1u + h * CAP + k], p);
+        gent[h * CAP + k] = p;
     } else {
         atomicMax(&ctl[C_ERR_BUCKET], h + 1u);
     }
@@ -281,7 +285,7 @@ fn cand_build(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgrou
                 let h = hash_cell(c + vec3<i32>(dx, dy, dz));
                 let cnt = min(atomicLoad(&grid[h]), CAP);
                 for (var k = 0u; k < cnt; k++) {
-                    let q = atomicLoad(&grid[prm.hmask + 1u + h * CAP + k]);
+                    let q = gent[h * CAP + k];
                     if q == p {
                         continue;
                     }
