@@ -820,3 +820,19 @@ fn wall_runs_resume_bit_for_bit_every_mode() {
         assert!(state(a.as_mut()) == state(d.as_mut()), "{p:?}: resumed without walls");
     }
 }
+
+/// A 200,000-monomer fcc ball steps on the GPU (f32: its contact state takes two
+/// bindings on lavapipe). With 2n buckets and a hash that sent mirror-image cells to
+/// one bucket, this ball overflowed a bucket (more than 16 monomers) at its first step
+/// in every mode; 4n buckets alone pass it, the new hash is for 10⁶ (21 in a bucket
+/// with the old one even at 8n, 12 with the new at 4n: counted on the host).
+#[test]
+fn a_200k_monomer_ball_fits_the_hash_grid() {
+    let g = gpu();
+    let s = agitated_ball(23.0, 0.0, 1, &full_model(), 3e-10);
+    let n = s.particles.positions_m.len();
+    assert!(n > 190_000, "{n} monomers");
+    let mut sim = GpuSim::new(&g, &s, Precision::F32).unwrap();
+    sim.advance(2, 0).unwrap();
+    assert!(sim.ledger_row().unwrap().contacts > 5 * n, "an fcc ball holds ~6 contacts per monomer");
+}

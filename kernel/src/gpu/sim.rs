@@ -117,7 +117,8 @@ impl GpuSim {
         let pa = if nw > 0 { 4 } else { 2 };
         let (pb, rb) = precision.sizes();
         let ns = n * S;
-        let hsize = (2 * n).next_power_of_two().max(64);
+        // 4n buckets of BUCKET_CAP: a ball of 10⁶ monomers puts at most 12 in one (2n: 16).
+        let hsize = (4 * n).next_power_of_two().max(64);
         let nwg_l = ns.div_ceil(WG as usize) as u32;
         let l_rows = L_PARTIALS + nwg_l as usize * NQ;
         // The storage arrays in binding order (step.wgsl): name, what, element type and

@@ -244,9 +244,27 @@ fn cell_of(x: vec3<P>) -> vec3<i32> {
     return vec3<i32>(clamp(c, vec3<f32>(-1e6), vec3<f32>(1e6)));
 }
 
+// murmur3's 32-bit finaliser.
+fn mix32(h0: u32) -> u32 {
+    var h = h0;
+    h ^= h >> 16u;
+    h *= 0x85ebca6bu;
+    h ^= h >> 13u;
+    h *= 0xc2b2ae35u;
+    h ^= h >> 16u;
+    return h;
+}
+
+// A cell's bucket: the coordinates mixed in one after the other. (The xor of the three
+// coordinates times primes sent mirror-image cells, (x, y, z) and (−x, −y, z), to one
+// bucket: 21 monomers in a bucket of a 10⁶-monomer ball, more than CAP.) Which bucket a
+// cell gets changes no result: candidates are collected from all 27 cells and sorted.
 fn hash_cell(c: vec3<i32>) -> u32 {
     let u = bitcast<vec3<u32>>(c);
-    return ((u.x * 73856093u) ^ (u.y * 19349663u) ^ (u.z * 83492791u)) & prm.hmask;
+    var h = mix32(u.x * 0x9e3779b1u);
+    h = mix32((h ^ u.y) * 0x85ebca77u);
+    h = mix32((h ^ u.z) * 0xc2b2ae3du);
+    return h & prm.hmask;
 }
 
 // 2b. insert each particle into its bucket; remember where the list was built.
