@@ -1,8 +1,10 @@
 #!/usr/bin/env bash
 # On a machine with an NVIDIA GPU: build, list the adapters, run the GPU parity tests
 # on the NVIDIA adapter, then the GPU kernel benchmark at 1e5 and 1e6 monomers in every
-# precision mode and the accuracy benchmark. Budget: under 8 minutes (a clean release
-# build is most of it). Results land in $OUT (or ./gpu-check-out) for BENCHMARKS.md.
+# precision mode, the accuracy benchmark, and static compaction of a 30 µm aggregate on
+# the GPU (issue 18; at most 2 minutes, its progress kept if it does not finish; SKIP_SC=1
+# leaves it out). Budget: under 10 minutes (a clean release build is most of it).
+# Results land in $OUT (or ./gpu-check-out) for BENCHMARKS.md.
 #
 #   scripts/gpu-check.sh [adapter]     # adapter: index, PCI bus or name part; default "nvidia"
 #
@@ -56,4 +58,10 @@ timeout 40 "$BIN" bench effects --backend gpu --adapter "$ADAPTER" --radius-cell
 stamp "accuracy benchmark"
 timeout 90 "$BIN" bench accuracy --adapter "$ADAPTER" --out-prefix "$OUT/accuracy" \
     2>"$OUT/bench-accuracy.err" | tee "$OUT/bench-accuracy.md" || stamp "accuracy bench failed or timed out"
+if [ -z "${SKIP_SC:-}" ]; then
+    stamp "static compaction, 30 µm, φ 0.55, on the GPU (mixed)"
+    ( time timeout 120 "$BIN" generate sc --diameter-um 30 --filling-factor 0.55 --backend gpu \
+        --adapter "$ADAPTER" --precision mixed --out "$OUT/sc30.agg" ) >"$OUT/sc30.json" 2>"$OUT/sc30.err" \
+        || stamp "sc did not finish in 120 s (its last progress: $(tail -c 300 "$OUT/sc30.err" | tr '\r' '\n' | tail -1))"
+fi
 stamp "done"

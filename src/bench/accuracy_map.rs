@@ -1,10 +1,11 @@
-//! `bench accuracy-map`: what the time step costs and changes on a whole map (issue 16,
-//! "the accuracy cost of a map"). The same small map (two CPE, head-on, aligned, cells
-//! sampled at their centres as an adaptive sweep's finest grid) at each time step, on the
-//! CPU in f64; the finest dt is the reference. Reported per dt: the wall time and its
-//! ratio to the reference's, the cells whose outcome changes, and for every regime
-//! boundary of the reference (per φ, `wire::map::boundaries`) how far its v* moves
-//! (in log10 v) and whether its bracket does.
+//! `bench accuracy-map`: what the time step and the precision cost and change on a whole
+//! map (issue 16, "the accuracy cost of a map"). The same small map (two CPE, head-on,
+//! aligned, cells sampled at their centres as an adaptive sweep's finest grid) at each
+//! time step on the CPU in f64, and at the default time step in each GPU precision mode
+//! asked for (`--gpu`); the CPU at the finest dt is the reference. Reported per run: the
+//! wall time and its ratio to the reference's, the cells whose outcome changes, and for
+//! every regime boundary of the reference (per φ, `wire::map::boundaries`) how far its
+//! v* moves (in log10 v) and whether its bracket does.
 
 use super::refine::Cells;
 use anyhow::{Context, Result};
@@ -29,20 +30,42 @@ fn map_of(grid: &Grid, cells: &Cells, orientations: &[&Cells]) -> Map {
     Map::new(0, (phis, vs, vec![0.0]), 1 + orientations.len() as u32, out)
 }
 
-pub fn run(diameter_um: f64, grid: Grid, dts: &[f64], cap_s: f64, out_prefix: &Path) -> Result<()> {
+/// The map at each of `dts` on the CPU, then at the default dt on `gpu` in each of its
+/// precision modes.
+pub fn run(
+    diameter_um: f64,
+    grid: Grid,
+    dts: &[f64],
+    cap_s: f64,
+    out_prefix: &Path,
+    gpu: Option<(kernel::gpu::Gpu, Vec<wire::Precision>)>,
+) -> Result<()> {
     let (phis, vs) = grid.fine_axes();
     let points: Vec<(f64, f64)> = phis.iter().flat_map(|&p| vs.iter().map(move |&v| (p, v))).collect();
     let mut dts = dts.to_vec();
     dts.sort_by(|a, b| a.total_cmp(b));
+    let mut configs: Vec<(String, kernel::Backend, f64)> =
+        dts.iter().map(|&dt| ("cpu f64".to_string(), kernel::Backend::Cpu, dt)).collect();
+    if let Some((g, modes)) = &gpu {
+        for &precision in modes {
+            configs.push((
+                format!("gpu {precision}"),
+                kernel::Backend::Gpu { gpu: g.clone(), precision },
+                wire::sweep::DEFAULT_DT_S,
+            ));
+        }
+    }
     let mut runs = Vec::new();
-    let mut bar = crate::progress::Progress::new(dts.len() as u64, "maps", "bench accuracy-map");
-    for &dt in &dts {
-        let cells = Cells::new(diameter_um, cap_s, dt);
+    let mut labels = Vec::new();
+    let mut bar = crate::progress::Progress::new(configs.len() as u64, "maps", "bench accuracy-map");
+    for (label, backend, dt) in configs {
+        let cells = Cells::on(backend, diameter_um, cap_s, dt);
         let t0 = Instant::now();
         cells.run_all(&points)?;
         let wall = t0.elapsed().as_secs_f64();
-        bar.note(runs.len() as u64 + 1, format!("dt {dt:e} s: {} collisions in {wall:.1} s", points.len()));
+        bar.note(runs.len() as u64 + 1, format!("{label}, dt {dt:e} s: {} collisions in {wall:.1} s", points.len()));
         runs.push((dt, cells, wall));
+        labels.push(label);
     }
     bar.finish(format!("bench accuracy-map: {} maps", runs.len()));
     let (ref_dt, reference, ref_wall) = (&runs[0].0, &runs[0].1, runs[0].2);
@@ -50,8 +73,9 @@ pub fn run(diameter_um: f64, grid: Grid, dts: &[f64], cap_s: f64, out_prefix: &P
     let ref_b: Vec<&Boundary> = ref_map.boundaries.iter().collect();
     let mut rows = Vec::new();
     let mut csv = String::from("phi,v_m_s");
-    for (dt, _, _) in &runs {
-        write!(csv, ",outcome_dt_{dt:e},gamma_dt_{dt:e}")?;
+    for ((dt, _, _), label) in runs.iter().zip(&labels) {
+        let tag = label.replace(' ', "_");
+        write!(csv, ",outcome_{tag}_dt_{dt:e},gamma_{tag}_dt_{dt:e}")?;
     }
     csv.push('\n');
     for &(p, v) in &points {
@@ -62,7 +86,7 @@ pub fn run(diameter_um: f64, grid: Grid, dts: &[f64], cap_s: f64, out_prefix: &P
         }
         csv.push('\n');
     }
-    for (dt, cells, wall) in &runs {
+    for ((dt, cells, wall), label) in runs.iter().zip(&labels) {
         let changed: Vec<serde_json::Value> = points
             .iter()
             .filter(|(p, v)| cells.get(*p, *v).outcome != reference.get(*p, *v).outcome)
@@ -93,6 +117,7 @@ pub fn run(diameter_um: f64, grid: Grid, dts: &[f64], cap_s: f64, out_prefix: &P
             shifts.iter().map(|(s, _)| s.abs()).sum::<f64>() / shifts.len() as f64
         };
         rows.push(serde_json::json!({
+            "engine": label,
             "dt_s": dt,
             "wall_s": wall,
             "wall_ratio_to_reference": wall / ref_wall,
@@ -110,7 +135,9 @@ pub fn run(diameter_um: f64, grid: Grid, dts: &[f64], cap_s: f64, out_prefix: &P
         }));
     }
     let report = serde_json::json!({
-        "aggregates": format!("CPE {diameter_um} µm, seeds 1 and 2, head-on, aligned; cpu f64"),
+        "aggregates": format!("CPE {diameter_um} µm, seeds 1 and 2, head-on, aligned"),
+        "reference": "cpu f64 at the finest dt",
+        "gpu_adapter": gpu.as_ref().map(|(g, _)| g.info().name.clone()),
         "grid": [phis.len(), vs.len()],
         "domain": {"filling_factor": grid.phi, "velocity_m_s": grid.v},
         "max_time_us": cap_s * 1e6,
@@ -119,14 +146,14 @@ pub fn run(diameter_um: f64, grid: Grid, dts: &[f64], cap_s: f64, out_prefix: &P
         "runs": rows,
     });
     println!("{}", serde_json::to_string_pretty(&report)?);
-    // The figure: the coarsest dt and the reference as two panels; the average panel
-    // rings the cells where they disagree.
-    let others: Vec<&Cells> = runs[1..].iter().map(|(_, c, _)| c).collect();
-    let last = others.last().copied().unwrap_or(reference);
+    // The figure: the coarsest CPU dt and the reference as two panels; the average
+    // panel rings the cells where they disagree.
+    let cpu_runs = dts.len();
+    let last = runs[..cpu_runs].last().map(|r| &r.1).unwrap_or(reference);
     let m = map_of(&grid, last, &[reference]);
     let title = format!(
         "CPE {diameter_um} µm head-on: orientation 1 = dt {:e} s, orientation 2 = dt {:e} s (ringed: the outcome changes)",
-        runs.last().unwrap().0,
+        runs[cpu_runs - 1].0,
         ref_dt
     );
     let with = |ext: &str| {

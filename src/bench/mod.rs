@@ -121,9 +121,16 @@ pub enum Which {
         /// Cells along φ and v (sampled at their centres).
         #[arg(long, value_delimiter = ',', default_values_t = vec![8, 16])]
         cells: Vec<usize>,
-        /// Time steps (s); the finest is the reference.
+        /// Time steps (s) on the CPU; the finest is the reference.
         #[arg(long, value_delimiter = ',', default_values_t = vec![1e-10, 3e-10])]
         dt_s: Vec<f64>,
+        /// Also run the map at the default dt on the GPU in these precision modes
+        /// (f64, mixed, f32; `all`: every one the adapter has).
+        #[arg(long, value_delimiter = ',')]
+        gpu: Vec<String>,
+        /// The GPU adapter (index, PCI bus or name part; default: the first).
+        #[arg(long)]
+        adapter: Option<String>,
         #[arg(long, default_value = "docs/accuracy-map")]
         out_prefix: PathBuf,
     },
@@ -538,12 +545,30 @@ pub fn run(which: Which) -> Result<()> {
             let grid = domain.grid(&coarse, "--coarse", levels)?;
             refine::run(domain.diameter_um, grid, domain.max_time_us * 1e-6, &out_prefix)?
         }
-        Which::AccuracyMap { domain, cells, dt_s, out_prefix } => {
+        Which::AccuracyMap { domain, cells, dt_s, gpu, adapter, out_prefix } => {
             if dt_s.is_empty() {
                 anyhow::bail!("--dt-s takes one or more values");
             }
             let grid = domain.grid(&cells, "--cells", 0)?;
-            accuracy_map::run(domain.diameter_um, grid, &dt_s, domain.max_time_us * 1e-6, &out_prefix)?
+            let gpu = if gpu.is_empty() {
+                None
+            } else {
+                let g = kernel::gpu::Gpu::open(adapter.as_deref())?;
+                let modes: Vec<wire::Precision> = if gpu.iter().any(|m| m == "all") {
+                    g.info().precisions.clone()
+                } else {
+                    let mut modes = Vec::new();
+                    for m in &gpu {
+                        let p: wire::Precision =
+                            m.parse().map_err(|e| anyhow::anyhow!("--gpu {m}: {e} (f64, mixed, f32 or all)"))?;
+                        g.require(p).map_err(|e| anyhow::anyhow!("--gpu {m}: {e}"))?;
+                        modes.push(p);
+                    }
+                    modes
+                };
+                Some((g, modes))
+            };
+            accuracy_map::run(domain.diameter_um, grid, &dt_s, domain.max_time_us * 1e-6, &out_prefix, gpu)?
         }
         Which::Queue { workers, jobs } => queue::run(workers, jobs)?,
         Which::Chaos(args) => println!("{}", serde_json::to_string_pretty(&chaos::run(args)?)?),

@@ -30,6 +30,8 @@ pub(crate) struct Cells {
     pub diameter_um: f64,
     pub cap_s: f64,
     pub dt_s: f64,
+    /// Where the collisions run (the aggregates are built on the CPU).
+    backend: kernel::Backend,
     aggregates:
         std::sync::Mutex<HashMap<u64, std::sync::Arc<(kernel::aggregate::Aggregate, kernel::aggregate::Aggregate)>>>,
     done: std::sync::Mutex<HashMap<(u64, u64), Run>>,
@@ -55,7 +57,12 @@ impl Cells {
     }
 
     pub fn new(diameter_um: f64, cap_s: f64, dt_s: f64) -> Cells {
-        Cells { diameter_um, cap_s, dt_s, aggregates: Default::default(), done: Default::default() }
+        Cells::on(kernel::Backend::Cpu, diameter_um, cap_s, dt_s)
+    }
+
+    /// Cells whose collisions run on `backend`.
+    pub fn on(backend: kernel::Backend, diameter_um: f64, cap_s: f64, dt_s: f64) -> Cells {
+        Cells { diameter_um, cap_s, dt_s, backend, aggregates: Default::default(), done: Default::default() }
     }
 
     /// The collisions at these points not run yet, in parallel.
@@ -81,7 +88,7 @@ impl Cells {
                 let mut prep = collision::prepare(&pair.0, &pair.1, &CollisionSpec::head_on(v))?;
                 prep.scene.dt_s = self.dt_s;
                 let rule = StopRule::with_max_time(prep.default_max_time_s().min(self.cap_s));
-                let (run, _) = collision::run(&prep, &rule, &Thresholds::default(), 1000, |_, _| {})?;
+                let (run, _) = collision::run_on(&self.backend, &prep, &rule, &Thresholds::default(), 1000, |_, _| {})?;
                 let a = run.analysis;
                 Ok(((phi.to_bits(), v.to_bits()), Run { gamma: a.gamma, gamma2: a.gamma2, outcome: a.outcome }))
             })
