@@ -836,3 +836,34 @@ fn a_200k_monomer_ball_fits_the_hash_grid() {
     sim.advance(2, 0).unwrap();
     assert!(sim.ledger_row().unwrap().contacts > 5 * n, "an fcc ball holds ~6 contacts per monomer");
 }
+
+/// Scenes created at once from several threads on one GPU (a map's collisions in
+/// parallel): each compiles its own pipelines (four time steps, four sources) without
+/// the threads' error scopes interleaving (they did: a wgpu panic in `bench
+/// accuracy-map --gpu`), and each runs as alone.
+#[test]
+fn scenes_made_at_once_on_one_gpu() {
+    let g = gpu();
+    let runs: Vec<String> = std::thread::scope(|s| {
+        let handles: Vec<_> = [1e-10, 1.5e-10, 2e-10, 2.5e-10]
+            .into_iter()
+            .map(|dt| {
+                let g = g.clone();
+                s.spawn(move || {
+                    let scene = head_on(0.5, &full_model(), dt);
+                    let mut sim = GpuSim::new(&g, &scene, Precision::F32).unwrap();
+                    sim.advance(200, 0).unwrap();
+                    serde_json::to_string(&sim.final_state(&scene).unwrap()).unwrap()
+                })
+            })
+            .collect();
+        handles.into_iter().map(|h| h.join().expect("no panic")).collect()
+    });
+    let alone = {
+        let scene = head_on(0.5, &full_model(), 1e-10);
+        let mut sim = GpuSim::new(&g, &scene, Precision::F32).unwrap();
+        sim.advance(200, 0).unwrap();
+        serde_json::to_string(&sim.final_state(&scene).unwrap()).unwrap()
+    };
+    assert!(runs[0] == alone, "a scene made beside others ran differently");
+}

@@ -218,7 +218,11 @@ impl Gpu {
     }
 
     pub(super) fn pipelines(&self, source: &str) -> Result<Arc<Pipelines>, KernelError> {
-        if let Some(p) = self.inner.cache.lock().unwrap().get(source) {
+        // Held while compiling: one compile per source however many threads ask, and the
+        // device's error scopes (a stack) pushed and popped by one thread at a time
+        // (two collisions created at once on one GPU interleaved them: a wgpu panic).
+        let mut cache = self.inner.cache.lock().unwrap();
+        if let Some(p) = cache.get(source) {
             return Ok(p.clone());
         }
         let device = &self.inner.device;
@@ -268,7 +272,7 @@ impl Gpu {
             return Err(gpu_error(format!("the step shader does not compile on {}: {e}", self.inner.info.name)));
         }
         let p = Arc::new(Pipelines { layout, by_name });
-        self.inner.cache.lock().unwrap().insert(source.to_string(), p.clone());
+        cache.insert(source.to_string(), p.clone());
         Ok(p)
     }
 
