@@ -106,7 +106,7 @@ pub trait Engine: Send {
 /// An engine's state to resume from: its final state, its step count, the ledger row
 /// of that step (the booked energies a resumed run continues from) and, where the
 /// backend keeps them, its exact running sums (a resume on the same backend then
-/// continues bit for bit; on another it continues from the row).
+/// continues bit for bit; on another it continues from the row): `Backend::resume`.
 #[derive(Clone, Debug, Serialize, serde::Deserialize)]
 pub struct EngineState {
     pub state: Scene,
@@ -128,16 +128,6 @@ impl EngineState {
             step: sim.step_count(),
             counters,
         })
-    }
-
-    /// The engine on `backend`, where the captured one stood.
-    pub fn resume(&self, backend: &crate::Backend) -> Result<Box<dyn Engine>, KernelError> {
-        let mut sim = backend.create(&self.state)?;
-        sim.restore_counters(self.step, &self.counters)?;
-        if let Some(sums) = &self.exact_sums {
-            sim.restore_exact_sums(sums)?;
-        }
-        Ok(sim)
     }
 }
 

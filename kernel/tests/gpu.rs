@@ -801,7 +801,7 @@ fn wall_runs_resume_bit_for_bit_every_mode() {
         let json = serde_json::to_string(&EngineState::take(b.as_mut(), &s).unwrap()).unwrap();
         assert!(json.contains("wall_state"), "the checkpoint carries the wall contacts");
         let cp: EngineState = serde_json::from_str(&json).unwrap();
-        let mut c = cp.resume(&backend).unwrap();
+        let mut c = backend.resume(&cp).unwrap();
         assert_eq!(c.step_count(), 1500);
         let (resumed, resumed_row) = finish(c.as_mut());
         assert!(whole_row.diss_wall > 0.0 && whole_row.work_wall > 0.0, "{whole_row:?}");
@@ -811,7 +811,7 @@ fn wall_runs_resume_bit_for_bit_every_mode() {
         // out for walls, the resumed run has none).
         let cp: EngineState =
             serde_json::from_str(&serde_json::to_string(&EngineState::take(c.as_mut(), &s).unwrap()).unwrap()).unwrap();
-        let mut d = cp.resume(&backend).unwrap();
+        let mut d = backend.resume(&cp).unwrap();
         for e in [a.as_mut(), d.as_mut()] {
             e.advance(300).unwrap();
         }

@@ -325,7 +325,7 @@ impl Compaction {
                 format!("{} is not the supported version {CHECKPOINT_VERSION}", cp.version),
             ));
         }
-        let sim = cp.engine.resume(backend)?;
+        let sim = backend.resume(&cp.engine)?;
         Ok(Compaction { target: cp.target, books: cp.books, sim, template: cp.engine.state })
     }
 
