@@ -263,7 +263,11 @@ pub struct Compaction {
 }
 
 impl Compaction {
-    /// The cake (stage 1) on `backend`, its walls set moving.
+    /// The cake (stage 1) of an SC aggregate of diameter `diameter_m` at filling factor
+    /// `target` (in [MIN_FILLING_FACTOR, rbd::MAX_FILLING_FACTOR]; the recipe checks the
+    /// range) on `backend`, its walls set moving. The aggregate's provenance names the
+    /// engine (backend, precision, adapter): on the CPU the same recipe gives the same
+    /// bytes everywhere, on a GPU for one adapter and mode.
     pub fn new_on(
         backend: &Backend,
         r: f64,
@@ -501,23 +505,6 @@ impl Compaction {
         });
         Ok(agg)
     }
-}
-
-/// Build an SC aggregate of diameter `diameter_m` at filling factor `target`
-/// (in [MIN_FILLING_FACTOR, rbd::MAX_FILLING_FACTOR]; the recipe checks the range) on
-/// `backend`, in one go (`Compaction` for one that can stop and resume). Its provenance
-/// names the engine (backend, precision, adapter): on the CPU the same recipe gives the
-/// same bytes everywhere, on a GPU for one adapter and mode.
-pub fn generate(
-    backend: &Backend,
-    r: f64,
-    d_eq: f64,
-    diameter_m: f64,
-    target: f64,
-    seed: u64,
-    progress: &mut dyn FnMut(&Progress) -> bool,
-) -> Result<Aggregate, KernelError> {
-    Compaction::new_on(backend, r, d_eq, diameter_m, target, seed)?.run(progress)
 }
 
 #[cfg(test)]
