@@ -89,15 +89,20 @@ fn pair_potentials(y: R, n_c: vec3<R>, n1: vec3<R>, n2: vec3<R>, twist: R) -> Po
     return p;
 }
 
-// cpu.rs `damping_coefficient`: F_d = coeff · dδ/dt (§4).
-fn damping_coefficient(y: R) -> R {
+// cpu.rs `damping_coefficient`: F_d = coeff · dδ/dt (§4), with the contact constants
+// of a pair (here) or of a wall (`wall_damping_coefficient`).
+fn damping_coefficient_of(y: R, viscoelastic_c: R, a0: R) -> R {
     if DAMPING == 1u {
-        return R(VISCOELASTIC_C) * y * y * R(A0);
+        return viscoelastic_c * y * y * a0;
     }
     if DAMPING == 2u {
         return R(DAMPING_C);
     }
     return R(0.0);
+}
+
+fn damping_coefficient(y: R) -> R {
+    return damping_coefficient_of(y, R(VISCOELASTIC_C), R(A0));
 }
 
 // cpu.rs `alpha` (W07 appendix): 1 / (1 − (n·Δ)²/|Δ|²).
@@ -287,13 +292,7 @@ struct WallResult {
 
 // `damping_coefficient` with the wall's contact constants (reduced radius r).
 fn wall_damping_coefficient(y: R) -> R {
-    if DAMPING == 1u {
-        return R(W_VISCOELASTIC_C) * y * y * R(W_A0);
-    }
-    if DAMPING == 2u {
-        return R(DAMPING_C);
-    }
-    return R(0.0);
+    return damping_coefficient_of(y, R(W_VISCOELASTIC_C), R(W_A0));
 }
 
 // The part of v in the wall's plane.
