@@ -442,9 +442,8 @@ impl CpuSim {
             }
         }
         sim.sync_touching();
-        if sim.model.walls {
+        if let Some(w) = walls_at_start {
             // The wall contacts of t = 0 (shared with the GPU backend: `Start`).
-            let w = walls_at_start;
             sim.wall_contacts = w.contacts;
             sim.wall_force = w.force;
             sim.wall_torque = w.torque;

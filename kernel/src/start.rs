@@ -496,12 +496,15 @@ impl Start {
         }
     }
 
-    /// The monomer–wall contacts of t = 0 (docs/physics.md §6), shared by the backends:
-    /// a monomer that overlaps a wall touches it with the δ it has, as the pairs of t = 0
-    /// keep theirs; the law's t = 0 evaluation gives its force (the torques of t = 0,
-    /// which only the twist's update reads, are not needed).
-    pub(crate) fn wall_contacts(&self) -> WallStart {
+    /// The monomer–wall contacts of t = 0 (docs/physics.md §6), shared by the backends
+    /// (None without walls): a monomer that overlaps a wall touches it with the δ it has,
+    /// as the pairs of t = 0 keep theirs; the law's t = 0 evaluation gives its force (the
+    /// torques of t = 0, which only the twist's update reads, are not needed).
+    pub(crate) fn wall_contacts(&self) -> Option<WallStart> {
         let (n, nw) = (self.len(), self.walls.len());
+        if nw == 0 {
+            return None;
+        }
         let k = self.derived.wall;
         let mut out = WallStart {
             contacts: vec![WallContact::default(); n * nw],
@@ -526,7 +529,7 @@ impl Start {
                 out.torque = w.torques_n_m.iter().map(|a| V3::from_array(*a)).collect();
             }
             out.count = w.contacts.len();
-            return out;
+            return Some(out);
         }
         let mut books = PairBooks::default();
         for p in 0..n {
@@ -561,7 +564,7 @@ impl Start {
                 out.count += 1;
             }
         }
-        out
+        Some(out)
     }
 }
 
