@@ -88,6 +88,16 @@ impl ModeLayout for Precision {
     }
 }
 
+/// Loss accumulators per particle in `acc` (step.wgsl `PA`): the contacts formed and
+/// viscous damping, and with walls the wall losses and the walls' work.
+fn particle_accumulators(walls: usize) -> usize {
+    if walls > 0 {
+        4
+    } else {
+        2
+    }
+}
+
 fn to_bytes(v: &[f64], bytes: usize) -> Vec<u8> {
     if bytes == 8 {
         v.iter().flat_map(|x| x.to_le_bytes()).collect()

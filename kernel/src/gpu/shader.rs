@@ -16,7 +16,7 @@ pub fn source(derived: &Derived, model: &Model, dt: f64, precision: Precision, w
     let wall_consts = format!(
         "const WALLS: bool = {};\nconst NW: u32 = {walls}u;\n// Accumulators per particle in `acc`.\nconst PA: u32 = {}u;\n",
         walls > 0,
-        if walls > 0 { 4 } else { 2 }
+        super::particle_accumulators(walls)
     );
     format!(
         "{}{wall_consts}\n{}\n{}",

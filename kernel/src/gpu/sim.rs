@@ -52,6 +52,36 @@ const TIME_SLOTS: usize = 32;
 /// Values per wall contact in `wc`.
 const WC: usize = 12;
 
+/// A wall contact as its WC values in `wc` (step.wgsl `load_wall`): active, n1,
+/// anchor, twist, δ_prev, the force of the last step; an inactive one is all zeros.
+fn pack_wall(c: &crate::laws::WallContact, out: &mut [f64]) {
+    if !c.active {
+        return;
+    }
+    out[0] = 1.0;
+    out[1..4].copy_from_slice(&c.n1.to_array());
+    out[4..7].copy_from_slice(&c.anchor.to_array());
+    out[7] = c.twist;
+    out[8] = c.delta_prev;
+    out[9..12].copy_from_slice(&c.force_prev.to_array());
+}
+
+/// `pack_wall` read back.
+fn unpack_wall(v: &[f64]) -> crate::laws::WallContact {
+    if v[0] == 0.0 {
+        return crate::laws::WallContact::default();
+    }
+    let v3 = |b: usize| V3::new(v[b], v[b + 1], v[b + 2]);
+    crate::laws::WallContact {
+        active: true,
+        n1: v3(1),
+        anchor: v3(4),
+        twist: v[7],
+        delta_prev: v[8],
+        force_prev: v3(9),
+    }
+}
+
 /// A scene on the GPU.
 pub struct GpuSim {
     gpu: Gpu,
@@ -106,15 +136,15 @@ impl GpuSim {
         let mut start = start;
         let nw = start.walls.len();
         let wall_start = start.wall_contacts();
-        if !start.forces_given {
+        if let Some(w) = wall_start.as_ref().filter(|_| !start.forces_given) {
             for p in 0..start.len() {
-                start.force[p] += wall_start.force[p];
-                start.torque[p] += wall_start.torque[p];
+                start.force[p] += w.force[p];
+                start.torque[p] += w.torque[p];
             }
         }
         let n = start.len();
         let wstride = WC * nw + 6;
-        let pa = if nw > 0 { 4 } else { 2 };
+        let pa = particle_accumulators(nw);
         let (pb, rb) = precision.sizes();
         let ns = n * S;
         // 4n buckets of BUCKET_CAP: a ball of 10⁶ monomers puts at most 12 in one (2n: 16).
@@ -178,20 +208,24 @@ impl GpuSim {
         let src = rewrite(&source(&start.derived, &start.model, start.dt, precision, nw), &splits)?;
         let pipes = gpu.pipelines(&src)?;
         let device = &gpu.inner.device;
-        let mut made: Vec<Parted> = parts_of
-            .iter()
-            .map(|&(what, bytes, parts, shift, elem)| Parted::new(device, what, bytes, parts, shift, elem))
-            .collect();
-        let mut take = || made.remove(0);
-        let (ctl, ps, cj, cs, cout, acc, grid, cand, rev, led, wb, wc, gent) =
-            (take(), take(), take(), take(), take(), take(), take(), take(), take(), take(), take(), take(), take());
-        let (ctl, led, wb) = (ctl.bufs[0].clone(), led.bufs[0].clone(), wb.bufs[0].clone());
+        let made: [Parted; 13] = std::array::from_fn(|k| {
+            let (what, bytes, parts, shift, elem) = parts_of[k];
+            Parted::new(device, what, bytes, parts, shift, elem)
+        });
         let params = device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("params"),
             size: 32,
             usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
+        // Bound in the order of `arrays`, the uniform parameters at binding 1.
+        let mut bound: Vec<wgpu::Buffer> = made[0].bufs.clone();
+        bound.push(params.clone());
+        for a in &made[1..] {
+            bound.extend(a.bufs.iter().cloned());
+        }
+        let [ctl, ps, cj, cs, cout, acc, grid, cand, rev, led, wb, wc, gent] = made;
+        let (ctl, led, wb) = (ctl.bufs[0].clone(), led.bufs[0].clone(), wb.bufs[0].clone());
         let q = &gpu.inner.queue;
         let prm: [u32; 8] = [n as u32, 0, (hsize - 1) as u32, ns as u32, nwg_l, LEDGER_CAP, l_rows as u32, nw as u32];
         q.write_buffer(&params, 0, &prm.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>());
@@ -235,35 +269,16 @@ impl GpuSim {
         }
         cj.write(q, 0, &partners.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>());
         cs.write(q, 0, &to_bytes(&cstate, rb));
-        // Walls: the time of t = 0 in slot 0, the planes; the wall contacts of t = 0.
-        if nw > 0 {
-            let mut w = vec![0.0; TIME_SLOTS + 10 * nw];
-            w[0] = start.time;
-            for (k, wall) in start.walls.iter().enumerate() {
-                let b = WB_LOAD + nw + 9 * k;
-                w[b..b + 3].copy_from_slice(&wall.point.to_array());
-                w[b + 3..b + 6].copy_from_slice(&wall.normal.to_array());
-                w[b + 6..b + 9].copy_from_slice(&wall.velocity.to_array());
-            }
-            q.write_buffer(&wb, 0, &to_bytes(&w, pb));
+        // The wall contacts of t = 0 (the walls' planes and clock: below).
+        if let Some(w) = &wall_start {
             let mut c = vec![0.0; n * wstride];
             for p in 0..n {
                 for k in 0..nw {
-                    let wcon = &wall_start.contacts[p * nw + k];
-                    if !wcon.active {
-                        continue;
-                    }
-                    let b = p * wstride + WC * k;
-                    c[b] = 1.0;
-                    c[b + 1..b + 4].copy_from_slice(&wcon.n1.to_array());
-                    c[b + 4..b + 7].copy_from_slice(&wcon.anchor.to_array());
-                    c[b + 7] = wcon.twist;
-                    c[b + 8] = wcon.delta_prev;
-                    c[b + 9..b + 12].copy_from_slice(&wcon.force_prev.to_array());
+                    pack_wall(&w.contacts[p * nw + k], &mut c[p * wstride + WC * k..]);
                 }
                 let b = p * wstride + WC * nw;
-                c[b..b + 3].copy_from_slice(&wall_start.force[p].to_array());
-                c[b + 3..b + 6].copy_from_slice(&wall_start.torque[p].to_array());
+                c[b..b + 3].copy_from_slice(&w.force[p].to_array());
+                c[b + 3..b + 6].copy_from_slice(&w.torque[p].to_array());
             }
             wc.write(q, 0, &to_bytes(&c, rb));
         }
@@ -279,15 +294,6 @@ impl GpuSim {
         ctl_init[C_CHANGED] = 1;
         ctl_init[C_TOUCH] = EMPTY;
         q.write_buffer(&ctl, 0, &ctl_init.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>());
-        let mut bound: Vec<wgpu::Buffer> = vec![ctl.clone(), params.clone()];
-        for a in [&ps, &cj, &cs, &cout, &acc, &grid, &cand, &rev] {
-            bound.extend(a.bufs.iter().cloned());
-        }
-        bound.extend([led.clone(), wb.clone()]);
-        for a in [&wc, &gent] {
-            bound.extend(a.bufs.iter().cloned());
-        }
-        debug_assert_eq!(bound.len(), bindings);
         let bind = bind_all(device, &pipes, &bound);
         let sim = GpuSim {
             gpu: gpu.clone(),
@@ -317,6 +323,13 @@ impl GpuSim {
                 t
             },
         };
+        // The walls' clock (the time of t = 0 in slot 0) and planes.
+        if nw > 0 {
+            sim.write_times();
+            for k in 0..nw {
+                sim.write_wall(k);
+            }
+        }
         if let Some(e) = gpu.take_error() {
             return Err(gpu_error(e));
         }
@@ -387,13 +400,12 @@ impl GpuSim {
             if !self.walls.is_empty() {
                 // The time after each step of the batch, accumulated as the host's (and
                 // the CPU's) clock: the walls' positions of each step.
-                let (pb, _) = self.precision.sizes();
                 let mut t = self.time;
                 for s in 1..=batch {
                     t += self.dt;
                     self.times[((self.gpu_steps + s) % TIME_SLOTS as u64) as usize] = t;
                 }
-                self.gpu.inner.queue.write_buffer(&self.buf.wb, 0, &to_bytes(&self.times, pb));
+                self.write_times();
             }
             let mut enc = self.gpu.inner.device.create_command_encoder(&Default::default());
             {
@@ -546,7 +558,7 @@ impl GpuSim {
 
     /// Values of `acc` per slot and per particle (losses not yet in a ledger row).
     fn pending_losses(&self) -> usize {
-        5 * self.n * S + if self.wall_slots > 0 { 4 } else { 2 } * self.n
+        5 * self.n * S + particle_accumulators(self.wall_slots) * self.n
     }
 
     /// Where wall `k` is now (its reference point) and its unit normal.
@@ -574,6 +586,12 @@ impl GpuSim {
             self.loads = Some(from_bytes(&raw, pb));
         }
         Ok(self.loads.as_ref().expect("read")[k])
+    }
+
+    /// Write the host's time slots to the GPU (the walls' clock).
+    fn write_times(&self) {
+        let (pb, _) = self.precision.sizes();
+        self.gpu.inner.queue.write_buffer(&self.buf.wb, 0, &to_bytes(&self.times, pb));
     }
 
     /// Write wall `k`'s plane (reference point, normal, velocity) to the GPU.
@@ -739,21 +757,11 @@ impl GpuSim {
         let stride = WC * self.wall_slots + 6;
         let v = from_bytes(&self.buf.wc.read(&self.gpu, 0, (self.n * stride * rb) as u64)?, rb);
         let v3 = |b: usize| V3::new(v[b], v[b + 1], v[b + 2]);
-        let mut contacts = vec![crate::laws::WallContact::default(); self.n * nw];
+        let mut contacts = Vec::with_capacity(self.n * nw);
         let (mut force, mut torque) = (Vec::with_capacity(self.n), Vec::with_capacity(self.n));
         for p in 0..self.n {
             for k in 0..nw {
-                let b = p * stride + WC * k;
-                if v[b] != 0.0 {
-                    contacts[p * nw + k] = crate::laws::WallContact {
-                        active: true,
-                        n1: v3(b + 1),
-                        anchor: v3(b + 4),
-                        twist: v[b + 7],
-                        delta_prev: v[b + 8],
-                        force_prev: v3(b + 9),
-                    };
-                }
+                contacts.push(unpack_wall(&v[p * stride + WC * k..]));
             }
             let b = p * stride + WC * self.wall_slots;
             force.push(v3(b));
@@ -873,16 +881,16 @@ impl Engine for GpuSim {
                 ))
             }
         };
-        let mine = self.pending_losses() - 5 * ns;
+        let mine = particle_accumulators(self.wall_slots);
         let mut totals = sums[..L_PARTIALS].to_vec();
         let mut acc = sums[L_PARTIALS..L_PARTIALS + 5 * ns].to_vec();
         let own = &sums[L_PARTIALS + 5 * ns..];
         for p in 0..n {
             let from = &own[p * per..(p + 1) * per];
-            for q in 0..mine / n.max(1) {
+            for q in 0..mine {
                 acc.push(from.get(q).copied().unwrap_or(0.0));
             }
-            if per > mine / n.max(1) {
+            if per > mine {
                 // step.wgsl: the wall channels' totals at 2·6 and 2·7 of `led`.
                 totals[12] += from[2];
                 totals[14] += from[3];
