@@ -136,18 +136,10 @@ fn aggregate(
     gpu: Option<&kernel::gpu::Gpu>,
 ) -> JobEnd {
     let t0 = Instant::now();
-    let backend = match gpu {
-        Some(g) => {
-            let precision = precision.unwrap_or(wire::Precision::F64);
-            if !g.supports(precision) {
-                return JobEnd::Failed(JobError::transient(format!(
-                    "runner on {} cannot run {precision} (the claim matched capabilities: a coordinator bug)",
-                    g.info().name
-                )));
-            }
-            Backend::Gpu { gpu: g.clone(), precision }
-        }
-        None => Backend::Cpu,
+    let precision = precision.unwrap_or(wire::Precision::F64);
+    let backend = match runner_backend(gpu, wire::BackendChoice::Any, precision) {
+        Ok(b) => b,
+        Err(e) => return JobEnd::Failed(e),
     };
     let mut report = |p: &kernel::aggregate::sc::Progress| {
         *ctl.progress.lock().unwrap() = Progress {
@@ -242,6 +234,36 @@ fn compaction(
     }
 }
 
+/// The backend this runner runs a job on: its GPU when it has one, else the CPU; a job
+/// it cannot run (the claim matched capabilities, so a coordinator bug, not bad input)
+/// is a transient failure.
+fn runner_backend(
+    gpu: Option<&kernel::gpu::Gpu>,
+    choice: wire::BackendChoice,
+    precision: wire::Precision,
+) -> Result<Backend, JobError> {
+    match gpu {
+        Some(g) => {
+            if !choice.allows(wire::Backend::Gpu) || !g.supports(precision) {
+                return Err(JobError::transient(format!(
+                    "runner on {} cannot run {precision} on {choice}",
+                    g.info().name
+                )));
+            }
+            Ok(Backend::Gpu { gpu: g.clone(), precision })
+        }
+        None => {
+            let cpu = wire::Backend::Cpu;
+            if !choice.allows(cpu) || !cpu.precisions().contains(&precision) {
+                return Err(JobError::transient(format!(
+                    "this runner is the cpu backend in f64; the job asks for {precision} on {choice}"
+                )));
+            }
+            Ok(Backend::Cpu)
+        }
+    }
+}
+
 /// `field: message` for bad input, the error otherwise.
 fn input_error(e: &kernel::KernelError) -> String {
     match e {
@@ -261,31 +283,7 @@ fn collide(
     worker: &str,
     gpu: Option<&kernel::gpu::Gpu>,
 ) -> Result<JobEnd, JobError> {
-    let backend = match gpu {
-        Some(g) => {
-            let precision = job.kernel.precision;
-            if !job.kernel.backend.allows(wire::Backend::Gpu) || !g.supports(precision) {
-                // The claim matched capabilities: this is a coordinator bug, not bad input.
-                return Err(JobError::transient(format!(
-                    "runner on {} cannot run {} on {}",
-                    g.info().name,
-                    job.kernel.precision,
-                    job.kernel.backend
-                )));
-            }
-            Backend::Gpu { gpu: g.clone(), precision }
-        }
-        None => {
-            let cpu = wire::Backend::Cpu;
-            if !job.kernel.backend.allows(cpu) || !cpu.precisions().contains(&job.kernel.precision) {
-                return Err(JobError::transient(format!(
-                    "this runner is the cpu backend in f64; the job asks for {} on {}",
-                    job.kernel.precision, job.kernel.backend
-                )));
-            }
-            Backend::Cpu
-        }
-    };
+    let backend = runner_backend(gpu, job.kernel.backend, job.kernel.precision)?;
     let [p, t] = inputs.aggregates.as_slice() else {
         return Err(JobError::input("a collision needs two aggregate files"));
     };
