@@ -101,11 +101,13 @@ fn sc_progress_printer() -> impl FnMut(&sc::Progress) -> bool {
     move |p: &sc::Progress| {
         let bar = bar.get_or_insert_with(|| crate::progress::Progress::spinner("sc"));
         let line = format!(
-            "sc {:?}: step {}  φ_core {:.4} (target {})  E_kin/monomer {:.2e} J  {} monomers  {:.0} s",
+            "sc {:?}: step {}  {} φ {:.4} (target {})  φ_core {:.4}  E_kin/monomer {:.2e} J  {} monomers  {:.0} s",
             p.stage,
             p.steps,
-            p.filling_factor_core,
+            p.definition,
+            p.filling_factor,
             p.target,
+            p.filling_factor_core,
             p.kinetic_energy_per_monomer_j,
             p.monomers,
             start.elapsed().as_secs_f64()

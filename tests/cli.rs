@@ -154,16 +154,28 @@ fn generate_inspect_export() {
 }
 
 /// `generate sc`: the summary, progress on stderr for every stage, and the same seed
-/// giving the same file byte for byte (a 6 µm cake of φ 0.3: about 20 s each).
+/// giving the same file byte for byte (a 6 µm cake of gyration φ 0.3: about 20 s each).
 #[test]
 fn generate_sc_reports_progress_and_is_reproducible() {
     let (a, b) = (tmp("sc-a.agg"), tmp("sc-b.agg"));
     let args = |f: &std::path::Path| {
-        ["generate", "sc", "--diameter-um", "6", "--filling-factor", "0.3", "--seed", "4", "--out"]
-            .iter()
-            .map(|s| s.to_string())
-            .chain([f.to_str().unwrap().to_string()])
-            .collect::<Vec<_>>()
+        [
+            "generate",
+            "sc",
+            "--diameter-um",
+            "6",
+            "--filling-factor",
+            "0.3",
+            "--filling-factor-definition",
+            "gyration",
+            "--seed",
+            "4",
+            "--out",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .chain([f.to_str().unwrap().to_string()])
+        .collect::<Vec<_>>()
     };
     let out = bin().args(args(&a)).output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
@@ -180,6 +192,9 @@ fn generate_sc_reports_progress_and_is_reproducible() {
     }
     let released = v["parameters"]["filling_factor_released"].as_f64().unwrap();
     assert!((released - 0.3).abs() <= 0.01, "{v}");
+    assert_eq!(v["parameters"]["filling_factor_definition"], "gyration");
+    assert_eq!(v["filling_factor_gyration"].as_f64().unwrap(), released);
+    assert!(err.contains("gyration φ"), "progress names the definition: {err}");
     let again = bin().args(args(&b)).output().unwrap();
     assert!(again.status.success());
     assert!(std::fs::read(&a).unwrap() == std::fs::read(&b).unwrap(), "same seed, different bytes");
@@ -201,13 +216,29 @@ fn example_sweeps_are_valid() {
     assert!(n >= 3, "{n} examples");
 }
 
-/// The sweep format's static-compaction range is the generator's.
+/// The sweep format's static-compaction range is the generator's, by every definition:
+/// just inside each end both accept, just outside both refuse, naming the field.
 #[test]
 fn sweep_and_generator_agree_on_the_sc_range() {
-    assert_eq!(
-        wire::sweep::SC_FILLING_FACTOR,
-        (kernel::aggregate::sc::MIN_FILLING_FACTOR, kernel::aggregate::rbd::MAX_FILLING_FACTOR)
-    );
+    use kernel::aggregate::recipe::Build;
+    for def in wire::PhiDefinition::ALL.iter().copied() {
+        let (lo, hi) = kernel::aggregate::sc::filling_factor_range(8e-6, wire::limits::SILICATE_RADIUS_M, def);
+        for (phi, inside) in [(lo - 1e-3, false), (lo + 1e-3, true), (hi - 1e-3, true), (hi + 1e-3, false)] {
+            let spec = format!(
+                r#"{{ "name": "sc", "aggregate": {{ "kind": "sc", "diameter_um": 8 }}, "filling_factors": [{phi}],
+                "velocities_m_s": [1], "filling_factor_definition": "{def}" }}"#
+            );
+            let sweep = wire::sweep::SweepSpec::from_json(&spec).unwrap().enumerate();
+            let recipe = kernel::aggregate::recipe::Recipe::sc(8.0, phi, def, 1);
+            let built = recipe.compaction(&kernel::Backend::Cpu);
+            assert_eq!(sweep.is_ok(), inside, "{def} φ {phi}: sweep {:?}", sweep.err());
+            assert_eq!(built.is_ok(), inside, "{def} φ {phi}: recipe {:?}", built.err().map(|e| e.to_string()));
+            if !inside {
+                assert!(sweep.unwrap_err().iter().any(|e| e.field == "filling_factors[0]"));
+                assert!(built.err().unwrap().to_string().contains("filling_factor"));
+            }
+        }
+    }
 }
 
 #[test]
@@ -245,15 +276,19 @@ fn generate_refuses_bad_arguments_by_name() {
         f
     ])
     .contains("sideways"));
-    assert!(run_err(&["generate", "sc", "--diameter-um", "8", "--filling-factor", "0.62", "--out", f]).contains("0.58"));
+    // Static compaction by the outer radius reaches φ_core's [0.2, 0.58] times the rim's
+    // (R/(R + r))³ (0.6575 at 8 µm).
+    assert!(
+        run_err(&["generate", "sc", "--diameter-um", "8", "--filling-factor", "0.62", "--out", f]).contains("0.381")
+    );
     let low = run_err(&["generate", "sc", "--diameter-um", "8", "--filling-factor", "0.1", "--out", f]);
-    assert!(low.contains("--filling-factor") && low.contains("[0.2, 0.58]"), "{low}");
+    assert!(low.contains("--filling-factor") && low.contains("[0.132, 0.381]"), "{low}");
     // Only static compaction simulates: a GPU for geometry is refused, naming the flag;
     // a CPU precision other than f64 too.
     let geometry = run_err(&["generate", "cpe", "--diameter-um", "8", "--backend", "gpu", "--out", f]);
     assert!(geometry.contains("--backend") && geometry.contains("only static compaction"), "{geometry}");
     let cpu32 =
-        run_err(&["generate", "sc", "--diameter-um", "8", "--filling-factor", "0.4", "--precision", "f32", "--out", f]);
+        run_err(&["generate", "sc", "--diameter-um", "8", "--filling-factor", "0.3", "--precision", "f32", "--out", f]);
     assert!(cpu32.contains("--precision"), "{cpu32}");
     assert!(run_err(&["inspect", "/nonexistent.agg"]).contains("/nonexistent.agg"));
     let junk = tmp("junk.agg");

@@ -745,7 +745,7 @@ fn sc_aggregates_are_claimed_by_the_sweeps_backend() {
         &json!({
             "name": "sc on gpus",
             "aggregate": {"kind": "sc", "diameter_um": 6},
-            "filling_factors": [0.4], "velocities_m_s": [0.5],
+            "filling_factors": [0.4], "filling_factor_definition": "gyration", "velocities_m_s": [0.5],
             "orientations": 1,
             "kernel": {"backend": "gpu", "precision": "mixed"}
         }),

@@ -107,9 +107,6 @@ fn cpe_targets_the_filling_factor_definition_it_is_given() {
     let recipe: wire::Recipe = "cpe:d=12,phi=0.4,def=gyration,seed=3".parse().unwrap();
     let agg = kernel::aggregate::recipe::Build::build(&recipe).unwrap();
     assert!((agg.structure().filling_factor_gyration - 0.4).abs() < 0.005);
-    let bad: wire::Recipe = "sc:d=6,phi=0.4,def=centres".parse().unwrap();
-    let e = kernel::aggregate::recipe::Build::build(&bad).unwrap_err().to_string();
-    assert!(e.contains("filling_factor_definition"), "{e}");
 }
 
 /// BAM1 adds every monomer with two contacts, BAM2 with three (or fewer where no spot
@@ -230,25 +227,34 @@ fn rbd_cake_has_the_known_filling_factor() {
     assert_eq!(cake, again, "seeded");
 }
 
+const GYRATION: wire::PhiDefinition = wire::PhiDefinition::Gyration;
+
+/// An SC recipe by gyration φ (the definition nearest the material's density φ_core).
 fn sc_recipe(diameter_um: f64, phi: f64, seed: u64) -> kernel::aggregate::recipe::Recipe {
-    kernel::aggregate::recipe::Recipe::sc(diameter_um, phi, seed)
+    kernel::aggregate::recipe::Recipe::sc(diameter_um, phi, GYRATION, seed)
 }
 
-/// Static compaction (paper §3.3): the compacted cake's φ in the sphere to be cut out
-/// reaches the target (to the one-chunk overshoot, < 0.01), and after relaxation and
-/// the walls' removal it keeps it within 0.01 — no elastic expansion. The cut sphere
-/// is one body, every monomer touches another, and, simulated alone from rest for
-/// 6 µs, it neither expands nor falls apart. `generate` reports each stage.
-fn check_static_compaction(diameter_um: f64, phi: f64) {
-    check_static_compaction_on(&kernel::Backend::Cpu, diameter_um, phi);
+/// Static compaction (paper §3.3): the compacted cake's φ by the recipe's definition,
+/// of the sphere the cut would give, reaches the target (to the one-chunk overshoot,
+/// < 0.01), and after relaxation and the walls' removal the cut aggregate has it within
+/// 0.01 — no elastic expansion. The cut sphere is one body, every monomer touches
+/// another, and, simulated alone from rest for 6 µs, it neither expands nor falls apart.
+/// `generate` reports each stage.
+fn check_static_compaction(diameter_um: f64, phi: f64, def: wire::PhiDefinition) {
+    check_static_compaction_on(&kernel::Backend::Cpu, diameter_um, phi, def);
 }
 
 /// Static compaction on `backend` meets the structure tests (the stability check after
 /// release runs on the CPU).
-fn check_static_compaction_on(backend: &kernel::Backend, diameter_um: f64, phi: f64) -> Aggregate {
+fn check_static_compaction_on(
+    backend: &kernel::Backend,
+    diameter_um: f64,
+    phi: f64,
+    def: wire::PhiDefinition,
+) -> Aggregate {
     use kernel::aggregate::sc::Stage;
     let mut stages: Vec<Stage> = Vec::new();
-    let agg = sc_recipe(diameter_um, phi, 1)
+    let agg = kernel::aggregate::recipe::Recipe::sc(diameter_um, phi, def, 1)
         .build_on(backend, &mut |p| {
             if stages.last() != Some(&p.stage) {
                 stages.push(p.stage);
@@ -262,22 +268,24 @@ fn check_static_compaction_on(backend: &kernel::Backend, diameter_um: f64, phi: 
     let (compacted, relaxed, released) =
         (get("filling_factor_compacted"), get("filling_factor_relaxed"), get("filling_factor_released"));
     eprintln!(
-        "sc {diameter_um} µm φ {phi}: compacted {compacted:.4}, relaxed {relaxed:.4}, released {released:.4}; {p}"
+        "sc {diameter_um} µm {def} φ {phi}: compacted {compacted:.4}, relaxed {relaxed:.4}, released {released:.4}; {p}"
     );
+    assert_eq!(p["filling_factor_definition"], def.name());
     assert!(compacted >= phi && compacted < phi + 0.01, "compacted to {compacted}");
     assert!((released - phi).abs() <= 0.01, "released at {released}, target {phi}");
     assert!((released - compacted).abs() <= 0.01, "expanded from {compacted} to {released}");
     assert!(get("rbd_filling_factor") < 0.2, "the cake starts as RBD");
     let s = agg.structure();
+    assert_eq!(s.filling_factor_by(def), released, "the provenance's φ is the aggregate's");
     assert_eq!(s.components, 1);
     assert_eq!(s.coordination_histogram[0], 0, "a monomer without contact");
     assert_eq!(agg.provenance.method, "sc");
     // The cut sphere: centres within D/2, so N r³/(D/2)³ is the material's φ, less the
-    // pieces the cut severs at the rim (measured at 6 µm: 0.520 for a core of 0.547,
-    // 0.256 for 0.302, where more of the loose rim falls off); more than a quarter
-    // lost is refused.
-    let nominal = get("filling_factor_nominal");
-    assert!(nominal <= released + 0.02 && nominal > 0.7 * released, "nominal {nominal}, core {released}");
+    // pieces the cut severs at the rim (measured at 6 µm before SC took a definition:
+    // 0.520 for a core of 0.547, 0.256 for 0.302, where more of the loose rim falls
+    // off); more than a quarter lost is refused.
+    let (nominal, core) = (get("filling_factor_nominal"), get("filling_factor_core_released"));
+    assert!(nominal <= core + 0.02 && nominal > 0.7 * core, "nominal {nominal}, core {core}");
     // Alone, from rest: the aggregate holds together and keeps its size.
     let mut scene = agg.scene(0.0);
     scene.dt_s = 3e-10;
@@ -314,7 +322,7 @@ fn static_compaction_on_the_gpu_meets_the_cpu_structure_tests() {
     for precision in [Precision::F64, Precision::F32].into_iter().filter(|p| gpu.supports(*p)) {
         let t0 = std::time::Instant::now();
         let backend = kernel::Backend::Gpu { gpu: gpu.clone(), precision };
-        let agg = check_static_compaction_on(&backend, 6.0, 0.55);
+        let agg = check_static_compaction_on(&backend, 6.0, 0.5, GYRATION);
         let engine = &agg.provenance.parameters["engine"];
         assert_eq!(engine["backend"], "gpu", "{engine}");
         assert_eq!(engine["precision"], precision.name(), "{engine}");
@@ -332,13 +340,14 @@ fn open_gpu() -> kernel::gpu::Gpu {
 /// when asked: the first 4,000 steps of compaction of the same cake on the CPU and on
 /// the GPU in every mode, φ_core at each report (every 200 steps; it moves by 5e-4 as
 /// the cake settles) compared: f64 to 1e-12 (measured 1.2e-15: summation order only),
-/// mixed and f32 to 1e-5 (measured 7e-8 and 8e-7 on lavapipe).
+/// mixed and f32 to 1e-5 (measured 7e-8 and 8e-7 on lavapipe, before SC took a
+/// definition).
 #[test]
 fn static_compaction_on_the_gpu_reports_and_stops_as_on_the_cpu() {
     let gpu = open_gpu();
     let trace = |backend: &kernel::Backend| {
         let mut phis = Vec::new();
-        let r = sc_recipe(6.0, 0.55, 1).build_on(backend, &mut |p| {
+        let r = sc_recipe(6.0, 0.5, 1).build_on(backend, &mut |p| {
             assert_eq!(p.stage, kernel::aggregate::sc::Stage::Compaction);
             phis.push((p.total_steps, p.filling_factor_core));
             phis.len() < 20
@@ -360,16 +369,16 @@ fn static_compaction_on_the_gpu_reports_and_stops_as_on_the_cpu() {
     }
 }
 
-/// The issue's upper limit (φ ≤ 0.55 keeps its filling factor) at the smallest useful
-/// size; about a minute. Lower targets: `BOUNCEMAP_LONG=1`, and `bench structure`.
+/// Near the upper limit (gyration φ 0.5, φ_core ≈ 0.53) at the smallest useful size;
+/// about a minute. Lower targets: `BOUNCEMAP_LONG=1`, and `bench structure`.
 /// Then the same build stopped in each stage, checkpointed through JSON and resumed
 /// (issue 18: a pre-empted build resumes instead of starting over): it gives the bytes
 /// of the one never stopped, and resumes where it stopped (its step count goes on).
 #[test]
-fn static_compaction_at_055_keeps_its_filling_factor_and_resumes_bit_for_bit() {
+fn static_compaction_at_05_keeps_its_filling_factor_and_resumes_bit_for_bit() {
     use kernel::aggregate::sc::{Checkpoint, Compaction, Stage};
-    let whole = check_static_compaction_on(&kernel::Backend::Cpu, 6.0, 0.55);
-    let recipe = sc_recipe(6.0, 0.55, 1);
+    let whole = check_static_compaction_on(&kernel::Backend::Cpu, 6.0, 0.5, GYRATION);
+    let recipe = sc_recipe(6.0, 0.5, 1);
     let backend = kernel::Backend::Cpu;
     let mut build = recipe.compaction(&backend).unwrap();
     // Stop at the 3rd check of each stage.
@@ -400,15 +409,36 @@ fn static_compaction_at_055_keeps_its_filling_factor_and_resumes_bit_for_bit() {
     assert!(format::to_bytes(&agg) == format::to_bytes(&whole), "the resumed build differs");
 }
 
+/// Static compaction targets the definition it is given (issue 16): by the outer radius
+/// the cut aggregate has the target's outer φ, while its material is much denser (the
+/// rough rim: φ_core ≈ φ_outer ((R + r)/R)³, 1.42× at 10 µm), and it meets the same
+/// structure tests. At 10 µm (283 monomers; about 90 s): at 6 µm the outer φ of 64
+/// monomers, set by the farthest one, fell by 0.03 in the relaxation (measured
+/// 0.3036 → 0.2719 while φ_core moved 0.547 → 0.543), more than the 0.01 held here;
+/// at 10 µm it fell 0.3509 → 0.3425.
+#[test]
+fn static_compaction_by_the_outer_radius_hits_the_outer_filling_factor() {
+    let agg = check_static_compaction_on(&kernel::Backend::Cpu, 10.0, 0.35, wire::PhiDefinition::Outer);
+    let s = agg.structure();
+    let core = agg.provenance.parameters["filling_factor_core_released"].as_f64().unwrap();
+    eprintln!(
+        "outer {:.4}, gyration {:.4}, centres {:.4}, core {core:.4}",
+        s.filling_factor, s.filling_factor_gyration, s.filling_factor_centres
+    );
+    assert!(core > 1.3 * s.filling_factor && core < 1.6 * s.filling_factor, "core {core}");
+    assert!(s.filling_factor_gyration > 1.3 * s.filling_factor);
+}
+
 #[test]
 fn static_compaction_over_the_range() {
     if std::env::var("BOUNCEMAP_LONG").is_err() {
         eprintln!("skipped: set BOUNCEMAP_LONG=1 (about 4 minutes)");
         return;
     }
-    for phi in [0.35, 0.45, 0.5] {
-        check_static_compaction(6.0, phi);
+    for phi in [0.35, 0.45, 0.55] {
+        check_static_compaction(6.0, phi, GYRATION);
     }
+    check_static_compaction(6.0, 0.45, wire::PhiDefinition::Centres);
     // A 6 µm sphere of a φ 0.25 cake keeps 11 of its 30 monomers in one piece: refused.
     match sc_recipe(6.0, 0.25, 1).build() {
         Err(kernel::KernelError::Invalid { field, message }) => {
@@ -431,7 +461,9 @@ fn static_compaction_stops_when_asked() {
     assert_eq!(calls, 3);
 }
 
-/// Targets outside [0.2, 0.58] and BAM-only arguments are refused by field, at once.
+/// Targets outside [0.2, 0.58] (by gyration or centres; by the outer radius times the
+/// rim's (R/(R + r))³, 0.579 at 6 µm) and BAM-only arguments are refused by field, at
+/// once.
 #[test]
 fn static_compaction_refuses_bad_arguments() {
     let err = |r: kernel::aggregate::recipe::Recipe| match r.build() {
@@ -439,9 +471,12 @@ fn static_compaction_refuses_bad_arguments() {
         other => panic!("accepted: {:?}", other.map(|a| a.len())),
     };
     let high = err(sc_recipe(6.0, 0.6, 1));
-    assert!(high.starts_with("filling_factor") && high.contains("0.58"), "{high}");
+    assert!(high.starts_with("filling_factor") && high.contains("[0.200, 0.580]"), "{high}");
     let low = err(sc_recipe(6.0, 0.15, 1));
-    assert!(low.starts_with("filling_factor") && low.contains("[0.2, 0.58]"), "{low}");
+    assert!(low.starts_with("filling_factor") && low.contains("[0.200, 0.580]"), "{low}");
+    let outer = err(kernel::aggregate::recipe::Recipe::sc(6.0, 0.4, wire::PhiDefinition::Outer, 1));
+    assert!(outer.starts_with("filling_factor") && outer.contains("by outer φ"), "{outer}");
+    assert!(outer.contains("allowed [0.116, 0.336]"), "{outer}");
     let mut none = sc_recipe(6.0, 0.3, 1);
     none.filling_factor = None;
     assert!(err(none).starts_with("filling_factor"));

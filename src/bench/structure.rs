@@ -68,7 +68,14 @@ pub fn run(diameter_um: f64, seed: u64, sc_filling_factors: &[f64], out_prefix: 
                 scope.spawn(move || {
                     let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().expect("thread pool");
                     pool.install(|| {
-                        let recipe = kernel::aggregate::recipe::Recipe::sc(diameter_um, phi, seed);
+                        // By gyration: near the material's density φ_core, which the
+                        // plot's SC points were targeted at before SC took a definition.
+                        let recipe = kernel::aggregate::recipe::Recipe::sc(
+                            diameter_um,
+                            phi,
+                            wire::PhiDefinition::Gyration,
+                            seed,
+                        );
                         let mut last = Instant::now();
                         kernel::aggregate::recipe::Build::build_with_progress(
                             &recipe,
@@ -76,8 +83,8 @@ pub fn run(diameter_um: f64, seed: u64, sc_filling_factors: &[f64], out_prefix: 
                                 if last.elapsed().as_secs_f64() > 30.0 {
                                     last = Instant::now();
                                     eprintln!(
-                                        "sc target {phi}: {:?} step {}, φ_core {:.3}",
-                                        p.stage, p.steps, p.filling_factor_core
+                                        "sc target {phi}: {:?} step {}, gyration φ {:.3}, φ_core {:.3}",
+                                        p.stage, p.steps, p.filling_factor, p.filling_factor_core
                                     );
                                 }
                                 true
@@ -93,9 +100,9 @@ pub fn run(diameter_um: f64, seed: u64, sc_filling_factors: &[f64], out_prefix: 
         let agg = agg.with_context(|| format!("sc at φ {phi}"))?;
         let p = &agg.provenance.parameters;
         let detail = format!(
-            "target {phi:.2} core {:.3} released {:.3}",
-            p["filling_factor_compacted"].as_f64().unwrap_or(f64::NAN),
-            p["filling_factor_released"].as_f64().unwrap_or(f64::NAN)
+            "target {phi:.2} by gyration released {:.3} core {:.3}",
+            p["filling_factor_released"].as_f64().unwrap_or(f64::NAN),
+            p["filling_factor_core_released"].as_f64().unwrap_or(f64::NAN)
         );
         push("sc", detail, &agg);
     }

@@ -13,6 +13,22 @@ pub const SILICATE_EQUILIBRIUM_DISTANCE_M: f64 = 1.1998337349851884e-6;
 /// the period of the sliding spring (§2).
 pub const SILICATE_MAX_DT_S: f64 = 3.916694853598054e-10;
 
+/// The material density (φ_core) static compaction starts above (an RBD cake is
+/// 0.15–0.17) and relaxes up to (near random close packing, paper §3.3): the kernel's
+/// `sc::MIN_FILLING_FACTOR` and `rbd::MAX_FILLING_FACTOR` are these.
+pub const SC_CORE_FILLING_FACTOR: (f64, f64) = (0.2, 0.58);
+
+/// The targets static compaction takes for a sphere of diameter `diameter_m` (monomer
+/// radius `r`) by `def`: `SC_CORE_FILLING_FACTOR`, times (R/(R + r))³ for the outer φ
+/// (the cut keeps centres within R = D/2, so its outer radius is about R + r). By
+/// gyration or centres the cut's φ lies near φ_core. Estimates: a target inside that
+/// the cake cannot reach is refused when the compaction finds it.
+pub fn sc_filling_factor_range(diameter_m: f64, r: f64, def: crate::PhiDefinition) -> (f64, f64) {
+    let big = 0.5 * diameter_m;
+    let f = if def.is_outer() { (big / (big + r)).powi(3) } else { 1.0 };
+    (SC_CORE_FILLING_FACTOR.0 * f, SC_CORE_FILLING_FACTOR.1 * f)
+}
+
 /// The sites of a hexagonal close packing (ABAB stacking along z, nearest-neighbour
 /// distance `dnn`) whose centres lie within `radius` of the origin, in a fixed order;
 /// the lattice axes are the frame's axes. CPE aggregates are this lattice (paper §3.1).

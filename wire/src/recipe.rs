@@ -33,13 +33,21 @@ pub struct SpecError(pub String);
 
 impl Recipe {
     /// A canonical text naming the sample: equal recipes, equal keys (the JSON of the
-    /// fields in order, as stored by the coordinator since the first sweep).
+    /// fields in order, as stored by the coordinator since the first sweep). A static
+    /// compaction's key always names its definition: SC targeted its material density
+    /// φ_core before it targeted a definition, so an `sc` key without one names a
+    /// sample of that older meaning, never reused for an outer-φ recipe.
     pub fn key(&self) -> String {
-        serde_json::to_string(self).expect("a recipe serialises")
+        let text = serde_json::to_string(self).expect("a recipe serialises");
+        if self.method == Method::Sc && self.filling_factor_definition.is_outer() {
+            let body = text.strip_suffix('}').expect("a JSON object");
+            return format!("{body},\"filling_factor_definition\":\"outer\"}}");
+        }
+        text
     }
 
     /// A static-compaction recipe (the one method with no further arguments).
-    pub fn sc(diameter_um: f64, filling_factor: f64, seed: u64) -> Recipe {
+    pub fn sc(diameter_um: f64, filling_factor: f64, def: PhiDefinition, seed: u64) -> Recipe {
         Recipe {
             method: Method::Sc,
             diameter_um,
@@ -47,7 +55,7 @@ impl Recipe {
             seed,
             migration: Migration::Shortest,
             migration_probabilities: None,
-            filling_factor_definition: PhiDefinition::Outer,
+            filling_factor_definition: def,
         }
     }
 }
@@ -139,6 +147,23 @@ mod tests {
             r.key(),
             r#"{"method":"cpe","diameter_um":30.0,"filling_factor":0.35,"seed":1,"migration":"shortest"}"#
         );
+    }
+
+    /// An SC key names its definition, outer too (older SC samples, keyed without it,
+    /// targeted φ_core); the key of any other definition is its JSON.
+    #[test]
+    fn an_sc_key_names_its_definition() {
+        let outer: Recipe = "sc:d=6,phi=0.3,seed=2".parse().unwrap();
+        assert_eq!(
+            outer.key(),
+            r#"{"method":"sc","diameter_um":6.0,"filling_factor":0.3,"seed":2,"migration":"shortest","filling_factor_definition":"outer"}"#
+        );
+        assert_ne!(outer.key(), serde_json::to_string(&outer).unwrap());
+        let gyr: Recipe = "sc:d=6,phi=0.3,def=gyration,seed=2".parse().unwrap();
+        assert_eq!(gyr.key(), serde_json::to_string(&gyr).unwrap());
+        assert!(gyr.key().ends_with(r#""filling_factor_definition":"gyration"}"#), "{}", gyr.key());
+        let back: Recipe = serde_json::from_str(&outer.key()).unwrap();
+        assert_eq!(back, outer, "a key reads back as its recipe");
     }
 
     #[test]

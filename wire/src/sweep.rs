@@ -13,9 +13,6 @@ pub const MAX_ORIENTATIONS: u32 = 64;
 /// Most sample pairs (`sample_pairs`) per cell.
 pub const MAX_SAMPLE_PAIRS: u32 = 16;
 pub const MAX_DIAMETER_UM: f64 = 200.0;
-/// The targets static compaction accepts (kernel::aggregate::sc::MIN_FILLING_FACTOR and
-/// rbd::MAX_FILLING_FACTOR; a root test keeps the two in step).
-pub const SC_FILLING_FACTOR: (f64, f64) = (0.2, 0.58);
 pub const MAX_VELOCITY_M_S: f64 = 1000.0;
 /// The default time step (docs/physics.md §2), for sweeps and scenes alike
 /// (`kernel::scene::DEFAULT_DT_S` is this one).
@@ -394,19 +391,17 @@ impl SweepSpec {
                 });
             }
         }
-        if a.kind == Method::Sc && !self.filling_factor_definition.is_outer() {
-            errs.push(FieldError {
-                field: "filling_factor_definition".into(),
-                message: "static compaction targets its compacted φ (docs/aggregates.md): give outer".into(),
-            });
-        }
-        if a.kind == Method::Sc {
-            if let Some(phi) = phis.iter().find(|p| !(SC_FILLING_FACTOR.0..=SC_FILLING_FACTOR.1).contains(*p)) {
+        if a.kind == Method::Sc && a.diameter_um.is_finite() && a.diameter_um > 0.0 {
+            let def = self.filling_factor_definition;
+            let (lo, hi) =
+                crate::limits::sc_filling_factor_range(a.diameter_um * 1e-6, crate::limits::SILICATE_RADIUS_M, def);
+            if let Some((k, phi)) = phis.iter().enumerate().find(|(_, p)| !(lo..=hi).contains(*p)) {
                 errs.push(FieldError {
-                    field: "filling_factors".into(),
+                    field: format!("filling_factors[{k}]"),
                     message: format!(
-                        "static compaction reaches [{}, {}] (from an RBD cake up to what can be relaxed), got {phi}",
-                        SC_FILLING_FACTOR.0, SC_FILLING_FACTOR.1
+                        "static compaction of a {} µm sphere reaches [{lo:.3}, {hi:.3}] by {def} φ (from an RBD \
+                         cake up to what can be relaxed), got {phi}",
+                        a.diameter_um
                     ),
                 });
             }
@@ -715,9 +710,18 @@ mod tests {
             dense.replace(r#""orientations": 3,"#, r#""orientations": 3, "filling_factor_definition": "centres","#);
         let e = SweepSpec::from_json(&centres).unwrap().enumerate().unwrap();
         assert!(e.samples.values().all(|r| r.filling_factor_definition == crate::PhiDefinition::Centres));
+        // Static compaction relaxes up to φ_core 0.58: by centres the axis ends there, by
+        // the outer radius lower, by the rim's (R/(R + r))³ (0.889 at 30 µm).
         let sc = centres.replace(r#""kind": "cpe""#, r#""kind": "sc""#);
         let errs = SweepSpec::from_json(&sc).unwrap().enumerate().unwrap_err();
-        assert!(errs.iter().any(|e| e.field == "filling_factor_definition"), "{errs:?}");
+        let first = |errs: &[FieldError]| errs.iter().find(|e| e.field.starts_with("filling_factors[")).cloned();
+        let e = first(&errs).unwrap_or_else(|| panic!("{errs:?}"));
+        assert!(e.message.contains("[0.200, 0.580] by centres φ"), "{e:?}");
+        let outer = sc.replace(r#" "filling_factor_definition": "centres","#, "");
+        let e = first(&SweepSpec::from_json(&outer).unwrap().enumerate().unwrap_err()).unwrap();
+        assert!(e.message.contains("[0.178, 0.516] by outer φ"), "{e:?}");
+        let within = outer.replace("\"to\": 0.68", "\"to\": 0.5");
+        assert!(SweepSpec::from_json(&within).unwrap().enumerate().is_ok());
         // Frames: 4 unless asked, at most 64.
         assert_eq!(SweepSpec::from_json(PAPER).unwrap().frames, 4);
         let many = PAPER.replace("\"orientations\": 3,", "\"orientations\": 3, \"frames\": 65,");
@@ -784,8 +788,11 @@ mod tests {
         // The paper's grid reaches φ 0.65, beyond what static compaction can relax.
         let sc = PAPER.replace("\"cpe\"", "\"sc\"");
         let errs = SweepSpec::from_json(&sc).unwrap().enumerate().unwrap_err();
-        assert!(errs.iter().any(|e| e.field == "filling_factors" && e.message.contains("0.58")), "{errs:?}");
-        let sc_ok = sc.replace("\"to\": 0.65", "\"to\": 0.55");
+        assert!(
+            errs.iter().any(|e| e.field.starts_with("filling_factors[") && e.message.contains("0.516")),
+            "{errs:?}"
+        );
+        let sc_ok = sc.replace("\"to\": 0.65", "\"to\": 0.5");
         assert!(SweepSpec::from_json(&sc_ok).unwrap().enumerate().is_ok());
         let bad = PAPER.replace("\"cpe\"", "\"rbd\"");
         let e = SweepSpec::from_json(&bad).unwrap_err();

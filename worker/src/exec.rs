@@ -197,14 +197,22 @@ fn compaction(
     report: &mut dyn FnMut(&kernel::aggregate::sc::Progress),
 ) -> Result<Result<kernel::aggregate::Aggregate, JobEnd>, kernel::KernelError> {
     use kernel::aggregate::sc::{Checkpoint, Compaction};
-    let mut build = match checkpoint {
-        Some(bytes) => {
-            let cp: Checkpoint = match serde_json::from_slice(&bytes) {
-                Ok(cp) => cp,
-                Err(e) => return Ok(Err(JobEnd::Failed(JobError::transient(format!("checkpoint: {e}"))))),
-            };
-            Compaction::resume_on(backend, cp)?
+    // A checkpoint of another build (or of an older format, such as SC's before it took
+    // a φ definition) cannot continue this one: build from the recipe instead of failing
+    // the job on every attempt.
+    let resumable = checkpoint.and_then(|bytes| match serde_json::from_slice::<Checkpoint>(&bytes) {
+        Ok(cp) if cp.target.is_of(recipe) => Some(cp),
+        Ok(_) => {
+            tracing::warn!("the checkpoint is of another build than {}: building from the recipe", recipe.key());
+            None
         }
+        Err(e) => {
+            tracing::warn!("checkpoint of {} unreadable ({e}): building from the recipe", recipe.key());
+            None
+        }
+    });
+    let mut build = match resumable {
+        Some(cp) => Compaction::resume_on(backend, cp)?,
         None => recipe.compaction(backend)?,
     };
     loop {
@@ -399,8 +407,12 @@ fn collide(
 mod tests {
     use super::*;
 
+    fn sc_job_of(seed: u64) -> JobSpec {
+        JobSpec::Aggregate { recipe: Recipe::sc(6.0, 0.5, wire::PhiDefinition::Gyration, seed), precision: None }
+    }
+
     fn sc_job() -> JobSpec {
-        JobSpec::Aggregate { recipe: Recipe::sc(6.0, 0.5, 1), precision: None }
+        sc_job_of(1)
     }
 
     /// A static-compaction build (minutes to hours) reports progress, stops at its next
@@ -434,6 +446,22 @@ mod tests {
         let end = run.join().unwrap();
         assert!(matches!(end, JobEnd::Interrupted { checkpoint: Some(_) }));
         assert!(sent[0] > step && sent.windows(2).all(|w| w[1] > w[0]), "resumed at {step}, sent {sent:?}");
+        // A checkpoint of another build (another seed), or one that does not read (an
+        // older format), is not resumed: the build starts from its recipe (it stops at
+        // its first check, as a fresh one does) instead of failing at every attempt.
+        let ctl = Control::new(Arc::new(AtomicBool::new(true)), Duration::from_secs(60), tx.clone());
+        let JobEnd::Interrupted { checkpoint: Some((other_step, other)) } =
+            execute(&sc_job_of(2), Inputs::default(), &ctl, "test", None)
+        else {
+            panic!("no checkpoint on shutdown");
+        };
+        assert_eq!(other_step, step);
+        for foreign in [other, b"{\"version\": 1}".to_vec()] {
+            let end =
+                execute(&sc_job(), Inputs { aggregates: Vec::new(), checkpoint: Some(foreign) }, &ctl, "test", None);
+            let JobEnd::Interrupted { checkpoint: Some((s, _)) } = end else { panic!("no checkpoint") };
+            assert_eq!(s, step, "started from the recipe");
+        }
         let ctl = Control::new(Arc::new(AtomicBool::new(false)), Duration::from_secs(60), tx);
         ctl.cancel.store(true, Ordering::SeqCst);
         assert!(matches!(execute(&sc_job(), Inputs::default(), &ctl, "test", None), JobEnd::Cancelled));

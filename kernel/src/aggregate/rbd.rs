@@ -6,7 +6,7 @@ use crate::rng::Rng;
 
 /// Beyond this the cake cannot be relaxed without rearranging it (random close packing
 /// is near 0.63; the paper: 0.58–0.59).
-pub const MAX_FILLING_FACTOR: f64 = 0.58;
+pub const MAX_FILLING_FACTOR: f64 = wire::limits::SC_CORE_FILLING_FACTOR.1;
 
 /// A cuboid cake by random ballistic deposition: monomers dropped straight down at
 /// random (x, y) in [r, side − r]², stopping at the first monomer they touch (centre

@@ -147,26 +147,25 @@ impl Build for Recipe {
         if self.migration_probabilities.is_some() {
             return Err(bad("migration_probabilities", "apply to bam only".into()));
         }
-        if !self.filling_factor_definition.is_outer() {
-            return Err(bad(
-                "filling_factor_definition",
-                "static compaction targets its compacted φ (docs/aggregates.md): give outer".into(),
-            ));
-        }
+        let def = self.filling_factor_definition;
         let phi = self.filling_factor.ok_or_else(|| bad("filling_factor", "sc needs a filling factor".into()))?;
-        let (lo, hi) = (sc::MIN_FILLING_FACTOR, super::rbd::MAX_FILLING_FACTOR);
+        let (lo, hi) = sc::filling_factor_range(diameter_m, r, def);
         if phi > hi {
             return Err(bad(
                 "filling_factor",
-                format!("{phi} is beyond what static compaction can relax (≈ 0.58, near random close packing); allowed [{lo}, {hi}]"),
+                format!(
+                    "{phi} by {def} φ is beyond what static compaction can relax (φ_core ≈ {}, near random close packing{}); allowed [{lo:.3}, {hi:.3}]",
+                    super::rbd::MAX_FILLING_FACTOR,
+                    if def.is_outer() { ", less the rough rim of the outer radius" } else { "" }
+                ),
             ));
         }
         if phi < lo {
             return Err(bad(
                 "filling_factor",
-                format!("{phi} is below what compaction starts from (an RBD cake is 0.15–0.17); allowed [{lo}, {hi}]"),
+                format!("{phi} by {def} φ is below what compaction starts from (an RBD cake is 0.15–0.17); allowed [{lo:.3}, {hi:.3}]"),
             ));
         }
-        sc::Compaction::new_on(backend, r, d_eq, diameter_m, phi, self.seed)
+        sc::Compaction::new_on(backend, r, d_eq, diameter_m, phi, def, self.seed)
     }
 }

@@ -30,10 +30,14 @@
 //!    more than a quarter of the cut (a small sphere of a loose cake), the build is
 //!    refused, naming `diameter_um`.
 //!
-//! The target is the filling factor of the material in the sphere of diameter D
-//! (φ_core), which is also N r³/(D/2)³ of the cut aggregate and, for a homogeneous
-//! sphere, its φ from the radius of gyration. The φ from the outer radius is lower by
-//! the rough surface, about (R/(R + r))³ (0.58 for D = 6 µm, 0.88 for 30 µm): see
+//! The target is a filling factor by the recipe's definition (`wire::PhiDefinition`:
+//! outer, centres or gyration, as `Aggregate::structure` measures them), of the sphere
+//! the cut would give at that check: the compaction stops when the sphere cut now
+//! (centres within D/2, its largest piece) has that φ. The material's own density in
+//! the sphere, φ_core (the exact volume of the monomers inside it over its volume), is
+//! reported beside it and bounded by what relaxation can hold (`rbd::MAX_FILLING_FACTOR`).
+//! By gyration or centres the cut's φ lies near φ_core; by the outer radius it is lower
+//! by the rough surface, about (R/(R + r))³ (0.58 for D = 6 µm, 0.88 for 30 µm): see
 //! docs/aggregates.md.
 
 use super::{rbd, Aggregate, Provenance};
@@ -46,7 +50,7 @@ use crate::KernelError;
 use std::f64::consts::PI;
 
 /// The lowest target: an RBD cake is φ ≈ 0.15–0.17 before any compaction.
-pub const MIN_FILLING_FACTOR: f64 = 0.2;
+pub const MIN_FILLING_FACTOR: f64 = wire::limits::SC_CORE_FILLING_FACTOR.0;
 /// Inward speed of each wall during compaction (m/s).
 pub const WALL_SPEED_M_S: f64 = 0.05;
 /// Viscous damping during compaction (quasi-static: the cake follows the walls
@@ -87,6 +91,10 @@ pub struct Progress {
     /// Steps and simulated time of all stages so far.
     pub total_steps: u64,
     pub simulated_time_s: f64,
+    /// φ of the sphere cut now, by the recipe's definition (the target's).
+    pub filling_factor: f64,
+    pub definition: wire::PhiDefinition,
+    /// The material's density in the sphere (φ_core).
     pub filling_factor_core: f64,
     pub target: f64,
     pub kinetic_energy_per_monomer_j: f64,
@@ -112,6 +120,48 @@ fn inside_volume(d: f64, r: f64, big: f64) -> f64 {
 pub fn core_filling_factor(positions: &[V3], r: f64, centre: V3, big: f64) -> f64 {
     let v: f64 = positions.iter().map(|p| inside_volume((*p - centre).norm(), r, big)).sum();
     v / (4.0 / 3.0 * PI * big * big * big)
+}
+
+/// The targets a recipe of diameter `diameter_m` may ask for by `def`
+/// (`wire::limits::sc_filling_factor_range`, the sweep's check too).
+pub use wire::limits::sc_filling_factor_range as filling_factor_range;
+
+/// The sphere of radius `big` about `centre` cut out of a snapshot: every monomer whose
+/// centre lies within it, with its contacts, the largest piece kept and centred. Returns
+/// it, the count cut and the count dropped as not connected to the largest piece.
+fn cut(snap: crate::engine::Snapshot, r: f64, centre: V3, big: f64) -> (Aggregate, usize, usize) {
+    let contacts = snap.pairs.into_iter().map(|(i, j)| (i as u32, j as u32)).collect();
+    let mut agg = Aggregate {
+        monomer_radius_m: r,
+        positions: snap.pos,
+        contacts,
+        provenance: Provenance {
+            method: "sc".into(),
+            seed: 0,
+            diameter_um: 2e6 * big,
+            parameters: serde_json::Value::Null,
+        },
+    };
+    let keep: Vec<bool> = agg.positions.iter().map(|p| (*p - centre).norm() <= big).collect();
+    agg.keep(&keep);
+    let count = agg.len();
+    let disconnected = agg.keep_largest_component();
+    agg.center();
+    (agg, count, disconnected)
+}
+
+/// What a check measures: φ of the sphere cut now by `def`, and φ_core.
+fn measure(
+    sim: &mut dyn Engine,
+    r: f64,
+    centre: V3,
+    big: f64,
+    def: wire::PhiDefinition,
+) -> Result<(f64, f64), KernelError> {
+    let snap = sim.snapshot()?;
+    let core = core_filling_factor(&snap.pos, r, centre, big);
+    let (agg, _, _) = cut(snap, r, centre, big);
+    Ok((agg.structure().filling_factor_by(def), core))
 }
 
 /// Walls 0/1: x low/high, 2/3: y, 4/5: z (floor, lid); normals point inwards.
@@ -156,18 +206,14 @@ fn run_chunk(sim: &mut dyn Engine, steps: u64) -> Result<f64, KernelError> {
     Ok(sim.kinetic_energy()? / sim.len() as f64)
 }
 
-fn positions(sim: &mut dyn Engine) -> Result<Vec<V3>, KernelError> {
-    Ok(sim.snapshot()?.pos)
-}
-
 /// Tell the caller where a stage stands; `Err(Stopped)` when it asks to stop.
 fn report(
     progress: &mut dyn FnMut(&Progress) -> bool,
     sim: &dyn Engine,
     stage: Stage,
     steps: u64,
-    filling_factor_core: f64,
-    target: f64,
+    (filling_factor, filling_factor_core): (f64, f64),
+    (target, definition): (f64, wire::PhiDefinition),
     kinetic_energy_per_monomer_j: f64,
 ) -> Result<(), KernelError> {
     let go_on = progress(&Progress {
@@ -175,6 +221,8 @@ fn report(
         steps,
         total_steps: sim.step_count(),
         simulated_time_s: sim.time(),
+        filling_factor,
+        definition,
         filling_factor_core,
         target,
         kinetic_energy_per_monomer_j,
@@ -202,17 +250,21 @@ pub struct Books {
     pub steps_compaction: u64,
     pub steps_relaxation: u64,
     pub steps_release: u64,
-    /// φ_core at the last check and the box centre it is measured about (the centre at
-    /// the end of compaction from then on).
+    /// φ of the sphere cut at the last check, by the target's definition, and the box
+    /// centre it is measured about (the centre at the end of compaction from then on).
     pub phi: f64,
+    /// φ_core at the last check.
+    pub phi_core: f64,
     pub centre: [f64; 3],
     /// Kinetic energy per monomer after the last chunk, and whether a wall was pressed
     /// before it (relaxation).
     pub kinetic_energy_per_monomer_j: f64,
     pub pressed: bool,
     pub compacted: f64,
+    pub compacted_core: f64,
     pub gap_compacted: f64,
     pub relaxed: f64,
+    pub relaxed_core: f64,
     pub gap_relaxed: f64,
     pub kinetic_energy_relaxed_j: f64,
     pub rbd_filling_factor: f64,
@@ -228,7 +280,22 @@ pub struct Target {
     pub equilibrium_distance_m: f64,
     pub diameter_m: f64,
     pub filling_factor: f64,
+    /// Which φ `filling_factor` is (no default: a checkpoint of a build that targeted
+    /// φ_core, before the definitions, does not resume as one).
+    pub filling_factor_definition: wire::PhiDefinition,
     pub seed: u64,
+}
+
+impl Target {
+    /// Whether this is the build a recipe asks for (the worker resumes a claim's
+    /// checkpoint only then).
+    pub fn is_of(&self, recipe: &wire::Recipe) -> bool {
+        recipe.method == wire::Method::Sc
+            && recipe.filling_factor == Some(self.filling_factor)
+            && recipe.filling_factor_definition == self.filling_factor_definition
+            && recipe.seed == self.seed
+            && recipe.diameter_um * 1e-6 == self.diameter_m
+    }
 }
 
 /// A static compaction stopped between two checks, to resume (`Compaction::resume_on`)
@@ -264,8 +331,8 @@ pub struct Compaction {
 
 impl Compaction {
     /// The cake (stage 1) of an SC aggregate of diameter `diameter_m` at filling factor
-    /// `target` (in [MIN_FILLING_FACTOR, rbd::MAX_FILLING_FACTOR]; the recipe checks the
-    /// range) on `backend`, its walls set moving. The aggregate's provenance names the
+    /// `target` by `def` (in `filling_factor_range`; the recipe checks the range) on
+    /// `backend`, its walls set moving. The aggregate's provenance names the
     /// engine (backend, precision, adapter): on the CPU the same recipe gives the same
     /// bytes everywhere, on a GPU for one adapter and mode.
     pub fn new_on(
@@ -274,11 +341,14 @@ impl Compaction {
         d_eq: f64,
         diameter_m: f64,
         target: f64,
+        def: wire::PhiDefinition,
         seed: u64,
     ) -> Result<Compaction, KernelError> {
         let big = 0.5 * diameter_m;
         let l1 = diameter_m + 4.0 * r;
-        let l0 = l1 * libm::cbrt(target / 0.16).max(1.0);
+        // The cake's side is set by the density it is compacted to (φ_core).
+        let core_target = target * MIN_FILLING_FACTOR / filling_factor_range(diameter_m, r, def).0;
+        let l0 = l1 * libm::cbrt(core_target / 0.16).max(1.0);
         let cake = rbd::rbd_cake(r, d_eq, l0, l0, seed);
         let cake_agg = Aggregate {
             monomer_radius_m: r,
@@ -293,7 +363,7 @@ impl Compaction {
         scene.walls = box_walls(l0, l0);
         let mut sim = backend.create(&scene)?;
         let (centre, _) = box_geometry(sim.as_ref());
-        let rbd_core = core_filling_factor(&positions(sim.as_mut())?, r, centre, big);
+        let (phi, rbd_core) = measure(sim.as_mut(), r, centre, big, def)?;
         set_walls_moving(sim.as_mut(), WALL_SPEED_M_S)?;
         let books = Books {
             stage: Stage::Compaction,
@@ -301,13 +371,16 @@ impl Compaction {
             steps_compaction: 0,
             steps_relaxation: 0,
             steps_release: 0,
-            phi: rbd_core,
+            phi,
+            phi_core: rbd_core,
             centre: centre.to_array(),
             kinetic_energy_per_monomer_j: 0.0,
             pressed: false,
             compacted: 0.0,
+            compacted_core: 0.0,
             gap_compacted: 0.0,
             relaxed: 0.0,
+            relaxed_core: 0.0,
             gap_relaxed: 0.0,
             kinetic_energy_relaxed_j: 0.0,
             rbd_filling_factor: box_filling_factor(n, r, l0),
@@ -315,8 +388,14 @@ impl Compaction {
             cake_monomers: n,
             cake_side_m: l0,
         };
-        let target =
-            Target { monomer_radius_m: r, equilibrium_distance_m: d_eq, diameter_m, filling_factor: target, seed };
+        let target = Target {
+            monomer_radius_m: r,
+            equilibrium_distance_m: d_eq,
+            diameter_m,
+            filling_factor: target,
+            filling_factor_definition: def,
+            seed,
+        };
         Ok(Compaction { target, books, sim, template: scene })
     }
 
@@ -361,7 +440,8 @@ impl Compaction {
     /// so a build resumed at any check takes the steps one never stopped takes.
     pub fn run(&mut self, progress: &mut dyn FnMut(&Progress) -> bool) -> Result<Aggregate, KernelError> {
         let t = self.target.clone();
-        let (r, big, target) = (t.monomer_radius_m, 0.5 * t.diameter_m, t.filling_factor);
+        let (r, big, target, def) =
+            (t.monomer_radius_m, 0.5 * t.diameter_m, t.filling_factor, t.filling_factor_definition);
         let b = &mut self.books;
         let sim = self.sim.as_mut();
         // 2. compaction
@@ -371,21 +451,26 @@ impl Compaction {
                 b.steps_compaction += CHUNK_STEPS;
                 let (c, gap) = box_geometry(sim);
                 b.centre = c.to_array();
-                b.phi = core_filling_factor(&positions(sim)?, r, c, big);
+                (b.phi, b.phi_core) = measure(sim, r, c, big, def)?;
                 b.kinetic_energy_per_monomer_j = e;
-                if gap < t.diameter_m + 2.0 * r {
-                    return Err(KernelError::invalid(
+                let refuse = |why: String| {
+                    Err(KernelError::invalid(
                         "filling_factor",
-                        format!(
-                            "static compaction did not reach {target}: the walls came within r of the sphere at φ {:.3} (box φ {:.3})",
-                            b.phi,
-                            box_filling_factor(b.cake_monomers, r, gap)
-                        ),
+                        format!("static compaction did not reach {target} by {def} φ: {why} at {def} φ {:.3} (φ_core {:.3}, box φ {:.3})", b.phi, b.phi_core, box_filling_factor(b.cake_monomers, r, gap)),
+                    ))
+                };
+                if gap < t.diameter_m + 2.0 * r {
+                    return refuse("the walls came within r of the sphere".into());
+                }
+                if b.phi < target && b.phi_core > rbd::MAX_FILLING_FACTOR {
+                    return refuse(format!(
+                        "the material is denser than relaxation holds ({})",
+                        rbd::MAX_FILLING_FACTOR
                     ));
                 }
-                report(progress, sim, Stage::Compaction, b.steps_compaction, b.phi, target, e)?;
+                report(progress, sim, Stage::Compaction, b.steps_compaction, (b.phi, b.phi_core), (target, def), e)?;
             }
-            b.compacted = b.phi;
+            (b.compacted, b.compacted_core) = (b.phi, b.phi_core);
             b.gap_compacted = box_geometry(sim).1;
             // 3. relaxation: disturb by at most 0.001 r; rest with viscous damping in a
             // box whose walls give way while the cake presses on them
@@ -415,8 +500,8 @@ impl Compaction {
                 b.pressed = pressed;
                 b.kinetic_energy_per_monomer_j = e;
                 if b.steps_relaxation.is_multiple_of(CHUNK_STEPS) {
-                    let phi = core_filling_factor(&positions(sim)?, r, centre, big);
-                    report(progress, sim, Stage::Relaxation, b.steps_relaxation, phi, target, e)?;
+                    let phis = measure(sim, r, centre, big, def)?;
+                    report(progress, sim, Stage::Relaxation, b.steps_relaxation, phis, (target, def), e)?;
                 }
             }
             b.kinetic_energy_relaxed_j = b.kinetic_energy_per_monomer_j;
@@ -424,7 +509,7 @@ impl Compaction {
                 sim.set_wall_velocity(k, V3::ZERO)?;
             }
             b.gap_relaxed = box_geometry(sim).1;
-            b.relaxed = core_filling_factor(&positions(sim)?, r, centre, big);
+            (b.relaxed, b.relaxed_core) = measure(sim, r, centre, big, def)?;
             // 4. release: rest until the kinetic energy per monomer is below REST_J (at
             // most RELEASE_MAX_STEPS)
             sim.remove_walls()?;
@@ -439,48 +524,39 @@ impl Compaction {
             let e = run_chunk(sim, CHUNK_STEPS)?;
             b.steps_release += CHUNK_STEPS;
             b.kinetic_energy_per_monomer_j = e;
-            b.phi = core_filling_factor(&positions(sim)?, r, centre, big);
-            report(progress, sim, Stage::Release, b.steps_release, b.phi, target, e)?;
+            (b.phi, b.phi_core) = measure(sim, r, centre, big, def)?;
+            report(progress, sim, Stage::Release, b.steps_release, (b.phi, b.phi_core), (target, def), e)?;
         }
         let info = sim.info();
         let last = sim.snapshot()?;
-        let released = core_filling_factor(&last.pos, r, centre, big);
+        let released_core = core_filling_factor(&last.pos, r, centre, big);
 
         // 5. cut
-        let contacts = last.pairs.into_iter().map(|(i, j)| (i as u32, j as u32)).collect();
-        let mut agg = Aggregate {
-            monomer_radius_m: r,
-            positions: last.pos,
-            contacts,
-            provenance: Provenance {
-                method: "sc".into(),
-                seed: t.seed,
-                diameter_um: t.diameter_m * 1e6,
-                parameters: serde_json::Value::Null,
-            },
-        };
-        let keep: Vec<bool> = agg.positions.iter().map(|p| (*p - centre).norm() <= big).collect();
-        agg.keep(&keep);
-        let cut = agg.len();
-        let disconnected = agg.keep_largest_component();
+        let (mut agg, count, disconnected) = cut(last, r, centre, big);
+        agg.provenance.seed = t.seed;
+        agg.provenance.diameter_um = t.diameter_m * 1e6;
         // A loose cake cut small falls apart: its rim pieces hang together only through
         // the material outside the sphere. Losing a few is the rim's roughness; losing more
         // than a quarter is no longer the sphere that was asked for.
-        if 4 * disconnected > cut {
+        if 4 * disconnected > count {
             return Err(KernelError::invalid(
                 "diameter_um",
                 format!(
-                    "a {} µm sphere cut from this cake at φ {target} falls apart ({disconnected} of {cut} monomers are not connected to the largest piece); ask for a larger diameter or a higher filling factor",
+                    "a {} µm sphere cut from this cake at {def} φ {target} falls apart ({disconnected} of {count} monomers are not connected to the largest piece); ask for a larger diameter or a higher filling factor",
                     t.diameter_m * 1e6
                 ),
             ));
         }
-        agg.center();
+        let released = agg.structure().filling_factor_by(def);
         agg.provenance.parameters = serde_json::json!({
             "filling_factor_target": target,
+            "filling_factor_definition": def,
             "filling_factor_compacted": b.compacted,
             "filling_factor_relaxed": b.relaxed,
             "filling_factor_released": released,
+            "filling_factor_core_compacted": b.compacted_core,
+            "filling_factor_core_relaxed": b.relaxed_core,
+            "filling_factor_core_released": released_core,
             "filling_factor_nominal": agg.len() as f64 * (r / big).powi(3),
             "rbd_filling_factor": b.rbd_filling_factor,
             "rbd_filling_factor_core": b.rbd_filling_factor_core,
