@@ -127,9 +127,8 @@ pub fn core_filling_factor(positions: &[V3], r: f64, centre: V3, big: f64) -> f6
 pub use wire::limits::sc_filling_factor_range as filling_factor_range;
 
 /// The sphere of radius `big` about `centre` cut out of a snapshot: every monomer whose
-/// centre lies within it, with its contacts, the largest piece kept and centred. Returns
-/// it, the count cut and the count dropped as not connected to the largest piece.
-fn cut(snap: crate::engine::Snapshot, r: f64, centre: V3, big: f64) -> (Aggregate, usize, usize) {
+/// centre lies within it, with its contacts.
+fn cut(snap: crate::engine::Snapshot, r: f64, centre: V3, big: f64) -> Aggregate {
     let contacts = snap.pairs.into_iter().map(|(i, j)| (i as u32, j as u32)).collect();
     let mut agg = Aggregate {
         monomer_radius_m: r,
@@ -144,13 +143,19 @@ fn cut(snap: crate::engine::Snapshot, r: f64, centre: V3, big: f64) -> (Aggregat
     };
     let keep: Vec<bool> = agg.positions.iter().map(|p| (*p - centre).norm() <= big).collect();
     agg.keep(&keep);
-    let count = agg.len();
-    let disconnected = agg.keep_largest_component();
-    agg.center();
-    (agg, count, disconnected)
+    agg
 }
 
-/// What a check measures: φ of the sphere cut now by `def`, and φ_core.
+/// A cut that loses more than a quarter of its monomers to pieces not connected to the
+/// largest is no longer the sphere asked for (`Compaction::run` refuses it).
+fn falls_apart(count: usize, disconnected: usize) -> bool {
+    4 * disconnected > count
+}
+
+/// What a check measures: φ of the sphere the cut would give now, by `def` (its largest
+/// piece, as the cut keeps; the whole sphere while that piece is not three quarters of
+/// it, as in a loose cake before compaction, where the largest piece may be a few
+/// monomers and its φ meaningless), and φ_core.
 fn measure(
     sim: &mut dyn Engine,
     r: f64,
@@ -160,7 +165,10 @@ fn measure(
 ) -> Result<(f64, f64), KernelError> {
     let snap = sim.snapshot()?;
     let core = core_filling_factor(&snap.pos, r, centre, big);
-    let (agg, _, _) = cut(snap, r, centre, big);
+    let whole = cut(snap, r, centre, big);
+    let mut largest = whole.clone();
+    let disconnected = largest.keep_largest_component();
+    let agg = if falls_apart(whole.len(), disconnected) { &whole } else { &largest };
     Ok((agg.structure().filling_factor_by(def), core))
 }
 
@@ -532,13 +540,15 @@ impl Compaction {
         let released_core = core_filling_factor(&last.pos, r, centre, big);
 
         // 5. cut
-        let (mut agg, count, disconnected) = cut(last, r, centre, big);
+        let mut agg = cut(last, r, centre, big);
         agg.provenance.seed = t.seed;
         agg.provenance.diameter_um = t.diameter_m * 1e6;
+        let count = agg.len();
+        let disconnected = agg.keep_largest_component();
         // A loose cake cut small falls apart: its rim pieces hang together only through
         // the material outside the sphere. Losing a few is the rim's roughness; losing more
         // than a quarter is no longer the sphere that was asked for.
-        if 4 * disconnected > count {
+        if falls_apart(count, disconnected) {
             return Err(KernelError::invalid(
                 "diameter_um",
                 format!(
@@ -547,6 +557,7 @@ impl Compaction {
                 ),
             ));
         }
+        agg.center();
         let released = agg.structure().filling_factor_by(def);
         agg.provenance.parameters = serde_json::json!({
             "filling_factor_target": target,
