@@ -136,6 +136,11 @@ fn main() {
             std::process::exit(2);
         }
     }
+    // One simulation at a time on the whole machine: its passes on threads of its own
+    // that stay awake between them (kernel::team; 1.83× against rayon's 1.70× at two
+    // threads, BENCHMARKS.md). The benches that run many simulations at once keep
+    // rayon's pool, and `bench kernel` measures both.
+    kernel::team::dedicate_threads(!matches!(cli.command, Command::Bench { .. }));
     let r = match cli.command {
         Command::Simulate { scene, out, final_state, threads, backend } => {
             simulate::simulate(scene, out, final_state, threads, backend)

@@ -27,12 +27,23 @@ use crate::neighbours::{candidate_pairs, cutoff, SKIN};
 use crate::scene::{self, InitialContacts, Scene};
 use crate::simd::SimdPath;
 use crate::start::{Start, Wall};
+use crate::team::{self, Chunks, Team};
 use crate::{KernelError, CONTACT_SLOTS as S};
 use rayon::prelude::*;
 
 pub(crate) const EMPTY: u32 = u32::MAX;
 /// Set in a slot entry when the particle is the j (higher-index) side of the contact.
 const SIDE_J: u32 = 1 << 31;
+/// `f(i)` for each chunk i in 0..count, on the simulation's team where it has one, else
+/// on rayon's pool; the results in chunk order (sums over them do not depend on the
+/// threads). Each index runs once, which is what `Chunks::get` needs.
+fn par_map<R: Send + Sync>(team: Option<&Team>, count: usize, f: impl Fn(usize) -> R + Sync + Send) -> Vec<R> {
+    match team {
+        Some(team) => team.map(count, f),
+        None => (0..count).into_par_iter().map(f).collect(),
+    }
+}
+
 /// Contacts per parallel work item of the contact pass.
 const CONTACT_CHUNK: usize = 2048;
 /// Particles per parallel work item. Fixed, so that sums do not depend on threads.
@@ -353,6 +364,10 @@ pub struct CpuSim {
     /// Whether candidate pair `cand[k]` is a contact now (kept in step with `adj`).
     cand_touching: Vec<bool>,
     pos_at_build: Vec<V3>,
+    /// The threads the step's passes run on when they are dedicated
+    /// (`team::dedicate_threads`; else rayon's pool), taken at the first step.
+    team: Option<Team>,
+    team_asked: bool,
     neighbor_builds: u64,
     pub(crate) diss: Dissipation,
     work_wall: f64,
@@ -404,6 +419,8 @@ impl CpuSim {
             cand: Vec::new(),
             cand_touching: Vec::new(),
             pos_at_build: Vec::new(),
+            team: None,
+            team_asked: false,
             neighbor_builds: 0,
             diss: Dissipation::default(),
             work_wall: 0.0,
@@ -677,13 +694,13 @@ impl CpuSim {
             torque: &self.torque,
         };
         let simd = if pass == Pass::Initial { SimdPath::Scalar } else { self.simd };
-        let parts: Vec<ChunkSums> = self
-            .contacts
-            .par_chunks_mut(CONTACT_CHUNK)
-            .zip(self.out.par_chunks_mut(CONTACT_CHUNK))
-            .enumerate()
-            .map(|(ci, (cs, outs))| law.chunk(simd, pass, ci * CONTACT_CHUNK, cs, outs))
-            .collect();
+        let contacts = Chunks::new(&mut self.contacts, CONTACT_CHUNK);
+        let outs = Chunks::new(&mut self.out, CONTACT_CHUNK);
+        let parts = par_map(self.team.as_ref(), contacts.count(), |ci| {
+            // SAFETY: each chunk index once per pass (`par_map`).
+            let (cs, os) = unsafe { (contacts.get(ci), outs.get(ci)) };
+            law.chunk(simd, pass, ci * CONTACT_CHUNK, cs, os)
+        });
         ChunkSums::total(parts)
     }
 
@@ -826,8 +843,20 @@ impl CpuSim {
         (f, t)
     }
 
+    /// Threads of the simulation's own team (`team::dedicate_threads`) its passes ran
+    /// on, or None where they run on rayon's pool (or it has not stepped yet).
+    pub fn team_threads(&self) -> Option<usize> {
+        self.team.as_ref().map(Team::threads)
+    }
+
     /// One velocity-Verlet step (docs/physics.md §8).
     pub fn step(&mut self) -> Result<(), KernelError> {
+        if !self.team_asked {
+            self.team_asked = true;
+            if team::dedicated() {
+                self.team = Team::take(rayon::current_num_threads());
+            }
+        }
         let dt = self.dt;
         let (m, inertia) = (self.derived.mass, self.derived.inertia);
         let half_dt2_m = 0.5 * dt * dt / m;
@@ -844,13 +873,14 @@ impl CpuSim {
             half_dt2_i,
         };
         let simd = self.simd;
-        let max_disp2 = self
-            .pos
-            .par_chunks_mut(CHUNK)
-            .zip(self.quat.par_chunks_mut(CHUNK))
-            .enumerate()
-            .map(|(ci, (ps, qs))| predict.chunk(simd, ci * CHUNK, ps, qs))
-            .reduce(|| 0.0, f64::max);
+        let (ps, qs) = (Chunks::new(&mut self.pos, CHUNK), Chunks::new(&mut self.quat, CHUNK));
+        let max_disp2 = par_map(self.team.as_ref(), ps.count(), |ci| {
+            // SAFETY: each chunk index once per pass.
+            let (ps, qs) = unsafe { (ps.get(ci), qs.get(ci)) };
+            predict.chunk(simd, ci * CHUNK, ps, qs)
+        })
+        .into_iter()
+        .fold(0.0, f64::max);
         self.time += dt;
         self.step_count += 1;
         let r = self.derived.radius;
@@ -864,21 +894,18 @@ impl CpuSim {
         let two_r2 = (2.0 * r).powi(2);
         let (pos, cand, cand_start, touching) = (&self.pos, &self.cand, &self.cand_start, &self.cand_touching);
         let n = self.n;
-        let new_pairs: Vec<Vec<(u32, u32)>> = (0..n.div_ceil(CHUNK))
-            .into_par_iter()
-            .map(|ci| {
-                let mut found = Vec::new();
-                for i in ci * CHUNK..((ci + 1) * CHUNK).min(n) {
-                    for k in cand_start[i] as usize..cand_start[i + 1] as usize {
-                        let j = cand[k];
-                        if !touching[k] && (pos[i] - pos[j as usize]).norm2() < two_r2 {
-                            found.push((i as u32, j));
-                        }
+        let new_pairs: Vec<Vec<(u32, u32)>> = par_map(self.team.as_ref(), n.div_ceil(CHUNK), |ci| {
+            let mut found = Vec::new();
+            for i in ci * CHUNK..((ci + 1) * CHUNK).min(n) {
+                for k in cand_start[i] as usize..cand_start[i + 1] as usize {
+                    let j = cand[k];
+                    if !touching[k] && (pos[i] - pos[j as usize]).norm2() < two_r2 {
+                        found.push((i as u32, j));
                     }
                 }
-                found
-            })
-            .collect();
+            }
+            found
+        });
         let k = self.derived.pair;
         for (i, j) in new_pairs.into_iter().flatten() {
             if self.touched_step.is_none() && (i as usize) < self.split && j as usize >= self.split {
@@ -909,40 +936,35 @@ impl CpuSim {
         let half_dt_i = 0.5 * dt / inertia;
         let (adj, out, wf, wt) = (&self.adj, &self.out, &self.wall_force, &self.wall_torque);
         let kappa = self.model.viscous_damping_kappa;
-        let viscous: f64 = (
-            self.vel.par_chunks_mut(CHUNK),
-            self.omega.par_chunks_mut(CHUNK),
-            self.force.par_chunks_mut(CHUNK),
-            self.torque.par_chunks_mut(CHUNK),
-        )
-            .into_par_iter()
-            .enumerate()
-            .map(|(ci, (vs, ws, fs, ts))| {
-                let mut removed = 0.0;
-                for l in 0..vs.len() {
-                    let p = ci * CHUNK + l;
-                    let (mut f, mut t) = Self::gather_one(adj, out, p);
-                    if !wf.is_empty() {
-                        f += wf[p];
-                        t += wt[p];
-                    }
-                    vs[l] += (fs[l] + f) * half_dt_m;
-                    ws[l] += (ts[l] + t) * half_dt_i;
-                    fs[l] = f;
-                    ts[l] = t;
-                    if let Some(kappa) = kappa {
-                        // §7: v ← (1−κ)v, ω ← (1−κ)ω; the removed energy is booked.
-                        let before = 0.5 * (m * vs[l].norm2() + inertia * ws[l].norm2());
-                        vs[l] = vs[l] * (1.0 - kappa);
-                        ws[l] = ws[l] * (1.0 - kappa);
-                        removed += before - 0.5 * (m * vs[l].norm2() + inertia * ws[l].norm2());
-                    }
+        let (vs, ws) = (Chunks::new(&mut self.vel, CHUNK), Chunks::new(&mut self.omega, CHUNK));
+        let (fs, ts) = (Chunks::new(&mut self.force, CHUNK), Chunks::new(&mut self.torque, CHUNK));
+        let viscous: f64 = par_map(self.team.as_ref(), vs.count(), |ci| {
+            // SAFETY: each chunk index once per pass.
+            let (vs, ws, fs, ts) = unsafe { (vs.get(ci), ws.get(ci), fs.get(ci), ts.get(ci)) };
+            let mut removed = 0.0;
+            for l in 0..vs.len() {
+                let p = ci * CHUNK + l;
+                let (mut f, mut t) = Self::gather_one(adj, out, p);
+                if !wf.is_empty() {
+                    f += wf[p];
+                    t += wt[p];
                 }
-                removed
-            })
-            .collect::<Vec<f64>>()
-            .into_iter()
-            .sum();
+                vs[l] += (fs[l] + f) * half_dt_m;
+                ws[l] += (ts[l] + t) * half_dt_i;
+                fs[l] = f;
+                ts[l] = t;
+                if let Some(kappa) = kappa {
+                    // §7: v ← (1−κ)v, ω ← (1−κ)ω; the removed energy is booked.
+                    let before = 0.5 * (m * vs[l].norm2() + inertia * ws[l].norm2());
+                    vs[l] = vs[l] * (1.0 - kappa);
+                    ws[l] = ws[l] * (1.0 - kappa);
+                    removed += before - 0.5 * (m * vs[l].norm2() + inertia * ws[l].norm2());
+                }
+            }
+            removed
+        })
+        .into_iter()
+        .sum();
         self.diss.viscous += viscous;
         Ok(())
     }

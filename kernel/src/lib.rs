@@ -22,6 +22,7 @@ pub mod rng;
 pub mod scene;
 pub mod simd;
 pub mod start;
+pub mod team;
 pub mod threshold;
 
 pub use backend::Backend;

@@ -56,6 +56,12 @@ pub enum Which {
         /// buy, side by side.
         #[arg(long, value_delimiter = ',')]
         simd: Vec<String>,
+        /// The threads the passes run on at more than one thread, each measured in the
+        /// same rounds: `team` (threads of the simulation's own that spin between passes,
+        /// `kernel::team`; what `collide`, `simulate` and workers use) and `rayon` (the
+        /// shared pool, whose idle threads sleep between passes).
+        #[arg(long, value_delimiter = ',', default_values_t = vec!["team".to_string(), "rayon".to_string()])]
+        pools: Vec<String>,
         /// cpu (the thread counts above, beside LAMMPS) or gpu (every precision mode
         /// the adapter supports, at each of `--monomers`).
         #[arg(long, default_value = "cpu", value_parser = ["cpu", "gpu"])]
@@ -351,6 +357,7 @@ fn time_steps(scene: &Scene, threads: Option<usize>, warmup: u64, steps: u64) ->
 
 #[derive(Serialize)]
 struct KernelRow {
+    code: String,
     backend: &'static str,
     threads: usize,
     monomers: usize,
@@ -408,8 +415,30 @@ pub fn run(which: Which) -> Result<()> {
             repeat,
             no_collision,
             simd,
+            pools,
             ..
         } => {
+            if let Some(p) = pools.iter().find(|p| !["team", "rayon"].contains(&p.as_str())) {
+                anyhow::bail!("--pools: {p:?} is not team or rayon");
+            }
+            if pools.is_empty() {
+                anyhow::bail!("--pools takes team, rayon or both");
+            }
+            // Each measured configuration: threads and, above one thread, the pool.
+            let configs: Vec<(usize, &str)> = threads
+                .iter()
+                .flat_map(|&t| {
+                    let kinds: Vec<&str> = if t == 1 { vec![""] } else { pools.iter().map(|p| p.as_str()).collect() };
+                    kinds.into_iter().map(move |k| (t, k))
+                })
+                .collect();
+            let label = |t: usize, pool: &str| {
+                if pool.is_empty() {
+                    format!("{t} thread(s)")
+                } else {
+                    format!("{t} thread(s), {pool}")
+                }
+            };
             use kernel::simd::{self as ks, SimdPath};
             let default_path = ks::default_path();
             eprintln!("CPU contact pass: {} (BOUNCEMAP_SIMD forces another)", default_path.name());
@@ -420,28 +449,32 @@ pub fn run(which: Which) -> Result<()> {
             };
             let mut path_samples: Vec<Vec<f64>> = vec![Vec::new(); paths.len()];
             let scene = ball_scene(radius_cells, kernel::scene::default_effects());
-            let mut samples: Vec<Vec<f64>> = vec![Vec::new(); threads.len()];
+            let mut samples: Vec<Vec<f64>> = vec![Vec::new(); configs.len()];
             let mut monomers = 0;
             let mut lammps = None;
             // The collision: built once, run from its touch (`collision_at_touch`).
             let collision = if no_collision { None } else { Some(collision_at_touch()?) };
-            let mut coll_samples: Vec<Vec<f64>> = vec![Vec::new(); threads.len()];
+            let mut coll_samples: Vec<Vec<f64>> = vec![Vec::new(); configs.len()];
             let mut memory: Vec<(&str, usize, f64)> = Vec::new();
+            let dedicated = kernel::team::dedicated();
             for round in 0..repeat.max(1) {
-                for (k, &t) in threads.iter().enumerate() {
+                for (k, &(t, pool)) in configs.iter().enumerate() {
+                    kernel::team::dedicate_threads(pool == "team");
                     let (sps, n) = time_steps(&scene, Some(t), warmup, steps)?;
                     monomers = n;
-                    eprintln!("round {round}: bouncemap cpu, {t} thread(s): {:.3e} monomer-steps/s", sps * n as f64);
+                    let what = label(t, pool);
+                    eprintln!("round {round}: bouncemap cpu, {what}: {:.3e} monomer-steps/s", sps * n as f64);
                     samples[k].push(sps * n as f64);
                     if let Some(state) = &collision {
                         let (sps_c, nc) = time_steps(state, Some(t), 0, steps)?;
                         eprintln!(
-                            "round {round}: collision (two 30 µm CPE φ 0.5 at 1 m/s, from touch), {t} thread(s): {:.3e} monomer-steps/s",
+                            "round {round}: collision (two 30 µm CPE φ 0.5 at 1 m/s, from touch), {what}: {:.3e} monomer-steps/s",
                             sps_c * nc as f64
                         );
                         coll_samples[k].push(sps_c * nc as f64);
                     }
                 }
+                kernel::team::dedicate_threads(dedicated);
                 for (k, &p) in paths.iter().enumerate() {
                     ks::set_default(p)?;
                     let timed = time_steps(&scene, Some(1), warmup, steps);
@@ -472,15 +505,15 @@ pub fn run(which: Which) -> Result<()> {
                 }
             }
             let mut rows = Vec::new();
-            for (k, &t) in threads.iter().enumerate() {
+            for (k, &(t, pool)) in configs.iter().enumerate() {
                 let (best, median) = best_and_median(&samples[k]);
-                rows.push((format!("bouncemap cpu, {t} thread(s)"), t, monomers, best, median));
+                rows.push((format!("bouncemap cpu, {}", label(t, pool)), t, monomers, best, median));
             }
             if let Some(state) = &collision {
-                for (k, &t) in threads.iter().enumerate() {
+                for (k, &(t, pool)) in configs.iter().enumerate() {
                     let (best, median) = best_and_median(&coll_samples[k]);
                     let n = state.particles.positions_m.len();
-                    rows.push((format!("bouncemap cpu, collision from touch, {t} thread(s)"), t, n, best, median));
+                    rows.push((format!("bouncemap cpu, collision from touch, {}", label(t, pool)), t, n, best, median));
                 }
             }
             if let Some((v, atoms, _)) = lammps {
@@ -518,6 +551,7 @@ pub fn run(which: Which) -> Result<()> {
             let json: Vec<KernelRow> = rows
                 .iter()
                 .map(|(name, t, n, _, median)| KernelRow {
+                    code: name.clone(),
                     backend: if name.starts_with("LAMMPS") { "lammps" } else { "cpu" },
                     threads: *t,
                     monomers: *n,
