@@ -16,9 +16,11 @@
 //! workers. At most one team exists per process; a simulation that finds it taken uses
 //! rayon.
 
+use std::any::Any;
 use std::marker::PhantomData;
+use std::panic::{catch_unwind, resume_unwind, AssertUnwindSafe};
 use std::sync::atomic::{AtomicBool, AtomicPtr, AtomicU64, AtomicUsize, Ordering::*};
-use std::sync::{Arc, OnceLock};
+use std::sync::{Arc, Mutex, OnceLock};
 use std::time::{Duration, Instant};
 
 /// How long a helper spins for the next pass before it parks.
@@ -56,6 +58,10 @@ struct Shared {
     job: AtomicPtr<()>,
     sleepers: AtomicUsize,
     quit: AtomicBool,
+    /// The first panic of a pass's chunk, raised again by `run` once every chunk is done
+    /// (a helper that died would leave the pass waiting, a caller that unwound early
+    /// would leave the helpers with a dangling job).
+    panic: Mutex<Option<Box<dyn Any + Send>>>,
 }
 
 /// The threads of a team (the caller of `run` is one more).
@@ -79,6 +85,7 @@ impl Team {
             job: AtomicPtr::new(std::ptr::null_mut()),
             sleepers: AtomicUsize::new(0),
             quit: AtomicBool::new(false),
+            panic: Mutex::new(None),
         });
         let helpers = (1..threads)
             .map(|k| {
@@ -124,6 +131,9 @@ impl Team {
         while s.finished.load(Acquire) < count {
             std::hint::spin_loop();
         }
+        if let Some(p) = s.panic.lock().unwrap_or_else(|e| e.into_inner()).take() {
+            resume_unwind(p);
+        }
     }
 
     /// `f(i)` for every i in 0..count, the results in index order.
@@ -152,7 +162,9 @@ fn take_chunks(s: &Shared, me: usize, run: &mut dyn FnMut(usize)) {
             }
             let (next, i) = if k == me { ((front + 1) << 32 | end, front) } else { (front << 32 | (end - 1), end - 1) };
             if share.compare_exchange_weak(v, next, AcqRel, Acquire).is_ok() {
-                run(i as usize);
+                if let Err(p) = catch_unwind(AssertUnwindSafe(|| run(i as usize))) {
+                    s.panic.lock().unwrap_or_else(|e| e.into_inner()).get_or_insert(p);
+                }
                 s.finished.fetch_add(1, Release);
             }
         }
@@ -278,6 +290,18 @@ mod tests {
             }
         });
         assert_eq!(data, (1..1001).collect::<Vec<_>>());
+        // A chunk that panics (on whichever thread) fails the pass on the caller, after
+        // every other chunk ran; the team goes on.
+        let ran = AtomicUsize::new(0);
+        let r = catch_unwind(AssertUnwindSafe(|| {
+            team.run(50, &|i| {
+                ran.fetch_add(1, Relaxed);
+                assert!(i != 7, "chunk 7");
+            })
+        }));
+        assert!(r.is_err(), "the panic reached the caller");
+        assert_eq!(ran.load(Relaxed), 50);
+        assert_eq!(team.map(10, |i| i + 1), (1..11).collect::<Vec<_>>());
         drop(team);
         assert!(Team::take(2).is_some(), "given back on drop");
     }
