@@ -238,9 +238,10 @@ fn sc_recipe(diameter_um: f64, phi: f64, seed: u64) -> kernel::aggregate::recipe
 /// of the sphere the cut would give, reaches the target (to the one-chunk overshoot,
 /// < 0.01), and after relaxation and the walls' removal the cut aggregate has it within
 /// 0.01 — no elastic expansion. (Held for the builds below; the rim makes a small cut's
-/// φ by any radius move by up to 0.025 at 10 µm in `bench structure`, docs/aggregates.md.) The cut sphere is one body, every monomer touches
-/// another, and, simulated alone from rest for 6 µs, it neither expands nor falls apart.
-/// `generate` reports each stage.
+/// φ by any radius move by up to 0.025 at 10 µm in `bench structure`,
+/// docs/aggregates.md.) The cut sphere is one body, every monomer touches another, and,
+/// simulated alone from rest for 6 µs, it neither expands nor falls apart. `generate`
+/// reports each stage.
 fn check_static_compaction(diameter_um: f64, phi: f64, def: wire::PhiDefinition) {
     check_static_compaction_on(&kernel::Backend::Cpu, diameter_um, phi, def);
 }
