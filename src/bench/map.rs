@@ -46,7 +46,7 @@ pub fn run(kind: &str, diameter_um: f64, phis: &[f64], vs: &[f64], out_prefix: &
         };
         let (a, b) = (make(1)?, make(2)?);
         // The column's φ by centres too (the paper's), for the second figure.
-        let by = |d| 0.5 * (a.structure().filling_factor_by(d) + b.structure().filling_factor_by(d));
+        let by = |d| 0.5 * (a.filling_factor_by(d) + b.filling_factor_by(d));
         measured.push(by(wire::PhiDefinition::Centres));
         for &v in vs {
             let spec = CollisionSpec::head_on(v);

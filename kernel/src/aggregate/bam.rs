@@ -308,7 +308,7 @@ pub fn search_probabilities(
     let probe = diameter_m.min(probe_diameter_m);
     let phi_of = |s: f64| {
         let params = BamParams { p1: s.min(1.0), p2: (s - 1.0).max(0.0), migration, diameter_m: probe, seed };
-        generate(r, d_eq, params).0.structure().filling_factor_by(def)
+        generate(r, d_eq, params).0.filling_factor_by(def)
     };
     let (lo_phi, hi_phi) = (phi_of(0.0), phi_of(2.0));
     if !(lo_phi..=hi_phi).contains(&phi) {

@@ -75,7 +75,7 @@ pub fn generate_by(
         let mut best: Option<(f64, Aggregate, usize, usize)> = None;
         for _ in 0..6 {
             let (a, n_out, lost) = extract(keep_count);
-            let got = a.structure().filling_factor_by(def);
+            let got = a.filling_factor_by(def);
             let err = (got - phi).abs();
             if best.as_ref().is_none_or(|b| err < b.0) {
                 best = Some((err, a, n_out, lost));

@@ -78,12 +78,37 @@ impl Aggregate {
         c / self.positions.len().max(1) as f64
     }
 
+    /// The outer radius (the farthest centre from the centre of mass, plus r) and the
+    /// radius of gyration of the centres.
+    fn radii(&self) -> (f64, f64) {
+        let n = self.len();
+        let c = self.center_of_mass();
+        let outer = self.positions.iter().map(|p| (*p - c).norm()).fold(0.0, f64::max) + self.monomer_radius_m;
+        let rg = (self.positions.iter().map(|p| (*p - c).norm2()).sum::<f64>() / n.max(1) as f64).sqrt();
+        (outer, rg)
+    }
+
+    /// φ by `def` from the radii (`Structure`'s definitions).
+    fn filling_factor_from(&self, (outer, rg): (f64, f64), def: wire::PhiDefinition) -> f64 {
+        let (n, r) = (self.len(), self.monomer_radius_m);
+        let vol_ratio = |radius: f64| n as f64 * (r / radius).powi(3);
+        match def {
+            wire::PhiDefinition::Outer if n > 0 => vol_ratio(outer),
+            wire::PhiDefinition::Gyration if rg > 0.0 => vol_ratio((5.0f64 / 3.0).sqrt() * rg),
+            wire::PhiDefinition::Centres if outer > r => vol_ratio(outer - r),
+            _ => 0.0,
+        }
+    }
+
+    /// φ by `def`, as `structure` gives it, without the contact analysis.
+    pub fn filling_factor_by(&self, def: wire::PhiDefinition) -> f64 {
+        self.filling_factor_from(self.radii(), def)
+    }
+
     pub fn structure(&self) -> Structure {
         let n = self.len();
-        let r = self.monomer_radius_m;
-        let c = self.center_of_mass();
-        let outer = self.positions.iter().map(|p| (*p - c).norm()).fold(0.0, f64::max) + r;
-        let rg = (self.positions.iter().map(|p| (*p - c).norm2()).sum::<f64>() / n.max(1) as f64).sqrt();
+        let radii = self.radii();
+        let (outer, rg) = radii;
         let mut degree = vec![0usize; n];
         for &(i, j) in &self.contacts {
             degree[i as usize] += 1;
@@ -94,12 +119,12 @@ impl Aggregate {
         for &d in &degree {
             hist[d] += 1;
         }
-        let vol_ratio = |radius: f64| n as f64 * (r / radius).powi(3);
+        let phi = |def| self.filling_factor_from(radii, def);
         Structure {
             monomers: n,
-            filling_factor: if n > 0 { vol_ratio(outer) } else { 0.0 },
-            filling_factor_gyration: if rg > 0.0 { vol_ratio((5.0f64 / 3.0).sqrt() * rg) } else { 0.0 },
-            filling_factor_centres: if outer > r { vol_ratio(outer - r) } else { 0.0 },
+            filling_factor: phi(wire::PhiDefinition::Outer),
+            filling_factor_gyration: phi(wire::PhiDefinition::Gyration),
+            filling_factor_centres: phi(wire::PhiDefinition::Centres),
             coordination_number: if n > 0 { 2.0 * self.contacts.len() as f64 / n as f64 } else { 0.0 },
             coordination_histogram: hist,
             outer_radius_m: outer,

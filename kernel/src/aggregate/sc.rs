@@ -126,50 +126,10 @@ pub fn core_filling_factor(positions: &[V3], r: f64, centre: V3, big: f64) -> f6
 /// (`wire::limits::sc_filling_factor_range`, the sweep's check too).
 pub use wire::limits::sc_filling_factor_range as filling_factor_range;
 
-/// The sphere of radius `big` about `centre` cut out of a snapshot: every monomer whose
-/// centre lies within it, with its contacts.
-fn cut(snap: crate::engine::Snapshot, r: f64, centre: V3, big: f64) -> Aggregate {
-    let contacts = snap.pairs.into_iter().map(|(i, j)| (i as u32, j as u32)).collect();
-    let mut agg = Aggregate {
-        monomer_radius_m: r,
-        positions: snap.pos,
-        contacts,
-        provenance: Provenance {
-            method: "sc".into(),
-            seed: 0,
-            diameter_um: 2e6 * big,
-            parameters: serde_json::Value::Null,
-        },
-    };
-    let keep: Vec<bool> = agg.positions.iter().map(|p| (*p - centre).norm() <= big).collect();
-    agg.keep(&keep);
-    agg
-}
-
 /// A cut that loses more than a quarter of its monomers to pieces not connected to the
 /// largest is no longer the sphere asked for (`Compaction::run` refuses it).
 fn falls_apart(count: usize, disconnected: usize) -> bool {
     4 * disconnected > count
-}
-
-/// What a check measures: φ of the sphere the cut would give now, by `def` (its largest
-/// piece, as the cut keeps; the whole sphere while that piece is not three quarters of
-/// it, as in a loose cake before compaction, where the largest piece may be a few
-/// monomers and its φ meaningless), and φ_core.
-fn measure(
-    sim: &mut dyn Engine,
-    r: f64,
-    centre: V3,
-    big: f64,
-    def: wire::PhiDefinition,
-) -> Result<(f64, f64), KernelError> {
-    let snap = sim.snapshot()?;
-    let core = core_filling_factor(&snap.pos, r, centre, big);
-    let whole = cut(snap, r, centre, big);
-    let mut largest = whole.clone();
-    let disconnected = largest.keep_largest_component();
-    let agg = if falls_apart(whole.len(), disconnected) { &whole } else { &largest };
-    Ok((agg.structure().filling_factor_by(def), core))
 }
 
 /// Walls 0/1: x low/high, 2/3: y, 4/5: z (floor, lid); normals point inwards.
@@ -295,6 +255,41 @@ pub struct Target {
 }
 
 impl Target {
+    /// The sphere of diameter D about `centre` cut out of a snapshot: every monomer whose
+    /// centre lies within it, with its contacts.
+    fn cut(&self, snap: crate::engine::Snapshot, centre: V3) -> Aggregate {
+        let big = 0.5 * self.diameter_m;
+        let contacts = snap.pairs.into_iter().map(|(i, j)| (i as u32, j as u32)).collect();
+        let mut agg = Aggregate {
+            monomer_radius_m: self.monomer_radius_m,
+            positions: snap.pos,
+            contacts,
+            provenance: Provenance {
+                method: "sc".into(),
+                seed: self.seed,
+                diameter_um: self.diameter_m * 1e6,
+                parameters: serde_json::Value::Null,
+            },
+        };
+        let keep: Vec<bool> = agg.positions.iter().map(|p| (*p - centre).norm() <= big).collect();
+        agg.keep(&keep);
+        agg
+    }
+
+    /// What a check measures: φ of the sphere the cut would give now, by the target's
+    /// definition (its largest piece, as the cut keeps; the whole sphere while that piece
+    /// is not three quarters of it, as in a loose cake before compaction, where the
+    /// largest piece may be a few monomers and its φ meaningless), and φ_core.
+    fn measure(&self, sim: &mut dyn Engine, centre: V3) -> Result<(f64, f64), KernelError> {
+        let snap = sim.snapshot()?;
+        let core = core_filling_factor(&snap.pos, self.monomer_radius_m, centre, 0.5 * self.diameter_m);
+        let whole = self.cut(snap, centre);
+        let mut largest = whole.clone();
+        let disconnected = largest.keep_largest_component();
+        let agg = if falls_apart(whole.len(), disconnected) { &whole } else { &largest };
+        Ok((agg.filling_factor_by(self.filling_factor_definition), core))
+    }
+
     /// Whether this is the build a recipe asks for (the worker resumes a claim's
     /// checkpoint only then).
     pub fn is_of(&self, recipe: &wire::Recipe) -> bool {
@@ -352,7 +347,6 @@ impl Compaction {
         def: wire::PhiDefinition,
         seed: u64,
     ) -> Result<Compaction, KernelError> {
-        let big = 0.5 * diameter_m;
         let l1 = diameter_m + 4.0 * r;
         // The cake's side is set by the density it is compacted to (φ_core).
         let core_target = target * MIN_FILLING_FACTOR / filling_factor_range(diameter_m, r, def).0;
@@ -371,7 +365,15 @@ impl Compaction {
         scene.walls = box_walls(l0, l0);
         let mut sim = backend.create(&scene)?;
         let (centre, _) = box_geometry(sim.as_ref());
-        let (phi, rbd_core) = measure(sim.as_mut(), r, centre, big, def)?;
+        let target = Target {
+            monomer_radius_m: r,
+            equilibrium_distance_m: d_eq,
+            diameter_m,
+            filling_factor: target,
+            filling_factor_definition: def,
+            seed,
+        };
+        let (phi, rbd_core) = target.measure(sim.as_mut(), centre)?;
         set_walls_moving(sim.as_mut(), WALL_SPEED_M_S)?;
         let books = Books {
             stage: Stage::Compaction,
@@ -395,14 +397,6 @@ impl Compaction {
             rbd_filling_factor_core: rbd_core,
             cake_monomers: n,
             cake_side_m: l0,
-        };
-        let target = Target {
-            monomer_radius_m: r,
-            equilibrium_distance_m: d_eq,
-            diameter_m,
-            filling_factor: target,
-            filling_factor_definition: def,
-            seed,
         };
         Ok(Compaction { target, books, sim, template: scene })
     }
@@ -459,7 +453,7 @@ impl Compaction {
                 b.steps_compaction += CHUNK_STEPS;
                 let (c, gap) = box_geometry(sim);
                 b.centre = c.to_array();
-                (b.phi, b.phi_core) = measure(sim, r, c, big, def)?;
+                (b.phi, b.phi_core) = t.measure(sim, c)?;
                 b.kinetic_energy_per_monomer_j = e;
                 let refuse = |why: String| {
                     Err(KernelError::invalid(
@@ -508,7 +502,7 @@ impl Compaction {
                 b.pressed = pressed;
                 b.kinetic_energy_per_monomer_j = e;
                 if b.steps_relaxation.is_multiple_of(CHUNK_STEPS) {
-                    let phis = measure(sim, r, centre, big, def)?;
+                    let phis = t.measure(sim, centre)?;
                     report(progress, sim, Stage::Relaxation, b.steps_relaxation, phis, (target, def), e)?;
                 }
             }
@@ -517,7 +511,7 @@ impl Compaction {
                 sim.set_wall_velocity(k, V3::ZERO)?;
             }
             b.gap_relaxed = box_geometry(sim).1;
-            (b.relaxed, b.relaxed_core) = measure(sim, r, centre, big, def)?;
+            (b.relaxed, b.relaxed_core) = t.measure(sim, centre)?;
             // 4. release: rest until the kinetic energy per monomer is below REST_J (at
             // most RELEASE_MAX_STEPS)
             sim.remove_walls()?;
@@ -532,7 +526,7 @@ impl Compaction {
             let e = run_chunk(sim, CHUNK_STEPS)?;
             b.steps_release += CHUNK_STEPS;
             b.kinetic_energy_per_monomer_j = e;
-            (b.phi, b.phi_core) = measure(sim, r, centre, big, def)?;
+            (b.phi, b.phi_core) = t.measure(sim, centre)?;
             report(progress, sim, Stage::Release, b.steps_release, (b.phi, b.phi_core), (target, def), e)?;
         }
         let info = sim.info();
@@ -540,9 +534,7 @@ impl Compaction {
         let released_core = core_filling_factor(&last.pos, r, centre, big);
 
         // 5. cut
-        let mut agg = cut(last, r, centre, big);
-        agg.provenance.seed = t.seed;
-        agg.provenance.diameter_um = t.diameter_m * 1e6;
+        let mut agg = t.cut(last, centre);
         let count = agg.len();
         let disconnected = agg.keep_largest_component();
         // A loose cake cut small falls apart: its rim pieces hang together only through
@@ -558,7 +550,7 @@ impl Compaction {
             ));
         }
         agg.center();
-        let released = agg.structure().filling_factor_by(def);
+        let released = agg.filling_factor_by(def);
         agg.provenance.parameters = serde_json::json!({
             "filling_factor_target": target,
             "filling_factor_definition": def,
