@@ -34,6 +34,11 @@ use rayon::prelude::*;
 pub(crate) const EMPTY: u32 = u32::MAX;
 /// Set in a slot entry when the particle is the j (higher-index) side of the contact.
 const SIDE_J: u32 = 1 << 31;
+/// Contacts per parallel work item of the contact pass.
+const CONTACT_CHUNK: usize = 2048;
+/// Particles per parallel work item. Fixed, so that sums do not depend on threads.
+const CHUNK: usize = 256;
+
 /// `f(i)` for each chunk i in 0..count, on the simulation's team where it has one, else
 /// on rayon's pool; the results in chunk order (sums over them do not depend on the
 /// threads). Each index runs once, which is what `Chunks::get` needs.
@@ -43,11 +48,6 @@ fn par_map<R: Send + Sync>(team: Option<&Team>, count: usize, f: impl Fn(usize) 
         None => (0..count).into_par_iter().map(f).collect(),
     }
 }
-
-/// Contacts per parallel work item of the contact pass.
-const CONTACT_CHUNK: usize = 2048;
-/// Particles per parallel work item. Fixed, so that sums do not depend on threads.
-const CHUNK: usize = 256;
 
 #[derive(Default)]
 struct ChunkSums {

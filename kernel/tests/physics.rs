@@ -230,14 +230,7 @@ fn same_input_same_bits_any_thread_count() {
             let mut sim = CpuSim::new(&scene).unwrap();
             assert!(sim.len() > 1000, "needs several chunks");
             let out = sim.run(300, 50, |_| {}).unwrap();
-            let bits: Vec<u64> = sim
-                .positions()
-                .iter()
-                .chain(sim.velocities())
-                .chain(sim.angular_velocities())
-                .flat_map(|v| [v.x.to_bits(), v.y.to_bits(), v.z.to_bits()])
-                .collect();
-            (bits, out.ledger.iter().map(|r| r.e_total.to_bits()).collect::<Vec<_>>())
+            state_bits(&sim, &out.ledger)
         })
     };
     let one = run(1);

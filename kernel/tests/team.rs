@@ -4,7 +4,7 @@
 
 mod common;
 
-use common::{agitated_ball, full_model};
+use common::{agitated_ball, full_model, state_bits};
 use kernel::CpuSim;
 
 /// An agitated ball (contacts form and break, so the serial parts between the passes
@@ -23,21 +23,13 @@ fn a_team_gives_the_bits_of_rayon() {
             let out = sim.run(300, 50, |_| {}).unwrap();
             let want = if team && threads > 1 { Some(threads) } else { None };
             assert_eq!(sim.team_threads(), want, "{threads} threads, team {team}");
-            let bits: Vec<u64> = sim
-                .positions()
-                .iter()
-                .chain(sim.velocities())
-                .chain(sim.angular_velocities())
-                .flat_map(|v| [v.x.to_bits(), v.y.to_bits(), v.z.to_bits()])
-                .collect();
-            let diss = out.ledger.last().unwrap().diss_contact;
-            (bits, out.ledger.iter().map(|r| r.e_total.to_bits()).collect::<Vec<_>>(), diss)
+            (state_bits(&sim, &out.ledger), out.ledger.last().unwrap().diss_contact)
         });
         kernel::team::dedicate_threads(false);
         out
     };
     let one = run(1, false);
-    assert!(one.2 != 0.0, "no contact broke or formed: the serial parts did not run");
+    assert!(one.1 != 0.0, "no contact broke or formed: the serial parts did not run");
     assert!(one == run(2, false), "rayon: 1 and 2 threads differ");
     assert!(one == run(2, true), "a team of 2 differs from rayon");
     assert!(one == run(3, true), "a team of 3 differs from rayon");

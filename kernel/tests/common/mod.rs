@@ -90,3 +90,16 @@ pub fn lavapipe_inline() {
         }
     });
 }
+
+/// The bits of a simulation's positions, velocities and angular velocities, and of every
+/// ledger row's E_total of a run: what "the same bits" compares.
+pub fn state_bits(sim: &CpuSim, ledger: &[kernel::LedgerRow]) -> (Vec<u64>, Vec<u64>) {
+    let bits = sim
+        .positions()
+        .iter()
+        .chain(sim.velocities())
+        .chain(sim.angular_velocities())
+        .flat_map(|v| [v.x.to_bits(), v.y.to_bits(), v.z.to_bits()])
+        .collect();
+    (bits, ledger.iter().map(|r| r.e_total.to_bits()).collect())
+}
