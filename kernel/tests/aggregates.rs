@@ -236,10 +236,11 @@ fn sc_recipe(diameter_um: f64, phi: f64, seed: u64) -> kernel::aggregate::recipe
 
 /// Static compaction (paper §3.3): the compacted cake's φ by the recipe's definition,
 /// of the sphere the cut would give, reaches the target (to the one-chunk overshoot,
-/// < 0.01), and after relaxation and the walls' removal the cut aggregate has it within
-/// 0.01 — no elastic expansion. (Held for the builds below; the rim makes a small cut's
-/// φ by any radius move by up to 0.025 at 10 µm in `bench structure`,
-/// docs/aggregates.md.) The cut sphere is one body, every monomer touches another, and,
+/// < 0.01), and after relaxation and the walls' removal the cut aggregate (the sphere,
+/// of those about points within r of the box centre, nearest the target) has it within
+/// 0.01, and φ_core has not moved by more — no elastic expansion. (Held for the builds
+/// below; `bench structure` met one 10 µm target only to 0.021, the compaction having
+/// gone too far: docs/aggregates.md.) The cut sphere is one body, every monomer touches another, and,
 /// simulated alone from rest for 6 µs, it neither expands nor falls apart. `generate`
 /// reports each stage.
 fn check_static_compaction(diameter_um: f64, phi: f64, def: wire::PhiDefinition) {
@@ -276,6 +277,13 @@ fn check_static_compaction_on(
     assert!(compacted >= phi && compacted < phi + 0.01, "compacted to {compacted}");
     assert!((released - phi).abs() <= 0.01, "released at {released}, target {phi}");
     assert!((released - compacted).abs() <= 0.01, "expanded from {compacted} to {released}");
+    // No elastic expansion of the material itself: φ_core, the monomers' volume inside the
+    // sphere about the box centre, which does not move with the rim the cut holds
+    // (measured: within 0.005 from compaction to release on the CPU and every GPU mode).
+    let (core_compacted, core_released) = (get("filling_factor_core_compacted"), get("filling_factor_core_released"));
+    assert!((core_released - core_compacted).abs() <= 0.01, "φ_core {core_compacted} -> {core_released}");
+    let offset = p["cut_offset_m"].as_array().expect("the cut's offset");
+    assert!(offset.iter().all(|x| x.as_f64().unwrap().abs() <= agg.monomer_radius_m), "cut at {offset:?}");
     assert!(get("rbd_filling_factor") < 0.2, "the cake starts as RBD");
     let s = agg.structure();
     assert_eq!(s.filling_factor_by(def), released, "the provenance's φ is the aggregate's");
@@ -309,19 +317,19 @@ fn check_static_compaction_on(
     agg
 }
 
-/// Static compaction on the GPU backend (issue 18), full size, in f64 and f32: the same
-/// structure tests as on the CPU, and the provenance names the engine. About 6.5 min
-/// per mode on lavapipe (195,000 steps of a 429-monomer cake): `BOUNCEMAP_LONG=1`; CI
-/// runs the first stage against the CPU's (next test).
+/// Static compaction on the GPU backend (issue 18), full size, in every mode: the same
+/// structure tests as on the CPU, and the provenance names the engine. About 5.5 min
+/// per mode on lavapipe (190,000–230,000 steps of a 387-monomer cake):
+/// `BOUNCEMAP_LONG=1`; CI runs the first stage against the CPU's (next test).
 #[test]
 fn static_compaction_on_the_gpu_meets_the_cpu_structure_tests() {
     use kernel::gpu::Precision;
     if std::env::var("BOUNCEMAP_LONG").is_err() {
-        eprintln!("skipped: set BOUNCEMAP_LONG=1 (about 13 minutes on lavapipe)");
+        eprintln!("skipped: set BOUNCEMAP_LONG=1 (about 17 minutes on lavapipe)");
         return;
     }
     let gpu = open_gpu();
-    for precision in [Precision::F64, Precision::F32].into_iter().filter(|p| gpu.supports(*p)) {
+    for precision in Precision::ALL.into_iter().filter(|p| gpu.supports(*p)) {
         let t0 = std::time::Instant::now();
         let backend = kernel::Backend::Gpu { gpu: gpu.clone(), precision };
         let agg = check_static_compaction_on(&backend, 6.0, 0.5, GYRATION);
@@ -414,10 +422,11 @@ fn static_compaction_at_05_keeps_its_filling_factor_and_resumes_bit_for_bit() {
 /// Static compaction targets the definition it is given (issue 16): by the outer radius
 /// the cut aggregate has the target's outer φ, while its material is much denser (the
 /// rough rim: φ_core ≈ φ_outer ((R + r)/R)³, 1.42× at 10 µm), and it meets the same
-/// structure tests. At 10 µm (283 monomers; about 90 s): at 6 µm the outer φ of 64
-/// monomers, set by the farthest one, fell by 0.03 in the relaxation (measured
-/// 0.3036 → 0.2719 while φ_core moved 0.547 → 0.543), more than the 0.01 held here;
-/// at 10 µm it fell 0.3509 → 0.3425.
+/// structure tests. At 10 µm (286 monomers; about 90 s). The outer φ of a small cut is
+/// set by its farthest monomer: between the end of the compaction and the release the
+/// sphere about the box centre fell 0.3509 → 0.3425 here (0.3036 → 0.2719 at 6 µm,
+/// while φ_core moved 0.547 → 0.543); the final cut, the nearest of the shifted
+/// spheres, has 0.3501 (0.3006 at 6 µm).
 #[test]
 fn static_compaction_by_the_outer_radius_hits_the_outer_filling_factor() {
     let agg = check_static_compaction_on(&kernel::Backend::Cpu, 10.0, 0.35, wire::PhiDefinition::Outer);

@@ -26,9 +26,17 @@
 //!    so that a cake that still expands does it here, where it is measured, not in a
 //!    collision.
 //! 5. **Cut**: every monomer whose centre lies within D/2 of the centre is kept, with
-//!    its contacts; what is not connected to the largest piece is dropped. If that is
-//!    more than a quarter of the cut (a small sphere of a loose cake), the build is
-//!    refused, naming `diameter_um`.
+//!    its contacts; what is not connected to the largest piece is dropped. The centre is
+//!    the box centre or one of the points near it (a grid of 9³ points r/4 apart, at
+//!    most r off per axis, `CUT_CANDIDATES`): the one whose cut has the φ nearest the
+//!    target. A small sphere's φ moves with the rim it holds: between the check that
+//!    ended the compaction and the release, the cut about the box centre moved by up
+//!    to 0.025 at 6 µm on the CPU (six seeds) and by 0.05 once on the GPU (14 of 63
+//!    monomers cut off from the largest piece); the shifted spheres are other samples of
+//!    the same material, and the nearest was within 0.001 of the target in those
+//!    builds (within ±r/2 it was not always: 0.015 short in that GPU build). A cut
+//!    that loses more than a quarter of its monomers is not used; if every one does (a
+//!    small sphere of a loose cake), the build is refused, naming `diameter_um`.
 //!
 //! The target is a filling factor by the recipe's definition (`wire::PhiDefinition`:
 //! outer, centres or gyration, as `Aggregate::structure` measures them), of the sphere
@@ -125,6 +133,30 @@ pub fn core_filling_factor(positions: &[V3], r: f64, centre: V3, big: f64) -> f6
 /// The targets a recipe of diameter `diameter_m` may ask for by `def`
 /// (`wire::limits::sc_filling_factor_range`, the sweep's check too).
 pub use wire::limits::sc_filling_factor_range as filling_factor_range;
+
+/// The final cut's candidate centres: a grid of 9 × 9 × 9 points `CUT_SHIFT_R` r apart
+/// about the box centre (at most r off it per axis: the box leaves 2r between the
+/// sphere and every wall).
+pub const CUT_CANDIDATES: usize = 729;
+const CUT_SHIFT_R: f64 = 0.25;
+const CUT_SHIFT_STEPS: i32 = 4;
+
+/// The offsets of the candidate centres, the box centre first, then in a fixed order.
+fn cut_offsets(step: f64) -> impl Iterator<Item = V3> {
+    let h = CUT_SHIFT_STEPS;
+    let grid = (-h..=h).flat_map(move |i| (-h..=h).flat_map(move |j| (-h..=h).map(move |k| (i, j, k))));
+    std::iter::once((0, 0, 0))
+        .chain(grid.filter(|&c| c != (0, 0, 0)))
+        .map(move |(i, j, k)| V3::new(i as f64, j as f64, k as f64) * step)
+}
+
+/// A candidate of the final cut: the largest piece of a sphere about the box centre
+/// moved by `offset`, and how many monomers of the sphere it left out.
+struct Cut {
+    aggregate: Aggregate,
+    offset: V3,
+    disconnected: usize,
+}
 
 /// A cut that loses more than a quarter of its monomers to pieces not connected to the
 /// largest is no longer the sphere asked for (`Compaction::run` refuses it).
@@ -257,12 +289,12 @@ pub struct Target {
 impl Target {
     /// The sphere of diameter D about `centre` cut out of a snapshot: every monomer whose
     /// centre lies within it, with its contacts.
-    fn cut(&self, snap: crate::engine::Snapshot, centre: V3) -> Aggregate {
+    fn cut(&self, snap: &crate::engine::Snapshot, centre: V3) -> Aggregate {
         let big = 0.5 * self.diameter_m;
-        let contacts = snap.pairs.into_iter().map(|(i, j)| (i as u32, j as u32)).collect();
+        let contacts = snap.pairs.iter().map(|&(i, j)| (i as u32, j as u32)).collect();
         let mut agg = Aggregate {
             monomer_radius_m: self.monomer_radius_m,
-            positions: snap.pos,
+            positions: snap.pos.clone(),
             contacts,
             provenance: Provenance {
                 method: "sc".into(),
@@ -281,13 +313,38 @@ impl Target {
     /// is not three quarters of it, as in a loose cake before compaction, where the
     /// largest piece may be a few monomers and its φ meaningless), and φ_core.
     fn measure(&self, sim: &mut dyn Engine, centre: V3) -> Result<(f64, f64), KernelError> {
-        let snap = sim.snapshot()?;
+        Ok(self.measure_snapshot(&sim.snapshot()?, centre))
+    }
+
+    fn measure_snapshot(&self, snap: &crate::engine::Snapshot, centre: V3) -> (f64, f64) {
         let core = core_filling_factor(&snap.pos, self.monomer_radius_m, centre, 0.5 * self.diameter_m);
         let whole = self.cut(snap, centre);
         let mut largest = whole.clone();
         let disconnected = largest.keep_largest_component();
         let agg = if falls_apart(whole.len(), disconnected) { &whole } else { &largest };
-        Ok((agg.filling_factor_by(self.filling_factor_definition), core))
+        (agg.filling_factor_by(self.filling_factor_definition), core)
+    }
+
+    /// The final cut (stage 5): of the spheres about `centre` shifted by up to ±r per
+    /// axis (`CUT_CANDIDATES` points, `centre` first), the largest piece whose φ by the
+    /// target's definition is nearest the target (the first of equals); `None` if every
+    /// one falls apart. Why: the module's stage 5.
+    fn best_cut(&self, snap: &crate::engine::Snapshot, centre: V3) -> Option<Cut> {
+        let step = CUT_SHIFT_R * self.monomer_radius_m;
+        let mut best: Option<(f64, Cut)> = None;
+        for offset in cut_offsets(step) {
+            let mut agg = self.cut(snap, centre + offset);
+            let count = agg.len();
+            let disconnected = agg.keep_largest_component();
+            if falls_apart(count, disconnected) {
+                continue;
+            }
+            let miss = (agg.filling_factor_by(self.filling_factor_definition) - self.filling_factor).abs();
+            if best.as_ref().is_none_or(|(m, _)| miss < *m) {
+                best = Some((miss, Cut { aggregate: agg, offset, disconnected }));
+            }
+        }
+        best.map(|(_, cut)| cut)
     }
 
     /// Whether this is the build a recipe asks for (the worker resumes a claim's
@@ -533,14 +590,16 @@ impl Compaction {
         let last = sim.snapshot()?;
         let released_core = core_filling_factor(&last.pos, r, centre, big);
 
-        // 5. cut
-        let mut agg = t.cut(last, centre);
-        let count = agg.len();
-        let disconnected = agg.keep_largest_component();
-        // A loose cake cut small falls apart: its rim pieces hang together only through
-        // the material outside the sphere. Losing a few is the rim's roughness; losing more
-        // than a quarter is no longer the sphere that was asked for.
-        if falls_apart(count, disconnected) {
+        // 5. cut: of the spheres about the box centre and the points near it, the one
+        // whose φ is nearest the target
+        let centred_phi = t.measure_snapshot(&last, centre).0;
+        let Some(cut) = t.best_cut(&last, centre) else {
+            // A loose cake cut small falls apart: its rim pieces hang together only
+            // through the material outside the sphere. Losing a few is the rim's
+            // roughness; losing more than a quarter is no longer the sphere asked for.
+            let mut whole = t.cut(&last, centre);
+            let count = whole.len();
+            let disconnected = whole.keep_largest_component();
             return Err(KernelError::invalid(
                 "diameter_um",
                 format!(
@@ -548,7 +607,8 @@ impl Compaction {
                     t.diameter_m * 1e6
                 ),
             ));
-        }
+        };
+        let (mut agg, offset, disconnected) = (cut.aggregate, cut.offset, cut.disconnected);
         agg.center();
         let released = agg.filling_factor_by(def);
         agg.provenance.parameters = serde_json::json!({
@@ -580,6 +640,9 @@ impl Compaction {
             "kinetic_energy_released_j": b.kinetic_energy_per_monomer_j,
             "dt_s": sim.dt(),
             "removed_disconnected": disconnected,
+            "cut_offset_m": offset.to_array(),
+            "cut_candidates": CUT_CANDIDATES,
+            "filling_factor_released_centred_cut": centred_phi,
             "engine": info,
         });
         Ok(agg)
