@@ -290,11 +290,12 @@ fn check_static_compaction_on(
     assert_eq!(s.components, 1);
     assert_eq!(s.coordination_histogram[0], 0, "a monomer without contact");
     assert_eq!(agg.provenance.method, "sc");
-    // The cut sphere: centres within D/2, so N r³/(D/2)³ is the material's φ, less the
-    // pieces the cut severs at the rim (measured at 6 µm before SC took a definition:
-    // 0.520 for a core of 0.547, 0.256 for 0.302, where more of the loose rim falls
-    // off); more than a quarter lost is refused.
-    let (nominal, core) = (get("filling_factor_nominal"), get("filling_factor_core_released"));
+    // The cut sphere: centres within D/2, so N r³/(D/2)³ is the material's φ in that
+    // sphere (`filling_factor_core_cut`, about the chosen centre), less the pieces the
+    // cut severs at the rim (measured at 6 µm before SC took a definition: 0.520 for a
+    // core of 0.547, 0.256 for 0.302, where more of the loose rim falls off); more than
+    // a quarter lost is refused.
+    let (nominal, core) = (get("filling_factor_nominal"), get("filling_factor_core_cut"));
     assert!(nominal <= core + 0.02 && nominal > 0.7 * core, "nominal {nominal}, core {core}");
     // Alone, from rest: the aggregate holds together and keeps its size.
     let mut scene = agg.scene(0.0);

@@ -609,6 +609,7 @@ impl Compaction {
             ));
         };
         let (mut agg, offset, disconnected) = (cut.aggregate, cut.offset, cut.disconnected);
+        let cut_core = core_filling_factor(&last.pos, r, centre + offset, big);
         agg.center();
         let released = agg.filling_factor_by(def);
         agg.provenance.parameters = serde_json::json!({
@@ -620,6 +621,7 @@ impl Compaction {
             "filling_factor_core_compacted": b.compacted_core,
             "filling_factor_core_relaxed": b.relaxed_core,
             "filling_factor_core_released": released_core,
+            "filling_factor_core_cut": cut_core,
             "filling_factor_nominal": agg.len() as f64 * (r / big).powi(3),
             "rbd_filling_factor": b.rbd_filling_factor,
             "rbd_filling_factor_core": b.rbd_filling_factor_core,
