@@ -240,9 +240,9 @@ fn sc_recipe(diameter_um: f64, phi: f64, seed: u64) -> kernel::aggregate::recipe
 /// of those about points within r of the box centre, nearest the target) has it within
 /// 0.01, and φ_core has not moved by more — no elastic expansion. (Held for the builds
 /// below; `bench structure` met one 10 µm target only to 0.021, the compaction having
-/// gone too far: docs/aggregates.md.) The cut sphere is one body, every monomer touches another, and,
-/// simulated alone from rest for 6 µs, it neither expands nor falls apart. `generate`
-/// reports each stage.
+/// gone too far: docs/aggregates.md.) The cut sphere is one body, every monomer touches
+/// another, and, simulated alone from rest for 6 µs, it neither expands nor falls
+/// apart. `generate` reports each stage.
 fn check_static_compaction(diameter_um: f64, phi: f64, def: wire::PhiDefinition) {
     check_static_compaction_on(&kernel::Backend::Cpu, diameter_um, phi, def);
 }
@@ -423,11 +423,11 @@ fn static_compaction_at_05_keeps_its_filling_factor_and_resumes_bit_for_bit() {
 /// Static compaction targets the definition it is given (issue 16): by the outer radius
 /// the cut aggregate has the target's outer φ, while its material is much denser (the
 /// rough rim: φ_core ≈ φ_outer ((R + r)/R)³, 1.42× at 10 µm), and it meets the same
-/// structure tests. At 10 µm (286 monomers; about 90 s). The outer φ of a small cut is
+/// structure tests. At 10 µm (290 monomers; about 90 s). The outer φ of a small cut is
 /// set by its farthest monomer: between the end of the compaction and the release the
 /// sphere about the box centre fell 0.3509 → 0.3425 here (0.3036 → 0.2719 at 6 µm,
 /// while φ_core moved 0.547 → 0.543); the final cut, the nearest of the shifted
-/// spheres, has 0.3501 (0.3006 at 6 µm).
+/// spheres, has 0.3500 (0.3000 at 6 µm).
 #[test]
 fn static_compaction_by_the_outer_radius_hits_the_outer_filling_factor() {
     let agg = check_static_compaction_on(&kernel::Backend::Cpu, 10.0, 0.35, wire::PhiDefinition::Outer);

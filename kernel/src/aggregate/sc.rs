@@ -137,7 +137,7 @@ pub use wire::limits::sc_filling_factor_range as filling_factor_range;
 /// The final cut's candidate centres: a grid of 9 × 9 × 9 points `CUT_SHIFT_R` r apart
 /// about the box centre (at most r off it per axis: the box leaves 2r between the
 /// sphere and every wall).
-pub const CUT_CANDIDATES: usize = 729;
+pub const CUT_CANDIDATES: usize = (2 * CUT_SHIFT_STEPS as usize + 1).pow(3);
 const CUT_SHIFT_R: f64 = 0.25;
 const CUT_SHIFT_STEPS: i32 = 4;
 
@@ -588,11 +588,10 @@ impl Compaction {
         }
         let info = sim.info();
         let last = sim.snapshot()?;
-        let released_core = core_filling_factor(&last.pos, r, centre, big);
+        let (centred_phi, released_core) = t.measure_snapshot(&last, centre);
 
         // 5. cut: of the spheres about the box centre and the points near it, the one
         // whose φ is nearest the target
-        let centred_phi = t.measure_snapshot(&last, centre).0;
         let Some(cut) = t.best_cut(&last, centre) else {
             // A loose cake cut small falls apart: its rim pieces hang together only
             // through the material outside the sphere. Losing a few is the rim's
