@@ -28,9 +28,20 @@ pub struct CollideArgs {
     pub orientation: Orientation,
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// Stop at this simulated time at the latest (s); default 4 (R1 + R2)/v + 2 µs.
+    /// Stop at this simulated time at the latest (s); default 4 (R1 + R2)/v + 2 µs. A
+    /// run that reaches it before the stop rule decides is `undecided`.
     #[arg(long)]
     pub max_time_s: Option<f64>,
+    /// A fixed time step (s; at most silicate's limit): the tolerance then only flags.
+    /// Default: the largest step the error model predicts to meet the tolerance at this
+    /// speed (at most 3e-10 s), re-run at smaller steps while it misses
+    /// (docs/accuracy.md).
+    #[arg(long)]
+    pub dt_s: Option<f64>,
+    /// The largest energy-ledger error relative to the impact energy the outcome may
+    /// have; a run that cannot meet it is `inaccurate`. In (0, 1].
+    #[arg(long, default_value_t = wire::accuracy::DEFAULT_ENERGY_TOLERANCE)]
+    pub energy_tolerance: f64,
     /// Settled sticking: dissipation changed by less than this fraction of the impact
     /// energy over the window.
     #[arg(long, default_value_t = 1e-3)]
@@ -97,13 +108,32 @@ pub fn collide(a: CollideArgs) -> Result<()> {
         impact_parameter: a.impact_parameter,
         orientation: a.orientation,
         seed: a.seed,
-        gap_r: 0.1,
+        gap_r: collision::DEFAULT_GAP_R,
     };
     let mut prep = collision::prepare(&projectile, &target, &spec)?;
     let max_time_s = a.max_time_s.unwrap_or(prep.default_max_time_s());
     if !(max_time_s.is_finite() && max_time_s > 0.0) {
         bail!("--max-time-s must be > 0, got {max_time_s}");
     }
+    if !wire::accuracy::tolerance_in_range(a.energy_tolerance) {
+        bail!(
+            "--energy-tolerance must lie in (0, {}] (the largest energy error relative to the impact energy), got {}",
+            wire::accuracy::MAX_ENERGY_TOLERANCE,
+            a.energy_tolerance
+        );
+    }
+    let max_dt = wire::limits::SILICATE_MAX_DT_S;
+    if let Some(dt) = a.dt_s.filter(|dt| !(dt.is_finite() && *dt > 0.0 && *dt <= max_dt)) {
+        bail!("--dt-s must lie in (0, {max_dt:.4e}] s (0.05 of silicate's sliding-spring period), got {dt}");
+    }
+    let plan = collision::StepPlan {
+        tolerance: a.energy_tolerance,
+        fixed_dt_s: a.dt_s,
+        max_dt_s: wire::sweep::DEFAULT_DT_S,
+        max_steps: wire::sweep::DEFAULT_MAX_STEPS_PER_COLLISION,
+    };
+    let mut attempts = collision::Attempts::new(plan, a.velocity_m_s, max_time_s);
+    prep.scene.dt_s = attempts.dt_s();
     // The written scene replays the whole collision with `simulate` (to the maximum time).
     prep.scene.duration_s = max_time_s;
     prep.scene.record_every_steps = a.record_every_steps.max(1);
@@ -124,18 +154,33 @@ pub fn collide(a: CollideArgs) -> Result<()> {
     let t0 = Instant::now();
     let backend = a.backend.resolve()?;
     let record_every = a.record_every_steps.max(1);
+    let keep = if a.frames.is_some() { a.keep_frames } else { 0 };
     let (run, mut sim) = pool.install(|| -> Result<_> {
-        let mut runner = collision::CollisionRunner::new_on(&backend, &prep, &rule, &thresholds, record_every)?;
-        if a.frames.is_some() {
-            runner.keep_frames(a.keep_frames)?;
-        }
-        let mut bar = crate::progress::Progress::new(runner.max_steps(), "steps", "collide");
-        while !runner.advance(rule.check_every_steps, |_, _| {})? {
+        let mut bar = crate::progress::Progress::new(0, "steps", "collide");
+        let mut shown = (0, 0);
+        let each = |runner: &collision::CollisionRunner, at: &collision::Attempts| {
+            let run_no = at.rejected.len() + 1;
+            if shown.0 != run_no {
+                if let Some(last) = at.rejected.last() {
+                    bar.finish(format!(
+                        "collide: run {} at dt {:.2e} s missed the tolerance {:.2e} (energy error {:.3e}); again at dt {:.2e} s",
+                        run_no - 1,
+                        last.dt_s,
+                        at.plan.tolerance,
+                        last.energy_error_rel,
+                        at.dt_s()
+                    ));
+                }
+                bar = crate::progress::Progress::new(runner.max_steps(), "steps", "collide");
+                shown = (run_no, 0);
+            }
             let row = runner.last_row();
+            shown.1 = runner.step();
             bar.set(
                 runner.step(),
                 format!(
-                    "t = {:.3e} s  contacts {}  E_kin {:.3e} J  (step {} of at most {})",
+                    "run {run_no} at dt {:.2e} s: t = {:.3e} s  contacts {}  E_kin {:.3e} J  (step {} of at most {})",
+                    at.dt_s(),
                     row.time_s,
                     row.contacts,
                     row.e_kin,
@@ -143,10 +188,20 @@ pub fn collide(a: CollideArgs) -> Result<()> {
                     runner.max_steps()
                 ),
             );
-        }
-        bar.finish(format!("collide: {} steps", runner.step()));
-        Ok(runner.finish()?)
+        };
+        let r = collision::run_checked(&backend, &mut prep, &rule, &thresholds, record_every, keep, &mut attempts, each)?;
+        Ok(r)
     })?;
+    eprintln!(
+        "collide: {} steps at dt {:.2e} s{}",
+        run.steps,
+        attempts.dt_s(),
+        if attempts.rejected.is_empty() {
+            String::new()
+        } else {
+            format!(" after {} run(s) that missed the energy tolerance", attempts.rejected.len())
+        }
+    );
     let wall = t0.elapsed().as_secs_f64();
     if let (Some(p), Some(f)) = (&a.frames, &run.frames) {
         std::fs::write(p, f.encode()).with_context(|| format!("writing {}", p.display()))?;
@@ -159,7 +214,7 @@ pub fn collide(a: CollideArgs) -> Result<()> {
         collision::Provenance::of(&*sim, &projectile, &target, &spec, &rule, &thresholds, pool.current_num_threads())
             .with_recipes(projectile_recipe, target_recipe);
     let result = CollideResult {
-        report: collision::Report::new(&run, &prep, sim.as_mut(), provenance)?,
+        report: collision::Report::new(&run, &prep, sim.as_mut(), provenance, &attempts)?,
         wall_time_s: wall,
         monomer_steps_per_s: sim.len() as f64 * run.steps as f64 / wall.max(1e-9),
         ledger: run.ledger,

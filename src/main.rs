@@ -65,6 +65,11 @@ enum Command {
         /// Worker threads (default: all cores). Results do not depend on it.
         #[arg(long)]
         threads: Option<usize>,
+        /// Check the energy-conservation error against this tolerance (relative to the
+        /// largest kinetic energy, in (0, 1]): over it, the result says so and the
+        /// command exits with status 3.
+        #[arg(long)]
+        energy_tolerance: Option<f64>,
         #[command(flatten)]
         backend: backend::BackendArgs,
     },
@@ -142,8 +147,8 @@ fn main() {
     // rayon's pool, and `bench kernel` measures both.
     kernel::team::dedicate_threads(!matches!(cli.command, Command::Bench { .. }));
     let r = match cli.command {
-        Command::Simulate { scene, out, final_state, threads, backend } => {
-            simulate::simulate(scene, out, final_state, threads, backend)
+        Command::Simulate { scene, out, final_state, threads, energy_tolerance, backend } => {
+            simulate::simulate(scene, out, final_state, threads, energy_tolerance, backend)
         }
         Command::Gpus => backend::gpus(),
         Command::Generate(args) => aggregates::generate(args),

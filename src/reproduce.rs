@@ -44,8 +44,10 @@ pub struct ReproduceArgs {
 }
 
 /// The fields compared, in the order a difference is reported.
-const FIELDS: [&str; 11] = [
+const FIELDS: [&str; 13] = [
     "outcome",
+    "provisional_outcome",
+    "dt_s",
     "stop_reason",
     "steps",
     "gamma",
@@ -113,7 +115,8 @@ pub fn reproduce(a: ReproduceArgs) -> Result<()> {
     let rule: StopRule = serde_json::from_value(field("stop_rule")?).context("provenance.stop_rule")?;
     let thresholds: Thresholds = serde_json::from_value(field("thresholds")?).context("provenance.thresholds")?;
     let dt = field("dt_s")?.as_f64().context("provenance.dt_s")?;
-    let record_every = p["record_every_steps"].as_u64().filter(|n| *n > 0).unwrap_or(100);
+    let record_every =
+        p["record_every_steps"].as_u64().filter(|n| *n > 0).unwrap_or(collision::DEFAULT_RECORD_EVERY_STEPS);
     let was_backend: wire::Backend = serde_json::from_value(field("backend")?).context("provenance.backend")?;
     let was_precision: wire::Precision = serde_json::from_value(field("precision")?).context("provenance.precision")?;
     let backend_args = crate::backend::BackendArgs {
@@ -124,19 +127,34 @@ pub fn reproduce(a: ReproduceArgs) -> Result<()> {
     let backend = backend_args.resolve()?;
     let mut prep = collision::prepare(&projectile, &target, &spec)?;
     prep.scene.dt_s = dt;
+    // The recorded run is re-run at its own step (the rejected runs before it are not),
+    // judged by the tolerance it was judged by (results from before tolerances: the
+    // default).
+    let tolerance = p["energy_tolerance"].as_f64().unwrap_or(wire::accuracy::DEFAULT_ENERGY_TOLERANCE);
+    let plan = collision::StepPlan {
+        tolerance,
+        fixed_dt_s: Some(dt),
+        max_dt_s: dt,
+        max_steps: wire::sweep::MAX_STEPS_PER_COLLISION,
+    };
+    let mut attempts = collision::Attempts::new(plan, spec.velocity_m_s, rule.max_time_s);
+    if let Some(rejected) = rec.get("rejected_attempts").filter(|r| !r.is_null()) {
+        attempts.rejected = serde_json::from_value(rejected.clone()).context("rejected_attempts")?;
+    }
     let pool = crate::thread_pool(a.threads)?;
-    let (run, mut sim) =
-        pool.install(|| collision::run_on(&backend, &prep, &rule, &thresholds, record_every, |_, _| {}))?;
+    let (run, mut sim) = pool.install(|| {
+        collision::run_checked(&backend, &mut prep, &rule, &thresholds, record_every, 0, &mut attempts, |_, _| {})
+    })?;
     let info = sim.info();
     let provenance =
         collision::Provenance::of(&*sim, &projectile, &target, &spec, &rule, &thresholds, pool.current_num_threads());
-    let now = serde_json::to_value(collision::Report::new(&run, &prep, sim.as_mut(), provenance)?)?;
+    let now = serde_json::to_value(collision::Report::new(&run, &prep, sim.as_mut(), provenance, &attempts)?)?;
     let comparison = info.backend != was_backend || info.precision != was_precision;
     let mut differences = Vec::new();
     for k in FIELDS {
         let (was, is) = (&rec[k], &now[k]);
-        if was.is_null() && k == "final_state_sha256" {
-            continue; // results from before the hash was recorded
+        if was.is_null() && matches!(k, "final_state_sha256" | "provisional_outcome" | "dt_s") {
+            continue; // results from before these were recorded
         }
         if was != is {
             let rel = match (was.as_f64(), is.as_f64()) {

@@ -17,6 +17,11 @@ pub struct SimulateResult {
     pub stop_reason: kernel::StopReason,
     pub contacts: usize,
     pub energy_error_rel: f64,
+    /// `--energy-tolerance`, and whether the run met it.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub energy_tolerance: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub within_tolerance: Option<bool>,
     pub monomers: usize,
     pub provenance: Provenance,
     pub ledger: Vec<LedgerRow>,
@@ -51,8 +56,15 @@ pub fn simulate(
     out: Option<PathBuf>,
     final_state: Option<PathBuf>,
     threads: Option<usize>,
+    energy_tolerance: Option<f64>,
     backend: backend::BackendArgs,
 ) -> Result<()> {
+    if let Some(t) = energy_tolerance.filter(|t| !wire::accuracy::tolerance_in_range(*t)) {
+        anyhow::bail!(
+            "--energy-tolerance must lie in (0, {}] (the largest energy error relative to the largest kinetic energy), got {t}",
+            wire::accuracy::MAX_ENERGY_TOLERANCE
+        );
+    }
     let backend = backend.resolve()?;
     let text = std::fs::read_to_string(&scene_path).with_context(|| format!("reading {}", scene_path.display()))?;
     let scene = Scene::from_json(&text).with_context(|| format!("scene {}", scene_path.display()))?;
@@ -72,6 +84,8 @@ pub fn simulate(
             stop_reason: outcome.stop_reason,
             contacts: outcome.contacts,
             energy_error_rel: outcome.energy_error_rel,
+            energy_tolerance,
+            within_tolerance: energy_tolerance.map(|t| outcome.energy_error_rel <= t),
             monomers: sim.len(),
             provenance: Provenance {
                 code_version: env!("CARGO_PKG_VERSION"),
@@ -94,6 +108,13 @@ pub fn simulate(
     match out {
         Some(path) => std::fs::write(&path, json).with_context(|| format!("writing {}", path.display()))?,
         None => println!("{json}"),
+    }
+    if let (Some(t), Some(false)) = (result.energy_tolerance, result.within_tolerance) {
+        eprintln!(
+            "simulate: the energy error {:.3e} is over the tolerance {t:.3e} (a smaller dt_s in the scene lowers it)",
+            result.energy_error_rel
+        );
+        std::process::exit(3);
     }
     Ok(())
 }

@@ -217,7 +217,7 @@ fn an_adaptive_sweep_refines_where_the_outcome_changes_and_matches_the_full_grid
         .map(|a| {
             let mut c = [0; 3];
             for (o, sh) in &a.outcomes {
-                c[wire::refine::slot(*o)] += sh.count;
+                c[wire::refine::slot(*o).expect("shares are of decided outcomes")] += sh.count;
             }
             wire::refine::Leaf { id: g.cell_at(0, a.phi_index, a.v_index), counts: Some(c) }
         })
@@ -228,7 +228,7 @@ fn an_adaptive_sweep_refines_where_the_outcome_changes_and_matches_the_full_grid
     let counts_of = |a: &wire::map::AverageCell| {
         let mut c = [0; 3];
         for (o, sh) in &a.outcomes {
-            c[wire::refine::slot(*o)] += sh.count;
+            c[wire::refine::slot(*o).expect("shares are of decided outcomes")] += sh.count;
         }
         Some(c)
     };

@@ -131,6 +131,9 @@ async function loadMap() {
   $("sweep-status").textContent =
     `${status.collisions_done} of ${status.collisions_total} collisions done; ` +
     `${c.leased} running, ${c.queued} queued, ${c.waiting} waiting, ${c.failed} failed, ${c.dead} dead` +
+    (status.collisions_undecided || status.collisions_inaccurate
+      ? `; not decided: ${status.collisions_undecided || 0} undecided, ${status.collisions_inaccurate || 0} inaccurate`
+      : "") +
     (status.finished ? "." : `; ETA ${fmtEta(status.eta_s)}.`);
 }
 
@@ -212,6 +215,10 @@ function cellText(el) {
     `φ = ${Number(d.phi).toFixed(3)}\nv = ${v >= 1 ? v.toFixed(2) : v.toPrecision(3)} m/s\n` +
     `γ = ${f(d.gamma)}   γ₂ = ${f(d.gamma2)}\noutcome: ${d.outcome || "–"}\nstate: ${d.state}` +
     (d.counts ? `\n${d.counts}` : "") +
+    (Number(d.undecided) > 0 ? `\n${d.undecided} undecided (cut off by the time limit)` : "") +
+    (Number(d.inaccurate) > 0 ? `\n${d.inaccurate} inaccurate (energy error over the tolerance)` : "") +
+    (d.maxError ? `\nenergy error ≤ ${Number(d.maxError).toExponential(2)}` : "") +
+    (d.dt ? `\ndt ${d.dt.split("/").map((x) => Number(x).toExponential(2)).filter((x, i, a) => a.indexOf(x) === i).join("–")} s` : "") +
     (d.moments ? `\n${d.moments}` : "") +
     (d.orientation === "avg" ? "\n(average over orientations)" : `\norientation ${Number(d.orientation) + 1}`)
   );
@@ -451,12 +458,13 @@ async function showJob(id) {
     ["orientation", spec.orientation ? `${spec.orientation} (seed ${spec.orientation_seed})` : "–"],
     ["γ", res.gamma !== undefined ? res.gamma.toFixed(4) : "–"],
     ["γ₂", res.gamma2 !== undefined ? res.gamma2.toFixed(4) : "–"],
-    ["outcome", res.outcome || "–"],
+    ["outcome", res.outcome ? (res.provisional_outcome && res.provisional_outcome !== res.outcome ? `${res.outcome} (provisionally ${res.provisional_outcome})` : res.outcome) : "–"],
     ["stop reason", res.stop_reason || "–"],
     ["steps", res.steps !== undefined ? `${res.steps} (${(res.simulated_time_s * 1e6).toFixed(2)} µs)` : job.progress ? `${job.progress.steps} so far` : "–"],
     ["wall time", res.wall_time_s !== undefined ? `${res.wall_time_s.toFixed(2)} s` : "–"],
     ["monomers", res.monomers !== undefined ? res.monomers : "–"],
-    ["ledger error", res.energy_error_rel !== undefined ? res.energy_error_rel.toExponential(2) : "–"],
+    ["ledger error", res.energy_error_rel !== undefined && res.energy_error_rel !== null ? res.energy_error_rel.toExponential(2) + (res.energy_tolerance ? ` (tolerance ${res.energy_tolerance.toExponential(2)})` : "") : "–"],
+    ["time step", res.dt_s ? `${res.dt_s.toExponential(2)} s` + (res.rejected_attempts && res.rejected_attempts.length ? ` (after ${res.rejected_attempts.map((a) => `${a.dt_s.toExponential(2)} s: error ${a.energy_error_rel === null ? "not finite" : a.energy_error_rel.toExponential(2)}`).join(", ")})` : "") : "–"],
     ["attempts", `${job.attempts} of ${job.max_attempts}`],
     ["error", job.error || "–"],
   ];

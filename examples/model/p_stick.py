@@ -6,7 +6,9 @@
 Loads the model with pandas, builds the probability table over (phi, v) for impact
 parameter index 0, and interpolates bilinearly in phi and log v (clamped to the grid),
 as `wire::model::CollisionModel::probability` does. Prints a JSON list, one number per
-(PHI, V) pair (null where a corner cell has no finished orientation).
+(PHI, V) pair (null where a corner cell has no decided orientation). The probabilities
+are over each cell's decided orientations (`n`); its undecided and inaccurate ones are
+counted beside them and are in no probability (version 2).
 """
 import json
 import sys
@@ -18,13 +20,13 @@ import pandas as pd
 def load(path):
     with open(path) as f:
         model = json.load(f)
-    if model.get("format") != "bouncemap-collision-model" or model.get("version") != 1:
-        raise SystemExit(f"{path}: not a version-1 bouncemap collision model")
+    if model.get("format") != "bouncemap-collision-model" or model.get("version") != 2:
+        raise SystemExit(f"{path}: not a version-2 bouncemap collision model")
     return model
 
 
 def table(model, outcome):
-    """The probability of `outcome` per (phi index, v index), NaN where unfinished."""
+    """The probability of `outcome` per (phi index, v index), NaN where none is decided."""
     rows = [
         {"phi_index": c["phi_index"], "v_index": c["v_index"],
          "p": c["probabilities"][outcome]["p"] if c["probabilities"] else np.nan}

@@ -12,7 +12,15 @@ use crate::scene::{ContactSpec, InitialContacts, Scene};
 use crate::KernelError;
 use serde::{Deserialize, Serialize};
 
+pub use wire::accuracy::{Attempt, StepPlan};
 pub use wire::{CollisionStop, Orientation, Outcome};
+
+/// The gap between the closest monomers at the start, in monomer radii: every
+/// collision's set-up (`collide`, the worker, `reproduce` and the benches).
+pub const DEFAULT_GAP_R: f64 = 0.1;
+/// A ledger row every this many steps, the default of every collision (its
+/// conservation error is measured at these rows).
+pub const DEFAULT_RECORD_EVERY_STEPS: u64 = 100;
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct CollisionSpec {
@@ -64,7 +72,13 @@ impl StopRule {
 impl CollisionSpec {
     /// Head-on, aligned, seed 1, a gap of 0.1 r.
     pub fn head_on(velocity_m_s: f64) -> CollisionSpec {
-        CollisionSpec { velocity_m_s, impact_parameter: 0.0, orientation: Orientation::Aligned, seed: 1, gap_r: 0.1 }
+        CollisionSpec {
+            velocity_m_s,
+            impact_parameter: 0.0,
+            orientation: Orientation::Aligned,
+            seed: 1,
+            gap_r: DEFAULT_GAP_R,
+        }
     }
 }
 
@@ -411,6 +425,11 @@ pub struct Provenance {
     pub thresholds: Thresholds,
     /// The ledger's cadence (its conservation error depends on it); set by `Report::new`.
     pub record_every_steps: u64,
+    /// The energy tolerance the run was judged by (`Report::new`; `reproduce` judges
+    /// its re-run by the same), and whether `dt_s` was fixed by the user or chosen by
+    /// the step plan.
+    pub energy_tolerance: f64,
+    pub dt_fixed: bool,
     pub threads: usize,
 }
 
@@ -443,6 +462,8 @@ impl Provenance {
             stop_rule: *stop_rule,
             thresholds: *thresholds,
             record_every_steps: 0,
+            energy_tolerance: wire::accuracy::DEFAULT_ENERGY_TOLERANCE,
+            dt_fixed: false,
             threads,
         }
     }
@@ -465,7 +486,16 @@ impl Provenance {
 pub struct Report {
     pub gamma: f64,
     pub gamma2: f64,
+    /// The verdict (`wire::accuracy::verdict`): the classifier's outcome when the run
+    /// decided it within the tolerance, else `undecided` or `inaccurate`.
     pub outcome: Outcome,
+    /// The classifier's outcome of the end state, whatever the verdict.
+    pub provisional_outcome: Outcome,
+    /// The recorded run's time step and the tolerance it was judged by.
+    pub dt_s: f64,
+    pub energy_tolerance: f64,
+    /// Earlier runs at larger steps whose error missed the tolerance.
+    pub rejected_attempts: Vec<Attempt>,
     pub fragments: usize,
     /// The largest fragments first (at most 10).
     pub fragment_list: Vec<Fragment>,
@@ -488,14 +518,19 @@ pub struct Report {
 }
 
 impl Report {
-    /// The report of a finished run of `prep` on `sim` with this provenance.
+    /// The report of a finished run of `prep` on `sim` with this provenance, judged by
+    /// the attempts' plan (the run is the last of `attempts`).
     pub fn new(
         run: &CollisionRun,
         prep: &Prepared,
         sim: &mut dyn Engine,
         mut provenance: Provenance,
+        attempts: &Attempts,
     ) -> Result<Report, KernelError> {
         provenance.record_every_steps = run.record_every_steps;
+        provenance.energy_tolerance = attempts.plan.tolerance;
+        provenance.dt_fixed = attempts.plan.fixed_dt_s.is_some();
+        let energy_error_rel = crate::ledger::energy_error_rel(&run.ledger);
         let s = sim.final_state(&prep.scene)?;
         // The state alone (particles, contacts and their layout, time), not the settings
         // the template carries.
@@ -505,7 +540,11 @@ impl Report {
         Ok(Report {
             gamma: a.gamma,
             gamma2: a.gamma2,
-            outcome: a.outcome,
+            outcome: wire::accuracy::verdict(a.outcome, run.stop_reason, energy_error_rel, attempts.plan.tolerance),
+            provisional_outcome: a.outcome,
+            dt_s: sim.dt(),
+            energy_tolerance: attempts.plan.tolerance,
+            rejected_attempts: attempts.rejected.clone(),
             fragments: a.fragment_count,
             fragment_list: a.fragments.clone(),
             restitution: a.restitution,
@@ -518,7 +557,7 @@ impl Report {
             steps: run.steps,
             monomers: prep.scene.particles.positions_m.len(),
             impact_energy_j: prep.impact_energy_j(),
-            energy_error_rel: crate::ledger::energy_error_rel(&run.ledger),
+            energy_error_rel,
             final_state_sha256: sha256_hex(state.as_bytes()),
             provenance,
         })
@@ -551,6 +590,10 @@ pub struct Checkpoint {
     /// The frames kept so far (`crate::frames::FrameLog`); absent when none are kept.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub frames: Option<crate::frames::FrameLog>,
+    /// The runs of this collision before this one, which missed the tolerance
+    /// (`Attempts`): set by the caller that keeps them; this run's step is the state's.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub rejected_attempts: Vec<Attempt>,
 }
 
 /// The checkpoint format's version (in `wire`: the coordinator checks uploads against it).
@@ -598,7 +641,9 @@ impl<'a> CollisionRunner<'a> {
         let mut sim = backend.create(&prep.scene)?;
         sim.set_split(prep.projectile_monomers);
         let nc_before = 2.0 * sim.snapshot()?.pairs.len() as f64 / sim.len() as f64;
-        let ledger = vec![sim.ledger_row()?];
+        let first = sim.ledger_row()?;
+        crate::engine::check_finite(sim.as_mut(), &first)?;
+        let ledger = vec![first];
         Ok(Self::with(prep, rule, thresholds, record_every, sim, 0, None, Vec::new(), ledger, nc_before))
     }
 
@@ -741,6 +786,7 @@ impl<'a> CollisionRunner<'a> {
             counters: if exact.is_some() { None } else { Some(self.sim.ledger_row()?) },
             exact_sums: exact,
             frames: (self.frames.keep > 0).then(|| self.frames.clone()),
+            rejected_attempts: Vec::new(),
         })
     }
 
@@ -771,9 +817,7 @@ impl<'a> CollisionRunner<'a> {
                 continue;
             }
             let row = self.sim.ledger_row()?;
-            if !(row.e_total.is_finite() && row.e_kin.is_finite()) {
-                return Err(KernelError::NonFinite { step: self.sim.step_count(), what: "energy ledger".into() });
-            }
+            crate::engine::check_finite(self.sim.as_mut(), &row)?;
             if record {
                 progress(&row, self.max_steps);
                 self.ledger.push(row.clone());
@@ -850,6 +894,95 @@ impl<'a> CollisionRunner<'a> {
             frames,
         };
         Ok((run, self.sim))
+    }
+}
+
+/// The runs of one collision under a step plan (`wire::accuracy`, docs/accuracy.md):
+/// the step the next run takes, and after each run whether it is recorded or the
+/// collision runs again from the start at a smaller step. `collide`, the worker and
+/// `reproduce` drive their runs through it.
+#[derive(Clone, Debug)]
+pub struct Attempts {
+    pub plan: StepPlan,
+    pub max_time_s: f64,
+    /// The runs so far that missed the tolerance, oldest first.
+    pub rejected: Vec<Attempt>,
+    dt_s: f64,
+}
+
+impl Attempts {
+    /// The first run of a collision at `velocity_m_s` with this maximum time.
+    pub fn new(plan: StepPlan, velocity_m_s: f64, max_time_s: f64) -> Attempts {
+        Attempts { plan, max_time_s, rejected: Vec::new(), dt_s: plan.first(velocity_m_s, max_time_s) }
+    }
+
+    /// Continue a run from its checkpoint: its rejected runs, its step the state's.
+    pub fn resumed(plan: StepPlan, max_time_s: f64, cp: &Checkpoint) -> Attempts {
+        Attempts { plan, max_time_s, rejected: cp.rejected_attempts.clone(), dt_s: cp.state.dt_s }
+    }
+
+    /// The step of the current run.
+    pub fn dt_s(&self) -> f64 {
+        self.dt_s
+    }
+
+    /// After a finished run at `dt_s()`: `true` when it missed the tolerance and a run at
+    /// a smaller step may still meet it (the run is then rejected and `dt_s()` is the new
+    /// step); `false` when this run is the one to record (met, or nothing left to try).
+    pub fn rerun(&mut self, run: &CollisionRun) -> bool {
+        let err = crate::ledger::energy_error_rel(&run.ledger);
+        if self.plan.meets(err) {
+            return false;
+        }
+        let mut tried = self.rejected.clone();
+        tried.push(Attempt {
+            dt_s: self.dt_s,
+            steps: run.steps,
+            energy_error_rel: err,
+            stop_reason: run.stop_reason,
+            provisional_outcome: run.analysis.outcome,
+        });
+        match self.plan.next(&tried, self.max_time_s) {
+            Some(dt) => {
+                self.rejected = tried;
+                self.dt_s = dt;
+                true
+            }
+            None => false,
+        }
+    }
+}
+
+/// Run a prepared collision to its recorded run under `attempts`' step plan: from the
+/// start at `attempts.dt_s()`, again at a smaller step while a run misses the tolerance
+/// and the plan allows (`Attempts::rerun`). `keep_frames` frames are kept (0: none);
+/// `each` sees the runner after every piece (a progress bar). The callers that do not
+/// checkpoint (`collide`, `reproduce`, tests, benches); the worker, which checkpoints
+/// between pieces, drives the same `Attempts` itself.
+pub fn run_checked(
+    backend: &Backend,
+    prep: &mut Prepared,
+    rule: &StopRule,
+    thresholds: &Thresholds,
+    record_every: u64,
+    keep_frames: u32,
+    attempts: &mut Attempts,
+    mut each: impl FnMut(&CollisionRunner, &Attempts),
+) -> Result<(CollisionRun, Box<dyn Engine>), KernelError> {
+    loop {
+        prep.scene.dt_s = attempts.dt_s();
+        let mut runner = CollisionRunner::new_on(backend, prep, rule, thresholds, record_every)?;
+        if keep_frames > 0 {
+            runner.keep_frames(keep_frames)?;
+        }
+        while !runner.advance(rule.check_every_steps, |_, _| {})? {
+            each(&runner, attempts);
+        }
+        each(&runner, attempts);
+        let (run, sim) = runner.finish()?;
+        if !attempts.rerun(&run) {
+            return Ok((run, sim));
+        }
     }
 }
 

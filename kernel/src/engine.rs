@@ -141,6 +141,7 @@ pub fn run_scene(
 ) -> Result<RunOutcome, KernelError> {
     let record_every = record_every.max(1);
     let first = sim.ledger_row()?;
+    check_finite(sim, &first)?;
     progress(&first);
     let mut ledger = vec![first];
     let mut done = 0;
@@ -149,9 +150,7 @@ pub fn run_scene(
         sim.advance(piece)?;
         done += piece;
         let row = sim.ledger_row()?;
-        if !(row.e_total.is_finite() && row.e_kin.is_finite()) {
-            return Err(KernelError::NonFinite { step: sim.step_count(), what: "energy ledger".into() });
-        }
+        check_finite(sim, &row)?;
         progress(&row);
         ledger.push(row);
     }
@@ -163,4 +162,44 @@ pub fn run_scene(
         energy_error_rel: crate::ledger::energy_error_rel(&ledger),
         ledger,
     })
+}
+
+/// A ledger row that is not finite ends the run: a `NonFinite` error naming the step
+/// and the first particle whose position, velocity or angular velocity is not finite
+/// (or, when they all are, the energies that are not: overlapping monomers give a NaN
+/// potential before they move). A NaN would otherwise pass every later comparison.
+pub fn check_finite(sim: &mut dyn Engine, row: &LedgerRow) -> Result<(), KernelError> {
+    let energies = [
+        ("e_total", row.e_total),
+        ("e_kin", row.e_kin),
+        ("e_rot", row.e_rot),
+        ("u_normal", row.u_normal),
+        ("u_roll", row.u_roll),
+        ("u_slide", row.u_slide),
+        ("u_twist", row.u_twist),
+    ];
+    if energies.iter().all(|(_, e)| e.is_finite()) {
+        return Ok(());
+    }
+    let step = sim.step_count();
+    let s = sim.snapshot()?;
+    let bad = |v: &V3| !(v.x.is_finite() && v.y.is_finite() && v.z.is_finite());
+    let particle = (0..s.pos.len()).find(|&i| bad(&s.pos[i]) || bad(&s.vel[i]) || bad(&s.omega[i]));
+    let what = match particle {
+        Some(i) => format!(
+            "particle {i}: position {:?} m, velocity {:?} m/s, angular velocity {:?} rad/s",
+            s.pos[i].to_array(),
+            s.vel[i].to_array(),
+            s.omega[i].to_array()
+        ),
+        None => {
+            let names: Vec<String> =
+                energies.iter().filter(|(_, e)| !e.is_finite()).map(|(n, e)| format!("{n} = {e}")).collect();
+            format!(
+                "the energy ledger ({}) with every position and velocity finite: monomers at the same place?",
+                names.join(", ")
+            )
+        }
+    };
+    Err(KernelError::NonFinite { step, what })
 }

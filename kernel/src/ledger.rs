@@ -94,10 +94,15 @@ impl LedgerRow {
 
 /// The measure of integration error: the largest |E_total(t) − E_total(0)| over
 /// the largest E_kin + E_rot seen (the bound potential would hide errors).
+/// NaN if any row's total or kinetic energy is not finite: a NaN would pass every
+/// comparison (`f64::max` drops it), and a ledger that is not finite measures nothing.
 pub fn energy_error_rel(rows: &[LedgerRow]) -> f64 {
     let Some(first) = rows.first() else {
         return 0.0;
     };
+    if rows.iter().any(|r| !(r.e_total.is_finite() && r.kinetic().is_finite())) {
+        return f64::NAN;
+    }
     let max_dev = rows.iter().map(|r| (r.e_total - first.e_total).abs()).fold(0.0, f64::max);
     let max_kin = rows.iter().map(|r| r.kinetic()).fold(0.0, f64::max);
     if max_kin > 0.0 {

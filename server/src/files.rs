@@ -90,9 +90,15 @@ pub async fn receive(body: axum::body::Body, dir: &Path, limit: u64) -> Result<R
 pub fn validate_artifact(kind: ArtifactKind, path: &Path, bytes: u64) -> Result<(), String> {
     let f = std::fs::File::open(path).map_err(|e| e.to_string())?;
     match kind {
-        ArtifactKind::Aggregate => wire::aggfile::validate_reader(BufReader::with_capacity(1 << 16, f), bytes)
-            .map(|_| ())
-            .map_err(|e| e.to_string()),
+        // The format, then the physics: the built-in silicate's radius, no overlapping
+        // monomers (the kernel's read refuses the same files).
+        ArtifactKind::Aggregate => wire::aggfile::validate_physical_reader(
+            BufReader::with_capacity(1 << 16, f),
+            bytes,
+            wire::limits::SILICATE_RADIUS_M,
+        )
+        .map(|_| ())
+        .map_err(|e| e.to_string()),
         ArtifactKind::Ledger => wire::ledger::for_each_row(BufReader::with_capacity(1 << 16, f), |_, _| {})
             .map(|_| ())
             .map_err(|e| e.to_string()),

@@ -28,6 +28,8 @@ pub(crate) fn map_of(sweep_id: i64, grid: &Value, rows: &[CellRow]) -> Map {
             gamma2: r.gamma2,
             outcome: r.outcome.as_deref().and_then(|o| o.parse().ok()),
             restitution: r.restitution,
+            energy_error_rel: r.energy_error_rel,
+            dt_s: r.dt_s,
             level: r.level as u32,
             span: 1 << levels.saturating_sub(r.level as u32),
             filling_factor: if levels > 0 { r.filling_factor } else { None },
@@ -44,10 +46,12 @@ pub(crate) fn map_of(sweep_id: i64, grid: &Value, rows: &[CellRow]) -> Map {
 const CSV_HEADER: &str =
     "job_id,phi_index,v_index,b_index,orientation_index,filling_factor,filling_factor_definition,velocity_m_s,\
 impact_parameter,state,gamma,gamma2,outcome,stop_reason,restitution,fragments,steps,simulated_time_s,\
-wall_time_s,monomers,energy_error_rel";
+wall_time_s,monomers,energy_error_rel,provisional_outcome,dt_s,energy_tolerance";
 
-/// The result fields of the CSV, after the cell's own columns.
-pub(crate) const CSV_RESULT_FIELDS: [&str; 8] = [
+/// The result fields of the CSV, after the cell's own columns: `outcome` is the verdict
+/// (`undecided` or `inaccurate` where the run cannot vouch for one), and
+/// `provisional_outcome` the classifier's outcome of its end state.
+pub(crate) const CSV_RESULT_FIELDS: [&str; 11] = [
     "stop_reason",
     "restitution",
     "fragments",
@@ -56,6 +60,9 @@ pub(crate) const CSV_RESULT_FIELDS: [&str; 8] = [
     "wall_time_s",
     "monomers",
     "energy_error_rel",
+    "provisional_outcome",
+    "dt_s",
+    "energy_tolerance",
 ];
 
 pub fn results_csv(grid: &Value, rows: &[CellRow]) -> String {
@@ -103,14 +110,28 @@ pub fn results_csv(grid: &Value, rows: &[CellRow]) -> String {
 /// The regime boundaries of a map as CSV, one row each.
 pub fn boundaries_csv(map: &Map) -> String {
     let mut out = String::from(
-        "phi_index,b_index,filling_factor,filling_factor_definition,impact_parameter,from,to,v_low_m_s,v_star_m_s,v_high_m_s\n",
+        "phi_index,b_index,filling_factor,filling_factor_definition,impact_parameter,from,to,v_low_m_s,v_star_m_s,v_high_m_s,\
+undecided,inaccurate,max_energy_error_rel,dt_min_s,dt_max_s\n",
     );
     let def = map.filling_factor_definition;
+    let num = |v: Option<f64>| v.map(|x| format!("{x}")).unwrap_or_default();
     for b in &map.boundaries {
         let bv = map.impact_parameters.get(b.b_index).copied().unwrap_or(f64::NAN);
         out.push_str(&format!(
-            "{},{},{},{def},{bv},{},{},{},{},{}\n",
-            b.phi_index, b.b_index, b.filling_factor, b.from, b.to, b.v_low, b.v_star, b.v_high
+            "{},{},{},{def},{bv},{},{},{},{},{},{},{},{},{},{}\n",
+            b.phi_index,
+            b.b_index,
+            b.filling_factor,
+            b.from,
+            b.to,
+            b.v_low,
+            b.v_star,
+            b.v_high,
+            b.undecided,
+            b.inaccurate,
+            num(b.max_energy_error_rel),
+            num(b.dt_s.map(|d| d[0])),
+            num(b.dt_s.map(|d| d[1])),
         ));
     }
     out

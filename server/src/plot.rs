@@ -18,6 +18,10 @@ const MARGIN_T: f64 = 54.0;
 const GAP: f64 = 40.0;
 const MARGIN_B: f64 = 48.0;
 const LEGEND_W: f64 = 210.0;
+/// Cells with no decided orientation: light grey with dots (undecided), dark grey
+/// with a white cross-hatch (inaccurate); apart from the γ ramp in colour and in grey.
+const UNDECIDED_FILL: &str = "#d4d4d4";
+const INACCURATE_FILL: &str = "#6b6b6b";
 
 /// γ → colour: red (0) – yellow (0.5) – green (1).
 pub fn gamma_colour(g: f64) -> String {
@@ -50,6 +54,24 @@ struct Shown {
     disagree: bool,
     /// Average cells: mean ± standard deviation of γ, γ₂ and the restitution.
     moments: Option<String>,
+    /// Finished collisions of the cell that are undecided and inaccurate (for an
+    /// orientation's cell, 1 or 0), the largest energy error and the time steps.
+    undecided: usize,
+    inaccurate: usize,
+    max_error: Option<f64>,
+    dt_s: Option<[f64; 2]>,
+}
+
+/// "energy error ≤ 3.1e-3, dt 3e-10 s" (or "dt 3e-11–3e-10 s") for a cell's tooltip.
+fn trust_note(max_error: Option<f64>, dt_s: Option<[f64; 2]>) -> String {
+    let mut parts = Vec::new();
+    if let Some(e) = max_error {
+        parts.push(format!("energy error {}{e:.2e}", if e.is_nan() { "" } else { "≤ " }));
+    }
+    if let Some([a, b]) = dt_s {
+        parts.push(if a == b { format!("dt {a:.2e} s") } else { format!("dt {a:.2e}–{b:.2e} s") });
+    }
+    parts.join(", ")
 }
 
 /// Cell boundaries around sorted centres: midpoints, the ends mirrored.
@@ -90,12 +112,28 @@ pub fn map_svg(map: &Map, title: &str, interactive: bool) -> String {
     let per_row = panels.len().min(4);
     let rows = panels.len().div_ceil(per_row);
     let w = MARGIN_L + per_row as f64 * (PANEL_W + GAP) + LEGEND_W;
-    let h = MARGIN_T + rows as f64 * (PANEL_H + MARGIN_B + 20.0) + 10.0;
+    // Tall enough for the legend, which runs below one row of panels.
+    let h = (MARGIN_T + rows as f64 * (PANEL_H + MARGIN_B + 20.0) + 10.0).max(MARGIN_T + 450.0);
     let mut svg = Svg::new(w, h, title, 12.0, Some((MARGIN_L, 24.0)));
     svg.raw(
-        r##"<defs><pattern id="hatch" width="6" height="6" patternUnits="userSpaceOnUse" patternTransform="rotate(45)"><line x1="0" y1="0" x2="0" y2="6" stroke="#333" stroke-width="1.4" stroke-opacity="0.55"/></pattern></defs>
+        r##"<defs><pattern id="hatch" width="6" height="6" patternUnits="userSpaceOnUse" patternTransform="rotate(45)"><line x1="0" y1="0" x2="0" y2="6" stroke="#333" stroke-width="1.4" stroke-opacity="0.55"/></pattern><pattern id="undecided" width="7" height="7" patternUnits="userSpaceOnUse"><circle cx="3.5" cy="3.5" r="1.3" fill="#1a202c"/></pattern><pattern id="inaccurate" width="7" height="7" patternUnits="userSpaceOnUse"><path d="M0,0L7,7M7,0L0,7" stroke="#ffffff" stroke-width="1.3"/></pattern></defs>
 "##,
     );
+    // One line under the title: how much of the map is not decided.
+    let u = map.undecided();
+    let summary = if u.undecided + u.inaccurate == 0 {
+        format!("{} finished cells, every collision decided within its energy tolerance", u.finished_cells)
+    } else {
+        format!(
+            "{} of {} finished cells without an outcome, {} more with some orientations not decided ({} undecided, {} inaccurate collisions)",
+            u.cells_without_outcome, u.finished_cells, u.cells_with_some, u.undecided, u.inaccurate
+        )
+    };
+    svg.raw(&format!(
+        r##"<text class="undecided-summary" x="{MARGIN_L}" y="42" font-size="11" fill="#4a5568">{}</text>
+"##,
+        esc(&summary)
+    ));
     if phis.is_empty() || vels.is_empty() {
         return svg.finish();
     }
@@ -137,6 +175,10 @@ pub fn map_svg(map: &Map, title: &str, interactive: bool) -> String {
                         format!("{} of {}: {}", c.done, c.of, parts.join(", "))
                     }),
                     disagree: c.disagree,
+                    undecided: c.undecided,
+                    inaccurate: c.inaccurate,
+                    max_error: c.max_energy_error_rel,
+                    dt_s: c.dt_s,
                     moments: {
                         let m = &c.moments;
                         let f = |name: &str, x: Option<wire::map::Moments>| {
@@ -168,6 +210,10 @@ pub fn map_svg(map: &Map, title: &str, interactive: bool) -> String {
                     counts: None,
                     disagree: false,
                     moments: None,
+                    undecided: usize::from(c.outcome == Some(wire::Outcome::Undecided)),
+                    inaccurate: usize::from(c.outcome == Some(wire::Outcome::Inaccurate)),
+                    max_error: c.energy_error_rel,
+                    dt_s: c.dt_s.map(|d| [d, d]),
                 })
                 .collect(),
         };
@@ -191,6 +237,10 @@ pub fn map_svg(map: &Map, title: &str, interactive: bool) -> String {
             let (gamma, gamma2) = (c.gamma, c.gamma2);
             let outcome = c.outcome.unwrap_or("");
             let (fill, stroke, dash) = match (state, gamma) {
+                // No decided orientation: drawn apart from every outcome (and from
+                // each other) in colour and in grey.
+                ("succeeded", _) if outcome == "undecided" => (UNDECIDED_FILL.to_string(), "#ffffff", ""),
+                ("succeeded", _) if outcome == "inaccurate" => (INACCURATE_FILL.to_string(), "#ffffff", ""),
                 ("succeeded", Some(g)) => (gamma_colour(g), "#ffffff", ""),
                 ("leased", _) => ("#d9d9d9".to_string(), "#2b6cb0", r#" stroke-dasharray="4 2""#),
                 ("failed", _) => ("#f2f2f2".to_string(), "#c53030", r#" stroke-dasharray="2 2""#),
@@ -200,20 +250,29 @@ pub fn map_svg(map: &Map, title: &str, interactive: bool) -> String {
                 _ => ("#e8e8e8".to_string(), "#ffffff", ""),
             };
             let (wx, wy) = (cx1 - cx0, cy1 - cy0);
+            let provisional = if outcome == "undecided" || outcome == "inaccurate" { " (provisional)" } else { "" };
+            let missing = match (c.undecided, c.inaccurate) {
+                (0, 0) => String::new(),
+                (u, 0) => format!("; {u} undecided (time limit)"),
+                (0, i) => format!("; {i} inaccurate (energy error over the tolerance)"),
+                (u, i) => format!("; {u} undecided, {i} inaccurate"),
+            };
+            let trust = trust_note(c.max_error, c.dt_s);
             let tip = format!(
-                "φ = {:.3}, v = {} m/s: {}{}{}",
+                "φ = {:.3}, v = {} m/s: {}{}{}{missing}{}",
                 phi,
                 fmt_v(v),
                 if state == "succeeded" { outcome.to_string() } else { state.to_string() },
                 match (gamma, gamma2) {
-                    (Some(g), Some(g2)) => format!(", γ = {g:.3}, γ₂ = {g2:.3}"),
+                    (Some(g), Some(g2)) => format!(", γ = {g:.3}, γ₂ = {g2:.3}{provisional}"),
                     _ => String::new(),
                 },
-                c.counts.as_ref().map(|k| format!("; {k}")).unwrap_or_default()
+                c.counts.as_ref().map(|k| format!("; {k}")).unwrap_or_default(),
+                if trust.is_empty() { String::new() } else { format!("; {trust}") }
             );
             let attrs = if interactive {
                 format!(
-                    r#" class="cell" tabindex="0" role="button" aria-label="{tip}" data-job="{}" data-phi="{}" data-v="{}" data-gamma="{}" data-gamma2="{}" data-outcome="{}" data-state="{}" data-orientation="{}" data-counts="{}" data-moments="{}" data-level="{}" data-span="{}""#,
+                    r#" class="cell" tabindex="0" role="button" aria-label="{tip}" data-job="{}" data-phi="{}" data-v="{}" data-gamma="{}" data-gamma2="{}" data-outcome="{}" data-state="{}" data-orientation="{}" data-counts="{}" data-moments="{}" data-level="{}" data-span="{}" data-undecided="{}" data-inaccurate="{}" data-max-error="{}" data-dt="{}""#,
                     c.job_id.map(|x| x.to_string()).unwrap_or_default(),
                     phi,
                     v,
@@ -226,6 +285,10 @@ pub fn map_svg(map: &Map, title: &str, interactive: bool) -> String {
                     esc(c.moments.as_deref().unwrap_or("")),
                     c.level,
                     c.span,
+                    c.undecided,
+                    c.inaccurate,
+                    c.max_error.map(|e| e.to_string()).unwrap_or_default(),
+                    c.dt_s.map(|d| format!("{}/{}", d[0], d[1])).unwrap_or_default(),
                     tip = esc(&tip)
                 )
             } else {
@@ -240,6 +303,26 @@ pub fn map_svg(map: &Map, title: &str, interactive: bool) -> String {
                 let _ = write!(
                     s,
                     r#"<rect x="{cx0:.2}" y="{cy0:.2}" width="{wx:.2}" height="{wy:.2}" fill="url(#hatch)" pointer-events="none"/>"#
+                );
+            }
+            if state == "succeeded" && (outcome == "undecided" || outcome == "inaccurate") {
+                let pattern = if outcome == "undecided" { "undecided" } else { "inaccurate" };
+                let _ = write!(
+                    s,
+                    r#"<rect class="{pattern}" x="{cx0:.2}" y="{cy0:.2}" width="{wx:.2}" height="{wy:.2}" fill="url(#{pattern})" pointer-events="none"/>"#
+                );
+            } else if state == "succeeded" && c.undecided + c.inaccurate > 0 {
+                // Decided, but some orientations are not: a dark corner (lower left).
+                let k = wx.min(wy) * 0.35;
+                let _ = write!(
+                    s,
+                    r##"<path class="partial" d="M{:.2},{:.2}L{:.2},{:.2}L{:.2},{:.2}Z" fill="#1a202c" pointer-events="none"/>"##,
+                    cx0,
+                    cy1,
+                    cx0 + k,
+                    cy1,
+                    cx0,
+                    cy1 - k
                 );
             }
             if c.disagree {
@@ -378,6 +461,20 @@ pub fn map_svg(map: &Map, title: &str, interactive: bool) -> String {
             y + 11.0
         );
     }
+    // Cells the simulation cannot vouch for (docs/accuracy.md).
+    let y = ly + 380.0;
+    let _ = writeln!(
+        s,
+        r##"<rect x="{lx}" y="{y}" width="18" height="14" fill="{UNDECIDED_FILL}"/><rect x="{lx}" y="{y}" width="18" height="14" fill="url(#undecided)"/><text x="{tx}" y="{}">undecided (time limit)</text><rect x="{lx}" y="{}" width="18" height="14" fill="{INACCURATE_FILL}"/><rect x="{lx}" y="{}" width="18" height="14" fill="url(#inaccurate)"/><text x="{tx}" y="{}">inaccurate (energy error)</text><path d="M{lx},{}l7,0l-7,-7z" fill="#1a202c"/><rect x="{lx}" y="{}" width="18" height="14" fill="none" stroke="#bbbbbb"/><text x="{tx}" y="{}">some orientations not decided</text>"##,
+        y + 11.0,
+        y + 20.0,
+        y + 20.0,
+        y + 31.0,
+        y + 54.0,
+        y + 40.0,
+        y + 51.0,
+        tx = lx + 24.0,
+    );
     s.push_str("</g>\n");
     svg.raw(&s);
     svg.finish()
@@ -415,6 +512,8 @@ mod tests {
             gamma2: g.map(|g| g.1),
             outcome,
             restitution: None,
+            energy_error_rel: None,
+            dt_s: None,
             level: 0,
             span: 1,
         };
@@ -492,5 +591,41 @@ mod tests {
         assert!((v_star - 1.0).abs() < 1e-12, "the geometric mean of 0.1 and 10: {v_star}");
         assert_eq!(svg.matches(r#"class="disagree""#).count(), 1);
         assert!(svg.contains("boundary: v*") && svg.contains("orientations disagree"));
+    }
+
+    /// Undecided and inaccurate cells are drawn apart from every outcome (their own fill
+    /// and pattern, in the legend), a decided cell with some of them gets a dark corner,
+    /// the hover names the counts, the error and the step, and one line under the title
+    /// says how much of the map is not decided.
+    #[test]
+    fn undecided_and_inaccurate_cells_are_drawn_apart_and_counted() {
+        let cell = |job_id, v_index, orientation_index, outcome, err: f64| MapCell {
+            energy_error_rel: Some(err),
+            dt_s: Some(3e-10),
+            ..MapCell::finished(job_id, (0, v_index, orientation_index), 0.9, 0.05, outcome)
+        };
+        let cells = vec![
+            cell(1, 0, 0, Outcome::Undecided, 0.01),
+            cell(2, 0, 1, Outcome::Undecided, 0.01),
+            cell(3, 1, 0, Outcome::Inaccurate, 4.21),
+            cell(4, 1, 1, Outcome::Inaccurate, 1.51),
+            cell(5, 2, 0, Outcome::Sticking, 0.02),
+            cell(6, 2, 1, Outcome::Undecided, 0.01),
+        ];
+        let map = Map::new(1, (vec![0.4], vec![0.1, 1.0, 10.0], vec![0.0]), 2, cells);
+        let svg = map_svg(&map, "t", true);
+        // The average panel (one undecided, one inaccurate cell) and the two orientation
+        // panels (1 + 2 undecided, 1 + 1 inaccurate).
+        assert_eq!(svg.matches(r#"class="undecided" x="#).count(), 4, "{svg}");
+        assert_eq!(svg.matches(r#"class="inaccurate" x="#).count(), 3);
+        assert_eq!(svg.matches(r#"class="partial""#).count(), 1, "the 10 m/s average: 1 sticking, 1 undecided");
+        assert!(svg.contains(&format!(r#"fill="{UNDECIDED_FILL}""#)) && svg.contains(&format!(r#"fill="{INACCURATE_FILL}""#)));
+        assert!(svg.contains("2 inaccurate (energy error over the tolerance)"), "{svg}");
+        assert!(svg.contains("energy error ≤ 4.21e0"), "{svg}");
+        assert!(svg.contains(r#"data-max-error="4.21""#));
+        assert!(svg.contains("2 of 3 finished cells without an outcome, 1 more with some orientations not decided (3 undecided, 2 inaccurate collisions)"), "{svg}");
+        assert!(svg.contains("undecided (time limit)") && svg.contains("inaccurate (energy error)"));
+        // No boundary comes from these cells.
+        assert_eq!(svg.matches(r#"class="boundary""#).count(), 0);
     }
 }

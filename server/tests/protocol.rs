@@ -650,7 +650,7 @@ async fn adaptive_sweeps_run_the_rounds_their_results_call_for() {
     let leaf = |id: wire::refine::CellId| {
         let mut counts = [0; 3];
         let o: wire::Outcome = truth(g.phi(id.level, id.i), g.v(id.level, id.j)).parse().unwrap();
-        counts[wire::refine::slot(o)] = 1;
+        counts[wire::refine::slot(o).expect("a decided outcome")] = 1;
         wire::refine::Leaf { id, counts: Some(counts) }
     };
     let mut want: Vec<wire::refine::Leaf> = g.coarse().map(leaf).collect();

@@ -140,8 +140,10 @@ pub fn run(diameter_um: f64, grid: Grid, cap_s: f64, out_prefix: &Path) -> Resul
             .iter()
             .map(|(c, r)| {
                 let mut counts = [0; 3];
-                counts[wire::refine::slot(r.outcome)] = 1;
-                Leaf { id: *c, counts: Some(counts) }
+                // An undecided or inaccurate cell has no outcome to compare.
+                let slot = wire::refine::slot(r.outcome);
+                slot.inspect(|k| counts[*k] = 1);
+                Leaf { id: *c, counts: slot.map(|_| counts) }
             })
             .collect();
         round = wire::refine::next_round(&grid, &run);

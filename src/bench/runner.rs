@@ -218,7 +218,7 @@ pub fn fuzz(cases: u64, seed: u64) -> Result<()> {
         impact_parameter: 0.0,
         orientation: "aligned".parse().map_err(|e| anyhow::anyhow!("{e}"))?,
         seed: 1,
-        gap_r: 0.1,
+        gap_r: kernel::collision::DEFAULT_GAP_R,
     };
     let prep = kernel::collision::prepare(&a, &b, &cspec)?;
     let rule = kernel::collision::StopRule::with_max_time(3e-7);

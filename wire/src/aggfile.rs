@@ -68,6 +68,65 @@ pub enum FormatError {
     BadPosition { index: u64 },
     #[error("reading the aggregate: {0}")]
     Io(String),
+    #[error(
+        "aggregate monomer_radius_m = {radius:e} m is not the material's radius {material:e} m (silicate, \
+         docs/physics.md §2): the file was made for another material or its units are wrong"
+    )]
+    Radius { radius: f64, material: f64 },
+    #[error(
+        "aggregate monomers {i} and {j} are {distance:.4e} m apart, closer than {min:.4e} m (2r − {MAX_OVERLAP_OF_RADIUS} r): \
+         no contact compresses two monomers that far, so the file is not a physical aggregate"
+    )]
+    Overlap { i: u64, j: u64, distance: f64, min: f64 },
+}
+
+/// How far two monomers of an aggregate file may overlap, as a fraction of the monomer
+/// radius: a JKR contact at rest overlaps by δ0 ≈ 3e-4 r, a compressed one by a few δ0;
+/// 0.2 r is far beyond any contact and catches coincident or doubled monomers.
+pub const MAX_OVERLAP_OF_RADIUS: f64 = 0.2;
+
+/// The physical checks of an aggregate (after the format's): its monomer radius is the
+/// material's (`material_radius_m`, to 1e-9 relative), and no two monomers overlap by
+/// more than `MAX_OVERLAP_OF_RADIUS` of it. The same rule on the kernel's read and the
+/// coordinator's upload check. Linear time (a grid of cells 2r wide).
+pub fn check_physical(radius_m: f64, material_radius_m: f64, positions_m: &[[f64; 3]]) -> Result<(), FormatError> {
+    if !((radius_m - material_radius_m).abs() <= 1e-9 * material_radius_m) {
+        return Err(FormatError::Radius { radius: radius_m, material: material_radius_m });
+    }
+    let r = material_radius_m;
+    let min = (2.0 - MAX_OVERLAP_OF_RADIUS) * r;
+    let cell = 2.0 * r;
+    let key = |p: &[f64; 3]| [(p[0] / cell).floor() as i64, (p[1] / cell).floor() as i64, (p[2] / cell).floor() as i64];
+    let mut grid: std::collections::HashMap<[i64; 3], Vec<u32>> = std::collections::HashMap::new();
+    for (k, p) in positions_m.iter().enumerate() {
+        grid.entry(key(p)).or_default().push(k as u32);
+    }
+    let mut worst: Option<(u64, u64, f64)> = None;
+    for (i, p) in positions_m.iter().enumerate() {
+        let c = key(p);
+        for dx in -1..=1 {
+            for dy in -1..=1 {
+                for dz in -1..=1 {
+                    let Some(list) = grid.get(&[c[0] + dx, c[1] + dy, c[2] + dz]) else { continue };
+                    for &j in list.iter().filter(|&&j| j as usize > i) {
+                        let q = &positions_m[j as usize];
+                        let d = ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt();
+                        // The first such pair in monomer order (the message names it).
+                        if d < min && worst.is_none_or(|(wi, wj, _)| (i as u64, j as u64) < (wi, wj)) {
+                            worst = Some((i as u64, j as u64, d));
+                        }
+                    }
+                }
+            }
+        }
+        if worst.is_some() {
+            break;
+        }
+    }
+    match worst {
+        Some((i, j, distance)) => Err(FormatError::Overlap { i, j, distance, min }),
+        None => Ok(()),
+    }
 }
 
 fn fnv1a_update(mut h: u64, bytes: &[u8]) -> u64 {
@@ -193,6 +252,17 @@ fn check_contact(index: u64, (i, j): (u32, u32), monomers: u64) -> Result<(), Fo
 /// checks uploads from disk this way, never holding a file whole). Returns the header.
 pub fn validate_reader(r: impl Read, total: u64) -> Result<Header, FormatError> {
     read(r, total, |_| {}, |_| {})
+}
+
+/// `validate_reader`, then `check_physical` against `material_radius_m` (the
+/// coordinator's upload check: the same rule as the kernel's read). It holds the
+/// positions, 24 bytes a monomer: no more than the file itself, which is on disk and
+/// within the upload limit.
+pub fn validate_physical_reader(r: impl Read, total: u64, material_radius_m: f64) -> Result<Header, FormatError> {
+    let mut positions = Vec::new();
+    let header = read(r, total, |p| positions.push(p), |_| {})?;
+    check_physical(header.monomer_radius_m, material_radius_m, &positions)?;
+    Ok(header)
 }
 
 /// The one reader of the format: every count and offset checked before anything is
@@ -377,5 +447,31 @@ mod tests {
             }
             let _ = both(&b);
         }
+    }
+
+    /// The coincident-monomer file and the 1e-300 radius file of issue 27 are refused
+    /// by name; a lattice at the equilibrium distance (every CPE) passes.
+    #[test]
+    fn the_physical_check_names_the_radius_and_the_overlapping_monomers() {
+        let r = crate::limits::SILICATE_RADIUS_M;
+        let d = crate::limits::SILICATE_EQUILIBRIUM_DISTANCE_M;
+        let mut lattice = Vec::new();
+        crate::limits::hcp_sites(d, 4e-6, |p| lattice.push(p));
+        assert!(lattice.len() > 100);
+        assert_eq!(check_physical(r, r, &lattice), Ok(()));
+        let e = check_physical(1e-300, r, &lattice).unwrap_err();
+        assert!(e.to_string().contains("monomer_radius_m = 1e-300"), "{e}");
+        let mut doubled = lattice.clone();
+        doubled.push(lattice[7]);
+        let n = doubled.len() as u64 - 1;
+        match check_physical(r, r, &doubled) {
+            Err(FormatError::Overlap { i: 7, j, distance, .. }) => assert_eq!((j, distance), (n, 0.0)),
+            other => panic!("{other:?}"),
+        }
+        let mut close = lattice.clone();
+        close[3][0] = close[2][0] + 1.7 * r;
+        (close[3][1], close[3][2]) = (close[2][1], close[2][2]);
+        let e = check_physical(r, r, &close).unwrap_err();
+        assert!(e.to_string().contains("monomers 2 and 3"), "{e}");
     }
 }

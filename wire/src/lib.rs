@@ -5,6 +5,7 @@
 
 use serde::{Deserialize, Serialize};
 
+pub mod accuracy;
 pub mod aggfile;
 pub mod frames;
 pub mod ledger;
@@ -99,6 +100,10 @@ pub struct CollisionJob {
     /// Frames to keep (`frames`); the sweep's `frames`.
     #[serde(default = "sweep::default_frames")]
     pub frames: u32,
+    /// The sweep's cost bound (`max_steps_per_collision`): no attempt at a smaller step
+    /// runs more steps than this to its max time. Absent: the default bound.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_steps: Option<u64>,
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq, utoipa::ToSchema)]
@@ -161,7 +166,22 @@ pub enum JobResult {
 pub struct CollisionResult {
     pub gamma: f64,
     pub gamma2: f64,
+    /// Sticking, bouncing or fragmentation; `undecided` (cut off by the time limit) or
+    /// `inaccurate` (the ledger error missed the tolerance at every step tried).
     pub outcome: Outcome,
+    /// The classifier's outcome of the end state, whatever the verdict (absent in
+    /// results of older workers).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub provisional_outcome: Option<Outcome>,
+    /// The step the recorded run took (also in the provenance).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dt_s: Option<f64>,
+    /// The tolerance the run was checked against.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub energy_tolerance: Option<f64>,
+    /// The runs before the recorded one, which missed the tolerance (oldest first).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub rejected_attempts: Vec<accuracy::Attempt>,
     pub fragments: u64,
     pub restitution: Option<f64>,
     pub coordination_number_before: f64,
@@ -236,6 +256,13 @@ pub struct SweepStatus {
     pub counts: StateCounts,
     pub collisions_total: u64,
     pub collisions_done: u64,
+    /// Of the succeeded collisions: those cut off by their time limit (`undecided`) and
+    /// those whose energy error missed the tolerance (`inaccurate`). Neither is an
+    /// outcome of the map.
+    #[serde(default)]
+    pub collisions_undecided: u64,
+    #[serde(default)]
+    pub collisions_inaccurate: u64,
     /// Every job is in a final state (succeeded, dead or cancelled).
     pub finished: bool,
     pub eta_s: Option<f64>,

@@ -44,6 +44,11 @@ pub struct MapCell {
     /// Where two bodies separate (`kernel::collision::Report::restitution`).
     #[serde(default)]
     pub restitution: Option<f64>,
+    /// The recorded run's energy-ledger error and time step (finished collisions).
+    #[serde(default)]
+    pub energy_error_rel: Option<f64>,
+    #[serde(default)]
+    pub dt_s: Option<f64>,
     /// An adaptive sweep's refinement level of the cell (0: coarse, and fixed grids).
     #[serde(default)]
     pub level: u32,
@@ -80,6 +85,8 @@ impl MapCell {
             gamma2: Some(gamma2),
             outcome: Some(outcome),
             restitution: None,
+            energy_error_rel: None,
+            dt_s: None,
             level: 0,
             span: 1,
         }
@@ -104,10 +111,22 @@ pub struct AverageCell {
     /// The first orientation's job (the page opens it from an average cell).
     pub job_id: Option<i64>,
     pub job_ids: Vec<i64>,
-    /// Per outcome seen among the finished orientations: its count and probability with
-    /// the 95 % Wilson interval.
+    /// Per decided outcome seen among the finished orientations: its count and
+    /// probability with the 95 % Wilson interval, over the decided ones only.
     #[serde(default)]
     pub outcomes: BTreeMap<Outcome, Share>,
+    /// Finished orientations that are `undecided` or `inaccurate`: counted beside the
+    /// probabilities, never in them.
+    #[serde(default)]
+    pub undecided: usize,
+    #[serde(default)]
+    pub inaccurate: usize,
+    /// The largest energy-ledger error among the finished orientations.
+    #[serde(default)]
+    pub max_energy_error_rel: Option<f64>,
+    /// The smallest and largest time step they ran at.
+    #[serde(default)]
+    pub dt_s: Option<[f64; 2]>,
     /// The finished orientations gave more than one outcome (the map marks the cell).
     #[serde(default)]
     pub disagree: bool,
@@ -167,6 +186,17 @@ pub struct Boundary {
     pub v_low: f64,
     pub v_high: f64,
     pub v_star: f64,
+    /// The two bracketing cells' undecided and inaccurate collisions (too few to
+    /// overturn either lead, or the boundary would not be placed), their largest energy
+    /// error and their smallest and largest time step.
+    #[serde(default)]
+    pub undecided: usize,
+    #[serde(default)]
+    pub inaccurate: usize,
+    #[serde(default)]
+    pub max_energy_error_rel: Option<f64>,
+    #[serde(default)]
+    pub dt_s: Option<[f64; 2]>,
 }
 
 /// The boundaries of a map's average cells (see `Boundary`).
@@ -193,12 +223,21 @@ pub fn boundaries(average: &[AverageCell], filling_factors: &[f64], velocities: 
                 }
             }
         }
+        // A cell places a boundary only where its leading outcome is certain: every
+        // orientation finished and the undecided and inaccurate ones, whatever they
+        // would have been, could not overturn the lead.
         let lead = |c: &AverageCell| -> Option<Outcome> {
             if c.of == 0 || c.done < c.of {
                 return None;
             }
             match c.outcome {
                 Some(Majority::Sticking | Majority::Bouncing | Majority::Fragmentation) => {
+                    let mut counts: Vec<usize> = c.outcomes.values().map(|s| s.count).collect();
+                    counts.sort_unstable_by(|a, b| b.cmp(a));
+                    let (first, second) = (counts.first().copied().unwrap_or(0), counts.get(1).copied().unwrap_or(0));
+                    if first <= second + c.undecided + c.inaccurate {
+                        return None;
+                    }
                     c.outcomes.iter().max_by_key(|(_, s)| s.count).map(|(o, _)| *o)
                 }
                 _ => None,
@@ -230,6 +269,14 @@ pub fn boundaries(average: &[AverageCell], filling_factors: &[f64], velocities: 
                 let (va, vb) = (v(a), v(b));
                 let t = if db > da { (-da / (db - da)).clamp(0.0, 1.0) } else { 0.5 };
                 let v_star = (va.ln() + t * (vb.ln() - va.ln())).exp();
+                let max = |x: Option<f64>, y: Option<f64>| match (x, y) {
+                    (Some(x), Some(y)) => Some(if x.is_nan() || y.is_nan() { f64::NAN } else { x.max(y) }),
+                    (x, y) => x.or(y),
+                };
+                let dt_s = match (a.dt_s, b.dt_s) {
+                    (Some(x), Some(y)) => Some([x[0].min(y[0]), x[1].max(y[1])]),
+                    (x, y) => x.or(y),
+                };
                 out.push(Boundary {
                     phi_index,
                     b_index,
@@ -239,6 +286,10 @@ pub fn boundaries(average: &[AverageCell], filling_factors: &[f64], velocities: 
                     v_low: va,
                     v_high: vb,
                     v_star,
+                    undecided: a.undecided + b.undecided,
+                    inaccurate: a.inaccurate + b.inaccurate,
+                    max_energy_error_rel: max(a.max_energy_error_rel, b.max_energy_error_rel),
+                    dt_s,
                 });
             }
         }
@@ -274,7 +325,38 @@ impl Share {
     }
 }
 
+/// How many of a map's cells cannot vouch for an outcome (the map says so in one line).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Undecided {
+    /// Average cells (not split) with every orientation finished.
+    pub finished_cells: usize,
+    /// Of those: cells with no decided orientation, and cells where some orientations
+    /// are undecided or inaccurate.
+    pub cells_without_outcome: usize,
+    pub cells_with_some: usize,
+    /// Collisions that are undecided, and inaccurate.
+    pub undecided: usize,
+    pub inaccurate: usize,
+}
+
 impl Map {
+    /// The count of cells and collisions the map cannot decide.
+    pub fn undecided(&self) -> Undecided {
+        let mut u = Undecided::default();
+        for a in self.average.iter().filter(|a| !a.split && a.of > 0 && a.done == a.of) {
+            u.finished_cells += 1;
+            u.undecided += a.undecided;
+            u.inaccurate += a.inaccurate;
+            let missing = a.undecided + a.inaccurate;
+            if missing == a.done {
+                u.cells_without_outcome += 1;
+            } else if missing > 0 {
+                u.cells_with_some += 1;
+            }
+        }
+        u
+    }
+
     /// The map of these collisions over these axes, with the averages worked out.
     pub fn new(
         sweep_id: i64,
@@ -330,15 +412,23 @@ fn average(phi_index: usize, v_index: usize, b_index: usize, g: &[&MapCell]) -> 
         let xs: Vec<f64> = done.iter().filter_map(|c| f(c)).collect();
         (!xs.is_empty()).then(|| xs.iter().sum::<f64>() / xs.len() as f64)
     };
+    // Only decided outcomes vote: an undecided or inaccurate run could have gone any way.
     let mut votes: BTreeMap<Outcome, usize> = BTreeMap::new();
+    let (mut undecided, mut inaccurate) = (0, 0);
     for c in &done {
-        if let Some(o) = c.outcome {
-            *votes.entry(o).or_default() += 1;
+        match c.outcome {
+            Some(Outcome::Undecided) => undecided += 1,
+            Some(Outcome::Inaccurate) => inaccurate += 1,
+            Some(o) => *votes.entry(o).or_default() += 1,
+            None => {}
         }
     }
+    let decided: usize = votes.values().sum();
     let best = votes.values().copied().max();
     let winners: Vec<Outcome> = votes.iter().filter(|(_, &n)| Some(n) == best).map(|(o, _)| *o).collect();
     let outcome = match winners.as_slice() {
+        [] if undecided > 0 => Some(Majority::Undecided),
+        [] if inaccurate > 0 => Some(Majority::Inaccurate),
         [] => None,
         [one] => Some(Majority::from(*one)),
         _ => Some(Majority::Mixed),
@@ -357,7 +447,14 @@ fn average(phi_index: usize, v_index: usize, b_index: usize, g: &[&MapCell]) -> 
     } else {
         JobState::Queued
     };
-    let outcomes = votes.iter().map(|(o, k)| (*o, Share::wilson(*k, done.len()))).collect();
+    let outcomes = votes.iter().map(|(o, k)| (*o, Share::wilson(*k, decided))).collect();
+    let errors: Vec<f64> = done.iter().filter_map(|c| c.energy_error_rel).collect();
+    // A NaN error (a ledger that was not finite) is the largest.
+    let max_energy_error_rel =
+        (!errors.is_empty()).then(|| errors.iter().copied().fold(0.0, |m: f64, e| if e.is_nan() { e } else { m.max(e) }));
+    let steps: Vec<f64> = done.iter().filter_map(|c| c.dt_s).collect();
+    let dt_s = (!steps.is_empty())
+        .then(|| [steps.iter().copied().fold(f64::INFINITY, f64::min), steps.iter().copied().fold(0.0, f64::max)]);
     let values = |f: fn(&MapCell) -> Option<f64>| done.iter().filter_map(|c| f(c)).collect::<Vec<f64>>();
     let moments = CellMoments {
         gamma: Moments::of(&values(|c| c.gamma)),
@@ -366,6 +463,10 @@ fn average(phi_index: usize, v_index: usize, b_index: usize, g: &[&MapCell]) -> 
     };
     let first = g.first();
     AverageCell {
+        undecided,
+        inaccurate,
+        max_energy_error_rel,
+        dt_s,
         disagree: votes.len() > 1,
         moments,
         outcomes,
@@ -467,5 +568,60 @@ mod tests {
         assert!((r.mean - 0.5).abs() < 1e-12 && (r.sd - 0.1).abs() < 1e-12, "{r:?}");
         assert_eq!(tie.moments.gamma.unwrap().sd, 0.0);
         assert!(!m.average[0].disagree);
+    }
+
+    /// Undecided and inaccurate collisions never vote, are counted beside the shares,
+    /// and a cell they could overturn places no boundary: the demo's capped cells at
+    /// 0.1 and 0.193 m/s (bouncing by their provisional outcome) no longer make a
+    /// bouncing → sticking boundary.
+    #[test]
+    fn undecided_and_inaccurate_cells_are_counted_apart_and_place_no_boundary() {
+        use Outcome::*;
+        let mut cells = Vec::new();
+        // v 0, 1: capped at the time limit; v 2: sticks; v 3: one sticks, two inaccurate;
+        // v 4: two fragment, one inaccurate (which cannot overturn them).
+        for (v, outs) in [
+            (0, [Undecided; 3]),
+            (1, [Undecided, Undecided, Bouncing]),
+            (2, [Sticking; 3]),
+            (3, [Sticking, Inaccurate, Inaccurate]),
+            (4, [Fragmentation, Fragmentation, Inaccurate]),
+        ] {
+            for (o, &x) in outs.iter().enumerate() {
+                let mut c = at(0, v, o, x, 0.5, None);
+                c.energy_error_rel = Some(if x == Inaccurate { 0.4 } else { 0.01 * (o + 1) as f64 });
+                c.dt_s = Some(if x == Inaccurate { 3e-11 } else { 3e-10 });
+                cells.push(c);
+            }
+        }
+        let axes = || (vec![0.3], vec![0.1, 0.193, 0.37, 0.72, 1.39], vec![0.0]);
+        let m = Map::new(1, axes(), 3, cells);
+        let cell = |v: usize| m.average.iter().find(|a| a.v_index == v).unwrap();
+        assert_eq!((cell(0).outcome, cell(0).undecided, cell(0).outcomes.len()), (Some(Majority::Undecided), 3, 0));
+        let c1 = cell(1);
+        assert_eq!((c1.outcome, c1.undecided), (Some(Majority::Bouncing), 2));
+        assert_eq!(c1.outcomes[&Bouncing].p, 1.0, "shares are over the decided orientations");
+        let c4 = cell(4);
+        assert_eq!((c4.inaccurate, c4.outcomes[&Fragmentation].count), (1, 2));
+        assert_eq!(c4.max_energy_error_rel, Some(0.4));
+        assert_eq!(c4.dt_s, Some([3e-11, 3e-10]));
+        // 0.193's lone bounce could be overturned by its two undecided runs, 0.72's lone
+        // stick by its two inaccurate ones: only sticking (0.37) → fragmentation (1.39).
+        assert_eq!(m.boundaries.len(), 1, "{:?}", m.boundaries);
+        let b = &m.boundaries[0];
+        assert_eq!((b.from, b.to, b.v_low, b.v_high), (Sticking, Fragmentation, 0.37, 1.39));
+        assert_eq!((b.undecided, b.inaccurate, b.max_energy_error_rel, b.dt_s), (0, 1, Some(0.4), Some([3e-11, 3e-10])));
+        let u = m.undecided();
+        assert_eq!((u.finished_cells, u.cells_without_outcome, u.cells_with_some), (5, 1, 3));
+        assert_eq!((u.undecided, u.inaccurate), (5, 3));
+        // With 0.72's runs decided (sticking), the boundary moves to 0.72 – 1.39.
+        let mut cells = m.cells.clone();
+        cells
+            .iter_mut()
+            .filter(|c| c.v_index == 3 && c.outcome == Some(Inaccurate))
+            .for_each(|c| c.outcome = Some(Sticking));
+        let m = Map::new(1, axes(), 3, cells);
+        assert_eq!(m.boundaries.len(), 1, "{:?}", m.boundaries);
+        assert_eq!((m.boundaries[0].v_low, m.boundaries[0].v_high), (0.72, 1.39));
     }
 }

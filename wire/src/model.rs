@@ -13,8 +13,10 @@ use std::collections::BTreeMap;
 
 /// The `format` field of every model file.
 pub const MODEL_FORMAT: &str = "bouncemap-collision-model";
-/// This build writes and reads version 1.
-pub const MODEL_VERSION: u32 = 1;
+/// This build writes and reads version 2 (version 2: outcomes over the decided
+/// orientations only, with the undecided and inaccurate ones, the largest energy error
+/// and the time steps per cell beside them).
+pub const MODEL_VERSION: u32 = 2;
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct CollisionModel {
@@ -55,13 +57,23 @@ pub struct ModelCell {
     pub filling_factor: f64,
     pub velocity_m_s: f64,
     pub impact_parameter: f64,
-    /// Finished orientations, of `of`.
+    /// Decided orientations (sticking, bouncing or fragmentation): the probabilities'
+    /// denominator.
     pub n: usize,
+    /// Finished orientations that are `undecided` (cut off by the time limit) or
+    /// `inaccurate` (the energy error missed the tolerance): in no probability.
+    pub undecided: usize,
+    pub inaccurate: usize,
+    /// Orientations of the cell in all (n + undecided + inaccurate when finished).
     pub of: usize,
-    /// Every outcome with its count, probability and 95 % Wilson interval (an outcome
-    /// not seen has count 0); empty while no orientation has finished.
+    /// Each decided outcome with its count, probability and 95 % Wilson interval (an
+    /// outcome not seen has count 0); empty while no orientation is decided.
     pub probabilities: BTreeMap<Outcome, Share>,
     pub moments: CellMoments,
+    /// The largest energy-ledger error among the finished orientations, and the
+    /// smallest and largest time step they ran at.
+    pub max_energy_error_rel: Option<f64>,
+    pub dt_s: Option<[f64; 2]>,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
@@ -93,25 +105,30 @@ impl CollisionModel {
         material: serde_json::Value,
         provenance: Vec<serde_json::Value>,
     ) -> CollisionModel {
-        let all = [Outcome::Sticking, Outcome::Bouncing, Outcome::Fragmentation];
+        let all = Outcome::DECIDED;
         let cells = map
             .average
             .iter()
-            .map(|a| ModelCell {
+            .map(|a| (a, a.outcomes.values().map(|s| s.count).sum::<usize>()))
+            .map(|(a, decided)| ModelCell {
                 phi_index: a.phi_index,
                 v_index: a.v_index,
                 b_index: a.b_index,
                 filling_factor: map.filling_factors.get(a.phi_index).copied().unwrap_or(f64::NAN),
                 velocity_m_s: map.velocities_m_s.get(a.v_index).copied().unwrap_or(f64::NAN),
                 impact_parameter: map.impact_parameters.get(a.b_index).copied().unwrap_or(f64::NAN),
-                n: a.done,
+                n: decided,
+                undecided: a.undecided,
+                inaccurate: a.inaccurate,
                 of: a.of,
-                probabilities: if a.done == 0 {
+                probabilities: if decided == 0 {
                     BTreeMap::new()
                 } else {
-                    all.iter().map(|o| (*o, a.outcomes.get(o).copied().unwrap_or(Share::wilson(0, a.done)))).collect()
+                    all.iter().map(|o| (*o, a.outcomes.get(o).copied().unwrap_or(Share::wilson(0, decided)))).collect()
                 },
                 moments: a.moments.clone(),
+                max_energy_error_rel: a.max_energy_error_rel,
+                dt_s: a.dt_s,
             })
             .collect();
         CollisionModel {
@@ -199,6 +216,8 @@ mod tests {
             cell(1, 0, 1, Sticking),
             cell(1, 1, 0, Fragmentation),
             cell(1, 1, 1, Fragmentation),
+            cell(1, 1, 2, Undecided),
+            cell(1, 1, 3, Inaccurate),
         ];
         let map = Map::new(3, (vec![0.3, 0.5], vec![0.1, 10.0], vec![0.0]), 2, cells);
         CollisionModel::new(&map, "t", vec![], serde_json::json!({"name": "silicate"}), vec![])
@@ -218,6 +237,11 @@ mod tests {
         assert_eq!(c.probabilities.len(), 3);
         assert_eq!(c.probabilities[&Outcome::Bouncing].count, 0);
         assert!(m.probability(Outcome::Sticking, 1, 0.4, 1.0).is_none(), "no such impact parameter");
+        // The undecided and inaccurate runs are counted beside, in no probability.
+        let c = m.cells.iter().find(|c| c.phi_index == 1 && c.v_index == 1).unwrap();
+        assert_eq!((c.n, c.undecided, c.inaccurate, c.of), (2, 1, 1, 4));
+        assert_eq!(c.probabilities[&Outcome::Fragmentation].p, 1.0);
+        assert!(!c.probabilities.contains_key(&Outcome::Undecided));
     }
 
     #[test]
@@ -227,7 +251,7 @@ mod tests {
         assert_eq!(CollisionModel::from_json(&text).unwrap(), m);
         let other = text.replace(MODEL_FORMAT, "something-else");
         assert!(matches!(CollisionModel::from_json(&other), Err(ModelError::Format(_))));
-        let newer = text.replace("\"version\":1", "\"version\":2");
-        assert_eq!(CollisionModel::from_json(&newer), Err(ModelError::Version(2)));
+        let older = text.replace("\"version\":2", "\"version\":1");
+        assert_eq!(CollisionModel::from_json(&older), Err(ModelError::Version(1)));
     }
 }

@@ -131,12 +131,14 @@ pub struct Leaf {
     pub counts: Option<[usize; 3]>,
 }
 
-/// The index of an outcome in `Leaf::counts`.
-pub fn slot(o: Outcome) -> usize {
+/// The index of a decided outcome in `Leaf::counts`; `None` for `undecided` and
+/// `inaccurate`, which count for no outcome (a cell of only those is not decided).
+pub fn slot(o: Outcome) -> Option<usize> {
     match o {
-        Outcome::Sticking => 0,
-        Outcome::Bouncing => 1,
-        Outcome::Fragmentation => 2,
+        Outcome::Sticking => Some(0),
+        Outcome::Bouncing => Some(1),
+        Outcome::Fragmentation => Some(2),
+        Outcome::Undecided | Outcome::Inaccurate => None,
     }
 }
 

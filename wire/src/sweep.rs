@@ -129,8 +129,17 @@ pub struct AggregateSpec {
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct KernelSettings {
-    #[serde(default = "default_dt")]
-    pub dt_s: f64,
+    /// A fixed time step for every cell (then `energy_tolerance` only flags). Absent
+    /// (the default): each cell takes the largest step the error model predicts to meet
+    /// the tolerance at its speed, at most `DEFAULT_DT_S`, and a cell that misses is
+    /// re-run at a smaller one (`accuracy::StepPlan`, docs/accuracy.md).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dt_s: Option<f64>,
+    /// The largest energy-ledger error, relative to the impact energy, that a recorded
+    /// outcome may have (`accuracy::DEFAULT_ENERGY_TOLERANCE`); a collision that cannot
+    /// meet it within the cost bound is `inaccurate`.
+    #[serde(default = "default_tolerance")]
+    pub energy_tolerance: f64,
     /// `f64` (default), `mixed` or `f32`.
     #[serde(default = "f64_precision")]
     pub precision: crate::Precision,
@@ -139,8 +148,8 @@ pub struct KernelSettings {
     pub backend: crate::BackendChoice,
 }
 
-fn default_dt() -> f64 {
-    DEFAULT_DT_S
+fn default_tolerance() -> f64 {
+    crate::accuracy::DEFAULT_ENERGY_TOLERANCE
 }
 fn f64_precision() -> crate::Precision {
     crate::Precision::F64
@@ -148,7 +157,12 @@ fn f64_precision() -> crate::Precision {
 
 impl Default for KernelSettings {
     fn default() -> Self {
-        KernelSettings { dt_s: default_dt(), precision: f64_precision(), backend: crate::BackendChoice::Any }
+        KernelSettings {
+            dt_s: None,
+            energy_tolerance: default_tolerance(),
+            precision: f64_precision(),
+            backend: crate::BackendChoice::Any,
+        }
     }
 }
 
@@ -418,12 +432,21 @@ impl SweepSpec {
         }
         let k = &self.kernel;
         let max_dt = crate::limits::SILICATE_MAX_DT_S;
-        if !(k.dt_s.is_finite() && k.dt_s > 0.0 && k.dt_s <= max_dt) {
+        if let Some(dt) = k.dt_s.filter(|dt| !(dt.is_finite() && *dt > 0.0 && *dt <= max_dt)) {
             e(
                 "kernel.dt_s",
                 format!(
-                    "must lie in (0, {max_dt:.4e}] s (0.05 of silicate's sliding-spring period, docs/physics.md §2), got {}",
-                    k.dt_s
+                    "must lie in (0, {max_dt:.4e}] s (0.05 of silicate's sliding-spring period, docs/physics.md §2), got {dt}"
+                ),
+            );
+        }
+        if !crate::accuracy::tolerance_in_range(k.energy_tolerance) {
+            e(
+                "kernel.energy_tolerance",
+                format!(
+                    "must lie in (0, {}] (the largest energy-ledger error relative to the impact energy), got {}",
+                    crate::accuracy::MAX_ENERGY_TOLERANCE,
+                    k.energy_tolerance
                 ),
             );
         }
@@ -451,15 +474,16 @@ impl SweepSpec {
                 e("refine.dt_s", format!("must lie in (0, {max_dt:.4e}] s, got {dt}"));
             }
         }
-        // The cost bound at the smallest time step any cell runs.
-        let k = &KernelSettings {
-            dt_s: self.refine.as_ref().and_then(|r| r.dt_s).filter(|d| *d > 0.0).map_or(k.dt_s, |d| d.min(k.dt_s)),
-            ..k.clone()
-        };
+        // The cost bound at the smallest time step the slowest cell runs first: the
+        // fixed step or the default (a tolerance-driven cell's steps are kept within the
+        // bound by `accuracy::StepPlan`), or the refinement's.
+        let first_dt = k.dt_s.unwrap_or(DEFAULT_DT_S);
+        let first_dt =
+            self.refine.as_ref().and_then(|r| r.dt_s).filter(|d| *d > 0.0).map_or(first_dt, |d| d.min(first_dt));
         let step_limit = self.max_steps_per_collision.unwrap_or(DEFAULT_MAX_STEPS_PER_COLLISION);
         if !(1..=MAX_STEPS_PER_COLLISION).contains(&step_limit) {
             e("max_steps_per_collision", format!("must lie in [1, {MAX_STEPS_PER_COLLISION:e}], got {step_limit}"));
-        } else if k.dt_s.is_finite() && k.dt_s > 0.0 && a.diameter_um.is_finite() && a.diameter_um > 0.0 {
+        } else if first_dt.is_finite() && first_dt > 0.0 && a.diameter_um.is_finite() && a.diameter_um > 0.0 {
             // The costliest cell is the slowest one (or any, with a fixed max time).
             let slowest = vels.iter().enumerate().filter(|(_, v)| **v > 0.0).min_by(|x, y| x.1.total_cmp(y.1));
             if let Some((kv, &v)) = slowest {
@@ -467,7 +491,7 @@ impl SweepSpec {
                     Some(t) if t.is_finite() && t > 0.0 => (t, "max_time_s".to_string()),
                     _ => (default_max_time_s(a.diameter_um, v), format!("velocities_m_s[{kv}]")),
                 };
-                let steps = max_t / k.dt_s;
+                let steps = max_t / first_dt;
                 if steps > step_limit as f64 {
                     e(
                         &field,
@@ -475,7 +499,7 @@ impl SweepSpec {
                             "a collision at v = {v} m/s runs up to {steps:.2e} steps (max time {max_t:.3e} s ÷ dt {:e} s), \
                              more than the limit of {step_limit:.1e} steps per collision; give a smaller max_time_s, \
                              a faster velocity, or raise max_steps_per_collision (at most {MAX_STEPS_PER_COLLISION:.0e})",
-                            k.dt_s
+                            first_dt
                         ),
                     );
                 }

@@ -134,11 +134,27 @@ names! {
 }
 
 names! {
-    /// What a collision did (docs/physics.md §10).
-    Outcome, "sticking, bouncing or fragmentation" {
+    /// What a collision did (docs/physics.md §10), or why it cannot say: a run cut off
+    /// by its time limit before the stop rule decided is `undecided`, one whose energy
+    /// ledger missed the sweep's tolerance at every step tried is `inaccurate`
+    /// (docs/accuracy.md). Neither counts as sticking, bouncing or fragmentation; both
+    /// keep the classifier's provisional outcome beside them.
+    Outcome, "sticking, bouncing, fragmentation, undecided or inaccurate" {
         Sticking = "sticking",
         Bouncing = "bouncing",
         Fragmentation = "fragmentation",
+        Undecided = "undecided",
+        Inaccurate = "inaccurate",
+    }
+}
+
+impl Outcome {
+    /// The three physical outcomes, the only ones a map's probabilities and boundaries
+    /// are made of.
+    pub const DECIDED: [Outcome; 3] = [Outcome::Sticking, Outcome::Bouncing, Outcome::Fragmentation];
+    /// Sticking, bouncing or fragmentation: an outcome the simulation vouches for.
+    pub fn is_decided(self) -> bool {
+        Outcome::DECIDED.contains(&self)
     }
 }
 
@@ -170,13 +186,16 @@ names! {
 }
 
 names! {
-    /// The majority outcome of a map cell over its orientations: an outcome, or `mixed`
-    /// on a tie.
-    Majority, "sticking, bouncing, fragmentation or mixed" {
+    /// The majority outcome of a map cell over its orientations: the leading decided
+    /// outcome, or `mixed` on a tie; `undecided` or `inaccurate` where no orientation
+    /// was decided (the undecided ones could go either way, so they never vote).
+    Majority, "sticking, bouncing, fragmentation, mixed, undecided or inaccurate" {
         Sticking = "sticking",
         Bouncing = "bouncing",
         Fragmentation = "fragmentation",
         Mixed = "mixed",
+        Undecided = "undecided",
+        Inaccurate = "inaccurate",
     }
 }
 
@@ -186,6 +205,8 @@ impl From<Outcome> for Majority {
             Outcome::Sticking => Majority::Sticking,
             Outcome::Bouncing => Majority::Bouncing,
             Outcome::Fragmentation => Majority::Fragmentation,
+            Outcome::Undecided => Majority::Undecided,
+            Outcome::Inaccurate => Majority::Inaccurate,
         }
     }
 }

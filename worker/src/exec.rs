@@ -280,8 +280,15 @@ fn input_error(e: &kernel::KernelError) -> String {
     }
 }
 
+/// Bad input, or a run that blew up (a non-finite state is deterministic: the same
+/// inputs blow up again on every attempt).
 fn is_input(e: &kernel::KernelError) -> bool {
-    matches!(e, kernel::KernelError::Invalid { .. } | kernel::KernelError::TimeStepTooLarge { .. })
+    matches!(
+        e,
+        kernel::KernelError::Invalid { .. }
+            | kernel::KernelError::TimeStepTooLarge { .. }
+            | kernel::KernelError::NonFinite { .. }
+    )
 }
 
 fn collide(
@@ -302,65 +309,100 @@ fn collide(
         impact_parameter: job.impact_parameter,
         orientation: job.orientation,
         seed: job.orientation_seed,
-        gap_r: 0.1,
+        gap_r: collision::DEFAULT_GAP_R,
     };
     let mut prep = collision::prepare(&projectile, &target, &spec).map_err(JobError::from)?;
-    prep.scene.dt_s = job.kernel.dt_s;
     let max_time_s = job.max_time_s.unwrap_or(prep.default_max_time_s());
     let rule = StopRule::with_max_time(max_time_s);
     let thresholds = Thresholds::default();
-    let record_every = 100;
-    let mut runner = match &inputs.checkpoint {
-        Some(bytes) => {
-            let cp: Checkpoint =
-                serde_json::from_slice(bytes).map_err(|e| JobError::transient(format!("checkpoint: {e}")))?;
-            CollisionRunner::resume_on(&backend, &prep, &rule, &thresholds, record_every, cp).map_err(JobError::from)?
-        }
-        None => CollisionRunner::new_on(&backend, &prep, &rule, &thresholds, record_every).map_err(JobError::from)?,
+    let record_every = collision::DEFAULT_RECORD_EVERY_STEPS;
+    let plan = collision::StepPlan {
+        tolerance: job.kernel.energy_tolerance,
+        fixed_dt_s: job.kernel.dt_s,
+        max_dt_s: wire::sweep::DEFAULT_DT_S,
+        max_steps: job.max_steps.unwrap_or(wire::sweep::DEFAULT_MAX_STEPS_PER_COLLISION),
     };
-    runner.keep_frames(job.frames).map_err(JobError::from)?;
-    let resumed_from_step = inputs.checkpoint.as_ref().map(|_| runner.step());
-    let start_step = runner.step();
+    // A checkpoint continues the run it was taken in, with the runs before it.
+    let mut checkpoint: Option<Checkpoint> = match &inputs.checkpoint {
+        Some(bytes) => {
+            Some(serde_json::from_slice(bytes).map_err(|e| JobError::transient(format!("checkpoint: {e}")))?)
+        }
+        None => None,
+    };
+    let mut attempts = match &checkpoint {
+        Some(cp) => collision::Attempts::resumed(plan, max_time_s, cp),
+        None => collision::Attempts::new(plan, job.velocity_m_s, max_time_s),
+    };
+    let resumed_from_step = checkpoint.as_ref().map(|cp| cp.step);
     let t0 = Instant::now();
-    let mut last_checkpoint = Instant::now();
-    loop {
-        let done = runner.advance(rule.check_every_steps, |_, _| {}).map_err(JobError::from)?;
-        {
-            let row = runner.last_row();
-            let elapsed = t0.elapsed().as_secs_f64();
-            let rate = (runner.step() - start_step) as f64 / elapsed.max(1e-9);
-            let mut p = ctl.progress.lock().unwrap();
-            *p = Progress {
-                steps: runner.step(),
-                max_steps: runner.max_steps(),
-                simulated_time_s: runner.step() as f64 * runner.sim().dt(),
-                eta_s: (rate > 0.0).then(|| (runner.max_steps() - runner.step()) as f64 / rate),
-                e_kin_j: row.e_kin + row.e_rot,
-                e_total_j: row.e_total,
-                contacts: row.contacts as u64,
-                wall_time_s: elapsed,
-            };
+    // Each run from the start (or its checkpoint) to the stop rule; a run whose energy
+    // error missed the tolerance is rejected and the collision runs again at a smaller
+    // step while the plan allows.
+    let (run, mut sim) = loop {
+        prep.scene.dt_s = attempts.dt_s();
+        let mut runner = match checkpoint.take() {
+            Some(cp) => CollisionRunner::resume_on(&backend, &prep, &rule, &thresholds, record_every, cp)
+                .map_err(JobError::from)?,
+            None => {
+                CollisionRunner::new_on(&backend, &prep, &rule, &thresholds, record_every).map_err(JobError::from)?
+            }
+        };
+        runner.keep_frames(job.frames).map_err(JobError::from)?;
+        let start_step = runner.step();
+        let t_run = Instant::now();
+        let mut last_checkpoint = Instant::now();
+        let checkpoint_of = |runner: &mut CollisionRunner, attempts: &collision::Attempts| {
+            let mut cp = runner.checkpoint().map_err(JobError::from)?;
+            cp.rejected_attempts = attempts.rejected.clone();
+            serde_json::to_vec(&cp).map_err(JobError::transient)
+        };
+        loop {
+            let done = runner.advance(rule.check_every_steps, |_, _| {}).map_err(JobError::from)?;
+            {
+                let row = runner.last_row();
+                let elapsed = t_run.elapsed().as_secs_f64();
+                let rate = (runner.step() - start_step) as f64 / elapsed.max(1e-9);
+                let mut p = ctl.progress.lock().unwrap();
+                *p = Progress {
+                    steps: runner.step(),
+                    max_steps: runner.max_steps(),
+                    simulated_time_s: runner.step() as f64 * runner.sim().dt(),
+                    eta_s: (rate > 0.0).then(|| (runner.max_steps() - runner.step()) as f64 / rate),
+                    e_kin_j: row.e_kin + row.e_rot,
+                    e_total_j: row.e_total,
+                    contacts: row.contacts as u64,
+                    wall_time_s: t0.elapsed().as_secs_f64(),
+                };
+            }
+            if done {
+                break;
+            }
+            if ctl.cancel.load(Ordering::SeqCst) {
+                return Ok(JobEnd::Cancelled);
+            }
+            if ctl.stop.load(Ordering::SeqCst) {
+                let bytes = checkpoint_of(&mut runner, &attempts)?;
+                return Ok(JobEnd::Interrupted { checkpoint: Some((runner.step(), bytes)) });
+            }
+            if last_checkpoint.elapsed() >= ctl.checkpoint_every {
+                ctl.send_checkpoint(runner.step(), checkpoint_of(&mut runner, &attempts)?);
+                last_checkpoint = Instant::now();
+            }
         }
-        if done {
-            break;
+        let (run, sim) = runner.finish().map_err(JobError::from)?;
+        if !attempts.rerun(&run) {
+            break (run, sim);
         }
-        if ctl.cancel.load(Ordering::SeqCst) {
-            return Ok(JobEnd::Cancelled);
-        }
-        if ctl.stop.load(Ordering::SeqCst) {
-            let bytes =
-                serde_json::to_vec(&runner.checkpoint().map_err(JobError::from)?).map_err(JobError::transient)?;
-            return Ok(JobEnd::Interrupted { checkpoint: Some((runner.step(), bytes)) });
-        }
-        if last_checkpoint.elapsed() >= ctl.checkpoint_every {
-            let bytes =
-                serde_json::to_vec(&runner.checkpoint().map_err(JobError::from)?).map_err(JobError::transient)?;
-            ctl.send_checkpoint(runner.step(), bytes);
-            last_checkpoint = Instant::now();
-        }
-    }
+        tracing::info!(
+            "job at {} m/s: energy error {:.3e} over the tolerance {:.3e} at dt {:.3e} s; again at dt {:.3e} s",
+            job.velocity_m_s,
+            attempts.rejected.last().map_or(f64::NAN, |a| a.energy_error_rel),
+            plan.tolerance,
+            attempts.rejected.last().map_or(f64::NAN, |a| a.dt_s),
+            attempts.dt_s()
+        );
+    };
     let wall = t0.elapsed().as_secs_f64();
-    let (run, mut sim) = runner.finish().map_err(JobError::from)?;
     // The ledger travels as an artifact: a long collision's is megabytes.
     let ledger_rows: Vec<serde_json::Value> = run.ledger.iter().filter_map(|r| serde_json::to_value(r).ok()).collect();
     let ledger = Artifact { kind: "ledger".into(), bytes: wire::ledger::encode(&ledger_rows) };
@@ -371,7 +413,7 @@ fn collide(
     let threads = rayon::current_num_threads();
     let prov = collision::Provenance::of(&*sim, &projectile, &target, &spec, &rule, &thresholds, threads);
     let prov = prov.with_recipes(Some(job.projectile.recipe.clone()), Some(job.target.recipe.clone()));
-    let r = collision::Report::new(&run, &prep, sim.as_mut(), prov).map_err(JobError::from)?;
+    let r = collision::Report::new(&run, &prep, sim.as_mut(), prov, &attempts).map_err(JobError::from)?;
     let mut provenance = serde_json::to_value(&r.provenance).map_err(JobError::transient)?;
     provenance["worker"] = serde_json::json!(worker);
     provenance["projectile_artifact"] = serde_json::json!(job.projectile.hash);
@@ -380,6 +422,10 @@ fn collide(
         gamma: r.gamma,
         gamma2: r.gamma2,
         outcome: r.outcome,
+        provisional_outcome: Some(r.provisional_outcome),
+        dt_s: Some(r.dt_s),
+        energy_tolerance: Some(r.energy_tolerance),
+        rejected_attempts: r.rejected_attempts.clone(),
         fragments: r.fragments as u64,
         restitution: r.restitution,
         coordination_number_before: r.coordination_number_before,

@@ -26,6 +26,9 @@ pub fn from_bytes(bytes: &[u8]) -> Result<Aggregate, FormatError> {
     // Plain JSON first, so the counts and the layout are checked whatever the
     // provenance holds; then the provenance as the kernel's type.
     let d: aggfile::Decoded = aggfile::from_bytes(bytes)?;
+    // The material is silicate (the only one a collision of aggregates runs): a file of
+    // another radius or with overlapping monomers is refused here, as on upload.
+    aggfile::check_physical(d.header.monomer_radius_m, wire::limits::SILICATE_RADIUS_M, &d.positions_m)?;
     let provenance: Provenance =
         serde_json::from_value(d.header.provenance).map_err(|e| FormatError::Header(format!("provenance: {e}")))?;
     Ok(Aggregate {

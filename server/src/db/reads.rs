@@ -40,11 +40,17 @@ pub async fn sweep_status(pool: &SqlitePool, id: i64) -> Result<Option<wire::Swe
         return Ok(None);
     };
     let counts = counts(pool, Some(id)).await?;
-    let (total, done, mean_wall): (i64, i64, Option<f64>) = sqlx::query_as(
+    let undecided = wire::Outcome::Undecided.name();
+    let inaccurate = wire::Outcome::Inaccurate.name();
+    let (total, done, mean_wall, n_undecided, n_inaccurate): (i64, i64, Option<f64>, i64, i64) = sqlx::query_as(
         "SELECT COUNT(*), SUM(CASE WHEN state IN ('succeeded', 'dead', 'cancelled') THEN 1 ELSE 0 END),
-                AVG(CASE WHEN state = 'succeeded' THEN wall_time_s END)
+                AVG(CASE WHEN state = 'succeeded' THEN wall_time_s END),
+                SUM(CASE WHEN state = 'succeeded' AND outcome = ? THEN 1 ELSE 0 END),
+                SUM(CASE WHEN state = 'succeeded' AND outcome = ? THEN 1 ELSE 0 END)
          FROM jobs WHERE sweep_id = ? AND kind = 'collision'",
     )
+    .bind(undecided)
+    .bind(inaccurate)
     .bind(id)
     .fetch_one(pool)
     .await?;
@@ -59,6 +65,8 @@ pub async fn sweep_status(pool: &SqlitePool, id: i64) -> Result<Option<wire::Swe
         counts,
         collisions_total: total as u64,
         collisions_done: done as u64,
+        collisions_undecided: n_undecided as u64,
+        collisions_inaccurate: n_inaccurate as u64,
         finished: unfinished == 0,
         eta_s: if unfinished == 0 { Some(0.0) } else { eta_s },
         refinement: refinement(pool, id).await?,
@@ -172,6 +180,10 @@ pub struct CellRow {
     pub gamma2: Option<f64>,
     pub outcome: Option<String>,
     pub restitution: Option<f64>,
+    /// The result's energy-ledger error and time step (finished collisions; an older
+    /// result's step from its provenance).
+    pub energy_error_rel: Option<f64>,
+    pub dt_s: Option<f64>,
     /// Refinement level; the cell's own φ and v (its job's).
     pub level: i64,
     pub filling_factor: Option<f64>,
@@ -200,7 +212,10 @@ pub async fn sweep_cells(
     let sql = format!(
         "SELECT id, phi_index, v_index, orientation_index, b_index, state, gamma, gamma2, outcome,
                 CASE WHEN state = 'succeeded' THEN json_extract(result, '$.restitution') END, level,
-                json_extract(spec, '$.projectile.recipe.filling_factor'), json_extract(spec, '$.velocity_m_s'){extra}
+                json_extract(spec, '$.projectile.recipe.filling_factor'), json_extract(spec, '$.velocity_m_s'),
+                CASE WHEN state = 'succeeded' THEN json_extract(result, '$.energy_error_rel') END,
+                CASE WHEN state = 'succeeded'
+                     THEN COALESCE(json_extract(result, '$.dt_s'), json_extract(result, '$.provenance.dt_s')) END{extra}
          FROM jobs WHERE sweep_id = ? AND kind = 'collision' ORDER BY level, phi_index, v_index, b_index, orientation_index"
     );
     let rows = sqlx::query(&sql)
@@ -222,7 +237,9 @@ pub async fn sweep_cells(
             level: r.get(10),
             filling_factor: r.get(11),
             velocity_m_s: r.get(12),
-            csv: if csv { (0..fields.len()).map(|k| r.get::<Option<String>, _>(13 + k)).collect() } else { Vec::new() },
+            energy_error_rel: r.get(13),
+            dt_s: r.get(14),
+            csv: if csv { (0..fields.len()).map(|k| r.get::<Option<String>, _>(15 + k)).collect() } else { Vec::new() },
         })
         .collect();
     Ok(Some((name, serde_json::from_str(&grid).unwrap_or(Value::Null), rows)))

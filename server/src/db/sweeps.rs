@@ -216,9 +216,10 @@ async fn insert_jobs(
             impact_parameter: c.impact_parameter,
             orientation: c.orientation,
             orientation_seed: c.orientation_seed,
-            kernel: wire::KernelSettings { dt_s: c.dt_s.unwrap_or(spec.kernel.dt_s), ..spec.kernel.clone() },
+            kernel: wire::KernelSettings { dt_s: c.dt_s.or(spec.kernel.dt_s), ..spec.kernel.clone() },
             max_time_s: spec.max_time_s,
             frames: spec.frames,
+            max_steps: spec.max_steps_per_collision,
         });
         let deps = [sample_ids[&c.projectile], sample_ids[&c.target]];
         let id: i64 = sqlx::query_scalar(
@@ -357,12 +358,16 @@ pub fn run_cells(g: &wire::refine::Grid, rows: &[(i64, i64, i64, String, Option<
         let e = cells.entry(id).or_insert(Some([0; 3]));
         match (st.as_str(), outcome.as_deref().and_then(|o| o.parse::<wire::Outcome>().ok())) {
             ("succeeded", Some(o)) => {
-                if let Some(c) = e.as_mut() {
-                    c[slot(o)] += 1;
+                if let (Some(c), Some(k)) = (e.as_mut(), slot(o)) {
+                    c[k] += 1;
                 }
             }
             _ => *e = None,
         }
     }
-    cells.into_iter().map(|(id, counts)| Leaf { id, counts }).collect()
+    // A cell whose collisions are all undecided or inaccurate has no outcome to compare.
+    cells
+        .into_iter()
+        .map(|(id, counts)| Leaf { id, counts: counts.filter(|c| c.iter().sum::<usize>() > 0) })
+        .collect()
 }
