@@ -42,6 +42,10 @@ pub struct CollideArgs {
     /// have; a run that cannot meet it is `inaccurate`. In (0, 1].
     #[arg(long, default_value_t = wire::accuracy::DEFAULT_ENERGY_TOLERANCE)]
     pub energy_tolerance: f64,
+    /// A run that reaches its max time before the stop rule decides continues from where
+    /// it is up to this many times the max time (1: not at all, at most 4).
+    #[arg(long, default_value_t = 1.0)]
+    pub extend_undecided: f64,
     /// Settled sticking: dissipation changed by less than this fraction of the impact
     /// energy over the window.
     #[arg(long, default_value_t = 1e-3)]
@@ -114,6 +118,9 @@ pub fn collide(a: CollideArgs) -> Result<()> {
     let max_time_s = a.max_time_s.unwrap_or(prep.default_max_time_s());
     if !(max_time_s.is_finite() && max_time_s > 0.0) {
         bail!("--max-time-s must be > 0, got {max_time_s}");
+    }
+    if !(1.0..=wire::sweep::MAX_EXTEND_UNDECIDED).contains(&a.extend_undecided) {
+        bail!("--extend-undecided must lie in [1, {}], got {}", wire::sweep::MAX_EXTEND_UNDECIDED, a.extend_undecided);
     }
     if !wire::accuracy::tolerance_in_range(a.energy_tolerance) {
         bail!(
@@ -189,7 +196,14 @@ pub fn collide(a: CollideArgs) -> Result<()> {
                 ),
             );
         };
-        let r = collision::run_checked(&backend, &mut prep, &rule, &thresholds, record_every, keep, &mut attempts, each)?;
+        let settings = collision::RunSettings {
+            rule,
+            thresholds,
+            record_every,
+            keep_frames: keep,
+            extend_to_s: (a.extend_undecided > 1.0).then(|| a.extend_undecided * max_time_s),
+        };
+        let r = collision::run_checked(&backend, &mut prep, &settings, &mut attempts, each)?;
         Ok(r)
     })?;
     eprintln!(

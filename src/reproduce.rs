@@ -143,7 +143,8 @@ pub fn reproduce(a: ReproduceArgs) -> Result<()> {
     }
     let pool = crate::thread_pool(a.threads)?;
     let (run, mut sim) = pool.install(|| {
-        collision::run_checked(&backend, &mut prep, &rule, &thresholds, record_every, 0, &mut attempts, |_, _| {})
+        let settings = collision::RunSettings { rule, thresholds, record_every, keep_frames: 0, extend_to_s: None };
+        collision::run_checked(&backend, &mut prep, &settings, &mut attempts, |_, _| {})
     })?;
     let info = sim.info();
     let provenance =

@@ -235,8 +235,13 @@ async fn follow(c: &worker::Client, id: i64) -> Result<()> {
             crate::progress::Progress::new(s.collisions_total, "collisions", &format!("sweep {id}"))
         });
         let eta = s.eta_s.map(|e| format!("ETA {:.0} s", e)).unwrap_or_else(|| "ETA –".into());
+        let not_decided = if s.collisions_undecided + s.collisions_inaccurate > 0 {
+            format!("  not decided: {} undecided, {} inaccurate", s.collisions_undecided, s.collisions_inaccurate)
+        } else {
+            String::new()
+        };
         let line = format!(
-            "sweep {id}: {}/{} collisions  running {}  queued {}  waiting {}  failed {}  dead {}  {eta}",
+            "sweep {id}: {}/{} collisions  running {}  queued {}  waiting {}  failed {}  dead {}{not_decided}  {eta}",
             s.collisions_done, s.collisions_total, k.leased, k.queued, k.waiting, k.failed, k.dead
         );
         if s.finished {
@@ -297,12 +302,20 @@ pub fn export_model(a: ExportModelArgs) -> Result<()> {
         .block_on(async { c.model(a.id).await.with_context(|| format!("sweep {}'s model from {base}", a.id)) })?;
     let text = serde_json::to_string_pretty(&model)?;
     wire::model::CollisionModel::from_json(&text)?;
-    let open = model.cells.iter().filter(|c| c.n < c.of).count();
+    let open = model.cells.iter().filter(|c| c.n + c.undecided + c.inaccurate < c.of).count();
     if open > 0 {
         eprintln!(
             "sweep {}: {open} of {} cells are not finished (their probabilities are partial)",
             a.id,
             model.cells.len()
+        );
+    }
+    let (undecided, inaccurate) = model.cells.iter().fold((0, 0), |(u, i), c| (u + c.undecided, i + c.inaccurate));
+    if undecided + inaccurate > 0 {
+        eprintln!(
+            "sweep {}: {undecided} undecided and {inaccurate} inaccurate collisions are in no probability \
+             (counted per cell as `undecided` and `inaccurate`)",
+            a.id
         );
     }
     match &a.out {

@@ -282,6 +282,11 @@ fn the_page_shows_the_map_filling_in_with_hover_click_and_downloads() {
     adaptive["filling_factors"] = json!({"from": 0.3, "to": 0.42, "count": 1});
     adaptive["velocities_m_s"] = json!({"from": 0.5, "to": 60.0, "count": 3, "spacing": "log"});
     adaptive["refine"] = json!({"levels": 1});
+    // The kernel's max time, and undecided runs continued up to 4× it: at tiny.json's
+    // 2 µs the slow cells are undecided (cut off before the stop rule decides), and an
+    // undecided cell is never compared or split.
+    adaptive.as_object_mut().unwrap().remove("max_time_s");
+    adaptive["extend_undecided"] = json!(4);
     let aid = submit(&s.base, &adaptive);
     drv.call("POST", "/url", json!({"url": format!("{}/#sweep={aid}", s.base)}));
     drv.wait_js(

@@ -122,16 +122,31 @@ fn a_finished_sweep_exports_a_collision_model() {
     spec["orientations"] = json!(2);
     spec["orientation"] = json!("random");
     spec["sample_pairs"] = json!(2);
+    // The kernel's max time, undecided runs continued up to 4× it: tiny.json's 2 µs
+    // cuts off the 5 m/s shatterings, whose debris separates in 9–16 µs.
+    spec.as_object_mut().unwrap().remove("max_time_s");
+    spec["extend_undecided"] = json!(4);
     let id = submit(&s.base, &spec);
     wait_finished(&s.base, id, Duration::from_secs(240), &[&s.proc, &w]);
     let served = get(&s.base, &format!("/api/v1/sweeps/{id}/model.json"));
     let model = wire::model::CollisionModel::from_json(&served.to_string()).expect("the served model reads back");
-    assert_eq!((model.format.as_str(), model.version, model.cells.len()), ("bouncemap-collision-model", 1, 6));
+    assert_eq!((model.format.as_str(), model.version, model.cells.len()), ("bouncemap-collision-model", 2, 6));
     assert_eq!(model.filling_factor_definition, "outer");
     assert_eq!(model.samples.len(), 4, "two pairs of a projectile and a target per φ");
     assert_eq!(model.material["name"], "silicate", "{}", model.material);
-    assert_eq!(model.provenance.len(), 1, "one code, backend and dt: {:?}", model.provenance);
-    assert_eq!(model.provenance[0]["backend"], "cpu");
+    // One code and backend; two steps: the default, and the 60 m/s cells' own (the
+    // largest the error model allows there, docs/accuracy.md).
+    let dts: Vec<f64> = model.provenance.iter().map(|p| p["dt_s"].as_f64().unwrap()).collect();
+    let fast = wire::accuracy::StepPlan {
+        tolerance: wire::accuracy::DEFAULT_ENERGY_TOLERANCE,
+        fixed_dt_s: None,
+        max_dt_s: wire::sweep::DEFAULT_DT_S,
+        max_steps: wire::sweep::DEFAULT_MAX_STEPS_PER_COLLISION,
+    }
+    .first(60.0, 2.8e-6);
+    assert_eq!(dts.len(), 2, "{:?}", model.provenance);
+    assert!(dts.contains(&3e-10) && dts.iter().any(|d| (d - fast).abs() < 1e-12 * fast), "{dts:?}, {fast}");
+    assert!(model.provenance.iter().all(|p| p["backend"] == "cpu"));
     let map: wire::map::Map = serde_json::from_value(get(&s.base, &format!("/api/v1/sweeps/{id}/map"))).unwrap();
     assert_eq!(map.cells.len(), 6 * 4, "two orientations of each of two pairs per cell");
     assert_eq!((map.orientations, model.orientations), (4, 4), "collisions per cell");
@@ -141,9 +156,13 @@ fn a_finished_sweep_exports_a_collision_model() {
     }
     assert!(per_cell.values().all(|o| *o == vec![0, 1, 2, 3]), "{per_cell:?}");
     for (c, a) in model.cells.iter().zip(&map.average) {
-        assert_eq!((c.n, c.of), (4, 4));
+        // Every collision is counted once: decided (in the probabilities), undecided or
+        // inaccurate (beside them).
+        assert_eq!((c.n + c.undecided + c.inaccurate, c.of), (4, 4));
+        assert_eq!((c.undecided, c.inaccurate), (a.undecided, a.inaccurate));
         let total: usize = c.probabilities.values().map(|s| s.count).sum();
-        assert_eq!(total, 4);
+        assert_eq!(total, c.n);
+        assert!(c.max_energy_error_rel.is_some_and(|e| e >= 0.0) && c.dt_s.is_some());
         for (o, share) in &a.outcomes {
             assert_eq!(c.probabilities[o], *share, "cell ({}, {})", c.phi_index, c.v_index);
         }
@@ -172,7 +191,11 @@ fn a_finished_sweep_exports_a_collision_model() {
         .output()
         .expect("/usr/bin/python3: run scripts/install-test-deps.sh (python3-pandas)");
     assert!(py.status.success(), "{}", String::from_utf8_lossy(&py.stderr));
-    let got: Vec<f64> = serde_json::from_slice(&py.stdout).unwrap();
+    let got: Vec<f64> = serde_json::from_slice(&py.stdout).unwrap_or_else(|e| {
+        let cells: Vec<_> =
+            model.cells.iter().map(|c| (c.phi_index, c.v_index, c.n, c.undecided, c.inaccurate)).collect();
+        panic!("{e}: {} (cells: {cells:?})", String::from_utf8_lossy(&py.stdout))
+    });
     for ((phi, v), p) in points.iter().zip(&got) {
         let want = model.probability(wire::Outcome::Sticking, 0, *phi, *v).unwrap();
         assert!((p - want).abs() < 1e-12, "P(stick | {phi}, {v}): python {p}, rust {want}");
@@ -195,12 +218,20 @@ fn an_adaptive_sweep_refines_where_the_outcome_changes_and_matches_the_full_grid
     spec["filling_factors"] = json!({"from": 0.3, "to": 0.42, "count": 1});
     spec["velocities_m_s"] = json!({"from": 0.5, "to": 60.0, "count": 3, "spacing": "log"});
     spec["refine"] = json!({"levels": 1});
+    // The kernel's max time (4 (R1 + R2)/v + 2 µs), and undecided runs continued up to
+    // 4× it: at tiny()'s 8 µs the slow cells are cut off, and at the kernel's the
+    // shattered ones have debris still side by side (docs/accuracy.md); an undecided
+    // cell is compared with nobody.
+    spec.as_object_mut().unwrap().remove("max_time_s");
+    spec["extend_undecided"] = json!(4);
     let id = submit(&s.base, &spec);
     let st = wait_finished(&s.base, id, Duration::from_secs(240), &[&s.proc, &w]);
     let g = wire::refine::Grid { phi: (0.3, 0.42), v: (0.5, 60.0), n_phi: 1, n_v: 3, levels: 1 };
     // The full grid of the finest cells, as a fixed sweep.
     let (phis, vs) = g.fine_axes();
     let mut full = tiny();
+    full.as_object_mut().unwrap().remove("max_time_s");
+    full["extend_undecided"] = json!(4);
     full["name"] = json!("the full grid");
     full["filling_factors"] = json!(phis);
     full["velocities_m_s"] = json!(vs);
@@ -222,7 +253,11 @@ fn an_adaptive_sweep_refines_where_the_outcome_changes_and_matches_the_full_grid
             wire::refine::Leaf { id: g.cell_at(0, a.phi_index, a.v_index), counts: Some(c) }
         })
         .collect();
-    assert!(!wire::refine::next_round(&g, &run).is_empty(), "the coarse cells differ");
+    assert!(
+        !wire::refine::next_round(&g, &run).is_empty(),
+        "the coarse cells differ: {:?}",
+        coarse.iter().map(|a| (a.velocity_m_s, a.outcome, a.undecided, a.inaccurate)).collect::<Vec<_>>()
+    );
     // The rounds replayed with the full grid's results for the finer cells (the same
     // collisions): the cells the coordinator ran are exactly these.
     let counts_of = |a: &wire::map::AverageCell| {
@@ -825,7 +860,11 @@ fn openapi_lists_the_routes() {
     assert_eq!(submit["x-scope"], "submit");
     assert!(submit["responses"]["401"].is_object() && submit["responses"]["400"].is_object());
     let outcome = &schemas["Outcome"];
-    assert_eq!(outcome["enum"], json!(["sticking", "bouncing", "fragmentation"]), "{outcome}");
+    assert_eq!(
+        outcome["enum"],
+        json!(["sticking", "bouncing", "fragmentation", "undecided", "inaccurate"]),
+        "{outcome}"
+    );
     assert_eq!(
         paths["/api/v1/jobs/{id}/frames"]["get"]["responses"]["200"]["content"]["application/json"]["schema"]["$ref"],
         "#/components/schemas/Frames"

@@ -379,6 +379,11 @@ impl FragmentSet {
 pub struct CollisionRun {
     /// A ledger row every this many steps (and at both ends).
     pub record_every_steps: u64,
+    /// The maximum time the run ended under: the stop rule's, or further where an
+    /// undecided run was continued (`CollisionRunner::extend_undecided`).
+    pub max_time_s: f64,
+    /// The run was continued past its first maximum time.
+    pub extended: bool,
     pub stop_reason: CollisionStop,
     pub steps: u64,
     pub simulated_time_s: f64,
@@ -528,6 +533,8 @@ impl Report {
         attempts: &Attempts,
     ) -> Result<Report, KernelError> {
         provenance.record_every_steps = run.record_every_steps;
+        // An extended run's maximum time is the one it ran to (`reproduce` runs to it).
+        provenance.stop_rule.max_time_s = run.max_time_s;
         provenance.energy_tolerance = attempts.plan.tolerance;
         provenance.dt_fixed = attempts.plan.fixed_dt_s.is_some();
         let energy_error_rel = crate::ledger::energy_error_rel(&run.ledger);
@@ -552,7 +559,7 @@ impl Report {
             coordination_number_after: a.coordination_number,
             stop_reason: run.stop_reason,
             simulated_time_s: run.simulated_time_s,
-            max_time_s: provenance.stop_rule.max_time_s,
+            max_time_s: run.max_time_s,
             touched_at_s: run.touched_at_s,
             steps: run.steps,
             monomers: prep.scene.particles.positions_m.len(),
@@ -618,6 +625,7 @@ pub struct CollisionRunner<'a> {
     /// `prep.impact_energy_j()`, once.
     impact_energy_j: f64,
     frames: FrameLog,
+    extended: bool,
 }
 
 impl<'a> CollisionRunner<'a> {
@@ -737,6 +745,7 @@ impl<'a> CollisionRunner<'a> {
             stop: None,
             impact_energy_j: prep.impact_energy_j(),
             frames: FrameLog::new(0, rule.check_every_steps),
+            extended: false,
         }
     }
 
@@ -769,6 +778,21 @@ impl<'a> CollisionRunner<'a> {
     }
     pub fn is_done(&self) -> bool {
         self.stop.is_some() || self.step >= self.max_steps
+    }
+
+    /// A run that reached its maximum time before the stop rule fired (it would be
+    /// `undecided`) continues from where it is up to `cap_s` (`extend_undecided`): the
+    /// stop rule's maximum time becomes `cap_s` and `advance` goes on. Returns whether
+    /// it did; a run that stopped by the rule, or a cap not beyond the maximum time, is
+    /// left as it is. The same steps as one run with `cap_s` as its maximum time.
+    pub fn extend_undecided(&mut self, cap_s: f64) -> bool {
+        if self.stop.is_some() || self.step < self.max_steps || !(cap_s > self.rule.max_time_s) {
+            return false;
+        }
+        self.rule.max_time_s = cap_s;
+        self.max_steps = (cap_s / self.sim.dt()).ceil() as u64;
+        self.extended = self.step < self.max_steps;
+        self.extended
     }
 
     pub fn checkpoint(&mut self) -> Result<Checkpoint, KernelError> {
@@ -884,6 +908,8 @@ impl<'a> CollisionRunner<'a> {
         );
         let run = CollisionRun {
             record_every_steps: self.record_every,
+            max_time_s: self.rule.max_time_s,
+            extended: self.extended,
             stop_reason: stop,
             steps: self.step,
             simulated_time_s: self.step as f64 * self.sim.dt(),
@@ -953,30 +979,60 @@ impl Attempts {
     }
 }
 
+/// How a collision is run, besides its step plan: the stop rule and thresholds, the
+/// ledger's cadence, the frames kept (0: none) and how far an undecided run continues.
+#[derive(Clone, Copy, Debug)]
+pub struct RunSettings {
+    pub rule: StopRule,
+    pub thresholds: Thresholds,
+    pub record_every: u64,
+    pub keep_frames: u32,
+    /// A run that reaches its maximum time undecided continues from where it is up to
+    /// this maximum time (`extend_undecided` of a sweep: a factor of the max time).
+    pub extend_to_s: Option<f64>,
+}
+
+impl RunSettings {
+    /// The defaults of every collision at this maximum time.
+    pub fn with_max_time(max_time_s: f64) -> RunSettings {
+        RunSettings {
+            rule: StopRule::with_max_time(max_time_s),
+            thresholds: Thresholds::default(),
+            record_every: DEFAULT_RECORD_EVERY_STEPS,
+            keep_frames: 0,
+            extend_to_s: None,
+        }
+    }
+}
+
 /// Run a prepared collision to its recorded run under `attempts`' step plan: from the
-/// start at `attempts.dt_s()`, again at a smaller step while a run misses the tolerance
-/// and the plan allows (`Attempts::rerun`). `keep_frames` frames are kept (0: none);
-/// `each` sees the runner after every piece (a progress bar). The callers that do not
-/// checkpoint (`collide`, `reproduce`, tests, benches); the worker, which checkpoints
-/// between pieces, drives the same `Attempts` itself.
+/// start at `attempts.dt_s()`, continued past its maximum time where it is undecided
+/// and `extend_to_s` allows, again from the start at a smaller step while a run misses
+/// the tolerance and the plan allows (`Attempts::rerun`). `each` sees the runner after
+/// every piece (a progress bar). The callers that do not checkpoint (`collide`,
+/// `reproduce`, tests, benches); the worker, which checkpoints between pieces, drives
+/// the same `Attempts` and extension itself.
 pub fn run_checked(
     backend: &Backend,
     prep: &mut Prepared,
-    rule: &StopRule,
-    thresholds: &Thresholds,
-    record_every: u64,
-    keep_frames: u32,
+    settings: &RunSettings,
     attempts: &mut Attempts,
     mut each: impl FnMut(&CollisionRunner, &Attempts),
 ) -> Result<(CollisionRun, Box<dyn Engine>), KernelError> {
     loop {
         prep.scene.dt_s = attempts.dt_s();
-        let mut runner = CollisionRunner::new_on(backend, prep, rule, thresholds, record_every)?;
-        if keep_frames > 0 {
-            runner.keep_frames(keep_frames)?;
+        let mut runner =
+            CollisionRunner::new_on(backend, prep, &settings.rule, &settings.thresholds, settings.record_every)?;
+        if settings.keep_frames > 0 {
+            runner.keep_frames(settings.keep_frames)?;
         }
-        while !runner.advance(rule.check_every_steps, |_, _| {})? {
-            each(&runner, attempts);
+        loop {
+            while !runner.advance(settings.rule.check_every_steps, |_, _| {})? {
+                each(&runner, attempts);
+            }
+            if !settings.extend_to_s.is_some_and(|cap| runner.extend_undecided(cap)) {
+                break;
+            }
         }
         each(&runner, attempts);
         let (run, sim) = runner.finish()?;

@@ -6,7 +6,9 @@
 
 use kernel::aggregate::{cpe, format, Aggregate};
 use kernel::builders::equilibrium_distance;
-use kernel::collision::{self, Attempts, CollisionSpec, CollisionStop, Outcome, StepPlan, StopRule, Thresholds};
+use kernel::collision::{
+    self, Attempts, CollisionSpec, CollisionStop, Outcome, RunSettings, StepPlan, StopRule, Thresholds,
+};
 use kernel::{Backend, KernelError, Material};
 
 fn cpe6(seed: u64) -> Aggregate {
@@ -24,22 +26,19 @@ fn plan(fixed_dt_s: Option<f64>) -> StepPlan {
 }
 
 /// (the recorded run, its attempts, its verdict)
-fn run(a: &Aggregate, b: &Aggregate, v: f64, max_time_s: Option<f64>, p: StepPlan) -> (collision::CollisionRun, Attempts, Outcome) {
+fn run(
+    a: &Aggregate,
+    b: &Aggregate,
+    v: f64,
+    max_time_s: Option<f64>,
+    p: StepPlan,
+) -> (collision::CollisionRun, Attempts, Outcome) {
     let mut prep = collision::prepare(a, b, &CollisionSpec::head_on(v)).unwrap();
     let max_time_s = max_time_s.unwrap_or(prep.default_max_time_s());
-    let rule = StopRule::with_max_time(max_time_s);
     let mut attempts = Attempts::new(p, v, max_time_s);
-    let (run, _) = collision::run_checked(
-        &Backend::Cpu,
-        &mut prep,
-        &rule,
-        &Thresholds::default(),
-        collision::DEFAULT_RECORD_EVERY_STEPS,
-        0,
-        &mut attempts,
-        |_, _| {},
-    )
-    .unwrap();
+    let settings =
+        RunSettings { extend_to_s: extend.map(|f| f * max_time_s), ..RunSettings::with_max_time(max_time_s) };
+    let (run, _) = collision::run_checked(&Backend::Cpu, &mut prep, &settings, &mut attempts, |_, _| {}).unwrap();
     let err = kernel::ledger::energy_error_rel(&run.ledger);
     let verdict = wire::accuracy::verdict(run.analysis.outcome, run.stop_reason, err, p.tolerance);
     (run, attempts, verdict)
@@ -53,13 +52,13 @@ fn run(a: &Aggregate, b: &Aggregate, v: f64, max_time_s: Option<f64>, p: StepPla
 #[test]
 fn a_fast_collision_meets_its_tolerance_or_is_inaccurate() {
     let (a, b) = (cpe6(1), cpe6(2));
-    let (fixed, at, verdict) = run(&a, &b, 50.0, None, plan(Some(3e-10)));
+    let (fixed, at, verdict) = run(&a, &b, 50.0, (None, None), plan(Some(3e-10)));
     let err = kernel::ledger::energy_error_rel(&fixed.ledger);
     assert!(err > 0.05, "the default step should miss at 50 m/s: {err}");
     assert_eq!(verdict, Outcome::Inaccurate, "a fixed step only flags");
     assert!(at.rejected.is_empty());
 
-    let (checked, at, verdict) = run(&a, &b, 50.0, None, plan(None));
+    let (checked, at, verdict) = run(&a, &b, 50.0, (None, None), plan(None));
     let err = kernel::ledger::energy_error_rel(&checked.ledger);
     assert!(err <= 0.05, "recorded error {err} at dt {:e}", at.dt_s());
     assert!(verdict.is_decided(), "{verdict}");
@@ -83,17 +82,8 @@ fn a_missed_tolerance_reruns_from_the_start_at_a_smaller_step() {
         let max_time_s = prep.default_max_time_s();
         let mut attempts = Attempts::new(p, 5.0, max_time_s);
         assert_eq!(attempts.dt_s(), 3e-10);
-        let (run, _) = collision::run_checked(
-            &Backend::Cpu,
-            &mut prep,
-            &StopRule::with_max_time(max_time_s),
-            &Thresholds::default(),
-            collision::DEFAULT_RECORD_EVERY_STEPS,
-            0,
-            &mut attempts,
-            |_, _| {},
-        )
-        .unwrap();
+        let settings = RunSettings::with_max_time(max_time_s);
+        let (run, _) = collision::run_checked(&Backend::Cpu, &mut prep, &settings, &mut attempts, |_, _| {}).unwrap();
         let err = kernel::ledger::energy_error_rel(&run.ledger);
         (attempts, err, wire::accuracy::verdict(run.analysis.outcome, run.stop_reason, err, p.tolerance))
     };
@@ -115,10 +105,27 @@ fn a_missed_tolerance_reruns_from_the_start_at_a_smaller_step() {
 #[test]
 fn a_run_cut_off_by_its_time_limit_is_undecided() {
     let (a, b) = (cpe6(1), cpe6(2));
-    let (r, _, verdict) = run(&a, &b, 0.1, Some(1.5e-6), plan(None));
+    let (r, _, verdict) = run(&a, &b, 0.1, (Some(1.5e-6), None), plan(None));
     assert_eq!(r.stop_reason, CollisionStop::MaxTime);
     assert_eq!(verdict, Outcome::Undecided);
     assert!(r.analysis.outcome.is_decided(), "a provisional outcome is kept: {}", r.analysis.outcome);
+    assert!(!r.extended && r.max_time_s == 1.5e-6);
+}
+
+/// `extend_undecided`: the same cut-off continued from where it stopped up to 4× its
+/// max time is the run with that max time, bit for bit (steps, γ, ledger), and where the
+/// stop rule fires within the cap the collision is decided.
+#[test]
+fn an_undecided_run_continues_to_its_cap_as_one_longer_run_would() {
+    let (a, b) = (cpe6(1), cpe6(2));
+    let (ext, _, ext_verdict) = run(&a, &b, 0.5, (Some(1.5e-6), Some(4.0)), plan(None));
+    let (long, _, long_verdict) = run(&a, &b, 0.5, (Some(6e-6), None), plan(None));
+    assert!(ext.extended, "1.5 µs does not decide a 0.5 m/s collision");
+    assert_eq!((ext.steps, ext.stop_reason, ext_verdict), (long.steps, long.stop_reason, long_verdict));
+    assert_eq!((ext.analysis.gamma, ext.analysis.gamma2), (long.analysis.gamma, long.analysis.gamma2));
+    assert_eq!(ext.max_time_s, 6e-6);
+    let e = |r: &collision::CollisionRun| r.ledger.iter().map(|x| x.e_total.to_bits()).collect::<Vec<_>>();
+    assert_eq!(e(&ext), e(&long));
 }
 
 /// Two monomers at one place (no declared contact) blow up: the run fails at the first

@@ -14,7 +14,7 @@ use wire::JobState;
 const PANEL_W: f64 = 300.0;
 const PANEL_H: f64 = 300.0;
 const MARGIN_L: f64 = 62.0;
-const MARGIN_T: f64 = 54.0;
+const MARGIN_T: f64 = 70.0;
 const GAP: f64 = 40.0;
 const MARGIN_B: f64 = 48.0;
 const LEGEND_W: f64 = 210.0;
@@ -122,15 +122,15 @@ pub fn map_svg(map: &Map, title: &str, interactive: bool) -> String {
     // One line under the title: how much of the map is not decided.
     let u = map.undecided();
     let summary = if u.undecided + u.inaccurate == 0 {
-        format!("{} finished cells, every collision decided within its energy tolerance", u.finished_cells)
+        format!("all {} finished cells decided within the energy tolerance", u.finished_cells)
     } else {
         format!(
-            "{} of {} finished cells without an outcome, {} more with some orientations not decided ({} undecided, {} inaccurate collisions)",
+            "not decided: {} of {} cells, {} more in part ({} undecided, {} inaccurate collisions)",
             u.cells_without_outcome, u.finished_cells, u.cells_with_some, u.undecided, u.inaccurate
         )
     };
     svg.raw(&format!(
-        r##"<text class="undecided-summary" x="{MARGIN_L}" y="42" font-size="11" fill="#4a5568">{}</text>
+        r##"<text class="undecided-summary" x="{MARGIN_L}" y="44" font-size="11" fill="#4a5568">{}</text>
 "##,
         esc(&summary)
     ));
@@ -619,11 +619,17 @@ mod tests {
         assert_eq!(svg.matches(r#"class="undecided" x="#).count(), 4, "{svg}");
         assert_eq!(svg.matches(r#"class="inaccurate" x="#).count(), 3);
         assert_eq!(svg.matches(r#"class="partial""#).count(), 1, "the 10 m/s average: 1 sticking, 1 undecided");
-        assert!(svg.contains(&format!(r#"fill="{UNDECIDED_FILL}""#)) && svg.contains(&format!(r#"fill="{INACCURATE_FILL}""#)));
+        assert!(
+            svg.contains(&format!(r#"fill="{UNDECIDED_FILL}""#))
+                && svg.contains(&format!(r#"fill="{INACCURATE_FILL}""#))
+        );
         assert!(svg.contains("2 inaccurate (energy error over the tolerance)"), "{svg}");
         assert!(svg.contains("energy error ≤ 4.21e0"), "{svg}");
         assert!(svg.contains(r#"data-max-error="4.21""#));
-        assert!(svg.contains("2 of 3 finished cells without an outcome, 1 more with some orientations not decided (3 undecided, 2 inaccurate collisions)"), "{svg}");
+        assert!(
+            svg.contains("not decided: 2 of 3 cells, 1 more in part (3 undecided, 2 inaccurate collisions)"),
+            "{svg}"
+        );
         assert!(svg.contains("undecided (time limit)") && svg.contains("inaccurate (energy error)"));
         // No boundary comes from these cells.
         assert_eq!(svg.matches(r#"class="boundary""#).count(), 0);

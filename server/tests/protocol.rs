@@ -292,8 +292,8 @@ async fn late_results_are_accepted_or_superseded_never_lost() {
 }
 
 /// 3. A crafted aggregate (the 200-byte file claiming 2^60 monomers), a truncated
-/// file and a body that does not hash to its name are refused with 400; nothing is
-/// stored.
+/// file, files of coincident monomers or another radius, and a body that does not hash
+/// to its name are refused with 400; nothing is stored.
 #[tokio::test]
 async fn crafted_uploads_are_refused_and_change_nothing() {
     let c = coord("crafted", 60.0).await;
@@ -311,6 +311,21 @@ async fn crafted_uploads_are_refused_and_change_nothing() {
         let r = c.put(&format!("/api/v1/artifacts/{}", sha(&bytes)), bytes).await;
         assert_eq!(r.code, 400, "{what}: {}", r.text());
         assert!(r.text().contains("not a valid aggregate file"), "{what}: {}", r.text());
+    }
+    // Well-formed files that are not physical aggregates (issue 27): two monomers at
+    // one place, and a monomer radius of 1e-300 m; refused naming the problem.
+    let header = |r: f64| wire::aggfile::Header {
+        monomer_radius_m: r,
+        monomers: 0,
+        contacts: 0,
+        provenance: json!({"method": "test", "seed": 1, "diameter_um": 1.0, "parameters": {}}),
+    };
+    let coincident = wire::aggfile::to_bytes(&header(6e-7), &[[0.0; 3], [2e-6, 0.0, 0.0], [0.0; 3]], &[]);
+    let tiny = wire::aggfile::to_bytes(&header(1e-300), &[[0.0; 3], [1.2e-6, 0.0, 0.0]], &[(0, 1)]);
+    for (bytes, says) in [(coincident, "monomers 0 and 2 are 0.0000e0 m apart"), (tiny, "monomer_radius_m = 1e-300")] {
+        let r = c.put(&format!("/api/v1/artifacts/{}", sha(&bytes)), bytes).await;
+        assert_eq!(r.code, 400, "{}", r.text());
+        assert!(r.text().contains(says), "{}", r.text());
     }
     let r = c.put(&format!("/api/v1/artifacts/{}", "0".repeat(64)), good.clone()).await;
     assert_eq!(r.code, 400);

@@ -104,6 +104,10 @@ pub struct CollisionJob {
     /// runs more steps than this to its max time. Absent: the default bound.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub max_steps: Option<u64>,
+    /// The sweep's `extend_undecided`: an undecided run continues up to this many times
+    /// its max time. Absent: not continued.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub extend_undecided: Option<f64>,
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq, utoipa::ToSchema)]

@@ -450,8 +450,8 @@ fn average(phi_index: usize, v_index: usize, b_index: usize, g: &[&MapCell]) -> 
     let outcomes = votes.iter().map(|(o, k)| (*o, Share::wilson(*k, decided))).collect();
     let errors: Vec<f64> = done.iter().filter_map(|c| c.energy_error_rel).collect();
     // A NaN error (a ledger that was not finite) is the largest.
-    let max_energy_error_rel =
-        (!errors.is_empty()).then(|| errors.iter().copied().fold(0.0, |m: f64, e| if e.is_nan() { e } else { m.max(e) }));
+    let max_energy_error_rel = (!errors.is_empty())
+        .then(|| errors.iter().copied().fold(0.0, |m: f64, e| if e.is_nan() { e } else { m.max(e) }));
     let steps: Vec<f64> = done.iter().filter_map(|c| c.dt_s).collect();
     let dt_s = (!steps.is_empty())
         .then(|| [steps.iter().copied().fold(f64::INFINITY, f64::min), steps.iter().copied().fold(0.0, f64::max)]);
@@ -610,7 +610,10 @@ mod tests {
         assert_eq!(m.boundaries.len(), 1, "{:?}", m.boundaries);
         let b = &m.boundaries[0];
         assert_eq!((b.from, b.to, b.v_low, b.v_high), (Sticking, Fragmentation, 0.37, 1.39));
-        assert_eq!((b.undecided, b.inaccurate, b.max_energy_error_rel, b.dt_s), (0, 1, Some(0.4), Some([3e-11, 3e-10])));
+        assert_eq!(
+            (b.undecided, b.inaccurate, b.max_energy_error_rel, b.dt_s),
+            (0, 1, Some(0.4), Some([3e-11, 3e-10]))
+        );
         let u = m.undecided();
         assert_eq!((u.finished_cells, u.cells_without_outcome, u.cells_with_some), (5, 1, 3));
         assert_eq!((u.undecided, u.inaccurate), (5, 3));

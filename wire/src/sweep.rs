@@ -24,6 +24,8 @@ pub const MAX_NAME: usize = 200;
 pub const DEFAULT_MAX_STEPS_PER_COLLISION: u64 = 100_000_000;
 /// What `max_steps_per_collision` may be raised to.
 pub const MAX_STEPS_PER_COLLISION: u64 = 10_000_000_000;
+/// The most `extend_undecided` may continue an undecided collision: 4× its max time.
+pub const MAX_EXTEND_UNDECIDED: f64 = 4.0;
 
 /// The kernel's default maximum time of a collision, 4 (R1 + R2)/v + 2 µs
 /// (`kernel::collision::Prepared::default_max_time_s`), estimated from the outer
@@ -75,6 +77,11 @@ pub struct SweepSpec {
     /// `DEFAULT_MAX_STEPS_PER_COLLISION`, at most `MAX_STEPS_PER_COLLISION`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub max_steps_per_collision: Option<u64>,
+    /// A collision that reaches its max time before the stop rule decides (`undecided`)
+    /// continues from where it is up to this many times its max time, in [1, 4]; absent
+    /// or 1: not continued. The cost bound counts the longest.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub extend_undecided: Option<f64>,
     /// Frames each collision keeps for viewing (`frames`: start, touch, turning point,
     /// end, then evenly spaced ones), 0 to `frames::MAX_FRAMES`; default 4.
     #[serde(default = "default_frames")]
@@ -469,6 +476,13 @@ impl SweepSpec {
                 e("max_time_s", format!("must lie in (0, 1e-3] s, got {t}"));
             }
         }
+        let extend = self.extend_undecided.unwrap_or(1.0);
+        if !(1.0..=MAX_EXTEND_UNDECIDED).contains(&extend) {
+            e(
+                "extend_undecided",
+                format!("must lie in [1, {MAX_EXTEND_UNDECIDED}] (times the max time), got {extend}"),
+            );
+        }
         if let Some(dt) = self.refine.as_ref().and_then(|r| r.dt_s) {
             if !(dt.is_finite() && dt > 0.0 && dt <= max_dt) {
                 e("refine.dt_s", format!("must lie in (0, {max_dt:.4e}] s, got {dt}"));
@@ -491,6 +505,8 @@ impl SweepSpec {
                     Some(t) if t.is_finite() && t > 0.0 => (t, "max_time_s".to_string()),
                     _ => (default_max_time_s(a.diameter_um, v), format!("velocities_m_s[{kv}]")),
                 };
+                // An undecided collision may run on to `extend_undecided` × its max time.
+                let max_t = max_t * extend.clamp(1.0, MAX_EXTEND_UNDECIDED);
                 let steps = max_t / first_dt;
                 if steps > step_limit as f64 {
                     e(

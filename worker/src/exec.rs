@@ -374,7 +374,8 @@ fn collide(
                     wall_time_s: t0.elapsed().as_secs_f64(),
                 };
             }
-            if done {
+            // Undecided at its max time: continued from here up to the sweep's cap.
+            if done && !job.extend_undecided.is_some_and(|f| runner.extend_undecided(f * max_time_s)) {
                 break;
             }
             if ctl.cancel.load(Ordering::SeqCst) {

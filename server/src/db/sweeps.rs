@@ -220,6 +220,7 @@ async fn insert_jobs(
             max_time_s: spec.max_time_s,
             frames: spec.frames,
             max_steps: spec.max_steps_per_collision,
+            extend_undecided: spec.extend_undecided.filter(|f| *f > 1.0),
         });
         let deps = [sample_ids[&c.projectile], sample_ids[&c.target]];
         let id: i64 = sqlx::query_scalar(
@@ -366,8 +367,5 @@ pub fn run_cells(g: &wire::refine::Grid, rows: &[(i64, i64, i64, String, Option<
         }
     }
     // A cell whose collisions are all undecided or inaccurate has no outcome to compare.
-    cells
-        .into_iter()
-        .map(|(id, counts)| Leaf { id, counts: counts.filter(|c| c.iter().sum::<usize>() > 0) })
-        .collect()
+    cells.into_iter().map(|(id, counts)| Leaf { id, counts: counts.filter(|c| c.iter().sum::<usize>() > 0) }).collect()
 }
