@@ -201,7 +201,7 @@ pub fn collide(a: CollideArgs) -> Result<()> {
             thresholds,
             record_every,
             keep_frames: keep,
-            extend_to_s: (a.extend_undecided > 1.0).then(|| a.extend_undecided * max_time_s),
+            extend_to_s: (a.extend_undecided > 1.0).then_some(a.extend_undecided * max_time_s),
         };
         let r = collision::run_checked(&backend, &mut prep, &settings, &mut attempts, each)?;
         Ok(r)

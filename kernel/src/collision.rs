@@ -786,7 +786,8 @@ impl<'a> CollisionRunner<'a> {
     /// it did; a run that stopped by the rule, or a cap not beyond the maximum time, is
     /// left as it is. The same steps as one run with `cap_s` as its maximum time.
     pub fn extend_undecided(&mut self, cap_s: f64) -> bool {
-        if self.stop.is_some() || self.step < self.max_steps || !(cap_s > self.rule.max_time_s) {
+        let beyond = cap_s.partial_cmp(&self.rule.max_time_s) == Some(std::cmp::Ordering::Greater);
+        if self.stop.is_some() || self.step < self.max_steps || !beyond {
             return false;
         }
         self.rule.max_time_s = cap_s;

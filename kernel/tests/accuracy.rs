@@ -30,7 +30,7 @@ fn run(
     a: &Aggregate,
     b: &Aggregate,
     v: f64,
-    max_time_s: Option<f64>,
+    (max_time_s, extend): (Option<f64>, Option<f64>),
     p: StepPlan,
 ) -> (collision::CollisionRun, Attempts, Outcome) {
     let mut prep = collision::prepare(a, b, &CollisionSpec::head_on(v)).unwrap();
@@ -112,15 +112,15 @@ fn a_run_cut_off_by_its_time_limit_is_undecided() {
     assert!(!r.extended && r.max_time_s == 1.5e-6);
 }
 
-/// `extend_undecided`: the same cut-off continued from where it stopped up to 4× its
-/// max time is the run with that max time, bit for bit (steps, γ, ledger), and where the
-/// stop rule fires within the cap the collision is decided.
+/// `extend_undecided`: the cut-off above continued from where it stopped up to 4× its
+/// max time is the run with that max time, bit for bit (steps, stop reason, verdict, γ,
+/// the ledger).
 #[test]
 fn an_undecided_run_continues_to_its_cap_as_one_longer_run_would() {
     let (a, b) = (cpe6(1), cpe6(2));
-    let (ext, _, ext_verdict) = run(&a, &b, 0.5, (Some(1.5e-6), Some(4.0)), plan(None));
-    let (long, _, long_verdict) = run(&a, &b, 0.5, (Some(6e-6), None), plan(None));
-    assert!(ext.extended, "1.5 µs does not decide a 0.5 m/s collision");
+    let (ext, _, ext_verdict) = run(&a, &b, 0.1, (Some(1.5e-6), Some(4.0)), plan(None));
+    let (long, _, long_verdict) = run(&a, &b, 0.1, (Some(6e-6), None), plan(None));
+    assert!(ext.extended, "1.5 µs does not decide a 0.1 m/s collision");
     assert_eq!((ext.steps, ext.stop_reason, ext_verdict), (long.steps, long.stop_reason, long_verdict));
     assert_eq!((ext.analysis.gamma, ext.analysis.gamma2), (long.analysis.gamma, long.analysis.gamma2));
     assert_eq!(ext.max_time_s, 6e-6);

@@ -118,7 +118,9 @@ impl StepPlan {
         }
         let last = attempts.last()?;
         if let [.., before, _] = attempts {
-            if before.energy_error_rel.is_finite() && !(last.energy_error_rel < before.energy_error_rel) {
+            // Not smaller (NaN included): the step is not what limits the error.
+            let better = last.energy_error_rel.partial_cmp(&before.energy_error_rel) == Some(std::cmp::Ordering::Less);
+            if before.energy_error_rel.is_finite() && !better {
                 return None;
             }
         }
@@ -138,7 +140,9 @@ impl StepPlan {
 /// was not finite), `undecided` if it stopped at its time limit before the stop rule
 /// decided (or never touched), else the classifier's outcome.
 pub fn verdict(provisional: Outcome, stop: CollisionStop, energy_error_rel: f64, tolerance: f64) -> Outcome {
-    if !(energy_error_rel <= tolerance) {
+    // NaN meets no tolerance.
+    let within = energy_error_rel.partial_cmp(&tolerance).is_some_and(|o| o != std::cmp::Ordering::Greater);
+    if !within {
         Outcome::Inaccurate
     } else if matches!(stop, CollisionStop::MaxTime | CollisionStop::NoContact) {
         Outcome::Undecided

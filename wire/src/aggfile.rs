@@ -90,7 +90,9 @@ pub const MAX_OVERLAP_OF_RADIUS: f64 = 0.2;
 /// more than `MAX_OVERLAP_OF_RADIUS` of it. The same rule on the kernel's read and the
 /// coordinator's upload check. Linear time (a grid of cells 2r wide).
 pub fn check_physical(radius_m: f64, material_radius_m: f64, positions_m: &[[f64; 3]]) -> Result<(), FormatError> {
-    if !((radius_m - material_radius_m).abs() <= 1e-9 * material_radius_m) {
+    // NaN is no radius either.
+    let off = (radius_m - material_radius_m).abs();
+    if off.is_nan() || off > 1e-9 * material_radius_m {
         return Err(FormatError::Radius { radius: radius_m, material: material_radius_m });
     }
     let r = material_radius_m;
