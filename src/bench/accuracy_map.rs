@@ -39,27 +39,34 @@ pub fn run(
     cap_s: f64,
     out_prefix: &Path,
     gpu: Option<(kernel::gpu::Gpu, Vec<wire::Precision>)>,
+    tolerance: f64,
 ) -> Result<()> {
     let (phis, vs) = grid.fine_axes();
     let points: Vec<(f64, f64)> = phis.iter().flat_map(|&p| vs.iter().map(move |&v| (p, v))).collect();
     let mut dts = dts.to_vec();
     dts.sort_by(|a, b| a.total_cmp(b));
-    let mut configs: Vec<(String, kernel::Backend, f64)> =
-        dts.iter().map(|&dt| ("cpu f64".to_string(), kernel::Backend::Cpu, dt)).collect();
+    // (label, backend, dt, tolerance-driven)
+    let mut configs: Vec<(String, kernel::Backend, f64, bool)> =
+        dts.iter().map(|&dt| ("cpu f64".to_string(), kernel::Backend::Cpu, dt, false)).collect();
+    // The runner's default: each cell's step from the error model, re-run while it
+    // misses the tolerance (docs/accuracy.md).
+    configs.push((format!("cpu f64 tolerance {tolerance}"), kernel::Backend::Cpu, wire::sweep::DEFAULT_DT_S, true));
     if let Some((g, modes)) = &gpu {
         for &precision in modes {
             configs.push((
                 format!("gpu {precision}"),
                 kernel::Backend::Gpu { gpu: g.clone(), precision },
                 wire::sweep::DEFAULT_DT_S,
+                false,
             ));
         }
     }
     let mut runs = Vec::new();
     let mut labels = Vec::new();
     let mut bar = crate::progress::Progress::new(configs.len() as u64, "maps", "bench accuracy-map");
-    for (label, backend, dt) in configs {
+    for (label, backend, dt, checked) in configs {
         let cells = Cells::on(backend, diameter_um, cap_s, dt);
+        let cells = if checked { cells.with_tolerance(tolerance) } else { cells };
         let t0 = Instant::now();
         cells.run_all(&points)?;
         let wall = t0.elapsed().as_secs_f64();
@@ -116,9 +123,21 @@ pub fn run(
         } else {
             shifts.iter().map(|(s, _)| s.abs()).sum::<f64>() / shifts.len() as f64
         };
+        let all: Vec<super::refine::Run> = points.iter().map(|(p, v)| cells.get(*p, *v)).collect();
+        // Cells whose recorded error is over the tolerance: flagged `inaccurate` by the
+        // runner (at a fixed step), or not met within the plan (tolerance-driven).
+        let flagged = all.iter().filter(|r| r.energy_error_rel.is_nan() || r.energy_error_rel > tolerance).count();
+        let max_error = all.iter().map(|r| r.energy_error_rel).fold(0.0, f64::max);
+        let dt_min = all.iter().map(|r| r.dt_s).fold(f64::INFINITY, f64::min);
+        let reruns: usize = all.iter().map(|r| r.rejected).sum();
         rows.push(serde_json::json!({
             "engine": label,
             "dt_s": dt,
+            "cells_over_tolerance": flagged,
+            "energy_tolerance": tolerance,
+            "max_energy_error_rel": max_error,
+            "smallest_dt_s": dt_min,
+            "reruns": reruns,
             "wall_s": wall,
             "wall_ratio_to_reference": wall / ref_wall,
             "cells": points.len(),
@@ -149,6 +168,18 @@ pub fn run(
     // The figure: the coarsest CPU dt and the reference as two panels; the average
     // panel rings the cells where they disagree.
     let cpu_runs = dts.len();
+    // The per-cell figures, every run (error, step, runs) beside the outcomes.
+    let mut cells_csv = String::from("run,phi,v_m_s,outcome,gamma,energy_error_rel,dt_s,rejected_runs\n");
+    for ((_, c, _), label) in runs.iter().zip(&labels) {
+        for &(p, v) in &points {
+            let r = c.get(p, v);
+            writeln!(
+                cells_csv,
+                "{label},{p},{v},{},{:.4},{:.4e},{:.4e},{}",
+                r.outcome, r.gamma, r.energy_error_rel, r.dt_s, r.rejected
+            )?;
+        }
+    }
     let last = runs[..cpu_runs].last().map(|r| &r.1).unwrap_or(reference);
     let m = map_of(&grid, last, &[reference]);
     let title = format!(
@@ -163,6 +194,7 @@ pub fn run(
     };
     std::fs::write(with("svg"), server::plot::map_svg(&m, &title, false)).context("writing the figure")?;
     std::fs::write(with("csv"), csv).context("writing the CSV")?;
+    std::fs::write(with("cells.csv"), cells_csv).context("writing the per-cell CSV")?;
     std::fs::write(with("json"), serde_json::to_string_pretty(&report)?).context("writing the report")?;
     eprintln!("wrote {}, {} and {}", with("svg").display(), with("csv").display(), with("json").display());
     Ok(())

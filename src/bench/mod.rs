@@ -139,6 +139,11 @@ pub enum Which {
         adapter: Option<String>,
         #[arg(long, default_value = "docs/accuracy-map")]
         out_prefix: PathBuf,
+        /// The energy tolerance of the tolerance-driven run (the runner's default plan:
+        /// each cell's step from the error model, re-run while it misses), and the one
+        /// the fixed steps' cells are flagged by.
+        #[arg(long, default_value_t = wire::accuracy::DEFAULT_ENERGY_TOLERANCE)]
+        energy_tolerance: f64,
     },
     /// An adaptive map against the full grid it stands for (issue 16): the fraction of
     /// the collisions it runs and of the cells whose outcome it gives the same.
@@ -579,7 +584,7 @@ pub fn run(which: Which) -> Result<()> {
             let grid = domain.grid(&coarse, "--coarse", levels)?;
             refine::run(domain.diameter_um, grid, domain.max_time_us * 1e-6, &out_prefix)?
         }
-        Which::AccuracyMap { domain, cells, dt_s, gpu, adapter, out_prefix } => {
+        Which::AccuracyMap { domain, cells, dt_s, gpu, adapter, out_prefix, energy_tolerance } => {
             if dt_s.is_empty() {
                 anyhow::bail!("--dt-s takes one or more values");
             }
@@ -602,7 +607,18 @@ pub fn run(which: Which) -> Result<()> {
                 };
                 Some((g, modes))
             };
-            accuracy_map::run(domain.diameter_um, grid, &dt_s, domain.max_time_us * 1e-6, &out_prefix, gpu)?
+            if !wire::accuracy::tolerance_in_range(energy_tolerance) {
+                anyhow::bail!("--energy-tolerance must lie in (0, 1], got {energy_tolerance}");
+            }
+            accuracy_map::run(
+                domain.diameter_um,
+                grid,
+                &dt_s,
+                domain.max_time_us * 1e-6,
+                &out_prefix,
+                gpu,
+                energy_tolerance,
+            )?
         }
         Which::Queue { workers, jobs } => queue::run(workers, jobs)?,
         Which::Chaos(args) => println!("{}", serde_json::to_string_pretty(&chaos::run(args)?)?),

@@ -21,7 +21,12 @@ use wire::{Outcome, Recipe};
 pub(crate) struct Run {
     pub gamma: f64,
     pub gamma2: f64,
+    /// The classifier's outcome (fixed step), or the verdict (`Cells::with_tolerance`).
     pub outcome: Outcome,
+    pub energy_error_rel: f64,
+    /// The recorded run's step and how many runs before it missed the tolerance.
+    pub dt_s: f64,
+    pub rejected: usize,
 }
 
 /// One collision per (φ, v): two CPE of `diameter_um` (seeds 1 and 2), head-on, aligned,
@@ -32,6 +37,9 @@ pub(crate) struct Cells {
     pub dt_s: f64,
     /// Where the collisions run (the aggregates are built on the CPU).
     backend: kernel::Backend,
+    /// Run each collision under the step plan of this energy tolerance (the runner's:
+    /// the model's step at its speed, re-run while it misses) instead of at `dt_s`.
+    tolerance: Option<f64>,
     aggregates:
         std::sync::Mutex<HashMap<u64, std::sync::Arc<(kernel::aggregate::Aggregate, kernel::aggregate::Aggregate)>>>,
     done: std::sync::Mutex<HashMap<(u64, u64), Run>>,
@@ -62,7 +70,22 @@ impl Cells {
 
     /// Cells whose collisions run on `backend`.
     pub fn on(backend: kernel::Backend, diameter_um: f64, cap_s: f64, dt_s: f64) -> Cells {
-        Cells { diameter_um, cap_s, dt_s, backend, aggregates: Default::default(), done: Default::default() }
+        Cells {
+            diameter_um,
+            cap_s,
+            dt_s,
+            backend,
+            tolerance: None,
+            aggregates: Default::default(),
+            done: Default::default(),
+        }
+    }
+
+    /// Each collision under the runner's step plan for this tolerance (its largest step
+    /// `dt_s`), its outcome the verdict (`inaccurate` where it cannot meet it).
+    pub fn with_tolerance(mut self, tolerance: f64) -> Cells {
+        self.tolerance = Some(tolerance);
+        self
     }
 
     /// The collisions at these points not run yet, in parallel.
@@ -86,11 +109,38 @@ impl Cells {
             .map(|&(phi, v)| {
                 let pair = self.pair(phi)?;
                 let mut prep = collision::prepare(&pair.0, &pair.1, &CollisionSpec::head_on(v))?;
-                prep.scene.dt_s = self.dt_s;
-                let rule = StopRule::with_max_time(prep.default_max_time_s().min(self.cap_s));
-                let (run, _) = collision::run_on(&self.backend, &prep, &rule, &Thresholds::default(), 1000, |_, _| {})?;
-                let a = run.analysis;
-                Ok(((phi.to_bits(), v.to_bits()), Run { gamma: a.gamma, gamma2: a.gamma2, outcome: a.outcome }))
+                let max_time_s = prep.default_max_time_s().min(self.cap_s);
+                let plan = wire::accuracy::StepPlan {
+                    tolerance: self.tolerance.unwrap_or(wire::accuracy::DEFAULT_ENERGY_TOLERANCE),
+                    fixed_dt_s: self.tolerance.is_none().then_some(self.dt_s),
+                    max_dt_s: self.dt_s,
+                    max_steps: wire::sweep::DEFAULT_MAX_STEPS_PER_COLLISION,
+                };
+                let mut attempts = collision::Attempts::new(plan, v, max_time_s);
+                let settings = collision::RunSettings {
+                    rule: StopRule::with_max_time(max_time_s),
+                    thresholds: Thresholds::default(),
+                    // The runner's cadence: the error is measured at the rows it checks.
+                    record_every: collision::DEFAULT_RECORD_EVERY_STEPS,
+                    keep_frames: 0,
+                    extend_to_s: None,
+                };
+                let (run, _) = collision::run_checked(&self.backend, &mut prep, &settings, &mut attempts, |_, _| {})?;
+                let a = &run.analysis;
+                let err = kernel::ledger::energy_error_rel(&run.ledger);
+                let outcome = match self.tolerance {
+                    Some(t) if !plan.meets(err) => wire::accuracy::verdict(a.outcome, run.stop_reason, err, t),
+                    _ => a.outcome,
+                };
+                let r = Run {
+                    gamma: a.gamma,
+                    gamma2: a.gamma2,
+                    outcome,
+                    energy_error_rel: err,
+                    dt_s: attempts.dt_s(),
+                    rejected: attempts.rejected.len(),
+                };
+                Ok(((phi.to_bits(), v.to_bits()), r))
             })
             .collect();
         let mut done = self.done.lock().unwrap();
