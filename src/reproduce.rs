@@ -41,6 +41,10 @@ pub struct ReproduceArgs {
     pub precision: Option<wire::Precision>,
     #[arg(long)]
     pub threads: Option<usize>,
+    /// Refuse a re-run of more steps than this (max time ÷ dt): the sweeps' bound, so a
+    /// provenance with a tiny dt does not run for ever.
+    #[arg(long, default_value_t = wire::sweep::DEFAULT_MAX_STEPS_PER_COLLISION)]
+    pub max_steps: u64,
 }
 
 /// The fields compared, in the order a difference is reported.
@@ -125,6 +129,17 @@ pub fn reproduce(a: ReproduceArgs) -> Result<()> {
         precision: a.precision.or((a.backend.unwrap_or(was_backend) == wire::Backend::Gpu).then_some(was_precision)),
     };
     let backend = backend_args.resolve()?;
+    if !(dt.is_finite() && dt > 0.0 && dt <= wire::limits::SILICATE_MAX_DT_S) {
+        bail!("provenance.dt_s = {dt} is outside (0, {:e}] s", wire::limits::SILICATE_MAX_DT_S);
+    }
+    let steps = rule.max_time_s / dt;
+    if steps > a.max_steps as f64 {
+        bail!(
+            "the recorded run takes up to {steps:.3e} steps (max time {:e} s ÷ dt {dt:e} s), more than --max-steps {}",
+            rule.max_time_s,
+            a.max_steps
+        );
+    }
     let mut prep = collision::prepare(&projectile, &target, &spec)?;
     prep.scene.dt_s = dt;
     // The recorded run is re-run at its own step (the rejected runs before it are not),

@@ -108,9 +108,11 @@ pub(crate) fn runtime() -> Result<tokio::runtime::Runtime> {
 }
 
 pub fn serve(a: ServeArgs) -> Result<()> {
+    // At most a week: a lease is a duration workers sleep on (heartbeats at a third of
+    // it), and `--lease-s 1e20` made every worker's heartbeat interval overflow.
     for (name, v) in [("--lease-s", a.lease_s), ("--retry-backoff-s", a.retry_backoff_s)] {
-        if !(v.is_finite() && v > 0.0) {
-            bail!("{name} must be > 0, got {v}");
+        if !(v.is_finite() && v > 0.0 && v <= 604_800.0) {
+            bail!("{name} must lie in (0, 604800] s (a week), got {v}");
         }
     }
     if !(a.artifact_retention_days.is_finite() && a.artifact_retention_days >= 0.0) {
@@ -346,7 +348,7 @@ pub fn plot(a: PlotArgs) -> Result<()> {
     let bytes = if ext == "svg" {
         svg.into_bytes()
     } else {
-        server::plot::svg_to_png(&svg, a.scale).map_err(anyhow::Error::msg)?
+        server::plot::svg_to_png(&svg, a.scale).map_err(|e| anyhow::anyhow!("{e}"))?
     };
     std::fs::write(&a.out, bytes).with_context(|| format!("writing {}", a.out.display()))?;
     eprintln!("wrote {}", a.out.display());

@@ -490,6 +490,13 @@ fn reproduce_says_identical_reports_a_hash_mismatch_and_compares_across_backends
     std::fs::write(&tampered, v.to_string()).unwrap();
     let err = run_err(&["reproduce", tampered.to_str().unwrap()]);
     assert!(err.contains("target aggregate: SHA-256") && err.contains("the result recorded"), "{err}");
+    // A recorded step of 1e-25 s would run for ever: refused by the sweeps' step bound.
+    let mut v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&result).unwrap()).unwrap();
+    v["provenance"]["dt_s"] = 1e-25.into();
+    let endless = d.join("endless.json");
+    std::fs::write(&endless, v.to_string()).unwrap();
+    let err = run_err(&["reproduce", endless.to_str().unwrap()]);
+    assert!(err.contains("more than --max-steps 100000000"), "{err}");
     // Another aggregate file for the projectile: its hash is checked too.
     let other = d.join("other.agg");
     run_ok(&[

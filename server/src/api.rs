@@ -592,10 +592,13 @@ async fn map_png(
         return Err(err(StatusCode::BAD_REQUEST, format!("scale: must lie in [0.25, 8], got {scale}")));
     }
     let svg = rendered(&st, id, &PlotQuery { interactive: None, ..q }).await?;
-    let png = tokio::task::spawn_blocking(move || crate::plot::svg_to_png(&svg, scale))
-        .await
-        .map_err(internal)?
-        .map_err(internal)?;
+    let png = tokio::task::spawn_blocking(move || crate::plot::svg_to_png(&svg, scale)).await.map_err(internal)?;
+    let png = match png {
+        Ok(png) => png,
+        // The caller's to change: a smaller scale (the message names the largest).
+        Err(e @ crate::plot::PngError::TooLarge { .. }) => return Err(err(StatusCode::BAD_REQUEST, e.to_string())),
+        Err(e) => return Err(internal(e.to_string())),
+    };
     Ok(([(header::CONTENT_TYPE, "image/png")], png).into_response())
 }
 

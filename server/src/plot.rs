@@ -480,16 +480,50 @@ pub fn map_svg(map: &Map, title: &str, interactive: bool) -> String {
     svg.finish()
 }
 
-/// Rasterise an SVG at `scale` (2 gives print resolution for the default size).
-pub fn svg_to_png(svg: &str, scale: f32) -> Result<Vec<u8>, String> {
+/// The most pixels a PNG may have (issue 28: a map of 1025 panels at scale 8 asked for
+/// a 40 GB pixmap and the allocation aborted the coordinator): 40 Mpx, a 160 MB pixmap;
+/// the paper's 1008-collision map at scale 8 has 27 Mpx.
+pub const MAX_PNG_PIXELS: u64 = 40_000_000;
+
+/// Why a PNG was not made: over the pixel budget (the caller's fault: a smaller scale
+/// fits), or the SVG did not render.
+#[derive(Debug, PartialEq)]
+pub enum PngError {
+    TooLarge { width: u64, height: u64, largest_scale: f64 },
+    Render(String),
+}
+
+impl std::fmt::Display for PngError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            PngError::TooLarge { width, height, largest_scale } => write!(
+                f,
+                "scale: the PNG would be {width} × {height} pixels, over the limit of {MAX_PNG_PIXELS} pixels; \
+                 the largest scale that fits is {largest_scale:.3}"
+            ),
+            PngError::Render(m) => write!(f, "{m}"),
+        }
+    }
+}
+
+/// Rasterise an SVG at `scale` (2 gives print resolution for the default size), within
+/// `MAX_PNG_PIXELS`, checked before the pixmap is allocated.
+pub fn svg_to_png(svg: &str, scale: f32) -> Result<Vec<u8>, PngError> {
     use resvg::{tiny_skia, usvg};
     let mut opt = usvg::Options::default();
     opt.fontdb_mut().load_system_fonts();
-    let tree = usvg::Tree::from_str(svg, &opt).map_err(|e| format!("svg: {e}"))?;
-    let size = tree.size().to_int_size().scale_by(scale).ok_or("empty image")?;
-    let mut pixmap = tiny_skia::Pixmap::new(size.width(), size.height()).ok_or("image too large")?;
+    let tree = usvg::Tree::from_str(svg, &opt).map_err(|e| PngError::Render(format!("svg: {e}")))?;
+    let (w, h) = (tree.size().width() as f64 * scale as f64, tree.size().height() as f64 * scale as f64);
+    if w.ceil() * h.ceil() > MAX_PNG_PIXELS as f64 {
+        let base = tree.size().width() as f64 * tree.size().height() as f64;
+        let largest_scale = (MAX_PNG_PIXELS as f64 / base).sqrt() * 0.999;
+        return Err(PngError::TooLarge { width: w.ceil() as u64, height: h.ceil() as u64, largest_scale });
+    }
+    let size = tree.size().to_int_size().scale_by(scale).ok_or(PngError::Render("empty image".into()))?;
+    let mut pixmap =
+        tiny_skia::Pixmap::new(size.width(), size.height()).ok_or(PngError::Render("image too large".into()))?;
     resvg::render(&tree, tiny_skia::Transform::from_scale(scale, scale), &mut pixmap.as_mut());
-    pixmap.encode_png().map_err(|e| format!("png: {e}"))
+    pixmap.encode_png().map_err(|e| PngError::Render(format!("png: {e}")))
 }
 
 #[cfg(test)]
@@ -555,6 +589,25 @@ mod tests {
         assert!(svg.contains(r#"data-counts="1 of 1: 1 sticking (p 1.00, 95 % 0.21–1.00)""#), "{svg}");
         let plain = map_svg(&map(), "t", false);
         assert!(!plain.contains("data-job"));
+    }
+
+    /// A PNG over the pixel budget is refused before its pixmap exists, naming the
+    /// largest scale that fits (which does).
+    #[test]
+    fn a_png_over_the_pixel_budget_is_refused_with_the_scale_that_fits() {
+        let svg = r#"<svg xmlns="http://www.w3.org/2000/svg" width="2000" height="1000"></svg>"#;
+        let Err(PngError::TooLarge { width, height, largest_scale }) = svg_to_png(svg, 8.0) else {
+            panic!("a 128 Mpx image was not refused")
+        };
+        assert_eq!((width, height), (16_000, 8_000));
+        let fits = (2000.0 * largest_scale).ceil() * (1000.0 * largest_scale).ceil();
+        assert!(fits <= MAX_PNG_PIXELS as f64 && fits > 0.99 * MAX_PNG_PIXELS as f64, "{largest_scale}");
+        let e = svg_to_png(svg, 8.0).unwrap_err().to_string();
+        assert!(
+            e.contains("over the limit of 40000000 pixels") && e.contains("largest scale that fits is 4.46"),
+            "{e}"
+        );
+        assert!(svg_to_png(svg, 1.0).is_ok());
     }
 
     #[test]

@@ -188,10 +188,35 @@ fn kind(s: &JobSpec) -> &'static str {
 }
 
 /// Fetch the job's inputs (aggregates by hash, cached on disk; the checkpoint).
+/// A claim's heartbeat interval, trusted only within [0.1 s, 1 h]: a negative, NaN or
+/// huge value (a coordinator started with `--lease-s 1e20`, or a forged claim) made
+/// `Duration::from_secs_f64` panic and stop every runner of the process.
+pub fn heartbeat_interval(every_s: f64) -> Duration {
+    const MIN: f64 = 0.1;
+    const MAX: f64 = 3600.0;
+    let s = if every_s.is_finite() { every_s.clamp(MIN, MAX) } else { MAX };
+    if s != every_s {
+        tracing::warn!("claim: heartbeat_every_s {every_s} is outside [{MIN}, {MAX}] s; heartbeats every {s} s");
+    }
+    Duration::from_secs_f64(s)
+}
+
+/// An artifact hash a claim may name: 64 lowercase hex digits (SHA-256). Anything else
+/// would be a path under the work dir (`/dev/zero`, `../…`).
+pub fn is_artifact_hash(h: &str) -> bool {
+    h.len() == 64 && h.bytes().all(|b| b.is_ascii_digit() || (b'a'..=b'f').contains(&b))
+}
+
 async fn inputs(client: &Client, cfg: &Config, c: &Claim) -> Result<Inputs> {
     let mut inputs = Inputs::default();
     if let JobSpec::Collision(job) = &c.spec {
         for r in [&job.projectile, &job.target] {
+            if !is_artifact_hash(&r.hash) {
+                anyhow::bail!(
+                    "the claim names artifact {:?}, which is not a SHA-256 (64 lowercase hex digits)",
+                    r.hash
+                );
+            }
             let path = cfg.work_dir.join("artifacts").join(&r.hash);
             let bytes = match std::fs::read(&path) {
                 Ok(b) if client::sha256_hex(&b) == r.hash => b,
@@ -228,7 +253,7 @@ async fn run_job(client: &Client, cfg: &Config, name: &str, c: Claim, stop: &Arc
     // first, and the coordinator says "cancel" when that happens (docs/runner.md).
     let hb = {
         let (client, ctl, token, id) = (client.clone(), ctl.clone(), c.lease_token.clone(), c.job_id);
-        let every = Duration::from_secs_f64(c.heartbeat_every_s);
+        let every = heartbeat_interval(c.heartbeat_every_s);
         tokio::spawn(async move {
             let mut lapsed = false;
             loop {
@@ -480,6 +505,24 @@ async fn flush_outbox(client: &Client, cfg: &Config, stop: &AtomicBool) {
                 deliver(client, &outbox, &e, &path, stop).await;
             }
             Err(e) => tracing::warn!("outbox {}: unreadable ({e}); left in place", path.display()),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Issue 28, 5 and 6: what a claim says is not trusted as it is.
+    #[test]
+    fn claim_durations_are_clamped_and_hashes_checked() {
+        assert_eq!(heartbeat_interval(5.0), Duration::from_secs(5));
+        assert_eq!(heartbeat_interval(-3.0), Duration::from_millis(100));
+        assert_eq!(heartbeat_interval(1e300), Duration::from_secs(3600));
+        assert_eq!(heartbeat_interval(f64::NAN), Duration::from_secs(3600));
+        assert!(is_artifact_hash(&"ab12".repeat(16)));
+        for bad in ["/dev/zero", "../../etc/passwd", &"AB12".repeat(16), &"a".repeat(63), &"g".repeat(64)] {
+            assert!(!is_artifact_hash(bad), "{bad}");
         }
     }
 }
