@@ -164,10 +164,10 @@ pub fn collide(a: CollideArgs) -> Result<()> {
     let keep = if a.frames.is_some() { a.keep_frames } else { 0 };
     let (run, mut sim) = pool.install(|| -> Result<_> {
         let mut bar = crate::progress::Progress::new(0, "steps", "collide");
-        let mut shown = (0, 0);
+        let mut shown_run = 0;
         let each = |runner: &collision::CollisionRunner, at: &collision::Attempts| {
             let run_no = at.rejected.len() + 1;
-            if shown.0 != run_no {
+            if shown_run != run_no {
                 if let Some(last) = at.rejected.last() {
                     bar.finish(format!(
                         "collide: run {} at dt {:.2e} s missed the tolerance {:.2e} (energy error {:.3e}); again at dt {:.2e} s",
@@ -179,10 +179,9 @@ pub fn collide(a: CollideArgs) -> Result<()> {
                     ));
                 }
                 bar = crate::progress::Progress::new(runner.max_steps(), "steps", "collide");
-                shown = (run_no, 0);
+                shown_run = run_no;
             }
             let row = runner.last_row();
-            shown.1 = runner.step();
             bar.set(
                 runner.step(),
                 format!(

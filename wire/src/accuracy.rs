@@ -95,7 +95,7 @@ impl StepPlan {
             return dt;
         }
         let model = if v > 0.0 { AIM * self.tolerance * ERROR_LENGTH_M / v } else { self.max_dt_s };
-        model.min(self.max_dt_s).max(self.floor(max_time_s)).min(self.max_dt_s)
+        model.max(self.floor(max_time_s)).min(self.max_dt_s)
     }
 
     /// The smallest step the cost bound allows at this maximum time.

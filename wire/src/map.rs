@@ -199,6 +199,16 @@ pub struct Boundary {
     pub dt_s: Option<[f64; 2]>,
 }
 
+/// The larger of two energy errors, a NaN (a ledger that was not finite) the largest
+/// (`f64::max` would drop it).
+fn worst_error(x: f64, y: f64) -> f64 {
+    if x.is_nan() || y.is_nan() {
+        f64::NAN
+    } else {
+        x.max(y)
+    }
+}
+
 /// The boundaries of a map's average cells (see `Boundary`).
 ///
 /// On an adaptive sweep's map the lines run along each finest φ column through the
@@ -270,7 +280,7 @@ pub fn boundaries(average: &[AverageCell], filling_factors: &[f64], velocities: 
                 let t = if db > da { (-da / (db - da)).clamp(0.0, 1.0) } else { 0.5 };
                 let v_star = (va.ln() + t * (vb.ln() - va.ln())).exp();
                 let max = |x: Option<f64>, y: Option<f64>| match (x, y) {
-                    (Some(x), Some(y)) => Some(if x.is_nan() || y.is_nan() { f64::NAN } else { x.max(y) }),
+                    (Some(x), Some(y)) => Some(worst_error(x, y)),
                     (x, y) => x.or(y),
                 };
                 let dt_s = match (a.dt_s, b.dt_s) {
@@ -448,10 +458,7 @@ fn average(phi_index: usize, v_index: usize, b_index: usize, g: &[&MapCell]) -> 
         JobState::Queued
     };
     let outcomes = votes.iter().map(|(o, k)| (*o, Share::wilson(*k, decided))).collect();
-    let errors: Vec<f64> = done.iter().filter_map(|c| c.energy_error_rel).collect();
-    // A NaN error (a ledger that was not finite) is the largest.
-    let max_energy_error_rel = (!errors.is_empty())
-        .then(|| errors.iter().copied().fold(0.0, |m: f64, e| if e.is_nan() { e } else { m.max(e) }));
+    let max_energy_error_rel = done.iter().filter_map(|c| c.energy_error_rel).reduce(worst_error);
     let steps: Vec<f64> = done.iter().filter_map(|c| c.dt_s).collect();
     let dt_s = (!steps.is_empty())
         .then(|| [steps.iter().copied().fold(f64::INFINITY, f64::min), steps.iter().copied().fold(0.0, f64::max)]);
@@ -605,6 +612,8 @@ mod tests {
         assert_eq!((c4.inaccurate, c4.outcomes[&Fragmentation].count), (1, 2));
         assert_eq!(c4.max_energy_error_rel, Some(0.4));
         assert_eq!(c4.dt_s, Some([3e-11, 3e-10]));
+        assert!(worst_error(f64::NAN, 0.1).is_nan() && worst_error(0.1, f64::NAN).is_nan());
+        assert_eq!([0.02, 0.4, 0.01].into_iter().reduce(worst_error), Some(0.4));
         // 0.193's lone bounce could be overturned by its two undecided runs, 0.72's lone
         // stick by its two inaccurate ones: only sticking (0.37) → fragmentation (1.39).
         assert_eq!(m.boundaries.len(), 1, "{:?}", m.boundaries);
