@@ -121,6 +121,12 @@ pub fn serve(a: ServeArgs) -> Result<()> {
     if a.max_attempts < 1 {
         bail!("--max-attempts must be >= 1, got {}", a.max_attempts);
     }
+    if let Some(k) = a.public_names.iter().position(|n| n.trim().is_empty()) {
+        bail!(
+            "--public-name (or BOUNCEMAP_PUBLIC_NAMES) entry {} is empty: give host names, comma-separated, with no empty entry",
+            k + 1
+        );
+    }
     init_tracing();
     let cfg = server::Config {
         bind: a.bind,

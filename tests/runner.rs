@@ -250,11 +250,11 @@ fn an_adaptive_sweep_refines_where_the_outcome_changes_and_matches_the_full_grid
             for (o, sh) in &a.outcomes {
                 c[wire::refine::slot(*o).expect("shares are of decided outcomes")] += sh.count;
             }
-            wire::refine::Leaf { id: g.cell_at(0, a.phi_index, a.v_index), counts: Some(c) }
+            wire::refine::Leaf { id: g.cell_at(0, a.phi_index, a.v_index), counts: Some(c), runs: a.of }
         })
         .collect();
     assert!(
-        !wire::refine::next_round(&g, &run).is_empty(),
+        !wire::refine::next_round(&g, &run, 1).is_empty(),
         "the coarse cells differ: {:?}",
         coarse.iter().map(|a| (a.velocity_m_s, a.outcome, a.undecided, a.inaccurate)).collect::<Vec<_>>()
     );
@@ -269,14 +269,14 @@ fn an_adaptive_sweep_refines_where_the_outcome_changes_and_matches_the_full_grid
     };
     let mut replay = run.clone();
     loop {
-        let next = wire::refine::next_round(&g, &replay);
+        let next = wire::refine::next_round(&g, &replay, 1);
         if next.is_empty() {
             break;
         }
-        for id in next {
+        for id in next.cells {
             let (fi, fj) = g.fine_index(id);
             let f = fmap.average.iter().find(|f| f.phi_index == fi && f.v_index == fj).unwrap();
-            replay.push(wire::refine::Leaf { id, counts: counts_of(f) });
+            replay.push(wire::refine::Leaf { id, counts: counts_of(f), runs: f.of });
         }
     }
     let mut want: Vec<_> = replay.iter().filter(|l| l.id.level == 1).map(|l| l.id).collect();

@@ -51,3 +51,63 @@ fn the_cpe_packing_limit_by_each_definition_is_the_full_aggregates() {
     );
     assert!(at30(wire::PhiDefinition::Outer) < 0.68);
 }
+
+/// The ledger's vocabulary the coordinator checks uploads against (`wire::ledger::COLUMNS`)
+/// is every column the kernel writes (and the one more a row may carry).
+#[test]
+fn the_ledger_columns_are_the_kernels() {
+    let row = kernel::ledger::LedgerRow {
+        step: 1,
+        time_s: 0.0,
+        e_kin: 0.0,
+        e_rot: 0.0,
+        u_normal: 0.0,
+        u_roll: 0.0,
+        u_slide: 0.0,
+        u_twist: 0.0,
+        diss_contact: 0.0,
+        diss_rolling: 0.0,
+        diss_sliding: 0.0,
+        diss_twisting: 0.0,
+        diss_damping: 0.0,
+        diss_wall: 0.0,
+        diss_viscous: 0.0,
+        work_wall: 0.0,
+        e_total: 0.0,
+        contacts: 0,
+    };
+    let v = serde_json::to_value(&row).unwrap();
+    let mut keys: Vec<&str> = v.as_object().unwrap().keys().map(|k| k.as_str()).collect();
+    keys.push("energy_error_rel");
+    keys.sort_unstable();
+    let mut want = wire::ledger::COLUMNS.to_vec();
+    want.sort_unstable();
+    assert_eq!(keys, want);
+}
+
+/// The sparsest CPE the coordinator accepts (`wire::limits::cpe_min_filling_factor_by`)
+/// is where the generator's count keeps two monomers; below it, and where what is kept
+/// falls apart into pieces of one, the recipe is refused by name (4 µm at φ 0.01 wrote
+/// an aggregate of none, and the job died as a lease expiry).
+#[test]
+fn a_cpe_too_sparse_to_hold_together_is_refused() {
+    use kernel::aggregate::recipe::Build;
+    let recipe = |d: f64, phi: f64| wire::Recipe {
+        method: wire::Method::Cpe,
+        diameter_um: d,
+        filling_factor: Some(phi),
+        seed: 1,
+        migration: Default::default(),
+        migration_probabilities: None,
+        filling_factor_definition: Default::default(),
+    };
+    let min = limits::cpe_min_filling_factor_by(4.0, Default::default());
+    assert!(limits::cpe_monomers(4.0, min * 1.0001, Default::default()) >= 2);
+    assert!(limits::cpe_monomers(4.0, min * 0.99, Default::default()) < 2);
+    for phi in [0.01, min * 0.9, min * 1.0001] {
+        let e = recipe(4.0, phi).build().unwrap_err().to_string();
+        assert!(e.contains("nothing to collide"), "{phi}: {e}");
+    }
+    // A usual one still builds.
+    assert!(recipe(4.0, 0.3).build().unwrap().len() > 2);
+}

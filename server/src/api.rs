@@ -630,8 +630,8 @@ async fn job(State(st): State<AppState>, _: Read, Path(id): Path<i64>) -> ApiRes
 )]
 async fn claim(State(st): State<AppState>, _: Worker, body: Bytes) -> ApiResult<Response> {
     let req: ClaimRequest = parse_json(&body)?;
-    if req.worker.is_empty() || req.worker.len() > 200 {
-        return Err(err(StatusCode::BAD_REQUEST, "worker: must be 1 to 200 characters"));
+    if let Some(e) = wire::worker_name_error(&req.worker) {
+        return Err(err(StatusCode::BAD_REQUEST, &e));
     }
     let deadline = tokio::time::Instant::now() + Duration::from_secs_f64(req.wait_s.clamp(0.0, 60.0));
     loop {
@@ -700,7 +700,15 @@ async fn complete(
         if !r.ledger.is_empty() {
             let rows = std::mem::take(&mut r.ledger);
             r.ledger_rows = rows.len() as u64;
-            let bytes = tokio::task::spawn_blocking(move || wire::ledger::encode(&rows)).await.map_err(internal)?;
+            // The same validation as an uploaded ledger's (a bad inline one was recorded,
+            // then `GET /ledger` answered 500 and ledger.csv was cut mid-transfer).
+            let bytes = tokio::task::spawn_blocking(move || {
+                let bytes = wire::ledger::encode(&rows);
+                wire::ledger::for_each_row(&bytes[..], |_, _| {}).map(|_| bytes)
+            })
+            .await
+            .map_err(internal)?
+            .map_err(|e| err(StatusCode::BAD_REQUEST, format!("result.ledger: {e}")))?;
             let s = db::stage_artifact(&st, bytes).await?;
             r.ledger_artifact = Some(s.sha256.clone());
             staged = Some(s);

@@ -4,9 +4,17 @@
 
 use std::fmt::Write;
 
-/// Text made safe for SVG content and attributes.
+/// Text made safe for SVG content and attributes: markup escaped, and control
+/// characters other than tab and line ends (which XML 1.0 cannot carry at all, escaped
+/// or not: a sweep stored before names were checked may have one) shown as U+FFFD.
 pub fn esc(s: &str) -> String {
-    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
+    s.chars()
+        .map(|c| if c.is_control() && !matches!(c, '\t' | '\n' | '\r') { '\u{fffd}' } else { c })
+        .collect::<String>()
+        .replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
+        .replace('"', "&quot;")
 }
 
 /// An SVG document being written.
@@ -229,6 +237,7 @@ mod tests {
         p.point(&mut svg, (6.0, 1e-4), "red", "tip & more", Some("3"));
         let out = svg.finish();
         assert!(out.contains("a &lt; b") && out.contains("tip &amp; more") && out.ends_with("</svg>\n"));
+        assert_eq!(esc("bell\u{7} & esc\u{1b}\t"), "bell\u{fffd} &amp; esc\u{fffd}\t");
         assert_eq!(out.matches("stroke=\"gainsboro\"").count(), 7 + 5);
     }
 }

@@ -26,7 +26,7 @@ pub(crate) fn host_allowed(host: &str, public_names: &[String]) -> bool {
     h == "localhost"
         || h.ends_with(".localhost")
         || h.parse::<std::net::IpAddr>().is_ok()
-        || public_names.iter().any(|n| n.eq_ignore_ascii_case(&h))
+        || (!h.is_empty() && public_names.iter().any(|n| n.eq_ignore_ascii_case(&h)))
 }
 
 fn refuse(code: StatusCode, msg: String) -> Response {
@@ -54,9 +54,15 @@ pub(crate) async fn guard(State(st): State<AppState>, req: Request, next: Next) 
     if mutating {
         if let Some(origin) = req.headers().get(header::ORIGIN) {
             let origin = origin.to_str().unwrap_or("null");
+            // An opaque origin (`null`: a sandboxed frame, a file, a redirect) has no
+            // authority and matches nothing, not even an empty public name.
             let authority = origin.split_once("://").map(|(_, a)| a).unwrap_or("");
-            let same = !host.is_empty() && authority.eq_ignore_ascii_case(&host);
-            if !same && !names.iter().any(|n| n.eq_ignore_ascii_case(host_of(authority))) {
+            let origin_host = host_of(authority);
+            let same = !host.is_empty() && !authority.is_empty() && authority.eq_ignore_ascii_case(&host);
+            if !same
+                && (origin_host.is_empty()
+                    || !names.iter().any(|n| !n.is_empty() && n.eq_ignore_ascii_case(origin_host)))
+            {
                 return refuse(
                     StatusCode::FORBIDDEN,
                     format!("cross-origin request from {origin:?} refused: only this coordinator's own page may change state"),

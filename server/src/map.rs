@@ -143,11 +143,9 @@ pub fn model_of(map: &Map, name: &str, spec: &str, material: Value, provenance: 
     let mut samples = Vec::new();
     if let Ok(spec) = wire::SweepSpec::from_json(spec) {
         if let Ok(en) = spec.enumerate() {
-            // Collision `orientation_index` = pair · orientations + orientation.
-            let per_pair = spec.orientations.max(1) as usize;
             let mut seen = std::collections::BTreeSet::new();
             for c in &en.cells {
-                let pair = c.orientation_index / per_pair;
+                let pair = spec.pair_of(c.orientation_index);
                 if seen.insert((c.phi_index, pair)) {
                     samples.push(ModelSample {
                         phi_index: c.phi_index,

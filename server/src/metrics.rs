@@ -111,7 +111,14 @@ impl Metrics {
         }
     }
 
+    /// A request's time, labelled by its route (a matched route's pattern, else
+    /// `(none)`) and its method: the ones HTTP defines, any other `other` — a label is
+    /// never taken from what a client made up (300 invented methods grew the exposition
+    /// from 180 lines to 6,791; 60 KB method names to 134 MB).
     pub fn request(&self, route: &str, method: &str, seconds: f64) {
+        const METHODS: [&str; 9] = ["GET", "HEAD", "POST", "PUT", "DELETE", "OPTIONS", "PATCH", "CONNECT", "TRACE"];
+        let method = METHODS.iter().find(|m| **m == method).copied().unwrap_or("other");
+        let route = if route.starts_with('/') && route.len() <= 128 { route } else { "(none)" };
         let mut r = self.requests.lock().unwrap();
         r.entry((route.to_string(), method.to_string()))
             .or_insert_with(|| Histogram::new(REQUEST_BOUNDS))
@@ -195,6 +202,14 @@ mod tests {
         assert!(text.contains(
             "bouncemap_request_duration_seconds_bucket{route=\"/api/v1/claim\",method=\"POST\",le=\"0.005\"} 1"
         ));
+        // Made-up methods share one label: 300 of them, 60 KB long, add one histogram.
+        let before = m.render(&[]).lines().count();
+        for k in 0..300 {
+            m.request("(none)", &format!("M{k}{}", "X".repeat(60_000 * (k % 2))), 0.001);
+        }
+        let after = m.render(&[]);
+        assert!(after.lines().count() <= before + 20 && after.len() < 20_000, "{}", after.lines().count());
+        assert!(after.contains("route=\"(none)\",method=\"other\""));
         // Every sample line is `name{labels} value` or `name value`.
         for l in text.lines().filter(|l| !l.starts_with('#')) {
             let value = l.rsplit(' ').next().unwrap();

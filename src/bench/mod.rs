@@ -155,6 +155,14 @@ pub enum Which {
         coarse: Vec<usize>,
         #[arg(long, default_value_t = 3)]
         levels: u32,
+        /// Orientations per cell, one run each: 1 aligned, more random (the runner's
+        /// seeds), each against its own full grid.
+        #[arg(long, value_delimiter = ',', default_values_t = vec![1, 3])]
+        orientations: Vec<usize>,
+        /// The caps on a mixed cell's orientations (`refine.max_orientations`), one
+        /// adaptive run each for every random count at or under it.
+        #[arg(long, value_delimiter = ',', default_values_t = vec![3, 12])]
+        max_orientations: Vec<usize>,
         #[arg(long, default_value = "docs/refine-cpe8")]
         out_prefix: PathBuf,
     },
@@ -580,9 +588,16 @@ pub fn run(which: Which) -> Result<()> {
         Which::Map { kind, diameter_um, filling_factors, velocities_m_s, out_prefix, max_time_us } => {
             map::run(&kind, diameter_um, &filling_factors, &velocities_m_s, &out_prefix, max_time_us * 1e-6)?
         }
-        Which::Refine { domain, coarse, levels, out_prefix } => {
+        Which::Refine { domain, coarse, levels, orientations, max_orientations, out_prefix } => {
             let grid = domain.grid(&coarse, "--coarse", levels)?;
-            refine::run(domain.diameter_um, grid, domain.max_time_us * 1e-6, &out_prefix)?
+            refine::run(
+                domain.diameter_um,
+                grid,
+                domain.max_time_us * 1e-6,
+                &orientations,
+                &max_orientations,
+                &out_prefix,
+            )?
         }
         Which::AccuracyMap { domain, cells, dt_s, gpu, adapter, out_prefix, energy_tolerance } => {
             if dt_s.is_empty() {

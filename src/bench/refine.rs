@@ -29,8 +29,11 @@ pub(crate) struct Run {
     pub rejected: usize,
 }
 
-/// One collision per (φ, v): two CPE of `diameter_um` (seeds 1 and 2), head-on, aligned,
-/// at time step `dt_s`.
+/// A collision's φ and v (their bits) and orientation index.
+type Key = (u64, u64, usize);
+
+/// One collision per (φ, v, orientation): two CPE of `diameter_um` (seeds 1 and 2),
+/// head-on, aligned or at the runner's random orientations, at time step `dt_s`.
 pub(crate) struct Cells {
     pub diameter_um: f64,
     pub cap_s: f64,
@@ -40,9 +43,12 @@ pub(crate) struct Cells {
     /// Run each collision under the step plan of this energy tolerance (the runner's:
     /// the model's step at its speed, re-run while it misses) instead of at `dt_s`.
     tolerance: Option<f64>,
+    /// Aligned (orientation index 0 only), or random: orientation index o is the
+    /// runner's seed o + 1.
+    orientation: wire::Orientation,
     aggregates:
         std::sync::Mutex<HashMap<u64, std::sync::Arc<(kernel::aggregate::Aggregate, kernel::aggregate::Aggregate)>>>,
-    done: std::sync::Mutex<HashMap<(u64, u64), Run>>,
+    done: std::sync::Mutex<HashMap<Key, Run>>,
 }
 
 impl Cells {
@@ -76,6 +82,7 @@ impl Cells {
             dt_s,
             backend,
             tolerance: None,
+            orientation: wire::Orientation::Aligned,
             aggregates: Default::default(),
             done: Default::default(),
         }
@@ -88,27 +95,41 @@ impl Cells {
         self
     }
 
-    /// The collisions at these points not run yet, in parallel.
+    /// Random orientations (orientation index o: seed o + 1, as the runner's).
+    pub fn random(mut self) -> Cells {
+        self.orientation = wire::Orientation::Random;
+        self
+    }
+
+    /// The collisions at these points (aligned, or orientation 0) not run yet, in parallel.
     pub fn run_all(&self, points: &[(f64, f64)]) -> Result<usize> {
-        let todo: Vec<(f64, f64)> = {
+        self.run_oriented(&points.iter().map(|&(p, v)| (p, v, 0)).collect::<Vec<_>>())
+    }
+
+    /// The collisions at these (φ, v, orientation index) not run yet, in parallel.
+    pub fn run_oriented(&self, points: &[(f64, f64, usize)]) -> Result<usize> {
+        let todo: Vec<(f64, f64, usize)> = {
             let done = self.done.lock().unwrap();
             let mut seen = std::collections::HashSet::new();
             points
                 .iter()
                 .copied()
-                .filter(|(p, v)| {
-                    !done.contains_key(&(p.to_bits(), v.to_bits())) && seen.insert((p.to_bits(), v.to_bits()))
+                .filter(|(p, v, o)| {
+                    let k = (p.to_bits(), v.to_bits(), *o);
+                    !done.contains_key(&k) && seen.insert(k)
                 })
                 .collect()
         };
-        for (p, _) in &todo {
+        for (p, _, _) in &todo {
             self.pair(*p)?;
         }
-        let results: Vec<Result<((u64, u64), Run)>> = todo
+        let results: Vec<Result<(Key, Run)>> = todo
             .par_iter()
-            .map(|&(phi, v)| {
+            .map(|&(phi, v, o)| {
                 let pair = self.pair(phi)?;
-                let mut prep = collision::prepare(&pair.0, &pair.1, &CollisionSpec::head_on(v))?;
+                let spec =
+                    CollisionSpec { orientation: self.orientation, seed: o as u64 + 1, ..CollisionSpec::head_on(v) };
+                let mut prep = collision::prepare(&pair.0, &pair.1, &spec)?;
                 let max_time_s = prep.default_max_time_s().min(self.cap_s);
                 let plan = wire::accuracy::StepPlan {
                     tolerance: self.tolerance.unwrap_or(wire::accuracy::DEFAULT_ENERGY_TOLERANCE),
@@ -140,7 +161,7 @@ impl Cells {
                     dt_s: attempts.dt_s(),
                     rejected: attempts.rejected.len(),
                 };
-                Ok(((phi.to_bits(), v.to_bits()), r))
+                Ok(((phi.to_bits(), v.to_bits(), o), r))
             })
             .collect();
         let mut done = self.done.lock().unwrap();
@@ -152,56 +173,86 @@ impl Cells {
     }
 
     pub fn get(&self, phi: f64, v: f64) -> Run {
-        self.done.lock().unwrap()[&(phi.to_bits(), v.to_bits())]
+        self.get_oriented(phi, v, 0)
+    }
+
+    pub fn get_oriented(&self, phi: f64, v: f64, o: usize) -> Run {
+        self.done.lock().unwrap()[&(phi.to_bits(), v.to_bits(), o)]
     }
 }
 
-pub fn run(diameter_um: f64, grid: Grid, cap_s: f64, out_prefix: &Path) -> Result<()> {
-    let t0 = Instant::now();
-    let cells = Cells::new(diameter_um, cap_s, wire::sweep::DEFAULT_DT_S);
-    let (nf, nv) = grid.fine();
-    let (phis, vs) = grid.fine_axes();
-    let full: Vec<(f64, f64)> = phis.iter().flat_map(|&p| vs.iter().map(move |&v| (p, v))).collect();
-    let mut bar = crate::progress::Progress::new(full.len() as u64, "collisions", "bench refine (full grid)");
-    // The full grid, in rows of φ so progress shows.
-    for (k, row) in full.chunks(nv).enumerate() {
-        cells.run_all(row)?;
-        bar.note(
-            ((k + 1) * nv) as u64,
-            format!("full grid: φ {:.4} done ({:.0} s)", phis[k], t0.elapsed().as_secs_f64()),
-        );
+/// The leading outcome of decided counts (sticking, bouncing, fragmentation); `None`
+/// where none is decided or two tie.
+fn lead(c: &[usize; 3]) -> Option<usize> {
+    let m = *c.iter().max()?;
+    (m > 0 && c.iter().filter(|&&k| k == m).count() == 1).then(|| c.iter().position(|&k| k == m).unwrap())
+}
+
+/// A cell's decided outcome counts over its first `runs` orientations.
+fn counts(cells: &Cells, phi: f64, v: f64, runs: usize) -> [usize; 3] {
+    let mut c = [0; 3];
+    for o in 0..runs {
+        if let Some(k) = wire::refine::slot(cells.get_oriented(phi, v, o).outcome) {
+            c[k] += 1;
+        }
     }
-    bar.finish(format!("full grid: {} collisions in {:.0} s", full.len(), t0.elapsed().as_secs_f64()));
-    let t_full = t0.elapsed().as_secs_f64();
-    // The adaptive sweep: coarse grid, then rounds.
+    c
+}
+
+/// One adaptive sweep measured against its full grid.
+struct Measured {
+    report: serde_json::Value,
+    /// The adaptive tree: each cell and how many orientations it ran.
+    tree: BTreeMap<CellId, usize>,
+    fraction_run: f64,
+    fraction_same: f64,
+}
+
+/// The adaptive sweep of `orientations` per cell (aligned for 1), mixed cells given up
+/// to `cap` (the coordinator's rounds, `wire::refine::next_round`), against the full grid
+/// of `orientations` per cell, already in `cells`.
+fn adaptive(grid: &Grid, cells: &Cells, orientations: usize, cap: usize) -> Result<Measured> {
     let t1 = Instant::now();
-    let mut tree: BTreeMap<CellId, Run> = BTreeMap::new();
-    let mut round: Vec<CellId> = grid.coarse().collect();
+    let mut tree: BTreeMap<CellId, usize> = BTreeMap::new();
+    let mut round = wire::refine::Round { more: vec![], cells: grid.coarse().collect() };
     let mut rounds = 0;
+    let at = |c: &CellId| (grid.phi(c.level, c.i), grid.v(c.level, c.j));
     while !round.is_empty() {
         rounds += 1;
-        let points: Vec<(f64, f64)> = round.iter().map(|c| (grid.phi(c.level, c.i), grid.v(c.level, c.j))).collect();
-        let ran = cells.run_all(&points)?;
-        eprintln!("adaptive round {rounds}: {} cells ({ran} new collisions)", round.len());
-        for (c, (p, v)) in round.iter().zip(&points) {
-            tree.insert(*c, cells.get(*p, *v));
+        let mut points = Vec::new();
+        for (c, want) in &round.more {
+            let (p, v) = at(c);
+            points.extend((tree[c]..*want).map(|o| (p, v, o)));
+            tree.insert(*c, *want);
         }
+        for c in &round.cells {
+            let (p, v) = at(c);
+            points.extend((0..orientations).map(|o| (p, v, o)));
+            tree.insert(*c, orientations);
+        }
+        let ran = cells.run_oriented(&points)?;
+        eprintln!(
+            "{orientations} orientation(s), up to {cap}: round {rounds}: {} cells, {} given more orientations ({} collisions, {ran} new)",
+            round.cells.len(),
+            round.more.len(),
+            points.len()
+        );
         let run: Vec<Leaf> = tree
             .iter()
-            .map(|(c, r)| {
-                let mut counts = [0; 3];
+            .map(|(c, &runs)| {
+                let (p, v) = at(c);
+                let k = counts(cells, p, v, runs);
                 // An undecided or inaccurate cell has no outcome to compare.
-                let slot = wire::refine::slot(r.outcome);
-                slot.inspect(|k| counts[*k] = 1);
-                Leaf { id: *c, counts: slot.map(|_| counts) }
+                Leaf { id: *c, counts: (k.iter().sum::<usize>() > 0).then_some(k), runs }
             })
             .collect();
-        round = wire::refine::next_round(&grid, &run);
+        round = wire::refine::next_round(grid, &run, cap);
     }
-    let t_adaptive = t1.elapsed().as_secs_f64();
-    // Compare: each full-grid cell against the deepest adaptive cell covering it.
-    let mut same = 0;
-    let mut map_cells = Vec::new();
+    // Compare: each full-grid cell's leading outcome against that of the deepest
+    // adaptive cell covering it, ties (and cells with no decided orientation) excluded.
+    let (nf, nv) = grid.fine();
+    let (phis, vs) = grid.fine_axes();
+    let (mut same, mut compared) = (0, 0);
     for (i, &phi) in phis.iter().enumerate() {
         for (j, &v) in vs.iter().enumerate() {
             let leaf = (0..=grid.levels)
@@ -209,90 +260,157 @@ pub fn run(diameter_um: f64, grid: Grid, cap_s: f64, out_prefix: &Path) -> Resul
                 .map(|l| grid.cell_at(l, i, j))
                 .find(|c| tree.contains_key(c))
                 .expect("the coarse grid covers every cell");
-            let (a, f) = (tree[&leaf], cells.get(phi, v));
-            same += usize::from(a.outcome == f.outcome);
+            let (p, va) = at(&leaf);
+            if let (Some(a), Some(f)) =
+                (lead(&counts(cells, p, va, tree[&leaf])), lead(&counts(cells, phi, v, orientations)))
+            {
+                compared += 1;
+                same += usize::from(a == f);
+            }
         }
     }
-    for (c, r) in &tree {
-        let (fi, fj) = grid.fine_index(*c);
-        map_cells.push((*c, fi, fj, *r));
-    }
-    let n_full = nf * nv;
-    let fraction_run = tree.len() as f64 / n_full as f64;
-    let fraction_same = same as f64 / n_full as f64;
+    let n_full = nf * nv * orientations;
+    let collisions: usize = tree.values().sum();
+    let added: usize = tree.values().map(|r| r - orientations).sum();
+    let fraction_run = collisions as f64 / n_full as f64;
+    let fraction_same = same as f64 / compared.max(1) as f64;
     let per_level: Vec<usize> = (0..=grid.levels).map(|l| tree.keys().filter(|c| c.level == l).count()).collect();
     let report = serde_json::json!({
-        "aggregates": format!("CPE {diameter_um} µm, seeds 1 and 2, head-on, aligned"),
-        "domain": {"filling_factor": grid.phi, "velocity_m_s": grid.v},
-        "coarse": [grid.n_phi, grid.n_v],
-        "levels": grid.levels,
-        "full_grid": [nf, nv],
-        "max_time_us": cap_s * 1e6,
+        "orientations": if orientations == 1 { "aligned".to_string() } else { format!("{orientations} random") },
+        "max_orientations": cap,
         "adaptive_cells_per_level": per_level,
-        "adaptive_collisions": tree.len(),
+        "adaptive_collisions": collisions,
+        "orientations_added": added,
+        "cells_given_orientations": tree.values().filter(|r| **r > orientations).count(),
         "full_collisions": n_full,
         "fraction_of_collisions": fraction_run,
-        "cells_same_outcome": same,
-        "fraction_same_outcome": fraction_same,
+        "cells_compared": compared,
+        "cells_tied_or_undecided": nf * nv - compared,
+        "cells_same_lead": same,
+        "fraction_same_lead": fraction_same,
         "rounds": rounds,
-        "wall_s_full_grid": t_full,
-        "wall_s_adaptive_extra": t_adaptive,
-        "threads": rayon::current_num_threads(),
+        "wall_s_adaptive_extra": t1.elapsed().as_secs_f64(),
     });
-    println!("{}", serde_json::to_string_pretty(&report)?);
-    // Both maps as figures (the coordinator's renderer).
-    let as_map =
-        |cells: Vec<wire::map::MapCell>| wire::map::Map::new(0, (phis.clone(), vs.clone(), vec![0.0]), 1, cells);
-    let mc = |k: usize, fi, fj, level, span, phi, v, r: Run| wire::map::MapCell {
-        filling_factor: Some(phi),
-        velocity_m_s: Some(v),
-        level,
-        span,
-        ..wire::map::MapCell::finished(k as i64, (fi, fj, 0), r.gamma, r.gamma2, r.outcome)
-    };
-    let full_map = as_map(
-        (0..nf)
-            .flat_map(|i| (0..nv).map(move |j| (i, j)))
-            .enumerate()
-            .map(|(k, (i, j))| mc(k, i, j, 0, 1, phis[i], vs[j], cells.get(phis[i], vs[j])))
-            .collect(),
-    );
-    let adaptive_map = as_map(
-        map_cells
-            .iter()
-            .enumerate()
-            .map(|(k, (c, fi, fj, r))| {
-                mc(k, *fi, *fj, c.level, grid.span(c.level), grid.phi(c.level, c.i), grid.v(c.level, c.j), *r)
-            })
-            .collect(),
-    );
-    let title = |what: &str| format!("CPE {diameter_um} µm, head-on, aligned: {what}");
-    let svg_full = server::plot::map_svg(&full_map, &title(&format!("the full {nf} × {nv} grid")), false);
-    let svg_adaptive = server::plot::map_svg(
-        &adaptive_map,
-        &title(&format!(
-            "adaptive, {} × {} + {} levels: {:.0} % of the collisions, {:.1} % of the cells the same",
-            grid.n_phi,
-            grid.n_v,
-            grid.levels,
-            100.0 * fraction_run,
-            100.0 * fraction_same
-        )),
-        false,
-    );
+    Ok(Measured { report, tree, fraction_run, fraction_same })
+}
+
+/// `bench refine`: for each orientation count (1: aligned; more: random) its full grid,
+/// then the adaptive sweep with each cap on a mixed cell's orientations (those below
+/// the count are skipped), one report and a figure each.
+pub fn run(
+    diameter_um: f64,
+    grid: Grid,
+    cap_s: f64,
+    orientations: &[usize],
+    caps: &[usize],
+    out_prefix: &Path,
+) -> Result<()> {
+    let t0 = Instant::now();
+    let (nf, nv) = grid.fine();
+    let (phis, vs) = grid.fine_axes();
+    let aligned = Cells::new(diameter_um, cap_s, wire::sweep::DEFAULT_DT_S);
+    let random = Cells::new(diameter_um, cap_s, wire::sweep::DEFAULT_DT_S).random();
+    let mut runs = Vec::new();
+    let mut full_walls = serde_json::Map::new();
     let with = |suffix: &str, ext: &str| {
         let mut p = out_prefix.as_os_str().to_owned();
         p.push(format!("{suffix}.{ext}"));
         std::path::PathBuf::from(p)
     };
-    std::fs::write(with("-full", "svg"), svg_full).context("writing the full map")?;
-    std::fs::write(with("-adaptive", "svg"), svg_adaptive).context("writing the adaptive map")?;
+    for &m in orientations {
+        anyhow::ensure!((1..=64).contains(&m), "--orientations: each must lie in [1, 64], got {m}");
+        let cells = if m == 1 { &aligned } else { &random };
+        let what = if m == 1 { "aligned".to_string() } else { format!("{m} random orientations") };
+        let t = Instant::now();
+        let full: Vec<(f64, f64, usize)> =
+            phis.iter().flat_map(|&p| vs.iter().flat_map(move |&v| (0..m).map(move |o| (p, v, o)))).collect();
+        let mut bar = crate::progress::Progress::new(full.len() as u64, "collisions", "bench refine (full grid)");
+        // The full grid, in rows of φ so progress shows.
+        for (k, row) in full.chunks(nv * m).enumerate() {
+            cells.run_oriented(row)?;
+            bar.note(
+                ((k + 1) * nv * m) as u64,
+                format!("full grid, {what}: φ {:.4} done ({:.0} s)", phis[k], t0.elapsed().as_secs_f64()),
+            );
+        }
+        bar.finish(format!("full grid, {what}: {} collisions in {:.0} s", full.len(), t.elapsed().as_secs_f64()));
+        full_walls.insert(what.clone(), t.elapsed().as_secs_f64().into());
+        let mc = |k: usize, fi, fj, o, level, span, phi, v, r: Run| wire::map::MapCell {
+            filling_factor: Some(phi),
+            velocity_m_s: Some(v),
+            level,
+            span,
+            energy_error_rel: Some(r.energy_error_rel),
+            dt_s: Some(r.dt_s),
+            ..wire::map::MapCell::finished(k as i64, (fi, fj, o), r.gamma, r.gamma2, r.outcome)
+        };
+        let as_map =
+            |c: Vec<wire::map::MapCell>| wire::map::Map::new(0, (phis.clone(), vs.clone(), vec![0.0]), m as u32, c);
+        let full_map = as_map(
+            full.iter()
+                .enumerate()
+                .map(|(k, &(p, v, o))| {
+                    let (i, j) = (phis.iter().position(|x| *x == p).unwrap(), vs.iter().position(|x| *x == v).unwrap());
+                    mc(k, i, j, o, 0, 1, p, v, cells.get_oriented(p, v, o))
+                })
+                .collect(),
+        );
+        let tag = if m == 1 { String::new() } else { format!("-o{m}") };
+        let title = |t: &str| format!("CPE {diameter_um} µm, head-on, {what}: {t}");
+        std::fs::write(
+            with(&format!("{tag}-full"), "svg"),
+            server::plot::map_svg(&full_map, &title(&format!("the full {nf} × {nv} grid")), false),
+        )
+        .context("writing the full map")?;
+        let mut my_caps: Vec<usize> = caps.iter().copied().filter(|c| *c >= m).collect();
+        if m == 1 || my_caps.is_empty() {
+            my_caps = vec![m];
+        }
+        for cap in my_caps {
+            let r = adaptive(&grid, cells, m, cap)?;
+            let mut k = 0;
+            let mut map_cells = Vec::new();
+            for (c, &n) in &r.tree {
+                let (fi, fj) = grid.fine_index(*c);
+                let (p, v) = (grid.phi(c.level, c.i), grid.v(c.level, c.j));
+                for o in 0..n {
+                    map_cells.push(mc(k, fi, fj, o, c.level, grid.span(c.level), p, v, cells.get_oriented(p, v, o)));
+                    k += 1;
+                }
+            }
+            let suffix = if m == 1 { String::new() } else { format!("{tag}-cap{cap}") };
+            let svg = server::plot::map_svg(
+                &as_map(map_cells),
+                &title(&format!(
+                    "adaptive, {} × {} + {} levels{}: {:.0} % of the collisions, {:.1} % of the leads the same",
+                    grid.n_phi,
+                    grid.n_v,
+                    grid.levels,
+                    if cap > m { format!(", mixed cells up to {cap}") } else { String::new() },
+                    100.0 * r.fraction_run,
+                    100.0 * r.fraction_same
+                )),
+                false,
+            );
+            std::fs::write(with(&format!("{suffix}-adaptive"), "svg"), svg).context("writing the adaptive map")?;
+            eprintln!("{}", serde_json::to_string(&r.report)?);
+            runs.push(r.report);
+        }
+    }
+    let report = serde_json::json!({
+        "aggregates": format!("CPE {diameter_um} µm, seeds 1 and 2, head-on"),
+        "domain": {"filling_factor": grid.phi, "velocity_m_s": grid.v},
+        "coarse": [grid.n_phi, grid.n_v],
+        "levels": grid.levels,
+        "full_grid": [nf, nv],
+        "max_time_us": cap_s * 1e6,
+        "wall_s_full_grid": full_walls,
+        "runs": runs,
+        "wall_s": t0.elapsed().as_secs_f64(),
+        "threads": rayon::current_num_threads(),
+    });
+    println!("{}", serde_json::to_string_pretty(&report)?);
     std::fs::write(with("", "json"), serde_json::to_string_pretty(&report)?).context("writing the report")?;
-    eprintln!(
-        "wrote {}, {} and {}",
-        with("-full", "svg").display(),
-        with("-adaptive", "svg").display(),
-        with("", "json").display()
-    );
+    eprintln!("wrote {}* (.svg, .json)", out_prefix.display());
     Ok(())
 }

@@ -10,8 +10,35 @@ use std::io::{BufRead, BufReader, Read, Write};
 
 /// Most rows a ledger artifact may hold (a row every 100 steps of 10⁹ steps).
 pub const MAX_ROWS: u64 = 10_000_000;
-/// Longest line (one row is ~500 bytes).
-pub const MAX_LINE_BYTES: usize = 64 << 10;
+/// Longest line: a row of every column at 24 digits is under 1 KB; 4 KiB bounds what a
+/// crafted line (one key repeated: `{"e_kin":0,"e_kin":0,…}`) costs to parse (64 KiB
+/// lines made 1.6 MB of upload 15.5 CPU-s of validation).
+pub const MAX_LINE_BYTES: usize = 4 << 10;
+
+/// The ledger's vocabulary: the columns of `kernel::ledger::LedgerRow` (a kernel test
+/// checks they are these), and `energy_error_rel`, which a row may carry. A row with
+/// any other key is refused: keys become the CSV's header, so they must be plain names.
+pub const COLUMNS: [&str; 19] = [
+    "step",
+    "time_s",
+    "e_kin",
+    "e_rot",
+    "u_normal",
+    "u_roll",
+    "u_slide",
+    "u_twist",
+    "diss_contact",
+    "diss_rolling",
+    "diss_sliding",
+    "diss_twisting",
+    "diss_damping",
+    "diss_wall",
+    "diss_viscous",
+    "work_wall",
+    "e_total",
+    "contacts",
+    "energy_error_rel",
+];
 
 /// The artifact bytes of these rows.
 pub fn encode(rows: &[serde_json::Value]) -> Vec<u8> {
@@ -61,6 +88,10 @@ pub fn for_each_row(
         }
         let row: serde_json::Map<String, serde_json::Value> =
             serde_json::from_slice(&line).map_err(|e| LedgerError::Row { row: n, message: e.to_string() })?;
+        if let Some(k) = row.keys().find(|k| !COLUMNS.contains(&k.as_str())) {
+            let shown: String = k.chars().take(40).collect();
+            return Err(LedgerError::Row { row: n, message: format!("{shown:?}: not a ledger column (COLUMNS)") });
+        }
         if let Some((k, _)) = row.iter().find(|(_, v)| !v.is_number()) {
             return Err(LedgerError::Row { row: n, message: format!("{k}: not a number") });
         }
@@ -92,5 +123,16 @@ mod tests {
         gz.write_all(&vec![b' '; 10 << 20]).unwrap();
         let bomb = gz.finish().unwrap();
         assert!(matches!(for_each_row(&bomb[..], |_, _| {}), Err(LedgerError::Row { .. })));
+        // Issue 28: keys outside the vocabulary (they became the CSV header as they were:
+        // a formula, a comma, a newline) and a line of one key repeated are refused.
+        for key in ["=HYPERLINK(\"http://x\")", "a,b", "e\nx", "E_KIN"] {
+            let e = for_each_row(&encode(&[json!({ key: 1.0 })])[..], |_, _| {}).unwrap_err();
+            assert!(e.to_string().contains("not a ledger column"), "{key}: {e}");
+        }
+        let repeated = format!("{{{}\"e_kin\":0}}\n", "\"e_kin\":0,".repeat(1000));
+        let mut gz = GzEncoder::new(Vec::new(), flate2::Compression::default());
+        gz.write_all(repeated.as_bytes()).unwrap();
+        let e = for_each_row(&gz.finish().unwrap()[..], |_, _| {}).unwrap_err();
+        assert!(e.to_string().contains("longer than 4096 bytes"), "{e}");
     }
 }

@@ -38,6 +38,18 @@ pub struct Capabilities {
     pub precisions: Vec<Precision>,
 }
 
+/// The longest worker name a claim may carry (bytes, UTF-8), its runner's suffix
+/// (`/cpu0`, `/gpu1`) included; no control characters.
+pub const MAX_WORKER_NAME: usize = 200;
+
+/// Why a worker name cannot be claimed with, or `None`.
+pub fn worker_name_error(name: &str) -> Option<String> {
+    if name.is_empty() || name.len() > MAX_WORKER_NAME {
+        return Some(format!("worker: must be 1 to {MAX_WORKER_NAME} bytes, got {}", name.len()));
+    }
+    name.chars().find(|c| c.is_control()).map(|c| format!("worker: {c:?} is a control character"))
+}
+
 #[derive(Clone, Debug, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct ClaimRequest {
     /// A name for logs and the attempt record (host:runner).
@@ -283,11 +295,19 @@ pub struct RefinementStatus {
     /// Per level: its cells, and how many of them are finished (all collisions in a
     /// final state) and split.
     pub per_level: Vec<LevelCount>,
-    /// Leaves at the last level next to a leaf of other outcome shares: where the map
-    /// cannot resolve the boundary any finer.
+    /// Leaves at the last level next to a leaf of other outcomes (a change of lead, or
+    /// shares apart beyond their Wilson intervals): where the map cannot resolve the
+    /// boundary any finer.
     pub boundary_cells: usize,
-    /// Cells the next round would run, but the budget is spent.
+    /// Cells the next round would run (or give more orientations), but the budget is
+    /// spent.
     pub over_budget: usize,
+    /// Collisions the rounds added to cells whose outcomes were mixed
+    /// (`refine.max_orientations`), and the cells they went to.
+    #[serde(default)]
+    pub orientations_added: usize,
+    #[serde(default)]
+    pub cells_given_orientations: usize,
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq, utoipa::ToSchema)]

@@ -80,6 +80,35 @@ pub fn cpe_max_filling_factor(diameter_um: f64) -> f64 {
     n as f64 * (r / (far + r)).powi(3)
 }
 
+/// The monomers of the full CPE packing of outer diameter `diameter_um`.
+pub fn cpe_full_count(diameter_um: f64) -> usize {
+    let radius = 0.5 * diameter_um * 1e-6 - SILICATE_RADIUS_M;
+    let mut n = 0;
+    hcp_sites(SILICATE_EQUILIBRIUM_DISTANCE_M, radius, |_| n += 1);
+    n
+}
+
+/// The monomers a CPE aggregate of this size keeps at filling factor `phi` (by `def`):
+/// the full packing's count scaled by φ over the packing's φ, rounded — the kernel's
+/// generator's rule.
+pub fn cpe_monomers(diameter_um: f64, phi: f64, def: crate::PhiDefinition) -> usize {
+    let max = cpe_max_filling_factor_by(diameter_um, def);
+    if max <= 0.0 {
+        return 0;
+    }
+    (cpe_full_count(diameter_um) as f64 * phi / max).round() as usize
+}
+
+/// The smallest φ at which a CPE aggregate of this size keeps two monomers (below it the
+/// generator builds one or none: nothing to collide).
+pub fn cpe_min_filling_factor_by(diameter_um: f64, def: crate::PhiDefinition) -> f64 {
+    let n = cpe_full_count(diameter_um);
+    if n == 0 {
+        return f64::INFINITY;
+    }
+    1.5 * cpe_max_filling_factor_by(diameter_um, def) / n as f64
+}
+
 /// The highest φ a CPE aggregate of outer diameter `diameter_um` reaches by each
 /// definition (`crate::PhiDefinition`): the full packing's, as the kernel's structure
 /// analysis measures it.

@@ -19,7 +19,19 @@
 //! differs from a neighbour, it is run. Cells are added in (level, φ, v) order while
 //! the budget allows. Rounds make the map independent of which worker finished first:
 //! the same spec gives the same cells.
+//!
+//! With random orientations a cell's outcome shares are a sample, and neighbours differ
+//! by chance alone (issue 27): two leaves *differ* only where their leading outcomes
+//! differ (a tie is a lead of its own) or where, for some outcome, the Wilson intervals
+//! of their shares (docs/model.md) do not overlap. A cell whose own outcomes are mixed
+//! and whose lead is not yet certain (the leading share's Wilson interval reaches down
+//! to ½) is first given more orientations, up to the sweep's `refine.max_orientations`
+//! (`Round::more`: doubling its collisions each round), and is compared with its
+//! neighbours only once that is done — so intervals narrow where the boundary is, not
+//! everywhere. With one aligned orientation per cell both rules are the old one: shares
+//! of 0 or 1 differ exactly where the outcome does.
 
+use crate::map::Share;
 use crate::vocab::Outcome;
 use serde::{Deserialize, Serialize};
 
@@ -41,6 +53,11 @@ pub struct Refine {
     /// (docs/accuracy.md); absent: `kernel.dt_s` everywhere.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub dt_s: Option<f64>,
+    /// The most collisions (orientations × sample pairs, those added included) a cell
+    /// whose outcomes are mixed is given before it is compared with its neighbours;
+    /// absent: none added (every cell keeps the sweep's orientations).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_orientations: Option<u32>,
 }
 
 /// The refinement grid of a sweep: the domain, the coarse cell counts, the levels.
@@ -124,11 +141,13 @@ impl CellId {
 
 /// A cell that was run, as a refinement round sees it: its outcome counts over its
 /// orientations (sticking, bouncing, fragmentation), or `None` if it is not decided (a
-/// collision dead or cancelled).
+/// collision dead or cancelled), and how many collisions it has (undecided and
+/// inaccurate ones included: the orientations it was given).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Leaf {
     pub id: CellId,
     pub counts: Option<[usize; 3]>,
+    pub runs: usize,
 }
 
 /// The index of a decided outcome in `Leaf::counts`; `None` for `undecided` and
@@ -142,9 +161,45 @@ pub fn slot(o: Outcome) -> Option<usize> {
     }
 }
 
+/// The leading outcomes of decided counts: every outcome with the largest count (more
+/// than one where they tie).
+fn leads(c: &[usize; 3]) -> [bool; 3] {
+    let m = c.iter().copied().max().unwrap_or(0);
+    [c[0] == m && m > 0, c[1] == m && m > 0, c[2] == m && m > 0]
+}
+
+/// Whether two cells' outcomes differ beyond sampling noise: their leading outcomes are
+/// not the same, or some outcome's Wilson intervals (95 %) do not overlap.
 fn differ(a: &[usize; 3], b: &[usize; 3]) -> bool {
     let (na, nb) = (a.iter().sum::<usize>(), b.iter().sum::<usize>());
-    (0..3).any(|k| a[k] * nb != b[k] * na)
+    leads(a) != leads(b)
+        || (0..3).any(|k| {
+            let (x, y) = (Share::wilson(a[k], na), Share::wilson(b[k], nb));
+            x.high < y.low || y.high < x.low
+        })
+}
+
+/// Whether a cell's outcomes are mixed with its lead not yet certain: more than one
+/// outcome, and the leading share's Wilson interval reaching ½ or below.
+pub fn uncertain(c: &[usize; 3]) -> bool {
+    let n = c.iter().sum::<usize>();
+    c.iter().filter(|&&k| k > 0).count() > 1 && Share::wilson(c.iter().copied().max().unwrap_or(0), n).low <= 0.5
+}
+
+/// What a refinement round runs.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Round {
+    /// Cells given more orientations first, each with the collisions it is to have in
+    /// all (twice its own, at most the sweep's cap), sorted.
+    pub more: Vec<(CellId, usize)>,
+    /// New cells, sorted by (level, i, j).
+    pub cells: Vec<CellId>,
+}
+
+impl Round {
+    pub fn is_empty(&self) -> bool {
+        self.more.is_empty() && self.cells.is_empty()
+    }
 }
 
 /// A leaf of the tree: a run cell without children, or a child its split parent has not
@@ -153,20 +208,22 @@ fn differ(a: &[usize; 3], b: &[usize; 3]) -> bool {
 pub struct TreeLeaf {
     pub id: CellId,
     pub counts: Option<[usize; 3]>,
+    /// The collisions of the cell (of the parent, for an inherited one).
+    pub runs: usize,
     pub inherited: bool,
 }
 
 /// The leaves of a tree of run cells.
 pub fn leaves(cells: &[Leaf]) -> Vec<TreeLeaf> {
-    let run: std::collections::BTreeMap<CellId, Option<[usize; 3]>> = cells.iter().map(|c| (c.id, c.counts)).collect();
+    let run: std::collections::BTreeMap<CellId, &Leaf> = cells.iter().map(|c| (c.id, c)).collect();
     let mut out = Vec::new();
-    for (id, counts) in &run {
+    for (id, c) in &run {
         let kids = id.children();
         if !kids.iter().any(|k| run.contains_key(k)) {
-            out.push(TreeLeaf { id: *id, counts: *counts, inherited: false });
+            out.push(TreeLeaf { id: *id, counts: c.counts, runs: c.runs, inherited: false });
         } else {
             for k in kids.iter().filter(|k| !run.contains_key(k)) {
-                out.push(TreeLeaf { id: *k, counts: *counts, inherited: true });
+                out.push(TreeLeaf { id: *k, counts: c.counts, runs: c.runs, inherited: true });
             }
         }
     }
@@ -185,16 +242,21 @@ fn touch(grid: &Grid, a: CellId, b: CellId) -> bool {
     ((ax1 == bx0 || bx1 == ax0) && y_overlap) || ((ay1 == by0 || by1 == ay0) && x_overlap)
 }
 
-/// For each decided leaf, the decided leaves next to it whose shares differ. Neighbours
-/// are found along each leaf's four edges through the finest cells beyond them (the
-/// leaves tile the domain): linear in the leaves' perimeters, not quadratic in their
-/// number.
-fn differences<'a>(grid: &Grid, leaves: &'a [TreeLeaf]) -> Vec<(&'a TreeLeaf, Vec<&'a TreeLeaf>)> {
+/// For each decided leaf, the decided leaves next to it whose outcomes differ (`differ`),
+/// leaves in `waiting` (given more orientations this round) compared with none.
+/// Neighbours are found along each leaf's four edges through the finest cells beyond
+/// them (the leaves tile the domain): linear in the leaves' perimeters, not quadratic in
+/// their number.
+fn differences<'a>(
+    grid: &Grid,
+    leaves: &'a [TreeLeaf],
+    waiting: &std::collections::BTreeSet<CellId>,
+) -> Vec<(&'a TreeLeaf, Vec<&'a TreeLeaf>)> {
     let index: std::collections::HashMap<CellId, usize> = leaves.iter().enumerate().map(|(k, l)| (l.id, k)).collect();
     let (nf, nv) = grid.fine();
     // The leaf covering a finest cell: the one of its ancestors (or itself) that is a leaf.
     let covering = |fi: usize, fj: usize| (0..=grid.levels).find_map(|l| index.get(&grid.cell_at(l, fi, fj)).copied());
-    let decided = |l: &TreeLeaf| l.counts.filter(|c| c.iter().sum::<usize>() > 0);
+    let decided = |l: &TreeLeaf| l.counts.filter(|c| c.iter().sum::<usize>() > 0 && !waiting.contains(&l.id));
     let mut out = Vec::new();
     for l in leaves {
         let Some(c) = decided(l) else { continue };
@@ -232,18 +294,26 @@ fn differences<'a>(grid: &Grid, leaves: &'a [TreeLeaf]) -> Vec<(&'a TreeLeaf, Ve
 
 /// The leaves next to a leaf of other outcome shares, sorted (the map's boundary cells).
 pub fn differing(grid: &Grid, leaves: &[TreeLeaf]) -> Vec<CellId> {
-    let mut out: Vec<CellId> = differences(grid, leaves).into_iter().map(|(l, _)| l.id).collect();
+    let mut out: Vec<CellId> = differences(grid, leaves, &Default::default()).into_iter().map(|(l, _)| l.id).collect();
     out.sort();
     out
 }
 
-/// The cells the next round runs, given every cell run so far, sorted by (level, i, j):
+/// What the next round runs, given every cell run so far and the most collisions a cell
+/// may have (`max_runs`; a cell's own count or less: none added): run leaves whose lead
+/// is `uncertain` get more orientations (and wait for them); then, among the others,
 /// not-run children that differ from a neighbour, and the children next to a differing
 /// neighbour of a run leaf below the last level.
-pub fn next_round(grid: &Grid, cells: &[Leaf]) -> Vec<CellId> {
+pub fn next_round(grid: &Grid, cells: &[Leaf], max_runs: usize) -> Round {
     let leaves = leaves(cells);
+    let more: Vec<(CellId, usize)> = leaves
+        .iter()
+        .filter(|l| !l.inherited && l.runs < max_runs && l.counts.is_some_and(|c| uncertain(&c)))
+        .map(|l| (l.id, (2 * l.runs).clamp(l.runs + 1, max_runs)))
+        .collect();
+    let waiting = more.iter().map(|(id, _)| *id).collect();
     let mut out = std::collections::BTreeSet::new();
-    for (l, diff) in differences(grid, &leaves) {
+    for (l, diff) in differences(grid, &leaves, &waiting) {
         if l.inherited {
             out.insert(l.id);
         } else if l.id.level < grid.levels {
@@ -254,7 +324,7 @@ pub fn next_round(grid: &Grid, cells: &[Leaf]) -> Vec<CellId> {
             }
         }
     }
-    out.into_iter().collect()
+    Round { more, cells: out.into_iter().collect() }
 }
 
 #[cfg(test)]
@@ -285,7 +355,7 @@ mod tests {
     }
 
     fn run(level: u32, i: usize, j: usize, c: Option<[usize; 3]>) -> Leaf {
-        Leaf { id: CellId { level, i, j }, counts: c }
+        Leaf { id: CellId { level, i, j }, counts: c, runs: c.map_or(3, |c| c.iter().sum()) }
     }
     const STICK: Option<[usize; 3]> = Some([3, 0, 0]);
     const FRAG: Option<[usize; 3]> = Some([0, 0, 3]);
@@ -305,7 +375,7 @@ mod tests {
             run(0, 2, 2, Some([1, 0, 2])),
             run(0, 3, 3, STICK), // a corner with (2,2) only
         ];
-        let next = next_round(&g, &cells);
+        let next = next_round(&g, &cells, 3).cells;
         // (0,0) and (0,1) differ across the edge v = 1 (coarse): the children on each side.
         assert_eq!(next, vec![c(1, 0, 1), c(1, 0, 2), c(1, 1, 1), c(1, 1, 2)]);
         assert!(differing(&g, &leaves(&cells)).len() == 2);
@@ -314,7 +384,7 @@ mod tests {
         // sibling makes that sibling run.
         let mut more = cells.clone();
         more.extend([run(1, 0, 1, STICK), run(1, 1, 1, FRAG), run(1, 0, 2, FRAG), run(1, 1, 2, FRAG)]);
-        let next = next_round(&g, &more);
+        let next = next_round(&g, &more, 3).cells;
         // (1,1,1) is fragmentation inside a sticking parent: its not-run siblings (1,1,0)
         // (below) and (1,0,1)... run; itself splits towards its differing neighbours.
         assert!(next.contains(&c(1, 1, 0)), "{next:?}");
@@ -322,9 +392,62 @@ mod tests {
         assert!(!next.contains(&c(1, 6, 6)) && next.iter().all(|k| k.level >= 1));
         // The last level does not split.
         let g1 = Grid { levels: 1, ..grid() };
-        assert!(next_round(&g1, &more).iter().all(|k| k.level == 1));
+        assert!(next_round(&g1, &more, 3).cells.iter().all(|k| k.level == 1));
         // The same shares are not a difference: 1 of 3 is 2 of 6.
         assert!(!differ(&[1, 2, 0], &[2, 4, 0]) && differ(&[1, 2, 0], &[2, 1, 0]));
+    }
+
+    /// Sampling noise is no boundary: mixed shares with the same lead do not differ (and
+    /// at three orientations no two intervals separate), a change of lead does, a tie is
+    /// a lead of its own, and shares far enough apart differ whatever the leads.
+    #[test]
+    fn only_a_change_of_lead_or_separate_intervals_is_a_difference() {
+        assert!(!differ(&[2, 1, 0], &[3, 0, 0]) && !differ(&[2, 0, 1], &[2, 1, 0]));
+        assert!(differ(&[2, 1, 0], &[1, 2, 0]) && differ(&[1, 1, 0], &[2, 0, 0]));
+        assert!(!differ(&[0, 3, 0], &[0, 2, 1]), "3 of 3 and 2 of 3 overlap");
+        // 12 of 12 against 7 of 12: the same lead, intervals [0.76, 1] and [0.32, 0.81]
+        // overlap; against 20 of 40, [0.35, 0.65], they do not.
+        assert!(!differ(&[12, 0, 0], &[7, 5, 0]) && differ(&[12, 0, 0], &[20, 19, 1]));
+        // Noise on a uniform map splits nothing: every cell sticks 2 of 3 or 3 of 3.
+        let g = Grid { n_phi: 2, n_v: 2, levels: 2, ..grid() };
+        let cells = vec![
+            run(0, 0, 0, Some([3, 0, 0])),
+            run(0, 1, 0, Some([2, 1, 0])),
+            run(0, 0, 1, Some([2, 0, 1])),
+            run(0, 1, 1, Some([3, 0, 0])),
+        ];
+        assert!(next_round(&g, &cells, 3).is_empty());
+    }
+
+    /// A mixed cell whose lead is uncertain gets twice its orientations (at most the cap)
+    /// and waits for them: no neighbour is compared with it that round; at the cap, or
+    /// once its lead is certain, it is compared as any other.
+    #[test]
+    fn a_mixed_cell_gets_more_orientations_before_it_is_compared() {
+        let g = Grid { n_phi: 2, n_v: 1, levels: 1, ..grid() };
+        let c = |level, i, j| CellId { level, i, j };
+        let cells = vec![run(0, 0, 0, Some([2, 1, 0])), run(0, 1, 0, Some([0, 3, 0]))];
+        // Without a cap above its 3: compared at once, the lead changes, both split.
+        let at_once = next_round(&g, &cells, 3);
+        assert!(at_once.more.is_empty() && at_once.cells.len() == 4, "{at_once:?}");
+        // With a cap of 12: 6 orientations first, nothing split.
+        let first = next_round(&g, &cells, 12);
+        assert_eq!(first, Round { more: vec![(c(0, 0, 0), 6)], cells: vec![] });
+        // 6 gave 3 sticking, 3 bouncing: still uncertain, to 12.
+        let tied = vec![run(0, 0, 0, Some([3, 3, 0])), cells[1].clone()];
+        assert_eq!(next_round(&g, &tied, 12).more, vec![(c(0, 0, 0), 12)]);
+        // 12: 10 bouncing, 2 sticking — its lead is bouncing now, the neighbour's too
+        // (10 of 12 is certain: interval [0.55, 0.95]): nothing differs, nothing runs.
+        let settled = vec![run(0, 0, 0, Some([2, 10, 0])), cells[1].clone()];
+        assert!(!uncertain(&[2, 10, 0]) && uncertain(&[5, 7, 0]));
+        assert!(next_round(&g, &settled, 12).is_empty());
+        // At the cap and still mixed: compared as it is.
+        let capped = vec![run(0, 0, 0, Some([7, 5, 0])), cells[1].clone()];
+        let r = next_round(&g, &capped, 12);
+        assert!(r.more.is_empty() && r.cells.len() == 4, "{r:?}");
+        // Undecided runs count toward the cap: 12 collisions, 9 decided.
+        let with_undecided = vec![Leaf { runs: 12, ..run(0, 0, 0, Some([5, 4, 0])) }, cells[1].clone()];
+        assert!(next_round(&g, &with_undecided, 12).more.is_empty());
     }
 
     /// A split cell's children it has not run are leaves with its counts.
@@ -363,14 +486,16 @@ mod tests {
                                 1 => None,
                                 _ => STICK,
                             };
-                            cells.push(Leaf { id: c, counts });
+                            cells.push(Leaf { id: c, counts, runs: 3 });
                         }
                     }
                 }
             }
             let leaves = leaves(&cells);
-            let fast: Vec<(CellId, Vec<CellId>)> =
-                differences(&g, &leaves).into_iter().map(|(l, d)| (l.id, d.iter().map(|o| o.id).collect())).collect();
+            let fast: Vec<(CellId, Vec<CellId>)> = differences(&g, &leaves, &Default::default())
+                .into_iter()
+                .map(|(l, d)| (l.id, d.iter().map(|o| o.id).collect()))
+                .collect();
             let decided: Vec<&TreeLeaf> =
                 leaves.iter().filter(|l| l.counts.is_some_and(|c| c.iter().sum::<usize>() > 0)).collect();
             let slow: Vec<(CellId, Vec<CellId>)> = decided

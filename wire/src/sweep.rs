@@ -314,8 +314,13 @@ impl SweepSpec {
     pub fn enumerate(&self) -> Result<Enumerated, Vec<FieldError>> {
         let mut errs = Vec::new();
         let mut e = |field: &str, message: String| errs.push(FieldError { field: field.into(), message });
-        if self.name.trim().is_empty() || self.name.len() > MAX_NAME {
-            e("name", format!("must be 1 to {MAX_NAME} characters"));
+        let chars = self.name.chars().count();
+        if self.name.trim().is_empty() || chars > MAX_NAME {
+            e("name", format!("must be 1 to {MAX_NAME} characters, got {chars}"));
+        }
+        // A control character breaks the map's SVG (ill-formed XML), CSV and log lines.
+        if let Some((k, c)) = self.name.chars().enumerate().find(|(_, c)| c.is_control()) {
+            e("name", format!("character {} is a control character ({:?}): names are printable text", k + 1, c));
         }
         let a = &self.aggregate;
         if !(a.diameter_um.is_finite() && a.diameter_um > 0.0 && a.diameter_um <= MAX_DIAMETER_UM) {
@@ -401,6 +406,20 @@ impl SweepSpec {
             // A CPE aggregate is its full packing with monomers taken out: it cannot be denser.
             let def = self.filling_factor_definition;
             let max_phi = crate::limits::cpe_max_filling_factor_by(a.diameter_um, def);
+            // ... nor so sparse that it keeps fewer than two monomers.
+            let min_phi = crate::limits::cpe_min_filling_factor_by(a.diameter_um, def);
+            if let Some((k, phi)) = phis.iter().enumerate().find(|(_, p)| **p > 0.0 && **p < min_phi) {
+                errs.push(FieldError {
+                    field: format!("filling_factors[{k}]"),
+                    message: format!(
+                        "{phi} keeps {} monomer(s) of a {} µm CPE sphere's {} (by {def} φ): nothing to collide; \
+                         allowed [{min_phi:.4}, {max_phi:.4}]",
+                        crate::limits::cpe_monomers(a.diameter_um, *phi, def),
+                        a.diameter_um,
+                        crate::limits::cpe_full_count(a.diameter_um)
+                    ),
+                });
+            }
             if let Some((k, phi)) = phis.iter().enumerate().find(|(_, p)| **p > max_phi) {
                 errs.push(FieldError {
                     field: format!("filling_factors[{k}]"),
@@ -528,16 +547,33 @@ impl SweepSpec {
             e("sample_pairs", format!("must lie in [1, {MAX_SAMPLE_PAIRS}], got {}", self.sample_pairs));
         }
         let per_cell = bs.len() * self.collisions_per_point();
+        if let Some(m) = self.refine.as_ref().and_then(|r| r.max_orientations) {
+            let own = self.collisions_per_point();
+            if self.orientation == Orientation::Aligned {
+                e("refine.max_orientations", "needs random orientations (aligned ones are all the same)".into());
+            } else if (m as usize) < own || m > MAX_ORIENTATIONS * self.sample_pairs.clamp(1, MAX_SAMPLE_PAIRS) {
+                e(
+                    "refine.max_orientations",
+                    format!(
+                        "must lie in [{own}, {}] (collisions per cell: orientations × sample pairs, those added \
+                         included), got {m}",
+                        MAX_ORIENTATIONS * self.sample_pairs.clamp(1, MAX_SAMPLE_PAIRS)
+                    ),
+                );
+            }
+        }
         let n_cells = match (&grid, &self.refine) {
-            // The coarse grid, and at most what the budget or every level allows.
+            // The coarse grid, and at most what the budget or every level allows (every
+            // cell given the most orientations).
             (Some(g), Some(r)) => {
                 let coarse = g.n_phi * g.n_v * per_cell;
                 let every: usize =
                     (0..=g.levels.min(crate::refine::MAX_LEVELS)).map(|l| (g.n_phi * g.n_v) << (2 * l)).sum();
+                let most = bs.len() * self.collisions_per_point().max(self.max_runs_per_cell());
                 if let Some(b) = r.budget.filter(|b| (*b as usize) < coarse) {
                     e("refine.budget", format!("{b} collisions cannot cover the coarse grid's {coarse}"));
                 }
-                r.budget.map_or(every * per_cell, |b| (b as usize).min(every * per_cell))
+                r.budget.map_or(every * most, |b| (b as usize).min(every * most))
             }
             _ => phis.len() * vels.len() * per_cell,
         };
@@ -588,6 +624,52 @@ impl SweepSpec {
     /// sized).
     pub fn collisions_per_point(&self) -> usize {
         self.orientations as usize * self.sample_pairs.clamp(1, MAX_SAMPLE_PAIRS) as usize
+    }
+
+    /// The most collisions an adaptive sweep's cell may have (`refine.max_orientations`;
+    /// its own orientations × sample pairs when none are added).
+    pub fn max_runs_per_cell(&self) -> usize {
+        let own = self.collisions_per_point();
+        self.refine.as_ref().and_then(|r| r.max_orientations).map_or(own, |m| (m as usize).max(own))
+    }
+
+    /// The sample pair a collision's `orientation_index` belongs to: s · orientations + o
+    /// for the sweep's own, and for those a refinement added (indices from orientations ×
+    /// pairs on) the pairs in turn.
+    pub fn pair_of(&self, orientation_index: usize) -> usize {
+        let (per_pair, pairs) =
+            (self.orientations.max(1) as usize, self.sample_pairs.clamp(1, MAX_SAMPLE_PAIRS) as usize);
+        if orientation_index < per_pair * pairs {
+            orientation_index / per_pair
+        } else {
+            (orientation_index - per_pair * pairs) % pairs
+        }
+    }
+
+    /// More orientations for an adaptive sweep's cell `id` that has `have` collisions, up
+    /// to `want` (`wire::refine::Round::more`): orientation indices `have..want`, each
+    /// with its own orientation seed (index + 1), the pairs in turn (`pair_of`).
+    pub fn more_orientations(
+        &self,
+        g: &crate::refine::Grid,
+        id: crate::refine::CellId,
+        (have, want): (usize, usize),
+        bs: &[f64],
+        samples: &mut BTreeMap<String, Recipe>,
+    ) -> Vec<Cell> {
+        // The cell's own collisions give the template (indices, aggregates, step).
+        let own = self.refined_cell(g, id, bs, samples);
+        let mut out = Vec::new();
+        for index in have.max(self.collisions_per_point())..want {
+            let pair = self.pair_of(index);
+            for (l, _) in bs.iter().enumerate() {
+                let Some(t) = own.iter().find(|c| c.b_index == l && self.pair_of(c.orientation_index) == pair) else {
+                    continue;
+                };
+                out.push(Cell { orientation_index: index, orientation_seed: index as u64 + 1, ..t.clone() });
+            }
+        }
+        out
     }
 
     /// The collisions of one cell of the map at (φ, v) — every impact parameter and
@@ -809,6 +891,101 @@ mod tests {
         assert_eq!(kids[0].dt_s, Some(1e-10));
         refuse(r#""refine""#, r#""impact_parameter": [0, 0.5], "refine""#, "impact_parameter");
         refuse(r#""to": 0.5"#, r#""to": 0.6"#, "filling_factors[");
+    }
+
+    /// Issue 28, 10: a CPE φ that keeps fewer than two monomers is refused at submission
+    /// by name (4 µm at φ 0.05 built none; the job died as a lease expiry).
+    #[test]
+    fn a_cpe_too_sparse_to_keep_two_monomers_is_refused() {
+        let spec = |phis: &str| {
+            SweepSpec::from_json(&format!(
+                r#"{{ "name": "sparse", "aggregate": {{ "kind": "cpe", "diameter_um": 4 }},
+                  "filling_factors": [{phis}], "velocities_m_s": [1] }}"#
+            ))
+            .unwrap()
+            .enumerate()
+        };
+        let errs = spec("0.3, 0.05").unwrap_err();
+        let e = errs.iter().find(|e| e.field == "filling_factors[1]").expect("named");
+        assert!(e.message.contains("nothing to collide") && e.message.contains("allowed ["), "{e}");
+        let min = crate::limits::cpe_min_filling_factor_by(4.0, Default::default());
+        assert!(crate::limits::cpe_monomers(4.0, min, Default::default()) >= 2);
+        assert!(crate::limits::cpe_monomers(4.0, min * 0.99, Default::default()) < 2);
+        assert!(spec(&format!("{}", min * 1.001)).is_ok());
+    }
+
+    /// Issue 28: a name is characters, not bytes (200 Greek letters pass), and no
+    /// control character (they made map.svg ill-formed XML).
+    #[test]
+    fn a_name_is_printable_characters() {
+        let named = |n: &str| SweepSpec::from_json(&PAPER.replace("CPE 30 um, head-on", n)).unwrap().enumerate();
+        assert!(named(&"φ".repeat(200)).is_ok());
+        let errs = named(&"φ".repeat(201)).unwrap_err();
+        assert!(errs.iter().any(|e| e.field == "name" && e.message.contains("got 201")), "{errs:?}");
+        for bad in [r"map\u0007", r"a\nb", r"x\u001b[31m", r"\u0085"] {
+            let errs = named(bad).unwrap_err();
+            assert!(
+                errs.iter().any(|e| e.field == "name" && e.message.contains("control character")),
+                "{bad}: {errs:?}"
+            );
+        }
+    }
+
+    /// Orientations a refinement adds to a mixed cell: indices after the sweep's own, each
+    /// with its own seed, the sample pairs' aggregates in turn; the cap refused by name
+    /// outside [own, 64 × pairs] and with aligned orientations; the worst case counts
+    /// every cell at the cap.
+    #[test]
+    fn a_refinement_adds_orientations_after_the_sweeps_own() {
+        let spec = r#"{ "name": "adaptive", "aggregate": { "kind": "cpe", "diameter_um": 8 },
+          "filling_factors": { "from": 0.2, "to": 0.5, "count": 2 },
+          "velocities_m_s": { "from": 0.05, "to": 20, "count": 2, "spacing": "log" },
+          "orientations": 3, "sample_pairs": 2,
+          "refine": { "levels": 2, "max_orientations": 12 } }"#;
+        let s = SweepSpec::from_json(spec).unwrap();
+        let e = s.enumerate().unwrap();
+        let g = e.refine.unwrap();
+        assert_eq!(s.max_runs_per_cell(), 12);
+        let id = crate::refine::CellId { level: 1, i: 1, j: 2 };
+        let mut samples = BTreeMap::new();
+        let own = s.refined_cell(&g, id, &e.impact_parameters, &mut samples);
+        assert_eq!(own.len(), 6);
+        let more = s.more_orientations(&g, id, (6, 12), &e.impact_parameters, &mut samples);
+        let indices: Vec<usize> = more.iter().map(|c| c.orientation_index).collect();
+        assert_eq!(indices, vec![6, 7, 8, 9, 10, 11]);
+        let seeds: std::collections::BTreeSet<u64> = own.iter().chain(&more).map(|c| c.orientation_seed).collect();
+        assert_eq!(seeds.len(), 12, "every collision of the cell has its own orientation");
+        // The pairs in turn: index 6 is pair 0's aggregates, 7 pair 1's.
+        assert_eq!((s.pair_of(6), s.pair_of(7), s.pair_of(5), s.pair_of(2)), (0, 1, 1, 0));
+        assert_eq!((&more[0].projectile, &more[1].projectile), (&own[0].projectile, &own[3].projectile));
+        assert!(more
+            .iter()
+            .all(|c| (c.level, c.phi_index, c.v_index) == (own[0].level, own[0].phi_index, own[0].v_index)));
+        // From 9 on: only the indices not there yet.
+        assert_eq!(s.more_orientations(&g, id, (9, 12), &e.impact_parameters, &mut samples).len(), 3);
+        let refuse = |from: &str, to: &str, field: &str, says: &str| {
+            let errs = SweepSpec::from_json(&spec.replace(from, to)).unwrap().enumerate().unwrap_err();
+            assert!(errs.iter().any(|e| e.field == field && e.message.contains(says)), "{field}: {errs:?}");
+        };
+        refuse(r#""max_orientations": 12"#, r#""max_orientations": 5"#, "refine.max_orientations", "[6, 128]");
+        refuse(r#""max_orientations": 12"#, r#""max_orientations": 129"#, "refine.max_orientations", "[6, 128]");
+        refuse(
+            r#""orientations": 3, "sample_pairs": 2"#,
+            r#""orientation": "aligned""#,
+            "refine.max_orientations",
+            "random",
+        );
+        // Without a budget the worst case is every cell of every level at the cap: 4 × 4
+        // coarse cells, 3 levels are 1360 cells, 8160 collisions at 6, 32,640 at 24.
+        let big = spec
+            .replace(r#""count": 2 }"#, r#""count": 4 }"#)
+            .replace(r#""count": 2, "spacing""#, r#""count": 4, "spacing""#)
+            .replace(r#""levels": 2"#, r#""levels": 3"#);
+        assert!(SweepSpec::from_json(&big.replace(r#", "max_orientations": 12"#, "")).unwrap().enumerate().is_ok());
+        let errs = SweepSpec::from_json(&big.replace("12 }", "24 }")).unwrap().enumerate().unwrap_err();
+        assert!(errs.iter().any(|e| e.field == "(grid)"), "{errs:?}");
+        let capped = big.replace("12 }", r#"24, "budget": 10000 }"#);
+        assert!(SweepSpec::from_json(&capped).unwrap().enumerate().is_ok(), "a budget bounds it");
     }
 
     #[test]

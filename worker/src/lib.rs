@@ -67,6 +67,11 @@ pub fn default_name() -> String {
 /// Run the worker until `shutdown` completes (the binary passes SIGTERM/Ctrl-C), or
 /// until idle if configured.
 pub async fn run(cfg: Config, shutdown: impl std::future::Future<Output = ()> + Send + 'static) -> Result<()> {
+    // The coordinator refuses every claim of a name it cannot record: say so now, not
+    // by retrying for ever (the longest runner suffix, `/gpu` and an index, counted).
+    if let Some(e) = wire::worker_name_error(&format!("{}/gpu99", cfg.name)) {
+        anyhow::bail!("--name {:?}: {e} (with the runner's suffix such as /gpu0)", cfg.name);
+    }
     for sub in ["outbox", "artifacts"] {
         let p = cfg.work_dir.join(sub);
         std::fs::create_dir_all(&p).with_context(|| format!("work dir {}", p.display()))?;
@@ -524,5 +529,18 @@ mod tests {
         for bad in ["/dev/zero", "../../etc/passwd", &"AB12".repeat(16), &"a".repeat(63), &"g".repeat(64)] {
             assert!(!is_artifact_hash(bad), "{bad}");
         }
+    }
+
+    /// Issue 28, 14: a name the coordinator would refuse on every claim stops the worker
+    /// at once, saying why (it retried for ever, past --exit-when-idle-s).
+    #[tokio::test]
+    async fn a_name_no_claim_can_carry_is_refused_at_start() {
+        let dir = std::env::temp_dir().join(format!("bouncemap-worker-name-{}", std::process::id()));
+        for name in ["w".repeat(200), "bell\u{7}".to_string()] {
+            let cfg = Config { name, work_dir: dir.clone(), ..Config::new("http://127.0.0.1:9") };
+            let e = run(cfg, std::future::pending()).await.unwrap_err().to_string();
+            assert!(e.contains("--name") && (e.contains("1 to 200 bytes") || e.contains("control")), "{e}");
+        }
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -86,7 +86,33 @@ impl Build for Recipe {
                             self.diameter_um
                         ),
                     )),
-                    Some(phi) => Ok(cpe::generate_by(r, d_eq, diameter_m, Some(phi), def, self.seed)),
+                    Some(phi) if phi < wire::limits::cpe_min_filling_factor_by(self.diameter_um, def) => Err(bad(
+                        "filling_factor",
+                        format!(
+                            "{phi} keeps {} monomer(s) of a {} µm sphere's {} (by {def} φ): nothing to collide; allowed [{:.4}, {max_phi:.4}]",
+                            wire::limits::cpe_monomers(self.diameter_um, phi, def),
+                            self.diameter_um,
+                            wire::limits::cpe_full_count(self.diameter_um),
+                            wire::limits::cpe_min_filling_factor_by(self.diameter_um, def)
+                        ),
+                    )),
+                    Some(phi) => {
+                        // Sparse packings fall apart as monomers are taken out: the
+                        // largest connected piece kept may be one monomer or none.
+                        let a = cpe::generate_by(r, d_eq, diameter_m, Some(phi), def, self.seed);
+                        if a.len() < 2 {
+                            return Err(bad(
+                                "filling_factor",
+                                format!(
+                                    "{phi}: taking a {} µm CPE sphere's monomers out to this φ left {} connected \
+                                     (the rest fell apart): nothing to collide; give a denser filling factor",
+                                    self.diameter_um,
+                                    a.len()
+                                ),
+                            ));
+                        }
+                        Ok(a)
+                    }
                 }
             }
             Method::Bam => {

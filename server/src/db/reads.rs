@@ -84,8 +84,14 @@ async fn refinement(pool: &SqlitePool, id: i64) -> Result<Option<wire::Refinemen
     let Some(r) = grid.and_then(|t| serde_json::from_str::<Value>(&t).ok()) else { return Ok(None) };
     let Ok(g) = serde_json::from_value::<wire::refine::Grid>(r["grid"].clone()) else { return Ok(None) };
     let mut conn = pool.acquire().await?;
+    let spec: String =
+        sqlx::query_scalar("SELECT spec FROM sweeps WHERE id = ?").bind(id).fetch_one(&mut *conn).await?;
+    let Ok(spec) = wire::SweepSpec::from_json(&spec) else { return Ok(None) };
     let rows = super::cell_rows(&mut conn, id).await?;
     let run = super::run_cells(&g, &rows);
+    // Collisions beyond a cell's own orientations (every impact parameter: one here).
+    let own = spec.collisions_per_point();
+    let added: Vec<usize> = run.iter().map(|l| l.runs.saturating_sub(own)).filter(|a| *a > 0).collect();
     let leaves = wire::refine::leaves(&run);
     let run_ids: std::collections::BTreeSet<_> = run.iter().map(|l| l.id).collect();
     let mut per: std::collections::BTreeMap<wire::refine::CellId, bool> = Default::default();
@@ -113,7 +119,14 @@ async fn refinement(pool: &SqlitePool, id: i64) -> Result<Option<wire::Refinemen
         budget: r["budget"].as_u64(),
         per_level,
         boundary_cells: differing.iter().filter(|c| c.level == g.levels).count(),
-        over_budget: if pending { 0 } else { wire::refine::next_round(&g, &run).len() },
+        over_budget: if pending {
+            0
+        } else {
+            let next = wire::refine::next_round(&g, &run, spec.max_runs_per_cell());
+            next.more.len() + next.cells.len()
+        },
+        orientations_added: added.iter().sum(),
+        cells_given_orientations: added.len(),
     }))
 }
 

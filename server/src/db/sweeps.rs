@@ -317,19 +317,36 @@ pub(super) async fn refine_in(
         sqlx::query_scalar("SELECT spec FROM sweeps WHERE id = ?").bind(sweep_id).fetch_one(&mut *tx).await?;
     let Ok(spec) = SweepSpec::from_json(&spec_text) else { return Ok(0) };
     let rows = cell_rows(&mut *tx, sweep_id).await?;
-    let next = wire::refine::next_round(&g, &run_cells(&g, &rows));
+    let next = wire::refine::next_round(&g, &run_cells(&g, &rows), spec.max_runs_per_cell());
     let bs = spec.impact_parameter.values("impact_parameter").unwrap_or_default();
-    // A cell's collisions: every impact parameter, orientation and sample pair.
-    let per_cell = (bs.len().max(1) * spec.collisions_per_point()) as u64;
-    let room = budget.map_or(usize::MAX, |b| (b.saturating_sub(rows.len() as u64) / per_cell) as usize);
-    let n = next.len().min(room);
-    if n == 0 {
-        return Ok(0);
-    }
+    let nb = bs.len().max(1);
+    // Within the budget: first the orientations mixed cells wait for, then new cells
+    // (every impact parameter, orientation and sample pair), in order.
+    let mut room = budget.map_or(u64::MAX, |b| b.saturating_sub(rows.len() as u64));
     let mut samples = std::collections::BTreeMap::new();
     let mut cells = Vec::new();
-    for id in &next[..n] {
+    let mut n = 0;
+    for (id, want) in &next.more {
+        let have = rows.iter().filter(|r| g.cell_at(r.0 as u32, r.1 as usize, r.2 as usize) == *id).count() / nb;
+        let more = spec.more_orientations(&g, *id, (have, *want), &bs, &mut samples);
+        if more.len() as u64 > room {
+            break;
+        }
+        room -= more.len() as u64;
+        cells.extend(more);
+        n += 1;
+    }
+    let per_cell = (nb * spec.collisions_per_point()) as u64;
+    for id in &next.cells {
+        if per_cell > room {
+            break;
+        }
+        room -= per_cell;
         cells.extend(spec.refined_cell(&g, *id, &bs, &mut samples));
+        n += 1;
+    }
+    if cells.is_empty() {
+        return Ok(0);
     }
     insert_jobs(&mut *tx, max_attempts, sweep_id, &spec, &samples, &cells).await?;
     Ok(n)
@@ -353,10 +370,11 @@ pub async fn cell_rows(
 /// succeeded.
 pub fn run_cells(g: &wire::refine::Grid, rows: &[(i64, i64, i64, String, Option<String>)]) -> Vec<wire::refine::Leaf> {
     use wire::refine::{slot, CellId, Leaf};
-    let mut cells: std::collections::BTreeMap<CellId, Option<[usize; 3]>> = Default::default();
+    let mut cells: std::collections::BTreeMap<CellId, (Option<[usize; 3]>, usize)> = Default::default();
     for (level, fi, fj, st, outcome) in rows {
         let id = g.cell_at(*level as u32, *fi as usize, *fj as usize);
-        let e = cells.entry(id).or_insert(Some([0; 3]));
+        let (e, runs) = cells.entry(id).or_insert((Some([0; 3]), 0));
+        *runs += 1;
         match (st.as_str(), outcome.as_deref().and_then(|o| o.parse::<wire::Outcome>().ok())) {
             ("succeeded", Some(o)) => {
                 if let (Some(c), Some(k)) = (e.as_mut(), slot(o)) {
@@ -367,5 +385,8 @@ pub fn run_cells(g: &wire::refine::Grid, rows: &[(i64, i64, i64, String, Option<
         }
     }
     // A cell whose collisions are all undecided or inaccurate has no outcome to compare.
-    cells.into_iter().map(|(id, counts)| Leaf { id, counts: counts.filter(|c| c.iter().sum::<usize>() > 0) }).collect()
+    cells
+        .into_iter()
+        .map(|(id, (counts, runs))| Leaf { id, counts: counts.filter(|c| c.iter().sum::<usize>() > 0), runs })
+        .collect()
 }
