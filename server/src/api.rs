@@ -34,7 +34,12 @@ pub struct ApiError(StatusCode, ErrorBody);
 
 impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
-        (self.0, Json(self.1)).into_response()
+        let busy = self.0 == StatusCode::SERVICE_UNAVAILABLE;
+        let mut r = (self.0, Json(self.1)).into_response();
+        if busy {
+            r.headers_mut().insert(axum::http::header::RETRY_AFTER, axum::http::HeaderValue::from_static("1"));
+        }
+        r
     }
 }
 
@@ -51,7 +56,15 @@ fn internal(detail: impl std::fmt::Display) -> ApiError {
 
 impl From<sqlx::Error> for ApiError {
     fn from(e: sqlx::Error) -> Self {
-        internal(format!("database: {e}"))
+        match e {
+            // Every connection busy for the pool's bounded wait (`server::DB_WAIT`): a
+            // burst, not a fault — the client is told to come back, not given a 500.
+            sqlx::Error::PoolTimedOut => err(
+                StatusCode::SERVICE_UNAVAILABLE,
+                "the database is busy (every connection in use for the bounded wait): retry after a second",
+            ),
+            e => internal(format!("database: {e}")),
+        }
     }
 }
 

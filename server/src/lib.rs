@@ -24,6 +24,10 @@ use tokio::sync::{broadcast, Notify};
 
 pub use api::router;
 
+/// The longest a request waits for a database connection before it answers 503 with
+/// Retry-After (a burst of big submits holds the one writer).
+pub const DB_WAIT: Duration = Duration::from_secs(5);
+
 #[derive(Clone, Debug)]
 pub struct Config {
     pub bind: SocketAddr,
@@ -131,9 +135,21 @@ impl AppState {
         let err = |source| StartError::Db { path: path.clone(), source };
         // One writer connection: SQLite has one writer anyway, and this makes every
         // claim a plain serial transaction. Readers (WAL) go through their own pool.
-        let db = SqlitePoolOptions::new().max_connections(1).connect_with(opts.clone()).await.map_err(err)?;
+        // A request waits at most `DB_WAIT` for a connection, then answers 503 with
+        // Retry-After (not a 500 after sqlx's default 30 s, longer than a short lease).
+        let db = SqlitePoolOptions::new()
+            .max_connections(1)
+            .acquire_timeout(DB_WAIT)
+            .connect_with(opts.clone())
+            .await
+            .map_err(err)?;
         sqlx::migrate!("../migrations").run(&db).await?;
-        let read = SqlitePoolOptions::new().max_connections(4).connect_with(opts.read_only(true)).await.map_err(err)?;
+        let read = SqlitePoolOptions::new()
+            .max_connections(4)
+            .acquire_timeout(DB_WAIT)
+            .connect_with(opts.read_only(true))
+            .await
+            .map_err(err)?;
         let (events, _) = broadcast::channel(4096);
         let (shutdown, _) = tokio::sync::watch::channel(false);
         Ok(AppState {

@@ -851,3 +851,24 @@ async fn a_noisy_adaptive_sweep_samples_mixed_cells_before_it_splits() {
     assert!(most > 3, "{most}");
     assert_eq!(c.state.refine_round(id).await.unwrap(), 0, "a round again adds nothing");
 }
+
+/// Issue 28, 8: with every connection busy a request waits a bounded time
+/// (`server::DB_WAIT`), then answers 503 with Retry-After — not a 500 after 30 s — and
+/// answers again once a connection is free.
+#[tokio::test]
+async fn a_busy_database_answers_503_with_retry_after() {
+    let c = coord("busy", 60.0).await;
+    let mut held = Vec::new();
+    for _ in 0..4 {
+        held.push(c.state.read_pool().acquire().await.unwrap());
+    }
+    let t0 = std::time::Instant::now();
+    let req = Request::builder().uri("/api/v1/sweeps").body(Body::empty()).unwrap();
+    let resp = c.app.clone().oneshot(req).await.unwrap();
+    let waited = t0.elapsed();
+    assert_eq!(resp.status(), StatusCode::SERVICE_UNAVAILABLE);
+    assert_eq!(resp.headers().get("retry-after").map(|v| v.to_str().unwrap().to_string()), Some("1".into()));
+    assert!(waited >= server::DB_WAIT && waited < server::DB_WAIT * 2, "{waited:?}");
+    drop(held);
+    assert_eq!(c.get("/api/v1/sweeps").await.code, 200);
+}

@@ -24,12 +24,26 @@ pub const MAX_FRAMES: u32 = 64;
 /// The frames a collision keeps unless the sweep says otherwise: start, touch, the
 /// turning point and the end.
 pub const DEFAULT_FRAMES: u32 = 4;
-/// Largest decompressed artifact (a 10⁶-monomer collision's 64 frames fit).
+/// Largest decompressed artifact, whatever it declares: 4 GiB (a 100 µm pair, ~6·10⁵
+/// monomers, with its default 4 frames is ~0.3 GB; with 64 frames it would not fit, and
+/// a sweep asking for them should keep fewer).
 pub const MAX_DECODED_BYTES: u64 = 4 << 30;
+/// What one monomer of one frame may take as JSON: a position and a velocity (three
+/// numbers of at most ~25 characters each), a fragment id and its share of the contacts
+/// (at most 6 per monomer, `[i, j]` of two indices) — under 400 bytes, with room.
+pub const MAX_BYTES_PER_MONOMER_FRAME: u64 = 512;
+/// And one frame's own fields, and the document's.
+pub const MAX_BYTES_PER_FRAME: u64 = 1 << 10;
+/// Most contacts a frame may list per monomer (a close packing has 12 neighbours: 6
+/// contacts per monomer).
+pub const MAX_CONTACTS_PER_MONOMER: usize = 6;
+/// Largest |coordinate| (µm): 10 m — a fragment at 1000 m/s for 10 ms.
+pub const MAX_COORDINATE_UM: f64 = 1e7;
 
 /// A collision's frames: the monomer radius, how many monomers came from the projectile
 /// (the first ones; the rest are the target's) and the frames in time order.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq, utoipa::ToSchema)]
+#[serde(deny_unknown_fields)]
 pub struct Frames {
     pub version: u32,
     pub radius_m: f64,
@@ -43,6 +57,7 @@ pub struct Frames {
 
 /// One moment: `label` says which (`start`, `touch`, `turning`, `end`, `t`).
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq, utoipa::ToSchema)]
+#[serde(deny_unknown_fields)]
 pub struct Frame {
     pub label: String,
     pub step: u64,
@@ -162,6 +177,13 @@ impl Frames {
         if let Some(p) = self.projectile_monomers.filter(|p| *p > self.monomers) {
             return bad(format!("projectile_monomers {p} exceeds monomers {}", self.monomers));
         }
+        if self.frames.is_empty() {
+            return bad("no frames".into());
+        }
+        let max_monomers = crate::aggfile::MAX_MONOMERS as usize;
+        if self.monomers == 0 || self.monomers > max_monomers {
+            return bad(format!("monomers must lie in [1, {max_monomers}], got {}", self.monomers));
+        }
         let n = self.monomers;
         for (k, f) in self.frames.iter().enumerate() {
             let at = |m: String| FramesError::Invalid(format!("frames[{k}] ({}): {m}", f.label));
@@ -188,14 +210,31 @@ impl Frames {
             if !finite(&f.positions_um) || f.velocities_m_s.as_deref().is_some_and(|v| !finite(v)) {
                 return Err(at("a position or velocity is not finite".into()));
             }
+            if let Some(x) = f.positions_um.iter().flatten().find(|x| x.abs() > MAX_COORDINATE_UM) {
+                return Err(at(format!("a position of {x} µm: at most {MAX_COORDINATE_UM:e} µm from the origin")));
+            }
+            if let Some(x) = f.velocities_m_s.iter().flatten().flatten().find(|x| x.abs() > 1e5) {
+                return Err(at(format!("a velocity of {x} m/s: at most 1e5 m/s")));
+            }
             if let Some([i, j]) = f.contacts.iter().find(|[i, j]| i >= j || *j as usize >= n) {
                 return Err(at(format!("contact ({i}, {j}): need i < j < {n}")));
+            }
+            if f.contacts.len() > MAX_CONTACTS_PER_MONOMER * n {
+                return Err(at(format!(
+                    "{} contacts for {n} monomers: at most {MAX_CONTACTS_PER_MONOMER} per monomer",
+                    f.contacts.len()
+                )));
+            }
+            let mut sorted = f.contacts.clone();
+            sorted.sort_unstable();
+            if let Some(w) = sorted.windows(2).find(|w| w[0] == w[1]) {
+                return Err(at(format!("contact ({}, {}) listed twice", w[0][0], w[0][1])));
             }
             if f.fragment != fragments(n, &f.contacts) {
                 return Err(at("fragment ids are not the contact graph's components".into()));
             }
         }
-        if let Some(k) = self.frames.windows(2).position(|w| w[1].step < w[0].step) {
+        if let Some(k) = self.frames.windows(2).position(|w| w[1].step < w[0].step || w[1].time_s < w[0].time_s) {
             return bad(format!("frames[{}] is earlier than frames[{k}]", k + 1));
         }
         Ok(())
@@ -209,18 +248,53 @@ impl Frames {
         gz.finish().expect("writing to memory")
     }
 
-    /// Read and validate an artifact (at most `MAX_DECODED_BYTES` decompressed).
+    /// The most bytes this document's JSON may take: what its declared frames and
+    /// monomers need (`MAX_BYTES_PER_MONOMER_FRAME`, `MAX_BYTES_PER_FRAME`).
+    pub fn decoded_budget(&self) -> u64 {
+        let frames = self.frames.len() as u64;
+        MAX_BYTES_PER_FRAME + frames * (MAX_BYTES_PER_FRAME + self.monomers as u64 * MAX_BYTES_PER_MONOMER_FRAME)
+    }
+
+    /// Read and validate an artifact: parsed as it is decompressed (the text is never
+    /// held), at most `MAX_DECODED_BYTES`, nothing after the document but a line end,
+    /// and no more bytes than its own frames and monomers need (`decoded_budget`): a
+    /// valid document padded with a gigabyte of spaces compressed to a megabyte.
     pub fn decode(r: impl Read) -> Result<Frames, FramesError> {
-        let mut text = Vec::new();
-        flate2::read::GzDecoder::new(r)
-            .take(MAX_DECODED_BYTES + 1)
-            .read_to_end(&mut text)
-            .map_err(|e| FramesError::Encoding(e.to_string()))?;
-        if text.len() as u64 > MAX_DECODED_BYTES {
+        struct Counted<R> {
+            inner: R,
+            n: u64,
+        }
+        impl<R: Read> Read for Counted<R> {
+            fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+                let k = self.inner.read(buf)?;
+                self.n += k as u64;
+                Ok(k)
+            }
+        }
+        let gz = std::io::BufReader::new(flate2::read::GzDecoder::new(r).take(MAX_DECODED_BYTES + 1));
+        let mut counted = Counted { inner: gz, n: 0 };
+        let f = {
+            let mut de = serde_json::Deserializer::from_reader(&mut counted);
+            Frames::deserialize(&mut de).map_err(|e| FramesError::Encoding(e.to_string()))?
+        };
+        let mut rest = Vec::new();
+        (&mut counted).take(3).read_to_end(&mut rest).map_err(|e| FramesError::Encoding(e.to_string()))?;
+        if rest.len() > 2 || !rest.iter().all(|b| b.is_ascii_whitespace()) {
+            return Err(FramesError::Invalid("bytes after the document (at most a line end may follow)".into()));
+        }
+        if counted.n > MAX_DECODED_BYTES {
             return Err(FramesError::Invalid(format!("more than {MAX_DECODED_BYTES} bytes decompressed")));
         }
-        let f: Frames = serde_json::from_slice(&text).map_err(|e| FramesError::Encoding(e.to_string()))?;
         f.validate()?;
+        if counted.n > f.decoded_budget() {
+            return Err(FramesError::Invalid(format!(
+                "{} bytes decompressed for {} frames of {} monomers, which need at most {} (padding?)",
+                counted.n,
+                f.frames.len(),
+                f.monomers,
+                f.decoded_budget()
+            )));
+        }
         Ok(f)
     }
 
@@ -403,9 +477,65 @@ mod tests {
         let mut g = f.clone();
         g.frames[0].label = "a b".into();
         refuse(g, "label");
-        let mut g = f;
+        let mut g = f.clone();
         g.version = 7;
         refuse(g, "version 7");
+        // Issue 28, 2 and 15: what a reader cannot use or should not hold.
+        let mut g = f.clone();
+        g.frames.clear();
+        g.monomers = usize::MAX;
+        refuse(g, "no frames");
+        let mut g = f.clone();
+        g.frames[0].positions_um[1][2] = 1e308;
+        refuse(g, "at most 1e7 µm");
+        let mut g = f.clone();
+        g.frames[0].contacts.push([0, 1]);
+        refuse(g, "listed twice");
+        let mut g = f.clone();
+        g.frames[1].time_s = 0.5e-6;
+        refuse(g, "earlier");
+        // Padding: after the document, and inside it; an unknown field.
+        let gz = |text: &[u8]| {
+            let mut e = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::default());
+            e.write_all(text).unwrap();
+            e.finish().unwrap()
+        };
+        let json = serde_json::to_vec(&f).unwrap();
+        assert_eq!(Frames::decode(&gz(&[&json[..], b"\n"].concat())[..]).unwrap(), f, "a line end may follow");
+        let padded = [&json[..], &vec![b' '; 8 << 20][..]].concat();
+        let e = Frames::decode(&gz(&padded)[..]).unwrap_err().to_string();
+        assert!(e.contains("bytes after the document"), "{e}");
+        let inner = [&json[..json.len() - 1], &vec![b' '; 1 << 20][..], b"}"].concat();
+        let e = Frames::decode(&gz(&inner)[..]).unwrap_err().to_string();
+        assert!(e.contains("which need at most") && e.contains("2 frames of 4 monomers"), "{e}");
+        let extra = [&json[..json.len() - 1], br#","note":"x"}"#].concat();
+        assert!(Frames::decode(&gz(&extra)[..]).unwrap_err().to_string().contains("unknown field"));
+    }
+
+    /// The largest legitimate documents pass their budget: a 100 µm pair's scale
+    /// (here 5·10⁴ monomers: the per-monomer budget is what matters) with every
+    /// coordinate and velocity at full length and 6 contacts per monomer.
+    #[test]
+    fn a_big_collisions_frames_fit_their_budget() {
+        let n = 50_000usize;
+        let p = |k: usize| [-123.456789 - k as f64 * 1e-3, 98765.432101, -0.000123];
+        let contacts: Vec<(usize, usize)> =
+            (0..n).flat_map(|k| (1..=6).map(move |d| (k, (k + d * 7919) % n))).filter(|(i, j)| i != j).collect();
+        let mut seen = std::collections::BTreeSet::new();
+        let contacts: Vec<(usize, usize)> =
+            contacts.into_iter().filter(|(i, j)| seen.insert(((*i).min(*j), (*i).max(*j)))).collect();
+        let frame = Frame::new(
+            "end",
+            1_000_000,
+            3e-5,
+            (0..n).map(|k| p(k).map(|x| x * 1e-6)),
+            Some((0..n).map(|k| [-12.3456789, 0.1234567 * k as f64, 9.8765432]).collect()),
+            contacts.into_iter(),
+        );
+        let f = Frames::new(0.6e-6, n, Some(n / 2), vec![frame]);
+        let text = serde_json::to_vec(&f).unwrap();
+        assert!((text.len() as u64) < f.decoded_budget() / 2, "{} of {}", text.len(), f.decoded_budget());
+        assert_eq!(Frames::decode(&f.encode()[..]).unwrap().monomers, n);
     }
 
     #[test]
