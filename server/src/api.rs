@@ -715,14 +715,14 @@ async fn complete(
             r.ledger_rows = rows.len() as u64;
             // The same validation as an uploaded ledger's (a bad inline one was recorded,
             // then `GET /ledger` answered 500 and ledger.csv was cut mid-transfer).
-            let bytes = tokio::task::spawn_blocking(move || {
+            let (bytes, n) = tokio::task::spawn_blocking(move || {
                 let bytes = wire::ledger::encode(&rows);
-                wire::ledger::for_each_row(&bytes[..], |_, _| {}).map(|_| bytes)
+                wire::ledger::for_each_row(&bytes[..], |_, _| {}).map(|n| (bytes, n))
             })
             .await
             .map_err(internal)?
             .map_err(|e| err(StatusCode::BAD_REQUEST, format!("result.ledger: {e}")))?;
-            let s = db::stage_artifact(&st, bytes).await?;
+            let s = db::stage_artifact(&st, bytes, Some(n)).await?;
             r.ledger_artifact = Some(s.sha256.clone());
             staged = Some(s);
         }
@@ -834,9 +834,16 @@ async fn put_artifact(
     let (path, bytes) = (got.path.clone(), got.bytes);
     let checked =
         tokio::task::spawn_blocking(move || files::validate_artifact(kind, &path, bytes)).await.map_err(internal)?;
-    if let Err(m) = checked {
-        got.discard();
-        return Err(err(StatusCode::BAD_REQUEST, format!("artifact {hash} is not a valid {} file: {m}", kind.name())));
+    let mut got = got;
+    match checked {
+        Err(m) => {
+            got.discard();
+            return Err(err(
+                StatusCode::BAD_REQUEST,
+                format!("artifact {hash} is not a valid {} file: {m}", kind.name()),
+            ));
+        }
+        Ok(rows) => got.rows = rows,
     }
     let r = db::put_artifact(&st, kind, &got).await;
     got.discard(); // stored by now (renamed), or refused

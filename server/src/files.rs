@@ -53,6 +53,8 @@ pub struct Received {
     pub path: PathBuf,
     pub sha256: String,
     pub bytes: u64,
+    /// A ledger's row count, once it is validated (stored with the artifact).
+    pub rows: Option<u64>,
 }
 
 impl Received {
@@ -83,11 +85,12 @@ pub async fn receive(body: axum::body::Body, dir: &Path, limit: u64) -> Result<R
         file.write_all(&chunk).await.map_err(|e| fail(UploadError::Io(e), &path))?;
     }
     file.sync_all().await.map_err(|e| fail(UploadError::Io(e), &path))?;
-    Ok(Received { path, sha256: format!("{:x}", hash.finalize()), bytes: n })
+    Ok(Received { path, sha256: format!("{:x}", hash.finalize()), bytes: n, rows: None })
 }
 
-/// Check an artifact's contents (blocking: reads the file in pieces).
-pub fn validate_artifact(kind: ArtifactKind, path: &Path, bytes: u64) -> Result<(), String> {
+/// Check an artifact's contents (blocking: reads the file in pieces); a ledger's row
+/// count.
+pub fn validate_artifact(kind: ArtifactKind, path: &Path, bytes: u64) -> Result<Option<u64>, String> {
     let f = std::fs::File::open(path).map_err(|e| e.to_string())?;
     match kind {
         // The format, then the physics: the built-in silicate's radius, no overlapping
@@ -97,13 +100,13 @@ pub fn validate_artifact(kind: ArtifactKind, path: &Path, bytes: u64) -> Result<
             bytes,
             wire::limits::SILICATE_RADIUS_M,
         )
-        .map(|_| ())
+        .map(|_| None)
         .map_err(|e| e.to_string()),
         ArtifactKind::Ledger => wire::ledger::for_each_row(BufReader::with_capacity(1 << 16, f), |_, _| {})
-            .map(|_| ())
+            .map(Some)
             .map_err(|e| e.to_string()),
         ArtifactKind::Frames => {
-            wire::frames::Frames::decode(BufReader::with_capacity(1 << 16, f)).map(|_| ()).map_err(|e| e.to_string())
+            wire::frames::Frames::decode(BufReader::with_capacity(1 << 16, f)).map(|_| None).map_err(|e| e.to_string())
         }
     }
 }

@@ -221,6 +221,7 @@ async fn big_results_are_recorded_and_their_ledger_served() {
     let frames = wire::frames::Frames::new(0.6e-6, 3, Some(2), vec![frame(vec![(0, 1)])]);
     let fz = frames.encode();
     let mut result = collision_result(0.7, vec![], Some(h));
+    result["ledger_rows"] = json!(0); // a result may say anything: the stored count holds
     result["frames_artifact"] = json!(sha(&fz));
     let complete = json!({"token": cl["lease_token"], "result": result});
     let missing = c.post(&format!("/api/v1/jobs/{job}/complete"), &complete).await;
@@ -237,6 +238,11 @@ async fn big_results_are_recorded_and_their_ledger_served() {
     let xyz = c.get(&format!("/api/v1/jobs/{job}/frames.extxyz")).await.text();
     assert!(xyz.starts_with("3\nProperties=") && xyz.lines().count() == 5, "{xyz}");
     assert_eq!(c.get(&format!("/api/v1/jobs/{job}/ledger?points=2000")).await.json()["rows"], 10_000);
+    // Issue 28, 3: the count was taken once, at upload (the result says 0 rows: a read
+    // used to count the whole artifact again for every request).
+    assert_eq!(result["ledger_rows"], 0);
+    let ledger_hash = result["ledger_artifact"].as_str().unwrap().to_string();
+    assert_eq!(c.scalar(&format!("SELECT rows FROM artifacts WHERE hash = '{ledger_hash}'")).await, 10_000);
     // Reads never carry ledgers.
     let sweep = c.scalar("SELECT id FROM sweeps").await;
     let map = c.get(&format!("/api/v1/sweeps/{sweep}/map")).await;

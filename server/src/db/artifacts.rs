@@ -24,11 +24,12 @@ pub(super) async fn store_artifact(
     if !path.exists() {
         std::fs::rename(&file.path, &path).map_err(sqlx::Error::Io)?;
     }
-    sqlx::query("INSERT OR IGNORE INTO artifacts (hash, bytes, created_at, kind) VALUES (?, ?, ?, ?)")
+    sqlx::query("INSERT OR IGNORE INTO artifacts (hash, bytes, created_at, kind, rows) VALUES (?, ?, ?, ?, ?)")
         .bind(&file.sha256)
         .bind(file.bytes as i64)
         .bind(now())
         .bind(kind.name())
+        .bind(file.rows.map(|r| r as i64))
         .execute(conn)
         .await?;
     Ok(())
@@ -37,7 +38,11 @@ pub(super) async fn store_artifact(
 /// An artifact the coordinator made itself (an inline ledger moved out of a result),
 /// written beside under a temporary name; `complete` stores it only if it records the
 /// result, so a refused report leaves the database as it was.
-pub async fn stage_artifact(state: &AppState, bytes: Vec<u8>) -> Result<crate::files::Received, sqlx::Error> {
+pub async fn stage_artifact(
+    state: &AppState,
+    bytes: Vec<u8>,
+    rows: Option<u64>,
+) -> Result<crate::files::Received, sqlx::Error> {
     use sha2::Digest;
     let hash = format!("{:x}", sha2::Sha256::digest(&bytes));
     let tmp = state.cfg.data_dir.join("artifacts").join(format!("{hash}.{}.tmp", uuid::Uuid::new_v4().simple()));
@@ -47,7 +52,7 @@ pub async fn stage_artifact(state: &AppState, bytes: Vec<u8>) -> Result<crate::f
         .await
         .map_err(|e| sqlx::Error::Io(std::io::Error::other(e)))?
         .map_err(sqlx::Error::Io)?;
-    Ok(crate::files::Received { path: tmp, sha256: hash, bytes: n })
+    Ok(crate::files::Received { path: tmp, sha256: hash, bytes: n, rows })
 }
 
 /// Where a finished collision's ledger is.
@@ -62,7 +67,8 @@ pub enum LedgerSource {
 
 pub async fn ledger_source(pool: &SqlitePool, id: i64) -> Result<Option<LedgerSource>, sqlx::Error> {
     let row: Option<(Option<String>, Option<i64>, Option<String>)> = sqlx::query_as(
-        "SELECT ledger_artifact, json_extract(result, '$.ledger_rows'),
+        "SELECT ledger_artifact,
+                COALESCE((SELECT rows FROM artifacts WHERE hash = ledger_artifact), json_extract(result, '$.ledger_rows')),
                 CASE WHEN ledger_artifact IS NULL THEN json_extract(result, '$.ledger') END
          FROM jobs WHERE id = ? AND kind = 'collision' AND state = 'succeeded'",
     )
