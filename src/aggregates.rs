@@ -204,7 +204,9 @@ pub fn export(a: ExportArgs) -> Result<()> {
             let Some(hash) = job["result"]["frames_artifact"].as_str() else {
                 bail!("job {id} has no frames (not a finished collision, or its sweep asked for \"frames\": 0)");
             };
-            let bytes = rt.block_on(c.get_artifact(hash)).with_context(|| format!("job {id}'s frames from {base}"))?;
+            // A frames artifact is gzip: at most the coordinator's largest file (2 GiB).
+            let bytes =
+                rt.block_on(c.get_artifact(hash, 2 << 30)).with_context(|| format!("job {id}'s frames from {base}"))?;
             let frames = wire::frames::Frames::decode(&bytes[..]).with_context(|| format!("job {id}'s frames"))?;
             write_frames(&frames, a.format, a.out, &format!("bouncemap job {id} ({base})"))
         }

@@ -30,6 +30,16 @@ pub const MAX_CONTACTS_PER_MONOMER: u64 = 8;
 /// Largest JSON header (the provenance is a few hundred bytes).
 pub const MAX_HEADER_BYTES: u64 = 1 << 20;
 
+/// The largest file an aggregate of outer diameter `diameter_um` of silicate can be: no
+/// more monomers than (R/r + 1)³ (a close packing holds 0.74 (R/r)³), each 24 bytes of
+/// position and at most `MAX_CONTACTS_PER_MONOMER` contacts of 8 bytes, and the largest
+/// header. A worker refuses a download past it (30 µm: 2.6 MB; 100 µm: 53 MB).
+pub fn max_file_bytes(diameter_um: f64) -> u64 {
+    let per_r = 0.5 * diameter_um.clamp(0.0, crate::sweep::MAX_DIAMETER_UM) * 1e-6 / crate::limits::SILICATE_RADIUS_M;
+    let monomers = ((per_r + 1.0).powi(3).ceil() as u64).min(MAX_MONOMERS);
+    8 + 8 + MAX_HEADER_BYTES + 8 + monomers * (24 + 8 * MAX_CONTACTS_PER_MONOMER) + 8
+}
+
 /// The header; `P` is the generator's provenance (the kernel's typed
 /// `aggregate::Provenance`, whose field order fixes the bytes; plain JSON elsewhere).
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]

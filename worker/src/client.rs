@@ -133,9 +133,21 @@ impl Client {
         self.send(r).await.map(|_| ())
     }
 
-    pub async fn get_artifact(&self, hash: &str) -> Result<Vec<u8>, Error> {
-        let resp = self.send(self.req(reqwest::Method::GET, &format!("/api/v1/artifacts/{hash}"))).await?;
-        let b = resp.bytes().await.map_err(|e| Error::Transport(e.to_string()))?.to_vec();
+    /// An artifact, at most `max_bytes` long (a longer one is refused as it arrives, not
+    /// held: a 1 GiB "aggregate" was held twice), checked against its hash.
+    pub async fn get_artifact(&self, hash: &str, max_bytes: u64) -> Result<Vec<u8>, Error> {
+        let mut resp = self.send(self.req(reqwest::Method::GET, &format!("/api/v1/artifacts/{hash}"))).await?;
+        let too_big = |n: u64| Error::Refused(413, format!("artifact {hash}: {n} bytes or more, at most {max_bytes}"));
+        if let Some(n) = resp.content_length().filter(|n| *n > max_bytes) {
+            return Err(too_big(n));
+        }
+        let mut b = Vec::new();
+        while let Some(chunk) = resp.chunk().await.map_err(|e| Error::Transport(e.to_string()))? {
+            if (b.len() + chunk.len()) as u64 > max_bytes {
+                return Err(too_big((b.len() + chunk.len()) as u64));
+            }
+            b.extend_from_slice(&chunk);
+        }
         let got = sha256_hex(&b);
         if got != hash {
             return Err(Error::Transport(format!("artifact {hash} arrived hashing to {got}")));

@@ -212,6 +212,35 @@ pub fn is_artifact_hash(h: &str) -> bool {
     h.len() == 64 && h.bytes().all(|b| b.is_ascii_digit() || (b'a'..=b'f').contains(&b))
 }
 
+/// The most the artifact cache (`WORK_DIR/artifacts`) keeps; the least recently
+/// written files go first.
+pub const MAX_CACHE_BYTES: u64 = 2 << 30;
+
+/// Remove the oldest files of `dir` until it holds at most `max_bytes`, never `keep`.
+pub fn evict(dir: &std::path::Path, max_bytes: u64, keep: &str) {
+    let Ok(entries) = std::fs::read_dir(dir) else { return };
+    let mut files: Vec<(std::time::SystemTime, u64, std::path::PathBuf)> = entries
+        .filter_map(|e| e.ok())
+        .filter_map(|e| {
+            let m = e.metadata().ok()?;
+            m.is_file().then(|| (m.modified().unwrap_or(std::time::UNIX_EPOCH), m.len(), e.path()))
+        })
+        .collect();
+    let mut total: u64 = files.iter().map(|f| f.1).sum();
+    files.sort();
+    for (_, len, path) in files {
+        if total <= max_bytes {
+            break;
+        }
+        if path.file_name().is_some_and(|n| n == keep) {
+            continue;
+        }
+        if std::fs::remove_file(&path).is_ok() {
+            total -= len;
+        }
+    }
+}
+
 async fn inputs(client: &Client, cfg: &Config, c: &Claim) -> Result<Inputs> {
     let mut inputs = Inputs::default();
     if let JobSpec::Collision(job) = &c.spec {
@@ -223,12 +252,18 @@ async fn inputs(client: &Client, cfg: &Config, c: &Claim) -> Result<Inputs> {
                 );
             }
             let path = cfg.work_dir.join("artifacts").join(&r.hash);
+            let max = wire::aggfile::max_file_bytes(r.recipe.diameter_um);
             let bytes = match std::fs::read(&path) {
                 Ok(b) if client::sha256_hex(&b) == r.hash => b,
                 _ => {
-                    let b = client.get_artifact(&r.hash).await?;
+                    let b = client.get_artifact(&r.hash, max).await?;
+                    // Cached only once it is a valid aggregate of the built-in silicate,
+                    // and the cache kept within its bound.
+                    wire::aggfile::validate_physical_reader(&b[..], b.len() as u64, wire::limits::SILICATE_RADIUS_M)
+                        .map_err(|e| anyhow::anyhow!("artifact {}: {e}", r.hash))?;
                     let tmp = path.with_extension("tmp");
                     std::fs::write(&tmp, &b).and_then(|_| std::fs::rename(&tmp, &path)).ok();
+                    evict(&cfg.work_dir.join("artifacts"), MAX_CACHE_BYTES, &r.hash);
                     b
                 }
             };
@@ -529,6 +564,27 @@ mod tests {
         for bad in ["/dev/zero", "../../etc/passwd", &"AB12".repeat(16), &"a".repeat(63), &"g".repeat(64)] {
             assert!(!is_artifact_hash(bad), "{bad}");
         }
+    }
+
+    /// Issue 28, 6: the artifact cache keeps its bound, the newest first, and never the
+    /// file just fetched; a download bound follows the aggregate's size.
+    #[test]
+    fn the_artifact_cache_is_bounded() {
+        let dir = std::env::temp_dir().join(format!("bouncemap-worker-cache-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        for k in 0..5 {
+            std::fs::write(dir.join(format!("f{k}")), vec![0u8; 1000]).unwrap();
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        evict(&dir, 2500, "f0");
+        let mut left: Vec<String> =
+            std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().file_name().into_string().unwrap()).collect();
+        left.sort();
+        assert_eq!(left, ["f0", "f4"], "the oldest go, but not the one kept");
+        let _ = std::fs::remove_dir_all(&dir);
+        let (b30, b100) = (wire::aggfile::max_file_bytes(30.0), wire::aggfile::max_file_bytes(100.0));
+        assert!(b30 < 3 << 20 && b100 < 60 << 20 && b100 > 40 << 20, "{b30} {b100}");
     }
 
     /// Issue 28, 14: a name the coordinator would refuse on every claim stops the worker
