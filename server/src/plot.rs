@@ -97,6 +97,9 @@ fn fmt_v(v: f64) -> String {
     }
 }
 
+/// The most orientation panels a map draws beside its average.
+pub const MAX_ORIENTATION_PANELS: usize = 15;
+
 /// The map (the JSON of `/api/v1/sweeps/{id}/map`) as SVG. `interactive` adds what the
 /// page uses: `data-*` attributes, focusable cells and a `<title>` each.
 pub fn map_svg(map: &Map, title: &str, interactive: bool) -> String {
@@ -105,7 +108,13 @@ pub fn map_svg(map: &Map, title: &str, interactive: bool) -> String {
     // Panels: the average first, then each orientation (only the average for one).
     let mut panels: Vec<(String, Option<usize>)> = vec![("average over orientations".into(), None)];
     if n_orient > 1 {
-        panels.extend((0..n_orient).map(|o| (format!("orientation {}", o + 1), Some(o))));
+        // At most `MAX_ORIENTATION_PANELS` of them (64 orientations × 16 pairs made 1025
+        // panels: a 40-billion-byte PNG); the average is over all.
+        let shown = n_orient.min(MAX_ORIENTATION_PANELS);
+        panels.extend((0..shown).map(|o| (format!("orientation {}", o + 1), Some(o))));
+        if shown < n_orient {
+            panels[0].0 = format!("average over all {n_orient} orientations ({shown} drawn)");
+        }
     } else {
         panels[0].0 = "head-on".into();
     }
@@ -608,6 +617,21 @@ mod tests {
             "{e}"
         );
         assert!(svg_to_png(svg, 1.0).is_ok());
+    }
+
+    /// Issue 28, 1: 1024 orientations draw the average and 15 orientation panels, and
+    /// say so; the figure stays the size of 16 panels.
+    #[test]
+    fn a_map_of_many_orientations_draws_a_bounded_number_of_panels() {
+        let cells: Vec<MapCell> =
+            (0..1024).map(|o| MapCell::finished(o as i64, (0, 0, o), 0.9, 0.0, Outcome::Sticking)).collect();
+        let m = Map::new(1, (vec![0.3], vec![1.0], vec![0.0]), 1024, cells);
+        let svg = map_svg(&m, "many", false);
+        assert_eq!(svg.matches(r#"<g class="panel""#).count(), 16);
+        assert!(svg.contains("average over all 1024 orientations (15 drawn)"));
+        let height: f64 = svg.split("height=\"").nth(1).unwrap().split('"').next().unwrap().parse().unwrap();
+        assert!(height < 2000.0, "{height}");
+        assert!(svg_to_png(&svg, 2.0).is_ok());
     }
 
     #[test]
