@@ -108,6 +108,11 @@ pub struct AppState {
     pub(crate) shutdown: tokio::sync::watch::Sender<bool>,
     /// What `/metrics` reports.
     pub(crate) metrics: Arc<metrics::Metrics>,
+    /// One sweep submission at a time waits for the writer: a burst of big submits
+    /// queues here, not in the writer's queue, so a claim or a heartbeat waits behind at
+    /// most one submission's insert (20 parallel 20,000-collision submits kept claims
+    /// waiting 30 s, then answered 500).
+    pub(crate) submit_gate: Arc<tokio::sync::Semaphore>,
 }
 
 pub(crate) fn now() -> f64 {
@@ -160,6 +165,7 @@ impl AppState {
             events,
             shutdown,
             metrics: Default::default(),
+            submit_gate: Arc::new(tokio::sync::Semaphore::new(1)),
         })
     }
 

@@ -878,3 +878,59 @@ async fn a_busy_database_answers_503_with_retry_after() {
     drop(held);
     assert_eq!(c.get("/api/v1/sweeps").await.code, 200);
 }
+
+/// Issue 28, 8: a burst of big submissions queues behind one gate, not in the writer's
+/// queue: every one is created (none times out waiting for the connection), and claims
+/// made during the burst answer while it lasts.
+#[tokio::test]
+async fn a_burst_of_big_submits_neither_fails_nor_starves_claims() {
+    let c = coord("burst", 60.0).await;
+    // 12 φ × 200 v × 2 orientations = 4800 collisions each.
+    let spec = |k: usize| {
+        json!({"name": format!("burst {k}"), "aggregate": {"kind": "cpe", "diameter_um": 6},
+               "filling_factors": {"from": 0.25, "to": 0.4, "count": 12},
+               "velocities_m_s": {"from": 0.5, "to": 20, "count": 200, "spacing": "log"},
+               "orientations": 2, "max_time_s": 1e-7})
+        .to_string()
+    };
+    let t0 = std::time::Instant::now();
+    let submits: Vec<_> = (0..6)
+        .map(|k| {
+            let app = c.app.clone();
+            let body = spec(k);
+            tokio::spawn(async move {
+                let req = Request::builder()
+                    .method("POST")
+                    .uri("/api/v1/sweeps")
+                    .header("content-type", "application/json")
+                    .body(Body::from(body))
+                    .unwrap();
+                let r = app.oneshot(req).await.unwrap();
+                let code = r.status();
+                (code, String::from_utf8_lossy(&r.into_body().collect().await.unwrap().to_bytes()).to_string())
+            })
+        })
+        .collect();
+    // Claims during the burst: each answers (a job, or none yet), none is a 5xx.
+    let mut claims = Vec::new();
+    while claims.len() < 5 {
+        let t = std::time::Instant::now();
+        let r = c
+            .post(
+                "/api/v1/claim",
+                &json!({"worker": "w", "capabilities": {"backends": ["cpu"], "precisions": ["f64"]}, "wait_s": 0}),
+            )
+            .await;
+        assert!(r.code < 500, "claim during the burst: {} {}", r.code, r.text());
+        claims.push(t.elapsed());
+    }
+    for s in submits {
+        let (code, text) = s.await.unwrap();
+        assert_eq!(code, StatusCode::CREATED, "{text}");
+    }
+    let burst = t0.elapsed();
+    let worst = claims.iter().max().unwrap();
+    assert_eq!(c.scalar("SELECT COUNT(*) FROM sweeps").await, 6);
+    eprintln!("6 submits of 4800 collisions in {burst:?}; the slowest of 5 claims during them {worst:?}");
+    assert!(*worst < burst, "a claim waited for the whole burst ({worst:?} of {burst:?})");
+}

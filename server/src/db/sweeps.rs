@@ -18,6 +18,8 @@ pub async fn create_sweep(state: &AppState, spec: &SweepSpec, text: &str) -> Res
         grid["refine"] = json!({"grid": g, "budget": r.budget});
     }
     let max_attempts = state.cfg.max_attempts;
+    // Behind the other submissions, not in the writer's queue (`AppState::submit_gate`).
+    let _turn = state.submit_gate.acquire().await.expect("the gate is never closed");
     let mut tx = state.db.begin().await?;
     let sweep_id: i64 = sqlx::query_scalar(
         "INSERT INTO sweeps (name, spec, grid, priority, created_at) VALUES (?, ?, ?, ?, ?) RETURNING id",
