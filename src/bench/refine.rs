@@ -253,6 +253,10 @@ fn adaptive(grid: &Grid, cells: &Cells, orientations: usize, cap: usize) -> Resu
     let (nf, nv) = grid.fine();
     let (phis, vs) = grid.fine_axes();
     let (mut same, mut compared) = (0, 0);
+    // And how sure each map is of its cells' leads: a single outcome, or a mixed one whose
+    // leading share's Wilson interval lies above ½ (what added orientations buy).
+    let sure = |c: &[usize; 3]| lead(c).is_some() && !wire::refine::uncertain(c);
+    let (mut sure_adaptive, mut sure_full) = (0, 0);
     for (i, &phi) in phis.iter().enumerate() {
         for (j, &v) in vs.iter().enumerate() {
             let leaf = (0..=grid.levels)
@@ -261,12 +265,35 @@ fn adaptive(grid: &Grid, cells: &Cells, orientations: usize, cap: usize) -> Resu
                 .find(|c| tree.contains_key(c))
                 .expect("the coarse grid covers every cell");
             let (p, va) = at(&leaf);
-            if let (Some(a), Some(f)) =
-                (lead(&counts(cells, p, va, tree[&leaf])), lead(&counts(cells, phi, v, orientations)))
-            {
+            let (ca, cf) = (counts(cells, p, va, tree[&leaf]), counts(cells, phi, v, orientations));
+            sure_adaptive += usize::from(sure(&ca));
+            sure_full += usize::from(sure(&cf));
+            if let (Some(a), Some(f)) = (lead(&ca), lead(&cf)) {
                 compared += 1;
                 same += usize::from(a == f);
             }
+        }
+    }
+    // The least a refinement must run at the finest level: the full grid's cells with an
+    // edge neighbour of another lead (a tie a lead of its own), and of another clear lead
+    // (ties and undecided cells left out).
+    let leads_of = |i: usize, j: usize| {
+        let c = counts(cells, phis[i], vs[j], orientations);
+        let m = *c.iter().max().unwrap();
+        (c.map(|k| k == m && m > 0), lead(&c))
+    };
+    let (mut next_to_change, mut next_to_clear_change) = (0, 0);
+    for i in 0..nf {
+        for j in 0..nv {
+            let here = leads_of(i, j);
+            let around = [(i.wrapping_sub(1), j), (i + 1, j), (i, j.wrapping_sub(1)), (i, j + 1)]
+                .into_iter()
+                .filter(|&(a, b)| a < nf && b < nv)
+                .map(|(a, b)| leads_of(a, b))
+                .collect::<Vec<_>>();
+            next_to_change += usize::from(around.iter().any(|o| o.0 != here.0));
+            next_to_clear_change +=
+                usize::from(here.1.is_some() && around.iter().any(|o| o.1.is_some() && o.1 != here.1));
         }
     }
     let n_full = nf * nv * orientations;
@@ -288,6 +315,10 @@ fn adaptive(grid: &Grid, cells: &Cells, orientations: usize, cap: usize) -> Resu
         "cells_tied_or_undecided": nf * nv - compared,
         "cells_same_lead": same,
         "fraction_same_lead": fraction_same,
+        "full_grid_cells_next_to_another_lead": next_to_change,
+        "full_grid_cells_next_to_another_clear_lead": next_to_clear_change,
+        "fraction_lead_sure_adaptive": sure_adaptive as f64 / (nf * nv) as f64,
+        "fraction_lead_sure_full_grid": sure_full as f64 / (nf * nv) as f64,
         "rounds": rounds,
         "wall_s_adaptive_extra": t1.elapsed().as_secs_f64(),
     });

@@ -21,9 +21,10 @@
 //! the same spec gives the same cells.
 //!
 //! With random orientations a cell's outcome shares are a sample, and neighbours differ
-//! by chance alone (issue 27): two leaves *differ* only where their leading outcomes
-//! differ (a tie is a lead of its own) or where, for some outcome, the Wilson intervals
-//! of their shares (docs/model.md) do not overlap. A cell whose own outcomes are mixed
+//! by chance alone (issue 27): two leaves *differ* only where they have no leading
+//! outcome in common (a tie leads with each of its tied outcomes) or where, for some
+//! outcome, the Wilson intervals of their shares (docs/model.md) do not overlap. A cell
+//! whose own outcomes are mixed
 //! and whose lead is not yet certain (the leading share's Wilson interval reaches down
 //! to ½) is first given more orientations, up to the sweep's `refine.max_orientations`
 //! (`Round::more`: doubling its collisions each round), and is compared with its
@@ -168,11 +169,14 @@ fn leads(c: &[usize; 3]) -> [bool; 3] {
     [c[0] == m && m > 0, c[1] == m && m > 0, c[2] == m && m > 0]
 }
 
-/// Whether two cells' outcomes differ beyond sampling noise: their leading outcomes are
-/// not the same, or some outcome's Wilson intervals (95 %) do not overlap.
+/// Whether two cells' outcomes differ beyond sampling noise: they have no leading
+/// outcome in common (a tie leads with each of its tied outcomes: one sticking and one
+/// bouncing orientation is no change from two sticking ones), or some outcome's Wilson
+/// intervals (95 %) do not overlap.
 fn differ(a: &[usize; 3], b: &[usize; 3]) -> bool {
     let (na, nb) = (a.iter().sum::<usize>(), b.iter().sum::<usize>());
-    leads(a) != leads(b)
+    let (la, lb) = (leads(a), leads(b));
+    !(0..3).any(|k| la[k] && lb[k])
         || (0..3).any(|k| {
             let (x, y) = (Share::wilson(a[k], na), Share::wilson(b[k], nb));
             x.high < y.low || y.high < x.low
@@ -403,7 +407,8 @@ mod tests {
     #[test]
     fn only_a_change_of_lead_or_separate_intervals_is_a_difference() {
         assert!(!differ(&[2, 1, 0], &[3, 0, 0]) && !differ(&[2, 0, 1], &[2, 1, 0]));
-        assert!(differ(&[2, 1, 0], &[1, 2, 0]) && differ(&[1, 1, 0], &[2, 0, 0]));
+        assert!(differ(&[2, 1, 0], &[1, 2, 0]) && differ(&[1, 1, 0], &[0, 0, 2]));
+        assert!(!differ(&[1, 1, 0], &[2, 0, 0]) && !differ(&[1, 1, 0], &[0, 1, 1]), "a tie shares its leads");
         assert!(!differ(&[0, 3, 0], &[0, 2, 1]), "3 of 3 and 2 of 3 overlap");
         // 12 of 12 against 7 of 12: the same lead, intervals [0.76, 1] and [0.32, 0.81]
         // overlap; against 20 of 40, [0.35, 0.65], they do not.
