@@ -167,6 +167,11 @@ async fn runner(name: String, client: Client, cfg: Config, stop: Arc<AtomicBool>
                     break;
                 }
             }
+            // A claim the coordinator refuses as malformed (400: the name, the
+            // capabilities) is refused the same way every time: stop, saying why.
+            Err(client::Error::Refused(400, m)) => {
+                anyhow::bail!("{name}: the coordinator refuses this worker's claims: {m}");
+            }
             Err(e) => {
                 let d = backoff(failures);
                 failures += 1;
@@ -564,6 +569,36 @@ mod tests {
         for bad in ["/dev/zero", "../../etc/passwd", &"AB12".repeat(16), &"a".repeat(63), &"g".repeat(64)] {
             assert!(!is_artifact_hash(bad), "{bad}");
         }
+    }
+
+    /// Issue 28: a claim answered 400 (the coordinator finds the request malformed) ends
+    /// the worker with the coordinator's message instead of retrying it for ever.
+    #[tokio::test]
+    async fn a_claim_refused_as_malformed_stops_the_worker() {
+        use tokio::io::{AsyncReadExt, AsyncWriteExt};
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let addr = listener.local_addr().unwrap();
+        tokio::spawn(async move {
+            loop {
+                let Ok((mut s, _)) = listener.accept().await else { return };
+                tokio::spawn(async move {
+                    let mut buf = vec![0u8; 1 << 16];
+                    let _ = s.read(&mut buf).await;
+                    let body = r#"{"error":"capabilities: no backend named"}"#;
+                    let resp = format!(
+                        "HTTP/1.1 400 Bad Request\r\ncontent-type: application/json\r\ncontent-length: {}\r\nconnection: close\r\n\r\n{body}",
+                        body.len()
+                    );
+                    let _ = s.write_all(resp.as_bytes()).await;
+                });
+            }
+        });
+        let dir = std::env::temp_dir().join(format!("bouncemap-worker-400-{}", std::process::id()));
+        let cfg = Config { work_dir: dir.clone(), wait_s: 0.0, ..Config::new(&format!("http://{addr}")) };
+        let r = tokio::time::timeout(Duration::from_secs(30), run(cfg, std::future::pending())).await;
+        let e = r.expect("the worker stopped").unwrap_err();
+        assert!(format!("{e:#}").contains("capabilities: no backend named"), "{e:#}");
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     /// Issue 28, 6: the artifact cache keeps its bound, the newest first, and never the
