@@ -354,12 +354,13 @@ async fn run_job(client: &Client, cfg: &Config, name: &str, c: Claim, stop: &Arc
             };
             let outbox = Outbox::new(&cfg.work_dir);
             match outbox.put(&entry, &artifacts) {
-                Ok(path) => deliver(client, &outbox, &entry, &path, stop).await,
+                Ok(path) => deliver(client, &outbox, &entry, &path, None, stop).await,
                 Err(e) => {
-                    // The disk failed us: deliver from memory, as well as we can.
-                    tracing::error!("job {}: writing the outbox: {e}", c.job_id);
+                    // The disk failed us: deliver the artifacts from memory (nothing
+                    // survives a restart of this worker then).
+                    tracing::error!("job {}: writing the outbox: {e}; delivering from memory", c.job_id);
                     let path = outbox.path(&entry);
-                    deliver(client, &outbox, &entry, &path, stop).await
+                    deliver(client, &outbox, &entry, &path, Some(&artifacts), stop).await
                 }
             }
             hb.abort();
@@ -465,11 +466,20 @@ impl Outbox {
 /// Send a result (its artifacts first) until the coordinator has it: recorded, already
 /// recorded, or superseded by another attempt. Unreachable: retry with backoff (on
 /// shutdown, give up after a few tries and leave it in the outbox for the next start).
-async fn deliver(client: &Client, outbox: &Outbox, e: &Entry, path: &std::path::Path, stop: &AtomicBool) {
+/// Deliver an entry: its artifacts from the outbox, or from `memory` where the outbox
+/// could not be written.
+async fn deliver(
+    client: &Client,
+    outbox: &Outbox,
+    e: &Entry,
+    path: &std::path::Path,
+    memory: Option<&[Artifact]>,
+    stop: &AtomicBool,
+) {
     let id = e.job_id;
     let mut k = 0;
     loop {
-        match send(client, outbox, e, path).await {
+        match send(client, outbox, e, path, memory).await {
             Ok(status) if ["recorded", "already_recorded", "superseded"].contains(&status.as_str()) => {
                 tracing::info!("job {id}: result {status}");
                 outbox.remove(path, e);
@@ -506,15 +516,25 @@ enum Failure {
 }
 
 /// One delivery: the artifacts, then the result; the coordinator's answer.
-async fn send(client: &Client, outbox: &Outbox, e: &Entry, path: &std::path::Path) -> Result<String, Failure> {
+async fn send(
+    client: &Client,
+    outbox: &Outbox,
+    e: &Entry,
+    path: &std::path::Path,
+    memory: Option<&[Artifact]>,
+) -> Result<String, Failure> {
     let sort = |err: client::Error, what: String| match err {
         client::Error::Transport(m) | client::Error::Server(m) => Failure::Retry(m),
         client::Error::Refused(401, m) => Failure::Unauthorised(m),
         err => Failure::Refused(format!("{what}{err}")),
     };
     for (hash, kind) in &e.artifacts {
-        let bytes = std::fs::read(outbox.artifact_path(path, hash))
-            .map_err(|err| Failure::Refused(format!("artifact {hash} missing from the outbox: {err}")))?;
+        let held = memory.and_then(|m| m.iter().find(|a| a.hash() == *hash)).map(|a| a.bytes.clone());
+        let bytes = match held {
+            Some(b) => b,
+            None => std::fs::read(outbox.artifact_path(path, hash))
+                .map_err(|err| Failure::Refused(format!("artifact {hash} missing from the outbox: {err}")))?,
+        };
         client
             .put_artifact(hash, kind, bytes)
             .await
@@ -547,7 +567,7 @@ async fn flush_outbox(client: &Client, cfg: &Config, stop: &AtomicBool) {
         match entry {
             Ok(e) => {
                 tracing::info!("job {}: sending a result kept from before", e.job_id);
-                deliver(client, &outbox, &e, &path, stop).await;
+                deliver(client, &outbox, &e, &path, None, stop).await;
             }
             Err(e) => tracing::warn!("outbox {}: unreadable ({e}); left in place", path.display()),
         }
@@ -598,6 +618,84 @@ mod tests {
         let r = tokio::time::timeout(Duration::from_secs(30), run(cfg, std::future::pending())).await;
         let e = r.expect("the worker stopped").unwrap_err();
         assert!(format!("{e:#}").contains("capabilities: no backend named"), "{e:#}");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// Issue 29: when the outbox cannot be written (here: `outbox` is a file), the result
+    /// is delivered with its artifacts from memory — the path used to re-read them from
+    /// the outbox and could never deliver.
+    #[tokio::test]
+    async fn a_result_the_outbox_could_not_hold_is_delivered_from_memory() {
+        use tokio::io::{AsyncReadExt, AsyncWriteExt};
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let addr = listener.local_addr().unwrap();
+        let seen = Arc::new(std::sync::Mutex::new(Vec::<String>::new()));
+        let log = seen.clone();
+        tokio::spawn(async move {
+            loop {
+                let Ok((mut s, _)) = listener.accept().await else { return };
+                let log = log.clone();
+                tokio::spawn(async move {
+                    let mut req = Vec::new();
+                    let mut buf = vec![0u8; 1 << 16];
+                    // Headers, then the body they announce.
+                    while let Ok(n) = s.read(&mut buf).await {
+                        if n == 0 {
+                            break;
+                        }
+                        req.extend_from_slice(&buf[..n]);
+                        let text = String::from_utf8_lossy(&req).to_string();
+                        if let Some((head, body)) = text.split_once("\r\n\r\n") {
+                            let len = head
+                                .lines()
+                                .find_map(|l| {
+                                    l.to_ascii_lowercase()
+                                        .strip_prefix("content-length: ")
+                                        .map(|v| v.trim().to_string())
+                                })
+                                .and_then(|v| v.parse::<usize>().ok())
+                                .unwrap_or(0);
+                            if body.len() >= len {
+                                break;
+                            }
+                        }
+                    }
+                    let text = String::from_utf8_lossy(&req).to_string();
+                    log.lock().unwrap().push(text.clone());
+                    let body = if text.starts_with("PUT") {
+                        String::new()
+                    } else {
+                        r#"{"job_id":1,"status":"recorded"}"#.into()
+                    };
+                    let code = if text.starts_with("PUT") { "201 Created" } else { "200 OK" };
+                    let resp = format!(
+                        "HTTP/1.1 {code}\r\ncontent-type: application/json\r\ncontent-length: {}\r\nconnection: close\r\n\r\n{body}",
+                        body.len()
+                    );
+                    let _ = s.write_all(resp.as_bytes()).await;
+                });
+            }
+        });
+        let dir = std::env::temp_dir().join(format!("bouncemap-worker-memory-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(dir.join("outbox"), b"not a directory").unwrap();
+        let outbox = Outbox::new(&dir);
+        let art = Artifact { kind: "ledger".into(), bytes: b"the ledger's bytes".to_vec() };
+        let entry = Entry {
+            job_id: 1,
+            complete: wire::Complete { token: "t".into(), result: wire::JobResult::Noop },
+            artifacts: vec![(art.hash(), art.kind.clone())],
+        };
+        let arts = vec![art];
+        assert!(outbox.put(&entry, &arts).is_err(), "the outbox cannot be written");
+        let client = Client::new(&format!("http://{addr}"), None).unwrap();
+        let path = outbox.path(&entry);
+        let status = send(&client, &outbox, &entry, &path, Some(&arts)).await.ok();
+        assert_eq!(status.as_deref(), Some("recorded"));
+        let seen = seen.lock().unwrap();
+        assert!(seen[0].starts_with("PUT /api/v1/artifacts/") && seen[0].ends_with("the ledger's bytes"), "{seen:?}");
+        assert!(seen[1].starts_with("POST /api/v1/jobs/1/complete"), "{seen:?}");
         let _ = std::fs::remove_dir_all(&dir);
     }
 

@@ -1,7 +1,7 @@
 //! The contact laws (docs/physics.md §3–6 and step 3 of §8): one monomer–monomer and
 //! one monomer–wall contact evaluated from its state, its forces, torques and losses.
 //! The CPU backend calls these in its contact pass; each has a WGSL twin of the same
-//! name in `gpu/contact.wgsl`, tested against it on random inputs (`kernel/tests/gpu.rs`).
+//! name in `laws/contact.wgsl`, tested against it on random inputs (`kernel/tests/gpu.rs`).
 
 pub(crate) mod lanes;
 
@@ -250,7 +250,7 @@ pub(crate) fn pair_contact(
 }
 
 /// `pair_contact` (step pass) on one contact, laid out for the WGSL twin test
-/// (`gpu/twins.wgsl`, `twin_pair`): input (29 values) x_i − x_j (3), q_i (4, w x y z),
+/// (`laws/twins.wgsl`, `twin_pair`): input (29 values) x_i − x_j (3), q_i (4, w x y z),
 /// q_j (4), ω_i − ω_j (3), T_i − T_j (3), n1 (3), n2 (3), twist, previous δ, previous
 /// n_c (3), previous y; output (27): alive (1 or 0), force on i (3), torque on i (3),
 /// torque on j (3), the updated state n1, n2, twist, δ, n_c, y (12), losses contact,
