@@ -934,3 +934,43 @@ async fn a_burst_of_big_submits_neither_fails_nor_starves_claims() {
     eprintln!("6 submits of 4800 collisions in {burst:?}; the slowest of 5 claims during them {worst:?}");
     assert!(*worst < burst, "a claim waited for the whole burst ({worst:?} of {burst:?})");
 }
+
+/// Issue 29: a collision dead because its aggregate died records which one, as data
+/// (`dead_because_of`), and comes back when that aggregate's late result is recorded
+/// after all (the revival matched the error text with LIKE).
+#[tokio::test]
+async fn dependents_dead_for_an_aggregate_come_back_with_its_late_result() {
+    let c = coord("revive", 60.0).await;
+    let r = c.post("/api/v1/sweeps", &tiny_spec()).await;
+    assert_eq!(r.code, 201, "{}", r.text());
+    let agg = c.claim().await.expect("an aggregate job");
+    let agg_id = agg["job_id"].as_i64().unwrap();
+    let r = c
+        .post(
+            &format!("/api/v1/jobs/{agg_id}/fail"),
+            &json!({"token": agg["lease_token"], "error": "out of memory", "permanent": true}),
+        )
+        .await;
+    assert_eq!(r.code, 200, "{}", r.text());
+    let dead = c
+        .scalar(&format!(
+            "SELECT COUNT(*) FROM jobs WHERE kind = 'collision' AND state = 'dead' AND dead_because_of = {agg_id}"
+        ))
+        .await;
+    assert_eq!(dead, 1, "the collision died for its aggregate, and says which");
+    // The dead attempt's result arrives after all.
+    let file = aggregate_file(3);
+    let h = sha(&file);
+    assert_eq!(c.put(&format!("/api/v1/artifacts/{h}"), file).await.code, 201);
+    let r = c
+        .post(
+            &format!("/api/v1/jobs/{agg_id}/complete"),
+            &json!({"token": agg["lease_token"], "result": {"kind": "aggregate", "artifact": h, "summary": {}}}),
+        )
+        .await;
+    assert_eq!(r.json()["status"], "recorded", "{}", r.text());
+    let back = c
+        .scalar("SELECT COUNT(*) FROM jobs WHERE kind = 'collision' AND state IN ('waiting', 'queued') AND dead_because_of IS NULL AND error IS NULL")
+        .await;
+    assert_eq!(back, 1, "revived");
+}

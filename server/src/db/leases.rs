@@ -357,9 +357,8 @@ pub async fn complete(
     let released = if kind == "aggregate" {
         if st == "dead" {
             sqlx::query(
-                "UPDATE jobs SET state = 'waiting', error = NULL, updated_at = ?1
-                 WHERE state = 'dead' AND id IN (SELECT job_id FROM job_deps WHERE dep_id = ?2)
-                   AND error LIKE 'dependency job ' || ?2 || ' is dead%'",
+                "UPDATE jobs SET state = 'waiting', error = NULL, dead_because_of = NULL, updated_at = ?1
+                 WHERE state = 'dead' AND dead_because_of = ?2",
             )
             .bind(t)
             .bind(id)

@@ -90,7 +90,7 @@ async fn release_dependents(conn: &mut sqlx::SqliteConnection, dep: i64, t: f64)
 /// Mark the waiting dependents of a dead job dead.
 async fn kill_dependents(conn: &mut sqlx::SqliteConnection, dep: i64, t: f64) -> Result<(), sqlx::Error> {
     sqlx::query(
-        "UPDATE jobs SET state = 'dead', updated_at = ?1,
+        "UPDATE jobs SET state = 'dead', updated_at = ?1, dead_because_of = ?2,
                 error = 'dependency job ' || ?2 || ' is dead: ' || COALESCE((SELECT error FROM jobs WHERE id = ?2), '')
          WHERE state IN ('waiting', 'queued') AND id IN (SELECT job_id FROM job_deps WHERE dep_id = ?2)",
     )

@@ -124,7 +124,7 @@ pub async fn retry_sweep(state: &AppState, id: i64) -> Result<Option<u64>, sqlx:
         return Ok(None);
     }
     let r = sqlx::query(
-        "UPDATE jobs SET state = 'queued', attempts = 0, not_before = 0, error = NULL, updated_at = ?1
+        "UPDATE jobs SET state = 'queued', attempts = 0, not_before = 0, error = NULL, dead_because_of = NULL, updated_at = ?1
          WHERE state IN ('dead', 'failed') AND id IN (SELECT job_id FROM sweep_jobs WHERE sweep_id = ?2)",
     )
     .bind(t)
