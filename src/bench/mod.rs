@@ -4,6 +4,7 @@
 pub mod accuracy;
 mod accuracy_map;
 pub mod chaos;
+mod hostile;
 pub mod map;
 pub mod queue;
 mod refine;
@@ -213,6 +214,12 @@ pub enum Which {
     /// then the same sweep clean. Fails unless 0 lost, 0 duplicated successes and every
     /// γ, γ₂, outcome equal to the clean run's. The default is ≥ 1,000 collisions.
     Chaos(chaos::ChaosArgs),
+    /// The requests of issue 28 against a real coordinator on loopback: per attack the
+    /// answer, the coordinator's peak RSS and CPU time, and whether it is still up.
+    Hostile {
+        #[arg(long, default_value = "docs/hostile.json")]
+        out: PathBuf,
+    },
     /// The cost of declaring effects a scene does not need: the same ball with the
     /// collision model, then with viscous damping (κ = 0) and a far wall declared too.
     Effects {
@@ -637,6 +644,11 @@ pub fn run(which: Which) -> Result<()> {
         }
         Which::Queue { workers, jobs } => queue::run(workers, jobs)?,
         Which::Chaos(args) => println!("{}", serde_json::to_string_pretty(&chaos::run(args)?)?),
+        Which::Hostile { out } => {
+            let r = serde_json::to_string_pretty(&hostile::run()?)?;
+            println!("{r}");
+            std::fs::write(&out, r).with_context(|| format!("writing {}", out.display()))?;
+        }
         Which::Reads { rows, repeat } => runner::reads(rows, repeat)?,
         Which::Fuzz { cases, seed } => runner::fuzz(cases, seed)?,
         Which::Effects { steps, radius_cells, backend, adapter, .. } if backend == "gpu" => {

@@ -211,10 +211,10 @@ impl Frames {
                 return Err(at("a position or velocity is not finite".into()));
             }
             if let Some(x) = f.positions_um.iter().flatten().find(|x| x.abs() > MAX_COORDINATE_UM) {
-                return Err(at(format!("a position of {x} µm: at most {MAX_COORDINATE_UM:e} µm from the origin")));
+                return Err(at(format!("a position of {x:e} µm: at most {MAX_COORDINATE_UM:e} µm from the origin")));
             }
             if let Some(x) = f.velocities_m_s.iter().flatten().flatten().find(|x| x.abs() > 1e5) {
-                return Err(at(format!("a velocity of {x} m/s: at most 1e5 m/s")));
+                return Err(at(format!("a velocity of {x:e} m/s: at most 1e5 m/s")));
             }
             if let Some([i, j]) = f.contacts.iter().find(|[i, j]| i >= j || *j as usize >= n) {
                 return Err(at(format!("contact ({i}, {j}): need i < j < {n}")));

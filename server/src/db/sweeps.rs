@@ -210,7 +210,23 @@ async fn insert_jobs(
             .await?;
         sample_ids.insert(key.clone(), id);
     }
-    for c in cells {
+    // Which samples are built already (asked once, not per collision).
+    let mut built = std::collections::HashSet::new();
+    for id in sample_ids.values() {
+        let st: String = sqlx::query_scalar("SELECT state FROM jobs WHERE id = ?").bind(id).fetch_one(&mut *tx).await?;
+        if st == "succeeded" {
+            built.insert(*id);
+        }
+    }
+    // The collisions, their dependencies and sweep rows many to a statement (a
+    // 20,000-collision sweep held the one writer for 2.6 s with four statements a
+    // collision). Their ids are given here, after the largest: this transaction holds
+    // the one writer, so nothing else inserts meanwhile.
+    let first: i64 = sqlx::query_scalar("SELECT COALESCE(MAX(id), 0) + 1 FROM jobs").fetch_one(&mut *tx).await?;
+    let mut links: Vec<(i64, i64)> = Vec::with_capacity(2 * cells.len());
+    let mut members: Vec<i64> = Vec::with_capacity(cells.len());
+    let mut rows = Vec::with_capacity(cells.len());
+    for (k, c) in cells.iter().enumerate() {
         let job = JobSpec::Collision(wire::CollisionJob {
             projectile: wire::ArtifactRef { hash: String::new(), recipe: samples[&c.projectile].clone() },
             target: wire::ArtifactRef { hash: String::new(), recipe: samples[&c.target].clone() },
@@ -225,41 +241,52 @@ async fn insert_jobs(
             extend_undecided: spec.extend_undecided.filter(|f| *f > 1.0),
         });
         let deps = [sample_ids[&c.projectile], sample_ids[&c.target]];
-        let id: i64 = sqlx::query_scalar(
-            "INSERT INTO jobs (kind, spec, state, priority, backend, precision, sweep_id, phi_index, v_index,
-             orientation_index, b_index, max_attempts, created_at, updated_at, level)
-             VALUES ('collision', ?, CASE WHEN (SELECT COUNT(*) FROM jobs WHERE id IN (?, ?) AND state = 'succeeded') = 2
-                     THEN 'queued' ELSE 'waiting' END, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?) RETURNING id",
-        )
-        .bind(serde_json::to_string(&job).unwrap())
-        .bind(deps[0])
-        .bind(deps[1])
-        .bind(spec.priority)
-        .bind(spec.kernel.backend.name())
-        .bind(spec.kernel.precision.name())
-        .bind(sweep_id)
-        .bind(c.phi_index as i64)
-        .bind(c.v_index as i64)
-        .bind(c.orientation_index as i64)
-        .bind(c.b_index as i64)
-        .bind(max_attempts)
-        .bind(t)
-        .bind(t)
-        .bind(c.level as i64)
-        .fetch_one(&mut *tx)
-        .await?;
-        for d in deps {
-            sqlx::query("INSERT OR IGNORE INTO job_deps (job_id, dep_id) VALUES (?, ?)")
-                .bind(id)
-                .bind(d)
-                .execute(&mut *tx)
-                .await?;
-        }
-        sqlx::query("INSERT INTO sweep_jobs (sweep_id, job_id) VALUES (?, ?)")
-            .bind(sweep_id)
-            .bind(id)
-            .execute(&mut *tx)
-            .await?;
+        let state = if deps.iter().all(|d| built.contains(d)) { "queued" } else { "waiting" };
+        let id = first + k as i64;
+        rows.push((id, serde_json::to_string(&job).unwrap(), state, c));
+        links.extend(deps.iter().map(|d| (id, *d)));
+        members.push(id);
+    }
+    // 100 rows a statement (16 parameters each: within SQLite's 32,766).
+    for chunk in rows.chunks(100) {
+        let mut q = sqlx::QueryBuilder::new(
+            "INSERT INTO jobs (id, kind, spec, state, priority, backend, precision, sweep_id, phi_index, v_index,
+             orientation_index, b_index, max_attempts, created_at, updated_at, level) ",
+        );
+        q.push_values(chunk, |mut b, (id, text, state, c)| {
+            b.push_bind(*id)
+                .push_bind("collision")
+                .push_bind(text.as_str())
+                .push_bind(*state)
+                .push_bind(spec.priority)
+                .push_bind(spec.kernel.backend.name())
+                .push_bind(spec.kernel.precision.name())
+                .push_bind(sweep_id)
+                .push_bind(c.phi_index as i64)
+                .push_bind(c.v_index as i64)
+                .push_bind(c.orientation_index as i64)
+                .push_bind(c.b_index as i64)
+                .push_bind(max_attempts)
+                .push_bind(t)
+                .push_bind(t)
+                .push_bind(c.level as i64);
+        });
+        q.build().execute(&mut *tx).await?;
+    }
+    // 400 rows a statement (two parameters each: within SQLite's 32,766).
+    for chunk in links.chunks(400) {
+        let mut q = sqlx::QueryBuilder::new("INSERT OR IGNORE INTO job_deps (job_id, dep_id) ");
+        q.push_values(chunk, |mut b, (job, dep)| {
+            b.push_bind(*job).push_bind(*dep);
+        });
+        q.build().execute(&mut *tx).await?;
+    }
+    for chunk in members.chunks(400) {
+        let mut q = sqlx::QueryBuilder::new("INSERT INTO sweep_jobs (sweep_id, job_id) ");
+        q.push_values(chunk, |mut b, job| {
+            b.push_bind(sweep_id).push_bind(*job);
+        });
+        q.build().execute(&mut *tx).await?;
     }
     Ok(reused)
 }

@@ -1,0 +1,323 @@
+//! `bench hostile`: the requests of issue 28, each accepted once by a coordinator, sent
+//! to a real one (`bouncemap serve` on loopback, no tokens). Per attack: the answer
+//! (status and the start of its message), the coordinator's peak resident memory so far
+//! (VmHWM of /proc/PID/status), the CPU time it spent on the attack and whether it still
+//! answers. Targets (issue 28): peak RSS under 512 MiB through all of them, no crash, no
+//! 500, every refusal a 4xx (or 503) naming its limit; claims under a second during a
+//! burst of big submits.
+
+use anyhow::{ensure, Context, Result};
+use serde_json::{json, Value};
+use std::io::Write;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+struct Coordinator {
+    child: Child,
+    base: String,
+    ticks_per_s: f64,
+}
+
+impl Drop for Coordinator {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+impl Coordinator {
+    fn start(dir: &std::path::Path) -> Result<Coordinator> {
+        let port = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
+        let log = std::fs::File::create(dir.join("serve.log"))?;
+        let child = Command::new(std::env::current_exe()?)
+            .args(["serve", "--bind", &format!("127.0.0.1:{port}"), "--data-dir"])
+            .arg(dir.join("data"))
+            .env("RUST_LOG", "warn")
+            .stdout(Stdio::null())
+            .stderr(log)
+            .spawn()?;
+        let t0 = Instant::now();
+        while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+            ensure!(t0.elapsed() < Duration::from_secs(30), "the coordinator did not start");
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        let ticks = Command::new("getconf")
+            .arg("CLK_TCK")
+            .output()
+            .ok()
+            .and_then(|o| String::from_utf8_lossy(&o.stdout).trim().parse::<f64>().ok())
+            .unwrap_or(100.0);
+        Ok(Coordinator { child, base: format!("http://127.0.0.1:{port}"), ticks_per_s: ticks })
+    }
+
+    /// Peak resident memory so far (MiB).
+    fn peak_rss_mib(&self) -> f64 {
+        let s = std::fs::read_to_string(format!("/proc/{}/status", self.child.id())).unwrap_or_default();
+        s.lines()
+            .find_map(|l| l.strip_prefix("VmHWM:"))
+            .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<f64>().ok())
+            .map_or(f64::NAN, |kb| kb / 1024.0)
+    }
+
+    /// User + system CPU time so far (s).
+    fn cpu_s(&self) -> f64 {
+        let s = std::fs::read_to_string(format!("/proc/{}/stat", self.child.id())).unwrap_or_default();
+        // Fields after the command name (which may hold spaces) start at state (3).
+        let rest = s.rsplit_once(')').map(|x| x.1).unwrap_or("");
+        let f: Vec<&str> = rest.split_whitespace().collect();
+        let t = |k: usize| f.get(k).and_then(|v| v.parse::<f64>().ok()).unwrap_or(f64::NAN);
+        (t(11) + t(12)) / self.ticks_per_s
+    }
+
+    fn up(&self) -> bool {
+        http()
+            .ok()
+            .and_then(|c| c.get(format!("{}/api/v1/health", self.base)).send().ok())
+            .is_some_and(|r| r.status().is_success())
+    }
+}
+
+fn http() -> Result<reqwest::blocking::Client> {
+    Ok(reqwest::blocking::Client::builder().timeout(Duration::from_secs(120)).build()?)
+}
+
+fn gz(parts: &[&[u8]], repeat_last: usize) -> Vec<u8> {
+    let mut e = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::default());
+    for p in &parts[..parts.len() - 1] {
+        e.write_all(p).unwrap();
+    }
+    for _ in 0..repeat_last {
+        e.write_all(parts[parts.len() - 1]).unwrap();
+    }
+    e.finish().unwrap()
+}
+
+fn sha(b: &[u8]) -> String {
+    use sha2::Digest;
+    format!("{:x}", sha2::Sha256::digest(b))
+}
+
+/// (status, the start of the message: a JSON error's text with hashes shortened, or
+/// what a binary body is).
+fn answer(r: reqwest::blocking::Response) -> (u16, String) {
+    let code = r.status().as_u16();
+    let kind = r.headers().get("content-type").and_then(|v| v.to_str().ok()).unwrap_or("").to_string();
+    let bytes = r.bytes().unwrap_or_default();
+    if !kind.contains("json") && !kind.starts_with("text") {
+        return (code, format!("{kind}, {} bytes", bytes.len()));
+    }
+    let text = String::from_utf8_lossy(&bytes).to_string();
+    let msg =
+        serde_json::from_str::<Value>(&text).ok().and_then(|v| v["error"].as_str().map(str::to_string)).unwrap_or(text);
+    let short: Vec<String> = msg
+        .split(' ')
+        .map(|w| {
+            if w.len() == 64 && w.bytes().all(|b| b.is_ascii_hexdigit()) {
+                format!("{}…", &w[..8])
+            } else {
+                w.into()
+            }
+        })
+        .collect();
+    (code, short.join(" ").chars().take(200).collect())
+}
+
+fn post_json(base: &str, path: &str, body: &Value) -> Result<(u16, String)> {
+    Ok(answer(http()?.post(format!("{base}{path}")).json(body).send()?))
+}
+
+fn put(base: &str, path: &str, bytes: Vec<u8>) -> Result<(u16, String)> {
+    Ok(answer(http()?.put(format!("{base}{path}")).body(bytes).send()?))
+}
+
+pub fn run() -> Result<Value> {
+    let dir = std::env::temp_dir().join(format!("bouncemap-hostile-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir)?;
+    let c = Coordinator::start(&dir)?;
+    let base = c.base.clone();
+    let mut rows = Vec::new();
+    let mut attack = |name: &str, f: &mut dyn FnMut() -> Result<(u16, String)>| -> Result<()> {
+        let cpu0 = c.cpu_s();
+        let t0 = Instant::now();
+        let (code, msg) = f().with_context(|| name.to_string())?;
+        let row = json!({
+            "attack": name, "status": code, "answer": msg,
+            "wall_s": t0.elapsed().as_secs_f64(), "coordinator_cpu_s": c.cpu_s() - cpu0,
+            "coordinator_peak_rss_mib": c.peak_rss_mib(), "up": c.up(),
+        });
+        eprintln!("{row}");
+        rows.push(row);
+        Ok(())
+    };
+
+    // 1. The 1025-panel map at scale 8 and 2.
+    let many = json!({"name": "many panels", "aggregate": {"kind": "cpe", "diameter_um": 4},
+        "filling_factors": [0.3], "velocities_m_s": {"from": 0.5, "to": 5, "count": 19, "spacing": "log"},
+        "orientations": 64, "sample_pairs": 16, "max_time_s": 1e-7});
+    let (code, text) = post_json(&base, "/api/v1/sweeps", &many)?;
+    ensure!(code == 201, "the 1025-panel sweep: {code} {text}");
+    let id = serde_json::from_str::<Value>(&http()?.get(format!("{base}/api/v1/sweeps")).send()?.text()?)?
+        .as_array()
+        .and_then(|a| a.last().and_then(|s| s["id"].as_i64()))
+        .context("the sweep's id")?;
+    http()?.post(format!("{base}/api/v1/sweeps/{id}/cancel")).send()?;
+    for scale in [8, 2] {
+        attack(&format!("map.png?scale={scale} of 64 orientations × 16 pairs"), &mut || {
+            Ok(answer(http()?.get(format!("{base}/api/v1/sweeps/{id}/map.png?scale={scale}")).send()?))
+        })?;
+    }
+    // 2. A frames document and 1 GiB of spaces (1 MB compressed).
+    let frame = wire::frames::Frame::new(
+        "end",
+        1,
+        1e-9,
+        [[0.0, 0.0, 0.0], [1.2e-6, 0.0, 0.0]].into_iter(),
+        None,
+        [(0usize, 1usize)].into_iter(),
+    );
+    let doc = serde_json::to_vec(&wire::frames::Frames::new(0.6e-6, 2, Some(1), vec![frame.clone()]))?;
+    let bomb = gz(&[&doc, &[b' '; 1 << 20]], 1024);
+    attack("frames + 1 GiB of spaces (gzip bomb)", &mut || {
+        put(&base, &format!("/api/v1/artifacts/{}?kind=frames", sha(&bomb)), bomb.clone())
+    })?;
+    // 15. Frames with a position of 1e308 µm.
+    let mut far = wire::frames::Frames::new(0.6e-6, 2, Some(1), vec![frame.clone()]);
+    far.frames[0].positions_um[1][0] = 1e308;
+    let far = far.encode();
+    attack("frames with a 1e308 µm position", &mut || {
+        put(&base, &format!("/api/v1/artifacts/{}?kind=frames", sha(&far)), far.clone())
+    })?;
+    // 3. Ledger rows of one key repeated, 64 KiB a line, 1 GiB decoded.
+    let mut line = String::from("{");
+    while line.len() < (64 << 10) - 20 {
+        line.push_str("\"e_kin\":0,");
+    }
+    line.push_str("\"e_kin\":0}\n");
+    let ledger = gz(&[line.as_bytes()], 16_384);
+    attack(&format!("ledger of repeated keys ({:.1} MB, 1 GiB decoded)", ledger.len() as f64 / 1e6), &mut || {
+        put(&base, &format!("/api/v1/artifacts/{}?kind=ledger", sha(&ledger)), ledger.clone())
+    })?;
+    // 4. Made-up methods, then 60 KB ones; the size of /metrics after.
+    let metrics_lines =
+        || -> Result<usize> { Ok(http()?.get(format!("{base}/metrics")).send()?.text()?.lines().count()) };
+    let before = metrics_lines()?;
+    attack("300 made-up methods and 200 of 60 KB", &mut || {
+        let h = http()?;
+        for k in 0..500 {
+            let name = if k < 300 { format!("M{k}") } else { format!("M{}", "X".repeat(60_000)) };
+            let m = reqwest::Method::from_bytes(name.as_bytes())?;
+            let _ = h.request(m, format!("{base}/api/v1/sweeps")).send();
+        }
+        let after = metrics_lines()?;
+        Ok((200, format!("/metrics: {before} lines before, {after} after")))
+    })?;
+    // 10 and 12. Submissions that cannot run or break the page.
+    let spec = |name: &str, phi: f64| {
+        json!({"name": name, "aggregate": {"kind": "cpe", "diameter_um": 4}, "filling_factors": [phi],
+               "velocities_m_s": [1.0], "max_time_s": 1e-7})
+    };
+    attack("CPE 4 µm at φ 0.05 (no two monomers)", &mut || {
+        post_json(&base, "/api/v1/sweeps", &spec("sparse", 0.05))
+    })?;
+    attack("a name with control characters", &mut || {
+        post_json(&base, "/api/v1/sweeps", &spec("map\u{7}\u{1b}[31m", 0.3))
+    })?;
+    // 11. Origin: null (a sandboxed frame).
+    attack("submit with Origin: null", &mut || {
+        Ok(answer(
+            http()?.post(format!("{base}/api/v1/sweeps")).header("origin", "null").json(&spec("null", 0.3)).send()?,
+        ))
+    })?;
+    // 14. A worker name of 300 characters.
+    let caps = json!({"backends": ["gpu"], "precisions": ["f32"]});
+    attack("claim with a 300-character worker name", &mut || {
+        post_json(&base, "/api/v1/claim", &json!({"worker": "w".repeat(300), "capabilities": caps, "wait_s": 0}))
+    })?;
+    // 8. 20 parallel submissions of 20,000 collisions, claims during them.
+    let big = |k: usize| {
+        json!({"name": format!("burst {k}"), "aggregate": {"kind": "cpe", "diameter_um": 6},
+               "filling_factors": {"from": 0.25, "to": 0.4, "count": 25},
+               "velocities_m_s": {"from": 0.5, "to": 20, "count": 200, "spacing": "log"},
+               "orientations": 4, "max_time_s": 1e-7})
+    };
+    attack("20 parallel submits of 20,000 collisions; claims during them", &mut || {
+        let done = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let submits: Vec<_> = (0..20)
+            .map(|k| {
+                let (base, body) = (base.clone(), big(k));
+                std::thread::spawn(move || post_json(&base, "/api/v1/sweeps", &body).map(|r| r.0).unwrap_or(0))
+            })
+            .collect();
+        let claimer = {
+            let (base, done, caps) = (base.clone(), done.clone(), caps.clone());
+            std::thread::spawn(move || {
+                let mut lat = Vec::new();
+                let mut codes = Vec::new();
+                while !done.load(std::sync::atomic::Ordering::SeqCst) {
+                    let t = Instant::now();
+                    let r = post_json(
+                        &base,
+                        "/api/v1/claim",
+                        &json!({"worker": "probe", "capabilities": caps, "wait_s": 0}),
+                    );
+                    lat.push(t.elapsed().as_secs_f64());
+                    codes.push(r.map(|r| r.0).unwrap_or(0));
+                    std::thread::sleep(Duration::from_millis(50));
+                }
+                (lat, codes)
+            })
+        };
+        let codes: Vec<u16> = submits.into_iter().map(|t| t.join().unwrap_or(0)).collect();
+        done.store(true, std::sync::atomic::Ordering::SeqCst);
+        let (mut lat, claim_codes) = claimer.join().unwrap();
+        lat.sort_by(f64::total_cmp);
+        let p = |q: f64| lat.get(((lat.len() as f64 - 1.0) * q).round() as usize).copied().unwrap_or(f64::NAN);
+        let created = codes.iter().filter(|c| **c == 201).count();
+        let worst = *codes.iter().max().unwrap_or(&0);
+        Ok((
+            worst,
+            format!(
+                "{created} of 20 created (codes {:?}); {} claims: p50 {:.2} s, p99 {:.2} s, max {:.2} s, codes {:?}",
+                codes.iter().collect::<std::collections::BTreeSet<_>>(),
+                lat.len(),
+                p(0.5),
+                p(0.99),
+                lat.last().copied().unwrap_or(f64::NAN),
+                claim_codes.iter().collect::<std::collections::BTreeSet<_>>()
+            ),
+        ))
+    })?;
+    // 200 parallel map reads of a 20,000-collision sweep.
+    attack("200 parallel map reads", &mut || {
+        let reads: Vec<_> = (0..200)
+            .map(|_| {
+                let base = base.clone();
+                std::thread::spawn(move || {
+                    http()
+                        .ok()
+                        .and_then(|h| h.get(format!("{base}/api/v1/sweeps/2/map")).send().ok())
+                        .map_or(0, |r| r.status().as_u16())
+                })
+            })
+            .collect();
+        let codes: Vec<u16> = reads.into_iter().map(|t| t.join().unwrap_or(0)).collect();
+        let mut count = std::collections::BTreeMap::new();
+        for c in &codes {
+            *count.entry(*c).or_insert(0) += 1;
+        }
+        Ok((*codes.iter().max().unwrap_or(&0), format!("answers {count:?}")))
+    })?;
+    let peak = c.peak_rss_mib();
+    let up = c.up();
+    let fives = rows.iter().filter(|r| r["status"].as_u64().is_some_and(|s| s >= 500 && s != 503)).count();
+    drop(c);
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(json!({
+        "attacks": rows,
+        "coordinator_peak_rss_mib": peak,
+        "coordinator_up_at_the_end": up,
+        "answers_500_or_more_but_503": fives,
+        "targets": {"peak_rss_mib_under": 512, "no_500": true, "claim_p99_s_under": 1.0},
+    }))
+}
