@@ -70,10 +70,6 @@ enum Command {
         /// command exits with status 3.
         #[arg(long)]
         energy_tolerance: Option<f64>,
-        /// Refuse a scene of more steps than this (duration ÷ dt): the sweeps' bound, so
-        /// a scene with a tiny dt or a huge duration does not run for ever.
-        #[arg(long, default_value_t = wire::sweep::DEFAULT_MAX_STEPS_PER_COLLISION)]
-        max_steps: u64,
         #[command(flatten)]
         backend: backend::BackendArgs,
     },
@@ -151,8 +147,8 @@ fn main() {
     // rayon's pool, and `bench kernel` measures both.
     kernel::team::dedicate_threads(!matches!(cli.command, Command::Bench { .. }));
     let r = match cli.command {
-        Command::Simulate { scene, out, final_state, threads, energy_tolerance, max_steps, backend } => {
-            simulate::simulate(scene, out, final_state, threads, energy_tolerance, max_steps, backend)
+        Command::Simulate { scene, out, final_state, threads, energy_tolerance, backend } => {
+            simulate::simulate(scene, out, final_state, threads, energy_tolerance, backend)
         }
         Command::Gpus => backend::gpus(),
         Command::Generate(args) => aggregates::generate(args),

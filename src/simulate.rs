@@ -57,7 +57,6 @@ pub fn simulate(
     final_state: Option<PathBuf>,
     threads: Option<usize>,
     energy_tolerance: Option<f64>,
-    max_steps: u64,
     backend: backend::BackendArgs,
 ) -> Result<()> {
     if let Some(t) = energy_tolerance.filter(|t| !wire::accuracy::tolerance_in_range(*t)) {
@@ -69,15 +68,6 @@ pub fn simulate(
     let backend = backend.resolve()?;
     let text = std::fs::read_to_string(&scene_path).with_context(|| format!("reading {}", scene_path.display()))?;
     let scene = Scene::from_json(&text).with_context(|| format!("scene {}", scene_path.display()))?;
-    let steps = scene.duration_s / scene.dt_s;
-    if steps.is_nan() || steps > max_steps as f64 {
-        anyhow::bail!(
-            "scene {}: duration_s {:e} ÷ dt_s {:e} = {steps:.3e} steps, more than --max-steps {max_steps}",
-            scene_path.display(),
-            scene.duration_s,
-            scene.dt_s
-        );
-    }
     let pool = thread_pool(threads)?;
     let result = pool.install(|| -> Result<(SimulateResult, Box<dyn kernel::Engine>)> {
         let mut sim = backend.create(&scene).with_context(|| format!("scene {}", scene_path.display()))?;

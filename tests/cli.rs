@@ -18,26 +18,6 @@ fn tmp(name: &str) -> PathBuf {
     dir.join(name)
 }
 
-/// Issue 28: `simulate` has the sweeps' step bound: a scene whose duration ÷ dt is over
-/// `--max-steps` is refused before it runs, naming the steps.
-#[test]
-fn simulate_refuses_a_scene_over_its_step_bound() {
-    let text = std::fs::read_to_string(root().join("examples/two_monomers_head_on.json")).unwrap();
-    let mut scene: serde_json::Value = serde_json::from_str(&text).unwrap();
-    scene["duration_s"] = serde_json::json!(1.0);
-    let path = tmp("long_scene.json");
-    std::fs::write(&path, scene.to_string()).unwrap();
-    let out = bin().args(["simulate"]).arg(&path).output().unwrap();
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success() && err.contains("more than --max-steps 100000000"), "{err}");
-    let out = bin()
-        .args(["simulate", "--max-steps", "10"])
-        .arg(root().join("examples/two_monomers_head_on.json"))
-        .output()
-        .unwrap();
-    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("--max-steps 10"));
-}
-
 #[test]
 fn simulate_prints_the_result_with_its_ledger() {
     let out = bin().args(["simulate"]).arg(root().join("examples/two_monomers_head_on.json")).output().unwrap();
