@@ -158,6 +158,8 @@ async fn insert_jobs(
     let t = now();
     let mut reused = 0u64;
     let mut sample_ids = std::collections::HashMap::new();
+    // Samples built already (a reused one that succeeded; a new one is queued).
+    let mut built = std::collections::HashSet::new();
     for (key, recipe) in samples {
         let existing: Option<(i64, String)> = sqlx::query_as("SELECT id, state FROM jobs WHERE sample_key = ?")
             .bind(key)
@@ -166,6 +168,9 @@ async fn insert_jobs(
         let id = match existing {
             Some((id, st)) => {
                 reused += 1;
+                if st == "succeeded" {
+                    built.insert(id);
+                }
                 if st == "dead" || st == "cancelled" {
                     sqlx::query(
                         "UPDATE jobs SET state = 'queued', attempts = 0, not_before = 0, error = NULL,
@@ -209,14 +214,6 @@ async fn insert_jobs(
             .execute(&mut *tx)
             .await?;
         sample_ids.insert(key.clone(), id);
-    }
-    // Which samples are built already (asked once, not per collision).
-    let mut built = std::collections::HashSet::new();
-    for id in sample_ids.values() {
-        let st: String = sqlx::query_scalar("SELECT state FROM jobs WHERE id = ?").bind(id).fetch_one(&mut *tx).await?;
-        if st == "succeeded" {
-            built.insert(*id);
-        }
     }
     // The collisions, their dependencies and sweep rows many to a statement (a
     // 20,000-collision sweep held the one writer for 2.6 s with four statements a
@@ -346,7 +343,8 @@ pub(super) async fn refine_in(
         sqlx::query_scalar("SELECT spec FROM sweeps WHERE id = ?").bind(sweep_id).fetch_one(&mut *tx).await?;
     let Ok(spec) = SweepSpec::from_json(&spec_text) else { return Ok(0) };
     let rows = cell_rows(&mut *tx, sweep_id).await?;
-    let next = wire::refine::next_round(&g, &run_cells(&g, &rows), spec.max_runs_per_cell());
+    let run = run_cells(&g, &rows);
+    let next = wire::refine::next_round(&g, &run, spec.max_runs_per_cell());
     let bs = spec.impact_parameter.values("impact_parameter").unwrap_or_default();
     let nb = bs.len().max(1);
     // Within the budget: first the orientations mixed cells wait for, then new cells
@@ -356,7 +354,8 @@ pub(super) async fn refine_in(
     let mut cells = Vec::new();
     let mut n = 0;
     for (id, want) in &next.more {
-        let have = rows.iter().filter(|r| g.cell_at(r.0 as u32, r.1 as usize, r.2 as usize) == *id).count() / nb;
+        // The cell's collisions, counted by `run_cells` (one impact parameter: `nb` is 1).
+        let have = run.iter().find(|l| l.id == *id).map_or(0, |l| l.runs) / nb;
         let more = spec.more_orientations(&g, *id, (have, *want), &bs, &mut samples);
         if more.len() as u64 > room {
             break;
