@@ -272,11 +272,15 @@ fn spec_kind(s: &wire::JobSpec) -> &'static str {
 #[utoipa::path(
     get,
     path = "/api/v1/health",
-    summary = "Liveness and job counts",
+    summary = "Liveness, and the job counts for a caller with a read token (or where reads are open)",
     responses((status = 200, description = "OK", body = Object)),
     extensions(("x-scope" = json!("none")))
 )]
-async fn health(State(st): State<AppState>) -> ApiResult<Json<serde_json::Value>> {
+async fn health(State(st): State<AppState>, headers: HeaderMap) -> ApiResult<Json<serde_json::Value>> {
+    // Liveness is for anyone (a load balancer's probe); what the queue holds is a read.
+    if authorize(&st, &headers, Scope::Read).is_err() {
+        return Ok(Json(json!({"ok": true, "version": env!("CARGO_PKG_VERSION")})));
+    }
     let counts = st.state_counts().await?;
     Ok(Json(json!({"ok": true, "version": env!("CARGO_PKG_VERSION"), "jobs": counts})))
 }
@@ -461,8 +465,9 @@ async fn retry(State(st): State<AppState>, _: Submit, Path(id): Path<i64>) -> Ap
     extensions(("x-scope" = json!("read")))
 )]
 async fn sweep_map(State(st): State<AppState>, _: Read, Path(id): Path<i64>) -> ApiResult<Json<wire::map::Map>> {
-    let (_, grid, rows) = db::sweep_cells(&st.read, id, false).await?.ok_or_else(|| no_sweep(id))?;
-    Ok(Json(map::map_of(id, &grid, &rows)))
+    let cells = db::sweep_cells(&st, id, false).await?.ok_or_else(|| no_sweep(id))?;
+    let (_, grid, rows) = &*cells;
+    Ok(Json(map::map_of(id, grid, rows)))
 }
 
 #[utoipa::path(
@@ -475,8 +480,9 @@ async fn sweep_map(State(st): State<AppState>, _: Read, Path(id): Path<i64>) -> 
     extensions(("x-scope" = json!("read")))
 )]
 async fn results_csv(State(st): State<AppState>, _: Read, Path(id): Path<i64>) -> ApiResult<Response> {
-    let (_, grid, rows) = db::sweep_cells(&st.read, id, true).await?.ok_or_else(|| no_sweep(id))?;
-    Ok(([(header::CONTENT_TYPE, "text/csv; charset=utf-8")], map::results_csv(&grid, &rows)).into_response())
+    let cells = db::sweep_cells(&st, id, true).await?.ok_or_else(|| no_sweep(id))?;
+    let (_, grid, rows) = &*cells;
+    Ok(([(header::CONTENT_TYPE, "text/csv; charset=utf-8")], map::results_csv(grid, rows)).into_response())
 }
 
 #[utoipa::path(
@@ -489,8 +495,9 @@ async fn results_csv(State(st): State<AppState>, _: Read, Path(id): Path<i64>) -
     extensions(("x-scope" = json!("read")))
 )]
 async fn boundaries_csv(State(st): State<AppState>, _: Read, Path(id): Path<i64>) -> ApiResult<Response> {
-    let (_, grid, rows) = db::sweep_cells(&st.read, id, false).await?.ok_or_else(|| no_sweep(id))?;
-    let text = map::boundaries_csv(&map::map_of(id, &grid, &rows));
+    let cells = db::sweep_cells(&st, id, false).await?.ok_or_else(|| no_sweep(id))?;
+    let (_, grid, rows) = &*cells;
+    let text = map::boundaries_csv(&map::map_of(id, grid, rows));
     Ok(([(header::CONTENT_TYPE, "text/csv; charset=utf-8")], text).into_response())
 }
 
@@ -508,9 +515,10 @@ async fn model_json(
     _: Read,
     Path(id): Path<i64>,
 ) -> ApiResult<Json<wire::model::CollisionModel>> {
-    let (name, grid, rows) = db::sweep_cells(&st.read, id, false).await?.ok_or_else(|| no_sweep(id))?;
+    let cells = db::sweep_cells(&st, id, false).await?.ok_or_else(|| no_sweep(id))?;
+    let (name, grid, rows) = &*cells;
     let (spec, material, provenance) = db::sweep_model_inputs(&st.read, id).await?.ok_or_else(|| no_sweep(id))?;
-    Ok(Json(map::model_of(&map::map_of(id, &grid, &rows), &name, &spec, material, provenance)))
+    Ok(Json(map::model_of(&map::map_of(id, grid, rows), name, &spec, material, provenance)))
 }
 
 /// The static page (web/), embedded in the binary: no CDN, nothing fetched elsewhere.
@@ -535,8 +543,9 @@ struct PlotQuery {
 }
 
 async fn rendered(st: &AppState, id: i64, q: &PlotQuery) -> ApiResult<String> {
-    let (name, grid, rows) = db::sweep_cells(&st.read, id, false).await?.ok_or_else(|| no_sweep(id))?;
-    let mut map = map::map_of(id, &grid, &rows);
+    let cells = db::sweep_cells(st, id, false).await?.ok_or_else(|| no_sweep(id))?;
+    let (name, grid, rows) = &*cells;
+    let mut map = map::map_of(id, grid, rows);
     let mut title = format!("sweep {id}: {name}");
     if let Some(def) = q.phi.filter(|d| *d != map.filling_factor_definition) {
         // The same collisions on another φ axis: each column at the mean measured φ of

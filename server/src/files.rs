@@ -58,10 +58,77 @@ pub struct Received {
 }
 
 impl Received {
-    /// Remove the file (a refused upload leaves nothing).
+    /// Remove the file and its stored points (a refused upload leaves nothing).
     pub fn discard(&self) {
         let _ = std::fs::remove_file(&self.path);
+        let _ = std::fs::remove_file(points_beside(&self.path));
     }
+}
+
+/// Where the page's points of a ledger at `path` are kept (`NAME.points`; for a
+/// temporary upload `NAME.points.tmp`, which the retention rule clears like any `.tmp`).
+pub fn points_beside(path: &Path) -> PathBuf {
+    let name = path.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
+    match name.strip_suffix(".tmp") {
+        Some(stem) => path.with_file_name(format!("{stem}.points.tmp")),
+        None => path.with_file_name(format!("{name}.points")),
+    }
+}
+
+/// A ledger longer than this many rows gets at most this many of its rows, evenly
+/// strided, stored beside it at upload (`Thin`), so the page's plot never re-reads a
+/// long ledger (issue 28: a read of `?points=2` re-read a gigabyte).
+pub const STORED_POINTS: usize = 4096;
+
+/// Rows kept evenly strided from the first as they stream past, never more than `cap`
+/// (plus the last row): whenever the kept rows would pass `cap`, the stride doubles and
+/// every other kept row goes. One pass, without knowing the total.
+pub struct Thin {
+    stride: u64,
+    cap: usize,
+    kept: Vec<(u64, Row)>,
+    last: Option<Row>,
+}
+
+impl Thin {
+    pub fn new(cap: usize) -> Thin {
+        Thin { stride: 1, cap: cap.max(2), kept: Vec::new(), last: None }
+    }
+    pub fn push(&mut self, k: u64, row: Row) {
+        if !k.is_multiple_of(self.stride) {
+            self.last = Some(row);
+            return;
+        }
+        self.kept.push((k, row));
+        self.last = None;
+        while self.kept.len() > self.cap {
+            self.stride *= 2;
+            let s = self.stride;
+            // The newest row stays as the last one if the new stride drops it.
+            if let Some((i, row)) = self.kept.pop() {
+                if i.is_multiple_of(s) {
+                    self.kept.push((i, row));
+                } else {
+                    self.last = Some(row);
+                }
+            }
+            self.kept.retain(|(i, _)| i.is_multiple_of(s));
+        }
+    }
+    pub fn finish(self) -> Vec<Row> {
+        self.kept.into_iter().map(|(_, r)| r).chain(self.last).collect()
+    }
+}
+
+/// Rows written as a ledger file (gzip of JSON lines, `wire::ledger`'s format).
+fn write_ledger_rows(path: &Path, rows: &[Row]) -> std::io::Result<()> {
+    use std::io::Write;
+    let mut gz = flate2::write::GzEncoder::new(std::fs::File::create(path)?, flate2::Compression::fast());
+    for row in rows {
+        serde_json::to_writer(&mut gz, row)?;
+        gz.write_all(b"\n")?;
+    }
+    gz.finish()?.sync_all()
 }
 
 /// Stream `body` to `dir/NAME.tmp`, never holding it whole; refuse it past `limit`.
@@ -102,9 +169,17 @@ pub fn validate_artifact(kind: ArtifactKind, path: &Path, bytes: u64) -> Result<
         )
         .map(|_| None)
         .map_err(|e| e.to_string()),
-        ArtifactKind::Ledger => wire::ledger::for_each_row(BufReader::with_capacity(1 << 16, f), |_, _| {})
-            .map(Some)
-            .map_err(|e| e.to_string()),
+        // The row count, and for a long ledger its page points beside it.
+        ArtifactKind::Ledger => {
+            let mut thin = Thin::new(STORED_POINTS);
+            let n = wire::ledger::for_each_row(BufReader::with_capacity(1 << 16, f), |k, row| thin.push(k, row))
+                .map_err(|e| e.to_string())?;
+            if n > STORED_POINTS as u64 {
+                write_ledger_rows(&points_beside(path), &thin.finish())
+                    .map_err(|e| format!("storing the ledger's points: {e}"))?;
+            }
+            Ok(Some(n))
+        }
         ArtifactKind::Frames => {
             wire::frames::Frames::decode(BufReader::with_capacity(1 << 16, f)).map(|_| None).map_err(|e| e.to_string())
         }
@@ -165,7 +240,19 @@ pub fn ledger_points(
     total_rows: Option<u64>,
     points: u64,
 ) -> Result<(u64, Vec<serde_json::Value>), String> {
-    let open = || std::fs::File::open(path).map(|f| BufReader::with_capacity(1 << 16, f)).map_err(|e| e.to_string());
+    let open =
+        |p: &Path| std::fs::File::open(p).map(|f| BufReader::with_capacity(1 << 16, f)).map_err(|e| e.to_string());
+    // A long ledger's points stored at upload serve every request for fewer of them.
+    if let (Some(total), Ok(stored)) = (total_rows.filter(|&n| n > 0), open(&points_beside(path))) {
+        let mut rows = Vec::new();
+        let n = wire::ledger::for_each_row(stored, |_, row| rows.push(row)).map_err(|e| e.to_string())?;
+        if points <= n {
+            let mut d = Downsample::new(n, points);
+            rows.into_iter().enumerate().for_each(|(k, row)| d.push(k as u64, row));
+            return Ok((total, d.finish()));
+        }
+    }
+    let open = || open(path);
     let total = match total_rows {
         Some(n) if n > 0 => n,
         _ => wire::ledger::for_each_row(open()?, |_, _| {}).map_err(|e| e.to_string())?,
@@ -176,40 +263,39 @@ pub fn ledger_points(
 }
 
 /// A ledger as CSV, row by row, handed to `out` in pieces of ~64 kB (`out` returns
-/// false when the reader went away). Columns are the first row's keys (sorted), so every
-/// row has the same columns.
+/// false when the reader went away). Columns are the first row's keys (sorted; the
+/// ledger's own vocabulary, `wire::ledger::COLUMNS`, since every row is validated), so
+/// every row has the same columns; written by the one CSV writer (`csvout`).
 pub struct Csv<F: FnMut(String) -> bool> {
     cols: Option<Vec<String>>,
-    buf: String,
+    w: crate::csvout::CsvOut,
     open: bool,
     out: F,
 }
 
 impl<F: FnMut(String) -> bool> Csv<F> {
     pub fn new(out: F) -> Csv<F> {
-        Csv { cols: None, buf: String::new(), open: true, out }
+        Csv { cols: None, w: crate::csvout::CsvOut::new(), open: true, out }
     }
     pub fn push(&mut self, row: &Row) {
         if !self.open {
             return;
         }
-        let buf = &mut self.buf;
+        let w = &mut self.w;
         let cols = self.cols.get_or_insert_with(|| {
             let c: Vec<String> = row.keys().cloned().collect();
-            buf.push_str(&c.join(","));
-            buf.push('\n');
+            w.row(&c);
             c
         });
-        let vals: Vec<String> = cols.iter().map(|k| row.get(k).map(|v| v.to_string()).unwrap_or_default()).collect();
-        buf.push_str(&vals.join(","));
-        buf.push('\n');
-        if buf.len() > 1 << 16 {
-            self.open = (self.out)(std::mem::take(buf));
+        w.row(cols.iter().map(|k| row.get(k).map(|v| v.to_string()).unwrap_or_default()));
+        if w.written() > 1 << 16 {
+            self.open = (self.out)(w.take());
         }
     }
     pub fn finish(mut self) {
-        if self.open && !self.buf.is_empty() {
-            (self.out)(self.buf);
+        let rest = self.w.take();
+        if self.open && !rest.is_empty() {
+            (self.out)(rest);
         }
     }
 }
@@ -260,7 +346,7 @@ pub fn sweep_files(
                 if age(&e).is_some_and(|a| a > grace_s) && std::fs::remove_file(e.path()).is_ok() {
                     r.temporaries_removed += 1;
                 }
-            } else if !live_artifacts.contains(&name)
+            } else if !live_artifacts.contains(name.strip_suffix(".points").unwrap_or(&name))
                 && age(&e).is_some_and(|a| a > artifact_grace_s)
                 && std::fs::remove_file(e.path()).is_ok()
             {
@@ -269,4 +355,37 @@ pub fn sweep_files(
         }
     }
     r
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn thinning_keeps_evenly_strided_rows_within_the_cap_and_always_the_last() {
+        for n in [1u64, 2, 3, 16, 17, 33, 100, 1000, 4097, 20_011] {
+            let mut t = Thin::new(16);
+            for k in 0..n {
+                let mut row = Row::new();
+                row.insert("step".into(), k.into());
+                t.push(k, row);
+            }
+            let steps: Vec<u64> = t.finish().iter().map(|r| r["step"].as_u64().unwrap()).collect();
+            assert!(steps.len() <= 17, "n = {n}: {} rows", steps.len());
+            assert_eq!((steps[0], *steps.last().unwrap()), (0, n - 1), "n = {n}: {steps:?}");
+            let body = &steps[..steps.len() - 1];
+            let gaps: std::collections::BTreeSet<u64> = body.windows(2).map(|w| w[1] - w[0]).collect();
+            assert!(gaps.len() <= 1, "n = {n}: evenly strided {steps:?}");
+            if n > 32 {
+                assert!(steps.len() >= 8, "n = {n}: at least half the cap kept: {steps:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn points_of_an_upload_and_of_a_stored_ledger_live_beside_them() {
+        let dir = Path::new("/data/artifacts");
+        assert_eq!(points_beside(&dir.join("upload-ab.tmp")), dir.join("upload-ab.points.tmp"));
+        assert_eq!(points_beside(&dir.join("0123abcd")), dir.join("0123abcd.points"));
+    }
 }

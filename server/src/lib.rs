@@ -3,6 +3,8 @@
 //! Only this crate touches the database.
 
 mod api;
+mod coalesce;
+pub mod csvout;
 mod db;
 pub mod figure;
 pub mod files;
@@ -113,6 +115,8 @@ pub struct AppState {
     /// most one submission's insert (20 parallel 20,000-collision submits kept claims
     /// waiting 30 s, then answered 500).
     pub(crate) submit_gate: Arc<tokio::sync::Semaphore>,
+    /// Parallel reads of one sweep's cells share one query (`coalesce`).
+    pub(crate) cells: Arc<coalesce::Coalesce<(i64, bool), db::SweepCells>>,
 }
 
 pub(crate) fn now() -> f64 {
@@ -166,6 +170,7 @@ impl AppState {
             shutdown,
             metrics: Default::default(),
             submit_gate: Arc::new(tokio::sync::Semaphore::new(1)),
+            cells: Arc::default(),
         })
     }
 

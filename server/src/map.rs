@@ -72,8 +72,8 @@ pub fn results_csv(grid: &Value, rows: &[CellRow]) -> String {
     let def = grid["filling_factor_definition"].as_str().unwrap_or("outer");
     // An adaptive sweep's cells are at their own φ and v; a fixed grid's at its axes'.
     let own = |x: Option<f64>| x.filter(|_| grid.get("refine").is_some_and(|r| !r.is_null()));
-    let mut out = String::from(CSV_HEADER);
-    out.push('\n');
+    let mut out = crate::csvout::CsvOut::new();
+    out.row(CSV_HEADER.split(','));
     let num = |v: Option<f64>| v.map(|x| format!("{x}")).unwrap_or_default();
     // A field as JSON text: strings unquoted, null empty, numbers as written.
     let field = |v: &Option<String>| match v.as_deref() {
@@ -82,59 +82,57 @@ pub fn results_csv(grid: &Value, rows: &[CellRow]) -> String {
         Some(t) => t.to_string(),
     };
     for r in rows {
-        let mut line = format!(
-            "{},{},{},{},{},{},{def},{},{},{},{},{},{}",
-            r.job_id,
-            r.phi_index,
-            r.v_index,
-            r.b_index,
-            r.orientation_index,
+        let mut line = vec![
+            r.job_id.to_string(),
+            r.phi_index.to_string(),
+            r.v_index.to_string(),
+            r.b_index.to_string(),
+            r.orientation_index.to_string(),
             num(own(r.filling_factor).or(phis.get(r.phi_index as usize).copied())),
+            def.to_string(),
             num(own(r.velocity_m_s).or(vels.get(r.v_index as usize).copied())),
             num(bs.get(r.b_index as usize).copied()),
-            r.state,
+            r.state.clone(),
             num(r.gamma),
             num(r.gamma2),
             r.outcome.clone().unwrap_or_default(),
-        );
-        for k in 0..CSV_RESULT_FIELDS.len() {
-            line.push(',');
-            line.push_str(&field(r.csv.get(k).unwrap_or(&None)));
-        }
-        out.push_str(&line);
-        out.push('\n');
+        ];
+        line.extend((0..CSV_RESULT_FIELDS.len()).map(|k| field(r.csv.get(k).unwrap_or(&None))));
+        out.row(line);
     }
-    out
+    out.finish()
 }
+
+const BOUNDARIES_HEADER: &str = "phi_index,b_index,filling_factor,filling_factor_definition,impact_parameter,from,to,\
+v_low_m_s,v_star_m_s,v_high_m_s,undecided,inaccurate,max_energy_error_rel,dt_min_s,dt_max_s";
 
 /// The regime boundaries of a map as CSV, one row each.
 pub fn boundaries_csv(map: &Map) -> String {
-    let mut out = String::from(
-        "phi_index,b_index,filling_factor,filling_factor_definition,impact_parameter,from,to,v_low_m_s,v_star_m_s,v_high_m_s,\
-undecided,inaccurate,max_energy_error_rel,dt_min_s,dt_max_s\n",
-    );
+    let mut out = crate::csvout::CsvOut::new();
+    out.row(BOUNDARIES_HEADER.split(','));
     let def = map.filling_factor_definition;
     let num = |v: Option<f64>| v.map(|x| format!("{x}")).unwrap_or_default();
     for b in &map.boundaries {
         let bv = map.impact_parameters.get(b.b_index).copied().unwrap_or(f64::NAN);
-        out.push_str(&format!(
-            "{},{},{},{def},{bv},{},{},{},{},{},{},{},{},{},{}\n",
-            b.phi_index,
-            b.b_index,
-            b.filling_factor,
-            b.from,
-            b.to,
-            b.v_low,
-            b.v_star,
-            b.v_high,
-            b.undecided,
-            b.inaccurate,
+        out.row([
+            b.phi_index.to_string(),
+            b.b_index.to_string(),
+            b.filling_factor.to_string(),
+            def.to_string(),
+            bv.to_string(),
+            b.from.to_string(),
+            b.to.to_string(),
+            b.v_low.to_string(),
+            b.v_star.to_string(),
+            b.v_high.to_string(),
+            b.undecided.to_string(),
+            b.inaccurate.to_string(),
             num(b.max_energy_error_rel),
             num(b.dt_s.map(|d| d[0])),
             num(b.dt_s.map(|d| d[1])),
-        ));
+        ]);
     }
-    out
+    out.finish()
 }
 
 /// A sweep's collision model (`wire::model`): its map, the aggregates of each φ from

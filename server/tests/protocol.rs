@@ -243,6 +243,25 @@ async fn big_results_are_recorded_and_their_ledger_served() {
     assert_eq!(result["ledger_rows"], 0);
     let ledger_hash = result["ledger_artifact"].as_str().unwrap().to_string();
     assert_eq!(c.scalar(&format!("SELECT rows FROM artifacts WHERE hash = '{ledger_hash}'")).await, 10_000);
+    // ... and its page points were stored beside it (at most 4096 of 10,000 rows): a read
+    // of fewer points never opens the ledger itself, which we hide to prove it.
+    let art = c.dir.join("artifacts").join(&ledger_hash);
+    let beside = c.dir.join("artifacts").join(format!("{ledger_hash}.points"));
+    assert!(beside.exists(), "the points stored beside the ledger");
+    let whole = std::fs::read(&art).unwrap();
+    std::fs::write(&art, b"").unwrap();
+    let l = c.get(&format!("/api/v1/jobs/{job}/ledger?points=2000")).await.json();
+    let pts = l["points"].as_array().unwrap();
+    assert_eq!(l["rows"], 10_000);
+    assert!((1000..=2000).contains(&pts.len()), "{} points", pts.len());
+    assert_eq!((pts[0]["step"].as_u64(), pts.last().unwrap()["step"].as_u64()), (Some(0), Some(999_900)));
+    let steps: Vec<u64> = pts.iter().map(|p| p["step"].as_u64().unwrap()).collect();
+    let gaps: std::collections::BTreeSet<u64> = steps.windows(2).map(|w| w[1] - w[0]).collect();
+    assert!(gaps.len() <= 2, "evenly strided (but for the last gap): {gaps:?}");
+    std::fs::write(&art, whole).unwrap();
+    // More points than were stored: the ledger itself is read.
+    let l = c.get(&format!("/api/v1/jobs/{job}/ledger?points=6000")).await.json();
+    assert!(l["points"].as_array().unwrap().len() > 4096, "{}", l["points"].as_array().unwrap().len());
     // Reads never carry ledgers.
     let sweep = c.scalar("SELECT id FROM sweeps").await;
     let map = c.get(&format!("/api/v1/sweeps/{sweep}/map")).await;
@@ -250,6 +269,51 @@ async fn big_results_are_recorded_and_their_ledger_served() {
     let csv = c.get(&format!("/api/v1/sweeps/{sweep}/results.csv")).await.text();
     let row = csv.lines().nth(1).unwrap();
     assert!(row.contains(",max_time,0.3,2,1000000,0.0003,12.5,90,1e-9"), "{row}");
+}
+
+/// Issue 28: the budgets do not refuse what a real collision needs. A 30 µm pair run for
+/// 10⁶ steps with a ledger row every step (the densest record a scene may ask for) has a
+/// 10⁶-row ledger: it is uploaded, validated, counted, its points stored, and served for
+/// the page (from the stored points) and whole as CSV.
+#[tokio::test]
+async fn a_ledger_of_a_million_rows_goes_through() {
+    use std::io::Write;
+    const ROWS: u64 = 1_000_000;
+    let c = coord("million", 600.0).await;
+    let job = collision_ready(&c).await;
+    let cl = c.claim().await.unwrap();
+    let mut gz = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::fast());
+    for k in 0..ROWS {
+        writeln!(
+            gz,
+            "{{\"step\":{k},\"time_s\":{:e},\"e_kin\":{:e},\"e_rot\":0.0,\"u_normal\":1e-17,\"u_roll\":0.0,\"u_slide\":0.0,\
+             \"u_twist\":0.0,\"diss_damping\":{:e},\"diss_contact\":0.0,\"diss_rolling\":0.0,\"diss_sliding\":0.0,\
+             \"diss_twisting\":0.0,\"e_total\":1.1e-15,\"contacts\":3}}",
+            k as f64 * 3e-10,
+            1e-15 / (1.0 + k as f64),
+            1e-21 * k as f64
+        )
+        .unwrap();
+    }
+    let gz = gz.finish().unwrap();
+    let h = sha(&gz);
+    let r = c.put(&format!("/api/v1/artifacts/{h}?kind=ledger"), gz).await;
+    assert_eq!(r.code, 201, "{}", r.text());
+    let mut result = collision_result(0.7, vec![], Some(h.clone()));
+    result["ledger_rows"] = json!(ROWS);
+    let done =
+        c.post(&format!("/api/v1/jobs/{job}/complete"), &json!({"token": cl["lease_token"], "result": result})).await;
+    assert_eq!(done.json()["status"], "recorded", "{}", done.text());
+    assert_eq!(c.scalar(&format!("SELECT rows FROM artifacts WHERE hash = '{h}'")).await, ROWS as i64);
+    let l = c.get(&format!("/api/v1/jobs/{job}/ledger")).await.json();
+    let pts = l["points"].as_array().unwrap();
+    assert_eq!(l["rows"], ROWS);
+    assert!((1000..=2000).contains(&pts.len()), "{} points", pts.len());
+    assert_eq!(pts.last().unwrap()["step"], ROWS - 1, "the last row is kept");
+    let csv = c.get(&format!("/api/v1/jobs/{job}/ledger.csv")).await;
+    assert_eq!(csv.code, 200);
+    let lines = csv.body.iter().filter(|&&b| b == b'\n').count() as u64;
+    assert_eq!(lines, ROWS + 1, "a header and every row");
 }
 
 /// 2. Late results: a lease that lapsed while no one took the job is renewed by the
@@ -478,6 +542,20 @@ async fn other_sites_cannot_submit_claim_or_read_with_a_token_in_the_url() {
     assert_eq!(get("/api/v1/sweeps", Some("wrk")).await.unwrap().status(), 200);
     assert_eq!(get("/api/v1/sweeps", Some("su")).await.unwrap().status(), 401);
     assert_eq!(get("/api/v1/sweeps?access_token=sub", None).await.unwrap().status(), 401);
+    // Issue 28: health is liveness for anyone, but the queue's counts are a read.
+    let health = |auth: Option<&'static str>| {
+        let r = get("/api/v1/health", auth);
+        async move {
+            let r = r.await.unwrap();
+            assert_eq!(r.status(), 200);
+            let bytes = http_body_util::BodyExt::collect(r.into_body()).await.unwrap().to_bytes();
+            serde_json::from_slice::<Value>(&bytes).unwrap()
+        }
+    };
+    let open = health(None).await;
+    assert!(open["ok"] == true && open.get("jobs").is_none(), "no counts without a token: {open}");
+    let read = health(Some("wrk")).await;
+    assert!(read["jobs"].is_object(), "counts with a read token: {read}");
 }
 
 /// 10. A stale attempt's checkpoint never replaces the current one; a checkpoint of the

@@ -431,6 +431,35 @@ impl SweepSpec {
                 });
             }
         }
+        // Every generator needs room for two monomers (the kernel's recipe refuses less).
+        let two_monomers_um = 4.0 * crate::limits::SILICATE_RADIUS_M * 1e6;
+        if a.diameter_um.is_finite() && a.diameter_um > 0.0 && a.diameter_um < two_monomers_um {
+            errs.push(FieldError {
+                field: "aggregate.diameter_um".into(),
+                message: format!(
+                    "{} is smaller than two monomers ({two_monomers_um} µm): nothing to collide; allowed \
+                     [{two_monomers_um}, {MAX_DIAMETER_UM}]",
+                    a.diameter_um
+                ),
+            });
+        }
+        if a.kind == Method::Bam && a.diameter_um >= two_monomers_um && a.diameter_um <= MAX_DIAMETER_UM {
+            // A BAM aggregate is a sphere cut from a grown cluster: it holds φ × (D / 2r)³
+            // monomers (by the outer definition; the others only make the sphere smaller).
+            let full = (a.diameter_um * 1e-6 / (2.0 * crate::limits::SILICATE_RADIUS_M)).powi(3);
+            let min_phi = 2.0 / full;
+            if let Some((k, phi)) = phis.iter().enumerate().find(|(_, p)| **p > 0.0 && **p < min_phi) {
+                errs.push(FieldError {
+                    field: format!("filling_factors[{k}]"),
+                    message: format!(
+                        "{phi} keeps about {:.1} monomer(s) in a {} µm BAM sphere: nothing to collide; allowed \
+                         φ ≥ {min_phi:.4} at this size",
+                        phi * full,
+                        a.diameter_um
+                    ),
+                });
+            }
+        }
         if a.kind == Method::Sc && a.diameter_um.is_finite() && a.diameter_um > 0.0 {
             let def = self.filling_factor_definition;
             let (lo, hi) =
@@ -895,6 +924,31 @@ mod tests {
 
     /// Issue 28, 10: a CPE φ that keeps fewer than two monomers is refused at submission
     /// by name (4 µm at φ 0.05 built none; the job died as a lease expiry).
+    #[test]
+    fn bam_and_every_kind_need_room_for_two_monomers() {
+        let spec = |kind: &str, d: f64, phi: f64| {
+            SweepSpec::from_json(
+                &serde_json::json!({"name": "t", "aggregate": {"kind": kind, "diameter_um": d},
+                    "filling_factors": [phi], "velocities_m_s": [1.0]})
+                .to_string(),
+            )
+            .unwrap()
+            .enumerate()
+        };
+        for kind in ["cpe", "bam", "sc"] {
+            let e = spec(kind, 2.0, 0.3).unwrap_err();
+            assert!(
+                e.iter().any(|e| e.field == "aggregate.diameter_um" && e.message.contains("two monomers")),
+                "{kind}: {e:?}"
+            );
+        }
+        // 3 µm: (3 / 1.2)³ = 15.6 monomer volumes; φ 0.1 keeps 1.6, φ 0.2 keeps 3.1.
+        let e = spec("bam", 3.0, 0.1).unwrap_err();
+        assert!(e[0].field == "filling_factors[0]" && e[0].message.contains("0.128"), "{e:?}");
+        assert!(spec("bam", 3.0, 0.2).is_ok());
+        assert!(spec("bam", 10.0, 0.1).is_ok());
+    }
+
     #[test]
     fn a_cpe_too_sparse_to_keep_two_monomers_is_refused() {
         let spec = |phis: &str| {

@@ -24,6 +24,16 @@ pub(super) async fn store_artifact(
     if !path.exists() {
         std::fs::rename(&file.path, &path).map_err(sqlx::Error::Io)?;
     }
+    // A long ledger's page points, made while it was validated, go with it.
+    let points = crate::files::points_beside(&file.path);
+    if points.exists() {
+        let beside = crate::files::points_beside(&path);
+        if beside.exists() {
+            let _ = std::fs::remove_file(&points);
+        } else {
+            std::fs::rename(&points, &beside).map_err(sqlx::Error::Io)?;
+        }
+    }
     sqlx::query("INSERT OR IGNORE INTO artifacts (hash, bytes, created_at, kind, rows) VALUES (?, ?, ?, ?, ?)")
         .bind(&file.sha256)
         .bind(file.bytes as i64)

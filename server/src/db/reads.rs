@@ -1,6 +1,7 @@
 //! Reads: state counts, a sweep's status and map rows, a job's detail.
 
 use super::*;
+use std::sync::Arc;
 
 pub async fn counts(pool: &SqlitePool, sweep: Option<i64>) -> Result<StateCounts, sqlx::Error> {
     let rows: Vec<(String, i64)> = match sweep {
@@ -205,13 +206,16 @@ pub struct CellRow {
     pub csv: Vec<Option<String>>,
 }
 
-/// A sweep's name, grid (JSON) and collision rows (with the CSV's result fields when `csv`).
-#[allow(clippy::type_complexity)]
-pub async fn sweep_cells(
-    pool: &SqlitePool,
-    id: i64,
-    csv: bool,
-) -> Result<Option<(String, Value, Vec<CellRow>)>, sqlx::Error> {
+/// A sweep's name, grid (JSON) and collision rows.
+pub type SweepCells = (String, Value, Vec<CellRow>);
+
+/// A sweep's cells (with the CSV's result fields when `csv`), the read shared with any
+/// parallel reader of the same (`crate::coalesce`).
+pub async fn sweep_cells(state: &AppState, id: i64, csv: bool) -> Result<Option<Arc<SweepCells>>, sqlx::Error> {
+    state.cells.get((id, csv), || read_sweep_cells(&state.read, id, csv)).await
+}
+
+async fn read_sweep_cells(pool: &SqlitePool, id: i64, csv: bool) -> Result<Option<SweepCells>, sqlx::Error> {
     let row: Option<(String, String)> =
         sqlx::query_as("SELECT name, grid FROM sweeps WHERE id = ?").bind(id).fetch_optional(pool).await?;
     let Some((name, grid)) = row else { return Ok(None) };
