@@ -133,6 +133,16 @@ fn main() {
         std::env::set_var(k, v);
     }
     let cli = Cli::parse();
+    // Rust ignores SIGPIPE, so a write to a closed pipe (`export-model … | head`) panics
+    // with "Broken pipe". The commands that print results die of it quietly instead, as
+    // every Unix tool does; the long-running network ones keep ignoring it (their socket
+    // writes report the error, and they must not die of one client).
+    if !matches!(cli.command, Command::Serve { .. } | Command::Work { .. } | Command::Demo { .. }) {
+        // SAFETY: before any thread is started; restores the default disposition.
+        unsafe {
+            libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+        }
+    }
     // The CPU contact pass's instruction set (kernel::simd): the best this machine has,
     // unless BOUNCEMAP_SIMD names one. Every path gives the same bits.
     if let Ok(name) = std::env::var("BOUNCEMAP_SIMD") {

@@ -40,6 +40,10 @@ pub struct ServeArgs {
     /// Artifacts no job refers to are removed once this old (days).
     #[arg(long, default_value_t = 7.0)]
     pub artifact_retention_days: f64,
+    /// Most space the stored artifacts (ledgers, frames, aggregates) may take together
+    /// (GiB); an upload past it is refused (507) until retention frees room.
+    #[arg(long, default_value_t = 200.0)]
+    pub artifact_quota_gib: f64,
 }
 
 #[derive(Args, Debug)]
@@ -118,6 +122,9 @@ pub fn serve(a: ServeArgs) -> Result<()> {
     if !(a.artifact_retention_days.is_finite() && a.artifact_retention_days >= 0.0) {
         bail!("--artifact-retention-days must be >= 0, got {}", a.artifact_retention_days);
     }
+    if !(a.artifact_quota_gib.is_finite() && a.artifact_quota_gib > 0.0 && a.artifact_quota_gib <= 1e6) {
+        bail!("--artifact-quota-gib must lie in (0, 1e6], got {}", a.artifact_quota_gib);
+    }
     if a.max_attempts < 1 {
         bail!("--max-attempts must be >= 1, got {}", a.max_attempts);
     }
@@ -140,6 +147,7 @@ pub fn serve(a: ServeArgs) -> Result<()> {
         reap_every_s: (a.lease_s / 4.0).clamp(0.1, 5.0),
         public_names: a.public_names,
         artifact_retention_s: a.artifact_retention_days * 86400.0,
+        artifact_quota_bytes: (a.artifact_quota_gib * (1u64 << 30) as f64) as u64,
         ..Default::default()
     };
     runtime()?.block_on(server::serve(cfg))?;
@@ -200,6 +208,18 @@ pub struct Coordinator {
     pub token: Option<String>,
 }
 
+/// A coordinator's answer, with the coordinator named; one that cannot be reached gets
+/// the two ways on: start one, or name the one you meant.
+pub(crate) fn reach<T>(r: std::result::Result<T, worker::Error>, base: &str) -> Result<T> {
+    r.map_err(|e| match e {
+        worker::Error::Transport(_) => anyhow::anyhow!(
+            "coordinator {base} cannot be reached ({e}): start one with `bouncemap serve` (or `bouncemap demo`), \
+             or name yours with --server URL"
+        ),
+        e => anyhow::anyhow!("coordinator {base}: {e}"),
+    })
+}
+
 impl Coordinator {
     /// Its address without a trailing slash, and a client of it.
     pub fn connect(&self) -> Result<(String, worker::Client)> {
@@ -224,7 +244,7 @@ pub fn submit(a: SubmitArgs) -> Result<()> {
     }
     let (base, c) = a.coordinator.connect()?;
     runtime()?.block_on(async {
-        let created = c.submit_sweep(text).await.with_context(|| format!("coordinator {base}"))?;
+        let created = reach(c.submit_sweep(text).await, &base)?;
         println!("{}", serde_json::to_string(&created)?);
         if a.detach {
             return Ok(());
@@ -266,11 +286,11 @@ async fn follow(c: &worker::Client, id: i64) -> Result<()> {
 }
 
 pub fn status(a: StatusArgs) -> Result<()> {
-    let (_, c) = a.coordinator.connect()?;
+    let (base, c) = a.coordinator.connect()?;
     runtime()?.block_on(async {
         let v = match a.id {
-            Some(id) => serde_json::to_value(c.sweep_status(id).await?)?,
-            None => serde_json::to_value(c.sweeps().await?)?,
+            Some(id) => serde_json::to_value(reach(c.sweep_status(id).await, &base)?)?,
+            None => serde_json::to_value(reach(c.sweeps().await, &base)?)?,
         };
         println!("{}", serde_json::to_string_pretty(&v)?);
         Ok(())
@@ -307,7 +327,7 @@ pub struct ExportModelArgs {
 pub fn export_model(a: ExportModelArgs) -> Result<()> {
     let (base, c) = a.coordinator.connect()?;
     let model = runtime()?
-        .block_on(async { c.model(a.id).await.with_context(|| format!("sweep {}'s model from {base}", a.id)) })?;
+        .block_on(async { reach(c.model(a.id).await, &base).with_context(|| format!("sweep {}'s model", a.id)) })?;
     let text = serde_json::to_string_pretty(&model)?;
     wire::model::CollisionModel::from_json(&text)?;
     let open = model.cells.iter().filter(|c| c.n + c.undecided + c.inaccurate < c.of).count();
@@ -345,8 +365,8 @@ pub fn plot(a: PlotArgs) -> Result<()> {
     }
     let (base, c) = a.coordinator.connect()?;
     let (map, status) = runtime()?.block_on(async {
-        let map = c.map(a.id).await.with_context(|| format!("coordinator {base}"))?;
-        let status = c.sweep_status(a.id).await.with_context(|| format!("coordinator {base}"))?;
+        let map = reach(c.map(a.id).await, &base)?;
+        let status = reach(c.sweep_status(a.id).await, &base)?;
         anyhow::Ok((map, status))
     })?;
     let title = format!("sweep {}: {}", a.id, status.name);

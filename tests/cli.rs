@@ -138,6 +138,23 @@ fn generate_inspect_export() {
     let xyz = bin().args(["export", a_s, "--format", "xyz"]).output().unwrap();
     let text = String::from_utf8(xyz.stdout).unwrap();
     assert_eq!(text.lines().next().unwrap().trim(), summary["monomers"].to_string());
+    // Issue 31: `export … | head -c 16` ends quietly (it panicked with "Broken pipe").
+    // A 30 µm aggregate: its export is far more than a pipe holds.
+    let big = tmp("cli-big.agg");
+    let big_s = big.to_str().unwrap();
+    run_ok(&["generate", "cpe", "--diameter-um", "30", "--filling-factor", "0.4", "--seed", "1", "--out", big_s]);
+    let mut child = bin()
+        .args(["export", big_s, "--format", "json"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut first = [0u8; 16];
+    std::io::Read::read_exact(child.stdout.as_mut().unwrap(), &mut first).unwrap();
+    drop(child.stdout.take()); // the reader goes away
+    let out = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!err.contains("panicked") && !err.contains("Broken pipe"), "quiet on a closed pipe: {err}");
     let bam = run_ok(&[
         "generate",
         "bam",
@@ -671,4 +688,23 @@ fn every_simd_path_the_machine_has_gives_the_same_collision() {
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("BOUNCEMAP_SIMD") && err.contains("auto, avx512, avx2, generic, scalar"), "{err}");
+}
+
+/// Issue 31: the first mistakes of a new user get answers that say what to do.
+#[test]
+fn first_mistakes_are_answered_with_what_to_do() {
+    let tiny = root().join("examples/sweeps/tiny.json");
+    let err = run_err(&["submit", tiny.to_str().unwrap(), "--server", "http://127.0.0.1:9", "--detach"]);
+    assert!(
+        err.contains("cannot be reached") && err.contains("bouncemap serve") && err.contains("--server"),
+        "an unreachable server: {err}"
+    );
+    let err = run_err(&["status", "--server", "http://127.0.0.1:9"]);
+    assert!(err.contains("cannot be reached") && err.contains("bouncemap serve"), "{err}");
+    let yaml = tmp("sweep.yaml");
+    std::fs::write(&yaml, "name: t\naggregate:\n  kind: cpe\n").unwrap();
+    let err = run_err(&["submit", yaml.to_str().unwrap()]);
+    assert!(err.contains("sweep.yaml") && err.contains("expected a JSON document"), "a YAML file: {err}");
+    let err = run_err(&["submit", "no-such-sweep.json"]);
+    assert!(err.contains("no-such-sweep.json"), "a missing file names its path: {err}");
 }

@@ -321,14 +321,11 @@ fn check_static_compaction_on(
 /// Static compaction on the GPU backend (issue 18), full size, in every mode: the same
 /// structure tests as on the CPU, and the provenance names the engine. About 5.5 min
 /// per mode on lavapipe (190,000–230,000 steps of a 387-monomer cake):
-/// `BOUNCEMAP_LONG=1`; CI runs the first stage against the CPU's (next test).
+/// `scripts/slow-validations.sh`; CI runs the first stage against the CPU's (next test).
 #[test]
+#[ignore = "slow validation (about 17 minutes on lavapipe): scripts/slow-validations.sh"]
 fn static_compaction_on_the_gpu_meets_the_cpu_structure_tests() {
     use kernel::gpu::Precision;
-    if std::env::var("BOUNCEMAP_LONG").is_err() {
-        eprintln!("skipped: set BOUNCEMAP_LONG=1 (about 17 minutes on lavapipe)");
-        return;
-    }
     let gpu = open_gpu();
     for precision in Precision::ALL.into_iter().filter(|p| gpu.supports(*p)) {
         let t0 = std::time::Instant::now();
@@ -381,7 +378,8 @@ fn static_compaction_on_the_gpu_reports_and_stops_as_on_the_cpu() {
 }
 
 /// Near the upper limit (gyration φ 0.5, φ_core ≈ 0.53) at the smallest useful size;
-/// about a minute. Lower targets: `BOUNCEMAP_LONG=1`, and `bench structure`.
+/// about a minute. Lower targets: `static_compaction_over_the_range` (ignored: slow), and
+/// `bench structure`.
 /// Then the same build stopped in each stage, checkpointed through JSON and resumed
 /// (issue 18: a pre-empted build resumes instead of starting over): it gives the bytes
 /// of the one never stopped, and resumes where it stopped (its step count goes on).
@@ -442,11 +440,8 @@ fn static_compaction_by_the_outer_radius_hits_the_outer_filling_factor() {
 }
 
 #[test]
+#[ignore = "slow validation (about 4 minutes): scripts/slow-validations.sh"]
 fn static_compaction_over_the_range() {
-    if std::env::var("BOUNCEMAP_LONG").is_err() {
-        eprintln!("skipped: set BOUNCEMAP_LONG=1 (about 4 minutes)");
-        return;
-    }
     for phi in [0.35, 0.45, 0.55] {
         check_static_compaction(6.0, phi, GYRATION);
     }

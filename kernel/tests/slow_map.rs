@@ -1,4 +1,5 @@
-//! Slow validation (set BOUNCEMAP_SLOW=1): a 3 φ × 3 v map of 10 µm CPE collisions,
+//! Slow validation (`cargo test --release -p kernel --test slow_map -- --ignored`, or
+//! `scripts/slow-validations.sh`): a 3 φ × 3 v map of 10 µm CPE collisions,
 //! checked against the paper's qualitative findings: sticking for porous aggregates at
 //! low speed, bouncing for compact ones at low speed, fragmentation at 10 m/s.
 
@@ -8,11 +9,8 @@ use kernel::collision::{self, CollisionSpec, Outcome, StopRule, Thresholds};
 use kernel::Material;
 
 #[test]
+#[ignore = "slow validation (about a minute in release): scripts/slow-validations.sh"]
 fn small_cpe_map_matches_the_paper_qualitatively() {
-    if std::env::var("BOUNCEMAP_SLOW").is_err() {
-        eprintln!("slow validation not run: set BOUNCEMAP_SLOW=1");
-        return;
-    }
     let m = Material::silicate();
     let (r, d) = (m.radius_m, equilibrium_distance(&m));
     let mut table = Vec::new();

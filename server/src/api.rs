@@ -835,7 +835,26 @@ async fn put_artifact(
     }
     let kind = ArtifactKind::parse(q.kind.as_deref()).map_err(|m| err(StatusCode::BAD_REQUEST, m))?;
     let dir = st.cfg.data_dir.join("artifacts");
-    let got = files::receive(body, &dir, MAX_FILE_BYTES as u64).await?;
+    // The stored artifacts' quota: an upload may take only the room that is left.
+    let quota = st.cfg.artifact_quota_bytes;
+    let used = db::artifact_bytes(&st.read).await?;
+    let room = quota.saturating_sub(used);
+    let over_quota = || {
+        err(
+            StatusCode::INSUFFICIENT_STORAGE,
+            format!(
+                "artifacts: the stored artifacts take {used} bytes of the quota of {quota} (serve \
+                 --artifact-quota-gib), so an upload may have at most {room}; retention frees unreferenced ones"
+            ),
+        )
+    };
+    if room == 0 {
+        return Err(over_quota());
+    }
+    let got = match files::receive(body, &dir, room.min(MAX_FILE_BYTES as u64)).await {
+        Err(files::UploadError::TooLarge(_)) if room < MAX_FILE_BYTES as u64 => return Err(over_quota()),
+        r => r?,
+    };
     if got.sha256 != hash {
         got.discard();
         return Err(err(StatusCode::BAD_REQUEST, format!("artifact {hash}: the body hashes to {}", got.sha256)));

@@ -53,6 +53,10 @@ pub struct Config {
     pub artifact_retention_s: f64,
     /// Checkpoint files no job names and unfinished uploads are removed once this old (s).
     pub orphan_grace_s: f64,
+    /// Most bytes the stored artifacts may take together (`--artifact-quota-gib`): an
+    /// upload past it is refused with 507 until retention frees room (unreferenced
+    /// uploads had no bound but the disk).
+    pub artifact_quota_bytes: u64,
 }
 
 impl Default for Config {
@@ -70,6 +74,7 @@ impl Default for Config {
             public_names: Vec::new(),
             artifact_retention_s: 7.0 * 86400.0,
             orphan_grace_s: 3600.0,
+            artifact_quota_bytes: 200 << 30,
         }
     }
 }

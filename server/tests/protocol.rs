@@ -316,6 +316,23 @@ async fn a_ledger_of_a_million_rows_goes_through() {
     assert_eq!(lines, ROWS + 1, "a header and every row");
 }
 
+/// Issue 28: the stored artifacts have a quota; an upload past it is refused (507, which
+/// a worker retries later) and stores nothing.
+#[tokio::test]
+async fn uploads_past_the_artifact_quota_are_refused() {
+    let (a, b) = (aggregate_file(3), aggregate_file(4));
+    let dir = std::env::temp_dir().join(format!("bouncemap-proto-quota-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let cfg = Config { data_dir: dir.clone(), artifact_quota_bytes: a.len() as u64 + 10, ..Default::default() };
+    let state = AppState::open(cfg).await.unwrap();
+    let c = Coord { state: state.clone(), app: server::router(state), dir };
+    assert_eq!(c.put(&format!("/api/v1/artifacts/{}", sha(&a)), a.clone()).await.code, 201);
+    let r = c.put(&format!("/api/v1/artifacts/{}", sha(&b)), b).await;
+    assert!(r.code == 507 && r.text().contains("quota") && r.text().contains("at most 10"), "{} {}", r.code, r.text());
+    assert_eq!(c.scalar("SELECT COUNT(*) FROM artifacts").await, 1, "nothing more stored");
+    assert_eq!(c.files_in("artifacts"), 1, "no file left behind");
+}
+
 /// 2. Late results: a lease that lapsed while no one took the job is renewed by the
 /// next heartbeat; a result from a lapsed attempt is accepted while the job has not
 /// succeeded (the re-attempt hears "stop"); after another success it is superseded.

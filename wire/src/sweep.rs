@@ -306,7 +306,16 @@ impl SweepSpec {
         let r: Result<SweepSpec, _> = serde_path_to_error::deserialize(de);
         r.map_err(|e| {
             let path = e.path().to_string();
-            FieldError { field: if path == "." { "(spec)".into() } else { path }, message: e.into_inner().to_string() }
+            let inner = e.into_inner();
+            // Not JSON at all (a YAML or TOML file): say what is expected, not only where
+            // the parser stopped ("expected ident at line 1 column 2").
+            let message = match inner.classify() {
+                serde_json::error::Category::Syntax | serde_json::error::Category::Eof => {
+                    format!("expected a JSON document ({inner}); a sweep spec is JSON, see examples/sweeps/")
+                }
+                _ => inner.to_string(),
+            };
+            FieldError { field: if path == "." { "(spec)".into() } else { path }, message }
         })
     }
 
@@ -375,17 +384,34 @@ impl SweepSpec {
                     Vec::new()
                 }
                 Ok(v) => {
-                    for (k, x) in v.iter().enumerate() {
-                        let ok_lo = if lo_open { *x > lo } else { *x >= lo };
-                        let ok_hi = if hi_open { *x < hi } else { *x <= hi };
-                        if !(ok_lo && ok_hi) {
-                            let (l, h) = (if lo_open { "(" } else { "[" }, if hi_open { ")" } else { "]" });
-                            errs.push(FieldError {
-                                field: format!("{field}[{k}]"),
-                                message: format!("{x} is outside the allowed range {l}{lo}, {hi}{h}"),
-                            });
-                            break;
-                        }
+                    // Every value out of range at once (the first few by name, then a count).
+                    const SHOWN: usize = 5;
+                    let (l, h) = (if lo_open { "(" } else { "[" }, if hi_open { ")" } else { "]" });
+                    let bad: Vec<(usize, f64)> = v
+                        .iter()
+                        .copied()
+                        .enumerate()
+                        .filter(|(_, x)| {
+                            let ok_lo = if lo_open { *x > lo } else { *x >= lo };
+                            let ok_hi = if hi_open { *x < hi } else { *x <= hi };
+                            !(ok_lo && ok_hi)
+                        })
+                        .collect();
+                    for (k, x) in bad.iter().take(SHOWN) {
+                        errs.push(FieldError {
+                            field: format!("{field}[{k}]"),
+                            message: format!("{x} is outside the allowed range {l}{lo}, {hi}{h}"),
+                        });
+                    }
+                    if bad.len() > SHOWN {
+                        errs.push(FieldError {
+                            field: field.to_string(),
+                            message: format!(
+                                "and {} more of its {} values are outside {l}{lo}, {hi}{h}",
+                                bad.len() - SHOWN,
+                                v.len()
+                            ),
+                        });
                     }
                     v
                 }
@@ -924,6 +950,38 @@ mod tests {
 
     /// Issue 28, 10: a CPE φ that keeps fewer than two monomers is refused at submission
     /// by name (4 µm at φ 0.05 built none; the job died as a lease expiry).
+    #[test]
+    fn every_value_out_of_range_is_named_at_once() {
+        let spec = SweepSpec::from_json(
+            &serde_json::json!({"name": "t", "aggregate": {"kind": "cpe", "diameter_um": 10},
+                "filling_factors": [0.3, 0.9, 0.4, -1.0],
+                "velocities_m_s": [0.5, -2, 1e9, 0, -1, -3, -4, -5, 1.0]})
+            .to_string(),
+        )
+        .unwrap();
+        let e = spec.enumerate().unwrap_err();
+        let fields: Vec<&str> = e.iter().map(|e| e.field.as_str()).collect();
+        for f in
+            ["filling_factors[1]", "filling_factors[3]", "velocities_m_s[1]", "velocities_m_s[5]", "velocities_m_s"]
+        {
+            assert!(fields.contains(&f), "{f} in {fields:?}");
+        }
+        assert!(!fields.contains(&"velocities_m_s[6]"), "the first five by name, then a count");
+        let more = e.iter().find(|e| e.field == "velocities_m_s").unwrap();
+        assert!(more.message.contains("and 2 more of its 9 values"), "{more}");
+    }
+
+    #[test]
+    fn a_file_that_is_not_json_says_json_is_expected() {
+        let e = SweepSpec::from_json("name: t\naggregate:\n  kind: cpe\n").unwrap_err();
+        assert!(e.message.starts_with("expected a JSON document"), "{e}");
+        let e = SweepSpec::from_json("{\"name\": \"t\"").unwrap_err();
+        assert!(e.message.starts_with("expected a JSON document"), "cut short: {e}");
+        // A JSON document of the wrong shape still names its field.
+        let e = SweepSpec::from_json("{\"name\": 3}").unwrap_err();
+        assert!(e.field == "name" && !e.message.contains("JSON document"), "{e}");
+    }
+
     #[test]
     fn bam_and_every_kind_need_room_for_two_monomers() {
         let spec = |kind: &str, d: f64, phi: f64| {

@@ -9,7 +9,7 @@
 mod client;
 mod exec;
 
-pub use client::Client;
+pub use client::{Client, Error};
 pub use exec::{execute, Artifact, Control, Inputs, JobEnd, JobError};
 
 use anyhow::{Context, Result};

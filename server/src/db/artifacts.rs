@@ -65,6 +65,12 @@ pub async fn stage_artifact(
     Ok(crate::files::Received { path: tmp, sha256: hash, bytes: n, rows })
 }
 
+/// The bytes the stored artifacts take together (the quota's measure).
+pub async fn artifact_bytes(pool: &SqlitePool) -> Result<u64, sqlx::Error> {
+    let n: Option<i64> = sqlx::query_scalar("SELECT SUM(bytes) FROM artifacts").fetch_one(pool).await?;
+    Ok(n.unwrap_or(0).max(0) as u64)
+}
+
 /// Where a finished collision's ledger is.
 pub enum LedgerSource {
     Artifact {
