@@ -433,10 +433,17 @@ pub fn demo(a: DemoArgs) -> Result<()> {
         println!("bouncemap demo: the map fills in at {base}/#sweep={id}");
         println!("  (one local CPU worker; {} collisions; Ctrl-C stops)", created.collision_jobs);
         follow(&c, id).await?;
-        println!("done: {base}/#sweep={id}  (map: {base}/api/v1/sweeps/{id}/map.png)");
         if a.exit_when_done {
+            // The server stops with this command: say where the results stay, not URLs
+            // that answer no more.
+            println!(
+                "done: sweep {id}; the coordinator stops now and its results stay in {dir}. To look at them: \
+                 `bouncemap serve --data-dir {dir}`, then {base}/#sweep={id}",
+                dir = a.data_dir.display()
+            );
             return Ok(());
         }
+        println!("done: {base}/#sweep={id}  (map: {base}/api/v1/sweeps/{id}/map.png)");
         println!("serving the page until Ctrl-C");
         let _ = serving.await;
         working.abort();

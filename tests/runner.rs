@@ -942,6 +942,10 @@ fn the_demo_runs_its_sweep_to_the_end() {
     assert_eq!(last["collisions_done"], 48);
     assert_eq!(last["counts"]["dead"], 0);
     assert!(stderr.contains("48/48 collisions"), "a progress line: {stderr}");
+    // Issue 31: it says where the results stay and how to serve them again, not the URLs
+    // of a server that has just stopped.
+    let done = stdout.lines().find(|l| l.starts_with("done:")).unwrap_or_default();
+    assert!(done.contains("bouncemap serve --data-dir") && !done.contains("map.png"), "{done}");
     assert!(t0.elapsed() < Duration::from_secs(600), "within 10 minutes: {:?}", t0.elapsed());
 }
 
