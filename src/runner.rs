@@ -97,6 +97,9 @@ pub struct SubmitArgs {
 pub struct StatusArgs {
     /// A sweep id (default: all sweeps).
     pub id: Option<i64>,
+    /// The coordinator's JSON as it is (for scripts) instead of a table.
+    #[arg(long)]
+    pub json: bool,
     #[command(flatten)]
     pub coordinator: crate::runner::Coordinator,
 }
@@ -288,13 +291,94 @@ async fn follow(c: &worker::Client, id: i64) -> Result<()> {
 pub fn status(a: StatusArgs) -> Result<()> {
     let (base, c) = a.coordinator.connect()?;
     runtime()?.block_on(async {
-        let v = match a.id {
-            Some(id) => serde_json::to_value(reach(c.sweep_status(id).await, &base)?)?,
-            None => serde_json::to_value(reach(c.sweeps().await, &base)?)?,
+        let sweeps = match a.id {
+            Some(id) => vec![reach(c.sweep_status(id).await, &base)?],
+            None => reach(c.sweeps().await, &base)?,
         };
-        println!("{}", serde_json::to_string_pretty(&v)?);
+        if a.json {
+            let v = match a.id {
+                Some(_) => serde_json::to_value(&sweeps[0])?,
+                None => serde_json::to_value(&sweeps)?,
+            };
+            println!("{}", serde_json::to_string_pretty(&v)?);
+        } else {
+            print!("{}", status_table(&sweeps));
+        }
         Ok(())
     })
+}
+
+/// Sweeps as a table for a person: collisions and the aggregate jobs they need apart,
+/// the collisions that are no outcome (undecided, inaccurate), failures, and an ETA.
+pub(crate) fn status_table(sweeps: &[wire::SweepStatus]) -> String {
+    if sweeps.is_empty() {
+        return "no sweeps yet (submit one: bouncemap submit SWEEP.json)\n".into();
+    }
+    let mut rows = vec![[
+        "id".to_string(),
+        "name".into(),
+        "collisions".into(),
+        "undecided".into(),
+        "inaccurate".into(),
+        "aggregates".into(),
+        "dead".into(),
+        "state".into(),
+        "eta".into(),
+    ]];
+    for s in sweeps {
+        let n = &s.counts;
+        let jobs = n.waiting + n.queued + n.leased + n.succeeded + n.failed + n.dead + n.cancelled;
+        let aggregates = jobs.saturating_sub(s.collisions_total);
+        // Aggregate jobs done: every succeeded job that is not a done collision.
+        let aggregates_done = n.succeeded.saturating_sub(s.collisions_done);
+        let state = if s.cancelled {
+            "cancelled"
+        } else if s.finished {
+            "finished"
+        } else if n.leased > 0 {
+            "running"
+        } else {
+            "queued"
+        };
+        let eta = match s.eta_s {
+            _ if s.finished || s.cancelled => "-".to_string(),
+            Some(t) if t >= 3600.0 => format!("{:.1}h", t / 3600.0),
+            Some(t) if t >= 60.0 => format!("{:.0}min", t / 60.0),
+            Some(t) => format!("{t:.0}s"),
+            None => "?".into(),
+        };
+        // Whitespace in a name would shift the columns: shown as `_`.
+        let name: String = s.name.chars().take(32).map(|c| if c.is_whitespace() { '_' } else { c }).collect();
+        rows.push([
+            s.id.to_string(),
+            name,
+            format!("{}/{}", s.collisions_done, s.collisions_total),
+            s.collisions_undecided.to_string(),
+            s.collisions_inaccurate.to_string(),
+            format!("{aggregates_done}/{aggregates}"),
+            n.dead.to_string(),
+            state.into(),
+            eta,
+        ]);
+    }
+    let widths: Vec<usize> = (0..9).map(|k| rows.iter().map(|r| r[k].chars().count()).max().unwrap_or(0)).collect();
+    let mut out = String::new();
+    for r in &rows {
+        let cells: Vec<String> = r
+            .iter()
+            .zip(&widths)
+            .enumerate()
+            // Text left-aligned, numbers right-aligned.
+            .map(|(k, (c, w))| if k == 1 || k == 7 { format!("{c:<w$}") } else { format!("{c:>w$}") })
+            .collect();
+        out.push_str(cells.join("  ").trim_end());
+        out.push('\n');
+    }
+    out.push_str(
+        "(collisions done/total; undecided and inaccurate ones are done but drawn as no outcome. aggregates: \
+         the jobs that build them, done/total. --json for scripts)\n",
+    );
+    out
 }
 
 #[derive(Args, Debug)]

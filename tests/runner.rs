@@ -684,7 +684,16 @@ fn status_prints_a_sweep() {
     let d = dir("status");
     let s = server(&d, "127.0.0.1:0", &[]);
     let id = submit(&s.base, &tiny());
+    // Issue 31: a table for a person, collisions and aggregate jobs apart.
     let out = bin().args(["status", &id.to_string(), "--server", &s.base]).output().unwrap();
+    assert!(out.status.success());
+    let table = String::from_utf8_lossy(&out.stdout);
+    let head: Vec<&str> = table.lines().next().unwrap().split_whitespace().collect();
+    assert_eq!(&head[..4], &["id", "name", "collisions", "undecided"], "{table}");
+    let row: Vec<&str> = table.lines().nth(1).unwrap().split_whitespace().collect();
+    assert!(row.contains(&"queued"), "{table}");
+    assert_eq!(row.iter().filter(|c| **c == "0/4").count(), 2, "0 of 4 collisions, 0 of 4 aggregate jobs: {table}");
+    let out = bin().args(["status", &id.to_string(), "--json", "--server", &s.base]).output().unwrap();
     assert!(out.status.success());
     let v: Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["collisions_total"], 4);
