@@ -1,0 +1,381 @@
+//! Collisions of two aggregates (docs/physics.md §10, paper §4): set-up, the stop rule,
+//! fragments and the outcome.
+
+use crate::aggregate::{components, Aggregate};
+use crate::backend::Backend;
+use crate::engine::Engine;
+use crate::frames::FrameLog;
+use crate::ledger::LedgerRow;
+use crate::math::{Quat, V3};
+use crate::rng::Rng;
+use crate::scene::{ContactSpec, InitialContacts, Scene};
+use crate::KernelError;
+use serde::{Deserialize, Serialize};
+
+pub use wire::accuracy::{Attempt, StepPlan};
+pub use wire::{CollisionStop, Orientation, Outcome};
+
+mod report;
+mod runner;
+pub use report::*;
+pub use runner::*;
+
+/// The gap between the closest monomers at the start, in monomer radii: every
+/// collision's set-up (`collide`, the worker, `reproduce` and the benches).
+pub const DEFAULT_GAP_R: f64 = 0.1;
+/// A ledger row every this many steps, the default of every collision (its
+/// conservation error is measured at these rows).
+pub const DEFAULT_RECORD_EVERY_STEPS: u64 = 100;
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct CollisionSpec {
+    pub velocity_m_s: f64,
+    pub impact_parameter: f64,
+    pub orientation: Orientation,
+    pub seed: u64,
+    /// Gap between the closest monomers at the start, in monomer radii.
+    pub gap_r: f64,
+}
+
+/// The outcome thresholds of §10 (configurable, defaults of the paper).
+#[derive(Clone, Copy, Debug, Serialize, Deserialize)]
+pub struct Thresholds {
+    /// sticking if γ > this
+    pub sticking_gamma: f64,
+    /// bouncing if γ₂ > this and γ + γ₂ > `bouncing_sum`
+    pub bouncing_gamma2: f64,
+    pub bouncing_sum: f64,
+}
+
+impl Default for Thresholds {
+    fn default() -> Self {
+        Thresholds { sticking_gamma: 0.6, bouncing_gamma2: 0.2, bouncing_sum: 0.95 }
+    }
+}
+
+/// The stop rule's settings (§10).
+#[derive(Clone, Copy, Debug, Serialize, Deserialize)]
+pub struct StopRule {
+    /// Check every this many steps.
+    pub check_every_steps: u64,
+    /// Settled sticking: one body holds more than the sticking γ, and the dissipated
+    /// energy changed by less than `settle_fraction` of the impact energy over the last
+    /// `settle_window_steps`.
+    pub settle_window_steps: u64,
+    pub settle_fraction: f64,
+    pub max_time_s: f64,
+}
+
+impl StopRule {
+    /// The defaults: check every 200 steps; settled when the dissipation changed by less
+    /// than 1e-3 of the impact energy over 5000 steps (1.5 µs at the default dt).
+    pub fn with_max_time(max_time_s: f64) -> StopRule {
+        StopRule { check_every_steps: 200, settle_window_steps: 5000, settle_fraction: 1e-3, max_time_s }
+    }
+}
+
+impl CollisionSpec {
+    /// Head-on, aligned, seed 1, a gap of 0.1 r.
+    pub fn head_on(velocity_m_s: f64) -> CollisionSpec {
+        CollisionSpec {
+            velocity_m_s,
+            impact_parameter: 0.0,
+            orientation: Orientation::Aligned,
+            seed: 1,
+            gap_r: DEFAULT_GAP_R,
+        }
+    }
+}
+
+/// A prepared collision: the scene, which monomers came from the projectile.
+pub struct Prepared {
+    pub scene: Scene,
+    pub velocity_m_s: f64,
+    pub projectile_monomers: usize,
+    /// Sum of the outer radii (m).
+    pub radii_sum_m: f64,
+}
+
+impl Prepared {
+    /// The default maximum time, 4 (R1 + R2)/v + 2 µs: time to cross twice over and ring.
+    pub fn default_max_time_s(&self) -> f64 {
+        4.0 * self.radii_sum_m / self.velocity_m_s + 2e-6
+    }
+
+    /// The kinetic energy of the two bodies at the start, ½ m Σ|v|², with the monomer
+    /// mass of the scene's own material (not the built-in silicate's: another material
+    /// has another mass). NaN if the scene's material is invalid (the run refuses it).
+    pub fn impact_energy_j(&self) -> f64 {
+        let Ok(material) = self.scene.material.resolve() else { return f64::NAN };
+        let m = crate::material::Derived::new(&material, self.scene.twist_modulus).mass;
+        // The centre-of-mass velocities of `prepare`, in the same arithmetic.
+        let (na, nb) = (self.projectile_monomers, self.scene.particles.positions_m.len() - self.projectile_monomers);
+        let v = self.velocity_m_s;
+        let (va, vb) = (v * nb as f64 / (na + nb) as f64, -v * na as f64 / (na + nb) as f64);
+        0.5 * m * (na as f64 * va * va + nb as f64 * vb * vb)
+    }
+}
+
+fn random_rotation(rng: &mut Rng) -> Quat {
+    // Shoemake's uniform random unit quaternion.
+    let (u1, u2, u3) = (rng.uniform(), rng.uniform(), rng.uniform());
+    let (a, b) = ((1.0 - u1).sqrt(), u1.sqrt());
+    let tau = 2.0 * std::f64::consts::PI;
+    Quat {
+        w: a * libm::sin(tau * u2),
+        x: a * libm::cos(tau * u2),
+        y: b * libm::sin(tau * u3),
+        z: b * libm::cos(tau * u3),
+    }
+    .normalized()
+}
+
+/// Centred (and rotated) positions of an aggregate.
+fn placed(agg: &Aggregate, q: Quat) -> Vec<V3> {
+    let c = agg.center_of_mass();
+    agg.positions.iter().map(|p| q.rotate(*p - c)).collect()
+}
+
+/// Set up a collision: each aggregate centred and oriented, the projectile on the −x
+/// side at the smallest separation at which no monomers touch plus a gap, offset along
+/// y by b (R1 + R2), both moving along x in the centre-of-mass frame with relative
+/// speed v (v1 = v N2/(N1+N2)).
+pub fn prepare(projectile: &Aggregate, target: &Aggregate, spec: &CollisionSpec) -> Result<Prepared, KernelError> {
+    if !(spec.velocity_m_s.is_finite() && spec.velocity_m_s > 0.0) {
+        return Err(KernelError::invalid("velocity_m_s", format!("must be > 0, got {}", spec.velocity_m_s)));
+    }
+    if !(0.0..1.0).contains(&spec.impact_parameter) {
+        return Err(KernelError::invalid(
+            "impact_parameter",
+            format!("must lie in [0, 1), got {}", spec.impact_parameter),
+        ));
+    }
+    if projectile.is_empty() || target.is_empty() {
+        return Err(KernelError::invalid("aggregate", "empty aggregate"));
+    }
+    let r = projectile.monomer_radius_m;
+    if (target.monomer_radius_m - r).abs() > 1e-12 * r {
+        return Err(KernelError::invalid("aggregate", "projectile and target have different monomer radii"));
+    }
+    let mut rng = Rng::new(spec.seed);
+    let (qa, qb) = match spec.orientation {
+        Orientation::Aligned => (Quat::IDENTITY, Quat::IDENTITY),
+        Orientation::Random => (random_rotation(&mut rng), random_rotation(&mut rng)),
+    };
+    let a = placed(projectile, qa);
+    let b = placed(target, qb);
+    let (ra, rb) = (projectile.structure().outer_radius_m, target.structure().outer_radius_m);
+    let offset_y = spec.impact_parameter * (ra + rb);
+    // Smallest shift s of A along −x with no pair closer than 2r: for each pair whose
+    // lateral distance ρ < 2r, s ≥ x_a − x_b + √(4r² − ρ²).
+    let reach = 2.0 * r;
+    let cell = reach;
+    let mut grid: std::collections::HashMap<(i64, i64), Vec<u32>> = std::collections::HashMap::new();
+    for (k, p) in b.iter().enumerate() {
+        grid.entry(((p.y / cell).floor() as i64, (p.z / cell).floor() as i64)).or_default().push(k as u32);
+    }
+    let mut shift;
+    let mut need: f64 = f64::NEG_INFINITY;
+    for pa in &a {
+        let (y, z) = (pa.y + offset_y, pa.z);
+        let (cy, cz) = ((y / cell).floor() as i64, (z / cell).floor() as i64);
+        for dy in -1..=1 {
+            for dz in -1..=1 {
+                if let Some(list) = grid.get(&(cy + dy, cz + dz)) {
+                    for &k in list {
+                        let pb = b[k as usize];
+                        let rho2 = (y - pb.y).powi(2) + (z - pb.z).powi(2);
+                        if rho2 < reach * reach {
+                            need = need.max(pa.x - pb.x + (reach * reach - rho2).sqrt());
+                        }
+                    }
+                }
+            }
+        }
+    }
+    // No pair overlaps laterally: they miss each other; start them apart anyway.
+    shift = if need.is_finite() { need } else { ra + rb };
+    shift += spec.gap_r * r;
+    let (na, nb) = (a.len(), b.len());
+    let v = spec.velocity_m_s;
+    let (va, vb) = (v * nb as f64 / (na + nb) as f64, -v * na as f64 / (na + nb) as f64);
+    let mut scene = Scene::new(Default::default(), 0.0);
+    let mut pos = Vec::with_capacity(na + nb);
+    let mut vel = Vec::with_capacity(na + nb);
+    for p in &a {
+        pos.push([p.x - shift, p.y + offset_y, p.z]);
+        vel.push([va, 0.0, 0.0]);
+    }
+    for p in &b {
+        pos.push(p.to_array());
+        vel.push([vb, 0.0, 0.0]);
+    }
+    // Orientation quaternions carry the rotation, so the contact pointers (fresh, along
+    // n_c) are consistent whatever the frame.
+    let mut contacts: Vec<ContactSpec> = Vec::new();
+    for (agg, base) in [(projectile, 0usize), (target, na)] {
+        for &(i, j) in &agg.contacts {
+            contacts.push(ContactSpec {
+                i: base + i as usize,
+                j: base + j as usize,
+                n1: None,
+                n2: None,
+                twist_rad: 0.0,
+                delta_prev_m: None,
+                normal_prev: None,
+                y_prev: None,
+            });
+        }
+    }
+    scene.particles.positions_m = pos;
+    scene.particles.velocities_m_s = vel;
+    scene.initial_contacts = InitialContacts::List(contacts);
+    scene.name = Some(format!("collision at {v} m/s, b = {}", spec.impact_parameter));
+    Ok(Prepared { scene, velocity_m_s: v, projectile_monomers: na, radii_sum_m: ra + rb })
+}
+
+/// A fragment: a connected component of the contact graph.
+#[derive(Clone, Debug, Serialize)]
+pub struct Fragment {
+    pub monomers: usize,
+    pub velocity_m_s: [f64; 3],
+    pub center_m: [f64; 3],
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct Analysis {
+    pub gamma: f64,
+    pub gamma2: f64,
+    pub outcome: Outcome,
+    pub fragment_count: usize,
+    /// The largest fragments first (at most 10 listed).
+    pub fragments: Vec<Fragment>,
+    /// |v_1 − v_2| of the two largest fragments over the impact speed, where two bodies
+    /// separate (the second holds more than the bouncing γ₂); absent otherwise.
+    pub restitution: Option<f64>,
+    pub coordination_number: f64,
+}
+
+/// Fragments, γ, γ₂ and the outcome of a state (§10).
+pub fn analyse(pos: &[V3], vel: &[V3], contacts: &[(usize, usize)], impact_speed: f64, t: &Thresholds) -> Analysis {
+    let n = pos.len();
+    let set = FragmentSet::of(pos, vel, contacts);
+    let count = set.count;
+    let mut frags: Vec<Fragment> = (0..count)
+        .map(|f| Fragment {
+            monomers: set.monomers[f],
+            velocity_m_s: set.velocity[f].to_array(),
+            center_m: set.center[f].to_array(),
+        })
+        .collect();
+    frags.sort_by(|a, b| b.monomers.cmp(&a.monomers).then(a.center_m[0].total_cmp(&b.center_m[0])));
+    let gamma = frags[0].monomers as f64 / n as f64;
+    let gamma2 = frags.get(1).map(|f| f.monomers as f64 / n as f64).unwrap_or(0.0);
+    let outcome = if gamma > t.sticking_gamma {
+        Outcome::Sticking
+    } else if gamma2 > t.bouncing_gamma2 && gamma + gamma2 > t.bouncing_sum {
+        Outcome::Bouncing
+    } else {
+        Outcome::Fragmentation
+    };
+    // Defined where two bodies separate: the second-largest piece holds more than the
+    // bouncing γ₂ (a debris cluster flying off a stuck body is not a rebound).
+    let restitution = (frags.len() >= 2 && gamma2 > t.bouncing_gamma2).then(|| {
+        let dv = V3::from_array(frags[0].velocity_m_s) - V3::from_array(frags[1].velocity_m_s);
+        dv.norm() / impact_speed
+    });
+    Analysis {
+        gamma,
+        gamma2,
+        outcome,
+        fragment_count: count,
+        restitution,
+        coordination_number: 2.0 * contacts.len() as f64 / n as f64,
+        fragments: frags.into_iter().take(10).collect(),
+    }
+}
+
+/// Whether the fragments are done interacting: no two monomers of different
+/// fragments within 2r (+ δ_c margin), and every pair of the larger fragments moving
+/// apart.
+fn separated(pos: &[V3], set: &FragmentSet, reach: f64) -> bool {
+    let n = pos.len();
+    let (label, count) = (&set.label, set.count);
+    if count < 2 {
+        return false;
+    }
+    let cell = reach;
+    let mut grid: std::collections::HashMap<(i64, i64, i64), Vec<u32>> = std::collections::HashMap::new();
+    let key = |p: V3| ((p.x / cell).floor() as i64, (p.y / cell).floor() as i64, (p.z / cell).floor() as i64);
+    for (k, p) in pos.iter().enumerate() {
+        grid.entry(key(*p)).or_default().push(k as u32);
+    }
+    for (i, p) in pos.iter().enumerate() {
+        let (cx, cy, cz) = key(*p);
+        for dx in -1..=1 {
+            for dy in -1..=1 {
+                for dz in -1..=1 {
+                    if let Some(list) = grid.get(&(cx + dx, cy + dy, cz + dz)) {
+                        for &j in list {
+                            let j = j as usize;
+                            if label[j] != label[i] && (pos[j] - *p).norm2() < reach * reach {
+                                return false;
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+    // Moving apart for good: every pair of fragments recedes, or the closest approach of
+    // their centres on straight lines exceeds their radii plus the reach.
+    let (x, v) = (&set.center, &set.velocity);
+    let mut radius = vec![0.0f64; count];
+    for k in 0..n {
+        let f = label[k];
+        radius[f] = radius[f].max((pos[k] - x[f]).norm());
+    }
+    for a in 0..count {
+        for b in a + 1..count {
+            let (dx, dv) = (x[a] - x[b], v[a] - v[b]);
+            if dx.dot(dv) >= 0.0 {
+                // Receding, and no monomers within reach now: they only get further apart.
+                continue;
+            }
+            let t = -dx.dot(dv) / dv.norm2();
+            if (dx + dv * t).norm() <= radius[a] + radius[b] + reach {
+                return false;
+            }
+        }
+    }
+    true
+}
+
+/// The connected components of the contact graph with their sizes and centre-of-mass
+/// positions and velocities.
+struct FragmentSet {
+    label: Vec<usize>,
+    count: usize,
+    monomers: Vec<usize>,
+    center: Vec<V3>,
+    velocity: Vec<V3>,
+}
+
+impl FragmentSet {
+    fn of(pos: &[V3], vel: &[V3], contacts: &[(usize, usize)]) -> FragmentSet {
+        let pairs: Vec<(u32, u32)> = contacts.iter().map(|&(i, j)| (i as u32, j as u32)).collect();
+        let (label, count) = components(pos.len(), &pairs);
+        let (mut monomers, mut center, mut velocity) =
+            (vec![0usize; count], vec![V3::ZERO; count], vec![V3::ZERO; count]);
+        for (k, &f) in label.iter().enumerate() {
+            monomers[f] += 1;
+            center[f] += pos[k];
+            velocity[f] += vel[k];
+        }
+        for f in 0..count {
+            center[f] = center[f] / monomers[f] as f64;
+            velocity[f] = velocity[f] / monomers[f] as f64;
+        }
+        FragmentSet { label, count, monomers, center, velocity }
+    }
+}

@@ -1,0 +1,200 @@
+//! What a finished collision reports: the run, its provenance, the report (and the wire
+//! result it converts into).
+
+use super::*;
+
+#[derive(Clone, Debug, Serialize)]
+pub struct CollisionRun {
+    /// A ledger row every this many steps (and at both ends).
+    pub record_every_steps: u64,
+    /// The maximum time the run ended under: the stop rule's, or further where an
+    /// undecided run was continued (`CollisionRunner::extend_undecided`).
+    pub max_time_s: f64,
+    /// The run was continued past its first maximum time.
+    pub extended: bool,
+    pub stop_reason: CollisionStop,
+    pub steps: u64,
+    pub simulated_time_s: f64,
+    pub touched_at_s: Option<f64>,
+    pub ledger: Vec<LedgerRow>,
+    pub analysis: Analysis,
+    pub coordination_number_before: f64,
+    /// The frames kept (`CollisionRunner::keep_frames`); absent when none were asked for.
+    #[serde(skip)]
+    pub frames: Option<wire::frames::Frames>,
+}
+
+/// A collision's progress at a step boundary: everything a resumed run needs besides
+/// the prepared collision (which is rebuilt from the same aggregates and spec).
+/// Everything that determined a collision's result, as every result records it (the
+/// CLI's `collide` and the worker's collision jobs; the worker adds who ran it and the
+/// aggregates' artifact hashes).
+#[derive(Clone, Debug, Serialize)]
+pub struct Provenance {
+    pub code_version: &'static str,
+    /// The git commit the kernel was built from, and whether the tree differed from it
+    /// then (`true`, `false` or `unknown`).
+    pub commit: &'static str,
+    pub tree_modified: &'static str,
+    /// Backend, precision, adapter and driver.
+    #[serde(flatten)]
+    pub engine: crate::engine::EngineInfo,
+    pub dt_s: f64,
+    pub material: crate::Material,
+    pub model: crate::model::Model,
+    pub projectile: crate::aggregate::Provenance,
+    pub target: crate::aggregate::Provenance,
+    /// The recipes the aggregates were built from, where they were (`with_recipes`):
+    /// what `bouncemap reproduce` rebuilds them from.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub projectile_recipe: Option<wire::Recipe>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub target_recipe: Option<wire::Recipe>,
+    /// SHA-256 of the aggregates' files (`aggregate::format`), hex.
+    pub projectile_sha256: String,
+    pub target_sha256: String,
+    pub collision: CollisionSpec,
+    pub stop_rule: StopRule,
+    pub thresholds: Thresholds,
+    /// The ledger's cadence (its conservation error depends on it); set by `Report::new`.
+    pub record_every_steps: u64,
+    /// The energy tolerance the run was judged by (`Report::new`; `reproduce` judges
+    /// its re-run by the same), and whether `dt_s` was fixed by the user or chosen by
+    /// the step plan.
+    pub energy_tolerance: f64,
+    pub dt_fixed: bool,
+    pub threads: usize,
+}
+
+impl Provenance {
+    /// The provenance of a run on `sim` of these aggregates under these rules.
+    pub fn of(
+        sim: &dyn Engine,
+        projectile: &crate::aggregate::Aggregate,
+        target: &crate::aggregate::Aggregate,
+        collision: &CollisionSpec,
+        stop_rule: &StopRule,
+        thresholds: &Thresholds,
+        threads: usize,
+    ) -> Provenance {
+        Provenance {
+            code_version: env!("CARGO_PKG_VERSION"),
+            commit: env!("BOUNCEMAP_COMMIT"),
+            tree_modified: env!("BOUNCEMAP_TREE_MODIFIED"),
+            engine: sim.info(),
+            dt_s: sim.dt(),
+            material: sim.material().clone(),
+            model: *sim.model(),
+            projectile: projectile.provenance.clone(),
+            target: target.provenance.clone(),
+            projectile_recipe: None,
+            target_recipe: None,
+            projectile_sha256: sha256_hex(&crate::aggregate::format::to_bytes(projectile)),
+            target_sha256: sha256_hex(&crate::aggregate::format::to_bytes(target)),
+            collision: collision.clone(),
+            stop_rule: *stop_rule,
+            thresholds: *thresholds,
+            record_every_steps: 0,
+            energy_tolerance: wire::accuracy::DEFAULT_ENERGY_TOLERANCE,
+            dt_fixed: false,
+            threads,
+        }
+    }
+}
+
+pub use wire::sha256_hex;
+
+impl Provenance {
+    /// The recipes the two aggregates were built from.
+    pub fn with_recipes(mut self, projectile: Option<wire::Recipe>, target: Option<wire::Recipe>) -> Provenance {
+        self.projectile_recipe = projectile;
+        self.target_recipe = target;
+        self
+    }
+}
+
+/// What a finished collision reports (§10), the same for `bouncemap collide` and the
+/// worker's result (which sends the ledger as an artifact and adds who ran it).
+#[derive(Clone, Debug, Serialize)]
+pub struct Report {
+    pub gamma: f64,
+    pub gamma2: f64,
+    /// The verdict (`wire::accuracy::verdict`): the classifier's outcome when the run
+    /// decided it within the tolerance, else `undecided` or `inaccurate`.
+    pub outcome: Outcome,
+    /// The classifier's outcome of the end state, whatever the verdict.
+    pub provisional_outcome: Outcome,
+    /// The recorded run's time step and the tolerance it was judged by.
+    pub dt_s: f64,
+    pub energy_tolerance: f64,
+    /// Earlier runs at larger steps whose error missed the tolerance.
+    pub rejected_attempts: Vec<Attempt>,
+    pub fragments: usize,
+    /// The largest fragments first (at most 10).
+    pub fragment_list: Vec<Fragment>,
+    pub restitution: Option<f64>,
+    pub coordination_number_before: f64,
+    pub coordination_number_after: f64,
+    pub stop_reason: CollisionStop,
+    pub simulated_time_s: f64,
+    pub max_time_s: f64,
+    pub touched_at_s: Option<f64>,
+    pub steps: u64,
+    pub monomers: usize,
+    pub impact_energy_j: f64,
+    /// The ledger's conservation error (`ledger::energy_error_rel`).
+    pub energy_error_rel: f64,
+    /// SHA-256 of the final state (`Engine::final_state`'s particles, contacts, their
+    /// layout and time, as JSON): equal bits, equal hash.
+    pub final_state_sha256: String,
+    pub provenance: Provenance,
+}
+
+impl Report {
+    /// The report of a finished run of `prep` on `sim` with this provenance, judged by
+    /// the attempts' plan (the run is the last of `attempts`).
+    pub fn new(
+        run: &CollisionRun,
+        prep: &Prepared,
+        sim: &mut dyn Engine,
+        mut provenance: Provenance,
+        attempts: &Attempts,
+    ) -> Result<Report, KernelError> {
+        provenance.record_every_steps = run.record_every_steps;
+        // An extended run's maximum time is the one it ran to (`reproduce` runs to it).
+        provenance.stop_rule.max_time_s = run.max_time_s;
+        provenance.energy_tolerance = attempts.plan.tolerance;
+        provenance.dt_fixed = attempts.plan.fixed_dt_s.is_some();
+        let energy_error_rel = crate::ledger::energy_error_rel(&run.ledger);
+        let s = sim.final_state(&prep.scene)?;
+        // The state alone (particles, contacts and their layout, time), not the settings
+        // the template carries.
+        let state = serde_json::to_string(&(&s.particles, &s.initial_contacts, &s.contact_layout, s.start_time_s))
+            .expect("a state serialises");
+        let a = &run.analysis;
+        Ok(Report {
+            gamma: a.gamma,
+            gamma2: a.gamma2,
+            outcome: wire::accuracy::verdict(a.outcome, run.stop_reason, energy_error_rel, attempts.plan.tolerance),
+            provisional_outcome: a.outcome,
+            dt_s: sim.dt(),
+            energy_tolerance: attempts.plan.tolerance,
+            rejected_attempts: attempts.rejected.clone(),
+            fragments: a.fragment_count,
+            fragment_list: a.fragments.clone(),
+            restitution: a.restitution,
+            coordination_number_before: run.coordination_number_before,
+            coordination_number_after: a.coordination_number,
+            stop_reason: run.stop_reason,
+            simulated_time_s: run.simulated_time_s,
+            max_time_s: run.max_time_s,
+            touched_at_s: run.touched_at_s,
+            steps: run.steps,
+            monomers: prep.scene.particles.positions_m.len(),
+            impact_energy_j: prep.impact_energy_j(),
+            energy_error_rel,
+            final_state_sha256: sha256_hex(state.as_bytes()),
+            provenance,
+        })
+    }
+}
