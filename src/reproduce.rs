@@ -47,23 +47,6 @@ pub struct ReproduceArgs {
     pub max_steps: u64,
 }
 
-/// The fields compared, in the order a difference is reported.
-const FIELDS: [&str; 13] = [
-    "outcome",
-    "provisional_outcome",
-    "dt_s",
-    "stop_reason",
-    "steps",
-    "gamma",
-    "gamma2",
-    "fragments",
-    "restitution",
-    "simulated_time_s",
-    "impact_energy_j",
-    "energy_error_rel",
-    "final_state_sha256",
-];
-
 fn recorded(a: &ReproduceArgs) -> Result<Value> {
     let v: Value = match (&a.result, a.job) {
         (Some(path), _) => {
@@ -167,7 +150,8 @@ pub fn reproduce(a: ReproduceArgs) -> Result<()> {
     let now = serde_json::to_value(collision::Report::new(&run, &prep, sim.as_mut(), provenance, &attempts)?)?;
     let comparison = info.backend != was_backend || info.precision != was_precision;
     let mut differences = Vec::new();
-    for k in FIELDS {
+    // The fields compared, in the order a difference is reported (`wire::result_fields`).
+    for k in wire::result_fields::reproduced() {
         let (was, is) = (&rec[k], &now[k]);
         if was.is_null() && matches!(k, "final_state_sha256" | "provisional_outcome" | "dt_s") {
             continue; // results from before these were recorded

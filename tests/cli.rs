@@ -496,6 +496,12 @@ fn reproduce_says_identical_reports_a_hash_mismatch_and_compares_across_backends
         .output()
         .unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    // Every field reproduce compares is in collide's report (a missing one would compare
+    // null with null and pass unseen).
+    let recorded: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&result).unwrap()).unwrap();
+    for k in wire::result_fields::reproduced() {
+        assert!(!recorded[k].is_null() || k == "restitution", "collide's report lacks {k}: {recorded}");
+    }
     let same = run_ok(&["reproduce", result.to_str().unwrap()]);
     assert_eq!(same["identical"], true, "{same}");
     assert_eq!(same["verdict"], "identical");

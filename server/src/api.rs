@@ -1,7 +1,7 @@
 //! The HTTP API (`/api/v1/…`): routes, bearer-token scopes, errors as JSON.
 
 use crate::db::{self, Completed, Refused};
-use crate::files::{self, ArtifactKind, UploadError};
+use crate::files::{self, UploadError};
 use crate::map;
 use crate::AppState;
 use axum::body::{Body, Bytes};
@@ -248,25 +248,18 @@ async fn timed(
 )]
 async fn metrics(State(st): State<AppState>, _: Read) -> ApiResult<Response> {
     let c = st.state_counts().await?;
-    let states = [
-        ("waiting", c.waiting),
-        ("queued", c.queued),
-        ("leased", c.leased),
-        ("succeeded", c.succeeded),
-        ("failed", c.failed),
-        ("dead", c.dead),
-        ("cancelled", c.cancelled),
-    ];
+    let states: Vec<(&str, u64)> = c.all().into_iter().map(|(s, n)| (s.name(), n)).collect();
     let text = st.metrics.render(&states);
     Ok(([(header::CONTENT_TYPE, "text/plain; version=0.0.4; charset=utf-8")], text).into_response())
 }
 
 fn spec_kind(s: &wire::JobSpec) -> &'static str {
     match s {
-        wire::JobSpec::Aggregate { .. } => "aggregate",
-        wire::JobSpec::Collision(_) => "collision",
-        wire::JobSpec::Noop => "noop",
+        wire::JobSpec::Aggregate { .. } => wire::JobKind::Aggregate,
+        wire::JobSpec::Collision(_) => wire::JobKind::Collision,
+        wire::JobSpec::Noop => wire::JobKind::Noop,
     }
+    .name()
 }
 
 #[utoipa::path(
@@ -704,7 +697,7 @@ async fn heartbeat(
     summary = "Report the result (idempotent for the same token and result); any attempt of the job may report, also after its lease lapsed: `recorded` if the job had not succeeded since, `superseded` (with a reason) if another attempt succeeded first or the job was cancelled, `already_recorded` for a repeat with the same bytes",
     params(("id" = i64, Path, description = "the id")),
     request_body = wire::Complete,
-    responses((status = 200, description = "OK", body = Object), (status = 409, description = "not an attempt of this job", body = wire::ErrorBody)),
+    responses((status = 200, description = "recorded, already recorded or superseded", body = wire::CompleteReply), (status = 409, description = "not an attempt of this job", body = wire::ErrorBody)),
     security(("bearer" = [])),
     extensions(("x-scope" = json!("worker")))
 )]
@@ -713,7 +706,7 @@ async fn complete(
     _: Worker,
     Path(id): Path<i64>,
     body: Bytes,
-) -> ApiResult<Json<serde_json::Value>> {
+) -> ApiResult<Json<wire::CompleteReply>> {
     let mut c: wire::Complete = parse_json(&body)?;
     // An inline ledger moves into an artifact: the stored result keeps the scalars. It
     // is staged beside and stored only if the result is recorded.
@@ -741,7 +734,7 @@ async fn complete(
     if let Some(s) = &staged {
         s.discard(); // renamed into place when recorded; a leftover otherwise
     }
-    let status = match done? {
+    let (status, reason) = match done? {
         Completed::Recorded => {
             let (kind, wall) = match &c.result {
                 wire::JobResult::Aggregate { summary, .. } => ("aggregate", summary["generation_time_s"].as_f64()),
@@ -749,14 +742,12 @@ async fn complete(
                 wire::JobResult::Noop => ("noop", None),
             };
             st.metrics.completed(kind, wall);
-            "recorded"
+            (wire::CompleteStatus::Recorded, None)
         }
-        Completed::AlreadyRecorded => "already_recorded",
-        Completed::Superseded(ref why) => {
-            return Ok(Json(json!({"job_id": id, "status": "superseded", "reason": why})));
-        }
+        Completed::AlreadyRecorded => (wire::CompleteStatus::AlreadyRecorded, None),
+        Completed::Superseded(why) => (wire::CompleteStatus::Superseded, Some(why)),
     };
-    Ok(Json(json!({"job_id": id, "status": status})))
+    Ok(Json(wire::CompleteReply { job_id: id, status, reason }))
 }
 
 #[utoipa::path(
@@ -765,7 +756,7 @@ async fn complete(
     summary = "Report a failure: retried with backoff, dead after max attempts",
     params(("id" = i64, Path, description = "the id")),
     request_body = wire::Fail,
-    responses((status = 200, description = "OK", body = Object), (status = 409, description = "the token no longer holds the lease", body = wire::ErrorBody)),
+    responses((status = 200, description = "the job's state now", body = wire::FailReply), (status = 409, description = "the token no longer holds the lease", body = wire::ErrorBody)),
     security(("bearer" = [])),
     extensions(("x-scope" = json!("worker")))
 )]
@@ -774,10 +765,10 @@ async fn fail(
     _: Worker,
     Path(id): Path<i64>,
     body: Bytes,
-) -> ApiResult<Json<serde_json::Value>> {
+) -> ApiResult<Json<wire::FailReply>> {
     let f: wire::Fail = parse_json(&body)?;
     let state = db::fail(&st, id, &f).await?;
-    Ok(Json(json!({"job_id": id, "state": state})))
+    Ok(Json(wire::FailReply { job_id: id, state }))
 }
 
 #[utoipa::path(
@@ -833,7 +824,7 @@ async fn put_artifact(
     if !valid_hash(&hash) {
         return Err(err(StatusCode::BAD_REQUEST, "artifact hash: 64 lowercase hex digits (SHA-256)"));
     }
-    let kind = ArtifactKind::parse(q.kind.as_deref()).map_err(|m| err(StatusCode::BAD_REQUEST, m))?;
+    let kind = files::artifact_kind(q.kind.as_deref()).map_err(|m| err(StatusCode::BAD_REQUEST, m))?;
     let dir = st.cfg.data_dir.join("artifacts");
     // The stored artifacts' quota: an upload may take only the room that is left.
     let quota = st.cfg.artifact_quota_bytes;

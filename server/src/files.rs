@@ -8,33 +8,12 @@ use std::io::{BufReader, Read};
 use std::path::{Path, PathBuf};
 use tokio::io::AsyncWriteExt;
 
-/// What an artifact is; each kind has its own validator.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub enum ArtifactKind {
-    /// The aggregate file format (`wire::aggfile`).
-    Aggregate,
-    /// A collision's ledger (`wire::ledger`: gzip of JSON lines).
-    Ledger,
-    /// A collision's frames (`wire::frames`: gzip of JSON).
-    Frames,
-}
+pub use wire::ArtifactKind;
 
-impl ArtifactKind {
-    pub fn parse(s: Option<&str>) -> Result<ArtifactKind, String> {
-        match s.unwrap_or("aggregate") {
-            "aggregate" => Ok(ArtifactKind::Aggregate),
-            "ledger" => Ok(ArtifactKind::Ledger),
-            "frames" => Ok(ArtifactKind::Frames),
-            k => Err(format!("kind: must be aggregate, ledger or frames, got {k:?}")),
-        }
-    }
-    pub fn name(self) -> &'static str {
-        match self {
-            ArtifactKind::Aggregate => "aggregate",
-            ArtifactKind::Ledger => "ledger",
-            ArtifactKind::Frames => "frames",
-        }
-    }
+/// An upload's `kind` parameter (an aggregate when absent); each kind has its own
+/// validator.
+pub fn artifact_kind(s: Option<&str>) -> Result<ArtifactKind, String> {
+    s.unwrap_or("aggregate").parse().map_err(|e| format!("kind: {e}"))
 }
 
 /// Why an upload was refused.

@@ -43,27 +43,17 @@ pub(crate) fn map_of(sweep_id: i64, grid: &Value, rows: &[CellRow]) -> Map {
     map
 }
 
-const CSV_HEADER: &str =
-    "job_id,phi_index,v_index,b_index,orientation_index,filling_factor,filling_factor_definition,velocity_m_s,\
-impact_parameter,state,gamma,gamma2,outcome,stop_reason,restitution,fragments,steps,simulated_time_s,\
-wall_time_s,monomers,energy_error_rel,provisional_outcome,dt_s,energy_tolerance";
+/// The cell's own columns, before the result's (`csv_result_fields`).
+const CSV_CELL_COLUMNS: &str = "job_id,phi_index,v_index,b_index,orientation_index,filling_factor,\
+filling_factor_definition,velocity_m_s,impact_parameter,state,gamma,gamma2,outcome";
 
-/// The result fields of the CSV, after the cell's own columns: `outcome` is the verdict
-/// (`undecided` or `inaccurate` where the run cannot vouch for one), and
-/// `provisional_outcome` the classifier's outcome of its end state.
-pub(crate) const CSV_RESULT_FIELDS: [&str; 11] = [
-    "stop_reason",
-    "restitution",
-    "fragments",
-    "steps",
-    "simulated_time_s",
-    "wall_time_s",
-    "monomers",
-    "energy_error_rel",
-    "provisional_outcome",
-    "dt_s",
-    "energy_tolerance",
-];
+/// The result fields of the CSV, after the cell's own columns (`wire::result_fields`,
+/// the one list of a result's fields): `outcome` is the verdict (`undecided` or
+/// `inaccurate` where the run cannot vouch for one), and `provisional_outcome` the
+/// classifier's outcome of its end state.
+pub(crate) fn csv_result_fields() -> Vec<&'static str> {
+    wire::result_fields::csv_columns().collect()
+}
 
 pub fn results_csv(grid: &Value, rows: &[CellRow]) -> String {
     let phis = axis(grid, "filling_factors");
@@ -73,7 +63,7 @@ pub fn results_csv(grid: &Value, rows: &[CellRow]) -> String {
     // An adaptive sweep's cells are at their own φ and v; a fixed grid's at its axes'.
     let own = |x: Option<f64>| x.filter(|_| grid.get("refine").is_some_and(|r| !r.is_null()));
     let mut out = crate::csvout::CsvOut::new();
-    out.row(CSV_HEADER.split(','));
+    out.row(CSV_CELL_COLUMNS.split(',').chain(csv_result_fields()));
     let num = |v: Option<f64>| v.map(|x| format!("{x}")).unwrap_or_default();
     // A field as JSON text: strings unquoted, null empty, numbers as written.
     let field = |v: &Option<String>| match v.as_deref() {
@@ -81,6 +71,7 @@ pub fn results_csv(grid: &Value, rows: &[CellRow]) -> String {
         Some(t) if t.starts_with('"') => serde_json::from_str::<String>(t).unwrap_or_default(),
         Some(t) => t.to_string(),
     };
+    let n = csv_result_fields().len();
     for r in rows {
         let mut line = vec![
             r.job_id.to_string(),
@@ -97,7 +88,7 @@ pub fn results_csv(grid: &Value, rows: &[CellRow]) -> String {
             num(r.gamma2),
             r.outcome.clone().unwrap_or_default(),
         ];
-        line.extend((0..CSV_RESULT_FIELDS.len()).map(|k| field(r.csv.get(k).unwrap_or(&None))));
+        line.extend((0..n).map(|k| field(r.csv.get(k).unwrap_or(&None))));
         out.row(line);
     }
     out.finish()
@@ -156,4 +147,20 @@ pub fn model_of(map: &Map, name: &str, spec: &str, material: Value, provenance: 
         }
     }
     CollisionModel::new(map, name, samples, material, provenance)
+}
+
+#[cfg(test)]
+mod tests {
+    /// The results CSV's header as released (its result columns now come from
+    /// `wire::result_fields`): a reader of an older file reads a new one.
+    #[test]
+    fn the_results_header_is_the_released_one() {
+        let csv = super::results_csv(&serde_json::json!({}), &[]);
+        assert_eq!(
+            csv,
+            "job_id,phi_index,v_index,b_index,orientation_index,filling_factor,filling_factor_definition,\
+velocity_m_s,impact_parameter,state,gamma,gamma2,outcome,stop_reason,restitution,fragments,steps,\
+simulated_time_s,wall_time_s,monomers,energy_error_rel,provisional_outcome,dt_s,energy_tolerance\n"
+        );
+    }
 }

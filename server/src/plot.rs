@@ -9,7 +9,7 @@
 use crate::figure::{esc, Axis, Panel, Scale, Svg, Ticks};
 use std::fmt::Write;
 use wire::map::Map;
-use wire::JobState;
+use wire::{JobState, Majority};
 
 const PANEL_W: f64 = 300.0;
 const PANEL_H: f64 = 300.0;
@@ -47,7 +47,7 @@ struct Shown {
     state: JobState,
     gamma: Option<f64>,
     gamma2: Option<f64>,
-    outcome: Option<&'static str>,
+    outcome: Option<Majority>,
     /// Average cells: how many orientations gave each outcome ("2 sticking, 1 bouncing").
     counts: Option<String>,
     /// Average cells whose orientations gave more than one outcome.
@@ -174,7 +174,7 @@ pub fn map_svg(map: &Map, title: &str, interactive: bool) -> String {
                     state: c.state,
                     gamma: c.gamma,
                     gamma2: c.gamma2,
-                    outcome: c.outcome.map(|o| o.name()),
+                    outcome: c.outcome,
                     counts: (!c.outcomes.is_empty()).then(|| {
                         let parts: Vec<String> = c
                             .outcomes
@@ -215,7 +215,7 @@ pub fn map_svg(map: &Map, title: &str, interactive: bool) -> String {
                     state: c.state,
                     gamma: c.gamma,
                     gamma2: c.gamma2,
-                    outcome: c.outcome.map(|o| o.name()),
+                    outcome: c.outcome.map(Majority::from),
                     counts: None,
                     disagree: false,
                     moments: None,
@@ -242,24 +242,31 @@ pub fn map_svg(map: &Map, title: &str, interactive: bool) -> String {
             let (phi, v) = (c.at.0.unwrap_or(phis[i]), c.at.1.unwrap_or(vels[j]));
             let (cx0, cx1) = (px(xe[i]), px(xe[i1]));
             let (cy0, cy1) = (py(ye[j1]), py(ye[j]));
-            let state = c.state.name();
             let (gamma, gamma2) = (c.gamma, c.gamma2);
-            let outcome = c.outcome.unwrap_or("");
-            let (fill, stroke, dash) = match (state, gamma) {
+            // A finished collision's drawn outcome; none for a job not finished.
+            let done = if c.state == JobState::Succeeded { c.outcome } else { None };
+            let (fill, stroke, dash) = match (c.state, done, gamma) {
                 // No decided orientation: drawn apart from every outcome (and from
                 // each other) in colour and in grey.
-                ("succeeded", _) if outcome == "undecided" => (UNDECIDED_FILL.to_string(), "#ffffff", ""),
-                ("succeeded", _) if outcome == "inaccurate" => (INACCURATE_FILL.to_string(), "#ffffff", ""),
-                ("succeeded", Some(g)) => (gamma_colour(g), "#ffffff", ""),
-                ("leased", _) => ("#d9d9d9".to_string(), "#2b6cb0", r#" stroke-dasharray="4 2""#),
-                ("failed", _) => ("#f2f2f2".to_string(), "#c53030", r#" stroke-dasharray="2 2""#),
-                ("dead", _) => ("#ffffff".to_string(), "#c53030", ""),
-                ("cancelled", _) => ("#ffffff".to_string(), "#a0a0a0", ""),
-                ("waiting", _) => ("#f4f4f4".to_string(), "#ffffff", ""),
-                _ => ("#e8e8e8".to_string(), "#ffffff", ""),
+                (JobState::Succeeded, Some(Majority::Undecided), _) => (UNDECIDED_FILL.to_string(), "#ffffff", ""),
+                (JobState::Succeeded, Some(Majority::Inaccurate), _) => (INACCURATE_FILL.to_string(), "#ffffff", ""),
+                (JobState::Succeeded, _, Some(g)) => (gamma_colour(g), "#ffffff", ""),
+                (JobState::Succeeded, _, None) => ("#e8e8e8".to_string(), "#ffffff", ""),
+                (JobState::Leased, ..) => ("#d9d9d9".to_string(), "#2b6cb0", r#" stroke-dasharray="4 2""#),
+                (JobState::Failed, ..) => ("#f2f2f2".to_string(), "#c53030", r#" stroke-dasharray="2 2""#),
+                (JobState::Dead, ..) => ("#ffffff".to_string(), "#c53030", ""),
+                (JobState::Cancelled, ..) => ("#ffffff".to_string(), "#a0a0a0", ""),
+                (JobState::Waiting, ..) => ("#f4f4f4".to_string(), "#ffffff", ""),
+                (JobState::Queued, ..) => ("#e8e8e8".to_string(), "#ffffff", ""),
             };
+            let outcome = c.outcome.map(|o| o.name()).unwrap_or("");
+            let state = c.state.name();
             let (wx, wy) = (cx1 - cx0, cy1 - cy0);
-            let provisional = if outcome == "undecided" || outcome == "inaccurate" { " (provisional)" } else { "" };
+            let provisional = if c.outcome.is_some_and(|o| matches!(o, Majority::Undecided | Majority::Inaccurate)) {
+                " (provisional)"
+            } else {
+                ""
+            };
             let missing = match (c.undecided, c.inaccurate) {
                 (0, 0) => String::new(),
                 (u, 0) => format!("; {u} undecided (time limit)"),
@@ -271,7 +278,7 @@ pub fn map_svg(map: &Map, title: &str, interactive: bool) -> String {
                 "φ = {:.3}, v = {} m/s: {}{}{}{missing}{}",
                 phi,
                 fmt_v(v),
-                if state == "succeeded" { outcome.to_string() } else { state.to_string() },
+                if c.state == JobState::Succeeded { outcome.to_string() } else { state.to_string() },
                 match (gamma, gamma2) {
                     (Some(g), Some(g2)) => format!(", γ = {g:.3}, γ₂ = {g2:.3}{provisional}"),
                     _ => String::new(),
@@ -308,19 +315,19 @@ pub fn map_svg(map: &Map, title: &str, interactive: bool) -> String {
                 r#"<rect x="{cx0:.2}" y="{cy0:.2}" width="{wx:.2}" height="{wy:.2}" fill="{fill}" stroke="{stroke}" stroke-width="1"{dash}{attrs}><title>{}</title></rect>"#,
                 esc(&tip)
             );
-            if state == "succeeded" && (outcome == "bouncing" || (orient.is_none() && outcome == "mixed")) {
+            if matches!(done, Some(Majority::Bouncing)) || (orient.is_none() && matches!(done, Some(Majority::Mixed))) {
                 let _ = write!(
                     s,
                     r#"<rect x="{cx0:.2}" y="{cy0:.2}" width="{wx:.2}" height="{wy:.2}" fill="url(#hatch)" pointer-events="none"/>"#
                 );
             }
-            if state == "succeeded" && (outcome == "undecided" || outcome == "inaccurate") {
-                let pattern = if outcome == "undecided" { "undecided" } else { "inaccurate" };
+            if let Some(o @ (Majority::Undecided | Majority::Inaccurate)) = done {
+                let pattern = o.name();
                 let _ = write!(
                     s,
                     r#"<rect class="{pattern}" x="{cx0:.2}" y="{cy0:.2}" width="{wx:.2}" height="{wy:.2}" fill="url(#{pattern})" pointer-events="none"/>"#
                 );
-            } else if state == "succeeded" && c.undecided + c.inaccurate > 0 {
+            } else if c.state == JobState::Succeeded && c.undecided + c.inaccurate > 0 {
                 // Decided, but some orientations are not: a dark corner (lower left).
                 let k = wx.min(wy) * 0.35;
                 let _ = write!(
@@ -344,7 +351,7 @@ pub fn map_svg(map: &Map, title: &str, interactive: bool) -> String {
                     (wx.min(wy) * 0.1).clamp(1.5, 4.0)
                 );
             }
-            if state == "dead" {
+            if c.state == JobState::Dead {
                 let _ = write!(
                     s,
                     r##"<path d="M{:.2},{:.2}L{:.2},{:.2}M{:.2},{:.2}L{:.2},{:.2}" stroke="#c53030" stroke-width="1.5" pointer-events="none"/>"##,

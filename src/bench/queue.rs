@@ -44,7 +44,11 @@ pub fn run(workers: usize, jobs: usize) -> Result<()> {
                     let Some(c) = client.claim(&req).await.map_err(|e| anyhow::anyhow!("{e}"))? else { break };
                     mine.push(t.elapsed().as_secs_f64());
                     let complete = wire::Complete { token: c.lease_token, result: wire::JobResult::Noop };
-                    client.complete(c.job_id, &complete).await.map_err(|e| anyhow::anyhow!("{e}"))?;
+                    client
+                        .complete(c.job_id, &complete)
+                        .await
+                        .map_err(|e| anyhow::anyhow!("{e}"))?
+                        .map_err(|a| anyhow::anyhow!("job {}: unknown answer {a}", c.job_id))?;
                     done.fetch_add(1, Ordering::Relaxed);
                 }
                 latencies.lock().unwrap().extend(mine);

@@ -14,6 +14,7 @@ pub mod map;
 pub mod model;
 pub mod recipe;
 pub mod refine;
+pub mod result_fields;
 pub mod sweep;
 pub mod vocab;
 
@@ -27,8 +28,8 @@ pub fn sha256_hex(bytes: &[u8]) -> String {
 }
 pub use sweep::{Axis, Enumerated, FieldError, KernelSettings, SweepSpec};
 pub use vocab::{
-    Backend, BackendChoice, CollisionStop, JobState, Majority, Method, Migration, Orientation, Outcome, PhiDefinition,
-    Precision,
+    ArtifactKind, AttemptOutcome, Backend, BackendChoice, CollisionStop, CompleteStatus, JobKind, JobState, Majority,
+    Method, Migration, Orientation, Outcome, PhiDefinition, Precision,
 };
 
 /// What a worker can run.
@@ -236,6 +237,24 @@ pub struct CollisionResult {
     pub provenance: serde_json::Value,
 }
 
+/// The answer to `POST /jobs/{id}/complete`.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq, utoipa::ToSchema)]
+pub struct CompleteReply {
+    pub job_id: i64,
+    pub status: CompleteStatus,
+    /// Why the result was superseded (only then).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reason: Option<String>,
+}
+
+/// The answer to `POST /jobs/{id}/fail`: the job's state now (`failed`, to be retried
+/// after a backoff, or `dead`).
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq, utoipa::ToSchema)]
+pub struct FailReply {
+    pub job_id: i64,
+    pub state: JobState,
+}
+
 #[derive(Clone, Debug, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct Fail {
     pub token: String,
@@ -327,6 +346,27 @@ pub struct StateCounts {
     pub failed: u64,
     pub dead: u64,
     pub cancelled: u64,
+}
+
+impl StateCounts {
+    /// The count of jobs in `state`.
+    pub fn of(&mut self, state: JobState) -> &mut u64 {
+        match state {
+            JobState::Waiting => &mut self.waiting,
+            JobState::Queued => &mut self.queued,
+            JobState::Leased => &mut self.leased,
+            JobState::Succeeded => &mut self.succeeded,
+            JobState::Failed => &mut self.failed,
+            JobState::Dead => &mut self.dead,
+            JobState::Cancelled => &mut self.cancelled,
+        }
+    }
+
+    /// Every state with its count, in `JobState::ALL`'s order.
+    pub fn all(&self) -> Vec<(JobState, u64)> {
+        let mut c = self.clone();
+        JobState::ALL.iter().map(|s| (*s, *c.of(*s))).collect()
+    }
 }
 
 /// An error body: `{"error": "...", "field": "..."}`; `errors` lists every field error

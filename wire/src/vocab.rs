@@ -74,6 +74,34 @@ macro_rules! names {
                 s.parse().map_err(serde::de::Error::custom)
             }
         }
+
+        /// In SQLite: the name as TEXT (feature `sqlx`). A stored name that is not one
+        /// of these is a decode error naming the allowed ones.
+        #[cfg(feature = "sqlx")]
+        impl sqlx::Type<sqlx::Sqlite> for $name {
+            fn type_info() -> sqlx::sqlite::SqliteTypeInfo {
+                <&str as sqlx::Type<sqlx::Sqlite>>::type_info()
+            }
+            fn compatible(ty: &sqlx::sqlite::SqliteTypeInfo) -> bool {
+                <&str as sqlx::Type<sqlx::Sqlite>>::compatible(ty)
+            }
+        }
+        #[cfg(feature = "sqlx")]
+        impl<'q> sqlx::Encode<'q, sqlx::Sqlite> for $name {
+            fn encode_by_ref(
+                &self,
+                buf: &mut <sqlx::Sqlite as sqlx::Database>::ArgumentBuffer<'q>,
+            ) -> Result<sqlx::encode::IsNull, sqlx::error::BoxDynError> {
+                <&str as sqlx::Encode<'q, sqlx::Sqlite>>::encode(self.name(), buf)
+            }
+        }
+        #[cfg(feature = "sqlx")]
+        impl<'r> sqlx::Decode<'r, sqlx::Sqlite> for $name {
+            fn decode(value: sqlx::sqlite::SqliteValueRef<'r>) -> Result<$name, sqlx::error::BoxDynError> {
+                let s = <&str as sqlx::Decode<'r, sqlx::Sqlite>>::decode(value)?;
+                Ok(s.parse::<$name>()?)
+            }
+        }
     };
 }
 
@@ -182,6 +210,51 @@ names! {
         Failed = "failed",
         Dead = "dead",
         Cancelled = "cancelled",
+    }
+}
+
+names! {
+    /// How one attempt at a job (one lease) ended: its result recorded, a failure
+    /// reported, handed back by its worker, its lease expired, its job cancelled, or
+    /// its result arrived after another attempt's had been recorded.
+    AttemptOutcome, "succeeded, failed, released, expired, cancelled or superseded" {
+        Succeeded = "succeeded",
+        Failed = "failed",
+        Released = "released",
+        Expired = "expired",
+        Cancelled = "cancelled",
+        Superseded = "superseded",
+    }
+}
+
+names! {
+    /// What an artifact is; the coordinator validates each kind by its own format.
+    ArtifactKind, "aggregate, ledger or frames" {
+        /// The aggregate file format (`wire::aggfile`).
+        Aggregate = "aggregate",
+        /// A collision's ledger (`wire::ledger`: gzip of JSON lines).
+        Ledger = "ledger",
+        /// A collision's frames (`wire::frames`: gzip of JSON).
+        Frames = "frames",
+    }
+}
+
+names! {
+    /// The coordinator's answer to a reported result: recorded now, recorded before
+    /// (the same bytes again), or superseded by another attempt's (or a cancellation).
+    CompleteStatus, "recorded, already_recorded or superseded" {
+        Recorded = "recorded",
+        AlreadyRecorded = "already_recorded",
+        Superseded = "superseded",
+    }
+}
+
+names! {
+    /// What a job makes (`noop`: the queue benchmark's jobs, which make nothing).
+    JobKind, "aggregate, collision or noop" {
+        Aggregate = "aggregate",
+        Collision = "collision",
+        Noop = "noop",
     }
 }
 

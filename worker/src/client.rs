@@ -94,11 +94,12 @@ impl Client {
     }
 
     /// Report a result; returns the coordinator's status (`recorded`, `already_recorded`
-    /// or `superseded`).
-    pub async fn complete(&self, id: i64, c: &wire::Complete) -> Result<String, Error> {
+    /// or `superseded`), or the answer as it came when it is none of those (a newer
+    /// coordinator's word: the worker keeps the result aside rather than drop it).
+    pub async fn complete(&self, id: i64, c: &wire::Complete) -> Result<Result<wire::CompleteStatus, String>, Error> {
         let v: serde_json::Value =
             self.json(self.req(reqwest::Method::POST, &format!("/api/v1/jobs/{id}/complete")).json(c)).await?;
-        Ok(v["status"].as_str().unwrap_or("").to_string())
+        Ok(serde_json::from_value::<wire::CompleteReply>(v.clone()).map(|r| r.status).map_err(|_| v.to_string()))
     }
 
     pub async fn fail(&self, id: i64, token: &str, error: &str, permanent: bool) -> Result<(), Error> {
@@ -127,9 +128,11 @@ impl Client {
         }
     }
 
-    pub async fn put_artifact(&self, hash: &str, kind: &str, bytes: Vec<u8>) -> Result<(), Error> {
-        let r =
-            self.req(reqwest::Method::PUT, &format!("/api/v1/artifacts/{hash}")).query(&[("kind", kind)]).body(bytes);
+    pub async fn put_artifact(&self, hash: &str, kind: wire::ArtifactKind, bytes: Vec<u8>) -> Result<(), Error> {
+        let r = self
+            .req(reqwest::Method::PUT, &format!("/api/v1/artifacts/{hash}"))
+            .query(&[("kind", kind.name())])
+            .body(bytes);
         self.send(r).await.map(|_| ())
     }
 

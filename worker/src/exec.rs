@@ -60,7 +60,7 @@ impl Control {
 #[derive(Clone, Debug)]
 pub struct Artifact {
     /// `aggregate` or `ledger` (the coordinator validates each kind).
-    pub kind: String,
+    pub kind: wire::ArtifactKind,
     pub bytes: Vec<u8>,
 }
 
@@ -173,7 +173,7 @@ fn aggregate(
             let mut summary = serde_json::to_value(agg.structure()).unwrap_or_default();
             summary["provenance"] = serde_json::to_value(&agg.provenance).unwrap_or_default();
             summary["generation_time_s"] = serde_json::json!(t0.elapsed().as_secs_f64());
-            let file = Artifact { kind: "aggregate".into(), bytes };
+            let file = Artifact { kind: wire::ArtifactKind::Aggregate, bytes };
             JobEnd::Done {
                 result: Box::new(JobResult::Aggregate { artifact: file.hash(), summary }),
                 artifacts: vec![file],
@@ -406,46 +406,26 @@ fn collide(
     let wall = t0.elapsed().as_secs_f64();
     // The ledger travels as an artifact: a long collision's is megabytes.
     let ledger_rows: Vec<serde_json::Value> = run.ledger.iter().filter_map(|r| serde_json::to_value(r).ok()).collect();
-    let ledger = Artifact { kind: "ledger".into(), bytes: wire::ledger::encode(&ledger_rows) };
+    let ledger = Artifact { kind: wire::ArtifactKind::Ledger, bytes: wire::ledger::encode(&ledger_rows) };
     // The frames too (a few moments of the collision, for the page's 3D view and export).
-    let frames = run.frames.as_ref().map(|f| Artifact { kind: "frames".into(), bytes: f.encode() });
+    let frames = run.frames.as_ref().map(|f| Artifact { kind: wire::ArtifactKind::Frames, bytes: f.encode() });
     // The kernel's report (the same as `collide` prints), plus who ran it and the
     // aggregates' artifact hashes.
     let threads = rayon::current_num_threads();
     let prov = collision::Provenance::of(&*sim, &projectile, &target, &spec, &rule, &thresholds, threads);
     let prov = prov.with_recipes(Some(job.projectile.recipe.clone()), Some(job.target.recipe.clone()));
     let r = collision::Report::new(&run, &prep, sim.as_mut(), prov, &attempts).map_err(JobError::from)?;
-    let mut provenance = serde_json::to_value(&r.provenance).map_err(JobError::transient)?;
-    provenance["worker"] = serde_json::json!(worker);
-    provenance["projectile_artifact"] = serde_json::json!(job.projectile.hash);
-    provenance["target_artifact"] = serde_json::json!(job.target.hash);
-    let result = CollisionResult {
-        gamma: r.gamma,
-        gamma2: r.gamma2,
-        outcome: r.outcome,
-        provisional_outcome: Some(r.provisional_outcome),
-        dt_s: Some(r.dt_s),
-        energy_tolerance: Some(r.energy_tolerance),
-        rejected_attempts: r.rejected_attempts.clone(),
-        fragments: r.fragments as u64,
-        restitution: r.restitution,
-        coordination_number_before: r.coordination_number_before,
-        coordination_number_after: r.coordination_number_after,
-        stop_reason: r.stop_reason,
-        steps: r.steps,
-        simulated_time_s: r.simulated_time_s,
+    let mut result = CollisionResult {
         wall_time_s: wall,
-        monomers: r.monomers as u64,
-        impact_energy_j: r.impact_energy_j,
-        energy_error_rel: r.energy_error_rel,
         resumed_from_step,
-        ledger: Vec::new(),
         ledger_artifact: Some(ledger.hash()),
         ledger_rows: ledger_rows.len() as u64,
-        final_state_sha256: Some(r.final_state_sha256.clone()),
         frames_artifact: frames.as_ref().map(Artifact::hash),
-        provenance,
+        ..CollisionResult::from(&r)
     };
+    result.provenance["worker"] = serde_json::json!(worker);
+    result.provenance["projectile_artifact"] = serde_json::json!(job.projectile.hash);
+    result.provenance["target_artifact"] = serde_json::json!(job.target.hash);
     let artifacts = std::iter::once(ledger).chain(frames).collect();
     Ok(JobEnd::Done { result: Box::new(JobResult::Collision(result)), artifacts })
 }

@@ -350,7 +350,7 @@ async fn run_job(client: &Client, cfg: &Config, name: &str, c: Claim, stop: &Arc
             let entry = Entry {
                 job_id: c.job_id,
                 complete: wire::Complete { token: c.lease_token.clone(), result: *result },
-                artifacts: artifacts.iter().map(|a| (a.hash(), a.kind.clone())).collect(),
+                artifacts: artifacts.iter().map(|a| (a.hash(), a.kind)).collect(),
             };
             let outbox = Outbox::new(&cfg.work_dir);
             match outbox.put(&entry, &artifacts) {
@@ -398,7 +398,7 @@ struct Entry {
     job_id: i64,
     complete: wire::Complete,
     /// (SHA-256, kind) of each artifact, stored beside as `NAME.HASH.art`.
-    artifacts: Vec<(String, String)>,
+    artifacts: Vec<(String, wire::ArtifactKind)>,
 }
 
 /// `WORK_DIR/outbox/`: results written before they are sent (atomically: a temporary
@@ -480,12 +480,12 @@ async fn deliver(
     let mut k = 0;
     loop {
         match send(client, outbox, e, path, memory).await {
-            Ok(status) if ["recorded", "already_recorded", "superseded"].contains(&status.as_str()) => {
+            Ok(Ok(status)) => {
                 tracing::info!("job {id}: result {status}");
                 outbox.remove(path, e);
                 return;
             }
-            Ok(status) => return set_aside(outbox, e, path, format!("unknown answer {status:?}")),
+            Ok(Err(answer)) => return set_aside(outbox, e, path, format!("unknown answer {answer:?}")),
             Err(Failure::Retry(m)) => {
                 if stop.load(Ordering::SeqCst) && k >= 3 {
                     tracing::warn!("job {id}: coordinator unreachable ({m}); the result stays in {}", path.display());
@@ -522,7 +522,7 @@ async fn send(
     e: &Entry,
     path: &std::path::Path,
     memory: Option<&[Artifact]>,
-) -> Result<String, Failure> {
+) -> Result<Result<wire::CompleteStatus, String>, Failure> {
     let sort = |err: client::Error, what: String| match err {
         client::Error::Transport(m) | client::Error::Server(m) => Failure::Retry(m),
         client::Error::Refused(401, m) => Failure::Unauthorised(m),
@@ -536,7 +536,7 @@ async fn send(
                 .map_err(|err| Failure::Refused(format!("artifact {hash} missing from the outbox: {err}")))?,
         };
         client
-            .put_artifact(hash, kind, bytes)
+            .put_artifact(hash, *kind, bytes)
             .await
             .map_err(|err| sort(err, format!("uploading artifact {hash}: ")))?;
     }
@@ -681,18 +681,18 @@ mod tests {
         std::fs::create_dir_all(&dir).unwrap();
         std::fs::write(dir.join("outbox"), b"not a directory").unwrap();
         let outbox = Outbox::new(&dir);
-        let art = Artifact { kind: "ledger".into(), bytes: b"the ledger's bytes".to_vec() };
+        let art = Artifact { kind: wire::ArtifactKind::Ledger, bytes: b"the ledger's bytes".to_vec() };
         let entry = Entry {
             job_id: 1,
             complete: wire::Complete { token: "t".into(), result: wire::JobResult::Noop },
-            artifacts: vec![(art.hash(), art.kind.clone())],
+            artifacts: vec![(art.hash(), art.kind)],
         };
         let arts = vec![art];
         assert!(outbox.put(&entry, &arts).is_err(), "the outbox cannot be written");
         let client = Client::new(&format!("http://{addr}"), None).unwrap();
         let path = outbox.path(&entry);
         let status = send(&client, &outbox, &entry, &path, Some(&arts)).await.ok();
-        assert_eq!(status.as_deref(), Some("recorded"));
+        assert_eq!(status, Some(Ok(wire::CompleteStatus::Recorded)));
         let seen = seen.lock().unwrap();
         assert!(seen[0].starts_with("PUT /api/v1/artifacts/") && seen[0].ends_with("the ledger's bytes"), "{seen:?}");
         assert!(seen[1].starts_with("POST /api/v1/jobs/1/complete"), "{seen:?}");

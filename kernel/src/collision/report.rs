@@ -198,3 +198,38 @@ impl Report {
         })
     }
 }
+
+impl From<&Report> for wire::CollisionResult {
+    /// The wire result of a report (`wire::result_fields` lists its fields): everything
+    /// the kernel knows. The worker adds its wall time, the step it resumed from, the
+    /// artifacts' hashes and, in the provenance, who ran it.
+    fn from(r: &Report) -> wire::CollisionResult {
+        wire::CollisionResult {
+            gamma: r.gamma,
+            gamma2: r.gamma2,
+            outcome: r.outcome,
+            provisional_outcome: Some(r.provisional_outcome),
+            dt_s: Some(r.dt_s),
+            energy_tolerance: Some(r.energy_tolerance),
+            rejected_attempts: r.rejected_attempts.clone(),
+            fragments: r.fragments as u64,
+            restitution: r.restitution,
+            coordination_number_before: r.coordination_number_before,
+            coordination_number_after: r.coordination_number_after,
+            stop_reason: r.stop_reason,
+            steps: r.steps,
+            simulated_time_s: r.simulated_time_s,
+            wall_time_s: 0.0,
+            monomers: r.monomers as u64,
+            impact_energy_j: r.impact_energy_j,
+            energy_error_rel: r.energy_error_rel,
+            resumed_from_step: None,
+            ledger: Vec::new(),
+            ledger_artifact: None,
+            ledger_rows: 0,
+            final_state_sha256: Some(r.final_state_sha256.clone()),
+            frames_artifact: None,
+            provenance: serde_json::to_value(&r.provenance).expect("a provenance serialises"),
+        }
+    }
+}

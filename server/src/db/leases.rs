@@ -40,7 +40,7 @@ pub async fn try_claim(state: &AppState, req: &ClaimRequest) -> Result<Option<Cl
     let spec_text: String = row.get(2);
     let checkpoint: Option<String> = row.get(3);
     let checkpoint_step: Option<i64> = row.get(4);
-    let kind: String = row.get(5);
+    let kind: JobKind = row.get(5);
     let sweep_id: Option<i64> = row.get(6);
     let mut spec: JobSpec = serde_json::from_str(&spec_text).map_err(|e| sqlx::Error::Decode(Box::new(e)))?;
     if let JobSpec::Collision(c) = &mut spec {
@@ -64,9 +64,9 @@ pub async fn try_claim(state: &AppState, req: &ClaimRequest) -> Result<Option<Cl
     .bind(checkpoint.as_ref().and(checkpoint_step))
     .execute(&mut *tx)
     .await?;
-    let sweeps = job_sweeps(&mut tx, id, &kind, sweep_id).await?;
+    let sweeps = job_sweeps(&mut tx, id, kind, sweep_id).await?;
     tx.commit().await?;
-    emit_job(state, id, sweeps, "leased", json!({"worker": req.worker, "attempt": attempt}));
+    emit_job(state, id, sweeps, JobState::Leased, json!({"worker": req.worker, "attempt": attempt}));
     Ok(Some(Claim {
         job_id: id,
         attempt,
@@ -85,12 +85,12 @@ pub async fn heartbeat(state: &AppState, id: i64, hb: &wire::Heartbeat) -> Resul
     let t = now();
     let progress = serde_json::to_string(&hb.progress).unwrap();
     let mut tx = state.db.begin().await?;
-    let job: Option<(String, Option<String>, i64)> =
+    let job: Option<(JobState, Option<String>, i64)> =
         sqlx::query_as("SELECT state, lease_token, attempts FROM jobs WHERE id = ?")
             .bind(id)
             .fetch_optional(&mut *tx)
             .await?;
-    let attempt: Option<(i64, Option<String>, String)> =
+    let attempt: Option<(i64, Option<AttemptOutcome>, String)> =
         sqlx::query_as("SELECT number, outcome, worker FROM attempts WHERE job_id = ? AND token = ?")
             .bind(id)
             .bind(&hb.token)
@@ -102,11 +102,11 @@ pub async fn heartbeat(state: &AppState, id: i64, hb: &wire::Heartbeat) -> Resul
     };
     state.metrics.seen(&worker);
     let ours = lease.as_deref() == Some(hb.token.as_str());
-    let revive = st == "queued" && number == attempts && outcome.as_deref() == Some("expired");
-    match st.as_str() {
-        "cancelled" => return Ok(true),
-        "succeeded" if !ours => return Ok(true),
-        "leased" if ours => {}
+    let revive = st == JobState::Queued && number == attempts && outcome == Some(AttemptOutcome::Expired);
+    match st {
+        JobState::Cancelled => return Ok(true),
+        JobState::Succeeded if !ours => return Ok(true),
+        JobState::Leased if ours => {}
         _ if revive => {
             sqlx::query("UPDATE attempts SET ended_at = NULL, outcome = NULL, error = NULL WHERE token = ?")
                 .bind(&hb.token)
@@ -130,7 +130,7 @@ pub async fn heartbeat(state: &AppState, id: i64, hb: &wire::Heartbeat) -> Resul
         .await?;
     let sweeps = sweeps_of(&mut tx, id).await?;
     tx.commit().await?;
-    emit_job(state, id, sweeps, "leased", json!({"progress": hb.progress}));
+    emit_job(state, id, sweeps, JobState::Leased, json!({"progress": hb.progress}));
     Ok(false)
 }
 
@@ -226,7 +226,7 @@ pub async fn complete(
     let t = now();
     let mut tx = state.db.begin().await?;
     #[allow(clippy::type_complexity)]
-    let row: Option<(String, String, Option<String>, Option<String>, Option<String>, Option<i64>)> =
+    let row: Option<(JobState, JobKind, Option<String>, Option<String>, Option<String>, Option<i64>)> =
         sqlx::query_as("SELECT state, kind, lease_token, result, checkpoint, sweep_id FROM jobs WHERE id = ?")
             .bind(id)
             .fetch_optional(&mut *tx)
@@ -234,7 +234,7 @@ pub async fn complete(
     let Some((st, kind, lease, old, ckpt, sweep_id)) = row else {
         return Err(Refused::NotFound(format!("job {id} does not exist")));
     };
-    let attempt: Option<(i64, Option<String>)> =
+    let attempt: Option<(i64, Option<AttemptOutcome>)> =
         sqlx::query_as("SELECT number, outcome FROM attempts WHERE job_id = ? AND token = ?")
             .bind(id)
             .bind(&c.token)
@@ -244,7 +244,7 @@ pub async fn complete(
         return Err(Refused::Stale(format!("job {id}: the token is not one of this job's attempts")));
     };
     let ours = lease.as_deref() == Some(c.token.as_str());
-    if st == "succeeded" && ours {
+    if st == JobState::Succeeded && ours {
         // A repeated report (the worker did not see our answer): the same bytes are fine.
         return if old.as_deref() == Some(result_text) {
             Ok(Completed::AlreadyRecorded)
@@ -252,8 +252,8 @@ pub async fn complete(
             Err(Refused::Stale(format!("job {id} already succeeded with a different result")))
         };
     }
-    if st == "succeeded" || st == "cancelled" {
-        let why = if st == "cancelled" {
+    if matches!(st, JobState::Succeeded | JobState::Cancelled) {
+        let why = if st == JobState::Cancelled {
             "the job was cancelled".to_string()
         } else {
             let winner: Option<i64> = sqlx::query_scalar("SELECT number FROM attempts WHERE token = ?")
@@ -262,7 +262,7 @@ pub async fn complete(
                 .await?;
             format!("attempt {} succeeded first", winner.map(|n| n.to_string()).unwrap_or("?".into()))
         };
-        if outcome.as_deref() != Some("superseded") {
+        if outcome != Some(AttemptOutcome::Superseded) {
             sqlx::query("UPDATE attempts SET ended_at = ?, outcome = 'superseded', error = ? WHERE token = ?")
                 .bind(t)
                 .bind(format!("a finished result arrived after {why}"))
@@ -288,11 +288,11 @@ pub async fn complete(
             ))),
         }
     };
-    match (&c.result, kind.as_str()) {
-        (JobResult::Aggregate { artifact: a, .. }, "aggregate") => {
+    match (&c.result, kind) {
+        (JobResult::Aggregate { artifact: a, .. }, JobKind::Aggregate) => {
             artifact = Some(need_artifact(a.clone(), "aggregate").await?);
         }
-        (JobResult::Collision(r), "collision") => {
+        (JobResult::Collision(r), JobKind::Collision) => {
             gamma = Some(r.gamma);
             gamma2 = Some(r.gamma2);
             outcome = Some(r.outcome);
@@ -308,12 +308,12 @@ pub async fn complete(
                 need_artifact(h.clone(), "frames").await?;
             }
         }
-        (JobResult::Noop, "noop") => {}
+        (JobResult::Noop, JobKind::Noop) => {}
         _ => return Err(Refused::Bad(format!("a {kind} job cannot take this kind of result"))),
     }
     if !ours {
         // A late result: the attempt that holds the lease now (if any) is superseded.
-        if let Some(other) = lease.as_deref().filter(|_| st == "leased") {
+        if let Some(other) = lease.as_deref().filter(|_| st == JobState::Leased) {
             sqlx::query(
                 "UPDATE attempts SET ended_at = ?, outcome = 'superseded', error = ? WHERE token = ? AND ended_at IS NULL",
             )
@@ -354,8 +354,8 @@ pub async fn complete(
         .await?;
     // Only aggregates have dependents. A late aggregate of a dead job brings back the
     // collisions its death killed.
-    let released = if kind == "aggregate" {
-        if st == "dead" {
+    let released = if kind == JobKind::Aggregate {
+        if st == JobState::Dead {
             sqlx::query(
                 "UPDATE jobs SET state = 'waiting', error = NULL, dead_because_of = NULL, updated_at = ?1
                  WHERE state = 'dead' AND dead_because_of = ?2",
@@ -369,7 +369,7 @@ pub async fn complete(
     } else {
         0
     };
-    let sweeps = job_sweeps(&mut tx, id, &kind, sweep_id).await?;
+    let sweeps = job_sweeps(&mut tx, id, kind, sweep_id).await?;
     let split = refine_in_all(&mut tx, state, &sweeps).await?;
     tx.commit().await?;
     for (s, n) in split {
@@ -381,14 +381,14 @@ pub async fn complete(
     if released > 0 {
         state.notify.notify_waiters();
     }
-    emit_job(state, id, sweeps, "succeeded", json!({"gamma": gamma, "gamma2": gamma2, "outcome": outcome}));
+    emit_job(state, id, sweeps, JobState::Succeeded, json!({"gamma": gamma, "gamma2": gamma2, "outcome": outcome}));
     Ok(Completed::Recorded)
 }
 
-pub async fn fail(state: &AppState, id: i64, f: &wire::Fail) -> Result<String, Refused> {
+pub async fn fail(state: &AppState, id: i64, f: &wire::Fail) -> Result<JobState, Refused> {
     let t = now();
     let mut tx = state.db.begin().await?;
-    let row: Option<(i64, i64, String)> = sqlx::query_as(
+    let row: Option<(i64, i64, JobKind)> = sqlx::query_as(
         "SELECT attempts, max_attempts, kind FROM jobs WHERE id = ? AND state = 'leased' AND lease_token = ?",
     )
     .bind(id)
@@ -405,7 +405,7 @@ pub async fn fail(state: &AppState, id: i64, f: &wire::Fail) -> Result<String, R
         .bind(&f.token)
         .execute(&mut *tx)
         .await?;
-    let new_state = if attempts >= max || f.permanent { "dead" } else { "failed" };
+    let new_state = if attempts >= max || f.permanent { JobState::Dead } else { JobState::Failed };
     let backoff = state.cfg.retry_backoff_s * 2f64.powi((attempts - 1).clamp(0, 20) as i32);
     sqlx::query(
         "UPDATE jobs SET state = ?, error = ?, not_before = ?, lease_expires_at = NULL, updated_at = ? WHERE id = ?",
@@ -417,18 +417,18 @@ pub async fn fail(state: &AppState, id: i64, f: &wire::Fail) -> Result<String, R
     .bind(id)
     .execute(&mut *tx)
     .await?;
-    if new_state == "dead" {
+    if new_state == JobState::Dead {
         kill_dependents(&mut tx, id, t).await?;
     }
     let sweeps = sweeps_of(&mut tx, id).await?;
-    let split = if new_state == "dead" { refine_in_all(&mut tx, state, &sweeps).await? } else { Vec::new() };
+    let split = if new_state == JobState::Dead { refine_in_all(&mut tx, state, &sweeps).await? } else { Vec::new() };
     tx.commit().await?;
     for (s, n) in split {
         super::sweeps::refined(state, s, n);
     }
     emit_job(state, id, sweeps, new_state, json!({"error": error}));
-    state.metrics.failed(&kind);
-    Ok(new_state.to_string())
+    state.metrics.failed(kind.name());
+    Ok(new_state)
 }
 
 /// A worker hands a job back (shutting down): queued again, not counted as an attempt.
@@ -455,7 +455,7 @@ pub async fn release(state: &AppState, id: i64, token: &str) -> Result<(), Refus
     let sweeps = sweeps_of(&mut tx, id).await?;
     tx.commit().await?;
     state.notify.notify_waiters();
-    emit_job(state, id, sweeps, "queued", json!({"released": true}));
+    emit_job(state, id, sweeps, JobState::Queued, json!({"released": true}));
     Ok(())
 }
 
@@ -481,7 +481,7 @@ pub async fn reap_expired(state: &AppState) -> Result<usize, sqlx::Error> {
         sqlx::query(
             "UPDATE jobs SET state = ?, lease_token = NULL, lease_expires_at = NULL, error = ?, updated_at = ? WHERE id = ?",
         )
-        .bind(if dead { "dead" } else { "queued" })
+        .bind(if dead { JobState::Dead } else { JobState::Queued })
         .bind(if dead { Some(format!("lease expired on attempt {attempts} of {max}: the worker died or hung")) } else { None })
         .bind(t)
         .bind(id)
@@ -490,7 +490,7 @@ pub async fn reap_expired(state: &AppState) -> Result<usize, sqlx::Error> {
         if dead {
             kill_dependents(&mut tx, *id, t).await?;
         }
-        changed.push((*id, sweeps_of(&mut tx, *id).await?, if dead { "dead" } else { "queued" }));
+        changed.push((*id, sweeps_of(&mut tx, *id).await?, if dead { JobState::Dead } else { JobState::Queued }));
     }
     // Failed jobs whose backoff has ended are queued again.
     let retried: Vec<(i64,)> = sqlx::query_as(
@@ -500,14 +500,14 @@ pub async fn reap_expired(state: &AppState) -> Result<usize, sqlx::Error> {
     .fetch_all(&mut *tx)
     .await?;
     for (id,) in &retried {
-        changed.push((*id, sweeps_of(&mut tx, *id).await?, "queued"));
+        changed.push((*id, sweeps_of(&mut tx, *id).await?, JobState::Queued));
     }
     tx.commit().await?;
     if !rows.is_empty() || !retried.is_empty() {
         state.notify.notify_waiters();
     }
     for (id, sweeps, st) in changed {
-        if st == "dead" {
+        if st == JobState::Dead {
             refine_after(state, &sweeps).await;
         }
         emit_job(state, id, sweeps, st, json!({"lease_expired": true}));

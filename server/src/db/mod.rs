@@ -18,7 +18,9 @@ pub use sweeps::*;
 use crate::{now, AppState, Event};
 use serde_json::{json, Value};
 use sqlx::{Row, SqlitePool};
-use wire::{Claim, ClaimRequest, JobResult, JobSpec, StateCounts, SweepCreated, SweepSpec};
+use wire::{
+    AttemptOutcome, Claim, ClaimRequest, JobKind, JobResult, JobSpec, JobState, StateCounts, SweepCreated, SweepSpec,
+};
 
 /// Why a worker request was refused.
 #[derive(Debug)]
@@ -41,16 +43,16 @@ impl From<sqlx::Error> for Refused {
 async fn job_sweeps(
     conn: &mut sqlx::SqliteConnection,
     id: i64,
-    kind: &str,
+    kind: JobKind,
     sweep_id: Option<i64>,
 ) -> Result<Vec<i64>, sqlx::Error> {
     match kind {
-        "aggregate" => sweeps_of(conn, id).await,
-        _ => Ok(sweep_id.into_iter().collect()),
+        JobKind::Aggregate => sweeps_of(conn, id).await,
+        JobKind::Collision | JobKind::Noop => Ok(sweep_id.into_iter().collect()),
     }
 }
 
-fn emit_job(state: &AppState, job_id: i64, sweep_ids: Vec<i64>, job_state: &str, extra: Value) {
+fn emit_job(state: &AppState, job_id: i64, sweep_ids: Vec<i64>, job_state: JobState, extra: Value) {
     if state.events.receiver_count() == 0 {
         return; // nobody listening: no JSON to build
     }
@@ -99,4 +101,99 @@ async fn kill_dependents(conn: &mut sqlx::SqliteConnection, dep: i64, t: f64) ->
     .execute(conn)
     .await?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use std::collections::BTreeSet;
+
+    /// The words an SQL statement compares `column` with (`state = 'leased'`,
+    /// `j.state IN ('dead', 'failed')`, `SET outcome = 'expired'`), in this source.
+    fn literals(src: &str, column: &str) -> Vec<String> {
+        let mut out = Vec::new();
+        let b = src.as_bytes();
+        let mut from = 0;
+        while let Some(k) = src[from..].find(column) {
+            let at = from + k;
+            from = at + column.len();
+            let before_ok = at == 0 || !(b[at - 1].is_ascii_alphanumeric() || b[at - 1] == b'_');
+            let after = &src[from..];
+            if !before_ok || after.starts_with(|c: char| c.is_ascii_alphanumeric() || c == '_') {
+                continue;
+            }
+            let rest = after.trim_start();
+            let rest = if let Some(r) = rest.strip_prefix("!=").or_else(|| rest.strip_prefix('=')) {
+                r.trim_start()
+            } else if let Some(r) = rest.strip_prefix("NOT IN").or_else(|| rest.strip_prefix("IN")) {
+                r.trim_start()
+            } else {
+                continue;
+            };
+            let list = if let Some(r) = rest.strip_prefix('(') {
+                &r[..r.find(')').unwrap_or(0)]
+            } else if let Some(r) = rest.strip_prefix('\'') {
+                &rest[..r.find('\'').map_or(0, |e| e + 2)]
+            } else {
+                continue;
+            };
+            for w in list.split(',') {
+                let w = w.trim();
+                if let Some(w) = w.strip_prefix('\'').and_then(|w| w.strip_suffix('\'')) {
+                    out.push(w.to_string());
+                }
+            }
+        }
+        out
+    }
+
+    /// The SQL names job states, kinds and outcomes as text; every such word is a word of
+    /// `wire`'s vocabulary, so renaming or removing one fails here, not in a silently
+    /// empty query (ARCHITECTURE.md, "One vocabulary").
+    #[test]
+    fn the_sql_names_only_words_of_the_vocabulary() {
+        let mut files = Vec::new();
+        let mut dirs = vec![std::path::PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/src"))];
+        while let Some(d) = dirs.pop() {
+            for e in std::fs::read_dir(d).unwrap() {
+                let p = e.unwrap().path();
+                if p.is_dir() {
+                    dirs.push(p);
+                } else if p.extension().is_some_and(|x| x == "rs") {
+                    files.push(p);
+                }
+            }
+        }
+        let names = |all: &[&'static str]| all.iter().copied().collect::<BTreeSet<&str>>();
+        let states = names(&wire::JobState::ALL.iter().map(|s| s.name()).collect::<Vec<_>>());
+        let kinds = names(&wire::JobKind::ALL.iter().map(|s| s.name()).collect::<Vec<_>>());
+        let outcomes: BTreeSet<&str> = wire::Outcome::ALL
+            .iter()
+            .map(|o| o.name())
+            .chain(wire::AttemptOutcome::ALL.iter().map(|o| o.name()))
+            .collect();
+        let mut seen = 0;
+        for f in &files {
+            let mut src = std::fs::read_to_string(f).unwrap();
+            // This test's own examples are not SQL.
+            if f.ends_with("db/mod.rs") {
+                src.truncate(src.find("mod tests {").unwrap());
+            }
+            for (column, allowed) in [("state", &states), ("kind", &kinds), ("outcome", &outcomes)] {
+                for w in literals(&src, column) {
+                    assert!(
+                        allowed.contains(w.as_str()),
+                        "{}: {column} compared with '{w}', not a word of wire",
+                        f.display()
+                    );
+                    seen += 1;
+                }
+            }
+        }
+        // The scan finds what is there (some 80 literals as of this writing).
+        assert!(seen > 50, "only {seen} literals found: the scan is broken");
+        assert_eq!(
+            literals("SET state = 'dead', x WHERE j.state IN ('a', 'b') AND kind != 'c'", "state"),
+            ["dead", "a", "b"]
+        );
+    }
 }

@@ -2,6 +2,7 @@
 
 use super::*;
 use std::sync::Arc;
+use wire::JobState;
 
 pub async fn counts(pool: &SqlitePool, sweep: Option<i64>) -> Result<StateCounts, sqlx::Error> {
     let rows: Vec<(String, i64)> = match sweep {
@@ -18,16 +19,11 @@ pub async fn counts(pool: &SqlitePool, sweep: Option<i64>) -> Result<StateCounts
     let mut c = StateCounts::default();
     for (st, n) in rows {
         let n = n as u64;
-        match st.as_str() {
-            "waiting" => c.waiting = n,
-            "queued" => c.queued = n,
-            "leased" => c.leased = n,
-            "succeeded" => c.succeeded = n,
-            "failed" => c.failed = n,
-            "dead" => c.dead = n,
-            "cancelled" => c.cancelled = n,
-            _ => {}
-        }
+        let Ok(state) = st.parse::<JobState>() else {
+            tracing::error!("the database holds {n} jobs in an unknown state {st:?}");
+            continue;
+        };
+        *c.of(state) = n;
     }
     Ok(c)
 }
@@ -98,7 +94,7 @@ async fn refinement(pool: &SqlitePool, id: i64) -> Result<Option<wire::Refinemen
     let mut per: std::collections::BTreeMap<wire::refine::CellId, bool> = Default::default();
     for (level, fi, fj, st, _) in &rows {
         let c = g.cell_at(*level as u32, *fi as usize, *fj as usize);
-        let fin = matches!(st.as_str(), "succeeded" | "dead" | "cancelled");
+        let fin = matches!(st, JobState::Succeeded | JobState::Dead | JobState::Cancelled);
         let e = per.entry(c).or_insert(true);
         *e &= fin;
     }
@@ -202,7 +198,7 @@ pub struct CellRow {
     pub level: i64,
     pub filling_factor: Option<f64>,
     pub velocity_m_s: Option<f64>,
-    /// The CSV's fields of the result (with `csv`), in `map::CSV_RESULT_FIELDS` order.
+    /// The CSV's fields of the result (with `csv`), in `map::csv_result_fields` order.
     pub csv: Vec<Option<String>>,
 }
 
@@ -219,7 +215,7 @@ async fn read_sweep_cells(pool: &SqlitePool, id: i64, csv: bool) -> Result<Optio
     let row: Option<(String, String)> =
         sqlx::query_as("SELECT name, grid FROM sweeps WHERE id = ?").bind(id).fetch_optional(pool).await?;
     let Some((name, grid)) = row else { return Ok(None) };
-    let fields = crate::map::CSV_RESULT_FIELDS;
+    let fields = crate::map::csv_result_fields();
     let extra: String = if csv {
         // `->` gives the JSON text as stored: numbers exactly as the worker wrote them.
         fields.iter().map(|f| format!(", result -> '$.{f}'")).collect()

@@ -161,17 +161,17 @@ async fn insert_jobs(
     // Samples built already (a reused one that succeeded; a new one is queued).
     let mut built = std::collections::HashSet::new();
     for (key, recipe) in samples {
-        let existing: Option<(i64, String)> = sqlx::query_as("SELECT id, state FROM jobs WHERE sample_key = ?")
+        let existing: Option<(i64, JobState)> = sqlx::query_as("SELECT id, state FROM jobs WHERE sample_key = ?")
             .bind(key)
             .fetch_optional(&mut *tx)
             .await?;
         let id = match existing {
             Some((id, st)) => {
                 reused += 1;
-                if st == "succeeded" {
+                if st == JobState::Succeeded {
                     built.insert(id);
                 }
-                if st == "dead" || st == "cancelled" {
+                if matches!(st, JobState::Dead | JobState::Cancelled) {
                     sqlx::query(
                         "UPDATE jobs SET state = 'queued', attempts = 0, not_before = 0, error = NULL,
                          cancel_requested = 0, updated_at = ? WHERE id = ?",
@@ -238,7 +238,7 @@ async fn insert_jobs(
             extend_undecided: spec.extend_undecided.filter(|f| *f > 1.0),
         });
         let deps = [sample_ids[&c.projectile], sample_ids[&c.target]];
-        let state = if deps.iter().all(|d| built.contains(d)) { "queued" } else { "waiting" };
+        let state = if deps.iter().all(|d| built.contains(d)) { JobState::Queued } else { JobState::Waiting };
         let id = first + k as i64;
         rows.push((id, serde_json::to_string(&job).unwrap(), state, c));
         links.extend(deps.iter().map(|d| (id, *d)));
@@ -381,10 +381,10 @@ pub(super) async fn refine_in(
 }
 
 /// An adaptive sweep's collisions as (level, φ index, v index, state, outcome).
-pub async fn cell_rows(
-    conn: &mut sqlx::SqliteConnection,
-    sweep_id: i64,
-) -> Result<Vec<(i64, i64, i64, String, Option<String>)>, sqlx::Error> {
+/// A collision's level, φ index, v index, state and outcome.
+pub type CellState = (i64, i64, i64, JobState, Option<wire::Outcome>);
+
+pub async fn cell_rows(conn: &mut sqlx::SqliteConnection, sweep_id: i64) -> Result<Vec<CellState>, sqlx::Error> {
     sqlx::query_as(
         "SELECT level, phi_index, v_index, state, outcome FROM jobs WHERE sweep_id = ? AND kind = 'collision'",
     )
@@ -396,15 +396,15 @@ pub async fn cell_rows(
 /// The cells an adaptive sweep has run, from its collision rows (level, φ index, v
 /// index on the finest grid, state, outcome): decided where every collision of the cell
 /// succeeded.
-pub fn run_cells(g: &wire::refine::Grid, rows: &[(i64, i64, i64, String, Option<String>)]) -> Vec<wire::refine::Leaf> {
+pub fn run_cells(g: &wire::refine::Grid, rows: &[CellState]) -> Vec<wire::refine::Leaf> {
     use wire::refine::{slot, CellId, Leaf};
     let mut cells: std::collections::BTreeMap<CellId, (Option<[usize; 3]>, usize)> = Default::default();
     for (level, fi, fj, st, outcome) in rows {
         let id = g.cell_at(*level as u32, *fi as usize, *fj as usize);
         let (e, runs) = cells.entry(id).or_insert((Some([0; 3]), 0));
         *runs += 1;
-        match (st.as_str(), outcome.as_deref().and_then(|o| o.parse::<wire::Outcome>().ok())) {
-            ("succeeded", Some(o)) => {
+        match (*st, *outcome) {
+            (JobState::Succeeded, Some(o)) => {
                 if let (Some(c), Some(k)) = (e.as_mut(), slot(o)) {
                     c[k] += 1;
                 }

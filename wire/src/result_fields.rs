@@ -1,0 +1,145 @@
+//! Every field of a collision's result, once, with where it is shown: the results CSV's
+//! columns and `bouncemap reproduce`'s comparison are read off this list, and a test
+//! fails when `CollisionResult` gains a field the list does not place.
+
+/// How the results CSV carries a field.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Csv {
+    /// Among the cell's own columns (kept in the job's row: γ, γ₂, the outcome).
+    Cell,
+    /// A column after the cell's, taken from the stored result, in this list's order.
+    Column,
+    /// Not in the CSV (the job's detail has it).
+    No,
+}
+
+#[derive(Clone, Copy, Debug)]
+pub struct ResultField {
+    /// The key in `CollisionResult`'s JSON (and in the kernel's report, where reproduced).
+    pub name: &'static str,
+    pub csv: Csv,
+    /// Compared by `bouncemap reproduce`: a re-run with the same bits gives the same value.
+    pub reproduced: bool,
+}
+
+const fn f(name: &'static str, csv: Csv, reproduced: bool) -> ResultField {
+    ResultField { name, csv, reproduced }
+}
+
+/// The result's fields. The CSV's columns come in this order (appending a field appends a
+/// column, so existing readers of the CSV keep working); reproduce reports differences in
+/// it too (the outcome first: the difference that matters most).
+pub const RESULT_FIELDS: &[ResultField] = &[
+    f("outcome", Csv::Cell, true),
+    f("gamma", Csv::Cell, true),
+    f("gamma2", Csv::Cell, true),
+    f("stop_reason", Csv::Column, true),
+    f("restitution", Csv::Column, true),
+    f("fragments", Csv::Column, true),
+    f("steps", Csv::Column, true),
+    f("simulated_time_s", Csv::Column, true),
+    f("wall_time_s", Csv::Column, false),
+    f("monomers", Csv::Column, false),
+    f("energy_error_rel", Csv::Column, true),
+    f("provisional_outcome", Csv::Column, true),
+    f("dt_s", Csv::Column, true),
+    f("energy_tolerance", Csv::Column, false),
+    f("impact_energy_j", Csv::No, true),
+    f("final_state_sha256", Csv::No, true),
+    f("rejected_attempts", Csv::No, false),
+    f("coordination_number_before", Csv::No, false),
+    f("coordination_number_after", Csv::No, false),
+    f("resumed_from_step", Csv::No, false),
+    f("ledger", Csv::No, false),
+    f("ledger_artifact", Csv::No, false),
+    f("ledger_rows", Csv::No, false),
+    f("frames_artifact", Csv::No, false),
+    f("provenance", Csv::No, false),
+];
+
+/// The CSV's result columns (after the cell's own), in order.
+pub fn csv_columns() -> impl Iterator<Item = &'static str> {
+    RESULT_FIELDS.iter().filter(|f| f.csv == Csv::Column).map(|f| f.name)
+}
+
+/// The fields `reproduce` compares, in the order it reports differences.
+pub fn reproduced() -> impl Iterator<Item = &'static str> {
+    RESULT_FIELDS.iter().filter(|f| f.reproduced).map(|f| f.name)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::accuracy::Attempt;
+    use crate::{CollisionResult, CollisionStop, Outcome};
+    use std::collections::BTreeSet;
+
+    /// A result with every optional field present, so that its JSON has every key.
+    fn full() -> CollisionResult {
+        CollisionResult {
+            gamma: 1.0,
+            gamma2: 0.5,
+            outcome: Outcome::Sticking,
+            provisional_outcome: Some(Outcome::Sticking),
+            dt_s: Some(1e-10),
+            energy_tolerance: Some(0.01),
+            rejected_attempts: vec![Attempt {
+                dt_s: 2e-10,
+                steps: 10,
+                energy_error_rel: 0.5,
+                stop_reason: CollisionStop::Settled,
+                provisional_outcome: Outcome::Sticking,
+            }],
+            fragments: 1,
+            restitution: Some(0.1),
+            coordination_number_before: 2.0,
+            coordination_number_after: 2.1,
+            stop_reason: CollisionStop::Settled,
+            steps: 10,
+            simulated_time_s: 1e-9,
+            wall_time_s: 1.0,
+            monomers: 100,
+            impact_energy_j: 1e-15,
+            energy_error_rel: 1e-4,
+            resumed_from_step: Some(5),
+            ledger: vec![serde_json::json!({})],
+            ledger_artifact: Some("a".into()),
+            ledger_rows: 1,
+            final_state_sha256: Some("b".into()),
+            frames_artifact: Some("c".into()),
+            provenance: serde_json::json!({}),
+        }
+    }
+
+    /// A new field of `CollisionResult` must be placed in the list (CSV or not, reproduced
+    /// or not), and the list names no field the result does not have.
+    #[test]
+    fn the_list_names_every_field_of_the_result_and_no_other() {
+        let json = serde_json::to_value(full()).unwrap();
+        let keys: BTreeSet<&str> = json.as_object().unwrap().keys().map(String::as_str).collect();
+        let listed: BTreeSet<&str> = RESULT_FIELDS.iter().map(|f| f.name).collect();
+        assert_eq!(listed.len(), RESULT_FIELDS.len(), "a field listed twice");
+        assert_eq!(keys, listed, "CollisionResult's keys and RESULT_FIELDS differ");
+    }
+
+    /// The CSV's result columns as released (appending is fine; reordering breaks
+    /// readers).
+    #[test]
+    fn the_csv_columns_keep_their_released_order() {
+        let released = [
+            "stop_reason",
+            "restitution",
+            "fragments",
+            "steps",
+            "simulated_time_s",
+            "wall_time_s",
+            "monomers",
+            "energy_error_rel",
+            "provisional_outcome",
+            "dt_s",
+            "energy_tolerance",
+        ];
+        let now: Vec<&str> = csv_columns().collect();
+        assert_eq!(&now[..released.len()], &released[..]);
+    }
+}
