@@ -824,7 +824,7 @@ fn openapi_lists_the_routes() {
     assert_eq!(doc["openapi"], "3.1.0");
     let paths = doc["paths"].as_object().unwrap();
     // Every route the router serves (but the page's own files), with its methods.
-    let routes = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/server/src/api.rs")).unwrap();
+    let routes = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/server/src/api/mod.rs")).unwrap();
     let mut n = 0;
     for line in routes.lines() {
         let Some(rest) = line.trim().strip_prefix(".route(\"") else { continue };

@@ -12,7 +12,7 @@
 //! that stopped keeping its value. The losses are added to the books lane by lane in
 //! contact order, as the scalar pass adds them. So a contact gets the same bits on the
 //! scalar path, the generic (SSE2) build of this code, AVX2 and AVX-512
-//! (the tests in `cpu.rs` check it on random contacts and predictor states,
+//! (the tests in `cpu/tests.rs` check it on random contacts and predictor states,
 //! `kernel/tests/simd.rs` on whole runs, `tests/cli.rs` through `BOUNCEMAP_SIMD`).
 //!
 //! A contact that breaks is handed back to the scalar law (its potentials need the

@@ -1,0 +1,316 @@
+//! The step's parallel work items: the contact pass on a chunk of contacts (scalar or on
+//! the SIMD lanes) with its per-chunk sums, and the predictor on a chunk of particles.
+
+use super::*;
+
+/// `f(i)` for each chunk i in 0..count, on the simulation's team where it has one, else
+/// on rayon's pool; the results in chunk order (sums over them do not depend on the
+/// threads). Each index runs once, which is what `Chunks::get` needs.
+pub(super) fn par_map<R: Send + Sync>(
+    team: Option<&Team>,
+    count: usize,
+    f: impl Fn(usize) -> R + Sync + Send,
+) -> Vec<R> {
+    match team {
+        Some(team) => team.map(count, f),
+        None => (0..count).into_par_iter().map(f).collect(),
+    }
+}
+
+#[derive(Default)]
+pub(super) struct ChunkSums {
+    pub(super) diss: Dissipation,
+    pub(super) pot: Potentials,
+    pub(super) contacts: usize,
+    pub(super) broken: Vec<u32>,
+    pub(super) work_wall: f64,
+}
+
+impl ChunkSums {
+    /// Per-chunk sums added in chunk order (the fixed order keeps runs deterministic).
+    pub(super) fn total(parts: Vec<ChunkSums>) -> ChunkSums {
+        let mut total = ChunkSums::default();
+        for part in parts {
+            total.merge(part);
+        }
+        total
+    }
+
+    pub(super) fn merge(&mut self, o: ChunkSums) {
+        self.diss.add(&o.diss);
+        self.pot.add(&o.pot);
+        self.contacts += o.contacts;
+        self.broken.extend(o.broken);
+        self.work_wall += o.work_wall;
+    }
+}
+
+/// What the contact pass reads besides the contacts: the law's constants and the
+/// monomers' state of the step.
+pub(super) struct PairLaw<'a> {
+    pub(super) k: ContactConstants,
+    pub(super) model: Model,
+    pub(super) dt: f64,
+    pub(super) inertia: f64,
+    pub(super) pos: &'a [V3],
+    pub(super) quat: &'a [Quat],
+    pub(super) omega: &'a [V3],
+    pub(super) torque: &'a [V3],
+}
+
+impl PairLaw<'_> {
+    /// One contact on the scalar law: its output, or `None` (booked) if it broke.
+    #[inline(always)]
+    pub(super) fn one(&self, pass: Pass, c: &mut Contact, books: &mut Dissipation) -> Option<ContactOut> {
+        let (i, j) = (c.i as usize, c.j as usize);
+        pair_contact(
+            &self.k,
+            &self.model,
+            pass,
+            self.dt,
+            self.inertia,
+            self.pos[i],
+            self.pos[j],
+            self.quat[i],
+            self.quat[j],
+            self.omega[i] - self.omega[j],
+            self.torque[i] - self.torque[j],
+            c,
+            books,
+        )
+    }
+
+    /// A chunk of the contact store (its first id `base`) on the path `simd`.
+    pub(super) fn chunk(
+        &self,
+        simd: SimdPath,
+        pass: Pass,
+        base: usize,
+        cs: &mut [Contact],
+        outs: &mut [ContactOut],
+    ) -> ChunkSums {
+        match simd {
+            SimdPath::Scalar => self.chunk_scalar(pass, base, cs, outs),
+            SimdPath::Generic => self.chunk_lanes::<Plain>(base, cs, outs),
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: the path is chosen only where `SimdPath::supported` found the features.
+            SimdPath::Avx2 => unsafe { self.chunk_avx2(base, cs, outs) },
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: as above.
+            SimdPath::Avx512 => unsafe { self.chunk_avx512(base, cs, outs) },
+            #[cfg(not(target_arch = "x86_64"))]
+            SimdPath::Avx2 | SimdPath::Avx512 => self.chunk_lanes::<Plain>(base, cs, outs),
+        }
+    }
+
+    /// Contact `id` on the scalar law, its output stored and counted, or its break
+    /// listed; whether it holds.
+    #[inline(always)]
+    pub(super) fn book_one(
+        &self,
+        pass: Pass,
+        id: usize,
+        c: &mut Contact,
+        o: &mut ContactOut,
+        books: &mut Dissipation,
+        sums: &mut ChunkSums,
+    ) -> bool {
+        match self.one(pass, c, books) {
+            Some(out) => {
+                *o = out;
+                sums.contacts += 1;
+                true
+            }
+            None => {
+                *o = ContactOut::default();
+                sums.broken.push(id as u32);
+                false
+            }
+        }
+    }
+
+    pub(super) fn chunk_scalar(
+        &self,
+        pass: Pass,
+        base: usize,
+        cs: &mut [Contact],
+        outs: &mut [ContactOut],
+    ) -> ChunkSums {
+        let mut sums = ChunkSums::default();
+        let mut books = Dissipation::default();
+        for (local, (c, o)) in cs.iter_mut().zip(outs.iter_mut()).enumerate() {
+            if c.i != EMPTY {
+                self.book_one(pass, base + local, c, o, &mut books, &mut sums);
+            }
+        }
+        sums.diss = books;
+        sums
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn chunk_avx2(&self, base: usize, cs: &mut [Contact], outs: &mut [ContactOut]) -> ChunkSums {
+        self.chunk_lanes::<lanes::Avx2>(base, cs, outs)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,avx512dq,avx512vl")]
+    unsafe fn chunk_avx512(&self, base: usize, cs: &mut [Contact], outs: &mut [ContactOut]) -> ChunkSums {
+        self.chunk_lanes::<lanes::Avx512>(base, cs, outs)
+    }
+
+    /// The step pass on `LANES` live contacts at a time (`laws::lanes`), the rest of
+    /// the chunk and the contacts that break on the scalar law; losses booked in
+    /// contact order, as `chunk_scalar` books them.
+    #[inline(always)]
+    pub(super) fn chunk_lanes<A: Arch>(&self, base: usize, cs: &mut [Contact], outs: &mut [ContactOut]) -> ChunkSums {
+        let mut sums = ChunkSums::default();
+        let mut books = Dissipation::default();
+        let mut batch = [0usize; LANES];
+        let mut filled = 0;
+        for local in 0..cs.len() {
+            if cs[local].i == EMPTY {
+                continue;
+            }
+            batch[filled] = local;
+            filled += 1;
+            if filled < LANES {
+                continue;
+            }
+            filled = 0;
+            let (i, j): ([usize; LANES], [usize; LANES]) =
+                (std::array::from_fn(|l| cs[batch[l]].i as usize), std::array::from_fn(|l| cs[batch[l]].j as usize));
+            let mut state = ContactLanes::<A>::gather(&std::array::from_fn(|l| &cs[batch[l]]));
+            let r = lanes::pair_contact_step(
+                &self.k,
+                &self.model,
+                self.dt,
+                self.inertia,
+                V::gather(|l| self.pos[i[l]]),
+                V::gather(|l| self.pos[j[l]]),
+                Q::gather(|l| self.quat[i[l]]),
+                Q::gather(|l| self.quat[j[l]]),
+                V::gather(|l| self.omega[i[l]] - self.omega[j[l]]),
+                V::gather(|l| self.torque[i[l]] - self.torque[j[l]]),
+                &mut state,
+            );
+            for (l, &local) in batch.iter().enumerate() {
+                if r.broke & (1 << l) != 0 {
+                    let held = self.book_one(
+                        Pass::Step,
+                        base + local,
+                        &mut cs[local],
+                        &mut outs[local],
+                        &mut books,
+                        &mut sums,
+                    );
+                    debug_assert!(!held, "the lanes and the scalar law disagree on a break");
+                    continue;
+                }
+                state.scatter(l, r.corrected & (1 << l) != 0, &mut cs[local]);
+                outs[local] = ContactOut {
+                    force_i: r.force_i.lane(l),
+                    torque_i: r.torque_i.lane(l),
+                    torque_j: r.torque_j.lane(l),
+                };
+                books.damping += r.damping.0[l];
+                if r.slid & (1 << l) != 0 {
+                    books.sliding += r.sliding.0[l];
+                }
+                if r.rolled & (1 << l) != 0 {
+                    books.rolling += r.rolling.0[l];
+                }
+                if r.twisted & (1 << l) != 0 {
+                    books.twisting += r.twisting.0[l];
+                }
+                sums.contacts += 1;
+            }
+        }
+        for &local in &batch[..filled] {
+            self.book_one(Pass::Step, base + local, &mut cs[local], &mut outs[local], &mut books, &mut sums);
+        }
+        sums.diss = books;
+        sums
+    }
+}
+
+/// The predictor (step 1 of docs/physics.md §8) on a chunk of particles: x ← x + v dt +
+/// F dt²/2m, q ← exp(θ/2) q normalised; returns the chunk's largest squared move since
+/// the candidate lists were built. Eight particles at a time on the lane code of the
+/// engine's path (the same operations in the same order as the scalar loop, so the same
+/// bits), the chunk's last few one at a time.
+pub(super) struct Predict<'a> {
+    pub(super) vel: &'a [V3],
+    pub(super) omega: &'a [V3],
+    pub(super) force: &'a [V3],
+    pub(super) torque: &'a [V3],
+    pub(super) at_build: &'a [V3],
+    pub(super) dt: f64,
+    pub(super) half_dt2_m: f64,
+    pub(super) half_dt2_i: f64,
+}
+
+impl Predict<'_> {
+    pub(super) fn chunk(&self, simd: SimdPath, base: usize, ps: &mut [V3], qs: &mut [Quat]) -> f64 {
+        match simd {
+            SimdPath::Scalar => self.scalar(base, 0, ps, qs, 0.0),
+            SimdPath::Generic => self.lanes::<Plain>(base, ps, qs),
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: the path is chosen only where `SimdPath::supported` found the features.
+            SimdPath::Avx2 => unsafe { self.lanes_avx2(base, ps, qs) },
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: as above.
+            SimdPath::Avx512 => unsafe { self.lanes_avx512(base, ps, qs) },
+            #[cfg(not(target_arch = "x86_64"))]
+            SimdPath::Avx2 | SimdPath::Avx512 => self.lanes::<Plain>(base, ps, qs),
+        }
+    }
+
+    /// Particles `from..` of the chunk one at a time.
+    #[inline(always)]
+    pub(super) fn scalar(&self, base: usize, from: usize, ps: &mut [V3], qs: &mut [Quat], mut worst: f64) -> f64 {
+        let (dt, half_dt2_m, half_dt2_i) = (self.dt, self.half_dt2_m, self.half_dt2_i);
+        for l in from..ps.len() {
+            let p = base + l;
+            ps[l] += self.vel[p] * dt + self.force[p] * half_dt2_m;
+            let theta = self.omega[p] * dt + self.torque[p] * half_dt2_i;
+            qs[l] = Quat::from_rotation_vector(theta).then_after(qs[l]).normalized();
+            worst = worst.max((ps[l] - self.at_build[p]).norm2());
+        }
+        worst
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn lanes_avx2(&self, base: usize, ps: &mut [V3], qs: &mut [Quat]) -> f64 {
+        self.lanes::<lanes::Avx2>(base, ps, qs)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,avx512dq,avx512vl")]
+    unsafe fn lanes_avx512(&self, base: usize, ps: &mut [V3], qs: &mut [Quat]) -> f64 {
+        self.lanes::<lanes::Avx512>(base, ps, qs)
+    }
+
+    #[inline(always)]
+    pub(super) fn lanes<A: Arch>(&self, base: usize, ps: &mut [V3], qs: &mut [Quat]) -> f64 {
+        let (dt, m, i) = (F::<A>::splat(self.dt), F::splat(self.half_dt2_m), F::splat(self.half_dt2_i));
+        let mut worst: f64 = 0.0;
+        let mut l0 = 0;
+        while l0 + LANES <= ps.len() {
+            let p0 = base + l0;
+            let x = V::<A>::gather(|l| ps[l0 + l]);
+            let x = x + (V::gather(|l| self.vel[p0 + l]) * dt + V::gather(|l| self.force[p0 + l]) * m);
+            let theta = V::<A>::gather(|l| self.omega[p0 + l]) * dt + V::gather(|l| self.torque[p0 + l]) * i;
+            let q = Q::from_rotation_vector(theta).then_after(Q::gather(|l| qs[l0 + l])).normalized();
+            let moved = (x - V::gather(|l| self.at_build[p0 + l])).norm2();
+            for l in 0..LANES {
+                ps[l0 + l] = x.lane(l);
+                qs[l0 + l] = q.lane(l);
+                worst = worst.max(moved.0[l]);
+            }
+            l0 += LANES;
+        }
+        self.scalar(base, l0, ps, qs, worst)
+    }
+}

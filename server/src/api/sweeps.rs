@@ -1,0 +1,273 @@
+//! Sweeps: submit, list, status, cancel, retry, the map (JSON, SVG, PNG), its CSVs and the
+//! collision model.
+
+use super::*;
+
+#[utoipa::path(
+    post,
+    path = "/api/v1/sweeps",
+    summary = "Submit a sweep spec; enumerates its jobs",
+    request_body = wire::SweepSpec,
+    responses((status = 201, description = "created", body = wire::SweepCreated), (status = 413, description = "larger than the body limit", body = wire::ErrorBody)),
+    security(("bearer" = [])),
+    extensions(("x-scope" = json!("submit")))
+)]
+pub(super) async fn submit(
+    State(st): State<AppState>,
+    _: Submit,
+    body: Bytes,
+) -> ApiResult<(StatusCode, Json<wire::SweepCreated>)> {
+    let text = std::str::from_utf8(&body).map_err(|_| err(StatusCode::BAD_REQUEST, "the sweep spec is not UTF-8"))?;
+    let spec = SweepSpec::from_json(text)
+        .map_err(|e| ApiError(StatusCode::BAD_REQUEST, ErrorBody { error: e.to_string(), errors: vec![e] }))?;
+    if let Err(errors) = spec.enumerate() {
+        let msg = errors.iter().map(|e| e.to_string()).collect::<Vec<_>>().join("; ");
+        return Err(ApiError(StatusCode::BAD_REQUEST, ErrorBody { error: msg, errors }));
+    }
+    let created = db::create_sweep(&st, &spec, text).await?;
+    tracing::info!("sweep {} {:?}: {} collisions", created.id, spec.name, created.collision_jobs);
+    Ok((StatusCode::CREATED, Json(created)))
+}
+
+#[utoipa::path(
+    get,
+    path = "/api/v1/sweeps",
+    summary = "All sweeps with their status",
+    responses((status = 200, description = "OK", body = Vec<wire::SweepStatus>)),
+    security(("bearer" = [])),
+    extensions(("x-scope" = json!("read")))
+)]
+pub(super) async fn list_sweeps(State(st): State<AppState>, _: Read) -> ApiResult<Json<Vec<wire::SweepStatus>>> {
+    let mut out = Vec::new();
+    for id in db::sweep_ids(&st.read).await? {
+        if let Some(s) = db::sweep_status(&st.read, id).await? {
+            out.push(s);
+        }
+    }
+    Ok(Json(out))
+}
+
+pub(super) fn no_sweep(id: i64) -> ApiError {
+    err(StatusCode::NOT_FOUND, format!("sweep {id} does not exist"))
+}
+
+#[utoipa::path(
+    get,
+    path = "/api/v1/sweeps/{id}",
+    summary = "One sweep's status: counts per state, ETA",
+    params(("id" = i64, Path, description = "the id")),
+    responses((status = 200, description = "OK", body = wire::SweepStatus)),
+    security(("bearer" = [])),
+    extensions(("x-scope" = json!("read")))
+)]
+pub(super) async fn sweep_status(
+    State(st): State<AppState>,
+    _: Read,
+    Path(id): Path<i64>,
+) -> ApiResult<Json<wire::SweepStatus>> {
+    db::sweep_status(&st.read, id).await?.map(Json).ok_or_else(|| no_sweep(id))
+}
+
+#[utoipa::path(
+    post,
+    path = "/api/v1/sweeps/{id}/cancel",
+    summary = "Cancel the sweep's unfinished jobs",
+    params(("id" = i64, Path, description = "the id")),
+    responses((status = 200, description = "OK", body = Object)),
+    security(("bearer" = [])),
+    extensions(("x-scope" = json!("submit")))
+)]
+pub(super) async fn cancel(
+    State(st): State<AppState>,
+    _: Submit,
+    Path(id): Path<i64>,
+) -> ApiResult<Json<serde_json::Value>> {
+    let n = db::cancel_sweep(&st, id).await?.ok_or_else(|| no_sweep(id))?;
+    Ok(Json(json!({"sweep_id": id, "cancelled_jobs": n})))
+}
+
+#[utoipa::path(
+    post,
+    path = "/api/v1/sweeps/{id}/retry",
+    summary = "Queue the sweep's dead and failed jobs again",
+    params(("id" = i64, Path, description = "the id")),
+    responses((status = 200, description = "OK", body = Object)),
+    security(("bearer" = [])),
+    extensions(("x-scope" = json!("submit")))
+)]
+pub(super) async fn retry(
+    State(st): State<AppState>,
+    _: Submit,
+    Path(id): Path<i64>,
+) -> ApiResult<Json<serde_json::Value>> {
+    let n = db::retry_sweep(&st, id).await?.ok_or_else(|| no_sweep(id))?;
+    Ok(Json(json!({"sweep_id": id, "requeued_jobs": n})))
+}
+
+#[utoipa::path(
+    get,
+    path = "/api/v1/sweeps/{id}/map",
+    summary = "The map: per cell and averaged over orientations (γ, γ₂, outcome with counts and Wilson intervals, state)",
+    params(("id" = i64, Path, description = "the id")),
+    responses((status = 200, description = "OK", body = wire::map::Map)),
+    security(("bearer" = [])),
+    extensions(("x-scope" = json!("read")))
+)]
+pub(super) async fn sweep_map(
+    State(st): State<AppState>,
+    _: Read,
+    Path(id): Path<i64>,
+) -> ApiResult<Json<wire::map::Map>> {
+    let cells = db::sweep_cells(&st, id, false).await?.ok_or_else(|| no_sweep(id))?;
+    let (_, grid, rows) = &*cells;
+    Ok(Json(map::map_of(id, grid, rows)))
+}
+
+#[utoipa::path(
+    get,
+    path = "/api/v1/sweeps/{id}/results.csv",
+    summary = "Every collision as a CSV row",
+    params(("id" = i64, Path, description = "the id")),
+    responses((status = 200, description = "OK", content_type = "text/csv", body = String)),
+    security(("bearer" = [])),
+    extensions(("x-scope" = json!("read")))
+)]
+pub(super) async fn results_csv(State(st): State<AppState>, _: Read, Path(id): Path<i64>) -> ApiResult<Response> {
+    let cells = db::sweep_cells(&st, id, true).await?.ok_or_else(|| no_sweep(id))?;
+    let (_, grid, rows) = &*cells;
+    Ok(([(header::CONTENT_TYPE, "text/csv; charset=utf-8")], map::results_csv(grid, rows)).into_response())
+}
+
+#[utoipa::path(
+    get,
+    path = "/api/v1/sweeps/{id}/boundaries.csv",
+    summary = "The regime boundaries per (φ, b): from, to, the bracket v_low–v_high and v* interpolated in log v",
+    params(("id" = i64, Path, description = "the id")),
+    responses((status = 200, description = "OK", content_type = "text/csv", body = String)),
+    security(("bearer" = [])),
+    extensions(("x-scope" = json!("read")))
+)]
+pub(super) async fn boundaries_csv(State(st): State<AppState>, _: Read, Path(id): Path<i64>) -> ApiResult<Response> {
+    let cells = db::sweep_cells(&st, id, false).await?.ok_or_else(|| no_sweep(id))?;
+    let (_, grid, rows) = &*cells;
+    let text = map::boundaries_csv(&map::map_of(id, grid, rows));
+    Ok(([(header::CONTENT_TYPE, "text/csv; charset=utf-8")], text).into_response())
+}
+
+#[utoipa::path(
+    get,
+    path = "/api/v1/sweeps/{id}/model.json",
+    summary = "The sweep as a collision model for coagulation codes (docs/model.md): outcome probabilities with Wilson intervals per cell, thresholds per φ with brackets, γ/γ₂/restitution moments, material, recipes, provenance",
+    params(("id" = i64, Path, description = "the id")),
+    responses((status = 200, description = "OK", body = wire::model::CollisionModel)),
+    security(("bearer" = [])),
+    extensions(("x-scope" = json!("read")))
+)]
+pub(super) async fn model_json(
+    State(st): State<AppState>,
+    _: Read,
+    Path(id): Path<i64>,
+) -> ApiResult<Json<wire::model::CollisionModel>> {
+    let cells = db::sweep_cells(&st, id, false).await?.ok_or_else(|| no_sweep(id))?;
+    let (name, grid, rows) = &*cells;
+    let (spec, material, provenance) = db::sweep_model_inputs(&st.read, id).await?.ok_or_else(|| no_sweep(id))?;
+    Ok(Json(map::model_of(&map::map_of(id, grid, rows), name, &spec, material, provenance)))
+}
+
+#[derive(Deserialize, utoipa::IntoParams)]
+#[into_params(parameter_in = Query)]
+pub(super) struct PlotQuery {
+    /// `1`: data attributes and focusable cells for the page.
+    #[serde(default)]
+    interactive: Option<u8>,
+    /// PNG: pixels per SVG unit (default 2).
+    #[serde(default)]
+    scale: Option<f32>,
+    /// Draw the φ axis in this definition (`outer`, `centres`, `gyration`): each column
+    /// at its aggregates' measured φ by it (a fixed grid whose aggregates are built).
+    #[serde(default)]
+    #[param(value_type = Option<String>)]
+    phi: Option<wire::PhiDefinition>,
+}
+
+pub(super) async fn rendered(st: &AppState, id: i64, q: &PlotQuery) -> ApiResult<String> {
+    let cells = db::sweep_cells(st, id, false).await?.ok_or_else(|| no_sweep(id))?;
+    let (name, grid, rows) = &*cells;
+    let mut map = map::map_of(id, grid, rows);
+    let mut title = format!("sweep {id}: {name}");
+    if let Some(def) = q.phi.filter(|d| *d != map.filling_factor_definition) {
+        // The same collisions on another φ axis: each column at the mean measured φ of
+        // its projectile and target by that definition.
+        if grid.get("refine").is_some_and(|r| !r.is_null()) {
+            return Err(err(StatusCode::BAD_REQUEST, "phi: an adaptive sweep's map is drawn in its own φ only"));
+        }
+        let measured = db::measured_phis(&st.read, id, def).await?;
+        let phis: Option<Vec<f64>> =
+            (0..map.filling_factors.len()).map(|k| measured.get(&(k as i64)).copied()).collect();
+        let Some(phis) = phis.filter(|p| p.windows(2).all(|w| w[0] < w[1])) else {
+            return Err(err(
+                StatusCode::CONFLICT,
+                format!("phi: not every column's aggregates are built yet (or their {def} φ does not increase with the column)"),
+            ));
+        };
+        for c in &mut map.cells {
+            c.filling_factor = phis.get(c.phi_index).copied();
+        }
+        for a in &mut map.average {
+            a.filling_factor = phis.get(a.phi_index).copied();
+        }
+        map.filling_factors = phis;
+        map.filling_factor_definition = def;
+        title.push_str(&format!(" — φ measured by {def}"));
+    }
+    Ok(crate::plot::map_svg(&map, &title, q.interactive == Some(1)))
+}
+
+#[utoipa::path(
+    get,
+    path = "/api/v1/sweeps/{id}/map.svg",
+    summary = "The map as SVG (the page's and `bouncemap plot`'s rendering); interactive=1 adds data attributes",
+    params(("id" = i64, Path, description = "the id"), PlotQuery),
+    responses((status = 200, description = "OK", content_type = "image/svg+xml", body = String)),
+    security(("bearer" = [])),
+    extensions(("x-scope" = json!("read")))
+)]
+pub(super) async fn map_svg(
+    State(st): State<AppState>,
+    _: Read,
+    Query(q): Query<PlotQuery>,
+    Path(id): Path<i64>,
+) -> ApiResult<Response> {
+    let svg = rendered(&st, id, &q).await?;
+    Ok(([(header::CONTENT_TYPE, "image/svg+xml")], svg).into_response())
+}
+
+#[utoipa::path(
+    get,
+    path = "/api/v1/sweeps/{id}/map.png",
+    summary = "The map as PNG (scale: pixels per SVG unit, default 2)",
+    params(("id" = i64, Path, description = "the id"), PlotQuery),
+    responses((status = 200, description = "OK", content_type = "image/png", body = Vec<u8>)),
+    security(("bearer" = [])),
+    extensions(("x-scope" = json!("read")))
+)]
+pub(super) async fn map_png(
+    State(st): State<AppState>,
+    _: Read,
+    Query(q): Query<PlotQuery>,
+    Path(id): Path<i64>,
+) -> ApiResult<Response> {
+    let scale = q.scale.unwrap_or(2.0);
+    if !(0.25..=8.0).contains(&scale) {
+        return Err(err(StatusCode::BAD_REQUEST, format!("scale: must lie in [0.25, 8], got {scale}")));
+    }
+    let svg = rendered(&st, id, &PlotQuery { interactive: None, ..q }).await?;
+    let png = tokio::task::spawn_blocking(move || crate::plot::svg_to_png(&svg, scale)).await.map_err(internal)?;
+    let png = match png {
+        Ok(png) => png,
+        // The caller's to change: a smaller scale (the message names the largest).
+        Err(e @ crate::plot::PngError::TooLarge { .. }) => return Err(err(StatusCode::BAD_REQUEST, e.to_string())),
+        Err(e) => return Err(internal(e.to_string())),
+    };
+    Ok(([(header::CONTENT_TYPE, "image/png")], png).into_response())
+}

@@ -1,0 +1,329 @@
+//! The sweep spec's validation and enumeration, tested.
+
+use super::*;
+
+const PAPER: &str = r#"{ "name": "CPE 30 um, head-on",
+  "aggregate": { "kind": "cpe", "diameter_um": 30 },
+  "filling_factors": { "from": 0.35, "to": 0.65, "count": 12 },
+  "velocities_m_s": { "from": 0.01, "to": 20, "count": 28, "spacing": "log" },
+  "orientations": 3, "impact_parameter": 0.0,
+  "material": "silicate",
+  "kernel": { "dt_s": 3e-10, "precision": "f64" } }"#;
+
+#[test]
+fn the_papers_map_is_1008_collisions_of_24_samples() {
+    let s = SweepSpec::from_json(PAPER).unwrap();
+    let e = s.enumerate().unwrap();
+    assert_eq!(e.cells.len(), 12 * 28 * 3);
+    assert_eq!(e.samples.len(), 24);
+    let v = &e.velocities_m_s;
+    assert!((v[0] - 0.01).abs() < 1e-15 && (v[27] - 20.0).abs() < 1e-12);
+    // log spacing: constant ratio
+    let r = v[1] / v[0];
+    assert!(v.windows(2).all(|w| (w[1] / w[0] - r).abs() < 1e-12));
+    assert!((e.filling_factors[11] - 0.65).abs() < 1e-12);
+}
+
+/// Several sample pairs per cell: pair s is built from seeds seed + 2s and
+/// seed + 2s + 1 and meets orientations of its own (index s · orientations + o); pair 0
+/// is the sweep without pairs, collision for collision; the count is refused by name
+/// outside [1, 16], and the grid limit counts the pairs.
+#[test]
+fn sample_pairs_multiply_the_collisions_with_their_own_aggregates() {
+    let one = SweepSpec::from_json(PAPER).unwrap().enumerate().unwrap();
+    let spec =
+        SweepSpec::from_json(&PAPER.replace("\"orientations\": 3,", "\"orientations\": 3, \"sample_pairs\": 2,"))
+            .unwrap();
+    assert_eq!(spec.sample_pairs, 2);
+    let two = spec.enumerate().unwrap();
+    assert_eq!(two.cells.len(), 2 * one.cells.len());
+    assert_eq!(two.samples.len(), 2 * one.samples.len());
+    let cell: Vec<&Cell> = two.cells.iter().filter(|c| c.phi_index == 3 && c.v_index == 7).collect();
+    assert_eq!(cell.len(), 6);
+    let indices: Vec<usize> = cell.iter().map(|c| c.orientation_index).collect();
+    assert_eq!(indices, vec![0, 1, 2, 3, 4, 5]);
+    let seeds: std::collections::BTreeSet<u64> = cell.iter().map(|c| c.orientation_seed).collect();
+    assert_eq!(seeds.len(), 6, "every collision of the cell has its own orientation");
+    let (p0, p1) = (&two.samples[&cell[0].projectile], &two.samples[&cell[3].projectile]);
+    assert_eq!((p0.seed, p1.seed), (1, 3));
+    assert_eq!(two.samples[&cell[3].target].seed, 4);
+    // Pair 0 is the one-pair sweep's cell, field for field.
+    let first: Vec<&Cell> = one.cells.iter().filter(|c| c.phi_index == 3 && c.v_index == 7).collect();
+    for (a, b) in first.iter().zip(&cell[..3]) {
+        assert_eq!(serde_json::to_string(a).unwrap(), serde_json::to_string(b).unwrap());
+    }
+    // A one-pair spec writes no `sample_pairs` (stored specs stay as they were).
+    assert!(!serde_json::to_string(&SweepSpec::from_json(PAPER).unwrap()).unwrap().contains("sample_pairs"));
+    for bad in ["0", "17"] {
+        let text = PAPER.replace("\"orientations\": 3,", &format!("\"orientations\": 3, \"sample_pairs\": {bad},"));
+        let errs = SweepSpec::from_json(&text).unwrap().enumerate().expect_err("refused");
+        assert!(errs.iter().any(|e| e.field == "sample_pairs" && e.message.contains("[1, 16]")), "{errs:?}");
+    }
+    // 12 × 28 × 4 × 16 = 21,504 collisions: over the limit because of the pairs.
+    let big = PAPER.replace("\"orientations\": 3,", "\"orientations\": 4, \"sample_pairs\": 16,");
+    let errs = SweepSpec::from_json(&big).unwrap().enumerate().expect_err("refused");
+    assert!(errs.iter().any(|e| e.field == "(grid)" && e.message.contains("16 sample pairs")), "{errs:?}");
+}
+
+/// The paper's φ axis runs to 0.68, above what a 30 µm CPE holds by outer radius
+/// (0.6575): refused at submission, naming the first column too dense, instead of 84
+/// collisions failing on the workers. So is a time step the silicate cannot run.
+#[test]
+fn a_cpe_denser_than_its_packing_and_a_too_long_dt_are_refused_at_submission() {
+    let dense = PAPER.replace("\"to\": 0.65", "\"to\": 0.68");
+    let errs = SweepSpec::from_json(&dense).unwrap().enumerate().unwrap_err();
+    assert!(errs.iter().any(|e| e.field == "filling_factors[11]" && e.message.contains("0.6575")), "{errs:?}");
+    let small = PAPER.replace("\"diameter_um\": 30", "\"diameter_um\": 8");
+    let errs = SweepSpec::from_json(&small).unwrap().enumerate().unwrap_err();
+    assert!(errs.iter().any(|e| e.field == "filling_factors[6]" && e.message.contains("0.5113")), "{errs:?}");
+    let long = PAPER.replace("\"dt_s\": 3e-10", "\"dt_s\": 5e-10");
+    let errs = SweepSpec::from_json(&long).unwrap().enumerate().unwrap_err();
+    assert!(errs.iter().any(|e| e.field == "kernel.dt_s" && e.message.contains("3.9167e-10")), "{errs:?}");
+    let ok = PAPER.replace("\"dt_s\": 3e-10", "\"dt_s\": 3.9e-10");
+    assert!(SweepSpec::from_json(&ok).unwrap().enumerate().is_ok());
+    // The paper's axis to 0.68 is in reach by centres φ, not by outer φ.
+    let centres =
+        dense.replace(r#""orientations": 3,"#, r#""orientations": 3, "filling_factor_definition": "centres","#);
+    let e = SweepSpec::from_json(&centres).unwrap().enumerate().unwrap();
+    assert!(e.samples.values().all(|r| r.filling_factor_definition == crate::PhiDefinition::Centres));
+    // Static compaction relaxes up to φ_core 0.58: by centres the axis ends there, by
+    // the outer radius lower, by the rim's (R/(R + r))³ (0.889 at 30 µm).
+    let sc = centres.replace(r#""kind": "cpe""#, r#""kind": "sc""#);
+    let errs = SweepSpec::from_json(&sc).unwrap().enumerate().unwrap_err();
+    let first = |errs: &[FieldError]| errs.iter().find(|e| e.field.starts_with("filling_factors[")).cloned();
+    let e = first(&errs).unwrap_or_else(|| panic!("{errs:?}"));
+    assert!(e.message.contains("[0.200, 0.580] by centres φ"), "{e:?}");
+    let outer = sc.replace(r#" "filling_factor_definition": "centres","#, "");
+    let e = first(&SweepSpec::from_json(&outer).unwrap().enumerate().unwrap_err()).unwrap();
+    assert!(e.message.contains("[0.178, 0.516] by outer φ"), "{e:?}");
+    let within = outer.replace("\"to\": 0.68", "\"to\": 0.5");
+    assert!(SweepSpec::from_json(&within).unwrap().enumerate().is_ok());
+    // Frames: 4 unless asked, at most 64.
+    assert_eq!(SweepSpec::from_json(PAPER).unwrap().frames, 4);
+    let many = PAPER.replace("\"orientations\": 3,", "\"orientations\": 3, \"frames\": 65,");
+    let errs = SweepSpec::from_json(&many).unwrap().enumerate().unwrap_err();
+    assert!(errs.iter().any(|e| e.field == "frames" && e.message.contains("[0, 64]")), "{errs:?}");
+}
+
+/// An adaptive sweep: the coarse cells at their centres, indexed on the finest grid
+/// (the map's axes); a refined cell's collisions; what it needs refused by name.
+#[test]
+fn an_adaptive_sweep_enumerates_its_coarse_grid_on_the_finest_axes() {
+    let spec = r#"{ "name": "adaptive", "aggregate": { "kind": "cpe", "diameter_um": 8 },
+      "filling_factors": { "from": 0.2, "to": 0.5, "count": 4 },
+      "velocities_m_s": { "from": 0.05, "to": 20, "count": 8, "spacing": "log" },
+      "refine": { "levels": 2, "budget": 200 } }"#;
+    let s = SweepSpec::from_json(spec).unwrap();
+    let e = s.enumerate().unwrap();
+    let g = e.refine.unwrap();
+    assert_eq!((e.filling_factors.len(), e.velocities_m_s.len(), e.cells.len()), (16, 32, 32));
+    assert_eq!(e.samples.len(), 8, "a projectile and a target per coarse φ");
+    let c = &e.cells[8 + 3]; // φ cell 1, v cell 3
+    assert_eq!((c.level, c.phi_index, c.v_index), (0, 4, 12));
+    assert_eq!((c.filling_factor, c.velocity_m_s), (g.phi(0, 1), g.v(0, 3)));
+    assert!((c.filling_factor - 0.3125).abs() < 1e-15);
+    let mut samples = BTreeMap::new();
+    let child = crate::refine::CellId { level: 2, i: 5, j: 13 };
+    let cells = s.refined_cell(&g, child, &e.impact_parameters, &mut samples);
+    assert_eq!(cells.len(), 1);
+    assert_eq!((cells[0].level, cells[0].phi_index, cells[0].v_index), (2, 5, 13));
+    assert_eq!(cells[0].filling_factor.to_bits(), e.filling_factors[5].to_bits(), "the finest grid's φ");
+    let refuse = |from: &str, to: &str, field: &str| {
+        let errs = SweepSpec::from_json(&spec.replace(from, to)).unwrap().enumerate().unwrap_err();
+        assert!(errs.iter().any(|e| e.field.starts_with(field)), "{field}: {errs:?}");
+    };
+    refuse(r#", "spacing": "log""#, "", "velocities_m_s");
+    refuse(r#""budget": 200"#, r#""budget": 20"#, "refine.budget");
+    refuse(r#""levels": 2"#, r#""levels": 9"#, "refine.levels");
+    refuse(r#""budget": 200"#, r#""budget": 200, "dt_s": 1e-9"#, "refine.dt_s");
+    // A finer dt for the cells the rounds add, not for the coarse grid.
+    let fine_dt = SweepSpec::from_json(&spec.replace(r#""budget": 200"#, r#""budget": 200, "dt_s": 1e-10"#)).unwrap();
+    let en = fine_dt.enumerate().unwrap();
+    assert!(en.cells.iter().all(|c| c.dt_s.is_none()));
+    let kids = fine_dt.refined_cell(&g, child, &e.impact_parameters, &mut BTreeMap::new());
+    assert_eq!(kids[0].dt_s, Some(1e-10));
+    refuse(r#""refine""#, r#""impact_parameter": [0, 0.5], "refine""#, "impact_parameter");
+    refuse(r#""to": 0.5"#, r#""to": 0.6"#, "filling_factors[");
+}
+
+/// Issue 28, 10: a CPE φ that keeps fewer than two monomers is refused at submission
+/// by name (4 µm at φ 0.05 built none; the job died as a lease expiry).
+#[test]
+fn every_value_out_of_range_is_named_at_once() {
+    let spec = SweepSpec::from_json(
+        &serde_json::json!({"name": "t", "aggregate": {"kind": "cpe", "diameter_um": 10},
+            "filling_factors": [0.3, 0.9, 0.4, -1.0],
+            "velocities_m_s": [0.5, -2, 1e9, 0, -1, -3, -4, -5, 1.0]})
+        .to_string(),
+    )
+    .unwrap();
+    let e = spec.enumerate().unwrap_err();
+    let fields: Vec<&str> = e.iter().map(|e| e.field.as_str()).collect();
+    for f in ["filling_factors[1]", "filling_factors[3]", "velocities_m_s[1]", "velocities_m_s[5]", "velocities_m_s"] {
+        assert!(fields.contains(&f), "{f} in {fields:?}");
+    }
+    assert!(!fields.contains(&"velocities_m_s[6]"), "the first five by name, then a count");
+    let more = e.iter().find(|e| e.field == "velocities_m_s").unwrap();
+    assert!(more.message.contains("and 2 more of its 9 values"), "{more}");
+}
+
+#[test]
+fn a_file_that_is_not_json_says_json_is_expected() {
+    let e = SweepSpec::from_json("name: t\naggregate:\n  kind: cpe\n").unwrap_err();
+    assert!(e.message.starts_with("expected a JSON document"), "{e}");
+    let e = SweepSpec::from_json("{\"name\": \"t\"").unwrap_err();
+    assert!(e.message.starts_with("expected a JSON document"), "cut short: {e}");
+    // A JSON document of the wrong shape still names its field.
+    let e = SweepSpec::from_json("{\"name\": 3}").unwrap_err();
+    assert!(e.field == "name" && !e.message.contains("JSON document"), "{e}");
+}
+
+#[test]
+fn bam_and_every_kind_need_room_for_two_monomers() {
+    let spec = |kind: &str, d: f64, phi: f64| {
+        SweepSpec::from_json(
+            &serde_json::json!({"name": "t", "aggregate": {"kind": kind, "diameter_um": d},
+                "filling_factors": [phi], "velocities_m_s": [1.0]})
+            .to_string(),
+        )
+        .unwrap()
+        .enumerate()
+    };
+    for kind in ["cpe", "bam", "sc"] {
+        let e = spec(kind, 2.0, 0.3).unwrap_err();
+        assert!(
+            e.iter().any(|e| e.field == "aggregate.diameter_um" && e.message.contains("two monomers")),
+            "{kind}: {e:?}"
+        );
+    }
+    // 3 µm: (3 / 1.2)³ = 15.6 monomer volumes; φ 0.1 keeps 1.6, φ 0.2 keeps 3.1.
+    let e = spec("bam", 3.0, 0.1).unwrap_err();
+    assert!(e[0].field == "filling_factors[0]" && e[0].message.contains("0.128"), "{e:?}");
+    assert!(spec("bam", 3.0, 0.2).is_ok());
+    assert!(spec("bam", 10.0, 0.1).is_ok());
+}
+
+#[test]
+fn a_cpe_too_sparse_to_keep_two_monomers_is_refused() {
+    let spec = |phis: &str| {
+        SweepSpec::from_json(&format!(
+            r#"{{ "name": "sparse", "aggregate": {{ "kind": "cpe", "diameter_um": 4 }},
+              "filling_factors": [{phis}], "velocities_m_s": [1] }}"#
+        ))
+        .unwrap()
+        .enumerate()
+    };
+    let errs = spec("0.3, 0.05").unwrap_err();
+    let e = errs.iter().find(|e| e.field == "filling_factors[1]").expect("named");
+    assert!(e.message.contains("nothing to collide") && e.message.contains("allowed ["), "{e}");
+    let min = crate::limits::cpe_min_filling_factor_by(4.0, Default::default());
+    assert!(crate::limits::cpe_monomers(4.0, min, Default::default()) >= 2);
+    assert!(crate::limits::cpe_monomers(4.0, min * 0.99, Default::default()) < 2);
+    assert!(spec(&format!("{}", min * 1.001)).is_ok());
+}
+
+/// Issue 28: a name is characters, not bytes (200 Greek letters pass), and no
+/// control character (they made map.svg ill-formed XML).
+#[test]
+fn a_name_is_printable_characters() {
+    let named = |n: &str| SweepSpec::from_json(&PAPER.replace("CPE 30 um, head-on", n)).unwrap().enumerate();
+    assert!(named(&"φ".repeat(200)).is_ok());
+    let errs = named(&"φ".repeat(201)).unwrap_err();
+    assert!(errs.iter().any(|e| e.field == "name" && e.message.contains("got 201")), "{errs:?}");
+    for bad in [r"map\u0007", r"a\nb", r"x\u001b[31m", r"\u0085"] {
+        let errs = named(bad).unwrap_err();
+        assert!(errs.iter().any(|e| e.field == "name" && e.message.contains("control character")), "{bad}: {errs:?}");
+    }
+}
+
+/// Orientations a refinement adds to a mixed cell: indices after the sweep's own, each
+/// with its own seed, the sample pairs' aggregates in turn; the cap refused by name
+/// outside [own, 64 × pairs] and with aligned orientations; the worst case counts
+/// every cell at the cap.
+#[test]
+fn a_refinement_adds_orientations_after_the_sweeps_own() {
+    let spec = r#"{ "name": "adaptive", "aggregate": { "kind": "cpe", "diameter_um": 8 },
+      "filling_factors": { "from": 0.2, "to": 0.5, "count": 2 },
+      "velocities_m_s": { "from": 0.05, "to": 20, "count": 2, "spacing": "log" },
+      "orientations": 3, "sample_pairs": 2,
+      "refine": { "levels": 2, "max_orientations": 12 } }"#;
+    let s = SweepSpec::from_json(spec).unwrap();
+    let e = s.enumerate().unwrap();
+    let g = e.refine.unwrap();
+    assert_eq!(s.max_runs_per_cell(), 12);
+    let id = crate::refine::CellId { level: 1, i: 1, j: 2 };
+    let mut samples = BTreeMap::new();
+    let own = s.refined_cell(&g, id, &e.impact_parameters, &mut samples);
+    assert_eq!(own.len(), 6);
+    let more = s.more_orientations(&g, id, (6, 12), &e.impact_parameters, &mut samples);
+    let indices: Vec<usize> = more.iter().map(|c| c.orientation_index).collect();
+    assert_eq!(indices, vec![6, 7, 8, 9, 10, 11]);
+    let seeds: std::collections::BTreeSet<u64> = own.iter().chain(&more).map(|c| c.orientation_seed).collect();
+    assert_eq!(seeds.len(), 12, "every collision of the cell has its own orientation");
+    // The pairs in turn: index 6 is pair 0's aggregates, 7 pair 1's.
+    assert_eq!((s.pair_of(6), s.pair_of(7), s.pair_of(5), s.pair_of(2)), (0, 1, 1, 0));
+    assert_eq!((&more[0].projectile, &more[1].projectile), (&own[0].projectile, &own[3].projectile));
+    assert!(more.iter().all(|c| (c.level, c.phi_index, c.v_index) == (own[0].level, own[0].phi_index, own[0].v_index)));
+    // From 9 on: only the indices not there yet.
+    assert_eq!(s.more_orientations(&g, id, (9, 12), &e.impact_parameters, &mut samples).len(), 3);
+    let refuse = |from: &str, to: &str, field: &str, says: &str| {
+        let errs = SweepSpec::from_json(&spec.replace(from, to)).unwrap().enumerate().unwrap_err();
+        assert!(errs.iter().any(|e| e.field == field && e.message.contains(says)), "{field}: {errs:?}");
+    };
+    refuse(r#""max_orientations": 12"#, r#""max_orientations": 5"#, "refine.max_orientations", "[6, 128]");
+    refuse(r#""max_orientations": 12"#, r#""max_orientations": 129"#, "refine.max_orientations", "[6, 128]");
+    refuse(
+        r#""orientations": 3, "sample_pairs": 2"#,
+        r#""orientation": "aligned""#,
+        "refine.max_orientations",
+        "random",
+    );
+    // Without a budget the worst case is every cell of every level at the cap: 4 × 4
+    // coarse cells, 3 levels are 1360 cells, 8160 collisions at 6, 32,640 at 24.
+    let big = spec
+        .replace(r#""count": 2 }"#, r#""count": 4 }"#)
+        .replace(r#""count": 2, "spacing""#, r#""count": 4, "spacing""#)
+        .replace(r#""levels": 2"#, r#""levels": 3"#);
+    assert!(SweepSpec::from_json(&big.replace(r#", "max_orientations": 12"#, "")).unwrap().enumerate().is_ok());
+    let errs = SweepSpec::from_json(&big.replace("12 }", "24 }")).unwrap().enumerate().unwrap_err();
+    assert!(errs.iter().any(|e| e.field == "(grid)"), "{errs:?}");
+    let capped = big.replace("12 }", r#"24, "budget": 10000 }"#);
+    assert!(SweepSpec::from_json(&capped).unwrap().enumerate().is_ok(), "a budget bounds it");
+}
+
+#[test]
+fn errors_name_the_field_and_the_range() {
+    let bad = PAPER.replace("\"count\": 12", "\"count\": 0").replace("0.01", "-0.01");
+    let errs = SweepSpec::from_json(&bad).unwrap().enumerate().unwrap_err();
+    let text: Vec<String> = errs.iter().map(|e| e.to_string()).collect();
+    assert!(text.iter().any(|t| t.starts_with("filling_factors.count") && t.contains("[1, 200]")), "{text:?}");
+    assert!(text.iter().any(|t| t.starts_with("velocities_m_s") && t.contains("from, to > 0")), "{text:?}");
+    let shape = SweepSpec::from_json(&PAPER.replace("\"orientations\": 3", "\"orientations\": \"three\""));
+    assert_eq!(shape.unwrap_err().field, "orientations");
+    let unknown = SweepSpec::from_json(&PAPER.replace("\"material\"", "\"materiel\""));
+    assert!(unknown.unwrap_err().message.contains("materiel"));
+    let big = PAPER.replace("\"count\": 28", "\"count\": 200").replace("\"count\": 12", "\"count\": 40");
+    let errs = SweepSpec::from_json(&big).unwrap().enumerate().unwrap_err();
+    assert!(errs.iter().any(|e| e.field == "(grid)" && e.message.contains("24000")), "{errs:?}");
+    // The paper's grid reaches φ 0.65, beyond what static compaction can relax.
+    let sc = PAPER.replace("\"cpe\"", "\"sc\"");
+    let errs = SweepSpec::from_json(&sc).unwrap().enumerate().unwrap_err();
+    assert!(errs.iter().any(|e| e.field.starts_with("filling_factors[") && e.message.contains("0.516")), "{errs:?}");
+    let sc_ok = sc.replace("\"to\": 0.65", "\"to\": 0.5");
+    assert!(SweepSpec::from_json(&sc_ok).unwrap().enumerate().is_ok());
+    let bad = PAPER.replace("\"cpe\"", "\"rbd\"");
+    let e = SweepSpec::from_json(&bad).unwrap_err();
+    assert!(e.field == "aggregate.kind" && e.message.contains("must be cpe, bam or sc"), "{e}");
+    let e = SweepSpec::from_json(&PAPER.replace("\"orientations\": 3", "\"orientation\": \"sideways\"")).unwrap_err();
+    assert!(e.field == "orientation" && e.message.contains("aligned or random"), "{e}");
+}
+
+#[test]
+fn equal_recipes_have_equal_keys() {
+    let e = SweepSpec::from_json(PAPER).unwrap().enumerate().unwrap();
+    let c = &e.cells[5];
+    assert_eq!(e.samples[&c.projectile].seed, 1);
+    assert_eq!(e.samples[&c.target].seed, 2);
+    let again = SweepSpec::from_json(PAPER).unwrap().enumerate().unwrap();
+    assert_eq!(again.cells[5].projectile, c.projectile);
+}

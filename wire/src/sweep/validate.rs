@@ -1,0 +1,350 @@
+//! A sweep spec checked field by field before anything is enumerated: every error at
+//! once, each naming its field and the allowed range (the name, the aggregate and what
+//! its generator can make, the axes, the kernel settings, the cost bound per collision
+//! and the number of collisions).
+
+use super::*;
+
+/// What validation established and enumeration uses: the axes (an adaptive sweep's
+/// finest ones), its refinement grid and the number of collisions.
+pub(super) struct Checked {
+    pub phis: Vec<f64>,
+    pub vels: Vec<f64>,
+    pub bs: Vec<f64>,
+    pub grid: Option<crate::refine::Grid>,
+    pub n_cells: usize,
+}
+
+impl SweepSpec {
+    /// Every field checked, every error returned at once.
+    pub(super) fn validate(&self) -> Result<Checked, Vec<FieldError>> {
+        let mut errs = Vec::new();
+        let mut e = |field: &str, message: String| errs.push(FieldError { field: field.into(), message });
+        let chars = self.name.chars().count();
+        if self.name.trim().is_empty() || chars > MAX_NAME {
+            e("name", format!("must be 1 to {MAX_NAME} characters, got {chars}"));
+        }
+        // A control character breaks the map's SVG (ill-formed XML), CSV and log lines.
+        if let Some((k, c)) = self.name.chars().enumerate().find(|(_, c)| c.is_control()) {
+            e("name", format!("character {} is a control character ({:?}): names are printable text", k + 1, c));
+        }
+        let a = &self.aggregate;
+        if !(a.diameter_um.is_finite() && a.diameter_um > 0.0 && a.diameter_um <= MAX_DIAMETER_UM) {
+            e("aggregate.diameter_um", format!("must lie in (0, {MAX_DIAMETER_UM}], got {}", a.diameter_um));
+        }
+        if a.migration.is_some() && a.kind != Method::Bam {
+            e("aggregate.migration", "applies to bam only".into());
+        }
+        // An adaptive sweep: its domain's edges are checked as values; its cells lie inside.
+        let grid = self.refine.as_ref().and_then(|r| {
+            let range = |ax: &Axis, log: bool| match ax {
+                Axis::Range { from, to, count, spacing }
+                    if (spacing.as_deref() == Some("log")) == log && from < to && *count >= 1 && *count <= MAX_AXIS =>
+                {
+                    Some((*from, *to, *count))
+                }
+                _ => None,
+            };
+            let (p, v) = (range(&self.filling_factors, false), range(&self.velocities_m_s, true));
+            if p.is_none() {
+                errs.push(FieldError {
+                    field: "filling_factors".into(),
+                    message: "refine needs a range {from, to, count} (linear, from < to): the domain, count cells".into(),
+                });
+            }
+            if v.is_none() {
+                errs.push(FieldError {
+                    field: "velocities_m_s".into(),
+                    message: "refine needs a range {from, to, count, \"spacing\": \"log\"} (from < to): the domain, count cells"
+                        .into(),
+                });
+            }
+            if !(1..=crate::refine::MAX_LEVELS).contains(&r.levels) {
+                errs.push(FieldError {
+                    field: "refine.levels".into(),
+                    message: format!("must lie in [1, {}], got {}", crate::refine::MAX_LEVELS, r.levels),
+                });
+            }
+            if !matches!(self.impact_parameter, Axis::Value(_)) {
+                errs.push(FieldError {
+                    field: "impact_parameter".into(),
+                    message: "refine splits in φ and v only: give one impact parameter".into(),
+                });
+            }
+            let ((p0, p1, np), (v0, v1, nv)) = (p?, v?);
+            Some(crate::refine::Grid { phi: (p0, p1), v: (v0, v1), n_phi: np, n_v: nv, levels: r.levels })
+        });
+        let mut axis = |ax: &Axis, field: &str, lo: f64, hi: f64, lo_open: bool, hi_open: bool| -> Vec<f64> {
+            match ax.values(field) {
+                Err(fe) => {
+                    errs.push(fe);
+                    Vec::new()
+                }
+                Ok(v) => {
+                    // Every value out of range at once (the first few by name, then a count).
+                    const SHOWN: usize = 5;
+                    let (l, h) = (if lo_open { "(" } else { "[" }, if hi_open { ")" } else { "]" });
+                    let bad: Vec<(usize, f64)> = v
+                        .iter()
+                        .copied()
+                        .enumerate()
+                        .filter(|(_, x)| {
+                            let ok_lo = if lo_open { *x > lo } else { *x >= lo };
+                            let ok_hi = if hi_open { *x < hi } else { *x <= hi };
+                            !(ok_lo && ok_hi)
+                        })
+                        .collect();
+                    for (k, x) in bad.iter().take(SHOWN) {
+                        errs.push(FieldError {
+                            field: format!("{field}[{k}]"),
+                            message: format!("{x} is outside the allowed range {l}{lo}, {hi}{h}"),
+                        });
+                    }
+                    if bad.len() > SHOWN {
+                        errs.push(FieldError {
+                            field: field.to_string(),
+                            message: format!(
+                                "and {} more of its {} values are outside {l}{lo}, {hi}{h}",
+                                bad.len() - SHOWN,
+                                v.len()
+                            ),
+                        });
+                    }
+                    v
+                }
+            }
+        };
+        let (phi_axis, v_axis) = match &grid {
+            Some(g) => (Axis::List(vec![g.phi.0, g.phi.1]), Axis::List(vec![g.v.0, g.v.1])),
+            None => (self.filling_factors.clone(), self.velocities_m_s.clone()),
+        };
+        let mut phis = axis(&phi_axis, "filling_factors", 0.0, 0.74, true, false);
+        let mut vels = axis(&v_axis, "velocities_m_s", 0.0, MAX_VELOCITY_M_S, true, false);
+        let bs = axis(&self.impact_parameter, "impact_parameter", 0.0, 1.0, false, true);
+        if let Some(g) = grid.filter(|g| g.levels <= crate::refine::MAX_LEVELS) {
+            (phis, vels) = g.fine_axes();
+        }
+        if a.kind == Method::Cpe && a.diameter_um.is_finite() && a.diameter_um > 0.0 && a.diameter_um <= MAX_DIAMETER_UM
+        {
+            // A CPE aggregate is its full packing with monomers taken out: it cannot be denser.
+            let def = self.filling_factor_definition;
+            let max_phi = crate::limits::cpe_max_filling_factor_by(a.diameter_um, def);
+            // ... nor so sparse that it keeps fewer than two monomers.
+            let min_phi = crate::limits::cpe_min_filling_factor_by(a.diameter_um, def);
+            if let Some((k, phi)) = phis.iter().enumerate().find(|(_, p)| **p > 0.0 && **p < min_phi) {
+                errs.push(FieldError {
+                    field: format!("filling_factors[{k}]"),
+                    message: format!(
+                        "{phi} keeps {} monomer(s) of a {} µm CPE sphere's {} (by {def} φ): nothing to collide; \
+                         allowed [{min_phi:.4}, {max_phi:.4}]",
+                        crate::limits::cpe_monomers(a.diameter_um, *phi, def),
+                        a.diameter_um,
+                        crate::limits::cpe_full_count(a.diameter_um)
+                    ),
+                });
+            }
+            if let Some((k, phi)) = phis.iter().enumerate().find(|(_, p)| **p > max_phi) {
+                errs.push(FieldError {
+                    field: format!("filling_factors[{k}]"),
+                    message: format!(
+                        "{phi} exceeds the full hexagonal packing of a {} µm CPE sphere ({max_phi:.4}, by {def} \
+                         φ); allowed (0, {max_phi:.4}]",
+                        a.diameter_um
+                    ),
+                });
+            }
+        }
+        // Every generator needs room for two monomers (the kernel's recipe refuses less).
+        let two_monomers_um = 4.0 * crate::limits::SILICATE_RADIUS_M * 1e6;
+        if a.diameter_um.is_finite() && a.diameter_um > 0.0 && a.diameter_um < two_monomers_um {
+            errs.push(FieldError {
+                field: "aggregate.diameter_um".into(),
+                message: format!(
+                    "{} is smaller than two monomers ({two_monomers_um} µm): nothing to collide; allowed \
+                     [{two_monomers_um}, {MAX_DIAMETER_UM}]",
+                    a.diameter_um
+                ),
+            });
+        }
+        if a.kind == Method::Bam && a.diameter_um >= two_monomers_um && a.diameter_um <= MAX_DIAMETER_UM {
+            // A BAM aggregate is a sphere cut from a grown cluster: it holds φ × (D / 2r)³
+            // monomers (by the outer definition; the others only make the sphere smaller).
+            let full = (a.diameter_um * 1e-6 / (2.0 * crate::limits::SILICATE_RADIUS_M)).powi(3);
+            let min_phi = 2.0 / full;
+            if let Some((k, phi)) = phis.iter().enumerate().find(|(_, p)| **p > 0.0 && **p < min_phi) {
+                errs.push(FieldError {
+                    field: format!("filling_factors[{k}]"),
+                    message: format!(
+                        "{phi} keeps about {:.1} monomer(s) in a {} µm BAM sphere: nothing to collide; allowed \
+                         φ ≥ {min_phi:.4} at this size",
+                        phi * full,
+                        a.diameter_um
+                    ),
+                });
+            }
+        }
+        if a.kind == Method::Sc && a.diameter_um.is_finite() && a.diameter_um > 0.0 {
+            let def = self.filling_factor_definition;
+            let (lo, hi) =
+                crate::limits::sc_filling_factor_range(a.diameter_um * 1e-6, crate::limits::SILICATE_RADIUS_M, def);
+            if let Some((k, phi)) = phis.iter().enumerate().find(|(_, p)| !(lo..=hi).contains(*p)) {
+                errs.push(FieldError {
+                    field: format!("filling_factors[{k}]"),
+                    message: format!(
+                        "static compaction of a {} µm sphere reaches [{lo:.3}, {hi:.3}] by {def} φ (from an RBD \
+                         cake up to what can be relaxed), got {phi}",
+                        a.diameter_um
+                    ),
+                });
+            }
+        }
+        let mut e = |field: &str, message: String| errs.push(FieldError { field: field.into(), message });
+        if self.orientations == 0 || self.orientations > MAX_ORIENTATIONS {
+            e("orientations", format!("must lie in [1, {MAX_ORIENTATIONS}], got {}", self.orientations));
+        }
+        if self.orientation == Orientation::Aligned && self.orientations != 1 {
+            e("orientations", format!("aligned orientation has one orientation per cell, got {}", self.orientations));
+        }
+        if self.material != "silicate" {
+            e("material", format!("must be \"silicate\" (the built-in material), got {:?}", self.material));
+        }
+        let k = &self.kernel;
+        let max_dt = crate::limits::SILICATE_MAX_DT_S;
+        if let Some(dt) = k.dt_s.filter(|dt| !(dt.is_finite() && *dt > 0.0 && *dt <= max_dt)) {
+            e(
+                "kernel.dt_s",
+                format!(
+                    "must lie in (0, {max_dt:.4e}] s (0.05 of silicate's sliding-spring period, docs/physics.md §2), got {dt}"
+                ),
+            );
+        }
+        if !crate::accuracy::tolerance_in_range(k.energy_tolerance) {
+            e(
+                "kernel.energy_tolerance",
+                format!(
+                    "must lie in (0, {}] (the largest energy-ledger error relative to the impact energy), got {}",
+                    crate::accuracy::MAX_ENERGY_TOLERANCE,
+                    k.energy_tolerance
+                ),
+            );
+        }
+        // The names themselves are checked when the spec is parsed (typed).
+        if !k.backend.precisions().contains(&k.precision) {
+            let names: Vec<&str> = k.backend.precisions().iter().map(|p| p.name()).collect();
+            e(
+                "kernel.precision",
+                format!("the {} backend runs {} only, got {}", k.backend, names.join(", "), k.precision),
+            );
+        }
+        if self.frames > crate::frames::MAX_FRAMES {
+            e("frames", format!("must lie in [0, {}], got {}", crate::frames::MAX_FRAMES, self.frames));
+        }
+        if !(-1000..=1000).contains(&self.priority) {
+            e("priority", format!("must lie in [-1000, 1000], got {}", self.priority));
+        }
+        if let Some(t) = self.max_time_s {
+            if !(t.is_finite() && t > 0.0 && t <= 1e-3) {
+                e("max_time_s", format!("must lie in (0, 1e-3] s, got {t}"));
+            }
+        }
+        let extend = self.extend_undecided.unwrap_or(1.0);
+        if !(1.0..=MAX_EXTEND_UNDECIDED).contains(&extend) {
+            e(
+                "extend_undecided",
+                format!("must lie in [1, {MAX_EXTEND_UNDECIDED}] (times the max time), got {extend}"),
+            );
+        }
+        if let Some(dt) = self.refine.as_ref().and_then(|r| r.dt_s) {
+            if !(dt.is_finite() && dt > 0.0 && dt <= max_dt) {
+                e("refine.dt_s", format!("must lie in (0, {max_dt:.4e}] s, got {dt}"));
+            }
+        }
+        // The cost bound at the smallest time step the slowest cell runs first: the
+        // fixed step or the default (a tolerance-driven cell's steps are kept within the
+        // bound by `accuracy::StepPlan`), or the refinement's.
+        let first_dt = k.dt_s.unwrap_or(DEFAULT_DT_S);
+        let first_dt =
+            self.refine.as_ref().and_then(|r| r.dt_s).filter(|d| *d > 0.0).map_or(first_dt, |d| d.min(first_dt));
+        let step_limit = self.max_steps_per_collision.unwrap_or(DEFAULT_MAX_STEPS_PER_COLLISION);
+        if !(1..=MAX_STEPS_PER_COLLISION).contains(&step_limit) {
+            e("max_steps_per_collision", format!("must lie in [1, {MAX_STEPS_PER_COLLISION:e}], got {step_limit}"));
+        } else if first_dt.is_finite() && first_dt > 0.0 && a.diameter_um.is_finite() && a.diameter_um > 0.0 {
+            // The costliest cell is the slowest one (or any, with a fixed max time).
+            let slowest = vels.iter().enumerate().filter(|(_, v)| **v > 0.0).min_by(|x, y| x.1.total_cmp(y.1));
+            if let Some((kv, &v)) = slowest {
+                let (max_t, field) = match self.max_time_s {
+                    Some(t) if t.is_finite() && t > 0.0 => (t, "max_time_s".to_string()),
+                    _ => (default_max_time_s(a.diameter_um, v), format!("velocities_m_s[{kv}]")),
+                };
+                // An undecided collision may run on to `extend_undecided` × its max time.
+                let max_t = max_t * extend.clamp(1.0, MAX_EXTEND_UNDECIDED);
+                let steps = max_t / first_dt;
+                if steps > step_limit as f64 {
+                    e(
+                        &field,
+                        format!(
+                            "a collision at v = {v} m/s runs up to {steps:.2e} steps (max time {max_t:.3e} s ÷ dt {:e} s), \
+                             more than the limit of {step_limit:.1e} steps per collision; give a smaller max_time_s, \
+                             a faster velocity, or raise max_steps_per_collision (at most {MAX_STEPS_PER_COLLISION:.0e})",
+                            first_dt
+                        ),
+                    );
+                }
+            }
+        }
+        if self.seed > u64::MAX / 2 {
+            e("seed", format!("must be at most {}", u64::MAX / 2));
+        }
+        if self.sample_pairs == 0 || self.sample_pairs > MAX_SAMPLE_PAIRS {
+            e("sample_pairs", format!("must lie in [1, {MAX_SAMPLE_PAIRS}], got {}", self.sample_pairs));
+        }
+        let per_cell = bs.len() * self.collisions_per_point();
+        if let Some(m) = self.refine.as_ref().and_then(|r| r.max_orientations) {
+            let own = self.collisions_per_point();
+            if self.orientation == Orientation::Aligned {
+                e("refine.max_orientations", "needs random orientations (aligned ones are all the same)".into());
+            } else if (m as usize) < own || m > MAX_ORIENTATIONS * self.sample_pairs.clamp(1, MAX_SAMPLE_PAIRS) {
+                e(
+                    "refine.max_orientations",
+                    format!(
+                        "must lie in [{own}, {}] (collisions per cell: orientations × sample pairs, those added \
+                         included), got {m}",
+                        MAX_ORIENTATIONS * self.sample_pairs.clamp(1, MAX_SAMPLE_PAIRS)
+                    ),
+                );
+            }
+        }
+        let n_cells = match (&grid, &self.refine) {
+            // The coarse grid, and at most what the budget or every level allows (every
+            // cell given the most orientations).
+            (Some(g), Some(r)) => {
+                let coarse = g.n_phi * g.n_v * per_cell;
+                let every: usize =
+                    (0..=g.levels.min(crate::refine::MAX_LEVELS)).map(|l| (g.n_phi * g.n_v) << (2 * l)).sum();
+                let most = bs.len() * self.collisions_per_point().max(self.max_runs_per_cell());
+                if let Some(b) = r.budget.filter(|b| (*b as usize) < coarse) {
+                    e("refine.budget", format!("{b} collisions cannot cover the coarse grid's {coarse}"));
+                }
+                r.budget.map_or(every * most, |b| (b as usize).min(every * most))
+            }
+            _ => phis.len() * vels.len() * per_cell,
+        };
+        if n_cells > MAX_CELLS {
+            e(
+                "(grid)",
+                format!(
+                    "{} φ × {} v × {} b × {} orientations × {} sample pairs = {n_cells} collisions; at most {MAX_CELLS}",
+                    phis.len(),
+                    vels.len(),
+                    bs.len(),
+                    self.orientations,
+                    self.sample_pairs
+                ),
+            );
+        }
+        if !errs.is_empty() {
+            return Err(errs);
+        }
+        Ok(Checked { phis, vels, bs, grid, n_cells })
+    }
+}
