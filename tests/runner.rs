@@ -896,7 +896,8 @@ fn a_result_waits_for_the_coordinator(d: &std::path::Path) -> (String, String, i
         get(&base, &format!("/api/v1/jobs/{job}"))["state"] == "leased"
     });
     s.proc.kill9();
-    wait_until(Duration::from_secs(120), "the worker to finish and fail to report", || {
+    // The collision runs beside the other tests' workers on two cores: minutes at worst.
+    wait_until(Duration::from_secs(360), "the worker to finish and fail to report", || {
         w.log().contains(&format!("job {job}: reporting the result"))
     });
     (bind, base, id, job, w)
