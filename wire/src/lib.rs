@@ -255,6 +255,28 @@ pub struct FailReply {
     pub state: JobState,
 }
 
+/// The answer to `POST /jobs/{id}/release`: the job is queued again.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq, utoipa::ToSchema)]
+pub struct ReleaseReply {
+    pub job_id: i64,
+    pub state: JobState,
+}
+
+/// The answer to `POST /sweeps/{id}/cancel`: how many unfinished jobs were cancelled.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq, utoipa::ToSchema)]
+pub struct CancelReply {
+    pub sweep_id: i64,
+    pub cancelled_jobs: u64,
+}
+
+/// The answer to `POST /sweeps/{id}/retry`: how many dead and failed jobs were queued
+/// again.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq, utoipa::ToSchema)]
+pub struct RetryReply {
+    pub sweep_id: i64,
+    pub requeued_jobs: u64,
+}
+
 #[derive(Clone, Debug, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct Fail {
     pub token: String,

@@ -146,7 +146,7 @@ pub(super) async fn fail(
     summary = "Hand a job back (worker shutting down)",
     params(("id" = i64, Path, description = "the id")),
     request_body = wire::Release,
-    responses((status = 200, description = "OK", body = Object), (status = 409, description = "the token no longer holds the lease", body = wire::ErrorBody)),
+    responses((status = 200, description = "queued again", body = wire::ReleaseReply), (status = 409, description = "the token no longer holds the lease", body = wire::ErrorBody)),
     security(("bearer" = [])),
     extensions(("x-scope" = json!("worker")))
 )]
@@ -155,10 +155,10 @@ pub(super) async fn release(
     _: Worker,
     Path(id): Path<i64>,
     body: Bytes,
-) -> ApiResult<Json<serde_json::Value>> {
+) -> ApiResult<Json<wire::ReleaseReply>> {
     let r: wire::Release = parse_json(&body)?;
     db::release(&st, id, &r.token).await?;
-    Ok(Json(json!({"job_id": id, "state": "queued"})))
+    Ok(Json(wire::ReleaseReply { job_id: id, state: wire::JobState::Queued }))
 }
 
 #[derive(Deserialize, utoipa::IntoParams)]

@@ -73,7 +73,7 @@ pub(super) async fn sweep_status(
     path = "/api/v1/sweeps/{id}/cancel",
     summary = "Cancel the sweep's unfinished jobs",
     params(("id" = i64, Path, description = "the id")),
-    responses((status = 200, description = "OK", body = Object)),
+    responses((status = 200, description = "OK", body = wire::CancelReply)),
     security(("bearer" = [])),
     extensions(("x-scope" = json!("submit")))
 )]
@@ -81,9 +81,9 @@ pub(super) async fn cancel(
     State(st): State<AppState>,
     _: Submit,
     Path(id): Path<i64>,
-) -> ApiResult<Json<serde_json::Value>> {
+) -> ApiResult<Json<wire::CancelReply>> {
     let n = db::cancel_sweep(&st, id).await?.ok_or_else(|| no_sweep(id))?;
-    Ok(Json(json!({"sweep_id": id, "cancelled_jobs": n})))
+    Ok(Json(wire::CancelReply { sweep_id: id, cancelled_jobs: n }))
 }
 
 #[utoipa::path(
@@ -91,7 +91,7 @@ pub(super) async fn cancel(
     path = "/api/v1/sweeps/{id}/retry",
     summary = "Queue the sweep's dead and failed jobs again",
     params(("id" = i64, Path, description = "the id")),
-    responses((status = 200, description = "OK", body = Object)),
+    responses((status = 200, description = "OK", body = wire::RetryReply)),
     security(("bearer" = [])),
     extensions(("x-scope" = json!("submit")))
 )]
@@ -99,9 +99,9 @@ pub(super) async fn retry(
     State(st): State<AppState>,
     _: Submit,
     Path(id): Path<i64>,
-) -> ApiResult<Json<serde_json::Value>> {
+) -> ApiResult<Json<wire::RetryReply>> {
     let n = db::retry_sweep(&st, id).await?.ok_or_else(|| no_sweep(id))?;
-    Ok(Json(json!({"sweep_id": id, "requeued_jobs": n})))
+    Ok(Json(wire::RetryReply { sweep_id: id, requeued_jobs: n }))
 }
 
 #[utoipa::path(
