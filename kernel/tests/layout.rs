@@ -33,7 +33,14 @@ fn files(dir: &Path, out: &mut Vec<std::path::PathBuf>) {
         if p.is_dir() {
             files(&p, out);
         } else if p.extension().is_some_and(|x| x == "rs") {
-            out.push(p);
+            // A test module in its own file (`#[cfg(test)] mod tests;` in its parent) is
+            // test code, like a `#[cfg(test)]` block (`code`).
+            let parent = p.with_file_name("mod.rs");
+            let test_module = p.file_name().is_some_and(|n| n == "tests.rs")
+                && std::fs::read_to_string(&parent).is_ok_and(|t| t.contains("#[cfg(test)]\nmod tests;"));
+            if !test_module {
+                out.push(p);
+            }
         }
     }
 }
