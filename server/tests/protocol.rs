@@ -148,7 +148,12 @@ async fn collision_ready(c: &Coord) -> i64 {
 async fn collision_ready_seeded(c: &Coord, seed: u64) -> i64 {
     let mut spec = tiny_spec();
     spec["seed"] = json!(seed);
-    let r = c.post("/api/v1/sweeps", &spec).await;
+    collision_ready_of(c, &spec).await
+}
+
+/// The collision job of this one-cell sweep, its aggregates built.
+async fn collision_ready_of(c: &Coord, spec: &Value) -> i64 {
+    let r = c.post("/api/v1/sweeps", spec).await;
     assert_eq!(r.code, 201, "{}", r.text());
     let sweep = r.json()["id"].as_i64().unwrap();
     for k in 0..2 {
@@ -314,6 +319,49 @@ async fn a_ledger_of_a_million_rows_goes_through() {
     assert_eq!(csv.code, 200);
     let lines = csv.body.iter().filter(|&&b| b == b'\n').count() as u64;
     assert_eq!(lines, ROWS + 1, "a header and every row");
+}
+
+/// Issue 28: a ledger is bounded by its own job, not only by the artifact limit of 10⁷
+/// rows: a job of at most 2,000 steps records at most 22 rows (the start, one every 100
+/// steps, the stop). More, uploaded or inline, is refused naming the bound; the rows a
+/// run of the job can make are recorded.
+#[tokio::test]
+async fn a_ledger_longer_than_its_job_can_record_is_refused() {
+    let c = coord("ledger-bound", 60.0).await;
+    let mut spec = tiny_spec();
+    spec["max_time_s"] = json!(3e-7);
+    spec["max_steps_per_collision"] = json!(2000);
+    let job = collision_ready_of(&c, &spec).await;
+    let cl = c.claim().await.unwrap();
+    assert_eq!(cl["spec"]["max_steps"], 2000);
+    let complete = |result: Value| {
+        let body = json!({"token": cl["lease_token"], "result": result});
+        let c = &c;
+        async move { c.post(&format!("/api/v1/jobs/{job}/complete"), &body).await }
+    };
+    // A result of a run of 2,000 steps (the helper's says 10⁶).
+    let collision_result = |gamma, ledger, artifact| {
+        let mut r = collision_result(gamma, ledger, artifact);
+        r["steps"] = json!(2000);
+        r
+    };
+    let gz = wire::ledger::encode(&ledger_rows(23));
+    let h = sha(&gz);
+    assert_eq!(c.put(&format!("/api/v1/artifacts/{h}?kind=ledger"), gz).await.code, 201);
+    let r = complete(collision_result(0.7, vec![], Some(h))).await;
+    assert_eq!(r.code, 400, "{}", r.text());
+    assert!(r.text().contains("23 rows, more than this job can record: 22"), "{}", r.text());
+    assert!(r.text().contains("2001 steps, a row every 100 steps"), "{}", r.text());
+    let r = complete(collision_result(0.7, ledger_rows(23), None)).await;
+    assert!(r.code == 400 && r.text().contains("more than this job can record: 22"), "{}", r.text());
+    let mut too_long = collision_result(0.7, ledger_rows(22), None);
+    too_long["steps"] = json!(2002);
+    let r = complete(too_long.clone()).await;
+    assert!(r.code == 400 && r.text().contains("result.steps: 2002, more than"), "{}", r.text());
+    assert_eq!(c.scalar(&format!("SELECT COUNT(*) FROM jobs WHERE id = {job} AND state = 'leased'")).await, 1);
+    too_long["steps"] = json!(2001);
+    let r = complete(too_long).await;
+    assert_eq!(r.json()["status"], "recorded", "{}", r.text());
 }
 
 /// Issue 28: the stored artifacts have a quota; an upload past it is refused (507, which

@@ -8,8 +8,14 @@ use flate2::read::GzDecoder;
 use flate2::write::GzEncoder;
 use std::io::{BufRead, BufReader, Read, Write};
 
-/// Most rows a ledger artifact may hold (a row every 100 steps of 10⁹ steps).
+/// Most rows a ledger artifact may hold (a row every 100 steps of 10⁹ steps). A job's
+/// own bound is smaller: `CollisionJob::ledger_row_bound` (its step bound over its
+/// cadence); a job allowed more steps records less often (`CollisionJob::ledger_cadence`).
 pub const MAX_ROWS: u64 = 10_000_000;
+/// A ledger row every this many steps: every collision's cadence (the kernel's
+/// `collision::DEFAULT_RECORD_EVERY_STEPS` is this), unless its step bound would make
+/// more than `MAX_ROWS` rows.
+pub const RECORD_EVERY_STEPS: u64 = 100;
 /// Longest line: a row of every column at 24 digits is under 1 KB; 4 KiB bounds what a
 /// crafted line (one key repeated: `{"e_kin":0,"e_kin":0,…}`) costs to parse (64 KiB
 /// lines made 1.6 MB of upload 15.5 CPU-s of validation).
@@ -134,5 +140,43 @@ mod tests {
         gz.write_all(repeated.as_bytes()).unwrap();
         let e = for_each_row(&gz.finish().unwrap()[..], |_, _| {}).unwrap_err();
         assert!(e.to_string().contains("longer than 4096 bytes"), "{e}");
+    }
+
+    fn job(max_steps: Option<u64>, extend: Option<f64>) -> crate::CollisionJob {
+        let body = json!({"hash": "", "recipe": {"method": "cpe", "diameter_um": 4.0, "seed": 1}});
+        let mut j: crate::CollisionJob = serde_json::from_value(json!({
+            "projectile": body, "target": body, "velocity_m_s": 1.0, "impact_parameter": 0.0,
+            "orientation": "aligned", "orientation_seed": 0, "kernel": {}, "max_time_s": null}))
+        .unwrap();
+        j.max_steps = max_steps;
+        j.extend_undecided = extend;
+        j
+    }
+
+    /// Issue 28: a job's ledger is bounded by its own step bound over its cadence, not
+    /// only by `MAX_ROWS`; a job allowed more than 10⁹ steps records less often so that
+    /// its ledger still fits.
+    #[test]
+    fn a_jobs_ledger_rows_are_bounded_by_its_own_step_bound() {
+        // The default bound (10⁸ steps) at a row every 100: 10⁶ rows, the start and stop.
+        let d = job(None, None);
+        assert_eq!(d.step_bound(), crate::sweep::DEFAULT_MAX_STEPS_PER_COLLISION + 1);
+        assert_eq!(d.ledger_cadence(), RECORD_EVERY_STEPS);
+        assert_eq!(d.ledger_row_bound(), 1_000_002);
+        // A small bound is small: 5,600 steps (a 30 µm cell at 1 m/s) give 58 rows.
+        let small = job(Some(5_600), None);
+        assert_eq!((small.ledger_cadence(), small.ledger_row_bound()), (100, 58));
+        // An undecided cell continues up to 4× its max time: its bound grows with it
+        // (a factor outside [1, 4] counts as its nearest end).
+        assert_eq!(job(Some(5_600), Some(4.0)).ledger_row_bound(), 226);
+        assert_eq!(job(Some(5_600), Some(100.0)).ledger_row_bound(), 226);
+        assert_eq!(job(Some(5_600), Some(f64::NAN)).ledger_row_bound(), 58);
+        // The largest bound a sweep may ask for keeps its ledger within MAX_ROWS, at a
+        // longer cadence; up to 10⁹ steps the cadence is the usual one.
+        let most = job(Some(crate::sweep::MAX_STEPS_PER_COLLISION), Some(crate::sweep::MAX_EXTEND_UNDECIDED));
+        assert!(most.ledger_cadence() > RECORD_EVERY_STEPS);
+        assert!(most.ledger_row_bound() <= MAX_ROWS, "{}", most.ledger_row_bound());
+        assert!(most.ledger_row_bound() > MAX_ROWS * 9 / 10, "a long cadence, not a needlessly long one");
+        assert_eq!(job(Some(999_999_000), None).ledger_cadence(), RECORD_EVERY_STEPS);
     }
 }

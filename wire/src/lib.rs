@@ -123,6 +123,35 @@ pub struct CollisionJob {
     pub extend_undecided: Option<f64>,
 }
 
+impl CollisionJob {
+    /// The most steps any run of this job takes: the cost bound (`max_steps`, or the
+    /// default) times the `extend_undecided` factor (at most
+    /// `sweep::MAX_EXTEND_UNDECIDED`), plus one for the rounding of max time ÷ step.
+    /// Submission checks the sweep's slowest cell against this bound
+    /// (`SweepSpec::validate`), and `accuracy::StepPlan` keeps every retry within it.
+    pub fn step_bound(&self) -> u64 {
+        let steps = self.max_steps.unwrap_or(sweep::DEFAULT_MAX_STEPS_PER_COLLISION);
+        let extend =
+            self.extend_undecided.filter(|f| f.is_finite()).unwrap_or(1.0).clamp(1.0, sweep::MAX_EXTEND_UNDECIDED);
+        (steps as f64 * extend).ceil().min(u64::MAX as f64 / 2.0) as u64 + 1
+    }
+
+    /// Steps between two ledger rows of this job: `ledger::RECORD_EVERY_STEPS`, or more
+    /// where the step bound would otherwise record more than `ledger::MAX_ROWS` rows
+    /// (only bounds above 10⁹ steps).
+    pub fn ledger_cadence(&self) -> u64 {
+        let room = ledger::MAX_ROWS - 3;
+        ledger::RECORD_EVERY_STEPS.max(self.step_bound().div_ceil(room))
+    }
+
+    /// The most rows this job's ledger can hold: a row at the start, one every
+    /// `ledger_cadence` steps up to the step bound and one at the stop. A result whose
+    /// ledger has more is refused: it did not come from this job's run.
+    pub fn ledger_row_bound(&self) -> u64 {
+        self.step_bound() / self.ledger_cadence() + 2
+    }
+}
+
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq, utoipa::ToSchema)]
 pub struct ArtifactRef {
     /// SHA-256 of the aggregate file, hex (`GET /api/v1/artifacts/{hash}`).

@@ -312,16 +312,31 @@ fn collide(
         gap_r: collision::DEFAULT_GAP_R,
     };
     let mut prep = collision::prepare(&projectile, &target, &spec).map_err(JobError::from)?;
-    let max_time_s = job.max_time_s.unwrap_or(prep.default_max_time_s());
-    let rule = StopRule::with_max_time(max_time_s);
-    let thresholds = Thresholds::default();
-    let record_every = collision::DEFAULT_RECORD_EVERY_STEPS;
     let plan = collision::StepPlan {
         tolerance: job.kernel.energy_tolerance,
         fixed_dt_s: job.kernel.dt_s,
         max_dt_s: wire::sweep::DEFAULT_DT_S,
         max_steps: job.max_steps.unwrap_or(wire::sweep::DEFAULT_MAX_STEPS_PER_COLLISION),
     };
+    let mut max_time_s = job.max_time_s.unwrap_or(prep.default_max_time_s());
+    // The cost bound holds at a fixed step too (a tolerance-driven step is kept within
+    // it by the plan): submission checked it with the nominal diameter, and a built
+    // aggregate's outer radius (hence its default max time) can be a little larger.
+    if let Some(dt) = plan.fixed_dt_s.filter(|dt| max_time_s / dt > plan.max_steps as f64) {
+        let bounded = plan.max_steps as f64 * dt;
+        tracing::warn!(
+            "job at {} m/s: max time {max_time_s:.4e} s at dt {dt:e} s is over the sweep's bound of {} steps; \
+             it runs to {bounded:.4e} s",
+            job.velocity_m_s,
+            plan.max_steps
+        );
+        max_time_s = bounded;
+    }
+    let rule = StopRule::with_max_time(max_time_s);
+    let thresholds = Thresholds::default();
+    // Every 100 steps, or less often where the job's step bound would make more rows
+    // than a ledger may hold (the coordinator refuses a ledger past the job's bound).
+    let record_every = job.ledger_cadence();
     // A checkpoint continues the run it was taken in, with the runs before it.
     let mut checkpoint: Option<Checkpoint> = match &inputs.checkpoint {
         Some(bytes) => {

@@ -24,8 +24,9 @@ pub use runner::*;
 /// collision's set-up (`collide`, the worker, `reproduce` and the benches).
 pub const DEFAULT_GAP_R: f64 = 0.1;
 /// A ledger row every this many steps, the default of every collision (its
-/// conservation error is measured at these rows).
-pub const DEFAULT_RECORD_EVERY_STEPS: u64 = 100;
+/// conservation error is measured at these rows); a worker's job may ask for a longer
+/// one (`wire::CollisionJob::ledger_cadence`).
+pub const DEFAULT_RECORD_EVERY_STEPS: u64 = wire::ledger::RECORD_EVERY_STEPS;
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct CollisionSpec {

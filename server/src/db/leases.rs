@@ -226,12 +226,12 @@ pub async fn complete(
     let t = now();
     let mut tx = state.db.begin().await?;
     #[allow(clippy::type_complexity)]
-    let row: Option<(JobState, JobKind, Option<String>, Option<String>, Option<String>, Option<i64>)> =
-        sqlx::query_as("SELECT state, kind, lease_token, result, checkpoint, sweep_id FROM jobs WHERE id = ?")
+    let row: Option<(JobState, JobKind, Option<String>, Option<String>, Option<String>, Option<i64>, String)> =
+        sqlx::query_as("SELECT state, kind, lease_token, result, checkpoint, sweep_id, spec FROM jobs WHERE id = ?")
             .bind(id)
             .fetch_optional(&mut *tx)
             .await?;
-    let Some((st, kind, lease, old, ckpt, sweep_id)) = row else {
+    let Some((st, kind, lease, old, ckpt, sweep_id, spec)) = row else {
         return Err(Refused::NotFound(format!("job {id} does not exist")));
     };
     let attempt: Option<(i64, Option<AttemptOutcome>)> =
@@ -297,12 +297,44 @@ pub async fn complete(
             gamma2 = Some(r.gamma2);
             outcome = Some(r.outcome);
             wall = Some(r.wall_time_s);
+            let job = match serde_json::from_str::<JobSpec>(&spec) {
+                Ok(JobSpec::Collision(job)) => Some(job),
+                _ => None,
+            };
+            // Issue 28: no run of this job takes more steps than its bound.
+            if let Some(job) = job.as_ref().filter(|j| r.steps > j.step_bound()) {
+                return Err(Refused::Bad(format!(
+                    "result.steps: {}, more than any run of this job takes (its bound: {} steps)",
+                    r.steps,
+                    job.step_bound()
+                )));
+            }
             if let Some(h) = &r.ledger_artifact {
-                ledger = Some(if staged.is_some_and(|s| &s.sha256 == h) {
-                    h.clone()
-                } else {
-                    need_artifact(h.clone(), "ledger").await?
-                });
+                let (hash, rows) = match staged.filter(|s| &s.sha256 == h) {
+                    Some(s) => (h.clone(), s.rows),
+                    None => {
+                        let hash = need_artifact(h.clone(), "ledger").await?;
+                        let rows: Option<i64> = sqlx::query_scalar("SELECT rows FROM artifacts WHERE hash = ?")
+                            .bind(&hash)
+                            .fetch_one(&state.read)
+                            .await?;
+                        (hash, rows.map(|n| n as u64))
+                    }
+                };
+                // Issue 28: the ledger within this job's own bound (its step bound over
+                // its cadence), not only the artifact limit of 10⁷ rows.
+                if let (Some(job), Some(rows)) = (&job, rows) {
+                    let bound = job.ledger_row_bound();
+                    if rows > bound {
+                        return Err(Refused::Bad(format!(
+                            "result.ledger_artifact: {rows} rows, more than this job can record: {bound} \
+                             (its bound of {} steps, a row every {} steps, the first and the last)",
+                            job.step_bound(),
+                            job.ledger_cadence()
+                        )));
+                    }
+                }
+                ledger = Some(hash);
             }
             if let Some(h) = &r.frames_artifact {
                 need_artifact(h.clone(), "frames").await?;
