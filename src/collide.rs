@@ -202,8 +202,8 @@ pub fn collide(a: CollideArgs) -> Result<()> {
             keep_frames: keep,
             extend_to_s: (a.extend_undecided > 1.0).then_some(a.extend_undecided * max_time_s),
         };
-        let r = collision::run_checked(&backend, &mut prep, &settings, &mut attempts, each)?;
-        Ok(r)
+        let mut hooks = each;
+        Ok(collision::execute(&backend, &mut prep, &settings, &mut attempts, None, &mut hooks)?.finished()?)
     })?;
     eprintln!(
         "collide: {} steps at dt {:.2e} s{}",

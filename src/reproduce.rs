@@ -142,7 +142,7 @@ pub fn reproduce(a: ReproduceArgs) -> Result<()> {
     let pool = crate::thread_pool(a.threads)?;
     let (run, mut sim) = pool.install(|| {
         let settings = collision::RunSettings { rule, thresholds, record_every, keep_frames: 0, extend_to_s: None };
-        collision::run_checked(&backend, &mut prep, &settings, &mut attempts, |_, _| {})
+        collision::execute(&backend, &mut prep, &settings, &mut attempts, None, &mut collision::NoHooks)?.finished()
     })?;
     let info = sim.info();
     let provenance =

@@ -38,7 +38,10 @@ fn run(
     let mut attempts = Attempts::new(p, v, max_time_s);
     let settings =
         RunSettings { extend_to_s: extend.map(|f| f * max_time_s), ..RunSettings::with_max_time(max_time_s) };
-    let (run, _) = collision::run_checked(&Backend::Cpu, &mut prep, &settings, &mut attempts, |_, _| {}).unwrap();
+    let (run, _) =
+        collision::execute(&Backend::Cpu, &mut prep, &settings, &mut attempts, None, &mut collision::NoHooks)
+            .and_then(collision::Executed::finished)
+            .unwrap();
     let err = kernel::ledger::energy_error_rel(&run.ledger);
     let verdict = wire::accuracy::verdict(run.analysis.outcome, run.stop_reason, err, p.tolerance);
     (run, attempts, verdict)
@@ -83,7 +86,10 @@ fn a_missed_tolerance_reruns_from_the_start_at_a_smaller_step() {
         let mut attempts = Attempts::new(p, 5.0, max_time_s);
         assert_eq!(attempts.dt_s(), 3e-10);
         let settings = RunSettings::with_max_time(max_time_s);
-        let (run, _) = collision::run_checked(&Backend::Cpu, &mut prep, &settings, &mut attempts, |_, _| {}).unwrap();
+        let (run, _) =
+            collision::execute(&Backend::Cpu, &mut prep, &settings, &mut attempts, None, &mut collision::NoHooks)
+                .and_then(collision::Executed::finished)
+                .unwrap();
         let err = kernel::ledger::energy_error_rel(&run.ledger);
         (attempts, err, wire::accuracy::verdict(run.analysis.outcome, run.stop_reason, err, p.tolerance))
     };
@@ -139,7 +145,7 @@ fn a_state_that_is_not_finite_fails_and_impossible_files_are_refused() {
     a.positions.push(p0);
     let prep = collision::prepare(&a, &cpe6(2), &CollisionSpec::head_on(1.0)).unwrap();
     let rule = StopRule::with_max_time(1e-6);
-    let e = collision::run(&prep, &rule, &Thresholds::default(), 100, |_, _| {}).map(|_| ()).unwrap_err();
+    let e = collision::run(&prep, &rule, &Thresholds::default(), 100).map(|_| ()).unwrap_err();
     match &e {
         KernelError::NonFinite { step, what } => {
             assert!(*step <= 100, "caught at the first ledger row after it: step {step}");

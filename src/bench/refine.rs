@@ -146,7 +146,15 @@ impl Cells {
                     keep_frames: 0,
                     extend_to_s: None,
                 };
-                let (run, _) = collision::run_checked(&self.backend, &mut prep, &settings, &mut attempts, |_, _| {})?;
+                let (run, _) = collision::execute(
+                    &self.backend,
+                    &mut prep,
+                    &settings,
+                    &mut attempts,
+                    None,
+                    &mut collision::NoHooks,
+                )?
+                .finished()?;
                 let a = &run.analysis;
                 let err = kernel::ledger::energy_error_rel(&run.ledger);
                 let outcome = match self.tolerance {

@@ -224,7 +224,7 @@ pub fn fuzz(cases: u64, seed: u64) -> Result<()> {
     let rule = kernel::collision::StopRule::with_max_time(3e-7);
     let th = kernel::collision::Thresholds::default();
     let mut runner = kernel::collision::CollisionRunner::new(&prep, &rule, &th, 100)?;
-    runner.advance(200, |_, _| {})?;
+    runner.advance(200)?;
     let ck = serde_json::to_vec(&runner.checkpoint()?)?;
     let mut checkpoints = Tally::default();
     for _ in 0..cases {
@@ -237,7 +237,7 @@ pub fn fuzz(cases: u64, seed: u64) -> Result<()> {
                 let Ok(mut r) = kernel::collision::CollisionRunner::resume(&prep, &rule, &th, 100, cp) else {
                     return false;
                 };
-                r.advance(20, |_, _| {}).is_ok()
+                r.advance(20).is_ok()
             }),
         );
     }

@@ -2,7 +2,7 @@
 
 use kernel::aggregate::format;
 use kernel::aggregate::recipe::{Build, Recipe};
-use kernel::collision::{self, Checkpoint, CollisionRunner, CollisionSpec, StopRule, Thresholds};
+use kernel::collision::{self, Checkpoint, CollisionRunner};
 use kernel::Backend;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
@@ -291,6 +291,69 @@ fn is_input(e: &kernel::KernelError) -> bool {
     )
 }
 
+/// The worker's side of the collision pipeline (`collision::execute`): the heartbeat's
+/// progress, a cancel or a shutdown between pieces, a checkpoint every
+/// `checkpoint_every` (sent to the upload task).
+struct WorkerHooks<'a> {
+    ctl: &'a Control,
+    /// The job's start on this worker, and the current run's (the rate of its steps).
+    t0: Instant,
+    t_run: Instant,
+    start_step: u64,
+    last_checkpoint: Instant,
+    velocity_m_s: f64,
+}
+
+impl collision::Hooks for WorkerHooks<'_> {
+    fn progress(&mut self, runner: &CollisionRunner, _: &collision::Attempts) {
+        let row = runner.last_row();
+        let elapsed = self.t_run.elapsed().as_secs_f64();
+        let rate = (runner.step().saturating_sub(self.start_step)) as f64 / elapsed.max(1e-9);
+        *self.ctl.progress.lock().unwrap() = Progress {
+            steps: runner.step(),
+            max_steps: runner.max_steps(),
+            simulated_time_s: runner.step() as f64 * runner.sim().dt(),
+            eta_s: (rate > 0.0).then(|| runner.max_steps().saturating_sub(runner.step()) as f64 / rate),
+            e_kin_j: row.e_kin + row.e_rot,
+            e_total_j: row.e_total,
+            contacts: row.contacts as u64,
+            wall_time_s: self.t0.elapsed().as_secs_f64(),
+        };
+    }
+    fn halt(&mut self) -> Option<collision::Halt> {
+        if self.ctl.cancel.load(Ordering::SeqCst) {
+            Some(collision::Halt::Cancel)
+        } else if self.ctl.stop.load(Ordering::SeqCst) {
+            Some(collision::Halt::Stop)
+        } else {
+            None
+        }
+    }
+    fn checkpoint_due(&mut self) -> bool {
+        self.last_checkpoint.elapsed() >= self.ctl.checkpoint_every
+    }
+    fn checkpoint(&mut self, step: u64, cp: Checkpoint) {
+        match serde_json::to_vec(&cp) {
+            Ok(bytes) => self.ctl.send_checkpoint(step, bytes),
+            Err(e) => tracing::warn!("checkpoint at step {step} not sent: {e}"),
+        }
+        self.last_checkpoint = Instant::now();
+    }
+    fn rerun(&mut self, attempts: &collision::Attempts) {
+        tracing::info!(
+            "job at {} m/s: energy error {:.3e} over the tolerance {:.3e} at dt {:.3e} s; again at dt {:.3e} s",
+            self.velocity_m_s,
+            attempts.rejected.last().map_or(f64::NAN, |a| a.energy_error_rel),
+            attempts.plan.tolerance,
+            attempts.rejected.last().map_or(f64::NAN, |a| a.dt_s),
+            attempts.dt_s()
+        );
+        // The next run starts from step 0: its rate from its own start.
+        self.t_run = Instant::now();
+        self.start_step = 0;
+    }
+}
+
 fn collide(
     job: &wire::CollisionJob,
     inputs: Inputs,
@@ -304,120 +367,49 @@ fn collide(
     };
     let projectile = format::from_bytes(p).map_err(|e| JobError::input(format!("projectile: {e}")))?;
     let target = format::from_bytes(t).map_err(|e| JobError::input(format!("target: {e}")))?;
-    let spec = CollisionSpec {
-        velocity_m_s: job.velocity_m_s,
-        impact_parameter: job.impact_parameter,
-        orientation: job.orientation,
-        seed: job.orientation_seed,
-        gap_r: collision::DEFAULT_GAP_R,
-    };
-    let mut prep = collision::prepare(&projectile, &target, &spec).map_err(JobError::from)?;
-    let plan = collision::StepPlan {
-        tolerance: job.kernel.energy_tolerance,
-        fixed_dt_s: job.kernel.dt_s,
-        max_dt_s: wire::sweep::DEFAULT_DT_S,
-        max_steps: job.max_steps.unwrap_or(wire::sweep::DEFAULT_MAX_STEPS_PER_COLLISION),
-    };
-    let mut max_time_s = job.max_time_s.unwrap_or(prep.default_max_time_s());
-    // The cost bound holds at a fixed step too (a tolerance-driven step is kept within
-    // it by the plan): submission checked it with the nominal diameter, and a built
-    // aggregate's outer radius (hence its default max time) can be a little larger.
-    if let Some(dt) = plan.fixed_dt_s.filter(|dt| max_time_s / dt > plan.max_steps as f64) {
-        let bounded = plan.max_steps as f64 * dt;
+    // The set-up every worker runs a job with (kernel::collision::JobSetup): the gap,
+    // orientation, step plan, stop rule, ledger cadence (a row every 100 steps, or less
+    // often where the job's step bound would make more rows than a ledger may hold: the
+    // coordinator refuses a ledger past the job's bound), frames and continuation.
+    let mut setup = collision::JobSetup::of(job, &projectile, &target).map_err(JobError::from)?;
+    if let Some((asked, run_to)) = setup.max_time_cut {
         tracing::warn!(
-            "job at {} m/s: max time {max_time_s:.4e} s at dt {dt:e} s is over the sweep's bound of {} steps; \
-             it runs to {bounded:.4e} s",
+            "job at {} m/s: max time {asked:.4e} s at dt {:e} s is over the sweep's bound of {} steps; \
+             it runs to {run_to:.4e} s",
             job.velocity_m_s,
-            plan.max_steps
+            setup.plan.fixed_dt_s.unwrap_or(f64::NAN),
+            setup.plan.max_steps
         );
-        max_time_s = bounded;
     }
-    let rule = StopRule::with_max_time(max_time_s);
-    let thresholds = Thresholds::default();
-    // Every 100 steps, or less often where the job's step bound would make more rows
-    // than a ledger may hold (the coordinator refuses a ledger past the job's bound).
-    let record_every = job.ledger_cadence();
     // A checkpoint continues the run it was taken in, with the runs before it.
-    let mut checkpoint: Option<Checkpoint> = match &inputs.checkpoint {
+    let checkpoint: Option<Checkpoint> = match &inputs.checkpoint {
         Some(bytes) => {
             Some(serde_json::from_slice(bytes).map_err(|e| JobError::transient(format!("checkpoint: {e}")))?)
         }
         None => None,
     };
-    let mut attempts = match &checkpoint {
-        Some(cp) => collision::Attempts::resumed(plan, max_time_s, cp),
-        None => collision::Attempts::new(plan, job.velocity_m_s, max_time_s),
-    };
+    let mut attempts = setup.attempts(checkpoint.as_ref());
     let resumed_from_step = checkpoint.as_ref().map(|cp| cp.step);
     let t0 = Instant::now();
-    // Each run from the start (or its checkpoint) to the stop rule; a run whose energy
-    // error missed the tolerance is rejected and the collision runs again at a smaller
-    // step while the plan allows.
-    let (run, mut sim) = loop {
-        prep.scene.dt_s = attempts.dt_s();
-        let mut runner = match checkpoint.take() {
-            Some(cp) => CollisionRunner::resume_on(&backend, &prep, &rule, &thresholds, record_every, cp)
-                .map_err(JobError::from)?,
-            None => {
-                CollisionRunner::new_on(&backend, &prep, &rule, &thresholds, record_every).map_err(JobError::from)?
-            }
-        };
-        runner.keep_frames(job.frames).map_err(JobError::from)?;
-        let start_step = runner.step();
-        let t_run = Instant::now();
-        let mut last_checkpoint = Instant::now();
-        let checkpoint_of = |runner: &mut CollisionRunner, attempts: &collision::Attempts| {
-            let mut cp = runner.checkpoint().map_err(JobError::from)?;
-            cp.rejected_attempts = attempts.rejected.clone();
-            serde_json::to_vec(&cp).map_err(JobError::transient)
-        };
-        loop {
-            let done = runner.advance(rule.check_every_steps, |_, _| {}).map_err(JobError::from)?;
-            {
-                let row = runner.last_row();
-                let elapsed = t_run.elapsed().as_secs_f64();
-                let rate = (runner.step() - start_step) as f64 / elapsed.max(1e-9);
-                let mut p = ctl.progress.lock().unwrap();
-                *p = Progress {
-                    steps: runner.step(),
-                    max_steps: runner.max_steps(),
-                    simulated_time_s: runner.step() as f64 * runner.sim().dt(),
-                    eta_s: (rate > 0.0).then(|| (runner.max_steps() - runner.step()) as f64 / rate),
-                    e_kin_j: row.e_kin + row.e_rot,
-                    e_total_j: row.e_total,
-                    contacts: row.contacts as u64,
-                    wall_time_s: t0.elapsed().as_secs_f64(),
-                };
-            }
-            // Undecided at its max time: continued from here up to the sweep's cap.
-            if done && !job.extend_undecided.is_some_and(|f| runner.extend_undecided(f * max_time_s)) {
-                break;
-            }
-            if ctl.cancel.load(Ordering::SeqCst) {
-                return Ok(JobEnd::Cancelled);
-            }
-            if ctl.stop.load(Ordering::SeqCst) {
-                let bytes = checkpoint_of(&mut runner, &attempts)?;
-                return Ok(JobEnd::Interrupted { checkpoint: Some((runner.step(), bytes)) });
-            }
-            if last_checkpoint.elapsed() >= ctl.checkpoint_every {
-                ctl.send_checkpoint(runner.step(), checkpoint_of(&mut runner, &attempts)?);
-                last_checkpoint = Instant::now();
-            }
-        }
-        let (run, sim) = runner.finish().map_err(JobError::from)?;
-        if !attempts.rerun(&run) {
-            break (run, sim);
-        }
-        tracing::info!(
-            "job at {} m/s: energy error {:.3e} over the tolerance {:.3e} at dt {:.3e} s; again at dt {:.3e} s",
-            job.velocity_m_s,
-            attempts.rejected.last().map_or(f64::NAN, |a| a.energy_error_rel),
-            plan.tolerance,
-            attempts.rejected.last().map_or(f64::NAN, |a| a.dt_s),
-            attempts.dt_s()
-        );
+    let mut hooks = WorkerHooks {
+        ctl,
+        t0,
+        t_run: Instant::now(),
+        start_step: checkpoint.as_ref().map_or(0, |cp| cp.step),
+        last_checkpoint: Instant::now(),
+        velocity_m_s: job.velocity_m_s,
     };
+    let (run, mut sim) =
+        match collision::execute(&backend, &mut setup.prep, &setup.settings, &mut attempts, checkpoint, &mut hooks)
+            .map_err(JobError::from)?
+        {
+            collision::Executed::Finished(run, sim) => (run, sim),
+            collision::Executed::Cancelled => return Ok(JobEnd::Cancelled),
+            collision::Executed::Stopped(cp) => {
+                let bytes = serde_json::to_vec(&cp).map_err(JobError::transient)?;
+                return Ok(JobEnd::Interrupted { checkpoint: Some((cp.step, bytes)) });
+            }
+        };
     let wall = t0.elapsed().as_secs_f64();
     // The ledger travels as an artifact: a long collision's is megabytes.
     let ledger_rows: Vec<serde_json::Value> = run.ledger.iter().filter_map(|r| serde_json::to_value(r).ok()).collect();
@@ -427,9 +419,10 @@ fn collide(
     // The kernel's report (the same as `collide` prints), plus who ran it and the
     // aggregates' artifact hashes.
     let threads = rayon::current_num_threads();
-    let prov = collision::Provenance::of(&*sim, &projectile, &target, &spec, &rule, &thresholds, threads);
+    let (rule, thresholds) = (&setup.settings.rule, &setup.settings.thresholds);
+    let prov = collision::Provenance::of(&*sim, &projectile, &target, &setup.spec, rule, thresholds, threads);
     let prov = prov.with_recipes(Some(job.projectile.recipe.clone()), Some(job.target.recipe.clone()));
-    let r = collision::Report::new(&run, &prep, sim.as_mut(), prov, &attempts).map_err(JobError::from)?;
+    let r = collision::Report::new(&run, &setup.prep, sim.as_mut(), prov, &attempts).map_err(JobError::from)?;
     let mut result = CollisionResult {
         wall_time_s: wall,
         resumed_from_step,

@@ -15,8 +15,10 @@ use serde::{Deserialize, Serialize};
 pub use wire::accuracy::{Attempt, StepPlan};
 pub use wire::{CollisionStop, Orientation, Outcome};
 
+mod execute;
 mod report;
 mod runner;
+pub use execute::*;
 pub use report::*;
 pub use runner::*;
 
@@ -89,6 +91,7 @@ impl CollisionSpec {
 }
 
 /// A prepared collision: the scene, which monomers came from the projectile.
+#[derive(Clone)]
 pub struct Prepared {
     pub scene: Scene,
     pub velocity_m_s: f64,

@@ -1,5 +1,6 @@
-//! Running a prepared collision: the runner (advance, checkpoint, resume, finish), the
-//! runs of a step plan (`Attempts`) and the one loop every caller drives them with.
+//! Running a prepared collision: the runner (advance, checkpoint, resume, finish) and
+//! the runs of a step plan (`Attempts`); the one loop every caller drives them with is
+//! `execute` (execute.rs).
 
 use super::*;
 
@@ -248,8 +249,8 @@ impl<'a> CollisionRunner<'a> {
     }
 
     /// Run up to `steps` more steps; stops early when the stop rule fires. Returns
-    /// whether the collision is finished. `progress` sees each recorded ledger row.
-    pub fn advance(&mut self, steps: u64, mut progress: impl FnMut(&LedgerRow, u64)) -> Result<bool, KernelError> {
+    /// whether the collision is finished.
+    pub fn advance(&mut self, steps: u64) -> Result<bool, KernelError> {
         let n = self.sim.len();
         let dt = self.sim.dt();
         let end = self.step.saturating_add(steps).min(self.max_steps);
@@ -276,7 +277,6 @@ impl<'a> CollisionRunner<'a> {
             let row = self.sim.ledger_row()?;
             crate::engine::check_finite(self.sim.as_mut(), &row)?;
             if record {
-                progress(&row, self.max_steps);
                 self.ledger.push(row.clone());
             }
             if check && self.touched_at.is_some() {
@@ -438,52 +438,15 @@ impl RunSettings {
     }
 }
 
-/// Run a prepared collision to its recorded run under `attempts`' step plan: from the
-/// start at `attempts.dt_s()`, continued past its maximum time where it is undecided
-/// and `extend_to_s` allows, again from the start at a smaller step while a run misses
-/// the tolerance and the plan allows (`Attempts::rerun`). `each` sees the runner after
-/// every piece (a progress bar). The callers that do not checkpoint (`collide`,
-/// `reproduce`, tests, benches); the worker, which checkpoints between pieces, drives
-/// the same `Attempts` and extension itself.
-pub fn run_checked(
-    backend: &Backend,
-    prep: &mut Prepared,
-    settings: &RunSettings,
-    attempts: &mut Attempts,
-    mut each: impl FnMut(&CollisionRunner, &Attempts),
-) -> Result<(CollisionRun, Box<dyn Engine>), KernelError> {
-    loop {
-        prep.scene.dt_s = attempts.dt_s();
-        let mut runner =
-            CollisionRunner::new_on(backend, prep, &settings.rule, &settings.thresholds, settings.record_every)?;
-        if settings.keep_frames > 0 {
-            runner.keep_frames(settings.keep_frames)?;
-        }
-        loop {
-            while !runner.advance(settings.rule.check_every_steps, |_, _| {})? {
-                each(&runner, attempts);
-            }
-            if !settings.extend_to_s.is_some_and(|cap| runner.extend_undecided(cap)) {
-                break;
-            }
-        }
-        each(&runner, attempts);
-        let (run, sim) = runner.finish()?;
-        if !attempts.rerun(&run) {
-            return Ok((run, sim));
-        }
-    }
-}
-
-/// Run a prepared collision until the stop rule fires. `progress` sees each ledger row.
+/// One run of a prepared collision at its own step until the stop rule fires (no step
+/// plan: the run is recorded whatever its error), through `execute`.
 pub fn run(
     prep: &Prepared,
     rule: &StopRule,
     thresholds: &Thresholds,
     record_every: u64,
-    progress: impl FnMut(&LedgerRow, u64),
 ) -> Result<(CollisionRun, Box<dyn Engine>), KernelError> {
-    run_on(&Backend::Cpu, prep, rule, thresholds, record_every, progress)
+    run_on(&Backend::Cpu, prep, rule, thresholds, record_every)
 }
 
 /// As `run`, on a given backend.
@@ -493,10 +456,16 @@ pub fn run_on(
     rule: &StopRule,
     thresholds: &Thresholds,
     record_every: u64,
-    mut progress: impl FnMut(&LedgerRow, u64),
 ) -> Result<(CollisionRun, Box<dyn Engine>), KernelError> {
-    let mut runner = CollisionRunner::new_on(backend, prep, rule, thresholds, record_every)?;
-    progress(runner.last_row(), runner.max_steps());
-    runner.advance(u64::MAX, progress)?;
-    runner.finish()
+    let dt = prep.scene.dt_s;
+    let plan = StepPlan {
+        tolerance: wire::accuracy::DEFAULT_ENERGY_TOLERANCE,
+        fixed_dt_s: Some(dt),
+        max_dt_s: dt,
+        max_steps: u64::MAX,
+    };
+    let mut attempts = Attempts::new(plan, prep.velocity_m_s, rule.max_time_s);
+    let settings =
+        RunSettings { rule: *rule, thresholds: *thresholds, record_every, keep_frames: 0, extend_to_s: None };
+    execute(backend, &mut prep.clone(), &settings, &mut attempts, None, &mut NoHooks)?.finished()
 }
