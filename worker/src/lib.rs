@@ -282,12 +282,34 @@ async fn inputs(client: &Client, cfg: &Config, c: &Claim) -> Result<Inputs> {
     Ok(inputs)
 }
 
+/// How long a claimed job waits for a coordinator that is away to download its inputs.
+const INPUTS_PATIENCE: Duration = Duration::from_secs(600);
+
 async fn run_job(client: &Client, cfg: &Config, name: &str, c: Claim, stop: &Arc<AtomicBool>, engine: Hardware) {
-    let inputs = match inputs(client, cfg, &c).await {
-        Ok(i) => i,
-        Err(e) => {
-            report_fail(client, &c, &format!("fetching inputs: {e:#}"), false).await;
-            return;
+    // A coordinator away (restarted, or a network outage) while the inputs download is
+    // waited for, as a result's delivery is: the attempt runs once it is back (its
+    // result is accepted late too). It used to be reported failed at once, and the
+    // claim lost, when the coordinator went away just after granting it.
+    let mut wait = Duration::from_millis(500);
+    let waited = std::time::Instant::now();
+    let inputs = loop {
+        match inputs(client, cfg, &c).await {
+            Ok(i) => break i,
+            Err(e)
+                if matches!(
+                    e.downcast_ref::<client::Error>(),
+                    Some(client::Error::Transport(_) | client::Error::Server(_))
+                ) && waited.elapsed() < INPUTS_PATIENCE
+                    && !stop.load(Ordering::SeqCst) =>
+            {
+                tracing::warn!("job {}: fetching inputs: {e:#}; retrying in {:.1} s", c.job_id, wait.as_secs_f64());
+                tokio::time::sleep(wait).await;
+                wait = (wait * 2).min(Duration::from_secs(30));
+            }
+            Err(e) => {
+                report_fail(client, &c, &format!("fetching inputs: {e:#}"), false).await;
+                return;
+            }
         }
     };
     let (ck_tx, mut ck_rx) = tokio::sync::mpsc::unbounded_channel::<(u64, Vec<u8>)>();
