@@ -4,6 +4,7 @@ mod aggregates;
 mod backend;
 mod bench;
 mod collide;
+mod estimate;
 mod progress;
 mod reproduce;
 mod runner;

@@ -91,6 +91,10 @@ pub struct SubmitArgs {
     /// Print the sweep id and return instead of following its progress.
     #[arg(long)]
     pub detach: bool,
+    /// Print what the sweep costs (collisions, aggregate jobs, steps, core-hours at a
+    /// rate measured now on this CPU) and stop, without contacting a coordinator.
+    #[arg(long)]
+    pub estimate: bool,
 }
 
 #[derive(Args, Debug)]
@@ -241,9 +245,32 @@ pub fn submit(a: SubmitArgs) -> Result<()> {
     let text = std::fs::read_to_string(&a.sweep).with_context(|| format!("reading {}", a.sweep.display()))?;
     // Check here first: the same errors as the coordinator's, without a round trip.
     let spec = wire::SweepSpec::from_json(&text).map_err(|e| anyhow::anyhow!("{}: {e}", a.sweep.display()))?;
-    if let Err(errs) = spec.enumerate() {
-        let list: Vec<String> = errs.iter().map(|e| format!("  {e}")).collect();
-        bail!("{}:\n{}", a.sweep.display(), list.join("\n"));
+    let enumerated = match spec.enumerate() {
+        Ok(e) => e,
+        Err(errs) => {
+            let list: Vec<String> = errs.iter().map(|e| format!("  {e}")).collect();
+            bail!("{}:\n{}", a.sweep.display(), list.join("\n"));
+        }
+    };
+    // What it costs, before it is queued (with `--estimate`, instead of queueing it).
+    let plan = crate::estimate::Plan::of(&spec, &enumerated);
+    // A measurement of a second or two with --estimate, a fraction of one otherwise.
+    let rate = crate::estimate::calibrate(
+        &spec,
+        &enumerated,
+        if a.estimate { 2e7 } else { 3e6 },
+        if a.estimate { 2.0 } else { 0.5 },
+    );
+    if let Err(e) = &rate {
+        eprintln!("submit: the kernel's rate on this CPU could not be measured: {e:#}");
+    }
+    let lines = plan.lines(&a.sweep.display().to_string(), rate.as_ref().ok());
+    if a.estimate {
+        println!("{}", lines.join("\n"));
+        return Ok(());
+    }
+    for l in &lines {
+        eprintln!("{l}");
     }
     let (base, c) = a.coordinator.connect()?;
     runtime()?.block_on(async {

@@ -714,3 +714,42 @@ fn first_mistakes_are_answered_with_what_to_do() {
     let err = run_err(&["submit", "no-such-sweep.json"]);
     assert!(err.contains("no-such-sweep.json"), "a missing file names its path: {err}");
 }
+
+/// Issue 31: `submit --estimate` says what a sweep costs without a coordinator (none
+/// listens on port 9): its collisions and aggregate jobs, its steps bound and the
+/// core-hours at a rate measured on this CPU; the paper's map says thousands of steps
+/// a cell at the least and names the stop rule's measured share as another sweep's.
+#[test]
+fn submit_estimate_prices_a_sweep_without_a_coordinator() {
+    let est = |name: &str| {
+        let path = root().join("examples/sweeps").join(name);
+        let out = bin()
+            .args(["submit", "--estimate", path.to_str().unwrap(), "--server", "http://127.0.0.1:9"])
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{name}: {}", String::from_utf8_lossy(&out.stderr));
+        String::from_utf8_lossy(&out.stdout).to_string()
+    };
+    let tiny = est("tiny.json");
+    // 2 φ × 2 v, one orientation; 2 samples a φ.
+    assert!(tiny.contains("tiny.json: 4 collisions, 4 aggregate jobs"), "{tiny}");
+    // max_time_s 2e-6 s at the default step 3e-10 s: 6,667 steps a cell at the most.
+    assert!(tiny.contains("at most 2.667e4 in all"), "{tiny}");
+    assert!(tiny.contains("measured on another sweep"), "{tiny}");
+    let rate: f64 = tiny
+        .split("this CPU: ")
+        .nth(1)
+        .and_then(|t| t.split(' ').next())
+        .and_then(|t| t.parse().ok())
+        .unwrap_or_else(|| panic!("a measured rate: {tiny}"));
+    assert!(rate > 1e4 && rate < 1e9, "monomer-steps/s a core: {rate}");
+    let paper = est("paper-cpe30.json");
+    assert!(paper.contains(": 1008 collisions"), "{paper}");
+    let hours: f64 = paper
+        .split("at most ")
+        .nth(2)
+        .and_then(|t| t.split(' ').next())
+        .and_then(|t| t.parse().ok())
+        .unwrap_or_else(|| panic!("core-hours: {paper}"));
+    assert!(hours > 10.0, "the paper's map is days of CPU here, not minutes: {hours} core-hours\n{paper}");
+}

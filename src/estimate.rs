@@ -1,0 +1,261 @@
+//! `submit --estimate` (issue 31): what a sweep costs before it is queued, without a
+//! coordinator. The collisions and aggregate jobs are the sweep's own enumeration; each
+//! cell's steps are its bound (its max time ÷ its first step, the same step plan the
+//! worker runs); the monomer-steps become core-hours at a rate measured here and now
+//! (a short run of a pair of the sweep's size on this CPU). The stop rule ends most
+//! collisions long before their max time: that saving is a measured number of another
+//! sweep (BENCHMARKS.md), stated as such, not a prediction of this one.
+
+use anyhow::Result;
+use std::time::Instant;
+use wire::sweep::{Enumerated, SweepSpec};
+
+/// The share of the default simulated time the stop rule left to run in the one map
+/// where it was measured: `bench map`, 36 collisions of two 10 µm CPE at 0.1–10 m/s,
+/// "the stop rule saved 63 % of the default simulated time" (BENCHMARKS.md, Collisions).
+/// Each max time was capped at 60 µs there; a default max time at low speed is mostly
+/// time after the collision has settled, so a sweep of such cells may stop sooner.
+pub const MEASURED_STOP_RULE_SHARE: f64 = 0.37;
+
+/// One cell's bound: its steps to its max time and the monomers of its pair.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CellCost {
+    pub steps: f64,
+    pub monomers: f64,
+    pub dt_s: f64,
+}
+
+/// A sweep's cost, from its spec alone.
+#[derive(Clone, Debug)]
+pub struct Plan {
+    pub collisions: usize,
+    pub aggregate_jobs: usize,
+    pub cells: Vec<CellCost>,
+    /// An adaptive sweep: these are its first round's collisions; refinement adds more.
+    pub adaptive: bool,
+    /// `extend_undecided`: an undecided cell may run up to this factor longer.
+    pub extend_undecided: f64,
+}
+
+/// `x` with three significant digits (core-hours from 0.001 to 10⁴).
+pub fn sig3(x: f64) -> String {
+    if !(x.is_finite() && x > 0.0) {
+        return format!("{x}");
+    }
+    let decimals = (2 - x.log10().floor() as i32).max(0) as usize;
+    format!("{x:.decimals$}")
+}
+
+/// The monomers of an aggregate of this recipe: the CPE generator's own count, else
+/// φ (D / 2r)³ (BAM and SC by the outer definition; the others make it a little smaller).
+pub fn monomers_of(r: &wire::Recipe) -> f64 {
+    let phi = r.filling_factor.unwrap_or(0.3);
+    if r.method == wire::Method::Cpe {
+        return wire::limits::cpe_monomers(r.diameter_um, phi, r.filling_factor_definition) as f64;
+    }
+    phi * (r.diameter_um * 1e-6 / (2.0 * wire::limits::SILICATE_RADIUS_M)).powi(3)
+}
+
+impl Plan {
+    pub fn of(spec: &SweepSpec, e: &Enumerated) -> Plan {
+        let step_plan = wire::accuracy::StepPlan {
+            tolerance: spec.kernel.energy_tolerance,
+            fixed_dt_s: spec.kernel.dt_s,
+            max_dt_s: wire::sweep::DEFAULT_DT_S,
+            max_steps: spec.max_steps_per_collision.unwrap_or(wire::sweep::DEFAULT_MAX_STEPS_PER_COLLISION),
+        };
+        let cells = e
+            .cells
+            .iter()
+            .map(|c| {
+                let v = c.velocity_m_s;
+                let max_t = spec.max_time_s.unwrap_or(wire::sweep::default_max_time_s(spec.aggregate.diameter_um, v));
+                let dt = c.dt_s.unwrap_or_else(|| step_plan.first(v, max_t));
+                let monomers = monomers_of(&e.samples[&c.projectile]) + monomers_of(&e.samples[&c.target]);
+                CellCost { steps: (max_t / dt).ceil(), monomers, dt_s: dt }
+            })
+            .collect();
+        Plan {
+            collisions: e.cells.len(),
+            aggregate_jobs: e.samples.len(),
+            cells,
+            adaptive: e.refine.is_some(),
+            extend_undecided: spec.extend_undecided.unwrap_or(1.0).max(1.0),
+        }
+    }
+
+    pub fn steps(&self) -> f64 {
+        self.cells.iter().map(|c| c.steps).sum()
+    }
+
+    pub fn monomer_steps(&self) -> f64 {
+        self.cells.iter().map(|c| c.steps * c.monomers).sum()
+    }
+
+    /// The lines `submit` prints: counts, steps, and the time at `rate_per_core`
+    /// monomer-steps/s (with how it was measured), on `cores` cores.
+    pub fn lines(&self, name: &str, rate: Option<&Rate>) -> Vec<String> {
+        let (lo, hi) =
+            self.cells.iter().fold((f64::INFINITY, 0.0f64), |(lo, hi), c| (lo.min(c.steps), hi.max(c.steps)));
+        let dts = self.cells.iter().fold((f64::INFINITY, 0.0f64), |(lo, hi), c| (lo.min(c.dt_s), hi.max(c.dt_s)));
+        let dt =
+            if dts.0 == dts.1 { format!("dt {:.2e} s", dts.0) } else { format!("dt {:.2e}–{:.2e} s", dts.0, dts.1) };
+        let mut out = vec![format!(
+            "{name}: {} collisions{}, {} aggregate jobs",
+            self.collisions,
+            if self.adaptive { " in the first round (refinement adds more where outcomes differ)" } else { "" },
+            self.aggregate_jobs
+        )];
+        if self.cells.is_empty() {
+            return out;
+        }
+        out.push(format!(
+            "steps: at most {:.3e} in all to each cell's max time ({:.2e}–{:.2e} a cell at {dt}{}); \
+             the stop rule ended the collisions of `bench map` (10 µm CPE, max time capped at 60 µs) after {:.0} % \
+             of their max time (BENCHMARKS.md, measured on another sweep), so expect nearer {:.3e}",
+            self.steps(),
+            lo,
+            hi,
+            if self.extend_undecided > 1.0 {
+                format!("; an undecided cell may run {}× longer", self.extend_undecided)
+            } else {
+                String::new()
+            },
+            MEASURED_STOP_RULE_SHARE * 100.0,
+            self.steps() * MEASURED_STOP_RULE_SHARE
+        ));
+        match rate {
+            Some(r) => {
+                let core_h = self.monomer_steps() / r.per_core / 3600.0;
+                out.push(format!(
+                    "this CPU: {:.2e} monomer-steps/s a core (measured now: {:.0} monomers, {} steps on {} threads): \
+                     at most {} core-hours, nearer {} with the stop rule's measured share; {} h wall on {} cores",
+                    r.per_core,
+                    r.monomers,
+                    r.steps,
+                    r.threads,
+                    sig3(core_h),
+                    sig3(core_h * MEASURED_STOP_RULE_SHARE),
+                    sig3(core_h * MEASURED_STOP_RULE_SHARE / r.threads as f64),
+                    r.threads
+                ));
+            }
+            None => out.push("this CPU: not measured".to_string()),
+        }
+        out.push(
+            "GPU: no rate known (no NVIDIA GPU has been measured yet; BENCHMARKS.md has lavapipe only)".to_string(),
+        );
+        out
+    }
+}
+
+/// The kernel's rate on this CPU, measured on a pair like the sweep's.
+#[derive(Clone, Debug)]
+pub struct Rate {
+    pub per_core: f64,
+    pub monomers: f64,
+    pub steps: u64,
+    pub threads: usize,
+}
+
+/// Measure the CPU kernel's monomer-steps/s on two CPE aggregates of the sweep's size
+/// at its median filling factor (CPE for every method: it builds in a second, and the
+/// step's cost is its monomers' and contacts', not the generator's), head-on, on every
+/// core, for about `budget` monomer-steps (10 to 1000 steps) or `max_wall_s`.
+pub fn calibrate(spec: &SweepSpec, e: &Enumerated, budget: f64, max_wall_s: f64) -> Result<Rate> {
+    use kernel::aggregate::recipe::Build;
+    let mut phis = e.filling_factors.clone();
+    phis.sort_by(f64::total_cmp);
+    let phi = phis.get(phis.len() / 2).copied().unwrap_or(0.3);
+    let recipe = |seed| wire::Recipe {
+        method: wire::Method::Cpe,
+        diameter_um: spec.aggregate.diameter_um,
+        filling_factor: Some(phi),
+        seed,
+        migration: Default::default(),
+        migration_probabilities: None,
+        filling_factor_definition: Default::default(),
+    };
+    let (a, b) = (recipe(1).build()?, recipe(2).build()?);
+    let prep = kernel::collision::prepare(&a, &b, &kernel::collision::CollisionSpec::head_on(1.0))?;
+    // No stop before the measurement ends: the aggregates are far from touching.
+    let rule = kernel::collision::StopRule::with_max_time(1.0);
+    let pool = crate::thread_pool(None)?;
+    let threads = pool.current_num_threads();
+    let (n, steps, wall) = pool.install(|| -> Result<(usize, u64, f64)> {
+        let th = kernel::collision::Thresholds::default();
+        let mut runner = kernel::collision::CollisionRunner::new(&prep, &rule, &th, 100)?;
+        runner.advance(20)?; // warm the caches and the contact store
+        let target = steps_for(budget, runner.sim().len());
+        // In pieces of 10 steps, to the budget or `max_wall_s`, whichever comes first.
+        let (t0, start) = (Instant::now(), runner.step());
+        while runner.step() - start < target && t0.elapsed().as_secs_f64() < max_wall_s {
+            runner.advance(10)?;
+        }
+        Ok((runner.sim().len(), runner.step() - start, t0.elapsed().as_secs_f64()))
+    })?;
+    Ok(Rate { per_core: n as f64 * steps as f64 / wall.max(1e-9) / threads as f64, monomers: n as f64, steps, threads })
+}
+
+/// Steps of a measurement of about `budget` monomer-steps on `monomers`.
+fn steps_for(budget: f64, monomers: usize) -> u64 {
+    ((budget / monomers.max(1) as f64) as u64).clamp(10, 1000)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn spec(extra: serde_json::Value) -> (SweepSpec, Enumerated) {
+        let mut s = serde_json::json!({"name": "e", "aggregate": {"kind": "cpe", "diameter_um": 10},
+            "filling_factors": [0.3, 0.5], "velocities_m_s": [0.1, 1.0], "orientation": "aligned"});
+        for (k, v) in extra.as_object().unwrap() {
+            s[k] = v.clone();
+        }
+        let spec = SweepSpec::from_json(&s.to_string()).unwrap();
+        let e = spec.enumerate().unwrap();
+        (spec, e)
+    }
+
+    /// The counts are the enumeration's; a cell's steps its max time over its step (the
+    /// default max time 4 D / v + 2 µs at the tolerance's step, or a fixed one).
+    #[test]
+    fn the_plan_counts_the_cells_and_bounds_their_steps() {
+        let (s, e) = spec(serde_json::json!({"kernel": {"dt_s": 2e-10}}));
+        let p = Plan::of(&s, &e);
+        assert_eq!((p.collisions, p.aggregate_jobs), (4, 4));
+        let slow: f64 = (4.0 * 10e-6 / 0.1 + 2e-6) / 2e-10;
+        let fast: f64 = (4.0 * 10e-6 / 1.0 + 2e-6) / 2e-10;
+        // (a step of rounding a cell: the max time is computed in another order)
+        assert!((p.steps() - 2.0 * (slow + fast)).abs() <= 4.0, "{}", p.steps());
+        // CPE monomers are the generator's count: more at φ 0.5 than at 0.3.
+        let m: Vec<f64> = p.cells.iter().map(|c| c.monomers).collect();
+        assert!(m[0] < m[2] && m[0] > 100.0, "{m:?}");
+        assert!((p.monomer_steps() - p.cells.iter().map(|c| c.steps * c.monomers).sum::<f64>()).abs() < 1.0);
+        // A fixed max time: every cell the same steps.
+        let (s, e) = spec(serde_json::json!({"kernel": {"dt_s": 2e-10}, "max_time_s": 1e-6}));
+        assert!(Plan::of(&s, &e).cells.iter().all(|c| c.steps == 5000.0));
+        // The tolerance's step is the worker's: smaller at high speed, never above the default.
+        let (s, e) = spec(serde_json::json!({"velocities_m_s": [0.1, 30.0]}));
+        let p = Plan::of(&s, &e);
+        assert!(p.cells.iter().all(|c| c.dt_s <= wire::sweep::DEFAULT_DT_S));
+        assert!(p.cells[1].dt_s < p.cells[0].dt_s, "{:?}", p.cells);
+    }
+
+    /// The printed lines say what is a bound, what is another sweep's measurement and
+    /// what is measured here.
+    #[test]
+    fn the_lines_name_the_bound_the_measured_share_and_the_rate() {
+        let (s, e) = spec(serde_json::json!({"kernel": {"dt_s": 2e-10}, "max_time_s": 1e-6}));
+        let p = Plan::of(&s, &e);
+        let r = Rate { per_core: 1e6, monomers: 1000.0, steps: 100, threads: 2 };
+        let text = p.lines("e.json", Some(&r)).join("\n");
+        assert!(text.starts_with("e.json: 4 collisions, 4 aggregate jobs"), "{text}");
+        assert!(text.contains("at most 2.000e4 in all"), "{text}");
+        assert!(text.contains("after 37 % of their max time"), "{text}");
+        let core_h = p.monomer_steps() / 1e6 / 3600.0;
+        assert!(text.contains(&format!("at most {} core-hours", sig3(core_h))), "{text}");
+        assert_eq!((sig3(3104.2), sig3(12.345), sig3(0.0123)), ("3104".into(), "12.3".into(), "0.0123".into()));
+        assert!(text.contains("GPU: no rate known"), "{text}");
+    }
+}
