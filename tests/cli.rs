@@ -590,6 +590,23 @@ fn states_and_aggregates_export_for_viewers() {
         }
     }
     assert_eq!(read[0]["info"]["frame"], "start");
+    // Issue 31: in ASE's own units: the monomer's mass (4/3 π r³ ρ of a 0.6 µm silicate
+    // sphere), its velocities through get_velocities() (zero before, when they were
+    // `velo` only) equal to OVITO's column, positions in Å (a 6 µm pair and its
+    // fragments within ±100 µm after 7 µs at 5 m/s; µm taken for Å would be 10⁴× off).
+    let mass = 4.0 / 3.0 * std::f64::consts::PI * 0.6e-6f64.powi(3) * 2650.0;
+    for f in read {
+        // (ASE's amu is CODATA 2014's, ours 2018's: they differ by 1.6e-8.)
+        assert!((f["mass_kg"].as_f64().unwrap() / mass - 1.0).abs() < 1e-7, "{f}");
+        let (ase_v, velo) = (f["speed_max_m_s"].as_f64().unwrap(), f["velo_speed_max_m_s"].as_f64().unwrap());
+        assert!((ase_v / velo - 1.0).abs() < 1e-6, "ASE {ase_v} m/s, velo {velo} m/s");
+        let b = f["box_um"].as_array().unwrap();
+        assert!(b[0].as_f64().unwrap() > -100.0 && b[1].as_f64().unwrap() < 100.0, "µm: {f}");
+        assert!(b[1].as_f64().unwrap() - b[0].as_f64().unwrap() > 3.0, "µm: {f}");
+    }
+    // The start frame moves at the set-up's speeds: 5 m/s between the bodies.
+    let v0 = read[0]["speed_max_m_s"].as_f64().unwrap();
+    assert!(v0 > 1.0 && v0 < 5.0, "the start frame's fastest monomer: {v0} m/s");
     let end = read.last().unwrap();
     assert_eq!(end["info"]["frame"], "end");
     assert_eq!(end["fragments"].as_array().unwrap().len() as u64, result["fragments"].as_u64().unwrap());
@@ -622,7 +639,7 @@ fn states_and_aggregates_export_for_viewers() {
     let fields: Vec<&str> = props.split(':').collect();
     assert_eq!(fields.len() % 3, 0, "{props}");
     let names: Vec<&str> = fields.chunks(3).map(|c| c[0]).collect();
-    assert_eq!(names, ["species", "pos", "velo", "radius", "fragment", "contacts", "origin"]);
+    assert_eq!(names, ["species", "pos", "velo", "masses", "momenta", "radius", "fragment", "contacts", "origin"]);
     let columns: usize = fields.chunks(3).map(|c| c[2].parse::<usize>().unwrap()).sum();
     assert!(lines[2..].iter().all(|l| l.split_whitespace().count() == columns));
     let origin: Vec<&str> = lines[2..].iter().map(|l| l.split_whitespace().last().unwrap()).collect();
@@ -638,7 +655,8 @@ fn states_and_aggregates_export_for_viewers() {
     let lines_header = v.lines().find(|l| l.starts_with("LINES ")).unwrap();
     let m: usize = lines_header.split_whitespace().nth(1).unwrap().parse().unwrap();
     assert_eq!(v.lines().filter(|l| l.starts_with("2 ") && l.split_whitespace().count() == 3).count(), m);
-    assert!(v.contains(&format!("POINT_DATA {n}\nSCALARS fragment int 1\n")));
+    assert!(v.contains(&format!("POINT_DATA {n}\nSCALARS radius_um double 1\nLOOKUP_TABLE default\n0.6\n")));
+    assert!(v.contains("\nSCALARS fragment int 1\n") && v.lines().nth(1).unwrap().contains("units: points"));
     // An aggregate file: extended XYZ too; a state refuses the aggregate-only formats.
     let a = export(&agg, "extxyz", &[]);
     assert_eq!(a.lines().next().unwrap(), np);

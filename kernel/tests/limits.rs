@@ -10,6 +10,7 @@ use wire::limits;
 fn the_wire_constants_are_the_material_models() {
     let m = Material::silicate();
     assert_eq!(limits::SILICATE_RADIUS_M, m.radius_m);
+    assert_eq!(limits::SILICATE_DENSITY_KG_M3, m.density_kg_m3);
     assert_eq!(limits::SILICATE_EQUILIBRIUM_DISTANCE_M, equilibrium_distance(&m));
     assert_eq!(limits::SILICATE_MAX_DT_S, Derived::new(&m, Default::default()).max_dt_s());
 }

@@ -40,6 +40,16 @@ pub const MAX_CONTACTS_PER_MONOMER: usize = 6;
 /// Largest |coordinate| (µm): 10 m — a fragment at 1000 m/s for 10 ms.
 pub const MAX_COORDINATE_UM: f64 = 1e7;
 
+/// Å in a µm (extended XYZ positions, for ASE and OVITO).
+const ANGSTROM_PER_UM: f64 = 1e4;
+/// Å/fs in a m/s (OVITO's velocities).
+const ANGSTROM_PER_FS_PER_M_S: f64 = 1e-5;
+/// The atomic mass unit (kg; CODATA 2018).
+const AMU_KG: f64 = 1.660_539_066_60e-27;
+/// A velocity of 1 m/s in ASE's unit, Å over ASE's time unit Å √(amu/eV) ≈ 1.018e-14 s:
+/// 1e10 Å/s × 1.018e-14 s (eV = 1.602176634e-19 J, exact; ASE's `units.m / units.s`).
+const ASE_VELOCITY_PER_M_S: f64 = 1.018_050_571_4e-4;
+
 /// A collision's frames: the monomer radius, how many monomers came from the projectile
 /// (the first ones; the rest are the target's) and the frames in time order.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq, utoipa::ToSchema)]
@@ -299,7 +309,12 @@ impl Frames {
     }
 
     /// All frames as one extended-XYZ file (one block per frame: OVITO and ASE read it
-    /// as a trajectory). Positions in µm, velocities in m/s.
+    /// as a trajectory), in the units those tools assume (issue 31): positions and
+    /// radii in Å, `velo` in Å/fs (OVITO's Velocity), `masses` in amu and `momenta` in
+    /// ASE's units (amu · Å / (Å √(amu/eV))), so that ASE's `get_masses()` and
+    /// `get_velocities()` are the monomers'; the species stays "Si" (a colour in the
+    /// viewers; the masses column, not the element, gives the mass). The comment line
+    /// names every unit.
     pub fn to_extxyz(&self, comment: &str) -> String {
         let mut s = String::new();
         for f in &self.frames {
@@ -311,13 +326,16 @@ impl Frames {
     fn extxyz_frame(&self, s: &mut String, f: &Frame, comment: &str) {
         let origin = self.origin();
         let count = f.contact_counts();
-        let mut props = String::from("species:S:1:pos:R:3:velo:R:3:radius:R:1:fragment:I:1:contacts:I:1");
+        let mut props =
+            String::from("species:S:1:pos:R:3:velo:R:3:masses:R:1:momenta:R:3:radius:R:1:fragment:I:1:contacts:I:1");
         if origin.is_some() {
             props.push_str(":origin:I:1");
         }
+        let mass_amu = self.monomer_mass_kg() / AMU_KG;
         let _ = writeln!(
             s,
-            "{}\nProperties={props} Time={:e} Step={} frame={} units=\"um m/s\" pbc=\"F F F\" comment=\"{}\"",
+            "{}\nProperties={props} Time={:e} Step={} frame={} time_unit=s \
+             units=\"pos:Angstrom radius:Angstrom velo:Angstrom/fs masses:amu momenta:ASE\" pbc=\"F F F\" comment=\"{}\"",
             f.positions_um.len(),
             f.time_s,
             f.step,
@@ -326,16 +344,23 @@ impl Frames {
         );
         for (k, p) in f.positions_um.iter().enumerate() {
             let v = f.velocities_m_s.as_ref().map(|v| v[k]).unwrap_or([0.0; 3]);
+            let a = p.map(|x| x * ANGSTROM_PER_UM);
+            let fs = v.map(|x| x * ANGSTROM_PER_FS_PER_M_S);
+            let mom = v.map(|x| x * ASE_VELOCITY_PER_M_S * mass_amu);
             let _ = write!(
                 s,
-                "Si {} {} {} {} {} {} {} {} {}",
-                p[0],
-                p[1],
-                p[2],
-                v[0],
-                v[1],
-                v[2],
-                self.radius_m * 1e6,
+                "Si {} {} {} {} {} {} {} {} {} {} {} {} {}",
+                a[0],
+                a[1],
+                a[2],
+                fs[0],
+                fs[1],
+                fs[2],
+                mass_amu,
+                mom[0],
+                mom[1],
+                mom[2],
+                self.radius_m * 1e10,
                 f.fragment[k],
                 count[k]
             );
@@ -346,14 +371,20 @@ impl Frames {
         }
     }
 
+    /// A silicate monomer's mass (kg), 4/3 π r³ ρ.
+    pub fn monomer_mass_kg(&self) -> f64 {
+        4.0 / 3.0 * std::f64::consts::PI * self.radius_m.powi(3) * crate::limits::SILICATE_DENSITY_KG_M3
+    }
+
     /// One frame as legacy VTK polydata (ASCII): points in µm, a vertex per monomer, a
-    /// line per contact, and per point the fragment, contact count, origin and velocity.
+    /// line per contact, and per point the radius (µm), fragment, contact count, origin
+    /// and velocity (m/s); the header line names the units (VTK has no unit field).
     pub fn to_vtk(&self, frame: usize, title: &str) -> String {
         let f = &self.frames[frame];
         let n = f.positions_um.len();
         let count = f.contact_counts();
         let mut s = format!(
-            "# vtk DataFile Version 3.0\n{} ({} at t = {:e} s)\nASCII\nDATASET POLYDATA\nPOINTS {n} double\n",
+            "# vtk DataFile Version 3.0\n{} ({} at t = {:e} s; units: points and radius_um µm, velocity_m_s m/s)\nASCII\nDATASET POLYDATA\nPOINTS {n} double\n",
             title.replace('\n', " "),
             f.label,
             f.time_s
@@ -371,6 +402,10 @@ impl Frames {
             let _ = writeln!(s, "2 {i} {j}");
         }
         let _ = writeln!(s, "POINT_DATA {n}");
+        let _ = writeln!(s, "SCALARS radius_um double 1\nLOOKUP_TABLE default");
+        for _ in 0..n {
+            let _ = writeln!(s, "{}", self.radius_m * 1e6);
+        }
         let mut scalars = |name: &str, values: &mut dyn Iterator<Item = u32>| {
             let _ = writeln!(s, "SCALARS {name} int 1\nLOOKUP_TABLE default");
             for v in values {
@@ -430,22 +465,34 @@ mod tests {
             let props = block[1].split_whitespace().find_map(|t| t.strip_prefix("Properties=")).unwrap();
             let fields: Vec<&str> = props.split(':').collect();
             let columns: usize = fields.chunks(3).map(|c| c[2].parse::<usize>().unwrap()).sum();
-            assert_eq!(columns, 11);
+            assert_eq!(columns, 15);
             for l in &block[2..] {
                 assert_eq!(l.split_whitespace().count(), columns, "{l}");
             }
         }
-        let frag = 8; // species 1 + pos 3 + velo 3 + radius 1
+        let frag = 12; // species 1 + pos 3 + velo 3 + masses 1 + momenta 3 + radius 1
         let ids =
             |b: &[&str]| b[2..].iter().map(|l| l.split_whitespace().nth(frag).unwrap().to_string()).collect::<Vec<_>>();
         assert_eq!(ids(&lines[..6]), ["0", "0", "1", "1"]);
         assert_eq!(ids(&lines[6..]), ["0", "0", "0", "0"]);
         assert!(lines[1].contains("frame=touch") && lines[7].contains("frame=end"));
         assert!(lines[1].contains("comment=\"two 'pairs'\""));
+        // Issue 31: in ASE's and OVITO's units: 1.2 µm is 12000 Å, 1 m/s 1e-5 Å/fs, a
+        // 0.6 µm silicate monomer 1.444e12 amu, the radius 6000 Å.
+        let atom: Vec<f64> = lines[3].split_whitespace().skip(1).map(|t| t.parse().unwrap()).collect();
+        assert_eq!(atom[0], 12000.0);
+        assert!((atom[3] - 1e-5).abs() < 1e-18, "{atom:?}");
+        let amu = 4.0 / 3.0 * std::f64::consts::PI * 0.6e-6f64.powi(3) * 2650.0 / 1.66053906660e-27;
+        assert!((atom[6] / amu - 1.0).abs() < 1e-12 && (atom[6] / 1.444e12 - 1.0).abs() < 1e-3, "{atom:?}");
+        assert!((atom[7] / (amu * 1.0180505714e-4) - 1.0).abs() < 1e-12, "momenta: {atom:?}");
+        assert_eq!(atom[10], 6000.0);
+        assert!(lines[1].contains("units=\"pos:Angstrom radius:Angstrom velo:Angstrom/fs masses:amu momenta:ASE\""));
         let v = f.to_vtk(0, "t");
         assert!(v.starts_with(
-            "# vtk DataFile Version 3.0\nt (touch at t = 1e-6 s)\nASCII\nDATASET POLYDATA\nPOINTS 4 double\n"
+            "# vtk DataFile Version 3.0\nt (touch at t = 1e-6 s; units: points and radius_um µm, velocity_m_s m/s)\n\
+             ASCII\nDATASET POLYDATA\nPOINTS 4 double\n"
         ));
+        assert!(v.contains("SCALARS radius_um double 1\nLOOKUP_TABLE default\n0.6\n0.6\n0.6\n0.6\n"), "{v}");
         assert!(
             v.contains("VERTICES 4 8\n") && v.contains("LINES 2 6\n2 0 1\n2 2 3\n") && v.contains("POINT_DATA 4\n")
         );

@@ -6,6 +6,8 @@
 
 /// The silicate monomer radius (docs/physics.md §2).
 pub const SILICATE_RADIUS_M: f64 = 0.6e-6;
+/// Silicate's density (kg/m³), the monomer mass of exports (extended XYZ's masses).
+pub const SILICATE_DENSITY_KG_M3: f64 = 2650.0;
 /// The silicate pair's equilibrium distance 2r − δ0 (§3): the nearest-neighbour
 /// distance of the CPE lattice.
 pub const SILICATE_EQUILIBRIUM_DISTANCE_M: f64 = 1.1998337349851884e-6;
