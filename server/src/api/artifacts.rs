@@ -19,7 +19,7 @@ pub(super) struct ArtifactQuery {
     path = "/api/v1/artifacts/{hash}",
     summary = "Upload an artifact under its SHA-256: an aggregate file (kind=aggregate, the default), a ledger (kind=ledger, gzip of JSON lines) or frames (kind=frames, gzip of JSON); validated before it is stored",
     params(("hash" = String, Path, description = "SHA-256 of the file, 64 lowercase hex digits"), ArtifactQuery),
-    request_body(content = Vec<u8>, content_type = "application/octet-stream"),
+    request_body(content = super::Binary, content_type = "application/octet-stream"),
     responses((status = 201, description = "stored"), (status = 413, description = "larger than the file limit", body = wire::ErrorBody)),
     security(("bearer" = [])),
     extensions(("x-scope" = json!("worker")))
@@ -85,7 +85,7 @@ pub(super) async fn put_artifact(
     path = "/api/v1/artifacts/{hash}",
     summary = "Download an artifact",
     params(("hash" = String, Path, description = "SHA-256 of the file, 64 lowercase hex digits")),
-    responses((status = 200, description = "OK", content_type = "application/octet-stream", body = Vec<u8>)),
+    responses((status = 200, description = "OK", content_type = "application/octet-stream", body = super::Binary)),
     security(("bearer" = [])),
     extensions(("x-scope" = json!("read")))
 )]

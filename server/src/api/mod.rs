@@ -337,9 +337,16 @@ async fn openapi() -> impl IntoResponse {
         events,
         metrics
     ),
-    components(schemas(wire::ErrorBody, wire::FieldError))
+    components(schemas(wire::ErrorBody, wire::FieldError, Binary))
 )]
 struct ApiDoc;
+
+/// A binary body (a PNG, an aggregate file, a gzip artifact or checkpoint), described
+/// as `type: string, format: binary`: a `Vec<u8>` would be an array of integers, which
+/// a generated client parses a PNG into (issue 31).
+#[derive(utoipa::ToSchema)]
+#[schema(value_type = String, format = Binary)]
+pub struct Binary(#[allow(dead_code)] Vec<u8>);
 
 /// `ApiDoc` with what every operation shares: the bearer scheme, and the error bodies
 /// (400 for every operation, 401 where a scope is needed, 404 where the path names one).
@@ -371,4 +378,46 @@ pub fn document() -> &'static serde_json::Value {
 /// The static page (web/), embedded in the binary: no CDN, nothing fetched elsewhere.
 fn page(content_type: &'static str, body: &'static str) -> Response {
     ([(header::CONTENT_TYPE, content_type), (header::CACHE_CONTROL, "no-cache")], body).into_response()
+}
+
+#[cfg(test)]
+mod tests {
+    /// Issue 31: every binary body (PNG, octet streams) is `type: string, format:
+    /// binary` in the document, and no body anywhere is an array of integers.
+    #[test]
+    fn binary_bodies_are_described_as_binary() {
+        let doc = super::document();
+        let resolve = |schema: &serde_json::Value| -> serde_json::Value {
+            match schema["$ref"].as_str() {
+                Some(r) => doc["components"]["schemas"][r.trim_start_matches("#/components/schemas/")].clone(),
+                None => schema.clone(),
+            }
+        };
+        let mut binary = 0;
+        for (path, item) in doc["paths"].as_object().unwrap() {
+            for (method, op) in item.as_object().unwrap() {
+                let bodies = op["responses"]
+                    .as_object()
+                    .unwrap()
+                    .values()
+                    .chain(op.get("requestBody"))
+                    .filter_map(|b| b["content"].as_object())
+                    .flat_map(|c| c.iter().map(|(t, m)| (t.clone(), resolve(&m["schema"]))))
+                    .collect::<Vec<_>>();
+                for (ctype, schema) in bodies {
+                    let ints = schema["type"] == "array" && schema["items"]["type"] == "integer";
+                    assert!(!ints, "{method} {path} {ctype}: an array of integers: {schema}");
+                    if ctype == "image/png" || ctype == "application/octet-stream" {
+                        assert_eq!(
+                            (&schema["type"], &schema["format"]),
+                            (&"string".into(), &"binary".into()),
+                            "{method} {path}"
+                        );
+                        binary += 1;
+                    }
+                }
+            }
+        }
+        assert!(binary >= 5, "the PNG map, artifact and checkpoint up- and downloads: {binary}");
+    }
 }

@@ -176,7 +176,7 @@ pub(super) struct CheckpointQuery {
     path = "/api/v1/jobs/{id}/checkpoint",
     summary = "Upload a checkpoint of the running attempt",
     params(("id" = i64, Path, description = "the id"), CheckpointQuery),
-    request_body(content = Vec<u8>, content_type = "application/octet-stream"),
+    request_body(content = super::Binary, content_type = "application/octet-stream"),
     responses((status = 204, description = "stored"), (status = 409, description = "the token no longer holds the lease", body = wire::ErrorBody)),
     security(("bearer" = [])),
     extensions(("x-scope" = json!("worker")))
@@ -209,7 +209,7 @@ pub(super) async fn put_checkpoint(
     path = "/api/v1/jobs/{id}/checkpoint",
     summary = "The job's last checkpoint",
     params(("id" = i64, Path, description = "the id")),
-    responses((status = 200, description = "OK", content_type = "application/octet-stream", body = Vec<u8>)),
+    responses((status = 200, description = "OK", content_type = "application/octet-stream", body = super::Binary)),
     security(("bearer" = [])),
     extensions(("x-scope" = json!("worker")))
 )]

@@ -247,7 +247,7 @@ pub(super) async fn map_svg(
     path = "/api/v1/sweeps/{id}/map.png",
     summary = "The map as PNG (scale: pixels per SVG unit, default 2)",
     params(("id" = i64, Path, description = "the id"), PlotQuery),
-    responses((status = 200, description = "OK", content_type = "image/png", body = Vec<u8>)),
+    responses((status = 200, description = "OK", content_type = "image/png", body = super::Binary)),
     security(("bearer" = [])),
     extensions(("x-scope" = json!("read")))
 )]
