@@ -117,6 +117,52 @@ impl Axis {
     }
 }
 
+/// Ticks of a log₁₀ axis from `lo` to `hi` (both log₁₀ values), as a journal figure has
+/// them (issue 31): a labelled tick at every decade inside, unlabelled minor ticks at
+/// 2–9 × each decade; where fewer than two decades fall inside, 2 × and 5 × are labelled
+/// too. The positions are log₁₀ values.
+pub fn log_ticks(lo: f64, hi: f64) -> Vec<(f64, String)> {
+    if !(lo.is_finite() && hi.is_finite() && hi > lo) {
+        return Vec::new();
+    }
+    let eps = 1e-9;
+    let decades = (lo.ceil() as i32..=hi.floor() as i32).filter(|&k| (k as f64) >= lo - eps).count();
+    let mut out = Vec::new();
+    for k in (lo.floor() as i32)..=(hi.ceil() as i32) {
+        for m in 1..=9 {
+            let v = m as f64 * 10f64.powi(k);
+            let l = v.log10();
+            if l < lo - eps || l > hi + eps {
+                continue;
+            }
+            let labelled = m == 1 || (decades < 2 && (m == 2 || m == 5));
+            out.push((l, if labelled { round_label(v) } else { String::new() }));
+        }
+    }
+    out
+}
+
+/// Ticks of a linear axis at a round step (1, 2 or 5 × 10ᵏ) with at most `most` of them
+/// between `lo` and `hi`, labelled with the digits the step needs.
+pub fn linear_ticks(lo: f64, hi: f64, most: usize) -> Vec<(f64, String)> {
+    if !(lo.is_finite() && hi.is_finite() && hi > lo) || most == 0 {
+        return Vec::new();
+    }
+    let raw = (hi - lo) / most as f64;
+    let k = raw.log10().floor();
+    let step = [1.0, 2.0, 5.0, 10.0].iter().map(|m| m * 10f64.powf(k)).find(|s| (hi - lo) / s <= most as f64).unwrap();
+    let decimals = (-(step.log10().floor()) as i32).max(0) as usize;
+    let first = (lo / step - 1e-9).ceil() as i64;
+    let last = (hi / step + 1e-9).floor() as i64;
+    (first..=last).map(|i| (i as f64 * step, format!("{:.*}", decimals, i as f64 * step))).collect()
+}
+
+/// A tick value as a person writes it: 0.01, 0.5, 2, 30, 1000.
+fn round_label(v: f64) -> String {
+    let decimals = (-(v.log10().floor()) as i32).max(0) as usize;
+    format!("{:.*}", decimals, v)
+}
+
 /// How ticks are drawn: light lines across the panel, or short marks outside it.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Ticks {
@@ -151,9 +197,12 @@ impl Panel {
     pub fn draw_axes(&self, svg: &mut Svg) {
         let (l, t, r, b) = (self.left, self.top, self.left + self.width, self.top + self.height);
         let mut s = String::new();
+        // An unlabelled tick is a minor one: a shorter mark, a fainter grid line.
+        let minor = |label: &str| label.is_empty();
         for (v, label) in &self.x.ticks {
             let x = self.px(*v);
-            let (y1, y2) = if self.ticks == Ticks::Grid { (t, b) } else { (b, b + 4.0) };
+            let (y1, y2) =
+                if self.ticks == Ticks::Grid { (t, b) } else { (b, b + if minor(label) { 2.5 } else { 4.0 }) };
             let stroke = if self.ticks == Ticks::Grid { "gainsboro" } else { "#333" };
             let _ = writeln!(
                 s,
@@ -164,7 +213,8 @@ impl Panel {
         }
         for (v, label) in &self.y.ticks {
             let y = self.py(*v);
-            let (x1, x2) = if self.ticks == Ticks::Grid { (l, r) } else { (l - 4.0, l) };
+            let (x1, x2) =
+                if self.ticks == Ticks::Grid { (l, r) } else { (l - if minor(label) { 2.5 } else { 4.0 }, l) };
             let stroke = if self.ticks == Ticks::Grid { "gainsboro" } else { "#333" };
             let _ = writeln!(
                 s,
@@ -219,6 +269,31 @@ impl Panel {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Issue 31: decades labelled, minor ticks unlabelled; a short range labels 2 and 5;
+    /// a linear axis at a round step.
+    #[test]
+    fn ticks_fall_at_decades_and_round_values() {
+        let labels =
+            |t: &[(f64, String)]| t.iter().filter(|(_, l)| !l.is_empty()).map(|(_, l)| l.clone()).collect::<Vec<_>>();
+        // 0.05–20 m/s: decades 0.1, 1, 10 labelled; 0.05…0.09, 0.2…0.9, 2…9, 20 minor.
+        let t = log_ticks(0.05f64.log10(), 20f64.log10());
+        assert_eq!(labels(&t), ["0.1", "1", "10"]);
+        assert_eq!(t.len(), 6 + 9 + 9 + 1, "{t:?}");
+        assert!((t[0].0 - 0.05f64.log10()).abs() < 1e-12);
+        // 0.5–5 m/s: one decade inside; 2 and 5 labelled as well.
+        assert_eq!(labels(&log_ticks(0.5f64.log10(), 5f64.log10())), ["0.5", "1", "2", "5"]);
+        let phi = linear_ticks(0.32, 0.71, 8);
+        assert_eq!(
+            phi.iter().map(|(_, l)| l.as_str()).collect::<Vec<_>>(),
+            ["0.35", "0.40", "0.45", "0.50", "0.55", "0.60", "0.65", "0.70"]
+        );
+        assert_eq!(
+            linear_ticks(0.1, 0.9, 5).iter().map(|(_, l)| l.as_str()).collect::<Vec<_>>(),
+            ["0.2", "0.4", "0.6", "0.8"]
+        );
+        assert!(log_ticks(1.0, 1.0).is_empty() && linear_ticks(f64::NAN, 1.0, 4).is_empty());
+    }
 
     #[test]
     fn axes_map_values_and_ticks_where_they_belong() {

@@ -393,9 +393,8 @@ pub fn map_svg(map: &Map, title: &str, interactive: bool) -> String {
             }
             s.push_str("</g>\n");
         }
-        // Axes: φ ticks at columns, v ticks at rows (log positions), marks outside.
-        let step = (phis.len() as f64 / 8.0).ceil().max(1.0) as usize;
-        let vstep = (vels.len() as f64 / 10.0).ceil().max(1.0) as usize;
+        // Axes: φ ticks at round values, v ticks at decades with minor ticks (log
+        // positions), marks outside.
         let axes = Panel {
             left: ox,
             top: oy,
@@ -405,14 +404,14 @@ pub fn map_svg(map: &Map, title: &str, interactive: bool) -> String {
                 lo: x0,
                 hi: x1,
                 scale: Scale::Linear,
-                ticks: phis.iter().step_by(step).map(|p| (*p, format!("{}", (p * 1000.0).round() / 1000.0))).collect(),
+                ticks: crate::figure::linear_ticks(x0, x1, 8),
                 label: format!("filling factor φ ({})", map.filling_factor_definition),
             },
             y: Axis {
                 lo: y0,
                 hi: y1,
                 scale: Scale::Linear,
-                ticks: lv.iter().zip(vels).step_by(vstep).map(|(l, v)| (*l, fmt_v(*v))).collect(),
+                ticks: crate::figure::log_ticks(y0, y1),
                 label: "v (m/s, log)".into(),
             },
             title: label.clone(),
@@ -448,49 +447,89 @@ pub fn map_svg(map: &Map, title: &str, interactive: bool) -> String {
         b = ly + 14.0 + 80.0 + 4.0,
         c = ly + 14.0 + 160.0
     );
-    let _ = writeln!(
-        s,
-        r##"<line x1="{lx}" x2="{}" y1="{y:.1}" y2="{y:.1}" stroke="#1a202c" stroke-width="2.5"/><text x="{}" y="{}">boundary: v* (dashed: bracket)</text><circle cx="{}" cy="{}" r="3.5" fill="#ffffff" stroke="#1a202c"/><text x="{}" y="{}">orientations disagree</text>"##,
-        lx + 18.0,
-        lx + 24.0,
-        ly + 344.0,
-        lx + 9.0,
-        ly + 360.0,
-        lx + 24.0,
-        ly + 364.0,
-        y = ly + 340.0
-    );
-    let items: [(&str, &str, &str); 6] = [
-        ("url(#hatch)", "#333", "hatched: bouncing (γ₂ > 0.2)"),
-        ("#d9d9d9", "#2b6cb0", "running"),
-        ("#e8e8e8", "#bbbbbb", "queued"),
-        ("#f4f4f4", "#bbbbbb", "waiting for aggregates"),
-        ("#f2f2f2", "#c53030", "failed, will retry"),
-        ("#ffffff", "#c53030", "dead (×)"),
+    // Below the ramp, only what this figure shows (issue 31: a finished map listed
+    // running, queued and failed), one entry a line, in the documented rules' words.
+    let states: std::collections::BTreeSet<JobState> = map.cells.iter().map(|c| c.state).collect();
+    let bouncing = map.cells.iter().any(|c| c.outcome == Some(wire::Outcome::Bouncing))
+        || map.average.iter().any(|c| matches!(c.outcome, Some(Majority::Bouncing | Majority::Mixed)));
+    // Each entry: its swatch at a height, and its words.
+    type Swatch = Box<dyn Fn(f64) -> String>;
+    let rect = move |fill: &'static str, stroke: &'static str| -> Swatch {
+        Box::new(move |y| {
+            format!(r#"<rect x="{lx}" y="{y:.1}" width="18" height="14" fill="{fill}" stroke="{stroke}"/>"#)
+        })
+    };
+    let mut items: Vec<(Swatch, &str)> = Vec::new();
+    if bouncing {
+        items.push((rect("url(#hatch)", "#333"), "hatched: bouncing\n(γ ≤ 0.6, γ₂ > 0.2, γ + γ₂ > 0.95)"));
+    }
+    let state_items: [(JobState, &'static str, &'static str, &str); 5] = [
+        (JobState::Leased, "#d9d9d9", "#2b6cb0", "running"),
+        (JobState::Queued, "#e8e8e8", "#bbbbbb", "queued"),
+        (JobState::Waiting, "#f4f4f4", "#bbbbbb", "waiting for aggregates"),
+        (JobState::Failed, "#f2f2f2", "#c53030", "failed, will retry"),
+        (JobState::Dead, "#ffffff", "#c53030", "dead (×)"),
     ];
-    for (k, (fill, stroke, text)) in items.iter().enumerate() {
-        let y = ly + 200.0 + k as f64 * 20.0;
-        let _ = writeln!(
-            s,
-            r#"<rect x="{lx}" y="{y}" width="18" height="14" fill="{fill}" stroke="{stroke}"/><text x="{}" y="{}">{text}</text>"#,
-            lx + 24.0,
-            y + 11.0
-        );
+    for (state, fill, stroke, text) in state_items {
+        if states.contains(&state) {
+            items.push((rect(fill, stroke), text));
+        }
+    }
+    if map.boundaries.iter().any(|b| b.b_index == 0) {
+        let sw: Swatch = Box::new(move |y| {
+            format!(
+                r##"<line x1="{lx}" x2="{}" y1="{:.1}" y2="{:.1}" stroke="#1a202c" stroke-width="2.5"/>"##,
+                lx + 18.0,
+                y + 7.0,
+                y + 7.0
+            )
+        });
+        items.push((sw, "boundary: v* (dashed: bracket)"));
+    }
+    if map.average.iter().any(|c| c.disagree) {
+        let sw: Swatch = Box::new(move |y| {
+            format!(r##"<circle cx="{}" cy="{:.1}" r="3.5" fill="#ffffff" stroke="#1a202c"/>"##, lx + 9.0, y + 7.0)
+        });
+        items.push((sw, "orientations disagree"));
     }
     // Cells the simulation cannot vouch for (docs/accuracy.md).
-    let y = ly + 380.0;
-    let _ = writeln!(
-        s,
-        r##"<rect x="{lx}" y="{y}" width="18" height="14" fill="{UNDECIDED_FILL}"/><rect x="{lx}" y="{y}" width="18" height="14" fill="url(#undecided)"/><text x="{tx}" y="{}">undecided (time limit)</text><rect x="{lx}" y="{}" width="18" height="14" fill="{INACCURATE_FILL}"/><rect x="{lx}" y="{}" width="18" height="14" fill="url(#inaccurate)"/><text x="{tx}" y="{}">inaccurate (energy error)</text><path d="M{lx},{}l7,0l-7,-7z" fill="#1a202c"/><rect x="{lx}" y="{}" width="18" height="14" fill="none" stroke="#bbbbbb"/><text x="{tx}" y="{}">some orientations not decided</text>"##,
-        y + 11.0,
-        y + 20.0,
-        y + 20.0,
-        y + 31.0,
-        y + 54.0,
-        y + 40.0,
-        y + 51.0,
-        tx = lx + 24.0,
-    );
+    if u.undecided > 0 {
+        let sw: Swatch = Box::new(move |y| {
+            format!(
+                r##"<rect x="{lx}" y="{y:.1}" width="18" height="14" fill="{UNDECIDED_FILL}"/><rect x="{lx}" y="{y:.1}" width="18" height="14" fill="url(#undecided)"/>"##
+            )
+        });
+        items.push((sw, "undecided (time limit)"));
+    }
+    if u.inaccurate > 0 {
+        let sw: Swatch = Box::new(move |y| {
+            format!(
+                r##"<rect x="{lx}" y="{y:.1}" width="18" height="14" fill="{INACCURATE_FILL}"/><rect x="{lx}" y="{y:.1}" width="18" height="14" fill="url(#inaccurate)"/>"##
+            )
+        });
+        items.push((sw, "inaccurate (energy error)"));
+    }
+    if u.cells_with_some > 0 {
+        let sw: Swatch = Box::new(move |y| {
+            format!(
+                r##"<path d="M{lx},{:.1}l7,0l-7,-7z" fill="#1a202c"/><rect x="{lx}" y="{y:.1}" width="18" height="14" fill="none" stroke="#bbbbbb"/>"##,
+                y + 14.0
+            )
+        });
+        items.push((sw, "some orientations not decided"));
+    }
+    // An entry's second line (its rule) in smaller type below it: the legend is narrow.
+    let mut y = ly + 200.0;
+    for (swatch, text) in &items {
+        let (first, rule) = text.split_once('\n').unwrap_or((text, ""));
+        let _ = write!(s, r#"{}<text x="{}" y="{:.1}">{}</text>"#, swatch(y), lx + 24.0, y + 11.0, esc(first));
+        if !rule.is_empty() {
+            let _ = write!(s, r#"<text x="{}" y="{:.1}" font-size="10">{}</text>"#, lx + 24.0, y + 24.0, esc(rule));
+            y += 14.0;
+        }
+        s.push('\n');
+        y += 20.0;
+    }
     s.push_str("</g>\n");
     svg.raw(&s);
     svg.finish()
@@ -605,6 +644,56 @@ mod tests {
         assert!(svg.contains(r#"data-counts="1 of 1: 1 sticking (p 1.00, 95 % 0.21–1.00)""#), "{svg}");
         let plain = map_svg(&map(), "t", false);
         assert!(!plain.contains("data-job"));
+    }
+
+    /// A finished map of the paper's kind (12 φ × 28 log v, sticking at low v, bouncing
+    /// at high φ and low v, fragmentation at high v): ticks at decades and round φ, a
+    /// legend of only what it shows in the documented rules' words. With
+    /// `BOUNCEMAP_FIGURE_OUT=DIR` it writes the figure there as SVG and PNG, to look at.
+    #[test]
+    fn a_finished_maps_figure_has_decade_ticks_and_a_legend_of_what_it_shows() {
+        let phis: Vec<f64> = (0..12).map(|k| 0.35 + 0.03 * k as f64).collect();
+        let vels: Vec<f64> = (0..28).map(|k| 0.01 * 10f64.powf(k as f64 * 3.3 / 27.0)).collect();
+        let mut cells = Vec::new();
+        for (i, phi) in phis.iter().enumerate() {
+            for (j, v) in vels.iter().enumerate() {
+                let (g, g2, o) = if *v > 5.0 {
+                    (0.3, 0.1, Outcome::Fragmentation)
+                } else if *phi > 0.55 && *v < 0.5 {
+                    (0.55, 0.43, Outcome::Bouncing)
+                } else {
+                    (1.0, 0.0, Outcome::Sticking)
+                };
+                cells.push(MapCell::finished((i * 28 + j) as i64, (i, j, 0), g, g2, o));
+            }
+        }
+        let m = Map::new(1, (phis, vels, vec![0.0]), 1, cells);
+        let svg = map_svg(&m, "paper-like map", false);
+        let legend = &svg[svg.find(r#"class="legend""#).unwrap()..];
+        for absent in ["running", "queued", "waiting", "failed", "dead", "undecided", "inaccurate"] {
+            assert!(!legend.contains(absent), "a finished, decided map's legend lists {absent}");
+        }
+        assert!(
+            legend.contains(">hatched: bouncing<") && legend.contains(">(γ ≤ 0.6, γ₂ &gt; 0.2, γ + γ₂ &gt; 0.95)<"),
+            "{legend}"
+        );
+        // v from 0.01 to 20 m/s: decades 0.01, 0.1, 1, 10 labelled; φ at round values.
+        for tick in [">0.01<", ">0.1<", ">1<", ">10<", ">0.40<", ">0.50<", ">0.60<"] {
+            assert!(
+                svg.contains(&format!("text-anchor=\"end\"{tick}"))
+                    || svg.contains(&format!("text-anchor=\"middle\"{tick}")),
+                "{tick}"
+            );
+        }
+        assert!(!svg.contains(">0.193<") && !svg.contains(">0.373<"), "no ticks at cell centres");
+        if let Ok(dir) = std::env::var("BOUNCEMAP_FIGURE_OUT") {
+            std::fs::write(format!("{dir}/map.svg"), &svg).unwrap();
+            std::fs::write(format!("{dir}/map.png"), svg_to_png(&svg, 1.5).unwrap()).unwrap();
+        }
+        // A map still running lists the states it has.
+        let running = map_svg(&map(), "t", false);
+        let legend = &running[running.find(r#"class="legend""#).unwrap()..];
+        assert!(legend.contains("running") && legend.contains("dead (×)") && !legend.contains("queued"), "{legend}");
     }
 
     /// A PNG over the pixel budget is refused before its pixmap exists, naming the
