@@ -2,8 +2,8 @@
 //! downloads and `bouncemap plot`. Layout as in Seizinger & Kley 2013 (Figs. 5–8):
 //! filling factor φ on x, collision velocity v on a log axis on y, one panel per
 //! orientation and one for their average. A cell's fill is γ (the largest fragment
-//! over the total mass) from red (fragmentation, γ → 0) through yellow (γ ≈ 0.5) to
-//! green (sticking, γ = 1); bouncing (γ₂ large, γ + γ₂ ≈ 1, docs/physics.md §10) is told
+//! over the total mass) on viridis, from dark purple (fragmentation, γ → 0) through
+//! teal (γ ≈ 0.5) to yellow (sticking, γ = 1); bouncing (γ₂ large, γ + γ₂ ≈ 1, docs/physics.md §10) is told
 //! apart from a γ ≈ 0.5 fragmentation by hatching; cells not finished show their state.
 
 use crate::figure::{esc, Axis, Panel, Scale, Svg, Ticks};
@@ -23,14 +23,32 @@ const LEGEND_W: f64 = 210.0;
 const UNDECIDED_FILL: &str = "#d4d4d4";
 const INACCURATE_FILL: &str = "#6b6b6b";
 
-/// γ → colour: red (0) – yellow (0.5) – green (1).
+/// γ → colour on viridis (issue 31): dark purple (fragmentation, γ → 0) through teal
+/// (γ ≈ 0.5) to yellow (sticking, γ = 1): distinguishable with the common colour-vision
+/// deficiencies and monotonic in lightness, so it reads in greyscale too (the old
+/// red–yellow–green ramp was neither). Linear between viridis at 0, ¼, ½, ¾ and 1.
 pub fn gamma_colour(g: f64) -> String {
-    let g = g.clamp(0.0, 1.0);
-    let stops = [(0.0, (215.0, 48.0, 39.0)), (0.5, (254.0, 224.0, 139.0)), (1.0, (26.0, 152.0, 80.0))];
-    let (a, b) = if g <= 0.5 { (stops[0], stops[1]) } else { (stops[1], stops[2]) };
-    let t = (g - a.0) / (b.0 - a.0);
-    let mix = |x: f64, y: f64| (x + (y - x) * t).round() as u8;
-    format!("#{:02x}{:02x}{:02x}", mix(a.1 .0, b.1 .0), mix(a.1 .1, b.1 .1), mix(a.1 .2, b.1 .2))
+    let g = if g.is_nan() { 0.0 } else { g.clamp(0.0, 1.0) };
+    const STOPS: [(f64, [f64; 3]); 5] = [
+        (0.0, [68.0, 1.0, 84.0]),
+        (0.25, [59.0, 82.0, 139.0]),
+        (0.5, [33.0, 145.0, 140.0]),
+        (0.75, [94.0, 201.0, 98.0]),
+        (1.0, [253.0, 231.0, 37.0]),
+    ];
+    let k = STOPS.iter().rposition(|(at, _)| *at <= g).unwrap_or(0).min(STOPS.len() - 2);
+    let ((a, ca), (b, cb)) = (STOPS[k], STOPS[k + 1]);
+    let t = (g - a) / (b - a);
+    let mix = |i: usize| (ca[i] + (cb[i] - ca[i]) * t).round() as u8;
+    format!("#{:02x}{:02x}{:02x}", mix(0), mix(1), mix(2))
+}
+
+/// Relative luminance (sRGB weights) of a `#rrggbb` colour, 0–255: what a greyscale
+/// print keeps.
+#[cfg(test)]
+fn grey(hex: &str) -> f64 {
+    let c = |i: usize| u8::from_str_radix(&hex[1 + 2 * i..3 + 2 * i], 16).unwrap() as f64;
+    0.2126 * c(0) + 0.7152 * c(1) + 0.0722 * c(2)
 }
 
 /// What a panel shows of a cell (a collision, or the average of its orientations).
@@ -617,11 +635,18 @@ mod tests {
     }
 
     #[test]
-    fn colours_run_from_red_through_yellow_to_green() {
-        assert_eq!(gamma_colour(0.0), "#d73027");
-        assert_eq!(gamma_colour(0.5), "#fee08b");
-        assert_eq!(gamma_colour(1.0), "#1a9850");
+    fn colours_run_on_viridis_and_keep_their_order_in_grey() {
+        assert_eq!(gamma_colour(0.0), "#440154");
+        assert_eq!(gamma_colour(0.5), "#21918c");
+        assert_eq!(gamma_colour(1.0), "#fde725");
         assert_eq!(gamma_colour(7.0), gamma_colour(1.0));
+        assert_eq!(gamma_colour(f64::NAN), gamma_colour(0.0));
+        // Issue 31: lighter with γ all the way (a greyscale print keeps the order), and
+        // a γ 0.45 fragmentation apart from sticking and from the grey undecided cells.
+        let l: Vec<f64> = (0..=20).map(|k| grey(&gamma_colour(k as f64 / 20.0))).collect();
+        assert!(l.windows(2).all(|w| w[1] > w[0]), "{l:?}");
+        assert!(grey(&gamma_colour(1.0)) - grey(&gamma_colour(0.45)) > 80.0);
+        assert!((grey(&gamma_colour(0.45)) - grey(UNDECIDED_FILL)).abs() > 60.0);
     }
 
     #[test]
@@ -629,7 +654,7 @@ mod tests {
         let svg = map_svg(&map(), "test & map", true);
         assert_eq!(svg.matches(r#"class="cell""#).count(), 5);
         assert_eq!(svg.matches(r#"fill="url(#hatch)" pointer-events"#).count(), 1, "one bouncing cell");
-        assert!(svg.contains("#1a9850") && svg.contains("#d73027"));
+        assert!(svg.contains(&gamma_colour(1.0)) && svg.contains(&gamma_colour(0.05)));
         assert!(svg.contains("test &amp; map"));
         assert!(svg.contains(r#"data-state="leased""#) && svg.contains(r#"stroke-dasharray="4 2""#));
         // Higher velocity is higher up (log axis upwards).
