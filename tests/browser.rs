@@ -194,6 +194,17 @@ fn the_page_shows_the_map_filling_in_with_hover_click_and_downloads() {
     let prov = drv.js("return document.getElementById('provenance').textContent");
     assert!(prov.as_str().unwrap().contains("\"backend\": \"cpu\""), "{prov}");
     assert!(drv.js("return document.getElementById('job-title').textContent").as_str().unwrap().contains("succeeded"));
+    // Issue 31: the open cell is in the address (`#sweep=ID&job=JOB`), and that address
+    // opened afresh (shared, bookmarked, linked from a notebook) shows the same cell.
+    let title = drv.js("return document.getElementById('job-title').textContent");
+    let hash = drv.js("return location.hash");
+    let job_id = title.as_str().unwrap().split_whitespace().nth(1).unwrap().to_string();
+    assert_eq!(hash.as_str().unwrap(), format!("#sweep={id}&job={job_id}"), "{hash}");
+    let cell_url = drv.js("return location.href");
+    drv.call("POST", "/url", json!({"url": "about:blank"}));
+    drv.call("POST", "/url", json!({"url": cell_url}));
+    drv.wait_js("the cell from its URL", "return !document.getElementById('job').hidden", Duration::from_secs(10));
+    assert_eq!(drv.js("return document.getElementById('job-title').textContent"), title);
     // The collision in 3D: its frames drawn on the canvas (pixels, not blank), both
     // bodies' colours, a drag rotates the view, a frame button shows another moment.
     drv.wait_js(

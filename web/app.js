@@ -55,6 +55,7 @@ function download(a, path, name) {
 
 const $ = (id) => document.getElementById(id);
 let current = null; // selected sweep id
+let shownJob = null; // the job whose detail is open (its id is in the address too)
 let refreshPending = false;
 
 function fmtEta(s) {
@@ -137,9 +138,23 @@ async function loadMap() {
     (status.finished ? "." : `; ETA ${fmtEta(status.eta_s)}.`);
 }
 
+// The address names what is shown (`#sweep=ID`, `#sweep=ID&job=JOB` with a cell's
+// detail open), so a cell can be shared, bookmarked or linked from a notebook, and a
+// reload shows it again.
+function hashIds() {
+  const h = new URLSearchParams(location.hash.slice(1));
+  const n = (k) => (/^\d+$/.test(h.get(k) || "") ? Number(h.get(k)) : null);
+  return { sweep: n("sweep"), job: n("job") };
+}
+
+function setHash(sweep, job) {
+  history.replaceState(null, "", location.pathname + location.search + `#sweep=${sweep}` + (job ? `&job=${job}` : ""));
+}
+
 async function selectSweep(id) {
   current = id;
-  history.replaceState(null, "", `#sweep=${id}`);
+  const shown = hashIds();
+  setHash(id, shown.sweep === id ? shown.job : null);
   $("sweep").hidden = false;
   const sweeps = await loadSweeps();
   const s = sweeps.find((x) => x.id === id);
@@ -448,6 +463,8 @@ async function loadFrames(id) {
 
 async function showJob(id) {
   const job = await getJSON(`/api/v1/jobs/${id}`);
+  if (current !== null) setHash(current, id);
+  shownJob = id;
   $("job").hidden = false;
   const spec = job.spec || {};
   $("job-title").textContent = `Job ${id} (${job.kind}): ${job.state}`;
@@ -510,17 +527,19 @@ async function showJob(id) {
 
 $("phi-axis").addEventListener("change", () => loadMap());
 
-// A link or a typed address to another sweep (`#sweep=ID`) selects it.
-window.addEventListener("hashchange", () => {
-  const m = location.hash.match(/sweep=(\d+)/);
-  if (m && Number(m[1]) !== current) selectSweep(Number(m[1]));
+// A link or a typed address to another sweep or cell (`#sweep=ID&job=JOB`) shows it.
+window.addEventListener("hashchange", async () => {
+  const { sweep, job } = hashIds();
+  if (sweep !== null && sweep !== current) await selectSweep(sweep);
+  if (job !== null && job !== shownJob) await showJob(job);
 });
 
 (async function main() {
   try {
     await loadSweeps();
-    const m = location.hash.match(/sweep=(\d+)/);
-    if (m) await selectSweep(Number(m[1]));
+    const { sweep, job } = hashIds();
+    if (sweep !== null) await selectSweep(sweep);
+    if (job !== null) await showJob(job);
     connect();
   } catch (e) {
     $("live").textContent = `cannot reach the coordinator: ${e.message}`;
