@@ -1,7 +1,5 @@
 //! The energy ledger (docs/physics.md §8), all in J.
 
-use serde::{Deserialize, Serialize};
-
 /// Dissipation channels, in ledger order.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Dissipation {
@@ -50,45 +48,20 @@ impl Potentials {
     }
 }
 
-#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
-pub struct LedgerRow {
-    pub step: u64,
-    pub time_s: f64,
-    pub e_kin: f64,
-    pub e_rot: f64,
-    pub u_normal: f64,
-    pub u_roll: f64,
-    pub u_slide: f64,
-    pub u_twist: f64,
-    pub diss_contact: f64,
-    pub diss_rolling: f64,
-    pub diss_sliding: f64,
-    pub diss_twisting: f64,
-    pub diss_damping: f64,
-    pub diss_wall: f64,
-    pub diss_viscous: f64,
-    /// Work done on the particles by moving walls (external work: subtracted in e_total).
-    pub work_wall: f64,
-    pub e_total: f64,
-    pub contacts: usize,
-}
+/// A row of the ledger: the one wire type (`wire::ledger::LedgerRow`, issue 29) the
+/// kernel records, the worker uploads and the coordinator serves.
+pub use wire::ledger::LedgerRow;
 
-impl LedgerRow {
-    pub fn kinetic(&self) -> f64 {
-        self.e_kin + self.e_rot
-    }
-
-    /// The dissipation booked up to this row (a resumed run continues from it).
-    pub fn dissipation(&self) -> Dissipation {
-        Dissipation {
-            contact: self.diss_contact,
-            rolling: self.diss_rolling,
-            sliding: self.diss_sliding,
-            twisting: self.diss_twisting,
-            damping: self.diss_damping,
-            wall: self.diss_wall,
-            viscous: self.diss_viscous,
-        }
+/// The dissipation booked up to this row (a resumed run continues from it).
+pub fn dissipation_of(row: &LedgerRow) -> Dissipation {
+    Dissipation {
+        contact: row.diss_contact,
+        rolling: row.diss_rolling,
+        sliding: row.diss_sliding,
+        twisting: row.diss_twisting,
+        damping: row.diss_damping,
+        wall: row.diss_wall,
+        viscous: row.diss_viscous,
     }
 }
 

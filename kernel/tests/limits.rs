@@ -53,37 +53,18 @@ fn the_cpe_packing_limit_by_each_definition_is_the_full_aggregates() {
     assert!(at30(wire::PhiDefinition::Outer) < 0.68);
 }
 
-/// The ledger's vocabulary the coordinator checks uploads against (`wire::ledger::COLUMNS`)
-/// is every column the kernel writes (and the one more a row may carry).
+/// The kernel's ledger row is the wire's (so its columns are `wire::ledger::COLUMNS`,
+/// tested in `wire`): a row the kernel records is the type the coordinator validates.
 #[test]
-fn the_ledger_columns_are_the_kernels() {
-    let row = kernel::ledger::LedgerRow {
-        step: 1,
-        time_s: 0.0,
-        e_kin: 0.0,
-        e_rot: 0.0,
-        u_normal: 0.0,
-        u_roll: 0.0,
-        u_slide: 0.0,
-        u_twist: 0.0,
-        diss_contact: 0.0,
-        diss_rolling: 0.0,
-        diss_sliding: 0.0,
-        diss_twisting: 0.0,
-        diss_damping: 0.0,
-        diss_wall: 0.0,
-        diss_viscous: 0.0,
-        work_wall: 0.0,
-        e_total: 0.0,
-        contacts: 0,
-    };
-    let v = serde_json::to_value(&row).unwrap();
-    let mut keys: Vec<&str> = v.as_object().unwrap().keys().map(|k| k.as_str()).collect();
-    keys.push("energy_error_rel");
-    keys.sort_unstable();
-    let mut want = wire::ledger::COLUMNS.to_vec();
-    want.sort_unstable();
-    assert_eq!(keys, want);
+fn the_kernels_ledger_row_is_the_wire_type() {
+    let row: kernel::ledger::LedgerRow = serde_json::from_str(
+        r#"{"step":1,"time_s":0,"e_kin":0,"e_rot":0,"u_normal":0,"u_roll":0,"u_slide":0,"u_twist":0,
+            "diss_contact":0,"diss_rolling":0,"diss_sliding":0,"diss_twisting":0,"diss_damping":0,
+            "diss_wall":0,"diss_viscous":0,"work_wall":0,"e_total":0,"contacts":0}"#,
+    )
+    .unwrap();
+    let same: wire::ledger::LedgerRow = row.clone();
+    assert_eq!(same, row);
 }
 
 /// The sparsest CPE the coordinator accepts (`wire::limits::cpe_min_filling_factor_by`)

@@ -46,6 +46,51 @@ pub const COLUMNS: [&str; 19] = [
     "energy_error_rel",
 ];
 
+/// One row of a collision's energy ledger (J; docs/physics.md §8): what the kernel
+/// records every `RECORD_EVERY_STEPS` steps and at both ends, the worker uploads and
+/// the coordinator serves. Its field names are `COLUMNS` (less `energy_error_rel`).
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize, PartialEq, utoipa::ToSchema)]
+pub struct LedgerRow {
+    pub step: u64,
+    pub time_s: f64,
+    pub e_kin: f64,
+    pub e_rot: f64,
+    pub u_normal: f64,
+    pub u_roll: f64,
+    pub u_slide: f64,
+    pub u_twist: f64,
+    pub diss_contact: f64,
+    pub diss_rolling: f64,
+    pub diss_sliding: f64,
+    pub diss_twisting: f64,
+    pub diss_damping: f64,
+    pub diss_wall: f64,
+    pub diss_viscous: f64,
+    /// Work done on the particles by moving walls (external work: subtracted in e_total).
+    pub work_wall: f64,
+    pub e_total: f64,
+    pub contacts: usize,
+}
+
+impl LedgerRow {
+    /// Translational and rotational kinetic energy.
+    pub fn kinetic(&self) -> f64 {
+        self.e_kin + self.e_rot
+    }
+}
+
+/// The artifact bytes of these rows (the worker's upload): the bytes it always wrote,
+/// each row's keys in alphabetical order (a JSON object's order, as before the type).
+pub fn encode_rows(rows: &[LedgerRow]) -> Vec<u8> {
+    let mut gz = GzEncoder::new(Vec::new(), flate2::Compression::default());
+    for r in rows {
+        let v = serde_json::to_value(r).expect("a ledger row serialises");
+        serde_json::to_writer(&mut gz, &v).expect("a JSON value serialises");
+        gz.write_all(b"\n").expect("writing to memory");
+    }
+    gz.finish().expect("writing to memory")
+}
+
 /// The artifact bytes of these rows.
 pub fn encode(rows: &[serde_json::Value]) -> Vec<u8> {
     let mut gz = GzEncoder::new(Vec::new(), flate2::Compression::default());
@@ -140,6 +185,45 @@ mod tests {
         gz.write_all(repeated.as_bytes()).unwrap();
         let e = for_each_row(&gz.finish().unwrap()[..], |_, _| {}).unwrap_err();
         assert!(e.to_string().contains("longer than 4096 bytes"), "{e}");
+    }
+
+    /// The vocabulary is the row type's fields and `energy_error_rel`; the typed
+    /// encoding is the one the validation reads.
+    #[test]
+    fn the_columns_are_the_row_types_and_typed_rows_validate() {
+        let row = LedgerRow {
+            step: 1,
+            time_s: 0.0,
+            e_kin: 1e-15,
+            e_rot: 0.0,
+            u_normal: 0.0,
+            u_roll: 0.0,
+            u_slide: 0.0,
+            u_twist: 0.0,
+            diss_contact: 0.0,
+            diss_rolling: 0.0,
+            diss_sliding: 0.0,
+            diss_twisting: 0.0,
+            diss_damping: 0.0,
+            diss_wall: 0.0,
+            diss_viscous: 0.0,
+            work_wall: 0.0,
+            e_total: 1e-15,
+            contacts: 3,
+        };
+        let v = serde_json::to_value(&row).unwrap();
+        let mut keys: Vec<&str> = v.as_object().unwrap().keys().map(|k| k.as_str()).collect();
+        keys.push("energy_error_rel");
+        keys.sort_unstable();
+        let mut want = COLUMNS.to_vec();
+        want.sort_unstable();
+        assert_eq!(keys, want);
+        let bytes = encode_rows(&[row.clone(), row.clone()]);
+        assert_eq!(bytes, encode(&[v.clone(), v]), "the same bytes as the untyped encoding");
+        let mut back = Vec::new();
+        assert_eq!(for_each_row(&bytes[..], |_, r| back.push(r)).unwrap(), 2);
+        assert_eq!(serde_json::from_value::<LedgerRow>(serde_json::Value::Object(back[0].clone())).unwrap(), row);
+        assert_eq!(row.kinetic(), 1e-15);
     }
 
     fn job(max_steps: Option<u64>, extend: Option<f64>) -> crate::CollisionJob {

@@ -412,8 +412,7 @@ fn collide(
         };
     let wall = t0.elapsed().as_secs_f64();
     // The ledger travels as an artifact: a long collision's is megabytes.
-    let ledger_rows: Vec<serde_json::Value> = run.ledger.iter().filter_map(|r| serde_json::to_value(r).ok()).collect();
-    let ledger = Artifact { kind: wire::ArtifactKind::Ledger, bytes: wire::ledger::encode(&ledger_rows) };
+    let ledger = Artifact { kind: wire::ArtifactKind::Ledger, bytes: wire::ledger::encode_rows(&run.ledger) };
     // The frames too (a few moments of the collision, for the page's 3D view and export).
     let frames = run.frames.as_ref().map(|f| Artifact { kind: wire::ArtifactKind::Frames, bytes: f.encode() });
     // The kernel's report (the same as `collide` prints), plus who ran it and the
@@ -427,7 +426,7 @@ fn collide(
         wall_time_s: wall,
         resumed_from_step,
         ledger_artifact: Some(ledger.hash()),
-        ledger_rows: ledger_rows.len() as u64,
+        ledger_rows: run.ledger.len() as u64,
         frames_artifact: frames.as_ref().map(Artifact::hash),
         ..CollisionResult::from(&r)
     };

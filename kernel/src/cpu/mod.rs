@@ -733,7 +733,7 @@ impl CpuSim {
     /// work) into this state, so the ledger continues where it stopped.
     pub fn restore_counters(&mut self, step_count: u64, row: &LedgerRow) {
         self.step_count = step_count;
-        self.diss = row.dissipation();
+        self.diss = crate::ledger::dissipation_of(row);
         self.work_wall = row.work_wall;
     }
 

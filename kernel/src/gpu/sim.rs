@@ -367,7 +367,7 @@ impl GpuSim {
     /// Continue a checkpointed run's counters (as `CpuSim::restore_counters`).
     pub fn restore_counters(&mut self, step_count: u64, row: &LedgerRow) -> Result<(), KernelError> {
         self.step_count = step_count;
-        self.set_dissipation(&row.dissipation(), row.work_wall);
+        self.set_dissipation(&crate::ledger::dissipation_of(row), row.work_wall);
         Ok(())
     }
 
