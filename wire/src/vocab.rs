@@ -26,7 +26,7 @@ macro_rules! names {
         }
 
         impl $name {
-            pub const ALL: &'static [$name] = &[$($name::$v),+];
+            pub const ALL: [$name; [$($s),+].len()] = [$($name::$v),+];
             pub fn name(self) -> &'static str {
                 match self {
                     $($name::$v => $s),+
@@ -284,58 +284,25 @@ impl From<Outcome> for Majority {
     }
 }
 
-/// The GPU backend's precision modes (docs/gpu.md): particle state and contact math in
-/// f64; state in f64 and contact math in f32; both in f32.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize, utoipa::ToSchema)]
-#[serde(rename_all = "snake_case")]
-pub enum Precision {
-    F64,
-    Mixed,
-    F32,
-}
-
-impl Precision {
-    pub const ALL: [Precision; 3] = [Precision::F64, Precision::Mixed, Precision::F32];
-    pub fn name(self) -> &'static str {
-        match self {
-            Precision::F64 => "f64",
-            Precision::Mixed => "mixed",
-            Precision::F32 => "f32",
-        }
+names! {
+    /// The GPU backend's precision modes (docs/gpu.md): particle state and contact math
+    /// in f64; state in f64 and contact math in f32; both in f32.
+    Precision, "one of f64, mixed, f32" {
+        F64 = "f64",
+        Mixed = "mixed",
+        F32 = "f32",
     }
 }
 
-impl std::fmt::Display for Precision {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.name())
+names! {
+    /// What runs a job: the CPU reference or a GPU.
+    Backend, "one of cpu, gpu" {
+        Cpu = "cpu",
+        Gpu = "gpu",
     }
-}
-
-impl std::str::FromStr for Precision {
-    type Err = UnknownName;
-    fn from_str(s: &str) -> Result<Precision, UnknownName> {
-        Precision::ALL
-            .into_iter()
-            .find(|p| p.name() == s)
-            .ok_or_else(|| UnknownName { got: s.to_string(), allowed: "one of f64, mixed, f32" })
-    }
-}
-
-/// What runs a job: the CPU reference or a GPU.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, utoipa::ToSchema)]
-#[serde(rename_all = "snake_case")]
-pub enum Backend {
-    Cpu,
-    Gpu,
 }
 
 impl Backend {
-    pub fn name(self) -> &'static str {
-        match self {
-            Backend::Cpu => "cpu",
-            Backend::Gpu => "gpu",
-        }
-    }
     /// The precisions a backend can run at all: the CPU backend runs f64 only (this is
     /// the one place that says so); a GPU adapter may lack f64 (`kernel::gpu`).
     pub fn precisions(self) -> &'static [Precision] {
@@ -346,40 +313,18 @@ impl Backend {
     }
 }
 
-impl std::fmt::Display for Backend {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.name())
+names! {
+    /// What a sweep asks for: a backend, or whichever claims the job first.
+    #[derive(Default)]
+    BackendChoice, "one of any, cpu, gpu" {
+        #[default]
+        Any = "any",
+        Cpu = "cpu",
+        Gpu = "gpu",
     }
-}
-
-impl std::str::FromStr for Backend {
-    type Err = UnknownName;
-    fn from_str(s: &str) -> Result<Backend, UnknownName> {
-        [Backend::Cpu, Backend::Gpu]
-            .into_iter()
-            .find(|b| b.name() == s)
-            .ok_or_else(|| UnknownName { got: s.to_string(), allowed: "one of cpu, gpu" })
-    }
-}
-
-/// What a sweep asks for: a backend, or whichever claims the job first.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, Default, utoipa::ToSchema)]
-#[serde(rename_all = "snake_case")]
-pub enum BackendChoice {
-    #[default]
-    Any,
-    Cpu,
-    Gpu,
 }
 
 impl BackendChoice {
-    pub fn name(self) -> &'static str {
-        match self {
-            BackendChoice::Any => "any",
-            BackendChoice::Cpu => "cpu",
-            BackendChoice::Gpu => "gpu",
-        }
-    }
     /// Whether a runner of `backend` may take a job that asks for this.
     pub fn allows(self, backend: Backend) -> bool {
         match self {
@@ -397,15 +342,23 @@ impl BackendChoice {
     }
 }
 
-impl std::fmt::Display for BackendChoice {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Issue 29: every word of the vocabulary goes through the one macro (names,
+    /// `FromStr`, serde, the API schema, the SQLite encoding): no enum here by hand.
+    #[test]
+    fn every_vocabulary_enum_is_made_by_the_macro() {
+        let src = include_str!("vocab.rs");
+        let code = &src[..src.find("#[cfg(test)]\nmod tests").unwrap()];
+        assert_eq!(code.matches("pub enum ").count(), 1, "only the macro's `pub enum $name`");
+        for name in ["Precision", "Backend", "BackendChoice", "JobState", "Outcome", "Majority"] {
+            assert!(code.contains(&format!("    {name}, \"")), "{name} is not made by names!");
+        }
+        assert_eq!(BackendChoice::default(), BackendChoice::Any);
+        assert_eq!(Precision::ALL.len(), 3);
+    }
 
     #[test]
     fn names_round_trip_as_before() {
