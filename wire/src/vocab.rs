@@ -295,6 +295,16 @@ names! {
 }
 
 names! {
+    /// The material of a sweep's monomers: the built-in silicate (docs/physics.md §2;
+    /// a scene file may give others, a sweep not yet).
+    #[derive(Default)]
+    SweepMaterial, "silicate (the built-in material)" {
+        #[default]
+        Silicate = "silicate",
+    }
+}
+
+names! {
     /// What runs a job: the CPU reference or a GPU.
     Backend, "one of cpu, gpu" {
         Cpu = "cpu",

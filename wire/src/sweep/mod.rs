@@ -52,8 +52,8 @@ pub struct SweepSpec {
     /// Impact parameter(s) b ∈ [0, 1): a number or an axis.
     #[serde(default = "zero_axis")]
     pub impact_parameter: Axis,
-    #[serde(default = "silicate")]
-    pub material: String,
+    #[serde(default)]
+    pub material: crate::vocab::SweepMaterial,
     #[serde(default)]
     pub kernel: KernelSettings,
     /// Higher runs first.
@@ -116,9 +116,6 @@ fn one_u64() -> u64 {
 }
 fn random() -> Orientation {
     Orientation::Random
-}
-fn silicate() -> String {
-    "silicate".into()
 }
 fn zero_axis() -> Axis {
     Axis::Value(0.0)

@@ -205,9 +205,8 @@ impl SweepSpec {
         if self.orientation == Orientation::Aligned && self.orientations != 1 {
             e("orientations", format!("aligned orientation has one orientation per cell, got {}", self.orientations));
         }
-        if self.material != "silicate" {
-            e("material", format!("must be \"silicate\" (the built-in material), got {:?}", self.material));
-        }
+        // `material` is typed (`SweepMaterial`): anything but "silicate" fails to parse,
+        // naming the field.
         let k = &self.kernel;
         let max_dt = crate::limits::SILICATE_MAX_DT_S;
         if let Some(dt) = k.dt_s.filter(|dt| !(dt.is_finite() && *dt > 0.0 && *dt <= max_dt)) {
