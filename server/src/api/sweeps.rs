@@ -20,11 +20,12 @@ pub(super) async fn submit(
     let text = std::str::from_utf8(&body).map_err(|_| err(StatusCode::BAD_REQUEST, "the sweep spec is not UTF-8"))?;
     let spec = SweepSpec::from_json(text)
         .map_err(|e| ApiError(StatusCode::BAD_REQUEST, ErrorBody { error: e.to_string(), errors: vec![e] }))?;
-    if let Err(errors) = spec.enumerate() {
+    // Validated and enumerated once (issue 29: it was done again to store it).
+    let en = spec.enumerate().map_err(|errors| {
         let msg = errors.iter().map(|e| e.to_string()).collect::<Vec<_>>().join("; ");
-        return Err(ApiError(StatusCode::BAD_REQUEST, ErrorBody { error: msg, errors }));
-    }
-    let created = db::create_sweep(&st, &spec, text).await?;
+        ApiError(StatusCode::BAD_REQUEST, ErrorBody { error: msg, errors })
+    })?;
+    let created = db::create_sweep(&st, &spec, &en, text).await?;
     tracing::info!("sweep {} {:?}: {} collisions", created.id, spec.name, created.collision_jobs);
     Ok((StatusCode::CREATED, Json(created)))
 }

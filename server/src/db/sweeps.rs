@@ -2,9 +2,14 @@
 
 use super::*;
 
-/// Store a valid sweep and its jobs (aggregate jobs shared with earlier sweeps).
-pub async fn create_sweep(state: &AppState, spec: &SweepSpec, text: &str) -> Result<SweepCreated, sqlx::Error> {
-    let en = spec.enumerate().expect("validated by the caller");
+/// Store a valid sweep and its jobs (aggregate jobs shared with earlier sweeps): `en`
+/// is `spec.enumerate()`, which the caller has checked.
+pub async fn create_sweep(
+    state: &AppState,
+    spec: &SweepSpec,
+    en: &wire::Enumerated,
+    text: &str,
+) -> Result<SweepCreated, sqlx::Error> {
     let t = now();
     let mut grid = json!({
         "filling_factors": en.filling_factors,
