@@ -596,7 +596,34 @@ pub fn svg_to_png(svg: &str, scale: f32) -> Result<Vec<u8>, PngError> {
     let mut pixmap =
         tiny_skia::Pixmap::new(size.width(), size.height()).ok_or(PngError::Render("image too large".into()))?;
     resvg::render(&tree, tiny_skia::Transform::from_scale(scale, scale), &mut pixmap.as_mut());
-    pixmap.encode_png().map_err(|e| PngError::Render(format!("png: {e}")))
+    let png = pixmap.encode_png().map_err(|e| PngError::Render(format!("png: {e}")))?;
+    Ok(with_dpi(png, 96.0 * scale as f64))
+}
+
+/// The PNG with its resolution stated (a `pHYs` chunk after `IHDR`, in pixels per
+/// metre): an SVG unit is a CSS pixel, 1/96 inch, so scale s is 96 s DPI (the default
+/// scale 2: 192 DPI); a journal's 300 DPI is `?scale=3.125`.
+fn with_dpi(png: Vec<u8>, dpi: f64) -> Vec<u8> {
+    // Signature (8) and IHDR (4 length + 4 type + 13 data + 4 CRC).
+    let at = 8 + 25;
+    if png.len() < at || &png[12..16] != b"IHDR" {
+        return png;
+    }
+    let ppm = (dpi / 0.0254).round() as u32;
+    let mut chunk = Vec::with_capacity(21);
+    chunk.extend_from_slice(&9u32.to_be_bytes());
+    chunk.extend_from_slice(b"pHYs");
+    chunk.extend_from_slice(&ppm.to_be_bytes());
+    chunk.extend_from_slice(&ppm.to_be_bytes());
+    chunk.push(1); // the unit is the metre
+    let mut crc = flate2::Crc::new();
+    crc.update(&chunk[4..]);
+    chunk.extend_from_slice(&crc.sum().to_be_bytes());
+    let mut out = Vec::with_capacity(png.len() + chunk.len());
+    out.extend_from_slice(&png[..at]);
+    out.extend_from_slice(&chunk);
+    out.extend_from_slice(&png[at..]);
+    out
 }
 
 #[cfg(test)]
@@ -763,6 +790,15 @@ mod tests {
         let w = u32::from_be_bytes(png[16..20].try_into().unwrap());
         let width: f64 = svg.split("width=\"").nth(1).unwrap().split('"').next().unwrap().parse().unwrap();
         assert_eq!(w as f64, (2.0 * width).round());
+        // Issue 31: its resolution stated: 192 DPI at scale 2 (7559 px/m), a valid chunk.
+        let phys = png.windows(4).position(|c| c == b"pHYs").expect("a pHYs chunk");
+        assert_eq!(u32::from_be_bytes(png[phys + 4..phys + 8].try_into().unwrap()), 7559);
+        assert_eq!(png[phys + 12], 1, "per metre");
+        let mut crc = flate2::Crc::new();
+        crc.update(&png[phys..phys + 13]);
+        assert_eq!(u32::from_be_bytes(png[phys + 13..phys + 17].try_into().unwrap()), crc.sum());
+        let decoded = resvg::tiny_skia::Pixmap::decode_png(&png).expect("still a PNG a decoder reads");
+        assert_eq!(decoded.width(), w);
     }
 
     /// A boundary bar on the average panel where the outcome changes along v, with its
