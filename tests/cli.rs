@@ -771,3 +771,59 @@ fn submit_estimate_prices_a_sweep_without_a_coordinator() {
         .unwrap_or_else(|| panic!("core-hours: {paper}"));
     assert!(hours > 10.0, "the paper's map is days of CPU here, not minutes: {hours} core-hours\n{paper}");
 }
+
+/// Issue 30: the Python model reader never answers outside the computed grid silently:
+/// by default it stops naming the axis, the range and the likely unit slip (φ in per
+/// cent, v in cm/s); `--outside nan` answers NaN, `clamp` the edge; an outcome the model
+/// does not have is refused listing the ones it has. Inside, it is the Rust evaluator.
+#[test]
+fn the_python_model_reader_names_queries_outside_the_grid_and_unknown_outcomes() {
+    use wire::map::{Map, MapCell};
+    let cells = vec![
+        MapCell::finished(1, (0, 0, 0), 1.0, 0.0, wire::Outcome::Sticking),
+        MapCell::finished(2, (0, 1, 0), 0.3, 0.1, wire::Outcome::Fragmentation),
+        MapCell::finished(3, (1, 0, 0), 0.5, 0.45, wire::Outcome::Bouncing),
+        MapCell::finished(4, (1, 1, 0), 1.0, 0.0, wire::Outcome::Sticking),
+    ];
+    let map = Map::new(1, (vec![0.25, 0.5], vec![0.1, 10.0], vec![0.0]), 1, cells);
+    let model = wire::model::CollisionModel::new(&map, "t", vec![], serde_json::json!({"name": "silicate"}), vec![]);
+    let file = tmp("model-outside.json");
+    std::fs::write(&file, serde_json::to_string(&model).unwrap()).unwrap();
+    let py = |args: &[&str]| {
+        let out = Command::new("/usr/bin/python3")
+            .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/examples/model/p_stick.py"))
+            .arg(&file)
+            .args(args)
+            .output()
+            .expect("/usr/bin/python3: run scripts/install-test-deps.sh (python3-pandas)");
+        (
+            out.status.success(),
+            String::from_utf8_lossy(&out.stdout).to_string(),
+            String::from_utf8_lossy(&out.stderr).to_string(),
+        )
+    };
+    let (ok, out, err) = py(&["0.3", "1.0"]);
+    assert!(ok, "{err}");
+    let got: Vec<f64> = serde_json::from_str(&out).unwrap();
+    let want = model.probability(wire::Outcome::Sticking, 0, 0.3, 1.0, wire::Outside::Error).unwrap().unwrap();
+    assert!((got[0] - want).abs() < 1e-12, "python {} rust {want}", got[0]);
+    let (ok, _, err) = py(&["0.2", "1.0"]);
+    assert!(!ok && err.contains("phi = 0.2 is outside the computed grid [0.25, 0.5]"), "{err}");
+    let (ok, _, err) = py(&["35", "1.0"]);
+    assert!(!ok && err.contains("per cent"), "{err}");
+    let (ok, _, err) = py(&["0.3", "500"]);
+    assert!(!ok && err.contains("cm/s"), "{err}");
+    let (ok, out, err) = py(&["0.3", "30", "--outside", "nan"]);
+    assert!(ok && out.trim() == "[NaN]", "{out} {err}");
+    let (ok, out, _) = py(&["0.3", "30", "--outside", "clamp"]);
+    let clamped: Vec<f64> = serde_json::from_str(&out).unwrap();
+    assert!(
+        ok && (clamped[0]
+            - model.probability(wire::Outcome::Sticking, 0, 0.3, 10.0, wire::Outside::Error).unwrap().unwrap())
+        .abs()
+            < 1e-12
+    );
+    let (ok, _, err) = py(&["0.3", "1.0", "--outcome", "stick"]);
+    assert!(!ok && err.contains("'stick'") && err.contains("bouncing, fragmentation, sticking"), "{err}");
+    assert!(!err.contains("Traceback"), "{err}");
+}

@@ -188,6 +188,7 @@ fn a_finished_sweep_exports_a_collision_model() {
         .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/examples/model/p_stick.py"))
         .arg(&file)
         .args(&args)
+        .args(["--outside", "clamp"])
         .output()
         .expect("/usr/bin/python3: run scripts/install-test-deps.sh (python3-pandas)");
     assert!(py.status.success(), "{}", String::from_utf8_lossy(&py.stderr));
@@ -197,7 +198,7 @@ fn a_finished_sweep_exports_a_collision_model() {
         panic!("{e}: {} (cells: {cells:?})", String::from_utf8_lossy(&py.stdout))
     });
     for ((phi, v), p) in points.iter().zip(&got) {
-        let want = model.probability(wire::Outcome::Sticking, 0, *phi, *v).unwrap();
+        let want = model.probability(wire::Outcome::Sticking, 0, *phi, *v, wire::Outside::Clamp).unwrap().unwrap();
         assert!((p - want).abs() < 1e-12, "P(stick | {phi}, {v}): python {p}, rust {want}");
         assert!((0.0..=1.0).contains(p));
     }

@@ -1,12 +1,15 @@
 #!/usr/bin/env python3
 """P(outcome | phi, v) from a bouncemap collision model (docs/model.md).
 
-    python3 p_stick.py MODEL.json PHI V [PHI V ...] [--outcome sticking]
+    python3 p_stick.py MODEL.json PHI V [PHI V ...] [--outcome sticking] [--outside error]
 
 Loads the model with pandas, builds the probability table over (phi, v) for impact
-parameter index 0, and interpolates bilinearly in phi and log v (clamped to the grid),
-as `wire::model::CollisionModel::probability` does. Prints a JSON list, one number per
-(PHI, V) pair (null where a corner cell has no decided orientation). The probabilities
+parameter index 0, and interpolates bilinearly in phi and log v, as
+`wire::model::CollisionModel::probability` does. PHI is a fraction of 1 and V is in
+m/s. A point outside the computed grid is never answered silently: `--outside error`
+(the default) stops naming the axis and the grid's range, `nan` answers NaN, `clamp`
+takes the nearest edge. Prints a JSON list, one number per (PHI, V) pair (null where
+a corner cell has no decided orientation). The probabilities
 are over each cell's decided orientations (`n`); its undecided and inaccurate ones are
 counted beside them and are in no probability (version 2).
 """
@@ -49,7 +52,31 @@ def bracket(grid, x):
     return k, k + 1, (x - grid[k]) / (grid[k + 1] - grid[k])
 
 
-def probability(model, p, phi, v):
+OUTSIDE = ("clamp", "nan", "error")
+
+
+def outside_grid(model, phi, v):
+    """The first axis on which (phi, v) lies outside the computed grid, as a message."""
+    for axis, value, grid in (("phi", phi, model["filling_factors"]), ("v (m/s)", v, model["velocities_m_s"])):
+        lo, hi = min(grid), max(grid)
+        slack = 1e-12 * max(abs(lo), abs(hi))
+        if lo - slack <= value <= hi + slack:
+            continue
+        hint = ""
+        if axis == "phi" and 1 < value <= 100:
+            hint = " (phi is a fraction of 1: was it given in per cent?)"
+        elif axis != "phi" and lo <= value / 100 <= hi:
+            hint = " (v is in m/s: was it given in cm/s?)"
+        return f"{axis} = {value} is outside the computed grid [{lo}, {hi}]{hint}"
+    return None
+
+
+def probability(model, p, phi, v, outside="error"):
+    why = outside_grid(model, phi, v)
+    if why and outside == "error":
+        raise SystemExit(f"{why}; the model says nothing there (--outside clamp or nan to answer anyway)")
+    if why and outside == "nan":
+        return float("nan")
     phis = np.asarray(model["filling_factors"], dtype=float)
     logv = np.log(np.asarray(model["velocities_m_s"], dtype=float))
     i0, i1, s = bracket(phis, phi)
@@ -60,18 +87,34 @@ def probability(model, p, phi, v):
     return float((1 - s) * ((1 - t) * p[i0, j0] + t * p[i0, j1]) + s * ((1 - t) * p[i1, j0] + t * p[i1, j1]))
 
 
+def option(argv, name, default):
+    if name not in argv:
+        return argv, default
+    k = argv.index(name)
+    if k + 1 >= len(argv):
+        raise SystemExit(f"{name} needs a value")
+    return argv[:k] + argv[k + 2:], argv[k + 1]
+
+
 def main(argv):
-    outcome = "sticking"
-    if "--outcome" in argv:
-        k = argv.index("--outcome")
-        outcome = argv[k + 1]
-        argv = argv[:k] + argv[k + 2:]
+    argv, outcome = option(argv, "--outcome", "sticking")
+    argv, outside = option(argv, "--outside", "error")
+    if outside not in OUTSIDE:
+        raise SystemExit(f"--outside {outside!r}: must be one of {', '.join(OUTSIDE)}")
+    if len(argv) < 2:
+        raise SystemExit(__doc__)
     model = load(argv[1])
-    pts = [float(x) for x in argv[2:]]
+    outcomes = sorted({o for c in model["cells"] for o in (c["probabilities"] or {})})
+    if outcome not in outcomes:
+        raise SystemExit(f"--outcome {outcome!r}: not an outcome of this model; it has {', '.join(outcomes)}")
+    try:
+        pts = [float(x) for x in argv[2:]]
+    except ValueError as e:
+        raise SystemExit(f"PHI V pairs must be numbers: {e}")
     if not pts or len(pts) % 2:
         raise SystemExit(__doc__)
     p = table(model, outcome)
-    print(json.dumps([probability(model, p, pts[k], pts[k + 1]) for k in range(0, len(pts), 2)]))
+    print(json.dumps([probability(model, p, pts[k], pts[k + 1], outside) for k in range(0, len(pts), 2)]))
 
 
 if __name__ == "__main__":

@@ -29,7 +29,7 @@ pub fn sha256_hex(bytes: &[u8]) -> String {
 pub use sweep::{Axis, Enumerated, FieldError, KernelSettings, SweepSpec};
 pub use vocab::{
     ArtifactKind, AttemptOutcome, Backend, BackendChoice, CollisionStop, CompleteStatus, JobKind, JobState, Majority,
-    Method, Migration, Orientation, Outcome, PhiDefinition, Precision,
+    Method, Migration, Orientation, Outcome, Outside, PhiDefinition, Precision,
 };
 
 /// What a worker can run.

@@ -164,9 +164,34 @@ impl CollisionModel {
     }
 
     /// P(outcome | φ, v) at impact parameter index `b`: bilinear in φ and log v between
-    /// the four surrounding cells (clamped to the grid's edges). `None` where a corner
-    /// has no finished orientation. docs/model.md's Python example computes the same.
-    pub fn probability(&self, outcome: Outcome, b: usize, phi: f64, v: f64) -> Option<f64> {
+    /// the four surrounding cells. A query outside the computed grid (in φ or v) is
+    /// refused, answered NaN or taken to the nearest edge as `outside` says, never
+    /// silently (issue 30). `Ok(None)` where a corner has no finished orientation or the
+    /// impact parameter does not exist. docs/model.md's Python example computes the same.
+    pub fn probability(
+        &self,
+        outcome: Outcome,
+        b: usize,
+        phi: f64,
+        v: f64,
+        outside: crate::Outside,
+    ) -> Result<Option<f64>, OutsideGrid> {
+        for (axis, value, grid) in [("φ", phi, &self.filling_factors), ("v (m/s)", v, &self.velocities_m_s)] {
+            let (lo, hi) = grid.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), x| (l.min(*x), h.max(*x)));
+            let slack = 1e-12 * hi.abs().max(lo.abs());
+            if value >= lo - slack && value <= hi + slack {
+                continue;
+            }
+            match outside {
+                crate::Outside::Clamp => {}
+                crate::Outside::Nan => return Ok(Some(f64::NAN)),
+                crate::Outside::Error => return Err(OutsideGrid { axis, value, lo, hi }),
+            }
+        }
+        Ok(self.interpolate(outcome, b, phi, v))
+    }
+
+    fn interpolate(&self, outcome: Outcome, b: usize, phi: f64, v: f64) -> Option<f64> {
         let (i0, i1, s) = bracket(&self.filling_factors, phi)?;
         let logs: Vec<f64> = self.velocities_m_s.iter().map(|v| v.ln()).collect();
         let (j0, j1, t) = bracket(&logs, v.ln())?;
@@ -176,6 +201,31 @@ impl CollisionModel {
         };
         let (p00, p01, p10, p11) = (p(i0, j0)?, p(i0, j1)?, p(i1, j0)?, p(i1, j1)?);
         Some((1.0 - s) * ((1.0 - t) * p00 + t * p01) + s * ((1.0 - t) * p10 + t * p11))
+    }
+}
+
+/// A query outside a model's computed grid, under the policy `error`.
+#[derive(Debug, thiserror::Error, PartialEq)]
+#[error(
+    "{axis} = {value} is outside the computed grid [{lo}, {hi}]{}; the model says nothing there \
+     (policy `error`; `clamp` takes the nearest edge, `nan` answers NaN)",
+    hint(axis, *value, *lo, *hi)
+)]
+pub struct OutsideGrid {
+    pub axis: &'static str,
+    pub value: f64,
+    pub lo: f64,
+    pub hi: f64,
+}
+
+/// The likely unit slip behind an out-of-grid query: φ in per cent, v in cm/s.
+fn hint(axis: &str, value: f64, lo: f64, hi: f64) -> &'static str {
+    if axis == "φ" && value > 1.0 && value <= 100.0 {
+        " (φ is a fraction of 1: was it given in per cent?)"
+    } else if axis.starts_with('v') && value / 100.0 >= lo && value / 100.0 <= hi {
+        " (v is in m/s: was it given in cm/s?)"
+    } else {
+        ""
     }
 }
 
@@ -228,7 +278,7 @@ mod tests {
     #[test]
     fn probabilities_interpolate_bilinearly_in_phi_and_log_v() {
         let m = model();
-        let p = |phi, v| m.probability(Outcome::Sticking, 0, phi, v).unwrap();
+        let p = |phi, v| m.probability(Outcome::Sticking, 0, phi, v, crate::Outside::Clamp).unwrap().unwrap();
         assert_eq!((p(0.3, 0.1), p(0.3, 10.0), p(0.5, 0.1), p(0.5, 10.0)), (1.0, 0.5, 0.5, 0.0));
         assert!((p(0.4, 1.0) - 0.5).abs() < 1e-12, "{}", p(0.4, 1.0));
         assert!((p(0.3, 1.0) - 0.75).abs() < 1e-12);
@@ -236,7 +286,18 @@ mod tests {
         let c = &m.cells[0];
         assert_eq!(c.probabilities.len(), 3);
         assert_eq!(c.probabilities[&Outcome::Bouncing].count, 0);
-        assert!(m.probability(Outcome::Sticking, 1, 0.4, 1.0).is_none(), "no such impact parameter");
+        assert!(m.probability(Outcome::Sticking, 1, 0.4, 1.0, Default::default()).unwrap().is_none(), "no such b");
+        // Issue 30: outside the grid a named policy, never a silent clamp; the default
+        // refuses, naming the axis, the range and a likely unit slip.
+        let e = m.probability(Outcome::Sticking, 0, 0.2, 1.0, Default::default()).unwrap_err();
+        assert_eq!((e.axis, e.value, e.lo, e.hi), ("φ", 0.2, 0.3, 0.5));
+        assert!(e.to_string().contains("outside the computed grid [0.3, 0.5]"), "{e}");
+        let pct = m.probability(Outcome::Sticking, 0, 35.0, 1.0, Default::default()).unwrap_err();
+        assert!(pct.to_string().contains("per cent"), "{pct}");
+        let cms = m.probability(Outcome::Sticking, 0, 0.4, 300.0, Default::default()).unwrap_err();
+        assert!(cms.to_string().contains("v (m/s) = 300") && cms.to_string().contains("cm/s"), "{cms}");
+        assert!(m.probability(Outcome::Sticking, 0, 0.4, 30.0, crate::Outside::Nan).unwrap().unwrap().is_nan());
+        assert_eq!(m.probability(Outcome::Sticking, 0, 0.5, 10.0, Default::default()), Ok(Some(0.0)), "edges are in");
         // The undecided and inaccurate runs are counted beside, in no probability.
         let c = m.cells.iter().find(|c| c.phi_index == 1 && c.v_index == 1).unwrap();
         assert_eq!((c.n, c.undecided, c.inaccurate, c.of), (2, 1, 1, 4));

@@ -305,6 +305,18 @@ names! {
 }
 
 names! {
+    /// What an evaluator of a collision model does with a query outside the computed
+    /// grid (issue 30): refuse it (the default), answer NaN, or take the nearest edge.
+    #[derive(Default)]
+    Outside, "clamp, nan or error" {
+        Clamp = "clamp",
+        Nan = "nan",
+        #[default]
+        Error = "error",
+    }
+}
+
+names! {
     /// What runs a job: the CPU reference or a GPU.
     Backend, "one of cpu, gpu" {
         Cpu = "cpu",
