@@ -51,6 +51,12 @@ fn grey(hex: &str) -> f64 {
     0.2126 * c(0) + 0.7152 * c(1) + 0.0722 * c(2)
 }
 
+/// The width (px) the figure's title takes at 15 px bold, generously: 9.2 px a
+/// character (DejaVu Sans Bold's widest common letters are ~0.6 em).
+fn title_width(title: &str) -> f64 {
+    title.chars().count() as f64 * 9.2
+}
+
 /// What a panel shows of a cell (a collision, or the average of its orientations).
 struct Shown {
     phi_index: usize,
@@ -138,7 +144,9 @@ pub fn map_svg(map: &Map, title: &str, interactive: bool) -> String {
     }
     let per_row = panels.len().min(4);
     let rows = panels.len().div_ceil(per_row);
-    let w = MARGIN_L + per_row as f64 * (PANEL_W + GAP) + LEGEND_W;
+    // Wide enough for the title too (issue 31: the centres-φ view's title ran off the
+    // figure): 15 px bold is at most ~9.2 px a character.
+    let w = (MARGIN_L + per_row as f64 * (PANEL_W + GAP) + LEGEND_W).max(MARGIN_L + title_width(title) + 20.0);
     // Tall enough for the legend, which runs below one row of panels.
     let h = (MARGIN_T + rows as f64 * (PANEL_H + MARGIN_B + 20.0) + 10.0).max(MARGIN_T + 450.0);
     let mut svg = Svg::new(w, h, title, 12.0, Some((MARGIN_L, 24.0)));
@@ -741,6 +749,14 @@ mod tests {
         if let Ok(dir) = std::env::var("BOUNCEMAP_FIGURE_OUT") {
             std::fs::write(format!("{dir}/map.svg"), &svg).unwrap();
             std::fs::write(format!("{dir}/map.png"), svg_to_png(&svg, 1.5).unwrap()).unwrap();
+        }
+        // Issue 31: a long title (the centres-φ view's) fits in the figure.
+        let long = "CPE 10 µm, head-on, aligned (bouncemap bench map): φ measured by centres";
+        let svg_long = map_svg(&m, long, false);
+        let width: f64 = svg_long.split("width=\"").nth(1).unwrap().split('"').next().unwrap().parse().unwrap();
+        assert!(width >= MARGIN_L + title_width(long), "{width}");
+        if let Ok(dir) = std::env::var("BOUNCEMAP_FIGURE_OUT") {
+            std::fs::write(format!("{dir}/map-long-title.png"), svg_to_png(&svg_long, 1.0).unwrap()).unwrap();
         }
         // A map still running lists the states it has.
         let running = map_svg(&map(), "t", false);
