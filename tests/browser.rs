@@ -221,6 +221,9 @@ fn the_page_shows_the_map_filling_in_with_hover_click_and_downloads() {
     let frames: Vec<&str> = frames.as_array().unwrap().iter().map(|v| v.as_str().unwrap()).collect();
     assert!(frames.contains(&"touch") && frames.contains(&"end"), "{frames:?}");
     assert_eq!(drv.js("return document.getElementById('view3d').dataset.frame"), json!("end"));
+    // Issue 31: fitted to each frame by default, every monomer of the end frame (its
+    // fragments flown apart) is on the canvas.
+    assert_eq!(drv.js("return document.getElementById('view3d').dataset.outside"), json!("0"));
     let canvas = drv.element("#view3d");
     drv.call(
         "POST",

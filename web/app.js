@@ -352,12 +352,14 @@ function drawView() {
   if (!view.frames) return;
   const f = view.frames.frames[view.k];
   const n = f.positions_um.length;
-  // Centre on the frame's centroid; fit the start of the run (frame 0) so frames compare.
+  // Centre on the frame's centroid. Fit each frame (the default: fragments flying
+  // apart stay in view), or the start of the run (frame 0) so frames compare in scale.
   const c = [0, 1, 2].map((a) => f.positions_um.reduce((s, p) => s + p[a], 0) / Math.max(1, n));
-  const f0 = view.frames.frames[0];
-  const c0 = [0, 1, 2].map((a) => f0.positions_um.reduce((s, p) => s + p[a], 0) / Math.max(1, n));
+  const fit = $("view3d-fit").checked ? f : view.frames.frames[0];
+  const cf = [0, 1, 2].map((a) => fit.positions_um.reduce((s, p) => s + p[a], 0) / Math.max(1, n));
   let extent = 0;
-  for (const p of f0.positions_um) extent = Math.max(extent, Math.hypot(p[0] - c0[0], p[1] - c0[1], p[2] - c0[2]));
+  for (const p of fit.positions_um) extent = Math.max(extent, Math.hypot(p[0] - cf[0], p[1] - cf[1], p[2] - cf[2]));
+  view.extent = extent;
   const r = view.frames.radius_m * 1e6;
   const scale = (view.zoom * 0.45 * Math.min(W, H)) / (extent + r);
   const R = view.rot;
@@ -395,6 +397,8 @@ function drawView() {
     }
   }
   canvas.dataset.drawn = String(n);
+  // How many monomers lie outside the canvas (0 when fitted: the browser test checks).
+  canvas.dataset.outside = String(pts.filter(([X, Y]) => Math.abs(X * scale) > W / 2 || Math.abs(Y * scale) > H / 2).length);
   canvas.dataset.frame = f.label;
   const frags = new Set(f.fragment).size;
   $("view3d-label").textContent = `${f.label} at t = ${(f.time_s * 1e6).toFixed(3)} µs (step ${f.step}), ${n} monomers, ${frags} fragment${frags === 1 ? "" : "s"}`;
@@ -459,6 +463,7 @@ async function loadFrames(id) {
     drawView();
   }, { passive: false });
   $("view3d-colour").addEventListener("change", drawView);
+  $("view3d-fit").addEventListener("change", drawView);
 })();
 
 async function showJob(id) {
