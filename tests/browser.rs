@@ -184,6 +184,24 @@ fn the_page_shows_the_map_filling_in_with_hover_click_and_downloads() {
         "return document.querySelectorAll('#ledger-plot polyline.series').length === 8",
         Duration::from_secs(10),
     );
+    // Issue 31: round ticks (1, 2 or 5 × 10^k steps, in units of 10^e J), and every
+    // legend entry inside the figure.
+    for axis in ["y-tick", "x-tick"] {
+        let ticks = drv.js(&format!(
+            "return [...document.querySelectorAll('#ledger-plot text.{axis}')].map(t => Number(t.textContent))"
+        ));
+        let ticks: Vec<f64> = ticks.as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+        assert!(ticks.len() >= 3, "{axis}: {ticks:?}");
+        let step = ticks[1] - ticks[0];
+        assert!(ticks.windows(2).all(|w| ((w[1] - w[0]) / step - 1.0).abs() < 1e-6), "{axis}: {ticks:?}");
+        let mantissa = step / 10f64.powf(step.log10().floor());
+        assert!([1.0, 2.0, 5.0].iter().any(|m| (mantissa - m).abs() < 1e-6), "{axis}: a step of {step}: {ticks:?}");
+        assert!(ticks.iter().all(|t| ((t / step).round() - t / step).abs() < 1e-6), "{axis}: at multiples: {ticks:?}");
+    }
+    let overflow = drv
+        .js("const svg = document.querySelector('#ledger-plot svg'); const w = svg.viewBox.baseVal.width; \
+         return [...svg.querySelectorAll('text.legend')].filter(t => t.getBBox().x + t.getBBox().width > w).length");
+    assert_eq!(overflow, json!(0), "a legend entry runs off the ledger plot");
     // The whole ledger is a download away (the plot is at most 2000 points).
     drv.wait_js("the ledger CSV link", "return !document.getElementById('ledger-csv').hidden", Duration::from_secs(10));
     let csv_link = drv.js("return document.getElementById('ledger-csv-link').href");

@@ -276,7 +276,7 @@ mapEl.addEventListener("keydown", (e) => {
 // The ledger plot: kinetic energy, potentials and each dissipation channel over time.
 const SERIES = [
   ["kinetic (trans. + rot.)", (r) => r.e_kin + r.e_rot, "#2b6cb0"],
-  ["potentials (normal, rolling, sliding, twisting)", (r) => r.u_normal + r.u_roll + r.u_slide + r.u_twist, "#805ad5"],
+  ["potentials: normal, roll, slide, twist", (r) => r.u_normal + r.u_roll + r.u_slide + r.u_twist, "#805ad5"],
   ["dissipated: normal damping", (r) => r.diss_damping, "#dd6b20"],
   ["dissipated: contact breaking", (r) => r.diss_contact, "#c53030"],
   ["dissipated: rolling", (r) => r.diss_rolling, "#38a169"],
@@ -285,31 +285,53 @@ const SERIES = [
   ["total (conserved)", (r) => r.e_total, "#1a202c"],
 ];
 
+// Ticks at a round step (1, 2 or 5 × 10^k), at most `most` of them in [lo, hi], and
+// the decimals their labels need (issue 31: the ledger's ticks were quarters).
+function niceTicks(lo, hi, most) {
+  if (!(hi > lo)) return { ticks: [lo], decimals: 0 };
+  const k = Math.floor(Math.log10((hi - lo) / most));
+  const step = [1, 2, 5, 10].map((m) => m * 10 ** k).find((st) => (hi - lo) / st <= most);
+  const ticks = [];
+  for (let i = Math.ceil(lo / step - 1e-9); i * step <= hi + 1e-9 * step; i++) ticks.push(i * step);
+  return { ticks, decimals: Math.max(0, -Math.floor(Math.log10(step) + 1e-9)) };
+}
+
+const SUPERSCRIPT = { "-": "⁻", 0: "⁰", 1: "¹", 2: "²", 3: "³", 4: "⁴", 5: "⁵", 6: "⁶", 7: "⁷", 8: "⁸", 9: "⁹" };
+
 function ledgerSvg(rows) {
-  const W = 760, H = 320, L = 70, R = 250, T = 12, B = 40;
+  const W = 800, H = 320, L = 60, R = 290, T = 12, B = 40;
   if (!rows || rows.length < 2) return "<p>No ledger recorded.</p>";
   const t = rows.map((r) => r.time_s * 1e6);
   const t0 = Math.min(...t), t1 = Math.max(...t);
   let ymax = 0;
   for (const [, f] of SERIES) for (const r of rows) ymax = Math.max(ymax, f(r));
   ymax = ymax > 0 ? ymax * 1.05 : 1;
+  // Energies in units of 10^e J, so the ticks are round numbers.
+  const e = Math.floor(Math.log10(ymax));
+  const unit = 10 ** e;
   const px = (x) => L + ((x - t0) / (t1 - t0 || 1)) * (W - L - R);
   const py = (y) => T + (1 - y / ymax) * (H - T - B);
-  let s = `<svg xmlns="http://www.w3.org/2000/svg" width="${W}" height="${H}" viewBox="0 0 ${W} ${H}" role="img" aria-label="energy ledger over time" font-size="12">`;
+  // As wide as the page allows (the legend was cut off on a narrow page).
+  let s = `<svg xmlns="http://www.w3.org/2000/svg" width="${W}" height="${H}" viewBox="0 0 ${W} ${H}" style="max-width:100%;height:auto" role="img" aria-label="energy ledger over time" font-size="12">`;
   s += `<rect x="${L}" y="${T}" width="${W - L - R}" height="${H - T - B}" fill="none" stroke="#333"/>`;
-  for (let k = 0; k <= 4; k++) {
-    const y = (ymax * k) / 4;
-    s += `<text x="${L - 6}" y="${py(y) + 4}" text-anchor="end">${y.toExponential(1)}</text>`;
-    const x = t0 + ((t1 - t0) * k) / 4;
-    s += `<text x="${px(x)}" y="${H - B + 16}" text-anchor="middle">${x.toFixed(2)}</text>`;
+  const yt = niceTicks(0, ymax / unit, 5);
+  for (const y of yt.ticks) {
+    s += `<line class="tick" x1="${L - 4}" x2="${L}" y1="${py(y * unit)}" y2="${py(y * unit)}" stroke="#333"/>`;
+    s += `<text class="y-tick" x="${L - 6}" y="${py(y * unit) + 4}" text-anchor="end">${y.toFixed(yt.decimals)}</text>`;
   }
+  const xt = niceTicks(t0, t1, 6);
+  for (const x of xt.ticks) {
+    s += `<line class="tick" x1="${px(x)}" x2="${px(x)}" y1="${H - B}" y2="${H - B + 4}" stroke="#333"/>`;
+    s += `<text class="x-tick" x="${px(x)}" y="${H - B + 16}" text-anchor="middle">${x.toFixed(xt.decimals)}</text>`;
+  }
+  const exp = String(e).split("").map((c) => SUPERSCRIPT[c]).join("");
   s += `<text x="${(L + W - R) / 2}" y="${H - 6}" text-anchor="middle">t (µs)</text>`;
-  s += `<text transform="translate(14,${(T + H - B) / 2}) rotate(-90)" text-anchor="middle">energy (J)</text>`;
+  s += `<text transform="translate(14,${(T + H - B) / 2}) rotate(-90)" text-anchor="middle">energy (10${exp} J)</text>`;
   SERIES.forEach(([name, f, colour], k) => {
     const pts = rows.map((r, i) => `${px(t[i]).toFixed(1)},${py(f(r)).toFixed(1)}`).join(" ");
     s += `<polyline class="series" data-series="${name}" fill="none" stroke="${colour}" stroke-width="1.6" points="${pts}"/>`;
     s += `<line x1="${W - R + 12}" x2="${W - R + 32}" y1="${T + 10 + k * 18}" y2="${T + 10 + k * 18}" stroke="${colour}" stroke-width="2"/>`;
-    s += `<text x="${W - R + 38}" y="${T + 14 + k * 18}">${name}</text>`;
+    s += `<text class="legend" x="${W - R + 38}" y="${T + 14 + k * 18}">${name}</text>`;
   });
   return s + "</svg>";
 }
