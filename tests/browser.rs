@@ -184,6 +184,10 @@ fn the_page_shows_the_map_filling_in_with_hover_click_and_downloads() {
         "return document.querySelectorAll('#ledger-plot polyline.series').length === 8",
         Duration::from_secs(10),
     );
+    // Issue 31: the map at a usable size: at least 1000 px wide (or the page's width).
+    let map_w = drv.js("return document.querySelector('#map svg').getBoundingClientRect().width");
+    let page_w = drv.js("return document.querySelector('main').clientWidth");
+    assert!(map_w.as_f64().unwrap() >= 999.0_f64.min(page_w.as_f64().unwrap() - 60.0), "{map_w} of {page_w}");
     // Issue 31: round ticks (1, 2 or 5 × 10^k steps, in units of 10^e J), and every
     // legend entry inside the figure.
     for axis in ["y-tick", "x-tick"] {
