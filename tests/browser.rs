@@ -330,9 +330,12 @@ fn the_page_shows_the_map_filling_in_with_hover_click_and_downloads() {
         "return document.getElementById('sweep-title').textContent.includes('adaptive')",
         Duration::from_secs(20),
     );
+    // (A coarse cell in the condition: the first sweep's map, 4 finished cells of one
+    // size, met "4 finer cells" alone while the page was still loading the new map.)
     drv.wait_js(
         "the adaptive map's finer cells",
-        "return document.querySelectorAll('#map .panel[data-orientation=avg] .cell[data-span=\"1\"][data-state=succeeded]').length >= 4",
+        "return document.querySelectorAll('#map .cell[data-span=\"2\"]').length >= 1 && \
+         document.querySelectorAll('#map .panel[data-orientation=avg] .cell[data-span=\"1\"][data-state=succeeded]').length >= 4",
         Duration::from_secs(120),
     );
     let sizes = drv.js(
