@@ -53,7 +53,7 @@ pub fn monomers_of(r: &wire::Recipe) -> f64 {
     if r.method == wire::Method::Cpe {
         return wire::limits::cpe_monomers(r.diameter_um, phi, r.filling_factor_definition) as f64;
     }
-    phi * (r.diameter_um * 1e-6 / (2.0 * wire::limits::SILICATE_RADIUS_M)).powi(3)
+    phi * wire::limits::sphere_monomer_volumes(r.diameter_um)
 }
 
 impl Plan {

@@ -82,20 +82,20 @@ impl LedgerRow {
 /// The artifact bytes of these rows (the worker's upload): the bytes it always wrote,
 /// each row's keys in alphabetical order (a JSON object's order, as before the type).
 pub fn encode_rows(rows: &[LedgerRow]) -> Vec<u8> {
-    let mut gz = GzEncoder::new(Vec::new(), flate2::Compression::default());
-    for r in rows {
-        let v = serde_json::to_value(r).expect("a ledger row serialises");
-        serde_json::to_writer(&mut gz, &v).expect("a JSON value serialises");
-        gz.write_all(b"\n").expect("writing to memory");
-    }
-    gz.finish().expect("writing to memory")
+    gzip_lines(rows.iter().map(|r| std::borrow::Cow::Owned(serde_json::to_value(r).expect("a ledger row serialises"))))
 }
 
 /// The artifact bytes of these rows.
 pub fn encode(rows: &[serde_json::Value]) -> Vec<u8> {
+    gzip_lines(rows.iter().map(std::borrow::Cow::Borrowed))
+}
+
+/// Gzip of one JSON line per value, made one row at a time (a 10⁶-row ledger is never
+/// held as values all at once).
+fn gzip_lines<'a>(rows: impl Iterator<Item = std::borrow::Cow<'a, serde_json::Value>>) -> Vec<u8> {
     let mut gz = GzEncoder::new(Vec::new(), flate2::Compression::default());
     for r in rows {
-        serde_json::to_writer(&mut gz, r).expect("a JSON value serialises");
+        serde_json::to_writer(&mut gz, r.as_ref()).expect("a JSON value serialises");
         gz.write_all(b"\n").expect("writing to memory");
     }
     gz.finish().expect("writing to memory")

@@ -90,6 +90,12 @@ pub fn cpe_full_count(diameter_um: f64) -> usize {
     n
 }
 
+/// Monomer volumes in a sphere of outer diameter `diameter_um`, (D / 2r)³: a sphere cut
+/// at filling factor φ (by outer radius) holds φ times this many monomers (BAM, SC).
+pub fn sphere_monomer_volumes(diameter_um: f64) -> f64 {
+    (diameter_um * 1e-6 / (2.0 * SILICATE_RADIUS_M)).powi(3)
+}
+
 /// The monomers a CPE aggregate of this size keeps at filling factor `phi` (by `def`):
 /// the full packing's count scaled by φ over the packing's φ, rounded — the kernel's
 /// generator's rule.

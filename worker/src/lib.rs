@@ -290,7 +290,7 @@ async fn run_job(client: &Client, cfg: &Config, name: &str, c: Claim, stop: &Arc
     // waited for, as a result's delivery is: the attempt runs once it is back (its
     // result is accepted late too). It used to be reported failed at once, and the
     // claim lost, when the coordinator went away just after granting it.
-    let mut wait = Duration::from_millis(500);
+    let mut tries = 0;
     let waited = std::time::Instant::now();
     let inputs = loop {
         match inputs(client, cfg, &c).await {
@@ -302,9 +302,10 @@ async fn run_job(client: &Client, cfg: &Config, name: &str, c: Claim, stop: &Arc
                 ) && waited.elapsed() < INPUTS_PATIENCE
                     && !stop.load(Ordering::SeqCst) =>
             {
+                let wait = backoff(tries);
                 tracing::warn!("job {}: fetching inputs: {e:#}; retrying in {:.1} s", c.job_id, wait.as_secs_f64());
                 tokio::time::sleep(wait).await;
-                wait = (wait * 2).min(Duration::from_secs(30));
+                tries += 1;
             }
             Err(e) => {
                 report_fail(client, &c, &format!("fetching inputs: {e:#}"), false).await;

@@ -275,14 +275,16 @@ pub async fn complete(
         return Ok(Completed::Superseded(why));
     }
     let (mut gamma, mut gamma2, mut outcome, mut artifact, mut wall, mut ledger) = (None, None, None, None, None, None);
+    // An uploaded artifact of this kind: its hash and the row count stored at upload
+    // (a ledger's; none for the other kinds).
     let need_artifact = |hash: String, want: &'static str| async move {
-        let k: Option<String> = sqlx::query_scalar("SELECT kind FROM artifacts WHERE hash = ?")
+        let k: Option<(String, Option<i64>)> = sqlx::query_as("SELECT kind, rows FROM artifacts WHERE hash = ?")
             .bind(&hash)
             .fetch_optional(&state.read)
             .await?;
         match k {
-            Some(k) if k == want => Ok(hash),
-            Some(k) => Err(Refused::Bad(format!("artifact {hash} is a {k} file, not a {want} file"))),
+            Some((k, rows)) if k == want => Ok((hash, rows.map(|n| n as u64))),
+            Some((k, _)) => Err(Refused::Bad(format!("artifact {hash} is a {k} file, not a {want} file"))),
             None => Err(Refused::Bad(format!(
                 "artifact {hash} was not uploaded (PUT /api/v1/artifacts/{hash}?kind={want} first)"
             ))),
@@ -290,7 +292,7 @@ pub async fn complete(
     };
     match (&c.result, kind) {
         (JobResult::Aggregate { artifact: a, .. }, JobKind::Aggregate) => {
-            artifact = Some(need_artifact(a.clone(), "aggregate").await?);
+            artifact = Some(need_artifact(a.clone(), "aggregate").await?.0);
         }
         (JobResult::Collision(r), JobKind::Collision) => {
             gamma = Some(r.gamma);
@@ -312,14 +314,7 @@ pub async fn complete(
             if let Some(h) = &r.ledger_artifact {
                 let (hash, rows) = match staged.filter(|s| &s.sha256 == h) {
                     Some(s) => (h.clone(), s.rows),
-                    None => {
-                        let hash = need_artifact(h.clone(), "ledger").await?;
-                        let rows: Option<i64> = sqlx::query_scalar("SELECT rows FROM artifacts WHERE hash = ?")
-                            .bind(&hash)
-                            .fetch_one(&state.read)
-                            .await?;
-                        (hash, rows.map(|n| n as u64))
-                    }
+                    None => need_artifact(h.clone(), "ledger").await?,
                 };
                 // Issue 28: the ledger within this job's own bound (its step bound over
                 // its cadence), not only the artifact limit of 10⁷ rows.

@@ -169,7 +169,7 @@ impl SweepSpec {
         if a.kind == Method::Bam && a.diameter_um >= two_monomers_um && a.diameter_um <= MAX_DIAMETER_UM {
             // A BAM aggregate is a sphere cut from a grown cluster: it holds φ × (D / 2r)³
             // monomers (by the outer definition; the others only make the sphere smaller).
-            let full = (a.diameter_um * 1e-6 / (2.0 * crate::limits::SILICATE_RADIUS_M)).powi(3);
+            let full = crate::limits::sphere_monomer_volumes(a.diameter_um);
             let min_phi = 2.0 / full;
             if let Some((k, phi)) = phis.iter().enumerate().find(|(_, p)| **p > 0.0 && **p < min_phi) {
                 errs.push(FieldError {
