@@ -893,8 +893,10 @@ fn a_result_waits_for_the_coordinator(d: &std::path::Path) -> (String, String, i
     spec["max_time_s"] = json!(3e-6);
     let id = submit(&base, &spec);
     let job = get(&base, &format!("/api/v1/sweeps/{id}/map"))["cells"][0]["job_id"].as_i64().unwrap();
-    wait_until(Duration::from_secs(120), "the collision to be claimed", || {
-        get(&base, &format!("/api/v1/jobs/{job}"))["state"] == "leased"
+    // Killed once the run has its inputs: a coordinator that goes away before that is
+    // waited for (the job runs when it is back), so the result would never be ready.
+    wait_until(Duration::from_secs(120), "the collision to be claimed and running", || {
+        w.log().contains(&format!("job {job}: inputs in hand, running"))
     });
     s.proc.kill9();
     // The collision runs beside the other tests' workers on two cores: minutes at worst.

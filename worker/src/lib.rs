@@ -313,6 +313,7 @@ async fn run_job(client: &Client, cfg: &Config, name: &str, c: Claim, stop: &Arc
             }
         }
     };
+    tracing::info!("job {}: inputs in hand, running", c.job_id);
     let (ck_tx, mut ck_rx) = tokio::sync::mpsc::unbounded_channel::<(u64, Vec<u8>)>();
     let ctl = Arc::new(Control::new(stop.clone(), Duration::from_secs_f64(cfg.checkpoint_every_s.max(0.01)), ck_tx));
     // Heartbeats, from their own task, until the result is delivered. A refused
