@@ -246,7 +246,14 @@ pub fn outcome(state: &Path, velocity_m_s: Option<f64>) -> Result<()> {
     let scene = kernel::Scene::from_json(&text).with_context(|| format!("state {}", state.display()))?;
     let sim = kernel::CpuSim::new(&scene).with_context(|| format!("state {}", state.display()))?;
     let speed = velocity_m_s.unwrap_or(1.0);
-    let a = collision::analyse(sim.positions(), sim.velocities(), &sim.contact_pairs(), speed, &Thresholds::default());
+    let a = collision::analyse(
+        sim.positions(),
+        sim.velocities(),
+        &sim.contact_pairs(),
+        speed,
+        &Thresholds::default(),
+        None,
+    );
     println!("{}", serde_json::to_string_pretty(&a)?);
     Ok(())
 }

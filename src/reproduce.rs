@@ -153,7 +153,12 @@ pub fn reproduce(a: ReproduceArgs) -> Result<()> {
     // The fields compared, in the order a difference is reported (`wire::result_fields`).
     for k in wire::result_fields::reproduced() {
         let (was, is) = (&rec[k], &now[k]);
-        if was.is_null() && matches!(k, "final_state_sha256" | "provisional_outcome" | "dt_s") {
+        if was.is_null()
+            && matches!(
+                k,
+                "final_state_sha256" | "provisional_outcome" | "dt_s" | "mass_transfer" | "fragment_masses_kg"
+            )
+        {
             continue; // results from before these were recorded
         }
         if was != is {

@@ -431,6 +431,10 @@ pub struct ExportModelArgs {
     /// Write here (JSON, docs/model.md) instead of stdout.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// The unit system of velocities and masses: si (m/s, kg) or cgs (cm/s, g, as DustPy
+    /// and mcdust use).
+    #[arg(long, default_value = "si")]
+    pub units: wire::Units,
 }
 
 /// `export-model`: the sweep as a collision model for coagulation codes, read back and
@@ -439,6 +443,7 @@ pub fn export_model(a: ExportModelArgs) -> Result<()> {
     let (base, c) = a.coordinator.connect()?;
     let model = runtime()?
         .block_on(async { reach(c.model(a.id).await, &base).with_context(|| format!("sweep {}'s model", a.id)) })?;
+    let model = model.in_units(a.units);
     let text = serde_json::to_string_pretty(&model)?;
     wire::model::CollisionModel::from_json(&text)?;
     let open = model.cells.iter().filter(|c| c.n + c.undecided + c.inaccurate < c.of).count();

@@ -786,7 +786,14 @@ fn the_python_model_reader_names_queries_outside_the_grid_and_unknown_outcomes()
         MapCell::finished(4, (1, 1, 0), 1.0, 0.0, wire::Outcome::Sticking),
     ];
     let map = Map::new(1, (vec![0.25, 0.5], vec![0.1, 10.0], vec![0.0]), 1, cells);
-    let model = wire::model::CollisionModel::new(&map, "t", vec![], serde_json::json!({"name": "silicate"}), vec![]);
+    let model = wire::model::CollisionModel::new(
+        &map,
+        "t",
+        vec![],
+        serde_json::json!({"name": "silicate"}),
+        vec![],
+        &Default::default(),
+    );
     let file = tmp("model-outside.json");
     std::fs::write(&file, serde_json::to_string(&model).unwrap()).unwrap();
     let py = |args: &[&str]| {

@@ -130,7 +130,8 @@ fn a_finished_sweep_exports_a_collision_model() {
     wait_finished(&s.base, id, Duration::from_secs(240), &[&s.proc, &w]);
     let served = get(&s.base, &format!("/api/v1/sweeps/{id}/model.json"));
     let model = wire::model::CollisionModel::from_json(&served.to_string()).expect("the served model reads back");
-    assert_eq!((model.format.as_str(), model.version, model.cells.len()), ("bouncemap-collision-model", 2, 6));
+    assert_eq!((model.format.as_str(), model.version, model.cells.len()), ("bouncemap-collision-model", 3, 6));
+    assert_eq!(model.units, wire::model::ModelUnits::of(wire::Units::Si));
     assert_eq!(model.filling_factor_definition, "outer");
     assert_eq!(model.samples.len(), 4, "two pairs of a projectile and a target per φ");
     assert_eq!(model.material["name"], "silicate", "{}", model.material);
@@ -169,6 +170,30 @@ fn a_finished_sweep_exports_a_collision_model() {
     }
     assert_eq!(model.thresholds, map.boundaries);
     assert!(!map.boundaries.is_empty(), "sticking at 0.5 m/s, fragmentation at 60 m/s: {:?}", map.average);
+    // Issue 30: every cell's masses, mass transfer and fragment masses, over its four
+    // collisions: the bodies weigh their monomers, a stuck pair transfers everything,
+    // and the fragments hold the whole mass (all of it within the largest piece's share).
+    let monomer_kg = 4.0 / 3.0 * std::f64::consts::PI * 0.6e-6f64.powi(3) * 2650.0;
+    for c in &model.cells {
+        let m = c.masses.as_ref().unwrap_or_else(|| panic!("masses of cell {c:?}"));
+        assert_eq!(m.projectile.n, 4);
+        let monomers = m.projectile.mean / monomer_kg;
+        assert!((monomers - monomers.round()).abs() < 1e-6 * monomers || m.projectile.sd > 0.0, "{monomers}");
+        let f = c.fragments.as_ref().expect("a fragment distribution");
+        let last = f.cumulative_mass_fraction.last().unwrap();
+        assert!((last.mean - 1.0).abs() < 1e-12, "all the mass at x = 1: {f:?}");
+        assert!(f.cumulative_mass_fraction.windows(2).all(|w| w[0].mean <= w[1].mean + 1e-12));
+        let total = m.projectile.mean + m.target.mean;
+        assert!(f.largest_mass.mean <= total * (1.0 + 1e-9));
+        let transfer = c.moments.mass_transfer.expect("the mass transfer");
+        assert!((0.0..=1.0).contains(&transfer.mean));
+        if c.probabilities.get(&wire::Outcome::Sticking).is_some_and(|s| s.p == 1.0) {
+            assert_eq!(transfer.mean, 1.0, "stuck: {c:?}");
+            assert_eq!(f.count.mean, 1.0);
+        }
+    }
+    let fast = model.cells.iter().find(|c| c.v_index == 2).unwrap();
+    assert!(fast.fragments.as_ref().unwrap().count.mean > 2.0, "60 m/s shatters: {:?}", fast.fragments);
     let csv = http().get(format!("{}/api/v1/sweeps/{id}/boundaries.csv", s.base)).send().unwrap().text().unwrap();
     assert_eq!(csv.lines().count(), map.boundaries.len() + 1, "{csv}");
     assert!(
@@ -181,6 +206,24 @@ fn a_finished_sweep_exports_a_collision_model() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let written = wire::model::CollisionModel::from_json(&std::fs::read_to_string(&file).unwrap()).unwrap();
     assert_eq!(written, model);
+    // In cgs (issue 30), from the CLI and the route alike: cm/s and g.
+    let cgs_file = d.join("model-cgs.json");
+    let out = bin()
+        .args(["export-model", &id.to_string(), "--server", &s.base, "--units", "cgs", "--out"])
+        .arg(&cgs_file)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let cgs = wire::model::CollisionModel::from_json(&std::fs::read_to_string(&cgs_file).unwrap()).unwrap();
+    let served_cgs = get(&s.base, &format!("/api/v1/sweeps/{id}/model.json?units=cgs"));
+    assert_eq!(wire::model::CollisionModel::from_json(&served_cgs.to_string()).unwrap(), cgs);
+    assert_eq!((cgs.units.velocity.as_str(), cgs.units.mass.as_str()), ("cm/s", "g"));
+    assert_eq!(cgs.velocities, vec![50.0, 500.0, 6000.0]);
+    let (si_m, cgs_m) =
+        (&model.cells[0].masses.as_ref().unwrap().target, &cgs.cells[0].masses.as_ref().unwrap().target);
+    assert!((cgs_m.mean / si_m.mean - 1000.0).abs() < 1e-9);
+    let bad = http().get(format!("{}/api/v1/sweeps/{id}/model.json?units=imperial", s.base)).send().unwrap();
+    assert_eq!(bad.status().as_u16(), 400, "an unknown unit system is refused");
     // The Python example gives the Rust numbers: corners, edges, inside, outside the grid.
     let points = [(0.35, 0.5), (0.4, 60.0), (0.375, 1.7), (0.36, 20.0), (0.3, 0.1), (0.45, 100.0)];
     let args: Vec<String> = points.iter().flat_map(|(p, v)| [p.to_string(), v.to_string()]).collect();
@@ -201,6 +244,20 @@ fn a_finished_sweep_exports_a_collision_model() {
         let want = model.probability(wire::Outcome::Sticking, 0, *phi, *v, wire::Outside::Clamp).unwrap().unwrap();
         assert!((p - want).abs() < 1e-12, "P(stick | {phi}, {v}): python {p}, rust {want}");
         assert!((0.0..=1.0).contains(p));
+    }
+    // The cgs model read by the same example answers the same at v in cm/s.
+    let args_cgs: Vec<String> = points.iter().flat_map(|(p, v)| [p.to_string(), (v * 100.0).to_string()]).collect();
+    let py = std::process::Command::new("/usr/bin/python3")
+        .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/examples/model/p_stick.py"))
+        .arg(&cgs_file)
+        .args(&args_cgs)
+        .args(["--outside", "clamp"])
+        .output()
+        .unwrap();
+    assert!(py.status.success(), "{}", String::from_utf8_lossy(&py.stderr));
+    let got_cgs: Vec<f64> = serde_json::from_slice(&py.stdout).unwrap();
+    for (a, b) in got.iter().zip(&got_cgs) {
+        assert!((a - b).abs() < 1e-9, "SI {a}, cgs {b}");
     }
 }
 

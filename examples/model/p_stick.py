@@ -6,12 +6,13 @@
 Loads the model with pandas, builds the probability table over (phi, v) for impact
 parameter index 0, and interpolates bilinearly in phi and log v, as
 `wire::model::CollisionModel::probability` does. PHI is a fraction of 1 and V is in
-m/s. A point outside the computed grid is never answered silently: `--outside error`
+the model's velocity unit (`units.velocity`: m/s, or cm/s in a model exported with
+`--units cgs`). A point outside the computed grid is never answered silently: `--outside error`
 (the default) stops naming the axis and the grid's range, `nan` answers NaN, `clamp`
 takes the nearest edge. Prints a JSON list, one number per (PHI, V) pair (null where
 a corner cell has no decided orientation). The probabilities
 are over each cell's decided orientations (`n`); its undecided and inaccurate ones are
-counted beside them and are in no probability (version 2).
+counted beside them and are in no probability (version 3).
 """
 import json
 import sys
@@ -23,8 +24,8 @@ import pandas as pd
 def load(path):
     with open(path) as f:
         model = json.load(f)
-    if model.get("format") != "bouncemap-collision-model" or model.get("version") != 2:
-        raise SystemExit(f"{path}: not a version-2 bouncemap collision model")
+    if model.get("format") != "bouncemap-collision-model" or model.get("version") != 3:
+        raise SystemExit(f"{path}: not a version-3 bouncemap collision model")
     return model
 
 
@@ -38,7 +39,7 @@ def table(model, outcome):
     df = pd.DataFrame(rows)
     grid = df.pivot(index="phi_index", columns="v_index", values="p")
     return grid.reindex(index=range(len(model["filling_factors"])),
-                        columns=range(len(model["velocities_m_s"]))).to_numpy()
+                        columns=range(len(model["velocities"]))).to_numpy()
 
 
 def bracket(grid, x):
@@ -57,7 +58,8 @@ OUTSIDE = ("clamp", "nan", "error")
 
 def outside_grid(model, phi, v):
     """The first axis on which (phi, v) lies outside the computed grid, as a message."""
-    for axis, value, grid in (("phi", phi, model["filling_factors"]), ("v (m/s)", v, model["velocities_m_s"])):
+    unit = model["units"]["velocity"]
+    for axis, value, grid in (("phi", phi, model["filling_factors"]), (f"v ({unit})", v, model["velocities"])):
         lo, hi = min(grid), max(grid)
         slack = 1e-12 * max(abs(lo), abs(hi))
         if lo - slack <= value <= hi + slack:
@@ -65,8 +67,10 @@ def outside_grid(model, phi, v):
         hint = ""
         if axis == "phi" and 1 < value <= 100:
             hint = " (phi is a fraction of 1: was it given in per cent?)"
-        elif axis != "phi" and lo <= value / 100 <= hi:
+        elif axis != "phi" and unit == "m/s" and lo <= value / 100 <= hi:
             hint = " (v is in m/s: was it given in cm/s?)"
+        elif axis != "phi" and unit == "cm/s" and lo <= value * 100 <= hi:
+            hint = " (v is in cm/s: was it given in m/s?)"
         return f"{axis} = {value} is outside the computed grid [{lo}, {hi}]{hint}"
     return None
 
@@ -78,7 +82,7 @@ def probability(model, p, phi, v, outside="error"):
     if why and outside == "nan":
         return float("nan")
     phis = np.asarray(model["filling_factors"], dtype=float)
-    logv = np.log(np.asarray(model["velocities_m_s"], dtype=float))
+    logv = np.log(np.asarray(model["velocities"], dtype=float))
     i0, i1, s = bracket(phis, phi)
     j0, j1, t = bracket(logv, np.log(v))
     corners = [p[i0, j0], p[i0, j1], p[i1, j0], p[i1, j1]]

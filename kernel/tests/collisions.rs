@@ -58,6 +58,7 @@ fn slow_porous_collision_sticks_and_settles() {
     assert!(p.iter().all(|x| x.abs() < 1e-10 * scale), "momentum {p:?}");
     assert!(kernel::ledger::energy_error_rel(&run.ledger) < 0.05);
     assert!(run.analysis.coordination_number > run.coordination_number_before, "contacts formed between them");
+    assert_eq!(run.analysis.mass_transfer, Some(1.0), "stuck: the whole projectile is in the target's piece");
 }
 
 /// Tens of m/s fragment the same aggregates into many pieces (γ < 0.6), and the
@@ -74,6 +75,15 @@ fn fast_collision_fragments() {
         run.analysis.fragment_count
     );
     assert_eq!(run.stop_reason, CollisionStop::Separated);
+    // Issue 30: every fragment in the size runs, largest first, the largest γ N.
+    let sizes = &run.analysis.fragment_sizes;
+    let n = a.positions.len() + b.positions.len();
+    assert_eq!(sizes.iter().map(|(m, k)| m * k).sum::<usize>(), n);
+    assert_eq!(sizes.iter().map(|(_, k)| k).sum::<usize>(), run.analysis.fragment_count);
+    assert!(sizes.windows(2).all(|w| w[0].0 > w[1].0), "{sizes:?}");
+    assert_eq!(sizes[0].0 as f64 / n as f64, run.analysis.gamma);
+    let transfer = run.analysis.mass_transfer.unwrap();
+    assert!((0.0..=1.0).contains(&transfer) && transfer < 1.0, "a shattered projectile: {transfer}");
 }
 
 /// The CI-size bouncing case: compact CPE (10 µm, φ 0.45, n_c 8.6) at 0.1 m/s bounce
@@ -87,6 +97,9 @@ fn compact_aggregates_bounce_at_low_speed() {
     assert_eq!(run.stop_reason, CollisionStop::Separated);
     let e = run.analysis.restitution.unwrap();
     assert!(e > 0.5 && e < 1.0, "restitution {e}");
+    // Bounced off: little of the projectile stays with the target.
+    let transfer = run.analysis.mass_transfer.unwrap();
+    assert!(transfer < 0.1, "mass transfer {transfer}");
 }
 
 /// Swapping projectile and target gives the same outcome and γ, γ₂ (the set-up is
@@ -239,7 +252,7 @@ fn restitution_only_where_two_bodies_separate() {
     vel.extend(v2);
     let mut contacts = chain(0, 18);
     contacts.extend(chain(18, 2));
-    let a = collision::analyse(&pos, &vel, &contacts, 1.0, &t);
+    let a = collision::analyse(&pos, &vel, &contacts, 1.0, &t, None);
     assert_eq!((a.outcome, a.restitution), (Outcome::Sticking, None), "{a:?}");
     // Two bodies of 10, apart at 0.8 m/s after a 1 m/s impact.
     let (mut pos, mut vel) = line(10, 0.0, -0.4);
@@ -248,7 +261,37 @@ fn restitution_only_where_two_bodies_separate() {
     vel.extend(v2);
     let mut contacts = chain(0, 10);
     contacts.extend(chain(10, 10));
-    let a = collision::analyse(&pos, &vel, &contacts, 1.0, &t);
+    let a = collision::analyse(&pos, &vel, &contacts, 1.0, &t, None);
     assert_eq!(a.outcome, Outcome::Bouncing);
     assert!((a.restitution.unwrap() - 0.8).abs() < 1e-12, "{a:?}");
+}
+
+/// Issue 30: the mass transfer is the projectile's share in the target's main piece, and
+/// the fragment sizes are every piece, largest first, as (monomers, count) runs.
+#[test]
+fn mass_transfer_and_fragment_sizes() {
+    use kernel::math::V3;
+    let t = Thresholds::default();
+    let at = |x: f64| V3::new(x, 0.0, 0.0);
+    // Monomers 0, 1 fly off as a pair; 2..20 are one chain. The projectile is 0..4: half
+    // of it (2, 3) ends in the chain, which holds all of the target (4..20).
+    let mut pos: Vec<V3> = vec![at(1e-4), at(1e-4 + 1.2e-6)];
+    pos.extend((0..18).map(|k| at(k as f64 * 1.2e-6)));
+    let vel = vec![V3::ZERO; 20];
+    let mut contacts = vec![(0, 1)];
+    contacts.extend((2..19).map(|k| (k, k + 1)));
+    let a = collision::analyse(&pos, &vel, &contacts, 1.0, &t, Some(4));
+    assert_eq!(a.mass_transfer, Some(0.5), "{a:?}");
+    assert_eq!(a.fragment_sizes, vec![(18, 1), (2, 1)]);
+    // The same state as a clean rebound of the pair (the projectile is monomers 0, 1).
+    assert_eq!(collision::analyse(&pos, &vel, &contacts, 1.0, &t, Some(2)).mass_transfer, Some(0.0));
+    // All in one piece: everything transferred; no split known: no transfer stated.
+    let whole: Vec<(usize, usize)> = (0..19).map(|k| (k, k + 1)).collect();
+    let line: Vec<V3> = (0..20).map(|k| at(k as f64 * 1.2e-6)).collect();
+    let stuck = collision::analyse(&line, &vel, &whole, 1.0, &t, Some(10));
+    assert_eq!((stuck.mass_transfer, stuck.fragment_sizes.clone()), (Some(1.0), vec![(20, 1)]));
+    assert_eq!(collision::analyse(&line, &vel, &whole, 1.0, &t, None).mass_transfer, None);
+    // Single monomers are one run, after the larger pieces.
+    let dust = collision::analyse(&line, &vel, &whole[..9], 1.0, &t, Some(10));
+    assert_eq!(dust.fragment_sizes, vec![(10, 1), (1, 10)]);
 }

@@ -34,6 +34,7 @@ pub(crate) fn map_of(sweep_id: i64, grid: &Value, rows: &[CellRow]) -> Map {
             span: 1 << levels.saturating_sub(r.level as u32),
             filling_factor: if levels > 0 { r.filling_factor } else { None },
             velocity_m_s: if levels > 0 { r.velocity_m_s } else { None },
+            masses: r.masses,
         })
         .collect();
     let axes = (axis(grid, "filling_factors"), axis(grid, "velocities_m_s"), axis(grid, "impact_parameters"));
@@ -127,10 +128,10 @@ pub fn boundaries_csv(map: &Map) -> String {
 }
 
 /// A sweep's collision model (`wire::model`): its map, the aggregates of each φ from
-/// its spec, the material and provenance of its results.
-pub fn model_of(map: &Map, name: &str, spec: &str, material: Value, provenance: Vec<Value>) -> CollisionModel {
+/// its spec, the material, provenance and fragment masses of its results.
+pub fn model_of(map: &Map, name: &str, inputs: crate::db::ModelInputs) -> CollisionModel {
     let mut samples = Vec::new();
-    if let Ok(spec) = wire::SweepSpec::from_json(spec) {
+    if let Ok(spec) = wire::SweepSpec::from_json(&inputs.spec) {
         if let Ok(en) = spec.enumerate() {
             let mut seen = std::collections::BTreeSet::new();
             for c in &en.cells {
@@ -146,21 +147,20 @@ pub fn model_of(map: &Map, name: &str, spec: &str, material: Value, provenance: 
             }
         }
     }
-    CollisionModel::new(map, name, samples, material, provenance)
+    CollisionModel::new(map, name, samples, inputs.material, inputs.provenance, &inputs.fragments)
 }
 
 #[cfg(test)]
 mod tests {
     /// The results CSV's header as released (its result columns now come from
-    /// `wire::result_fields`): a reader of an older file reads a new one.
+    /// `wire::result_fields`): a reader of an older file reads a new one, whose new
+    /// columns (issue 30: the masses and the mass transfer) come after the old.
     #[test]
     fn the_results_header_is_the_released_one() {
         let csv = super::results_csv(&serde_json::json!({}), &[]);
-        assert_eq!(
-            csv,
-            "job_id,phi_index,v_index,b_index,orientation_index,filling_factor,filling_factor_definition,\
+        let released = "job_id,phi_index,v_index,b_index,orientation_index,filling_factor,filling_factor_definition,\
 velocity_m_s,impact_parameter,state,gamma,gamma2,outcome,stop_reason,restitution,fragments,steps,\
-simulated_time_s,wall_time_s,monomers,energy_error_rel,provisional_outcome,dt_s,energy_tolerance\n"
-        );
+simulated_time_s,wall_time_s,monomers,energy_error_rel,provisional_outcome,dt_s,energy_tolerance";
+        assert_eq!(csv, format!("{released},projectile_mass_kg,target_mass_kg,mass_transfer\n"));
     }
 }

@@ -658,6 +658,7 @@ mod tests {
             dt_s: None,
             level: 0,
             span: 1,
+            masses: Default::default(),
         };
         let cells = vec![
             cell(1, 0, 0, JobState::Succeeded, Some((1.0, 0.0)), Some(Outcome::Sticking)),

@@ -29,7 +29,7 @@ pub fn sha256_hex(bytes: &[u8]) -> String {
 pub use sweep::{Axis, Enumerated, FieldError, KernelSettings, SweepSpec};
 pub use vocab::{
     ArtifactKind, AttemptOutcome, Backend, BackendChoice, CollisionStop, CompleteStatus, JobKind, JobState, Majority,
-    Method, Migration, Orientation, Outcome, Outside, PhiDefinition, Precision,
+    Method, Migration, Orientation, Outcome, Outside, PhiDefinition, Precision, Units,
 };
 
 /// What a worker can run.
@@ -237,6 +237,18 @@ pub struct CollisionResult {
     pub simulated_time_s: f64,
     pub wall_time_s: f64,
     pub monomers: u64,
+    /// The two bodies' masses (kg); absent in results of older workers (issue 30).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub projectile_mass_kg: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub target_mass_kg: Option<f64>,
+    /// The share of the projectile's mass that ends in the fragment holding most of the
+    /// target's (1: stuck; 0: bounced off cleanly). docs/collisions.md.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mass_transfer: Option<f64>,
+    /// Every fragment's mass, largest first, as [mass (kg), how many fragments of it].
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub fragment_masses_kg: Vec<(f64, u64)>,
     pub impact_energy_j: f64,
     pub energy_error_rel: f64,
     /// Attempts this result took to finish, resumed from checkpoints.

@@ -56,6 +56,18 @@ pub struct MapCell {
     /// adaptive sweep's coarser cells span several of its finest).
     #[serde(default = "one")]
     pub span: usize,
+    /// The bodies' masses and the mass transfer (finished collisions of workers that
+    /// record them; issue 30).
+    #[serde(default)]
+    pub masses: CellMasses,
+}
+
+/// A finished collision's masses (kg) and mass transfer (`CollisionResult`'s).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct CellMasses {
+    pub projectile_kg: Option<f64>,
+    pub target_kg: Option<f64>,
+    pub transfer: Option<f64>,
 }
 
 fn one() -> usize {
@@ -89,6 +101,7 @@ impl MapCell {
             dt_s: None,
             level: 0,
             span: 1,
+            masses: CellMasses::default(),
         }
     }
 }
@@ -148,6 +161,9 @@ pub struct CellMoments {
     pub gamma: Option<Moments>,
     pub gamma2: Option<Moments>,
     pub restitution: Option<Moments>,
+    /// The mass transfer over the finished orientations that record it (issue 30).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mass_transfer: Option<Moments>,
 }
 
 /// `n` values: their mean and sample standard deviation (n − 1 in the denominator; 0
@@ -467,6 +483,7 @@ fn average(phi_index: usize, v_index: usize, b_index: usize, g: &[&MapCell]) -> 
         gamma: Moments::of(&values(|c| c.gamma)),
         gamma2: Moments::of(&values(|c| c.gamma2)),
         restitution: Moments::of(&values(|c| c.restitution)),
+        mass_transfer: Moments::of(&values(|c| c.masses.transfer)),
     };
     let first = g.first();
     AverageCell {

@@ -5,18 +5,56 @@
 //! `GET /api/v1/sweeps/{id}/model.json`, written by `bouncemap export-model`; the format
 //! is documented in docs/model.md and versioned (`MODEL_VERSION`).
 
-use crate::map::{Boundary, CellMoments, Map, Share};
-use crate::vocab::Outcome;
+use crate::map::{Boundary, CellMoments, Map, Moments, Share};
+use crate::vocab::{Outcome, Units};
 use crate::Recipe;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
 /// The `format` field of every model file.
 pub const MODEL_FORMAT: &str = "bouncemap-collision-model";
-/// This build writes and reads version 2 (version 2: outcomes over the decided
+/// This build writes and reads version 3 (version 2: outcomes over the decided
 /// orientations only, with the undecided and inaccurate ones, the largest energy error
-/// and the time steps per cell beside them).
-pub const MODEL_VERSION: u32 = 2;
+/// and the time steps per cell beside them; version 3: a unit system (`units`, SI or
+/// cgs) with unit-free names for the quantities it scales (`velocities`, `velocity`),
+/// the bodies' masses, the mass transfer and the fragment mass distribution per cell).
+pub const MODEL_VERSION: u32 = 3;
+
+/// The fragment mass grid of `FragmentDistribution`: a fragment's mass over the
+/// collision's total mass, 10⁻⁶ to 1 in half decades.
+pub fn fragment_mass_grid() -> Vec<f64> {
+    (0..=12).map(|k| 10f64.powf(-6.0 + 0.5 * k as f64)).collect()
+}
+
+/// The units of a model's quantities: SI as recorded, or cgs on request.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct ModelUnits {
+    pub system: Units,
+    /// The unit of `velocities`, `velocity` and the thresholds' v: `m/s` or `cm/s`.
+    pub velocity: String,
+    /// The unit of every mass: `kg` or `g`.
+    pub mass: String,
+    /// Times (`dt_s`) are in seconds in both; `material` and `provenance` are the runs'
+    /// own records, in SI always.
+    pub time: String,
+}
+
+impl ModelUnits {
+    pub fn of(system: Units) -> ModelUnits {
+        let (velocity, mass) = match system {
+            Units::Si => ("m/s", "kg"),
+            Units::Cgs => ("cm/s", "g"),
+        };
+        ModelUnits { system, velocity: velocity.into(), mass: mass.into(), time: "s".into() }
+    }
+    /// The factors from SI to this system: (velocity, mass).
+    fn from_si(system: Units) -> (f64, f64) {
+        match system {
+            Units::Si => (1.0, 1.0),
+            Units::Cgs => (100.0, 1000.0),
+        }
+    }
+}
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct CollisionModel {
@@ -30,8 +68,11 @@ pub struct CollisionModel {
     /// (R = √(5/3) R_g). docs/aggregates.md.
     pub filling_factor_definition: String,
     pub filling_factors: Vec<f64>,
-    pub velocities_m_s: Vec<f64>,
+    /// The impact velocities, in `units.velocity`.
+    pub velocities: Vec<f64>,
     pub impact_parameters: Vec<f64>,
+    /// The unit system of velocities and masses (SI unless exported `--units cgs`).
+    pub units: ModelUnits,
     /// Collisions per (φ, v, b): orientations (seeded random rotations, or one aligned)
     /// times the sweep's sample pairs.
     pub orientations: u32,
@@ -55,7 +96,8 @@ pub struct ModelCell {
     pub v_index: usize,
     pub b_index: usize,
     pub filling_factor: f64,
-    pub velocity_m_s: f64,
+    /// In `units.velocity`.
+    pub velocity: f64,
     pub impact_parameter: f64,
     /// Decided orientations (sticking, bouncing or fragmentation): the probabilities'
     /// denominator.
@@ -74,6 +116,74 @@ pub struct ModelCell {
     /// smallest and largest time step they ran at.
     pub max_energy_error_rel: Option<f64>,
     pub dt_s: Option<[f64; 2]>,
+    /// The bodies' masses over the finished orientations, in `units.mass` (results of
+    /// workers that record them).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub masses: Option<BodyMasses>,
+    /// Where the mass goes: the fragment mass distribution over the finished
+    /// orientations (the mass transfer is in `moments`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fragments: Option<FragmentDistribution>,
+}
+
+/// The projectile's and the target's mass: mean and spread over a cell's orientations
+/// (sample pairs and random orientations differ in their monomer counts).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct BodyMasses {
+    pub projectile: Moments,
+    pub target: Moments,
+}
+
+/// The fragment masses of a cell's finished collisions (issue 30).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct FragmentDistribution {
+    /// The grid (`fragment_mass_grid`): a fragment's mass over its collision's total.
+    pub mass_over_total: Vec<f64>,
+    /// At each grid point x, the share of the collision's mass in fragments of at most
+    /// x × its total mass (the cumulative mass fraction; 1 at x = 1): its mean and
+    /// spread over the collisions.
+    pub cumulative_mass_fraction: Vec<Moments>,
+    /// The largest remnant's mass (in `units.mass`) and the number of fragments.
+    pub largest_mass: Moments,
+    pub count: Moments,
+}
+
+impl FragmentDistribution {
+    /// The distribution over collisions, each given as its fragments' (mass, how many)
+    /// runs (`CollisionResult::fragment_masses_kg`); None for none.
+    pub fn of(collisions: &[&[(f64, u64)]]) -> Option<FragmentDistribution> {
+        let collisions: Vec<&[(f64, u64)]> = collisions.iter().copied().filter(|f| !f.is_empty()).collect();
+        if collisions.is_empty() {
+            return None;
+        }
+        let grid = fragment_mass_grid();
+        let cumulative = grid
+            .iter()
+            .map(|x| {
+                let shares: Vec<f64> = collisions
+                    .iter()
+                    .map(|f| {
+                        let total: f64 = f.iter().map(|(m, k)| m * *k as f64).sum();
+                        // A relative slack: the grid's 1 must hold the largest piece.
+                        let below: f64 = f
+                            .iter()
+                            .filter(|(m, _)| *m <= x * total * (1.0 + 1e-12))
+                            .fold(0.0, |s, (m, k)| s + m * *k as f64);
+                        below / total
+                    })
+                    .collect();
+                Moments::of(&shares).expect("one collision at least")
+            })
+            .collect();
+        let largest: Vec<f64> = collisions.iter().map(|f| f.iter().map(|(m, _)| *m).fold(0.0, f64::max)).collect();
+        let count: Vec<f64> = collisions.iter().map(|f| f.iter().map(|(_, k)| *k as f64).sum()).collect();
+        Some(FragmentDistribution {
+            mass_over_total: grid,
+            cumulative_mass_fraction: cumulative,
+            largest_mass: Moments::of(&largest)?,
+            count: Moments::of(&count)?,
+        })
+    }
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
@@ -97,25 +207,35 @@ pub enum ModelError {
 }
 
 impl CollisionModel {
-    /// The model of a sweep's map.
+    /// The model of a sweep's map, in SI; `fragments` holds the finished collisions'
+    /// fragment masses by job id (`CollisionResult::fragment_masses_kg`).
     pub fn new(
         map: &Map,
         name: &str,
         samples: Vec<ModelSample>,
         material: serde_json::Value,
         provenance: Vec<serde_json::Value>,
+        fragments: &BTreeMap<i64, Vec<(f64, u64)>>,
     ) -> CollisionModel {
         let all = Outcome::DECIDED;
+        let mut groups: BTreeMap<(u32, usize, usize, usize), Vec<&crate::map::MapCell>> = BTreeMap::new();
+        for c in map.cells.iter().filter(|c| c.state == crate::JobState::Succeeded) {
+            groups.entry((c.level, c.phi_index, c.v_index, c.b_index)).or_default().push(c);
+        }
         let cells = map
             .average
             .iter()
             .map(|a| (a, a.outcomes.values().map(|s| s.count).sum::<usize>()))
-            .map(|(a, decided)| ModelCell {
+            .map(|(a, decided)| {
+                let done = groups.get(&(a.level, a.phi_index, a.v_index, a.b_index)).map(Vec::as_slice).unwrap_or(&[]);
+                (a, decided, done)
+            })
+            .map(|(a, decided, done)| ModelCell {
                 phi_index: a.phi_index,
                 v_index: a.v_index,
                 b_index: a.b_index,
                 filling_factor: map.filling_factors.get(a.phi_index).copied().unwrap_or(f64::NAN),
-                velocity_m_s: map.velocities_m_s.get(a.v_index).copied().unwrap_or(f64::NAN),
+                velocity: map.velocities_m_s.get(a.v_index).copied().unwrap_or(f64::NAN),
                 impact_parameter: map.impact_parameters.get(a.b_index).copied().unwrap_or(f64::NAN),
                 n: decided,
                 undecided: a.undecided,
@@ -129,6 +249,17 @@ impl CollisionModel {
                 moments: a.moments.clone(),
                 max_energy_error_rel: a.max_energy_error_rel,
                 dt_s: a.dt_s,
+                masses: {
+                    let of = |f: fn(&crate::map::CellMasses) -> Option<f64>| {
+                        Moments::of(&done.iter().filter_map(|c| f(&c.masses)).collect::<Vec<f64>>())
+                    };
+                    of(|m| m.projectile_kg)
+                        .zip(of(|m| m.target_kg))
+                        .map(|(projectile, target)| BodyMasses { projectile, target })
+                },
+                fragments: FragmentDistribution::of(
+                    &done.iter().filter_map(|c| fragments.get(&c.job_id)).map(Vec::as_slice).collect::<Vec<_>>(),
+                ),
             })
             .collect();
         CollisionModel {
@@ -138,8 +269,9 @@ impl CollisionModel {
             name: name.into(),
             filling_factor_definition: map.filling_factor_definition.name().into(),
             filling_factors: map.filling_factors.clone(),
-            velocities_m_s: map.velocities_m_s.clone(),
+            velocities: map.velocities_m_s.clone(),
             impact_parameters: map.impact_parameters.clone(),
+            units: ModelUnits::of(Units::Si),
             orientations: map.orientations,
             cells,
             thresholds: map.boundaries.clone(),
@@ -147,6 +279,36 @@ impl CollisionModel {
             material,
             provenance,
         }
+    }
+
+    /// The same model in another unit system (velocities and masses scaled; φ, the
+    /// probabilities, γ, γ₂, the mass transfer and times unchanged).
+    pub fn in_units(mut self, system: Units) -> CollisionModel {
+        let (v_was, m_was) = ModelUnits::from_si(self.units.system);
+        let (v_now, m_now) = ModelUnits::from_si(system);
+        let (fv, fm) = (v_now / v_was, m_now / m_was);
+        let scale = |m: &mut Moments, f: f64| {
+            m.mean *= f;
+            m.sd *= f;
+        };
+        self.velocities.iter_mut().for_each(|v| *v *= fv);
+        for c in &mut self.cells {
+            c.velocity *= fv;
+            if let Some(b) = &mut c.masses {
+                scale(&mut b.projectile, fm);
+                scale(&mut b.target, fm);
+            }
+            if let Some(f) = &mut c.fragments {
+                scale(&mut f.largest_mass, fm);
+            }
+        }
+        for b in &mut self.thresholds {
+            b.v_low *= fv;
+            b.v_high *= fv;
+            b.v_star *= fv;
+        }
+        self.units = ModelUnits::of(system);
+        self
     }
 
     /// Read a model file, checking its format and version.
@@ -176,7 +338,11 @@ impl CollisionModel {
         v: f64,
         outside: crate::Outside,
     ) -> Result<Option<f64>, OutsideGrid> {
-        for (axis, value, grid) in [("φ", phi, &self.filling_factors), ("v (m/s)", v, &self.velocities_m_s)] {
+        let v_axis = match self.units.system {
+            Units::Si => "v (m/s)",
+            Units::Cgs => "v (cm/s)",
+        };
+        for (axis, value, grid) in [("φ", phi, &self.filling_factors), (v_axis, v, &self.velocities)] {
             let (lo, hi) = grid.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), x| (l.min(*x), h.max(*x)));
             let slack = 1e-12 * hi.abs().max(lo.abs());
             if value >= lo - slack && value <= hi + slack {
@@ -193,7 +359,7 @@ impl CollisionModel {
 
     fn interpolate(&self, outcome: Outcome, b: usize, phi: f64, v: f64) -> Option<f64> {
         let (i0, i1, s) = bracket(&self.filling_factors, phi)?;
-        let logs: Vec<f64> = self.velocities_m_s.iter().map(|v| v.ln()).collect();
+        let logs: Vec<f64> = self.velocities.iter().map(|v| v.ln()).collect();
         let (j0, j1, t) = bracket(&logs, v.ln())?;
         let p = |i: usize, j: usize| -> Option<f64> {
             let c = self.cells.iter().find(|c| c.phi_index == i && c.v_index == j && c.b_index == b)?;
@@ -222,8 +388,10 @@ pub struct OutsideGrid {
 fn hint(axis: &str, value: f64, lo: f64, hi: f64) -> &'static str {
     if axis == "φ" && value > 1.0 && value <= 100.0 {
         " (φ is a fraction of 1: was it given in per cent?)"
-    } else if axis.starts_with('v') && value / 100.0 >= lo && value / 100.0 <= hi {
+    } else if axis == "v (m/s)" && value / 100.0 >= lo && value / 100.0 <= hi {
         " (v is in m/s: was it given in cm/s?)"
+    } else if axis == "v (cm/s)" && value * 100.0 >= lo && value * 100.0 <= hi {
+        " (v is in cm/s: was it given in m/s?)"
     } else {
         ""
     }
@@ -270,7 +438,7 @@ mod tests {
             cell(1, 1, 3, Inaccurate),
         ];
         let map = Map::new(3, (vec![0.3, 0.5], vec![0.1, 10.0], vec![0.0]), 2, cells);
-        CollisionModel::new(&map, "t", vec![], serde_json::json!({"name": "silicate"}), vec![])
+        CollisionModel::new(&map, "t", vec![], serde_json::json!({"name": "silicate"}), vec![], &BTreeMap::new())
     }
 
     /// Corners give their cell's p; the middle (φ halfway, v the geometric mean) the
@@ -312,7 +480,54 @@ mod tests {
         assert_eq!(CollisionModel::from_json(&text).unwrap(), m);
         let other = text.replace(MODEL_FORMAT, "something-else");
         assert!(matches!(CollisionModel::from_json(&other), Err(ModelError::Format(_))));
-        let older = text.replace("\"version\":2", "\"version\":1");
-        assert_eq!(CollisionModel::from_json(&older), Err(ModelError::Version(1)));
+        let older = text.replace("\"version\":3", "\"version\":2");
+        assert_eq!(CollisionModel::from_json(&older), Err(ModelError::Version(2)));
+    }
+
+    /// Issue 30: a cell's masses, mass transfer and fragment mass distribution over its
+    /// finished collisions; cgs scales velocities and masses only, and queries take the
+    /// model's own velocity unit.
+    #[test]
+    fn masses_fragments_and_units() {
+        use crate::map::{CellMasses, MapCell};
+        let mut a = MapCell::finished(1, (0, 0, 0), 1.0, 0.0, Outcome::Sticking);
+        a.masses = CellMasses { projectile_kg: Some(1e-15), target_kg: Some(3e-15), transfer: Some(1.0) };
+        let mut b = MapCell::finished(2, (0, 0, 1), 0.5, 0.25, Outcome::Fragmentation);
+        b.masses = CellMasses { projectile_kg: Some(1e-15), target_kg: Some(1e-15), transfer: Some(0.5) };
+        let other = MapCell::finished(3, (0, 1, 0), 1.0, 0.0, Outcome::Sticking);
+        let map = Map::new(1, (vec![0.3], vec![0.1, 1.0], vec![0.0]), 2, vec![a, b, other]);
+        // Job 1: one piece of 4e-15 kg; job 2: 1e-15 kg, 0.5e-15, and 50 of 1e-17.
+        let fragments = BTreeMap::from([(1, vec![(4e-15, 1)]), (2, vec![(1e-15, 1), (5e-16, 1), (1e-17, 50)])]);
+        let m = CollisionModel::new(&map, "t", vec![], serde_json::json!({}), vec![], &fragments);
+        let c = &m.cells[0];
+        let masses = c.masses.as_ref().unwrap();
+        assert_eq!((masses.projectile.mean, masses.target.mean), (1e-15, 2e-15));
+        assert_eq!(c.moments.mass_transfer.unwrap().mean, 0.75);
+        let f = c.fragments.as_ref().unwrap();
+        assert_eq!(f.mass_over_total.len(), f.cumulative_mass_fraction.len());
+        let at = |x: f64| {
+            f.cumulative_mass_fraction[f.mass_over_total.iter().position(|g| (g / x - 1.0).abs() < 1e-9).unwrap()]
+        };
+        // Job 2's total is 2e-15 kg: its 50 small pieces (0.25 of it) are at 0.005 × the
+        // total, the 0.5e-15 piece at 0.25, the largest at 0.5. Job 1 has one piece.
+        assert_eq!((at(1e-3).mean, at(1e-2).mean), (0.0, 0.125));
+        assert!((at(10f64.powf(-0.5)).mean - 0.25).abs() < 1e-12, "0.5 × (0.25 + 0.25)");
+        assert_eq!(at(1.0).mean, 1.0);
+        assert!((f.largest_mass.mean / 2.5e-15 - 1.0).abs() < 1e-12 && f.count.mean == 26.5, "{f:?}");
+        assert!(m.cells[1].fragments.is_none() && m.cells[1].masses.is_none(), "not recorded: absent");
+        // cgs: cm/s and g; the same probabilities at the same physical speed.
+        let cgs = m.clone().in_units(Units::Cgs);
+        assert_eq!((cgs.units.velocity.as_str(), cgs.units.mass.as_str()), ("cm/s", "g"));
+        assert_eq!(cgs.velocities, vec![10.0, 100.0]);
+        assert_eq!(cgs.cells[0].masses.as_ref().unwrap().target.mean, 2e-12);
+        assert!((cgs.cells[0].fragments.as_ref().unwrap().largest_mass.mean / 2.5e-12 - 1.0).abs() < 1e-12);
+        let p = |m: &CollisionModel, v| m.probability(Outcome::Sticking, 0, 0.3, v, Default::default());
+        assert_eq!(p(&cgs, 30.0), p(&m, 0.3));
+        let slip = p(&cgs, 0.3).unwrap_err();
+        assert!(slip.to_string().contains("v (cm/s) = 0.3") && slip.to_string().contains("given in m/s"), "{slip}");
+        let back = cgs.clone().in_units(Units::Si);
+        assert_eq!((&back.velocities, &back.units), (&m.velocities, &m.units), "and back");
+        let text = serde_json::to_string(&cgs).unwrap();
+        assert_eq!(CollisionModel::from_json(&text).unwrap(), cgs);
     }
 }

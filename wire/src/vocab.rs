@@ -317,6 +317,17 @@ names! {
 }
 
 names! {
+    /// The unit system of a collision model file (issue 30): SI (m/s, kg, m) as the runs
+    /// record them, or cgs (cm/s, g, cm) as DustPy and mcdust use.
+    #[derive(Default)]
+    Units, "si or cgs" {
+        #[default]
+        Si = "si",
+        Cgs = "cgs",
+    }
+}
+
+names! {
     /// What runs a job: the CPU reference or a GPU.
     Backend, "one of cpu, gpu" {
         Cpu = "cpu",

@@ -106,12 +106,18 @@ impl Prepared {
         4.0 * self.radii_sum_m / self.velocity_m_s + 2e-6
     }
 
+    /// One monomer's mass (kg) in the scene's own material; NaN if the material is
+    /// invalid (the run refuses it).
+    pub fn monomer_mass_kg(&self) -> f64 {
+        let Ok(material) = self.scene.material.resolve() else { return f64::NAN };
+        crate::material::Derived::new(&material, self.scene.twist_modulus).mass
+    }
+
     /// The kinetic energy of the two bodies at the start, ½ m Σ|v|², with the monomer
     /// mass of the scene's own material (not the built-in silicate's: another material
     /// has another mass). NaN if the scene's material is invalid (the run refuses it).
     pub fn impact_energy_j(&self) -> f64 {
-        let Ok(material) = self.scene.material.resolve() else { return f64::NAN };
-        let m = crate::material::Derived::new(&material, self.scene.twist_modulus).mass;
+        let m = self.monomer_mass_kg();
         // The centre-of-mass velocities of `prepare`, in the same arithmetic.
         let (na, nb) = (self.projectile_monomers, self.scene.particles.positions_m.len() - self.projectile_monomers);
         let v = self.velocity_m_s;
@@ -258,13 +264,48 @@ pub struct Analysis {
     /// separate (the second holds more than the bouncing γ₂); absent otherwise.
     pub restitution: Option<f64>,
     pub coordination_number: f64,
+    /// Every fragment's size, largest first, as (monomers, how many fragments of that
+    /// size) runs: the fragment mass distribution (issue 30) in monomer masses.
+    pub fragment_sizes: Vec<(usize, usize)>,
+    /// The mass transfer: the share of the projectile's monomers (the first `split` of
+    /// the state) that ends in the fragment holding most of the target's. 1 where the
+    /// two stick, 0 where they bounce cleanly apart; absent where the split is unknown.
+    pub mass_transfer: Option<f64>,
 }
 
-/// Fragments, γ, γ₂ and the outcome of a state (§10).
-pub fn analyse(pos: &[V3], vel: &[V3], contacts: &[(usize, usize)], impact_speed: f64, t: &Thresholds) -> Analysis {
+/// Fragments, γ, γ₂ and the outcome of a state (§10); with `split` (the projectile's
+/// monomers come first, `Prepared::projectile_monomers`) also the mass transfer.
+pub fn analyse(
+    pos: &[V3],
+    vel: &[V3],
+    contacts: &[(usize, usize)],
+    impact_speed: f64,
+    t: &Thresholds,
+    split: Option<usize>,
+) -> Analysis {
     let n = pos.len();
     let set = FragmentSet::of(pos, vel, contacts);
     let count = set.count;
+    let mass_transfer = split.filter(|s| *s > 0 && *s <= n).map(|split| {
+        let mut from_projectile = vec![0usize; count];
+        for &f in &set.label[..split] {
+            from_projectile[f] += 1;
+        }
+        // The target's main piece: most target monomers; a tie goes to the larger piece.
+        let main = (0..count)
+            .max_by_key(|&f| (set.monomers[f] - from_projectile[f], set.monomers[f], std::cmp::Reverse(f)))
+            .expect("a state has a fragment");
+        from_projectile[main] as f64 / split as f64
+    });
+    let mut sizes = set.monomers.clone();
+    sizes.sort_unstable_by(|a, b| b.cmp(a));
+    let mut fragment_sizes: Vec<(usize, usize)> = Vec::new();
+    for m in sizes {
+        match fragment_sizes.last_mut() {
+            Some((size, k)) if *size == m => *k += 1,
+            _ => fragment_sizes.push((m, 1)),
+        }
+    }
     let mut frags: Vec<Fragment> = (0..count)
         .map(|f| Fragment {
             monomers: set.monomers[f],
@@ -296,6 +337,8 @@ pub fn analyse(pos: &[V3], vel: &[V3], contacts: &[(usize, usize)], impact_speed
         restitution,
         coordination_number: 2.0 * contacts.len() as f64 / n as f64,
         fragments: frags.into_iter().take(10).collect(),
+        fragment_sizes,
+        mass_transfer,
     }
 }
 

@@ -141,6 +141,12 @@ pub struct Report {
     pub touched_at_s: Option<f64>,
     pub steps: u64,
     pub monomers: usize,
+    /// The two bodies' masses, the mass transfer (`Analysis::mass_transfer`) and every
+    /// fragment's mass as (kg, how many) runs, largest first (issue 30).
+    pub projectile_mass_kg: f64,
+    pub target_mass_kg: f64,
+    pub mass_transfer: Option<f64>,
+    pub fragment_masses_kg: Vec<(f64, u64)>,
     pub impact_energy_j: f64,
     /// The ledger's conservation error (`ledger::energy_error_rel`).
     pub energy_error_rel: f64,
@@ -172,6 +178,7 @@ impl Report {
         let state = serde_json::to_string(&(&s.particles, &s.initial_contacts, &s.contact_layout, s.start_time_s))
             .expect("a state serialises");
         let a = &run.analysis;
+        let m = prep.monomer_mass_kg();
         Ok(Report {
             gamma: a.gamma,
             gamma2: a.gamma2,
@@ -191,6 +198,10 @@ impl Report {
             touched_at_s: run.touched_at_s,
             steps: run.steps,
             monomers: prep.scene.particles.positions_m.len(),
+            projectile_mass_kg: m * prep.projectile_monomers as f64,
+            target_mass_kg: m * (prep.scene.particles.positions_m.len() - prep.projectile_monomers) as f64,
+            mass_transfer: a.mass_transfer,
+            fragment_masses_kg: a.fragment_sizes.iter().map(|&(size, k)| (m * size as f64, k as u64)).collect(),
             impact_energy_j: prep.impact_energy_j(),
             energy_error_rel,
             final_state_sha256: sha256_hex(state.as_bytes()),
@@ -221,6 +232,10 @@ impl From<&Report> for wire::CollisionResult {
             simulated_time_s: r.simulated_time_s,
             wall_time_s: 0.0,
             monomers: r.monomers as u64,
+            projectile_mass_kg: Some(r.projectile_mass_kg),
+            target_mass_kg: Some(r.target_mass_kg),
+            mass_transfer: r.mass_transfer,
+            fragment_masses_kg: r.fragment_masses_kg.clone(),
             impact_energy_j: r.impact_energy_j,
             energy_error_rel: r.energy_error_rel,
             resumed_from_step: None,

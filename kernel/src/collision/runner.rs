@@ -331,7 +331,14 @@ impl<'a> CollisionRunner<'a> {
             self.ledger.push(self.sim.ledger_row()?);
         }
         let snap = self.sim.snapshot()?;
-        let analysis = analyse(&snap.pos, &snap.vel, &snap.pairs, self.prep.velocity_m_s, &self.thresholds);
+        let analysis = analyse(
+            &snap.pos,
+            &snap.vel,
+            &snap.pairs,
+            self.prep.velocity_m_s,
+            &self.thresholds,
+            Some(self.prep.projectile_monomers),
+        );
         let frames = std::mem::take(&mut self.frames).finish(
             self.step,
             self.step as f64 * self.sim.dt(),

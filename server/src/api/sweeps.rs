@@ -159,7 +159,7 @@ pub(super) async fn boundaries_csv(State(st): State<AppState>, _: Read, Path(id)
     get,
     path = "/api/v1/sweeps/{id}/model.json",
     summary = "The sweep as a collision model for coagulation codes (docs/model.md): outcome probabilities with Wilson intervals per cell, thresholds per φ with brackets, γ/γ₂/restitution moments, material, recipes, provenance",
-    params(("id" = i64, Path, description = "the id")),
+    params(("id" = i64, Path, description = "the id"), ModelQuery),
     responses((status = 200, description = "OK", body = wire::model::CollisionModel)),
     security(("bearer" = [])),
     extensions(("x-scope" = json!("read")))
@@ -168,11 +168,22 @@ pub(super) async fn model_json(
     State(st): State<AppState>,
     _: Read,
     Path(id): Path<i64>,
+    Query(q): Query<ModelQuery>,
 ) -> ApiResult<Json<wire::model::CollisionModel>> {
     let cells = db::sweep_cells(&st, id, false).await?.ok_or_else(|| no_sweep(id))?;
     let (name, grid, rows) = &*cells;
-    let (spec, material, provenance) = db::sweep_model_inputs(&st.read, id).await?.ok_or_else(|| no_sweep(id))?;
-    Ok(Json(map::model_of(&map::map_of(id, grid, rows), name, &spec, material, provenance)))
+    let inputs = db::sweep_model_inputs(&st.read, id).await?.ok_or_else(|| no_sweep(id))?;
+    let model = map::model_of(&map::map_of(id, grid, rows), name, inputs);
+    Ok(Json(model.in_units(q.units.unwrap_or_default())))
+}
+
+#[derive(Deserialize, utoipa::IntoParams)]
+#[into_params(parameter_in = Query)]
+pub(super) struct ModelQuery {
+    /// `si` (the default: m/s, kg) or `cgs` (cm/s, g).
+    #[serde(default)]
+    #[param(value_type = Option<String>)]
+    units: Option<wire::Units>,
 }
 
 #[derive(Deserialize, utoipa::IntoParams)]

@@ -198,6 +198,8 @@ pub struct CellRow {
     pub level: i64,
     pub filling_factor: Option<f64>,
     pub velocity_m_s: Option<f64>,
+    /// The result's masses and mass transfer (finished collisions that record them).
+    pub masses: wire::map::CellMasses,
     /// The CSV's fields of the result (with `csv`), in `map::csv_result_fields` order.
     pub csv: Vec<Option<String>>,
 }
@@ -228,7 +230,10 @@ async fn read_sweep_cells(pool: &SqlitePool, id: i64, csv: bool) -> Result<Optio
                 json_extract(spec, '$.projectile.recipe.filling_factor'), json_extract(spec, '$.velocity_m_s'),
                 CASE WHEN state = 'succeeded' THEN json_extract(result, '$.energy_error_rel') END,
                 CASE WHEN state = 'succeeded'
-                     THEN COALESCE(json_extract(result, '$.dt_s'), json_extract(result, '$.provenance.dt_s')) END{extra}
+                     THEN COALESCE(json_extract(result, '$.dt_s'), json_extract(result, '$.provenance.dt_s')) END,
+                CASE WHEN state = 'succeeded' THEN json_extract(result, '$.projectile_mass_kg') END,
+                CASE WHEN state = 'succeeded' THEN json_extract(result, '$.target_mass_kg') END,
+                CASE WHEN state = 'succeeded' THEN json_extract(result, '$.mass_transfer') END{extra}
          FROM jobs WHERE sweep_id = ? AND kind = 'collision' ORDER BY level, phi_index, v_index, b_index, orientation_index"
     );
     let rows = sqlx::query(&sql)
@@ -252,19 +257,27 @@ async fn read_sweep_cells(pool: &SqlitePool, id: i64, csv: bool) -> Result<Optio
             velocity_m_s: r.get(12),
             energy_error_rel: r.get(13),
             dt_s: r.get(14),
-            csv: if csv { (0..fields.len()).map(|k| r.get::<Option<String>, _>(15 + k)).collect() } else { Vec::new() },
+            masses: wire::map::CellMasses { projectile_kg: r.get(15), target_kg: r.get(16), transfer: r.get(17) },
+            csv: if csv { (0..fields.len()).map(|k| r.get::<Option<String>, _>(18 + k)).collect() } else { Vec::new() },
         })
         .collect();
     Ok(Some((name, serde_json::from_str(&grid).unwrap_or(Value::Null), rows)))
 }
 
-/// What a sweep's collision model needs besides its map: the submitted spec (JSON), the
-/// material of its first finished collision, and each distinct code version, commit,
-/// backend, precision, adapter and dt among its results.
-pub async fn sweep_model_inputs(
-    pool: &SqlitePool,
-    id: i64,
-) -> Result<Option<(String, Value, Vec<Value>)>, sqlx::Error> {
+/// What a sweep's collision model needs besides its map.
+pub struct ModelInputs {
+    /// The submitted spec (JSON).
+    pub spec: String,
+    /// The material of its first finished collision.
+    pub material: Value,
+    /// Each distinct code version, commit, backend, precision, adapter and dt among its
+    /// results.
+    pub provenance: Vec<Value>,
+    /// The finished collisions' fragment masses (kg, count) by job id, where recorded.
+    pub fragments: std::collections::BTreeMap<i64, Vec<(f64, u64)>>,
+}
+
+pub async fn sweep_model_inputs(pool: &SqlitePool, id: i64) -> Result<Option<ModelInputs>, sqlx::Error> {
     let spec: Option<String> =
         sqlx::query_scalar("SELECT spec FROM sweeps WHERE id = ?").bind(id).fetch_optional(pool).await?;
     let Some(spec) = spec else { return Ok(None) };
@@ -291,7 +304,17 @@ pub async fn sweep_model_inputs(
     .await?;
     let parse = |t: Option<String>| t.and_then(|t| serde_json::from_str::<Value>(&t).ok()).unwrap_or(Value::Null);
     let provenance = rows.into_iter().map(|(t,)| parse(t)).collect();
-    Ok(Some((spec, parse(material), provenance)))
+    let rows: Vec<(i64, String)> = sqlx::query_as(
+        "SELECT id, result -> '$.fragment_masses_kg' FROM jobs
+         WHERE sweep_id = ? AND kind = 'collision' AND state = 'succeeded'
+           AND json_type(result, '$.fragment_masses_kg') = 'array'",
+    )
+    .bind(id)
+    .fetch_all(pool)
+    .await?;
+    // A list that does not parse (a result no worker of this build wrote) is left out.
+    let fragments = rows.into_iter().filter_map(|(job, t)| Some((job, serde_json::from_str(&t).ok()?))).collect();
+    Ok(Some(ModelInputs { spec, material: parse(material), provenance, fragments }))
 }
 
 /// Per φ column of a sweep, the mean φ of its collisions' aggregates (projectile and
