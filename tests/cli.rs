@@ -834,3 +834,148 @@ fn the_python_model_reader_names_queries_outside_the_grid_and_unknown_outcomes()
     assert!(!ok && err.contains("'stick'") && err.contains("bouncing, fragmentation, sticking"), "{err}");
     assert!(!err.contains("Traceback"), "{err}");
 }
+
+/// A model file for the DustPy example: the reader test's 2 × 2 grid, with the 10 µm
+/// aggregates its sweep ran, in `units`.
+fn dustpy_model(units: wire::Units) -> (wire::model::CollisionModel, PathBuf) {
+    use wire::map::{Map, MapCell};
+    let cells = vec![
+        MapCell::finished(1, (0, 0, 0), 1.0, 0.0, wire::Outcome::Sticking),
+        MapCell::finished(2, (0, 1, 0), 0.3, 0.1, wire::Outcome::Fragmentation),
+        MapCell::finished(3, (1, 0, 0), 0.5, 0.45, wire::Outcome::Bouncing),
+        MapCell::finished(4, (1, 1, 0), 1.0, 0.0, wire::Outcome::Sticking),
+    ];
+    let map = Map::new(1, (vec![0.25, 0.5], vec![0.1, 10.0], vec![0.0]), 1, cells);
+    let recipe = |seed| wire::Recipe {
+        seed,
+        ..serde_json::from_value(
+            serde_json::json!({"method": "cpe", "diameter_um": 10.0, "filling_factor": 0.25, "seed": 0}),
+        )
+        .unwrap()
+    };
+    let samples = vec![wire::model::ModelSample { phi_index: 0, pair: 0, projectile: recipe(1), target: recipe(2) }];
+    let model =
+        wire::model::CollisionModel::new(&map, "t", samples, serde_json::json!({}), vec![], &Default::default())
+            .in_units(units);
+    let file = tmp(&format!("dustpy-model-{units}.json"));
+    std::fs::write(&file, serde_json::to_string(&model).unwrap()).unwrap();
+    (model, file)
+}
+
+/// Issue 30, item 4: the DustPy example's probabilities are the Rust evaluator's (from an
+/// SI and a cgs file alike, v in cm/s), its updaters fill DustPy's (Nr, Nm, Nm) fields
+/// with the first and last radius cell at 0, and nothing outside the model (φ, v, size)
+/// is answered silently. Needs numpy only (DustPy itself: the ignored test below).
+#[test]
+fn the_dustpy_example_sets_probabilities_from_the_model_and_names_what_lies_outside() {
+    let script = r#"
+import json, sys, types
+import numpy as np
+sys.path.insert(0, sys.argv[1])
+import bouncemap_dustpy as bm
+m = bm.Model.load(sys.argv[2])
+phi = np.array([0.3, 0.25, 0.5, 0.4]); v = np.array([100.0, 10.0, 1000.0, 316.0])
+s, f, inside = m.probabilities(5e-4, 5e-4, phi, v)
+out = {"stick": s.tolist(), "frag": f.tolist(), "inside": inside.tolist()}
+def refused(**kw):
+    args = dict(a1=5e-4, a2=5e-4, phi=0.3, v=100.0); args.update(kw)
+    policy = {k: args.pop(k) for k in ("outside", "size_outside") if k in args}
+    try:
+        r = m.probabilities(**args, **policy)
+        p = float(np.asarray(r[0]).flat[0])
+        return [None if np.isnan(p) else p, bool(np.asarray(r[2]).all())]
+    except bm.OutsideModel as e:
+        return str(e)
+out["size"] = refused(a2=1e-3)
+out["size_clamp"] = refused(a2=1e-3, size_outside="clamp")
+out["size_nan"] = refused(a2=1e-3, size_outside="nan")
+out["v"] = refused(v=5.0)
+out["phi"] = refused(phi=0.9)
+out["v_nan"] = refused(v=5.0, outside="nan")
+out["v_clamp"] = refused(v=5.0, outside="clamp")
+# The updaters on DustPy's field shapes: 4 radius cells, 3 mass bins, one size.
+ns = types.SimpleNamespace
+sim = ns(dust=ns(a=np.full((4, 3), 5e-4), fill=np.full((4, 3), 0.3),
+                 v=ns(rel=ns(tot=np.full((4, 3, 3), 100.0))),
+                 p=ns(stick=ns(updater=None), frag=ns(updater=None))))
+bm.install(sim, m)
+ps, pf = sim.dust.p.stick.updater(sim), sim.dust.p.frag.updater(sim)
+out["updater"] = [list(ps.shape), float(ps[0].max()), float(ps[-1].max()), float(ps[1, 0, 0]), float(pf[2, 1, 2])]
+print(json.dumps(out))
+"#;
+    for units in [wire::Units::Si, wire::Units::Cgs] {
+        let (model, file) = dustpy_model(units);
+        let model = model.in_units(wire::Units::Si);
+        let out = Command::new("/usr/bin/python3")
+            .args(["-c", script, concat!(env!("CARGO_MANIFEST_DIR"), "/examples/dustpy")])
+            .arg(&file)
+            .output()
+            .expect("/usr/bin/python3: run scripts/install-test-deps.sh (python3-pandas brings numpy)");
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let got: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        let rust = |o, phi: f64, v_cm_s: f64| {
+            model.probability(o, 0, phi, v_cm_s / 100.0, wire::Outside::Error).unwrap().unwrap()
+        };
+        for (k, (phi, v)) in [(0.3, 100.0), (0.25, 10.0), (0.5, 1000.0), (0.4, 316.0)].into_iter().enumerate() {
+            let (s, f) = (got["stick"][k].as_f64().unwrap(), got["frag"][k].as_f64().unwrap());
+            assert!(
+                (s - rust(wire::Outcome::Sticking, phi, v)).abs() < 1e-12,
+                "{units}: P(stick | {phi}, {v} cm/s) {s}"
+            );
+            assert!((f - rust(wire::Outcome::Fragmentation, phi, v)).abs() < 1e-12, "{units}: P(frag) {f}");
+        }
+        assert_eq!(got["inside"], serde_json::json!([true, true, true, true]));
+        let text = |k: &str| got[k].as_str().unwrap_or_else(|| panic!("{k}: {}", got[k])).to_string();
+        assert!(text("size").contains("outside the model's [0.0005, 0.0005] cm"), "{}", text("size"));
+        assert!(text("v").contains("v: 1 of 1 pairs lie outside the computed grid [10, 1000] cm/s"), "{}", text("v"));
+        assert!(text("phi").contains("phi: 1 of 1 pairs") && text("phi").contains("[0.25, 0.5]"), "{}", text("phi"));
+        let p_edge = rust(wire::Outcome::Sticking, 0.3, 100.0);
+        let near = |x: &serde_json::Value, want: f64| x.as_f64().is_some_and(|x| (x - want).abs() < 1e-12);
+        assert!(
+            near(&got["size_clamp"][0], p_edge) && got["size_clamp"][1] == false,
+            "the model's own size, marked outside"
+        );
+        assert!(got["size_nan"][0].is_null(), "NaN (JSON null): {}", got["size_nan"]);
+        assert!(got["v_nan"][0].is_null(), "NaN (JSON null): {}", got["v_nan"]);
+        assert!(near(&got["v_clamp"][0], rust(wire::Outcome::Sticking, 0.3, 10.0)), "{}", got["v_clamp"]);
+        let u = &got["updater"];
+        assert_eq!(u[0], serde_json::json!([4, 3, 3]));
+        assert_eq!((u[1].as_f64(), u[2].as_f64()), (Some(0.0), Some(0.0)), "the boundary cells collide not");
+        assert!(near(&u[3], p_edge) && near(&u[4], rust(wire::Outcome::Fragmentation, 0.3, 100.0)), "{u}");
+    }
+}
+
+/// Issue 30, item 4, with DustPy itself: the example integrates a small disk for a year
+/// with the model's probabilities (sizes and v clamped: a one-size model), the dust
+/// stays finite and its probabilities are the model's. DustPy builds from source with
+/// gfortran: `scripts/slow-validations.sh dustpy` makes its virtual environment.
+#[test]
+#[ignore = "needs DustPy (a virtual environment, minutes to build): scripts/slow-validations.sh dustpy"]
+fn dustpy_runs_with_a_bouncemap_model() {
+    let python = std::env::var("BOUNCEMAP_DUSTPY_PYTHON")
+        .unwrap_or_else(|_| concat!(env!("CARGO_MANIFEST_DIR"), "/target/dustpy-venv/bin/python").into());
+    let (model, file) = dustpy_model(wire::Units::Cgs);
+    let run = |args: &[&str]| {
+        Command::new(&python)
+            .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/examples/dustpy/bouncemap_dustpy.py"))
+            .arg(&file)
+            .args(args)
+            .output()
+            .unwrap_or_else(|e| panic!("{python}: {e} (scripts/slow-validations.sh dustpy makes it)"))
+    };
+    let refused = run(&[]);
+    assert!(!refused.status.success(), "a disk of other sizes is refused by default");
+    assert!(String::from_utf8_lossy(&refused.stderr).contains("radius outside the model's"));
+    let out = run(&["--outside", "clamp", "--size-outside", "clamp", "--fill", "0.3"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let got: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!((got["finite"].as_bool(), got["t_years"].as_f64()), (Some(true), Some(1.0)), "{got}");
+    let (s, f) = (got["mean_p_stick"].as_f64().unwrap(), got["mean_p_frag"].as_f64().unwrap());
+    // φ 0.3 between the grid's 0.25 and 0.5: every pair's P lies between the model's.
+    let p = |o, v| model.probability(o, 0, 0.3, v, wire::Outside::Error).unwrap().unwrap();
+    let (lo, hi) = (p(wire::Outcome::Sticking, 1000.0), p(wire::Outcome::Sticking, 10.0));
+    assert!(s >= lo.min(hi) - 1e-12 && s <= lo.max(hi) + 1e-12, "{got}");
+    assert!(f >= 0.0 && s + f <= 1.0 + 1e-12, "{got}");
+    let (before, after) = (got["dust_mass_before_g"].as_f64().unwrap(), got["dust_mass_after_g"].as_f64().unwrap());
+    assert!((after / before - 1.0).abs() < 0.01, "dust mass {before} → {after}");
+}
