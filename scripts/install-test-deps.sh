@@ -13,6 +13,9 @@ ls /usr/share/vulkan/icd.d/lvp_icd*.json >/dev/null 2>&1 || need+=(mesa-vulkan-d
 # ASE reads the extended-XYZ exports back in tests/cli.rs; numpy and pandas run the
 # model export's Python example (docs/).
 /usr/bin/python3 -c "import ase, numpy, pandas" >/dev/null 2>&1 || need+=(python3-ase python3-pandas)
+# jsonschema checks the coordinator's answers against its own API description
+# (scripts/check-api-responses.py, tests/runner.rs), as a generated client would read them.
+/usr/bin/python3 -c "import jsonschema" >/dev/null 2>&1 || need+=(python3-jsonschema)
 [ -e /usr/lib/x86_64-linux-gnu/libvulkan.so.1 ] || ldconfig -p 2>/dev/null | grep -q libvulkan.so.1 || need+=(libvulkan1)
 if [ ${#need[@]} -eq 0 ]; then
     exit 0

@@ -259,6 +259,40 @@ fn a_finished_sweep_exports_a_collision_model() {
     for (a, b) in got.iter().zip(&got_cgs) {
         assert!((a - b).abs() < 1e-9, "SI {a}, cgs {b}");
     }
+    // Issue 31: every JSON answer of a finished sweep fits the API description's schema
+    // for it, as a client generated from the document reads it (no untyped object).
+    let cjob = map.cells[0].job_id;
+    let detail: wire::reads::JobDetail = serde_json::from_value(get(&s.base, &format!("/api/v1/jobs/{cjob}"))).unwrap();
+    assert_eq!((detail.kind, detail.state), (wire::JobKind::Collision, wire::JobState::Succeeded));
+    let ajob = 1; // the first job of the first sweep: an aggregate
+    let routes = [
+        ("/api/v1/health", "/api/v1/health".to_string()),
+        ("/api/v1/sweeps", "/api/v1/sweeps".to_string()),
+        ("/api/v1/sweeps/{id}", format!("/api/v1/sweeps/{id}")),
+        ("/api/v1/sweeps/{id}/map", format!("/api/v1/sweeps/{id}/map")),
+        ("/api/v1/sweeps/{id}/model.json", format!("/api/v1/sweeps/{id}/model.json")),
+        ("/api/v1/sweeps/{id}/model.json", format!("/api/v1/sweeps/{id}/model.json?units=cgs")),
+        ("/api/v1/jobs/{id}", format!("/api/v1/jobs/{cjob}")),
+        ("/api/v1/jobs/{id}", format!("/api/v1/jobs/{ajob}")),
+        ("/api/v1/jobs/{id}/ledger", format!("/api/v1/jobs/{cjob}/ledger?points=50")),
+    ];
+    let mut manifest = Vec::new();
+    for (k, (route, url)) in routes.iter().enumerate() {
+        let file = d.join(format!("answer-{k}.json"));
+        std::fs::write(&file, get(&s.base, url).to_string()).unwrap();
+        manifest.push(json!({"route": route, "file": file}));
+    }
+    let (doc, list) = (d.join("openapi.json"), d.join("answers.json"));
+    std::fs::write(&doc, get(&s.base, "/api/v1/openapi.json").to_string()).unwrap();
+    std::fs::write(&list, serde_json::to_string(&manifest).unwrap()).unwrap();
+    let check = std::process::Command::new("/usr/bin/python3")
+        .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/scripts/check-api-responses.py"))
+        .args([&doc, &list])
+        .output()
+        .expect("/usr/bin/python3: run scripts/install-test-deps.sh (python3-jsonschema)");
+    let said = String::from_utf8_lossy(&check.stdout);
+    assert!(check.status.success(), "{said}{}", String::from_utf8_lossy(&check.stderr));
+    assert!(said.contains("\"checked\": 9, \"problems\": 0"), "{said}");
 }
 
 /// An adaptive sweep (issue 16) on a tiny map, checked cell by cell against the full

@@ -12,6 +12,7 @@ pub mod ledger;
 pub mod limits;
 pub mod map;
 pub mod model;
+pub mod reads;
 pub mod recipe;
 pub mod refine;
 pub mod result_fields;
@@ -257,7 +258,7 @@ pub struct CollisionResult {
     /// the ledger as an artifact instead (`ledger_artifact`): a long collision's ledger
     /// is megabytes. The coordinator never stores it inline.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    #[schema(value_type = Vec<Object>)]
+    #[schema(value_type = Vec<ledger::LedgerRow>)]
     pub ledger: Vec<serde_json::Value>,
     /// SHA-256 of the ledger artifact (`ledger::encode`: gzip of JSON lines, one row each).
     #[serde(default, skip_serializing_if = "Option::is_none")]

@@ -8,7 +8,7 @@ use super::*;
     path = "/api/v1/jobs/{id}",
     summary = "A job: spec, state, attempts, progress, result (its scalars and provenance; the ledger is at /ledger, the frames at /frames)",
     params(("id" = i64, Path, description = "the id")),
-    responses((status = 200, description = "OK", body = Object)),
+    responses((status = 200, description = "OK", body = wire::reads::JobDetail)),
     security(("bearer" = [])),
     extensions(("x-scope" = json!("read")))
 )]
@@ -16,7 +16,7 @@ pub(super) async fn job(
     State(st): State<AppState>,
     _: Read,
     Path(id): Path<i64>,
-) -> ApiResult<Json<serde_json::Value>> {
+) -> ApiResult<Json<wire::reads::JobDetail>> {
     db::job_detail(&st.read, id)
         .await?
         .map(Json)
@@ -37,7 +37,7 @@ pub(super) struct LedgerQuery {
     path = "/api/v1/jobs/{id}/ledger",
     summary = "A finished collision's energy ledger for display: at most `points` rows (default 2000), evenly strided with the first and the last; `rows` is the full count",
     params(("id" = i64, Path, description = "the id"), LedgerQuery),
-    responses((status = 200, description = "OK", body = Object)),
+    responses((status = 200, description = "OK", body = wire::reads::LedgerPoints)),
     security(("bearer" = [])),
     extensions(("x-scope" = json!("read")))
 )]
@@ -46,7 +46,7 @@ pub(super) async fn job_ledger(
     _: Read,
     Path(id): Path<i64>,
     Query(q): Query<LedgerQuery>,
-) -> ApiResult<Json<serde_json::Value>> {
+) -> ApiResult<Json<wire::reads::LedgerPoints>> {
     let points = q.points.unwrap_or(2000);
     if !(2..=1_000_000).contains(&points) {
         return Err(err(StatusCode::BAD_REQUEST, format!("points: must lie in [2, 1000000], got {points}")));
@@ -69,7 +69,7 @@ pub(super) async fn job_ledger(
             (n, d.finish())
         }
     };
-    Ok(Json(json!({"job_id": id, "rows": rows, "points": pts})))
+    Ok(Json(wire::reads::LedgerPoints { job_id: id, rows, points: pts }))
 }
 
 pub(super) fn no_ledger(id: i64) -> ApiError {

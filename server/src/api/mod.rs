@@ -275,16 +275,16 @@ fn spec_kind(s: &wire::JobSpec) -> &'static str {
     get,
     path = "/api/v1/health",
     summary = "Liveness, and the job counts for a caller with a read token (or where reads are open)",
-    responses((status = 200, description = "OK", body = Object)),
+    responses((status = 200, description = "OK", body = wire::reads::Health)),
     extensions(("x-scope" = json!("none")))
 )]
-async fn health(State(st): State<AppState>, headers: HeaderMap) -> ApiResult<Json<serde_json::Value>> {
+async fn health(State(st): State<AppState>, headers: HeaderMap) -> ApiResult<Json<wire::reads::Health>> {
     // Liveness is for anyone (a load balancer's probe); what the queue holds is a read.
-    if authorize(&st, &headers, Scope::Read).is_err() {
-        return Ok(Json(json!({"ok": true, "version": env!("CARGO_PKG_VERSION")})));
-    }
-    let counts = st.state_counts().await?;
-    Ok(Json(json!({"ok": true, "version": env!("CARGO_PKG_VERSION"), "jobs": counts})))
+    let jobs = match authorize(&st, &headers, Scope::Read) {
+        Ok(_) => Some(st.state_counts().await?),
+        Err(_) => None,
+    };
+    Ok(Json(wire::reads::Health { ok: true, version: env!("CARGO_PKG_VERSION").into(), jobs }))
 }
 
 #[utoipa::path(

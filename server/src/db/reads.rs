@@ -132,7 +132,7 @@ pub async fn sweep_ids(pool: &SqlitePool) -> Result<Vec<i64>, sqlx::Error> {
     Ok(rows.into_iter().map(|r| r.0).collect())
 }
 
-pub async fn job_detail(pool: &SqlitePool, id: i64) -> Result<Option<Value>, sqlx::Error> {
+pub async fn job_detail(pool: &SqlitePool, id: i64) -> Result<Option<wire::reads::JobDetail>, sqlx::Error> {
     let row = sqlx::query(
         "SELECT id, kind, state, spec, sweep_id, phi_index, v_index, orientation_index, b_index, attempts, max_attempts,
                 lease_worker, lease_expires_at, progress, checkpoint_step, artifact, result, error, created_at, updated_at,
@@ -144,7 +144,7 @@ pub async fn job_detail(pool: &SqlitePool, id: i64) -> Result<Option<Value>, sql
     .await?;
     let Some(r) = row else { return Ok(None) };
     let parse = |s: Option<String>| s.and_then(|s| serde_json::from_str::<Value>(&s).ok());
-    let attempts = sqlx::query(
+    let attempt_history = sqlx::query(
         "SELECT number, worker, started_at, ended_at, outcome, error, resumed_from_step FROM attempts WHERE job_id = ? ORDER BY id",
     )
     .bind(id)
@@ -152,29 +152,46 @@ pub async fn job_detail(pool: &SqlitePool, id: i64) -> Result<Option<Value>, sql
     .await?
     .into_iter()
     .map(|a| {
-        json!({
-            "number": a.get::<i64, _>(0), "worker": a.get::<String, _>(1), "started_at": a.get::<f64, _>(2),
-            "ended_at": a.get::<Option<f64>, _>(3), "outcome": a.get::<Option<String>, _>(4),
-            "error": a.get::<Option<String>, _>(5), "resumed_from_step": a.get::<Option<i64>, _>(6),
+        Ok(wire::reads::AttemptRecord {
+            number: a.try_get(0)?,
+            worker: a.try_get(1)?,
+            started_at: a.try_get(2)?,
+            ended_at: a.try_get(3)?,
+            outcome: a.try_get(4)?,
+            error: a.try_get(5)?,
+            resumed_from_step: a.try_get(6)?,
         })
     })
-    .collect::<Vec<_>>();
+    .collect::<Result<Vec<_>, sqlx::Error>>()?;
     let sweeps: Vec<(i64,)> =
         sqlx::query_as("SELECT sweep_id FROM sweep_jobs WHERE job_id = ?").bind(id).fetch_all(pool).await?;
-    Ok(Some(json!({
-        "id": r.get::<i64, _>(0), "kind": r.get::<String, _>(1), "state": r.get::<String, _>(2),
-        "spec": parse(r.get(3)), "sweep_id": r.get::<Option<i64>, _>(4),
-        "sweep_ids": sweeps.into_iter().map(|s| s.0).collect::<Vec<_>>(),
-        "phi_index": r.get::<Option<i64>, _>(5), "v_index": r.get::<Option<i64>, _>(6),
-        "orientation_index": r.get::<Option<i64>, _>(7), "b_index": r.get::<Option<i64>, _>(8),
-        "attempts": r.get::<i64, _>(9), "max_attempts": r.get::<i64, _>(10),
-        "lease_worker": r.get::<Option<String>, _>(11), "lease_expires_at": r.get::<Option<f64>, _>(12),
-        "progress": parse(r.get(13)), "checkpoint_step": r.get::<Option<i64>, _>(14),
-        "artifact": r.get::<Option<String>, _>(15), "result": parse(r.get(16)), "error": r.get::<Option<String>, _>(17),
-        "created_at": r.get::<f64, _>(18), "updated_at": r.get::<f64, _>(19),
-        "priority": r.get::<i64, _>(20), "backend": r.get::<String, _>(21), "precision": r.get::<String, _>(22),
-        "attempt_history": attempts,
-    })))
+    Ok(Some(wire::reads::JobDetail {
+        id: r.try_get(0)?,
+        kind: r.try_get(1)?,
+        state: r.try_get(2)?,
+        spec: parse(r.try_get(3)?),
+        sweep_id: r.try_get(4)?,
+        sweep_ids: sweeps.into_iter().map(|s| s.0).collect(),
+        phi_index: r.try_get(5)?,
+        v_index: r.try_get(6)?,
+        orientation_index: r.try_get(7)?,
+        b_index: r.try_get(8)?,
+        attempts: r.try_get(9)?,
+        max_attempts: r.try_get(10)?,
+        lease_worker: r.try_get(11)?,
+        lease_expires_at: r.try_get(12)?,
+        progress: parse(r.try_get(13)?),
+        checkpoint_step: r.try_get(14)?,
+        artifact: r.try_get(15)?,
+        result: parse(r.try_get(16)?),
+        error: r.try_get(17)?,
+        created_at: r.try_get(18)?,
+        updated_at: r.try_get(19)?,
+        priority: r.try_get(20)?,
+        backend: r.try_get(21)?,
+        precision: r.try_get(22)?,
+        attempt_history,
+    }))
 }
 
 /// The map's rows: one per collision job of the sweep. Never the results themselves:
