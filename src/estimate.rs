@@ -69,7 +69,8 @@ impl Plan {
             .iter()
             .map(|c| {
                 let v = c.velocity_m_s;
-                let max_t = spec.max_time_s.unwrap_or(wire::sweep::default_max_time_s(spec.aggregate.diameter_um, v));
+                let pair = (e.samples[&c.projectile].diameter_um, e.samples[&c.target].diameter_um);
+                let max_t = spec.max_time_s.unwrap_or(wire::sweep::default_max_time_s_of_pair(pair, v));
                 let dt = c.dt_s.unwrap_or_else(|| step_plan.first(v, max_t));
                 let monomers = monomers_of(&e.samples[&c.projectile]) + monomers_of(&e.samples[&c.target]);
                 CellCost { steps: (max_t / dt).ceil(), monomers, dt_s: dt }
@@ -167,16 +168,17 @@ pub fn calibrate(spec: &SweepSpec, e: &Enumerated, budget: f64, max_wall_s: f64)
     let mut phis = e.filling_factors.clone();
     phis.sort_by(f64::total_cmp);
     let phi = phis.get(phis.len() / 2).copied().unwrap_or(0.3);
-    let recipe = |seed| wire::Recipe {
+    let recipe = |(diameter_um, seed)| wire::Recipe {
         method: wire::Method::Cpe,
-        diameter_um: spec.aggregate.diameter_um,
+        diameter_um,
         filling_factor: Some(phi),
         seed,
         migration: Default::default(),
         migration_probabilities: None,
         filling_factor_definition: Default::default(),
     };
-    let (a, b) = (recipe(1).build()?, recipe(2).build()?);
+    let (d1, d2) = spec.aggregate.diameters_um();
+    let (a, b) = (recipe((d1, 1)).build()?, recipe((d2, 2)).build()?);
     let prep = kernel::collision::prepare(&a, &b, &kernel::collision::CollisionSpec::head_on(1.0))?;
     // No stop before the measurement ends: the aggregates are far from touching.
     let rule = kernel::collision::StopRule::with_max_time(1.0);

@@ -901,6 +901,11 @@ sim = ns(dust=ns(a=np.full((4, 3), 5e-4), fill=np.full((4, 3), 0.3),
 bm.install(sim, m)
 ps, pf = sim.dust.p.stick.updater(sim), sim.dust.p.frag.updater(sim)
 out["updater"] = [list(ps.shape), float(ps[0].max()), float(ps[-1].max()), float(ps[1, 0, 0]), float(pf[2, 1, 2])]
+# An unequal pair (10 µm on 20 µm): inside either way round, not as an equal pair.
+raw = json.load(open(sys.argv[2])); raw["samples"][0]["target"]["diameter_um"] = 20.0
+u = bm.Model(raw)
+out["unequal"] = [bool(u.probabilities(a1, a2, 0.3, 100.0, "error", "clamp")[2]) for a1, a2 in
+                  ((5e-4, 1e-3), (1e-3, 5e-4), (5e-4, 5e-4))]
 print(json.dumps(out))
 "#;
     for units in [wire::Units::Si, wire::Units::Cgs] {
@@ -926,7 +931,7 @@ print(json.dumps(out))
         }
         assert_eq!(got["inside"], serde_json::json!([true, true, true, true]));
         let text = |k: &str| got[k].as_str().unwrap_or_else(|| panic!("{k}: {}", got[k])).to_string();
-        assert!(text("size").contains("outside the model's [0.0005, 0.0005] cm"), "{}", text("size"));
+        assert!(text("size").contains("outside the model's size pairs (0.0005, 0.0005) cm"), "{}", text("size"));
         assert!(text("v").contains("v: 1 of 1 pairs lie outside the computed grid [10, 1000] cm/s"), "{}", text("v"));
         assert!(text("phi").contains("phi: 1 of 1 pairs") && text("phi").contains("[0.25, 0.5]"), "{}", text("phi"));
         let p_edge = rust(wire::Outcome::Sticking, 0.3, 100.0);
@@ -938,6 +943,7 @@ print(json.dumps(out))
         assert!(got["size_nan"][0].is_null(), "NaN (JSON null): {}", got["size_nan"]);
         assert!(got["v_nan"][0].is_null(), "NaN (JSON null): {}", got["v_nan"]);
         assert!(near(&got["v_clamp"][0], rust(wire::Outcome::Sticking, 0.3, 10.0)), "{}", got["v_clamp"]);
+        assert_eq!(got["unequal"], serde_json::json!([true, true, false]), "unequal pairs either way round");
         let u = &got["updater"];
         assert_eq!(u[0], serde_json::json!([4, 3, 3]));
         assert_eq!((u[1].as_f64(), u[2].as_f64()), (Some(0.0), Some(0.0)), "the boundary cells collide not");
@@ -965,7 +971,7 @@ fn dustpy_runs_with_a_bouncemap_model() {
     };
     let refused = run(&[]);
     assert!(!refused.status.success(), "a disk of other sizes is refused by default");
-    assert!(String::from_utf8_lossy(&refused.stderr).contains("radius outside the model's"));
+    assert!(String::from_utf8_lossy(&refused.stderr).contains("radii outside the model's size pairs"));
     let out = run(&["--outside", "clamp", "--size-outside", "clamp", "--fill", "0.3"]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let got: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();

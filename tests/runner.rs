@@ -295,6 +295,44 @@ fn a_finished_sweep_exports_a_collision_model() {
     assert!(said.contains("\"checked\": 9, \"problems\": 0"), "{said}");
 }
 
+/// Issue 30: an unequal pair (`aggregate.target`) runs through the runner: the target is
+/// built at its own size, the result records both masses (together the monomers'), the
+/// model lists both diameters, and the CSV carries the masses and the mass transfer.
+#[test]
+fn an_unequal_pair_runs_and_records_both_masses() {
+    let d = dir("unequal");
+    let s = server(&d, "127.0.0.1:0", &[]);
+    let w = worker(&s.base, &d, "w1", &[]);
+    let mut spec = tiny();
+    spec["name"] = json!("unequal pair");
+    spec["aggregate"]["target"] = json!({"diameter_um": 10});
+    spec["filling_factors"] = json!([0.35]);
+    spec["velocities_m_s"] = json!([5.0]);
+    let id = submit(&s.base, &spec);
+    wait_finished(&s.base, id, Duration::from_secs(240), &[&s.proc, &w]);
+    let job = get(&s.base, &format!("/api/v1/sweeps/{id}/map"))["cells"][0]["job_id"].as_i64().unwrap();
+    let detail: wire::reads::JobDetail = serde_json::from_value(get(&s.base, &format!("/api/v1/jobs/{job}"))).unwrap();
+    let r = detail.result.expect("a result");
+    let (pm, tm) = (r["projectile_mass_kg"].as_f64().unwrap(), r["target_mass_kg"].as_f64().unwrap());
+    let monomer_kg = 4.0 / 3.0 * std::f64::consts::PI * 0.6e-6f64.powi(3) * 2650.0;
+    let n = r["monomers"].as_f64().unwrap();
+    assert!(((pm + tm) / monomer_kg - n).abs() < 1e-6 * n, "{pm} + {tm} kg for {n} monomers");
+    // At the same φ the 10 µm target holds about (10/6)³ ≈ 4.6 times the monomers.
+    assert!(tm / pm > 3.0 && tm / pm < 6.5, "{tm} / {pm}");
+    assert!(r["mass_transfer"].as_f64().is_some_and(|t| (0.0..=1.0).contains(&t)), "{r}");
+    let model =
+        wire::model::CollisionModel::from_json(&get(&s.base, &format!("/api/v1/sweeps/{id}/model.json")).to_string())
+            .unwrap();
+    let sample = &model.samples[0];
+    assert_eq!((sample.projectile.diameter_um, sample.target.diameter_um), (6.0, 10.0));
+    let csv = http().get(format!("{}/api/v1/sweeps/{id}/results.csv", s.base)).send().unwrap().text().unwrap();
+    let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+    let row: Vec<&str> = csv.lines().nth(1).unwrap().split(',').collect();
+    let col = |name: &str| row[header.iter().position(|h| *h == name).unwrap()];
+    assert_eq!(col("target_mass_kg").parse::<f64>().unwrap(), tm);
+    assert!(col("mass_transfer").parse::<f64>().is_ok(), "{csv}");
+}
+
 /// An adaptive sweep (issue 16) on a tiny map, checked cell by cell against the full
 /// grid it stands for: the coarse cells run first; the next round runs exactly the
 /// children next to where the outcome changes (`wire::refine::next_round` on the coarse

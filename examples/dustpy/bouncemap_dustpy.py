@@ -26,8 +26,9 @@ are each one of:
   outside the model's sizes, the model's inside.
 
 A model covers the sizes its sweep ran: one projectile and one target diameter today
-(bouncemap does not yet sweep sizes, issue 30), so a pair is inside in size only where
-both radii are within 1e-6 of the model's. Run as a script, it builds a small DustPy
+(equal, or unequal with the sweep's `aggregate.target`; bouncemap does not yet sweep
+sizes as an axis), so a pair is inside in size only where its two radii are that pair's
+(either way round) within 1e-6. Run as a script, it builds a small DustPy
 disk, installs the model and integrates a few steps:
 
     python3 bouncemap_dustpy.py MODEL.json [--outside clamp] [--size-outside clamp]
@@ -66,11 +67,10 @@ class Model:
                 continue
             for o, share in c["probabilities"].items():
                 self.p[o][c["phi_index"], c["v_index"]] = share["p"]
-        # The aggregates' radii (cm) the sweep ran, projectile and target.
-        radii = {s["projectile"]["diameter_um"] for s in model["samples"]}
-        radii |= {s["target"]["diameter_um"] for s in model["samples"]}
-        self.radii_cm = np.asarray(sorted(d * 0.5e-4 for d in radii))
-        if not len(self.radii_cm):
+        # The pairs of radii (cm) the sweep ran: (projectile, target), unequal or not.
+        self.pairs_cm = sorted({(s["projectile"]["diameter_um"] * 0.5e-4, s["target"]["diameter_um"] * 0.5e-4)
+                                for s in model["samples"]})
+        if not self.pairs_cm:
             raise ValueError("the model lists no samples: its aggregate sizes are unknown")
 
     @classmethod
@@ -86,15 +86,20 @@ class Model:
         if size_outside not in SIZE_POLICIES:
             raise ValueError(f"size_outside={size_outside!r}: must be one of {', '.join(SIZE_POLICIES)}")
         a1, a2, phi, v = np.broadcast_arrays(*(np.asarray(x, dtype=float) for x in (a1, a2, phi, v)))
-        lo, hi = self.radii_cm.min(), self.radii_cm.max()
-        inside_size = np.ones(a1.shape, dtype=bool)
-        for a in (a1, a2):
-            inside_size &= (a >= lo * (1 - 1e-6)) & (a <= hi * (1 + 1e-6))
+        def near(a, r):
+            return np.abs(a - r) <= 1e-6 * r
+
+        # Inside in size: the two radii are a pair the sweep ran, in either order (which
+        # body is the projectile does not change the outcome's probability).
+        inside_size = np.zeros(a1.shape, dtype=bool)
+        for rp, rt in self.pairs_cm:
+            inside_size |= (near(a1, rp) & near(a2, rt)) | (near(a1, rt) & near(a2, rp))
         if size_outside == "error" and not inside_size.all():
+            ran = ", ".join(f"({rp:.4g}, {rt:.4g})" for rp, rt in self.pairs_cm)
             raise OutsideModel(
-                f"{(~inside_size).sum()} of {inside_size.size} pairs have a radius outside the model's "
-                f"[{lo:.4g}, {hi:.4g}] cm (the sizes its sweep ran); size_outside='clamp' treats them as "
-                "that size, 'dustpy' keeps DustPy's own probabilities there, 'nan' marks them"
+                f"{(~inside_size).sum()} of {inside_size.size} pairs have radii outside the model's size "
+                f"pairs {ran} cm (what its sweep ran); size_outside='clamp' treats them as those sizes, "
+                "'dustpy' keeps DustPy's own probabilities there, 'nan' marks them"
             )
         masks = []
         for name, x, grid, unit in (("phi", phi, self.phis, ""), ("v", v, self.v_cm_s, " cm/s")):

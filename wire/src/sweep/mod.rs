@@ -36,6 +36,11 @@ pub fn default_max_time_s(diameter_um: f64, velocity_m_s: f64) -> f64 {
     4.0 * diameter_um * 1e-6 / velocity_m_s + 2e-6
 }
 
+/// The same for a pair of unequal diameters: 4 (R1 + R2)/v + 2 µs with R = D/2.
+pub fn default_max_time_s_of_pair((d1_um, d2_um): (f64, f64), velocity_m_s: f64) -> f64 {
+    default_max_time_s(0.5 * (d1_um + d2_um), velocity_m_s)
+}
+
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct SweepSpec {
@@ -130,8 +135,54 @@ pub struct AggregateSpec {
     /// BAM: `shortest`, `random` or `center`.
     #[serde(default)]
     pub migration: Option<Migration>,
+    /// The target where it differs from the projectile (unequal pairs, issue 30): its
+    /// own kind, diameter or BAM migration, at the same φ and seeds. Absent: the target
+    /// is made as the projectile is.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub target: Option<TargetSpec>,
 }
 
+/// What differs about the target (each field absent: the projectile's).
+#[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq, utoipa::ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct TargetSpec {
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub kind: Option<Method>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub diameter_um: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub migration: Option<Migration>,
+}
+
+/// One body of a collision as the sweep makes it: its generator, diameter and migration.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Body {
+    pub kind: Method,
+    pub diameter_um: f64,
+    pub migration: Option<Migration>,
+}
+
+impl AggregateSpec {
+    pub fn projectile(&self) -> Body {
+        Body { kind: self.kind, diameter_um: self.diameter_um, migration: self.migration }
+    }
+
+    pub fn target_body(&self) -> Body {
+        let t = self.target.clone().unwrap_or_default();
+        let kind = t.kind.unwrap_or(self.kind);
+        Body {
+            kind,
+            diameter_um: t.diameter_um.unwrap_or(self.diameter_um),
+            // A BAM projectile's migration carries over to a BAM target only.
+            migration: t.migration.or(self.migration.filter(|_| kind == Method::Bam)),
+        }
+    }
+
+    /// Both bodies' diameters (µm).
+    pub fn diameters_um(&self) -> (f64, f64) {
+        (self.diameter_um, self.target_body().diameter_um)
+    }
+}
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct KernelSettings {
@@ -410,20 +461,20 @@ impl SweepSpec {
         bs: &[f64],
         samples: &mut BTreeMap<String, Recipe>,
     ) -> Vec<Cell> {
-        let a = &self.aggregate;
-        let recipe = |seed: u64| Recipe {
-            method: a.kind,
-            diameter_um: a.diameter_um,
+        let recipe = |body: Body, seed: u64| Recipe {
+            method: body.kind,
+            diameter_um: body.diameter_um,
             filling_factor: Some(phi),
             seed,
-            migration: a.migration.unwrap_or_default(),
+            migration: body.migration.unwrap_or_default(),
             migration_probabilities: None,
             filling_factor_definition: self.filling_factor_definition,
         };
+        let (projectile, target) = (self.aggregate.projectile(), self.aggregate.target_body());
         let (orientations, pairs) = (self.orientations as usize, self.sample_pairs.max(1) as u64);
         let mut out = Vec::with_capacity(bs.len() * orientations * pairs as usize);
         for s in 0..pairs {
-            let (p, t) = (recipe(self.seed + 2 * s), recipe(self.seed + 2 * s + 1));
+            let (p, t) = (recipe(projectile, self.seed + 2 * s), recipe(target, self.seed + 2 * s + 1));
             let (pk, tk) = (p.key(), t.key());
             samples.insert(pk.clone(), p);
             samples.insert(tk.clone(), t);

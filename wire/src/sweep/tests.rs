@@ -332,3 +332,62 @@ fn equal_recipes_have_equal_keys() {
     let again = SweepSpec::from_json(PAPER).unwrap().enumerate().unwrap();
     assert_eq!(again.cells[5].projectile, c.projectile);
 }
+
+/// Issue 30: unequal pairs. `aggregate.target` makes the target another size (or kind)
+/// at the same φ and seeds; a sweep without it is unchanged; the target's generator
+/// limits are checked by name, and the cost bound counts both radii.
+#[test]
+fn a_target_of_its_own_size_makes_unequal_pairs() {
+    let base = SweepSpec::from_json(PAPER).unwrap();
+    let text = PAPER.replace(r#""diameter_um": 30 }"#, r#""diameter_um": 30, "target": { "diameter_um": 60 } }"#);
+    let spec = SweepSpec::from_json(&text).unwrap();
+    assert_eq!(spec.aggregate.diameters_um(), (30.0, 60.0));
+    let e = spec.enumerate().unwrap();
+    let c = &e.cells[0];
+    let (p, t) = (&e.samples[&c.projectile], &e.samples[&c.target]);
+    assert_eq!((p.diameter_um, t.diameter_um, p.seed, t.seed), (30.0, 60.0, 1, 2));
+    assert_eq!(p.filling_factor, t.filling_factor);
+    assert_eq!(e.cells.len(), base.enumerate().unwrap().cells.len());
+    // Without a target, the same samples as before (their keys are the stored ones).
+    let old = base.enumerate().unwrap();
+    assert!(!serde_json::to_string(&base).unwrap().contains("target"));
+    assert_eq!(e.samples[&c.projectile].key(), old.samples[&old.cells[0].projectile].key());
+    // A BAM target of a CPE projectile, with its own migration.
+    let bam = PAPER.replace(
+        r#""diameter_um": 30 }"#,
+        r#""diameter_um": 30, "target": { "kind": "bam", "migration": "center" } }"#,
+    );
+    let e = SweepSpec::from_json(&bam).unwrap().enumerate().unwrap();
+    let t = &e.samples[&e.cells[0].target];
+    assert_eq!((t.method, t.migration, t.diameter_um), (Method::Bam, Migration::Center, 30.0));
+    // Refused by name: the target's size, a migration of a CPE target, an unknown key.
+    let refused = |target: &str| {
+        let text = PAPER.replace(r#""diameter_um": 30 }"#, &format!(r#""diameter_um": 30, "target": {target} }}"#));
+        match SweepSpec::from_json(&text) {
+            Err(e) => vec![e],
+            Ok(s) => s.enumerate().expect_err("refused"),
+        }
+    };
+    let e = refused(r#"{ "diameter_um": 500 }"#);
+    assert!(e.iter().any(|e| e.field == "aggregate.target.diameter_um" && e.message.contains("(0, 200]")), "{e:?}");
+    let e = refused(r#"{ "migration": "center" }"#);
+    assert!(e.iter().any(|e| e.field == "aggregate.target.migration"), "{e:?}");
+    let e = refused(r#"{ "diameter": 10 }"#);
+    assert!(e.iter().any(|e| e.field.starts_with("aggregate.target") && e.message.contains("unknown field")), "{e:?}");
+    let e = refused(r#"{ "diameter_um": 2 }"#);
+    assert!(
+        e.iter().any(|e| e.field.starts_with("filling_factors[") && e.message.ends_with("(the target)")),
+        "a 2 µm CPE target cannot hold the sweep's φ: {e:?}"
+    );
+    // The cost bound: a 200 µm target makes the slowest cell's default max time
+    // 4 (R1 + R2)/v + 2 µs with R2 = 100 µm, past the default step limit at 0.01 m/s.
+    let slow =
+        PAPER.replace(r#""diameter_um": 30 }"#, r#""diameter_um": 30, "target": { "diameter_um": 200 } }"#).replace(
+            r#""kernel": { "dt_s": 3e-10, "precision": "f64" }"#,
+            r#""kernel": { "dt_s": 3e-10 }, "max_steps_per_collision": 50000000"#,
+        );
+    let e = SweepSpec::from_json(&slow).unwrap().enumerate().expect_err("over the bound");
+    let steps = (default_max_time_s_of_pair((30.0, 200.0), 0.01) / 3e-10) as u64;
+    assert!(steps > 50_000_000 && (default_max_time_s(30.0, 0.01) / 3e-10) < 50_000_000.0);
+    assert!(e.iter().any(|e| e.field == "velocities_m_s[0]" && e.message.contains("steps")), "{e:?}");
+}

@@ -29,11 +29,21 @@ impl SweepSpec {
             e("name", format!("character {} is a control character ({:?}): names are printable text", k + 1, c));
         }
         let a = &self.aggregate;
-        if !(a.diameter_um.is_finite() && a.diameter_um > 0.0 && a.diameter_um <= MAX_DIAMETER_UM) {
-            e("aggregate.diameter_um", format!("must lie in (0, {MAX_DIAMETER_UM}], got {}", a.diameter_um));
-        }
-        if a.migration.is_some() && a.kind != Method::Bam {
-            e("aggregate.migration", "applies to bam only".into());
+        for (field, body, own) in [
+            ("aggregate", a.projectile(), a.migration),
+            ("aggregate.target", a.target_body(), a.target.as_ref().and_then(|t| t.migration)),
+        ] {
+            if field == "aggregate.target" && a.target.as_ref().and_then(|t| t.diameter_um).is_none() {
+                // The projectile's diameter, checked once.
+            } else if !(body.diameter_um.is_finite() && body.diameter_um > 0.0 && body.diameter_um <= MAX_DIAMETER_UM) {
+                e(
+                    &format!("{field}.diameter_um"),
+                    format!("must lie in (0, {MAX_DIAMETER_UM}], got {}", body.diameter_um),
+                );
+            }
+            if own.is_some() && body.kind != Method::Bam {
+                e(&format!("{field}.migration"), "applies to bam only".into());
+            }
         }
         // An adaptive sweep: its domain's edges are checked as values; its cells lie inside.
         let grid = self.refine.as_ref().and_then(|r| {
@@ -124,79 +134,9 @@ impl SweepSpec {
         if let Some(g) = grid.filter(|g| g.levels <= crate::refine::MAX_LEVELS) {
             (phis, vels) = g.fine_axes();
         }
-        if a.kind == Method::Cpe && a.diameter_um.is_finite() && a.diameter_um > 0.0 && a.diameter_um <= MAX_DIAMETER_UM
-        {
-            // A CPE aggregate is its full packing with monomers taken out: it cannot be denser.
-            let def = self.filling_factor_definition;
-            let max_phi = crate::limits::cpe_max_filling_factor_by(a.diameter_um, def);
-            // ... nor so sparse that it keeps fewer than two monomers.
-            let min_phi = crate::limits::cpe_min_filling_factor_by(a.diameter_um, def);
-            if let Some((k, phi)) = phis.iter().enumerate().find(|(_, p)| **p > 0.0 && **p < min_phi) {
-                errs.push(FieldError {
-                    field: format!("filling_factors[{k}]"),
-                    message: format!(
-                        "{phi} keeps {} monomer(s) of a {} µm CPE sphere's {} (by {def} φ): nothing to collide; \
-                         allowed [{min_phi:.4}, {max_phi:.4}]",
-                        crate::limits::cpe_monomers(a.diameter_um, *phi, def),
-                        a.diameter_um,
-                        crate::limits::cpe_full_count(a.diameter_um)
-                    ),
-                });
-            }
-            if let Some((k, phi)) = phis.iter().enumerate().find(|(_, p)| **p > max_phi) {
-                errs.push(FieldError {
-                    field: format!("filling_factors[{k}]"),
-                    message: format!(
-                        "{phi} exceeds the full hexagonal packing of a {} µm CPE sphere ({max_phi:.4}, by {def} \
-                         φ); allowed (0, {max_phi:.4}]",
-                        a.diameter_um
-                    ),
-                });
-            }
-        }
-        // Every generator needs room for two monomers (the kernel's recipe refuses less).
-        let two_monomers_um = 4.0 * crate::limits::SILICATE_RADIUS_M * 1e6;
-        if a.diameter_um.is_finite() && a.diameter_um > 0.0 && a.diameter_um < two_monomers_um {
-            errs.push(FieldError {
-                field: "aggregate.diameter_um".into(),
-                message: format!(
-                    "{} is smaller than two monomers ({two_monomers_um} µm): nothing to collide; allowed \
-                     [{two_monomers_um}, {MAX_DIAMETER_UM}]",
-                    a.diameter_um
-                ),
-            });
-        }
-        if a.kind == Method::Bam && a.diameter_um >= two_monomers_um && a.diameter_um <= MAX_DIAMETER_UM {
-            // A BAM aggregate is a sphere cut from a grown cluster: it holds φ × (D / 2r)³
-            // monomers (by the outer definition; the others only make the sphere smaller).
-            let full = crate::limits::sphere_monomer_volumes(a.diameter_um);
-            let min_phi = 2.0 / full;
-            if let Some((k, phi)) = phis.iter().enumerate().find(|(_, p)| **p > 0.0 && **p < min_phi) {
-                errs.push(FieldError {
-                    field: format!("filling_factors[{k}]"),
-                    message: format!(
-                        "{phi} keeps about {:.1} monomer(s) in a {} µm BAM sphere: nothing to collide; allowed \
-                         φ ≥ {min_phi:.4} at this size",
-                        phi * full,
-                        a.diameter_um
-                    ),
-                });
-            }
-        }
-        if a.kind == Method::Sc && a.diameter_um.is_finite() && a.diameter_um > 0.0 {
-            let def = self.filling_factor_definition;
-            let (lo, hi) =
-                crate::limits::sc_filling_factor_range(a.diameter_um * 1e-6, crate::limits::SILICATE_RADIUS_M, def);
-            if let Some((k, phi)) = phis.iter().enumerate().find(|(_, p)| !(lo..=hi).contains(*p)) {
-                errs.push(FieldError {
-                    field: format!("filling_factors[{k}]"),
-                    message: format!(
-                        "static compaction of a {} µm sphere reaches [{lo:.3}, {hi:.3}] by {def} φ (from an RBD \
-                         cake up to what can be relaxed), got {phi}",
-                        a.diameter_um
-                    ),
-                });
-            }
+        self.check_body("aggregate", a.projectile(), &phis, &mut errs);
+        if a.target.as_ref().is_some_and(|t| t.kind.is_some() || t.diameter_um.is_some()) {
+            self.check_body("aggregate.target", a.target_body(), &phis, &mut errs);
         }
         let mut e = |field: &str, message: String| errs.push(FieldError { field: field.into(), message });
         if self.orientations == 0 || self.orientations > MAX_ORIENTATIONS {
@@ -267,13 +207,16 @@ impl SweepSpec {
         let step_limit = self.max_steps_per_collision.unwrap_or(DEFAULT_MAX_STEPS_PER_COLLISION);
         if !(1..=MAX_STEPS_PER_COLLISION).contains(&step_limit) {
             e("max_steps_per_collision", format!("must lie in [1, {MAX_STEPS_PER_COLLISION:e}], got {step_limit}"));
-        } else if first_dt.is_finite() && first_dt > 0.0 && a.diameter_um.is_finite() && a.diameter_um > 0.0 {
+        } else if first_dt.is_finite()
+            && first_dt > 0.0
+            && [a.diameters_um().0, a.diameters_um().1].iter().all(|d| d.is_finite() && *d > 0.0)
+        {
             // The costliest cell is the slowest one (or any, with a fixed max time).
             let slowest = vels.iter().enumerate().filter(|(_, v)| **v > 0.0).min_by(|x, y| x.1.total_cmp(y.1));
             if let Some((kv, &v)) = slowest {
                 let (max_t, field) = match self.max_time_s {
                     Some(t) if t.is_finite() && t > 0.0 => (t, "max_time_s".to_string()),
-                    _ => (default_max_time_s(a.diameter_um, v), format!("velocities_m_s[{kv}]")),
+                    _ => (default_max_time_s_of_pair(a.diameters_um(), v), format!("velocities_m_s[{kv}]")),
                 };
                 // An undecided collision may run on to `extend_undecided` × its max time.
                 let max_t = max_t * extend.clamp(1.0, MAX_EXTEND_UNDECIDED);
@@ -345,5 +288,92 @@ impl SweepSpec {
             return Err(errs);
         }
         Ok(Checked { phis, vels, bs, grid, n_cells })
+    }
+
+    /// What the generator of one body (`field`: `aggregate` or `aggregate.target`) can
+    /// make at the sweep's φ: the CPE packing's bounds, two monomers, BAM's and static
+    /// compaction's ranges. A target's message says it is the target's.
+    fn check_body(&self, field: &str, b: Body, phis: &[f64], errs: &mut Vec<FieldError>) {
+        let who = if field == "aggregate" { "" } else { " (the target)" };
+        let errs_before = errs.len();
+        if b.kind == Method::Cpe && b.diameter_um.is_finite() && b.diameter_um > 0.0 && b.diameter_um <= MAX_DIAMETER_UM
+        {
+            // A CPE aggregate is its full packing with monomers taken out: it cannot be denser.
+            let def = self.filling_factor_definition;
+            let max_phi = crate::limits::cpe_max_filling_factor_by(b.diameter_um, def);
+            // ... nor so sparse that it keeps fewer than two monomers.
+            let min_phi = crate::limits::cpe_min_filling_factor_by(b.diameter_um, def);
+            if let Some((k, phi)) = phis.iter().enumerate().find(|(_, p)| **p > 0.0 && **p < min_phi) {
+                errs.push(FieldError {
+                    field: format!("filling_factors[{k}]"),
+                    message: format!(
+                        "{phi} keeps {} monomer(s) of a {} µm CPE sphere's {} (by {def} φ): nothing to collide; \
+                         allowed [{min_phi:.4}, {max_phi:.4}]",
+                        crate::limits::cpe_monomers(b.diameter_um, *phi, def),
+                        b.diameter_um,
+                        crate::limits::cpe_full_count(b.diameter_um)
+                    ),
+                });
+            }
+            if let Some((k, phi)) = phis.iter().enumerate().find(|(_, p)| **p > max_phi) {
+                errs.push(FieldError {
+                    field: format!("filling_factors[{k}]"),
+                    message: format!(
+                        "{phi} exceeds the full hexagonal packing of a {} µm CPE sphere ({max_phi:.4}, by {def} \
+                         φ); allowed (0, {max_phi:.4}]",
+                        b.diameter_um
+                    ),
+                });
+            }
+        }
+        // Every generator needs room for two monomers (the kernel's recipe refuses less).
+        let two_monomers_um = 4.0 * crate::limits::SILICATE_RADIUS_M * 1e6;
+        if b.diameter_um.is_finite() && b.diameter_um > 0.0 && b.diameter_um < two_monomers_um {
+            errs.push(FieldError {
+                field: format!("{field}.diameter_um"),
+                message: format!(
+                    "{} is smaller than two monomers ({two_monomers_um} µm): nothing to collide; allowed \
+                     [{two_monomers_um}, {MAX_DIAMETER_UM}]",
+                    b.diameter_um
+                ),
+            });
+        }
+        if b.kind == Method::Bam && b.diameter_um >= two_monomers_um && b.diameter_um <= MAX_DIAMETER_UM {
+            // A BAM aggregate is a sphere cut from a grown cluster: it holds φ × (D / 2r)³
+            // monomers (by the outer definition; the others only make the sphere smaller).
+            let full = crate::limits::sphere_monomer_volumes(b.diameter_um);
+            let min_phi = 2.0 / full;
+            if let Some((k, phi)) = phis.iter().enumerate().find(|(_, p)| **p > 0.0 && **p < min_phi) {
+                errs.push(FieldError {
+                    field: format!("filling_factors[{k}]"),
+                    message: format!(
+                        "{phi} keeps about {:.1} monomer(s) in a {} µm BAM sphere: nothing to collide; allowed \
+                         φ ≥ {min_phi:.4} at this size",
+                        phi * full,
+                        b.diameter_um
+                    ),
+                });
+            }
+        }
+        if b.kind == Method::Sc && b.diameter_um.is_finite() && b.diameter_um > 0.0 {
+            let def = self.filling_factor_definition;
+            let (lo, hi) =
+                crate::limits::sc_filling_factor_range(b.diameter_um * 1e-6, crate::limits::SILICATE_RADIUS_M, def);
+            if let Some((k, phi)) = phis.iter().enumerate().find(|(_, p)| !(lo..=hi).contains(*p)) {
+                errs.push(FieldError {
+                    field: format!("filling_factors[{k}]"),
+                    message: format!(
+                        "static compaction of a {} µm sphere reaches [{lo:.3}, {hi:.3}] by {def} φ (from an RBD \
+                         cake up to what can be relaxed), got {phi}",
+                        b.diameter_um
+                    ),
+                });
+            }
+        }
+        if !who.is_empty() {
+            for e in &mut errs[errs_before..] {
+                e.message.push_str(who);
+            }
+        }
     }
 }
