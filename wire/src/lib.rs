@@ -30,7 +30,7 @@ pub fn sha256_hex(bytes: &[u8]) -> String {
 pub use sweep::{Axis, Enumerated, FieldError, KernelSettings, SweepSpec};
 pub use vocab::{
     ArtifactKind, AttemptOutcome, Backend, BackendChoice, CollisionStop, CompleteStatus, JobKind, JobState, Majority,
-    Method, Migration, Orientation, Outcome, Outside, PhiDefinition, Precision, Units,
+    Method, Migration, Orientation, Outcome, Outside, PhiDefinition, Precision, Spacing, Units,
 };
 
 /// What a worker can run.

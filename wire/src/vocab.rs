@@ -317,6 +317,19 @@ names! {
 }
 
 names! {
+    /// How a range axis `{from, to, count, spacing}` places its values: evenly (`linear`,
+    /// the default) or at a constant ratio (`log`). The spec carries the word as text (the
+    /// untagged `Axis` would turn a typed error into "no variant matched");
+    /// `Axis::spacing` reads it as this.
+    #[derive(Default)]
+    Spacing, "linear or log" {
+        #[default]
+        Linear = "linear",
+        Log = "log",
+    }
+}
+
+names! {
     /// The unit system of a collision model file (issue 30): SI (m/s, kg, m) as the runs
     /// record them, or cgs (cm/s, g, cm) as DustPy and mcdust use.
     #[derive(Default)]

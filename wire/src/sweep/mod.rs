@@ -252,6 +252,14 @@ impl std::fmt::Display for FieldError {
 }
 
 impl Axis {
+    /// A range's spacing (`linear` when absent; a list or a value has none: `linear`).
+    pub fn spacing(&self) -> Result<crate::Spacing, crate::vocab::UnknownName> {
+        match self {
+            Axis::Range { spacing: Some(s), .. } => s.parse(),
+            _ => Ok(crate::Spacing::Linear),
+        }
+    }
+
     /// The values, or an error naming `field`.
     pub fn values(&self, field: &str) -> Result<Vec<f64>, FieldError> {
         let err = |m: String| FieldError { field: field.to_string(), message: m };
@@ -263,7 +271,7 @@ impl Axis {
                 }
                 l.clone()
             }
-            Axis::Range { from, to, count, spacing } => {
+            Axis::Range { from, to, count, .. } => {
                 if *count == 0 || *count > MAX_AXIS {
                     return Err(FieldError {
                         field: format!("{field}.count"),
@@ -275,11 +283,15 @@ impl Axis {
                 }
                 let n = *count;
                 let t = |k: usize| if n == 1 { 0.0 } else { k as f64 / (n - 1) as f64 };
-                match spacing.as_deref().unwrap_or("linear") {
-                    "linear" => {
+                let spacing = self.spacing().map_err(|e| FieldError {
+                    field: format!("{field}.spacing"),
+                    message: format!("must be linear or log, got {:?}", e.got),
+                })?;
+                match spacing {
+                    crate::Spacing::Linear => {
                         (0..n).map(|k| if k == n - 1 && n > 1 { *to } else { from + (to - from) * t(k) }).collect()
                     }
-                    "log" => {
+                    crate::Spacing::Log => {
                         if !(*from > 0.0 && *to > 0.0) {
                             return Err(err(format!("log spacing needs from, to > 0, got {from}, {to}")));
                         }
@@ -292,12 +304,6 @@ impl Axis {
                                 k => (a + (b - a) * t(k)).exp(),
                             })
                             .collect()
-                    }
-                    s => {
-                        return Err(FieldError {
-                            field: format!("{field}.spacing"),
-                            message: format!("must be linear or log, got {s:?}"),
-                        })
                     }
                 }
             }

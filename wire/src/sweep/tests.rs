@@ -391,3 +391,21 @@ fn a_target_of_its_own_size_makes_unequal_pairs() {
     assert!(steps > 50_000_000 && (default_max_time_s(30.0, 0.01) / 3e-10) < 50_000_000.0);
     assert!(e.iter().any(|e| e.field == "velocities_m_s[0]" && e.message.contains("steps")), "{e:?}");
 }
+
+/// A range's spacing is read as `Spacing` in one place: an unknown word is refused naming
+/// `….spacing` and the two that exist, absent is linear, and `refine` needs log in v.
+#[test]
+fn a_spacing_is_linear_or_log_by_name() {
+    let text = PAPER.replace(r#""spacing": "log""#, r#""spacing": "logarithmic""#);
+    let errs = SweepSpec::from_json(&text).unwrap().enumerate().expect_err("refused");
+    assert!(
+        errs.iter()
+            .any(|e| e.field == "velocities_m_s.spacing" && e.message == r#"must be linear or log, got "logarithmic""#),
+        "{errs:?}"
+    );
+    let linear = SweepSpec::from_json(&PAPER.replace(r#", "spacing": "log""#, "")).unwrap();
+    assert_eq!(linear.velocities_m_s.spacing(), Ok(crate::Spacing::Linear));
+    let v = linear.enumerate().unwrap().velocities_m_s;
+    assert!((v[2] - v[1] - (v[1] - v[0])).abs() < 1e-12, "evenly spaced: {v:?}");
+    assert_eq!(SweepSpec::from_json(PAPER).unwrap().velocities_m_s.spacing(), Ok(crate::Spacing::Log));
+}

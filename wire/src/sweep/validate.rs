@@ -48,8 +48,8 @@ impl SweepSpec {
         // An adaptive sweep: its domain's edges are checked as values; its cells lie inside.
         let grid = self.refine.as_ref().and_then(|r| {
             let range = |ax: &Axis, log: bool| match ax {
-                Axis::Range { from, to, count, spacing }
-                    if (spacing.as_deref() == Some("log")) == log && from < to && *count >= 1 && *count <= MAX_AXIS =>
+                Axis::Range { from, to, count, .. }
+                    if (ax.spacing() == Ok(crate::Spacing::Log)) == log && from < to && *count >= 1 && *count <= MAX_AXIS =>
                 {
                     Some((*from, *to, *count))
                 }
