@@ -944,6 +944,15 @@ print(json.dumps(out))
         assert!(got["v_nan"][0].is_null(), "NaN (JSON null): {}", got["v_nan"]);
         assert!(near(&got["v_clamp"][0], rust(wire::Outcome::Sticking, 0.3, 10.0)), "{}", got["v_clamp"]);
         assert_eq!(got["unequal"], serde_json::json!([true, true, false]), "unequal pairs either way round");
+        // The evaluator's timing (BENCHMARKS.md has the million-point figure).
+        let b = Command::new("/usr/bin/python3")
+            .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/examples/dustpy/bouncemap_dustpy.py"))
+            .arg(&file)
+            .args(["--bench", "1000"])
+            .output()
+            .unwrap();
+        let timing: serde_json::Value = serde_json::from_slice(&b.stdout).unwrap_or_else(|e| panic!("{e}: {b:?}"));
+        assert!(timing["evaluations"] == 1000 && timing["seconds_best_of_3"].as_f64().is_some_and(|t| t > 0.0));
         let u = &got["updater"];
         assert_eq!(u[0], serde_json::json!([4, 3, 3]));
         assert_eq!((u[1].as_f64(), u[2].as_f64()), (Some(0.0), Some(0.0)), "the boundary cells collide not");

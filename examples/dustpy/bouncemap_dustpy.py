@@ -35,7 +35,11 @@ disk, installs the model and integrates a few steps:
         [--fill PHI] [--years T]
 
 and prints a JSON summary (the share of pairs inside the model's domain, the mean
-probabilities set, the dust mass before and after).
+probabilities set, the dust mass before and after). Without DustPy, `Model.probabilities`
+is the evaluator for any code (mcdust-style: per collision pair, vectorised over numpy
+arrays); `--bench N` times N evaluations:
+
+    python3 bouncemap_dustpy.py MODEL.json --bench 1000000
 """
 import json
 import sys
@@ -174,7 +178,30 @@ def option(argv, name, default):
     return argv[:k] + argv[k + 2:], argv[k + 1]
 
 
+def bench(model, n):
+    """Seconds per `n` evaluations (best of three) at random points inside the grid, at
+    the model's first size pair: the cost of the vectorised evaluator, mcdust-style."""
+    import time
+
+    rng = np.random.default_rng(1)
+    phi = rng.uniform(model.phis.min(), model.phis.max(), n)
+    v = np.exp(rng.uniform(model.logv.min(), model.logv.max(), n))
+    a1, a2 = (np.full(n, r) for r in model.pairs_cm[0])
+    best = float("inf")
+    for _ in range(3):
+        t = time.perf_counter()
+        model.probabilities(a1, a2, phi, v)
+        best = min(best, time.perf_counter() - t)
+    return best
+
+
 def main(argv):
+    argv, n_bench = option(argv, "--bench", None)
+    if n_bench is not None:
+        model = Model.load(argv[1])
+        n = int(n_bench)
+        print(json.dumps({"evaluations": n, "seconds_best_of_3": bench(model, n), "numpy": np.__version__}))
+        return
     argv, outside = option(argv, "--outside", "error")
     argv, size_outside = option(argv, "--size-outside", "error")
     argv, fill = option(argv, "--fill", None)
