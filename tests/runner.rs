@@ -333,6 +333,60 @@ fn an_unequal_pair_runs_and_records_both_masses() {
     assert!(col("mass_transfer").parse::<f64>().is_ok(), "{csv}");
 }
 
+/// Issue 30: sizes as an axis. `aggregate.diameter_um: [6, 8]` runs each size pair with
+/// its own aggregates; the map, its figure (one size pair each, `?size=`), the CSV and
+/// the model carry the pairs, and the model answers at both sizes and between them.
+#[test]
+fn a_sweep_over_sizes_runs_each_size_pair() {
+    let d = dir("sizes");
+    let s = server(&d, "127.0.0.1:0", &[]);
+    let w = worker(&s.base, &d, "w1", &[]);
+    let mut spec = tiny();
+    spec["name"] = json!("two sizes");
+    spec["aggregate"]["diameter_um"] = json!([6, 8]);
+    spec["filling_factors"] = json!([0.35]);
+    spec["velocities_m_s"] = json!([0.5, 5.0]);
+    let id = submit(&s.base, &spec);
+    let st = wait_finished(&s.base, id, Duration::from_secs(300), &[&s.proc, &w]);
+    assert_eq!(st["collisions_done"], 4, "2 sizes × 2 v: {st}");
+    let map: wire::map::Map = serde_json::from_value(get(&s.base, &format!("/api/v1/sweeps/{id}/map"))).unwrap();
+    assert_eq!(map.size_pairs, vec![[6.0, 6.0], [8.0, 8.0]]);
+    assert_eq!(map.average.iter().map(|a| a.size_index).collect::<Vec<_>>(), vec![0, 0, 1, 1]);
+    // The 8 µm pair's collisions are heavier: more monomers at the same φ.
+    let mass = |k: usize| {
+        let c = map.cells.iter().find(|c| c.size_index == k).unwrap();
+        c.masses.projectile_kg.unwrap()
+    };
+    assert!(mass(1) > 1.8 * mass(0), "{} vs {}", mass(1), mass(0));
+    let svg = |q: &str| http().get(format!("{}/api/v1/sweeps/{id}/map.svg{q}", s.base)).send().unwrap();
+    let second = svg("?size=1").text().unwrap();
+    assert!(second.contains("8 µm on 8 µm (size pair 2 of 2)"), "the figure's title names its pair");
+    assert!(svg("").text().unwrap().contains("6 µm on 6 µm (size pair 1 of 2)"));
+    let bad = svg("?size=2");
+    assert_eq!(bad.status().as_u16(), 400);
+    assert!(bad.text().unwrap().contains("size: must lie in [0, 1]"));
+    let csv = http().get(format!("{}/api/v1/sweeps/{id}/results.csv", s.base)).send().unwrap().text().unwrap();
+    let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+    let k = header.iter().position(|h| *h == "projectile_diameter_um").unwrap();
+    let sizes: Vec<&str> = csv.lines().skip(1).map(|l| l.split(',').nth(k).unwrap()).collect();
+    assert_eq!(sizes, vec!["6", "6", "8", "8"], "{csv}");
+    let model =
+        wire::model::CollisionModel::from_json(&get(&s.base, &format!("/api/v1/sweeps/{id}/model.json")).to_string())
+            .unwrap();
+    assert_eq!(model.size_pairs_um, vec![[6.0, 6.0], [8.0, 8.0]]);
+    let p = |d: f64, v: f64| {
+        model.probability_of_sizes(wire::Outcome::Sticking, (d, d), 0, 0.35, v, wire::Outside::Error).unwrap().unwrap()
+    };
+    for (k, dd) in [(0usize, 6.0), (1, 8.0)] {
+        let cell = model.cells.iter().find(|c| c.size_index == k && c.v_index == 0).unwrap();
+        assert_eq!(p(dd, 0.5), cell.probabilities[&wire::Outcome::Sticking].p, "at the {dd} µm pair");
+    }
+    let between = p(48f64.sqrt(), 0.5);
+    assert!((between - 0.5 * (p(6.0, 0.5) + p(8.0, 0.5))).abs() < 1e-12, "halfway in log size");
+    let e = model.probability_of_sizes(wire::Outcome::Sticking, (6.0, 8.0), 0, 0.35, 0.5, wire::Outside::Error);
+    assert!(e.is_err(), "a 6 on 8 µm pair lies outside a sweep of equal pairs");
+}
+
 /// An adaptive sweep (issue 16) on a tiny map, checked cell by cell against the full
 /// grid it stands for: the coarse cells run first; the next round runs exactly the
 /// children next to where the outcome changes (`wire::refine::next_round` on the coarse

@@ -18,6 +18,7 @@ pub(crate) fn map_of(sweep_id: i64, grid: &Value, rows: &[CellRow]) -> Map {
         .iter()
         .map(|r| MapCell {
             job_id: r.job_id,
+            size_index: r.size_index as usize,
             phi_index: r.phi_index as usize,
             v_index: r.v_index as usize,
             b_index: r.b_index as usize,
@@ -41,12 +42,18 @@ pub(crate) fn map_of(sweep_id: i64, grid: &Value, rows: &[CellRow]) -> Map {
     let mut map = Map::new(sweep_id, axes, grid["orientations"].as_u64().unwrap_or(1) as u32, cells);
     map.filling_factor_definition =
         serde_json::from_value(grid["filling_factor_definition"].clone()).unwrap_or_default();
+    // Sweeps stored before size axes have none: their one pair is the aggregate's.
+    map.size_pairs = serde_json::from_value(grid["size_pairs"].clone()).unwrap_or_default();
     map
 }
 
 /// The cell's own columns, before the result's (`csv_result_fields`).
 const CSV_CELL_COLUMNS: &str = "job_id,phi_index,v_index,b_index,orientation_index,filling_factor,\
 filling_factor_definition,velocity_m_s,impact_parameter,state,gamma,gamma2,outcome";
+
+/// The size pair's columns, after the result's: its index and the two diameters (µm;
+/// empty for a sweep stored before size axes).
+const CSV_SIZE_COLUMNS: &str = "size_index,projectile_diameter_um,target_diameter_um";
 
 /// The result fields of the CSV, after the cell's own columns (`wire::result_fields`,
 /// the one list of a result's fields): `outcome` is the verdict (`undecided` or
@@ -64,7 +71,9 @@ pub fn results_csv(grid: &Value, rows: &[CellRow]) -> String {
     // An adaptive sweep's cells are at their own φ and v; a fixed grid's at its axes'.
     let own = |x: Option<f64>| x.filter(|_| grid.get("refine").is_some_and(|r| !r.is_null()));
     let mut out = crate::csvout::CsvOut::new();
-    out.row(CSV_CELL_COLUMNS.split(',').chain(csv_result_fields()));
+    // The size pair last (issue 30: appended, so that readers of older files keep working).
+    out.row(CSV_CELL_COLUMNS.split(',').chain(csv_result_fields()).chain(CSV_SIZE_COLUMNS.split(',')));
+    let pairs: Vec<[f64; 2]> = serde_json::from_value(grid["size_pairs"].clone()).unwrap_or_default();
     let num = |v: Option<f64>| v.map(|x| format!("{x}")).unwrap_or_default();
     // A field as JSON text: strings unquoted, null empty, numbers as written.
     let field = |v: &Option<String>| match v.as_deref() {
@@ -90,6 +99,8 @@ pub fn results_csv(grid: &Value, rows: &[CellRow]) -> String {
             r.outcome.clone().unwrap_or_default(),
         ];
         line.extend((0..n).map(|k| field(r.csv.get(k).unwrap_or(&None))));
+        let pair = pairs.get(r.size_index as usize);
+        line.extend([r.size_index.to_string(), num(pair.map(|p| p[0])), num(pair.map(|p| p[1]))]);
         out.row(line);
     }
     out.finish()
@@ -161,6 +172,12 @@ mod tests {
         let released = "job_id,phi_index,v_index,b_index,orientation_index,filling_factor,filling_factor_definition,\
 velocity_m_s,impact_parameter,state,gamma,gamma2,outcome,stop_reason,restitution,fragments,steps,\
 simulated_time_s,wall_time_s,monomers,energy_error_rel,provisional_outcome,dt_s,energy_tolerance";
-        assert_eq!(csv, format!("{released},projectile_mass_kg,target_mass_kg,mass_transfer\n"));
+        assert_eq!(
+            csv,
+            format!(
+                "{released},projectile_mass_kg,target_mass_kg,mass_transfer,size_index,projectile_diameter_um,\
+                 target_diameter_um\n"
+            )
+        );
     }
 }

@@ -643,6 +643,7 @@ mod tests {
     fn map() -> Map {
         let cell = |job_id, phi_index, v_index, state, g: Option<(f64, f64)>, outcome| MapCell {
             job_id,
+            size_index: 0,
             phi_index,
             v_index,
             b_index: 0,

@@ -26,11 +26,18 @@ pub struct Map {
     /// Which φ the filling factors are (`outer` unless the sweep said otherwise).
     #[serde(default)]
     pub filling_factor_definition: crate::PhiDefinition,
+    /// The (projectile, target) diameters (µm) of each `size_index` (issue 30); empty
+    /// where the map was made without them (one size).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub size_pairs: Vec<[f64; 2]>,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct MapCell {
     pub job_id: i64,
+    /// The size pair (`Map::size_pairs`); 0 in a sweep of one size.
+    #[serde(default)]
+    pub size_index: usize,
     pub phi_index: usize,
     pub v_index: usize,
     pub b_index: usize,
@@ -86,6 +93,7 @@ impl MapCell {
     ) -> MapCell {
         MapCell {
             job_id,
+            size_index: 0,
             phi_index,
             v_index,
             b_index: 0,
@@ -110,6 +118,8 @@ impl MapCell {
 /// outcome, how many are done, and the state that best describes the group.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct AverageCell {
+    #[serde(default)]
+    pub size_index: usize,
     pub phi_index: usize,
     pub v_index: usize,
     pub b_index: usize,
@@ -194,6 +204,8 @@ impl Moments {
 /// uncertainty at this grid's resolution).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct Boundary {
+    #[serde(default)]
+    pub size_index: usize,
     pub phi_index: usize,
     pub b_index: usize,
     pub filling_factor: f64,
@@ -304,6 +316,7 @@ pub fn boundaries(average: &[AverageCell], filling_factors: &[f64], velocities: 
                     (x, y) => x.or(y),
                 };
                 out.push(Boundary {
+                    size_index: 0,
                     phi_index,
                     b_index,
                     filling_factor: filling_factors[phi_index],
@@ -396,23 +409,24 @@ impl Map {
             c.filling_factor = c.filling_factor.or(filling_factors.get(c.phi_index).copied());
             c.velocity_m_s = c.velocity_m_s.or(velocities_m_s.get(c.v_index).copied());
         }
-        let mut groups: BTreeMap<(u32, usize, usize, usize), Vec<&MapCell>> = BTreeMap::new();
-        for c in &cells {
-            groups.entry((c.level, c.phi_index, c.v_index, c.b_index)).or_default().push(c);
+        // Each size pair is a map of its own over the same axes: its averages and
+        // boundaries, tagged with its index.
+        let sizes: std::collections::BTreeSet<usize> = cells.iter().map(|c| c.size_index).collect();
+        let (mut average, mut bounds) = (Vec::new(), Vec::new());
+        for size in sizes {
+            let of: Vec<&MapCell> = cells.iter().filter(|c| c.size_index == size).collect();
+            let mut avg = averages(&of);
+            for a in &mut avg {
+                a.size_index = size;
+                a.filling_factor = a.filling_factor.or(filling_factors.get(a.phi_index).copied());
+                a.velocity_m_s = a.velocity_m_s.or(velocities_m_s.get(a.v_index).copied());
+            }
+            let mut b = boundaries(&avg, &filling_factors, &velocities_m_s);
+            b.iter_mut().for_each(|b| b.size_index = size);
+            average.extend(avg);
+            bounds.extend(b);
         }
-        let mut average: Vec<AverageCell> =
-            groups.into_iter().map(|((_, pi, vi, bi), g)| average(pi, vi, bi, &g)).collect();
-        // A split cell has a child one level finer starting in one of its quadrants.
-        let starts: std::collections::BTreeSet<(u32, usize, usize, usize)> =
-            average.iter().map(|a| (a.level, a.phi_index, a.v_index, a.b_index)).collect();
-        for a in &mut average {
-            let h = a.span / 2;
-            a.split = h > 0
-                && [(0, 0), (h, 0), (0, h), (h, h)]
-                    .iter()
-                    .any(|(di, dj)| starts.contains(&(a.level + 1, a.phi_index + di, a.v_index + dj, a.b_index)));
-        }
-        let mut map = Map {
+        Map {
             sweep_id,
             filling_factors,
             velocities_m_s,
@@ -420,16 +434,44 @@ impl Map {
             orientations,
             cells,
             average,
-            boundaries: Vec::new(),
+            boundaries: bounds,
             filling_factor_definition: Default::default(),
-        };
-        for a in &mut map.average {
-            a.filling_factor = a.filling_factor.or(map.filling_factors.get(a.phi_index).copied());
-            a.velocity_m_s = a.velocity_m_s.or(map.velocities_m_s.get(a.v_index).copied());
+            size_pairs: Vec::new(),
         }
-        map.boundaries = boundaries(&map.average, &map.filling_factors, &map.velocities_m_s);
-        map
     }
+
+    /// The part of the map of one size pair (its cells, averages and boundaries), for a
+    /// figure of that pair.
+    pub fn of_size(&self, size: usize) -> Map {
+        Map {
+            cells: self.cells.iter().filter(|c| c.size_index == size).cloned().collect(),
+            average: self.average.iter().filter(|c| c.size_index == size).cloned().collect(),
+            boundaries: self.boundaries.iter().filter(|c| c.size_index == size).cloned().collect(),
+            ..self.clone()
+        }
+    }
+}
+
+/// The averages of one size pair's collisions: one per (level, φ, v, b), with which are
+/// split (an adaptive sweep's).
+fn averages(cells: &[&MapCell]) -> Vec<AverageCell> {
+    let mut groups: BTreeMap<(u32, usize, usize, usize), Vec<&MapCell>> = BTreeMap::new();
+    for c in cells {
+        groups.entry((c.level, c.phi_index, c.v_index, c.b_index)).or_default().push(c);
+    }
+    let mut average: Vec<AverageCell> =
+        groups.into_iter().map(|((_, pi, vi, bi), g)| average(pi, vi, bi, &g)).collect();
+    // A split cell has a child one level finer starting in one of its quadrants.
+    let starts: std::collections::BTreeSet<(u32, usize, usize, usize)> =
+        average.iter().map(|a| (a.level, a.phi_index, a.v_index, a.b_index)).collect();
+    for a in &mut average {
+        let h = a.span / 2;
+        a.split = h > 0
+            && [(0, 0), (h, 0), (0, h), (h, h)]
+                .iter()
+                .any(|(di, dj)| starts.contains(&(a.level + 1, a.phi_index + di, a.v_index + dj, a.b_index)));
+    }
+    average
 }
 
 fn average(phi_index: usize, v_index: usize, b_index: usize, g: &[&MapCell]) -> AverageCell {
@@ -487,6 +529,7 @@ fn average(phi_index: usize, v_index: usize, b_index: usize, g: &[&MapCell]) -> 
     };
     let first = g.first();
     AverageCell {
+        size_index: 0,
         undecided,
         inaccurate,
         max_energy_error_rel,

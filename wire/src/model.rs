@@ -71,6 +71,10 @@ pub struct CollisionModel {
     /// The impact velocities, in `units.velocity`.
     pub velocities: Vec<f64>,
     pub impact_parameters: Vec<f64>,
+    /// The (projectile, target) diameters (µm, in both unit systems) of each
+    /// `size_index`: the sweep's size pairs (issue 30); one pair for a sweep of one size.
+    #[serde(default)]
+    pub size_pairs_um: Vec<[f64; 2]>,
     /// The unit system of velocities and masses (SI unless exported `--units cgs`).
     pub units: ModelUnits,
     /// Collisions per (φ, v, b): orientations (seeded random rotations, or one aligned)
@@ -92,6 +96,9 @@ pub struct CollisionModel {
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct ModelCell {
+    /// Into `size_pairs_um`.
+    #[serde(default)]
+    pub size_index: usize,
     pub phi_index: usize,
     pub v_index: usize,
     pub b_index: usize,
@@ -218,19 +225,21 @@ impl CollisionModel {
         fragments: &BTreeMap<i64, Vec<(f64, u64)>>,
     ) -> CollisionModel {
         let all = Outcome::DECIDED;
-        let mut groups: BTreeMap<(u32, usize, usize, usize), Vec<&crate::map::MapCell>> = BTreeMap::new();
+        let mut groups: BTreeMap<(usize, u32, usize, usize, usize), Vec<&crate::map::MapCell>> = BTreeMap::new();
         for c in map.cells.iter().filter(|c| c.state == crate::JobState::Succeeded) {
-            groups.entry((c.level, c.phi_index, c.v_index, c.b_index)).or_default().push(c);
+            groups.entry((c.size_index, c.level, c.phi_index, c.v_index, c.b_index)).or_default().push(c);
         }
         let cells = map
             .average
             .iter()
             .map(|a| (a, a.outcomes.values().map(|s| s.count).sum::<usize>()))
             .map(|(a, decided)| {
-                let done = groups.get(&(a.level, a.phi_index, a.v_index, a.b_index)).map(Vec::as_slice).unwrap_or(&[]);
+                let key = (a.size_index, a.level, a.phi_index, a.v_index, a.b_index);
+                let done = groups.get(&key).map(Vec::as_slice).unwrap_or(&[]);
                 (a, decided, done)
             })
             .map(|(a, decided, done)| ModelCell {
+                size_index: a.size_index,
                 phi_index: a.phi_index,
                 v_index: a.v_index,
                 b_index: a.b_index,
@@ -271,6 +280,12 @@ impl CollisionModel {
             filling_factors: map.filling_factors.clone(),
             velocities: map.velocities_m_s.clone(),
             impact_parameters: map.impact_parameters.clone(),
+            size_pairs_um: if map.size_pairs.is_empty() {
+                // A map of one size made without its pairs: its samples say which.
+                samples.first().map(|s| vec![[s.projectile.diameter_um, s.target.diameter_um]]).unwrap_or_default()
+            } else {
+                map.size_pairs.clone()
+            },
             units: ModelUnits::of(Units::Si),
             orientations: map.orientations,
             cells,
@@ -325,14 +340,134 @@ impl CollisionModel {
         serde_json::from_value(head).map_err(|e| ModelError::Json(e.to_string()))
     }
 
-    /// P(outcome | φ, v) at impact parameter index `b`: bilinear in φ and log v between
-    /// the four surrounding cells. A query outside the computed grid (in φ or v) is
-    /// refused, answered NaN or taken to the nearest edge as `outside` says, never
-    /// silently (issue 30). `Ok(None)` where a corner has no finished orientation or the
-    /// impact parameter does not exist. docs/model.md's Python example computes the same.
+    /// P(outcome | φ, v) of the first size pair at impact parameter index `b` (a model of
+    /// one size: its only one); `probability_of_sizes` for the others.
     pub fn probability(
         &self,
         outcome: Outcome,
+        b: usize,
+        phi: f64,
+        v: f64,
+        outside: crate::Outside,
+    ) -> Result<Option<f64>, OutsideGrid> {
+        self.at_size(outcome, 0, b, phi, v, outside)
+    }
+
+    /// P(outcome | D_projectile, D_target, φ, v) at impact parameter index `b`:
+    /// bilinear in log D_p and log D_t where the size pairs are a product grid (a target
+    /// axis of its own), linear in log D where they are equal pairs (D, D) — then a query
+    /// with D_p ≠ D_t lies outside —, and otherwise only at a pair the sweep ran (either
+    /// way round); within a size, bilinear in φ and log v. Outside the sizes as outside
+    /// the φ and v grid: the named policy, never silently (issue 30).
+    #[allow(clippy::too_many_arguments)]
+    pub fn probability_of_sizes(
+        &self,
+        outcome: Outcome,
+        (dp, dt): (f64, f64),
+        b: usize,
+        phi: f64,
+        v: f64,
+        outside: crate::Outside,
+    ) -> Result<Option<f64>, OutsideGrid> {
+        let corners = match self.size_corners(dp, dt) {
+            Ok(c) => c,
+            Err(e) => match outside {
+                crate::Outside::Nan => return Ok(Some(f64::NAN)),
+                crate::Outside::Error => return Err(e),
+                crate::Outside::Clamp => self.size_corners_clamped(dp, dt),
+            },
+        };
+        let mut total = 0.0;
+        for (k, w) in corners {
+            match self.at_size(outcome, k, b, phi, v, outside)? {
+                Some(p) if p.is_nan() => return Ok(Some(p)),
+                Some(p) => total += w * p,
+                None if w == 0.0 => {}
+                None => return Ok(None),
+            }
+        }
+        Ok(Some(total))
+    }
+
+    /// The size pairs around (D_p, D_t) with their weights, or why it lies outside.
+    fn size_corners(&self, dp: f64, dt: f64) -> Result<Vec<(usize, f64)>, OutsideGrid> {
+        let pairs = &self.size_pairs_um;
+        let near = |a: f64, b: f64| (a - b).abs() <= 1e-9 * b.abs();
+        let index = |p: f64, t: f64| pairs.iter().position(|q| near(p, q[0]) && near(t, q[1]));
+        let axis_of = |xs: Vec<f64>| {
+            let mut xs = xs;
+            xs.sort_by(f64::total_cmp);
+            xs.dedup_by(|a, b| near(*a, *b));
+            xs
+        };
+        let (ps, ts) = (axis_of(pairs.iter().map(|q| q[0]).collect()), axis_of(pairs.iter().map(|q| q[1]).collect()));
+        let range = |xs: &[f64]| (xs.first().copied().unwrap_or(f64::NAN), xs.last().copied().unwrap_or(f64::NAN));
+        let inside = |x: f64, xs: &[f64]| {
+            let (lo, hi) = range(xs);
+            x >= lo * (1.0 - 1e-9) && x <= hi * (1.0 + 1e-9)
+        };
+        let outside = |axis: &'static str, value: f64, xs: &[f64]| {
+            let (lo, hi) = range(xs);
+            OutsideGrid { axis, value, lo, hi }
+        };
+        if ps.len() * ts.len() == pairs.len() {
+            // A product grid: bilinear in log D_p, log D_t.
+            if !inside(dp, &ps) {
+                return Err(outside("projectile diameter (µm)", dp, &ps));
+            }
+            if !inside(dt, &ts) {
+                return Err(outside("target diameter (µm)", dt, &ts));
+            }
+            let logs = |xs: &[f64]| xs.iter().map(|x| x.ln()).collect::<Vec<f64>>();
+            let (i0, i1, s) = bracket(&logs(&ps), dp.ln()).expect("inside");
+            let (j0, j1, t) = bracket(&logs(&ts), dt.ln()).expect("inside");
+            let at = |i: usize, j: usize| index(ps[i], ts[j]).expect("a product grid has every pair");
+            return Ok(vec![
+                (at(i0, j0), (1.0 - s) * (1.0 - t)),
+                (at(i0, j1), (1.0 - s) * t),
+                (at(i1, j0), s * (1.0 - t)),
+                (at(i1, j1), s * t),
+            ]);
+        }
+        if pairs.iter().all(|q| near(q[0], q[1])) {
+            // Equal pairs only: linear in log D, for equal bodies.
+            if !near(dp, dt) {
+                return Err(outside("target diameter (µm), for equal pairs", dt, &[dp, dp]));
+            }
+            if !inside(dp, &ps) {
+                return Err(outside("diameter (µm)", dp, &ps));
+            }
+            let logs: Vec<f64> = ps.iter().map(|x| x.ln()).collect();
+            let (i0, i1, s) = bracket(&logs, dp.ln()).expect("inside");
+            let at = |i: usize| index(ps[i], ps[i]).expect("an equal pair");
+            return Ok(vec![(at(i0), 1.0 - s), (at(i1), s)]);
+        }
+        match index(dp, dt).or_else(|| index(dt, dp)) {
+            Some(k) => Ok(vec![(k, 1.0)]),
+            None => Err(outside("size pair (µm), not one the sweep ran", dp, &ps)),
+        }
+    }
+
+    /// The nearest size pair's corners (the `clamp` policy): the query taken into the
+    /// sizes' ranges, or the nearest pair in log size.
+    fn size_corners_clamped(&self, dp: f64, dt: f64) -> Vec<(usize, f64)> {
+        let pairs = &self.size_pairs_um;
+        let clamp = |x: f64, k: usize| {
+            let (lo, hi) = pairs.iter().fold((f64::INFINITY, 0.0f64), |(l, h), q| (l.min(q[k]), h.max(q[k])));
+            x.clamp(lo, hi)
+        };
+        if let Ok(c) = self.size_corners(clamp(dp, 0), clamp(dt, 1)) {
+            return c;
+        }
+        let d = |q: &[f64; 2]| (q[0] / dp).ln().powi(2) + (q[1] / dt).ln().powi(2);
+        let k = (0..pairs.len()).min_by(|a, b| d(&pairs[*a]).total_cmp(&d(&pairs[*b]))).unwrap_or(0);
+        vec![(k, 1.0)]
+    }
+
+    fn at_size(
+        &self,
+        outcome: Outcome,
+        size: usize,
         b: usize,
         phi: f64,
         v: f64,
@@ -354,15 +489,18 @@ impl CollisionModel {
                 crate::Outside::Error => return Err(OutsideGrid { axis, value, lo, hi }),
             }
         }
-        Ok(self.interpolate(outcome, b, phi, v))
+        Ok(self.interpolate(outcome, size, b, phi, v))
     }
 
-    fn interpolate(&self, outcome: Outcome, b: usize, phi: f64, v: f64) -> Option<f64> {
+    fn interpolate(&self, outcome: Outcome, size: usize, b: usize, phi: f64, v: f64) -> Option<f64> {
         let (i0, i1, s) = bracket(&self.filling_factors, phi)?;
         let logs: Vec<f64> = self.velocities.iter().map(|v| v.ln()).collect();
         let (j0, j1, t) = bracket(&logs, v.ln())?;
         let p = |i: usize, j: usize| -> Option<f64> {
-            let c = self.cells.iter().find(|c| c.phi_index == i && c.v_index == j && c.b_index == b)?;
+            let c = self
+                .cells
+                .iter()
+                .find(|c| c.size_index == size && c.phi_index == i && c.v_index == j && c.b_index == b)?;
             c.probabilities.get(&outcome).map(|s| s.p)
         };
         let (p00, p01, p10, p11) = (p(i0, j0)?, p(i0, j1)?, p(i1, j0)?, p(i1, j1)?);
@@ -482,6 +620,52 @@ mod tests {
         assert!(matches!(CollisionModel::from_json(&other), Err(ModelError::Format(_))));
         let older = text.replace("\"version\":3", "\"version\":2");
         assert_eq!(CollisionModel::from_json(&older), Err(ModelError::Version(2)));
+    }
+
+    /// Issue 30: sizes as axes. A product of projectile and target diameters is
+    /// interpolated bilinearly in log D; equal pairs linearly in log D (D_p ≠ D_t lies
+    /// outside them); beyond the sizes, the policy; each size keeps its own cells.
+    #[test]
+    fn probabilities_interpolate_in_log_size() {
+        use crate::map::MapCell;
+        let model_of = |pairs: Vec<[f64; 2]>| {
+            let cells = (0..pairs.len())
+                .map(|k| {
+                    let o = if k == 0 { Outcome::Sticking } else { Outcome::Fragmentation };
+                    MapCell { size_index: k, ..MapCell::finished(k as i64, (0, 0, 0), 1.0, 0.0, o) }
+                })
+                .collect();
+            let mut map = Map::new(1, (vec![0.3], vec![1.0], vec![0.0]), 1, cells);
+            map.size_pairs = pairs;
+            CollisionModel::new(&map, "t", vec![], serde_json::json!({}), vec![], &BTreeMap::new())
+        };
+        let mid = 200f64.sqrt(); // halfway between 10 and 20 in log
+        let product = model_of(vec![[10.0, 10.0], [10.0, 20.0], [20.0, 10.0], [20.0, 20.0]]);
+        assert_eq!(product.cells.iter().map(|c| c.size_index).collect::<Vec<_>>(), vec![0, 1, 2, 3]);
+        let p = |m: &CollisionModel, d: (f64, f64), o| m.probability_of_sizes(Outcome::Sticking, d, 0, 0.3, 1.0, o);
+        assert_eq!(p(&product, (10.0, 10.0), Default::default()), Ok(Some(1.0)));
+        assert_eq!(p(&product, (20.0, 10.0), Default::default()), Ok(Some(0.0)));
+        let half = p(&product, (mid, 10.0), Default::default()).unwrap().unwrap();
+        assert!((half - 0.5).abs() < 1e-12, "{half}");
+        let quarter = p(&product, (mid, mid), Default::default()).unwrap().unwrap();
+        assert!((quarter - 0.25).abs() < 1e-12, "{quarter}");
+        let e = p(&product, (40.0, 10.0), Default::default()).unwrap_err();
+        assert_eq!((e.axis, e.lo, e.hi), ("projectile diameter (µm)", 10.0, 20.0));
+        assert_eq!(p(&product, (40.0, 10.0), crate::Outside::Clamp), Ok(Some(0.0)), "the 20 on 10 µm pair");
+        assert!(p(&product, (40.0, 10.0), crate::Outside::Nan).unwrap().unwrap().is_nan());
+        // The first size is what `probability` answers (a model of one size: its only).
+        assert_eq!(product.probability(Outcome::Sticking, 0, 0.3, 1.0, Default::default()), Ok(Some(1.0)));
+        let equal = model_of(vec![[10.0, 10.0], [20.0, 20.0]]);
+        let half = p(&equal, (mid, mid), Default::default()).unwrap().unwrap();
+        assert!((half - 0.5).abs() < 1e-12, "{half}");
+        let e = p(&equal, (10.0, 20.0), Default::default()).unwrap_err();
+        assert!(e.to_string().contains("for equal pairs"), "{e}");
+        // Irregular pairs: only those run, either way round.
+        let odd = model_of(vec![[10.0, 10.0], [10.0, 20.0], [20.0, 20.0]]);
+        assert_eq!(p(&odd, (20.0, 10.0), Default::default()), Ok(Some(0.0)));
+        assert!(p(&odd, (mid, 10.0), Default::default()).is_err());
+        let text = serde_json::to_string(&product).unwrap();
+        assert_eq!(CollisionModel::from_json(&text).unwrap(), product);
     }
 
     /// Issue 30: a cell's masses, mass transfer and fragment mass distribution over its

@@ -198,6 +198,8 @@ pub async fn job_detail(pool: &SqlitePool, id: i64) -> Result<Option<wire::reads
 /// a map, its SVG and the status read scalars only (`csv` adds the CSV's few fields).
 pub struct CellRow {
     pub job_id: i64,
+    /// The size pair (into the grid's `size_pairs`; 0 in a sweep of one size).
+    pub size_index: i64,
     pub phi_index: i64,
     pub v_index: i64,
     pub orientation_index: i64,
@@ -250,8 +252,9 @@ async fn read_sweep_cells(pool: &SqlitePool, id: i64, csv: bool) -> Result<Optio
                      THEN COALESCE(json_extract(result, '$.dt_s'), json_extract(result, '$.provenance.dt_s')) END,
                 CASE WHEN state = 'succeeded' THEN json_extract(result, '$.projectile_mass_kg') END,
                 CASE WHEN state = 'succeeded' THEN json_extract(result, '$.target_mass_kg') END,
-                CASE WHEN state = 'succeeded' THEN json_extract(result, '$.mass_transfer') END{extra}
-         FROM jobs WHERE sweep_id = ? AND kind = 'collision' ORDER BY level, phi_index, v_index, b_index, orientation_index"
+                CASE WHEN state = 'succeeded' THEN json_extract(result, '$.mass_transfer') END, size_index{extra}
+         FROM jobs WHERE sweep_id = ? AND kind = 'collision'
+         ORDER BY size_index, level, phi_index, v_index, b_index, orientation_index"
     );
     let rows = sqlx::query(&sql)
         .bind(id)
@@ -275,7 +278,8 @@ async fn read_sweep_cells(pool: &SqlitePool, id: i64, csv: bool) -> Result<Optio
             energy_error_rel: r.get(13),
             dt_s: r.get(14),
             masses: wire::map::CellMasses { projectile_kg: r.get(15), target_kg: r.get(16), transfer: r.get(17) },
-            csv: if csv { (0..fields.len()).map(|k| r.get::<Option<String>, _>(18 + k)).collect() } else { Vec::new() },
+            size_index: r.get(18),
+            csv: if csv { (0..fields.len()).map(|k| r.get::<Option<String>, _>(19 + k)).collect() } else { Vec::new() },
         })
         .collect();
     Ok(Some((name, serde_json::from_str(&grid).unwrap_or(Value::Null), rows)))

@@ -13,6 +13,7 @@ pub async fn create_sweep(
     let t = now();
     let mut grid = json!({
         "filling_factors": en.filling_factors,
+        "size_pairs": en.size_pairs,
         "velocities_m_s": en.velocities_m_s,
         "impact_parameters": en.impact_parameters,
         // Collisions per (φ, v, b): each sample pair's orientations, pair after pair.
@@ -249,11 +250,11 @@ async fn insert_jobs(
         links.extend(deps.iter().map(|d| (id, *d)));
         members.push(id);
     }
-    // 100 rows a statement (16 parameters each: within SQLite's 32,766).
+    // 100 rows a statement (17 parameters each: within SQLite's 32,766).
     for chunk in rows.chunks(100) {
         let mut q = sqlx::QueryBuilder::new(
             "INSERT INTO jobs (id, kind, spec, state, priority, backend, precision, sweep_id, phi_index, v_index,
-             orientation_index, b_index, max_attempts, created_at, updated_at, level) ",
+             orientation_index, b_index, max_attempts, created_at, updated_at, level, size_index) ",
         );
         q.push_values(chunk, |mut b, (id, text, state, c)| {
             b.push_bind(*id)
@@ -271,7 +272,8 @@ async fn insert_jobs(
                 .push_bind(max_attempts)
                 .push_bind(t)
                 .push_bind(t)
-                .push_bind(c.level as i64);
+                .push_bind(c.level as i64)
+                .push_bind(c.size_index as i64);
         });
         q.build().execute(&mut *tx).await?;
     }

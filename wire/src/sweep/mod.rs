@@ -14,6 +14,8 @@ pub const MAX_AXIS: usize = 200;
 pub const MAX_ORIENTATIONS: u32 = 64;
 /// Most sample pairs (`sample_pairs`) per cell.
 pub const MAX_SAMPLE_PAIRS: u32 = 16;
+/// Most size pairs (projectile × target diameters) per sweep.
+pub const MAX_SIZE_PAIRS: usize = 64;
 pub const MAX_DIAMETER_UM: f64 = 200.0;
 pub const MAX_VELOCITY_M_S: f64 = 1000.0;
 /// The default time step (docs/physics.md §2), for sweeps and scenes alike
@@ -116,6 +118,9 @@ fn one() -> u32 {
 fn is_one(v: &u32) -> bool {
     *v == 1
 }
+fn is_zero(v: &usize) -> bool {
+    *v == 0
+}
 fn one_u64() -> u64 {
     1
 }
@@ -131,7 +136,9 @@ fn zero_axis() -> Axis {
 pub struct AggregateSpec {
     /// `cpe`, `bam` or `sc` (static compaction: minutes to hours per aggregate).
     pub kind: Method,
-    pub diameter_um: f64,
+    /// The outer diameter (µm): a number, or an axis of sizes (a list or a range; issue
+    /// 30). Each size is a size pair with itself, or with each of the target's sizes.
+    pub diameter_um: Axis,
     /// BAM: `shortest`, `random` or `center`.
     #[serde(default)]
     pub migration: Option<Migration>,
@@ -148,8 +155,10 @@ pub struct AggregateSpec {
 pub struct TargetSpec {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub kind: Option<Method>,
+    /// A number or an axis: with it, the sweep's size pairs are every projectile
+    /// diameter with every target diameter.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub diameter_um: Option<f64>,
+    pub diameter_um: Option<Axis>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub migration: Option<Migration>,
 }
@@ -163,24 +172,37 @@ pub struct Body {
 }
 
 impl AggregateSpec {
-    pub fn projectile(&self) -> Body {
-        Body { kind: self.kind, diameter_um: self.diameter_um, migration: self.migration }
-    }
-
-    pub fn target_body(&self) -> Body {
-        let t = self.target.clone().unwrap_or_default();
-        let kind = t.kind.unwrap_or(self.kind);
-        Body {
-            kind,
-            diameter_um: t.diameter_um.unwrap_or(self.diameter_um),
-            // A BAM projectile's migration carries over to a BAM target only.
-            migration: t.migration.or(self.migration.filter(|_| kind == Method::Bam)),
+    /// The size pairs (projectile, target diameter, µm) the sweep runs, in order (the
+    /// `size_index` of its cells): every projectile diameter with itself, or where the
+    /// target has diameters of its own, every projectile diameter with every one of them
+    /// (projectile-major). An axis that does not give values is an error naming it.
+    pub fn size_pairs(&self) -> Result<Vec<(f64, f64)>, FieldError> {
+        let p = self.diameter_um.values("aggregate.diameter_um")?;
+        match self.target.as_ref().and_then(|t| t.diameter_um.as_ref()) {
+            None => Ok(p.iter().map(|d| (*d, *d)).collect()),
+            Some(ax) => {
+                let t = ax.values("aggregate.target.diameter_um")?;
+                Ok(p.iter().flat_map(|a| t.iter().map(move |b| (*a, *b))).collect())
+            }
         }
     }
 
-    /// Both bodies' diameters (µm).
+    /// The projectile and the target of a size pair.
+    pub fn bodies(&self, (dp, dt): (f64, f64)) -> (Body, Body) {
+        let t = self.target.clone().unwrap_or_default();
+        let kind = t.kind.unwrap_or(self.kind);
+        let target = Body {
+            kind,
+            diameter_um: dt,
+            // A BAM projectile's migration carries over to a BAM target only.
+            migration: t.migration.or(self.migration.filter(|_| kind == Method::Bam)),
+        };
+        (Body { kind: self.kind, diameter_um: dp, migration: self.migration }, target)
+    }
+
+    /// The first size pair's diameters (NaN where the axes give none).
     pub fn diameters_um(&self) -> (f64, f64) {
-        (self.diameter_um, self.target_body().diameter_um)
+        self.size_pairs().ok().and_then(|p| p.first().copied()).unwrap_or((f64::NAN, f64::NAN))
     }
 }
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq, utoipa::ToSchema)]
@@ -327,6 +349,9 @@ pub struct Cell {
     /// This cell's time step where it is not the sweep's (`refine.dt_s`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub dt_s: Option<f64>,
+    /// The size pair (`Enumerated::size_pairs`; 0 for a sweep of one size).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub size_index: usize,
     /// Indices into the map's axes (an adaptive sweep's finest grid: the cell's first
     /// finest cell).
     pub phi_index: usize,
@@ -346,6 +371,8 @@ pub struct Cell {
 /// What a valid sweep asks for: distinct samples (by key) and collision cells.
 #[derive(Clone, Debug)]
 pub struct Enumerated {
+    /// The (projectile, target) diameters (µm) of each `size_index`.
+    pub size_pairs: Vec<(f64, f64)>,
     pub filling_factors: Vec<f64>,
     pub velocities_m_s: Vec<f64>,
     pub impact_parameters: Vec<f64>,
@@ -377,7 +404,7 @@ impl SweepSpec {
 
     /// Check every range and enumerate the jobs; all field errors at once.
     pub fn enumerate(&self) -> Result<Enumerated, Vec<FieldError>> {
-        let validate::Checked { phis, vels, bs, grid, n_cells } = self.validate()?;
+        let validate::Checked { sizes, phis, vels, bs, grid, n_cells } = self.validate()?;
         let mut samples = BTreeMap::new();
         let mut cells = Vec::with_capacity(n_cells);
         match &grid {
@@ -387,14 +414,17 @@ impl SweepSpec {
                 }
             }
             None => {
-                for (i, &phi) in phis.iter().enumerate() {
-                    for (j, &v) in vels.iter().enumerate() {
-                        cells.extend(self.cell_collisions((0, i, j), phi, v, &bs, &mut samples));
+                for (k, &pair) in sizes.iter().enumerate() {
+                    for (i, &phi) in phis.iter().enumerate() {
+                        for (j, &v) in vels.iter().enumerate() {
+                            cells.extend(self.cell_collisions((k, pair), (0, i, j), phi, v, &bs, &mut samples));
+                        }
                     }
                 }
             }
         }
         Ok(Enumerated {
+            size_pairs: sizes,
             filling_factors: phis,
             velocities_m_s: vels,
             impact_parameters: bs,
@@ -461,6 +491,7 @@ impl SweepSpec {
     /// orientation — adding the two aggregates they need to `samples`.
     fn cell_collisions(
         &self,
+        (size_index, pair): (usize, (f64, f64)),
         (level, phi_index, v_index): (u32, usize, usize),
         phi: f64,
         v: f64,
@@ -476,7 +507,7 @@ impl SweepSpec {
             migration_probabilities: None,
             filling_factor_definition: self.filling_factor_definition,
         };
-        let (projectile, target) = (self.aggregate.projectile(), self.aggregate.target_body());
+        let (projectile, target) = self.aggregate.bodies(pair);
         let (orientations, pairs) = (self.orientations as usize, self.sample_pairs.max(1) as u64);
         let mut out = Vec::with_capacity(bs.len() * orientations * pairs as usize);
         for s in 0..pairs {
@@ -489,6 +520,7 @@ impl SweepSpec {
                     // Pair 0 is the sweep without pairs; pair s's orientations follow.
                     let index = s as usize * orientations + o;
                     out.push(Cell {
+                        size_index,
                         level,
                         dt_s: None,
                         phi_index,
@@ -519,8 +551,10 @@ impl SweepSpec {
         samples: &mut BTreeMap<String, Recipe>,
     ) -> Vec<Cell> {
         let (fi, fj) = g.fine_index(id);
+        // An adaptive sweep runs one size pair (`validate` refuses more).
+        let pair = (0, self.aggregate.diameters_um());
         let mut cells =
-            self.cell_collisions((id.level, fi, fj), g.phi(id.level, id.i), g.v(id.level, id.j), bs, samples);
+            self.cell_collisions(pair, (id.level, fi, fj), g.phi(id.level, id.i), g.v(id.level, id.j), bs, samples);
         if id.level > 0 {
             let dt = self.refine.as_ref().and_then(|r| r.dt_s);
             cells.iter_mut().for_each(|c| c.dt_s = dt);

@@ -409,3 +409,67 @@ fn a_spacing_is_linear_or_log_by_name() {
     assert!((v[2] - v[1] - (v[1] - v[0])).abs() < 1e-12, "evenly spaced: {v:?}");
     assert_eq!(SweepSpec::from_json(PAPER).unwrap().velocities_m_s.spacing(), Ok(crate::Spacing::Log));
 }
+
+/// Issue 30: sizes as axes. A list or range of diameters is one size pair each (equal
+/// bodies); with the target's own axis, the product; the cells carry their size pair's
+/// index, each pair its own aggregates; the grid limit and the cost bound count them.
+#[test]
+fn diameters_as_an_axis_make_size_pairs() {
+    // φ up to 0.5: what a 10 µm CPE sphere's packing allows (each size is checked).
+    let spec = |aggregate: &str| {
+        let text = PAPER
+            .replace(r#"{ "kind": "cpe", "diameter_um": 30 }"#, aggregate)
+            .replace(r#""to": 0.65"#, r#""to": 0.5"#);
+        SweepSpec::from_json(&text).unwrap()
+    };
+    let one = spec(r#"{ "kind": "cpe", "diameter_um": 30 }"#).enumerate().unwrap();
+    assert_eq!(one.size_pairs, vec![(30.0, 30.0)]);
+    assert!(one.cells.iter().all(|c| c.size_index == 0));
+    let equal = spec(r#"{ "kind": "cpe", "diameter_um": [10, 20, 30] }"#).enumerate().unwrap();
+    assert_eq!(equal.size_pairs, vec![(10.0, 10.0), (20.0, 20.0), (30.0, 30.0)]);
+    assert_eq!(equal.cells.len(), 3 * one.cells.len());
+    fn of(e: &Enumerated, k: usize) -> Vec<&Cell> {
+        e.cells.iter().filter(|c| c.size_index == k).collect()
+    }
+    let c = of(&equal, 1)[0];
+    assert_eq!((equal.samples[&c.projectile].diameter_um, equal.samples[&c.target].diameter_um), (20.0, 20.0));
+    assert_eq!(equal.samples.len(), 3 * one.samples.len(), "each size its own aggregates");
+    // The size pairs of the largest size are the one-size sweep's, cell for cell (its
+    // collisions and aggregates; only the index differs).
+    let last = of(&equal, 2);
+    assert_eq!(last.len(), one.cells.len());
+    assert_eq!(last[5].projectile, one.cells[5].projectile);
+    let product = spec(r#"{ "kind": "cpe", "diameter_um": { "from": 10, "to": 20, "count": 2 }, "target": { "diameter_um": [10, 30] } }"#)
+        .enumerate()
+        .unwrap();
+    assert_eq!(product.size_pairs, vec![(10.0, 10.0), (10.0, 30.0), (20.0, 10.0), (20.0, 30.0)]);
+    let c = of(&product, 1)[0];
+    assert_eq!((product.samples[&c.projectile].diameter_um, product.samples[&c.target].diameter_um), (10.0, 30.0));
+    // Refused by name: a size out of range, too many cells, refinement over sizes, and
+    // the cost bound names the costliest pair.
+    let errs = refused(spec(r#"{ "kind": "cpe", "diameter_um": [10, 300] }"#).enumerate());
+    assert!(errs.iter().any(|e| e.field == "aggregate.diameter_um" && e.message.contains("got 300")), "{errs:?}");
+    let errs = refused(spec(r#"{ "kind": "cpe", "diameter_um": { "from": 10, "to": 30, "count": 20 } }"#).enumerate());
+    assert!(errs.iter().any(|e| e.field == "(grid)" && e.message.starts_with("20 size pairs")), "{errs:?}");
+    let mut adaptive = spec(r#"{ "kind": "cpe", "diameter_um": [10, 20] }"#);
+    adaptive.refine = Some(serde_json::from_str(r#"{ "levels": 1 }"#).unwrap());
+    let errs = refused(adaptive.enumerate());
+    assert!(errs.iter().any(|e| e.field == "refine" && e.message.contains("one size pair")), "{errs:?}");
+    let slow = PAPER
+        .replace(r#"{ "kind": "cpe", "diameter_um": 30 }"#, r#"{ "kind": "cpe", "diameter_um": [30, 200] }"#)
+        .replace(r#""count": 12 }"#, r#""count": 2 }"#)
+        .replace(
+            r#""kernel": { "dt_s": 3e-10, "precision": "f64" }"#,
+            r#""kernel": { "dt_s": 3e-10 }, "max_steps_per_collision": 50000000"#,
+        );
+    let errs = refused(SweepSpec::from_json(&slow).unwrap().enumerate());
+    assert!(errs.iter().any(|e| e.message.contains("(size pair 200 on 200 µm)")), "{errs:?}");
+}
+
+/// The errors of a spec that must be refused (its collisions counted, not printed, if not).
+fn refused(r: Result<Enumerated, Vec<FieldError>>) -> Vec<FieldError> {
+    match r {
+        Err(e) => e,
+        Ok(e) => panic!("accepted: {} collisions", e.cells.len()),
+    }
+}

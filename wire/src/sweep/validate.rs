@@ -8,6 +8,7 @@ use super::*;
 /// What validation established and enumeration uses: the axes (an adaptive sweep's
 /// finest ones), its refinement grid and the number of collisions.
 pub(super) struct Checked {
+    pub sizes: Vec<(f64, f64)>,
     pub phis: Vec<f64>,
     pub vels: Vec<f64>,
     pub bs: Vec<f64>,
@@ -29,20 +30,40 @@ impl SweepSpec {
             e("name", format!("character {} is a control character ({:?}): names are printable text", k + 1, c));
         }
         let a = &self.aggregate;
-        for (field, body, own) in [
-            ("aggregate", a.projectile(), a.migration),
-            ("aggregate.target", a.target_body(), a.target.as_ref().and_then(|t| t.migration)),
-        ] {
-            if field == "aggregate.target" && a.target.as_ref().and_then(|t| t.diameter_um).is_none() {
-                // The projectile's diameter, checked once.
-            } else if !(body.diameter_um.is_finite() && body.diameter_um > 0.0 && body.diameter_um <= MAX_DIAMETER_UM) {
-                e(
-                    &format!("{field}.diameter_um"),
-                    format!("must lie in (0, {MAX_DIAMETER_UM}], got {}", body.diameter_um),
-                );
+        // The size pairs: every diameter in (0, 200], at most MAX_SIZE_PAIRS pairs.
+        let sizes = match a.size_pairs() {
+            Ok(p) => p,
+            Err(fe) => {
+                errs.push(fe);
+                Vec::new()
             }
-            if own.is_some() && body.kind != Method::Bam {
-                e(&format!("{field}.migration"), "applies to bam only".into());
+        };
+        let mut e = |field: &str, message: String| errs.push(FieldError { field: field.into(), message });
+        let (ps, ts): (Vec<f64>, Vec<f64>) = sizes.iter().copied().unzip();
+        let target_own = a.target.as_ref().is_some_and(|t| t.diameter_um.is_some());
+        for (field, ds) in [("aggregate.diameter_um", &ps), ("aggregate.target.diameter_um", &ts)] {
+            if field.starts_with("aggregate.target") && !target_own {
+                continue; // the projectile's diameters, checked once
+            }
+            if let Some(d) = ds.iter().find(|d| !(d.is_finite() && **d > 0.0 && **d <= MAX_DIAMETER_UM)) {
+                e(field, format!("must lie in (0, {MAX_DIAMETER_UM}], got {d}"));
+            }
+        }
+        if sizes.len() > MAX_SIZE_PAIRS {
+            e(
+                "aggregate.diameter_um",
+                format!("{} size pairs (projectile × target diameters); at most {MAX_SIZE_PAIRS}", sizes.len()),
+            );
+        }
+        if sizes.len() > 1 && self.refine.is_some() {
+            e("refine", format!("an adaptive sweep runs one size pair, got {}: one sweep per size", sizes.len()));
+        }
+        if a.migration.is_some() && a.kind != Method::Bam {
+            e("aggregate.migration", "applies to bam only".into());
+        }
+        if let Some(t) = &a.target {
+            if t.migration.is_some() && t.kind.unwrap_or(a.kind) != Method::Bam {
+                e("aggregate.target.migration", "applies to bam only".into());
             }
         }
         // An adaptive sweep: its domain's edges are checked as values; its cells lie inside.
@@ -134,9 +155,22 @@ impl SweepSpec {
         if let Some(g) = grid.filter(|g| g.levels <= crate::refine::MAX_LEVELS) {
             (phis, vels) = g.fine_axes();
         }
-        self.check_body("aggregate", a.projectile(), &phis, &mut errs);
-        if a.target.as_ref().is_some_and(|t| t.kind.is_some() || t.diameter_um.is_some()) {
-            self.check_body("aggregate.target", a.target_body(), &phis, &mut errs);
+        // What each body's generator can make at the sweep's φ, once per distinct size.
+        let target_differs = a.target.as_ref().is_some_and(|t| t.kind.is_some() || t.diameter_um.is_some());
+        let mut seen = Vec::new();
+        for &pair in &sizes {
+            let (p, t) = a.bodies(pair);
+            for (field, body) in [("aggregate", p), ("aggregate.target", t)] {
+                if (field == "aggregate.target" && !target_differs)
+                    || seen.contains(&(field, body.diameter_um.to_bits()))
+                {
+                    continue;
+                }
+                seen.push((field, body.diameter_um.to_bits()));
+                if body.diameter_um.is_finite() && body.diameter_um > 0.0 && body.diameter_um <= MAX_DIAMETER_UM {
+                    self.check_body(field, body, &phis, &mut errs);
+                }
+            }
         }
         let mut e = |field: &str, message: String| errs.push(FieldError { field: field.into(), message });
         if self.orientations == 0 || self.orientations > MAX_ORIENTATIONS {
@@ -207,16 +241,21 @@ impl SweepSpec {
         let step_limit = self.max_steps_per_collision.unwrap_or(DEFAULT_MAX_STEPS_PER_COLLISION);
         if !(1..=MAX_STEPS_PER_COLLISION).contains(&step_limit) {
             e("max_steps_per_collision", format!("must lie in [1, {MAX_STEPS_PER_COLLISION:e}], got {step_limit}"));
-        } else if first_dt.is_finite()
-            && first_dt > 0.0
-            && [a.diameters_um().0, a.diameters_um().1].iter().all(|d| d.is_finite() && *d > 0.0)
-        {
-            // The costliest cell is the slowest one (or any, with a fixed max time).
+        } else if first_dt.is_finite() && first_dt > 0.0 {
+            // The costliest cell is the slowest one of the largest size pair (or any,
+            // with a fixed max time).
             let slowest = vels.iter().enumerate().filter(|(_, v)| **v > 0.0).min_by(|x, y| x.1.total_cmp(y.1));
-            if let Some((kv, &v)) = slowest {
+            let largest = sizes
+                .iter()
+                .copied()
+                .filter(|(p, t)| p.is_finite() && *p > 0.0 && t.is_finite() && *t > 0.0)
+                .max_by(|x, y| (x.0 + x.1).total_cmp(&(y.0 + y.1)));
+            if let (Some((kv, &v)), Some(pair)) = (slowest, largest) {
+                let of_pair =
+                    if sizes.len() > 1 { format!(" (size pair {} on {} µm)", pair.0, pair.1) } else { String::new() };
                 let (max_t, field) = match self.max_time_s {
                     Some(t) if t.is_finite() && t > 0.0 => (t, "max_time_s".to_string()),
-                    _ => (default_max_time_s_of_pair(a.diameters_um(), v), format!("velocities_m_s[{kv}]")),
+                    _ => (default_max_time_s_of_pair(pair, v), format!("velocities_m_s[{kv}]")),
                 };
                 // An undecided collision may run on to `extend_undecided` × its max time.
                 let max_t = max_t * extend.clamp(1.0, MAX_EXTEND_UNDECIDED);
@@ -225,7 +264,7 @@ impl SweepSpec {
                     e(
                         &field,
                         format!(
-                            "a collision at v = {v} m/s runs up to {steps:.2e} steps (max time {max_t:.3e} s ÷ dt {:e} s), \
+                            "a collision at v = {v} m/s{of_pair} runs up to {steps:.2e} steps (max time {max_t:.3e} s ÷ dt {:e} s), \
                              more than the limit of {step_limit:.1e} steps per collision; give a smaller max_time_s, \
                              a faster velocity, or raise max_steps_per_collision (at most {MAX_STEPS_PER_COLLISION:.0e})",
                             first_dt
@@ -269,13 +308,14 @@ impl SweepSpec {
                 }
                 r.budget.map_or(every * most, |b| (b as usize).min(every * most))
             }
-            _ => phis.len() * vels.len() * per_cell,
+            _ => sizes.len().max(1) * phis.len() * vels.len() * per_cell,
         };
         if n_cells > MAX_CELLS {
             e(
                 "(grid)",
                 format!(
-                    "{} φ × {} v × {} b × {} orientations × {} sample pairs = {n_cells} collisions; at most {MAX_CELLS}",
+                    "{} size pairs × {} φ × {} v × {} b × {} orientations × {} sample pairs = {n_cells} collisions; at most {MAX_CELLS}",
+                    sizes.len().max(1),
                     phis.len(),
                     vels.len(),
                     bs.len(),
@@ -287,7 +327,7 @@ impl SweepSpec {
         if !errs.is_empty() {
             return Err(errs);
         }
-        Ok(Checked { phis, vels, bs, grid, n_cells })
+        Ok(Checked { sizes, phis, vels, bs, grid, n_cells })
     }
 
     /// What the generator of one body (`field`: `aggregate` or `aggregate.target`) can
