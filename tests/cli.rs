@@ -902,7 +902,7 @@ bm.install(sim, m)
 ps, pf = sim.dust.p.stick.updater(sim), sim.dust.p.frag.updater(sim)
 out["updater"] = [list(ps.shape), float(ps[0].max()), float(ps[-1].max()), float(ps[1, 0, 0]), float(pf[2, 1, 2])]
 # An unequal pair (10 µm on 20 µm): inside either way round, not as an equal pair.
-raw = json.load(open(sys.argv[2])); raw["samples"][0]["target"]["diameter_um"] = 20.0
+raw = json.load(open(sys.argv[2])); raw["size_pairs_um"] = [[10.0, 20.0]]
 u = bm.Model(raw)
 out["unequal"] = [bool(u.probabilities(a1, a2, 0.3, 100.0, "error", "clamp")[2]) for a1, a2 in
                   ((5e-4, 1e-3), (1e-3, 5e-4), (5e-4, 5e-4))]
@@ -931,7 +931,7 @@ print(json.dumps(out))
         }
         assert_eq!(got["inside"], serde_json::json!([true, true, true, true]));
         let text = |k: &str| got[k].as_str().unwrap_or_else(|| panic!("{k}: {}", got[k])).to_string();
-        assert!(text("size").contains("outside the model's size pairs (0.0005, 0.0005) cm"), "{}", text("size"));
+        assert!(text("size").contains("outside the model's size pairs (10, 10) µm"), "{}", text("size"));
         assert!(text("v").contains("v: 1 of 1 pairs lie outside the computed grid [10, 1000] cm/s"), "{}", text("v"));
         assert!(text("phi").contains("phi: 1 of 1 pairs") && text("phi").contains("[0.25, 0.5]"), "{}", text("phi"));
         let p_edge = rust(wire::Outcome::Sticking, 0.3, 100.0);
@@ -993,4 +993,80 @@ fn dustpy_runs_with_a_bouncemap_model() {
     assert!(f >= 0.0 && s + f <= 1.0 + 1e-12, "{got}");
     let (before, after) = (got["dust_mass_before_g"].as_f64().unwrap(), got["dust_mass_after_g"].as_f64().unwrap());
     assert!((after / before - 1.0).abs() < 0.01, "dust mass {before} → {after}");
+}
+
+/// Issue 30, item 4: between sizes the DustPy example interpolates as the Rust evaluator
+/// does (log size: bilinear over a product of diameters, linear over equal pairs), and
+/// names a pair outside them.
+#[test]
+fn the_dustpy_example_interpolates_in_log_size_as_the_rust_model() {
+    use wire::map::{Map, MapCell};
+    let script = r#"
+import json, sys
+import numpy as np
+sys.path.insert(0, sys.argv[1])
+import bouncemap_dustpy as bm
+m = bm.Model.load(sys.argv[2])
+queries = json.loads(sys.argv[3])
+out = []
+for dp, dt, phi, v in queries:
+    try:
+        s, f, inside = m.probabilities(dp * 0.5e-4, dt * 0.5e-4, phi, v * 100.0)
+        out.append([float(s), float(f)])
+    except bm.OutsideModel as e:
+        out.append(str(e))
+print(json.dumps(out))
+"#;
+    for pairs in [vec![[10.0, 10.0], [20.0, 20.0]], vec![[10.0, 10.0], [10.0, 20.0], [20.0, 10.0], [20.0, 20.0]]] {
+        // Each size pair its own outcomes over a 2 × 2 (φ, v) grid.
+        let outcomes = [wire::Outcome::Sticking, wire::Outcome::Bouncing, wire::Outcome::Fragmentation];
+        let mut cells = Vec::new();
+        for k in 0..pairs.len() {
+            for (i, j) in [(0, 0), (0, 1), (1, 0), (1, 1)] {
+                let o = outcomes[(k + i + 2 * j) % 3];
+                let id = (100 * k + 10 * i + j) as i64;
+                cells.push(MapCell { size_index: k, ..MapCell::finished(id, (i, j, 0), 1.0, 0.0, o) });
+            }
+        }
+        let mut map = Map::new(1, (vec![0.3, 0.5], vec![0.1, 10.0], vec![0.0]), 1, cells);
+        map.size_pairs = pairs.clone();
+        let model =
+            wire::model::CollisionModel::new(&map, "t", vec![], serde_json::json!({}), vec![], &Default::default());
+        let file = tmp(&format!("sizes-{}.json", pairs.len()));
+        std::fs::write(&file, serde_json::to_string(&model).unwrap()).unwrap();
+        let mid = 200f64.sqrt();
+        let queries = [
+            (10.0, 10.0, 0.3, 0.1),
+            (mid, mid, 0.4, 1.0),
+            (20.0, 20.0, 0.45, 3.0),
+            (mid, 10.0, 0.35, 0.5),
+            (40.0, 40.0, 0.4, 1.0),
+        ];
+        let out = Command::new("/usr/bin/python3")
+            .args(["-c", script, concat!(env!("CARGO_MANIFEST_DIR"), "/examples/dustpy")])
+            .arg(&file)
+            .arg(serde_json::to_string(&queries).unwrap())
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let got: Vec<serde_json::Value> = serde_json::from_slice(&out.stdout).unwrap();
+        for ((dp, dt, phi, v), g) in queries.iter().zip(&got) {
+            let rust = |o| model.probability_of_sizes(o, (*dp, *dt), 0, *phi, *v, wire::Outside::Error);
+            match (rust(wire::Outcome::Sticking), rust(wire::Outcome::Fragmentation)) {
+                (Ok(Some(s)), Ok(Some(f))) => {
+                    let (ps, pf) = (g[0].as_f64().unwrap_or(f64::NAN), g[1].as_f64().unwrap_or(f64::NAN));
+                    assert!(
+                        (ps - s).abs() < 1e-12 && (pf - f).abs() < 1e-12,
+                        "{pairs:?} at {dp}, {dt}: python {g}, rust {s} {f}"
+                    );
+                }
+                (Err(e), _) => {
+                    assert!(g.as_str().is_some_and(|t| t.contains("outside the model's size pairs")), "{e} vs {g}")
+                }
+                other => panic!("{other:?}"),
+            }
+        }
+        assert!(got[4].is_string(), "40 µm lies beyond both grids: {}", got[4]);
+        assert_eq!(got[3].is_string(), pairs.len() == 2, "an unequal pair lies outside equal pairs only: {}", got[3]);
+    }
 }

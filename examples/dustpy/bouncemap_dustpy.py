@@ -55,7 +55,7 @@ class OutsideModel(ValueError):
 
 
 class Model:
-    """A version-3 bouncemap collision model in cgs, as tables over (φ, log v)."""
+    """A version-3 bouncemap collision model in cgs, as tables over (size pair, φ, log v)."""
 
     def __init__(self, model):
         if model.get("format") != "bouncemap-collision-model" or model.get("version") != 3:
@@ -64,23 +64,73 @@ class Model:
         self.phis = np.asarray(model["filling_factors"], dtype=float)
         self.v_cm_s = np.asarray(model["velocities"], dtype=float) * to_cgs
         self.logv = np.log(self.v_cm_s)
-        shape = (len(self.phis), len(self.v_cm_s))
+        # The size pairs (projectile, target diameter, µm), by `size_index`; a model
+        # written before size axes names its one pair in its samples.
+        pairs = model.get("size_pairs_um") or sorted(
+            {(s["projectile"]["diameter_um"], s["target"]["diameter_um"]) for s in model["samples"]})
+        if not pairs:
+            raise ValueError("the model lists no size pairs or samples: its aggregate sizes are unknown")
+        self.pairs_um = np.asarray(pairs, dtype=float)
+        self.pairs_cm = [(p * 0.5e-4, t * 0.5e-4) for p, t in self.pairs_um]
+        shape = (len(self.pairs_um), len(self.phis), len(self.v_cm_s))
         self.p = {o: np.full(shape, np.nan) for o in ("sticking", "bouncing", "fragmentation")}
         for c in model["cells"]:
             if c["b_index"] != 0 or not c["probabilities"]:
                 continue
             for o, share in c["probabilities"].items():
-                self.p[o][c["phi_index"], c["v_index"]] = share["p"]
-        # The pairs of radii (cm) the sweep ran: (projectile, target), unequal or not.
-        self.pairs_cm = sorted({(s["projectile"]["diameter_um"] * 0.5e-4, s["target"]["diameter_um"] * 0.5e-4)
-                                for s in model["samples"]})
-        if not self.pairs_cm:
-            raise ValueError("the model lists no samples: its aggregate sizes are unknown")
+                self.p[o][c.get("size_index", 0), c["phi_index"], c["v_index"]] = share["p"]
+        # How sizes interpolate: a product of projectile and target diameters (bilinear in
+        # log D), equal pairs (linear in log D), or only the pairs run.
+        self.ps, self.ts = np.unique(self.pairs_um[:, 0]), np.unique(self.pairs_um[:, 1])
+        self.equal = bool(np.allclose(self.pairs_um[:, 0], self.pairs_um[:, 1], rtol=1e-9))
+        self.product = len(self.ps) * len(self.ts) == len(self.pairs_um)
+        # The size index of (ps[i], ts[j]), -1 where the sweep did not run that pair.
+        self.grid_index = np.full((len(self.ps), len(self.ts)), -1, dtype=int)
+        for k, (p, t) in enumerate(self.pairs_um):
+            self.grid_index[np.searchsorted(self.ps, p), np.searchsorted(self.ts, t)] = k
 
     @classmethod
     def load(cls, path):
         with open(path) as f:
             return cls(json.load(f))
+
+    def size_weights(self, dp, dt, clamp):
+        """Per query: up to four (size index, weight) corners as arrays (k, w) of shape
+        (4,) + the query's, and the mask of queries inside the model's sizes."""
+        def near(a, b):
+            return np.abs(a - b) <= 1e-6 * np.abs(b)
+
+        def within(x, grid):
+            return (x >= grid.min() * (1 - 1e-6)) & (x <= grid.max() * (1 + 1e-6))
+
+        zero = np.zeros(dp.shape, dtype=int)
+        if self.equal and len(self.pairs_um) > 1:
+            # Equal pairs: linear in log D where D_p = D_t.
+            inside = near(dp, dt) & within(dp, self.ps)
+            d = np.sqrt(dp * dt)  # the clamp of an unequal pair: the same geometric mean
+            k0, k1, w = bracket(np.log(self.ps), np.log(np.clip(d, self.ps.min(), self.ps.max())))
+            diagonal = self.grid_index[np.arange(len(self.ps)), np.arange(len(self.ps))]
+            ks = [diagonal[k0], diagonal[k1], zero, zero]
+            ws = [1 - w, w, 0 * w, 0 * w]
+        elif self.product:
+            # Bilinear in log D_p, log D_t (either way round: the closer fit).
+            straight = within(dp, self.ps) & within(dt, self.ts)
+            swapped = within(dt, self.ps) & within(dp, self.ts)
+            dp, dt = np.where(~straight & swapped, dt, dp), np.where(~straight & swapped, dp, dt)
+            inside = straight | swapped
+            i0, i1, s = bracket(np.log(self.ps), np.log(np.clip(dp, self.ps.min(), self.ps.max())))
+            j0, j1, t = bracket(np.log(self.ts), np.log(np.clip(dt, self.ts.min(), self.ts.max())))
+            g = self.grid_index
+            ks = [g[i0, j0], g[i0, j1], g[i1, j0], g[i1, j1]]
+            ws = [(1 - s) * (1 - t), (1 - s) * t, s * (1 - t), s * t]
+        else:
+            # Only the pairs run, either way round; clamp: the nearest in log size.
+            dist = np.stack([np.minimum(np.log(dp / p) ** 2 + np.log(dt / t) ** 2,
+                                        np.log(dt / p) ** 2 + np.log(dp / t) ** 2) for p, t in self.pairs_um])
+            k = np.argmin(dist, axis=0)
+            inside = np.min(dist, axis=0) <= 1e-10
+            ks, ws = [k, zero, zero, zero], [np.ones(dp.shape), 0.0 * dp, 0.0 * dp, 0.0 * dp]
+        return np.stack(ks), np.stack(ws), inside
 
     def probabilities(self, a1, a2, phi, v, outside="error", size_outside="error"):
         """P(sticking), P(fragmentation) at radii a1, a2 (cm), φ and v (cm/s), arrays
@@ -90,19 +140,15 @@ class Model:
         if size_outside not in SIZE_POLICIES:
             raise ValueError(f"size_outside={size_outside!r}: must be one of {', '.join(SIZE_POLICIES)}")
         a1, a2, phi, v = np.broadcast_arrays(*(np.asarray(x, dtype=float) for x in (a1, a2, phi, v)))
-        def near(a, r):
-            return np.abs(a - r) <= 1e-6 * r
-
-        # Inside in size: the two radii are a pair the sweep ran, in either order (which
-        # body is the projectile does not change the outcome's probability).
-        inside_size = np.zeros(a1.shape, dtype=bool)
-        for rp, rt in self.pairs_cm:
-            inside_size |= (near(a1, rp) & near(a2, rt)) | (near(a1, rt) & near(a2, rp))
+        # Radii (cm) to diameters (µm).
+        ks, ws, inside_size = self.size_weights(a1 * 2e4, a2 * 2e4, size_outside == "clamp")
         if size_outside == "error" and not inside_size.all():
-            ran = ", ".join(f"({rp:.4g}, {rt:.4g})" for rp, rt in self.pairs_cm)
+            ran = ", ".join(f"({p:g}, {t:g})" for p, t in self.pairs_um)
+            how = ("interpolated in log size between them" if len(self.pairs_um) > 1
+                   else "the one pair its sweep ran")
             raise OutsideModel(
                 f"{(~inside_size).sum()} of {inside_size.size} pairs have radii outside the model's size "
-                f"pairs {ran} cm (what its sweep ran); size_outside='clamp' treats them as those sizes, "
+                f"pairs {ran} µm in diameter ({how}); size_outside='clamp' takes the nearest sizes, "
                 "'dustpy' keeps DustPy's own probabilities there, 'nan' marks them"
             )
         masks = []
@@ -123,7 +169,14 @@ class Model:
         j0, j1, t = bracket(self.logv, logv)
 
         def at(p):
-            return (1 - s) * ((1 - t) * p[i0, j0] + t * p[i0, j1]) + s * ((1 - t) * p[i1, j0] + t * p[i1, j1])
+            total = np.zeros(a1.shape)
+            for k, w in zip(ks, ws):
+                if not np.any(w > 0):
+                    continue  # a corner no query uses (one size, or on a grid line)
+                here = ((1 - s) * ((1 - t) * p[k, i0, j0] + t * p[k, i0, j1])
+                        + s * ((1 - t) * p[k, i1, j0] + t * p[k, i1, j1]))
+                total = total + np.where(w > 0, w * here, 0.0)
+            return total
 
         stick, frag = at(self.p["sticking"]), at(self.p["fragmentation"])
         hide = np.zeros(a1.shape, dtype=bool)

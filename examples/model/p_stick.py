@@ -2,9 +2,11 @@
 """P(outcome | phi, v) from a bouncemap collision model (docs/model.md).
 
     python3 p_stick.py MODEL.json PHI V [PHI V ...] [--outcome sticking] [--outside error]
+        [--size-index K]
 
 Loads the model with pandas, builds the probability table over (phi, v) for impact
-parameter index 0, and interpolates bilinearly in phi and log v, as
+parameter index 0 and size pair K (`size_pairs_um[K]`, default 0: a model of one size
+has only that one; examples/dustpy interpolates between sizes), and interpolates bilinearly in phi and log v, as
 `wire::model::CollisionModel::probability` does. PHI is a fraction of 1 and V is in
 the model's velocity unit (`units.velocity`: m/s, or cm/s in a model exported with
 `--units cgs`). A point outside the computed grid is never answered silently: `--outside error`
@@ -29,12 +31,13 @@ def load(path):
     return model
 
 
-def table(model, outcome):
-    """The probability of `outcome` per (phi index, v index), NaN where none is decided."""
+def table(model, outcome, size=0):
+    """The probability of `outcome` per (phi index, v index) of size pair `size`, NaN
+    where none is decided."""
     rows = [
         {"phi_index": c["phi_index"], "v_index": c["v_index"],
          "p": c["probabilities"][outcome]["p"] if c["probabilities"] else np.nan}
-        for c in model["cells"] if c["b_index"] == 0
+        for c in model["cells"] if c["b_index"] == 0 and c.get("size_index", 0) == size
     ]
     df = pd.DataFrame(rows)
     grid = df.pivot(index="phi_index", columns="v_index", values="p")
@@ -103,11 +106,15 @@ def option(argv, name, default):
 def main(argv):
     argv, outcome = option(argv, "--outcome", "sticking")
     argv, outside = option(argv, "--outside", "error")
+    argv, size = option(argv, "--size-index", "0")
     if outside not in OUTSIDE:
         raise SystemExit(f"--outside {outside!r}: must be one of {', '.join(OUTSIDE)}")
     if len(argv) < 2:
         raise SystemExit(__doc__)
     model = load(argv[1])
+    pairs = model.get("size_pairs_um") or [[None, None]]
+    if not size.isdigit() or int(size) >= len(pairs):
+        raise SystemExit(f"--size-index {size!r}: must lie in [0, {len(pairs) - 1}] (size_pairs_um: {pairs})")
     outcomes = sorted({o for c in model["cells"] for o in (c["probabilities"] or {})})
     if outcome not in outcomes:
         raise SystemExit(f"--outcome {outcome!r}: not an outcome of this model; it has {', '.join(outcomes)}")
@@ -117,7 +124,7 @@ def main(argv):
         raise SystemExit(f"PHI V pairs must be numbers: {e}")
     if not pts or len(pts) % 2:
         raise SystemExit(__doc__)
-    p = table(model, outcome)
+    p = table(model, outcome, int(size))
     print(json.dumps([probability(model, p, pts[k], pts[k + 1], outside) for k in range(0, len(pts), 2)]))
 
 
