@@ -349,6 +349,7 @@ fn a_sweep_over_sizes_runs_each_size_pair() {
     let id = submit(&s.base, &spec);
     let st = wait_finished(&s.base, id, Duration::from_secs(300), &[&s.proc, &w]);
     assert_eq!(st["collisions_done"], 4, "2 sizes × 2 v: {st}");
+    assert_eq!(st["size_pairs"], json!([[6.0, 6.0], [8.0, 8.0]]), "the page's choice of pair: {st}");
     let map: wire::map::Map = serde_json::from_value(get(&s.base, &format!("/api/v1/sweeps/{id}/map"))).unwrap();
     assert_eq!(map.size_pairs, vec![[6.0, 6.0], [8.0, 8.0]]);
     assert_eq!(map.average.iter().map(|a| a.size_index).collect::<Vec<_>>(), vec![0, 0, 1, 1]);

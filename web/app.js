@@ -115,8 +115,10 @@ async function loadMap() {
   // The φ axis in another definition: the same collisions at their aggregates' measured
   // φ (refused until every column's aggregates are built; then the sweep's own axis).
   const phi = $("phi-axis").value;
+  // A sweep over sizes: one size pair per figure, chosen below the title.
+  const size = $("size-pair").value || "0";
   const fetchSvg = (extra) =>
-    authFetch(url(`/api/v1/sweeps/${id}/map.svg`, Object.assign({ interactive: 1 }, extra))).then(async (r) => [r.ok, await r.text()]);
+    authFetch(url(`/api/v1/sweeps/${id}/map.svg`, Object.assign({ interactive: 1, size }, extra))).then(async (r) => [r.ok, await r.text()]);
   const [[ok, text], status] = await Promise.all([fetchSvg(phi ? { phi } : {}), getJSON(`/api/v1/sweeps/${id}`)]);
   let svg = text;
   $("phi-axis-note").textContent = "";
@@ -128,6 +130,7 @@ async function loadMap() {
   }
   if (id !== current) return;
   $("map").innerHTML = svg;
+  showSizePairs(status.size_pairs || []);
   const c = status.counts;
   $("sweep-status").textContent =
     `${status.collisions_done} of ${status.collisions_total} collisions done; ` +
@@ -136,6 +139,18 @@ async function loadMap() {
       ? `; not decided: ${status.collisions_undecided || 0} undecided, ${status.collisions_inaccurate || 0} inaccurate`
       : "") +
     (status.finished ? "." : `; ETA ${fmtEta(status.eta_s)}.`);
+}
+
+// The size pairs of a sweep over sizes as a choice (hidden for one size); kept while
+// the same sweep is shown.
+function showSizePairs(pairs) {
+  const sel = $("size-pair");
+  const names = pairs.map(([p, t], k) => `${k + 1}: ${p} µm on ${t} µm`);
+  if (sel.dataset.names !== names.join("|")) {
+    sel.dataset.names = names.join("|");
+    sel.replaceChildren(...names.map((n, k) => new Option(n, String(k))));
+  }
+  $("size-pair-label").hidden = pairs.length < 2;
 }
 
 // The address names what is shown (`#sweep=ID`, `#sweep=ID&job=JOB` with a cell's
@@ -153,6 +168,9 @@ function setHash(sweep, job) {
 
 async function selectSweep(id) {
   current = id;
+  // Another sweep: its own size pairs (the first drawn until one is chosen).
+  $("size-pair").replaceChildren();
+  $("size-pair").dataset.names = "";
   const shown = hashIds();
   setHash(id, shown.sweep === id ? shown.job : null);
   $("sweep").hidden = false;
@@ -553,6 +571,7 @@ async function showJob(id) {
 }
 
 $("phi-axis").addEventListener("change", () => loadMap());
+$("size-pair").addEventListener("change", () => loadMap());
 
 // A link or a typed address to another sweep or cell (`#sweep=ID&job=JOB`) shows it.
 window.addEventListener("hashchange", async () => {

@@ -368,6 +368,10 @@ pub struct SweepStatus {
     /// An adaptive sweep's cells per level and what is left undecided.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub refinement: Option<RefinementStatus>,
+    /// A sweep over sizes: its (projectile, target) diameters (µm) by `size_index` (the
+    /// figure draws one, `map.svg?size=K`); absent for a sweep of one size.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub size_pairs: Vec<[f64; 2]>,
 }
 
 /// Where an adaptive sweep's refinement stands (`refine`).

@@ -29,13 +29,17 @@ pub async fn counts(pool: &SqlitePool, sweep: Option<i64>) -> Result<StateCounts
 }
 
 pub async fn sweep_status(pool: &SqlitePool, id: i64) -> Result<Option<wire::SweepStatus>, sqlx::Error> {
-    let row: Option<(String, f64, i64)> = sqlx::query_as("SELECT name, created_at, cancelled FROM sweeps WHERE id = ?")
-        .bind(id)
-        .fetch_optional(pool)
-        .await?;
-    let Some((name, created_at, cancelled)) = row else {
+    let row: Option<(String, f64, i64, Option<String>)> =
+        sqlx::query_as("SELECT name, created_at, cancelled, grid -> '$.size_pairs' FROM sweeps WHERE id = ?")
+            .bind(id)
+            .fetch_optional(pool)
+            .await?;
+    let Some((name, created_at, cancelled, pairs)) = row else {
         return Ok(None);
     };
+    // Listed only for a sweep over sizes (one pair: nothing to choose).
+    let size_pairs: Vec<[f64; 2]> = pairs.and_then(|t| serde_json::from_str(&t).ok()).unwrap_or_default();
+    let size_pairs = if size_pairs.len() > 1 { size_pairs } else { Vec::new() };
     let counts = counts(pool, Some(id)).await?;
     let undecided = wire::Outcome::Undecided.name();
     let inaccurate = wire::Outcome::Inaccurate.name();
@@ -67,6 +71,7 @@ pub async fn sweep_status(pool: &SqlitePool, id: i64) -> Result<Option<wire::Swe
         finished: unfinished == 0,
         eta_s: if unfinished == 0 { Some(0.0) } else { eta_s },
         refinement: refinement(pool, id).await?,
+        size_pairs,
     }))
 }
 
