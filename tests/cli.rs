@@ -993,6 +993,30 @@ fn dustpy_runs_with_a_bouncemap_model() {
     assert!(f >= 0.0 && s + f <= 1.0 + 1e-12, "{got}");
     let (before, after) = (got["dust_mass_before_g"].as_f64().unwrap(), got["dust_mass_after_g"].as_f64().unwrap());
     assert!((after / before - 1.0).abs() < 0.01, "dust mass {before} → {after}");
+    // The comparison beside DustPy's default (docs/dustpy.md), for ten years: DustPy holds
+    // the model's probabilities pair for pair, bounces exactly where the model leaves room
+    // for it (p.stick + p.frag < 1), and its own mass conservation check passes.
+    let figure = tmp("dustpy-compare.png");
+    let out = Command::new(&python)
+        .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/examples/dustpy/compare.py"))
+        .arg(&file)
+        .args(["--years", "10", "--fill", "0.3", "--out"])
+        .arg(&figure)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let got: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    for run in ["DustPy default", "model, DustPy elsewhere", "model's nearest sizes everywhere"] {
+        let r = &got[run];
+        assert!(r["finite"] == true && r["mass_check_max_rel_error"].as_f64().is_some_and(|e| e < 1e-12), "{run}: {r}");
+        if run != "DustPy default" {
+            assert!(r["max_diff_from_model"].as_f64().is_some_and(|d| d < 1e-12), "{run}: {r}");
+        }
+    }
+    let clamped = &got["model's nearest sizes everywhere"];
+    assert_eq!(clamped["pairs_with_bouncing"], clamped["pairs_model_bounces"], "{clamped}");
+    assert_eq!(got["DustPy default"]["pairs_with_bouncing"], 0, "DustPy's own step never bounces");
+    assert!(std::fs::metadata(&figure).is_ok_and(|m| m.len() > 10_000), "the figure");
 }
 
 /// Issue 30, item 4: between sizes the DustPy example interpolates as the Rust evaluator
