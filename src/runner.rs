@@ -420,6 +420,9 @@ pub struct PlotArgs {
     /// PNG: pixels per SVG unit.
     #[arg(long, default_value_t = 2.0)]
     pub scale: f32,
+    /// A sweep over sizes: the size pair to draw (its index, 0 first; `status` lists them).
+    #[arg(long, default_value_t = 0)]
+    pub size: usize,
 }
 
 #[derive(Args, Debug)]
@@ -485,7 +488,8 @@ pub fn plot(a: PlotArgs) -> Result<()> {
         let status = reach(c.sweep_status(a.id).await, &base)?;
         anyhow::Ok((map, status))
     })?;
-    let title = format!("sweep {}: {}", a.id, status.name);
+    let (map, words) = server::plot::of_size(&map, a.size).map_err(|m| anyhow::anyhow!("--{m}"))?;
+    let title = format!("sweep {}: {}{words}", a.id, status.name);
     let svg = server::plot::map_svg(&map, &title, false);
     let bytes = if ext == "svg" {
         svg.into_bytes()

@@ -366,6 +366,17 @@ fn a_sweep_over_sizes_runs_each_size_pair() {
     let bad = svg("?size=2");
     assert_eq!(bad.status().as_u16(), 400);
     assert!(bad.text().unwrap().contains("size: must lie in [0, 1]"));
+    // `bouncemap plot --size` draws the same pair; past the pairs, it says the range.
+    let file = d.join("second.svg");
+    let out =
+        bin().args(["plot", &id.to_string(), "--server", &s.base, "--size", "1", "--out"]).arg(&file).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(std::fs::read_to_string(&file).unwrap().contains("8 µm on 8 µm (size pair 2 of 2)"));
+    let out =
+        bin().args(["plot", &id.to_string(), "--server", &s.base, "--size", "5", "--out"]).arg(&file).output().unwrap();
+    assert!(
+        !out.status.success() && String::from_utf8_lossy(&out.stderr).contains("--size: must lie in [0, 1], got 5")
+    );
     let csv = http().get(format!("{}/api/v1/sweeps/{id}/results.csv", s.base)).send().unwrap().text().unwrap();
     let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
     let k = header.iter().position(|h| *h == "projectile_diameter_um").unwrap();

@@ -124,6 +124,25 @@ fn fmt_v(v: f64) -> String {
 /// The most orientation panels a map draws beside its average.
 pub const MAX_ORIENTATION_PANELS: usize = 15;
 
+/// One size pair of a map for a figure (a sweep over sizes draws one per figure), and
+/// what the title adds ("— 6 µm on 8 µm (size pair 1 of 3)"; nothing for equal bodies of
+/// one size); an index past the pairs is an error naming the range.
+pub fn of_size(map: &Map, size: usize) -> Result<(Map, String), String> {
+    let pairs = map.size_pairs.len();
+    if size >= pairs.max(1) {
+        return Err(format!("size: must lie in [0, {}], got {size}", pairs.max(1) - 1));
+    }
+    let Some([dp, dt]) = map.size_pairs.get(size).copied() else { return Ok((map.clone(), String::new())) };
+    let mut words = String::new();
+    if pairs > 1 || dp != dt {
+        words = format!(" — {dp} µm on {dt} µm");
+        if pairs > 1 {
+            words.push_str(&format!(" (size pair {} of {pairs})", size + 1));
+        }
+    }
+    Ok((map.of_size(size), words))
+}
+
 /// The map (the JSON of `/api/v1/sweeps/{id}/map`) as SVG. `interactive` adds what the
 /// page uses: `data-*` attributes, focusable cells and a `<title>` each.
 pub fn map_svg(map: &Map, title: &str, interactive: bool) -> String {

@@ -211,20 +211,9 @@ pub(super) async fn rendered(st: &AppState, id: i64, q: &PlotQuery) -> ApiResult
     let mut map = map::map_of(id, grid, rows);
     let mut title = format!("sweep {id}: {name}");
     // One size pair per figure: the asked one of a sweep over sizes (issue 30).
-    let pairs = map.size_pairs.len();
-    let size = q.size.unwrap_or(0);
-    if size >= pairs.max(1) {
-        return Err(err(StatusCode::BAD_REQUEST, format!("size: must lie in [0, {}], got {size}", pairs.max(1) - 1)));
-    }
-    if let Some([dp, dt]) = map.size_pairs.get(size).copied() {
-        if pairs > 1 || dp != dt {
-            title.push_str(&format!(" — {dp} µm on {dt} µm"));
-            if pairs > 1 {
-                title.push_str(&format!(" (size pair {} of {pairs})", size + 1));
-            }
-        }
-        map = map.of_size(size);
-    }
+    let (one, words) = crate::plot::of_size(&map, q.size.unwrap_or(0)).map_err(|m| err(StatusCode::BAD_REQUEST, m))?;
+    map = one;
+    title.push_str(&words);
     if let Some(def) = q.phi.filter(|d| *d != map.filling_factor_definition) {
         // The same collisions on another φ axis: each column at the mean measured φ of
         // its projectile and target by that definition.
