@@ -180,21 +180,23 @@ pub fn calibrate(spec: &SweepSpec, e: &Enumerated, budget: f64, max_wall_s: f64)
     let (d1, d2) = spec.aggregate.diameters_um();
     let (a, b) = (recipe((d1, 1)).build()?, recipe((d2, 2)).build()?);
     let prep = kernel::collision::prepare(&a, &b, &kernel::collision::CollisionSpec::head_on(1.0))?;
-    // No stop before the measurement ends: the aggregates are far from touching.
-    let rule = kernel::collision::StopRule::with_max_time(1.0);
+    // The engine itself, stepped: no stop rule can end the measurement early (it used to
+    // run through a collision runner, which could stop after a few hundred steps while
+    // the clock ran on: a rate a hundred times too low).
     let pool = crate::thread_pool(None)?;
     let threads = pool.current_num_threads();
     let (n, steps, wall) = pool.install(|| -> Result<(usize, u64, f64)> {
-        let th = kernel::collision::Thresholds::default();
-        let mut runner = kernel::collision::CollisionRunner::new(&prep, &rule, &th, 100)?;
-        runner.advance(20)?; // warm the caches and the contact store
-        let target = steps_for(budget, runner.sim().len());
+        use kernel::Engine;
+        let mut sim = kernel::CpuSim::new(&prep.scene)?;
+        sim.advance(20)?; // warm the caches and the contact store
+        let target = steps_for(budget, sim.len());
         // In pieces of 10 steps, to the budget or `max_wall_s`, whichever comes first.
-        let (t0, start) = (Instant::now(), runner.step());
-        while runner.step() - start < target && t0.elapsed().as_secs_f64() < max_wall_s {
-            runner.advance(10)?;
+        let (t0, mut done) = (Instant::now(), 0u64);
+        while done < target && t0.elapsed().as_secs_f64() < max_wall_s {
+            sim.advance(10)?;
+            done += 10;
         }
-        Ok((runner.sim().len(), runner.step() - start, t0.elapsed().as_secs_f64()))
+        Ok((sim.len(), done, t0.elapsed().as_secs_f64()))
     })?;
     Ok(Rate { per_core: n as f64 * steps as f64 / wall.max(1e-9) / threads as f64, monomers: n as f64, steps, threads })
 }
@@ -242,6 +244,21 @@ mod tests {
         let p = Plan::of(&s, &e);
         assert!(p.cells.iter().all(|c| c.dt_s <= wire::sweep::DEFAULT_DT_S));
         assert!(p.cells[1].dt_s < p.cells[0].dt_s, "{:?}", p.cells);
+    }
+
+    /// The measurement runs the steps it was asked for (the budget over the pair's
+    /// monomers) within a generous wall limit: it stepped a collision runner, which could
+    /// stop a few hundred steps in while the clock ran on, and reported a rate a hundred
+    /// times too low (1.5e4 monomer-steps/s a core, so a 3-minute sweep was priced at
+    /// 10 hours).
+    #[test]
+    fn the_rate_is_measured_over_the_steps_it_asked_for() {
+        // examples/sweeps/sizes.json's first pair, where the runner stopped at 580 of 1000.
+        let aggregate = serde_json::json!({"kind": "cpe", "diameter_um": 6});
+        let (s, e) = spec(serde_json::json!({"aggregate": aggregate, "filling_factors": [0.35, 0.4]}));
+        let r = calibrate(&s, &e, 2e7, 120.0).unwrap();
+        assert_eq!((r.monomers, r.steps), (104.0, 1000), "{r:?}");
+        assert!(r.steps >= 10 && r.per_core > 0.0 && r.per_core.is_finite(), "{r:?}");
     }
 
     /// The printed lines say what is a bound, what is another sweep's measurement and
