@@ -2,22 +2,13 @@
 # The slow validations that the default `cargo test` leaves out (marked #[ignore] with
 # the reason): the 3 φ × 3 v CPE map against the paper's findings (kernel/tests/slow_map.rs,
 # about a minute), static compaction over its φ range (about 4 minutes) and on the GPU in
-# every mode (about 17 minutes on lavapipe; kernel/tests/aggregates.rs), and the DustPy
-# example run by DustPy itself (tests/cli.rs; its virtual environment is made first by
-# scripts/install-dustpy.sh, minutes the first time). Release build.
+# every mode (about 17 minutes on lavapipe; kernel/tests/aggregates.rs). Release build.
 #
 #   scripts/slow-validations.sh            # all of them
 #   scripts/slow-validations.sh slow_map   # only the tests whose name contains a filter
-#   scripts/slow-validations.sh dustpy     # only the DustPy run
 #
 # Schedule it (e.g. nightly with cron: `0 3 * * * cd /path/to/bouncemap &&
 # scripts/slow-validations.sh >> slow.log 2>&1`); it exits non-zero when one fails.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-if [ $# -eq 0 ] || [ "$*" = dustpy ]; then
-  scripts/install-dustpy.sh target/dustpy-venv
-  BOUNCEMAP_DUSTPY_PYTHON="$PWD/target/dustpy-venv/bin/python" \
-    cargo test --release --test cli -- --ignored dustpy_runs_with_a_bouncemap_model
-  if [ "$*" = dustpy ]; then exit 0; fi
-fi
 exec cargo test --release -p kernel --test slow_map --test aggregates -- --ignored "$@"

@@ -963,12 +963,16 @@ print(json.dumps(out))
 /// Issue 30, item 4, with DustPy itself: the example integrates a small disk for a year
 /// with the model's probabilities (sizes and v clamped: a one-size model), the dust
 /// stays finite and its probabilities are the model's. DustPy builds from source with
-/// gfortran: `scripts/slow-validations.sh dustpy` makes its virtual environment.
+/// gfortran into a virtual environment, `scripts/install-dustpy.sh` (`.ci/run` runs it;
+/// `BOUNCEMAP_DUSTPY_PYTHON` names another Python with DustPy).
 #[test]
-#[ignore = "needs DustPy (a virtual environment, minutes to build): scripts/slow-validations.sh dustpy"]
 fn dustpy_runs_with_a_bouncemap_model() {
     let python = std::env::var("BOUNCEMAP_DUSTPY_PYTHON")
         .unwrap_or_else(|_| concat!(env!("CARGO_MANIFEST_DIR"), "/target/dustpy-venv/bin/python").into());
+    assert!(
+        std::path::Path::new(&python).exists(),
+        "{python} does not exist: run scripts/install-dustpy.sh (DustPy in target/dustpy-venv)"
+    );
     let (model, file) = dustpy_model(wire::Units::Cgs);
     let run = |args: &[&str]| {
         Command::new(&python)
@@ -976,7 +980,7 @@ fn dustpy_runs_with_a_bouncemap_model() {
             .arg(&file)
             .args(args)
             .output()
-            .unwrap_or_else(|e| panic!("{python}: {e} (scripts/slow-validations.sh dustpy makes it)"))
+            .unwrap_or_else(|e| panic!("{python}: {e} (scripts/install-dustpy.sh makes it)"))
     };
     let refused = run(&[]);
     assert!(!refused.status.success(), "a disk of other sizes is refused by default");

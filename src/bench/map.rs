@@ -15,7 +15,11 @@ struct Cell {
     v: f64,
     gamma: f64,
     gamma2: f64,
+    /// The verdict (`wire::accuracy::verdict`, as the coordinator records it): the
+    /// classifier's outcome only where the stop rule decided it within the tolerance.
     outcome: Outcome,
+    provisional: Outcome,
+    energy_error_rel: f64,
     stop: collision::CollisionStop,
     simulated_s: f64,
     max_s: f64,
@@ -56,12 +60,16 @@ pub fn run(kind: &str, diameter_um: f64, phis: &[f64], vs: &[f64], out_prefix: &
             let rule = StopRule::with_max_time(max_s);
             let t = Instant::now();
             let (run, sim) = collision::run(&prep, &rule, &Thresholds::default(), 1000)?;
+            let energy_error_rel = kernel::ledger::energy_error_rel(&run.ledger);
+            let tolerance = wire::accuracy::DEFAULT_ENERGY_TOLERANCE;
             let cell = Cell {
                 phi,
                 v,
                 gamma: run.analysis.gamma,
                 gamma2: run.analysis.gamma2,
-                outcome: run.analysis.outcome,
+                outcome: wire::accuracy::verdict(run.analysis.outcome, run.stop_reason, energy_error_rel, tolerance),
+                provisional: run.analysis.outcome,
+                energy_error_rel,
                 stop: run.stop_reason,
                 simulated_s: run.simulated_time_s,
                 max_s,
@@ -80,12 +88,26 @@ pub fn run(kind: &str, diameter_um: f64, phis: &[f64], vs: &[f64], out_prefix: &
     }
     let total = t_all.elapsed().as_secs_f64();
     bar.finish(format!("bench map: {} collisions in {total:.0} s", cells.len()));
-    let mut csv = String::from("filling_factor,velocity_m_s,gamma,gamma2,outcome,stop_reason,simulated_time_s,max_time_s,wall_time_s,monomers\n");
+    let mut csv = String::from(
+        "filling_factor,velocity_m_s,gamma,gamma2,outcome,stop_reason,simulated_time_s,max_time_s,wall_time_s,monomers,\
+         provisional_outcome,energy_error_rel\n",
+    );
     for c in &cells {
         writeln!(
             csv,
-            "{},{},{:.4},{:.4},{:?},{:?},{:.4e},{:.4e},{:.2},{}",
-            c.phi, c.v, c.gamma, c.gamma2, c.outcome, c.stop, c.simulated_s, c.max_s, c.wall_s, c.monomers
+            "{},{},{:.4},{:.4},{:?},{:?},{:.4e},{:.4e},{:.2},{},{:?},{:.3e}",
+            c.phi,
+            c.v,
+            c.gamma,
+            c.gamma2,
+            c.outcome,
+            c.stop,
+            c.simulated_s,
+            c.max_s,
+            c.wall_s,
+            c.monomers,
+            c.provisional,
+            c.energy_error_rel
         )?;
     }
     let saved: f64 = cells.iter().map(|c| 1.0 - c.simulated_s / c.max_s).sum::<f64>() / cells.len() as f64;

@@ -248,7 +248,10 @@ pub struct CollisionResult {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub mass_transfer: Option<f64>,
     /// Every fragment's mass, largest first, as [mass (kg), how many fragments of it].
+    /// (Described as pairs of numbers: a tuple's `prefixItems` schema stops generated
+    /// clients.)
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    #[schema(value_type = Vec<Vec<f64>>)]
     pub fragment_masses_kg: Vec<(f64, u64)>,
     pub impact_energy_j: f64,
     pub energy_error_rel: f64,
