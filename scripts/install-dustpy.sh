@@ -9,7 +9,9 @@ cd "$(dirname "$0")/.."
 venv="${1:-target/dustpy-venv}"
 if ! command -v gfortran > /dev/null; then
   sudo=""; [ "$(id -u)" = 0 ] || sudo=sudo
-  $sudo apt-get install -y -q gfortran > /dev/null
+  export DEBIAN_FRONTEND=noninteractive
+  $sudo apt-get update -qq
+  $sudo apt-get install -y -qq --no-install-recommends gfortran > /dev/null
 fi
 if [ ! -x "$venv/bin/python" ] || ! "$venv/bin/python" -c "import dustpy" 2> /dev/null; then
   python3 -m venv "$venv"

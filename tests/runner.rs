@@ -293,6 +293,50 @@ fn a_finished_sweep_exports_a_collision_model() {
     let said = String::from_utf8_lossy(&check.stdout);
     assert!(check.status.success(), "{said}{}", String::from_utf8_lossy(&check.stderr));
     assert!(said.contains("\"checked\": 9, \"problems\": 0"), "{said}");
+    // And a client generated from the document (openapi-python-client,
+    // scripts/install-api-client.sh) reads them: the map, the model in both unit
+    // systems, the status and list, the ledger, health.
+    let venv = concat!(env!("CARGO_MANIFEST_DIR"), "/target/api-client-venv/bin");
+    assert!(
+        std::path::Path::new(venv).join("openapi-python-client").exists(),
+        "{venv}/openapi-python-client does not exist: run scripts/install-api-client.sh"
+    );
+    let client = d.join("client");
+    let gen = std::process::Command::new(format!("{venv}/openapi-python-client"))
+        .args(["generate", "--meta", "none", "--overwrite", "--path"])
+        .arg(&doc)
+        .arg("--output-path")
+        .arg(client.join("bm"))
+        .output()
+        .unwrap();
+    let told = String::from_utf8_lossy(&gen.stdout).to_string() + &String::from_utf8_lossy(&gen.stderr);
+    assert!(client.join("bm/models/map_.py").exists(), "generated: {told}");
+    let read = format!(
+        r#"
+import json, sys
+sys.path.insert(0, {client:?})
+from bm.models import Map, CollisionModel, SweepStatus, Health, LedgerPoints
+d = {d:?}
+a = lambda k: json.load(open(f"{{d}}/answer-{{k}}.json"))
+m = Map.from_dict(a(3))
+out = {{"cells": len(m.cells), "outcome": str(m.cells[0].outcome.value if m.cells[0].outcome else None)}}
+out["model"] = [CollisionModel.from_dict(a(k)).units.velocity for k in (4, 5)]
+out["status"] = SweepStatus.from_dict(a(2)).collisions_done
+out["sweeps"] = len([SweepStatus.from_dict(x) for x in a(1)])
+out["health"] = Health.from_dict(a(0)).ok
+out["ledger"] = len(LedgerPoints.from_dict(a(8)).points)
+print(json.dumps(out))
+"#,
+        client = client.display().to_string(),
+        d = d.display().to_string()
+    );
+    let py = std::process::Command::new(format!("{venv}/python")).args(["-c", &read]).output().unwrap();
+    assert!(py.status.success(), "{}\n(generator: {told})", String::from_utf8_lossy(&py.stderr));
+    let got: Value = serde_json::from_slice(&py.stdout).unwrap();
+    assert_eq!(got["cells"], 24, "{got}");
+    assert_eq!(got["model"], json!(["m/s", "cm/s"]));
+    assert_eq!((got["status"].as_u64(), got["health"].as_bool()), (Some(6 * 4), Some(true)), "{got}");
+    assert!(got["sweeps"].as_u64() >= Some(1) && got["ledger"].as_u64() > Some(1), "{got}");
 }
 
 /// Issue 30: an unequal pair (`aggregate.target`) runs through the runner: the target is
