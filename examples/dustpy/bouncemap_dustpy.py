@@ -20,15 +20,16 @@ are each one of:
 - `error` (the default): stop, naming the axis, the grid's range and how many pairs
   lie outside;
 - `nan`: NaN there (DustPy cannot integrate NaN: for inspection only);
-- `clamp`: the nearest edge of the grid (in size: the model's own size, i.e. every
-  particle is treated as the aggregates the sweep ran);
+- `clamp`: the nearest edge of the grid (in size: the nearest computed sizes; for a
+  model of equal pairs, an unequal pair at the equal size of the same geometric mean);
 - `dustpy` (size only): DustPy's own probabilities (its fragmentation-velocity step)
   outside the model's sizes, the model's inside.
 
-A model covers the sizes its sweep ran: one projectile and one target diameter today
-(equal, or unequal with the sweep's `aggregate.target`; bouncemap does not yet sweep
-sizes as an axis), so a pair is inside in size only where its two radii are that pair's
-(either way round) within 1e-6. Run as a script, it builds a small DustPy
+A model covers the size pairs its sweep ran (`size_pairs_um`): between them P is
+interpolated in log size as `CollisionModel::probability_of_sizes` does (bilinear in log
+D over a product of projectile and target diameters, linear in log D over equal pairs,
+else only at the pairs run, either way round); outside them `size_outside` applies. Run
+as a script, it builds a small DustPy
 disk, installs the model and integrates a few steps:
 
     python3 bouncemap_dustpy.py MODEL.json [--outside clamp] [--size-outside clamp]
