@@ -10,13 +10,6 @@ use std::path::PathBuf;
 use std::process::Command;
 use std::time::Duration;
 
-fn tiny() -> Value {
-    serde_json::from_str(
-        &std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/examples/sweeps/tiny.json")).unwrap(),
-    )
-    .unwrap()
-}
-
 fn tmp(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("bouncemap-models-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();

@@ -7,13 +7,6 @@ use serde_json::{json, Value};
 use std::time::Duration;
 
 /// CPE 6 µm (≈ 45 monomers), 2 φ × 2 v: 4 aggregates, 4 collisions, seconds.
-fn tiny() -> Value {
-    serde_json::from_str(
-        &std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/examples/sweeps/tiny.json")).unwrap(),
-    )
-    .unwrap()
-}
-
 /// One collision of CPE 10 µm (≈ 290 monomers each) at 1 cm/s to 8 µs: ≈ 27,000 steps,
 /// long enough to checkpoint, kill and resume.
 fn long_one() -> Value {

@@ -16,6 +16,14 @@ pub fn bin() -> Command {
 }
 
 /// A fresh directory for one test.
+/// `examples/sweeps/tiny.json`, the small sweep most runner tests start from.
+pub fn tiny() -> Value {
+    serde_json::from_str(
+        &std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/examples/sweeps/tiny.json")).unwrap(),
+    )
+    .unwrap()
+}
+
 pub fn dir(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("bouncemap-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
