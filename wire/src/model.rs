@@ -225,17 +225,19 @@ impl CollisionModel {
         fragments: &BTreeMap<i64, Vec<(f64, u64)>>,
     ) -> CollisionModel {
         let all = Outcome::DECIDED;
-        let mut groups: BTreeMap<(usize, u32, usize, usize, usize), Vec<&crate::map::MapCell>> = BTreeMap::new();
-        for c in map.cells.iter().filter(|c| c.state == crate::JobState::Succeeded) {
-            groups.entry((c.size_index, c.level, c.phi_index, c.v_index, c.b_index)).or_default().push(c);
-        }
+        // Each average's finished collisions, by the job ids the map grouped into it.
+        let by_id: BTreeMap<i64, &crate::map::MapCell> = map.cells.iter().map(|c| (c.job_id, c)).collect();
         let cells = map
             .average
             .iter()
             .map(|a| (a, a.outcomes.values().map(|s| s.count).sum::<usize>()))
             .map(|(a, decided)| {
-                let key = (a.size_index, a.level, a.phi_index, a.v_index, a.b_index);
-                let done = groups.get(&key).map(Vec::as_slice).unwrap_or(&[]);
+                let done: Vec<&crate::map::MapCell> = a
+                    .job_ids
+                    .iter()
+                    .filter_map(|id| by_id.get(id).copied())
+                    .filter(|c| c.state == crate::JobState::Succeeded)
+                    .collect();
                 (a, decided, done)
             })
             .map(|(a, decided, done)| ModelCell {
