@@ -223,6 +223,25 @@ def install(sim, model, outside="error", size_outside="error"):
     sim.dust.p.stick.updater = lambda sim: both(sim)[0]
 
 
+def small_disk(fill, nr, r_au, mass_bins_per_decade, mmax_g):
+    """A DustPy disk of `nr` radius cells over `r_au` (au) and a coarse mass grid up to
+    `mmax_g`, every particle at filling factor `fill`, initialised and quiet."""
+    from dustpy import Simulation
+    from dustpy import constants as c
+
+    sim = Simulation()
+    sim.ini.grid.Nr = nr
+    sim.ini.grid.rmin, sim.ini.grid.rmax = r_au[0] * c.au, r_au[1] * c.au
+    sim.ini.grid.Nmbpd = mass_bins_per_decade
+    sim.ini.grid.mmax = mmax_g
+    sim.initialize()
+    sim.dust.fill[...] = fill
+    sim.update()
+    sim.writer = None
+    sim.verbosity = 0
+    return sim
+
+
 def option(argv, name, default):
     if name not in argv:
         return argv, default
@@ -266,21 +285,12 @@ def main(argv):
         model = Model.load(argv[1])
     except (OSError, ValueError, KeyError) as e:
         raise SystemExit(f"{argv[1]}: {e}")
-    from dustpy import Simulation
     from dustpy import constants as c
 
-    sim = Simulation()
     # A small disk (a few radius cells, 3 mass bins per decade), so that this runs in
     # seconds; the model does not depend on it.
-    sim.ini.grid.Nr = 8
-    sim.ini.grid.rmin = 10 * c.au
-    sim.ini.grid.rmax = 20 * c.au
-    sim.ini.grid.Nmbpd = 3
-    sim.ini.grid.mmax = 1e-3
-    sim.initialize()
     phi = float(fill) if fill is not None else float(np.median(model.phis))
-    sim.dust.fill[...] = phi
-    sim.update()
+    sim = small_disk(phi, 8, (10, 20), 3, 1e-3)
     install(sim, model, outside, size_outside)
     try:
         sim.update()
@@ -288,8 +298,6 @@ def main(argv):
         raise SystemExit(f"{argv[1]}: {e}")
     mass_before = float((sim.dust.Sigma * sim.grid.A[:, None]).sum())
     sim.t.snapshots = np.array([float(years) * c.year])
-    sim.writer = None
-    sim.verbosity = 0
     sim.run()
     stick, frag = np.asarray(sim.dust.p.stick)[1:-1], np.asarray(sim.dust.p.frag)[1:-1]
     a = np.asarray(sim.dust.a)[1:-1]

@@ -30,24 +30,6 @@ import numpy as np
 import bouncemap_dustpy as bm
 
 
-def disk(fill):
-    from dustpy import Simulation
-    from dustpy import constants as c
-
-    sim = Simulation()
-    sim.ini.grid.Nr = 6
-    sim.ini.grid.rmin = 5 * c.au
-    sim.ini.grid.rmax = 10 * c.au
-    sim.ini.grid.Nmbpd = 4
-    sim.ini.grid.mmax = 1e-2
-    sim.initialize()
-    sim.dust.fill[...] = fill
-    sim.update()
-    sim.writer = None
-    sim.verbosity = 0
-    return sim
-
-
 def mass_check(sim):
     """DustPy's own mass conservation check of its collision kernels: the largest
     relative error it prints."""
@@ -82,7 +64,7 @@ def main(argv):
     runs, summary = {}, {"fill": phi, "years": years}
     for name, policy in (("DustPy default", None), ("model, DustPy elsewhere", "dustpy"),
                          ("model's nearest sizes everywhere", "clamp")):
-        sim = disk(phi)
+        sim = bm.small_disk(phi, 6, (5, 10), 4, 1e-2)
         if policy is not None:
             bm.install(sim, model, outside="clamp", size_outside=policy)
             sim.update()
