@@ -95,9 +95,10 @@ class Model:
         with open(path) as f:
             return cls(json.load(f))
 
-    def size_weights(self, dp, dt, clamp):
+    def size_weights(self, dp, dt):
         """Per query: up to four (size index, weight) corners as arrays (k, w) of shape
-        (4,) + the query's, and the mask of queries inside the model's sizes."""
+        (4,) + the query's, for the query taken into the sizes' range (the nearest
+        sizes), and the mask of queries inside it; the caller applies the policy."""
         def near(a, b):
             return np.abs(a - b) <= 1e-6 * np.abs(b)
 
@@ -142,7 +143,7 @@ class Model:
             raise ValueError(f"size_outside={size_outside!r}: must be one of {', '.join(SIZE_POLICIES)}")
         a1, a2, phi, v = np.broadcast_arrays(*(np.asarray(x, dtype=float) for x in (a1, a2, phi, v)))
         # Radii (cm) to diameters (µm).
-        ks, ws, inside_size = self.size_weights(a1 * 2e4, a2 * 2e4, size_outside == "clamp")
+        ks, ws, inside_size = self.size_weights(a1 * 2e4, a2 * 2e4)
         if size_outside == "error" and not inside_size.all():
             ran = ", ".join(f"({p:g}, {t:g})" for p, t in self.pairs_um)
             how = ("interpolated in log size between them" if len(self.pairs_um) > 1
