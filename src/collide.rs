@@ -224,7 +224,7 @@ pub fn collide(a: CollideArgs) -> Result<()> {
             .with_context(|| format!("writing {}", p.display()))?;
     }
     let provenance =
-        collision::Provenance::of(&*sim, &projectile, &target, &spec, &rule, &thresholds, pool.current_num_threads())
+        collision::provenance_of(&*sim, &projectile, &target, &spec, &rule, &thresholds, pool.current_num_threads())
             .with_recipes(projectile_recipe, target_recipe);
     let result = CollideResult {
         report: collision::Report::new(&run, &prep, sim.as_mut(), provenance, &attempts)?,

@@ -12,7 +12,7 @@ use crate::aggregates;
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use kernel::aggregate::{format, Aggregate};
-use kernel::collision::{self, sha256_hex, CollisionSpec, StopRule, Thresholds};
+use kernel::collision::{self, sha256_hex};
 use serde_json::{json, Value};
 use std::path::PathBuf;
 
@@ -69,16 +69,16 @@ fn recorded(a: &ReproduceArgs) -> Result<Value> {
 
 /// The aggregate a side was made of: from a file given here, or rebuilt from its recipe;
 /// either way its SHA-256 must be the recorded one.
-fn aggregate(side: &str, p: &Value, file: &Option<PathBuf>) -> Result<(Aggregate, Vec<String>)> {
-    let want = p[format!("{side}_sha256")].as_str().unwrap_or("").to_string();
-    let agg = match file {
-        Some(path) => aggregates::read(path)?,
-        None => {
-            let recipe: wire::Recipe =
-                serde_json::from_value(p[format!("{side}_recipe")].clone()).with_context(|| {
-                    format!("the result names no recipe for the {side} (collided from a file?): give --{side}-file")
-                })?;
-            aggregates::build(&recipe)?
+fn aggregate(
+    side: &str,
+    (want, recipe): (&str, Option<&wire::Recipe>),
+    file: &Option<PathBuf>,
+) -> Result<(Aggregate, Vec<String>)> {
+    let agg = match (file, recipe) {
+        (Some(path), _) => aggregates::read(path)?,
+        (None, Some(recipe)) => aggregates::build(recipe)?,
+        (None, None) => {
+            bail!("the result names no recipe for the {side} (collided from a file?): give --{side}-file")
         }
     };
     let got = sha256_hex(&format::to_bytes(&agg));
@@ -93,22 +93,20 @@ fn aggregate(side: &str, p: &Value, file: &Option<PathBuf>) -> Result<(Aggregate
 
 pub fn reproduce(a: ReproduceArgs) -> Result<()> {
     let rec = recorded(&a)?;
-    let p = &rec["provenance"];
-    let (projectile, mut problems) = aggregate("projectile", p, &a.projectile_file)?;
-    let (target, more) = aggregate("target", p, &a.target_file)?;
+    // The provenance, typed (`wire::Provenance`: results of earlier builds parse, the
+    // fields added since at the values those builds ran with).
+    let p: wire::Provenance = serde_path_to_error::deserialize(&rec["provenance"])
+        .map_err(|e| anyhow::anyhow!("provenance.{}: {}", e.path(), e.inner()))?;
+    let (projectile, mut problems) =
+        aggregate("projectile", (&p.projectile_sha256, p.projectile_recipe.as_ref()), &a.projectile_file)?;
+    let (target, more) = aggregate("target", (&p.target_sha256, p.target_recipe.as_ref()), &a.target_file)?;
     problems.extend(more);
-    let field = |k: &str| p.get(k).cloned().with_context(|| format!("provenance.{k} is missing"));
-    let spec: CollisionSpec = serde_json::from_value(field("collision")?).context("provenance.collision")?;
-    let rule: StopRule = serde_json::from_value(field("stop_rule")?).context("provenance.stop_rule")?;
-    let thresholds: Thresholds = serde_json::from_value(field("thresholds")?).context("provenance.thresholds")?;
-    let dt = field("dt_s")?.as_f64().context("provenance.dt_s")?;
-    let record_every =
-        p["record_every_steps"].as_u64().filter(|n| *n > 0).unwrap_or(collision::DEFAULT_RECORD_EVERY_STEPS);
-    let was_backend: wire::Backend = serde_json::from_value(field("backend")?).context("provenance.backend")?;
-    let was_precision: wire::Precision = serde_json::from_value(field("precision")?).context("provenance.precision")?;
+    let (spec, rule, thresholds, dt) = (p.collision.clone(), p.stop_rule, p.thresholds, p.dt_s);
+    let record_every = Some(p.record_every_steps).filter(|n| *n > 0).unwrap_or(collision::DEFAULT_RECORD_EVERY_STEPS);
+    let (was_backend, was_precision) = (p.engine.backend, p.engine.precision);
     let backend_args = crate::backend::BackendArgs {
         backend: a.backend.unwrap_or(was_backend),
-        adapter: a.adapter.clone().or_else(|| p["adapter"].as_str().filter(|_| a.backend.is_none()).map(String::from)),
+        adapter: a.adapter.clone().or_else(|| p.engine.adapter.clone().filter(|_| a.backend.is_none())),
         precision: a.precision.or((a.backend.unwrap_or(was_backend) == wire::Backend::Gpu).then_some(was_precision)),
     };
     let backend = backend_args.resolve()?;
@@ -128,7 +126,7 @@ pub fn reproduce(a: ReproduceArgs) -> Result<()> {
     // The recorded run is re-run at its own step (the rejected runs before it are not),
     // judged by the tolerance it was judged by (results from before tolerances: the
     // default).
-    let tolerance = p["energy_tolerance"].as_f64().unwrap_or(wire::accuracy::DEFAULT_ENERGY_TOLERANCE);
+    let tolerance = p.energy_tolerance;
     let plan = collision::StepPlan {
         tolerance,
         fixed_dt_s: Some(dt),
@@ -146,20 +144,15 @@ pub fn reproduce(a: ReproduceArgs) -> Result<()> {
     })?;
     let info = sim.info();
     let provenance =
-        collision::Provenance::of(&*sim, &projectile, &target, &spec, &rule, &thresholds, pool.current_num_threads());
+        collision::provenance_of(&*sim, &projectile, &target, &spec, &rule, &thresholds, pool.current_num_threads());
     let now = serde_json::to_value(collision::Report::new(&run, &prep, sim.as_mut(), provenance, &attempts)?)?;
     let comparison = info.backend != was_backend || info.precision != was_precision;
     let mut differences = Vec::new();
     // The fields compared, in the order a difference is reported (`wire::result_fields`).
-    for k in wire::result_fields::reproduced() {
+    for (k, where_recorded) in wire::result_fields::reproduced() {
         let (was, is) = (&rec[k], &now[k]);
-        if was.is_null()
-            && matches!(
-                k,
-                "final_state_sha256" | "provisional_outcome" | "dt_s" | "mass_transfer" | "fragment_masses_kg"
-            )
-        {
-            continue; // results from before these were recorded
+        if was.is_null() && where_recorded {
+            continue; // results from before this was recorded
         }
         if was != is {
             let rel = match (was.as_f64(), is.as_f64()) {

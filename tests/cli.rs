@@ -499,7 +499,7 @@ fn reproduce_says_identical_reports_a_hash_mismatch_and_compares_across_backends
     // Every field reproduce compares is in collide's report (a missing one would compare
     // null with null and pass unseen).
     let recorded: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&result).unwrap()).unwrap();
-    for k in wire::result_fields::reproduced() {
+    for (k, _) in wire::result_fields::reproduced() {
         assert!(!recorded[k].is_null() || k == "restitution", "collide's report lacks {k}: {recorded}");
     }
     let same = run_ok(&["reproduce", result.to_str().unwrap()]);
@@ -520,6 +520,28 @@ fn reproduce_says_identical_reports_a_hash_mismatch_and_compares_across_backends
     std::fs::write(&endless, v.to_string()).unwrap();
     let err = run_err(&["reproduce", endless.to_str().unwrap()]);
     assert!(err.contains("more than --max-steps 100000000"), "{err}");
+    // A result as earlier builds recorded it (no commit, cadence, tolerance, dt_fixed,
+    // the first workers' `adapter: null`, no fields since added to the result): the typed
+    // provenance reads it at the values those builds ran with, and it reproduces.
+    let mut v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&result).unwrap()).unwrap();
+    for k in ["commit", "tree_modified", "record_every_steps", "energy_tolerance", "dt_fixed"] {
+        v["provenance"].as_object_mut().unwrap().remove(k).unwrap_or_else(|| panic!("no provenance.{k}"));
+    }
+    v["provenance"]["adapter"] = serde_json::Value::Null;
+    for (k, where_recorded) in wire::result_fields::reproduced() {
+        if where_recorded {
+            v.as_object_mut().unwrap().remove(k);
+        }
+    }
+    let older = d.join("older.json");
+    std::fs::write(&older, v.to_string()).unwrap();
+    let same = run_ok(&["reproduce", older.to_str().unwrap()]);
+    assert_eq!(same["verdict"], "identical", "{same}");
+    // A provenance that lacks what a re-run needs is refused by the field's path.
+    v["provenance"]["collision"].as_object_mut().unwrap().remove("seed");
+    std::fs::write(&older, v.to_string()).unwrap();
+    let err = run_err(&["reproduce", older.to_str().unwrap()]);
+    assert!(err.contains("provenance.collision") && err.contains("seed"), "{err}");
     // Another aggregate file for the projectile: its hash is checked too.
     let other = d.join("other.agg");
     run_ok(&[

@@ -18,17 +18,8 @@ pub struct Snapshot {
     pub pairs: Vec<(usize, usize)>,
 }
 
-/// Which backend, precision and adapter produced a result.
-#[derive(Clone, Debug, Serialize, PartialEq)]
-pub struct EngineInfo {
-    pub backend: wire::Backend,
-    pub precision: wire::Precision,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub adapter: Option<String>,
-    /// The adapter's driver and its version.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub driver: Option<String>,
-}
+/// Which backend, precision and adapter produced a result (shared with the wire).
+pub use wire::provenance::EngineInfo;
 
 /// Why a run stopped (a scene runs for its duration; collisions have their own rule).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]

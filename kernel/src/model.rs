@@ -2,51 +2,11 @@
 //! inelastic, which normal damping, walls and viscous damping, resolved from the scene's
 //! effects once and shared by both backends.
 
-use crate::material::TwistModulus;
 use crate::scene::{Effect, NormalDampingKind, Scene};
 use crate::KernelError;
-use serde::Serialize;
 
-/// An inelastic-capable tangential law.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Law {
-    Off,
-    Elastic,
-    Inelastic,
-}
-
-impl Law {
-    pub(crate) fn on(self) -> bool {
-        self != Law::Off
-    }
-}
-
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
-#[serde(rename_all = "snake_case", tag = "kind")]
-pub enum Damping {
-    None,
-    Viscoelastic,
-    Constant { c_kg_s: f64 },
-}
-
-/// The effect set of a scene, resolved. Only what is on is computed.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
-pub struct Model {
-    pub normal_damping: Damping,
-    pub sliding: Law,
-    pub rolling: Law,
-    pub twisting: Law,
-    pub walls: bool,
-    pub viscous_damping_kappa: Option<f64>,
-    pub twist_modulus: TwistModulus,
-}
-
-impl Model {
-    pub(crate) fn tangential(&self) -> bool {
-        self.sliding.on() || self.rolling.on() || self.twisting.on()
-    }
-}
+/// The resolved effect set is plain data shared with the wire (results record it).
+pub use wire::provenance::{Damping, Law, Model};
 
 pub(crate) fn model_from_scene(scene: &Scene) -> Result<Model, KernelError> {
     let has = |e: Effect| scene.effects.contains(&e);

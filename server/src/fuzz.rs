@@ -148,7 +148,8 @@ pub async fn run(st: &AppState, app: &axum::Router, job: i64, token: &str, cases
         "restitution": 0.2, "coordination_number_before": 2.0, "coordination_number_after": 2.0,
         "stop_reason": "separated", "steps": 1000, "simulated_time_s": 3e-7, "wall_time_s": 1.0, "monomers": 90,
         "impact_energy_j": 1e-15, "energy_error_rel": 1e-9, "resumed_from_step": null,
-        "ledger": [{"step": 0, "time_s": 0.0, "e_kin": 1e-15}], "provenance": {}});
+        "ledger": [{"step": 0, "time_s": 0.0, "e_kin": 1e-15}],
+        "provenance": wire::Provenance::synthetic(3e-10)});
     let checkpoint = json!({"version": 1, "step": 100, "state": {"particles": {}}, "ledger": []});
     let agg = {
         let h = wire::aggfile::Header { monomer_radius_m: 6e-7, monomers: 0, contacts: 0, provenance: json!({}) };

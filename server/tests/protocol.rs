@@ -3,175 +3,10 @@
 //! loopback hardening, fenced checkpoints, cancelled attempts, shutdown with a stream
 //! open, retention, and random bodies. Each test fails on the code before that issue.
 
-use axum::body::Body;
-use axum::http::{Request, StatusCode};
-use http_body_util::BodyExt;
+mod common;
+use common::*;
 use serde_json::{json, Value};
-use server::{AppState, Config};
-use sha2::Digest;
 use std::time::Duration;
-use tower::ServiceExt;
-
-struct Coord {
-    state: AppState,
-    app: axum::Router,
-    dir: std::path::PathBuf,
-}
-
-async fn coord(name: &str, lease_s: f64) -> Coord {
-    let dir = std::env::temp_dir().join(format!("bouncemap-proto-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    let cfg = Config {
-        data_dir: dir.clone(),
-        lease_s,
-        reap_every_s: 0.05,
-        public_names: vec!["coordinator".into()],
-        ..Default::default()
-    };
-    let state = AppState::open(cfg).await.unwrap();
-    let app = server::router(state.clone());
-    Coord { state, app, dir }
-}
-
-struct Resp {
-    code: u16,
-    body: Vec<u8>,
-}
-
-impl Resp {
-    fn json(&self) -> Value {
-        serde_json::from_slice(&self.body).unwrap_or(Value::Null)
-    }
-    fn text(&self) -> String {
-        String::from_utf8_lossy(&self.body).to_string()
-    }
-}
-
-impl Coord {
-    async fn call(&self, method: &str, path: &str, headers: &[(&str, &str)], body: Vec<u8>) -> Resp {
-        let mut r = Request::builder().method(method).uri(path).header("host", "127.0.0.1:8470");
-        for (k, v) in headers {
-            r = r.header(*k, *v);
-        }
-        let resp = self.app.clone().oneshot(r.body(Body::from(body)).unwrap()).await.unwrap();
-        let code = resp.status().as_u16();
-        let body = resp.into_body().collect().await.unwrap().to_bytes().to_vec();
-        Resp { code, body }
-    }
-    async fn post(&self, path: &str, body: &Value) -> Resp {
-        self.call("POST", path, &[("content-type", "application/json")], body.to_string().into_bytes()).await
-    }
-    async fn get(&self, path: &str) -> Resp {
-        self.call("GET", path, &[], Vec::new()).await
-    }
-    async fn put(&self, path: &str, bytes: Vec<u8>) -> Resp {
-        self.call("PUT", path, &[], bytes).await
-    }
-    async fn claim(&self) -> Option<Value> {
-        let r = self
-            .post(
-                "/api/v1/claim",
-                &json!({"worker": "t", "capabilities": {"backends": ["cpu"], "precisions": ["f64"]}, "wait_s": 0}),
-            )
-            .await;
-        (r.code == 200).then(|| r.json())
-    }
-    async fn scalar(&self, sql: &str) -> i64 {
-        sqlx::query_scalar::<_, i64>(sql).fetch_one(self.state.read_pool()).await.unwrap()
-    }
-    /// Every table's row count: a refused request must leave these as they were.
-    async fn fingerprint(&self) -> Vec<i64> {
-        let mut v = Vec::new();
-        for t in ["sweeps", "jobs", "attempts", "artifacts", "job_deps", "sweep_jobs"] {
-            v.push(self.scalar(&format!("SELECT COUNT(*) FROM {t}")).await);
-        }
-        v.push(self.scalar("SELECT COUNT(*) FROM jobs WHERE state = 'succeeded'").await);
-        v.push(self.scalar("SELECT COALESCE(SUM(LENGTH(COALESCE(result, ''))), 0) FROM jobs").await);
-        v
-    }
-    fn files_in(&self, sub: &str) -> usize {
-        std::fs::read_dir(self.dir.join(sub)).map(|d| d.count()).unwrap_or(0)
-    }
-}
-
-fn sha(b: &[u8]) -> String {
-    format!("{:x}", sha2::Sha256::digest(b))
-}
-
-fn aggregate_file(n: usize) -> Vec<u8> {
-    let header = wire::aggfile::Header {
-        monomer_radius_m: 6e-7,
-        monomers: 0,
-        contacts: 0,
-        provenance: json!({"method": "test", "seed": 1, "diameter_um": 1.0, "parameters": {}}),
-    };
-    let pos: Vec<[f64; 3]> = (0..n).map(|k| [k as f64 * 1.2e-6, 0.0, 0.0]).collect();
-    let contacts: Vec<(u32, u32)> = (1..n as u32).map(|k| (k - 1, k)).collect();
-    wire::aggfile::to_bytes(&header, &pos, &contacts)
-}
-
-fn tiny_spec() -> Value {
-    json!({"name": "t", "aggregate": {"kind": "cpe", "diameter_um": 6},
-           "filling_factors": [0.3], "velocities_m_s": [0.5], "orientation": "aligned"})
-}
-
-fn ledger_rows(n: usize) -> Vec<Value> {
-    (0..n)
-        .map(|k| {
-            json!({"step": k * 100, "time_s": k as f64 * 3e-8, "e_kin": 1e-15 / (1.0 + k as f64), "e_rot": 0.0,
-                   "u_normal": 1e-17, "u_roll": 0.0, "u_slide": 0.0, "u_twist": 0.0, "diss_damping": 1e-18 * k as f64,
-                   "diss_contact": 0.0, "diss_rolling": 0.0, "diss_sliding": 0.0, "diss_twisting": 0.0,
-                   "e_total": 1.1e-15, "contacts": 3})
-        })
-        .collect()
-}
-
-fn collision_result(gamma: f64, ledger: Vec<Value>, ledger_artifact: Option<String>) -> Value {
-    let rows = if ledger_artifact.is_some() { 10_000 } else { ledger.len() };
-    let mut r = json!({"kind": "collision", "gamma": gamma, "gamma2": 0.5, "outcome": "bouncing", "fragments": 2,
-        "restitution": 0.3, "coordination_number_before": 2.0, "coordination_number_after": 2.1,
-        "stop_reason": "max_time", "steps": 1_000_000, "simulated_time_s": 3e-4, "wall_time_s": 12.5,
-        "monomers": 90, "impact_energy_j": 1e-15, "energy_error_rel": 1e-9, "resumed_from_step": null,
-        "ledger": ledger, "ledger_rows": rows, "provenance": {"backend": "cpu"}});
-    if let Some(h) = ledger_artifact {
-        r["ledger_artifact"] = json!(h);
-    }
-    r
-}
-
-/// Submit the tiny sweep and finish its two aggregates: the collision is claimable.
-async fn collision_ready(c: &Coord) -> i64 {
-    collision_ready_seeded(c, 1).await
-}
-
-/// The same with other samples (aggregates are shared between sweeps by recipe).
-async fn collision_ready_seeded(c: &Coord, seed: u64) -> i64 {
-    let mut spec = tiny_spec();
-    spec["seed"] = json!(seed);
-    collision_ready_of(c, &spec).await
-}
-
-/// The collision job of this one-cell sweep, its aggregates built.
-async fn collision_ready_of(c: &Coord, spec: &Value) -> i64 {
-    let r = c.post("/api/v1/sweeps", spec).await;
-    assert_eq!(r.code, 201, "{}", r.text());
-    let sweep = r.json()["id"].as_i64().unwrap();
-    for k in 0..2 {
-        let cl = c.claim().await.expect("an aggregate job");
-        assert_eq!(cl["spec"]["kind"], "aggregate");
-        let file = aggregate_file(3 + k);
-        let h = sha(&file);
-        assert_eq!(c.put(&format!("/api/v1/artifacts/{h}"), file).await.code, 201);
-        let done = c
-            .post(
-                &format!("/api/v1/jobs/{}/complete", cl["job_id"]),
-                &json!({"token": cl["lease_token"], "result": {"kind": "aggregate", "artifact": h, "summary": {}}}),
-            )
-            .await;
-        assert_eq!(done.code, 200, "{}", done.text());
-    }
-    c.scalar(&format!("SELECT id FROM jobs WHERE kind = 'collision' AND sweep_id = {sweep}")).await
-}
 
 /// 1. A result with a 10⁴-row ledger (a 10⁶-step collision; 4 MB inline, over the old
 /// 1 MiB limit) is recorded; the stored result keeps only scalars; the ledger is served
@@ -783,224 +618,6 @@ async fn a_refused_inline_ledger_leaves_nothing() {
     assert_eq!(c.get(&format!("/api/v1/jobs/{job}/ledger")).await.json()["rows"], 50);
 }
 
-/// Drive a sweep to its end as a worker would, answering each collision with
-/// `outcome(φ, v)`: aggregates get a file each, collisions a result. Returns how many
-/// collisions were answered.
-async fn drive(c: &Coord, outcome: impl Fn(f64, f64, u64) -> &'static str, stop_after: Option<usize>) -> usize {
-    let mut n = 0;
-    let mut k = 0;
-    while let Some(cl) = c.claim().await {
-        let id = cl["job_id"].as_i64().unwrap();
-        let result = if cl["spec"]["kind"] == "aggregate" {
-            k += 1;
-            let file = aggregate_file(2 + k);
-            let h = sha(&file);
-            assert_eq!(c.put(&format!("/api/v1/artifacts/{h}"), file).await.code, 201);
-            json!({"kind": "aggregate", "artifact": h, "summary": {}})
-        } else {
-            if stop_after.is_some_and(|s| n >= s) {
-                let r = c.post(&format!("/api/v1/jobs/{id}/release"), &json!({"token": cl["lease_token"]})).await;
-                assert_eq!(r.code, 200, "{}", r.text());
-                return n;
-            }
-            n += 1;
-            let phi = cl["spec"]["projectile"]["recipe"]["filling_factor"].as_f64().unwrap();
-            let v = cl["spec"]["velocity_m_s"].as_f64().unwrap();
-            let seed = cl["spec"]["orientation_seed"].as_u64().unwrap();
-            let mut r = collision_result(0.5, vec![], None);
-            r["outcome"] = json!(outcome(phi, v, seed));
-            r["ledger"] = json!([]);
-            r
-        };
-        let done = c
-            .post(&format!("/api/v1/jobs/{id}/complete"), &json!({"token": cl["lease_token"], "result": result}))
-            .await;
-        assert_eq!(done.code, 200, "{}", done.text());
-    }
-    n
-}
-
-/// Issue 16: an adaptive sweep through the protocol, its collisions answered by a known
-/// map (fragmentation above a line in (φ, log v)): the coordinator runs exactly the
-/// cells the rounds call for (`wire::refine::next_round`, replayed here), queues the
-/// aggregates the new φ need, respects the budget (saying what it left undone), and runs
-/// no round after a cancel; a round again later adds nothing.
-#[tokio::test]
-async fn adaptive_sweeps_run_the_rounds_their_results_call_for() {
-    let c = coord("adaptive", 60.0).await;
-    let spec = |name: &str, refine: Value| {
-        json!({"name": name, "aggregate": {"kind": "cpe", "diameter_um": 6},
-               "filling_factors": {"from": 0.2, "to": 0.44, "count": 2},
-               "velocities_m_s": {"from": 0.1, "to": 10.0, "count": 2, "spacing": "log"},
-               "orientation": "aligned", "refine": refine})
-    };
-    // Fragmentation above v = 3·(φ/0.32)² m/s: a curved boundary through the domain.
-    let truth = |phi: f64, v: f64, _| if v > 3.0 * (phi / 0.32).powi(2) { "fragmentation" } else { "sticking" };
-    let r = c.post("/api/v1/sweeps", &spec("adaptive", json!({"levels": 3}))).await;
-    assert_eq!(r.code, 201, "{}", r.text());
-    let id = r.json()["id"].as_i64().unwrap();
-    assert_eq!(r.json()["collision_jobs"], 4, "the coarse grid first");
-    let ran = drive(&c, truth, None).await;
-    // The rounds replayed on the same truth.
-    let g = wire::refine::Grid { phi: (0.2, 0.44), v: (0.1, 10.0), n_phi: 2, n_v: 2, levels: 3 };
-    let leaf = |id: wire::refine::CellId| {
-        let mut counts = [0; 3];
-        let o: wire::Outcome = truth(g.phi(id.level, id.i), g.v(id.level, id.j), 1).parse().unwrap();
-        counts[wire::refine::slot(o).expect("a decided outcome")] = 1;
-        wire::refine::Leaf { id, counts: Some(counts), runs: 1 }
-    };
-    let mut want: Vec<wire::refine::Leaf> = g.coarse().map(leaf).collect();
-    loop {
-        let next = wire::refine::next_round(&g, &want, 1);
-        if next.is_empty() {
-            break;
-        }
-        want.extend(next.cells.into_iter().map(leaf));
-    }
-    let mut want: Vec<(u32, usize, usize)> = want
-        .iter()
-        .map(|l| {
-            let (fi, fj) = g.fine_index(l.id);
-            (l.id.level, fi, fj)
-        })
-        .collect();
-    want.sort();
-    let rows: Vec<(i64, i64, i64)> = sqlx::query_as(&format!(
-        "SELECT level, phi_index, v_index FROM jobs WHERE sweep_id = {id} AND kind = 'collision' ORDER BY level, phi_index, v_index"
-    ))
-    .fetch_all(c.state.read_pool())
-    .await
-    .unwrap();
-    let got: Vec<(u32, usize, usize)> = rows.iter().map(|(l, i, j)| (*l as u32, *i as usize, *j as usize)).collect();
-    assert_eq!(got, want);
-    assert_eq!(ran, want.len());
-    assert!(want.iter().any(|w| w.0 == 3) && want.len() < 4 * 64 / 2, "refined to the last level, on a fraction");
-    let st = c.get(&format!("/api/v1/sweeps/{id}")).await.json();
-    assert_eq!(st["finished"], true, "{st}");
-    let r = &st["refinement"];
-    assert_eq!(r["levels"], 3);
-    assert_eq!(r["over_budget"], 0);
-    assert!(r["boundary_cells"].as_u64().unwrap() > 0, "{st}");
-    let per: u64 = r["per_level"].as_array().unwrap().iter().map(|l| l["cells"].as_u64().unwrap()).sum();
-    assert_eq!(per as usize, want.len());
-    // Every new φ got its two aggregates (one per distinct φ the cells use).
-    let phis = c
-        .scalar(&format!(
-            "SELECT COUNT(DISTINCT json_extract(spec, '$.projectile.recipe.filling_factor')) FROM jobs WHERE sweep_id = {id}"
-        ))
-        .await;
-    let aggregates = c.scalar(&format!("SELECT COUNT(*) FROM sweep_jobs s JOIN jobs j ON j.id = s.job_id WHERE s.sweep_id = {id} AND j.kind = 'aggregate'")).await;
-    assert_eq!(aggregates, 2 * phis);
-    // A round again (as at start) adds nothing.
-    assert_eq!(c.state.refine_round(id).await.unwrap(), 0);
-
-    // A budget: the rounds stop at it and the status says what is left.
-    let r = c.post("/api/v1/sweeps", &spec("budget", json!({"levels": 3, "budget": 10}))).await;
-    let bid = r.json()["id"].as_i64().unwrap();
-    drive(&c, truth, None).await;
-    let total = c.scalar(&format!("SELECT COUNT(*) FROM jobs WHERE sweep_id = {bid} AND kind = 'collision'")).await;
-    assert!(total <= 10 && total > 4, "{total}");
-    let st = c.get(&format!("/api/v1/sweeps/{bid}")).await.json();
-    assert!(st["refinement"]["over_budget"].as_u64().unwrap() > 0, "{st}");
-
-    // Cancelled after two coarse results: no round runs.
-    let r = c.post("/api/v1/sweeps", &spec("cancelled", json!({"levels": 2}))).await;
-    let cid = r.json()["id"].as_i64().unwrap();
-    assert_eq!(drive(&c, truth, Some(2)).await, 2);
-    assert_eq!(c.post(&format!("/api/v1/sweeps/{cid}/cancel"), &json!({})).await.code, 200);
-    drive(&c, truth, None).await;
-    let total = c.scalar(&format!("SELECT COUNT(*) FROM jobs WHERE sweep_id = {cid} AND kind = 'collision'")).await;
-    assert_eq!(total, 4, "no cells after the cancel");
-}
-
-/// Issue 27: random orientations make outcomes a sample. An adaptive sweep of 3 random
-/// orientations per cell, `max_orientations` 12, answered by a noisy map (fragmentation
-/// ever likelier with v, each orientation drawn from its seed): the coordinator gives
-/// the cells with mixed outcomes more orientations before it compares them, splits where
-/// the lead changes, and runs exactly the collisions the rounds call for (replayed here
-/// with `wire::refine::next_round`); the status counts what was added.
-#[tokio::test]
-async fn a_noisy_adaptive_sweep_samples_mixed_cells_before_it_splits() {
-    let c = coord("adaptive-noisy", 60.0).await;
-    // P(fragmentation) rises from 0 to 1 across 0.5–5 m/s in log v; the draw is a hash of
-    // the orientation seed and the cell, so a replay sees the same outcomes.
-    let truth = |phi: f64, v: f64, seed: u64| {
-        let p = ((v.ln() - 0.5f64.ln()) / (10f64.ln())).clamp(0.0, 1.0);
-        let mut h = seed ^ phi.to_bits().rotate_left(17) ^ v.to_bits().rotate_left(41);
-        h ^= h >> 33;
-        h = h.wrapping_mul(0xff51_afd7_ed55_8ccd);
-        h ^= h >> 33;
-        if (h as f64 / u64::MAX as f64) < p {
-            "fragmentation"
-        } else {
-            "sticking"
-        }
-    };
-    let spec = json!({"name": "noisy", "aggregate": {"kind": "cpe", "diameter_um": 6},
-           "filling_factors": {"from": 0.2, "to": 0.44, "count": 2},
-           "velocities_m_s": {"from": 0.1, "to": 30.0, "count": 3, "spacing": "log"},
-           "orientations": 3, "refine": {"levels": 2, "max_orientations": 12}});
-    let r = c.post("/api/v1/sweeps", &spec).await;
-    assert_eq!(r.code, 201, "{}", r.text());
-    let id = r.json()["id"].as_i64().unwrap();
-    assert_eq!(r.json()["collision_jobs"], 18);
-    let ran = drive(&c, truth, None).await;
-    // The replay: a cell's counts over its orientation indices 0..runs (seed index + 1).
-    let g = wire::refine::Grid { phi: (0.2, 0.44), v: (0.1, 30.0), n_phi: 2, n_v: 3, levels: 2 };
-    let leaf = |id: wire::refine::CellId, runs: usize| {
-        let mut counts = [0; 3];
-        for o in 0..runs {
-            let out: wire::Outcome = truth(g.phi(id.level, id.i), g.v(id.level, id.j), o as u64 + 1).parse().unwrap();
-            counts[wire::refine::slot(out).unwrap()] += 1;
-        }
-        wire::refine::Leaf { id, counts: Some(counts), runs }
-    };
-    let mut want: Vec<wire::refine::Leaf> = g.coarse().map(|id| leaf(id, 3)).collect();
-    let mut more_rounds = 0;
-    loop {
-        let next = wire::refine::next_round(&g, &want, 12);
-        if next.is_empty() {
-            break;
-        }
-        more_rounds += usize::from(!next.more.is_empty());
-        for (id, runs) in &next.more {
-            *want.iter_mut().find(|l| l.id == *id).unwrap() = leaf(*id, *runs);
-        }
-        want.extend(next.cells.iter().map(|id| leaf(*id, 3)));
-    }
-    let mut want_rows: Vec<(u32, usize, usize, usize)> = want
-        .iter()
-        .flat_map(|l| {
-            let (fi, fj) = g.fine_index(l.id);
-            (0..l.runs).map(move |o| (l.id.level, fi, fj, o))
-        })
-        .collect();
-    want_rows.sort();
-    let rows: Vec<(i64, i64, i64, i64)> = sqlx::query_as(&format!(
-        "SELECT level, phi_index, v_index, orientation_index FROM jobs WHERE sweep_id = {id} AND kind = 'collision'
-         ORDER BY level, phi_index, v_index, orientation_index"
-    ))
-    .fetch_all(c.state.read_pool())
-    .await
-    .unwrap();
-    let got: Vec<(u32, usize, usize, usize)> =
-        rows.iter().map(|(l, i, j, o)| (*l as u32, *i as usize, *j as usize, *o as usize)).collect();
-    assert_eq!(got, want_rows);
-    assert_eq!(ran, want_rows.len());
-    let added = want_rows.iter().filter(|r| r.3 >= 3).count();
-    assert!(more_rounds > 0 && added > 0, "the noisy band gets more orientations");
-    assert!(want.iter().any(|l| l.id.level > 0), "and the lead's change is refined");
-    let st = c.get(&format!("/api/v1/sweeps/{id}")).await.json();
-    assert_eq!(st["finished"], true, "{st}");
-    assert_eq!(st["refinement"]["orientations_added"], added, "{st}");
-    assert_eq!(st["refinement"]["cells_given_orientations"], want.iter().filter(|l| l.runs > 3).count(), "{st}");
-    // The map averages a cell over all its orientations, the added ones included.
-    let map = c.get(&format!("/api/v1/sweeps/{id}/map")).await.json();
-    let most = map["average"].as_array().unwrap().iter().map(|a| a["of"].as_u64().unwrap()).max().unwrap();
-    assert!(most > 3, "{most}");
-    assert_eq!(c.state.refine_round(id).await.unwrap(), 0, "a round again adds nothing");
-}
-
 /// Issue 28, 8: with every connection busy a request waits a bounded time
 /// (`server::DB_WAIT`), then answers 503 with Retry-After — not a 500 after 30 s — and
 /// answers again once a connection is free.
@@ -1116,4 +733,34 @@ async fn dependents_dead_for_an_aggregate_come_back_with_its_late_result() {
         .scalar("SELECT COUNT(*) FROM jobs WHERE kind = 'collision' AND state IN ('waiting', 'queued') AND dead_because_of IS NULL AND error IS NULL")
         .await;
     assert_eq!(back, 1, "revived");
+}
+
+/// Issue 29: a result whose provenance does not parse (`wire::Provenance`) is refused,
+/// naming the field — such a cell could not be re-run — and nothing is recorded; the
+/// same result with its provenance whole is.
+#[tokio::test]
+async fn a_result_whose_provenance_does_not_parse_is_refused_by_name() {
+    let c = coord("provenance", 60.0).await;
+    let id = collision_ready(&c).await;
+    let cl = c.claim().await.expect("the collision");
+    assert_eq!(cl["job_id"].as_i64(), Some(id));
+    let before = c.fingerprint().await;
+    let complete = format!("/api/v1/jobs/{id}/complete");
+    for (key, value, says) in [
+        ("collision", Value::Null, "result.provenance.collision: invalid type: null"),
+        ("backend", json!("tpu"), "result.provenance: must be one of cpu, gpu, got \"tpu\""),
+        ("thresholds", json!({}), "result.provenance.thresholds: missing field `sticking_gamma`"),
+    ] {
+        let mut r = collision_result(0.5, vec![], None);
+        r["provenance"][key] = value;
+        let done = c.post(&complete, &json!({"token": cl["lease_token"], "result": r})).await;
+        assert_eq!(done.code, 400, "{key}: {}", done.text());
+        assert!(done.json()["error"].as_str().unwrap_or("").starts_with(says), "{key}: {}", done.text());
+        assert_eq!(c.fingerprint().await, before, "{key}");
+    }
+    let done =
+        c.post(&complete, &json!({"token": cl["lease_token"], "result": collision_result(0.5, vec![], None)})).await;
+    assert_eq!(done.code, 200, "{}", done.text());
+    let detail = c.get(&format!("/api/v1/jobs/{id}")).await.json();
+    assert_eq!(detail["result"]["provenance"]["code_version"], "synthetic", "{detail}");
 }

@@ -91,7 +91,7 @@ pub fn reads(rows: usize, repeat: usize) -> Result<()> {
                     "coordination_number_after": 2.1, "stop_reason": "separated", "steps": rows as u64 * 100,
                     "simulated_time_s": rows as f64 * 3e-8, "wall_time_s": 300.0, "monomers": 17000,
                     "impact_energy_j": 1e-13, "energy_error_rel": 1e-9, "resumed_from_step": null,
-                    "ledger_artifact": lh, "ledger_rows": rows, "provenance": {"backend": "cpu", "dt_s": 3e-10}})
+                    "ledger_artifact": lh, "ledger_rows": rows, "provenance": wire::Provenance::synthetic(3e-10)})
             };
             let done = json!({"token": c["lease_token"], "result": result}).to_string().into_bytes();
             let (code, body) = call(&app, "POST", &format!("/api/v1/jobs/{}/complete", c["job_id"]), done).await?;

@@ -12,6 +12,7 @@ pub mod ledger;
 pub mod limits;
 pub mod map;
 pub mod model;
+pub mod provenance;
 pub mod reads;
 pub mod recipe;
 pub mod refine;
@@ -19,6 +20,7 @@ pub mod result_fields;
 pub mod sweep;
 pub mod vocab;
 
+pub use provenance::Provenance;
 pub use recipe::Recipe;
 
 /// SHA-256 of bytes, lowercase hex: how artifacts, aggregate files and final states are
@@ -278,8 +280,7 @@ pub struct CollisionResult {
     pub frames_artifact: Option<String>,
     /// Code version and commit, backend, precision, adapter, dt, material, model, the
     /// aggregates' recipes and file hashes, the collision, stop rule and thresholds.
-    #[schema(value_type = Object)]
-    pub provenance: serde_json::Value,
+    pub provenance: Provenance,
 }
 
 /// The answer to `POST /jobs/{id}/complete`.

@@ -13,52 +13,65 @@ pub enum Csv {
     No,
 }
 
+/// Whether `bouncemap reproduce` compares a field.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Reproduced {
+    /// Not compared (wall time, where it ran, artifacts' hashes).
+    No,
+    /// Compared: a re-run with the same bits gives the same value.
+    Yes,
+    /// Compared where the result records it; results of earlier builds lack it (added
+    /// since the first results), and a missing value is not a difference.
+    WhereRecorded,
+}
+
 #[derive(Clone, Copy, Debug)]
 pub struct ResultField {
     /// The key in `CollisionResult`'s JSON (and in the kernel's report, where reproduced).
     pub name: &'static str,
     pub csv: Csv,
-    /// Compared by `bouncemap reproduce`: a re-run with the same bits gives the same value.
-    pub reproduced: bool,
+    pub reproduced: Reproduced,
 }
 
-const fn f(name: &'static str, csv: Csv, reproduced: bool) -> ResultField {
+const fn f(name: &'static str, csv: Csv, reproduced: Reproduced) -> ResultField {
     ResultField { name, csv, reproduced }
 }
 
 /// The result's fields. The CSV's columns come in this order (appending a field appends a
 /// column, so existing readers of the CSV keep working); reproduce reports differences in
 /// it too (the outcome first: the difference that matters most).
+use Reproduced::{No, WhereRecorded, Yes};
+
 pub const RESULT_FIELDS: &[ResultField] = &[
-    f("outcome", Csv::Cell, true),
-    f("gamma", Csv::Cell, true),
-    f("gamma2", Csv::Cell, true),
-    f("stop_reason", Csv::Column, true),
-    f("restitution", Csv::Column, true),
-    f("fragments", Csv::Column, true),
-    f("steps", Csv::Column, true),
-    f("simulated_time_s", Csv::Column, true),
-    f("wall_time_s", Csv::Column, false),
-    f("monomers", Csv::Column, false),
-    f("energy_error_rel", Csv::Column, true),
-    f("provisional_outcome", Csv::Column, true),
-    f("dt_s", Csv::Column, true),
-    f("energy_tolerance", Csv::Column, false),
-    f("projectile_mass_kg", Csv::Column, false),
-    f("target_mass_kg", Csv::Column, false),
-    f("mass_transfer", Csv::Column, true),
-    f("fragment_masses_kg", Csv::No, true),
-    f("impact_energy_j", Csv::No, true),
-    f("final_state_sha256", Csv::No, true),
-    f("rejected_attempts", Csv::No, false),
-    f("coordination_number_before", Csv::No, false),
-    f("coordination_number_after", Csv::No, false),
-    f("resumed_from_step", Csv::No, false),
-    f("ledger", Csv::No, false),
-    f("ledger_artifact", Csv::No, false),
-    f("ledger_rows", Csv::No, false),
-    f("frames_artifact", Csv::No, false),
-    f("provenance", Csv::No, false),
+    f("outcome", Csv::Cell, Yes),
+    f("gamma", Csv::Cell, Yes),
+    f("gamma2", Csv::Cell, Yes),
+    f("stop_reason", Csv::Column, Yes),
+    f("restitution", Csv::Column, Yes),
+    f("fragments", Csv::Column, Yes),
+    f("steps", Csv::Column, Yes),
+    f("simulated_time_s", Csv::Column, Yes),
+    f("wall_time_s", Csv::Column, Reproduced::No),
+    f("monomers", Csv::Column, Reproduced::No),
+    f("energy_error_rel", Csv::Column, Yes),
+    f("provisional_outcome", Csv::Column, WhereRecorded),
+    f("dt_s", Csv::Column, WhereRecorded),
+    f("energy_tolerance", Csv::Column, Reproduced::No),
+    f("projectile_mass_kg", Csv::Column, Reproduced::No),
+    f("target_mass_kg", Csv::Column, Reproduced::No),
+    f("mass_transfer", Csv::Column, WhereRecorded),
+    f("fragment_masses_kg", Csv::No, WhereRecorded),
+    f("impact_energy_j", Csv::No, Yes),
+    f("final_state_sha256", Csv::No, WhereRecorded),
+    f("rejected_attempts", Csv::No, Reproduced::No),
+    f("coordination_number_before", Csv::No, Reproduced::No),
+    f("coordination_number_after", Csv::No, Reproduced::No),
+    f("resumed_from_step", Csv::No, Reproduced::No),
+    f("ledger", Csv::No, Reproduced::No),
+    f("ledger_artifact", Csv::No, Reproduced::No),
+    f("ledger_rows", Csv::No, Reproduced::No),
+    f("frames_artifact", Csv::No, Reproduced::No),
+    f("provenance", Csv::No, Reproduced::No),
 ];
 
 /// The CSV's result columns (after the cell's own), in order.
@@ -66,9 +79,10 @@ pub fn csv_columns() -> impl Iterator<Item = &'static str> {
     RESULT_FIELDS.iter().filter(|f| f.csv == Csv::Column).map(|f| f.name)
 }
 
-/// The fields `reproduce` compares, in the order it reports differences.
-pub fn reproduced() -> impl Iterator<Item = &'static str> {
-    RESULT_FIELDS.iter().filter(|f| f.reproduced).map(|f| f.name)
+/// The fields `reproduce` compares, in the order it reports differences, each with
+/// whether a result may lack it (`Reproduced::WhereRecorded`).
+pub fn reproduced() -> impl Iterator<Item = (&'static str, bool)> {
+    RESULT_FIELDS.iter().filter(|f| f.reproduced != No).map(|f| (f.name, f.reproduced == WhereRecorded))
 }
 
 #[cfg(test)]
@@ -115,7 +129,7 @@ mod tests {
             ledger_rows: 1,
             final_state_sha256: Some("b".into()),
             frames_artifact: Some("c".into()),
-            provenance: serde_json::json!({}),
+            provenance: crate::Provenance::synthetic(3e-10),
         }
     }
 

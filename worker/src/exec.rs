@@ -419,7 +419,7 @@ fn collide(
     // aggregates' artifact hashes.
     let threads = rayon::current_num_threads();
     let (rule, thresholds) = (&setup.settings.rule, &setup.settings.thresholds);
-    let prov = collision::Provenance::of(&*sim, &projectile, &target, &setup.spec, rule, thresholds, threads);
+    let prov = collision::provenance_of(&*sim, &projectile, &target, &setup.spec, rule, thresholds, threads);
     let prov = prov.with_recipes(Some(job.projectile.recipe.clone()), Some(job.target.recipe.clone()));
     let r = collision::Report::new(&run, &setup.prep, sim.as_mut(), prov, &attempts).map_err(JobError::from)?;
     let mut result = CollisionResult {
@@ -430,9 +430,9 @@ fn collide(
         frames_artifact: frames.as_ref().map(Artifact::hash),
         ..CollisionResult::from(&r)
     };
-    result.provenance["worker"] = serde_json::json!(worker);
-    result.provenance["projectile_artifact"] = serde_json::json!(job.projectile.hash);
-    result.provenance["target_artifact"] = serde_json::json!(job.target.hash);
+    result.provenance.worker = Some(worker.to_string());
+    result.provenance.projectile_artifact = Some(job.projectile.hash.clone());
+    result.provenance.target_artifact = Some(job.target.hash.clone());
     let artifacts = std::iter::once(ledger).chain(frames).collect();
     Ok(JobEnd::Done { result: Box::new(JobResult::Collision(result)), artifacts })
 }

@@ -9,7 +9,7 @@ pub mod recipe;
 pub mod sc;
 
 use crate::math::V3;
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 
 /// A monomer aggregate: positions (m) and the contacts between them (i < j).
 #[derive(Clone, Debug, PartialEq)]
@@ -21,15 +21,9 @@ pub struct Aggregate {
     pub provenance: Provenance,
 }
 
-/// What generated an aggregate, with everything needed to make it again.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Provenance {
-    pub method: String,
-    pub seed: u64,
-    pub diameter_um: f64,
-    /// Method parameters (target φ, migration probabilities and kind, counts).
-    pub parameters: serde_json::Value,
-}
+/// What generated an aggregate, with everything needed to make it again (shared with
+/// the wire: results record both aggregates').
+pub use wire::provenance::Generator as Provenance;
 
 /// Structure of an aggregate (paper §3.4).
 #[derive(Clone, Debug, PartialEq, Serialize)]

@@ -22,73 +22,14 @@ pub use execute::*;
 pub use report::*;
 pub use runner::*;
 
-/// The gap between the closest monomers at the start, in monomer radii: every
-/// collision's set-up (`collide`, the worker, `reproduce` and the benches).
-pub const DEFAULT_GAP_R: f64 = 0.1;
+/// The gap between the closest monomers at the start, in monomer radii (every
+/// collision's set-up), and the set-up, thresholds and stop rule: plain data shared with
+/// the wire (results record them in their provenance).
+pub use wire::provenance::{CollisionSpec, StopRule, Thresholds, DEFAULT_GAP_R};
 /// A ledger row every this many steps, the default of every collision (its
 /// conservation error is measured at these rows); a worker's job may ask for a longer
 /// one (`wire::CollisionJob::ledger_cadence`).
 pub const DEFAULT_RECORD_EVERY_STEPS: u64 = wire::ledger::RECORD_EVERY_STEPS;
-
-#[derive(Clone, Debug, Serialize, Deserialize)]
-pub struct CollisionSpec {
-    pub velocity_m_s: f64,
-    pub impact_parameter: f64,
-    pub orientation: Orientation,
-    pub seed: u64,
-    /// Gap between the closest monomers at the start, in monomer radii.
-    pub gap_r: f64,
-}
-
-/// The outcome thresholds of §10 (configurable, defaults of the paper).
-#[derive(Clone, Copy, Debug, Serialize, Deserialize)]
-pub struct Thresholds {
-    /// sticking if γ > this
-    pub sticking_gamma: f64,
-    /// bouncing if γ₂ > this and γ + γ₂ > `bouncing_sum`
-    pub bouncing_gamma2: f64,
-    pub bouncing_sum: f64,
-}
-
-impl Default for Thresholds {
-    fn default() -> Self {
-        Thresholds { sticking_gamma: 0.6, bouncing_gamma2: 0.2, bouncing_sum: 0.95 }
-    }
-}
-
-/// The stop rule's settings (§10).
-#[derive(Clone, Copy, Debug, Serialize, Deserialize)]
-pub struct StopRule {
-    /// Check every this many steps.
-    pub check_every_steps: u64,
-    /// Settled sticking: one body holds more than the sticking γ, and the dissipated
-    /// energy changed by less than `settle_fraction` of the impact energy over the last
-    /// `settle_window_steps`.
-    pub settle_window_steps: u64,
-    pub settle_fraction: f64,
-    pub max_time_s: f64,
-}
-
-impl StopRule {
-    /// The defaults: check every 200 steps; settled when the dissipation changed by less
-    /// than 1e-3 of the impact energy over 5000 steps (1.5 µs at the default dt).
-    pub fn with_max_time(max_time_s: f64) -> StopRule {
-        StopRule { check_every_steps: 200, settle_window_steps: 5000, settle_fraction: 1e-3, max_time_s }
-    }
-}
-
-impl CollisionSpec {
-    /// Head-on, aligned, seed 1, a gap of 0.1 r.
-    pub fn head_on(velocity_m_s: f64) -> CollisionSpec {
-        CollisionSpec {
-            velocity_m_s,
-            impact_parameter: 0.0,
-            orientation: Orientation::Aligned,
-            seed: 1,
-            gap_r: DEFAULT_GAP_R,
-        }
-    }
-}
 
 /// A prepared collision: the scene, which monomers came from the projectile.
 #[derive(Clone)]

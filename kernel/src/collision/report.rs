@@ -24,94 +24,48 @@ pub struct CollisionRun {
     pub frames: Option<wire::frames::Frames>,
 }
 
-/// A collision's progress at a step boundary: everything a resumed run needs besides
-/// the prepared collision (which is rebuilt from the same aggregates and spec).
-/// Everything that determined a collision's result, as every result records it (the
-/// CLI's `collide` and the worker's collision jobs; the worker adds who ran it and the
-/// aggregates' artifact hashes).
-#[derive(Clone, Debug, Serialize)]
-pub struct Provenance {
-    pub code_version: &'static str,
-    /// The git commit the kernel was built from, and whether the tree differed from it
-    /// then (`true`, `false` or `unknown`).
-    pub commit: &'static str,
-    pub tree_modified: &'static str,
-    /// Backend, precision, adapter and driver.
-    #[serde(flatten)]
-    pub engine: crate::engine::EngineInfo,
-    pub dt_s: f64,
-    pub material: crate::Material,
-    pub model: crate::model::Model,
-    pub projectile: crate::aggregate::Provenance,
-    pub target: crate::aggregate::Provenance,
-    /// The recipes the aggregates were built from, where they were (`with_recipes`):
-    /// what `bouncemap reproduce` rebuilds them from.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub projectile_recipe: Option<wire::Recipe>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub target_recipe: Option<wire::Recipe>,
-    /// SHA-256 of the aggregates' files (`aggregate::format`), hex.
-    pub projectile_sha256: String,
-    pub target_sha256: String,
-    pub collision: CollisionSpec,
-    pub stop_rule: StopRule,
-    pub thresholds: Thresholds,
-    /// The ledger's cadence (its conservation error depends on it); set by `Report::new`.
-    pub record_every_steps: u64,
-    /// The energy tolerance the run was judged by (`Report::new`; `reproduce` judges
-    /// its re-run by the same), and whether `dt_s` was fixed by the user or chosen by
-    /// the step plan.
-    pub energy_tolerance: f64,
-    pub dt_fixed: bool,
-    pub threads: usize,
-}
+pub use wire::Provenance;
 
-impl Provenance {
-    /// The provenance of a run on `sim` of these aggregates under these rules.
-    pub fn of(
-        sim: &dyn Engine,
-        projectile: &crate::aggregate::Aggregate,
-        target: &crate::aggregate::Aggregate,
-        collision: &CollisionSpec,
-        stop_rule: &StopRule,
-        thresholds: &Thresholds,
-        threads: usize,
-    ) -> Provenance {
-        Provenance {
-            code_version: env!("CARGO_PKG_VERSION"),
-            commit: env!("BOUNCEMAP_COMMIT"),
-            tree_modified: env!("BOUNCEMAP_TREE_MODIFIED"),
-            engine: sim.info(),
-            dt_s: sim.dt(),
-            material: sim.material().clone(),
-            model: *sim.model(),
-            projectile: projectile.provenance.clone(),
-            target: target.provenance.clone(),
-            projectile_recipe: None,
-            target_recipe: None,
-            projectile_sha256: sha256_hex(&crate::aggregate::format::to_bytes(projectile)),
-            target_sha256: sha256_hex(&crate::aggregate::format::to_bytes(target)),
-            collision: collision.clone(),
-            stop_rule: *stop_rule,
-            thresholds: *thresholds,
-            record_every_steps: 0,
-            energy_tolerance: wire::accuracy::DEFAULT_ENERGY_TOLERANCE,
-            dt_fixed: false,
-            threads,
-        }
+/// The provenance of a run on `sim` of these aggregates under these rules: everything
+/// that determined its result (`wire::Provenance`), as `collide`, the worker and
+/// `reproduce` record it.
+pub fn provenance_of(
+    sim: &dyn Engine,
+    projectile: &crate::aggregate::Aggregate,
+    target: &crate::aggregate::Aggregate,
+    collision: &CollisionSpec,
+    stop_rule: &StopRule,
+    thresholds: &Thresholds,
+    threads: usize,
+) -> Provenance {
+    Provenance {
+        code_version: env!("CARGO_PKG_VERSION").into(),
+        commit: env!("BOUNCEMAP_COMMIT").into(),
+        tree_modified: env!("BOUNCEMAP_TREE_MODIFIED").into(),
+        engine: sim.info(),
+        dt_s: sim.dt(),
+        material: sim.material().clone(),
+        model: *sim.model(),
+        projectile: projectile.provenance.clone(),
+        target: target.provenance.clone(),
+        projectile_recipe: None,
+        target_recipe: None,
+        projectile_sha256: sha256_hex(&crate::aggregate::format::to_bytes(projectile)),
+        target_sha256: sha256_hex(&crate::aggregate::format::to_bytes(target)),
+        collision: collision.clone(),
+        stop_rule: *stop_rule,
+        thresholds: *thresholds,
+        record_every_steps: 0,
+        energy_tolerance: wire::accuracy::DEFAULT_ENERGY_TOLERANCE,
+        dt_fixed: false,
+        threads,
+        worker: None,
+        projectile_artifact: None,
+        target_artifact: None,
     }
 }
 
 pub use wire::sha256_hex;
-
-impl Provenance {
-    /// The recipes the two aggregates were built from.
-    pub fn with_recipes(mut self, projectile: Option<wire::Recipe>, target: Option<wire::Recipe>) -> Provenance {
-        self.projectile_recipe = projectile;
-        self.target_recipe = target;
-        self
-    }
-}
 
 /// What a finished collision reports (§10), the same for `bouncemap collide` and the
 /// worker's result (which sends the ledger as an artifact and adds who ran it).
@@ -244,7 +198,7 @@ impl From<&Report> for wire::CollisionResult {
             ledger_rows: 0,
             final_state_sha256: Some(r.final_state_sha256.clone()),
             frames_artifact: None,
-            provenance: serde_json::to_value(&r.provenance).expect("a provenance serialises"),
+            provenance: r.provenance.clone(),
         }
     }
 }

@@ -76,7 +76,7 @@ pub(super) async fn complete(
     Path(id): Path<i64>,
     body: Bytes,
 ) -> ApiResult<Json<wire::CompleteReply>> {
-    let mut c: wire::Complete = parse_json(&body)?;
+    let mut c: wire::Complete = parse_json(&body).map_err(|e| collision_error(&body).unwrap_or(e))?;
     // An inline ledger moves into an artifact: the stored result keeps the scalars. It
     // is staged beside and stored only if the result is recorded.
     let mut staged = None;
@@ -218,4 +218,19 @@ pub(super) async fn get_checkpoint(State(st): State<AppState>, _: Worker, Path(i
         return Err(err(StatusCode::NOT_FOUND, format!("job {id} has no checkpoint")));
     };
     stream_file(&st.cfg.data_dir.join("checkpoints").join(name), "application/octet-stream").await
+}
+
+/// A collision result that does not parse, told by the path of the field at fault
+/// (`result.provenance.collision: …`): the result is an internally tagged union, whose
+/// parse loses the path inside it, so a refused one is read again as a collision
+/// result alone. Only for bodies up to 1 MiB (results without an inline ledger): the
+/// second reading costs a JSON tree, which a huge refused body must not.
+fn collision_error(body: &Bytes) -> Option<ApiError> {
+    if body.len() > 1 << 20 {
+        return None;
+    }
+    let v: serde_json::Value = serde_json::from_slice(body).ok()?;
+    let result = v.get("result").filter(|r| r["kind"] == "collision")?;
+    let e = serde_path_to_error::deserialize::<_, wire::CollisionResult>(result).err()?;
+    Some(err(StatusCode::BAD_REQUEST, format!("result.{}: {}", e.path(), e.inner())))
 }

@@ -1,0 +1,436 @@
+//! What determined a collision's result, as every result records it — the
+//! [`Provenance`] — and the plain-data records it holds: the material, the resolved
+//! effect set ([`Model`]), the engine, the collision's set-up, stop rule and thresholds,
+//! and each aggregate's generator. The kernel computes with these types (it re-exports
+//! them where they lived before: `kernel::Material`, `kernel::collision::CollisionSpec`,
+//! …); they live here so that a result's provenance is one typed value from the worker
+//! to `bouncemap reproduce`, which serialises *and* parses (issue 29).
+//!
+//! Results stored by earlier builds lack the fields added since (their docs say which):
+//! those parse to their defaults, the values those builds ran with.
+
+use crate::{Backend, Orientation, Precision, Recipe};
+use serde::{Deserialize, Serialize};
+
+/// A monomer material (docs/physics.md §1). Plain data: other materials (ice) work by
+/// changing only this.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Material {
+    pub name: String,
+    /// Monomer radius r (m).
+    pub radius_m: f64,
+    /// Density ρ (kg/m³).
+    pub density_kg_m3: f64,
+    /// Surface energy γ (J/m²).
+    pub surface_energy_j_m2: f64,
+    /// Young's modulus E (Pa).
+    pub youngs_modulus_pa: f64,
+    /// Poisson number ν.
+    pub poisson_ratio: f64,
+    /// Critical rolling displacement ξ_c (m).
+    pub critical_rolling_m: f64,
+    /// Stiffness modifiers of S12 for rolling, sliding, twisting.
+    pub rolling_modifier: f64,
+    pub sliding_modifier: f64,
+    pub twisting_modifier: f64,
+    /// Viscoelastic time T_vis (s) of the normal damping (§4).
+    pub viscoelastic_time_s: f64,
+}
+
+impl Material {
+    /// The paper's silicate (Seizinger & Kley 2013, Table 1).
+    pub fn silicate() -> Material {
+        Material {
+            name: "silicate".into(),
+            radius_m: 0.6e-6,
+            density_kg_m3: 2650.0,
+            surface_energy_j_m2: 0.020,
+            youngs_modulus_pa: 54e9,
+            poisson_ratio: 0.17,
+            critical_rolling_m: 2e-9,
+            rolling_modifier: 8.0,
+            sliding_modifier: 2.5,
+            twisting_modifier: 1.0,
+            viscoelastic_time_s: 1.25e-11,
+        }
+    }
+
+    /// Every field in its physical range, or the name of the first one that is not.
+    pub fn validate(&self) -> Result<(), (String, String)> {
+        let positive = [
+            ("radius_m", self.radius_m),
+            ("density_kg_m3", self.density_kg_m3),
+            ("surface_energy_j_m2", self.surface_energy_j_m2),
+            ("youngs_modulus_pa", self.youngs_modulus_pa),
+            ("critical_rolling_m", self.critical_rolling_m),
+            ("rolling_modifier", self.rolling_modifier),
+            ("sliding_modifier", self.sliding_modifier),
+            ("twisting_modifier", self.twisting_modifier),
+        ];
+        for (name, v) in positive {
+            if !(v.is_finite() && v > 0.0) {
+                return Err((format!("material.{name}"), format!("must be a finite number > 0, got {v}")));
+            }
+        }
+        if !(self.poisson_ratio.is_finite() && self.poisson_ratio > 0.0 && self.poisson_ratio < 0.5) {
+            return Err(("material.poisson_ratio".into(), format!("must lie in (0, 0.5), got {}", self.poisson_ratio)));
+        }
+        if !(self.viscoelastic_time_s.is_finite() && self.viscoelastic_time_s >= 0.0) {
+            return Err((
+                "material.viscoelastic_time_s".into(),
+                format!("must be a finite number >= 0, got {}", self.viscoelastic_time_s),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// docs/physics.md §2 **CHOICE** `twist_modulus`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum TwistModulus {
+    /// G* = G / (2(2−ν)), as in the code that produced the 2013 results (default).
+    #[default]
+    Reduced,
+    /// G / 2, the later correction.
+    HalfShear,
+}
+
+/// An inelastic-capable tangential law.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum Law {
+    Off,
+    Elastic,
+    Inelastic,
+}
+
+impl Law {
+    pub fn on(self) -> bool {
+        self != Law::Off
+    }
+}
+
+/// The normal damping of the resolved model.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[serde(rename_all = "snake_case", tag = "kind")]
+pub enum Damping {
+    None,
+    Viscoelastic,
+    Constant { c_kg_s: f64 },
+}
+
+/// The effect set of a scene, resolved (the kernel's `model::model_from_scene`). Only
+/// what is on is computed.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct Model {
+    pub normal_damping: Damping,
+    pub sliding: Law,
+    pub rolling: Law,
+    pub twisting: Law,
+    pub walls: bool,
+    pub viscous_damping_kappa: Option<f64>,
+    pub twist_modulus: TwistModulus,
+}
+
+impl Model {
+    /// Any tangential law is on.
+    pub fn tangential(&self) -> bool {
+        self.sliding.on() || self.rolling.on() || self.twisting.on()
+    }
+}
+
+/// The engine a run used: backend, precision, adapter and driver.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct EngineInfo {
+    pub backend: Backend,
+    pub precision: Precision,
+    /// (Results of the first workers wrote `null` where there was none.)
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub adapter: Option<String>,
+    /// The adapter's driver and its version.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub driver: Option<String>,
+}
+
+/// The gap between the closest monomers at the start, in monomer radii: every
+/// collision's set-up (`collide`, the worker, `reproduce` and the benches).
+pub const DEFAULT_GAP_R: f64 = 0.1;
+
+/// How two aggregates meet (docs/physics.md §10).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct CollisionSpec {
+    pub velocity_m_s: f64,
+    pub impact_parameter: f64,
+    pub orientation: Orientation,
+    pub seed: u64,
+    /// Gap between the closest monomers at the start, in monomer radii.
+    pub gap_r: f64,
+}
+
+impl CollisionSpec {
+    /// Head-on, aligned, seed 1, a gap of 0.1 r.
+    pub fn head_on(velocity_m_s: f64) -> CollisionSpec {
+        CollisionSpec {
+            velocity_m_s,
+            impact_parameter: 0.0,
+            orientation: Orientation::Aligned,
+            seed: 1,
+            gap_r: DEFAULT_GAP_R,
+        }
+    }
+}
+
+/// The outcome thresholds of §10 (configurable, defaults of the paper).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct Thresholds {
+    /// sticking if γ > this
+    pub sticking_gamma: f64,
+    /// bouncing if γ₂ > this and γ + γ₂ > `bouncing_sum`
+    pub bouncing_gamma2: f64,
+    pub bouncing_sum: f64,
+}
+
+impl Default for Thresholds {
+    fn default() -> Self {
+        Thresholds { sticking_gamma: 0.6, bouncing_gamma2: 0.2, bouncing_sum: 0.95 }
+    }
+}
+
+/// The stop rule's settings (§10).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct StopRule {
+    /// Check every this many steps.
+    pub check_every_steps: u64,
+    /// Settled sticking: one body holds more than the sticking γ, and the dissipated
+    /// energy changed by less than `settle_fraction` of the impact energy over the last
+    /// `settle_window_steps`.
+    pub settle_window_steps: u64,
+    pub settle_fraction: f64,
+    pub max_time_s: f64,
+}
+
+impl StopRule {
+    /// The defaults: check every 200 steps; settled when the dissipation changed by less
+    /// than 1e-3 of the impact energy over 5000 steps (1.5 µs at the default dt).
+    pub fn with_max_time(max_time_s: f64) -> StopRule {
+        StopRule { check_every_steps: 200, settle_window_steps: 5000, settle_fraction: 1e-3, max_time_s }
+    }
+}
+
+/// What generated an aggregate, with everything needed to make it again (the kernel's
+/// `aggregate::Provenance`; its field order fixes the aggregate file's header bytes).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct Generator {
+    pub method: String,
+    pub seed: u64,
+    pub diameter_um: f64,
+    /// Method parameters (target φ, migration probabilities and kind, counts).
+    #[schema(value_type = Object)]
+    pub parameters: serde_json::Value,
+}
+
+fn unknown() -> String {
+    "unknown".into()
+}
+
+/// Everything that determined a collision's result, as every result records it (the
+/// CLI's `collide` and the worker's collision jobs; the worker adds who ran it and the
+/// aggregates' artifact hashes). `bouncemap reproduce` re-runs a cell from this alone.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct Provenance {
+    pub code_version: String,
+    /// The git commit the kernel was built from, and whether the tree differed from it
+    /// then (`true`, `false` or `unknown`; `unknown` in results older than 0.2's
+    /// provenance of 2026-12-16).
+    #[serde(default = "unknown")]
+    pub commit: String,
+    #[serde(default = "unknown")]
+    pub tree_modified: String,
+    /// Backend, precision, adapter and driver.
+    #[serde(flatten)]
+    pub engine: EngineInfo,
+    pub dt_s: f64,
+    pub material: Material,
+    pub model: Model,
+    pub projectile: Generator,
+    pub target: Generator,
+    /// The recipes the aggregates were built from, where they were (`with_recipes`):
+    /// what `bouncemap reproduce` rebuilds them from.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub projectile_recipe: Option<Recipe>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub target_recipe: Option<Recipe>,
+    /// SHA-256 of the aggregates' files (`aggregate::format`), hex (empty in results
+    /// older than 2026-12-16: `reproduce` then cannot check the rebuilt aggregates).
+    #[serde(default)]
+    pub projectile_sha256: String,
+    #[serde(default)]
+    pub target_sha256: String,
+    pub collision: CollisionSpec,
+    pub stop_rule: StopRule,
+    pub thresholds: Thresholds,
+    /// The ledger's cadence (its conservation error depends on it); absent in the first
+    /// results, which all recorded every `ledger::RECORD_EVERY_STEPS`.
+    #[serde(default = "default_record_every")]
+    pub record_every_steps: u64,
+    /// The energy tolerance the run was judged by (`reproduce` judges its re-run by the
+    /// same; the default before 2026-12-18), and whether `dt_s` was fixed by the user or
+    /// chosen by the step plan.
+    #[serde(default = "default_tolerance")]
+    pub energy_tolerance: f64,
+    #[serde(default)]
+    pub dt_fixed: bool,
+    pub threads: usize,
+    /// The worker that ran it and the aggregates' artifact hashes (worker results only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub worker: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub projectile_artifact: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub target_artifact: Option<String>,
+}
+
+fn default_record_every() -> u64 {
+    crate::ledger::RECORD_EVERY_STEPS
+}
+
+fn default_tolerance() -> f64 {
+    crate::accuracy::DEFAULT_ENERGY_TOLERANCE
+}
+
+impl Provenance {
+    /// The recipes the two aggregates were built from.
+    pub fn with_recipes(mut self, projectile: Option<Recipe>, target: Option<Recipe>) -> Provenance {
+        self.projectile_recipe = projectile;
+        self.target_recipe = target;
+        self
+    }
+
+    /// The provenance of a result no kernel ran (the queue benchmark's and the protocol
+    /// tests' made-up results): code version `synthetic`, the CPU, silicate, the default
+    /// rules. Such a result cannot be reproduced, and says so.
+    pub fn synthetic(dt_s: f64) -> Provenance {
+        let generator =
+            Generator { method: "synthetic".into(), seed: 0, diameter_um: 0.0, parameters: serde_json::json!({}) };
+        Provenance {
+            code_version: "synthetic".into(),
+            commit: unknown(),
+            tree_modified: unknown(),
+            engine: EngineInfo { backend: Backend::Cpu, precision: Precision::F64, adapter: None, driver: None },
+            dt_s,
+            material: Material::silicate(),
+            model: Model {
+                normal_damping: Damping::Viscoelastic,
+                sliding: Law::Inelastic,
+                rolling: Law::Inelastic,
+                twisting: Law::Inelastic,
+                walls: false,
+                viscous_damping_kappa: None,
+                twist_modulus: TwistModulus::Reduced,
+            },
+            projectile: generator.clone(),
+            target: generator,
+            projectile_recipe: None,
+            target_recipe: None,
+            projectile_sha256: String::new(),
+            target_sha256: String::new(),
+            collision: CollisionSpec::head_on(1.0),
+            stop_rule: StopRule::with_max_time(1e-6),
+            thresholds: Thresholds::default(),
+            record_every_steps: default_record_every(),
+            energy_tolerance: default_tolerance(),
+            dt_fixed: false,
+            threads: 1,
+            worker: None,
+            projectile_artifact: None,
+            target_artifact: None,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde_json::json;
+
+    fn generator(seed: u64) -> serde_json::Value {
+        json!({"method": "cpe", "seed": seed, "diameter_um": 6.0,
+               "parameters": {"filling_factor_target": 0.4, "orientation": "aligned"}})
+    }
+
+    /// The shape the first workers wrote (2026-12-14, `worker/src/exec.rs` before
+    /// cfd4008): a `json!` object with `adapter: null`, the worker and the artifacts, and
+    /// none of the commit, the recipes, the aggregates' hashes, the ledger cadence, the
+    /// tolerance or whether dt was fixed.
+    fn first_workers() -> serde_json::Value {
+        json!({
+            "code_version": "0.1.0", "backend": "cpu", "precision": "f64", "adapter": null,
+            "worker": "w1", "threads": 2, "dt_s": 3e-10,
+            "material": Material::silicate(),
+            "model": {"normal_damping": {"kind": "viscoelastic"}, "sliding": "inelastic", "rolling": "inelastic",
+                      "twisting": "inelastic", "walls": false, "viscous_damping_kappa": null, "twist_modulus": "reduced"},
+            "projectile": generator(1), "target": generator(2),
+            "projectile_artifact": "aa", "target_artifact": "bb",
+            "collision": {"velocity_m_s": 1.0, "impact_parameter": 0.0, "orientation": "random", "seed": 7, "gap_r": 0.1},
+            "stop_rule": {"check_every_steps": 200, "settle_window_steps": 5000, "settle_fraction": 1e-3, "max_time_s": 2e-6},
+            "thresholds": {"sticking_gamma": 0.6, "bouncing_gamma2": 0.2, "bouncing_sum": 0.95},
+        })
+    }
+
+    #[test]
+    fn the_first_workers_provenance_parses_with_the_values_they_ran_with() {
+        let p: Provenance = serde_json::from_value(first_workers()).unwrap();
+        assert_eq!(
+            (p.engine.backend, p.engine.precision, p.engine.adapter.as_deref()),
+            (Backend::Cpu, Precision::F64, None)
+        );
+        assert_eq!((p.commit.as_str(), p.tree_modified.as_str()), ("unknown", "unknown"));
+        assert_eq!(p.record_every_steps, crate::ledger::RECORD_EVERY_STEPS);
+        assert_eq!(p.energy_tolerance, crate::accuracy::DEFAULT_ENERGY_TOLERANCE);
+        assert!(!p.dt_fixed && p.projectile_recipe.is_none() && p.projectile_sha256.is_empty());
+        assert_eq!(p.collision.orientation, Orientation::Random);
+        assert_eq!(p.collision.seed, 7);
+        assert_eq!(p.model.normal_damping, Damping::Viscoelastic);
+        assert!(p.model.tangential());
+        assert_eq!((p.worker.as_deref(), p.target_artifact.as_deref()), (Some("w1"), Some("bb")));
+        assert_eq!(p.projectile.parameters["filling_factor_target"], 0.4);
+    }
+
+    #[test]
+    fn a_provenance_reads_back_as_it_was_written() {
+        let mut p = Provenance::synthetic(2e-10);
+        p.projectile_recipe = Some(Recipe::sc(10.0, 0.4, crate::vocab::PhiDefinition::default(), 3));
+        p.model.normal_damping = Damping::Constant { c_kg_s: 1e-9 };
+        p.model.viscous_damping_kappa = Some(1e-4);
+        p.engine.adapter = Some("llvmpipe".into());
+        p.worker = Some("w2".into());
+        let text = serde_json::to_string(&p).unwrap();
+        let back: Provenance = serde_json::from_str(&text).unwrap();
+        assert_eq!(back, p);
+        // The engine's fields sit at the top level, as the results have always had them.
+        let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+        assert_eq!((v["backend"].as_str(), v["adapter"].as_str()), (Some("cpu"), Some("llvmpipe")));
+        assert!(v.get("engine").is_none() && v.get("target_recipe").is_none(), "{v}");
+    }
+
+    #[test]
+    fn a_provenance_without_what_reproduce_needs_is_refused_by_name() {
+        for (key, why) in
+            [("collision", "collision"), ("dt_s", "dt_s"), ("material", "material"), ("backend", "backend")]
+        {
+            let mut v = first_workers();
+            v.as_object_mut().unwrap().remove(key);
+            let e = serde_json::from_value::<Provenance>(v).unwrap_err().to_string();
+            assert!(e.contains(why), "{key}: {e}");
+        }
+        let mut v = first_workers();
+        v["backend"] = json!("tpu");
+        assert!(serde_json::from_value::<Provenance>(v).is_err());
+        let mut v = first_workers();
+        v["material"]["hardness"] = json!(1.0);
+        let e = serde_json::from_value::<Provenance>(v).unwrap_err().to_string();
+        assert!(e.contains("hardness"), "{e}");
+    }
+}
