@@ -6,9 +6,18 @@ use common::*;
 use serde_json::{json, Value};
 
 /// Drive a sweep to its end as a worker would, answering each collision with
-/// `outcome(φ, v)`: aggregates get a file each, collisions a result. Returns how many
-/// collisions were answered.
+/// `outcome(φ, v, orientation seed)`: aggregates get a file each, collisions a result.
+/// Returns how many collisions were answered.
 async fn drive(c: &Coord, outcome: impl Fn(f64, f64, u64) -> &'static str, stop_after: Option<usize>) -> usize {
+    drive_sized(c, |_, phi, v, seed| outcome(phi, v, seed), stop_after).await
+}
+
+/// The same, the outcome also of the projectile's diameter (µm).
+async fn drive_sized(
+    c: &Coord,
+    outcome: impl Fn(f64, f64, f64, u64) -> &'static str,
+    stop_after: Option<usize>,
+) -> usize {
     let mut n = 0;
     let mut k = 0;
     while let Some(cl) = c.claim().await {
@@ -27,10 +36,11 @@ async fn drive(c: &Coord, outcome: impl Fn(f64, f64, u64) -> &'static str, stop_
             }
             n += 1;
             let phi = cl["spec"]["projectile"]["recipe"]["filling_factor"].as_f64().unwrap();
+            let d = cl["spec"]["projectile"]["recipe"]["diameter_um"].as_f64().unwrap();
             let v = cl["spec"]["velocity_m_s"].as_f64().unwrap();
             let seed = cl["spec"]["orientation_seed"].as_u64().unwrap();
             let mut r = collision_result(0.5, vec![], None);
-            r["outcome"] = json!(outcome(phi, v, seed));
+            r["outcome"] = json!(outcome(d, phi, v, seed));
             r["ledger"] = json!([]);
             r
         };
@@ -221,4 +231,96 @@ async fn a_noisy_adaptive_sweep_samples_mixed_cells_before_it_splits() {
     let most = map["average"].as_array().unwrap().iter().map(|a| a["of"].as_u64().unwrap()).max().unwrap();
     assert!(most > 3, "{most}");
     assert_eq!(c.state.refine_round(id).await.unwrap(), 0, "a round again adds nothing");
+}
+
+/// Issue 30: an adaptive sweep over two sizes, each answered by its own known map (the
+/// 10 µm boundary three times lower in v): each size pair's tree runs exactly the
+/// rounds its own results call for (replayed here pair by pair), the map holds both
+/// pairs' cells, and a budget is shared level by level (both pairs refined, not the
+/// first one's finest cells only).
+#[tokio::test]
+async fn an_adaptive_sweep_over_sizes_refines_each_size_pair_on_its_own() {
+    let c = coord("adaptive-sizes", 60.0).await;
+    let spec = |name: &str, refine: Value| {
+        json!({"name": name, "aggregate": {"kind": "cpe", "diameter_um": [6, 10]},
+               "filling_factors": {"from": 0.2, "to": 0.44, "count": 2},
+               "velocities_m_s": {"from": 0.1, "to": 10.0, "count": 2, "spacing": "log"},
+               "orientation": "aligned", "refine": refine})
+    };
+    let line = |d: f64| if d < 8.0 { 3.0 } else { 1.0 };
+    let truth = move |d: f64, phi: f64, v: f64, _| {
+        if v > line(d) * (phi / 0.32).powi(2) {
+            "fragmentation"
+        } else {
+            "sticking"
+        }
+    };
+    let r = c.post("/api/v1/sweeps", &spec("sizes", json!({"levels": 3}))).await;
+    assert_eq!(r.code, 201, "{}", r.text());
+    let id = r.json()["id"].as_i64().unwrap();
+    assert_eq!(r.json()["collision_jobs"], 8, "each pair's coarse grid first");
+    let ran = drive_sized(&c, truth, None).await;
+    let g = wire::refine::Grid { phi: (0.2, 0.44), v: (0.1, 10.0), n_phi: 2, n_v: 2, levels: 3 };
+    let mut want = Vec::new();
+    for (k, d) in [(0usize, 6.0), (1, 10.0)] {
+        let leaf = |id: wire::refine::CellId| {
+            let mut counts = [0; 3];
+            let o: wire::Outcome = truth(d, g.phi(id.level, id.i), g.v(id.level, id.j), 1).parse().unwrap();
+            counts[wire::refine::slot(o).expect("a decided outcome")] = 1;
+            wire::refine::Leaf { id, counts: Some(counts), runs: 1 }
+        };
+        let mut run: Vec<wire::refine::Leaf> = g.coarse().map(leaf).collect();
+        loop {
+            let next = wire::refine::next_round(&g, &run, 1);
+            if next.is_empty() {
+                break;
+            }
+            run.extend(next.cells.into_iter().map(leaf));
+        }
+        want.extend(run.iter().map(|l| {
+            let (fi, fj) = g.fine_index(l.id);
+            (k, l.id.level, fi, fj)
+        }));
+    }
+    want.sort();
+    let rows: Vec<(i64, i64, i64, i64)> = sqlx::query_as(&format!(
+        "SELECT size_index, level, phi_index, v_index FROM jobs WHERE sweep_id = {id} AND kind = 'collision'
+         ORDER BY size_index, level, phi_index, v_index"
+    ))
+    .fetch_all(c.state.read_pool())
+    .await
+    .unwrap();
+    let got: Vec<(usize, u32, usize, usize)> =
+        rows.iter().map(|(k, l, i, j)| (*k as usize, *l as u32, *i as usize, *j as usize)).collect();
+    assert_eq!(got, want);
+    assert_eq!(ran, want.len());
+    let of = |k: usize| want.iter().filter(|w| w.0 == k).map(|w| (w.1, w.2, w.3)).collect::<Vec<_>>();
+    assert_ne!(of(0), of(1), "the two boundaries differ, and so do the trees");
+    assert!(of(0).iter().any(|w| w.0 == 3) && of(1).iter().any(|w| w.0 == 3), "both refined to the last level");
+    // The status sums both trees; the map holds both pairs' cells.
+    let st = c.get(&format!("/api/v1/sweeps/{id}")).await.json();
+    assert_eq!(st["finished"], true, "{st}");
+    let per: u64 = st["refinement"]["per_level"].as_array().unwrap().iter().map(|l| l["cells"].as_u64().unwrap()).sum();
+    assert_eq!(per as usize, want.len(), "{st}");
+    assert_eq!(st["refinement"]["over_budget"], 0);
+    let map = c.get(&format!("/api/v1/sweeps/{id}/map")).await.json();
+    for k in 0..2 {
+        let cells = map["cells"].as_array().unwrap().iter().filter(|m| m["size_index"] == k).count();
+        assert_eq!(cells, of(k as usize).len(), "size pair {k}");
+    }
+    let svg = c.get(&format!("/api/v1/sweeps/{id}/map.svg?size=1")).await;
+    assert!(svg.code == 200 && svg.text().contains("10 µm"), "{}", svg.code);
+    // A budget of 16 (8 coarse): the next level's cells go to both pairs.
+    let r = c.post("/api/v1/sweeps", &spec("sizes budget", json!({"levels": 3, "budget": 16}))).await;
+    let bid = r.json()["id"].as_i64().unwrap();
+    drive_sized(&c, truth, None).await;
+    let level1: Vec<(i64, i64)> = sqlx::query_as(&format!(
+        "SELECT size_index, COUNT(*) FROM jobs WHERE sweep_id = {bid} AND kind = 'collision' AND level > 0 GROUP BY size_index"
+    ))
+    .fetch_all(c.state.read_pool())
+    .await
+    .unwrap();
+    let total = c.scalar(&format!("SELECT COUNT(*) FROM jobs WHERE sweep_id = {bid} AND kind = 'collision'")).await;
+    assert!(total <= 16, "{total}");
+    assert_eq!(level1.len(), 2, "both pairs refined within the budget: {level1:?}");
 }

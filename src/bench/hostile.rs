@@ -242,51 +242,47 @@ pub fn run() -> Result<Value> {
                "orientations": 4, "max_time_s": 1e-7})
     };
     attack("20 parallel submits of 20,000 collisions; claims during them", &mut || {
-        let done = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-        let submits: Vec<_> = (0..20)
-            .map(|k| {
-                let (base, body) = (base.clone(), big(k));
-                std::thread::spawn(move || post_json(&base, "/api/v1/sweeps", &body).map(|r| r.0).unwrap_or(0))
-            })
-            .collect();
-        let claimer = {
-            let (base, done, caps) = (base.clone(), done.clone(), caps.clone());
-            std::thread::spawn(move || {
-                let mut lat = Vec::new();
-                let mut codes = Vec::new();
-                while !done.load(std::sync::atomic::Ordering::SeqCst) {
-                    let t = Instant::now();
-                    let r = post_json(
-                        &base,
-                        "/api/v1/claim",
-                        &json!({"worker": "probe", "capabilities": caps, "wait_s": 0}),
-                    );
-                    lat.push(t.elapsed().as_secs_f64());
-                    codes.push(r.map(|r| r.0).unwrap_or(0));
-                    std::thread::sleep(Duration::from_millis(50));
-                }
-                (lat, codes)
-            })
-        };
-        let codes: Vec<u16> = submits.into_iter().map(|t| t.join().unwrap_or(0)).collect();
-        done.store(true, std::sync::atomic::Ordering::SeqCst);
-        let (mut lat, claim_codes) = claimer.join().unwrap();
-        lat.sort_by(f64::total_cmp);
-        let p = |q: f64| lat.get(((lat.len() as f64 - 1.0) * q).round() as usize).copied().unwrap_or(f64::NAN);
+        let (codes, claims) = during_claims(&base, &caps, || {
+            let submits: Vec<_> = (0..20)
+                .map(|k| {
+                    let (base, body) = (base.clone(), big(k));
+                    std::thread::spawn(move || post_json(&base, "/api/v1/sweeps", &body).map(|r| r.0).unwrap_or(0))
+                })
+                .collect();
+            submits.into_iter().map(|t| t.join().unwrap_or(0)).collect::<Vec<u16>>()
+        });
         let created = codes.iter().filter(|c| **c == 201).count();
         let worst = *codes.iter().max().unwrap_or(&0);
         Ok((
             worst,
             format!(
-                "{created} of 20 created (codes {:?}); {} claims: p50 {:.2} s, p99 {:.2} s, max {:.2} s, codes {:?}",
-                codes.iter().collect::<std::collections::BTreeSet<_>>(),
-                lat.len(),
-                p(0.5),
-                p(0.99),
-                lat.last().copied().unwrap_or(f64::NAN),
-                claim_codes.iter().collect::<std::collections::BTreeSet<_>>()
+                "{created} of 20 created (codes {:?}); {claims}",
+                codes.iter().collect::<std::collections::BTreeSet<_>>()
             ),
         ))
+    })?;
+    // Issue 30: 64 CPE sizes of 190–200 µm, each size's packing bound checked (4.6
+    // million lattice sites each) on submit and on every model read; claims meanwhile.
+    let sizes = json!({"name": "64 large sizes",
+        "aggregate": {"kind": "cpe", "diameter_um": {"from": 190, "to": 200, "count": 64}},
+        "filling_factors": [0.3], "velocities_m_s": [0.5], "orientation": "aligned", "max_time_s": 1e-8});
+    let mut sizes_id = 0;
+    attack("a sweep of 64 CPE sizes of 190–200 µm; claims during it", &mut || {
+        let t = Instant::now();
+        let (r, claims) = during_claims(&base, &caps, || post_json(&base, "/api/v1/sweeps", &sizes));
+        let (code, answer) = r?;
+        // The created sweep's id, from the start of its answer (`{"id":N,…`).
+        let id = answer.split("\"id\":").nth(1).unwrap_or("");
+        sizes_id = id.chars().take_while(char::is_ascii_digit).collect::<String>().parse().unwrap_or(0);
+        Ok((code, format!("submit {:.2} s; {claims}", t.elapsed().as_secs_f64())))
+    })?;
+    attack("its model.json; claims during it", &mut || {
+        let t = Instant::now();
+        let (r, claims) = during_claims(&base, &caps, || {
+            http()?.get(format!("{base}/api/v1/sweeps/{sizes_id}/model.json")).send().map_err(anyhow::Error::from)
+        });
+        let r = r?;
+        Ok((r.status().as_u16(), format!("{} bytes in {:.2} s; {claims}", r.bytes()?.len(), t.elapsed().as_secs_f64())))
     })?;
     // 200 parallel map reads of a 20,000-collision sweep.
     attack("200 parallel map reads", &mut || {
@@ -320,4 +316,40 @@ pub fn run() -> Result<Value> {
         "answers_500_or_more_but_503": fives,
         "targets": {"peak_rss_mib_under": 512, "no_500": true, "claim_p99_s_under": 1.0},
     }))
+}
+
+/// `work`, with a claim every 50 ms meanwhile: its result and the claims' latencies
+/// (p50, p99, max) and codes, as words.
+fn during_claims<R>(base: &str, caps: &Value, work: impl FnOnce() -> R) -> (R, String) {
+    let done = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let claimer = {
+        let (base, done, caps) = (base.to_string(), done.clone(), caps.clone());
+        std::thread::spawn(move || {
+            let mut lat = Vec::new();
+            let mut codes = Vec::new();
+            while !done.load(std::sync::atomic::Ordering::SeqCst) {
+                let t = Instant::now();
+                let r =
+                    post_json(&base, "/api/v1/claim", &json!({"worker": "probe", "capabilities": caps, "wait_s": 0}));
+                lat.push(t.elapsed().as_secs_f64());
+                codes.push(r.map(|r| r.0).unwrap_or(0));
+                std::thread::sleep(Duration::from_millis(50));
+            }
+            (lat, codes)
+        })
+    };
+    let r = work();
+    done.store(true, std::sync::atomic::Ordering::SeqCst);
+    let (mut lat, codes) = claimer.join().unwrap_or_default();
+    lat.sort_by(f64::total_cmp);
+    let p = |q: f64| lat.get(((lat.len() as f64 - 1.0) * q).round() as usize).copied().unwrap_or(f64::NAN);
+    let words = format!(
+        "{} claims: p50 {:.2} s, p99 {:.2} s, max {:.2} s, codes {:?}",
+        lat.len(),
+        p(0.5),
+        p(0.99),
+        lat.last().copied().unwrap_or(f64::NAN),
+        codes.iter().collect::<std::collections::BTreeSet<_>>()
+    );
+    (r, words)
 }

@@ -378,7 +378,8 @@ pub struct SweepStatus {
     pub size_pairs: Vec<[f64; 2]>,
 }
 
-/// Where an adaptive sweep's refinement stands (`refine`).
+/// Where an adaptive sweep's refinement stands (`refine`). Over sizes, each size pair
+/// is refined on its own tree: the counts are summed over the pairs.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq, utoipa::ToSchema)]
 pub struct RefinementStatus {
     pub levels: u32,

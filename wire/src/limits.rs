@@ -34,22 +34,39 @@ pub fn sc_filling_factor_range(diameter_m: f64, r: f64, def: crate::PhiDefinitio
 /// The sites of a hexagonal close packing (ABAB stacking along z, nearest-neighbour
 /// distance `dnn`) whose centres lie within `radius` of the origin, in a fixed order;
 /// the lattice axes are the frame's axes. CPE aggregates are this lattice (paper §3.1).
+///
+/// Each row (fixed `k`, `j`) visits only the `i` near the sphere's chord through it
+/// (two lattice steps of margin beyond the chord's ends), each tested exactly as
+/// before: the same sites in the same order as testing every `i` of the bounding box,
+/// five times fewer tests for a large sphere (issue 30: validating 64 sizes of 200 µm).
 pub fn hcp_sites(dnn: f64, radius: f64, mut site: impl FnMut([f64; 3])) {
     let h = dnn * (2.0f64 / 3.0).sqrt();
     let (a1, a2) = ([dnn, 0.0], [0.5 * dnn, 0.5 * 3f64.sqrt() * dnn]);
     let shift = [(a1[0] + a2[0]) / 3.0, (a1[1] + a2[1]) / 3.0];
     let nz = (radius / h).ceil() as i64 + 1;
     let nxy = (radius / dnn).ceil() as i64 * 2 + 2;
+    let r2 = radius * radius;
     for k in -nz..=nz {
         let offset = if k.rem_euclid(2) == 1 { shift } else { [0.0, 0.0] };
+        let z = k as f64 * h;
         for j in -nxy..=nxy {
-            for i in -nxy..=nxy {
+            let y = a2[1] * j as f64 + offset[1];
+            // x² ≥ 0 and rounding is monotone: no site of this row when y² + z² > r²
+            // (or the radius is NaN).
+            let rest = r2 - (y * y + z * z);
+            if rest.is_nan() || rest < 0.0 {
+                continue;
+            }
+            let (half, x0) = (rest.sqrt(), a2[0] * j as f64 + offset[0]);
+            let lo = (((-half - x0) / a1[0]).floor() as i64 - 2).max(-nxy);
+            let hi = (((half - x0) / a1[0]).ceil() as i64 + 2).min(nxy);
+            for i in lo..=hi {
                 let p = [
                     a1[0] * i as f64 + a2[0] * j as f64 + offset[0],
                     a1[1] * i as f64 + a2[1] * j as f64 + offset[1],
-                    k as f64 * h,
+                    z,
                 ];
-                if p[0] * p[0] + p[1] * p[1] + p[2] * p[2] <= radius * radius {
+                if p[0] * p[0] + p[1] * p[1] + p[2] * p[2] <= r2 {
                     site(p);
                 }
             }
@@ -57,10 +74,30 @@ pub fn hcp_sites(dnn: f64, radius: f64, mut site: impl FnMut([f64; 3])) {
     }
 }
 
-/// The highest filling factor a CPE aggregate of outer diameter `diameter_um` reaches:
-/// that of the full packing (nothing extracted), by outer radius, as the kernel's
-/// structure analysis measures it (centre of mass, farthest centre plus r).
-pub fn cpe_max_filling_factor(diameter_um: f64) -> f64 {
+/// What the packing bounds need of a full CPE packing: its site count, centre of mass,
+/// the farthest centre from it and the mean squared distance (for the gyration φ).
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Packing {
+    n: usize,
+    /// The farthest centre from the centre of mass, as `cpe_max_filling_factor` and the
+    /// centres definition measure it (two spellings of the same squares).
+    far: f64,
+    far_centres: f64,
+    mean_d2: f64,
+}
+
+/// The full packing of outer diameter `diameter_um`, two passes over the lattice and no
+/// list of it (a 200 µm sphere has 4.6 million sites), kept for the 256 diameters asked
+/// last: a sweep over sizes asks each bound of each size several times, and the
+/// coordinator validates a spec on every submit and model read.
+fn packing(diameter_um: f64) -> Packing {
+    use std::sync::Mutex;
+    static KEPT: Mutex<Vec<(u64, Packing)>> = Mutex::new(Vec::new());
+    const KEEP: usize = 256;
+    let key = diameter_um.to_bits();
+    if let Some((_, p)) = KEPT.lock().unwrap_or_else(|e| e.into_inner()).iter().find(|(k, _)| *k == key) {
+        return *p;
+    }
     let (r, dnn) = (SILICATE_RADIUS_M, SILICATE_EQUILIBRIUM_DISTANCE_M);
     let radius = 0.5 * diameter_um * 1e-6 - r;
     let (mut n, mut sum) = (0usize, [0.0f64; 3]);
@@ -70,24 +107,42 @@ pub fn cpe_max_filling_factor(diameter_um: f64) -> f64 {
             sum[a] += p[a];
         }
     });
-    if n == 0 {
+    let mut out = Packing { n, far: 0.0, far_centres: 0.0, mean_d2: 0.0 };
+    if n > 0 {
+        let c = [sum[0] / n as f64, sum[1] / n as f64, sum[2] / n as f64];
+        let mut sum_d2 = 0.0;
+        hcp_sites(dnn, radius, |p| {
+            let d = [p[0] - c[0], p[1] - c[1], p[2] - c[2]];
+            out.far = out.far.max((d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt());
+            let d2 = (p[0] - c[0]).powi(2) + (p[1] - c[1]).powi(2) + (p[2] - c[2]).powi(2);
+            out.far_centres = out.far_centres.max(d2.sqrt());
+            sum_d2 += d2;
+        });
+        out.mean_d2 = sum_d2 / n as f64;
+    }
+    let mut kept = KEPT.lock().unwrap_or_else(|e| e.into_inner());
+    if kept.len() >= KEEP {
+        kept.remove(0);
+    }
+    kept.push((key, out));
+    out
+}
+
+/// The highest filling factor a CPE aggregate of outer diameter `diameter_um` reaches:
+/// that of the full packing (nothing extracted), by outer radius, as the kernel's
+/// structure analysis measures it (centre of mass, farthest centre plus r).
+pub fn cpe_max_filling_factor(diameter_um: f64) -> f64 {
+    let p = packing(diameter_um);
+    if p.n == 0 {
         return 0.0;
     }
-    let c = [sum[0] / n as f64, sum[1] / n as f64, sum[2] / n as f64];
-    let mut far = 0.0f64;
-    hcp_sites(dnn, radius, |p| {
-        let d = [p[0] - c[0], p[1] - c[1], p[2] - c[2]];
-        far = far.max((d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt());
-    });
-    n as f64 * (r / (far + r)).powi(3)
+    let r = SILICATE_RADIUS_M;
+    p.n as f64 * (r / (p.far + r)).powi(3)
 }
 
 /// The monomers of the full CPE packing of outer diameter `diameter_um`.
 pub fn cpe_full_count(diameter_um: f64) -> usize {
-    let radius = 0.5 * diameter_um * 1e-6 - SILICATE_RADIUS_M;
-    let mut n = 0;
-    hcp_sites(SILICATE_EQUILIBRIUM_DISTANCE_M, radius, |_| n += 1);
-    n
+    packing(diameter_um).n
 }
 
 /// Monomer volumes in a sphere of outer diameter `diameter_um`, (D / 2r)³: a sphere cut
@@ -124,25 +179,87 @@ pub fn cpe_max_filling_factor_by(diameter_um: f64, def: crate::PhiDefinition) ->
     if def.is_outer() {
         return cpe_max_filling_factor(diameter_um);
     }
-    let (r, dnn) = (SILICATE_RADIUS_M, SILICATE_EQUILIBRIUM_DISTANCE_M);
-    let radius = 0.5 * diameter_um * 1e-6 - r;
-    let mut pts: Vec<[f64; 3]> = Vec::new();
-    hcp_sites(dnn, radius, |p| pts.push(p));
-    let n = pts.len();
-    if n == 0 {
+    let p = packing(diameter_um);
+    if p.n == 0 {
         return 0.0;
     }
-    let mut c = [0.0f64; 3];
-    for p in &pts {
-        for a in 0..3 {
-            c[a] += p[a];
+    let big = match def {
+        crate::PhiDefinition::Centres => p.far_centres,
+        _ => (5.0f64 / 3.0).sqrt() * p.mean_d2.sqrt(),
+    };
+    p.n as f64 * (SILICATE_RADIUS_M / big).powi(3)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::PhiDefinition;
+
+    /// The lattice as it was enumerated before rows were cut to their chords: every `i`
+    /// of the bounding box tested.
+    fn every_site(dnn: f64, radius: f64) -> Vec<[f64; 3]> {
+        let h = dnn * (2.0f64 / 3.0).sqrt();
+        let (a1, a2) = ([dnn, 0.0], [0.5 * dnn, 0.5 * 3f64.sqrt() * dnn]);
+        let shift = [(a1[0] + a2[0]) / 3.0, (a1[1] + a2[1]) / 3.0];
+        let nz = (radius / h).ceil() as i64 + 1;
+        let nxy = (radius / dnn).ceil() as i64 * 2 + 2;
+        let mut out = Vec::new();
+        for k in -nz..=nz {
+            let offset = if k.rem_euclid(2) == 1 { shift } else { [0.0, 0.0] };
+            for j in -nxy..=nxy {
+                for i in -nxy..=nxy {
+                    let p = [
+                        a1[0] * i as f64 + a2[0] * j as f64 + offset[0],
+                        a1[1] * i as f64 + a2[1] * j as f64 + offset[1],
+                        k as f64 * h,
+                    ];
+                    if p[0] * p[0] + p[1] * p[1] + p[2] * p[2] <= radius * radius {
+                        out.push(p);
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn rows_cut_to_their_chords_give_the_same_sites_in_the_same_order() {
+        let dnn = SILICATE_EQUILIBRIUM_DISTANCE_M;
+        // Radii on lattice distances too (a site exactly on the sphere).
+        for radius in [0.0, 0.5 * dnn, dnn, 2.0 * dnn, 3f64.sqrt() * dnn, 2.5e-6, 4e-6, 7.3e-6, 12e-6] {
+            let mut got = Vec::new();
+            hcp_sites(dnn, radius, |p| got.push(p));
+            let want = every_site(dnn, radius);
+            assert_eq!(got.len(), want.len(), "radius {radius:e}");
+            assert!(
+                got.iter().zip(&want).all(|(a, b)| a.map(f64::to_bits) == b.map(f64::to_bits)),
+                "radius {radius:e}"
+            );
         }
     }
-    let c = [c[0] / n as f64, c[1] / n as f64, c[2] / n as f64];
-    let d2 = |p: &[f64; 3]| (p[0] - c[0]).powi(2) + (p[1] - c[1]).powi(2) + (p[2] - c[2]).powi(2);
-    let big = match def {
-        crate::PhiDefinition::Centres => pts.iter().map(|p| d2(p).sqrt()).fold(0.0, f64::max),
-        _ => (5.0f64 / 3.0).sqrt() * (pts.iter().map(d2).sum::<f64>() / n as f64).sqrt(),
-    };
-    n as f64 * (r / big).powi(3)
+
+    #[test]
+    fn the_packing_bounds_are_those_of_the_listed_lattice() {
+        for d in [6.0, 10.0, 17.3] {
+            let (r, dnn) = (SILICATE_RADIUS_M, SILICATE_EQUILIBRIUM_DISTANCE_M);
+            let pts = every_site(dnn, 0.5 * d * 1e-6 - r);
+            let n = pts.len();
+            let mut c = [0.0f64; 3];
+            for p in &pts {
+                for a in 0..3 {
+                    c[a] += p[a];
+                }
+            }
+            let c = c.map(|x| x / n as f64);
+            let d2 = |p: &[f64; 3]| (p[0] - c[0]).powi(2) + (p[1] - c[1]).powi(2) + (p[2] - c[2]).powi(2);
+            let far = pts.iter().map(|p| d2(p).sqrt()).fold(0.0, f64::max);
+            let gyr = (5.0f64 / 3.0).sqrt() * (pts.iter().map(d2).sum::<f64>() / n as f64).sqrt();
+            assert_eq!(cpe_full_count(d), n);
+            assert_eq!(cpe_max_filling_factor_by(d, PhiDefinition::Outer), n as f64 * (r / (far + r)).powi(3));
+            assert_eq!(cpe_max_filling_factor_by(d, PhiDefinition::Centres), n as f64 * (r / far).powi(3));
+            assert_eq!(cpe_max_filling_factor_by(d, PhiDefinition::Gyration), n as f64 * (r / gyr).powi(3));
+            // Asked again: the kept packing, the same numbers.
+            assert_eq!(cpe_max_filling_factor(d), cpe_max_filling_factor_by(d, PhiDefinition::Outer));
+        }
+    }
 }

@@ -20,8 +20,15 @@ pub(super) async fn submit(
     let text = std::str::from_utf8(&body).map_err(|_| err(StatusCode::BAD_REQUEST, "the sweep spec is not UTF-8"))?;
     let spec = SweepSpec::from_json(text)
         .map_err(|e| ApiError(StatusCode::BAD_REQUEST, ErrorBody { error: e.to_string(), errors: vec![e] }))?;
-    // Validated and enumerated once (issue 29: it was done again to store it).
-    let en = spec.enumerate().map_err(|errors| {
+    // Validated and enumerated once (issue 29: it was done again to store it), off the
+    // async threads: a spec of many large sizes checks each one's packing (seconds).
+    let (spec, en) = tokio::task::spawn_blocking(move || {
+        let en = spec.enumerate();
+        (spec, en)
+    })
+    .await
+    .map_err(internal)?;
+    let en = en.map_err(|errors| {
         let msg = errors.iter().map(|e| e.to_string()).collect::<Vec<_>>().join("; ");
         ApiError(StatusCode::BAD_REQUEST, ErrorBody { error: msg, errors })
     })?;
@@ -171,9 +178,14 @@ pub(super) async fn model_json(
     Query(q): Query<ModelQuery>,
 ) -> ApiResult<Json<wire::model::CollisionModel>> {
     let cells = db::sweep_cells(&st, id, false).await?.ok_or_else(|| no_sweep(id))?;
-    let (name, grid, rows) = &*cells;
     let inputs = db::sweep_model_inputs(&st.read, id).await?.ok_or_else(|| no_sweep(id))?;
-    let model = map::model_of(&map::map_of(id, grid, rows), name, inputs);
+    // The model enumerates the spec for its samples: off the async threads.
+    let model = tokio::task::spawn_blocking(move || {
+        let (name, grid, rows) = &*cells;
+        map::model_of(&map::map_of(id, grid, rows), name, inputs)
+    })
+    .await
+    .map_err(internal)?;
     Ok(Json(model.in_units(q.units.unwrap_or_default())))
 }
 

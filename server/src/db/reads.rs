@@ -90,43 +90,50 @@ async fn refinement(pool: &SqlitePool, id: i64) -> Result<Option<wire::Refinemen
         sqlx::query_scalar("SELECT spec FROM sweeps WHERE id = ?").bind(id).fetch_one(&mut *conn).await?;
     let Ok(spec) = wire::SweepSpec::from_json(&spec) else { return Ok(None) };
     let rows = super::cell_rows(&mut conn, id).await?;
-    let run = super::run_cells(&g, &rows);
+    // Per size pair (each its own tree), summed over the pairs.
+    let runs = super::run_cells(&g, &rows);
     // Collisions beyond a cell's own orientations (every impact parameter: one here).
     let own = spec.collisions_per_point();
-    let added: Vec<usize> = run.iter().map(|l| l.runs.saturating_sub(own)).filter(|a| *a > 0).collect();
-    let leaves = wire::refine::leaves(&run);
-    let run_ids: std::collections::BTreeSet<_> = run.iter().map(|l| l.id).collect();
-    let mut per: std::collections::BTreeMap<wire::refine::CellId, bool> = Default::default();
-    for (level, fi, fj, st, _) in &rows {
+    let added: Vec<usize> = runs.values().flatten().map(|l| l.runs.saturating_sub(own)).filter(|a| *a > 0).collect();
+    let run_ids: std::collections::BTreeSet<_> =
+        runs.iter().flat_map(|(k, run)| run.iter().map(move |l| (*k, l.id))).collect();
+    let mut per: std::collections::BTreeMap<(usize, wire::refine::CellId), bool> = Default::default();
+    for (size, level, fi, fj, st, _) in &rows {
         let c = g.cell_at(*level as u32, *fi as usize, *fj as usize);
         let fin = matches!(st, JobState::Succeeded | JobState::Dead | JobState::Cancelled);
-        let e = per.entry(c).or_insert(true);
+        let e = per.entry((*size as usize, c)).or_insert(true);
         *e &= fin;
     }
     let per_level = (0..=g.levels)
         .map(|l| {
-            let at: Vec<_> = per.iter().filter(|(c, _)| c.level == l).collect();
+            let at: Vec<_> = per.iter().filter(|((_, c), _)| c.level == l).collect();
             wire::LevelCount {
                 level: l,
                 cells: at.len(),
                 finished: at.iter().filter(|(_, f)| **f).count(),
-                split: at.iter().filter(|(c, _)| c.children().iter().any(|k| run_ids.contains(k))).count(),
+                split: at
+                    .iter()
+                    .filter(|((k, c), _)| c.children().iter().any(|kid| run_ids.contains(&(*k, *kid))))
+                    .count(),
             }
         })
         .collect();
-    let differing = wire::refine::differing(&g, &leaves);
     let pending = per.values().any(|f| !f);
+    let (mut boundary_cells, mut over_budget) = (0, 0);
+    for run in runs.values() {
+        let differing = wire::refine::differing(&g, &wire::refine::leaves(run));
+        boundary_cells += differing.iter().filter(|c| c.level == g.levels).count();
+        if !pending {
+            let next = wire::refine::next_round(&g, run, spec.max_runs_per_cell());
+            over_budget += next.more.len() + next.cells.len();
+        }
+    }
     Ok(Some(wire::RefinementStatus {
         levels: g.levels,
         budget: r["budget"].as_u64(),
         per_level,
-        boundary_cells: differing.iter().filter(|c| c.level == g.levels).count(),
-        over_budget: if pending {
-            0
-        } else {
-            let next = wire::refine::next_round(&g, &run, spec.max_runs_per_cell());
-            next.more.len() + next.cells.len()
-        },
+        boundary_cells,
+        over_budget,
         orientations_added: added.iter().sum(),
         cells_given_orientations: added.len(),
     }))

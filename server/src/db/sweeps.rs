@@ -349,9 +349,32 @@ pub(super) async fn refine_in(
     let spec_text: String =
         sqlx::query_scalar("SELECT spec FROM sweeps WHERE id = ?").bind(sweep_id).fetch_one(&mut *tx).await?;
     let Ok(spec) = SweepSpec::from_json(&spec_text) else { return Ok(0) };
+    let Ok(pairs) = spec.aggregate.size_pairs() else { return Ok(0) };
     let rows = cell_rows(&mut *tx, sweep_id).await?;
-    let run = run_cells(&g, &rows);
-    let next = wire::refine::next_round(&g, &run, spec.max_runs_per_cell());
+    // Each size pair's tree has its own round; the rounds are taken together, level by
+    // level and, within a level, the pairs' cells in turn (each pair's in its own
+    // (φ, v) order), so that a budget is shared between the pairs rather than spent on
+    // the first pair's cells. One pair: its round's own order.
+    let runs = run_cells(&g, &rows);
+    let (mut more, mut new) = (Vec::new(), Vec::new());
+    let turn = |level: u32, seen: &mut std::collections::BTreeMap<u32, usize>| {
+        let r = seen.entry(level).or_default();
+        *r += 1;
+        *r
+    };
+    for (&k, run) in &runs {
+        let next = wire::refine::next_round(&g, run, spec.max_runs_per_cell());
+        let mut seen = Default::default();
+        for (id, want) in next.more {
+            // The cell's collisions, counted by `run_cells` (one impact parameter).
+            let have = run.iter().find(|l| l.id == id).map_or(0, |l| l.runs);
+            more.push(((id.level, turn(id.level, &mut seen), k), id, have, want));
+        }
+        let mut seen = Default::default();
+        new.extend(next.cells.into_iter().map(|id| ((id.level, turn(id.level, &mut seen), k), id)));
+    }
+    more.sort_by_key(|m| m.0);
+    new.sort_by_key(|m| m.0);
     let bs = spec.impact_parameter.values("impact_parameter").unwrap_or_default();
     let nb = bs.len().max(1);
     // Within the budget: first the orientations mixed cells wait for, then new cells
@@ -360,10 +383,10 @@ pub(super) async fn refine_in(
     let mut samples = std::collections::BTreeMap::new();
     let mut cells = Vec::new();
     let mut n = 0;
-    for (id, want) in &next.more {
-        // The cell's collisions, counted by `run_cells` (one impact parameter: `nb` is 1).
-        let have = run.iter().find(|l| l.id == *id).map_or(0, |l| l.runs) / nb;
-        let more = spec.more_orientations(&g, *id, (have, *want), &bs, &mut samples);
+    let size = |k: usize| pairs.get(k).map(|p| (k, *p));
+    for ((_, _, k), id, have, want) in more {
+        let Some(size) = size(k) else { continue };
+        let more = spec.more_orientations(&g, size, id, (have / nb, want), &bs, &mut samples);
         if more.len() as u64 > room {
             break;
         }
@@ -372,12 +395,13 @@ pub(super) async fn refine_in(
         n += 1;
     }
     let per_cell = (nb * spec.collisions_per_point()) as u64;
-    for id in &next.cells {
+    for ((_, _, k), id) in new {
+        let Some(size) = size(k) else { continue };
         if per_cell > room {
             break;
         }
         room -= per_cell;
-        cells.extend(spec.refined_cell(&g, *id, &bs, &mut samples));
+        cells.extend(spec.refined_cell(&g, size, id, &bs, &mut samples));
         n += 1;
     }
     if cells.is_empty() {
@@ -387,28 +411,34 @@ pub(super) async fn refine_in(
     Ok(n)
 }
 
-/// An adaptive sweep's collisions as (level, φ index, v index, state, outcome).
-/// A collision's level, φ index, v index, state and outcome.
-pub type CellState = (i64, i64, i64, JobState, Option<wire::Outcome>);
+/// An adaptive sweep's collision: its size pair, level, φ index, v index, state and
+/// outcome.
+pub type CellState = (i64, i64, i64, i64, JobState, Option<wire::Outcome>);
 
 pub async fn cell_rows(conn: &mut sqlx::SqliteConnection, sweep_id: i64) -> Result<Vec<CellState>, sqlx::Error> {
     sqlx::query_as(
-        "SELECT level, phi_index, v_index, state, outcome FROM jobs WHERE sweep_id = ? AND kind = 'collision'",
+        "SELECT size_index, level, phi_index, v_index, state, outcome FROM jobs
+         WHERE sweep_id = ? AND kind = 'collision'",
     )
     .bind(sweep_id)
     .fetch_all(conn)
     .await
 }
 
-/// The cells an adaptive sweep has run, from its collision rows (level, φ index, v
-/// index on the finest grid, state, outcome): decided where every collision of the cell
-/// succeeded.
-pub fn run_cells(g: &wire::refine::Grid, rows: &[CellState]) -> Vec<wire::refine::Leaf> {
+/// The cells an adaptive sweep has run, per size pair (each its own tree), from its
+/// collision rows (size pair, level, φ index, v index on the finest grid, state,
+/// outcome): decided where every collision of the cell succeeded.
+pub fn run_cells(
+    g: &wire::refine::Grid,
+    rows: &[CellState],
+) -> std::collections::BTreeMap<usize, Vec<wire::refine::Leaf>> {
     use wire::refine::{slot, CellId, Leaf};
-    let mut cells: std::collections::BTreeMap<CellId, (Option<[usize; 3]>, usize)> = Default::default();
-    for (level, fi, fj, st, outcome) in rows {
+    // (size pair, cell) → (outcome counts, or none while one is not decided; collisions)
+    type Counts = (Option<[usize; 3]>, usize);
+    let mut cells: std::collections::BTreeMap<(usize, CellId), Counts> = Default::default();
+    for (size, level, fi, fj, st, outcome) in rows {
         let id = g.cell_at(*level as u32, *fi as usize, *fj as usize);
-        let (e, runs) = cells.entry(id).or_insert((Some([0; 3]), 0));
+        let (e, runs) = cells.entry((*size as usize, id)).or_insert((Some([0; 3]), 0));
         *runs += 1;
         match (*st, *outcome) {
             (JobState::Succeeded, Some(o)) => {
@@ -420,8 +450,9 @@ pub fn run_cells(g: &wire::refine::Grid, rows: &[CellState]) -> Vec<wire::refine
         }
     }
     // A cell whose collisions are all undecided or inaccurate has no outcome to compare.
-    cells
-        .into_iter()
-        .map(|(id, (counts, runs))| Leaf { id, counts: counts.filter(|c| c.iter().sum::<usize>() > 0), runs })
-        .collect()
+    let mut out: std::collections::BTreeMap<usize, Vec<Leaf>> = Default::default();
+    for ((size, id), (counts, runs)) in cells {
+        out.entry(size).or_default().push(Leaf { id, counts: counts.filter(|c| c.iter().sum::<usize>() > 0), runs });
+    }
+    out
 }

@@ -409,8 +409,11 @@ impl SweepSpec {
         let mut cells = Vec::with_capacity(n_cells);
         match &grid {
             Some(g) => {
-                for id in g.coarse() {
-                    cells.extend(self.refined_cell(g, id, &bs, &mut samples));
+                // Each size pair has its own refinement tree over the same grid.
+                for size in sizes.iter().copied().enumerate() {
+                    for id in g.coarse() {
+                        cells.extend(self.refined_cell(g, size, id, &bs, &mut samples));
+                    }
                 }
             }
             None => {
@@ -467,13 +470,14 @@ impl SweepSpec {
     pub fn more_orientations(
         &self,
         g: &crate::refine::Grid,
+        size: (usize, (f64, f64)),
         id: crate::refine::CellId,
         (have, want): (usize, usize),
         bs: &[f64],
         samples: &mut BTreeMap<String, Recipe>,
     ) -> Vec<Cell> {
         // The cell's own collisions give the template (indices, aggregates, step).
-        let own = self.refined_cell(g, id, bs, samples);
+        let own = self.refined_cell(g, size, id, bs, samples);
         let mut out = Vec::new();
         for index in have.max(self.collisions_per_point())..want {
             let pair = self.pair_of(index);
@@ -541,20 +545,20 @@ impl SweepSpec {
         out
     }
 
-    /// The collisions of an adaptive sweep's cell `id` (at its centre), adding their
+    /// The collisions of an adaptive sweep's cell `id` (at its centre) of the size pair
+    /// `size` (its `size_index` and diameters, `Enumerated::size_pairs`), adding their
     /// samples; its indices are those of its first finest cell.
     pub fn refined_cell(
         &self,
         g: &crate::refine::Grid,
+        size: (usize, (f64, f64)),
         id: crate::refine::CellId,
         bs: &[f64],
         samples: &mut BTreeMap<String, Recipe>,
     ) -> Vec<Cell> {
         let (fi, fj) = g.fine_index(id);
-        // An adaptive sweep runs one size pair (`validate` refuses more).
-        let pair = (0, self.aggregate.diameters_um());
         let mut cells =
-            self.cell_collisions(pair, (id.level, fi, fj), g.phi(id.level, id.i), g.v(id.level, id.j), bs, samples);
+            self.cell_collisions(size, (id.level, fi, fj), g.phi(id.level, id.i), g.v(id.level, id.j), bs, samples);
         if id.level > 0 {
             let dt = self.refine.as_ref().and_then(|r| r.dt_s);
             cells.iter_mut().for_each(|c| c.dt_s = dt);

@@ -124,7 +124,7 @@ fn an_adaptive_sweep_enumerates_its_coarse_grid_on_the_finest_axes() {
     assert!((c.filling_factor - 0.3125).abs() < 1e-15);
     let mut samples = BTreeMap::new();
     let child = crate::refine::CellId { level: 2, i: 5, j: 13 };
-    let cells = s.refined_cell(&g, child, &e.impact_parameters, &mut samples);
+    let cells = s.refined_cell(&g, (0, e.size_pairs[0]), child, &e.impact_parameters, &mut samples);
     assert_eq!(cells.len(), 1);
     assert_eq!((cells[0].level, cells[0].phi_index, cells[0].v_index), (2, 5, 13));
     assert_eq!(cells[0].filling_factor.to_bits(), e.filling_factors[5].to_bits(), "the finest grid's φ");
@@ -140,7 +140,7 @@ fn an_adaptive_sweep_enumerates_its_coarse_grid_on_the_finest_axes() {
     let fine_dt = SweepSpec::from_json(&spec.replace(r#""budget": 200"#, r#""budget": 200, "dt_s": 1e-10"#)).unwrap();
     let en = fine_dt.enumerate().unwrap();
     assert!(en.cells.iter().all(|c| c.dt_s.is_none()));
-    let kids = fine_dt.refined_cell(&g, child, &e.impact_parameters, &mut BTreeMap::new());
+    let kids = fine_dt.refined_cell(&g, (0, e.size_pairs[0]), child, &e.impact_parameters, &mut BTreeMap::new());
     assert_eq!(kids[0].dt_s, Some(1e-10));
     refuse(r#""refine""#, r#""impact_parameter": [0, 0.5], "refine""#, "impact_parameter");
     refuse(r#""to": 0.5"#, r#""to": 0.6"#, "filling_factors[");
@@ -253,9 +253,9 @@ fn a_refinement_adds_orientations_after_the_sweeps_own() {
     assert_eq!(s.max_runs_per_cell(), 12);
     let id = crate::refine::CellId { level: 1, i: 1, j: 2 };
     let mut samples = BTreeMap::new();
-    let own = s.refined_cell(&g, id, &e.impact_parameters, &mut samples);
+    let own = s.refined_cell(&g, (0, e.size_pairs[0]), id, &e.impact_parameters, &mut samples);
     assert_eq!(own.len(), 6);
-    let more = s.more_orientations(&g, id, (6, 12), &e.impact_parameters, &mut samples);
+    let more = s.more_orientations(&g, (0, e.size_pairs[0]), id, (6, 12), &e.impact_parameters, &mut samples);
     let indices: Vec<usize> = more.iter().map(|c| c.orientation_index).collect();
     assert_eq!(indices, vec![6, 7, 8, 9, 10, 11]);
     let seeds: std::collections::BTreeSet<u64> = own.iter().chain(&more).map(|c| c.orientation_seed).collect();
@@ -265,7 +265,7 @@ fn a_refinement_adds_orientations_after_the_sweeps_own() {
     assert_eq!((&more[0].projectile, &more[1].projectile), (&own[0].projectile, &own[3].projectile));
     assert!(more.iter().all(|c| (c.level, c.phi_index, c.v_index) == (own[0].level, own[0].phi_index, own[0].v_index)));
     // From 9 on: only the indices not there yet.
-    assert_eq!(s.more_orientations(&g, id, (9, 12), &e.impact_parameters, &mut samples).len(), 3);
+    assert_eq!(s.more_orientations(&g, (0, e.size_pairs[0]), id, (9, 12), &e.impact_parameters, &mut samples).len(), 3);
     let refuse = |from: &str, to: &str, field: &str, says: &str| {
         let errs = SweepSpec::from_json(&spec.replace(from, to)).unwrap().enumerate().unwrap_err();
         assert!(errs.iter().any(|e| e.field == field && e.message.contains(says)), "{field}: {errs:?}");
@@ -445,16 +445,12 @@ fn diameters_as_an_axis_make_size_pairs() {
     assert_eq!(product.size_pairs, vec![(10.0, 10.0), (10.0, 30.0), (20.0, 10.0), (20.0, 30.0)]);
     let c = of(&product, 1)[0];
     assert_eq!((product.samples[&c.projectile].diameter_um, product.samples[&c.target].diameter_um), (10.0, 30.0));
-    // Refused by name: a size out of range, too many cells, refinement over sizes, and
-    // the cost bound names the costliest pair.
+    // Refused by name: a size out of range, too many cells, and the cost bound names the
+    // costliest pair.
     let errs = refused(spec(r#"{ "kind": "cpe", "diameter_um": [10, 300] }"#).enumerate());
     assert!(errs.iter().any(|e| e.field == "aggregate.diameter_um" && e.message.contains("got 300")), "{errs:?}");
     let errs = refused(spec(r#"{ "kind": "cpe", "diameter_um": { "from": 10, "to": 30, "count": 20 } }"#).enumerate());
     assert!(errs.iter().any(|e| e.field == "(grid)" && e.message.starts_with("20 size pairs")), "{errs:?}");
-    let mut adaptive = spec(r#"{ "kind": "cpe", "diameter_um": [10, 20] }"#);
-    adaptive.refine = Some(serde_json::from_str(r#"{ "levels": 1 }"#).unwrap());
-    let errs = refused(adaptive.enumerate());
-    assert!(errs.iter().any(|e| e.field == "refine" && e.message.contains("one size pair")), "{errs:?}");
     let slow = PAPER
         .replace(r#"{ "kind": "cpe", "diameter_um": 30 }"#, r#"{ "kind": "cpe", "diameter_um": [30, 200] }"#)
         .replace(r#""count": 12 }"#, r#""count": 2 }"#)
@@ -472,4 +468,42 @@ fn refused(r: Result<Enumerated, Vec<FieldError>>) -> Vec<FieldError> {
         Err(e) => e,
         Ok(e) => panic!("accepted: {} collisions", e.cells.len()),
     }
+}
+
+/// Issue 30: an adaptive sweep over sizes refines each size pair on its own tree over
+/// the same grid: the coarse grid once per pair (each with its pair's aggregates), a
+/// refined cell of a pair is that pair's, and the budget is the sweep's, all pairs'.
+#[test]
+fn an_adaptive_sweep_over_sizes_has_a_coarse_grid_per_size_pair() {
+    let text = r#"{ "name": "a", "aggregate": { "kind": "cpe", "diameter_um": [6, 10] },
+      "filling_factors": { "from": 0.25, "to": 0.45, "count": 2 },
+      "velocities_m_s": { "from": 0.1, "to": 10, "count": 3, "spacing": "log" },
+      "orientation": "aligned", "refine": { "levels": 2 } }"#;
+    let s = SweepSpec::from_json(text).unwrap();
+    let e = s.enumerate().unwrap();
+    let g = e.refine.unwrap();
+    assert_eq!(e.size_pairs, vec![(6.0, 6.0), (10.0, 10.0)]);
+    assert_eq!(e.cells.len(), 2 * 2 * 3);
+    for (k, d) in [(0, 6.0), (1, 10.0)] {
+        let of: Vec<_> = e.cells.iter().filter(|c| c.size_index == k).collect();
+        assert_eq!(of.len(), 6, "size pair {k}");
+        assert!(of.iter().all(|c| c.level == 0 && e.samples[&c.projectile].diameter_um == d), "size pair {k}");
+    }
+    // The same coarse cell of both pairs: the same φ and v bits, other aggregates.
+    let (a, b) = (&e.cells[4], &e.cells[6 + 4]);
+    assert_eq!(
+        (a.phi_index, a.v_index, a.filling_factor.to_bits()),
+        (b.phi_index, b.v_index, b.filling_factor.to_bits())
+    );
+    assert_ne!(a.projectile, b.projectile);
+    let child = crate::refine::CellId { level: 1, i: 1, j: 2 };
+    let mut samples = BTreeMap::new();
+    let kids = s.refined_cell(&g, (1, e.size_pairs[1]), child, &e.impact_parameters, &mut samples);
+    assert_eq!(kids.len(), 1);
+    assert_eq!((kids[0].size_index, kids[0].level, kids[0].phi_index, kids[0].v_index), (1, 1, 2, 4));
+    assert_eq!(samples[&kids[0].projectile].diameter_um, 10.0);
+    // The budget must cover every pair's coarse grid (12 collisions here).
+    let short = text.replace(r#""levels": 2 }"#, r#""levels": 2, "budget": 8 }"#);
+    let errs = refused(SweepSpec::from_json(&short).unwrap().enumerate());
+    assert!(errs.iter().any(|e| e.field == "refine.budget" && e.message.contains("coarse grid's 12")), "{errs:?}");
 }

@@ -55,9 +55,6 @@ impl SweepSpec {
                 format!("{} size pairs (projectile × target diameters); at most {MAX_SIZE_PAIRS}", sizes.len()),
             );
         }
-        if sizes.len() > 1 && self.refine.is_some() {
-            e("refine", format!("an adaptive sweep runs one size pair, got {}: one sweep per size", sizes.len()));
-        }
         if a.migration.is_some() && a.kind != Method::Bam {
             e("aggregate.migration", "applies to bam only".into());
         }
@@ -298,10 +295,14 @@ impl SweepSpec {
         let n_cells = match (&grid, &self.refine) {
             // The coarse grid, and at most what the budget or every level allows (every
             // cell given the most orientations).
+            // Each size pair is refined on its own (the budget is the sweep's, all pairs').
             (Some(g), Some(r)) => {
-                let coarse = g.n_phi * g.n_v * per_cell;
-                let every: usize =
-                    (0..=g.levels.min(crate::refine::MAX_LEVELS)).map(|l| (g.n_phi * g.n_v) << (2 * l)).sum();
+                let pairs = sizes.len().max(1);
+                let coarse = pairs * g.n_phi * g.n_v * per_cell;
+                let every: usize = pairs
+                    * (0..=g.levels.min(crate::refine::MAX_LEVELS))
+                        .map(|l| (g.n_phi * g.n_v) << (2 * l))
+                        .sum::<usize>();
                 let most = bs.len() * self.collisions_per_point().max(self.max_runs_per_cell());
                 if let Some(b) = r.budget.filter(|b| (*b as usize) < coarse) {
                     e("refine.budget", format!("{b} collisions cannot cover the coarse grid's {coarse}"));
