@@ -52,6 +52,14 @@ async fn drive_sized(
     n
 }
 
+/// The columns (indices) of a sweep's collisions, ordered by them.
+async fn collisions(c: &Coord, sweep: i64, columns: &str) -> Vec<Vec<usize>> {
+    use sqlx::Row;
+    let sql = format!("SELECT {columns} FROM jobs WHERE sweep_id = {sweep} AND kind = 'collision' ORDER BY {columns}");
+    let rows = sqlx::query(&sql).fetch_all(c.state.read_pool()).await.unwrap();
+    rows.iter().map(|r| (0..r.len()).map(|k| r.get::<i64, _>(k) as usize).collect()).collect()
+}
+
 /// Issue 16: an adaptive sweep through the protocol, its collisions answered by a known
 /// map (fragmentation above a line in (φ, log v)): the coordinator runs exactly the
 /// cells the rounds call for (`wire::refine::next_round`, replayed here), queues the
@@ -97,14 +105,8 @@ async fn adaptive_sweeps_run_the_rounds_their_results_call_for() {
         })
         .collect();
     want.sort();
-    let rows: Vec<(i64, i64, i64)> = sqlx::query_as(&format!(
-        "SELECT level, phi_index, v_index FROM jobs WHERE sweep_id = {id} AND kind = 'collision' ORDER BY level, phi_index, v_index"
-    ))
-    .fetch_all(c.state.read_pool())
-    .await
-    .unwrap();
-    let got: Vec<(u32, usize, usize)> = rows.iter().map(|(l, i, j)| (*l as u32, *i as usize, *j as usize)).collect();
-    assert_eq!(got, want);
+    let got = collisions(&c, id, "level, phi_index, v_index").await;
+    assert_eq!(got, want.iter().map(|(l, i, j)| vec![*l as usize, *i, *j]).collect::<Vec<_>>());
     assert_eq!(ran, want.len());
     assert!(want.iter().any(|w| w.0 == 3) && want.len() < 4 * 64 / 2, "refined to the last level, on a fraction");
     let st = c.get(&format!("/api/v1/sweeps/{id}")).await.json();
@@ -208,16 +210,8 @@ async fn a_noisy_adaptive_sweep_samples_mixed_cells_before_it_splits() {
         })
         .collect();
     want_rows.sort();
-    let rows: Vec<(i64, i64, i64, i64)> = sqlx::query_as(&format!(
-        "SELECT level, phi_index, v_index, orientation_index FROM jobs WHERE sweep_id = {id} AND kind = 'collision'
-         ORDER BY level, phi_index, v_index, orientation_index"
-    ))
-    .fetch_all(c.state.read_pool())
-    .await
-    .unwrap();
-    let got: Vec<(u32, usize, usize, usize)> =
-        rows.iter().map(|(l, i, j, o)| (*l as u32, *i as usize, *j as usize, *o as usize)).collect();
-    assert_eq!(got, want_rows);
+    let got = collisions(&c, id, "level, phi_index, v_index, orientation_index").await;
+    assert_eq!(got, want_rows.iter().map(|(l, i, j, o)| vec![*l as usize, *i, *j, *o]).collect::<Vec<_>>());
     assert_eq!(ran, want_rows.len());
     let added = want_rows.iter().filter(|r| r.3 >= 3).count();
     assert!(more_rounds > 0 && added > 0, "the noisy band gets more orientations");
@@ -283,16 +277,8 @@ async fn an_adaptive_sweep_over_sizes_refines_each_size_pair_on_its_own() {
         }));
     }
     want.sort();
-    let rows: Vec<(i64, i64, i64, i64)> = sqlx::query_as(&format!(
-        "SELECT size_index, level, phi_index, v_index FROM jobs WHERE sweep_id = {id} AND kind = 'collision'
-         ORDER BY size_index, level, phi_index, v_index"
-    ))
-    .fetch_all(c.state.read_pool())
-    .await
-    .unwrap();
-    let got: Vec<(usize, u32, usize, usize)> =
-        rows.iter().map(|(k, l, i, j)| (*k as usize, *l as u32, *i as usize, *j as usize)).collect();
-    assert_eq!(got, want);
+    let got = collisions(&c, id, "size_index, level, phi_index, v_index").await;
+    assert_eq!(got, want.iter().map(|(k, l, i, j)| vec![*k, *l as usize, *i, *j]).collect::<Vec<_>>());
     assert_eq!(ran, want.len());
     let of = |k: usize| want.iter().filter(|w| w.0 == k).map(|w| (w.1, w.2, w.3)).collect::<Vec<_>>();
     assert_ne!(of(0), of(1), "the two boundaries differ, and so do the trees");
@@ -314,13 +300,9 @@ async fn an_adaptive_sweep_over_sizes_refines_each_size_pair_on_its_own() {
     let r = c.post("/api/v1/sweeps", &spec("sizes budget", json!({"levels": 3, "budget": 16}))).await;
     let bid = r.json()["id"].as_i64().unwrap();
     drive_sized(&c, truth, None).await;
-    let level1: Vec<(i64, i64)> = sqlx::query_as(&format!(
-        "SELECT size_index, COUNT(*) FROM jobs WHERE sweep_id = {bid} AND kind = 'collision' AND level > 0 GROUP BY size_index"
-    ))
-    .fetch_all(c.state.read_pool())
-    .await
-    .unwrap();
-    let total = c.scalar(&format!("SELECT COUNT(*) FROM jobs WHERE sweep_id = {bid} AND kind = 'collision'")).await;
-    assert!(total <= 16, "{total}");
-    assert_eq!(level1.len(), 2, "both pairs refined within the budget: {level1:?}");
+    let all = collisions(&c, bid, "size_index, level").await;
+    assert!(all.len() <= 16, "{}", all.len());
+    for k in 0..2 {
+        assert!(all.iter().any(|r| r[0] == k && r[1] > 0), "size pair {k} refined within the budget: {all:?}");
+    }
 }
