@@ -40,8 +40,9 @@ pub fn max_file_bytes(diameter_um: f64) -> u64 {
     8 + 8 + MAX_HEADER_BYTES + 8 + monomers * (24 + 8 * MAX_CONTACTS_PER_MONOMER) + 8
 }
 
-/// The header; `P` is the generator's provenance (the kernel's typed
-/// `aggregate::Provenance`, whose field order fixes the bytes; plain JSON elsewhere).
+/// The header; `P` is the generator's provenance (typed, `provenance::Generator` — the
+/// kernel's `aggregate::Provenance` —, whose field order fixes the bytes; plain JSON
+/// elsewhere).
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct Header<P = serde_json::Value> {
     pub monomer_radius_m: f64,
