@@ -185,8 +185,18 @@ pub fn reproduce(a: ReproduceArgs) -> Result<()> {
         "now": {"backend": info.backend, "precision": info.precision, "adapter": info.adapter},
         "problems": problems,
         "differences": differences,
+        // What a newer build recorded and this one does not know (it ran without them).
+        "unknown_provenance_fields": p.unknown.keys().collect::<Vec<_>>(),
     });
     println!("{}", serde_json::to_string_pretty(&report)?);
+    if !p.unknown.is_empty() {
+        let keys: Vec<&str> = p.unknown.keys().map(String::as_str).collect();
+        eprintln!(
+            "note: the result records provenance fields this build does not know ({}): a newer build ran it, \
+             and this re-run ignores them",
+            keys.join(", ")
+        );
+    }
     if comparison {
         eprintln!(
             "comparison ({} {} against the recorded {was_backend} {was_precision}): {verdict}",

@@ -537,6 +537,13 @@ fn reproduce_says_identical_reports_a_hash_mismatch_and_compares_across_backends
     std::fs::write(&older, v.to_string()).unwrap();
     let same = run_ok(&["reproduce", older.to_str().unwrap()]);
     assert_eq!(same["verdict"], "identical", "{same}");
+    assert_eq!(same["unknown_provenance_fields"], serde_json::json!([]), "{same}");
+    // A newer build's provenance field: kept, named, and the re-run still compares.
+    v["provenance"]["contact_cutoff_r"] = 1.05.into();
+    std::fs::write(&older, v.to_string()).unwrap();
+    let newer = run_ok(&["reproduce", older.to_str().unwrap()]);
+    assert_eq!(newer["unknown_provenance_fields"], serde_json::json!(["contact_cutoff_r"]), "{newer}");
+    assert_eq!(newer["verdict"], "identical", "{newer}");
     // A provenance that lacks what a re-run needs is refused by the field's path.
     v["provenance"]["collision"].as_object_mut().unwrap().remove("seed");
     std::fs::write(&older, v.to_string()).unwrap();

@@ -737,7 +737,7 @@ async fn dependents_dead_for_an_aggregate_come_back_with_its_late_result() {
 
 /// Issue 29: a result whose provenance does not parse (`wire::Provenance`) is refused,
 /// naming the field — such a cell could not be re-run — and nothing is recorded; the
-/// same result with its provenance whole is.
+/// same result with its provenance whole is, a newer worker's extra field kept.
 #[tokio::test]
 async fn a_result_whose_provenance_does_not_parse_is_refused_by_name() {
     let c = coord("provenance", 60.0).await;
@@ -758,9 +758,12 @@ async fn a_result_whose_provenance_does_not_parse_is_refused_by_name() {
         assert!(done.json()["error"].as_str().unwrap_or("").starts_with(says), "{key}: {}", done.text());
         assert_eq!(c.fingerprint().await, before, "{key}");
     }
-    let done =
-        c.post(&complete, &json!({"token": cl["lease_token"], "result": collision_result(0.5, vec![], None)})).await;
+    // Whole, with a field of a newer worker's: recorded, that field kept.
+    let mut r = collision_result(0.5, vec![], None);
+    r["provenance"]["contact_cutoff_r"] = json!(1.05);
+    let done = c.post(&complete, &json!({"token": cl["lease_token"], "result": r})).await;
     assert_eq!(done.code, 200, "{}", done.text());
     let detail = c.get(&format!("/api/v1/jobs/{id}")).await.json();
     assert_eq!(detail["result"]["provenance"]["code_version"], "synthetic", "{detail}");
+    assert_eq!(detail["result"]["provenance"]["contact_cutoff_r"], 1.05, "{detail}");
 }

@@ -290,6 +290,12 @@ pub struct Provenance {
     pub projectile_artifact: Option<String>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub target_artifact: Option<String>,
+    /// Fields this build does not know (a newer worker's, in a fleet upgraded piece by
+    /// piece), kept as they came: the coordinator stores them and `reproduce` shows
+    /// them, rather than dropping what determined a cell.
+    #[serde(flatten)]
+    #[schema(value_type = Object)]
+    pub unknown: std::collections::BTreeMap<String, serde_json::Value>,
 }
 
 fn default_record_every() -> u64 {
@@ -346,6 +352,7 @@ impl Provenance {
             worker: None,
             projectile_artifact: None,
             target_artifact: None,
+            unknown: Default::default(),
         }
     }
 }
@@ -396,6 +403,7 @@ mod tests {
         assert!(p.model.tangential());
         assert_eq!((p.worker.as_deref(), p.target_artifact.as_deref()), (Some("w1"), Some("bb")));
         assert_eq!(p.projectile.parameters["filling_factor_target"], 0.4);
+        assert!(p.unknown.is_empty(), "every key of theirs is known: {:?}", p.unknown);
     }
 
     #[test]
@@ -413,6 +421,12 @@ mod tests {
         let v: serde_json::Value = serde_json::from_str(&text).unwrap();
         assert_eq!((v["backend"].as_str(), v["adapter"].as_str()), (Some("cpu"), Some("llvmpipe")));
         assert!(v.get("engine").is_none() && v.get("target_recipe").is_none(), "{v}");
+        // A newer worker's field survives the round trip; known ones are not taken for it.
+        let mut newer = v.clone();
+        newer["contact_cutoff_r"] = json!(1.05);
+        let p: Provenance = serde_json::from_value(newer.clone()).unwrap();
+        assert_eq!(p.unknown.keys().collect::<Vec<_>>(), vec!["contact_cutoff_r"], "{:?}", p.unknown);
+        assert_eq!(serde_json::to_value(&p).unwrap(), newer);
     }
 
     #[test]

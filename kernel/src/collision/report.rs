@@ -62,6 +62,7 @@ pub fn provenance_of(
         worker: None,
         projectile_artifact: None,
         target_artifact: None,
+        unknown: Default::default(),
     }
 }
 
