@@ -79,10 +79,8 @@ pub fn hcp_sites(dnn: f64, radius: f64, mut site: impl FnMut([f64; 3])) {
 #[derive(Clone, Copy, Debug, PartialEq)]
 struct Packing {
     n: usize,
-    /// The farthest centre from the centre of mass, as `cpe_max_filling_factor` and the
-    /// centres definition measure it (two spellings of the same squares).
+    /// The farthest centre from the centre of mass.
     far: f64,
-    far_centres: f64,
     mean_d2: f64,
 }
 
@@ -107,15 +105,14 @@ fn packing(diameter_um: f64) -> Packing {
             sum[a] += p[a];
         }
     });
-    let mut out = Packing { n, far: 0.0, far_centres: 0.0, mean_d2: 0.0 };
+    let mut out = Packing { n, far: 0.0, mean_d2: 0.0 };
     if n > 0 {
         let c = [sum[0] / n as f64, sum[1] / n as f64, sum[2] / n as f64];
         let mut sum_d2 = 0.0;
         hcp_sites(dnn, radius, |p| {
             let d = [p[0] - c[0], p[1] - c[1], p[2] - c[2]];
-            out.far = out.far.max((d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt());
-            let d2 = (p[0] - c[0]).powi(2) + (p[1] - c[1]).powi(2) + (p[2] - c[2]).powi(2);
-            out.far_centres = out.far_centres.max(d2.sqrt());
+            let d2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
+            out.far = out.far.max(d2.sqrt());
             sum_d2 += d2;
         });
         out.mean_d2 = sum_d2 / n as f64;
@@ -184,7 +181,7 @@ pub fn cpe_max_filling_factor_by(diameter_um: f64, def: crate::PhiDefinition) ->
         return 0.0;
     }
     let big = match def {
-        crate::PhiDefinition::Centres => p.far_centres,
+        crate::PhiDefinition::Centres => p.far,
         _ => (5.0f64 / 3.0).sqrt() * p.mean_d2.sqrt(),
     };
     p.n as f64 * (SILICATE_RADIUS_M / big).powi(3)

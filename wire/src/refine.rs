@@ -331,6 +331,59 @@ pub fn next_round(grid: &Grid, cells: &[Leaf], max_runs: usize) -> Round {
     Round { more, cells: out.into_iter().collect() }
 }
 
+/// What a round runs over a sweep's size pairs, each its own tree (issue 30).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct PairsRound {
+    /// (size pair, cell, the collisions it has, those it is to have), in turn.
+    pub more: Vec<(usize, CellId, usize, usize)>,
+    /// (size pair, cell), in turn.
+    pub cells: Vec<(usize, CellId)>,
+}
+
+impl PairsRound {
+    pub fn len(&self) -> usize {
+        self.more.len() + self.cells.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
+
+/// `next_round` of each size pair's tree (`pairs`: its run cells by `size_index`),
+/// taken together level by level and, within a level, the pairs' cells in turn (each
+/// pair's in its own order), so that a budget is shared between the pairs rather than
+/// spent on the first pair's cells. One pair: its round in `next_round`'s order.
+pub fn next_round_of_pairs(
+    grid: &Grid,
+    pairs: &std::collections::BTreeMap<usize, Vec<Leaf>>,
+    max_runs: usize,
+) -> PairsRound {
+    let (mut more, mut cells) = (Vec::new(), Vec::new());
+    for (&k, run) in pairs {
+        let next = next_round(grid, run, max_runs);
+        let have = |id: CellId| run.iter().find(|l| l.id == id).map_or(0, |l| l.runs);
+        more.extend(in_turn(k, next.more.into_iter().map(|(id, want)| (id, (k, id, have(id), want)))));
+        cells.extend(in_turn(k, next.cells.into_iter().map(|id| (id, (k, id)))));
+    }
+    more.sort_by_key(|(turn, _)| *turn);
+    cells.sort_by_key(|(turn, _)| *turn);
+    PairsRound { more: more.into_iter().map(|(_, m)| m).collect(), cells: cells.into_iter().map(|(_, c)| c).collect() }
+}
+
+/// Each item of size pair `k` (in its pair's order) with its turn: (level, its rank
+/// among the pair's items of that level, k).
+fn in_turn<T>(k: usize, items: impl Iterator<Item = (CellId, T)>) -> Vec<((u32, usize, usize), T)> {
+    let mut rank = std::collections::BTreeMap::<u32, usize>::new();
+    items
+        .map(|(id, t)| {
+            let r = rank.entry(id.level).or_default();
+            *r += 1;
+            ((id.level, *r, k), t)
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -525,5 +578,30 @@ mod tests {
             };
             assert_eq!(norm(fast), norm(slow));
         }
+    }
+
+    /// Issue 30: two size pairs' rounds taken together: one pair alone is its own
+    /// `next_round`, in its order; two pairs alternate within a level, and every level's
+    /// cells come before the next level's.
+    #[test]
+    fn the_rounds_of_size_pairs_take_their_cells_in_turn() {
+        let g = grid();
+        let a = vec![run(0, 0, 0, STICK), run(0, 0, 1, FRAG), run(0, 1, 0, STICK), run(0, 1, 1, FRAG)];
+        let b = vec![run(0, 0, 0, STICK), run(0, 1, 0, FRAG), run(0, 0, 1, STICK), run(0, 1, 1, FRAG)];
+        let alone = next_round_of_pairs(&g, &[(0, a.clone())].into_iter().collect(), 3);
+        let own = next_round(&g, &a, 3);
+        assert_eq!(alone.cells, own.cells.iter().map(|c| (0, *c)).collect::<Vec<_>>());
+        assert!(alone.more.is_empty() && own.more.is_empty());
+        let both = next_round_of_pairs(&g, &[(0, a.clone()), (1, b.clone())].into_iter().collect(), 3);
+        let (na, nb) = (own.cells.len(), next_round(&g, &b, 3).cells.len());
+        assert!(na > 1 && nb > 1, "{na} {nb}");
+        assert_eq!(both.len(), na + nb);
+        let pairs: Vec<usize> = both.cells.iter().map(|(k, _)| *k).collect();
+        assert_eq!(&pairs[..4], &[0, 1, 0, 1], "{pairs:?}");
+        assert!(both.cells.windows(2).all(|w| w[0].1.level <= w[1].1.level), "{:?}", both.cells);
+        // A mixed cell's extra orientations carry what it has and is to have.
+        let mixed = vec![run(0, 0, 0, Some([2, 0, 1]))];
+        let m = next_round_of_pairs(&g, &[(3, mixed)].into_iter().collect(), 12);
+        assert_eq!(m.more, vec![(3, CellId { level: 0, i: 0, j: 0 }, 3, 6)]);
     }
 }

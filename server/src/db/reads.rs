@@ -119,15 +119,14 @@ async fn refinement(pool: &SqlitePool, id: i64) -> Result<Option<wire::Refinemen
         })
         .collect();
     let pending = per.values().any(|f| !f);
-    let (mut boundary_cells, mut over_budget) = (0, 0);
-    for run in runs.values() {
-        let differing = wire::refine::differing(&g, &wire::refine::leaves(run));
-        boundary_cells += differing.iter().filter(|c| c.level == g.levels).count();
-        if !pending {
-            let next = wire::refine::next_round(&g, run, spec.max_runs_per_cell());
-            over_budget += next.more.len() + next.cells.len();
-        }
-    }
+    let boundary_cells = runs
+        .values()
+        .map(|run| {
+            wire::refine::differing(&g, &wire::refine::leaves(run)).iter().filter(|c| c.level == g.levels).count()
+        })
+        .sum();
+    let over_budget =
+        if pending { 0 } else { wire::refine::next_round_of_pairs(&g, &runs, spec.max_runs_per_cell()).len() };
     Ok(Some(wire::RefinementStatus {
         levels: g.levels,
         budget: r["budget"].as_u64(),

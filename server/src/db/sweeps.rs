@@ -351,30 +351,8 @@ pub(super) async fn refine_in(
     let Ok(spec) = SweepSpec::from_json(&spec_text) else { return Ok(0) };
     let Ok(pairs) = spec.aggregate.size_pairs() else { return Ok(0) };
     let rows = cell_rows(&mut *tx, sweep_id).await?;
-    // Each size pair's tree has its own round; the rounds are taken together, level by
-    // level and, within a level, the pairs' cells in turn (each pair's in its own
-    // (φ, v) order), so that a budget is shared between the pairs rather than spent on
-    // the first pair's cells. One pair: its round's own order.
-    let runs = run_cells(&g, &rows);
-    let (mut more, mut new) = (Vec::new(), Vec::new());
-    let turn = |level: u32, seen: &mut std::collections::BTreeMap<u32, usize>| {
-        let r = seen.entry(level).or_default();
-        *r += 1;
-        *r
-    };
-    for (&k, run) in &runs {
-        let next = wire::refine::next_round(&g, run, spec.max_runs_per_cell());
-        let mut seen = Default::default();
-        for (id, want) in next.more {
-            // The cell's collisions, counted by `run_cells` (one impact parameter).
-            let have = run.iter().find(|l| l.id == id).map_or(0, |l| l.runs);
-            more.push(((id.level, turn(id.level, &mut seen), k), id, have, want));
-        }
-        let mut seen = Default::default();
-        new.extend(next.cells.into_iter().map(|id| ((id.level, turn(id.level, &mut seen), k), id)));
-    }
-    more.sort_by_key(|m| m.0);
-    new.sort_by_key(|m| m.0);
+    // Each size pair's tree has its own round, the pairs' cells taken in turn.
+    let next = wire::refine::next_round_of_pairs(&g, &run_cells(&g, &rows), spec.max_runs_per_cell());
     let bs = spec.impact_parameter.values("impact_parameter").unwrap_or_default();
     let nb = bs.len().max(1);
     // Within the budget: first the orientations mixed cells wait for, then new cells
@@ -384,8 +362,9 @@ pub(super) async fn refine_in(
     let mut cells = Vec::new();
     let mut n = 0;
     let size = |k: usize| pairs.get(k).map(|p| (k, *p));
-    for ((_, _, k), id, have, want) in more {
+    for (k, id, have, want) in next.more {
         let Some(size) = size(k) else { continue };
+        // The cell's collisions, counted by `run_cells` (one impact parameter: `nb` is 1).
         let more = spec.more_orientations(&g, size, id, (have / nb, want), &bs, &mut samples);
         if more.len() as u64 > room {
             break;
@@ -395,7 +374,7 @@ pub(super) async fn refine_in(
         n += 1;
     }
     let per_cell = (nb * spec.collisions_per_point()) as u64;
-    for ((_, _, k), id) in new {
+    for (k, id) in next.cells {
         let Some(size) = size(k) else { continue };
         if per_cell > room {
             break;
