@@ -44,6 +44,24 @@ pub struct ServeArgs {
     /// (GiB); an upload past it is refused (507) until retention frees room.
     #[arg(long, default_value_t = 200.0)]
     pub artifact_quota_gib: f64,
+    /// Warn (log, /health, /metrics) when the data dir's disk has less free than this (MiB).
+    #[arg(long, default_value_t = 2048.0)]
+    pub disk_warn_mib: f64,
+    /// Refuse new sweeps (507) when the data dir's disk has less free than this (MiB);
+    /// running sweeps' results are still taken while the disk takes them.
+    #[arg(long, default_value_t = 256.0)]
+    pub disk_refuse_mib: f64,
+    /// Most open connections (default: the open-file limit less 128). At the cap the
+    /// oldest connection with no request in flight is closed to make room.
+    #[arg(long)]
+    pub max_connections: Option<usize>,
+    /// Seconds a client has to send a request's headers (also the idle time of a
+    /// kept-alive connection).
+    #[arg(long, default_value_t = 10.0)]
+    pub header_timeout_s: f64,
+    /// Map renders (PNG, SVG) at a time; more wait their turn.
+    #[arg(long, default_value_t = 2)]
+    pub renders: usize,
 }
 
 #[derive(Args, Debug)]
@@ -135,6 +153,27 @@ pub fn serve(a: ServeArgs) -> Result<()> {
     if a.max_attempts < 1 {
         bail!("--max-attempts must be >= 1, got {}", a.max_attempts);
     }
+    for (name, v) in [("--disk-warn-mib", a.disk_warn_mib), ("--disk-refuse-mib", a.disk_refuse_mib)] {
+        if !(v.is_finite() && (0.0..=1e9).contains(&v)) {
+            bail!("{name} must lie in [0, 1e9] MiB, got {v}");
+        }
+    }
+    if a.disk_refuse_mib > a.disk_warn_mib {
+        bail!(
+            "--disk-refuse-mib ({}) must not exceed --disk-warn-mib ({}): the warning comes first",
+            a.disk_refuse_mib,
+            a.disk_warn_mib
+        );
+    }
+    if let Some(n) = a.max_connections.filter(|n| !(1..=1_000_000).contains(n)) {
+        bail!("--max-connections must lie in [1, 1000000], got {n}");
+    }
+    if !(a.header_timeout_s.is_finite() && (0.1..=3600.0).contains(&a.header_timeout_s)) {
+        bail!("--header-timeout-s must lie in [0.1, 3600] s, got {}", a.header_timeout_s);
+    }
+    if !(1..=64).contains(&a.renders) {
+        bail!("--renders must lie in [1, 64], got {}", a.renders);
+    }
     if let Some(k) = a.public_names.iter().position(|n| n.trim().is_empty()) {
         bail!(
             "--public-name (or BOUNCEMAP_PUBLIC_NAMES) entry {} is empty: give host names, comma-separated, with no empty entry",
@@ -155,6 +194,11 @@ pub fn serve(a: ServeArgs) -> Result<()> {
         public_names: a.public_names,
         artifact_retention_s: a.artifact_retention_days * 86400.0,
         artifact_quota_bytes: (a.artifact_quota_gib * (1u64 << 30) as f64) as u64,
+        disk_warn_bytes: (a.disk_warn_mib * (1u64 << 20) as f64) as u64,
+        disk_refuse_bytes: (a.disk_refuse_mib * (1u64 << 20) as f64) as u64,
+        max_connections: a.max_connections,
+        header_timeout_s: a.header_timeout_s,
+        renders: a.renders,
         ..Default::default()
     };
     runtime()?.block_on(server::serve(cfg))?;

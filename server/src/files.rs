@@ -130,14 +130,34 @@ pub async fn receive(body: axum::body::Body, dir: &Path, limit: u64) -> Result<R
         hash.update(&chunk);
         file.write_all(&chunk).await.map_err(|e| fail(UploadError::Io(e), &path))?;
     }
+    // tokio's File writes in the background and reports a failed write on the next
+    // operation; `sync_all` does not report it (a full disk gave a short file, then a
+    // 400 "not a valid ledger": issue 37). So: flush (which does), sync, and check the
+    // size on disk before anything reads the file.
+    file.flush().await.map_err(|e| fail(UploadError::Io(e), &path))?;
     file.sync_all().await.map_err(|e| fail(UploadError::Io(e), &path))?;
+    let on_disk = file.metadata().await.map_err(|e| fail(UploadError::Io(e), &path))?.len();
+    if on_disk != n {
+        let e = std::io::Error::other(format!("{on_disk} of {n} bytes reached the disk"));
+        return Err(fail(UploadError::Io(e), &path));
+    }
     Ok(Received { path, sha256: format!("{:x}", hash.finalize()), bytes: n, rows: None })
+}
+
+/// Why a stored upload was not taken.
+#[derive(Debug)]
+pub enum Invalid {
+    /// Not a valid file of its kind: 400.
+    File(String),
+    /// Our disk (writing what is stored beside it): 507 or 500, never 400.
+    Io(std::io::Error),
 }
 
 /// Check an artifact's contents (blocking: reads the file in pieces); a ledger's row
 /// count.
-pub fn validate_artifact(kind: ArtifactKind, path: &Path, bytes: u64) -> Result<Option<u64>, String> {
-    let f = std::fs::File::open(path).map_err(|e| e.to_string())?;
+pub fn validate_artifact(kind: ArtifactKind, path: &Path, bytes: u64) -> Result<Option<u64>, Invalid> {
+    let f = std::fs::File::open(path).map_err(Invalid::Io)?;
+    let bad = |e: String| Invalid::File(e);
     match kind {
         // The format, then the physics: the built-in silicate's radius, no overlapping
         // monomers (the kernel's read refuses the same files).
@@ -147,21 +167,20 @@ pub fn validate_artifact(kind: ArtifactKind, path: &Path, bytes: u64) -> Result<
             wire::limits::SILICATE_RADIUS_M,
         )
         .map(|_| None)
-        .map_err(|e| e.to_string()),
+        .map_err(|e| bad(e.to_string())),
         // The row count, and for a long ledger its page points beside it.
         ArtifactKind::Ledger => {
             let mut thin = Thin::new(STORED_POINTS);
             let n = wire::ledger::for_each_row(BufReader::with_capacity(1 << 16, f), |k, row| thin.push(k, row))
-                .map_err(|e| e.to_string())?;
+                .map_err(|e| bad(e.to_string()))?;
             if n > STORED_POINTS as u64 {
-                write_ledger_rows(&points_beside(path), &thin.finish())
-                    .map_err(|e| format!("storing the ledger's points: {e}"))?;
+                write_ledger_rows(&points_beside(path), &thin.finish()).map_err(Invalid::Io)?;
             }
             Ok(Some(n))
         }
-        ArtifactKind::Frames => {
-            wire::frames::Frames::decode(BufReader::with_capacity(1 << 16, f)).map(|_| None).map_err(|e| e.to_string())
-        }
+        ArtifactKind::Frames => wire::frames::Frames::decode(BufReader::with_capacity(1 << 16, f))
+            .map(|_| None)
+            .map_err(|e| bad(e.to_string())),
     }
 }
 

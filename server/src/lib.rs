@@ -13,11 +13,12 @@ mod guard;
 mod map;
 pub mod metrics;
 pub mod plot;
+mod serve;
+pub mod storage;
 
 use axum::Router;
 use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, SqliteSynchronous};
 use sqlx::SqlitePool;
-use std::future::IntoFuture;
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -57,6 +58,21 @@ pub struct Config {
     /// upload past it is refused with 507 until retention frees room (unreferenced
     /// uploads had no bound but the disk).
     pub artifact_quota_bytes: u64,
+    /// Below this many free bytes on the data dir's disk the coordinator warns (log,
+    /// `/health`, `/metrics`; `--disk-warn-mib`).
+    pub disk_warn_bytes: u64,
+    /// Below this many it refuses new sweeps with 507 (`--disk-refuse-mib`).
+    pub disk_refuse_bytes: u64,
+    /// Most open connections (`--max-connections`; default: the open-file limit less
+    /// 128 kept for the database and files). Past it, the oldest connection that has no
+    /// request in flight is closed to make room, so a crowd of slow clients cannot
+    /// keep a worker's claim out.
+    pub max_connections: Option<usize>,
+    /// A client has this long to send a request's headers, on a new connection and
+    /// between the requests of a kept-alive one (`--header-timeout-s`).
+    pub header_timeout_s: f64,
+    /// Renders (PNG, SVG, PDF) at a time; more wait for a turn (`RENDER_WAIT`), then 503.
+    pub renders: usize,
 }
 
 impl Default for Config {
@@ -75,6 +91,11 @@ impl Default for Config {
             artifact_retention_s: 7.0 * 86400.0,
             orphan_grace_s: 3600.0,
             artifact_quota_bytes: 200 << 30,
+            disk_warn_bytes: 2 << 30,
+            disk_refuse_bytes: 256 << 20,
+            max_connections: None,
+            header_timeout_s: 10.0,
+            renders: 2,
         }
     }
 }
@@ -86,6 +107,8 @@ pub enum StartError {
          (or BOUNCEMAP_SUBMIT_TOKEN and BOUNCEMAP_WORKER_TOKEN), or bind 127.0.0.1"
     )]
     OpenBeyondLoopback(SocketAddr),
+    #[error("{0}")]
+    Locked(String),
     #[error("data dir {path}: {source}")]
     DataDir { path: PathBuf, source: std::io::Error },
     #[error("database {path}: {source}")]
@@ -122,6 +145,12 @@ pub struct AppState {
     pub(crate) submit_gate: Arc<tokio::sync::Semaphore>,
     /// Parallel reads of one sweep's cells share one query (`coalesce`).
     pub(crate) cells: Arc<coalesce::Coalesce<(i64, bool), db::SweepCells>>,
+    /// The data dir's free space against the warning and refusal thresholds.
+    pub(crate) disk: Arc<storage::DiskWatch>,
+    /// Renders at a time (`Config::renders`): each PNG holds its pixmap and encoder.
+    pub(crate) render_gate: Arc<tokio::sync::Semaphore>,
+    /// One coordinator per data dir: held as long as any clone of this state lives.
+    _lock: Arc<Vec<storage::DirLock>>,
 }
 
 pub(crate) fn now() -> f64 {
@@ -138,7 +167,14 @@ impl AppState {
             let p = cfg.data_dir.join(sub);
             std::fs::create_dir_all(&p).map_err(|source| StartError::DataDir { path: p.clone(), source })?;
         }
+        // One coordinator per data dir (and per database, where it lies elsewhere): a
+        // second one would race the first for the one writer ("database is locked").
+        let mut locks = vec![storage::lock_data_dir(&cfg.data_dir).map_err(StartError::Locked)?];
         let path = cfg.db.clone().unwrap_or_else(|| cfg.data_dir.join("bouncemap.sqlite"));
+        if let Some(parent) = cfg.db.as_ref().and_then(|p| p.parent()).filter(|p| *p != cfg.data_dir) {
+            let parent = if parent.as_os_str().is_empty() { std::path::Path::new(".") } else { parent };
+            locks.push(storage::lock_data_dir(parent).map_err(StartError::Locked)?);
+        }
         let opts = SqliteConnectOptions::new()
             .filename(&path)
             .create_if_missing(true)
@@ -151,9 +187,12 @@ impl AppState {
         // claim a plain serial transaction. Readers (WAL) go through their own pool.
         // A request waits at most `DB_WAIT` for a connection, then answers 503 with
         // Retry-After (not a 500 after sqlx's default 30 s, longer than a short lease).
+        // A connection an error left inside a transaction is closed, not reused
+        // (`storage::writer_is_clean`).
         let db = SqlitePoolOptions::new()
             .max_connections(1)
             .acquire_timeout(DB_WAIT)
+            .after_release(|conn, _| Box::pin(async move { storage::writer_is_clean(conn).await }))
             .connect_with(opts.clone())
             .await
             .map_err(err)?;
@@ -164,6 +203,8 @@ impl AppState {
             .connect_with(opts.read_only(true))
             .await
             .map_err(err)?;
+        let disk = Arc::new(storage::DiskWatch::new(cfg.data_dir.clone(), cfg.disk_warn_bytes, cfg.disk_refuse_bytes));
+        let render_gate = Arc::new(tokio::sync::Semaphore::new(cfg.renders.max(1)));
         let (events, _) = broadcast::channel(4096);
         let (shutdown, _) = tokio::sync::watch::channel(false);
         Ok(AppState {
@@ -176,6 +217,9 @@ impl AppState {
             metrics: Default::default(),
             submit_gate: Arc::new(tokio::sync::Semaphore::new(1)),
             cells: Arc::default(),
+            disk,
+            render_gate,
+            _lock: Arc::new(locks),
         })
     }
 
@@ -261,6 +305,7 @@ pub fn spawn_reaper(state: AppState) -> tokio::task::JoinHandle<()> {
                 last_retention = Some(tokio::time::Instant::now());
             }
             tokio::time::sleep(every).await;
+            state.disk.read(); // logs when the free space crosses a threshold
             match db::reap_expired(&state).await {
                 Ok(n) if n > 0 => {
                     state.metrics.leases_expired(n);
@@ -287,35 +332,30 @@ pub async fn serve(cfg: Config) -> Result<(), StartError> {
 }
 
 /// Serve `state` on `listener` until `signal` completes; then end the event streams
-/// and long polls, and stop within 5 s even if a client holds a connection open.
+/// and long polls, and stop within 5 s even if a client holds a connection open. The
+/// connections are capped and their headers timed (`serve::run`).
 pub async fn serve_on(
     listener: tokio::net::TcpListener,
     state: AppState,
     signal: impl std::future::Future<Output = ()> + Send + 'static,
 ) -> std::io::Result<()> {
     let st = state.clone();
+    let cap = state.cfg.max_connections.unwrap_or_else(serve::default_max_connections);
+    let header_timeout = Duration::from_secs_f64(state.cfg.header_timeout_s.clamp(0.1, 3600.0));
     let app: Router = router(state);
-    let (fired_tx, fired_rx) = tokio::sync::oneshot::channel::<()>();
-    let serving = axum::serve(listener, app).with_graceful_shutdown(async move {
-        signal.await;
-        tracing::info!("shutting down: closing event streams and long polls");
-        st.begin_shutdown();
-        let _ = fired_tx.send(());
-    });
-    let deadline = async move {
-        if fired_rx.await.is_ok() {
-            tokio::time::sleep(Duration::from_secs(5)).await;
-        } else {
-            std::future::pending::<()>().await;
-        }
-    };
-    tokio::select! {
-        r = serving.into_future() => r,
-        _ = deadline => {
-            tracing::warn!("shutdown: connections still open after 5 s; closing them");
-            Ok(())
-        }
-    }
+    serve::run(
+        listener,
+        app,
+        cap,
+        header_timeout,
+        signal,
+        move || {
+            tracing::info!("shutting down: closing event streams and long polls");
+            st.begin_shutdown();
+        },
+        Duration::from_secs(5),
+    )
+    .await
 }
 
 pub async fn shutdown_signal() {

@@ -173,6 +173,16 @@ impl Metrics {
     }
 }
 
+/// The data dir's free bytes and level (0 ok, 1 low, 2 critical) in the exposition.
+pub fn disk_lines(free: u64, level: u8) -> String {
+    format!(
+        "# HELP bouncemap_disk_free_bytes Free bytes on the data dir's file system.\n\
+         # TYPE bouncemap_disk_free_bytes gauge\nbouncemap_disk_free_bytes {free}\n\
+         # HELP bouncemap_disk_level 0 ok, 1 below the warning threshold, 2 below the refusal threshold.\n\
+         # TYPE bouncemap_disk_level gauge\nbouncemap_disk_level {level}\n"
+    )
+}
+
 /// A label value with `\`, `"` and newlines escaped (the exposition format's rule).
 fn label(v: &str) -> String {
     v.replace('\\', "\\\\").replace('"', "\\\"").replace('\n', "\\n")

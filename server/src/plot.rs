@@ -606,12 +606,24 @@ impl std::fmt::Display for PngError {
     }
 }
 
+/// The system's fonts, loaded once per process (they were loaded per render: tens of
+/// megabytes and a directory walk each time).
+fn fonts() -> std::sync::Arc<resvg::usvg::fontdb::Database> {
+    static FONTS: std::sync::OnceLock<std::sync::Arc<resvg::usvg::fontdb::Database>> = std::sync::OnceLock::new();
+    FONTS
+        .get_or_init(|| {
+            let mut db = resvg::usvg::fontdb::Database::new();
+            db.load_system_fonts();
+            std::sync::Arc::new(db)
+        })
+        .clone()
+}
+
 /// Rasterise an SVG at `scale` (2 gives print resolution for the default size), within
 /// `MAX_PNG_PIXELS`, checked before the pixmap is allocated.
 pub fn svg_to_png(svg: &str, scale: f32) -> Result<Vec<u8>, PngError> {
     use resvg::{tiny_skia, usvg};
-    let mut opt = usvg::Options::default();
-    opt.fontdb_mut().load_system_fonts();
+    let opt = usvg::Options { fontdb: fonts(), ..Default::default() };
     let tree = usvg::Tree::from_str(svg, &opt).map_err(|e| PngError::Render(format!("svg: {e}")))?;
     let (w, h) = (tree.size().width() as f64 * scale as f64, tree.size().height() as f64 * scale as f64);
     if w.ceil() * h.ceil() > MAX_PNG_PIXELS as f64 {

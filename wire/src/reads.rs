@@ -82,4 +82,19 @@ pub struct Health {
     pub version: String,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub jobs: Option<StateCounts>,
+    /// The data dir's free space (absent from coordinators before it was reported).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub disk: Option<DiskHealth>,
+}
+
+/// The coordinator's disk against its thresholds: below `warn_below_bytes` the level is
+/// `low` (a warning in the log), below `refuse_below_bytes` `critical` (new sweeps are
+/// refused with 507).
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq, utoipa::ToSchema)]
+pub struct DiskHealth {
+    pub free_bytes: u64,
+    pub warn_below_bytes: u64,
+    pub refuse_below_bytes: u64,
+    /// `ok`, `low` or `critical`.
+    pub level: String,
 }

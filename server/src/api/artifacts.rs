@@ -65,7 +65,11 @@ pub(super) async fn put_artifact(
         tokio::task::spawn_blocking(move || files::validate_artifact(kind, &path, bytes)).await.map_err(internal)?;
     let mut got = got;
     match checked {
-        Err(m) => {
+        Err(files::Invalid::Io(e)) => {
+            got.discard();
+            return Err(files::UploadError::Io(e).into());
+        }
+        Err(files::Invalid::File(m)) => {
             got.discard();
             return Err(err(
                 StatusCode::BAD_REQUEST,

@@ -43,10 +43,16 @@ pub struct ApiError(StatusCode, ErrorBody);
 
 impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
-        let busy = self.0 == StatusCode::SERVICE_UNAVAILABLE;
+        // 503 (busy, or the disk refused a write) and 507 (full) are for coming back
+        // later: a worker keeps what they refused and sends it again.
+        let retry = match self.0 {
+            StatusCode::SERVICE_UNAVAILABLE => Some("1"),
+            StatusCode::INSUFFICIENT_STORAGE => Some("10"),
+            _ => None,
+        };
         let mut r = (self.0, Json(self.1)).into_response();
-        if busy {
-            r.headers_mut().insert(axum::http::header::RETRY_AFTER, axum::http::HeaderValue::from_static("1"));
+        if let Some(s) = retry {
+            r.headers_mut().insert(axum::http::header::RETRY_AFTER, axum::http::HeaderValue::from_static(s));
         }
         r
     }
@@ -72,9 +78,29 @@ impl From<sqlx::Error> for ApiError {
                 StatusCode::SERVICE_UNAVAILABLE,
                 "the database is busy (every connection in use for the bounded wait): retry after a second",
             ),
+            // The disk refused the write (full, or an I/O error): nothing was recorded,
+            // and the writer connection is replaced (`storage::writer_is_clean`). A 503,
+            // never a 4xx (a worker would set its result aside for good) and never an
+            // acknowledgement.
+            e if crate::storage::is_storage_error(&e) => {
+                tracing::error!("database write refused by the disk: {e}");
+                err(
+                    StatusCode::SERVICE_UNAVAILABLE,
+                    format!("the coordinator could not write to its disk ({e}): nothing was recorded; retry later"),
+                )
+            }
             e => internal(format!("database: {e}")),
         }
     }
+}
+
+/// The disk is full: 507 with Retry-After (nothing was stored).
+fn disk_full(what: &str, e: &std::io::Error) -> ApiError {
+    tracing::error!("{what}: the disk is full: {e}");
+    err(
+        StatusCode::INSUFFICIENT_STORAGE,
+        format!("{what}: the coordinator's disk is full ({e}); nothing was stored, retry later"),
+    )
 }
 
 impl From<UploadError> for ApiError {
@@ -84,6 +110,7 @@ impl From<UploadError> for ApiError {
                 err(StatusCode::PAYLOAD_TOO_LARGE, format!("the body exceeds {limit} bytes"))
             }
             UploadError::Body(m) => err(StatusCode::BAD_REQUEST, format!("reading the body: {m}")),
+            UploadError::Io(e) if crate::storage::is_no_space(&e) => disk_full("storing an upload", &e),
             UploadError::Io(e) => internal(format!("storing an upload: {e}")),
         }
     }
@@ -258,7 +285,9 @@ async fn timed(
 async fn metrics(State(st): State<AppState>, _: Read) -> ApiResult<Response> {
     let c = st.state_counts().await?;
     let states: Vec<(&str, u64)> = c.all().into_iter().map(|(s, n)| (s.name(), n)).collect();
-    let text = st.metrics.render(&states);
+    let mut text = st.metrics.render(&states);
+    let (free, level) = st.disk.now();
+    text.push_str(&crate::metrics::disk_lines(free, level as u8));
     Ok(([(header::CONTENT_TYPE, "text/plain; version=0.0.4; charset=utf-8")], text).into_response())
 }
 
@@ -284,7 +313,15 @@ async fn health(State(st): State<AppState>, headers: HeaderMap) -> ApiResult<Jso
         Ok(_) => Some(st.state_counts().await?),
         Err(_) => None,
     };
-    Ok(Json(wire::reads::Health { ok: true, version: env!("CARGO_PKG_VERSION").into(), jobs }))
+    let (free, level) = st.disk.now();
+    let (warn, refuse) = st.disk.thresholds();
+    let disk = wire::reads::DiskHealth {
+        free_bytes: free,
+        warn_below_bytes: warn,
+        refuse_below_bytes: refuse,
+        level: serde_json::to_value(level).ok().and_then(|v| v.as_str().map(String::from)).unwrap_or_default(),
+    };
+    Ok(Json(wire::reads::Health { ok: true, version: env!("CARGO_PKG_VERSION").into(), jobs, disk: Some(disk) }))
 }
 
 #[utoipa::path(

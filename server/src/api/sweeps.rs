@@ -18,6 +18,18 @@ pub(super) async fn submit(
     body: Bytes,
 ) -> ApiResult<(StatusCode, Json<wire::SweepCreated>)> {
     let text = std::str::from_utf8(&body).map_err(|_| err(StatusCode::BAD_REQUEST, "the sweep spec is not UTF-8"))?;
+    // Below the refusal threshold the room left is for the results of sweeps already
+    // running, not for new ones.
+    if let (free, crate::storage::DiskLevel::Critical) = st.disk.now() {
+        let (_, refuse) = st.disk.thresholds();
+        return Err(err(
+            StatusCode::INSUFFICIENT_STORAGE,
+            format!(
+                "the coordinator's disk has {free} bytes free, below the {refuse} (serve --disk-refuse-mib) it keeps \
+                 for running sweeps' results: new sweeps are refused until space is freed"
+            ),
+        ));
+    }
     let spec = SweepSpec::from_json(text)
         .map_err(|e| ApiError(StatusCode::BAD_REQUEST, ErrorBody { error: e.to_string(), errors: vec![e] }))?;
     // Validated and enumerated once (issue 29: it was done again to store it), off the
@@ -217,6 +229,21 @@ pub(super) struct PlotQuery {
     size: Option<usize>,
 }
 
+/// How long a render waits for its turn before it is answered 503 with Retry-After.
+const RENDER_WAIT: std::time::Duration = std::time::Duration::from_secs(30);
+
+/// A turn at rendering (`Config::renders` at a time: 8 parallel PNGs of a many-panel
+/// sweep took the coordinator from 294 MB to 2.5 GB, issue 37).
+pub(super) async fn render_turn(st: &AppState) -> ApiResult<tokio::sync::OwnedSemaphorePermit> {
+    match tokio::time::timeout(RENDER_WAIT, st.render_gate.clone().acquire_owned()).await {
+        Ok(Ok(p)) => Ok(p),
+        _ => Err(err(
+            StatusCode::SERVICE_UNAVAILABLE,
+            format!("every render slot is busy (serve --renders) for {} s: retry later", RENDER_WAIT.as_secs()),
+        )),
+    }
+}
+
 pub(super) async fn rendered(st: &AppState, id: i64, q: &PlotQuery) -> ApiResult<String> {
     let cells = db::sweep_cells(st, id, false).await?.ok_or_else(|| no_sweep(id))?;
     let (name, grid, rows) = &*cells;
@@ -269,6 +296,7 @@ pub(super) async fn map_svg(
     Query(q): Query<PlotQuery>,
     Path(id): Path<i64>,
 ) -> ApiResult<Response> {
+    let _turn = render_turn(&st).await?;
     let svg = rendered(&st, id, &q).await?;
     Ok(([(header::CONTENT_TYPE, "image/svg+xml")], svg).into_response())
 }
@@ -292,6 +320,7 @@ pub(super) async fn map_png(
     if !(0.25..=8.0).contains(&scale) {
         return Err(err(StatusCode::BAD_REQUEST, format!("scale: must lie in [0.25, 8], got {scale}")));
     }
+    let _turn = render_turn(&st).await?;
     let svg = rendered(&st, id, &PlotQuery { interactive: None, ..q }).await?;
     let png = tokio::task::spawn_blocking(move || crate::plot::svg_to_png(&svg, scale)).await.map_err(internal)?;
     let png = match png {
