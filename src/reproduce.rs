@@ -60,7 +60,11 @@ fn recorded(a: &ReproduceArgs) -> Result<Value> {
         (None, None) => bail!("give a result file or --job ID"),
     };
     // A job's detail holds the result under "result".
-    let r = if v.get("provenance").is_some() { v } else { v["result"].clone() };
+    let r = if v.get("provenance").is_some() { v.clone() } else { v["result"].clone() };
+    if let (Some(id), false) = (a.job, r["provenance"].is_object()) {
+        let state = v["state"].as_str().map(|s| format!(" (job state {s:?})")).unwrap_or_default();
+        bail!("job {id}: the coordinator answered something that is not a collision result with a provenance{state}");
+    }
     if r.get("provenance").is_none() {
         bail!("no collision result with a provenance here (a job that has not succeeded, or not a collision?)");
     }
@@ -97,12 +101,13 @@ pub fn reproduce(a: ReproduceArgs) -> Result<()> {
     // fields added since at the values those builds ran with).
     let p: wire::Provenance = serde_path_to_error::deserialize(&rec["provenance"])
         .map_err(|e| anyhow::anyhow!("provenance.{}: {}", e.path(), e.inner()))?;
-    let (projectile, mut problems) =
-        aggregate("projectile", (&p.projectile_sha256, p.projectile_recipe.as_ref()), &a.projectile_file)?;
-    let (target, more) = aggregate("target", (&p.target_sha256, p.target_recipe.as_ref()), &a.target_file)?;
-    problems.extend(more);
+    // The provenance against the bounds the coordinator keeps, and the step bound,
+    // before anything is built or run: a result handed over (a file, or a coordinator
+    // not to be trusted) decides nothing about how long this runs (issue 37).
+    p.check_bounds(a.max_steps.min(wire::sweep::MAX_STEPS_PER_COLLISION)).map_err(|m| {
+        anyhow::anyhow!("{m} (reproduce refuses what no coordinator records; --max-steps raises the step bound)")
+    })?;
     let (spec, rule, thresholds, dt) = (p.collision.clone(), p.stop_rule, p.thresholds, p.dt_s);
-    let record_every = Some(p.record_every_steps).filter(|n| *n > 0).unwrap_or(collision::DEFAULT_RECORD_EVERY_STEPS);
     let (was_backend, was_precision) = (p.engine.backend, p.engine.precision);
     let backend_args = crate::backend::BackendArgs {
         backend: a.backend.unwrap_or(was_backend),
@@ -110,17 +115,11 @@ pub fn reproduce(a: ReproduceArgs) -> Result<()> {
         precision: a.precision.or((a.backend.unwrap_or(was_backend) == wire::Backend::Gpu).then_some(was_precision)),
     };
     let backend = backend_args.resolve()?;
-    if !(dt.is_finite() && dt > 0.0 && dt <= wire::limits::SILICATE_MAX_DT_S) {
-        bail!("provenance.dt_s = {dt} is outside (0, {:e}] s", wire::limits::SILICATE_MAX_DT_S);
-    }
-    let steps = rule.max_time_s / dt;
-    if steps > a.max_steps as f64 {
-        bail!(
-            "the recorded run takes up to {steps:.3e} steps (max time {:e} s ÷ dt {dt:e} s), more than --max-steps {}",
-            rule.max_time_s,
-            a.max_steps
-        );
-    }
+    let (projectile, mut problems) =
+        aggregate("projectile", (&p.projectile_sha256, p.projectile_recipe.as_ref()), &a.projectile_file)?;
+    let (target, more) = aggregate("target", (&p.target_sha256, p.target_recipe.as_ref()), &a.target_file)?;
+    problems.extend(more);
+    let record_every = Some(p.record_every_steps).filter(|n| *n > 0).unwrap_or(collision::DEFAULT_RECORD_EVERY_STEPS);
     let mut prep = collision::prepare(&projectile, &target, &spec)?;
     prep.scene.dt_s = dt;
     // The recorded run is re-run at its own step (the rejected runs before it are not),

@@ -234,3 +234,83 @@ fn slow_clients_do_not_keep_a_claim_out() {
     let text = proc.log();
     assert!(!text.contains("Too many open files"), "{text}");
 }
+
+/// A coordinator that answers every request with `response` (status line, headers and
+/// body as given), for as long as the test runs.
+fn fake_coordinator(response: Vec<u8>) -> String {
+    let l = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let addr = l.local_addr().unwrap();
+    std::thread::spawn(move || {
+        for c in l.incoming().flatten() {
+            let mut c = c;
+            let mut buf = Vec::new();
+            let mut b = [0u8; 1024];
+            while !buf.windows(4).any(|w| w == b"\r\n\r\n") {
+                match c.read(&mut b) {
+                    Ok(0) | Err(_) => break,
+                    Ok(n) => buf.extend_from_slice(&b[..n]),
+                }
+            }
+            let _ = c.write_all(&response);
+        }
+    });
+    format!("http://{addr}")
+}
+
+fn http_ok(body: &str) -> Vec<u8> {
+    format!(
+        "HTTP/1.1 200 OK\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
+        body.len()
+    )
+    .into_bytes()
+}
+
+fn reproduce_from(base: &str) -> (bool, String, Duration) {
+    let t0 = Instant::now();
+    let out = bin().args(["reproduce", "--job", "1", "--server", base]).output().unwrap();
+    (out.status.success(), String::from_utf8_lossy(&out.stderr).to_string(), t0.elapsed())
+}
+
+/// `reproduce --job N --server URL` distrusts what the coordinator answers: a
+/// provenance out of bounds is refused by field before anything is built, a redirect
+/// is not followed, an answer that is not a result is called so, and a body past the
+/// bound is not read whole.
+#[test]
+fn reproduce_distrusts_its_coordinator() {
+    let mut p = serde_json::to_value(wire::Provenance::synthetic(3e-10)).unwrap();
+    let job = |p: &Value| {
+        json!({"id": 1, "state": "succeeded", "result": {"kind": "collision", "provenance": p}}).to_string()
+    };
+    p["stop_rule"]["check_every_steps"] = json!(0);
+    let (ok, err, t) = reproduce_from(&fake_coordinator(http_ok(&job(&p))));
+    assert!(!ok && err.contains("stop_rule.check_every_steps"), "{err}");
+    assert!(t < Duration::from_secs(10), "refused before anything ran ({t:?})");
+    // An SC recipe of 400 µm: refused, not built.
+    p["stop_rule"]["check_every_steps"] = json!(200);
+    p["projectile_recipe"] = json!({"method": "sc", "diameter_um": 400.0, "filling_factor": 0.4, "seed": 1});
+    let (ok, err, t) = reproduce_from(&fake_coordinator(http_ok(&job(&p))));
+    assert!(!ok && err.contains("projectile_recipe.diameter_um"), "{err}");
+    assert!(t < Duration::from_secs(10), "{t:?}");
+    // Recorded every step for 1e8 steps: refused by its ledger's length.
+    p["projectile_recipe"] = Value::Null;
+    p["record_every_steps"] = json!(1);
+    p["stop_rule"]["max_time_s"] = json!(3e-2);
+    let (ok, err, _) = reproduce_from(&fake_coordinator(http_ok(&job(&p))));
+    assert!(!ok && err.contains("record_every_steps"), "{err}");
+    // A redirect is not followed.
+    let redirect =
+        b"HTTP/1.1 302 Found\r\nLocation: http://127.0.0.2:9/\r\nContent-Length: 0\r\nConnection: close\r\n\r\n";
+    let (ok, err, _) = reproduce_from(&fake_coordinator(redirect.to_vec()));
+    assert!(!ok && err.contains("redirect") && err.contains("not followed"), "{err}");
+    // Not JSON, and JSON that is no result: said so, not "unreachable".
+    let (ok, err, _) = reproduce_from(&fake_coordinator(http_ok("<html>hello</html>")));
+    assert!(!ok && err.contains("answered something that is not") && !err.contains("unreachable"), "{err}");
+    let (ok, err, _) = reproduce_from(&fake_coordinator(http_ok(r#"{"id": 1, "state": "queued"}"#)));
+    assert!(!ok && err.contains("not a collision result") && err.contains("queued"), "{err}");
+    // A body that says it is 400 MB.
+    let huge =
+        b"HTTP/1.1 200 OK\r\nContent-Type: application/json\r\nContent-Length: 400000000\r\nConnection: close\r\n\r\n{";
+    let (ok, err, t) = reproduce_from(&fake_coordinator(huge.to_vec()));
+    assert!(!ok && err.contains("longer than"), "{err}");
+    assert!(t < Duration::from_secs(10), "{t:?}");
+}

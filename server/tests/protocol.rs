@@ -750,6 +750,14 @@ async fn a_result_whose_provenance_does_not_parse_is_refused_by_name() {
         ("collision", Value::Null, "result.provenance.collision: invalid type: null"),
         ("backend", json!("tpu"), "result.provenance: must be one of cpu, gpu, got \"tpu\""),
         ("thresholds", json!({}), "result.provenance.thresholds: missing field `sticking_gamma`"),
+        // It parses, but is not sane (issue 37): refused by field before it is recorded.
+        (
+            "stop_rule",
+            json!({"check_every_steps": 0, "settle_window_steps": 5000, "settle_fraction": 1e-3, "max_time_s": 1e-6}),
+            "result.provenance.stop_rule.check_every_steps: 0 is outside [1,",
+        ),
+        ("adapter", json!("a".repeat(1 << 20)), "result.provenance.adapter: 1048576 bytes, more than 512"),
+        ("blob", json!("b".repeat(2 << 20)), "result.provenance: the fields this build does not know (blob)"),
     ] {
         let mut r = collision_result(0.5, vec![], None);
         r["provenance"][key] = value;

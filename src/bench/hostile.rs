@@ -29,8 +29,12 @@ impl Coordinator {
     fn start(dir: &std::path::Path) -> Result<Coordinator> {
         let port = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
         let log = std::fs::File::create(dir.join("serve.log"))?;
-        let child = Command::new(std::env::current_exe()?)
-            .args(["serve", "--bind", &format!("127.0.0.1:{port}"), "--data-dir"])
+        // Under 1,024 file descriptors, as the slow-loris attack of issue 37 was run.
+        let child = Command::new("bash")
+            .arg("-c")
+            .arg(r#"ulimit -n 1024 && exec "$0" serve --bind "$1" --data-dir "$2""#)
+            .arg(std::env::current_exe()?)
+            .arg(format!("127.0.0.1:{port}"))
             .arg(dir.join("data"))
             .env("RUST_LOG", "warn")
             .stdout(Stdio::null())
@@ -120,6 +124,18 @@ fn answer(r: reqwest::blocking::Response) -> (u16, String) {
         })
         .collect();
     (code, short.join(" ").chars().take(200).collect())
+}
+
+/// Many requests' answers as one row: the status is 0 when any request got no answer
+/// at all (a failed connection is a failure, not hidden under the others' highest
+/// code), else the highest; the words count each status (`0` = no answer).
+fn tally(codes: &[u16]) -> (u16, String) {
+    let mut count = std::collections::BTreeMap::new();
+    for c in codes {
+        *count.entry(*c).or_insert(0usize) += 1;
+    }
+    let status = if count.contains_key(&0) { 0 } else { codes.iter().copied().max().unwrap_or(0) };
+    (status, format!("answers {count:?}"))
 }
 
 fn post_json(base: &str, path: &str, body: &Value) -> Result<(u16, String)> {
@@ -252,14 +268,8 @@ pub fn run() -> Result<Value> {
             submits.into_iter().map(|t| t.join().unwrap_or(0)).collect::<Vec<u16>>()
         });
         let created = codes.iter().filter(|c| **c == 201).count();
-        let worst = *codes.iter().max().unwrap_or(&0);
-        Ok((
-            worst,
-            format!(
-                "{created} of 20 created (codes {:?}); {claims}",
-                codes.iter().collect::<std::collections::BTreeSet<_>>()
-            ),
-        ))
+        let (status, words) = tally(&codes);
+        Ok((status, format!("{created} of 20 created ({words}); {claims}")))
     })?;
     // Issue 30: 64 CPE sizes of 190–200 µm, each size's packing bound checked (4.6
     // million lattice sites each) on submit and on every model read; claims meanwhile.
@@ -298,15 +308,67 @@ pub fn run() -> Result<Value> {
             })
             .collect();
         let codes: Vec<u16> = reads.into_iter().map(|t| t.join().unwrap_or(0)).collect();
-        let mut count = std::collections::BTreeMap::new();
-        for c in &codes {
-            *count.entry(*c).or_insert(0) += 1;
+        Ok(tally(&codes))
+    })?;
+    // Issue 37: 50 parallel PNG renders of the many-panel map at scale 3.96 (each took
+    // ~275 MB, 8 of them 2.5 GB); renders wait their turn (serve --renders).
+    attack("50 parallel map.png?scale=3.96 of the many-panel sweep", &mut || {
+        let t = Instant::now();
+        let reads: Vec<_> = (0..50)
+            .map(|_| {
+                let base = base.clone();
+                std::thread::spawn(move || {
+                    reqwest::blocking::Client::builder()
+                        .timeout(Duration::from_secs(300))
+                        .build()
+                        .ok()
+                        .and_then(|h| h.get(format!("{base}/api/v1/sweeps/{id}/map.png?scale=3.96")).send().ok())
+                        .map_or(0, |r| r.status().as_u16())
+                })
+            })
+            .collect();
+        let codes: Vec<u16> = reads.into_iter().map(|t| t.join().unwrap_or(0)).collect();
+        let (status, words) = tally(&codes);
+        Ok((status, format!("{words} in {:.1} s", t.elapsed().as_secs_f64())))
+    })?;
+    // Issue 37: 1,100 connections that send their headers a line at a time (the
+    // coordinator has 1,024 descriptors); claims on fresh connections meanwhile.
+    attack("1,100 slow-loris connections; claims during them", &mut || {
+        raise_fd_limit(4096);
+        let addr: std::net::SocketAddr = base.trim_start_matches("http://").parse()?;
+        let mut slow = Vec::new();
+        let (_, claims) = during_claims(&base, &caps, || {
+            for _ in 0..1100 {
+                if let Ok(mut c) = std::net::TcpStream::connect_timeout(&addr, Duration::from_secs(2)) {
+                    let _ = c.write_all(b"GET /api/v1/health HTTP/1.1\r\nHost: 127.0.0.1\r\n");
+                    slow.push(c);
+                }
+            }
+            for k in 0..10 {
+                for c in slow.iter_mut().skip(k % 5).step_by(5) {
+                    let _ = c.write_all(b"X-a: b\r\n");
+                }
+                std::thread::sleep(Duration::from_millis(300));
+            }
+        });
+        // How many of them the coordinator still holds (the rest it closed).
+        let mut open = 0;
+        for c in &mut slow {
+            let _ = c.set_nonblocking(true);
+            let mut b = [0u8; 1];
+            match std::io::Read::read(c, &mut b) {
+                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => open += 1,
+                _ => {}
+            }
         }
-        Ok((*codes.iter().max().unwrap_or(&0), format!("answers {count:?}")))
+        Ok((200, format!("{} opened, {open} still open; {claims}", slow.len())))
     })?;
     let peak = c.peak_rss_mib();
     let up = c.up();
     let fives = rows.iter().filter(|r| r["status"].as_u64().is_some_and(|s| s >= 500 && s != 503)).count();
+    // A request with no answer (a failed connection) fails its row.
+    let unanswered =
+        rows.iter().filter(|r| r["status"] == 0 || r["answer"].as_str().is_some_and(|a| a.contains("{0: "))).count();
     drop(c);
     let _ = std::fs::remove_dir_all(&dir);
     Ok(json!({
@@ -314,8 +376,22 @@ pub fn run() -> Result<Value> {
         "coordinator_peak_rss_mib": peak,
         "coordinator_up_at_the_end": up,
         "answers_500_or_more_but_503": fives,
+        "attacks_with_unanswered_requests": unanswered,
         "targets": {"peak_rss_mib_under": 512, "no_500": true, "claim_p99_s_under": 1.0},
     }))
+}
+
+/// This process's open-file limit raised to `n` (within the hard limit), for the
+/// slow-loris attack's connections.
+fn raise_fd_limit(n: u64) {
+    let mut r = libc::rlimit { rlim_cur: 0, rlim_max: 0 };
+    // SAFETY: getrlimit/setrlimit read and write the struct they are given.
+    unsafe {
+        if libc::getrlimit(libc::RLIMIT_NOFILE, &mut r) == 0 && r.rlim_cur < n {
+            r.rlim_cur = n.min(r.rlim_max);
+            libc::setrlimit(libc::RLIMIT_NOFILE, &r);
+        }
+    }
 }
 
 /// `work`, with a claim every 50 ms meanwhile: its result and the claims' latencies
@@ -344,12 +420,12 @@ fn during_claims<R>(base: &str, caps: &Value, work: impl FnOnce() -> R) -> (R, S
     lat.sort_by(f64::total_cmp);
     let p = |q: f64| lat.get(((lat.len() as f64 - 1.0) * q).round() as usize).copied().unwrap_or(f64::NAN);
     let words = format!(
-        "{} claims: p50 {:.2} s, p99 {:.2} s, max {:.2} s, codes {:?}",
+        "{} claims: p50 {:.3} s, p99 {:.3} s, max {:.3} s, {}",
         lat.len(),
         p(0.5),
         p(0.99),
         lat.last().copied().unwrap_or(f64::NAN),
-        codes.iter().collect::<std::collections::BTreeSet<_>>()
+        tally(&codes).1
     );
     (r, words)
 }

@@ -298,6 +298,15 @@ pub struct Provenance {
     pub unknown: std::collections::BTreeMap<String, serde_json::Value>,
 }
 
+/// A bound as a person writes it: 0, 1, 1000, 3.9e-10.
+fn num(x: f64) -> String {
+    if x == 0.0 || (1e-3..1e6).contains(&x.abs()) {
+        format!("{x}")
+    } else {
+        format!("{x:e}")
+    }
+}
+
 fn default_record_every() -> u64 {
     crate::ledger::RECORD_EVERY_STEPS
 }
@@ -306,7 +315,137 @@ fn default_tolerance() -> f64 {
     crate::accuracy::DEFAULT_ENERGY_TOLERANCE
 }
 
+/// The longest text field of a provenance (a version, a commit, an adapter's or a
+/// worker's name, an artifact's hash): a 50 MB `adapter` made every read of the sweep's
+/// model 50 MB (issue 37).
+pub const MAX_PROVENANCE_TEXT: usize = 512;
+/// The most bytes (as JSON) the fields this build does not know may take together, and
+/// a generator's parameters.
+pub const MAX_PROVENANCE_EXTRA_BYTES: usize = 64 << 10;
+/// The stop rule's check interval: at least every step, at most every 10⁷ steps.
+pub const MAX_CHECK_EVERY_STEPS: u64 = 10_000_000;
+
 impl Provenance {
+    /// The provenance's values against the limits every run keeps (issue 37): what the
+    /// coordinator checks before it records a result, and what `reproduce` checks
+    /// before it builds anything from a result it was handed. `max_steps` bounds max
+    /// time ÷ dt. The error names the field and its allowed range.
+    pub fn check_bounds(&self, max_steps: u64) -> Result<(), String> {
+        let range = |field: &str, v: f64, lo: f64, hi: f64, open_lo: bool| {
+            let ok = v.is_finite() && (if open_lo { v > lo } else { v >= lo }) && v <= hi;
+            if ok {
+                Ok(())
+            } else {
+                Err(format!(
+                    "provenance.{field}: {v} is outside {}{}, {}]",
+                    if open_lo { "(" } else { "[" },
+                    num(lo),
+                    num(hi)
+                ))
+            }
+        };
+        let dt = self.dt_s;
+        range("dt_s", dt, 0.0, crate::limits::SILICATE_MAX_DT_S, true)?;
+        let rule = &self.stop_rule;
+        range("stop_rule.max_time_s", rule.max_time_s, 0.0, 1.0, true)?;
+        let steps = rule.max_time_s / dt;
+        if steps > max_steps as f64 {
+            return Err(format!(
+                "provenance: max time {:e} s ÷ dt {dt:e} s is {steps:.3e} steps, more than the bound of {max_steps}",
+                rule.max_time_s
+            ));
+        }
+        if !(1..=MAX_CHECK_EVERY_STEPS).contains(&rule.check_every_steps) {
+            return Err(format!(
+                "provenance.stop_rule.check_every_steps: {} is outside [1, {MAX_CHECK_EVERY_STEPS}]",
+                rule.check_every_steps
+            ));
+        }
+        if rule.settle_window_steps > crate::sweep::MAX_STEPS_PER_COLLISION {
+            return Err(format!(
+                "provenance.stop_rule.settle_window_steps: {} is over {}",
+                rule.settle_window_steps,
+                crate::sweep::MAX_STEPS_PER_COLLISION
+            ));
+        }
+        range("stop_rule.settle_fraction", rule.settle_fraction, 0.0, 1.0, false)?;
+        // The ledger a re-run writes: its rows are bounded as an uploaded one's are.
+        if self.record_every_steps == 0 {
+            return Err("provenance.record_every_steps: 0 is outside [1, …]".into());
+        }
+        let rows = steps / self.record_every_steps as f64;
+        if rows > crate::ledger::MAX_ROWS as f64 {
+            return Err(format!(
+                "provenance.record_every_steps: {} gives {rows:.3e} ledger rows over {steps:.3e} steps, more than {}",
+                self.record_every_steps,
+                crate::ledger::MAX_ROWS
+            ));
+        }
+        range("energy_tolerance", self.energy_tolerance, 0.0, crate::accuracy::MAX_ENERGY_TOLERANCE, true)?;
+        range("collision.velocity_m_s", self.collision.velocity_m_s, 0.0, crate::sweep::MAX_VELOCITY_M_S, true)?;
+        range("collision.impact_parameter", self.collision.impact_parameter, 0.0, 1.0, false)?;
+        range("collision.gap_r", self.collision.gap_r, 0.0, 100.0, false)?;
+        if self.threads > 4096 {
+            return Err(format!("provenance.threads: {} is over 4096", self.threads));
+        }
+        for (side, r) in [("projectile_recipe", &self.projectile_recipe), ("target_recipe", &self.target_recipe)] {
+            if let Some(r) = r {
+                range(&format!("{side}.diameter_um"), r.diameter_um, 0.0, crate::sweep::MAX_DIAMETER_UM, true)?;
+                if let Some(phi) = r.filling_factor {
+                    range(&format!("{side}.filling_factor"), phi, 0.0, 1.0, true)?;
+                }
+                if let Some(p) = &r.migration_probabilities {
+                    if p.len() > 2 || p.iter().any(|x| !(x.is_finite() && (0.0..=1.0).contains(x))) {
+                        return Err(format!(
+                            "provenance.{side}.migration_probabilities: at most two numbers in [0, 1]"
+                        ));
+                    }
+                }
+            }
+        }
+        let texts = [
+            ("code_version", Some(&self.code_version)),
+            ("commit", Some(&self.commit)),
+            ("tree_modified", Some(&self.tree_modified)),
+            ("adapter", self.engine.adapter.as_ref()),
+            ("driver", self.engine.driver.as_ref()),
+            ("material.name", Some(&self.material.name)),
+            ("projectile.method", Some(&self.projectile.method)),
+            ("target.method", Some(&self.target.method)),
+            ("projectile_sha256", Some(&self.projectile_sha256)),
+            ("target_sha256", Some(&self.target_sha256)),
+            ("worker", self.worker.as_ref()),
+            ("projectile_artifact", self.projectile_artifact.as_ref()),
+            ("target_artifact", self.target_artifact.as_ref()),
+        ];
+        for (field, t) in texts {
+            if let Some(t) = t.filter(|t| t.len() > MAX_PROVENANCE_TEXT) {
+                return Err(format!("provenance.{field}: {} bytes, more than {MAX_PROVENANCE_TEXT}", t.len()));
+            }
+        }
+        for (field, v) in
+            [("projectile.parameters", &self.projectile.parameters), ("target.parameters", &self.target.parameters)]
+        {
+            let n = serde_json::to_string(v).map(|s| s.len()).unwrap_or(usize::MAX);
+            if n > MAX_PROVENANCE_EXTRA_BYTES {
+                return Err(format!("provenance.{field}: {n} bytes of JSON, more than {MAX_PROVENANCE_EXTRA_BYTES}"));
+            }
+        }
+        let extra: usize = self
+            .unknown
+            .iter()
+            .map(|(k, v)| k.len() + serde_json::to_string(v).map(|s| s.len()).unwrap_or(usize::MAX))
+            .sum();
+        if extra > MAX_PROVENANCE_EXTRA_BYTES {
+            return Err(format!(
+                "provenance: the fields this build does not know ({}) take {extra} bytes of JSON, more than \
+                 {MAX_PROVENANCE_EXTRA_BYTES}",
+                self.unknown.keys().take(5).cloned().collect::<Vec<_>>().join(", ")
+            ));
+        }
+        Ok(())
+    }
+
     /// The recipes the two aggregates were built from.
     pub fn with_recipes(mut self, projectile: Option<Recipe>, target: Option<Recipe>) -> Provenance {
         self.projectile_recipe = projectile;
@@ -384,6 +523,52 @@ mod tests {
             "stop_rule": {"check_every_steps": 200, "settle_window_steps": 5000, "settle_fraction": 1e-3, "max_time_s": 2e-6},
             "thresholds": {"sticking_gamma": 0.6, "bouncing_gamma2": 0.2, "bouncing_sum": 0.95},
         })
+    }
+
+    /// What issue 37's hostile coordinator recorded parses, and is refused by name.
+    #[test]
+    fn a_provenance_out_of_bounds_is_refused_naming_the_field() {
+        let max = crate::sweep::MAX_STEPS_PER_COLLISION;
+        let ok = Provenance::synthetic(3e-10);
+        ok.check_bounds(max).unwrap();
+        let refused = |f: &dyn Fn(&mut Provenance), field: &str| {
+            let mut p = ok.clone();
+            f(&mut p);
+            let e = p.check_bounds(max).unwrap_err();
+            assert!(e.contains(field), "{field}: {e}");
+        };
+        refused(&|p| p.stop_rule.check_every_steps = 0, "stop_rule.check_every_steps");
+        refused(&|p| p.dt_s = 0.0, "dt_s");
+        refused(&|p| p.dt_s = f64::NAN, "dt_s");
+        refused(
+            &|p| {
+                p.dt_s = 1e-12;
+                p.stop_rule.max_time_s = 0.5;
+            },
+            "steps",
+        );
+        // 1e8 steps recorded every step: a ledger of 1e8 rows.
+        refused(
+            &|p| {
+                p.stop_rule.max_time_s = 1e8 * 3e-10;
+                p.record_every_steps = 1;
+            },
+            "record_every_steps",
+        );
+        refused(&|p| p.engine.adapter = Some("x".repeat(50 << 20)), "adapter");
+        refused(
+            &|p| {
+                p.unknown.insert("blob".into(), serde_json::Value::String("y".repeat(60 << 20)));
+            },
+            "does not know (blob)",
+        );
+        refused(
+            &|p| p.projectile_recipe = Some(Recipe::sc(400.0, 0.4, crate::PhiDefinition::Outer, 1)),
+            "projectile_recipe.diameter_um",
+        );
+        // With a step bound of its own (reproduce's --max-steps).
+        let e = ok.check_bounds(10).unwrap_err();
+        assert!(e.contains("more than the bound of 10"), "{e}");
     }
 
     #[test]

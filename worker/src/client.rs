@@ -13,9 +13,19 @@ pub enum Error {
     Server(String),
     /// 409: the lease is not ours any more.
     Conflict(String),
-    /// Any other refusal (400, 401, 404, 413).
+    /// Any other refusal (400, 401, 404, 413; a redirect, which is never followed).
     Refused(u16, String),
+    /// An answer that is not what was asked (not JSON of the expected shape, or longer
+    /// than the bound for it): the coordinator was reached, and said something else.
+    Malformed(String),
 }
+
+/// The longest JSON answer read (a map or a model of 20,000 cells is a few MB; a job's
+/// detail a few kB): a coordinator that sends more is not believed (issue 37: a 400 MB
+/// body was read whole).
+pub const MAX_ANSWER_BYTES: u64 = 256 << 20;
+/// The longest job detail read (`reproduce --job`).
+pub const MAX_JOB_BYTES: u64 = 16 << 20;
 
 impl std::fmt::Display for Error {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -24,6 +34,7 @@ impl std::fmt::Display for Error {
             Error::Server(m) => write!(f, "coordinator error: {m}"),
             Error::Conflict(m) => write!(f, "409 {m}"),
             Error::Refused(c, m) => write!(f, "{c} {m}"),
+            Error::Malformed(m) => write!(f, "the coordinator answered something that is not {m}"),
         }
     }
 }
@@ -39,7 +50,12 @@ pub struct Client {
 
 impl Client {
     pub fn new(base: &str, token: Option<String>) -> anyhow::Result<Client> {
-        let http = reqwest::Client::builder().connect_timeout(Duration::from_secs(10)).build()?;
+        // A coordinator never redirects: a redirect is refused, not followed (to where a
+        // token would go along).
+        let http = reqwest::Client::builder()
+            .connect_timeout(Duration::from_secs(10))
+            .redirect(reqwest::redirect::Policy::none())
+            .build()?;
         Ok(Client { http, base: base.trim_end_matches('/').to_string(), token })
     }
 
@@ -57,7 +73,13 @@ impl Client {
         if status.is_success() {
             return Ok(resp);
         }
-        let body = resp.text().await.unwrap_or_default();
+        if status.is_redirection() {
+            let to = resp.headers().get(reqwest::header::LOCATION).and_then(|v| v.to_str().ok()).unwrap_or("?");
+            let to: String = to.chars().take(200).collect();
+            return Err(Error::Refused(status.as_u16(), format!("a redirect to {to}, which is not followed")));
+        }
+        let body = capped(resp, 64 << 10).await.unwrap_or_default();
+        let body = String::from_utf8_lossy(&body).to_string();
         let msg = serde_json::from_str::<wire::ErrorBody>(&body).map(|b| b.error).unwrap_or(body);
         Err(match status.as_u16() {
             409 => Error::Conflict(msg),
@@ -67,8 +89,24 @@ impl Client {
     }
 
     async fn json<T: serde::de::DeserializeOwned>(&self, r: reqwest::RequestBuilder) -> Result<T, Error> {
+        let what = std::any::type_name::<T>().rsplit("::").next().unwrap_or("the answer").to_string();
+        self.json_within(r, MAX_ANSWER_BYTES, &what).await
+    }
+
+    /// A JSON answer of at most `max` bytes, parsed as `T`.
+    async fn json_within<T: serde::de::DeserializeOwned>(
+        &self,
+        r: reqwest::RequestBuilder,
+        max: u64,
+        what: &str,
+    ) -> Result<T, Error> {
         let resp = self.send(r).await?;
-        resp.json().await.map_err(|e| Error::Transport(format!("reading the answer: {e}")))
+        let body = match capped(resp, max).await {
+            Ok(b) => b,
+            Err(Capped::Transport(m)) => return Err(Error::Transport(format!("reading the answer: {m}"))),
+            Err(Capped::TooLong) => return Err(Error::Malformed(format!("{what}: it is longer than {max} bytes"))),
+        };
+        serde_json::from_slice(&body).map_err(|e| Error::Malformed(format!("{what}: {e}")))
     }
 
     pub async fn claim(&self, req: &ClaimRequest) -> Result<Option<Claim>, Error> {
@@ -185,8 +223,46 @@ impl Client {
         self.json(self.req(reqwest::Method::GET, &format!("/api/v1/sweeps/{id}/model.json"))).await
     }
 
-    /// A job's detail (its spec, state, result and attempts).
+    /// A job's detail (its spec, state, result and attempts), at most `MAX_JOB_BYTES`.
     pub async fn job(&self, id: i64) -> Result<serde_json::Value, Error> {
-        self.json(self.req(reqwest::Method::GET, &format!("/api/v1/jobs/{id}"))).await
+        let v: serde_json::Value = self
+            .json_within(self.req(reqwest::Method::GET, &format!("/api/v1/jobs/{id}")), MAX_JOB_BYTES, "a job's detail")
+            .await?;
+        if !v.is_object() {
+            return Err(Error::Malformed(format!("a job's detail: a JSON {}", kind_of(&v))));
+        }
+        Ok(v)
     }
+}
+
+fn kind_of(v: &serde_json::Value) -> &'static str {
+    match v {
+        serde_json::Value::Null => "null",
+        serde_json::Value::Bool(_) => "boolean",
+        serde_json::Value::Number(_) => "number",
+        serde_json::Value::String(_) => "string",
+        serde_json::Value::Array(_) => "array",
+        serde_json::Value::Object(_) => "object",
+    }
+}
+
+enum Capped {
+    Transport(String),
+    TooLong,
+}
+
+/// A response's body, refused once it passes `max` bytes (by its length when it says
+/// one, else as it arrives): never held beyond the bound.
+async fn capped(mut resp: reqwest::Response, max: u64) -> Result<Vec<u8>, Capped> {
+    if resp.content_length().is_some_and(|n| n > max) {
+        return Err(Capped::TooLong);
+    }
+    let mut b = Vec::new();
+    while let Some(chunk) = resp.chunk().await.map_err(|e| Capped::Transport(e.to_string()))? {
+        if (b.len() + chunk.len()) as u64 > max {
+            return Err(Capped::TooLong);
+        }
+        b.extend_from_slice(&chunk);
+    }
+    Ok(b)
 }

@@ -298,7 +298,7 @@ async fn run_job(client: &Client, cfg: &Config, name: &str, c: Claim, stop: &Arc
             Err(e)
                 if matches!(
                     e.downcast_ref::<client::Error>(),
-                    Some(client::Error::Transport(_) | client::Error::Server(_))
+                    Some(client::Error::Transport(_) | client::Error::Server(_) | client::Error::Malformed(_))
                 ) && waited.elapsed() < INPUTS_PATIENCE
                     && !stop.load(Ordering::SeqCst) =>
             {
@@ -548,7 +548,8 @@ async fn send(
     memory: Option<&[Artifact]>,
 ) -> Result<Result<wire::CompleteStatus, String>, Failure> {
     let sort = |err: client::Error, what: String| match err {
-        client::Error::Transport(m) | client::Error::Server(m) => Failure::Retry(m),
+        // A garbled answer to a delivery: the result is kept and sent again.
+        client::Error::Transport(m) | client::Error::Server(m) | client::Error::Malformed(m) => Failure::Retry(m),
         client::Error::Refused(401, m) => Failure::Unauthorised(m),
         err => Failure::Refused(format!("{what}{err}")),
     };

@@ -77,6 +77,14 @@ pub(super) async fn complete(
     body: Bytes,
 ) -> ApiResult<Json<wire::CompleteReply>> {
     let mut c: wire::Complete = parse_json(&body).map_err(|e| collision_error(&body).unwrap_or(e))?;
+    // A provenance that parses is not yet sane (issue 37: `check_every_steps: 0`, a
+    // 60 MB unknown field, a 50 MB adapter): its values against the bounds every run
+    // keeps, before anything is recorded.
+    if let wire::JobResult::Collision(r) = &c.result {
+        r.provenance
+            .check_bounds(wire::sweep::MAX_STEPS_PER_COLLISION)
+            .map_err(|m| err(StatusCode::BAD_REQUEST, format!("result.{m}")))?;
+    }
     // An inline ledger moves into an artifact: the stored result keeps the scalars. It
     // is staged beside and stored only if the result is recorded.
     let mut staged = None;
