@@ -124,8 +124,8 @@ pub fn collide(a: CollideArgs) -> Result<()> {
     }
     if !wire::accuracy::tolerance_in_range(a.energy_tolerance) {
         bail!(
-            "--energy-tolerance must lie in (0, {}] (the largest energy error relative to the impact energy), got {}",
-            wire::accuracy::MAX_ENERGY_TOLERANCE,
+            "--energy-tolerance (the largest energy error relative to the impact energy) must lie in {}, got {}",
+            wire::accuracy::tolerance_range_words(),
             a.energy_tolerance
         );
     }

@@ -35,6 +35,10 @@ pub struct Plan {
     pub adaptive: bool,
     /// `extend_undecided`: an undecided cell may run up to this factor longer.
     pub extend_undecided: f64,
+    /// The aggregate builds' cost on one CPU core (s), by each generator's cost model
+    /// (`wire::limits::build_core_s`), and the costliest one's recipe.
+    pub build_core_s: f64,
+    pub costliest_build: Option<(f64, String)>,
 }
 
 /// `x` with three significant digits (core-hours from 0.001 to 10⁴).
@@ -76,9 +80,20 @@ impl Plan {
                 CellCost { steps: (max_t / dt).ceil(), monomers, dt_s: dt }
             })
             .collect();
+        let builds: Vec<(f64, String)> = e
+            .samples
+            .values()
+            .map(|r| {
+                let phi = r.filling_factor.unwrap_or(0.5);
+                let what = format!("{} {} µm φ {phi}", r.method, r.diameter_um);
+                (wire::limits::build_core_s(r.method, r.diameter_um, phi), what)
+            })
+            .collect();
         Plan {
             collisions: e.cells.len(),
             aggregate_jobs: e.samples.len(),
+            build_core_s: builds.iter().map(|b| b.0).sum(),
+            costliest_build: builds.into_iter().max_by(|a, b| a.0.total_cmp(&b.0)),
             cells,
             adaptive: e.refine.is_some(),
             extend_undecided: spec.extend_undecided.unwrap_or(1.0).max(1.0),
@@ -107,6 +122,15 @@ impl Plan {
             if self.adaptive { " in the first round (refinement adds more where outcomes differ)" } else { "" },
             self.aggregate_jobs
         )];
+        if let Some((core_s, what)) = &self.costliest_build {
+            out.push(format!(
+                "aggregates: {} builds, about {} core-hours on a CPU core (the generators' cost models, \
+                 wire::limits::build_core_s, from BENCHMARKS.md), the costliest {what} at {}",
+                self.aggregate_jobs,
+                sig3(self.build_core_s / 3600.0),
+                sig3(core_s / 3600.0)
+            ));
+        }
         if self.cells.is_empty() {
             return out;
         }
@@ -159,10 +183,16 @@ pub struct Rate {
     pub threads: usize,
 }
 
+/// The largest diameter the rate is measured on: a rate per monomer-step barely
+/// depends on size, and `--estimate` built the sweep's own largest pair (3.5 GB for
+/// 200 µm, issue 37).
+pub const CALIBRATION_MAX_DIAMETER_UM: f64 = 12.0;
+
 /// Measure the CPU kernel's monomer-steps/s on two CPE aggregates of the sweep's size
-/// at its median filling factor (CPE for every method: it builds in a second, and the
-/// step's cost is its monomers' and contacts', not the generator's), head-on, on every
-/// core, for about `budget` monomer-steps (10 to 1000 steps) or `max_wall_s`.
+/// (at most `CALIBRATION_MAX_DIAMETER_UM`) at its median filling factor (CPE for every
+/// method: it builds in a second, and the step's cost is its monomers' and contacts',
+/// not the generator's), head-on, on every core, for about `budget` monomer-steps (10
+/// to 1000 steps) or `max_wall_s`.
 pub fn calibrate(spec: &SweepSpec, e: &Enumerated, budget: f64, max_wall_s: f64) -> Result<Rate> {
     use kernel::aggregate::recipe::Build;
     let mut phis = e.filling_factors.clone();
@@ -178,7 +208,11 @@ pub fn calibrate(spec: &SweepSpec, e: &Enumerated, budget: f64, max_wall_s: f64)
         filling_factor_definition: Default::default(),
     };
     let (d1, d2) = spec.aggregate.diameters_um();
-    let (a, b) = (recipe((d1, 1)).build()?, recipe((d2, 2)).build()?);
+    let small = |d: f64| d.min(CALIBRATION_MAX_DIAMETER_UM);
+    let phi_max = |d: f64| wire::limits::cpe_max_filling_factor_by(d, Default::default());
+    let phi = phi.min(phi_max(small(d1))).min(phi_max(small(d2)));
+    let recipe = |(d, seed): (f64, u64)| wire::Recipe { filling_factor: Some(phi), ..recipe((d, seed)) };
+    let (a, b) = (recipe((small(d1), 1)).build()?, recipe((small(d2), 2)).build()?);
     let prep = kernel::collision::prepare(&a, &b, &kernel::collision::CollisionSpec::head_on(1.0))?;
     // The engine itself, stepped: no stop rule can end the measurement early (it used to
     // run through a collision runner, which could stop after a few hundred steps while
@@ -261,6 +295,19 @@ mod tests {
         assert!(r.steps >= 10 && r.per_core > 0.0 && r.per_core.is_finite(), "{r:?}");
     }
 
+    /// A sweep of 200 µm aggregates is priced on a small pair, never built at its own
+    /// size (issue 37: 3.5 GB to measure a rate).
+    #[test]
+    fn the_rate_of_a_large_sweep_is_measured_on_a_small_pair() {
+        let aggregate = serde_json::json!({"kind": "cpe", "diameter_um": 200});
+        let (s, e) = spec(serde_json::json!({"aggregate": aggregate, "filling_factors": [0.3],
+            "velocities_m_s": [1.0], "max_time_s": 1e-8}));
+        let r = calibrate(&s, &e, 2e6, 60.0).unwrap();
+        // At most two full 12 µm packings (two 200 µm ones hold some 1.4 million monomers).
+        let small = 2.0 * wire::limits::cpe_full_count(CALIBRATION_MAX_DIAMETER_UM) as f64;
+        assert!(r.monomers > 100.0 && r.monomers <= small, "measured on {} monomers, at most {small}", r.monomers);
+    }
+
     /// The printed lines say what is a bound, what is another sweep's measurement and
     /// what is measured here.
     #[test]
@@ -271,6 +318,12 @@ mod tests {
         let text = p.lines("e.json", Some(&r)).join("\n");
         assert!(text.starts_with("e.json: 4 collisions, 4 aggregate jobs"), "{text}");
         assert!(text.contains("at most 2.000e4 in all"), "{text}");
+        // The aggregate builds are priced (CPE: seconds).
+        assert!(
+            text.contains("aggregates: 4 builds, about") && text.contains("the costliest cpe 10 µm φ 0.5"),
+            "{text}"
+        );
+        assert!(p.build_core_s > 0.0 && p.build_core_s < 60.0, "{}", p.build_core_s);
         assert!(text.contains("after 37 % of their max time"), "{text}");
         let core_h = p.monomer_steps() / 1e6 / 3600.0;
         assert!(text.contains(&format!("at most {} core-hours", sig3(core_h))), "{text}");

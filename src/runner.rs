@@ -56,7 +56,8 @@ pub struct ServeArgs {
     #[arg(long)]
     pub max_connections: Option<usize>,
     /// Seconds a client has to send a request's headers (also the idle time of a
-    /// kept-alive connection).
+    /// kept-alive connection). Keep it above 5 s: workers let their idle connections go
+    /// after 5 s, so they never send on one the coordinator is closing.
     #[arg(long, default_value_t = 10.0)]
     pub header_timeout_s: f64,
     /// Map renders (PNG, SVG) at a time; more wait their turn.
@@ -168,8 +169,8 @@ pub fn serve(a: ServeArgs) -> Result<()> {
     if let Some(n) = a.max_connections.filter(|n| !(1..=1_000_000).contains(n)) {
         bail!("--max-connections must lie in [1, 1000000], got {n}");
     }
-    if !(a.header_timeout_s.is_finite() && (0.1..=3600.0).contains(&a.header_timeout_s)) {
-        bail!("--header-timeout-s must lie in [0.1, 3600] s, got {}", a.header_timeout_s);
+    if !(a.header_timeout_s.is_finite() && (1.0..=3600.0).contains(&a.header_timeout_s)) {
+        bail!("--header-timeout-s must lie in [1, 3600] s, got {}", a.header_timeout_s);
     }
     if !(1..=64).contains(&a.renders) {
         bail!("--renders must lie in [1, 64], got {}", a.renders);

@@ -61,8 +61,8 @@ pub fn simulate(
 ) -> Result<()> {
     if let Some(t) = energy_tolerance.filter(|t| !wire::accuracy::tolerance_in_range(*t)) {
         anyhow::bail!(
-            "--energy-tolerance must lie in (0, {}] (the largest energy error relative to the largest kinetic energy), got {t}",
-            wire::accuracy::MAX_ENERGY_TOLERANCE
+            "--energy-tolerance (the largest energy error relative to the largest kinetic energy) must lie in {}, got {t}",
+            wire::accuracy::tolerance_range_words()
         );
     }
     let backend = backend.resolve()?;

@@ -519,7 +519,7 @@ fn reproduce_says_identical_reports_a_hash_mismatch_and_compares_across_backends
     let endless = d.join("endless.json");
     std::fs::write(&endless, v.to_string()).unwrap();
     let err = run_err(&["reproduce", endless.to_str().unwrap()]);
-    assert!(err.contains("more than --max-steps 100000000"), "{err}");
+    assert!(err.contains("more than the bound of 100000000") && err.contains("--max-steps raises"), "{err}");
     // A result as earlier builds recorded it (no commit, cadence, tolerance, dt_fixed,
     // the first workers' `adapter: null`, no fields since added to the result): the typed
     // provenance reads it at the values those builds ran with, and it reproduces.

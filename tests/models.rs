@@ -744,3 +744,60 @@ fn openapi_lists_the_routes() {
         "#/components/schemas/Frames"
     );
 }
+
+/// Issue 37: the Python readers refuse a malformed model naming the field (they ended in
+/// tracebacks, answered a probability of 7.0 and wrapped a negative index silently).
+#[test]
+fn the_python_readers_refuse_a_malformed_model_by_field() {
+    let model: Value = serde_json::from_str(
+        &std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/examples/dustpy/model-cgs.json")).unwrap(),
+    )
+    .unwrap();
+    let d = dir("malformed-model");
+    let decided = model["cells"].as_array().unwrap().iter().position(|c| c["probabilities"].is_object()).unwrap();
+    type Change = Box<dyn Fn(&mut Value)>;
+    let cases: Vec<(&str, Change, &str)> = vec![
+        ("null cells", Box::new(|m| m["cells"] = Value::Null), "cells: must be a list"),
+        ("a negative index", Box::new(|m| m["cells"][0]["phi_index"] = json!(-1)), "cells[0].phi_index = -1"),
+        ("an index out of range", Box::new(|m| m["cells"][0]["v_index"] = json!(99)), "cells[0].v_index = 99"),
+        (
+            "a missing index",
+            Box::new(|m| m["cells"][0].as_object_mut().unwrap().retain(|k, _| k != "b_index")),
+            "cells[0].b_index = None",
+        ),
+        (
+            "a probability of 7",
+            Box::new(move |m| m["cells"][decided]["probabilities"]["sticking"]["p"] = json!(7.0)),
+            "probabilities.sticking.p = 7.0: must be a number in [0, 1]",
+        ),
+        ("no velocities", Box::new(|m| m["velocities"] = json!([])), "velocities: must be a non-empty list"),
+    ];
+    for (what, change, says) in cases {
+        let mut m = model.clone();
+        change(&mut m);
+        let path = d.join("bad.json");
+        std::fs::write(&path, m.to_string()).unwrap();
+        let out = std::process::Command::new("/usr/bin/python3")
+            .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/examples/model/p_stick.py"))
+            .arg(&path)
+            .args(["0.4", "100"])
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && err.contains(says) && !err.contains("Traceback"), "p_stick, {what}: {err}");
+        // The DustPy example's reader: a ValueError with the same words.
+        let out = std::process::Command::new("/usr/bin/python3")
+            .current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/examples/dustpy"))
+            .arg("-c")
+            .arg(
+                "import json, sys, bouncemap_dustpy as bm\ntry:\n    bm.Model.load(sys.argv[1])\nexcept ValueError as e:\n    \
+                 print(e)\n    sys.exit(3)",
+            )
+            .arg(&path)
+            .output()
+            .unwrap();
+        let said = String::from_utf8_lossy(&out.stdout);
+        assert_eq!(out.status.code(), Some(3), "dustpy, {what}: {said}{}", String::from_utf8_lossy(&out.stderr));
+        assert!(said.contains(says), "dustpy, {what}: {said}");
+    }
+}

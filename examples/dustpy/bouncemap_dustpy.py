@@ -55,12 +55,24 @@ class OutsideModel(ValueError):
     pass
 
 
+def _check(model):
+    """examples/model/p_stick.py's `check` (ValueError naming the field)."""
+    import importlib.util
+    import pathlib
+    path = pathlib.Path(__file__).resolve().parent.parent / "model" / "p_stick.py"
+    spec = importlib.util.spec_from_file_location("bouncemap_p_stick", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    module.check(model)
+
+
 class Model:
     """A version-3 bouncemap collision model in cgs, as tables over (size pair, φ, log v)."""
 
     def __init__(self, model):
-        if model.get("format") != "bouncemap-collision-model" or model.get("version") != 3:
-            raise ValueError("not a version-3 bouncemap collision model (bouncemap export-model)")
+        # Every field this reads, checked first (a malformed model ended in a traceback
+        # or wrapped a negative index): examples/model/p_stick.py's check.
+        _check(model)
         to_cgs = {"m/s": 100.0, "cm/s": 1.0}[model["units"]["velocity"]]
         self.phis = np.asarray(model["filling_factors"], dtype=float)
         self.v_cm_s = np.asarray(model["velocities"], dtype=float) * to_cgs
@@ -79,6 +91,8 @@ class Model:
             if c["b_index"] != 0 or not c["probabilities"]:
                 continue
             for o, share in c["probabilities"].items():
+                if o not in self.p:
+                    raise ValueError(f"cells: outcome {o!r} is none of sticking, bouncing, fragmentation")
                 self.p[o][c.get("size_index", 0), c["phi_index"], c["v_index"]] = share["p"]
         # How sizes interpolate: a product of projectile and target diameters (bilinear in
         # log D), equal pairs (linear in log D), or only the pairs run.

@@ -775,3 +775,54 @@ async fn a_result_whose_provenance_does_not_parse_is_refused_by_name() {
     assert_eq!(detail["result"]["provenance"]["code_version"], "synthetic", "{detail}");
     assert_eq!(detail["result"]["provenance"]["contact_cutoff_r"], 1.05, "{detail}");
 }
+
+/// A query string that does not parse is refused with the JSON error body, naming the
+/// parameter (axum's own rejection was `text/plain`; issue 37).
+#[tokio::test]
+async fn a_bad_query_string_is_a_json_error_naming_the_parameter() {
+    let c = coord("query", 60.0).await;
+    let id = collision_ready(&c).await;
+    for (path, names) in [
+        (format!("/api/v1/sweeps/{id}/map.svg?size=-1"), "size"),
+        (format!("/api/v1/sweeps/{id}/model.json?units=CGS"), "units"),
+        (format!("/api/v1/sweeps/{id}/map.png?scale=big"), "scale"),
+    ] {
+        let r = c.get(&path).await;
+        assert_eq!(r.code, 400, "{path}: {}", r.text());
+        let e = r.json()["error"].as_str().unwrap_or_default().to_string();
+        assert!(e.starts_with("query string: ") && e.contains(names), "{path}: {}", r.text());
+    }
+}
+
+/// A submit under an Idempotency-Key, sent again (its answer was lost), gets the sweep
+/// it made, not a second one; the key with another spec is a conflict (issue 37).
+#[tokio::test]
+async fn a_submit_retried_under_its_idempotency_key_is_not_duplicated() {
+    let c = coord("idempotency", 60.0).await;
+    let spec = tiny_spec().to_string().into_bytes();
+    let send = |key: &'static str, body: Vec<u8>| {
+        let c = &c;
+        async move {
+            c.call("POST", "/api/v1/sweeps", &[("content-type", "application/json"), ("idempotency-key", key)], body)
+                .await
+        }
+    };
+    let first = send("k-1", spec.clone()).await;
+    assert_eq!(first.code, 201, "{}", first.text());
+    let again = send("k-1", spec.clone()).await;
+    assert_eq!(again.code, 200, "{}", again.text());
+    assert_eq!(again.json(), first.json(), "the same answer as the first time");
+    let list = c.get("/api/v1/sweeps").await.json();
+    assert_eq!(list.as_array().map(|a| a.len()), Some(1), "one sweep: {list}");
+    let mut other = tiny_spec();
+    other["name"] = json!("another");
+    let taken = send("k-1", other.to_string().into_bytes()).await;
+    assert_eq!(taken.code, 409, "{}", taken.text());
+    assert!(taken.json()["error"].as_str().unwrap_or("").contains("already used by sweep"), "{}", taken.text());
+    let bad = send("a key with spaces", spec.clone()).await;
+    assert_eq!(bad.code, 400, "{}", bad.text());
+    // Without a key, a second submit is a second sweep (as before).
+    let plain = c.post("/api/v1/sweeps", &tiny_spec()).await;
+    assert_eq!(plain.code, 201);
+    assert_ne!(plain.json()["id"], first.json()["id"]);
+}

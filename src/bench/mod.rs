@@ -630,7 +630,10 @@ pub fn run(which: Which) -> Result<()> {
                 Some((g, modes))
             };
             if !wire::accuracy::tolerance_in_range(energy_tolerance) {
-                anyhow::bail!("--energy-tolerance must lie in (0, 1], got {energy_tolerance}");
+                anyhow::bail!(
+                    "--energy-tolerance must lie in {}, got {energy_tolerance}",
+                    wire::accuracy::tolerance_range_words()
+                );
             }
             accuracy_map::run(
                 domain.diameter_um,

@@ -15,8 +15,15 @@ use serde::{Deserialize, Serialize};
 /// the CPE 6 µm runs of docs/accuracy.md meet it up to ~18 m/s (0.026 at 10 m/s, 0.053
 /// at 20 m/s); the reference collision at 3 m/s has 0.004.
 pub const DEFAULT_ENERGY_TOLERANCE: f64 = 0.05;
-/// The range a tolerance may be given in: (0, 1].
+/// The range a tolerance may be given in: [`MIN_ENERGY_TOLERANCE`, 1].
 pub const MAX_ENERGY_TOLERANCE: f64 = 1.0;
+/// The smallest tolerance a run can be held to: the round-off floor of an f64 energy
+/// ledger. Each of its terms carries a relative error of ~1e-16; over ~10⁴ monomers'
+/// contacts and up to ~10⁸ steps those errors add like a random walk, to
+/// 1e-16 · √(10⁴ · 10⁸) = 1e-10 of the impact energy; the bound keeps a hundredfold
+/// margin above that. A tolerance below it is refused (issue 37: 1e-300 was accepted,
+/// took 15,000× the work, and every cell came out `inaccurate`).
+pub const MIN_ENERGY_TOLERANCE: f64 = 1e-8;
 /// The error model: a collision at relative speed v stepped at dt has a ledger error of
 /// about v·dt / `ERROR_LENGTH_M` (first order in v·dt: contacts that form and break
 /// within a step, docs/validation.md). Calibrated on the largest error per v·dt of the
@@ -37,9 +44,17 @@ pub fn predicted_error(v: f64, dt: f64) -> f64 {
     v * dt / ERROR_LENGTH_M
 }
 
-/// Whether a tolerance is in range (finite, in (0, 1]).
+/// Whether a tolerance is in range (finite, in [`MIN_ENERGY_TOLERANCE`, 1]).
 pub fn tolerance_in_range(t: f64) -> bool {
-    t.is_finite() && t > 0.0 && t <= MAX_ENERGY_TOLERANCE
+    t.is_finite() && (MIN_ENERGY_TOLERANCE..=MAX_ENERGY_TOLERANCE).contains(&t)
+}
+
+/// The allowed range, as error messages state it, with why its lower end.
+pub fn tolerance_range_words() -> String {
+    format!(
+        "[{MIN_ENERGY_TOLERANCE:e}, {MAX_ENERGY_TOLERANCE}] (the lower end is the f64 energy ledger's round-off floor \
+         with a hundredfold margin)"
+    )
 }
 
 /// One run of a collision: its step, how long it ran, what it measured.

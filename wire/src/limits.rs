@@ -187,6 +187,46 @@ pub fn cpe_max_filling_factor_by(diameter_um: f64, def: crate::PhiDefinition) ->
     p.n as f64 * (SILICATE_RADIUS_M / big).powi(3)
 }
 
+/// The most one aggregate's build may cost, by `build_core_s` (core-hours on this
+/// project's reference CPU core): about six weeks of a core. A static compaction of
+/// 100 µm (≈ 630 core-hours) is under it; one of 120 µm and more (≈ 1,300) is refused:
+/// such sizes are for the GPU backend, whose rate no NVIDIA machine has measured yet.
+pub const MAX_AGGREGATE_BUILD_CORE_HOURS: f64 = 1000.0;
+/// The most a sweep's aggregate builds may cost together (core-hours).
+pub const MAX_SWEEP_BUILD_CORE_HOURS: f64 = 20_000.0;
+
+/// What building one aggregate costs on one CPU core (s), by generator, from the
+/// measurements of BENCHMARKS.md ("Aggregate generation and files"), each model above
+/// every measured point:
+/// - CPE: the packing and the extraction, 3 µs a monomer (60 µm φ 0.5: 62,718
+///   monomers in 0.147 s).
+/// - BAM: the growth, 0.15 ms a monomer of the cut sphere (BAM2 center 60 µm: 66,898
+///   monomers, 136,303 grown, 7.2 s; BAM1 shortest 27,504 grown, 1.5 s), plus the
+///   search for the migration probabilities of a target φ: 22 growths of a probe of at
+///   most 30 µm.
+/// - SC: a simulation of the cake, cake monomers × steps × 1.4 µs (the dense cakes'
+///   cost a monomer-step): the cake holds 1.2 (D/2r + 3)³ φ/0.55 monomers (244–1,138
+///   measured at 6–10 µm, ~19,000 estimated at 30 µm φ 0.55), its compaction,
+///   relaxation and release take 20,000 D/µm + 85,000 steps (125,000–248,000 measured).
+///   A 30 µm φ 0.55 build comes to 7 core-hours (about 5 estimated from the steps).
+pub fn build_core_s(method: crate::Method, diameter_um: f64, phi: f64) -> f64 {
+    let per_r = diameter_um * 1e-6 / (2.0 * SILICATE_RADIUS_M);
+    let volumes = per_r.powi(3);
+    let phi = if phi.is_finite() && phi > 0.0 { phi } else { 0.5 };
+    match method {
+        crate::Method::Cpe => 3e-6 * phi * volumes * 1.5,
+        crate::Method::Bam => {
+            let probe = sphere_monomer_volumes(diameter_um.min(30.0));
+            1.5e-4 * phi * (volumes + 22.0 * probe)
+        }
+        crate::Method::Sc => {
+            let cake = 1.2 * (per_r + 3.0).powi(3) * phi.max(0.3) / 0.55;
+            let steps = 20_000.0 * diameter_um + 85_000.0;
+            cake * steps * 1.4e-6
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -52,8 +52,12 @@ impl Client {
     pub fn new(base: &str, token: Option<String>) -> anyhow::Result<Client> {
         // A coordinator never redirects: a redirect is refused, not followed (to where a
         // token would go along).
+        // Idle connections are let go after 5 s, before the coordinator's header timeout
+        // (10 s by default) closes them from its side, so a request is never sent on a
+        // connection the coordinator is closing.
         let http = reqwest::Client::builder()
             .connect_timeout(Duration::from_secs(10))
+            .pool_idle_timeout(Duration::from_secs(5))
             .redirect(reqwest::redirect::Policy::none())
             .build()?;
         Ok(Client { http, base: base.trim_end_matches('/').to_string(), token })
@@ -68,7 +72,10 @@ impl Client {
     }
 
     async fn send(&self, r: reqwest::RequestBuilder) -> Result<reqwest::Response, Error> {
-        let resp = r.send().await.map_err(|e| Error::Transport(e.to_string()))?;
+        let resp = r.send().await.map_err(|e| {
+            // A connection never made: the request did not reach the coordinator.
+            Error::Transport(if e.is_connect() { format!("{e} (could not connect)") } else { e.to_string() })
+        })?;
         let status = resp.status();
         if status.is_success() {
             return Ok(resp);
@@ -196,13 +203,32 @@ impl Client {
         Ok(b)
     }
 
-    /// Submit a sweep spec (its JSON text, sent as it is: the coordinator keeps its bytes).
+    /// Submit a sweep spec (its JSON text, sent as it is: the coordinator keeps its bytes)
+    /// under a fresh idempotency key; an answer lost on the way (the coordinator
+    /// restarted, the connection broke) is asked for again with the same key, up to
+    /// three more times, so the retry gets the sweep the first try made, not a second one.
     pub async fn submit_sweep(&self, spec_json: String) -> Result<wire::SweepCreated, Error> {
-        let r = self
-            .req(reqwest::Method::POST, "/api/v1/sweeps")
-            .header(reqwest::header::CONTENT_TYPE, "application/json")
-            .body(spec_json);
-        self.json(r).await
+        let key = uuid::Uuid::new_v4().simple().to_string();
+        let mut tries = 0;
+        loop {
+            let r = self
+                .req(reqwest::Method::POST, "/api/v1/sweeps")
+                .header(reqwest::header::CONTENT_TYPE, "application/json")
+                .header("Idempotency-Key", &key)
+                .body(spec_json.clone());
+            match self.json(r).await {
+                Err(Error::Transport(m)) if tries < 3 && !m.contains("(could not connect)") => {
+                    tries += 1;
+                    tokio::time::sleep(Duration::from_secs(1 << tries)).await;
+                }
+                Err(Error::Server(m)) if tries < 3 => {
+                    tries += 1;
+                    tracing::warn!("submitting: {m}; asking again under the same idempotency key");
+                    tokio::time::sleep(Duration::from_secs(1 << tries)).await;
+                }
+                r => return r,
+            }
+        }
     }
 
     pub async fn sweep_status(&self, id: i64) -> Result<wire::SweepStatus, Error> {

@@ -5,7 +5,7 @@ use crate::files::{self, UploadError};
 use crate::map;
 use crate::AppState;
 use axum::body::{Body, Bytes};
-use axum::extract::{DefaultBodyLimit, FromRequestParts, Path, Query, State};
+use axum::extract::{DefaultBodyLimit, FromRequestParts, Path, State};
 use axum::http::request::Parts;
 use axum::http::{header, HeaderMap, StatusCode};
 use axum::response::sse::{Event as SseEvent, KeepAlive, Sse};
@@ -128,6 +128,25 @@ impl From<Refused> for ApiError {
 }
 
 type ApiResult<T> = Result<T, ApiError>;
+
+/// A query string, parsed like axum's `Query` but refused with the JSON error body the
+/// API documents (axum's own rejection is `text/plain`: `?size=-1`, `?units=CGS`).
+struct Query<T>(T);
+
+impl<T: serde::de::DeserializeOwned, S: Send + Sync> FromRequestParts<S> for Query<T> {
+    type Rejection = ApiError;
+
+    async fn from_request_parts(parts: &mut Parts, state: &S) -> Result<Self, Self::Rejection> {
+        match axum::extract::Query::<T>::from_request_parts(parts, state).await {
+            Ok(axum::extract::Query(q)) => Ok(Query(q)),
+            Err(e) => {
+                let text = e.body_text();
+                let text = text.strip_prefix("Failed to deserialize query string: ").unwrap_or(&text);
+                Err(err(StatusCode::BAD_REQUEST, format!("query string: {text}")))
+            }
+        }
+    }
+}
 
 #[derive(Clone, Copy, PartialEq)]
 enum Scope {

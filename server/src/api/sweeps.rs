@@ -8,16 +8,19 @@ use super::*;
     path = "/api/v1/sweeps",
     summary = "Submit a sweep spec; enumerates its jobs",
     request_body = wire::SweepSpec,
-    responses((status = 201, description = "created", body = wire::SweepCreated), (status = 413, description = "larger than the body limit", body = wire::ErrorBody)),
+    params(("Idempotency-Key" = Option<String>, Header, description = "optional, 1 to 200 visible ASCII characters: a retry with the same key and spec gets the sweep it created (200), not a duplicate")),
+    responses((status = 201, description = "created", body = wire::SweepCreated), (status = 200, description = "created before under this Idempotency-Key: the same answer", body = wire::SweepCreated), (status = 409, description = "the Idempotency-Key was used for another spec", body = wire::ErrorBody), (status = 413, description = "larger than the body limit", body = wire::ErrorBody), (status = 507, description = "the coordinator's disk is below its refusal threshold", body = wire::ErrorBody)),
     security(("bearer" = [])),
     extensions(("x-scope" = json!("submit")))
 )]
 pub(super) async fn submit(
     State(st): State<AppState>,
     _: Submit,
+    headers: HeaderMap,
     body: Bytes,
 ) -> ApiResult<(StatusCode, Json<wire::SweepCreated>)> {
     let text = std::str::from_utf8(&body).map_err(|_| err(StatusCode::BAD_REQUEST, "the sweep spec is not UTF-8"))?;
+    let key = idempotency_key(&headers)?;
     // Below the refusal threshold the room left is for the results of sweeps already
     // running, not for new ones.
     if let (free, crate::storage::DiskLevel::Critical) = st.disk.now() {
@@ -44,9 +47,39 @@ pub(super) async fn submit(
         let msg = errors.iter().map(|e| e.to_string()).collect::<Vec<_>>().join("; ");
         ApiError(StatusCode::BAD_REQUEST, ErrorBody { error: msg, errors })
     })?;
-    let created = db::create_sweep(&st, &spec, &en, text).await?;
-    tracing::info!("sweep {} {:?}: {} collisions", created.id, spec.name, created.collision_jobs);
-    Ok((StatusCode::CREATED, Json(created)))
+    match db::create_sweep(&st, &spec, &en, text, key.as_deref()).await? {
+        db::Created::New(created) => {
+            tracing::info!("sweep {} {:?}: {} collisions", created.id, spec.name, created.collision_jobs);
+            Ok((StatusCode::CREATED, Json(created)))
+        }
+        db::Created::Again(created) => {
+            tracing::info!("sweep {}: submitted again under its idempotency key; not duplicated", created.id);
+            Ok((StatusCode::OK, Json(created)))
+        }
+        db::Created::KeyTaken(id) => Err(err(
+            StatusCode::CONFLICT,
+            format!("Idempotency-Key: already used by sweep {id} for another spec; give a fresh key for a new sweep"),
+        )),
+    }
+}
+
+/// The longest idempotency key.
+const MAX_IDEMPOTENCY_KEY: usize = 200;
+
+/// The optional `Idempotency-Key` header: 1 to 200 visible ASCII characters.
+fn idempotency_key(headers: &HeaderMap) -> ApiResult<Option<String>> {
+    let Some(v) = headers.get("idempotency-key") else { return Ok(None) };
+    let bad = || {
+        err(
+            StatusCode::BAD_REQUEST,
+            format!("Idempotency-Key: 1 to {MAX_IDEMPOTENCY_KEY} visible ASCII characters (a UUID, say)"),
+        )
+    };
+    let s = v.to_str().map_err(|_| bad())?;
+    if s.is_empty() || s.len() > MAX_IDEMPOTENCY_KEY || !s.bytes().all(|b| b.is_ascii_graphic()) {
+        return Err(bad());
+    }
+    Ok(Some(s.to_string()))
 }
 
 #[utoipa::path(

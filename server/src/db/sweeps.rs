@@ -2,14 +2,25 @@
 
 use super::*;
 
+/// What a submit did: a new sweep, or (a retry under the same idempotency key) the one
+/// that key made before, with the answer given then; or the key was used for another
+/// spec.
+pub enum Created {
+    New(SweepCreated),
+    Again(SweepCreated),
+    KeyTaken(i64),
+}
+
 /// Store a valid sweep and its jobs (aggregate jobs shared with earlier sweeps): `en`
-/// is `spec.enumerate()`, which the caller has checked.
+/// is `spec.enumerate()`, which the caller has checked. Under an idempotency `key`, a
+/// sweep that key already made is answered again instead.
 pub async fn create_sweep(
     state: &AppState,
     spec: &SweepSpec,
     en: &wire::Enumerated,
     text: &str,
-) -> Result<SweepCreated, sqlx::Error> {
+    key: Option<&str>,
+) -> Result<Created, sqlx::Error> {
     let t = now();
     let mut grid = json!({
         "filling_factors": en.filling_factors,
@@ -25,28 +36,57 @@ pub async fn create_sweep(
     }
     let max_attempts = state.cfg.max_attempts;
     // Behind the other submissions, not in the writer's queue (`AppState::submit_gate`).
+    // Submissions are one at a time (the gate), so a key looked up here is not taken
+    // by another submit before this one's insert commits.
     let _turn = state.submit_gate.acquire().await.expect("the gate is never closed");
     let mut tx = state.db.begin().await?;
+    if let Some(key) = key {
+        let before: Option<(i64, String, Option<String>)> =
+            sqlx::query_as("SELECT id, spec, created_answer FROM sweeps WHERE idempotency_key = ?")
+                .bind(key)
+                .fetch_optional(&mut *tx)
+                .await?;
+        if let Some((id, old_text, answer)) = before {
+            if old_text != text {
+                return Ok(Created::KeyTaken(id));
+            }
+            let answer = answer.as_deref().and_then(|a| serde_json::from_str(a).ok()).unwrap_or(SweepCreated {
+                id,
+                aggregate_jobs: 0,
+                aggregate_jobs_reused: 0,
+                collision_jobs: 0,
+            });
+            return Ok(Created::Again(answer));
+        }
+    }
     let sweep_id: i64 = sqlx::query_scalar(
-        "INSERT INTO sweeps (name, spec, grid, priority, created_at) VALUES (?, ?, ?, ?, ?) RETURNING id",
+        "INSERT INTO sweeps (name, spec, grid, priority, created_at, idempotency_key) VALUES (?, ?, ?, ?, ?, ?)
+         RETURNING id",
     )
     .bind(&spec.name)
     .bind(text)
     .bind(grid.to_string())
     .bind(spec.priority)
     .bind(t)
+    .bind(key)
     .fetch_one(&mut *tx)
     .await?;
     let reused = insert_jobs(&mut tx, max_attempts, sweep_id, spec, &en.samples, &en.cells).await?;
-    tx.commit().await?;
-    state.notify.notify_waiters();
-    emit_sweep(state, sweep_id, "created");
-    Ok(SweepCreated {
+    let created = SweepCreated {
         id: sweep_id,
         aggregate_jobs: en.samples.len() as u64,
         aggregate_jobs_reused: reused,
         collision_jobs: en.cells.len() as u64,
-    })
+    };
+    sqlx::query("UPDATE sweeps SET created_answer = ? WHERE id = ?")
+        .bind(serde_json::to_string(&created).expect("an answer serialises"))
+        .bind(sweep_id)
+        .execute(&mut *tx)
+        .await?;
+    tx.commit().await?;
+    state.notify.notify_waiters();
+    emit_sweep(state, sweep_id, "created");
+    Ok(Created::New(created))
 }
 
 pub async fn insert_noop_jobs(state: &AppState, n: usize) -> Result<(), sqlx::Error> {

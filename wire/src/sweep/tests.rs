@@ -507,3 +507,62 @@ fn an_adaptive_sweep_over_sizes_has_a_coarse_grid_per_size_pair() {
     let errs = refused(SweepSpec::from_json(&short).unwrap().enumerate());
     assert!(errs.iter().any(|e| e.field == "refine.budget" && e.message.contains("coarse grid's 12")), "{errs:?}");
 }
+
+/// Issue 37: a repeated axis value (it ran the same collisions twice) and a tolerance
+/// below the f64 ledger's round-off floor are refused by name, the bound stated.
+#[test]
+fn repeated_axis_values_and_an_unreachable_tolerance_are_refused_by_name() {
+    let spec = |extra: &str| {
+        format!(
+            r#"{{ "name": "t", "aggregate": {{ "kind": "cpe", "diameter_um": [6, 8, 6] }},
+               "filling_factors": [0.35, 0.35], "velocities_m_s": [1, 2, 1], "orientation": "aligned"{extra} }}"#
+        )
+    };
+    let errs = refused(SweepSpec::from_json(&spec("")).unwrap().enumerate());
+    for (field, says) in [
+        ("filling_factors[1]", "0.35 repeats filling_factors[0]"),
+        ("velocities_m_s[2]", "1 repeats velocities_m_s[0]"),
+        ("aggregate.diameter_um[2]", "6 repeats aggregate.diameter_um[0]"),
+    ] {
+        assert!(errs.iter().any(|e| e.field == field && e.message.starts_with(says)), "{field}: {errs:?}");
+    }
+    let tiny = r#"{ "name": "t", "aggregate": { "kind": "cpe", "diameter_um": 6 }, "filling_factors": [0.35],
+        "velocities_m_s": [1], "orientation": "aligned", "kernel": { "energy_tolerance": 1e-300 } }"#;
+    let errs = refused(SweepSpec::from_json(tiny).unwrap().enumerate());
+    assert!(errs.iter().any(|e| e.field == "kernel.energy_tolerance" && e.message.contains("[1e-8, 1]")), "{errs:?}");
+    assert!(crate::accuracy::tolerance_in_range(1e-8) && !crate::accuracy::tolerance_in_range(9e-9));
+}
+
+/// Issue 37: an aggregate whose build costs weeks of a core is refused at submission by
+/// the generator's cost model, naming the field and the estimate; the paper's sizes
+/// pass.
+#[test]
+fn an_aggregate_too_costly_to_build_is_refused_with_its_estimate() {
+    let spec = |kind: &str, d: f64, phi: f64| {
+        format!(
+            r#"{{ "name": "t", "aggregate": {{ "kind": "{kind}", "diameter_um": {d} }}, "filling_factors": [{phi}],
+               "velocities_m_s": [1], "orientation": "aligned", "max_time_s": 1e-8 }}"#
+        )
+    };
+    let errs = refused(SweepSpec::from_json(&spec("sc", 200.0, 0.3)).unwrap().enumerate());
+    let e = errs.iter().find(|e| e.field == "aggregate.diameter_um").expect("refused by the build's cost");
+    assert!(e.message.contains("core-hours") && e.message.contains("at most 1000 a build"), "{e:?}");
+    // The paper's 30 µm SC and a 200 µm CPE or BAM build within the bound.
+    let h = |m, d, p| crate::limits::build_core_s(m, d, p) / 3600.0;
+    assert!((3.0..12.0).contains(&h(crate::Method::Sc, 30.0, 0.55)), "{}", h(crate::Method::Sc, 30.0, 0.55));
+    assert!(h(crate::Method::Cpe, 200.0, 0.5) < 0.1);
+    assert!(h(crate::Method::Bam, 200.0, 0.3) < crate::limits::MAX_AGGREGATE_BUILD_CORE_HOURS);
+    for (kind, d, phi) in [("sc", 30.0, 0.3), ("cpe", 200.0, 0.3)] {
+        assert!(SweepSpec::from_json(&spec(kind, d, phi)).unwrap().enumerate().is_ok(), "{kind} {d}");
+    }
+    // Every model lies above what BENCHMARKS.md measured (s, one core).
+    for (m, d, phi, measured) in [
+        (crate::Method::Cpe, 60.0, 0.5, 0.147),
+        (crate::Method::Bam, 60.0, 0.5, 7.154),
+        (crate::Method::Sc, 6.0, 0.3, 17.0),
+        (crate::Method::Sc, 6.0, 0.5, 30.0),
+        (crate::Method::Sc, 10.0, 0.35, 81.0),
+    ] {
+        assert!(crate::limits::build_core_s(m, d, phi) >= measured, "{m} {d} µm φ {phi}");
+    }
+}

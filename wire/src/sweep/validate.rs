@@ -16,6 +16,20 @@ pub(super) struct Checked {
     pub n_cells: usize,
 }
 
+/// The first value of an axis that repeats an earlier one, by name (`[0.35, 0.35]` ran
+/// every collision of that column twice).
+fn repeated(field: &str, v: &[f64]) -> Option<FieldError> {
+    for (k, x) in v.iter().enumerate() {
+        if let Some(j) = v[..k].iter().position(|y| y == x) {
+            return Some(FieldError {
+                field: format!("{field}[{k}]"),
+                message: format!("{x} repeats {field}[{j}]: each value once (a repeat runs the same collisions twice)"),
+            });
+        }
+    }
+    None
+}
+
 impl SweepSpec {
     /// Every field checked, every error returned at once.
     pub(super) fn validate(&self) -> Result<Checked, Vec<FieldError>> {
@@ -49,6 +63,16 @@ impl SweepSpec {
                 e(field, format!("must lie in (0, {MAX_DIAMETER_UM}], got {d}"));
             }
         }
+        // Each diameter once: a repeated one ran the same collisions twice (issue 37).
+        for (field, ax) in [
+            ("aggregate.diameter_um", Some(&a.diameter_um)),
+            ("aggregate.target.diameter_um", a.target.as_ref().and_then(|t| t.diameter_um.as_ref())),
+        ] {
+            if let Some(fe) = ax.and_then(|ax| ax.values(field).ok()).and_then(|v| repeated(field, &v)) {
+                errs.push(fe);
+            }
+        }
+        let mut e = |field: &str, message: String| errs.push(FieldError { field: field.into(), message });
         if sizes.len() > MAX_SIZE_PAIRS {
             e(
                 "aggregate.diameter_um",
@@ -109,6 +133,9 @@ impl SweepSpec {
                     Vec::new()
                 }
                 Ok(v) => {
+                    if let Some(fe) = repeated(field, &v) {
+                        errs.push(fe);
+                    }
                     // Every value out of range at once (the first few by name, then a count).
                     const SHOWN: usize = 5;
                     let (l, h) = (if lo_open { "(" } else { "[" }, if hi_open { ")" } else { "]" });
@@ -155,6 +182,7 @@ impl SweepSpec {
         // What each body's generator can make at the sweep's φ, once per distinct size.
         let target_differs = a.target.as_ref().is_some_and(|t| t.kind.is_some() || t.diameter_um.is_some());
         let mut seen = Vec::new();
+        let mut builds_core_s = 0.0;
         for &pair in &sizes {
             let (p, t) = a.bodies(pair);
             for (field, body) in [("aggregate", p), ("aggregate.target", t)] {
@@ -166,8 +194,23 @@ impl SweepSpec {
                 seen.push((field, body.diameter_um.to_bits()));
                 if body.diameter_um.is_finite() && body.diameter_um > 0.0 && body.diameter_um <= MAX_DIAMETER_UM {
                     self.check_body(field, body, &phis, &mut errs);
+                    // Its builds: one per φ and sample pair.
+                    builds_core_s +=
+                        phis.iter().map(|p| crate::limits::build_core_s(body.kind, body.diameter_um, *p)).sum::<f64>()
+                            * self.sample_pairs.max(1) as f64;
                 }
             }
+        }
+        let builds_h = builds_core_s / 3600.0;
+        if builds_h > crate::limits::MAX_SWEEP_BUILD_CORE_HOURS {
+            errs.push(FieldError {
+                field: "aggregate".into(),
+                message: format!(
+                    "the sweep's aggregates cost about {builds_h:.0} core-hours to build (wire::limits::build_core_s, \
+                     from the generators' measured costs); at most {} for one sweep",
+                    crate::limits::MAX_SWEEP_BUILD_CORE_HOURS
+                ),
+            });
         }
         let mut e = |field: &str, message: String| errs.push(FieldError { field: field.into(), message });
         if self.orientations == 0 || self.orientations > MAX_ORIENTATIONS {
@@ -192,8 +235,8 @@ impl SweepSpec {
             e(
                 "kernel.energy_tolerance",
                 format!(
-                    "must lie in (0, {}] (the largest energy-ledger error relative to the impact energy), got {}",
-                    crate::accuracy::MAX_ENERGY_TOLERANCE,
+                    "(the largest energy-ledger error relative to the impact energy) must lie in {}, got {}",
+                    crate::accuracy::tolerance_range_words(),
                     k.energy_tolerance
                 ),
             );
@@ -410,6 +453,27 @@ impl SweepSpec {
                     ),
                 });
             }
+        }
+        // What one build costs (issue 37: SC and BAM of 190–200 µm were accepted though
+        // one takes weeks of a core).
+        let costliest = phis
+            .iter()
+            .map(|p| (*p, crate::limits::build_core_s(b.kind, b.diameter_um, *p)))
+            .max_by(|x, y| x.1.total_cmp(&y.1));
+        if let Some((phi, core_s)) =
+            costliest.filter(|(_, c)| *c / 3600.0 > crate::limits::MAX_AGGREGATE_BUILD_CORE_HOURS)
+        {
+            errs.push(FieldError {
+                field: format!("{field}.diameter_um"),
+                message: format!(
+                    "building one {} µm {} aggregate at φ {phi} costs about {:.0} core-hours (wire::limits::build_core_s, \
+                     from the generator's measured cost); at most {} a build",
+                    b.diameter_um,
+                    b.kind,
+                    core_s / 3600.0,
+                    crate::limits::MAX_AGGREGATE_BUILD_CORE_HOURS
+                ),
+            });
         }
         if !who.is_empty() {
             for e in &mut errs[errs_before..] {
