@@ -500,8 +500,11 @@ fn a_bad_recipe_is_refused_or_dead_at_once_with_the_reason() {
     assert!(err.contains("filling_factors[0]") && err.contains("exceeds the full hexagonal packing"), "{err}");
     let r = reqwest::blocking::get(format!("{}/api/v1/sweeps/1", s.base)).unwrap();
     assert_eq!(r.status(), 404, "nothing was queued");
+    // Within what BAM shortest reaches at 6 µm over seeds (submission lets it through:
+    // wire::limits::bam_reach), beyond what seeds 1 and 2 reach (0.236, 0.252): the
+    // generator refuses it when the job runs.
     spec["aggregate"] = json!({"kind": "bam", "diameter_um": 6});
-    spec["filling_factors"] = json!([0.6]);
+    spec["filling_factors"] = json!([0.3]);
     std::fs::write(&path, spec.to_string()).unwrap();
     let out = bin().args(["submit"]).arg(&path).args(["--server", &s.base]).output().unwrap();
     assert!(!out.status.success(), "{}", w.log());

@@ -93,3 +93,36 @@ fn a_cpe_too_sparse_to_hold_together_is_refused() {
     // A usual one still builds.
     assert!(recipe(4.0, 0.3).build().unwrap().len() > 2);
 }
+
+/// `wire::limits::bam_reach`, the table submission checks BAM targets against, holds the
+/// generator's own reachable range (its probe's φ at s = 0 and s = 2) for seeds it was
+/// not measured on too, within the margin it is let through with.
+#[test]
+fn the_bam_reach_table_holds_the_generators_range() {
+    let m = Material::silicate();
+    let r = m.radius_m;
+    let d_eq = equilibrium_distance(&m);
+    for (migration, diameter_um) in [(wire::Migration::Center, 10.0), (wire::Migration::Shortest, 6.0)] {
+        for seed in [7, 11] {
+            let def = wire::PhiDefinition::Outer;
+            // A target no aggregate has: the search answers the probe's range.
+            let got = kernel::aggregate::bam::search_probabilities(
+                r,
+                d_eq,
+                0.99,
+                def,
+                migration,
+                diameter_um * 1e-6,
+                seed,
+                30e-6,
+            );
+            let (lo, hi) = got.expect_err("0.99 is out of reach");
+            let (tlo, thi) = limits::bam_reach(migration, def, diameter_um);
+            let margin = limits::BAM_REACH_MARGIN;
+            assert!(
+                lo >= tlo - margin && hi <= thi + margin,
+                "{migration} {diameter_um} µm seed {seed}: [{lo}, {hi}] against [{tlo}, {thi}]"
+            );
+        }
+    }
+}

@@ -622,6 +622,10 @@ fn fonts() -> std::sync::Arc<resvg::usvg::fontdb::Database> {
 /// Rasterise an SVG at `scale` (2 gives print resolution for the default size), within
 /// `MAX_PNG_PIXELS`, checked before the pixmap is allocated.
 pub fn svg_to_png(svg: &str, scale: f32) -> Result<Vec<u8>, PngError> {
+    svg_to_png_in_strips(svg, scale, STRIP_PIXELS)
+}
+
+fn svg_to_png_in_strips(svg: &str, scale: f32, strip_pixels: u64) -> Result<Vec<u8>, PngError> {
     use resvg::{tiny_skia, usvg};
     let opt = usvg::Options { fontdb: fonts(), ..Default::default() };
     let tree = usvg::Tree::from_str(svg, &opt).map_err(|e| PngError::Render(format!("svg: {e}")))?;
@@ -632,38 +636,47 @@ pub fn svg_to_png(svg: &str, scale: f32) -> Result<Vec<u8>, PngError> {
         return Err(PngError::TooLarge { width: w.ceil() as u64, height: h.ceil() as u64, largest_scale });
     }
     let size = tree.size().to_int_size().scale_by(scale).ok_or(PngError::Render("empty image".into()))?;
-    let mut pixmap =
-        tiny_skia::Pixmap::new(size.width(), size.height()).ok_or(PngError::Render("image too large".into()))?;
-    resvg::render(&tree, tiny_skia::Transform::from_scale(scale, scale), &mut pixmap.as_mut());
-    let png = pixmap.encode_png().map_err(|e| PngError::Render(format!("png: {e}")))?;
-    Ok(with_dpi(png, 96.0 * scale as f64))
+    let (width, height) = (size.width(), size.height());
+    // Drawn in strips of at most `STRIP_PIXELS` and each strip's rows encoded as they are
+    // drawn: a render holds one strip, never the whole image twice (a 40 Mpx map took
+    // ~300 MB a render: the pixmap, then its unpremultiplied copy; issue 37).
+    let rows = (strip_pixels / width as u64).clamp(1, height as u64) as u32;
+    let mut out = Vec::new();
+    let mut enc = png::Encoder::new(&mut out, width, height);
+    enc.set_color(png::ColorType::Rgba);
+    enc.set_depth(png::BitDepth::Eight);
+    // The resolution: an SVG unit is a CSS pixel, 1/96 inch, so scale s is 96 s DPI (the
+    // default scale 2: 192 DPI); a journal's 300 DPI is `?scale=3.125`.
+    let ppm = (96.0 * scale as f64 / 0.0254).round() as u32;
+    enc.set_pixel_dims(Some(png::PixelDimensions { xppu: ppm, yppu: ppm, unit: png::Unit::Meter }));
+    let png_err = |e: png::EncodingError| PngError::Render(format!("png: {e}"));
+    let mut writer = enc.write_header().map_err(png_err)?;
+    let mut stream = writer.stream_writer().map_err(png_err)?;
+    let mut strip = tiny_skia::Pixmap::new(width, rows).ok_or(PngError::Render("image too large".into()))?;
+    let mut line = Vec::with_capacity(width as usize * 4);
+    let mut y0 = 0u32;
+    while y0 < height {
+        let n = rows.min(height - y0);
+        strip.fill(tiny_skia::Color::TRANSPARENT);
+        let at = tiny_skia::Transform::from_row(scale, 0.0, 0.0, scale, 0.0, -(y0 as f32));
+        resvg::render(&tree, at, &mut strip.as_mut());
+        for row in strip.pixels().chunks(width as usize).take(n as usize) {
+            line.clear();
+            for p in row {
+                let c = p.demultiply();
+                line.extend_from_slice(&[c.red(), c.green(), c.blue(), c.alpha()]);
+            }
+            std::io::Write::write_all(&mut stream, &line).map_err(|e| PngError::Render(format!("png: {e}")))?;
+        }
+        y0 += n;
+    }
+    stream.finish().map_err(png_err)?;
+    writer.finish().map_err(png_err)?;
+    Ok(out)
 }
 
-/// The PNG with its resolution stated (a `pHYs` chunk after `IHDR`, in pixels per
-/// metre): an SVG unit is a CSS pixel, 1/96 inch, so scale s is 96 s DPI (the default
-/// scale 2: 192 DPI); a journal's 300 DPI is `?scale=3.125`.
-fn with_dpi(png: Vec<u8>, dpi: f64) -> Vec<u8> {
-    // Signature (8) and IHDR (4 length + 4 type + 13 data + 4 CRC).
-    let at = 8 + 25;
-    if png.len() < at || &png[12..16] != b"IHDR" {
-        return png;
-    }
-    let ppm = (dpi / 0.0254).round() as u32;
-    let mut chunk = Vec::with_capacity(21);
-    chunk.extend_from_slice(&9u32.to_be_bytes());
-    chunk.extend_from_slice(b"pHYs");
-    chunk.extend_from_slice(&ppm.to_be_bytes());
-    chunk.extend_from_slice(&ppm.to_be_bytes());
-    chunk.push(1); // the unit is the metre
-    let mut crc = flate2::Crc::new();
-    crc.update(&chunk[4..]);
-    chunk.extend_from_slice(&crc.sum().to_be_bytes());
-    let mut out = Vec::with_capacity(png.len() + chunk.len());
-    out.extend_from_slice(&png[..at]);
-    out.extend_from_slice(&chunk);
-    out.extend_from_slice(&png[at..]);
-    out
-}
+/// The most pixels of a PNG drawn at a time (4 Mpx: 16 MB).
+const STRIP_PIXELS: u64 = 4_000_000;
 
 #[cfg(test)]
 mod tests {
@@ -848,6 +861,43 @@ mod tests {
         assert_eq!(u32::from_be_bytes(png[phys + 13..phys + 17].try_into().unwrap()), crc.sum());
         let decoded = resvg::tiny_skia::Pixmap::decode_png(&png).expect("still a PNG a decoder reads");
         assert_eq!(decoded.width(), w);
+    }
+
+    /// Drawn in strips, the picture is the one drawn whole: no seam, no row lost. (Not
+    /// bit for bit: an anti-aliased edge's coverage comes out up to 48 of 255 apart in
+    /// 0.07 % of the bytes, the rasteriser's fixed point meeting other coordinates; a
+    /// seam or a lost row would differ in whole rows.)
+    #[test]
+    fn a_png_drawn_in_strips_is_the_png_drawn_whole() {
+        let svg = map_svg(&map(), "t", false);
+        let whole = svg_to_png_in_strips(&svg, 1.5, u64::MAX).unwrap();
+        let w = u32::from_be_bytes(whole[16..20].try_into().unwrap()) as u64;
+        let strips = svg_to_png_in_strips(&svg, 1.5, 7 * w).unwrap();
+        let (a, b) = (
+            resvg::tiny_skia::Pixmap::decode_png(&whole).unwrap(),
+            resvg::tiny_skia::Pixmap::decode_png(&strips).unwrap(),
+        );
+        assert_eq!((a.width(), a.height()), (b.width(), b.height()));
+        assert!(a.height() > 70, "many strips of 7 rows: {}", a.height());
+        let diff: Vec<(usize, u8)> = a
+            .data()
+            .iter()
+            .zip(b.data())
+            .enumerate()
+            .filter(|(_, (x, y))| x != y)
+            .map(|(k, (x, y))| (k / 4 / a.width() as usize, x.abs_diff(*y)))
+            .collect();
+        let most = diff.iter().map(|d| d.1).max().unwrap_or(0);
+        let share = diff.len() as f64 / a.data().len() as f64;
+        assert!(share < 2e-3 && most <= 64, "{} bytes differ ({share:.2e}), by at most {most}", diff.len());
+        // No row is drawn differently as a whole.
+        let mut per_row = std::collections::BTreeMap::<usize, usize>::new();
+        for (row, _) in &diff {
+            *per_row.entry(*row).or_default() += 1;
+        }
+        let widest = per_row.values().max().copied().unwrap_or(0);
+        assert!(widest < a.width() as usize / 4, "a row with {widest} of {} bytes differing", a.width() * 4);
+        assert!(a.pixels().iter().any(|p| p.alpha() > 0), "something is drawn");
     }
 
     /// A boundary bar on the average panel where the outcome changes along v, with its

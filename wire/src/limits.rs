@@ -84,18 +84,27 @@ struct Packing {
     mean_d2: f64,
 }
 
+thread_local! {
+    /// Packings this thread computed (each two passes over its lattice): tests count them.
+    static PACKINGS_COMPUTED: std::cell::Cell<u64> = const { std::cell::Cell::new(0) };
+}
+
 /// The full packing of outer diameter `diameter_um`, two passes over the lattice and no
-/// list of it (a 200 µm sphere has 4.6 million sites), kept for the 256 diameters asked
-/// last: a sweep over sizes asks each bound of each size several times, and the
-/// coordinator validates a spec on every submit and model read.
+/// list of it (a 200 µm sphere has 4.6 million sites), kept for up to 65,536 diameters
+/// (24 bytes each): a sweep over sizes asks each bound of each size several times, and
+/// the coordinator validates a spec on every submit and model read. (It kept the last
+/// 256: with more sizes in use, every `model.json` read computed them again, 0.9–1.7 s;
+/// issue 37.)
 fn packing(diameter_um: f64) -> Packing {
+    use std::collections::HashMap;
     use std::sync::Mutex;
-    static KEPT: Mutex<Vec<(u64, Packing)>> = Mutex::new(Vec::new());
-    const KEEP: usize = 256;
+    static KEPT: Mutex<Option<HashMap<u64, Packing>>> = Mutex::new(None);
+    const KEEP: usize = 65_536;
     let key = diameter_um.to_bits();
-    if let Some((_, p)) = KEPT.lock().unwrap_or_else(|e| e.into_inner()).iter().find(|(k, _)| *k == key) {
+    if let Some(p) = KEPT.lock().unwrap_or_else(|e| e.into_inner()).as_ref().and_then(|m| m.get(&key)) {
         return *p;
     }
+    PACKINGS_COMPUTED.with(|c| c.set(c.get() + 1));
     let (r, dnn) = (SILICATE_RADIUS_M, SILICATE_EQUILIBRIUM_DISTANCE_M);
     let radius = 0.5 * diameter_um * 1e-6 - r;
     let (mut n, mut sum) = (0usize, [0.0f64; 3]);
@@ -118,10 +127,11 @@ fn packing(diameter_um: f64) -> Packing {
         out.mean_d2 = sum_d2 / n as f64;
     }
     let mut kept = KEPT.lock().unwrap_or_else(|e| e.into_inner());
+    let kept = kept.get_or_insert_with(HashMap::new);
     if kept.len() >= KEEP {
-        kept.remove(0);
+        kept.clear(); // 65,536 sizes in use: start again
     }
-    kept.push((key, out));
+    kept.insert(key, out);
     out
 }
 
@@ -189,8 +199,9 @@ pub fn cpe_max_filling_factor_by(diameter_um: f64, def: crate::PhiDefinition) ->
 
 /// The most one aggregate's build may cost, by `build_core_s` (core-hours on this
 /// project's reference CPU core): about six weeks of a core. A static compaction of
-/// 100 µm (≈ 630 core-hours) is under it; one of 120 µm and more (≈ 1,300) is refused:
-/// such sizes are for the GPU backend, whose rate no NVIDIA machine has measured yet.
+/// 100 µm at φ 0.55 (≈ 630 core-hours) is under it; one from about 110 µm at φ 0.55
+/// (135 µm at φ 0.3) is refused: such sizes are for the GPU backend, whose rate no
+/// NVIDIA machine has measured yet.
 pub const MAX_AGGREGATE_BUILD_CORE_HOURS: f64 = 1000.0;
 /// The most a sweep's aggregate builds may cost together (core-hours).
 pub const MAX_SWEEP_BUILD_CORE_HOURS: f64 = 20_000.0;
@@ -227,9 +238,72 @@ pub fn build_core_s(method: crate::Method, diameter_um: f64, phi: f64) -> f64 {
     }
 }
 
+/// The diameters (µm) of the rows of `BAM_REACH`; a BAM search runs on a probe of at most
+/// 30 µm, so larger aggregates have the 30 µm row.
+const BAM_REACH_DIAMETERS_UM: [f64; 5] = [4.0, 6.0, 10.0, 20.0, 30.0];
+
+/// The filling factors BAM reaches: per migration and φ definition, per diameter of
+/// `BAM_REACH_DIAMETERS_UM`, the lowest φ of ballistic aggregation (s = 0) and the highest
+/// of BAM2 (s = 2) on the probe, over seeds 1–5 (measured here with `generate bam
+/// --filling-factor 0.99`, which answers the probe's range; BENCHMARKS.md, "BAM's
+/// reach"). One seed's range lies inside; a sweep's other seeds scatter by about 0.01.
+/// Per migration and definition, the reach (lowest, highest φ) per diameter.
+type ReachRow = (crate::Migration, crate::PhiDefinition, [(f64, f64); 5]);
+
+#[rustfmt::skip]
+#[allow(clippy::approx_constant)] // measured filling factors (0.318 is one), not 1/π
+const BAM_REACH: [ReachRow; 9] = {
+    use crate::{Migration, PhiDefinition};
+    [
+        (Migration::Shortest, PhiDefinition::Outer, [(0.122, 0.335), (0.093, 0.329), (0.088, 0.338), (0.097, 0.303), (0.082, 0.294)]),
+        (Migration::Shortest, PhiDefinition::Centres, [(0.342, 0.930), (0.184, 0.651), (0.128, 0.496), (0.116, 0.363), (0.092, 0.332)]),
+        (Migration::Shortest, PhiDefinition::Gyration, [(0.390, 0.860), (0.242, 0.657), (0.191, 0.551), (0.160, 0.422), (0.142, 0.373)]),
+        (Migration::Random, PhiDefinition::Outer, [(0.122, 0.318), (0.093, 0.330), (0.088, 0.348), (0.097, 0.333), (0.082, 0.328)]),
+        (Migration::Random, PhiDefinition::Centres, [(0.342, 1.000), (0.184, 0.646), (0.128, 0.508), (0.116, 0.400), (0.092, 0.370)]),
+        (Migration::Random, PhiDefinition::Gyration, [(0.390, 0.821), (0.242, 0.666), (0.191, 0.573), (0.160, 0.464), (0.142, 0.431)]),
+        (Migration::Center, PhiDefinition::Outer, [(0.122, 0.303), (0.093, 0.356), (0.088, 0.425), (0.097, 0.488), (0.082, 0.511)]),
+        (Migration::Center, PhiDefinition::Centres, [(0.342, 0.974), (0.184, 0.700), (0.128, 0.623), (0.116, 0.588), (0.092, 0.578)]),
+        (Migration::Center, PhiDefinition::Gyration, [(0.390, 0.792), (0.242, 0.687), (0.191, 0.631), (0.160, 0.597), (0.142, 0.584)]),
+    ]
+};
+
+/// How far outside the measured reach a target is still let through to the generator
+/// (which refuses it with its own probe's range if it is out of that seed's reach).
+pub const BAM_REACH_MARGIN: f64 = 0.02;
+
+/// The φ range (by `def`) a BAM aggregate of `diameter_um` with `migration` can be
+/// searched to: between two measured diameters, the wider of their ranges.
+pub fn bam_reach(migration: crate::Migration, def: crate::PhiDefinition, diameter_um: f64) -> (f64, f64) {
+    let rows = BAM_REACH.iter().find(|(m, d, _)| *m == migration && *d == def).map(|r| r.2).unwrap_or([(0.0, 1.0); 5]);
+    let k = BAM_REACH_DIAMETERS_UM.iter().position(|d| diameter_um <= *d);
+    match k {
+        Some(0) => rows[0],
+        None => rows[4],
+        Some(k) if diameter_um == BAM_REACH_DIAMETERS_UM[k] => rows[k],
+        Some(k) => (rows[k - 1].0.min(rows[k].0), rows[k - 1].1.max(rows[k].1)),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// 300 sizes in use (more than the 256 it kept): asked again, none is computed again.
+    #[test]
+    fn many_sizes_in_use_stay_kept() {
+        let sizes: Vec<f64> = (0..300).map(|k| 3.0 + k as f64 * 0.01).collect();
+        for d in &sizes {
+            cpe_max_filling_factor(*d);
+        }
+        let before = PACKINGS_COMPUTED.with(|c| c.get());
+        for d in &sizes {
+            cpe_max_filling_factor(*d);
+            cpe_full_count(*d);
+        }
+        let after = PACKINGS_COMPUTED.with(|c| c.get());
+        assert!(before >= 250, "the first pass computed them ({before})");
+        assert_eq!(after, before, "kept, not computed again");
+    }
     use crate::PhiDefinition;
 
     /// The lattice as it was enumerated before rows were cut to their chords: every `i`

@@ -352,11 +352,15 @@ fn a_target_of_its_own_size_makes_unequal_pairs() {
     let old = base.enumerate().unwrap();
     assert!(!serde_json::to_string(&base).unwrap().contains("target"));
     assert_eq!(e.samples[&c.projectile].key(), old.samples[&old.cells[0].projectile].key());
-    // A BAM target of a CPE projectile, with its own migration.
+    // A BAM target of a CPE projectile, with its own migration (at the φ BAM center
+    // reaches at 30 µm: up to about 0.51, so not the paper's 0.54–0.65).
     let bam = PAPER.replace(
         r#""diameter_um": 30 }"#,
         r#""diameter_um": 30, "target": { "kind": "bam", "migration": "center" } }"#,
     );
+    let e = SweepSpec::from_json(&bam).unwrap().enumerate().expect_err("0.54–0.65 are beyond BAM center's reach");
+    assert!(e.iter().all(|e| e.message.contains("out of reach of BAM with center migration")), "{e:?}");
+    let bam = bam.replace(r#""to": 0.65"#, r#""to": 0.5"#);
     let e = SweepSpec::from_json(&bam).unwrap().enumerate().unwrap();
     let t = &e.samples[&e.cells[0].target];
     assert_eq!((t.method, t.migration, t.diameter_um), (Method::Bam, Migration::Center, 30.0));
@@ -565,4 +569,29 @@ fn an_aggregate_too_costly_to_build_is_refused_with_its_estimate() {
     ] {
         assert!(crate::limits::build_core_s(m, d, phi) >= measured, "{m} {d} µm φ {phi}");
     }
+}
+
+/// Issue 37: a BAM target out of its migration's reach is refused at submission (it
+/// failed only when the job ran), naming the range; one inside passes.
+#[test]
+fn a_bam_target_out_of_reach_of_its_migration_is_refused() {
+    let spec = |migration: &str, phi: f64| {
+        format!(
+            r#"{{ "name": "t", "aggregate": {{ "kind": "bam", "diameter_um": 30, "migration": "{migration}" }},
+               "filling_factors": [{phi}], "velocities_m_s": [1], "orientation": "aligned", "max_time_s": 1e-8 }}"#
+        )
+    };
+    let errs = refused(SweepSpec::from_json(&spec("shortest", 0.45)).unwrap().enumerate());
+    let e = errs.iter().find(|e| e.field == "filling_factors[0]").expect("refused by reach");
+    assert!(
+        e.message.contains("out of reach of BAM with shortest migration") && e.message.contains("[0.082, 0.294]"),
+        "{e:?}"
+    );
+    // Center migration reaches it (the paper's BAM2 center at 30 µm: φ ≈ 0.5).
+    assert!(SweepSpec::from_json(&spec("center", 0.45)).unwrap().enumerate().is_ok());
+    // Sparser than ballistic aggregation reaches.
+    assert!(SweepSpec::from_json(&spec("center", 0.04)).unwrap().enumerate().is_err());
+    // Between two measured diameters, the wider range of the two.
+    let (lo, hi) = crate::limits::bam_reach(crate::Migration::Center, crate::PhiDefinition::Outer, 15.0);
+    assert_eq!((lo, hi), (0.088, 0.488));
 }

@@ -439,6 +439,23 @@ impl SweepSpec {
                 });
             }
         }
+        if b.kind == Method::Bam && b.diameter_um >= two_monomers_um && b.diameter_um <= MAX_DIAMETER_UM {
+            // Out of the migration's reach (issue 37: it failed only when the job ran).
+            let (def, migration) = (self.filling_factor_definition, b.migration.unwrap_or_default());
+            let (lo, hi) = crate::limits::bam_reach(migration, def, b.diameter_um);
+            let m = crate::limits::BAM_REACH_MARGIN;
+            if let Some((k, phi)) = phis.iter().enumerate().find(|(_, p)| **p < lo - m || **p > hi + m) {
+                errs.push(FieldError {
+                    field: format!("filling_factors[{k}]"),
+                    message: format!(
+                        "{phi} is out of reach of BAM with {migration} migration at {} µm: it reaches about \
+                         [{lo:.3}, {hi:.3}] by {def} φ (ballistic to BAM2, measured over seeds; center migration \
+                         reaches the densest)",
+                        b.diameter_um
+                    ),
+                });
+            }
+        }
         if b.kind == Method::Sc && b.diameter_um.is_finite() && b.diameter_um > 0.0 {
             let def = self.filling_factor_definition;
             let (lo, hi) =
