@@ -429,3 +429,17 @@ fn during_claims<R>(base: &str, caps: &Value, work: impl FnOnce() -> R) -> (R, S
     );
     (r, words)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::tally;
+
+    /// A request with no answer (status 0) fails its row however the others went, and
+    /// every status is counted (issue 37: the highest code hid the failed connections).
+    #[test]
+    fn a_failed_connection_fails_its_row_and_every_status_is_counted() {
+        assert_eq!(tally(&[200, 200, 503]), (503, "answers {200: 2, 503: 1}".to_string()));
+        assert_eq!(tally(&[200, 0, 503, 200]), (0, "answers {0: 1, 200: 2, 503: 1}".to_string()));
+        assert_eq!(tally(&[]).0, 0);
+    }
+}
