@@ -20,7 +20,6 @@ import json
 import sys
 
 import numpy as np
-import pandas as pd
 
 
 def load(path):
@@ -83,6 +82,8 @@ def check(model):
 def table(model, outcome, size=0):
     """The probability of `outcome` per (phi index, v index) of size pair `size`, NaN
     where none is decided."""
+    # Here, not at the top: `check` serves readers without pandas (the DustPy example's).
+    import pandas as pd
     rows = [
         {"phi_index": c["phi_index"], "v_index": c["v_index"],
          # A decided cell that never came out `outcome` lists it with p 0; one that
