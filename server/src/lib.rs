@@ -71,7 +71,7 @@ pub struct Config {
     /// A client has this long to send a request's headers, on a new connection and
     /// between the requests of a kept-alive one (`--header-timeout-s`).
     pub header_timeout_s: f64,
-    /// Renders (PNG, SVG, PDF) at a time; more wait for a turn (`RENDER_WAIT`), then 503.
+    /// Renders (PNG, SVG) at a time; more wait for a turn (`RENDER_WAIT`), then 503.
     pub renders: usize,
 }
 

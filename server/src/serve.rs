@@ -44,8 +44,6 @@ struct Entry {
 struct Conns {
     next: AtomicUsize,
     open: Mutex<BTreeMap<usize, Entry>>,
-    /// Connections closed to make room (for the log and the tests' reading).
-    evicted: AtomicUsize,
 }
 
 impl Conns {
@@ -58,7 +56,6 @@ impl Conns {
                 if let Some(k) = e.kill.take() {
                     let _ = k.send(());
                 }
-                self.evicted.fetch_add(1, Ordering::Relaxed);
                 true
             }
             None => false,

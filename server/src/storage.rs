@@ -71,8 +71,7 @@ pub fn free_bytes(path: &Path) -> Option<u64> {
 }
 
 /// How the data dir's free space stands against the two thresholds.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
-#[serde(rename_all = "snake_case")]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum DiskLevel {
     Ok,
     /// Below the warning threshold: logged, in `/health` and `/metrics`.
@@ -80,6 +79,17 @@ pub enum DiskLevel {
     /// Below the refusal threshold: new sweeps are refused (507); workers' results are
     /// still taken while the disk takes them.
     Critical,
+}
+
+impl DiskLevel {
+    /// Its name in `/health` (`disk.level`).
+    pub fn name(self) -> &'static str {
+        match self {
+            DiskLevel::Ok => "ok",
+            DiskLevel::Low => "low",
+            DiskLevel::Critical => "critical",
+        }
+    }
 }
 
 /// The data dir's free space, read at most once a second (a `statvfs` is cheap, but a

@@ -111,7 +111,7 @@ impl Client {
         let body = match capped(resp, max).await {
             Ok(b) => b,
             Err(Capped::Transport(m)) => return Err(Error::Transport(format!("reading the answer: {m}"))),
-            Err(Capped::TooLong) => return Err(Error::Malformed(format!("{what}: it is longer than {max} bytes"))),
+            Err(Capped::TooLong(_)) => return Err(Error::Malformed(format!("{what}: it is longer than {max} bytes"))),
         };
         serde_json::from_slice(&body).map_err(|e| Error::Malformed(format!("{what}: {e}")))
     }
@@ -184,18 +184,13 @@ impl Client {
     /// An artifact, at most `max_bytes` long (a longer one is refused as it arrives, not
     /// held: a 1 GiB "aggregate" was held twice), checked against its hash.
     pub async fn get_artifact(&self, hash: &str, max_bytes: u64) -> Result<Vec<u8>, Error> {
-        let mut resp = self.send(self.req(reqwest::Method::GET, &format!("/api/v1/artifacts/{hash}"))).await?;
-        let too_big = |n: u64| Error::Refused(413, format!("artifact {hash}: {n} bytes or more, at most {max_bytes}"));
-        if let Some(n) = resp.content_length().filter(|n| *n > max_bytes) {
-            return Err(too_big(n));
-        }
-        let mut b = Vec::new();
-        while let Some(chunk) = resp.chunk().await.map_err(|e| Error::Transport(e.to_string()))? {
-            if (b.len() + chunk.len()) as u64 > max_bytes {
-                return Err(too_big((b.len() + chunk.len()) as u64));
+        let resp = self.send(self.req(reqwest::Method::GET, &format!("/api/v1/artifacts/{hash}"))).await?;
+        let b = capped(resp, max_bytes).await.map_err(|e| match e {
+            Capped::Transport(m) => Error::Transport(m),
+            Capped::TooLong(n) => {
+                Error::Refused(413, format!("artifact {hash}: {n} bytes or more, at most {max_bytes}"))
             }
-            b.extend_from_slice(&chunk);
-        }
+        })?;
         let got = sha256_hex(&b);
         if got != hash {
             return Err(Error::Transport(format!("artifact {hash} arrived hashing to {got}")));
@@ -274,19 +269,20 @@ fn kind_of(v: &serde_json::Value) -> &'static str {
 
 enum Capped {
     Transport(String),
-    TooLong,
+    /// Longer than the bound: this many bytes or more.
+    TooLong(u64),
 }
 
 /// A response's body, refused once it passes `max` bytes (by its length when it says
 /// one, else as it arrives): never held beyond the bound.
 async fn capped(mut resp: reqwest::Response, max: u64) -> Result<Vec<u8>, Capped> {
-    if resp.content_length().is_some_and(|n| n > max) {
-        return Err(Capped::TooLong);
+    if let Some(n) = resp.content_length().filter(|n| *n > max) {
+        return Err(Capped::TooLong(n));
     }
     let mut b = Vec::new();
     while let Some(chunk) = resp.chunk().await.map_err(|e| Capped::Transport(e.to_string()))? {
         if (b.len() + chunk.len()) as u64 > max {
-            return Err(Capped::TooLong);
+            return Err(Capped::TooLong((b.len() + chunk.len()) as u64));
         }
         b.extend_from_slice(&chunk);
     }

@@ -338,7 +338,7 @@ async fn health(State(st): State<AppState>, headers: HeaderMap) -> ApiResult<Jso
         free_bytes: free,
         warn_below_bytes: warn,
         refuse_below_bytes: refuse,
-        level: serde_json::to_value(level).ok().and_then(|v| v.as_str().map(String::from)).unwrap_or_default(),
+        level: level.name().into(),
     };
     Ok(Json(wire::reads::Health { ok: true, version: env!("CARGO_PKG_VERSION").into(), jobs, disk: Some(disk) }))
 }
