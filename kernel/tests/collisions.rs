@@ -295,3 +295,45 @@ fn mass_transfer_and_fragment_sizes() {
     let dust = collision::analyse(&line, &vel, &whole[..9], 1.0, &t, Some(10));
     assert_eq!(dust.fragment_sizes, vec![(10, 1), (1, 10)]);
 }
+
+/// Issue 38: a 6 µm projectile that bounces off a 12 µm target. The target alone holds
+/// about 90 % of the mass, so the paper's γ rule says `sticking`; each body's fate says
+/// `bouncing` (nothing transferred, nothing eroded), and the stop rule waits for the
+/// projectile to leave (`separated`), not for the dissipation to settle.
+#[test]
+fn a_projectile_bouncing_off_a_larger_target_is_not_sticking() {
+    let (r, d) = consts();
+    let small = cpe::generate(r, d, 6e-6, Some(0.4), 1);
+    let large = cpe::generate(r, d, 12e-6, Some(0.4), 1);
+    let s = CollisionSpec { orientation: Orientation::Random, seed: 1, ..spec(0.4) };
+    let (run, _) = collide(&small, &large, &s, 2e-5);
+    let a = &run.analysis;
+    assert!(a.gamma > 0.6 && a.outcome == Outcome::Sticking, "the γ rule: γ {} {:?}", a.gamma, a.outcome);
+    let c = a.counts.expect("the split is known");
+    assert_eq!(c.fate(), Some(wire::Fate::Bouncing), "{c:?}");
+    assert_eq!(c.remnant_from_projectile, 0, "no projectile monomer stays on the target: {c:?}");
+    assert_eq!(c.projectile_piece, small.positions.len() as u64, "it leaves whole");
+    assert_eq!(run.stop_reason, CollisionStop::Separated);
+    // The target's remnant is the target, barely changed by a gentle bounce.
+    let rem = a.remnant.expect("the remnant's structure");
+    assert!((rem.after.filling_factor - rem.start.filling_factor).abs() < 0.01, "{rem:?}");
+}
+
+/// Issue 38: a sticking collision compacts the merged body, more at a higher impact
+/// energy (E/E_roll ≈ 1.2 at 0.3 m/s and ≈ 51 at 2 m/s for these two 122-monomer CPE
+/// bodies, E_roll = 5.685e-15 J with the model's m_r = 8; docs/collisions.md): the
+/// remnant's φ by either definition is above that of the same monomers at the start.
+#[test]
+fn compaction_of_a_sticking_pair_grows_with_the_impact_energy() {
+    let (r, d) = consts();
+    let (a, b) = (cpe::generate(r, d, 10e-6, Some(0.2), 1), cpe::generate(r, d, 10e-6, Some(0.2), 2));
+    let gain = |v: f64| {
+        let (run, _) = collide(&a, &b, &spec(v), 1e-4);
+        assert_eq!(run.analysis.counts.and_then(|c| c.fate()), Some(wire::Fate::Sticking), "at {v} m/s");
+        let rem = run.analysis.remnant.unwrap();
+        assert!(rem.after.filling_factor > rem.start.filling_factor, "at {v} m/s: {rem:?}");
+        rem.after.filling_factor_gyration - rem.start.filling_factor_gyration
+    };
+    let (slow, fast) = (gain(0.3), gain(2.0));
+    assert!(slow > 0.0 && fast > 0.05 && fast > 2.0 * slow, "Δφ_g {slow} at 0.3 m/s, {fast} at 2 m/s");
+}

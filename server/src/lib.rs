@@ -144,7 +144,7 @@ pub struct AppState {
     /// waiting 30 s, then answered 500).
     pub(crate) submit_gate: Arc<tokio::sync::Semaphore>,
     /// Parallel reads of one sweep's cells share one query (`coalesce`).
-    pub(crate) cells: Arc<coalesce::Coalesce<(i64, bool), db::SweepCells>>,
+    pub(crate) cells: Arc<coalesce::Coalesce<i64, db::SweepCells>>,
     /// The data dir's free space against the warning and refusal thresholds.
     pub(crate) disk: Arc<storage::DiskWatch>,
     /// Renders at a time (`Config::renders`): each PNG holds its pixmap and encoder.

@@ -1,49 +1,50 @@
 //! A sweep's bouncing map from its rows (per orientation and averaged) and its results CSV.
 
 use crate::db::CellRow;
-use serde_json::Value;
 use wire::map::{Map, MapCell};
 use wire::model::{CollisionModel, ModelSample};
-use wire::JobState;
-
-fn axis(grid: &Value, name: &str) -> Vec<f64> {
-    grid[name].as_array().map(|a| a.iter().filter_map(|x| x.as_f64()).collect()).unwrap_or_default()
-}
+use wire::StoredGrid;
 
 /// The map of a sweep's collision rows (`wire::map`: the cells, and their averages over
 /// the orientations of each (φ, v, b)).
-pub(crate) fn map_of(sweep_id: i64, grid: &Value, rows: &[CellRow]) -> Map {
-    let levels = grid["refine"]["grid"]["levels"].as_u64().unwrap_or(0) as u32;
+pub(crate) fn map_of(sweep_id: i64, grid: &StoredGrid, rows: &[CellRow]) -> Map {
+    let levels = grid.levels();
     let cells = rows
         .iter()
-        .map(|r| MapCell {
-            job_id: r.job_id,
-            size_index: r.size_index as usize,
-            phi_index: r.phi_index as usize,
-            v_index: r.v_index as usize,
-            b_index: r.b_index as usize,
-            orientation_index: r.orientation_index as usize,
-            // The database holds only these names (every write uses them).
-            state: r.state.parse().unwrap_or(JobState::Queued),
-            gamma: r.gamma,
-            gamma2: r.gamma2,
-            outcome: r.outcome.as_deref().and_then(|o| o.parse().ok()),
-            restitution: r.restitution,
-            energy_error_rel: r.energy_error_rel,
-            dt_s: r.dt_s,
-            level: r.level as u32,
-            span: 1 << levels.saturating_sub(r.level as u32),
-            filling_factor: if levels > 0 { r.filling_factor } else { None },
-            velocity_m_s: if levels > 0 { r.velocity_m_s } else { None },
-            masses: r.masses,
+        .map(|r| {
+            let core = r.result.as_ref().map(|s| &s.core);
+            MapCell {
+                job_id: r.job_id,
+                size_index: r.size_index as usize,
+                phi_index: r.phi_index as usize,
+                v_index: r.v_index as usize,
+                b_index: r.b_index as usize,
+                orientation_index: r.orientation_index as usize,
+                state: r.state,
+                gamma: r.gamma,
+                gamma2: r.gamma2,
+                outcome: r.outcome,
+                restitution: core.and_then(|c| c.restitution),
+                energy_error_rel: core.map(|c| c.energy_error_rel),
+                dt_s: r.dt_s,
+                level: r.level as u32,
+                span: 1 << levels.saturating_sub(r.level as u32),
+                filling_factor: if levels > 0 { r.filling_factor } else { None },
+                velocity_m_s: if levels > 0 { r.velocity_m_s } else { None },
+                masses: r.masses(),
+                fate: core.and_then(|c| c.fate),
+                accretion_efficiency: core.and_then(|c| c.accretion_efficiency),
+                delta_phi: core.and_then(|c| Some(c.remnant_filling_factor? - c.remnant_filling_factor_start?)),
+                delta_phi_gyration: core
+                    .and_then(|c| Some(c.remnant_filling_factor_gyration? - c.remnant_filling_factor_gyration_start?)),
+            }
         })
         .collect();
-    let axes = (axis(grid, "filling_factors"), axis(grid, "velocities_m_s"), axis(grid, "impact_parameters"));
-    let mut map = Map::new(sweep_id, axes, grid["orientations"].as_u64().unwrap_or(1) as u32, cells);
-    map.filling_factor_definition =
-        serde_json::from_value(grid["filling_factor_definition"].clone()).unwrap_or_default();
+    let axes = (grid.filling_factors.clone(), grid.velocities_m_s.clone(), grid.impact_parameters.clone());
+    let mut map = Map::new(sweep_id, axes, grid.orientations.max(1), cells);
+    map.filling_factor_definition = grid.filling_factor_definition;
     // Sweeps stored before size axes have none: their one pair is the aggregate's.
-    map.size_pairs = serde_json::from_value(grid["size_pairs"].clone()).unwrap_or_default();
+    map.size_pairs = grid.size_pairs.iter().map(|&(p, t)| [p, t]).collect();
     map
 }
 
@@ -63,44 +64,60 @@ pub(crate) fn csv_result_fields() -> Vec<&'static str> {
     wire::result_fields::csv_columns().collect()
 }
 
-pub fn results_csv(grid: &Value, rows: &[CellRow]) -> String {
-    let phis = axis(grid, "filling_factors");
-    let vels = axis(grid, "velocities_m_s");
-    let bs = axis(grid, "impact_parameters");
-    let def = grid["filling_factor_definition"].as_str().unwrap_or("outer");
+/// The fields of a stored result, by name, as CSV text: strings unquoted, absent or null
+/// empty, numbers as serde writes them (the worker wrote them so).
+fn result_texts(r: Option<&wire::StoredResult>) -> serde_json::Map<String, serde_json::Value> {
+    match r.map(serde_json::to_value) {
+        Some(Ok(serde_json::Value::Object(m))) => m,
+        _ => Default::default(),
+    }
+}
+
+fn csv_text(v: Option<&serde_json::Value>) -> String {
+    match v {
+        None | Some(serde_json::Value::Null) => String::new(),
+        Some(serde_json::Value::String(s)) => s.clone(),
+        Some(v) => v.to_string(),
+    }
+}
+
+pub fn results_csv(grid: &StoredGrid, rows: &[CellRow]) -> String {
+    let def = grid.filling_factor_definition;
     // An adaptive sweep's cells are at their own φ and v; a fixed grid's at its axes'.
-    let own = |x: Option<f64>| x.filter(|_| grid.get("refine").is_some_and(|r| !r.is_null()));
+    let own = |x: Option<f64>| x.filter(|_| grid.refine.is_some());
     let mut out = crate::csvout::CsvOut::new();
-    // The size pair last (issue 30: appended, so that readers of older files keep working).
-    out.row(CSV_CELL_COLUMNS.split(',').chain(csv_result_fields()).chain(CSV_SIZE_COLUMNS.split(',')));
-    let pairs: Vec<[f64; 2]> = serde_json::from_value(grid["size_pairs"].clone()).unwrap_or_default();
+    // The size pair after the result's columns (issue 30: appended, so that readers of
+    // older files keep working), the late columns after it (issue 38).
+    let late: Vec<&str> = wire::result_fields::csv_late_columns().collect();
+    out.row(
+        CSV_CELL_COLUMNS
+            .split(',')
+            .chain(csv_result_fields())
+            .chain(CSV_SIZE_COLUMNS.split(','))
+            .chain(late.iter().copied()),
+    );
     let num = |v: Option<f64>| v.map(|x| format!("{x}")).unwrap_or_default();
-    // A field as JSON text: strings unquoted, null empty, numbers as written.
-    let field = |v: &Option<String>| match v.as_deref() {
-        None | Some("null") => String::new(),
-        Some(t) if t.starts_with('"') => serde_json::from_str::<String>(t).unwrap_or_default(),
-        Some(t) => t.to_string(),
-    };
-    let n = csv_result_fields().len();
     for r in rows {
+        let texts = result_texts(r.result.as_ref());
         let mut line = vec![
             r.job_id.to_string(),
             r.phi_index.to_string(),
             r.v_index.to_string(),
             r.b_index.to_string(),
             r.orientation_index.to_string(),
-            num(own(r.filling_factor).or(phis.get(r.phi_index as usize).copied())),
+            num(own(r.filling_factor).or(grid.filling_factors.get(r.phi_index as usize).copied())),
             def.to_string(),
-            num(own(r.velocity_m_s).or(vels.get(r.v_index as usize).copied())),
-            num(bs.get(r.b_index as usize).copied()),
-            r.state.clone(),
+            num(own(r.velocity_m_s).or(grid.velocities_m_s.get(r.v_index as usize).copied())),
+            num(grid.impact_parameters.get(r.b_index as usize).copied()),
+            r.state.to_string(),
             num(r.gamma),
             num(r.gamma2),
-            r.outcome.clone().unwrap_or_default(),
+            r.outcome.map(|o| o.to_string()).unwrap_or_default(),
         ];
-        line.extend((0..n).map(|k| field(r.csv.get(k).unwrap_or(&None))));
-        let pair = pairs.get(r.size_index as usize);
-        line.extend([r.size_index.to_string(), num(pair.map(|p| p[0])), num(pair.map(|p| p[1]))]);
+        line.extend(csv_result_fields().into_iter().map(|f| csv_text(texts.get(f))));
+        let pair = grid.size_pairs.get(r.size_index as usize);
+        line.extend([r.size_index.to_string(), num(pair.map(|p| p.0)), num(pair.map(|p| p.1))]);
+        line.extend(late.iter().map(|f| csv_text(texts.get(*f))));
         out.row(line);
     }
     out.finish()
@@ -168,7 +185,7 @@ mod tests {
     /// columns (issue 30: the masses and the mass transfer) come after the old.
     #[test]
     fn the_results_header_is_the_released_one() {
-        let csv = super::results_csv(&serde_json::json!({}), &[]);
+        let csv = super::results_csv(&Default::default(), &[]);
         let released = "job_id,phi_index,v_index,b_index,orientation_index,filling_factor,filling_factor_definition,\
 velocity_m_s,impact_parameter,state,gamma,gamma2,outcome,stop_reason,restitution,fragments,steps,\
 simulated_time_s,wall_time_s,monomers,energy_error_rel,provisional_outcome,dt_s,energy_tolerance";
@@ -176,7 +193,9 @@ simulated_time_s,wall_time_s,monomers,energy_error_rel,provisional_outcome,dt_s,
             csv,
             format!(
                 "{released},projectile_mass_kg,target_mass_kg,mass_transfer,size_index,projectile_diameter_um,\
-                 target_diameter_um\n"
+                 target_diameter_um,fate,accretion_efficiency,target_remnant_kg,projectile_piece_kg,transferred_kg,\
+                 eroded_kg,remnant_filling_factor,remnant_filling_factor_start,remnant_filling_factor_gyration,\
+                 remnant_filling_factor_gyration_start,remnant_coordination_number,remnant_coordination_number_start\n"
             )
         );
     }

@@ -147,6 +147,13 @@ impl Metrics {
         }
         help(&mut s, "bouncemap_lease_expiries_total", "counter", "Leases that lapsed (the worker died or hung).");
         let _ = writeln!(s, "bouncemap_lease_expiries_total {}", self.lease_expiries.load(Ordering::Relaxed));
+        help(
+            &mut s,
+            "bouncemap_unreadable_rows_total",
+            "counter",
+            "Stored rows this build could not read (logged with their ids).",
+        );
+        let _ = writeln!(s, "bouncemap_unreadable_rows_total {}", crate::db::UNREADABLE_ROWS.load(Ordering::Relaxed));
         help(&mut s, "bouncemap_job_duration_seconds", "histogram", "Wall time of finished jobs, by kind.");
         for (k, kind) in KINDS.iter().enumerate() {
             self.job_seconds[k].write(&mut s, "bouncemap_job_duration_seconds", &format!("kind=\"{kind}\""));

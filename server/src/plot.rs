@@ -704,6 +704,10 @@ mod tests {
             level: 0,
             span: 1,
             masses: Default::default(),
+            fate: None,
+            accretion_efficiency: None,
+            delta_phi: None,
+            delta_phi_gyration: None,
         };
         let cells = vec![
             cell(1, 0, 0, JobState::Succeeded, Some((1.0, 0.0)), Some(Outcome::Sticking)),

@@ -7,6 +7,7 @@ use serde::{Deserialize, Serialize};
 
 pub mod accuracy;
 pub mod aggfile;
+pub mod fate;
 pub mod frames;
 pub mod ledger;
 pub mod limits;
@@ -29,10 +30,10 @@ pub fn sha256_hex(bytes: &[u8]) -> String {
     use sha2::{Digest, Sha256};
     format!("{:x}", Sha256::digest(bytes))
 }
-pub use sweep::{Axis, Enumerated, FieldError, KernelSettings, SweepSpec};
+pub use sweep::{Axis, Enumerated, FieldError, KernelSettings, StoredGrid, StoredRefine, SweepSpec};
 pub use vocab::{
-    ArtifactKind, AttemptOutcome, Backend, BackendChoice, CollisionStop, CompleteStatus, JobKind, JobState, Majority,
-    Method, Migration, Orientation, Outcome, Outside, PhiDefinition, Precision, Spacing, Units,
+    ArtifactKind, AttemptOutcome, Backend, BackendChoice, CollisionStop, CompleteStatus, Fate, JobKind, JobState,
+    Majority, Method, Migration, Orientation, Outcome, Outside, PhiDefinition, Precision, Spacing, Units,
 };
 
 /// What a worker can run.
@@ -211,12 +212,19 @@ pub enum JobResult {
     Noop,
 }
 
+/// What the kernel knows of a finished collision: every field of its result but who ran
+/// it and the artifacts (`CollisionResult` adds those). The kernel builds it once
+/// (`kernel::collision::Report::new`); `collide` prints it, the worker sends it,
+/// `reproduce` compares it and `wire::result_fields` places each field in the CSV.
+/// A field added since the first results is an `Option` (or a `Vec`) with
+/// `#[serde(default)]`, so every stored result stays readable.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq, utoipa::ToSchema)]
-pub struct CollisionResult {
+pub struct ResultCore {
     pub gamma: f64,
     pub gamma2: f64,
-    /// Sticking, bouncing or fragmentation; `undecided` (cut off by the time limit) or
-    /// `inaccurate` (the ledger error missed the tolerance at every step tried).
+    /// Sticking, bouncing or fragmentation by the paper's γ rule; `undecided` (cut off by
+    /// the time limit) or `inaccurate` (the ledger error missed the tolerance at every
+    /// step tried).
     pub outcome: Outcome,
     /// The classifier's outcome of the end state, whatever the verdict (absent in
     /// results of older workers).
@@ -238,7 +246,6 @@ pub struct CollisionResult {
     pub stop_reason: CollisionStop,
     pub steps: u64,
     pub simulated_time_s: f64,
-    pub wall_time_s: f64,
     pub monomers: u64,
     /// The two bodies' masses (kg); absent in results of older workers (issue 30).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -257,7 +264,60 @@ pub struct CollisionResult {
     pub fragment_masses_kg: Vec<(f64, u64)>,
     pub impact_energy_j: f64,
     pub energy_error_rel: f64,
-    /// Attempts this result took to finish, resumed from checkpoints.
+    /// SHA-256 of the final state (the kernel's `Report::final_state_sha256`): a re-run
+    /// with the same bits has the same hash (`bouncemap reproduce`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub final_state_sha256: Option<String>,
+    /// Each body's fate (`wire::fate`, issue 38): the class of the end state by what
+    /// happened to the target and the projectile, whatever the verdict (it counts in a
+    /// map where `outcome` is decided). Absent in results of older workers.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fate: Option<Fate>,
+    /// The accretion efficiency ε = (m_remnant − m_target) / m_projectile.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub accretion_efficiency: Option<f64>,
+    /// The target's largest remnant (kg): the fragment holding most of its monomers.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub target_remnant_kg: Option<f64>,
+    /// The largest fragment other than the remnant that holds projectile monomers (kg;
+    /// 0 where all of the projectile is in the remnant).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub projectile_piece_kg: Option<f64>,
+    /// The projectile's mass in the target's remnant (kg).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub transferred_kg: Option<f64>,
+    /// The target's mass not in its remnant (kg).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub eroded_kg: Option<f64>,
+    /// Compaction (issue 38): the filling factor of the target's remnant after the
+    /// collision, by the outer radius and by the gyration radius (`PhiDefinition`), and of
+    /// the same monomers at the start (where they were before the bodies touched); its
+    /// mean coordination number after and at the start. docs/collisions.md.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub remnant_filling_factor: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub remnant_filling_factor_start: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub remnant_filling_factor_gyration: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub remnant_filling_factor_gyration_start: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub remnant_coordination_number: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub remnant_coordination_number_start: Option<f64>,
+}
+
+/// A collision's result as the worker sends it and the coordinator stores it: the
+/// kernel's `ResultCore` (its keys at the top level of the JSON, as always) and what the
+/// worker adds: its wall time, the attempts it resumed, the artifacts' hashes and, in
+/// the provenance, who ran it.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq, utoipa::ToSchema)]
+pub struct CollisionResult {
+    #[serde(flatten)]
+    pub core: ResultCore,
+    pub wall_time_s: f64,
+    /// The step this attempt resumed from (a checkpoint of an earlier attempt); absent
+    /// for a run from the start.
     pub resumed_from_step: Option<u64>,
     /// Ledger rows over time (the kernel's `LedgerRow` as JSON), inline. Workers send
     /// the ledger as an artifact instead (`ledger_artifact`): a long collision's ledger
@@ -271,16 +331,39 @@ pub struct CollisionResult {
     /// Rows in the ledger (inline or in the artifact).
     #[serde(default)]
     pub ledger_rows: u64,
-    /// SHA-256 of the final state (the kernel's `Report::final_state_sha256`): a re-run
-    /// with the same bits has the same hash (`bouncemap reproduce`).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub final_state_sha256: Option<String>,
     /// SHA-256 of the frames artifact (`frames::Frames::encode`), when frames were kept.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub frames_artifact: Option<String>,
     /// Code version and commit, backend, precision, adapter, dt, material, model, the
     /// aggregates' recipes and file hashes, the collision, stop rule and thresholds.
     pub provenance: Provenance,
+}
+
+impl CollisionResult {
+    /// The result of a core as the kernel reports it: no wall time, no artifacts yet.
+    pub fn of(core: ResultCore, provenance: Provenance) -> CollisionResult {
+        CollisionResult {
+            core,
+            wall_time_s: 0.0,
+            resumed_from_step: None,
+            ledger: Vec::new(),
+            ledger_artifact: None,
+            ledger_rows: 0,
+            frames_artifact: None,
+            provenance,
+        }
+    }
+}
+
+/// A stored collision result as the coordinator reads it back for its maps, CSVs and
+/// models: the kernel's core and the worker's wall time (the provenance and the
+/// artifacts' hashes stay in the database).
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct StoredResult {
+    #[serde(flatten)]
+    pub core: ResultCore,
+    #[serde(default)]
+    pub wall_time_s: f64,
 }
 
 /// The answer to `POST /jobs/{id}/complete`.

@@ -67,6 +67,18 @@ pub struct MapCell {
     /// record them; issue 30).
     #[serde(default)]
     pub masses: CellMasses,
+    /// Each body's fate (`wire::fate`; finished collisions of workers that record it),
+    /// the accretion efficiency, and the compaction of the target's remnant: its φ after
+    /// less that of the same monomers at the start, by the outer and by the gyration
+    /// radius (issue 38).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fate: Option<crate::Fate>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub accretion_efficiency: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub delta_phi: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub delta_phi_gyration: Option<f64>,
 }
 
 /// A finished collision's masses (kg) and mass transfer (`CollisionResult`'s).
@@ -110,6 +122,10 @@ impl MapCell {
             level: 0,
             span: 1,
             masses: CellMasses::default(),
+            fate: None,
+            accretion_efficiency: None,
+            delta_phi: None,
+            delta_phi_gyration: None,
         }
     }
 }
@@ -138,6 +154,10 @@ pub struct AverageCell {
     /// probability with the 95 % Wilson interval, over the decided ones only.
     #[serde(default)]
     pub outcomes: BTreeMap<Outcome, Share>,
+    /// Per fate seen (`wire::fate`) among the decided orientations that record one: its
+    /// count and probability with the 95 % Wilson interval, over those orientations.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub fates: BTreeMap<crate::Fate, Share>,
     /// Finished orientations that are `undecided` or `inaccurate`: counted beside the
     /// probabilities, never in them.
     #[serde(default)]
@@ -174,6 +194,14 @@ pub struct CellMoments {
     /// The mass transfer over the finished orientations that record it (issue 30).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub mass_transfer: Option<Moments>,
+    /// The accretion efficiency and the remnant's compaction Δφ (outer and gyration
+    /// radius) over the finished orientations that record them (issue 38).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub accretion_efficiency: Option<Moments>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub delta_phi: Option<Moments>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub delta_phi_gyration: Option<Moments>,
 }
 
 /// `n` values: their mean and sample standard deviation (n − 1 in the denominator; 0
@@ -526,7 +554,19 @@ fn average(phi_index: usize, v_index: usize, b_index: usize, g: &[&MapCell]) -> 
         gamma2: Moments::of(&values(|c| c.gamma2)),
         restitution: Moments::of(&values(|c| c.restitution)),
         mass_transfer: Moments::of(&values(|c| c.masses.transfer)),
+        accretion_efficiency: Moments::of(&values(|c| c.accretion_efficiency)),
+        delta_phi: Moments::of(&values(|c| c.delta_phi)),
+        delta_phi_gyration: Moments::of(&values(|c| c.delta_phi_gyration)),
     };
+    // The fates of the decided orientations (an undecided run's end state is no fate).
+    let mut fate_votes: BTreeMap<crate::Fate, usize> = BTreeMap::new();
+    for c in done.iter().filter(|c| c.outcome.is_some_and(Outcome::is_decided)) {
+        if let Some(f) = c.fate {
+            *fate_votes.entry(f).or_default() += 1;
+        }
+    }
+    let fated: usize = fate_votes.values().sum();
+    let fates = fate_votes.iter().map(|(f, k)| (*f, Share::wilson(*k, fated))).collect();
     let first = g.first();
     AverageCell {
         size_index: 0,
@@ -537,6 +577,7 @@ fn average(phi_index: usize, v_index: usize, b_index: usize, g: &[&MapCell]) -> 
         disagree: votes.len() > 1,
         moments,
         outcomes,
+        fates,
         phi_index,
         v_index,
         b_index,

@@ -118,6 +118,17 @@ pub struct ModelCell {
     /// Each decided outcome with its count, probability and 95 % Wilson interval (an
     /// outcome not seen has count 0); empty while no orientation is decided.
     pub probabilities: BTreeMap<Outcome, Share>,
+    /// Each body's fate (`wire::fate`, docs/collisions.md) with its count, probability and
+    /// 95 % Wilson interval over the decided orientations that record one (`fate_n`;
+    /// a class not seen has count 0); empty where none does (results of earlier
+    /// workers). The paper's γ rule (`probabilities`) calls a projectile that bounces
+    /// off a larger target sticking; these do not.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub fates: BTreeMap<crate::Fate, Share>,
+    #[serde(default)]
+    pub fate_n: usize,
+    /// Moments of γ, γ₂, the restitution, the mass transfer, the accretion efficiency
+    /// and the remnant's compaction Δφ.
     pub moments: CellMoments,
     /// The largest energy-ledger error among the finished orientations, and the
     /// smallest and largest time step they ran at.
@@ -256,6 +267,18 @@ impl CollisionModel {
                     BTreeMap::new()
                 } else {
                     all.iter().map(|o| (*o, a.outcomes.get(o).copied().unwrap_or(Share::wilson(0, decided)))).collect()
+                },
+                fate_n: a.fates.values().map(|s| s.count).sum(),
+                fates: {
+                    let n: usize = a.fates.values().map(|s| s.count).sum();
+                    if n == 0 {
+                        BTreeMap::new()
+                    } else {
+                        crate::Fate::ALL
+                            .iter()
+                            .map(|f| (*f, a.fates.get(f).copied().unwrap_or(Share::wilson(0, n))))
+                            .collect()
+                    }
                 },
                 moments: a.moments.clone(),
                 max_energy_error_rel: a.max_energy_error_rel,

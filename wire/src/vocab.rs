@@ -187,6 +187,27 @@ impl Outcome {
 }
 
 names! {
+    /// What happened to each body, named for the target (the body a coagulation code
+    /// grows), after Güttler et al. 2010 (A&A 513, A56) with the accretion efficiency of
+    /// Wada et al. 2013 and Hasegawa et al. 2021; `wire::fate` gives the thresholds and
+    /// docs/collisions.md their reasons. Unlike the paper's γ rule (`Outcome`), a
+    /// projectile that bounces off a larger target is `bouncing` here, not `sticking`.
+    Fate, "sticking, mass_transfer, bouncing, erosion or fragmentation" {
+        /// The projectile ends in the target's remnant (nearly all of it).
+        Sticking = "sticking",
+        /// Part of the projectile stays on the target, the rest leaves.
+        MassTransfer = "mass_transfer",
+        /// The projectile leaves with (nearly) all of its mass; the target keeps its own.
+        Bouncing = "bouncing",
+        /// The target loses more than it gains (net loss beyond a tenth of the
+        /// projectile's mass), but keeps most of itself.
+        Erosion = "erosion",
+        /// The target's largest remnant holds less than half of the target.
+        Fragmentation = "fragmentation",
+    }
+}
+
+names! {
     /// Why a collision stopped (docs/physics.md §10).
     CollisionStop, "separated, settled, max_time or no_contact" {
         /// No body holds more than the sticking γ, and the fragments are moving apart

@@ -212,10 +212,85 @@ pub struct Analysis {
     /// the state) that ends in the fragment holding most of the target's. 1 where the
     /// two stick, 0 where they bounce cleanly apart; absent where the split is unknown.
     pub mass_transfer: Option<f64>,
+    /// Where each body's monomers ended (`wire::fate`: the fate is read off these);
+    /// absent where the split is unknown.
+    pub counts: Option<wire::fate::Counts>,
+    /// The target's remnant's monomers (indices into the state), where the split is known.
+    #[serde(skip)]
+    pub remnant_members: Vec<u32>,
+    /// The remnant's structure after and at the start (`body_structure`); set by the
+    /// runner, which knows the start.
+    pub remnant: Option<Remnant>,
+}
+
+/// The filling factor (by the outer and by the gyration radius) and the mean
+/// coordination number of a set of monomers.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct BodyStructure {
+    pub filling_factor: f64,
+    pub filling_factor_gyration: f64,
+    pub coordination_number: f64,
+}
+
+/// The target's remnant's structure after the collision and of the same monomers at
+/// the start: its compaction (issue 38).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Remnant {
+    pub after: BodyStructure,
+    pub start: BodyStructure,
+}
+
+/// The structure of the monomers `members` (radius `r`) at `pos` with these contacts
+/// (the definitions of `aggregate::Structure`: φ = N r³ / R³ with R the outer radius
+/// about the centre of mass, or √(5/3) R_g).
+pub fn body_structure(members: &[u32], pos: &[V3], contacts: &[(usize, usize)], r: f64) -> BodyStructure {
+    let n = members.len();
+    if n == 0 {
+        return BodyStructure { filling_factor: 0.0, filling_factor_gyration: 0.0, coordination_number: 0.0 };
+    }
+    let c = members.iter().fold(V3::ZERO, |s, &k| s + pos[k as usize]) / n as f64;
+    let outer = members.iter().map(|&k| (pos[k as usize] - c).norm()).fold(0.0, f64::max) + r;
+    let rg = (members.iter().map(|&k| (pos[k as usize] - c).norm2()).sum::<f64>() / n as f64).sqrt();
+    let mut inside = vec![false; pos.len()];
+    for &k in members {
+        inside[k as usize] = true;
+    }
+    let bonds = contacts.iter().filter(|&&(i, j)| inside[i] && inside[j]).count();
+    let vol_ratio = |radius: f64| if radius > 0.0 { n as f64 * (r / radius).powi(3) } else { 0.0 };
+    BodyStructure {
+        filling_factor: vol_ratio(outer),
+        filling_factor_gyration: vol_ratio((5.0f64 / 3.0).sqrt() * rg),
+        coordination_number: 2.0 * bonds as f64 / n as f64,
+    }
+}
+
+/// Where each body's monomers ended (`wire::fate::Counts`) and which fragment is the
+/// target's remnant, for a state whose first `split` monomers are the projectile's
+/// (0 < split ≤ n; with split = n the target is empty and its remnant the largest piece).
+fn counts_of(set: &FragmentSet, split: usize) -> (wire::fate::Counts, usize) {
+    let n = set.label.len();
+    let mut from_projectile = vec![0usize; set.count];
+    for &f in &set.label[..split] {
+        from_projectile[f] += 1;
+    }
+    // The target's remnant: most target monomers; a tie goes to the larger piece.
+    let main = (0..set.count)
+        .max_by_key(|&f| (set.monomers[f] - from_projectile[f], set.monomers[f], std::cmp::Reverse(f)))
+        .expect("a state has a fragment");
+    let piece = (0..set.count).filter(|&f| f != main && from_projectile[f] > 0).map(|f| set.monomers[f]).max();
+    let counts = wire::fate::Counts {
+        projectile: split as u64,
+        target: (n - split) as u64,
+        remnant_from_projectile: from_projectile[main] as u64,
+        remnant_from_target: (set.monomers[main] - from_projectile[main]) as u64,
+        projectile_piece: piece.unwrap_or(0) as u64,
+    };
+    (counts, main)
 }
 
 /// Fragments, γ, γ₂ and the outcome of a state (§10); with `split` (the projectile's
-/// monomers come first, `Prepared::projectile_monomers`) also the mass transfer.
+/// monomers come first, `Prepared::projectile_monomers`) also the mass transfer and
+/// where each body ended (`wire::fate`).
 pub fn analyse(
     pos: &[V3],
     vel: &[V3],
@@ -227,17 +302,10 @@ pub fn analyse(
     let n = pos.len();
     let set = FragmentSet::of(pos, vel, contacts);
     let count = set.count;
-    let mass_transfer = split.filter(|s| *s > 0 && *s <= n).map(|split| {
-        let mut from_projectile = vec![0usize; count];
-        for &f in &set.label[..split] {
-            from_projectile[f] += 1;
-        }
-        // The target's main piece: most target monomers; a tie goes to the larger piece.
-        let main = (0..count)
-            .max_by_key(|&f| (set.monomers[f] - from_projectile[f], set.monomers[f], std::cmp::Reverse(f)))
-            .expect("a state has a fragment");
-        from_projectile[main] as f64 / split as f64
-    });
+    let counted = split.filter(|s| *s > 0 && *s <= n).map(|s| counts_of(&set, s));
+    let mass_transfer = counted.map(|(c, _)| c.transfer());
+    let remnant_members =
+        counted.map(|(_, main)| (0..n as u32).filter(|&k| set.label[k as usize] == main).collect()).unwrap_or_default();
     let mut sizes = set.monomers.clone();
     sizes.sort_unstable_by(|a, b| b.cmp(a));
     let mut fragment_sizes: Vec<(usize, usize)> = Vec::new();
@@ -280,6 +348,9 @@ pub fn analyse(
         fragments: frags.into_iter().take(10).collect(),
         fragment_sizes,
         mass_transfer,
+        counts: counted.map(|(c, _)| c),
+        remnant_members,
+        remnant: None,
     }
 }
 

@@ -69,45 +69,16 @@ pub fn provenance_of(
 pub use wire::sha256_hex;
 
 /// What a finished collision reports (§10), the same for `bouncemap collide` and the
-/// worker's result (which sends the ledger as an artifact and adds who ran it).
+/// worker's result: the result's core (`wire::ResultCore`, built here once: the worker
+/// sends it, `reproduce` compares it), and what only a report of a run in hand shows.
 #[derive(Clone, Debug, Serialize)]
 pub struct Report {
-    pub gamma: f64,
-    pub gamma2: f64,
-    /// The verdict (`wire::accuracy::verdict`): the classifier's outcome when the run
-    /// decided it within the tolerance, else `undecided` or `inaccurate`.
-    pub outcome: Outcome,
-    /// The classifier's outcome of the end state, whatever the verdict.
-    pub provisional_outcome: Outcome,
-    /// The recorded run's time step and the tolerance it was judged by.
-    pub dt_s: f64,
-    pub energy_tolerance: f64,
-    /// Earlier runs at larger steps whose error missed the tolerance.
-    pub rejected_attempts: Vec<Attempt>,
-    pub fragments: usize,
+    #[serde(flatten)]
+    pub core: wire::ResultCore,
     /// The largest fragments first (at most 10).
     pub fragment_list: Vec<Fragment>,
-    pub restitution: Option<f64>,
-    pub coordination_number_before: f64,
-    pub coordination_number_after: f64,
-    pub stop_reason: CollisionStop,
-    pub simulated_time_s: f64,
     pub max_time_s: f64,
     pub touched_at_s: Option<f64>,
-    pub steps: u64,
-    pub monomers: usize,
-    /// The two bodies' masses, the mass transfer (`Analysis::mass_transfer`) and every
-    /// fragment's mass as (kg, how many) runs, largest first (issue 30).
-    pub projectile_mass_kg: f64,
-    pub target_mass_kg: f64,
-    pub mass_transfer: Option<f64>,
-    pub fragment_masses_kg: Vec<(f64, u64)>,
-    pub impact_energy_j: f64,
-    /// The ledger's conservation error (`ledger::energy_error_rel`).
-    pub energy_error_rel: f64,
-    /// SHA-256 of the final state (`Engine::final_state`'s particles, contacts, their
-    /// layout and time, as JSON): equal bits, equal hash.
-    pub final_state_sha256: String,
     pub provenance: Provenance,
 }
 
@@ -134,72 +105,58 @@ impl Report {
             .expect("a state serialises");
         let a = &run.analysis;
         let m = prep.monomer_mass_kg();
-        Ok(Report {
+        let fates = a.counts.and_then(|c| c.fates(m));
+        let remnant = a.remnant.as_ref();
+        let core = wire::ResultCore {
             gamma: a.gamma,
             gamma2: a.gamma2,
             outcome: wire::accuracy::verdict(a.outcome, run.stop_reason, energy_error_rel, attempts.plan.tolerance),
-            provisional_outcome: a.outcome,
-            dt_s: sim.dt(),
-            energy_tolerance: attempts.plan.tolerance,
+            provisional_outcome: Some(a.outcome),
+            dt_s: Some(sim.dt()),
+            energy_tolerance: Some(attempts.plan.tolerance),
             rejected_attempts: attempts.rejected.clone(),
-            fragments: a.fragment_count,
-            fragment_list: a.fragments.clone(),
+            fragments: a.fragment_count as u64,
             restitution: a.restitution,
             coordination_number_before: run.coordination_number_before,
             coordination_number_after: a.coordination_number,
             stop_reason: run.stop_reason,
-            simulated_time_s: run.simulated_time_s,
-            max_time_s: run.max_time_s,
-            touched_at_s: run.touched_at_s,
             steps: run.steps,
-            monomers: prep.scene.particles.positions_m.len(),
-            projectile_mass_kg: m * prep.projectile_monomers as f64,
-            target_mass_kg: m * (prep.scene.particles.positions_m.len() - prep.projectile_monomers) as f64,
+            simulated_time_s: run.simulated_time_s,
+            monomers: prep.scene.particles.positions_m.len() as u64,
+            projectile_mass_kg: Some(m * prep.projectile_monomers as f64),
+            target_mass_kg: Some(m * (prep.scene.particles.positions_m.len() - prep.projectile_monomers) as f64),
             mass_transfer: a.mass_transfer,
             fragment_masses_kg: a.fragment_sizes.iter().map(|&(size, k)| (m * size as f64, k as u64)).collect(),
             impact_energy_j: prep.impact_energy_j(),
             energy_error_rel,
-            final_state_sha256: sha256_hex(state.as_bytes()),
+            final_state_sha256: Some(sha256_hex(state.as_bytes())),
+            fate: fates.map(|f| f.fate),
+            accretion_efficiency: fates.map(|f| f.accretion_efficiency),
+            target_remnant_kg: fates.map(|f| f.target_remnant_kg),
+            projectile_piece_kg: fates.map(|f| f.projectile_piece_kg),
+            transferred_kg: fates.map(|f| f.transferred_kg),
+            eroded_kg: fates.map(|f| f.eroded_kg),
+            remnant_filling_factor: remnant.map(|r| r.after.filling_factor),
+            remnant_filling_factor_start: remnant.map(|r| r.start.filling_factor),
+            remnant_filling_factor_gyration: remnant.map(|r| r.after.filling_factor_gyration),
+            remnant_filling_factor_gyration_start: remnant.map(|r| r.start.filling_factor_gyration),
+            remnant_coordination_number: remnant.map(|r| r.after.coordination_number),
+            remnant_coordination_number_start: remnant.map(|r| r.start.coordination_number),
+        };
+        Ok(Report {
+            core,
+            fragment_list: a.fragments.clone(),
+            max_time_s: run.max_time_s,
+            touched_at_s: run.touched_at_s,
             provenance,
         })
     }
 }
 
 impl From<&Report> for wire::CollisionResult {
-    /// The wire result of a report (`wire::result_fields` lists its fields): everything
-    /// the kernel knows. The worker adds its wall time, the step it resumed from, the
-    /// artifacts' hashes and, in the provenance, who ran it.
+    /// The wire result of a report: its core. The worker adds its wall time, the step it
+    /// resumed from, the artifacts' hashes and, in the provenance, who ran it.
     fn from(r: &Report) -> wire::CollisionResult {
-        wire::CollisionResult {
-            gamma: r.gamma,
-            gamma2: r.gamma2,
-            outcome: r.outcome,
-            provisional_outcome: Some(r.provisional_outcome),
-            dt_s: Some(r.dt_s),
-            energy_tolerance: Some(r.energy_tolerance),
-            rejected_attempts: r.rejected_attempts.clone(),
-            fragments: r.fragments as u64,
-            restitution: r.restitution,
-            coordination_number_before: r.coordination_number_before,
-            coordination_number_after: r.coordination_number_after,
-            stop_reason: r.stop_reason,
-            steps: r.steps,
-            simulated_time_s: r.simulated_time_s,
-            wall_time_s: 0.0,
-            monomers: r.monomers as u64,
-            projectile_mass_kg: Some(r.projectile_mass_kg),
-            target_mass_kg: Some(r.target_mass_kg),
-            mass_transfer: r.mass_transfer,
-            fragment_masses_kg: r.fragment_masses_kg.clone(),
-            impact_energy_j: r.impact_energy_j,
-            energy_error_rel: r.energy_error_rel,
-            resumed_from_step: None,
-            ledger: Vec::new(),
-            ledger_artifact: None,
-            ledger_rows: 0,
-            final_state_sha256: Some(r.final_state_sha256.clone()),
-            frames_artifact: None,
-            provenance: r.provenance.clone(),
-        }
+        wire::CollisionResult::of(r.core.clone(), r.provenance.clone())
     }
 }

@@ -290,7 +290,14 @@ impl<'a> CollisionRunner<'a> {
                 }
                 let set = FragmentSet::of(&snap.pos, &snap.vel, &snap.pairs);
                 let gamma = *set.monomers.iter().max().unwrap() as f64 / n as f64;
-                let dominant = gamma > self.thresholds.sticking_gamma;
+                // Settling decides only where one body holds more than the sticking γ
+                // *and* the projectile is not leaving: a projectile that bounces off a
+                // larger target (which alone holds more than that γ) is still receding
+                // and ends as `separated` (issue 38). The projectile leaves when a piece
+                // outside the target's remnant holds half of its monomers or more.
+                let (counts, _) = counts_of(&set, self.prep.projectile_monomers.clamp(1, n));
+                let leaving = 2 * counts.projectile_piece >= counts.projectile;
+                let dominant = gamma > self.thresholds.sticking_gamma && !leaving;
                 if !dominant && separated(&snap.pos, &set, self.reach) {
                     self.stop = Some(CollisionStop::Separated);
                     break;
@@ -331,7 +338,7 @@ impl<'a> CollisionRunner<'a> {
             self.ledger.push(self.sim.ledger_row()?);
         }
         let snap = self.sim.snapshot()?;
-        let analysis = analyse(
+        let mut analysis = analyse(
             &snap.pos,
             &snap.vel,
             &snap.pairs,
@@ -339,6 +346,19 @@ impl<'a> CollisionRunner<'a> {
             &self.thresholds,
             Some(self.prep.projectile_monomers),
         );
+        // The remnant's compaction: its monomers now and where they were at the start.
+        if let (false, InitialContacts::List(list)) =
+            (analysis.remnant_members.is_empty(), &self.prep.scene.initial_contacts)
+        {
+            let r = self.sim.derived().radius;
+            let start: Vec<V3> = self.prep.scene.particles.positions_m.iter().map(|p| V3::from_array(*p)).collect();
+            let bonds: Vec<(usize, usize)> = list.iter().map(|c| (c.i, c.j)).collect();
+            let members = &analysis.remnant_members;
+            analysis.remnant = Some(Remnant {
+                after: body_structure(members, &snap.pos, &snap.pairs, r),
+                start: body_structure(members, &start, &bonds, r),
+            });
+        }
         let frames = std::mem::take(&mut self.frames).finish(
             self.step,
             self.step as f64 * self.sim.dt(),

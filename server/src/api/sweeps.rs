@@ -171,7 +171,7 @@ pub(super) async fn sweep_map(
     _: Read,
     Path(id): Path<i64>,
 ) -> ApiResult<Json<wire::map::Map>> {
-    let cells = db::sweep_cells(&st, id, false).await?.ok_or_else(|| no_sweep(id))?;
+    let cells = db::sweep_cells(&st, id).await?.ok_or_else(|| no_sweep(id))?;
     let (_, grid, rows) = &*cells;
     Ok(Json(map::map_of(id, grid, rows)))
 }
@@ -186,7 +186,7 @@ pub(super) async fn sweep_map(
     extensions(("x-scope" = json!("read")))
 )]
 pub(super) async fn results_csv(State(st): State<AppState>, _: Read, Path(id): Path<i64>) -> ApiResult<Response> {
-    let cells = db::sweep_cells(&st, id, true).await?.ok_or_else(|| no_sweep(id))?;
+    let cells = db::sweep_cells(&st, id).await?.ok_or_else(|| no_sweep(id))?;
     let (_, grid, rows) = &*cells;
     Ok(([(header::CONTENT_TYPE, "text/csv; charset=utf-8")], map::results_csv(grid, rows)).into_response())
 }
@@ -201,7 +201,7 @@ pub(super) async fn results_csv(State(st): State<AppState>, _: Read, Path(id): P
     extensions(("x-scope" = json!("read")))
 )]
 pub(super) async fn boundaries_csv(State(st): State<AppState>, _: Read, Path(id): Path<i64>) -> ApiResult<Response> {
-    let cells = db::sweep_cells(&st, id, false).await?.ok_or_else(|| no_sweep(id))?;
+    let cells = db::sweep_cells(&st, id).await?.ok_or_else(|| no_sweep(id))?;
     let (_, grid, rows) = &*cells;
     let text = map::boundaries_csv(&map::map_of(id, grid, rows));
     Ok(([(header::CONTENT_TYPE, "text/csv; charset=utf-8")], text).into_response())
@@ -222,7 +222,7 @@ pub(super) async fn model_json(
     Path(id): Path<i64>,
     Query(q): Query<ModelQuery>,
 ) -> ApiResult<Json<wire::model::CollisionModel>> {
-    let cells = db::sweep_cells(&st, id, false).await?.ok_or_else(|| no_sweep(id))?;
+    let cells = db::sweep_cells(&st, id).await?.ok_or_else(|| no_sweep(id))?;
     let inputs = db::sweep_model_inputs(&st.read, id).await?.ok_or_else(|| no_sweep(id))?;
     // The model enumerates the spec for its samples: off the async threads.
     let model = tokio::task::spawn_blocking(move || {
@@ -278,7 +278,7 @@ pub(super) async fn render_turn(st: &AppState) -> ApiResult<tokio::sync::OwnedSe
 }
 
 pub(super) async fn rendered(st: &AppState, id: i64, q: &PlotQuery) -> ApiResult<String> {
-    let cells = db::sweep_cells(st, id, false).await?.ok_or_else(|| no_sweep(id))?;
+    let cells = db::sweep_cells(st, id).await?.ok_or_else(|| no_sweep(id))?;
     let (name, grid, rows) = &*cells;
     let mut map = map::map_of(id, grid, rows);
     let mut title = format!("sweep {id}: {name}");
@@ -289,7 +289,7 @@ pub(super) async fn rendered(st: &AppState, id: i64, q: &PlotQuery) -> ApiResult
     if let Some(def) = q.phi.filter(|d| *d != map.filling_factor_definition) {
         // The same collisions on another φ axis: each column at the mean measured φ of
         // its projectile and target by that definition.
-        if grid.get("refine").is_some_and(|r| !r.is_null()) {
+        if grid.refine.is_some() {
             return Err(err(StatusCode::BAD_REQUEST, "phi: an adaptive sweep's map is drawn in its own φ only"));
         }
         let measured = db::measured_phis(&st.read, id, def).await?;

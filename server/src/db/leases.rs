@@ -295,19 +295,29 @@ pub async fn complete(
             artifact = Some(need_artifact(a.clone(), "aggregate").await?.0);
         }
         (JobResult::Collision(r), JobKind::Collision) => {
-            gamma = Some(r.gamma);
-            gamma2 = Some(r.gamma2);
-            outcome = Some(r.outcome);
+            gamma = Some(r.core.gamma);
+            gamma2 = Some(r.core.gamma2);
+            outcome = Some(r.core.outcome);
             wall = Some(r.wall_time_s);
+            // The job's own spec, as stored: one this build cannot read is logged and
+            // counted, and the result recorded without the step bound (nothing is lost
+            // for the coordinator's own unreadable row).
             let job = match serde_json::from_str::<JobSpec>(&spec) {
                 Ok(JobSpec::Collision(job)) => Some(job),
-                _ => None,
+                Ok(_) => {
+                    unreadable("job", id, "spec", "not a collision's spec");
+                    None
+                }
+                Err(e) => {
+                    unreadable("job", id, "spec", e);
+                    None
+                }
             };
             // Issue 28: no run of this job takes more steps than its bound.
-            if let Some(job) = job.as_ref().filter(|j| r.steps > j.step_bound()) {
+            if let Some(job) = job.as_ref().filter(|j| r.core.steps > j.step_bound()) {
                 return Err(Refused::Bad(format!(
                     "result.steps: {}, more than any run of this job takes (its bound: {} steps)",
-                    r.steps,
+                    r.core.steps,
                     job.step_bound()
                 )));
             }

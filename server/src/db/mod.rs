@@ -15,6 +15,10 @@ pub use leases::*;
 pub use reads::*;
 pub use sweeps::*;
 
+/// Stored rows this build could not read (`reads::unreadable`), since the coordinator
+/// started: `/metrics`' `bouncemap_unreadable_rows_total`.
+pub static UNREADABLE_ROWS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+
 use crate::{now, AppState, Event};
 use serde_json::{json, Value};
 use sqlx::{Row, SqlitePool};
@@ -195,5 +199,84 @@ mod tests {
             literals("SET state = 'dead', x WHERE j.state IN ('a', 'b') AND kind != 'c'", "state"),
             ["dead", "a", "b"]
         );
+    }
+}
+
+#[cfg(test)]
+mod paths {
+    use serde_json::Value;
+
+    /// Every `'$.…'` JSON path in this crate's SQL (a `json_extract`, `->`, `json_remove`
+    /// or `json_type` into a stored result, job spec or sweep grid).
+    fn sql_paths() -> Vec<(String, String)> {
+        let mut out = Vec::new();
+        let mut dirs = vec![std::path::PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/src"))];
+        while let Some(d) = dirs.pop() {
+            for e in std::fs::read_dir(d).unwrap() {
+                let p = e.unwrap().path();
+                if p.is_dir() {
+                    dirs.push(p);
+                    continue;
+                }
+                if p.extension().is_none_or(|x| x != "rs") {
+                    continue;
+                }
+                let mut src = std::fs::read_to_string(&p).unwrap();
+                if p.ends_with("db/mod.rs") {
+                    src.truncate(src.find("mod paths {").unwrap());
+                }
+                for quote in ['\'', '"'] {
+                    let open = format!("{quote}$.");
+                    let mut from = 0;
+                    while let Some(k) = src[from..].find(&open) {
+                        let start = from + k + open.len();
+                        let len = src[start..].find(quote).unwrap_or(0);
+                        from = start + len;
+                        let path = &src[start..start + len];
+                        // A path made at run time (`'$.{f}'`) is checked where it is made.
+                        if !path.is_empty() && !path.contains('{') {
+                            out.push((p.display().to_string(), path.to_string()));
+                        }
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    fn has(doc: &Value, path: &str) -> bool {
+        path.split('.').try_fold(doc, |v, key| v.get(key)).is_some()
+    }
+
+    /// A typo in a JSON path of the SQL (`'$.provenance.dt'`) reads NULL without an
+    /// error; here every path must be a key of a full result, a job spec or a stored grid
+    /// (issue 39). Aggregate results' `summary.…` keys are the kernel's `Structure`'s,
+    /// which the server does not link; `tests/runner.rs` reads them end to end.
+    #[test]
+    fn every_json_path_in_the_sql_is_a_key_of_what_it_reads() {
+        let result = serde_json::to_value(wire::result_fields::full_example()).unwrap();
+        let root = concat!(env!("CARGO_MANIFEST_DIR"), "/../examples/sweeps/");
+        let spec = wire::SweepSpec::from_json(&std::fs::read_to_string(format!("{root}tiny.json")).unwrap()).unwrap();
+        let en = spec.enumerate().unwrap();
+        let job = serde_json::to_value(super::collision_job(&spec, &en.samples, &en.cells[0])).unwrap();
+        let adaptive =
+            wire::SweepSpec::from_json(&std::fs::read_to_string(format!("{root}adaptive-sizes.json")).unwrap())
+                .unwrap();
+        let grid = serde_json::to_value(wire::StoredGrid::of(&adaptive, &adaptive.enumerate().unwrap())).unwrap();
+        assert!(grid.get("refine").is_some(), "the adaptive example stores a refine");
+        let paths = sql_paths();
+        assert!(paths.len() > 20, "only {} paths found: the scan is broken", paths.len());
+        let mut checked = 0;
+        for (file, path) in &paths {
+            if path.starts_with("summary.") {
+                continue;
+            }
+            assert!(
+                has(&result, path) || has(&job, path) || has(&grid, path),
+                "{file}: '$.{path}' is a key of no stored result, job spec or grid"
+            );
+            checked += 1;
+        }
+        assert!(checked > 15, "only {checked} paths checked");
     }
 }

@@ -83,15 +83,16 @@ async fn refinement(pool: &SqlitePool, id: i64) -> Result<Option<wire::Refinemen
         .fetch_optional(pool)
         .await?
         .flatten();
-    let Some(r) = grid.and_then(|t| serde_json::from_str::<Value>(&t).ok()) else { return Ok(None) };
-    let Ok(g) = serde_json::from_value::<wire::refine::Grid>(r["grid"].clone()) else { return Ok(None) };
+    let Some(r) = grid else { return Ok(None) };
+    let r = serde_json::from_str::<wire::StoredRefine>(&r).map_err(|e| unreadable("sweep", id, "grid's refine", e))?;
+    let g = &r.grid;
     let mut conn = pool.acquire().await?;
     let spec: String =
         sqlx::query_scalar("SELECT spec FROM sweeps WHERE id = ?").bind(id).fetch_one(&mut *conn).await?;
-    let Ok(spec) = wire::SweepSpec::from_json(&spec) else { return Ok(None) };
+    let spec = wire::SweepSpec::from_json(&spec).map_err(|e| unreadable("sweep", id, "spec", e))?;
     let rows = super::cell_rows(&mut conn, id).await?;
     // Per size pair (each its own tree), summed over the pairs.
-    let runs = super::run_cells(&g, &rows);
+    let runs = super::run_cells(g, &rows);
     // Collisions beyond a cell's own orientations (every impact parameter: one here).
     let own = spec.collisions_per_point();
     let added: Vec<usize> = runs.values().flatten().map(|l| l.runs.saturating_sub(own)).filter(|a| *a > 0).collect();
@@ -122,14 +123,14 @@ async fn refinement(pool: &SqlitePool, id: i64) -> Result<Option<wire::Refinemen
     let boundary_cells = runs
         .values()
         .map(|run| {
-            wire::refine::differing(&g, &wire::refine::leaves(run)).iter().filter(|c| c.level == g.levels).count()
+            wire::refine::differing(g, &wire::refine::leaves(run)).iter().filter(|c| c.level == g.levels).count()
         })
         .sum();
     let over_budget =
-        if pending { 0 } else { wire::refine::next_round_of_pairs(&g, &runs, spec.max_runs_per_cell()).len() };
+        if pending { 0 } else { wire::refine::next_round_of_pairs(g, &runs, spec.max_runs_per_cell()).len() };
     Ok(Some(wire::RefinementStatus {
         levels: g.levels,
-        budget: r["budget"].as_u64(),
+        budget: r.budget,
         per_level,
         boundary_cells,
         over_budget,
@@ -205,9 +206,12 @@ pub async fn job_detail(pool: &SqlitePool, id: i64) -> Result<Option<wire::reads
     }))
 }
 
-/// The map's rows: one per collision job of the sweep. Never the results themselves:
-/// a map, its SVG and the status read scalars only (`csv` adds the CSV's few fields).
+/// The map's rows: one per collision job of the sweep, typed (by column name, the
+/// vocabulary as its types), with the stored result's core (`wire::StoredResult`: the
+/// maps, CSVs and models read their fields off it, not off JSON paths).
+#[derive(Clone, Debug, sqlx::FromRow)]
 pub struct CellRow {
+    #[sqlx(rename = "id")]
     pub job_id: i64,
     /// The size pair (into the grid's `size_pairs`; 0 in a sweep of one size).
     pub size_index: i64,
@@ -215,85 +219,88 @@ pub struct CellRow {
     pub v_index: i64,
     pub orientation_index: i64,
     pub b_index: i64,
-    pub state: String,
+    pub state: JobState,
     pub gamma: Option<f64>,
     pub gamma2: Option<f64>,
-    pub outcome: Option<String>,
-    pub restitution: Option<f64>,
-    /// The result's energy-ledger error and time step (finished collisions; an older
-    /// result's step from its provenance).
-    pub energy_error_rel: Option<f64>,
-    pub dt_s: Option<f64>,
+    pub outcome: Option<wire::Outcome>,
     /// Refinement level; the cell's own φ and v (its job's).
     pub level: i64,
     pub filling_factor: Option<f64>,
     pub velocity_m_s: Option<f64>,
+    /// A finished collision's result (its core and wall time).
+    #[sqlx(skip)]
+    pub result: Option<wire::StoredResult>,
+    /// The recorded run's time step: the result's, or (older results) its provenance's.
+    pub dt_s: Option<f64>,
+}
+
+/// A row as read: the result as text, parsed by `read_sweep_cells`.
+#[derive(sqlx::FromRow)]
+struct CellRecord {
+    #[sqlx(flatten)]
+    row: CellRow,
+    result: Option<String>,
+}
+
+impl CellRow {
     /// The result's masses and mass transfer (finished collisions that record them).
-    pub masses: wire::map::CellMasses,
-    /// The CSV's fields of the result (with `csv`), in `map::csv_result_fields` order.
-    pub csv: Vec<Option<String>>,
+    pub fn masses(&self) -> wire::map::CellMasses {
+        let c = self.result.as_ref().map(|r| &r.core);
+        wire::map::CellMasses {
+            projectile_kg: c.and_then(|c| c.projectile_mass_kg),
+            target_kg: c.and_then(|c| c.target_mass_kg),
+            transfer: c.and_then(|c| c.mass_transfer),
+        }
+    }
 }
 
-/// A sweep's name, grid (JSON) and collision rows.
-pub type SweepCells = (String, Value, Vec<CellRow>);
+/// A sweep's name, grid and collision rows.
+pub type SweepCells = (String, wire::StoredGrid, Vec<CellRow>);
 
-/// A sweep's cells (with the CSV's result fields when `csv`), the read shared with any
-/// parallel reader of the same (`crate::coalesce`).
-pub async fn sweep_cells(state: &AppState, id: i64, csv: bool) -> Result<Option<Arc<SweepCells>>, sqlx::Error> {
-    state.cells.get((id, csv), || read_sweep_cells(&state.read, id, csv)).await
+/// A sweep's cells, the read shared with any parallel reader of the same
+/// (`crate::coalesce`).
+pub async fn sweep_cells(state: &AppState, id: i64) -> Result<Option<Arc<SweepCells>>, sqlx::Error> {
+    state.cells.get(id, || read_sweep_cells(&state.read, id)).await
 }
 
-async fn read_sweep_cells(pool: &SqlitePool, id: i64, csv: bool) -> Result<Option<SweepCells>, sqlx::Error> {
+/// A stored text that does not parse as what this build wrote there: an error naming
+/// the table, the row and the column, logged and counted (`bouncemap_unreadable_rows_total`),
+/// never a silent default.
+pub fn unreadable(table: &str, id: i64, column: &str, e: impl std::fmt::Display) -> sqlx::Error {
+    super::UNREADABLE_ROWS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let message = format!("{table} {id}: its {column} does not parse: {e}");
+    tracing::error!("{message}");
+    sqlx::Error::Decode(message.into())
+}
+
+async fn read_sweep_cells(pool: &SqlitePool, id: i64) -> Result<Option<SweepCells>, sqlx::Error> {
     let row: Option<(String, String)> =
         sqlx::query_as("SELECT name, grid FROM sweeps WHERE id = ?").bind(id).fetch_optional(pool).await?;
     let Some((name, grid)) = row else { return Ok(None) };
-    let fields = crate::map::csv_result_fields();
-    let extra: String = if csv {
-        // `->` gives the JSON text as stored: numbers exactly as the worker wrote them.
-        fields.iter().map(|f| format!(", result -> '$.{f}'")).collect()
-    } else {
-        String::new()
-    };
-    let sql = format!(
-        "SELECT id, phi_index, v_index, orientation_index, b_index, state, gamma, gamma2, outcome,
-                CASE WHEN state = 'succeeded' THEN json_extract(result, '$.restitution') END, level,
-                json_extract(spec, '$.projectile.recipe.filling_factor'), json_extract(spec, '$.velocity_m_s'),
-                CASE WHEN state = 'succeeded' THEN json_extract(result, '$.energy_error_rel') END,
+    let grid: wire::StoredGrid = serde_json::from_str(&grid).map_err(|e| unreadable("sweep", id, "grid", e))?;
+    // The result without what the map never reads (the provenance and the ledger, the
+    // bulk of a stored result); the step of older results from their provenance.
+    let records: Vec<CellRecord> = sqlx::query_as(
+        "SELECT id, size_index, phi_index, v_index, orientation_index, b_index, state, gamma, gamma2, outcome, level,
+                json_extract(spec, '$.projectile.recipe.filling_factor') AS filling_factor,
+                json_extract(spec, '$.velocity_m_s') AS velocity_m_s,
+                CASE WHEN state = 'succeeded' THEN json_remove(result, '$.provenance', '$.ledger') END AS result,
                 CASE WHEN state = 'succeeded'
-                     THEN COALESCE(json_extract(result, '$.dt_s'), json_extract(result, '$.provenance.dt_s')) END,
-                CASE WHEN state = 'succeeded' THEN json_extract(result, '$.projectile_mass_kg') END,
-                CASE WHEN state = 'succeeded' THEN json_extract(result, '$.target_mass_kg') END,
-                CASE WHEN state = 'succeeded' THEN json_extract(result, '$.mass_transfer') END, size_index{extra}
+                     THEN COALESCE(json_extract(result, '$.dt_s'), json_extract(result, '$.provenance.dt_s')) END AS dt_s
          FROM jobs WHERE sweep_id = ? AND kind = 'collision'
-         ORDER BY size_index, level, phi_index, v_index, b_index, orientation_index"
-    );
-    let rows = sqlx::query(&sql)
-        .bind(id)
-        .fetch_all(pool)
-        .await?
-        .into_iter()
-        .map(|r| CellRow {
-            job_id: r.get(0),
-            phi_index: r.get(1),
-            v_index: r.get(2),
-            orientation_index: r.get(3),
-            b_index: r.get(4),
-            state: r.get(5),
-            gamma: r.get(6),
-            gamma2: r.get(7),
-            outcome: r.get(8),
-            restitution: r.get(9),
-            level: r.get(10),
-            filling_factor: r.get(11),
-            velocity_m_s: r.get(12),
-            energy_error_rel: r.get(13),
-            dt_s: r.get(14),
-            masses: wire::map::CellMasses { projectile_kg: r.get(15), target_kg: r.get(16), transfer: r.get(17) },
-            size_index: r.get(18),
-            csv: if csv { (0..fields.len()).map(|k| r.get::<Option<String>, _>(19 + k)).collect() } else { Vec::new() },
-        })
-        .collect();
-    Ok(Some((name, serde_json::from_str(&grid).unwrap_or(Value::Null), rows)))
+         ORDER BY size_index, level, phi_index, v_index, b_index, orientation_index",
+    )
+    .bind(id)
+    .fetch_all(pool)
+    .await?;
+    let mut rows = Vec::with_capacity(records.len());
+    for CellRecord { mut row, result } in records {
+        if let Some(text) = result {
+            row.result = Some(serde_json::from_str(&text).map_err(|e| unreadable("job", row.job_id, "result", e))?);
+        }
+        rows.push(row);
+    }
+    Ok(Some((name, grid, rows)))
 }
 
 /// What a sweep's collision model needs besides its map.

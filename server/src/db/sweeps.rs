@@ -22,18 +22,7 @@ pub async fn create_sweep(
     key: Option<&str>,
 ) -> Result<Created, sqlx::Error> {
     let t = now();
-    let mut grid = json!({
-        "filling_factors": en.filling_factors,
-        "size_pairs": en.size_pairs,
-        "velocities_m_s": en.velocities_m_s,
-        "impact_parameters": en.impact_parameters,
-        // Collisions per (φ, v, b): each sample pair's orientations, pair after pair.
-        "orientations": spec.collisions_per_point(),
-        "filling_factor_definition": spec.filling_factor_definition,
-    });
-    if let (Some(g), Some(r)) = (&en.refine, &spec.refine) {
-        grid["refine"] = json!({"grid": g, "budget": r.budget});
-    }
+    let grid = wire::StoredGrid::of(spec, en);
     let max_attempts = state.cfg.max_attempts;
     // Behind the other submissions, not in the writer's queue (`AppState::submit_gate`).
     // Submissions are one at a time (the gate), so a key looked up here is not taken
@@ -65,7 +54,7 @@ pub async fn create_sweep(
     )
     .bind(&spec.name)
     .bind(text)
-    .bind(grid.to_string())
+    .bind(serde_json::to_string(&grid).expect("a grid serialises"))
     .bind(spec.priority)
     .bind(t)
     .bind(key)
@@ -270,19 +259,7 @@ async fn insert_jobs(
     let mut members: Vec<i64> = Vec::with_capacity(cells.len());
     let mut rows = Vec::with_capacity(cells.len());
     for (k, c) in cells.iter().enumerate() {
-        let job = JobSpec::Collision(wire::CollisionJob {
-            projectile: wire::ArtifactRef { hash: String::new(), recipe: samples[&c.projectile].clone() },
-            target: wire::ArtifactRef { hash: String::new(), recipe: samples[&c.target].clone() },
-            velocity_m_s: c.velocity_m_s,
-            impact_parameter: c.impact_parameter,
-            orientation: c.orientation,
-            orientation_seed: c.orientation_seed,
-            kernel: wire::KernelSettings { dt_s: c.dt_s.or(spec.kernel.dt_s), ..spec.kernel.clone() },
-            max_time_s: spec.max_time_s,
-            frames: spec.frames,
-            max_steps: spec.max_steps_per_collision,
-            extend_undecided: spec.extend_undecided.filter(|f| *f > 1.0),
-        });
+        let job = collision_job(spec, samples, c);
         let deps = [sample_ids[&c.projectile], sample_ids[&c.target]];
         let state = if deps.iter().all(|d| built.contains(d)) { JobState::Queued } else { JobState::Waiting };
         let id = first + k as i64;
@@ -373,9 +350,17 @@ pub(super) async fn refine_in(
     .bind(sweep_id)
     .fetch_optional(&mut *tx)
     .await?;
-    let Some(refine) = refine.and_then(|t| serde_json::from_str::<Value>(&t).ok()) else { return Ok(0) };
-    let Ok(g) = serde_json::from_value::<wire::refine::Grid>(refine["grid"].clone()) else { return Ok(0) };
-    let budget = refine["budget"].as_u64();
+    let Some(refine) = refine else { return Ok(0) };
+    // A grid this build cannot read is logged and counted (`unreadable`); the result
+    // that called this round is recorded all the same.
+    let refine: wire::StoredRefine = match serde_json::from_str(&refine) {
+        Ok(r) => r,
+        Err(e) => {
+            unreadable("sweep", sweep_id, "grid's refine", e);
+            return Ok(0);
+        }
+    };
+    let (g, budget) = (refine.grid, refine.budget);
     let pending: i64 = sqlx::query_scalar(
         "SELECT COUNT(*) FROM jobs WHERE sweep_id = ? AND kind = 'collision'
          AND state IN ('waiting', 'queued', 'leased', 'failed')",
@@ -388,8 +373,20 @@ pub(super) async fn refine_in(
     }
     let spec_text: String =
         sqlx::query_scalar("SELECT spec FROM sweeps WHERE id = ?").bind(sweep_id).fetch_one(&mut *tx).await?;
-    let Ok(spec) = SweepSpec::from_json(&spec_text) else { return Ok(0) };
-    let Ok(pairs) = spec.aggregate.size_pairs() else { return Ok(0) };
+    let spec = match SweepSpec::from_json(&spec_text) {
+        Ok(spec) => spec,
+        Err(e) => {
+            unreadable("sweep", sweep_id, "spec", e);
+            return Ok(0);
+        }
+    };
+    let pairs = match spec.aggregate.size_pairs() {
+        Ok(p) => p,
+        Err(e) => {
+            unreadable("sweep", sweep_id, "spec's size pairs", format!("{e:?}"));
+            return Ok(0);
+        }
+    };
     let rows = cell_rows(&mut *tx, sweep_id).await?;
     // Each size pair's tree has its own round, the pairs' cells taken in turn.
     let next = wire::refine::next_round_of_pairs(&g, &run_cells(&g, &rows), spec.max_runs_per_cell());
@@ -442,6 +439,28 @@ pub async fn cell_rows(conn: &mut sqlx::SqliteConnection, sweep_id: i64) -> Resu
     .bind(sweep_id)
     .fetch_all(conn)
     .await
+}
+
+/// The job of one of a sweep's collision cells (its aggregates' hashes are filled in
+/// when it is claimed).
+pub(crate) fn collision_job(
+    spec: &SweepSpec,
+    samples: &std::collections::BTreeMap<String, wire::Recipe>,
+    c: &wire::sweep::Cell,
+) -> JobSpec {
+    JobSpec::Collision(wire::CollisionJob {
+        projectile: wire::ArtifactRef { hash: String::new(), recipe: samples[&c.projectile].clone() },
+        target: wire::ArtifactRef { hash: String::new(), recipe: samples[&c.target].clone() },
+        velocity_m_s: c.velocity_m_s,
+        impact_parameter: c.impact_parameter,
+        orientation: c.orientation,
+        orientation_seed: c.orientation_seed,
+        kernel: wire::KernelSettings { dt_s: c.dt_s.or(spec.kernel.dt_s), ..spec.kernel.clone() },
+        max_time_s: spec.max_time_s,
+        frames: spec.frames,
+        max_steps: spec.max_steps_per_collision,
+        extend_undecided: spec.extend_undecided.filter(|f| *f > 1.0),
+    })
 }
 
 /// The cells an adaptive sweep has run, per size pair (each its own tree), from its

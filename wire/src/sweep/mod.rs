@@ -569,3 +569,56 @@ impl SweepSpec {
 
 #[cfg(test)]
 mod tests;
+
+/// A sweep's grid as the coordinator stores it beside the spec (`sweeps.grid`) and reads
+/// it back for its maps, CSVs and refinement: the axes of its cells, typed. The fields
+/// added over the builds default to what the grids stored before them meant.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct StoredGrid {
+    pub filling_factors: Vec<f64>,
+    /// The (projectile, target) diameters (µm) of each size index; empty in grids
+    /// stored before size axes (their one pair is the aggregate's).
+    #[serde(default)]
+    pub size_pairs: Vec<(f64, f64)>,
+    pub velocities_m_s: Vec<f64>,
+    pub impact_parameters: Vec<f64>,
+    /// Collisions per (φ, v, b): each sample pair's orientations, pair after pair.
+    pub orientations: u32,
+    #[serde(default)]
+    pub filling_factor_definition: crate::PhiDefinition,
+    /// An adaptive sweep's refinement grid and budget.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub refine: Option<StoredRefine>,
+}
+
+/// An adaptive sweep's stored refinement: the grid of its cells and its budget.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StoredRefine {
+    pub grid: crate::refine::Grid,
+    #[serde(default)]
+    pub budget: Option<u64>,
+}
+
+impl StoredGrid {
+    /// The grid a valid sweep stores (`en` is `spec.enumerate()`).
+    pub fn of(spec: &SweepSpec, en: &Enumerated) -> StoredGrid {
+        StoredGrid {
+            filling_factors: en.filling_factors.clone(),
+            size_pairs: en.size_pairs.clone(),
+            velocities_m_s: en.velocities_m_s.clone(),
+            impact_parameters: en.impact_parameters.clone(),
+            orientations: spec.collisions_per_point() as u32,
+            filling_factor_definition: spec.filling_factor_definition,
+            refine: en
+                .refine
+                .as_ref()
+                .zip(spec.refine.as_ref())
+                .map(|(g, r)| StoredRefine { grid: *g, budget: r.budget }),
+        }
+    }
+
+    /// The refinement levels (0: a fixed grid).
+    pub fn levels(&self) -> u32 {
+        self.refine.as_ref().map_or(0, |r| r.grid.levels)
+    }
+}
