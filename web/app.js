@@ -117,8 +117,10 @@ async function loadMap() {
   const phi = $("phi-axis").value;
   // A sweep over sizes: one size pair per figure, chosen below the title.
   const size = $("size-pair").value || "0";
+  // What colours the cells: γ (the paper's rule) or each body's fate (docs/collisions.md).
+  const rule = $("map-rule").value || "gamma";
   const fetchSvg = (extra) =>
-    authFetch(url(`/api/v1/sweeps/${id}/map.svg`, Object.assign({ interactive: 1, size }, extra))).then(async (r) => [r.ok, await r.text()]);
+    authFetch(url(`/api/v1/sweeps/${id}/map.svg`, Object.assign({ interactive: 1, size, rule }, extra))).then(async (r) => [r.ok, await r.text()]);
   const [[ok, text], status] = await Promise.all([fetchSvg(phi ? { phi } : {}), getJSON(`/api/v1/sweeps/${id}`)]);
   let svg = text;
   $("phi-axis-note").textContent = "";
@@ -572,6 +574,7 @@ async function showJob(id) {
 
 $("phi-axis").addEventListener("change", () => loadMap());
 $("size-pair").addEventListener("change", () => loadMap());
+$("map-rule").addEventListener("change", () => loadMap());
 
 // A link or a typed address to another sweep or cell (`#sweep=ID&job=JOB`) shows it.
 window.addEventListener("hashchange", async () => {

@@ -25,6 +25,22 @@ are each one of:
 - `dustpy` (size only): DustPy's own probabilities (its fragmentation-velocity step)
   outside the model's sizes, the model's inside.
 
+Which probabilities (`rule`): a model whose cells carry each body's fate (issue 38,
+docs/collisions.md) is read by fate unless `rule="gamma"` asks for the paper's γ rule.
+By fate, `p.stick` is P(sticking) + P(mass_transfer) (the target grows: Güttler et al.
+2010's sticking and mass transfer; DustPy has no partial-transfer channel, so a
+transfer counts as a merger, which overstates growth by 1 − ε, the accretion efficiency
+whose moments the model carries), `p.frag` is P(erosion) + P(fragmentation) (the target
+loses mass or shatters: DustPy's fragmentation, which for large mass ratios is its
+erosion), and the remainder, P(bouncing), is bouncing. By γ (a model without fates,
+or `rule="gamma"`), a projectile that bounces off a target holding more than 60 % of the
+pair's mass counts as sticking (the γ rule's reading of an unequal pair).
+
+Every clamp is counted: `Model.clamped` holds, for the last call, how many pairs were
+answered at a clamped φ, v or size (the script prints it). φ and v are checked only for
+the pairs the model answers: with `size_outside="dustpy"` or `"nan"`, the pairs outside
+its sizes are DustPy's or NaN, whatever their velocity.
+
 A model covers the size pairs its sweep ran (`size_pairs_um`): between them P is
 interpolated in log size as `CollisionModel::probability_of_sizes` does (bilinear in log
 D over a product of projectile and target diameters, linear in log D over equal pairs,
@@ -33,9 +49,10 @@ as a script, it builds a small DustPy
 disk, installs the model and integrates a few steps:
 
     python3 bouncemap_dustpy.py MODEL.json [--outside clamp] [--size-outside clamp]
-        [--fill PHI] [--years T]
+        [--fill PHI] [--years T] [--rule auto|fate|gamma]
 
-and prints a JSON summary (the share of pairs inside the model's domain, the mean
+and prints a JSON summary (the rule read, the pairs answered at a clamped φ, v or size
+at the first update, the share of pairs inside the model's domain, the mean
 probabilities set, the dust mass before and after). Without DustPy, `Model.probabilities`
 is the evaluator for any code (mcdust-style: per collision pair, vectorised over numpy
 arrays); `--bench N` times N evaluations:
@@ -66,10 +83,16 @@ def _check(model):
     module.check(model)
 
 
+RULES = ("auto", "fate", "gamma")
+# The fates DustPy's sticking and fragmentation stand for (the rest is bouncing).
+FATE_STICK = ("sticking", "mass_transfer")
+FATE_FRAG = ("erosion", "fragmentation")
+
+
 class Model:
     """A version-3 bouncemap collision model in cgs, as tables over (size pair, φ, log v)."""
 
-    def __init__(self, model):
+    def __init__(self, model, rule="auto"):
         # Every field this reads, checked first (a malformed model ended in a traceback
         # or wrapped a negative index): examples/model/p_stick.py's check.
         _check(model)
@@ -86,14 +109,32 @@ class Model:
         self.pairs_um = np.asarray(pairs, dtype=float)
         self.pairs_cm = [(p * 0.5e-4, t * 0.5e-4) for p, t in self.pairs_um]
         shape = (len(self.pairs_um), len(self.phis), len(self.v_cm_s))
+        if rule not in RULES:
+            raise ValueError(f"rule={rule!r}: must be one of {', '.join(RULES)}")
+        has_fates = any(c.get("fates") for c in model["cells"])
+        if rule == "fate" and not has_fates:
+            raise ValueError("rule='fate': the model's cells carry no fates (results of workers before issue 38)")
+        self.rule = "fate" if rule == "fate" or (rule == "auto" and has_fates) else "gamma"
         self.p = {o: np.full(shape, np.nan) for o in ("sticking", "bouncing", "fragmentation")}
+        self.clamped = {"phi": 0, "v": 0, "size": 0}
         for c in model["cells"]:
-            if c["b_index"] != 0 or not c["probabilities"]:
+            at = (c.get("size_index", 0), c["phi_index"], c["v_index"])
+            if c["b_index"] != 0:
+                continue
+            if self.rule == "fate":
+                fates = c.get("fates") or {}
+                if fates:
+                    p = {f: fates[f]["p"] if f in fates else 0.0 for f in FATE_STICK + FATE_FRAG + ("bouncing",)}
+                    self.p["sticking"][at] = sum(p[f] for f in FATE_STICK)
+                    self.p["fragmentation"][at] = sum(p[f] for f in FATE_FRAG)
+                    self.p["bouncing"][at] = p["bouncing"]
+                continue
+            if not c["probabilities"]:
                 continue
             for o, share in c["probabilities"].items():
                 if o not in self.p:
                     raise ValueError(f"cells: outcome {o!r} is none of sticking, bouncing, fragmentation")
-                self.p[o][c.get("size_index", 0), c["phi_index"], c["v_index"]] = share["p"]
+                self.p[o][at] = share["p"]
         # How sizes interpolate: a product of projectile and target diameters (bilinear in
         # log D), equal pairs (linear in log D), or only the pairs run.
         self.ps, self.ts = np.unique(self.pairs_um[:, 0]), np.unique(self.pairs_um[:, 1])
@@ -105,9 +146,9 @@ class Model:
             self.grid_index[np.searchsorted(self.ps, p), np.searchsorted(self.ts, t)] = k
 
     @classmethod
-    def load(cls, path):
+    def load(cls, path, rule="auto"):
         with open(path) as f:
-            return cls(json.load(f))
+            return cls(json.load(f), rule)
 
     def size_weights(self, dp, dt):
         """Per query: up to four (size index, weight) corners as arrays (k, w) of shape
@@ -167,11 +208,18 @@ class Model:
                 f"pairs {ran} µm in diameter ({how}); size_outside='clamp' takes the nearest sizes, "
                 "'dustpy' keeps DustPy's own probabilities there, 'nan' marks them"
             )
+        # φ and v matter only where the model answers: with size_outside 'dustpy' or 'nan'
+        # the pairs outside its sizes are DustPy's or NaN (issue 38: a DustPy grid's
+        # pairs outside the model's sizes failed on their velocities).
+        answered = inside_size if size_outside in ("dustpy", "nan") else np.ones(a1.shape, dtype=bool)
+        self.clamped = {"phi": 0, "v": 0, "size": int((~inside_size).sum()) if size_outside == "clamp" else 0}
         masks = []
         for name, x, grid, unit in (("phi", phi, self.phis, ""), ("v", v, self.v_cm_s, " cm/s")):
             glo, ghi = grid.min(), grid.max()
             slack = 1e-12 * max(abs(glo), abs(ghi))
-            out = ~((x >= glo - slack) & (x <= ghi + slack))
+            out = ~((x >= glo - slack) & (x <= ghi + slack)) & answered
+            if outside == "clamp":
+                self.clamped[name] = int(out.sum())
             if outside == "error" and out.any():
                 example = x[out].flat[0]
                 raise OutsideModel(
@@ -294,10 +342,11 @@ def main(argv):
     argv, size_outside = option(argv, "--size-outside", "error")
     argv, fill = option(argv, "--fill", None)
     argv, years = option(argv, "--years", "1")
+    argv, rule = option(argv, "--rule", "auto")
     if len(argv) != 2:
         raise SystemExit(__doc__)
     try:
-        model = Model.load(argv[1])
+        model = Model.load(argv[1], rule)
     except (OSError, ValueError, KeyError) as e:
         raise SystemExit(f"{argv[1]}: {e}")
     from dustpy import constants as c
@@ -311,6 +360,7 @@ def main(argv):
         sim.update()
     except OutsideModel as e:
         raise SystemExit(f"{argv[1]}: {e}")
+    clamped = dict(model.clamped)
     mass_before = float((sim.dust.Sigma * sim.grid.A[:, None]).sum())
     sim.t.snapshots = np.array([float(years) * c.year])
     sim.run()
@@ -319,6 +369,8 @@ def main(argv):
     _, _, inside = model.probabilities(a[:, :, None], a[:, None, :], phi, 1.0, "clamp", "clamp")
     print(json.dumps({
         "fill": phi,
+        "rule": model.rule,
+        "clamped_pairs": clamped,
         "pairs": int(stick.size),
         "pairs_inside_model_sizes": int(inside.sum()),
         "mean_p_stick": float(stick.mean()),

@@ -35,6 +35,10 @@ def load(path):
     return model
 
 
+# Each body's fate (wire::fate, docs/collisions.md), the classes a model's cells may carry.
+FATES = ("sticking", "mass_transfer", "bouncing", "erosion", "fragmentation")
+
+
 def check(model):
     """Raise ValueError naming the first field of `model` a reader cannot trust: the
     format, the axes (non-empty, increasing, positive), every cell's indices (within
@@ -68,6 +72,16 @@ def check(model):
             if not isinstance(x, int) or isinstance(x, bool) or x < 0 or (n is not None and x >= n):
                 allowed = f"[0, {n - 1}]" if n is not None else "an integer >= 0"
                 raise ValueError(f"cells[{k}].{key} = {x!r}: must lie in {allowed}")
+        fates = c.get("fates")
+        if fates is not None:
+            if not isinstance(fates, dict):
+                raise ValueError(f"cells[{k}].fates: must be an object of fates")
+            for f, share in fates.items():
+                if f not in FATES:
+                    raise ValueError(f"cells[{k}].fates.{f}: not a fate ({', '.join(FATES)})")
+                p = share.get("p") if isinstance(share, dict) else None
+                if not isinstance(p, (int, float)) or isinstance(p, bool) or not 0 <= p <= 1:
+                    raise ValueError(f"cells[{k}].fates.{f}.p = {p!r}: must be a number in [0, 1]")
         probs = c.get("probabilities")
         if probs is None:
             continue

@@ -9,13 +9,14 @@
 use crate::figure::{esc, Axis, Panel, Scale, Svg, Ticks};
 use std::fmt::Write;
 use wire::map::Map;
-use wire::{JobState, Majority};
+use wire::{JobState, Majority, MapRule};
 
 const PANEL_W: f64 = 300.0;
 const PANEL_H: f64 = 300.0;
 const MARGIN_L: f64 = 62.0;
 const MARGIN_T: f64 = 70.0;
-const GAP: f64 = 40.0;
+/// Between panels: room for the next panel's rotated v label (48 px left of it, ~12 px tall).
+const GAP: f64 = 64.0;
 const MARGIN_B: f64 = 48.0;
 const LEGEND_W: f64 = 210.0;
 /// Cells with no decided orientation: light grey with dots (undecided), dark grey
@@ -84,6 +85,11 @@ struct Shown {
     inaccurate: usize,
     max_error: Option<f64>,
     dt_s: Option<[f64; 2]>,
+    /// Each body's fate (`wire::fate`): the orientation's, or the average's leading one
+    /// (none on a tie), and for an average the fates' shares and the moments of the
+    /// accretion efficiency and the compaction.
+    fate: Option<wire::Fate>,
+    fates: Option<String>,
 }
 
 /// "energy error ≤ 3.1e-3, dt 3e-10 s" (or "dt 3e-11–3e-10 s") for a cell's tooltip.
@@ -143,9 +149,14 @@ pub fn of_size(map: &Map, size: usize) -> Result<(Map, String), String> {
     Ok((map.of_size(size), words))
 }
 
-/// The map (the JSON of `/api/v1/sweeps/{id}/map`) as SVG. `interactive` adds what the
+/// The map (the JSON of `/api/v1/sweeps/{id}/map`) as SVG, coloured by γ. `interactive` adds what the
 /// page uses: `data-*` attributes, focusable cells and a `<title>` each.
 pub fn map_svg(map: &Map, title: &str, interactive: bool) -> String {
+    map_svg_by(map, title, interactive, MapRule::Gamma)
+}
+
+/// The map as SVG with its cells coloured by `rule`: γ (the paper's) or each body's fate.
+pub fn map_svg_by(map: &Map, title: &str, interactive: bool, rule: MapRule) -> String {
     let (phis, vels) = (&map.filling_factors, &map.velocities_m_s);
     let n_orient = map.orientations as usize;
     // Panels: the average first, then each orientation (only the average for one).
@@ -202,241 +213,20 @@ pub fn map_svg(map: &Map, title: &str, interactive: bool) -> String {
         let (col, row) = (k % per_row, k / per_row);
         let ox = MARGIN_L + col as f64 * (PANEL_W + GAP);
         let oy = MARGIN_T + row as f64 * (PANEL_H + MARGIN_B + 20.0);
-        let px = |x: f64| ox + (x - x0) / (x1 - x0) * PANEL_W;
-        let py = |y: f64| oy + PANEL_H - (y - y0) / (y1 - y0) * PANEL_H;
-        let cells: Vec<Shown> = match orient {
-            None => map
-                .average
-                .iter()
-                .filter(|c| c.b_index == 0)
-                .map(|c| Shown {
-                    phi_index: c.phi_index,
-                    v_index: c.v_index,
-                    span: c.span.max(1),
-                    level: c.level,
-                    at: (c.filling_factor, c.velocity_m_s),
-                    job_id: c.job_id,
-                    state: c.state,
-                    gamma: c.gamma,
-                    gamma2: c.gamma2,
-                    outcome: c.outcome,
-                    counts: (!c.outcomes.is_empty()).then(|| {
-                        let parts: Vec<String> = c
-                            .outcomes
-                            .iter()
-                            .map(|(o, s)| format!("{} {o} (p {:.2}, 95 % {:.2}–{:.2})", s.count, s.p, s.low, s.high))
-                            .collect();
-                        format!("{} of {}: {}", c.done, c.of, parts.join(", "))
-                    }),
-                    disagree: c.disagree,
-                    undecided: c.undecided,
-                    inaccurate: c.inaccurate,
-                    max_error: c.max_energy_error_rel,
-                    dt_s: c.dt_s,
-                    moments: {
-                        let m = &c.moments;
-                        let f = |name: &str, x: Option<wire::map::Moments>| {
-                            x.map(|x| format!("{name} {:.3} ± {:.3} (n {})", x.mean, x.sd, x.n))
-                        };
-                        let parts: Vec<String> = [f("γ", m.gamma), f("γ₂", m.gamma2), f("restitution", m.restitution)]
-                            .into_iter()
-                            .flatten()
-                            .collect();
-                        (!parts.is_empty()).then(|| parts.join("; "))
-                    },
-                })
-                .collect(),
-            Some(o) => map
-                .cells
-                .iter()
-                .filter(|c| c.orientation_index == *o && c.b_index == 0)
-                .map(|c| Shown {
-                    phi_index: c.phi_index,
-                    v_index: c.v_index,
-                    span: c.span.max(1),
-                    level: c.level,
-                    at: (c.filling_factor, c.velocity_m_s),
-                    job_id: Some(c.job_id),
-                    state: c.state,
-                    gamma: c.gamma,
-                    gamma2: c.gamma2,
-                    outcome: c.outcome.map(Majority::from),
-                    counts: None,
-                    disagree: false,
-                    moments: None,
-                    undecided: usize::from(c.outcome == Some(wire::Outcome::Undecided)),
-                    inaccurate: usize::from(c.outcome == Some(wire::Outcome::Inaccurate)),
-                    max_error: c.energy_error_rel,
-                    dt_s: c.dt_s.map(|d| [d, d]),
-                })
-                .collect(),
-        };
+        let g = Geometry { phis, vels, xe: &xe, ye: &ye, ox, oy, x: (x0, x1), y: (y0, y1) };
+        let mut cells = panel_cells(map, *orient, rule);
         let _ = writeln!(
             s,
             r#"<g class="panel" data-orientation="{}">"#,
             orient.map(|o| o.to_string()).unwrap_or("avg".into())
         );
-        let mut cells = cells;
         cells.sort_by_key(|c| c.level);
-        for c in cells {
-            let (i, j) = (c.phi_index, c.v_index);
-            if i >= phis.len() || j >= vels.len() {
-                continue;
-            }
-            let (i1, j1) = ((i + c.span).min(phis.len()), (j + c.span).min(vels.len()));
-            let (phi, v) = (c.at.0.unwrap_or(phis[i]), c.at.1.unwrap_or(vels[j]));
-            let (cx0, cx1) = (px(xe[i]), px(xe[i1]));
-            let (cy0, cy1) = (py(ye[j1]), py(ye[j]));
-            let (gamma, gamma2) = (c.gamma, c.gamma2);
-            // A finished collision's drawn outcome; none for a job not finished.
-            let done = if c.state == JobState::Succeeded { c.outcome } else { None };
-            let (fill, stroke, dash) = match (c.state, done, gamma) {
-                // No decided orientation: drawn apart from every outcome (and from
-                // each other) in colour and in grey.
-                (JobState::Succeeded, Some(Majority::Undecided), _) => (UNDECIDED_FILL.to_string(), "#ffffff", ""),
-                (JobState::Succeeded, Some(Majority::Inaccurate), _) => (INACCURATE_FILL.to_string(), "#ffffff", ""),
-                (JobState::Succeeded, _, Some(g)) => (gamma_colour(g), "#ffffff", ""),
-                (JobState::Succeeded, _, None) => ("#e8e8e8".to_string(), "#ffffff", ""),
-                (JobState::Leased, ..) => ("#d9d9d9".to_string(), "#2b6cb0", r#" stroke-dasharray="4 2""#),
-                (JobState::Failed, ..) => ("#f2f2f2".to_string(), "#c53030", r#" stroke-dasharray="2 2""#),
-                (JobState::Dead, ..) => ("#ffffff".to_string(), "#c53030", ""),
-                (JobState::Cancelled, ..) => ("#ffffff".to_string(), "#a0a0a0", ""),
-                (JobState::Waiting, ..) => ("#f4f4f4".to_string(), "#ffffff", ""),
-                (JobState::Queued, ..) => ("#e8e8e8".to_string(), "#ffffff", ""),
-            };
-            let outcome = c.outcome.map(|o| o.name()).unwrap_or("");
-            let state = c.state.name();
-            let (wx, wy) = (cx1 - cx0, cy1 - cy0);
-            let provisional = if c.outcome.is_some_and(|o| matches!(o, Majority::Undecided | Majority::Inaccurate)) {
-                " (provisional)"
-            } else {
-                ""
-            };
-            let missing = match (c.undecided, c.inaccurate) {
-                (0, 0) => String::new(),
-                (u, 0) => format!("; {u} undecided (time limit)"),
-                (0, i) => format!("; {i} inaccurate (energy error over the tolerance)"),
-                (u, i) => format!("; {u} undecided, {i} inaccurate"),
-            };
-            let trust = trust_note(c.max_error, c.dt_s);
-            let tip = format!(
-                "φ = {:.3}, v = {} m/s: {}{}{}{missing}{}",
-                phi,
-                fmt_v(v),
-                if c.state == JobState::Succeeded { outcome.to_string() } else { state.to_string() },
-                match (gamma, gamma2) {
-                    (Some(g), Some(g2)) => format!(", γ = {g:.3}, γ₂ = {g2:.3}{provisional}"),
-                    _ => String::new(),
-                },
-                c.counts.as_ref().map(|k| format!("; {k}")).unwrap_or_default(),
-                if trust.is_empty() { String::new() } else { format!("; {trust}") }
-            );
-            let attrs = if interactive {
-                format!(
-                    r#" class="cell" tabindex="0" role="button" aria-label="{tip}" data-job="{}" data-phi="{}" data-v="{}" data-gamma="{}" data-gamma2="{}" data-outcome="{}" data-state="{}" data-orientation="{}" data-counts="{}" data-moments="{}" data-level="{}" data-span="{}" data-undecided="{}" data-inaccurate="{}" data-max-error="{}" data-dt="{}""#,
-                    c.job_id.map(|x| x.to_string()).unwrap_or_default(),
-                    phi,
-                    v,
-                    gamma.map(|g| g.to_string()).unwrap_or_default(),
-                    gamma2.map(|g| g.to_string()).unwrap_or_default(),
-                    esc(outcome),
-                    state,
-                    orient.map(|o| o.to_string()).unwrap_or("avg".into()),
-                    esc(c.counts.as_deref().unwrap_or("")),
-                    esc(c.moments.as_deref().unwrap_or("")),
-                    c.level,
-                    c.span,
-                    c.undecided,
-                    c.inaccurate,
-                    c.max_error.map(|e| e.to_string()).unwrap_or_default(),
-                    c.dt_s.map(|d| format!("{}/{}", d[0], d[1])).unwrap_or_default(),
-                    tip = esc(&tip)
-                )
-            } else {
-                String::new()
-            };
-            let _ = write!(
-                s,
-                r#"<rect x="{cx0:.2}" y="{cy0:.2}" width="{wx:.2}" height="{wy:.2}" fill="{fill}" stroke="{stroke}" stroke-width="1"{dash}{attrs}><title>{}</title></rect>"#,
-                esc(&tip)
-            );
-            if matches!(done, Some(Majority::Bouncing)) || (orient.is_none() && matches!(done, Some(Majority::Mixed))) {
-                let _ = write!(
-                    s,
-                    r#"<rect x="{cx0:.2}" y="{cy0:.2}" width="{wx:.2}" height="{wy:.2}" fill="url(#hatch)" pointer-events="none"/>"#
-                );
-            }
-            if let Some(o @ (Majority::Undecided | Majority::Inaccurate)) = done {
-                let pattern = o.name();
-                let _ = write!(
-                    s,
-                    r#"<rect class="{pattern}" x="{cx0:.2}" y="{cy0:.2}" width="{wx:.2}" height="{wy:.2}" fill="url(#{pattern})" pointer-events="none"/>"#
-                );
-            } else if c.state == JobState::Succeeded && c.undecided + c.inaccurate > 0 {
-                // Decided, but some orientations are not: a dark corner (lower left).
-                let k = wx.min(wy) * 0.35;
-                let _ = write!(
-                    s,
-                    r##"<path class="partial" d="M{:.2},{:.2}L{:.2},{:.2}L{:.2},{:.2}Z" fill="#1a202c" pointer-events="none"/>"##,
-                    cx0,
-                    cy1,
-                    cx0 + k,
-                    cy1,
-                    cx0,
-                    cy1 - k
-                );
-            }
-            if c.disagree {
-                // The orientations disagree: a ring in the corner.
-                let _ = write!(
-                    s,
-                    r##"<circle class="disagree" cx="{:.2}" cy="{:.2}" r="{:.2}" fill="#ffffff" stroke="#1a202c" stroke-width="1" pointer-events="none"/>"##,
-                    cx1 - wx.min(wy) * 0.18,
-                    cy0 + wx.min(wy) * 0.18,
-                    (wx.min(wy) * 0.1).clamp(1.5, 4.0)
-                );
-            }
-            if c.state == JobState::Dead {
-                let _ = write!(
-                    s,
-                    r##"<path d="M{:.2},{:.2}L{:.2},{:.2}M{:.2},{:.2}L{:.2},{:.2}" stroke="#c53030" stroke-width="1.5" pointer-events="none"/>"##,
-                    cx0 + 3.0,
-                    cy0 + 3.0,
-                    cx1 - 3.0,
-                    cy1 - 3.0,
-                    cx0 + 3.0,
-                    cy1 - 3.0,
-                    cx1 - 3.0,
-                    cy0 + 3.0
-                );
-            }
-            s.push('\n');
+        for c in &cells {
+            draw_cell(&mut s, c, &g, interactive, *orient, rule);
         }
         s.push_str("</g>\n");
-        // The regime boundaries on the average panel: a bar across the φ column at v*,
-        // and a thin line over its bracket [v_low, v_high].
         if orient.is_none() {
-            s.push_str("<g class=\"boundaries\">");
-            for b in map.boundaries.iter().filter(|b| b.b_index == 0 && b.phi_index < phis.len()) {
-                let (cx0, cx1) = (px(xe[b.phi_index]), px(xe[b.phi_index + 1]));
-                let xm = (cx0 + cx1) / 2.0;
-                let y = py(b.v_star.log10());
-                let _ = write!(
-                    s,
-                    r##"<line class="boundary" data-phi="{}" data-from="{}" data-to="{}" data-v-star="{}" data-v-low="{}" data-v-high="{}" x1="{:.2}" x2="{:.2}" y1="{y:.2}" y2="{y:.2}" stroke="#1a202c" stroke-width="2.5" pointer-events="none"/><line x1="{xm:.2}" x2="{xm:.2}" y1="{:.2}" y2="{:.2}" stroke="#1a202c" stroke-width="1" stroke-dasharray="2 2" pointer-events="none"/>"##,
-                    phis[b.phi_index],
-                    b.from,
-                    b.to,
-                    b.v_star,
-                    b.v_low,
-                    b.v_high,
-                    cx0 + 1.0,
-                    cx1 - 1.0,
-                    py(b.v_low.log10()),
-                    py(b.v_high.log10()),
-                );
-            }
-            s.push_str("</g>\n");
+            draw_boundaries(&mut s, map, &g);
         }
         // Axes: φ ticks at round values, v ticks at decades with minor ticks (log
         // positions), marks outside.
@@ -465,38 +255,415 @@ pub fn map_svg(map: &Map, title: &str, interactive: bool) -> String {
         svg.raw(&std::mem::take(&mut s));
         axes.draw_axes(&mut svg);
     }
-    // Legend: the γ ramp, bouncing hatch, states.
     let lx = MARGIN_L + per_row as f64 * (PANEL_W + GAP) - 10.0;
-    let ly = MARGIN_T;
-    let _ = writeln!(
-        s,
-        r#"<g class="legend"><text x="{lx}" y="{}" font-weight="bold">γ (largest fragment)</text>"#,
-        ly + 4.0
+    svg.raw(&legend(map, &u, lx, MARGIN_T, rule));
+    svg.finish()
+}
+
+/// Where a panel's cells go: the axes' cell edges and the panel's origin.
+struct Geometry<'a> {
+    phis: &'a [f64],
+    vels: &'a [f64],
+    xe: &'a [f64],
+    ye: &'a [f64],
+    ox: f64,
+    oy: f64,
+    x: (f64, f64),
+    y: (f64, f64),
+}
+
+impl Geometry<'_> {
+    fn px(&self, x: f64) -> f64 {
+        self.ox + (x - self.x.0) / (self.x.1 - self.x.0) * PANEL_W
+    }
+    fn py(&self, y: f64) -> f64 {
+        self.oy + PANEL_H - (y - self.y.0) / (self.y.1 - self.y.0) * PANEL_H
+    }
+}
+
+/// The colour of a fate (Okabe & Ito's colour-blind safe set; bouncing is also hatched).
+pub fn fate_colour(f: wire::Fate) -> &'static str {
+    match f {
+        wire::Fate::Sticking => "#0072b2",
+        wire::Fate::MassTransfer => "#56b4e9",
+        wire::Fate::Bouncing => "#e69f00",
+        wire::Fate::Erosion => "#d55e00",
+        wire::Fate::Fragmentation => "#cc79a7",
+    }
+}
+
+/// A finished cell without a fate (results of earlier workers, or no decided run), and
+/// an average whose orientations' fates tie.
+const NO_FATE_FILL: &str = "#e8e8e8";
+const TIED_FATE_FILL: &str = "#8c8c8c";
+
+/// An average's leading fate; none on a tie or where none is recorded.
+fn lead_fate(c: &wire::map::AverageCell) -> Option<wire::Fate> {
+    let best = c.fates.values().map(|s| s.count).max()?;
+    let mut lead = c.fates.iter().filter(|(_, s)| s.count == best).map(|(f, _)| *f);
+    let first = lead.next();
+    if lead.next().is_some() {
+        None
+    } else {
+        first
+    }
+}
+
+/// "fates: 2 bouncing (p 0.67, 95 % 0.21–0.94), 1 sticking …; ε 0.33 ± 0.58; Δφ 0.002 ± 0.001".
+fn fates_note(c: &wire::map::AverageCell) -> Option<String> {
+    if c.fates.is_empty() {
+        return None;
+    }
+    let parts: Vec<String> = c
+        .fates
+        .iter()
+        .map(|(f, s)| format!("{} {f} (p {:.2}, 95 % {:.2}–{:.2})", s.count, s.p, s.low, s.high))
+        .collect();
+    let m = &c.moments;
+    let mut out = format!("fates: {}", parts.join(", "));
+    for (name, x) in [("ε", m.accretion_efficiency), ("Δφ", m.delta_phi), ("Δφ_g", m.delta_phi_gyration)] {
+        if let Some(x) = x {
+            out.push_str(&format!("; {name} {:.3} ± {:.3}", x.mean, x.sd));
+        }
+    }
+    Some(out)
+}
+
+/// One collision's fate, accretion efficiency and compaction for its tooltip.
+fn fate_note_of_one(c: &wire::map::MapCell) -> Option<String> {
+    let f = c.fate?;
+    let mut out = format!("fate {f}");
+    for (name, x) in [("ε", c.accretion_efficiency), ("Δφ", c.delta_phi), ("Δφ_g", c.delta_phi_gyration)] {
+        if let Some(x) = x {
+            out.push_str(&format!(", {name} {x:.3}"));
+        }
+    }
+    Some(out)
+}
+
+/// The cells a panel draws: the averages over orientations (`orient` none) or one
+/// orientation's collisions, at impact parameter 0.
+fn panel_cells(map: &Map, orient: Option<usize>, rule: MapRule) -> Vec<Shown> {
+    match orient {
+        None => map
+            .average
+            .iter()
+            .filter(|c| c.b_index == 0)
+            .map(|c| Shown {
+                phi_index: c.phi_index,
+                v_index: c.v_index,
+                span: c.span.max(1),
+                level: c.level,
+                at: (c.filling_factor, c.velocity_m_s),
+                job_id: c.job_id,
+                state: c.state,
+                gamma: c.gamma,
+                gamma2: c.gamma2,
+                outcome: c.outcome,
+                counts: (!c.outcomes.is_empty()).then(|| {
+                    let parts: Vec<String> = c
+                        .outcomes
+                        .iter()
+                        .map(|(o, s)| format!("{} {o} (p {:.2}, 95 % {:.2}–{:.2})", s.count, s.p, s.low, s.high))
+                        .collect();
+                    format!("{} of {}: {}", c.done, c.of, parts.join(", "))
+                }),
+                disagree: if rule == MapRule::Fate { c.fates.len() > 1 } else { c.disagree },
+                undecided: c.undecided,
+                inaccurate: c.inaccurate,
+                max_error: c.max_energy_error_rel,
+                dt_s: c.dt_s,
+                fate: lead_fate(c),
+                fates: fates_note(c),
+                moments: {
+                    let m = &c.moments;
+                    let f = |name: &str, x: Option<wire::map::Moments>| {
+                        x.map(|x| format!("{name} {:.3} ± {:.3} (n {})", x.mean, x.sd, x.n))
+                    };
+                    let parts: Vec<String> = [f("γ", m.gamma), f("γ₂", m.gamma2), f("restitution", m.restitution)]
+                        .into_iter()
+                        .flatten()
+                        .collect();
+                    (!parts.is_empty()).then(|| parts.join("; "))
+                },
+            })
+            .collect(),
+        Some(o) => map
+            .cells
+            .iter()
+            .filter(|c| c.orientation_index == o && c.b_index == 0)
+            .map(|c| Shown {
+                phi_index: c.phi_index,
+                v_index: c.v_index,
+                span: c.span.max(1),
+                level: c.level,
+                at: (c.filling_factor, c.velocity_m_s),
+                job_id: Some(c.job_id),
+                state: c.state,
+                gamma: c.gamma,
+                gamma2: c.gamma2,
+                outcome: c.outcome.map(Majority::from),
+                counts: None,
+                disagree: false,
+                moments: None,
+                undecided: usize::from(c.outcome == Some(wire::Outcome::Undecided)),
+                inaccurate: usize::from(c.outcome == Some(wire::Outcome::Inaccurate)),
+                max_error: c.energy_error_rel,
+                dt_s: c.dt_s.map(|d| [d, d]),
+                fate: c.fate,
+                fates: fate_note_of_one(c),
+            })
+            .collect(),
+    }
+}
+
+/// One cell of a panel: its fill by the rule, its marks (hatch, undecided, partial,
+/// disagreement, dead), its tooltip and (`interactive`) its data attributes.
+fn draw_cell(s: &mut String, c: &Shown, g: &Geometry, interactive: bool, orient: Option<usize>, rule: MapRule) {
+    let (i, j) = (c.phi_index, c.v_index);
+    if i >= g.phis.len() || j >= g.vels.len() {
+        return;
+    }
+    let (i1, j1) = ((i + c.span).min(g.phis.len()), (j + c.span).min(g.vels.len()));
+    let (phi, v) = (c.at.0.unwrap_or(g.phis[i]), c.at.1.unwrap_or(g.vels[j]));
+    let (cx0, cx1) = (g.px(g.xe[i]), g.px(g.xe[i1]));
+    let (cy0, cy1) = (g.py(g.ye[j1]), g.py(g.ye[j]));
+    let (gamma, gamma2) = (c.gamma, c.gamma2);
+    // A finished collision's drawn outcome; none for a job not finished.
+    let done = if c.state == JobState::Succeeded { c.outcome } else { None };
+    let (fill, stroke, dash) = match (c.state, done, gamma) {
+        // No decided orientation: drawn apart from every outcome (and from
+        // each other) in colour and in grey.
+        (JobState::Succeeded, Some(Majority::Undecided), _) => (UNDECIDED_FILL.to_string(), "#ffffff", ""),
+        (JobState::Succeeded, Some(Majority::Inaccurate), _) => (INACCURATE_FILL.to_string(), "#ffffff", ""),
+        (JobState::Succeeded, ..) if rule == MapRule::Fate => {
+            // An average whose fates tie has shares but no lead.
+            let none = if c.fates.is_some() { TIED_FATE_FILL } else { NO_FATE_FILL };
+            (c.fate.map_or(none, fate_colour).to_string(), "#ffffff", "")
+        }
+        (JobState::Succeeded, _, Some(g)) => (gamma_colour(g), "#ffffff", ""),
+        (JobState::Succeeded, _, None) => ("#e8e8e8".to_string(), "#ffffff", ""),
+        (JobState::Leased, ..) => ("#d9d9d9".to_string(), "#2b6cb0", r#" stroke-dasharray="4 2""#),
+        (JobState::Failed, ..) => ("#f2f2f2".to_string(), "#c53030", r#" stroke-dasharray="2 2""#),
+        (JobState::Dead, ..) => ("#ffffff".to_string(), "#c53030", ""),
+        (JobState::Cancelled, ..) => ("#ffffff".to_string(), "#a0a0a0", ""),
+        (JobState::Waiting, ..) => ("#f4f4f4".to_string(), "#ffffff", ""),
+        (JobState::Queued, ..) => ("#e8e8e8".to_string(), "#ffffff", ""),
+    };
+    let outcome = c.outcome.map(|o| o.name()).unwrap_or("");
+    let state = c.state.name();
+    let (wx, wy) = (cx1 - cx0, cy1 - cy0);
+    let provisional = if c.outcome.is_some_and(|o| matches!(o, Majority::Undecided | Majority::Inaccurate)) {
+        " (provisional)"
+    } else {
+        ""
+    };
+    let missing = match (c.undecided, c.inaccurate) {
+        (0, 0) => String::new(),
+        (u, 0) => format!("; {u} undecided (time limit)"),
+        (0, i) => format!("; {i} inaccurate (energy error over the tolerance)"),
+        (u, i) => format!("; {u} undecided, {i} inaccurate"),
+    };
+    let trust = trust_note(c.max_error, c.dt_s);
+    let tip = format!(
+        "φ = {:.3}, v = {} m/s: {}{}{}{}{missing}{}",
+        phi,
+        fmt_v(v),
+        if c.state == JobState::Succeeded { outcome.to_string() } else { state.to_string() },
+        match (gamma, gamma2) {
+            (Some(g), Some(g2)) => format!(", γ = {g:.3}, γ₂ = {g2:.3}{provisional}"),
+            _ => String::new(),
+        },
+        c.counts.as_ref().map(|k| format!("; {k}")).unwrap_or_default(),
+        c.fates.as_ref().map(|k| format!("; {k}")).unwrap_or_default(),
+        if trust.is_empty() { String::new() } else { format!("; {trust}") }
     );
-    let steps = 20;
-    for k in 0..steps {
-        let g = 1.0 - k as f64 / (steps - 1) as f64;
+    let attrs = if interactive {
+        format!(
+            r#" class="cell" tabindex="0" role="button" aria-label="{tip}" data-job="{}" data-phi="{}" data-v="{}" data-gamma="{}" data-gamma2="{}" data-outcome="{}" data-state="{}" data-orientation="{}" data-counts="{}" data-moments="{}" data-level="{}" data-span="{}" data-undecided="{}" data-inaccurate="{}" data-max-error="{}" data-dt="{}" data-fate="{}""#,
+            c.job_id.map(|x| x.to_string()).unwrap_or_default(),
+            phi,
+            v,
+            gamma.map(|g| g.to_string()).unwrap_or_default(),
+            gamma2.map(|g| g.to_string()).unwrap_or_default(),
+            esc(outcome),
+            state,
+            orient.map(|o| o.to_string()).unwrap_or("avg".into()),
+            esc(c.counts.as_deref().unwrap_or("")),
+            esc(c.moments.as_deref().unwrap_or("")),
+            c.level,
+            c.span,
+            c.undecided,
+            c.inaccurate,
+            c.max_error.map(|e| e.to_string()).unwrap_or_default(),
+            c.dt_s.map(|d| format!("{}/{}", d[0], d[1])).unwrap_or_default(),
+            c.fate.map(|f| f.name()).unwrap_or(""),
+            tip = esc(&tip)
+        )
+    } else {
+        String::new()
+    };
+    let _ = write!(
+        s,
+        r#"<rect x="{cx0:.2}" y="{cy0:.2}" width="{wx:.2}" height="{wy:.2}" fill="{fill}" stroke="{stroke}" stroke-width="1"{dash}{attrs}><title>{}</title></rect>"#,
+        esc(&tip)
+    );
+    let hatched = match rule {
+        MapRule::Gamma => {
+            matches!(done, Some(Majority::Bouncing)) || (orient.is_none() && matches!(done, Some(Majority::Mixed)))
+        }
+        MapRule::Fate => done.is_some() && c.fate == Some(wire::Fate::Bouncing),
+    };
+    if hatched {
         let _ = write!(
             s,
-            r#"<rect x="{lx}" y="{:.2}" width="18" height="{:.2}" fill="{}"/>"#,
-            ly + 14.0 + k as f64 * 8.0,
-            8.3,
-            gamma_colour(g)
+            r#"<rect x="{cx0:.2}" y="{cy0:.2}" width="{wx:.2}" height="{wy:.2}" fill="url(#hatch)" pointer-events="none"/>"#
         );
     }
-    let _ = writeln!(
-        s,
-        r#"<text x="{x}" y="{a}">1: sticking</text><text x="{x}" y="{b}">0.5</text><text x="{x}" y="{c}">0: fragmentation</text>"#,
-        x = lx + 24.0,
-        a = ly + 24.0,
-        b = ly + 14.0 + 80.0 + 4.0,
-        c = ly + 14.0 + 160.0
-    );
+    if let Some(o @ (Majority::Undecided | Majority::Inaccurate)) = done {
+        let pattern = o.name();
+        let _ = write!(
+            s,
+            r#"<rect class="{pattern}" x="{cx0:.2}" y="{cy0:.2}" width="{wx:.2}" height="{wy:.2}" fill="url(#{pattern})" pointer-events="none"/>"#
+        );
+    } else if c.state == JobState::Succeeded && c.undecided + c.inaccurate > 0 {
+        // Decided, but some orientations are not: a dark corner (lower left).
+        let k = wx.min(wy) * 0.35;
+        let _ = write!(
+            s,
+            r##"<path class="partial" d="M{:.2},{:.2}L{:.2},{:.2}L{:.2},{:.2}Z" fill="#1a202c" pointer-events="none"/>"##,
+            cx0,
+            cy1,
+            cx0 + k,
+            cy1,
+            cx0,
+            cy1 - k
+        );
+    }
+    if c.disagree {
+        // The orientations disagree: a ring in the corner.
+        let _ = write!(
+            s,
+            r##"<circle class="disagree" cx="{:.2}" cy="{:.2}" r="{:.2}" fill="#ffffff" stroke="#1a202c" stroke-width="1" pointer-events="none"/>"##,
+            cx1 - wx.min(wy) * 0.18,
+            cy0 + wx.min(wy) * 0.18,
+            (wx.min(wy) * 0.1).clamp(1.5, 4.0)
+        );
+    }
+    if c.state == JobState::Dead {
+        let _ = write!(
+            s,
+            r##"<path d="M{:.2},{:.2}L{:.2},{:.2}M{:.2},{:.2}L{:.2},{:.2}" stroke="#c53030" stroke-width="1.5" pointer-events="none"/>"##,
+            cx0 + 3.0,
+            cy0 + 3.0,
+            cx1 - 3.0,
+            cy1 - 3.0,
+            cx0 + 3.0,
+            cy1 - 3.0,
+            cx1 - 3.0,
+            cy0 + 3.0
+        );
+    }
+    s.push('\n');
+}
+
+/// The regime boundaries on the average panel: a bar across the φ column at v*, and a
+/// thin line over its bracket [v_low, v_high].
+fn draw_boundaries(s: &mut String, map: &Map, g: &Geometry) {
+    s.push_str("<g class=\"boundaries\">");
+    for b in map.boundaries.iter().filter(|b| b.b_index == 0 && b.phi_index < g.phis.len()) {
+        let (cx0, cx1) = (g.px(g.xe[b.phi_index]), g.px(g.xe[b.phi_index + 1]));
+        let xm = (cx0 + cx1) / 2.0;
+        let y = g.py(b.v_star.log10());
+        let _ = write!(
+            s,
+            r##"<line class="boundary" data-phi="{}" data-from="{}" data-to="{}" data-v-star="{}" data-v-low="{}" data-v-high="{}" x1="{:.2}" x2="{:.2}" y1="{y:.2}" y2="{y:.2}" stroke="#1a202c" stroke-width="2.5" pointer-events="none"/><line x1="{xm:.2}" x2="{xm:.2}" y1="{:.2}" y2="{:.2}" stroke="#1a202c" stroke-width="1" stroke-dasharray="2 2" pointer-events="none"/>"##,
+            g.phis[b.phi_index],
+            b.from,
+            b.to,
+            b.v_star,
+            b.v_low,
+            b.v_high,
+            cx0 + 1.0,
+            cx1 - 1.0,
+            g.py(b.v_low.log10()),
+            g.py(b.v_high.log10()),
+        );
+    }
+    s.push_str("</g>\n");
+}
+
+/// The legend: the γ ramp or the fates' colours, then only what this figure shows.
+fn legend(map: &Map, u: &wire::map::Undecided, lx: f64, ly: f64, rule: MapRule) -> String {
+    let mut s = String::new();
+    let heading = match rule {
+        MapRule::Gamma => "γ (largest fragment)",
+        MapRule::Fate => "each body's fate",
+    };
+    let _ = writeln!(s, r#"<g class="legend"><text x="{lx}" y="{}" font-weight="bold">{heading}</text>"#, ly + 4.0);
+    match rule {
+        MapRule::Gamma => {
+            let steps = 20;
+            for k in 0..steps {
+                let g = 1.0 - k as f64 / (steps - 1) as f64;
+                let _ = write!(
+                    s,
+                    r#"<rect x="{lx}" y="{:.2}" width="18" height="{:.2}" fill="{}"/>"#,
+                    ly + 14.0 + k as f64 * 8.0,
+                    8.3,
+                    gamma_colour(g)
+                );
+            }
+            let _ = writeln!(
+                s,
+                r#"<text x="{x}" y="{a}">1: sticking</text><text x="{x}" y="{b}">0.5</text><text x="{x}" y="{c}">0: fragmentation</text>"#,
+                x = lx + 24.0,
+                a = ly + 24.0,
+                b = ly + 14.0 + 80.0 + 4.0,
+                c = ly + 14.0 + 160.0
+            );
+        }
+        MapRule::Fate => {
+            // The five classes (wire::fate), and the cells without a fate recorded.
+            let mut y = ly + 14.0;
+            for f in wire::Fate::ALL {
+                let _ = write!(
+                    s,
+                    r#"<rect x="{lx}" y="{y:.1}" width="18" height="14" fill="{}"/><text x="{}" y="{:.1}">{}</text>"#,
+                    fate_colour(f),
+                    lx + 24.0,
+                    y + 11.0,
+                    f.name().replace('_', " ")
+                );
+                y += 22.0;
+            }
+            let tied = map.average.iter().any(|a| !a.fates.is_empty() && lead_fate(a).is_none());
+            let unrecorded = map.cells.iter().any(|c| c.state == JobState::Succeeded && c.fate.is_none());
+            for (shown, fill, words) in
+                [(tied, TIED_FATE_FILL, "a tie between fates"), (unrecorded, NO_FATE_FILL, "no fate recorded")]
+            {
+                if shown {
+                    let _ = writeln!(
+                        s,
+                        r#"<rect x="{lx}" y="{y:.1}" width="18" height="14" fill="{fill}"/><text x="{}" y="{:.1}">{words}</text>"#,
+                        lx + 24.0,
+                        y + 11.0
+                    );
+                    y += 22.0;
+                }
+            }
+        }
+    }
     // Below the ramp, only what this figure shows (issue 31: a finished map listed
     // running, queued and failed), one entry a line, in the documented rules' words.
     let states: std::collections::BTreeSet<JobState> = map.cells.iter().map(|c| c.state).collect();
-    let bouncing = map.cells.iter().any(|c| c.outcome == Some(wire::Outcome::Bouncing))
-        || map.average.iter().any(|c| matches!(c.outcome, Some(Majority::Bouncing | Majority::Mixed)));
+    let bouncing = match rule {
+        MapRule::Gamma => {
+            map.cells.iter().any(|c| c.outcome == Some(wire::Outcome::Bouncing))
+                || map.average.iter().any(|c| matches!(c.outcome, Some(Majority::Bouncing | Majority::Mixed)))
+        }
+        MapRule::Fate => map.cells.iter().any(|c| c.fate == Some(wire::Fate::Bouncing)),
+    };
     // Each entry: its swatch at a height, and its words.
     type Swatch = Box<dyn Fn(f64) -> String>;
     let rect = move |fill: &'static str, stroke: &'static str| -> Swatch {
@@ -506,7 +673,10 @@ pub fn map_svg(map: &Map, title: &str, interactive: bool) -> String {
     };
     let mut items: Vec<(Swatch, &str)> = Vec::new();
     if bouncing {
-        items.push((rect("url(#hatch)", "#333"), "hatched: bouncing\n(γ ≤ 0.6, γ₂ > 0.2, γ + γ₂ > 0.95)"));
+        items.push(match rule {
+            MapRule::Gamma => (rect("url(#hatch)", "#333"), "hatched: bouncing\n(γ ≤ 0.6, γ₂ > 0.2, γ + γ₂ > 0.95)"),
+            MapRule::Fate => (rect("url(#hatch)", "#333"), "hatched: bouncing\n(≤ 10 % of the projectile stays)"),
+        });
     }
     let state_items: [(JobState, &'static str, &'static str, &str); 5] = [
         (JobState::Leased, "#d9d9d9", "#2b6cb0", "running"),
@@ -531,7 +701,7 @@ pub fn map_svg(map: &Map, title: &str, interactive: bool) -> String {
         });
         items.push((sw, "boundary: v* (dashed: bracket)"));
     }
-    if map.average.iter().any(|c| c.disagree) {
+    if map.average.iter().any(|c| if rule == MapRule::Fate { c.fates.len() > 1 } else { c.disagree }) {
         let sw: Swatch = Box::new(move |y| {
             format!(r##"<circle cx="{}" cy="{:.1}" r="3.5" fill="#ffffff" stroke="#1a202c"/>"##, lx + 9.0, y + 7.0)
         });
@@ -576,8 +746,7 @@ pub fn map_svg(map: &Map, title: &str, interactive: bool) -> String {
         y += 20.0;
     }
     s.push_str("</g>\n");
-    svg.raw(&s);
-    svg.finish()
+    s
 }
 
 /// The most pixels a PNG may have (issue 28: a map of 1025 panels at scale 8 asked for
@@ -835,6 +1004,41 @@ mod tests {
 
     /// Issue 28, 1: 1024 orientations draw the average and 15 orientation panels, and
     /// say so; the figure stays the size of 16 panels.
+    /// Issue 38: the same cells coloured by each body's fate. A 6-on-12 µm cell whose
+    /// projectile bounces off (γ 0.91: "sticking" by the γ rule) is drawn in bouncing's
+    /// colour and hatched; the legend lists the fates; the tooltip gives their shares.
+    #[test]
+    fn the_fate_rule_draws_a_projectile_that_bounces_off_as_bouncing() {
+        let cell = |id: i64, o: usize, fate: wire::Fate| MapCell {
+            fate: Some(fate),
+            accretion_efficiency: Some(0.0),
+            delta_phi: Some(0.001),
+            ..MapCell::finished(id, (0, 0, o), 0.91, 0.09, Outcome::Sticking)
+        };
+        let cells =
+            vec![cell(1, 0, wire::Fate::Bouncing), cell(2, 1, wire::Fate::Bouncing), cell(3, 2, wire::Fate::Sticking)];
+        let m = Map::new(1, (vec![0.4], vec![0.4], vec![0.0]), 3, cells);
+        let by_gamma = map_svg(&m, "t", true);
+        let by_fate = map_svg_by(&m, "t", true, MapRule::Fate);
+        let avg = |svg: &str| {
+            let panel = svg.split(r#"<g class="panel" data-orientation="avg">"#).nth(1).unwrap();
+            panel[..panel.find("</g>").unwrap()].to_string()
+        };
+        // γ: the viridis colour of 0.91, no hatch; fate: bouncing's colour, hatched.
+        assert!(avg(&by_gamma).contains(&format!(r#"fill="{}""#, gamma_colour(0.91))));
+        assert!(!avg(&by_gamma).contains("url(#hatch)"));
+        let fate_avg = avg(&by_fate);
+        assert!(fate_avg.contains(&format!(r#"fill="{}""#, fate_colour(wire::Fate::Bouncing))), "{fate_avg}");
+        assert!(fate_avg.contains("url(#hatch)"));
+        assert!(fate_avg.contains(r#"data-fate="bouncing""#));
+        assert!(by_fate.contains("fates: 1 sticking (p 0.33, 95 % 0.06–0.79), 2 bouncing (p 0.67"), "{by_fate}");
+        assert!(by_fate.contains("each body's fate") && by_fate.contains(">mass transfer<"));
+        assert!(!by_gamma.contains("each body's fate"));
+        // The third orientation's own panel is sticking's colour.
+        assert!(by_fate.contains(&format!(r#"fill="{}""#, fate_colour(wire::Fate::Sticking))));
+        assert!(svg_to_png(&by_fate, 1.0).is_ok());
+    }
+
     #[test]
     fn a_map_of_many_orientations_draws_a_bounded_number_of_panels() {
         let cells: Vec<MapCell> =

@@ -33,7 +33,7 @@ pub fn sha256_hex(bytes: &[u8]) -> String {
 pub use sweep::{Axis, Enumerated, FieldError, KernelSettings, StoredGrid, StoredRefine, SweepSpec};
 pub use vocab::{
     ArtifactKind, AttemptOutcome, Backend, BackendChoice, CollisionStop, CompleteStatus, Fate, JobKind, JobState,
-    Majority, Method, Migration, Orientation, Outcome, Outside, PhiDefinition, Precision, Spacing, Units,
+    Majority, MapRule, Method, Migration, Orientation, Outcome, Outside, PhiDefinition, Precision, Spacing, Units,
 };
 
 /// What a worker can run.

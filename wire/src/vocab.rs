@@ -208,6 +208,17 @@ names! {
 }
 
 names! {
+    /// What colours a map's cells: γ, the largest fragment's share of the mass (the
+    /// paper's rule), or each body's fate (`Fate`).
+    #[derive(Default)]
+    MapRule, "gamma or fate" {
+        #[default]
+        Gamma = "gamma",
+        Fate = "fate",
+    }
+}
+
+names! {
     /// Why a collision stopped (docs/physics.md §10).
     CollisionStop, "separated, settled, max_time or no_contact" {
         /// No body holds more than the sticking γ, and the fragments are moving apart

@@ -260,6 +260,11 @@ pub(super) struct PlotQuery {
     /// A sweep over sizes: the size pair to draw (its `size_index`, default 0).
     #[serde(default)]
     size: Option<usize>,
+    /// What colours the cells: `gamma` (the default: the paper's γ) or `fate` (each
+    /// body's fate, docs/collisions.md).
+    #[serde(default)]
+    #[param(value_type = Option<String>)]
+    rule: Option<wire::MapRule>,
 }
 
 /// How long a render waits for its turn before it is answered 503 with Retry-After.
@@ -311,7 +316,7 @@ pub(super) async fn rendered(st: &AppState, id: i64, q: &PlotQuery) -> ApiResult
         map.filling_factor_definition = def;
         title.push_str(&format!(" — φ measured by {def}"));
     }
-    Ok(crate::plot::map_svg(&map, &title, q.interactive == Some(1)))
+    Ok(crate::plot::map_svg_by(&map, &title, q.interactive == Some(1), q.rule.unwrap_or_default()))
 }
 
 #[utoipa::path(
