@@ -133,12 +133,14 @@ pub fn collide(a: CollideArgs) -> Result<()> {
     if let Some(dt) = a.dt_s.filter(|dt| !(dt.is_finite() && *dt > 0.0 && *dt <= max_dt)) {
         bail!("--dt-s must lie in (0, {max_dt:.4e}] s (0.05 of silicate's sliding-spring period), got {dt}");
     }
-    let plan = collision::StepPlan {
-        tolerance: a.energy_tolerance,
-        fixed_dt_s: a.dt_s,
-        max_dt_s: wire::sweep::DEFAULT_DT_S,
-        max_steps: wire::sweep::DEFAULT_MAX_STEPS_PER_COLLISION,
+    // The plan a worker's job with these settings runs under.
+    let kernel = wire::KernelSettings {
+        dt_s: a.dt_s,
+        energy_tolerance: a.energy_tolerance,
+        precision: wire::Precision::F64,
+        backend: wire::BackendChoice::Any,
     };
+    let plan = collision::StepPlan::of(&kernel, None);
     let mut attempts = collision::Attempts::new(plan, a.velocity_m_s, max_time_s);
     prep.scene.dt_s = attempts.dt_s();
     // The written scene replays the whole collision with `simulate` (to the maximum time).

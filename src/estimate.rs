@@ -62,12 +62,8 @@ pub fn monomers_of(r: &wire::Recipe) -> f64 {
 
 impl Plan {
     pub fn of(spec: &SweepSpec, e: &Enumerated) -> Plan {
-        let step_plan = wire::accuracy::StepPlan {
-            tolerance: spec.kernel.energy_tolerance,
-            fixed_dt_s: spec.kernel.dt_s,
-            max_dt_s: wire::sweep::DEFAULT_DT_S,
-            max_steps: spec.max_steps_per_collision.unwrap_or(wire::sweep::DEFAULT_MAX_STEPS_PER_COLLISION),
-        };
+        // The workers' plan (`StepPlan::of`, as `collision::Setup` makes it for a job).
+        let step_plan = wire::accuracy::StepPlan::of(&spec.kernel, spec.max_steps_per_collision);
         let cells = e
             .cells
             .iter()

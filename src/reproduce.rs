@@ -126,12 +126,7 @@ pub fn reproduce(a: ReproduceArgs) -> Result<()> {
     // judged by the tolerance it was judged by (results from before tolerances: the
     // default).
     let tolerance = p.energy_tolerance;
-    let plan = collision::StepPlan {
-        tolerance,
-        fixed_dt_s: Some(dt),
-        max_dt_s: dt,
-        max_steps: wire::sweep::MAX_STEPS_PER_COLLISION,
-    };
+    let plan = collision::StepPlan::fixed(dt, tolerance, wire::sweep::MAX_STEPS_PER_COLLISION);
     let mut attempts = collision::Attempts::new(plan, spec.velocity_m_s, rule.max_time_s);
     if let Some(rejected) = rec.get("rejected_attempts").filter(|r| !r.is_null()) {
         attempts.rejected = serde_json::from_value(rejected.clone()).context("rejected_attempts")?;

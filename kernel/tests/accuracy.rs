@@ -145,7 +145,10 @@ fn a_state_that_is_not_finite_fails_and_impossible_files_are_refused() {
     a.positions.push(p0);
     let prep = collision::prepare(&a, &cpe6(2), &CollisionSpec::head_on(1.0)).unwrap();
     let rule = StopRule::with_max_time(1e-6);
-    let e = collision::run(&prep, &rule, &Thresholds::default(), 100).map(|_| ()).unwrap_err();
+    let e =
+        collision::run(&kernel::Backend::Cpu, &prep, &collision::RunSettings::new(&rule, &Thresholds::default(), 100))
+            .map(|_| ())
+            .unwrap_err();
     match &e {
         KernelError::NonFinite { step, what } => {
             assert!(*step <= 100, "caught at the first ledger row after it: step {step}");

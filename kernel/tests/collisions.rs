@@ -37,7 +37,12 @@ fn collide(
     max_time_s: f64,
 ) -> (collision::CollisionRun, Box<dyn kernel::Engine>) {
     let prep = collision::prepare(a, b, s).unwrap();
-    collision::run(&prep, &StopRule::with_max_time(max_time_s), &Thresholds::default(), 100).unwrap()
+    collision::run(
+        &kernel::Backend::Cpu,
+        &prep,
+        &collision::RunSettings::new(&StopRule::with_max_time(max_time_s), &Thresholds::default(), 100),
+    )
+    .unwrap()
 }
 
 /// A very slow head-on collision of porous aggregates sticks (γ = 1), the
@@ -187,15 +192,27 @@ fn a_checkpointed_collision_resumes_to_the_same_result() {
     let prep = collision::prepare(&a, &b, &spec(0.1)).unwrap();
     let rule = StopRule::with_max_time(prep.default_max_time_s());
     let th = Thresholds::default();
-    let (whole, _) = collision::run(&prep, &rule, &th, 100).unwrap();
+    let (whole, _) =
+        collision::run(&kernel::Backend::Cpu, &prep, &collision::RunSettings::new(&rule, &th, 100)).unwrap();
     assert!(whole.steps > 2000, "the run is long enough to interrupt ({} steps)", whole.steps);
-    let mut first = collision::CollisionRunner::new(&prep, &rule, &th, 100).unwrap();
+    let mut first = collision::CollisionRunner::start(
+        &kernel::Backend::Cpu,
+        &prep,
+        &kernel::collision::RunSettings::new(&rule, &th, 100),
+    )
+    .unwrap();
     assert!(!first.advance(whole.steps / 2).unwrap());
     let text = serde_json::to_string(&first.checkpoint().unwrap()).unwrap();
     let booked = first.last_row().diss_contact + first.last_row().diss_damping;
     drop(first);
     let cp: collision::Checkpoint = serde_json::from_str(&text).unwrap();
-    let mut second = collision::CollisionRunner::resume(&prep, &rule, &th, 100, cp).unwrap();
+    let mut second = collision::CollisionRunner::resume(
+        &kernel::Backend::Cpu,
+        &prep,
+        &kernel::collision::RunSettings::new(&rule, &th, 100),
+        cp,
+    )
+    .unwrap();
     assert_eq!(second.step(), whole.steps / 2);
     assert!(second.advance(u64::MAX).unwrap());
     let (resumed, _) = second.finish().unwrap();
@@ -214,7 +231,14 @@ fn a_checkpointed_collision_resumes_to_the_same_result() {
     // A checkpoint of another collision is refused, naming what differs.
     let other = collision::prepare(&porous(1), &porous(2), &spec(0.1)).unwrap();
     let cp: collision::Checkpoint = serde_json::from_str(&text).unwrap();
-    let err = collision::CollisionRunner::resume(&other, &rule, &th, 100, cp).err().unwrap();
+    let err = collision::CollisionRunner::resume(
+        &kernel::Backend::Cpu,
+        &other,
+        &kernel::collision::RunSettings::new(&rule, &th, 100),
+        cp,
+    )
+    .err()
+    .unwrap();
     assert!(err.to_string().contains("checkpoint.state"), "{err}");
 }
 

@@ -115,10 +115,11 @@ fn parity_collision_every_mode() {
         let prep = collision::prepare(&a, &b, &CollisionSpec::head_on(v)).unwrap();
         let rule = StopRule::with_max_time(prep.default_max_time_s().min(3e-6));
         let th = Thresholds::default();
-        let (cpu, _) = collision::run(&prep, &rule, &th, 200).unwrap();
+        let (cpu, _) =
+            collision::run(&kernel::Backend::Cpu, &prep, &collision::RunSettings::new(&rule, &th, 200)).unwrap();
         for p in modes(&g) {
             let backend = Backend::Gpu { gpu: g.clone(), precision: p };
-            let (run, sim) = collision::run_on(&backend, &prep, &rule, &th, 200).unwrap();
+            let (run, sim) = collision::run(&backend, &prep, &collision::RunSettings::new(&rule, &th, 200)).unwrap();
             let (x, y) = (&cpu.analysis, &run.analysis);
             eprintln!(
                 "v {v} {p:?}: outcome {:?}/{:?} γ {}/{} γ₂ {}/{} stop {:?}/{:?} steps {}/{}",

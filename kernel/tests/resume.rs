@@ -74,14 +74,16 @@ fn run_with_stops_on(
     stops: &[u64],
 ) -> [String; 3] {
     let t = Thresholds::default();
-    let mut runner = CollisionRunner::new_on(backend, prep, rule, &t, 100).unwrap();
+    let mut runner =
+        CollisionRunner::start(backend, prep, &kernel::collision::RunSettings::new(rule, &t, 100)).unwrap();
     runner.keep_frames(FRAMES).unwrap();
     for &s in stops {
         runner.advance(s - runner.step()).unwrap();
         assert_eq!(runner.step(), s, "the run ended before step {s}");
         let text = serde_json::to_string(&runner.checkpoint().unwrap()).unwrap();
         let cp: Checkpoint = serde_json::from_str(&text).unwrap();
-        runner = CollisionRunner::resume_on(backend, prep, rule, &t, 100, cp).unwrap();
+        runner =
+            CollisionRunner::resume(backend, prep, &kernel::collision::RunSettings::new(rule, &t, 100), cp).unwrap();
         runner.keep_frames(FRAMES).unwrap();
     }
     while !runner.advance(1000).unwrap() {}
@@ -94,7 +96,8 @@ fn a_collision_resumed_at_any_step_ends_bit_for_bit_as_the_uninterrupted_run() {
     let prep = prepared();
     let rule = StopRule::with_max_time(6e-6);
     let t = Thresholds::default();
-    let (run, mut sim) = collision::run(&prep, &rule, &t, 100).unwrap();
+    let (run, mut sim) =
+        collision::run(&kernel::Backend::Cpu, &prep, &collision::RunSettings::new(&rule, &t, 100)).unwrap();
     let without_frames = fingerprint(&run, sim.as_mut(), &prep);
     let clean = run_with_stops(&prep, &rule, &[]);
     // Keeping frames changes nothing else.
@@ -132,7 +135,9 @@ fn a_bad_contact_layout_is_refused() {
     let prep = prepared();
     let rule = StopRule::with_max_time(6e-6);
     let t = Thresholds::default();
-    let mut runner = CollisionRunner::new(&prep, &rule, &t, 100).unwrap();
+    let mut runner =
+        CollisionRunner::start(&kernel::Backend::Cpu, &prep, &kernel::collision::RunSettings::new(&rule, &t, 100))
+            .unwrap();
     runner.advance(500).unwrap();
     let cp = runner.checkpoint().unwrap();
     let layout = cp.state.contact_layout.clone().expect("a CPU state carries its layout");
@@ -160,7 +165,7 @@ fn on_the_gpu_a_collision_resumed_at_any_step_ends_bit_for_bit() {
     let t = Thresholds::default();
     for p in kernel::gpu::Precision::ALL.into_iter().filter(|p| gpu.supports(*p)) {
         let backend = kernel::Backend::Gpu { gpu: gpu.clone(), precision: p };
-        let (run, mut sim) = collision::run_on(&backend, &prep, &rule, &t, 100).unwrap();
+        let (run, mut sim) = collision::run(&backend, &prep, &collision::RunSettings::new(&rule, &t, 100)).unwrap();
         let without_frames = fingerprint(&run, sim.as_mut(), &prep);
         let clean = run_with_stops_on(&backend, &prep, &rule, &[]);
         assert_eq!(without_frames[1..], clean[1..], "{p}: frames changed the ledger or the final state");

@@ -19,7 +19,12 @@ fn small_cpe_map_matches_the_paper_qualitatively() {
         for v in [0.1, 1.0, 10.0] {
             let prep = collision::prepare(&a, &b, &CollisionSpec::head_on(v)).unwrap();
             let rule = StopRule::with_max_time(6e-5);
-            let (run, _) = collision::run(&prep, &rule, &Thresholds::default(), 1000).unwrap();
+            let (run, _) = collision::run(
+                &kernel::Backend::Cpu,
+                &prep,
+                &collision::RunSettings::new(&rule, &Thresholds::default(), 1000),
+            )
+            .unwrap();
             eprintln!(
                 "φ {phi} v {v}: {:?} γ {:.3} γ₂ {:.3} ({:?})",
                 run.analysis.outcome, run.analysis.gamma, run.analysis.gamma2, run.stop_reason

@@ -281,6 +281,17 @@ impl Geometry<'_> {
     }
 }
 
+/// Whether the γ rule hatches a cell of this outcome (bouncing; an average's tie). An
+/// exhaustive match: a new outcome class does not compile until it is given its mark
+/// (beside its γ colour every class would look alike).
+fn hatched_by_gamma(m: Majority, average: bool) -> bool {
+    match m {
+        Majority::Bouncing => true,
+        Majority::Mixed => average,
+        Majority::Sticking | Majority::Fragmentation | Majority::Undecided | Majority::Inaccurate => false,
+    }
+}
+
 /// The colour of a fate (Okabe & Ito's colour-blind safe set; bouncing is also hatched).
 pub fn fate_colour(f: wire::Fate) -> &'static str {
     match f {
@@ -509,9 +520,7 @@ fn draw_cell(s: &mut String, c: &Shown, g: &Geometry, interactive: bool, orient:
         esc(&tip)
     );
     let hatched = match rule {
-        MapRule::Gamma => {
-            matches!(done, Some(Majority::Bouncing)) || (orient.is_none() && matches!(done, Some(Majority::Mixed)))
-        }
+        MapRule::Gamma => done.is_some_and(|m| hatched_by_gamma(m, orient.is_none())),
         MapRule::Fate => done.is_some() && c.fate == Some(wire::Fate::Bouncing),
     };
     if hatched {

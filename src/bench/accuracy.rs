@@ -99,7 +99,7 @@ pub fn run(
             // A ledger row every 10 ns whatever the step: the errors compare.
             let record = ((1e-8 / dt).round() as u64).max(1);
             let t0 = Instant::now();
-            let result = collision::run_on(backend, &prep, &rule, &th, record);
+            let result = collision::run(backend, &prep, &collision::RunSettings::new(&rule, &th, record));
             let wall = t0.elapsed().as_secs_f64();
             let t1 = Instant::now();
             let v_star = threshold(backend, dt).with_context(|| format!("{label} threshold at dt {dt:e}"))?;

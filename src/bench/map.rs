@@ -59,7 +59,11 @@ pub fn run(kind: &str, diameter_um: f64, phis: &[f64], vs: &[f64], out_prefix: &
             let max_s = prep.default_max_time_s().min(cap_s);
             let rule = StopRule::with_max_time(max_s);
             let t = Instant::now();
-            let (run, sim) = collision::run(&prep, &rule, &Thresholds::default(), 1000)?;
+            let (run, sim) = collision::run(
+                &kernel::Backend::Cpu,
+                &prep,
+                &collision::RunSettings::new(&rule, &Thresholds::default(), 1000),
+            )?;
             let energy_error_rel = kernel::ledger::energy_error_rel(&run.ledger);
             let tolerance = wire::accuracy::DEFAULT_ENERGY_TOLERANCE;
             let cell = Cell {

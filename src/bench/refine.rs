@@ -131,11 +131,15 @@ impl Cells {
                     CollisionSpec { orientation: self.orientation, seed: o as u64 + 1, ..CollisionSpec::head_on(v) };
                 let mut prep = collision::prepare(&pair.0, &pair.1, &spec)?;
                 let max_time_s = prep.default_max_time_s().min(self.cap_s);
-                let plan = wire::accuracy::StepPlan {
-                    tolerance: self.tolerance.unwrap_or(wire::accuracy::DEFAULT_ENERGY_TOLERANCE),
-                    fixed_dt_s: self.tolerance.is_none().then_some(self.dt_s),
-                    max_dt_s: self.dt_s,
-                    max_steps: wire::sweep::DEFAULT_MAX_STEPS_PER_COLLISION,
+                // At the bench's step: fixed, or (with a tolerance) at most that step.
+                let max_steps = wire::sweep::DEFAULT_MAX_STEPS_PER_COLLISION;
+                let plan = match self.tolerance {
+                    None => {
+                        wire::accuracy::StepPlan::fixed(self.dt_s, wire::accuracy::DEFAULT_ENERGY_TOLERANCE, max_steps)
+                    }
+                    Some(tolerance) => {
+                        wire::accuracy::StepPlan { tolerance, fixed_dt_s: None, max_dt_s: self.dt_s, max_steps }
+                    }
                 };
                 let mut attempts = collision::Attempts::new(plan, v, max_time_s);
                 let settings = collision::RunSettings {

@@ -223,7 +223,11 @@ pub fn fuzz(cases: u64, seed: u64) -> Result<()> {
     let prep = kernel::collision::prepare(&a, &b, &cspec)?;
     let rule = kernel::collision::StopRule::with_max_time(3e-7);
     let th = kernel::collision::Thresholds::default();
-    let mut runner = kernel::collision::CollisionRunner::new(&prep, &rule, &th, 100)?;
+    let mut runner = kernel::collision::CollisionRunner::start(
+        &kernel::Backend::Cpu,
+        &prep,
+        &kernel::collision::RunSettings::new(&rule, &th, 100),
+    )?;
     runner.advance(200)?;
     let ck = serde_json::to_vec(&runner.checkpoint()?)?;
     let mut checkpoints = Tally::default();
@@ -234,7 +238,12 @@ pub fn fuzz(cases: u64, seed: u64) -> Result<()> {
             &mut checkpoints,
             std::panic::catch_unwind(|| {
                 let Ok(cp) = serde_json::from_slice::<kernel::collision::Checkpoint>(&b) else { return false };
-                let Ok(mut r) = kernel::collision::CollisionRunner::resume(&prep, &rule, &th, 100, cp) else {
+                let Ok(mut r) = kernel::collision::CollisionRunner::resume(
+                    &kernel::Backend::Cpu,
+                    &prep,
+                    &kernel::collision::RunSettings::new(&rule, &th, 100),
+                    cp,
+                ) else {
                     return false;
                 };
                 r.advance(20).is_ok()

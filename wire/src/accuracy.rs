@@ -102,6 +102,26 @@ pub struct StepPlan {
 }
 
 impl StepPlan {
+    /// The plan a collision runs under with these kernel settings and the sweep's cost
+    /// bound (`max_steps_per_collision`; absent: the default): the one plan of a
+    /// worker's job, `collide`, `submit --estimate` and the benches, so that an estimate
+    /// plans as the workers run. A step the settings fix is every run's; otherwise each
+    /// collision picks its first step by the error model, at most the default step.
+    pub fn of(kernel: &crate::KernelSettings, max_steps: Option<u64>) -> StepPlan {
+        StepPlan {
+            tolerance: kernel.energy_tolerance,
+            fixed_dt_s: kernel.dt_s,
+            max_dt_s: crate::sweep::DEFAULT_DT_S,
+            max_steps: max_steps.unwrap_or(crate::sweep::DEFAULT_MAX_STEPS_PER_COLLISION),
+        }
+    }
+
+    /// One run at a fixed step, judged by `tolerance` (`reproduce` re-running a recorded
+    /// run at its own step, `collision::run`, a bench at a fixed step).
+    pub fn fixed(dt_s: f64, tolerance: f64, max_steps: u64) -> StepPlan {
+        StepPlan { tolerance, fixed_dt_s: Some(dt_s), max_dt_s: dt_s, max_steps }
+    }
+
     /// The step of a collision's first run at speed `v` with this maximum time: the
     /// fixed step, or the largest the error model predicts to meet the tolerance, at
     /// most `max_dt_s`, and no smaller than the cost bound allows.

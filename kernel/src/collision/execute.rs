@@ -81,7 +81,7 @@ pub fn execute(
     hooks: &mut impl Hooks,
 ) -> Result<Executed, KernelError> {
     let mut resume = resume;
-    let (rule, thresholds, every) = (&settings.rule, &settings.thresholds, settings.record_every);
+    let rule = &settings.rule;
     let checkpoint_of = |runner: &mut CollisionRunner, attempts: &Attempts| -> Result<Checkpoint, KernelError> {
         let mut cp = runner.checkpoint()?;
         cp.rejected_attempts = attempts.rejected.clone();
@@ -90,10 +90,9 @@ pub fn execute(
     loop {
         prep.scene.dt_s = attempts.dt_s();
         let mut runner = match resume.take() {
-            Some(cp) => CollisionRunner::resume_on(backend, prep, rule, thresholds, every, cp)?,
-            None => CollisionRunner::new_on(backend, prep, rule, thresholds, every)?,
+            Some(cp) => CollisionRunner::resume(backend, prep, settings, cp)?,
+            None => CollisionRunner::start(backend, prep, settings)?,
         };
-        runner.keep_frames(settings.keep_frames)?;
         loop {
             let done = runner.advance(rule.check_every_steps)?;
             hooks.progress(&runner, attempts);
@@ -144,12 +143,7 @@ impl JobSetup {
             gap_r: DEFAULT_GAP_R,
         };
         let prep = prepare(projectile, target, &spec)?;
-        let plan = StepPlan {
-            tolerance: job.kernel.energy_tolerance,
-            fixed_dt_s: job.kernel.dt_s,
-            max_dt_s: wire::sweep::DEFAULT_DT_S,
-            max_steps: job.max_steps.unwrap_or(wire::sweep::DEFAULT_MAX_STEPS_PER_COLLISION),
-        };
+        let plan = StepPlan::of(&job.kernel, job.max_steps);
         let asked = job.max_time_s.unwrap_or(prep.default_max_time_s());
         let mut max_time_s = asked;
         let mut max_time_cut = None;

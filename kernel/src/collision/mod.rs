@@ -42,9 +42,10 @@ pub struct Prepared {
 }
 
 impl Prepared {
-    /// The default maximum time, 4 (R1 + R2)/v + 2 µs: time to cross twice over and ring.
+    /// The default maximum time, 4 (R1 + R2)/v + 2 µs: time to cross twice over and ring
+    /// (`wire::sweep::default_max_time_of_radii_s`, the one formula).
     pub fn default_max_time_s(&self) -> f64 {
-        4.0 * self.radii_sum_m / self.velocity_m_s + 2e-6
+        wire::sweep::default_max_time_of_radii_s(self.radii_sum_m, self.velocity_m_s)
     }
 
     /// One monomer's mass (kg) in the scene's own material; NaN if the material is

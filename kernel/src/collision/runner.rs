@@ -61,51 +61,39 @@ pub struct CollisionRunner<'a> {
     extended: bool,
 }
 
-impl<'a> CollisionRunner<'a> {
-    pub fn new(
-        prep: &'a Prepared,
-        rule: &StopRule,
-        thresholds: &Thresholds,
-        record_every: u64,
-    ) -> Result<CollisionRunner<'a>, KernelError> {
-        Self::new_on(&Backend::Cpu, prep, rule, thresholds, record_every)
-    }
+/// Where a runner starts from: the first step (0) or a checkpoint's progress.
+struct From {
+    step: u64,
+    touched_at: Option<f64>,
+    diss_history: Vec<(u64, f64)>,
+    ledger: Vec<LedgerRow>,
+    nc_before: f64,
+}
 
-    /// As `new`, on a given backend.
-    pub fn new_on(
+impl<'a> CollisionRunner<'a> {
+    /// A run of `prep` from its start on `backend` under `settings` (its stop rule,
+    /// thresholds, ledger cadence and frames).
+    pub fn start(
         backend: &Backend,
         prep: &'a Prepared,
-        rule: &StopRule,
-        thresholds: &Thresholds,
-        record_every: u64,
+        settings: &RunSettings,
     ) -> Result<CollisionRunner<'a>, KernelError> {
         let mut sim = backend.create(&prep.scene)?;
         sim.set_split(prep.projectile_monomers);
         let nc_before = 2.0 * sim.snapshot()?.pairs.len() as f64 / sim.len() as f64;
         let first = sim.ledger_row()?;
         crate::engine::check_finite(sim.as_mut(), &first)?;
-        let ledger = vec![first];
-        Ok(Self::with(prep, rule, thresholds, record_every, sim, 0, None, Vec::new(), ledger, nc_before))
+        let from = From { step: 0, touched_at: None, diss_history: Vec::new(), ledger: vec![first], nc_before };
+        let mut r = Self::with(prep, settings, sim, from);
+        r.keep_frames(settings.keep_frames)?;
+        Ok(r)
     }
 
     /// Continue from a checkpoint of the same prepared collision.
     pub fn resume(
-        prep: &'a Prepared,
-        rule: &StopRule,
-        thresholds: &Thresholds,
-        record_every: u64,
-        cp: Checkpoint,
-    ) -> Result<CollisionRunner<'a>, KernelError> {
-        Self::resume_on(&Backend::Cpu, prep, rule, thresholds, record_every, cp)
-    }
-
-    /// As `resume`, on a given backend.
-    pub fn resume_on(
         backend: &Backend,
         prep: &'a Prepared,
-        rule: &StopRule,
-        thresholds: &Thresholds,
-        record_every: u64,
+        settings: &RunSettings,
         cp: Checkpoint,
     ) -> Result<CollisionRunner<'a>, KernelError> {
         if cp.version != CHECKPOINT_VERSION {
@@ -128,52 +116,38 @@ impl<'a> CollisionRunner<'a> {
         if let Some(sums) = &cp.exact_sums {
             sim.restore_exact_sums(sums)?;
         }
-        let mut r = Self::with(
-            prep,
-            rule,
-            thresholds,
-            record_every,
-            sim,
-            cp.step,
-            cp.touched_at_s,
-            cp.diss_history,
-            cp.ledger,
-            cp.coordination_number_before,
-        );
+        let from = From {
+            step: cp.step,
+            touched_at: cp.touched_at_s,
+            diss_history: cp.diss_history,
+            ledger: cp.ledger,
+            nc_before: cp.coordination_number_before,
+        };
+        let mut r = Self::with(prep, settings, sim, from);
         if let Some(f) = cp.frames {
             r.frames = f;
         }
+        r.keep_frames(settings.keep_frames)?;
         Ok(r)
     }
 
-    #[allow(clippy::too_many_arguments)]
-    fn with(
-        prep: &'a Prepared,
-        rule: &StopRule,
-        thresholds: &Thresholds,
-        record_every: u64,
-        sim: Box<dyn Engine>,
-        step: u64,
-        touched_at: Option<f64>,
-        diss_history: Vec<(u64, f64)>,
-        ledger: Vec<LedgerRow>,
-        nc_before: f64,
-    ) -> CollisionRunner<'a> {
+    fn with(prep: &'a Prepared, settings: &RunSettings, sim: Box<dyn Engine>, from: From) -> CollisionRunner<'a> {
         // "Within interaction range": closer than the break distance 2r + δ_c.
         let reach = 2.0 * sim.derived().radius + sim.derived().pair.delta_c;
+        let rule = settings.rule;
         let max_steps = (rule.max_time_s / sim.dt()).ceil() as u64;
         CollisionRunner {
             prep,
-            rule: *rule,
-            thresholds: *thresholds,
-            record_every: record_every.max(1),
+            rule,
+            thresholds: settings.thresholds,
+            record_every: settings.record_every.max(1),
             sim,
-            step,
+            step: from.step,
             max_steps,
-            touched_at,
-            diss_history,
-            ledger,
-            nc_before,
+            touched_at: from.touched_at,
+            diss_history: from.diss_history,
+            ledger: from.ledger,
+            nc_before: from.nc_before,
             reach,
             stop: None,
             impact_energy_j: prep.impact_energy_j(),
@@ -453,6 +427,11 @@ pub struct RunSettings {
 }
 
 impl RunSettings {
+    /// A stop rule, thresholds and ledger cadence; no frames, no continuation.
+    pub fn new(rule: &StopRule, thresholds: &Thresholds, record_every: u64) -> RunSettings {
+        RunSettings { rule: *rule, thresholds: *thresholds, record_every, keep_frames: 0, extend_to_s: None }
+    }
+
     /// The defaults of every collision at this maximum time.
     pub fn with_max_time(max_time_s: f64) -> RunSettings {
         RunSettings {
@@ -468,31 +447,11 @@ impl RunSettings {
 /// One run of a prepared collision at its own step until the stop rule fires (no step
 /// plan: the run is recorded whatever its error), through `execute`.
 pub fn run(
-    prep: &Prepared,
-    rule: &StopRule,
-    thresholds: &Thresholds,
-    record_every: u64,
-) -> Result<(CollisionRun, Box<dyn Engine>), KernelError> {
-    run_on(&Backend::Cpu, prep, rule, thresholds, record_every)
-}
-
-/// As `run`, on a given backend.
-pub fn run_on(
     backend: &Backend,
     prep: &Prepared,
-    rule: &StopRule,
-    thresholds: &Thresholds,
-    record_every: u64,
+    settings: &RunSettings,
 ) -> Result<(CollisionRun, Box<dyn Engine>), KernelError> {
-    let dt = prep.scene.dt_s;
-    let plan = StepPlan {
-        tolerance: wire::accuracy::DEFAULT_ENERGY_TOLERANCE,
-        fixed_dt_s: Some(dt),
-        max_dt_s: dt,
-        max_steps: u64::MAX,
-    };
-    let mut attempts = Attempts::new(plan, prep.velocity_m_s, rule.max_time_s);
-    let settings =
-        RunSettings { rule: *rule, thresholds: *thresholds, record_every, keep_frames: 0, extend_to_s: None };
-    execute(backend, &mut prep.clone(), &settings, &mut attempts, None, &mut NoHooks)?.finished()
+    let plan = StepPlan::fixed(prep.scene.dt_s, wire::accuracy::DEFAULT_ENERGY_TOLERANCE, u64::MAX);
+    let mut attempts = Attempts::new(plan, prep.velocity_m_s, settings.rule.max_time_s);
+    execute(backend, &mut prep.clone(), settings, &mut attempts, None, &mut NoHooks)?.finished()
 }

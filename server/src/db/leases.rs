@@ -215,6 +215,32 @@ pub enum Completed {
 /// Late results (docs/runner.md): any attempt of the job may deliver, also after its
 /// lease lapsed. If the job has not succeeded since, the result is accepted (a running
 /// re-attempt is told to stop by its next heartbeat, and recorded as superseded); if
+/// A collision job's own spec, as stored, and the result's steps within its bound (issue
+/// 28: no run of this job takes more). A spec this build cannot read is logged and
+/// counted, and the result recorded without the bound: nothing is lost for the
+/// coordinator's own unreadable row.
+fn bounded(id: i64, spec: &str, r: &wire::CollisionResult) -> Result<Option<wire::CollisionJob>, Refused> {
+    let job = match serde_json::from_str::<JobSpec>(spec) {
+        Ok(JobSpec::Collision(job)) => Some(job),
+        Ok(_) => {
+            unreadable("job", id, "spec", "not a collision's spec");
+            None
+        }
+        Err(e) => {
+            unreadable("job", id, "spec", e);
+            None
+        }
+    };
+    if let Some(job) = job.as_ref().filter(|j| r.core.steps > j.step_bound()) {
+        return Err(Refused::Bad(format!(
+            "result.steps: {}, more than any run of this job takes (its bound: {} steps)",
+            r.core.steps,
+            job.step_bound()
+        )));
+    }
+    Ok(job)
+}
+
 /// another attempt succeeded first, this one is recorded as superseded.
 pub async fn complete(
     state: &AppState,
@@ -299,28 +325,7 @@ pub async fn complete(
             gamma2 = Some(r.core.gamma2);
             outcome = Some(r.core.outcome);
             wall = Some(r.wall_time_s);
-            // The job's own spec, as stored: one this build cannot read is logged and
-            // counted, and the result recorded without the step bound (nothing is lost
-            // for the coordinator's own unreadable row).
-            let job = match serde_json::from_str::<JobSpec>(&spec) {
-                Ok(JobSpec::Collision(job)) => Some(job),
-                Ok(_) => {
-                    unreadable("job", id, "spec", "not a collision's spec");
-                    None
-                }
-                Err(e) => {
-                    unreadable("job", id, "spec", e);
-                    None
-                }
-            };
-            // Issue 28: no run of this job takes more steps than its bound.
-            if let Some(job) = job.as_ref().filter(|j| r.core.steps > j.step_bound()) {
-                return Err(Refused::Bad(format!(
-                    "result.steps: {}, more than any run of this job takes (its bound: {} steps)",
-                    r.core.steps,
-                    job.step_bound()
-                )));
-            }
+            let job = bounded(id, &spec, r)?;
             if let Some(h) = &r.ledger_artifact {
                 let (hash, rows) = match staged.filter(|s| &s.sha256 == h) {
                     Some(s) => (h.clone(), s.rows),

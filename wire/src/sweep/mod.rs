@@ -31,11 +31,17 @@ pub const MAX_STEPS_PER_COLLISION: u64 = 10_000_000_000;
 /// The most `extend_undecided` may continue an undecided collision: 4× its max time.
 pub const MAX_EXTEND_UNDECIDED: f64 = 4.0;
 
-/// The kernel's default maximum time of a collision, 4 (R1 + R2)/v + 2 µs
-/// (`kernel::collision::Prepared::default_max_time_s`), estimated from the outer
-/// diameter of two equal aggregates.
+/// The default maximum time of a collision of two bodies whose outer radii add up to
+/// `radii_sum_m`: 4 (R1 + R2)/v + 2 µs, time to cross twice over and ring. The one
+/// formula: the kernel's `Prepared::default_max_time_s` (from the bodies' measured
+/// radii) and the estimates below (from their diameters) both call it.
+pub fn default_max_time_of_radii_s(radii_sum_m: f64, velocity_m_s: f64) -> f64 {
+    4.0 * radii_sum_m / velocity_m_s + 2e-6
+}
+
+/// The default maximum time estimated from the outer diameter of two equal aggregates.
 pub fn default_max_time_s(diameter_um: f64, velocity_m_s: f64) -> f64 {
-    4.0 * diameter_um * 1e-6 / velocity_m_s + 2e-6
+    default_max_time_of_radii_s(diameter_um * 1e-6, velocity_m_s)
 }
 
 /// The same for a pair of unequal diameters: 4 (R1 + R2)/v + 2 µs with R = D/2.

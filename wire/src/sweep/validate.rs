@@ -212,6 +212,18 @@ impl SweepSpec {
                 ),
             });
         }
+        self.check_run_settings(&mut errs);
+        self.check_cost_bound(&sizes, &vels, &mut errs);
+        let n_cells = self.count_collisions(grid.as_ref(), &sizes, (&phis, &vels, &bs), &mut errs);
+        if !errs.is_empty() {
+            return Err(errs);
+        }
+        Ok(Checked { sizes, phis, vels, bs, grid, n_cells })
+    }
+
+    /// The orientations, the kernel settings (step, tolerance, precision), frames,
+    /// priority, max time, `extend_undecided` and the refinement's step.
+    fn check_run_settings(&self, errs: &mut Vec<FieldError>) {
         let mut e = |field: &str, message: String| errs.push(FieldError { field: field.into(), message });
         if self.orientations == 0 || self.orientations > MAX_ORIENTATIONS {
             e("orientations", format!("must lie in [1, {MAX_ORIENTATIONS}], got {}", self.orientations));
@@ -272,6 +284,15 @@ impl SweepSpec {
                 e("refine.dt_s", format!("must lie in (0, {max_dt:.4e}] s, got {dt}"));
             }
         }
+    }
+
+    /// The cost bound: the slowest cell of the largest size pair, run to its max time
+    /// (times `extend_undecided`) at the smallest first step, within
+    /// `max_steps_per_collision`.
+    fn check_cost_bound(&self, sizes: &[(f64, f64)], vels: &[f64], errs: &mut Vec<FieldError>) {
+        let mut e = |field: &str, message: String| errs.push(FieldError { field: field.into(), message });
+        let k = &self.kernel;
+        let extend = self.extend_undecided.unwrap_or(1.0);
         // The cost bound at the smallest time step the slowest cell runs first: the
         // fixed step or the default (a tolerance-driven cell's steps are kept within the
         // bound by `accuracy::StepPlan`), or the refinement's.
@@ -313,6 +334,18 @@ impl SweepSpec {
                 }
             }
         }
+    }
+
+    /// The seed, the sample pairs, the refinement's orientations and budget, and the
+    /// number of collisions the sweep may run (at most `MAX_CELLS`), which it returns.
+    fn count_collisions(
+        &self,
+        grid: Option<&crate::refine::Grid>,
+        sizes: &[(f64, f64)],
+        (phis, vels, bs): (&[f64], &[f64], &[f64]),
+        errs: &mut Vec<FieldError>,
+    ) -> usize {
+        let mut e = |field: &str, message: String| errs.push(FieldError { field: field.into(), message });
         if self.seed > u64::MAX / 2 {
             e("seed", format!("must be at most {}", u64::MAX / 2));
         }
@@ -368,10 +401,7 @@ impl SweepSpec {
                 ),
             );
         }
-        if !errs.is_empty() {
-            return Err(errs);
-        }
-        Ok(Checked { sizes, phis, vels, bs, grid, n_cells })
+        n_cells
     }
 
     /// What the generator of one body (`field`: `aggregate` or `aggregate.target`) can
