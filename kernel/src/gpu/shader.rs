@@ -119,7 +119,7 @@ pub fn eval_twins(
     eval_twin_entry(gpu, derived, model, precision, "twins", 12, inputs)
 }
 
-/// Evaluate the twin of `cpu::pair_contact_flat` (`twin_pair`) at dt = 3e-10 s: 32
+/// Evaluate the twin of `laws::pair_contact_flat` (`twin_pair`) at dt = 3e-10 s: 32
 /// inputs and 32 outputs per case. For the tests.
 pub fn eval_pair_twin(
     gpu: &Gpu,

@@ -30,7 +30,7 @@ fn twins(@builtin(global_invocation_id) g: vec3<u32>) {
     tout[o + 8u] = pot.twist;
 }
 
-// The twin of cpu.rs `pair_contact_flat`: one contact evaluation, 32 inputs and 32
+// The twin of `laws::pair_contact_flat` (kernel/src/laws/mod.rs): one contact evaluation, 32 inputs and 32
 // outputs per case in that function's layout (inputs 0–28, then δ = 2r − |x_i − x_j|
 // at 29; 27 outputs used).
 @compute @workgroup_size(64)
