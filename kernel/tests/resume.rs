@@ -73,18 +73,18 @@ fn run_with_stops_on(
     rule: &StopRule,
     stops: &[u64],
 ) -> [String; 3] {
-    let t = Thresholds::default();
-    let mut runner =
-        CollisionRunner::start(backend, prep, &kernel::collision::RunSettings::new(rule, &t, 100)).unwrap();
-    runner.keep_frames(FRAMES).unwrap();
+    // The frames are the run's settings, as a worker's job gives them (`execute`).
+    let settings = kernel::collision::RunSettings {
+        keep_frames: FRAMES,
+        ..kernel::collision::RunSettings::new(rule, &Thresholds::default(), 100)
+    };
+    let mut runner = CollisionRunner::start(backend, prep, &settings).unwrap();
     for &s in stops {
         runner.advance(s - runner.step()).unwrap();
         assert_eq!(runner.step(), s, "the run ended before step {s}");
         let text = serde_json::to_string(&runner.checkpoint().unwrap()).unwrap();
         let cp: Checkpoint = serde_json::from_str(&text).unwrap();
-        runner =
-            CollisionRunner::resume(backend, prep, &kernel::collision::RunSettings::new(rule, &t, 100), cp).unwrap();
-        runner.keep_frames(FRAMES).unwrap();
+        runner = CollisionRunner::resume(backend, prep, &settings, cp).unwrap();
     }
     while !runner.advance(1000).unwrap() {}
     let (run, mut sim) = runner.finish().unwrap();
