@@ -17,9 +17,14 @@ are over each cell's decided orientations (`n`); its undecided and inaccurate on
 counted beside them and are in no probability (version 3).
 """
 import json
+import pathlib
 import sys
 
 import numpy as np
+
+# The package's model check (python/bouncemap; `pip install ./python` installs it).
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[2] / "python"))
+from bouncemap.model import check  # noqa: E402
 
 
 def load(path):
@@ -33,64 +38,6 @@ def load(path):
     except ValueError as e:
         raise SystemExit(f"{path}: {e}")
     return model
-
-
-# Each body's fate (wire::fate, docs/collisions.md), the classes a model's cells may carry.
-FATES = ("sticking", "mass_transfer", "bouncing", "erosion", "fragmentation")
-
-
-def check(model):
-    """Raise ValueError naming the first field of `model` a reader cannot trust: the
-    format, the axes (non-empty, increasing, positive), every cell's indices (within
-    their axes, never negative: numpy would wrap -1 to the last row) and probabilities
-    (each a number in [0, 1])."""
-    if not isinstance(model, dict) or model.get("format") != "bouncemap-collision-model" \
-            or model.get("version") != 3:
-        raise ValueError("not a version-3 bouncemap collision model (bouncemap export-model)")
-    if not isinstance(model.get("units"), dict) or model["units"].get("velocity") not in ("m/s", "cm/s"):
-        raise ValueError("units.velocity: must be 'm/s' or 'cm/s'")
-    axes = {}
-    for name in ("filling_factors", "velocities"):
-        a = model.get(name)
-        if not isinstance(a, list) or not a or not all(
-                isinstance(x, (int, float)) and not isinstance(x, bool) and np.isfinite(x) and x > 0 for x in a):
-            raise ValueError(f"{name}: must be a non-empty list of positive numbers, got {str(a)[:80]}")
-        if any(b <= a for a, b in zip(a, a[1:])):
-            raise ValueError(f"{name}: must increase, got {a}")
-        axes[name] = len(a)
-    pairs = model.get("size_pairs_um") or [None]
-    cells = model.get("cells")
-    if not isinstance(cells, list):
-        raise ValueError(f"cells: must be a list, got {type(cells).__name__}")
-    bounds = {"phi_index": axes["filling_factors"], "v_index": axes["velocities"], "b_index": None,
-              "size_index": len(pairs)}
-    for k, c in enumerate(cells):
-        if not isinstance(c, dict):
-            raise ValueError(f"cells[{k}]: must be an object")
-        for key, n in bounds.items():
-            x = c.get(key, 0 if key == "size_index" else None)
-            if not isinstance(x, int) or isinstance(x, bool) or x < 0 or (n is not None and x >= n):
-                allowed = f"[0, {n - 1}]" if n is not None else "an integer >= 0"
-                raise ValueError(f"cells[{k}].{key} = {x!r}: must lie in {allowed}")
-        fates = c.get("fates")
-        if fates is not None:
-            if not isinstance(fates, dict):
-                raise ValueError(f"cells[{k}].fates: must be an object of fates")
-            for f, share in fates.items():
-                if f not in FATES:
-                    raise ValueError(f"cells[{k}].fates.{f}: not a fate ({', '.join(FATES)})")
-                p = share.get("p") if isinstance(share, dict) else None
-                if not isinstance(p, (int, float)) or isinstance(p, bool) or not 0 <= p <= 1:
-                    raise ValueError(f"cells[{k}].fates.{f}.p = {p!r}: must be a number in [0, 1]")
-        probs = c.get("probabilities")
-        if probs is None:
-            continue
-        if not isinstance(probs, dict) or not probs:
-            raise ValueError(f"cells[{k}].probabilities: must be null or an object of outcomes")
-        for o, share in probs.items():
-            p = share.get("p") if isinstance(share, dict) else None
-            if not isinstance(p, (int, float)) or isinstance(p, bool) or not 0 <= p <= 1:
-                raise ValueError(f"cells[{k}].probabilities.{o}.p = {p!r}: must be a number in [0, 1]")
 
 
 def table(model, outcome, size=0):

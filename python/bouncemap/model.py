@@ -1,0 +1,264 @@
+"""A bouncemap collision model (docs/model.md): read, checked, and evaluated.
+
+    from bouncemap import Model
+    m = Model.load("model.json")                       # version 3, SI or cgs
+    p_stick, p_frag, inside = m.probabilities(a1, a2, phi, v)   # radii cm, v cm/s
+
+`Model` reads a version-3 model (`bouncemap export-model`), checks every field it reads
+(`check`: one clear ValueError naming the field, never a traceback or a wrapped index),
+and answers P(sticking) and P(fragmentation) vectorised over numpy arrays, interpolated
+bilinearly in φ and log v and in log size, as `wire::model::CollisionModel` does. By
+default a model whose cells carry each body's fate is read by fate (`rule`); nothing
+outside the grid is answered silently (`outside`, `size_outside`), and every clamp is
+counted (`Model.clamped`).
+"""
+import json
+
+import numpy as np
+
+# Each body's fate (wire::fate, docs/collisions.md), the classes a model's cells may carry.
+FATES = ("sticking", "mass_transfer", "bouncing", "erosion", "fragmentation")
+
+
+def check(model):
+    """Raise ValueError naming the first field of `model` a reader cannot trust: the
+    format, the axes (non-empty, increasing, positive), every cell's indices (within
+    their axes, never negative: numpy would wrap -1 to the last row) and probabilities
+    (each a number in [0, 1])."""
+    if not isinstance(model, dict) or model.get("format") != "bouncemap-collision-model" \
+            or model.get("version") != 3:
+        raise ValueError("not a version-3 bouncemap collision model (bouncemap export-model)")
+    if not isinstance(model.get("units"), dict) or model["units"].get("velocity") not in ("m/s", "cm/s"):
+        raise ValueError("units.velocity: must be 'm/s' or 'cm/s'")
+    axes = {}
+    for name in ("filling_factors", "velocities"):
+        a = model.get(name)
+        if not isinstance(a, list) or not a or not all(
+                isinstance(x, (int, float)) and not isinstance(x, bool) and np.isfinite(x) and x > 0 for x in a):
+            raise ValueError(f"{name}: must be a non-empty list of positive numbers, got {str(a)[:80]}")
+        if any(b <= a for a, b in zip(a, a[1:])):
+            raise ValueError(f"{name}: must increase, got {a}")
+        axes[name] = len(a)
+    pairs = model.get("size_pairs_um") or [None]
+    cells = model.get("cells")
+    if not isinstance(cells, list):
+        raise ValueError(f"cells: must be a list, got {type(cells).__name__}")
+    bounds = {"phi_index": axes["filling_factors"], "v_index": axes["velocities"], "b_index": None,
+              "size_index": len(pairs)}
+    for k, c in enumerate(cells):
+        if not isinstance(c, dict):
+            raise ValueError(f"cells[{k}]: must be an object")
+        for key, n in bounds.items():
+            x = c.get(key, 0 if key == "size_index" else None)
+            if not isinstance(x, int) or isinstance(x, bool) or x < 0 or (n is not None and x >= n):
+                allowed = f"[0, {n - 1}]" if n is not None else "an integer >= 0"
+                raise ValueError(f"cells[{k}].{key} = {x!r}: must lie in {allowed}")
+        fates = c.get("fates")
+        if fates is not None:
+            if not isinstance(fates, dict):
+                raise ValueError(f"cells[{k}].fates: must be an object of fates")
+            for f, share in fates.items():
+                if f not in FATES:
+                    raise ValueError(f"cells[{k}].fates.{f}: not a fate ({', '.join(FATES)})")
+                p = share.get("p") if isinstance(share, dict) else None
+                if not isinstance(p, (int, float)) or isinstance(p, bool) or not 0 <= p <= 1:
+                    raise ValueError(f"cells[{k}].fates.{f}.p = {p!r}: must be a number in [0, 1]")
+        probs = c.get("probabilities")
+        if probs is None:
+            continue
+        if not isinstance(probs, dict) or not probs:
+            raise ValueError(f"cells[{k}].probabilities: must be null or an object of outcomes")
+        for o, share in probs.items():
+            p = share.get("p") if isinstance(share, dict) else None
+            if not isinstance(p, (int, float)) or isinstance(p, bool) or not 0 <= p <= 1:
+                raise ValueError(f"cells[{k}].probabilities.{o}.p = {p!r}: must be a number in [0, 1]")
+
+
+
+POLICIES = ("error", "nan", "clamp")
+SIZE_POLICIES = POLICIES + ("dustpy",)
+
+
+class OutsideModel(ValueError):
+    pass
+
+
+RULES = ("auto", "fate", "gamma")
+# The fates DustPy's sticking and fragmentation stand for (the rest is bouncing).
+FATE_STICK = ("sticking", "mass_transfer")
+FATE_FRAG = ("erosion", "fragmentation")
+
+
+class Model:
+    """A version-3 bouncemap collision model in cgs, as tables over (size pair, φ, log v)."""
+
+    def __init__(self, model, rule="auto"):
+        # Every field this reads, checked first (a malformed model ended in a traceback
+        # or wrapped a negative index).
+        check(model)
+        to_cgs = {"m/s": 100.0, "cm/s": 1.0}[model["units"]["velocity"]]
+        self.phis = np.asarray(model["filling_factors"], dtype=float)
+        self.v_cm_s = np.asarray(model["velocities"], dtype=float) * to_cgs
+        self.logv = np.log(self.v_cm_s)
+        # The size pairs (projectile, target diameter, µm), by `size_index`; a model
+        # written before size axes names its one pair in its samples.
+        pairs = model.get("size_pairs_um") or sorted(
+            {(s["projectile"]["diameter_um"], s["target"]["diameter_um"]) for s in model["samples"]})
+        if not pairs:
+            raise ValueError("the model lists no size pairs or samples: its aggregate sizes are unknown")
+        self.pairs_um = np.asarray(pairs, dtype=float)
+        self.pairs_cm = [(p * 0.5e-4, t * 0.5e-4) for p, t in self.pairs_um]
+        shape = (len(self.pairs_um), len(self.phis), len(self.v_cm_s))
+        if rule not in RULES:
+            raise ValueError(f"rule={rule!r}: must be one of {', '.join(RULES)}")
+        has_fates = any(c.get("fates") for c in model["cells"])
+        if rule == "fate" and not has_fates:
+            raise ValueError("rule='fate': the model's cells carry no fates (results of workers before issue 38)")
+        self.rule = "fate" if rule == "fate" or (rule == "auto" and has_fates) else "gamma"
+        self.p = {o: np.full(shape, np.nan) for o in ("sticking", "bouncing", "fragmentation")}
+        self.clamped = {"phi": 0, "v": 0, "size": 0}
+        for c in model["cells"]:
+            at = (c.get("size_index", 0), c["phi_index"], c["v_index"])
+            if c["b_index"] != 0:
+                continue
+            if self.rule == "fate":
+                fates = c.get("fates") or {}
+                if fates:
+                    p = {f: fates[f]["p"] if f in fates else 0.0 for f in FATE_STICK + FATE_FRAG + ("bouncing",)}
+                    self.p["sticking"][at] = sum(p[f] for f in FATE_STICK)
+                    self.p["fragmentation"][at] = sum(p[f] for f in FATE_FRAG)
+                    self.p["bouncing"][at] = p["bouncing"]
+                continue
+            if not c["probabilities"]:
+                continue
+            for o, share in c["probabilities"].items():
+                if o not in self.p:
+                    raise ValueError(f"cells: outcome {o!r} is none of sticking, bouncing, fragmentation")
+                self.p[o][at] = share["p"]
+        # How sizes interpolate: a product of projectile and target diameters (bilinear in
+        # log D), equal pairs (linear in log D), or only the pairs run.
+        self.ps, self.ts = np.unique(self.pairs_um[:, 0]), np.unique(self.pairs_um[:, 1])
+        self.equal = bool(np.allclose(self.pairs_um[:, 0], self.pairs_um[:, 1], rtol=1e-9))
+        self.product = len(self.ps) * len(self.ts) == len(self.pairs_um)
+        # The size index of (ps[i], ts[j]), -1 where the sweep did not run that pair.
+        self.grid_index = np.full((len(self.ps), len(self.ts)), -1, dtype=int)
+        for k, (p, t) in enumerate(self.pairs_um):
+            self.grid_index[np.searchsorted(self.ps, p), np.searchsorted(self.ts, t)] = k
+
+    @classmethod
+    def load(cls, path, rule="auto"):
+        with open(path) as f:
+            return cls(json.load(f), rule)
+
+    def size_weights(self, dp, dt):
+        """Per query: up to four (size index, weight) corners as arrays (k, w) of shape
+        (4,) + the query's, for the query taken into the sizes' range (the nearest
+        sizes), and the mask of queries inside it; the caller applies the policy."""
+        def near(a, b):
+            return np.abs(a - b) <= 1e-6 * np.abs(b)
+
+        def within(x, grid):
+            return (x >= grid.min() * (1 - 1e-6)) & (x <= grid.max() * (1 + 1e-6))
+
+        zero = np.zeros(dp.shape, dtype=int)
+        if self.equal and len(self.pairs_um) > 1:
+            # Equal pairs: linear in log D where D_p = D_t.
+            inside = near(dp, dt) & within(dp, self.ps)
+            d = np.sqrt(dp * dt)  # the clamp of an unequal pair: the same geometric mean
+            k0, k1, w = bracket(np.log(self.ps), np.log(np.clip(d, self.ps.min(), self.ps.max())))
+            diagonal = self.grid_index[np.arange(len(self.ps)), np.arange(len(self.ps))]
+            ks = [diagonal[k0], diagonal[k1], zero, zero]
+            ws = [1 - w, w, 0 * w, 0 * w]
+        elif self.product:
+            # Bilinear in log D_p, log D_t (either way round: the closer fit).
+            straight = within(dp, self.ps) & within(dt, self.ts)
+            swapped = within(dt, self.ps) & within(dp, self.ts)
+            dp, dt = np.where(~straight & swapped, dt, dp), np.where(~straight & swapped, dp, dt)
+            inside = straight | swapped
+            i0, i1, s = bracket(np.log(self.ps), np.log(np.clip(dp, self.ps.min(), self.ps.max())))
+            j0, j1, t = bracket(np.log(self.ts), np.log(np.clip(dt, self.ts.min(), self.ts.max())))
+            g = self.grid_index
+            ks = [g[i0, j0], g[i0, j1], g[i1, j0], g[i1, j1]]
+            ws = [(1 - s) * (1 - t), (1 - s) * t, s * (1 - t), s * t]
+        else:
+            # Only the pairs run, either way round; clamp: the nearest in log size.
+            dist = np.stack([np.minimum(np.log(dp / p) ** 2 + np.log(dt / t) ** 2,
+                                        np.log(dt / p) ** 2 + np.log(dp / t) ** 2) for p, t in self.pairs_um])
+            k = np.argmin(dist, axis=0)
+            inside = np.min(dist, axis=0) <= 1e-10
+            ks, ws = [k, zero, zero, zero], [np.ones(dp.shape), 0.0 * dp, 0.0 * dp, 0.0 * dp]
+        return np.stack(ks), np.stack(ws), inside
+
+    def probabilities(self, a1, a2, phi, v, outside="error", size_outside="error"):
+        """P(sticking), P(fragmentation) at radii a1, a2 (cm), φ and v (cm/s), arrays
+        that broadcast together; plus the mask of the pairs inside the model's sizes."""
+        if outside not in POLICIES:
+            raise ValueError(f"outside={outside!r}: must be one of {', '.join(POLICIES)}")
+        if size_outside not in SIZE_POLICIES:
+            raise ValueError(f"size_outside={size_outside!r}: must be one of {', '.join(SIZE_POLICIES)}")
+        a1, a2, phi, v = np.broadcast_arrays(*(np.asarray(x, dtype=float) for x in (a1, a2, phi, v)))
+        # Radii (cm) to diameters (µm).
+        ks, ws, inside_size = self.size_weights(a1 * 2e4, a2 * 2e4)
+        if size_outside == "error" and not inside_size.all():
+            ran = ", ".join(f"({p:g}, {t:g})" for p, t in self.pairs_um)
+            how = ("interpolated in log size between them" if len(self.pairs_um) > 1
+                   else "the one pair its sweep ran")
+            raise OutsideModel(
+                f"{(~inside_size).sum()} of {inside_size.size} pairs have radii outside the model's size "
+                f"pairs {ran} µm in diameter ({how}); size_outside='clamp' takes the nearest sizes, "
+                "'dustpy' keeps DustPy's own probabilities there, 'nan' marks them"
+            )
+        # φ and v matter only where the model answers: with size_outside 'dustpy' or 'nan'
+        # the pairs outside its sizes are DustPy's or NaN (issue 38: a DustPy grid's
+        # pairs outside the model's sizes failed on their velocities).
+        answered = inside_size if size_outside in ("dustpy", "nan") else np.ones(a1.shape, dtype=bool)
+        self.clamped = {"phi": 0, "v": 0, "size": int((~inside_size).sum()) if size_outside == "clamp" else 0}
+        masks = []
+        for name, x, grid, unit in (("phi", phi, self.phis, ""), ("v", v, self.v_cm_s, " cm/s")):
+            glo, ghi = grid.min(), grid.max()
+            slack = 1e-12 * max(abs(glo), abs(ghi))
+            out = ~((x >= glo - slack) & (x <= ghi + slack)) & answered
+            if outside == "clamp":
+                self.clamped[name] = int(out.sum())
+            if outside == "error" and out.any():
+                example = x[out].flat[0]
+                raise OutsideModel(
+                    f"{name}: {out.sum()} of {out.size} pairs lie outside the computed grid "
+                    f"[{glo:.4g}, {ghi:.4g}]{unit} (for example {example:.4g}); outside='clamp' takes "
+                    "the nearest edge, 'nan' answers NaN"
+                )
+            masks.append(out)
+        logv = np.log(np.clip(v, self.v_cm_s.min(), self.v_cm_s.max()))
+        i0, i1, s = bracket(self.phis, np.clip(phi, self.phis.min(), self.phis.max()))
+        j0, j1, t = bracket(self.logv, logv)
+
+        def at(p):
+            total = np.zeros(a1.shape)
+            for k, w in zip(ks, ws):
+                if not np.any(w > 0):
+                    continue  # a corner no query uses (one size, or on a grid line)
+                here = ((1 - s) * ((1 - t) * p[k, i0, j0] + t * p[k, i0, j1])
+                        + s * ((1 - t) * p[k, i1, j0] + t * p[k, i1, j1]))
+                total = total + np.where(w > 0, w * here, 0.0)
+            return total
+
+        stick, frag = at(self.p["sticking"]), at(self.p["fragmentation"])
+        hide = np.zeros(a1.shape, dtype=bool)
+        if outside == "nan":
+            hide |= masks[0] | masks[1]
+        if size_outside == "nan":
+            hide |= ~inside_size
+        return np.where(hide, np.nan, stick), np.where(hide, np.nan, frag), inside_size
+
+
+def bracket(grid, x):
+    """Per x: the indices of its two grid neighbours and the upper one's weight."""
+    n = len(grid)
+    if n == 1:
+        zero = np.zeros(np.shape(x), dtype=int)
+        return zero, zero, np.zeros(np.shape(x))
+    k = np.clip(np.searchsorted(grid, x, side="right") - 1, 0, n - 2)
+    w = (x - grid[k]) / (grid[k + 1] - grid[k])
+    return k, k + 1, np.clip(w, 0.0, 1.0)
+
+

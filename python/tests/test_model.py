@@ -1,0 +1,133 @@
+"""The package's tests (scripts/test-python.sh runs them in a fresh virtual environment
+with `pip install ./python`); no DustPy needed. The model files are built here in the
+format `bouncemap export-model` writes (docs/model.md; the Rust tests check that the
+evaluator equals `wire::model::CollisionModel::probability` on exported files)."""
+import json
+import types
+
+import numpy as np
+import pytest
+
+import bouncemap
+from bouncemap import Model, OutsideModel
+from bouncemap.dustpy import install
+
+
+def share(count, n):
+    return {"count": count, "p": count / n, "low": 0.0, "high": 1.0}
+
+
+def model(fates=None, velocity_unit="cm/s", pairs=((6.0, 12.0),)):
+    """A 2 × 2 (φ × v) model of one size pair. By γ every cell is sticking; `fates`
+    (a class per cell, or None) gives the cells each body's fate."""
+    cells = []
+    for i in range(2):
+        for j in range(2):
+            c = {"size_index": 0, "phi_index": i, "v_index": j, "b_index": 0,
+                 "probabilities": {"sticking": share(2, 2), "bouncing": share(0, 2), "fragmentation": share(0, 2)}}
+            if fates:
+                c["fates"] = {f: share(2 if f == fates[i][j] else 0, 2) for f in bouncemap.FATES}
+                c["fate_n"] = 2
+            cells.append(c)
+    return {"format": "bouncemap-collision-model", "version": 3, "units": {"velocity": velocity_unit, "mass": "g"},
+            "filling_factors": [0.3, 0.4], "velocities": [10.0, 100.0], "size_pairs_um": [list(p) for p in pairs],
+            "cells": cells, "samples": []}
+
+
+A1, A2 = 3e-4, 6e-4  # the radii (cm) of a 6 µm projectile and a 12 µm target
+
+
+def test_a_model_with_fates_is_read_by_fate_and_the_gamma_rule_on_request():
+    m = Model(model(fates=[["bouncing", "bouncing"], ["mass_transfer", "erosion"]]))
+    assert m.rule == "fate"
+    s, f, inside = m.probabilities(A1, A2, np.array([0.3, 0.4, 0.4]), np.array([10.0, 10.0, 100.0]))
+    # bouncing: the target does not grow; mass transfer: it does; erosion: it loses mass.
+    assert s.tolist() == [0.0, 1.0, 0.0] and f.tolist() == [0.0, 0.0, 1.0] and inside.all()
+    g = Model(model(fates=[["bouncing"] * 2] * 2), rule="gamma")
+    assert g.rule == "gamma" and float(g.probabilities(A1, A2, 0.3, 10.0)[0]) == 1.0
+    with pytest.raises(ValueError, match="carry no fates"):
+        Model(model(), rule="fate")
+    assert Model(model()).rule == "gamma"
+
+
+def test_probabilities_interpolate_in_phi_and_log_v_in_either_unit():
+    raw = model(fates=[["bouncing", "sticking"], ["bouncing", "sticking"]])
+    m = Model(raw)
+    # Halfway in log v between 10 and 100 cm/s: half sticking.
+    s = m.probabilities(A1, A2, 0.35, np.sqrt(10.0 * 100.0))[0]
+    assert abs(float(s) - 0.5) < 1e-12
+    si = dict(raw, units={"velocity": "m/s", "mass": "kg"}, velocities=[0.1, 1.0])
+    assert abs(float(Model(si).probabilities(A1, A2, 0.35, np.sqrt(10.0 * 100.0))[0]) - 0.5) < 1e-12
+
+
+def test_outside_the_grid_is_refused_clamped_and_counted_never_silent():
+    m = Model(model())
+    with pytest.raises(OutsideModel, match=r"v: 1 of 1 pairs lie outside the computed grid \[10, 100\] cm/s"):
+        m.probabilities(A1, A2, 0.3, 1000.0)
+    m.probabilities(A1, A2, np.array([0.3, 0.9]), np.array([1000.0, 50.0]), outside="clamp")
+    assert m.clamped == {"phi": 1, "v": 1, "size": 0}
+    # Pairs outside the model's sizes: refused by default, counted when clamped, and
+    # with size_outside="dustpy" their velocities are DustPy's business, not an error.
+    a = np.array([A1, 1e-2])
+    with pytest.raises(OutsideModel, match="outside the model's size pairs"):
+        m.probabilities(a, A2, 0.3, 50.0)
+    _, _, inside = m.probabilities(a, A2, 0.3, np.array([50.0, 5000.0]), size_outside="dustpy")
+    assert inside.tolist() == [True, False]
+    m.probabilities(a, A2, 0.3, 50.0, size_outside="clamp")
+    assert m.clamped["size"] == 1
+
+
+@pytest.mark.parametrize("edit, words", [
+    (lambda m: m.update(cells=None), "cells: must be a list"),
+    (lambda m: m["cells"][0].update(phi_index=2), r"cells\[0\].phi_index = 2: must lie in \[0, 1\]"),
+    (lambda m: m["cells"][1].update(v_index=-1), r"cells\[1\].v_index = -1"),
+    (lambda m: m["cells"][0]["probabilities"]["sticking"].update(p=1.5), r"must be a number in \[0, 1\]"),
+    (lambda m: m["cells"][0].update(fates={"sticky": share(1, 1)}), "not a fate"),
+    (lambda m: m["cells"][0].update(fates={"bouncing": {"p": -0.1}}), r"fates.bouncing.p = -0.1"),
+    (lambda m: m.update(version=2), "not a version-3 bouncemap collision model"),
+    (lambda m: m.update(velocities=[100.0, 10.0]), "velocities: must increase"),
+])
+def test_a_malformed_model_is_one_clear_error(edit, words):
+    raw = model()
+    edit(raw)
+    with pytest.raises(ValueError, match=words):
+        Model(raw)
+
+
+def test_a_truncated_file_is_one_clear_error(tmp_path):
+    path = tmp_path / "model.json"
+    path.write_text(json.dumps(model())[:200])
+    with pytest.raises(ValueError):
+        Model.load(path)
+
+
+def test_the_dustpy_updaters_fill_dustpys_shapes_by_fate():
+    m = Model(model(fates=[["bouncing"] * 2] * 2))
+    ns = types.SimpleNamespace
+    a = np.full((4, 3), A1)
+    a[:, 2] = A2
+    sim = ns(dust=ns(a=a, fill=np.full((4, 3), 0.35), v=ns(rel=ns(tot=np.full((4, 3, 3), 30.0))),
+                     p=ns(stick=ns(updater=None), frag=ns(updater=None))))
+    install(sim, m, size_outside="nan")
+    stick = sim.dust.p.stick.updater(sim)
+    assert stick.shape == (4, 3, 3)
+    assert stick[0].max() == 0.0 and stick[-1].max() == 0.0, "DustPy's boundary cells"
+    assert stick[1, 0, 2] == 0.0, "6 on 12 µm bounces: the target does not grow"
+    assert np.isnan(stick[1, 0, 0]), "6 on 6 µm is outside the model's one pair"
+
+
+def test_a_map_is_drawn(tmp_path):
+    matplotlib = pytest.importorskip("matplotlib")
+    matplotlib.use("Agg")
+    from bouncemap.plot import plot_map, table
+
+    raw = model(fates=[["bouncing", "sticking"], ["erosion", "sticking"]])
+    assert table(raw, "bouncing", rule="fate").tolist() == [[1.0, 0.0], [0.0, 0.0]]
+    assert table(raw, "sticking").tolist() == [[1.0, 1.0], [1.0, 1.0]]
+    with pytest.raises(ValueError, match="size_index=3"):
+        table(raw, size_index=3)
+    ax = plot_map(raw, "bouncing", rule="fate")
+    assert "by the fate rule, 6 on 12 µm" in ax.get_title()
+    out = tmp_path / "map.png"
+    ax.figure.savefig(out)
+    assert out.stat().st_size > 1000
