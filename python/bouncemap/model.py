@@ -76,7 +76,9 @@ def check(model):
 
 
 POLICIES = ("error", "nan", "clamp")
-SIZE_POLICIES = POLICIES + ("dustpy",)
+# `dustpy` (DustPy's own outside the sizes, in bouncemap.dustpy) and `fit` (the model's
+# fitted boundaries v*(φ, D), `prescriptions`: only where asked, never by default).
+SIZE_POLICIES = POLICIES + ("dustpy", "fit")
 
 
 class OutsideModel(ValueError):
@@ -117,6 +119,10 @@ class Model:
         self.rule = "fate" if rule == "fate" or (rule == "auto" and has_fates) else "gamma"
         self.p = {o: np.full(shape, np.nan) for o in ("sticking", "bouncing", "fragmentation")}
         self.clamped = {"phi": 0, "v": 0, "size": 0}
+        # The boundaries fitted as power laws in D per φ column (wire::prescription), v in
+        # cm/s; what the last size_outside="fit" call extrapolated.
+        self.prescriptions = [dict(p, v_at_1um=p["v_at_1um"] * to_cgs) for p in model.get("prescriptions") or []]
+        self.extrapolated = {"pairs": 0, "most_beyond": 1.0}
         for c in model["cells"]:
             at = (c.get("size_index", 0), c["phi_index"], c["v_index"])
             if c["b_index"] != 0:
@@ -211,7 +217,7 @@ class Model:
         # φ and v matter only where the model answers: with size_outside 'dustpy' or 'nan'
         # the pairs outside its sizes are DustPy's or NaN (issue 38: a DustPy grid's
         # pairs outside the model's sizes failed on their velocities).
-        answered = inside_size if size_outside in ("dustpy", "nan") else np.ones(a1.shape, dtype=bool)
+        answered = inside_size if size_outside in ("dustpy", "nan", "fit") else np.ones(a1.shape, dtype=bool)
         self.clamped = {"phi": 0, "v": 0, "size": int((~inside_size).sum()) if size_outside == "clamp" else 0}
         masks = []
         for name, x, grid, unit in (("phi", phi, self.phis, ""), ("v", v, self.v_cm_s, " cm/s")):
@@ -248,7 +254,40 @@ class Model:
             hide |= masks[0] | masks[1]
         if size_outside == "nan":
             hide |= ~inside_size
+        self.extrapolated = {"pairs": 0, "most_beyond": 1.0}
+        if size_outside == "fit" and not inside_size.all():
+            out = ~inside_size
+            d_um = np.sqrt(a1 * a2)[out] * 2e4
+            fs, ff, beyond = self.fitted(phi[out], d_um, v[out])
+            stick, frag = stick.copy(), frag.copy()
+            stick[out], frag[out] = fs, ff
+            self.extrapolated = {"pairs": int(out.sum()), "most_beyond": float(beyond.max())}
         return np.where(hide, np.nan, stick), np.where(hide, np.nan, frag), inside_size
+
+    def fitted(self, phi, d_um, v):
+        """P(sticking), P(fragmentation) by the fitted boundaries (`prescriptions`) at the
+        φ column nearest each φ, diameter D (µm; a pair's geometric mean) and v (cm/s):
+        the regime below the first boundary's v*(D), then each boundary's `to` above it
+        (a step: the fit says where, not how sharply). Also, per query, how far D lies
+        beyond the sizes fitted (1 inside). The boundaries are the γ rule's."""
+        phi, d_um, v = np.broadcast_arrays(*(np.asarray(x, dtype=float) for x in (phi, d_um, v)))
+        stick, frag, beyond = np.zeros(phi.shape), np.zeros(phi.shape), np.ones(phi.shape)
+        for q in np.ndindex(phi.shape):
+            k = int(np.argmin(np.abs(self.phis - phi[q])))
+            fits = [p for p in self.prescriptions if p["phi_index"] == k]
+            if not fits:
+                raise OutsideModel(
+                    f"size_outside='fit': no fitted boundary at φ = {self.phis[k]:g} (a fit needs three or more "
+                    "equal size pairs with one boundary each there; docs/model.md)")
+            at = sorted(((p["v_at_1um"] * d_um[q] ** p["exponent"], p) for p in fits), key=lambda x: x[0])
+            regime = at[0][1]["from"]
+            for v_star, p in at:
+                if v[q] > v_star:
+                    regime = p["to"]
+                lo, hi = p["valid_um"]
+                beyond[q] = max(beyond[q], lo / d_um[q] if d_um[q] < lo else d_um[q] / hi if d_um[q] > hi else 1.0)
+            stick[q], frag[q] = float(regime == "sticking"), float(regime == "fragmentation")
+        return stick, frag, beyond
 
 
 def bracket(grid, x):

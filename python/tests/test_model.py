@@ -131,3 +131,20 @@ def test_a_map_is_drawn(tmp_path):
     out = tmp_path / "map.png"
     ax.figure.savefig(out)
     assert out.stat().st_size > 1000
+
+
+def test_the_fitted_boundaries_answer_beyond_the_sizes_run_only_where_asked():
+    raw = model(pairs=((6.0, 6.0),))
+    raw["prescriptions"] = [{"phi_index": 0, "filling_factor": 0.3, "from": "sticking", "to": "bouncing",
+                             "diameters_um": [6.0, 8.0, 10.0], "v_star": [1.0, 0.8, 0.66], "v_at_1um": 4.2,
+                             "exponent": -0.8, "exponent_sd": 0.2, "ln_v_at_1um_sd": 0.3, "valid_um": [6.0, 10.0]}]
+    m = Model(raw)
+    big = 30e-4 / 2  # a 30 µm pair: v* = 4.2 · 30^-0.8 ≈ 0.28 cm/s
+    with pytest.raises(OutsideModel, match="outside the model's size pairs"):
+        m.probabilities(big, big, 0.3, 0.1)
+    # The velocities of pairs the fit answers are not checked against the grid (0.1 cm/s is below it).
+    s, f, inside = m.probabilities(big, big, 0.3, np.array([0.1, 1.0]), size_outside="fit")
+    assert s.tolist() == [1.0, 0.0] and f.tolist() == [0.0, 0.0] and not inside.any()
+    assert m.extrapolated == {"pairs": 2, "most_beyond": 3.0}, "30 µm is 3× the largest size fitted"
+    with pytest.raises(OutsideModel, match="no fitted boundary at φ = 0.4"):
+        m.probabilities(big, big, 0.4, 0.1, size_outside="fit")

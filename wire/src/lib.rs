@@ -13,6 +13,7 @@ pub mod ledger;
 pub mod limits;
 pub mod map;
 pub mod model;
+pub mod prescription;
 pub mod provenance;
 pub mod reads;
 pub mod recipe;

@@ -84,6 +84,11 @@ pub struct CollisionModel {
     pub cells: Vec<ModelCell>,
     /// Where the leading outcome changes along v, per (φ, b) (`map::Boundary`).
     pub thresholds: Vec<Boundary>,
+    /// Each boundary as a power law in the diameter per φ, fitted over three or more
+    /// equal-size pairs (`wire::prescription`), with its uncertainty and the sizes it
+    /// holds for; empty otherwise. For use beyond the sizes run only where asked.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub prescriptions: Vec<crate::prescription::Prescription>,
     /// The aggregates of each φ (projectile and target), one entry per sample pair.
     pub samples: Vec<ModelSample>,
     /// The material as the collisions ran it (from their provenance).
@@ -314,6 +319,7 @@ impl CollisionModel {
             units: ModelUnits::of(Units::Si),
             orientations: map.orientations,
             cells,
+            prescriptions: crate::prescription::fit(&map.boundaries, &map.size_pairs),
             thresholds: map.boundaries.clone(),
             samples,
             material,
@@ -346,6 +352,10 @@ impl CollisionModel {
             b.v_low *= fv;
             b.v_high *= fv;
             b.v_star *= fv;
+        }
+        for p in &mut self.prescriptions {
+            p.v_at_1um *= fv;
+            p.v_star.iter_mut().for_each(|v| *v *= fv);
         }
         self.units = ModelUnits::of(system);
         self
