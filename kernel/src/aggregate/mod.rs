@@ -26,6 +26,33 @@ pub struct Aggregate {
 pub use wire::provenance::Generator as Provenance;
 
 /// Structure of an aggregate (paper §3.4).
+/// The outer radius (the farthest of `points` from their centre of mass, plus the
+/// monomer radius `r`) and the radius of gyration of the points: the radii every φ of
+/// `Structure` is defined by, for an aggregate or any set of monomers (a collision's
+/// remnant, `collision::body_structure`).
+pub fn radii_of(points: &[V3], r: f64) -> (f64, f64) {
+    let n = points.len();
+    let mut c = V3::ZERO;
+    for p in points {
+        c += *p;
+    }
+    let c = c / n.max(1) as f64;
+    let outer = points.iter().map(|p| (*p - c).norm()).fold(0.0, f64::max) + r;
+    let rg = (points.iter().map(|p| (*p - c).norm2()).sum::<f64>() / n.max(1) as f64).sqrt();
+    (outer, rg)
+}
+
+/// φ by `def` of `n` monomers of radius `r` with these radii (`radii_of`).
+pub fn filling_factor_of(n: usize, r: f64, (outer, rg): (f64, f64), def: wire::PhiDefinition) -> f64 {
+    let vol_ratio = |radius: f64| n as f64 * (r / radius).powi(3);
+    match def {
+        wire::PhiDefinition::Outer if n > 0 => vol_ratio(outer),
+        wire::PhiDefinition::Gyration if rg > 0.0 => vol_ratio((5.0f64 / 3.0).sqrt() * rg),
+        wire::PhiDefinition::Centres if outer > r => vol_ratio(outer - r),
+        _ => 0.0,
+    }
+}
+
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct Structure {
     pub monomers: usize,
@@ -75,23 +102,12 @@ impl Aggregate {
     /// The outer radius (the farthest centre from the centre of mass, plus r) and the
     /// radius of gyration of the centres.
     fn radii(&self) -> (f64, f64) {
-        let n = self.len();
-        let c = self.center_of_mass();
-        let outer = self.positions.iter().map(|p| (*p - c).norm()).fold(0.0, f64::max) + self.monomer_radius_m;
-        let rg = (self.positions.iter().map(|p| (*p - c).norm2()).sum::<f64>() / n.max(1) as f64).sqrt();
-        (outer, rg)
+        radii_of(&self.positions, self.monomer_radius_m)
     }
 
     /// φ by `def` from the radii (`Structure`'s definitions).
-    fn filling_factor_from(&self, (outer, rg): (f64, f64), def: wire::PhiDefinition) -> f64 {
-        let (n, r) = (self.len(), self.monomer_radius_m);
-        let vol_ratio = |radius: f64| n as f64 * (r / radius).powi(3);
-        match def {
-            wire::PhiDefinition::Outer if n > 0 => vol_ratio(outer),
-            wire::PhiDefinition::Gyration if rg > 0.0 => vol_ratio((5.0f64 / 3.0).sqrt() * rg),
-            wire::PhiDefinition::Centres if outer > r => vol_ratio(outer - r),
-            _ => 0.0,
-        }
+    fn filling_factor_from(&self, radii: (f64, f64), def: wire::PhiDefinition) -> f64 {
+        filling_factor_of(self.len(), self.monomer_radius_m, radii, def)
     }
 
     /// φ by `def`, as `structure` gives it, without the contact analysis.

@@ -241,27 +241,23 @@ pub struct Remnant {
     pub start: BodyStructure,
 }
 
-/// The structure of the monomers `members` (radius `r`) at `pos` with these contacts
-/// (the definitions of `aggregate::Structure`: φ = N r³ / R³ with R the outer radius
-/// about the centre of mass, or √(5/3) R_g).
+/// The structure of the monomers `members` (radius `r`) at `pos` with these contacts,
+/// by the definitions of `aggregate::Structure` (`aggregate::radii_of`,
+/// `aggregate::filling_factor_of`).
 pub fn body_structure(members: &[u32], pos: &[V3], contacts: &[(usize, usize)], r: f64) -> BodyStructure {
     let n = members.len();
-    if n == 0 {
-        return BodyStructure { filling_factor: 0.0, filling_factor_gyration: 0.0, coordination_number: 0.0 };
-    }
-    let c = members.iter().fold(V3::ZERO, |s, &k| s + pos[k as usize]) / n as f64;
-    let outer = members.iter().map(|&k| (pos[k as usize] - c).norm()).fold(0.0, f64::max) + r;
-    let rg = (members.iter().map(|&k| (pos[k as usize] - c).norm2()).sum::<f64>() / n as f64).sqrt();
+    let points: Vec<V3> = members.iter().map(|&k| pos[k as usize]).collect();
+    let radii = crate::aggregate::radii_of(&points, r);
     let mut inside = vec![false; pos.len()];
     for &k in members {
         inside[k as usize] = true;
     }
     let bonds = contacts.iter().filter(|&&(i, j)| inside[i] && inside[j]).count();
-    let vol_ratio = |radius: f64| if radius > 0.0 { n as f64 * (r / radius).powi(3) } else { 0.0 };
+    let phi = |def| crate::aggregate::filling_factor_of(n, r, radii, def);
     BodyStructure {
-        filling_factor: vol_ratio(outer),
-        filling_factor_gyration: vol_ratio((5.0f64 / 3.0).sqrt() * rg),
-        coordination_number: 2.0 * bonds as f64 / n as f64,
+        filling_factor: phi(wire::PhiDefinition::Outer),
+        filling_factor_gyration: phi(wire::PhiDefinition::Gyration),
+        coordination_number: if n > 0 { 2.0 * bonds as f64 / n as f64 } else { 0.0 },
     }
 }
 
