@@ -107,8 +107,27 @@ async fn kill_dependents(conn: &mut sqlx::SqliteConnection, dep: i64, t: f64) ->
     Ok(())
 }
 
+/// This crate's Rust sources (the SQL tests read them).
+#[cfg(test)]
+fn source_files() -> Vec<std::path::PathBuf> {
+    let mut files = Vec::new();
+    let mut dirs = vec![std::path::PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/src"))];
+    while let Some(d) = dirs.pop() {
+        for e in std::fs::read_dir(d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                dirs.push(p);
+            } else if p.extension().is_some_and(|x| x == "rs") {
+                files.push(p);
+            }
+        }
+    }
+    files
+}
+
 #[cfg(test)]
 mod tests {
+    use super::source_files;
     use std::collections::BTreeSet;
 
     /// The words an SQL statement compares `column` with (`state = 'leased'`,
@@ -155,18 +174,7 @@ mod tests {
     /// empty query (ARCHITECTURE.md, "One vocabulary").
     #[test]
     fn the_sql_names_only_words_of_the_vocabulary() {
-        let mut files = Vec::new();
-        let mut dirs = vec![std::path::PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/src"))];
-        while let Some(d) = dirs.pop() {
-            for e in std::fs::read_dir(d).unwrap() {
-                let p = e.unwrap().path();
-                if p.is_dir() {
-                    dirs.push(p);
-                } else if p.extension().is_some_and(|x| x == "rs") {
-                    files.push(p);
-                }
-            }
-        }
+        let files = source_files();
         let names = |all: &[&'static str]| all.iter().copied().collect::<BTreeSet<&str>>();
         let states = names(&wire::JobState::ALL.iter().map(|s| s.name()).collect::<Vec<_>>());
         let kinds = names(&wire::JobKind::ALL.iter().map(|s| s.name()).collect::<Vec<_>>());
@@ -210,33 +218,22 @@ mod paths {
     /// or `json_type` into a stored result, job spec or sweep grid).
     fn sql_paths() -> Vec<(String, String)> {
         let mut out = Vec::new();
-        let mut dirs = vec![std::path::PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/src"))];
-        while let Some(d) = dirs.pop() {
-            for e in std::fs::read_dir(d).unwrap() {
-                let p = e.unwrap().path();
-                if p.is_dir() {
-                    dirs.push(p);
-                    continue;
-                }
-                if p.extension().is_none_or(|x| x != "rs") {
-                    continue;
-                }
-                let mut src = std::fs::read_to_string(&p).unwrap();
-                if p.ends_with("db/mod.rs") {
-                    src.truncate(src.find("mod paths {").unwrap());
-                }
-                for quote in ['\'', '"'] {
-                    let open = format!("{quote}$.");
-                    let mut from = 0;
-                    while let Some(k) = src[from..].find(&open) {
-                        let start = from + k + open.len();
-                        let len = src[start..].find(quote).unwrap_or(0);
-                        from = start + len;
-                        let path = &src[start..start + len];
-                        // A path made at run time (`'$.{f}'`) is checked where it is made.
-                        if !path.is_empty() && !path.contains('{') {
-                            out.push((p.display().to_string(), path.to_string()));
-                        }
+        for p in super::source_files() {
+            let mut src = std::fs::read_to_string(&p).unwrap();
+            if p.ends_with("db/mod.rs") {
+                src.truncate(src.find("mod paths {").unwrap());
+            }
+            for quote in ['\'', '"'] {
+                let open = format!("{quote}$.");
+                let mut from = 0;
+                while let Some(k) = src[from..].find(&open) {
+                    let start = from + k + open.len();
+                    let len = src[start..].find(quote).unwrap_or(0);
+                    from = start + len;
+                    let path = &src[start..start + len];
+                    // A path made at run time (`'$.{f}'`) is checked where it is made.
+                    if !path.is_empty() && !path.contains('{') {
+                        out.push((p.display().to_string(), path.to_string()));
                     }
                 }
             }
