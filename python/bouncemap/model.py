@@ -272,21 +272,29 @@ class Model:
         beyond the sizes fitted (1 inside). The boundaries are the γ rule's."""
         phi, d_um, v = np.broadcast_arrays(*(np.asarray(x, dtype=float) for x in (phi, d_um, v)))
         stick, frag, beyond = np.zeros(phi.shape), np.zeros(phi.shape), np.ones(phi.shape)
-        for q in np.ndindex(phi.shape):
-            k = int(np.argmin(np.abs(self.phis - phi[q])))
+        column = np.argmin(np.abs(self.phis[:, None] - phi.ravel()[None, :]), axis=0).reshape(phi.shape)
+        # Vectorised per φ column (a DustPy grid asks for tens of thousands of pairs).
+        for k in np.unique(column):
             fits = [p for p in self.prescriptions if p["phi_index"] == k]
             if not fits:
                 raise OutsideModel(
                     f"size_outside='fit': no fitted boundary at φ = {self.phis[k]:g} (a fit needs three or more "
                     "equal size pairs with one boundary each there; docs/model.md)")
-            at = sorted(((p["v_at_1um"] * d_um[q] ** p["exponent"], p) for p in fits), key=lambda x: x[0])
-            regime = at[0][1]["from"]
-            for v_star, p in at:
-                if v[q] > v_star:
-                    regime = p["to"]
-                lo, hi = p["valid_um"]
-                beyond[q] = max(beyond[q], lo / d_um[q] if d_um[q] < lo else d_um[q] / hi if d_um[q] > hi else 1.0)
-            stick[q], frag[q] = float(regime == "sticking"), float(regime == "fragmentation")
+            q = column == k
+            d, vq = d_um[q], v[q]
+            v_star = np.stack([p["v_at_1um"] * d ** p["exponent"] for p in fits])  # (fits, queries)
+            # Above the highest boundary crossed: its `to`; below them all: the lowest's `from`.
+            crossed = vq[None, :] > v_star
+            top = np.argmax(np.where(crossed, v_star, -np.inf), axis=0)
+            low = np.argmin(v_star, axis=0)
+            to = np.array([p["to"] for p in fits])
+            fr = np.array([p["from"] for p in fits])
+            regime = np.where(crossed.any(axis=0), to[top], fr[low])
+            stick[q], frag[q] = regime == "sticking", regime == "fragmentation"
+            lo = np.array([p["valid_um"][0] for p in fits])[:, None]
+            hi = np.array([p["valid_um"][1] for p in fits])[:, None]
+            far = np.where(d[None, :] < lo, lo / d[None, :], np.where(d[None, :] > hi, d[None, :] / hi, 1.0))
+            beyond[q] = far.max(axis=0)
         return stick, frag, beyond
 
 
