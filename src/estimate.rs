@@ -17,6 +17,13 @@ use wire::sweep::{Enumerated, SweepSpec};
 /// time after the collision has settled, so a sweep of such cells may stop sooner.
 pub const MEASURED_STOP_RULE_SHARE: f64 = 0.37;
 
+/// What the stability probe round added on the one map where it was measured (`bench
+/// accuracy-map --velocity-domain-m-s 0.05,50 --cells 8,16`, CPE 8 µm, 128 cells; docs/
+/// accuracy.md, "Marginal cells"): its collisions and its wall time over the map's. A
+/// map with more of its cells on boundaries (finer, or adaptive) probes a larger share.
+pub const MEASURED_PROBE_COLLISIONS: f64 = 0.25;
+pub const MEASURED_PROBE_WALL: f64 = 0.70;
+
 /// One cell's bound: its steps to its max time and the monomers of its pair.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct CellCost {
@@ -35,6 +42,8 @@ pub struct Plan {
     pub adaptive: bool,
     /// `extend_undecided`: an undecided cell may run up to this factor longer.
     pub extend_undecided: f64,
+    /// The stability probes' step factor (`stability_probe`), none where opted out.
+    pub probe_dt_factor: Option<f64>,
     /// The aggregate builds' cost on one CPU core (s), by each generator's cost model
     /// (`wire::limits::build_core_s`), and the costliest one's recipe.
     pub build_core_s: f64,
@@ -93,6 +102,7 @@ impl Plan {
             cells,
             adaptive: e.refine.is_some(),
             extend_undecided: spec.extend_undecided.unwrap_or(1.0).max(1.0),
+            probe_dt_factor: spec.stability_probe.map(|p| p.dt_factor),
         }
     }
 
@@ -162,6 +172,15 @@ impl Plan {
                 ));
             }
             None => out.push("this CPU: not measured".to_string()),
+        }
+        if let Some(f) = self.probe_dt_factor {
+            out.push(format!(
+                "stability probes (not counted above): once the grid is done, each collision of a boundary cell \
+                 runs once more at {f} × its step; on bench accuracy-map's map they added {:.0} % collisions and \
+                 {:.0} % wall time (docs/accuracy.md, \"Marginal cells\"); \"stability_probe\": false opts out",
+                MEASURED_PROBE_COLLISIONS * 100.0,
+                MEASURED_PROBE_WALL * 100.0
+            ));
         }
         out.push(
             "GPU: no rate known (no NVIDIA GPU has been measured yet; BENCHMARKS.md has lavapipe only)".to_string(),

@@ -44,6 +44,13 @@ impl Progress {
         Progress { bar, last_line: None, last_message: String::new() }
     }
 
+    /// A new total (a sweep that grows: refinement rounds, stability probes).
+    pub fn set_total(&mut self, total: u64) {
+        if let Some(b) = &self.bar {
+            b.set_length(total);
+        }
+    }
+
     /// The position and a message (the bar's, or a log line off a terminal).
     pub fn set(&mut self, pos: u64, message: String) {
         match &self.bar {

@@ -337,6 +337,8 @@ async fn follow(c: &worker::Client, id: i64) -> Result<()> {
         let bar = bar.get_or_insert_with(|| {
             crate::progress::Progress::new(s.collisions_total, "collisions", &format!("sweep {id}"))
         });
+        // Refinement rounds and stability probes add collisions as the sweep runs.
+        bar.set_total(s.collisions_total);
         let eta = s.eta_s.map(|e| format!("ETA {:.0} s", e)).unwrap_or_else(|| "ETA –".into());
         let not_decided = if s.collisions_undecided + s.collisions_inaccurate > 0 {
             format!("  not decided: {} undecided, {} inaccurate", s.collisions_undecided, s.collisions_inaccurate)
@@ -596,7 +598,11 @@ pub fn demo(a: DemoArgs) -> Result<()> {
         let created = c.submit_sweep(DEMO_SWEEP.to_string()).await?;
         let id = created.id;
         println!("bouncemap demo: the map fills in at {base}/#sweep={id}");
-        println!("  (one local CPU worker; {} collisions; Ctrl-C stops)", created.collision_jobs);
+        println!(
+            "  (one local CPU worker; {} collisions, then a stability probe of each boundary cell's collisions; \
+             Ctrl-C stops)",
+            created.collision_jobs
+        );
         follow(&c, id).await?;
         if a.exit_when_done {
             // The server stops with this command: say where the results stay, not URLs

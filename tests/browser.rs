@@ -118,6 +118,7 @@ fn the_page_shows_the_map_filling_in_with_hover_click_and_downloads() {
     // regime boundary to draw.
     let mut spec: Value = serde_json::from_str(include_str!("../examples/sweeps/tiny.json")).unwrap();
     spec["velocities_m_s"] = json!([0.5, 60.0]);
+    spec["stability_probe"] = json!(false); // the grid's four cells, counted below
     let id = submit(&s.base, &spec);
     let drv = Driver::start(&d);
     drv.call("POST", "/url", json!({"url": format!("{}/#sweep={id}", s.base)}));

@@ -18,6 +18,11 @@ import numpy as np
 
 # Each body's fate (wire::fate, docs/collisions.md), the classes a model's cells may carry.
 FATES = ("sticking", "mass_transfer", "bouncing", "erosion", "fragmentation")
+# The paper's γ rule's outcomes (`probabilities`).
+OUTCOMES = ("sticking", "bouncing", "fragmentation")
+# The per-cell moments a model carries (mean, sd, n over a cell's finished collisions).
+MOMENTS = ("gamma", "gamma2", "restitution", "mass_transfer", "accretion_efficiency", "delta_phi",
+           "delta_phi_gyration")
 
 
 def check(model):
@@ -63,15 +68,28 @@ def check(model):
                 p = share.get("p") if isinstance(share, dict) else None
                 if not isinstance(p, (int, float)) or isinstance(p, bool) or not 0 <= p <= 1:
                     raise ValueError(f"cells[{k}].fates.{f}.p = {p!r}: must be a number in [0, 1]")
+            # The exporter lists every fate of a cell that records one (0 for those not
+            # seen): a missing one is a damaged file, not a probability of 0.
+            missing = [f for f in FATES if f not in fates]
+            if fates and missing:
+                raise ValueError(f"cells[{k}].fates: missing {', '.join(missing)} (a model lists every fate)")
         probs = c.get("probabilities")
         if probs is None:
             continue
         if not isinstance(probs, dict) or not probs:
             raise ValueError(f"cells[{k}].probabilities: must be null or an object of outcomes")
         for o, share in probs.items():
+            if o not in OUTCOMES:
+                raise ValueError(f"cells[{k}].probabilities.{o}: not an outcome ({', '.join(OUTCOMES)})")
             p = share.get("p") if isinstance(share, dict) else None
             if not isinstance(p, (int, float)) or isinstance(p, bool) or not 0 <= p <= 1:
                 raise ValueError(f"cells[{k}].probabilities.{o}.p = {p!r}: must be a number in [0, 1]")
+        missing = [o for o in OUTCOMES if o not in probs]
+        if missing:
+            raise ValueError(f"cells[{k}].probabilities: missing {', '.join(missing)} (a model lists every outcome)")
+        for key in ("marginal",):
+            if key in c and not isinstance(c[key], bool):
+                raise ValueError(f"cells[{k}].{key} = {c[key]!r}: must be true or false")
 
 
 
@@ -151,10 +169,60 @@ class Model:
         for k, (p, t) in enumerate(self.pairs_um):
             self.grid_index[np.searchsorted(self.ps, p), np.searchsorted(self.ts, t)] = k
 
+        # The cells as read, for the per-cell tables (`moment`, `masses`, ...).
+        self.cells = model["cells"]
+        self.mass_unit = model["units"].get("mass", "kg")
+
     @classmethod
     def load(cls, path, rule="auto"):
-        with open(path) as f:
-            return cls(json.load(f), rule)
+        try:
+            with open(path) as f:
+                model = json.load(f)
+        except json.JSONDecodeError as e:
+            raise ValueError(f"{path}: not a complete JSON file ({e.msg} at line {e.lineno}): "
+                             "a truncated or damaged model; export it again") from None
+        return cls(model, rule)
+
+    def _table(self, size_index, value, fill=np.nan, dtype=float):
+        """Per (φ index, v index) of one size pair at impact parameter index 0: `value(cell)`
+        (None: `fill`)."""
+        if not isinstance(size_index, (int, np.integer)) or not 0 <= size_index < len(self.pairs_um):
+            raise ValueError(f"size_index={size_index!r}: must lie in [0, {len(self.pairs_um) - 1}]")
+        out = np.full((len(self.phis), len(self.v_cm_s)), fill, dtype=dtype)
+        for c in self.cells:
+            if c["b_index"] == 0 and c.get("size_index", 0) == size_index:
+                x = value(c)
+                if x is not None:
+                    out[c["phi_index"], c["v_index"]] = x
+        return out
+
+    def moment(self, name, size_index=0):
+        """Mean, standard deviation and count of a per-cell quantity over each cell's
+        finished collisions (`MOMENTS`: γ, γ₂, the restitution, the mass transfer, the
+        accretion efficiency, the remnant's compaction Δφ by the sweep's φ and by the
+        gyration radius), as three (φ, v) arrays; NaN (count 0) where none recorded it."""
+        if name not in MOMENTS:
+            raise ValueError(f"moment {name!r}: must be one of {', '.join(MOMENTS)}")
+        get = lambda key: lambda c: ((c.get("moments") or {}).get(name) or {}).get(key)
+        return (self._table(size_index, get("mean")), self._table(size_index, get("sd")),
+                self._table(size_index, get("n"), 0, int))
+
+    def masses(self, size_index=0):
+        """The mean projectile and target masses per cell (in `mass_unit`), NaN where the
+        results did not record them."""
+        get = lambda body: lambda c: ((c.get("masses") or {}).get(body) or {}).get("mean")
+        return self._table(size_index, get("projectile")), self._table(size_index, get("target"))
+
+    def fragments(self, size_index=0):
+        """Per cell, the mean mass of the largest remnant (in `mass_unit`) and the mean
+        number of fragments, NaN where no fragments were recorded."""
+        get = lambda key: lambda c: ((c.get("fragments") or {}).get(key) or {}).get("mean")
+        return self._table(size_index, get("largest_mass")), self._table(size_index, get("count"))
+
+    def marginal(self, size_index=0):
+        """Per cell, whether a stability probe (a re-run at a smaller step) decided
+        otherwise than its original: the cell's outcome is a close call (docs/accuracy.md)."""
+        return self._table(size_index, lambda c: bool(c.get("marginal", False)), False, bool)
 
     def size_weights(self, dp, dt):
         """Per query: up to four (size index, weight) corners as arrays (k, w) of shape

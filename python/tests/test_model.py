@@ -86,6 +86,10 @@ def test_outside_the_grid_is_refused_clamped_and_counted_never_silent():
     (lambda m: m["cells"][0].update(fates={"bouncing": {"p": -0.1}}), r"fates.bouncing.p = -0.1"),
     (lambda m: m.update(version=2), "not a version-3 bouncemap collision model"),
     (lambda m: m.update(velocities=[100.0, 10.0]), "velocities: must increase"),
+    (lambda m: m["cells"][2]["probabilities"].pop("bouncing"), r"cells\[2\].probabilities: missing bouncing"),
+    (lambda m: m["cells"][0]["probabilities"].update(sticky=share(1, 1)), "sticky: not an outcome"),
+    (lambda m: m["cells"][0].update(fates={"bouncing": share(1, 1)}), r"fates: missing sticking, mass_transfer"),
+    (lambda m: m["cells"][0].update(marginal="yes"), r"cells\[0\].marginal = 'yes': must be true or false"),
 ])
 def test_a_malformed_model_is_one_clear_error(edit, words):
     raw = model()
@@ -148,3 +152,63 @@ def test_the_fitted_boundaries_answer_beyond_the_sizes_run_only_where_asked():
     assert m.extrapolated == {"pairs": 2, "most_beyond": 3.0}, "30 µm is 3× the largest size fitted"
     with pytest.raises(OutsideModel, match="no fitted boundary at φ = 0.4"):
         m.probabilities(big, big, 0.4, 0.1, size_outside="fit")
+
+
+def test_the_per_cell_quantities_are_tables_over_phi_and_v():
+    raw = model()
+    c = raw["cells"][1]  # φ index 0, v index 1
+    c["moments"] = {"delta_phi": {"n": 3, "mean": 0.02, "sd": 0.005},
+                    "accretion_efficiency": {"n": 3, "mean": -0.4, "sd": 0.1}}
+    c["masses"] = {"projectile": {"n": 3, "mean": 1e-10, "sd": 0.0}, "target": {"n": 3, "mean": 8e-10, "sd": 0.0}}
+    c["fragments"] = {"mass_over_total": [], "cumulative_mass_fraction": [],
+                      "largest_mass": {"n": 3, "mean": 7e-10, "sd": 0.0}, "count": {"n": 3, "mean": 4.0, "sd": 1.0}}
+    c["marginal"], c["probes"] = True, 2
+    m = Model(raw)
+    mean, sd, n = m.moment("delta_phi")
+    assert mean[0, 1] == 0.02 and sd[0, 1] == 0.005 and n[0, 1] == 3
+    assert np.isnan(mean[1, 1]) and n[1, 1] == 0, "a cell that recorded none"
+    assert m.moment("accretion_efficiency")[0][0, 1] == -0.4
+    proj, targ = m.masses()
+    assert (proj[0, 1], targ[0, 1]) == (1e-10, 8e-10) and m.mass_unit == "g"
+    largest, count = m.fragments()
+    assert (largest[0, 1], count[0, 1]) == (7e-10, 4.0) and np.isnan(largest[0, 0])
+    assert m.marginal().tolist() == [[False, True], [False, False]]
+    with pytest.raises(ValueError, match="moment 'volume': must be one of gamma"):
+        m.moment("volume")
+    with pytest.raises(ValueError, match=r"size_index=1: must lie in \[0, 0\]"):
+        m.masses(1)
+
+
+RESULTS = """job_id,phi_index,v_index,b_index,orientation_index,filling_factor,filling_factor_definition,velocity_m_s,impact_parameter,state,gamma,gamma2,outcome,fate,size_index,probe_of,marginal
+1,0,0,0,0,0.3,outer,0.1,0,succeeded,0.9,0.1,sticking,sticking,0,,false
+2,0,1,0,0,0.3,outer,1,0,succeeded,0.9,0.1,sticking,bouncing,0,,true
+3,0,1,0,0,0.3,outer,1,0,succeeded,0.5,0.4,bouncing,bouncing,0,2,true
+4,1,0,0,0,0.4,outer,0.1,0,succeeded,0.9,0.1,sticking,sticking,0,,false
+5,1,1,0,0,0.4,outer,1,0,dead,,,,,0,,false
+"""
+
+
+def test_a_map_is_drawn_from_a_results_csv(tmp_path):
+    from bouncemap.plot import results_table
+
+    path = tmp_path / "results.csv"
+    path.write_text(RESULTS)
+    phis, vs, p, marg = results_table(path)
+    assert phis.tolist() == [0.3, 0.4] and vs.tolist() == [0.1, 1.0]
+    # The probe is a sample of its cell: 1 of 2 sticking; the dead collision decides nothing.
+    assert p[0].tolist() == [1.0, 0.5] and p[1, 0] == 1.0 and np.isnan(p[1, 1])
+    assert marg.tolist() == [[False, True], [False, False]]
+    assert results_table(path, "bouncing", rule="fate")[2][0].tolist() == [0.0, 1.0]
+    with pytest.raises(ValueError, match="not a bouncemap results CSV"):
+        bad = tmp_path / "bad.csv"
+        bad.write_text("a,b\n1,2\n")
+        results_table(bad)
+    matplotlib = pytest.importorskip("matplotlib")
+    matplotlib.use("Agg")
+    from bouncemap.plot import plot_results
+
+    ax = plot_results(path, "sticking")
+    assert "marginal" in ax.get_legend().get_texts()[0].get_text()
+    out = tmp_path / "results.png"
+    ax.figure.savefig(out)
+    assert out.stat().st_size > 1000

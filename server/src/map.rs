@@ -37,6 +37,7 @@ pub(crate) fn map_of(sweep_id: i64, grid: &StoredGrid, rows: &[CellRow]) -> Map 
                 delta_phi: core.and_then(|c| Some(c.remnant_filling_factor? - c.remnant_filling_factor_start?)),
                 delta_phi_gyration: core
                     .and_then(|c| Some(c.remnant_filling_factor_gyration? - c.remnant_filling_factor_gyration_start?)),
+                probe_of: r.probe_of,
             }
         })
         .collect();
@@ -94,9 +95,11 @@ pub fn results_csv(grid: &StoredGrid, rows: &[CellRow]) -> String {
             .split(',')
             .chain(csv_result_fields())
             .chain(CSV_SIZE_COLUMNS.split(','))
-            .chain(late.iter().copied()),
+            .chain(late.iter().copied())
+            .chain(CSV_PROBE_COLUMNS.split(',')),
     );
     let num = |v: Option<f64>| v.map(|x| format!("{x}")).unwrap_or_default();
+    let marginal = marginal_jobs(rows);
     for r in rows {
         let texts = result_texts(r.result.as_ref());
         let mut line = vec![
@@ -118,9 +121,32 @@ pub fn results_csv(grid: &StoredGrid, rows: &[CellRow]) -> String {
         let pair = grid.size_pairs.get(r.size_index as usize);
         line.extend([r.size_index.to_string(), num(pair.map(|p| p.0)), num(pair.map(|p| p.1))]);
         line.extend(late.iter().map(|f| csv_text(texts.get(*f))));
+        line.extend([r.probe_of.map(|p| p.to_string()).unwrap_or_default(), marginal.contains(&r.job_id).to_string()]);
         out.row(line);
     }
     out.finish()
+}
+
+/// The columns after the late ones (issue 38, stability probes): the probe's original
+/// job, and whether the row's cell is marginal.
+const CSV_PROBE_COLUMNS: &str = "probe_of,marginal";
+
+/// The jobs of marginal cells: cells (size pair, level, φ, v, b) where a stability
+/// probe decided otherwise than its original (`wire::probe::disagrees`), as the map's
+/// `AverageCell::marginal` says.
+fn marginal_jobs(rows: &[CellRow]) -> std::collections::BTreeSet<i64> {
+    use std::collections::BTreeMap;
+    let decided = |r: &CellRow| if r.state == wire::JobState::Succeeded { r.outcome } else { None };
+    let by_id: BTreeMap<i64, &CellRow> = rows.iter().map(|r| (r.job_id, r)).collect();
+    let key = |r: &CellRow| (r.size_index, r.level, r.phi_index, r.v_index, r.b_index);
+    let cells: std::collections::BTreeSet<_> = rows
+        .iter()
+        .filter(|p| {
+            p.probe_of.and_then(|o| by_id.get(&o)).is_some_and(|o| wire::probe::disagrees(decided(o), decided(p)))
+        })
+        .map(key)
+        .collect();
+    rows.iter().filter(|r| cells.contains(&key(r))).map(|r| r.job_id).collect()
 }
 
 const BOUNDARIES_HEADER: &str = "phi_index,b_index,filling_factor,filling_factor_definition,impact_parameter,from,to,\
@@ -195,7 +221,8 @@ simulated_time_s,wall_time_s,monomers,energy_error_rel,provisional_outcome,dt_s,
                 "{released},projectile_mass_kg,target_mass_kg,mass_transfer,size_index,projectile_diameter_um,\
                  target_diameter_um,fate,accretion_efficiency,target_remnant_kg,projectile_piece_kg,transferred_kg,\
                  eroded_kg,remnant_filling_factor,remnant_filling_factor_start,remnant_filling_factor_gyration,\
-                 remnant_filling_factor_gyration_start,remnant_coordination_number,remnant_coordination_number_start\n"
+                 remnant_filling_factor_gyration_start,remnant_coordination_number,remnant_coordination_number_start,\
+                 probe_of,marginal\n"
             )
         );
     }

@@ -90,6 +90,10 @@ struct Shown {
     /// accretion efficiency and the compaction.
     fate: Option<wire::Fate>,
     fates: Option<String>,
+    /// Average cells: the stability probes among its collisions, and whether one decided
+    /// otherwise than its original (`wire::probe`; the cell is then marginal).
+    probes: usize,
+    marginal: bool,
 }
 
 /// "energy error ≤ 3.1e-3, dt 3e-10 s" (or "dt 3e-11–3e-10 s") for a cell's tooltip.
@@ -386,6 +390,8 @@ fn panel_cells(map: &Map, orient: Option<usize>, rule: MapRule) -> Vec<Shown> {
                 dt_s: c.dt_s,
                 fate: lead_fate(c),
                 fates: fates_note(c),
+                probes: c.probes,
+                marginal: c.marginal,
                 moments: {
                     let m = &c.moments;
                     let f = |name: &str, x: Option<wire::map::Moments>| {
@@ -402,7 +408,9 @@ fn panel_cells(map: &Map, orient: Option<usize>, rule: MapRule) -> Vec<Shown> {
         Some(o) => map
             .cells
             .iter()
-            .filter(|c| c.orientation_index == o && c.b_index == 0)
+            // An orientation's panel shows its collisions as first run; a stability
+            // probe counts in the average's shares.
+            .filter(|c| c.orientation_index == o && c.b_index == 0 && c.probe_of.is_none())
             .map(|c| Shown {
                 phi_index: c.phi_index,
                 v_index: c.v_index,
@@ -423,6 +431,8 @@ fn panel_cells(map: &Map, orient: Option<usize>, rule: MapRule) -> Vec<Shown> {
                 dt_s: c.dt_s.map(|d| [d, d]),
                 fate: c.fate,
                 fates: fate_note_of_one(c),
+                probes: 0,
+                marginal: false,
             })
             .collect(),
     }
@@ -476,8 +486,13 @@ fn draw_cell(s: &mut String, c: &Shown, g: &Geometry, interactive: bool, orient:
         (u, i) => format!("; {u} undecided, {i} inaccurate"),
     };
     let trust = trust_note(c.max_error, c.dt_s);
+    let probed = match (c.probes, c.marginal) {
+        (0, _) => String::new(),
+        (n, true) => format!("; marginal: a stability probe decided otherwise ({n} probe(s), counted in the shares)"),
+        (n, false) => format!("; {n} stability probe(s) agreed"),
+    };
     let tip = format!(
-        "φ = {:.3}, v = {} m/s: {}{}{}{}{missing}{}",
+        "φ = {:.3}, v = {} m/s: {}{}{}{}{missing}{probed}{}",
         phi,
         fmt_v(v),
         if c.state == JobState::Succeeded { outcome.to_string() } else { state.to_string() },
@@ -491,7 +506,7 @@ fn draw_cell(s: &mut String, c: &Shown, g: &Geometry, interactive: bool, orient:
     );
     let attrs = if interactive {
         format!(
-            r#" class="cell" tabindex="0" role="button" aria-label="{tip}" data-job="{}" data-phi="{}" data-v="{}" data-gamma="{}" data-gamma2="{}" data-outcome="{}" data-state="{}" data-orientation="{}" data-counts="{}" data-moments="{}" data-level="{}" data-span="{}" data-undecided="{}" data-inaccurate="{}" data-max-error="{}" data-dt="{}" data-fate="{}""#,
+            r#" class="cell" tabindex="0" role="button" aria-label="{tip}" data-job="{}" data-phi="{}" data-v="{}" data-gamma="{}" data-gamma2="{}" data-outcome="{}" data-state="{}" data-orientation="{}" data-counts="{}" data-moments="{}" data-level="{}" data-span="{}" data-undecided="{}" data-inaccurate="{}" data-max-error="{}" data-dt="{}" data-fate="{}" data-marginal="{}""#,
             c.job_id.map(|x| x.to_string()).unwrap_or_default(),
             phi,
             v,
@@ -509,6 +524,7 @@ fn draw_cell(s: &mut String, c: &Shown, g: &Geometry, interactive: bool, orient:
             c.max_error.map(|e| e.to_string()).unwrap_or_default(),
             c.dt_s.map(|d| format!("{}/{}", d[0], d[1])).unwrap_or_default(),
             c.fate.map(|f| f.name()).unwrap_or(""),
+            c.marginal,
             tip = esc(&tip)
         )
     } else {
@@ -557,6 +573,16 @@ fn draw_cell(s: &mut String, c: &Shown, g: &Geometry, interactive: bool, orient:
             cx1 - wx.min(wy) * 0.18,
             cy0 + wx.min(wy) * 0.18,
             (wx.min(wy) * 0.1).clamp(1.5, 4.0)
+        );
+    }
+    if c.marginal {
+        // A stability probe decided otherwise: a diamond in the lower right corner.
+        let (r, x, y) = ((wx.min(wy) * 0.14).clamp(2.0, 5.0), cx1 - wx.min(wy) * 0.2, cy1 - wx.min(wy) * 0.2);
+        let _ = write!(
+            s,
+            r##"<path class="marginal" d="M{:.2},{:.2}l{r:.2},{r:.2}l-{r:.2},{r:.2}l-{r:.2},-{r:.2}z" fill="#1a202c" stroke="#ffffff" stroke-width="0.8" pointer-events="none"/>"##,
+            x,
+            y - r
         );
     }
     if c.state == JobState::Dead {
@@ -715,6 +741,16 @@ fn legend(map: &Map, u: &wire::map::Undecided, lx: f64, ly: f64, rule: MapRule) 
             format!(r##"<circle cx="{}" cy="{:.1}" r="3.5" fill="#ffffff" stroke="#1a202c"/>"##, lx + 9.0, y + 7.0)
         });
         items.push((sw, "orientations disagree"));
+    }
+    if map.average.iter().any(|c| c.marginal) {
+        let sw: Swatch = Box::new(move |y| {
+            format!(
+                r##"<path d="M{:.1},{:.1}l5,5l-5,5l-5,-5z" fill="#1a202c" stroke="#ffffff" stroke-width="0.8"/>"##,
+                lx + 9.0,
+                y + 2.0
+            )
+        });
+        items.push((sw, "marginal: a probe at a smaller step decided otherwise"));
     }
     // Cells the simulation cannot vouch for (docs/accuracy.md).
     if u.undecided > 0 {
@@ -886,6 +922,7 @@ mod tests {
             accretion_efficiency: None,
             delta_phi: None,
             delta_phi_gyration: None,
+            probe_of: None,
         };
         let cells = vec![
             cell(1, 0, 0, JobState::Succeeded, Some((1.0, 0.0)), Some(Outcome::Sticking)),
@@ -1141,6 +1178,41 @@ mod tests {
         assert!((v_star - 1.0).abs() < 1e-12, "the geometric mean of 0.1 and 10: {v_star}");
         assert_eq!(svg.matches(r#"class="disagree""#).count(), 1);
         assert!(svg.contains("boundary: v*") && svg.contains("orientations disagree"));
+    }
+
+    /// Issue 38, 3: a cell whose stability probe decided otherwise is marked marginal (a
+    /// diamond, the legend, the tooltip); a probe that agreed marks nothing; the
+    /// orientation panels draw the collisions as first run, not their probes.
+    #[test]
+    fn a_cell_whose_probe_disagrees_is_drawn_marginal() {
+        let cell = |job_id, v_index, orientation_index, outcome, probe_of| MapCell {
+            probe_of,
+            ..MapCell::finished(job_id, (0, v_index, orientation_index), 1.0, 0.0, outcome)
+        };
+        let cells = vec![
+            cell(1, 0, 0, Outcome::Sticking, None),
+            cell(2, 0, 1, Outcome::Sticking, None),
+            cell(3, 1, 0, Outcome::Sticking, None),
+            cell(4, 1, 1, Outcome::Bouncing, None),
+            cell(5, 0, 0, Outcome::Sticking, Some(1)),
+            cell(6, 1, 0, Outcome::Bouncing, Some(3)),
+        ];
+        let map = Map::new(1, (vec![0.4], vec![0.1, 1.0], vec![0.0]), 2, cells);
+        let (low, high) = (&map.average[0], &map.average[1]);
+        assert_eq!((low.probes, low.marginal, low.of), (1, false, 3));
+        assert_eq!((high.probes, high.marginal, high.of), (1, true, 3));
+        assert_eq!(high.outcomes[&Outcome::Bouncing].count, 2, "the probe is a sample of the cell");
+        let svg = map_svg(&map, "t", true);
+        assert_eq!(svg.matches(r#"class="marginal""#).count(), 1, "{svg}");
+        assert!(svg.contains("marginal: a probe at a smaller step decided otherwise"));
+        assert!(svg.contains("marginal: a stability probe decided otherwise (1 probe(s)"));
+        assert!(svg.contains("1 stability probe(s) agreed"));
+        let orientation = |o: &str| {
+            let panel = svg.split(&format!(r#"<g class="panel" data-orientation="{o}">"#)).nth(1).unwrap();
+            panel[..panel.find("</g>").unwrap()].to_string()
+        };
+        let first = orientation("0");
+        assert!(first.contains(r#"data-job="1""#) && !first.contains(r#"data-job="5""#), "{first}");
     }
 
     /// Undecided and inaccurate cells are drawn apart from every outcome (their own fill

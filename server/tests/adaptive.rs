@@ -18,6 +18,17 @@ async fn drive_sized(
     outcome: impl Fn(f64, f64, f64, u64) -> &'static str,
     stop_after: Option<usize>,
 ) -> usize {
+    let of_spec = |s: &Value| {
+        let phi = s["projectile"]["recipe"]["filling_factor"].as_f64().unwrap();
+        let d = s["projectile"]["recipe"]["diameter_um"].as_f64().unwrap();
+        let v = s["velocity_m_s"].as_f64().unwrap();
+        outcome(d, phi, v, s["orientation_seed"].as_u64().unwrap())
+    };
+    drive_jobs(c, of_spec, stop_after).await
+}
+
+/// The same, the outcome of the whole collision job (its kernel settings included).
+async fn drive_jobs(c: &Coord, outcome: impl Fn(&Value) -> &'static str, stop_after: Option<usize>) -> usize {
     let mut n = 0;
     let mut k = 0;
     while let Some(cl) = c.claim().await {
@@ -35,12 +46,8 @@ async fn drive_sized(
                 return n;
             }
             n += 1;
-            let phi = cl["spec"]["projectile"]["recipe"]["filling_factor"].as_f64().unwrap();
-            let d = cl["spec"]["projectile"]["recipe"]["diameter_um"].as_f64().unwrap();
-            let v = cl["spec"]["velocity_m_s"].as_f64().unwrap();
-            let seed = cl["spec"]["orientation_seed"].as_u64().unwrap();
             let mut r = collision_result(0.5, vec![], None);
-            r["outcome"] = json!(outcome(d, phi, v, seed));
+            r["outcome"] = json!(outcome(&cl["spec"]));
             r["ledger"] = json!([]);
             r
         };
@@ -72,7 +79,7 @@ async fn adaptive_sweeps_run_the_rounds_their_results_call_for() {
         json!({"name": name, "aggregate": {"kind": "cpe", "diameter_um": 6},
                "filling_factors": {"from": 0.2, "to": 0.44, "count": 2},
                "velocities_m_s": {"from": 0.1, "to": 10.0, "count": 2, "spacing": "log"},
-               "orientation": "aligned", "refine": refine})
+               "orientation": "aligned", "refine": refine, "stability_probe": false})
     };
     // Fragmentation above v = 3·(φ/0.32)² m/s: a curved boundary through the domain.
     let truth = |phi: f64, v: f64, _| if v > 3.0 * (phi / 0.32).powi(2) { "fragmentation" } else { "sticking" };
@@ -173,7 +180,7 @@ async fn a_noisy_adaptive_sweep_samples_mixed_cells_before_it_splits() {
     let spec = json!({"name": "noisy", "aggregate": {"kind": "cpe", "diameter_um": 6},
            "filling_factors": {"from": 0.2, "to": 0.44, "count": 2},
            "velocities_m_s": {"from": 0.1, "to": 30.0, "count": 3, "spacing": "log"},
-           "orientations": 3, "refine": {"levels": 2, "max_orientations": 12}});
+           "orientations": 3, "refine": {"levels": 2, "max_orientations": 12}, "stability_probe": false});
     let r = c.post("/api/v1/sweeps", &spec).await;
     assert_eq!(r.code, 201, "{}", r.text());
     let id = r.json()["id"].as_i64().unwrap();
@@ -239,7 +246,7 @@ async fn an_adaptive_sweep_over_sizes_refines_each_size_pair_on_its_own() {
         json!({"name": name, "aggregate": {"kind": "cpe", "diameter_um": [6, 10]},
                "filling_factors": {"from": 0.2, "to": 0.44, "count": 2},
                "velocities_m_s": {"from": 0.1, "to": 10.0, "count": 2, "spacing": "log"},
-               "orientation": "aligned", "refine": refine})
+               "orientation": "aligned", "refine": refine, "stability_probe": false})
     };
     let line = |d: f64| if d < 8.0 { 3.0 } else { 1.0 };
     let truth = move |d: f64, phi: f64, v: f64, _| {
@@ -305,4 +312,99 @@ async fn an_adaptive_sweep_over_sizes_refines_each_size_pair_on_its_own() {
     for k in 0..2 {
         assert!(all.iter().any(|r| r[0] == k && r[1] > 0), "size pair {k} refined within the budget: {all:?}");
     }
+}
+
+/// Issue 38, 3: stability probes. Once a fixed grid's collisions are done, each
+/// collision of a boundary cell (its neighbour's outcome differs) runs once more at 0.8 ×
+/// its recorded step, in the same cell; a probe that decides otherwise makes its cell
+/// marginal in the map, the results CSV and model.json, and counts as one of its
+/// samples. The round runs once; a sweep can opt out; a factor out of range is refused
+/// by name.
+#[tokio::test]
+async fn boundary_cells_are_probed_at_a_smaller_step_and_a_disagreeing_probe_marks_marginal() {
+    let c = coord("probes", 60.0).await;
+    let spec = json!({"name": "probed", "aggregate": {"kind": "cpe", "diameter_um": 6},
+           "filling_factors": [0.3, 0.4], "velocities_m_s": [0.1, 1.0, 10.0], "orientation": "aligned"});
+    let r = c.post("/api/v1/sweeps", &spec).await;
+    assert_eq!(r.code, 201, "{}", r.text());
+    let id = r.json()["id"].as_i64().unwrap();
+    // Sticking up to 1 m/s, fragmentation at 10; the probe of (0.3, 1 m/s) bounces.
+    let truth = |s: &Value| {
+        let (phi, v) =
+            (s["projectile"]["recipe"]["filling_factor"].as_f64().unwrap(), s["velocity_m_s"].as_f64().unwrap());
+        let probe = s["kernel"]["dt_s"].is_number();
+        match (v > 5.0, probe && phi < 0.35 && (v - 1.0).abs() < 1e-9) {
+            (true, _) => "fragmentation",
+            (false, true) => "bouncing",
+            (false, false) => "sticking",
+        }
+    };
+    let ran = drive_jobs(&c, truth, None).await;
+    // The boundary lies between 1 and 10 m/s in both columns: four cells, one probe each.
+    assert_eq!(ran, 6 + 4);
+    let probes = collisions(&c, id, "phi_index, v_index, probe_of").await;
+    let probes: Vec<(usize, usize)> = probes.iter().filter(|r| r[2] > 0).map(|r| (r[0], r[1])).collect();
+    assert_eq!(probes, vec![(0, 1), (0, 2), (1, 1), (1, 2)]);
+    // Each probe is its original's job at 0.8 × its step (the synthetic results ran at
+    // 3e-10 s), with the cost bound stretched to match.
+    let job: Value = {
+        let id = c.scalar(&format!("SELECT MIN(id) FROM jobs WHERE sweep_id = {id} AND probe_of IS NOT NULL")).await;
+        c.get(&format!("/api/v1/jobs/{id}")).await.json()
+    };
+    let spec_of = |j: &Value| j["spec"].clone();
+    let probe_spec = spec_of(&job);
+    assert!((probe_spec["kernel"]["dt_s"].as_f64().unwrap() - 2.4e-10).abs() < 1e-22, "{probe_spec}");
+    assert_eq!(probe_spec["max_steps"], json!(125_000_000u64));
+    // The map: the (0.3, 1 m/s) cell is marginal, with the probe among its samples.
+    let map = c.get(&format!("/api/v1/sweeps/{id}/map")).await.json();
+    let avg = |pi: u64, vi: u64| {
+        map["average"].as_array().unwrap().iter().find(|a| a["phi_index"] == pi && a["v_index"] == vi).unwrap().clone()
+    };
+    let m = avg(0, 1);
+    assert_eq!((m["marginal"].clone(), m["probes"].clone(), m["of"].clone()), (json!(true), json!(1), json!(2)), "{m}");
+    assert_eq!(m["outcomes"]["bouncing"]["count"], 1);
+    for (pi, vi) in [(0, 0), (0, 2), (1, 1), (1, 2)] {
+        assert!(avg(pi, vi).get("marginal").is_none(), "({pi}, {vi}) is not marginal");
+    }
+    // The results CSV says which rows are probes and which cells are marginal.
+    let csv = c.get(&format!("/api/v1/sweeps/{id}/results.csv")).await.text();
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    assert_eq!(rows.len(), 10);
+    let marked: Vec<(&str, &str)> = rows
+        .iter()
+        .filter(|r| r[col("marginal")] == "true")
+        .map(|r| (r[col("phi_index")], r[col("v_index")]))
+        .collect();
+    assert_eq!(marked, vec![("0", "1"), ("0", "1")]);
+    assert_eq!(rows.iter().filter(|r| !r[col("probe_of")].is_empty()).count(), 4);
+    // model.json carries it.
+    let model = c.get(&format!("/api/v1/sweeps/{id}/model.json")).await.json();
+    let marginal: Vec<(u64, u64)> = model["cells"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|m| m["marginal"] == true)
+        .map(|m| (m["phi_index"].as_u64().unwrap(), m["v_index"].as_u64().unwrap()))
+        .collect();
+    assert_eq!(marginal, vec![(0, 1)]);
+    // Once: another round adds nothing.
+    assert_eq!(c.state.refine_round(id).await.unwrap(), 0);
+    assert!(c.claim().await.is_none());
+
+    // Opted out: the grid only.
+    let mut off = spec.clone();
+    off["name"] = json!("unprobed");
+    off["stability_probe"] = json!(false);
+    let r = c.post("/api/v1/sweeps", &off).await;
+    assert_eq!(r.code, 201, "{}", r.text());
+    assert_eq!(drive_jobs(&c, truth, None).await, 6);
+    // A factor out of range is refused by name.
+    let mut bad = spec.clone();
+    bad["stability_probe"] = json!({"dt_factor": 1.5});
+    let r = c.post("/api/v1/sweeps", &bad).await;
+    assert_eq!(r.code, 400, "{}", r.text());
+    assert!(r.text().contains("stability_probe.dt_factor"), "{}", r.text());
 }

@@ -30,6 +30,85 @@ fn map_of(grid: &Grid, cells: &Cells, orientations: &[&Cells]) -> Map {
     Map::new(0, (phis, vs, vec![0.0]), 1 + orientations.len() as u32, out)
 }
 
+/// The stability probe round of a sweep (`wire::probe`, the coordinator's rule) on a
+/// map run as `cells` in `wall` seconds: its boundary cells' collisions once more at
+/// 0.8 × their step. Reported: the extra collisions and wall time, the cells that turn
+/// marginal, and how many of the cells `changed` (by the reference step) are marginal
+/// or on the boundary.
+fn probe_round(
+    grid: &Grid,
+    cells: &Cells,
+    wall: f64,
+    changed: &dyn Fn(f64, f64) -> bool,
+) -> Result<(Map, serde_json::Value)> {
+    let (phis, vs) = grid.fine_axes();
+    let probe = wire::probe::Probe::default();
+    let fixed = wire::probe::fixed_grid(phis.len(), vs.len());
+    let at = |i: usize, j: usize| wire::refine::CellId { level: 0, i, j };
+    let mut runs = Vec::new();
+    for (i, &p) in phis.iter().enumerate() {
+        for (j, &v) in vs.iter().enumerate() {
+            let o = cells.get(p, v).outcome;
+            runs.push(wire::probe::Run { tree: (0, 0), cell: at(i, j), outcome: Some(o).filter(|o| o.is_decided()) });
+        }
+    }
+    let boundary = wire::probe::boundary(&fixed, &runs);
+    let due: Vec<(usize, usize)> = boundary
+        .iter()
+        .map(|(_, c)| (c.i, c.j))
+        .filter(|&(i, j)| cells.get(phis[i], vs[j]).outcome.is_decided())
+        .collect();
+    let points: Vec<(f64, f64, usize, f64)> =
+        due.iter().map(|&(i, j)| (phis[i], vs[j], 0, probe.dt_s(cells.get(phis[i], vs[j]).dt_s))).collect();
+    let t0 = Instant::now();
+    let probed = cells.probe(&points)?;
+    let probe_wall = t0.elapsed().as_secs_f64();
+    // The figure: the map with its probes as the coordinator stores them (one more
+    // collision of the cell, `probe_of` its original), marginal cells marked.
+    let mut map = map_of(grid, cells, &[]);
+    let n = map.cells.len() as i64;
+    for (k, (&(i, j), r)) in due.iter().zip(&probed).enumerate() {
+        let original = (i * vs.len() + j) as i64;
+        map.cells.push(MapCell {
+            probe_of: Some(original),
+            ..MapCell::finished(n + k as i64, (i, j, 0), r.gamma, r.gamma2, r.outcome)
+        });
+    }
+    let map = Map::new(0, (phis.clone(), vs.clone(), vec![0.0]), 1, map.cells);
+    let mut marginal = Vec::new();
+    for (&(i, j), r) in due.iter().zip(&probed) {
+        let original = cells.get(phis[i], vs[j]).outcome;
+        if wire::probe::disagrees(Some(original), Some(r.outcome)) {
+            marginal.push(serde_json::json!({"phi": phis[i], "v_m_s": vs[j], "original": original,
+                                             "probe": r.outcome, "probe_dt_s": r.dt_s}));
+        }
+    }
+    let changed_cells: Vec<(usize, usize)> = (0..phis.len())
+        .flat_map(|i| (0..vs.len()).map(move |j| (i, j)))
+        .filter(|&(i, j)| changed(phis[i], vs[j]))
+        .collect();
+    let is_marginal = |i: usize, j: usize| {
+        marginal.iter().any(|m| m["phi"].as_f64() == Some(phis[i]) && m["v_m_s"].as_f64() == Some(vs[j]))
+    };
+    Ok((
+        map,
+        serde_json::json!({
+            "dt_factor": probe.dt_factor,
+            "cells": phis.len() * vs.len(),
+            "boundary_cells": boundary.len(),
+            "probes": points.len(),
+            "extra_collisions_percent": 100.0 * points.len() as f64 / (phis.len() * vs.len()) as f64,
+            "probe_wall_s": probe_wall,
+            "extra_wall_percent": 100.0 * probe_wall / wall,
+            "marginal_cells": marginal.len(),
+            "marginal": marginal,
+            "cells_changed_by_the_reference_step": changed_cells.len(),
+            "of_those_on_the_boundary": changed_cells.iter().filter(|&&(i, j)| boundary.contains(&((0, 0), at(i, j)))).count(),
+            "of_those_marginal": changed_cells.iter().filter(|&&(i, j)| is_marginal(i, j)).count(),
+        }),
+    ))
+}
+
 /// The map at each of `dts` on the CPU, then at the default dt on `gpu` in each of its
 /// precision modes.
 pub fn run(
@@ -153,8 +232,16 @@ pub fn run(
             "grid_step_log10_v": (grid.v.1 / grid.v.0).log10() / vs.len() as f64,
         }));
     }
+    // Stability probes (issue 38) on the runner's default run: what they cost and
+    // which cells they mark, against the cells the reference step changes.
+    let (probe_map, probe) = {
+        let (_, cells, wall) = &runs[dts.len()];
+        let changed = |p: f64, v: f64| cells.get(p, v).outcome != reference.get(p, v).outcome;
+        probe_round(&grid, cells, *wall, &changed)?
+    };
     let report = serde_json::json!({
         "aggregates": format!("CPE {diameter_um} µm, seeds 1 and 2, head-on, aligned"),
+        "stability_probe": probe,
         "reference": "cpu f64 at the finest dt",
         "gpu_adapter": gpu.as_ref().map(|(g, _)| g.info().name.clone()),
         "grid": [phis.len(), vs.len()],
@@ -196,6 +283,11 @@ pub fn run(
     std::fs::write(with("csv"), csv).context("writing the CSV")?;
     std::fs::write(with("cells.csv"), cells_csv).context("writing the per-cell CSV")?;
     std::fs::write(with("json"), serde_json::to_string_pretty(&report)?).context("writing the report")?;
+    let title = format!(
+        "CPE {diameter_um} µm head-on, the runner's default steps, boundary cells probed at 0.8 × dt (◆ marginal)"
+    );
+    std::fs::write(with("probes.svg"), server::plot::map_svg(&probe_map, &title, false))
+        .context("writing the probes' figure")?;
     eprintln!("wrote {}, {} and {}", with("svg").display(), with("csv").display(), with("json").display());
     Ok(())
 }

@@ -125,56 +125,7 @@ impl Cells {
         }
         let results: Vec<Result<(Key, Run)>> = todo
             .par_iter()
-            .map(|&(phi, v, o)| {
-                let pair = self.pair(phi)?;
-                let spec =
-                    CollisionSpec { orientation: self.orientation, seed: o as u64 + 1, ..CollisionSpec::head_on(v) };
-                let mut prep = collision::prepare(&pair.0, &pair.1, &spec)?;
-                let max_time_s = prep.default_max_time_s().min(self.cap_s);
-                // At the bench's step: fixed, or (with a tolerance) at most that step.
-                let max_steps = wire::sweep::DEFAULT_MAX_STEPS_PER_COLLISION;
-                let plan = match self.tolerance {
-                    None => {
-                        wire::accuracy::StepPlan::fixed(self.dt_s, wire::accuracy::DEFAULT_ENERGY_TOLERANCE, max_steps)
-                    }
-                    Some(tolerance) => {
-                        wire::accuracy::StepPlan { tolerance, fixed_dt_s: None, max_dt_s: self.dt_s, max_steps }
-                    }
-                };
-                let mut attempts = collision::Attempts::new(plan, v, max_time_s);
-                let settings = collision::RunSettings {
-                    rule: StopRule::with_max_time(max_time_s),
-                    thresholds: Thresholds::default(),
-                    // The runner's cadence: the error is measured at the rows it checks.
-                    record_every: collision::DEFAULT_RECORD_EVERY_STEPS,
-                    keep_frames: 0,
-                    extend_to_s: None,
-                };
-                let (run, _) = collision::execute(
-                    &self.backend,
-                    &mut prep,
-                    &settings,
-                    &mut attempts,
-                    None,
-                    &mut collision::NoHooks,
-                )?
-                .finished()?;
-                let a = &run.analysis;
-                let err = kernel::ledger::energy_error_rel(&run.ledger);
-                let outcome = match self.tolerance {
-                    Some(t) if !plan.meets(err) => wire::accuracy::verdict(a.outcome, run.stop_reason, err, t),
-                    _ => a.outcome,
-                };
-                let r = Run {
-                    gamma: a.gamma,
-                    gamma2: a.gamma2,
-                    outcome,
-                    energy_error_rel: err,
-                    dt_s: attempts.dt_s(),
-                    rejected: attempts.rejected.len(),
-                };
-                Ok(((phi.to_bits(), v.to_bits(), o), r))
-            })
+            .map(|&(phi, v, o)| Ok(((phi.to_bits(), v.to_bits(), o), self.run_one(phi, v, o, None)?)))
             .collect();
         let mut done = self.done.lock().unwrap();
         for r in results {
@@ -182,6 +133,61 @@ impl Cells {
             done.insert(k, run);
         }
         Ok(todo.len())
+    }
+
+    /// Stability probes (issue 38, `wire::probe`): each (φ, v, orientation index, step)
+    /// collision once more from the same initial state at that fixed step, in parallel;
+    /// its outcome the verdict under this run's tolerance (the default's where none).
+    pub fn probe(&self, points: &[(f64, f64, usize, f64)]) -> Result<Vec<Run>> {
+        for (p, _, _, _) in points {
+            self.pair(*p)?;
+        }
+        points.par_iter().map(|&(phi, v, o, dt)| self.run_one(phi, v, o, Some(dt))).collect()
+    }
+
+    /// One collision: at the bench's step (fixed, or with a tolerance at most that
+    /// step), or at `fixed_dt_s`.
+    fn run_one(&self, phi: f64, v: f64, o: usize, fixed_dt_s: Option<f64>) -> Result<Run> {
+        let pair = self.pair(phi)?;
+        let spec = CollisionSpec { orientation: self.orientation, seed: o as u64 + 1, ..CollisionSpec::head_on(v) };
+        let mut prep = collision::prepare(&pair.0, &pair.1, &spec)?;
+        let max_time_s = prep.default_max_time_s().min(self.cap_s);
+        // At the bench's step: fixed, or (with a tolerance) at most that step.
+        let max_steps = wire::sweep::DEFAULT_MAX_STEPS_PER_COLLISION;
+        let judged_by = self.tolerance.unwrap_or(wire::accuracy::DEFAULT_ENERGY_TOLERANCE);
+        let plan = match (fixed_dt_s, self.tolerance) {
+            (Some(dt), _) => wire::accuracy::StepPlan::fixed(dt, judged_by, max_steps),
+            (None, None) => wire::accuracy::StepPlan::fixed(self.dt_s, judged_by, max_steps),
+            (None, Some(tolerance)) => {
+                wire::accuracy::StepPlan { tolerance, fixed_dt_s: None, max_dt_s: self.dt_s, max_steps }
+            }
+        };
+        let mut attempts = collision::Attempts::new(plan, v, max_time_s);
+        let settings = collision::RunSettings {
+            rule: StopRule::with_max_time(max_time_s),
+            thresholds: Thresholds::default(),
+            // The runner's cadence: the error is measured at the rows it checks.
+            record_every: collision::DEFAULT_RECORD_EVERY_STEPS,
+            keep_frames: 0,
+            extend_to_s: None,
+        };
+        let (run, _) =
+            collision::execute(&self.backend, &mut prep, &settings, &mut attempts, None, &mut collision::NoHooks)?
+                .finished()?;
+        let a = &run.analysis;
+        let err = kernel::ledger::energy_error_rel(&run.ledger);
+        let outcome = match self.tolerance {
+            Some(t) if !plan.meets(err) => wire::accuracy::verdict(a.outcome, run.stop_reason, err, t),
+            _ => a.outcome,
+        };
+        Ok(Run {
+            gamma: a.gamma,
+            gamma2: a.gamma2,
+            outcome,
+            energy_error_rel: err,
+            dt_s: attempts.dt_s(),
+            rejected: attempts.rejected.len(),
+        })
     }
 
     pub fn get(&self, phi: f64, v: f64) -> Run {

@@ -17,11 +17,15 @@ pub fn bin() -> Command {
 
 /// A fresh directory for one test.
 /// `examples/sweeps/tiny.json`, the small sweep most runner tests start from.
+/// Without stability probes (issue 38): these tests count the grid's collisions; the
+/// probes have their own tests (server/tests/adaptive.rs, tests/fates.rs).
 pub fn tiny() -> Value {
-    serde_json::from_str(
+    let mut spec: Value = serde_json::from_str(
         &std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/examples/sweeps/tiny.json")).unwrap(),
     )
-    .unwrap()
+    .unwrap();
+    spec["stability_probe"] = Value::Bool(false);
+    spec
 }
 
 pub fn dir(name: &str) -> PathBuf {

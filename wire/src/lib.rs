@@ -14,6 +14,7 @@ pub mod limits;
 pub mod map;
 pub mod model;
 pub mod prescription;
+pub mod probe;
 pub mod provenance;
 pub mod reads;
 pub mod recipe;

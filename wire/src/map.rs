@@ -79,6 +79,10 @@ pub struct MapCell {
     pub delta_phi: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub delta_phi_gyration: Option<f64>,
+    /// A stability probe's original collision (`wire::probe`): this run is that one's
+    /// initial state at a perturbed step, one more sample of the cell.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub probe_of: Option<i64>,
 }
 
 /// A finished collision's masses (kg) and mass transfer (`CollisionResult`'s).
@@ -126,6 +130,7 @@ impl MapCell {
             accretion_efficiency: None,
             delta_phi: None,
             delta_phi_gyration: None,
+            probe_of: None,
         }
     }
 }
@@ -184,6 +189,17 @@ pub struct AverageCell {
     /// The cell was split into finer ones (an adaptive sweep): they stand for it.
     #[serde(default)]
     pub split: bool,
+    /// Of its collisions, the stability probes (`wire::probe`; counted in `of`, `done`
+    /// and the probabilities), and whether one decided otherwise than its original: the
+    /// cell's outcome is then a probability, not a certainty (the map marks it).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub probes: usize,
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub marginal: bool,
+}
+
+fn is_zero(n: &usize) -> bool {
+    *n == 0
 }
 
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
@@ -568,8 +584,17 @@ fn average(phi_index: usize, v_index: usize, b_index: usize, g: &[&MapCell]) -> 
     let fated: usize = fate_votes.values().sum();
     let fates = fate_votes.iter().map(|(f, k)| (*f, Share::wilson(*k, fated))).collect();
     let first = g.first();
+    let by_id: BTreeMap<i64, &MapCell> = g.iter().map(|c| (c.job_id, *c)).collect();
+    let probes: Vec<&&MapCell> = g.iter().filter(|c| c.probe_of.is_some()).collect();
+    let marginal = probes.iter().any(|p| {
+        let original = p.probe_of.and_then(|o| by_id.get(&o));
+        let decided = |c: &MapCell| if c.state == JobState::Succeeded { c.outcome } else { None };
+        original.is_some_and(|o| crate::probe::disagrees(decided(o), decided(p)))
+    });
     AverageCell {
         size_index: 0,
+        probes: probes.len(),
+        marginal,
         undecided,
         inaccurate,
         max_energy_error_rel,

@@ -147,6 +147,17 @@ pub struct ModelCell {
     /// orientations (the mass transfer is in `moments`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub fragments: Option<FragmentDistribution>,
+    /// Stability probes (`wire::probe`): how many of `of` are probes, and whether one
+    /// decided otherwise than its original (the cell is then marginal: its
+    /// probabilities are a close call under a perturbation below the tolerance).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub probes: usize,
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub marginal: bool,
+}
+
+fn is_zero(n: &usize) -> bool {
+    *n == 0
 }
 
 /// The projectile's and the target's mass: mean and spread over a cell's orientations
@@ -274,6 +285,8 @@ impl CollisionModel {
                     all.iter().map(|o| (*o, a.outcomes.get(o).copied().unwrap_or(Share::wilson(0, decided)))).collect()
                 },
                 fate_n: a.fates.values().map(|s| s.count).sum(),
+                probes: a.probes,
+                marginal: a.marginal,
                 fates: {
                     let n: usize = a.fates.values().map(|s| s.count).sum();
                     if n == 0 {

@@ -232,6 +232,8 @@ pub struct CellRow {
     pub result: Option<wire::StoredResult>,
     /// The recorded run's time step: the result's, or (older results) its provenance's.
     pub dt_s: Option<f64>,
+    /// A stability probe's original (`wire::probe`).
+    pub probe_of: Option<i64>,
 }
 
 /// A row as read: the result as text, parsed by `read_sweep_cells`.
@@ -282,13 +284,14 @@ async fn read_sweep_cells(pool: &SqlitePool, id: i64) -> Result<Option<SweepCell
     // bulk of a stored result); the step of older results from their provenance.
     let records: Vec<CellRecord> = sqlx::query_as(
         "SELECT id, size_index, phi_index, v_index, orientation_index, b_index, state, gamma, gamma2, outcome, level,
+                probe_of,
                 json_extract(spec, '$.projectile.recipe.filling_factor') AS filling_factor,
                 json_extract(spec, '$.velocity_m_s') AS velocity_m_s,
                 CASE WHEN state = 'succeeded' THEN json_remove(result, '$.provenance', '$.ledger') END AS result,
                 CASE WHEN state = 'succeeded'
                      THEN COALESCE(json_extract(result, '$.dt_s'), json_extract(result, '$.provenance.dt_s')) END AS dt_s
          FROM jobs WHERE sweep_id = ? AND kind = 'collision'
-         ORDER BY size_index, level, phi_index, v_index, b_index, orientation_index",
+         ORDER BY size_index, level, phi_index, v_index, b_index, orientation_index, id",
     )
     .bind(id)
     .fetch_all(pool)

@@ -336,8 +336,22 @@ pub(super) fn refined(state: &AppState, sweep_id: i64, n: usize) {
 }
 
 /// A refinement round inside the caller's transaction (a result's: so no reader sees the
-/// sweep finished between the last result of a round and the next round's jobs).
+/// sweep finished between the last result of a round and the next round's jobs); when
+/// refinement has nothing more to run, the stability probes (`probe_in`). Returns the
+/// cells split or probed.
 pub(super) async fn refine_in(
+    tx: &mut sqlx::SqliteConnection,
+    max_attempts: i64,
+    sweep_id: i64,
+) -> Result<usize, sqlx::Error> {
+    let n = refine_round_in(&mut *tx, max_attempts, sweep_id).await?;
+    if n > 0 {
+        return Ok(n);
+    }
+    probe_in(tx, max_attempts, sweep_id).await
+}
+
+async fn refine_round_in(
     tx: &mut sqlx::SqliteConnection,
     max_attempts: i64,
     sweep_id: i64,
@@ -427,6 +441,114 @@ pub(super) async fn refine_in(
     Ok(n)
 }
 
+/// The stability probe round of a sweep (`wire::probe`), inside the caller's
+/// transaction: when none of its collisions is pending and its spec asks for probes,
+/// each succeeded, decided collision of a boundary cell that has no probe yet gets one:
+/// the same job at `dt_factor` × the step of its recorded run, in the same cell, with
+/// `probe_of` its original. Boundary cells are found from the originals only, so the
+/// round runs once; idempotent. Returns the cells probed.
+async fn probe_in(tx: &mut sqlx::SqliteConnection, max_attempts: i64, sweep_id: i64) -> Result<usize, sqlx::Error> {
+    let row: Option<(String, String)> = sqlx::query_as("SELECT spec, grid FROM sweeps WHERE id = ? AND cancelled = 0")
+        .bind(sweep_id)
+        .fetch_optional(&mut *tx)
+        .await?;
+    let Some((spec_text, grid_text)) = row else { return Ok(0) };
+    let spec = match SweepSpec::from_json(&spec_text) {
+        Ok(spec) => spec,
+        Err(e) => {
+            unreadable("sweep", sweep_id, "spec", e);
+            return Ok(0);
+        }
+    };
+    let Some(probe) = spec.stability_probe else { return Ok(0) };
+    let pending: i64 = sqlx::query_scalar(
+        "SELECT COUNT(*) FROM jobs WHERE sweep_id = ? AND kind = 'collision'
+         AND state IN ('waiting', 'queued', 'leased', 'failed')",
+    )
+    .bind(sweep_id)
+    .fetch_one(&mut *tx)
+    .await?;
+    if pending > 0 {
+        return Ok(0);
+    }
+    let grid: wire::StoredGrid = match serde_json::from_str(&grid_text) {
+        Ok(g) => g,
+        Err(e) => {
+            unreadable("sweep", sweep_id, "grid", e);
+            return Ok(0);
+        }
+    };
+    type Row = (i64, i64, i64, i64, i64, i64, JobState, Option<wire::Outcome>, Option<i64>, Option<f64>);
+    let rows: Vec<Row> = sqlx::query_as(
+        "SELECT id, size_index, level, phi_index, v_index, b_index, state, outcome, probe_of,
+                COALESCE(json_extract(result, '$.dt_s'), json_extract(result, '$.provenance.dt_s')) FROM jobs
+         WHERE sweep_id = ? AND kind = 'collision' ORDER BY id",
+    )
+    .bind(sweep_id)
+    .fetch_all(&mut *tx)
+    .await?;
+    let probed: std::collections::BTreeSet<i64> = rows.iter().filter_map(|r| r.8).collect();
+    let fixed = wire::probe::fixed_grid(grid.filling_factors.len(), grid.velocities_m_s.len());
+    let g = grid.refine.as_ref().map_or(fixed, |r| r.grid);
+    let cell = |r: &Row| g.cell_at(r.2 as u32, r.3 as usize, r.4 as usize);
+    let originals: Vec<&Row> = rows.iter().filter(|r| r.8.is_none()).collect();
+    let runs: Vec<wire::probe::Run> = originals
+        .iter()
+        .map(|r| wire::probe::Run {
+            tree: (r.1 as usize, r.5 as usize),
+            cell: cell(r),
+            outcome: (r.6 == JobState::Succeeded).then_some(r.7).flatten(),
+        })
+        .collect();
+    let boundary = wire::probe::boundary(&g, &runs);
+    let due: Vec<(i64, f64, (usize, usize), wire::refine::CellId)> = originals
+        .iter()
+        .filter(|r| r.6 == JobState::Succeeded && r.7.is_some_and(wire::Outcome::is_decided) && !probed.contains(&r.0))
+        .filter_map(|r| Some((r.0, r.9.filter(|d| *d > 0.0)?, (r.1 as usize, r.5 as usize), cell(r))))
+        .filter(|(_, _, tree, c)| boundary.contains(&(*tree, *c)))
+        .collect();
+    let t = now();
+    let mut cells = std::collections::BTreeSet::new();
+    for (original, dt_s, tree, c) in due {
+        let text: String =
+            sqlx::query_scalar("SELECT spec FROM jobs WHERE id = ?").bind(original).fetch_one(&mut *tx).await?;
+        let Ok(JobSpec::Collision(mut job)) = serde_json::from_str::<JobSpec>(&text) else {
+            unreadable("job", original, "spec", "not a collision job");
+            continue;
+        };
+        job.kernel.dt_s = Some(probe.dt_s(dt_s));
+        job.max_steps = Some(probe.max_steps(job.max_steps.unwrap_or(wire::sweep::DEFAULT_MAX_STEPS_PER_COLLISION)));
+        let id: i64 = sqlx::query_scalar(
+            "INSERT INTO jobs (kind, spec, state, priority, backend, precision, sweep_id, phi_index, v_index,
+             orientation_index, b_index, max_attempts, created_at, updated_at, level, size_index, probe_of)
+             SELECT 'collision', ?, 'queued', priority, backend, precision, sweep_id, phi_index, v_index,
+             orientation_index, b_index, ?, ?, ?, level, size_index, id FROM jobs WHERE id = ? RETURNING id",
+        )
+        .bind(serde_json::to_string(&JobSpec::Collision(job)).unwrap())
+        .bind(max_attempts)
+        .bind(t)
+        .bind(t)
+        .bind(original)
+        .fetch_one(&mut *tx)
+        .await?;
+        sqlx::query("INSERT INTO job_deps (job_id, dep_id) SELECT ?, dep_id FROM job_deps WHERE job_id = ?")
+            .bind(id)
+            .bind(original)
+            .execute(&mut *tx)
+            .await?;
+        sqlx::query("INSERT OR IGNORE INTO sweep_jobs (sweep_id, job_id) VALUES (?, ?)")
+            .bind(sweep_id)
+            .bind(id)
+            .execute(&mut *tx)
+            .await?;
+        cells.insert((tree, c));
+    }
+    if !cells.is_empty() {
+        tracing::info!("sweep {sweep_id}: stability probes queued for {} boundary cell(s)", cells.len());
+    }
+    Ok(cells.len())
+}
+
 /// An adaptive sweep's collision: its size pair, level, φ index, v index, state and
 /// outcome.
 pub type CellState = (i64, i64, i64, i64, JobState, Option<wire::Outcome>);
@@ -434,7 +556,7 @@ pub type CellState = (i64, i64, i64, i64, JobState, Option<wire::Outcome>);
 pub async fn cell_rows(conn: &mut sqlx::SqliteConnection, sweep_id: i64) -> Result<Vec<CellState>, sqlx::Error> {
     sqlx::query_as(
         "SELECT size_index, level, phi_index, v_index, state, outcome FROM jobs
-         WHERE sweep_id = ? AND kind = 'collision'",
+         WHERE sweep_id = ? AND kind = 'collision' AND probe_of IS NULL",
     )
     .bind(sweep_id)
     .fetch_all(conn)

@@ -112,6 +112,17 @@ pub struct SweepSpec {
     /// its CSV and the model export say which it is.
     #[serde(default, skip_serializing_if = "crate::PhiDefinition::is_outer")]
     pub filling_factor_definition: crate::PhiDefinition,
+    /// Stability probes (`wire::probe`, issue 38): once the sweep's collisions are done,
+    /// each collision of a boundary cell runs once more at `dt_factor` × its step, and a
+    /// probe that decides differently marks its cell marginal. On by default
+    /// (`{"dt_factor": 0.8}`); `false` opts out.
+    #[serde(
+        default = "crate::probe::setting::default",
+        with = "crate::probe::setting",
+        skip_serializing_if = "crate::probe::setting::is_default"
+    )]
+    #[schema(value_type = Option<crate::probe::Probe>)]
+    pub stability_probe: Option<crate::probe::Probe>,
 }
 
 pub(crate) fn default_frames() -> u32 {

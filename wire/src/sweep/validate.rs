@@ -284,6 +284,9 @@ impl SweepSpec {
                 e("refine.dt_s", format!("must lie in (0, {max_dt:.4e}] s, got {dt}"));
             }
         }
+        if let Some(Err(m)) = self.stability_probe.map(|p| p.check()) {
+            e("stability_probe.dt_factor", m);
+        }
     }
 
     /// The cost bound: the slowest cell of the largest size pair, run to its max time
