@@ -568,7 +568,8 @@ pub const DEMO_SWEEP: &str = r#"{
   "filling_factors": [0.25, 0.3, 0.35, 0.4, 0.45, 0.5],
   "velocities_m_s": { "from": 0.1, "to": 10, "count": 8, "spacing": "log" },
   "orientation": "aligned",
-  "max_time_s": 2e-5
+  "max_time_s": 2e-5,
+  "stability_probe": false
 }"#;
 
 /// Coordinator + one local worker + the demo sweep, with a progress bar; then the page
@@ -598,11 +599,7 @@ pub fn demo(a: DemoArgs) -> Result<()> {
         let created = c.submit_sweep(DEMO_SWEEP.to_string()).await?;
         let id = created.id;
         println!("bouncemap demo: the map fills in at {base}/#sweep={id}");
-        println!(
-            "  (one local CPU worker; {} collisions, then a stability probe of each boundary cell's collisions; \
-             Ctrl-C stops)",
-            created.collision_jobs
-        );
+        println!("  (one local CPU worker; {} collisions; Ctrl-C stops)", created.collision_jobs);
         follow(&c, id).await?;
         if a.exit_when_done {
             // The server stops with this command: say where the results stay, not URLs

@@ -785,12 +785,9 @@ fn the_demo_runs_its_sweep_to_the_end() {
     assert!(stdout.contains("the map fills in at http://127.0.0.1:") && stdout.contains("48 collisions"), "{stdout}");
     let last: Value =
         stdout.lines().find(|l| l.starts_with("{\"id\"")).map(|l| serde_json::from_str(l).unwrap()).unwrap();
-    // The grid's 48, then the stability probes of its boundary cells (issue 38): the
-    // demo's map has boundaries, so some.
-    let (done, total) = (last["collisions_done"].as_u64().unwrap(), last["collisions_total"].as_u64().unwrap());
-    assert!(done == total && total > 48, "{last}");
+    assert_eq!(last["collisions_done"], 48);
     assert_eq!(last["counts"]["dead"], 0);
-    assert!(stderr.contains(&format!("{total}/{total} collisions")), "a progress line: {stderr}");
+    assert!(stderr.contains("48/48 collisions"), "a progress line: {stderr}");
     // Issue 31: it says where the results stay and how to serve them again, not the URLs
     // of a server that has just stopped.
     let done = stdout.lines().find(|l| l.starts_with("done:")).unwrap_or_default();

@@ -48,8 +48,13 @@ else only at the pairs run, either way round); outside them `size_outside` appli
 as a script, it builds a small DustPy
 disk, installs the model and integrates a few steps:
 
-    python3 bouncemap_dustpy.py MODEL.json [--outside clamp] [--size-outside clamp]
-        [--fill PHI] [--years T] [--rule auto|fate|gamma]
+    python3 bouncemap_dustpy.py MODEL.json [--outside error|nan|clamp]
+        [--size-outside error|nan|clamp|dustpy|fit] [--fill PHI] [--years T]
+        [--rule auto|fate|gamma]
+
+(`--size-outside fit` answers the pairs outside the model's sizes by its fitted
+boundaries v*(φ, D), `prescriptions`, docs/model.md; the summary's `extrapolated` says
+for how many pairs and how far beyond the sizes fitted)
 
 and prints a JSON summary (the rule read, the pairs answered at a clamped φ, v or size
 at the first update, the share of pairs inside the model's domain, the mean
@@ -128,6 +133,7 @@ def main(argv):
     except OutsideModel as e:
         raise SystemExit(f"{argv[1]}: {e}")
     clamped = dict(model.clamped)
+    extrapolated = dict(model.extrapolated)
     mass_before = float((sim.dust.Sigma * sim.grid.A[:, None]).sum())
     sim.t.snapshots = np.array([float(years) * c.year])
     sim.run()
@@ -138,6 +144,7 @@ def main(argv):
         "fill": phi,
         "rule": model.rule,
         "clamped_pairs": clamped,
+        "extrapolated": extrapolated,
         "pairs": int(stick.size),
         "pairs_inside_model_sizes": int(inside.sum()),
         "mean_p_stick": float(stick.mean()),

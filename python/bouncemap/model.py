@@ -74,9 +74,11 @@ def check(model):
             if fates and missing:
                 raise ValueError(f"cells[{k}].fates: missing {', '.join(missing)} (a model lists every fate)")
         probs = c.get("probabilities")
-        if probs is None:
+        # Empty (or null) where no collision of the cell is decided (n = 0): the
+        # exporter writes {} for a cell of only undecided or inaccurate collisions.
+        if probs is None or probs == {}:
             continue
-        if not isinstance(probs, dict) or not probs:
+        if not isinstance(probs, dict):
             raise ValueError(f"cells[{k}].probabilities: must be null or an object of outcomes")
         for o, share in probs.items():
             if o not in OUTCOMES:
@@ -311,8 +313,10 @@ class Model:
             for k, w in zip(ks, ws):
                 if not np.any(w > 0):
                     continue  # a corner no query uses (one size, or on a grid line)
-                here = ((1 - s) * ((1 - t) * p[k, i0, j0] + t * p[k, i0, j1])
-                        + s * ((1 - t) * p[k, i1, j0] + t * p[k, i1, j1]))
+                # Corners of zero weight (a query on a grid line) do not count: a cell
+                # without a decided collision there leaves its neighbours' answer known.
+                here = sum(np.where(cw > 0, cw * p[k, ci, cj], 0.0) for cw, ci, cj in (
+                    ((1 - s) * (1 - t), i0, j0), ((1 - s) * t, i0, j1), (s * (1 - t), i1, j0), (s * t, i1, j1)))
                 total = total + np.where(w > 0, w * here, 0.0)
             return total
 

@@ -212,3 +212,29 @@ def test_a_map_is_drawn_from_a_results_csv(tmp_path):
     out = tmp_path / "results.png"
     ax.figure.savefig(out)
     assert out.stat().st_size > 1000
+
+
+def test_a_cell_without_a_decided_collision_reads_as_unknown():
+    # The exporter writes `probabilities: {}` for a cell of only undecided collisions.
+    raw = model()
+    raw["cells"][3].update(probabilities={}, n=0, undecided=2)
+    m = Model(raw, rule="gamma")
+    stick, _, _ = m.probabilities(A1, A2, 0.4, 100.0)
+    assert np.isnan(stick), "no decided collision: no probability"
+    assert m.probabilities(A1, A2, 0.3, 10.0)[0] == 1.0
+
+
+def test_a_real_export_over_four_sizes_reads_and_extrapolates_only_where_asked():
+    # docs/size-fit-model.json: `bouncemap export-model` of examples/sweeps/size-fit.json
+    # (CPE 6-12 um equal pairs, docs/model.md), with undecided cells (`probabilities: {}`).
+    import pathlib
+    path = pathlib.Path(__file__).resolve().parents[2] / "docs" / "size-fit-model.json"
+    m = Model.load(path, rule="gamma")
+    assert [round(p["exponent"], 2) for p in m.prescriptions] == [0.98, 1.64]
+    a = np.array([15e-4, 5e-4])  # 30 um (outside the sizes) and 10 um (inside)
+    with pytest.raises(OutsideModel, match="outside the model's size"):
+        m.probabilities(a, a, 0.25, 300.0)
+    s, f, inside = m.probabilities(a, a, 0.25, 300.0, size_outside="fit")
+    assert inside.tolist() == [False, True]
+    assert s[0] == 1.0 and f[0] == 0.0, "the phi 0.25 fit puts v* at 30 um near 30 m/s"
+    assert m.extrapolated == {"pairs": 1, "most_beyond": 2.5}

@@ -551,8 +551,21 @@ impl CollisionModel {
                 .find(|c| c.size_index == size && c.phi_index == i && c.v_index == j && c.b_index == b)?;
             c.probabilities.get(&outcome).map(|s| s.p)
         };
-        let (p00, p01, p10, p11) = (p(i0, j0)?, p(i0, j1)?, p(i1, j0)?, p(i1, j1)?);
-        Some((1.0 - s) * ((1.0 - t) * p00 + t * p01) + s * ((1.0 - t) * p10 + t * p11))
+        // A corner of zero weight (a query on a grid line) is not needed: a cell without a
+        // decided collision there does not make its neighbours' answer unknown.
+        let corners = [
+            ((i0, j0), (1.0 - s) * (1.0 - t)),
+            ((i0, j1), (1.0 - s) * t),
+            ((i1, j0), s * (1.0 - t)),
+            ((i1, j1), s * t),
+        ];
+        let mut total = 0.0;
+        for ((i, j), w) in corners {
+            if w > 0.0 {
+                total += w * p(i, j)?;
+            }
+        }
+        Some(total)
     }
 }
 
@@ -657,6 +670,23 @@ mod tests {
         assert_eq!((c.n, c.undecided, c.inaccurate, c.of), (2, 1, 1, 4));
         assert_eq!(c.probabilities[&Outcome::Fragmentation].p, 1.0);
         assert!(!c.probabilities.contains_key(&Outcome::Undecided));
+    }
+
+    /// A cell with no decided collision has no probability; a query on a grid line next
+    /// to it does not need it (its weight is zero), a query between them does.
+    #[test]
+    fn a_cell_without_a_decided_collision_is_needed_only_where_it_has_weight() {
+        let cells = vec![
+            MapCell::finished(1, (0, 0, 0), 1.0, 0.0, Outcome::Sticking),
+            MapCell::finished(2, (0, 1, 0), 1.0, 0.0, Outcome::Undecided),
+        ];
+        let map = Map::new(3, (vec![0.3], vec![0.1, 10.0], vec![0.0]), 1, cells);
+        let m = CollisionModel::new(&map, "t", vec![], serde_json::json!({}), vec![], &BTreeMap::new());
+        assert!(m.cells[1].probabilities.is_empty());
+        let p = |v| m.probability(Outcome::Sticking, 0, 0.3, v, Default::default()).unwrap();
+        assert_eq!(p(0.1), Some(1.0), "on the decided cell's grid line");
+        assert_eq!(p(1.0), None, "between it and the undecided cell");
+        assert_eq!(p(10.0), None);
     }
 
     #[test]
