@@ -170,6 +170,14 @@ impl Plan {
                     sig3(core_h * MEASURED_STOP_RULE_SHARE / r.threads as f64),
                     r.threads
                 ));
+                // More than a day of a workstation's cores: the cluster recipe.
+                if core_h * MEASURED_STOP_RULE_SHARE > 24.0 * 16.0 {
+                    out.push(format!(
+                        "a cluster: `bouncemap slurm {name} --server URL --hours H` submits it with a Slurm job array \
+                         sized to finish in about H hours (`--dry-run` prints the script; docs/runner.md, \
+                         \"On a Slurm cluster\")"
+                    ));
+                }
             }
             None => out.push("this CPU: not measured".to_string()),
         }

@@ -9,6 +9,7 @@ mod progress;
 mod reproduce;
 mod runner;
 mod simulate;
+mod slurm;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
@@ -110,6 +111,10 @@ enum Command {
     ExportModel(runner::ExportModelArgs),
     /// A coordinator, a local worker and a small built-in sweep: the page at the printed URL.
     Demo(runner::DemoArgs),
+    /// Staff a sweep with a Slurm job array of workers sized to finish in about the hours
+    /// asked: submits the sweep, writes the sbatch script, runs sbatch (`--dry-run`
+    /// prints the script).
+    Slurm(slurm::SlurmArgs),
     /// Benchmarks whose numbers go into BENCHMARKS.md.
     Bench {
         #[command(subcommand)]
@@ -171,6 +176,7 @@ fn main() {
         Command::Serve(a) => runner::serve(a),
         Command::Work(a) => runner::work(a),
         Command::Submit(a) => runner::submit(a),
+        Command::Slurm(a) => slurm::run(a),
         Command::Status(a) => runner::status(a),
         Command::Plot(a) => runner::plot(a),
         Command::ExportModel(a) => runner::export_model(a),

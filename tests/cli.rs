@@ -799,4 +799,7 @@ fn submit_estimate_prices_a_sweep_without_a_coordinator() {
         .and_then(|t| t.parse().ok())
         .unwrap_or_else(|| panic!("core-hours: {paper}"));
     assert!(hours > 10.0, "the paper's map is days of CPU here, not minutes: {hours} core-hours\n{paper}");
+    // Issue 40: a map that large names the cluster recipe; the tiny one does not.
+    assert!(paper.contains("a cluster: `bouncemap slurm") && paper.contains("On a Slurm cluster"), "{paper}");
+    assert!(!tiny.contains("bouncemap slurm"), "{tiny}");
 }
