@@ -22,6 +22,12 @@ pub const MEASURED_STOP_RULE_SHARE: f64 = 0.37;
 /// accuracy.md, "Marginal cells"): its collisions and its wall time over the map's. A
 /// map with more of its cells on boundaries (finer, or adaptive) probes a larger share.
 pub const MEASURED_PROBE_COLLISIONS: f64 = 0.25;
+
+/// The share of its full grid's collisions an adaptive sweep ran in `bench refine`
+/// (BENCHMARKS.md, "Adaptive maps": CPE 8 µm, coarse 2 × 4, 3 levels, 16 × 32 finest
+/// cells): aligned 34.6 %, three random orientations a cell 38.5 %.
+pub const MEASURED_REFINE_SHARE_ALIGNED: f64 = 0.346;
+pub const MEASURED_REFINE_SHARE_RANDOM: f64 = 0.385;
 pub const MEASURED_PROBE_WALL: f64 = 0.70;
 
 /// One cell's bound: its steps to its max time and the monomers of its pair.
@@ -40,6 +46,10 @@ pub struct Plan {
     pub cells: Vec<CellCost>,
     /// An adaptive sweep: these are its first round's collisions; refinement adds more.
     pub adaptive: bool,
+    /// An adaptive sweep's levels (0: a fixed grid) and whether its orientations are
+    /// random (which measured share of the full grid prices its rounds).
+    pub refine_levels: u32,
+    pub random: bool,
     /// `extend_undecided`: an undecided cell may run up to this factor longer.
     pub extend_undecided: f64,
     /// The stability probes' step factor (`stability_probe`), none where opted out.
@@ -101,6 +111,8 @@ impl Plan {
             costliest_build: builds.into_iter().max_by(|a, b| a.0.total_cmp(&b.0)),
             cells,
             adaptive: e.refine.is_some(),
+            refine_levels: spec.refine.as_ref().map_or(0, |r| r.levels),
+            random: spec.orientation == wire::Orientation::Random,
             extend_undecided: spec.extend_undecided.unwrap_or(1.0).max(1.0),
             probe_dt_factor: spec.stability_probe.map(|p| p.dt_factor),
         }
@@ -108,6 +120,23 @@ impl Plan {
 
     pub fn steps(&self) -> f64 {
         self.cells.iter().map(|c| c.steps).sum()
+    }
+
+    /// An adaptive sweep: its full grid's collisions (the coarse grid's × 4^levels), the
+    /// measured share of them an adaptive sweep runs, and so the collisions it is
+    /// expected to run in all (at least its coarse grid). None for a fixed grid.
+    pub fn refinement(&self) -> Option<(usize, f64, usize)> {
+        if !self.adaptive {
+            return None;
+        }
+        let full = self.collisions * 4usize.pow(self.refine_levels);
+        let share = if self.random { MEASURED_REFINE_SHARE_RANDOM } else { MEASURED_REFINE_SHARE_ALIGNED };
+        Some((full, share, ((full as f64 * share).round() as usize).max(self.collisions)))
+    }
+
+    /// The expected collisions over the first round's: 1 for a fixed grid.
+    pub fn expected_over_first_round(&self) -> f64 {
+        self.refinement().map_or(1.0, |(_, _, n)| n as f64 / self.collisions.max(1) as f64)
     }
 
     pub fn monomer_steps(&self) -> f64 {
@@ -170,8 +199,24 @@ impl Plan {
                     sig3(core_h * MEASURED_STOP_RULE_SHARE / r.threads as f64),
                     r.threads
                 ));
+                if let Some((full, share, n)) = self.refinement() {
+                    // The rounds' cells cost, on average, what the coarse grid's do.
+                    let k = self.expected_over_first_round();
+                    out.push(format!(
+                        "adaptive: the coarse grid's {} collisions, then rounds near the boundaries: `bench refine` \
+                         ran {:.1} % of the full grid's collisions ({}), so expect about {n} collisions in all, \
+                         nearer {} core-hours ({} h wall on {} cores), against the full grid's {} core-hours",
+                        self.collisions,
+                        share * 100.0,
+                        full,
+                        sig3(core_h * MEASURED_STOP_RULE_SHARE * k),
+                        sig3(core_h * MEASURED_STOP_RULE_SHARE * k / r.threads as f64),
+                        r.threads,
+                        sig3(core_h * MEASURED_STOP_RULE_SHARE * full as f64 / self.collisions.max(1) as f64),
+                    ));
+                }
                 // More than a day of a workstation's cores: the cluster recipe.
-                if core_h * MEASURED_STOP_RULE_SHARE > 24.0 * 16.0 {
+                if core_h * MEASURED_STOP_RULE_SHARE * self.expected_over_first_round() > 24.0 * 16.0 {
                     out.push(format!(
                         "a cluster: `bouncemap slurm {name} --server URL --hours H` submits it with a Slurm job array \
                          sized to finish in about H hours (`--dry-run` prints the script; docs/runner.md, \

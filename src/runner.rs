@@ -563,7 +563,7 @@ pub struct DemoArgs {
 
 /// The built-in demo sweep: CPE 8 µm (≈ 70–135 monomers), 6 φ × 8 v, head-on.
 pub const DEMO_SWEEP: &str = r#"{
-  "name": "demo: CPE 8 um, 6 phi x 8 v, head-on",
+  "name": "demo: CPE 8 um (75-134 monomers each), 6 phi x 8 v, head-on",
   "aggregate": { "kind": "cpe", "diameter_um": 8 },
   "filling_factors": [0.25, 0.3, 0.35, 0.4, 0.45, 0.5],
   "velocities_m_s": { "from": 0.1, "to": 10, "count": 8, "spacing": "log" },
@@ -600,6 +600,10 @@ pub fn demo(a: DemoArgs) -> Result<()> {
         let id = created.id;
         println!("bouncemap demo: the map fills in at {base}/#sweep={id}");
         println!("  (one local CPU worker; {} collisions; Ctrl-C stops)", created.collision_jobs);
+        println!(
+            "  these aggregates are 8 µm across, 75–134 monomers each: they bounce far more than the paper's \
+             30–100 µm aggregates of 10⁴–10⁵ monomers (README, \"Size\")"
+        );
         follow(&c, id).await?;
         if a.exit_when_done {
             // The server stops with this command: say where the results stay, not URLs

@@ -225,7 +225,9 @@ pub fn run(a: SlurmArgs) -> Result<()> {
             })?;
             let plan = crate::estimate::Plan::of(&spec, &en);
             let rate = crate::estimate::calibrate(&spec, &en, 1e7, 1.0)?;
+            // An adaptive sweep's rounds priced as `submit --estimate` prices them.
             let core_h = plan.monomer_steps() * crate::estimate::MEASURED_STOP_RULE_SHARE / rate.per_core / 3600.0
+                * plan.expected_over_first_round()
                 + plan.build_core_s / 3600.0;
             let tasks =
                 a.tasks.unwrap_or_else(|| tasks_for(core_h, a.hours, a.cpus_per_task, a.max_tasks, plan.collisions));
@@ -234,7 +236,10 @@ pub fn run(a: SlurmArgs) -> Result<()> {
                  monomer-steps/s a core measured now, plus the aggregate builds); in {} h on {} core(s) a task: \
                  {} ÷ ({} × {}) = {:.2} → {} task(s){}",
                 plan.collisions,
-                if plan.adaptive { " in the first round (refinement adds more)" } else { "" },
+                match plan.refinement() {
+                    Some((_, _, n)) => format!(" in the first round, about {n} with refinement"),
+                    None => String::new(),
+                },
                 crate::estimate::sig3(core_h),
                 rate.per_core,
                 a.hours,

@@ -799,6 +799,21 @@ fn submit_estimate_prices_a_sweep_without_a_coordinator() {
         .and_then(|t| t.parse().ok())
         .unwrap_or_else(|| panic!("core-hours: {paper}"));
     assert!(hours > 10.0, "the paper's map is days of CPU here, not minutes: {hours} core-hours\n{paper}");
+    // Issue 40: the paper's map, adaptive (examples/sweeps/paper-cpe30-adaptive.json),
+    // priced with its rounds at `bench refine`'s measured share: at most 40 % of the
+    // full grid's core-hours, both figures from the same measured rate.
+    let adaptive = est("paper-cpe30-adaptive.json");
+    let num = |after: &str| -> f64 {
+        adaptive
+            .split(after)
+            .nth(1)
+            .and_then(|t| t.split(' ').next())
+            .and_then(|t| t.parse().ok())
+            .unwrap_or_else(|| panic!("{after:?} in {adaptive}"))
+    };
+    let (expected, full) = (num("collisions in all, nearer "), num("against the full grid's "));
+    assert!(expected <= 0.4 * full, "{expected} of {full} core-hours:\n{adaptive}");
+    assert!(adaptive.contains("expect about 388 collisions in all"), "38.5 % of 1008: {adaptive}");
     // Issue 40: a map that large names the cluster recipe; the tiny one does not.
     assert!(paper.contains("a cluster: `bouncemap slurm") && paper.contains("On a Slurm cluster"), "{paper}");
     assert!(!tiny.contains("bouncemap slurm"), "{tiny}");
