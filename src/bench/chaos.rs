@@ -120,7 +120,10 @@ fn spec(a: &ChaosArgs) -> Value {
         "filling_factors": {"from": 0.25, "to": 0.42, "count": a.phis},
         "velocities_m_s": {"from": 0.5, "to": 5.0, "count": a.velocities, "spacing": "log"},
         "orientations": a.orientations,
-        "max_time_s": a.max_time_us * 1e-6
+        "max_time_s": a.max_time_us * 1e-6,
+        // The grid's collisions only, each compared with the clean run's: stability
+        // probes (issue 38) would add re-runs of the boundary cells, tested apart.
+        "stability_probe": false
     })
 }
 
