@@ -215,7 +215,7 @@ pub fn run(a: SlurmArgs) -> Result<()> {
     };
     let (log_dir, work_dir_base) = (absolute(&a.log_dir)?, absolute(&a.work_dir_base)?);
     // The sweep, its size and (from the spec) its cost.
-    let (text, name, collisions, sizing) = match (&a.spec, a.sweep) {
+    let (text, name, sizing) = match (&a.spec, a.sweep) {
         (Some(path), None) => {
             let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
             let spec = wire::SweepSpec::from_json(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
@@ -254,18 +254,17 @@ pub fn run(a: SlurmArgs) -> Result<()> {
                     None => format!(" (at most --max-tasks {} and the collisions)", a.max_tasks),
                 }
             );
-            (Some(text), spec.name.clone(), plan.collisions, (tasks, why))
+            (Some(text), spec.name.clone(), (tasks, why))
         }
         (None, Some(id)) => {
             let Some(tasks) = a.tasks else {
                 bail!("--sweep {id}: give --tasks N (the spec of a submitted sweep is not here to estimate from)")
             };
-            (None, format!("sweep {id}"), 0, (tasks, format!("--tasks {tasks} for sweep {id}")))
+            (None, format!("sweep {id}"), (tasks, format!("--tasks {tasks} for sweep {id}")))
         }
         (None, None) => bail!("give a sweep spec (SWEEP.json) or --sweep ID"),
         (Some(_), Some(_)) => unreachable!("clap: --sweep conflicts with a spec"),
     };
-    let _ = collisions;
     let (tasks, why) = sizing;
     let plan = |sweep: String| Plan {
         sweep,

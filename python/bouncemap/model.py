@@ -89,9 +89,8 @@ def check(model):
         missing = [o for o in OUTCOMES if o not in probs]
         if missing:
             raise ValueError(f"cells[{k}].probabilities: missing {', '.join(missing)} (a model lists every outcome)")
-        for key in ("marginal",):
-            if key in c and not isinstance(c[key], bool):
-                raise ValueError(f"cells[{k}].{key} = {c[key]!r}: must be true or false")
+        if "marginal" in c and not isinstance(c["marginal"], bool):
+            raise ValueError(f"cells[{k}].marginal = {c['marginal']!r}: must be true or false")
 
 
 

@@ -99,7 +99,7 @@ pub fn results_csv(grid: &StoredGrid, rows: &[CellRow]) -> String {
             .chain(CSV_PROBE_COLUMNS.split(',')),
     );
     let num = |v: Option<f64>| v.map(|x| format!("{x}")).unwrap_or_default();
-    let marginal = marginal_jobs(rows);
+    let marginal = marginal_jobs(grid, rows);
     for r in rows {
         let texts = result_texts(r.result.as_ref());
         let mut line = vec![
@@ -131,22 +131,11 @@ pub fn results_csv(grid: &StoredGrid, rows: &[CellRow]) -> String {
 /// job, and whether the row's cell is marginal.
 const CSV_PROBE_COLUMNS: &str = "probe_of,marginal";
 
-/// The jobs of marginal cells: cells (size pair, level, φ, v, b) where a stability
-/// probe decided otherwise than its original (`wire::probe::disagrees`), as the map's
-/// `AverageCell::marginal` says.
-fn marginal_jobs(rows: &[CellRow]) -> std::collections::BTreeSet<i64> {
-    use std::collections::BTreeMap;
-    let decided = |r: &CellRow| if r.state == wire::JobState::Succeeded { r.outcome } else { None };
-    let by_id: BTreeMap<i64, &CellRow> = rows.iter().map(|r| (r.job_id, r)).collect();
-    let key = |r: &CellRow| (r.size_index, r.level, r.phi_index, r.v_index, r.b_index);
-    let cells: std::collections::BTreeSet<_> = rows
-        .iter()
-        .filter(|p| {
-            p.probe_of.and_then(|o| by_id.get(&o)).is_some_and(|o| wire::probe::disagrees(decided(o), decided(p)))
-        })
-        .map(key)
-        .collect();
-    rows.iter().filter(|r| cells.contains(&key(r))).map(|r| r.job_id).collect()
+/// The jobs of marginal cells, as the map's averages mark them
+/// (`wire::map::AverageCell::marginal`: a stability probe decided otherwise).
+fn marginal_jobs(grid: &StoredGrid, rows: &[CellRow]) -> std::collections::BTreeSet<i64> {
+    let map = map_of(0, grid, rows);
+    map.average.iter().filter(|a| a.marginal).flat_map(|a| a.job_ids.iter().copied()).collect()
 }
 
 const BOUNDARIES_HEADER: &str = "phi_index,b_index,filling_factor,filling_factor_definition,impact_parameter,from,to,\

@@ -344,6 +344,18 @@ pub(super) async fn refine_in(
     max_attempts: i64,
     sweep_id: i64,
 ) -> Result<usize, sqlx::Error> {
+    // Both rounds wait until none of the sweep's collisions is pending: one count, and
+    // every result but a round's last ends here.
+    let pending: i64 = sqlx::query_scalar(
+        "SELECT COUNT(*) FROM jobs WHERE sweep_id = ? AND kind = 'collision'
+         AND state IN ('waiting', 'queued', 'leased', 'failed')",
+    )
+    .bind(sweep_id)
+    .fetch_one(&mut *tx)
+    .await?;
+    if pending > 0 {
+        return Ok(0);
+    }
     let n = refine_round_in(&mut *tx, max_attempts, sweep_id).await?;
     if n > 0 {
         return Ok(n);
@@ -351,12 +363,13 @@ pub(super) async fn refine_in(
     probe_in(tx, max_attempts, sweep_id).await
 }
 
+/// The refinement round of `refine_in`, none of the sweep's collisions pending.
 async fn refine_round_in(
     tx: &mut sqlx::SqliteConnection,
     max_attempts: i64,
     sweep_id: i64,
 ) -> Result<usize, sqlx::Error> {
-    // Called after every result: a fixed or cancelled sweep ends at this one lookup.
+    // A fixed or cancelled sweep ends at this one lookup.
     let refine: Option<String> = sqlx::query_scalar(
         "SELECT json_extract(grid, '$.refine') FROM sweeps
          WHERE id = ? AND cancelled = 0 AND json_extract(grid, '$.refine') IS NOT NULL",
@@ -375,16 +388,6 @@ async fn refine_round_in(
         }
     };
     let (g, budget) = (refine.grid, refine.budget);
-    let pending: i64 = sqlx::query_scalar(
-        "SELECT COUNT(*) FROM jobs WHERE sweep_id = ? AND kind = 'collision'
-         AND state IN ('waiting', 'queued', 'leased', 'failed')",
-    )
-    .bind(sweep_id)
-    .fetch_one(&mut *tx)
-    .await?;
-    if pending > 0 {
-        return Ok(0);
-    }
     let spec_text: String =
         sqlx::query_scalar("SELECT spec FROM sweeps WHERE id = ?").bind(sweep_id).fetch_one(&mut *tx).await?;
     let spec = match SweepSpec::from_json(&spec_text) {
@@ -442,7 +445,7 @@ async fn refine_round_in(
 }
 
 /// The stability probe round of a sweep (`wire::probe`), inside the caller's
-/// transaction: when none of its collisions is pending and its spec asks for probes,
+/// transaction (`refine_in`: none of its collisions pending): when its spec asks for probes,
 /// each succeeded, decided collision of a boundary cell that has no probe yet gets one:
 /// the same job at `dt_factor` × the step of its recorded run, in the same cell, with
 /// `probe_of` its original. Boundary cells are found from the originals only, so the
@@ -461,16 +464,6 @@ async fn probe_in(tx: &mut sqlx::SqliteConnection, max_attempts: i64, sweep_id: 
         }
     };
     let Some(probe) = spec.stability_probe else { return Ok(0) };
-    let pending: i64 = sqlx::query_scalar(
-        "SELECT COUNT(*) FROM jobs WHERE sweep_id = ? AND kind = 'collision'
-         AND state IN ('waiting', 'queued', 'leased', 'failed')",
-    )
-    .bind(sweep_id)
-    .fetch_one(&mut *tx)
-    .await?;
-    if pending > 0 {
-        return Ok(0);
-    }
     let grid: wire::StoredGrid = match serde_json::from_str(&grid_text) {
         Ok(g) => g,
         Err(e) => {
