@@ -9,6 +9,7 @@ pub mod map;
 pub mod queue;
 mod refine;
 pub mod runner;
+mod size_trend;
 pub mod structure;
 
 use anyhow::{Context, Result};
@@ -165,6 +166,31 @@ pub enum Which {
         #[arg(long, value_delimiter = ',', default_values_t = vec![3, 12])]
         max_orientations: Vec<usize>,
         #[arg(long, default_value = "docs/refine-cpe8")]
+        out_prefix: PathBuf,
+    },
+    /// What size does (issue 40): per kind and diameter, the onset of fragmentation
+    /// (bisected) and the bouncing share at low speed, head-on, random orientations, the
+    /// runner's step plan. Slow: about an hour with the defaults; resumes from its file.
+    SizeTrend {
+        #[arg(long, value_delimiter = ',', default_values_t = vec![6.0, 10.0, 14.0, 20.0])]
+        sizes_um: Vec<f64>,
+        /// METHOD:PHI, e.g. cpe:0.5,bam:0.35.
+        #[arg(long, value_delimiter = ',', default_values_t = vec!["cpe:0.5".to_string(), "bam:0.35".to_string()])]
+        kinds: Vec<String>,
+        /// Which φ the kinds' filling factors are (the paper's: centres).
+        #[arg(long, default_value = "centres")]
+        filling_factor_definition: String,
+        #[arg(long, value_delimiter = ',', default_values_t = vec![0.5, 1.0, 2.0, 4.0, 8.0, 16.0])]
+        velocities_m_s: Vec<f64>,
+        #[arg(long, default_value_t = 3)]
+        orientations: usize,
+        /// Bisection steps of the onset's bracket (each halves it in log v).
+        #[arg(long, default_value_t = 2)]
+        bisect: u32,
+        /// The bouncing share counts the collisions at or below this speed.
+        #[arg(long, default_value_t = 1.0)]
+        low_max_m_s: f64,
+        #[arg(long, default_value = "docs/size-trend")]
         out_prefix: PathBuf,
     },
     /// A small bouncing map (CPE by default: 6 φ × 8 v, head-on, aligned), as CSV and
@@ -592,6 +618,34 @@ pub fn run(which: Which) -> Result<()> {
             structure::run(diameter_um, seed, &sc, &out_prefix)?
         }
         Which::Generate { diameter_um } => structure::generation_times(diameter_um)?,
+        Which::SizeTrend {
+            sizes_um,
+            kinds,
+            filling_factor_definition,
+            velocities_m_s,
+            orientations,
+            bisect,
+            low_max_m_s,
+            out_prefix,
+        } => {
+            let kinds = kinds
+                .iter()
+                .map(|k| k.parse::<size_trend::Kind>().map_err(|e| anyhow::anyhow!("--kinds: {e}")))
+                .collect::<Result<Vec<_>>>()?;
+            let definition = filling_factor_definition
+                .parse::<wire::PhiDefinition>()
+                .map_err(|e| anyhow::anyhow!("--filling-factor-definition: {e}"))?;
+            size_trend::run(&size_trend::Args {
+                sizes_um,
+                kinds,
+                definition,
+                velocities_m_s,
+                orientations,
+                bisect,
+                low_max_m_s,
+                out_prefix,
+            })?
+        }
         Which::Map { kind, diameter_um, filling_factors, velocities_m_s, out_prefix, max_time_us } => {
             map::run(&kind, diameter_um, &filling_factors, &velocities_m_s, &out_prefix, max_time_us * 1e-6)?
         }

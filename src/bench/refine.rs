@@ -46,6 +46,10 @@ pub(crate) struct Cells {
     /// Aligned (orientation index 0 only), or random: orientation index o is the
     /// runner's seed o + 1.
     orientation: wire::Orientation,
+    /// The generator and which φ its filling factor is (CPE by outer φ unless
+    /// `Cells::kind` says otherwise).
+    method: wire::Method,
+    definition: wire::PhiDefinition,
     aggregates:
         std::sync::Mutex<HashMap<u64, std::sync::Arc<(kernel::aggregate::Aggregate, kernel::aggregate::Aggregate)>>>,
     done: std::sync::Mutex<HashMap<Key, Run>>,
@@ -57,13 +61,13 @@ impl Cells {
             return Ok(p.clone());
         }
         let recipe = |seed| Recipe {
-            method: wire::Method::Cpe,
+            method: self.method,
             diameter_um: self.diameter_um,
             filling_factor: Some(phi),
             seed,
             migration: Default::default(),
             migration_probabilities: None,
-            filling_factor_definition: Default::default(),
+            filling_factor_definition: self.definition,
         };
         let p = std::sync::Arc::new((build(&recipe(1))?, build(&recipe(2))?));
         self.aggregates.lock().unwrap().insert(phi.to_bits(), p.clone());
@@ -83,6 +87,8 @@ impl Cells {
             backend,
             tolerance: None,
             orientation: wire::Orientation::Aligned,
+            method: wire::Method::Cpe,
+            definition: Default::default(),
             aggregates: Default::default(),
             done: Default::default(),
         }
@@ -93,6 +99,19 @@ impl Cells {
     pub fn with_tolerance(mut self, tolerance: f64) -> Cells {
         self.tolerance = Some(tolerance);
         self
+    }
+
+    /// Aggregates of this generator (seeds 1 and 2), their filling factor by `definition`.
+    pub fn kind(mut self, method: wire::Method, definition: wire::PhiDefinition) -> Cells {
+        self.method = method;
+        self.definition = definition;
+        self
+    }
+
+    /// The monomers of the pair at `phi` (built if not yet).
+    pub fn monomers(&self, phi: f64) -> Result<[usize; 2]> {
+        let p = self.pair(phi)?;
+        Ok([p.0.positions.len(), p.1.positions.len()])
     }
 
     /// Random orientations (orientation index o: seed o + 1, as the runner's).
