@@ -452,6 +452,40 @@ pub(crate) fn status_table(sweeps: &[wire::SweepStatus]) -> String {
         "(collisions done/total; undecided and inaccurate ones are done but drawn as no outcome. aggregates: \
          the jobs that build them, done/total. --json for scripts)\n",
     );
+    out.push_str(&workers_table(sweeps));
+    out
+}
+
+/// The workers holding the sweeps' jobs now, and which of them are Slurm tasks (job and
+/// array index, node): nothing when none holds one.
+fn workers_table(sweeps: &[wire::SweepStatus]) -> String {
+    let mut rows = vec![["sweep".to_string(), "worker".into(), "job".into(), "done".into(), "slurm task".into()]];
+    for s in sweeps {
+        for w in &s.workers {
+            rows.push([
+                s.id.to_string(),
+                w.worker.clone(),
+                w.job_id.to_string(),
+                w.progress.map(|p| format!("{:.0}%", 100.0 * p)).unwrap_or_else(|| "-".into()),
+                w.slurm.as_ref().map(|t| t.label()).unwrap_or_else(|| "-".into()),
+            ]);
+        }
+    }
+    if rows.len() == 1 {
+        return String::new();
+    }
+    let widths: Vec<usize> = (0..5).map(|k| rows.iter().map(|r| r[k].chars().count()).max().unwrap_or(0)).collect();
+    let mut out = String::from("\nworkers now:\n");
+    for r in &rows {
+        let cells: Vec<String> = r
+            .iter()
+            .zip(&widths)
+            .enumerate()
+            .map(|(k, (c, w))| if k == 0 || k == 2 || k == 3 { format!("{c:>w$}") } else { format!("{c:<w$}") })
+            .collect();
+        out.push_str(cells.join("  ").trim_end());
+        out.push('\n');
+    }
     out
 }
 

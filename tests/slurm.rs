@@ -79,6 +79,17 @@ fn a_sweep_on_a_slurm_array_survives_a_requeue_and_its_tasks_exit_when_it_is_don
         })
     };
     wait_until(Duration::from_secs(300), "a running collision with a checkpoint", checkpointed);
+    // The sweep's status lists its workers as the array's tasks (job, index, node).
+    let holders = get(&s.base, &format!("/api/v1/sweeps/{id}"))["workers"].clone();
+    let tasks: Vec<&Value> = holders.as_array().map(|h| h.iter().collect()).unwrap_or_default();
+    assert!(!tasks.is_empty(), "workers shown while a collision runs: {holders}");
+    for t in &tasks {
+        let slurm = &t["slurm"];
+        assert_eq!(slurm["job_id"].as_u64().map(|j| j.to_string()), Some(job.clone()), "{holders}");
+        let index = slurm["array_task_id"].as_u64().unwrap_or_else(|| panic!("an array index: {holders}"));
+        assert!(index < 2 && slurm["node"].as_str().is_some_and(|n| !n.is_empty()), "{holders}");
+        assert!(t["worker"].as_str().unwrap().starts_with(&format!("slurm-{job}_{index}/")), "{holders}");
+    }
     run("scontrol", &["requeue", &job]);
     // A requeued task waits for its begin time (Slurm's requeue delay, about two
     // minutes): once both are pending again, start them now.

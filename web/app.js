@@ -141,6 +141,25 @@ async function loadMap() {
       ? `; not decided: ${status.collisions_undecided || 0} undecided, ${status.collisions_inaccurate || 0} inaccurate`
       : "") +
     (status.finished ? "." : `; ETA ${fmtEta(status.eta_s)}.`);
+  showWorkers(status.workers || []);
+}
+
+// Who holds the sweep's jobs now, and which of them are Slurm tasks (array job and
+// index, node): `squeue -j JOB` and `scancel JOB_INDEX` take these.
+function showWorkers(workers) {
+  const p = $("sweep-workers");
+  p.hidden = workers.length === 0;
+  const slurmLabel = (t) =>
+    `Slurm task ${t.job_id}${t.array_task_id === undefined ? "" : "_" + t.array_task_id}${t.node ? " on " + t.node : ""}`;
+  p.textContent =
+    "Running on: " +
+    workers
+      .map((w) => {
+        const done = w.progress === undefined ? "" : `, ${Math.round(100 * w.progress)} %`;
+        return `${w.worker} (job ${w.job_id}${done}${w.slurm ? ", " + slurmLabel(w.slurm) : ""})`;
+      })
+      .join("; ") +
+    ".";
 }
 
 // The size pairs of a sweep over sizes as a choice (hidden for one size); kept while

@@ -40,7 +40,10 @@ pub fn is_no_space(e: &std::io::Error) -> bool {
 /// transactions and SQLite's can part, and the next `begin()` then nests a savepoint in a
 /// transaction that is never committed: claims and results answered 200 that no reader
 /// and no restart ever saw (issue 37). Such a connection is closed (closing rolls back
-/// whatever is open) and the pool opens a fresh one on the next request.
+/// whatever is open) and the pool opens a fresh one on the next request. A request whose
+/// client disconnects mid-transaction (hyper drops its handler; sqlx's rollback of the
+/// dropped transaction has not run yet) comes back the same way, and is closed the same
+/// way: the Slurm test's requeue, killing workers while they upload checkpoints, shows it.
 pub async fn writer_is_clean(conn: &mut sqlx::SqliteConnection) -> Result<bool, sqlx::Error> {
     use sqlx::TransactionManager;
     let depth = sqlx::sqlite::SqliteTransactionManager::get_transaction_depth(conn);
@@ -51,7 +54,9 @@ pub async fn writer_is_clean(conn: &mut sqlx::SqliteConnection) -> Result<bool, 
     if depth != 0 || !autocommit {
         tracing::warn!(
             "the database writer came back inside a transaction (sqlx depth {depth}, SQLite autocommit {autocommit}) \
-             after an error: closing it, so nothing later nests inside a transaction that is never committed"
+             after an error, or after a request whose client went away mid-transaction (a worker killed while it \
+             reported): closing it, which rolls back what it held (nothing of it was acknowledged), so nothing \
+             later nests inside a transaction that is never committed"
         );
         return Ok(false);
     }

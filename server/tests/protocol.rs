@@ -826,3 +826,54 @@ async fn a_submit_retried_under_its_idempotency_key_is_not_duplicated() {
     assert_eq!(plain.code, 201);
     assert_ne!(plain.json()["id"], first.json()["id"]);
 }
+
+/// Issue 40: a worker that runs as a Slurm task says so in its claim; the sweep's status
+/// lists it with its job, array index and node while it holds the job, and not after.
+/// A node name a log could not show is refused, naming the field.
+#[tokio::test]
+async fn a_slurm_task_holding_a_job_is_listed_with_the_sweep() {
+    let c = coord("slurm-task", 30.0).await;
+    let job = collision_ready(&c).await;
+    let sweep = c.scalar(&format!("SELECT sweep_id FROM jobs WHERE id = {job}")).await;
+    let claim = |slurm: Value| {
+        json!({"worker": "slurm-123_4/cpu0", "capabilities": {"backends": ["cpu"], "precisions": ["f64"]},
+               "wait_s": 0, "slurm": slurm})
+    };
+    let bad = c.post("/api/v1/claim", &claim(json!({"job_id": 123, "node": "n\u{7}1"}))).await;
+    assert_eq!(bad.code, 400, "{}", bad.text());
+    assert!(bad.text().contains("slurm.node"), "{}", bad.text());
+    let status = c.get(&format!("/api/v1/sweeps/{sweep}")).await.json();
+    assert!(status.get("workers").is_none(), "no lease yet: {status}");
+
+    let r = c.post("/api/v1/claim", &claim(json!({"job_id": 123, "array_task_id": 4, "node": "n1"}))).await;
+    assert_eq!(r.code, 200, "{}", r.text());
+    let cl = r.json();
+    assert_eq!(cl["job_id"].as_i64(), Some(job));
+    let status = c.get(&format!("/api/v1/sweeps/{sweep}")).await.json();
+    assert_eq!(
+        status["workers"],
+        json!([{"worker": "slurm-123_4/cpu0", "job_id": job, "slurm": {"job_id": 123, "array_task_id": 4, "node": "n1"}}]),
+        "{status}"
+    );
+    // Its progress, once a heartbeat reports it.
+    let hb = c
+        .post(
+            &format!("/api/v1/jobs/{job}/heartbeat"),
+            &json!({"token": cl["lease_token"], "progress": {"steps": 250, "max_steps": 1000, "simulated_time_s": 1e-7,
+                    "eta_s": null, "e_kin_j": 1e-15, "e_total_j": 1e-15, "contacts": 3, "wall_time_s": 1.0}}),
+        )
+        .await;
+    assert_eq!(hb.code, 200, "{}", hb.text());
+    let status = c.get(&format!("/api/v1/sweeps/{sweep}")).await.json();
+    assert_eq!(status["workers"][0]["progress"].as_f64(), Some(0.25), "{status}");
+    // Done: no longer holding anything.
+    let done = c
+        .post(
+            &format!("/api/v1/jobs/{job}/complete"),
+            &json!({"token": cl["lease_token"], "result": collision_result(0.7, ledger_rows(3), None)}),
+        )
+        .await;
+    assert_eq!(done.code, 200, "{}", done.text());
+    let status = c.get(&format!("/api/v1/sweeps/{sweep}")).await.json();
+    assert!(status.get("workers").is_none(), "{status}");
+}

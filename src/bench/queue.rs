@@ -37,6 +37,7 @@ pub fn run(workers: usize, jobs: usize) -> Result<()> {
                         precisions: vec![wire::Precision::F64],
                     },
                     wait_s: 0.0,
+                    slurm: None,
                 };
                 let mut mine = Vec::new();
                 loop {

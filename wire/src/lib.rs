@@ -65,6 +65,59 @@ pub struct ClaimRequest {
     /// Long-poll: wait up to this long for a job (s, at most 60).
     #[serde(default)]
     pub wait_s: f64,
+    /// The Slurm task this worker runs as, where it runs under Slurm: `status` and the
+    /// page show it beside the job it holds.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub slurm: Option<SlurmTask>,
+}
+
+/// A Slurm task, as its environment names it (`SLURM_ARRAY_JOB_ID` and
+/// `SLURM_ARRAY_TASK_ID` for an array task, else `SLURM_JOB_ID`; `SLURMD_NODENAME`).
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct SlurmTask {
+    /// The array's job id (what `squeue` and `scancel` take), or the job's.
+    pub job_id: u64,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub array_task_id: Option<u64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub node: Option<String>,
+}
+
+impl SlurmTask {
+    /// From these variables (None where no Slurm job id is set or it is not a number).
+    pub fn from_vars(var: impl Fn(&str) -> Option<String>) -> Option<SlurmTask> {
+        let num = |k: &str| var(k).and_then(|v| v.trim().parse::<u64>().ok());
+        let (job_id, array_task_id) = match num("SLURM_ARRAY_JOB_ID") {
+            Some(j) => (j, num("SLURM_ARRAY_TASK_ID")),
+            None => (num("SLURM_JOB_ID")?, None),
+        };
+        let node = var("SLURMD_NODENAME").filter(|n| !n.is_empty());
+        Some(SlurmTask { job_id, array_task_id, node })
+    }
+
+    /// From this process's environment.
+    pub fn from_env() -> Option<SlurmTask> {
+        SlurmTask::from_vars(|k| std::env::var(k).ok())
+    }
+
+    /// `123_4 on node1`: Slurm's own `JOBID_TASKID`, and the node.
+    pub fn label(&self) -> String {
+        let mut s = match self.array_task_id {
+            Some(t) => format!("{}_{t}", self.job_id),
+            None => self.job_id.to_string(),
+        };
+        if let Some(n) = &self.node {
+            s.push_str(" on ");
+            s.push_str(n);
+        }
+        s
+    }
+
+    /// Why a claim cannot carry this (a node name as long and as clean as a worker's).
+    pub fn error(&self) -> Option<String> {
+        let n = self.node.as_deref()?;
+        worker_name_error(n).map(|e| e.replacen("worker:", "slurm.node:", 1))
+    }
 }
 
 /// One job handed to one worker with a fresh lease token.
@@ -461,6 +514,22 @@ pub struct SweepStatus {
     /// figure draws one, `map.svg?size=K`); absent for a sweep of one size.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub size_pairs: Vec<[f64; 2]>,
+    /// The workers holding its jobs now (a lease not yet expired), with their Slurm task
+    /// where they run as one.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub workers: Vec<LeaseHolder>,
+}
+
+/// A worker holding one of a sweep's jobs.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq, utoipa::ToSchema)]
+pub struct LeaseHolder {
+    pub worker: String,
+    pub job_id: i64,
+    /// Its last reported progress, 0 to 1.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub progress: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub slurm: Option<SlurmTask>,
 }
 
 /// Where an adaptive sweep's refinement stands (`refine`). Over sizes, each size pair
@@ -552,3 +621,39 @@ pub struct CheckpointShape {
 
 /// Job states.
 pub const STATES: [&str; 7] = ["waiting", "queued", "leased", "succeeded", "failed", "dead", "cancelled"];
+
+#[cfg(test)]
+mod slurm_task_tests {
+    use super::SlurmTask;
+
+    fn vars<'a>(pairs: &'a [(&'a str, &'a str)]) -> impl Fn(&str) -> Option<String> + 'a {
+        move |k| pairs.iter().find(|(n, _)| *n == k).map(|(_, v)| v.to_string())
+    }
+
+    #[test]
+    fn an_array_task_is_named_by_its_array_job_and_index() {
+        let t = SlurmTask::from_vars(vars(&[
+            ("SLURM_JOB_ID", "130"),
+            ("SLURM_ARRAY_JOB_ID", "123"),
+            ("SLURM_ARRAY_TASK_ID", "4"),
+            ("SLURMD_NODENAME", "n1"),
+        ]))
+        .unwrap();
+        assert_eq!(t, SlurmTask { job_id: 123, array_task_id: Some(4), node: Some("n1".into()) });
+        assert_eq!(t.label(), "123_4 on n1");
+    }
+
+    #[test]
+    fn a_plain_job_and_no_job() {
+        let t = SlurmTask::from_vars(vars(&[("SLURM_JOB_ID", "77")])).unwrap();
+        assert_eq!((t.label(), t.array_task_id), ("77".to_string(), None));
+        assert_eq!(SlurmTask::from_vars(vars(&[])), None);
+        assert_eq!(SlurmTask::from_vars(vars(&[("SLURM_JOB_ID", "x")])), None);
+    }
+
+    #[test]
+    fn a_node_name_with_a_control_character_is_refused_by_its_field() {
+        let t = SlurmTask { job_id: 1, array_task_id: None, node: Some("n\u{1b}[31m".into()) };
+        assert!(t.error().unwrap().starts_with("slurm.node:"), "{:?}", t.error());
+    }
+}

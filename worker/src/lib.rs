@@ -40,6 +40,9 @@ pub struct Config {
     pub wait_s: f64,
     /// Stop once no job was available for this long (None: run until signalled).
     pub exit_when_idle_s: Option<f64>,
+    /// The Slurm task this worker runs as (from the environment by default), sent with
+    /// each claim.
+    pub slurm: Option<wire::SlurmTask>,
 }
 
 impl Config {
@@ -55,6 +58,7 @@ impl Config {
             checkpoint_every_s: 600.0,
             wait_s: 20.0,
             exit_when_idle_s: None,
+            slurm: wire::SlurmTask::from_env(),
         }
     }
 }
@@ -145,7 +149,12 @@ pub fn backoff(attempt: u32) -> Duration {
 }
 
 async fn runner(name: String, client: Client, cfg: Config, stop: Arc<AtomicBool>, engine: Hardware) -> Result<()> {
-    let req = ClaimRequest { worker: name.clone(), capabilities: engine.capabilities(), wait_s: cfg.wait_s };
+    let req = ClaimRequest {
+        worker: name.clone(),
+        capabilities: engine.capabilities(),
+        wait_s: cfg.wait_s,
+        slurm: cfg.slurm.clone(),
+    };
     let mut failures = 0u32;
     let mut idle_since = std::time::Instant::now();
     while !stop.load(Ordering::SeqCst) {

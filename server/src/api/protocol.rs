@@ -14,7 +14,7 @@ use super::*;
 )]
 pub(super) async fn claim(State(st): State<AppState>, _: Worker, body: Bytes) -> ApiResult<Response> {
     let req: ClaimRequest = parse_json(&body)?;
-    if let Some(e) = wire::worker_name_error(&req.worker) {
+    if let Some(e) = wire::worker_name_error(&req.worker).or_else(|| req.slurm.as_ref().and_then(|t| t.error())) {
         return Err(err(StatusCode::BAD_REQUEST, &e));
     }
     let deadline = tokio::time::Instant::now() + Duration::from_secs_f64(req.wait_s.clamp(0.0, 60.0));

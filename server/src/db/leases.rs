@@ -16,7 +16,7 @@ pub async fn try_claim(state: &AppState, req: &ClaimRequest) -> Result<Option<Cl
     let mut tx = state.db.begin().await?;
     let row = sqlx::query(
         "UPDATE jobs SET state = 'leased', lease_token = ?1, lease_worker = ?2, lease_expires_at = ?3,
-                attempts = attempts + 1, cancel_requested = 0, updated_at = ?4
+                attempts = attempts + 1, cancel_requested = 0, updated_at = ?4, lease_slurm = ?7
          WHERE id = (SELECT id FROM jobs
                      WHERE state = 'queued'
                        AND (backend = 'any' OR backend IN (SELECT value FROM json_each(?5)))
@@ -30,6 +30,7 @@ pub async fn try_claim(state: &AppState, req: &ClaimRequest) -> Result<Option<Cl
     .bind(t)
     .bind(&backends)
     .bind(&precisions)
+    .bind(req.slurm.as_ref().map(|t| serde_json::to_string(t).expect("a Slurm task serialises")))
     .fetch_optional(&mut *tx)
     .await?;
     let Some(row) = row else {

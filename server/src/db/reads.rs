@@ -72,7 +72,31 @@ pub async fn sweep_status(pool: &SqlitePool, id: i64) -> Result<Option<wire::Swe
         eta_s: if unfinished == 0 { Some(0.0) } else { eta_s },
         refinement: refinement(pool, id).await?,
         size_pairs,
+        workers: lease_holders(pool, id).await?,
     }))
+}
+
+/// The workers holding a sweep's jobs now (leases not yet expired), by job.
+async fn lease_holders(pool: &SqlitePool, id: i64) -> Result<Vec<wire::LeaseHolder>, sqlx::Error> {
+    let rows: Vec<(i64, Option<String>, Option<f64>, Option<String>)> = sqlx::query_as(
+        "SELECT j.id, j.lease_worker,
+                CAST(json_extract(j.progress, '$.steps') AS REAL) / NULLIF(json_extract(j.progress, '$.max_steps'), 0),
+                j.lease_slurm
+         FROM sweep_jobs s JOIN jobs j ON j.id = s.job_id
+         WHERE s.sweep_id = ? AND j.state = 'leased' AND j.lease_expires_at > ? ORDER BY j.id",
+    )
+    .bind(id)
+    .bind(now())
+    .fetch_all(pool)
+    .await?;
+    rows.into_iter()
+        .map(|(job_id, worker, progress, slurm)| {
+            let slurm = slurm
+                .map(|t| serde_json::from_str::<wire::SlurmTask>(&t).map_err(|e| unreadable("job", job_id, "lease_slurm", e)))
+                .transpose()?;
+            Ok(wire::LeaseHolder { worker: worker.unwrap_or_default(), job_id, progress: progress.map(|p| p.min(1.0)), slurm })
+        })
+        .collect()
 }
 
 /// An adaptive sweep's refinement: cells per level, finished and split, and the
