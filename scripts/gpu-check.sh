@@ -10,7 +10,8 @@
 #
 # A machine that cannot reach crates.io cannot build: prepare the binaries where it
 # can and carry them (stripped, they are a few tens of MB):
-#   cargo build --release && strip -o gpu-bin/bouncemap target/release/bouncemap
+#   cargo build --release && strip -o gpu-bin/bouncemap target/release/bouncemap \
+#     && strip -o gpu-bin/bouncemap-bench target/release/bouncemap-bench  (`bench` runs the one beside it)
 #   cargo test --release -p kernel --test gpu --test golden --no-run   # prints the two test binaries
 #   cp those to gpu-bin/kernel-gpu-tests and gpu-bin/kernel-golden-tests (strip them too)
 # then run with BOUNCEMAP_BIN=gpu-bin/bouncemap GPU_TESTS=gpu-bin (the golden test reads

@@ -183,7 +183,7 @@ pub struct ExportArgs {
     #[arg(long, conflicts_with = "file")]
     pub job: Option<i64>,
     #[command(flatten)]
-    pub coordinator: crate::runner::Coordinator,
+    pub coordinator: crate::sweeps::Coordinator,
     #[arg(long, value_enum)]
     pub format: ExportFormat,
     /// Write here instead of stdout (VTK of several frames: one file each beside it).
@@ -199,7 +199,7 @@ pub fn export(a: ExportArgs) -> Result<()> {
         (Some(f), _) => export_file(f, a.format, a.out, a.projectile_monomers),
         (None, Some(id)) => {
             let (base, c) = a.coordinator.connect()?;
-            let rt = crate::runner::runtime()?;
+            let rt = crate::sweeps::runtime()?;
             let job = rt.block_on(c.job(id)).with_context(|| format!("job {id} from {base}"))?;
             let Some(hash) = job["result"]["frames_artifact"].as_str() else {
                 bail!("job {id} has no frames (not a finished collision, or its sweep asked for \"frames\": 0)");

@@ -1,49 +1,9 @@
 //! `bouncemap`: bouncing maps of colliding dust aggregates (Seizinger & Kley 2013).
 
-mod aggregates;
-mod backend;
-mod bench;
-mod collide;
-mod estimate;
-mod progress;
-mod reproduce;
-mod runner;
-mod simulate;
-mod slurm;
-
 use anyhow::Result;
+use bouncemap::{aggregates, backend, collide, reproduce, simulate, slurm, sweeps};
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
-
-/// Heap bytes live now (the allocator below counts them): `bench kernel` reports an
-/// engine's memory per monomer from it.
-pub static LIVE_BYTES: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
-
-struct Counting;
-
-// SAFETY: forwards to the system allocator unchanged; only counts the sizes.
-unsafe impl std::alloc::GlobalAlloc for Counting {
-    unsafe fn alloc(&self, l: std::alloc::Layout) -> *mut u8 {
-        LIVE_BYTES.fetch_add(l.size(), std::sync::atomic::Ordering::Relaxed);
-        std::alloc::System.alloc(l)
-    }
-    unsafe fn dealloc(&self, p: *mut u8, l: std::alloc::Layout) {
-        LIVE_BYTES.fetch_sub(l.size(), std::sync::atomic::Ordering::Relaxed);
-        std::alloc::System.dealloc(p, l)
-    }
-    unsafe fn alloc_zeroed(&self, l: std::alloc::Layout) -> *mut u8 {
-        LIVE_BYTES.fetch_add(l.size(), std::sync::atomic::Ordering::Relaxed);
-        std::alloc::System.alloc_zeroed(l)
-    }
-    unsafe fn realloc(&self, p: *mut u8, l: std::alloc::Layout, new: usize) -> *mut u8 {
-        LIVE_BYTES.fetch_add(new, std::sync::atomic::Ordering::Relaxed);
-        LIVE_BYTES.fetch_sub(l.size(), std::sync::atomic::Ordering::Relaxed);
-        std::alloc::System.realloc(p, l, new)
-    }
-}
-
-#[global_allocator]
-static ALLOC: Counting = Counting;
 
 #[derive(Parser)]
 #[command(name = "bouncemap", version, about = "Bouncing maps of colliding dust aggregates by molecular dynamics")]
@@ -98,45 +58,37 @@ enum Command {
         velocity_m_s: Option<f64>,
     },
     /// Run the coordinator: sweeps, the job queue, results (HTTP API under /api/v1).
-    Serve(runner::ServeArgs),
+    Serve(sweeps::ServeArgs),
     /// Run a worker daemon that claims jobs from a coordinator and runs them.
-    Work(runner::WorkArgs),
+    Work(sweeps::WorkArgs),
     /// Submit a sweep spec to a coordinator and follow its progress.
-    Submit(runner::SubmitArgs),
+    Submit(sweeps::SubmitArgs),
     /// Show a sweep's status (or all sweeps).
-    Status(runner::StatusArgs),
+    Status(sweeps::StatusArgs),
     /// Render a sweep's map as SVG or PNG (the page's rendering).
-    Plot(runner::PlotArgs),
+    Plot(sweeps::PlotArgs),
     /// A sweep as a collision model for coagulation codes (JSON, docs/model.md).
-    ExportModel(runner::ExportModelArgs),
+    ExportModel(sweeps::ExportModelArgs),
     /// A coordinator, a local worker and a small built-in sweep: the page at the printed URL.
-    Demo(runner::DemoArgs),
+    Demo(sweeps::DemoArgs),
     /// Staff a sweep with a Slurm job array of workers sized to finish in about the hours
     /// asked: submits the sweep, writes the sbatch script, runs sbatch (`--dry-run`
     /// prints the script).
     Slurm(slurm::SlurmArgs),
-    /// Benchmarks whose numbers go into BENCHMARKS.md.
+    /// Benchmarks whose numbers go into BENCHMARKS.md: runs `bouncemap-bench` (the
+    /// benches' own binary, beside this one) with these arguments; `bench --help` lists them.
+    #[command(disable_help_flag = true)]
     Bench {
-        #[command(subcommand)]
-        which: bench::Which,
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<std::ffi::OsString>,
     },
 }
 
-pub fn thread_pool(threads: Option<usize>) -> Result<rayon::ThreadPool> {
-    let mut b = rayon::ThreadPoolBuilder::new();
-    if let Some(t) = threads {
-        anyhow::ensure!(t >= 1, "--threads must be >= 1");
-        b = b.num_threads(t);
-    }
-    Ok(b.build()?)
-}
-
 fn main() {
-    // Before any thread exists: lavapipe (the CPU Vulkan driver) runs inline, 10× faster
-    // for the step's small dispatches, unless the user chose (kernel::gpu::LAVAPIPE_ENV).
-    let (k, v) = kernel::gpu::LAVAPIPE_ENV;
-    if std::env::var_os(k).is_none() {
-        std::env::set_var(k, v);
+    // Before any thread exists (lavapipe's inline mode, the SIMD path of BOUNCEMAP_SIMD).
+    if let Err(e) = bouncemap::set_up_process() {
+        eprintln!("error: {e}");
+        std::process::exit(2);
     }
     let cli = Cli::parse();
     // Rust ignores SIGPIPE, so a write to a closed pipe (`export-model … | head`) panics
@@ -149,19 +101,10 @@ fn main() {
             libc::signal(libc::SIGPIPE, libc::SIG_DFL);
         }
     }
-    // The CPU contact pass's instruction set (kernel::simd): the best this machine has,
-    // unless BOUNCEMAP_SIMD names one. Every path gives the same bits.
-    if let Ok(name) = std::env::var("BOUNCEMAP_SIMD") {
-        if let Err(e) = kernel::simd::SimdPath::parse(&name).and_then(kernel::simd::set_default) {
-            eprintln!("error: {e}");
-            std::process::exit(2);
-        }
-    }
     // One simulation at a time on the whole machine: its passes on threads of its own
     // that stay awake between them (kernel::team; 1.83× against rayon's 1.70× at two
-    // threads, BENCHMARKS.md). The benches that run many simulations at once keep
-    // rayon's pool, and `bench kernel` measures both.
-    kernel::team::dedicate_threads(!matches!(cli.command, Command::Bench { .. }));
+    // threads, BENCHMARKS.md). The benches, which run many at once, keep rayon's pool.
+    kernel::team::dedicate_threads(true);
     let r = match cli.command {
         Command::Simulate { scene, out, final_state, threads, energy_tolerance, backend } => {
             simulate::simulate(scene, out, final_state, threads, energy_tolerance, backend)
@@ -173,18 +116,35 @@ fn main() {
         Command::Collide(args) => collide::collide(*args),
         Command::Reproduce(args) => reproduce::reproduce(*args),
         Command::Outcome { state, velocity_m_s } => collide::outcome(&state, velocity_m_s),
-        Command::Serve(a) => runner::serve(a),
-        Command::Work(a) => runner::work(a),
-        Command::Submit(a) => runner::submit(a),
+        Command::Serve(a) => sweeps::serve(a),
+        Command::Work(a) => sweeps::work(a),
+        Command::Submit(a) => sweeps::submit(a),
         Command::Slurm(a) => slurm::run(a),
-        Command::Status(a) => runner::status(a),
-        Command::Plot(a) => runner::plot(a),
-        Command::ExportModel(a) => runner::export_model(a),
-        Command::Demo(a) => runner::demo(a),
-        Command::Bench { which } => bench::run(which),
+        Command::Status(a) => sweeps::status(a),
+        Command::Plot(a) => sweeps::plot(a),
+        Command::ExportModel(a) => sweeps::export_model(a),
+        Command::Demo(a) => sweeps::demo(a),
+        Command::Bench { args } => bench(args),
     };
     if let Err(e) = r {
         eprintln!("error: {e:#}");
         std::process::exit(1);
     }
+}
+
+/// `bouncemap bench …`: the benches live in their own binary (`bench/`, with the counting
+/// allocator its memory numbers need, which no `serve` or `work` should pay for); this
+/// runs it, found beside this binary (cargo builds both), with the same arguments.
+fn bench(args: Vec<std::ffi::OsString>) -> Result<()> {
+    let me = std::env::current_exe()?;
+    let exe = me.with_file_name(format!("bouncemap-bench{}", std::env::consts::EXE_SUFFIX));
+    if !exe.exists() {
+        anyhow::bail!(
+            "`bench` runs the benches' binary, {}, which is not built: `cargo build --release --bin bouncemap-bench` \
+             (or run `cargo run --release --bin bouncemap-bench -- …`)",
+            exe.display()
+        );
+    }
+    let status = std::process::Command::new(&exe).args(&args).status()?;
+    std::process::exit(status.code().unwrap_or(1));
 }

@@ -25,7 +25,7 @@ pub struct ReproduceArgs {
     #[arg(long, conflicts_with = "result")]
     pub job: Option<i64>,
     #[command(flatten)]
-    pub coordinator: crate::runner::Coordinator,
+    pub coordinator: crate::sweeps::Coordinator,
     /// Use this aggregate file for the projectile instead of its recipe (its SHA-256 is
     /// checked against the recorded one).
     #[arg(long)]
@@ -55,7 +55,7 @@ fn recorded(a: &ReproduceArgs) -> Result<Value> {
         }
         (None, Some(id)) => {
             let (base, c) = a.coordinator.connect()?;
-            crate::runner::runtime()?.block_on(c.job(id)).with_context(|| format!("job {id} from {base}"))?
+            crate::sweeps::runtime()?.block_on(c.job(id)).with_context(|| format!("job {id} from {base}"))?
         }
         (None, None) => bail!("give a result file or --job ID"),
     };

@@ -9,7 +9,7 @@
 //! the next task to claim it resumes from the checkpoint. A task whose queue stays
 //! empty (`--exit-when-idle-s`) exits, so a finished sweep burns no allocation.
 
-use crate::runner::{reach, runtime, Coordinator};
+use crate::sweeps::{reach, runtime, Coordinator};
 use anyhow::{bail, Context, Result};
 use std::path::PathBuf;
 

@@ -5,9 +5,8 @@
 
 use reqwest::blocking::Client;
 use serde_json::Value;
-use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::Command;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
@@ -35,86 +34,27 @@ pub fn dir(name: &str) -> PathBuf {
     d
 }
 
-/// A process killed on drop; its stderr goes to a file shown by `log()`.
-pub struct Proc {
-    pub child: Child,
-    pub log: PathBuf,
-}
+pub use bouncemap::harness::{Proc, Server};
 
-impl Proc {
-    pub fn log(&self) -> String {
-        std::fs::read_to_string(&self.log).unwrap_or_default()
-    }
-    pub fn kill9(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-    pub fn sigterm(&mut self) {
-        let _ = Command::new("kill").args(["-TERM", &self.child.id().to_string()]).status();
-    }
-    /// Wait for the process to exit by itself.
-    pub fn wait(&mut self, timeout: Duration) -> Option<std::process::ExitStatus> {
-        let t0 = Instant::now();
-        while t0.elapsed() < timeout {
-            if let Ok(Some(s)) = self.child.try_wait() {
-                return Some(s);
-            }
-            std::thread::sleep(Duration::from_millis(50));
-        }
-        None
-    }
-}
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        self.kill9();
-    }
-}
-
-pub struct Server {
-    pub proc: Proc,
-    pub base: String,
+/// A free loopback port (bound and released: a small race, fine for tests).
+pub fn free_port() -> u16 {
+    bouncemap::harness::free_port()
 }
 
 /// Start `bouncemap serve` on `bind` (port 0: any free port) and read its address.
 pub fn server(dir: &Path, bind: &str, extra: &[&str]) -> Server {
     static STARTS: AtomicUsize = AtomicUsize::new(0);
     let log = dir.join(format!("serve-{}.log", STARTS.fetch_add(1, Ordering::Relaxed)));
-    let mut child = bin()
-        .args(["serve", "--bind", bind, "--data-dir"])
-        .arg(dir.join("data"))
-        .args(extra)
-        .env("RUST_LOG", "info")
-        .stdout(Stdio::piped())
-        .stderr(std::fs::File::create(&log).unwrap())
-        .spawn()
-        .unwrap();
-    let mut line = String::new();
-    BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).unwrap();
-    let proc = Proc { child, log };
-    let base = line
-        .trim()
-        .strip_prefix("bouncemap coordinator listening on ")
-        .unwrap_or_else(|| panic!("no address line: {line:?}\n{}", proc.log()))
-        .to_string();
-    Server { proc, base }
+    let cmd =
+        bouncemap::harness::serve_command(Path::new(env!("CARGO_BIN_EXE_bouncemap")), bind, &dir.join("data"), extra);
+    bouncemap::harness::start_server(cmd, &log).unwrap_or_else(|e| panic!("{e:#}"))
 }
 
 /// Start `bouncemap work --cpu` against `base`.
 pub fn worker(base: &str, dir: &Path, name: &str, extra: &[&str]) -> Proc {
-    let log = dir.join(format!("{name}.log"));
-    let threads: &[&str] = if extra.contains(&"--threads") { &[] } else { &["--threads", "1"] };
-    let child = bin()
-        .args(["work", "--cpu", "--server", base, "--name", name, "--work-dir"])
-        .arg(dir.join(name))
-        .args(threads)
-        .args(extra)
-        .env("RUST_LOG", "info")
-        .stdout(Stdio::null())
-        .stderr(std::fs::OpenOptions::new().create(true).append(true).open(&log).unwrap())
-        .spawn()
-        .unwrap();
-    Proc { child, log }
+    let exe = Path::new(env!("CARGO_BIN_EXE_bouncemap"));
+    bouncemap::harness::start_worker(exe, base, &dir.join(name), name, extra, &dir.join(format!("{name}.log")))
+        .unwrap_or_else(|e| panic!("{e:#}"))
 }
 
 pub fn http() -> Client {
@@ -177,9 +117,4 @@ pub fn assert_one_result_per_cell(base: &str, id: i64, cells: usize) {
         assert!(ledger["points"].as_array().is_some_and(|l| l.len() >= 2), "a ledger: {ledger}");
         assert_eq!(ledger["rows"], job["result"]["ledger_rows"], "{ledger}");
     }
-}
-
-/// A free loopback port (bound and released: a small race, fine for tests).
-pub fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
 }

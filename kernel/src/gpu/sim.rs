@@ -236,37 +236,7 @@ impl GpuSim {
         }
         state.extend(start.quat.iter().flat_map(|q| q.to_array()));
         ps.write(q, 0, &to_bytes(&state, pb));
-        // Contacts, each in its owner's first free slot, in canonical order.
-        let mut partners = vec![EMPTY; ns];
-        let mut cstate = vec![0.0; ns * 12];
-        // A resumed run's own layout puts each contact back in its slot; otherwise the
-        // owner's first free slot, in canonical order.
-        let owner_slots: Option<Vec<usize>> = start
-            .layout
-            .as_ref()
-            .filter(|l| l.backend == scene::LayoutOf::Gpu)
-            .map(|l| l.slots.iter().map(|s| s[0] as usize).collect());
-        let mut list: Vec<(usize, &crate::laws::Contact)> = start.contacts.iter().enumerate().collect();
-        list.sort_unstable_by_key(|(_, c)| (c.i, c.j));
-        let mut used = vec![0usize; n];
-        for (k, c) in list {
-            let i = c.i as usize;
-            let id = match &owner_slots {
-                Some(slots) => i * S + slots[k],
-                None => {
-                    used[i] += 1;
-                    i * S + used[i] - 1
-                }
-            };
-            partners[id] = c.j;
-            let b = id * 12;
-            cstate[b..b + 3].copy_from_slice(&c.n1.to_array());
-            cstate[b + 3..b + 6].copy_from_slice(&c.n2.to_array());
-            cstate[b + 6] = c.twist;
-            cstate[b + 7] = c.delta_prev;
-            cstate[b + 8..b + 11].copy_from_slice(&c.normal_prev.to_array());
-            cstate[b + 11] = c.y_prev;
-        }
+        let (partners, cstate) = contact_slots(&start, ns);
         cj.write(q, 0, &partners.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>());
         cs.write(q, 0, &to_bytes(&cstate, rb));
         // The wall contacts of t = 0 (the walls' planes and clock: below).
@@ -902,4 +872,40 @@ impl Engine for GpuSim {
         self.buf.acc.write(q, 0, &to_bytes(&acc, pb));
         Ok(())
     }
+}
+
+/// The contacts in the GPU's slots (`S` per monomer: partner, then 12 numbers of state):
+/// a resumed run's own layout puts each back in its slot; otherwise each goes to its
+/// owner's first free slot, in canonical order.
+fn contact_slots(start: &Start, ns: usize) -> (Vec<u32>, Vec<f64>) {
+    let n = start.len();
+    let mut partners = vec![EMPTY; ns];
+    let mut cstate = vec![0.0; ns * 12];
+    let owner_slots: Option<Vec<usize>> = start
+        .layout
+        .as_ref()
+        .filter(|l| l.backend == scene::LayoutOf::Gpu)
+        .map(|l| l.slots.iter().map(|s| s[0] as usize).collect());
+    let mut list: Vec<(usize, &crate::laws::Contact)> = start.contacts.iter().enumerate().collect();
+    list.sort_unstable_by_key(|(_, c)| (c.i, c.j));
+    let mut used = vec![0usize; n];
+    for (k, c) in list {
+        let i = c.i as usize;
+        let id = match &owner_slots {
+            Some(slots) => i * S + slots[k],
+            None => {
+                used[i] += 1;
+                i * S + used[i] - 1
+            }
+        };
+        partners[id] = c.j;
+        let b = id * 12;
+        cstate[b..b + 3].copy_from_slice(&c.n1.to_array());
+        cstate[b + 3..b + 6].copy_from_slice(&c.n2.to_array());
+        cstate[b + 6] = c.twist;
+        cstate[b + 7] = c.delta_prev;
+        cstate[b + 8..b + 11].copy_from_slice(&c.normal_prev.to_array());
+        cstate[b + 11] = c.y_prev;
+    }
+    (partners, cstate)
 }

@@ -78,7 +78,9 @@ pub async fn sweep_status(pool: &SqlitePool, id: i64) -> Result<Option<wire::Swe
 
 /// The workers holding a sweep's jobs now (leases not yet expired), by job.
 async fn lease_holders(pool: &SqlitePool, id: i64) -> Result<Vec<wire::LeaseHolder>, sqlx::Error> {
-    let rows: Vec<(i64, Option<String>, Option<f64>, Option<String>)> = sqlx::query_as(
+    // Job, worker, progress, Slurm task.
+    type Holder = (i64, Option<String>, Option<f64>, Option<String>);
+    let rows: Vec<Holder> = sqlx::query_as(
         "SELECT j.id, j.lease_worker,
                 CAST(json_extract(j.progress, '$.steps') AS REAL) / NULLIF(json_extract(j.progress, '$.max_steps'), 0),
                 j.lease_slurm
@@ -92,9 +94,16 @@ async fn lease_holders(pool: &SqlitePool, id: i64) -> Result<Vec<wire::LeaseHold
     rows.into_iter()
         .map(|(job_id, worker, progress, slurm)| {
             let slurm = slurm
-                .map(|t| serde_json::from_str::<wire::SlurmTask>(&t).map_err(|e| unreadable("job", job_id, "lease_slurm", e)))
+                .map(|t| {
+                    serde_json::from_str::<wire::SlurmTask>(&t).map_err(|e| unreadable("job", job_id, "lease_slurm", e))
+                })
                 .transpose()?;
-            Ok(wire::LeaseHolder { worker: worker.unwrap_or_default(), job_id, progress: progress.map(|p| p.min(1.0)), slurm })
+            Ok(wire::LeaseHolder {
+                worker: worker.unwrap_or_default(),
+                job_id,
+                progress: progress.map(|p| p.min(1.0)),
+                slurm,
+            })
         })
         .collect()
 }

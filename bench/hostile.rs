@@ -9,54 +9,42 @@
 use anyhow::{ensure, Context, Result};
 use serde_json::{json, Value};
 use std::io::Write;
-use std::process::{Child, Command, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
+/// A coordinator under 1,024 file descriptors (as the slow-loris attack of issue 37 was
+/// run), started by the tests' harness.
 struct Coordinator {
-    child: Child,
+    server: bouncemap::harness::Server,
     base: String,
     ticks_per_s: f64,
 }
 
-impl Drop for Coordinator {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
 impl Coordinator {
     fn start(dir: &std::path::Path) -> Result<Coordinator> {
-        let port = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
-        let log = std::fs::File::create(dir.join("serve.log"))?;
-        // Under 1,024 file descriptors, as the slow-loris attack of issue 37 was run.
-        let child = Command::new("bash")
-            .arg("-c")
-            .arg(r#"ulimit -n 1024 && exec "$0" serve --bind "$1" --data-dir "$2""#)
-            .arg(std::env::current_exe()?)
-            .arg(format!("127.0.0.1:{port}"))
+        let mut cmd = Command::new("bash");
+        cmd.arg("-c")
+            .arg(r#"ulimit -n 1024 && exec "$0" serve --bind 127.0.0.1:0 --data-dir "$1""#)
+            .arg(bouncemap::harness::bouncemap_beside_me()?)
             .arg(dir.join("data"))
-            .env("RUST_LOG", "warn")
-            .stdout(Stdio::null())
-            .stderr(log)
-            .spawn()?;
-        let t0 = Instant::now();
-        while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
-            ensure!(t0.elapsed() < Duration::from_secs(30), "the coordinator did not start");
-            std::thread::sleep(Duration::from_millis(50));
-        }
+            .env("RUST_LOG", "warn");
+        let server = bouncemap::harness::start_server(cmd, &dir.join("serve.log"))?;
         let ticks = Command::new("getconf")
             .arg("CLK_TCK")
             .output()
             .ok()
             .and_then(|o| String::from_utf8_lossy(&o.stdout).trim().parse::<f64>().ok())
             .unwrap_or(100.0);
-        Ok(Coordinator { child, base: format!("http://127.0.0.1:{port}"), ticks_per_s: ticks })
+        Ok(Coordinator { base: server.base.clone(), server, ticks_per_s: ticks })
+    }
+
+    fn pid(&self) -> u32 {
+        self.server.proc.child.id()
     }
 
     /// Peak resident memory so far (MiB).
     fn peak_rss_mib(&self) -> f64 {
-        let s = std::fs::read_to_string(format!("/proc/{}/status", self.child.id())).unwrap_or_default();
+        let s = std::fs::read_to_string(format!("/proc/{}/status", self.pid())).unwrap_or_default();
         s.lines()
             .find_map(|l| l.strip_prefix("VmHWM:"))
             .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<f64>().ok())
@@ -65,7 +53,7 @@ impl Coordinator {
 
     /// User + system CPU time so far (s).
     fn cpu_s(&self) -> f64 {
-        let s = std::fs::read_to_string(format!("/proc/{}/stat", self.child.id())).unwrap_or_default();
+        let s = std::fs::read_to_string(format!("/proc/{}/stat", self.pid())).unwrap_or_default();
         // Fields after the command name (which may hold spaces) start at state (3).
         let rest = s.rsplit_once(')').map(|x| x.1).unwrap_or("");
         let f: Vec<&str> = rest.split_whitespace().collect();
@@ -146,27 +134,61 @@ fn put(base: &str, path: &str, bytes: Vec<u8>) -> Result<(u16, String)> {
     Ok(answer(http()?.put(format!("{base}{path}")).body(bytes).send()?))
 }
 
-pub fn run() -> Result<Value> {
-    let dir = std::env::temp_dir().join(format!("bouncemap-hostile-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir)?;
-    let c = Coordinator::start(&dir)?;
-    let base = c.base.clone();
-    let mut rows = Vec::new();
-    let mut attack = |name: &str, f: &mut dyn FnMut() -> Result<(u16, String)>| -> Result<()> {
-        let cpu0 = c.cpu_s();
+/// The attacks' rows so far, against one coordinator.
+struct Attacks {
+    c: Coordinator,
+    rows: Vec<Value>,
+}
+
+impl Attacks {
+    /// One attack: its answer, wall and coordinator CPU time, peak RSS, and whether the
+    /// coordinator still answers.
+    fn attack(&mut self, name: &str, f: &mut dyn FnMut() -> Result<(u16, String)>) -> Result<()> {
+        let cpu0 = self.c.cpu_s();
         let t0 = Instant::now();
         let (code, msg) = f().with_context(|| name.to_string())?;
         let row = json!({
             "attack": name, "status": code, "answer": msg,
-            "wall_s": t0.elapsed().as_secs_f64(), "coordinator_cpu_s": c.cpu_s() - cpu0,
-            "coordinator_peak_rss_mib": c.peak_rss_mib(), "up": c.up(),
+            "wall_s": t0.elapsed().as_secs_f64(), "coordinator_cpu_s": self.c.cpu_s() - cpu0,
+            "coordinator_peak_rss_mib": self.c.peak_rss_mib(), "up": self.c.up(),
         });
         eprintln!("{row}");
-        rows.push(row);
+        self.rows.push(row);
         Ok(())
-    };
+    }
+}
 
+pub fn run() -> Result<Value> {
+    let dir = std::env::temp_dir().join(format!("bouncemap-hostile-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir)?;
+    let mut a = Attacks { c: Coordinator::start(&dir)?, rows: Vec::new() };
+    let many = many_panels(&mut a)?;
+    bodies(&mut a)?;
+    submissions(&mut a)?;
+    loads(&mut a, many)?;
+    let Attacks { c, rows } = a;
+    let peak = c.peak_rss_mib();
+    let up = c.up();
+    let fives = rows.iter().filter(|r| r["status"].as_u64().is_some_and(|s| s >= 500 && s != 503)).count();
+    // A request with no answer (a failed connection) fails its row.
+    let unanswered =
+        rows.iter().filter(|r| r["status"] == 0 || r["answer"].as_str().is_some_and(|a| a.contains("{0: "))).count();
+    drop(c);
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(json!({
+        "attacks": rows,
+        "coordinator_peak_rss_mib": peak,
+        "coordinator_up_at_the_end": up,
+        "answers_500_or_more_but_503": fives,
+        "attacks_with_unanswered_requests": unanswered,
+        "targets": {"peak_rss_mib_under": 512, "no_500": true, "claim_p99_s_under": 1.0},
+    }))
+}
+
+/// 1. The 1025-panel map at scale 8 and 2; the sweep's id (cancelled: it is only drawn).
+fn many_panels(a: &mut Attacks) -> Result<i64> {
+    let base = a.c.base.clone();
     // 1. The 1025-panel map at scale 8 and 2.
     let many = json!({"name": "many panels", "aggregate": {"kind": "cpe", "diameter_um": 4},
         "filling_factors": [0.3], "velocities_m_s": {"from": 0.5, "to": 5, "count": 19, "spacing": "log"},
@@ -179,10 +201,17 @@ pub fn run() -> Result<Value> {
         .context("the sweep's id")?;
     http()?.post(format!("{base}/api/v1/sweeps/{id}/cancel")).send()?;
     for scale in [8, 2] {
-        attack(&format!("map.png?scale={scale} of 64 orientations × 16 pairs"), &mut || {
+        a.attack(&format!("map.png?scale={scale} of 64 orientations × 16 pairs"), &mut || {
             Ok(answer(http()?.get(format!("{base}/api/v1/sweeps/{id}/map.png?scale={scale}")).send()?))
         })?;
     }
+    Ok(id)
+}
+
+/// Bodies built to cost: decompression bombs, absurd positions, repeated keys, made-up
+/// methods.
+fn bodies(a: &mut Attacks) -> Result<()> {
+    let base = a.c.base.clone();
     // 2. A frames document and 1 GiB of spaces (1 MB compressed).
     let frame = wire::frames::Frame::new(
         "end",
@@ -194,14 +223,14 @@ pub fn run() -> Result<Value> {
     );
     let doc = serde_json::to_vec(&wire::frames::Frames::new(0.6e-6, 2, Some(1), vec![frame.clone()]))?;
     let bomb = gz(&[&doc, &[b' '; 1 << 20]], 1024);
-    attack("frames + 1 GiB of spaces (gzip bomb)", &mut || {
+    a.attack("frames + 1 GiB of spaces (gzip bomb)", &mut || {
         put(&base, &format!("/api/v1/artifacts/{}?kind=frames", sha(&bomb)), bomb.clone())
     })?;
     // 15. Frames with a position of 1e308 µm.
     let mut far = wire::frames::Frames::new(0.6e-6, 2, Some(1), vec![frame.clone()]);
     far.frames[0].positions_um[1][0] = 1e308;
     let far = far.encode();
-    attack("frames with a 1e308 µm position", &mut || {
+    a.attack("frames with a 1e308 µm position", &mut || {
         put(&base, &format!("/api/v1/artifacts/{}?kind=frames", sha(&far)), far.clone())
     })?;
     // 3. Ledger rows of one key repeated, 64 KiB a line, 1 GiB decoded.
@@ -211,14 +240,14 @@ pub fn run() -> Result<Value> {
     }
     line.push_str("\"e_kin\":0}\n");
     let ledger = gz(&[line.as_bytes()], 16_384);
-    attack(&format!("ledger of repeated keys ({:.1} MB, 1 GiB decoded)", ledger.len() as f64 / 1e6), &mut || {
+    a.attack(&format!("ledger of repeated keys ({:.1} MB, 1 GiB decoded)", ledger.len() as f64 / 1e6), &mut || {
         put(&base, &format!("/api/v1/artifacts/{}?kind=ledger", sha(&ledger)), ledger.clone())
     })?;
     // 4. Made-up methods, then 60 KB ones; the size of /metrics after.
     let metrics_lines =
         || -> Result<usize> { Ok(http()?.get(format!("{base}/metrics")).send()?.text()?.lines().count()) };
     let before = metrics_lines()?;
-    attack("300 made-up methods and 200 of 60 KB", &mut || {
+    a.attack("300 made-up methods and 200 of 60 KB", &mut || {
         let h = http()?;
         for k in 0..500 {
             let name = if k < 300 { format!("M{k}") } else { format!("M{}", "X".repeat(60_000)) };
@@ -228,26 +257,32 @@ pub fn run() -> Result<Value> {
         let after = metrics_lines()?;
         Ok((200, format!("/metrics: {before} lines before, {after} after")))
     })?;
+    Ok(())
+}
+
+/// Submissions and claims that cannot run, break the page, or come in a burst.
+fn submissions(a: &mut Attacks) -> Result<()> {
+    let base = a.c.base.clone();
     // 10 and 12. Submissions that cannot run or break the page.
     let spec = |name: &str, phi: f64| {
         json!({"name": name, "aggregate": {"kind": "cpe", "diameter_um": 4}, "filling_factors": [phi],
                "velocities_m_s": [1.0], "max_time_s": 1e-7})
     };
-    attack("CPE 4 µm at φ 0.05 (no two monomers)", &mut || {
+    a.attack("CPE 4 µm at φ 0.05 (no two monomers)", &mut || {
         post_json(&base, "/api/v1/sweeps", &spec("sparse", 0.05))
     })?;
-    attack("a name with control characters", &mut || {
+    a.attack("a name with control characters", &mut || {
         post_json(&base, "/api/v1/sweeps", &spec("map\u{7}\u{1b}[31m", 0.3))
     })?;
     // 11. Origin: null (a sandboxed frame).
-    attack("submit with Origin: null", &mut || {
+    a.attack("submit with Origin: null", &mut || {
         Ok(answer(
             http()?.post(format!("{base}/api/v1/sweeps")).header("origin", "null").json(&spec("null", 0.3)).send()?,
         ))
     })?;
     // 14. A worker name of 300 characters.
     let caps = json!({"backends": ["gpu"], "precisions": ["f32"]});
-    attack("claim with a 300-character worker name", &mut || {
+    a.attack("claim with a 300-character worker name", &mut || {
         post_json(&base, "/api/v1/claim", &json!({"worker": "w".repeat(300), "capabilities": caps, "wait_s": 0}))
     })?;
     // 8. 20 parallel submissions of 20,000 collisions, claims during them.
@@ -257,7 +292,7 @@ pub fn run() -> Result<Value> {
                "velocities_m_s": {"from": 0.5, "to": 20, "count": 200, "spacing": "log"},
                "orientations": 4, "max_time_s": 1e-7})
     };
-    attack("20 parallel submits of 20,000 collisions; claims during them", &mut || {
+    a.attack("20 parallel submits of 20,000 collisions; claims during them", &mut || {
         let (codes, claims) = during_claims(&base, &caps, || {
             let submits: Vec<_> = (0..20)
                 .map(|k| {
@@ -277,7 +312,7 @@ pub fn run() -> Result<Value> {
         "aggregate": {"kind": "cpe", "diameter_um": {"from": 190, "to": 200, "count": 64}},
         "filling_factors": [0.3], "velocities_m_s": [0.5], "orientation": "aligned", "max_time_s": 1e-8});
     let mut sizes_id = 0;
-    attack("a sweep of 64 CPE sizes of 190–200 µm; claims during it", &mut || {
+    a.attack("a sweep of 64 CPE sizes of 190–200 µm; claims during it", &mut || {
         let t = Instant::now();
         let (r, claims) = during_claims(&base, &caps, || post_json(&base, "/api/v1/sweeps", &sizes));
         let (code, answer) = r?;
@@ -286,7 +321,7 @@ pub fn run() -> Result<Value> {
         sizes_id = id.chars().take_while(char::is_ascii_digit).collect::<String>().parse().unwrap_or(0);
         Ok((code, format!("submit {:.2} s; {claims}", t.elapsed().as_secs_f64())))
     })?;
-    attack("its model.json; claims during it", &mut || {
+    a.attack("its model.json; claims during it", &mut || {
         let t = Instant::now();
         let (r, claims) = during_claims(&base, &caps, || {
             http()?.get(format!("{base}/api/v1/sweeps/{sizes_id}/model.json")).send().map_err(anyhow::Error::from)
@@ -294,8 +329,16 @@ pub fn run() -> Result<Value> {
         let r = r?;
         Ok((r.status().as_u16(), format!("{} bytes in {:.2} s; {claims}", r.bytes()?.len(), t.elapsed().as_secs_f64())))
     })?;
+    Ok(())
+}
+
+/// Load: parallel map reads and renders of sweep `id` (the many-panel one), and
+/// slow-loris connections, claims meanwhile.
+fn loads(a: &mut Attacks, id: i64) -> Result<()> {
+    let base = a.c.base.clone();
+    let caps = json!({"backends": ["gpu"], "precisions": ["f32"]});
     // 200 parallel map reads of a 20,000-collision sweep.
-    attack("200 parallel map reads", &mut || {
+    a.attack("200 parallel map reads", &mut || {
         let reads: Vec<_> = (0..200)
             .map(|_| {
                 let base = base.clone();
@@ -312,7 +355,7 @@ pub fn run() -> Result<Value> {
     })?;
     // Issue 37: 50 parallel PNG renders of the many-panel map at scale 3.96 (each took
     // ~275 MB, 8 of them 2.5 GB); renders wait their turn (serve --renders).
-    attack("50 parallel map.png?scale=3.96 of the many-panel sweep", &mut || {
+    a.attack("50 parallel map.png?scale=3.96 of the many-panel sweep", &mut || {
         let t = Instant::now();
         let reads: Vec<_> = (0..50)
             .map(|_| {
@@ -333,7 +376,7 @@ pub fn run() -> Result<Value> {
     })?;
     // Issue 37: 1,100 connections that send their headers a line at a time (the
     // coordinator has 1,024 descriptors); claims on fresh connections meanwhile.
-    attack("1,100 slow-loris connections; claims during them", &mut || {
+    a.attack("1,100 slow-loris connections; claims during them", &mut || {
         raise_fd_limit(4096);
         let addr: std::net::SocketAddr = base.trim_start_matches("http://").parse()?;
         let mut slow = Vec::new();
@@ -363,22 +406,7 @@ pub fn run() -> Result<Value> {
         }
         Ok((200, format!("{} opened, {open} still open; {claims}", slow.len())))
     })?;
-    let peak = c.peak_rss_mib();
-    let up = c.up();
-    let fives = rows.iter().filter(|r| r["status"].as_u64().is_some_and(|s| s >= 500 && s != 503)).count();
-    // A request with no answer (a failed connection) fails its row.
-    let unanswered =
-        rows.iter().filter(|r| r["status"] == 0 || r["answer"].as_str().is_some_and(|a| a.contains("{0: "))).count();
-    drop(c);
-    let _ = std::fs::remove_dir_all(&dir);
-    Ok(json!({
-        "attacks": rows,
-        "coordinator_peak_rss_mib": peak,
-        "coordinator_up_at_the_end": up,
-        "answers_500_or_more_but_503": fives,
-        "attacks_with_unanswered_requests": unanswered,
-        "targets": {"peak_rss_mib_under": 512, "no_500": true, "claim_p99_s_under": 1.0},
-    }))
+    Ok(())
 }
 
 /// This process's open-file limit raised to `n` (within the hard limit), for the

@@ -14,7 +14,7 @@
 //!
 //! Rows are written to `<prefix>.json` as each finishes (smallest sizes first), and a run
 //! that finds the file resumes: rows it already has (same kind, size, grid, orientations,
-//! bisection) are kept, not run again. `examples/bench/plot_size_trend.py` draws the figure.
+//! bisection) are kept, and the collisions of rows on another grid are not run again. `examples/bench/plot_size_trend.py` draws the figure.
 
 use super::refine::{Cells, Run};
 use anyhow::{bail, Context, Result};
@@ -124,7 +124,7 @@ fn leading(runs: &[Run]) -> Option<Outcome> {
 }
 
 pub fn run(args: &Args) -> Result<()> {
-    if args.velocities_m_s.is_empty() || args.velocities_m_s.iter().any(|v| !(*v > 0.0)) {
+    if args.velocities_m_s.is_empty() || args.velocities_m_s.iter().any(|v| v.is_nan() || *v <= 0.0) {
         bail!("--velocities-m-s: at least one, each > 0");
     }
     if args.orientations == 0 {
@@ -135,7 +135,8 @@ pub fn run(args: &Args) -> Result<()> {
     velocities.dedup();
     let json = path_with(&args.out_prefix, "json");
     let mut out = match std::fs::read(&json) {
-        Ok(bytes) => serde_json::from_slice::<Out>(&bytes).with_context(|| format!("{}: not a size-trend file", json.display()))?,
+        Ok(bytes) => serde_json::from_slice::<Out>(&bytes)
+            .with_context(|| format!("{}: not a size-trend file", json.display()))?,
         Err(_) => Out { machine: String::new(), command: String::new(), rows: Vec::new() },
     };
     out.machine = machine();
@@ -143,7 +144,7 @@ pub fn run(args: &Args) -> Result<()> {
     let mut sizes = args.sizes_um.clone();
     sizes.sort_by(f64::total_cmp);
     let total = sizes.len() * args.kinds.len();
-    let mut bar = crate::progress::Progress::new(total as u64, "rows", "bench size-trend");
+    let mut bar = bouncemap::progress::Progress::new(total as u64, "rows", "bench size-trend");
     let mut done = 0u64;
     for &d in &sizes {
         for kind in &args.kinds {
@@ -160,7 +161,15 @@ pub fn run(args: &Args) -> Result<()> {
             if let Some(r) = out.rows.iter().find(|r| same(r)) {
                 eprintln!("{} {d} µm φ {}: kept from {}", name(&r.kind), r.kind.filling_factor, json.display());
             } else {
-                let row = one(args, kind, d, &velocities)?;
+                // The same aggregates' collisions on another grid: kept, not run again.
+                let before: Vec<Collision> = out
+                    .rows
+                    .iter()
+                    .filter(|r| r.kind == *kind && r.diameter_um == d && r.filling_factor_definition == args.definition)
+                    .filter(|r| r.orientations >= args.orientations)
+                    .flat_map(|r| r.collisions.iter().cloned())
+                    .collect();
+                let row = one(args, kind, d, &velocities, &before)?;
                 print_row(&row);
                 out.rows.retain(|r| !same(r));
                 out.rows.push(row);
@@ -204,7 +213,7 @@ fn print_row(r: &Row) {
 }
 
 /// One row: the grid, then the bisection.
-fn one(args: &Args, kind: &Kind, d: f64, velocities: &[f64]) -> Result<Row> {
+fn one(args: &Args, kind: &Kind, d: f64, velocities: &[f64], before: &[Collision]) -> Result<Row> {
     let t0 = Instant::now();
     let phi = kind.filling_factor;
     let cells = Cells::on(kernel::Backend::Cpu, d, f64::INFINITY, wire::sweep::DEFAULT_DT_S)
@@ -212,6 +221,17 @@ fn one(args: &Args, kind: &Kind, d: f64, velocities: &[f64]) -> Result<Row> {
         .random()
         .kind(kind.method, args.definition);
     let monomers = cells.monomers(phi).with_context(|| format!("{} {d} µm φ {phi}", name(kind)))?;
+    for c in before.iter().filter(|c| c.orientation < args.orientations) {
+        let run = Run {
+            gamma: c.gamma,
+            gamma2: c.gamma2,
+            outcome: c.outcome,
+            energy_error_rel: c.energy_error_rel,
+            dt_s: c.dt_s,
+            rejected: 0,
+        };
+        cells.seed(phi, c.velocity_m_s, c.orientation, run);
+    }
     let at = |v: f64| -> Result<Vec<Run>> {
         let points: Vec<_> = (0..args.orientations).map(|o| (phi, v, o)).collect();
         cells.run_oriented(&points)?;
@@ -291,7 +311,11 @@ fn one(args: &Args, kind: &Kind, d: f64, velocities: &[f64]) -> Result<Row> {
 fn machine() -> String {
     let cpu = std::fs::read_to_string("/proc/cpuinfo")
         .ok()
-        .and_then(|s| s.lines().find(|l| l.starts_with("model name")).map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string()))
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("model name"))
+                .map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string())
+        })
         .unwrap_or_else(|| "unknown CPU".into());
     format!("{cpu}, {} threads (rayon)", rayon::current_num_threads())
 }

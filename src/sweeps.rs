@@ -1,4 +1,4 @@
-//! `serve`, `work`, `submit`, `status`: the sweep runner from the command line.
+//! `serve`, `work`, `submit`, `status`, `plot`, `export-model`, `demo`: sweeps from the command line (the coordinator, its workers and their clients).
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
@@ -106,7 +106,7 @@ pub struct SubmitArgs {
     /// The sweep spec (JSON); see examples/sweeps/.
     pub sweep: PathBuf,
     #[command(flatten)]
-    pub coordinator: crate::runner::Coordinator,
+    pub coordinator: crate::sweeps::Coordinator,
     /// Print the sweep id and return instead of following its progress.
     #[arg(long)]
     pub detach: bool,
@@ -124,7 +124,7 @@ pub struct StatusArgs {
     #[arg(long)]
     pub json: bool,
     #[command(flatten)]
-    pub coordinator: crate::runner::Coordinator,
+    pub coordinator: crate::sweeps::Coordinator,
 }
 
 pub fn init_tracing() {
@@ -494,7 +494,7 @@ pub struct PlotArgs {
     /// The sweep id.
     pub id: i64,
     #[command(flatten)]
-    pub coordinator: crate::runner::Coordinator,
+    pub coordinator: crate::sweeps::Coordinator,
     /// `.svg` or `.png`.
     #[arg(long)]
     pub out: PathBuf,
@@ -511,7 +511,7 @@ pub struct ExportModelArgs {
     /// The sweep id.
     pub id: i64,
     #[command(flatten)]
-    pub coordinator: crate::runner::Coordinator,
+    pub coordinator: crate::sweeps::Coordinator,
     /// Write here (JSON, docs/model.md) instead of stdout.
     #[arg(long)]
     pub out: Option<PathBuf>,

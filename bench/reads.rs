@@ -1,4 +1,4 @@
-//! Benchmarks of the runner at the paper's scale (issue 13): `bench reads` (what a map
+//! Benchmarks of the coordinator at the paper's scale (issue 13): `bench reads` (what a map
 //! request costs on a 1008-cell sweep with 10⁴-row ledgers) and `bench fuzz` (random
 //! inputs for every boundary: sweep specs and protocol bodies on the coordinator,
 //! aggregate files, scene files and checkpoints in the kernel).

@@ -88,7 +88,7 @@ pub fn run(
     let spec = CollisionSpec::head_on(velocity_m_s);
     let th = Thresholds::default();
     let mut rows: Vec<Row> = Vec::new();
-    let mut bar = crate::progress::Progress::new((configs.len() * dts.len()) as u64, "runs", "bench accuracy");
+    let mut bar = bouncemap::progress::Progress::new((configs.len() * dts.len()) as u64, "runs", "bench accuracy");
     for (label, backend) in &configs {
         for &dt in &dts {
             let mut prep = collision::prepare(&a, &b, &spec)?;

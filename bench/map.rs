@@ -1,8 +1,8 @@
 //! `bench map`: a small bouncing map on this machine (the validation of the
 //! collisions issue), as CSV and SVG.
 
-use crate::aggregates::build;
 use anyhow::{bail, Context, Result};
+use bouncemap::aggregates::build;
 use kernel::aggregate::bam;
 use kernel::aggregate::recipe::{Method, Recipe};
 use kernel::collision::{self, CollisionSpec, Outcome, StopRule, Thresholds};
@@ -35,7 +35,7 @@ pub fn run(kind: &str, diameter_um: f64, phis: &[f64], vs: &[f64], out_prefix: &
     let t_all = Instant::now();
     let mut cells = Vec::new();
     let mut measured = Vec::new();
-    let mut bar = crate::progress::Progress::new((phis.len() * vs.len()) as u64, "collisions", "bench map");
+    let mut bar = bouncemap::progress::Progress::new((phis.len() * vs.len()) as u64, "collisions", "bench map");
     for &phi in phis {
         let make = |seed: u64| {
             build(&Recipe {

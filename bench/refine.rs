@@ -7,8 +7,8 @@
 //! adaptive map ran (every cell of its tree counts, looked up or not), and the fraction
 //! of the full grid's cells whose outcome its covering leaf gives the same.
 
-use crate::aggregates::build;
 use anyhow::{Context, Result};
+use bouncemap::aggregates::build;
 use kernel::collision::{self, CollisionSpec, StopRule, Thresholds};
 use rayon::prelude::*;
 use std::collections::{BTreeMap, HashMap};
@@ -209,6 +209,11 @@ impl Cells {
         })
     }
 
+    /// A collision run before (a resumed bench's file): not run again.
+    pub fn seed(&self, phi: f64, v: f64, o: usize, run: Run) {
+        self.done.lock().unwrap().insert((phi.to_bits(), v.to_bits(), o), run);
+    }
+
     pub fn get(&self, phi: f64, v: f64) -> Run {
         self.get_oriented(phi, v, 0)
     }
@@ -392,7 +397,7 @@ pub fn run(
         let t = Instant::now();
         let full: Vec<(f64, f64, usize)> =
             phis.iter().flat_map(|&p| vs.iter().flat_map(move |&v| (0..m).map(move |o| (p, v, o)))).collect();
-        let mut bar = crate::progress::Progress::new(full.len() as u64, "collisions", "bench refine (full grid)");
+        let mut bar = bouncemap::progress::Progress::new(full.len() as u64, "collisions", "bench refine (full grid)");
         // The full grid, in rows of φ so progress shows.
         for (k, row) in full.chunks(nv * m).enumerate() {
             cells.run_oriented(row)?;

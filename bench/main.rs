@@ -1,5 +1,7 @@
-//! `bouncemap bench …`: the measurements behind BENCHMARKS.md. Every comparison is a
-//! ratio of runs made in the same invocation (the machines are shared and noisy).
+//! `bouncemap-bench` (also run as `bouncemap bench …`): the measurements behind
+//! BENCHMARKS.md. Every comparison is a ratio of runs made in the same invocation (the
+//! machines are shared and noisy). Its own binary, so the counting allocator below (the
+//! memory per monomer of `kernel`) is in no product command.
 
 pub mod accuracy;
 mod accuracy_map;
@@ -7,13 +9,13 @@ pub mod chaos;
 mod hostile;
 pub mod map;
 pub mod queue;
+pub mod reads;
 mod refine;
-pub mod runner;
 mod size_trend;
 pub mod structure;
 
 use anyhow::{Context, Result};
-use clap::Subcommand;
+use clap::{Parser, Subcommand};
 use kernel::builders::{equilibrium_distance, fcc_ball};
 use kernel::scene::{Effect, Particles, Scene, Wall};
 use kernel::{Backend, Material};
@@ -22,59 +24,122 @@ use std::path::PathBuf;
 use std::process::Command;
 use std::time::Instant;
 
+/// Heap bytes live now (the allocator below counts them): `kernel` reports an engine's
+/// memory per monomer from it.
+pub static LIVE_BYTES: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+
+struct Counting;
+
+// SAFETY: forwards to the system allocator unchanged; only counts the sizes.
+unsafe impl std::alloc::GlobalAlloc for Counting {
+    unsafe fn alloc(&self, l: std::alloc::Layout) -> *mut u8 {
+        LIVE_BYTES.fetch_add(l.size(), std::sync::atomic::Ordering::Relaxed);
+        std::alloc::System.alloc(l)
+    }
+    unsafe fn dealloc(&self, p: *mut u8, l: std::alloc::Layout) {
+        LIVE_BYTES.fetch_sub(l.size(), std::sync::atomic::Ordering::Relaxed);
+        std::alloc::System.dealloc(p, l)
+    }
+    unsafe fn alloc_zeroed(&self, l: std::alloc::Layout) -> *mut u8 {
+        LIVE_BYTES.fetch_add(l.size(), std::sync::atomic::Ordering::Relaxed);
+        std::alloc::System.alloc_zeroed(l)
+    }
+    unsafe fn realloc(&self, p: *mut u8, l: std::alloc::Layout, new: usize) -> *mut u8 {
+        LIVE_BYTES.fetch_add(new, std::sync::atomic::Ordering::Relaxed);
+        LIVE_BYTES.fetch_sub(l.size(), std::sync::atomic::Ordering::Relaxed);
+        std::alloc::System.realloc(p, l, new)
+    }
+}
+
+#[global_allocator]
+static ALLOC: Counting = Counting;
+
+#[derive(Parser)]
+#[command(
+    name = "bouncemap-bench",
+    version,
+    about = "The measurements behind BENCHMARKS.md (also `bouncemap bench …`)"
+)]
+struct Cli {
+    #[command(subcommand)]
+    which: Which,
+}
+
+fn main() {
+    if let Err(e) = bouncemap::set_up_process() {
+        eprintln!("error: {e}");
+        std::process::exit(2);
+    }
+    let cli = Cli::parse();
+    // SAFETY: before any thread is started; a closed pipe ends a bench quietly.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
+    // The benches run many simulations at once on rayon's pool; `kernel` measures both.
+    kernel::team::dedicate_threads(false);
+    if let Err(e) = run(cli.which) {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+/// `kernel`'s settings.
+#[derive(clap::Args)]
+pub struct KernelArgs {
+    /// Thread counts to measure.
+    #[arg(long, value_delimiter = ',', default_values_t = vec![1, 2])]
+    pub threads: Vec<usize>,
+    /// Timed steps (after `--warmup` untimed ones), as in the LAMMPS input.
+    #[arg(long, default_value_t = 2000)]
+    pub steps: u64,
+    #[arg(long, default_value_t = 200)]
+    pub warmup: u64,
+    /// Rounds of our measurements, interleaved around the LAMMPS run; the table
+    /// gives the best and the median of the rounds (the machine is shared).
+    #[arg(long, default_value_t = 3)]
+    pub repeat: usize,
+    /// Ball radius in fcc cells (8.4 gives the peer's 10,005 monomers).
+    #[arg(long, default_value_t = 8.4)]
+    pub radius_cells: f64,
+    /// The LAMMPS input to run beside us; skipped when `lmp` is not installed.
+    #[arg(long, default_value = "examples/peers/lammps_fcc_ball.in")]
+    pub lammps_input: PathBuf,
+    /// Do not run LAMMPS even if it is installed.
+    #[arg(long)]
+    pub no_lammps: bool,
+    /// Leave out the real collision (two 30 µm CPE, φ 0.5, head-on at 1 m/s, the
+    /// first `--steps` after touch) timed beside the ball.
+    #[arg(long)]
+    pub no_collision: bool,
+    /// Also time the ball on one thread on each of these instruction sets of the
+    /// contact pass and the predictor (avx512, avx2, generic, scalar; `all`: every
+    /// one this machine has), interleaved in the same rounds: what the SIMD paths
+    /// buy, side by side.
+    #[arg(long, value_delimiter = ',')]
+    pub simd: Vec<String>,
+    /// The threads the passes run on at more than one thread, each measured in the
+    /// same rounds: `team` (threads of the simulation's own that spin between passes,
+    /// `kernel::team`; what `collide`, `simulate` and workers use) and `rayon` (the
+    /// shared pool, whose idle threads sleep between passes).
+    #[arg(long, value_delimiter = ',', default_values_t = vec!["team".to_string(), "rayon".to_string()])]
+    pub pools: Vec<String>,
+    /// cpu (the thread counts above, beside LAMMPS) or gpu (every precision mode
+    /// the adapter supports, at each of `--monomers`).
+    #[arg(long, default_value = "cpu")]
+    pub backend: wire::Backend,
+    #[arg(long)]
+    pub adapter: Option<String>,
+    /// GPU scene sizes (fcc balls of about this many monomers); a size whose
+    /// buffers exceed the adapter's binding limit is reported as refused.
+    #[arg(long, value_delimiter = ',', default_values_t = vec![10_000, 100_000, 1_000_000])]
+    pub monomers: Vec<usize>,
+}
+
 #[derive(Subcommand)]
 pub enum Which {
     /// Monomer-steps/s of the full model on the 10,005-monomer fcc ball of
     /// examples/peers/lammps_fcc_ball.in, at each thread count, beside LAMMPS when `lmp` exists.
-    Kernel {
-        /// Thread counts to measure.
-        #[arg(long, value_delimiter = ',', default_values_t = vec![1, 2])]
-        threads: Vec<usize>,
-        /// Timed steps (after `--warmup` untimed ones), as in the LAMMPS input.
-        #[arg(long, default_value_t = 2000)]
-        steps: u64,
-        #[arg(long, default_value_t = 200)]
-        warmup: u64,
-        /// Rounds of our measurements, interleaved around the LAMMPS run; the table
-        /// gives the best and the median of the rounds (the machine is shared).
-        #[arg(long, default_value_t = 3)]
-        repeat: usize,
-        /// Ball radius in fcc cells (8.4 gives the peer's 10,005 monomers).
-        #[arg(long, default_value_t = 8.4)]
-        radius_cells: f64,
-        /// The LAMMPS input to run beside us; skipped when `lmp` is not installed.
-        #[arg(long, default_value = "examples/peers/lammps_fcc_ball.in")]
-        lammps_input: PathBuf,
-        /// Do not run LAMMPS even if it is installed.
-        #[arg(long)]
-        no_lammps: bool,
-        /// Leave out the real collision (two 30 µm CPE, φ 0.5, head-on at 1 m/s, the
-        /// first `--steps` after touch) timed beside the ball.
-        #[arg(long)]
-        no_collision: bool,
-        /// Also time the ball on one thread on each of these instruction sets of the
-        /// contact pass and the predictor (avx512, avx2, generic, scalar; `all`: every
-        /// one this machine has), interleaved in the same rounds: what the SIMD paths
-        /// buy, side by side.
-        #[arg(long, value_delimiter = ',')]
-        simd: Vec<String>,
-        /// The threads the passes run on at more than one thread, each measured in the
-        /// same rounds: `team` (threads of the simulation's own that spin between passes,
-        /// `kernel::team`; what `collide`, `simulate` and workers use) and `rayon` (the
-        /// shared pool, whose idle threads sleep between passes).
-        #[arg(long, value_delimiter = ',', default_values_t = vec!["team".to_string(), "rayon".to_string()])]
-        pools: Vec<String>,
-        /// cpu (the thread counts above, beside LAMMPS) or gpu (every precision mode
-        /// the adapter supports, at each of `--monomers`).
-        #[arg(long, default_value = "cpu", value_parser = ["cpu", "gpu"])]
-        backend: String,
-        #[arg(long)]
-        adapter: Option<String>,
-        /// GPU scene sizes (fcc balls of about this many monomers); a size whose
-        /// buffers exceed the adapter's binding limit is reported as refused.
-        #[arg(long, value_delimiter = ',', default_values_t = vec![10_000, 100_000, 1_000_000])]
-        monomers: Vec<usize>,
-    },
+    Kernel(KernelArgs),
     /// What accuracy costs in time: a reference collision and the two-monomer
     /// threshold over time steps × backends × precision modes (table, CSV, SVG).
     Accuracy {
@@ -256,8 +321,8 @@ pub enum Which {
         #[arg(long)]
         threads: Option<usize>,
         /// cpu, or gpu (each precision mode the adapter supports).
-        #[arg(long, default_value = "cpu", value_parser = ["cpu", "gpu"])]
-        backend: String,
+        #[arg(long, default_value = "cpu")]
+        backend: wire::Backend,
         #[arg(long)]
         adapter: Option<String>,
     },
@@ -321,7 +386,7 @@ fn time_steps_on(
     warmup: u64,
     steps: u64,
 ) -> Result<(f64, usize)> {
-    let pool = crate::thread_pool(threads)?;
+    let pool = bouncemap::thread_pool(threads)?;
     pool.install(|| {
         let mut sim = backend.create(scene)?;
         sim.advance(warmup)?;
@@ -442,176 +507,15 @@ fn run_lammps(input: &std::path::Path) -> Result<Option<(f64, u64, usize)>> {
 
 pub fn run(which: Which) -> Result<()> {
     match which {
-        Which::Kernel { backend, adapter, monomers, steps, warmup, .. } if backend == "gpu" => {
-            gpu_kernel(adapter.as_deref(), &monomers, steps, warmup)?
+        Which::Kernel(a) if matches!(a.backend, wire::Backend::Gpu) => {
+            gpu_kernel(a.adapter.as_deref(), &a.monomers, a.steps, a.warmup)?
         }
+        Which::Kernel(a) => cpu_kernel(a)?,
         Which::Accuracy { out_prefix, replot: true, .. } => {
             accuracy::replot(&out_prefix.with_extension("csv"), &out_prefix.with_extension("svg"))?
         }
         Which::Accuracy { dt_s, diameter_um, velocity_m_s, max_time_us, adapter, out_prefix, .. } => {
             accuracy::run(&dt_s, diameter_um, velocity_m_s, max_time_us, adapter.as_deref(), &out_prefix)?
-        }
-        Which::Kernel {
-            threads,
-            steps,
-            warmup,
-            radius_cells,
-            lammps_input,
-            no_lammps,
-            repeat,
-            no_collision,
-            simd,
-            pools,
-            ..
-        } => {
-            if let Some(p) = pools.iter().find(|p| !["team", "rayon"].contains(&p.as_str())) {
-                anyhow::bail!("--pools: {p:?} is not team or rayon");
-            }
-            if pools.is_empty() {
-                anyhow::bail!("--pools takes team, rayon or both");
-            }
-            // Each measured configuration: threads and, above one thread, the pool.
-            let configs: Vec<(usize, &str)> = threads
-                .iter()
-                .flat_map(|&t| {
-                    let kinds: Vec<&str> = if t == 1 { vec![""] } else { pools.iter().map(|p| p.as_str()).collect() };
-                    kinds.into_iter().map(move |k| (t, k))
-                })
-                .collect();
-            let label = |t: usize, pool: &str| {
-                if pool.is_empty() {
-                    format!("{t} thread(s)")
-                } else {
-                    format!("{t} thread(s), {pool}")
-                }
-            };
-            use kernel::simd::{self as ks, SimdPath};
-            let default_path = ks::default_path();
-            eprintln!("CPU contact pass: {} (BOUNCEMAP_SIMD forces another)", default_path.name());
-            let paths: Vec<SimdPath> = if simd.iter().any(|s| s == "all") {
-                SimdPath::available()
-            } else {
-                simd.iter().map(|s| SimdPath::parse(s)).collect::<Result<_, _>>()?
-            };
-            let mut path_samples: Vec<Vec<f64>> = vec![Vec::new(); paths.len()];
-            let scene = ball_scene(radius_cells, kernel::scene::default_effects());
-            let mut samples: Vec<Vec<f64>> = vec![Vec::new(); configs.len()];
-            let mut monomers = 0;
-            let mut lammps = None;
-            // The collision: built once, run from its touch (`collision_at_touch`).
-            let collision = if no_collision { None } else { Some(collision_at_touch()?) };
-            let mut coll_samples: Vec<Vec<f64>> = vec![Vec::new(); configs.len()];
-            let mut memory: Vec<(&str, usize, f64)> = Vec::new();
-            let dedicated = kernel::team::dedicated();
-            for round in 0..repeat.max(1) {
-                for (k, &(t, pool)) in configs.iter().enumerate() {
-                    kernel::team::dedicate_threads(pool == "team");
-                    let (sps, n) = time_steps(&scene, Some(t), warmup, steps)?;
-                    monomers = n;
-                    let what = label(t, pool);
-                    eprintln!("round {round}: bouncemap cpu, {what}: {:.3e} monomer-steps/s", sps * n as f64);
-                    samples[k].push(sps * n as f64);
-                    if let Some(state) = &collision {
-                        let (sps_c, nc) = time_steps(state, Some(t), 0, steps)?;
-                        eprintln!(
-                            "round {round}: collision (two 30 µm CPE φ 0.5 at 1 m/s, from touch), {what}: {:.3e} monomer-steps/s",
-                            sps_c * nc as f64
-                        );
-                        coll_samples[k].push(sps_c * nc as f64);
-                    }
-                }
-                kernel::team::dedicate_threads(dedicated);
-                for (k, &p) in paths.iter().enumerate() {
-                    ks::set_default(p)?;
-                    let timed = time_steps(&scene, Some(1), warmup, steps);
-                    ks::set_default(default_path)?;
-                    let (sps, n) = timed?;
-                    eprintln!(
-                        "round {round}: fcc ball, 1 thread, {}: {:.3e} monomer-steps/s",
-                        p.name(),
-                        sps * n as f64
-                    );
-                    path_samples[k].push(sps * n as f64);
-                }
-                if round == 0 {
-                    memory.push(("fcc ball", monomers, bytes_per_monomer(&scene)?));
-                    if let Some(state) = &collision {
-                        memory.push(("collision", state.particles.positions_m.len(), bytes_per_monomer(state)?));
-                    }
-                }
-                if round == 0 && !no_lammps {
-                    match run_lammps(&lammps_input)? {
-                        Some((secs, st, atoms)) => {
-                            let v = atoms as f64 * st as f64 / secs;
-                            eprintln!("LAMMPS, 1 core: {atoms} atoms, {v:.3e} atom-steps/s");
-                            lammps = Some((v, atoms, st));
-                        }
-                        None => eprintln!("LAMMPS (lmp) not installed: peer not measured (scripts/install-peers.sh)"),
-                    }
-                }
-            }
-            let mut rows = Vec::new();
-            for (k, &(t, pool)) in configs.iter().enumerate() {
-                let (best, median) = best_and_median(&samples[k]);
-                rows.push((format!("bouncemap cpu, {}", label(t, pool)), t, monomers, best, median));
-            }
-            if let Some(state) = &collision {
-                for (k, &(t, pool)) in configs.iter().enumerate() {
-                    let (best, median) = best_and_median(&coll_samples[k]);
-                    let n = state.particles.positions_m.len();
-                    rows.push((format!("bouncemap cpu, collision from touch, {}", label(t, pool)), t, n, best, median));
-                }
-            }
-            if let Some((v, atoms, _)) = lammps {
-                rows.push(("LAMMPS granular (jkr, mindlin, sds, marshall), 1 core".into(), 1, atoms, v, v));
-            }
-            let lammps_rate = lammps.map(|l| l.0);
-            if !paths.is_empty() {
-                let scalar =
-                    paths.iter().position(|p| *p == SimdPath::Scalar).map(|k| best_and_median(&path_samples[k]).1);
-                println!("| SIMD path (fcc ball, 1 thread) | best monomer-steps/s | median | median / scalar |");
-                println!("|---|---|---|---|");
-                for (k, p) in paths.iter().enumerate() {
-                    let (best, med) = best_and_median(&path_samples[k]);
-                    let vs = scalar.map(|s| format!("{:.2}x", med / s)).unwrap_or("-".into());
-                    println!("| {} | {best:.3e} | {med:.3e} | {vs} |", p.name());
-                }
-                println!();
-            }
-            // Each scene against its own one-thread run.
-            let own_1 = |name: &str| {
-                let coll = name.contains("collision");
-                rows.iter().find(|r| r.1 == 1 && r.0.contains("collision") == coll).map(|r| r.4)
-            };
-            println!("| code | threads | monomers | best monomer-steps/s | median | median / LAMMPS | median / own 1 thread |");
-            println!("|---|---|---|---|---|---|---|");
-            for (name, t, n, best, median) in &rows {
-                let vs_l = lammps_rate.map(|l| format!("{:.2}x", median / l)).unwrap_or("-".into());
-                let vs_1 = if name.starts_with("bouncemap") {
-                    own_1(name).map(|b| format!("{:.2}x", median / b)).unwrap_or("-".into())
-                } else {
-                    "-".into()
-                };
-                println!("| {name} | {t} | {n} | {best:.3e} | {median:.3e} | {vs_l} | {vs_1} |");
-            }
-            let json: Vec<KernelRow> = rows
-                .iter()
-                .map(|(name, t, n, _, median)| KernelRow {
-                    code: name.clone(),
-                    backend: if name.starts_with("LAMMPS") { "lammps" } else { "cpu" },
-                    threads: *t,
-                    monomers: *n,
-                    steps,
-                    monomer_steps_per_s: *median,
-                })
-                .collect();
-            eprintln!("{}", serde_json::to_string(&json)?);
-            println!();
-            println!("| scene | monomers | engine heap per monomer (bytes) |");
-            println!("|---|---|---|");
-            for (what, n, b) in &memory {
-                println!("| {what} | {n} | {b:.0} |");
-            }
         }
         Which::Structure { diameter_um, seed, sc_filling_factors, no_sc, out_prefix } => {
             let sc = if no_sc { Vec::new() } else { sc_filling_factors };
@@ -706,40 +610,207 @@ pub fn run(which: Which) -> Result<()> {
             println!("{r}");
             std::fs::write(&out, r).with_context(|| format!("writing {}", out.display()))?;
         }
-        Which::Reads { rows, repeat } => runner::reads(rows, repeat)?,
-        Which::Fuzz { cases, seed } => runner::fuzz(cases, seed)?,
-        Which::Effects { steps, radius_cells, backend, adapter, .. } if backend == "gpu" => {
+        Which::Reads { rows, repeat } => reads::reads(rows, repeat)?,
+        Which::Fuzz { cases, seed } => reads::fuzz(cases, seed)?,
+        Which::Effects { steps, radius_cells, backend: wire::Backend::Gpu, adapter, .. } => {
             gpu_effects(adapter.as_deref(), steps, radius_cells)?
         }
-        Which::Effects { steps, radius_cells, threads, .. } => {
-            let base = kernel::scene::default_effects();
-            let mut with_viscous = base.clone();
-            with_viscous.push(Effect::ViscousDamping);
-            let mut with_walls = base.clone();
-            with_walls.push(Effect::Walls);
-            let plain = ball_scene(radius_cells, base.clone());
-            let mut viscous = ball_scene(radius_cells, with_viscous);
-            viscous.viscous_damping_kappa = Some(0.0);
-            let mut walls = ball_scene(radius_cells, with_walls);
-            // A wall 1 m below the ball: it never touches, but its pass runs.
-            walls.walls = vec![Wall { point_m: [0.0, 0.0, -1.0], normal: [0.0, 0.0, 1.0], velocity_m_s: [0.0; 3] }];
-            let mut normal_only = ball_scene(radius_cells, vec![]);
-            normal_only.effects = vec![];
-            println!("| scene | effects declared | steps/s | relative to the collision model |");
-            println!("|---|---|---|---|");
-            let (ref_sps, n) = time_steps(&plain, threads, 50, steps)?;
-            for (label, sc) in [
-                ("collision model (needed effects only)", &plain),
-                ("+ viscous_damping, κ = 0 (unneeded)", &viscous),
-                ("+ walls, one far wall (unneeded)", &walls),
-                ("normal JKR only (no tangential effects)", &normal_only),
-            ] {
-                let sps = if std::ptr::eq(sc, &plain) { ref_sps } else { time_steps(sc, threads, 50, steps)?.0 };
-                println!("| {label} | {:?} | {:.1} | {:.3} |", sc.effects, sps, sps / ref_sps);
+        Which::Effects { steps, radius_cells, threads, .. } => cpu_effects(steps, radius_cells, threads)?,
+    }
+    Ok(())
+}
+
+/// `kernel` on the CPU: the ball (and the collision from touch) at each thread count and
+/// pool, the SIMD paths, the memory per monomer, beside LAMMPS when it is installed.
+fn cpu_kernel(a: KernelArgs) -> Result<()> {
+    let KernelArgs {
+        threads,
+        steps,
+        warmup,
+        radius_cells,
+        lammps_input,
+        no_lammps,
+        repeat,
+        no_collision,
+        simd,
+        pools,
+        ..
+    } = a;
+    if let Some(p) = pools.iter().find(|p| !["team", "rayon"].contains(&p.as_str())) {
+        anyhow::bail!("--pools: {p:?} is not team or rayon");
+    }
+    if pools.is_empty() {
+        anyhow::bail!("--pools takes team, rayon or both");
+    }
+    // Each measured configuration: threads and, above one thread, the pool.
+    let configs: Vec<(usize, &str)> = threads
+        .iter()
+        .flat_map(|&t| {
+            let kinds: Vec<&str> = if t == 1 { vec![""] } else { pools.iter().map(|p| p.as_str()).collect() };
+            kinds.into_iter().map(move |k| (t, k))
+        })
+        .collect();
+    let label = |t: usize, pool: &str| {
+        if pool.is_empty() {
+            format!("{t} thread(s)")
+        } else {
+            format!("{t} thread(s), {pool}")
+        }
+    };
+    use kernel::simd::{self as ks, SimdPath};
+    let default_path = ks::default_path();
+    eprintln!("CPU contact pass: {} (BOUNCEMAP_SIMD forces another)", default_path.name());
+    let paths: Vec<SimdPath> = if simd.iter().any(|s| s == "all") {
+        SimdPath::available()
+    } else {
+        simd.iter().map(|s| SimdPath::parse(s)).collect::<Result<_, _>>()?
+    };
+    let mut path_samples: Vec<Vec<f64>> = vec![Vec::new(); paths.len()];
+    let scene = ball_scene(radius_cells, kernel::scene::default_effects());
+    let mut samples: Vec<Vec<f64>> = vec![Vec::new(); configs.len()];
+    let mut monomers = 0;
+    let mut lammps = None;
+    // The collision: built once, run from its touch (`collision_at_touch`).
+    let collision = if no_collision { None } else { Some(collision_at_touch()?) };
+    let mut coll_samples: Vec<Vec<f64>> = vec![Vec::new(); configs.len()];
+    let mut memory: Vec<(&str, usize, f64)> = Vec::new();
+    let dedicated = kernel::team::dedicated();
+    for round in 0..repeat.max(1) {
+        for (k, &(t, pool)) in configs.iter().enumerate() {
+            kernel::team::dedicate_threads(pool == "team");
+            let (sps, n) = time_steps(&scene, Some(t), warmup, steps)?;
+            monomers = n;
+            let what = label(t, pool);
+            eprintln!("round {round}: bouncemap cpu, {what}: {:.3e} monomer-steps/s", sps * n as f64);
+            samples[k].push(sps * n as f64);
+            if let Some(state) = &collision {
+                let (sps_c, nc) = time_steps(state, Some(t), 0, steps)?;
+                eprintln!(
+                    "round {round}: collision (two 30 µm CPE φ 0.5 at 1 m/s, from touch), {what}: {:.3e} monomer-steps/s",
+                    sps_c * nc as f64
+                );
+                coll_samples[k].push(sps_c * nc as f64);
             }
-            eprintln!("{n} monomers, {steps} steps each");
+        }
+        kernel::team::dedicate_threads(dedicated);
+        for (k, &p) in paths.iter().enumerate() {
+            ks::set_default(p)?;
+            let timed = time_steps(&scene, Some(1), warmup, steps);
+            ks::set_default(default_path)?;
+            let (sps, n) = timed?;
+            eprintln!("round {round}: fcc ball, 1 thread, {}: {:.3e} monomer-steps/s", p.name(), sps * n as f64);
+            path_samples[k].push(sps * n as f64);
+        }
+        if round == 0 {
+            memory.push(("fcc ball", monomers, bytes_per_monomer(&scene)?));
+            if let Some(state) = &collision {
+                memory.push(("collision", state.particles.positions_m.len(), bytes_per_monomer(state)?));
+            }
+        }
+        if round == 0 && !no_lammps {
+            match run_lammps(&lammps_input)? {
+                Some((secs, st, atoms)) => {
+                    let v = atoms as f64 * st as f64 / secs;
+                    eprintln!("LAMMPS, 1 core: {atoms} atoms, {v:.3e} atom-steps/s");
+                    lammps = Some((v, atoms, st));
+                }
+                None => eprintln!("LAMMPS (lmp) not installed: peer not measured (scripts/install-peers.sh)"),
+            }
         }
     }
+    let mut rows = Vec::new();
+    for (k, &(t, pool)) in configs.iter().enumerate() {
+        let (best, median) = best_and_median(&samples[k]);
+        rows.push((format!("bouncemap cpu, {}", label(t, pool)), t, monomers, best, median));
+    }
+    if let Some(state) = &collision {
+        for (k, &(t, pool)) in configs.iter().enumerate() {
+            let (best, median) = best_and_median(&coll_samples[k]);
+            let n = state.particles.positions_m.len();
+            rows.push((format!("bouncemap cpu, collision from touch, {}", label(t, pool)), t, n, best, median));
+        }
+    }
+    if let Some((v, atoms, _)) = lammps {
+        rows.push(("LAMMPS granular (jkr, mindlin, sds, marshall), 1 core".into(), 1, atoms, v, v));
+    }
+    let lammps_rate = lammps.map(|l| l.0);
+    if !paths.is_empty() {
+        let scalar = paths.iter().position(|p| *p == SimdPath::Scalar).map(|k| best_and_median(&path_samples[k]).1);
+        println!("| SIMD path (fcc ball, 1 thread) | best monomer-steps/s | median | median / scalar |");
+        println!("|---|---|---|---|");
+        for (k, p) in paths.iter().enumerate() {
+            let (best, med) = best_and_median(&path_samples[k]);
+            let vs = scalar.map(|s| format!("{:.2}x", med / s)).unwrap_or("-".into());
+            println!("| {} | {best:.3e} | {med:.3e} | {vs} |", p.name());
+        }
+        println!();
+    }
+    // Each scene against its own one-thread run.
+    let own_1 = |name: &str| {
+        let coll = name.contains("collision");
+        rows.iter().find(|r| r.1 == 1 && r.0.contains("collision") == coll).map(|r| r.4)
+    };
+    println!("| code | threads | monomers | best monomer-steps/s | median | median / LAMMPS | median / own 1 thread |");
+    println!("|---|---|---|---|---|---|---|");
+    for (name, t, n, best, median) in &rows {
+        let vs_l = lammps_rate.map(|l| format!("{:.2}x", median / l)).unwrap_or("-".into());
+        let vs_1 = if name.starts_with("bouncemap") {
+            own_1(name).map(|b| format!("{:.2}x", median / b)).unwrap_or("-".into())
+        } else {
+            "-".into()
+        };
+        println!("| {name} | {t} | {n} | {best:.3e} | {median:.3e} | {vs_l} | {vs_1} |");
+    }
+    let json: Vec<KernelRow> = rows
+        .iter()
+        .map(|(name, t, n, _, median)| KernelRow {
+            code: name.clone(),
+            backend: if name.starts_with("LAMMPS") { "lammps" } else { "cpu" },
+            threads: *t,
+            monomers: *n,
+            steps,
+            monomer_steps_per_s: *median,
+        })
+        .collect();
+    eprintln!("{}", serde_json::to_string(&json)?);
+    println!();
+    println!("| scene | monomers | engine heap per monomer (bytes) |");
+    println!("|---|---|---|");
+    for (what, n, b) in &memory {
+        println!("| {what} | {n} | {b:.0} |");
+    }
+    Ok(())
+}
+
+/// `effects` on the CPU: the ball with the collision model, then with effects it does not
+/// need declared, each against the first.
+fn cpu_effects(steps: u64, radius_cells: f64, threads: Option<usize>) -> Result<()> {
+    let base = kernel::scene::default_effects();
+    let mut with_viscous = base.clone();
+    with_viscous.push(Effect::ViscousDamping);
+    let mut with_walls = base.clone();
+    with_walls.push(Effect::Walls);
+    let plain = ball_scene(radius_cells, base.clone());
+    let mut viscous = ball_scene(radius_cells, with_viscous);
+    viscous.viscous_damping_kappa = Some(0.0);
+    let mut walls = ball_scene(radius_cells, with_walls);
+    // A wall 1 m below the ball: it never touches, but its pass runs.
+    walls.walls = vec![Wall { point_m: [0.0, 0.0, -1.0], normal: [0.0, 0.0, 1.0], velocity_m_s: [0.0; 3] }];
+    let mut normal_only = ball_scene(radius_cells, vec![]);
+    normal_only.effects = vec![];
+    println!("| scene | effects declared | steps/s | relative to the collision model |");
+    println!("|---|---|---|---|");
+    let (ref_sps, n) = time_steps(&plain, threads, 50, steps)?;
+    for (label, sc) in [
+        ("collision model (needed effects only)", &plain),
+        ("+ viscous_damping, κ = 0 (unneeded)", &viscous),
+        ("+ walls, one far wall (unneeded)", &walls),
+        ("normal JKR only (no tangential effects)", &normal_only),
+    ] {
+        let sps = if std::ptr::eq(sc, &plain) { ref_sps } else { time_steps(sc, threads, 50, steps)?.0 };
+        println!("| {label} | {:?} | {:.1} | {:.3} |", sc.effects, sps, sps / ref_sps);
+    }
+    eprintln!("{n} monomers, {steps} steps each");
     Ok(())
 }
 

@@ -142,7 +142,7 @@ pub fn run(
     }
     let mut runs = Vec::new();
     let mut labels = Vec::new();
-    let mut bar = crate::progress::Progress::new(configs.len() as u64, "maps", "bench accuracy-map");
+    let mut bar = bouncemap::progress::Progress::new(configs.len() as u64, "maps", "bench accuracy-map");
     for (label, backend, dt, checked) in configs {
         let cells = Cells::on(backend, diameter_um, cap_s, dt);
         let cells = if checked { cells.with_tolerance(tolerance) } else { cells };

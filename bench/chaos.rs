@@ -5,9 +5,9 @@
 //! γ, γ₂ and outcome equal to the clean run's (issue 13).
 
 use anyhow::{bail, ensure, Context, Result};
+use bouncemap::harness::Proc;
 use serde_json::{json, Value};
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::path::Path;
 use std::time::{Duration, Instant};
 
 /// `bench chaos`'s settings (the command line's, as they are).
@@ -39,64 +39,23 @@ pub struct ChaosArgs {
     pub max_time_us: f64,
 }
 
-struct Proc(Child);
-impl Drop for Proc {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-impl Proc {
-    fn kill9(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-    fn term(&mut self) {
-        let _ = Command::new("kill").args(["-TERM", &self.0.id().to_string()]).status();
-        let t0 = Instant::now();
-        while t0.elapsed() < Duration::from_secs(20) {
-            if let Ok(Some(_)) = self.0.try_wait() {
-                return;
-            }
-            std::thread::sleep(Duration::from_millis(50));
-        }
-        self.kill9();
-    }
-}
-
-fn exe() -> Result<PathBuf> {
-    std::env::current_exe().context("the bouncemap binary")
-}
-
+/// The coordinator on this port (restarts take the same one), its log one file per start.
 fn serve(dir: &Path, port: u16, lease_s: f64, k: usize) -> Result<Proc> {
-    let log = std::fs::OpenOptions::new().create(true).append(true).open(dir.join(format!("serve-{k}.log")))?;
-    let child = Command::new(exe()?)
-        .args(["serve", "--bind", &format!("127.0.0.1:{port}"), "--lease-s", &lease_s.to_string(), "--data-dir"])
-        .arg(dir.join("data"))
-        .env("RUST_LOG", "info")
-        .stdout(Stdio::null())
-        .stderr(log)
-        .spawn()?;
-    // Up when it answers.
-    let t0 = Instant::now();
-    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
-        ensure!(t0.elapsed() < Duration::from_secs(30), "the coordinator did not start");
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    Ok(Proc(child))
+    let exe = bouncemap::harness::bouncemap_beside_me()?;
+    let lease = lease_s.to_string();
+    let cmd = bouncemap::harness::serve_command(
+        &exe,
+        &format!("127.0.0.1:{port}"),
+        &dir.join("data"),
+        &["--lease-s", &lease],
+    );
+    Ok(bouncemap::harness::start_server(cmd, &dir.join(format!("serve-{k}.log")))?.proc)
 }
 
 fn work(dir: &Path, base: &str, name: &str) -> Result<Proc> {
-    let log = std::fs::OpenOptions::new().create(true).append(true).open(dir.join(format!("{name}.log")))?;
-    let child = Command::new(exe()?)
-        .args(["work", "--cpu", "--threads", "1", "--server", base, "--name", name])
-        .args(["--checkpoint-every-s", "100000", "--work-dir"])
-        .arg(dir.join(name))
-        .env("RUST_LOG", "info")
-        .stdout(Stdio::null())
-        .stderr(log)
-        .spawn()?;
-    Ok(Proc(child))
+    let exe = bouncemap::harness::bouncemap_beside_me()?;
+    let log = dir.join(format!("{name}.log"));
+    bouncemap::harness::start_worker(&exe, base, &dir.join(name), name, &["--checkpoint-every-s", "100000"], &log)
 }
 
 fn free_port() -> Result<u16> {
@@ -222,7 +181,7 @@ pub fn run(a: ChaosArgs) -> Result<Value> {
             }
             "term-coordinator" | "kill-coordinator" => {
                 if *ev == "term-coordinator" {
-                    coord.term()
+                    coord.stop(Duration::from_secs(20))
                 } else {
                     coord.kill9()
                 }
