@@ -85,8 +85,14 @@ pub struct Row {
     pub orientations: usize,
     pub bisect: u32,
     pub onset: Onset,
+    /// Where the mean γ of the decided collisions that do not bounce first drops below
+    /// `MASS_LOSS_GAMMA` (of the velocities run, grid and bisection): the end of the map's
+    /// green, where the paper's colour scale leaves sticking. `leading_below` is unused.
+    #[serde(default)]
+    pub mass_loss: Option<Onset>,
     pub low: Low,
     pub collisions: Vec<Collision>,
+    /// The wall time of the collisions this row ran (not those kept from another row).
     pub wall_s: f64,
 }
 
@@ -106,6 +112,32 @@ pub struct Args {
     pub bisect: u32,
     pub low_max_m_s: f64,
     pub out_prefix: PathBuf,
+}
+
+/// The mean γ below which a velocity counts as losing mass (`Row::mass_loss`): 0.9, a
+/// tenth of the pair's mass gone from the largest body, well past the scatter of γ at
+/// low speed (≥ 0.96 at 2 m/s for every size here but 6 µm).
+pub const MASS_LOSS_GAMMA: f64 = 0.9;
+
+/// The bracket of the mean γ first dropping below `MASS_LOSS_GAMMA`, over the velocities
+/// these collisions were run at.
+fn mass_loss(collisions: &[Collision]) -> Option<Onset> {
+    let mut vs: Vec<f64> = collisions.iter().map(|c| c.velocity_m_s).collect();
+    vs.sort_by(f64::total_cmp);
+    vs.dedup();
+    // A bounce's γ of ½ loses no mass: the mean is over the other decided collisions, and
+    // a velocity where all bounce (or none is decided) has none.
+    let mean = |v: f64| {
+        let g: Vec<f64> = collisions
+            .iter()
+            .filter(|c| c.velocity_m_s == v && matches!(c.outcome, Outcome::Sticking | Outcome::Fragmentation))
+            .map(|c| c.gamma)
+            .collect();
+        (!g.is_empty()).then(|| g.iter().sum::<f64>() / g.len() as f64)
+    };
+    let with: Vec<(f64, f64)> = vs.iter().filter_map(|&v| mean(v).map(|m| (v, m))).collect();
+    let first = with.iter().position(|&(_, m)| m < MASS_LOSS_GAMMA)?;
+    Some(Onset { below_m_s: first.checked_sub(1).map(|k| with[k].0), at_m_s: Some(with[first].0), leading_below: None })
 }
 
 /// The leading decided outcome of these runs (None on a tie or none decided).
@@ -180,8 +212,48 @@ pub fn run(args: &Args) -> Result<()> {
         }
     }
     bar.finish(format!("{} rows", out.rows.len()));
+    for r in &mut out.rows {
+        r.mass_loss = mass_loss(&r.collisions);
+    }
+    write_atomic(&json, &serde_json::to_vec_pretty(&out)?)?;
+    print!("{}", table(&out.rows, &velocities, args));
     println!("wrote {}", json.display());
     Ok(())
+}
+
+/// The rows of this run's grid as a Markdown table (BENCHMARKS.md's).
+fn table(rows: &[Row], velocities: &[f64], args: &Args) -> String {
+    let bracket = |o: &Option<Onset>| match o.as_ref().map(|o| (o.below_m_s, o.at_m_s)) {
+        Some((Some(b), Some(a))) => format!("{b:.2}–{a:.2}"),
+        Some((None, Some(a))) => format!("< {a:.2}"),
+        Some((Some(b), None)) => format!("> {b:.2}"),
+        _ => "-".into(),
+    };
+    let mut out = format!(
+        "| kind | D (µm) | monomers | mean γ < {MASS_LOSS_GAMMA} from (m/s) | fragmentation leads from (m/s) | below it | bouncing at v ≤ {} m/s (95 %) | wall of the collisions it ran (s) |\n|---|---|---|---|---|---|---|---|\n",
+        args.low_max_m_s
+    );
+    let mut mine: Vec<&Row> = rows.iter().filter(|r| r.velocities_m_s == velocities).collect();
+    mine.sort_by(|a, b| (a.kind.method, a.diameter_um).partial_cmp(&(b.kind.method, b.diameter_um)).unwrap());
+    for r in mine {
+        out.push_str(&format!(
+            "| {} φ {} | {} | {}+{} | {} | {} | {} | {}/{} ({:.2}–{:.2}) | {:.0} |\n",
+            name(&r.kind),
+            r.kind.filling_factor,
+            r.diameter_um,
+            r.monomers[0],
+            r.monomers[1],
+            bracket(&r.mass_loss),
+            bracket(&Some(r.onset.clone())),
+            r.onset.leading_below.map(|o| o.name()).unwrap_or("-"),
+            r.low.bouncing.count,
+            r.low.decided,
+            r.low.bouncing.low,
+            r.low.bouncing.high,
+            r.wall_s,
+        ));
+    }
+    out
 }
 
 fn name(k: &Kind) -> String {
@@ -301,6 +373,7 @@ fn one(args: &Args, kind: &Kind, d: f64, velocities: &[f64], before: &[Collision
         orientations: args.orientations,
         bisect: args.bisect,
         onset: Onset { below_m_s: below, at_m_s: above, leading_below },
+        mass_loss: mass_loss(&collisions),
         low: Low { max_m_s: args.low_max_m_s, decided, undecided, bouncing: Share::wilson(bouncing, decided) },
         collisions,
         wall_s: t0.elapsed().as_secs_f64(),
@@ -351,6 +424,28 @@ mod tests {
         assert_eq!(l(&[Fragmentation, Undecided, Undecided]), Some(Fragmentation));
         assert_eq!(l(&[Fragmentation, Bouncing]), None);
         assert_eq!(l(&[Undecided, Inaccurate]), None);
+    }
+
+    #[test]
+    fn mass_loss_is_bracketed_where_the_mean_gamma_first_drops_below_its_line() {
+        let c = |v: f64, o: usize, gamma: f64| Collision {
+            velocity_m_s: v,
+            orientation: o,
+            outcome: Outcome::Sticking,
+            gamma,
+            gamma2: 0.0,
+            energy_error_rel: 0.0,
+            dt_s: 3e-10,
+        };
+        let mut bounce = c(0.5, 0, 0.5);
+        bounce.outcome = Outcome::Bouncing;
+        let runs =
+            [bounce, c(1.0, 0, 1.0), c(1.0, 1, 0.95), c(2.0, 0, 0.95), c(2.0, 1, 0.8), c(4.0, 0, 0.5), c(4.0, 1, 0.5)];
+        let m = mass_loss(&runs).unwrap();
+        assert_eq!((m.below_m_s, m.at_m_s), (Some(1.0), Some(2.0)), "mean 0.875 at 2 m/s; a bounce loses nothing");
+        assert_eq!(mass_loss(&runs[..3]).map(|m| m.at_m_s), None, "never below");
+        let m = mass_loss(&runs[5..]).unwrap();
+        assert_eq!((m.below_m_s, m.at_m_s), (None, Some(4.0)), "already below at the lowest");
     }
 
     #[test]
