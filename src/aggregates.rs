@@ -162,8 +162,8 @@ pub enum ExportFormat {
     Json,
     /// Plain XYZ (aggregate files only).
     Xyz,
-    /// Extended XYZ for OVITO and ASE: positions (µm), velocities, radius, fragment,
-    /// contact count, origin.
+    /// Extended XYZ for OVITO and ASE, in their units: positions and radii in Å,
+    /// velocities in Å/fs, masses in amu; fragment, contact count, origin.
     Extxyz,
     /// Legacy VTK polydata for ParaView: points, contacts as lines, the same point data.
     Vtk,

@@ -130,7 +130,18 @@ pub struct StatusArgs {
 pub fn init_tracing() {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,sqlx=warn,hyper=warn"));
-    let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).try_init();
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_ansi(stderr_is_terminal())
+        .try_init();
+}
+
+/// Colour codes only on a terminal: a log file (a worker under Slurm or systemd) gets
+/// plain text.
+fn stderr_is_terminal() -> bool {
+    use std::io::IsTerminal;
+    std::io::stderr().is_terminal()
 }
 
 pub(crate) fn runtime() -> Result<tokio::runtime::Runtime> {
@@ -390,7 +401,6 @@ pub(crate) fn status_table(sweeps: &[wire::SweepStatus]) -> String {
     }
     let mut rows = vec![[
         "id".to_string(),
-        "name".into(),
         "collisions".into(),
         "undecided".into(),
         "inaccurate".into(),
@@ -398,6 +408,7 @@ pub(crate) fn status_table(sweeps: &[wire::SweepStatus]) -> String {
         "dead".into(),
         "state".into(),
         "eta".into(),
+        "name".into(),
     ]];
     for s in sweeps {
         let n = &s.counts;
@@ -421,11 +432,13 @@ pub(crate) fn status_table(sweeps: &[wire::SweepStatus]) -> String {
             Some(t) => format!("{t:.0}s"),
             None => "?".into(),
         };
-        // Whitespace in a name would shift the columns: shown as `_`.
-        let name: String = s.name.chars().take(32).map(|c| if c.is_whitespace() { '_' } else { c }).collect();
+        // Last, so its spaces shift no column; long ones cut with an ellipsis.
+        let mut name: String = s.name.chars().map(|c| if c.is_control() { '?' } else { c }).collect();
+        if name.chars().count() > 60 {
+            name = name.chars().take(59).collect::<String>() + "…";
+        }
         rows.push([
             s.id.to_string(),
-            name,
             format!("{}/{}", s.collisions_done, s.collisions_total),
             s.collisions_undecided.to_string(),
             s.collisions_inaccurate.to_string(),
@@ -433,6 +446,7 @@ pub(crate) fn status_table(sweeps: &[wire::SweepStatus]) -> String {
             n.dead.to_string(),
             state.into(),
             eta,
+            name,
         ]);
     }
     let widths: Vec<usize> = (0..9).map(|k| rows.iter().map(|r| r[k].chars().count()).max().unwrap_or(0)).collect();
@@ -443,7 +457,7 @@ pub(crate) fn status_table(sweeps: &[wire::SweepStatus]) -> String {
             .zip(&widths)
             .enumerate()
             // Text left-aligned, numbers right-aligned.
-            .map(|(k, (c, w))| if k == 1 || k == 7 { format!("{c:<w$}") } else { format!("{c:>w$}") })
+            .map(|(k, (c, w))| if k >= 6 { format!("{c:<w$}") } else { format!("{c:>w$}") })
             .collect();
         out.push_str(cells.join("  ").trim_end());
         out.push('\n');
@@ -452,6 +466,12 @@ pub(crate) fn status_table(sweeps: &[wire::SweepStatus]) -> String {
         "(collisions done/total; undecided and inaccurate ones are done but drawn as no outcome. aggregates: \
          the jobs that build them, done/total. --json for scripts)\n",
     );
+    // A sweep over sizes: its pairs by the index `plot --size K` and `map.svg?size=K` take.
+    for s in sweeps.iter().filter(|s| !s.size_pairs.is_empty()) {
+        let pairs: Vec<String> =
+            s.size_pairs.iter().enumerate().map(|(k, [p, t])| format!("{k}: {p} on {t} µm")).collect();
+        out.push_str(&format!("sweep {} size pairs (plot --size K): {}\n", s.id, pairs.join(", ")));
+    }
     out.push_str(&workers_table(sweeps));
     out
 }
@@ -644,7 +664,7 @@ pub fn demo(a: DemoArgs) -> Result<()> {
             // that answer no more.
             println!(
                 "done: sweep {id}; the coordinator stops now and its results stay in {dir}. To look at them: \
-                 `bouncemap serve --data-dir {dir}`, then {base}/#sweep={id}",
+                 `bouncemap serve --data-dir {dir} --bind {addr}`, then {base}/#sweep={id}",
                 dir = a.data_dir.display()
             );
             return Ok(());
@@ -661,5 +681,52 @@ pub fn demo(a: DemoArgs) -> Result<()> {
 fn init_tracing_quiet() {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn"));
-    let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).try_init();
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_ansi(stderr_is_terminal())
+        .try_init();
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sweep(name: &str) -> wire::SweepStatus {
+        serde_json::from_value(serde_json::json!({
+            "id": 7, "name": name, "created_at": 0.0, "cancelled": false,
+            "counts": {"waiting": 0, "queued": 1, "leased": 2, "succeeded": 3, "failed": 0, "dead": 0, "cancelled": 0},
+            "collisions_total": 6, "collisions_done": 3, "finished": false, "eta_s": 90.0,
+        }))
+        .unwrap()
+    }
+
+    /// Issue 40: the workers holding jobs, Slurm tasks by array job, index and node;
+    /// issue 43: the name last and whole (spaces kept), the size pairs by their index.
+    #[test]
+    fn the_table_names_slurm_tasks_size_pairs_and_whole_names() {
+        let mut s = sweep("CPE 6 and 10 um, 2 phi x 3 v");
+        s.size_pairs = vec![[6.0, 6.0], [10.0, 10.0]];
+        s.workers = vec![
+            wire::LeaseHolder {
+                worker: "slurm-123_4/cpu0".into(),
+                job_id: 17,
+                progress: Some(0.42),
+                slurm: Some(wire::SlurmTask { job_id: 123, array_task_id: Some(4), node: Some("n1".into()) }),
+            },
+            wire::LeaseHolder { worker: "laptop:99/cpu0".into(), job_id: 18, progress: None, slurm: None },
+        ];
+        let t = status_table(&[s]);
+        let first = t.lines().nth(1).unwrap();
+        assert!(first.ends_with("CPE 6 and 10 um, 2 phi x 3 v"), "{t}");
+        assert!(t.contains("sweep 7 size pairs (plot --size K): 0: 6 on 6 µm, 1: 10 on 10 µm"), "{t}");
+        let slurm = t.lines().find(|l| l.contains("slurm-123_4/cpu0")).unwrap();
+        let cols: Vec<&str> = slurm.split_whitespace().collect();
+        assert_eq!(cols, ["7", "slurm-123_4/cpu0", "17", "42%", "123_4", "on", "n1"], "{t}");
+        let plain = t.lines().find(|l| l.contains("laptop:99/cpu0")).unwrap();
+        assert!(plain.trim_end().ends_with('-'), "not a Slurm task: {t}");
+        // No worker, no size pairs: neither section.
+        let t = status_table(&[sweep("x")]);
+        assert!(!t.contains("workers now") && !t.contains("size pairs"), "{t}");
+    }
 }

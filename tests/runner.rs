@@ -588,7 +588,11 @@ fn status_prints_a_sweep() {
     assert!(out.status.success());
     let table = String::from_utf8_lossy(&out.stdout);
     let head: Vec<&str> = table.lines().next().unwrap().split_whitespace().collect();
-    assert_eq!(&head[..4], &["id", "name", "collisions", "undecided"], "{table}");
+    assert_eq!(&head[..3], &["id", "collisions", "undecided"], "{table}");
+    assert_eq!(head.last(), Some(&"name"), "the name last, whole: {table}");
+    let name = tiny()["name"].as_str().unwrap().to_string();
+    let shown = if name.chars().count() > 60 { name.chars().take(59).collect::<String>() } else { name };
+    assert!(table.lines().nth(1).unwrap().contains(&shown), "{table}");
     let row: Vec<&str> = table.lines().nth(1).unwrap().split_whitespace().collect();
     assert!(row.contains(&"queued"), "{table}");
     assert_eq!(row.iter().filter(|c| **c == "0/4").count(), 2, "0 of 4 collisions, 0 of 4 aggregate jobs: {table}");

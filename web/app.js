@@ -166,7 +166,8 @@ function showWorkers(workers) {
 // the same sweep is shown.
 function showSizePairs(pairs) {
   const sel = $("size-pair");
-  const names = pairs.map(([p, t], k) => `${k + 1}: ${p} µm on ${t} µm`);
+  // Numbered from 0, as `plot --size K`, `status` and `map.svg?size=K` number them.
+  const names = pairs.map(([p, t], k) => `${k}: ${p} µm on ${t} µm`);
   if (sel.dataset.names !== names.join("|")) {
     sel.dataset.names = names.join("|");
     sel.replaceChildren(...names.map((n, k) => new Option(n, String(k))));

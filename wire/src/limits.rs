@@ -169,6 +169,33 @@ pub fn cpe_monomers(diameter_um: f64, phi: f64, def: crate::PhiDefinition) -> us
     (cpe_full_count(diameter_um) as f64 * phi / max).round() as usize
 }
 
+/// The smallest CPE diameter (µm) whose full packing holds two monomers: the origin's
+/// site and a nearest neighbour within R − r, D = 2 (d_nn + r), 3.5997 µm for silicate.
+pub fn cpe_smallest_pair_diameter_um() -> f64 {
+    2.0 * (SILICATE_EQUILIBRIUM_DISTANCE_M + SILICATE_RADIUS_M) * 1e6
+}
+
+/// Why φ `phi` gives a CPE aggregate of `diameter_um` nothing to collide (fewer than two
+/// monomers): the range of φ that does, or, where the size holds one monomer at most, the
+/// smallest size that holds two.
+pub fn cpe_too_sparse(diameter_um: f64, phi: f64, def: crate::PhiDefinition) -> String {
+    let full = cpe_full_count(diameter_um);
+    if full < 2 {
+        return format!(
+            "a {diameter_um} µm CPE sphere holds {full} monomer(s) at any φ (its full packing): nothing to collide; \
+             CPE aggregates start at {:.2} µm (the smallest that holds two)",
+            cpe_smallest_pair_diameter_um()
+        );
+    }
+    format!(
+        "{phi} keeps {} monomer(s) of a {diameter_um} µm CPE sphere's {full} (by {def} φ): nothing to collide; \
+         allowed [{:.4}, {:.4}]",
+        cpe_monomers(diameter_um, phi, def),
+        cpe_min_filling_factor_by(diameter_um, def),
+        cpe_max_filling_factor_by(diameter_um, def)
+    )
+}
+
 /// The smallest φ at which a CPE aggregate of this size keeps two monomers (below it the
 /// generator builds one or none: nothing to collide).
 pub fn cpe_min_filling_factor_by(diameter_um: f64, def: crate::PhiDefinition) -> f64 {

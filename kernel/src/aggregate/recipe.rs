@@ -88,13 +88,7 @@ impl Build for Recipe {
                     )),
                     Some(phi) if phi < wire::limits::cpe_min_filling_factor_by(self.diameter_um, def) => Err(bad(
                         "filling_factor",
-                        format!(
-                            "{phi} keeps {} monomer(s) of a {} µm sphere's {} (by {def} φ): nothing to collide; allowed [{:.4}, {max_phi:.4}]",
-                            wire::limits::cpe_monomers(self.diameter_um, phi, def),
-                            self.diameter_um,
-                            wire::limits::cpe_full_count(self.diameter_um),
-                            wire::limits::cpe_min_filling_factor_by(self.diameter_um, def)
-                        ),
+                        wire::limits::cpe_too_sparse(self.diameter_um, phi, def),
                     )),
                     Some(phi) => {
                         // Sparse packings fall apart as monomers are taken out: the

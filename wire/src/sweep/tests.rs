@@ -595,3 +595,26 @@ fn a_bam_target_out_of_reach_of_its_migration_is_refused() {
     let (lo, hi) = crate::limits::bam_reach(crate::Migration::Center, crate::PhiDefinition::Outer, 15.0);
     assert_eq!((lo, hi), (0.088, 0.488));
 }
+
+/// Issue 43: a CPE too small to hold two monomers is refused on its diameter with the
+/// smallest that does (it said "allowed [1.5000, 1.0000]", an empty range, on φ).
+#[test]
+fn a_cpe_too_small_for_two_monomers_is_refused_on_its_diameter() {
+    let spec = |d: f64| {
+        SweepSpec::from_json(
+            &serde_json::json!({"name": "t", "aggregate": {"kind": "cpe", "diameter_um": d},
+                "filling_factors": [0.3], "velocities_m_s": [1.0]})
+            .to_string(),
+        )
+        .unwrap()
+    };
+    let e = spec(3.0).enumerate().unwrap_err();
+    assert_eq!(e.len(), 1, "{e:?}");
+    assert_eq!(e[0].field, "aggregate.diameter_um", "{e:?}");
+    assert!(e[0].message.contains("holds 1 monomer(s)") && e[0].message.contains("allowed [3.60, 200]"), "{e:?}");
+    // Just above the smallest size with two monomers, φ is what limits.
+    let two = crate::limits::cpe_smallest_pair_diameter_um();
+    assert!(crate::limits::cpe_full_count(two + 1e-6) >= 2 && crate::limits::cpe_full_count(two - 1e-6) < 2);
+    let above = spec(3.7).enumerate().err().unwrap_or_default();
+    assert!(above.iter().all(|e| e.field != "aggregate.diameter_um"), "{above:?}");
+}

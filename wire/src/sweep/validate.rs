@@ -420,16 +420,22 @@ impl SweepSpec {
             let max_phi = crate::limits::cpe_max_filling_factor_by(b.diameter_um, def);
             // ... nor so sparse that it keeps fewer than two monomers.
             let min_phi = crate::limits::cpe_min_filling_factor_by(b.diameter_um, def);
-            if let Some((k, phi)) = phis.iter().enumerate().find(|(_, p)| **p > 0.0 && **p < min_phi) {
+            let smallest = crate::limits::cpe_smallest_pair_diameter_um();
+            if crate::limits::cpe_full_count(b.diameter_um) < 2 {
+                // No φ helps: the size is the field to change.
                 errs.push(FieldError {
-                    field: format!("filling_factors[{k}]"),
+                    field: format!("{field}.diameter_um"),
                     message: format!(
-                        "{phi} keeps {} monomer(s) of a {} µm CPE sphere's {} (by {def} φ): nothing to collide; \
-                         allowed [{min_phi:.4}, {max_phi:.4}]",
-                        crate::limits::cpe_monomers(b.diameter_um, *phi, def),
+                        "{}{who}: a CPE sphere this small holds {} monomer(s) at any φ: nothing to collide; \
+                         allowed [{smallest:.2}, {MAX_DIAMETER_UM}]",
                         b.diameter_um,
                         crate::limits::cpe_full_count(b.diameter_um)
                     ),
+                });
+            } else if let Some((k, phi)) = phis.iter().enumerate().find(|(_, p)| **p > 0.0 && **p < min_phi) {
+                errs.push(FieldError {
+                    field: format!("filling_factors[{k}]"),
+                    message: crate::limits::cpe_too_sparse(b.diameter_um, *phi, def),
                 });
             }
             if let Some((k, phi)) = phis.iter().enumerate().find(|(_, p)| **p > max_phi) {
