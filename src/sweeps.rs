@@ -320,7 +320,8 @@ pub fn submit(a: SubmitArgs) -> Result<()> {
     if let Err(e) = &rate {
         eprintln!("submit: the kernel's rate on this CPU could not be measured: {e:#}");
     }
-    let lines = plan.lines(&a.sweep.display().to_string(), rate.as_ref().ok());
+    let mut lines = plan.lines(&a.sweep.display().to_string(), rate.as_ref().ok());
+    lines.extend(enumerated.warnings().iter().map(|w| format!("warning: {w}")));
     if a.estimate {
         println!("{}", lines.join("\n"));
         return Ok(());

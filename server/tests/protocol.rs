@@ -877,3 +877,18 @@ async fn a_slurm_task_holding_a_job_is_listed_with_the_sweep() {
     let status = c.get(&format!("/api/v1/sweeps/{sweep}")).await.json();
     assert!(status.get("workers").is_none(), "{status}");
 }
+
+/// Issue 43: a sweep whose velocities read as cm/s is queued, and its answer says so.
+#[tokio::test]
+async fn a_unit_slip_is_queued_with_a_warning() {
+    let c = coord("unit-slip", 30.0).await;
+    let mut spec = tiny_spec();
+    spec["velocities_m_s"] = json!([100, 300]);
+    let r = c.post("/api/v1/sweeps", &spec).await;
+    assert_eq!(r.code, 201, "{}", r.text());
+    let w = &r.json()["warnings"];
+    assert_eq!(w[0]["field"], "velocities_m_s", "{}", r.text());
+    assert!(w[0]["message"].as_str().unwrap().contains("did you mean cm/s"), "{}", r.text());
+    let plain = c.post("/api/v1/sweeps", &tiny_spec()).await;
+    assert!(plain.json().get("warnings").is_none(), "{}", plain.text());
+}

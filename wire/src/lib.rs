@@ -484,6 +484,9 @@ pub struct SweepCreated {
     /// Aggregate jobs that already existed (from earlier sweeps) and are reused.
     pub aggregate_jobs_reused: u64,
     pub collision_jobs: u64,
+    /// What looks like a unit slip (`Enumerated::warnings`): the sweep is queued anyway.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub warnings: Vec<FieldError>,
 }
 
 /// A sweep's state.

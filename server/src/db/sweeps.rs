@@ -44,6 +44,7 @@ pub async fn create_sweep(
                 aggregate_jobs: 0,
                 aggregate_jobs_reused: 0,
                 collision_jobs: 0,
+                warnings: Vec::new(),
             });
             return Ok(Created::Again(answer));
         }
@@ -66,6 +67,7 @@ pub async fn create_sweep(
         aggregate_jobs: en.samples.len() as u64,
         aggregate_jobs_reused: reused,
         collision_jobs: en.cells.len() as u64,
+        warnings: en.warnings(),
     };
     sqlx::query("UPDATE sweeps SET created_answer = ? WHERE id = ?")
         .bind(serde_json::to_string(&created).expect("an answer serialises"))

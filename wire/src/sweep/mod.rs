@@ -385,6 +385,28 @@ pub struct Cell {
     pub orientation_seed: u64,
 }
 
+impl Enumerated {
+    /// What looks like a unit slip in a valid sweep: accepted, and said in the answer and
+    /// on the CLI, never refused (issue 43). Every velocity at or above 100 m/s, where
+    /// silicate aggregates of 6–30 µm fragment from 2–15 m/s (docs/collisions.md, "What
+    /// size does"), reads as cm/s typed as m/s.
+    pub fn warnings(&self) -> Vec<FieldError> {
+        let mut out = Vec::new();
+        let lowest = self.velocities_m_s.iter().copied().fold(f64::INFINITY, f64::min);
+        if lowest.is_finite() && lowest >= 100.0 {
+            out.push(FieldError {
+                field: "velocities_m_s".into(),
+                message: format!(
+                    "every velocity is ≥ 100 m/s (the lowest {lowest} m/s), where silicate aggregates fragment \
+                     from a few m/s: did you mean cm/s? The axis is in m/s ({lowest} cm/s is {} m/s)",
+                    lowest / 100.0
+                ),
+            });
+        }
+        out
+    }
+}
+
 /// What a valid sweep asks for: distinct samples (by key) and collision cells.
 #[derive(Clone, Debug)]
 pub struct Enumerated {

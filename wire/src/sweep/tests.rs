@@ -618,3 +618,25 @@ fn a_cpe_too_small_for_two_monomers_is_refused_on_its_diameter() {
     let above = spec(3.7).enumerate().err().unwrap_or_default();
     assert!(above.iter().all(|e| e.field != "aggregate.diameter_um"), "{above:?}");
 }
+
+/// Issue 43: velocities that read as cm/s are queued with a warning naming the axis;
+/// a diameter in metres is refused with the µm it meant.
+#[test]
+fn unit_slips_are_named() {
+    let spec = |aggregate: serde_json::Value, v: serde_json::Value| {
+        SweepSpec::from_json(
+            &serde_json::json!({"name": "t", "aggregate": aggregate, "filling_factors": [0.3], "velocities_m_s": v})
+                .to_string(),
+        )
+        .unwrap()
+    };
+    let cpe = serde_json::json!({"kind": "cpe", "diameter_um": 10});
+    let w = spec(cpe.clone(), serde_json::json!([100, 300, 1000])).enumerate().unwrap().warnings();
+    assert_eq!(w.len(), 1, "{w:?}");
+    assert_eq!(w[0].field, "velocities_m_s");
+    assert!(w[0].message.contains("did you mean cm/s") && w[0].message.contains("is 1 m/s"), "{w:?}");
+    assert!(spec(cpe, serde_json::json!([1, 300])).enumerate().unwrap().warnings().is_empty(), "one plausible speed");
+    let e = spec(serde_json::json!({"kind": "bam", "diameter_um": 3e-5}), serde_json::json!([1])).enumerate();
+    let e = e.unwrap_err();
+    assert!(e.iter().any(|e| e.field == "aggregate.diameter_um" && e.message.contains("did you mean 30 µm")), "{e:?}");
+}

@@ -427,9 +427,10 @@ impl SweepSpec {
                     field: format!("{field}.diameter_um"),
                     message: format!(
                         "{}{who}: a CPE sphere this small holds {} monomer(s) at any φ: nothing to collide; \
-                         allowed [{smallest:.2}, {MAX_DIAMETER_UM}]",
+                         allowed [{smallest:.2}, {MAX_DIAMETER_UM}]{}",
                         b.diameter_um,
-                        crate::limits::cpe_full_count(b.diameter_um)
+                        crate::limits::cpe_full_count(b.diameter_um),
+                        metres_hint(b.diameter_um)
                     ),
                 });
             } else if let Some((k, phi)) = phis.iter().enumerate().find(|(_, p)| **p > 0.0 && **p < min_phi) {
@@ -456,8 +457,9 @@ impl SweepSpec {
                 field: format!("{field}.diameter_um"),
                 message: format!(
                     "{} is smaller than two monomers ({two_monomers_um} µm): nothing to collide; allowed \
-                     [{two_monomers_um}, {MAX_DIAMETER_UM}]",
-                    b.diameter_um
+                     [{two_monomers_um}, {MAX_DIAMETER_UM}]{}",
+                    b.diameter_um,
+                    metres_hint(b.diameter_um)
                 ),
             });
         }
@@ -536,5 +538,15 @@ impl SweepSpec {
                 e.message.push_str(who);
             }
         }
+    }
+}
+
+/// A diameter under 0.01 µm reads as metres typed as µm (30 µm is 3e-5 m): the refusal
+/// says so.
+fn metres_hint(d_um: f64) -> String {
+    if d_um > 0.0 && d_um < 1e-2 {
+        format!(" (diameter_um is in µm: did you mean {} µm? {d_um} looks like metres)", d_um * 1e6)
+    } else {
+        String::new()
     }
 }
