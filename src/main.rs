@@ -65,6 +65,8 @@ enum Command {
     Submit(sweeps::SubmitArgs),
     /// Show a sweep's status (or all sweeps).
     Status(sweeps::StatusArgs),
+    /// Cancel a sweep's unfinished jobs; what ran stays.
+    Cancel(sweeps::CancelArgs),
     /// Render a sweep's map as SVG or PNG (the page's rendering).
     Plot(sweeps::PlotArgs),
     /// A sweep as a collision model for coagulation codes (JSON, docs/model.md).
@@ -121,6 +123,7 @@ fn main() {
         Command::Submit(a) => sweeps::submit(a),
         Command::Slurm(a) => slurm::run(a),
         Command::Status(a) => sweeps::status(a),
+        Command::Cancel(a) => sweeps::cancel(a),
         Command::Plot(a) => sweeps::plot(a),
         Command::ExportModel(a) => sweeps::export_model(a),
         Command::Demo(a) => sweeps::demo(a),

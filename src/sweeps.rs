@@ -114,6 +114,37 @@ pub struct SubmitArgs {
     /// rate measured now on this CPU) and stop, without contacting a coordinator.
     #[arg(long)]
     pub estimate: bool,
+    /// On Ctrl-C, cancel the sweep (its unfinished jobs) before exiting; without this the
+    /// sweep goes on at the coordinator and `bouncemap cancel ID` stops it.
+    #[arg(long)]
+    pub cancel_on_interrupt: bool,
+}
+
+#[derive(Args, Debug)]
+pub struct CancelArgs {
+    /// The sweep id.
+    pub id: i64,
+    #[command(flatten)]
+    pub coordinator: crate::sweeps::Coordinator,
+}
+
+/// `cancel ID`: the sweep's unfinished jobs cancelled (running ones stop at their next
+/// heartbeat); what ran stays, in `status`, the map and the downloads.
+pub fn cancel(a: CancelArgs) -> Result<()> {
+    let (base, c) = a.coordinator.connect()?;
+    runtime()?.block_on(async {
+        let r = reach(c.cancel_sweep(a.id).await, &base)?;
+        let s = reach(c.sweep_status(a.id).await, &base)?;
+        println!(
+            "sweep {}: {} unfinished job(s) cancelled; {} of {} collisions ran and stay (`bouncemap status {}`)",
+            a.id,
+            r.cancelled_jobs,
+            s.collisions_done - s.collisions_cancelled.min(s.collisions_done),
+            s.collisions_total,
+            a.id
+        );
+        Ok(())
+    })
 }
 
 #[derive(Args, Debug)]
@@ -333,10 +364,29 @@ pub fn submit(a: SubmitArgs) -> Result<()> {
     runtime()?.block_on(async {
         let created = reach(c.submit_sweep(text).await, &base)?;
         println!("{}", serde_json::to_string(&created)?);
+        for w in &created.warnings {
+            eprintln!("warning (from the coordinator): {w}");
+        }
         if a.detach {
             return Ok(());
         }
-        follow(&c, created.id).await
+        let id = created.id;
+        tokio::select! {
+            r = follow(&c, id) => r,
+            _ = tokio::signal::ctrl_c() => {
+                eprintln!();
+                if a.cancel_on_interrupt {
+                    let r = reach(c.cancel_sweep(id).await, &base)?;
+                    eprintln!("interrupted: sweep {id} cancelled ({} unfinished job(s)); what ran stays", r.cancelled_jobs);
+                } else {
+                    eprintln!(
+                        "interrupted: sweep {id} goes on at {base} (`bouncemap status {id}` follows it, \
+                         `bouncemap cancel {id}` stops it)"
+                    );
+                }
+                std::process::exit(130);
+            }
+        }
     })
 }
 
@@ -415,16 +465,16 @@ pub(crate) fn status_table(sweeps: &[wire::SweepStatus]) -> String {
         let n = &s.counts;
         let jobs = n.waiting + n.queued + n.leased + n.succeeded + n.failed + n.dead + n.cancelled;
         let aggregates = jobs.saturating_sub(s.collisions_total);
-        // Aggregate jobs done: every succeeded job that is not a done collision.
-        let aggregates_done = n.succeeded.saturating_sub(s.collisions_done);
+        // Aggregate jobs done: every succeeded job that is not a succeeded collision.
+        let aggregates_done = n.succeeded.saturating_sub(s.collisions_succeeded);
         let state = if s.cancelled {
-            "cancelled"
+            format!("cancelled ({} not run)", s.collisions_cancelled)
         } else if s.finished {
-            "finished"
+            "finished".into()
         } else if n.leased > 0 {
-            "running"
+            "running".into()
         } else {
-            "queued"
+            "queued".into()
         };
         let eta = match s.eta_s {
             _ if s.finished || s.cancelled => "-".to_string(),
@@ -440,12 +490,13 @@ pub(crate) fn status_table(sweeps: &[wire::SweepStatus]) -> String {
         }
         rows.push([
             s.id.to_string(),
-            format!("{}/{}", s.collisions_done, s.collisions_total),
+            // The collisions that ran (a cancelled one did not).
+            format!("{}/{}", s.collisions_done - s.collisions_cancelled.min(s.collisions_done), s.collisions_total),
             s.collisions_undecided.to_string(),
             s.collisions_inaccurate.to_string(),
             format!("{aggregates_done}/{aggregates}"),
             n.dead.to_string(),
-            state.into(),
+            state,
             eta,
             name,
         ]);

@@ -954,3 +954,53 @@ fn a_refused_result_is_set_aside_not_deleted() {
     assert!(text.contains("does not exist"), "{text}");
     w.sigterm();
 }
+
+/// Issue 43: Ctrl-C of `submit` says the sweep goes on and how to stop it (exit 130, the
+/// sweep still queued); `--cancel-on-interrupt` cancels it; `bouncemap cancel` cancels
+/// a sweep and `status` shows what ran, not a full bar.
+#[test]
+fn interrupting_submit_and_cancelling_say_what_happens_to_the_sweep() {
+    use std::io::{BufRead, BufReader};
+    let d = dir("cancel");
+    let s = server(&d, "127.0.0.1:0", &[]);
+    let spec = d.join("tiny.json");
+    std::fs::write(&spec, tiny().to_string()).unwrap();
+    let interrupt = |extra: &[&str]| -> (i64, i32, String) {
+        let mut child = bin()
+            .args(["submit", spec.to_str().unwrap(), "--server", &s.base])
+            .args(extra)
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        // Its first line on stdout is the created sweep: then it follows the progress.
+        let mut line = String::new();
+        BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).unwrap();
+        let id = serde_json::from_str::<Value>(&line).unwrap()["id"].as_i64().unwrap();
+        std::thread::sleep(Duration::from_millis(500));
+        std::process::Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap();
+        let out = child.wait_with_output().unwrap();
+        (id, out.status.code().unwrap_or(-1), String::from_utf8_lossy(&out.stderr).to_string())
+    };
+    let (id, code, err) = interrupt(&[]);
+    assert_eq!(code, 130, "{err}");
+    assert!(err.contains(&format!("sweep {id} goes on")) && err.contains(&format!("bouncemap cancel {id}")), "{err}");
+    assert_eq!(get(&s.base, &format!("/api/v1/sweeps/{id}"))["cancelled"], false);
+    let (id2, code, err) = interrupt(&["--cancel-on-interrupt"]);
+    assert_eq!(code, 130, "{err}");
+    assert!(err.contains(&format!("sweep {id2} cancelled")), "{err}");
+    assert_eq!(get(&s.base, &format!("/api/v1/sweeps/{id2}"))["cancelled"], true);
+
+    let out = bin().args(["cancel", &id.to_string(), "--server", &s.base]).output().unwrap();
+    let said = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{said}{}", String::from_utf8_lossy(&out.stderr));
+    assert!(said.contains("job(s) cancelled; 0 of 4 collisions ran"), "{said}");
+    let out = bin().args(["status", &id.to_string(), "--server", &s.base]).output().unwrap();
+    let table = String::from_utf8_lossy(&out.stdout);
+    let row = table.lines().nth(1).unwrap();
+    assert!(row.contains("0/4") && row.contains("cancelled (4 not run)"), "nothing ran, and it says so: {table}");
+    let st = get(&s.base, &format!("/api/v1/sweeps/{id}"));
+    assert_eq!((st["collisions_cancelled"].as_u64(), st["collisions_done"].as_u64()), (Some(4), Some(4)), "{st}");
+    let missing = bin().args(["cancel", "999", "--server", &s.base]).output().unwrap();
+    assert!(!missing.status.success() && String::from_utf8_lossy(&missing.stderr).contains("999"));
+}

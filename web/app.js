@@ -93,11 +93,13 @@ async function loadSweeps() {
         b.addEventListener("click", () => selectSweep(s.id));
         td.appendChild(b);
       } else if (k === 2) {
+        // The collisions that ran: a cancelled sweep's unrun ones are not progress.
+        const ran = s.collisions_done - (s.collisions_cancelled || 0);
         const p = document.createElement("progress");
         p.max = Math.max(1, s.collisions_total);
-        p.value = s.collisions_done;
-        p.setAttribute("aria-label", `${s.collisions_done} of ${s.collisions_total} collisions`);
-        td.append(p, ` ${s.collisions_done}/${s.collisions_total}`);
+        p.value = ran;
+        p.setAttribute("aria-label", `${ran} of ${s.collisions_total} collisions`);
+        td.append(p, ` ${ran}/${s.collisions_total}`);
       } else td.textContent = v;
       tr.appendChild(td);
     });
@@ -134,8 +136,11 @@ async function loadMap() {
   $("map").innerHTML = svg;
   showSizePairs(status.size_pairs || []);
   const c = status.counts;
+  const ran = status.collisions_done - (status.collisions_cancelled || 0);
   $("sweep-status").textContent =
-    `${status.collisions_done} of ${status.collisions_total} collisions done; ` +
+    (status.cancelled
+      ? `cancelled: ${ran} of ${status.collisions_total} collisions ran, ${status.collisions_cancelled || 0} did not; `
+      : `${ran} of ${status.collisions_total} collisions done; `) +
     `${c.leased} running, ${c.queued} queued, ${c.waiting} waiting, ${c.failed} failed, ${c.dead} dead` +
     (status.collisions_undecided || status.collisions_inaccurate
       ? `; not decided: ${status.collisions_undecided || 0} undecided, ${status.collisions_inaccurate || 0} inaccurate`

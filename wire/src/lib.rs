@@ -507,6 +507,13 @@ pub struct SweepStatus {
     pub collisions_undecided: u64,
     #[serde(default)]
     pub collisions_inaccurate: u64,
+    /// Of the done collisions: those cancelled before they ran (`collisions_done` counts
+    /// every collision in a final state; the ones that ran are done − cancelled).
+    #[serde(default)]
+    pub collisions_cancelled: u64,
+    /// Of the done collisions: those that succeeded (undecided and inaccurate included).
+    #[serde(default)]
+    pub collisions_succeeded: u64,
     /// Every job is in a final state (succeeded, dead or cancelled).
     pub finished: bool,
     pub eta_s: Option<f64>,

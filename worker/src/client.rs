@@ -226,6 +226,11 @@ impl Client {
         }
     }
 
+    /// Cancel a sweep's unfinished jobs (what ran stays).
+    pub async fn cancel_sweep(&self, id: i64) -> Result<wire::CancelReply, Error> {
+        self.json(self.req(reqwest::Method::POST, &format!("/api/v1/sweeps/{id}/cancel"))).await
+    }
+
     pub async fn sweep_status(&self, id: i64) -> Result<wire::SweepStatus, Error> {
         self.json(self.req(reqwest::Method::GET, &format!("/api/v1/sweeps/{id}"))).await
     }

@@ -43,11 +43,16 @@ pub async fn sweep_status(pool: &SqlitePool, id: i64) -> Result<Option<wire::Swe
     let counts = counts(pool, Some(id)).await?;
     let undecided = wire::Outcome::Undecided.name();
     let inaccurate = wire::Outcome::Inaccurate.name();
-    let (total, done, mean_wall, n_undecided, n_inaccurate): (i64, i64, Option<f64>, i64, i64) = sqlx::query_as(
+    // Collisions: all, done (a final state), mean wall, undecided, inaccurate, cancelled,
+    // succeeded.
+    type Tally = (i64, i64, Option<f64>, i64, i64, i64, i64);
+    let (total, done, mean_wall, n_undecided, n_inaccurate, n_cancelled, n_succeeded): Tally = sqlx::query_as(
         "SELECT COUNT(*), SUM(CASE WHEN state IN ('succeeded', 'dead', 'cancelled') THEN 1 ELSE 0 END),
                 AVG(CASE WHEN state = 'succeeded' THEN wall_time_s END),
                 SUM(CASE WHEN state = 'succeeded' AND outcome = ? THEN 1 ELSE 0 END),
-                SUM(CASE WHEN state = 'succeeded' AND outcome = ? THEN 1 ELSE 0 END)
+                SUM(CASE WHEN state = 'succeeded' AND outcome = ? THEN 1 ELSE 0 END),
+                SUM(CASE WHEN state = 'cancelled' THEN 1 ELSE 0 END),
+                SUM(CASE WHEN state = 'succeeded' THEN 1 ELSE 0 END)
          FROM jobs WHERE sweep_id = ? AND kind = 'collision'",
     )
     .bind(undecided)
@@ -68,6 +73,8 @@ pub async fn sweep_status(pool: &SqlitePool, id: i64) -> Result<Option<wire::Swe
         collisions_done: done as u64,
         collisions_undecided: n_undecided as u64,
         collisions_inaccurate: n_inaccurate as u64,
+        collisions_cancelled: n_cancelled as u64,
+        collisions_succeeded: n_succeeded as u64,
         finished: unfinished == 0,
         eta_s: if unfinished == 0 { Some(0.0) } else { eta_s },
         refinement: refinement(pool, id).await?,
