@@ -174,7 +174,9 @@ pub fn boundaries_csv(map: &Map) -> String {
 /// its spec, the material, provenance and fragment masses of its results.
 pub fn model_of(map: &Map, name: &str, inputs: crate::db::ModelInputs) -> CollisionModel {
     let mut samples = Vec::new();
+    let mut kernel = None;
     if let Ok(spec) = wire::SweepSpec::from_json(&inputs.spec) {
+        kernel = Some(spec.kernel.clone());
         if let Ok(en) = spec.enumerate() {
             let mut seen = std::collections::BTreeSet::new();
             for c in &en.cells {
@@ -190,7 +192,9 @@ pub fn model_of(map: &Map, name: &str, inputs: crate::db::ModelInputs) -> Collis
             }
         }
     }
-    CollisionModel::new(map, name, samples, inputs.material, inputs.provenance, &inputs.fragments)
+    let mut model = CollisionModel::new(map, name, samples, inputs.material, inputs.provenance, &inputs.fragments);
+    model.kernel = kernel;
+    model
 }
 
 #[cfg(test)]

@@ -390,6 +390,14 @@ async fn boundary_cells_are_probed_at_a_smaller_step_and_a_disagreeing_probe_mar
         .map(|m| (m["phi_index"].as_u64().unwrap(), m["v_index"].as_u64().unwrap()))
         .collect();
     assert_eq!(marginal, vec![(0, 1)]);
+    // Issue 43: and the tolerance its cells meet, the step plan's (no fixed step).
+    assert_eq!(
+        model["kernel"]["energy_tolerance"].as_f64(),
+        Some(wire::accuracy::DEFAULT_ENERGY_TOLERANCE),
+        "{}",
+        model["kernel"]
+    );
+    assert!(model["kernel"].get("dt_s").is_none() && model["kernel"]["precision"] == "f64", "{}", model["kernel"]);
     // Once: another round adds nothing.
     assert_eq!(c.state.refine_round(id).await.unwrap(), 0);
     assert!(c.claim().await.is_none());

@@ -91,6 +91,13 @@ pub struct CollisionModel {
     pub prescriptions: Vec<crate::prescription::Prescription>,
     /// The aggregates of each φ (projectile and target), one entry per sample pair.
     pub samples: Vec<ModelSample>,
+    /// The sweep's kernel settings, every default resolved: the energy tolerance its
+    /// cells' outcomes meet (a cell that could not is `inaccurate`, not in the
+    /// probabilities), the fixed step or none (the step plan: each cell at the largest
+    /// step the error model predicts for its speed, re-run smaller while it misses;
+    /// docs/accuracy.md), the precision and backend. Absent from models of older builds.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub kernel: Option<crate::KernelSettings>,
     /// The material as the collisions ran it (from their provenance).
     #[schema(value_type = Object)]
     pub material: serde_json::Value,
@@ -335,6 +342,7 @@ impl CollisionModel {
             prescriptions: crate::prescription::fit(&map.boundaries, &map.size_pairs),
             thresholds: map.boundaries.clone(),
             samples,
+            kernel: None,
             material,
             provenance,
         }
