@@ -246,8 +246,8 @@ mod paths {
     }
 
     /// A typo in a JSON path of the SQL (`'$.provenance.dt'`) reads NULL without an
-    /// error; here every path must be a key of a full result, a job spec or a stored grid
-    /// (issue 39). Aggregate results' `summary.…` keys are the kernel's `Structure`'s,
+    /// error; here every path must be a key of a full result, a job spec, a stored grid
+    /// or a heartbeat's progress (issue 39). Aggregate results' `summary.…` keys are the kernel's `Structure`'s,
     /// which the server does not link; `tests/runner.rs` reads them end to end.
     #[test]
     fn every_json_path_in_the_sql_is_a_key_of_what_it_reads() {
@@ -261,6 +261,8 @@ mod paths {
                 .unwrap();
         let grid = serde_json::to_value(wire::StoredGrid::of(&adaptive, &adaptive.enumerate().unwrap())).unwrap();
         assert!(grid.get("refine").is_some(), "the adaptive example stores a refine");
+        // A heartbeat's progress (`jobs.progress`, a `wire::Progress`).
+        let progress = serde_json::to_value(wire::Progress::default()).unwrap();
         let paths = sql_paths();
         assert!(paths.len() > 20, "only {} paths found: the scan is broken", paths.len());
         let mut checked = 0;
@@ -269,8 +271,8 @@ mod paths {
                 continue;
             }
             assert!(
-                has(&result, path) || has(&job, path) || has(&grid, path),
-                "{file}: '$.{path}' is a key of no stored result, job spec or grid"
+                has(&result, path) || has(&job, path) || has(&grid, path) || has(&progress, path),
+                "{file}: '$.{path}' is a key of no stored result, job spec, grid or progress"
             );
             checked += 1;
         }
