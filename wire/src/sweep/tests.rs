@@ -379,9 +379,12 @@ fn a_target_of_its_own_size_makes_unequal_pairs() {
     let e = refused(r#"{ "diameter": 10 }"#);
     assert!(e.iter().any(|e| e.field.starts_with("aggregate.target") && e.message.contains("unknown field")), "{e:?}");
     let e = refused(r#"{ "diameter_um": 2 }"#);
+    assert_eq!(e.len(), 1, "one error for one cause: {e:?}");
     assert!(
-        e.iter().any(|e| e.field.starts_with("filling_factors[") && e.message.ends_with("(the target)")),
-        "a 2 µm CPE target cannot hold the sweep's φ: {e:?}"
+        e[0].field == "aggregate.target.diameter_um"
+            && e[0].message.contains("allowed [3.60, 200]")
+            && e[0].message.ends_with("(the target)"),
+        "a 2 µm CPE target holds one monomer at any φ: {e:?}"
     );
     // The cost bound: a 200 µm target makes the slowest cell's default max time
     // 4 (R1 + R2)/v + 2 µs with R2 = 100 µm, past the default step limit at 0.01 m/s.

@@ -426,7 +426,7 @@ impl SweepSpec {
                 errs.push(FieldError {
                     field: format!("{field}.diameter_um"),
                     message: format!(
-                        "{}{who}: a CPE sphere this small holds {} monomer(s) at any φ: nothing to collide; \
+                        "{}: a CPE sphere this small holds {} monomer(s) at any φ (fewer than two monomers): nothing to collide; \
                          allowed [{smallest:.2}, {MAX_DIAMETER_UM}]{}",
                         b.diameter_um,
                         crate::limits::cpe_full_count(b.diameter_um),
@@ -452,7 +452,9 @@ impl SweepSpec {
         }
         // Every generator needs room for two monomers (the kernel's recipe refuses less).
         let two_monomers_um = 4.0 * crate::limits::SILICATE_RADIUS_M * 1e6;
-        if b.diameter_um.is_finite() && b.diameter_um > 0.0 && b.diameter_um < two_monomers_um {
+        // (CPE's own bound, above, is higher: its lattice's nearest neighbour.)
+        if b.kind != Method::Cpe && b.diameter_um.is_finite() && b.diameter_um > 0.0 && b.diameter_um < two_monomers_um
+        {
             errs.push(FieldError {
                 field: format!("{field}.diameter_um"),
                 message: format!(
