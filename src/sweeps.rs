@@ -139,7 +139,7 @@ pub fn cancel(a: CancelArgs) -> Result<()> {
             "sweep {}: {} unfinished job(s) cancelled; {} of {} collisions ran and stay (`bouncemap status {}`)",
             a.id,
             r.cancelled_jobs,
-            s.collisions_done - s.collisions_cancelled.min(s.collisions_done),
+            s.collisions_ran(),
             s.collisions_total,
             a.id
         );
@@ -159,8 +159,13 @@ pub struct StatusArgs {
 }
 
 pub fn init_tracing() {
+    init_tracing_with("info,sqlx=warn,hyper=warn");
+}
+
+/// Logs to stderr at `RUST_LOG`'s levels, else at `default`'s.
+fn init_tracing_with(default: &str) {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,sqlx=warn,hyper=warn"));
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default));
     let _ = tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
@@ -351,10 +356,11 @@ pub fn submit(a: SubmitArgs) -> Result<()> {
     if let Err(e) = &rate {
         eprintln!("submit: the kernel's rate on this CPU could not be measured: {e:#}");
     }
-    let mut lines = plan.lines(&a.sweep.display().to_string(), rate.as_ref().ok());
-    lines.extend(enumerated.warnings().iter().map(|w| format!("warning: {w}")));
+    let lines = plan.lines(&a.sweep.display().to_string(), rate.as_ref().ok());
     if a.estimate {
-        println!("{}", lines.join("\n"));
+        // No coordinator to answer: the warnings it would give, from the same check.
+        let warnings = enumerated.warnings().iter().map(|w| format!("warning: {w}")).collect::<Vec<_>>();
+        println!("{}", lines.iter().chain(&warnings).cloned().collect::<Vec<_>>().join("\n"));
         return Ok(());
     }
     for l in &lines {
@@ -490,8 +496,7 @@ pub(crate) fn status_table(sweeps: &[wire::SweepStatus]) -> String {
         }
         rows.push([
             s.id.to_string(),
-            // The collisions that ran (a cancelled one did not).
-            format!("{}/{}", s.collisions_done - s.collisions_cancelled.min(s.collisions_done), s.collisions_total),
+            format!("{}/{}", s.collisions_ran(), s.collisions_total),
             s.collisions_undecided.to_string(),
             s.collisions_inaccurate.to_string(),
             format!("{aggregates_done}/{aggregates}"),
@@ -501,19 +506,8 @@ pub(crate) fn status_table(sweeps: &[wire::SweepStatus]) -> String {
             name,
         ]);
     }
-    let widths: Vec<usize> = (0..9).map(|k| rows.iter().map(|r| r[k].chars().count()).max().unwrap_or(0)).collect();
-    let mut out = String::new();
-    for r in &rows {
-        let cells: Vec<String> = r
-            .iter()
-            .zip(&widths)
-            .enumerate()
-            // Text left-aligned, numbers right-aligned.
-            .map(|(k, (c, w))| if k >= 6 { format!("{c:<w$}") } else { format!("{c:>w$}") })
-            .collect();
-        out.push_str(cells.join("  ").trim_end());
-        out.push('\n');
-    }
+    // Text (state, eta, name) left-aligned, numbers right-aligned.
+    let mut out = columns(&rows, |k| k >= 6);
     out.push_str(
         "(collisions done/total; undecided and inaccurate ones are done but drawn as no outcome. aggregates: \
          the jobs that build them, done/total. --json for scripts)\n",
@@ -546,14 +540,21 @@ fn workers_table(sweeps: &[wire::SweepStatus]) -> String {
     if rows.len() == 1 {
         return String::new();
     }
-    let widths: Vec<usize> = (0..5).map(|k| rows.iter().map(|r| r[k].chars().count()).max().unwrap_or(0)).collect();
-    let mut out = String::from("\nworkers now:\n");
-    for r in &rows {
+    // Worker and Slurm task left-aligned, sweep, job and progress right-aligned.
+    format!("\nworkers now:\n{}", columns(&rows, |k| k == 1 || k == 4))
+}
+
+/// Rows as aligned columns two spaces apart, column `k` left-aligned where `left(k)`,
+/// else right-aligned; trailing spaces cut.
+fn columns<const N: usize>(rows: &[[String; N]], left: impl Fn(usize) -> bool) -> String {
+    let widths: Vec<usize> = (0..N).map(|k| rows.iter().map(|r| r[k].chars().count()).max().unwrap_or(0)).collect();
+    let mut out = String::new();
+    for r in rows {
         let cells: Vec<String> = r
             .iter()
             .zip(&widths)
             .enumerate()
-            .map(|(k, (c, w))| if k == 0 || k == 2 || k == 3 { format!("{c:>w$}") } else { format!("{c:<w$}") })
+            .map(|(k, (c, w))| if left(k) { format!("{c:<w$}") } else { format!("{c:>w$}") })
             .collect();
         out.push_str(cells.join("  ").trim_end());
         out.push('\n');
@@ -731,13 +732,7 @@ pub fn demo(a: DemoArgs) -> Result<()> {
 
 /// Warnings only: the demo's terminal shows the progress bar.
 fn init_tracing_quiet() {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn"));
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .with_ansi(stderr_is_terminal())
-        .try_init();
+    init_tracing_with("warn");
 }
 
 #[cfg(test)]

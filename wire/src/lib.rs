@@ -530,6 +530,13 @@ pub struct SweepStatus {
     pub workers: Vec<LeaseHolder>,
 }
 
+impl SweepStatus {
+    /// The collisions that ran: the done ones but those cancelled before they ran.
+    pub fn collisions_ran(&self) -> u64 {
+        self.collisions_done - self.collisions_cancelled.min(self.collisions_done)
+    }
+}
+
 /// A worker holding one of a sweep's jobs.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq, utoipa::ToSchema)]
 pub struct LeaseHolder {
