@@ -181,10 +181,12 @@ pub fn run(args: &Args) -> Result<()> {
     for &d in &sizes {
         for kind in &args.kinds {
             bar.set(done, format!("{} {d} µm φ {}", name(kind), kind.filling_factor));
+            // The same aggregates (kind, size, φ definition) ...
+            let pair =
+                |r: &Row| r.kind == *kind && r.diameter_um == d && r.filling_factor_definition == args.definition;
+            // ... on the same grid.
             let same = |r: &Row| {
-                r.kind == *kind
-                    && r.diameter_um == d
-                    && r.filling_factor_definition == args.definition
+                pair(r)
                     && r.velocities_m_s == velocities
                     && r.orientations == args.orientations
                     && r.bisect == args.bisect
@@ -197,8 +199,7 @@ pub fn run(args: &Args) -> Result<()> {
                 let before: Vec<Collision> = out
                     .rows
                     .iter()
-                    .filter(|r| r.kind == *kind && r.diameter_um == d && r.filling_factor_definition == args.definition)
-                    .filter(|r| r.orientations >= args.orientations)
+                    .filter(|r| pair(r) && r.orientations >= args.orientations)
                     .flat_map(|r| r.collisions.iter().cloned())
                     .collect();
                 let row = one(args, kind, d, &velocities, &before)?;

@@ -65,6 +65,12 @@ function fmtEta(s) {
   return `${(s / 3600).toFixed(1)} h`;
 }
 
+// The collisions that ran: a cancelled sweep's unrun ones are not progress
+// (`SweepStatus::collisions_ran`).
+function collisionsRan(s) {
+  return s.collisions_done - Math.min(s.collisions_cancelled || 0, s.collisions_done);
+}
+
 async function loadSweeps() {
   const sweeps = await getJSON("/api/v1/sweeps");
   const body = $("sweep-table").querySelector("tbody");
@@ -93,8 +99,7 @@ async function loadSweeps() {
         b.addEventListener("click", () => selectSweep(s.id));
         td.appendChild(b);
       } else if (k === 2) {
-        // The collisions that ran: a cancelled sweep's unrun ones are not progress.
-        const ran = s.collisions_done - (s.collisions_cancelled || 0);
+        const ran = collisionsRan(s);
         const p = document.createElement("progress");
         p.max = Math.max(1, s.collisions_total);
         p.value = ran;
@@ -136,7 +141,7 @@ async function loadMap() {
   $("map").innerHTML = svg;
   showSizePairs(status.size_pairs || []);
   const c = status.counts;
-  const ran = status.collisions_done - (status.collisions_cancelled || 0);
+  const ran = collisionsRan(status);
   $("sweep-status").textContent =
     (status.cancelled
       ? `cancelled: ${ran} of ${status.collisions_total} collisions ran, ${status.collisions_cancelled || 0} did not; `
