@@ -44,8 +44,16 @@ pub fn is_no_space(e: &std::io::Error) -> bool {
 /// client disconnects mid-transaction (hyper drops its handler; sqlx's rollback of the
 /// dropped transaction has not run yet) comes back the same way, and is closed the same
 /// way: the Slurm test's requeue, killing workers while they upload checkpoints, shows it.
+///
+/// A transaction a handler drops without committing (an early return: a claim that finds
+/// no job, a heartbeat of a cancelled job) has only *queued* its rollback on the
+/// connection's worker; read at once, the depth still counted it, and every idle claim
+/// closed the writer with this warning, once a second per idle worker. A ping first lets
+/// the queued rollback run (the worker takes commands in order), so only a connection
+/// whose transaction state really parted is closed.
 pub async fn writer_is_clean(conn: &mut sqlx::SqliteConnection) -> Result<bool, sqlx::Error> {
-    use sqlx::TransactionManager;
+    use sqlx::{Connection, TransactionManager};
+    conn.ping().await?;
     let depth = sqlx::sqlite::SqliteTransactionManager::get_transaction_depth(conn);
     let mut handle = conn.lock_handle().await?;
     // SAFETY: the handle is locked for this call, so the pointer is a live connection
@@ -218,6 +226,35 @@ pub fn lock_data_dir(dir: &Path) -> Result<DirLock, String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A transaction dropped uncommitted (a claim that found no job) leaves the one
+    /// writer connection in the pool, its write rolled back: it was closed and reopened
+    /// with a warning on every idle claim, once a second per idle worker.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_dropped_transaction_rolls_back_and_keeps_the_writer() {
+        let pool = sqlx::sqlite::SqlitePoolOptions::new()
+            .max_connections(1)
+            .after_release(|conn, _| Box::pin(async move { writer_is_clean(conn).await }))
+            .connect("sqlite::memory:")
+            .await
+            .unwrap();
+        sqlx::query("CREATE TABLE t (x INTEGER)").execute(&pool).await.unwrap();
+        for _ in 0..200 {
+            // As a claim that finds no job: a write, then an UPDATE … RETURNING of no row.
+            let mut tx = pool.begin().await.unwrap();
+            sqlx::query("INSERT INTO t VALUES (1)").execute(&mut *tx).await.unwrap();
+            let none: Option<i64> = sqlx::query_scalar("UPDATE t SET x = 2 WHERE x = 3 RETURNING x")
+                .fetch_optional(&mut *tx)
+                .await
+                .unwrap();
+            assert_eq!(none, None);
+            drop(tx);
+        }
+        // In memory, a closed connection would take the table with it: it is there, empty.
+        let n: i64 = sqlx::query_scalar("SELECT count(*) FROM t").fetch_one(&pool).await.unwrap();
+        assert_eq!(n, 0, "the dropped transactions' rows are rolled back");
+        assert_eq!(pool.size(), 1);
+    }
 
     #[test]
     fn a_second_lock_on_a_data_dir_is_refused_naming_the_first_pid() {
