@@ -134,16 +134,11 @@ impl Build for Recipe {
                     }
                     (None, Some(phi)) => {
                         let def = self.filling_factor_definition;
-                        match bam::search_probabilities(r, d_eq, phi, def, self.migration, diameter_m, self.seed, 30e-6) {
+                        match bam::search_probabilities(r, d_eq, phi, def, self.migration, diameter_m, self.seed, 30e-6)
+                        {
                             Ok(p) => p,
                             Err((lo, hi)) => {
-                                return Err(bad(
-                                    "filling_factor",
-                                    format!(
-                                        "{phi} is out of reach of {:?} migration: allowed [{lo:.3}, {hi:.3}] (use center migration for denser aggregates)",
-                                        self.migration
-                                    ),
-                                ))
+                                return Err(bad("filling_factor", bam_out_of_reach(phi, def, self.migration, (lo, hi))))
                             }
                         }
                     }
@@ -187,5 +182,55 @@ impl Build for Recipe {
             ));
         }
         sc::Compaction::new_on(backend, r, d_eq, diameter_m, phi, def, self.seed)
+    }
+}
+
+/// Why a BAM φ is out of reach: the range migration spans at this size (φ with none, φ
+/// with all), in digits enough to show that `phi` is outside it, and what to change. At a
+/// few monomers φ does not grow with migration (issue 43: a 3 µm BAM by centres φ said
+/// "allowed [2.001, 1.949]", an empty range): that says so and asks for a larger size.
+fn bam_out_of_reach(phi: f64, def: wire::PhiDefinition, migration: wire::Migration, (lo, hi): (f64, f64)) -> String {
+    if lo.partial_cmp(&hi) != Some(std::cmp::Ordering::Less) {
+        return format!(
+            "{phi} by {def} φ cannot be steered at this size: with so few monomers φ does not grow with migration \
+             ({lo:.3} with none, {hi:.3} with all); give a larger diameter (BAM steers φ from a few hundred monomers)"
+        );
+    }
+    // Enough digits that the range shown does not appear to hold `phi`.
+    let d = (3..=6).find(|d| {
+        let r = |x: f64| (x * 10f64.powi(*d)).round() / 10f64.powi(*d);
+        !(r(lo) <= phi && phi <= r(hi))
+    });
+    let d = d.unwrap_or(6) as usize;
+    let hint = if phi < lo {
+        "; BAM with no migration is the sparsest it builds (CPE goes lower)".to_string()
+    } else if migration != wire::Migration::Center {
+        "; use center migration for denser aggregates".to_string()
+    } else {
+        "; CPE or static compaction build denser ones".to_string()
+    };
+    format!(
+        "{phi} by {def} φ is out of reach of {migration} migration at this size: allowed [{lo:.d$}, {hi:.d$}]{hint}"
+    )
+}
+
+#[cfg(test)]
+mod out_of_reach_tests {
+    use super::bam_out_of_reach;
+    use wire::{Migration, PhiDefinition};
+
+    /// Issue 43: an empty range is never offered, and a range is shown in the digits that
+    /// put φ outside it ("allowed [0.250, 0.300]" refused 0.3).
+    #[test]
+    fn a_bam_target_out_of_reach_names_a_range_that_excludes_it() {
+        let few = bam_out_of_reach(0.3, PhiDefinition::Centres, Migration::Shortest, (2.001, 1.949));
+        assert!(
+            few.contains("cannot be steered") && few.contains("larger diameter") && !few.contains("allowed"),
+            "{few}"
+        );
+        let close = bam_out_of_reach(0.3, PhiDefinition::Outer, Migration::Shortest, (0.25, 0.29962));
+        assert!(close.contains("allowed [0.2500, 0.2996]; use center migration"), "{close}");
+        let low = bam_out_of_reach(0.1, PhiDefinition::Outer, Migration::Center, (0.14, 0.41));
+        assert!(low.contains("allowed [0.140, 0.410]; BAM with no migration is the sparsest"), "{low}");
     }
 }
