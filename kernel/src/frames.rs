@@ -3,8 +3,9 @@
 //!
 //! A collision asked for N frames keeps, in this order of preference:
 //! 1. `end`: the final state;
-//! 2. `touch`: the first stop-rule check (every `check_every_steps`) after the bodies
-//!    first touch;
+//! 2. `touch`: within `collision::TOUCH_FRAME_STEPS` steps of the bodies' first contact
+//!    (the run goes in pieces that short until then; before issue 43 it was the first
+//!    stop-rule check after it, up to 200 steps on, when the impact had turned);
 //! 3. `turning`: the ledger's turning point, the check at which the stored elastic
 //!    energy (normal, rolling, sliding and twisting potentials) was largest: the
 //!    deepest compression;
@@ -80,7 +81,18 @@ impl FrameLog {
         self.start = Some(of_snapshot("start", 0, 0.0, s));
     }
 
-    /// A check after touch: the snapshot, and the stored elastic energy of its ledger row.
+    /// Whether the touch frame is wanted and not yet taken.
+    pub fn wants_touch(&self) -> bool {
+        self.keep >= 2 && self.touch.is_none()
+    }
+
+    /// The touch frame: the state just after the bodies first touch.
+    pub fn set_touch(&mut self, step: u64, time_s: f64, s: &Snapshot) {
+        self.touch = Some(of_snapshot("touch", step, time_s, s));
+    }
+
+    /// A check after touch: the snapshot, and the stored elastic energy of its ledger row
+    /// (and the touch frame, where a run resumed from an older checkpoint has none).
     pub fn observe(&mut self, step: u64, time_s: f64, elastic_j: f64, s: &Snapshot) {
         if self.keep >= 2 && self.touch.is_none() {
             self.touch = Some(of_snapshot("touch", step, time_s, s));

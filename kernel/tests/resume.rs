@@ -175,3 +175,28 @@ fn on_the_gpu_a_collision_resumed_at_any_step_ends_bit_for_bit() {
         assert_same(&clean, &resumed, &format!("{p}: after resuming at {stops:?}"));
     }
 }
+
+/// Issue 43: the touch frame shows the touch: it is within `TOUCH_FRAME_STEPS` of the
+/// first contact across the bodies, and the projectile is still moving into the target
+/// there (it was taken at the first stop-rule check after touch, up to 200 steps on,
+/// when a 1 m/s impact of these aggregates had already turned).
+#[test]
+fn the_touch_frame_is_taken_at_the_touch() {
+    let prep = prepared();
+    let rule = StopRule::with_max_time(6e-6);
+    let settings = kernel::collision::RunSettings {
+        keep_frames: 4,
+        ..kernel::collision::RunSettings::new(&rule, &Thresholds::default(), 100)
+    };
+    let (run, _) = collision::run(&kernel::Backend::Cpu, &prep, &settings).unwrap();
+    let touch = (run.touched_at_s.unwrap() / prep.scene.dt_s).round() as u64;
+    let frames = run.frames.expect("frames kept");
+    let f = frames.frames.iter().find(|f| f.label == "touch").expect("a touch frame");
+    assert!(f.step >= touch && f.step <= touch + collision::TOUCH_FRAME_STEPS, "touch at {touch}, frame at {}", f.step);
+    // The projectile (the first monomers, on the −x side, moving +x) still approaches.
+    let p = frames.projectile_monomers.unwrap();
+    let v = f.velocities_m_s.as_ref().unwrap();
+    let vx = v[..p].iter().map(|v| v[0]).sum::<f64>() / p as f64;
+    let vt = v[p..].iter().map(|v| v[0]).sum::<f64>() / (v.len() - p) as f64;
+    assert!(vx - vt > 0.5, "approach speed at the touch frame: {} m/s (1 m/s at the start)", vx - vt);
+}

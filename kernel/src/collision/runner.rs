@@ -39,6 +39,10 @@ pub struct Checkpoint {
 /// The checkpoint format's version (in `wire`: the coordinator checks uploads against it).
 pub const CHECKPOINT_VERSION: u32 = wire::CHECKPOINT_VERSION;
 
+/// The touch frame is taken at the first multiple of this many steps at or after the first
+/// contact across the bodies (an impact lasts a few hundred steps at the default step).
+pub const TOUCH_FRAME_STEPS: u64 = 10;
+
 /// A collision being run: step it in pieces (`advance`), checkpoint between pieces,
 /// `finish` when the stop rule has fired.
 pub struct CollisionRunner<'a> {
@@ -231,8 +235,15 @@ impl<'a> CollisionRunner<'a> {
         let (check_every, record_every) = (self.rule.check_every_steps.max(1), self.record_every);
         while self.stop.is_none() && self.step < end {
             // To the next check, record or end, in one piece (the GPU runs it in one go).
-            let next =
+            let mut next =
                 end.min((self.step / check_every + 1) * check_every).min((self.step / record_every + 1) * record_every);
+            // Until the touch frame is taken, to each multiple of `TOUCH_FRAME_STEPS`, so
+            // that it shows the touch (issue 43: taken at the first check after it, up to
+            // 200 steps on, the velocities had reversed). Multiples, not pieces from
+            // wherever a run resumed: the frame's step is the same however it is cut.
+            if self.frames.wants_touch() {
+                next = next.min((self.step / TOUCH_FRAME_STEPS + 1) * TOUCH_FRAME_STEPS);
+            }
             self.sim.advance(next - self.step)?;
             self.step = next;
             let step = self.step;
@@ -242,6 +253,12 @@ impl<'a> CollisionRunner<'a> {
                 if let Some(s) = self.sim.touched_step()? {
                     self.touched_at = Some(s as f64 * dt);
                 }
+            }
+            // The touch frame: the first multiple of `TOUCH_FRAME_STEPS` at or after the
+            // touch.
+            if self.touched_at.is_some() && self.frames.wants_touch() && step.is_multiple_of(TOUCH_FRAME_STEPS) {
+                let snap = self.sim.snapshot()?;
+                self.frames.set_touch(step, step as f64 * dt, &snap);
             }
             let check = step.is_multiple_of(check_every);
             let record = step.is_multiple_of(record_every);
