@@ -301,7 +301,7 @@ pub fn run(a: SlurmArgs) -> Result<()> {
             id
         }
         (Some(text), None) => {
-            let created = reach(runtime()?.block_on(c.submit_sweep(text)), &base)?;
+            let created = reach(runtime()?.block_on(c.submit_sweep(text, None)), &base)?;
             eprintln!("submitted sweep {} ({name}): {} collision jobs", created.id, created.collision_jobs);
             created.id
         }

@@ -118,6 +118,10 @@ pub struct SubmitArgs {
     /// sweep goes on at the coordinator and `bouncemap cancel ID` stops it.
     #[arg(long)]
     pub cancel_on_interrupt: bool,
+    /// Submit under this key (1 to 200 visible ASCII characters): submitting the same
+    /// spec under it again returns the sweep it made instead of queuing a second one.
+    #[arg(long)]
+    pub idempotency_key: Option<String>,
 }
 
 #[derive(Args, Debug)]
@@ -368,7 +372,7 @@ pub fn submit(a: SubmitArgs) -> Result<()> {
     }
     let (base, c) = a.coordinator.connect()?;
     runtime()?.block_on(async {
-        let created = reach(c.submit_sweep(text).await, &base)?;
+        let created = reach(c.submit_sweep(text, a.idempotency_key.as_deref()).await, &base)?;
         println!("{}", serde_json::to_string(&created)?);
         for w in &created.warnings {
             eprintln!("warning (from the coordinator): {w}");
@@ -445,9 +449,43 @@ pub fn status(a: StatusArgs) -> Result<()> {
             println!("{}", serde_json::to_string_pretty(&v)?);
         } else {
             print!("{}", status_table(&sweeps));
+            // One sweep: the spec it runs, every default resolved (issue 43).
+            if let Some(id) = a.id {
+                let spec = reach(c.sweep_spec(id).await, &base)?;
+                println!("\nsweep {id}'s spec, every default resolved (GET /api/v1/sweeps/{id}/spec):");
+                print!("{}", spec_lines(&spec["resolved"]));
+            }
         }
         Ok(())
     })
+}
+
+/// A resolved spec as `field.path: value` lines, lists inline (a long one cut to its
+/// first and last values and its length).
+pub(crate) fn spec_lines(v: &serde_json::Value) -> String {
+    fn walk(prefix: &str, v: &serde_json::Value, out: &mut String) {
+        match v {
+            serde_json::Value::Object(m) if !m.is_empty() => {
+                for (k, x) in m {
+                    let p = if prefix.is_empty() { k.clone() } else { format!("{prefix}.{k}") };
+                    walk(&p, x, out);
+                }
+            }
+            serde_json::Value::Array(a) if a.len() > 8 => {
+                let show = |x: &[serde_json::Value]| x.iter().map(|x| x.to_string()).collect::<Vec<_>>().join(", ");
+                out.push_str(&format!(
+                    "  {prefix}: [{}, …, {}] ({} values)\n",
+                    show(&a[..3]),
+                    show(&a[a.len() - 2..]),
+                    a.len()
+                ));
+            }
+            x => out.push_str(&format!("  {prefix}: {x}\n")),
+        }
+    }
+    let mut out = String::new();
+    walk("", v, &mut out);
+    out
 }
 
 /// Sweeps as a table for a person: collisions and the aggregate jobs they need apart,
@@ -568,15 +606,33 @@ pub struct PlotArgs {
     pub id: i64,
     #[command(flatten)]
     pub coordinator: crate::sweeps::Coordinator,
-    /// `.svg` or `.png`.
+    /// `.svg`, `.png` or `.pdf` (vector, fonts embedded).
     #[arg(long)]
     pub out: PathBuf,
     /// PNG: pixels per SVG unit.
     #[arg(long, default_value_t = 2.0)]
     pub scale: f32,
-    /// A sweep over sizes: the size pair to draw (its index, 0 first; `status` lists them).
-    #[arg(long, default_value_t = 0)]
-    pub size: usize,
+    /// A sweep over sizes: the size pair to draw (its index, 0 first; `status` lists
+    /// them), or `all`: one panel per size pair on shared axes.
+    #[arg(long, default_value = "0")]
+    pub size: String,
+    /// `paper` (v along x, log; φ up y, as Seizinger & Kley 2013) or `transposed`.
+    #[arg(long, default_value = "paper")]
+    pub layout: wire::MapLayout,
+    /// What colours the cells: `gamma` (the paper's γ) or `fate` (each body's fate).
+    #[arg(long, default_value = "gamma")]
+    pub rule: wire::MapRule,
+    /// Under the γ rule: `paper` (γ green → yellow → red), `viridis` (lighter with γ) or
+    /// `outcome` (one colour per outcome, apart in greyscale and for colour-blind readers).
+    #[arg(long, default_value = "paper")]
+    pub colour: wire::MapColour,
+    /// The heading: `full` (id, name, what is drawn, the undecided line), `short` (one
+    /// line) or `none` (for a paper, whose caption says it).
+    #[arg(long, default_value = "full")]
+    pub title: wire::MapTitle,
+    /// Velocities in `si` (m/s) or `cgs` (cm/s).
+    #[arg(long, default_value = "si")]
+    pub units: wire::Units,
 }
 
 #[derive(Args, Debug)]
@@ -630,8 +686,8 @@ pub fn export_model(a: ExportModelArgs) -> Result<()> {
 /// code as the page's downloads.
 pub fn plot(a: PlotArgs) -> Result<()> {
     let ext = a.out.extension().and_then(|e| e.to_str()).unwrap_or("").to_ascii_lowercase();
-    if ext != "svg" && ext != "png" {
-        bail!("--out {}: the file name must end in .svg or .png", a.out.display());
+    if !["svg", "png", "pdf"].contains(&ext.as_str()) {
+        bail!("--out {}: the file name must end in .svg, .png or .pdf", a.out.display());
     }
     if !(0.25..=8.0).contains(&a.scale) {
         bail!("--scale must lie in [0.25, 8], got {}", a.scale);
@@ -642,13 +698,21 @@ pub fn plot(a: PlotArgs) -> Result<()> {
         let status = reach(c.sweep_status(a.id).await, &base)?;
         anyhow::Ok((map, status))
     })?;
-    let (map, words) = server::plot::of_size(&map, a.size).map_err(|m| anyhow::anyhow!("--{m}"))?;
-    let title = format!("sweep {}: {}{words}", a.id, status.name);
-    let svg = server::plot::map_svg(&map, &title, false);
-    let bytes = if ext == "svg" {
-        svg.into_bytes()
-    } else {
-        server::plot::svg_to_png(&svg, a.scale).map_err(|e| anyhow::anyhow!("{e}"))?
+    let style =
+        server::plot::Style { rule: a.rule, layout: a.layout, colour: a.colour, title: a.title, units: a.units };
+    let mut title = format!("sweep {}: {}", a.id, status.name);
+    let svg = match server::plot::Sizes::parse(Some(&a.size), &map).map_err(|m| anyhow::anyhow!("--{m}"))? {
+        server::plot::Sizes::One(k) => {
+            let (map, words) = server::plot::of_size(&map, k).map_err(|m| anyhow::anyhow!("--{m}"))?;
+            title.push_str(&words);
+            server::plot::map_svg_styled(&map, &title, false, &style)
+        }
+        server::plot::Sizes::All => server::plot::sizes_svg(&map, &title, false, &style),
+    };
+    let bytes = match ext.as_str() {
+        "svg" => svg.into_bytes(),
+        "pdf" => server::plot::svg_to_pdf(&svg).map_err(|e| anyhow::anyhow!("{e}"))?,
+        _ => server::plot::svg_to_png(&svg, a.scale).map_err(|e| anyhow::anyhow!("{e}"))?,
     };
     std::fs::write(&a.out, bytes).with_context(|| format!("writing {}", a.out.display()))?;
     eprintln!("wrote {}", a.out.display());
@@ -703,7 +767,7 @@ pub fn demo(a: DemoArgs) -> Result<()> {
         wcfg.wait_s = 5.0;
         let working = tokio::spawn(worker::run(wcfg, server::shutdown_signal()));
         let c = client(&base, &None)?;
-        let created = c.submit_sweep(DEMO_SWEEP.to_string()).await?;
+        let created = c.submit_sweep(DEMO_SWEEP.to_string(), None).await?;
         let id = created.id;
         println!("bouncemap demo: the map fills in at {base}/#sweep={id}");
         println!("  (one local CPU worker; {} collisions; Ctrl-C stops)", created.collision_jobs);

@@ -207,6 +207,14 @@ fn the_page_shows_the_map_filling_in_with_hover_click_and_downloads() {
         .js("const svg = document.querySelector('#ledger-plot svg'); const w = svg.viewBox.baseVal.width; \
          return [...svg.querySelectorAll('text.legend')].filter(t => t.getBBox().x + t.getBBox().width > w).length");
     assert_eq!(overflow, json!(0), "a legend entry runs off the ledger plot");
+    // Issue 43: every series inside the frame (the negative potentials were drawn below
+    // an axis that started at 0, so the terms did not seem to add up to the total).
+    let outside =
+        drv.js("const svg = document.querySelector('#ledger-plot svg'); const f = svg.querySelector('rect'); \
+         const y0 = Number(f.getAttribute('y')), y1 = y0 + Number(f.getAttribute('height')); \
+         return [...svg.querySelectorAll('polyline.series')].flatMap(p => p.getAttribute('points').trim().split(' ')) \
+           .map(q => Number(q.split(',')[1])).filter(y => y < y0 - 0.5 || y > y1 + 0.5).length");
+    assert_eq!(outside, json!(0), "a ledger series runs outside the plot's frame");
     // The whole ledger is a download away (the plot is at most 2000 points).
     drv.wait_js("the ledger CSV link", "return !document.getElementById('ledger-csv').hidden", Duration::from_secs(10));
     let csv_link = drv.js("return document.getElementById('ledger-csv-link').href");

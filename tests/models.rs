@@ -315,22 +315,35 @@ fn a_sweep_over_sizes_runs_each_size_pair() {
     assert!(mass(1) > 1.8 * mass(0), "{} vs {}", mass(1), mass(0));
     let svg = |q: &str| http().get(format!("{}/api/v1/sweeps/{id}/map.svg{q}", s.base)).send().unwrap();
     let second = svg("?size=1").text().unwrap();
-    assert!(second.contains("8 µm on 8 µm (size pair 2 of 2)"), "the figure's title names its pair");
-    assert!(svg("").text().unwrap().contains("6 µm on 6 µm (size pair 1 of 2)"));
+    assert!(second.contains("8 µm on 8 µm (size pair 1 of 0–1)"), "the figure's title names its pair");
+    assert!(svg("").text().unwrap().contains("6 µm on 6 µm (size pair 0 of 0–1)"));
     let bad = svg("?size=2");
     assert_eq!(bad.status().as_u16(), 400);
-    assert!(bad.text().unwrap().contains("size: must lie in [0, 1]"));
+    assert!(bad.text().unwrap().contains("size: must be all or a size pair's index in [0, 1]"));
     // `bouncemap plot --size` draws the same pair; past the pairs, it says the range.
     let file = d.join("second.svg");
     let out =
         bin().args(["plot", &id.to_string(), "--server", &s.base, "--size", "1", "--out"]).arg(&file).output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    assert!(std::fs::read_to_string(&file).unwrap().contains("8 µm on 8 µm (size pair 2 of 2)"));
+    assert!(std::fs::read_to_string(&file).unwrap().contains("8 µm on 8 µm (size pair 1 of 0–1)"));
     let out =
         bin().args(["plot", &id.to_string(), "--server", &s.base, "--size", "5", "--out"]).arg(&file).output().unwrap();
     assert!(
-        !out.status.success() && String::from_utf8_lossy(&out.stderr).contains("--size: must lie in [0, 1], got 5")
+        !out.status.success()
+            && String::from_utf8_lossy(&out.stderr)
+                .contains("--size: must be all or a size pair's index in [0, 1], got \"5\"")
     );
+    // Issue 43: every pair as one figure of panels, as PDF.
+    let pdf = d.join("all.pdf");
+    let out = bin()
+        .args(["plot", &id.to_string(), "--server", &s.base, "--size", "all", "--out"])
+        .arg(&pdf)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(std::fs::read(&pdf).unwrap().starts_with(b"%PDF-"));
+    let all = svg("?size=all").text().unwrap();
+    assert_eq!(all.matches(r#"<g class="panel""#).count(), 2, "one panel per pair");
     let csv = http().get(format!("{}/api/v1/sweeps/{id}/results.csv", s.base)).send().unwrap().text().unwrap();
     let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
     let k = header.iter().position(|h| *h == "projectile_diameter_um").unwrap();

@@ -124,10 +124,22 @@ async function loadMap() {
   const phi = $("phi-axis").value;
   // A sweep over sizes: one size pair per figure, chosen below the title.
   const size = $("size-pair").value || "0";
-  // What colours the cells: γ (the paper's rule) or each body's fate (docs/collisions.md).
-  const rule = $("map-rule").value || "gamma";
+  // What colours the cells: γ (the paper's rule) or each body's fate (docs/collisions.md);
+  // the axes (the paper's: v along x), the γ colours and the velocity unit.
+  const style = {
+    size,
+    rule: $("map-rule").value || "gamma",
+    layout: $("map-layout").value || "paper",
+    colour: $("map-colour").value || "paper",
+    units: $("map-units").value || "si",
+  };
+  // The downloads are the figure as shown.
+  const shown = Object.assign({}, style, phi ? { phi } : {});
+  for (const [ext, a] of [["svg", "dl-svg"], ["png", "dl-png"], ["pdf", "dl-pdf"]]) {
+    download($(a), url(`/api/v1/sweeps/${id}/map.${ext}`, shown), `sweep-${id}-map.${ext}`);
+  }
   const fetchSvg = (extra) =>
-    authFetch(url(`/api/v1/sweeps/${id}/map.svg`, Object.assign({ interactive: 1, size, rule }, extra))).then(async (r) => [r.ok, await r.text()]);
+    authFetch(url(`/api/v1/sweeps/${id}/map.svg`, Object.assign({ interactive: 1 }, style, extra))).then(async (r) => [r.ok, await r.text()]);
   const [[ok, text], status] = await Promise.all([fetchSvg(phi ? { phi } : {}), getJSON(`/api/v1/sweeps/${id}`)]);
   let svg = text;
   $("phi-axis-note").textContent = "";
@@ -179,8 +191,11 @@ function showSizePairs(pairs) {
   // Numbered from 0, as `plot --size K`, `status` and `map.svg?size=K` number them.
   const names = pairs.map(([p, t], k) => `${k}: ${p} µm on ${t} µm`);
   if (sel.dataset.names !== names.join("|")) {
+    const was = sel.value;
     sel.dataset.names = names.join("|");
-    sel.replaceChildren(...names.map((n, k) => new Option(n, String(k))));
+    // `all`: one panel per size pair on shared axes, as a paper's figure.
+    sel.replaceChildren(...names.map((n, k) => new Option(n, String(k))), new Option("all, side by side", "all"));
+    if (was) sel.value = was;
   }
   $("size-pair-label").hidden = pairs.length < 2;
 }
@@ -209,8 +224,6 @@ async function selectSweep(id) {
   const sweeps = await loadSweeps();
   const s = sweeps.find((x) => x.id === id);
   $("sweep-title").textContent = s ? `Sweep ${id}: ${s.name}` : `Sweep ${id}`;
-  download($("dl-svg"), `/api/v1/sweeps/${id}/map.svg`, `sweep-${id}-map.svg`);
-  download($("dl-png"), `/api/v1/sweeps/${id}/map.png`, `sweep-${id}-map.png`);
   download($("dl-csv"), `/api/v1/sweeps/${id}/results.csv`, `sweep-${id}-results.csv`);
   await loadMap();
 }
@@ -353,18 +366,24 @@ function ledgerSvg(rows) {
   if (!rows || rows.length < 2) return "<p>No ledger recorded.</p>";
   const t = rows.map((r) => r.time_s * 1e6);
   const t0 = Math.min(...t), t1 = Math.max(...t);
-  let ymax = 0;
-  for (const [, f] of SERIES) for (const r of rows) ymax = Math.max(ymax, f(r));
-  ymax = ymax > 0 ? ymax * 1.05 : 1;
+  // From the lowest series to the highest: the potentials (JKR's normal potential) are
+  // negative in contact, and a y axis from 0 clipped them (issue 43), so the terms
+  // looked as if they did not add up to the conserved total.
+  let ymax = 0, ymin = 0;
+  for (const [, f] of SERIES) for (const r of rows) { ymax = Math.max(ymax, f(r)); ymin = Math.min(ymin, f(r)); }
+  const pad = 0.05 * (ymax - ymin || 1);
+  ymax = ymax > 0 || ymin < 0 ? ymax + pad : 1;
+  if (ymin < 0) ymin -= pad;
   // Energies in units of 10^e J, so the ticks are round numbers.
-  const e = Math.floor(Math.log10(ymax));
+  const e = Math.floor(Math.log10(Math.max(ymax, -ymin)));
   const unit = 10 ** e;
   const px = (x) => L + ((x - t0) / (t1 - t0 || 1)) * (W - L - R);
-  const py = (y) => T + (1 - y / ymax) * (H - T - B);
+  const py = (y) => T + (1 - (y - ymin) / (ymax - ymin)) * (H - T - B);
   // As wide as the page allows (the legend was cut off on a narrow page).
   let s = `<svg xmlns="http://www.w3.org/2000/svg" width="${W}" height="${H}" viewBox="0 0 ${W} ${H}" style="max-width:100%;height:auto" role="img" aria-label="energy ledger over time" font-size="12">`;
   s += `<rect x="${L}" y="${T}" width="${W - L - R}" height="${H - T - B}" fill="none" stroke="#333"/>`;
-  const yt = niceTicks(0, ymax / unit, 5);
+  if (ymin < 0) s += `<line class="zero" x1="${L}" x2="${W - R}" y1="${py(0)}" y2="${py(0)}" stroke="#a0aec0" stroke-dasharray="3 3"/>`;
+  const yt = niceTicks(ymin / unit, ymax / unit, 5);
   for (const y of yt.ticks) {
     s += `<line class="tick" x1="${L - 4}" x2="${L}" y1="${py(y * unit)}" y2="${py(y * unit)}" stroke="#333"/>`;
     s += `<text class="y-tick" x="${L - 6}" y="${py(y * unit) + 4}" text-anchor="end">${y.toFixed(yt.decimals)}</text>`;
@@ -605,6 +624,7 @@ async function showJob(id) {
 $("phi-axis").addEventListener("change", () => loadMap());
 $("size-pair").addEventListener("change", () => loadMap());
 $("map-rule").addEventListener("change", () => loadMap());
+for (const id of ["map-layout", "map-colour", "map-units"]) $(id).addEventListener("change", () => loadMap());
 
 // A link or a typed address to another sweep or cell (`#sweep=ID&job=JOB`) shows it.
 window.addEventListener("hashchange", async () => {

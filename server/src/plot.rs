@@ -1,35 +1,62 @@
-//! The bouncing map as SVG (and PNG through resvg): one renderer for the page, the
-//! downloads and `bouncemap plot`. Layout as in Seizinger & Kley 2013 (Figs. 5–8):
-//! filling factor φ on x, collision velocity v on a log axis on y, one panel per
-//! orientation and one for their average. A cell's fill is γ (the largest fragment
-//! over the total mass) on viridis, from dark purple (fragmentation, γ → 0) through
-//! teal (γ ≈ 0.5) to yellow (sticking, γ = 1); bouncing (γ₂ large, γ + γ₂ ≈ 1, docs/physics.md §10) is told
-//! apart from a γ ≈ 0.5 fragmentation by hatching; cells not finished show their state.
+//! The bouncing map as SVG (and PNG through resvg, PDF through svg2pdf): one renderer
+//! for the page, the downloads and `bouncemap plot`. By default laid out as in Seizinger
+//! & Kley 2013 (Figs. 5–8): the collision velocity v along x on a log axis, the filling
+//! factor φ up y, a cell's fill its growth factor γ (the largest fragment over the total
+//! mass) from green (sticking, γ = 1) through yellow (γ ≈ 0.5, the bouncing of equals)
+//! to red (fragmentation, γ → 0). `Style` chooses the transpose, viridis or one colour
+//! per outcome, the heading and cm/s. Bouncing (γ₂ large, γ + γ₂ ≈ 1, docs/physics.md
+//! §10) is told apart from a γ ≈ 0.5 fragmentation by hatching; cells not finished
+//! show their state. A sweep over orientations or sizes is a grid of panels with
+//! shared axes.
 
 use crate::figure::{esc, Axis, Panel, Scale, Svg, Ticks};
 use std::fmt::Write;
 use wire::map::Map;
-use wire::{JobState, Majority, MapRule};
+use wire::{JobState, Majority, MapColour, MapLayout, MapRule, MapTitle, Units};
 
 const PANEL_W: f64 = 300.0;
 const PANEL_H: f64 = 300.0;
 const MARGIN_L: f64 = 62.0;
-const MARGIN_T: f64 = 70.0;
-/// Between panels: room for the next panel's rotated v label (48 px left of it, ~12 px tall).
-const GAP: f64 = 64.0;
 const MARGIN_B: f64 = 48.0;
-const LEGEND_W: f64 = 210.0;
+const LEGEND_W: f64 = 240.0;
 /// Cells with no decided orientation: light grey with dots (undecided), dark grey
 /// with a white cross-hatch (inaccurate); apart from the γ ramp in colour and in grey.
 const UNDECIDED_FILL: &str = "#d4d4d4";
 const INACCURATE_FILL: &str = "#6b6b6b";
 
+/// Linear between colour stops (γ, rgb) over [0, 1]; NaN is 0.
+fn ramp(stops: &[(f64, [f64; 3])], g: f64) -> String {
+    let g = if g.is_nan() { 0.0 } else { g.clamp(0.0, 1.0) };
+    let k = stops.iter().rposition(|(at, _)| *at <= g).unwrap_or(0).min(stops.len() - 2);
+    let ((a, ca), (b, cb)) = (stops[k], stops[k + 1]);
+    let t = (g - a) / (b - a);
+    let mix = |i: usize| (ca[i] + (cb[i] - ca[i]) * t).round() as u8;
+    format!("#{:02x}{:02x}{:02x}", mix(0), mix(1), mix(2))
+}
+
+/// γ → colour as the paper reads its maps (issue 43; Seizinger & Kley 2013, Fig. 5: "the
+/// green areas indicate sticking, the upper left yellow areas bouncing, and the color
+/// gradient from green to yellow to red on the right marks the transition from sticking
+/// to fragmentation"): green at γ = 1, yellow at 0.5 (two equal bodies that bounce keep
+/// half the mass each), red at 0. ColorBrewer's RdYlGn stops. Not monotonic in
+/// lightness (yellow is lightest): bouncing keeps its hatching, and `viridis` or
+/// `outcome` is the choice for a greyscale print.
+pub fn gamma_colour(g: f64) -> String {
+    const STOPS: [(f64, [f64; 3]); 5] = [
+        (0.0, [165.0, 0.0, 38.0]),
+        (0.25, [244.0, 109.0, 67.0]),
+        (0.5, [254.0, 224.0, 139.0]),
+        (0.75, [166.0, 217.0, 106.0]),
+        (1.0, [26.0, 152.0, 80.0]),
+    ];
+    ramp(&STOPS, g)
+}
+
 /// γ → colour on viridis (issue 31): dark purple (fragmentation, γ → 0) through teal
 /// (γ ≈ 0.5) to yellow (sticking, γ = 1): distinguishable with the common colour-vision
-/// deficiencies and monotonic in lightness, so it reads in greyscale too (the old
-/// red–yellow–green ramp was neither). Linear between viridis at 0, ¼, ½, ¾ and 1.
-pub fn gamma_colour(g: f64) -> String {
-    let g = if g.is_nan() { 0.0 } else { g.clamp(0.0, 1.0) };
+/// deficiencies and monotonic in lightness, so it reads in greyscale too. Linear between
+/// viridis at 0, ¼, ½, ¾ and 1.
+pub fn viridis(g: f64) -> String {
     const STOPS: [(f64, [f64; 3]); 5] = [
         (0.0, [68.0, 1.0, 84.0]),
         (0.25, [59.0, 82.0, 139.0]),
@@ -37,11 +64,30 @@ pub fn gamma_colour(g: f64) -> String {
         (0.75, [94.0, 201.0, 98.0]),
         (1.0, [253.0, 231.0, 37.0]),
     ];
-    let k = STOPS.iter().rposition(|(at, _)| *at <= g).unwrap_or(0).min(STOPS.len() - 2);
-    let ((a, ca), (b, cb)) = (STOPS[k], STOPS[k + 1]);
-    let t = (g - a) / (b - a);
-    let mix = |i: usize| (ca[i] + (cb[i] - ca[i]) * t).round() as u8;
-    format!("#{:02x}{:02x}{:02x}", mix(0), mix(1), mix(2))
+    ramp(&STOPS, g)
+}
+
+/// A cell's fill for γ under a colour mode that colours by γ.
+fn cell_colour(mode: MapColour, g: f64) -> String {
+    match mode {
+        MapColour::Viridis => viridis(g),
+        MapColour::Paper | MapColour::Outcome => gamma_colour(g),
+    }
+}
+
+/// One colour per outcome (`colour=outcome`, issue 43): Okabe & Ito's bluish green,
+/// yellow and orange with Tol's wine, so that they differ in lightness (a greyscale
+/// print keeps them apart) and under deuteranopia and protanopia (tested). Undecided and
+/// inaccurate cells keep their own fills and patterns.
+pub fn outcome_colour(m: Majority) -> &'static str {
+    match m {
+        Majority::Sticking => "#009e73",
+        Majority::Bouncing => "#f0e442",
+        Majority::Fragmentation => "#882255",
+        Majority::Mixed => "#e69f00",
+        Majority::Undecided => UNDECIDED_FILL,
+        Majority::Inaccurate => INACCURATE_FILL,
+    }
 }
 
 /// Relative luminance (sRGB weights) of a `#rrggbb` colour, 0–255: what a greyscale
@@ -135,7 +181,7 @@ fn fmt_v(v: f64) -> String {
 pub const MAX_ORIENTATION_PANELS: usize = 15;
 
 /// One size pair of a map for a figure (a sweep over sizes draws one per figure), and
-/// what the title adds ("— 6 µm on 8 µm (size pair 1 of 3)"; nothing for equal bodies of
+/// what the title adds ("— 6 µm on 8 µm (size pair 0 of 0–2)"; nothing for equal bodies of
 /// one size); an index past the pairs is an error naming the range.
 pub fn of_size(map: &Map, size: usize) -> Result<(Map, String), String> {
     let pairs = map.size_pairs.len();
@@ -147,141 +193,307 @@ pub fn of_size(map: &Map, size: usize) -> Result<(Map, String), String> {
     if pairs > 1 || dp != dt {
         words = format!(" — {dp} µm on {dt} µm");
         if pairs > 1 {
-            words.push_str(&format!(" (size pair {} of {pairs})", size + 1));
+            // Numbered from 0, as `plot --size`, `status` and the page number them.
+            words.push_str(&format!(" (size pair {size} of 0–{})", pairs - 1));
         }
     }
     Ok((map.of_size(size), words))
 }
 
-/// The map (the JSON of `/api/v1/sweeps/{id}/map`) as SVG, coloured by γ. `interactive` adds what the
-/// page uses: `data-*` attributes, focusable cells and a `<title>` each.
-pub fn map_svg(map: &Map, title: &str, interactive: bool) -> String {
-    map_svg_by(map, title, interactive, MapRule::Gamma)
+/// How a map figure is drawn (issue 43): what colours the cells (`rule`, and under the γ
+/// rule `colour`), where the axes go, the heading, and the velocity unit. The default is
+/// the paper's figure: v along x on a log axis, φ up y, γ green → yellow → red, m/s.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Style {
+    pub rule: MapRule,
+    pub layout: MapLayout,
+    pub colour: MapColour,
+    pub title: MapTitle,
+    /// `si`: m/s; `cgs`: cm/s (as DustPy's and the paper's velocities).
+    pub units: Units,
 }
 
-/// The map as SVG with its cells coloured by `rule`: γ (the paper's) or each body's fate.
-pub fn map_svg_by(map: &Map, title: &str, interactive: bool, rule: MapRule) -> String {
-    let (phis, vels) = (&map.filling_factors, &map.velocities_m_s);
+impl Style {
+    /// What a velocity in m/s is multiplied by on the axes and in the tooltips.
+    fn v_factor(&self) -> f64 {
+        match self.units {
+            Units::Si => 1.0,
+            Units::Cgs => 100.0,
+        }
+    }
+    fn v_unit(&self) -> &'static str {
+        match self.units {
+            Units::Si => "m/s",
+            Units::Cgs => "cm/s",
+        }
+    }
+}
+
+/// The map (the JSON of `/api/v1/sweeps/{id}/map`) as SVG in the paper's style.
+/// `interactive` adds what the page uses: `data-*` attributes, focusable cells and a
+/// `<title>` each.
+pub fn map_svg(map: &Map, title: &str, interactive: bool) -> String {
+    map_svg_styled(map, title, interactive, &Style::default())
+}
+
+/// One panel of a figure: its title, the map it draws and which orientation (none: the
+/// average over them).
+struct PanelOf<'a> {
+    label: String,
+    map: &'a Map,
+    orient: Option<usize>,
+}
+
+/// The map as SVG, drawn in `style`: the average over orientations, then (a sweep over
+/// orientations) each orientation, as a grid of panels with shared axes.
+pub fn map_svg_styled(map: &Map, title: &str, interactive: bool, style: &Style) -> String {
     let n_orient = map.orientations as usize;
     // Panels: the average first, then each orientation (only the average for one).
-    let mut panels: Vec<(String, Option<usize>)> = vec![("average over orientations".into(), None)];
+    let mut panels = vec![PanelOf { label: "average over orientations".into(), map, orient: None }];
     if n_orient > 1 {
         // At most `MAX_ORIENTATION_PANELS` of them (64 orientations × 16 pairs made 1025
         // panels: a 40-billion-byte PNG); the average is over all.
         let shown = n_orient.min(MAX_ORIENTATION_PANELS);
-        panels.extend((0..shown).map(|o| (format!("orientation {}", o + 1), Some(o))));
+        panels.extend((0..shown).map(|o| PanelOf { label: format!("orientation {}", o + 1), map, orient: Some(o) }));
         if shown < n_orient {
-            panels[0].0 = format!("average over all {n_orient} orientations ({shown} drawn)");
+            panels[0].label = format!("average over all {n_orient} orientations ({shown} drawn)");
         }
     } else {
-        panels[0].0 = "head-on".into();
+        panels[0].label = "head-on".into();
     }
-    let per_row = panels.len().min(4);
+    draw_figure(map, &panels, title, interactive, style)
+}
+
+/// A sweep over sizes as one figure (issue 43): a panel per size pair (its average over
+/// orientations), numbered as `size` numbers them, on shared axes, as a paper's
+/// multi-panel figure.
+pub fn sizes_svg(map: &Map, title: &str, interactive: bool, style: &Style) -> String {
+    let maps: Vec<Map> = (0..map.size_pairs.len().max(1)).map(|k| map.of_size(k)).collect();
+    let panels: Vec<PanelOf> = maps
+        .iter()
+        .enumerate()
+        .map(|(k, m)| PanelOf {
+            label: match map.size_pairs.get(k) {
+                Some([p, t]) => format!("{k}: {p} µm on {t} µm"),
+                None => "head-on".into(),
+            },
+            map: m,
+            orient: None,
+        })
+        .collect();
+    draw_figure(map, &panels, title, interactive, style)
+}
+
+/// " — cancelled: 7 of 12 collisions finished" for a map with cancelled collisions (a
+/// cancelled sweep's figure says so in its title, issue 43); nothing otherwise.
+fn cancelled_words(map: &Map) -> String {
+    let first_runs: Vec<_> = map.cells.iter().filter(|c| c.probe_of.is_none()).collect();
+    let cancelled = first_runs.iter().filter(|c| c.state == JobState::Cancelled).count();
+    if cancelled == 0 {
+        return String::new();
+    }
+    let done = first_runs.iter().filter(|c| c.state == JobState::Succeeded).count();
+    format!(" — cancelled: {done} of {} collisions finished", first_runs.len())
+}
+
+/// `text` broken at spaces into lines of at most `chars` characters (a word longer than
+/// that is a line of its own).
+fn wrap(text: &str, chars: usize) -> Vec<String> {
+    let mut lines: Vec<String> = Vec::new();
+    for word in text.split(' ') {
+        match lines.last_mut() {
+            Some(l) if l.chars().count() + 1 + word.chars().count() <= chars => {
+                l.push(' ');
+                l.push_str(word);
+            }
+            _ => lines.push(word.to_string()),
+        }
+    }
+    lines
+}
+
+/// Between panels of a grid with shared axes: room for the panel's title above it, and
+/// (only on the left and the bottom) for tick and axis labels.
+const SHARED_GAP_X: f64 = 18.0;
+const SHARED_GAP_Y: f64 = 30.0;
+/// Between the panels and the legend.
+const LEGEND_GAP: f64 = 24.0;
+
+fn draw_figure(map: &Map, panels: &[PanelOf], title: &str, interactive: bool, style: &Style) -> String {
+    let (phis, vels) = (&map.filling_factors, &map.velocities_m_s);
+    let per_row = panels.len().clamp(1, 4);
     let rows = panels.len().div_ceil(per_row);
-    // Wide enough for the title too (issue 31: the centres-φ view's title ran off the
-    // figure): 15 px bold is at most ~9.2 px a character.
-    let w = (MARGIN_L + per_row as f64 * (PANEL_W + GAP) + LEGEND_W).max(MARGIN_L + title_width(title) + 20.0);
-    // Tall enough for the legend, which runs below one row of panels.
-    let h = (MARGIN_T + rows as f64 * (PANEL_H + MARGIN_B + 20.0) + 10.0).max(MARGIN_T + 450.0);
-    let mut svg = Svg::new(w, h, title, 12.0, Some((MARGIN_L, 24.0)));
+    let panels_w = per_row as f64 * PANEL_W + (per_row - 1) as f64 * SHARED_GAP_X;
+    let w = MARGIN_L + panels_w + LEGEND_GAP + LEGEND_W;
+    // The heading wrapped to the figure's width (a long name no longer widens the canvas
+    // and leaves it empty, issue 43): 15 px bold is at most ~9.2 px a character.
+    let title = format!("{title}{}", cancelled_words(map));
+    let chars = ((w - MARGIN_L - 10.0) / title_width("x")).floor().max(10.0) as usize;
+    let mut heading = wrap(&title, chars);
+    match style.title {
+        MapTitle::Full => {}
+        MapTitle::Short => {
+            heading.truncate(1);
+            if wrap(&title, chars).len() > 1 {
+                heading[0].push('…');
+            }
+        }
+        MapTitle::None => heading.clear(),
+    }
+    let summary_line = style.title == MapTitle::Full;
+    let mut top = 10.0 + 20.0 * heading.len() as f64 + if summary_line { 20.0 } else { 0.0 };
+    // Room for the first row's panel titles.
+    top += 24.0;
+    // The legend (its own height), then the height: whichever of the panels and the
+    // legend reaches lower.
+    let u = map.undecided();
+    let lx = MARGIN_L + panels_w + LEGEND_GAP;
+    let (legend_svg, legend_bottom) = legend(map, &u, lx, top, style);
+    let panels_bottom = top + rows as f64 * PANEL_H + (rows - 1) as f64 * SHARED_GAP_Y + MARGIN_B;
+    let h = (panels_bottom.max(legend_bottom) + 10.0).ceil();
+    let mut svg = Svg::new(w, h, &title, 12.0, None);
+    for (k, line) in heading.iter().enumerate() {
+        svg.raw(&format!(
+            "<text class=\"heading\" x=\"{MARGIN_L}\" y=\"{}\" font-size=\"15\" font-weight=\"bold\">{}</text>\n",
+            26.0 + 20.0 * k as f64,
+            esc(line)
+        ));
+    }
     svg.raw(
         r##"<defs><pattern id="hatch" width="6" height="6" patternUnits="userSpaceOnUse" patternTransform="rotate(45)"><line x1="0" y1="0" x2="0" y2="6" stroke="#333" stroke-width="1.4" stroke-opacity="0.55"/></pattern><pattern id="undecided" width="7" height="7" patternUnits="userSpaceOnUse"><circle cx="3.5" cy="3.5" r="1.3" fill="#1a202c"/></pattern><pattern id="inaccurate" width="7" height="7" patternUnits="userSpaceOnUse"><path d="M0,0L7,7M7,0L0,7" stroke="#ffffff" stroke-width="1.3"/></pattern></defs>
 "##,
     );
     // One line under the title: how much of the map is not decided.
-    let u = map.undecided();
-    let summary = if u.undecided + u.inaccurate == 0 {
-        format!("all {} finished cells decided within the energy tolerance", u.finished_cells)
-    } else {
-        format!(
-            "not decided: {} of {} cells, {} more in part ({} undecided, {} inaccurate collisions)",
-            u.cells_without_outcome, u.finished_cells, u.cells_with_some, u.undecided, u.inaccurate
-        )
-    };
-    svg.raw(&format!(
-        r##"<text class="undecided-summary" x="{MARGIN_L}" y="44" font-size="11" fill="#4a5568">{}</text>
+    if summary_line {
+        let summary = if u.undecided + u.inaccurate == 0 {
+            format!("all {} finished cells decided within the energy tolerance", u.finished_cells)
+        } else {
+            format!(
+                "not decided: {} of {} cells, {} more in part ({} undecided, {} inaccurate collisions)",
+                u.cells_without_outcome, u.finished_cells, u.cells_with_some, u.undecided, u.inaccurate
+            )
+        };
+        svg.raw(&format!(
+            r##"<text class="undecided-summary" x="{MARGIN_L}" y="{}" font-size="11" fill="#4a5568">{}</text>
 "##,
-        esc(&summary)
-    ));
+            26.0 + 20.0 * heading.len() as f64 - 2.0,
+            esc(&summary)
+        ));
+    }
     if phis.is_empty() || vels.is_empty() {
+        svg.raw(&legend_svg);
         return svg.finish();
     }
     let mut s = String::new();
-    // x: φ linear; y: log10 v, increasing upwards.
-    let xe = edges(phis);
+    // φ linear; log10 v (m/s inside; the axis' labels in the style's unit).
+    let pe = edges(phis);
     let lv: Vec<f64> = vels.iter().map(|v| v.log10()).collect();
-    let ye = edges(&lv);
-    let (x0, x1) = (xe[0], *xe.last().unwrap());
-    let (y0, y1) = (ye[0], *ye.last().unwrap());
-    for (k, (label, orient)) in panels.iter().enumerate() {
+    let ve = edges(&lv);
+    let (p0, p1) = (pe[0], *pe.last().unwrap());
+    let (v0, v1) = (ve[0], *ve.last().unwrap());
+    let shift = style.v_factor().log10();
+    let phi_axis = |show: bool| Axis {
+        lo: p0,
+        hi: p1,
+        scale: Scale::Linear,
+        ticks: if show {
+            crate::figure::linear_ticks(p0, p1, 8)
+        } else {
+            unlabelled(crate::figure::linear_ticks(p0, p1, 8))
+        },
+        label: if show { format!("filling factor φ ({})", map.filling_factor_definition) } else { String::new() },
+    };
+    let v_axis = |show: bool| {
+        let ticks: Vec<(f64, String)> =
+            crate::figure::log_ticks(v0 + shift, v1 + shift).into_iter().map(|(at, l)| (at - shift, l)).collect();
+        Axis {
+            lo: v0,
+            hi: v1,
+            scale: Scale::Linear,
+            ticks: if show { ticks } else { unlabelled(ticks) },
+            label: if show { format!("collision velocity v ({}, log)", style.v_unit()) } else { String::new() },
+        }
+    };
+    for (k, p) in panels.iter().enumerate() {
         let (col, row) = (k % per_row, k / per_row);
-        let ox = MARGIN_L + col as f64 * (PANEL_W + GAP);
-        let oy = MARGIN_T + row as f64 * (PANEL_H + MARGIN_B + 20.0);
-        let g = Geometry { phis, vels, xe: &xe, ye: &ye, ox, oy, x: (x0, x1), y: (y0, y1) };
-        let mut cells = panel_cells(map, *orient, rule);
+        let ox = MARGIN_L + col as f64 * (PANEL_W + SHARED_GAP_X);
+        let oy = top + row as f64 * (PANEL_H + SHARED_GAP_Y);
+        let g = Geometry { phis, vels, pe: &pe, ve: &ve, ox, oy, p: (p0, p1), v: (v0, v1), style };
+        let mut cells = panel_cells(p.map, p.orient, style.rule);
         let _ = writeln!(
             s,
             r#"<g class="panel" data-orientation="{}">"#,
-            orient.map(|o| o.to_string()).unwrap_or("avg".into())
+            p.orient.map(|o| o.to_string()).unwrap_or("avg".into())
         );
         cells.sort_by_key(|c| c.level);
         for c in &cells {
-            draw_cell(&mut s, c, &g, interactive, *orient, rule);
+            draw_cell(&mut s, c, &g, interactive, p.orient);
         }
         s.push_str("</g>\n");
-        if orient.is_none() {
-            draw_boundaries(&mut s, map, &g);
+        if p.orient.is_none() {
+            draw_boundaries(&mut s, p.map, &g);
         }
-        // Axes: φ ticks at round values, v ticks at decades with minor ticks (log
-        // positions), marks outside.
+        // Shared axes: tick labels and the axis' name on the left column and the lowest
+        // panel of each column only; ticks on every panel.
+        let (left, lowest) = (col == 0, k + per_row >= panels.len());
+        let (x, y) = match style.layout {
+            MapLayout::Paper => (v_axis(lowest), phi_axis(left)),
+            MapLayout::Transposed => (phi_axis(lowest), v_axis(left)),
+        };
         let axes = Panel {
             left: ox,
             top: oy,
             width: PANEL_W,
             height: PANEL_H,
-            x: Axis {
-                lo: x0,
-                hi: x1,
-                scale: Scale::Linear,
-                ticks: crate::figure::linear_ticks(x0, x1, 8),
-                label: format!("filling factor φ ({})", map.filling_factor_definition),
-            },
-            y: Axis {
-                lo: y0,
-                hi: y1,
-                scale: Scale::Linear,
-                ticks: crate::figure::log_ticks(y0, y1),
-                label: "v (m/s, log)".into(),
-            },
-            title: label.clone(),
+            x,
+            y,
+            title: p.label.clone(),
             ticks: Ticks::Marks,
         };
         svg.raw(&std::mem::take(&mut s));
         axes.draw_axes(&mut svg);
     }
-    let lx = MARGIN_L + per_row as f64 * (PANEL_W + GAP) - 10.0;
-    svg.raw(&legend(map, &u, lx, MARGIN_T, rule));
+    svg.raw(&legend_svg);
     svg.finish()
 }
 
-/// Where a panel's cells go: the axes' cell edges and the panel's origin.
+/// The same ticks without their labels (an inner panel of shared axes).
+fn unlabelled(ticks: Vec<(f64, String)>) -> Vec<(f64, String)> {
+    ticks.into_iter().map(|(at, _)| (at, String::new())).collect()
+}
+
+/// Where a panel's cells go: the cell edges of its φ and log v axes, the panel's origin
+/// and the style's layout.
 struct Geometry<'a> {
     phis: &'a [f64],
     vels: &'a [f64],
-    xe: &'a [f64],
-    ye: &'a [f64],
+    /// φ's cell edges and log₁₀ v's (m/s).
+    pe: &'a [f64],
+    ve: &'a [f64],
     ox: f64,
     oy: f64,
-    x: (f64, f64),
-    y: (f64, f64),
+    p: (f64, f64),
+    v: (f64, f64),
+    style: &'a Style,
 }
 
 impl Geometry<'_> {
-    fn px(&self, x: f64) -> f64 {
-        self.ox + (x - self.x.0) / (self.x.1 - self.x.0) * PANEL_W
+    /// The pixel of (φ, log₁₀ v).
+    fn at(&self, phi: f64, lv: f64) -> (f64, f64) {
+        let fp = (phi - self.p.0) / (self.p.1 - self.p.0);
+        let fv = (lv - self.v.0) / (self.v.1 - self.v.0);
+        match self.style.layout {
+            MapLayout::Paper => (self.ox + fv * PANEL_W, self.oy + PANEL_H - fp * PANEL_H),
+            MapLayout::Transposed => (self.ox + fp * PANEL_W, self.oy + PANEL_H - fv * PANEL_H),
+        }
     }
-    fn py(&self, y: f64) -> f64 {
-        self.oy + PANEL_H - (y - self.y.0) / (self.y.1 - self.y.0) * PANEL_H
+
+    /// The pixel rectangle (left, top, right, bottom) of φ edges `i..i1` and v edges
+    /// `j..j1`.
+    fn rect(&self, (i, i1): (usize, usize), (j, j1): (usize, usize)) -> (f64, f64, f64, f64) {
+        let (xa, ya) = self.at(self.pe[i], self.ve[j]);
+        let (xb, yb) = self.at(self.pe[i1], self.ve[j1]);
+        (xa.min(xb), ya.min(yb), xa.max(xb), ya.max(yb))
     }
 }
 
@@ -440,15 +652,15 @@ fn panel_cells(map: &Map, orient: Option<usize>, rule: MapRule) -> Vec<Shown> {
 
 /// One cell of a panel: its fill by the rule, its marks (hatch, undecided, partial,
 /// disagreement, dead), its tooltip and (`interactive`) its data attributes.
-fn draw_cell(s: &mut String, c: &Shown, g: &Geometry, interactive: bool, orient: Option<usize>, rule: MapRule) {
+fn draw_cell(s: &mut String, c: &Shown, g: &Geometry, interactive: bool, orient: Option<usize>) {
+    let rule = g.style.rule;
     let (i, j) = (c.phi_index, c.v_index);
     if i >= g.phis.len() || j >= g.vels.len() {
         return;
     }
     let (i1, j1) = ((i + c.span).min(g.phis.len()), (j + c.span).min(g.vels.len()));
     let (phi, v) = (c.at.0.unwrap_or(g.phis[i]), c.at.1.unwrap_or(g.vels[j]));
-    let (cx0, cx1) = (g.px(g.xe[i]), g.px(g.xe[i1]));
-    let (cy0, cy1) = (g.py(g.ye[j1]), g.py(g.ye[j]));
+    let (cx0, cy0, cx1, cy1) = g.rect((i, i1), (j, j1));
     let (gamma, gamma2) = (c.gamma, c.gamma2);
     // A finished collision's drawn outcome; none for a job not finished.
     let done = if c.state == JobState::Succeeded { c.outcome } else { None };
@@ -462,7 +674,10 @@ fn draw_cell(s: &mut String, c: &Shown, g: &Geometry, interactive: bool, orient:
             let none = if c.fates.is_some() { TIED_FATE_FILL } else { NO_FATE_FILL };
             (c.fate.map_or(none, fate_colour).to_string(), "#ffffff", "")
         }
-        (JobState::Succeeded, _, Some(g)) => (gamma_colour(g), "#ffffff", ""),
+        (JobState::Succeeded, Some(m), _) if g.style.colour == MapColour::Outcome => {
+            (outcome_colour(m).to_string(), "#ffffff", "")
+        }
+        (JobState::Succeeded, _, Some(gm)) => (cell_colour(g.style.colour, gm), "#ffffff", ""),
         (JobState::Succeeded, _, None) => ("#e8e8e8".to_string(), "#ffffff", ""),
         (JobState::Leased, ..) => ("#d9d9d9".to_string(), "#2b6cb0", r#" stroke-dasharray="4 2""#),
         (JobState::Failed, ..) => ("#f2f2f2".to_string(), "#c53030", r#" stroke-dasharray="2 2""#),
@@ -492,9 +707,10 @@ fn draw_cell(s: &mut String, c: &Shown, g: &Geometry, interactive: bool, orient:
         (n, false) => format!("; {n} stability probe(s) agreed"),
     };
     let tip = format!(
-        "φ = {:.3}, v = {} m/s: {}{}{}{}{missing}{probed}{}",
+        "φ = {:.3}, v = {} {}: {}{}{}{}{missing}{probed}{}",
         phi,
-        fmt_v(v),
+        fmt_v(v * g.style.v_factor()),
+        g.style.v_unit(),
         if c.state == JobState::Succeeded { outcome.to_string() } else { state.to_string() },
         match (gamma, gamma2) {
             (Some(g), Some(g2)) => format!(", γ = {g:.3}, γ₂ = {g2:.3}{provisional}"),
@@ -602,41 +818,62 @@ fn draw_cell(s: &mut String, c: &Shown, g: &Geometry, interactive: bool, orient:
     s.push('\n');
 }
 
-/// The regime boundaries on the average panel: a bar across the φ column at v*, and a
-/// thin line over its bracket [v_low, v_high].
+/// The regime boundaries on the average panel: a bar across the φ column (row, in the
+/// paper's layout) at v*, and a thin dashed line over its bracket [v_low, v_high].
 fn draw_boundaries(s: &mut String, map: &Map, g: &Geometry) {
     s.push_str("<g class=\"boundaries\">");
     for b in map.boundaries.iter().filter(|b| b.b_index == 0 && b.phi_index < g.phis.len()) {
-        let (cx0, cx1) = (g.px(g.xe[b.phi_index]), g.px(g.xe[b.phi_index + 1]));
-        let xm = (cx0 + cx1) / 2.0;
-        let y = g.py(b.v_star.log10());
+        let (pa, pb) = (g.pe[b.phi_index], g.pe[b.phi_index + 1]);
+        let lv = b.v_star.log10();
+        let (a, z) = (g.at(pa, lv), g.at(pb, lv));
+        // 1 px in from the cell's edges.
+        let d = ((z.0 - a.0).hypot(z.1 - a.1)).max(2.0);
+        let (ux, uy) = ((z.0 - a.0) / d, (z.1 - a.1) / d);
+        let (x1, y1, x2, y2) = (a.0 + ux, a.1 + uy, z.0 - ux, z.1 - uy);
+        let pm = (pa + pb) / 2.0;
+        let (lo, hi) = (g.at(pm, b.v_low.log10()), g.at(pm, b.v_high.log10()));
         let _ = write!(
             s,
-            r##"<line class="boundary" data-phi="{}" data-from="{}" data-to="{}" data-v-star="{}" data-v-low="{}" data-v-high="{}" x1="{:.2}" x2="{:.2}" y1="{y:.2}" y2="{y:.2}" stroke="#1a202c" stroke-width="2.5" pointer-events="none"/><line x1="{xm:.2}" x2="{xm:.2}" y1="{:.2}" y2="{:.2}" stroke="#1a202c" stroke-width="1" stroke-dasharray="2 2" pointer-events="none"/>"##,
-            g.phis[b.phi_index],
-            b.from,
-            b.to,
-            b.v_star,
-            b.v_low,
-            b.v_high,
-            cx0 + 1.0,
-            cx1 - 1.0,
-            g.py(b.v_low.log10()),
-            g.py(b.v_high.log10()),
+            r##"<line class="boundary" data-phi="{}" data-from="{}" data-to="{}" data-v-star="{}" data-v-low="{}" data-v-high="{}" x1="{x1:.2}" x2="{x2:.2}" y1="{y1:.2}" y2="{y2:.2}" stroke="#1a202c" stroke-width="2.5" pointer-events="none"/><line x1="{:.2}" x2="{:.2}" y1="{:.2}" y2="{:.2}" stroke="#1a202c" stroke-width="1" stroke-dasharray="2 2" pointer-events="none"/>"##,
+            g.phis[b.phi_index], b.from, b.to, b.v_star, b.v_low, b.v_high, lo.0, hi.0, lo.1, hi.1,
         );
     }
     s.push_str("</g>\n");
 }
 
 /// The legend: the γ ramp or the fates' colours, then only what this figure shows.
-fn legend(map: &Map, u: &wire::map::Undecided, lx: f64, ly: f64, rule: MapRule) -> String {
+fn legend(map: &Map, u: &wire::map::Undecided, lx: f64, ly: f64, style: &Style) -> (String, f64) {
+    let rule = style.rule;
     let mut s = String::new();
-    let heading = match rule {
-        MapRule::Gamma => "γ (largest fragment)",
-        MapRule::Fate => "each body's fate",
+    let heading = match (rule, style.colour) {
+        (MapRule::Gamma, MapColour::Outcome) => "outcome",
+        (MapRule::Gamma, _) => "γ (largest fragment)",
+        (MapRule::Fate, _) => "each body's fate",
     };
     let _ = writeln!(s, r#"<g class="legend"><text x="{lx}" y="{}" font-weight="bold">{heading}</text>"#, ly + 4.0);
+    // Where the next entry goes.
+    let mut y = ly + 14.0;
     match rule {
+        MapRule::Gamma if style.colour == MapColour::Outcome => {
+            // The classes the map has (an average's tie is "mixed").
+            let has = |m: Majority| {
+                map.cells.iter().any(|c| c.outcome.map(Majority::from) == Some(m))
+                    || map.average.iter().any(|c| c.outcome == Some(m))
+            };
+            for m in [Majority::Sticking, Majority::Bouncing, Majority::Fragmentation, Majority::Mixed] {
+                if has(m) {
+                    let _ = write!(
+                        s,
+                        r#"<rect x="{lx}" y="{y:.1}" width="18" height="14" fill="{}"/><text x="{}" y="{:.1}">{}</text>"#,
+                        outcome_colour(m),
+                        lx + 24.0,
+                        y + 11.0,
+                        if m == Majority::Mixed { "mixed (orientations tie)" } else { m.name() }
+                    );
+                    y += 22.0;
+                }
+            }
+        }
         MapRule::Gamma => {
             let steps = 20;
             for k in 0..steps {
@@ -646,7 +883,7 @@ fn legend(map: &Map, u: &wire::map::Undecided, lx: f64, ly: f64, rule: MapRule) 
                     r#"<rect x="{lx}" y="{:.2}" width="18" height="{:.2}" fill="{}"/>"#,
                     ly + 14.0 + k as f64 * 8.0,
                     8.3,
-                    gamma_colour(g)
+                    cell_colour(style.colour, g)
                 );
             }
             let _ = writeln!(
@@ -657,10 +894,10 @@ fn legend(map: &Map, u: &wire::map::Undecided, lx: f64, ly: f64, rule: MapRule) 
                 b = ly + 14.0 + 80.0 + 4.0,
                 c = ly + 14.0 + 160.0
             );
+            y = ly + 14.0 + 160.0 + 8.0;
         }
         MapRule::Fate => {
             // The five classes (wire::fate), and the cells without a fate recorded.
-            let mut y = ly + 14.0;
             for f in wire::Fate::ALL {
                 let _ = write!(
                     s,
@@ -713,12 +950,13 @@ fn legend(map: &Map, u: &wire::map::Undecided, lx: f64, ly: f64, rule: MapRule) 
             MapRule::Fate => (rect("url(#hatch)", "#333"), "hatched: bouncing\n(≤ 10 % of the projectile stays)"),
         });
     }
-    let state_items: [(JobState, &'static str, &'static str, &str); 5] = [
+    let state_items: [(JobState, &'static str, &'static str, &str); 6] = [
         (JobState::Leased, "#d9d9d9", "#2b6cb0", "running"),
         (JobState::Queued, "#e8e8e8", "#bbbbbb", "queued"),
         (JobState::Waiting, "#f4f4f4", "#bbbbbb", "waiting for aggregates"),
         (JobState::Failed, "#f2f2f2", "#c53030", "failed, will retry"),
         (JobState::Dead, "#ffffff", "#c53030", "dead (×)"),
+        (JobState::Cancelled, "#ffffff", "#a0a0a0", "cancelled (did not run)"),
     ];
     for (state, fill, stroke, text) in state_items {
         if states.contains(&state) {
@@ -779,7 +1017,7 @@ fn legend(map: &Map, u: &wire::map::Undecided, lx: f64, ly: f64, rule: MapRule) 
         items.push((sw, "some orientations not decided"));
     }
     // An entry's second line (its rule) in smaller type below it: the legend is narrow.
-    let mut y = ly + 200.0;
+    y += 18.0;
     for (swatch, text) in &items {
         let (first, rule) = text.split_once('\n').unwrap_or((text, ""));
         let _ = write!(s, r#"{}<text x="{}" y="{:.1}">{}</text>"#, swatch(y), lx + 24.0, y + 11.0, esc(first));
@@ -791,7 +1029,7 @@ fn legend(map: &Map, u: &wire::map::Undecided, lx: f64, ly: f64, rule: MapRule) 
         y += 20.0;
     }
     s.push_str("</g>\n");
-    s
+    (s, y)
 }
 
 /// The most pixels a PNG may have (issue 28: a map of 1025 panels at scale 8 asked for
@@ -889,6 +1127,39 @@ fn svg_to_png_in_strips(svg: &str, scale: f32, strip_pixels: u64) -> Result<Vec<
     Ok(out)
 }
 
+/// The figure as PDF (issue 43): vector, its text as text in the fonts the PNG uses,
+/// embedded as subsets; one SVG unit (a CSS pixel, 1/96 inch) is 1/96 inch on the page.
+pub fn svg_to_pdf(svg: &str) -> Result<Vec<u8>, String> {
+    use resvg::usvg;
+    let opt = usvg::Options { fontdb: fonts(), ..Default::default() };
+    let tree = usvg::Tree::from_str(svg, &opt).map_err(|e| format!("svg: {e}"))?;
+    svg2pdf::to_pdf(&tree, svg2pdf::ConversionOptions::default(), svg2pdf::PageOptions { dpi: 96.0 })
+        .map_err(|e| format!("pdf: {e}"))
+}
+
+/// What a figure of a sweep over sizes shows: one size pair, or each as a panel.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Sizes {
+    One(usize),
+    All,
+}
+
+impl Sizes {
+    /// `size` as the API and `plot --size` take it: a size pair's index (0 first; none:
+    /// 0) or `all`; an error names the field and what it may be.
+    pub fn parse(text: Option<&str>, map: &Map) -> Result<Sizes, String> {
+        let last = map.size_pairs.len().max(1) - 1;
+        match text.map(str::trim) {
+            None | Some("") => Ok(Sizes::One(0)),
+            Some("all") => Ok(Sizes::All),
+            Some(t) => match t.parse::<usize>() {
+                Ok(k) if k <= last => Ok(Sizes::One(k)),
+                _ => Err(format!("size: must be all or a size pair's index in [0, {last}], got {t:?}")),
+            },
+        }
+    }
+}
+
 /// The most pixels of a PNG drawn at a time (4 Mpx: 16 MB).
 const STRIP_PIXELS: u64 = 4_000_000;
 
@@ -934,19 +1205,82 @@ mod tests {
         Map::new(1, (vec![0.3, 0.4], vec![0.1, 1.0, 10.0], vec![0.0]), 1, cells)
     }
 
+    /// sRGB `#rrggbb` as seen with deuteranopia or protanopia (Machado, Oliveira & Fernandes
+    /// 2009, severity 1, applied in linear RGB), back in sRGB 0–255.
+    fn seen_with(hex: &str, m: [[f64; 3]; 3]) -> [f64; 3] {
+        let c = |i: usize| u8::from_str_radix(&hex[1 + 2 * i..3 + 2 * i], 16).unwrap() as f64 / 255.0;
+        let lin = |v: f64| if v <= 0.04045 { v / 12.92 } else { ((v + 0.055) / 1.055).powf(2.4) };
+        let enc = |v: f64| {
+            let v = v.clamp(0.0, 1.0);
+            255.0 * if v <= 0.0031308 { 12.92 * v } else { 1.055 * v.powf(1.0 / 2.4) - 0.055 }
+        };
+        let l = [lin(c(0)), lin(c(1)), lin(c(2))];
+        let row = |r: [f64; 3]| enc(r[0] * l[0] + r[1] * l[1] + r[2] * l[2]);
+        [row(m[0]), row(m[1]), row(m[2])]
+    }
+
+    /// Issue 43: the paper's ramp runs green (γ 1) → yellow (0.5) → red (0).
     #[test]
-    fn colours_run_on_viridis_and_keep_their_order_in_grey() {
-        assert_eq!(gamma_colour(0.0), "#440154");
-        assert_eq!(gamma_colour(0.5), "#21918c");
-        assert_eq!(gamma_colour(1.0), "#fde725");
+    fn the_paper_ramp_runs_green_yellow_red() {
+        let rgb = |hex: &str| {
+            let c = |i: usize| u8::from_str_radix(&hex[1 + 2 * i..3 + 2 * i], 16).unwrap() as i32;
+            (c(0), c(1), c(2))
+        };
+        let (r, g, b) = rgb(&gamma_colour(1.0));
+        assert!(g > r + 80 && g > b + 50, "γ 1 is green: {r} {g} {b}");
+        let (r, g, b) = rgb(&gamma_colour(0.5));
+        assert!(r > 200 && g > 200 && b < 150, "γ 0.5 is yellow: {r} {g} {b}");
+        let (r, g, b) = rgb(&gamma_colour(0.0));
+        assert!(r > g + 120 && r > b + 100, "γ 0 is red: {r} {g} {b}");
         assert_eq!(gamma_colour(7.0), gamma_colour(1.0));
         assert_eq!(gamma_colour(f64::NAN), gamma_colour(0.0));
+        // Red falls and green rises along the ramp from 0.5 to 1 and 0 to 0.5.
+        let reds: Vec<i32> = (10..=20).map(|k| rgb(&gamma_colour(k as f64 / 20.0)).0).collect();
+        assert!(reds.windows(2).all(|w| w[1] <= w[0]), "{reds:?}");
+        let greens: Vec<i32> = (0..=10).map(|k| rgb(&gamma_colour(k as f64 / 20.0)).1).collect();
+        assert!(greens.windows(2).all(|w| w[1] >= w[0]), "{greens:?}");
+    }
+
+    #[test]
+    fn viridis_runs_lighter_with_gamma() {
+        assert_eq!(viridis(0.0), "#440154");
+        assert_eq!(viridis(0.5), "#21918c");
+        assert_eq!(viridis(1.0), "#fde725");
         // Issue 31: lighter with γ all the way (a greyscale print keeps the order), and
         // a γ 0.45 fragmentation apart from sticking and from the grey undecided cells.
-        let l: Vec<f64> = (0..=20).map(|k| grey(&gamma_colour(k as f64 / 20.0))).collect();
+        let l: Vec<f64> = (0..=20).map(|k| grey(&viridis(k as f64 / 20.0))).collect();
         assert!(l.windows(2).all(|w| w[1] > w[0]), "{l:?}");
-        assert!(grey(&gamma_colour(1.0)) - grey(&gamma_colour(0.45)) > 80.0);
-        assert!((grey(&gamma_colour(0.45)) - grey(UNDECIDED_FILL)).abs() > 60.0);
+        assert!(grey(&viridis(1.0)) - grey(&viridis(0.45)) > 80.0);
+        assert!((grey(&viridis(0.45)) - grey(UNDECIDED_FILL)).abs() > 60.0);
+    }
+
+    /// Issue 43: the outcome colours stay apart in greyscale (≥ 40 of 255 in luminance)
+    /// and for deuteranopes and protanopes (≥ 60 apart in RGB as they see them).
+    #[test]
+    fn outcome_colours_survive_greyscale_and_colour_blindness() {
+        const DEUTERANOPIA: [[f64; 3]; 3] =
+            [[0.367322, 0.860646, -0.227968], [0.280085, 0.672501, 0.047413], [-0.011820, 0.042940, 0.968881]];
+        const PROTANOPIA: [[f64; 3]; 3] =
+            [[0.152286, 1.052583, -0.204868], [0.114503, 0.786281, 0.099216], [-0.003882, -0.048116, 1.051998]];
+        let classes = [Majority::Sticking, Majority::Bouncing, Majority::Fragmentation, Majority::Mixed];
+        for (k, a) in classes.iter().enumerate() {
+            for b in &classes[k + 1..] {
+                let (ca, cb) = (outcome_colour(*a), outcome_colour(*b));
+                let dl = (grey(ca) - grey(cb)).abs();
+                assert!(dl >= 40.0, "{a} and {b} in grey: {dl:.0} apart");
+                for (name, m) in [("deuteranopia", DEUTERANOPIA), ("protanopia", PROTANOPIA)] {
+                    let (x, y) = (seen_with(ca, m), seen_with(cb, m));
+                    let d = ((x[0] - y[0]).powi(2) + (x[1] - y[1]).powi(2) + (x[2] - y[2]).powi(2)).sqrt();
+                    assert!(d >= 60.0, "{a} and {b} with {name}: {d:.0} apart");
+                }
+            }
+        }
+        // Apart from the (light grey) cells not yet finished, too: in lightness, or (the
+        // light yellow of bouncing) by the hatching the class always has.
+        for m in classes {
+            let apart = (grey(outcome_colour(m)) - grey("#e8e8e8")).abs() >= 20.0;
+            assert!(apart || hatched_by_gamma(m, false), "{m}");
+        }
     }
 
     #[test]
@@ -957,14 +1291,22 @@ mod tests {
         assert!(svg.contains(&gamma_colour(1.0)) && svg.contains(&gamma_colour(0.05)));
         assert!(svg.contains("test &amp; map"));
         assert!(svg.contains(r#"data-state="leased""#) && svg.contains(r#"stroke-dasharray="4 2""#));
-        // Higher velocity is higher up (log axis upwards).
-        let y = |needle: &str| -> f64 {
+        // The paper's layout: higher velocity to the right (log axis along x), higher φ
+        // up; the transpose: higher velocity higher up.
+        let at = |svg: &str, needle: &str, attr: &str| -> f64 {
             let k = svg.find(needle).unwrap();
             let r = svg[..k].rfind("<rect").unwrap();
-            let y0 = svg[r..].find("y=\"").unwrap() + r + 3;
+            let y0 = svg[r..].find(&format!(" {attr}=\"")).unwrap() + r + attr.len() + 3;
             svg[y0..].split('"').next().unwrap().parse().unwrap()
         };
-        assert!(y(r#"data-outcome="fragmentation""#) < y(r#"data-outcome="sticking""#));
+        let (frag, stick, bounce) =
+            (r#"data-outcome="fragmentation""#, r#"data-outcome="sticking""#, r#"data-outcome="bouncing""#);
+        assert!(at(&svg, frag, "x") > at(&svg, stick, "x"), "v along x");
+        assert!(at(&svg, bounce, "y") < at(&svg, stick, "y"), "φ 0.4 above φ 0.3");
+        let t = map_svg_styled(&map(), "t", true, &Style { layout: MapLayout::Transposed, ..Style::default() });
+        assert!(at(&t, frag, "y") < at(&t, stick, "y"), "v up y");
+        assert!(at(&t, bounce, "x") > at(&t, stick, "x"), "φ along x");
+        assert!(svg.contains("collision velocity v (m/s, log)") && t.contains("collision velocity v (m/s, log)"));
         // The average cells say how many orientations gave which outcome, with the interval.
         assert!(svg.contains(r#"data-counts="1 of 1: 1 sticking (p 1.00, 95 % 0.21–1.00)""#), "{svg}");
         let plain = map_svg(&map(), "t", false);
@@ -1015,11 +1357,38 @@ mod tests {
             std::fs::write(format!("{dir}/map.svg"), &svg).unwrap();
             std::fs::write(format!("{dir}/map.png"), svg_to_png(&svg, 1.5).unwrap()).unwrap();
         }
-        // Issue 31: a long title (the centres-φ view's) fits in the figure.
-        let long = "CPE 10 µm, head-on, aligned (bouncemap bench map): φ measured by centres";
+        // Issue 31: a long title (the centres-φ view's) fits in the figure; issue 43: by
+        // wrapping, not by widening the canvas (which left two thirds of it empty).
+        let long = "CPE 10 µm, head-on, aligned (bouncemap bench map): φ measured by centres, \
+                    a name as long as a user may give one, and longer again to wrap twice";
         let svg_long = map_svg(&m, long, false);
-        let width: f64 = svg_long.split("width=\"").nth(1).unwrap().split('"').next().unwrap().parse().unwrap();
-        assert!(width >= MARGIN_L + title_width(long), "{width}");
+        let dim = |svg: &str, a: &str| -> f64 {
+            svg.split(&format!("{a}=\"")).nth(1).unwrap().split('"').next().unwrap().parse().unwrap()
+        };
+        let width = dim(&svg_long, "width");
+        assert_eq!(width, dim(&svg, "width"), "the canvas is as wide as the panels and the legend");
+        let lines: Vec<&str> = svg_long.split(r#"class="heading""#).skip(1).collect();
+        assert!(lines.len() >= 2, "{}", lines.len());
+        for l in &lines {
+            let text = &l[l.find('>').unwrap() + 1..l.find("</text>").unwrap()];
+            assert!(MARGIN_L + title_width(text) <= width, "{text}");
+        }
+        // title=short: one line; none: no heading and no summary line, and a lower canvas.
+        let short = map_svg_styled(&m, long, false, &Style { title: MapTitle::Short, ..Style::default() });
+        assert_eq!(short.matches(r#"class="heading""#).count(), 1);
+        assert!(short.contains('…') && !short.contains("undecided-summary"));
+        let none = map_svg_styled(&m, long, false, &Style { title: MapTitle::None, ..Style::default() });
+        assert!(!none.contains(r#"class="heading""#) && !none.contains("undecided-summary"));
+        assert!(none.contains(&format!("<title>{}</title>", esc(long))), "the accessible name stays");
+        assert!(dim(&none, "height") < dim(&short, "height") && dim(&short, "height") < dim(&svg_long, "height"));
+        // Tight: the lowest thing drawn (the x axis' name, or the legend) is near the bottom.
+        let h = dim(&none, "height");
+        let lowest = none
+            .split(" y=\"")
+            .skip(1)
+            .filter_map(|t| t.split('"').next().unwrap().parse::<f64>().ok())
+            .fold(0.0, f64::max);
+        assert!(h - lowest < 30.0, "{h} {lowest}");
         if let Ok(dir) = std::env::var("BOUNCEMAP_FIGURE_OUT") {
             std::fs::write(format!("{dir}/map-long-title.png"), svg_to_png(&svg_long, 1.0).unwrap()).unwrap();
         }
@@ -1065,12 +1434,12 @@ mod tests {
             vec![cell(1, 0, wire::Fate::Bouncing), cell(2, 1, wire::Fate::Bouncing), cell(3, 2, wire::Fate::Sticking)];
         let m = Map::new(1, (vec![0.4], vec![0.4], vec![0.0]), 3, cells);
         let by_gamma = map_svg(&m, "t", true);
-        let by_fate = map_svg_by(&m, "t", true, MapRule::Fate);
+        let by_fate = map_svg_styled(&m, "t", true, &Style { rule: MapRule::Fate, ..Style::default() });
         let avg = |svg: &str| {
             let panel = svg.split(r#"<g class="panel" data-orientation="avg">"#).nth(1).unwrap();
             panel[..panel.find("</g>").unwrap()].to_string()
         };
-        // γ: the viridis colour of 0.91, no hatch; fate: bouncing's colour, hatched.
+        // γ: the paper's colour of 0.91, no hatch; fate: bouncing's colour, hatched.
         assert!(avg(&by_gamma).contains(&format!(r#"fill="{}""#, gamma_colour(0.91))));
         assert!(!avg(&by_gamma).contains("url(#hatch)"));
         let fate_avg = avg(&by_fate);
@@ -1083,6 +1452,93 @@ mod tests {
         // The third orientation's own panel is sticking's colour.
         assert!(by_fate.contains(&format!(r#"fill="{}""#, fate_colour(wire::Fate::Sticking))));
         assert!(svg_to_png(&by_fate, 1.0).is_ok());
+    }
+
+    /// Issue 43: a sweep over sizes as one figure of panels on shared axes (tick labels
+    /// and axis names on the left column and the lowest row only), in cm/s on request, as
+    /// PDF with its font embedded. With `BOUNCEMAP_FIGURE_OUT=DIR` it writes the figures
+    /// there (SVG, PNG and PDF), to look at.
+    #[test]
+    fn a_sweep_over_sizes_is_one_figure_of_panels_on_shared_axes() {
+        let (phis, vels) = (vec![0.3, 0.4, 0.5], vec![0.1, 1.0, 10.0, 30.0]);
+        let mut cells = Vec::new();
+        for size in 0..5 {
+            for i in 0..3 {
+                for j in 0..4 {
+                    let (g, g2, o) = if j + size >= 5 {
+                        (0.2, 0.1, Outcome::Fragmentation)
+                    } else if i == 2 && j == 0 {
+                        (0.5, 0.49, Outcome::Bouncing)
+                    } else {
+                        (1.0, 0.0, Outcome::Sticking)
+                    };
+                    let id = (size * 12 + i * 4 + j) as i64;
+                    cells.push(MapCell { size_index: size, ..MapCell::finished(id, (i, j, 0), g, g2, o) });
+                }
+            }
+        }
+        let mut m = Map::new(1, (phis, vels, vec![0.0]), 1, cells);
+        m.size_pairs = vec![[6.0, 6.0], [6.0, 10.0], [10.0, 10.0], [10.0, 20.0], [20.0, 20.0]];
+        let style = Style { units: Units::Cgs, ..Style::default() };
+        let svg = sizes_svg(&m, "sweep 1: five size pairs", false, &style);
+        assert_eq!(svg.matches(r#"<g class="panel""#).count(), 5);
+        assert!(svg.contains(">0: 6 µm on 6 µm<") && svg.contains(">4: 20 µm on 20 µm<"));
+        // 5 panels, 4 a row: φ named on the left of each row (2), v below the lowest panel
+        // of each column (4: panel 4 under panel 0, and panels 1–3 with none under them).
+        assert_eq!(svg.matches("filling factor φ (outer)").count(), 2);
+        assert_eq!(svg.matches("collision velocity v (cm/s, log)").count(), 4);
+        // cm/s: 1 m/s is the tick 100; the tooltips say cm/s.
+        assert!(svg.contains("text-anchor=\"middle\">100<") && svg.contains("v = 1000 cm/s"), "{svg}");
+        // Each panel is its own size pair's cells: the fragmentation moves to lower v with
+        // the size (the synthetic map above), so the panels differ.
+        let panels: Vec<&str> = svg.split(r#"<g class="panel""#).skip(1).collect();
+        let frag = |p: &str| p.matches(&format!(r#"fill="{}""#, gamma_colour(0.2))).count();
+        assert_eq!(panels.iter().map(|p| frag(p)).collect::<Vec<_>>(), vec![0, 0, 3, 6, 9]);
+        let pdf = svg_to_pdf(&svg).unwrap();
+        assert!(pdf.starts_with(b"%PDF-"));
+        let text = String::from_utf8_lossy(&pdf);
+        assert!(text.contains("/FontFile2") || text.contains("/FontFile3"), "the font is embedded");
+        assert!(!text.contains("/Subtype /Image"), "vector: no raster image");
+        // Orientations: the same sharing.
+        let o = map_svg_styled(&m.of_size(0), "t", false, &Style { layout: MapLayout::Transposed, ..style });
+        assert!(o.contains("collision velocity v (cm/s, log)"));
+        if let Ok(dir) = std::env::var("BOUNCEMAP_FIGURE_OUT") {
+            std::fs::write(format!("{dir}/sizes.svg"), &svg).unwrap();
+            std::fs::write(format!("{dir}/sizes.png"), svg_to_png(&svg, 1.0).unwrap()).unwrap();
+            std::fs::write(format!("{dir}/sizes.pdf"), &pdf).unwrap();
+            let outcome = Style { colour: MapColour::Outcome, title: MapTitle::None, ..Style::default() };
+            let svg = sizes_svg(&m, "t", false, &outcome);
+            std::fs::write(format!("{dir}/sizes-outcome.png"), svg_to_png(&svg, 1.0).unwrap()).unwrap();
+        }
+    }
+
+    /// `size` as the API and `plot --size` take it.
+    #[test]
+    fn sizes_parse_an_index_or_all_and_name_the_range() {
+        let mut m = map();
+        assert_eq!(Sizes::parse(None, &m), Ok(Sizes::One(0)));
+        assert_eq!(Sizes::parse(Some("0"), &m), Ok(Sizes::One(0)));
+        assert_eq!(Sizes::parse(Some("all"), &m), Ok(Sizes::All));
+        m.size_pairs = vec![[6.0, 6.0], [6.0, 8.0]];
+        assert_eq!(Sizes::parse(Some("1"), &m), Ok(Sizes::One(1)));
+        assert_eq!(
+            Sizes::parse(Some("2"), &m),
+            Err("size: must be all or a size pair's index in [0, 1], got \"2\"".into())
+        );
+        assert!(Sizes::parse(Some("-1"), &m).is_err() && Sizes::parse(Some("al"), &m).is_err());
+    }
+
+    /// Issue 43: a cancelled sweep's figure says so in its title, with what finished, and
+    /// its legend names the cells that did not run.
+    #[test]
+    fn a_cancelled_maps_title_says_what_finished() {
+        let mut m = map();
+        m.cells[3].state = JobState::Cancelled;
+        m.cells[4].state = JobState::Cancelled;
+        let svg = map_svg(&m, "sweep 3: x", false);
+        assert!(svg.contains("sweep 3: x — cancelled: 3 of 5 collisions finished"), "{svg}");
+        assert!(svg.contains(">cancelled (did not run)<"));
+        assert!(!map_svg(&map(), "sweep 3: x", false).contains("cancelled"));
     }
 
     #[test]

@@ -783,7 +783,8 @@ async fn a_bad_query_string_is_a_json_error_naming_the_parameter() {
     let c = coord("query", 60.0).await;
     let id = collision_ready(&c).await;
     for (path, names) in [
-        (format!("/api/v1/sweeps/{id}/map.svg?size=-1"), "size"),
+        (format!("/api/v1/sweeps/{id}/map.svg?layout=sideways"), "layout"),
+        (format!("/api/v1/sweeps/{id}/map.pdf?colour=rainbow"), "colour"),
         (format!("/api/v1/sweeps/{id}/model.json?units=CGS"), "units"),
         (format!("/api/v1/sweeps/{id}/map.png?scale=big"), "scale"),
     ] {
@@ -792,6 +793,11 @@ async fn a_bad_query_string_is_a_json_error_naming_the_parameter() {
         let e = r.json()["error"].as_str().unwrap_or_default().to_string();
         assert!(e.starts_with("query string: ") && e.contains(names), "{path}: {}", r.text());
     }
+    // A size that is neither `all` nor a pair's index names the range (of sweep 1, the
+    // coordinator's only one; `id` above is its collision job).
+    let r = c.get("/api/v1/sweeps/1/map.svg?size=-1").await;
+    assert_eq!(r.code, 400, "{}", r.text());
+    assert!(r.json()["error"].as_str().unwrap().contains("size: must be all or a size pair's index in [0, 0]"));
 }
 
 /// A submit under an Idempotency-Key, sent again (its answer was lost), gets the sweep
@@ -891,4 +897,49 @@ async fn a_unit_slip_is_queued_with_a_warning() {
     assert!(w[0]["message"].as_str().unwrap().contains("did you mean cm/s"), "{}", r.text());
     let plain = c.post("/api/v1/sweeps", &tiny_spec()).await;
     assert!(plain.json().get("warnings").is_none(), "{}", plain.text());
+}
+
+/// Issue 43: a spec submitted again without a key is queued again, with a warning naming
+/// the sweep it repeats; the spec reads back with every default resolved; the map comes
+/// as PDF and as one figure of every size pair.
+#[tokio::test]
+async fn a_resubmitted_spec_is_named_and_a_spec_reads_back_resolved() {
+    let c = coord("spec", 60.0).await;
+    let first = c.post("/api/v1/sweeps", &tiny_spec()).await;
+    assert_eq!(first.code, 201, "{}", first.text());
+    assert!(first.json().get("warnings").is_none(), "{}", first.text());
+    let again = c.post("/api/v1/sweeps", &tiny_spec()).await;
+    assert_eq!(again.code, 201, "{}", again.text());
+    let w = again.json()["warnings"][0].clone();
+    assert_eq!(w["field"], "spec", "{w}");
+    let m = w["message"].as_str().unwrap();
+    assert!(m.contains("submitted before as sweep 1") && m.contains("bouncemap cancel 2"), "{m}");
+    // Another spec is not a twin.
+    let mut other = tiny_spec();
+    other["seed"] = json!(7);
+    assert!(c.post("/api/v1/sweeps", &other).await.json().get("warnings").is_none());
+    // Read back: as submitted, and resolved (the defaults the tiny spec leaves out).
+    let s = c.get("/api/v1/sweeps/1/spec").await;
+    assert_eq!(s.code, 200, "{}", s.text());
+    let s = s.json();
+    assert_eq!(s["submitted"], tiny_spec());
+    let r = &s["resolved"];
+    assert_eq!(r["kernel"]["energy_tolerance"], json!(wire::accuracy::DEFAULT_ENERGY_TOLERANCE), "{r}");
+    assert_eq!(r["kernel"]["precision"], "f64");
+    assert_eq!(r["kernel"]["dt_s"]["max_dt_s"], json!(wire::sweep::DEFAULT_DT_S), "{r}");
+    assert_eq!(r["stability_probe"]["dt_factor"], json!(wire::probe::DEFAULT_DT_FACTOR), "{r}");
+    assert_eq!(r["filling_factor_definition"], "outer");
+    assert_eq!(r["max_steps_per_collision"], json!(wire::sweep::DEFAULT_MAX_STEPS_PER_COLLISION));
+    // The default maximum time at 0.5 m/s for two 6 µm bodies: 4 (R1 + R2)/v + 2 µs.
+    let t = r["max_time_s"]["range_s"][0].as_f64().unwrap();
+    assert!((t - (4.0 * 6e-6 / 0.5 + 2e-6)).abs() < 1e-12, "{r}");
+    assert_eq!(r["axes"]["collisions"], 1);
+    assert_eq!(c.get("/api/v1/sweeps/9/spec").await.code, 404);
+    // PDF, and size=all.
+    let pdf = c.get("/api/v1/sweeps/1/map.pdf?layout=transposed&title=none").await;
+    assert_eq!(pdf.code, 200, "{}", pdf.text());
+    assert!(pdf.body.starts_with(b"%PDF-"));
+    let all = c.get("/api/v1/sweeps/1/map.svg?size=all&units=cgs").await;
+    assert_eq!(all.code, 200, "{}", all.text());
+    assert!(all.text().contains("0: 6 µm on 6 µm") && all.text().contains("cm/s"), "{}", all.text());
 }

@@ -35,7 +35,8 @@ pub fn sha256_hex(bytes: &[u8]) -> String {
 pub use sweep::{Axis, Enumerated, FieldError, KernelSettings, StoredGrid, StoredRefine, SweepSpec};
 pub use vocab::{
     ArtifactKind, AttemptOutcome, Backend, BackendChoice, CollisionStop, CompleteStatus, Fate, JobKind, JobState,
-    Majority, MapRule, Method, Migration, Orientation, Outcome, Outside, PhiDefinition, Precision, Spacing, Units,
+    Majority, MapColour, MapLayout, MapRule, MapTitle, Method, Migration, Orientation, Outcome, Outside, PhiDefinition,
+    Precision, Spacing, Units,
 };
 
 /// What a worker can run.

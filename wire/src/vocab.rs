@@ -219,6 +219,45 @@ names! {
 }
 
 names! {
+    /// Where a map's axes go (issue 43): the paper's (Seizinger & Kley 2013, Figs. 5–8:
+    /// the collision velocity along x on a log axis, the filling factor up y) or the
+    /// transpose (φ along x, log v up y: bouncemap's figures before issue 43).
+    #[derive(Default)]
+    MapLayout, "paper or transposed" {
+        #[default]
+        Paper = "paper",
+        Transposed = "transposed",
+    }
+}
+
+names! {
+    /// How a map's cells are coloured under the γ rule: the paper's γ ramp (green at
+    /// γ = 1, sticking; yellow at 0.5, bouncing of equals; red at 0, fragmentation),
+    /// viridis over γ (monotonic in lightness), or one categorical colour per outcome
+    /// (chosen to stay apart in greyscale and for the common colour-vision deficiencies).
+    #[derive(Default)]
+    MapColour, "paper, viridis or outcome" {
+        #[default]
+        Paper = "paper",
+        Viridis = "viridis",
+        Outcome = "outcome",
+    }
+}
+
+names! {
+    /// A map figure's heading: the sweep's id, name and what is drawn, with the line of
+    /// how much is undecided (`full`); one line of what is drawn (`short`); or none (a
+    /// paper's figure, whose caption says it).
+    #[derive(Default)]
+    MapTitle, "full, short or none" {
+        #[default]
+        Full = "full",
+        Short = "short",
+        None = "none",
+    }
+}
+
+names! {
     /// Why a collision stopped (docs/physics.md §10).
     CollisionStop, "separated, settled, max_time or no_contact" {
         /// No body holds more than the sticking γ, and the fragments are moving apart

@@ -199,11 +199,13 @@ impl Client {
     }
 
     /// Submit a sweep spec (its JSON text, sent as it is: the coordinator keeps its bytes)
-    /// under a fresh idempotency key; an answer lost on the way (the coordinator
+    /// under `key` or a fresh idempotency key; an answer lost on the way (the coordinator
     /// restarted, the connection broke) is asked for again with the same key, up to
     /// three more times, so the retry gets the sweep the first try made, not a second one.
-    pub async fn submit_sweep(&self, spec_json: String) -> Result<wire::SweepCreated, Error> {
-        let key = uuid::Uuid::new_v4().simple().to_string();
+    /// A key of the user's own makes a later resubmission (a script run twice) return
+    /// the same sweep.
+    pub async fn submit_sweep(&self, spec_json: String, key: Option<&str>) -> Result<wire::SweepCreated, Error> {
+        let key = key.map(str::to_string).unwrap_or_else(|| uuid::Uuid::new_v4().simple().to_string());
         let mut tries = 0;
         loop {
             let r = self
@@ -224,6 +226,11 @@ impl Client {
                 r => return r,
             }
         }
+    }
+
+    /// A sweep's spec as submitted and with every default resolved.
+    pub async fn sweep_spec(&self, id: i64) -> Result<serde_json::Value, Error> {
+        self.json(self.req(reqwest::Method::GET, &format!("/api/v1/sweeps/{id}/spec"))).await
     }
 
     /// Cancel a sweep's unfinished jobs (what ran stays).

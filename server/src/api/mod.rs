@@ -255,6 +255,8 @@ pub fn router(state: AppState) -> Router {
         .route("/api/v1/sweeps/{id}/model.json", get(model_json))
         .route("/api/v1/sweeps/{id}/map.svg", get(map_svg))
         .route("/api/v1/sweeps/{id}/map.png", get(map_png))
+        .route("/api/v1/sweeps/{id}/map.pdf", get(map_pdf))
+        .route("/api/v1/sweeps/{id}/spec", get(sweep_spec))
         .route("/api/v1/jobs/{id}", get(job))
         .route("/api/v1/jobs/{id}/ledger", get(job_ledger))
         .route("/api/v1/jobs/{id}/ledger.csv", get(job_ledger_csv))
@@ -376,6 +378,8 @@ async fn openapi() -> impl IntoResponse {
         model_json,
         map_svg,
         map_png,
+        map_pdf,
+        sweep_spec,
         job,
         job_ledger,
         job_ledger_csv,

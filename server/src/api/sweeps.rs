@@ -122,6 +122,32 @@ pub(super) async fn sweep_status(
 }
 
 #[utoipa::path(
+    get,
+    path = "/api/v1/sweeps/{id}/spec",
+    summary = "The sweep's spec as submitted and with every default resolved (`SweepSpec::resolved`)",
+    params(("id" = i64, Path, description = "the id")),
+    responses((status = 200, description = "OK: {id, submitted, resolved}", body = Object)),
+    security(("bearer" = [])),
+    extensions(("x-scope" = json!("read")))
+)]
+pub(super) async fn sweep_spec(
+    State(st): State<AppState>,
+    _: Read,
+    Path(id): Path<i64>,
+) -> ApiResult<Json<serde_json::Value>> {
+    let text = db::sweep_spec(&st.read, id).await?.ok_or_else(|| no_sweep(id))?;
+    let spec = SweepSpec::from_json(&text).map_err(|e| internal(format!("sweep {id}'s stored spec: {e}")))?;
+    let submitted: serde_json::Value =
+        serde_json::from_str(&text).map_err(|e| internal(format!("sweep {id}'s stored spec: {e}")))?;
+    // Enumerated as at submission (off the async threads: packing checks take seconds).
+    let resolved = tokio::task::spawn_blocking(move || spec.enumerate().map(|en| spec.resolved(&en)))
+        .await
+        .map_err(internal)?
+        .map_err(|e| internal(format!("sweep {id}'s stored spec no longer enumerates: {e:?}")))?;
+    Ok(Json(json!({"id": id, "submitted": submitted, "resolved": resolved})))
+}
+
+#[utoipa::path(
     post,
     path = "/api/v1/sweeps/{id}/cancel",
     summary = "Cancel the sweep's unfinished jobs",
@@ -257,9 +283,28 @@ pub(super) struct PlotQuery {
     #[serde(default)]
     #[param(value_type = Option<String>)]
     phi: Option<wire::PhiDefinition>,
-    /// A sweep over sizes: the size pair to draw (its `size_index`, default 0).
+    /// A sweep over sizes: the size pair to draw (its `size_index`, default 0), or `all`:
+    /// one panel per size pair (their averages over orientations) on shared axes.
     #[serde(default)]
-    size: Option<usize>,
+    size: Option<String>,
+    /// `paper` (the default: v along x, log; φ up y) or `transposed` (φ along x).
+    #[serde(default)]
+    #[param(value_type = Option<String>)]
+    layout: Option<wire::MapLayout>,
+    /// Under the γ rule: `paper` (the default: γ green → yellow → red), `viridis` or
+    /// `outcome` (one colour per outcome, apart in greyscale).
+    #[serde(default)]
+    #[param(value_type = Option<String>)]
+    colour: Option<wire::MapColour>,
+    /// `full` (the default: id, name, what is drawn and the undecided line), `short` (one
+    /// line) or `none`.
+    #[serde(default)]
+    #[param(value_type = Option<String>)]
+    title: Option<wire::MapTitle>,
+    /// Velocities in `si` (m/s, the default) or `cgs` (cm/s).
+    #[serde(default)]
+    #[param(value_type = Option<String>)]
+    units: Option<wire::Units>,
     /// What colours the cells: `gamma` (the default: the paper's γ) or `fate` (each
     /// body's fate, docs/collisions.md).
     #[serde(default)]
@@ -287,10 +332,14 @@ pub(super) async fn rendered(st: &AppState, id: i64, q: &PlotQuery) -> ApiResult
     let (name, grid, rows) = &*cells;
     let mut map = map::map_of(id, grid, rows);
     let mut title = format!("sweep {id}: {name}");
-    // One size pair per figure: the asked one of a sweep over sizes (issue 30).
-    let (one, words) = crate::plot::of_size(&map, q.size.unwrap_or(0)).map_err(|m| err(StatusCode::BAD_REQUEST, m))?;
-    map = one;
-    title.push_str(&words);
+    // One size pair per figure: the asked one of a sweep over sizes (issue 30), or all
+    // of them as panels of one figure (issue 43).
+    let sizes = crate::plot::Sizes::parse(q.size.as_deref(), &map).map_err(|m| err(StatusCode::BAD_REQUEST, m))?;
+    if let crate::plot::Sizes::One(k) = sizes {
+        let (one, words) = crate::plot::of_size(&map, k).map_err(|m| err(StatusCode::BAD_REQUEST, m))?;
+        map = one;
+        title.push_str(&words);
+    }
     if let Some(def) = q.phi.filter(|d| *d != map.filling_factor_definition) {
         // The same collisions on another φ axis: each column at the mean measured φ of
         // its projectile and target by that definition.
@@ -316,7 +365,17 @@ pub(super) async fn rendered(st: &AppState, id: i64, q: &PlotQuery) -> ApiResult
         map.filling_factor_definition = def;
         title.push_str(&format!(" — φ measured by {def}"));
     }
-    Ok(crate::plot::map_svg_by(&map, &title, q.interactive == Some(1), q.rule.unwrap_or_default()))
+    let style = crate::plot::Style {
+        rule: q.rule.unwrap_or_default(),
+        layout: q.layout.unwrap_or_default(),
+        colour: q.colour.unwrap_or_default(),
+        title: q.title.unwrap_or_default(),
+        units: q.units.unwrap_or_default(),
+    };
+    Ok(match sizes {
+        crate::plot::Sizes::One(_) => crate::plot::map_svg_styled(&map, &title, q.interactive == Some(1), &style),
+        crate::plot::Sizes::All => crate::plot::sizes_svg(&map, &title, q.interactive == Some(1), &style),
+    })
 }
 
 #[utoipa::path(
@@ -337,6 +396,28 @@ pub(super) async fn map_svg(
     let _turn = render_turn(&st).await?;
     let svg = rendered(&st, id, &q).await?;
     Ok(([(header::CONTENT_TYPE, "image/svg+xml")], svg).into_response())
+}
+
+#[utoipa::path(
+    get,
+    path = "/api/v1/sweeps/{id}/map.pdf",
+    summary = "The map as PDF (vector, its fonts embedded): the same figure as map.svg",
+    params(("id" = i64, Path, description = "the id"), PlotQuery),
+    responses((status = 200, description = "OK", content_type = "application/pdf", body = super::Binary)),
+    security(("bearer" = [])),
+    extensions(("x-scope" = json!("read")))
+)]
+pub(super) async fn map_pdf(
+    State(st): State<AppState>,
+    _: Read,
+    Query(q): Query<PlotQuery>,
+    Path(id): Path<i64>,
+) -> ApiResult<Response> {
+    let _turn = render_turn(&st).await?;
+    let svg = rendered(&st, id, &PlotQuery { interactive: None, ..q }).await?;
+    let pdf = tokio::task::spawn_blocking(move || crate::plot::svg_to_pdf(&svg)).await.map_err(internal)?;
+    let pdf = pdf.map_err(internal)?;
+    Ok(([(header::CONTENT_TYPE, "application/pdf")], pdf).into_response())
 }
 
 #[utoipa::path(

@@ -346,6 +346,11 @@ async fn read_sweep_cells(pool: &SqlitePool, id: i64) -> Result<Option<SweepCell
     Ok(Some((name, grid, rows)))
 }
 
+/// A sweep's spec as submitted (its text).
+pub async fn sweep_spec(pool: &SqlitePool, id: i64) -> Result<Option<String>, sqlx::Error> {
+    sqlx::query_scalar("SELECT spec FROM sweeps WHERE id = ?").bind(id).fetch_optional(pool).await
+}
+
 /// What a sweep's collision model needs besides its map.
 pub struct ModelInputs {
     /// The submitted spec (JSON).

@@ -49,6 +49,18 @@ pub async fn create_sweep(
             return Ok(Created::Again(answer));
         }
     }
+    // An identical spec submitted before without a key (issue 43: a second `submit` of
+    // the same file queued a duplicate unannounced): queued again, as asked, with a word.
+    let same_name: Vec<(i64, bool, String)> =
+        sqlx::query_as("SELECT id, cancelled, spec FROM sweeps WHERE name = ? ORDER BY id")
+            .bind(&spec.name)
+            .fetch_all(&mut *tx)
+            .await?;
+    let twins: Vec<(i64, bool)> = same_name
+        .into_iter()
+        .filter(|(_, _, t)| t == text || SweepSpec::from_json(t).is_ok_and(|s| &s == spec))
+        .map(|(id, cancelled, _)| (id, cancelled))
+        .collect();
     let sweep_id: i64 = sqlx::query_scalar(
         "INSERT INTO sweeps (name, spec, grid, priority, created_at, idempotency_key) VALUES (?, ?, ?, ?, ?, ?)
          RETURNING id",
@@ -67,7 +79,7 @@ pub async fn create_sweep(
         aggregate_jobs: en.samples.len() as u64,
         aggregate_jobs_reused: reused,
         collision_jobs: en.cells.len() as u64,
-        warnings: en.warnings(),
+        warnings: en.warnings().into_iter().chain(duplicate_warning(sweep_id, &twins)).collect(),
     };
     sqlx::query("UPDATE sweeps SET created_answer = ? WHERE id = ?")
         .bind(serde_json::to_string(&created).expect("an answer serialises"))
@@ -78,6 +90,26 @@ pub async fn create_sweep(
     state.notify.notify_waiters();
     emit_sweep(state, sweep_id, "created");
     Ok(Created::New(created))
+}
+
+/// The word for a spec identical to earlier sweeps' (`twins`: their ids, and whether
+/// each was cancelled): which they are, that this is a second run of the same collisions,
+/// and how to undo it or avoid it.
+fn duplicate_warning(id: i64, twins: &[(i64, bool)]) -> Option<wire::FieldError> {
+    if twins.is_empty() {
+        return None;
+    }
+    let which: Vec<String> =
+        twins.iter().map(|(t, c)| format!("sweep {t}{}", if *c { " (cancelled)" } else { "" })).collect();
+    Some(wire::FieldError {
+        field: "spec".into(),
+        message: format!(
+            "the same spec was submitted before as {}: sweep {id} runs the same collisions again (its aggregates \
+             are reused). If that was not meant, `bouncemap cancel {id}`; an Idempotency-Key header (submit \
+             --idempotency-key) makes a retried submission return the first sweep instead",
+            which.join(", ")
+        ),
+    })
 }
 
 pub async fn insert_noop_jobs(state: &AppState, n: usize) -> Result<(), sqlx::Error> {

@@ -476,6 +476,78 @@ impl SweepSpec {
         })
     }
 
+    /// The spec with every default resolved (issue 43, `GET /api/v1/sweeps/{id}/spec`,
+    /// `status ID`): each field as the sweep runs it, the ones left out included, the axes
+    /// as the values they give, and for what is chosen per collision (the maximum time
+    /// and the first time step, by velocity and size) the rule and the range it takes
+    /// over this sweep's cells.
+    pub fn resolved(&self, en: &Enumerated) -> serde_json::Value {
+        use serde_json::json;
+        let mut out = serde_json::to_value(self).expect("a spec serialises");
+        let o = out.as_object_mut().expect("a spec is an object");
+        o.insert("sample_pairs".into(), json!(self.sample_pairs));
+        o.insert(
+            "max_steps_per_collision".into(),
+            json!(self.max_steps_per_collision.unwrap_or(DEFAULT_MAX_STEPS_PER_COLLISION)),
+        );
+        o.insert("extend_undecided".into(), json!(self.extend_undecided.unwrap_or(1.0)));
+        o.insert("refine".into(), serde_json::to_value(&self.refine).expect("refine serialises"));
+        o.insert("filling_factor_definition".into(), json!(self.filling_factor_definition));
+        o.insert(
+            "stability_probe".into(),
+            self.stability_probe.map_or(json!(false), |p| serde_json::to_value(p).expect("a probe serialises")),
+        );
+        // What each collision takes from its velocity and sizes, over this sweep's cells.
+        let pairs = &en.size_pairs;
+        let runs: Vec<(f64, f64)> = pairs
+            .iter()
+            .flat_map(|p| {
+                en.velocities_m_s
+                    .iter()
+                    .map(move |v| (*v, self.max_time_s.unwrap_or(default_max_time_s_of_pair(*p, *v))))
+            })
+            .collect();
+        let times: Vec<f64> = runs.iter().map(|r| r.1).collect();
+        let range = |x: &[f64]| {
+            json!([
+                x.iter().copied().fold(f64::INFINITY, f64::min),
+                x.iter().copied().fold(f64::NEG_INFINITY, f64::max)
+            ])
+        };
+        o.insert(
+            "max_time_s".into(),
+            match self.max_time_s {
+                Some(t) => json!(t),
+                None => json!({"rule": "4 (R1 + R2) / v + 2 µs per collision (R: the outer radii)", "range_s": range(&times)}),
+            },
+        );
+        let plan = crate::accuracy::StepPlan::of(&self.kernel, self.max_steps_per_collision);
+        let firsts: Vec<f64> = runs.iter().map(|(v, t)| plan.first(*v, *t)).collect();
+        let mut kernel = serde_json::to_value(&self.kernel).expect("kernel settings serialise");
+        kernel["dt_s"] = match self.kernel.dt_s {
+            Some(dt) => json!(dt),
+            None => json!({
+                "rule": "the largest step the error model predicts to meet energy_tolerance at the collision's \
+                         speed, at most max_dt_s; a collision that misses the tolerance runs again at a smaller one",
+                "max_dt_s": plan.max_dt_s,
+                "first_range_s": range(&firsts),
+            }),
+        };
+        o.insert("kernel".into(), kernel);
+        o.insert(
+            "axes".into(),
+            json!({
+                "filling_factors": en.filling_factors,
+                "velocities_m_s": en.velocities_m_s,
+                "impact_parameters": en.impact_parameters,
+                "size_pairs_um": en.size_pairs,
+                "collisions": en.cells.len(),
+                "aggregates": en.samples.len(),
+            }),
+        );
+        out
+    }
+
     /// Collisions per (φ, v, b): every sample pair's orientations (a count outside its
     /// range is taken at its nearest bound, so that a spec being refused can still be
     /// sized).
