@@ -48,7 +48,15 @@ fn analytic_threshold() -> f64 {
 /// per try); NaN where the mode cannot bracket it (it sticks at 0.13 or bounces at
 /// 0.09: reported, not hidden).
 fn threshold(backend: &Backend, dt: f64) -> Result<f64> {
-    match kernel::threshold::sticking_threshold(backend, &[], dt, 100e-9, (0.09, 0.13), 1e-3)? {
+    match kernel::threshold::sticking_threshold(
+        backend,
+        &kernel::Material::silicate(),
+        &[],
+        dt,
+        100e-9,
+        (0.09, 0.13),
+        1e-3,
+    )? {
         Some(v) => Ok(v),
         None => {
             eprintln!("  threshold not bracketed at dt {dt:e} in [0.09, 0.13] m/s");

@@ -67,7 +67,7 @@ enum Command {
     Status(sweeps::StatusArgs),
     /// Cancel a sweep's unfinished jobs; what ran stays.
     Cancel(sweeps::CancelArgs),
-    /// Render a sweep's map as SVG or PNG (the page's rendering).
+    /// Render a sweep's map as SVG, PNG or PDF (the page's rendering; the paper's layout by default).
     Plot(sweeps::PlotArgs),
     /// A sweep as a collision model for coagulation codes (JSON, docs/model.md).
     ExportModel(sweeps::ExportModelArgs),

@@ -154,11 +154,9 @@ impl Default for MaterialSpec {
 impl MaterialSpec {
     pub fn resolve(&self) -> Result<Material, KernelError> {
         match self {
-            MaterialSpec::Named(n) if n == "silicate" => Ok(Material::silicate()),
-            MaterialSpec::Named(n) => Err(KernelError::invalid(
-                "material",
-                format!("unknown material {n:?}; built in: \"silicate\", or give the full object"),
-            )),
+            MaterialSpec::Named(n) => n.parse::<wire::vocab::SweepMaterial>().map(|m| m.material()).map_err(|e| {
+                KernelError::invalid("material", format!("{e}; or give the full object (docs/scene-format.md)"))
+            }),
             MaterialSpec::Custom(m) => {
                 m.validate().map_err(|(f, msg)| KernelError::invalid(&f, msg))?;
                 Ok(m.clone())

@@ -12,6 +12,12 @@
 use crate::{Backend, Orientation, Precision, Recipe};
 use serde::{Deserialize, Serialize};
 
+/// Ice's viscoelastic time (s): silicate's damping ratio at the equilibrium contact,
+/// 0.2103, for Wada et al.'s ice (`Material::ice`); a test recomputes it.
+pub const ICE_VISCOELASTIC_TIME_S: f64 = 3.066e-12;
+/// The same for Gundlach & Blum 2015's surface energy (`Material::ice_gundlach2015`).
+pub const ICE_GUNDLACH2015_VISCOELASTIC_TIME_S: f64 = 2.755e-12;
+
 /// A monomer material (docs/physics.md §1). Plain data: other materials (ice) work by
 /// changing only this.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
@@ -54,6 +60,61 @@ impl Material {
             twisting_modifier: 1.0,
             viscoelastic_time_s: 1.25e-11,
         }
+    }
+
+    /// Water ice as the DEM studies of ice aggregates since Wada et al. 2007 (ApJ 661,
+    /// 320) and 2009 (ApJ 702, 1490) take it: monomer radius 0.1 µm, density 1000 kg/m³,
+    /// surface energy 0.1 J/m², Young's modulus 7 GPa, Poisson ratio 0.25, critical
+    /// rolling displacement 8 Å, stiffness modifiers 1 (their model has none). The
+    /// viscoelastic time is not theirs (their ice has no such damping) nor silicate's:
+    /// silicate's 1.25e-11 s, fitted for 0.6 µm monomers, damps a 0.1 µm ice contact at
+    /// 0.86 of critical (silicate's at 0.21), so two ice monomers would stick at any
+    /// speed. `ICE_VISCOELASTIC_TIME_S` keeps silicate's damping ratio at the equilibrium
+    /// contact (`equilibrium_damping_ratio`, docs/physics.md "Materials"); it is a field
+    /// like any other, for a user to set.
+    pub fn ice() -> Material {
+        Material {
+            name: "ice".into(),
+            radius_m: 0.1e-6,
+            density_kg_m3: 1000.0,
+            surface_energy_j_m2: 0.1,
+            youngs_modulus_pa: 7e9,
+            poisson_ratio: 0.25,
+            critical_rolling_m: 8e-10,
+            rolling_modifier: 1.0,
+            sliding_modifier: 1.0,
+            twisting_modifier: 1.0,
+            viscoelastic_time_s: ICE_VISCOELASTIC_TIME_S,
+        }
+    }
+
+    /// Ice with Gundlach & Blum 2015's (ApJ 798, 34) higher surface energy, 0.19 J/m²
+    /// (measured on µm ice grains), otherwise `ice()`; the viscoelastic time again keeps
+    /// silicate's damping ratio.
+    pub fn ice_gundlach2015() -> Material {
+        Material {
+            name: "ice_gundlach2015".into(),
+            surface_energy_j_m2: 0.19,
+            viscoelastic_time_s: ICE_GUNDLACH2015_VISCOELASTIC_TIME_S,
+            ..Material::ice()
+        }
+    }
+
+    /// The damping ratio of the normal spring at the equilibrium contact of two equal
+    /// monomers: ζ = c / (2 √(k μ)) with the viscoelastic c = C a0 = 2 T_vis E* a0 / ν²
+    /// (docs/physics.md §4), the JKR stiffness there k = dF/dδ = 6 F_c / (5 δ0) (§3 at
+    /// x = 1) and the reduced mass μ = m/2. Silicate's is 0.2103.
+    pub fn equilibrium_damping_ratio(&self) -> f64 {
+        let (r, nu) = (self.radius_m, self.poisson_ratio);
+        let reduced = 0.5 * r;
+        let e_star = self.youngs_modulus_pa / (2.0 * (1.0 - nu * nu));
+        let a0 = (9.0 * std::f64::consts::PI * self.surface_energy_j_m2 * reduced * reduced / e_star).cbrt();
+        let delta0 = a0 * a0 / (3.0 * reduced);
+        let f_c = 3.0 * std::f64::consts::PI * self.surface_energy_j_m2 * reduced;
+        let k = 6.0 * f_c / (5.0 * delta0);
+        let mu = 0.5 * 4.0 / 3.0 * std::f64::consts::PI * r.powi(3) * self.density_kg_m3;
+        let c = 2.0 * self.viscoelastic_time_s * e_star * a0 / (nu * nu);
+        c / (2.0 * (k * mu).sqrt())
     }
 
     /// Every field in its physical range, or the name of the first one that is not.
@@ -499,6 +560,26 @@ impl Provenance {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Issue 42: the ice materials' viscoelastic time keeps silicate's damping ratio at
+    /// the equilibrium contact (0.2103); silicate's time would damp ice at 0.857 of
+    /// critical (as measured by an independent implementation, ≈ 0.86).
+    #[test]
+    fn ice_keeps_silicates_damping_ratio() {
+        let silicate = Material::silicate().equilibrium_damping_ratio();
+        assert!((silicate - 0.2103).abs() < 1e-4, "{silicate}");
+        for ice in [Material::ice(), Material::ice_gundlach2015()] {
+            let z = ice.equilibrium_damping_ratio();
+            assert!((z / silicate - 1.0).abs() < 1e-3, "{}: {z}", ice.name);
+            let with_silicates = Material { viscoelastic_time_s: 1.25e-11, ..ice.clone() };
+            assert!(with_silicates.equilibrium_damping_ratio() > 0.85, "{}", ice.name);
+            assert!(ice.validate().is_ok());
+        }
+        // The names resolve to these, one place.
+        for m in crate::vocab::SweepMaterial::ALL {
+            assert_eq!(m.material().name, m.name());
+        }
+    }
     use serde_json::json;
 
     fn generator(seed: u64) -> serde_json::Value {

@@ -366,12 +366,27 @@ names! {
 }
 
 names! {
-    /// The material of a sweep's monomers: the built-in silicate (docs/physics.md §2;
-    /// a scene file may give others, a sweep not yet).
+    /// The built-in materials, by name (the one place that lists them; each one's data
+    /// is `Material::of`): the paper's silicate, Wada et al.'s water ice, and ice with
+    /// Gundlach & Blum 2015's surface energy. A scene, `collide` and `generate` take any
+    /// of them (or a full object); a sweep runs silicate only so far (issue 42).
     #[derive(Default)]
-    SweepMaterial, "silicate (the built-in material)" {
+    SweepMaterial, "silicate, ice or ice_gundlach2015" {
         #[default]
         Silicate = "silicate",
+        Ice = "ice",
+        IceGundlach2015 = "ice_gundlach2015",
+    }
+}
+
+impl SweepMaterial {
+    /// The material's data.
+    pub fn material(self) -> crate::provenance::Material {
+        match self {
+            SweepMaterial::Silicate => crate::provenance::Material::silicate(),
+            SweepMaterial::Ice => crate::provenance::Material::ice(),
+            SweepMaterial::IceGundlach2015 => crate::provenance::Material::ice_gundlach2015(),
+        }
     }
 }
 

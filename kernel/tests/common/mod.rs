@@ -31,14 +31,22 @@ pub fn elastic_tangential() -> Vec<Effect> {
 
 /// Two monomers on the x axis, just apart (gap 1e-3 r), approaching at relative speed v.
 pub fn head_on(v: f64, effects: &[Effect], dt: f64) -> Scene {
-    kernel::threshold::head_on(v, effects, dt)
+    kernel::threshold::head_on(&kernel::Material::silicate(), v, effects, dt)
 }
 
 /// The sticking threshold (CPU) by bisection on [lo, hi] to relative width `rel`.
 pub fn threshold(effects: &[Effect], dt: f64, time_s: f64, lo: f64, hi: f64, rel: f64) -> f64 {
-    kernel::threshold::sticking_threshold(&kernel::Backend::Cpu, effects, dt, time_s, (lo, hi), rel)
-        .unwrap()
-        .unwrap_or_else(|| panic!("[{lo}, {hi}] m/s does not bracket the threshold"))
+    kernel::threshold::sticking_threshold(
+        &kernel::Backend::Cpu,
+        &kernel::Material::silicate(),
+        effects,
+        dt,
+        time_s,
+        (lo, hi),
+        rel,
+    )
+    .unwrap()
+    .unwrap_or_else(|| panic!("[{lo}, {hi}] m/s does not bracket the threshold"))
 }
 
 /// A small fcc cluster at equilibrium distance, agitated with seeded pseudo-random

@@ -302,10 +302,15 @@ fn errors_name_the_field_and_the_range() {
     assert_eq!(shape.unwrap_err().field, "orientations");
     let unknown = SweepSpec::from_json(&PAPER.replace("\"material\"", "\"materiel\""));
     assert!(unknown.unwrap_err().message.contains("materiel"));
-    // The material is a word of the vocabulary: another one is refused as the field's.
-    let ice = SweepSpec::from_json(&PAPER.replace("\"material\": \"silicate\"", "\"material\": \"ice\"")).unwrap_err();
-    assert_eq!(ice.field, "material");
-    assert!(ice.message.contains("must be silicate (the built-in material), got \"ice\""), "{ice}");
+    // The material is a word of the vocabulary: an unknown one is refused as the field's,
+    // and a built-in other than silicate, which the sweep stack does not run yet, by name
+    // (not run as silicate).
+    let tin = SweepSpec::from_json(&PAPER.replace("\"material\": \"silicate\"", "\"material\": \"tin\"")).unwrap_err();
+    assert_eq!(tin.field, "material");
+    assert!(tin.message.contains("must be silicate, ice or ice_gundlach2015, got \"tin\""), "{tin}");
+    let ice = SweepSpec::from_json(&PAPER.replace("\"material\": \"silicate\"", "\"material\": \"ice\"")).unwrap();
+    let errs = ice.enumerate().unwrap_err();
+    assert!(errs.iter().any(|e| e.field == "material" && e.message.contains("silicate only so far")), "{errs:?}");
     assert_eq!(SweepSpec::from_json(PAPER).unwrap().material, crate::vocab::SweepMaterial::Silicate);
     let big = PAPER.replace("\"count\": 28", "\"count\": 200").replace("\"count\": 12", "\"count\": 40");
     let errs = SweepSpec::from_json(&big).unwrap().enumerate().unwrap_err();

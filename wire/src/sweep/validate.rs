@@ -231,8 +231,19 @@ impl SweepSpec {
         if self.orientation == Orientation::Aligned && self.orientations != 1 {
             e("orientations", format!("aligned orientation has one orientation per cell, got {}", self.orientations));
         }
-        // `material` is typed (`SweepMaterial`): anything but "silicate" fails to parse,
-        // naming the field.
+        // `material` is typed (`SweepMaterial`): an unknown name fails to parse, naming the
+        // field. The sweep stack's limits (monomer radius, lattice, step, cost) are
+        // silicate's so far: another built-in is refused here, not run as silicate.
+        if self.material != crate::vocab::SweepMaterial::Silicate {
+            e(
+                "material",
+                format!(
+                    "a sweep runs silicate only so far (its generators, limits and aggregate files are silicate's; \
+                     issue 42); {} runs in a scene or `bouncemap collide`",
+                    self.material
+                ),
+            );
+        }
         let k = &self.kernel;
         let max_dt = crate::limits::SILICATE_MAX_DT_S;
         if let Some(dt) = k.dt_s.filter(|dt| !(dt.is_finite() && *dt > 0.0 && *dt <= max_dt)) {
