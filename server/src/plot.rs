@@ -988,7 +988,7 @@ fn legend(map: &Map, u: &wire::map::Undecided, lx: f64, ly: f64, style: &Style) 
                 y + 2.0
             )
         });
-        items.push((sw, "marginal: a probe at a smaller step decided otherwise"));
+        items.push((sw, "marginal (a smaller step's\nprobe decided otherwise)"));
     }
     // Cells the simulation cannot vouch for (docs/accuracy.md).
     if u.undecided > 0 {
@@ -1660,7 +1660,22 @@ mod tests {
         assert_eq!(high.outcomes[&Outcome::Bouncing].count, 2, "the probe is a sample of the cell");
         let svg = map_svg(&map, "t", true);
         assert_eq!(svg.matches(r#"class="marginal""#).count(), 1, "{svg}");
-        assert!(svg.contains("marginal: a probe at a smaller step decided otherwise"));
+        assert!(svg.contains(">marginal (a smaller step's<"), "{svg}");
+        // Every legend line fits the canvas (the long ones run on a second line): at
+        // most 0.6 em a character, DejaVu Sans' widest common letters.
+        let width: f64 = svg.split("width=\"").nth(1).unwrap().split('"').next().unwrap().parse().unwrap();
+        let legend = &svg[svg.find(r#"class="legend""#).unwrap()..];
+        for t in legend.split("<text ").skip(1) {
+            let x: f64 = t.split("x=\"").nth(1).unwrap().split('"').next().unwrap().parse().unwrap();
+            let size = if t.contains(r#"font-size="10""#) { 10.0 } else { 12.0 };
+            let text = t[t.find('>').unwrap() + 1..t.find("</text>").unwrap()]
+                .replace("&gt;", ">")
+                .replace("&lt;", "<")
+                .replace("&amp;", "&")
+                .replace("&quot;", "\"");
+            let w = 0.6 * size * text.chars().count() as f64;
+            assert!(x + w <= width, "{text:?}: {x} + {w} > {width}");
+        }
         assert!(svg.contains("marginal: a stability probe decided otherwise (1 probe(s)"));
         assert!(svg.contains("1 stability probe(s) agreed"));
         let orientation = |o: &str| {

@@ -545,8 +545,13 @@ fn average(phi_index: usize, v_index: usize, b_index: usize, g: &[&MapCell]) -> 
         [one] => Some(Majority::from(*one)),
         _ => Some(Majority::Mixed),
     };
-    let any = |s: JobState| g.iter().any(|c| c.state == s);
-    let state = if done.len() == g.len() {
+    // The cell's state is its first runs': a stability probe queued or running once they
+    // are done does not turn a decided cell back into a queued one on the map (it did,
+    // for every boundary cell, until its probe finished); a finished probe counts in the
+    // shares above and marks the cell marginal below.
+    let firsts: Vec<&&MapCell> = g.iter().filter(|c| c.probe_of.is_none()).collect();
+    let any = |s: JobState| firsts.iter().any(|c| c.state == s);
+    let state = if firsts.iter().all(|c| c.state == JobState::Succeeded) && !firsts.is_empty() {
         JobState::Succeeded
     } else if any(JobState::Leased) {
         JobState::Leased
@@ -554,7 +559,7 @@ fn average(phi_index: usize, v_index: usize, b_index: usize, g: &[&MapCell]) -> 
         JobState::Dead
     } else if any(JobState::Failed) {
         JobState::Failed
-    } else if g.iter().all(|c| c.state == JobState::Cancelled) {
+    } else if firsts.iter().all(|c| c.state == JobState::Cancelled) {
         JobState::Cancelled
     } else {
         JobState::Queued
@@ -628,6 +633,21 @@ mod tests {
 
     fn cell(o: usize, state: JobState, gamma: f64, outcome: Outcome) -> MapCell {
         MapCell { state, ..MapCell::finished(10 + o as i64, (0, 1, o), gamma, 0.0, outcome) }
+    }
+
+    /// A decided cell stays decided while its stability probe waits or runs (it was drawn
+    /// queued again, the whole boundary of a finished map, until the probes finished).
+    #[test]
+    fn a_pending_probe_leaves_its_cell_decided() {
+        let original = cell(0, JobState::Succeeded, 1.0, Outcome::Sticking);
+        for probe_state in [JobState::Queued, JobState::Leased] {
+            let probe =
+                MapCell { job_id: 99, probe_of: Some(original.job_id), ..cell(0, probe_state, 0.0, Outcome::Sticking) };
+            let m = Map::new(1, (vec![0.3], vec![0.1, 1.0], vec![0.0]), 1, vec![original.clone(), probe]);
+            let a = &m.average[0];
+            assert_eq!((a.state, a.outcome, a.done, a.of), (JobState::Succeeded, Some(Majority::Sticking), 1, 2));
+            assert!(!a.marginal);
+        }
     }
 
     #[test]
