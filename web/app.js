@@ -383,7 +383,9 @@ function ledgerSvg(rows) {
   let s = `<svg xmlns="http://www.w3.org/2000/svg" width="${W}" height="${H}" viewBox="0 0 ${W} ${H}" style="max-width:100%;height:auto" role="img" aria-label="energy ledger over time" font-size="12">`;
   s += `<rect x="${L}" y="${T}" width="${W - L - R}" height="${H - T - B}" fill="none" stroke="#333"/>`;
   if (ymin < 0) s += `<line class="zero" x1="${L}" x2="${W - R}" y1="${py(0)}" y2="${py(0)}" stroke="#a0aec0" stroke-dasharray="3 3"/>`;
-  const yt = niceTicks(ymin / unit, ymax / unit, 5);
+  // Up to 8, so at least 3 (a round step is at most 2.5 × one that would give more
+  // than 8): the axis now spans the negative potentials too, and 5 left two ticks.
+  const yt = niceTicks(ymin / unit, ymax / unit, 8);
   for (const y of yt.ticks) {
     s += `<line class="tick" x1="${L - 4}" x2="${L}" y1="${py(y * unit)}" y2="${py(y * unit)}" stroke="#333"/>`;
     s += `<text class="y-tick" x="${L - 6}" y="${py(y * unit) + 4}" text-anchor="end">${y.toFixed(yt.decimals)}</text>`;
