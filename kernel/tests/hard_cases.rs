@@ -205,7 +205,7 @@ fn malformed_scenes_name_the_field() {
         ),
         "particles.velocities_m_s"
     );
-    assert_eq!(field_of(&format!(r#"{{{p}, "duration_s": 1e-9, "material": "ice"}}"#)), "material");
+    assert_eq!(field_of(&format!(r#"{{{p}, "duration_s": 1e-9, "material": "tin"}}"#)), "material");
     assert_eq!(
         field_of(&format!(r#"{{{p}, "duration_s": 1e-9, "walls": [{{"point_m": [0,0,0], "normal": [0,0,1]}}]}}"#)),
         "walls"
