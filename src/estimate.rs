@@ -89,7 +89,7 @@ impl Plan {
             .map(|c| {
                 let v = c.velocity_m_s;
                 let pair = (e.samples[&c.projectile].diameter_um, e.samples[&c.target].diameter_um);
-                let max_t = spec.max_time_s.unwrap_or(wire::sweep::default_max_time_s_of_pair(pair, v));
+                let max_t = spec.max_time_s_of(pair, v);
                 let dt = c.dt_s.unwrap_or_else(|| step_plan.first(v, max_t));
                 let monomers = monomers_of(&e.samples[&c.projectile]) + monomers_of(&e.samples[&c.target]);
                 CellCost { steps: (max_t / dt).ceil(), monomers, dt_s: dt }

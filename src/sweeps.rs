@@ -703,7 +703,7 @@ pub fn plot(a: PlotArgs) -> Result<()> {
     let mut title = format!("sweep {}: {}", a.id, status.name);
     let svg = match server::plot::Sizes::parse(Some(&a.size), &map).map_err(|m| anyhow::anyhow!("--{m}"))? {
         server::plot::Sizes::One(k) => {
-            let (map, words) = server::plot::of_size(&map, k).map_err(|m| anyhow::anyhow!("--{m}"))?;
+            let (map, words) = server::plot::of_size(&map, k);
             title.push_str(&words);
             server::plot::map_svg_styled(&map, &title, false, &style)
         }

@@ -98,10 +98,14 @@ fn grey(hex: &str) -> f64 {
     0.2126 * c(0) + 0.7152 * c(1) + 0.0722 * c(2)
 }
 
-/// The width (px) the figure's title takes at 15 px bold, generously: 9.2 px a
-/// character (DejaVu Sans Bold's widest common letters are ~0.6 em).
+/// What a character of the title takes at 15 px bold, generously (DejaVu Sans Bold's
+/// widest common letters are ~0.6 em).
+const TITLE_CHAR_PX: f64 = 9.2;
+
+/// The width (px) the figure's title takes (the tests check the wrapped lines with it).
+#[cfg(test)]
 fn title_width(title: &str) -> f64 {
-    title.chars().count() as f64 * 9.2
+    title.chars().count() as f64 * TITLE_CHAR_PX
 }
 
 /// What a panel shows of a cell (a collision, or the average of its orientations).
@@ -182,13 +186,11 @@ pub const MAX_ORIENTATION_PANELS: usize = 15;
 
 /// One size pair of a map for a figure (a sweep over sizes draws one per figure), and
 /// what the title adds ("— 6 µm on 8 µm (size pair 0 of 0–2)"; nothing for equal bodies of
-/// one size); an index past the pairs is an error naming the range.
-pub fn of_size(map: &Map, size: usize) -> Result<(Map, String), String> {
+/// one size). `size` is an index `Sizes::parse` took (it names the range of a bad one);
+/// a map without size pairs is drawn whole.
+pub fn of_size(map: &Map, size: usize) -> (Map, String) {
     let pairs = map.size_pairs.len();
-    if size >= pairs.max(1) {
-        return Err(format!("size: must lie in [0, {}], got {size}", pairs.max(1) - 1));
-    }
-    let Some([dp, dt]) = map.size_pairs.get(size).copied() else { return Ok((map.clone(), String::new())) };
+    let Some([dp, dt]) = map.size_pairs.get(size).copied() else { return (map.clone(), String::new()) };
     let mut words = String::new();
     if pairs > 1 || dp != dt {
         words = format!(" — {dp} µm on {dt} µm");
@@ -197,7 +199,7 @@ pub fn of_size(map: &Map, size: usize) -> Result<(Map, String), String> {
             words.push_str(&format!(" (size pair {size} of 0–{})", pairs - 1));
         }
     }
-    Ok((map.of_size(size), words))
+    (map.of_size(size), words)
 }
 
 /// How a map figure is drawn (issue 43): what colours the cells (`rule`, and under the γ
@@ -328,13 +330,13 @@ fn draw_figure(map: &Map, panels: &[PanelOf], title: &str, interactive: bool, st
     // The heading wrapped to the figure's width (a long name no longer widens the canvas
     // and leaves it empty, issue 43): 15 px bold is at most ~9.2 px a character.
     let title = format!("{title}{}", cancelled_words(map));
-    let chars = ((w - MARGIN_L - 10.0) / title_width("x")).floor().max(10.0) as usize;
+    let chars = ((w - MARGIN_L - 10.0) / TITLE_CHAR_PX).floor().max(10.0) as usize;
     let mut heading = wrap(&title, chars);
     match style.title {
         MapTitle::Full => {}
         MapTitle::Short => {
-            heading.truncate(1);
-            if wrap(&title, chars).len() > 1 {
+            if heading.len() > 1 {
+                heading.truncate(1);
                 heading[0].push('…');
             }
         }

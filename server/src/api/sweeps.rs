@@ -336,7 +336,7 @@ pub(super) async fn rendered(st: &AppState, id: i64, q: &PlotQuery) -> ApiResult
     // of them as panels of one figure (issue 43).
     let sizes = crate::plot::Sizes::parse(q.size.as_deref(), &map).map_err(|m| err(StatusCode::BAD_REQUEST, m))?;
     if let crate::plot::Sizes::One(k) = sizes {
-        let (one, words) = crate::plot::of_size(&map, k).map_err(|m| err(StatusCode::BAD_REQUEST, m))?;
+        let (one, words) = crate::plot::of_size(&map, k);
         map = one;
         title.push_str(&words);
     }

@@ -501,11 +501,7 @@ impl SweepSpec {
         let pairs = &en.size_pairs;
         let runs: Vec<(f64, f64)> = pairs
             .iter()
-            .flat_map(|p| {
-                en.velocities_m_s
-                    .iter()
-                    .map(move |v| (*v, self.max_time_s.unwrap_or(default_max_time_s_of_pair(*p, *v))))
-            })
+            .flat_map(|p| en.velocities_m_s.iter().map(move |v| (*v, self.max_time_s_of(*p, *v))))
             .collect();
         let times: Vec<f64> = runs.iter().map(|r| r.1).collect();
         let range = |x: &[f64]| {
@@ -546,6 +542,12 @@ impl SweepSpec {
             }),
         );
         out
+    }
+
+    /// A collision's maximum time (s): the sweep's `max_time_s`, else the default for its
+    /// size pair and velocity (as the kernel estimates it, before the bodies are measured).
+    pub fn max_time_s_of(&self, pair: (f64, f64), velocity_m_s: f64) -> f64 {
+        self.max_time_s.unwrap_or_else(|| default_max_time_s_of_pair(pair, velocity_m_s))
     }
 
     /// Collisions per (φ, v, b): every sample pair's orientations (a count outside its
