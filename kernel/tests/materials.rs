@@ -123,3 +123,138 @@ fn an_ice_aggregate_collision_keeps_its_ledger() {
     assert!(own.1 < 0.8 && own.0 == wire::Outcome::Fragmentation, "{own:?}");
     assert!(silicates.1 > 0.99 && silicates.0 == wire::Outcome::Sticking, "{silicates:?}");
 }
+
+/// Two ice monomers at their equilibrium distance, counter-spun about `axis` at ω each
+/// (tangential laws with their limits, no normal damping, so only the channel the spin
+/// drives dissipates), run until the spin has nearly stopped. The last ledger row, the
+/// integrated relative rotation ∫(ω_i − ω_j)·axis dt, the initial spin energy and the
+/// contact constants.
+fn ice_spin_down(
+    axis: [f64; 3],
+    omega: f64,
+    steps: u64,
+) -> (kernel::LedgerRow, f64, f64, kernel::material::ContactConstants) {
+    ice_spin(axis, [omega, -omega], steps, 5e-11).0
+}
+
+/// As `ice_spin_down` with spins `omega` (rad/s, monomer 0 and 1 about `axis`) and step
+/// `dt`; also the ledger row of t = 0.
+#[allow(clippy::type_complexity)]
+fn ice_spin(
+    axis: [f64; 3],
+    omega: [f64; 2],
+    steps: u64,
+    dt: f64,
+) -> ((kernel::LedgerRow, f64, f64, kernel::material::ContactConstants), kernel::LedgerRow) {
+    let ice = Material::ice();
+    let d = equilibrium_distance(&ice);
+    let w = |s: f64| [s * axis[0], s * axis[1], s * axis[2]];
+    let particles = kernel::scene::Particles {
+        angular_velocities_rad_s: vec![w(omega[0]), w(omega[1])],
+        ..kernel::scene::Particles::at(vec![[0.0, 0.0, 0.0], [d, 0.0, 0.0]])
+    };
+    let scene = kernel::Scene {
+        effects: vec![Effect::Sliding, Effect::Rolling, Effect::Twisting, Effect::Inelastic],
+        dt_s: dt,
+        material: MaterialSpec::Named("ice".into()),
+        ..kernel::Scene::new(particles, 0.0)
+    };
+    let mut sim = kernel::CpuSim::new(&scene).unwrap();
+    let (e0, first) = (sim.kinetic_energy(), sim.ledger_row());
+    let rel = |s: &kernel::CpuSim| {
+        let w = s.angular_velocities();
+        (w[0].x - w[1].x) * axis[0] + (w[0].y - w[1].y) * axis[1] + (w[0].z - w[1].z) * axis[2]
+    };
+    let (mut angle, mut before) = (0.0, rel(&sim));
+    for _ in 0..steps {
+        sim.step().unwrap();
+        let after = rel(&sim);
+        angle += 0.5 * sim.dt * (before + after);
+        before = after;
+        assert_eq!(sim.contact_count(), 1, "the pair came apart");
+    }
+    ((sim.ledger_row(), angle, e0, sim.derived.pair), first)
+}
+
+/// docs/physics.md §11 for ice: rolling one monomer a quarter turn around the other
+/// dissipates E_roll = 6π²γRξ_c (Dominik & Tielens 1997; ice's stiffness modifiers are 1):
+/// 2.369e-16 J with γ 0.1 J/m², R = r/2 = 0.05 µm, ξ_c 8 Å, 24 times less than
+/// silicate's 5.685e-15 J (whose m_r is 8). Spun with 30 quarter turns' worth of energy.
+#[test]
+fn ice_rolling_books_e_roll_per_quarter_turn() {
+    let ice = Material::ice();
+    let e_roll = 6.0 * std::f64::consts::PI.powi(2) * ice.surface_energy_j_m2 * 0.5 * ice.radius_m * 8e-10;
+    assert!((e_roll / 2.3687e-16 - 1.0).abs() < 1e-3, "{e_roll:e}");
+    let inertia = Derived::new(&ice, TwistModulus::Reduced).inertia;
+    let omega = (30.0 * e_roll / inertia).sqrt();
+    let steps = (2.5 * 30.0 * std::f64::consts::FRAC_PI_2 / (omega * 5e-11)) as u64;
+    let (row, angle, e0, k) = ice_spin_down([0.0, 0.0, 1.0], omega, steps);
+    assert!((k.crit_roll - 8e-10).abs() < 1e-22, "ξ_c {:e}", k.crit_roll);
+    assert!(row.e_rot < 1e-3 * e0, "still spinning: {:e} of {e0:e} J", row.e_rot);
+    assert_eq!((row.diss_sliding, row.diss_twisting, row.diss_contact), (0.0, 0.0, 0.0));
+    let quarter_turns = angle / std::f64::consts::FRAC_PI_2;
+    assert!(quarter_turns > 20.0, "only {quarter_turns} quarter turns");
+    let per_quarter = row.diss_rolling / quarter_turns;
+    eprintln!(
+        "ice: rolling booked {per_quarter:.4e} J per quarter turn ({quarter_turns:.1} of them), E_roll {e_roll:.4e}"
+    );
+    assert!((per_quarter / e_roll - 1.0).abs() < 0.01, "{per_quarter:e} vs {e_roll:e}");
+    // Where the spin energy went: into rolling (and the spring it leaves loaded).
+    let closed = row.diss_rolling + row.u_roll + row.e_kin + row.e_rot;
+    assert!((closed / e0 - 1.0).abs() < 0.01, "{closed:e} of {e0:e} J accounted for");
+}
+
+/// Twisting ice beyond its critical angle φ_c = 1/(16π) books k_t φ_c per radian of
+/// relative spin about the line of centres (§5), with ice's own k_t.
+#[test]
+fn ice_twisting_books_k_t_phi_c_per_radian() {
+    let ice = Material::ice();
+    let d = Derived::new(&ice, TwistModulus::Reduced);
+    let (k_t, phi_c) = (d.pair.k_twist, d.pair.crit_twist);
+    assert!((phi_c - 1.0 / (16.0 * std::f64::consts::PI)).abs() < 1e-15, "φ_c {phi_c}");
+    let omega = (30.0 * k_t * phi_c / d.inertia).sqrt();
+    let steps = (2.5 * 30.0 / (omega * 5e-11)) as u64;
+    let (row, angle, e0, _) = ice_spin_down([1.0, 0.0, 0.0], omega, steps);
+    assert!(row.e_rot < 1e-3 * e0, "still spinning: {:e} of {e0:e} J", row.e_rot);
+    assert_eq!((row.diss_sliding, row.diss_rolling, row.diss_contact), (0.0, 0.0, 0.0));
+    let expected = k_t * phi_c * (angle - phi_c);
+    eprintln!(
+        "ice: twisting booked {:.4e} J over {angle:.2} rad, k_t φ_c (θ − φ_c) = {expected:.4e}",
+        row.diss_twisting
+    );
+    assert!((row.diss_twisting / expected - 1.0).abs() < 0.01, "{:e} vs {expected:e}", row.diss_twisting);
+    assert!(row.u_twist <= 0.5 * k_t * phi_c * phi_c * (1.0 + 1e-12), "the held twist is within ±φ_c");
+}
+
+/// Co-rotation drives only the sliding spring: what sliding books is what the mechanical
+/// energy lost, to the integration error of §8, as for silicate (`channels.rs`) at the
+/// same fraction of the material's sliding period T_s (ice's is 1.45e-9 s, silicate's
+/// 7.8e-9 s), with the same spin energy in units of the sliding limit's ½ k_s ζ_c², for
+/// the same number of periods (115).
+#[test]
+fn ice_sliding_books_what_is_lost() {
+    let ice = Material::ice();
+    let d = Derived::new(&ice, TwistModulus::Reduced);
+    let t_s = 2.0 * std::f64::consts::PI * (d.mass / d.pair.k_slide).sqrt();
+    let limit = |d: &Derived| 0.5 * d.pair.k_slide * d.pair.crit_slide * d.pair.crit_slide;
+    let silicate = Derived::new(&Material::silicate(), TwistModulus::Reduced);
+    let e_spin = 1.381054183614564e-15 / limit(&silicate) * limit(&d);
+    let omega = (e_spin / d.inertia).sqrt();
+    let error_at = |dt_over_t_s: f64| {
+        let dt = dt_over_t_s * t_s;
+        let ((row, _, e0, _), first) = ice_spin([0.0, 0.0, 1.0], [omega, omega], (115.0 * t_s / dt) as u64, dt);
+        assert_eq!((row.diss_rolling, row.diss_twisting, row.diss_contact), (0.0, 0.0, 0.0));
+        assert!(row.diss_sliding > 0.5 * e0, "sliding booked only {:e} of {e0:e} J", row.diss_sliding);
+        let mechanical = |r: &kernel::LedgerRow| r.e_kin + r.e_rot + r.u_roll + r.u_slide + r.u_twist + r.u_normal;
+        (row.diss_sliding - (mechanical(&first) - mechanical(&row))).abs() / e0
+    };
+    // silicate's 1.5e-10 and 0.75e-10 s of its T_s
+    let (coarse, fine) = (error_at(1.5e-10 / 7.8e-9), error_at(0.75e-10 / 7.8e-9));
+    eprintln!(
+        "ice: sliding booked what was lost to {coarse:.2e} / {fine:.2e} of E at dt {:.2e} / {:.2e} s",
+        1.5e-10 / 7.8e-9 * t_s,
+        0.75e-10 / 7.8e-9 * t_s
+    );
+    assert!(fine < 0.01, "sliding booked {fine:.3e} of E more than was lost");
+    assert!(coarse / fine > 2.5, "not converging at second order: {coarse:.3e} → {fine:.3e}");
+}
