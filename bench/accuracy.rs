@@ -77,7 +77,8 @@ pub fn run(
     let d = kernel::builders::equilibrium_distance(&m);
     let a = cpe::generate(m.radius_m, d, diameter_um * 1e-6, Some(0.5), 1);
     let b = cpe::generate(m.radius_m, d, diameter_um * 1e-6, Some(0.5), 2);
-    let mut configs: Vec<(String, Backend)> = vec![("cpu f64".into(), Backend::Cpu)];
+    let mut configs: Vec<(String, Backend)> =
+        vec![("cpu f64".into(), Backend::Cpu), ("cpu mixed".into(), Backend::CpuMixed)];
     match Gpu::open(adapter) {
         Ok(gpu) => {
             eprintln!("adapter: {} ({})", gpu.info().name, gpu.info().driver);
@@ -272,8 +273,13 @@ pub fn replot(csv_path: &Path, svg_path: &Path) -> Result<()> {
     Ok(())
 }
 
-const COLOURS: [(&str, &str); 4] =
-    [("cpu f64", "#000000"), ("gpu f64", "#1f77b4"), ("gpu mixed", "#2ca02c"), ("gpu f32", "#d62728")];
+const COLOURS: [(&str, &str); 5] = [
+    ("cpu f64", "#000000"),
+    ("cpu mixed", "#9467bd"),
+    ("gpu f64", "#1f77b4"),
+    ("gpu mixed", "#2ca02c"),
+    ("gpu f32", "#d62728"),
+];
 
 /// One panel: title, x label, x values (wall times), y values, log y axis.
 type Panel<'a> = (&'a str, &'a str, &'a Vec<f64>, Vec<f64>, bool);

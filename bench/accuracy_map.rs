@@ -130,6 +130,8 @@ pub fn run(
     // The runner's default: each cell's step from the error model, re-run while it
     // misses the tolerance (docs/accuracy.md).
     configs.push((format!("cpu f64 tolerance {tolerance}"), kernel::Backend::Cpu, wire::sweep::DEFAULT_DT_S, true));
+    // The CPU's mixed precision at the default step (issue 41).
+    configs.push(("cpu mixed".to_string(), kernel::Backend::CpuMixed, wire::sweep::DEFAULT_DT_S, false));
     if let Some((g, modes)) = &gpu {
         for &precision in modes {
             configs.push((

@@ -123,6 +123,10 @@ pub struct KernelArgs {
     /// shared pool, whose idle threads sleep between passes).
     #[arg(long, value_delimiter = ',', default_values_t = vec!["team".to_string(), "rayon".to_string()])]
     pub pools: Vec<String>,
+    /// The CPU precisions to time, each at every thread count and pool in the same
+    /// rounds: f64 (the reference) and mixed (the contact math in f32).
+    #[arg(long, value_delimiter = ',', default_values_t = vec![wire::Precision::F64, wire::Precision::Mixed])]
+    pub precisions: Vec<wire::Precision>,
     /// cpu (the thread counts above, beside LAMMPS) or gpu (every precision mode
     /// the adapter supports, at each of `--monomers`).
     #[arg(long, default_value = "cpu")]
@@ -634,27 +638,31 @@ fn cpu_kernel(a: KernelArgs) -> Result<()> {
         no_collision,
         simd,
         pools,
+        precisions,
         ..
     } = a;
+    let backends: Vec<(wire::Precision, Backend)> =
+        precisions.iter().map(|&p| Ok((p, Backend::cpu(p)?))).collect::<Result<_>>()?;
     if let Some(p) = pools.iter().find(|p| !["team", "rayon"].contains(&p.as_str())) {
         anyhow::bail!("--pools: {p:?} is not team or rayon");
     }
     if pools.is_empty() {
         anyhow::bail!("--pools takes team, rayon or both");
     }
-    // Each measured configuration: threads and, above one thread, the pool.
-    let configs: Vec<(usize, &str)> = threads
-        .iter()
-        .flat_map(|&t| {
+    // Each measured configuration: precision, threads and, above one thread, the pool.
+    let mut configs: Vec<(usize, &str, usize)> = Vec::new();
+    for b in 0..backends.len() {
+        for &t in &threads {
             let kinds: Vec<&str> = if t == 1 { vec![""] } else { pools.iter().map(|p| p.as_str()).collect() };
-            kinds.into_iter().map(move |k| (t, k))
-        })
-        .collect();
-    let label = |t: usize, pool: &str| {
+            configs.extend(kinds.into_iter().map(|k| (t, k, b)));
+        }
+    }
+    let label = |t: usize, pool: &str, b: usize| {
+        let p = if backends[b].0 == wire::Precision::F64 { String::new() } else { format!("{}, ", backends[b].0) };
         if pool.is_empty() {
-            format!("{t} thread(s)")
+            format!("{p}{t} thread(s)")
         } else {
-            format!("{t} thread(s), {pool}")
+            format!("{p}{t} thread(s), {pool}")
         }
     };
     use kernel::simd::{self as ks, SimdPath};
@@ -676,15 +684,16 @@ fn cpu_kernel(a: KernelArgs) -> Result<()> {
     let mut memory: Vec<(&str, usize, f64)> = Vec::new();
     let dedicated = kernel::team::dedicated();
     for round in 0..repeat.max(1) {
-        for (k, &(t, pool)) in configs.iter().enumerate() {
+        for (k, &(t, pool, b)) in configs.iter().enumerate() {
             kernel::team::dedicate_threads(pool == "team");
-            let (sps, n) = time_steps(&scene, Some(t), warmup, steps)?;
+            let backend = &backends[b].1;
+            let (sps, n) = time_steps_on(backend, &scene, Some(t), warmup, steps)?;
             monomers = n;
-            let what = label(t, pool);
+            let what = label(t, pool, b);
             eprintln!("round {round}: bouncemap cpu, {what}: {:.3e} monomer-steps/s", sps * n as f64);
             samples[k].push(sps * n as f64);
             if let Some(state) = &collision {
-                let (sps_c, nc) = time_steps(state, Some(t), 0, steps)?;
+                let (sps_c, nc) = time_steps_on(backend, state, Some(t), 0, steps)?;
                 eprintln!(
                     "round {round}: collision (two 30 µm CPE φ 0.5 at 1 m/s, from touch), {what}: {:.3e} monomer-steps/s",
                     sps_c * nc as f64
@@ -719,15 +728,15 @@ fn cpu_kernel(a: KernelArgs) -> Result<()> {
         }
     }
     let mut rows = Vec::new();
-    for (k, &(t, pool)) in configs.iter().enumerate() {
+    for (k, &(t, pool, b)) in configs.iter().enumerate() {
         let (best, median) = best_and_median(&samples[k]);
-        rows.push((format!("bouncemap cpu, {}", label(t, pool)), t, monomers, best, median));
+        rows.push((format!("bouncemap cpu, {}", label(t, pool, b)), t, monomers, best, median));
     }
     if let Some(state) = &collision {
-        for (k, &(t, pool)) in configs.iter().enumerate() {
+        for (k, &(t, pool, b)) in configs.iter().enumerate() {
             let (best, median) = best_and_median(&coll_samples[k]);
             let n = state.particles.positions_m.len();
-            rows.push((format!("bouncemap cpu, collision from touch, {}", label(t, pool)), t, n, best, median));
+            rows.push((format!("bouncemap cpu, collision from touch, {}", label(t, pool, b)), t, n, best, median));
         }
     }
     if let Some((v, atoms, _)) = lammps {
@@ -745,7 +754,7 @@ fn cpu_kernel(a: KernelArgs) -> Result<()> {
         }
         println!();
     }
-    // Each scene against its own one-thread run.
+    // Each scene against its own one-thread run in f64 (the first row of its kind).
     let own_1 = |name: &str| {
         let coll = name.contains("collision");
         rows.iter().find(|r| r.1 == 1 && r.0.contains("collision") == coll).map(|r| r.4)

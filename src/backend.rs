@@ -15,8 +15,8 @@ pub struct BackendArgs {
     /// them (default: the first).
     #[arg(long)]
     pub adapter: Option<String>,
-    /// GPU precision: f64 (needs SHADER_F64), mixed (f64 positions, f32 contact math)
-    /// or f32. The CPU backend is always f64.
+    /// Precision: f64 (the default; on a GPU it needs SHADER_F64), mixed (f64 positions
+    /// and distances, f32 contact math; CPU or GPU) or f32 (GPU only).
     #[arg(long)]
     pub precision: Option<Precision>,
 }
@@ -29,9 +29,9 @@ impl BackendArgs {
                     bail!("--adapter needs --backend gpu");
                 }
                 if let Some(p) = self.precision.filter(|p| !wire::Backend::Cpu.precisions().contains(p)) {
-                    bail!("--precision {p}: the cpu backend runs f64 only (use --backend gpu)");
+                    bail!("--precision {p}: the cpu backend runs f64 or mixed (f32 needs --backend gpu)");
                 }
-                Ok(Backend::Cpu)
+                Ok(Backend::cpu(self.precision.unwrap_or(Precision::F64))?)
             }
             wire::Backend::Gpu => {
                 let precision = self.precision.unwrap_or(Precision::F64);

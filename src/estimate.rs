@@ -188,9 +188,11 @@ impl Plan {
             Some(r) => {
                 let core_h = self.monomer_steps() / r.per_core / 3600.0;
                 out.push(format!(
-                    "this CPU: {:.2e} monomer-steps/s a core (measured now: {:.0} monomers, {} steps on {} threads): \
-                     at most {} core-hours, nearer {} with the stop rule's measured share; {} h wall on {} cores",
+                    "this CPU: {:.2e} monomer-steps/s a core in {} (measured now: {:.0} monomers, {} steps on {} \
+                     threads): at most {} core-hours, nearer {} with the stop rule's measured share; {} h wall on {} \
+                     cores",
                     r.per_core,
+                    r.precision,
                     r.monomers,
                     r.steps,
                     r.threads,
@@ -246,6 +248,9 @@ impl Plan {
 #[derive(Clone, Debug)]
 pub struct Rate {
     pub per_core: f64,
+    /// The precision it was measured in: the sweep's where the CPU runs it (f64 or
+    /// mixed), else f64.
+    pub precision: wire::Precision,
     pub monomers: f64,
     pub steps: u64,
     pub threads: usize,
@@ -287,9 +292,13 @@ pub fn calibrate(spec: &SweepSpec, e: &Enumerated, budget: f64, max_wall_s: f64)
     // the clock ran on: a rate a hundred times too low).
     let pool = crate::thread_pool(None)?;
     let threads = pool.current_num_threads();
+    let cpu = wire::Backend::Cpu;
+    let precision =
+        Some(spec.kernel.precision).filter(|p| cpu.precisions().contains(p)).unwrap_or(wire::Precision::F64);
     let (n, steps, wall) = pool.install(|| -> Result<(usize, u64, f64)> {
         use kernel::Engine;
         let mut sim = kernel::CpuSim::new(&prep.scene)?;
+        sim.set_precision(precision)?;
         sim.advance(20)?; // warm the caches and the contact store
         let target = steps_for(budget, sim.len());
         // In pieces of 10 steps, to the budget or `max_wall_s`, whichever comes first.
@@ -300,7 +309,13 @@ pub fn calibrate(spec: &SweepSpec, e: &Enumerated, budget: f64, max_wall_s: f64)
         }
         Ok((sim.len(), done, t0.elapsed().as_secs_f64()))
     })?;
-    Ok(Rate { per_core: n as f64 * steps as f64 / wall.max(1e-9) / threads as f64, monomers: n as f64, steps, threads })
+    Ok(Rate {
+        per_core: n as f64 * steps as f64 / wall.max(1e-9) / threads as f64,
+        precision,
+        monomers: n as f64,
+        steps,
+        threads,
+    })
 }
 
 /// Steps of a measurement of about `budget` monomer-steps on `monomers`.
@@ -363,6 +378,22 @@ mod tests {
         assert!(r.steps >= 10 && r.per_core > 0.0 && r.per_core.is_finite(), "{r:?}");
     }
 
+    /// A sweep that asks for mixed is priced at the CPU's mixed rate (issue 41); one
+    /// that asks for f32 (the GPU's alone) at the f64 rate.
+    #[test]
+    fn the_rate_is_measured_in_the_sweeps_precision_where_the_cpu_runs_it() {
+        let aggregate = serde_json::json!({"kind": "cpe", "diameter_um": 6});
+        for (precision, measured) in [("mixed", wire::Precision::Mixed), ("f32", wire::Precision::F64)] {
+            let (s, e) = spec(serde_json::json!({
+                "aggregate": aggregate, "filling_factors": [0.35, 0.4], "kernel": {"precision": precision}
+            }));
+            let r = calibrate(&s, &e, 2e6, 60.0).unwrap();
+            assert_eq!(r.precision, measured, "{precision}");
+            let text = Plan::of(&s, &e).lines("e.json", Some(&r)).join("\n");
+            assert!(text.contains(&format!("a core in {measured}")), "{text}");
+        }
+    }
+
     /// A sweep of 200 µm aggregates is priced on a small pair, never built at its own
     /// size (issue 37: 3.5 GB to measure a rate).
     #[test]
@@ -382,7 +413,7 @@ mod tests {
     fn the_lines_name_the_bound_the_measured_share_and_the_rate() {
         let (s, e) = spec(serde_json::json!({"kernel": {"dt_s": 2e-10}, "max_time_s": 1e-6}));
         let p = Plan::of(&s, &e);
-        let r = Rate { per_core: 1e6, monomers: 1000.0, steps: 100, threads: 2 };
+        let r = Rate { per_core: 1e6, precision: wire::Precision::F64, monomers: 1000.0, steps: 100, threads: 2 };
         let text = p.lines("e.json", Some(&r)).join("\n");
         assert!(text.starts_with("e.json: 4 collisions, 4 aggregate jobs"), "{text}");
         assert!(text.contains("at most 2.000e4 in all"), "{text}");

@@ -112,7 +112,10 @@ pub fn reproduce(a: ReproduceArgs) -> Result<()> {
     let backend_args = crate::backend::BackendArgs {
         backend: a.backend.unwrap_or(was_backend),
         adapter: a.adapter.clone().or_else(|| p.engine.adapter.clone().filter(|_| a.backend.is_none())),
-        precision: a.precision.or((a.backend.unwrap_or(was_backend) == wire::Backend::Gpu).then_some(was_precision)),
+        // The recorded precision where the backend runs it (a CPU runs f64 and mixed).
+        precision: a
+            .precision
+            .or(Some(was_precision).filter(|p| a.backend.unwrap_or(was_backend).precisions().contains(p))),
     };
     let backend = backend_args.resolve()?;
     let (projectile, mut problems) =

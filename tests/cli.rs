@@ -422,6 +422,28 @@ fn collide_refuses_bad_input_by_name() {
         .contains("colour"));
 }
 
+/// `simulate --precision mixed` on the CPU (issue 41): the contact math in f32, said in
+/// the provenance, the example's outcome and energy as in f64 to f32's reach; f32 is the
+/// GPU's alone.
+#[test]
+fn simulate_on_the_cpu_in_mixed() {
+    let scene = root().join("examples/two_monomers_head_on.json");
+    let scene = scene.to_str().unwrap();
+    let f64_run = run_ok(&["simulate", scene]);
+    let mixed = run_ok(&["simulate", scene, "--precision", "mixed"]);
+    assert_eq!(
+        (mixed["provenance"]["backend"].as_str(), mixed["provenance"]["precision"].as_str()),
+        (Some("cpu"), Some("mixed"))
+    );
+    assert_eq!(f64_run["provenance"]["precision"], "f64");
+    assert_eq!(mixed["contacts"], f64_run["contacts"]);
+    let last = |r: &serde_json::Value| r["ledger"].as_array().unwrap().last().unwrap()["e_total"].as_f64().unwrap();
+    let (a, b) = (last(&f64_run), last(&mixed));
+    assert!(a != b && (a - b).abs() <= 1e-3 * a.abs(), "E_total mixed {b:e} vs f64 {a:e}");
+    let err = run_err(&["simulate", scene, "--precision", "f32"]);
+    assert!(err.contains("--precision f32") && err.contains("f64 or mixed"), "{err}");
+}
+
 /// `gpus` lists the adapters (CI: lavapipe) with their precision modes; `simulate
 /// --backend gpu` gives the CPU's result on the example and says where it ran.
 #[test]

@@ -435,11 +435,12 @@ names! {
 }
 
 impl Backend {
-    /// The precisions a backend can run at all: the CPU backend runs f64 only (this is
-    /// the one place that says so); a GPU adapter may lack f64 (`kernel::gpu`).
+    /// The precisions a backend can run at all: the CPU backend runs f64 (the reference)
+    /// and mixed (the contact math in f32, as the GPU's; this is the one place that says
+    /// so); a GPU adapter may lack f64 (`kernel::gpu`).
     pub fn precisions(self) -> &'static [Precision] {
         match self {
-            Backend::Cpu => &[Precision::F64],
+            Backend::Cpu => &[Precision::F64, Precision::Mixed],
             Backend::Gpu => &Precision::ALL,
         }
     }
@@ -502,7 +503,7 @@ mod tests {
         assert_eq!(serde_json::to_string(&BackendChoice::Any).unwrap(), "\"any\"");
         assert_eq!(serde_json::from_str::<Backend>("\"gpu\"").unwrap(), Backend::Gpu);
         assert!(BackendChoice::Any.allows(Backend::Cpu) && !BackendChoice::Gpu.allows(Backend::Cpu));
-        assert_eq!(Backend::Cpu.precisions(), &[Precision::F64]);
+        assert_eq!(Backend::Cpu.precisions(), &[Precision::F64, Precision::Mixed]);
     }
 
     #[test]

@@ -264,10 +264,10 @@ fn runner_backend(
             let cpu = wire::Backend::Cpu;
             if !choice.allows(cpu) || !cpu.precisions().contains(&precision) {
                 return Err(JobError::transient(format!(
-                    "this runner is the cpu backend in f64; the job asks for {precision} on {choice}"
+                    "this runner is the cpu backend (f64 or mixed); the job asks for {precision} on {choice}"
                 )));
             }
-            Ok(Backend::Cpu)
+            Backend::cpu(precision).map_err(|e| JobError::transient(e.to_string()))
         }
     }
 }

@@ -4,7 +4,7 @@ use super::*;
 
 impl Engine for CpuSim {
     fn info(&self) -> EngineInfo {
-        EngineInfo { backend: wire::Backend::Cpu, precision: wire::Precision::F64, adapter: None, driver: None }
+        EngineInfo { backend: wire::Backend::Cpu, precision: self.precision(), adapter: None, driver: None }
     }
     fn len(&self) -> usize {
         CpuSim::len(self)

@@ -88,6 +88,8 @@ pub struct CpuSim {
     /// The instruction set of the contact pass and the predictor (`simd::default_path`
     /// when built).
     simd: SimdPath,
+    /// The contact math in f32 (`wire::Precision::Mixed`), else f64.
+    mixed: bool,
 }
 
 impl CpuSim {
@@ -137,6 +139,7 @@ impl CpuSim {
             split: 0,
             touched_step: None,
             simd: crate::simd::default_path(),
+            mixed: false,
         };
         sim.build_candidates()?;
         match start.layout.filter(|l| l.backend == scene::LayoutOf::Cpu) {
@@ -216,6 +219,31 @@ impl CpuSim {
     /// every path); a path this CPU lacks is refused.
     pub fn set_simd(&mut self, path: SimdPath) -> Result<(), KernelError> {
         self.simd = path.require("simd")?;
+        Ok(())
+    }
+    /// The precision of the contact math: f64 (the reference, the default) or mixed
+    /// (docs/gpu.md's definition, as the GPU's: positions, the distance and the overlap
+    /// in f64, the rest of each contact in f32, the sums in f64).
+    pub fn precision(&self) -> wire::Precision {
+        if self.mixed {
+            wire::Precision::Mixed
+        } else {
+            wire::Precision::F64
+        }
+    }
+    /// Run the contact pass in `precision` from now on; the CPU runs f64 and mixed
+    /// (`wire::Backend::Cpu.precisions()`).
+    pub fn set_precision(&mut self, precision: wire::Precision) -> Result<(), KernelError> {
+        if !wire::Backend::Cpu.precisions().contains(&precision) {
+            return Err(KernelError::Invalid {
+                field: "precision".into(),
+                message: format!(
+                    "the cpu backend runs {}, got {precision}",
+                    wire::Backend::Cpu.precisions().iter().map(|p| p.to_string()).collect::<Vec<_>>().join(" or ")
+                ),
+            });
+        }
+        self.mixed = precision == wire::Precision::Mixed;
         Ok(())
     }
     pub fn neighbor_builds(&self) -> u64 {
@@ -403,12 +431,18 @@ impl CpuSim {
             torque: &self.torque,
         };
         let simd = if pass == Pass::Initial { SimdPath::Scalar } else { self.simd };
+        // The forces of t = 0 (and of a resumed start) are the f64 law's in every precision.
+        let mixed = self.mixed && pass == Pass::Step;
         let contacts = Chunks::new(&mut self.contacts, CONTACT_CHUNK);
         let outs = Chunks::new(&mut self.out, CONTACT_CHUNK);
         let parts = par_map(self.team.as_ref(), contacts.count(), |ci| {
             // SAFETY: each chunk index once per pass (`par_map`).
             let (cs, os) = unsafe { (contacts.get(ci), outs.get(ci)) };
-            law.chunk(simd, pass, ci * CONTACT_CHUNK, cs, os)
+            if mixed {
+                law.chunk_mixed(simd, ci * CONTACT_CHUNK, cs, os)
+            } else {
+                law.chunk(simd, pass, ci * CONTACT_CHUNK, cs, os)
+            }
         });
         ChunkSums::total(parts)
     }

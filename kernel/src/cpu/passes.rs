@@ -213,21 +213,136 @@ impl PairLaw<'_> {
                     torque_i: r.torque_i.lane(l),
                     torque_j: r.torque_j.lane(l),
                 };
-                books.damping += r.damping.0[l];
+                books.damping += r.damping.at(l);
                 if r.slid & (1 << l) != 0 {
-                    books.sliding += r.sliding.0[l];
+                    books.sliding += r.sliding.at(l);
                 }
                 if r.rolled & (1 << l) != 0 {
-                    books.rolling += r.rolling.0[l];
+                    books.rolling += r.rolling.at(l);
                 }
                 if r.twisted & (1 << l) != 0 {
-                    books.twisting += r.twisting.0[l];
+                    books.twisting += r.twisting.at(l);
                 }
                 sums.contacts += 1;
             }
         }
         for &local in &batch[..filled] {
             self.book_one(Pass::Step, base + local, &mut cs[local], &mut outs[local], &mut books, &mut sums);
+        }
+        sums.diss = books;
+        sums
+    }
+}
+
+/// The `mixed` precision's contact pass (docs/gpu.md: the distance in f64, the contact
+/// math in f32, as the GPU's mixed mode). Its lanes give the same bits on every path
+/// (IEEE f32 operations, no FMA): the scalar path runs the plain loops.
+impl PairLaw<'_> {
+    pub(super) fn chunk_mixed(
+        &self,
+        simd: SimdPath,
+        base: usize,
+        cs: &mut [Contact],
+        outs: &mut [ContactOut],
+    ) -> ChunkSums {
+        match simd {
+            SimdPath::Scalar | SimdPath::Generic => self.chunk_lanes_mixed::<Plain, lanes::Plain32>(base, cs, outs),
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: the path is chosen only where `SimdPath::supported` found the features.
+            SimdPath::Avx2 => unsafe { self.chunk_mixed_avx2(base, cs, outs) },
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: as above.
+            SimdPath::Avx512 => unsafe { self.chunk_mixed_avx512(base, cs, outs) },
+            #[cfg(not(target_arch = "x86_64"))]
+            SimdPath::Avx2 | SimdPath::Avx512 => self.chunk_lanes_mixed::<Plain, lanes::Plain32>(base, cs, outs),
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn chunk_mixed_avx2(&self, base: usize, cs: &mut [Contact], outs: &mut [ContactOut]) -> ChunkSums {
+        self.chunk_lanes_mixed::<lanes::Avx2, lanes::Avx2x32>(base, cs, outs)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,avx512dq,avx512vl")]
+    unsafe fn chunk_mixed_avx512(&self, base: usize, cs: &mut [Contact], outs: &mut [ContactOut]) -> ChunkSums {
+        self.chunk_lanes_mixed::<lanes::Avx512, lanes::Avx2x32>(base, cs, outs)
+    }
+
+    /// `LANES` live contacts at a time; the chunk's last few fill a batch whose other
+    /// lanes repeat the last of them (computed, neither stored nor booked); contacts that
+    /// break on the f64 scalar law. Losses booked in contact order, in f64.
+    #[inline(always)]
+    fn chunk_lanes_mixed<A: Arch<E = f64>, B: Arch<E = f32>>(
+        &self,
+        base: usize,
+        cs: &mut [Contact],
+        outs: &mut [ContactOut],
+    ) -> ChunkSums {
+        let mut sums = ChunkSums::default();
+        let mut books = Dissipation::default();
+        let mut batch = [0usize; LANES];
+        let mut filled = 0;
+        let live: Vec<usize> = (0..cs.len()).filter(|&l| cs[l].i != EMPTY).collect();
+        for (n, &local) in live.iter().enumerate() {
+            batch[filled] = local;
+            filled += 1;
+            if filled < LANES && n + 1 < live.len() {
+                continue;
+            }
+            let valid = filled;
+            for l in valid..LANES {
+                batch[l] = batch[valid - 1];
+            }
+            filled = 0;
+            let (i, j): ([usize; LANES], [usize; LANES]) =
+                (std::array::from_fn(|l| cs[batch[l]].i as usize), std::array::from_fn(|l| cs[batch[l]].j as usize));
+            let mut state = ContactLanes::<B>::gather(&std::array::from_fn(|l| &cs[batch[l]]));
+            let r = lanes::pair_contact_step_mixed::<A, B>(
+                &self.k,
+                &self.model,
+                self.dt,
+                self.inertia,
+                V::gather(|l| self.pos[i[l]]),
+                V::gather(|l| self.pos[j[l]]),
+                Q::gather(|l| self.quat[i[l]]),
+                Q::gather(|l| self.quat[j[l]]),
+                V::gather(|l| self.omega[i[l]] - self.omega[j[l]]),
+                V::gather(|l| self.torque[i[l]] - self.torque[j[l]]),
+                &mut state,
+            );
+            for (l, &local) in batch[..valid].iter().enumerate() {
+                if r.broke & (1 << l) != 0 {
+                    let held = self.book_one(
+                        Pass::Step,
+                        base + local,
+                        &mut cs[local],
+                        &mut outs[local],
+                        &mut books,
+                        &mut sums,
+                    );
+                    debug_assert!(!held, "the f64 overlap and the scalar law disagree on a break");
+                    continue;
+                }
+                state.scatter(l, true, &mut cs[local]);
+                outs[local] = ContactOut {
+                    force_i: r.force_i.lane(l),
+                    torque_i: r.torque_i.lane(l),
+                    torque_j: r.torque_j.lane(l),
+                };
+                books.damping += r.damping.at(l);
+                if r.slid & (1 << l) != 0 {
+                    books.sliding += r.sliding.at(l);
+                }
+                if r.rolled & (1 << l) != 0 {
+                    books.rolling += r.rolling.at(l);
+                }
+                if r.twisted & (1 << l) != 0 {
+                    books.twisting += r.twisting.at(l);
+                }
+                sums.contacts += 1;
+            }
         }
         sums.diss = books;
         sums
@@ -307,7 +422,7 @@ impl Predict<'_> {
             for l in 0..LANES {
                 ps[l0 + l] = x.lane(l);
                 qs[l0 + l] = q.lane(l);
-                worst = worst.max(moved.0[l]);
+                worst = worst.max(moved.at(l));
             }
             l0 += LANES;
         }

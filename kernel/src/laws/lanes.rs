@@ -24,60 +24,160 @@ use crate::material::ContactConstants;
 use crate::math::{Quat, V3};
 use crate::model::{Damping, Law, Model};
 use std::marker::PhantomData;
-use std::ops::{Add, Div, Mul, Neg, Sub};
+use std::ops::{Add, BitAnd, BitOr, Div, Mul, Neg, Not, Sub};
+
+/// A lane's number: f64 (the reference law) or f32 (the contact math of the `mixed`
+/// precision, docs/gpu.md's definition: positions and the distance in f64, the rest of
+/// the contact in f32, the books in f64).
+pub(crate) trait Real:
+    Copy
+    + Default
+    + PartialOrd
+    + Add<Output = Self>
+    + Sub<Output = Self>
+    + Mul<Output = Self>
+    + Div<Output = Self>
+    + Neg<Output = Self>
+    + Into<f64>
+{
+    /// The lane's bits: all ones (true) or zero (false) in a mask.
+    type Bits: Copy + Default + BitAnd<Output = Self::Bits> + BitOr<Output = Self::Bits> + Not<Output = Self::Bits> + Eq;
+    const TRUE: Self::Bits;
+    /// The nearest value (f32: rounded to nearest).
+    fn of(v: f64) -> Self;
+    fn to_bits(self) -> Self::Bits;
+    fn from_bits(b: Self::Bits) -> Self;
+    fn sqrt(self) -> Self;
+    fn abs(self) -> Self;
+    /// A mask lane's top bit, 0 or 1.
+    fn top_bit(b: Self::Bits) -> u32;
+}
+
+impl Real for f64 {
+    type Bits = u64;
+    const TRUE: u64 = u64::MAX;
+    #[inline(always)]
+    fn of(v: f64) -> f64 {
+        v
+    }
+    #[inline(always)]
+    fn to_bits(self) -> u64 {
+        f64::to_bits(self)
+    }
+    #[inline(always)]
+    fn from_bits(b: u64) -> f64 {
+        f64::from_bits(b)
+    }
+    #[inline(always)]
+    fn sqrt(self) -> f64 {
+        f64::sqrt(self)
+    }
+    #[inline(always)]
+    fn abs(self) -> f64 {
+        f64::abs(self)
+    }
+    #[inline(always)]
+    fn top_bit(b: u64) -> u32 {
+        (b >> 63) as u32
+    }
+}
+
+impl Real for f32 {
+    type Bits = u32;
+    const TRUE: u32 = u32::MAX;
+    #[inline(always)]
+    fn of(v: f64) -> f32 {
+        v as f32
+    }
+    #[inline(always)]
+    fn to_bits(self) -> u32 {
+        f32::to_bits(self)
+    }
+    #[inline(always)]
+    fn from_bits(b: u32) -> f32 {
+        f32::from_bits(b)
+    }
+    #[inline(always)]
+    fn sqrt(self) -> f32 {
+        f32::sqrt(self)
+    }
+    #[inline(always)]
+    fn abs(self) -> f32 {
+        f32::abs(self)
+    }
+    #[inline(always)]
+    fn top_bit(b: u32) -> u32 {
+        b >> 31
+    }
+}
+
+/// Lanes of `A`'s numbers, and of its masks.
+type Ln<A> = [<A as Arch>::E; LANES];
+type Mk<A> = [<<A as Arch>::E as Real>::Bits; LANES];
 
 /// How a lane operation is done: the plain loop (which the compiler vectorises as it
 /// can), or AVX2 / AVX-512 instructions that do exactly the IEEE operation of each lane
-/// (`vaddpd`, `vmulpd`, `vdivpd`, `vsqrtpd`, ordered quiet compares, blends). Only
-/// these go through the trait; the rest of the law is the same code for every `Arch`.
+/// (`vaddpd`, `vmulpd`, `vdivpd`, `vsqrtpd`, ordered quiet compares, blends; their `ps`
+/// twins for f32). Only these go through the trait; the rest of the law is the same code
+/// for every `Arch`, and `E` says whether its lanes are f64 or f32.
 pub(crate) trait Arch: Copy {
+    type E: Real;
     #[inline(always)]
-    fn add(a: [f64; LANES], b: [f64; LANES]) -> [f64; LANES] {
+    fn add(a: Ln<Self>, b: Ln<Self>) -> Ln<Self> {
         std::array::from_fn(|l| a[l] + b[l])
     }
     #[inline(always)]
-    fn sub(a: [f64; LANES], b: [f64; LANES]) -> [f64; LANES] {
+    fn sub(a: Ln<Self>, b: Ln<Self>) -> Ln<Self> {
         std::array::from_fn(|l| a[l] - b[l])
     }
     #[inline(always)]
-    fn mul(a: [f64; LANES], b: [f64; LANES]) -> [f64; LANES] {
+    fn mul(a: Ln<Self>, b: Ln<Self>) -> Ln<Self> {
         std::array::from_fn(|l| a[l] * b[l])
     }
     #[inline(always)]
-    fn div(a: [f64; LANES], b: [f64; LANES]) -> [f64; LANES] {
+    fn div(a: Ln<Self>, b: Ln<Self>) -> Ln<Self> {
         std::array::from_fn(|l| a[l] / b[l])
     }
     #[inline(always)]
-    fn sqrt(a: [f64; LANES]) -> [f64; LANES] {
+    fn sqrt(a: Ln<Self>) -> Ln<Self> {
         std::array::from_fn(|l| a[l].sqrt())
     }
     /// All ones where a < b (false for NaN, as Rust's `<`).
     #[inline(always)]
-    fn lt(a: [f64; LANES], b: [f64; LANES]) -> [u64; LANES] {
-        std::array::from_fn(|l| if a[l] < b[l] { u64::MAX } else { 0 })
+    fn lt(a: Ln<Self>, b: Ln<Self>) -> Mk<Self> {
+        std::array::from_fn(|l| if a[l] < b[l] { Self::E::TRUE } else { Default::default() })
     }
     #[inline(always)]
-    fn ge(a: [f64; LANES], b: [f64; LANES]) -> [u64; LANES] {
-        std::array::from_fn(|l| if a[l] >= b[l] { u64::MAX } else { 0 })
+    fn ge(a: Ln<Self>, b: Ln<Self>) -> Mk<Self> {
+        std::array::from_fn(|l| if a[l] >= b[l] { Self::E::TRUE } else { Default::default() })
     }
     #[inline(always)]
-    fn eq(a: [f64; LANES], b: [f64; LANES]) -> [u64; LANES] {
-        std::array::from_fn(|l| if a[l] == b[l] { u64::MAX } else { 0 })
+    fn eq(a: Ln<Self>, b: Ln<Self>) -> Mk<Self> {
+        std::array::from_fn(|l| if a[l] == b[l] { Self::E::TRUE } else { Default::default() })
     }
     /// `a` where the mask is all ones, `b` where it is zero.
     #[inline(always)]
-    fn select(m: [u64; LANES], a: [f64; LANES], b: [f64; LANES]) -> [f64; LANES] {
-        std::array::from_fn(|l| f64::from_bits((a[l].to_bits() & m[l]) | (b[l].to_bits() & !m[l])))
+    fn select(m: Mk<Self>, a: Ln<Self>, b: Ln<Self>) -> Ln<Self> {
+        std::array::from_fn(|l| Self::E::from_bits((a[l].to_bits() & m[l]) | (b[l].to_bits() & !m[l])))
     }
 }
 
 /// The plain loops: the generic build, and any target.
 #[derive(Clone, Copy)]
 pub(crate) struct Plain;
-impl Arch for Plain {}
+impl Arch for Plain {
+    type E = f64;
+}
+
+/// The plain loops on f32 lanes (`mixed`'s contact math on the generic build).
+#[derive(Clone, Copy)]
+pub(crate) struct Plain32;
+impl Arch for Plain32 {
+    type E = f32;
+}
 
 #[cfg(target_arch = "x86_64")]
-pub(crate) use x86::{Avx2, Avx512};
+pub(crate) use x86::{Avx2, Avx2x32, Avx512};
 
 #[cfg(target_arch = "x86_64")]
 mod x86 {
@@ -124,6 +224,7 @@ mod x86 {
         };
     }
     impl Arch for Avx2 {
+        type E = f64;
         avx2_binop!(add, _mm256_add_pd);
         avx2_binop!(sub, _mm256_sub_pd);
         avx2_binop!(mul, _mm256_mul_pd);
@@ -192,6 +293,7 @@ mod x86 {
         };
     }
     impl Arch for Avx512 {
+        type E = f64;
         avx512_binop!(add, _mm512_add_pd);
         avx512_binop!(sub, _mm512_sub_pd);
         avx512_binop!(mul, _mm512_mul_pd);
@@ -220,17 +322,84 @@ mod x86 {
             o
         }
     }
+    /// AVX2 on f32 lanes: one 256-bit register per lane set (`mixed`'s contact math).
+    /// Only inside functions built with `target_feature(enable = "avx2")` (AVX-512
+    /// implies it), on a machine that has it.
+    #[derive(Clone, Copy)]
+    pub(crate) struct Avx2x32;
+
+    macro_rules! avx2x32_binop {
+        ($name:ident, $intr:ident) => {
+            #[inline(always)]
+            fn $name(a: [f32; LANES], b: [f32; LANES]) -> [f32; LANES] {
+                let mut o = [0.0; LANES];
+                // SAFETY: LANES = 8 f32 are one unaligned 256-bit load or store; this type
+                // is used only where AVX2 is enabled and present.
+                unsafe {
+                    _mm256_storeu_ps(o.as_mut_ptr(), $intr(_mm256_loadu_ps(a.as_ptr()), _mm256_loadu_ps(b.as_ptr())))
+                };
+                o
+            }
+        };
+    }
+    macro_rules! avx2x32_cmp {
+        ($name:ident, $pred:ident) => {
+            #[inline(always)]
+            fn $name(a: [f32; LANES], b: [f32; LANES]) -> [u32; LANES] {
+                let mut o = [0u32; LANES];
+                // SAFETY: as above.
+                unsafe {
+                    let m = _mm256_castps_si256(_mm256_cmp_ps::<$pred>(
+                        _mm256_loadu_ps(a.as_ptr()),
+                        _mm256_loadu_ps(b.as_ptr()),
+                    ));
+                    _mm256_storeu_si256(o.as_mut_ptr() as *mut __m256i, m);
+                }
+                o
+            }
+        };
+    }
+    impl Arch for Avx2x32 {
+        type E = f32;
+        avx2x32_binop!(add, _mm256_add_ps);
+        avx2x32_binop!(sub, _mm256_sub_ps);
+        avx2x32_binop!(mul, _mm256_mul_ps);
+        avx2x32_binop!(div, _mm256_div_ps);
+        avx2x32_cmp!(lt, _CMP_LT_OQ);
+        avx2x32_cmp!(ge, _CMP_GE_OQ);
+        avx2x32_cmp!(eq, _CMP_EQ_OQ);
+        #[inline(always)]
+        fn sqrt(a: [f32; LANES]) -> [f32; LANES] {
+            let mut o = [0.0; LANES];
+            // SAFETY: as above.
+            unsafe { _mm256_storeu_ps(o.as_mut_ptr(), _mm256_sqrt_ps(_mm256_loadu_ps(a.as_ptr()))) };
+            o
+        }
+        #[inline(always)]
+        fn select(m: [u32; LANES], a: [f32; LANES], b: [f32; LANES]) -> [f32; LANES] {
+            let mut o = [0.0; LANES];
+            // SAFETY: as above; the mask lanes are all ones or zero.
+            unsafe {
+                let k = _mm256_castsi256_ps(_mm256_loadu_si256(m.as_ptr() as *const __m256i));
+                _mm256_storeu_ps(
+                    o.as_mut_ptr(),
+                    _mm256_blendv_ps(_mm256_loadu_ps(b.as_ptr()), _mm256_loadu_ps(a.as_ptr()), k),
+                );
+            }
+            o
+        }
+    }
 }
 
 /// Contacts per batch: one AVX-512 register of f64, two of AVX2, four of SSE2.
 pub(crate) const LANES: usize = 8;
 
-/// `LANES` f64 values.
+/// `LANES` numbers of `A` (f64 or f32).
 #[derive(Clone, Copy)]
-pub(crate) struct F<A>(pub(crate) [f64; LANES], PhantomData<A>);
+pub(crate) struct F<A: Arch>(pub(crate) Ln<A>, PhantomData<A>);
 /// A lane mask: all ones where true.
 #[derive(Clone, Copy)]
-pub(crate) struct M([u64; LANES]);
+pub(crate) struct M<A: Arch>(Mk<A>);
 
 macro_rules! lanewise {
     (|$l:ident| $body:expr) => {
@@ -241,7 +410,17 @@ macro_rules! lanewise {
 impl<A: Arch> F<A> {
     #[inline(always)]
     pub(crate) fn splat(v: f64) -> F<A> {
-        F([v; LANES], PhantomData)
+        F([A::E::of(v); LANES], PhantomData)
+    }
+    /// Lanes from f64 values (rounded to nearest where `A`'s lanes are f32).
+    #[inline(always)]
+    pub(crate) fn of(v: [f64; LANES]) -> F<A> {
+        lanewise!(|l| A::E::of(v[l]))
+    }
+    /// Lane `l` as f64 (exact).
+    #[inline(always)]
+    pub(crate) fn at(&self, l: usize) -> f64 {
+        self.0[l].into()
     }
     #[inline(always)]
     fn sqrt(self) -> F<A> {
@@ -252,52 +431,61 @@ impl<A: Arch> F<A> {
         lanewise!(|l| self.0[l].abs())
     }
     #[inline(always)]
-    fn lt(self, o: F<A>) -> M {
+    fn lt(self, o: F<A>) -> M<A> {
         M(A::lt(self.0, o.0))
     }
     #[inline(always)]
-    fn gt(self, o: F<A>) -> M {
+    fn gt(self, o: F<A>) -> M<A> {
         o.lt(self)
     }
     #[inline(always)]
-    fn ge(self, o: F<A>) -> M {
+    fn ge(self, o: F<A>) -> M<A> {
         M(A::ge(self.0, o.0))
     }
     #[inline(always)]
-    fn eq(self, o: F<A>) -> M {
+    fn eq(self, o: F<A>) -> M<A> {
         M(A::eq(self.0, o.0))
     }
 }
 
-impl M {
+impl<A: Arch> M<A> {
     #[inline(always)]
-    fn and(self, o: M) -> M {
+    fn none() -> M<A> {
+        M([Default::default(); LANES])
+    }
+    #[inline(always)]
+    fn and(self, o: M<A>) -> M<A> {
         M(std::array::from_fn(|l| self.0[l] & o.0[l]))
     }
     #[inline(always)]
-    fn or(self, o: M) -> M {
+    fn or(self, o: M<A>) -> M<A> {
         M(std::array::from_fn(|l| self.0[l] | o.0[l]))
     }
     #[inline(always)]
-    fn not(self) -> M {
+    fn not(self) -> M<A> {
         M(std::array::from_fn(|l| !self.0[l]))
     }
     #[inline(always)]
     fn any(self) -> bool {
-        self.0.iter().fold(0, |a, &b| a | b) != 0
+        self.0.iter().fold(Default::default(), |a: <A::E as Real>::Bits, &b| a | b) != Default::default()
+    }
+    /// Whether lane l is set.
+    #[inline(always)]
+    fn get(self, l: usize) -> bool {
+        self.0[l] != Default::default()
     }
     /// Bit l set where lane l is.
     #[inline(always)]
     fn bits(self) -> u32 {
-        (0..LANES).fold(0, |a, l| a | (((self.0[l] >> 63) as u32) << l))
+        (0..LANES).fold(0, |a, l| a | (A::E::top_bit(self.0[l]) << l))
     }
     /// `a` where the mask is set, `b` elsewhere (bit for bit).
     #[inline(always)]
-    fn select<A: Arch>(self, a: F<A>, b: F<A>) -> F<A> {
+    fn select(self, a: F<A>, b: F<A>) -> F<A> {
         F(A::select(self.0, a.0, b.0), PhantomData)
     }
     #[inline(always)]
-    fn select_v<A: Arch>(self, a: V<A>, b: V<A>) -> V<A> {
+    fn select_v(self, a: V<A>, b: V<A>) -> V<A> {
         V { x: self.select(a.x, b.x), y: self.select(a.y, b.y), z: self.select(a.z, b.z) }
     }
 }
@@ -328,7 +516,7 @@ impl<A: Arch> Neg for F<A> {
 
 /// `LANES` vectors, as [`V3`] does them.
 #[derive(Clone, Copy)]
-pub(crate) struct V<A> {
+pub(crate) struct V<A: Arch> {
     pub(crate) x: F<A>,
     pub(crate) y: F<A>,
     pub(crate) z: F<A>,
@@ -342,11 +530,11 @@ impl<A: Arch> V<A> {
     #[inline(always)]
     pub(crate) fn gather(f: impl Fn(usize) -> V3) -> V<A> {
         let v: [V3; LANES] = std::array::from_fn(f);
-        V { x: lanewise!(|l| v[l].x), y: lanewise!(|l| v[l].y), z: lanewise!(|l| v[l].z) }
+        V { x: lanewise!(|l| A::E::of(v[l].x)), y: lanewise!(|l| A::E::of(v[l].y)), z: lanewise!(|l| A::E::of(v[l].z)) }
     }
     #[inline(always)]
     pub(crate) fn lane(&self, l: usize) -> V3 {
-        V3::new(self.x.0[l], self.y.0[l], self.z.0[l])
+        V3::new(self.x.at(l), self.y.at(l), self.z.at(l))
     }
     #[inline(always)]
     fn dot(self, o: V<A>) -> F<A> {
@@ -408,7 +596,7 @@ impl<A: Arch> Div<F<A>> for V<A> {
 
 /// `LANES` quaternions, rotating as [`Quat`] does.
 #[derive(Clone, Copy)]
-pub(crate) struct Q<A> {
+pub(crate) struct Q<A: Arch> {
     w: F<A>,
     u: V<A>,
 }
@@ -418,8 +606,12 @@ impl<A: Arch> Q<A> {
     pub(crate) fn gather(f: impl Fn(usize) -> Quat) -> Q<A> {
         let q: [Quat; LANES] = std::array::from_fn(f);
         Q {
-            w: lanewise!(|l| q[l].w),
-            u: V { x: lanewise!(|l| q[l].x), y: lanewise!(|l| q[l].y), z: lanewise!(|l| q[l].z) },
+            w: lanewise!(|l| A::E::of(q[l].w)),
+            u: V {
+                x: lanewise!(|l| A::E::of(q[l].x)),
+                y: lanewise!(|l| A::E::of(q[l].y)),
+                z: lanewise!(|l| A::E::of(q[l].z)),
+            },
         }
     }
     #[inline(always)]
@@ -433,7 +625,7 @@ impl<A: Arch> Q<A> {
     }
     #[inline(always)]
     pub(crate) fn lane(&self, l: usize) -> Quat {
-        Quat { w: self.w.0[l], x: self.u.x.0[l], y: self.u.y.0[l], z: self.u.z.0[l] }
+        Quat { w: self.w.at(l), x: self.u.x.at(l), y: self.u.y.at(l), z: self.u.z.at(l) }
     }
     /// [`Quat::from_rotation_vector`], lane by lane: the series where the angle is
     /// below 1e-5, libm's cos and sin (one lane at a time) where it is not.
@@ -448,9 +640,9 @@ impl<A: Arch> Q<A> {
         let large = angle.lt(F::splat(1e-5)).not();
         if large.any() {
             for l in 0..LANES {
-                if large.0[l] != 0 {
-                    c.0[l] = libm::cos(half.0[l]);
-                    s_over_angle.0[l] = libm::sin(half.0[l]) / angle.0[l];
+                if large.get(l) {
+                    c.0[l] = A::E::of(libm::cos(half.at(l)));
+                    s_over_angle.0[l] = A::E::of(libm::sin(half.at(l)) / angle.at(l));
                 }
             }
         }
@@ -479,7 +671,7 @@ impl<A: Arch> Q<A> {
 
 /// The state of `LANES` contacts ([`Contact`] without the monomer ids).
 #[derive(Clone, Copy)]
-pub(crate) struct ContactLanes<A> {
+pub(crate) struct ContactLanes<A: Arch> {
     pub(crate) n1: V<A>,
     pub(crate) n2: V<A>,
     pub(crate) twist: F<A>,
@@ -494,10 +686,10 @@ impl<A: Arch> ContactLanes<A> {
         ContactLanes {
             n1: V::gather(|l| c[l].n1),
             n2: V::gather(|l| c[l].n2),
-            twist: lanewise!(|l| c[l].twist),
-            delta_prev: lanewise!(|l| c[l].delta_prev),
+            twist: lanewise!(|l| A::E::of(c[l].twist)),
+            delta_prev: lanewise!(|l| A::E::of(c[l].delta_prev)),
             normal_prev: V::gather(|l| c[l].normal_prev),
-            y_prev: lanewise!(|l| c[l].y_prev),
+            y_prev: lanewise!(|l| A::E::of(c[l].y_prev)),
         }
     }
     /// Write lane `l` back into its contact; the pointers only where an inelastic
@@ -508,17 +700,17 @@ impl<A: Arch> ContactLanes<A> {
             c.n1 = self.n1.lane(l);
             c.n2 = self.n2.lane(l);
         }
-        c.twist = self.twist.0[l];
-        c.delta_prev = self.delta_prev.0[l];
+        c.twist = self.twist.at(l);
+        c.delta_prev = self.delta_prev.at(l);
         c.normal_prev = self.normal_prev.lane(l);
-        c.y_prev = self.y_prev.0[l];
+        c.y_prev = self.y_prev.at(l);
     }
 }
 
 /// What `LANES` contacts put out: forces, torques, whether each broke, and each lane's
 /// losses (added to the books by the caller, lane by lane, where `slid`, `rolled`,
 /// `twisted` have the lane's bit).
-pub(crate) struct PairLanes<A> {
+pub(crate) struct PairLanes<A: Arch> {
     /// Bit l set: lane l broke.
     pub(crate) broke: u32,
     pub(crate) force_i: V<A>,
@@ -613,12 +805,79 @@ pub(crate) fn pair_contact_step<A: Arch>(
     delta_torque_old: V<A>,
     c: &mut ContactLanes<A>,
 ) -> PairLanes<A> {
-    let zero = F::splat(0.0);
+    let (dvec, d, delta) = separation(k, xi, xj);
+    pair_contact_at(k, model, dt, inertia, dvec, d, delta, qi, qj, delta_omega, delta_torque_old, c)
+}
+
+/// The line of centres x_i − x_j, its length d and the overlap δ = 2r − d, lane by lane.
+#[inline(always)]
+pub(crate) fn separation<A: Arch>(k: &ContactConstants, xi: V<A>, xj: V<A>) -> (V<A>, F<A>, F<A>) {
     let dvec = xi - xj;
     let d = dvec.norm();
+    (dvec, d, F::splat(2.0 * k.radius) - d)
+}
+
+/// The `mixed` precision's step pass on `LANES` contacts (docs/gpu.md's definition, as
+/// the GPU's mixed mode): the separation and the overlap in f64 (`A`), what follows in
+/// f32 (`B`); the stored state and the outputs are rounded to f32 and read back as f64.
+/// `broke` is decided in f64, so that the f64 scalar law the caller hands a breaking
+/// contact to agrees with it.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+pub(crate) fn pair_contact_step_mixed<A: Arch<E = f64>, B: Arch<E = f32>>(
+    k: &ContactConstants,
+    model: &Model,
+    dt: f64,
+    inertia: f64,
+    xi: V<A>,
+    xj: V<A>,
+    qi: Q<B>,
+    qj: Q<B>,
+    delta_omega: V<B>,
+    delta_torque_old: V<B>,
+    c: &mut ContactLanes<B>,
+) -> PairLanes<B> {
+    let (dvec, d, delta) = separation(k, xi, xj);
+    let broke = delta.lt(F::splat(-k.delta_c)).bits();
+    let v = |x: V<A>| V { x: F::of(x.x.0), y: F::of(x.y.0), z: F::of(x.z.0) };
+    let mut out = pair_contact_at(
+        k,
+        model,
+        dt,
+        inertia,
+        v(dvec),
+        F::of(d.0),
+        F::of(delta.0),
+        qi,
+        qj,
+        delta_omega,
+        delta_torque_old,
+        c,
+    );
+    out.broke = broke;
+    out
+}
+
+/// [`pair_contact_step`] from the separation of the two centres (`dvec`, `d`, `delta`).
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn pair_contact_at<A: Arch>(
+    k: &ContactConstants,
+    model: &Model,
+    dt: f64,
+    inertia: f64,
+    dvec: V<A>,
+    d: F<A>,
+    delta: F<A>,
+    qi: Q<A>,
+    qj: Q<A>,
+    delta_omega: V<A>,
+    delta_torque_old: V<A>,
+    c: &mut ContactLanes<A>,
+) -> PairLanes<A> {
+    let zero = F::splat(0.0);
     let inv_d = F::splat(1.0) / d;
     let n_c = dvec * inv_d;
-    let delta = F::splat(2.0 * k.radius) - d;
     let tangential = model.tangential();
     let (mut n1, mut n2) = if tangential { (qi.rotate(c.n1), qj.rotate(c.n2)) } else { (V::zero(), V::zero()) };
     let broke = delta.lt(F::splat(-k.delta_c));
@@ -655,7 +914,7 @@ pub(crate) fn pair_contact_step<A: Arch>(
     let mut dn = n1 - n2;
     let mut dn_n = dn.dot(n_c);
     let mut dn_perp = dn - n_c * dn_n;
-    let mut corrected = M([0; LANES]);
+    let mut corrected = M::none();
     if model.sliding == Law::Inelastic {
         let crit = F::splat(k.crit_slide);
         let zeta = dn_perp * F::splat(k.radius);
