@@ -489,7 +489,8 @@ fn bench_accuracy_writes_its_table_and_plot() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let csv = std::fs::read_to_string(prefix.with_extension("csv")).unwrap();
     let rows: Vec<&str> = csv.lines().skip(1).collect();
-    assert_eq!(rows.len(), 2 * 4, "cpu + gpu f64/mixed/f32 (lavapipe has all) × 2 dt:\n{csv}");
+    assert_eq!(rows.len(), 2 * 5, "cpu f64/mixed + gpu f64/mixed/f32 (lavapipe has all) × 2 dt:\n{csv}");
+    assert!(rows.iter().filter(|r| r.starts_with("cpu mixed,")).count() == 2, "{csv}");
     assert!(rows[0].starts_with("cpu f64,2e-10"), "the finest f64 run first: {}", rows[0]);
     for r in &rows {
         let f: Vec<&str> = r.split(',').collect();
@@ -497,9 +498,9 @@ fn bench_accuracy_writes_its_table_and_plot() {
         assert!(dev.is_finite() && dev >= 0.0, "{r}");
     }
     let svg = std::fs::read_to_string(prefix.with_extension("svg")).unwrap();
-    assert!(svg.starts_with("<svg") && svg.matches("<circle").count() >= 3 * 8, "three panels of 8 points");
+    assert!(svg.starts_with("<svg") && svg.matches("<circle").count() >= 3 * 10, "three panels of 10 points");
     let table = String::from_utf8_lossy(&out.stdout);
-    assert_eq!(table.lines().filter(|l| l.starts_with("| gpu ") || l.starts_with("| cpu ")).count(), 8, "{table}");
+    assert_eq!(table.lines().filter(|l| l.starts_with("| gpu ") || l.starts_with("| cpu ")).count(), 10, "{table}");
 }
 
 /// `reproduce` re-runs a `collide` result from its provenance: identical on the same
