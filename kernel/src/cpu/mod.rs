@@ -15,7 +15,7 @@
 
 use crate::engine::{Engine, EngineInfo, RunOutcome, Snapshot};
 use crate::jkr::{jkr_potential_ratio, jkr_sqrt_radius_ratio};
-use crate::laws::lanes::{self, Arch, ContactLanes, Plain, F, LANES, Q, V};
+use crate::laws::lanes::{self, Arch, ContactLanes, PairLanes, Plain, F, LANES, Q, V};
 use crate::laws::{
     pair_contact, pair_potentials, wall_contact, wall_potentials, Contact, ContactOut, PairBooks, Pass, WallContact,
 };

@@ -129,6 +129,48 @@ impl PairLaw<'_> {
         }
     }
 
+    /// What a batch of lanes (`batch[l]`: the chunk-local index of lane l's contact) put
+    /// out, stored and booked in lane order, that is contact order: a lane that broke
+    /// goes to the scalar law (from its stored state), the others' state is written back
+    /// (their pointers where `pointers` has the lane's bit), their forces stored and
+    /// their losses booked.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn book_lanes<A: Arch>(
+        &self,
+        base: usize,
+        batch: &[usize],
+        r: &PairLanes<A>,
+        state: &ContactLanes<A>,
+        pointers: u32,
+        cs: &mut [Contact],
+        outs: &mut [ContactOut],
+        books: &mut Dissipation,
+        sums: &mut ChunkSums,
+    ) {
+        for (l, &local) in batch.iter().enumerate() {
+            if r.broke & (1 << l) != 0 {
+                let held = self.book_one(Pass::Step, base + local, &mut cs[local], &mut outs[local], books, sums);
+                debug_assert!(!held, "the lanes and the scalar law disagree on a break");
+                continue;
+            }
+            state.scatter(l, pointers & (1 << l) != 0, &mut cs[local]);
+            outs[local] =
+                ContactOut { force_i: r.force_i.lane(l), torque_i: r.torque_i.lane(l), torque_j: r.torque_j.lane(l) };
+            books.damping += r.damping.at(l);
+            if r.slid & (1 << l) != 0 {
+                books.sliding += r.sliding.at(l);
+            }
+            if r.rolled & (1 << l) != 0 {
+                books.rolling += r.rolling.at(l);
+            }
+            if r.twisted & (1 << l) != 0 {
+                books.twisting += r.twisting.at(l);
+            }
+            sums.contacts += 1;
+        }
+    }
+
     pub(super) fn chunk_scalar(
         &self,
         pass: Pass,
@@ -194,37 +236,7 @@ impl PairLaw<'_> {
                 V::gather(|l| self.torque[i[l]] - self.torque[j[l]]),
                 &mut state,
             );
-            for (l, &local) in batch.iter().enumerate() {
-                if r.broke & (1 << l) != 0 {
-                    let held = self.book_one(
-                        Pass::Step,
-                        base + local,
-                        &mut cs[local],
-                        &mut outs[local],
-                        &mut books,
-                        &mut sums,
-                    );
-                    debug_assert!(!held, "the lanes and the scalar law disagree on a break");
-                    continue;
-                }
-                state.scatter(l, r.corrected & (1 << l) != 0, &mut cs[local]);
-                outs[local] = ContactOut {
-                    force_i: r.force_i.lane(l),
-                    torque_i: r.torque_i.lane(l),
-                    torque_j: r.torque_j.lane(l),
-                };
-                books.damping += r.damping.at(l);
-                if r.slid & (1 << l) != 0 {
-                    books.sliding += r.sliding.at(l);
-                }
-                if r.rolled & (1 << l) != 0 {
-                    books.rolling += r.rolling.at(l);
-                }
-                if r.twisted & (1 << l) != 0 {
-                    books.twisting += r.twisting.at(l);
-                }
-                sums.contacts += 1;
-            }
+            self.book_lanes(base, &batch, &r, &state, r.corrected, cs, outs, &mut books, &mut sums);
         }
         for &local in &batch[..filled] {
             self.book_one(Pass::Step, base + local, &mut cs[local], &mut outs[local], &mut books, &mut sums);
@@ -284,11 +296,16 @@ impl PairLaw<'_> {
         let mut books = Dissipation::default();
         let mut batch = [0usize; LANES];
         let mut filled = 0;
-        let live: Vec<usize> = (0..cs.len()).filter(|&l| cs[l].i != EMPTY).collect();
-        for (n, &local) in live.iter().enumerate() {
+        let Some(last) = cs.iter().rposition(|c| c.i != EMPTY) else {
+            return sums;
+        };
+        for local in 0..=last {
+            if cs[local].i == EMPTY {
+                continue;
+            }
             batch[filled] = local;
             filled += 1;
-            if filled < LANES && n + 1 < live.len() {
+            if filled < LANES && local < last {
                 continue;
             }
             let valid = filled;
@@ -312,37 +329,8 @@ impl PairLaw<'_> {
                 V::gather(|l| self.torque[i[l]] - self.torque[j[l]]),
                 &mut state,
             );
-            for (l, &local) in batch[..valid].iter().enumerate() {
-                if r.broke & (1 << l) != 0 {
-                    let held = self.book_one(
-                        Pass::Step,
-                        base + local,
-                        &mut cs[local],
-                        &mut outs[local],
-                        &mut books,
-                        &mut sums,
-                    );
-                    debug_assert!(!held, "the f64 overlap and the scalar law disagree on a break");
-                    continue;
-                }
-                state.scatter(l, true, &mut cs[local]);
-                outs[local] = ContactOut {
-                    force_i: r.force_i.lane(l),
-                    torque_i: r.torque_i.lane(l),
-                    torque_j: r.torque_j.lane(l),
-                };
-                books.damping += r.damping.at(l);
-                if r.slid & (1 << l) != 0 {
-                    books.sliding += r.sliding.at(l);
-                }
-                if r.rolled & (1 << l) != 0 {
-                    books.rolling += r.rolling.at(l);
-                }
-                if r.twisted & (1 << l) != 0 {
-                    books.twisting += r.twisting.at(l);
-                }
-                sums.contacts += 1;
-            }
+            // Every pointer is stored: rounded to f32, it is not the loaded bits.
+            self.book_lanes(base, &batch[..valid], &r, &state, u32::MAX, cs, outs, &mut books, &mut sums);
         }
         sums.diss = books;
         sums

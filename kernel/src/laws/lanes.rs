@@ -264,18 +264,24 @@ mod x86 {
     #[derive(Clone, Copy)]
     pub(crate) struct Avx512;
 
-    macro_rules! avx512_binop {
-        ($name:ident, $intr:ident) => {
+    /// A binary operation whose `LANES` lanes are one register: load both, `$intr`,
+    /// store (AVX-512 on 8 f64, AVX2 on 8 f32).
+    macro_rules! one_register_binop {
+        ($name:ident, $intr:ident, $t:ty, $load:ident, $store:ident) => {
             #[inline(always)]
-            fn $name(a: [f64; LANES], b: [f64; LANES]) -> [f64; LANES] {
+            fn $name(a: [$t; LANES], b: [$t; LANES]) -> [$t; LANES] {
                 let mut o = [0.0; LANES];
-                // SAFETY: LANES = 8 f64 are one unaligned 512-bit load or store; this
-                // type is used only where AVX-512 is enabled and present.
-                unsafe {
-                    _mm512_storeu_pd(o.as_mut_ptr(), $intr(_mm512_loadu_pd(a.as_ptr()), _mm512_loadu_pd(b.as_ptr())))
-                };
+                // SAFETY: LANES lanes of $t are one unaligned register's load or store;
+                // the type implementing this is used only where its instruction set is
+                // enabled and present.
+                unsafe { $store(o.as_mut_ptr(), $intr($load(a.as_ptr()), $load(b.as_ptr()))) };
                 o
             }
+        };
+    }
+    macro_rules! avx512_binop {
+        ($name:ident, $intr:ident) => {
+            one_register_binop!($name, $intr, f64, _mm512_loadu_pd, _mm512_storeu_pd);
         };
     }
     macro_rules! avx512_cmp {
@@ -330,16 +336,7 @@ mod x86 {
 
     macro_rules! avx2x32_binop {
         ($name:ident, $intr:ident) => {
-            #[inline(always)]
-            fn $name(a: [f32; LANES], b: [f32; LANES]) -> [f32; LANES] {
-                let mut o = [0.0; LANES];
-                // SAFETY: LANES = 8 f32 are one unaligned 256-bit load or store; this type
-                // is used only where AVX2 is enabled and present.
-                unsafe {
-                    _mm256_storeu_ps(o.as_mut_ptr(), $intr(_mm256_loadu_ps(a.as_ptr()), _mm256_loadu_ps(b.as_ptr())))
-                };
-                o
-            }
+            one_register_binop!($name, $intr, f32, _mm256_loadu_ps, _mm256_storeu_ps);
         };
     }
     macro_rules! avx2x32_cmp {
