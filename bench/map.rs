@@ -46,6 +46,7 @@ pub fn run(kind: &str, diameter_um: f64, phis: &[f64], vs: &[f64], out_prefix: &
                 migration: bam::Migration::Center,
                 migration_probabilities: None,
                 filling_factor_definition: Default::default(),
+                material: kernel::Material::silicate(),
             })
         };
         let (a, b) = (make(1)?, make(2)?);

@@ -68,6 +68,7 @@ impl Cells {
             migration: Default::default(),
             migration_probabilities: None,
             filling_factor_definition: self.definition,
+            material: kernel::Material::silicate(),
         };
         let p = std::sync::Arc::new((build(&recipe(1))?, build(&recipe(2))?));
         self.aggregates.lock().unwrap().insert(phi.to_bits(), p.clone());
@@ -177,9 +178,13 @@ impl Cells {
         let plan = match (fixed_dt_s, self.tolerance) {
             (Some(dt), _) => wire::accuracy::StepPlan::fixed(dt, judged_by, max_steps),
             (None, None) => wire::accuracy::StepPlan::fixed(self.dt_s, judged_by, max_steps),
-            (None, Some(tolerance)) => {
-                wire::accuracy::StepPlan { tolerance, fixed_dt_s: None, max_dt_s: self.dt_s, max_steps }
-            }
+            (None, Some(tolerance)) => wire::accuracy::StepPlan {
+                tolerance,
+                fixed_dt_s: None,
+                max_dt_s: self.dt_s,
+                max_steps,
+                error_length_m: wire::accuracy::ERROR_LENGTH_M,
+            },
         };
         let mut attempts = collision::Attempts::new(plan, v, max_time_s);
         let settings = collision::RunSettings {

@@ -32,6 +32,10 @@ pub struct GenerateArgs {
     /// BAM: p1,p2 (alternative to --filling-factor).
     #[arg(long, value_delimiter = ',')]
     pub migration_probabilities: Option<Vec<f64>>,
+    /// The monomers' material: silicate (default), ice, ice_gundlach2015, or a JSON file
+    /// holding a material object. Sizes are in its monomer radii (ice's are 0.1 µm).
+    #[arg(long, default_value = "silicate")]
+    pub material: String,
     #[arg(long)]
     pub out: PathBuf,
     /// Where static compaction simulates (the other methods are geometry, on the CPU).
@@ -62,8 +66,8 @@ pub fn summary(agg: &Aggregate) -> Summary {
 }
 
 impl GenerateArgs {
-    pub fn recipe(&self) -> Recipe {
-        Recipe {
+    pub fn recipe(&self) -> Result<Recipe> {
+        Ok(Recipe {
             method: self.method,
             diameter_um: self.diameter_um,
             filling_factor: self.filling_factor,
@@ -71,7 +75,8 @@ impl GenerateArgs {
             migration: self.migration,
             migration_probabilities: self.migration_probabilities.clone(),
             filling_factor_definition: self.filling_factor_definition,
-        }
+            material: crate::material_arg("--material", &self.material)?,
+        })
     }
 }
 
@@ -124,7 +129,7 @@ fn sc_progress_printer() -> impl FnMut(&sc::Progress) -> bool {
 
 pub fn generate(a: GenerateArgs) -> Result<()> {
     let t0 = Instant::now();
-    let recipe = a.recipe();
+    let recipe = a.recipe()?;
     if recipe.method != recipe::Method::Sc && a.backend.backend != wire::Backend::Cpu {
         bail!(
             "--backend {}: only static compaction (sc) simulates; {} is geometry, built on the CPU",

@@ -129,9 +129,11 @@ pub fn collide(a: CollideArgs) -> Result<()> {
             a.energy_tolerance
         );
     }
-    let max_dt = wire::limits::SILICATE_MAX_DT_S;
+    // The bodies' material (`prepare` checked they share it): its step limit and plan.
+    let material = projectile.material.clone();
+    let max_dt = material.max_dt_s();
     if let Some(dt) = a.dt_s.filter(|dt| !(dt.is_finite() && *dt > 0.0 && *dt <= max_dt)) {
-        bail!("--dt-s must lie in (0, {max_dt:.4e}] s (0.05 of silicate's sliding-spring period), got {dt}");
+        bail!("--dt-s must lie in (0, {max_dt:.4e}] s (0.05 of {}'s sliding-spring period), got {dt}", material.name);
     }
     // The plan a worker's job with these settings runs under.
     let kernel = wire::KernelSettings {
@@ -140,7 +142,7 @@ pub fn collide(a: CollideArgs) -> Result<()> {
         precision: wire::Precision::F64,
         backend: wire::BackendChoice::Any,
     };
-    let plan = collision::StepPlan::of(&kernel, None);
+    let plan = collision::StepPlan::of(&kernel, None, &material);
     let mut attempts = collision::Attempts::new(plan, a.velocity_m_s, max_time_s);
     prep.scene.dt_s = attempts.dt_s();
     // The written scene replays the whole collision with `simulate` (to the maximum time).

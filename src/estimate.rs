@@ -69,20 +69,22 @@ pub fn sig3(x: f64) -> String {
     format!("{x:.decimals$}")
 }
 
-/// The monomers of an aggregate of this recipe: the CPE generator's own count, else
-/// φ (D / 2r)³ (BAM and SC by the outer definition; the others make it a little smaller).
+/// The monomers of an aggregate of this recipe (in its material's radius): the CPE
+/// generator's own count, else φ (D / 2r)³ (BAM and SC by the outer definition; the
+/// others make it a little smaller).
 pub fn monomers_of(r: &wire::Recipe) -> f64 {
     let phi = r.filling_factor.unwrap_or(0.3);
+    let g = wire::limits::Grain::of(&r.material);
     if r.method == wire::Method::Cpe {
-        return wire::limits::cpe_monomers(r.diameter_um, phi, r.filling_factor_definition) as f64;
+        return wire::limits::cpe_monomers(g, r.diameter_um, phi, r.filling_factor_definition) as f64;
     }
-    phi * wire::limits::sphere_monomer_volumes(r.diameter_um)
+    phi * wire::limits::sphere_monomer_volumes(g, r.diameter_um)
 }
 
 impl Plan {
     pub fn of(spec: &SweepSpec, e: &Enumerated) -> Plan {
         // The workers' plan (`StepPlan::of`, as `collision::Setup` makes it for a job).
-        let step_plan = wire::accuracy::StepPlan::of(&spec.kernel, spec.max_steps_per_collision);
+        let step_plan = wire::accuracy::StepPlan::of(&spec.kernel, spec.max_steps_per_collision, &spec.material);
         let cells = e
             .cells
             .iter()
@@ -101,7 +103,7 @@ impl Plan {
             .map(|r| {
                 let phi = r.filling_factor.unwrap_or(0.5);
                 let what = format!("{} {} µm φ {phi}", r.method, r.diameter_um);
-                (wire::limits::build_core_s(r.method, r.diameter_um, phi), what)
+                (wire::limits::build_core_s(wire::limits::Grain::of(&r.material), r.method, r.diameter_um, phi), what)
             })
             .collect();
         Plan {
@@ -279,10 +281,15 @@ pub fn calibrate(spec: &SweepSpec, e: &Enumerated, budget: f64, max_wall_s: f64)
         migration: Default::default(),
         migration_probabilities: None,
         filling_factor_definition: Default::default(),
+        material: spec.material.clone(),
     };
     let (d1, d2) = spec.aggregate.diameters_um();
-    let small = |d: f64| d.min(CALIBRATION_MAX_DIAMETER_UM);
-    let phi_max = |d: f64| wire::limits::cpe_max_filling_factor_by(d, Default::default());
+    // The calibration's largest size in the material's monomer radii (as many monomers
+    // as silicate's `CALIBRATION_MAX_DIAMETER_UM`).
+    let g = spec.grain();
+    let largest = g.from_silicate_um(CALIBRATION_MAX_DIAMETER_UM);
+    let small = |d: f64| d.min(largest);
+    let phi_max = |d: f64| wire::limits::cpe_max_filling_factor_by(g, d, Default::default());
     let phi = phi.min(phi_max(small(d1))).min(phi_max(small(d2)));
     let recipe = |(d, seed): (f64, u64)| wire::Recipe { filling_factor: Some(phi), ..recipe((d, seed)) };
     let (a, b) = (recipe((small(d1), 1)).build()?, recipe((small(d2), 2)).build()?);
@@ -403,7 +410,8 @@ mod tests {
             "velocities_m_s": [1.0], "max_time_s": 1e-8}));
         let r = calibrate(&s, &e, 2e6, 60.0).unwrap();
         // At most two full 12 µm packings (two 200 µm ones hold some 1.4 million monomers).
-        let small = 2.0 * wire::limits::cpe_full_count(CALIBRATION_MAX_DIAMETER_UM) as f64;
+        let small =
+            2.0 * wire::limits::cpe_full_count(wire::limits::Grain::silicate(), CALIBRATION_MAX_DIAMETER_UM) as f64;
         assert!(r.monomers > 100.0 && r.monomers <= small, "measured on {} monomers, at most {small}", r.monomers);
     }
 

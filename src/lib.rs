@@ -15,6 +15,28 @@ pub mod sweeps;
 
 use anyhow::Result;
 
+/// A `--material` argument: a built-in's name (`silicate`, `ice`, `ice_gundlach2015`) or
+/// the path of a JSON file holding a material object (docs/scene-format.md), checked as
+/// a sweep's is; an error names the flag and the allowed names.
+pub fn material_arg(flag: &str, value: &str) -> Result<kernel::Material> {
+    use anyhow::Context;
+    if let Ok(b) = value.parse::<wire::vocab::SweepMaterial>() {
+        return Ok(b.material());
+    }
+    let path = std::path::Path::new(value);
+    if !path.exists() {
+        anyhow::bail!(
+            "{flag} {value:?}: neither a built-in material ({}) nor a file holding a material object",
+            wire::vocab::SweepMaterial::ALL.map(|b| b.name()).join(", ")
+        );
+    }
+    let text = std::fs::read_to_string(path).with_context(|| format!("{flag} {}", path.display()))?;
+    let m: kernel::Material =
+        serde_json::from_str(&text).with_context(|| format!("{flag} {}: a material object", path.display()))?;
+    wire::provenance::check_choice(&m).map_err(|(f, e)| anyhow::anyhow!("{flag} {}: {f}: {e}", path.display()))?;
+    Ok(m)
+}
+
 pub fn thread_pool(threads: Option<usize>) -> Result<rayon::ThreadPool> {
     let mut b = rayon::ThreadPoolBuilder::new();
     if let Some(t) = threads {

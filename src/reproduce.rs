@@ -123,6 +123,13 @@ pub fn reproduce(a: ReproduceArgs) -> Result<()> {
     let (target, more) = aggregate("target", (&p.target_sha256, p.target_recipe.as_ref()), &a.target_file)?;
     problems.extend(more);
     let record_every = Some(p.record_every_steps).filter(|n| *n > 0).unwrap_or(collision::DEFAULT_RECORD_EVERY_STEPS);
+    // The bodies' material is the recorded one (the recipes carry it; files record it).
+    if projectile.material != p.material {
+        problems.push(format!(
+            "material: the aggregates are of {}, the result ran {}",
+            projectile.material.name, p.material.name
+        ));
+    }
     let mut prep = collision::prepare(&projectile, &target, &spec)?;
     prep.scene.dt_s = dt;
     // The recorded run is re-run at its own step (the rejected runs before it are not),

@@ -239,7 +239,7 @@ fn example_sweeps_are_valid() {
 fn sweep_and_generator_agree_on_the_sc_range() {
     use kernel::aggregate::recipe::Build;
     for def in wire::PhiDefinition::ALL.iter().copied() {
-        let (lo, hi) = kernel::aggregate::sc::filling_factor_range(8e-6, wire::limits::SILICATE_RADIUS_M, def);
+        let (lo, hi) = kernel::aggregate::sc::filling_factor_range(8e-6, kernel::Material::silicate().radius_m, def);
         for (phi, inside) in [(lo - 1e-3, false), (lo + 1e-3, true), (hi - 1e-3, true), (hi + 1e-3, false)] {
             let spec = format!(
                 r#"{{ "name": "sc", "aggregate": {{ "kind": "sc", "diameter_um": 8 }}, "filling_factors": [{phi}],

@@ -53,6 +53,7 @@ fn a_finished_sweep_exports_a_collision_model() {
         fixed_dt_s: None,
         max_dt_s: wire::sweep::DEFAULT_DT_S,
         max_steps: wire::sweep::DEFAULT_MAX_STEPS_PER_COLLISION,
+        error_length_m: wire::accuracy::ERROR_LENGTH_M,
     }
     .first(60.0, 2.8e-6);
     assert_eq!(dts.len(), 2, "{:?}", model.provenance);

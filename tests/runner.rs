@@ -1004,3 +1004,77 @@ fn interrupting_submit_and_cancelling_say_what_happens_to_the_sweep() {
     let missing = bin().args(["cancel", "999", "--server", &s.base]).output().unwrap();
     assert!(!missing.status.success() && String::from_utf8_lossy(&missing.stderr).contains("999"));
 }
+
+/// Issue 42: one coordinator runs a silicate and an ice sweep side by side. Each
+/// collision runs in its sweep's material (its provenance says so, its step within
+/// that material's limit), the aggregate files record ice, the model export and the
+/// figure title name the material, and `collide` gives the ice cell's numbers from its
+/// recipes' text (`material=ice`).
+#[test]
+fn silicate_and_ice_sweeps_run_side_by_side() {
+    let d = dir("materials");
+    let s = server(&d, "127.0.0.1:0", &[]);
+    let w = worker(&s.base, &d, "w1", &[]);
+    // 1 µm of ice (r = 0.1 µm): as many monomer radii as a 6 µm silicate CPE, ~45 each.
+    let ice_spec = json!({
+        "name": "tiny ice CPE 1 um", "material": "ice",
+        "aggregate": {"kind": "cpe", "diameter_um": 1.0},
+        "filling_factors": [0.4], "velocities_m_s": [10.0, 40.0],
+        "orientation": "aligned", "max_time_s": 4e-7, "stability_probe": false
+    });
+    let si = submit(&s.base, &tiny());
+    let ice = submit(&s.base, &ice_spec);
+    for id in [si, ice] {
+        wait_finished(&s.base, id, Duration::from_secs(240), &[&s.proc, &w]);
+    }
+    let ice_max_dt = wire::provenance::Material::ice().max_dt_s();
+    let mut ice_job = None;
+    for (id, name) in [(si, "silicate"), (ice, "ice")] {
+        let map = get(&s.base, &format!("/api/v1/sweeps/{id}/map"));
+        for c in map["cells"].as_array().unwrap() {
+            let job = get(&s.base, &format!("/api/v1/jobs/{}", c["job_id"]));
+            let p = &job["result"]["provenance"];
+            assert_eq!(p["material"]["name"], name, "{job}");
+            if name == "ice" {
+                assert!(p["dt_s"].as_f64().unwrap() <= ice_max_dt, "{p}");
+                assert_eq!(job["spec"]["material"]["name"], "ice");
+                assert_eq!(job["spec"]["projectile"]["recipe"]["material"]["name"], "ice");
+                ice_job = Some(job);
+            } else {
+                assert!(job["spec"].get("material").is_none(), "a silicate job is written as before");
+            }
+        }
+        let model = get(&s.base, &format!("/api/v1/sweeps/{id}/model.json"));
+        assert_eq!(model["material"]["name"], name);
+        let svg = http().get(format!("{}/api/v1/sweeps/{id}/map.svg", s.base)).send().unwrap().text().unwrap();
+        assert!(svg.contains(&format!("({name})")), "the title names {name}");
+    }
+    // The ice aggregates' files record ice, at ice's radius.
+    let job = ice_job.unwrap();
+    let hash = job["result"]["provenance"]["projectile_artifact"].as_str().unwrap();
+    let bytes = http().get(format!("{}/api/v1/artifacts/{hash}", s.base)).send().unwrap().bytes().unwrap();
+    let file: wire::aggfile::Decoded = wire::aggfile::from_bytes(&bytes).unwrap();
+    assert_eq!(file.header.material(), wire::provenance::Material::ice());
+    assert_eq!(file.header.monomer_radius_m, 1e-7);
+    assert!((20..120).contains(&file.positions_m.len()), "{} monomers", file.positions_m.len());
+    // `collide` from the recipes' text runs the same collision.
+    let spec = &job["spec"];
+    let recipe = |k: &str| serde_json::from_value::<wire::Recipe>(spec[k]["recipe"].clone()).unwrap().to_string();
+    assert!(recipe("projectile").contains("material=ice"), "{}", recipe("projectile"));
+    let out = bin()
+        .args(["collide", "--projectile", &recipe("projectile"), "--target", &recipe("target")])
+        .args(["--velocity-m-s", &spec["velocity_m_s"].to_string(), "--orientation", "aligned"])
+        .args(["--max-time-s", "4e-7"])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let cli: Value = serde_json::from_slice(&out.stdout).unwrap();
+    for k in ["gamma", "gamma2", "outcome", "steps", "energy_error_rel", "monomers"] {
+        assert_eq!(cli[k], job["result"][k], "{k}: collide {cli:.0} vs worker {}", job["result"]);
+    }
+    assert_eq!(cli["provenance"]["material"], job["result"]["provenance"]["material"]);
+    // And `reproduce` re-runs it from the coordinator's record, bit for bit.
+    let out = bin().args(["reproduce", "--job", &job["id"].to_string(), "--server", &s.base]).output().unwrap();
+    let v: Value = serde_json::from_slice(&out.stdout).unwrap_or_default();
+    assert_eq!(v["identical"], true, "{v} {}", String::from_utf8_lossy(&out.stderr));
+}

@@ -152,6 +152,14 @@ impl Default for MaterialSpec {
 }
 
 impl MaterialSpec {
+    /// A material as a scene names it: a built-in by name, any other in full.
+    pub fn of(m: &Material) -> MaterialSpec {
+        match m.builtin() {
+            Some(b) => MaterialSpec::Named(b.name().into()),
+            None => MaterialSpec::Custom(m.clone()),
+        }
+    }
+
     pub fn resolve(&self) -> Result<Material, KernelError> {
         match self {
             MaterialSpec::Named(n) => n.parse::<wire::vocab::SweepMaterial>().map(|m| m.material()).map_err(|e| {

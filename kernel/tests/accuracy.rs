@@ -22,6 +22,7 @@ fn plan(fixed_dt_s: Option<f64>) -> StepPlan {
         fixed_dt_s,
         max_dt_s: wire::sweep::DEFAULT_DT_S,
         max_steps: wire::sweep::DEFAULT_MAX_STEPS_PER_COLLISION,
+        error_length_m: wire::accuracy::ERROR_LENGTH_M,
     }
 }
 

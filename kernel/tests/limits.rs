@@ -1,5 +1,6 @@
-//! The silicate limits the coordinator checks sweeps against (`wire::limits`) are the
-//! kernel's own: recomputed here from the material model and the CPE generator.
+//! The material limits the coordinator checks sweeps against (`wire::limits`, the
+//! derived quantities of `wire::provenance::Material`) are the kernel's own: recomputed
+//! here from the material model and the CPE generator, for every built-in material.
 
 use kernel::aggregate::cpe;
 use kernel::builders::equilibrium_distance;
@@ -7,12 +8,53 @@ use kernel::{Derived, Material};
 use wire::limits;
 
 #[test]
-fn the_wire_constants_are_the_material_models() {
-    let m = Material::silicate();
-    assert_eq!(limits::SILICATE_RADIUS_M, m.radius_m);
-    assert_eq!(limits::SILICATE_DENSITY_KG_M3, m.density_kg_m3);
-    assert_eq!(limits::SILICATE_EQUILIBRIUM_DISTANCE_M, equilibrium_distance(&m));
-    assert_eq!(limits::SILICATE_MAX_DT_S, Derived::new(&m, Default::default()).max_dt_s());
+fn the_wire_limits_are_the_material_models() {
+    for b in wire::vocab::SweepMaterial::ALL {
+        let m = b.material();
+        let d = Derived::new(&m, Default::default());
+        let g = limits::Grain::of(&m);
+        assert_eq!(g.radius_m, m.radius_m, "{b}");
+        assert_eq!(g.dnn_m, equilibrium_distance(&m), "{b}");
+        assert_eq!(m.equilibrium_distance_m(), equilibrium_distance(&m), "{b}");
+        assert_eq!(m.max_dt_s(), d.max_dt_s(), "{b}");
+        assert_eq!(m.monomer_mass_kg(), d.mass, "{b}");
+        assert!(m.default_dt_s() <= m.max_dt_s(), "{b}");
+    }
+    // The paper's numbers: silicate's step limit and default; ice's (docs/physics.md).
+    let (si, ice) = (Material::silicate(), Material::ice());
+    assert!((si.max_dt_s() - 3.9167e-10).abs() < 1e-14, "{}", si.max_dt_s());
+    assert_eq!(si.default_dt_s(), wire::sweep::DEFAULT_DT_S);
+    assert!((ice.max_dt_s() - 7.23e-11).abs() < 0.01e-11, "{}", ice.max_dt_s());
+    assert!((ice.default_dt_s() / ice.max_dt_s() - si.default_dt_s() / si.max_dt_s()).abs() < 1e-12);
+}
+
+/// An ice CPE's lattice is ice's: the packing bounds the coordinator computes are those
+/// of the aggregate the kernel builds from an ice recipe, which records its material.
+#[test]
+fn an_ice_recipe_builds_in_ice() {
+    use kernel::aggregate::recipe::Build;
+    let m = Material::ice();
+    let g = limits::Grain::of(&m);
+    for d in [1.0, 2.0, 3.0] {
+        let full = cpe::generate(m.radius_m, equilibrium_distance(&m), d * 1e-6, None, 1);
+        assert_eq!(limits::cpe_max_filling_factor(g, d), full.structure().filling_factor, "{d} µm");
+        assert_eq!(limits::cpe_full_count(g, d), full.len(), "{d} µm");
+    }
+    let r: wire::Recipe = "cpe:d=2,phi=0.4,material=ice".parse().unwrap();
+    let a = r.build().unwrap();
+    assert_eq!((a.material.clone(), a.monomer_radius_m), (m.clone(), m.radius_m));
+    assert!((a.structure().filling_factor - 0.4).abs() < 0.02, "{}", a.structure().filling_factor);
+    // Written and read back, the file keeps its material; silicate's bytes name none.
+    let bytes = kernel::aggregate::format::to_bytes(&a);
+    assert_eq!(kernel::aggregate::format::from_bytes(&bytes).unwrap(), a);
+    let si = "cpe:d=6,phi=0.4".parse::<wire::Recipe>().unwrap().build().unwrap();
+    let text = String::from_utf8_lossy(&kernel::aggregate::format::to_bytes(&si)).to_string();
+    assert!(!text.contains("material"), "a silicate file records no material");
+    // An ice and a silicate body do not collide.
+    let Err(e) = kernel::collision::prepare(&a, &si, &kernel::collision::CollisionSpec::head_on(1.0)) else {
+        panic!("an ice and a silicate body were prepared to collide")
+    };
+    assert!(e.to_string().contains("projectile is of ice and the target of silicate"), "{e}");
 }
 
 /// The packing limit counted without building an aggregate equals the filling factor
@@ -24,9 +66,9 @@ fn the_cpe_packing_limit_is_the_full_aggregates_filling_factor() {
     for d in [3.0, 5.0, 8.0, 12.5, 30.0] {
         let full = cpe::generate(m.radius_m, equilibrium_distance(&m), d * 1e-6, None, 1);
         let phi = if full.is_empty() { 0.0 } else { full.structure().filling_factor };
-        assert_eq!(limits::cpe_max_filling_factor(d), phi, "{d} µm");
+        assert_eq!(limits::cpe_max_filling_factor(limits::Grain::silicate(), d), phi, "{d} µm");
     }
-    assert!((limits::cpe_max_filling_factor(30.0) - 0.6575).abs() < 1e-4);
+    assert!((limits::cpe_max_filling_factor(limits::Grain::silicate(), 30.0) - 0.6575).abs() < 1e-4);
 }
 
 /// The packing limit by each φ definition is the full CPE aggregate's φ by that
@@ -39,11 +81,12 @@ fn the_cpe_packing_limit_by_each_definition_is_the_full_aggregates() {
     for d in [5.0, 8.0, 30.0] {
         let s = cpe::generate(m.radius_m, equilibrium_distance(&m), d * 1e-6, None, 1).structure();
         for def in wire::PhiDefinition::ALL.iter().copied() {
-            let (want, got) = (s.filling_factor_by(def), limits::cpe_max_filling_factor_by(d, def));
+            let (want, got) =
+                (s.filling_factor_by(def), limits::cpe_max_filling_factor_by(limits::Grain::silicate(), d, def));
             assert!((want - got).abs() < 1e-12 * want, "{d} µm by {def}: {got} vs the aggregate's {want}");
         }
     }
-    let at30 = |def| limits::cpe_max_filling_factor_by(30.0, def);
+    let at30 = |def| limits::cpe_max_filling_factor_by(limits::Grain::silicate(), 30.0, def);
     let c = at30(wire::PhiDefinition::Centres);
     assert!(
         c > 0.68 && (c - 0.7405).abs() < 0.01,
@@ -82,10 +125,12 @@ fn a_cpe_too_sparse_to_hold_together_is_refused() {
         migration: Default::default(),
         migration_probabilities: None,
         filling_factor_definition: Default::default(),
+        material: Material::silicate(),
     };
-    let min = limits::cpe_min_filling_factor_by(4.0, Default::default());
-    assert!(limits::cpe_monomers(4.0, min * 1.0001, Default::default()) >= 2);
-    assert!(limits::cpe_monomers(4.0, min * 0.99, Default::default()) < 2);
+    let g = limits::Grain::silicate();
+    let min = limits::cpe_min_filling_factor_by(g, 4.0, Default::default());
+    assert!(limits::cpe_monomers(g, 4.0, min * 1.0001, Default::default()) >= 2);
+    assert!(limits::cpe_monomers(g, 4.0, min * 0.99, Default::default()) < 2);
     for phi in [0.01, min * 0.9, min * 1.0001] {
         let e = recipe(4.0, phi).build().unwrap_err().to_string();
         assert!(e.contains("nothing to collide"), "{phi}: {e}");
@@ -117,7 +162,7 @@ fn the_bam_reach_table_holds_the_generators_range() {
                 30e-6,
             );
             let (lo, hi) = got.expect_err("0.99 is out of reach");
-            let (tlo, thi) = limits::bam_reach(migration, def, diameter_um);
+            let (tlo, thi) = limits::bam_reach(limits::Grain::silicate(), migration, def, diameter_um);
             let margin = limits::BAM_REACH_MARGIN;
             assert!(
                 lo >= tlo - margin && hi <= thi + margin,

@@ -170,6 +170,13 @@ class Model:
         for k, (p, t) in enumerate(self.pairs_um):
             self.grid_index[np.searchsorted(self.ps, p), np.searchsorted(self.ts, t)] = k
 
+        # The monomers' material as the collisions ran it (a model written before
+        # materials travelled, or of no finished collision, is silicate's): models of
+        # two materials are kept apart by it (`dustpy.install_by_radius`).
+        material = model.get("material")
+        self.material = material if isinstance(material, dict) and material.get("name") else {"name": "silicate"}
+        self.material_name = self.material["name"]
+
         # The cells as read, for the per-cell tables (`moment`, `masses`, ...).
         self.cells = model["cells"]
         self.mass_unit = model["units"].get("mass", "kg")

@@ -10,7 +10,7 @@ import pytest
 
 import bouncemap
 from bouncemap import Model, OutsideModel
-from bouncemap.dustpy import install
+from bouncemap.dustpy import install, install_by_radius
 
 
 def share(count, n):
@@ -118,6 +118,31 @@ def test_the_dustpy_updaters_fill_dustpys_shapes_by_fate():
     assert stick[0].max() == 0.0 and stick[-1].max() == 0.0, "DustPy's boundary cells"
     assert stick[1, 0, 2] == 0.0, "6 on 12 µm bounces: the target does not grow"
     assert np.isnan(stick[1, 0, 0]), "6 on 6 µm is outside the model's one pair"
+
+
+def test_an_ice_model_beyond_the_snow_line_and_a_silicate_one_inside():
+    """Issue 42: two models of two materials, kept apart by the material they record;
+    each answers for its own radius cells."""
+    silicate = Model(dict(model(fates=[["bouncing"] * 2] * 2)))
+    ice_doc = model(fates=[["sticking"] * 2] * 2)
+    ice_doc["material"] = {"name": "ice", "radius_m": 1e-7}
+    ice = Model(ice_doc)
+    assert (silicate.material_name, ice.material_name) == ("silicate", "ice")
+    ns = types.SimpleNamespace
+    a = np.full((6, 3), A1)
+    a[:, 2] = A2
+    au = 1.495978707e13
+    sim = ns(grid=ns(r=np.array([1.0, 2.0, 2.5, 3.0, 4.0, 5.0]) * au),
+             dust=ns(a=a, fill=np.full((6, 3), 0.35), v=ns(rel=ns(tot=np.full((6, 3, 3), 30.0))),
+                     p=ns(stick=ns(updater=None), frag=ns(updater=None))))
+    install_by_radius(sim, inside=silicate, outside=ice, r_au=2.7, size_outside="nan")
+    stick = sim.dust.p.stick.updater(sim)
+    assert stick.shape == (6, 3, 3)
+    assert stick[1, 0, 2] == 0.0 and stick[2, 0, 2] == 0.0, "inside 2.7 au: silicate bounces"
+    assert stick[3, 0, 2] == 1.0 and stick[4, 0, 2] == 1.0, "beyond it: ice sticks"
+    assert stick[0].max() == 0.0 and stick[-1].max() == 0.0, "DustPy's boundary cells"
+    with pytest.raises(ValueError, match="both models are of silicate"):
+        install_by_radius(sim, inside=silicate, outside=silicate, r_au=2.7)
 
 
 def test_a_map_is_drawn(tmp_path):

@@ -159,15 +159,14 @@ pub fn validate_artifact(kind: ArtifactKind, path: &Path, bytes: u64) -> Result<
     let f = std::fs::File::open(path).map_err(Invalid::Io)?;
     let bad = |e: String| Invalid::File(e);
     match kind {
-        // The format, then the physics: the built-in silicate's radius, no overlapping
-        // monomers (the kernel's read refuses the same files).
-        ArtifactKind::Aggregate => wire::aggfile::validate_physical_reader(
-            BufReader::with_capacity(1 << 16, f),
-            bytes,
-            wire::limits::SILICATE_RADIUS_M,
-        )
-        .map(|_| None)
-        .map_err(|e| bad(e.to_string())),
+        // The format, then the physics: a valid material (the one the file records:
+        // an upload names no job; the worker checks it is its recipe's), its monomer
+        // radius, no overlapping monomers (the kernel's read refuses the same files).
+        ArtifactKind::Aggregate => {
+            wire::aggfile::validate_physical_reader(BufReader::with_capacity(1 << 16, f), bytes, None)
+                .map(|_| None)
+                .map_err(|e| bad(e.to_string()))
+        }
         // The row count, and for a long ledger its page points beside it.
         ArtifactKind::Ledger => {
             let mut thin = Thin::new(STORED_POINTS);

@@ -152,7 +152,13 @@ pub async fn run(st: &AppState, app: &axum::Router, job: i64, token: &str, cases
         "provenance": wire::Provenance::synthetic(3e-10)});
     let checkpoint = json!({"version": 1, "step": 100, "state": {"particles": {}}, "ledger": []});
     let agg = {
-        let h = wire::aggfile::Header { monomer_radius_m: 6e-7, monomers: 0, contacts: 0, provenance: json!({}) };
+        let h = wire::aggfile::Header {
+            monomer_radius_m: 6e-7,
+            monomers: 0,
+            contacts: 0,
+            provenance: json!({}),
+            material: None,
+        };
         wire::aggfile::to_bytes(&h, &[[0.0; 3], [1.2e-6, 0.0, 0.0]], &[(0, 1)])
     };
     let mut stats = FuzzStats::default();

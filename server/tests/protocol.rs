@@ -289,10 +289,27 @@ async fn crafted_uploads_are_refused_and_change_nothing() {
         monomers: 0,
         contacts: 0,
         provenance: json!({"method": "test", "seed": 1, "diameter_um": 1.0, "parameters": {}}),
+        material: None,
     };
     let coincident = wire::aggfile::to_bytes(&header(6e-7), &[[0.0; 3], [2e-6, 0.0, 0.0], [0.0; 3]], &[]);
     let tiny = wire::aggfile::to_bytes(&header(1e-300), &[[0.0; 3], [1.2e-6, 0.0, 0.0]], &[(0, 1)]);
-    for (bytes, says) in [(coincident, "monomers 0 and 2 are 0.0000e0 m apart"), (tiny, "monomer_radius_m = 1e-300")] {
+    // A file that records ice (issue 42) is checked against ice's radius, and a material
+    // out of range is named.
+    let pair = [[0.0; 3], [1.2e-6, 0.0, 0.0]];
+    let ice_sized_as_silicate = wire::aggfile::to_bytes(
+        &wire::aggfile::Header { material: Some(wire::provenance::Material::ice()), ..header(6e-7) },
+        &pair,
+        &[(0, 1)],
+    );
+    let bad = wire::provenance::Material { poisson_ratio: 0.7, ..wire::provenance::Material::ice() };
+    let bad_material =
+        wire::aggfile::to_bytes(&wire::aggfile::Header { material: Some(bad), ..header(1e-7) }, &pair, &[(0, 1)]);
+    for (bytes, says) in [
+        (coincident, "monomers 0 and 2 are 0.0000e0 m apart"),
+        (tiny, "monomer_radius_m = 1e-300"),
+        (ice_sized_as_silicate, "is not the material's radius 1e-7"),
+        (bad_material, "material.poisson_ratio"),
+    ] {
         let r = c.put(&format!("/api/v1/artifacts/{}", sha(&bytes)), bytes).await;
         assert_eq!(r.code, 400, "{}", r.text());
         assert!(r.text().contains(says), "{}", r.text());

@@ -99,6 +99,9 @@ pub struct StepPlan {
     pub max_dt_s: f64,
     /// The sweep's cost bound: no attempt runs more steps than this to its max time.
     pub max_steps: u64,
+    /// The error model's length (`ERROR_LENGTH_M` for silicate; another material's
+    /// scaled as its default step is, `StepPlan::of`).
+    pub error_length_m: f64,
 }
 
 impl StepPlan {
@@ -107,19 +110,31 @@ impl StepPlan {
     /// worker's job, `collide`, `submit --estimate` and the benches, so that an estimate
     /// plans as the workers run. A step the settings fix is every run's; otherwise each
     /// collision picks its first step by the error model, at most the default step.
-    pub fn of(kernel: &crate::KernelSettings, max_steps: Option<u64>) -> StepPlan {
+    ///
+    /// In another material the default step is the material's (`Material::default_dt_s`)
+    /// and the model's length is scaled by the same factor: the model is calibrated on
+    /// silicate only, and taken to hold in units of the material's fastest period (a
+    /// first step it gets wrong is re-run at a smaller one, `next`; docs/accuracy.md says
+    /// how often on the ice map).
+    pub fn of(
+        kernel: &crate::KernelSettings,
+        max_steps: Option<u64>,
+        material: &crate::provenance::Material,
+    ) -> StepPlan {
+        let max_dt_s = material.default_dt_s();
         StepPlan {
             tolerance: kernel.energy_tolerance,
             fixed_dt_s: kernel.dt_s,
-            max_dt_s: crate::sweep::DEFAULT_DT_S,
+            max_dt_s,
             max_steps: max_steps.unwrap_or(crate::sweep::DEFAULT_MAX_STEPS_PER_COLLISION),
+            error_length_m: ERROR_LENGTH_M * (max_dt_s / crate::sweep::DEFAULT_DT_S),
         }
     }
 
     /// One run at a fixed step, judged by `tolerance` (`reproduce` re-running a recorded
     /// run at its own step, `collision::run`, a bench at a fixed step).
     pub fn fixed(dt_s: f64, tolerance: f64, max_steps: u64) -> StepPlan {
-        StepPlan { tolerance, fixed_dt_s: Some(dt_s), max_dt_s: dt_s, max_steps }
+        StepPlan { tolerance, fixed_dt_s: Some(dt_s), max_dt_s: dt_s, max_steps, error_length_m: ERROR_LENGTH_M }
     }
 
     /// The step of a collision's first run at speed `v` with this maximum time: the
@@ -129,7 +144,7 @@ impl StepPlan {
         if let Some(dt) = self.fixed_dt_s {
             return dt;
         }
-        let model = if v > 0.0 { AIM * self.tolerance * ERROR_LENGTH_M / v } else { self.max_dt_s };
+        let model = if v > 0.0 { AIM * self.tolerance * self.error_length_m / v } else { self.max_dt_s };
         model.max(self.floor(max_time_s)).min(self.max_dt_s)
     }
 
@@ -191,7 +206,13 @@ mod tests {
     use super::*;
 
     fn plan() -> StepPlan {
-        StepPlan { tolerance: 0.05, fixed_dt_s: None, max_dt_s: 3e-10, max_steps: 100_000_000 }
+        StepPlan {
+            tolerance: 0.05,
+            fixed_dt_s: None,
+            max_dt_s: 3e-10,
+            max_steps: 100_000_000,
+            error_length_m: ERROR_LENGTH_M,
+        }
     }
 
     fn attempt(dt_s: f64, err: f64) -> Attempt {

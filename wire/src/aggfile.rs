@@ -30,12 +30,13 @@ pub const MAX_CONTACTS_PER_MONOMER: u64 = 8;
 /// Largest JSON header (the provenance is a few hundred bytes).
 pub const MAX_HEADER_BYTES: u64 = 1 << 20;
 
-/// The largest file an aggregate of outer diameter `diameter_um` of silicate can be: no
-/// more monomers than (R/r + 1)³ (a close packing holds 0.74 (R/r)³), each 24 bytes of
-/// position and at most `MAX_CONTACTS_PER_MONOMER` contacts of 8 bytes, and the largest
-/// header. A worker refuses a download past it (30 µm: 2.6 MB; 100 µm: 53 MB).
-pub fn max_file_bytes(diameter_um: f64) -> u64 {
-    let per_r = 0.5 * diameter_um.clamp(0.0, crate::sweep::MAX_DIAMETER_UM) * 1e-6 / crate::limits::SILICATE_RADIUS_M;
+/// The largest file an aggregate of outer diameter `diameter_um` of monomers of radius
+/// `radius_m` can be: no more monomers than (R/r + 1)³ (a close packing holds 0.74
+/// (R/r)³), each 24 bytes of position and at most `MAX_CONTACTS_PER_MONOMER` contacts of
+/// 8 bytes, and the largest header. A worker refuses a download past it (silicate
+/// 30 µm: 2.6 MB; 100 µm: 53 MB; the monomer count is capped at `MAX_MONOMERS`).
+pub fn max_file_bytes(diameter_um: f64, radius_m: f64) -> u64 {
+    let per_r = 0.5 * diameter_um.clamp(0.0, crate::sweep::MAX_DIAMETER_UM) * 1e-6 / radius_m;
     let monomers = ((per_r + 1.0).powi(3).ceil() as u64).min(MAX_MONOMERS);
     8 + 8 + MAX_HEADER_BYTES + 8 + monomers * (24 + 8 * MAX_CONTACTS_PER_MONOMER) + 8
 }
@@ -49,6 +50,28 @@ pub struct Header<P = serde_json::Value> {
     pub monomers: u64,
     pub contacts: u64,
     pub provenance: P,
+    /// The monomers' material where it is not silicate (absent: silicate, as every file
+    /// written before materials travelled; a silicate file's bytes are what they were).
+    /// A file is refused under another material (`check_material`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub material: Option<crate::provenance::Material>,
+}
+
+impl<P> Header<P> {
+    /// The file's material: the recorded one, or silicate.
+    pub fn material(&self) -> crate::provenance::Material {
+        self.material.clone().unwrap_or_else(crate::provenance::Material::silicate)
+    }
+
+    /// The file's material is `want` (the job's, the recipe's), or an error naming both.
+    pub fn check_material(&self, want: &crate::provenance::Material) -> Result<(), FormatError> {
+        let have = self.material();
+        if have == *want {
+            return Ok(());
+        }
+        let detail = if have.name == want.name { " (the same name, other fields)" } else { "" };
+        Err(FormatError::Material { file: have.name, want: format!("{}{detail}", want.name) })
+    }
 }
 
 /// A decoded file.
@@ -80,10 +103,14 @@ pub enum FormatError {
     #[error("reading the aggregate: {0}")]
     Io(String),
     #[error(
-        "aggregate monomer_radius_m = {radius:e} m is not the material's radius {material:e} m (silicate, \
-         docs/physics.md §2): the file was made for another material or its units are wrong"
+        "aggregate monomer_radius_m = {radius:e} m is not the material's radius {material:e} m \
+         (docs/physics.md §1): the file was made for another material or its units are wrong"
     )]
     Radius { radius: f64, material: f64 },
+    #[error(
+        "aggregate of {file} monomers, but it is asked for as {want}: an aggregate is collided in its own material"
+    )]
+    Material { file: String, want: String },
     #[error(
         "aggregate monomers {i} and {j} are {distance:.4e} m apart, closer than {min:.4e} m (2r − {MAX_OVERLAP_OF_RADIUS} r): \
          no contact compresses two monomers that far, so the file is not a physical aggregate"
@@ -267,14 +294,31 @@ pub fn validate_reader(r: impl Read, total: u64) -> Result<Header, FormatError> 
     read(r, total, |_| {}, |_| {})
 }
 
-/// `validate_reader`, then `check_physical` against `material_radius_m` (the
-/// coordinator's upload check: the same rule as the kernel's read). It holds the
-/// positions, 24 bytes a monomer: no more than the file itself, which is on disk and
-/// within the upload limit.
-pub fn validate_physical_reader(r: impl Read, total: u64, material_radius_m: f64) -> Result<Header, FormatError> {
+/// `validate_reader`, then the file's material checked (to be `want` where given, else
+/// the material it records, which must be valid) and `check_physical` against that
+/// material's radius: the coordinator's upload check (`want` absent: an upload names no
+/// job) and the worker's (the recipe's material), the same rule as the kernel's read. It
+/// holds the positions, 24 bytes a monomer: no more than the file itself, which is on
+/// disk and within the upload limit.
+pub fn validate_physical_reader(
+    r: impl Read,
+    total: u64,
+    want: Option<&crate::provenance::Material>,
+) -> Result<Header, FormatError> {
     let mut positions = Vec::new();
     let header = read(r, total, |p| positions.push(p), |_| {})?;
-    check_physical(header.monomer_radius_m, material_radius_m, &positions)?;
+    let material = match want {
+        Some(m) => {
+            header.check_material(m)?;
+            m.clone()
+        }
+        None => {
+            let m = header.material();
+            m.validate().map_err(|(f, e)| FormatError::Header(format!("{f}: {e}")))?;
+            m
+        }
+    };
+    check_physical(header.monomer_radius_m, material.radius_m, &positions)?;
     Ok(header)
 }
 
@@ -350,8 +394,13 @@ mod tests {
     use super::*;
 
     fn sample() -> Vec<u8> {
-        let header =
-            Header { monomer_radius_m: 6e-7, monomers: 0, contacts: 0, provenance: serde_json::json!({"method": "x"}) };
+        let header = Header {
+            monomer_radius_m: 6e-7,
+            monomers: 0,
+            contacts: 0,
+            provenance: serde_json::json!({"method": "x"}),
+            material: None,
+        };
         to_bytes(&header, &[[0.0, 0.0, 0.0], [1.2e-6, 0.0, 0.0], [2.4e-6, 0.0, 0.0]], &[(0, 1), (1, 2)])
     }
 
@@ -466,8 +515,8 @@ mod tests {
     /// by name; a lattice at the equilibrium distance (every CPE) passes.
     #[test]
     fn the_physical_check_names_the_radius_and_the_overlapping_monomers() {
-        let r = crate::limits::SILICATE_RADIUS_M;
-        let d = crate::limits::SILICATE_EQUILIBRIUM_DISTANCE_M;
+        let g = crate::limits::Grain::silicate();
+        let (r, d) = (g.radius_m, g.dnn_m);
         let mut lattice = Vec::new();
         crate::limits::hcp_sites(d, 4e-6, |p| lattice.push(p));
         assert!(lattice.len() > 100);

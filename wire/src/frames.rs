@@ -62,6 +62,11 @@ pub struct Frames {
     /// target's (origin 1). Absent for a single body.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub projectile_monomers: Option<usize>,
+    /// The monomers' density (kg/m³) where the material is not silicate (absent:
+    /// silicate's 2650, as in every file written before materials travelled): the
+    /// masses of exports.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub density_kg_m3: Option<f64>,
     pub frames: Vec<Frame>,
 }
 
@@ -164,7 +169,13 @@ pub enum FramesError {
 impl Frames {
     /// Frames of one body (`projectile_monomers` absent) or of a collision.
     pub fn new(radius_m: f64, monomers: usize, projectile_monomers: Option<usize>, frames: Vec<Frame>) -> Frames {
-        Frames { version: FRAMES_VERSION, radius_m, monomers, projectile_monomers, frames }
+        Frames { version: FRAMES_VERSION, radius_m, monomers, projectile_monomers, density_kg_m3: None, frames }
+    }
+
+    /// The frames of monomers of `material` (its density recorded where it is not silicate's).
+    pub fn of_material(mut self, material: &crate::provenance::Material) -> Frames {
+        self.density_kg_m3 = (!material.is_silicate()).then_some(material.density_kg_m3);
+        self
     }
 
     /// Each monomer's body of origin (0 projectile, 1 target), for a collision.
@@ -371,9 +382,10 @@ impl Frames {
         }
     }
 
-    /// A silicate monomer's mass (kg), 4/3 π r³ ρ.
+    /// A monomer's mass (kg), 4/3 π r³ ρ (ρ silicate's where none is recorded).
     pub fn monomer_mass_kg(&self) -> f64 {
-        4.0 / 3.0 * std::f64::consts::PI * self.radius_m.powi(3) * crate::limits::SILICATE_DENSITY_KG_M3
+        let density = self.density_kg_m3.unwrap_or(crate::provenance::Material::silicate().density_kg_m3);
+        4.0 / 3.0 * std::f64::consts::PI * self.radius_m.powi(3) * density
     }
 
     /// One frame as legacy VTK polydata (ASCII): points in µm, a vertex per monomer, a

@@ -181,6 +181,12 @@ pub struct CollisionJob {
     /// its max time. Absent: not continued.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub extend_undecided: Option<f64>,
+    /// The sweep's material, in full: both aggregates must be of it (the worker and the
+    /// kernel refuse others, naming both). Absent: silicate (jobs queued before
+    /// materials travelled).
+    #[serde(default = "provenance::Material::silicate", skip_serializing_if = "provenance::Material::is_silicate")]
+    #[schema(value_type = Object)]
+    pub material: provenance::Material,
 }
 
 impl CollisionJob {

@@ -1,19 +1,55 @@
-//! What the built-in silicate allows, for the checks a sweep gets at submission: the
-//! coordinator never links the kernel, so the numbers and the one lattice rule live
-//! here, and the kernel uses them too (its CPE generator builds this lattice, its
-//! recipes check this limit). A kernel test (`kernel/tests/limits.rs`) recomputes each
-//! constant from the material model and compares.
+//! What a material allows, for the checks a sweep gets at submission: the coordinator
+//! never links the kernel, so the bounds and the one lattice rule live here, and the
+//! kernel uses them too (its CPE generator builds this lattice, its recipes check these
+//! limits). Every bound takes the material's `Grain` (its monomer radius and lattice
+//! spacing, from `Material`); a kernel test (`kernel/tests/limits.rs`) recomputes them
+//! from the kernel's material model for every built-in material and compares.
 
-/// The silicate monomer radius (docs/physics.md §2).
-pub const SILICATE_RADIUS_M: f64 = 0.6e-6;
-/// Silicate's density (kg/m³), the monomer mass of exports (extended XYZ's masses).
-pub const SILICATE_DENSITY_KG_M3: f64 = 2650.0;
-/// The silicate pair's equilibrium distance 2r − δ0 (§3): the nearest-neighbour
-/// distance of the CPE lattice.
-pub const SILICATE_EQUILIBRIUM_DISTANCE_M: f64 = 1.1998337349851884e-6;
-/// The largest time step silicate runs at without `allow_large_dt`: 0.05 T_s, with T_s
-/// the period of the sliding spring (§2).
-pub const SILICATE_MAX_DT_S: f64 = 3.916694853598054e-10;
+use crate::provenance::Material;
+
+/// What the bounds need of a material: its monomer radius r and the nearest-neighbour
+/// distance of its CPE lattice (the pair's equilibrium distance 2r − δ0).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Grain {
+    pub radius_m: f64,
+    pub dnn_m: f64,
+}
+
+/// The paper's silicate monomer radius (m): the scale the generators' measured costs
+/// and BAM's measured reach are in (`Grain::silicate_equivalent_um`).
+const SILICATE_RADIUS_M: f64 = 0.6e-6;
+
+impl Grain {
+    pub fn of(m: &Material) -> Grain {
+        Grain { radius_m: m.radius_m, dnn_m: m.equilibrium_distance_m() }
+    }
+
+    /// The paper's silicate.
+    pub fn silicate() -> Grain {
+        Grain::of(&Material::silicate())
+    }
+
+    /// The diameter (µm) of a silicate aggregate as many monomer radii across: what
+    /// BAM's reach and the builds' costs, measured on silicate, are read at (geometry
+    /// in units of r: a 2 µm ice aggregate, r = 0.1 µm, is a 12 µm silicate one).
+    pub fn silicate_equivalent_um(self, diameter_um: f64) -> f64 {
+        diameter_um * (SILICATE_RADIUS_M / self.radius_m)
+    }
+
+    /// The other way: the diameter (µm) in this material as many monomer radii across as
+    /// a silicate aggregate of `silicate_um`.
+    pub fn from_silicate_um(self, silicate_um: f64) -> f64 {
+        silicate_um * (self.radius_m / SILICATE_RADIUS_M)
+    }
+
+    /// The smallest diameter (µm) with room for two monomers, 4r: every generator's
+    /// bound (CPE's own is higher, `cpe_smallest_pair_diameter_um`).
+    pub fn two_monomers_um(self) -> f64 {
+        // In µm to 12 digits (4 · 0.1e-6 · 1e6 is 0.39999999999999997: messages print it).
+        let um = 4.0 * self.radius_m * 1e6;
+        (um * 1e12).round() / 1e12
+    }
+}
 
 /// The material density (φ_core) static compaction starts above (an RBD cake is
 /// 0.15–0.17) and relaxes up to (near random close packing, paper §3.3): the kernel's
@@ -91,21 +127,23 @@ thread_local! {
 
 /// The full packing of outer diameter `diameter_um`, two passes over the lattice and no
 /// list of it (a 200 µm sphere has 4.6 million sites), kept for up to 65,536 diameters
-/// (24 bytes each): a sweep over sizes asks each bound of each size several times, and
+/// (24 bytes each; per material): a sweep over sizes asks each bound of each size several times, and
 /// the coordinator validates a spec on every submit and model read. (It kept the last
 /// 256: with more sizes in use, every `model.json` read computed them again, 0.9–1.7 s;
 /// issue 37.)
-fn packing(diameter_um: f64) -> Packing {
+fn packing(g: Grain, diameter_um: f64) -> Packing {
     use std::collections::HashMap;
     use std::sync::Mutex;
-    static KEPT: Mutex<Option<HashMap<u64, Packing>>> = Mutex::new(None);
+    type Key = (u64, u64, u64);
+    static KEPT: Mutex<Option<HashMap<Key, Packing>>> = Mutex::new(None);
     const KEEP: usize = 65_536;
-    let key = diameter_um.to_bits();
+    // Keyed by the material's lattice too: one coordinator runs silicate and ice sweeps.
+    let key = (diameter_um.to_bits(), g.radius_m.to_bits(), g.dnn_m.to_bits());
     if let Some(p) = KEPT.lock().unwrap_or_else(|e| e.into_inner()).as_ref().and_then(|m| m.get(&key)) {
         return *p;
     }
     PACKINGS_COMPUTED.with(|c| c.set(c.get() + 1));
-    let (r, dnn) = (SILICATE_RADIUS_M, SILICATE_EQUILIBRIUM_DISTANCE_M);
+    let (r, dnn) = (g.radius_m, g.dnn_m);
     let radius = 0.5 * diameter_um * 1e-6 - r;
     let (mut n, mut sum) = (0usize, [0.0f64; 3]);
     hcp_sites(dnn, radius, |p| {
@@ -138,82 +176,83 @@ fn packing(diameter_um: f64) -> Packing {
 /// The highest filling factor a CPE aggregate of outer diameter `diameter_um` reaches:
 /// that of the full packing (nothing extracted), by outer radius, as the kernel's
 /// structure analysis measures it (centre of mass, farthest centre plus r).
-pub fn cpe_max_filling_factor(diameter_um: f64) -> f64 {
-    let p = packing(diameter_um);
+pub fn cpe_max_filling_factor(g: Grain, diameter_um: f64) -> f64 {
+    let p = packing(g, diameter_um);
     if p.n == 0 {
         return 0.0;
     }
-    let r = SILICATE_RADIUS_M;
+    let r = g.radius_m;
     p.n as f64 * (r / (p.far + r)).powi(3)
 }
 
 /// The monomers of the full CPE packing of outer diameter `diameter_um`.
-pub fn cpe_full_count(diameter_um: f64) -> usize {
-    packing(diameter_um).n
+pub fn cpe_full_count(g: Grain, diameter_um: f64) -> usize {
+    packing(g, diameter_um).n
 }
 
 /// Monomer volumes in a sphere of outer diameter `diameter_um`, (D / 2r)³: a sphere cut
 /// at filling factor φ (by outer radius) holds φ times this many monomers (BAM, SC).
-pub fn sphere_monomer_volumes(diameter_um: f64) -> f64 {
-    (diameter_um * 1e-6 / (2.0 * SILICATE_RADIUS_M)).powi(3)
+pub fn sphere_monomer_volumes(g: Grain, diameter_um: f64) -> f64 {
+    (diameter_um * 1e-6 / (2.0 * g.radius_m)).powi(3)
 }
 
 /// The monomers a CPE aggregate of this size keeps at filling factor `phi` (by `def`):
 /// the full packing's count scaled by φ over the packing's φ, rounded — the kernel's
 /// generator's rule.
-pub fn cpe_monomers(diameter_um: f64, phi: f64, def: crate::PhiDefinition) -> usize {
-    let max = cpe_max_filling_factor_by(diameter_um, def);
+pub fn cpe_monomers(g: Grain, diameter_um: f64, phi: f64, def: crate::PhiDefinition) -> usize {
+    let max = cpe_max_filling_factor_by(g, diameter_um, def);
     if max <= 0.0 {
         return 0;
     }
-    (cpe_full_count(diameter_um) as f64 * phi / max).round() as usize
+    (cpe_full_count(g, diameter_um) as f64 * phi / max).round() as usize
 }
 
 /// The smallest CPE diameter (µm) whose full packing holds two monomers: the origin's
-/// site and a nearest neighbour within R − r, D = 2 (d_nn + r), 3.5997 µm for silicate.
-pub fn cpe_smallest_pair_diameter_um() -> f64 {
-    2.0 * (SILICATE_EQUILIBRIUM_DISTANCE_M + SILICATE_RADIUS_M) * 1e6
+/// site and a nearest neighbour within R − r, D = 2 (d_nn + r), 3.5997 µm for silicate
+/// (0.5980 µm for ice).
+pub fn cpe_smallest_pair_diameter_um(g: Grain) -> f64 {
+    2.0 * (g.dnn_m + g.radius_m) * 1e6
 }
 
 /// Why φ `phi` gives a CPE aggregate of `diameter_um` nothing to collide (fewer than two
 /// monomers): the range of φ that does, or, where the size holds one monomer at most, the
 /// smallest size that holds two.
-pub fn cpe_too_sparse(diameter_um: f64, phi: f64, def: crate::PhiDefinition) -> String {
-    let full = cpe_full_count(diameter_um);
+pub fn cpe_too_sparse(g: Grain, diameter_um: f64, phi: f64, def: crate::PhiDefinition) -> String {
+    let full = cpe_full_count(g, diameter_um);
     if full < 2 {
         return format!(
             "a {diameter_um} µm CPE sphere holds {full} monomer(s) at any φ (its full packing): nothing to collide; \
              CPE aggregates start at {:.2} µm (the smallest that holds two)",
-            cpe_smallest_pair_diameter_um()
+            cpe_smallest_pair_diameter_um(g)
         );
     }
     format!(
         "{phi} keeps {} monomer(s) of a {diameter_um} µm CPE sphere's {full} (by {def} φ): nothing to collide; \
          allowed [{:.4}, {:.4}]",
-        cpe_monomers(diameter_um, phi, def),
-        cpe_min_filling_factor_by(diameter_um, def),
-        cpe_max_filling_factor_by(diameter_um, def)
+        cpe_monomers(g, diameter_um, phi, def),
+        cpe_min_filling_factor_by(g, diameter_um, def),
+        cpe_max_filling_factor_by(g, diameter_um, def)
     )
 }
 
 /// The smallest φ at which a CPE aggregate of this size keeps two monomers (below it the
 /// generator builds one or none: nothing to collide).
-pub fn cpe_min_filling_factor_by(diameter_um: f64, def: crate::PhiDefinition) -> f64 {
-    let n = cpe_full_count(diameter_um);
+pub fn cpe_min_filling_factor_by(g: Grain, diameter_um: f64, def: crate::PhiDefinition) -> f64 {
+    let n = cpe_full_count(g, diameter_um);
     if n == 0 {
         return f64::INFINITY;
     }
-    1.5 * cpe_max_filling_factor_by(diameter_um, def) / n as f64
+    1.5 * cpe_max_filling_factor_by(g, diameter_um, def) / n as f64
 }
 
 /// The highest φ a CPE aggregate of outer diameter `diameter_um` reaches by each
 /// definition (`crate::PhiDefinition`): the full packing's, as the kernel's structure
 /// analysis measures it.
-pub fn cpe_max_filling_factor_by(diameter_um: f64, def: crate::PhiDefinition) -> f64 {
+pub fn cpe_max_filling_factor_by(g: Grain, diameter_um: f64, def: crate::PhiDefinition) -> f64 {
     if def.is_outer() {
-        return cpe_max_filling_factor(diameter_um);
+        return cpe_max_filling_factor(g, diameter_um);
     }
-    let p = packing(diameter_um);
+    let p = packing(g, diameter_um);
     if p.n == 0 {
         return 0.0;
     }
@@ -221,7 +260,7 @@ pub fn cpe_max_filling_factor_by(diameter_um: f64, def: crate::PhiDefinition) ->
         crate::PhiDefinition::Centres => p.far,
         _ => (5.0f64 / 3.0).sqrt() * p.mean_d2.sqrt(),
     };
-    p.n as f64 * (SILICATE_RADIUS_M / big).powi(3)
+    p.n as f64 * (g.radius_m / big).powi(3)
 }
 
 /// The most one aggregate's build may cost, by `build_core_s` (core-hours on this
@@ -247,14 +286,20 @@ pub const MAX_SWEEP_BUILD_CORE_HOURS: f64 = 20_000.0;
 ///   measured at 6–10 µm, ~19,000 estimated at 30 µm φ 0.55), its compaction,
 ///   relaxation and release take 20,000 D/µm + 85,000 steps (125,000–248,000 measured).
 ///   A 30 µm φ 0.55 build comes to 7 core-hours (about 5 estimated from the steps).
-pub fn build_core_s(method: crate::Method, diameter_um: f64, phi: f64) -> f64 {
+///
+/// Another material's build is costed at the silicate diameter as many monomer radii
+/// across (`Grain::silicate_equivalent_um`: the same monomer counts; its SC steps as
+/// many, since its step is the same fraction of its own contact period).
+pub fn build_core_s(g: Grain, method: crate::Method, diameter_um: f64, phi: f64) -> f64 {
+    let diameter_um = g.silicate_equivalent_um(diameter_um);
+    let silicate = Grain { radius_m: SILICATE_RADIUS_M, dnn_m: g.dnn_m };
     let per_r = diameter_um * 1e-6 / (2.0 * SILICATE_RADIUS_M);
     let volumes = per_r.powi(3);
     let phi = if phi.is_finite() && phi > 0.0 { phi } else { 0.5 };
     match method {
         crate::Method::Cpe => 3e-6 * phi * volumes * 1.5,
         crate::Method::Bam => {
-            let probe = sphere_monomer_volumes(diameter_um.min(30.0));
+            let probe = sphere_monomer_volumes(silicate, diameter_um.min(30.0));
             1.5e-4 * phi * (volumes + 22.0 * probe)
         }
         crate::Method::Sc => {
@@ -299,8 +344,11 @@ const BAM_REACH: [ReachRow; 9] = {
 pub const BAM_REACH_MARGIN: f64 = 0.02;
 
 /// The φ range (by `def`) a BAM aggregate of `diameter_um` with `migration` can be
-/// searched to: between two measured diameters, the wider of their ranges.
-pub fn bam_reach(migration: crate::Migration, def: crate::PhiDefinition, diameter_um: f64) -> (f64, f64) {
+/// searched to: between two measured diameters, the wider of their ranges. Another
+/// material's is read at the silicate diameter as many monomer radii across (BAM is
+/// geometry in units of r).
+pub fn bam_reach(g: Grain, migration: crate::Migration, def: crate::PhiDefinition, diameter_um: f64) -> (f64, f64) {
+    let diameter_um = g.silicate_equivalent_um(diameter_um);
     let rows = BAM_REACH.iter().find(|(m, d, _)| *m == migration && *d == def).map(|r| r.2).unwrap_or([(0.0, 1.0); 5]);
     let k = BAM_REACH_DIAMETERS_UM.iter().position(|d| diameter_um <= *d);
     match k {
@@ -319,13 +367,14 @@ mod tests {
     #[test]
     fn many_sizes_in_use_stay_kept() {
         let sizes: Vec<f64> = (0..300).map(|k| 3.0 + k as f64 * 0.01).collect();
+        let g = Grain::silicate();
         for d in &sizes {
-            cpe_max_filling_factor(*d);
+            cpe_max_filling_factor(g, *d);
         }
         let before = PACKINGS_COMPUTED.with(|c| c.get());
         for d in &sizes {
-            cpe_max_filling_factor(*d);
-            cpe_full_count(*d);
+            cpe_max_filling_factor(g, *d);
+            cpe_full_count(g, *d);
         }
         let after = PACKINGS_COMPUTED.with(|c| c.get());
         assert!(before >= 250, "the first pass computed them ({before})");
@@ -362,7 +411,7 @@ mod tests {
 
     #[test]
     fn rows_cut_to_their_chords_give_the_same_sites_in_the_same_order() {
-        let dnn = SILICATE_EQUILIBRIUM_DISTANCE_M;
+        let dnn = Grain::silicate().dnn_m;
         // Radii on lattice distances too (a site exactly on the sphere).
         for radius in [0.0, 0.5 * dnn, dnn, 2.0 * dnn, 3f64.sqrt() * dnn, 2.5e-6, 4e-6, 7.3e-6, 12e-6] {
             let mut got = Vec::new();
@@ -378,8 +427,16 @@ mod tests {
 
     #[test]
     fn the_packing_bounds_are_those_of_the_listed_lattice() {
-        for d in [6.0, 10.0, 17.3] {
-            let (r, dnn) = (SILICATE_RADIUS_M, SILICATE_EQUILIBRIUM_DISTANCE_M);
+        // Silicate's sizes, and ice's (r = 0.1 µm) as many monomer radii across.
+        for (m, d) in [
+            (Material::silicate(), 6.0),
+            (Material::silicate(), 10.0),
+            (Material::silicate(), 17.3),
+            (Material::ice(), 1.0),
+            (Material::ice(), 2.0),
+        ] {
+            let g = Grain::of(&m);
+            let (r, dnn) = (g.radius_m, g.dnn_m);
             let pts = every_site(dnn, 0.5 * d * 1e-6 - r);
             let n = pts.len();
             let mut c = [0.0f64; 3];
@@ -392,12 +449,33 @@ mod tests {
             let d2 = |p: &[f64; 3]| (p[0] - c[0]).powi(2) + (p[1] - c[1]).powi(2) + (p[2] - c[2]).powi(2);
             let far = pts.iter().map(|p| d2(p).sqrt()).fold(0.0, f64::max);
             let gyr = (5.0f64 / 3.0).sqrt() * (pts.iter().map(d2).sum::<f64>() / n as f64).sqrt();
-            assert_eq!(cpe_full_count(d), n);
-            assert_eq!(cpe_max_filling_factor_by(d, PhiDefinition::Outer), n as f64 * (r / (far + r)).powi(3));
-            assert_eq!(cpe_max_filling_factor_by(d, PhiDefinition::Centres), n as f64 * (r / far).powi(3));
-            assert_eq!(cpe_max_filling_factor_by(d, PhiDefinition::Gyration), n as f64 * (r / gyr).powi(3));
+            assert_eq!(cpe_full_count(g, d), n);
+            assert_eq!(cpe_max_filling_factor_by(g, d, PhiDefinition::Outer), n as f64 * (r / (far + r)).powi(3));
+            assert_eq!(cpe_max_filling_factor_by(g, d, PhiDefinition::Centres), n as f64 * (r / far).powi(3));
+            assert_eq!(cpe_max_filling_factor_by(g, d, PhiDefinition::Gyration), n as f64 * (r / gyr).powi(3));
             // Asked again: the kept packing, the same numbers.
-            assert_eq!(cpe_max_filling_factor(d), cpe_max_filling_factor_by(d, PhiDefinition::Outer));
+            assert_eq!(cpe_max_filling_factor(g, d), cpe_max_filling_factor_by(g, d, PhiDefinition::Outer));
         }
+    }
+
+    /// A 2 µm ice sphere is a 12 µm silicate one in monomer radii: its packing holds about
+    /// as many monomers (the lattices' spacings differ by δ0/r, 3e-4 against 1.0e-2), the
+    /// kept silicate packing is not answered for ice, and the derived limits are ice's.
+    #[test]
+    fn each_material_has_its_own_packing() {
+        let (si, ice) = (Grain::silicate(), Grain::of(&Material::ice()));
+        let (n_si, n_ice) = (cpe_full_count(si, 12.0), cpe_full_count(ice, 2.0));
+        assert!((n_ice as f64 / n_si as f64 - 1.0).abs() < 0.05, "{n_ice} ice vs {n_si} silicate");
+        assert!(cpe_full_count(ice, 12.0) > 100 * n_si, "ice at 12 µm is not silicate's packing");
+        assert!((cpe_smallest_pair_diameter_um(ice) - 0.59796).abs() < 1e-4, "{}", cpe_smallest_pair_diameter_um(ice));
+        assert!((cpe_smallest_pair_diameter_um(si) - 3.5997).abs() < 1e-4);
+        assert_eq!(
+            bam_reach(ice, crate::Migration::Center, PhiDefinition::Outer, 5.0),
+            bam_reach(si, crate::Migration::Center, PhiDefinition::Outer, 30.0)
+        );
+        let (b_ice, b_si) =
+            (build_core_s(ice, crate::Method::Sc, 2.0, 0.4), build_core_s(si, crate::Method::Sc, 12.0, 0.4));
+        assert!((b_ice / b_si - 1.0).abs() < 1e-12, "{b_ice} vs {b_si}");
+        assert_eq!(ice.two_monomers_um(), 0.4);
     }
 }

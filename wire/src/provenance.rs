@@ -117,6 +117,66 @@ impl Material {
         c / (2.0 * (k * mu).sqrt())
     }
 
+    /// The built-in material this is (`SweepMaterial::of`), if it is one.
+    pub fn builtin(&self) -> Option<crate::vocab::SweepMaterial> {
+        crate::vocab::SweepMaterial::ALL.into_iter().find(|b| b.material() == *self)
+    }
+
+    /// Whether this is the paper's silicate (what records written before materials
+    /// travelled meant: their fields are absent).
+    pub fn is_silicate(&self) -> bool {
+        *self == Material::silicate()
+    }
+
+    /// One monomer's mass (kg), 4/3 π r³ ρ, as the kernel computes it.
+    pub fn monomer_mass_kg(&self) -> f64 {
+        let r = self.radius_m;
+        4.0 / 3.0 * std::f64::consts::PI * r * r * r * self.density_kg_m3
+    }
+
+    /// The pair contact's (R = r/2) E*, G* and equilibrium contact radius a0 and overlap
+    /// δ0 (docs/physics.md §2–3), by the kernel's formulas (`kernel::material::
+    /// ContactConstants`; kernel/tests/limits.rs compares them bit for bit).
+    fn pair_contact(&self) -> (f64, f64, f64) {
+        let nu = self.poisson_ratio;
+        let e_star = self.youngs_modulus_pa / (2.0 * (1.0 - nu * nu));
+        let g = self.youngs_modulus_pa / (2.0 * (1.0 + nu));
+        let g_star = g / (2.0 * (2.0 - nu));
+        let rr = self.radius_m / 2.0;
+        let a0 = libm::cbrt(9.0 * std::f64::consts::PI * self.surface_energy_j_m2 * rr * rr / e_star);
+        let delta0 = a0 * a0 / (3.0 * rr);
+        (g_star, a0, delta0)
+    }
+
+    /// The equilibrium distance of a monomer pair, 2r − δ0 (§3): the nearest-neighbour
+    /// distance of the material's CPE lattice. Silicate's is 1.19983 µm, ice's 0.19898 µm (δ0 is 1.0 % of an ice radius, 0.03 % of a silicate one).
+    pub fn equilibrium_distance_m(&self) -> f64 {
+        2.0 * self.radius_m - self.pair_contact().2
+    }
+
+    /// The largest step the material runs at without `allow_large_dt`: 0.05 T_s, with
+    /// T_s = 2π √(m / k_s) the period of the sliding spring, k_s = 8 G* a0 times the
+    /// sliding modifier (§2). Silicate's is 3.917e-10 s, ice's 7.23e-11 s.
+    pub fn max_dt_s(&self) -> f64 {
+        let (g_star, a0, _) = self.pair_contact();
+        let k_slide = self.sliding_modifier * 8.0 * g_star * a0;
+        0.05 * (2.0 * std::f64::consts::PI * (self.monomer_mass_kg() / k_slide).sqrt())
+    }
+
+    /// The default (and largest planned) step of a sweep's collisions in this material:
+    /// silicate's `sweep::DEFAULT_DT_S` (3e-10 s, 0.766 of its limit), and for a material
+    /// whose limit is smaller the same fraction of its own (ice: 5.54e-11 s). The step
+    /// scales with the material's fastest period, as the error of a step does.
+    pub fn default_dt_s(&self) -> f64 {
+        let silicate = Material::silicate().max_dt_s();
+        let own = self.max_dt_s();
+        if own >= silicate {
+            crate::sweep::DEFAULT_DT_S
+        } else {
+            crate::sweep::DEFAULT_DT_S * (own / silicate)
+        }
+    }
+
     /// Every field in its physical range, or the name of the first one that is not.
     pub fn validate(&self) -> Result<(), (String, String)> {
         let positive = [
@@ -145,6 +205,61 @@ impl Material {
         }
         Ok(())
     }
+}
+
+/// A material as a sweep (and `collide`, `generate`) names it: a built-in's name
+/// (`"silicate"`, `"ice"`, `"ice_gundlach2015"`) or a full object as in scenes
+/// (docs/scene-format.md). Written back as the name where it is a built-in. An object
+/// under a built-in's name must be that built-in (`check_choice`).
+pub mod name_or_object {
+    use super::Material;
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    pub fn serialize<S: Serializer>(m: &Material, s: S) -> Result<S::Ok, S::Error> {
+        match m.builtin() {
+            Some(b) => s.serialize_str(b.name()),
+            None => m.serialize(s),
+        }
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Material, D::Error> {
+        use serde::de::Error;
+        match serde_json::Value::deserialize(d)? {
+            serde_json::Value::String(name) => name
+                .parse::<crate::vocab::SweepMaterial>()
+                .map(|b| b.material())
+                .map_err(|e| D::Error::custom(format!("{e}; or give the full material object (docs/scene-format.md)"))),
+            v @ serde_json::Value::Object(_) => serde_json::from_value(v).map_err(D::Error::custom),
+            other => Err(D::Error::custom(format!(
+                "must be a material name ({}) or a material object, got {other}",
+                crate::vocab::SweepMaterial::ALL.map(|b| b.name()).join(", ")
+            ))),
+        }
+    }
+}
+
+/// A material a user gave (a sweep's, `collide`'s): its fields in range, and an object
+/// under a built-in's name that is not that built-in refused (two materials of one name
+/// would be told apart nowhere: the maps, the model and the files name it). Errors name
+/// the field (`material.<field>`).
+pub fn check_choice(m: &Material) -> Result<(), (String, String)> {
+    m.validate()?;
+    if m.builtin().is_none() {
+        if let Ok(b) = m.name.parse::<crate::vocab::SweepMaterial>() {
+            return Err((
+                "material.name".into(),
+                format!(
+                    "{:?} is the built-in {b}, and these fields differ from it: give your material its own name \
+                     (or the built-in's name alone, as a string)",
+                    m.name
+                ),
+            ));
+        }
+        if m.name.trim().is_empty() || m.name.chars().count() > 64 || m.name.chars().any(|c| c.is_control()) {
+            return Err(("material.name".into(), format!("must be 1 to 64 printable characters, got {:?}", m.name)));
+        }
+    }
+    Ok(())
 }
 
 /// docs/physics.md §2 **CHOICE** `twist_modulus`.
@@ -405,8 +520,10 @@ impl Provenance {
                 ))
             }
         };
+        self.material.validate().map_err(|(field, m)| format!("provenance.{field}: {m}"))?;
         let dt = self.dt_s;
-        range("dt_s", dt, 0.0, crate::limits::SILICATE_MAX_DT_S, true)?;
+        // The step limit is the material's (0.05 of its sliding-spring period).
+        range("dt_s", dt, 0.0, self.material.max_dt_s(), true)?;
         let rule = &self.stop_rule;
         range("stop_rule.max_time_s", rule.max_time_s, 0.0, 1.0, true)?;
         let steps = rule.max_time_s / dt;

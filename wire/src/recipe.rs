@@ -4,6 +4,7 @@
 //! it (`key`), the worker and the CLI build it (`kernel::aggregate::recipe::Build`),
 //! and a generator spec (`cpe:d=10,phi=0.55,seed=1`) is its text form.
 
+use crate::provenance::Material;
 use crate::vocab::{Method, Migration, PhiDefinition};
 use serde::{Deserialize, Serialize};
 
@@ -24,6 +25,12 @@ pub struct Recipe {
     /// is the text it always was).
     #[serde(default, skip_serializing_if = "PhiDefinition::is_outer")]
     pub filling_factor_definition: PhiDefinition,
+    /// The monomers' material, in full (a sample of another material, or of a built-in
+    /// whose data changed, is another sample). Absent: silicate, so the key of a silicate
+    /// recipe is the text it always was.
+    #[serde(default = "Material::silicate", skip_serializing_if = "Material::is_silicate")]
+    #[schema(value_type = Object)]
+    pub material: Material,
 }
 
 /// A generator spec that does not parse: the message names the spec and the key.
@@ -56,15 +63,22 @@ impl Recipe {
             migration: Migration::Shortest,
             migration_probabilities: None,
             filling_factor_definition: def,
+            material: Material::silicate(),
         }
+    }
+
+    /// This recipe in another material.
+    pub fn of_material(self, material: Material) -> Recipe {
+        Recipe { material, ..self }
     }
 }
 
 /// The generator-spec grammar: `kind:key=value,...` with the keys `d` (or
 /// `diameter_um`, required), `phi` (or `filling_factor`), `def` (which φ: `outer`, the
 /// default, `centres` or `gyration`), `seed` (default 1),
-/// `migration` (default shortest) and `p=P1,P2` (bam's migration probabilities), as in
-/// `cpe:d=10,phi=0.55,seed=1` or `bam:d=10,p=1,0.5,migration=center`. Errors name
+/// `migration` (default shortest), `p=P1,P2` (bam's migration probabilities) and
+/// `material` (a built-in's name, default silicate), as in `cpe:d=10,phi=0.55,seed=1`,
+/// `bam:d=10,p=1,0.5,migration=center` or `cpe:d=2,phi=0.4,material=ice`. Errors name
 /// the spec and the key.
 impl std::str::FromStr for Recipe {
     type Err = SpecError;
@@ -80,6 +94,7 @@ impl std::str::FromStr for Recipe {
             migration: Migration::Shortest,
             migration_probabilities: None,
             filling_factor_definition: PhiDefinition::Outer,
+            material: Material::silicate(),
         };
         // `p=1,0.5` contains a comma: split on commas, glue a bare number to the previous p.
         let mut items: Vec<String> = Vec::new();
@@ -104,7 +119,13 @@ impl std::str::FromStr for Recipe {
                 "def" | "filling_factor_definition" => {
                     r.filling_factor_definition = v.parse().map_err(|e| err(format!("def {e}")))?
                 }
-                _ => return Err(err(format!("unknown key {k:?} (d, phi, def, seed, migration, p)"))),
+                "material" => {
+                    r.material = v
+                        .parse::<crate::vocab::SweepMaterial>()
+                        .map_err(|e| err(format!("material {e} (a material of your own: give its object in a sweep)")))?
+                        .material()
+                }
+                _ => return Err(err(format!("unknown key {k:?} (d, phi, def, seed, migration, p, material)"))),
             }
         }
         if r.diameter_um.is_nan() {
@@ -130,6 +151,10 @@ impl std::fmt::Display for Recipe {
         }
         if self.method == Method::Bam {
             write!(f, ",migration={}", self.migration.name())?;
+        }
+        // A built-in by name (a material of one's own has no text form: its name).
+        if !self.material.is_silicate() {
+            write!(f, ",material={}", self.material.name)?;
         }
         write!(f, ",seed={}", self.seed)
     }
@@ -187,6 +212,23 @@ mod tests {
             .unwrap_err()
             .to_string()
             .contains("outer, centres or gyration"));
+    }
+
+    /// Another material is part of the recipe, its key and its text; silicate is
+    /// written nowhere (its keys are what they were).
+    #[test]
+    fn a_recipe_carries_its_material() {
+        let ice: Recipe = "cpe:d=2,phi=0.4,material=ice".parse().unwrap();
+        assert_eq!(ice.material, Material::ice());
+        assert_eq!(ice.to_string(), "cpe:d=2,phi=0.4,material=ice,seed=1");
+        assert_eq!(ice.to_string().parse::<Recipe>().unwrap(), ice);
+        let si: Recipe = "cpe:d=2,phi=0.4".parse().unwrap();
+        assert_ne!(ice.key(), si.key());
+        assert!(!si.key().contains("material"), "{}", si.key());
+        assert!(ice.key().contains(r#""material":{"name":"ice""#), "{}", ice.key());
+        assert_eq!(serde_json::from_str::<Recipe>(&ice.key()).unwrap(), ice);
+        let e = "cpe:d=2,material=tin".parse::<Recipe>().unwrap_err().to_string();
+        assert!(e.contains("material must be silicate, ice or ice_gundlach2015"), "{e}");
     }
 
     #[test]

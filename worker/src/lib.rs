@@ -266,14 +266,14 @@ async fn inputs(client: &Client, cfg: &Config, c: &Claim) -> Result<Inputs> {
                 );
             }
             let path = cfg.work_dir.join("artifacts").join(&r.hash);
-            let max = wire::aggfile::max_file_bytes(r.recipe.diameter_um);
+            let max = wire::aggfile::max_file_bytes(r.recipe.diameter_um, r.recipe.material.radius_m);
             let bytes = match std::fs::read(&path) {
                 Ok(b) if client::sha256_hex(&b) == r.hash => b,
                 _ => {
                     let b = client.get_artifact(&r.hash, max).await?;
-                    // Cached only once it is a valid aggregate of the built-in silicate,
+                    // Cached only once it is a valid aggregate of its recipe's material,
                     // and the cache kept within its bound.
-                    wire::aggfile::validate_physical_reader(&b[..], b.len() as u64, wire::limits::SILICATE_RADIUS_M)
+                    wire::aggfile::validate_physical_reader(&b[..], b.len() as u64, Some(&r.recipe.material))
                         .map_err(|e| anyhow::anyhow!("artifact {}: {e}", r.hash))?;
                     let tmp = path.with_extension("tmp");
                     std::fs::write(&tmp, &b).and_then(|_| std::fs::rename(&tmp, &path)).ok();
@@ -750,7 +750,7 @@ mod tests {
         left.sort();
         assert_eq!(left, ["f0", "f4"], "the oldest go, but not the one kept");
         let _ = std::fs::remove_dir_all(&dir);
-        let (b30, b100) = (wire::aggfile::max_file_bytes(30.0), wire::aggfile::max_file_bytes(100.0));
+        let (b30, b100) = (wire::aggfile::max_file_bytes(30.0, 0.6e-6), wire::aggfile::max_file_bytes(100.0, 0.6e-6));
         assert!(b30 < 3 << 20 && b100 < 60 << 20 && b100 > 40 << 20, "{b30} {b100}");
     }
 

@@ -247,6 +247,7 @@ pub fn grow(r: f64, d_eq: f64, params: BamParams, grow_radius: f64) -> (Aggregat
     stats.grown_monomers = b.pos.len();
     let agg = Aggregate {
         monomer_radius_m: r,
+        material: crate::Material::silicate(),
         positions: b.pos,
         contacts: b.contacts,
         provenance: Provenance {

@@ -34,6 +34,7 @@ pub fn generate_by(
     let positions = hcp_sphere(dnn, 0.5 * diameter_m - r);
     let mut agg = Aggregate {
         monomer_radius_m: r,
+        material: crate::Material::silicate(),
         contacts: contacts_of(&positions, r),
         positions,
         provenance: Provenance {

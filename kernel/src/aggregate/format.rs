@@ -17,6 +17,8 @@ pub fn to_bytes(agg: &Aggregate) -> Vec<u8> {
         monomers: agg.len() as u64,
         contacts: agg.contacts.len() as u64,
         provenance: agg.provenance.clone(),
+        // Silicate is not written: its files are the bytes they always were.
+        material: (!agg.material.is_silicate()).then(|| agg.material.clone()),
     };
     let positions: Vec<[f64; 3]> = agg.positions.iter().map(|p| [p.x, p.y, p.z]).collect();
     aggfile::to_bytes(&header, &positions, &agg.contacts)
@@ -26,9 +28,11 @@ pub fn from_bytes(bytes: &[u8]) -> Result<Aggregate, FormatError> {
     // Plain JSON first, so the counts and the layout are checked whatever the
     // provenance holds; then the provenance as the kernel's type.
     let d: aggfile::Decoded = aggfile::from_bytes(bytes)?;
-    // The material is silicate (the only one a collision of aggregates runs): a file of
-    // another radius or with overlapping monomers is refused here, as on upload.
-    aggfile::check_physical(d.header.monomer_radius_m, wire::limits::SILICATE_RADIUS_M, &d.positions_m)?;
+    // The material the file records (silicate where none): a material out of range, a
+    // radius not the material's or overlapping monomers are refused here, as on upload.
+    let material = d.header.material();
+    material.validate().map_err(|(f, e)| FormatError::Header(format!("{f}: {e}")))?;
+    aggfile::check_physical(d.header.monomer_radius_m, material.radius_m, &d.positions_m)?;
     let provenance: Provenance =
         serde_json::from_value(d.header.provenance).map_err(|e| FormatError::Header(format!("provenance: {e}")))?;
     Ok(Aggregate {
@@ -36,6 +40,7 @@ pub fn from_bytes(bytes: &[u8]) -> Result<Aggregate, FormatError> {
         positions: d.positions_m.iter().map(|p| V3::new(p[0], p[1], p[2])).collect(),
         contacts: d.contacts,
         provenance,
+        material,
     })
 }
 /// Plain JSON for other tools: radius, positions, contacts, provenance.

@@ -19,6 +19,9 @@ pub struct Aggregate {
     pub contacts: Vec<(u32, u32)>,
     /// How it was made, recorded in the file.
     pub provenance: Provenance,
+    /// The monomers' material (recorded in the file where it is not silicate): a
+    /// collision runs in it, and both bodies must share it.
+    pub material: crate::Material,
 }
 
 /// What generated an aggregate, with everything needed to make it again (shared with
@@ -180,10 +183,13 @@ impl Aggregate {
     }
 
     /// A scene of this aggregate at rest: its contacts as the initial contacts (fresh
-    /// pointers, previous δ = δ), the full collision model, the default dt.
+    /// pointers, previous δ = δ), the full collision model, its material and that
+    /// material's default dt (silicate's: the scenes' default).
     pub fn scene(&self, duration_s: f64) -> crate::Scene {
         let positions = self.positions.iter().map(|p| p.to_array()).collect();
         let mut s = crate::Scene::new(crate::scene::Particles::at(positions), duration_s);
+        s.material = crate::scene::MaterialSpec::of(&self.material);
+        s.dt_s = self.material.default_dt_s();
         s.initial_contacts = crate::scene::InitialContacts::List(
             self.contacts
                 .iter()

@@ -37,13 +37,15 @@ pub trait Build {
     fn compaction(&self, backend: &Backend) -> Result<sc::Compaction, KernelError>;
 }
 
-/// The checks every method shares: the monomer radius, d_eq and the diameter (m).
+/// The checks every method shares: the material, the monomer radius, d_eq and the
+/// diameter (m).
 fn checked_size(recipe: &Recipe) -> Result<(f64, f64, f64), KernelError> {
     if !(recipe.diameter_um.is_finite() && recipe.diameter_um > 0.0 && recipe.diameter_um <= MAX_DIAMETER_UM) {
         return Err(bad("diameter_um", format!("must lie in (0, {MAX_DIAMETER_UM}], got {}", recipe.diameter_um)));
     }
-    let m = Material::silicate();
-    let (r, d_eq) = (m.radius_m, equilibrium_distance(&m));
+    let m: &Material = &recipe.material;
+    m.validate().map_err(|(f, e)| bad(&f, e))?;
+    let (r, d_eq) = (m.radius_m, equilibrium_distance(m));
     let diameter_m = recipe.diameter_um * 1e-6;
     if diameter_m < 4.0 * r {
         return Err(bad(
@@ -69,14 +71,33 @@ impl Build for Recipe {
         backend: &Backend,
         progress: &mut dyn FnMut(&sc::Progress) -> bool,
     ) -> Result<Aggregate, KernelError> {
+        // The generators are geometry in the material's radius and lattice; the
+        // aggregate records the material (static compaction's simulation runs in it).
+        let mut agg = self.build_in_material(backend, progress)?;
+        agg.material = self.material.clone();
+        Ok(agg)
+    }
+
+    fn compaction(&self, backend: &Backend) -> Result<sc::Compaction, KernelError> {
+        self.sc_compaction(backend)
+    }
+}
+
+impl RecipeBuild for Recipe {
+    fn build_in_material(
+        &self,
+        backend: &Backend,
+        progress: &mut dyn FnMut(&sc::Progress) -> bool,
+    ) -> Result<Aggregate, KernelError> {
         let (r, d_eq, diameter_m) = checked_size(self)?;
+        let g = wire::limits::Grain::of(&self.material);
         match self.method {
             Method::Cpe => {
                 if self.migration_probabilities.is_some() {
                     return Err(bad("migration_probabilities", "apply to bam only".into()));
                 }
                 let def = self.filling_factor_definition;
-                let max_phi = wire::limits::cpe_max_filling_factor_by(self.diameter_um, def);
+                let max_phi = wire::limits::cpe_max_filling_factor_by(g, self.diameter_um, def);
                 match self.filling_factor {
                     None => Ok(cpe::generate(r, d_eq, diameter_m, None, self.seed)),
                     Some(phi) if phi > max_phi => Err(bad(
@@ -86,9 +107,9 @@ impl Build for Recipe {
                             self.diameter_um
                         ),
                     )),
-                    Some(phi) if phi < wire::limits::cpe_min_filling_factor_by(self.diameter_um, def) => Err(bad(
+                    Some(phi) if phi < wire::limits::cpe_min_filling_factor_by(g, self.diameter_um, def) => Err(bad(
                         "filling_factor",
-                        wire::limits::cpe_too_sparse(self.diameter_um, phi, def),
+                        wire::limits::cpe_too_sparse(g, self.diameter_um, phi, def),
                     )),
                     Some(phi) => {
                         // Sparse packings fall apart as monomers are taken out: the
@@ -150,12 +171,12 @@ impl Build for Recipe {
                 }
                 Ok(agg)
             }
-            Method::Sc => self.compaction(backend)?.run(progress),
+            Method::Sc => self.sc_compaction(backend)?.run(progress),
         }
     }
 
-    fn compaction(&self, backend: &Backend) -> Result<sc::Compaction, KernelError> {
-        let (r, d_eq, diameter_m) = checked_size(self)?;
+    fn sc_compaction(&self, backend: &Backend) -> Result<sc::Compaction, KernelError> {
+        let (r, _, diameter_m) = checked_size(self)?;
         if self.method != Method::Sc {
             return Err(bad("method", format!("{} builds in one go (only sc can stop and resume)", self.method)));
         }
@@ -181,8 +202,18 @@ impl Build for Recipe {
                 format!("{phi} by {def} φ is below what compaction starts from (an RBD cake is 0.15–0.17); allowed [{lo:.3}, {hi:.3}]"),
             ));
         }
-        sc::Compaction::new_on(backend, r, d_eq, diameter_m, phi, def, self.seed)
+        sc::Compaction::new_on(backend, &self.material, diameter_m, phi, def, self.seed)
     }
+}
+
+/// The build in the recipe's material before the aggregate is stamped with it.
+trait RecipeBuild {
+    fn build_in_material(
+        &self,
+        backend: &Backend,
+        progress: &mut dyn FnMut(&sc::Progress) -> bool,
+    ) -> Result<Aggregate, KernelError>;
+    fn sc_compaction(&self, backend: &Backend) -> Result<sc::Compaction, KernelError>;
 }
 
 /// Why a BAM φ is out of reach: the range migration spans at this size (φ with none, φ

@@ -284,6 +284,10 @@ pub struct Target {
     /// φ_core, before the definitions, does not resume as one).
     pub filling_factor_definition: wire::PhiDefinition,
     pub seed: u64,
+    /// The monomers' material (absent in checkpoints written before materials
+    /// travelled: silicate).
+    #[serde(default = "crate::Material::silicate", skip_serializing_if = "crate::Material::is_silicate")]
+    pub material: crate::Material,
 }
 
 impl Target {
@@ -294,6 +298,7 @@ impl Target {
         let contacts = snap.pairs.iter().map(|&(i, j)| (i as u32, j as u32)).collect();
         let mut agg = Aggregate {
             monomer_radius_m: self.monomer_radius_m,
+            material: self.material.clone(),
             positions: snap.pos.clone(),
             contacts,
             provenance: Provenance {
@@ -397,13 +402,13 @@ impl Compaction {
     /// bytes everywhere, on a GPU for one adapter and mode.
     pub fn new_on(
         backend: &Backend,
-        r: f64,
-        d_eq: f64,
+        material: &crate::Material,
         diameter_m: f64,
         target: f64,
         def: wire::PhiDefinition,
         seed: u64,
     ) -> Result<Compaction, KernelError> {
+        let (r, d_eq) = (material.radius_m, material.equilibrium_distance_m());
         let l1 = diameter_m + 4.0 * r;
         // The cake's side is set by the density it is compacted to (φ_core).
         let core_target = target * MIN_FILLING_FACTOR / filling_factor_range(diameter_m, r, def).0;
@@ -411,6 +416,7 @@ impl Compaction {
         let cake = rbd::rbd_cake(r, d_eq, l0, l0, seed);
         let cake_agg = Aggregate {
             monomer_radius_m: r,
+            material: material.clone(),
             contacts: super::contacts_of(&cake, r),
             positions: cake,
             provenance: Provenance { method: "rbd".into(), seed, diameter_um: 0.0, parameters: serde_json::json!({}) },
@@ -429,6 +435,7 @@ impl Compaction {
             filling_factor: target,
             filling_factor_definition: def,
             seed,
+            material: material.clone(),
         };
         let (phi, rbd_core) = target.measure(sim.as_mut(), centre)?;
         set_walls_moving(sim.as_mut(), WALL_SPEED_M_S)?;

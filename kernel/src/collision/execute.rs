@@ -142,8 +142,21 @@ impl JobSetup {
             seed: job.orientation_seed,
             gap_r: DEFAULT_GAP_R,
         };
+        // Both aggregates in the job's material (the worker checked the files against
+        // their recipes; this is the kernel's own guard).
+        for (who, agg) in [("projectile", projectile), ("target", target)] {
+            if agg.material != job.material {
+                return Err(KernelError::invalid(
+                    "material",
+                    format!(
+                        "the {who} aggregate is of {}, the job's material is {}: an aggregate is collided in its own material",
+                        agg.material.name, job.material.name
+                    ),
+                ));
+            }
+        }
         let prep = prepare(projectile, target, &spec)?;
-        let plan = StepPlan::of(&job.kernel, job.max_steps);
+        let plan = StepPlan::of(&job.kernel, job.max_steps, &job.material);
         let asked = job.max_time_s.unwrap_or(prep.default_max_time_s());
         let mut max_time_s = asked;
         let mut max_time_cut = None;

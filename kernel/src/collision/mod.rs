@@ -106,6 +106,15 @@ pub fn prepare(projectile: &Aggregate, target: &Aggregate, spec: &CollisionSpec)
         return Err(KernelError::invalid("aggregate", "empty aggregate"));
     }
     let r = projectile.monomer_radius_m;
+    if projectile.material != target.material {
+        return Err(KernelError::invalid(
+            "aggregate",
+            format!(
+                "the projectile is of {} and the target of {}: both bodies of a collision are of one material",
+                projectile.material.name, target.material.name
+            ),
+        ));
+    }
     if (target.monomer_radius_m - r).abs() > 1e-12 * r {
         return Err(KernelError::invalid("aggregate", "projectile and target have different monomer radii"));
     }
@@ -152,6 +161,9 @@ pub fn prepare(projectile: &Aggregate, target: &Aggregate, spec: &CollisionSpec)
     let v = spec.velocity_m_s;
     let (va, vb) = (v * nb as f64 / (na + nb) as f64, -v * na as f64 / (na + nb) as f64);
     let mut scene = Scene::new(Default::default(), 0.0);
+    // The bodies' material, at its default step (silicate's is the scenes' default).
+    scene.material = crate::scene::MaterialSpec::of(&projectile.material);
+    scene.dt_s = projectile.material.default_dt_s();
     let mut pos = Vec::with_capacity(na + nb);
     let mut vel = Vec::with_capacity(na + nb);
     for p in &a {

@@ -350,13 +350,15 @@ impl<'a> CollisionRunner<'a> {
                 start: body_structure(members, &start, &bonds, r),
             });
         }
-        let frames = std::mem::take(&mut self.frames).finish(
-            self.step,
-            self.step as f64 * self.sim.dt(),
-            &snap,
-            self.sim.derived().radius,
-            self.prep.projectile_monomers,
-        );
+        let frames = std::mem::take(&mut self.frames)
+            .finish(
+                self.step,
+                self.step as f64 * self.sim.dt(),
+                &snap,
+                self.sim.derived().radius,
+                self.prep.projectile_monomers,
+            )
+            .map(|f| f.of_material(self.sim.material()));
         let run = CollisionRun {
             record_every_steps: self.record_every,
             max_time_s: self.rule.max_time_s,

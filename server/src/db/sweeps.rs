@@ -609,6 +609,7 @@ pub(crate) fn collision_job(
         frames: spec.frames,
         max_steps: spec.max_steps_per_collision,
         extend_undecided: spec.extend_undecided.filter(|f| *f > 1.0),
+        material: spec.material.clone(),
     })
 }
 

@@ -102,6 +102,7 @@ pub fn aggregate_file(n: usize) -> Vec<u8> {
         monomers: 0,
         contacts: 0,
         provenance: json!({"method": "test", "seed": 1, "diameter_um": 1.0, "parameters": {}}),
+        material: None,
     };
     let pos: Vec<[f64; 3]> = (0..n).map(|k| [k as f64 * 1.2e-6, 0.0, 0.0]).collect();
     let contacts: Vec<(u32, u32)> = (1..n as u32).map(|k| (k - 1, k)).collect();

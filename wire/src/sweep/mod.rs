@@ -65,8 +65,12 @@ pub struct SweepSpec {
     /// Impact parameter(s) b ∈ [0, 1): a number or an axis.
     #[serde(default = "zero_axis")]
     pub impact_parameter: Axis,
-    #[serde(default)]
-    pub material: crate::vocab::SweepMaterial,
+    /// The monomers' material: a built-in's name (`silicate`, the default; `ice`;
+    /// `ice_gundlach2015`) or a full material object as in scenes. Every limit derives
+    /// from it (monomer radius, lattice, φ ranges, step limit and default step, cost).
+    #[serde(default = "crate::provenance::Material::silicate", with = "crate::provenance::name_or_object")]
+    #[schema(value_type = Object)]
+    pub material: crate::provenance::Material,
     #[serde(default)]
     pub kernel: KernelSettings,
     /// Higher runs first.
@@ -398,7 +402,7 @@ impl Enumerated {
                 field: "velocities_m_s".into(),
                 message: format!(
                     "every velocity is ≥ 100 m/s (the lowest {lowest} m/s), where silicate aggregates fragment \
-                     from a few m/s: did you mean cm/s? The axis is in m/s ({lowest} cm/s is {} m/s)",
+                     from a few m/s (ice ones from tens): did you mean cm/s? The axis is in m/s ({lowest} cm/s is {} m/s)",
                     lowest / 100.0
                 ),
             });
@@ -517,7 +521,7 @@ impl SweepSpec {
                 None => json!({"rule": "4 (R1 + R2) / v + 2 µs per collision (R: the outer radii)", "range_s": range(&times)}),
             },
         );
-        let plan = crate::accuracy::StepPlan::of(&self.kernel, self.max_steps_per_collision);
+        let plan = crate::accuracy::StepPlan::of(&self.kernel, self.max_steps_per_collision, &self.material);
         let firsts: Vec<f64> = runs.iter().map(|(v, t)| plan.first(*v, *t)).collect();
         let mut kernel = serde_json::to_value(&self.kernel).expect("kernel settings serialise");
         kernel["dt_s"] = match self.kernel.dt_s {
@@ -542,6 +546,11 @@ impl SweepSpec {
             }),
         );
         out
+    }
+
+    /// The material's grain: what its limits are computed from.
+    pub fn grain(&self) -> crate::limits::Grain {
+        crate::limits::Grain::of(&self.material)
     }
 
     /// A collision's maximum time (s): the sweep's `max_time_s`, else the default for its
@@ -623,6 +632,7 @@ impl SweepSpec {
             migration: body.migration.unwrap_or_default(),
             migration_probabilities: None,
             filling_factor_definition: self.filling_factor_definition,
+            material: self.material.clone(),
         };
         let (projectile, target) = self.aggregate.bodies(pair);
         let (orientations, pairs) = (self.orientations as usize, self.sample_pairs.max(1) as u64);
@@ -702,6 +712,14 @@ pub struct StoredGrid {
     /// An adaptive sweep's refinement grid and budget.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub refine: Option<StoredRefine>,
+    /// The name of the sweep's material (figure titles say it; grids stored before
+    /// materials travelled are silicate's).
+    #[serde(default = "silicate_name")]
+    pub material: String,
+}
+
+fn silicate_name() -> String {
+    crate::provenance::Material::silicate().name
 }
 
 /// An adaptive sweep's stored refinement: the grid of its cells and its budget.
@@ -727,6 +745,7 @@ impl StoredGrid {
                 .as_ref()
                 .zip(spec.refine.as_ref())
                 .map(|(g, r)| StoredRefine { grid: *g, budget: r.budget }),
+            material: spec.material.name.clone(),
         }
     }
 

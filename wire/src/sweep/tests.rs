@@ -216,9 +216,9 @@ fn a_cpe_too_sparse_to_keep_two_monomers_is_refused() {
     let errs = spec("0.3, 0.05").unwrap_err();
     let e = errs.iter().find(|e| e.field == "filling_factors[1]").expect("named");
     assert!(e.message.contains("nothing to collide") && e.message.contains("allowed ["), "{e}");
-    let min = crate::limits::cpe_min_filling_factor_by(4.0, Default::default());
-    assert!(crate::limits::cpe_monomers(4.0, min, Default::default()) >= 2);
-    assert!(crate::limits::cpe_monomers(4.0, min * 0.99, Default::default()) < 2);
+    let min = crate::limits::cpe_min_filling_factor_by(crate::limits::Grain::silicate(), 4.0, Default::default());
+    assert!(crate::limits::cpe_monomers(crate::limits::Grain::silicate(), 4.0, min, Default::default()) >= 2);
+    assert!(crate::limits::cpe_monomers(crate::limits::Grain::silicate(), 4.0, min * 0.99, Default::default()) < 2);
     assert!(spec(&format!("{}", min * 1.001)).is_ok());
 }
 
@@ -302,16 +302,12 @@ fn errors_name_the_field_and_the_range() {
     assert_eq!(shape.unwrap_err().field, "orientations");
     let unknown = SweepSpec::from_json(&PAPER.replace("\"material\"", "\"materiel\""));
     assert!(unknown.unwrap_err().message.contains("materiel"));
-    // The material is a word of the vocabulary: an unknown one is refused as the field's,
-    // and a built-in other than silicate, which the sweep stack does not run yet, by name
-    // (not run as silicate).
+    // The material is a built-in's name or an object: an unknown name is refused as the
+    // field's, naming the built-ins.
     let tin = SweepSpec::from_json(&PAPER.replace("\"material\": \"silicate\"", "\"material\": \"tin\"")).unwrap_err();
     assert_eq!(tin.field, "material");
     assert!(tin.message.contains("must be silicate, ice or ice_gundlach2015, got \"tin\""), "{tin}");
-    let ice = SweepSpec::from_json(&PAPER.replace("\"material\": \"silicate\"", "\"material\": \"ice\"")).unwrap();
-    let errs = ice.enumerate().unwrap_err();
-    assert!(errs.iter().any(|e| e.field == "material" && e.message.contains("silicate only so far")), "{errs:?}");
-    assert_eq!(SweepSpec::from_json(PAPER).unwrap().material, crate::vocab::SweepMaterial::Silicate);
+    assert_eq!(SweepSpec::from_json(PAPER).unwrap().material, crate::provenance::Material::silicate());
     let big = PAPER.replace("\"count\": 28", "\"count\": 200").replace("\"count\": 12", "\"count\": 40");
     let errs = SweepSpec::from_json(&big).unwrap().enumerate().unwrap_err();
     assert!(errs.iter().any(|e| e.field == "(grid)" && e.message.contains("24000")), "{errs:?}");
@@ -560,7 +556,7 @@ fn an_aggregate_too_costly_to_build_is_refused_with_its_estimate() {
     let e = errs.iter().find(|e| e.field == "aggregate.diameter_um").expect("refused by the build's cost");
     assert!(e.message.contains("core-hours") && e.message.contains("at most 1000 a build"), "{e:?}");
     // The paper's 30 µm SC and a 200 µm CPE or BAM build within the bound.
-    let h = |m, d, p| crate::limits::build_core_s(m, d, p) / 3600.0;
+    let h = |m, d, p| crate::limits::build_core_s(crate::limits::Grain::silicate(), m, d, p) / 3600.0;
     assert!((3.0..12.0).contains(&h(crate::Method::Sc, 30.0, 0.55)), "{}", h(crate::Method::Sc, 30.0, 0.55));
     assert!(h(crate::Method::Cpe, 200.0, 0.5) < 0.1);
     assert!(h(crate::Method::Bam, 200.0, 0.3) < crate::limits::MAX_AGGREGATE_BUILD_CORE_HOURS);
@@ -575,7 +571,10 @@ fn an_aggregate_too_costly_to_build_is_refused_with_its_estimate() {
         (crate::Method::Sc, 6.0, 0.5, 30.0),
         (crate::Method::Sc, 10.0, 0.35, 81.0),
     ] {
-        assert!(crate::limits::build_core_s(m, d, phi) >= measured, "{m} {d} µm φ {phi}");
+        assert!(
+            crate::limits::build_core_s(crate::limits::Grain::silicate(), m, d, phi) >= measured,
+            "{m} {d} µm φ {phi}"
+        );
     }
 }
 
@@ -600,7 +599,12 @@ fn a_bam_target_out_of_reach_of_its_migration_is_refused() {
     // Sparser than ballistic aggregation reaches.
     assert!(SweepSpec::from_json(&spec("center", 0.04)).unwrap().enumerate().is_err());
     // Between two measured diameters, the wider range of the two.
-    let (lo, hi) = crate::limits::bam_reach(crate::Migration::Center, crate::PhiDefinition::Outer, 15.0);
+    let (lo, hi) = crate::limits::bam_reach(
+        crate::limits::Grain::silicate(),
+        crate::Migration::Center,
+        crate::PhiDefinition::Outer,
+        15.0,
+    );
     assert_eq!((lo, hi), (0.088, 0.488));
 }
 
@@ -619,10 +623,14 @@ fn a_cpe_too_small_for_two_monomers_is_refused_on_its_diameter() {
     let e = spec(3.0).enumerate().unwrap_err();
     assert_eq!(e.len(), 1, "{e:?}");
     assert_eq!(e[0].field, "aggregate.diameter_um", "{e:?}");
-    assert!(e[0].message.contains("holds 1 monomer(s)") && e[0].message.contains("allowed [3.60, 200]"), "{e:?}");
+    assert!(
+        e[0].message.contains("holds 1 silicate monomer(s)") && e[0].message.contains("allowed [3.60, 200]"),
+        "{e:?}"
+    );
     // Just above the smallest size with two monomers, φ is what limits.
-    let two = crate::limits::cpe_smallest_pair_diameter_um();
-    assert!(crate::limits::cpe_full_count(two + 1e-6) >= 2 && crate::limits::cpe_full_count(two - 1e-6) < 2);
+    let g = crate::limits::Grain::silicate();
+    let two = crate::limits::cpe_smallest_pair_diameter_um(g);
+    assert!(crate::limits::cpe_full_count(g, two + 1e-6) >= 2 && crate::limits::cpe_full_count(g, two - 1e-6) < 2);
     let above = spec(3.7).enumerate().err().unwrap_or_default();
     assert!(above.iter().all(|e| e.field != "aggregate.diameter_um"), "{above:?}");
 }
@@ -647,4 +655,70 @@ fn unit_slips_are_named() {
     let e = spec(serde_json::json!({"kind": "bam", "diameter_um": 3e-5}), serde_json::json!([1])).enumerate();
     let e = e.unwrap_err();
     assert!(e.iter().any(|e| e.field == "aggregate.diameter_um" && e.message.contains("did you mean 30 µm")), "{e:?}");
+}
+
+/// Issue 42: a sweep of ice runs with ice's limits: its CPE packing (0.1 µm monomers: a
+/// 2 µm aggregate of ~540 monomers), its step limit and default step, its own radius in
+/// every recipe, and the refusals name ice's bounds. A material object is taken, checked
+/// field by field, and one under a built-in's name that differs from it is refused.
+#[test]
+fn a_sweep_runs_in_its_material() {
+    use crate::provenance::Material;
+    let spec = |material: serde_json::Value, d: f64, phis: Vec<f64>, extra: serde_json::Value| {
+        let mut v = serde_json::json!({"name": "ice", "aggregate": {"kind": "cpe", "diameter_um": d},
+            "filling_factors": phis, "velocities_m_s": [10.0, 40.0], "material": material});
+        for (k, x) in extra.as_object().unwrap() {
+            v[k] = x.clone();
+        }
+        SweepSpec::from_json(&v.to_string())
+    };
+    let ice = spec("ice".into(), 2.0, vec![0.3, 0.5], serde_json::json!({})).unwrap();
+    assert_eq!(ice.material, Material::ice());
+    let en = ice.enumerate().unwrap();
+    assert!(en.samples.values().all(|r| r.material == Material::ice()));
+    let g = ice.grain();
+    let n = crate::limits::cpe_full_count(g, 2.0);
+    assert!((400..700).contains(&n), "{n} monomers in a 2 µm ice CPE (a 12 µm silicate one has 527)");
+    // Written back as its name; the resolved spec's default step is ice's.
+    let back = serde_json::to_value(&ice).unwrap();
+    assert_eq!(back["material"], "ice");
+    let resolved = ice.resolved(&en);
+    let max_dt = resolved["kernel"]["dt_s"]["max_dt_s"].as_f64().unwrap();
+    assert!((max_dt - 5.54e-11).abs() < 0.01e-11, "{max_dt}");
+    // A silicate step is beyond ice's limit: refused with ice's.
+    let e = spec("ice".into(), 2.0, vec![0.3], serde_json::json!({"kernel": {"dt_s": 3e-10}}))
+        .unwrap()
+        .enumerate()
+        .unwrap_err();
+    assert!(
+        e.iter().any(|e| e.field == "kernel.dt_s" && e.message.contains("7.2") && e.message.contains("ice's")),
+        "{e:?}"
+    );
+    // Sizes are ice's: 2 µm of silicate holds no two monomers, of ice it is a sweep;
+    // 0.5 µm of ice is below ice's smallest CPE pair (0.598 µm).
+    let si = spec("silicate".into(), 2.0, vec![0.3], serde_json::json!({})).unwrap().enumerate().unwrap_err();
+    assert!(si.iter().any(|e| e.field == "aggregate.diameter_um" && e.message.contains("allowed [3.60")), "{si:?}");
+    let small = spec("ice".into(), 0.5, vec![0.3], serde_json::json!({})).unwrap().enumerate().unwrap_err();
+    assert!(
+        small.iter().any(|e| e.message.contains("ice monomer(s)") && e.message.contains("allowed [0.60")),
+        "{small:?}"
+    );
+    // A material object: a variant of ice under its own name runs; one under ice's
+    // name with other data is refused; a field out of range is named.
+    let mut own = serde_json::to_value(Material::ice()).unwrap();
+    own["name"] = "ice_soft".into();
+    own["surface_energy_j_m2"] = 0.19.into();
+    let custom = spec(own.clone(), 2.0, vec![0.3], serde_json::json!({})).unwrap();
+    assert_eq!(custom.material.surface_energy_j_m2, 0.19);
+    assert!(custom.enumerate().is_ok());
+    assert_eq!(serde_json::to_value(&custom).unwrap()["material"]["name"], "ice_soft");
+    own["name"] = "ice".into();
+    let e = spec(own.clone(), 2.0, vec![0.3], serde_json::json!({})).unwrap().enumerate().unwrap_err();
+    assert!(e.iter().any(|e| e.field == "material.name" && e.message.contains("built-in ice")), "{e:?}");
+    own["name"] = "ice_bad".into();
+    own["poisson_ratio"] = 0.7.into();
+    let e = spec(own, 2.0, vec![0.3], serde_json::json!({})).unwrap().enumerate().unwrap_err();
+    assert!(e.iter().any(|e| e.field == "material.poisson_ratio"), "{e:?}");
+    let e = spec(serde_json::json!(3), 2.0, vec![0.3], serde_json::json!({})).unwrap_err();
+    assert!(e.field == "material" && e.message.contains("a material name"), "{e}");
 }

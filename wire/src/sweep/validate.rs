@@ -183,6 +183,7 @@ impl SweepSpec {
         let target_differs = a.target.as_ref().is_some_and(|t| t.kind.is_some() || t.diameter_um.is_some());
         let mut seen = Vec::new();
         let mut builds_core_s = 0.0;
+        let g = self.grain();
         for &pair in &sizes {
             let (p, t) = a.bodies(pair);
             for (field, body) in [("aggregate", p), ("aggregate.target", t)] {
@@ -195,9 +196,11 @@ impl SweepSpec {
                 if body.diameter_um.is_finite() && body.diameter_um > 0.0 && body.diameter_um <= MAX_DIAMETER_UM {
                     self.check_body(field, body, &phis, &mut errs);
                     // Its builds: one per φ and sample pair.
-                    builds_core_s +=
-                        phis.iter().map(|p| crate::limits::build_core_s(body.kind, body.diameter_um, *p)).sum::<f64>()
-                            * self.sample_pairs.max(1) as f64;
+                    builds_core_s += phis
+                        .iter()
+                        .map(|p| crate::limits::build_core_s(g, body.kind, body.diameter_um, *p))
+                        .sum::<f64>()
+                        * self.sample_pairs.max(1) as f64;
                 }
             }
         }
@@ -231,26 +234,19 @@ impl SweepSpec {
         if self.orientation == Orientation::Aligned && self.orientations != 1 {
             e("orientations", format!("aligned orientation has one orientation per cell, got {}", self.orientations));
         }
-        // `material` is typed (`SweepMaterial`): an unknown name fails to parse, naming the
-        // field. The sweep stack's limits (monomer radius, lattice, step, cost) are
-        // silicate's so far: another built-in is refused here, not run as silicate.
-        if self.material != crate::vocab::SweepMaterial::Silicate {
-            e(
-                "material",
-                format!(
-                    "a sweep runs silicate only so far (its generators, limits and aggregate files are silicate's; \
-                     issue 42); {} runs in a scene or `bouncemap collide`",
-                    self.material
-                ),
-            );
+        // `material` is a built-in's name (an unknown one fails to parse, naming the
+        // field) or an object, checked here; every limit below is its own.
+        if let Err((field, m)) = crate::provenance::check_choice(&self.material) {
+            e(&field, m);
         }
         let k = &self.kernel;
-        let max_dt = crate::limits::SILICATE_MAX_DT_S;
+        let max_dt = self.material.max_dt_s();
         if let Some(dt) = k.dt_s.filter(|dt| !(dt.is_finite() && *dt > 0.0 && *dt <= max_dt)) {
             e(
                 "kernel.dt_s",
                 format!(
-                    "must lie in (0, {max_dt:.4e}] s (0.05 of silicate's sliding-spring period, docs/physics.md §2), got {dt}"
+                    "must lie in (0, {max_dt:.4e}] s (0.05 of {}'s sliding-spring period, docs/physics.md §2), got {dt}",
+                    self.material.name
                 ),
             );
         }
@@ -310,7 +306,7 @@ impl SweepSpec {
         // The cost bound at the smallest time step the slowest cell runs first: the
         // fixed step or the default (a tolerance-driven cell's steps are kept within the
         // bound by `accuracy::StepPlan`), or the refinement's.
-        let first_dt = k.dt_s.unwrap_or(DEFAULT_DT_S);
+        let first_dt = k.dt_s.unwrap_or(self.material.default_dt_s());
         let first_dt =
             self.refine.as_ref().and_then(|r| r.dt_s).filter(|d| *d > 0.0).map_or(first_dt, |d| d.min(first_dt));
         let step_limit = self.max_steps_per_collision.unwrap_or(DEFAULT_MAX_STEPS_PER_COLLISION);
@@ -424,30 +420,32 @@ impl SweepSpec {
     fn check_body(&self, field: &str, b: Body, phis: &[f64], errs: &mut Vec<FieldError>) {
         let who = if field == "aggregate" { "" } else { " (the target)" };
         let errs_before = errs.len();
+        // The material's grain (its monomer radius and lattice), and its name in the words.
+        let (g, mat) = (self.grain(), self.material.name.as_str());
         if b.kind == Method::Cpe && b.diameter_um.is_finite() && b.diameter_um > 0.0 && b.diameter_um <= MAX_DIAMETER_UM
         {
             // A CPE aggregate is its full packing with monomers taken out: it cannot be denser.
             let def = self.filling_factor_definition;
-            let max_phi = crate::limits::cpe_max_filling_factor_by(b.diameter_um, def);
+            let max_phi = crate::limits::cpe_max_filling_factor_by(g, b.diameter_um, def);
             // ... nor so sparse that it keeps fewer than two monomers.
-            let min_phi = crate::limits::cpe_min_filling_factor_by(b.diameter_um, def);
-            let smallest = crate::limits::cpe_smallest_pair_diameter_um();
-            if crate::limits::cpe_full_count(b.diameter_um) < 2 {
+            let min_phi = crate::limits::cpe_min_filling_factor_by(g, b.diameter_um, def);
+            let smallest = crate::limits::cpe_smallest_pair_diameter_um(g);
+            if crate::limits::cpe_full_count(g, b.diameter_um) < 2 {
                 // No φ helps: the size is the field to change.
                 errs.push(FieldError {
                     field: format!("{field}.diameter_um"),
                     message: format!(
-                        "{}: a CPE sphere this small holds {} monomer(s) at any φ (fewer than two monomers): nothing to collide; \
-                         allowed [{smallest:.2}, {MAX_DIAMETER_UM}]{}",
+                        "{}: a CPE sphere this small holds {} {mat} monomer(s) at any φ (fewer than two monomers): nothing to \
+                         collide; allowed [{smallest:.2}, {MAX_DIAMETER_UM}]{}",
                         b.diameter_um,
-                        crate::limits::cpe_full_count(b.diameter_um),
+                        crate::limits::cpe_full_count(g, b.diameter_um),
                         metres_hint(b.diameter_um)
                     ),
                 });
             } else if let Some((k, phi)) = phis.iter().enumerate().find(|(_, p)| **p > 0.0 && **p < min_phi) {
                 errs.push(FieldError {
                     field: format!("filling_factors[{k}]"),
-                    message: crate::limits::cpe_too_sparse(b.diameter_um, *phi, def),
+                    message: crate::limits::cpe_too_sparse(g, b.diameter_um, *phi, def),
                 });
             }
             if let Some((k, phi)) = phis.iter().enumerate().find(|(_, p)| **p > max_phi) {
@@ -462,14 +460,14 @@ impl SweepSpec {
             }
         }
         // Every generator needs room for two monomers (the kernel's recipe refuses less).
-        let two_monomers_um = 4.0 * crate::limits::SILICATE_RADIUS_M * 1e6;
+        let two_monomers_um = g.two_monomers_um();
         // (CPE's own bound, above, is higher: its lattice's nearest neighbour.)
         if b.kind != Method::Cpe && b.diameter_um.is_finite() && b.diameter_um > 0.0 && b.diameter_um < two_monomers_um
         {
             errs.push(FieldError {
                 field: format!("{field}.diameter_um"),
                 message: format!(
-                    "{} is smaller than two monomers ({two_monomers_um} µm): nothing to collide; allowed \
+                    "{} is smaller than two monomers of {mat} ({two_monomers_um} µm): nothing to collide; allowed \
                      [{two_monomers_um}, {MAX_DIAMETER_UM}]{}",
                     b.diameter_um,
                     metres_hint(b.diameter_um)
@@ -479,7 +477,7 @@ impl SweepSpec {
         if b.kind == Method::Bam && b.diameter_um >= two_monomers_um && b.diameter_um <= MAX_DIAMETER_UM {
             // A BAM aggregate is a sphere cut from a grown cluster: it holds φ × (D / 2r)³
             // monomers (by the outer definition; the others only make the sphere smaller).
-            let full = crate::limits::sphere_monomer_volumes(b.diameter_um);
+            let full = crate::limits::sphere_monomer_volumes(g, b.diameter_um);
             let min_phi = 2.0 / full;
             if let Some((k, phi)) = phis.iter().enumerate().find(|(_, p)| **p > 0.0 && **p < min_phi) {
                 errs.push(FieldError {
@@ -496,7 +494,7 @@ impl SweepSpec {
         if b.kind == Method::Bam && b.diameter_um >= two_monomers_um && b.diameter_um <= MAX_DIAMETER_UM {
             // Out of the migration's reach (issue 37: it failed only when the job ran).
             let (def, migration) = (self.filling_factor_definition, b.migration.unwrap_or_default());
-            let (lo, hi) = crate::limits::bam_reach(migration, def, b.diameter_um);
+            let (lo, hi) = crate::limits::bam_reach(g, migration, def, b.diameter_um);
             let m = crate::limits::BAM_REACH_MARGIN;
             if let Some((k, phi)) = phis.iter().enumerate().find(|(_, p)| **p < lo - m || **p > hi + m) {
                 errs.push(FieldError {
@@ -512,8 +510,7 @@ impl SweepSpec {
         }
         if b.kind == Method::Sc && b.diameter_um.is_finite() && b.diameter_um > 0.0 {
             let def = self.filling_factor_definition;
-            let (lo, hi) =
-                crate::limits::sc_filling_factor_range(b.diameter_um * 1e-6, crate::limits::SILICATE_RADIUS_M, def);
+            let (lo, hi) = crate::limits::sc_filling_factor_range(b.diameter_um * 1e-6, g.radius_m, def);
             if let Some((k, phi)) = phis.iter().enumerate().find(|(_, p)| !(lo..=hi).contains(*p)) {
                 errs.push(FieldError {
                     field: format!("filling_factors[{k}]"),
@@ -529,7 +526,7 @@ impl SweepSpec {
         // one takes weeks of a core).
         let costliest = phis
             .iter()
-            .map(|p| (*p, crate::limits::build_core_s(b.kind, b.diameter_um, *p)))
+            .map(|p| (*p, crate::limits::build_core_s(g, b.kind, b.diameter_um, *p)))
             .max_by(|x, y| x.1.total_cmp(&y.1));
         if let Some((phi, core_s)) =
             costliest.filter(|(_, c)| *c / 3600.0 > crate::limits::MAX_AGGREGATE_BUILD_CORE_HOURS)
@@ -537,7 +534,7 @@ impl SweepSpec {
             errs.push(FieldError {
                 field: format!("{field}.diameter_um"),
                 message: format!(
-                    "building one {} µm {} aggregate at φ {phi} costs about {:.0} core-hours (wire::limits::build_core_s, \
+                    "building one {} µm {} {mat} aggregate at φ {phi} costs about {:.0} core-hours (wire::limits::build_core_s, \
                      from the generator's measured cost); at most {} a build",
                     b.diameter_um,
                     b.kind,
