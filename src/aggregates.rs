@@ -53,6 +53,8 @@ pub struct Summary {
     pub seed: u64,
     pub diameter_um: f64,
     pub parameters: serde_json::Value,
+    /// The monomers' material (its name).
+    pub material: String,
 }
 
 pub fn summary(agg: &Aggregate) -> Summary {
@@ -62,6 +64,7 @@ pub fn summary(agg: &Aggregate) -> Summary {
         seed: agg.provenance.seed,
         diameter_um: agg.provenance.diameter_um,
         parameters: agg.provenance.parameters.clone(),
+        material: agg.material.name.clone(),
     }
 }
 

@@ -109,6 +109,69 @@ fn run_err(args: &[&str]) -> String {
     err
 }
 
+/// Issue 42: `generate --material` builds in that material (a built-in by name, or a
+/// file holding an object), `inspect` says which, and `collide` refuses to collide two
+/// materials, naming both; an unknown name names the built-ins.
+#[test]
+fn generate_in_another_material() {
+    let (ice, si, own) = (tmp("ice.agg"), tmp("si.agg"), tmp("own-material.json"));
+    let ice_s = ice.to_str().unwrap();
+    let s = run_ok(&[
+        "generate",
+        "cpe",
+        "--diameter-um",
+        "2",
+        "--filling-factor",
+        "0.4",
+        "--material",
+        "ice",
+        "--out",
+        ice_s,
+    ]);
+    assert_eq!(s["material"], "ice");
+    let n = s["monomers"].as_u64().unwrap();
+    assert!((250..450).contains(&n), "{n} monomers in a 2 µm ice CPE at φ 0.4");
+    assert!((s["outer_radius_m"].as_f64().unwrap() - 1e-6).abs() < 0.1e-6, "{s}");
+    assert_eq!(run_ok(&["inspect", ice_s])["material"], "ice");
+    run_ok(&["generate", "cpe", "--diameter-um", "6", "--filling-factor", "0.4", "--out", si.to_str().unwrap()]);
+    let e = run_err(&["collide", "--projectile", ice_s, "--target", si.to_str().unwrap(), "--velocity-m-s", "1"]);
+    assert!(e.contains("the projectile is of ice and the target of silicate"), "{e}");
+    let e = run_err(&["generate", "cpe", "--diameter-um", "2", "--material", "tin", "--out", ice_s]);
+    assert!(e.contains("--material \"tin\"") && e.contains("silicate, ice, ice_gundlach2015"), "{e}");
+    let mut m = serde_json::to_value(kernel::Material::ice()).unwrap();
+    m["name"] = "ice_soft".into();
+    m["surface_energy_j_m2"] = 0.19.into();
+    std::fs::write(&own, m.to_string()).unwrap();
+    let own_agg = tmp("own.agg");
+    let s = run_ok(&[
+        "generate",
+        "cpe",
+        "--diameter-um",
+        "2",
+        "--filling-factor",
+        "0.4",
+        "--material",
+        own.to_str().unwrap(),
+        "--out",
+        own_agg.to_str().unwrap(),
+    ]);
+    assert_eq!(s["material"], "ice_soft");
+    // Collided, the run's provenance is that object.
+    let out = run_ok(&[
+        "collide",
+        "--projectile",
+        own_agg.to_str().unwrap(),
+        "--target",
+        own_agg.to_str().unwrap(),
+        "--velocity-m-s",
+        "5",
+        "--max-time-s",
+        "2e-8",
+    ]);
+    assert_eq!(out["provenance"]["material"], m);
+    assert!(out["provenance"]["dt_s"].as_f64().unwrap() <= kernel::Material::ice().default_dt_s() * 1.0001);
+}
+
 #[test]
 fn generate_inspect_export() {
     let (a, b) = (tmp("a.agg"), tmp("b.agg"));
