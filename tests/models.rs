@@ -592,6 +592,28 @@ fn dustpy_runs_with_a_bouncemap_model() {
     assert!(f >= 0.0 && s + f <= 1.0 + 1e-12, "{got}");
     let (before, after) = (got["dust_mass_before_g"].as_f64().unwrap(), got["dust_mass_after_g"].as_f64().unwrap());
     assert!((after / before - 1.0).abs() < 0.01, "dust mass {before} → {after}");
+    assert_eq!(got["materials"], serde_json::json!({"inside": "silicate"}));
+    // Issue 42: an ice model beyond a snow line (15 au of the disk's 10–20), this one
+    // inside; the same model under silicate's name twice is refused.
+    let mut ice: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&file).unwrap()).unwrap();
+    ice["material"] = serde_json::to_value(wire::provenance::Material::ice()).unwrap();
+    let ice_file = tmp("dustpy-model-ice.json");
+    std::fs::write(&ice_file, ice.to_string()).unwrap();
+    let split = ["--outside", "clamp", "--size-outside", "clamp", "--fill", "0.3", "--snow-line-au", "15"];
+    let out = run(&[&split[..], &["--beyond", ice_file.to_str().unwrap()]].concat());
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let got: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(
+        (&got["materials"]["inside"], &got["materials"]["outside"]),
+        (&"silicate".into(), &"ice".into()),
+        "{got}"
+    );
+    let beyond = got["materials"]["radius_cells_beyond"].as_u64().unwrap();
+    assert!((1..8).contains(&beyond), "{got}");
+    assert_eq!(got["finite"], true, "{got}");
+    let same = run(&[&split[..], &["--beyond", file.to_str().unwrap()]].concat());
+    assert!(!same.status.success());
+    assert!(String::from_utf8_lossy(&same.stderr).contains("both models are of silicate"), "{same:?}");
     // The comparison beside DustPy's default (docs/dustpy.md), for ten years: DustPy holds
     // the model's probabilities pair for pair, bounces exactly where the model leaves room
     // for it (p.stick + p.frag < 1), and its own mass conservation check passes.

@@ -50,7 +50,11 @@ disk, installs the model and integrates a few steps:
 
     python3 bouncemap_dustpy.py MODEL.json [--outside error|nan|clamp]
         [--size-outside error|nan|clamp|dustpy|fit] [--fill PHI] [--years T]
-        [--rule auto|fate|gamma]
+        [--rule auto|fate|gamma] [--beyond MODEL2.json --snow-line-au R]
+
+(`--beyond` takes a second model, of another material, for the radius cells beyond R au:
+an ice model outside the snow line and MODEL.json, silicate, inside it;
+`bouncemap.dustpy.install_by_radius`. Two models of one material are refused.)
 
 (`--size-outside fit` answers the pairs outside the model's sizes by its fitted
 boundaries v*(φ, D), `prescriptions`, docs/model.md; the summary's `extrapolated` says
@@ -72,7 +76,7 @@ import numpy as np
 
 # The package in python/ (`pip install ./python` installs it; from a checkout it is found here).
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[2] / "python"))
-from bouncemap.dustpy import install, small_disk  # noqa: E402
+from bouncemap.dustpy import install, install_by_radius, small_disk  # noqa: E402
 from bouncemap.model import (  # noqa: E402,F401
     FATE_FRAG, FATE_STICK, POLICIES, RULES, SIZE_POLICIES, Model, OutsideModel, bracket)
 
@@ -115,19 +119,30 @@ def main(argv):
     argv, fill = option(argv, "--fill", None)
     argv, years = option(argv, "--years", "1")
     argv, rule = option(argv, "--rule", "auto")
-    if len(argv) != 2:
+    argv, beyond_file = option(argv, "--beyond", None)
+    argv, snow_line = option(argv, "--snow-line-au", None)
+    if len(argv) != 2 or (beyond_file is None) != (snow_line is None):
         raise SystemExit(__doc__)
-    try:
-        model = Model.load(argv[1], rule)
-    except (OSError, ValueError, KeyError) as e:
-        raise SystemExit(f"{argv[1]}: {e}")
+    models = []
+    for path in [argv[1]] + ([beyond_file] if beyond_file else []):
+        try:
+            models.append(Model.load(path, rule))
+        except (OSError, ValueError, KeyError) as e:
+            raise SystemExit(f"{path}: {e}")
+    model, beyond = models[0], (models[1] if beyond_file else None)
     from dustpy import constants as c
 
     # A small disk (a few radius cells, 3 mass bins per decade), so that this runs in
     # seconds; the model does not depend on it.
     phi = float(fill) if fill is not None else float(np.median(model.phis))
     sim = small_disk(phi, 8, (10, 20), 3, 1e-3)
-    install(sim, model, outside, size_outside)
+    if beyond is None:
+        install(sim, model, outside, size_outside)
+    else:
+        try:
+            install_by_radius(sim, model, beyond, float(snow_line), outside, size_outside)
+        except ValueError as e:
+            raise SystemExit(f"--beyond {beyond_file}: {e}")
     try:
         sim.update()
     except OutsideModel as e:
@@ -140,8 +155,14 @@ def main(argv):
     stick, frag = np.asarray(sim.dust.p.stick)[1:-1], np.asarray(sim.dust.p.frag)[1:-1]
     a = np.asarray(sim.dust.a)[1:-1]
     _, _, inside = model.probabilities(a[:, :, None], a[:, None, :], phi, 1.0, "clamp", "clamp")
+    materials = {"inside": model.material_name}
+    if beyond is not None:
+        au = c.au
+        materials.update(outside=beyond.material_name, snow_line_au=float(snow_line),
+                         radius_cells_beyond=int((np.asarray(sim.grid.r) > float(snow_line) * au).sum()))
     print(json.dumps({
         "fill": phi,
+        "materials": materials,
         "rule": model.rule,
         "clamped_pairs": clamped,
         "extrapolated": extrapolated,

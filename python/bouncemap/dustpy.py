@@ -5,7 +5,7 @@
     install(sim, Model.load("model.json"), outside="error", size_outside="error")
 
     # Ice beyond the snow line, silicate inside it (two models, one per material):
-    install_by_radius(sim, inside=Model.load("silicate.json"), outside=Model.load("ice.json"), r_au=2.7)
+    install_by_radius(sim, inside=Model.load("silicate.json"), beyond=Model.load("ice.json"), r_au=2.7)
 
 `install` sets the updaters of `sim.dust.p.stick` and `sim.dust.p.frag` (docs/model.md,
 "DustPy"); `small_disk` builds the small disk the example and the tests integrate.
@@ -36,19 +36,19 @@ def install(sim, model, outside="error", size_outside="error"):
     sim.dust.p.stick.updater = lambda sim: both(sim)[0]
 
 
-def install_by_radius(sim, inside, outside, r_au, **kw):
+def install_by_radius(sim, inside, beyond, r_au, outside="error", size_outside="error"):
     """Set the updaters from two models of different materials: `inside` for the radius
-    cells within `r_au` (au; a snow line), `outside` beyond it. Each model answers for its
-    own cells only (its `outside=`/`size_outside=` rules, `kw`, apply there). The two must
-    be of different materials (`Model.material_name`): one material on both sides is one
-    model."""
-    if inside.material_name == outside.material_name:
+    cells within `r_au` (au; a snow line), `beyond` for those outside it. Each model
+    answers for its own cells only (`outside` and `size_outside` as in `install`). The two
+    must be of different materials (`Model.material_name`): one material on both sides
+    is one model."""
+    if inside.material_name == beyond.material_name:
         raise ValueError(
             f"install_by_radius: both models are of {inside.material_name}; give one model of each material "
             "(or install one model everywhere)")
     au_cm = 1.495978707e13
     r = np.asarray(sim.grid.r)
-    beyond = (r > r_au * au_cm)[:, None, None]
+    far = r > r_au * au_cm
 
     def split(sim):
         a = np.asarray(sim.dust.a)
@@ -56,11 +56,11 @@ def install_by_radius(sim, inside, outside, r_au, **kw):
         args = (a[:, :, None], a[:, None, :], 0.5 * (fill[:, :, None] + fill[:, None, :]), np.asarray(sim.dust.v.rel.tot))
         stick = np.zeros(np.broadcast_shapes(*(x.shape for x in args)))
         frag = np.zeros_like(stick)
-        for model, where in ((inside, ~beyond[:, 0, 0]), (outside, beyond[:, 0, 0])):
+        for model, where in ((inside, ~far), (beyond, far)):
             if not where.any():
                 continue
             sub = tuple(np.broadcast_to(x, stick.shape)[where] for x in args)
-            s, f, _ = model.probabilities(*sub, kw.get("outside", "error"), kw.get("size_outside", "error"))
+            s, f, _ = model.probabilities(*sub, outside, size_outside)
             stick[where], frag[where] = s, f
         stick[0], stick[-1], frag[0], frag[-1] = 0.0, 0.0, 0.0, 0.0
         return stick, frag

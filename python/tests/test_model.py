@@ -135,14 +135,14 @@ def test_an_ice_model_beyond_the_snow_line_and_a_silicate_one_inside():
     sim = ns(grid=ns(r=np.array([1.0, 2.0, 2.5, 3.0, 4.0, 5.0]) * au),
              dust=ns(a=a, fill=np.full((6, 3), 0.35), v=ns(rel=ns(tot=np.full((6, 3, 3), 30.0))),
                      p=ns(stick=ns(updater=None), frag=ns(updater=None))))
-    install_by_radius(sim, inside=silicate, outside=ice, r_au=2.7, size_outside="nan")
+    install_by_radius(sim, inside=silicate, beyond=ice, r_au=2.7, size_outside="nan")
     stick = sim.dust.p.stick.updater(sim)
     assert stick.shape == (6, 3, 3)
     assert stick[1, 0, 2] == 0.0 and stick[2, 0, 2] == 0.0, "inside 2.7 au: silicate bounces"
     assert stick[3, 0, 2] == 1.0 and stick[4, 0, 2] == 1.0, "beyond it: ice sticks"
     assert stick[0].max() == 0.0 and stick[-1].max() == 0.0, "DustPy's boundary cells"
     with pytest.raises(ValueError, match="both models are of silicate"):
-        install_by_radius(sim, inside=silicate, outside=silicate, r_au=2.7)
+        install_by_radius(sim, inside=silicate, beyond=silicate, r_au=2.7)
 
 
 def test_a_map_is_drawn(tmp_path):
