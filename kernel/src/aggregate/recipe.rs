@@ -155,8 +155,21 @@ impl RecipeBuild for Recipe {
                     }
                     (None, Some(phi)) => {
                         let def = self.filling_factor_definition;
-                        match bam::search_probabilities(r, d_eq, phi, def, self.migration, diameter_m, self.seed, 30e-6)
-                        {
+                        // The search's probe: at most 30 µm of silicate, as many monomer
+                        // radii in another material (5 µm of ice), the size BAM's reach
+                        // was measured at (`wire::limits::bam_reach`). Silicate's is
+                        // exactly 30e-6 m (r / r is 1).
+                        let probe_m = 30e-6 * (r / Material::silicate().radius_m);
+                        match bam::search_probabilities(
+                            r,
+                            d_eq,
+                            phi,
+                            def,
+                            self.migration,
+                            diameter_m,
+                            self.seed,
+                            probe_m,
+                        ) {
                             Ok(p) => p,
                             Err((lo, hi)) => {
                                 return Err(bad("filling_factor", bam_out_of_reach(phi, def, self.migration, (lo, hi))))
