@@ -9,6 +9,7 @@
 //! Results stored by earlier builds lack the fields added since (their docs say which):
 //! those parse to their defaults, the values those builds ran with.
 
+use crate::vocab::UnknownName;
 use crate::{Backend, Orientation, Precision, Recipe};
 use serde::{Deserialize, Serialize};
 
@@ -204,6 +205,32 @@ impl Material {
             ));
         }
         Ok(())
+    }
+}
+
+crate::vocab::names! {
+    /// The built-in materials, by name (the one place that lists them, beside their
+    /// data: `Material::silicate`, `ice`, `ice_gundlach2015` above, matched in
+    /// `material`): the paper's silicate, Wada et al.'s water ice, and ice with Gundlach
+    /// & Blum 2015's surface energy. A sweep, a scene, `collide` and `generate` take any
+    /// of them by name, or a full object.
+    #[derive(Default)]
+    SweepMaterial, "silicate, ice or ice_gundlach2015" {
+        #[default]
+        Silicate = "silicate",
+        Ice = "ice",
+        IceGundlach2015 = "ice_gundlach2015",
+    }
+}
+
+impl SweepMaterial {
+    /// The material's data.
+    pub fn material(self) -> crate::provenance::Material {
+        match self {
+            SweepMaterial::Silicate => crate::provenance::Material::silicate(),
+            SweepMaterial::Ice => crate::provenance::Material::ice(),
+            SweepMaterial::IceGundlach2015 => crate::provenance::Material::ice_gundlach2015(),
+        }
     }
 }
 

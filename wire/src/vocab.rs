@@ -104,6 +104,8 @@ macro_rules! names {
         }
     };
 }
+/// For closed sets of names defined beside their data in other modules.
+pub(crate) use names;
 
 names! {
     /// How an aggregate is made (docs/aggregates.md).
@@ -365,30 +367,9 @@ names! {
     }
 }
 
-names! {
-    /// The built-in materials, by name (the one place that lists them; each one's data
-    /// is `Material::of`): the paper's silicate, Wada et al.'s water ice, and ice with
-    /// Gundlach & Blum 2015's surface energy. A scene, `collide` and `generate` take any
-    /// of them (or a full object); a sweep runs silicate only so far (issue 42).
-    #[derive(Default)]
-    SweepMaterial, "silicate, ice or ice_gundlach2015" {
-        #[default]
-        Silicate = "silicate",
-        Ice = "ice",
-        IceGundlach2015 = "ice_gundlach2015",
-    }
-}
-
-impl SweepMaterial {
-    /// The material's data.
-    pub fn material(self) -> crate::provenance::Material {
-        match self {
-            SweepMaterial::Silicate => crate::provenance::Material::silicate(),
-            SweepMaterial::Ice => crate::provenance::Material::ice(),
-            SweepMaterial::IceGundlach2015 => crate::provenance::Material::ice_gundlach2015(),
-        }
-    }
-}
+/// The built-in materials' names live beside their data (`provenance::SweepMaterial`):
+/// a new built-in is one definition in one file.
+pub use crate::provenance::SweepMaterial;
 
 names! {
     /// What an evaluator of a collision model does with a query outside the computed
