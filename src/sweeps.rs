@@ -700,7 +700,7 @@ pub fn plot(a: PlotArgs) -> Result<()> {
     })?;
     let style =
         server::plot::Style { rule: a.rule, layout: a.layout, colour: a.colour, title: a.title, units: a.units };
-    let mut title = format!("sweep {}: {}", a.id, status.name);
+    let mut title = status.title();
     let svg = match server::plot::Sizes::parse(Some(&a.size), &map).map_err(|m| anyhow::anyhow!("--{m}"))? {
         server::plot::Sizes::One(k) => {
             let (map, words) = server::plot::of_size(&map, k);

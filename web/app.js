@@ -223,7 +223,7 @@ async function selectSweep(id) {
   $("sweep").hidden = false;
   const sweeps = await loadSweeps();
   const s = sweeps.find((x) => x.id === id);
-  $("sweep-title").textContent = s ? `Sweep ${id}: ${s.name}` : `Sweep ${id}`;
+  $("sweep-title").textContent = s ? `Sweep ${id}: ${s.name} (${s.material})` : `Sweep ${id}`;
   download($("dl-csv"), `/api/v1/sweeps/${id}/results.csv`, `sweep-${id}-results.csv`);
   await loadMap();
 }

@@ -501,6 +501,10 @@ pub struct SweepCreated {
 pub struct SweepStatus {
     pub id: i64,
     pub name: String,
+    /// The name of the sweep's material (sweeps stored before materials travelled are
+    /// silicate's).
+    #[serde(default = "silicate_name")]
+    pub material: String,
     pub created_at: f64,
     pub cancelled: bool,
     /// Jobs of this sweep (its collisions and the aggregates they need) per state.
@@ -537,7 +541,23 @@ pub struct SweepStatus {
     pub workers: Vec<LeaseHolder>,
 }
 
+fn silicate_name() -> String {
+    provenance::Material::silicate().name
+}
+
+/// A sweep figure's title: "sweep ID: NAME (MATERIAL)".
+pub fn sweep_title(id: i64, name: &str, material: &str) -> String {
+    format!("sweep {id}: {name} ({material})")
+}
+
 impl SweepStatus {
+    /// A figure's title for this sweep: its id, name and material (one coordinator runs
+    /// sweeps of several materials), as the coordinator's figures and `bouncemap plot`
+    /// draw it.
+    pub fn title(&self) -> String {
+        sweep_title(self.id, &self.name, &self.material)
+    }
+
     /// The collisions that ran: the done ones but those cancelled before they ran.
     pub fn collisions_ran(&self) -> u64 {
         self.collisions_done - self.collisions_cancelled.min(self.collisions_done)

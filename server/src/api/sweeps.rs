@@ -332,7 +332,7 @@ pub(super) async fn rendered(st: &AppState, id: i64, q: &PlotQuery) -> ApiResult
     let (name, grid, rows) = &*cells;
     let mut map = map::map_of(id, grid, rows);
     // The material in every title: one coordinator runs silicate and ice sweeps.
-    let mut title = format!("sweep {id}: {name} ({})", grid.material);
+    let mut title = wire::sweep_title(id, name, &grid.material);
     // One size pair per figure: the asked one of a sweep over sizes (issue 30), or all
     // of them as panels of one figure (issue 43).
     let sizes = crate::plot::Sizes::parse(q.size.as_deref(), &map).map_err(|m| err(StatusCode::BAD_REQUEST, m))?;

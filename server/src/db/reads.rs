@@ -29,14 +29,19 @@ pub async fn counts(pool: &SqlitePool, sweep: Option<i64>) -> Result<StateCounts
 }
 
 pub async fn sweep_status(pool: &SqlitePool, id: i64) -> Result<Option<wire::SweepStatus>, sqlx::Error> {
-    let row: Option<(String, f64, i64, Option<String>)> =
-        sqlx::query_as("SELECT name, created_at, cancelled, grid -> '$.size_pairs' FROM sweeps WHERE id = ?")
-            .bind(id)
-            .fetch_optional(pool)
-            .await?;
-    let Some((name, created_at, cancelled, pairs)) = row else {
+    // Name, created at, cancelled, the grid's size pairs (JSON) and material (name).
+    type Row = (String, f64, i64, Option<String>, Option<String>);
+    let row: Option<Row> = sqlx::query_as(
+        "SELECT name, created_at, cancelled, grid -> '$.size_pairs', grid ->> '$.material' FROM sweeps WHERE id = ?",
+    )
+    .bind(id)
+    .fetch_optional(pool)
+    .await?;
+    let Some((name, created_at, cancelled, pairs, material)) = row else {
         return Ok(None);
     };
+    // Grids stored before materials travelled name none: silicate's.
+    let material = material.unwrap_or_else(|| wire::provenance::Material::silicate().name);
     // Listed only for a sweep over sizes (one pair: nothing to choose).
     let size_pairs: Vec<[f64; 2]> = pairs.and_then(|t| serde_json::from_str(&t).ok()).unwrap_or_default();
     let size_pairs = if size_pairs.len() > 1 { size_pairs } else { Vec::new() };
@@ -66,6 +71,7 @@ pub async fn sweep_status(pool: &SqlitePool, id: i64) -> Result<Option<wire::Swe
     Ok(Some(wire::SweepStatus {
         id,
         name,
+        material,
         created_at,
         cancelled: cancelled != 0,
         counts,
