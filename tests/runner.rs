@@ -1046,6 +1046,7 @@ fn silicate_and_ice_sweeps_run_side_by_side() {
         }
         let model = get(&s.base, &format!("/api/v1/sweeps/{id}/model.json"));
         assert_eq!(model["material"]["name"], name);
+        assert_eq!(get(&s.base, &format!("/api/v1/sweeps/{id}"))["material"], name, "the status (the page's heading)");
         let svg = http().get(format!("{}/api/v1/sweeps/{id}/map.svg", s.base)).send().unwrap().text().unwrap();
         assert!(svg.contains(&format!("({name})")), "the title names {name}");
     }
