@@ -14,26 +14,7 @@ import numpy as np
 
 def install(sim, model, outside="error", size_outside="error"):
     """Set `sim.dust.p.stick` and `sim.dust.p.frag`'s updaters from `model`."""
-
-    def both(sim):
-        a = np.asarray(sim.dust.a)
-        fill = np.asarray(sim.dust.fill)
-        stick, frag, inside = model.probabilities(
-            a[:, :, None], a[:, None, :], 0.5 * (fill[:, :, None] + fill[:, None, :]),
-            np.asarray(sim.dust.v.rel.tot), outside, size_outside,
-        )
-        if size_outside == "dustpy" and not inside.all():
-            import dustpy.std.dust as std
-
-            own_frag = np.asarray(std.p_frag(sim))
-            frag = np.where(inside, frag, own_frag)
-            stick = np.where(inside, stick, 1.0 - own_frag)
-        # DustPy's boundary convention: nothing collides in the first and last radius cell.
-        stick[0], stick[-1], frag[0], frag[-1] = 0.0, 0.0, 0.0, 0.0
-        return stick, frag
-
-    sim.dust.p.frag.updater = lambda sim: both(sim)[1]
-    sim.dust.p.stick.updater = lambda sim: both(sim)[0]
+    _set_updaters(sim, lambda sim: _probabilities(sim, model, outside, size_outside))
 
 
 def install_by_radius(sim, inside, beyond, r_au, outside="error", size_outside="error"):
@@ -47,26 +28,49 @@ def install_by_radius(sim, inside, beyond, r_au, outside="error", size_outside="
             f"install_by_radius: both models are of {inside.material_name}; give one model of each material "
             "(or install one model everywhere)")
     au_cm = 1.495978707e13
-    r = np.asarray(sim.grid.r)
-    far = r > r_au * au_cm
+    far = np.asarray(sim.grid.r) > r_au * au_cm
 
     def split(sim):
-        a = np.asarray(sim.dust.a)
-        fill = np.asarray(sim.dust.fill)
-        args = (a[:, :, None], a[:, None, :], 0.5 * (fill[:, :, None] + fill[:, None, :]), np.asarray(sim.dust.v.rel.tot))
-        stick = np.zeros(np.broadcast_shapes(*(x.shape for x in args)))
-        frag = np.zeros_like(stick)
-        for model, where in ((inside, ~far), (beyond, far)):
-            if not where.any():
-                continue
-            sub = tuple(np.broadcast_to(x, stick.shape)[where] for x in args)
-            s, f, _ = model.probabilities(*sub, outside, size_outside)
-            stick[where], frag[where] = s, f
+        shape = np.asarray(sim.dust.v.rel.tot).shape
+        stick, frag = np.zeros(shape), np.zeros(shape)
+        for model, cells in ((inside, ~far), (beyond, far)):
+            if cells.any():
+                stick[cells], frag[cells] = _probabilities(sim, model, outside, size_outside, cells)
+        return stick, frag
+
+    _set_updaters(sim, split)
+
+
+def _probabilities(sim, model, outside, size_outside, cells=slice(None)):
+    """The model's P(sticking) and P(fragmentation) for the radius cells `cells` of `sim`
+    (all of them by default), and DustPy's own where `size_outside="dustpy"` and the
+    pair's sizes are outside the model's."""
+    a = np.asarray(sim.dust.a)[cells]
+    fill = np.asarray(sim.dust.fill)[cells]
+    stick, frag, inside = model.probabilities(
+        a[:, :, None], a[:, None, :], 0.5 * (fill[:, :, None] + fill[:, None, :]),
+        np.asarray(sim.dust.v.rel.tot)[cells], outside, size_outside,
+    )
+    if size_outside == "dustpy" and not inside.all():
+        import dustpy.std.dust as std
+
+        own_frag = np.asarray(std.p_frag(sim))[cells]
+        frag = np.where(inside, frag, own_frag)
+        stick = np.where(inside, stick, 1.0 - own_frag)
+    return stick, frag
+
+
+def _set_updaters(sim, probabilities):
+    """`p.stick` and `p.frag`'s updaters from `probabilities(sim) -> (stick, frag)`, with
+    DustPy's boundary convention: nothing collides in the first and last radius cell."""
+
+    def both(sim):
+        stick, frag = probabilities(sim)
         stick[0], stick[-1], frag[0], frag[-1] = 0.0, 0.0, 0.0, 0.0
         return stick, frag
 
-    sim.dust.p.frag.updater = lambda sim: split(sim)[1]
-    sim.dust.p.stick.updater = lambda sim: split(sim)[0]
+    sim.dust.p.frag.updater = lambda sim: both(sim)[1]
+    sim.dust.p.stick.updater = lambda sim: both(sim)[0]
 
 
 def small_disk(fill, nr, r_au, mass_bins_per_decade, mmax_g):
