@@ -317,6 +317,14 @@ impl Scene {
         }
     }
 
+    /// This scene in material `m`, at its default step (`Material::default_dt_s`:
+    /// silicate's is the scenes' default): aggregates' scenes and collisions.
+    pub fn in_material(mut self, m: &Material) -> Scene {
+        self.material = MaterialSpec::of(m);
+        self.dt_s = m.default_dt_s();
+        self
+    }
+
     pub fn from_json(text: &str) -> Result<Scene, KernelError> {
         let de = &mut serde_json::Deserializer::from_str(text);
         serde_path_to_error::deserialize(de).map_err(|e| {

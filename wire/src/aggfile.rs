@@ -72,6 +72,31 @@ impl<P> Header<P> {
         let detail = if have.name == want.name { " (the same name, other fields)" } else { "" };
         Err(FormatError::Material { file: have.name, want: format!("{}{detail}", want.name) })
     }
+
+    /// The physical checks of a file of this header and these positions in the material
+    /// it is read as: `want` where given (the file must record it), else the one it
+    /// records (which must be valid); then `check_physical` against that material's
+    /// radius. Returns the material. The coordinator's, the worker's and the kernel's
+    /// reads all check this way.
+    pub fn check_physical_in(
+        &self,
+        want: Option<&crate::provenance::Material>,
+        positions_m: &[[f64; 3]],
+    ) -> Result<crate::provenance::Material, FormatError> {
+        let material = match want {
+            Some(m) => {
+                self.check_material(m)?;
+                m.clone()
+            }
+            None => {
+                let m = self.material();
+                m.validate().map_err(|(f, e)| FormatError::Header(format!("{f}: {e}")))?;
+                m
+            }
+        };
+        check_physical(self.monomer_radius_m, material.radius_m, positions_m)?;
+        Ok(material)
+    }
 }
 
 /// A decoded file.
@@ -307,18 +332,7 @@ pub fn validate_physical_reader(
 ) -> Result<Header, FormatError> {
     let mut positions = Vec::new();
     let header = read(r, total, |p| positions.push(p), |_| {})?;
-    let material = match want {
-        Some(m) => {
-            header.check_material(m)?;
-            m.clone()
-        }
-        None => {
-            let m = header.material();
-            m.validate().map_err(|(f, e)| FormatError::Header(format!("{f}: {e}")))?;
-            m
-        }
-    };
-    check_physical(header.monomer_radius_m, material.radius_m, &positions)?;
+    header.check_physical_in(want, &positions)?;
     Ok(header)
 }
 

@@ -503,7 +503,7 @@ pub struct SweepStatus {
     pub name: String,
     /// The name of the sweep's material (sweeps stored before materials travelled are
     /// silicate's).
-    #[serde(default = "silicate_name")]
+    #[serde(default = "provenance::Material::silicate_name")]
     pub material: String,
     pub created_at: f64,
     pub cancelled: bool,
@@ -539,10 +539,6 @@ pub struct SweepStatus {
     /// where they run as one.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub workers: Vec<LeaseHolder>,
-}
-
-fn silicate_name() -> String {
-    provenance::Material::silicate().name
 }
 
 /// A sweep figure's title: "sweep ID: NAME (MATERIAL)".

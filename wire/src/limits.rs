@@ -291,10 +291,10 @@ pub const MAX_SWEEP_BUILD_CORE_HOURS: f64 = 20_000.0;
 /// across (`Grain::silicate_equivalent_um`: the same monomer counts; its SC steps as
 /// many, since its step is the same fraction of its own contact period).
 pub fn build_core_s(g: Grain, method: crate::Method, diameter_um: f64, phi: f64) -> f64 {
-    let diameter_um = g.silicate_equivalent_um(diameter_um);
-    let silicate = Grain { radius_m: SILICATE_RADIUS_M, dnn_m: g.dnn_m };
+    // The models are in silicate's units: the diameter as many silicate radii across.
+    let (silicate, diameter_um) = (Grain::silicate(), g.silicate_equivalent_um(diameter_um));
     let per_r = diameter_um * 1e-6 / (2.0 * SILICATE_RADIUS_M);
-    let volumes = per_r.powi(3);
+    let volumes = sphere_monomer_volumes(silicate, diameter_um);
     let phi = if phi.is_finite() && phi > 0.0 { phi } else { 0.5 };
     match method {
         crate::Method::Cpe => 3e-6 * phi * volumes * 1.5,

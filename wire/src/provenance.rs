@@ -106,19 +106,21 @@ impl Material {
     /// (docs/physics.md §4), the JKR stiffness there k = dF/dδ = 6 F_c / (5 δ0) (§3 at
     /// x = 1) and the reduced mass μ = m/2. Silicate's is 0.2103.
     pub fn equilibrium_damping_ratio(&self) -> f64 {
-        let (r, nu) = (self.radius_m, self.poisson_ratio);
-        let reduced = 0.5 * r;
-        let e_star = self.youngs_modulus_pa / (2.0 * (1.0 - nu * nu));
-        let a0 = (9.0 * std::f64::consts::PI * self.surface_energy_j_m2 * reduced * reduced / e_star).cbrt();
-        let delta0 = a0 * a0 / (3.0 * reduced);
-        let f_c = 3.0 * std::f64::consts::PI * self.surface_energy_j_m2 * reduced;
-        let k = 6.0 * f_c / (5.0 * delta0);
-        let mu = 0.5 * 4.0 / 3.0 * std::f64::consts::PI * r.powi(3) * self.density_kg_m3;
-        let c = 2.0 * self.viscoelastic_time_s * e_star * a0 / (nu * nu);
+        let p = self.pair_contact();
+        let nu = self.poisson_ratio;
+        let k = 6.0 * p.f_c / (5.0 * p.delta0);
+        let mu = 0.5 * self.monomer_mass_kg();
+        let c = 2.0 * self.viscoelastic_time_s * p.e_star * p.a0 / (nu * nu);
         c / (2.0 * (k * mu).sqrt())
     }
 
-    /// The built-in material this is (`SweepMaterial::of`), if it is one.
+    /// Silicate's name: what records that name no material (written before materials
+    /// travelled) mean.
+    pub fn silicate_name() -> String {
+        SweepMaterial::Silicate.name().into()
+    }
+
+    /// The built-in material this is, if it is one.
     pub fn builtin(&self) -> Option<crate::vocab::SweepMaterial> {
         crate::vocab::SweepMaterial::ALL.into_iter().find(|b| b.material() == *self)
     }
@@ -135,10 +137,10 @@ impl Material {
         4.0 / 3.0 * std::f64::consts::PI * r * r * r * self.density_kg_m3
     }
 
-    /// The pair contact's (R = r/2) E*, G* and equilibrium contact radius a0 and overlap
-    /// δ0 (docs/physics.md §2–3), by the kernel's formulas (`kernel::material::
-    /// ContactConstants`; kernel/tests/limits.rs compares them bit for bit).
-    fn pair_contact(&self) -> (f64, f64, f64) {
+    /// The pair contact (R = r/2, docs/physics.md §2–3) by the kernel's formulas
+    /// (`kernel::material::ContactConstants`; kernel/tests/limits.rs compares what is
+    /// derived from it bit for bit).
+    fn pair_contact(&self) -> PairContact {
         let nu = self.poisson_ratio;
         let e_star = self.youngs_modulus_pa / (2.0 * (1.0 - nu * nu));
         let g = self.youngs_modulus_pa / (2.0 * (1.0 + nu));
@@ -146,20 +148,21 @@ impl Material {
         let rr = self.radius_m / 2.0;
         let a0 = libm::cbrt(9.0 * std::f64::consts::PI * self.surface_energy_j_m2 * rr * rr / e_star);
         let delta0 = a0 * a0 / (3.0 * rr);
-        (g_star, a0, delta0)
+        let f_c = 3.0 * std::f64::consts::PI * self.surface_energy_j_m2 * rr;
+        PairContact { e_star, g_star, a0, delta0, f_c }
     }
 
     /// The equilibrium distance of a monomer pair, 2r − δ0 (§3): the nearest-neighbour
     /// distance of the material's CPE lattice. Silicate's is 1.19983 µm, ice's 0.19898 µm (δ0 is 1.0 % of an ice radius, 0.03 % of a silicate one).
     pub fn equilibrium_distance_m(&self) -> f64 {
-        2.0 * self.radius_m - self.pair_contact().2
+        2.0 * self.radius_m - self.pair_contact().delta0
     }
 
     /// The largest step the material runs at without `allow_large_dt`: 0.05 T_s, with
     /// T_s = 2π √(m / k_s) the period of the sliding spring, k_s = 8 G* a0 times the
     /// sliding modifier (§2). Silicate's is 3.917e-10 s, ice's 7.23e-11 s.
     pub fn max_dt_s(&self) -> f64 {
-        let (g_star, a0, _) = self.pair_contact();
+        let PairContact { g_star, a0, .. } = self.pair_contact();
         let k_slide = self.sliding_modifier * 8.0 * g_star * a0;
         0.05 * (2.0 * std::f64::consts::PI * (self.monomer_mass_kg() / k_slide).sqrt())
     }
@@ -232,6 +235,16 @@ impl SweepMaterial {
             SweepMaterial::IceGundlach2015 => crate::provenance::Material::ice_gundlach2015(),
         }
     }
+}
+
+/// What the limits need of a monomer pair's contact (`Material::pair_contact`): E*, G*,
+/// the equilibrium contact radius a0 and overlap δ0, the pull-off force F_c.
+struct PairContact {
+    e_star: f64,
+    g_star: f64,
+    a0: f64,
+    delta0: f64,
+    f_c: f64,
 }
 
 /// A material as a sweep (and `collide`, `generate`) names it: a built-in's name

@@ -30,9 +30,7 @@ pub fn from_bytes(bytes: &[u8]) -> Result<Aggregate, FormatError> {
     let d: aggfile::Decoded = aggfile::from_bytes(bytes)?;
     // The material the file records (silicate where none): a material out of range, a
     // radius not the material's or overlapping monomers are refused here, as on upload.
-    let material = d.header.material();
-    material.validate().map_err(|(f, e)| FormatError::Header(format!("{f}: {e}")))?;
-    aggfile::check_physical(d.header.monomer_radius_m, material.radius_m, &d.positions_m)?;
+    let material = d.header.check_physical_in(None, &d.positions_m)?;
     let provenance: Provenance =
         serde_json::from_value(d.header.provenance).map_err(|e| FormatError::Header(format!("provenance: {e}")))?;
     Ok(Aggregate {

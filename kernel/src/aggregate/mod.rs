@@ -187,9 +187,7 @@ impl Aggregate {
     /// material's default dt (silicate's: the scenes' default).
     pub fn scene(&self, duration_s: f64) -> crate::Scene {
         let positions = self.positions.iter().map(|p| p.to_array()).collect();
-        let mut s = crate::Scene::new(crate::scene::Particles::at(positions), duration_s);
-        s.material = crate::scene::MaterialSpec::of(&self.material);
-        s.dt_s = self.material.default_dt_s();
+        let mut s = crate::Scene::new(crate::scene::Particles::at(positions), duration_s).in_material(&self.material);
         s.initial_contacts = crate::scene::InitialContacts::List(
             self.contacts
                 .iter()

@@ -73,160 +73,150 @@ impl Build for Recipe {
     ) -> Result<Aggregate, KernelError> {
         // The generators are geometry in the material's radius and lattice; the
         // aggregate records the material (static compaction's simulation runs in it).
-        let mut agg = self.build_in_material(backend, progress)?;
+        let mut agg = build_in_material(self, backend, progress)?;
         agg.material = self.material.clone();
         Ok(agg)
     }
 
     fn compaction(&self, backend: &Backend) -> Result<sc::Compaction, KernelError> {
-        self.sc_compaction(backend)
-    }
-}
-
-impl RecipeBuild for Recipe {
-    fn build_in_material(
-        &self,
-        backend: &Backend,
-        progress: &mut dyn FnMut(&sc::Progress) -> bool,
-    ) -> Result<Aggregate, KernelError> {
-        let (r, d_eq, diameter_m) = checked_size(self)?;
-        let g = wire::limits::Grain::of(&self.material);
-        match self.method {
-            Method::Cpe => {
-                if self.migration_probabilities.is_some() {
-                    return Err(bad("migration_probabilities", "apply to bam only".into()));
-                }
-                let def = self.filling_factor_definition;
-                let max_phi = wire::limits::cpe_max_filling_factor_by(g, self.diameter_um, def);
-                match self.filling_factor {
-                    None => Ok(cpe::generate(r, d_eq, diameter_m, None, self.seed)),
-                    Some(phi) if phi > max_phi => Err(bad(
-                        "filling_factor",
-                        format!(
-                            "{phi} exceeds the full hexagonal packing of a {} µm sphere ({max_phi:.4} by {def} φ); allowed (0, {max_phi:.4}]",
-                            self.diameter_um
-                        ),
-                    )),
-                    Some(phi) if phi < wire::limits::cpe_min_filling_factor_by(g, self.diameter_um, def) => Err(bad(
-                        "filling_factor",
-                        wire::limits::cpe_too_sparse(g, self.diameter_um, phi, def),
-                    )),
-                    Some(phi) => {
-                        // Sparse packings fall apart as monomers are taken out: the
-                        // largest connected piece kept may be one monomer or none.
-                        let a = cpe::generate_by(r, d_eq, diameter_m, Some(phi), def, self.seed);
-                        if a.len() < 2 {
-                            return Err(bad(
-                                "filling_factor",
-                                format!(
-                                    "{phi}: taking a {} µm CPE sphere's monomers out to this φ left {} connected \
-                                     (the rest fell apart): nothing to collide; give a denser filling factor",
-                                    self.diameter_um,
-                                    a.len()
-                                ),
-                            ));
-                        }
-                        Ok(a)
-                    }
-                }
-            }
-            Method::Bam => {
-                let (p1, p2) = match (&self.migration_probabilities, self.filling_factor) {
-                    (Some(_), Some(_)) => {
-                        return Err(bad(
-                            "filling_factor",
-                            "filling_factor and migration_probabilities are alternatives: give one".into(),
-                        ))
-                    }
-                    (None, None) => {
-                        return Err(bad(
-                            "filling_factor",
-                            "bam needs filling_factor or migration_probabilities P1,P2".into(),
-                        ))
-                    }
-                    (Some(p), None) => {
-                        if p.len() != 2 || p.iter().any(|x| !(0.0..=1.0).contains(x)) {
-                            return Err(bad(
-                                "migration_probabilities",
-                                format!("must be two numbers in [0, 1], got {p:?}"),
-                            ));
-                        }
-                        (p[0], p[1])
-                    }
-                    (None, Some(phi)) => {
-                        let def = self.filling_factor_definition;
-                        // The search's probe: at most 30 µm of silicate, as many monomer
-                        // radii in another material (5 µm of ice), the size BAM's reach
-                        // was measured at (`wire::limits::bam_reach`). Silicate's is
-                        // exactly 30e-6 m (r / r is 1).
-                        let probe_m = 30e-6 * (r / Material::silicate().radius_m);
-                        match bam::search_probabilities(
-                            r,
-                            d_eq,
-                            phi,
-                            def,
-                            self.migration,
-                            diameter_m,
-                            self.seed,
-                            probe_m,
-                        ) {
-                            Ok(p) => p,
-                            Err((lo, hi)) => {
-                                return Err(bad("filling_factor", bam_out_of_reach(phi, def, self.migration, (lo, hi))))
-                            }
-                        }
-                    }
-                };
-                let params = bam::BamParams { p1, p2, migration: self.migration, diameter_m, seed: self.seed };
-                let (mut agg, _) = bam::generate(r, d_eq, params);
-                if let Some(phi) = self.filling_factor {
-                    agg.provenance.parameters["filling_factor_target"] = serde_json::json!(phi);
-                }
-                Ok(agg)
-            }
-            Method::Sc => self.sc_compaction(backend)?.run(progress),
-        }
-    }
-
-    fn sc_compaction(&self, backend: &Backend) -> Result<sc::Compaction, KernelError> {
-        let (r, _, diameter_m) = checked_size(self)?;
-        if self.method != Method::Sc {
-            return Err(bad("method", format!("{} builds in one go (only sc can stop and resume)", self.method)));
-        }
-        if self.migration_probabilities.is_some() {
-            return Err(bad("migration_probabilities", "apply to bam only".into()));
-        }
-        let def = self.filling_factor_definition;
-        let phi = self.filling_factor.ok_or_else(|| bad("filling_factor", "sc needs a filling factor".into()))?;
-        let (lo, hi) = sc::filling_factor_range(diameter_m, r, def);
-        if phi > hi {
-            return Err(bad(
-                "filling_factor",
-                format!(
-                    "{phi} by {def} φ is beyond what static compaction can relax (φ_core ≈ {}, near random close packing{}); allowed [{lo:.3}, {hi:.3}]",
-                    super::rbd::MAX_FILLING_FACTOR,
-                    if def.is_outer() { ", less the rough rim of the outer radius" } else { "" }
-                ),
-            ));
-        }
-        if phi < lo {
-            return Err(bad(
-                "filling_factor",
-                format!("{phi} by {def} φ is below what compaction starts from (an RBD cake is 0.15–0.17); allowed [{lo:.3}, {hi:.3}]"),
-            ));
-        }
-        sc::Compaction::new_on(backend, &self.material, diameter_m, phi, def, self.seed)
+        sc_compaction(self, backend)
     }
 }
 
 /// The build in the recipe's material before the aggregate is stamped with it.
-trait RecipeBuild {
-    fn build_in_material(
-        &self,
-        backend: &Backend,
-        progress: &mut dyn FnMut(&sc::Progress) -> bool,
-    ) -> Result<Aggregate, KernelError>;
-    fn sc_compaction(&self, backend: &Backend) -> Result<sc::Compaction, KernelError>;
+fn build_in_material(
+    recipe: &Recipe,
+    backend: &Backend,
+    progress: &mut dyn FnMut(&sc::Progress) -> bool,
+) -> Result<Aggregate, KernelError> {
+    let (r, d_eq, diameter_m) = checked_size(recipe)?;
+    let g = wire::limits::Grain::of(&recipe.material);
+    match recipe.method {
+        Method::Cpe => {
+            if recipe.migration_probabilities.is_some() {
+                return Err(bad("migration_probabilities", "apply to bam only".into()));
+            }
+            let def = recipe.filling_factor_definition;
+            let max_phi = wire::limits::cpe_max_filling_factor_by(g, recipe.diameter_um, def);
+            match recipe.filling_factor {
+                None => Ok(cpe::generate(r, d_eq, diameter_m, None, recipe.seed)),
+                Some(phi) if phi > max_phi => Err(bad(
+                    "filling_factor",
+                    format!(
+                        "{phi} exceeds the full hexagonal packing of a {} µm sphere ({max_phi:.4} by {def} φ); allowed (0, {max_phi:.4}]",
+                        recipe.diameter_um
+                    ),
+                )),
+                Some(phi) if phi < wire::limits::cpe_min_filling_factor_by(g, recipe.diameter_um, def) => Err(bad(
+                    "filling_factor",
+                    wire::limits::cpe_too_sparse(g, recipe.diameter_um, phi, def),
+                )),
+                Some(phi) => {
+                    // Sparse packings fall apart as monomers are taken out: the
+                    // largest connected piece kept may be one monomer or none.
+                    let a = cpe::generate_by(r, d_eq, diameter_m, Some(phi), def, recipe.seed);
+                    if a.len() < 2 {
+                        return Err(bad(
+                            "filling_factor",
+                            format!(
+                                "{phi}: taking a {} µm CPE sphere's monomers out to this φ left {} connected \
+                                 (the rest fell apart): nothing to collide; give a denser filling factor",
+                                recipe.diameter_um,
+                                a.len()
+                            ),
+                        ));
+                    }
+                    Ok(a)
+                }
+            }
+        }
+        Method::Bam => {
+            let (p1, p2) = match (&recipe.migration_probabilities, recipe.filling_factor) {
+                (Some(_), Some(_)) => {
+                    return Err(bad(
+                        "filling_factor",
+                        "filling_factor and migration_probabilities are alternatives: give one".into(),
+                    ))
+                }
+                (None, None) => {
+                    return Err(bad(
+                        "filling_factor",
+                        "bam needs filling_factor or migration_probabilities P1,P2".into(),
+                    ))
+                }
+                (Some(p), None) => {
+                    if p.len() != 2 || p.iter().any(|x| !(0.0..=1.0).contains(x)) {
+                        return Err(bad(
+                            "migration_probabilities",
+                            format!("must be two numbers in [0, 1], got {p:?}"),
+                        ));
+                    }
+                    (p[0], p[1])
+                }
+                (None, Some(phi)) => {
+                    let def = recipe.filling_factor_definition;
+                    // The search's probe: at most 30 µm of silicate, as many monomer
+                    // radii in another material (5 µm of ice), the size BAM's reach
+                    // was measured at (`wire::limits::bam_reach`). Silicate's is
+                    // exactly 30e-6 m (r / r is 1).
+                    let probe_m = 30e-6 * (r / Material::silicate().radius_m);
+                    match bam::search_probabilities(
+                        r,
+                        d_eq,
+                        phi,
+                        def,
+                        recipe.migration,
+                        diameter_m,
+                        recipe.seed,
+                        probe_m,
+                    ) {
+                        Ok(p) => p,
+                        Err((lo, hi)) => {
+                            return Err(bad("filling_factor", bam_out_of_reach(phi, def, recipe.migration, (lo, hi))))
+                        }
+                    }
+                }
+            };
+            let params = bam::BamParams { p1, p2, migration: recipe.migration, diameter_m, seed: recipe.seed };
+            let (mut agg, _) = bam::generate(r, d_eq, params);
+            if let Some(phi) = recipe.filling_factor {
+                agg.provenance.parameters["filling_factor_target"] = serde_json::json!(phi);
+            }
+            Ok(agg)
+        }
+        Method::Sc => sc_compaction(recipe, backend)?.run(progress),
+    }
+}
+
+/// A static compaction's build of `recipe`, after the checks every method shares.
+fn sc_compaction(recipe: &Recipe, backend: &Backend) -> Result<sc::Compaction, KernelError> {
+    let (r, _, diameter_m) = checked_size(recipe)?;
+    if recipe.method != Method::Sc {
+        return Err(bad("method", format!("{} builds in one go (only sc can stop and resume)", recipe.method)));
+    }
+    if recipe.migration_probabilities.is_some() {
+        return Err(bad("migration_probabilities", "apply to bam only".into()));
+    }
+    let def = recipe.filling_factor_definition;
+    let phi = recipe.filling_factor.ok_or_else(|| bad("filling_factor", "sc needs a filling factor".into()))?;
+    let (lo, hi) = sc::filling_factor_range(diameter_m, r, def);
+    if phi > hi {
+        return Err(bad(
+            "filling_factor",
+            format!(
+                "{phi} by {def} φ is beyond what static compaction can relax (φ_core ≈ {}, near random close packing{}); allowed [{lo:.3}, {hi:.3}]",
+                super::rbd::MAX_FILLING_FACTOR,
+                if def.is_outer() { ", less the rough rim of the outer radius" } else { "" }
+            ),
+        ));
+    }
+    if phi < lo {
+        return Err(bad(
+            "filling_factor",
+            format!("{phi} by {def} φ is below what compaction starts from (an RBD cake is 0.15–0.17); allowed [{lo:.3}, {hi:.3}]"),
+        ));
+    }
+    sc::Compaction::new_on(backend, &recipe.material, diameter_m, phi, def, recipe.seed)
 }
 
 /// Why a BAM φ is out of reach: the range migration spans at this size (φ with none, φ

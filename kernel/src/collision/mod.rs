@@ -160,10 +160,8 @@ pub fn prepare(projectile: &Aggregate, target: &Aggregate, spec: &CollisionSpec)
     let (na, nb) = (a.len(), b.len());
     let v = spec.velocity_m_s;
     let (va, vb) = (v * nb as f64 / (na + nb) as f64, -v * na as f64 / (na + nb) as f64);
-    let mut scene = Scene::new(Default::default(), 0.0);
-    // The bodies' material, at its default step (silicate's is the scenes' default).
-    scene.material = crate::scene::MaterialSpec::of(&projectile.material);
-    scene.dt_s = projectile.material.default_dt_s();
+    // The bodies' material, at its default step.
+    let mut scene = Scene::new(Default::default(), 0.0).in_material(&projectile.material);
     let mut pos = Vec::with_capacity(na + nb);
     let mut vel = Vec::with_capacity(na + nb);
     for p in &a {

@@ -41,7 +41,7 @@ pub async fn sweep_status(pool: &SqlitePool, id: i64) -> Result<Option<wire::Swe
         return Ok(None);
     };
     // Grids stored before materials travelled name none: silicate's.
-    let material = material.unwrap_or_else(|| wire::provenance::Material::silicate().name);
+    let material = material.unwrap_or_else(wire::provenance::Material::silicate_name);
     // Listed only for a sweep over sizes (one pair: nothing to choose).
     let size_pairs: Vec<[f64; 2]> = pairs.and_then(|t| serde_json::from_str(&t).ok()).unwrap_or_default();
     let size_pairs = if size_pairs.len() > 1 { size_pairs } else { Vec::new() };

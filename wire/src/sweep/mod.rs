@@ -714,12 +714,8 @@ pub struct StoredGrid {
     pub refine: Option<StoredRefine>,
     /// The name of the sweep's material (figure titles say it; grids stored before
     /// materials travelled are silicate's).
-    #[serde(default = "silicate_name")]
+    #[serde(default = "crate::provenance::Material::silicate_name")]
     pub material: String,
-}
-
-fn silicate_name() -> String {
-    crate::provenance::Material::silicate().name
 }
 
 /// An adaptive sweep's stored refinement: the grid of its cells and its budget.
