@@ -3,6 +3,7 @@
 use std::ops::{Add, AddAssign, Div, Mul, Neg, Sub, SubAssign};
 
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[repr(C)]
 pub struct V3 {
     pub x: f64,
     pub y: f64,
@@ -105,6 +106,7 @@ impl SubAssign for V3 {
 
 /// Unit quaternion (w, x, y, z) giving a body's orientation: world = q body q*.
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[repr(C)]
 pub struct Quat {
     pub w: f64,
     pub x: f64,

@@ -132,8 +132,8 @@ impl PairLaw<'_> {
     /// What a batch of lanes (`batch[l]`: the chunk-local index of lane l's contact) put
     /// out, stored and booked in lane order, that is contact order: a lane that broke
     /// goes to the scalar law (from its stored state), the others' state is written back
-    /// (their pointers where `pointers` has the lane's bit), their forces stored and
-    /// their losses booked.
+    /// (their pointers where `pointers` has the lane's bit) and their forces stored,
+    /// unless the caller has `written` them already, and their losses booked.
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
     fn book_lanes<A: Arch>(
@@ -143,6 +143,7 @@ impl PairLaw<'_> {
         r: &PairLanes<A>,
         state: &ContactLanes<A>,
         pointers: u32,
+        written: bool,
         cs: &mut [Contact],
         outs: &mut [ContactOut],
         books: &mut Dissipation,
@@ -154,9 +155,14 @@ impl PairLaw<'_> {
                 debug_assert!(!held, "the lanes and the scalar law disagree on a break");
                 continue;
             }
-            state.scatter(l, pointers & (1 << l) != 0, &mut cs[local]);
-            outs[local] =
-                ContactOut { force_i: r.force_i.lane(l), torque_i: r.torque_i.lane(l), torque_j: r.torque_j.lane(l) };
+            if !written {
+                state.scatter(l, pointers & (1 << l) != 0, &mut cs[local]);
+                outs[local] = ContactOut {
+                    force_i: r.force_i.lane(l),
+                    torque_i: r.torque_i.lane(l),
+                    torque_j: r.torque_j.lane(l),
+                };
+            }
             books.damping += r.damping.at(l);
             if r.slid & (1 << l) != 0 {
                 books.sliding += r.sliding.at(l);
@@ -220,23 +226,32 @@ impl PairLaw<'_> {
                 continue;
             }
             filled = 0;
-            let (i, j): ([usize; LANES], [usize; LANES]) =
-                (std::array::from_fn(|l| cs[batch[l]].i as usize), std::array::from_fn(|l| cs[batch[l]].j as usize));
-            let mut state = ContactLanes::<A>::gather(&std::array::from_fn(|l| &cs[batch[l]]));
+            let (mut i, mut j) = ([0; LANES], [0; LANES]);
+            for l in 0..LANES {
+                (i[l], j[l]) = (cs[batch[l]].i as usize, cs[batch[l]].j as usize);
+            }
+            let mut state = ContactLanes::<A>::load(cs, &batch);
             let r = lanes::pair_contact_step(
                 &self.k,
                 &self.model,
                 self.dt,
                 self.inertia,
-                V::gather(|l| self.pos[i[l]]),
-                V::gather(|l| self.pos[j[l]]),
-                Q::gather(|l| self.quat[i[l]]),
-                Q::gather(|l| self.quat[j[l]]),
-                V::gather(|l| self.omega[i[l]] - self.omega[j[l]]),
-                V::gather(|l| self.torque[i[l]] - self.torque[j[l]]),
+                V::load(self.pos, &i),
+                V::load(self.pos, &j),
+                Q::load(self.quat, &i),
+                Q::load(self.quat, &j),
+                V::load(self.omega, &i) - V::load(self.omega, &j),
+                V::load(self.torque, &i) - V::load(self.torque, &j),
                 &mut state,
             );
-            self.book_lanes(base, &batch, &r, &state, r.corrected, cs, outs, &mut books, &mut sums);
+            let written = r.broke == 0;
+            if written {
+                // No lane broke: every lane's state and outputs in whole rows (the pointers
+                // a limit did not move are stored as loaded).
+                state.store(cs, &batch);
+                r.store_outputs(outs, &batch);
+            }
+            self.book_lanes(base, &batch, &r, &state, r.corrected, written, cs, outs, &mut books, &mut sums);
         }
         for &local in &batch[..filled] {
             self.book_one(Pass::Step, base + local, &mut cs[local], &mut outs[local], &mut books, &mut sums);
@@ -313,24 +328,26 @@ impl PairLaw<'_> {
                 batch[l] = batch[valid - 1];
             }
             filled = 0;
-            let (i, j): ([usize; LANES], [usize; LANES]) =
-                (std::array::from_fn(|l| cs[batch[l]].i as usize), std::array::from_fn(|l| cs[batch[l]].j as usize));
-            let mut state = ContactLanes::<B>::gather(&std::array::from_fn(|l| &cs[batch[l]]));
+            let (mut i, mut j) = ([0; LANES], [0; LANES]);
+            for l in 0..LANES {
+                (i[l], j[l]) = (cs[batch[l]].i as usize, cs[batch[l]].j as usize);
+            }
+            let mut state = ContactLanes::<B>::load(cs, &batch);
             let r = lanes::pair_contact_step_mixed::<A, B>(
                 &self.k,
                 &self.model,
                 self.dt,
                 self.inertia,
-                V::gather(|l| self.pos[i[l]]),
-                V::gather(|l| self.pos[j[l]]),
-                Q::gather(|l| self.quat[i[l]]),
-                Q::gather(|l| self.quat[j[l]]),
+                V::load(self.pos, &i),
+                V::load(self.pos, &j),
+                Q::load(self.quat, &i),
+                Q::load(self.quat, &j),
                 V::gather(|l| self.omega[i[l]] - self.omega[j[l]]),
                 V::gather(|l| self.torque[i[l]] - self.torque[j[l]]),
                 &mut state,
             );
             // Every pointer is stored: rounded to f32, it is not the loaded bits.
-            self.book_lanes(base, &batch[..valid], &r, &state, u32::MAX, cs, outs, &mut books, &mut sums);
+            self.book_lanes(base, &batch[..valid], &r, &state, u32::MAX, false, cs, outs, &mut books, &mut sums);
         }
         sums.diss = books;
         sums
@@ -401,16 +418,19 @@ impl Predict<'_> {
         let mut worst: f64 = 0.0;
         let mut l0 = 0;
         while l0 + LANES <= ps.len() {
-            let p0 = base + l0;
-            let x = V::<A>::gather(|l| ps[l0 + l]);
-            let x = x + (V::gather(|l| self.vel[p0 + l]) * dt + V::gather(|l| self.force[p0 + l]) * m);
-            let theta = V::<A>::gather(|l| self.omega[p0 + l]) * dt + V::gather(|l| self.torque[p0 + l]) * i;
-            let q = Q::from_rotation_vector(theta).then_after(Q::gather(|l| qs[l0 + l])).normalized();
-            let moved = (x - V::gather(|l| self.at_build[p0 + l])).norm2();
+            let (mut local, mut p) = ([0; LANES], [0; LANES]);
             for l in 0..LANES {
-                ps[l0 + l] = x.lane(l);
-                qs[l0 + l] = q.lane(l);
-                worst = worst.max(moved.at(l));
+                (local[l], p[l]) = (l0 + l, base + l0 + l);
+            }
+            let x = V::<A>::load(ps, &local);
+            let x = x + (V::load(self.vel, &p) * dt + V::load(self.force, &p) * m);
+            let theta = V::<A>::load(self.omega, &p) * dt + V::load(self.torque, &p) * i;
+            let q = Q::from_rotation_vector(theta).then_after(Q::load(qs, &local)).normalized();
+            let moved = (x - V::load(self.at_build, &p)).norm2().to_f64();
+            x.store(ps, &local);
+            q.store(qs, &local);
+            for m in moved {
+                worst = worst.max(m);
             }
             l0 += LANES;
         }

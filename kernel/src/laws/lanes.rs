@@ -18,7 +18,7 @@
 //! A contact that breaks is handed back to the scalar law (its potentials need the
 //! cold-start solve; breaks are rare), so its lane here is computed and discarded.
 
-use super::Contact;
+use super::{Contact, ContactOut};
 use crate::jkr::{DELTA_RATIO_BREAK, NEWTON_MAX_STEPS, Y_BREAK};
 use crate::material::ContactConstants;
 use crate::math::{Quat, V3};
@@ -45,10 +45,6 @@ pub(crate) trait Real:
     const TRUE: Self::Bits;
     /// The nearest value (f32: rounded to nearest).
     fn of(v: f64) -> Self;
-    fn to_bits(self) -> Self::Bits;
-    fn from_bits(b: Self::Bits) -> Self;
-    fn sqrt(self) -> Self;
-    fn abs(self) -> Self;
     /// A mask lane's top bit, 0 or 1.
     fn top_bit(b: Self::Bits) -> u32;
 }
@@ -59,22 +55,6 @@ impl Real for f64 {
     #[inline(always)]
     fn of(v: f64) -> f64 {
         v
-    }
-    #[inline(always)]
-    fn to_bits(self) -> u64 {
-        f64::to_bits(self)
-    }
-    #[inline(always)]
-    fn from_bits(b: u64) -> f64 {
-        f64::from_bits(b)
-    }
-    #[inline(always)]
-    fn sqrt(self) -> f64 {
-        f64::sqrt(self)
-    }
-    #[inline(always)]
-    fn abs(self) -> f64 {
-        f64::abs(self)
     }
     #[inline(always)]
     fn top_bit(b: u64) -> u32 {
@@ -90,300 +70,625 @@ impl Real for f32 {
         v as f32
     }
     #[inline(always)]
-    fn to_bits(self) -> u32 {
-        f32::to_bits(self)
-    }
-    #[inline(always)]
-    fn from_bits(b: u32) -> f32 {
-        f32::from_bits(b)
-    }
-    #[inline(always)]
-    fn sqrt(self) -> f32 {
-        f32::sqrt(self)
-    }
-    #[inline(always)]
-    fn abs(self) -> f32 {
-        f32::abs(self)
-    }
-    #[inline(always)]
     fn top_bit(b: u32) -> u32 {
         b >> 31
     }
 }
 
-/// Lanes of `A`'s numbers, and of its masks.
+/// Lanes of `A`'s numbers, and of its masks, as arrays.
 type Ln<A> = [<A as Arch>::E; LANES];
 type Mk<A> = [<<A as Arch>::E as Real>::Bits; LANES];
 
-/// How a lane operation is done: the plain loop (which the compiler vectorises as it
-/// can), or AVX2 / AVX-512 instructions that do exactly the IEEE operation of each lane
-/// (`vaddpd`, `vmulpd`, `vdivpd`, `vsqrtpd`, ordered quiet compares, blends; their `ps`
-/// twins for f32). Only these go through the trait; the rest of the law is the same code
-/// for every `Arch`, and `E` says whether its lanes are f64 or f32.
+/// How a lane operation is done: the plain loop on arrays (which the compiler
+/// vectorises as it can), or AVX2 / AVX-512 instructions on registers that do exactly the
+/// IEEE operation of each lane (`vaddpd`, `vmulpd`, `vdivpd`, `vsqrtpd`, ordered quiet
+/// compares, blends, sign flips by xor; their `ps` twins for f32). Only these go through
+/// the trait; the rest of the law is the same code for every `Arch`, and `E` says whether
+/// its lanes are f64 or f32.
+///
+/// The lanes live in `L` (an array, or the registers themselves: two ymm of f64 on AVX2,
+/// one zmm on AVX-512) and masks in `K` (AVX-512: a mask register), so the law's values
+/// stay in registers between operations rather than going through memory at each one.
 pub(crate) trait Arch: Copy {
     type E: Real;
+    /// `LANES` numbers as this path holds them.
+    type L: Copy;
+    /// A lane mask as this path holds it.
+    type K: Copy;
+    fn lanes(v: Self::L) -> Ln<Self>;
+    fn of_lanes(a: Ln<Self>) -> Self::L;
+    fn splat(v: Self::E) -> Self::L;
+    fn add(a: Self::L, b: Self::L) -> Self::L;
+    fn sub(a: Self::L, b: Self::L) -> Self::L;
+    fn mul(a: Self::L, b: Self::L) -> Self::L;
+    fn div(a: Self::L, b: Self::L) -> Self::L;
+    fn sqrt(a: Self::L) -> Self::L;
+    /// `-a`: the sign bit flipped, as Rust's negation.
+    fn neg(a: Self::L) -> Self::L;
+    /// The sign bit cleared, as `f64::abs`.
+    fn abs(a: Self::L) -> Self::L;
+    /// Set where a < b (false for NaN, as Rust's `<`).
+    fn lt(a: Self::L, b: Self::L) -> Self::K;
+    fn ge(a: Self::L, b: Self::L) -> Self::K;
+    fn eq(a: Self::L, b: Self::L) -> Self::K;
+    /// `a` where the mask is set, `b` where it is not (bit for bit).
+    fn select(m: Self::K, a: Self::L, b: Self::L) -> Self::L;
+    fn none() -> Self::K;
+    fn and(a: Self::K, b: Self::K) -> Self::K;
+    fn or(a: Self::K, b: Self::K) -> Self::K;
+    fn not(a: Self::K) -> Self::K;
+    /// Bit l set where lane l is.
+    fn bits(m: Self::K) -> u32;
+    /// `W` lane sets from `LANES` rows of `W` consecutive f64 (`W` is 3 or 4): lane l of
+    /// set k is `*p[l].add(k)`, rounded to `E`. The transposition of a batch's particles
+    /// or contacts into lanes: the AVX2 and AVX-512 paths do it with whole-row loads and
+    /// shuffles, not a scalar load and store per number. The same values on every path.
+    ///
+    /// # Safety
+    /// Each `p[l]` is valid for reading `W` f64.
     #[inline(always)]
-    fn add(a: Ln<Self>, b: Ln<Self>) -> Ln<Self> {
-        std::array::from_fn(|l| a[l] + b[l])
+    unsafe fn load_rows<const W: usize>(p: [*const f64; LANES]) -> [Self::L; W] {
+        // SAFETY: the caller's.
+        std::array::from_fn(|k| Self::of_lanes(std::array::from_fn(|l| Self::E::of(unsafe { *p[l].add(k) }))))
     }
+    /// The inverse of [`Arch::load_rows`]: `*p[l].add(k) = v[k][l]` (exact, as f64).
+    ///
+    /// # Safety
+    /// Each `p[l]` is valid for writing `W` f64, and no two rows overlap.
     #[inline(always)]
-    fn sub(a: Ln<Self>, b: Ln<Self>) -> Ln<Self> {
-        std::array::from_fn(|l| a[l] - b[l])
-    }
-    #[inline(always)]
-    fn mul(a: Ln<Self>, b: Ln<Self>) -> Ln<Self> {
-        std::array::from_fn(|l| a[l] * b[l])
-    }
-    #[inline(always)]
-    fn div(a: Ln<Self>, b: Ln<Self>) -> Ln<Self> {
-        std::array::from_fn(|l| a[l] / b[l])
-    }
-    #[inline(always)]
-    fn sqrt(a: Ln<Self>) -> Ln<Self> {
-        std::array::from_fn(|l| a[l].sqrt())
-    }
-    /// All ones where a < b (false for NaN, as Rust's `<`).
-    #[inline(always)]
-    fn lt(a: Ln<Self>, b: Ln<Self>) -> Mk<Self> {
-        std::array::from_fn(|l| if a[l] < b[l] { Self::E::TRUE } else { Default::default() })
-    }
-    #[inline(always)]
-    fn ge(a: Ln<Self>, b: Ln<Self>) -> Mk<Self> {
-        std::array::from_fn(|l| if a[l] >= b[l] { Self::E::TRUE } else { Default::default() })
-    }
-    #[inline(always)]
-    fn eq(a: Ln<Self>, b: Ln<Self>) -> Mk<Self> {
-        std::array::from_fn(|l| if a[l] == b[l] { Self::E::TRUE } else { Default::default() })
-    }
-    /// `a` where the mask is all ones, `b` where it is zero.
-    #[inline(always)]
-    fn select(m: Mk<Self>, a: Ln<Self>, b: Ln<Self>) -> Ln<Self> {
-        std::array::from_fn(|l| Self::E::from_bits((a[l].to_bits() & m[l]) | (b[l].to_bits() & !m[l])))
+    unsafe fn store_rows<const W: usize>(p: [*mut f64; LANES], v: [Self::L; W]) {
+        let v = v.map(Self::lanes);
+        for (l, &row) in p.iter().enumerate() {
+            for (k, set) in v.iter().enumerate() {
+                // SAFETY: the caller's.
+                unsafe { *row.add(k) = set[l].into() };
+            }
+        }
     }
 }
 
-/// The plain loops: the generic build, and any target.
+/// The plain loops on arrays of `$e`: the generic build, and any target.
+macro_rules! plain_arch {
+    ($name:ident, $e:ty) => {
+        impl Arch for $name {
+            type E = $e;
+            type L = [$e; LANES];
+            type K = Mk<$name>;
+            #[inline(always)]
+            fn lanes(v: Self::L) -> Ln<Self> {
+                v
+            }
+            #[inline(always)]
+            fn of_lanes(a: Ln<Self>) -> Self::L {
+                a
+            }
+            #[inline(always)]
+            fn splat(v: $e) -> Self::L {
+                [v; LANES]
+            }
+            #[inline(always)]
+            fn add(a: Self::L, b: Self::L) -> Self::L {
+                std::array::from_fn(|l| a[l] + b[l])
+            }
+            #[inline(always)]
+            fn sub(a: Self::L, b: Self::L) -> Self::L {
+                std::array::from_fn(|l| a[l] - b[l])
+            }
+            #[inline(always)]
+            fn mul(a: Self::L, b: Self::L) -> Self::L {
+                std::array::from_fn(|l| a[l] * b[l])
+            }
+            #[inline(always)]
+            fn div(a: Self::L, b: Self::L) -> Self::L {
+                std::array::from_fn(|l| a[l] / b[l])
+            }
+            #[inline(always)]
+            fn sqrt(a: Self::L) -> Self::L {
+                std::array::from_fn(|l| a[l].sqrt())
+            }
+            #[inline(always)]
+            fn neg(a: Self::L) -> Self::L {
+                std::array::from_fn(|l| -a[l])
+            }
+            #[inline(always)]
+            fn abs(a: Self::L) -> Self::L {
+                std::array::from_fn(|l| a[l].abs())
+            }
+            #[inline(always)]
+            fn lt(a: Self::L, b: Self::L) -> Self::K {
+                std::array::from_fn(|l| if a[l] < b[l] { <$e as Real>::TRUE } else { 0 })
+            }
+            #[inline(always)]
+            fn ge(a: Self::L, b: Self::L) -> Self::K {
+                std::array::from_fn(|l| if a[l] >= b[l] { <$e as Real>::TRUE } else { 0 })
+            }
+            #[inline(always)]
+            fn eq(a: Self::L, b: Self::L) -> Self::K {
+                std::array::from_fn(|l| if a[l] == b[l] { <$e as Real>::TRUE } else { 0 })
+            }
+            #[inline(always)]
+            fn select(m: Self::K, a: Self::L, b: Self::L) -> Self::L {
+                std::array::from_fn(|l| <$e>::from_bits((a[l].to_bits() & m[l]) | (b[l].to_bits() & !m[l])))
+            }
+            #[inline(always)]
+            fn none() -> Self::K {
+                [0; LANES]
+            }
+            #[inline(always)]
+            fn and(a: Self::K, b: Self::K) -> Self::K {
+                std::array::from_fn(|l| a[l] & b[l])
+            }
+            #[inline(always)]
+            fn or(a: Self::K, b: Self::K) -> Self::K {
+                std::array::from_fn(|l| a[l] | b[l])
+            }
+            #[inline(always)]
+            fn not(a: Self::K) -> Self::K {
+                std::array::from_fn(|l| !a[l])
+            }
+            #[inline(always)]
+            fn bits(m: Self::K) -> u32 {
+                (0..LANES).fold(0, |a, l| a | (<$e as Real>::top_bit(m[l]) << l))
+            }
+        }
+    };
+}
+
+/// The plain loops on f64 lanes: the generic build, and any target.
 #[derive(Clone, Copy)]
 pub(crate) struct Plain;
-impl Arch for Plain {
-    type E = f64;
-}
+plain_arch!(Plain, f64);
 
 /// The plain loops on f32 lanes (`mixed`'s contact math on the generic build).
 #[derive(Clone, Copy)]
 pub(crate) struct Plain32;
-impl Arch for Plain32 {
-    type E = f32;
-}
+plain_arch!(Plain32, f32);
 
 #[cfg(target_arch = "x86_64")]
 pub(crate) use x86::{Avx2, Avx2x32, Avx512};
 
 #[cfg(target_arch = "x86_64")]
 mod x86 {
-    use super::{Arch, LANES};
+    use super::{Arch, Ln, LANES};
     use std::arch::x86_64::*;
 
-    /// AVX2: two 256-bit registers per lane set. Only inside functions built with
-    /// `target_feature(enable = "avx2")`, on a machine that has it.
+    // SAFETY (every `unsafe` block below): these types are used only inside functions
+    // built with `target_feature(enable = "avx2")` or AVX-512 (which implies it), on a
+    // machine that has it (`SimdPath::supported`); every load and store is unaligned and
+    // in the bounds its caller states.
+
+    /// The 4 × 4 transposition of four rows of four f64 (its own inverse).
+    #[inline(always)]
+    fn transpose4(r: [__m256d; 4]) -> [__m256d; 4] {
+        // SAFETY: see above.
+        unsafe {
+            let (t0, t1) = (_mm256_unpacklo_pd(r[0], r[1]), _mm256_unpackhi_pd(r[0], r[1]));
+            let (t2, t3) = (_mm256_unpacklo_pd(r[2], r[3]), _mm256_unpackhi_pd(r[2], r[3]));
+            [
+                _mm256_permute2f128_pd::<0x20>(t0, t2),
+                _mm256_permute2f128_pd::<0x20>(t1, t3),
+                _mm256_permute2f128_pd::<0x31>(t0, t2),
+                _mm256_permute2f128_pd::<0x31>(t1, t3),
+            ]
+        }
+    }
+
+    // No closure below holds an intrinsic: a closure does not inherit its function's
+    // target features, so an intrinsic in it would not be inlined.
+
+    /// Four rows of `W` (3 or 4) f64 as four registers of four lanes, the first `W` of
+    /// them the rows' numbers (a row of three is loaded under a mask: its fourth number
+    /// is neither read nor used).
+    #[inline(always)]
+    unsafe fn load4<const W: usize>(p: &[*const f64; LANES], h: usize) -> [__m256d; 4] {
+        const { assert!(W == 3 || W == 4) };
+        // SAFETY: the caller's, and see above.
+        unsafe {
+            let (a, b, c, d) = (p[4 * h], p[4 * h + 1], p[4 * h + 2], p[4 * h + 3]);
+            if W == 4 {
+                transpose4([_mm256_loadu_pd(a), _mm256_loadu_pd(b), _mm256_loadu_pd(c), _mm256_loadu_pd(d)])
+            } else {
+                let m = _mm256_set_epi64x(0, -1, -1, -1);
+                transpose4([
+                    _mm256_maskload_pd(a, m),
+                    _mm256_maskload_pd(b, m),
+                    _mm256_maskload_pd(c, m),
+                    _mm256_maskload_pd(d, m),
+                ])
+            }
+        }
+    }
+
+    /// The inverse of `load4` (a row of three is stored as two numbers and one; `v[3]`
+    /// is then not stored).
+    #[inline(always)]
+    unsafe fn store4<const W: usize>(p: &[*mut f64; LANES], h: usize, v: [__m256d; 4]) {
+        const { assert!(W == 3 || W == 4) };
+        // SAFETY: the caller's, and see above.
+        unsafe {
+            let rows = transpose4(v);
+            for (r, &row) in rows.iter().enumerate() {
+                let q = p[4 * h + r];
+                if W == 4 {
+                    _mm256_storeu_pd(q, row);
+                } else {
+                    _mm_storeu_pd(q, _mm256_castpd256_pd128(row));
+                    _mm_store_sd(q.add(2), _mm256_extractf128_pd::<1>(row));
+                }
+            }
+        }
+    }
+
+    /// The first `W` of four registers (`W` ≤ 4; no intrinsic).
+    #[inline(always)]
+    fn first<T: Copy, const W: usize>(v: [T; 4]) -> [T; W] {
+        std::array::from_fn(|k| v[k])
+    }
+
+    /// Four registers from `W`, the rest `fill` (no intrinsic).
+    #[inline(always)]
+    fn padded<T: Copy, const W: usize>(v: &[T; W], fill: T) -> [T; 4] {
+        std::array::from_fn(|k| if k < W { v[k] } else { fill })
+    }
+
+    /// AVX2: `LANES` f64 in two 256-bit registers, masks likewise.
     #[derive(Clone, Copy)]
     pub(crate) struct Avx2;
 
-    macro_rules! avx2_binop {
-        ($name:ident, $intr:ident) => {
-            #[inline(always)]
-            fn $name(a: [f64; LANES], b: [f64; LANES]) -> [f64; LANES] {
-                let mut o = [0.0; LANES];
-                // SAFETY: LANES = 8 f64 are two unaligned 256-bit loads and stores;
-                // this type is used only where AVX2 is enabled and present.
-                unsafe {
-                    for h in 0..2 {
-                        let (x, y) = (_mm256_loadu_pd(a.as_ptr().add(4 * h)), _mm256_loadu_pd(b.as_ptr().add(4 * h)));
-                        _mm256_storeu_pd(o.as_mut_ptr().add(4 * h), $intr(x, y));
-                    }
-                }
-                o
-            }
-        };
-    }
-    macro_rules! avx2_cmp {
-        ($name:ident, $pred:ident) => {
-            #[inline(always)]
-            fn $name(a: [f64; LANES], b: [f64; LANES]) -> [u64; LANES] {
-                let mut o = [0u64; LANES];
-                // SAFETY: as above.
-                unsafe {
-                    for h in 0..2 {
-                        let (x, y) = (_mm256_loadu_pd(a.as_ptr().add(4 * h)), _mm256_loadu_pd(b.as_ptr().add(4 * h)));
-                        let m = _mm256_castpd_si256(_mm256_cmp_pd::<$pred>(x, y));
-                        _mm256_storeu_si256(o.as_mut_ptr().add(4 * h) as *mut __m256i, m);
-                    }
-                }
-                o
+    /// `$e` on each of the two registers of the named lane sets, written out twice (no
+    /// closure: see above).
+    macro_rules! pair {
+        (|$a:ident $(, $b:ident)*| $e:expr) => {
+            // SAFETY: see above.
+            unsafe {
+                [
+                    { let $a = $a[0]; $(let $b = $b[0];)* $e },
+                    { let $a = $a[1]; $(let $b = $b[1];)* $e },
+                ]
             }
         };
     }
     impl Arch for Avx2 {
         type E = f64;
-        avx2_binop!(add, _mm256_add_pd);
-        avx2_binop!(sub, _mm256_sub_pd);
-        avx2_binop!(mul, _mm256_mul_pd);
-        avx2_binop!(div, _mm256_div_pd);
-        avx2_cmp!(lt, _CMP_LT_OQ);
-        avx2_cmp!(ge, _CMP_GE_OQ);
-        avx2_cmp!(eq, _CMP_EQ_OQ);
+        type L = [__m256d; 2];
+        type K = [__m256d; 2];
         #[inline(always)]
-        fn sqrt(a: [f64; LANES]) -> [f64; LANES] {
+        fn lanes(v: Self::L) -> Ln<Self> {
             let mut o = [0.0; LANES];
-            // SAFETY: as above.
+            // SAFETY: see above.
             unsafe {
-                for h in 0..2 {
-                    _mm256_storeu_pd(o.as_mut_ptr().add(4 * h), _mm256_sqrt_pd(_mm256_loadu_pd(a.as_ptr().add(4 * h))));
-                }
+                _mm256_storeu_pd(o.as_mut_ptr(), v[0]);
+                _mm256_storeu_pd(o.as_mut_ptr().add(4), v[1]);
             }
             o
         }
         #[inline(always)]
-        fn select(m: [u64; LANES], a: [f64; LANES], b: [f64; LANES]) -> [f64; LANES] {
-            let mut o = [0.0; LANES];
-            // SAFETY: as above; the mask lanes are all ones or zero, so blendv's sign
-            // test picks whole lanes.
+        fn of_lanes(a: Ln<Self>) -> Self::L {
+            // SAFETY: see above.
+            unsafe { [_mm256_loadu_pd(a.as_ptr()), _mm256_loadu_pd(a.as_ptr().add(4))] }
+        }
+        #[inline(always)]
+        fn splat(v: f64) -> Self::L {
+            // SAFETY: see above.
+            unsafe { [_mm256_set1_pd(v); 2] }
+        }
+        #[inline(always)]
+        fn add(a: Self::L, b: Self::L) -> Self::L {
+            pair!(|a, b| _mm256_add_pd(a, b))
+        }
+        #[inline(always)]
+        fn sub(a: Self::L, b: Self::L) -> Self::L {
+            pair!(|a, b| _mm256_sub_pd(a, b))
+        }
+        #[inline(always)]
+        fn mul(a: Self::L, b: Self::L) -> Self::L {
+            pair!(|a, b| _mm256_mul_pd(a, b))
+        }
+        #[inline(always)]
+        fn div(a: Self::L, b: Self::L) -> Self::L {
+            pair!(|a, b| _mm256_div_pd(a, b))
+        }
+        #[inline(always)]
+        fn sqrt(a: Self::L) -> Self::L {
+            pair!(|a| _mm256_sqrt_pd(a))
+        }
+        #[inline(always)]
+        fn neg(a: Self::L) -> Self::L {
+            pair!(|a| _mm256_xor_pd(a, _mm256_set1_pd(-0.0)))
+        }
+        #[inline(always)]
+        fn abs(a: Self::L) -> Self::L {
+            pair!(|a| _mm256_andnot_pd(_mm256_set1_pd(-0.0), a))
+        }
+        #[inline(always)]
+        fn lt(a: Self::L, b: Self::L) -> Self::K {
+            pair!(|a, b| _mm256_cmp_pd::<_CMP_LT_OQ>(a, b))
+        }
+        #[inline(always)]
+        fn ge(a: Self::L, b: Self::L) -> Self::K {
+            pair!(|a, b| _mm256_cmp_pd::<_CMP_GE_OQ>(a, b))
+        }
+        #[inline(always)]
+        fn eq(a: Self::L, b: Self::L) -> Self::K {
+            pair!(|a, b| _mm256_cmp_pd::<_CMP_EQ_OQ>(a, b))
+        }
+        /// The mask lanes are all ones or zero, so blendv's sign test picks whole lanes.
+        #[inline(always)]
+        fn select(m: Self::K, a: Self::L, b: Self::L) -> Self::L {
+            pair!(|m, a, b| _mm256_blendv_pd(b, a, m))
+        }
+        #[inline(always)]
+        fn none() -> Self::K {
+            // SAFETY: see above.
+            unsafe { [_mm256_setzero_pd(); 2] }
+        }
+        #[inline(always)]
+        fn and(a: Self::K, b: Self::K) -> Self::K {
+            pair!(|a, b| _mm256_and_pd(a, b))
+        }
+        #[inline(always)]
+        fn or(a: Self::K, b: Self::K) -> Self::K {
+            pair!(|a, b| _mm256_or_pd(a, b))
+        }
+        #[inline(always)]
+        fn not(a: Self::K) -> Self::K {
+            pair!(|a| _mm256_xor_pd(a, _mm256_castsi256_pd(_mm256_set1_epi64x(-1))))
+        }
+        #[inline(always)]
+        fn bits(m: Self::K) -> u32 {
+            // SAFETY: see above.
+            unsafe { (_mm256_movemask_pd(m[0]) | (_mm256_movemask_pd(m[1]) << 4)) as u32 }
+        }
+        #[inline(always)]
+        unsafe fn load_rows<const W: usize>(p: [*const f64; LANES]) -> [Self::L; W] {
+            // SAFETY: the caller's.
+            let (lo, hi) = unsafe { (load4::<W>(&p, 0), load4::<W>(&p, 1)) };
+            first([[lo[0], hi[0]], [lo[1], hi[1]], [lo[2], hi[2]], [lo[3], hi[3]]])
+        }
+        #[inline(always)]
+        unsafe fn store_rows<const W: usize>(p: [*mut f64; LANES], v: [Self::L; W]) {
+            // SAFETY: the caller's, and see above.
             unsafe {
-                for h in 0..2 {
-                    let k = _mm256_castsi256_pd(_mm256_loadu_si256(m.as_ptr().add(4 * h) as *const __m256i));
-                    let (x, y) = (_mm256_loadu_pd(a.as_ptr().add(4 * h)), _mm256_loadu_pd(b.as_ptr().add(4 * h)));
-                    _mm256_storeu_pd(o.as_mut_ptr().add(4 * h), _mm256_blendv_pd(y, x, k));
-                }
+                let v = padded(&v, [_mm256_setzero_pd(); 2]);
+                store4::<W>(&p, 0, [v[0][0], v[1][0], v[2][0], v[3][0]]);
+                store4::<W>(&p, 1, [v[0][1], v[1][1], v[2][1], v[3][1]]);
             }
-            o
         }
     }
 
-    /// AVX-512 (F, DQ): one 512-bit register per lane set. Only inside functions built
-    /// with `target_feature(enable = "avx512f,avx512dq,avx512vl")`, on a machine that has it.
+    /// AVX-512 (F, DQ): `LANES` f64 in one 512-bit register, masks in a mask register.
     #[derive(Clone, Copy)]
     pub(crate) struct Avx512;
 
-    /// A binary operation whose `LANES` lanes are one register: load both, `$intr`,
-    /// store (AVX-512 on 8 f64, AVX2 on 8 f32).
-    macro_rules! one_register_binop {
-        ($name:ident, $intr:ident, $t:ty, $load:ident, $store:ident) => {
-            #[inline(always)]
-            fn $name(a: [$t; LANES], b: [$t; LANES]) -> [$t; LANES] {
-                let mut o = [0.0; LANES];
-                // SAFETY: LANES lanes of $t are one unaligned register's load or store;
-                // the type implementing this is used only where its instruction set is
-                // enabled and present.
-                unsafe { $store(o.as_mut_ptr(), $intr($load(a.as_ptr()), $load(b.as_ptr()))) };
-                o
-            }
-        };
-    }
-    macro_rules! avx512_binop {
-        ($name:ident, $intr:ident) => {
-            one_register_binop!($name, $intr, f64, _mm512_loadu_pd, _mm512_storeu_pd);
-        };
-    }
-    macro_rules! avx512_cmp {
-        ($name:ident, $pred:ident) => {
-            #[inline(always)]
-            fn $name(a: [f64; LANES], b: [f64; LANES]) -> [u64; LANES] {
-                let mut o = [0u64; LANES];
-                // SAFETY: as above.
-                unsafe {
-                    let k = _mm512_cmp_pd_mask::<$pred>(_mm512_loadu_pd(a.as_ptr()), _mm512_loadu_pd(b.as_ptr()));
-                    _mm512_storeu_si512(o.as_mut_ptr() as *mut __m512i, _mm512_movm_epi64(k));
-                }
-                o
-            }
-        };
-    }
     impl Arch for Avx512 {
         type E = f64;
-        avx512_binop!(add, _mm512_add_pd);
-        avx512_binop!(sub, _mm512_sub_pd);
-        avx512_binop!(mul, _mm512_mul_pd);
-        avx512_binop!(div, _mm512_div_pd);
-        avx512_cmp!(lt, _CMP_LT_OQ);
-        avx512_cmp!(ge, _CMP_GE_OQ);
-        avx512_cmp!(eq, _CMP_EQ_OQ);
+        type L = __m512d;
+        type K = __mmask8;
         #[inline(always)]
-        fn sqrt(a: [f64; LANES]) -> [f64; LANES] {
+        fn lanes(v: Self::L) -> Ln<Self> {
             let mut o = [0.0; LANES];
-            // SAFETY: as above.
-            unsafe { _mm512_storeu_pd(o.as_mut_ptr(), _mm512_sqrt_pd(_mm512_loadu_pd(a.as_ptr()))) };
+            // SAFETY: see above.
+            unsafe { _mm512_storeu_pd(o.as_mut_ptr(), v) };
             o
         }
         #[inline(always)]
-        fn select(m: [u64; LANES], a: [f64; LANES], b: [f64; LANES]) -> [f64; LANES] {
-            let mut o = [0.0; LANES];
-            // SAFETY: as above.
+        fn of_lanes(a: Ln<Self>) -> Self::L {
+            // SAFETY: see above.
+            unsafe { _mm512_loadu_pd(a.as_ptr()) }
+        }
+        #[inline(always)]
+        fn splat(v: f64) -> Self::L {
+            // SAFETY: see above.
+            unsafe { _mm512_set1_pd(v) }
+        }
+        #[inline(always)]
+        fn add(a: Self::L, b: Self::L) -> Self::L {
+            // SAFETY: see above.
+            unsafe { _mm512_add_pd(a, b) }
+        }
+        #[inline(always)]
+        fn sub(a: Self::L, b: Self::L) -> Self::L {
+            // SAFETY: see above.
+            unsafe { _mm512_sub_pd(a, b) }
+        }
+        #[inline(always)]
+        fn mul(a: Self::L, b: Self::L) -> Self::L {
+            // SAFETY: see above.
+            unsafe { _mm512_mul_pd(a, b) }
+        }
+        #[inline(always)]
+        fn div(a: Self::L, b: Self::L) -> Self::L {
+            // SAFETY: see above.
+            unsafe { _mm512_div_pd(a, b) }
+        }
+        #[inline(always)]
+        fn sqrt(a: Self::L) -> Self::L {
+            // SAFETY: see above.
+            unsafe { _mm512_sqrt_pd(a) }
+        }
+        #[inline(always)]
+        fn neg(a: Self::L) -> Self::L {
+            // SAFETY: see above.
+            unsafe { _mm512_xor_pd(a, _mm512_set1_pd(-0.0)) }
+        }
+        #[inline(always)]
+        fn abs(a: Self::L) -> Self::L {
+            // SAFETY: see above.
+            unsafe { _mm512_andnot_pd(_mm512_set1_pd(-0.0), a) }
+        }
+        #[inline(always)]
+        fn lt(a: Self::L, b: Self::L) -> Self::K {
+            // SAFETY: see above.
+            unsafe { _mm512_cmp_pd_mask::<_CMP_LT_OQ>(a, b) }
+        }
+        #[inline(always)]
+        fn ge(a: Self::L, b: Self::L) -> Self::K {
+            // SAFETY: see above.
+            unsafe { _mm512_cmp_pd_mask::<_CMP_GE_OQ>(a, b) }
+        }
+        #[inline(always)]
+        fn eq(a: Self::L, b: Self::L) -> Self::K {
+            // SAFETY: see above.
+            unsafe { _mm512_cmp_pd_mask::<_CMP_EQ_OQ>(a, b) }
+        }
+        #[inline(always)]
+        fn select(m: Self::K, a: Self::L, b: Self::L) -> Self::L {
+            // SAFETY: see above.
+            unsafe { _mm512_mask_blend_pd(m, b, a) }
+        }
+        #[inline(always)]
+        fn none() -> Self::K {
+            0
+        }
+        #[inline(always)]
+        fn and(a: Self::K, b: Self::K) -> Self::K {
+            a & b
+        }
+        #[inline(always)]
+        fn or(a: Self::K, b: Self::K) -> Self::K {
+            a | b
+        }
+        #[inline(always)]
+        fn not(a: Self::K) -> Self::K {
+            !a
+        }
+        #[inline(always)]
+        fn bits(m: Self::K) -> u32 {
+            m as u32
+        }
+        #[inline(always)]
+        unsafe fn load_rows<const W: usize>(p: [*const f64; LANES]) -> [Self::L; W] {
+            // SAFETY: the caller's, and see above.
             unsafe {
-                let k = _mm512_movepi64_mask(_mm512_loadu_si512(m.as_ptr() as *const __m512i));
-                _mm512_storeu_pd(
-                    o.as_mut_ptr(),
-                    _mm512_mask_blend_pd(k, _mm512_loadu_pd(b.as_ptr()), _mm512_loadu_pd(a.as_ptr())),
-                );
+                let (lo, hi) = (load4::<W>(&p, 0), load4::<W>(&p, 1));
+                let mut o = [_mm512_setzero_pd(); 4];
+                for k in 0..4 {
+                    o[k] = _mm512_insertf64x4::<1>(_mm512_castpd256_pd512(lo[k]), hi[k]);
+                }
+                first(o)
             }
-            o
+        }
+        #[inline(always)]
+        unsafe fn store_rows<const W: usize>(p: [*mut f64; LANES], v: [Self::L; W]) {
+            // SAFETY: the caller's, and see above.
+            unsafe {
+                let v = padded(&v, _mm512_setzero_pd());
+                let (mut lo, mut hi) = ([_mm256_setzero_pd(); 4], [_mm256_setzero_pd(); 4]);
+                for k in 0..4 {
+                    lo[k] = _mm512_castpd512_pd256(v[k]);
+                    hi[k] = _mm512_extractf64x4_pd::<1>(v[k]);
+                }
+                store4::<W>(&p, 0, lo);
+                store4::<W>(&p, 1, hi);
+            }
         }
     }
-    /// AVX2 on f32 lanes: one 256-bit register per lane set (`mixed`'s contact math).
-    /// Only inside functions built with `target_feature(enable = "avx2")` (AVX-512
-    /// implies it), on a machine that has it.
+
+    /// AVX2 on f32 lanes: `LANES` f32 in one 256-bit register (`mixed`'s contact math).
     #[derive(Clone, Copy)]
     pub(crate) struct Avx2x32;
 
-    macro_rules! avx2x32_binop {
-        ($name:ident, $intr:ident) => {
-            one_register_binop!($name, $intr, f32, _mm256_loadu_ps, _mm256_storeu_ps);
-        };
-    }
-    macro_rules! avx2x32_cmp {
-        ($name:ident, $pred:ident) => {
-            #[inline(always)]
-            fn $name(a: [f32; LANES], b: [f32; LANES]) -> [u32; LANES] {
-                let mut o = [0u32; LANES];
-                // SAFETY: as above.
-                unsafe {
-                    let m = _mm256_castps_si256(_mm256_cmp_ps::<$pred>(
-                        _mm256_loadu_ps(a.as_ptr()),
-                        _mm256_loadu_ps(b.as_ptr()),
-                    ));
-                    _mm256_storeu_si256(o.as_mut_ptr() as *mut __m256i, m);
-                }
-                o
-            }
-        };
-    }
     impl Arch for Avx2x32 {
         type E = f32;
-        avx2x32_binop!(add, _mm256_add_ps);
-        avx2x32_binop!(sub, _mm256_sub_ps);
-        avx2x32_binop!(mul, _mm256_mul_ps);
-        avx2x32_binop!(div, _mm256_div_ps);
-        avx2x32_cmp!(lt, _CMP_LT_OQ);
-        avx2x32_cmp!(ge, _CMP_GE_OQ);
-        avx2x32_cmp!(eq, _CMP_EQ_OQ);
+        type L = __m256;
+        type K = __m256;
         #[inline(always)]
-        fn sqrt(a: [f32; LANES]) -> [f32; LANES] {
+        fn lanes(v: Self::L) -> Ln<Self> {
             let mut o = [0.0; LANES];
-            // SAFETY: as above.
-            unsafe { _mm256_storeu_ps(o.as_mut_ptr(), _mm256_sqrt_ps(_mm256_loadu_ps(a.as_ptr()))) };
+            // SAFETY: see above.
+            unsafe { _mm256_storeu_ps(o.as_mut_ptr(), v) };
             o
         }
         #[inline(always)]
-        fn select(m: [u32; LANES], a: [f32; LANES], b: [f32; LANES]) -> [f32; LANES] {
-            let mut o = [0.0; LANES];
-            // SAFETY: as above; the mask lanes are all ones or zero.
-            unsafe {
-                let k = _mm256_castsi256_ps(_mm256_loadu_si256(m.as_ptr() as *const __m256i));
-                _mm256_storeu_ps(
-                    o.as_mut_ptr(),
-                    _mm256_blendv_ps(_mm256_loadu_ps(b.as_ptr()), _mm256_loadu_ps(a.as_ptr()), k),
-                );
-            }
-            o
+        fn of_lanes(a: Ln<Self>) -> Self::L {
+            // SAFETY: see above.
+            unsafe { _mm256_loadu_ps(a.as_ptr()) }
+        }
+        #[inline(always)]
+        fn splat(v: f32) -> Self::L {
+            // SAFETY: see above.
+            unsafe { _mm256_set1_ps(v) }
+        }
+        #[inline(always)]
+        fn add(a: Self::L, b: Self::L) -> Self::L {
+            // SAFETY: see above.
+            unsafe { _mm256_add_ps(a, b) }
+        }
+        #[inline(always)]
+        fn sub(a: Self::L, b: Self::L) -> Self::L {
+            // SAFETY: see above.
+            unsafe { _mm256_sub_ps(a, b) }
+        }
+        #[inline(always)]
+        fn mul(a: Self::L, b: Self::L) -> Self::L {
+            // SAFETY: see above.
+            unsafe { _mm256_mul_ps(a, b) }
+        }
+        #[inline(always)]
+        fn div(a: Self::L, b: Self::L) -> Self::L {
+            // SAFETY: see above.
+            unsafe { _mm256_div_ps(a, b) }
+        }
+        #[inline(always)]
+        fn sqrt(a: Self::L) -> Self::L {
+            // SAFETY: see above.
+            unsafe { _mm256_sqrt_ps(a) }
+        }
+        #[inline(always)]
+        fn neg(a: Self::L) -> Self::L {
+            // SAFETY: see above.
+            unsafe { _mm256_xor_ps(a, _mm256_set1_ps(-0.0)) }
+        }
+        #[inline(always)]
+        fn abs(a: Self::L) -> Self::L {
+            // SAFETY: see above.
+            unsafe { _mm256_andnot_ps(_mm256_set1_ps(-0.0), a) }
+        }
+        #[inline(always)]
+        fn lt(a: Self::L, b: Self::L) -> Self::K {
+            // SAFETY: see above.
+            unsafe { _mm256_cmp_ps::<_CMP_LT_OQ>(a, b) }
+        }
+        #[inline(always)]
+        fn ge(a: Self::L, b: Self::L) -> Self::K {
+            // SAFETY: see above.
+            unsafe { _mm256_cmp_ps::<_CMP_GE_OQ>(a, b) }
+        }
+        #[inline(always)]
+        fn eq(a: Self::L, b: Self::L) -> Self::K {
+            // SAFETY: see above.
+            unsafe { _mm256_cmp_ps::<_CMP_EQ_OQ>(a, b) }
+        }
+        /// The mask lanes are all ones or zero, so blendv's sign test picks whole lanes.
+        #[inline(always)]
+        fn select(m: Self::K, a: Self::L, b: Self::L) -> Self::L {
+            // SAFETY: see above.
+            unsafe { _mm256_blendv_ps(b, a, m) }
+        }
+        #[inline(always)]
+        fn none() -> Self::K {
+            // SAFETY: see above.
+            unsafe { _mm256_setzero_ps() }
+        }
+        #[inline(always)]
+        fn and(a: Self::K, b: Self::K) -> Self::K {
+            // SAFETY: see above.
+            unsafe { _mm256_and_ps(a, b) }
+        }
+        #[inline(always)]
+        fn or(a: Self::K, b: Self::K) -> Self::K {
+            // SAFETY: see above.
+            unsafe { _mm256_or_ps(a, b) }
+        }
+        #[inline(always)]
+        fn not(a: Self::K) -> Self::K {
+            // SAFETY: see above.
+            unsafe { _mm256_xor_ps(a, _mm256_castsi256_ps(_mm256_set1_epi32(-1))) }
+        }
+        #[inline(always)]
+        fn bits(m: Self::K) -> u32 {
+            // SAFETY: see above.
+            unsafe { _mm256_movemask_ps(m) as u32 }
         }
     }
 }
@@ -393,39 +698,42 @@ pub(crate) const LANES: usize = 8;
 
 /// `LANES` numbers of `A` (f64 or f32).
 #[derive(Clone, Copy)]
-pub(crate) struct F<A: Arch>(pub(crate) Ln<A>, PhantomData<A>);
-/// A lane mask: all ones where true.
+pub(crate) struct F<A: Arch>(pub(crate) A::L, PhantomData<A>);
+/// A lane mask.
 #[derive(Clone, Copy)]
-pub(crate) struct M<A: Arch>(Mk<A>);
-
-macro_rules! lanewise {
-    (|$l:ident| $body:expr) => {
-        F(std::array::from_fn(|$l: usize| $body), PhantomData)
-    };
-}
+pub(crate) struct M<A: Arch>(A::K);
 
 impl<A: Arch> F<A> {
     #[inline(always)]
+    fn new(v: A::L) -> F<A> {
+        F(v, PhantomData)
+    }
+    #[inline(always)]
     pub(crate) fn splat(v: f64) -> F<A> {
-        F([A::E::of(v); LANES], PhantomData)
+        F::new(A::splat(A::E::of(v)))
     }
     /// Lanes from f64 values (rounded to nearest where `A`'s lanes are f32).
     #[inline(always)]
     pub(crate) fn of(v: [f64; LANES]) -> F<A> {
-        lanewise!(|l| A::E::of(v[l]))
+        F::new(A::of_lanes(std::array::from_fn(|l| A::E::of(v[l]))))
+    }
+    /// Every lane as f64 (exact).
+    #[inline(always)]
+    pub(crate) fn to_f64(self) -> [f64; LANES] {
+        A::lanes(self.0).map(Into::into)
     }
     /// Lane `l` as f64 (exact).
     #[inline(always)]
     pub(crate) fn at(&self, l: usize) -> f64 {
-        self.0[l].into()
+        A::lanes(self.0)[l].into()
     }
     #[inline(always)]
     fn sqrt(self) -> F<A> {
-        F(A::sqrt(self.0), PhantomData)
+        F::new(A::sqrt(self.0))
     }
     #[inline(always)]
     fn abs(self) -> F<A> {
-        lanewise!(|l| self.0[l].abs())
+        F::new(A::abs(self.0))
     }
     #[inline(always)]
     fn lt(self, o: F<A>) -> M<A> {
@@ -448,38 +756,33 @@ impl<A: Arch> F<A> {
 impl<A: Arch> M<A> {
     #[inline(always)]
     fn none() -> M<A> {
-        M([Default::default(); LANES])
+        M(A::none())
     }
     #[inline(always)]
     fn and(self, o: M<A>) -> M<A> {
-        M(std::array::from_fn(|l| self.0[l] & o.0[l]))
+        M(A::and(self.0, o.0))
     }
     #[inline(always)]
     fn or(self, o: M<A>) -> M<A> {
-        M(std::array::from_fn(|l| self.0[l] | o.0[l]))
+        M(A::or(self.0, o.0))
     }
     #[inline(always)]
     fn not(self) -> M<A> {
-        M(std::array::from_fn(|l| !self.0[l]))
+        M(A::not(self.0))
     }
     #[inline(always)]
     fn any(self) -> bool {
-        self.0.iter().fold(Default::default(), |a: <A::E as Real>::Bits, &b| a | b) != Default::default()
-    }
-    /// Whether lane l is set.
-    #[inline(always)]
-    fn get(self, l: usize) -> bool {
-        self.0[l] != Default::default()
+        self.bits() != 0
     }
     /// Bit l set where lane l is.
     #[inline(always)]
     fn bits(self) -> u32 {
-        (0..LANES).fold(0, |a, l| a | (A::E::top_bit(self.0[l]) << l))
+        A::bits(self.0)
     }
     /// `a` where the mask is set, `b` elsewhere (bit for bit).
     #[inline(always)]
     fn select(self, a: F<A>, b: F<A>) -> F<A> {
-        F(A::select(self.0, a.0, b.0), PhantomData)
+        F::new(A::select(self.0, a.0, b.0))
     }
     #[inline(always)]
     fn select_v(self, a: V<A>, b: V<A>) -> V<A> {
@@ -493,7 +796,7 @@ macro_rules! binop {
             type Output = F<A>;
             #[inline(always)]
             fn $f(self, o: F<A>) -> F<A> {
-                F(A::$f(self.0, o.0), PhantomData)
+                F::new(A::$f(self.0, o.0))
             }
         }
     };
@@ -507,7 +810,7 @@ impl<A: Arch> Neg for F<A> {
     type Output = F<A>;
     #[inline(always)]
     fn neg(self) -> F<A> {
-        lanewise!(|l| -self.0[l])
+        F::new(A::neg(self.0))
     }
 }
 
@@ -527,7 +830,20 @@ impl<A: Arch> V<A> {
     #[inline(always)]
     pub(crate) fn gather(f: impl Fn(usize) -> V3) -> V<A> {
         let v: [V3; LANES] = std::array::from_fn(f);
-        V { x: lanewise!(|l| A::E::of(v[l].x)), y: lanewise!(|l| A::E::of(v[l].y)), z: lanewise!(|l| A::E::of(v[l].z)) }
+        V { x: F::of(v.map(|v| v.x)), y: F::of(v.map(|v| v.y)), z: F::of(v.map(|v| v.z)) }
+    }
+    /// The vectors `s[idx[l]]` in lanes, by [`Arch::load_rows`] (the values `gather` gives).
+    #[inline(always)]
+    pub(crate) fn load(s: &[V3], idx: &[usize; LANES]) -> V<A> {
+        // SAFETY: the rows are in bounds (`rows`), and a `V3` is three f64 (`repr(C)`).
+        let [x, y, z] = unsafe { A::load_rows::<3>(rows(s, idx, 0)) };
+        V { x: F(x, PhantomData), y: F(y, PhantomData), z: F(z, PhantomData) }
+    }
+    /// Write lane l to `s[idx[l]]` (distinct indices), by [`Arch::store_rows`].
+    #[inline(always)]
+    pub(crate) fn store(&self, s: &mut [V3], idx: &[usize; LANES]) {
+        // SAFETY: the rows are in bounds and distinct (`rows_mut`), three f64 each.
+        unsafe { A::store_rows::<3>(rows_mut(s, idx, 0), [self.x.0, self.y.0, self.z.0]) }
     }
     #[inline(always)]
     pub(crate) fn lane(&self, l: usize) -> V3 {
@@ -599,17 +915,12 @@ pub(crate) struct Q<A: Arch> {
 }
 
 impl<A: Arch> Q<A> {
+    /// The quaternions `s[idx[l]]` in lanes, by [`Arch::load_rows`] (the values `gather` gives).
     #[inline(always)]
-    pub(crate) fn gather(f: impl Fn(usize) -> Quat) -> Q<A> {
-        let q: [Quat; LANES] = std::array::from_fn(f);
-        Q {
-            w: lanewise!(|l| A::E::of(q[l].w)),
-            u: V {
-                x: lanewise!(|l| A::E::of(q[l].x)),
-                y: lanewise!(|l| A::E::of(q[l].y)),
-                z: lanewise!(|l| A::E::of(q[l].z)),
-            },
-        }
+    pub(crate) fn load(s: &[Quat], idx: &[usize; LANES]) -> Q<A> {
+        // SAFETY: the rows are in bounds (`rows`), and a `Quat` is four f64, w x y z (`repr(C)`).
+        let [w, x, y, z] = unsafe { A::load_rows::<4>(rows(s, idx, 0)) };
+        Q { w: F(w, PhantomData), u: V { x: F(x, PhantomData), y: F(y, PhantomData), z: F(z, PhantomData) } }
     }
     #[inline(always)]
     fn rotate(self, v: V<A>) -> V<A> {
@@ -620,9 +931,11 @@ impl<A: Arch> Q<A> {
     fn rotate_inverse(self, v: V<A>) -> V<A> {
         Q { w: self.w, u: -self.u }.rotate(v)
     }
+    /// Write lane l to `s[idx[l]]` (distinct indices), by [`Arch::store_rows`].
     #[inline(always)]
-    pub(crate) fn lane(&self, l: usize) -> Quat {
-        Quat { w: self.w.at(l), x: self.u.x.at(l), y: self.u.y.at(l), z: self.u.z.at(l) }
+    pub(crate) fn store(&self, s: &mut [Quat], idx: &[usize; LANES]) {
+        // SAFETY: the rows are in bounds and distinct (`rows_mut`), four f64 each, w x y z.
+        unsafe { A::store_rows::<4>(rows_mut(s, idx, 0), [self.w.0, self.u.x.0, self.u.y.0, self.u.z.0]) }
     }
     /// [`Quat::from_rotation_vector`], lane by lane: the series where the angle is
     /// below 1e-5, libm's cos and sin (one lane at a time) where it is not.
@@ -636,12 +949,13 @@ impl<A: Arch> Q<A> {
         let mut s_over_angle = F::splat(0.5) * (one - h2 / F::splat(6.0) + h2 * h2 / F::splat(120.0));
         let large = angle.lt(F::splat(1e-5)).not();
         if large.any() {
-            for l in 0..LANES {
-                if large.get(l) {
-                    c.0[l] = A::E::of(libm::cos(half.at(l)));
-                    s_over_angle.0[l] = A::E::of(libm::sin(half.at(l)) / angle.at(l));
-                }
+            let (bits, half, angle) = (large.bits(), half.to_f64(), angle.to_f64());
+            let (mut cl, mut sl) = (A::lanes(c.0), A::lanes(s_over_angle.0));
+            for l in (0..LANES).filter(|l| bits & (1 << l) != 0) {
+                cl[l] = A::E::of(libm::cos(half[l]));
+                sl[l] = A::E::of(libm::sin(half[l]) / angle[l]);
             }
+            (c, s_over_angle) = (F::new(A::of_lanes(cl)), F::new(A::of_lanes(sl)));
         }
         Q { w: c, u: theta * s_over_angle }
     }
@@ -678,15 +992,40 @@ pub(crate) struct ContactLanes<A: Arch> {
 }
 
 impl<A: Arch> ContactLanes<A> {
+    /// The state of contacts `c[l]`, by [`Arch::load_rows`] on the store's rows (the
+    /// values `gather` gives): three runs of four numbers from the contact's second word.
     #[inline(always)]
-    pub(crate) fn gather(c: &[&Contact; LANES]) -> ContactLanes<A> {
+    pub(crate) fn load(cs: &[Contact], idx: &[usize; LANES]) -> ContactLanes<A> {
+        // SAFETY: the rows are in bounds (`rows`); words 1..13 of a `Contact` are its
+        // twelve f64 (`_CONTACT_WORDS`).
+        let ([n1x, n1y, n1z, n2x], [n2y, n2z, twist, delta_prev], [nx, ny, nz, y_prev]) = unsafe {
+            (
+                A::load_rows::<4>(rows(cs, idx, 1)),
+                A::load_rows::<4>(rows(cs, idx, 5)),
+                A::load_rows::<4>(rows(cs, idx, 9)),
+            )
+        };
+        let f = |a| F(a, PhantomData);
         ContactLanes {
-            n1: V::gather(|l| c[l].n1),
-            n2: V::gather(|l| c[l].n2),
-            twist: lanewise!(|l| A::E::of(c[l].twist)),
-            delta_prev: lanewise!(|l| A::E::of(c[l].delta_prev)),
-            normal_prev: V::gather(|l| c[l].normal_prev),
-            y_prev: lanewise!(|l| A::E::of(c[l].y_prev)),
+            n1: V { x: f(n1x), y: f(n1y), z: f(n1z) },
+            n2: V { x: f(n2x), y: f(n2y), z: f(n2z) },
+            twist: f(twist),
+            delta_prev: f(delta_prev),
+            normal_prev: V { x: f(nx), y: f(ny), z: f(nz) },
+            y_prev: f(y_prev),
+        }
+    }
+    /// Write every lane back into its contact `cs[idx[l]]` (all of its state: the
+    /// pointers a limit did not move are the bits loaded), by [`Arch::store_rows`]. The
+    /// indices are distinct.
+    #[inline(always)]
+    pub(crate) fn store(&self, cs: &mut [Contact], idx: &[usize; LANES]) {
+        let (n1, n2, np) = (self.n1, self.n2, self.normal_prev);
+        // SAFETY: the rows are in bounds and distinct (`rows_mut`); the words as in `load`.
+        unsafe {
+            A::store_rows::<4>(rows_mut(cs, idx, 1), [n1.x.0, n1.y.0, n1.z.0, n2.x.0]);
+            A::store_rows::<4>(rows_mut(cs, idx, 5), [n2.y.0, n2.z.0, self.twist.0, self.delta_prev.0]);
+            A::store_rows::<4>(rows_mut(cs, idx, 9), [np.x.0, np.y.0, np.z.0, self.y_prev.0]);
         }
     }
     /// Write lane `l` back into its contact; the pointers only where an inelastic
@@ -724,6 +1063,61 @@ pub(crate) struct PairLanes<A: Arch> {
     /// Bit l set: lane l's pointers were moved onto a limit (stored n1, n2 change).
     pub(crate) corrected: u32,
 }
+
+impl<A: Arch> PairLanes<A> {
+    /// Store every lane's forces and torques in `outs[idx[l]]`, by [`Arch::store_rows`]
+    /// (two runs of four numbers, then the ninth). The indices are distinct.
+    #[inline(always)]
+    pub(crate) fn store_outputs(&self, outs: &mut [ContactOut], idx: &[usize; LANES]) {
+        let (f, ti, tj) = (self.force_i, self.torque_i, self.torque_j);
+        // SAFETY: the rows are in bounds and distinct (`rows_mut`); a `ContactOut` is nine
+        // f64 (`repr(C)`).
+        unsafe {
+            A::store_rows::<4>(rows_mut(outs, idx, 0), [f.x.0, f.y.0, f.z.0, ti.x.0]);
+            A::store_rows::<4>(rows_mut(outs, idx, 4), [ti.y.0, ti.z.0, tj.x.0, tj.y.0]);
+        }
+        let z = tj.z.to_f64();
+        for l in 0..LANES {
+            outs[idx[l]].torque_j.z = z[l];
+        }
+    }
+}
+
+/// Pointers to word `word` of rows `s[idx[l]]` (plain loops: the law is large enough
+/// that the compiler does not inline an array's `map` into it). Panics on an index out of
+/// bounds, so each pointer is valid for the row's words.
+#[inline(always)]
+fn rows<T>(s: &[T], idx: &[usize; LANES], word: usize) -> [*const f64; LANES] {
+    let mut p = [std::ptr::null(); LANES];
+    for l in 0..LANES {
+        p[l] = (&s[idx[l]] as *const T as *const f64).wrapping_add(word);
+    }
+    p
+}
+
+/// [`rows`] for writing: the rows must be distinct (checked in debug builds).
+#[inline(always)]
+fn rows_mut<T>(s: &mut [T], idx: &[usize; LANES], word: usize) -> [*mut f64; LANES] {
+    debug_assert!((1..LANES).all(|l| !idx[..l].contains(&idx[l])), "rows written twice");
+    let base = s.as_mut_ptr();
+    let mut p = [std::ptr::null_mut(); LANES];
+    for l in 0..LANES {
+        assert!(idx[l] < s.len(), "row out of bounds");
+        p[l] = (base.wrapping_add(idx[l]) as *mut f64).wrapping_add(word);
+    }
+    p
+}
+
+/// `Contact`'s words as `ContactLanes::load` reads them: the ids in the first, then
+/// n1, n2, twist, delta_prev, normal_prev, y_prev; `ContactOut` is nine f64.
+const _CONTACT_WORDS: () = {
+    use std::mem::{offset_of, size_of};
+    assert!(offset_of!(Contact, n1) == 8 && offset_of!(Contact, n2) == 32);
+    assert!(offset_of!(Contact, twist) == 56 && offset_of!(Contact, delta_prev) == 64);
+    assert!(offset_of!(Contact, normal_prev) == 72 && offset_of!(Contact, y_prev) == 96);
+    assert!(size_of::<Contact>() == 104 && size_of::<ContactOut>() == 72);
+    assert!(size_of::<V3>() == 24 && size_of::<Quat>() == 32 && offset_of!(Quat, w) == 0);
+};
 
 /// h(t) and h'(t) of [`crate::jkr`], lane by lane.
 #[inline(always)]
@@ -836,15 +1230,15 @@ pub(crate) fn pair_contact_step_mixed<A: Arch<E = f64>, B: Arch<E = f32>>(
 ) -> PairLanes<B> {
     let (dvec, d, delta) = separation(k, xi, xj);
     let broke = delta.lt(F::splat(-k.delta_c)).bits();
-    let v = |x: V<A>| V { x: F::of(x.x.0), y: F::of(x.y.0), z: F::of(x.z.0) };
+    let v = |x: V<A>| V { x: F::of(x.x.to_f64()), y: F::of(x.y.to_f64()), z: F::of(x.z.to_f64()) };
     let mut out = pair_contact_at(
         k,
         model,
         dt,
         inertia,
         v(dvec),
-        F::of(d.0),
-        F::of(delta.0),
+        F::of(d.to_f64()),
+        F::of(delta.to_f64()),
         qi,
         qj,
         delta_omega,

@@ -11,7 +11,9 @@ use crate::material::ContactConstants;
 use crate::math::{Quat, V3};
 use crate::model::{Damping, Law, Model};
 
+/// `repr(C)`: the lanes load and store its words in runs (`lanes::ContactLanes::load`).
 #[derive(Clone, Copy, Debug, Default)]
+#[repr(C)]
 pub(crate) struct Contact {
     /// The two monomers, i < j; i == EMPTY marks a free entry.
     pub(crate) i: u32,
@@ -48,6 +50,7 @@ impl Contact {
 }
 
 #[derive(Clone, Copy, Debug, Default)]
+#[repr(C)]
 pub(crate) struct ContactOut {
     pub(crate) force_i: V3,
     pub(crate) torque_i: V3,
