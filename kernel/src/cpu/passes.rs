@@ -45,6 +45,34 @@ impl ChunkSums {
     }
 }
 
+/// A lane chunk's losses while its contacts are evaluated. Every channel but damping is
+/// booked as it comes (rarely: a limit reached, a contact broken); damping, one loss per
+/// contact, is kept per contact and summed in contact order at the end: the additions of
+/// `chunk_scalar` in its order, so the same bits, with the one sum every contact adds to
+/// off the batches' critical path.
+pub(super) struct ChunkBooks {
+    rest: Dissipation,
+    /// Each contact's damping loss by its index in the chunk; 0 where none (a free entry,
+    /// a contact that broke), which leaves the sum as it is.
+    damping: [f64; CONTACT_CHUNK],
+}
+
+impl ChunkBooks {
+    #[inline(always)]
+    fn new() -> ChunkBooks {
+        ChunkBooks { rest: Dissipation::default(), damping: [0.0; CONTACT_CHUNK] }
+    }
+    /// The chunk's losses, its `len` contacts' damping added in their order.
+    #[inline(always)]
+    fn total(&self, len: usize) -> Dissipation {
+        let mut d = self.rest;
+        for &x in &self.damping[..len] {
+            d.damping += x;
+        }
+        d
+    }
+}
+
 /// What the contact pass reads besides the contacts: the law's constants and the
 /// monomers' state of the step.
 pub(super) struct PairLaw<'a> {
@@ -91,7 +119,7 @@ impl PairLaw<'_> {
     ) -> ChunkSums {
         match simd {
             SimdPath::Scalar => self.chunk_scalar(pass, base, cs, outs),
-            SimdPath::Generic => self.chunk_lanes::<Plain>(base, cs, outs),
+            SimdPath::Generic => self.chunk_lanes::<Plain, LANES>(base, cs, outs),
             #[cfg(target_arch = "x86_64")]
             // SAFETY: the path is chosen only where `SimdPath::supported` found the features.
             SimdPath::Avx2 => unsafe { self.chunk_avx2(base, cs, outs) },
@@ -99,7 +127,7 @@ impl PairLaw<'_> {
             // SAFETY: as above.
             SimdPath::Avx512 => unsafe { self.chunk_avx512(base, cs, outs) },
             #[cfg(not(target_arch = "x86_64"))]
-            SimdPath::Avx2 | SimdPath::Avx512 => self.chunk_lanes::<Plain>(base, cs, outs),
+            SimdPath::Avx2 | SimdPath::Avx512 => self.chunk_lanes::<Plain, LANES>(base, cs, outs),
         }
     }
 
@@ -129,6 +157,28 @@ impl PairLaw<'_> {
         }
     }
 
+    /// [`PairLaw::book_one`] for a contact of a lane chunk: its damping loss goes to
+    /// `damping[local]`, its other losses to the books.
+    #[inline(always)]
+    fn book_one_deferred(
+        &self,
+        base: usize,
+        local: usize,
+        c: &mut Contact,
+        o: &mut ContactOut,
+        books: &mut ChunkBooks,
+        sums: &mut ChunkSums,
+    ) -> bool {
+        let mut own = Dissipation::default();
+        let held = self.book_one(Pass::Step, base + local, c, o, &mut own, sums);
+        books.damping[local] = own.damping;
+        own.damping = 0.0;
+        // Each channel of `own` is 0 + at most one loss, that loss exactly: adding it
+        // adds what `book_one` would have (and 0 leaves a sum that starts at +0 as it is).
+        books.rest.add(&own);
+        held
+    }
+
     /// What a batch of lanes (`batch[l]`: the chunk-local index of lane l's contact) put
     /// out, stored and booked in lane order, that is contact order: a lane that broke
     /// goes to the scalar law (from its stored state), the others' state is written back
@@ -136,22 +186,23 @@ impl PairLaw<'_> {
     /// unless the caller has `written` them already, and their losses booked.
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
-    fn book_lanes<A: Arch>(
+    fn book_lanes<A: Arch<N>, const N: usize>(
         &self,
         base: usize,
         batch: &[usize],
-        r: &PairLanes<A>,
-        state: &ContactLanes<A>,
+        r: &PairLanes<A, N>,
+        state: &ContactLanes<A, N>,
         pointers: u32,
         written: bool,
         cs: &mut [Contact],
         outs: &mut [ContactOut],
-        books: &mut Dissipation,
+        books: &mut ChunkBooks,
         sums: &mut ChunkSums,
     ) {
+        let damping = r.damping.to_f64();
         for (l, &local) in batch.iter().enumerate() {
             if r.broke & (1 << l) != 0 {
-                let held = self.book_one(Pass::Step, base + local, &mut cs[local], &mut outs[local], books, sums);
+                let held = self.book_one_deferred(base, local, &mut cs[local], &mut outs[local], books, sums);
                 debug_assert!(!held, "the lanes and the scalar law disagree on a break");
                 continue;
             }
@@ -163,15 +214,15 @@ impl PairLaw<'_> {
                     torque_j: r.torque_j.lane(l),
                 };
             }
-            books.damping += r.damping.at(l);
+            books.damping[local] = damping[l];
             if r.slid & (1 << l) != 0 {
-                books.sliding += r.sliding.at(l);
+                books.rest.sliding += r.sliding.at(l);
             }
             if r.rolled & (1 << l) != 0 {
-                books.rolling += r.rolling.at(l);
+                books.rest.rolling += r.rolling.at(l);
             }
             if r.twisted & (1 << l) != 0 {
-                books.twisting += r.twisting.at(l);
+                books.rest.twisting += r.twisting.at(l);
             }
             sums.contacts += 1;
         }
@@ -198,23 +249,28 @@ impl PairLaw<'_> {
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
     unsafe fn chunk_avx2(&self, base: usize, cs: &mut [Contact], outs: &mut [ContactOut]) -> ChunkSums {
-        self.chunk_lanes::<lanes::Avx2>(base, cs, outs)
+        self.chunk_lanes::<lanes::Avx2x4, 4>(base, cs, outs)
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f,avx512dq,avx512vl")]
     unsafe fn chunk_avx512(&self, base: usize, cs: &mut [Contact], outs: &mut [ContactOut]) -> ChunkSums {
-        self.chunk_lanes::<lanes::Avx512>(base, cs, outs)
+        self.chunk_lanes::<lanes::Avx512, LANES>(base, cs, outs)
     }
 
     /// The step pass on `LANES` live contacts at a time (`laws::lanes`), the rest of
     /// the chunk and the contacts that break on the scalar law; losses booked in
     /// contact order, as `chunk_scalar` books them.
     #[inline(always)]
-    pub(super) fn chunk_lanes<A: Arch>(&self, base: usize, cs: &mut [Contact], outs: &mut [ContactOut]) -> ChunkSums {
+    pub(super) fn chunk_lanes<A: Arch<N>, const N: usize>(
+        &self,
+        base: usize,
+        cs: &mut [Contact],
+        outs: &mut [ContactOut],
+    ) -> ChunkSums {
         let mut sums = ChunkSums::default();
-        let mut books = Dissipation::default();
-        let mut batch = [0usize; LANES];
+        let mut books = ChunkBooks::new();
+        let mut batch = [0usize; N];
         let mut filled = 0;
         for local in 0..cs.len() {
             if cs[local].i == EMPTY {
@@ -222,15 +278,15 @@ impl PairLaw<'_> {
             }
             batch[filled] = local;
             filled += 1;
-            if filled < LANES {
+            if filled < N {
                 continue;
             }
             filled = 0;
-            let (mut i, mut j) = ([0; LANES], [0; LANES]);
-            for l in 0..LANES {
+            let (mut i, mut j) = ([0; N], [0; N]);
+            for l in 0..N {
                 (i[l], j[l]) = (cs[batch[l]].i as usize, cs[batch[l]].j as usize);
             }
-            let mut state = ContactLanes::<A>::load(cs, &batch);
+            let mut state = ContactLanes::<A, N>::load(cs, &batch);
             let r = lanes::pair_contact_step(
                 &self.k,
                 &self.model,
@@ -254,9 +310,9 @@ impl PairLaw<'_> {
             self.book_lanes(base, &batch, &r, &state, r.corrected, written, cs, outs, &mut books, &mut sums);
         }
         for &local in &batch[..filled] {
-            self.book_one(Pass::Step, base + local, &mut cs[local], &mut outs[local], &mut books, &mut sums);
+            self.book_one_deferred(base, local, &mut cs[local], &mut outs[local], &mut books, &mut sums);
         }
-        sums.diss = books;
+        sums.diss = books.total(cs.len());
         sums
     }
 }
@@ -273,7 +329,9 @@ impl PairLaw<'_> {
         outs: &mut [ContactOut],
     ) -> ChunkSums {
         match simd {
-            SimdPath::Scalar | SimdPath::Generic => self.chunk_lanes_mixed::<Plain, lanes::Plain32>(base, cs, outs),
+            SimdPath::Scalar | SimdPath::Generic => {
+                self.chunk_lanes_mixed::<Plain, lanes::Plain32, LANES>(base, cs, outs)
+            }
             #[cfg(target_arch = "x86_64")]
             // SAFETY: the path is chosen only where `SimdPath::supported` found the features.
             SimdPath::Avx2 => unsafe { self.chunk_mixed_avx2(base, cs, outs) },
@@ -281,35 +339,35 @@ impl PairLaw<'_> {
             // SAFETY: as above.
             SimdPath::Avx512 => unsafe { self.chunk_mixed_avx512(base, cs, outs) },
             #[cfg(not(target_arch = "x86_64"))]
-            SimdPath::Avx2 | SimdPath::Avx512 => self.chunk_lanes_mixed::<Plain, lanes::Plain32>(base, cs, outs),
+            SimdPath::Avx2 | SimdPath::Avx512 => self.chunk_lanes_mixed::<Plain, lanes::Plain32, LANES>(base, cs, outs),
         }
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
     unsafe fn chunk_mixed_avx2(&self, base: usize, cs: &mut [Contact], outs: &mut [ContactOut]) -> ChunkSums {
-        self.chunk_lanes_mixed::<lanes::Avx2, lanes::Avx2x32>(base, cs, outs)
+        self.chunk_lanes_mixed::<lanes::Avx2, lanes::Avx2x32, LANES>(base, cs, outs)
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f,avx512dq,avx512vl")]
     unsafe fn chunk_mixed_avx512(&self, base: usize, cs: &mut [Contact], outs: &mut [ContactOut]) -> ChunkSums {
-        self.chunk_lanes_mixed::<lanes::Avx512, lanes::Avx2x32>(base, cs, outs)
+        self.chunk_lanes_mixed::<lanes::Avx512, lanes::Avx2x32, LANES>(base, cs, outs)
     }
 
     /// `LANES` live contacts at a time; the chunk's last few fill a batch whose other
     /// lanes repeat the last of them (computed, neither stored nor booked); contacts that
     /// break on the f64 scalar law. Losses booked in contact order, in f64.
     #[inline(always)]
-    fn chunk_lanes_mixed<A: Arch<E = f64>, B: Arch<E = f32>>(
+    fn chunk_lanes_mixed<A: Arch<N, E = f64>, B: Arch<N, E = f32>, const N: usize>(
         &self,
         base: usize,
         cs: &mut [Contact],
         outs: &mut [ContactOut],
     ) -> ChunkSums {
         let mut sums = ChunkSums::default();
-        let mut books = Dissipation::default();
-        let mut batch = [0usize; LANES];
+        let mut books = ChunkBooks::new();
+        let mut batch = [0usize; N];
         let mut filled = 0;
         let Some(last) = cs.iter().rposition(|c| c.i != EMPTY) else {
             return sums;
@@ -320,20 +378,20 @@ impl PairLaw<'_> {
             }
             batch[filled] = local;
             filled += 1;
-            if filled < LANES && local < last {
+            if filled < N && local < last {
                 continue;
             }
             let valid = filled;
-            for l in valid..LANES {
+            for l in valid..N {
                 batch[l] = batch[valid - 1];
             }
             filled = 0;
-            let (mut i, mut j) = ([0; LANES], [0; LANES]);
-            for l in 0..LANES {
+            let (mut i, mut j) = ([0; N], [0; N]);
+            for l in 0..N {
                 (i[l], j[l]) = (cs[batch[l]].i as usize, cs[batch[l]].j as usize);
             }
-            let mut state = ContactLanes::<B>::load(cs, &batch);
-            let r = lanes::pair_contact_step_mixed::<A, B>(
+            let mut state = ContactLanes::<B, N>::load(cs, &batch);
+            let r = lanes::pair_contact_step_mixed::<A, B, N>(
                 &self.k,
                 &self.model,
                 self.dt,
@@ -349,7 +407,7 @@ impl PairLaw<'_> {
             // Every pointer is stored: rounded to f32, it is not the loaded bits.
             self.book_lanes(base, &batch[..valid], &r, &state, u32::MAX, false, cs, outs, &mut books, &mut sums);
         }
-        sums.diss = books;
+        sums.diss = books.total(cs.len());
         sums
     }
 }
@@ -374,7 +432,7 @@ impl Predict<'_> {
     pub(super) fn chunk(&self, simd: SimdPath, base: usize, ps: &mut [V3], qs: &mut [Quat]) -> f64 {
         match simd {
             SimdPath::Scalar => self.scalar(base, 0, ps, qs, 0.0),
-            SimdPath::Generic => self.lanes::<Plain>(base, ps, qs),
+            SimdPath::Generic => self.lanes::<Plain, LANES>(base, ps, qs),
             #[cfg(target_arch = "x86_64")]
             // SAFETY: the path is chosen only where `SimdPath::supported` found the features.
             SimdPath::Avx2 => unsafe { self.lanes_avx2(base, ps, qs) },
@@ -382,7 +440,7 @@ impl Predict<'_> {
             // SAFETY: as above.
             SimdPath::Avx512 => unsafe { self.lanes_avx512(base, ps, qs) },
             #[cfg(not(target_arch = "x86_64"))]
-            SimdPath::Avx2 | SimdPath::Avx512 => self.lanes::<Plain>(base, ps, qs),
+            SimdPath::Avx2 | SimdPath::Avx512 => self.lanes::<Plain, LANES>(base, ps, qs),
         }
     }
 
@@ -403,28 +461,28 @@ impl Predict<'_> {
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
     unsafe fn lanes_avx2(&self, base: usize, ps: &mut [V3], qs: &mut [Quat]) -> f64 {
-        self.lanes::<lanes::Avx2>(base, ps, qs)
+        self.lanes::<lanes::Avx2, LANES>(base, ps, qs)
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f,avx512dq,avx512vl")]
     unsafe fn lanes_avx512(&self, base: usize, ps: &mut [V3], qs: &mut [Quat]) -> f64 {
-        self.lanes::<lanes::Avx512>(base, ps, qs)
+        self.lanes::<lanes::Avx512, LANES>(base, ps, qs)
     }
 
     #[inline(always)]
-    pub(super) fn lanes<A: Arch>(&self, base: usize, ps: &mut [V3], qs: &mut [Quat]) -> f64 {
-        let (dt, m, i) = (F::<A>::splat(self.dt), F::splat(self.half_dt2_m), F::splat(self.half_dt2_i));
+    pub(super) fn lanes<A: Arch<N>, const N: usize>(&self, base: usize, ps: &mut [V3], qs: &mut [Quat]) -> f64 {
+        let (dt, m, i) = (F::<A, N>::splat(self.dt), F::splat(self.half_dt2_m), F::splat(self.half_dt2_i));
         let mut worst: f64 = 0.0;
         let mut l0 = 0;
-        while l0 + LANES <= ps.len() {
-            let (mut local, mut p) = ([0; LANES], [0; LANES]);
-            for l in 0..LANES {
+        while l0 + N <= ps.len() {
+            let (mut local, mut p) = ([0; N], [0; N]);
+            for l in 0..N {
                 (local[l], p[l]) = (l0 + l, base + l0 + l);
             }
-            let x = V::<A>::load(ps, &local);
+            let x = V::<A, N>::load(ps, &local);
             let x = x + (V::load(self.vel, &p) * dt + V::load(self.force, &p) * m);
-            let theta = V::<A>::load(self.omega, &p) * dt + V::load(self.torque, &p) * i;
+            let theta = V::<A, N>::load(self.omega, &p) * dt + V::load(self.torque, &p) * i;
             let q = Q::from_rotation_vector(theta).then_after(Q::load(qs, &local)).normalized();
             let moved = (x - V::load(self.at_build, &p)).norm2().to_f64();
             x.store(ps, &local);
@@ -432,7 +490,7 @@ impl Predict<'_> {
             for m in moved {
                 worst = worst.max(m);
             }
-            l0 += LANES;
+            l0 += N;
         }
         self.scalar(base, l0, ps, qs, worst)
     }

@@ -76,8 +76,8 @@ impl Real for f32 {
 }
 
 /// Lanes of `A`'s numbers, and of its masks, as arrays.
-type Ln<A> = [<A as Arch>::E; LANES];
-type Mk<A> = [<<A as Arch>::E as Real>::Bits; LANES];
+type Ln<A, const N: usize> = [<A as Arch<N>>::E; N];
+type Mk<A, const N: usize> = [<<A as Arch<N>>::E as Real>::Bits; N];
 
 /// How a lane operation is done: the plain loop on arrays (which the compiler
 /// vectorises as it can), or AVX2 / AVX-512 instructions on registers that do exactly the
@@ -89,14 +89,14 @@ type Mk<A> = [<<A as Arch>::E as Real>::Bits; LANES];
 /// The lanes live in `L` (an array, or the registers themselves: two ymm of f64 on AVX2,
 /// one zmm on AVX-512) and masks in `K` (AVX-512: a mask register), so the law's values
 /// stay in registers between operations rather than going through memory at each one.
-pub(crate) trait Arch: Copy {
+pub(crate) trait Arch<const N: usize>: Copy {
     type E: Real;
-    /// `LANES` numbers as this path holds them.
+    /// `N` numbers as this path holds them.
     type L: Copy;
     /// A lane mask as this path holds it.
     type K: Copy;
-    fn lanes(v: Self::L) -> Ln<Self>;
-    fn of_lanes(a: Ln<Self>) -> Self::L;
+    fn lanes(v: Self::L) -> Ln<Self, N>;
+    fn of_lanes(a: Ln<Self, N>) -> Self::L;
     fn splat(v: Self::E) -> Self::L;
     fn add(a: Self::L, b: Self::L) -> Self::L;
     fn sub(a: Self::L, b: Self::L) -> Self::L;
@@ -119,7 +119,7 @@ pub(crate) trait Arch: Copy {
     fn not(a: Self::K) -> Self::K;
     /// Bit l set where lane l is.
     fn bits(m: Self::K) -> u32;
-    /// `W` lane sets from `LANES` rows of `W` consecutive f64 (`W` is 3 or 4): lane l of
+    /// `W` lane sets from `N` rows of `W` consecutive f64 (`W` is 3 or 4): lane l of
     /// set k is `*p[l].add(k)`, rounded to `E`. The transposition of a batch's particles
     /// or contacts into lanes: the AVX2 and AVX-512 paths do it with whole-row loads and
     /// shuffles, not a scalar load and store per number. The same values on every path.
@@ -127,7 +127,7 @@ pub(crate) trait Arch: Copy {
     /// # Safety
     /// Each `p[l]` is valid for reading `W` f64.
     #[inline(always)]
-    unsafe fn load_rows<const W: usize>(p: [*const f64; LANES]) -> [Self::L; W] {
+    unsafe fn load_rows<const W: usize>(p: [*const f64; N]) -> [Self::L; W] {
         // SAFETY: the caller's.
         std::array::from_fn(|k| Self::of_lanes(std::array::from_fn(|l| Self::E::of(unsafe { *p[l].add(k) }))))
     }
@@ -136,7 +136,7 @@ pub(crate) trait Arch: Copy {
     /// # Safety
     /// Each `p[l]` is valid for writing `W` f64, and no two rows overlap.
     #[inline(always)]
-    unsafe fn store_rows<const W: usize>(p: [*mut f64; LANES], v: [Self::L; W]) {
+    unsafe fn store_rows<const W: usize>(p: [*mut f64; N], v: [Self::L; W]) {
         let v = v.map(Self::lanes);
         for (l, &row) in p.iter().enumerate() {
             for (k, set) in v.iter().enumerate() {
@@ -150,21 +150,21 @@ pub(crate) trait Arch: Copy {
 /// The plain loops on arrays of `$e`: the generic build, and any target.
 macro_rules! plain_arch {
     ($name:ident, $e:ty) => {
-        impl Arch for $name {
+        impl<const N: usize> Arch<N> for $name {
             type E = $e;
-            type L = [$e; LANES];
-            type K = Mk<$name>;
+            type L = [$e; N];
+            type K = Mk<$name, N>;
             #[inline(always)]
-            fn lanes(v: Self::L) -> Ln<Self> {
+            fn lanes(v: Self::L) -> Ln<Self, N> {
                 v
             }
             #[inline(always)]
-            fn of_lanes(a: Ln<Self>) -> Self::L {
+            fn of_lanes(a: Ln<Self, N>) -> Self::L {
                 a
             }
             #[inline(always)]
             fn splat(v: $e) -> Self::L {
-                [v; LANES]
+                [v; N]
             }
             #[inline(always)]
             fn add(a: Self::L, b: Self::L) -> Self::L {
@@ -212,7 +212,7 @@ macro_rules! plain_arch {
             }
             #[inline(always)]
             fn none() -> Self::K {
-                [0; LANES]
+                [0; N]
             }
             #[inline(always)]
             fn and(a: Self::K, b: Self::K) -> Self::K {
@@ -228,7 +228,7 @@ macro_rules! plain_arch {
             }
             #[inline(always)]
             fn bits(m: Self::K) -> u32 {
-                (0..LANES).fold(0, |a, l| a | (<$e as Real>::top_bit(m[l]) << l))
+                (0..N).fold(0, |a, l| a | (<$e as Real>::top_bit(m[l]) << l))
             }
         }
     };
@@ -245,11 +245,11 @@ pub(crate) struct Plain32;
 plain_arch!(Plain32, f32);
 
 #[cfg(target_arch = "x86_64")]
-pub(crate) use x86::{Avx2, Avx2x32, Avx512};
+pub(crate) use x86::{Avx2, Avx2x32, Avx2x4, Avx512};
 
 #[cfg(target_arch = "x86_64")]
 mod x86 {
-    use super::{Arch, Ln, LANES};
+    use super::{Arch, Ln};
     use std::arch::x86_64::*;
 
     // SAFETY (every `unsafe` block below): these types are used only inside functions
@@ -280,7 +280,7 @@ mod x86 {
     /// them the rows' numbers (a row of three is loaded under a mask: its fourth number
     /// is neither read nor used).
     #[inline(always)]
-    unsafe fn load4<const W: usize>(p: &[*const f64; LANES], h: usize) -> [__m256d; 4] {
+    unsafe fn load4<const W: usize, const N: usize>(p: &[*const f64; N], h: usize) -> [__m256d; 4] {
         const { assert!(W == 3 || W == 4) };
         // SAFETY: the caller's, and see above.
         unsafe {
@@ -302,7 +302,7 @@ mod x86 {
     /// The inverse of `load4` (a row of three is stored as two numbers and one; `v[3]`
     /// is then not stored).
     #[inline(always)]
-    unsafe fn store4<const W: usize>(p: &[*mut f64; LANES], h: usize, v: [__m256d; 4]) {
+    unsafe fn store4<const W: usize, const N: usize>(p: &[*mut f64; N], h: usize, v: [__m256d; 4]) {
         const { assert!(W == 3 || W == 4) };
         // SAFETY: the caller's, and see above.
         unsafe {
@@ -331,7 +331,7 @@ mod x86 {
         std::array::from_fn(|k| if k < W { v[k] } else { fill })
     }
 
-    /// AVX2: `LANES` f64 in two 256-bit registers, masks likewise.
+    /// AVX2: `8` f64 in two 256-bit registers, masks likewise.
     #[derive(Clone, Copy)]
     pub(crate) struct Avx2;
 
@@ -348,13 +348,13 @@ mod x86 {
             }
         };
     }
-    impl Arch for Avx2 {
+    impl Arch<8> for Avx2 {
         type E = f64;
         type L = [__m256d; 2];
         type K = [__m256d; 2];
         #[inline(always)]
-        fn lanes(v: Self::L) -> Ln<Self> {
-            let mut o = [0.0; LANES];
+        fn lanes(v: Self::L) -> Ln<Self, 8> {
+            let mut o = [0.0; 8];
             // SAFETY: see above.
             unsafe {
                 _mm256_storeu_pd(o.as_mut_ptr(), v[0]);
@@ -363,7 +363,7 @@ mod x86 {
             o
         }
         #[inline(always)]
-        fn of_lanes(a: Ln<Self>) -> Self::L {
+        fn of_lanes(a: Ln<Self, 8>) -> Self::L {
             // SAFETY: see above.
             unsafe { [_mm256_loadu_pd(a.as_ptr()), _mm256_loadu_pd(a.as_ptr().add(4))] }
         }
@@ -440,39 +440,159 @@ mod x86 {
             unsafe { (_mm256_movemask_pd(m[0]) | (_mm256_movemask_pd(m[1]) << 4)) as u32 }
         }
         #[inline(always)]
-        unsafe fn load_rows<const W: usize>(p: [*const f64; LANES]) -> [Self::L; W] {
+        unsafe fn load_rows<const W: usize>(p: [*const f64; 8]) -> [Self::L; W] {
             // SAFETY: the caller's.
-            let (lo, hi) = unsafe { (load4::<W>(&p, 0), load4::<W>(&p, 1)) };
+            let (lo, hi) = unsafe { (load4::<W, _>(&p, 0), load4::<W, _>(&p, 1)) };
             first([[lo[0], hi[0]], [lo[1], hi[1]], [lo[2], hi[2]], [lo[3], hi[3]]])
         }
         #[inline(always)]
-        unsafe fn store_rows<const W: usize>(p: [*mut f64; LANES], v: [Self::L; W]) {
+        unsafe fn store_rows<const W: usize>(p: [*mut f64; 8], v: [Self::L; W]) {
             // SAFETY: the caller's, and see above.
             unsafe {
                 let v = padded(&v, [_mm256_setzero_pd(); 2]);
-                store4::<W>(&p, 0, [v[0][0], v[1][0], v[2][0], v[3][0]]);
-                store4::<W>(&p, 1, [v[0][1], v[1][1], v[2][1], v[3][1]]);
+                store4::<W, _>(&p, 0, [v[0][0], v[1][0], v[2][0], v[3][0]]);
+                store4::<W, _>(&p, 1, [v[0][1], v[1][1], v[2][1], v[3][1]]);
             }
         }
     }
 
-    /// AVX-512 (F, DQ): `LANES` f64 in one 512-bit register, masks in a mask register.
+    /// AVX2 on four f64 lanes: one 256-bit register per lane set, masks likewise. Half
+    /// the registers of `Avx2` per value, so the law keeps more of its values in AVX2's
+    /// sixteen registers.
+    #[derive(Clone, Copy)]
+    pub(crate) struct Avx2x4;
+
+    impl Arch<4> for Avx2x4 {
+        type E = f64;
+        type L = __m256d;
+        type K = __m256d;
+        #[inline(always)]
+        fn lanes(v: Self::L) -> Ln<Self, 4> {
+            let mut o = [0.0; 4];
+            // SAFETY: see above.
+            unsafe { _mm256_storeu_pd(o.as_mut_ptr(), v) };
+            o
+        }
+        #[inline(always)]
+        fn of_lanes(a: Ln<Self, 4>) -> Self::L {
+            // SAFETY: see above.
+            unsafe { _mm256_loadu_pd(a.as_ptr()) }
+        }
+        #[inline(always)]
+        fn splat(v: f64) -> Self::L {
+            // SAFETY: see above.
+            unsafe { _mm256_set1_pd(v) }
+        }
+        #[inline(always)]
+        fn add(a: Self::L, b: Self::L) -> Self::L {
+            // SAFETY: see above.
+            unsafe { _mm256_add_pd(a, b) }
+        }
+        #[inline(always)]
+        fn sub(a: Self::L, b: Self::L) -> Self::L {
+            // SAFETY: see above.
+            unsafe { _mm256_sub_pd(a, b) }
+        }
+        #[inline(always)]
+        fn mul(a: Self::L, b: Self::L) -> Self::L {
+            // SAFETY: see above.
+            unsafe { _mm256_mul_pd(a, b) }
+        }
+        #[inline(always)]
+        fn div(a: Self::L, b: Self::L) -> Self::L {
+            // SAFETY: see above.
+            unsafe { _mm256_div_pd(a, b) }
+        }
+        #[inline(always)]
+        fn sqrt(a: Self::L) -> Self::L {
+            // SAFETY: see above.
+            unsafe { _mm256_sqrt_pd(a) }
+        }
+        #[inline(always)]
+        fn neg(a: Self::L) -> Self::L {
+            // SAFETY: see above.
+            unsafe { _mm256_xor_pd(a, _mm256_set1_pd(-0.0)) }
+        }
+        #[inline(always)]
+        fn abs(a: Self::L) -> Self::L {
+            // SAFETY: see above.
+            unsafe { _mm256_andnot_pd(_mm256_set1_pd(-0.0), a) }
+        }
+        #[inline(always)]
+        fn lt(a: Self::L, b: Self::L) -> Self::K {
+            // SAFETY: see above.
+            unsafe { _mm256_cmp_pd::<_CMP_LT_OQ>(a, b) }
+        }
+        #[inline(always)]
+        fn ge(a: Self::L, b: Self::L) -> Self::K {
+            // SAFETY: see above.
+            unsafe { _mm256_cmp_pd::<_CMP_GE_OQ>(a, b) }
+        }
+        #[inline(always)]
+        fn eq(a: Self::L, b: Self::L) -> Self::K {
+            // SAFETY: see above.
+            unsafe { _mm256_cmp_pd::<_CMP_EQ_OQ>(a, b) }
+        }
+        /// The mask lanes are all ones or zero, so blendv's sign test picks whole lanes.
+        #[inline(always)]
+        fn select(m: Self::K, a: Self::L, b: Self::L) -> Self::L {
+            // SAFETY: see above.
+            unsafe { _mm256_blendv_pd(b, a, m) }
+        }
+        #[inline(always)]
+        fn none() -> Self::K {
+            // SAFETY: see above.
+            unsafe { _mm256_setzero_pd() }
+        }
+        #[inline(always)]
+        fn and(a: Self::K, b: Self::K) -> Self::K {
+            // SAFETY: see above.
+            unsafe { _mm256_and_pd(a, b) }
+        }
+        #[inline(always)]
+        fn or(a: Self::K, b: Self::K) -> Self::K {
+            // SAFETY: see above.
+            unsafe { _mm256_or_pd(a, b) }
+        }
+        #[inline(always)]
+        fn not(a: Self::K) -> Self::K {
+            // SAFETY: see above.
+            unsafe { _mm256_xor_pd(a, _mm256_castsi256_pd(_mm256_set1_epi64x(-1))) }
+        }
+        #[inline(always)]
+        fn bits(m: Self::K) -> u32 {
+            // SAFETY: see above.
+            unsafe { _mm256_movemask_pd(m) as u32 }
+        }
+        #[inline(always)]
+        unsafe fn load_rows<const W: usize>(p: [*const f64; 4]) -> [Self::L; W] {
+            // SAFETY: the caller's.
+            first(unsafe { load4::<W, 4>(&p, 0) })
+        }
+        #[inline(always)]
+        unsafe fn store_rows<const W: usize>(p: [*mut f64; 4], v: [Self::L; W]) {
+            // SAFETY: the caller's, and see above.
+            unsafe { store4::<W, 4>(&p, 0, padded(&v, _mm256_setzero_pd())) }
+        }
+    }
+
+    /// AVX-512 (F, DQ): `8` f64 in one 512-bit register, masks in a mask register.
     #[derive(Clone, Copy)]
     pub(crate) struct Avx512;
 
-    impl Arch for Avx512 {
+    impl Arch<8> for Avx512 {
         type E = f64;
         type L = __m512d;
         type K = __mmask8;
         #[inline(always)]
-        fn lanes(v: Self::L) -> Ln<Self> {
-            let mut o = [0.0; LANES];
+        fn lanes(v: Self::L) -> Ln<Self, 8> {
+            let mut o = [0.0; 8];
             // SAFETY: see above.
             unsafe { _mm512_storeu_pd(o.as_mut_ptr(), v) };
             o
         }
         #[inline(always)]
-        fn of_lanes(a: Ln<Self>) -> Self::L {
+        fn of_lanes(a: Ln<Self, 8>) -> Self::L {
             // SAFETY: see above.
             unsafe { _mm512_loadu_pd(a.as_ptr()) }
         }
@@ -557,10 +677,10 @@ mod x86 {
             m as u32
         }
         #[inline(always)]
-        unsafe fn load_rows<const W: usize>(p: [*const f64; LANES]) -> [Self::L; W] {
+        unsafe fn load_rows<const W: usize>(p: [*const f64; 8]) -> [Self::L; W] {
             // SAFETY: the caller's, and see above.
             unsafe {
-                let (lo, hi) = (load4::<W>(&p, 0), load4::<W>(&p, 1));
+                let (lo, hi) = (load4::<W, _>(&p, 0), load4::<W, _>(&p, 1));
                 let mut o = [_mm512_setzero_pd(); 4];
                 for k in 0..4 {
                     o[k] = _mm512_insertf64x4::<1>(_mm512_castpd256_pd512(lo[k]), hi[k]);
@@ -569,7 +689,7 @@ mod x86 {
             }
         }
         #[inline(always)]
-        unsafe fn store_rows<const W: usize>(p: [*mut f64; LANES], v: [Self::L; W]) {
+        unsafe fn store_rows<const W: usize>(p: [*mut f64; 8], v: [Self::L; W]) {
             // SAFETY: the caller's, and see above.
             unsafe {
                 let v = padded(&v, _mm512_setzero_pd());
@@ -578,29 +698,29 @@ mod x86 {
                     lo[k] = _mm512_castpd512_pd256(v[k]);
                     hi[k] = _mm512_extractf64x4_pd::<1>(v[k]);
                 }
-                store4::<W>(&p, 0, lo);
-                store4::<W>(&p, 1, hi);
+                store4::<W, _>(&p, 0, lo);
+                store4::<W, _>(&p, 1, hi);
             }
         }
     }
 
-    /// AVX2 on f32 lanes: `LANES` f32 in one 256-bit register (`mixed`'s contact math).
+    /// AVX2 on f32 lanes: `8` f32 in one 256-bit register (`mixed`'s contact math).
     #[derive(Clone, Copy)]
     pub(crate) struct Avx2x32;
 
-    impl Arch for Avx2x32 {
+    impl Arch<8> for Avx2x32 {
         type E = f32;
         type L = __m256;
         type K = __m256;
         #[inline(always)]
-        fn lanes(v: Self::L) -> Ln<Self> {
-            let mut o = [0.0; LANES];
+        fn lanes(v: Self::L) -> Ln<Self, 8> {
+            let mut o = [0.0; 8];
             // SAFETY: see above.
             unsafe { _mm256_storeu_ps(o.as_mut_ptr(), v) };
             o
         }
         #[inline(always)]
-        fn of_lanes(a: Ln<Self>) -> Self::L {
+        fn of_lanes(a: Ln<Self, 8>) -> Self::L {
             // SAFETY: see above.
             unsafe { _mm256_loadu_ps(a.as_ptr()) }
         }
@@ -693,33 +813,34 @@ mod x86 {
     }
 }
 
-/// Contacts per batch: one AVX-512 register of f64, two of AVX2, four of SSE2.
+/// Contacts per batch where a path does not say otherwise: one AVX-512 register of f64,
+/// two of AVX2 (`Avx2x4` takes four, one register), four of SSE2.
 pub(crate) const LANES: usize = 8;
 
-/// `LANES` numbers of `A` (f64 or f32).
+/// `N` numbers of `A` (f64 or f32).
 #[derive(Clone, Copy)]
-pub(crate) struct F<A: Arch>(pub(crate) A::L, PhantomData<A>);
+pub(crate) struct F<A: Arch<N>, const N: usize>(pub(crate) A::L, PhantomData<A>);
 /// A lane mask.
 #[derive(Clone, Copy)]
-pub(crate) struct M<A: Arch>(A::K);
+pub(crate) struct M<A: Arch<N>, const N: usize>(A::K);
 
-impl<A: Arch> F<A> {
+impl<A: Arch<N>, const N: usize> F<A, N> {
     #[inline(always)]
-    fn new(v: A::L) -> F<A> {
+    fn new(v: A::L) -> F<A, N> {
         F(v, PhantomData)
     }
     #[inline(always)]
-    pub(crate) fn splat(v: f64) -> F<A> {
+    pub(crate) fn splat(v: f64) -> F<A, N> {
         F::new(A::splat(A::E::of(v)))
     }
     /// Lanes from f64 values (rounded to nearest where `A`'s lanes are f32).
     #[inline(always)]
-    pub(crate) fn of(v: [f64; LANES]) -> F<A> {
+    pub(crate) fn of(v: [f64; N]) -> F<A, N> {
         F::new(A::of_lanes(std::array::from_fn(|l| A::E::of(v[l]))))
     }
     /// Every lane as f64 (exact).
     #[inline(always)]
-    pub(crate) fn to_f64(self) -> [f64; LANES] {
+    pub(crate) fn to_f64(self) -> [f64; N] {
         A::lanes(self.0).map(Into::into)
     }
     /// Lane `l` as f64 (exact).
@@ -728,46 +849,46 @@ impl<A: Arch> F<A> {
         A::lanes(self.0)[l].into()
     }
     #[inline(always)]
-    fn sqrt(self) -> F<A> {
+    fn sqrt(self) -> F<A, N> {
         F::new(A::sqrt(self.0))
     }
     #[inline(always)]
-    fn abs(self) -> F<A> {
+    fn abs(self) -> F<A, N> {
         F::new(A::abs(self.0))
     }
     #[inline(always)]
-    fn lt(self, o: F<A>) -> M<A> {
+    fn lt(self, o: F<A, N>) -> M<A, N> {
         M(A::lt(self.0, o.0))
     }
     #[inline(always)]
-    fn gt(self, o: F<A>) -> M<A> {
+    fn gt(self, o: F<A, N>) -> M<A, N> {
         o.lt(self)
     }
     #[inline(always)]
-    fn ge(self, o: F<A>) -> M<A> {
+    fn ge(self, o: F<A, N>) -> M<A, N> {
         M(A::ge(self.0, o.0))
     }
     #[inline(always)]
-    fn eq(self, o: F<A>) -> M<A> {
+    fn eq(self, o: F<A, N>) -> M<A, N> {
         M(A::eq(self.0, o.0))
     }
 }
 
-impl<A: Arch> M<A> {
+impl<A: Arch<N>, const N: usize> M<A, N> {
     #[inline(always)]
-    fn none() -> M<A> {
+    fn none() -> M<A, N> {
         M(A::none())
     }
     #[inline(always)]
-    fn and(self, o: M<A>) -> M<A> {
+    fn and(self, o: M<A, N>) -> M<A, N> {
         M(A::and(self.0, o.0))
     }
     #[inline(always)]
-    fn or(self, o: M<A>) -> M<A> {
+    fn or(self, o: M<A, N>) -> M<A, N> {
         M(A::or(self.0, o.0))
     }
     #[inline(always)]
-    fn not(self) -> M<A> {
+    fn not(self) -> M<A, N> {
         M(A::not(self.0))
     }
     #[inline(always)]
@@ -781,21 +902,21 @@ impl<A: Arch> M<A> {
     }
     /// `a` where the mask is set, `b` elsewhere (bit for bit).
     #[inline(always)]
-    fn select(self, a: F<A>, b: F<A>) -> F<A> {
+    fn select(self, a: F<A, N>, b: F<A, N>) -> F<A, N> {
         F::new(A::select(self.0, a.0, b.0))
     }
     #[inline(always)]
-    fn select_v(self, a: V<A>, b: V<A>) -> V<A> {
+    fn select_v(self, a: V<A, N>, b: V<A, N>) -> V<A, N> {
         V { x: self.select(a.x, b.x), y: self.select(a.y, b.y), z: self.select(a.z, b.z) }
     }
 }
 
 macro_rules! binop {
     ($tr:ident, $f:ident) => {
-        impl<A: Arch> $tr for F<A> {
-            type Output = F<A>;
+        impl<A: Arch<N>, const N: usize> $tr for F<A, N> {
+            type Output = F<A, N>;
             #[inline(always)]
-            fn $f(self, o: F<A>) -> F<A> {
+            fn $f(self, o: F<A, N>) -> F<A, N> {
                 F::new(A::$f(self.0, o.0))
             }
         }
@@ -806,42 +927,42 @@ binop!(Sub, sub);
 binop!(Mul, mul);
 binop!(Div, div);
 
-impl<A: Arch> Neg for F<A> {
-    type Output = F<A>;
+impl<A: Arch<N>, const N: usize> Neg for F<A, N> {
+    type Output = F<A, N>;
     #[inline(always)]
-    fn neg(self) -> F<A> {
+    fn neg(self) -> F<A, N> {
         F::new(A::neg(self.0))
     }
 }
 
-/// `LANES` vectors, as [`V3`] does them.
+/// `N` vectors, as [`V3`] does them.
 #[derive(Clone, Copy)]
-pub(crate) struct V<A: Arch> {
-    pub(crate) x: F<A>,
-    pub(crate) y: F<A>,
-    pub(crate) z: F<A>,
+pub(crate) struct V<A: Arch<N>, const N: usize> {
+    pub(crate) x: F<A, N>,
+    pub(crate) y: F<A, N>,
+    pub(crate) z: F<A, N>,
 }
 
-impl<A: Arch> V<A> {
+impl<A: Arch<N>, const N: usize> V<A, N> {
     #[inline(always)]
-    fn zero() -> V<A> {
+    fn zero() -> V<A, N> {
         V { x: F::splat(0.0), y: F::splat(0.0), z: F::splat(0.0) }
     }
     #[inline(always)]
-    pub(crate) fn gather(f: impl Fn(usize) -> V3) -> V<A> {
-        let v: [V3; LANES] = std::array::from_fn(f);
+    pub(crate) fn gather(f: impl Fn(usize) -> V3) -> V<A, N> {
+        let v: [V3; N] = std::array::from_fn(f);
         V { x: F::of(v.map(|v| v.x)), y: F::of(v.map(|v| v.y)), z: F::of(v.map(|v| v.z)) }
     }
     /// The vectors `s[idx[l]]` in lanes, by [`Arch::load_rows`] (the values `gather` gives).
     #[inline(always)]
-    pub(crate) fn load(s: &[V3], idx: &[usize; LANES]) -> V<A> {
+    pub(crate) fn load(s: &[V3], idx: &[usize; N]) -> V<A, N> {
         // SAFETY: the rows are in bounds (`rows`), and a `V3` is three f64 (`repr(C)`).
         let [x, y, z] = unsafe { A::load_rows::<3>(rows(s, idx, 0)) };
         V { x: F(x, PhantomData), y: F(y, PhantomData), z: F(z, PhantomData) }
     }
     /// Write lane l to `s[idx[l]]` (distinct indices), by [`Arch::store_rows`].
     #[inline(always)]
-    pub(crate) fn store(&self, s: &mut [V3], idx: &[usize; LANES]) {
+    pub(crate) fn store(&self, s: &mut [V3], idx: &[usize; N]) {
         // SAFETY: the rows are in bounds and distinct (`rows_mut`), three f64 each.
         unsafe { A::store_rows::<3>(rows_mut(s, idx, 0), [self.x.0, self.y.0, self.z.0]) }
     }
@@ -850,97 +971,97 @@ impl<A: Arch> V<A> {
         V3::new(self.x.at(l), self.y.at(l), self.z.at(l))
     }
     #[inline(always)]
-    fn dot(self, o: V<A>) -> F<A> {
+    fn dot(self, o: V<A, N>) -> F<A, N> {
         self.x * o.x + self.y * o.y + self.z * o.z
     }
     #[inline(always)]
-    fn cross(self, o: V<A>) -> V<A> {
+    fn cross(self, o: V<A, N>) -> V<A, N> {
         V { x: self.y * o.z - self.z * o.y, y: self.z * o.x - self.x * o.z, z: self.x * o.y - self.y * o.x }
     }
     #[inline(always)]
-    pub(crate) fn norm2(self) -> F<A> {
+    pub(crate) fn norm2(self) -> F<A, N> {
         self.dot(self)
     }
     #[inline(always)]
-    fn norm(self) -> F<A> {
+    fn norm(self) -> F<A, N> {
         self.norm2().sqrt()
     }
     #[inline(always)]
-    fn normalized(self) -> V<A> {
+    fn normalized(self) -> V<A, N> {
         self / self.norm()
     }
 }
 
-impl<A: Arch> Add for V<A> {
-    type Output = V<A>;
+impl<A: Arch<N>, const N: usize> Add for V<A, N> {
+    type Output = V<A, N>;
     #[inline(always)]
-    fn add(self, o: V<A>) -> V<A> {
+    fn add(self, o: V<A, N>) -> V<A, N> {
         V { x: self.x + o.x, y: self.y + o.y, z: self.z + o.z }
     }
 }
-impl<A: Arch> Sub for V<A> {
-    type Output = V<A>;
+impl<A: Arch<N>, const N: usize> Sub for V<A, N> {
+    type Output = V<A, N>;
     #[inline(always)]
-    fn sub(self, o: V<A>) -> V<A> {
+    fn sub(self, o: V<A, N>) -> V<A, N> {
         V { x: self.x - o.x, y: self.y - o.y, z: self.z - o.z }
     }
 }
-impl<A: Arch> Neg for V<A> {
-    type Output = V<A>;
+impl<A: Arch<N>, const N: usize> Neg for V<A, N> {
+    type Output = V<A, N>;
     #[inline(always)]
-    fn neg(self) -> V<A> {
+    fn neg(self) -> V<A, N> {
         V { x: -self.x, y: -self.y, z: -self.z }
     }
 }
-impl<A: Arch> Mul<F<A>> for V<A> {
-    type Output = V<A>;
+impl<A: Arch<N>, const N: usize> Mul<F<A, N>> for V<A, N> {
+    type Output = V<A, N>;
     #[inline(always)]
-    fn mul(self, s: F<A>) -> V<A> {
+    fn mul(self, s: F<A, N>) -> V<A, N> {
         V { x: self.x * s, y: self.y * s, z: self.z * s }
     }
 }
-impl<A: Arch> Div<F<A>> for V<A> {
-    type Output = V<A>;
+impl<A: Arch<N>, const N: usize> Div<F<A, N>> for V<A, N> {
+    type Output = V<A, N>;
     #[inline(always)]
-    fn div(self, s: F<A>) -> V<A> {
+    fn div(self, s: F<A, N>) -> V<A, N> {
         V { x: self.x / s, y: self.y / s, z: self.z / s }
     }
 }
 
-/// `LANES` quaternions, rotating as [`Quat`] does.
+/// `N` quaternions, rotating as [`Quat`] does.
 #[derive(Clone, Copy)]
-pub(crate) struct Q<A: Arch> {
-    w: F<A>,
-    u: V<A>,
+pub(crate) struct Q<A: Arch<N>, const N: usize> {
+    w: F<A, N>,
+    u: V<A, N>,
 }
 
-impl<A: Arch> Q<A> {
+impl<A: Arch<N>, const N: usize> Q<A, N> {
     /// The quaternions `s[idx[l]]` in lanes, by [`Arch::load_rows`] (the values `gather` gives).
     #[inline(always)]
-    pub(crate) fn load(s: &[Quat], idx: &[usize; LANES]) -> Q<A> {
+    pub(crate) fn load(s: &[Quat], idx: &[usize; N]) -> Q<A, N> {
         // SAFETY: the rows are in bounds (`rows`), and a `Quat` is four f64, w x y z (`repr(C)`).
         let [w, x, y, z] = unsafe { A::load_rows::<4>(rows(s, idx, 0)) };
         Q { w: F(w, PhantomData), u: V { x: F(x, PhantomData), y: F(y, PhantomData), z: F(z, PhantomData) } }
     }
     #[inline(always)]
-    fn rotate(self, v: V<A>) -> V<A> {
+    fn rotate(self, v: V<A, N>) -> V<A, N> {
         let t = self.u.cross(v) * F::splat(2.0);
         v + t * self.w + self.u.cross(t)
     }
     #[inline(always)]
-    fn rotate_inverse(self, v: V<A>) -> V<A> {
+    fn rotate_inverse(self, v: V<A, N>) -> V<A, N> {
         Q { w: self.w, u: -self.u }.rotate(v)
     }
     /// Write lane l to `s[idx[l]]` (distinct indices), by [`Arch::store_rows`].
     #[inline(always)]
-    pub(crate) fn store(&self, s: &mut [Quat], idx: &[usize; LANES]) {
+    pub(crate) fn store(&self, s: &mut [Quat], idx: &[usize; N]) {
         // SAFETY: the rows are in bounds and distinct (`rows_mut`), four f64 each, w x y z.
         unsafe { A::store_rows::<4>(rows_mut(s, idx, 0), [self.w.0, self.u.x.0, self.u.y.0, self.u.z.0]) }
     }
     /// [`Quat::from_rotation_vector`], lane by lane: the series where the angle is
     /// below 1e-5, libm's cos and sin (one lane at a time) where it is not.
     #[inline(always)]
-    pub(crate) fn from_rotation_vector(theta: V<A>) -> Q<A> {
+    pub(crate) fn from_rotation_vector(theta: V<A, N>) -> Q<A, N> {
         let angle = theta.norm();
         let half = F::splat(0.5) * angle;
         let h2 = half * half;
@@ -951,7 +1072,7 @@ impl<A: Arch> Q<A> {
         if large.any() {
             let (bits, half, angle) = (large.bits(), half.to_f64(), angle.to_f64());
             let (mut cl, mut sl) = (A::lanes(c.0), A::lanes(s_over_angle.0));
-            for l in (0..LANES).filter(|l| bits & (1 << l) != 0) {
+            for l in (0..N).filter(|l| bits & (1 << l) != 0) {
                 cl[l] = A::E::of(libm::cos(half[l]));
                 sl[l] = A::E::of(libm::sin(half[l]) / angle[l]);
             }
@@ -961,7 +1082,7 @@ impl<A: Arch> Q<A> {
     }
     /// [`Quat::then_after`]: the rotation `o` followed by `self`.
     #[inline(always)]
-    pub(crate) fn then_after(self, o: Q<A>) -> Q<A> {
+    pub(crate) fn then_after(self, o: Q<A, N>) -> Q<A, N> {
         let (s, u) = (self, self.u);
         Q {
             w: s.w * o.w - u.x * o.u.x - u.y * o.u.y - u.z * o.u.z,
@@ -974,28 +1095,28 @@ impl<A: Arch> Q<A> {
     }
     /// [`Quat::normalized`].
     #[inline(always)]
-    pub(crate) fn normalized(self) -> Q<A> {
+    pub(crate) fn normalized(self) -> Q<A, N> {
         let n = (self.w * self.w + self.u.x * self.u.x + self.u.y * self.u.y + self.u.z * self.u.z).sqrt();
         Q { w: self.w / n, u: V { x: self.u.x / n, y: self.u.y / n, z: self.u.z / n } }
     }
 }
 
-/// The state of `LANES` contacts ([`Contact`] without the monomer ids).
+/// The state of `N` contacts ([`Contact`] without the monomer ids).
 #[derive(Clone, Copy)]
-pub(crate) struct ContactLanes<A: Arch> {
-    pub(crate) n1: V<A>,
-    pub(crate) n2: V<A>,
-    pub(crate) twist: F<A>,
-    pub(crate) delta_prev: F<A>,
-    pub(crate) normal_prev: V<A>,
-    pub(crate) y_prev: F<A>,
+pub(crate) struct ContactLanes<A: Arch<N>, const N: usize> {
+    pub(crate) n1: V<A, N>,
+    pub(crate) n2: V<A, N>,
+    pub(crate) twist: F<A, N>,
+    pub(crate) delta_prev: F<A, N>,
+    pub(crate) normal_prev: V<A, N>,
+    pub(crate) y_prev: F<A, N>,
 }
 
-impl<A: Arch> ContactLanes<A> {
+impl<A: Arch<N>, const N: usize> ContactLanes<A, N> {
     /// The state of contacts `c[l]`, by [`Arch::load_rows`] on the store's rows (the
     /// values `gather` gives): three runs of four numbers from the contact's second word.
     #[inline(always)]
-    pub(crate) fn load(cs: &[Contact], idx: &[usize; LANES]) -> ContactLanes<A> {
+    pub(crate) fn load(cs: &[Contact], idx: &[usize; N]) -> ContactLanes<A, N> {
         // SAFETY: the rows are in bounds (`rows`); words 1..13 of a `Contact` are its
         // twelve f64 (`_CONTACT_WORDS`).
         let ([n1x, n1y, n1z, n2x], [n2y, n2z, twist, delta_prev], [nx, ny, nz, y_prev]) = unsafe {
@@ -1019,7 +1140,7 @@ impl<A: Arch> ContactLanes<A> {
     /// pointers a limit did not move are the bits loaded), by [`Arch::store_rows`]. The
     /// indices are distinct.
     #[inline(always)]
-    pub(crate) fn store(&self, cs: &mut [Contact], idx: &[usize; LANES]) {
+    pub(crate) fn store(&self, cs: &mut [Contact], idx: &[usize; N]) {
         let (n1, n2, np) = (self.n1, self.n2, self.normal_prev);
         // SAFETY: the rows are in bounds and distinct (`rows_mut`); the words as in `load`.
         unsafe {
@@ -1043,32 +1164,32 @@ impl<A: Arch> ContactLanes<A> {
     }
 }
 
-/// What `LANES` contacts put out: forces, torques, whether each broke, and each lane's
+/// What `N` contacts put out: forces, torques, whether each broke, and each lane's
 /// losses (added to the books by the caller, lane by lane, where `slid`, `rolled`,
 /// `twisted` have the lane's bit).
-pub(crate) struct PairLanes<A: Arch> {
+pub(crate) struct PairLanes<A: Arch<N>, const N: usize> {
     /// Bit l set: lane l broke.
     pub(crate) broke: u32,
-    pub(crate) force_i: V<A>,
-    pub(crate) torque_i: V<A>,
-    pub(crate) torque_j: V<A>,
-    pub(crate) damping: F<A>,
-    pub(crate) sliding: F<A>,
+    pub(crate) force_i: V<A, N>,
+    pub(crate) torque_i: V<A, N>,
+    pub(crate) torque_j: V<A, N>,
+    pub(crate) damping: F<A, N>,
+    pub(crate) sliding: F<A, N>,
     /// Bit l set: lane l slid (its `sliding` loss is booked); likewise below.
     pub(crate) slid: u32,
-    pub(crate) rolling: F<A>,
+    pub(crate) rolling: F<A, N>,
     pub(crate) rolled: u32,
-    pub(crate) twisting: F<A>,
+    pub(crate) twisting: F<A, N>,
     pub(crate) twisted: u32,
     /// Bit l set: lane l's pointers were moved onto a limit (stored n1, n2 change).
     pub(crate) corrected: u32,
 }
 
-impl<A: Arch> PairLanes<A> {
+impl<A: Arch<N>, const N: usize> PairLanes<A, N> {
     /// Store every lane's forces and torques in `outs[idx[l]]`, by [`Arch::store_rows`]
     /// (two runs of four numbers, then the ninth). The indices are distinct.
     #[inline(always)]
-    pub(crate) fn store_outputs(&self, outs: &mut [ContactOut], idx: &[usize; LANES]) {
+    pub(crate) fn store_outputs(&self, outs: &mut [ContactOut], idx: &[usize; N]) {
         let (f, ti, tj) = (self.force_i, self.torque_i, self.torque_j);
         // SAFETY: the rows are in bounds and distinct (`rows_mut`); a `ContactOut` is nine
         // f64 (`repr(C)`).
@@ -1077,7 +1198,7 @@ impl<A: Arch> PairLanes<A> {
             A::store_rows::<4>(rows_mut(outs, idx, 4), [ti.y.0, ti.z.0, tj.x.0, tj.y.0]);
         }
         let z = tj.z.to_f64();
-        for l in 0..LANES {
+        for l in 0..N {
             outs[idx[l]].torque_j.z = z[l];
         }
     }
@@ -1087,9 +1208,9 @@ impl<A: Arch> PairLanes<A> {
 /// that the compiler does not inline an array's `map` into it). Panics on an index out of
 /// bounds, so each pointer is valid for the row's words.
 #[inline(always)]
-fn rows<T>(s: &[T], idx: &[usize; LANES], word: usize) -> [*const f64; LANES] {
-    let mut p = [std::ptr::null(); LANES];
-    for l in 0..LANES {
+fn rows<T, const N: usize>(s: &[T], idx: &[usize; N], word: usize) -> [*const f64; N] {
+    let mut p = [std::ptr::null(); N];
+    for l in 0..N {
         p[l] = (&s[idx[l]] as *const T as *const f64).wrapping_add(word);
     }
     p
@@ -1097,11 +1218,11 @@ fn rows<T>(s: &[T], idx: &[usize; LANES], word: usize) -> [*const f64; LANES] {
 
 /// [`rows`] for writing: the rows must be distinct (checked in debug builds).
 #[inline(always)]
-fn rows_mut<T>(s: &mut [T], idx: &[usize; LANES], word: usize) -> [*mut f64; LANES] {
-    debug_assert!((1..LANES).all(|l| !idx[..l].contains(&idx[l])), "rows written twice");
+fn rows_mut<T, const N: usize>(s: &mut [T], idx: &[usize; N], word: usize) -> [*mut f64; N] {
+    debug_assert!((1..N).all(|l| !idx[..l].contains(&idx[l])), "rows written twice");
     let base = s.as_mut_ptr();
-    let mut p = [std::ptr::null_mut(); LANES];
-    for l in 0..LANES {
+    let mut p = [std::ptr::null_mut(); N];
+    for l in 0..N {
         assert!(idx[l] < s.len(), "row out of bounds");
         p[l] = (base.wrapping_add(idx[l]) as *mut f64).wrapping_add(word);
     }
@@ -1121,7 +1242,7 @@ const _CONTACT_WORDS: () = {
 
 /// h(t) and h'(t) of [`crate::jkr`], lane by lane.
 #[inline(always)]
-fn jkr_h<A: Arch>(t: F<A>) -> (F<A>, F<A>) {
+fn jkr_h<A: Arch<N>, const N: usize>(t: F<A, N>) -> (F<A, N>, F<A, N>) {
     let a = F::splat(Y_BREAK);
     let p = F::splat(18.0) * a * a + F::splat(12.0) * a * t + F::splat(3.0) * t * t;
     let sp = p.sqrt();
@@ -1131,7 +1252,7 @@ fn jkr_h<A: Arch>(t: F<A>) -> (F<A>, F<A>) {
 /// [`crate::jkr::jkr_sqrt_radius_ratio_near`], lane by lane: the same iterates, a lane
 /// leaving the Newton loop where the scalar solve leaves it.
 #[inline(always)]
-fn jkr_sqrt_radius_ratio_near<A: Arch>(delta_over_delta0: F<A>, y_guess: F<A>) -> F<A> {
+fn jkr_sqrt_radius_ratio_near<A: Arch<N>, const N: usize>(delta_over_delta0: F<A, N>, y_guess: F<A, N>) -> F<A, N> {
     let zero = F::splat(0.0);
     let s = delta_over_delta0 - F::splat(DELTA_RATIO_BREAK);
     let s = s.gt(zero).select(s, zero);
@@ -1173,64 +1294,68 @@ fn jkr_sqrt_radius_ratio_near<A: Arch>(delta_over_delta0: F<A>, y_guess: F<A>) -
 
 /// [`crate::laws::alpha`], lane by lane.
 #[inline(always)]
-fn alpha<A: Arch>(n: V<A>, d: V<A>) -> F<A> {
+fn alpha<A: Arch<N>, const N: usize>(n: V<A, N>, d: V<A, N>) -> F<A, N> {
     let d2 = d.norm2();
     let nd = n.dot(d);
     d2.eq(F::splat(0.0)).select(F::splat(1.0), F::splat(1.0) / (F::splat(1.0) - nd * nd / d2))
 }
 
-/// [`super::pair_contact`] with `Pass::Step` on `LANES` contacts. `c` is updated in
+/// [`super::pair_contact`] with `Pass::Step` on `N` contacts. `c` is updated in
 /// every lane; lanes that broke (`broke`) must be discarded and given to the scalar law.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-pub(crate) fn pair_contact_step<A: Arch>(
+pub(crate) fn pair_contact_step<A: Arch<N>, const N: usize>(
     k: &ContactConstants,
     model: &Model,
     dt: f64,
     inertia: f64,
-    xi: V<A>,
-    xj: V<A>,
-    qi: Q<A>,
-    qj: Q<A>,
-    delta_omega: V<A>,
-    delta_torque_old: V<A>,
-    c: &mut ContactLanes<A>,
-) -> PairLanes<A> {
+    xi: V<A, N>,
+    xj: V<A, N>,
+    qi: Q<A, N>,
+    qj: Q<A, N>,
+    delta_omega: V<A, N>,
+    delta_torque_old: V<A, N>,
+    c: &mut ContactLanes<A, N>,
+) -> PairLanes<A, N> {
     let (dvec, d, delta) = separation(k, xi, xj);
     pair_contact_at(k, model, dt, inertia, dvec, d, delta, qi, qj, delta_omega, delta_torque_old, c)
 }
 
 /// The line of centres x_i − x_j, its length d and the overlap δ = 2r − d, lane by lane.
 #[inline(always)]
-pub(crate) fn separation<A: Arch>(k: &ContactConstants, xi: V<A>, xj: V<A>) -> (V<A>, F<A>, F<A>) {
+pub(crate) fn separation<A: Arch<N>, const N: usize>(
+    k: &ContactConstants,
+    xi: V<A, N>,
+    xj: V<A, N>,
+) -> (V<A, N>, F<A, N>, F<A, N>) {
     let dvec = xi - xj;
     let d = dvec.norm();
     (dvec, d, F::splat(2.0 * k.radius) - d)
 }
 
-/// The `mixed` precision's step pass on `LANES` contacts (docs/gpu.md's definition, as
+/// The `mixed` precision's step pass on `N` contacts (docs/gpu.md's definition, as
 /// the GPU's mixed mode): the separation and the overlap in f64 (`A`), what follows in
 /// f32 (`B`); the stored state and the outputs are rounded to f32 and read back as f64.
 /// `broke` is decided in f64, so that the f64 scalar law the caller hands a breaking
 /// contact to agrees with it.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-pub(crate) fn pair_contact_step_mixed<A: Arch<E = f64>, B: Arch<E = f32>>(
+pub(crate) fn pair_contact_step_mixed<A: Arch<N, E = f64>, B: Arch<N, E = f32>, const N: usize>(
     k: &ContactConstants,
     model: &Model,
     dt: f64,
     inertia: f64,
-    xi: V<A>,
-    xj: V<A>,
-    qi: Q<B>,
-    qj: Q<B>,
-    delta_omega: V<B>,
-    delta_torque_old: V<B>,
-    c: &mut ContactLanes<B>,
-) -> PairLanes<B> {
+    xi: V<A, N>,
+    xj: V<A, N>,
+    qi: Q<B, N>,
+    qj: Q<B, N>,
+    delta_omega: V<B, N>,
+    delta_torque_old: V<B, N>,
+    c: &mut ContactLanes<B, N>,
+) -> PairLanes<B, N> {
     let (dvec, d, delta) = separation(k, xi, xj);
     let broke = delta.lt(F::splat(-k.delta_c)).bits();
-    let v = |x: V<A>| V { x: F::of(x.x.to_f64()), y: F::of(x.y.to_f64()), z: F::of(x.z.to_f64()) };
+    let v = |x: V<A, N>| V { x: F::of(x.x.to_f64()), y: F::of(x.y.to_f64()), z: F::of(x.z.to_f64()) };
     let mut out = pair_contact_at(
         k,
         model,
@@ -1252,20 +1377,20 @@ pub(crate) fn pair_contact_step_mixed<A: Arch<E = f64>, B: Arch<E = f32>>(
 /// [`pair_contact_step`] from the separation of the two centres (`dvec`, `d`, `delta`).
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn pair_contact_at<A: Arch>(
+fn pair_contact_at<A: Arch<N>, const N: usize>(
     k: &ContactConstants,
     model: &Model,
     dt: f64,
     inertia: f64,
-    dvec: V<A>,
-    d: F<A>,
-    delta: F<A>,
-    qi: Q<A>,
-    qj: Q<A>,
-    delta_omega: V<A>,
-    delta_torque_old: V<A>,
-    c: &mut ContactLanes<A>,
-) -> PairLanes<A> {
+    dvec: V<A, N>,
+    d: F<A, N>,
+    delta: F<A, N>,
+    qi: Q<A, N>,
+    qj: Q<A, N>,
+    delta_omega: V<A, N>,
+    delta_torque_old: V<A, N>,
+    c: &mut ContactLanes<A, N>,
+) -> PairLanes<A, N> {
     let zero = F::splat(0.0);
     let inv_d = F::splat(1.0) / d;
     let n_c = dvec * inv_d;
