@@ -94,8 +94,9 @@ pub struct KernelArgs {
     pub steps: u64,
     #[arg(long, default_value_t = 200)]
     pub warmup: u64,
-    /// Rounds of our measurements, interleaved around the LAMMPS run; the table
-    /// gives the best and the median of the rounds (the machine is shared).
+    /// Rounds of our measurements, each followed by a LAMMPS run; the table gives the
+    /// best and the median of the rounds, ours against LAMMPS' median (the machine is
+    /// shared).
     #[arg(long, default_value_t = 3)]
     pub repeat: usize,
     /// Ball radius in fcc cells (8.4 gives the peer's 10,005 monomers).
@@ -716,12 +717,14 @@ fn cpu_kernel(a: KernelArgs) -> Result<()> {
                 memory.push(("collision", state.particles.positions_m.len(), bytes_per_monomer(state)?));
             }
         }
-        if round == 0 && !no_lammps {
+        // LAMMPS in every round, so that its median and ours come from the same stretch
+        // of a shared machine's load (one run of it once swung the ratio by ±20 %).
+        if !no_lammps && (round == 0 || lammps.is_some()) {
             match run_lammps(&lammps_input)? {
                 Some((secs, st, atoms)) => {
                     let v = atoms as f64 * st as f64 / secs;
-                    eprintln!("LAMMPS, 1 core: {atoms} atoms, {v:.3e} atom-steps/s");
-                    lammps = Some((v, atoms, st));
+                    eprintln!("round {round}: LAMMPS, 1 core: {atoms} atoms, {v:.3e} atom-steps/s");
+                    lammps.get_or_insert((Vec::new(), atoms)).0.push(v);
                 }
                 None => eprintln!("LAMMPS (lmp) not installed: peer not measured (scripts/install-peers.sh)"),
             }
@@ -739,10 +742,11 @@ fn cpu_kernel(a: KernelArgs) -> Result<()> {
             rows.push((format!("bouncemap cpu, collision from touch, {}", label(t, pool, b)), t, n, best, median));
         }
     }
-    if let Some((v, atoms, _)) = lammps {
-        rows.push(("LAMMPS granular (jkr, mindlin, sds, marshall), 1 core".into(), 1, atoms, v, v));
-    }
-    let lammps_rate = lammps.map(|l| l.0);
+    let lammps_rate = lammps.as_ref().map(|(v, atoms)| {
+        let (best, median) = best_and_median(v);
+        rows.push(("LAMMPS granular (jkr, mindlin, sds, marshall), 1 core".into(), 1, *atoms, best, median));
+        median
+    });
     if !paths.is_empty() {
         let scalar = paths.iter().position(|p| *p == SimdPath::Scalar).map(|k| best_and_median(&path_samples[k]).1);
         println!("| SIMD path (fcc ball, 1 thread) | best monomer-steps/s | median | median / scalar |");
