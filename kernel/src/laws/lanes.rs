@@ -331,6 +331,160 @@ mod x86 {
         std::array::from_fn(|k| if k < W { v[k] } else { fill })
     }
 
+    /// The `Arch` of one 256-bit register per lane set (and per mask), from its AVX
+    /// intrinsics: `Avx2x4` (four f64) and `Avx2x32` (eight f32) are the same code on
+    /// `pd` and `ps`. A mask is all ones or zero per lane, so blendv's sign test picks
+    /// whole lanes; `not` is an xor with all ones. What follows the `;` goes into the impl
+    /// (f64's rows by `load4`/`store4`; f32 lanes keep the trait's lane-by-lane rows).
+    macro_rules! one_ymm_arch {
+        (
+            $name:ident, $n:literal, $e:ty, $reg:ty, $all_ones:expr,
+            loadu $loadu:ident, storeu $storeu:ident, set1 $set1:ident, setzero $setzero:ident,
+            add $add:ident, sub $sub:ident, mul $mul:ident, div $div:ident, sqrt $sqrt:ident,
+            xor $xor:ident, andnot $andnot:ident, and $and:ident, or $or:ident,
+            cmp $cmp:ident, blendv $blendv:ident, movemask $movemask:ident;
+            $($rows:tt)*
+        ) => {
+            impl Arch<$n> for $name {
+                type E = $e;
+                type L = $reg;
+                type K = $reg;
+                #[inline(always)]
+                fn lanes(v: Self::L) -> Ln<Self, $n> {
+                    let mut o = [0.0; $n];
+                    // SAFETY: see above.
+                    unsafe { $storeu(o.as_mut_ptr(), v) };
+                    o
+                }
+                #[inline(always)]
+                fn of_lanes(a: Ln<Self, $n>) -> Self::L {
+                    // SAFETY: see above.
+                    unsafe { $loadu(a.as_ptr()) }
+                }
+                #[inline(always)]
+                fn splat(v: $e) -> Self::L {
+                    // SAFETY: see above.
+                    unsafe { $set1(v) }
+                }
+                #[inline(always)]
+                fn add(a: Self::L, b: Self::L) -> Self::L {
+                    // SAFETY: see above.
+                    unsafe { $add(a, b) }
+                }
+                #[inline(always)]
+                fn sub(a: Self::L, b: Self::L) -> Self::L {
+                    // SAFETY: see above.
+                    unsafe { $sub(a, b) }
+                }
+                #[inline(always)]
+                fn mul(a: Self::L, b: Self::L) -> Self::L {
+                    // SAFETY: see above.
+                    unsafe { $mul(a, b) }
+                }
+                #[inline(always)]
+                fn div(a: Self::L, b: Self::L) -> Self::L {
+                    // SAFETY: see above.
+                    unsafe { $div(a, b) }
+                }
+                #[inline(always)]
+                fn sqrt(a: Self::L) -> Self::L {
+                    // SAFETY: see above.
+                    unsafe { $sqrt(a) }
+                }
+                #[inline(always)]
+                fn neg(a: Self::L) -> Self::L {
+                    // SAFETY: see above.
+                    unsafe { $xor(a, $set1(-0.0)) }
+                }
+                #[inline(always)]
+                fn abs(a: Self::L) -> Self::L {
+                    // SAFETY: see above.
+                    unsafe { $andnot($set1(-0.0), a) }
+                }
+                #[inline(always)]
+                fn lt(a: Self::L, b: Self::L) -> Self::K {
+                    // SAFETY: see above.
+                    unsafe { $cmp::<_CMP_LT_OQ>(a, b) }
+                }
+                #[inline(always)]
+                fn ge(a: Self::L, b: Self::L) -> Self::K {
+                    // SAFETY: see above.
+                    unsafe { $cmp::<_CMP_GE_OQ>(a, b) }
+                }
+                #[inline(always)]
+                fn eq(a: Self::L, b: Self::L) -> Self::K {
+                    // SAFETY: see above.
+                    unsafe { $cmp::<_CMP_EQ_OQ>(a, b) }
+                }
+                #[inline(always)]
+                fn select(m: Self::K, a: Self::L, b: Self::L) -> Self::L {
+                    // SAFETY: see above.
+                    unsafe { $blendv(b, a, m) }
+                }
+                #[inline(always)]
+                fn none() -> Self::K {
+                    // SAFETY: see above.
+                    unsafe { $setzero() }
+                }
+                #[inline(always)]
+                fn and(a: Self::K, b: Self::K) -> Self::K {
+                    // SAFETY: see above.
+                    unsafe { $and(a, b) }
+                }
+                #[inline(always)]
+                fn or(a: Self::K, b: Self::K) -> Self::K {
+                    // SAFETY: see above.
+                    unsafe { $or(a, b) }
+                }
+                #[inline(always)]
+                fn not(a: Self::K) -> Self::K {
+                    // SAFETY: see above.
+                    unsafe { $xor(a, $all_ones) }
+                }
+                #[inline(always)]
+                fn bits(m: Self::K) -> u32 {
+                    // SAFETY: see above.
+                    unsafe { $movemask(m) as u32 }
+                }
+                $($rows)*
+            }
+        };
+    }
+
+    /// AVX2 on four f64 lanes: one 256-bit register per lane set, masks likewise. Half
+    /// the registers of `Avx2` per value, so the law keeps more of its values in AVX2's
+    /// sixteen registers.
+    #[derive(Clone, Copy)]
+    pub(crate) struct Avx2x4;
+    one_ymm_arch!(
+        Avx2x4, 4, f64, __m256d, _mm256_castsi256_pd(_mm256_set1_epi64x(-1)),
+        loadu _mm256_loadu_pd, storeu _mm256_storeu_pd, set1 _mm256_set1_pd, setzero _mm256_setzero_pd,
+        add _mm256_add_pd, sub _mm256_sub_pd, mul _mm256_mul_pd, div _mm256_div_pd, sqrt _mm256_sqrt_pd,
+        xor _mm256_xor_pd, andnot _mm256_andnot_pd, and _mm256_and_pd, or _mm256_or_pd,
+        cmp _mm256_cmp_pd, blendv _mm256_blendv_pd, movemask _mm256_movemask_pd;
+        #[inline(always)]
+        unsafe fn load_rows<const W: usize>(p: [*const f64; 4]) -> [Self::L; W] {
+            // SAFETY: the caller's.
+            first(unsafe { load4::<W, 4>(&p, 0) })
+        }
+        #[inline(always)]
+        unsafe fn store_rows<const W: usize>(p: [*mut f64; 4], v: [Self::L; W]) {
+            // SAFETY: the caller's, and see above.
+            unsafe { store4::<W, 4>(&p, 0, padded(&v, _mm256_setzero_pd())) }
+        }
+    );
+
+    /// AVX2 on f32 lanes: eight f32 in one 256-bit register (`mixed`'s contact math).
+    #[derive(Clone, Copy)]
+    pub(crate) struct Avx2x32;
+    one_ymm_arch!(
+        Avx2x32, 8, f32, __m256, _mm256_castsi256_ps(_mm256_set1_epi32(-1)),
+        loadu _mm256_loadu_ps, storeu _mm256_storeu_ps, set1 _mm256_set1_ps, setzero _mm256_setzero_ps,
+        add _mm256_add_ps, sub _mm256_sub_ps, mul _mm256_mul_ps, div _mm256_div_ps, sqrt _mm256_sqrt_ps,
+        xor _mm256_xor_ps, andnot _mm256_andnot_ps, and _mm256_and_ps, or _mm256_or_ps,
+        cmp _mm256_cmp_ps, blendv _mm256_blendv_ps, movemask _mm256_movemask_ps;
+    );
+
     /// AVX2: `8` f64 in two 256-bit registers, masks likewise.
     #[derive(Clone, Copy)]
     pub(crate) struct Avx2;
@@ -453,126 +607,6 @@ mod x86 {
                 store4::<W, _>(&p, 0, [v[0][0], v[1][0], v[2][0], v[3][0]]);
                 store4::<W, _>(&p, 1, [v[0][1], v[1][1], v[2][1], v[3][1]]);
             }
-        }
-    }
-
-    /// AVX2 on four f64 lanes: one 256-bit register per lane set, masks likewise. Half
-    /// the registers of `Avx2` per value, so the law keeps more of its values in AVX2's
-    /// sixteen registers.
-    #[derive(Clone, Copy)]
-    pub(crate) struct Avx2x4;
-
-    impl Arch<4> for Avx2x4 {
-        type E = f64;
-        type L = __m256d;
-        type K = __m256d;
-        #[inline(always)]
-        fn lanes(v: Self::L) -> Ln<Self, 4> {
-            let mut o = [0.0; 4];
-            // SAFETY: see above.
-            unsafe { _mm256_storeu_pd(o.as_mut_ptr(), v) };
-            o
-        }
-        #[inline(always)]
-        fn of_lanes(a: Ln<Self, 4>) -> Self::L {
-            // SAFETY: see above.
-            unsafe { _mm256_loadu_pd(a.as_ptr()) }
-        }
-        #[inline(always)]
-        fn splat(v: f64) -> Self::L {
-            // SAFETY: see above.
-            unsafe { _mm256_set1_pd(v) }
-        }
-        #[inline(always)]
-        fn add(a: Self::L, b: Self::L) -> Self::L {
-            // SAFETY: see above.
-            unsafe { _mm256_add_pd(a, b) }
-        }
-        #[inline(always)]
-        fn sub(a: Self::L, b: Self::L) -> Self::L {
-            // SAFETY: see above.
-            unsafe { _mm256_sub_pd(a, b) }
-        }
-        #[inline(always)]
-        fn mul(a: Self::L, b: Self::L) -> Self::L {
-            // SAFETY: see above.
-            unsafe { _mm256_mul_pd(a, b) }
-        }
-        #[inline(always)]
-        fn div(a: Self::L, b: Self::L) -> Self::L {
-            // SAFETY: see above.
-            unsafe { _mm256_div_pd(a, b) }
-        }
-        #[inline(always)]
-        fn sqrt(a: Self::L) -> Self::L {
-            // SAFETY: see above.
-            unsafe { _mm256_sqrt_pd(a) }
-        }
-        #[inline(always)]
-        fn neg(a: Self::L) -> Self::L {
-            // SAFETY: see above.
-            unsafe { _mm256_xor_pd(a, _mm256_set1_pd(-0.0)) }
-        }
-        #[inline(always)]
-        fn abs(a: Self::L) -> Self::L {
-            // SAFETY: see above.
-            unsafe { _mm256_andnot_pd(_mm256_set1_pd(-0.0), a) }
-        }
-        #[inline(always)]
-        fn lt(a: Self::L, b: Self::L) -> Self::K {
-            // SAFETY: see above.
-            unsafe { _mm256_cmp_pd::<_CMP_LT_OQ>(a, b) }
-        }
-        #[inline(always)]
-        fn ge(a: Self::L, b: Self::L) -> Self::K {
-            // SAFETY: see above.
-            unsafe { _mm256_cmp_pd::<_CMP_GE_OQ>(a, b) }
-        }
-        #[inline(always)]
-        fn eq(a: Self::L, b: Self::L) -> Self::K {
-            // SAFETY: see above.
-            unsafe { _mm256_cmp_pd::<_CMP_EQ_OQ>(a, b) }
-        }
-        /// The mask lanes are all ones or zero, so blendv's sign test picks whole lanes.
-        #[inline(always)]
-        fn select(m: Self::K, a: Self::L, b: Self::L) -> Self::L {
-            // SAFETY: see above.
-            unsafe { _mm256_blendv_pd(b, a, m) }
-        }
-        #[inline(always)]
-        fn none() -> Self::K {
-            // SAFETY: see above.
-            unsafe { _mm256_setzero_pd() }
-        }
-        #[inline(always)]
-        fn and(a: Self::K, b: Self::K) -> Self::K {
-            // SAFETY: see above.
-            unsafe { _mm256_and_pd(a, b) }
-        }
-        #[inline(always)]
-        fn or(a: Self::K, b: Self::K) -> Self::K {
-            // SAFETY: see above.
-            unsafe { _mm256_or_pd(a, b) }
-        }
-        #[inline(always)]
-        fn not(a: Self::K) -> Self::K {
-            // SAFETY: see above.
-            unsafe { _mm256_xor_pd(a, _mm256_castsi256_pd(_mm256_set1_epi64x(-1))) }
-        }
-        #[inline(always)]
-        fn bits(m: Self::K) -> u32 {
-            // SAFETY: see above.
-            unsafe { _mm256_movemask_pd(m) as u32 }
-        }
-        #[inline(always)]
-        unsafe fn load_rows<const W: usize>(p: [*const f64; 4]) -> [Self::L; W] {
-            // SAFETY: the caller's.
-            first(unsafe { load4::<W, 4>(&p, 0) })
-        }
-        #[inline(always)]
-        unsafe fn store_rows<const W: usize>(p: [*mut f64; 4], v: [Self::L; W]) {
-            // SAFETY: the caller's, and see above.
-            unsafe { store4::<W, 4>(&p, 0, padded(&v, _mm256_setzero_pd())) }
         }
     }
 
@@ -701,114 +735,6 @@ mod x86 {
                 store4::<W, _>(&p, 0, lo);
                 store4::<W, _>(&p, 1, hi);
             }
-        }
-    }
-
-    /// AVX2 on f32 lanes: `8` f32 in one 256-bit register (`mixed`'s contact math).
-    #[derive(Clone, Copy)]
-    pub(crate) struct Avx2x32;
-
-    impl Arch<8> for Avx2x32 {
-        type E = f32;
-        type L = __m256;
-        type K = __m256;
-        #[inline(always)]
-        fn lanes(v: Self::L) -> Ln<Self, 8> {
-            let mut o = [0.0; 8];
-            // SAFETY: see above.
-            unsafe { _mm256_storeu_ps(o.as_mut_ptr(), v) };
-            o
-        }
-        #[inline(always)]
-        fn of_lanes(a: Ln<Self, 8>) -> Self::L {
-            // SAFETY: see above.
-            unsafe { _mm256_loadu_ps(a.as_ptr()) }
-        }
-        #[inline(always)]
-        fn splat(v: f32) -> Self::L {
-            // SAFETY: see above.
-            unsafe { _mm256_set1_ps(v) }
-        }
-        #[inline(always)]
-        fn add(a: Self::L, b: Self::L) -> Self::L {
-            // SAFETY: see above.
-            unsafe { _mm256_add_ps(a, b) }
-        }
-        #[inline(always)]
-        fn sub(a: Self::L, b: Self::L) -> Self::L {
-            // SAFETY: see above.
-            unsafe { _mm256_sub_ps(a, b) }
-        }
-        #[inline(always)]
-        fn mul(a: Self::L, b: Self::L) -> Self::L {
-            // SAFETY: see above.
-            unsafe { _mm256_mul_ps(a, b) }
-        }
-        #[inline(always)]
-        fn div(a: Self::L, b: Self::L) -> Self::L {
-            // SAFETY: see above.
-            unsafe { _mm256_div_ps(a, b) }
-        }
-        #[inline(always)]
-        fn sqrt(a: Self::L) -> Self::L {
-            // SAFETY: see above.
-            unsafe { _mm256_sqrt_ps(a) }
-        }
-        #[inline(always)]
-        fn neg(a: Self::L) -> Self::L {
-            // SAFETY: see above.
-            unsafe { _mm256_xor_ps(a, _mm256_set1_ps(-0.0)) }
-        }
-        #[inline(always)]
-        fn abs(a: Self::L) -> Self::L {
-            // SAFETY: see above.
-            unsafe { _mm256_andnot_ps(_mm256_set1_ps(-0.0), a) }
-        }
-        #[inline(always)]
-        fn lt(a: Self::L, b: Self::L) -> Self::K {
-            // SAFETY: see above.
-            unsafe { _mm256_cmp_ps::<_CMP_LT_OQ>(a, b) }
-        }
-        #[inline(always)]
-        fn ge(a: Self::L, b: Self::L) -> Self::K {
-            // SAFETY: see above.
-            unsafe { _mm256_cmp_ps::<_CMP_GE_OQ>(a, b) }
-        }
-        #[inline(always)]
-        fn eq(a: Self::L, b: Self::L) -> Self::K {
-            // SAFETY: see above.
-            unsafe { _mm256_cmp_ps::<_CMP_EQ_OQ>(a, b) }
-        }
-        /// The mask lanes are all ones or zero, so blendv's sign test picks whole lanes.
-        #[inline(always)]
-        fn select(m: Self::K, a: Self::L, b: Self::L) -> Self::L {
-            // SAFETY: see above.
-            unsafe { _mm256_blendv_ps(b, a, m) }
-        }
-        #[inline(always)]
-        fn none() -> Self::K {
-            // SAFETY: see above.
-            unsafe { _mm256_setzero_ps() }
-        }
-        #[inline(always)]
-        fn and(a: Self::K, b: Self::K) -> Self::K {
-            // SAFETY: see above.
-            unsafe { _mm256_and_ps(a, b) }
-        }
-        #[inline(always)]
-        fn or(a: Self::K, b: Self::K) -> Self::K {
-            // SAFETY: see above.
-            unsafe { _mm256_or_ps(a, b) }
-        }
-        #[inline(always)]
-        fn not(a: Self::K) -> Self::K {
-            // SAFETY: see above.
-            unsafe { _mm256_xor_ps(a, _mm256_castsi256_ps(_mm256_set1_epi32(-1))) }
-        }
-        #[inline(always)]
-        fn bits(m: Self::K) -> u32 {
-            // SAFETY: see above.
-            unsafe { _mm256_movemask_ps(m) as u32 }
         }
     }
 }
